@@ -1,0 +1,3 @@
+"""mowerd: guidance daemon for tracked agricultural machinery."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,317 @@
+"""mowerd configuration: one TOML file, validated once at load.
+
+Every section is a frozen dataclass; each field carries its allowed range or
+choices in its metadata (see :func:`setting`).  :func:`load_config` walks the
+tree, collects *every* error (naming the dotted key and the allowed range) and
+raises :class:`ConfigError` with all of them, so an operator fixes a file in
+one go.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration file that cannot be used; ``errors`` lists every problem."""
+
+    def __init__(self, source: str, errors: list[str]):
+        self.source = source
+        self.errors = errors
+        super().__init__(f"{source}: " + "; ".join(errors))
+
+
+def setting(
+    default: Any,
+    doc: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    choices: tuple[Any, ...] | None = None,
+) -> Any:
+    """A config field with a default, a one-line doc and its allowed range/choices."""
+    meta = {"doc": doc, "lo": lo, "hi": hi, "choices": choices}
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    track_gauge_m: float = setting(0.75, "distance between track centre lines", lo=0.2, hi=5.0)
+    track_length_m: float = setting(0.60, "ground contact length of one track", lo=0.1, hi=5.0)
+    track_width_m: float = setting(0.18, "width of one track", lo=0.02, hi=1.5)
+    max_track_speed_mps: float = setting(1.5, "track speed limit (each side)", lo=0.05, hi=3.0)
+    max_speed_mps: float = setting(1.0, "forward speed limit while following", lo=0.05, hi=3.0)
+    max_accel_mps2: float = setting(0.5, "track acceleration limit", lo=0.01, hi=10.0)
+    max_decel_mps2: float = setting(1.5, "track deceleration limit (stops)", lo=0.01, hi=20.0)
+    min_turn_radius_m: float = setting(2.0, "smallest turning radius the path may ask for",
+                                       lo=0.0, hi=100.0)
+    max_lateral_accel_mps2: float = setting(0.3, "curve speed limit v^2*kappa", lo=0.01, hi=5.0)
+
+    @property
+    def half_width_m(self) -> float:
+        return 0.5 * (self.track_gauge_m + self.track_width_m)
+
+
+@dataclass(frozen=True)
+class GnssConfig:
+    port: str = setting("/dev/ttyACM0", "serial device of the RTK receiver (pyserial URL ok)")
+    baud: int = setting(115200, "serial baud rate",
+                        choices=(4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600))
+    origin_lat_deg: float = setting(math.nan, "local ENU origin latitude (nan: from the path)",
+                                    lo=-90.0, hi=90.0)
+    origin_lon_deg: float = setting(math.nan, "local ENU origin longitude", lo=-180.0, hi=180.0)
+    origin_alt_m: float = setting(0.0, "local ENU origin ellipsoid height", lo=-500.0, hi=9000.0)
+    antenna_forward_m: float = setting(0.0, "antenna ahead of the rotation centre", lo=-5.0, hi=5.0)
+    antenna_left_m: float = setting(0.0, "antenna left of the rotation centre", lo=-5.0, hi=5.0)
+    latency_s: float = setting(0.05, "receiver output latency to compensate", lo=0.0, hi=0.5)
+    reopen_backoff_s: float = setting(0.5, "first re-open delay when the port vanishes",
+                                      lo=0.05, hi=30.0)
+    reopen_backoff_max_s: float = setting(5.0, "longest re-open delay", lo=0.1, hi=300.0)
+    max_line_bytes: int = setting(120, "longest NMEA sentence accepted (NMEA 0183 says 82)",
+                                  lo=82, hi=4096)
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    interface: str = setting("socketcan", "python-can interface",
+                             choices=("socketcan", "virtual", "pcan", "kvaser", "slcan",
+                                      "gs_usb", "vector", "udp_multicast"))
+    channel: str = setting("can0", "python-can channel (can0 on the mower, vcan0 in SIL)")
+    bitrate: int = setting(500000, "CAN bitrate (for interfaces that set it)",
+                           choices=(125000, 250000, 500000, 1000000))
+    reopen_backoff_s: float = setting(0.2, "first bus re-open delay after an error",
+                                      lo=0.01, hi=30.0)
+    reopen_backoff_max_s: float = setting(5.0, "longest bus re-open delay", lo=0.1, hi=300.0)
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = setting(50.0, "control loop rate", lo=20.0, hi=100.0)
+    overrun_streak_limit: int = setting(5, "consecutive overruns that raise LOOP_OVERRUN",
+                                        lo=1, hi=1000)
+
+
+@dataclass(frozen=True)
+class TimeoutConfig:
+    gnss_s: float = setting(0.5, "no GNSS epoch for this long -> GNSS_TIMEOUT", lo=0.05, hi=10.0)
+    imu_s: float = setting(0.05, "IMU frame age limit -> IMU_TIMEOUT", lo=0.005, hi=2.0)
+    track_fb_s: float = setting(0.1, "TRACK_FB age limit -> TRACK_FB_TIMEOUT", lo=0.01, hi=2.0)
+    remote_s: float = setting(0.0, "REMOTE_CMD age limit (0: remote optional)", lo=0.0, hi=10.0)
+
+
+@dataclass(frozen=True)
+class RtkConfig:
+    policy: str = setting("creep", "reaction to a fix below RTK fixed", choices=("creep", "stop"))
+    creep_speed_mps: float = setting(0.2, "speed limit while creeping on float", lo=0.0, hi=1.0)
+    debounce_s: float = setting(1.0, "RTK fixed must hold this long before full speed again",
+                                lo=1.0, hi=60.0)
+    max_correction_age_s: float = setting(5.0, "older corrections count as float", lo=0.5,
+                                          hi=120.0)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    max_xte_m: float = setting(0.5, "cross-track error that raises OFF_PATH", lo=0.02, hi=10.0)
+    stop_within_s: float = setting(1.0, "a controlled stop must reach rest within this time",
+                                   lo=0.1, hi=10.0)
+    gnss_jump_m: float = setting(0.5, "fix/odometry disagreement rejected as a GNSS jump",
+                                 lo=0.05, hi=20.0)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    controller: str = setting("fsmc", "path tracking controller",
+                              choices=("fsmc", "smc", "pid", "fuzzy", "purepursuit", "stanley"))
+    speed_mps: float = setting(0.5, "nominal path speed (paths may ask for less)", lo=0.05,
+                               hi=3.0)
+
+
+@dataclass(frozen=True)
+class FilesConfig:
+    state_dir: str = setting("/var/lib/mowerd", "paths, telemetry and recordings live here")
+    control_socket: str = setting("/run/mowerd/control.sock", "Unix control socket")
+    max_upload_bytes: int = setting(8_000_000, "largest path file accepted", lo=1024,
+                                    hi=200_000_000)
+    max_origin_distance_m: float = setting(500.0, "path origin must be this close to the fix",
+                                           lo=1.0, hi=100_000.0)
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    enabled: bool = setting(True, "record runs into the SQLite store")
+    db: str = setting("telemetry.sqlite", "database file (relative: under state_dir)")
+    sample_rate_hz: float = setting(10.0, "time-series sample rate", lo=0.1, hi=100.0)
+    retention_days: float = setting(90.0, "delete runs older than this", lo=1.0, hi=3650.0)
+    max_db_mb: float = setting(2000.0, "delete oldest runs above this size", lo=10.0,
+                               hi=1_000_000.0)
+
+
+@dataclass(frozen=True)
+class Config:
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    can: CanConfig = field(default_factory=CanConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    timeouts: TimeoutConfig = field(default_factory=TimeoutConfig)
+    rtk: RtkConfig = field(default_factory=RtkConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    files: FilesConfig = field(default_factory=FilesConfig)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _resolved_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _check_value(key: str, value: Any, ftype: Any, meta: dict[str, Any], errors: list[str]) -> Any:
+    origin = typing.get_origin(ftype)
+    if ftype is bool:
+        if not isinstance(value, bool):
+            errors.append(f"{key}: expected true or false, got {value!r}")
+            return None
+        return value
+    if ftype is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            errors.append(f"{key}: expected an integer, got {value!r}")
+            return None
+    elif ftype is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            errors.append(f"{key}: expected a number, got {value!r}")
+            return None
+        value = float(value)
+        if math.isinf(value) or (math.isnan(value) and not meta.get("nan_ok")):
+            errors.append(f"{key}: must be a finite number, got {value!r}")
+            return None
+    elif ftype is str:
+        if not isinstance(value, str) or not value:
+            errors.append(f"{key}: expected a non-empty string, got {value!r}")
+            return None
+    elif origin in (list, tuple) and not isinstance(value, list):
+        errors.append(f"{key}: expected a list, got {value!r}")
+        return None
+    lo, hi, choices = meta.get("lo"), meta.get("hi"), meta.get("choices")
+    if choices is not None and value not in choices:
+        allowed = ", ".join(repr(c) for c in choices)
+        errors.append(f"{key}: {value!r} is not one of {allowed}")
+        return None
+    numeric = isinstance(value, int | float) and not math.isnan(value)
+    if numeric and ((lo is not None and value < lo) or (hi is not None and value > hi)):
+        errors.append(f"{key}: {value!r} is outside the allowed range [{lo}, {hi}]")
+        return None
+    return value
+
+
+def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
+    if not isinstance(data, dict):
+        errors.append(f"{prefix or 'top level'}: expected a table, got {data!r}")
+        return cls()
+    hints = _resolved_types(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for unknown in sorted(set(data) - set(fields)):
+        errors.append(f"{prefix}{unknown}: unknown key (known: {', '.join(sorted(fields))})")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        if name not in data:
+            continue
+        ftype = hints[name]
+        if isinstance(ftype, type) and dataclasses.is_dataclass(ftype):
+            kwargs[name] = _build(ftype, data[name], f"{prefix}{name}.", errors)
+            continue
+        if isinstance(ftype, types.UnionType):
+            ftype = next(a for a in typing.get_args(ftype) if a is not type(None))
+        meta = dict(f.metadata)
+        meta["nan_ok"] = isinstance(f.default, float) and math.isnan(f.default)
+        checked = _check_value(f"{prefix}{name}", data[name], ftype, meta, errors)
+        if checked is not None:
+            kwargs[name] = checked
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        errors.append(f"{prefix.rstrip('.') or 'top level'}: {exc}")
+        return cls()
+
+
+def _cross_checks(cfg: Config, errors: list[str]) -> None:
+    v = cfg.vehicle
+    if v.max_speed_mps > v.max_track_speed_mps:
+        errors.append("vehicle.max_speed_mps: must not exceed vehicle.max_track_speed_mps "
+                      f"({v.max_speed_mps} > {v.max_track_speed_mps})")
+    if cfg.control.speed_mps > v.max_speed_mps:
+        errors.append("control.speed_mps: must not exceed vehicle.max_speed_mps "
+                      f"({cfg.control.speed_mps} > {v.max_speed_mps})")
+    if cfg.rtk.creep_speed_mps > v.max_speed_mps:
+        errors.append("rtk.creep_speed_mps: must not exceed vehicle.max_speed_mps")
+    if cfg.gnss.reopen_backoff_max_s < cfg.gnss.reopen_backoff_s:
+        errors.append("gnss.reopen_backoff_max_s: must be >= gnss.reopen_backoff_s")
+    if cfg.can.reopen_backoff_max_s < cfg.can.reopen_backoff_s:
+        errors.append("can.reopen_backoff_max_s: must be >= can.reopen_backoff_s")
+    if math.isnan(cfg.gnss.origin_lat_deg) != math.isnan(cfg.gnss.origin_lon_deg):
+        errors.append("gnss.origin_lat_deg / gnss.origin_lon_deg: give both or neither")
+    period = 1.0 / cfg.loop.rate_hz
+    for name in ("imu_s", "track_fb_s"):
+        if getattr(cfg.timeouts, name) < 2 * period:
+            errors.append(f"timeouts.{name}: must be at least two loop periods ({2 * period:g} s)")
+
+
+def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:
+    """Validate an already-parsed TOML document; raise ConfigError listing every problem."""
+    errors: list[str] = []
+    cfg = _build(Config, data, "", errors)
+    if not errors:
+        _cross_checks(cfg, errors)
+    if errors:
+        raise ConfigError(source, errors)
+    return cfg
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML config file; raise ConfigError naming every bad key."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(str(p), [f"cannot read file: {exc.strerror or exc}"]) from exc
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(p), [f"not UTF-8 text: {exc}"]) from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(p), [f"TOML syntax error: {exc}"]) from exc
+    return parse_config(data, str(p))
+
+
+def describe(cls: type = Config, prefix: str = "") -> list[tuple[str, Any, str, str]]:
+    """(key, default, allowed, doc) for every setting: the source of the README table."""
+    rows: list[tuple[str, Any, str, str]] = []
+    hints = _resolved_types(cls)
+    for f in dataclasses.fields(cls):
+        ftype = hints[f.name]
+        if isinstance(ftype, type) and dataclasses.is_dataclass(ftype):
+            rows.extend(describe(ftype, f"{prefix}{f.name}."))
+            continue
+        m = f.metadata
+        if m.get("choices"):
+            allowed = " | ".join(str(c) for c in m["choices"])
+        elif m.get("lo") is not None or m.get("hi") is not None:
+            allowed = f"[{m.get('lo')}, {m.get('hi')}]"
+        else:
+            allowed = ""
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        rows.append((f"{prefix}{f.name}", default, allowed, m.get("doc", "")))
+    return rows

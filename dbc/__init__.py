@@ -1,0 +1,18 @@
+"""The CAN database shipped with mowerd (``dbc/mowerd.dbc``)."""
+
+from functools import cache
+from importlib import resources
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Database
+
+DBC_PATH: Path = Path(str(resources.files(__package__).joinpath("mowerd.dbc")))
+
+
+@cache
+def load_database(path: Path | None = None) -> Database:
+    """Load the mowerd CAN database with cantools, strictly (overlaps and ranges checked)."""
+    db = cantools.database.load_file(str(path or DBC_PATH), strict=True)
+    assert isinstance(db, Database)
+    return db

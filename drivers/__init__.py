@@ -1,0 +1,1 @@
+"""Hardware I/O of mowerd: GNSS serial + NMEA, CAN bus access, IMU, tracks."""

@@ -1,0 +1,146 @@
+"""Typed values that cross the driver boundary.
+
+Every record is stamped with ``t_rx``: the monotonic receive time in seconds,
+taken by the caller's clock (the drivers never read a clock themselves).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+# ----------------------------------------------------------------------------- GNSS
+
+
+@dataclass(frozen=True, slots=True)
+class GnssFix:
+    """One GGA epoch."""
+
+    t_rx: float
+    utc: str | None  # "hh:mm:ss.sss" or None
+    lat: float | None  # decimal degrees, None when the field is empty
+    lon: float | None
+    alt: float | None  # metres above mean sea level (GGA altitude)
+    quality: int  # GGA fix quality: 0 none, 1 single, 2 DGPS, 4 RTK fixed, 5 RTK float, 6 DR
+    sats: int | None
+    hdop: float | None
+    age_s: float | None  # age of differential corrections
+    geoid_sep_m: float | None = None
+    talker: str = "GP"
+
+    @property
+    def has_position(self) -> bool:
+        return self.lat is not None and self.lon is not None and self.quality > 0
+
+
+@dataclass(frozen=True, slots=True)
+class GnssVelocity:
+    """Course and speed over ground (RMC or VTG)."""
+
+    t_rx: float
+    course_deg: float | None  # true course, degrees clockwise from north
+    speed_mps: float | None
+    valid: bool
+    source: str  # "RMC" or "VTG"
+
+
+@dataclass(frozen=True, slots=True)
+class GnssHeading:
+    """Dual-antenna true heading (HDT or THS)."""
+
+    t_rx: float
+    heading_deg: float  # degrees clockwise from true north
+    valid: bool
+    source: str  # "HDT" or "THS"
+
+
+@dataclass(frozen=True, slots=True)
+class GnssAccuracy:
+    """GST pseudorange error statistics."""
+
+    t_rx: float
+    std_lat_m: float | None
+    std_lon_m: float | None
+    std_alt_m: float | None
+
+
+GnssRecord = GnssFix | GnssVelocity | GnssHeading | GnssAccuracy
+
+
+# ----------------------------------------------------------------------------- IMU
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Body frame x forward, y left, z up."""
+
+    t_rx: float
+    accel: tuple[float, float, float]  # m/s^2
+    gyro: tuple[float, float, float]  # rad/s
+
+
+@dataclass(frozen=True, slots=True)
+class ImuAttitude:
+    t_rx: float
+    heading_deg: float  # clockwise from true north
+    roll_deg: float
+    pitch_deg: float
+    valid: bool
+
+
+# ----------------------------------------------------------------------------- tracks
+
+
+class DriveMode(IntEnum):
+    STOP = 0
+    DRIVE = 1
+    ESTOP = 2
+
+
+class MotorFaults(IntFlag):
+    NONE = 0
+    OVERCURRENT = 1
+    STALL = 2
+    OVERTEMP = 4
+    CMD_TIMEOUT = 8
+
+
+@dataclass(frozen=True, slots=True)
+class TrackCommand:
+    """Left/right track speed request, m/s, positive forward."""
+
+    left_mps: float
+    right_mps: float
+    mode: DriveMode
+
+
+@dataclass(frozen=True, slots=True)
+class TrackFeedback:
+    t_rx: float
+    left_mps: float
+    right_mps: float
+    faults: MotorFaults
+    mode: DriveMode
+
+
+# ----------------------------------------------------------------------------- others
+
+
+@dataclass(frozen=True, slots=True)
+class RemoteCommand:
+    t_rx: float
+    estop: bool
+    pause: bool
+    resume: bool
+
+
+@dataclass(frozen=True, slots=True)
+class FuelSample:
+    t_rx: float
+    level_mm: float
+    engine_running: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ImplementCommand:
+    deck_on: bool

@@ -1,0 +1,1 @@
+"""Software-/hardware-in-the-loop: tracked-vehicle plant model, SIL harness, HIL bench."""
