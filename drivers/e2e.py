@@ -1,0 +1,126 @@
+"""Frame encoding/decoding through the DBC, with AUTOSAR E2E Profile 2 protection.
+
+Every message with ``CRC`` and ``Counter`` signals is protected: byte 0 is the
+CRC-8H2F computed by ``cantools.autosar.compute_profile2_crc`` over bytes 1..7
+and the message's ``E2EDataID`` DBC attribute; the low nibble of byte 1 is a
+4-bit rolling counter.  Both the daemon and the SIL plant use this module, so
+the two ends of the bus share one implementation of the rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import cantools
+from cantools.autosar import check_profile2_crc, compute_profile2_crc
+from cantools.database.can import Database, Message
+
+
+class FrameError(Exception):
+    """A frame that cannot be encoded or decoded; ``reason`` is a short machine name."""
+
+    def __init__(self, reason: str, detail: str):
+        self.reason = reason
+        super().__init__(f"{reason}: {detail}")
+
+
+@dataclass(frozen=True, slots=True)
+class DecodedFrame:
+    name: str
+    signals: dict[str, Any]
+    counter: int | None  # None for unprotected messages
+
+
+class CounterVerdict(Enum):
+    FIRST = "first"
+    OK = "ok"
+    REPEAT = "repeat"
+    JUMP = "jump"
+
+
+class CounterCheck:
+    """Rolling 4-bit counter continuity: each frame must be the previous + 1 (mod 16)."""
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+
+    def accept(self, counter: int) -> CounterVerdict:
+        last, self._last = self._last, counter
+        if last is None:
+            return CounterVerdict.FIRST
+        if counter == (last + 1) & 0xF:
+            return CounterVerdict.OK
+        return CounterVerdict.REPEAT if counter == last else CounterVerdict.JUMP
+
+    def reset(self) -> None:
+        self._last = None
+
+
+def _data_id(msg: Message) -> int | None:
+    attr = msg.dbc.attributes.get("E2EDataID") if msg.dbc is not None else None
+    names = {s.name for s in msg.signals}
+    if attr is None or not {"CRC", "Counter"} <= names:
+        return None
+    return int(attr.value)
+
+
+class E2ECodec:
+    """Strict cantools encode/decode by message name, adding/checking counter and CRC."""
+
+    def __init__(self, db: Database):
+        self._db = db
+        self._by_name = {m.name: m for m in db.messages}
+        self._by_id = {m.frame_id: m for m in db.messages}
+        self._data_ids = {m.name: _data_id(m) for m in db.messages}
+
+    def message(self, name: str) -> Message:
+        return self._by_name[name]
+
+    def frame_id(self, name: str) -> int:
+        return self._by_name[name].frame_id
+
+    def is_protected(self, name: str) -> bool:
+        return self._data_ids[name] is not None
+
+    def encode(self, name: str, signals: dict[str, Any], counter: int | None = None) -> bytes:
+        """Encode strictly (range-checked); protected messages need ``counter`` (0..15)."""
+        msg = self._by_name.get(name)
+        if msg is None:
+            raise FrameError("unknown_message", name)
+        data_id = self._data_ids[name]
+        values = dict(signals)
+        if data_id is not None:
+            if counter is None or not 0 <= counter <= 15:
+                raise FrameError("bad_counter", f"{name}: counter {counter!r}")
+            values["Counter"] = counter
+            values["CRC"] = 0
+        try:
+            payload = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
+        except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as exc:
+            raise FrameError("encode", f"{name}: {exc}") from exc
+        if data_id is not None:
+            crc = compute_profile2_crc(bytes(payload), data_id)
+            assert crc is not None  # payloads here are 8 bytes
+            payload[0] = crc
+        return bytes(payload)
+
+    def decode(self, frame_id: int, data: bytes) -> DecodedFrame:
+        """Decode a received frame; raises FrameError('unknown_id'|'length'|'crc'|'decode')."""
+        msg = self._by_id.get(frame_id)
+        if msg is None:
+            raise FrameError("unknown_id", hex(frame_id))
+        if len(data) != msg.length:
+            raise FrameError("length", f"{msg.name}: {len(data)} bytes, expected {msg.length}")
+        data_id = self._data_ids[msg.name]
+        if data_id is not None and not check_profile2_crc(bytes(data), data_id):
+            raise FrameError("crc", msg.name)
+        try:
+            signals = msg.decode(bytes(data), decode_choices=False, scaling=True,
+                                 allow_truncated=False)
+        except (cantools.database.DecodeError, ValueError) as exc:
+            raise FrameError("decode", f"{msg.name}: {exc}") from exc
+        assert isinstance(signals, dict)
+        counter = int(signals["Counter"]) if data_id is not None else None
+        return DecodedFrame(msg.name, signals, counter)
