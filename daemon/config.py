@@ -136,6 +136,97 @@ class ControlConfig:
                               choices=("fsmc", "smc", "pid", "fuzzy", "purepursuit", "stanley"))
     speed_mps: float = setting(0.5, "nominal path speed (paths may ask for less)", lo=0.05,
                                hi=3.0)
+    effective_gauge_factor: float = setting(1.0, "effective/geometric gauge (skid-steer slip)",
+                                            lo=1.0, hi=3.0)
+    max_yaw_rate_rps: float = setting(1.0, "yaw-rate command limit of every controller",
+                                      lo=0.05, hi=5.0)
+    sliding_k_y: float = setting(1.0, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
+                                 lo=0.01, hi=20.0)
+    sliding_k: float = setting(1.5, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",
+                               lo=0.01, hi=20.0)
+    smc_eta: float = setting(0.15, "SMC switching gain eta of eta*sign(s), rad/s", lo=0.0, hi=5.0)
+    fsmc_lambda: float = setting(10.0, "F-SMC/FUZZY normalisation s_n = lambda*s, 1/rad",
+                                 lo=0.1, hi=100.0)
+    fsmc_eta1: float = setting(0.2, "F-SMC weight of the fuzzy switching term epsilon, rad/s",
+                               lo=0.0, hi=5.0)
+    fsmc_eta2: float = setting(2.0, "F-SMC weight of the fuzzy exponential term kappa*s, 1/s",
+                               lo=0.0, hi=20.0)
+    fsmc_kappa_min: float = setting(0.05, "F-SMC floor of the fuzzy kappa (keeps V' < 0)",
+                                    lo=0.0, hi=0.75)
+    pid_kp: float = setting(1.2, "PID proportional gain on the preview lateral error, rad/s/m",
+                            lo=0.0, hi=20.0)
+    pid_ki: float = setting(0.1, "PID integral gain, rad/s/(m s)", lo=0.0, hi=20.0)
+    pid_kd: float = setting(0.6, "PID derivative gain, rad/(m)", lo=0.0, hi=20.0)
+    pid_preview_m: float = setting(0.8, "PID error e = xte + preview*sin(heading error)",
+                                   lo=0.0, hi=10.0)
+    pid_integral_limit: float = setting(0.5, "PID integrator clamp (anti-windup), m s",
+                                        lo=0.0, hi=100.0)
+    fuzzy_lambda_de: float = setting(3.0, "FUZZY normalisation of the error rate, s/rad",
+                                     lo=0.01, hi=100.0)
+    fuzzy_gain: float = setting(0.4, "FUZZY output scale: omega = -gain*u, rad/s per unit",
+                                lo=0.01, hi=5.0)
+    pp_min_radius_m: float = setting(2.0, "pure pursuit: slow down below this turn radius",
+                                     lo=0.0, hi=100.0)
+    pp_min_speed_mps: float = setting(0.1, "pure pursuit: regulated speed floor", lo=0.0, hi=1.0)
+    pp_approach_dist_m: float = setting(1.0, "pure pursuit: slow down within this of the end",
+                                        lo=0.0, hi=20.0)
+    stanley_k: float = setting(1.0, "Stanley cross-track gain, 1/s", lo=0.0, hi=20.0)
+    stanley_k_soft: float = setting(0.3, "Stanley softening speed, m/s", lo=0.01, hi=5.0)
+    stanley_k_heading: float = setting(1.5, "Stanley heading-to-yaw-rate gain, 1/s", lo=0.01,
+                                       hi=20.0)
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    search_window_m: float = setting(3.0, "nearest-point search: path ahead of the last match",
+                                     lo=0.2, hi=50.0)
+    acquire_window_m: float = setting(5.0, "first match: path searched from the start", lo=0.2,
+                                      hi=10_000.0)
+    lookahead_time_s: float = setting(1.5, "pure pursuit lookahead = time * speed", lo=0.0,
+                                      hi=10.0)
+    lookahead_min_m: float = setting(0.6, "shortest lookahead distance", lo=0.05, hi=20.0)
+    lookahead_max_m: float = setting(3.0, "longest lookahead distance", lo=0.05, hi=50.0)
+    curvature_preview_m: float = setting(1.5, "curvature preview distance for the speed profile",
+                                         lo=0.0, hi=50.0)
+    approach_decel_mps2: float = setting(0.3, "approach to the end: v <= sqrt(2*a*remaining)",
+                                         lo=0.01, hi=10.0)
+    approach_min_speed_mps: float = setting(0.05, "approach speed floor (so it arrives)",
+                                            lo=0.01, hi=1.0)
+    goal_tolerance_m: float = setting(0.1, "within this of the end and stopped: finished",
+                                      lo=0.01, hi=5.0)
+    stopped_speed_mps: float = setting(0.02, "speed below which the vehicle counts as stopped",
+                                       lo=0.001, hi=0.5)
+
+
+@dataclass(frozen=True)
+class EstimationConfig:
+    std_rtk_fixed_m: float = setting(0.02, "GNSS position std at RTK fixed (quality 4)",
+                                     lo=0.001, hi=1.0)
+    std_rtk_float_m: float = setting(0.3, "GNSS position std at RTK float (quality 5)",
+                                     lo=0.01, hi=10.0)
+    std_dgps_m: float = setting(0.7, "GNSS position std at DGPS (quality 2)", lo=0.01, hi=20.0)
+    std_single_m: float = setting(2.0, "GNSS position std at single point (quality 1)",
+                                  lo=0.01, hi=50.0)
+    odometry_std_per_sqrt_m: float = setting(0.03, "track odometry random walk, m/sqrt(m)",
+                                             lo=0.0, hi=1.0)
+    gyro_std_per_sqrt_s: float = setting(0.005, "heading random walk on the IMU, rad/sqrt(s)",
+                                         lo=0.0, hi=1.0)
+    track_yaw_std_per_sqrt_s: float = setting(0.05, "heading random walk on track differential",
+                                              lo=0.0, hi=1.0)
+    cog_min_speed_mps: float = setting(0.2, "use course over ground above this speed",
+                                       lo=0.01, hi=5.0)
+    cog_std_rad: float = setting(0.05, "course-over-ground heading std", lo=0.001, hi=1.0)
+    hdt_std_rad: float = setting(0.01, "dual-antenna (HDT) heading std", lo=0.0001, hi=1.0)
+    hdt_offset_deg: float = setting(0.0, "dual-antenna baseline yaw relative to forward",
+                                    lo=-180.0, hi=180.0)
+    jump_sigma: float = setting(3.0, "jump gate = safety.gnss_jump_m + sigma*predicted std",
+                                lo=0.0, hi=20.0)
+    jump_reinit_count: int = setting(5, "consecutive rejected fixes that re-initialise",
+                                     lo=1, hi=1000)
+    max_predict_dt_s: float = setting(0.5, "larger prediction steps are skipped (counted)",
+                                      lo=0.01, hi=10.0)
+    history_s: float = setting(1.0, "odometry history kept for latency compensation",
+                               lo=0.1, hi=5.0)
 
 
 @dataclass(frozen=True)
@@ -156,6 +247,30 @@ class TelemetryConfig:
     retention_days: float = setting(90.0, "delete runs older than this", lo=1.0, hi=3650.0)
     max_db_mb: float = setting(2000.0, "delete oldest runs above this size", lo=10.0,
                                hi=1_000_000.0)
+    queue_size: int = setting(8192, "records buffered for the writer thread (then dropped)",
+                              lo=64, hi=1_000_000)
+    commit_interval_s: float = setting(0.25, "longest time a record waits for its commit",
+                                       lo=0.01, hi=0.5)
+    retention_check_s: float = setting(60.0, "how often the writer applies the retention policy",
+                                       lo=1.0, hi=86400.0)
+    fuel_full_height_m: float = setting(0.32, "H3: fuel level of a full tank (paper: 0.32 m)",
+                                        lo=0.01, hi=5.0)
+    fuel_tank_area_m2: float = setting(math.nan, "tank cross-section for litres (nan: unknown)",
+                                       lo=1e-4, hi=10.0)
+    fuel_settle_window_s: float = setting(10.0, "level median window at run start/end",
+                                          lo=0.5, hi=600.0)
+    vibration_window_s: float = setting(2.0, "IMU acceleration window per vibration result",
+                                        lo=0.1, hi=60.0)
+    vibration_segment: int = setting(128, "Welch segment length in IMU samples", lo=8, hi=65536)
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    enabled: bool = setting(False, "record all CAN frames and the raw GNSS bytes")
+    directory: str = setting("recordings", "recording directory (relative: under state_dir)")
+    format: str = setting("blf", "CAN log format (python-can logger)", choices=("blf", "log"))
+    max_bytes: int = setting(50_000_000, "rotate a recording file above this size",
+                             lo=10_000, hi=100_000_000_000)
 
 
 @dataclass(frozen=True)
@@ -168,8 +283,11 @@ class Config:
     rtk: RtkConfig = field(default_factory=RtkConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    estimation: EstimationConfig = field(default_factory=EstimationConfig)
     files: FilesConfig = field(default_factory=FilesConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
 
 
 # --------------------------------------------------------------------------- loading
@@ -263,6 +381,10 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append("can.reopen_backoff_max_s: must be >= can.reopen_backoff_s")
     if math.isnan(cfg.gnss.origin_lat_deg) != math.isnan(cfg.gnss.origin_lon_deg):
         errors.append("gnss.origin_lat_deg / gnss.origin_lon_deg: give both or neither")
+    if cfg.guidance.lookahead_max_m < cfg.guidance.lookahead_min_m:
+        errors.append("guidance.lookahead_max_m: must be >= guidance.lookahead_min_m")
+    if cfg.estimation.history_s <= cfg.gnss.latency_s:
+        errors.append("estimation.history_s: must exceed gnss.latency_s")
     period = 1.0 / cfg.loop.rate_hz
     for name in ("imu_s", "track_fb_s"):
         if getattr(cfg.timeouts, name) < 2 * period:
