@@ -24,6 +24,10 @@ lint: $(STAMP)
 test: lint
 	$(PY) -m pytest -q
 
+# SocketCAN tier: vcan0 directly where the kernel has CAN, else inside a VM.
+test-vcan: $(STAMP)
+	VENV=$(VENV) hil/vm/test-vcan.sh
+
 demo: $(STAMP)
 	$(VENV)/bin/mowerctl gnss parse daemon/examples/capture-mixed.nmea --origin 52.0,5.0 | head -n 5
 

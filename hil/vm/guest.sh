@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Runs INSIDE the vcan0 test VM (started by hil/vm/test-vcan.sh): the root file
+# system is the host's, read-only; WORK is the only writable host directory.
+# Usage: guest.sh WORK HOST_CALIBRATION_S PYTHON [pytest args...]
+set -euo pipefail
+work=$1 host_calib=$2 py=$3
+shift 3
+
+modprobe vcan
+ip link add dev vcan0 type vcan
+ip link set up vcan0
+
+mkdir -p "$work/tmp" "$work/hypothesis"
+export TMPDIR="$work/tmp"
+export PYTHONDONTWRITEBYTECODE=1
+export HYPOTHESIS_STORAGE_DIRECTORY="$work/hypothesis"
+export MOWERD_IN_VM=1
+
+guest_calib=$("$py" hil/vm/calibrate.py)
+MOWERD_SLOWDOWN=$("$py" -c "print(f'{max(1.0, $guest_calib / $host_calib):.2f}')")
+export MOWERD_SLOWDOWN
+# pytest-timeout's per-test limit (pyproject: 300 s at host speed) scales too.
+timeout_s=$("$py" -c "print(int(300 * $MOWERD_SLOWDOWN))")
+echo "guest: kernel $(uname -r), vcan0 up, MOWERD_SLOWDOWN=$MOWERD_SLOWDOWN" \
+     "(calibration host ${host_calib}s, guest ${guest_calib}s), per-test timeout ${timeout_s}s"
+
+set +e
+"$py" -m pytest -p no:cacheprovider --basetemp="$work/pytest" --timeout="$timeout_s" \
+    -m vcan "$@"
+rc=$?
+set -e
+echo "$rc" > "$work/rc"
+exit "$rc"
