@@ -1,0 +1,46 @@
+"""WGS-84 geodetic <-> local East-North-Up around an origin (pymap3d, exact).
+
+Heights are ellipsoidal.  GGA gives altitude above mean sea level; the
+ellipsoidal height is ``alt + geoid separation`` (see :func:`ellipsoidal_height`).
+pymap3d costs about 10 µs per scalar conversion here, so it is called directly
+rather than replaced by a local approximation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymap3d
+
+from daemon.refpath import GeoOrigin
+
+Coord = float | np.ndarray
+
+
+def ellipsoidal_height(alt_msl: float, geoid_sep: float | None) -> float:
+    """GGA altitude (MSL) + geoid separation; the MSL value when no separation is given."""
+    return alt_msl + (geoid_sep or 0.0)
+
+
+class LocalFrame:
+    """A local tangent (ENU) frame at ``origin``: metres east, north, up."""
+
+    def __init__(self, origin: GeoOrigin):
+        if not (math.isfinite(origin.lat_deg) and abs(origin.lat_deg) <= 90.0
+                and math.isfinite(origin.lon_deg) and abs(origin.lon_deg) <= 180.0
+                and math.isfinite(origin.alt_m)):
+            raise ValueError(f"origin {origin} is not a WGS-84 position")
+        self.origin = origin
+
+    def to_enu(self, lat_deg: Coord, lon_deg: Coord, h_m: Coord = 0.0
+               ) -> tuple[Coord, Coord, Coord]:
+        """Geodetic (degrees, ellipsoidal metres) -> (e, n, u); scalars or numpy arrays."""
+        o = self.origin
+        return pymap3d.geodetic2enu(lat_deg, lon_deg, h_m, o.lat_deg, o.lon_deg, o.alt_m)
+
+    def to_geodetic(self, e_m: Coord, n_m: Coord, u_m: Coord = 0.0
+                    ) -> tuple[Coord, Coord, Coord]:
+        """(e, n, u) metres -> (lat, lon, ellipsoidal height); scalars or numpy arrays."""
+        o = self.origin
+        return pymap3d.enu2geodetic(e_m, n_m, u_m, o.lat_deg, o.lon_deg, o.alt_m)
