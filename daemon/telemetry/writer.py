@@ -116,7 +116,8 @@ class TelemetryWriter:
 
     def sample(self, s: TrackSample) -> bool:
         """Offer a time-series row; kept at ``sample_rate_hz``; False if skipped or dropped."""
-        if self._run_id is None or s.t < self._next_sample_t:
+        # 0.1 % tolerance: ticks on a grid of the same period must not lose to rounding
+        if self._run_id is None or s.t < self._next_sample_t - 1e-3 * self._sample_period:
             return False
         nxt = self._next_sample_t + self._sample_period
         self._next_sample_t = nxt if nxt > s.t else s.t + self._sample_period
