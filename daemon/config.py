@@ -101,6 +101,8 @@ class LoopConfig:
     rate_hz: float = setting(50.0, "control loop rate", lo=20.0, hi=100.0)
     overrun_streak_limit: int = setting(5, "consecutive overruns that raise LOOP_OVERRUN",
                                         lo=1, hi=1000)
+    reanchor_periods: int = setting(3, "an iteration later than this many periods re-anchors "
+                                    "the schedule instead of catching up", lo=1, hi=1000)
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,8 @@ class SafetyConfig:
                                    lo=0.1, hi=10.0)
     gnss_jump_m: float = setting(0.5, "fix/odometry disagreement rejected as a GNSS jump",
                                  lo=0.05, hi=20.0)
+    max_gnss_jumps: int = setting(3, "consecutive rejected GNSS jumps that raise GNSS_JUMP",
+                                  lo=1, hi=100)
 
 
 @dataclass(frozen=True)
@@ -140,9 +144,9 @@ class ControlConfig:
                                             lo=1.0, hi=3.0)
     max_yaw_rate_rps: float = setting(1.0, "yaw-rate command limit of every controller",
                                       lo=0.05, hi=5.0)
-    sliding_k_y: float = setting(1.0, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
+    sliding_k_y: float = setting(2.0, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
                                  lo=0.01, hi=20.0)
-    sliding_k: float = setting(1.5, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",
+    sliding_k: float = setting(2.0, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",
                                lo=0.01, hi=20.0)
     smc_eta: float = setting(0.15, "SMC switching gain eta of eta*sign(s), rad/s", lo=0.0, hi=5.0)
     fsmc_lambda: float = setting(10.0, "F-SMC/FUZZY normalisation s_n = lambda*s, 1/rad",
@@ -161,7 +165,7 @@ class ControlConfig:
                                    lo=0.0, hi=10.0)
     pid_integral_limit: float = setting(0.5, "PID integrator clamp (anti-windup), m s",
                                         lo=0.0, hi=100.0)
-    fuzzy_lambda_de: float = setting(3.0, "FUZZY normalisation of the error rate, s/rad",
+    fuzzy_lambda_de: float = setting(1.0, "FUZZY normalisation of the error rate, s/rad",
                                      lo=0.01, hi=100.0)
     fuzzy_gain: float = setting(0.4, "FUZZY output scale: omega = -gain*u, rad/s per unit",
                                 lo=0.01, hi=5.0)
@@ -385,6 +389,11 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append("guidance.lookahead_max_m: must be >= guidance.lookahead_min_m")
     if cfg.estimation.history_s <= cfg.gnss.latency_s:
         errors.append("estimation.history_s: must exceed gnss.latency_s")
+    stop_time = v.max_track_speed_mps / v.max_decel_mps2
+    if stop_time > cfg.safety.stop_within_s + 1e-9:
+        errors.append("safety.stop_within_s: a stop from vehicle.max_track_speed_mps at "
+                      f"vehicle.max_decel_mps2 takes {stop_time:g} s "
+                      f"> {cfg.safety.stop_within_s:g} s")
     period = 1.0 / cfg.loop.rate_hz
     for name in ("imu_s", "track_fb_s"):
         if getattr(cfg.timeouts, name) < 2 * period:

@@ -1,0 +1,159 @@
+"""Closed-loop sanity of every controller on an ideal differential-drive model.
+
+The plant here is the ideal kinematic integrator (tracks do exactly what they are
+told, no slip, no lag): the real tracked-vehicle plant lives in ``hil/``.  The
+U-turn is the paper's Table 2 scenario: 0.5 m/s, track length 1.04 m, gauge
+0.68 m, (1, -10) east to (25, -10), a turn through (32, 0), back west to (1, 10).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pytest
+
+from daemon.config import ControlConfig, GuidanceConfig, VehicleConfig
+from daemon.control import CONTROLLERS, VehicleState, make_controller, mix
+from daemon.guidance import PathTracker, PoseInput
+from daemon.refpath import ReferencePath
+
+DT = 0.02
+VEHICLE = VehicleConfig(track_gauge_m=0.68, track_length_m=1.04, max_speed_mps=1.0,
+                        max_track_speed_mps=1.5)
+CONTROL = ControlConfig(speed_mps=0.5)
+GUIDANCE = GuidanceConfig()
+
+
+def path_from_points(x: np.ndarray, y: np.ndarray, speed: float = 0.5) -> ReferencePath:
+    dx, dy = np.gradient(x), np.gradient(y)
+    heading = np.unwrap(np.arctan2(dy, dx))
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    curvature = np.gradient(heading, s)
+    n = len(x)
+    return ReferencePath(x=x, y=y, heading=np.angle(np.exp(1j * heading)), curvature=curvature,
+                         s=s, speed=np.full(n, speed), kind=("line",) * n)
+
+
+def straight_path(length: float = 30.0, step: float = 0.05) -> ReferencePath:
+    x = np.arange(0.0, length + step / 2, step)
+    return path_from_points(x, np.zeros_like(x))
+
+
+def uturn_path(step: float = 0.05) -> tuple[ReferencePath, float]:
+    """Paper U-turn; returns the path and the arc length where the turn starts."""
+    leg1 = np.arange(1.0, 25.0, step)
+    # half ellipse centred (25, 0), semi-axes 7 (east) and 10 (north): (25,-10) -> (32,0) -> (25,10)
+    t = np.linspace(-math.pi / 2, math.pi / 2, int(math.pi * 8.6 / step))
+    tx, ty = 25.0 + 7.0 * np.cos(t), 10.0 * np.sin(t)
+    leg2 = np.arange(25.0 - step, 1.0 - step / 2, -step)
+    x = np.concatenate((leg1, tx, leg2))
+    y = np.concatenate((np.full_like(leg1, -10.0), ty, np.full_like(leg2, 10.0)))
+    return path_from_points(x, y), 24.0
+
+
+@dataclass
+class Run:
+    t: np.ndarray
+    xte: np.ndarray
+    heading_error: np.ndarray
+    s: np.ndarray
+    omega: np.ndarray
+    finished: bool
+
+
+def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
+             t_max: float, cfg: ControlConfig = CONTROL) -> Run:
+    controller = make_controller(name, cfg, VEHICLE)
+    tracker = PathTracker(path, GUIDANCE, VEHICLE, cfg.speed_mps)
+    e, n, h, v, w = e0, n0, h0, 0.0, 0.0
+    rows = []
+    finished = False
+    for k in range(int(t_max / DT)):
+        err = tracker.update(PoseInput(e, n, h, v))
+        if err.finished:
+            finished = True
+            break
+        out = controller.step(err, VehicleState(v, w), DT)
+        tracks = mix(out, VEHICLE.track_gauge_m, VEHICLE.max_track_speed_mps)
+        v = 0.5 * (tracks.left_mps + tracks.right_mps)
+        w = (tracks.right_mps - tracks.left_mps) / VEHICLE.track_gauge_m
+        h += w * DT
+        e += v * DT * math.cos(h - 0.5 * w * DT)
+        n += v * DT * math.sin(h - 0.5 * w * DT)
+        rows.append((k * DT, err.xte, err.heading_error, err.s, out.omega))
+    a = np.array(rows)
+    return Run(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], finished)
+
+
+def settling_time(run: Run, t0: float, xte_tol: float = 0.05,
+                  he_tol: float = math.radians(2.0)) -> float:
+    """Time after t0 from which |xte| < xte_tol and |he| < he_tol hold to the end of run."""
+    bad = (np.abs(run.xte) >= xte_tol) | (np.abs(run.heading_error) >= he_tol)
+    bad &= run.t >= t0
+    idx = np.nonzero(bad)[0]
+    if len(idx) == 0:
+        return 0.0
+    last = idx[-1]
+    if last == len(run.t) - 1:
+        return math.inf
+    return float(run.t[last + 1] - t0)
+
+
+def chatter(run: Run, t0: float, t1: float) -> float:
+    """Total variation of omega per second over [t0, t1)."""
+    sel = (run.t >= t0) & (run.t < t1)
+    return float(np.abs(np.diff(run.omega[sel])).sum() / (t1 - t0))
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_converges_on_straight_line_from_offset(name: str) -> None:
+    run = simulate(name, straight_path(), 2.0, 0.3, math.radians(10.0), t_max=30.0)
+    settle = settling_time(run, 0.0)
+    assert settle < 15.0, f"{name}: settling {settle:.2f} s"
+    tail = run.t > run.t[-1] - 3.0
+    assert np.abs(run.xte[tail]).max() < 0.05
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_follows_the_paper_uturn(name: str) -> None:
+    path, _ = uturn_path()
+    run = simulate(name, path, 1.0, -10.0, 0.0, t_max=200.0)
+    assert run.s[-1] > path.length_m - 1.0  # got to the end, never jumped to the other leg
+    assert np.all(np.diff(run.s) >= 0.0)
+    assert np.abs(run.xte).max() < 0.3, f"{name}: max |xte| {np.abs(run.xte).max():.3f} m"
+
+
+def turn_entry_runs() -> dict[str, tuple[Run, float]]:
+    """Enter the paper U-turn 0.3 m left of it, heading 10 degrees further left."""
+    path, s_turn = uturn_path()
+    runs = {}
+    for name in ("fsmc", "smc"):
+        run = simulate(name, path, 25.0, -9.7, math.radians(10.0), t_max=30.0)
+        runs[name] = (run, float(run.t[np.argmax(run.s >= s_turn)]))
+    return runs
+
+
+def test_fsmc_settles_fast_and_chatters_less_than_smc() -> None:
+    runs = turn_entry_runs()
+    fsmc, t0 = runs["fsmc"]
+    smc, _ = runs["smc"]
+    assert settling_time(fsmc, t0) < 4.0
+    assert settling_time(fsmc, t0) <= settling_time(smc, t0) + 0.1
+    assert chatter(fsmc, t0, fsmc.t[-1]) < 0.1 * chatter(smc, t0, smc.t[-1])
+
+
+def test_uturn_on_path_stays_within_settling_band_through_the_turn() -> None:
+    path, s_turn = uturn_path()
+    run = simulate("fsmc", path, 1.0, -10.0, 0.0, t_max=200.0)
+    t0 = float(run.t[np.argmax(run.s >= s_turn)])
+    assert settling_time(run, t0) < 1.92  # the paper's F-SMC figure
+
+
+def test_pid_integrator_is_bounded_by_anti_windup() -> None:
+    cfg = replace(CONTROL, pid_ki=5.0, pid_integral_limit=0.2, max_yaw_rate_rps=0.3)
+    run = simulate("pid", straight_path(), 2.0, 2.0, 0.0, t_max=40.0, cfg=cfg)
+    assert np.abs(run.omega).max() <= 0.3 + 1e-12
+    tail = run.t > run.t[-1] - 3.0
+    assert np.abs(run.xte[tail]).max() < 0.05  # no windup overshoot left over
