@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
+import can
 import cantools
 from cantools.autosar import check_profile2_crc, compute_profile2_crc
 from cantools.database.can import Database, Message
@@ -124,3 +125,32 @@ class E2ECodec:
         assert isinstance(signals, dict)
         counter = int(signals["Counter"]) if data_id is not None else None
         return DecodedFrame(msg.name, signals, counter)
+
+
+class FrameEncoder:
+    """Encodes one transmitted message into python-can Messages, owning its rolling counter.
+
+    The counter advances only when a frame was produced.  An encode error is
+    counted (``encode_errors``, ``last_error``) and returns None: it never escapes.
+    """
+
+    def __init__(self, codec: E2ECodec, name: str):
+        self._codec = codec
+        self.name = name
+        self._frame_id = codec.frame_id(name)
+        self._protected = codec.is_protected(name)
+        self._counter = 0
+        self.encode_errors = 0
+        self.last_error: str | None = None
+
+    def encode(self, signals: dict[str, Any]) -> can.Message | None:
+        try:
+            data = self._codec.encode(self.name, signals,
+                                      self._counter if self._protected else None)
+        except FrameError as exc:
+            self.encode_errors += 1
+            self.last_error = str(exc)
+            return None
+        if self._protected:
+            self._counter = (self._counter + 1) & 0xF
+        return can.Message(arbitration_id=self._frame_id, data=data, is_extended_id=False)

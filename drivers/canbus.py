@@ -1,0 +1,190 @@
+"""CAN access through python-can only, with error counting and re-open back-off.
+
+:class:`CanBus` never lets a bus error escape: python-can's ``CanError`` family
+and ``OSError`` from ``recv``/``send``/open are caught, counted and latched in
+``bus_fault`` (the supervisor's CAN_BUS fault), and the bus is shut down and
+re-opened with exponential back-off timed from the ``now`` argument (no clock
+is read here).  A full transmit queue (ENOBUFS) is counted and latched too, but
+does not re-open the bus: the kernel queue belongs to the interface, so a new
+socket would not drain it (it fills when no other node acknowledges frames).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import itertools
+import os
+from collections.abc import Callable
+
+import can
+
+# SocketCAN error-frame class bit for bus-off (linux/can/error.h CAN_ERR_BUSOFF)
+CAN_ERR_BUSOFF = 0x00000040
+
+BusFactory = Callable[[], can.BusABC]
+
+_virtual_ids = itertools.count()
+
+
+def virtual_channel_name(prefix: str = "mowerd") -> str:
+    """A channel name no other python-can ``virtual`` bus in this process uses."""
+    return f"{prefix}-{os.getpid()}-{next(_virtual_ids)}"
+
+
+def _is_enobufs(exc: BaseException) -> bool:
+    code = getattr(exc, "error_code", None) if isinstance(exc, can.CanError) else None
+    if isinstance(exc, OSError):
+        code = exc.errno
+    return code == errno.ENOBUFS or "No buffer space" in str(exc)
+
+
+class CanBus:
+    """One CAN channel.  ``poll(now)`` and ``send(msg, now)`` are non-blocking and never raise.
+
+    ``healthy`` is True while the bus is open; ``bus_fault`` is latched by any bus
+    error until :meth:`clear_fault`.  ``bus_factory`` replaces ``can.Bus(...)``
+    (tests inject failing buses through it).
+    """
+
+    def __init__(self, interface: str, channel: str, bitrate: int | None = None, *,
+                 backoff_s: float = 0.2, backoff_max_s: float = 5.0,
+                 bus_factory: BusFactory | None = None, receive_own_messages: bool = False):
+        self.interface = interface
+        self.channel = channel
+        self.bitrate = bitrate
+        self.backoff_s = backoff_s
+        self.backoff_max_s = backoff_max_s
+        self._factory = bus_factory or self._open_python_can
+        self._receive_own = receive_own_messages
+        self._bus: can.BusABC | None = None
+        self._delay = backoff_s
+        self._retry_at = -float("inf")
+        self.bus_fault = False
+        self.last_error: str | None = None
+        self.frames_rx = 0
+        self.frames_tx = 0
+        self.rx_errors = 0
+        self.tx_errors = 0
+        self.tx_buffer_full = 0
+        self.error_frames = 0
+        self.bus_off = 0
+        self.open_failures = 0
+        self.opens = 0
+
+    def _open_python_can(self) -> can.BusABC:
+        kwargs: dict[str, object] = {"receive_own_messages": self._receive_own}
+        if self.bitrate is not None and self.interface != "socketcan":
+            kwargs["bitrate"] = self.bitrate  # socketcan: the bitrate is set with `ip link`
+        return can.Bus(interface=self.interface, channel=self.channel, ignore_config=True,
+                       **kwargs)
+
+    @property
+    def healthy(self) -> bool:
+        return self._bus is not None
+
+    def open(self, now: float) -> bool:
+        """Open now if closed and the back-off has expired; True when the bus is open."""
+        if self._bus is not None:
+            return True
+        if now < self._retry_at:
+            return False
+        try:
+            self._bus = self._factory()
+        except (can.CanError, OSError, ValueError) as exc:
+            self.open_failures += 1
+            self._fail(exc, now)
+            return False
+        self.opens += 1
+        return True
+
+    def _fail(self, exc: BaseException, now: float) -> None:
+        """Latch the fault, close the bus and schedule the next attempt."""
+        self.bus_fault = True
+        self.last_error = f"{type(exc).__name__}: {exc}"
+        self._close()
+        self._retry_at = now + self._delay
+        self._delay = min(self._delay * 2.0, self.backoff_max_s)
+
+    def _close(self) -> None:
+        if self._bus is not None:
+            bus, self._bus = self._bus, None
+            with contextlib.suppress(can.CanError, OSError, ValueError):
+                bus.shutdown()  # a vanished interface: nothing left to release
+
+    def poll(self, now: float, max_frames: int = 256) -> list[can.Message]:
+        """Every frame already received (at most ``max_frames``), without blocking.
+
+        Error frames are counted (and latch ``bus_fault``), not returned; a bus-off
+        error frame also re-opens the bus.
+        """
+        if not self.open(now):
+            return []
+        assert self._bus is not None
+        out: list[can.Message] = []
+        try:
+            while len(out) < max_frames:
+                msg = self._bus.recv(timeout=0)
+                if msg is None:
+                    break
+                if msg.is_error_frame:
+                    self.error_frames += 1
+                    self.bus_fault = True
+                    if msg.arbitration_id & CAN_ERR_BUSOFF:
+                        self.bus_off += 1
+                        self._fail(can.CanOperationError("bus-off error frame"), now)
+                        break
+                    continue
+                out.append(msg)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.rx_errors += 1
+            self._fail(exc, now)
+        else:
+            if self._bus is not None:
+                self._delay = self.backoff_s  # the bus works again: next failure retries fast
+        self.frames_rx += len(out)
+        return out
+
+    def send(self, msg: can.Message, now: float) -> bool:
+        """Queue one frame for transmission; False (and counted) when it was not sent."""
+        if not self.open(now):
+            self.tx_errors += 1
+            return False
+        assert self._bus is not None
+        try:
+            self._bus.send(msg, timeout=0)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.tx_errors += 1
+            if _is_enobufs(exc) or isinstance(exc, can.CanTimeoutError):
+                self.tx_buffer_full += 1
+                self.bus_fault = True
+                self.last_error = f"{type(exc).__name__}: {exc}"
+            else:
+                self._fail(exc, now)
+            return False
+        self.frames_tx += 1
+        return True
+
+    def clear_fault(self) -> None:
+        """Acknowledge the latched ``bus_fault`` (the bus may still be re-opening)."""
+        self.bus_fault = False
+
+    def shutdown(self) -> None:
+        self._close()
+        self._retry_at = float("inf")
+
+    def __enter__(self) -> CanBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+
+def open_virtual_pair(now: float = 0.0, prefix: str = "mowerd") -> tuple[CanBus, CanBus]:
+    """Two connected python-can ``virtual`` buses on a channel of their own (tests, in-process
+    SIL): what one sends, the other receives."""
+    channel = virtual_channel_name(prefix)
+    a, b = CanBus("virtual", channel), CanBus("virtual", channel)
+    a.open(now)
+    b.open(now)
+    return a, b
