@@ -1,0 +1,217 @@
+"""One test per row of the safety table, plus the RTK debounce and state gating."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from daemon.config import Config, parse_config
+from daemon.faults import FaultCode
+from daemon.safety import SafetyAction, SafetyInputs, SafetySupervisor
+from daemon.states import MachineState as S
+from drivers.freshness import LinkStatus as L
+from drivers.records import MotorFaults
+
+NOW = 100.0
+
+
+def healthy(now: float = NOW, **changes) -> SafetyInputs:
+    base = SafetyInputs(
+        state=S.FOLLOWING, gnss_t_rx=now - 0.05, fix_quality=4, correction_age_s=1.0,
+        imu=L.OK, track_fb=L.OK, remote=L.OK, motor_faults=MotorFaults.NONE,
+        remote_estop=False, can_bus_fault=False, estimator_valid=True, gnss_jump_streak=0,
+        overrun_streak=0, xte_m=0.05,
+    )
+    return dataclasses.replace(base, **changes)
+
+
+def warmed(cfg: Config | None = None) -> SafetySupervisor:
+    """A supervisor that has seen RTK fixed for longer than the debounce time."""
+    sup = SafetySupervisor(cfg or Config())
+    sup.evaluate(healthy(NOW - 5.0), NOW - 5.0)
+    return sup
+
+
+def cfg_with(**sections) -> Config:
+    return parse_config(sections)
+
+
+def test_healthy_following_has_full_authority_and_deck():
+    v = warmed().evaluate(healthy(), NOW)
+    assert v.action is SafetyAction.NONE
+    assert v.speed_limit_mps == Config().vehicle.max_speed_mps
+    assert v.fault is None and v.active == () and v.reasons == ()
+    assert v.deck_allowed and v.ready and v.rtk_fix_held
+
+
+RULES = [
+    ("no_gnss_ever", dict(gnss_t_rx=None), FaultCode.GNSS_TIMEOUT),
+    ("gnss_old", dict(gnss_t_rx=NOW - 0.6), FaultCode.GNSS_TIMEOUT),
+    ("imu_stale", dict(imu=L.STALE), FaultCode.IMU_TIMEOUT),
+    ("imu_never", dict(imu=L.NEVER), FaultCode.IMU_TIMEOUT),
+    ("imu_crc", dict(imu=L.CRC), FaultCode.IMU_CRC),
+    ("imu_counter", dict(imu=L.COUNTER), FaultCode.IMU_COUNTER),
+    ("fb_stale", dict(track_fb=L.STALE), FaultCode.TRACK_FB_TIMEOUT),
+    ("fb_crc", dict(track_fb=L.CRC), FaultCode.TRACK_FB_CRC),
+    ("fb_counter", dict(track_fb=L.COUNTER), FaultCode.TRACK_FB_COUNTER),
+    ("overcurrent", dict(motor_faults=MotorFaults.OVERCURRENT), FaultCode.MOTOR_OVERCURRENT),
+    ("stall", dict(motor_faults=MotorFaults.STALL), FaultCode.MOTOR_STALL),
+    ("overtemp", dict(motor_faults=MotorFaults.OVERTEMP), FaultCode.MOTOR_OVERTEMP),
+    ("cmd_timeout", dict(motor_faults=MotorFaults.CMD_TIMEOUT), FaultCode.MOTOR_CMD_TIMEOUT),
+    ("off_path", dict(xte_m=-0.51), FaultCode.OFF_PATH),
+    ("off_path_nan", dict(xte_m=math.nan), FaultCode.OFF_PATH),
+    ("overrun", dict(overrun_streak=5), FaultCode.LOOP_OVERRUN),
+    ("can_bus", dict(can_bus_fault=True), FaultCode.CAN_BUS),
+    ("remote_crc", dict(remote=L.CRC), FaultCode.REMOTE_CRC),
+    ("remote_counter", dict(remote=L.COUNTER), FaultCode.REMOTE_COUNTER),
+    ("gnss_jumps", dict(gnss_jump_streak=3), FaultCode.GNSS_JUMP),
+    ("estimator", dict(estimator_valid=False), FaultCode.INTERNAL),
+]
+
+
+@pytest.mark.parametrize(("change", "code"), [r[1:] for r in RULES], ids=[r[0] for r in RULES])
+def test_each_rule_stops_with_its_named_fault(change, code):
+    v = warmed().evaluate(healthy(**change), NOW)
+    assert v.action is SafetyAction.STOP and v.speed_limit_mps == 0.0
+    assert v.fault is code and v.active[0] is code
+    assert not v.deck_allowed and not v.ready
+    assert v.reasons and all(v.reasons)
+
+
+@pytest.mark.parametrize(("change", "code"), [r[1:] for r in RULES if r[0] not in
+                                              ("off_path", "off_path_nan", "estimator")])
+def test_conditions_are_warnings_while_idle(change, code):
+    for state in (S.IDLE, S.FINISHED):
+        v = warmed().evaluate(healthy(state=state, **change), NOW)
+        assert v.fault is None and code in v.active
+        assert v.action is SafetyAction.STOP and not v.deck_allowed
+
+
+@pytest.mark.parametrize("state", [S.ARMED, S.PAUSED])
+def test_conditions_latch_in_every_state_of_a_run(state):
+    v = warmed().evaluate(healthy(state=state, imu=L.CRC), NOW)
+    assert v.fault is FaultCode.IMU_CRC and v.action is SafetyAction.STOP
+
+
+def test_limits_are_configurable():
+    cfg = cfg_with(timeouts={"gnss_s": 1.0}, safety={"max_xte_m": 1.2, "max_gnss_jumps": 6},
+                   loop={"overrun_streak_limit": 10})
+    sup = warmed(cfg)
+    ok = healthy(gnss_t_rx=NOW - 0.9, xte_m=1.1, gnss_jump_streak=5, overrun_streak=9)
+    assert sup.evaluate(ok, NOW).active == ()
+    for change, code in [(dict(gnss_t_rx=NOW - 1.01), FaultCode.GNSS_TIMEOUT),
+                         (dict(xte_m=1.21), FaultCode.OFF_PATH),
+                         (dict(gnss_jump_streak=6), FaultCode.GNSS_JUMP),
+                         (dict(overrun_streak=10), FaultCode.LOOP_OVERRUN)]:
+        assert sup.evaluate(dataclasses.replace(ok, **change), NOW).fault is code
+
+
+def test_first_fault_by_priority_and_all_listed():
+    v = warmed().evaluate(healthy(imu=L.STALE, motor_faults=MotorFaults.STALL | 4), NOW)
+    assert v.fault is FaultCode.MOTOR_STALL
+    assert v.active == (FaultCode.MOTOR_STALL, FaultCode.MOTOR_OVERTEMP, FaultCode.IMU_TIMEOUT)
+
+
+@pytest.mark.parametrize("state", list(S))
+def test_remote_estop_is_immediate_in_every_state(state):
+    v = warmed().evaluate(healthy(state=state, remote_estop=True, imu=L.CRC), NOW)
+    assert v.action is SafetyAction.ESTOP and v.speed_limit_mps == 0.0
+    assert v.active[0] is FaultCode.ESTOP and v.fault is None  # latched by StateMachine.estop
+    assert not v.deck_allowed
+
+
+def test_estop_state_keeps_estop_mode_after_release():
+    v = warmed().evaluate(healthy(state=S.ESTOP), NOW)
+    assert v.action is SafetyAction.ESTOP and FaultCode.ESTOP not in v.active
+
+
+def test_required_remote_link_loss_is_an_estop():
+    sup = warmed(cfg_with(timeouts={"remote_s": 0.3}))
+    for status in (L.STALE, L.NEVER):
+        v = sup.evaluate(healthy(remote=status), NOW)
+        assert v.action is SafetyAction.ESTOP and v.active == (FaultCode.ESTOP,)
+
+
+def test_optional_remote_may_be_absent():
+    v = warmed().evaluate(healthy(remote=L.NEVER), NOW)
+    assert v.action is SafetyAction.NONE
+
+
+# ----------------------------------------------------------------------------- RTK
+
+
+@pytest.mark.parametrize("change", [dict(fix_quality=5), dict(fix_quality=1),
+                                    dict(fix_quality=0), dict(correction_age_s=5.5)])
+def test_degraded_fix_creeps_under_policy_creep(change):
+    v = warmed().evaluate(healthy(**change), NOW)
+    assert v.action is SafetyAction.CREEP
+    assert v.speed_limit_mps == Config().rtk.creep_speed_mps
+    assert v.fault is None and v.active == () and not v.deck_allowed and not v.ready
+    assert v.reasons[0].startswith("creep at 0.2 m/s")
+
+
+@pytest.mark.parametrize(("change", "code"), [(dict(fix_quality=5), FaultCode.RTK_LOST),
+                                              (dict(fix_quality=1), FaultCode.RTK_LOST),
+                                              (dict(correction_age_s=9.0),
+                                               FaultCode.CORRECTION_AGE)])
+def test_degraded_fix_latches_under_policy_stop(change, code):
+    sup = warmed(cfg_with(rtk={"policy": "stop"}))
+    v = sup.evaluate(healthy(**change), NOW)
+    assert v.action is SafetyAction.STOP and v.fault is code
+
+
+def test_policy_stop_does_not_latch_while_armed_or_paused():
+    sup = warmed(cfg_with(rtk={"policy": "stop"}))
+    for state in (S.ARMED, S.PAUSED):
+        v = sup.evaluate(healthy(state=state, fix_quality=5), NOW)
+        assert v.fault is None and not v.ready
+
+
+def _run(sup: SafetySupervisor, t0: float, t1: float, quality_at) -> list:
+    out, t = [], t0
+    while t < t1:
+        out.append(sup.evaluate(healthy(t, fix_quality=quality_at(t)), t))
+        t = round(t + 0.02, 9)
+    return out
+
+
+
+def test_flapping_fix_never_returns_to_full_speed():
+    sup = warmed()
+    flap = _run(sup, NOW, NOW + 20.0, lambda t: 4 if int((t - NOW) / 0.5) % 2 else 5)
+    assert {v.action for v in flap} == {SafetyAction.CREEP}
+    assert not any(v.deck_allowed for v in flap)
+
+
+def test_fix_held_for_the_debounce_returns_to_full_speed():
+    sup = warmed()
+    sup.evaluate(healthy(NOW, fix_quality=5), NOW)
+    back = _run(sup, NOW + 0.02, NOW + 2.0, lambda t: 4)
+    first_full = next(i for i, v in enumerate(back) if v.action is SafetyAction.NONE)
+    assert 0.98 <= first_full * 0.02 <= 1.02
+    assert all(v.action is SafetyAction.NONE for v in back[first_full:])
+
+
+def test_debounce_is_configurable():
+    sup = warmed(cfg_with(rtk={"debounce_s": 3.0}))
+    sup.evaluate(healthy(NOW, fix_quality=5), NOW)
+    sup.evaluate(healthy(NOW + 0.1), NOW + 0.1)
+    assert sup.evaluate(healthy(NOW + 2.5), NOW + 2.5).action is SafetyAction.CREEP
+    assert sup.evaluate(healthy(NOW + 3.2), NOW + 3.2).action is SafetyAction.NONE
+
+
+def test_armed_waits_for_the_debounce_and_the_estimator():
+    sup = SafetySupervisor(Config())
+    v = sup.evaluate(healthy(state=S.ARMED), NOW)
+    assert not v.ready and v.fault is None and v.reasons == ("waiting: RTK fix not yet held 1 s",)
+    v = sup.evaluate(healthy(NOW + 1.0, state=S.ARMED, estimator_valid=False), NOW + 1.0)
+    assert not v.ready and v.fault is None and v.reasons == ("waiting: estimator invalid",)
+    assert sup.evaluate(healthy(NOW + 1.1, state=S.ARMED), NOW + 1.1).ready
+
+
+def test_timed_out_gnss_breaks_the_debounce():
+    sup = warmed()
+    sup.evaluate(healthy(NOW, gnss_t_rx=NOW - 2.0), NOW)
+    assert not sup.evaluate(healthy(NOW + 0.5), NOW + 0.5).rtk_fix_held
