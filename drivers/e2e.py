@@ -108,7 +108,10 @@ class E2ECodec:
         return bytes(payload)
 
     def decode(self, frame_id: int, data: bytes) -> DecodedFrame:
-        """Decode a received frame; raises FrameError('unknown_id'|'length'|'crc'|'decode')."""
+        """Decode a received frame.
+
+        Raises FrameError with reason 'unknown_id', 'length', 'crc', 'decode' or 'range'.
+        """
         msg = self._by_id.get(frame_id)
         if msg is None:
             raise FrameError("unknown_id", hex(frame_id))
@@ -123,6 +126,13 @@ class E2ECodec:
         except (cantools.database.DecodeError, ValueError) as exc:
             raise FrameError("decode", f"{msg.name}: {exc}") from exc
         assert isinstance(signals, dict)
+        # cantools checks ranges on encode only; a received value outside its DBC range
+        # (e.g. DriveMode 3 in a 2-bit field) is as unusable as a corrupt frame
+        for sig in msg.signals:
+            value = signals[sig.name]
+            if (sig.minimum is not None and value < sig.minimum) or \
+                    (sig.maximum is not None and value > sig.maximum):
+                raise FrameError("range", f"{msg.name}.{sig.name} = {value}")
         counter = int(signals["Counter"]) if data_id is not None else None
         return DecodedFrame(msg.name, signals, counter)
 

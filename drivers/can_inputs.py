@@ -1,0 +1,126 @@
+"""CanInputs: routes every received CAN frame to its decoder and its FrameMonitor.
+
+The loop does ``for msg in bus.poll(now): inputs.feed(msg, now)`` and then reads
+``latest_imu`` / ``feedback`` / ``remote`` / ``fuel`` (or drains the queues) and
+the link statuses.  A frame that fails its CRC, length or range check is
+counted on its monitor and dropped; nothing raises out of :meth:`feed`.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import can
+from cantools.database.can import Database
+
+from daemon.config import TimeoutConfig
+from dbc import load_database
+from drivers.e2e import DecodedFrame, E2ECodec, FrameError
+from drivers.freshness import FrameMonitor, LinkStatus, worst
+from drivers.fuel import fuel_sample
+from drivers.imu import ImuAssembler, imu_attitude
+from drivers.records import FuelSample, ImuAttitude, ImuSample, RemoteCommand, TrackFeedback
+from drivers.remote import remote_command
+from drivers.tracks import track_feedback
+
+_RECEIVED = ("IMU_ACCEL", "IMU_GYRO", "IMU_ATTITUDE", "TRACK_FB", "REMOTE_CMD", "FUEL")
+# IMU samples kept for the estimator between two loop iterations (100 Hz IMU, >= 20 Hz loop)
+_QUEUE = 32
+
+
+class CanInputs:
+    def __init__(self, timeouts: TimeoutConfig, db: Database | None = None):
+        self._codec = E2ECodec(db or load_database())
+        fuel_cycle_s = (self._codec.message("FUEL").cycle_time or 1000) / 1000.0
+        limits = {
+            "IMU_ACCEL": timeouts.imu_s, "IMU_GYRO": timeouts.imu_s,
+            "IMU_ATTITUDE": timeouts.imu_s, "TRACK_FB": timeouts.track_fb_s,
+            "REMOTE_CMD": timeouts.remote_s, "FUEL": 3.0 * fuel_cycle_s,
+        }
+        self.monitors: dict[str, FrameMonitor] = {n: FrameMonitor(n, limits[n]) for n in _RECEIVED}
+        self._by_id = {self._codec.frame_id(n): n for n in _RECEIVED}
+        imu_cycle_s = (self._codec.message("IMU_ACCEL").cycle_time or 10) / 1000.0
+        self._imu = ImuAssembler(pair_window_s=imu_cycle_s / 2)
+        self._imu_queue: deque[ImuSample] = deque(maxlen=_QUEUE)
+        self._remote_queue: deque[RemoteCommand] = deque(maxlen=_QUEUE)
+        self.latest_imu: ImuSample | None = None
+        self.attitude: ImuAttitude | None = None
+        self.feedback: TrackFeedback | None = None
+        self.remote: RemoteCommand | None = None
+        self.fuel: FuelSample | None = None
+        self.frames = 0
+        self.ignored = 0  # frames that are not inputs of mowerd (its own TX frames, foreign IDs)
+        self.error_frames = 0
+
+    def feed(self, msg: can.Message, now: float) -> None:
+        """Route one received frame; ``now`` (monotonic s) becomes the record's t_rx."""
+        self.frames += 1
+        if msg.is_error_frame:
+            self.error_frames += 1
+            return
+        name = None if msg.is_extended_id or msg.is_remote_frame else \
+            self._by_id.get(msg.arbitration_id)
+        if name is None:
+            self.ignored += 1
+            return
+        monitor = self.monitors[name]
+        try:
+            frame = self._codec.decode(msg.arbitration_id, bytes(msg.data))
+        except FrameError as exc:
+            if exc.reason == "crc":
+                monitor.crc_error()
+            else:
+                monitor.decode_error()
+            return
+        if monitor.frame_ok(now, frame.counter):
+            self._accept(name, frame, now)
+
+    def _accept(self, name: str, frame: DecodedFrame, now: float) -> None:
+        if name in ("IMU_ACCEL", "IMU_GYRO"):
+            sample = (self._imu.accel if name == "IMU_ACCEL" else self._imu.gyro)(frame, now)
+            if sample is not None:
+                self.latest_imu = sample
+                self._imu_queue.append(sample)
+        elif name == "IMU_ATTITUDE":
+            self.attitude = imu_attitude(frame, now)
+        elif name == "TRACK_FB":
+            self.feedback = track_feedback(frame, now)
+        elif name == "REMOTE_CMD":
+            self.remote = remote_command(frame, now)
+            self._remote_queue.append(self.remote)
+        else:
+            self.fuel = fuel_sample(frame, now)
+
+    def drain_imu(self) -> list[ImuSample]:
+        """IMU samples received since the last call, oldest first."""
+        out = list(self._imu_queue)
+        self._imu_queue.clear()
+        return out
+
+    def drain_remote(self) -> list[RemoteCommand]:
+        """REMOTE_CMD frames since the last call, oldest first (so no e-stop edge is lost)."""
+        out = list(self._remote_queue)
+        self._remote_queue.clear()
+        return out
+
+    def imu_status(self, now: float) -> LinkStatus:
+        """Accel and gyro together: the estimator needs both."""
+        m = self.monitors
+        return worst(m["IMU_ACCEL"].status(now), m["IMU_GYRO"].status(now))
+
+    def track_fb_status(self, now: float) -> LinkStatus:
+        return self.monitors["TRACK_FB"].status(now)
+
+    def remote_status(self, now: float) -> LinkStatus:
+        return self.monitors["REMOTE_CMD"].status(now)
+
+    def attitude_status(self, now: float) -> LinkStatus:
+        return self.monitors["IMU_ATTITUDE"].status(now)
+
+    def fuel_status(self, now: float) -> LinkStatus:
+        return self.monitors["FUEL"].status(now)
+
+    def acknowledge(self, *names: str) -> None:
+        """Clear the CRC/counter latches of the named monitors (all when none named)."""
+        for name in names or _RECEIVED:
+            self.monitors[name].acknowledge()

@@ -1,0 +1,165 @@
+"""CanInputs + FrameMonitor: decode, CRC, counter continuity, freshness, garbage frames."""
+
+from __future__ import annotations
+
+import can
+from cantools.autosar import compute_profile2_crc
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from daemon.config import TimeoutConfig
+from dbc import load_database
+from drivers.can_inputs import CanInputs
+from drivers.e2e import E2ECodec
+from drivers.freshness import FrameMonitor, LinkStatus, worst
+from drivers.records import DriveMode, MotorFaults
+
+CODEC = E2ECodec(load_database())
+TIMEOUTS = TimeoutConfig(imu_s=0.05, track_fb_s=0.1, remote_s=0.2)
+
+
+def frame(name: str, signals: dict, counter: int | None = None) -> can.Message:
+    data = CODEC.encode(name, signals, counter)
+    return can.Message(arbitration_id=CODEC.frame_id(name), data=data, is_extended_id=False)
+
+
+def accel(c: int, x: float = 0.1) -> can.Message:
+    return frame("IMU_ACCEL", {"AccelX": x, "AccelY": -0.2, "AccelZ": 9.81}, c)
+
+
+def gyro(c: int, z: float = 0.05) -> can.Message:
+    return frame("IMU_GYRO", {"GyroX": 0.0, "GyroY": 0.001, "GyroZ": z}, c)
+
+
+def fb(c: int, **faults: int) -> can.Message:
+    sig = {"FaultOvercurrent": 0, "FaultStall": 0, "FaultOverTemp": 0, "FaultCmdTimeout": 0,
+           "LeftSpeed": 0.5, "RightSpeed": -0.25, "ActualMode": 1, **faults}
+    return frame("TRACK_FB", sig, c)
+
+
+def test_imu_pairs_into_samples_and_goes_stale() -> None:
+    inp = CanInputs(TIMEOUTS)
+    assert inp.imu_status(0.0) is LinkStatus.NEVER
+    for i in range(3):
+        inp.feed(accel(i, x=0.1 * i), 0.01 * i)
+        inp.feed(gyro(i), 0.01 * i)
+    samples = inp.drain_imu()
+    assert [s.accel[0] for s in samples] == [0.0, 0.1, 0.2]
+    assert samples[-1] == inp.latest_imu and samples[-1].t_rx == 0.02
+    assert samples[-1].gyro == (0.0, 0.001, 0.05) and samples[-1].accel[2] == 9.81
+    assert inp.drain_imu() == []
+    assert inp.imu_status(0.07) is LinkStatus.OK
+    assert inp.imu_status(0.071) is LinkStatus.STALE
+    assert inp.monitors["IMU_ACCEL"].counters.stale_events == 1
+    inp.feed(accel(3), 0.08)
+    assert inp.imu_status(0.08) is LinkStatus.STALE  # gyro still stale
+    inp.feed(gyro(3), 0.08)
+    assert inp.imu_status(0.08) is LinkStatus.OK
+
+
+def test_attitude_decodes_with_validity() -> None:
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(frame("IMU_ATTITUDE", {"AttitudeValid": 1, "Heading": 359.5, "Roll": -1.25,
+                                    "Pitch": 2.5}, 0), 1.0)
+    att = inp.attitude
+    assert att is not None and att.valid and att.heading_deg == 359.5 and att.roll_deg == -1.25
+    assert att.t_rx == 1.0 and inp.attitude_status(1.0) is LinkStatus.OK
+
+
+def test_track_feedback_faults_and_mode() -> None:
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(fb(0, FaultStall=1, FaultCmdTimeout=1), 2.0)
+    f = inp.feedback
+    assert f is not None and f.left_mps == 0.5 and f.right_mps == -0.25
+    assert f.faults == MotorFaults.STALL | MotorFaults.CMD_TIMEOUT and f.mode is DriveMode.DRIVE
+    assert inp.track_fb_status(2.09) is LinkStatus.OK
+    assert inp.track_fb_status(2.11) is LinkStatus.STALE
+
+
+def test_out_of_range_value_with_good_crc_is_a_decode_error() -> None:
+    data = bytearray(fb(0).data)
+    data[6] |= 0x03  # ActualMode = 3: not a drive mode
+    data[0] = compute_profile2_crc(bytes(data), 2)
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(can.Message(arbitration_id=0x101, data=data, is_extended_id=False), 0.0)
+    assert inp.feedback is None and inp.monitors["TRACK_FB"].counters.decode_errors == 1
+    assert inp.track_fb_status(0.0) is LinkStatus.CRC
+
+
+def test_crc_error_is_latched_until_acknowledged_and_data_dropped() -> None:
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(fb(0), 0.0)
+    bad = fb(1, FaultOverTemp=1)
+    bad.data[3] ^= 0x10
+    inp.feed(bad, 0.02)
+    assert inp.feedback is not None and inp.feedback.faults == MotorFaults.NONE
+    assert inp.monitors["TRACK_FB"].counters.crc_errors == 1
+    inp.feed(fb(1), 0.02)
+    assert inp.track_fb_status(0.02) is LinkStatus.CRC  # latched
+    inp.acknowledge("TRACK_FB")
+    assert inp.track_fb_status(0.02) is LinkStatus.OK
+
+
+def test_counter_jump_latches_but_keeps_data_repeat_drops_data() -> None:
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 14), 0.0)
+    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 15), 0.05)
+    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 1, "Resume": 0}, 0), 0.10)  # wraps: ok
+    assert inp.remote_status(0.1) is LinkStatus.OK and inp.remote.pause
+    inp.feed(frame("REMOTE_CMD", {"EStop": 1, "Pause": 0, "Resume": 0}, 5), 0.15)  # jump
+    assert inp.remote.estop and inp.remote_status(0.15) is LinkStatus.COUNTER
+    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 5), 0.2)  # repeat
+    assert inp.remote.estop  # the repeated frame's data was refused
+    c = inp.monitors["REMOTE_CMD"].counters
+    assert (c.counter_jumps, c.repeats, c.good) == (1, 1, 4)
+    assert [r.estop for r in inp.drain_remote()] == [False, False, False, True]
+    inp.acknowledge()
+    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 9), 0.25)
+    assert inp.remote_status(0.25) is LinkStatus.OK  # continuity restarts after acknowledge
+
+
+def test_fuel_is_unprotected_and_slow() -> None:
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(frame("FUEL", {"FuelLevel": 250.5, "EngineRunning": 1}), 5.0)
+    assert inp.fuel is not None and inp.fuel.level_mm == 250.5 and inp.fuel.engine_running
+    assert inp.fuel_status(7.9) is LinkStatus.OK and inp.fuel_status(8.1) is LinkStatus.STALE
+
+
+def test_wrong_length_foreign_and_error_frames() -> None:
+    inp = CanInputs(TIMEOUTS)
+    short = accel(0)
+    short.data, short.dlc = short.data[:6], 6
+    inp.feed(short, 0.0)
+    assert inp.monitors["IMU_ACCEL"].counters.decode_errors == 1
+    assert inp.imu_status(0.0) is LinkStatus.CRC
+    inp.feed(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False), 0.0)
+    inp.feed(can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=True), 0.0)
+    inp.feed(frame("TRACK_CMD", {"LeftSpeed": 0, "RightSpeed": 0, "DriveMode": 0}, 0), 0.0)
+    inp.feed(can.Message(arbitration_id=0x4, is_error_frame=True), 0.0)
+    assert inp.ignored == 3 and inp.error_frames == 1 and inp.frames == 5
+
+
+def test_optional_message_never_goes_stale() -> None:
+    mon = FrameMonitor("REMOTE_CMD", timeout_s=0.0)
+    assert mon.status(0.0) is LinkStatus.NEVER
+    assert mon.frame_ok(0.0, 3)
+    assert mon.status(1e6) is LinkStatus.OK and mon.age(10.0) == 10.0
+
+
+def test_worst_ranks_statuses() -> None:
+    assert worst(LinkStatus.OK, LinkStatus.STALE) is LinkStatus.STALE
+    assert worst(LinkStatus.NEVER, LinkStatus.COUNTER, LinkStatus.OK) is LinkStatus.COUNTER
+    assert worst(*LinkStatus) is LinkStatus.CRC
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0x50, 0x100, 0x101, 0x110, 0x111, 0x112, 0x120,
+                                           0x130, 0x140, 0x7FF]),
+                          st.binary(max_size=8), st.booleans()), max_size=40))
+def test_garbage_frames_never_raise(frames) -> None:
+    inp = CanInputs(TIMEOUTS)
+    for i, (fid, data, ext) in enumerate(frames):
+        inp.feed(can.Message(arbitration_id=fid, data=data, is_extended_id=ext), 0.01 * i)
+    for name in inp.monitors:
+        inp.monitors[name].status(1.0)
+    assert inp.frames == len(frames)
