@@ -1,0 +1,53 @@
+"""Path planning: maps, exact A*, IA* (Liu et al. 2024, section 2), path files.
+
+One-call API::
+
+    result = plan(grid, start, goal, vias, PlanOptions(...))   # -> PlanResult(path, stats)
+    path = plan_demo_orchard(vehicle, speed_mps)               # the bundled demo orchard
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from daemon.config import VehicleConfig
+from daemon.planning.aco import AcoParams
+from daemon.planning.grid import MapError, OccupancyGrid
+from daemon.planning.maps import FieldMap, load_map
+from daemon.planning.pathfile import PathFileError, dump_path, load_path
+from daemon.planning.planner import (
+    NoPathError,
+    PlanError,
+    PlanInputError,
+    PlanOptions,
+    PlanResult,
+    PlanStats,
+    plan,
+)
+from daemon.refpath import ReferencePath
+
+__all__ = [
+    "AcoParams", "FieldMap", "MapError", "NoPathError", "OccupancyGrid", "PathFileError",
+    "PlanError", "PlanInputError", "PlanOptions", "PlanResult", "PlanStats", "ReferencePath",
+    "demo_orchard_file", "dump_path", "load_map", "load_path", "plan", "plan_demo_orchard",
+]
+
+
+def demo_orchard_file() -> Path:
+    return Path(str(resources.files("daemon") / "scenes" / "demo-orchard.geojson"))
+
+
+def plan_demo_orchard(vehicle: VehicleConfig, speed_mps: float) -> ReferencePath:
+    """IA* over the bundled demo orchard (mowing run between rows, U-turns at the ends).
+
+    Raises PlanError if the result is not collision-free or breaks the turning radius.
+    """
+    field = load_map(demo_orchard_file())
+    if field.start is None or field.goal is None:
+        raise PlanError(f"{demo_orchard_file()}: properties.start/goal missing")
+    result = plan(field.grid, field.start, field.goal, field.vias,
+                  PlanOptions.for_vehicle(vehicle, speed_mps))
+    if not (result.stats.collision_free and result.stats.curvature_ok):
+        raise PlanError(f"demo orchard plan is not drivable: {result.stats}")
+    return result.path

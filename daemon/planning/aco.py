@@ -1,0 +1,66 @@
+"""Ant colony ordering of via points (paper section 2.3), as an open-path TSP.
+
+The paper closes the tour (x_rho back to x_1); a mowing run starts at the
+machine and ends at the goal, so here node 0 (start) is fixed first, node n-1
+(goal) fixed last, and the ants order only the vias in between.  Ant System:
+transition probability ~ tau^alpha * (1/d)^beta over unvisited vias, pheromone
+evaporates by rho and each ant deposits Q / L_k on the edges it used.  Seeded,
+so a given matrix and seed always give the same order.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AcoParams:
+    ants: int = 20  # m
+    iterations: int = 60
+    evaporation: float = 0.5  # rho1
+    deposit: float = 1.0  # Q
+    alpha: float = 1.0  # pheromone exponent
+    beta: float = 3.0  # visibility (1/d) exponent
+    seed: int = 0
+
+
+def route_length(dist: np.ndarray, order: list[int]) -> float:
+    return float(sum(dist[a, b] for a, b in itertools.pairwise(order)))
+
+
+def order_visits(dist: np.ndarray, params: AcoParams = AcoParams()) -> list[int]:
+    """Node order [0, ..., n-1] over an n x n leg-length matrix minimising the open path."""
+    n = len(dist)
+    if n <= 3:
+        return list(range(n))
+    rng = np.random.default_rng(params.seed)
+    eta = np.zeros_like(dist, dtype=float)
+    positive = dist > 0
+    eta[positive] = 1.0 / dist[positive]
+    tau = np.ones((n, n))
+    best = list(range(n))
+    best_len = route_length(dist, best)
+    vias = np.arange(1, n - 1)
+    for _ in range(params.iterations):
+        delta = np.zeros((n, n))
+        for _ant in range(params.ants):
+            order = [0]
+            todo = list(vias)
+            while todo:
+                cur = order[-1]
+                w = tau[cur, todo] ** params.alpha * eta[cur, todo] ** params.beta
+                total = w.sum()
+                pick = rng.choice(len(todo), p=w / total) if total > 0 else 0
+                order.append(int(todo.pop(int(pick))))
+            order.append(n - 1)
+            length = route_length(dist, order)
+            if length < best_len - 1e-12:
+                best, best_len = order, length
+            if length > 0:
+                for a, b in itertools.pairwise(order):
+                    delta[a, b] += params.deposit / length
+        tau = (1.0 - params.evaporation) * tau + delta
+    return best
