@@ -139,7 +139,7 @@ class StateMachine:
         if cause in active:
             what = "e-stop still engaged" if cause is FaultCode.ESTOP else f"{cause.name} persists"
             return self._refuse("reset", what)
-        return self._go(S.IDLE, f"operator reset of {cause.name}" if cause else "operator reset")
+        return self._go(S.IDLE, f"operator reset of {cause.name}")
 
     # ------------------------------------------------------------------ loop events
 
