@@ -221,7 +221,7 @@ class EstimationConfig:
                                        lo=0.01, hi=5.0)
     cog_std_rad: float = setting(0.05, "course-over-ground heading std", lo=0.001, hi=1.0)
     hdt_std_rad: float = setting(0.01, "dual-antenna (HDT) heading std", lo=0.0001, hi=1.0)
-    hdt_offset_deg: float = setting(0.0, "dual-antenna baseline yaw relative to forward",
+    hdt_offset_deg: float = setting(0.0, "HDT reads heading + this (deg clockwise; baseline yaw)",
                                     lo=-180.0, hi=180.0)
     jump_sigma: float = setting(3.0, "jump gate = safety.gnss_jump_m + sigma*predicted std",
                                 lo=0.0, hi=20.0)
