@@ -1,0 +1,268 @@
+"""Uploaded reference paths on disk, and which one is active.
+
+Layout under ``<state_dir>/paths/``: ``<id>.json`` holds an upload byte for
+byte, ``<id>`` being the first 16 hex digits of its SHA-256 (so an id names
+content, and a re-upload of the same file is the same path); ``active`` holds
+the selected id.  Every write is atomic (temporary file, fsync, rename, fsync of
+the directory), so after a crash a file is either old or new, never partial;
+leftover temporary files are removed when the store opens.
+
+Every refusal raises :class:`PathRefusedError` with the reason, and a refused upload
+or selection never changes the active path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import re
+import tempfile
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import pymap3d
+
+from daemon.config import Config
+from daemon.planning.pathfile import PathFileError, load_path
+from daemon.refpath import GeoOrigin, ReferencePath
+from daemon.states import MachineState
+
+ID_LENGTH = 16
+_ID = re.compile(rf"[0-9a-f]{{{ID_LENGTH}}}")
+_TMP_PREFIX = ".tmp-"
+_ACTIVE = "active"
+# The machine moves along the active path in these states: nothing may replace it.
+BUSY_STATES = frozenset({MachineState.FOLLOWING, MachineState.PAUSED})
+
+Validator = Callable[[bytes], ReferencePath]
+
+
+class PathRefusedError(Exception):
+    """An upload or selection the store will not accept; ``reason`` says why."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(reason)
+
+
+@dataclass(frozen=True)
+class StoredPath:
+    path_id: str  # store id: SHA-256 prefix of the file
+    name: str  # the document's own path_id
+    size_bytes: int
+    points: int
+    length_m: float
+    origin: GeoOrigin | None
+    planner: str
+    stored_at: float  # Unix time the file was stored (its mtime)
+
+
+def path_validator(config: Config) -> Validator:
+    """``load_path`` with the vehicle limits of ``config`` (curvature from the turn radius)."""
+    radius = config.vehicle.min_turn_radius_m
+    max_curvature = math.inf if radius <= 0 else 1.0 / radius
+    max_speed = config.vehicle.max_speed_mps
+
+    def validate(data: bytes) -> ReferencePath:
+        return load_path(data, max_curvature=max_curvature, max_speed=max_speed)
+
+    return validate
+
+
+def origin_distance_m(origin: GeoOrigin, fix_lat_deg: float, fix_lon_deg: float) -> float:
+    """Horizontal distance in metres from a path's geodetic origin to a GNSS fix."""
+    east, north, _ = pymap3d.geodetic2enu(fix_lat_deg, fix_lon_deg, origin.alt_m,
+                                          origin.lat_deg, origin.lon_deg, origin.alt_m)
+    return math.hypot(east, north)
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(target: Path, data: bytes) -> None:
+    """Replace ``target`` with ``data`` so that a crash leaves the old or the new file."""
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=_TMP_PREFIX)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(target.parent)
+
+
+class PathStore:
+    """The path directory; thread-safe (one lock around every read-modify-write)."""
+
+    def __init__(
+        self,
+        state_dir: str | Path,
+        validate: Validator,
+        *,
+        max_bytes: int,
+        max_origin_distance_m: float,
+        default_origin: GeoOrigin | None = None,
+    ):
+        """``default_origin``: the configured ENU origin for paths that carry none."""
+        self.directory = Path(state_dir) / "paths"
+        self._validate = validate
+        self._max_bytes = max_bytes
+        self._max_origin_distance_m = max_origin_distance_m
+        self._default_origin = default_origin
+        self._lock = threading.Lock()
+        self._summaries: dict[str, StoredPath] = {}
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for leftover in self.directory.glob(_TMP_PREFIX + "*"):
+            leftover.unlink(missing_ok=True)
+
+    @classmethod
+    def from_config(cls, config: Config) -> PathStore:
+        g = config.gnss
+        origin = None
+        if math.isfinite(g.origin_lat_deg) and math.isfinite(g.origin_lon_deg):
+            origin = GeoOrigin(g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)
+        return cls(config.files.state_dir, path_validator(config),
+                   max_bytes=config.files.max_upload_bytes,
+                   max_origin_distance_m=config.files.max_origin_distance_m,
+                   default_origin=origin)
+
+    # ------------------------------------------------------------------ queries
+
+    def active_id(self) -> str | None:
+        try:
+            text = (self.directory / _ACTIVE).read_text().strip()
+        except FileNotFoundError:
+            return None
+        return text if _ID.fullmatch(text) and self._file(text).exists() else None
+
+    def listing(self) -> tuple[list[StoredPath], dict[str, str]]:
+        """Stored paths (oldest first) and, per id, why a stored file is unusable now."""
+        paths, problems = [], {}
+        for file in sorted(self.directory.glob("*.json"), key=lambda f: f.stat().st_mtime):
+            path_id = file.stem
+            if not _ID.fullmatch(path_id):
+                continue
+            try:
+                paths.append(self._summary(path_id))
+            except PathRefusedError as exc:
+                problems[path_id] = exc.reason
+        return paths, problems
+
+    def load(self, path_id: str) -> ReferencePath:
+        """Read and re-validate a stored path (limits may have changed since the upload)."""
+        if not _ID.fullmatch(path_id):
+            raise PathRefusedError(f"{path_id[:40]!r} is not a path id ({ID_LENGTH} hex digits)")
+        try:
+            data = self._file(path_id).read_bytes()
+        except FileNotFoundError:
+            raise PathRefusedError(f"no stored path {path_id}") from None
+        if _content_id(data) != path_id:
+            raise PathRefusedError(f"stored file {path_id}.json is corrupted (checksum differs)")
+        try:
+            path = self._validate(data)
+        except PathFileError as exc:
+            reason = f"stored path {path_id} is no longer valid: {exc.reason}"
+            raise PathRefusedError(reason) from exc
+        self._remember(path_id, path, len(data))
+        return path
+
+    def load_active(self) -> ReferencePath | None:
+        path_id = self.active_id()
+        return None if path_id is None else self.load(path_id)
+
+    # ------------------------------------------------------------------ changes
+
+    def upload(
+        self,
+        data: bytes,
+        *,
+        state: MachineState,
+        fix_lat_lon: tuple[float, float] | None,
+        activate: bool = False,
+    ) -> StoredPath:
+        """Validate and store ``data``; with ``activate`` also select it.
+
+        ``state`` is the machine state now, ``fix_lat_lon`` the current GNSS
+        position (None without a fix: the origin check is then skipped).
+        """
+        if len(data) > self._max_bytes:
+            raise PathRefusedError(f"path file is {len(data)} bytes, the limit is"
+                                   f" {self._max_bytes} (files.max_upload_bytes)")
+        self._check_state(state, "upload")  # before parsing: a big parse must not stall a run
+        try:
+            path = self._validate(data)
+        except PathFileError as exc:
+            raise PathRefusedError(f"invalid path file: {exc.reason}") from exc
+        self._check_origin(path, fix_lat_lon)
+        path_id = _content_id(data)
+        with self._lock:
+            target = self._file(path_id)
+            if not target.exists() or _content_id(target.read_bytes()) != path_id:
+                atomic_write(target, data)  # new, or repairing a corrupted copy
+            if activate:
+                atomic_write(self.directory / _ACTIVE, path_id.encode() + b"\n")
+        return self._remember(path_id, path, len(data))
+
+    def select(
+        self, path_id: str, *, state: MachineState, fix_lat_lon: tuple[float, float] | None
+    ) -> tuple[StoredPath, ReferencePath]:
+        """Make a stored path the active one; returns its summary and the path itself."""
+        self._check_state(state, "select")
+        path = self.load(path_id)
+        self._check_origin(path, fix_lat_lon)
+        with self._lock:
+            atomic_write(self.directory / _ACTIVE, path_id.encode() + b"\n")
+        return self._summaries[path_id], path
+
+    # ------------------------------------------------------------------ internals
+
+    def _file(self, path_id: str) -> Path:
+        return self.directory / f"{path_id}.json"
+
+    def _check_state(self, state: MachineState, action: str) -> None:
+        if state in BUSY_STATES:
+            raise PathRefusedError(f"cannot {action} a path while {state.name}: stop first")
+
+    def _check_origin(self, path: ReferencePath, fix_lat_lon: tuple[float, float] | None) -> None:
+        origin = path.origin or self._default_origin
+        if origin is None:
+            raise PathRefusedError("path has no geodetic origin and gnss.origin_lat_deg/lon_deg"
+                                   " are not configured")
+        if fix_lat_lon is None:
+            return
+        distance = origin_distance_m(origin, *fix_lat_lon)
+        if not distance <= self._max_origin_distance_m:
+            raise PathRefusedError(f"path origin is {distance:.0f} m from the current fix, the"
+                                   f" limit is {self._max_origin_distance_m:g} m"
+                                   " (files.max_origin_distance_m)")
+
+    def _summary(self, path_id: str) -> StoredPath:
+        if path_id not in self._summaries:
+            self.load(path_id)
+        return self._summaries[path_id]
+
+    def _remember(self, path_id: str, path: ReferencePath, size: int) -> StoredPath:
+        summary = StoredPath(
+            path_id=path_id, name=path.path_id, size_bytes=size, points=len(path),
+            length_m=path.length_m, origin=path.origin,
+            planner=str(path.planner.get("name", "")),
+            stored_at=self._file(path_id).stat().st_mtime,
+        )
+        with self._lock:
+            self._summaries[path_id] = summary
+        return summary
+
+
+def _content_id(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:ID_LENGTH]

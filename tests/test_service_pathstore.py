@@ -1,0 +1,186 @@
+"""daemon.pathstore: atomic storage, selection, refusals, crash consistency."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+from daemon.config import Config
+from daemon.pathstore import (
+    PathRefusedError,
+    PathStore,
+    atomic_write,
+    origin_distance_m,
+    path_validator,
+)
+from daemon.planning.pathfile import dump_path
+from daemon.refpath import GeoOrigin, ReferencePath
+from daemon.states import MachineState
+
+ORIGIN = GeoOrigin(52.0, 5.0, 10.0)
+AT_ORIGIN = (52.0, 5.0)
+IDLE = MachineState.IDLE
+
+
+def _path_bytes(length_m: float = 20.0, *, origin: GeoOrigin | None = ORIGIN,
+                speed: float = 0.5, name: str = "row-1") -> bytes:
+    x = np.linspace(0.0, length_m, 41)
+    zeros = np.zeros_like(x)
+    path = ReferencePath(x=x, y=zeros, heading=zeros, curvature=zeros, s=x.copy(),
+                         speed=np.full_like(x, speed), kind=("line",) * len(x), origin=origin,
+                         planner={"name": "test"}, path_id=name)
+    return dump_path(path)
+
+
+def _store(tmp_path, **kw) -> PathStore:
+    args = {"max_bytes": 1_000_000, "max_origin_distance_m": 500.0} | kw
+    return PathStore(tmp_path, path_validator(Config()), **args)
+
+
+def test_upload_stores_and_lists_without_activating(tmp_path):
+    store = _store(tmp_path)
+    data = _path_bytes()
+    stored = store.upload(data, state=IDLE, fix_lat_lon=AT_ORIGIN)
+    assert len(stored.path_id) == 16 and stored.name == "row-1"
+    assert stored.points == 41 and stored.length_m == pytest.approx(20.0)
+    assert (tmp_path / "paths" / f"{stored.path_id}.json").read_bytes() == data
+    assert store.active_id() is None
+    paths, problems = store.listing()
+    assert [p.path_id for p in paths] == [stored.path_id] and problems == {}
+
+
+def test_same_content_same_id_and_select_persists(tmp_path):
+    store = _store(tmp_path)
+    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
+    assert store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None).path_id == a.path_id
+    b = store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=None, activate=True)
+    assert b.path_id != a.path_id and store.active_id() == b.path_id
+    summary, path = store.select(a.path_id, state=MachineState.FINISHED, fix_lat_lon=AT_ORIGIN)
+    assert summary.path_id == a.path_id and path.length_m == pytest.approx(20.0)
+    reopened = _store(tmp_path)
+    assert reopened.active_id() == a.path_id
+    assert reopened.load_active().length_m == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize("state", [MachineState.FOLLOWING, MachineState.PAUSED])
+def test_refused_while_moving_and_active_unchanged(tmp_path, state):
+    store = _store(tmp_path)
+    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    b = store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=None)
+    with pytest.raises(PathRefusedError, match=state.name):
+        store.upload(_path_bytes(40.0), state=state, fix_lat_lon=None, activate=True)
+    with pytest.raises(PathRefusedError, match=state.name):
+        store.select(b.path_id, state=state, fix_lat_lon=None)
+    assert store.active_id() == a.path_id
+    assert len(store.listing()[0]) == 2
+
+
+@pytest.mark.parametrize(
+    ("data", "kw", "reason"),
+    [
+        (b"x" * 5000, {"max_bytes": 4000}, "5000 bytes, the limit is 4000"),
+        (b"{not json", {}, "invalid path file: malformed JSON"),
+        (_path_bytes(speed=2.5), {}, "exceeds the limit"),
+        (_path_bytes(origin=None), {}, "no geodetic origin"),
+    ],
+)
+def test_refusals_say_why_and_store_nothing(tmp_path, data, kw, reason):
+    store = _store(tmp_path, **kw)
+    active = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    with pytest.raises(PathRefusedError, match=reason):
+        store.upload(data, state=IDLE, fix_lat_lon=None, activate=True)
+    assert store.active_id() == active.path_id
+    assert [p.path_id for p in store.listing()[0]] == [active.path_id]
+
+
+def test_origin_distance_check(tmp_path):
+    store = _store(tmp_path, max_origin_distance_m=100.0)
+    near = (52.0005, 5.0)  # ~56 m north
+    far = (52.002, 5.0)  # ~223 m north
+    assert origin_distance_m(ORIGIN, *near) == pytest.approx(55.7, abs=0.5)
+    store.upload(_path_bytes(), state=IDLE, fix_lat_lon=near)
+    with pytest.raises(PathRefusedError, match=r"223 m from the current fix, the limit is 100 m"):
+        store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=far)
+
+
+def test_default_origin_serves_paths_without_one(tmp_path):
+    store = _store(tmp_path, default_origin=ORIGIN, max_origin_distance_m=100.0)
+    store.upload(_path_bytes(origin=None), state=IDLE, fix_lat_lon=AT_ORIGIN)
+    with pytest.raises(PathRefusedError, match="from the current fix"):
+        store.upload(_path_bytes(30.0, origin=None), state=IDLE, fix_lat_lon=(53.0, 5.0))
+
+
+def test_select_unknown_or_malformed_id(tmp_path):
+    store = _store(tmp_path)
+    with pytest.raises(PathRefusedError, match="no stored path 0123456789abcdef"):
+        store.select("0123456789abcdef", state=IDLE, fix_lat_lon=None)
+    with pytest.raises(PathRefusedError, match="not a path id"):
+        store.select("../../etc/passwd", state=IDLE, fix_lat_lon=None)
+
+
+def test_leftover_temp_files_are_removed_and_ignored(tmp_path):
+    store = _store(tmp_path)
+    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    # A crash between mkstemp and rename leaves a partial temporary file behind.
+    partial = tmp_path / "paths" / ".tmp-crashed"
+    partial.write_bytes(_path_bytes(30.0)[:100])
+    stray = tmp_path / "paths" / "notes.json"
+    stray.write_text("{}")
+    reopened = _store(tmp_path)
+    assert not partial.exists()
+    assert [p.path_id for p in reopened.listing()[0]] == [a.path_id]
+    assert reopened.active_id() == a.path_id
+
+
+def test_corrupted_stored_file_is_reported_not_loaded(tmp_path):
+    store = _store(tmp_path)
+    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    file = tmp_path / "paths" / f"{a.path_id}.json"
+    file.write_bytes(file.read_bytes().replace(b"row-1", b"row-2"))
+    fresh = _store(tmp_path)
+    paths, problems = fresh.listing()
+    assert paths == [] and "corrupted" in problems[a.path_id]
+    with pytest.raises(PathRefusedError, match="corrupted"):
+        fresh.load_active()
+    # Uploading the original again repairs the copy.
+    fresh.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
+    assert fresh.load_active().length_m == pytest.approx(20.0)
+
+
+def test_tightened_limits_mark_a_stored_path_invalid(tmp_path):
+    a = _store(tmp_path).upload(_path_bytes(speed=0.9), state=IDLE, fix_lat_lon=None)
+    slow = Config(vehicle=dataclasses.replace(Config().vehicle, max_speed_mps=0.5))
+    store = PathStore(tmp_path, path_validator(slow), max_bytes=10**6, max_origin_distance_m=500)
+    assert "no longer valid" in store.listing()[1][a.path_id]
+
+
+def test_active_file_with_garbage_means_none(tmp_path):
+    store = _store(tmp_path)
+    (tmp_path / "paths" / "active").write_text("garbage\n")
+    assert store.active_id() is None and store.load_active() is None
+
+
+def test_atomic_write_failure_keeps_the_old_file(tmp_path, monkeypatch):
+    target = tmp_path / "active"
+    atomic_write(target, b"old\n")
+
+    def fail(*_args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        atomic_write(target, b"new\n")
+    assert target.read_bytes() == b"old\n"
+    assert [f.name for f in tmp_path.iterdir()] == ["active"]
+
+
+def test_from_config_uses_files_section(tmp_path):
+    files = dataclasses.replace(Config().files, state_dir=str(tmp_path), max_upload_bytes=2048)
+    store = PathStore.from_config(Config(files=files))
+    with pytest.raises(PathRefusedError, match="limit is 2048"):
+        store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
+    assert json.loads(_path_bytes())["format"] == "mowerd-path"
