@@ -1,0 +1,232 @@
+"""NMEA framing amid UBX / RTCM3 / noise (drivers.gnss.framer)."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import operator
+import struct
+
+import pytest
+from crccheck.crc import Crc24LteA
+
+from drivers.gnss.framer import NmeaFramer, ubx_checksum
+
+GGA = "GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
+RMC = "GNRMC,101500.00,A,5200.0106,N,00500.0136,E,1.555,0.00,120526,,,R,S"
+
+
+def nmea(body: str, end: bytes = b"\r\n") -> bytes:
+    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}".encode() + end
+
+
+def ubx(cls: int, msg_id: int, payload: bytes) -> bytes:
+    # reference Fletcher-8 written as the u-blox manual's loop, not as the framer computes it
+    covered = struct.pack("<BBH", cls, msg_id, len(payload)) + payload
+    a = b = 0
+    for byte in covered:
+        a = (a + byte) & 0xFF
+        b = (b + a) & 0xFF
+    return b"\xb5\x62" + covered + bytes((a, b))
+
+
+def rtcm(message_number: int, body: bytes) -> bytes:
+    payload = struct.pack(">H", message_number << 4) + body
+    head = bytes((0xD3, len(payload) >> 8, len(payload) & 0xFF)) + payload
+    return head + Crc24LteA.calc(head).to_bytes(3, "big")
+
+
+def run(data: bytes, chunk: int | None = None, **kw):
+    framer = NmeaFramer(**kw)
+    out = []
+    if chunk is None:
+        out += framer.feed(data)
+    else:
+        for i in range(0, len(data), chunk):
+            out += framer.feed(data[i:i + chunk])
+    out += framer.flush()
+    return out, framer.counters
+
+
+def balanced(c) -> bool:
+    return c.bytes_total == c.bytes_sentence + c.bytes_binary + c.bytes_skipped
+
+
+def test_crc24q_is_the_rtcm_crc():
+    # RTCM 10403 check value of CRC-24Q over "123456789"
+    assert Crc24LteA.calc(b"123456789") == 0xCDE703
+
+
+def test_ubx_checksum_matches_manual_loop():
+    frame = ubx(0x01, 0x07, bytes(range(92)))
+    assert ubx_checksum(frame[2:-2]) == (frame[-2], frame[-1])
+
+
+def test_sentences_in_order_with_types_and_bytes():
+    data = nmea(GGA) + nmea(RMC) + nmea("GPHDT,123.4,T", b"\n")
+    out, c = run(data)
+    assert [s.kind for s in out] == ["GGA", "RMC", "HDT"]
+    assert [s.talker for s in out] == ["GN", "GN", "GP"]
+    assert out[0].text == "$" + GGA
+    assert c.sentences == 3 and c.by_type == {"GGA": 1, "RMC": 1, "HDT": 1}
+    assert c.bytes_sentence == len(data) and c.bytes_skipped == 0 and balanced(c)
+
+
+def test_lowercase_checksum_hex_and_cr_only_endings():
+    body = "GPHDT,1.0,T"
+    ck = functools.reduce(operator.xor, body.encode(), 0)
+    out, c = run(f"${body}*{ck:02x}\r${body}*{ck:02X}\r".encode())
+    assert len(out) == 2 and c.bytes_skipped == 0
+
+
+def test_proprietary_sentences_are_counted_as_proprietary():
+    out, c = run(nmea("PUBX,00,081350.00,4717.113210,N") + nmea("PTNL,AVR,1,2") +
+                 nmea("PASHR,085335.000,224.19,T"))
+    assert [s.kind for s in out] == ["PUBX", "PTNL", "PASHR"]
+    assert c.proprietary == 3 and c.by_type == {"proprietary": 3}
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 7, 64])
+def test_split_feeds_give_the_same_sentences(chunk):
+    data = nmea(GGA) + ubx(0x01, 0x07, bytes(92)) + nmea(RMC) + rtcm(1005, bytes(17))
+    whole, c1 = run(data)
+    split, c2 = run(data, chunk)
+    assert split == whole and len(whole) == 2
+    assert c1 == c2
+
+
+def test_bad_checksum_is_counted_and_skipped():
+    good = nmea(GGA)
+    bad = good.replace(b"5200", b"5201")
+    out, c = run(bad + good)
+    assert len(out) == 1 and c.bad_checksum == 1
+    assert c.bytes_skipped == len(bad) and balanced(c)
+
+
+def test_sentence_without_checksum_is_rejected():
+    out, c = run(b"$" + GGA.encode() + b"\r\n" + nmea(RMC))
+    assert [s.kind for s in out] == ["RMC"] and c.no_checksum == 1
+
+
+def test_truncated_sentence_followed_by_next():
+    cut = nmea(GGA)[:30]
+    out, c = run(cut + nmea(RMC))
+    assert [s.kind for s in out] == ["RMC"] and c.no_checksum == 1
+    assert c.bytes_skipped == 30
+
+
+def test_malformed_address_and_star_part():
+    out, c = run(nmea("GPGG,1,2") + nmea("gpgga,1") + b"$GPGGA,1*4G\r\n" + nmea(",,,"))
+    assert out == [] and c.malformed == 4 and balanced(c)
+
+
+def test_overlong_line_is_skipped_and_next_sentence_kept():
+    long_body = "GNTXT,01,01,02," + "X" * 200
+    out, c = run(nmea(long_body) + nmea(GGA), max_line_bytes=120)
+    assert [s.kind for s in out] == ["GGA"] and c.overlong == 1 and balanced(c)
+
+
+@pytest.mark.parametrize("chunk", [None, 5])
+def test_max_line_bytes_limit_is_inclusive(chunk):
+    body = "GPTXT," + "A" * 10
+    line = nmea(body, b"")
+    exact, c = run(line + b"\r\n", chunk, max_line_bytes=len(line))
+    assert len(exact) == 1
+    over, c = run(line + b"\r\n", chunk, max_line_bytes=len(line) - 1)
+    assert over == [] and c.overlong == 1
+
+
+def test_overlong_run_is_bounded_in_memory():
+    framer = NmeaFramer(max_line_bytes=100)
+    framer.feed(b"$GPTXT," + b"A" * 10_000)
+    assert len(framer._buf) == 0
+    assert framer.feed(b"\r\n" + nmea(GGA))[0].kind == "GGA"
+
+
+def test_ubx_frames_are_skipped_whole_even_with_dollars_inside():
+    payload = b"$GPHDT,1.0,T*00\r\n" + nmea("GPHDT,2.0,T") + bytes(20)
+    frame = ubx(0x01, 0x07, payload)
+    out, c = run(nmea(GGA) + frame + nmea(RMC))
+    assert [s.kind for s in out] == ["GGA", "RMC"]
+    assert c.ubx_frames == 1 and c.bytes_binary == len(frame) and c.bytes_skipped == 0
+
+
+def test_ubx_with_bad_checksum_is_rescanned():
+    frame = bytearray(ubx(0x01, 0x07, nmea("GPHDT,2.0,T")))
+    frame[-1] ^= 0xFF
+    out, c = run(bytes(frame) + nmea(GGA))
+    # the frame is not trusted, so the sentence inside it is found
+    assert [s.kind for s in out] == ["HDT", "GGA"]
+    assert c.ubx_bad_checksum == 1 and c.ubx_frames == 0 and balanced(c)
+
+
+def test_implausible_ubx_header_is_one_skipped_byte():
+    out, c = run(b"\xb5\x62\x77\x01\x10\x00" + nmea(GGA))  # unknown class 0x77
+    assert len(out) == 1 and c.bytes_skipped == 6 and c.ubx_bad_checksum == 0
+    out, c = run(b"\xb5\x62\x01\x07\xff\xff" + nmea(GGA))  # 65535-byte payload
+    assert len(out) == 1 and c.bytes_skipped == 6
+
+
+def test_unfinished_ubx_frame_waits_then_is_skipped_at_flush():
+    framer = NmeaFramer()
+    frame = ubx(0x01, 0x07, bytes(92))
+    assert framer.feed(frame[:50]) == []
+    assert framer.counters.bytes_skipped == 0  # still pending
+    framer.flush()
+    assert framer.counters.bytes_skipped == 50 and balanced(framer.counters)
+
+
+def test_rtcm_frames_are_skipped_whole():
+    frames = rtcm(1005, bytes(17)) + rtcm(1077, b"$GPHDT,1*00\r\n" * 10)
+    out, c = run(frames + nmea(GGA))
+    assert len(out) == 1 and c.rtcm_frames == 2 and c.bytes_binary == len(frames)
+
+
+def test_rtcm_with_bad_crc_is_rescanned():
+    frame = bytearray(rtcm(1077, nmea("GPHDT,2.0,T")))
+    frame[-2] ^= 1
+    out, c = run(bytes(frame))
+    assert [s.kind for s in out] == ["HDT"] and c.rtcm_bad_crc == 1 and balanced(c)
+
+
+def test_rtcm_reserved_bits_must_be_zero():
+    out, c = run(b"\xd3\xfc\x00" + nmea(GGA))
+    assert len(out) == 1 and c.bytes_skipped == 3
+
+
+@pytest.mark.parametrize("chunk", [None, 1, 4])
+def test_comment_lines(chunk):
+    data = (b"# capture of 2026-05-12\n# $GPHDT,1.0,T*00 commented out\n" + nmea(GGA)
+            + b"#not at line start? yes, after CRLF it is\n" + nmea(RMC))
+    out, c = run(data, chunk)
+    assert [s.kind for s in out] == ["GGA", "RMC"]
+    assert c.comment_lines == 3 and c.bytes_skipped == c.bytes_comment and balanced(c)
+
+
+def test_hash_inside_a_line_is_not_a_comment():
+    out, c = run(b"xx#" + nmea(GGA))
+    assert len(out) == 1 and c.comment_lines == 0 and c.bytes_skipped == 3
+
+
+def test_noise_between_sentences_is_counted():
+    noise = bytes(range(256)).replace(b"$", b"").replace(b"\xb5", b"").replace(b"\xd3", b"")
+    out, c = run(noise + nmea(GGA) + noise)
+    assert len(out) == 1 and c.bytes_skipped == 2 * len(noise) and balanced(c)
+
+
+def test_pending_sentence_at_end_is_accepted_on_flush():
+    framer = NmeaFramer()
+    line = nmea(GGA, b"")
+    assert framer.feed(line) == []  # could still continue
+    assert [s.kind for s in framer.flush()] == ["GGA"]
+
+
+def test_type_counters_are_bounded():
+    data = b"".join(nmea(f"GP{a}{b}Z,1") for a, b in itertools.product("ABCDEFGHIJ", repeat=2))
+    _, c = run(data)
+    assert len(c.by_type) == 65 and c.by_type["other"] == 100 - 64
+
+
+def test_too_small_line_limit_is_refused():
+    with pytest.raises(ValueError, match="max_line_bytes"):
+        NmeaFramer(max_line_bytes=5)

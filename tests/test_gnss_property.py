@@ -1,0 +1,142 @@
+"""Property tests: garbage and mutated receiver streams never raise, counts add up, and
+the way the stream is chunked does not change the result.
+
+``HYPOTHESIS_PROFILE=long`` runs every property with 10,000 examples (the profile is
+registered here because tests/conftest.py is not this area's file).
+"""
+
+from __future__ import annotations
+
+import functools
+import operator
+import os
+import struct
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from drivers.gnss.decoder import GnssDecoder
+from drivers.gnss.framer import NmeaFramer
+
+settings.register_profile("long", max_examples=10_000, deadline=None)
+LONG = os.environ.get("HYPOTHESIS_PROFILE") == "long"
+
+
+def examples(n: int) -> settings:
+    return settings(max_examples=settings.get_profile("long").max_examples if LONG else n,
+                    deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def nmea(body: str) -> bytes:
+    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}\r\n".encode()
+
+
+def ubx(payload: bytes) -> bytes:
+    covered = struct.pack("<BBH", 0x01, 0x07, len(payload)) + payload
+    a = b = 0
+    for byte in covered:
+        a = (a + byte) & 0xFF
+        b = (b + a) & 0xFF
+    return b"\xb5\x62" + covered + bytes((a, b))
+
+
+PIECES = [
+    nmea("GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"),
+    nmea("GPGGA,,,,,,0,,,,,,,,"),
+    nmea("GNRMC,083559.00,A,4717.11437,N,00833.91522,E,0.004,77.52,091202,,,A,V"),
+    nmea("GNVTG,77.52,T,,M,0.004,N,0.008,K,A"),
+    nmea("GPHDT,123.456,T"),
+    nmea("GNTHS,77.52,A"),
+    nmea("GNGST,082356.00,1.0,,,,1.7,1.3,2.2"),
+    nmea("GNGSA,A,3,05,12,14,19,25,29,,,,,,,1.21,0.66,1.01,1"),
+    nmea("PUBX,00,081350.00,4717.113210,N"),
+    b"# a comment line\n",
+    ubx(bytes(range(92))),
+    b"\xd3\x00\x13" + bytes(19) + b"\x00\x00\x00",  # RTCM-shaped, CRC wrong
+]
+
+streams = st.lists(st.sampled_from(PIECES), max_size=25).map(b"".join)
+
+
+@st.composite
+def mutated(draw) -> bytes:
+    data = bytearray(draw(streams))
+    for _ in range(draw(st.integers(0, 6))):
+        op = draw(st.sampled_from(["flip", "insert", "delete"]))
+        i = draw(st.integers(0, len(data)))
+        if op == "insert":
+            data[i:i] = draw(st.binary(min_size=1, max_size=8))
+        elif data and i < len(data):
+            if op == "flip":
+                data[i] ^= 1 << draw(st.integers(0, 7))
+            else:
+                del data[i]
+    return bytes(data)
+
+
+any_stream = st.one_of(st.binary(max_size=600), streams, mutated())
+
+
+def decode_in_chunks(data: bytes, cuts: list[int], max_line: int = 120):
+    decoder = GnssDecoder(max_line_bytes=max_line)
+    records = []
+    last = 0
+    for cut in sorted(c % (len(data) + 1) for c in cuts):
+        records += decoder.decode(data[last:cut], 1.0)
+        last = cut
+    records += decoder.decode(data[last:], 1.0)
+    records += decoder.flush(1.0)
+    return records, decoder.counters
+
+
+@examples(150)
+@given(data=any_stream, cuts=st.lists(st.integers(0, 10_000), max_size=12),
+       max_line=st.integers(11, 200))
+def test_chunking_never_changes_the_result_and_bytes_add_up(data, cuts, max_line):
+    whole, c_whole = decode_in_chunks(data, [], max_line)
+    split, c_split = decode_in_chunks(data, cuts, max_line)
+    assert split == whole
+    assert c_split == c_whole
+    c = c_whole
+    assert c["bytes_total"] == len(data)
+    assert c["bytes_total"] == c["bytes_sentence"] + c["bytes_binary"] + c["bytes_skipped"]
+    assert c["bytes_comment"] <= c["bytes_skipped"]
+    assert c["sentences"] == sum(v for k, v in c.items() if k.startswith("type_"))
+    parsed = sum(v for k, v in c.items() if k.startswith("records_"))
+    assert parsed + c["unparsed"] + c["no_data"] + c["ignored"] == c["sentences"]
+    assert len(whole) == parsed
+
+
+@examples(150)
+@given(data=st.binary(max_size=2000))
+def test_random_bytes_one_at_a_time_equals_whole(data):
+    a, b = NmeaFramer(), NmeaFramer()
+    one = [s for i in range(len(data)) for s in a.feed(data[i:i + 1])] + a.flush()
+    assert one == b.feed(data) + b.flush()
+    assert a.counters == b.counters
+
+
+@examples(150)
+@given(data=streams)
+def test_intact_streams_lose_nothing(data):
+    framer = NmeaFramer()
+    framer.feed(data)
+    framer.flush()
+    c = framer.counters
+    comments, rtcm_bad = data.count(b"# a comment line\n"), data.count(b"\xd3\x00\x13")
+    assert c.bytes_skipped == comments * 17 + rtcm_bad * 25
+    assert c.bad_checksum == c.no_checksum == c.malformed == c.overlong == 0
+    assert c.ubx_frames == data.count(b"\xb5\x62\x01\x07")
+
+
+@examples(150)
+@given(body=st.text(alphabet=st.characters(min_codepoint=0x20, max_codepoint=0x7E,
+                                           exclude_characters="$*"), max_size=100),
+       kind=st.sampled_from(["GNGGA", "GPRMC", "GNVTG", "GPHDT", "GNTHS", "GPGST"]))
+def test_checksum_valid_garbage_fields_never_raise(body, kind):
+    decoder = GnssDecoder(max_line_bytes=200)
+    decoder.decode(nmea(f"{kind},{body}"), 2.0)
+    c = decoder.counters
+    assert c["sentences"] == 1
+    assert sum(v for k, v in c.items() if k.startswith("records_")) + c["unparsed"] + \
+        c["no_data"] == 1
