@@ -316,7 +316,10 @@ def _check_value(key: str, value: Any, ftype: Any, meta: dict[str, Any], errors:
         if isinstance(value, bool) or not isinstance(value, int | float):
             errors.append(f"{key}: expected a number, got {value!r}")
             return None
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer literal beyond the float range
+            value = math.inf
         if math.isinf(value) or (math.isnan(value) and not meta.get("nan_ok")):
             errors.append(f"{key}: must be a finite number, got {value!r}")
             return None
@@ -422,7 +425,7 @@ def load_config(path: str | Path) -> Config:
         data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ConfigError(str(p), [f"not UTF-8 text: {exc}"]) from exc
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer literal over 4300 digits
         raise ConfigError(str(p), [f"TOML syntax error: {exc}"]) from exc
     return parse_config(data, str(p))
 
