@@ -18,6 +18,7 @@ from daemon.config import ControlConfig, GuidanceConfig, VehicleConfig
 from daemon.control import CONTROLLERS, VehicleState, make_controller, mix
 from daemon.guidance import PathTracker, PoseInput
 from daemon.refpath import ReferencePath
+from hil import scenarios
 
 DT = 0.02
 VEHICLE = VehicleConfig(track_gauge_m=0.68, track_length_m=1.04, max_speed_mps=1.0,
@@ -26,31 +27,15 @@ CONTROL = ControlConfig(speed_mps=0.5)
 GUIDANCE = GuidanceConfig()
 
 
-def path_from_points(x: np.ndarray, y: np.ndarray, speed: float = 0.5) -> ReferencePath:
-    dx, dy = np.gradient(x), np.gradient(y)
-    heading = np.unwrap(np.arctan2(dy, dx))
-    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
-    curvature = np.gradient(heading, s)
-    n = len(x)
-    return ReferencePath(x=x, y=y, heading=np.angle(np.exp(1j * heading)), curvature=curvature,
-                         s=s, speed=np.full(n, speed), kind=("line",) * n)
+def uturn_path() -> tuple[ReferencePath, float]:
+    """The paper U-turn and the arc length where its turn starts."""
+    scenario = scenarios.uturn(CONTROL.speed_mps, VEHICLE.max_lateral_accel_mps2)
+    assert scenario.turn_start_s is not None
+    return scenario.path, scenario.turn_start_s
 
 
-def straight_path(length: float = 30.0, step: float = 0.05) -> ReferencePath:
-    x = np.arange(0.0, length + step / 2, step)
-    return path_from_points(x, np.zeros_like(x))
-
-
-def uturn_path(step: float = 0.05) -> tuple[ReferencePath, float]:
-    """Paper U-turn; returns the path and the arc length where the turn starts."""
-    leg1 = np.arange(1.0, 25.0, step)
-    # half ellipse centred (25, 0), semi-axes 7 (east) and 10 (north): (25,-10) -> (32,0) -> (25,10)
-    t = np.linspace(-math.pi / 2, math.pi / 2, int(math.pi * 8.6 / step))
-    tx, ty = 25.0 + 7.0 * np.cos(t), 10.0 * np.sin(t)
-    leg2 = np.arange(25.0 - step, 1.0 - step / 2, -step)
-    x = np.concatenate((leg1, tx, leg2))
-    y = np.concatenate((np.full_like(leg1, -10.0), ty, np.full_like(leg2, 10.0)))
-    return path_from_points(x, y), 24.0
+def straight_path() -> ReferencePath:
+    return scenarios.straight(CONTROL.speed_mps).path
 
 
 @dataclass

@@ -1,0 +1,179 @@
+"""PathTracker: xte sign, heading error, monotone matching on a hairpin, speed, finish."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from daemon.config import GuidanceConfig, VehicleConfig
+from daemon.guidance import PathTracker, PoseInput, TrackingError, wrap_angle
+from daemon.refpath import ReferencePath
+
+GUIDANCE = GuidanceConfig()
+VEHICLE = VehicleConfig()
+
+
+def line(heading: float = 0.0, length: float = 20.0, step: float = 0.1,
+         speed: float = 0.5) -> ReferencePath:
+    s = np.arange(0.0, length + step / 2, step)
+    n = len(s)
+    return ReferencePath(x=s * math.cos(heading), y=s * math.sin(heading),
+                         heading=np.full(n, wrap_angle(heading)), curvature=np.zeros(n), s=s,
+                         speed=np.full(n, speed), kind=("line",) * n)
+
+
+def hairpin(gap: float = 1.0, leg: float = 10.0, step: float = 0.05,
+            speed: float = 0.5) -> ReferencePath:
+    """East along y=0, a left half circle of diameter ``gap``, west along y=gap."""
+    r = gap / 2
+    a = np.arange(0.0, leg, step)
+    t = np.linspace(-math.pi / 2, math.pi / 2, math.ceil(math.pi * r / step) + 1)
+    b = leg - np.arange(step, leg + step / 2, step)
+    x = np.concatenate((a, leg + r * np.cos(t), b))
+    y = np.concatenate((np.zeros_like(a), r + r * np.sin(t), np.full_like(b, gap)))
+    heading = np.concatenate((np.zeros_like(a), t + math.pi / 2, np.full_like(b, math.pi)))
+    curvature = np.concatenate((np.zeros_like(a), np.full_like(t, 1 / r), np.zeros_like(b)))
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    n = len(x)
+    return ReferencePath(x=x, y=y, heading=np.array([wrap_angle(h) for h in heading]),
+                         curvature=curvature, s=s, speed=np.full(n, speed), kind=("line",) * n)
+
+
+def tracker(path: ReferencePath, speed: float = 0.5) -> PathTracker:
+    return PathTracker(path, GUIDANCE, VEHICLE, speed)
+
+
+def settle(tr: PathTracker, pose: PoseInput) -> TrackingError:
+    """Update until the match stops moving (it advances at most one search window per call)."""
+    err = tr.update(pose)
+    for _ in range(20):
+        nxt = tr.update(pose)
+        if nxt.s == err.s:
+            return nxt
+        err = nxt
+    raise AssertionError("match never settled")
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(1.0, 15.0), st.floats(-2.0, 2.0),
+       st.floats(-math.pi, math.pi))
+def test_xte_positive_left_and_heading_error_wrapped(path_heading: float, along: float,
+                                                     offset: float, vehicle_heading: float) -> None:
+    path = line(path_heading)
+    tr = PathTracker(path, GuidanceConfig(acquire_window_m=30.0), VEHICLE, 0.5)
+    c, s = math.cos(path_heading), math.sin(path_heading)
+    e = along * c - offset * s  # ``offset`` metres along the left normal
+    n = along * s + offset * c
+    err = tr.update(PoseInput(e, n, vehicle_heading, 0.5))
+    assert math.isclose(err.xte, offset, abs_tol=1e-6)
+    assert math.isclose(err.s, along, abs_tol=1e-6)
+    assert -math.pi <= err.heading_error < math.pi
+    expected = wrap_angle(vehicle_heading - path_heading)
+    assert math.isclose(math.remainder(err.heading_error - expected, 2 * math.pi), 0.0,
+                        abs_tol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-0.45, 0.45), min_size=20, max_size=20))
+def test_hairpin_progress_is_monotone_and_never_jumps_legs(noise: list[float]) -> None:
+    """Follow the hairpin with lateral noise up to 0.45 m (legs 1 m apart)."""
+    path = hairpin()
+    tr = tracker(path)
+    samples = np.linspace(0.0, path.length_m - 0.01, 400)
+    last_s = -1.0
+    for k, s_true in enumerate(samples):
+        i = min(int(np.searchsorted(path.s, s_true)), len(path) - 1)
+        d = noise[k * len(noise) // len(samples)]
+        h = float(path.heading[i])
+        e = float(path.x[i]) - d * math.sin(h)
+        n = float(path.y[i]) + d * math.cos(h)
+        err = tr.update(PoseInput(e, n, h, 0.5))
+        assert err.s >= last_s
+        last_s = err.s
+        assert abs(err.s - float(path.s[i])) < 0.8  # matched on the right leg
+        assert math.isclose(err.xte, d, abs_tol=0.1) or path.kind[i] != "line"
+
+
+def test_hairpin_vehicle_nearer_the_other_leg_stays_on_its_own_leg() -> None:
+    path = hairpin(gap=1.0)
+    tr = tracker(path)
+    tr.update(PoseInput(2.0, 0.0, 0.0, 0.5))
+    err = tr.update(PoseInput(3.0, 0.7, 0.0, 0.5))  # 0.3 m from the return leg
+    assert err.s < 4.0
+    assert math.isclose(err.xte, 0.7, abs_tol=1e-9)
+
+
+def test_progress_never_decreases_when_reversing() -> None:
+    tr = tracker(line())
+    first = tr.update(PoseInput(5.0, 0.0, 0.0, 0.5))
+    back = tr.update(PoseInput(4.0, 0.0, 0.0, -0.5))
+    assert back.s == first.s and back.index == first.index
+
+
+def test_curve_and_approach_slow_the_target_speed() -> None:
+    path = hairpin(gap=2.0, speed=0.9)  # radius 1 m
+    tr = tracker(path, speed=0.8)
+    v_line = tr.update(PoseInput(2.0, 0.0, 0.0, 0.8)).target_speed
+    assert math.isclose(v_line, 0.8)  # the nominal speed caps the path's 0.9
+    v_before_turn = settle(tr, PoseInput(9.5, 0.0, 0.0, 0.5))
+    assert v_before_turn.curvature == 0.0 and v_before_turn.curvature_preview == 1.0
+    assert math.isclose(v_before_turn.target_speed, math.sqrt(VEHICLE.max_lateral_accel_mps2))
+    for i in range(190, len(path) - 1):  # drive along the turn and the return leg
+        near_end = tr.update(PoseInput(float(path.x[i]), float(path.y[i]),
+                                       float(path.heading[i]), 0.1))
+    remaining = near_end.remaining_m
+    assert math.isclose(near_end.target_speed,
+                        max(math.sqrt(2 * GUIDANCE.approach_decel_mps2 * remaining),
+                            GUIDANCE.approach_min_speed_mps), rel_tol=1e-9)
+
+
+def test_finish_past_the_end_or_stopped_within_tolerance() -> None:
+    tr = tracker(line(length=5.0))
+    assert not tr.update(PoseInput(4.95, 0.0, 0.0, 0.2)).finished  # moving: not yet
+    err = tr.update(PoseInput(5.2, 0.0, 0.0, 0.2))
+    assert err.finished and err.target_speed == 0.0 and err.progress == 1.0
+    assert tr.update(PoseInput(4.0, 0.0, 0.0, 0.0)).finished  # latched
+    tr2 = tracker(line(length=5.0))
+    tr2.update(PoseInput(4.0, 0.0, 0.0, 0.2))
+    assert tr2.update(PoseInput(4.95, 0.02, 0.0, 0.0)).finished
+    far = tracker(line(length=5.0))
+    far.update(PoseInput(4.0, 0.0, 0.0, 0.2))
+    assert not far.update(PoseInput(4.5, 0.0, 0.0, 0.0)).finished  # stopped, but too far
+
+
+def test_approach_floor_keeps_the_vehicle_moving_to_the_end() -> None:
+    tr = tracker(line(length=5.0))
+    tr.update(PoseInput(4.0, 0.0, 0.0, 0.2))
+    err = tr.update(PoseInput(4.9999, 0.0, 0.0, 0.2))
+    assert err.target_speed >= GUIDANCE.approach_min_speed_mps
+
+
+def test_match_advances_at_most_one_window_per_update() -> None:
+    tr = tracker(line(length=20.0))
+    tr.update(PoseInput(0.0, 0.0, 0.0, 0.5))
+    err = tr.update(PoseInput(15.0, 0.0, 0.0, 0.5))
+    assert err.s <= GUIDANCE.search_window_m + 0.1 + 1e-9
+    assert math.isclose(settle(tr, PoseInput(15.0, 0.0, 0.0, 0.5)).s, 15.0)
+
+
+def test_lookahead_point_in_the_body_frame() -> None:
+    tr = tracker(line())
+    ahead = tr.update(PoseInput(2.0, 0.0, 0.0, 1.0))
+    ld = min(max(GUIDANCE.lookahead_time_s * 1.0, GUIDANCE.lookahead_min_m),
+             GUIDANCE.lookahead_max_m)
+    assert math.isclose(ahead.lookahead_forward_m, ld, abs_tol=1e-9)
+    assert abs(ahead.lookahead_left_m) < 1e-9
+    facing_north = tr.update(PoseInput(2.0, 0.0, math.pi / 2, 1.0))
+    assert facing_north.lookahead_left_m < 0.0  # the path is to the right
+    beyond = tracker(line(length=5.0)).update(PoseInput(4.9, 0.0, 0.0, 1.0))
+    assert math.isclose(beyond.lookahead_forward_m, ld, abs_tol=1e-9)  # extended past the end
+
+
+def test_start_s_acquires_mid_path() -> None:
+    path = hairpin(gap=1.0)
+    tr = PathTracker(path, GUIDANCE, VEHICLE, 0.5, start_s=path.length_m - 5.0)
+    err = tr.update(PoseInput(5.0, 0.9, math.pi, 0.5))
+    assert err.s > path.length_m - 7.0
