@@ -344,7 +344,7 @@ def _check_value(key: str, value: Any, ftype: Any, meta: dict[str, Any], errors:
 
 def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
     if not isinstance(data, dict):
-        errors.append(f"{prefix or 'top level'}: expected a table, got {data!r}")
+        errors.append(f"{prefix.rstrip('.') or 'top level'}: expected a table, got {data!r}")
         return cls()
     hints = _resolved_types(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
