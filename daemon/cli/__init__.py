@@ -13,6 +13,9 @@ import sys
 # Sub-command modules under daemon.cli, in the order `mowerctl --help` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
     "gnss",
+    "export",
+    "report",
+    "plan",
 )
 
 

@@ -51,10 +51,10 @@ def order_visits(dist: np.ndarray, params: AcoParams = AcoParams()) -> list[int]
             todo = list(vias)
             while todo:
                 cur = order[-1]
-                w = tau[cur, todo] ** params.alpha * eta[cur, todo] ** params.beta
-                total = w.sum()
-                pick = rng.choice(len(todo), p=w / total) if total > 0 else 0
-                order.append(int(todo.pop(int(pick))))
+                cum = np.cumsum(tau[cur, todo] ** params.alpha * eta[cur, todo] ** params.beta)
+                # roulette wheel (cheaper than Generator.choice, which re-validates p)
+                pick = int(np.searchsorted(cum, rng.random() * cum[-1], side="right"))
+                order.append(int(todo.pop(min(pick, len(todo) - 1))))
             order.append(n - 1)
             length = route_length(dist, order)
             if length < best_len - 1e-12:

@@ -114,6 +114,14 @@ class PlanResult:
     cells: np.ndarray  # the joined grid path (row, col)
 
 
+def warm_up() -> None:
+    """Load (or compile) the numba functions now, so that the next ``plan`` times planning only."""
+    free = np.zeros((3, 3), dtype=bool)
+    cells = grid_search(free, (0, 0), (2, 2)).cells
+    key_points(free, cells)
+    first_collision(free, np.array([0.5, 2.5]), np.array([0.5, 2.5]))
+
+
 def _cell_of(grid: OccupancyGrid, search: OccupancyGrid, p: Point, name: str) -> tuple[int, int]:
     if not all(math.isfinite(c) for c in p):
         raise PlanInputError(f"{name} {p} is not a finite coordinate")
@@ -195,7 +203,8 @@ def plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...]
                   if k not in ("name", "aco_params")}
     parameters["aco_params"] = asdict(opt.aco_params)
     planner = {"name": opt.name, "parameters": parameters, "map_sha256": grid.checksum,
-               "map_source": grid.source}
+               "map_source": grid.source, "start": list(start), "goal": list(goal),
+               "vias": [list(v) for v in vias], "visit_order": list(stats.visit_order)}
     path = ReferencePath(curve.x, curve.y, curve.heading, curve.curvature, curve.s, speed,
                          curve.kind, grid.geo_origin, planner)
     return PlanResult(path, stats, joined)
