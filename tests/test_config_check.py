@@ -1,0 +1,179 @@
+"""mowerd --check-config, the shipped examples, the generated reference, config fuzzing."""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import tomllib
+import types
+from pathlib import Path
+
+import pytest
+import structlog
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import daemon
+from daemon import config_reference
+from daemon.config import ConfigError, describe, load_config
+from daemon.main import main
+
+EXAMPLES = sorted(config_reference.EXAMPLES_DIR.glob("*.toml"))
+KEYS = [key for key, *_ in describe()]
+
+
+def _flatten(doc: dict, prefix: str = "") -> set[str]:
+    out: set[str] = set()
+    for k, v in doc.items():
+        out |= _flatten(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}"}
+    return out
+
+
+def _check(tmp_path: Path, text: str, capsys) -> tuple[int, list[str]]:
+    path = tmp_path / "mower.toml"
+    path.write_text(text)
+    rc = main(["--check-config", str(path)])
+    return rc, capsys.readouterr().err.splitlines()
+
+
+def test_two_examples_ship() -> None:
+    assert {p.name for p in EXAMPLES} == {"field-g33.toml", "sil.toml"}
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
+def test_example_validates_and_lists_every_key_with_a_comment(path: Path, capsys) -> None:
+    assert main(["--check-config", str(path)]) == 0
+    assert capsys.readouterr().out.strip() == f"{path}: ok"
+    text = path.read_text()
+    assert _flatten(tomllib.loads(text)) == set(KEYS)
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if "=" in line and not line.startswith("#"):
+            assert lines[i - 1].startswith("# "), f"{path.name}:{i + 1} has no comment"
+
+
+def test_field_example_is_the_paper_machine() -> None:
+    cfg = load_config(config_reference.EXAMPLES_DIR / "field-g33.toml")
+    v = cfg.vehicle
+    assert (v.track_length_m, v.track_gauge_m, v.min_turn_radius_m) == (0.60, 0.75, 2.0)
+    assert v.max_track_speed_mps == 1.5 and cfg.control.max_yaw_rate_rps == 0.2
+    assert (cfg.can.interface, cfg.can.channel) == ("socketcan", "can0")
+
+
+def test_sil_example_uses_vcan_and_tmp() -> None:
+    cfg = load_config(config_reference.EXAMPLES_DIR / "sil.toml")
+    assert (cfg.can.interface, cfg.can.channel) == ("socketcan", "vcan0")
+    assert cfg.files.state_dir.startswith("/tmp/") and cfg.gnss.port.startswith("/tmp/")
+
+
+def test_generated_files_are_up_to_date() -> None:
+    assert config_reference.main(["--check"]) == 0, "run: python -m daemon.config_reference"
+    doc = config_reference.DOC_PATH.read_text()
+    for key in KEYS:
+        assert f"| `{key}` |" in doc
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("[vehicle]\ngauge = 1.0\n", "vehicle.gauge: unknown key"),
+    ("[vehicles]\n", "vehicles: unknown key"),
+    ("[timeouts]\nimu_s = 'fast'\n", "timeouts.imu_s: expected a number"),
+    ("[loop]\noverrun_streak_limit = 2.5\n", "loop.overrun_streak_limit: expected an integer"),
+    ("[telemetry]\nenabled = 1\n", "telemetry.enabled: expected true or false"),
+    ("[vehicle]\nmax_track_speed_mps = 9.0\n",
+     "vehicle.max_track_speed_mps: 9.0 is outside the allowed range [0.05, 3.0]"),
+    ("[vehicle]\nmax_accel_mps2 = inf\n", "vehicle.max_accel_mps2: must be a finite number"),
+    ("[can]\ninterface = 'socketcn'\n", "can.interface: 'socketcn' is not one of 'socketcan'"),
+    ("[control]\nspeed_mps = 1.2\n", "control.speed_mps: must not exceed vehicle.max_speed_mps"),
+    ("[gnss]\norigin_lat_deg = 52.0\n", "gnss.origin_lat_deg / gnss.origin_lon_deg"),
+    ("vehicle = 3\n", "vehicle: expected a table"),
+    ("[vehicle\n", "TOML syntax error"),
+    ("a = " + "9" * 5000 + "\n", "TOML syntax error"),
+])
+def test_each_kind_of_error_names_the_key(tmp_path: Path, capsys, text: str,
+                                          expected: str) -> None:
+    rc, err = _check(tmp_path, text, capsys)
+    assert rc == 2
+    assert any(expected in line for line in err), err
+    assert all(line.startswith(str(tmp_path / "mower.toml") + ": ") for line in err)
+
+
+def test_every_error_is_reported_one_per_line(tmp_path: Path, capsys) -> None:
+    text = "[vehicle]\nmax_accel_mps2 = -1\ntrack_width_m = 'wide'\n[loop]\nrate_hz = 1000\n"
+    rc, err = _check(tmp_path, text, capsys)
+    assert rc == 2 and len(err) == 3
+    assert {line.split(": ")[1] for line in err} == {
+        "vehicle.max_accel_mps2", "vehicle.track_width_m", "loop.rate_hz"}
+
+
+def test_syntax_error_names_the_line(tmp_path: Path, capsys) -> None:
+    rc, err = _check(tmp_path, "[vehicle]\ntrack_gauge_m 0.75\n", capsys)
+    assert rc == 2 and "line 2" in err[0]
+
+
+def test_missing_and_non_utf8_file(tmp_path: Path, capsys) -> None:
+    assert main(["--check-config", str(tmp_path / "nope.toml")]) == 2
+    assert "cannot read file" in capsys.readouterr().err
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(b"[gnss]\nport = '\xe9'\n")
+    assert main(["--check-config", str(bad)]) == 2
+    assert "not UTF-8" in capsys.readouterr().err
+
+
+def test_config_runs_the_service_with_the_validated_config(monkeypatch, capsys) -> None:
+    seen = []
+    service = types.ModuleType("daemon.service")
+    service.run = lambda cfg: seen.append(cfg) or 7
+    monkeypatch.setitem(sys.modules, "daemon.service", service)
+    monkeypatch.setattr(daemon, "service", service, raising=False)
+    path = config_reference.EXAMPLES_DIR / "sil.toml"
+    try:
+        assert main(["--config", str(path), "--log-json"]) == 7
+    finally:
+        structlog.reset_defaults()
+    assert len(seen) == 1 and repr(seen[0]) == repr(load_config(path))  # nan != nan
+
+
+def test_config_error_stops_before_the_service(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[can]\nchannel = ''\n")
+    assert main(["--config", str(path)]) == 2
+    assert "can.channel: expected a non-empty string" in capsys.readouterr().err
+
+
+def test_arguments_are_required() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([])
+    assert exc.value.code == 2
+
+
+# ----------------------------------------------------------------------------- fuzzing
+
+_SECTIONS = [*sorted({k.split(".")[0] for k in KEYS}), "bogus", "vehicle.sub"]
+_NAMES = [*sorted({k.split(".")[1] for k in KEYS}), "x", "gauge", "1"]
+_VALUES = st.one_of(
+    st.integers(-10**30, 10**30).map(str),
+    st.floats(allow_nan=True, allow_infinity=True).map(
+        lambda f: {"nan": "nan", "inf": "inf", "-inf": "-inf"}.get(repr(f), repr(f))),
+    st.sampled_from(["true", "false", "''", "'can0'", "\"vcan0\"", "[]", "[1, 2]", "{}",
+                     "{a = 1}", "1979-05-27", "0x10", "1e400", "=", "'", "[", "nan"]),
+    st.text(max_size=8).map(repr),
+)
+_LINE = st.one_of(
+    st.sampled_from(_SECTIONS).map(lambda s: f"[{s}]"),
+    st.sampled_from(_SECTIONS).map(lambda s: f"[[{s}]]"),
+    st.tuples(st.sampled_from(_NAMES), _VALUES).map(lambda kv: f"{kv[0]} = {kv[1]}"),
+    st.tuples(st.sampled_from(KEYS), _VALUES).map(lambda kv: f"{kv[0]} = {kv[1]}"),
+    st.text(max_size=12),
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(_LINE, max_size=12))
+def test_random_toml_documents_only_ever_raise_config_error(lines: list[str]) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "fuzz.toml"
+        path.write_text("\n".join(lines), encoding="utf-8", errors="surrogatepass")
+        try:
+            load_config(path)
+        except ConfigError as exc:
+            assert exc.errors and all(isinstance(e, str) and e for e in exc.errors)
