@@ -137,7 +137,7 @@ class SafetySupervisor:
         latch = state in _RUN_STATES and FaultCode.ESTOP not in active
         fault = active[0] if active and latch else None
         not_ready = bool(active) or not inputs.estimator_valid or not held
-        if state is _S.ARMED and not_ready and not active:
+        if state in (_S.ARMED, _S.PAUSED) and not_ready and not active:
             reasons.append("waiting: " + ("estimator invalid" if not inputs.estimator_valid
                                           else f"RTK fix not yet held {cfg.rtk.debounce_s:g} s"))
         return SafetyVerdict(

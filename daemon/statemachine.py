@@ -100,7 +100,7 @@ class StateMachine:
         if self._state is not src:
             return self._refuse(event, f"state {self._state.name}")
         if not ready:
-            return self._refuse(event, why_not)
+            return self._refuse(event, why_not or "inputs not ready")
         return self._go(S.FOLLOWING, reason)
 
     # ------------------------------------------------------------------ operator events

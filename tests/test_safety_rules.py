@@ -209,6 +209,8 @@ def test_armed_waits_for_the_debounce_and_the_estimator():
     v = sup.evaluate(healthy(NOW + 1.0, state=S.ARMED, estimator_valid=False), NOW + 1.0)
     assert not v.ready and v.fault is None and v.reasons == ("waiting: estimator invalid",)
     assert sup.evaluate(healthy(NOW + 1.1, state=S.ARMED), NOW + 1.1).ready
+    v = sup.evaluate(healthy(NOW + 1.2, state=S.PAUSED, fix_quality=5), NOW + 1.2)
+    assert not v.ready and v.reasons == ("waiting: RTK fix not yet held 1 s",)
 
 
 def test_timed_out_gnss_breaks_the_debounce():

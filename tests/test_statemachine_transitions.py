@@ -63,6 +63,7 @@ def test_pause_resume_finish_stop():
     assert sm.pause().reason == "pause refused: state PAUSED"
     assert sm.resume(False, "RTK fix not yet held 1 s").reason == \
         "resume refused: RTK fix not yet held 1 s"
+    assert sm.resume(False, "").reason == "resume refused: inputs not ready"
     assert sm.resume(True) == Transition(S.PAUSED, S.FOLLOWING, "operator resume")
     assert sm.finished() == Transition(S.FOLLOWING, S.FINISHED, "end of path")
     assert sm.resume(True).reason == "resume refused: state FINISHED"
