@@ -51,7 +51,8 @@ class PlantParams:
     y_icr_right_m: float = -0.34
     x_icr_m: float = 0.0  # longitudinal ICR offset (causes lateral body velocity when turning)
     track_tau_s: float = 0.08  # first-order lag of each track's speed
-    max_track_accel_mps2: float = 2.0  # physical acceleration limit of a track
+    max_track_accel_mps2: float = 2.0  # traction limit of a track (|v| growing)
+    max_track_decel_mps2: float = 8.0  # braking limit of a track (|v| shrinking)
     max_track_speed_mps: float = 1.6  # physical saturation of a track
     slip_left: float = 0.0  # longitudinal slip ratio: ground speed = belt speed * (1 - slip)
     slip_right: float = 0.0
@@ -119,14 +120,8 @@ class TrackedVehicle:
     def step(self, target_left: float, target_right: float, rate_limit: float) -> None:
         """Advance one physics step towards the target belt speeds (slew ``rate_limit`` m/s^2)."""
         p, dt = self.p, self.dt
-        max_dv = min(rate_limit, p.max_track_accel_mps2) * dt
-        vmax = p.max_track_speed_mps
-        dl = (target_left - self.v_left) * self._lag
-        dr = (target_right - self.v_right) * self._lag
-        vl = self.v_left + (max_dv if dl > max_dv else -max_dv if dl < -max_dv else dl)
-        vr = self.v_right + (max_dv if dr > max_dv else -max_dv if dr < -max_dv else dr)
-        vl = vmax if vl > vmax else -vmax if vl < -vmax else vl
-        vr = vmax if vr > vmax else -vmax if vr < -vmax else vr
+        vl = self._track_step(self.v_left, target_left, rate_limit)
+        vr = self._track_step(self.v_right, target_right, rate_limit)
         self.v_left, self.v_right = vl, vr
 
         speed_sum = abs(vl) + abs(vr)
@@ -152,6 +147,17 @@ class TrackedVehicle:
         self.n += (vx * s + vy * c) * dt
         h = self.heading + omega * dt
         self.heading = (h + math.pi) % (2.0 * math.pi) - math.pi
+
+    def _track_step(self, v: float, target: float, rate_limit: float) -> float:
+        """First-order lag towards ``target``, slew- and traction/brake-limited, saturated."""
+        p = self.p
+        dv = (target - v) * self._lag
+        braking = v * dv < 0.0
+        max_dv = min(rate_limit, p.max_track_decel_mps2 if braking else p.max_track_accel_mps2) \
+            * self.dt
+        v += max_dv if dv > max_dv else -max_dv if dv < -max_dv else dv
+        vmax = p.max_track_speed_mps
+        return vmax if v > vmax else -vmax if v < -vmax else v
 
     @property
     def velocity_enu(self) -> tuple[float, float]:
