@@ -1,0 +1,271 @@
+"""daemon.control_socket: a real Unix socket server in its thread, garbage included."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import socket
+import stat
+import threading
+import time
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from daemon.control_socket import (
+    COMMANDS,
+    ControlClientError,
+    ControlServer,
+    LoopMailbox,
+    PeerCred,
+    request_limit,
+    send_request,
+    upload_bytes,
+)
+
+LIMIT = 4096
+
+
+class Recorder:
+    def __init__(self):
+        self.calls: list[tuple[dict, PeerCred]] = []
+
+    def __call__(self, request, peer):
+        self.calls.append((request, peer))
+        if request["cmd"] == "upload":
+            return {"ok": True, "size": len(upload_bytes(request))}
+        if request["cmd"] == "stop" and request.get("explode"):
+            raise RuntimeError("handler bug")
+        return {"ok": True, "cmd": request["cmd"]}
+
+
+@pytest.fixture
+def server(tmp_path):
+    recorder = Recorder()
+    srv = ControlServer(tmp_path / "control.sock", recorder, max_request_bytes=LIMIT,
+                        max_clients=3, idle_timeout_s=30.0)
+    srv.start()
+    srv.recorder = recorder
+    yield srv
+    srv.close()
+
+
+class Conn:
+    def __init__(self, path):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(5.0)
+        self.sock.connect(str(path))
+        self.reader = self.sock.makefile("rb")
+
+    def ask(self, raw: bytes) -> dict:
+        self.sock.sendall(raw)
+        return self.read()
+
+    def read(self) -> dict:
+        line = self.reader.readline()
+        assert line.endswith(b"\n"), f"no reply line: {line!r}"
+        return json.loads(line)
+
+    def close(self):
+        self.reader.close()
+        self.sock.close()
+
+
+def test_status_round_trip_carries_peer_credentials(server):
+    assert send_request(server.path, {"cmd": "status"}) == {"ok": True, "cmd": "status"}
+    request, peer = server.recorder.calls[-1]
+    assert request == {"cmd": "status"}
+    assert peer == PeerCred(pid=os.getpid(), uid=os.getuid(), gid=os.getgid())
+
+
+def test_socket_mode_is_0660(server):
+    assert stat.S_IMODE(server.path.stat().st_mode) == 0o660
+
+
+def test_several_requests_on_one_connection_answered_in_order(server):
+    conn = Conn(server.path)
+    conn.sock.sendall(b'{"cmd":"start"}\n\n{"cmd":"pause"}\n{"cmd":"resume"}\n')
+    assert [conn.read()["cmd"] for _ in range(3)] == ["start", "pause", "resume"]
+    conn.close()
+
+
+@pytest.mark.parametrize(
+    ("raw", "error"),
+    [
+        (b"{nope\n", "malformed JSON"),
+        (b"[1, 2]\n", "must be a JSON object"),
+        (b'{"cmd": "launch"}\n', "unknown command 'launch'"),
+        (b'{"verb": "status"}\n', "request has no 'cmd'"),
+        (b'{"cmd": ["status"]}\n', "unknown command \"['status']\""),
+        (b"\xff\xfe\n", "malformed JSON"),
+        (b"[" * 100_000 + b"\n", "larger than"),
+        (b'{"cmd": "stop", "explode": true}\n', "internal error in stop: RuntimeError"),
+        (b'{"cmd": "upload", "data_b64": "***"}\n', "not valid base64"),
+    ],
+)
+def test_bad_requests_get_an_error_and_the_connection_survives(server, raw, error):
+    conn = Conn(server.path)
+    reply = conn.ask(raw)
+    assert reply["ok"] is False and error in reply["error"]
+    if b"larger" not in raw and len(raw) < LIMIT:
+        assert conn.ask(b'{"cmd":"status"}\n')["ok"] is True
+    conn.close()
+    assert send_request(server.path, {"cmd": "status"})["ok"] is True
+
+
+def test_oversized_request_is_refused_and_closed_without_a_newline(server):
+    conn = Conn(server.path)
+    conn.sock.sendall(b'{"cmd": "upload", "data_b64": "' + b"A" * (2 * LIMIT))
+    reply = conn.read()
+    assert reply["ok"] is False and f"larger than {LIMIT} bytes" in reply["error"]
+    assert conn.reader.readline() == b""  # closed by the server
+    conn.close()
+
+
+def test_upload_carries_exact_bytes(server):
+    data = bytes(range(256)) * 4
+    reply = send_request(server.path, {"cmd": "upload", "data_b64": base64.b64encode(data)
+                                       .decode()})
+    assert reply == {"ok": True, "size": len(data)}
+    assert request_limit(3000) == 4000 + 4096
+
+
+def test_too_many_clients_get_an_error_others_keep_working(server):
+    held = [Conn(server.path) for _ in range(3)]
+    for c in held:
+        assert c.ask(b'{"cmd":"status"}\n')["ok"]
+    extra = Conn(server.path)
+    reply = extra.read()
+    assert reply["ok"] is False and "too many clients" in reply["error"]
+    assert extra.reader.readline() == b""
+    extra.close()
+    assert held[0].ask(b'{"cmd":"paths"}\n')["cmd"] == "paths"
+    for c in held:
+        c.close()
+
+
+def test_a_stuck_client_does_not_block_others(server):
+    stuck = Conn(server.path)
+    stuck.sock.sendall(b'{"cmd": "sta')  # never finishes its line
+    assert send_request(server.path, {"cmd": "status"}, timeout_s=2.0)["ok"]
+    stuck.close()
+
+
+def test_idle_clients_are_dropped(tmp_path):
+    srv = ControlServer(tmp_path / "c.sock", Recorder(), max_request_bytes=LIMIT,
+                        idle_timeout_s=0.2)
+    with srv:
+        conn = Conn(srv.path)
+        assert conn.reader.readline() == b""  # the server hung up on the silent client
+        conn.close()
+
+
+def test_stale_socket_is_replaced_live_one_refused(tmp_path):
+    path = tmp_path / "c.sock"
+    stale = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    stale.bind(str(path))
+    stale.close()  # the file remains, nobody listens: a crashed daemon's leftover
+    with ControlServer(path, Recorder(), max_request_bytes=LIMIT) as srv:
+        assert send_request(srv.path, {"cmd": "status"})["ok"]
+        with pytest.raises(FileExistsError, match="another daemon"):
+            ControlServer(path, Recorder(), max_request_bytes=LIMIT).start()
+    assert not path.exists()
+
+
+def test_client_errors_are_operator_readable(tmp_path):
+    with pytest.raises(ControlClientError, match="no such socket"):
+        send_request(tmp_path / "missing.sock", {"cmd": "status"})
+    path = tmp_path / "dead.sock"
+    dead = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    dead.bind(str(path))
+    dead.close()
+    with pytest.raises(ControlClientError, match="connection refused"):
+        send_request(path, {"cmd": "status"})
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner,
+                                                                 max_size=3),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(garbage=st.lists(st.binary(max_size=300) | json_values.map(
+    lambda v: json.dumps({"cmd": v}).encode()), min_size=1, max_size=4))
+def test_garbage_lines_each_get_one_reply_and_never_break_the_server(server, garbage):
+    lines = [g.replace(b"\n", b" ") for g in garbage]
+    conn = Conn(server.path)
+    conn.sock.sendall(b"".join(line + b"\n" for line in lines))
+    for line in lines:
+        if not line.strip():
+            continue
+        reply = conn.read()
+        assert isinstance(reply["ok"], bool)
+        if reply["ok"]:
+            assert json.loads(line)["cmd"] in COMMANDS
+        else:
+            assert reply["error"]
+    assert conn.ask(b'{"cmd":"status"}\n') == {"ok": True, "cmd": "status"}
+    conn.close()
+
+
+# --------------------------------------------------------------------------- LoopMailbox
+
+
+def test_mailbox_runs_requests_in_the_loop_thread():
+    mailbox = LoopMailbox(reply_timeout_s=5.0)
+    peer = PeerCred(1, 2, 3)
+    seen = []
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            mailbox.serve(lambda req, p: seen.append((threading.current_thread().name, req,
+                                                      p)) or {"ok": True}, max_requests=1)
+            time.sleep(0.001)
+
+    t = threading.Thread(target=loop, name="control-loop")
+    t.start()
+    try:
+        assert mailbox.submit({"cmd": "start"}, peer) == {"ok": True}
+    finally:
+        stop.set()
+        t.join()
+    assert seen == [("control-loop", {"cmd": "start"}, peer)]
+
+
+def test_mailbox_times_out_and_withdraws_the_request():
+    mailbox = LoopMailbox(reply_timeout_s=0.05)
+    reply = mailbox.submit({"cmd": "start"}, PeerCred(1, 2, 3))
+    assert reply["ok"] is False and "nothing was done" in reply["error"]
+    ran = []
+    assert mailbox.serve(lambda req, p: ran.append(req) or {"ok": True}) == 0
+    assert ran == []
+
+
+def test_mailbox_serve_never_blocks_and_caps_work_per_tick():
+    mailbox = LoopMailbox(reply_timeout_s=5.0, capacity=2)
+    assert mailbox.serve(lambda req, p: {"ok": True}) == 0
+    replies = []
+    threads = [threading.Thread(target=lambda i=i: replies.append(
+        mailbox.submit({"cmd": "stop", "i": i}, PeerCred(0, 0, 0)))) for i in range(3)]
+    for t in threads:
+        t.start()
+    deadline = time.monotonic() + 5.0
+    while len(replies) < 1 and time.monotonic() < deadline:  # the third finds the queue full
+        time.sleep(0.001)
+    assert replies and "daemon busy" in replies[0]["error"]
+    while mailbox.serve(lambda req, p: {"ok": True, "i": req["i"]}, max_requests=1) == 0:
+        time.sleep(0.001)
+    while mailbox.serve(lambda req, p: 1 / 0, max_requests=5) == 0:
+        time.sleep(0.001)
+    for t in threads:
+        t.join()
+    oks = sorted(r["ok"] for r in replies)
+    assert oks == [False, False, True]
+    assert any("ZeroDivisionError" in r.get("error", "") for r in replies)
