@@ -89,3 +89,15 @@ def test_dbc_documents_counter_and_crc_rule() -> None:
     text = Path(dbc.DBC_PATH).read_text()
     for phrase in ("E2E Profile 2", "CRC-8H2F", "E2EDataID", "wraps 15 -> 0", "counter jump"):
         assert phrase in text
+
+
+def test_docs_frame_tables_match_the_dbc() -> None:
+    from dbc import reference
+
+    assert reference.main(["--check"]) == 0, "run: python -m dbc.reference"
+    doc = reference.DOC_PATH.read_text()
+    for msg in dbc.load_database().messages:
+        for sig in msg.signals:
+            assert f"| `{msg.name}` | `{sig.name}` |" in doc
+    for phrase in ("CRC-8H2F", "E2EDataID", "wraps 15 -> 0", "latched"):
+        assert phrase in doc
