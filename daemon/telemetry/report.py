@@ -1,0 +1,72 @@
+"""A run's report: PNG plots and ``summary.json`` (T, G, distance, vibration, statistics)."""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.telemetry import plots
+from daemon.telemetry.store import StoreError, TelemetryStore
+from daemon.telemetry.vibration import mean_vibration_hz
+
+SUMMARY_KEYS = ("path_id", "controller", "outcome", "distance_m", "time_fixed_s",
+                "time_float_s", "time_single_s", "time_nofix_s", "float_fix_recoveries",
+                "gnss_jumps_rejected", "max_correction_age_s", "longest_iteration_s",
+                "stops_by_cause", "samples_dropped", "fuel_h1_m", "fuel_h2_m", "fuel_litres")
+
+
+def _finite(v: Any) -> Any:
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def run_summary(store: TelemetryStore, run_id: int) -> dict[str, Any]:
+    """The paper's Table 5 figures for one run plus the run statistics."""
+    run = store.run(run_id)
+    if run is None:
+        raise StoreError(f"{store.path}: no run {run_id}")
+    mean_hz = run.get("mean_vibration_hz")
+    if mean_hz is None:
+        rows = store.conn.execute("SELECT mean_hz FROM vibration_windows WHERE run_id = ?",
+                                  (run_id,)).fetchall()
+        mean_hz = mean_vibration_hz([r[0] for r in rows])
+    n_windows = store.conn.execute("SELECT count(*) FROM vibration_windows WHERE run_id = ?",
+                                   (run_id,)).fetchone()[0]
+    summary: dict[str, Any] = {
+        "run_id": run_id,
+        "start_utc": datetime.fromtimestamp(run["wall_start"], UTC).isoformat(),
+        "T_s": run.get("duration_s"),
+        "G_percent": run.get("fuel_g_percent"),
+        "full_tank_height_m": store.cfg.fuel_full_height_m,
+        "mean_vibration_hz": mean_hz,
+        "vibration_windows": n_windows,
+    }
+    summary.update({k: run.get(k) for k in SUMMARY_KEYS})
+    return {k: _finite(v) for k, v in summary.items()}
+
+
+def write_report(store: TelemetryStore, run_id: int, out_dir: str | Path) -> dict[str, Any]:
+    """Write the PNG plots and summary.json for a run into ``out_dir``; return the summary."""
+    summary = run_summary(store, run_id)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tr = store.track(run_id)
+    plots.plot_path(out / "path.png", store.planned_path(run_id), (tr["e"], tr["n"]))
+    plots.plot_tracking_errors(out / "tracking_errors.png", tr["t"], tr["xte"],
+                               tr["heading_err"])
+    plots.plot_track_speeds(out / "track_speeds.png", tr["t"], tr["left_cmd"], tr["right_cmd"],
+                            tr["left_fb"], tr["right_fb"])
+    plots.plot_fix_quality(out / "fix_quality.png", tr["t"], tr["fix_quality"])
+    fuel = store.fuel_levels(run_id)
+    plots.plot_fuel_level(out / "fuel_level.png", fuel["t"], fuel["level_m"],
+                          summary["fuel_h1_m"], summary["fuel_h2_m"])
+    spectrum = store.mean_spectrum(run_id)
+    freqs, psd = spectrum if spectrum is not None else (np.empty(0), np.empty(0))
+    plots.plot_vibration_spectrum(out / "vibration_spectrum.png", freqs, psd,
+                                  summary["mean_vibration_hz"])
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return summary
