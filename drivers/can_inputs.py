@@ -73,11 +73,12 @@ class CanInputs:
                 monitor.decode_error()
             return
         if monitor.frame_ok(now, frame.counter):
-            self._accept(name, frame, now)
+            self._accept(name, frame, now, msg.timestamp or now)
 
-    def _accept(self, name: str, frame: DecodedFrame, now: float) -> None:
+    def _accept(self, name: str, frame: DecodedFrame, now: float, stamp: float) -> None:
         if name in ("IMU_ACCEL", "IMU_GYRO"):
-            sample = (self._imu.accel if name == "IMU_ACCEL" else self._imu.gyro)(frame, now)
+            half = self._imu.accel if name == "IMU_ACCEL" else self._imu.gyro
+            sample = half(frame, now, stamp)
             if sample is not None:
                 self.latest_imu = sample
                 self._imu_queue.append(sample)

@@ -23,36 +23,45 @@ class ImuAssembler:
     the second one arrives within ``pair_window_s`` of the first.  An unpaired
     frame is replaced by the next frame of its kind (``unpaired`` counts them).
     The sample's ``t_rx`` is the receive time of the later frame.
+
+    Pairing compares ``stamp`` (default: ``t_rx``): the caller passes the bus's own
+    receive timestamp there, because ``t_rx`` is the loop's poll time and a pair
+    split across two polls would otherwise look a whole loop period apart.
     """
 
     def __init__(self, pair_window_s: float = 0.01):
         self.pair_window_s = pair_window_s
-        self._accel: tuple[float, tuple[float, float, float]] | None = None
-        self._gyro: tuple[float, tuple[float, float, float]] | None = None
+        # (stamp, t_rx, xyz) of the half waiting for its partner
+        self._accel: tuple[float, float, tuple[float, float, float]] | None = None
+        self._gyro: tuple[float, float, tuple[float, float, float]] | None = None
         self.unpaired = 0
 
-    def accel(self, frame: DecodedFrame, t_rx: float) -> ImuSample | None:
+    def accel(self, frame: DecodedFrame, t_rx: float,
+              stamp: float | None = None) -> ImuSample | None:
         s = frame.signals
         if self._accel is not None:
             self.unpaired += 1
-        self._accel = (t_rx, (float(s["AccelX"]), float(s["AccelY"]), float(s["AccelZ"])))
+        xyz = (float(s["AccelX"]), float(s["AccelY"]), float(s["AccelZ"]))
+        self._accel = (t_rx if stamp is None else stamp, t_rx, xyz)
         return self._pair()
 
-    def gyro(self, frame: DecodedFrame, t_rx: float) -> ImuSample | None:
+    def gyro(self, frame: DecodedFrame, t_rx: float,
+             stamp: float | None = None) -> ImuSample | None:
         s = frame.signals
         if self._gyro is not None:
             self.unpaired += 1
-        self._gyro = (t_rx, (float(s["GyroX"]), float(s["GyroY"]), float(s["GyroZ"])))
+        xyz = (float(s["GyroX"]), float(s["GyroY"]), float(s["GyroZ"]))
+        self._gyro = (t_rx if stamp is None else stamp, t_rx, xyz)
         return self._pair()
 
     def _pair(self) -> ImuSample | None:
         if self._accel is None or self._gyro is None:
             return None
-        (t_a, accel), (t_g, gyro) = self._accel, self._gyro
-        if abs(t_a - t_g) > self.pair_window_s:
+        (s_a, t_a, accel), (s_g, t_g, gyro) = self._accel, self._gyro
+        if abs(s_a - s_g) > self.pair_window_s:
             # keep only the newer half; the older one can no longer be paired
             self.unpaired += 1
-            if t_a < t_g:
+            if s_a < s_g:
                 self._accel = None
             else:
                 self._gyro = None

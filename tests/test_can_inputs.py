@@ -163,3 +163,34 @@ def test_garbage_frames_never_raise(frames) -> None:
     for name in inp.monitors:
         inp.monitors[name].status(1.0)
     assert inp.frames == len(frames)
+
+
+def test_pair_split_across_two_polls_pairs_by_bus_timestamp() -> None:
+    inp = CanInputs(TIMEOUTS)
+    for k in range(4):  # the gyro of every cycle lands in the next poll (20 ms later)
+        a, g = accel(k, x=float(k)), gyro(k, z=0.01 * k)
+        a.timestamp, g.timestamp = 100.0 + 0.01 * k, 100.0 + 0.01 * k + 0.0002
+        inp.feed(a, 0.02 * k)
+        inp.feed(g, 0.02 * k + 0.02)
+    samples = inp.drain_imu()
+    assert [(s.accel[0], round(s.gyro[2], 3)) for s in samples] == [
+        (float(k), 0.01 * k) for k in range(4)]
+
+
+def test_frames_through_a_virtual_bus_reach_the_records() -> None:
+    from drivers.canbus import open_virtual_pair
+
+    sender, receiver = open_virtual_pair()
+    try:
+        for k in range(3):
+            sender.send(accel(k), 0.0)
+            sender.send(gyro(k), 0.0)
+        sender.send(fb(0), 0.0)
+        inp = CanInputs(TIMEOUTS)
+        for msg in receiver.poll(0.5):
+            inp.feed(msg, 0.5)
+        assert len(inp.drain_imu()) == 3 and inp.feedback is not None
+        assert inp.imu_status(0.5) is LinkStatus.OK and inp.track_fb_status(0.5) is LinkStatus.OK
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
