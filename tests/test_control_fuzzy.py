@@ -3,8 +3,8 @@
 Tolerance: the tables are sampled (1-D every 0.01, 2-D every 0.05 in normalised
 units) and interpolated linearly, so off-grid inputs differ from a fresh
 inference by the interpolation error of the piecewise-smooth output surface:
-at most 0.005 for epsilon/kappa (range 0.75) and 0.03 for the PD output
-(range 3), checked at off-grid points below.  On table grid points the
+at most 1e-4 for epsilon/kappa (range 0.75; measured 3.5e-5) and 0.01 for the
+PD output (range 3; measured 0.0033), checked at off-grid points below.  On table grid points the
 inference itself is compared: scikit-fuzzy inserts the points where a clipped
 set crosses its clip level into the output universe, we keep the fixed sampled
 universe (step 0.005 / 0.01), which differs by < 1e-5.
@@ -91,7 +91,7 @@ def test_one_input_tables_match_skfuzzy(rules, sets, universe, table) -> None:
         assert abs(y - reference(sim, sn=float(x))) < ON_GRID_TOL
     rng = np.random.default_rng(4)
     for x in rng.uniform(-3.0, 3.0, 25):
-        assert abs(table()(float(x)) - reference(sim, sn=float(x))) < 0.005
+        assert abs(table()(float(x)) - reference(sim, sn=float(x))) < 1e-4
 
 
 def test_pd_table_matches_skfuzzy() -> None:
@@ -105,7 +105,7 @@ def test_pd_table_matches_skfuzzy() -> None:
     worst = 0.0
     for a, b in rng.uniform(-3.0, 3.0, (40, 2)):
         worst = max(worst, abs(pd_table()(float(a), float(b)) - reference(sim, e=a, de=b)))
-    assert worst < 0.03
+    assert worst < 0.01
 
 
 def test_tables_clip_out_of_range_inputs() -> None:
