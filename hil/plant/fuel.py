@@ -22,7 +22,7 @@ class FuelParams:
     idle_lph: float = 0.8
     bsfc_g_per_kwh: float = 320.0
     density_g_per_l: float = 740.0
-    drivetrain_efficiency: float = 0.6  # hydrostatic drive
+    drivetrain_efficiency: float = 0.5  # hydrostatic drive
     deck_power_w: float = 2500.0  # cutter deck, while IMPLEMENT_CMD DeckOn = 1
     sender_offset_m: float = 0.15  # sender ahead of the tank centre
     slosh_tau_s: float = 0.6

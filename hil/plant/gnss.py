@@ -149,7 +149,7 @@ class GnssReceiver:
             hdop = max(0.4, p.hdop + 0.05 * normal())
             sentences.append(pynmea2.GGA(tk, "GGA", (
                 hhmmss, lat_s, lat_d, lon_s, lon_d, str(q), f"{sats:02d}", f"{hdop:.2f}",
-                f"{float(h) - p.geoid_sep_m:.3f}", "M", f"{p.geoid_sep_m:.3f}", "M",
+                f"{float(h) - p.geoid_sep_m:.3f}", "M", f"{p.geoid_sep_m:.1f}", "M",
                 f"{age:.1f}" if rtk else "", "0001" if rtk else "")))
         else:
             sentences.append(pynmea2.GGA(tk, "GGA", (

@@ -88,7 +88,7 @@ class PlantParams:
             y_icr_left_m=0.45, y_icr_right_m=-0.45, x_icr_m=0.03,
             slip_left=0.03, slip_right=0.03, slip_turn_gain=0.06,
             lateral_disturbance_mps=0.005, yaw_disturbance_rps=0.0,
-            lateral_walk_mps=0.02, yaw_walk_rps=0.01,
+            lateral_walk_mps=0.02, yaw_walk_rps=0.01, rolling_resistance=0.12,
         )
 
 
