@@ -91,8 +91,8 @@ def load_path(data: bytes, *, max_curvature: float, max_speed: float) -> Referen
         raise PathFileError("checksum: missing or not 'sha256:<hex>'")
     try:
         digest = hashlib.sha256(_canonical(doc)).hexdigest()
-    except (ValueError, TypeError) as exc:
-        raise PathFileError(f"document cannot be canonicalised: {exc}") from exc
+    except ValueError as exc:  # json.loads turns an overflowing literal such as 1e400 into inf
+        raise PathFileError("non-finite number in the document (a literal overflows)") from exc
     if checksum != "sha256:" + digest:
         raise PathFileError("checksum: content does not match (file corrupted or edited)")
     path_id = doc.get("path_id")

@@ -1,0 +1,168 @@
+"""Path files: round trip, every corrupted field rejected with a specific reason, garbage."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import re
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from daemon.planning.pathfile import PathFileError, _canonical, dump_path, load_path
+from daemon.refpath import GeoOrigin, ReferencePath
+
+LIMITS = {"max_curvature": 0.5, "max_speed": 1.0}
+
+
+def sample_path() -> ReferencePath:
+    t = np.linspace(0, np.pi / 2, 40)
+    x = np.concatenate((np.linspace(0, 9.9, 100), 10 + 4 * np.sin(t)))
+    y = np.concatenate((np.zeros(100), 4 - 4 * np.cos(t)))
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)) * 1.0001)))
+    heading = np.concatenate((np.zeros(100), t))
+    curvature = np.concatenate((np.zeros(100), np.full(40, 0.25)))
+    speed = np.minimum(0.8, np.sqrt(0.3 / np.maximum(curvature, 1e-9)))
+    kind = ("line",) * 100 + ("curve",) * 40
+    return ReferencePath(x, y, heading, curvature, s, speed, kind, GeoOrigin(52.0, 5.0, 3.5),
+                         {"name": "iastar", "parameters": {"gamma": 0.3}, "map_sha256": "ab"},
+                         "demo")
+
+
+def test_round_trip_is_exact() -> None:
+    p = sample_path()
+    q = load_path(dump_path(p), **LIMITS)
+    for name in ("x", "y", "heading", "curvature", "s", "speed"):
+        assert np.array_equal(getattr(p, name), getattr(q, name))
+    assert q.kind == p.kind and q.origin == p.origin and q.planner == p.planner
+    assert q.path_id == "demo"
+    assert dump_path(q) == dump_path(p)
+
+
+def test_no_origin_and_default_id() -> None:
+    p = sample_path()
+    p2 = ReferencePath(p.x, p.y, p.heading, p.curvature, p.s, p.speed, p.kind)
+    q = load_path(dump_path(p2), **LIMITS)
+    assert q.origin is None and len(q.path_id) == 16
+
+
+def resealed(mutate: Callable[[dict[str, Any]], None]) -> bytes:
+    """Apply a corruption and recompute the checksum, so the check under test is reached."""
+    doc = json.loads(dump_path(sample_path()))
+    mutate(doc)
+    with contextlib.suppress(ValueError):
+        doc["checksum"] = "sha256:" + hashlib.sha256(_canonical(doc)).hexdigest()
+    return json.dumps(doc).encode()
+
+
+def _set(path: tuple, value: Any) -> Callable[[dict[str, Any]], None]:
+    def mutate(doc: dict[str, Any]) -> None:
+        target = doc
+        for key in path[:-1]:
+            target = target[key]
+        target[path[-1]] = value
+    return mutate
+
+
+def _delete(path: tuple) -> Callable[[dict[str, Any]], None]:
+    def mutate(doc: dict[str, Any]) -> None:
+        target = doc
+        for key in path[:-1]:
+            target = target[key]
+        del target[path[-1]]
+    return mutate
+
+
+@pytest.mark.parametrize(("mutate", "needle"), [
+    (_delete(("version",)), "version: missing"),
+    (_set(("version",), 2), "version: 2 is not supported"),
+    (_set(("version",), True), "version: True"),
+    (_set(("format",), "other"), "format"),
+    (_set(("extra",), 1), "unknown top-level keys: extra"),
+    (_set(("path_id",), 5), "path_id"),
+    (_set(("frame", "type"), "utm"), "frame: expected type"),
+    (_set(("frame", "origin", "lat_deg"), 95.0), "frame.origin: latitude"),
+    (_set(("frame", "origin", "lat_deg"), "52"), "frame.origin.lat_deg: expected a number"),
+    (_set(("planner",), []), "planner: expected an object"),
+    (_delete(("points", "speed")), r"points: missing \['speed'\]"),
+    (_set(("points", "x"), [0.0]), "arrays of unequal length"),
+    (_set(("points", "kind"), ["line"] * 139 + ["warp"]), r"points.kind\[139\]"),
+    (_set(("points", "y"), [0.0] * 139 + ["1"]), r"points.y\[139\]: expected a number"),
+    (_set(("points", "s"), [0.1] + [float(i) for i in range(1, 140)]), r"points.s\[0\]"),
+    (_set(("points", "s"), [0.0, 1.0, 1.0] + [float(i) for i in range(3, 140)]),
+     r"points.s\[2\]: s must be strictly increasing"),
+    (_set(("points", "s"), [i * 1e-3 for i in range(140)]), r"points.s\[1\]: s advances"),
+    (_set(("points", "curvature"), [0.0] * 139 + [0.6]), r"points.curvature\[139\]"),
+    (_set(("points", "curvature"), [0.0] * 139 + [-0.6]), r"points.curvature\[139\]"),
+    (_set(("points", "speed"), [0.5] * 139 + [1.2]), r"points.speed\[139\]: 1.2"),
+    (_set(("points", "speed"), [-0.1] + [0.5] * 139), r"points.speed\[0\]: negative"),
+    (_set(("points",), {"x": [], "y": [], "heading": [], "curvature": [], "s": [],
+                        "speed": [], "kind": []}), "at least 2 points"),
+])
+def test_every_corrupted_field_is_rejected(mutate: Callable, needle: str) -> None:
+    with pytest.raises(PathFileError, match=needle):
+        load_path(resealed(mutate), **LIMITS)
+
+
+def test_bad_checksum_and_tampering() -> None:
+    data = dump_path(sample_path())
+    doc = json.loads(data)
+    doc["points"]["x"][5] += 0.01
+    with pytest.raises(PathFileError, match="checksum: content does not match"):
+        load_path(json.dumps(doc).encode(), **LIMITS)
+    doc = json.loads(data)
+    del doc["checksum"]
+    with pytest.raises(PathFileError, match="checksum: missing"):
+        load_path(json.dumps(doc).encode(), **LIMITS)
+
+
+def _replace_first_heading(token: str) -> bytes:
+    text = dump_path(sample_path()).decode()
+    new, count = re.subn(r'("heading": \[\s*)[-0-9.e]+', rf"\g<1>{token}", text, count=1)
+    assert count == 1
+    return new.encode()
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity"])
+def test_non_finite_constants_rejected(token: str) -> None:
+    with pytest.raises(PathFileError, match=f"non-finite number {token}"):
+        load_path(_replace_first_heading(token), **LIMITS)
+
+
+def test_overflowing_number_is_non_finite() -> None:
+    with pytest.raises(PathFileError, match="non-finite number in the document"):
+        load_path(_replace_first_heading("1e400"), **LIMITS)
+
+
+def test_malformed_json_and_encoding() -> None:
+    with pytest.raises(PathFileError, match="malformed JSON at line 1"):
+        load_path(b"{nope", **LIMITS)
+    with pytest.raises(PathFileError, match="not UTF-8"):
+        load_path(b"\xff\xfe", **LIMITS)
+    with pytest.raises(PathFileError, match="top level"):
+        load_path(b"[]", **LIMITS)
+    with pytest.raises(PathFileError, match="nested too deeply"):
+        load_path(b"[" * 100000, **LIMITS)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_garbage_bytes_only_raise_path_file_error(data: bytes) -> None:
+    with contextlib.suppress(PathFileError):
+        load_path(data, **LIMITS)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.data())
+def test_mutated_documents_only_raise_path_file_error(data: st.DataObject) -> None:
+    raw = bytearray(dump_path(sample_path()))
+    for _ in range(data.draw(st.integers(1, 5))):
+        i = data.draw(st.integers(0, len(raw) - 1))
+        raw[i] = data.draw(st.integers(0, 255))
+    with contextlib.suppress(PathFileError):
+        load_path(bytes(raw), **LIMITS)
