@@ -20,12 +20,14 @@ import re
 import tempfile
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import pymap3d
 
 from daemon.config import Config
+from daemon.control_socket import upload_bytes
 from daemon.planning.pathfile import PathFileError, load_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
@@ -262,6 +264,54 @@ class PathStore:
         with self._lock:
             self._summaries[path_id] = summary
         return summary
+
+
+def summary_json(path: StoredPath, active_id: str | None) -> dict[str, Any]:
+    """A stored path as it appears in control-socket replies."""
+    doc = asdict(path)
+    doc["active"] = path.path_id == active_id
+    return doc
+
+
+def serve_path_request(
+    store: PathStore,
+    request: dict[str, Any],
+    *,
+    state: MachineState,
+    fix_lat_lon: tuple[float, float] | None,
+) -> tuple[dict[str, Any], ReferencePath | None]:
+    """Answer a control-socket ``paths``, ``upload`` or ``select`` request.
+
+    Returns the reply and, when the active path changed, the path the loop must
+    now follow (None otherwise).  Refusals are ``{"ok": false, "error": reason}``.
+    """
+    cmd = request.get("cmd")
+    try:
+        if cmd == "paths":
+            paths, problems = store.listing()
+            active = store.active_id()
+            return {"ok": True, "active": active, "problems": problems,
+                    "paths": [summary_json(p, active) for p in paths]}, None
+        if cmd == "upload":
+            try:
+                data = upload_bytes(request)
+            except ValueError as exc:
+                raise PathRefusedError(str(exc)) from None
+            activate = request.get("select", False) is True
+            stored = store.upload(data, state=state, fix_lat_lon=fix_lat_lon, activate=activate)
+            path = store.load(stored.path_id) if activate else None
+            return {"ok": True, "path": summary_json(stored, store.active_id())}, path
+        if cmd == "select":
+            path_id = request.get("path_id")
+            if not isinstance(path_id, str):
+                raise PathRefusedError("select: 'path_id' must be a string")
+            stored, path = store.select(path_id, state=state, fix_lat_lon=fix_lat_lon)
+            return {"ok": True, "path": summary_json(stored, stored.path_id)}, path
+    except PathRefusedError as exc:
+        return {"ok": False, "error": exc.reason}, None
+    except OSError as exc:  # full or read-only state directory
+        return {"ok": False, "error": f"path store: {exc.strerror or exc}"}, None
+    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}, None
 
 
 def _content_id(data: bytes) -> str:

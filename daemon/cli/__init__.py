@@ -16,6 +16,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "export",
     "report",
     "plan",
+    "ctl",
 )
 
 
