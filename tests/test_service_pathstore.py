@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import json
 import os
@@ -16,6 +17,7 @@ from daemon.pathstore import (
     atomic_write,
     origin_distance_m,
     path_validator,
+    serve_path_request,
 )
 from daemon.planning.pathfile import dump_path
 from daemon.refpath import GeoOrigin, ReferencePath
@@ -184,3 +186,48 @@ def test_from_config_uses_files_section(tmp_path):
     with pytest.raises(PathRefusedError, match="limit is 2048"):
         store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
     assert json.loads(_path_bytes())["format"] == "mowerd-path"
+
+
+# --------------------------------------------------------------------------- serve_path_request
+
+
+def _b64(data: bytes) -> str:
+    return base64.b64encode(data).decode()
+
+
+def test_serve_upload_with_select_returns_the_path_to_follow(tmp_path):
+    store = _store(tmp_path)
+    reply, path = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes()),
+                                             "select": True}, state=IDLE, fix_lat_lon=AT_ORIGIN)
+    assert reply["ok"] and reply["path"]["active"] and path.length_m == pytest.approx(20.0)
+    listing, _ = serve_path_request(store, {"cmd": "paths"}, state=IDLE, fix_lat_lon=None)
+    assert listing["active"] == reply["path"]["path_id"]
+    assert listing["paths"][0]["origin"] == {"lat_deg": 52.0, "lon_deg": 5.0, "alt_m": 10.0}
+    json.dumps(listing)  # replies must serialise
+
+
+@pytest.mark.parametrize(
+    ("request_", "error"),
+    [
+        ({"cmd": "upload"}, "'data_b64' must be the path file in base64"),
+        ({"cmd": "upload", "data_b64": "!!"}, "not valid base64"),
+        ({"cmd": "select", "path_id": 7}, "'path_id' must be a string"),
+        ({"cmd": "start"}, "not a path command: 'start'"),
+    ],
+)
+def test_serve_refusals(tmp_path, request_, error):
+    reply, path = serve_path_request(_store(tmp_path), request_, state=IDLE, fix_lat_lon=None)
+    assert reply == {"ok": False, "error": reply["error"]} and error in reply["error"]
+    assert path is None
+
+
+def test_serve_reports_a_read_only_state_dir(tmp_path, monkeypatch):
+    store = _store(tmp_path)
+
+    def read_only(*_args):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr("daemon.pathstore.atomic_write", read_only)
+    reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes())},
+                                  state=IDLE, fix_lat_lon=None)
+    assert reply == {"ok": False, "error": "path store: Read-only file system"}
