@@ -5,8 +5,10 @@ One step = ``PoseEstimator.predict`` (every tick) + ``correct_position`` and
 ``PathTracker.update`` + ``Controller.step`` + ``mix``.  The vehicle is the
 ideal differential-drive model driving the paper's U-turn (restarted when the
 path is finished); the model and the record construction are outside the timed
-region.  Reference measured in the same run: one scikit-fuzzy inference of the
-FUZZY controller's rule base (what the lookup table replaces).
+region.  First it prints the closed-loop comparison of the controllers on the
+same ideal model (settling, tracking error, chatter).  Reference measured in
+the same run: one scikit-fuzzy inference of the FUZZY controller's rule base
+(what the lookup table replaces).
 
     .venv/bin/python benchmarks/control_step.py [--iterations 20000]
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import itertools
 import math
 import statistics
 import time
@@ -23,7 +26,8 @@ import warnings
 from daemon.config import Config, ControlConfig, GnssConfig, VehicleConfig
 from daemon.control import CONTROLLERS, VehicleState, effective_gauge_m, make_controller, mix
 from daemon.estimation import GnssPositionENU, PoseEstimator
-from daemon.guidance import PathTracker
+from daemon.guidance import PathTracker, PoseInput
+from daemon.refpath import ReferencePath
 from drivers.records import DriveMode, GnssVelocity, ImuSample, MotorFaults, TrackFeedback
 from hil import scenarios
 
@@ -85,6 +89,69 @@ def time_controller(name: str, cfg: Config, iterations: int) -> tuple[list[float
     return samples, laps
 
 
+def closed_loop(name: str, cfg: Config, path: ReferencePath, start: tuple[float, float, float],
+                t_max: float) -> list[tuple[float, float, float, float, float]]:
+    """(t, xte, heading error, s, omega) per tick on the ideal model with the true pose."""
+    vehicle = cfg.vehicle
+    controller = make_controller(name, cfg.control, vehicle)
+    tracker = PathTracker(path, cfg.guidance, vehicle, cfg.control.speed_mps)
+    e, n, h = start
+    v = w = 0.0
+    rows = []
+    for k in range(int(t_max / DT)):
+        err = tracker.update(PoseInput(e, n, h, v))
+        if err.finished:
+            break
+        out = controller.step(err, VehicleState(v, w), DT)
+        tracks = mix(out, vehicle.track_gauge_m, vehicle.max_track_speed_mps)
+        v = 0.5 * (tracks.left_mps + tracks.right_mps)
+        w = (tracks.right_mps - tracks.left_mps) / vehicle.track_gauge_m
+        h += w * DT
+        e += v * DT * math.cos(h - 0.5 * w * DT)
+        n += v * DT * math.sin(h - 0.5 * w * DT)
+        rows.append((k * DT, err.xte, err.heading_error, err.s, out.omega))
+    return rows
+
+
+def settling_s(rows: list[tuple[float, ...]], t0: float) -> float:
+    """Time after t0 from which |xte| < 5 cm and |heading error| < 2 deg hold to the end."""
+    last_bad = None
+    for t, xte, he, *_ in rows:
+        if t >= t0 and (abs(xte) >= 0.05 or abs(he) >= math.radians(2.0)):
+            last_bad = t
+    if last_bad is None:
+        return 0.0
+    return math.inf if last_bad >= rows[-1][0] else last_bad + DT - t0
+
+
+def chatter(rows: list[tuple[float, ...]], t0: float) -> float:
+    """Total variation of omega per second from t0 to the end."""
+    tail = [r[4] for r in rows if r[0] >= t0]
+    return sum(abs(b - a) for a, b in itertools.pairwise(tail)) / (len(tail) * DT)
+
+
+def print_comparison(cfg: Config) -> None:
+    uturn = scenarios.uturn(cfg.control.speed_mps, cfg.vehicle.max_lateral_accel_mps2)
+    s_turn = uturn.turn_start_s or 0.0
+    line = scenarios.offset(cfg.control.speed_mps)
+    print("closed loop on the ideal differential-drive model (true pose), paper Table 2 vehicle;")
+    print("settling = |xte| < 5 cm and |heading err| < 2 deg from then on; chatter = TV(omega)/s")
+    header = (f"{'controller':<12} {'offset settle s':>15} {'turn-entry settle s':>19} "
+              f"{'U-turn settle s':>15} {'U-turn max|xte| m':>17} {'chatter rad/s2':>14}")
+    print(header)
+    print("-" * len(header))
+    for name in CONTROLLERS:
+        straight = closed_loop(name, cfg, line.path, (2.0, 0.3, math.radians(10.0)), 30.0)
+        entry = closed_loop(name, cfg, uturn.path, (25.0, -9.7, math.radians(10.0)), 30.0)
+        full = closed_loop(name, cfg, uturn.path, (uturn.start_e, uturn.start_n,
+                                                   uturn.start_heading), 200.0)
+        t_turn = next(r[0] for r in full if r[3] >= s_turn)
+        print(f"{name:<12} {settling_s(straight, 0.0):15.2f} {settling_s(entry, 0.0):19.2f} "
+              f"{settling_s(full, t_turn):15.2f} {max(abs(r[1]) for r in full):17.3f} "
+              f"{chatter(full, t_turn):14.3f}")
+    print()
+
+
 def skfuzzy_reference_ms(repeats: int = 20) -> float:
     """Median time of one scikit-fuzzy inference of the FUZZY rule base."""
     warnings.filterwarnings("ignore", category=DeprecationWarning)
@@ -118,8 +185,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=20_000)
     args = parser.parse_args()
-    cfg = Config(gnss=GnssConfig(antenna_forward_m=0.0, latency_s=0.05),
+    cfg = Config(vehicle=VehicleConfig(track_gauge_m=0.68, track_length_m=1.04),
+                 gnss=GnssConfig(antenna_forward_m=0.0, latency_s=0.05),
                  control=ControlConfig(speed_mps=0.5))
+    print_comparison(cfg)
     reference = skfuzzy_reference_ms()
     print(f"control step, {args.iterations} iterations per controller, 50 Hz, GNSS every "
           f"{GNSS_EVERY}th tick; gc disabled while timing")
