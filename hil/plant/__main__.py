@@ -1,0 +1,316 @@
+"""Standalone SIL plant process: the machine on a python-can bus and an NMEA pty.
+
+    python -m hil.plant --can-interface socketcan --can-channel vcan0 \\
+        --nmea-pty /tmp/mowerd-gnss [--seed N] [--truth-log FILE] [--start E,N,HEADING] \\
+        [--origin LAT,LON] [--fault KIND@T[+DUR]] ... [--rate realtime|FACTOR]
+
+Runs in real time (monotonic clock, absolute 5 ms deadlines; frames from the bus
+are stamped on arrival), writes NMEA into a pty whose slave is symlinked at
+``--nmea-pty``, and plays the operator remote (REMOTE_CMD at 20 Hz).  Line
+commands on stdin inject faults while it runs (``help`` lists them).  SIGTERM or
+SIGINT ends it cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+import tty
+from pathlib import Path
+from typing import TextIO
+
+import can
+
+from hil.plant.faults import PLANT_FAULTS, FaultSpec
+from hil.plant.plant import Plant, SensorsConfig
+from hil.plant.truth import TRUTH_COLUMNS
+from hil.plant.vehicle import PlantParams
+
+LOOP_PERIOD_S = 0.005
+REMOTE_PERIOD_S = 0.05
+TRUTH_FLUSH_S = 0.1
+HARNESS_FAULTS = ("estop",)  # played through REMOTE_CMD, not by the plant
+COMMANDS_HELP = """commands (one per line):
+  fault KIND [SECONDS]   switch a fault on (for SECONDS, default until cleared)
+  clear KIND             switch a fault off
+  badcrc FRAME [COUNT]   next COUNT frames of FRAME carry a wrong CRC
+  jump FRAME             next FRAME frame skips a counter value
+  remote pause|resume    one REMOTE_CMD with that bit set
+  quit                   stop the plant
+fault kinds: """ + ", ".join((*PLANT_FAULTS, *HARNESS_FAULTS))
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers")
+    return values
+
+
+def _fault(text: str) -> FaultSpec:
+    try:
+        return FaultSpec.parse(text, known=(*PLANT_FAULTS, *HARNESS_FAULTS))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _rate(text: str) -> float:
+    if text == "realtime":
+        return 1.0
+    try:
+        factor = float(text)
+    except ValueError:
+        factor = math.nan
+    if not 0.01 <= factor <= 100.0:
+        raise argparse.ArgumentTypeError("--rate: 'realtime' or a speed factor in 0.01..100")
+    return factor
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m hil.plant", description=__doc__.split("\n")[0],
+                                 epilog=COMMANDS_HELP,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--can-interface", default="socketcan", help="python-can interface")
+    ap.add_argument("--can-channel", default="vcan0", help="python-can channel")
+    ap.add_argument("--nmea-pty", type=Path, required=True,
+                    help="symlink created to the pty slave the NMEA is written to")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--preset", choices=("g33", "paper-sim"), default="g33",
+                    help="machine parameters (Table 4 field machine or Table 2 simulation)")
+    ap.add_argument("--truth-log", type=Path,
+                    help="ground truth, JSON lines (.csv: CSV), flushed every 0.1 s")
+    ap.add_argument("--start", type=lambda s: _floats(s, 3, "--start"), default=(0.0, 0.0, 0.0),
+                    metavar="E,N,HEADING",
+                    help="start pose: metres east/north of the origin, heading degrees (ENU)")
+    ap.add_argument("--origin", type=lambda s: _floats(s, 2, "--origin"), metavar="LAT,LON",
+                    help="WGS-84 ENU origin (default: the paper's orchard)")
+    ap.add_argument("--fault", type=_fault, action="append", default=[],
+                    metavar="KIND@T[+DUR]", help="scheduled fault (repeatable)")
+    ap.add_argument("--rate", type=_rate, default=1.0, metavar="realtime|FACTOR",
+                    help="simulated seconds per wall-clock second")
+    ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    ap.add_argument("--gnss-latency", type=float, help="receiver output latency, s")
+    ap.add_argument("--antenna", type=lambda s: _floats(s, 2, "--antenna"), metavar="FWD,LEFT",
+                    help="antenna lever arm from the rotation centre, m")
+    ap.add_argument("--hdt", action="store_true", help="dual-antenna receiver (HDT)")
+    ap.add_argument("--imu-attitude", action="store_true", help="also send IMU_ATTITUDE")
+    ap.add_argument("--no-remote", action="store_true", help="do not send REMOTE_CMD")
+    return ap
+
+
+def _sensors(args: argparse.Namespace) -> SensorsConfig:
+    cfg = SensorsConfig()
+    gnss = dataclasses.replace(cfg.gnss, hdt=args.hdt or cfg.gnss.hdt)
+    if args.origin:
+        gnss = dataclasses.replace(gnss, origin_lat_deg=args.origin[0],
+                                   origin_lon_deg=args.origin[1])
+    if args.gnss_latency is not None:
+        gnss = dataclasses.replace(gnss, latency_s=args.gnss_latency)
+    if args.antenna:
+        gnss = dataclasses.replace(gnss, antenna_forward_m=args.antenna[0],
+                                   antenna_left_m=args.antenna[1])
+    imu = dataclasses.replace(cfg.imu, attitude=args.imu_attitude or cfg.imu.attitude)
+    return dataclasses.replace(cfg, gnss=gnss, imu=imu)
+
+
+class NmeaPty:
+    """A pty whose slave path is symlinked at ``link``; NMEA bytes go into the master."""
+
+    def __init__(self, link: Path):
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no CR/LF translation: bytes as the receiver sends
+        os.set_blocking(self.master, False)
+        self.link = link
+        tmp = link.with_name(f".{link.name}.{os.getpid()}")
+        tmp.unlink(missing_ok=True)
+        os.symlink(os.ttyname(self._slave), tmp)
+        os.replace(tmp, link)
+        self.dropped_bytes = 0
+
+    def write(self, data: bytes) -> None:
+        """Like a UART with nobody listening: bytes that do not fit are lost."""
+        try:
+            written = os.write(self.master, data)
+        except (BlockingIOError, OSError):
+            written = 0
+        self.dropped_bytes += len(data) - written
+
+    def close(self) -> None:
+        if self.link.is_symlink():
+            self.link.unlink()
+        os.close(self.master)
+        os.close(self._slave)
+
+
+class TruthWriter:
+    """Streams truth rows as JSON lines (or CSV for a ``.csv`` path)."""
+
+    def __init__(self, path: Path):
+        self._fh: TextIO = path.open("w", newline="")
+        self._csv = csv.writer(self._fh) if path.suffix == ".csv" else None
+        if self._csv:
+            self._csv.writerow(TRUTH_COLUMNS)
+
+    def write(self, rows: list[tuple[float, ...]]) -> None:
+        for row in rows:
+            if self._csv:
+                self._csv.writerow(row)
+            else:
+                self._fh.write(json.dumps(dict(zip(TRUTH_COLUMNS, row, strict=True))) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+class Remote:
+    """The operator remote: cyclic REMOTE_CMD, e-stop held while active, one-shot pause/resume."""
+
+    def __init__(self) -> None:
+        self.estop_windows: list[tuple[float, float]] = []
+        self.pulses: set[str] = set()
+
+    def estop(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.estop_windows)
+
+    def frame(self, plant: Plant, t: float) -> tuple[float, int, bytes]:
+        pause, resume = "pause" in self.pulses, "resume" in self.pulses
+        self.pulses.clear()
+        return plant.remote_frame(self.estop(t), pause, resume, t)
+
+
+def _command(line: str, plant: Plant, remote: Remote) -> str:
+    """Apply one stdin command; returns a one-line reply."""
+    words = line.split()
+    try:
+        if not words:
+            return ""
+        verb, rest = words[0], words[1:]
+        if verb == "help":
+            return COMMANDS_HELP
+        if verb == "quit":
+            raise SystemExit(0)
+        if verb == "fault" and 1 <= len(rest) <= 2:
+            duration = float(rest[1]) if len(rest) == 2 else math.inf
+            if rest[0] == "estop":
+                remote.estop_windows.append((plant.t, plant.t + duration))
+            else:
+                plant.schedule_fault(FaultSpec(rest[0], plant.t,
+                                               None if math.isinf(duration) else duration))
+        elif verb == "clear" and len(rest) == 1:
+            if rest[0] == "estop":
+                remote.estop_windows.clear()
+            else:
+                plant.set_fault(rest[0], False)
+        elif verb == "badcrc" and 1 <= len(rest) <= 2:
+            plant.inject_bad_crc(rest[0], int(rest[1]) if len(rest) == 2 else 1)
+        elif verb == "jump" and len(rest) == 1:
+            plant.inject_counter_jump(rest[0])
+        elif verb == "remote" and rest in (["pause"], ["resume"]):
+            remote.pulses.add(rest[0])
+        else:
+            return f"error: cannot understand {line.strip()!r} (try 'help')"
+    except ValueError as exc:
+        return f"error: {exc}"
+    return f"ok {line.strip()}"
+
+
+def _stdin_lines(lines: queue.Queue[str]) -> None:
+    for line in sys.stdin:
+        lines.put(line)
+
+
+def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Event) -> int:
+    """The real-time loop; ends on ``stop``, ``quit``, or after ``--duration``."""
+    params = PlantParams.g33() if args.preset == "g33" else PlantParams.paper_sim()
+    e0, n0, heading_deg = args.start
+    plant = Plant(params, _sensors(args), seed=args.seed, start=(e0, n0,
+                  math.radians(heading_deg)), keep_truth=False)
+    remote = Remote()
+    for spec in args.fault:
+        if spec.kind == "estop":
+            end = math.inf if spec.duration is None else spec.t_start + spec.duration
+            remote.estop_windows.append((spec.t_start, end))
+        else:
+            plant.schedule_fault(spec)
+    bus = can.Bus(interface=args.can_interface, channel=args.can_channel)
+    pty = NmeaPty(args.nmea_pty)
+    truth = TruthWriter(args.truth_log) if args.truth_log else None
+    rate = args.rate
+    t_wall0 = time.monotonic()
+    deadline, next_remote, next_flush, lagging = t_wall0, 0.0, 0.0, 0
+    try:
+        while not stop.is_set():
+            now = (time.monotonic() - t_wall0) * rate
+            if args.duration is not None and now >= args.duration:
+                break
+            while not commands.empty():
+                reply = _command(commands.get_nowait(), plant, remote)
+                if reply:
+                    print(reply, file=sys.stderr, flush=True)
+            out = plant.advance(now)
+            if not args.no_remote and now >= next_remote:
+                out.can_frames.append(remote.frame(plant, now))
+                next_remote += REMOTE_PERIOD_S
+            for _, frame_id, data in out.can_frames:
+                try:
+                    bus.send(can.Message(arbitration_id=frame_id, data=data,
+                                         is_extended_id=False))
+                except can.CanError as exc:
+                    print(f"plant: CAN send failed: {exc}", file=sys.stderr)
+            if out.nmea:
+                pty.write(b"".join(raw for _, raw in out.nmea))
+            if truth and now >= next_flush:
+                truth.write(plant.truth_log.drain())
+                next_flush = now + TRUTH_FLUSH_S
+            deadline += LOOP_PERIOD_S
+            if time.monotonic() > deadline + LOOP_PERIOD_S:  # overrun: re-anchor
+                lagging += 1
+                deadline = time.monotonic()
+            while (remaining := deadline - time.monotonic()) > 0.0 and not stop.is_set():
+                msg = bus.recv(timeout=remaining)
+                if msg is None:
+                    break
+                if not msg.is_error_frame and not msg.is_remote_frame:
+                    plant.receive(msg.arbitration_id, bytes(msg.data),
+                                  (time.monotonic() - t_wall0) * rate)
+    except SystemExit:
+        pass
+    finally:
+        if truth:
+            truth.write(plant.truth_log.drain())
+            truth.close()
+        pty.close()
+        bus.shutdown()
+    print(f"plant: stopped at t={plant.t:.2f} s, {lagging} loop overruns, "
+          f"{pty.dropped_bytes} NMEA bytes unread, motor controller {plant.motor.stats}",
+          file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    commands: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=_stdin_lines, args=(commands,), daemon=True).start()
+    return run(args, commands, stop)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
