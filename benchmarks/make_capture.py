@@ -163,7 +163,7 @@ def _corrupt(kind: int, rng: random.Random) -> bytes:
 
 
 def capture(seconds: float, rate_hz: float, seed: int = 7, corrupt_every: int = 7,
-            target_bytes: int | None = None) -> bytes:
+            target_bytes: int | None = None, rtcm: bool = True) -> bytes:
     rng = random.Random(seed)
     parts = [b"# mowerd capture: RTK rover, orchard rows near 52.0 N 5.0 E (origin 52.0,5.0)\n",
              b"# receiver: dual-antenna RTK, NMEA 4.11 + UBX NAV-PVT, RTCM3 logged in-line\n",
@@ -176,7 +176,7 @@ def capture(seconds: float, rate_hz: float, seed: int = 7, corrupt_every: int = 
         piece = epoch(t, rng)
         if n % corrupt_every == corrupt_every - 1:
             piece += _corrupt(n // corrupt_every % 6, rng)
-        if n % round(5 * rate_hz) == 0:
+        if rtcm and n % round(5 * rate_hz) == 0:
             piece += rtcm_frame(1005, rng.randbytes(17)) + rtcm_frame(1077, rng.randbytes(180))
         if n % round(15 * rate_hz) == 14:
             piece += f"\n# t={t:.1f}s operator note: headland turn\n".encode()
@@ -191,9 +191,10 @@ def main() -> None:
     ap.add_argument("out", nargs="?", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--mbytes", type=float, help="generate this many MB instead of 38 s")
     ap.add_argument("--rate", type=float, default=2.0, help="epochs per second (default 2)")
+    ap.add_argument("--no-rtcm", action="store_true", help="leave out the RTCM3 frames")
     args = ap.parse_args()
     target = None if args.mbytes is None else int(args.mbytes * 1_000_000)
-    data = capture(38.0, args.rate, target_bytes=target)
+    data = capture(38.0, args.rate, target_bytes=target, rtcm=not args.no_rtcm)
     args.out.write_bytes(data)
     print(f"{args.out}: {len(data)} bytes")
 

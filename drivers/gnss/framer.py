@@ -13,8 +13,8 @@ frames whose checksum / CRC matched.  ``bytes_skipped``: everything else
 (noise, comment lines, blank lines, rejected sentences with their terminator,
 binary frames with a bad checksum, an unfinished tail at ``flush``).
 
-Framing is done with ``re`` over bytes; the only per-byte work is C-level
-(``functools.reduce``/``sum``/``accumulate`` over a bytes slice).
+Framing is done with ``re`` over bytes; per-byte work is C-level only (a
+running XOR of each fed buffer in numpy, ``reduce``/``sum``/``accumulate``).
 """
 
 from __future__ import annotations
@@ -26,11 +26,18 @@ import re
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import numpy as np
 from crccheck.crc import Crc24LteA  # CRC-24/LTE-A is CRC-24Q (poly 0x864CFB, init 0)
 
-# Next byte that may start something: a sentence, a UBX or RTCM3 frame, or a
-# comment (a '#' right after a line feed; at buffer start see _line_start).
-_START = re.compile(rb"[$\xb5\xd3]|(?<=\n)#")
+# The next token: either a whole well-formed sentence with its line end (the
+# fast path: address, body without '$'/'*', checksum, LF or CR LF; groups 1 body,
+# 2 address, 3 checksum, 4 line end), or a byte that may start something -- a
+# sentence, a UBX or RTCM3 frame, a comment (a '#' right after a line feed; at
+# buffer start see _line_start) -- for the general path.
+_TOKEN = re.compile(
+    rb"\$(([A-Z0-9]{5}|P[A-Z0-9]{3,})(?=[,*])[\x20-\x23\x25-\x29\x2b-\x7e]*)"
+    rb"\*([0-9A-Fa-f]{2})(\r?\n)"
+    rb"|[$\xb5\xd3]|(?<=\n)#")
 # Sentence candidate: '$' and the printable run after it (a '$' starts a new one).
 _CANDIDATE = re.compile(rb"\$[\x20-\x23\x25-\x7e]*")
 _CHECKSUMMED = re.compile(rb"\$([^*]*)\*([0-9A-Fa-f]{2})")
@@ -43,6 +50,7 @@ UBX_CLASSES = frozenset((0x01, 0x02, 0x04, 0x05, 0x06, 0x09, 0x0A, 0x0B, 0x0D, 0
                          0x21, 0x27, 0x28, 0x29))
 UBX_MAX_PAYLOAD = 4096  # larger than any periodic UBX output (RXM-RAWX with 64 SVs: 2064)
 MAX_TYPE_KEYS = 64  # distinct sentence-type counters kept; more fold into "other"
+MAX_ADDRESS_CACHE = 256  # decoded address fields remembered
 
 
 class Sentence(NamedTuple):
@@ -104,6 +112,7 @@ class NmeaFramer:
         self._buf = b""
         self._line_start = True  # the byte before _buf[0] was a line feed (or none)
         self._in_comment = False  # inside a '#' line whose end has not arrived yet
+        self._addresses: dict[bytes, tuple[str, str, str]] = {}  # address -> kind, talker, key
 
     def feed(self, data: bytes) -> list[Sentence]:
         self.counters.bytes_total += len(data)
@@ -137,14 +146,27 @@ class NmeaFramer:
             pos = self._comment(buf, 0, final)
         elif end and buf[0] == 0x23 and self._line_start:  # '#' at a line start
             pos = self._comment(buf, 1, final, started=True)
+        max_line = self.max_line_bytes
+        search = _TOKEN.search
+        # Running XOR of the buffer, computed once per feed in numpy:
+        # checksum of buf[i+1:j] == xor_upto[j-1] ^ xor_upto[i].
+        xor_upto = np.bitwise_xor.accumulate(np.frombuffer(buf, np.uint8)).tobytes()
         while pos < end and not self._in_comment:
-            m = _START.search(buf, pos)
+            m = search(buf, pos)
             if m is None:
                 self._skip(end - pos)
                 pos = end
                 break
             start = m.start()
             self._skip(start - pos)
+            body = m.group(1)
+            if body is not None:
+                star = m.start(3) - 1
+                if (star + 3 - start <= max_line
+                        and xor_upto[star - 1] ^ xor_upto[start] == int(m.group(3), 16)):
+                    pos = m.end()
+                    self._accept(m.group(2), body, pos - start, out)
+                    continue
             lead = buf[start]
             if lead == 0x24:  # '$'
                 nxt = self._sentence(buf, start, final, out)
@@ -206,28 +228,39 @@ class NmeaFramer:
             self._skip(stop + term - start)
             return stop + term
         address = body.split(b",", 1)[0]
-        proprietary = address[:1] == b"P"
         if not _ADDRESS.fullmatch(address) or len(address) < 4 or (
-                not proprietary and len(address) != 5):
+                address[0] != 0x50 and len(address) != 5):
             c.malformed += 1
             self._skip(stop + term - start)
             return stop + term
-        if proprietary:  # "P" + manufacturer [+ message], e.g. PUBX, PTNL, PASHR
-            kind, talker = address.decode(), ""
+        self._accept(address, body, stop + term - start, out)
+        return stop + term
+
+    def _accept(self, address: bytes, body: bytes, size: int, out: list[Sentence]) -> None:
+        """Count and emit a checksum-valid sentence with a valid address."""
+        c = self.counters
+        known = self._addresses.get(address)
+        if known is None:
+            if address[0] == 0x50:  # "P" + maker [+ message]: PUBX, PTNL, PASHR, PSSN
+                known = (address.decode(), "", "proprietary")
+            else:
+                kind = address[2:].decode()
+                known = (kind, address[:2].decode(), kind)
+            if len(self._addresses) < MAX_ADDRESS_CACHE:
+                self._addresses[address] = known
+        kind, talker, counted = known
+        if counted == "proprietary":
             c.proprietary += 1
-            counted = "proprietary"
-        else:
-            kind, talker = address[2:].decode(), address[:2].decode()
-            counted = kind
         by_type = c.by_type
-        if counted in by_type or len(by_type) < MAX_TYPE_KEYS:
-            by_type[counted] = by_type.get(counted, 0) + 1
+        if counted in by_type:
+            by_type[counted] += 1
+        elif len(by_type) < MAX_TYPE_KEYS:
+            by_type[counted] = 1
         else:
             by_type["other"] = by_type.get("other", 0) + 1
         c.sentences += 1
-        c.bytes_sentence += stop + term - start
+        c.bytes_sentence += size
         out.append(Sentence(kind, talker, "$" + body.decode()))
-        return stop + term
 
     def _ubx(self, buf: bytes, start: int, final: bool) -> int | None:
         end = len(buf)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pynmea2
+from pynmea2.nmea_utils import dm_to_sd, timestamp
 
 from drivers.gnss.framer import Sentence
 from drivers.records import GnssAccuracy, GnssFix, GnssHeading, GnssRecord, GnssVelocity
@@ -105,15 +106,37 @@ def _time(msg: Any) -> datetime.time | None:
     return t
 
 
-def _latlon(msg: Any) -> tuple[float | None, float | None]:
-    if not msg.lat or not msg.lon:
+def _latlon(lat: str, lat_dir: str, lon: str, lon_dir: str) -> tuple[float | None, float | None]:
+    """pynmea2's ddmm.mmmm conversion with the hemisphere; (None, None) when empty."""
+    if not lat or not lon:
         return None, None
-    if msg.lat_dir not in ("N", "S") or msg.lon_dir not in ("E", "W"):
+    if lat_dir not in ("N", "S") or lon_dir not in ("E", "W"):
         raise BadFieldError("hemisphere")
-    lat, lon = float(msg.latitude), float(msg.longitude)
-    if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
-        raise BadFieldError(f"position {lat}, {lon}")
-    return lat, lon
+    lat_deg = dm_to_sd(lat) * (1.0 if lat_dir == "N" else -1.0)
+    lon_deg = dm_to_sd(lon) * (1.0 if lon_dir == "E" else -1.0)
+    if not (abs(lat_deg) <= 90.0 and abs(lon_deg) <= 180.0):
+        raise BadFieldError(f"position {lat_deg}, {lon_deg}")
+    return lat_deg, lon_deg
+
+
+def _num(text: str, lo: float, hi: float) -> float | None:
+    """A numeric field, None when empty; NaN and out-of-range values are bad."""
+    if not text:
+        return None
+    value = float(text)
+    if not lo <= value <= hi:
+        raise BadFieldError(f"{text!r} outside [{lo}, {hi}]")
+    return value
+
+
+# GGA is the hot path (every epoch, and all of `mowerctl gnss parse`): its fields
+# are read by pynmea2's own field index from the list pynmea2 split, which is
+# several times cheaper than one pynmea2 attribute lookup per field.
+_GGA_FIELDS = len(pynmea2.GGA.fields)
+(_I_TIME, _I_LAT, _I_LAT_DIR, _I_LON, _I_LON_DIR, _I_QUAL, _I_SATS, _I_HDOP, _I_ALT,
+ _I_GEOID, _I_AGE) = (pynmea2.GGA.name_to_idx[n] for n in (
+    "timestamp", "lat", "lat_dir", "lon", "lon_dir", "gps_qual", "num_sats", "horizontal_dil",
+    "altitude", "geo_sep", "age_gps_data"))
 
 
 def _measured(mode: str) -> bool:
@@ -152,24 +175,28 @@ class NmeaParser:
 
     @staticmethod
     def _gga(msg: Any, t_rx: float) -> GnssFix:
-        quality = _opt(msg.gps_qual, int)
-        if quality is None or not 0 <= quality <= 8:
-            raise BadFieldError(f"quality {quality!r}")
-        lat, lon = _latlon(msg)
-        sats = _opt(msg.num_sats, int)
+        d = msg.data
+        if len(d) < _GGA_FIELDS:
+            d = d + [""] * (_GGA_FIELDS - len(d))
+        quality = int(d[_I_QUAL])  # required: empty is bad
+        if not 0 <= quality <= 8:
+            raise BadFieldError(f"quality {quality}")
+        sats = int(d[_I_SATS]) if d[_I_SATS] else None
         if sats is not None and not 0 <= sats <= 999:
             raise BadFieldError(f"sats {sats}")
+        t = d[_I_TIME]
+        lat, lon = _latlon(d[_I_LAT], d[_I_LAT_DIR], d[_I_LON], d[_I_LON_DIR])
         return GnssFix(
             t_rx=t_rx,
-            utc=utc_text(_time(msg)),
+            utc=utc_text(timestamp(t)) if t else None,
             lat=lat,
             lon=lon,
-            alt=_opt_range(msg.altitude, -1000.0, 100_000.0),
+            alt=_num(d[_I_ALT], -1000.0, 100_000.0),
             quality=quality,
             sats=sats,
-            hdop=_opt_range(msg.horizontal_dil, 0.0, 100.0),
-            age_s=_opt_range(msg.age_gps_data, 0.0, 1e6),
-            geoid_sep_m=_opt_range(msg.geo_sep, -200.0, 200.0),
+            hdop=_num(d[_I_HDOP], 0.0, 100.0),
+            age_s=_num(d[_I_AGE], 0.0, 1e6),
+            geoid_sep_m=_num(d[_I_GEOID], -200.0, 200.0),
             talker=msg.talker,
         )
 
