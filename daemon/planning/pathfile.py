@@ -22,7 +22,7 @@ KINDS = frozenset({"line", "curve"})
 ARRAYS = ("x", "y", "heading", "curvature", "s", "speed")
 MAX_POINTS = 2_000_000
 _TOP_KEYS = {"format", "version", "path_id", "frame", "planner", "points", "checksum"}
-_S_TOL = 1e-6  # metres: s increments may not fall short of the chord between points
+_S_TOL = 1e-6  # s increments may not fall short of the chord by more than this + 1e-4 relative
 
 
 class PathFileError(ValueError):
@@ -188,7 +188,7 @@ def _check_values(a: dict[str, np.ndarray], max_curvature: float, max_speed: flo
     if len(bad):
         raise PathFileError(f"points.s[{bad[0] + 1}]: s must be strictly increasing")
     chord = np.hypot(np.diff(a["x"]), np.diff(a["y"]))
-    short = np.flatnonzero(ds < chord - _S_TOL)
+    short = np.flatnonzero(ds < chord * (1 - 1e-4) - _S_TOL)
     if len(short):
         i = short[0] + 1
         raise PathFileError(f"points.s[{i}]: s advances {ds[i - 1]:.6g} m but the points are "

@@ -172,7 +172,10 @@ def plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...]
         r = leg(a, b)
         if not r.found:
             raise NoPathError(f"no path from {names[a]} to {names[b]}")
-        pieces.append(r.cells)
+        if len(r.cells) > 1:  # two consecutive points in one cell: nothing to drive
+            pieces.append(r.cells)
+    if not pieces:
+        raise PlanInputError("start, goal and vias all lie in one cell: nothing to plan")
     expanded = sum(r.expanded for r in legs.values())
     joined = np.concatenate([pieces[0], *(p[1:] for p in pieces[1:])])
     curve = _shape(grid, search, pieces, opt)
@@ -180,17 +183,15 @@ def plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...]
 
     u, v = search.to_grid_units(curve.x, curve.y)
     collision_free = first_collision(search.blocked, u, v) < 0 and curve.collision_free
+    kmax = math.inf if curve.pivots else float(np.abs(curve.curvature).max())
+    curvature_ok = curve.curvature_ok and (
+        opt.min_turn_radius_m <= 0 or kmax <= 1.0 / opt.min_turn_radius_m + 1e-9)
     if opt.bezier:
         length = float(curve.s[-1])
         tps = curve.turning_points
-        kmax = float(np.abs(curve.curvature).max())
-        curvature_ok = curve.curvature_ok and (
-            opt.min_turn_radius_m <= 0 or kmax <= 1.0 / opt.min_turn_radius_m + 1e-9)
     else:
         length = octile_length(joined) * grid.resolution_m
         tps = turning_points(joined)
-        kmax = math.inf if tps else 0.0
-        curvature_ok = tps == 0
     clearance = float(grid.clearance_m(curve.x, curve.y).min())
     stats = PlanStats(opt.name, length, tps, runtime, expanded, kmax, clearance,
                       bool(collision_free), bool(curvature_ok),
@@ -231,8 +232,6 @@ def _shape(grid: OccupancyGrid, search: OccupancyGrid, pieces: list[np.ndarray],
     res = grid.resolution_m
     pts = np.column_stack((grid.origin_x_m + (key_cells[:, 1] + 0.5) * res,
                            grid.origin_y_m + (grid.rows - key_cells[:, 0] - 0.5) * res))
-    if len(key_cells) == 1 or np.all(key_cells == key_cells[0]):
-        raise PlanInputError("start and goal are in the same cell")
     if not opt.bezier:
         return polyline_samples(pts, opt.sample_step_m)
     return smooth(pts, is_via, (search.blocked, search.to_grid_units), opt.min_turn_radius_m,

@@ -27,7 +27,7 @@ from daemon.planning.sight import first_collision
 
 _L1, _L2 = 0.8, 0.4
 _BINOM5 = np.array([comb(5, i) for i in range(6)], dtype=float)
-_FINE = np.linspace(0.0, 1.0, 257)
+_FINE = np.linspace(0.0, 1.0, 1025)  # arc length by chords: relative error ~1e-7
 _SHRINK = 0.8  # collision re-fit: shrink the blend by this factor per attempt
 _MAX_SHRINKS = 25
 
@@ -43,6 +43,7 @@ class SampledCurve:
     turning_points: int  # corners: Bezier blends, or pivots of an unsmoothed polyline
     curvature_ok: bool  # every corner meets the minimum turning radius
     collision_free: bool
+    pivots: int  # corners left sharp (turn on the spot): unbounded curvature
 
 
 def _bernstein(u: np.ndarray, n: int) -> np.ndarray:
@@ -79,7 +80,7 @@ def _unit_blend(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """(peak |curvature|, distance of the curve from the corner) of the blend with d = 1."""
     ctrl = blend_controls(np.zeros(2), a, b, 1.0)
     p, d1, d2 = bezier5(ctrl, _FINE)
-    return float(np.abs(_curvature(d1, d2)).max()), float(np.hypot(*p[128]))
+    return float(np.abs(_curvature(d1, d2)).max()), float(np.hypot(*p[len(_FINE) // 2]))
 
 
 def smooth(points: np.ndarray, is_via: np.ndarray, blocked_uv: object, min_radius_m: float,
@@ -116,8 +117,12 @@ def smooth(points: np.ndarray, is_via: np.ndarray, blocked_uv: object, min_radiu
             d[i] = min(d[i], via_tolerance_m / dev[i])
     curvature_ok = True
     collision_free = True
-    pieces: list[np.ndarray] = []
+    pieces: list[np.ndarray | None] = []
     for i in range(1, m - 1):
+        if dirs[i - 1] @ dirs[i] < -1 + 1e-9:  # a reversal cannot be blended: pivot
+            pieces.append(None)
+            curvature_ok = False
+            continue
         ctrl = None
         for _ in range(_MAX_SHRINKS):
             ctrl = blend_controls(pts[i], dirs[i - 1], dirs[i], d[i])
@@ -128,7 +133,7 @@ def smooth(points: np.ndarray, is_via: np.ndarray, blocked_uv: object, min_radiu
             d[i] *= _SHRINK
         else:
             collision_free = False
-        if peak[i] / d[i] > 1.0 / min_radius_m + 1e-9 if min_radius_m > 0 else False:
+        if min_radius_m > 0 and peak[i] * min_radius_m > d[i] * (1 + 1e-9):
             curvature_ok = False
         pieces.append(ctrl)
     return _sample(pts, dirs, pieces, step_m, curvature_ok, collision_free)
@@ -188,26 +193,31 @@ class _Sampler:
         self.s0 += length
 
     def finish(self, end: np.ndarray, heading: float, turning_points: int, curvature_ok: bool,
-               collision_free: bool) -> SampledCurve:
+               collision_free: bool, pivots: int) -> SampledCurve:
         self.parts.append((end[:1], end[1:], np.array([heading]), np.zeros(1),
                            np.array([self.s0])))
         self.kinds.append("line")
         x, y, h, k, s = (np.concatenate(a) for a in zip(*self.parts, strict=True))
         return SampledCurve(x, y, np.unwrap(h), k, s, tuple(self.kinds), turning_points,
-                            curvature_ok, collision_free)
+                            curvature_ok, collision_free, pivots)
 
 
-def _sample(pts: np.ndarray, dirs: np.ndarray, blends: list[np.ndarray], step_m: float,
-            curvature_ok: bool, collision_free: bool) -> SampledCurve:
+def _sample(pts: np.ndarray, dirs: np.ndarray, blends: list[np.ndarray | None],
+            step_m: float, curvature_ok: bool, collision_free: bool) -> SampledCurve:
     out = _Sampler(step_m)
     start = pts[0]
-    for ctrl in blends:
+    for i, ctrl in enumerate(blends, start=1):
+        if ctrl is None:
+            out.line(start, pts[i])
+            start = pts[i]
+            continue
         out.line(start, ctrl[0])
         out.blend(ctrl)
         start = ctrl[-1]
     out.line(start, pts[-1])
+    pivots = sum(ctrl is None for ctrl in blends)
     return out.finish(pts[-1], float(np.arctan2(dirs[-1][1], dirs[-1][0])), len(blends),
-                      curvature_ok, collision_free)
+                      curvature_ok, collision_free, pivots)
 
 
 def polyline_samples(points: np.ndarray, step_m: float) -> SampledCurve:
@@ -219,4 +229,4 @@ def polyline_samples(points: np.ndarray, step_m: float) -> SampledCurve:
         out.line(p0, p1)
     last = pts[-1] - pts[-2]
     return out.finish(pts[-1], float(np.arctan2(last[1], last[0])), len(pts) - 2,
-                      len(pts) == 2, True)
+                      len(pts) == 2, True, len(pts) - 2)
