@@ -145,11 +145,11 @@ def test_demo_orchard_is_drivable_and_loads_back() -> None:
 
 def test_start_goal_errors() -> None:
     grid = field_with_discs([(15, 15, 3.0)])
-    with pytest.raises(PlanInputError, match="start .* outside"):
+    with pytest.raises(PlanInputError, match=r"start .* outside"):
         plan(grid, (-1.0, 3.0), (5.0, 5.0))
-    with pytest.raises(PlanInputError, match="goal .* lies in an obstacle"):
+    with pytest.raises(PlanInputError, match=r"goal .* lies in an obstacle"):
         plan(grid, (3.0, 3.0), (15.0, 15.0))
-    with pytest.raises(PlanInputError, match="via 1 .* inflation"):
+    with pytest.raises(PlanInputError, match=r"via 1 .* inflation"):
         plan(grid, (3.0, 3.0), (5.0, 5.0), ((11.6, 15.0),), PlanOptions(inflation_m=1.0))
     walled = field_with_discs([])
     blocked = walled.blocked.copy()
