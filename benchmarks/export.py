@@ -25,8 +25,7 @@ _COLUMNS = "s.run_id, s.t, s.e, s.n, s.heading, s.speed, s.xte, s.heading_err, s
 
 def build(db: Path, n_rows: int, rate_hz: float) -> float:
     t0 = time.perf_counter()
-    with TelemetryStore.open(db) as store:
-        store.begin()
+    with TelemetryStore.open(db) as store, store.transaction():
         store.insert_run(1, "bench", "fsmc", 0.0, time.time(), None)
 
         def rows():  # a lawn-mower pattern: 50 m lanes at 0.5 m/s
@@ -40,7 +39,6 @@ def build(db: Path, n_rows: int, rate_hz: float) -> float:
 
         store.insert_samples(rows())
         store.finish_run(1, n_rows / rate_hz, "finished", None, 0)
-        store.commit()
     return time.perf_counter() - t0
 
 

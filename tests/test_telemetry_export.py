@@ -26,8 +26,7 @@ def make_db(path: Path) -> Path:
     import numpy as np
 
     cfg = replace(TelemetryConfig(), fuel_settle_window_s=2.0)
-    with TelemetryStore.open(path, cfg) as store:
-        store.begin()
+    with TelemetryStore.open(path, cfg) as store, store.transaction():
         for run_id, wall in ((1, NOW), (2, NOW + 7200)):
             store.insert_run(run_id, f"path,{run_id}", "fsmc", 100.0, wall,
                              ([0.0, 5.0, 5.0], [0.0, 0.0, 5.0]))
@@ -42,7 +41,6 @@ def make_db(path: Path) -> Path:
             accel = np.column_stack([0 * t, 0 * t, 9.8 + np.sin(2 * np.pi * 20 * t)])
             store.insert_vibration(run_id, analyse_window(100 + t, accel, 100.0, 64))
             store.finish_run(run_id, 110.0, "finished", None, 0)
-        store.commit()
     return path
 
 
@@ -135,10 +133,9 @@ finite_or_not = st.one_of(st.none(), st.floats(min_value=-1e300, max_value=1e300
 def test_any_values_export_as_parseable_csv_and_json(floats, fix, age) -> None:
     values = [*floats, fix, age]
     with TelemetryStore.open(":memory:") as store:
-        store.begin()
-        store.insert_run(1, "p", "c", 0.0, NOW, None)
-        store.insert_samples([(1, 0.0, *values)])
-        store.commit()
+        with store.transaction():
+            store.insert_run(1, "p", "c", 0.0, NOW, None)
+            store.insert_samples([(1, 0.0, *values)])
         columns = TABLES["track"].columns[2:]
         buf = io.StringIO()
         assert write_export(store, "track", "json", buf) == 1

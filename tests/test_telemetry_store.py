@@ -30,12 +30,13 @@ def sample(t: float, e: float = 0.0) -> TrackSample:
     return TrackSample(t, e, 0.0, 0.0, 0.5, 0.01, 0.0, e, 0.5, 0.5, 0.49, 0.51, 4, 1.2)
 
 
-def fill_run(store: TelemetryStore, run_id: int, wall: float, n: int = 100) -> None:
-    store.begin()
-    store.insert_run(run_id, "p", "fsmc", 0.0, wall, None)
-    store.insert_samples(sample(i * 0.1, i * 0.05).row(run_id) for i in range(n))
-    store.finish_run(run_id, n * 0.1, "finished", None, 0)
-    store.commit()
+def fill_run(store: TelemetryStore, run_id: int, wall: float, n: int = 100,
+             finish: bool = True) -> None:
+    with store.transaction():
+        store.insert_run(run_id, "p", "fsmc", 0.0, wall, None)
+        store.insert_samples(sample(i * 0.1, i * 0.05).row(run_id) for i in range(n))
+        if finish:
+            store.finish_run(run_id, n * 0.1, "finished", None, 0)
 
 
 def test_migrates_a_v1_database_keeping_its_rows(tmp_path: Path) -> None:
@@ -71,11 +72,9 @@ def test_open_store_names_a_missing_file(tmp_path: Path) -> None:
 
 def test_unfinished_run_is_closed_as_aborted_at_its_last_sample(tmp_path: Path) -> None:
     db = tmp_path / "t.sqlite"
-    with TelemetryStore.open(db) as store:
-        store.begin()
+    with TelemetryStore.open(db) as store, store.transaction():
         store.insert_run(1, "p", "fsmc", 100.0, NOW, None)
         store.insert_samples([sample(100.0).row(1), sample(104.5, 2.0).row(1)])
-        store.commit()
     with TelemetryStore.open(db) as store:
         run = store.run(1)
     assert run is not None
@@ -92,10 +91,11 @@ def test_retention_deletes_old_runs_then_oldest_above_the_size_limit(tmp_path: P
         fill_run(store, 3, NOW - 1 * 86400)
         assert store.apply_retention(NOW) == [1]
         assert store.run_ids() == [2, 3]
-        # a big run pushes the used size above 10 MB: the oldest goes first, the current stays
-        fill_run(store, 4, NOW, n=120_000)
+        # a big run being recorded pushes the used size above 10 MB: the oldest go first,
+        # the current one stays
+        fill_run(store, 4, NOW, n=120_000, finish=False)
         assert store.used_bytes() > 10e6
-        deleted = store.apply_retention(NOW, keep_run=4)
+        deleted = store.apply_retention(NOW)
         assert deleted == [2, 3]
         assert store.run_ids() == [4] and store.over_quota()
 
@@ -223,3 +223,34 @@ def test_run_round_trip_with_statistics_fuel_and_events(tmp_path: Path) -> None:
         x, y = store.planned_path(run_id) or ((), ())
         assert list(x) == [0.0, 10.0] and list(y) == [0.0, 0.0]
         assert len(store.track(run_id)["t"]) == 101
+
+
+def test_run_ids_handed_out_while_the_db_was_unreadable_are_never_reused(tmp_path: Path) -> None:
+    db = tmp_path / "t.sqlite"
+    with TelemetryStore.open(db) as store:
+        fill_run(store, 1, NOW, n=5)
+    calls = []
+
+    def connect_failing_twice(path: str) -> sqlite3.Connection:
+        calls.append(path)
+        if len(calls) <= 2:  # start() and the thread's first attempt
+            raise sqlite3.OperationalError("unable to open database file")
+        return sqlite3.connect(path, check_same_thread=False)
+
+    cfg = replace(TelemetryConfig(), sample_rate_hz=100.0, commit_interval_s=0.05)
+    writer = TelemetryWriter(db, cfg, connect=connect_failing_twice, wall_clock=lambda: NOW)
+    writer.start()
+    try:
+        assert writer.begin_run("p", "fsmc", 0.0, NOW) == 1  # the db could not be read
+        writer.sample(sample(0.0))
+        writer.end_run(1.0, "finished")
+        assert wait_for(lambda: len(calls) >= 3 and writer.dropped_write >= 1)
+        second = writer.begin_run("p", "fsmc", 2.0, NOW)
+        writer.sample(sample(2.0))
+        writer.end_run(3.0, "finished")
+    finally:
+        writer.close()
+    assert second == 2
+    with open_store(db) as store:
+        assert len(store.track(1)["t"]) == 5  # the old run 1 is untouched
+        assert len(store.track(2)["t"]) == 1

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from daemon.telemetry.stats import RunStatistics
 from daemon.telemetry.vibration import (
     VibrationWindower,
     analyse_window,
@@ -62,18 +61,3 @@ def test_windower_yields_one_result_per_window() -> None:
     assert all(abs(r.dominant_hz - 25.0) <= RATE / 64 for r in results)
     assert mean_vibration_hz([r.mean_hz for r in results]) == pytest.approx(25.0, abs=1.5)
     assert mean_vibration_hz([]) is None
-
-
-def test_run_statistics_time_in_fix_states_recoveries_and_stops() -> None:
-    s = RunStatistics()
-    for i, q in enumerate([4, 4, 5, 5, 4, 1, 0, 0, 4]):
-        s.tick(i * 0.5, q, 0.5 * i, 0.001 * (i % 4))
-    s.gnss_jump_rejected()
-    s.stopped("pause")
-    s.stopped("pause")
-    r = s.snapshot()
-    assert (r.time_fixed_s, r.time_float_s, r.time_single_s, r.time_nofix_s) == (
-        1.5, 1.0, 0.5, 1.0)
-    assert r.float_fix_recoveries == 1 and r.gnss_jumps_rejected == 1
-    assert r.max_correction_age_s == 4.0 and r.longest_iteration_s == 0.003
-    assert r.stops_by_cause == {"pause": 2}

@@ -7,9 +7,10 @@ It never reads a clock: times come from the caller.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -42,8 +43,13 @@ class TelemetryStore:
 
     @classmethod
     def open(cls, path: str | Path, cfg: TelemetryConfig | None = None, *,
-             connect: Connect = sqlite3.connect) -> TelemetryStore:
-        """Open (creating and migrating) a store for writing; close left-open runs as aborted."""
+             connect: Connect = sqlite3.connect, keep_runs_from: int | None = None
+             ) -> TelemetryStore:
+        """Open (creating and migrating) a store for writing; close left-open runs as aborted.
+
+        ``connect(path)`` makes the connection (tests inject failing ones);
+        ``keep_runs_from``: see :meth:`close_unfinished_runs`.
+        """
         cfg = cfg or TelemetryConfig()
         conn = connect(str(path))
         try:
@@ -54,7 +60,7 @@ class TelemetryStore:
             conn.execute("PRAGMA busy_timeout = 2000")
             migrate(conn)
             store = cls(conn, str(path), cfg)
-            store.close_unfinished_runs()
+            store.close_unfinished_runs(keep_runs_from)
         except BaseException:
             conn.close()
             raise
@@ -74,15 +80,17 @@ class TelemetryStore:
     def next_run_id(self) -> int:
         return int(self.conn.execute("SELECT coalesce(max(id), 0) + 1 FROM runs").fetchone()[0])
 
-    def begin(self) -> None:
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[None]:
+        """BEGIN ... COMMIT, rolled back when the block raises."""
         self.conn.execute("BEGIN")
-
-    def commit(self) -> None:
+        try:
+            yield
+        except BaseException:
+            if self.conn.in_transaction:
+                self.conn.execute("ROLLBACK")
+            raise
         self.conn.execute("COMMIT")
-
-    def rollback(self) -> None:
-        if self.conn.in_transaction:
-            self.conn.execute("ROLLBACK")
 
     def insert_run(self, run_id: int, path_id: str, controller: str, t_start: float,
                    wall_start: float, planned_xy: tuple[Sequence[float], Sequence[float]] | None
@@ -154,21 +162,21 @@ class TelemetryStore:
                               distance_m=distance, tank=tank_from_area(self.cfg.fuel_tank_area_m2),
                               window_s=self.cfg.fuel_settle_window_s)
 
-    def close_unfinished_runs(self) -> list[int]:
-        """Close every run without an end (the daemon died) as "aborted", at its last sample."""
-        open_runs = [r[0] for r in self.conn.execute("SELECT id FROM runs WHERE t_end IS NULL")]
+    def close_unfinished_runs(self, keep_from: int | None = None) -> list[int]:
+        """Close runs without an end (the daemon died) as "aborted", at their last record.
+
+        Runs with ids >= ``keep_from`` (begun by the current writer) stay open.
+        """
+        open_runs = [r[0] for r in self.conn.execute(
+            "SELECT id FROM runs WHERE t_end IS NULL AND id < coalesce(?, 1 << 62)",
+            (keep_from,))]
         for run_id in open_runs:
             last = self.conn.execute(
                 "SELECT max(t) FROM (SELECT max(t) AS t FROM samples WHERE run_id = ?1 "
                 "UNION ALL SELECT max(t) FROM events WHERE run_id = ?1 "
                 "UNION ALL SELECT t_start FROM runs WHERE id = ?1)", (run_id,)).fetchone()[0]
-            self.begin()
-            try:
+            with self.transaction():
                 self.finish_run(run_id, last, "aborted", None, 0)
-                self.commit()
-            except BaseException:
-                self.rollback()
-                raise
         return open_runs
 
     # ------------------------------------------------------------------ retention
@@ -185,8 +193,11 @@ class TelemetryStore:
             self.conn.execute(f"DELETE FROM {table} WHERE run_id = ?", (run_id,))
         self.conn.execute("DELETE FROM runs WHERE id = ?", (run_id,))
 
-    def apply_retention(self, now_wall: float, keep_run: int | None = None) -> list[int]:
-        """Delete finished runs older than retention_days, then oldest first above max_db_mb."""
+    def apply_retention(self, now_wall: float) -> list[int]:
+        """Delete finished runs older than retention_days, then oldest first above max_db_mb.
+
+        The run being recorded (unfinished) is never deleted.
+        """
         cutoff = now_wall - self.cfg.retention_days * 86400.0
         limit = self.cfg.max_db_mb * 1e6
         finished = self.conn.execute(
@@ -194,13 +205,10 @@ class TelemetryStore:
         ).fetchall()
         deleted: list[int] = []
         for run_id, wall_start in finished:
-            if run_id == keep_run:
-                continue
             if wall_start >= cutoff and self.used_bytes() <= limit:
                 break
-            self.begin()
-            self.delete_run(run_id)
-            self.commit()
+            with self.transaction():
+                self.delete_run(run_id)
             deleted.append(run_id)
         return deleted
 

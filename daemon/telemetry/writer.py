@@ -45,6 +45,9 @@ class TelemetryWriter:
         self._sample_period = 1.0 / self.cfg.sample_rate_hz
         self._next_sample_t = -float("inf")
         self._dropped_at_begin = 0
+        self._id_lock = threading.Lock()
+        self._first_run_id: int | None = None  # first id of this session, once the db was read
+        self._lost_runs: set[int] = set()  # runs whose begin record never reached the disk
         # counters: written by one thread each, read by anyone
         self.dropped_queue_full = 0
         self.dropped_write = 0
@@ -77,10 +80,11 @@ class TelemetryWriter:
 
         A failing open only marks the writer unhealthy; the thread retries.
         """
-        store = self._open()
+        store = self._open(keep_runs_from=None)
         if store is not None:
             try:
                 self._next_run_id = store.next_run_id()
+                self._first_run_id = self._next_run_id
             except sqlite3.Error as exc:
                 self._failed(exc, 0)
             store.close()
@@ -106,8 +110,9 @@ class TelemetryWriter:
     def begin_run(self, path_id: str, controller: str, t: float, t_wall: float,
                   planned_xy: tuple[Sequence[float], Sequence[float]] | None = None) -> int:
         """Start a run at loop time ``t`` (wall-clock epoch ``t_wall``); return its id."""
-        run_id = self._next_run_id
-        self._next_run_id += 1
+        with self._id_lock:
+            run_id = self._next_run_id
+            self._next_run_id += 1
         self._run_id = run_id
         self._next_sample_t = -float("inf")
         self._dropped_at_begin = self.dropped
@@ -148,12 +153,30 @@ class TelemetryWriter:
 
     # ------------------------------------------------------------------ thread
 
-    def _open(self) -> TelemetryStore | None:
+    def _open(self, keep_runs_from: int | None) -> TelemetryStore | None:
         try:
-            return TelemetryStore.open(self.path, self.cfg, connect=self._connect)
+            return TelemetryStore.open(self.path, self.cfg, connect=self._connect,
+                                       keep_runs_from=keep_runs_from)
         except (sqlite3.Error, OSError) as exc:
             self._failed(exc, 0)
             return None
+
+    def _open_in_thread(self) -> TelemetryStore | None:
+        if self._first_run_id is not None:
+            return self._open(keep_runs_from=self._first_run_id)
+        store = self._open(keep_runs_from=None)  # start() could not read the database
+        if store is not None:
+            try:
+                db_next = store.next_run_id()
+            except sqlite3.Error as exc:
+                self._failed(exc, 0)
+                store.close()
+                return None
+            with self._id_lock:  # ids handed out so far may exist already: never reuse them
+                self._lost_runs.update(range(1, self._next_run_id))
+                self._next_run_id = max(self._next_run_id, db_next)
+                self._first_run_id = self._next_run_id
+        return store
 
     def _failed(self, exc: BaseException, n_lost: int) -> None:
         self._write_ok = False
@@ -161,8 +184,13 @@ class TelemetryWriter:
         self.last_error = f"{type(exc).__name__}: {exc}"
         self.dropped_write += n_lost
 
+    def _lose(self, batch: list[tuple]) -> None:
+        """Count a batch that cannot be written; remember runs whose begin is lost with it."""
+        self._lost_runs.update(b[1] for b in batch if b[0] == _RUN)
+        self.dropped_write += sum(1 for b in batch if b[0] == _SAMPLE)
+
     def _main(self) -> None:
-        store = self._open()
+        store = self._open_in_thread()
         next_retention = time.monotonic()
         while True:
             deadline = time.monotonic() + self.cfg.commit_interval_s
@@ -176,12 +204,12 @@ class TelemetryWriter:
                 except queue.Empty:
                     if self._stop.is_set():
                         break
-            if store is None and (batch or self._stop.is_set()):
-                store = self._open()
-            if store is not None and batch:
-                store = self._flush(store, batch)
+            if store is None and batch:
+                store = self._open_in_thread()
+            if store is None:
+                self._lose(batch)
             elif batch:
-                self.dropped_write += sum(1 for b in batch if b[0] == _SAMPLE)
+                store = self._flush(store, batch)
             if store is not None and time.monotonic() >= next_retention:
                 next_retention = time.monotonic() + self.cfg.retention_check_s
                 store = self._retention(store)
@@ -191,46 +219,53 @@ class TelemetryWriter:
             store.close()
 
     def _flush(self, store: TelemetryStore, batch: list[tuple]) -> TelemetryStore | None:
-        samples = [] if self.over_quota else [b[2].row(b[1]) for b in batch if b[0] == _SAMPLE]
-        n_skipped = 0 if not self.over_quota else sum(1 for b in batch if b[0] == _SAMPLE)
+        """Write one batch in one transaction; on failure count it lost and keep going."""
+        lost = self._lost_runs
+        if lost:
+            kept = [b for b in batch if b[1] not in lost]
+            self.dropped_write += sum(1 for b in batch if b[0] == _SAMPLE and b[1] in lost)
+            batch = kept
+        samples = [b for b in batch if b[0] == _SAMPLE]
+        if self.over_quota:
+            self.dropped_write += len(samples)
+            samples = []
         try:
-            store.begin()
-            for b in batch:
-                if b[0] == _RUN:
-                    store.insert_run(*b[1:])
-            store.insert_samples(samples)
-            store.insert_events([b[1:] for b in batch if b[0] == _EVENT])
-            store.insert_fuel([b[1:] for b in batch if b[0] == _FUEL])
-            for b in batch:
-                if b[0] == _VIB:
-                    store.insert_vibration(b[1], b[2])
-            for b in batch:
-                if b[0] == _END:
-                    store.finish_run(*b[1:])
-            store.commit()
+            with store.transaction():
+                for b in batch:
+                    if b[0] == _RUN:
+                        store.insert_run(*b[1:])
+                store.insert_samples(b[2].row(b[1]) for b in samples)
+                store.insert_events([b[1:] for b in batch if b[0] == _EVENT])
+                store.insert_fuel([b[1:] for b in batch if b[0] == _FUEL])
+                for b in batch:
+                    if b[0] == _VIB:
+                        store.insert_vibration(b[1], b[2])
+                for b in batch:
+                    if b[0] == _END:
+                        store.finish_run(*b[1:])
         except (sqlite3.Error, OSError) as exc:
-            self._failed(exc, len(samples) + n_skipped)
-            try:
-                store.rollback()
-                return store
-            except sqlite3.Error:
-                store.close()
-                return None
-        self.dropped_write += n_skipped
+            self._failed(exc, 0)
+            self._lose(batch if not self.over_quota else [b for b in batch if b[0] == _RUN])
+            return self._usable(store)
         self.committed_samples += len(samples)
         self.commits += 1
         self._write_ok = True
         return store
 
+    def _usable(self, store: TelemetryStore) -> TelemetryStore | None:
+        """The store after an error, or None (closed) when its connection is broken."""
+        try:
+            store.conn.execute("SELECT 1").fetchone()
+            return store
+        except sqlite3.Error:
+            store.close()
+            return None
+
     def _retention(self, store: TelemetryStore) -> TelemetryStore | None:
         try:
-            store.apply_retention(self._wall_clock(), keep_run=self._run_id)
+            store.apply_retention(self._wall_clock())
             self.over_quota = store.over_quota()
         except (sqlite3.Error, OSError) as exc:
             self._failed(exc, 0)
-            try:
-                store.rollback()
-            except sqlite3.Error:
-                store.close()
-                return None
+            return self._usable(store)
         return store
