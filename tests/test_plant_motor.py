@@ -55,6 +55,13 @@ def test_drive_follows_commanded_speeds_and_reports_them():
     assert fb_times[-1] - fb_times[-2] == pytest.approx(0.02)  # 50 Hz
 
 
+def test_power_up_grace_then_timeout_without_commands():
+    cmd = Commander(Plant(PlantParams.g33(), seed=3))
+    cmd.run(0.5, mode=None)
+    flags = [(round(t, 2), fb["FaultCmdTimeout"]) for t, fb in cmd.feedback]
+    assert all(f == 0 for t, f in flags if t <= 0.2) and all(f == 1 for t, f in flags if t > 0.21)
+
+
 def test_command_timeout_brings_tracks_to_rest_and_latches():
     cmd = _arm()
     cmd.run(2.0, left=0.8, right=0.8)

@@ -43,7 +43,7 @@ class MotorController:
         self.stats = MotorControllerStats()
         self.mode = DriveMode.STOP
         self.cmd_left = self.cmd_right = 0.0
-        self.last_valid_t: float | None = None
+        self.last_valid_t = 0.0  # power-up counts as the last command: timeout after 200 ms
         self.latched = False  # a self-initiated stop waits for a STOP command
         self.cmd_timeout = False
         self.injected = MotorFaults.NONE
@@ -88,10 +88,8 @@ class MotorController:
 
     def targets(self, t: float) -> tuple[float, float, float]:
         """(left, right, slew limit) the drives aim for at time ``t``; runs the timeout."""
-        if not self.cmd_timeout and (
-                self.last_valid_t is None or t - self.last_valid_t > self.p.cmd_timeout_s):
-            if self.last_valid_t is not None:
-                self.stats.timeouts += 1
+        if not self.cmd_timeout and t - self.last_valid_t > self.p.cmd_timeout_s:
+            self.stats.timeouts += 1
             self.cmd_timeout = True
             self.latched = True
             if self.mode is DriveMode.DRIVE:

@@ -96,7 +96,7 @@ class Plant:
         self._ids = {name: self.codec.frame_id(name) for name in (
             "TRACK_CMD", "TRACK_FB", "IMU_ACCEL", "IMU_GYRO", "IMU_ATTITUDE", "FUEL",
             "REMOTE_CMD", "IMPLEMENT_CMD")}
-        self._known_ids = frozenset(m.frame_id for m in self.codec_messages())
+        self._known_ids = frozenset(m.frame_id for m in load_database().messages)
 
     # ------------------------------------------------------------------ bus side
 
@@ -161,10 +161,6 @@ class Plant:
             self.stats.rx_ignored += 1
         else:
             self.stats.rx_invalid += 1
-
-    @staticmethod
-    def codec_messages() -> list:  # all DBC messages
-        return list(load_database().messages)
 
     def _send(self, frames: list[tuple[float, int, bytes]], t: float, name: str,
               signals: dict) -> None:
