@@ -29,6 +29,9 @@ class SearchParams:
     alpha: float = 1.0
     beta: float = SQRT2 - 1.0
     gamma: float = 0.0
+    # pyastar2d's cost model, only to compare speed on the same problem (benchmarks/planning.py):
+    diagonal_cost: float = SQRT2
+    corner_cutting: bool = False
 
 
 EXACT = SearchParams()
@@ -45,20 +48,20 @@ class SearchResult:
 
 
 @numba.njit(cache=True, inline="always")
-def _less(hf: np.ndarray, hh: np.ndarray, hn: np.ndarray, i: int, j: int) -> bool:
-    if hf[i] != hf[j]:
-        return hf[i] < hf[j]
-    if hh[i] != hh[j]:
-        return hh[i] < hh[j]
-    return hn[i] < hn[j]
+def _less(f1: float, h1: float, n1: int, f2: float, h2: float, n2: int) -> bool:
+    if f1 != f2:
+        return f1 < f2
+    if h1 != h2:
+        return h1 < h2
+    return n1 < n2
 
 
 @numba.njit(cache=True)
 def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: float,
-            gamma: float) -> tuple[np.ndarray, int]:
+            gamma: float, diagonal: float, cut_corners: bool) -> tuple[np.ndarray, int]:
     rows, cols = blocked.shape
     n = rows * cols
-    free = blocked.ravel()
+    occ = blocked.ravel()
     g = np.full(n, np.inf)
     parent = np.full(n, -1, dtype=np.int64)
     closed = np.zeros(n, dtype=np.bool_)
@@ -78,7 +81,7 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
     lc = -(la * sc + lb * sr)
     dr = np.array([-1, 1, 0, 0, -1, -1, 1, 1])
     dc = np.array([0, 0, -1, 1, -1, 1, -1, 1])
-    step = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
+    step = np.array([1.0, 1.0, 1.0, 1.0, diagonal, diagonal, diagonal, diagonal])
 
     g[start] = 0.0
     dx0, dy0 = abs(sc - gc), abs(sr - gr)
@@ -89,25 +92,22 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
     expanded = 0
     while size > 0:
         node = hn[0]
-        # pop: move last to root and sift down
         size -= 1
-        if size > 0:
-            hf[0], hh[0], hn[0] = hf[size], hh[size], hn[size]
+        if size > 0:  # sift the last entry down from the root (hole method: fewer writes)
+            lf, lh, ln = hf[size], hh[size], hn[size]
             i = 0
             while True:
-                left = 2 * i + 1
-                if left >= size:
+                best = 2 * i + 1
+                if best >= size:
                     break
-                best = left
-                if left + 1 < size and _less(hf, hh, hn, left + 1, left):
-                    best = left + 1
-                if _less(hf, hh, hn, best, i):
-                    hf[i], hf[best] = hf[best], hf[i]
-                    hh[i], hh[best] = hh[best], hh[i]
-                    hn[i], hn[best] = hn[best], hn[i]
-                    i = best
-                else:
+                if best + 1 < size and _less(hf[best + 1], hh[best + 1], hn[best + 1],
+                                             hf[best], hh[best], hn[best]):
+                    best += 1
+                if not _less(hf[best], hh[best], hn[best], lf, lh, ln):
                     break
+                hf[i], hh[i], hn[i] = hf[best], hh[best], hn[best]
+                i = best
+            hf[i], hh[i], hn[i] = lf, lh, ln
         if closed[node]:
             continue
         closed[node] = True
@@ -120,9 +120,9 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
             if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
                 continue
             nb = nr * cols + nc
-            if free[nb] or closed[nb]:
+            if occ[nb] or closed[nb]:
                 continue
-            if k >= 4 and (free[r * cols + nc] or free[nr * cols + c]):
+            if k >= 4 and not cut_corners and (occ[r * cols + nc] or occ[nr * cols + c]):
                 continue
             ng = g[node] + step[k]
             if ng >= g[nb]:
@@ -144,17 +144,14 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
                 nn[:size] = hn[:size]
                 hf, hh, hn = nf, nh, nn
             i = size
-            hf[i], hh[i], hn[i] = f, h, nb
             size += 1
-            while i > 0:
+            while i > 0:  # sift up
                 up = (i - 1) // 2
-                if _less(hf, hh, hn, i, up):
-                    hf[i], hf[up] = hf[up], hf[i]
-                    hh[i], hh[up] = hh[up], hh[i]
-                    hn[i], hn[up] = hn[up], hn[i]
-                    i = up
-                else:
+                if not _less(f, h, nb, hf[up], hh[up], hn[up]):
                     break
+                hf[i], hh[i], hn[i] = hf[up], hh[up], hn[up]
+                i = up
+            hf[i], hh[i], hn[i] = f, h, nb
     if not closed[goal]:
         return np.empty((0, 2), dtype=np.int64), expanded
     length = 1
@@ -177,7 +174,8 @@ def grid_search(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, in
     cols = blocked.shape[1]
     arr = np.ascontiguousarray(blocked, dtype=np.bool_)
     cells, expanded = _search(arr, start[0] * cols + start[1], goal[0] * cols + goal[1],
-                              float(params.alpha), float(params.beta), float(params.gamma))
+                              float(params.alpha), float(params.beta), float(params.gamma),
+                              float(params.diagonal_cost), bool(params.corner_cutting))
     return SearchResult(cells, int(expanded))
 
 
