@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from daemon.config import TelemetryConfig
+from daemon.config import Config, TelemetryConfig
 from daemon.telemetry.records import TrackSample
 from daemon.telemetry.stats import RunStats
 from daemon.telemetry.store import Connect, TelemetryStore
@@ -57,6 +57,12 @@ class TelemetryWriter:
         self.last_error: str | None = None
         self.over_quota = False
         self._write_ok = True
+
+    @classmethod
+    def for_config(cls, cfg: Config) -> TelemetryWriter:
+        """The writer of ``cfg.telemetry.db`` (a relative name lives under files.state_dir)."""
+        db = Path(cfg.telemetry.db)
+        return cls(db if db.is_absolute() else Path(cfg.files.state_dir) / db, cfg.telemetry)
 
     # ------------------------------------------------------------------ status
 
