@@ -11,11 +11,13 @@ import time
 import uuid
 
 import can
+import pymap3d
 import pynmea2
 import pytest
 
 from dbc import load_database
 from drivers.e2e import E2ECodec
+from hil.plant import GnssParams
 from hil.plant.__main__ import build_parser, run
 
 CODEC = E2ECodec(load_database())
@@ -55,10 +57,10 @@ def _read_pty(path, stop: threading.Event, chunks: list) -> None:
 
 def test_plant_process_loop_on_virtual_bus(tmp_path):
     channel = f"plant-{uuid.uuid4().hex}"
-    link, truth_path = tmp_path / "gnss", tmp_path / "truth.jsonl"
+    link, truth_path = tmp_path / "sil" / "gnss.pty", tmp_path / "truth.jsonl"
     args = build_parser().parse_args([
         "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(link),
-        "--truth-log", str(truth_path), "--duration", "2.0", "--seed", "3",
+        "--truth-log", str(truth_path), "--antenna", "0.3,0", "--duration", "2.0", "--seed", "3",
         "--start", "10,20,90", "--fault", "feedback-loss@1.2"])
     stop, done = threading.Event(), threading.Event()
     received, chunks = [], []
@@ -91,6 +93,12 @@ def test_plant_process_loop_on_virtual_bus(tmp_path):
     lines = b"".join(chunks).split(b"\r\n")
     ggas = [pynmea2.parse(line.decode()) for line in lines if line.startswith(b"$GNGGA")]
     assert len(ggas) >= 12 and all(g.gps_qual == 4 for g in ggas)
+    origin = GnssParams()
+    e, n, _ = pymap3d.geodetic2enu(ggas[0].latitude, ggas[0].longitude,
+                                   float(ggas[0].altitude) + float(ggas[0].geo_sep),
+                                   origin.origin_lat_deg, origin.origin_lon_deg,
+                                   origin.origin_alt_m)
+    assert (e, n) == pytest.approx((10.0, 20.3), abs=0.06)  # antenna 0.3 m ahead, facing north
 
     rows = [json.loads(line) for line in truth_path.read_text().splitlines()]
     assert len(rows) >= 80 and rows[0]["e"] == pytest.approx(10.0, abs=0.01)

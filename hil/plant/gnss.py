@@ -36,7 +36,7 @@ class GnssParams:
     latency_s: float = 0.05  # epoch time -> first byte on the wire
     baud: int = 115200  # serial pacing of the sentences of one epoch (10 bits per byte)
     talker: str = "GN"
-    antenna_forward_m: float = 0.30  # antenna ahead of the rotation centre
+    antenna_forward_m: float = 0.0  # antenna ahead of the rotation centre (daemon default)
     antenna_left_m: float = 0.0
     origin_lat_deg: float = 38.8376  # Shunping County, Baoding (the paper's field trial)
     origin_lon_deg: float = 115.1352
