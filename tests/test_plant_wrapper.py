@@ -134,3 +134,14 @@ def test_fault_spec_parser_rejects_garbage_cleanly(text):
 def test_fault_spec_round_trip(kind, t, dur):
     assert FaultSpec.parse(f"{kind}@{t!r}+{dur!r}") == FaultSpec(kind, t, dur)
     assert FaultSpec.parse(f"{kind}@{t!r}").duration is None
+
+
+def test_output_does_not_depend_on_how_time_is_chopped():
+    whole = Plant(PlantParams.g33(), seed=9).advance(1.5)
+    chopped = Plant(PlantParams.g33(), seed=9)
+    frames, nmea = [], []
+    for k in range(1, 51):
+        out = chopped.advance(0.03 * k)
+        frames += out.can_frames
+        nmea += out.nmea
+    assert frames == whole.can_frames and nmea == whole.nmea
