@@ -47,6 +47,18 @@ sys.stdout.write("".join(out))
 """
 
 
+# The same command as its own process without the dispatcher, which imports
+# every sub-command module (and so matplotlib, numba, scipy) before it starts.
+GNSS_ALONE = """
+import argparse, sys
+from daemon.cli import gnss
+parser = argparse.ArgumentParser(prog="mowerctl")
+gnss.add_parser(parser.add_subparsers(required=True))
+args = parser.parse_args()
+sys.exit(args.func(args))
+"""
+
+
 def time_process(argv: list[str], reps: int) -> float:
     best = []
     for _ in range(reps):
@@ -94,6 +106,10 @@ def main() -> None:
         mb = len(data) / 1e6
         ref = Path(tmp) / "reference.py"
         ref.write_text(REFERENCE)
+        empty = Path(tmp) / "empty.nmea"
+        empty.write_bytes(b"")
+        startup = time_process([mowerctl, "gnss", "parse", str(empty)], args.reps)
+        alone = [sys.executable, "-c", GNSS_ALONE, "gnss", "parse"]
         rows = [
             ("reference: regex + pynmea2 GGA", time_process([sys.executable, str(ref), str(path)],
                                                              args.reps)),
@@ -101,12 +117,16 @@ def main() -> None:
                                                  args.reps)),
             ("mowerctl gnss parse --origin", time_process(
                 [mowerctl, "gnss", "parse", str(path), "--origin", "52.0,5.0"], args.reps)),
+            ("gnss parse, its module alone", time_process([*alone, str(path)], args.reps)),
+            ("gnss parse --origin, module alone", time_process(
+                [*alone, str(path), "--origin", "52.0,5.0"], args.reps)),
         ]
     print(f"capture: {mb:.1f} MB mixed NMEA/UBX, best of {args.reps} whole-process runs")
     print(f"{'run':<34} {'s':>7} {'MB/s':>7} {'vs ref':>7}")
     ref_s = rows[0][1]
     for name, s in rows:
         print(f"{name:<34} {s:7.3f} {mb / s:7.1f} {ref_s / s:7.2f}")
+    print(f"{'mowerctl start-up (empty file)':<34} {startup:7.3f}")
     p50, p99 = epoch_cost_us()
     print()
     print(f"{'one GGA+RMC epoch (framing + parse)':<38} {'p50 µs':>7} {'p99 µs':>7} {'budget':>7}")

@@ -42,6 +42,10 @@ class THS(pynmea2.TalkerSentence):
     )
 
 
+_PYNMEA2_TYPES = {k: pynmea2.TalkerSentence.sentence_types[k]
+                  for k in ("GGA", "RMC", "VTG", "HDT", "THS", "GST")}
+
+
 class BadFieldError(ValueError):
     """A field whose content cannot be used."""
 
@@ -160,9 +164,11 @@ class NmeaParser:
             c.ignored += 1
             return None
         try:
-            # The framer has verified the checksum; pynmea2 skips its own check
-            # when the sentence has none, which saves recomputing it.
-            msg = pynmea2.parse(sentence.text)
+            # The framer has checked the checksum and split off the address
+            # ("$GNGGA,"), so the pynmea2 sentence class is built from the fields
+            # directly, as pynmea2.parse does after its own (repeated) checks.
+            msg = _PYNMEA2_TYPES[sentence.kind](sentence.talker, sentence.kind,
+                                                sentence.text[7:].split(","))
             record = decode(msg, t_rx)
         except _CONTENT_ERRORS:  # BadFieldError, pynmea2.ParseError are ValueErrors
             c.unparsed += 1
