@@ -2,9 +2,10 @@
 
 Builds the database (executemany in one transaction), then times, in the same
 run, the raw sqlite read of the same rows (reference) and `mowerctl export`'s
-streaming writer for CSV and JSON into a file.  Prints a table with ratios.
+streaming writer for CSV and JSON into a file, best of ``--repeat`` runs.
+Prints a table with ratios.
 
-    .venv/bin/python benchmarks/export.py [--hours 10] [--rate 50] [--keep DIR]
+    .venv/bin/python benchmarks/export.py [--hours 10] [--rate 50] [--repeat 2] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hours", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--keep", type=Path, help="build in this directory and keep the files")
+    ap.add_argument("--repeat", type=int, default=2, help="best of N timings (shared machine)")
     args = ap.parse_args(argv)
     n_rows = int(args.hours * 3600 * args.rate)
     with tempfile.TemporaryDirectory() as tmp:
@@ -75,13 +77,13 @@ def main(argv: list[str] | None = None) -> int:
         t_build = build(db, n_rows, args.rate)
         print(f"built {n_rows} track rows in {t_build:.1f} s "
               f"({db.stat().st_size / 1e6:.0f} MB)")
-        t_raw, n_raw = raw_read(db)
+        t_raw, n_raw = min(raw_read(db) for _ in range(args.repeat))
         print(f"{'what':<28}{'rows':>10}{'seconds':>10}{'x raw read':>12}{'MB':>8}")
         print(f"{'raw sqlite read (reference)':<28}{n_raw:>10}{t_raw:>10.2f}{1.0:>12.2f}"
               f"{'':>8}")
         for fmt in ("csv", "json"):
             out = d / f"track.{'csv' if fmt == 'csv' else 'jsonl'}"
-            t, n = export(db, fmt, out)
+            t, n = min(export(db, fmt, out) for _ in range(args.repeat))
             print(f"{'export track ' + fmt:<28}{n:>10}{t:>10.2f}{t / t_raw:>12.2f}"
                   f"{out.stat().st_size / 1e6:>8.0f}")
     return 0

@@ -98,6 +98,10 @@ def test_retention_deletes_old_runs_then_oldest_above_the_size_limit(tmp_path: P
         deleted = store.apply_retention(NOW)
         assert deleted == [2, 3]
         assert store.run_ids() == [4] and store.over_quota()
+        with store.transaction():  # the distance is summed in chunks of 50 000 rows
+            store.finish_run(4, 1.0, "finished", None, 0)
+        run = store.run(4)
+        assert run is not None and run["distance_m"] == pytest.approx(0.05 * 119_999)
 
 
 class FlakyConnection(sqlite3.Connection):

@@ -14,6 +14,8 @@ from daemon.telemetry import plots
 from daemon.telemetry.store import StoreError, TelemetryStore
 from daemon.telemetry.vibration import mean_vibration_hz
 
+_MAX_PLOT_POINTS = 50_000  # longer runs are plotted at every k-th sample
+
 SUMMARY_KEYS = ("path_id", "controller", "outcome", "distance_m", "time_fixed_s",
                 "time_float_s", "time_single_s", "time_nofix_s", "float_fix_recoveries",
                 "gnss_jumps_rejected", "max_correction_age_s", "longest_iteration_s",
@@ -54,7 +56,9 @@ def write_report(store: TelemetryStore, run_id: int, out_dir: str | Path) -> dic
     summary = run_summary(store, run_id)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tr = store.track(run_id)
+    full = store.track(run_id)
+    stride = max(1, len(full["t"]) // _MAX_PLOT_POINTS)
+    tr = {k: v[::stride] for k, v in full.items()}
     plots.plot_path(out / "path.png", store.planned_path(run_id), (tr["e"], tr["n"]))
     plots.plot_tracking_errors(out / "tracking_errors.png", tr["t"], tr["xte"],
                                tr["heading_err"])

@@ -25,6 +25,7 @@ from daemon.telemetry.vibration import VibrationWindow
 
 Connect = Callable[[str], sqlite3.Connection]
 
+_CHUNK_ROWS = 50_000
 _RUN_TABLES = ("samples", "events", "fuel_samples", "vibration_windows", "run_stats",
                "run_paths")
 
@@ -128,11 +129,7 @@ class TelemetryStore:
         if row is None:
             return
         t_start = row[0]
-        en = np.array(self.conn.execute(
-            "SELECT e, n FROM samples WHERE run_id = ? ORDER BY t", (run_id,)).fetchall(),
-            dtype=float).reshape(-1, 2)
-        steps = np.hypot(np.diff(en[:, 0]), np.diff(en[:, 1]))
-        distance = float(np.nansum(steps))
+        distance = self._driven_distance(run_id)
         duration = max(0.0, t_end - t_start)
         self.conn.execute(
             "UPDATE runs SET t_end = ?, outcome = ?, duration_s = ?, distance_m = ? WHERE id = ?",
@@ -150,6 +147,22 @@ class TelemetryStore:
              None if stops is None else json.dumps(stops, sort_keys=True), samples_dropped,
              fuel and fuel.h1_m, fuel and fuel.h2_m, fuel and fuel.g_percent,
              fuel and fuel.litres, mean_hz))
+
+    def _driven_distance(self, run_id: int) -> float:
+        """Sum of sample-to-sample distances, in chunks (a 10 h run has millions of rows)."""
+        total, last = 0.0, None
+        for en in self._chunks("SELECT e, n FROM samples WHERE run_id = ? ORDER BY t",
+                               (run_id,), 2):
+            if last is not None:
+                en = np.vstack([last, en])
+            total += float(np.nansum(np.hypot(np.diff(en[:, 0]), np.diff(en[:, 1]))))
+            last = en[-1:]
+        return total
+
+    def _chunks(self, sql: str, params: Sequence[Any], width: int) -> Iterator[np.ndarray]:
+        cur = self.conn.execute(sql, params)
+        while rows := cur.fetchmany(_CHUNK_ROWS):
+            yield np.array(rows, dtype=float).reshape(-1, width)
 
     def _fuel_summary(self, run_id: int, duration: float, distance: float) -> FuelSummary | None:
         rows = np.array(self.conn.execute(
@@ -238,9 +251,9 @@ class TelemetryStore:
 
     def columns(self, sql: str, params: Sequence[Any], names: Sequence[str]
                 ) -> dict[str, np.ndarray]:
-        rows = self.conn.execute(sql, params).fetchall()
-        data = np.array(rows, dtype=float).reshape(-1, len(names)) if rows else \
-            np.empty((0, len(names)))
+        """Float columns (NULL -> NaN) of a query, built chunk by chunk."""
+        parts = list(self._chunks(sql, params, len(names)))
+        data = np.concatenate(parts) if parts else np.empty((0, len(names)))
         return {name: data[:, i] for i, name in enumerate(names)}
 
     def track(self, run_id: int) -> dict[str, np.ndarray]:
