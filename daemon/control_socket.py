@@ -300,6 +300,7 @@ class ControlServer:
                 self._drop(client)
 
     def _drop(self, client: _Client) -> None:
+        client.closing = True
         fd = client.sock.fileno()
         if fd >= 0:
             self._clients.pop(fd, None)

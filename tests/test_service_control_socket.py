@@ -269,3 +269,25 @@ def test_mailbox_serve_never_blocks_and_caps_work_per_tick():
     oks = sorted(r["ok"] for r in replies)
     assert oks == [False, False, True]
     assert any("ZeroDivisionError" in r.get("error", "") for r in replies)
+
+
+def test_a_client_that_never_reads_its_replies_is_dropped(tmp_path):
+    def big(request, peer):
+        return {"ok": True, "blob": "x" * 200_000}
+
+    with ControlServer(tmp_path / "c.sock", big, max_request_bytes=LIMIT,
+                       max_reply_backlog_bytes=500_000) as srv:
+        hog = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        hog.connect(str(srv.path))
+        hog.setblocking(False)
+        try:
+            for _ in range(200):
+                hog.send(b'{"cmd":"status"}\n')
+                time.sleep(0.002)
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # dropped by the server, as intended
+        else:
+            pytest.fail("the server kept a client that reads nothing")
+        finally:
+            hog.close()
+        assert send_request(srv.path, {"cmd": "paths"})["ok"]
