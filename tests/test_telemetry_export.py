@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 import json
@@ -14,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.cli import main
+from daemon.cli.export import parse_time
 from daemon.config import TelemetryConfig
 from daemon.telemetry import TelemetryStore, TrackSample, open_store
 from daemon.telemetry.export import TABLES, write_export
@@ -173,3 +175,24 @@ def test_report_writes_plots_and_summary(db: Path, tmp_path: Path) -> None:
     assert summary["mean_vibration_hz"] == pytest.approx(20.0, abs=1.0)
     with open_store(db) as store:
         assert store.planned_path(1) is not None
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.text(max_size=40))
+def test_time_arguments_parse_or_fail_cleanly(text: str) -> None:
+    try:
+        value = parse_time(text)
+    except argparse.ArgumentTypeError as exc:
+        assert "epoch seconds or ISO 8601" in str(exc)
+    else:
+        assert math.isfinite(value)
+
+
+def test_time_arguments_accept_epoch_and_iso() -> None:
+    assert parse_time("1800000000") == 1.8e9
+    assert parse_time("2027-01-15T08:00:00Z") == NOW
+    assert parse_time("2027-01-15T09:00:00+01:00") == NOW
+    assert parse_time("2027-01-15T08:00") == NOW  # UTC when no zone is given
+    for bad in ("nan", "inf", "yesterday", "2027-13-01"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_time(bad)

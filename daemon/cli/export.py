@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from datetime import UTC, datetime
 
@@ -13,17 +14,17 @@ from daemon.telemetry.store import StoreError, TelemetryStore, open_store
 def parse_time(text: str) -> float:
     """Epoch seconds, or an ISO 8601 date/time (UTC unless it names a zone)."""
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        pass
-    try:
-        dt = datetime.fromisoformat(text)
-    except ValueError as exc:
+        try:
+            dt = datetime.fromisoformat(text)
+            value = (dt if dt.tzinfo else dt.replace(tzinfo=UTC)).timestamp()
+        except (ValueError, OverflowError):
+            value = math.nan
+    if not math.isfinite(value):
         raise argparse.ArgumentTypeError(
-            f"{text!r}: expected epoch seconds or ISO 8601 (2026-08-02T10:00)") from exc
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=UTC)
-    return dt.timestamp()
+            f"{text!r}: expected epoch seconds or ISO 8601 (2026-08-02T10:00)")
+    return value
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
