@@ -95,6 +95,22 @@ def test_bad_origin_exits_2(tmp_path, capsys, origin):
     assert "--origin" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("limit", ["5", "x", "5000"])
+def test_bad_line_limit_exits_2(tmp_path, capsys, limit):
+    f = tmp_path / "c.nmea"
+    f.write_bytes(nmea(GGA))
+    with pytest.raises(SystemExit) as exc:
+        main(["gnss", "parse", str(f), f"--max-line-bytes={limit}"])
+    assert exc.value.code == 2 and "--max-line-bytes" in capsys.readouterr().err
+
+
+def test_line_limit_option(tmp_path, capsys):
+    f = tmp_path / "c.nmea"
+    f.write_bytes(nmea(GGA))
+    code, rows, err = run(capsys, str(f), "--max-line-bytes", "60")
+    assert code == 0 and rows == [] and counts(err)["bytes_skipped"] == len(nmea(GGA))
+
+
 def test_chunk_boundaries_do_not_matter(tmp_path, capsys, monkeypatch):
     data = EXAMPLE.read_bytes()
     f = tmp_path / "c.nmea"

@@ -37,6 +37,16 @@ def _origin(text: str) -> tuple[float, float, float]:
     return lat, lon, values[2] if len(values) == 3 else 0.0
 
 
+def _line_limit(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 11 <= value <= 4096:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number in [11, 4096]")
+    return value
+
+
 def add_parser(subparsers: Any) -> None:
     gnss = subparsers.add_parser("gnss", help="GNSS receiver tools")
     sub = gnss.add_subparsers(dest="gnss_command", required=True, metavar="ACTION")
@@ -46,7 +56,7 @@ def add_parser(subparsers: Any) -> None:
     parse.add_argument("--origin", type=_origin, metavar="LAT,LON[,H]",
                        help="add e_m, n_m (local ENU metres) around this WGS-84 origin "
                             "(H: ellipsoidal height, default 0)")
-    parse.add_argument("--max-line-bytes", type=int, default=120, metavar="N",
+    parse.add_argument("--max-line-bytes", type=_line_limit, default=120, metavar="N",
                        help="longest sentence accepted, '$' to checksum (default 120)")
     parse.set_defaults(func=run_parse)
 
@@ -100,9 +110,6 @@ def run_parse(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"mowerctl gnss parse: cannot read {args.file}: {exc.strerror or exc}",
               file=sys.stderr)
-        return 2
-    if args.max_line_bytes < 11:
-        print(f"mowerctl gnss parse: --max-line-bytes {args.max_line_bytes} < 11", file=sys.stderr)
         return 2
     framer = NmeaFramer(max_line_bytes=args.max_line_bytes)
     parser = NmeaParser()
