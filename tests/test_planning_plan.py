@@ -65,8 +65,11 @@ def test_iastar_path_properties(discs: list, start: tuple, goal: tuple, via: tup
     rows = [inflated.cell_of_m(x, y) for x, y in zip(path.x, path.y, strict=True)]
     assert not any(inflated.blocked[r, c] for r, c in rows), "a path point in an obstacle"
     assert stats.collision_free
-    straight = np.hypot(goal[0] - start[0], goal[1] - start[1])
-    assert stats.length_m >= straight - RES  # start/goal snap to cell centres
+    # the path runs between the centres of the start and goal cells
+    assert np.hypot(path.x[0] - start[0], path.y[0] - start[1]) <= RES * 0.7072
+    assert np.hypot(path.x[-1] - goal[0], path.y[-1] - goal[1]) <= RES * 0.7072
+    straight = np.hypot(path.x[-1] - path.x[0], path.y[-1] - path.y[0])
+    assert stats.length_m >= straight - 1e-9
     assert stats.length_m == pytest.approx(path.s[-1])
     kmax = stats.max_curvature
     if np.isfinite(kmax):

@@ -234,5 +234,6 @@ def _shape(grid: OccupancyGrid, search: OccupancyGrid, pieces: list[np.ndarray],
                            grid.origin_y_m + (grid.rows - key_cells[:, 0] - 0.5) * res))
     if not opt.bezier:
         return polyline_samples(pts, opt.sample_step_m)
+    pushes = tuple(res * k for k in (0.5, 1, 1.5, 2, 3, 4))
     return smooth(pts, is_via, (search.blocked, search.to_grid_units), opt.min_turn_radius_m,
-                  opt.via_tolerance_m, opt.sample_step_m)
+                  opt.via_tolerance_m, opt.sample_step_m, pushes)

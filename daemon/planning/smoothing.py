@@ -18,12 +18,13 @@ near via points so the curve passes within ``via_tolerance_m``.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 from math import comb
 
 import numpy as np
 
-from daemon.planning.sight import first_collision
+from daemon.planning.sight import first_collision, segment_free
 
 _L1, _L2 = 0.8, 0.4
 _BINOM5 = np.array([comb(5, i) for i in range(6)], dtype=float)
@@ -83,45 +84,61 @@ def _unit_blend(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.abs(_curvature(d1, d2)).max()), float(np.hypot(*p[len(_FINE) // 2]))
 
 
-def smooth(points: np.ndarray, is_via: np.ndarray, blocked_uv: object, min_radius_m: float,
-           via_tolerance_m: float, step_m: float) -> SampledCurve:
-    """Smooth a collision-free key-point polyline (metres, [m, 2]) into a sampled G2 curve.
+@dataclass(frozen=True)
+class _Fit:
+    blends: list[np.ndarray | None]  # per interior corner: control points, None = pivot
+    sharp: np.ndarray  # per key point: the corner breaks the turning radius
+    collides: np.ndarray  # per key point: no blend size found that is collision-free
+    dirs: np.ndarray
+    peak: np.ndarray  # per key point: the unit blend's (d = 1) peak curvature ...
+    dev: np.ndarray  # ... and its distance from the corner
 
-    ``blocked_uv`` is ``(blocked, to_grid_units)``: the inflated grid and the metres ->
-    grid-units transform used for the collision checks of each blend.
+
+def _fit(pts: np.ndarray, via: np.ndarray, blocked: np.ndarray, to_uv: Callable,
+         min_radius_m: float, via_tolerance_m: float, prev: _Fit | None = None,
+         moved: int = 0) -> _Fit:
+    """Size every corner blend: share the segments by demand, shrink where it collides.
+
+    With ``prev``, only key point ``moved`` changed: blends of corners further than two
+    away depend on nothing that changed and are reused.
     """
-    blocked, to_uv = blocked_uv
-    pts = _drop_collinear(points, is_via)
-    pts, via = pts[0], pts[1]
     m = len(pts)
     seg = np.diff(pts, axis=0)
     seg_len = np.hypot(seg[:, 0], seg[:, 1])
     dirs = seg / seg_len[:, None]
-    demand = np.zeros(m)
-    peak = np.zeros(m)
-    dev = np.zeros(m)
-    for i in range(1, m - 1):
+    if prev is None:
+        peak, dev = np.zeros(m), np.zeros(m)
+        redo = range(1, m - 1)
+    else:
+        peak, dev = prev.peak.copy(), prev.dev.copy()
+        redo = range(max(1, moved - 2), min(m - 1, moved + 3))
+    for i in range(max(1, moved - 1), min(m - 1, moved + 2)) if prev is not None else redo:
         peak[i], dev[i] = _unit_blend(dirs[i - 1], dirs[i])
-        demand[i] = peak[i] * min_radius_m
+    demand = peak * min_radius_m
     # room: each segment is shared between its two corners in proportion to their demand
+    corner = np.arange(1, m - 1)
+
+    def share(other: np.ndarray) -> np.ndarray:
+        total = demand[corner] + demand[other]
+        part = np.where(total > 0, demand[corner] / np.where(total > 0, total, 1.0), 0.5)
+        return np.where((other == 0) | (other == m - 1), 1.0, part)
+
     d = np.zeros(m)
-    for i in range(1, m - 1):
-        rooms = []
-        for k, other in ((i - 1, i - 1), (i, i + 1)):
-            share = 1.0 if other in (0, m - 1) else (
-                demand[i] / (demand[i] + demand[other]) if demand[i] + demand[other] > 0
-                else 0.5)
-            rooms.append(seg_len[k] * share)
-        d[i] = min(rooms)
-        if via[i] and dev[i] > 0:
-            d[i] = min(d[i], via_tolerance_m / dev[i])
-    curvature_ok = True
-    collision_free = True
-    pieces: list[np.ndarray | None] = []
-    for i in range(1, m - 1):
+    d[corner] = np.minimum(seg_len[corner - 1] * share(corner - 1),
+                           seg_len[corner] * share(corner + 1))
+    capped = corner[via[corner] & (dev[corner] > 0)]
+    d[capped] = np.minimum(d[capped], via_tolerance_m / dev[capped])
+    if prev is None:
+        sharp = np.zeros(m, dtype=bool)
+        collides = np.zeros(m, dtype=bool)
+        blends: list[np.ndarray | None] = [None] * (m - 2)
+    else:
+        sharp, collides, blends = prev.sharp.copy(), prev.collides.copy(), list(prev.blends)
+    for i in redo:
+        collides[i] = False
         if dirs[i - 1] @ dirs[i] < -1 + 1e-9:  # a reversal cannot be blended: pivot
-            pieces.append(None)
-            curvature_ok = False
+            blends[i - 1] = None
+            sharp[i] = True
             continue
         ctrl = None
         for _ in range(_MAX_SHRINKS):
@@ -132,11 +149,49 @@ def smooth(points: np.ndarray, is_via: np.ndarray, blocked_uv: object, min_radiu
                 break
             d[i] *= _SHRINK
         else:
-            collision_free = False
-        if min_radius_m > 0 and peak[i] * min_radius_m > d[i] * (1 + 1e-9):
-            curvature_ok = False
-        pieces.append(ctrl)
-    return _sample(pts, dirs, pieces, step_m, curvature_ok, collision_free)
+            collides[i] = True
+        sharp[i] = min_radius_m > 0 and peak[i] * min_radius_m > d[i] * (1 + 1e-9)
+        blends[i - 1] = ctrl
+    return _Fit(blends, sharp, collides, dirs, peak, dev)
+
+
+def _segment_clear(blocked: np.ndarray, to_uv: Callable, p0: np.ndarray, p1: np.ndarray) -> bool:
+    u, v = to_uv(np.array([p0[0], p1[0]]), np.array([p0[1], p1[1]]))
+    return bool(segment_free(blocked, u[0], v[0], u[1], v[1]))
+
+
+def smooth(points: np.ndarray, is_via: np.ndarray, blocked_uv: tuple[np.ndarray, Callable],
+           min_radius_m: float, via_tolerance_m: float, step_m: float,
+           push_steps_m: tuple[float, ...] = ()) -> SampledCurve:
+    """Smooth a collision-free key-point polyline (metres, [m, 2]) into a sampled G2 curve.
+
+    ``blocked_uv`` is ``(blocked, to_grid_units)``: the inflated grid and the metres ->
+    grid-units transform used for the collision checks.  A corner that stays too
+    sharp (its blend had to shrink, or the segments are short) is re-planned
+    locally: its key point is pushed outwards along the corner's bisector by each of
+    ``push_steps_m`` in turn, and the first position whose two new segments are free
+    and which leaves fewer sharp corners is kept.  Vias are never moved.
+    """
+    blocked, to_uv = blocked_uv
+    pts, via = _drop_collinear(points, is_via)
+    fit = _fit(pts, via, blocked, to_uv, min_radius_m, via_tolerance_m)
+    for i in range(1, len(pts) - 1):
+        if not fit.sharp[i] or via[i] or fit.blends[i - 1] is None:
+            continue
+        outward = fit.dirs[i - 1] - fit.dirs[i]
+        outward /= np.hypot(*outward)
+        for push in push_steps_m:
+            cand = pts.copy()
+            cand[i] = pts[i] + push * outward
+            if not (_segment_clear(blocked, to_uv, cand[i - 1], cand[i])
+                    and _segment_clear(blocked, to_uv, cand[i], cand[i + 1])):
+                continue
+            trial = _fit(cand, via, blocked, to_uv, min_radius_m, via_tolerance_m, fit, i)
+            if not trial.collides.any() and trial.sharp.sum() < fit.sharp.sum():
+                pts, fit = cand, trial
+                break
+    return _sample(pts, fit.dirs, fit.blends, step_m, not fit.sharp.any(),
+                   not fit.collides.any())
 
 
 def _drop_collinear(points: np.ndarray, is_via: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
