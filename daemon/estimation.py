@@ -157,6 +157,11 @@ class PoseEstimator:
         )
 
     @property
+    def jump_streak(self) -> int:
+        """Consecutive GNSS fixes rejected as jumps (0 after an accepted fix)."""
+        return self._consecutive_jumps
+
+    @property
     def counters(self) -> EstimatorCounters:
         return EstimatorCounters(**self._counts)
 

@@ -17,6 +17,7 @@ class NmeaPty:
         tty.setraw(self._slave)  # no echo, no CR/LF translation: bytes as the receiver sends
         os.set_blocking(self.master, False)
         self.link = link
+        link.parent.mkdir(parents=True, exist_ok=True)
         tmp = link.with_name(f".{link.name}.{os.getpid()}")
         tmp.unlink(missing_ok=True)
         os.symlink(os.ttyname(self._slave), tmp)

@@ -1,0 +1,326 @@
+"""In-process software-in-the-loop: the daemon's real code against the plant.
+
+The daemon side is exactly what ships: :class:`~daemon.runtime.GuidanceCore`
+with a python-can ``virtual`` bus (:class:`~drivers.canbus.CanBus`) and a
+:class:`~drivers.gnss.reader.GnssReader` reading real NMEA bytes from a pty.
+The plant (``hil.plant``) sits on the other end of both wires.  Time is a
+:class:`~daemon.clock.SimClock` driven by the daemon's own
+:class:`~daemon.ratekeeper.RateKeeper`, so a 10-minute run takes seconds and is
+reproducible from the seed.  Metrics are computed from the plant's ground truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import structlog
+
+from daemon.clock import SimClock
+from daemon.config import Config
+from daemon.guidance import PathTracker, PoseInput, wrap_angle
+from daemon.ratekeeper import RateKeeper
+from daemon.refpath import ReferencePath
+from daemon.runtime import GuidanceCore, TickObserver
+from daemon.states import MachineState
+from drivers.canbus import open_virtual_pair
+from drivers.gnss.reader import GnssReader
+from hil.plant.faults import PLANT_FAULTS, FaultSpec
+from hil.plant.gnss import GnssParams
+from hil.plant.plant import Plant, SensorsConfig
+from hil.plant.vehicle import PlantParams
+from hil.plant.wires import NmeaPty, Remote
+from hil.scenarios import Scenario
+
+SIM_FAULTS = ("gnss-dropout", "rtk-float", "imu-timeout", "feedback-loss", "estop",
+              "can-bus-off")
+REMOTE_PERIOD_S = 0.05  # REMOTE_CMD GenMsgCycleTime
+AT_REST_MPS = 0.01
+REST_AFTER_STOP_S = 2.0
+START_RETRY_S = 0.5  # the SIL operator presses start again while it is refused
+SETTLE_HEADING_RAD = math.radians(2.0)
+SETTLE_XTE_M = 0.05
+
+
+@dataclass(frozen=True)
+class SilOptions:
+    seed: int = 0
+    faults: tuple[FaultSpec, ...] = ()
+    gnss_sigma_m: float = 0.015
+    gnss_latency_s: float = 0.05
+    gnss_rate_hz: float = 10.0
+    max_duration_s: float | None = None  # None: from the path length and speed
+    start_delay_s: float = 0.5  # the operator presses start after this long
+    dual_antenna: bool = True  # HDT heading: a single antenna gives no heading at standstill
+
+
+@dataclass
+class SilResult:
+    scenario: str
+    controller: str
+    completed: bool
+    stop_reason: str
+    duration_s: float
+    metrics: dict[str, Any]
+    faults: list[dict[str, Any]]
+    series: dict[str, np.ndarray] = field(repr=False)
+    path: ReferencePath = field(repr=False)
+    final_status: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """The ``mowerctl sim --json`` object."""
+        return {"scenario": self.scenario, "controller": self.controller,
+                "completed": self.completed, "stop_reason": self.stop_reason,
+                "duration_s": round(self.duration_s, 3), **self.metrics, "faults": self.faults}
+
+
+def plant_params_for(cfg: Config, base: PlantParams) -> PlantParams:
+    """The plant's geometry and limits made to match the daemon's vehicle config."""
+    half = cfg.vehicle.track_gauge_m / 2
+    scale = base.y_icr_left_m / (base.track_gauge_m / 2)  # keep the preset's ICR spread
+    return dataclasses.replace(
+        base, track_gauge_m=cfg.vehicle.track_gauge_m, track_length_m=cfg.vehicle.track_length_m,
+        y_icr_left_m=half * scale, y_icr_right_m=-half * scale)
+
+
+def sil_config(cfg: Config, channel: str, pty_path: str, gnss: GnssParams) -> Config:
+    """``cfg`` wired to the in-process SIL: virtual bus, the pty, the plant's origin."""
+    return dataclasses.replace(
+        cfg,
+        can=dataclasses.replace(cfg.can, interface="virtual", channel=channel),
+        gnss=dataclasses.replace(
+            cfg.gnss, port=pty_path, origin_lat_deg=gnss.origin_lat_deg,
+            origin_lon_deg=gnss.origin_lon_deg,
+            origin_alt_m=gnss.origin_alt_m, antenna_forward_m=gnss.antenna_forward_m,
+            antenna_left_m=gnss.antenna_left_m, latency_s=gnss.latency_s))
+
+
+class _Series:
+    """Per-tick samples, appended to lists and turned into arrays at the end."""
+
+    COLUMNS = ("t", "e", "n", "heading", "speed", "xte", "heading_err", "s", "omega_cmd",
+               "left_cmd", "right_cmd", "left_fb", "right_fb", "fix_quality", "state",
+               "est_e", "est_n", "deck_on")
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, ...]] = []
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        data = np.array(self.rows, dtype=float).reshape(-1, len(self.COLUMNS))
+        return {c: data[:, i] for i, c in enumerate(self.COLUMNS)}
+
+
+def _truth_tracker(cfg: Config, path: ReferencePath) -> PathTracker:
+    g = dataclasses.replace(cfg.guidance, search_window_m=max(cfg.guidance.search_window_m, 5.0))
+    return PathTracker(path, g, cfg.vehicle, cfg.control.speed_mps)
+
+
+def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
+            options: SilOptions = SilOptions(), *,
+            observer: TickObserver | None = None,
+            on_tick: Callable[[GuidanceCore, Plant, float], None] | None = None) -> SilResult:
+    """Drive ``scenario`` with the real daemon code against the plant; metrics from truth."""
+    for spec in options.faults:
+        if spec.kind not in SIM_FAULTS and spec.kind not in PLANT_FAULTS:
+            raise ValueError(f"unknown fault kind {spec.kind!r}")
+    gnss = dataclasses.replace(GnssParams(), fixed_sigma_m=options.gnss_sigma_m,
+                               latency_s=options.gnss_latency_s, rate_hz=options.gnss_rate_hz,
+                               hdt=options.dual_antenna)
+    plant = Plant(plant_params_for(cfg, plant_base), SensorsConfig(gnss=gnss), seed=options.seed,
+                  start=(scenario.start_e, scenario.start_n, scenario.start_heading),
+                  keep_truth=False)
+    remote = Remote()
+    for spec in options.faults:
+        if spec.kind == "estop":
+            end = spec.t_start + spec.duration if spec.duration is not None else math.inf
+            remote.estop_windows.append((spec.t_start, end))
+        else:
+            plant.schedule_fault(spec)
+
+    with tempfile.TemporaryDirectory(prefix="mowerd-sil-") as tmp:
+        pty = NmeaPty(Path(tmp) / "gnss.pty")
+        daemon_bus, plant_bus = open_virtual_pair(prefix="mowerd-sil")
+        try:
+            run_cfg = sil_config(cfg, daemon_bus.channel, str(pty.link), gnss)
+            reader = GnssReader.from_config(run_cfg.gnss)
+            core = GuidanceCore(run_cfg, daemon_bus, reader, observer=observer,
+                                log=structlog.get_logger("mowerd.sil"))
+            refusal = core.set_path(scenario.path)
+            if refusal:
+                raise ValueError(refusal)
+            return _loop(run_cfg, scenario, plant, core, plant_bus, pty, remote, options, on_tick)
+        finally:
+            daemon_bus.shutdown()
+            plant_bus.shutdown()
+            pty.close()
+
+
+def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, plant_bus: Any,
+          pty: NmeaPty, remote: Remote, options: SilOptions,
+          on_tick: Callable[[GuidanceCore, Plant, float], None] | None) -> SilResult:
+    clock = SimClock(0.0)
+    rk = RateKeeper(cfg.loop.rate_hz, clock, reanchor_periods=cfg.loop.reanchor_periods)
+    path = scenario.path
+    speed = max(min(cfg.control.speed_mps, cfg.vehicle.max_speed_mps), 0.05)
+    t_max = options.max_duration_s or (10.0 + 2.5 * path.length_m / speed)
+    truth_tracker = _truth_tracker(cfg, path)
+    series = _Series()
+    next_remote = 0.0
+    next_start = options.start_delay_s
+    started = False
+    rest_since: float | None = None
+    stop_reason = "timeout"
+    completed = False
+    fault_starts = sorted({s.t_start for s in options.faults})
+    stopped_at: dict[float, float | None] = dict.fromkeys(fault_starts)
+
+    while True:
+        now = clock.now()
+        out = plant.advance(now)
+        for _t, frame_id, data in out.can_frames:
+            plant_bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False),
+                           now)
+        if now >= next_remote and "can-bus-off" not in plant.active_faults:
+            next_remote = now + REMOTE_PERIOD_S
+            _t, frame_id, data = remote.frame(plant, now)
+            plant_bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False),
+                           now)
+        if out.nmea:
+            pty.write(b"".join(sentence for _t, sentence in out.nmea))
+
+        if not started and now >= next_start:
+            started = core.request("start", now, peer="sil")["ok"]
+            next_start = now + START_RETRY_S
+        core.step(now)
+        core.overrun_streak = rk.overrun_streak
+
+        for msg in plant_bus.poll(now):
+            plant.receive(msg.arbitration_id, bytes(msg.data), now)
+        if on_tick is not None:
+            on_tick(core, plant, now)
+
+        truth = plant.truth
+        true_speed = math.hypot(truth.vx, truth.vy)
+        err = truth_tracker.update(PoseInput(truth.e, truth.n, truth.heading, truth.vx))
+        tick = core.tick
+        fb = core.inputs.feedback
+        state = core.sm.state
+        series.rows.append((
+            now, truth.e, truth.n, truth.heading, true_speed, err.xte, err.heading_error, err.s,
+            tick.control.omega if tick.control is not None else math.nan,
+            tick.command.left_mps, tick.command.right_mps,
+            fb.left_mps if fb is not None else math.nan,
+            fb.right_mps if fb is not None else math.nan,
+            tick.fix.quality if tick.fix is not None else 0, float(int(state)),
+            tick.pose.e if tick.pose is not None else math.nan,
+            tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on)))
+
+        for t0 in fault_starts:
+            if now >= t0 and stopped_at[t0] is None and true_speed < AT_REST_MPS:
+                stopped_at[t0] = now
+        if state is MachineState.FINISHED and true_speed < AT_REST_MPS:
+            completed, stop_reason = True, "finished"
+            break
+        halted = started and state is not MachineState.FOLLOWING and \
+            state is not MachineState.ARMED
+        if halted and true_speed < AT_REST_MPS:
+            rest_since = now if rest_since is None else rest_since
+            if now - rest_since >= REST_AFTER_STOP_S:
+                fault = core.sm.fault_code
+                stop_reason = fault.name if fault is not None else state.name
+                break
+        else:
+            rest_since = None
+        if now >= t_max:
+            break
+        rk.keep_time()
+
+    arrays = series.arrays()
+    faults = [{"kind": s.kind, "t": s.t_start,
+               "stopped_after_s": (round(stopped_at[s.t_start] - s.t_start, 3)
+                                   if stopped_at[s.t_start] is not None else None)}
+              for s in options.faults]
+    return SilResult(scenario.name, core.controller.name, completed, stop_reason,
+                     float(arrays["t"][-1]) if len(arrays["t"]) else 0.0,
+                     tracking_metrics(arrays, scenario, cfg.loop.rate_hz), faults, arrays, path,
+                     core.status())
+
+
+def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,
+                     rate_hz: float) -> dict[str, Any]:
+    """xte / heading statistics over the FOLLOWING period, settling, chattering, Table 3."""
+    following = a["state"] == float(MachineState.FOLLOWING)
+    metrics: dict[str, Any] = dict.fromkeys(
+        ("xte_rms_m", "xte_max_m", "xte_p95_m", "heading_rms_deg", "settling_time_s",
+         "chattering"))
+    metrics["turn_deviation"] = None
+    if not following.any():
+        return metrics
+    xte = a["xte"][following]
+    herr = a["heading_err"][following]
+    t = a["t"][following]
+    metrics["xte_rms_m"] = round(float(np.sqrt(np.mean(xte ** 2))), 5)
+    metrics["xte_max_m"] = round(float(np.max(np.abs(xte))), 5)
+    metrics["xte_p95_m"] = round(float(np.percentile(np.abs(xte), 95)), 5)
+    metrics["heading_rms_deg"] = round(math.degrees(float(np.sqrt(np.mean(herr ** 2)))), 4)
+    omega = a["omega_cmd"][following]
+    omega = omega[np.isfinite(omega)]
+    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    metrics["chattering"] = round(float(np.sum(np.abs(np.diff(omega)))) / span, 5) \
+        if span > 0 and len(omega) > 1 else 0.0
+    metrics["settling_time_s"] = settling_time(a, scenario, following)
+    metrics["turn_deviation"] = turn_deviation(a, scenario, following)
+    return metrics
+
+
+def settling_time(a: dict[str, np.ndarray], scenario: Scenario,
+                  following: np.ndarray) -> float | None:
+    """From the turn start (or the start of following) until |heading err| < 2 deg and
+    |xte| < 5 cm hold for the rest of the following period; None if they never do."""
+    t = a["t"][following]
+    s = a["s"][following]
+    if scenario.turn_start_s is None or len(t) == 0:
+        return None
+    after = s >= scenario.turn_start_s
+    if not after.any():
+        return None
+    t0 = float(t[np.argmax(after)]) if scenario.turn_start_s > 0 else float(t[0])
+    window = t >= t0
+    ok = (np.abs(a["heading_err"][following]) < SETTLE_HEADING_RAD) & \
+        (np.abs(a["xte"][following]) < SETTLE_XTE_M)
+    bad = window & ~ok
+    if not bad.any():
+        return 0.0
+    last_bad = int(np.nonzero(bad)[0][-1])
+    if last_bad + 1 >= len(t):
+        return None
+    return round(float(t[last_bad + 1] - t0), 3)
+
+
+def turn_deviation(a: dict[str, np.ndarray], scenario: Scenario,
+                   following: np.ndarray) -> dict[str, float] | None:
+    """The paper's Table 3: the deviation angle (heading error, deg) sampled over the turn."""
+    kinds = np.array([k != "line" for k in scenario.path.kind])
+    if scenario.name != "uturn" or not kinds.any():
+        return None
+    s_turn = scenario.path.s[kinds]
+    s = a["s"][following]
+    in_turn = (s >= s_turn[0]) & (s <= s_turn[-1])
+    if not in_turn.any():
+        return None
+    dev = np.degrees([wrap_angle(x) for x in a["heading_err"][following][in_turn]])
+    return {"samples": len(dev), "total_deg": round(float(np.sum(dev)), 3),
+            "mean_deg": round(float(np.mean(dev)), 4),
+            "variance_deg2": round(float(np.var(dev)), 4)}
+
+
+def parse_faults(texts: Sequence[str]) -> tuple[FaultSpec, ...]:
+    """``KIND@T[+DUR]`` for each ``--fault``; ValueError naming the bad one."""
+    return tuple(FaultSpec.parse(t, SIM_FAULTS) for t in texts)
