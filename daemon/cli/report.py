@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from daemon.telemetry.report import write_report
 from daemon.telemetry.store import StoreError, open_store
 
 
@@ -19,6 +18,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here: matplotlib costs every other mowerctl command ~0.5 s at start-up
+    from daemon.telemetry.report import write_report
+
     try:
         with open_store(args.db) as store:
             summary = write_report(store, args.run, args.output)

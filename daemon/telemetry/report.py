@@ -56,9 +56,7 @@ def write_report(store: TelemetryStore, run_id: int, out_dir: str | Path) -> dic
     summary = run_summary(store, run_id)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    full = store.track(run_id)
-    stride = max(1, len(full["t"]) // _MAX_PLOT_POINTS)
-    tr = {k: v[::stride] for k, v in full.items()}
+    tr = store.track(run_id, max_points=_MAX_PLOT_POINTS)
     plots.plot_path(out / "path.png", store.planned_path(run_id), (tr["e"], tr["n"]))
     plots.plot_tracking_errors(out / "tracking_errors.png", tr["t"], tr["xte"],
                                tr["heading_err"])

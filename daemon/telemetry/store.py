@@ -256,13 +256,23 @@ class TelemetryStore:
         data = np.concatenate(parts) if parts else np.empty((0, len(names)))
         return {name: data[:, i] for i, name in enumerate(names)}
 
-    def track(self, run_id: int) -> dict[str, np.ndarray]:
-        """The run's time series as float arrays (NULL -> NaN); ``t`` relative to the start."""
+    def track(self, run_id: int, max_points: int | None = None) -> dict[str, np.ndarray]:
+        """The run's time series as float arrays (NULL -> NaN); ``t`` relative to the start.
+
+        With ``max_points``, a long run is thinned to about that many rows (every k-th
+        row by rowid, in SQL) so plotting a 10-hour run stays small.
+        """
         names = ("t", "e", "n", "heading", "speed", "xte", "heading_err", "progress",
                  "left_cmd", "right_cmd", "left_fb", "right_fb", "fix_quality", "corr_age")
+        stride = 1
+        if max_points:
+            n = self.conn.execute("SELECT count(*) FROM samples WHERE run_id = ?",
+                                  (run_id,)).fetchone()[0]
+            stride = max(1, -(-n // max_points))
         sql = ("SELECT s.t - r.t_start, " + ", ".join(f"s.{c}" for c in names[1:]) +
-               " FROM samples s JOIN runs r ON r.id = s.run_id WHERE s.run_id = ? ORDER BY s.t")
-        return self.columns(sql, (run_id,), names)
+               " FROM samples s JOIN runs r ON r.id = s.run_id WHERE s.run_id = ?"
+               " AND s.rowid % ? = 0 ORDER BY s.t")
+        return self.columns(sql, (run_id, stride), names)
 
     def fuel_levels(self, run_id: int) -> dict[str, np.ndarray]:
         return self.columns(
