@@ -17,6 +17,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "report",
     "plan",
     "ctl",
+    "sim",
 )
 
 

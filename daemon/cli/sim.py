@@ -1,0 +1,145 @@
+"""``mowerctl sim``: drive a scenario in the in-process SIL (real daemon code, simulated plant)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+from pathlib import Path
+
+from daemon.config import Config, ConfigError, load_config
+from daemon.control import CONTROLLERS
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "examples" / "sil.toml"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from hil.scenarios import SCENARIOS
+    from hil.sil import SIM_FAULTS
+
+    p = sub.add_parser("sim", help="run a scenario in the in-process SIL",
+                       description=__doc__)
+    p.add_argument("--scenario", choices=SCENARIOS, default="uturn")
+    p.add_argument("--path", type=Path, help="follow this path file instead of the scenario's")
+    p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None,
+                   help="path tracking controller (default: the config's, fsmc)")
+    p.add_argument("--speed", type=float, metavar="M_S", help="nominal speed, m/s")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DUR]",
+                   help=f"inject a fault; kinds: {', '.join(SIM_FAULTS)}")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+                   help="daemon config (default: the bundled SIL config)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--report", type=Path, metavar="DIR", help="write plots and summary.json")
+    p.add_argument("--db", type=Path, metavar="FILE", help="record the run into a telemetry db")
+    p.set_defaults(func=run)
+
+
+def _fail(msg: str) -> int:
+    print(f"mowerctl sim: {msg}", file=sys.stderr)
+    return 2
+
+
+def scenario_config(cfg: Config, scenario: str, controller: str | None,
+                    speed: float | None) -> Config:
+    """The config a scenario runs with: the paper's Table 2 machine for ``uturn``."""
+    vehicle = cfg.vehicle
+    if scenario == "uturn":
+        vehicle = dataclasses.replace(vehicle, track_gauge_m=0.68, track_length_m=1.04)
+    control = cfg.control
+    if controller is not None:
+        control = dataclasses.replace(control, controller=controller)
+    if speed is not None:
+        control = dataclasses.replace(control, speed_mps=speed)
+        if speed > vehicle.max_speed_mps:
+            vehicle = dataclasses.replace(vehicle, max_speed_mps=speed)
+    return dataclasses.replace(cfg, vehicle=vehicle, control=control)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil import scenarios
+    from hil.plant.vehicle import PlantParams
+    from hil.sil import SilOptions, parse_faults, run_sil
+
+    if args.speed is not None and not 0.05 <= args.speed <= 3.0:
+        return _fail(f"--speed {args.speed}: allowed range [0.05, 3.0] m/s")
+    try:
+        faults = parse_faults(args.fault)
+    except ValueError as exc:
+        return _fail(str(exc))
+    try:
+        base = load_config(args.config)
+        cfg = scenario_config(base, args.scenario, args.controller, args.speed)
+    except ConfigError as exc:
+        return _fail("\n".join([f"config {exc.source}:", *exc.errors]))
+    if cfg.vehicle.max_speed_mps > cfg.vehicle.max_track_speed_mps:
+        return _fail(f"--speed {args.speed}: above the track speed limit "
+                     f"{cfg.vehicle.max_track_speed_mps} m/s")
+    speed = cfg.control.speed_mps
+    lat = cfg.vehicle.max_lateral_accel_mps2
+    try:
+        if args.path is not None:
+            from daemon.planning.pathfile import PathFileError, load_path
+            try:
+                path = load_path(args.path.read_bytes(),
+                                 max_curvature=_max_curvature(cfg),
+                                 max_speed=cfg.vehicle.max_speed_mps)
+            except OSError as exc:
+                return _fail(f"cannot read path file {args.path}: {exc.strerror or exc}")
+            except PathFileError as exc:
+                return _fail(f"path file {args.path} refused: {exc}")
+            scenario = scenarios.from_path(args.path.stem, path)
+        elif args.scenario == "orchard":
+            from daemon.planning import plan_demo_orchard
+            scenario = scenarios.from_path("orchard", plan_demo_orchard(cfg.vehicle, speed))
+        else:
+            scenario = getattr(scenarios, args.scenario)(speed_mps=speed, lat_accel=lat)
+    except ValueError as exc:
+        return _fail(str(exc))
+
+    logging.getLogger().setLevel(logging.WARNING)
+    from daemon.logs import configure_logging
+    configure_logging("warning")
+    plant = PlantParams.paper_sim() if args.scenario == "uturn" and args.path is None \
+        else PlantParams.g33()
+    observer = None
+    if args.db is not None:
+        from hil.sil_record import SilRecorder
+        observer = SilRecorder(args.db, cfg)
+    try:
+        result = run_sil(cfg, scenario, plant, SilOptions(seed=args.seed, faults=faults),
+                         observer=observer)
+    finally:
+        if observer is not None:
+            observer.close()
+    if observer is not None:
+        observer.finish(result)
+    summary = result.summary()
+    if args.report is not None:
+        from hil.sil_report import write_report
+        write_report(result, args.report)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_table(summary)
+    return 0
+
+
+def _max_curvature(cfg: Config) -> float:
+    r = cfg.vehicle.min_turn_radius_m
+    return 1.0 / r if r > 0 else float("inf")
+
+
+def _print_table(summary: dict) -> None:
+    rows = [(k, v) for k, v in summary.items() if k not in ("faults", "turn_deviation")]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    dev = summary.get("turn_deviation")
+    if dev:
+        print(f"{'turn_deviation':<{width}}  " + ", ".join(f"{k}={v}" for k, v in dev.items()))
+    for f in summary["faults"]:
+        print(f"{'fault':<{width}}  {f['kind']} at {f['t']} s: stopped after "
+              f"{f['stopped_after_s']} s")
