@@ -258,3 +258,18 @@ def test_run_ids_handed_out_while_the_db_was_unreadable_are_never_reused(tmp_pat
     with open_store(db) as store:
         assert len(store.track(1)["t"]) == 5  # the old run 1 is untouched
         assert len(store.track(2)["t"]) == 1
+
+
+def test_a_new_run_ends_the_open_one_as_aborted(tmp_path: Path) -> None:
+    writer = TelemetryWriter(tmp_path / "t.sqlite", TelemetryConfig(), wall_clock=lambda: NOW)
+    writer.start()
+    first = writer.begin_run("p", "fsmc", 0.0, NOW)
+    writer.sample(sample(0.0))
+    second = writer.begin_run("p", "fsmc", 5.0, NOW)
+    writer.end_run(6.0, "finished")
+    writer.close()
+    assert writer.run_id is None
+    with open_store(tmp_path / "t.sqlite") as store:
+        a, b = store.run(first), store.run(second)
+    assert a is not None and (a["outcome"], a["duration_s"]) == ("aborted", 5.0)
+    assert b is not None and (b["outcome"], b["duration_s"]) == ("finished", 1.0)

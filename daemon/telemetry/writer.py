@@ -115,7 +115,12 @@ class TelemetryWriter:
 
     def begin_run(self, path_id: str, controller: str, t: float, t_wall: float,
                   planned_xy: tuple[Sequence[float], Sequence[float]] | None = None) -> int:
-        """Start a run at loop time ``t`` (wall-clock epoch ``t_wall``); return its id."""
+        """Start a run at loop time ``t`` (wall-clock epoch ``t_wall``); return its id.
+
+        A run still open is ended first, as "aborted" at ``t``.
+        """
+        if self._run_id is not None:
+            self.end_run(t, "aborted")
         with self._id_lock:
             run_id = self._next_run_id
             self._next_run_id += 1
