@@ -29,7 +29,13 @@ from daemon.planning import OccupancyGrid, PlanOptions, PlanResult, demo_orchard
 from daemon.planning import plan as run_plan
 from daemon.planning.maps import load_scen
 from daemon.planning.planner import warm_up
-from daemon.planning.search import EXACT, SearchParams, grid_search, octile_length
+from daemon.planning.search import (
+    EXACT,
+    PLAIN_EXACT,
+    SearchParams,
+    grid_search,
+    octile_length,
+)
 
 SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
 TABLE1 = (("1 small warehouse", "small-warehouse"), ("2 large warehouse", "large-warehouse"),
@@ -94,20 +100,24 @@ def speed(size: int, repeat: int) -> None:
     t_ref, ref = timed(lambda: pyastar2d.astar_path(weights, start, goal, allow_diagonal=True),
                        repeat)
     t_ours, ours = timed(lambda: grid_search(blocked, start, goal, EXACT), repeat)
+    t_plain, plain = timed(lambda: grid_search(blocked, start, goal, PLAIN_EXACT), repeat)
     same = SearchParams(alpha=1.0, beta=0.0, diagonal_cost=1.0, corner_cutting=True)
     t_same, ours_same = timed(lambda: grid_search(blocked, start, goal, same), repeat)
     grid = OccupancyGrid(blocked, 1.0)
     c0, c1 = grid.cell_centre_m(*start), grid.cell_centre_m(*goal)
     ia = PlanOptions(min_turn_radius_m=2.0)
     t_call, result = timed(lambda: run_plan(grid, c0, c1, (), ia), repeat)
-    assert ref is not None and ours.found and isinstance(result, PlanResult)
+    assert ref is not None and ours.found and plain.found and isinstance(result, PlanResult)
+    assert abs(octile_length(ours.cells) - octile_length(plain.cells)) < 1e-6
     print(f"\n## Speed: {size} x {size}, 20 % random obstacles (seed 20240101), corner to corner,"
           f" median of {repeat} after warm-up")
     print(f"{'search':<44}{'time ms':>9}{'expanded':>10}{'path cells':>11}{'ratio':>7}")
     print(f"{'pyastar2d (C++, diag = straight, cuts corners)':<44}{t_ref * 1000:>9.1f}"
           f"{'-':>10}{len(ref):>11}{1.0:>7.2f}")
-    print(f"{'mowerd exact A* (numba, octile, no cutting)':<44}{t_ours * 1000:>9.1f}"
+    print(f"{'mowerd exact A*, jump points (default)':<44}{t_ours * 1000:>9.1f}"
           f"{ours.expanded:>10}{len(ours.cells):>11}{t_ours / t_ref:>7.2f}")
+    print(f"{'mowerd exact A*, plain (numba heap)':<44}{t_plain * 1000:>9.1f}"
+          f"{plain.expanded:>10}{len(plain.cells):>11}{t_plain / t_ref:>7.2f}")
     print(f"{'mowerd A* on pyastar2d cost model':<44}{t_same * 1000:>9.1f}"
           f"{ours_same.expanded:>10}{len(ours_same.cells):>11}{t_same / t_ref:>7.2f}")
     print(f"{'mowerd IA* pipeline (search+Bezier+checks)':<44}"

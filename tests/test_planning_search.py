@@ -14,7 +14,13 @@ from hypothesis.extra.numpy import arrays
 from scipy.sparse import coo_matrix, csgraph
 
 from daemon.planning.maps import load_movingai_map, load_scen, parse_movingai_map
-from daemon.planning.search import EXACT, SearchParams, grid_search, octile_length
+from daemon.planning.search import (
+    EXACT,
+    PLAIN_EXACT,
+    SearchParams,
+    grid_search,
+    octile_length,
+)
 
 SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
 
@@ -48,7 +54,7 @@ def check_path_valid(blocked: np.ndarray, cells: np.ndarray) -> None:
             assert not blocked[r0, c1] and not blocked[r1, c0], "corner cut"
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(blocked=arrays(np.bool_, st.tuples(st.integers(2, 14), st.integers(2, 14))),
        data=st.data())
 def test_astar_matches_independent_dijkstra(blocked: np.ndarray, data: st.DataObject) -> None:
@@ -58,14 +64,15 @@ def test_astar_matches_independent_dijkstra(blocked: np.ndarray, data: st.DataOb
     blocked = blocked.copy()
     blocked[start] = blocked[goal] = False
     expected = dijkstra_lengths(blocked, start)[goal[0] * cols + goal[1]]
-    result = grid_search(blocked, start, goal)
-    if math.isinf(expected):
-        assert not result.found
-        return
-    assert result.found
-    assert tuple(result.cells[0]) == start and tuple(result.cells[-1]) == goal
-    check_path_valid(blocked, result.cells)
-    assert octile_length(result.cells) == pytest.approx(expected, abs=1e-9)
+    for params in (EXACT, PLAIN_EXACT):  # jump point search and plain A*
+        result = grid_search(blocked, start, goal, params)
+        if math.isinf(expected):
+            assert not result.found
+            continue
+        assert result.found
+        assert tuple(result.cells[0]) == start and tuple(result.cells[-1]) == goal
+        check_path_valid(blocked, result.cells)
+        assert octile_length(result.cells) == pytest.approx(expected, abs=1e-9)
 
 
 def test_handmade_maze_and_scen(tmp_path: Path) -> None:
@@ -118,3 +125,21 @@ def test_weighted_search_is_deterministic_and_no_shorter_than_optimal() -> None:
         assert a.found
         check_path_valid(blocked, a.cells)
         assert octile_length(a.cells) >= octile_length(exact.cells) - 1e-9
+
+
+def test_jump_points_need_exact_parameters() -> None:
+    with pytest.raises(ValueError, match="exact octile"):
+        SearchParams(beta=0.8, jump_points=True)
+
+
+def test_jump_point_search_matches_plain_astar_on_a_large_random_grid() -> None:
+    rng = np.random.default_rng(11)
+    blocked = rng.random((200, 200)) < 0.3
+    blocked[:2, :2] = blocked[-2:, -2:] = False
+    a = grid_search(blocked, (0, 0), (199, 199), EXACT)
+    b = grid_search(blocked, (0, 0), (199, 199), PLAIN_EXACT)
+    assert a.found == b.found
+    if a.found:
+        check_path_valid(blocked, a.cells)
+        assert octile_length(a.cells) == pytest.approx(octile_length(b.cells), abs=1e-9)
+        assert a.expanded < b.expanded

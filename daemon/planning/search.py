@@ -32,9 +32,17 @@ class SearchParams:
     # pyastar2d's cost model, only to compare speed on the same problem (benchmarks/planning.py):
     diagonal_cost: float = SQRT2
     corner_cutting: bool = False
+    # exact parameters only: search by jump points (same lengths, far fewer heap operations)
+    jump_points: bool = False
+
+    def __post_init__(self) -> None:
+        if self.jump_points and (self.alpha, self.beta, self.gamma, self.diagonal_cost,
+                                 self.corner_cutting) != (1.0, SQRT2 - 1.0, 0.0, SQRT2, False):
+            raise ValueError("jump point search needs the exact octile parameters")
 
 
-EXACT = SearchParams()
+EXACT = SearchParams(jump_points=True)
+PLAIN_EXACT = SearchParams()  # the same search without jump points
 
 
 @dataclass(frozen=True)
@@ -57,6 +65,51 @@ def _less(f1: float, h1: float, n1: int, f2: float, h2: float, n2: int) -> bool:
 
 
 @numba.njit(cache=True)
+def _heap_pop(hf: np.ndarray, hh: np.ndarray, hn: np.ndarray, size: int) -> int:
+    """Remove the root; sift the last entry down from it (hole method). Returns the new size."""
+    size -= 1
+    if size > 0:
+        lf, lh, ln = hf[size], hh[size], hn[size]
+        i = 0
+        while True:
+            best = 2 * i + 1
+            if best >= size:
+                break
+            if best + 1 < size and _less(hf[best + 1], hh[best + 1], hn[best + 1],
+                                         hf[best], hh[best], hn[best]):
+                best += 1
+            if not _less(hf[best], hh[best], hn[best], lf, lh, ln):
+                break
+            hf[i], hh[i], hn[i] = hf[best], hh[best], hn[best]
+            i = best
+        hf[i], hh[i], hn[i] = lf, lh, ln
+    return size
+
+
+@numba.njit(cache=True)
+def _heap_push(hf: np.ndarray, hh: np.ndarray, hn: np.ndarray, size: int, f: float, h: float,
+               n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Insert (f, h, n), growing the arrays when full. Returns the arrays and the new size."""
+    if size == len(hf):
+        nf = np.empty(2 * size)
+        nh = np.empty(2 * size)
+        nn = np.empty(2 * size, dtype=np.int64)
+        nf[:size] = hf[:size]
+        nh[:size] = hh[:size]
+        nn[:size] = hn[:size]
+        hf, hh, hn = nf, nh, nn
+    i = size
+    while i > 0:
+        up = (i - 1) // 2
+        if not _less(f, h, n, hf[up], hh[up], hn[up]):
+            break
+        hf[i], hh[i], hn[i] = hf[up], hh[up], hn[up]
+        i = up
+    hf[i], hh[i], hn[i] = f, h, n
+    return hf, hh, hn, size + 1
+
+
+@numba.njit(cache=True)
 def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: float,
             gamma: float, diagonal: float, cut_corners: bool) -> tuple[np.ndarray, int]:
     rows, cols = blocked.shape
@@ -65,11 +118,9 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
     g = np.full(n, np.inf)
     parent = np.full(n, -1, dtype=np.int64)
     closed = np.zeros(n, dtype=np.bool_)
-    cap = 1024
-    hf = np.empty(cap)
-    hh = np.empty(cap)
-    hn = np.empty(cap, dtype=np.int64)
-    size = 0
+    hf = np.empty(1024)
+    hh = np.empty(1024)
+    hn = np.empty(1024, dtype=np.int64)
     gr, gc = goal // cols, goal % cols
     sr, sc = start // cols, start % cols
     # start-goal line a*x + b*y + c = 0 in (col, row) units, normalised
@@ -92,22 +143,7 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
     expanded = 0
     while size > 0:
         node = hn[0]
-        size -= 1
-        if size > 0:  # sift the last entry down from the root (hole method: fewer writes)
-            lf, lh, ln = hf[size], hh[size], hn[size]
-            i = 0
-            while True:
-                best = 2 * i + 1
-                if best >= size:
-                    break
-                if best + 1 < size and _less(hf[best + 1], hh[best + 1], hn[best + 1],
-                                             hf[best], hh[best], hn[best]):
-                    best += 1
-                if not _less(hf[best], hh[best], hn[best], lf, lh, ln):
-                    break
-                hf[i], hh[i], hn[i] = hf[best], hh[best], hn[best]
-                i = best
-            hf[i], hh[i], hn[i] = lf, lh, ln
+        size = _heap_pop(hf, hh, hn, size)
         if closed[node]:
             continue
         closed[node] = True
@@ -134,38 +170,175 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
             f = ng + h
             if gamma > 0.0:
                 f += gamma * abs(la * nc + lb * nr + lc)
-            if size == cap:
-                cap *= 2
-                nf = np.empty(cap)
-                nh = np.empty(cap)
-                nn = np.empty(cap, dtype=np.int64)
-                nf[:size] = hf[:size]
-                nh[:size] = hh[:size]
-                nn[:size] = hn[:size]
-                hf, hh, hn = nf, nh, nn
-            i = size
-            size += 1
-            while i > 0:  # sift up
-                up = (i - 1) // 2
-                if not _less(f, h, nb, hf[up], hh[up], hn[up]):
-                    break
-                hf[i], hh[i], hn[i] = hf[up], hh[up], hn[up]
-                i = up
-            hf[i], hh[i], hn[i] = f, h, nb
+            hf, hh, hn, size = _heap_push(hf, hh, hn, size, f, h, nb)
     if not closed[goal]:
         return np.empty((0, 2), dtype=np.int64), expanded
+    return _trace(parent, start, goal, cols), expanded
+
+
+@numba.njit(cache=True)
+def _trace(parent: np.ndarray, start: int, goal: int, cols: int) -> np.ndarray:
+    """Cells from start to goal; consecutive parents may be several cells apart along one of
+    the 8 directions (jump points), the cells between them are filled in."""
     length = 1
     node = goal
     while node != start:
-        node = parent[node]
-        length += 1
+        prev = parent[node]
+        length += max(abs(node // cols - prev // cols), abs(node % cols - prev % cols))
+        node = prev
     out = np.empty((length, 2), dtype=np.int64)
+    i = length - 1
     node = goal
-    for i in range(length - 1, -1, -1):
-        out[i, 0] = node // cols
-        out[i, 1] = node % cols
-        node = parent[node]
-    return out, expanded
+    out[i, 0], out[i, 1] = node // cols, node % cols
+    while node != start:
+        prev = parent[node]
+        r, c = node // cols, node % cols
+        pr, pc = prev // cols, prev % cols
+        sr = (pr > r) - (pr < r)
+        sc = (pc > c) - (pc < c)
+        while r != pr or c != pc:
+            r += sr
+            c += sc
+            i -= 1
+            out[i, 0], out[i, 1] = r, c
+        node = prev
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _open(blocked: np.ndarray, r: int, c: int) -> bool:
+    return 0 <= r < blocked.shape[0] and 0 <= c < blocked.shape[1] and not blocked[r, c]
+
+
+@numba.njit(cache=True)
+def _jump_straight(blocked: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int,
+                   gc: int) -> int:
+    """Scan from cell (r, c), entered along (dr, dc) with one of them 0; the jump point or -1.
+
+    A cell is a jump point when a side cell is open but the side cell behind it is blocked:
+    without corner cutting that side cell cannot be reached diagonally from behind.
+    """
+    cols = blocked.shape[1]
+    while True:
+        if not _open(blocked, r, c):
+            return -1
+        if r == gr and c == gc:
+            return r * cols + c
+        if dr == 0:
+            if ((_open(blocked, r - 1, c) and not _open(blocked, r - 1, c - dc))
+                    or (_open(blocked, r + 1, c) and not _open(blocked, r + 1, c - dc))):
+                return r * cols + c
+        elif ((_open(blocked, r, c - 1) and not _open(blocked, r - dr, c - 1))
+                or (_open(blocked, r, c + 1) and not _open(blocked, r - dr, c + 1))):
+            return r * cols + c
+        r += dr
+        c += dc
+
+
+@numba.njit(cache=True)
+def _jump(blocked: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int, gc: int) -> int:
+    """Jump from cell (r, c) entered along (dr, dc) (the step into it was legal)."""
+    if dr == 0 or dc == 0:
+        return _jump_straight(blocked, r, c, dr, dc, gr, gc)
+    cols = blocked.shape[1]
+    while True:
+        if not _open(blocked, r, c):
+            return -1
+        if r == gr and c == gc:
+            return r * cols + c
+        if (_jump_straight(blocked, r, c + dc, 0, dc, gr, gc) >= 0
+                or _jump_straight(blocked, r + dr, c, dr, 0, gr, gc) >= 0):
+            return r * cols + c
+        if not (_open(blocked, r, c + dc) and _open(blocked, r + dr, c)):
+            return -1  # the next diagonal step would cut a corner
+        r += dr
+        c += dc
+
+
+@numba.njit(cache=True)
+def _jps(blocked: np.ndarray, start: int, goal: int) -> tuple[np.ndarray, int]:
+    """Exact A* with jump point search (octile costs, no corner cutting): same lengths as
+    ``_search`` with the octile heuristic, far fewer heap operations."""
+    rows, cols = blocked.shape
+    n = rows * cols
+    g = np.full(n, np.inf)
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    hf = np.empty(1024)
+    hh = np.empty(1024)
+    hn = np.empty(1024, dtype=np.int64)
+    gr, gc = goal // cols, goal % cols
+    cand_r = np.empty(8, dtype=np.int64)
+    cand_c = np.empty(8, dtype=np.int64)
+    g[start] = 0.0
+    dx0, dy0 = abs(start % cols - gc), abs(start // cols - gr)
+    hf[0] = max(dx0, dy0) + (SQRT2 - 1.0) * min(dx0, dy0)
+    hh[0] = hf[0]
+    hn[0] = start
+    size = 1
+    expanded = 0
+    while size > 0:
+        node = hn[0]
+        size = _heap_pop(hf, hh, hn, size)
+        if closed[node]:
+            continue
+        closed[node] = True
+        expanded += 1
+        if node == goal:
+            break
+        r, c = node // cols, node % cols
+        k = 0
+        if parent[node] < 0:  # the start: every direction
+            for ddr in (-1, 0, 1):
+                for ddc in (-1, 0, 1):
+                    if ddr != 0 or ddc != 0:
+                        cand_r[k], cand_c[k] = ddr, ddc
+                        k += 1
+        else:
+            pr, pc = parent[node] // cols, parent[node] % cols
+            dr = (r > pr) - (r < pr)
+            dc = (c > pc) - (c < pc)
+            if dr != 0 and dc != 0:
+                cand_r[0], cand_c[0] = 0, dc
+                cand_r[1], cand_c[1] = dr, 0
+                cand_r[2], cand_c[2] = dr, dc
+                k = 3
+            elif dr == 0:
+                cand_r[0], cand_c[0] = 0, dc
+                k = 1
+                for side in (-1, 1):  # forced: the side cell behind is blocked
+                    if _open(blocked, r + side, c) and not _open(blocked, r + side, c - dc):
+                        cand_r[k], cand_c[k] = side, 0
+                        cand_r[k + 1], cand_c[k + 1] = side, dc
+                        k += 2
+            else:
+                cand_r[0], cand_c[0] = dr, 0
+                k = 1
+                for side in (-1, 1):
+                    if _open(blocked, r, c + side) and not _open(blocked, r - dr, c + side):
+                        cand_r[k], cand_c[k] = 0, side
+                        cand_r[k + 1], cand_c[k + 1] = dr, side
+                        k += 2
+        for j in range(k):
+            ddr, ddc = cand_r[j], cand_c[j]
+            if ddr != 0 and ddc != 0 and not (_open(blocked, r, c + ddc)
+                                              and _open(blocked, r + ddr, c)):
+                continue
+            jp = _jump(blocked, r + ddr, c + ddc, ddr, ddc, gr, gc)
+            if jp < 0 or closed[jp]:
+                continue
+            steps = max(abs(jp // cols - r), abs(jp % cols - c))
+            ng = g[node] + steps * (SQRT2 if ddr != 0 and ddc != 0 else 1.0)
+            if ng >= g[jp]:
+                continue
+            g[jp] = ng
+            parent[jp] = node
+            dx, dy = abs(jp % cols - gc), abs(jp // cols - gr)
+            h = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
+            hf, hh, hn, size = _heap_push(hf, hh, hn, size, ng + h, h, jp)
+    if not closed[goal]:
+        return np.empty((0, 2), dtype=np.int64), expanded
+    return _trace(parent, start, goal, cols), expanded
 
 
 def grid_search(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
@@ -173,6 +346,9 @@ def grid_search(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, in
     """Search from ``start`` to ``goal`` given as (row, col); both must be free cells."""
     cols = blocked.shape[1]
     arr = np.ascontiguousarray(blocked, dtype=np.bool_)
+    if params.jump_points:
+        cells, expanded = _jps(arr, start[0] * cols + start[1], goal[0] * cols + goal[1])
+        return SearchResult(cells, int(expanded))
     cells, expanded = _search(arr, start[0] * cols + start[1], goal[0] * cols + goal[1],
                               float(params.alpha), float(params.beta), float(params.gamma),
                               float(params.diagonal_cost), bool(params.corner_cutting))
