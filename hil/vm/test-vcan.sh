@@ -75,11 +75,13 @@ run_vm() {
     cmd=$(printf '%q ' "$root/hil/vm/guest.sh" "$work" "$host_calib" "$py" "${args[@]}")
     echo "test-vcan: no CAN on this kernel; booting $kernel in a VM (virtme-ng, TCG)"
     set +e
-    # vng runs virtme-run from PATH; the guest gets the host's read-only root.
+    # vng runs virtme-run from PATH; the guest gets the host's read-only root.  QEMU re-opens
+    # its stdout/stderr by path, truncating a log file they point at: the pipe through cat
+    # keeps a redirected log intact and in order.
     PATH="$venv/bin:$PATH" timeout "${MOWERD_VM_TIMEOUT:-1800}" \
         "$venv/bin/vng" $kvm_flag --cpus 2 --memory 2G --run "$kernel" --user root \
-        --rwdir "$work" --cwd "$root" --exec "$cmd" </dev/null
-    rc=$?
+        --rwdir "$work" --cwd "$root" --exec "$cmd" </dev/null 2>&1 | cat
+    rc=${PIPESTATUS[0]}
     set -e
     # The guest records pytest's exit code; without it the VM itself failed.
     if [ ! -s "$work/rc" ]; then
