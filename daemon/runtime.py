@@ -68,7 +68,7 @@ class TickObserver(Protocol):
 
     def on_tick(self, core: GuidanceCore, now: float) -> None: ...
 
-    def on_transition(self, transition: Transition, now: float) -> None: ...
+    def on_transition(self, core: GuidanceCore, transition: Transition, now: float) -> None: ...
 
 
 @dataclass
@@ -336,7 +336,7 @@ class GuidanceCore:
                           fault=outcome.fault.name if outcome.fault is not None else None,
                           **context)
             if self.observer is not None:
-                self.observer.on_transition(outcome, now)
+                self.observer.on_transition(self, outcome, now)
         else:
             self.log.info("request_refused", state=outcome.state.name, request=outcome.event,
                           reason=outcome.reason, **context)

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 
 from daemon.config import Config, ConfigError, load_config
@@ -104,18 +105,21 @@ def run(args: argparse.Namespace) -> int:
     configure_logging("warning")
     plant = PlantParams.paper_sim() if args.scenario == "uturn" and args.path is None \
         else PlantParams.g33()
-    observer = None
+    writer = recorder = None
     if args.db is not None:
-        from hil.sil_record import SilRecorder
-        observer = SilRecorder(args.db, cfg)
+        from daemon.recorder import RunRecorder
+        from daemon.telemetry.writer import TelemetryWriter
+        writer = TelemetryWriter(args.db, cfg.telemetry)
+        writer.start()
+        recorder = RunRecorder(writer, cfg, wall_clock=time.time)
     try:
         result = run_sil(cfg, scenario, plant, SilOptions(seed=args.seed, faults=faults),
-                         observer=observer)
+                         observer=recorder)
     finally:
-        if observer is not None:
-            observer.close()
-    if observer is not None:
-        observer.finish(result)
+        if writer is not None:
+            if writer.run_id is not None:  # the run hit the time limit while moving
+                writer.end_run(result.duration_s if "result" in locals() else 0.0, "aborted")
+            writer.close()
     summary = result.summary()
     if args.report is not None:
         from hil.sil_report import write_report

@@ -1,0 +1,50 @@
+"""``mowerctl sim --report DIR``: the paper's Figs. 9-11 style plots of one SIL run, from truth."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from daemon.telemetry.plots import (
+    plot_fix_quality,
+    plot_path,
+    plot_track_speeds,
+    plot_tracking_errors,
+)
+from hil.sil import SilResult
+
+
+def write_json_atomic(path: Path, obj: object) -> None:
+    """Temporary file in the same directory, fsync, rename: never a half-written file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(obj, fh, indent=2)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_report(result: SilResult, out_dir: Path) -> dict[str, Path]:
+    """Write path.png, errors.png, track_speeds.png, fix_quality.png and summary.json."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    a = result.series
+    t = a["t"]
+    files = {name: out_dir / f"{name}.png"
+             for name in ("path", "errors", "track_speeds", "fix_quality")}
+    plot_path(files["path"], (result.path.x, result.path.y), (a["e"], a["n"]))
+    plot_tracking_errors(files["errors"], t, a["xte"], a["heading_err"])
+    plot_track_speeds(files["track_speeds"], t, a["left_cmd"], a["right_cmd"],
+                      np.nan_to_num(a["left_fb"], nan=0.0), np.nan_to_num(a["right_fb"], nan=0.0))
+    plot_fix_quality(files["fix_quality"], t, a["fix_quality"])
+    files["summary"] = out_dir / "summary.json"
+    write_json_atomic(files["summary"], result.summary())
+    return files
