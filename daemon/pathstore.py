@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import re
-import tempfile
 import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -26,6 +24,7 @@ from typing import Any
 
 import pymap3d
 
+from daemon.atomicfile import TMP_PREFIX, atomic_write
 from daemon.config import Config
 from daemon.control_socket import upload_bytes
 from daemon.planning.pathfile import PathFileError, load_path
@@ -34,7 +33,6 @@ from daemon.states import MachineState
 
 ID_LENGTH = 16
 _ID = re.compile(rf"[0-9a-f]{{{ID_LENGTH}}}")
-_TMP_PREFIX = ".tmp-"
 _ACTIVE = "active"
 # The machine moves along the active path in these states: nothing may replace it.
 BUSY_STATES = frozenset({MachineState.FOLLOWING, MachineState.PAUSED})
@@ -81,29 +79,6 @@ def origin_distance_m(origin: GeoOrigin, fix_lat_deg: float, fix_lon_deg: float)
     return math.hypot(east, north)
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write(target: Path, data: bytes) -> None:
-    """Replace ``target`` with ``data`` so that a crash leaves the old or the new file."""
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=_TMP_PREFIX)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(target.parent)
-
-
 class PathStore:
     """The path directory; thread-safe (one lock around every read-modify-write)."""
 
@@ -125,7 +100,7 @@ class PathStore:
         self._lock = threading.Lock()
         self._summaries: dict[str, StoredPath] = {}
         self.directory.mkdir(parents=True, exist_ok=True)
-        for leftover in self.directory.glob(_TMP_PREFIX + "*"):
+        for leftover in self.directory.glob(TMP_PREFIX + "*"):
             leftover.unlink(missing_ok=True)
 
     @classmethod

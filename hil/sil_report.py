@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from daemon.atomicfile import atomic_write
 from daemon.telemetry.plots import (
     plot_fix_quality,
     plot_path,
@@ -16,21 +15,6 @@ from daemon.telemetry.plots import (
     plot_tracking_errors,
 )
 from hil.sil import SilResult
-
-
-def write_json_atomic(path: Path, obj: object) -> None:
-    """Temporary file in the same directory, fsync, rename: never a half-written file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=2)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_report(result: SilResult, out_dir: Path) -> dict[str, Path]:
@@ -46,5 +30,5 @@ def write_report(result: SilResult, out_dir: Path) -> dict[str, Path]:
                       np.nan_to_num(a["left_fb"], nan=0.0), np.nan_to_num(a["right_fb"], nan=0.0))
     plot_fix_quality(files["fix_quality"], t, a["fix_quality"])
     files["summary"] = out_dir / "summary.json"
-    write_json_atomic(files["summary"], result.summary())
+    atomic_write(files["summary"], (json.dumps(result.summary(), indent=2) + "\n").encode())
     return files

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from daemon.atomicfile import atomic_write
 from daemon.config import ConfigError, VehicleConfig, load_config
 from daemon.planning import (
     MapError,
@@ -164,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
                                f"is sharper than the {vehicle.min_turn_radius_m} m turning "
                                "radius") + "; path file not written")
         try:
-            Path(args.output).write_bytes(dump_path(result.path))
+            atomic_write(Path(args.output), dump_path(result.path))
         except OSError as exc:
             return _fail(2, f"{args.output}: cannot write: {exc.strerror or exc}")
     return 0
