@@ -18,7 +18,7 @@ from daemon.refpath import GeoOrigin, ReferencePath
 
 FORMAT = "mowerd-path"
 VERSION = 1
-KINDS = frozenset({"line", "curve"})
+KINDS = frozenset({"line", "curve", "turn"})  # planner writes line and curve
 ARRAYS = ("x", "y", "heading", "curvature", "s", "speed")
 MAX_POINTS = 2_000_000
 _TOP_KEYS = {"format", "version", "path_id", "frame", "planner", "points", "checksum"}
