@@ -56,57 +56,59 @@ class SearchResult:
 
 
 @numba.njit(cache=True, inline="always")
-def _less(f1: float, h1: float, n1: int, f2: float, h2: float, n2: int) -> bool:
-    if f1 != f2:
-        return f1 < f2
-    if h1 != h2:
-        return h1 < h2
-    return n1 < n2
+def _less(heap: np.ndarray, i: int, f: float, h: float, n: float) -> bool:
+    """Entry i orders before (f, h, n): by f, then h, then cell index."""
+    if heap[i, 0] != f:
+        return heap[i, 0] < f
+    if heap[i, 1] != h:
+        return heap[i, 1] < h
+    return heap[i, 2] < n
 
 
 @numba.njit(cache=True)
-def _heap_pop(hf: np.ndarray, hh: np.ndarray, hn: np.ndarray, size: int) -> int:
-    """Remove the root; sift the last entry down from it (hole method). Returns the new size."""
+def _heap_pop(heap: np.ndarray, size: int) -> int:
+    """Remove the root; sift the last entry down from it (hole method). Returns the new size.
+
+    The heap is one (capacity, 3) float64 array of rows (f, h, cell): one cache line per
+    comparison; cell indices below 2**53 are exact as floats.
+    """
     size -= 1
     if size > 0:
-        lf, lh, ln = hf[size], hh[size], hn[size]
+        lf, lh, ln = heap[size, 0], heap[size, 1], heap[size, 2]
         i = 0
         while True:
             best = 2 * i + 1
             if best >= size:
                 break
-            if best + 1 < size and _less(hf[best + 1], hh[best + 1], hn[best + 1],
-                                         hf[best], hh[best], hn[best]):
+            if best + 1 < size and _less(heap, best + 1, heap[best, 0], heap[best, 1],
+                                         heap[best, 2]):
                 best += 1
-            if not _less(hf[best], hh[best], hn[best], lf, lh, ln):
+            if not _less(heap, best, lf, lh, ln):
                 break
-            hf[i], hh[i], hn[i] = hf[best], hh[best], hn[best]
+            heap[i, 0], heap[i, 1], heap[i, 2] = heap[best, 0], heap[best, 1], heap[best, 2]
             i = best
-        hf[i], hh[i], hn[i] = lf, lh, ln
+        heap[i, 0], heap[i, 1], heap[i, 2] = lf, lh, ln
     return size
 
 
 @numba.njit(cache=True)
-def _heap_push(hf: np.ndarray, hh: np.ndarray, hn: np.ndarray, size: int, f: float, h: float,
-               n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Insert (f, h, n), growing the arrays when full. Returns the arrays and the new size."""
-    if size == len(hf):
-        nf = np.empty(2 * size)
-        nh = np.empty(2 * size)
-        nn = np.empty(2 * size, dtype=np.int64)
-        nf[:size] = hf[:size]
-        nh[:size] = hh[:size]
-        nn[:size] = hn[:size]
-        hf, hh, hn = nf, nh, nn
+def _heap_push(heap: np.ndarray, size: int, f: float, h: float,
+               n: int) -> tuple[np.ndarray, int]:
+    """Insert (f, h, n), growing the array when full. Returns the array and the new size."""
+    if size == len(heap):
+        grown = np.empty((2 * size, 3))
+        grown[:size] = heap[:size]
+        heap = grown
     i = size
+    nf = float(n)
     while i > 0:
         up = (i - 1) // 2
-        if not _less(f, h, n, hf[up], hh[up], hn[up]):
+        if _less(heap, up, f, h, nf):
             break
-        hf[i], hh[i], hn[i] = hf[up], hh[up], hn[up]
+        heap[i, 0], heap[i, 1], heap[i, 2] = heap[up, 0], heap[up, 1], heap[up, 2]
         i = up
-    hf[i], hh[i], hn[i] = f, h, n
-    return hf, hh, hn, size + 1
+    heap[i, 0], heap[i, 1], heap[i, 2] = f, h, nf
+    return heap, size + 1
 
 
 @numba.njit(cache=True)
@@ -118,9 +120,7 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
     g = np.full(n, np.inf)
     parent = np.full(n, -1, dtype=np.int64)
     closed = np.zeros(n, dtype=np.bool_)
-    hf = np.empty(1024)
-    hh = np.empty(1024)
-    hn = np.empty(1024, dtype=np.int64)
+    heap = np.empty((1024, 3))
     gr, gc = goal // cols, goal % cols
     sr, sc = start // cols, start % cols
     # start-goal line a*x + b*y + c = 0 in (col, row) units, normalised
@@ -136,14 +136,13 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
 
     g[start] = 0.0
     dx0, dy0 = abs(sc - gc), abs(sr - gr)
-    hf[0] = alpha * max(dx0, dy0) + beta * min(dx0, dy0)
-    hh[0] = hf[0]
-    hn[0] = start
+    h0 = alpha * max(dx0, dy0) + beta * min(dx0, dy0)
+    heap[0, 0], heap[0, 1], heap[0, 2] = h0, h0, start
     size = 1
     expanded = 0
     while size > 0:
-        node = hn[0]
-        size = _heap_pop(hf, hh, hn, size)
+        node = int(heap[0, 2])
+        size = _heap_pop(heap, size)
         if closed[node]:
             continue
         closed[node] = True
@@ -153,8 +152,6 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
         r, c = node // cols, node % cols
         for k in range(8):
             nr, nc = r + dr[k], c + dc[k]
-            if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
-                continue
             nb = nr * cols + nc
             if occ[nb] or closed[nb]:
                 continue
@@ -170,7 +167,7 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
             f = ng + h
             if gamma > 0.0:
                 f += gamma * abs(la * nc + lb * nr + lc)
-            hf, hh, hn, size = _heap_push(hf, hh, hn, size, f, h, nb)
+            heap, size = _heap_push(heap, size, f, h, nb)
     if not closed[goal]:
         return np.empty((0, 2), dtype=np.int64), expanded
     return _trace(parent, start, goal, cols), expanded
@@ -207,7 +204,7 @@ def _trace(parent: np.ndarray, start: int, goal: int, cols: int) -> np.ndarray:
 
 @numba.njit(cache=True, inline="always")
 def _open(blocked: np.ndarray, r: int, c: int) -> bool:
-    return 0 <= r < blocked.shape[0] and 0 <= c < blocked.shape[1] and not blocked[r, c]
+    return not blocked[r, c]  # the grid has a blocked border: no bounds checks needed
 
 
 @numba.njit(cache=True)
@@ -264,22 +261,19 @@ def _jps(blocked: np.ndarray, start: int, goal: int) -> tuple[np.ndarray, int]:
     g = np.full(n, np.inf)
     parent = np.full(n, -1, dtype=np.int64)
     closed = np.zeros(n, dtype=np.bool_)
-    hf = np.empty(1024)
-    hh = np.empty(1024)
-    hn = np.empty(1024, dtype=np.int64)
+    heap = np.empty((1024, 3))
     gr, gc = goal // cols, goal % cols
     cand_r = np.empty(8, dtype=np.int64)
     cand_c = np.empty(8, dtype=np.int64)
     g[start] = 0.0
     dx0, dy0 = abs(start % cols - gc), abs(start // cols - gr)
-    hf[0] = max(dx0, dy0) + (SQRT2 - 1.0) * min(dx0, dy0)
-    hh[0] = hf[0]
-    hn[0] = start
+    h0 = max(dx0, dy0) + (SQRT2 - 1.0) * min(dx0, dy0)
+    heap[0, 0], heap[0, 1], heap[0, 2] = h0, h0, start
     size = 1
     expanded = 0
     while size > 0:
-        node = hn[0]
-        size = _heap_pop(hf, hh, hn, size)
+        node = int(heap[0, 2])
+        size = _heap_pop(heap, size)
         if closed[node]:
             continue
         closed[node] = True
@@ -335,7 +329,7 @@ def _jps(blocked: np.ndarray, start: int, goal: int) -> tuple[np.ndarray, int]:
             parent[jp] = node
             dx, dy = abs(jp % cols - gc), abs(jp // cols - gr)
             h = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
-            hf, hh, hn, size = _heap_push(hf, hh, hn, size, ng + h, h, jp)
+            heap, size = _heap_push(heap, size, ng + h, h, jp)
     if not closed[goal]:
         return np.empty((0, 2), dtype=np.int64), expanded
     return _trace(parent, start, goal, cols), expanded
@@ -344,15 +338,19 @@ def _jps(blocked: np.ndarray, start: int, goal: int) -> tuple[np.ndarray, int]:
 def grid_search(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
                 params: SearchParams = EXACT) -> SearchResult:
     """Search from ``start`` to ``goal`` given as (row, col); both must be free cells."""
-    cols = blocked.shape[1]
-    arr = np.ascontiguousarray(blocked, dtype=np.bool_)
+    rows, cols = blocked.shape
+    # a one-cell blocked border lets the compiled loops skip every bounds check
+    arr = np.ones((rows + 2, cols + 2), dtype=np.bool_)
+    arr[1:-1, 1:-1] = blocked
+    s = (start[0] + 1) * (cols + 2) + start[1] + 1
+    g = (goal[0] + 1) * (cols + 2) + goal[1] + 1
     if params.jump_points:
-        cells, expanded = _jps(arr, start[0] * cols + start[1], goal[0] * cols + goal[1])
-        return SearchResult(cells, int(expanded))
-    cells, expanded = _search(arr, start[0] * cols + start[1], goal[0] * cols + goal[1],
-                              float(params.alpha), float(params.beta), float(params.gamma),
-                              float(params.diagonal_cost), bool(params.corner_cutting))
-    return SearchResult(cells, int(expanded))
+        cells, expanded = _jps(arr, s, g)
+    else:
+        cells, expanded = _search(arr, s, g, float(params.alpha), float(params.beta),
+                                  float(params.gamma), float(params.diagonal_cost),
+                                  bool(params.corner_cutting))
+    return SearchResult(cells - 1, int(expanded))
 
 
 def octile_length(cells: np.ndarray) -> float:
