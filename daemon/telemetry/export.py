@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+from daemon.atomicfile import new_file_mode
 from daemon.telemetry.store import TelemetryStore
 
 _FETCH = 10_000
@@ -171,12 +172,6 @@ def write_export(store: TelemetryStore, what: str, fmt: str, out: TextIO,
     return n
 
 
-def _new_file_mode() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
 @contextlib.contextmanager
 def atomic_output(path: str | Path) -> Iterator[TextIO]:
     """A text file that appears at ``path`` only when the block succeeds (temp + rename)."""
@@ -187,7 +182,7 @@ def atomic_output(path: str | Path) -> Iterator[TextIO]:
             yield f
             f.flush()
             os.fsync(f.fileno())
-            os.fchmod(f.fileno(), _new_file_mode())  # mkstemp makes it 0600
+            os.fchmod(f.fileno(), new_file_mode())  # mkstemp makes it 0600
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
