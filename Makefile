@@ -28,8 +28,37 @@ test: lint
 test-vcan: $(STAMP)
 	VENV=$(VENV) hil/vm/test-vcan.sh
 
+# The main job on the built-in simulator: plan the bundled orchard with IA*, drive it
+# in the in-process SIL with F-SMC, record telemetry, write the report, export the logs.
+MOWERCTL := $(VENV)/bin/mowerctl
+DEMO     ?= out/demo
+ORCHARD  := daemon/scenes/demo-orchard.geojson
+# start, alleys and goal of the demo orchard (its GeoJSON properties), local metres
+ORCHARD_ROUTE := --start 11.5,5 --goal 25.5,35 --via 11.5,20 --via 11.5,35 --via 18.5,35 \
+                 --via 18.5,20 --via 18.5,5 --via 25.5,5 --via 25.5,20
+
 demo: $(STAMP)
-	$(VENV)/bin/mowerctl gnss parse daemon/examples/capture-mixed.nmea --origin 52.0,5.0 | head -n 5
+	rm -rf $(DEMO) && mkdir -p $(DEMO)
+	@echo "== plan: IA* over $(ORCHARD)"
+	$(MOWERCTL) plan --map $(ORCHARD) $(ORCHARD_ROUTE) --algorithm iastar \
+	    -o $(DEMO)/orchard-path.json --json
+	@echo "== drive: in-process SIL, F-SMC, RTK noise, slip"
+	$(MOWERCTL) sim --path $(DEMO)/orchard-path.json --controller fsmc --seed 1 \
+	    --db $(DEMO)/telemetry.sqlite --report $(DEMO)/sim
+	@echo "== report and export"
+	$(MOWERCTL) report --db $(DEMO)/telemetry.sqlite --run 1 -o $(DEMO)/report
+	$(MOWERCTL) export --db $(DEMO)/telemetry.sqlite --what runs --format csv -o $(DEMO)/runs.csv
+	$(MOWERCTL) export --db $(DEMO)/telemetry.sqlite --run 1 --what track --format csv \
+	    -o $(DEMO)/track.csv
+	$(MOWERCTL) export --db $(DEMO)/telemetry.sqlite --run 1 --what fuel --format csv \
+	    -o $(DEMO)/fuel.csv
+	$(MOWERCTL) export --db $(DEMO)/telemetry.sqlite --run 1 --what vibration --format csv \
+	    -o $(DEMO)/vibration.csv
+	@echo "== summary ($(DEMO)/report/summary.json)"
+	@$(PY) -c "import json,sys; s=json.load(open(sys.argv[1])); \
+	    [print(f'{k:24s} {v}') for k, v in s.items() if not isinstance(v, dict)]" \
+	    $(DEMO)/report/summary.json
+	@ls $(DEMO) $(DEMO)/report
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .hypothesis
