@@ -170,9 +170,14 @@ def test_cli_exit_codes_and_json(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert main(["plan", "--map", str(m), "--start", "0,0", "--goal", "4,2"]) == 3
     assert "no path" in capsys.readouterr().err
     assert main(["plan", "--map", str(m), "--start", "2,0", "--goal", "4,2"]) == 2
-    assert "start (2.5, 2.5) lies in an obstacle" in capsys.readouterr().err
+    assert "start cell 2,0 is blocked" in capsys.readouterr().err
     assert main(["plan", "--map", str(m), "--start", "0,0", "--goal", "9,2"]) == 2
-    assert "goal" in capsys.readouterr().err
+    assert "goal cell 9,2 is outside the 5 x 3 map" in capsys.readouterr().err
+    assert main(["plan", "--map", str(m), "--start", "0,0", "--goal", "1.5,2"]) == 2
+    assert "whole cells" in capsys.readouterr().err
+    geo = str(demo_orchard_file())
+    assert main(["plan", "--map", geo, "--start", "8,20", "--goal", "20,20"]) == 2
+    assert "start (8, 20) lies in an obstacle" in capsys.readouterr().err
     assert main(["plan", "--map", str(tmp_path / "none.map"), "--start", "0,0",
                  "--goal", "1,1"]) == 2
     assert "cannot read" in capsys.readouterr().err

@@ -128,6 +128,11 @@ def run(args: argparse.Namespace) -> int:
         for name, (x, y) in (("start", start), ("goal", goal), *(("via", v) for v in vias)):
             if x != int(x) or y != int(y):
                 return _fail(2, f"{name} {x:g},{y:g}: .map coordinates are whole cells")
+            if not grid.inside(int(y), int(x)):
+                return _fail(2, f"{name} cell {x:g},{y:g} is outside the {grid.cols} x "
+                                f"{grid.rows} map")
+            if grid.blocked[int(y), int(x)]:
+                return _fail(2, f"{name} cell {x:g},{y:g} is blocked")
         start, goal = (grid.cell_centre_m(y, x) for x, y in (start, goal))
         vias = tuple(grid.cell_centre_m(y, x) for x, y in vias)
     inflation = args.inflation
