@@ -12,7 +12,8 @@ peak curvature scales as k1(theta) / d, so the smallest tangent length meeting
 the turning radius is d = k1(theta) * R_min (0.8/0.4 minimise k1 for a right
 angle: d = 1.09 R_min).  Blends get as much of the adjacent segments as they can
 share, are shrunk where they collide with the inflated grid, and are limited
-near via points so the curve passes within ``via_tolerance_m``.
+near via points so the curve passes within ``via_tolerance_m``; a corner left too
+sharp is re-planned locally by moving its key point outwards (see :func:`smooth`).
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import numpy as np
 from daemon.planning.sight import first_collision, segment_free
 
 _L1, _L2 = 0.8, 0.4
-_BINOM5 = np.array([comb(5, i) for i in range(6)], dtype=float)
 _FINE = np.linspace(0.0, 1.0, 1025)  # arc length by chords: relative error ~1e-7
 _SHRINK = 0.8  # collision re-fit: shrink the blend by this factor per attempt
 _MAX_SHRINKS = 25
@@ -59,7 +59,10 @@ _B2 = _bernstein(_FINE, 3)
 
 
 def bezier5(ctrl: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Position, first and second derivative of a quintic Bezier at parameters ``u``."""
+    """Position, first and second derivative of a quintic Bezier at parameters ``u``.
+
+    For the fine table ``_FINE`` the Bernstein bases are precomputed.
+    """
     d1 = 5 * np.diff(ctrl, axis=0)
     d2 = 4 * np.diff(d1, axis=0)
     if u is _FINE:
@@ -187,7 +190,8 @@ def smooth(points: np.ndarray, is_via: np.ndarray, blocked_uv: tuple[np.ndarray,
                     and _segment_clear(blocked, to_uv, cand[i], cand[i + 1])):
                 continue
             trial = _fit(cand, via, blocked, to_uv, min_radius_m, via_tolerance_m, fit, i)
-            if not trial.collides.any() and trial.sharp.sum() < fit.sharp.sum():
+            if (trial.collides.sum() <= fit.collides.sum()
+                    and trial.sharp.sum() < fit.sharp.sum()):
                 pts, fit = cand, trial
                 break
     return _sample(pts, fit.dirs, fit.blends, step_m, not fit.sharp.any(),
