@@ -187,10 +187,27 @@ class GuidanceCore:
             self._step(now)
         except Exception as exc:  # the loop must survive anything
             self.counters.internal_errors += 1
-            self.log.error("internal_error", error=f"{type(exc).__name__}: {exc}",
-                           state=self.sm.state.name)
-            self._record(self.sm.fault(FaultCode.INTERNAL, f"{type(exc).__name__}: {exc}"), now)
+            self._fail_safe(f"{type(exc).__name__}: {exc}", now)
+
+    def _fail_safe(self, error: str, now: float) -> None:
+        """After an unexpected error: latch INTERNAL, e-stop the tracks, deck off.
+
+        The e-stop becomes the last command (the next periods hold it, not a ramp from the
+        command before the error).  Sending comes before logging, and nothing that fails
+        here escapes.
+        """
+        outcome = self.sm.fault(FaultCode.INTERNAL, error)
+        self.tick.command, self.tick.deck_on = ESTOPPED, False
+        try:
             self._send_command(ESTOPPED, now, dt=0.0)
+            self._send(self.implement_tx.command(False), now)
+        except Exception:  # nothing more can be sent this period
+            self.counters.send_failures += 1
+        try:
+            self.log.error("internal_error", error=error, state=self.sm.state.name)
+            self._record(outcome, now)
+        except Exception:  # a failing logger or observer must not stop the loop
+            self.counters.internal_errors += 1
 
     def _step(self, now: float) -> None:
         dt = 0.0 if self._last_step_t is None else now - self._last_step_t
@@ -233,8 +250,9 @@ class GuidanceCore:
         t.command = command
         self._send_command(command, now, dt)
 
+        deck_was_on = t.deck_on
         t.deck_on = deck_allowed(self.sm.state, verdict.rtk_fix_held, bool(verdict.active))
-        if now >= self._next_status_t:
+        if now >= self._next_status_t or deck_was_on != t.deck_on:  # deck off: at once
             self._next_status_t = now + STATUS_PERIOD_S
             self._send_status(now)
         if self.observer is not None:
@@ -290,6 +308,10 @@ class GuidanceCore:
         self.tick.control = None
         if verdict.action is SafetyAction.ESTOP or self.sm.state is S.ESTOP:
             return ESTOPPED
+        if last.mode is DriveMode.ESTOP and self.sm.state is not S.FAULT:
+            # The e-stop was reset.  The motor controller latches an ESTOP and ignores DRIVE
+            # until it sees a STOP, so one STOP goes out before any DRIVE.
+            return STOPPED
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
                 or tracking is None or tracking.finished):
             return stop_step(last, self.cfg.vehicle.max_decel_mps2, dt)

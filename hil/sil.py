@@ -39,8 +39,12 @@ from hil.plant.vehicle import PlantParams
 from hil.plant.wires import NmeaPty, Remote
 from hil.scenarios import Scenario
 
-SIM_FAULTS = ("gnss-dropout", "rtk-float", "imu-timeout", "feedback-loss", "estop",
-              "can-bus-off")
+HARNESS_FAULTS = {
+    "estop": "the operator remote holds EStop",
+    "loop-overrun": "every daemon iteration takes SLOW_ITERATION_PERIODS periods (simulated work)",
+}
+SIM_FAULTS = (*PLANT_FAULTS, *HARNESS_FAULTS)
+SLOW_ITERATION_PERIODS = 1.5  # every iteration overruns: the streak grows (re-anchors included)
 REMOTE_PERIOD_S = 0.05  # REMOTE_CMD GenMsgCycleTime
 AT_REST_MPS = 0.01
 REST_AFTER_STOP_S = 2.0
@@ -59,6 +63,8 @@ class SilOptions:
     max_duration_s: float | None = None  # None: from the path length and speed
     start_delay_s: float = 0.5  # the operator presses start after this long
     dual_antenna: bool = True  # HDT heading: a single antenna gives no heading at standstill
+    end_at_rest_s: float | None = REST_AFTER_STOP_S  # halted and at rest this long ends the run
+    # (None: run to max_duration_s, e.g. to reset and start again from on_tick)
 
 
 @dataclass
@@ -128,7 +134,7 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
             on_tick: Callable[[GuidanceCore, Plant, float], None] | None = None) -> SilResult:
     """Drive ``scenario`` with the real daemon code against the plant; metrics from truth."""
     for spec in options.faults:
-        if spec.kind not in SIM_FAULTS and spec.kind not in PLANT_FAULTS:
+        if spec.kind not in SIM_FAULTS:
             raise ValueError(f"unknown fault kind {spec.kind!r}")
     gnss = dataclasses.replace(GnssParams(), fixed_sigma_m=options.gnss_sigma_m,
                                latency_s=options.gnss_latency_s, rate_hz=options.gnss_rate_hz,
@@ -139,9 +145,8 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
     remote = Remote()
     for spec in options.faults:
         if spec.kind == "estop":
-            end = spec.t_start + spec.duration if spec.duration is not None else math.inf
-            remote.estop_windows.append((spec.t_start, end))
-        else:
+            remote.estop_windows.append(_window(spec))
+        elif spec.kind not in HARNESS_FAULTS:
             plant.schedule_fault(spec)
 
     with tempfile.TemporaryDirectory(prefix="mowerd-sil-") as tmp:
@@ -162,6 +167,10 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
             pty.close()
 
 
+def _window(spec: FaultSpec) -> tuple[float, float]:
+    return spec.t_start, spec.t_start + spec.duration if spec.duration is not None else math.inf
+
+
 def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, plant_bus: Any,
           pty: NmeaPty, remote: Remote, options: SilOptions,
           on_tick: Callable[[GuidanceCore, Plant, float], None] | None) -> SilResult:
@@ -180,6 +189,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
     completed = False
     fault_starts = sorted({s.t_start for s in options.faults})
     stopped_at: dict[float, float | None] = dict.fromkeys(fault_starts)
+    slow = [_window(s) for s in options.faults if s.kind == "loop-overrun"]
 
     while True:
         now = clock.now()
@@ -198,8 +208,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         if not started and now >= next_start:
             started = core.request("start", now, peer="sil")["ok"]
             next_start = now + START_RETRY_S
+        core.overrun_streak = rk.overrun_streak  # as of the end of the previous iteration
         core.step(now)
-        core.overrun_streak = rk.overrun_streak
 
         for msg in plant_bus.poll(now):
             plant.receive(msg.arbitration_id, bytes(msg.data), now)
@@ -230,9 +240,9 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             break
         halted = started and state is not MachineState.FOLLOWING and \
             state is not MachineState.ARMED
-        if halted and true_speed < AT_REST_MPS:
+        if halted and true_speed < AT_REST_MPS and options.end_at_rest_s is not None:
             rest_since = now if rest_since is None else rest_since
-            if now - rest_since >= REST_AFTER_STOP_S:
+            if now - rest_since >= options.end_at_rest_s:
                 fault = core.sm.fault_code
                 stop_reason = fault.name if fault is not None else state.name
                 break
@@ -240,6 +250,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             rest_since = None
         if now >= t_max:
             break
+        if any(a <= now < b for a, b in slow):  # the work of this iteration took too long
+            clock.advance(SLOW_ITERATION_PERIODS * rk.period)
         rk.keep_time()
 
     arrays = series.arrays()
