@@ -1,0 +1,132 @@
+"""``mowerctl sim``: the JSON summary contract, every fault kind, bad arguments (exit 2)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from daemon.cli import main
+from daemon.cli.sim import DEFAULT_CONFIG
+from hil.sil import SIM_FAULTS
+
+SUMMARY_KEYS = {"scenario", "controller", "completed", "stop_reason", "duration_s", "xte_rms_m",
+                "xte_max_m", "xte_p95_m", "heading_rms_deg", "settling_time_s", "chattering",
+                "faults"}
+METRICS = ("xte_rms_m", "xte_max_m", "xte_p95_m", "heading_rms_deg", "chattering")
+
+
+def sim_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
+    assert main(["sim", "--scenario", "straight", "--json", *args]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1, out  # one JSON object, nothing else on stdout
+    return json.loads(out[0])
+
+
+def test_json_summary_of_a_completed_run(capsys: pytest.CaptureFixture[str]) -> None:
+    s = sim_json(capsys, "--speed", "1.0", "--controller", "stanley")
+    assert set(s) >= SUMMARY_KEYS
+    assert s["scenario"] == "straight" and s["controller"] == "stanley"
+    assert s["completed"] is True and s["stop_reason"] == "finished" and s["faults"] == []
+    assert 60.0 <= s["duration_s"] <= 90.0  # 60 m at 1 m/s, plus start, ramps, approach
+    for key in METRICS:
+        assert isinstance(s[key], float) and s[key] >= 0.0, key
+    assert s["xte_max_m"] >= s["xte_p95_m"] and s["xte_max_m"] < 0.5
+    assert s["settling_time_s"] is None or s["settling_time_s"] >= 0.0
+
+
+@pytest.fixture(scope="module")
+def stop_policy_config(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The bundled SIL config with rtk.policy = "stop", so a degraded fix ends the run too."""
+    text = DEFAULT_CONFIG.read_text()
+    assert 'policy = "creep"' in text
+    path = tmp_path_factory.mktemp("cfg") / "sil-stop.toml"
+    path.write_text(text.replace('policy = "creep"', 'policy = "stop"'))
+    return path
+
+
+EXPECTED_STOP = {
+    "gnss-dropout": "GNSS_TIMEOUT",
+    "rtk-float": "RTK_LOST",
+    "rtk-single": "RTK_LOST",
+    "gnss-no-fix": "RTK_LOST",  # quality 0 while the last position is still fresh
+    "correction-loss": "CORRECTION_AGE",
+    "imu-timeout": "IMU_TIMEOUT",
+    "feedback-loss": "TRACK_FB_TIMEOUT",
+    "motor-overcurrent": "MOTOR_OVERCURRENT",
+    "motor-stall": "MOTOR_STALL",
+    "motor-overtemp": "MOTOR_OVERTEMP",
+    "can-bus-off": "IMU_TIMEOUT",  # the daemon's inputs go stale; IMU (50 ms) first
+    "estop": "ESTOP",
+    "loop-overrun": "LOOP_OVERRUN",
+}
+
+
+def test_every_fault_kind_has_an_expectation() -> None:
+    assert set(EXPECTED_STOP) == set(SIM_FAULTS)
+
+
+@pytest.mark.parametrize("kind", SIM_FAULTS)
+def test_each_fault_kind_is_accepted_and_stops(kind: str, stop_policy_config: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    s = sim_json(capsys, "--config", str(stop_policy_config), "--fault", f"{kind}@3")
+    assert s["completed"] is False
+    assert s["stop_reason"] == EXPECTED_STOP[kind]
+    (fault,) = s["faults"]
+    assert set(fault) == {"kind", "t", "stopped_after_s"}
+    assert fault["kind"] == kind and fault["t"] == 3.0
+    # at rest after the injection: within the row's limit plus the 1 s stop (correction age:
+    # the 5 s limit minus the age the corrections had when they stopped)
+    limit = 5.0 if kind == "correction-loss" else 1.0
+    assert fault["stopped_after_s"] is not None and 0.0 < fault["stopped_after_s"] <= limit + 1.0
+    assert s["duration_s"] < 3.0 + limit + 1.0 + 2.5  # the run ends once at rest
+
+
+def test_fault_kinds_are_listed_in_help(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--help"])
+    assert exc.value.code == 0
+    out = "".join(capsys.readouterr().out.split())  # argparse wraps lines at hyphens
+    for kind in SIM_FAULTS:
+        assert kind in out
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--fault", "volcano@3"], "unknown kind 'volcano'"),
+    (["--fault", "imu-timeout"], "expected KIND@T[+DUR]"),
+    (["--fault", "imu-timeout@soon"], "T and DUR must be seconds"),
+    (["--fault", "imu-timeout@-1"], "need T >= 0 and DUR > 0"),
+    (["--fault", "imu-timeout@1+0"], "need T >= 0 and DUR > 0"),
+    (["--fault", "imu-timeout@nan"], "need T >= 0 and DUR > 0"),
+    (["--speed", "9"], "--speed 9.0: allowed range [0.05, 3.0] m/s"),
+    (["--speed", "2.0"], "above the track speed limit 1.5 m/s"),
+    (["--path", "/nonexistent/path.json"], "cannot read path file /nonexistent/path.json"),
+])
+def test_bad_arguments_exit_2_with_a_message(args: list[str], message: str,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--scenario", "straight", *args]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.startswith("mowerctl sim: ") and message in captured.err
+
+
+def test_bad_config_exits_2_naming_the_key(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(DEFAULT_CONFIG.read_text().replace("rate_hz = 50.0", "rate_hz = 500.0"))
+    assert main(["sim", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "rate_hz" in err
+
+
+@pytest.mark.parametrize("args", [
+    ["--scenario", "moon"], ["--controller", "magic"], ["--seed", "abc"], ["--speed", "fast"],
+    ["--bogus"],
+])
+def test_argparse_errors_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and args[0] in err
