@@ -15,7 +15,7 @@ import numpy as np
 
 from daemon.refpath import ReferencePath
 
-SCENARIOS = ("uturn", "straight", "offset", "circle", "orchard")
+SCENARIOS = ("uturn", "straight", "offset", "circle", "laps", "orchard")
 
 
 @dataclass(frozen=True)
@@ -90,15 +90,21 @@ def offset(speed_mps: float = 0.5, lat_accel: float = 0.3, step: float = 0.05) -
 
 
 def circle(speed_mps: float = 0.5, lat_accel: float = 0.3, step: float = 0.05,
-           radius: float = 5.0) -> Scenario:
-    n = math.ceil(2 * math.pi * radius / step) + 1
-    t = np.linspace(0.0, 2 * math.pi, n)
+           radius: float = 5.0, laps: int = 1, name: str = "circle") -> Scenario:
+    """``laps`` times round a circle through the origin, counter-clockwise from heading east."""
+    n = math.ceil(2 * math.pi * radius * laps / step) + 1
+    t = np.linspace(0.0, 2 * math.pi * laps, n)
     x = radius * np.sin(t)
     y = radius * (1.0 - np.cos(t))
     heading = t.copy()
     curvature = np.full(n, 1.0 / radius)
-    path = _finish("circle", x, y, heading, curvature, ["curve"] * n, speed_mps, lat_accel)
-    return Scenario("circle", path, 0.0, 0.0, 0.0, turn_start_s=0.0)
+    path = _finish(name, x, y, heading, curvature, ["curve"] * n, speed_mps, lat_accel)
+    return Scenario(name, path, 0.0, 0.0, 0.0, turn_start_s=0.0)
+
+
+def laps(speed_mps: float = 0.5, lat_accel: float = 0.3, step: float = 0.05) -> Scenario:
+    """The long run: ten laps of the 5 m circle (314 m, ~10.5 simulated minutes at 0.5 m/s)."""
+    return circle(speed_mps, lat_accel, step, laps=10, name="laps")
 
 
 def from_path(name: str, path: ReferencePath) -> Scenario:
