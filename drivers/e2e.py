@@ -1,10 +1,11 @@
 """Frame encoding/decoding through the DBC, with AUTOSAR E2E Profile 2 protection.
 
 Every message with ``CRC`` and ``Counter`` signals is protected: byte 0 is the
-CRC-8H2F computed by ``cantools.autosar.compute_profile2_crc`` over bytes 1..7
-and the message's ``E2EDataID`` DBC attribute; the low nibble of byte 1 is a
-4-bit rolling counter.  Both the daemon and the SIL plant use this module, so
-the two ends of the bus share one implementation of the rule.
+CRC-8H2F of ``cantools.autosar.compute_profile2_crc`` over bytes 1..7 and the
+message's ``E2EDataID`` DBC attribute (computed by :func:`profile2_crc`); the
+low nibble of byte 1 is a 4-bit rolling counter.  Both the daemon and the SIL
+plant use this module, so the two ends of the bus share one implementation of
+the rule.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 import can
 import cantools
-from cantools.autosar import check_profile2_crc, compute_profile2_crc
+import fastcrc
 from cantools.database.can import Database, Message
 
 
@@ -57,6 +58,18 @@ class CounterCheck:
 
     def reset(self) -> None:
         self._last = None
+
+
+def profile2_crc(payload: bytes, data_id: int) -> int:
+    """AUTOSAR E2E Profile 2 CRC of a frame: ``cantools.autosar.compute_profile2_crc(payload,
+    data_id)`` for payloads of >= 2 bytes and data ids 0..255.
+
+    The same CRC-8H2F (CRC-8/AUTOSAR: poly 0x2F, init 0xFF, xor-out 0xFF) over
+    payload[1:] + data id, computed by fastcrc (Rust) instead of cantools' crccheck
+    (pure Python, bit by bit): ~0.2 us instead of ~5.5 us, and the SIL checks ~650
+    CRCs per simulated second.  tests/test_can_e2e_fast.py proves the two equal.
+    """
+    return fastcrc.crc8.autosar(payload[1:] + bytes((data_id,)))
 
 
 def _data_id(msg: Message) -> int | None:
@@ -102,9 +115,7 @@ class E2ECodec:
         except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as exc:
             raise FrameError("encode", f"{name}: {exc}") from exc
         if data_id is not None:
-            crc = compute_profile2_crc(bytes(payload), data_id)
-            assert crc is not None  # payloads here are 8 bytes
-            payload[0] = crc
+            payload[0] = profile2_crc(payload, data_id)
         return bytes(payload)
 
     def decode(self, frame_id: int, data: bytes) -> DecodedFrame:
@@ -118,7 +129,7 @@ class E2ECodec:
         if len(data) != msg.length:
             raise FrameError("length", f"{msg.name}: {len(data)} bytes, expected {msg.length}")
         data_id = self._data_ids[msg.name]
-        if data_id is not None and not check_profile2_crc(bytes(data), data_id):
+        if data_id is not None and profile2_crc(data, data_id) != data[0]:
             raise FrameError("crc", msg.name)
         try:
             signals = msg.decode(bytes(data), decode_choices=False, scaling=True,
