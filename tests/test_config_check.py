@@ -122,7 +122,7 @@ def test_missing_and_non_utf8_file(tmp_path: Path, capsys) -> None:
 def test_config_runs_the_service_with_the_validated_config(monkeypatch, capsys) -> None:
     seen = []
     service = types.ModuleType("daemon.service")
-    service.run = lambda cfg: seen.append(cfg) or 7
+    service.run = lambda cfg, **_kw: seen.append(cfg) or 7
     monkeypatch.setitem(sys.modules, "daemon.service", service)
     monkeypatch.setattr(daemon, "service", service, raising=False)
     path = config_reference.EXAMPLES_DIR / "sil.toml"

@@ -1,0 +1,206 @@
+"""The mowerd service (daemon.service) in a thread, against the in-process plant loop.
+
+The plant runs ``hil.plant.__main__.run`` in another thread of this process on the
+same python-can ``virtual`` channel and writes real NMEA into a pty.  Everything
+the service talks to is real: the notify datagram socket, the control socket,
+the path store and telemetry in ``tmp_path``.  Time is the monotonic clock, so
+the checks wait for conditions (bounded), never for a fixed duration.
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+import queue
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+from vcan.silproc import read_truth, sil_overrides, sil_toml, straight_path
+
+from daemon.config import load_config
+from daemon.control_socket import send_request
+from daemon.service import Service, run
+from hil.plant.__main__ import build_parser
+from hil.plant.__main__ import run as run_plant
+
+WAIT_S = 20.0  # generous bound for conditions on a loaded 2-core machine
+
+
+def _wait(what: str, cond: Callable[[], Any], timeout_s: float = WAIT_S) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@dataclass
+class Rig:
+    tmp: Path
+    config: Path
+    service: Service
+    thread: threading.Thread
+    result: list[int]
+    notes: list[str]  # every sd_notify datagram received so far
+    truth: Path
+
+    def ask(self, **request: Any) -> dict[str, Any]:
+        return send_request(self.tmp / "control.sock", request, timeout_s=10.0)
+
+    def state(self) -> str:
+        return self.ask(cmd="status")["state"]
+
+
+
+def _collect(sock: socket.socket, notes: list[str]) -> None:
+    """Reads the notify socket like systemd does (a full datagram queue blocks the sender)."""
+    while True:
+        try:
+            notes.append(sock.recv(4096).decode())
+        except OSError:
+            return
+
+
+@pytest.fixture
+def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
+    channel = f"svc-{uuid.uuid4().hex}"
+    pty = tmp_path / "gnss.pty"
+    truth = tmp_path / "truth.jsonl"
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notes: list[str] = []
+    threading.Thread(target=_collect, args=(notify, notes), daemon=True).start()
+    monkeypatch.setenv("NOTIFY_SOCKET", str(tmp_path / "notify.sock"))
+    monkeypatch.setenv("WATCHDOG_USEC", "400000")
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
+
+    plant_stop = threading.Event()
+    plant_args = build_parser().parse_args([
+        "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty),
+        "--truth-log", str(truth), "--hdt", "--seed", "3"])
+    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), plant_stop),
+                             daemon=True)
+    plant.start()
+    _wait("the plant's pty", pty.exists)
+
+    config = tmp_path / "mowerd.toml"
+    config.write_text(sil_toml(sil_overrides(tmp_path, interface="virtual", channel=channel,
+                                             gnss_port=pty)))
+    service = Service(load_config(config), config_path=str(config))
+    result: list[int] = []
+    thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),
+                              daemon=True)
+    thread.start()
+    r = Rig(tmp_path, config, service, thread, result, notes, truth)
+    try:
+        _wait("the control socket", (tmp_path / "control.sock").exists)
+        yield r
+    finally:
+        service.flags.stop = True
+        thread.join(WAIT_S)
+        plant_stop.set()
+        plant.join(WAIT_S)
+        notify.shutdown(socket.SHUT_RDWR)
+        notify.close()
+
+
+def _upload(r: Rig, data: bytes, select: bool = True) -> dict[str, Any]:
+    return r.ask(cmd="upload", data_b64=base64.b64encode(data).decode(), select=select)
+
+
+def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
+    r = rig
+    _wait("READY=1", lambda: "READY=1" in r.notes)
+    status = _wait("a GNSS fix and fresh links",
+                   lambda: (s := r.ask(cmd="status"))["fix_quality"] == 4
+                   and not s["active_conditions"] and s)
+    assert status["ok"] and status["state"] == "IDLE" and status["active_path_id"] is None
+    assert status["loop"]["rate_hz"] == pytest.approx(50.0)
+    assert status["loop"]["frames"] > 0 and status["telemetry"]["healthy"] is True
+    assert status["gnss"]["connected"] is True
+    _wait("WATCHDOG=1", lambda: "WATCHDOG=1" in r.notes)
+    assert r.notes.index("READY=1") < r.notes.index("WATCHDOG=1")
+
+    assert r.ask(cmd="start")["ok"] is False  # no path yet
+    reply = _upload(r, straight_path(30.0))
+    assert reply["ok"], reply
+    assert r.ask(cmd="status")["active_path_id"] == reply["path"]["path_id"]
+    start = r.ask(cmd="start")
+    assert start["ok"], start
+    _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
+    _wait("the machine moving", lambda: (rows := read_truth(r.truth)) and rows[-1]["e"] > 0.5)
+
+    # SIGHUP while FOLLOWING: refused, nothing changes.
+    r.service.flags.reload = True
+    _wait("the reload refusal", lambda: r.ask(cmd="status")["service"]["reloads_refused"] == 1)
+    status = r.ask(cmd="status")
+    assert status["state"] == "FOLLOWING" and status["service"]["reloads"] == 0
+    # An upload while FOLLOWING is refused with the reason; the active path stays.
+    refused = _upload(r, straight_path(12.0, name="other"))
+    assert refused["ok"] is False and "FOLLOWING" in refused["error"]
+    assert r.ask(cmd="status")["active_path_id"] == reply["path"]["path_id"]
+
+    # SIGTERM: controlled stop, then exit 0 with the tracks commanded to rest.
+    r.service.flags.stop = True
+    r.thread.join(WAIT_S)
+    assert r.result == [0]
+    assert "STOPPING=1" in r.notes
+    assert r.service.core is not None
+    cmd = r.service.core.tick.command
+    assert (cmd.left_mps, cmd.right_mps, cmd.mode.name) == (0.0, 0.0, "STOP")
+    assert r.service.core.sm.state.name == "IDLE"
+    assert not (r.tmp / "control.sock").exists()
+
+
+def test_sighup_reload_when_idle_validates(rig: Rig) -> None:
+    r = rig
+    _wait("READY=1", lambda: "READY=1" in r.notes)
+    assert _upload(r, straight_path(10.0))["ok"]
+    good = r.config.read_text()
+    # A bad config is refused and the old one stays.
+    r.config.write_text(good.replace("rate_hz = 50.0", "rate_hz = 5000.0"))
+    r.service.flags.reload = True
+    _wait("the refusal", lambda: r.ask(cmd="status")["service"]["reloads_refused"] == 1)
+    assert r.ask(cmd="status")["loop"]["rate_hz"] == pytest.approx(50.0)
+    # A valid one is applied; the active path is loaded again, the state is IDLE.
+    r.config.write_text(good.replace("rate_hz = 50.0", "rate_hz = 40.0"))
+    r.service.flags.reload = True
+    status = _wait("the reload", lambda: (s := r.ask(cmd="status"))["service"]["reloads"] == 1
+                   and s)
+    assert status["loop"]["rate_hz"] == pytest.approx(40.0)
+    assert status["state"] == "IDLE" and status["active_path_id"] is not None
+
+
+def test_restarted_service_loads_the_active_path_but_stays_idle(rig: Rig) -> None:
+    r = rig
+    _wait("READY=1", lambda: "READY=1" in r.notes)
+    path_id = _upload(r, straight_path(10.0))["path"]["path_id"]
+    r.service.flags.stop = True
+    r.thread.join(WAIT_S)
+    assert r.result == [0]
+    again = Service(load_config(r.config), config_path=str(r.config))
+    again.open()
+    try:
+        assert again.core is not None and again.core.path is not None
+        assert again.core_path_id == path_id
+        assert again.core.sm.state.name == "IDLE"
+    finally:
+        again.close()
+
+
+def test_startup_failure_is_named(tmp_path: Path) -> None:
+    config = tmp_path / "mowerd.toml"
+    config.write_text(sil_toml(sil_overrides(tmp_path, interface="socketcan",
+                                             channel="no-such-can9", gnss_port=tmp_path / "x")))
+    service = Service(load_config(config))
+    assert run(service.cfg, service=service) == 1
+    assert service.core is None and not (tmp_path / "control.sock").exists()
