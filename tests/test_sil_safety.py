@@ -21,7 +21,7 @@ time is checked against it.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,7 +129,7 @@ class Run:
         return next(r for tr, c, r in self.op.replies if c == cmd and abs(tr - t) < PERIOD)
 
 
-def run(cfg: Config, *, faults: tuple[str, ...] = (), actions: list[tuple[float, Action]] = (),
+def run(cfg: Config, *, faults: tuple[str, ...] = (), actions: Sequence[tuple[float, Action]] = (),
         duration: float = 12.0, scenario: scenarios.Scenario | None = None,
         plant: PlantParams | None = None, op: Operator | None = None, **options: Any) -> Run:
     op = op or Operator(sorted(actions, key=lambda a: a[0]))
@@ -348,6 +348,8 @@ def _inject(what: str, frame: str) -> Action:
     ("counter", "IMU_GYRO", FaultCode.IMU_COUNTER),
     ("crc", "TRACK_FB", FaultCode.TRACK_FB_CRC),
     ("counter", "TRACK_FB", FaultCode.TRACK_FB_COUNTER),
+    ("crc", "REMOTE_CMD", FaultCode.REMOTE_CRC),
+    ("counter", "REMOTE_CMD", FaultCode.REMOTE_COUNTER),
 ])
 def test_one_corrupt_frame_stops(what: str, frame: str, code: FaultCode) -> None:
     """One bad frame is enough (no limit to configure): it latches until reset."""
@@ -355,7 +357,8 @@ def test_one_corrupt_frame_stops(what: str, frame: str, code: FaultCode) -> None
     op.actions = [(T_FAULT, _inject(what, frame)), (7.0, reset_and_start(op))]
     r = run(BASE, op=op, duration=11.0)
     det = assert_latched_stop(r, code, restart_at=7.0)
-    assert r.t[det] - T_FAULT <= 0.02 + 2 * PERIOD  # the next frame of that kind
+    cycle = REMOTE_PERIOD_S if frame == "REMOTE_CMD" else 0.02
+    assert r.t[det] - T_FAULT <= cycle + 2 * PERIOD  # the next frame of that kind
 
 
 # ---------------------------------------------------------------- motor controller
