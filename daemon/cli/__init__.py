@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "reset": "ctl",
     "export": "export",
     "report": "report",
+    "replay": "replay",
 }
 
 
