@@ -10,6 +10,7 @@ the rule.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -80,14 +81,53 @@ def _data_id(msg: Message) -> int | None:
     return int(attr.value)
 
 
+Bounds = tuple[frozenset[str], tuple[tuple[str, float, float], ...]]
+
+
+def _encode_bounds(msg: Message) -> Bounds | None:
+    """Signal names and the closed ranges cantools' strict encode accepts (its tolerance of
+    1e-6 scale steps included); None for multiplexed and container messages."""
+    if msg.is_multiplexed() or msg.is_container:
+        return None
+    ranges = tuple(
+        (s.name,
+         -math.inf if s.minimum is None else s.minimum - abs(s.conversion.scale) * 1e-6,
+         math.inf if s.maximum is None else s.maximum + abs(s.conversion.scale) * 1e-6)
+        for s in msg.signals)
+    return frozenset(s.name for s in msg.signals), ranges
+
+
+def _plainly_encodable(values: dict[str, Any], names: frozenset[str],
+                       ranges: tuple[tuple[str, float, float], ...]) -> bool:
+    """True when cantools' strict check is sure to pass: exactly the message's signals, each a
+    plain int or float inside its range.  Anything else (NaN, inf, bool, str, None, numpy,
+    missing or extra signals) is left to the strict check itself, which then raises exactly
+    as before.  The check costs ~1 us against strict's ~7 us per frame (the SIL encodes ~340
+    frames per simulated second); tests/test_can_e2e_fast.py proves the outcomes equal."""
+    if values.keys() != names:
+        return False
+    for name, lo, hi in ranges:
+        v = values[name]
+        if (type(v) is not float and type(v) is not int) or not lo <= v <= hi:
+            return False
+    return True
+
+
 class E2ECodec:
-    """Strict cantools encode/decode by message name, adding/checking counter and CRC."""
+    """Strict cantools encode/decode by message name, adding/checking counter and CRC.
+
+    Values that are plainly in range skip cantools' own strict check (see
+    :func:`_plainly_encodable`); every other value still goes through it.
+    """
 
     def __init__(self, db: Database):
         self._db = db
         self._by_name = {m.name: m for m in db.messages}
         self._by_id = {m.frame_id: m for m in db.messages}
         self._data_ids = {m.name: _data_id(m) for m in db.messages}
+        self._bounds = {m.name: _encode_bounds(m) for m in db.messages}
+        self._ranges = {m.name: tuple((s.name, s.minimum, s.maximum) for s in m.signals)
+                        for m in db.messages}
 
     def message(self, name: str) -> Message:
         return self._by_name[name]
@@ -110,8 +150,10 @@ class E2ECodec:
                 raise FrameError("bad_counter", f"{name}: counter {counter!r}")
             values["Counter"] = counter
             values["CRC"] = 0
+        bounds = self._bounds[name]
+        strict = bounds is None or not _plainly_encodable(values, *bounds)
         try:
-            payload = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
+            payload = bytearray(msg.encode(values, scaling=True, padding=False, strict=strict))
         except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as exc:
             raise FrameError("encode", f"{name}: {exc}") from exc
         if data_id is not None:
@@ -139,11 +181,11 @@ class E2ECodec:
         assert isinstance(signals, dict)
         # cantools checks ranges on encode only; a received value outside its DBC range
         # (e.g. DriveMode 3 in a 2-bit field) is as unusable as a corrupt frame
-        for sig in msg.signals:
-            value = signals[sig.name]
-            if (sig.minimum is not None and value < sig.minimum) or \
-                    (sig.maximum is not None and value > sig.maximum):
-                raise FrameError("range", f"{msg.name}.{sig.name} = {value}")
+        for sig_name, minimum, maximum in self._ranges[msg.name]:
+            value = signals[sig_name]
+            if (minimum is not None and value < minimum) or \
+                    (maximum is not None and value > maximum):
+                raise FrameError("range", f"{msg.name}.{sig_name} = {value}")
         counter = int(signals["Counter"]) if data_id is not None else None
         return DecodedFrame(msg.name, signals, counter)
 
