@@ -27,6 +27,7 @@ from daemon.clock import SimClock
 from daemon.config import Config
 from daemon.guidance import PathTracker, PoseInput, wrap_angle
 from daemon.ratekeeper import RateKeeper
+from daemon.recording_tap import RecordingTap
 from daemon.refpath import ReferencePath
 from daemon.runtime import GuidanceCore, TickObserver
 from daemon.states import MachineState
@@ -65,6 +66,8 @@ class SilOptions:
     dual_antenna: bool = True  # HDT heading: a single antenna gives no heading at standstill
     end_at_rest_s: float | None = REST_AFTER_STOP_S  # halted and at rest this long ends the run
     # (None: run to max_duration_s, e.g. to reset and start again from on_tick)
+    record_dir: str | Path | None = None  # record the daemon's CAN frames and GNSS reads here
+    record_format: str = "blf"  # (daemon.recording_tap; for mowerctl replay)
 
 
 @dataclass
@@ -152,16 +155,23 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
     with tempfile.TemporaryDirectory(prefix="mowerd-sil-") as tmp:
         pty = NmeaPty(Path(tmp) / "gnss.pty")
         daemon_bus, plant_bus = open_virtual_pair(prefix="mowerd-sil")
+        tap = None if options.record_dir is None else RecordingTap.starting(
+            options.record_dir, 0.0, fmt=options.record_format)  # the SimClock starts at 0
         try:
             run_cfg = sil_config(cfg, daemon_bus.channel, str(pty.link), gnss)
             reader = GnssReader.from_config(run_cfg.gnss)
-            core = GuidanceCore(run_cfg, daemon_bus, reader, observer=observer,
+            if tap is not None:
+                tap.tap_gnss(reader)
+            core = GuidanceCore(run_cfg, daemon_bus if tap is None else tap.wrap_bus(daemon_bus),
+                                reader, observer=observer,
                                 log=structlog.get_logger("mowerd.sil"))
             refusal = core.set_path(scenario.path)
             if refusal:
                 raise ValueError(refusal)
             return _loop(run_cfg, scenario, plant, core, plant_bus, pty, remote, options, on_tick)
         finally:
+            if tap is not None:
+                tap.close()
             daemon_bus.shutdown()
             plant_bus.shutdown()
             pty.close()
