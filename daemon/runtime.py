@@ -132,6 +132,7 @@ class GuidanceCore:
         self._next_status_t = -math.inf
         self._std_m: float | None = None  # latest GST horizontal std
         self._remote_estop = False
+        self._last_internal_error: str | None = None
 
     # ------------------------------------------------------------------ paths
 
@@ -203,8 +204,12 @@ class GuidanceCore:
             self._send(self.implement_tx.command(False), now)
         except Exception:  # nothing more can be sent this period
             self.counters.send_failures += 1
+        if not outcome.accepted and error == self._last_internal_error:
+            return  # the same error again while latched: counted, not logged every period
+        self._last_internal_error = error
         try:
-            self.log.error("internal_error", error=error, state=self.sm.state.name)
+            self.log.error("internal_error", error=error, state=self.sm.state.name,
+                           count=self.counters.internal_errors)
             self._record(outcome, now)
         except Exception:  # a failing logger or observer must not stop the loop
             self.counters.internal_errors += 1

@@ -35,7 +35,7 @@ from daemon.runtime import GuidanceCore
 from daemon.states import MachineState
 from drivers.records import DriveMode
 from hil import scenarios
-from hil.plant.plant import Plant
+from hil.plant.plant import DECK_TIMEOUT_S, Plant
 from hil.plant.vehicle import PlantParams
 from hil.sil import REMOTE_PERIOD_S, SilOptions, SilResult, parse_faults, run_sil
 
@@ -386,8 +386,11 @@ def test_can_bus_off_stops_and_motor_controller_times_out() -> None:
     op = Operator([])
     op.actions = [(8.0, reset_and_start(op))]
     r = run(BASE, faults=(f"can-bus-off@{T_FAULT}+1",), op=op)
-    # the deck receiver hears nothing while the bus is off: no DeckOn=0 can reach it
+    # the deck receiver hears nothing while the bus is off: no DeckOn=0 can reach it, so
+    # the deck controller's own command timeout switches it off
     assert_latched_stop(r, FaultCode.IMU_TIMEOUT, restart_at=8.0, deck_via_bus=False)
+    deck_off = r.first(lambda k: not k.plant_deck_on, after=T_FAULT)
+    assert r.t[deck_off] - T_FAULT <= DECK_TIMEOUT_S + 2 * PERIOD
     timeout = r.first(lambda k: k.motor_cmd_timeout, after=T_FAULT)
     assert 0.2 - PERIOD <= r.t[timeout] - T_FAULT <= 0.2 + PERIOD
     assert r.speed[timeout] > 0.4  # the tracks ran on commands until then

@@ -28,6 +28,7 @@ from hil.plant.truth import TruthLog, TruthState
 from hil.plant.vehicle import PlantParams, TrackedVehicle
 from hil.plant.vibration import Vibration, VibrationParams
 
+DECK_TIMEOUT_S = 0.3  # deck controller: no valid IMPLEMENT_CMD (10 Hz) for 3 cycles -> off
 _MOTOR_FAULTS = {"motor-overcurrent": MotorFaults.OVERCURRENT, "motor-stall": MotorFaults.STALL,
                  "motor-overtemp": MotorFaults.OVERTEMP}
 _FORCED_QUALITY = {"rtk-float": QUALITY_RTK_FLOAT, "rtk-single": QUALITY_SINGLE,
@@ -83,6 +84,7 @@ class Plant:
         self.truth_log = TruthLog(keep=keep_truth)
         self.stats = PlantStats()
         self.deck_on = False
+        self._deck_t = -float("inf")  # time of the last valid IMPLEMENT_CMD
         self.active_faults: set[str] = set()
         self._k = 0  # physics steps done; plant time = k * dt
         self._rx: deque[tuple[float, int, bytes]] = deque()
@@ -121,6 +123,8 @@ class Plant:
             while events and events[0][0] <= t0 + 1e-9:
                 _, kind, on = events.pop(0)
                 self.set_fault(kind, on)
+            if self.deck_on and t0 - self._deck_t > DECK_TIMEOUT_S:
+                self.deck_on = False  # the deck controller's own command timeout
             target_l, target_r, rate = motor.targets(t0)
             veh.step(target_l, target_r, rate)
             k = self._k = self._k + 1
@@ -155,6 +159,7 @@ class Plant:
         elif frame_id == self._ids["IMPLEMENT_CMD"]:
             try:
                 self.deck_on = bool(self.codec.decode(frame_id, data).signals["DeckOn"])
+                self._deck_t = t
             except FrameError:
                 self.stats.rx_invalid += 1
         elif frame_id in self._known_ids:
