@@ -12,10 +12,11 @@ The composition root wraps its edges once at start-up::
 Loop-side calls only append a tuple to a bounded deque (a full queue drops the
 item and counts it in ``dropped``); a writer thread feeds python-can's logger
 (:class:`~drivers.recording.CanRecorder`) and the GNSS byte log
-(:class:`~drivers.recording.GnssRecorder`).  Measured on this machine, the
-python-can loggers cost 2-3 µs per frame on average but stall for up to 8 ms
-(``.log`` rotation) and 180 ms (a BLF container compressed and written), so
-they must not run on the loop thread.
+(:class:`~drivers.recording.GnssRecorder`).  Measured here
+(``benchmarks/recording_tap.py``), python-can's loggers cost 4-5 µs per frame
+on average, with stalls of 0.1-1 ms (a BLF container compressed, a file
+rotated; up to 8 ms and 180 ms seen on the loaded machine), so they do not run
+on the loop thread; the tap costs ~0.7 µs per frame there.
 
 **Time base.**  Both recordings carry *recording time* = the loop's monotonic
 ``now`` + ``time_offset_s``, an offset captured once at start
