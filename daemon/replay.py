@@ -33,6 +33,7 @@ import structlog
 from daemon.clock import SimClock
 from daemon.config import Config
 from daemon.faults import FaultCode
+from daemon.ratekeeper import RateKeeper
 from daemon.refpath import ReferencePath
 from daemon.runtime import GuidanceCore
 from daemon.statemachine import Transition
@@ -46,6 +47,7 @@ S = MachineState
 OWN_FRAMES = ("TRACK_CMD", "MOWERD_STATUS", "IMPLEMENT_CMD")
 ALIGN_TOLERANCE_S = 1e-3  # a recorded item belongs to the tick it is stamped with (+- rounding)
 GRID_TOLERANCE_S = 5e-6  # recording time keeps ~0.25 µs at epoch magnitude, .log 1 µs
+OVERRUN_SLACK = 0.25  # a tick this many periods after its deadline: the loop overran
 MAX_GAP_S = 5.0  # no recorded item for this long: the daemon was not running, jump
 TRACK_CMD_WINDOW = 2.5  # the next recorded TRACK_CMD within this many periods is the next tick
 MAX_LISTED = 200  # longest list of events / differences kept in the report
@@ -542,6 +544,8 @@ class _Engine:
         self.own_ids = {self.db.get_message_by_name(n).frame_id: n for n in OWN_FRAMES}
         self.track_id = self.db.get_message_by_name("TRACK_CMD").frame_id
         self.clock = SimClock(base)
+        self.rate = RateKeeper(cfg.loop.rate_hz, self.clock,
+                               reanchor_periods=cfg.loop.reanchor_periods)
         self.diff = _Diff()
         self.requests: list[dict[str, Any]] = []
         self.recorded_tx: dict[str, int] = dict.fromkeys(OWN_FRAMES, 0)
@@ -605,8 +609,11 @@ class _Engine:
         t: float | None = self.clock.now()
         now = 0.0
         while t is not None:
-            self.clock.sleep_until(t)
-            now = self._loop_time(self.clock.now() - base)
+            if self.ticks:  # the previous iteration ends: overran if this tick is late
+                self.clock.sleep_until(t - OVERRUN_SLACK * self.period)
+                self.rate.keep_time()
+            core.overrun_streak = self.rate.overrun_streak
+            now = self._loop_time(t - base)
             inputs, own = self._split(self.stream.take_until(t + ALIGN_TOLERANCE_S))
             self.input_frames += len(inputs)
             bus.deliver(inputs)

@@ -239,3 +239,14 @@ def test_damaged_recordings_never_raise(request: pytest.FixtureRequest, which: s
                 assert counts["can_frames"] >= counts["can_input_frames"]
 
     check()
+
+
+def test_loop_overruns_replay_from_the_recorded_tick_spacing(tmp_path: Path) -> None:
+    rec = _record(tmp_path, "blf", 10.0, ["loop-overrun@5+2"])
+    rep = replay(replay_config(rec), rec.directory, rec.directory, rec.scenario.path)
+    live = rec.live.transitions
+    assert live[-1]["fault"] == "LOOP_OVERRUN"
+    assert [(t["to"], t["fault"]) for t in rep.state_changes] == \
+        [(t["to"], t["fault"]) for t in live]
+    assert rep.state_changes[-1]["t"] == pytest.approx(live[-1]["t"], abs=1e-3)
+    assert rep.comparison["track_cmd"]["ticks_compared"] == rep.ticks
