@@ -176,7 +176,6 @@ class ReplayBus:
         self._pending: deque[can.Message] = deque()
         self._sent: list[can.Message] = []
         self.bus_fault = False
-        self.last_error: str | None = None
         self.frames_rx = 0
         self.frames_tx = 0  # frames the daemon would have sent
         self.rx_errors = 0
@@ -186,7 +185,6 @@ class ReplayBus:
         self.bus_off = 0
         self.opens = 1
         self.open_failures = 0
-        self.healthy = True
 
     def deliver(self, frames: Iterable[can.Message]) -> None:
         self._pending.extend(frames)
@@ -520,9 +518,7 @@ def replay(cfg: Config, can_path: str | Path, gnss_path: str | Path | None = Non
     log = DecisionLog()
     core = GuidanceCore(cfg, bus, gnss, observer=log, log=_quiet_log())  # type: ignore[arg-type]
     if path is not None:
-        refusal = core.set_path(path)
-        if refusal:
-            raise ValueError(refusal)
+        core.set_path(path)  # a fresh core is IDLE: never refused
     return _Engine(cfg, core, bus, gnss, stream, counts, log, base,
                    OperatorInference(start_at)).run(str(can_path), gnss_path, path)
 
