@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import io
 import json
+import os
 import re
 import subprocess
 import sys
@@ -147,19 +148,33 @@ def test_replay_sends_nothing_and_opens_no_bus(dropout_blf: Recorded,
     assert len(sent) == sum(would.values())
 
 
-def test_recorded_log_decodes_with_cantools(dropout_log: Recorded) -> None:
-    log = next(dropout_log.directory.glob("can-*.log"))
+def _cantools(*args: str, stdin: Path) -> subprocess.CompletedProcess[str]:
+    """The venv's cantools, as an operator would run it on a recording."""
     cantools = Path(sys.executable).with_name("cantools")
     cmd = [str(cantools)] if cantools.exists() else [sys.executable, "-m", "cantools"]
-    with log.open() as src:
-        out = subprocess.run([*cmd, "decode", "--single-line", str(DBC_PATH)], stdin=src,
-                             capture_output=True, text=True, check=True, timeout=120).stdout
+    with stdin.open() as src:
+        return subprocess.run([*cmd, *args], stdin=src, capture_output=True, text=True,
+                              check=True, timeout=120, env={**os.environ, "MPLBACKEND": "Agg"})
+
+
+def test_recorded_log_decodes_with_cantools(dropout_log: Recorded) -> None:
+    log = next(dropout_log.directory.glob("can-*.log"))
+    out = _cantools("decode", "--single-line", str(DBC_PATH), stdin=log).stdout
     track = [ln for ln in out.splitlines() if "TRACK_CMD(" in ln]
     n_recorded = sum(1 for m in iter_can(log) if m.arbitration_id == 0x100)
     assert len(track) == n_recorded > 500
     assert any("DriveMode: DRIVE" in ln for ln in track)
     assert any("DriveMode: STOP" in ln for ln in track)
     assert "MOWERD_STATUS(" in out and "TRACK_FB(" in out
+
+
+def test_recorded_log_plots_with_cantools(dropout_log: Recorded, tmp_path: Path) -> None:
+    log = next(dropout_log.directory.glob("can-*.log"))
+    png = tmp_path / "speeds.png"
+    run = _cantools("plot", str(DBC_PATH), "TRACK_CMD.LeftSpeed", "TRACK_FB.LeftSpeed",
+                    "-o", str(png), stdin=log)
+    assert "Failed to parse" not in run.stdout + run.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_cli_json_and_text(dropout_log: Recorded, tmp_path: Path,
