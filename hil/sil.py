@@ -31,7 +31,7 @@ from daemon.recording_tap import RecordingTap
 from daemon.refpath import ReferencePath
 from daemon.runtime import GuidanceCore, TickObserver
 from daemon.states import MachineState
-from drivers.canbus import open_virtual_pair
+from drivers.canbus import CanBus, virtual_channel_name
 from drivers.gnss.reader import GnssReader
 from hil.plant.faults import PLANT_FAULTS, FaultSpec
 from hil.plant.gnss import GnssParams
@@ -131,6 +131,22 @@ def _truth_tracker(cfg: Config, path: ReferencePath) -> PathTracker:
     return PathTracker(path, g, cfg.vehicle, cfg.control.speed_mps)
 
 
+def _virtual_pair() -> tuple[CanBus, CanBus]:
+    """The daemon's and the plant's end of one python-can ``virtual`` channel.
+
+    The plant's end keeps the frames' simulated send times as their timestamps.
+    Otherwise python-can stamps them with wall-clock time, the daemon pairs the IMU
+    halves by that stamp, and a run would depend on how loaded the machine is.
+    """
+    channel = virtual_channel_name("mowerd-sil")
+    daemon = CanBus("virtual", channel)
+    plant = CanBus("virtual", channel, bus_factory=lambda: can.Bus(
+        interface="virtual", channel=channel, ignore_config=True, preserve_timestamps=True))
+    daemon.open(0.0)
+    plant.open(0.0)
+    return daemon, plant
+
+
 def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
             options: SilOptions = SilOptions(), *,
             observer: TickObserver | None = None,
@@ -154,7 +170,7 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
 
     with tempfile.TemporaryDirectory(prefix="mowerd-sil-") as tmp:
         pty = NmeaPty(Path(tmp) / "gnss.pty")
-        daemon_bus, plant_bus = open_virtual_pair(prefix="mowerd-sil")
+        daemon_bus, plant_bus = _virtual_pair()
         tap = None if options.record_dir is None else RecordingTap.starting(
             options.record_dir, 0.0, fmt=options.record_format)  # the SimClock starts at 0
         try:
@@ -204,14 +220,14 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
     while True:
         now = clock.now()
         out = plant.advance(now)
-        for _t, frame_id, data in out.can_frames:
-            plant_bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False),
-                           now)
+        for t_frame, frame_id, data in out.can_frames:
+            plant_bus.send(can.Message(timestamp=t_frame, arbitration_id=frame_id, data=data,
+                                       is_extended_id=False), now)
         if now >= next_remote and "can-bus-off" not in plant.active_faults:
             next_remote = now + REMOTE_PERIOD_S
-            _t, frame_id, data = remote.frame(plant, now)
-            plant_bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False),
-                           now)
+            t_frame, frame_id, data = remote.frame(plant, now)
+            plant_bus.send(can.Message(timestamp=t_frame, arbitration_id=frame_id, data=data,
+                                       is_extended_id=False), now)
         if out.nmea:
             pty.write(b"".join(sentence for _t, sentence in out.nmea))
 
@@ -302,10 +318,12 @@ def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,
     return metrics
 
 
-def settling_time(a: dict[str, np.ndarray], scenario: Scenario,
-                  following: np.ndarray) -> float | None:
-    """From the turn start (or the start of following) until |heading err| < 2 deg and
-    |xte| < 5 cm hold for the rest of the following period; None if they never do."""
+def settling_time(a: dict[str, np.ndarray], scenario: Scenario, following: np.ndarray, *,
+                  heading_rad: float = SETTLE_HEADING_RAD,
+                  xte_m: float = SETTLE_XTE_M) -> float | None:
+    """From the turn start (or the start of following) until |heading err| < ``heading_rad``
+    (2 deg) and |xte| < ``xte_m`` (5 cm) hold for the rest of the following period; None if
+    they never do."""
     t = a["t"][following]
     s = a["s"][following]
     if scenario.turn_start_s is None or len(t) == 0:
@@ -315,8 +333,8 @@ def settling_time(a: dict[str, np.ndarray], scenario: Scenario,
         return None
     t0 = float(t[np.argmax(after)]) if scenario.turn_start_s > 0 else float(t[0])
     window = t >= t0
-    ok = (np.abs(a["heading_err"][following]) < SETTLE_HEADING_RAD) & \
-        (np.abs(a["xte"][following]) < SETTLE_XTE_M)
+    ok = (np.abs(a["heading_err"][following]) < heading_rad) & \
+        (np.abs(a["xte"][following]) < xte_m)
     bad = window & ~ok
     if not bad.any():
         return 0.0
