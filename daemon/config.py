@@ -144,7 +144,7 @@ class ControlConfig:
                                             lo=1.0, hi=3.0)
     max_yaw_rate_rps: float = setting(1.0, "yaw-rate command limit of every controller",
                                       lo=0.05, hi=5.0)
-    sliding_k_y: float = setting(2.0, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
+    sliding_k_y: float = setting(4.0, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
                                  lo=0.01, hi=20.0)
     sliding_k: float = setting(2.0, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",
                                lo=0.01, hi=20.0)
@@ -153,15 +153,15 @@ class ControlConfig:
                                  lo=0.1, hi=100.0)
     fsmc_eta1: float = setting(0.2, "F-SMC weight of the fuzzy switching term epsilon, rad/s",
                                lo=0.0, hi=5.0)
-    fsmc_eta2: float = setting(2.0, "F-SMC weight of the fuzzy exponential term kappa*s, 1/s",
+    fsmc_eta2: float = setting(1.0, "F-SMC weight of the fuzzy exponential term kappa*s, 1/s",
                                lo=0.0, hi=20.0)
     fsmc_kappa_min: float = setting(0.05, "F-SMC floor of the fuzzy kappa (keeps V' < 0)",
                                     lo=0.0, hi=0.75)
-    pid_kp: float = setting(1.2, "PID proportional gain on the preview lateral error, rad/s/m",
+    pid_kp: float = setting(6.0, "PID proportional gain on the preview lateral error, rad/s/m",
                             lo=0.0, hi=20.0)
-    pid_ki: float = setting(0.1, "PID integral gain, rad/s/(m s)", lo=0.0, hi=20.0)
-    pid_kd: float = setting(0.6, "PID derivative gain, rad/(m)", lo=0.0, hi=20.0)
-    pid_preview_m: float = setting(0.8, "PID error e = xte + preview*sin(heading error)",
+    pid_ki: float = setting(0.5, "PID integral gain, rad/s/(m s)", lo=0.0, hi=20.0)
+    pid_kd: float = setting(0.8, "PID derivative gain, rad/(m)", lo=0.0, hi=20.0)
+    pid_preview_m: float = setting(0.3, "PID error e = xte + preview*sin(heading error)",
                                    lo=0.0, hi=10.0)
     pid_integral_limit: float = setting(0.5, "PID integrator clamp (anti-windup), m s",
                                         lo=0.0, hi=100.0)
@@ -174,9 +174,9 @@ class ControlConfig:
     pp_min_speed_mps: float = setting(0.1, "pure pursuit: regulated speed floor", lo=0.0, hi=1.0)
     pp_approach_dist_m: float = setting(1.0, "pure pursuit: slow down within this of the end",
                                         lo=0.0, hi=20.0)
-    stanley_k: float = setting(1.0, "Stanley cross-track gain, 1/s", lo=0.0, hi=20.0)
+    stanley_k: float = setting(2.5, "Stanley cross-track gain, 1/s", lo=0.0, hi=20.0)
     stanley_k_soft: float = setting(0.3, "Stanley softening speed, m/s", lo=0.01, hi=5.0)
-    stanley_k_heading: float = setting(1.5, "Stanley heading-to-yaw-rate gain, 1/s", lo=0.01,
+    stanley_k_heading: float = setting(3.0, "Stanley heading-to-yaw-rate gain, 1/s", lo=0.01,
                                        hi=20.0)
 
 
@@ -186,9 +186,9 @@ class GuidanceConfig:
                                      lo=0.2, hi=50.0)
     acquire_window_m: float = setting(5.0, "first match: path searched from the start", lo=0.2,
                                       hi=10_000.0)
-    lookahead_time_s: float = setting(1.5, "pure pursuit lookahead = time * speed", lo=0.0,
+    lookahead_time_s: float = setting(1.0, "pure pursuit lookahead = time * speed", lo=0.0,
                                       hi=10.0)
-    lookahead_min_m: float = setting(0.6, "shortest lookahead distance", lo=0.05, hi=20.0)
+    lookahead_min_m: float = setting(0.4, "shortest lookahead distance", lo=0.05, hi=20.0)
     lookahead_max_m: float = setting(3.0, "longest lookahead distance", lo=0.05, hi=50.0)
     curvature_preview_m: float = setting(1.5, "curvature preview distance for the speed profile",
                                          lo=0.0, hi=50.0)
