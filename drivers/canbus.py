@@ -12,10 +12,12 @@ socket would not drain it (it fills when no other node acknowledges frames).
 from __future__ import annotations
 
 import contextlib
+import copy
 import errno
 import itertools
 import os
 from collections.abc import Callable
+from typing import Any
 
 import can
 
@@ -25,6 +27,27 @@ CAN_ERR_BUSOFF = 0x00000040
 BusFactory = Callable[[], can.BusABC]
 
 _virtual_ids = itertools.count()
+
+
+class Frame(can.Message):
+    """A ``can.Message`` that python-can's ``virtual`` bus copies cheaply.
+
+    The virtual bus deep-copies every frame it delivers, and ``can.Message.__deepcopy__``
+    copies the bytearray payload through ``copy.deepcopy``'s generic reduce path (~5 of
+    its ~9 us; the in-process SIL moves ~340 frames per simulated second).  The copy
+    made here is the same plain ``can.Message``, field for field, with the payload
+    copied by ``bytearray()``.  Any other bus just reads a Frame as a Message.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> can.Message:
+        return can.Message(
+            timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+            is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+            is_error_frame=self.is_error_frame, channel=copy.deepcopy(self.channel, memo),
+            dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+            bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
 
 
 def virtual_channel_name(prefix: str = "mowerd") -> str:

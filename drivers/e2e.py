@@ -20,6 +20,8 @@ import cantools
 import fastcrc
 from cantools.database.can import Database, Message
 
+from drivers.canbus import Frame
+
 
 class FrameError(Exception):
     """A frame that cannot be encoded or decoded; ``reason`` is a short machine name."""
@@ -216,4 +218,4 @@ class FrameEncoder:
             return None
         if self._protected:
             self._counter = (self._counter + 1) & 0xF
-        return can.Message(arbitration_id=self._frame_id, data=data, is_extended_id=False)
+        return Frame(arbitration_id=self._frame_id, data=data, is_extended_id=False)

@@ -10,6 +10,7 @@ from cantools.database.can import Database
 from daemon.faults import FaultCode
 from daemon.states import MachineState
 from dbc import load_database
+from drivers.canbus import Frame
 from drivers.e2e import E2ECodec, FrameError
 
 
@@ -47,4 +48,4 @@ class StatusBroadcaster:
             self.encode_errors += 1
             return None
         self._heartbeat = (self._heartbeat + 1) & 0xF
-        return can.Message(arbitration_id=self._frame_id, data=data, is_extended_id=False)
+        return Frame(arbitration_id=self._frame_id, data=data, is_extended_id=False)

@@ -31,7 +31,7 @@ from daemon.recording_tap import RecordingTap
 from daemon.refpath import ReferencePath
 from daemon.runtime import GuidanceCore, TickObserver
 from daemon.states import MachineState
-from drivers.canbus import CanBus, virtual_channel_name
+from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
 from hil.plant.faults import PLANT_FAULTS, FaultSpec
 from hil.plant.gnss import GnssParams
@@ -221,13 +221,13 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         now = clock.now()
         out = plant.advance(now)
         for t_frame, frame_id, data in out.can_frames:
-            plant_bus.send(can.Message(timestamp=t_frame, arbitration_id=frame_id, data=data,
-                                       is_extended_id=False), now)
+            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
+                                 is_extended_id=False), now)
         if now >= next_remote and "can-bus-off" not in plant.active_faults:
             next_remote = now + REMOTE_PERIOD_S
             t_frame, frame_id, data = remote.frame(plant, now)
-            plant_bus.send(can.Message(timestamp=t_frame, arbitration_id=frame_id, data=data,
-                                       is_extended_id=False), now)
+            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
+                                 is_extended_id=False), now)
         if out.nmea:
             pty.write(b"".join(sentence for _t, sentence in out.nmea))
 
