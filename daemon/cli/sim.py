@@ -35,6 +35,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--report", type=Path, metavar="DIR", help="write plots and summary.json")
     p.add_argument("--db", type=Path, metavar="FILE", help="record the run into a telemetry db")
+    p.add_argument("--record", type=Path, metavar="DIR",
+                   help="record every CAN frame and the raw GNSS bytes (for mowerctl replay)")
+    p.add_argument("--record-format", choices=("blf", "log"), default="log",
+                   help="CAN recording format (default: candump .log)")
     p.set_defaults(func=run)
 
 
@@ -113,8 +117,9 @@ def run(args: argparse.Namespace) -> int:
         writer.start()
         recorder = RunRecorder(writer, cfg, wall_clock=time.time)
     try:
-        result = run_sil(cfg, scenario, plant, SilOptions(seed=args.seed, faults=faults),
-                         observer=recorder)
+        options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
+                             record_format=args.record_format)
+        result = run_sil(cfg, scenario, plant, options, observer=recorder)
     finally:
         if writer is not None:
             if writer.run_id is not None:  # the run hit the time limit while moving
