@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from vcan.silproc import read_truth, sil_overrides, sil_toml, straight_path
+from vcan.silproc import TruthTail, sil_overrides, sil_toml, straight_path
 
 from daemon.config import load_config
 from daemon.control_socket import send_request
@@ -51,7 +51,7 @@ class Rig:
     thread: threading.Thread
     result: list[int]
     notes: list[str]  # every sd_notify datagram received so far
-    truth: Path
+    truth: TruthTail
 
     def ask(self, **request: Any) -> dict[str, Any]:
         return send_request(self.tmp / "control.sock", request, timeout_s=10.0)
@@ -100,7 +100,7 @@ def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
     thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),
                               daemon=True)
     thread.start()
-    r = Rig(tmp_path, config, service, thread, result, notes, truth)
+    r = Rig(tmp_path, config, service, thread, result, notes, TruthTail(truth))
     try:
         _wait("the control socket", (tmp_path / "control.sock").exists)
         yield r
@@ -137,7 +137,7 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
     start = r.ask(cmd="start")
     assert start["ok"], start
     _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
-    _wait("the machine moving", lambda: (rows := read_truth(r.truth)) and rows[-1]["e"] > 0.5)
+    _wait("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
 
     # SIGHUP while FOLLOWING: refused, nothing changes.
     r.service.flags.reload = True

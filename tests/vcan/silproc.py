@@ -7,8 +7,12 @@ Used by ``tests/vcan/test_vcan_sil.py`` (plant and mowerd as processes on vcan0)
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
+import socket
+import tempfile
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -23,6 +27,30 @@ from hil.plant.gnss import GnssParams
 ROOT = Path(__file__).resolve().parents[2]
 SIL_TOML = ROOT / "daemon" / "examples" / "sil.toml"
 PLANT_ORIGIN = GnssParams()  # the plant's default ENU origin (the paper's orchard)
+
+
+def socket_capable_dir(prefix: str) -> Path:
+    """A new temporary directory where Unix sockets can be bound.
+
+    In the vcan0 VM ``TMPDIR`` is a 9p share, where ``bind`` fails with ENXIO; the
+    guest's own tmpfs directories work.
+    """
+    for base in (os.environ.get("XDG_RUNTIME_DIR"), "/run", "/dev/shm", tempfile.gettempdir()):
+        if not base or not os.access(base, os.W_OK):
+            continue
+        path = Path(tempfile.mkdtemp(prefix=prefix, dir=base))
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            probe.bind(str(path / "probe.sock"))
+        except OSError:
+            path.rmdir()
+            continue
+        finally:
+            probe.close()
+        with contextlib.suppress(FileNotFoundError):
+            (path / "probe.sock").unlink()
+        return path
+    raise OSError("no directory found in which a Unix socket can be bound")
 
 
 def sil_toml(overrides: dict[str, dict[str, Any]]) -> str:
@@ -53,13 +81,15 @@ def sil_overrides(tmp: Path, *, interface: str, channel: str, gnss_port: Path,
     return base
 
 
-def straight_path(length_m: float, *, speed: float = 0.5, heading_deg: float = 0.0,
-                  name: str = "sil-row") -> bytes:
-    """A path file: a straight row from the origin, at ``speed``, with the plant's origin."""
+def straight_path(length_m: float, *, speed: float = 0.5, start: tuple[float, float] = (0, 0),
+                  heading_rad: float = 0.0, name: str = "sil-row") -> bytes:
+    """A path file: a straight row from ``start`` (ENU m) at ``heading_rad``, with the
+    plant's geodetic origin."""
     s = np.linspace(0.0, length_m, max(2, int(length_m / 0.25) + 1))
-    h = math.radians(heading_deg)
+    h = heading_rad
     zeros = np.zeros_like(s)
-    path = ReferencePath(x=s * math.cos(h), y=s * math.sin(h), heading=np.full_like(s, h),
+    path = ReferencePath(x=start[0] + s * math.cos(h), y=start[1] + s * math.sin(h),
+                         heading=np.full_like(s, h),
                          curvature=zeros, s=s.copy(), speed=np.full_like(s, speed),
                          kind=("line",) * len(s),
                          origin=GeoOrigin(PLANT_ORIGIN.origin_lat_deg,
@@ -68,12 +98,28 @@ def straight_path(length_m: float, *, speed: float = 0.5, heading_deg: float = 0
     return dump_path(path)
 
 
-def read_truth(path: Path) -> list[dict[str, float]]:
-    """The plant's JSON-lines truth log (a last line still being written is skipped)."""
-    rows = []
-    for line in path.read_text().splitlines():
+class TruthTail:
+    """Follows the plant's growing JSON-lines truth log, parsing only the new lines."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.rows: list[dict[str, float]] = []
+        self._offset = 0
+
+    def update(self) -> list[dict[str, float]]:
         try:
-            rows.append(json.loads(line))
-        except ValueError:
-            break
-    return rows
+            with self.path.open("rb") as fh:
+                fh.seek(self._offset)
+                data = fh.read()
+        except FileNotFoundError:
+            return self.rows
+        end = data.rfind(b"\n") + 1  # a last line still being written waits for next time
+        for line in data[:end].splitlines():
+            self.rows.append(json.loads(line))
+        self._offset += end
+        return self.rows
+
+    @property
+    def last(self) -> dict[str, float] | None:
+        rows = self.update()
+        return rows[-1] if rows else None
