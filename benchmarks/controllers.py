@@ -319,10 +319,12 @@ def print_targets(results: dict[tuple[str, str], list[dict[str, Any]]],
 
     for case in cases:
         if case.scenario == "straight":
-            worst = _worst([r["xte_rms_m"] for r in results[(case.label, "fsmc")]])
-            ok = worst is not None and worst <= XTE_TARGET_M
-            print(f"{'met' if ok else 'NOT met':8s} {case.label}: F-SMC xte RMS worst seed "
-                  f"{_fmt(worst, 2, 100)} cm <= {XTE_TARGET_M * 100:.1f} cm")
+            rms = [r["xte_rms_m"] for r in results[(case.label, "fsmc")]]
+            mean, worst = _mean(rms), _worst(rms)
+            for what, value in (("mean", mean), ("worst seed", worst)):
+                ok = value is not None and value <= XTE_TARGET_M
+                print(f"{'met' if ok else 'NOT met':8s} {case.label}: F-SMC xte RMS {what} "
+                      f"{_fmt(value, 2, 100)} cm <= {XTE_TARGET_M * 100:.1f} cm")
     for case in cases:
         if not case.scenario.startswith("uturn"):
             continue
