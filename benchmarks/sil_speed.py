@@ -140,7 +140,8 @@ def bare_plant(scenario: str, seed: int, frames: list[tuple[float, int, bytes]],
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=600.0, help="simulated seconds per run")
-    ap.add_argument("--scenario", choices=scenarios.SCENARIOS[:-1], default="laps")
+    ap.add_argument("--scenario", default="laps",  # orchard needs the planner: not here
+                    choices=[s for s in scenarios.SCENARIOS if s != "orchard"])
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     configure_logging("warning")
