@@ -55,7 +55,22 @@ class SearchResult:
         return len(self.cells) > 0
 
 
-@numba.njit(cache=True, inline="always")
+# Cell states in the padded state grid (one byte per cell, doubles as the obstacle map).
+FREE, OPEN, CLOSED, BLOCKED = 0, 1, 2, 3
+
+# The open list is an exact priority queue in two levels: entries whose f falls in the current
+# bucket (f quantised to 1/KEY_SCALE cell) sit in a small binary heap ordered by (f, h, cell);
+# later buckets are unordered linked lists in a circular window of N_BUCKETS; entries beyond
+# the window (long jumps, inconsistent IA* weights) or beyond the entry pool go to an overflow
+# heap. A bucket is only ever drained into the heap, so the pop order is exactly (f, h, cell).
+KEY_SCALE = 1024.0
+N_BUCKETS = 1 << 14
+QUEUE_CAPACITY = 1 << 16  # entries per part of the queue on the first try
+# slots of the queue's scalar array
+KC, SIZE, OSIZE, FREE_HEAD, TOP, BUCKETED, FULL = 0, 1, 2, 3, 4, 5, 6
+
+
+@numba.njit(cache=True, _nrt=False)
 def _less(heap: np.ndarray, i: int, f: float, h: float, n: float) -> bool:
     """Entry i orders before (f, h, n): by f, then h, then cell index."""
     if heap[i, 0] != f:
@@ -65,7 +80,7 @@ def _less(heap: np.ndarray, i: int, f: float, h: float, n: float) -> bool:
     return heap[i, 2] < n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _heap_pop(heap: np.ndarray, size: int) -> int:
     """Remove the root; sift the last entry down from it (hole method). Returns the new size.
 
@@ -91,36 +106,121 @@ def _heap_pop(heap: np.ndarray, size: int) -> int:
     return size
 
 
-@numba.njit(cache=True)
-def _heap_push(heap: np.ndarray, size: int, f: float, h: float,
-               n: int) -> tuple[np.ndarray, int]:
-    """Insert (f, h, n), growing the array when full. Returns the array and the new size."""
-    if size == len(heap):
-        grown = np.empty((2 * size, 3))
-        grown[:size] = heap[:size]
-        heap = grown
+@numba.njit(cache=True, _nrt=False)
+def _heap_push(heap: np.ndarray, size: int, f: float, h: float, n: float) -> int:
+    """Insert (f, h, n) (the caller checks the capacity). Returns the new size."""
     i = size
-    nf = float(n)
     while i > 0:
         up = (i - 1) // 2
-        if _less(heap, up, f, h, nf):
+        if _less(heap, up, f, h, n):
             break
         heap[i, 0], heap[i, 1], heap[i, 2] = heap[up, 0], heap[up, 1], heap[up, 2]
         i = up
-    heap[i, 0], heap[i, 1], heap[i, 2] = f, h, nf
-    return heap, size + 1
+    heap[i, 0], heap[i, 1], heap[i, 2] = f, h, n
+    return size + 1
 
 
 @numba.njit(cache=True)
-def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: float,
-            gamma: float, diagonal: float, cut_corners: bool) -> tuple[np.ndarray, int]:
-    rows, cols = blocked.shape
-    n = rows * cols
-    occ = blocked.ravel()
-    g = np.full(n, np.inf)
-    parent = np.full(n, -1, dtype=np.int64)
-    closed = np.zeros(n, dtype=np.bool_)
-    heap = np.empty((1024, 3))
+def _new_queue(f0: float, capacity: int) -> tuple:
+    """The queue's arrays: scalars, bucket heads, entry pool + links, current and overflow heap.
+
+    Nothing grows (returning a regrown array from the hot loop costs atomic reference counts
+    on every call): when a part is full the FULL flag is set and the caller retries with a
+    larger capacity.
+    """
+    q = np.zeros(7, dtype=np.int64)
+    q[KC] = np.int64(f0 * KEY_SCALE)
+    q[FREE_HEAD] = -1
+    heads = np.full(N_BUCKETS, -1, dtype=np.int64)
+    return (q, heads, np.empty((capacity, 3)), np.empty(capacity, dtype=np.int64),
+            np.empty((capacity, 3)), np.empty((capacity, 3)))
+
+
+@numba.njit(cache=True, _nrt=False)
+def _push(q: np.ndarray, heads: np.ndarray, pool: np.ndarray, link: np.ndarray,
+          heap: np.ndarray, over: np.ndarray, f: float, h: float, n: int) -> None:
+    """Insert (f, h, n), or set q[FULL]."""
+    k = np.int64(f * KEY_SCALE)
+    if k <= q[KC]:
+        if q[SIZE] == len(heap):
+            q[FULL] = 1
+        else:
+            q[SIZE] = _heap_push(heap, q[SIZE], f, h, float(n))
+        return
+    if k - q[KC] < N_BUCKETS:
+        e = q[FREE_HEAD]
+        if e >= 0:
+            q[FREE_HEAD] = link[e]
+        elif q[TOP] < len(link):
+            e = q[TOP]
+            q[TOP] = e + 1
+        if e >= 0:
+            pool[e, 0], pool[e, 1], pool[e, 2] = f, h, float(n)
+            b = k & (N_BUCKETS - 1)
+            link[e] = heads[b]
+            heads[b] = e
+            q[BUCKETED] += 1
+            return
+    if q[OSIZE] == len(over):
+        q[FULL] = 1
+    else:
+        q[OSIZE] = _heap_push(over, q[OSIZE], f, h, float(n))
+
+
+@numba.njit(cache=True, _nrt=False)
+def _pop(q: np.ndarray, heads: np.ndarray, pool: np.ndarray, link: np.ndarray,
+         heap: np.ndarray, over: np.ndarray) -> int:
+    """Remove the least (f, h, cell) entry and return its cell; -1 when empty (or q[FULL])."""
+    if q[SIZE] == 0:
+        if q[BUCKETED] == 0 and q[OSIZE] == 0:
+            return -1
+        kb = np.int64(2**62)
+        if q[BUCKETED] > 0:
+            kb = q[KC] + 1
+            while heads[kb & (N_BUCKETS - 1)] < 0:
+                kb += 1
+        kc = kb
+        if q[OSIZE] > 0:
+            kc = min(kc, np.int64(over[0, 0] * KEY_SCALE))
+        q[KC] = kc
+        if kb == kc:
+            b = kc & (N_BUCKETS - 1)
+            e = heads[b]
+            heads[b] = -1
+            while e >= 0:
+                if q[SIZE] == len(heap):
+                    q[FULL] = 1
+                    return -1
+                q[SIZE] = _heap_push(heap, q[SIZE], pool[e, 0], pool[e, 1], pool[e, 2])
+                nxt = link[e]
+                link[e] = q[FREE_HEAD]
+                q[FREE_HEAD] = e
+                e = nxt
+                q[BUCKETED] -= 1
+        while q[OSIZE] > 0 and np.int64(over[0, 0] * KEY_SCALE) <= kc:
+            if q[SIZE] == len(heap):
+                q[FULL] = 1
+                return -1
+            q[SIZE] = _heap_push(heap, q[SIZE], over[0, 0], over[0, 1], over[0, 2])
+            q[OSIZE] = _heap_pop(over, q[OSIZE])
+    node = int(heap[0, 2])
+    q[SIZE] = _heap_pop(heap, q[SIZE])
+    return node
+
+
+@numba.njit(cache=True)
+def _search(state: np.ndarray, start: int, goal: int, alpha: float, beta: float,
+            gamma: float, diagonal: float, cut_corners: bool,
+            capacity: int) -> tuple[np.ndarray, int]:
+    """A* over the padded state grid (FREE / BLOCKED on entry; used as the open/closed map).
+
+    Returns the cells and the number of expansions; -1 expansions when the queue's
+    ``capacity`` ran out (retry with a larger one on a fresh grid).
+    """
+    rows, cols = state.shape
+    st = state.ravel()
+    g = np.empty(rows * cols)  # valid where st is OPEN or CLOSED
+    move = np.empty(rows * cols, dtype=np.int8)  # direction k of the step into the cell
     gr, gc = goal // cols, goal % cols
     sr, sc = start // cols, start % cols
     # start-goal line a*x + b*y + c = 0 in (col, row) units, normalised
@@ -132,55 +232,69 @@ def _search(blocked: np.ndarray, start: int, goal: int, alpha: float, beta: floa
     lc = -(la * sc + lb * sr)
     dr = np.array([-1, 1, 0, 0, -1, -1, 1, 1])
     dc = np.array([0, 0, -1, 1, -1, 1, -1, 1])
+    off = dr * cols + dc
     step = np.array([1.0, 1.0, 1.0, 1.0, diagonal, diagonal, diagonal, diagonal])
 
     g[start] = 0.0
+    st[start] = OPEN
     dx0, dy0 = abs(sc - gc), abs(sr - gr)
     h0 = alpha * max(dx0, dy0) + beta * min(dx0, dy0)
-    heap[0, 0], heap[0, 1], heap[0, 2] = h0, h0, start
-    size = 1
+    q, heads, pool, link, heap, over = _new_queue(h0, capacity)
+    _push(q, heads, pool, link, heap, over, h0, h0, start)
     expanded = 0
-    while size > 0:
-        node = int(heap[0, 2])
-        size = _heap_pop(heap, size)
-        if closed[node]:
-            continue
-        closed[node] = True
+    while True:
+        node = _pop(q, heads, pool, link, heap, over)
+        if node < 0 or q[FULL]:
+            break
+        if st[node] == CLOSED:
+            continue  # a stale duplicate (lazy decrease-key)
+        st[node] = CLOSED
         expanded += 1
         if node == goal:
             break
         r, c = node // cols, node % cols
+        gn = g[node]
         for k in range(8):
-            nr, nc = r + dr[k], c + dc[k]
-            nb = nr * cols + nc
-            if occ[nb] or closed[nb]:
+            nb = node + off[k]
+            s = st[nb]
+            if s >= CLOSED:  # closed or blocked
                 continue
-            if k >= 4 and not cut_corners and (occ[r * cols + nc] or occ[nr * cols + c]):
+            if k >= 4 and not cut_corners and (st[node + dc[k]] == BLOCKED
+                                               or st[node + dr[k] * cols] == BLOCKED):
                 continue
-            ng = g[node] + step[k]
-            if ng >= g[nb]:
+            ng = gn + step[k]
+            if s == OPEN and ng >= g[nb]:
                 continue
             g[nb] = ng
-            parent[nb] = node
+            move[nb] = k
+            st[nb] = OPEN
+            nr, nc = r + dr[k], c + dc[k]
             dx, dy = abs(nc - gc), abs(nr - gr)
             h = alpha * max(dx, dy) + beta * min(dx, dy)
             f = ng + h
             if gamma > 0.0:
                 f += gamma * abs(la * nc + lb * nr + lc)
-            heap, size = _heap_push(heap, size, f, h, nb)
-    if not closed[goal]:
+            _push(q, heads, pool, link, heap, over, f, h, nb)
+    if q[FULL]:
+        return np.empty((0, 2), dtype=np.int64), -1
+    if st[goal] != CLOSED:
         return np.empty((0, 2), dtype=np.int64), expanded
-    return _trace(parent, start, goal, cols), expanded
+    return _trace(np.empty(0), move, off, start, goal, cols), expanded
 
 
 @numba.njit(cache=True)
-def _trace(parent: np.ndarray, start: int, goal: int, cols: int) -> np.ndarray:
-    """Cells from start to goal; consecutive parents may be several cells apart along one of
-    the 8 directions (jump points), the cells between them are filled in."""
+def _trace(parent: np.ndarray, move: np.ndarray, off: np.ndarray, start: int, goal: int,
+           cols: int) -> np.ndarray:
+    """Cells from start to goal, following ``parent`` (cell numbers as floats) or, when it is
+    empty, the single steps recorded in ``move``.
+
+    A parent may be several cells away (jump points): the cells between are filled in as the
+    octile path that goes diagonally first, then straight.
+    """
     length = 1
     node = goal
     while node != start:
-        prev = parent[node]
+        prev = int(parent[node]) if len(parent) else node - off[move[node]]
         length += max(abs(node // cols - prev // cols), abs(node % cols - prev % cols))
         node = prev
     out = np.empty((length, 2), dtype=np.int64)
@@ -188,110 +302,116 @@ def _trace(parent: np.ndarray, start: int, goal: int, cols: int) -> np.ndarray:
     node = goal
     out[i, 0], out[i, 1] = node // cols, node % cols
     while node != start:
-        prev = parent[node]
+        prev = int(parent[node]) if len(parent) else node - off[move[node]]
         r, c = node // cols, node % cols
         pr, pc = prev // cols, prev % cols
-        sr = (pr > r) - (pr < r)
-        sc = (pc > c) - (pc < c)
-        while r != pr or c != pc:
-            r += sr
-            c += sc
+        while r != pr or c != pc:  # backwards: the straight part first
+            vr, vc = pr - r, pc - c
+            if abs(vr) >= abs(vc):
+                r += (vr > 0) - (vr < 0)
+            if abs(vc) >= abs(vr):
+                c += (vc > 0) - (vc < 0)
             i -= 1
             out[i, 0], out[i, 1] = r, c
         node = prev
     return out
 
 
-@numba.njit(cache=True, inline="always")
-def _open(blocked: np.ndarray, r: int, c: int) -> bool:
-    return not blocked[r, c]  # the grid has a blocked border: no bounds checks needed
+@numba.njit(cache=True, _nrt=False)
+def _open(state: np.ndarray, r: int, c: int) -> bool:
+    return state[r, c] != BLOCKED  # the grid has a blocked border: no bounds checks needed
 
 
-@numba.njit(cache=True)
-def _jump_straight(blocked: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int,
+@numba.njit(cache=True, _nrt=False)
+def _jump_straight(state: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int,
                    gc: int) -> int:
     """Scan from cell (r, c), entered along (dr, dc) with one of them 0; the jump point or -1.
 
     A cell is a jump point when a side cell is open but the side cell behind it is blocked:
     without corner cutting that side cell cannot be reached diagonally from behind.
     """
-    cols = blocked.shape[1]
+    cols = state.shape[1]
     while True:
-        if not _open(blocked, r, c):
+        if not _open(state, r, c):
             return -1
         if r == gr and c == gc:
             return r * cols + c
         if dr == 0:
-            if ((_open(blocked, r - 1, c) and not _open(blocked, r - 1, c - dc))
-                    or (_open(blocked, r + 1, c) and not _open(blocked, r + 1, c - dc))):
+            if ((_open(state, r - 1, c) and not _open(state, r - 1, c - dc))
+                    or (_open(state, r + 1, c) and not _open(state, r + 1, c - dc))):
                 return r * cols + c
-        elif ((_open(blocked, r, c - 1) and not _open(blocked, r - dr, c - 1))
-                or (_open(blocked, r, c + 1) and not _open(blocked, r - dr, c + 1))):
+        elif ((_open(state, r, c - 1) and not _open(state, r - dr, c - 1))
+                or (_open(state, r, c + 1) and not _open(state, r - dr, c + 1))):
             return r * cols + c
         r += dr
         c += dc
 
 
-@numba.njit(cache=True)
-def _jump(blocked: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int, gc: int) -> int:
-    """Jump from cell (r, c) entered along (dr, dc) (the step into it was legal)."""
-    if dr == 0 or dc == 0:
-        return _jump_straight(blocked, r, c, dr, dc, gr, gc)
-    cols = blocked.shape[1]
-    while True:
-        if not _open(blocked, r, c):
-            return -1
-        if r == gr and c == gc:
-            return r * cols + c
-        if (_jump_straight(blocked, r, c + dc, 0, dc, gr, gc) >= 0
-                or _jump_straight(blocked, r + dr, c, dr, 0, gr, gc) >= 0):
-            return r * cols + c
-        if not (_open(blocked, r, c + dc) and _open(blocked, r + dr, c)):
-            return -1  # the next diagonal step would cut a corner
-        r += dr
-        c += dc
+@numba.njit(cache=True, _nrt=False)
+def _relax(st: np.ndarray, rec: np.ndarray, q: np.ndarray, heads: np.ndarray,
+           pool: np.ndarray, link: np.ndarray, heap: np.ndarray, over: np.ndarray, node: int,
+           jp: int, ng: float, cols: int, gr: int, gc: int) -> None:
+    """Offer jump point ``jp`` at cost ``ng`` reached from ``node``."""
+    s = st[jp]
+    if s == CLOSED or (s == OPEN and ng >= rec[jp, 0]):
+        return
+    st[jp] = OPEN
+    rec[jp, 0], rec[jp, 1] = ng, float(node)
+    dx, dy = abs(jp % cols - gc), abs(jp // cols - gr)
+    h = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
+    _push(q, heads, pool, link, heap, over, ng + h, h, jp)
 
 
 @numba.njit(cache=True)
-def _jps(blocked: np.ndarray, start: int, goal: int) -> tuple[np.ndarray, int]:
+def _jps(state: np.ndarray, start: int, goal: int, capacity: int) -> tuple[np.ndarray, int]:
     """Exact A* with jump point search (octile costs, no corner cutting): same lengths as
-    ``_search`` with the octile heuristic, far fewer heap operations."""
-    rows, cols = blocked.shape
-    n = rows * cols
-    g = np.full(n, np.inf)
-    parent = np.full(n, -1, dtype=np.int64)
-    closed = np.zeros(n, dtype=np.bool_)
-    heap = np.empty((1024, 3))
+    ``_search`` with the octile heuristic, far fewer heap operations.
+
+    Diagonal jump points are not queued (Harabor & Grastien 2014, "Improving jump point
+    search"): the straight scans from each diagonal step offer their jump points directly, as
+    successors of the expanded node reached diagonally first, then straight.
+    """
+    rows, cols = state.shape
+    st = state.ravel()
+    rec = np.empty((rows * cols, 2))  # (g, parent cell), valid where st is OPEN or CLOSED
     gr, gc = goal // cols, goal % cols
     cand_r = np.empty(8, dtype=np.int64)
     cand_c = np.empty(8, dtype=np.int64)
-    g[start] = 0.0
+    rec[start, 0], rec[start, 1] = 0.0, -1.0
+    st[start] = OPEN
     dx0, dy0 = abs(start % cols - gc), abs(start // cols - gr)
     h0 = max(dx0, dy0) + (SQRT2 - 1.0) * min(dx0, dy0)
-    heap[0, 0], heap[0, 1], heap[0, 2] = h0, h0, start
-    size = 1
+    q, heads, pool, link, heap, over = _new_queue(h0, capacity)
+    _push(q, heads, pool, link, heap, over, h0, h0, start)
     expanded = 0
-    while size > 0:
-        node = int(heap[0, 2])
-        size = _heap_pop(heap, size)
-        if closed[node]:
+    while True:
+        node = _pop(q, heads, pool, link, heap, over)
+        if node < 0 or q[FULL]:
+            break
+        if st[node] == CLOSED:
             continue
-        closed[node] = True
+        st[node] = CLOSED
         expanded += 1
         if node == goal:
             break
         r, c = node // cols, node % cols
+        gn, par = rec[node, 0], int(rec[node, 1])
         k = 0
-        if parent[node] < 0:  # the start: every direction
+        if par < 0:  # the start: every direction
             for ddr in (-1, 0, 1):
                 for ddc in (-1, 0, 1):
                     if ddr != 0 or ddc != 0:
                         cand_r[k], cand_c[k] = ddr, ddc
                         k += 1
         else:
-            pr, pc = parent[node] // cols, parent[node] % cols
-            dr = (r > pr) - (r < pr)
-            dc = (c > pc) - (c < pc)
+            # the last step into node: diagonal, or straight along the longer axis
+            vr, vc = r - par // cols, c - par % cols
+            dr = (vr > 0) - (vr < 0)
+            dc = (vc > 0) - (vc < 0)
+            if abs(vr) > abs(vc):
+                dc = 0
+            elif abs(vc) > abs(vr):
+                dr = 0
             if dr != 0 and dc != 0:
                 cand_r[0], cand_c[0] = 0, dc
                 cand_r[1], cand_c[1] = dr, 0
@@ -301,7 +421,7 @@ def _jps(blocked: np.ndarray, start: int, goal: int) -> tuple[np.ndarray, int]:
                 cand_r[0], cand_c[0] = 0, dc
                 k = 1
                 for side in (-1, 1):  # forced: the side cell behind is blocked
-                    if _open(blocked, r + side, c) and not _open(blocked, r + side, c - dc):
+                    if _open(state, r + side, c) and not _open(state, r + side, c - dc):
                         cand_r[k], cand_c[k] = side, 0
                         cand_r[k + 1], cand_c[k + 1] = side, dc
                         k += 2
@@ -309,30 +429,44 @@ def _jps(blocked: np.ndarray, start: int, goal: int) -> tuple[np.ndarray, int]:
                 cand_r[0], cand_c[0] = dr, 0
                 k = 1
                 for side in (-1, 1):
-                    if _open(blocked, r, c + side) and not _open(blocked, r - dr, c + side):
+                    if _open(state, r, c + side) and not _open(state, r - dr, c + side):
                         cand_r[k], cand_c[k] = 0, side
                         cand_r[k + 1], cand_c[k + 1] = dr, side
                         k += 2
         for j in range(k):
             ddr, ddc = cand_r[j], cand_c[j]
-            if ddr != 0 and ddc != 0 and not (_open(blocked, r, c + ddc)
-                                              and _open(blocked, r + ddr, c)):
+            if ddr == 0 or ddc == 0:
+                jp = _jump_straight(state, r + ddr, c + ddc, ddr, ddc, gr, gc)
+                if jp >= 0:
+                    steps = max(abs(jp // cols - r), abs(jp % cols - c))
+                    _relax(st, rec, q, heads, pool, link, heap, over, node, jp,
+                                        gn + steps, cols, gr, gc)
                 continue
-            jp = _jump(blocked, r + ddr, c + ddc, ddr, ddc, gr, gc)
-            if jp < 0 or closed[jp]:
-                continue
-            steps = max(abs(jp // cols - r), abs(jp % cols - c))
-            ng = g[node] + steps * (SQRT2 if ddr != 0 and ddc != 0 else 1.0)
-            if ng >= g[jp]:
-                continue
-            g[jp] = ng
-            parent[jp] = node
-            dx, dy = abs(jp % cols - gc), abs(jp // cols - gr)
-            h = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
-            heap, size = _heap_push(heap, size, ng + h, h, jp)
-    if not closed[goal]:
+            yr, yc, gy = r, c, gn
+            while _open(state, yr, yc + ddc) and _open(state, yr + ddr, yc):
+                yr += ddr
+                yc += ddc
+                if not _open(state, yr, yc):
+                    break
+                gy += SQRT2
+                if yr == gr and yc == gc:
+                    _relax(st, rec, q, heads, pool, link, heap, over, node, goal,
+                                        gy, cols, gr, gc)
+                    break
+                jp = _jump_straight(state, yr, yc + ddc, 0, ddc, gr, gc)
+                if jp >= 0:
+                    _relax(st, rec, q, heads, pool, link, heap, over, node, jp,
+                                        gy + abs(jp % cols - yc), cols, gr, gc)
+                jp = _jump_straight(state, yr + ddr, yc, ddr, 0, gr, gc)
+                if jp >= 0:
+                    _relax(st, rec, q, heads, pool, link, heap, over, node, jp,
+                                        gy + abs(jp // cols - yr), cols, gr, gc)
+    if q[FULL]:
+        return np.empty((0, 2), dtype=np.int64), -1
+    if st[goal] != CLOSED:
         return np.empty((0, 2), dtype=np.int64), expanded
-    return _trace(parent, start, goal, cols), expanded
+    return _trace(rec[:, 1], np.empty(0, dtype=np.int8), np.empty(0, dtype=np.int64), start,
+                  goal, cols), expanded
 
 
 def grid_search(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
@@ -340,17 +474,24 @@ def grid_search(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, in
     """Search from ``start`` to ``goal`` given as (row, col); both must be free cells."""
     rows, cols = blocked.shape
     # a one-cell blocked border lets the compiled loops skip every bounds check
-    arr = np.ones((rows + 2, cols + 2), dtype=np.bool_)
-    arr[1:-1, 1:-1] = blocked
+    arr = np.full((rows + 2, cols + 2), BLOCKED, dtype=np.uint8)
+    inner = arr[1:-1, 1:-1]
+    inner[...] = blocked != 0
+    inner *= BLOCKED  # FREE elsewhere
     s = (start[0] + 1) * (cols + 2) + start[1] + 1
     g = (goal[0] + 1) * (cols + 2) + goal[1] + 1
-    if params.jump_points:
-        cells, expanded = _jps(arr, s, g)
-    else:
-        cells, expanded = _search(arr, s, g, float(params.alpha), float(params.beta),
-                                  float(params.gamma), float(params.diagonal_cost),
-                                  bool(params.corner_cutting))
-    return SearchResult(cells - 1, int(expanded))
+    capacity = QUEUE_CAPACITY
+    while True:
+        state = arr.copy()  # the search marks open and closed cells in it
+        if params.jump_points:
+            cells, expanded = _jps(state, s, g, capacity)
+        else:
+            cells, expanded = _search(state, s, g, float(params.alpha), float(params.beta),
+                                      float(params.gamma), float(params.diagonal_cost),
+                                      bool(params.corner_cutting), capacity)
+        if expanded >= 0:
+            return SearchResult(cells - 1, int(expanded))
+        capacity *= 8
 
 
 def octile_length(cells: np.ndarray) -> float:
