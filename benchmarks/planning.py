@@ -10,7 +10,10 @@ the exact A* against pyastar2d (C++, prices diagonals like straight steps and
 allows corner cutting: a speed yardstick, not the same problem) on a random
 grid, then the full IA* pipeline.  Runtimes are medians over --repeat runs
 after one warm-up run (numba functions are loaded from the on-disk cache or
-compiled during warm-up, which is excluded).
+compiled during warm-up, which is excluded); the speed searches run round by
+round, interleaved, and report wall time and thread CPU time (the CPU time is
+what the search itself costs on a shared, loaded machine), each with its ratio
+to pyastar2d measured in the same rounds.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from daemon.planning.search import (
     EXACT,
     PLAIN_EXACT,
     SearchParams,
+    SearchResult,
     grid_search,
     octile_length,
 )
@@ -91,41 +95,64 @@ def table(title: str, grid: OccupancyGrid, start: tuple, goal: tuple, vias: tupl
               f"{'yes' if st.collision_free else 'NO':>5}")
 
 
+def interleaved(fns: dict[str, Callable[[], object]],
+                repeat: int) -> dict[str, tuple[float, float, object]]:
+    """Median wall and thread-CPU seconds and the last result of each function, run round by
+    round (one call of each per round, after one warm-up round) so that every function sees
+    the same load on a shared machine."""
+    for fn in fns.values():
+        fn()
+    wall: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    out: dict[str, object] = {}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            t, c = time.perf_counter(), time.thread_time()
+            out[k] = fn()
+            cpu[k].append(time.thread_time() - c)
+            wall[k].append(time.perf_counter() - t)
+    return {k: (statistics.median(wall[k]), statistics.median(cpu[k]), out[k]) for k in fns}
+
+
 def speed(size: int, repeat: int) -> None:
     rng = np.random.default_rng(20240101)
     blocked = rng.random((size, size)) < 0.20
     blocked[:2, :2] = blocked[-2:, -2:] = False  # corners free (2 x 2) so both can leave
     start, goal = (0, 0), (size - 1, size - 1)
     weights = np.where(blocked, np.inf, 1.0).astype(np.float32)
-    t_ref, ref = timed(lambda: pyastar2d.astar_path(weights, start, goal, allow_diagonal=True),
-                       repeat)
-    t_ours, ours = timed(lambda: grid_search(blocked, start, goal, EXACT), repeat)
-    t_plain, plain = timed(lambda: grid_search(blocked, start, goal, PLAIN_EXACT), repeat)
     same = SearchParams(alpha=1.0, beta=0.0, diagonal_cost=1.0, corner_cutting=True)
-    t_same, ours_same = timed(lambda: grid_search(blocked, start, goal, same), repeat)
+    runs = interleaved({
+        "pyastar2d (C++, diag = straight, cuts corners)":
+            lambda: pyastar2d.astar_path(weights, start, goal, allow_diagonal=True),
+        "mowerd exact A*, jump points (default)": lambda: grid_search(blocked, start, goal, EXACT),
+        "mowerd exact A*, plain": lambda: grid_search(blocked, start, goal, PLAIN_EXACT),
+        "mowerd A* on pyastar2d cost model": lambda: grid_search(blocked, start, goal, same),
+    }, repeat)
     grid = OccupancyGrid(blocked, 1.0)
     c0, c1 = grid.cell_centre_m(*start), grid.cell_centre_m(*goal)
     ia = PlanOptions(min_turn_radius_m=2.0)
     t_call, result = timed(lambda: run_plan(grid, c0, c1, (), ia), repeat)
-    assert ref is not None and ours.found and plain.found and isinstance(result, PlanResult)
-    assert abs(octile_length(ours.cells) - octile_length(plain.cells)) < 1e-6
+    (ref_wall, ref_cpu, ref), *ours = runs.values()
+    exact, plain = ours[0][2], ours[1][2]
+    assert ref is not None and isinstance(result, PlanResult)
+    assert isinstance(exact, SearchResult) and isinstance(plain, SearchResult)
+    assert exact.found and plain.found
+    assert abs(octile_length(exact.cells) - octile_length(plain.cells)) < 1e-6
     print(f"\n## Speed: {size} x {size}, 20 % random obstacles (seed 20240101), corner to corner,"
-          f" median of {repeat} after warm-up")
-    print(f"{'search':<44}{'time ms':>9}{'expanded':>10}{'path cells':>11}{'ratio':>7}")
-    print(f"{'pyastar2d (C++, diag = straight, cuts corners)':<44}{t_ref * 1000:>9.1f}"
-          f"{'-':>10}{len(ref):>11}{1.0:>7.2f}")
-    print(f"{'mowerd exact A*, jump points (default)':<44}{t_ours * 1000:>9.1f}"
-          f"{ours.expanded:>10}{len(ours.cells):>11}{t_ours / t_ref:>7.2f}")
-    print(f"{'mowerd exact A*, plain (numba heap)':<44}{t_plain * 1000:>9.1f}"
-          f"{plain.expanded:>10}{len(plain.cells):>11}{t_plain / t_ref:>7.2f}")
-    print(f"{'mowerd A* on pyastar2d cost model':<44}{t_same * 1000:>9.1f}"
-          f"{ours_same.expanded:>10}{len(ours_same.cells):>11}{t_same / t_ref:>7.2f}")
+          f" median of {repeat} interleaved rounds after warm-up")
+    print(f"{'search':<44}{'time ms':>9}{'ratio':>7}{'cpu ms':>8}{'ratio':>7}{'expanded':>10}"
+          f"{'path cells':>11}")
+    for name, (wall, cpu, out) in runs.items():
+        cells = out.cells if isinstance(out, SearchResult) else out
+        expanded = out.expanded if isinstance(out, SearchResult) else "-"
+        print(f"{name:<44}{wall * 1000:>9.1f}{wall / ref_wall:>7.2f}{cpu * 1000:>8.1f}"
+              f"{cpu / ref_cpu:>7.2f}{expanded:>10}{len(cells):>11}")
     print(f"{'mowerd IA* pipeline (search+Bezier+checks)':<44}"
-          f"{result.stats.runtime_s * 1000:>9.1f}{result.stats.expanded_nodes:>10}"
-          f"{len(result.cells):>11}{result.stats.runtime_s / t_ref:>7.2f}")
+          f"{result.stats.runtime_s * 1000:>9.1f}{result.stats.runtime_s / ref_wall:>7.2f}"
+          f"{'-':>8}{'-':>7}{result.stats.expanded_nodes:>10}{len(result.cells):>11}")
     print(f"(IA* plan() call incl. statistics such as clearance: {t_call * 1000:.1f} ms; "
           f"IA* length {result.stats.length_m:.1f} m vs exact A* "
-          f"{octile_length(ours.cells):.1f} m, collision-free {result.stats.collision_free})")
+          f"{octile_length(exact.cells):.1f} m, collision-free {result.stats.collision_free})")
 
 
 def main() -> None:

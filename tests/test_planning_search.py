@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.sparse import coo_matrix, csgraph
 
+from daemon.planning import search
 from daemon.planning.maps import load_movingai_map, load_scen, parse_movingai_map
 from daemon.planning.search import (
     EXACT,
@@ -143,3 +144,17 @@ def test_jump_point_search_matches_plain_astar_on_a_large_random_grid() -> None:
         check_path_valid(blocked, a.cells)
         assert octile_length(a.cells) == pytest.approx(octile_length(b.cells), abs=1e-9)
         assert a.expanded < b.expanded
+
+
+def test_a_queue_that_runs_full_is_retried_with_the_same_result(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(5)
+    blocked = rng.random((80, 80)) < 0.25
+    blocked[0, 0] = blocked[-1, -1] = False
+    cases = (EXACT, PLAIN_EXACT, SearchParams(alpha=1.0, beta=0.8, gamma=0.3))
+    roomy = [grid_search(blocked, (0, 0), (79, 79), p) for p in cases]
+    monkeypatch.setattr(search, "QUEUE_CAPACITY", 2)  # every part of the queue overflows
+    for params, expected in zip(cases, roomy, strict=True):
+        tight = grid_search(blocked, (0, 0), (79, 79), params)
+        assert np.array_equal(tight.cells, expected.cells)
+        assert tight.expanded == expected.expanded

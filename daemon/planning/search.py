@@ -1,9 +1,11 @@
 """Grid search: exact A* and the IA* variant (weighted heuristic, line penalty), numba-compiled.
 
 8-connected; straight step 1 cell, diagonal sqrt(2) cells; a diagonal step only
-when both side cells are free (no corner cutting).  Open list: a binary heap on
-arrays keyed by (f, h, cell index), so ties are broken deterministically (lower
-h first, then lower row-major index).  Closed cells are never re-opened: with the
+when both side cells are free (no corner cutting).  Open list: an exact priority
+queue on arrays (f buckets drained into a small binary heap) keyed by (f, h, cell
+index), so ties are broken deterministically (lower h first, then lower row-major
+index); worse duplicates are never pushed, stale ones are skipped on pop (lazy
+decrease-key).  Closed cells are never re-opened: with the
 octile heuristic (consistent) this is exact A*; with IA*'s inadmissible weights it
 is the usual weighted-A* trade (faster, not guaranteed shortest).
 """
@@ -63,26 +65,29 @@ FREE, OPEN, CLOSED, BLOCKED = 0, 1, 2, 3
 # later buckets are unordered linked lists in a circular window of N_BUCKETS; entries beyond
 # the window (long jumps, inconsistent IA* weights) or beyond the entry pool go to an overflow
 # heap. A bucket is only ever drained into the heap, so the pop order is exactly (f, h, cell).
-KEY_SCALE = 1024.0
-N_BUCKETS = 1 << 14
+KEY_SCALE = 64.0
+N_BUCKETS = 1 << 12
 QUEUE_CAPACITY = 1 << 16  # entries per part of the queue on the first try
 # slots of the queue's scalar array
 KC, SIZE, OSIZE, FREE_HEAD, TOP, BUCKETED, FULL = 0, 1, 2, 3, 4, 5, 6
+
+# The helpers called from the search loops are compiled with _nrt=False: they never allocate,
+# and then passing arrays to them costs no atomic reference counting (with it, NRT_incref /
+# NRT_decref took about 60 % of the search time, measured with perf).
 
 
 @numba.njit(cache=True, _nrt=False)
 def _less(heap: np.ndarray, i: int, f: float, h: float, n: float) -> bool:
     """Entry i orders before (f, h, n): by f, then h, then cell index."""
-    if heap[i, 0] != f:
-        return heap[i, 0] < f
-    if heap[i, 1] != h:
-        return heap[i, 1] < h
-    return heap[i, 2] < n
+    fi, hi = heap[i, 0], heap[i, 1]
+    # bitwise, not short-circuit: no branches for the CPU to mispredict
+    return (fi < f) | ((fi == f) & ((hi < h) | ((hi == h) & (heap[i, 2] < n))))
 
 
 @numba.njit(cache=True, _nrt=False)
 def _heap_pop(heap: np.ndarray, size: int) -> int:
-    """Remove the root; sift the last entry down from it (hole method). Returns the new size.
+    """Remove the root; returns the new size. Bottom-up: the hole goes down to a leaf along
+    the lesser children (one comparison per level), then the last entry rises from there.
 
     The heap is one (capacity, 3) float64 array of rows (f, h, cell): one cache line per
     comparison; cell indices below 2**53 are exact as floats.
@@ -95,13 +100,16 @@ def _heap_pop(heap: np.ndarray, size: int) -> int:
             best = 2 * i + 1
             if best >= size:
                 break
-            if best + 1 < size and _less(heap, best + 1, heap[best, 0], heap[best, 1],
-                                         heap[best, 2]):
-                best += 1
-            if not _less(heap, best, lf, lh, ln):
-                break
+            if best + 1 < size:
+                best += _less(heap, best + 1, heap[best, 0], heap[best, 1], heap[best, 2])
             heap[i, 0], heap[i, 1], heap[i, 2] = heap[best, 0], heap[best, 1], heap[best, 2]
             i = best
+        while i > 0:
+            up = (i - 1) // 2
+            if _less(heap, up, lf, lh, ln):
+                break
+            heap[i, 0], heap[i, 1], heap[i, 2] = heap[up, 0], heap[up, 1], heap[up, 2]
+            i = up
         heap[i, 0], heap[i, 1], heap[i, 2] = lf, lh, ln
     return size
 
@@ -208,6 +216,21 @@ def _pop(q: np.ndarray, heads: np.ndarray, pool: np.ndarray, link: np.ndarray,
     return node
 
 
+@numba.njit(cache=True, _nrt=False)
+def _split(n: int, cols: int) -> tuple[int, int]:
+    """(row, col) of cell n: a float division with a correction, a few times cheaper than the
+    64-bit integer division in the hot loops."""
+    r = int(n / cols)
+    c = n - r * cols
+    if c < 0:
+        r -= 1
+        c += cols
+    elif c >= cols:
+        r += 1
+        c -= cols
+    return r, c
+
+
 @numba.njit(cache=True)
 def _search(state: np.ndarray, start: int, goal: int, alpha: float, beta: float,
             gamma: float, diagonal: float, cut_corners: bool,
@@ -252,7 +275,7 @@ def _search(state: np.ndarray, start: int, goal: int, alpha: float, beta: float,
         expanded += 1
         if node == goal:
             break
-        r, c = node // cols, node % cols
+        r, c = _split(node, cols)
         gn = g[node]
         for k in range(8):
             nb = node + off[k]
@@ -325,39 +348,42 @@ def _open(state: np.ndarray, r: int, c: int) -> bool:
 @numba.njit(cache=True, _nrt=False)
 def _jump_straight(state: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int,
                    gc: int) -> int:
-    """Scan from cell (r, c), entered along (dr, dc) with one of them 0; the jump point or -1.
+    """Scan from cell (r, c), entered along (dr, dc) with one of them 0: the number of steps
+    from (r, c) to the jump point, or -1.
 
     A cell is a jump point when a side cell is open but the side cell behind it is blocked:
     without corner cutting that side cell cannot be reached diagonally from behind.
     """
-    cols = state.shape[1]
+    steps = 0
     while True:
         if not _open(state, r, c):
             return -1
         if r == gr and c == gc:
-            return r * cols + c
+            return steps
         if dr == 0:
             if ((_open(state, r - 1, c) and not _open(state, r - 1, c - dc))
                     or (_open(state, r + 1, c) and not _open(state, r + 1, c - dc))):
-                return r * cols + c
+                return steps
         elif ((_open(state, r, c - 1) and not _open(state, r - dr, c - 1))
                 or (_open(state, r, c + 1) and not _open(state, r - dr, c + 1))):
-            return r * cols + c
+            return steps
         r += dr
         c += dc
+        steps += 1
 
 
 @numba.njit(cache=True, _nrt=False)
 def _relax(st: np.ndarray, rec: np.ndarray, q: np.ndarray, heads: np.ndarray,
            pool: np.ndarray, link: np.ndarray, heap: np.ndarray, over: np.ndarray, node: int,
-           jp: int, ng: float, cols: int, gr: int, gc: int) -> None:
-    """Offer jump point ``jp`` at cost ``ng`` reached from ``node``."""
+           jr: int, jc: int, ng: float, cols: int, gr: int, gc: int) -> None:
+    """Offer jump point (jr, jc) at cost ``ng`` reached from ``node``."""
+    jp = jr * cols + jc
     s = st[jp]
     if s == CLOSED or (s == OPEN and ng >= rec[jp, 0]):
         return
     st[jp] = OPEN
     rec[jp, 0], rec[jp, 1] = ng, float(node)
-    dx, dy = abs(jp % cols - gc), abs(jp // cols - gr)
+    dx, dy = abs(jc - gc), abs(jr - gr)
     h = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
     _push(q, heads, pool, link, heap, over, ng + h, h, jp)
 
@@ -394,7 +420,7 @@ def _jps(state: np.ndarray, start: int, goal: int, capacity: int) -> tuple[np.nd
         expanded += 1
         if node == goal:
             break
-        r, c = node // cols, node % cols
+        r, c = _split(node, cols)
         gn, par = rec[node, 0], int(rec[node, 1])
         k = 0
         if par < 0:  # the start: every direction
@@ -405,7 +431,8 @@ def _jps(state: np.ndarray, start: int, goal: int, capacity: int) -> tuple[np.nd
                         k += 1
         else:
             # the last step into node: diagonal, or straight along the longer axis
-            vr, vc = r - par // cols, c - par % cols
+            pr, pc = _split(par, cols)
+            vr, vc = r - pr, c - pc
             dr = (vr > 0) - (vr < 0)
             dc = (vc > 0) - (vc < 0)
             if abs(vr) > abs(vc):
@@ -436,11 +463,10 @@ def _jps(state: np.ndarray, start: int, goal: int, capacity: int) -> tuple[np.nd
         for j in range(k):
             ddr, ddc = cand_r[j], cand_c[j]
             if ddr == 0 or ddc == 0:
-                jp = _jump_straight(state, r + ddr, c + ddc, ddr, ddc, gr, gc)
-                if jp >= 0:
-                    steps = max(abs(jp // cols - r), abs(jp % cols - c))
-                    _relax(st, rec, q, heads, pool, link, heap, over, node, jp,
-                                        gn + steps, cols, gr, gc)
+                n = _jump_straight(state, r + ddr, c + ddc, ddr, ddc, gr, gc)
+                if n >= 0:
+                    _relax(st, rec, q, heads, pool, link, heap, over, node,
+                           r + (n + 1) * ddr, c + (n + 1) * ddc, gn + (n + 1), cols, gr, gc)
                 continue
             yr, yc, gy = r, c, gn
             while _open(state, yr, yc + ddc) and _open(state, yr + ddr, yc):
@@ -450,17 +476,17 @@ def _jps(state: np.ndarray, start: int, goal: int, capacity: int) -> tuple[np.nd
                     break
                 gy += SQRT2
                 if yr == gr and yc == gc:
-                    _relax(st, rec, q, heads, pool, link, heap, over, node, goal,
-                                        gy, cols, gr, gc)
+                    _relax(st, rec, q, heads, pool, link, heap, over, node, yr, yc, gy, cols,
+                           gr, gc)
                     break
-                jp = _jump_straight(state, yr, yc + ddc, 0, ddc, gr, gc)
-                if jp >= 0:
-                    _relax(st, rec, q, heads, pool, link, heap, over, node, jp,
-                                        gy + abs(jp % cols - yc), cols, gr, gc)
-                jp = _jump_straight(state, yr + ddr, yc, ddr, 0, gr, gc)
-                if jp >= 0:
-                    _relax(st, rec, q, heads, pool, link, heap, over, node, jp,
-                                        gy + abs(jp // cols - yr), cols, gr, gc)
+                n = _jump_straight(state, yr, yc + ddc, 0, ddc, gr, gc)
+                if n >= 0:
+                    _relax(st, rec, q, heads, pool, link, heap, over, node, yr,
+                           yc + (n + 1) * ddc, gy + (n + 1), cols, gr, gc)
+                n = _jump_straight(state, yr + ddr, yc, ddr, 0, gr, gc)
+                if n >= 0:
+                    _relax(st, rec, q, heads, pool, link, heap, over, node,
+                           yr + (n + 1) * ddr, yc, gy + (n + 1), cols, gr, gc)
     if q[FULL]:
         return np.empty((0, 2), dtype=np.int64), -1
     if st[goal] != CLOSED:
