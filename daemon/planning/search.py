@@ -85,6 +85,18 @@ def _less(heap: np.ndarray, i: int, f: float, h: float, n: float) -> bool:
 
 
 @numba.njit(cache=True, _nrt=False)
+def _sift_up(heap: np.ndarray, i: int, f: float, h: float, n: float) -> None:
+    """Put (f, h, n) into the hole at row i, moving greater parents down."""
+    while i > 0:
+        up = (i - 1) // 2
+        if _less(heap, up, f, h, n):
+            break
+        heap[i, 0], heap[i, 1], heap[i, 2] = heap[up, 0], heap[up, 1], heap[up, 2]
+        i = up
+    heap[i, 0], heap[i, 1], heap[i, 2] = f, h, n
+
+
+@numba.njit(cache=True, _nrt=False)
 def _heap_pop(heap: np.ndarray, size: int) -> int:
     """Remove the root; returns the new size. Bottom-up: the hole goes down to a leaf along
     the lesser children (one comparison per level), then the last entry rises from there.
@@ -104,27 +116,14 @@ def _heap_pop(heap: np.ndarray, size: int) -> int:
                 best += _less(heap, best + 1, heap[best, 0], heap[best, 1], heap[best, 2])
             heap[i, 0], heap[i, 1], heap[i, 2] = heap[best, 0], heap[best, 1], heap[best, 2]
             i = best
-        while i > 0:
-            up = (i - 1) // 2
-            if _less(heap, up, lf, lh, ln):
-                break
-            heap[i, 0], heap[i, 1], heap[i, 2] = heap[up, 0], heap[up, 1], heap[up, 2]
-            i = up
-        heap[i, 0], heap[i, 1], heap[i, 2] = lf, lh, ln
+        _sift_up(heap, i, lf, lh, ln)
     return size
 
 
 @numba.njit(cache=True, _nrt=False)
 def _heap_push(heap: np.ndarray, size: int, f: float, h: float, n: float) -> int:
     """Insert (f, h, n) (the caller checks the capacity). Returns the new size."""
-    i = size
-    while i > 0:
-        up = (i - 1) // 2
-        if _less(heap, up, f, h, n):
-            break
-        heap[i, 0], heap[i, 1], heap[i, 2] = heap[up, 0], heap[up, 1], heap[up, 2]
-        i = up
-    heap[i, 0], heap[i, 1], heap[i, 2] = f, h, n
+    _sift_up(heap, size, f, h, n)
     return size + 1
 
 
