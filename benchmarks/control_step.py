@@ -1,8 +1,9 @@
-"""Time one control step per controller: estimation + guidance + control + mixing.
+"""Time one control step per controller: estimation + guidance + control + safety + mixing.
 
 One step = ``PoseEstimator.predict`` (every tick) + ``correct_position`` and
 ``correct_course`` (every 5th tick: 10 Hz GNSS at a 50 Hz loop) +
-``PathTracker.update`` + ``Controller.step`` + ``mix``.  The vehicle is the
+``PathTracker.update`` + ``Controller.step`` + ``mix`` + ``SafetySupervisor.evaluate``
+(inputs built as the runtime builds them) + ``StateMachine.apply``.  The vehicle is the
 ideal differential-drive model driving the paper's U-turn (restarted when the
 path is finished); the model and the record construction are outside the timed
 region.  First it prints the closed-loop comparison of the controllers on the
@@ -28,6 +29,10 @@ from daemon.control import CONTROLLERS, VehicleState, effective_gauge_m, make_co
 from daemon.estimation import GnssPositionENU, PoseEstimator
 from daemon.guidance import PathTracker, PoseInput
 from daemon.refpath import ReferencePath
+from daemon.safety import SafetyInputs, SafetySupervisor
+from daemon.statemachine import StateMachine
+from daemon.states import MachineState
+from drivers.freshness import LinkStatus
 from drivers.records import DriveMode, GnssVelocity, ImuSample, MotorFaults, TrackFeedback
 from hil import scenarios
 
@@ -50,6 +55,9 @@ def time_controller(name: str, cfg: Config, iterations: int) -> tuple[list[float
     t = 0.0
     estimator.predict(t, None, None)
     estimator.correct_position(GnssPositionENU(t, e, n, 4))
+    supervisor = SafetySupervisor(cfg)
+    sm = StateMachine()
+    ok = LinkStatus.OK
     samples: list[float] = []
     laps = 0
     perf = time.perf_counter_ns
@@ -72,6 +80,12 @@ def time_controller(name: str, cfg: Config, iterations: int) -> tuple[list[float
         err = tracker.update(pose)
         out = controller.step(err, VehicleState(pose.speed, pose.yaw_rate), DT)
         tracks = mix(out, gauge, vehicle.max_track_speed_mps)
+        verdict = supervisor.evaluate(SafetyInputs(
+            state=MachineState.FOLLOWING, gnss_t_rx=t, fix_quality=4, correction_age_s=1.0,
+            imu=ok, track_fb=ok, remote=ok, motor_faults=fb.faults, remote_estop=False,
+            can_bus_fault=False, estimator_valid=pose.valid,
+            gnss_jump_streak=estimator.jump_streak, overrun_streak=0, xte_m=err.xte), t)
+        sm.apply(verdict)
         samples.append((perf() - t0) / 1e6)
         v = 0.5 * (tracks.left_mps + tracks.right_mps)
         w = (tracks.right_mps - tracks.left_mps) / gauge
