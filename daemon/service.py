@@ -129,8 +129,7 @@ class Service:
     def open(self) -> None:
         """Open every edge; StartupError naming the one that failed.  Sends READY=1."""
         cfg = self.cfg
-        now = self.clock.now()
-        self.bus = self._open_bus(cfg, now)
+        self.bus = self._new_bus(cfg)  # opened last: frames must not pile up during start-up
         self.reader = GnssReader.from_config(cfg.gnss)  # opened (and re-opened) by poll()
         try:
             self.store = PathStore.from_config(cfg)
@@ -151,6 +150,7 @@ class Service:
         except OSError as exc:  # FileExistsError: another daemon; PermissionError; no dir
             self.server = None
             raise StartupError(f"control socket {cfg.files.control_socket}: {exc}") from exc
+        self._open_bus(self.bus, cfg)
         self.rk = RateKeeper(cfg.loop.rate_hz, self.clock,
                              reanchor_periods=cfg.loop.reanchor_periods)
         self.log.info("ready", config=self.config_path, can=f"{cfg.can.interface}:"
@@ -161,12 +161,15 @@ class Service:
         self._send_notify("READY=1")
         self._send_notify(f"STATUS={self.core.sm.state.name}")
 
-    def _open_bus(self, cfg: Config, now: float) -> CanBus:
-        bus = CanBus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate,
-                     backoff_s=cfg.can.reopen_backoff_s, backoff_max_s=cfg.can.reopen_backoff_max_s)
-        if not bus.open(now):
+    @staticmethod
+    def _new_bus(cfg: Config) -> CanBus:
+        return CanBus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate,
+                      backoff_s=cfg.can.reopen_backoff_s,
+                      backoff_max_s=cfg.can.reopen_backoff_max_s)
+
+    def _open_bus(self, bus: CanBus, cfg: Config) -> None:
+        if not bus.open(self.clock.now()):
             raise StartupError(f"CAN {cfg.can.interface}:{cfg.can.channel}: {bus.last_error}")
-        return bus
 
     def _new_core(self, cfg: Config) -> GuidanceCore:
         """A fresh core (state IDLE) with the store's active path loaded, never started."""
@@ -291,10 +294,10 @@ class Service:
             self.log.warning("reload_refused", config=self.config_path, reason=refusal,
                              state=state.name)
             return
-        now = self.clock.now()
         if _differs(new.can, self.cfg.can):
+            bus = self._new_bus(new)
             try:
-                bus = self._open_bus(new, now)
+                self._open_bus(bus, new)
             except StartupError as exc:
                 self.reloads_refused += 1
                 self.log.warning("reload_refused", config=self.config_path, reason=str(exc))

@@ -203,4 +203,5 @@ def test_startup_failure_is_named(tmp_path: Path) -> None:
                                              channel="no-such-can9", gnss_port=tmp_path / "x")))
     service = Service(load_config(config))
     assert run(service.cfg, service=service) == 1
-    assert service.core is None and not (tmp_path / "control.sock").exists()
+    assert service.bus is not None and not service.bus.healthy
+    assert not (tmp_path / "control.sock").exists()
