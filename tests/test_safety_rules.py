@@ -96,7 +96,8 @@ def test_conditions_latch_in_every_state_of_a_run(state):
 
 
 def test_limits_are_configurable():
-    cfg = cfg_with(timeouts={"gnss_s": 1.0}, safety={"max_xte_m": 1.2, "max_gnss_jumps": 6},
+    cfg = cfg_with(timeouts={"gnss_s": 1.0}, safety={"max_xte_m": 1.2, "max_gnss_jumps": 6,
+                                                    "stop_within_s": 2.0},
                    loop={"overrun_streak_limit": 10})
     sup = warmed(cfg)
     ok = healthy(gnss_t_rx=NOW - 0.9, xte_m=1.1, gnss_jump_streak=5, overrun_streak=9)

@@ -86,8 +86,9 @@ class MotorController:
         self.cmd_left = max(-vmax, min(vmax, float(sig["LeftSpeed"])))
         self.cmd_right = max(-vmax, min(vmax, float(sig["RightSpeed"])))
 
-    def targets(self, t: float) -> tuple[float, float, float]:
-        """(left, right, slew limit) the drives aim for at time ``t``; runs the timeout."""
+    def targets(self, t: float) -> tuple[float, float, float, float]:
+        """(left, right, speed-up slew, slow-down slew) the drives aim for at time ``t``;
+        runs the command timeout."""
         if not self.cmd_timeout and t - self.last_valid_t > self.p.cmd_timeout_s:
             self.stats.timeouts += 1
             self.cmd_timeout = True
@@ -98,10 +99,11 @@ class MotorController:
             self.latched = True
             self.mode = DriveMode.STOP
         if self.mode is DriveMode.DRIVE:
-            return self.cmd_left, self.cmd_right, self.p.drive_accel_mps2
+            return self.cmd_left, self.cmd_right, self.p.drive_accel_mps2, \
+                self.p.drive_decel_mps2
         if self.mode is DriveMode.ESTOP:
-            return 0.0, 0.0, self.p.estop_decel_mps2
-        return 0.0, 0.0, self.p.stop_decel_mps2
+            return 0.0, 0.0, self.p.estop_decel_mps2, self.p.estop_decel_mps2
+        return 0.0, 0.0, self.p.stop_decel_mps2, self.p.stop_decel_mps2
 
     @property
     def faults(self) -> MotorFaults:

@@ -125,8 +125,8 @@ class Plant:
                 self.set_fault(kind, on)
             if self.deck_on and t0 - self._deck_t > DECK_TIMEOUT_S:
                 self.deck_on = False  # the deck controller's own command timeout
-            target_l, target_r, rate = motor.targets(t0)
-            veh.step(target_l, target_r, rate)
+            target_l, target_r, rate, brake = motor.targets(t0)
+            veh.step(target_l, target_r, rate, brake)
             k = self._k = self._k + 1
             t = k * dt
             if k % self._n_imu == 0:

@@ -35,7 +35,8 @@ class MotorControllerParams:
     feedback_rate_hz: float = 50.0
     speed_noise_mps: float = 0.005  # 1-sigma noise of the measured track speeds
     max_speed_mps: float = 1.5  # commands are clamped to this
-    drive_accel_mps2: float = 0.8  # slew limit while following commands
+    drive_accel_mps2: float = 0.8  # slew limit while following commands (speeding up)
+    drive_decel_mps2: float = 2.5  # slew limit while following commands (slowing down)
     stop_decel_mps2: float = 1.5  # DriveMode STOP / command timeout / motor fault
     estop_decel_mps2: float = 6.0  # DriveMode ESTOP
 
@@ -117,11 +118,14 @@ class TrackedVehicle:
         self._ou_a = a
         self._ou_b = math.sqrt(1.0 - a * a)
 
-    def step(self, target_left: float, target_right: float, rate_limit: float) -> None:
-        """Advance one physics step towards the target belt speeds (slew ``rate_limit`` m/s^2)."""
+    def step(self, target_left: float, target_right: float, rate_limit: float,
+             brake_limit: float | None = None) -> None:
+        """Advance one physics step towards the target belt speeds: slew ``rate_limit`` m/s^2
+        while a track speeds up, ``brake_limit`` (default: the same) while it slows down."""
         p, dt = self.p, self.dt
-        vl = self._track_step(self.v_left, target_left, rate_limit)
-        vr = self._track_step(self.v_right, target_right, rate_limit)
+        brake = rate_limit if brake_limit is None else brake_limit
+        vl = self._track_step(self.v_left, target_left, rate_limit, brake)
+        vr = self._track_step(self.v_right, target_right, rate_limit, brake)
         self.v_left, self.v_right = vl, vr
 
         speed_sum = abs(vl) + abs(vr)
@@ -148,13 +152,13 @@ class TrackedVehicle:
         h = self.heading + omega * dt
         self.heading = (h + math.pi) % (2.0 * math.pi) - math.pi
 
-    def _track_step(self, v: float, target: float, rate_limit: float) -> float:
+    def _track_step(self, v: float, target: float, rate_limit: float, brake_limit: float) -> float:
         """First-order lag towards ``target``, slew- and traction/brake-limited, saturated."""
         p = self.p
         dv = (target - v) * self._lag
         braking = v * dv < 0.0
-        max_dv = min(rate_limit, p.max_track_decel_mps2 if braking else p.max_track_accel_mps2) \
-            * self.dt
+        max_dv = (min(brake_limit, p.max_track_decel_mps2) if braking
+                  else min(rate_limit, p.max_track_accel_mps2)) * self.dt
         v += max_dv if dv > max_dv else -max_dv if dv < -max_dv else dv
         vmax = p.max_track_speed_mps
         return vmax if v > vmax else -vmax if v < -vmax else v
