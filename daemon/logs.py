@@ -22,6 +22,26 @@ import structlog
 LEVELS = ("debug", "info", "warning", "error", "critical")
 
 
+class StdoutLogger:
+    """structlog's output end: one line to the *current* ``sys.stdout`` per event.
+
+    A closed or broken stdout (journald restarted, a pipe reader gone) drops the
+    line and counts it in ``dropped`` instead of raising into the control loop:
+    losing a log line must never stop the machine.
+    """
+
+    dropped = 0
+
+    def msg(self, message: str) -> None:
+        try:
+            sys.stdout.write(message + "\n")
+            sys.stdout.flush()
+        except (OSError, ValueError):  # ValueError: write to a closed file
+            StdoutLogger.dropped += 1
+
+    debug = info = warning = warn = error = err = critical = exception = fatal = msg
+
+
 def configure_logging(level: str = "info", force_json: bool | None = None) -> None:
     """Set up structlog.  ``force_json`` None: JSON unless stdout is a TTY."""
     if level not in LEVELS:
@@ -39,7 +59,7 @@ def configure_logging(level: str = "info", force_json: bool | None = None) -> No
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(getattr(logging, level.upper())),
-        logger_factory=structlog.PrintLoggerFactory(sys.stdout),
+        logger_factory=lambda *_args: StdoutLogger(),
         cache_logger_on_first_use=False,
     )
 

@@ -69,3 +69,17 @@ def test_non_tty_defaults_to_json(capsys) -> None:
 def test_bad_level_is_rejected() -> None:
     with pytest.raises(ValueError, match="verbose"):
         configure_logging("verbose")
+
+
+def test_a_closed_stdout_drops_the_line_instead_of_raising(monkeypatch) -> None:
+    import io
+
+    from daemon.logs import StdoutLogger, configure_logging, get_logger
+
+    configure_logging("info", force_json=True)
+    closed = io.StringIO()
+    closed.close()
+    monkeypatch.setattr("sys.stdout", closed)
+    before = StdoutLogger.dropped
+    get_logger("t").info("state_change", to_state="FAULT")  # must not raise
+    assert StdoutLogger.dropped == before + 1
