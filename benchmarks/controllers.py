@@ -377,10 +377,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="append every run's summary to this file as it finishes")
     ap.add_argument("--load", type=Path, metavar="JSONL",
                     help="print the tables from a --save file instead of running")
+    ap.add_argument("--stops-only", action="store_true",
+                    help="only the stop-target runs (gnss-dropout, feedback-loss, estop)")
     args = ap.parse_args(argv)
     if args.seeds < 1:
         ap.error("--seeds must be >= 1")
-    cases = QUICK_CASES if args.quick else CASES
+    cases = () if args.stops_only else QUICK_CASES if args.quick else CASES
     controllers = ("fsmc", "smc", "pid", "fuzzy") if args.quick else tuple(CONTROLLERS)
     seeds = range(1, (2 if args.quick else args.seeds) + 1)
     speeds = (0.5,) if args.quick else (0.5, 1.0)

@@ -54,7 +54,7 @@ class VehicleConfig:
     max_track_speed_mps: float = setting(1.5, "track speed limit (each side)", lo=0.05, hi=3.0)
     max_speed_mps: float = setting(1.0, "forward speed limit while following", lo=0.05, hi=3.0)
     max_accel_mps2: float = setting(0.5, "track acceleration limit", lo=0.01, hi=10.0)
-    max_decel_mps2: float = setting(2.0, "track deceleration limit (stops)", lo=0.01, hi=20.0)
+    max_decel_mps2: float = setting(2.5, "track deceleration limit (stops)", lo=0.01, hi=20.0)
     min_turn_radius_m: float = setting(2.0, "smallest turning radius the path may ask for",
                                        lo=0.0, hi=100.0)
     max_lateral_accel_mps2: float = setting(0.3, "curve speed limit v^2*kappa", lo=0.01, hi=5.0)
@@ -107,7 +107,7 @@ class LoopConfig:
 
 @dataclass(frozen=True)
 class TimeoutConfig:
-    gnss_s: float = setting(0.3, "no GNSS epoch for this long -> GNSS_TIMEOUT", lo=0.05, hi=10.0)
+    gnss_s: float = setting(0.25, "no GNSS epoch for this long -> GNSS_TIMEOUT", lo=0.05, hi=10.0)
     imu_s: float = setting(0.05, "IMU frame age limit -> IMU_TIMEOUT", lo=0.005, hi=2.0)
     track_fb_s: float = setting(0.1, "TRACK_FB age limit -> TRACK_FB_TIMEOUT", lo=0.01, hi=2.0)
     remote_s: float = setting(0.0, "REMOTE_CMD age limit (0: remote optional)", lo=0.0, hi=10.0)

@@ -52,8 +52,6 @@ EXAMPLES: dict[str, Example] = {
             "vehicle.track_width_m": (0.23, "overall width 0.98 m minus the 0.75 m gauge"),
             "vehicle.max_track_speed_mps": (1.5, "Table 4: V1 = V2 = 1.5 m/s"),
             "vehicle.max_speed_mps": (1.5, "Table 4: V1"),
-            "vehicle.max_decel_mps2": (2.5, "stop from 1.5 m/s in 0.6 s: after a 0.3 s input "
-                                             "timeout still within safety.stop_within_s"),
             "vehicle.min_turn_radius_m": (2.0, "Table 4: R"),
             "control.max_yaw_rate_rps": (0.2, "Table 4: omega"),
             "control.speed_mps": (1.0, "mowing speed; leaves track-speed headroom for steering"),

@@ -17,7 +17,7 @@ def test_slow_gnss_timeout_is_refused_naming_the_keys() -> None:
         parse_config({"timeouts": {"gnss_s": 0.8}})
     (msg,) = err.value.errors
     assert msg.startswith("safety.stop_within_s: timeouts.gnss_s")
-    assert "1.3 s > 1 s" in msg
+    assert "1.2 s > 1 s" in msg
 
 
 def test_a_longer_stop_budget_accepts_it() -> None:

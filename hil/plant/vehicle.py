@@ -36,7 +36,7 @@ class MotorControllerParams:
     speed_noise_mps: float = 0.005  # 1-sigma noise of the measured track speeds
     max_speed_mps: float = 1.5  # commands are clamped to this
     drive_accel_mps2: float = 0.8  # slew limit while following commands (speeding up)
-    drive_decel_mps2: float = 2.5  # slew limit while following commands (slowing down)
+    drive_decel_mps2: float = 3.0  # slew limit while following commands (slowing down)
     stop_decel_mps2: float = 1.5  # DriveMode STOP / command timeout / motor fault
     estop_decel_mps2: float = 6.0  # DriveMode ESTOP
 
