@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv test lint demo bench clean test-vcan
+.PHONY: all venv test lint demo bench clean test-vcan bench-vcan
 
 all: test
 
@@ -27,6 +27,10 @@ test: lint
 # SocketCAN tier: vcan0 directly where the kernel has CAN, else inside a VM.
 test-vcan: $(STAMP)
 	VENV=$(VENV) hil/vm/test-vcan.sh
+
+# NMEA-in -> TRACK_CMD-out latency of the mowerd process on vcan0 (same VM boot).
+bench-vcan: $(STAMP)
+	VENV=$(VENV) hil/vm/test-vcan.sh --script benchmarks/latency_vcan.py
 
 # The main job on the built-in simulator: plan the bundled orchard with IA*, drive it
 # in the in-process SIL with F-SMC, record telemetry, write the report, export the logs.

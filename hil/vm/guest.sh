@@ -2,6 +2,7 @@
 # Runs INSIDE the vcan0 test VM (started by hil/vm/test-vcan.sh): the root file
 # system is the host's, read-only; WORK is the only writable host directory.
 # Usage: guest.sh WORK HOST_CALIBRATION_S PYTHON [pytest args...]
+#        guest.sh WORK HOST_CALIBRATION_S PYTHON --script SCRIPT [args...]  (a benchmark)
 set -euo pipefail
 work=$1 host_calib=$2 py=$3
 shift 3
@@ -14,6 +15,9 @@ mkdir -p "$work/tmp" "$work/hypothesis"
 export TMPDIR="$work/tmp"
 export PYTHONDONTWRITEBYTECODE=1
 export HYPOTHESIS_STORAGE_DIRECTORY="$work/hypothesis"
+# numba's cache=True functions (daemon.planning, imported by mowerd's path store) need a
+# writable cache directory; the source tree is read-only here.
+export NUMBA_CACHE_DIR="$work/numba"
 export MOWERD_IN_VM=1
 
 guest_calib=$("$py" hil/vm/calibrate.py)
@@ -25,8 +29,13 @@ echo "guest: kernel $(uname -r), vcan0 up, MOWERD_SLOWDOWN=$MOWERD_SLOWDOWN" \
      "(calibration host ${host_calib}s, guest ${guest_calib}s), per-test timeout ${timeout_s}s"
 
 set +e
-"$py" -m pytest -p no:cacheprovider --basetemp="$work/pytest" --timeout="$timeout_s" \
-    -m vcan "$@"
+if [ "${1:-}" = "--script" ]; then
+    shift
+    "$py" "$@"
+else
+    "$py" -m pytest -p no:cacheprovider --basetemp="$work/pytest" --timeout="$timeout_s" \
+        -m vcan "$@"
+fi
 rc=$?
 set -e
 echo "$rc" > "$work/rc"

@@ -14,7 +14,8 @@
 #   MOWERD_VM_KERNEL=...   kernel image to boot (default: newest /boot/vmlinuz-* with vcan.ko)
 #   MOWERD_VM_KVM=0        1: use KVM (it hung on the CI machine kind; TCG is the default)
 #   MOWERD_VM_TIMEOUT=1800 seconds before the whole VM run is killed
-# Extra arguments go to pytest, e.g. hil/vm/test-vcan.sh -k roundtrip.
+# Extra arguments go to pytest, e.g. hil/vm/test-vcan.sh -k roundtrip; with
+# `--script FILE [args]` the same VM (or host) runs that Python script instead (make bench-vcan).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
@@ -41,6 +42,9 @@ host_has_vcan0() {
 
 run_direct() {
     echo "test-vcan: running on this kernel's vcan0"
+    if [ "${args[0]}" = "--script" ]; then
+        MOWERD_SLOWDOWN=${MOWERD_SLOWDOWN:-1} exec "$py" "${args[@]:1}"
+    fi
     MOWERD_SLOWDOWN=${MOWERD_SLOWDOWN:-1} exec "$py" -m pytest -m vcan "${args[@]}"
 }
 

@@ -13,15 +13,19 @@ import math
 import os
 import socket
 import tempfile
+import threading
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
 from daemon.config_reference import toml_value
 from daemon.planning.pathfile import dump_path
 from daemon.refpath import GeoOrigin, ReferencePath
+from drivers.e2e import E2ECodec, FrameError
 from hil.plant.gnss import GnssParams
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -123,3 +127,40 @@ class TruthTail:
     def last(self) -> dict[str, float] | None:
         rows = self.update()
         return rows[-1] if rows else None
+
+
+class BusListener:
+    """Records (kernel receive timestamp, id, data) of the given frame ids on a socketcan bus."""
+
+    def __init__(self, channel: str, frame_ids: Sequence[int]):
+        self.bus = can.Bus(interface="socketcan", channel=channel,
+                           can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in frame_ids])
+        self.frames: list[tuple[float, int, bytes]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.1)
+            if msg is not None:
+                self.frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.bus.shutdown()
+
+    def stamps(self, frame_id: int) -> list[float]:
+        return [t for t, fid, _ in self.frames if fid == frame_id]
+
+    def decoded(self, codec: E2ECodec, frame_id: int) -> list[tuple[float, dict[str, Any]]]:
+        """(timestamp, signals) of the frames of ``frame_id`` that decode (CRC included)."""
+        out = []
+        for t, fid, data in self.frames:
+            if fid == frame_id:
+                try:
+                    out.append((t, codec.decode(fid, data).signals))
+                except FrameError:
+                    continue
+        return out

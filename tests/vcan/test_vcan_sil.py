@@ -1,0 +1,422 @@
+"""Process-level SIL on SocketCAN vcan0: ``mowerd`` and the plant as separate processes.
+
+One plant process (``python -m hil.plant --can-interface socketcan``, NMEA into a
+pty, ground truth as JSON lines) and one ``mowerd --config`` process (the SIL
+config written from daemon/examples/sil.toml) serve the whole module; the tests
+run in file order, each starting from rest in IDLE and leaving it so.  Paths
+are short rows starting where the machine stands.  Every check of motion is
+made on the plant's ground truth or on frames seen on vcan0.
+
+Inside the TCG VM Python runs ~20x slower (``MOWERD_SLOWDOWN``): waits are
+scaled, and so are the daemon's input-age timeouts and overrun limit (the same
+detection logic with limits the VM can keep); physical durations (metres at
+0.5 m/s) are not.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from silproc import (
+    BusListener,
+    TruthTail,
+    sil_overrides,
+    sil_toml,
+    socket_capable_dir,
+    straight_path,
+)
+
+from daemon.control_socket import ControlClientError, send_request
+from dbc import load_database
+from drivers.e2e import E2ECodec
+
+pytestmark = pytest.mark.vcan
+
+CHANNEL = os.environ.get("MOWERD_VCAN_CHANNEL", "vcan0")
+CODEC = E2ECodec(load_database())
+TRACK_CMD = CODEC.frame_id("TRACK_CMD")
+TRACK_FB = CODEC.frame_id("TRACK_FB")
+SPEED = 0.5
+AT_REST_MPS = 0.01
+MOTOR_CMD_TIMEOUT_S = 0.2  # the plant's motor controller (hil/plant/motor_controller.py)
+STOP_DECEL_MPS2 = 1.5  # its STOP braking
+DRIVE, STOP, ESTOP = 1, 0, 2
+
+
+def _speed(row: dict[str, float]) -> float:
+    return max(abs(row["v_left"]), abs(row["v_right"]))
+
+
+class Sil:
+    """The running plant + mowerd pair and what the tests do with them."""
+
+    def __init__(self, tmp: Path, logs: Path, slowdown: float):
+        self.tmp = tmp
+        self.logs = logs
+        self.slowdown = slowdown
+        self.socket = tmp / "control.sock"
+        self.pty = tmp / "gnss.pty"
+        self.truth = TruthTail(tmp / "truth.jsonl")
+        # The daemon's input-age limits and overrun limit, stretched for a slow VM.
+        self.timeouts = {"gnss_s": min(10.0, 0.5 * max(1.0, slowdown / 4)),
+                         "imu_s": min(2.0, 0.05 * slowdown), "track_fb_s": min(2.0, 0.1 * slowdown)}
+        rate = 50.0 if slowdown < 3 else 20.0
+        self.config = tmp / "mowerd.toml"
+        self.config.write_text(sil_toml(sil_overrides(
+            tmp, interface="socketcan", channel=CHANNEL, gnss_port=self.pty,
+            timeouts=self.timeouts,
+            # load_config: timeouts.gnss_s + a stop from full speed must fit the stop bound
+            safety={"stop_within_s": self.timeouts["gnss_s"] + 1.0},
+            loop={"rate_hz": rate, "overrun_streak_limit": max(5, int(5 * slowdown))},
+            files={"max_upload_bytes": 200_000})))
+        self.plant: subprocess.Popen[bytes] | None = None
+        self.mowerd: subprocess.Popen[bytes] | None = None
+        self.mowerd_log = logs / "mowerd.log"
+        self.notes: list[str] = []
+
+    # ------------------------------------------------------------------ processes
+
+    def start_plant(self) -> None:
+        self.plant = subprocess.Popen(
+            [sys.executable, "-m", "hil.plant", "--can-interface", "socketcan",
+             "--can-channel", CHANNEL, "--nmea-pty", str(self.pty), "--truth-log",
+             str(self.truth.path), "--hdt", "--seed", "7"],
+            stdin=subprocess.PIPE, stderr=(self.logs / "plant.log").open("ab"))
+        self.wait("the plant's pty", self.pty.exists, self.scaled(30))
+
+    def start_mowerd(self) -> None:
+        notify = self.tmp / f"notify-{len(self.notes)}.sock"
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sock.bind(str(notify))
+        threading.Thread(target=self._collect, args=(sock,), daemon=True).start()
+        env = {**os.environ, "NOTIFY_SOCKET": str(notify)}
+        self.mowerd = subprocess.Popen(
+            [sys.executable, "-m", "daemon.main", "--config", str(self.config), "--log-json"],
+            stdout=self.mowerd_log.open("ab"), stderr=subprocess.STDOUT, env=env)
+        mowerd = self.mowerd
+
+        def ready() -> bool:
+            if mowerd.poll() is not None:
+                raise AssertionError(f"mowerd exited {mowerd.returncode}:\n{self.log_tail()}")
+            return "READY=1" in self.notes
+        self.wait("mowerd READY=1", ready, self.scaled(60))
+
+    def _collect(self, sock: socket.socket) -> None:
+        with sock:
+            while True:
+                self.notes.append(sock.recv(4096).decode())
+
+    def plant_command(self, line: str) -> None:
+        assert self.plant is not None and self.plant.stdin is not None
+        self.plant.stdin.write(line.encode() + b"\n")
+        self.plant.stdin.flush()
+
+    def close(self) -> None:
+        for proc in (self.mowerd, self.plant):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(self.scaled(10))
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+
+    # ------------------------------------------------------------------ helpers
+
+    def scaled(self, seconds: float) -> float:
+        return seconds * self.slowdown
+
+    def wait(self, what: str, cond: Callable[[], Any], timeout_s: float,
+             poll_s: float = 0.2) -> Any:
+        t0 = time.monotonic()
+        deadline = t0 + timeout_s
+        while True:
+            value = cond()
+            if value:
+                print(f"  [sil] {what}: {time.monotonic() - t0:.1f} s", flush=True)
+                return value
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}; "
+                                     f"mowerd log tail:\n{self.log_tail()}")
+            time.sleep(poll_s)
+
+    def log_tail(self, n: int = 15) -> str:
+        try:
+            return "\n".join(self.mowerd_log.read_text().splitlines()[-n:])
+        except FileNotFoundError:
+            return "(no log)"
+
+    def ask(self, **request: Any) -> dict[str, Any]:
+        return send_request(self.socket, request, timeout_s=self.scaled(10))
+
+    def status(self) -> dict[str, Any]:
+        return self.ask(cmd="status")
+
+    def upload(self, data: bytes, select: bool = True) -> dict[str, Any]:
+        return self.ask(cmd="upload", data_b64=base64.b64encode(data).decode(), select=select)
+
+    def row_path(self, length_m: float, name: str) -> bytes:
+        """A straight row from where the machine stands, along its heading."""
+        row = self.truth.last
+        assert row is not None
+        return straight_path(length_m, speed=SPEED, start=(row["e"], row["n"]),
+                             heading_rad=row["heading"], name=name)
+
+    def wait_ready_to_start(self) -> None:
+        """IDLE, a fix, no active condition (fresh inputs after the last fault)."""
+        last: list[dict[str, Any]] = []
+
+        def ready() -> bool:
+            last[:] = [self.status()]
+            s = last[0]
+            return s["state"] == "IDLE" and s["fix_quality"] == 4 and not s["active_conditions"]
+        if not ready() and any("counter" in r for r in last[0]["reasons"]):
+            # Frames dropped while a slow VM started mowerd latch counter errors; an operator
+            # reset acknowledges them (refused in IDLE, but the links are acknowledged).
+            self.ask(cmd="reset")
+        try:
+            self.wait("IDLE with fresh inputs", ready, self.scaled(8))
+        except AssertionError as exc:
+            s = last[0] if last else {}
+            raise AssertionError(f"{exc}\nlast status: state {s.get('state')}, fix "
+                                 f"{s.get('fix_quality')}, {s.get('reasons')}") from None
+
+    def drive(self, length_m: float, name: str) -> tuple[dict[str, float], dict[str, Any]]:
+        """Upload a row from here, start, and return once the machine moves at speed."""
+        self.wait_ready_to_start()
+        reply = self.upload(self.row_path(length_m, name))
+        assert reply["ok"], reply
+        start_row = self.truth.last
+        assert start_row is not None
+        started = self.ask(cmd="start")
+        assert started["ok"], started
+        self.wait("the machine at speed", lambda: _speed(self.truth.last) > 0.8 * SPEED,
+                  self.scaled(15), poll_s=0.1)
+        return start_row, reply["path"]
+
+    def wait_rest(self) -> dict[str, float]:
+        return self.wait("the tracks at rest", lambda: (r := self.truth.last) is not None
+                         and _speed(r) < AT_REST_MPS and r, self.scaled(10), poll_s=0.1)
+
+    def wait_state(self, *states: str) -> dict[str, Any]:
+        return self.wait(f"state {'/'.join(states)}", lambda: (s := self.status())["state"]
+                         in states and s, self.scaled(10))
+
+    def reset_to_idle(self) -> None:
+        def reset() -> bool:
+            if self.status()["state"] == "IDLE":
+                return True
+            self.ask(cmd="reset")
+            return False
+        self.wait("a reset to IDLE", reset, self.scaled(20), poll_s=0.5)
+
+
+@pytest.fixture(scope="module")
+def sil(slowdown: float, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sil]:
+    try:
+        probe = can.Bus(interface="socketcan", channel=CHANNEL)
+    except (OSError, can.CanError) as exc:
+        pytest.fail(f"{CHANNEL} unusable ({exc}); run the vcan tier with make test-vcan")
+    probe.shutdown()
+    tmp = socket_capable_dir("mowerd-sil-")  # sockets, state and logs: a tmpfs in the VM
+    s = Sil(tmp, tmp_path_factory.mktemp("sil-logs"), slowdown)  # logs: visible from the host
+    try:
+        s.start_plant()
+        s.start_mowerd()
+        yield s
+    finally:
+        s.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _cross_track(row: dict[str, float], start: dict[str, float]) -> float:
+    h = start["heading"]
+    return -(row["e"] - start["e"]) * math.sin(h) + (row["n"] - start["n"]) * math.cos(h)
+
+
+def _along(row: dict[str, float], start: dict[str, float]) -> float:
+    h = start["heading"]
+    return (row["e"] - start["e"]) * math.cos(h) + (row["n"] - start["n"]) * math.sin(h)
+
+
+# ---------------------------------------------------------------------- scenarios
+
+
+def test_nominal_run_follows_the_uploaded_row(sil: Sil) -> None:
+    assert sil.notes.index("READY=1") >= 0
+    sil.wait_ready_to_start()
+    length = 8.0
+    path_file = sil.tmp / "row.json"
+    path_file.write_bytes(sil.row_path(length, "nominal"))
+    start = sil.truth.last
+    assert start is not None
+    ctl = [sys.executable, "-m", "daemon.cli", "upload", str(path_file), "--select",
+           "--socket", str(sil.socket), "--config", str(sil.config)]
+    done = subprocess.run(ctl, capture_output=True, timeout=sil.scaled(20))
+    assert done.returncode == 0, done.stderr.decode()
+    assert sil.ask(cmd="start")["ok"]
+    sil.wait("FINISHED", lambda: sil.status()["state"] == "FINISHED",
+             length / SPEED + sil.scaled(15), poll_s=0.5)
+    end = sil.wait_rest()
+    rows = [r for r in sil.truth.update() if r["t"] >= start["t"]]
+    xte = max(abs(_cross_track(r, start)) for r in rows)
+    assert xte < 0.15, f"max |cross-track| {xte:.3f} m"
+    assert abs(_along(end, start) - length) < 0.3
+    assert max(_speed(r) for r in rows) < SPEED + 0.15
+    assert sil.status()["telemetry"]["healthy"] is True
+    assert sil.ask(cmd="stop")["ok"]  # FINISHED -> IDLE for the next scenario
+
+
+def test_bad_uploads_are_refused_and_the_active_path_stays(sil: Sil) -> None:
+    sil.wait_state("IDLE")
+    active = sil.ask(cmd="paths")["active"]
+    assert active is not None
+    far = straight_path(8.0, start=(5000.0, 0.0), name="far")  # 5 km from the fix
+    sharp = straight_path(8.0, speed=3.0, name="too-fast")
+    cases = {
+        "not base64": {"data_b64": "@@@"},
+        "not a path file": {"data_b64": base64.b64encode(b"{\"hello\": 1}").decode()},
+        "too fast": {"data_b64": base64.b64encode(sharp).decode()},
+        "origin far away": {"data_b64": base64.b64encode(far).decode()},
+        "too large": {"data_b64": base64.b64encode(b" " * 201_000).decode()},
+    }
+    for what, body in cases.items():
+        reply = sil.ask(cmd="upload", select=True, **body)
+        assert reply["ok"] is False and reply["error"], (what, reply)
+    assert sil.ask(cmd="select", path_id="0123456789abcdef")["ok"] is False
+    assert sil.ask(cmd="paths")["active"] == active
+    assert sil.status()["active_path_id"] == active
+
+
+def test_gnss_silent_stops_with_gnss_timeout(sil: Sil) -> None:
+    sil.drive(10.0, "gnss-silent")
+    at_fault = sil.truth.last
+    sil.plant_command("fault gnss-dropout 3")
+    status = sil.wait_state("FAULT")
+    assert status["fault"] == "GNSS_TIMEOUT"
+    rest = sil.wait_rest()
+    budget = SPEED * (sil.timeouts["gnss_s"] + 1.0) + 0.5  # timeout + 1 s ramp, + a poll
+    assert _along(rest, at_fault) < budget
+    sil.reset_to_idle()
+
+
+def test_rtk_float_creeps_and_finishes(sil: Sil) -> None:
+    start, _ = sil.drive(9.0, "rtk-float")
+    sil.plant_command("fault rtk-float 3")
+    sil.wait("the float fix", lambda: sil.truth.last["fix_quality"] == 5, sil.scaled(5), 0.1)
+    sil.wait("RTK fixed again", lambda: sil.truth.last["fix_quality"] == 4, sil.scaled(10), 0.2)
+    float_rows = [r for r in sil.truth.update() if r["t"] > start["t"] and r["fix_quality"] == 5]
+    creep = [r for r in float_rows if r["t"] > float_rows[0]["t"] + 1.0]
+    assert creep and max(_speed(r) for r in creep) < 0.2 + 0.05
+    sil.wait("FINISHED", lambda: sil.status()["state"] == "FINISHED", 20 + sil.scaled(10), 0.5)
+    assert sil.ask(cmd="stop")["ok"]
+
+
+def test_feedback_loss_stops_with_track_fb_timeout(sil: Sil) -> None:
+    sil.drive(10.0, "fb-loss")
+    sil.plant_command("fault feedback-loss 2")
+    assert sil.wait_state("FAULT")["fault"] == "TRACK_FB_TIMEOUT"
+    sil.wait_rest()
+    sil.reset_to_idle()
+
+
+def test_bad_crc_frames_on_the_bus_stop_the_machine(sil: Sil) -> None:
+    sil.drive(10.0, "bad-crc")
+    good = CODEC.encode("TRACK_FB", {"LeftSpeed": 0.5, "RightSpeed": 0.5, "ActualMode": DRIVE,
+                                     "FaultOvercurrent": 0, "FaultStall": 0, "FaultOverTemp": 0,
+                                     "FaultCmdTimeout": 0}, 0)
+    bad = bytes([good[0] ^ 0x5A]) + good[1:]
+    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+        for _ in range(3):
+            bus.send(can.Message(arbitration_id=TRACK_FB, data=bad, is_extended_id=False))
+    status = sil.wait_state("FAULT")
+    assert status["fault"] == "TRACK_FB_CRC", status
+    assert status["counters"]["links"]["TRACK_FB"]["crc_errors"] >= 1
+    sil.wait_rest()
+    sil.reset_to_idle()
+
+
+def test_remote_estop(sil: Sil) -> None:
+    sil.drive(10.0, "estop")
+    sil.plant_command("fault estop 1.5")
+    status = sil.wait_state("ESTOP")
+    assert status["command"]["mode"] == "ESTOP"
+    sil.wait("the motor controller in ESTOP", lambda: sil.truth.last["mode"] == ESTOP,
+             sil.scaled(5), 0.1)
+    sil.wait_rest()
+    assert sil.ask(cmd="start")["ok"] is False  # latched
+    sil.reset_to_idle()
+
+
+def test_kill_9_tracks_stop_on_command_timeout_and_restart_is_idle(sil: Sil) -> None:
+    sil.drive(10.0, "kill-9")
+    listener = BusListener(CHANNEL, (TRACK_CMD, TRACK_FB))
+    try:
+        time.sleep(0.5)
+        assert sil.mowerd is not None
+        sil.mowerd.send_signal(signal.SIGKILL)
+        sil.mowerd.wait()
+        sil.wait_rest()
+        time.sleep(0.5)
+    finally:
+        listener.close()
+    cmds = listener.decoded(CODEC, TRACK_CMD)
+    assert cmds and cmds[-1][1]["DriveMode"] == DRIVE  # it died while driving
+    t_last = cmds[-1][0]
+    fb_stop = [t for t, sig in listener.decoded(CODEC, TRACK_FB) if t > t_last and
+               sig["ActualMode"] != DRIVE]
+    assert fb_stop, "the motor controller never left DRIVE"
+    # ActualMode reported in the first TRACK_FB (20 ms cycle) after the 200 ms timeout.
+    assert fb_stop[0] - t_last <= MOTOR_CMD_TIMEOUT_S + 0.02 + sil.scaled(0.02)
+    # Ground truth: mode STOP at the timeout, the tracks braked to rest right after.
+    rows = sil.truth.update()
+    flip = next(i for i in range(len(rows) - 1, 0, -1)
+                if rows[i]["mode"] != DRIVE and rows[i - 1]["mode"] == DRIVE)
+    rest = next(r for r in rows[flip:] if _speed(r) < AT_REST_MPS)
+    assert rest["t"] - rows[flip]["t"] <= SPEED / STOP_DECEL_MPS2 + 0.3  # + track lag
+
+    sil.notes.clear()
+    sil.start_mowerd()
+    status = sil.status()
+    assert status["state"] == "IDLE" and status["active_path_id"] is not None
+    before = sil.truth.last
+    time.sleep(2.0)
+    after = sil.truth.update()
+    assert all(_speed(r) < AT_REST_MPS for r in after if r["t"] >= before["t"])
+    assert sil.status()["command"]["mode"] == "STOP"
+
+
+def test_sigterm_while_driving_is_a_controlled_stop(sil: Sil) -> None:
+    sil.drive(10.0, "sigterm")
+    listener = BusListener(CHANNEL, (TRACK_CMD, TRACK_FB))
+    try:
+        assert sil.mowerd is not None
+        sil.mowerd.send_signal(signal.SIGTERM)
+        rc = sil.mowerd.wait(sil.scaled(10))
+        sil.wait_rest()
+    finally:
+        listener.close()
+    assert rc == 0, sil.log_tail()
+    assert "STOPPING=1" in sil.notes
+    cmds = listener.decoded(CODEC, TRACK_CMD)
+    last = cmds[-1][1]
+    assert (last["DriveMode"], last["LeftSpeed"], last["RightSpeed"]) == (STOP, 0.0, 0.0)
+    # A ramp, not a timeout: the commanded speeds fell to zero before the last frame.
+    driving = [sig for _t, sig in cmds if sig["DriveMode"] == DRIVE]
+    assert driving and 0.0 < min(abs(s["LeftSpeed"]) for s in driving[-3:]) < SPEED
+    with pytest.raises(ControlClientError):
+        sil.status()
