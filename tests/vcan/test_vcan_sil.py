@@ -147,7 +147,10 @@ class Sil:
         while True:
             value = cond()
             if value:
-                print(f"  [sil] {what}: {time.monotonic() - t0:.1f} s", flush=True)
+                # Not print(): pytest's fd capture file lives on the VM's 9p TMPDIR, where
+                # reading captured output back fails (ENOENT); the log dir is host-visible.
+                with (self.logs / "progress.txt").open("a") as fh:
+                    fh.write(f"{what}: {time.monotonic() - t0:.1f} s\n")
                 return value
             if time.monotonic() > deadline:
                 raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}; "
