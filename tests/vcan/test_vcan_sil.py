@@ -87,6 +87,7 @@ class Sil:
         self.mowerd: subprocess.Popen[bytes] | None = None
         self.mowerd_log = logs / "mowerd.log"
         self.notes: list[str] = []
+        self.starts = 0
 
     # ------------------------------------------------------------------ processes
 
@@ -99,7 +100,8 @@ class Sil:
         self.wait("the plant's pty", self.pty.exists, self.scaled(30))
 
     def start_mowerd(self) -> None:
-        notify = self.tmp / f"notify-{len(self.notes)}.sock"
+        self.starts += 1
+        notify = self.tmp / f"notify-{self.starts}.sock"
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         sock.bind(str(notify))
         threading.Thread(target=self._collect, args=(sock,), daemon=True).start()
@@ -267,7 +269,7 @@ def test_nominal_run_follows_the_uploaded_row(sil: Sil) -> None:
     path_file.write_bytes(sil.row_path(length, "nominal"))
     start = sil.truth.last
     assert start is not None
-    ctl = [sys.executable, "-m", "daemon.cli", "upload", str(path_file), "--select",
+    ctl = [str(Path(sys.executable).parent / "mowerctl"), "upload", str(path_file), "--select",
            "--socket", str(sil.socket), "--config", str(sil.config)]
     done = subprocess.run(ctl, capture_output=True, timeout=sil.scaled(20))
     assert done.returncode == 0, done.stderr.decode()
