@@ -27,7 +27,7 @@ import pymap3d
 from daemon.atomicfile import TMP_PREFIX, atomic_write
 from daemon.config import Config
 from daemon.control_socket import upload_bytes
-from daemon.planning.pathfile import PathFileError, load_path
+from daemon.pathfile import PathFileError, load_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
 

@@ -1,6 +1,6 @@
 """The reference path the daemon follows: densely sampled, in local ENU metres.
 
-This is the in-memory form of a path file (``daemon.planning.pathfile`` reads
+This is the in-memory form of a path file (``daemon.pathfile`` reads
 and writes the JSON document).  Arrays are read-only numpy float64 arrays of
 equal length N >= 2; ``s`` is strictly increasing from 0.
 """

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.planning.pathfile import PathFileError, _canonical, dump_path, load_path
+from daemon.pathfile import PathFileError, _canonical, dump_path, load_path
 from daemon.refpath import GeoOrigin, ReferencePath
 
 LIMITS = {"max_curvature": 0.5, "max_speed": 1.0}

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from daemon.cli import main
 from daemon.config import Config, load_config
-from daemon.planning.pathfile import dump_path
+from daemon.pathfile import dump_path
 from daemon.replay import DecisionLog, ReplayBus, replay
 from dbc import DBC_PATH
 from drivers.recording import iter_can

@@ -13,8 +13,8 @@ import pytest
 from daemon.cli import main
 from daemon.config import Config
 from daemon.control_socket import ControlServer, request_limit
+from daemon.pathfile import dump_path
 from daemon.pathstore import PathStore, path_validator, serve_path_request
-from daemon.planning.pathfile import dump_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
 

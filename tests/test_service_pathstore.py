@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from daemon.config import Config
+from daemon.pathfile import dump_path
 from daemon.pathstore import (
     PathRefusedError,
     PathStore,
@@ -19,7 +20,6 @@ from daemon.pathstore import (
     path_validator,
     serve_path_request,
 )
-from daemon.planning.pathfile import dump_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
 

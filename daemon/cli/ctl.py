@@ -18,8 +18,8 @@ from typing import Any
 
 from daemon.config import Config, ConfigError, load_config
 from daemon.control_socket import ControlClientError, send_request
+from daemon.pathfile import PathFileError
 from daemon.pathstore import path_validator
-from daemon.planning.pathfile import PathFileError
 
 EXIT_REFUSED, EXIT_LOCAL, EXIT_UNREACHABLE = 1, 2, 3
 

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"cannot read config {args.config}: {exc.strerror or exc}")
     path = None
     if args.path is not None:
-        from daemon.planning.pathfile import PathFileError, load_path
+        from daemon.pathfile import PathFileError, load_path
         r = cfg.vehicle.min_turn_radius_m
         try:
             path = load_path(args.path.read_bytes(), max_curvature=1.0 / r if r > 0 else math.inf,

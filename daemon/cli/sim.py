@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     lat = cfg.vehicle.max_lateral_accel_mps2
     try:
         if args.path is not None:
-            from daemon.planning.pathfile import PathFileError, load_path
+            from daemon.pathfile import PathFileError, load_path
             try:
                 path = load_path(args.path.read_bytes(),
                                  max_curvature=_max_curvature(cfg),

@@ -12,10 +12,10 @@ from importlib import resources
 from pathlib import Path
 
 from daemon.config import VehicleConfig
+from daemon.pathfile import PathFileError, dump_path, load_path
 from daemon.planning.aco import AcoParams
 from daemon.planning.grid import MapError, OccupancyGrid
 from daemon.planning.maps import FieldMap, load_map
-from daemon.planning.pathfile import PathFileError, dump_path, load_path
 from daemon.planning.planner import (
     NoPathError,
     PlanError,

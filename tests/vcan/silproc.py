@@ -23,7 +23,7 @@ import can
 import numpy as np
 
 from daemon.config_reference import toml_value
-from daemon.planning.pathfile import dump_path
+from daemon.pathfile import dump_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from drivers.e2e import E2ECodec, FrameError
 from hil.plant.gnss import GnssParams
