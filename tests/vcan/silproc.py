@@ -86,7 +86,8 @@ def sil_overrides(tmp: Path, *, interface: str, channel: str, gnss_port: Path,
 
 
 def straight_path(length_m: float, *, speed: float = 0.5, start: tuple[float, float] = (0, 0),
-                  heading_rad: float = 0.0, name: str = "sil-row") -> bytes:
+                  heading_rad: float = 0.0, name: str = "sil-row",
+                  origin: GeoOrigin | None = None) -> bytes:
     """A path file: a straight row from ``start`` (ENU m) at ``heading_rad``, with the
     plant's geodetic origin."""
     s = np.linspace(0.0, length_m, max(2, int(length_m / 0.25) + 1))
@@ -96,8 +97,9 @@ def straight_path(length_m: float, *, speed: float = 0.5, start: tuple[float, fl
                          heading=np.full_like(s, h),
                          curvature=zeros, s=s.copy(), speed=np.full_like(s, speed),
                          kind=("line",) * len(s),
-                         origin=GeoOrigin(PLANT_ORIGIN.origin_lat_deg,
-                                          PLANT_ORIGIN.origin_lon_deg, PLANT_ORIGIN.origin_alt_m),
+                         origin=origin or GeoOrigin(PLANT_ORIGIN.origin_lat_deg,
+                                                    PLANT_ORIGIN.origin_lon_deg,
+                                                    PLANT_ORIGIN.origin_alt_m),
                          planner={"name": "sil-test"}, path_id=name)
     return dump_path(path)
 

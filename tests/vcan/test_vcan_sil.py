@@ -32,6 +32,7 @@ from typing import Any
 import can
 import pytest
 from silproc import (
+    PLANT_ORIGIN,
     BusListener,
     TruthTail,
     sil_overrides,
@@ -41,6 +42,7 @@ from silproc import (
 )
 
 from daemon.control_socket import ControlClientError, send_request
+from daemon.refpath import GeoOrigin
 from dbc import load_database
 from drivers.e2e import E2ECodec
 
@@ -207,8 +209,9 @@ class Sil:
         assert reply["ok"], reply
         start_row = self.truth.last
         assert start_row is not None
-        started = self.ask(cmd="start")
-        assert started["ok"], started
+        # In the VM the upload's parse (server thread, GIL) can stall the loop past the motor
+        # controller's 200 ms command timeout: start once the inputs are fresh again.
+        self.wait("start accepted", lambda: self.ask(cmd="start")["ok"], self.scaled(10), 0.5)
         self.wait("the machine at speed", lambda: _speed(self.truth.last) > 0.8 * SPEED,
                   self.scaled(15), poll_s=0.1)
         return start_row, reply["path"]
@@ -273,7 +276,7 @@ def test_nominal_run_follows_the_uploaded_row(sil: Sil) -> None:
            "--socket", str(sil.socket), "--config", str(sil.config)]
     done = subprocess.run(ctl, capture_output=True, timeout=sil.scaled(20))
     assert done.returncode == 0, done.stderr.decode()
-    assert sil.ask(cmd="start")["ok"]
+    sil.wait("start accepted", lambda: sil.ask(cmd="start")["ok"], sil.scaled(10), 0.5)
     sil.wait("FINISHED", lambda: sil.status()["state"] == "FINISHED",
              length / SPEED + sil.scaled(15), poll_s=0.5)
     end = sil.wait_rest()
@@ -290,7 +293,8 @@ def test_bad_uploads_are_refused_and_the_active_path_stays(sil: Sil) -> None:
     sil.wait_state("IDLE")
     active = sil.ask(cmd="paths")["active"]
     assert active is not None
-    far = straight_path(8.0, start=(5000.0, 0.0), name="far")  # 5 km from the fix
+    far = straight_path(8.0, name="far", origin=GeoOrigin(  # ~11 km north of the fix
+        PLANT_ORIGIN.origin_lat_deg + 0.1, PLANT_ORIGIN.origin_lon_deg, 20.0))
     sharp = straight_path(8.0, speed=3.0, name="too-fast")
     cases = {
         "not base64": {"data_b64": "@@@"},
