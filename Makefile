@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv test lint demo bench clean test-vcan bench-vcan
+.PHONY: all venv test lint demo bench clean test-vcan test-vcan-sil bench-vcan
 
 all: test
 
@@ -25,8 +25,16 @@ test: lint
 	$(PY) -m pytest -q
 
 # SocketCAN tier: vcan0 directly where the kernel has CAN, else inside a VM.
+# test-vcan: the bus-level tests on a real vcan0 (E2E frames, CRC rejection, kernel
+# filters, NMEA through a pty); run by .ci/run.
 test-vcan: $(STAMP)
-	VENV=$(VENV) hil/vm/test-vcan.sh
+	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_bus.py
+
+# test-vcan-sil: the process-level SIL (plant and mowerd as separate processes on vcan0).
+# Not yet reliable inside the TCG VM (Python ~15x slower there: the plant's physical
+# 200 ms command timeout is not always held), so it is not part of .ci/run yet.
+test-vcan-sil: $(STAMP)
+	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_sil.py
 
 # NMEA-in -> TRACK_CMD-out latency of the mowerd process on vcan0 (same VM boot).
 bench-vcan: $(STAMP)
