@@ -41,6 +41,7 @@ from daemon.logs import get_logger
 from daemon.pathstore import PathRefusedError, PathStore, serve_path_request
 from daemon.ratekeeper import RateKeeper
 from daemon.recorder import RunRecorder
+from daemon.recording_tap import RecordingTap
 from daemon.runtime import GuidanceCore
 from daemon.states import MachineState
 from daemon.telemetry.writer import TelemetryWriter
@@ -110,6 +111,7 @@ class Service:
         self.snapshot = LoopSnapshot()
         self.reloads = 0
         self.reloads_refused = 0
+        self.tap: RecordingTap | None = None
         self.bus: CanBus | None = None
         self.reader: GnssReader | None = None
         self.store: PathStore | None = None
@@ -129,8 +131,9 @@ class Service:
     def open(self) -> None:
         """Open every edge; StartupError naming the one that failed.  Sends READY=1."""
         cfg = self.cfg
+        self.tap = RecordingTap.for_config(cfg, self.clock.now(), wall_clock=self._wall_clock)
         self.bus = self._new_bus(cfg)  # opened last: frames must not pile up during start-up
-        self.reader = GnssReader.from_config(cfg.gnss)  # opened (and re-opened) by poll()
+        self.reader = self._new_reader(cfg)  # opened (and re-opened) by poll()
         try:
             self.store = PathStore.from_config(cfg)
         except OSError as exc:
@@ -161,11 +164,17 @@ class Service:
         self._send_notify("READY=1")
         self._send_notify(f"STATUS={self.core.sm.state.name}")
 
-    @staticmethod
-    def _new_bus(cfg: Config) -> CanBus:
-        return CanBus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate,
-                      backoff_s=cfg.can.reopen_backoff_s,
-                      backoff_max_s=cfg.can.reopen_backoff_max_s)
+    def _new_bus(self, cfg: Config) -> CanBus:
+        bus = CanBus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate,
+                     backoff_s=cfg.can.reopen_backoff_s,
+                     backoff_max_s=cfg.can.reopen_backoff_max_s)
+        return bus if self.tap is None else self.tap.wrap_bus(bus)  # [recording]: every frame
+
+    def _new_reader(self, cfg: Config) -> GnssReader:
+        reader = GnssReader.from_config(cfg.gnss)
+        if self.tap is not None:
+            self.tap.tap_gnss(reader)  # [recording]: the raw bytes as read
+        return reader
 
     def _open_bus(self, bus: CanBus, cfg: Config) -> None:
         if not bus.open(self.clock.now()):
@@ -306,7 +315,7 @@ class Service:
             self.bus = bus
         if _differs(new.gnss, self.cfg.gnss):
             self.reader.close()
-            self.reader = GnssReader.from_config(new.gnss)
+            self.reader = self._new_reader(new)
         self.store = PathStore.from_config(new)
         self.core = self._new_core(new)
         if _differs(new.loop, self.cfg.loop):
@@ -403,6 +412,8 @@ class Service:
             self.reader.close()
         if self.bus is not None:
             self.bus.shutdown()
+        if self.tap is not None:
+            self.tap.close()
 
 
 def install_signal_handlers(flags: ServiceFlags) -> None:

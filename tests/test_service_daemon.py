@@ -205,3 +205,39 @@ def test_startup_failure_is_named(tmp_path: Path) -> None:
     assert run(service.cfg, service=service) == 1
     assert service.bus is not None and not service.bus.healthy
     assert not (tmp_path / "control.sock").exists()
+
+
+def test_recording_enabled_records_can_frames_and_gnss_bytes(tmp_path: Path) -> None:
+    """``[recording] enabled``: the service records every frame and the raw GNSS bytes."""
+    from drivers.recording import iter_can, iter_gnss_bytes
+
+    channel = f"svc-{uuid.uuid4().hex}"
+    pty = tmp_path / "gnss.pty"
+    plant_stop = threading.Event()
+    plant_args = build_parser().parse_args([
+        "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty),
+        "--hdt", "--seed", "4"])
+    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), plant_stop),
+                             daemon=True)
+    plant.start()
+    _wait("the plant's pty", pty.exists)
+    config = tmp_path / "mowerd.toml"
+    config.write_text(sil_toml(sil_overrides(
+        tmp_path, interface="virtual", channel=channel, gnss_port=pty,
+        recording={"enabled": True, "format": "log", "directory": "rec"},
+        telemetry={"enabled": False})))
+    service = Service(load_config(config), config_path=str(config))
+    thread = threading.Thread(target=lambda: run(service.cfg, service=service), daemon=True)
+    thread.start()
+    try:
+        _wait("GNSS bytes read", lambda: service.tap is not None
+              and service.tap.counters.gnss_bytes > 0 and service.tap.counters.can_frames > 50)
+    finally:
+        service.flags.stop = True
+        thread.join(WAIT_S)
+        plant_stop.set()
+        plant.join(WAIT_S)
+    rec = tmp_path / "state" / "rec"
+    ids = {m.arbitration_id for m in iter_can(rec)}
+    assert {0x100, 0x101, 0x110} <= ids  # TRACK_CMD sent, TRACK_FB and IMU received
+    assert b"GGA" in b"".join(data for _t, data in iter_gnss_bytes(rec))
