@@ -31,8 +31,8 @@ test-vcan: $(STAMP)
 	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_bus.py
 
 # test-vcan-sil: the process-level SIL (plant and mowerd as separate processes on vcan0).
-# Not yet reliable inside the TCG VM (Python ~15x slower there: the plant's physical
-# 200 ms command timeout is not always held), so it is not part of .ci/run yet.
+# In the TCG VM (Python ~15x slower) the plant's motor-controller command timeout is
+# scaled like every other limit; 9/9 passed once there, not yet part of .ci/run.
 test-vcan-sil: $(STAMP)
 	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_sil.py
 

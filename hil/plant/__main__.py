@@ -105,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--antenna", type=lambda s: _floats(s, 2, "--antenna"), metavar="FWD,LEFT",
                     help="antenna lever arm from the rotation centre, m")
     ap.add_argument("--hdt", action="store_true", help="dual-antenna receiver (HDT)")
+    ap.add_argument("--cmd-timeout", type=float, metavar="S",
+                    help="motor controller command timeout (default 0.2 s; a slow VM scales it)")
     ap.add_argument("--imu-attitude", action="store_true", help="also send IMU_ATTITUDE")
     ap.add_argument("--no-remote", action="store_true", help="do not send REMOTE_CMD")
     return ap
@@ -190,6 +192,9 @@ def _stdin_lines(lines: queue.Queue[str]) -> None:
 def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Event) -> int:
     """The real-time loop; ends on ``stop``, ``quit``, or after ``--duration``."""
     params = PlantParams.g33() if args.preset == "g33" else PlantParams.paper_sim()
+    if args.cmd_timeout is not None:
+        params = dataclasses.replace(
+            params, motor=dataclasses.replace(params.motor, cmd_timeout_s=args.cmd_timeout))
     e0, n0, heading_deg = args.start
     plant = Plant(params, _sensors(args), seed=args.seed, start=(e0, n0,
                   math.radians(heading_deg)), keep_truth=False)

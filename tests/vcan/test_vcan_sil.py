@@ -70,6 +70,9 @@ class Sil:
         self.tmp = tmp
         self.logs = logs
         self.slowdown = slowdown
+        # the motor controller's 200 ms is physical; in a VM ~15x slower two processes
+        # cannot hold it, so there it scales like every other time limit
+        self.cmd_timeout_s = MOTOR_CMD_TIMEOUT_S * (1.0 if slowdown < 3 else slowdown / 4)
         self.socket = tmp / "control.sock"
         self.pty = tmp / "gnss.pty"
         self.truth = TruthTail(tmp / "truth.jsonl")
@@ -97,7 +100,8 @@ class Sil:
         self.plant = subprocess.Popen(
             [sys.executable, "-m", "hil.plant", "--can-interface", "socketcan",
              "--can-channel", CHANNEL, "--nmea-pty", str(self.pty), "--truth-log",
-             str(self.truth.path), "--hdt", "--seed", "7"],
+             str(self.truth.path), "--hdt", "--seed", "7",
+             "--cmd-timeout", str(self.cmd_timeout_s)],
             stdin=subprocess.PIPE, stderr=(self.logs / "plant.log").open("ab"))
         self.wait("the plant's pty", self.pty.exists, self.scaled(30))
 
@@ -390,7 +394,7 @@ def test_kill_9_tracks_stop_on_command_timeout_and_restart_is_idle(sil: Sil) -> 
                sig["ActualMode"] != DRIVE]
     assert fb_stop, "the motor controller never left DRIVE"
     # ActualMode reported in the first TRACK_FB (20 ms cycle) after the 200 ms timeout.
-    assert fb_stop[0] - t_last <= MOTOR_CMD_TIMEOUT_S + 0.02 + sil.scaled(0.02)
+    assert fb_stop[0] - t_last <= sil.cmd_timeout_s + 0.02 + sil.scaled(0.02)
     # Ground truth: mode STOP at the timeout, the tracks braked to rest right after.
     rows = sil.truth.update()
     flip = next(i for i in range(len(rows) - 1, 0, -1)
