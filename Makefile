@@ -26,13 +26,12 @@ test: lint
 
 # SocketCAN tier: vcan0 directly where the kernel has CAN, else inside a VM.
 # test-vcan: the bus-level tests on a real vcan0 (E2E frames, CRC rejection, kernel
-# filters, NMEA through a pty); run by .ci/run.
+# filters, NMEA through a pty) and the process-level SIL (plant and mowerd as separate
+# processes on vcan0: nine scenarios); run by .ci/run.
 test-vcan: $(STAMP)
-	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_bus.py
+	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan
 
-# test-vcan-sil: the process-level SIL (plant and mowerd as separate processes on vcan0).
-# In the TCG VM (Python ~15x slower) the plant's motor-controller command timeout is
-# scaled like every other limit; 9/9 passed once there, not yet part of .ci/run.
+# test-vcan-sil: only the process-level SIL scenarios.
 test-vcan-sil: $(STAMP)
 	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_sil.py
 
