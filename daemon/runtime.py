@@ -231,7 +231,7 @@ class GuidanceCore:
                 self._record(self.sm.resume(v.ready, "; ".join(v.reasons) or "not ready"), now,
                              source="remote", command="resume")
 
-        pose = self.estimator.predict(now, self.inputs.feedback, self.inputs.latest_imu)
+        self.estimator.predict(now, self.inputs.feedback, self.inputs.latest_imu)
         for rec in self.gnss.poll(now):
             self.counters.gnss_records += 1
             self._gnss(rec)
