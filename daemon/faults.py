@@ -27,3 +27,6 @@ class FaultCode(IntEnum):
     ENCODE_ERROR = 20
     GNSS_JUMP = 21
     INTERNAL = 22
+    GNSS_STALE = 23  # GNSS content frozen: UTC time not advancing, repeated epochs
+    NO_PROGRESS = 24  # commanded motion, but no progress along the path (or heading)
+    PAST_PATH_END = 25  # beyond the path's end by more than the margin
