@@ -31,7 +31,7 @@ from daemon.control import (
 )
 from daemon.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.faults import FaultCode
-from daemon.guidance import PathTracker, TrackingError
+from daemon.guidance import PathTracker, PreparedPath, TrackingError, prepare_path
 from daemon.interlock import deck_allowed
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.safety import SafetyAction, SafetyInputs, SafetySupervisor, SafetyVerdict
@@ -119,7 +119,7 @@ class GuidanceCore:
         self.status_tx = StatusBroadcaster()
         self.implement_tx = ImplementCommander()
         self.gauge_m = effective_gauge_m(cfg.vehicle, cfg.control)
-        self.path: ReferencePath | None = None
+        self.path: PreparedPath | None = None
         self.tracker: PathTracker | None = None
         self.frame: LocalFrame | None = None
         if not math.isnan(cfg.gnss.origin_lat_deg):
@@ -137,9 +137,14 @@ class GuidanceCore:
     # ------------------------------------------------------------------ paths
 
     def set_path(self, path: ReferencePath) -> str | None:
-        """Make ``path`` the active path; returns a refusal reason or None."""
+        """Make ``path`` the active path; returns a refusal reason or None.
+
+        O(1) for a path prepared for this configuration (what ``path_validator``
+        returns); a plain path (in-process callers) is prepared here.
+        """
         if self.sm.state in (S.ARMED, S.FOLLOWING, S.PAUSED):
             return f"path change refused: state {self.sm.state.name}"
+        path = prepare_path(path, self.cfg.guidance, self.cfg.vehicle, self.cfg.control.speed_mps)
         self.path = path
         self.tracker = None
         if path.origin is not None and math.isnan(self.cfg.gnss.origin_lat_deg):
@@ -158,8 +163,7 @@ class GuidanceCore:
         if cmd == "start":
             outcome = self.sm.start(self.path is not None, verdict.active)
             if outcome.accepted and self.path is not None:
-                self.tracker = PathTracker(self.path, self.cfg.guidance, self.cfg.vehicle,
-                                           self.cfg.control.speed_mps)
+                self.tracker = PathTracker.for_prepared(self.path)
                 self.controller.reset()
         elif cmd == "pause":
             outcome = self.sm.pause()

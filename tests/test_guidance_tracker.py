@@ -177,3 +177,46 @@ def test_start_s_acquires_mid_path() -> None:
     tr = PathTracker(path, GUIDANCE, VEHICLE, 0.5, start_s=path.length_m - 5.0)
     err = tr.update(PoseInput(5.0, 0.9, math.pi, 0.5))
     assert err.s > path.length_m - 7.0
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(0.01, 15.0), st.floats(-5.0, 5.0),
+       st.booleans())
+def test_xte_is_the_distance_to_the_path_before_its_start_and_after_its_end(
+        path_heading: float, outside: float, offset: float, after_end: bool) -> None:
+    """Beyond an end the nearest point of the path is that end: |xte| is the distance to it."""
+    path = line(path_heading, length=20.0)
+    c, s = math.cos(path_heading), math.sin(path_heading)
+    along = path.length_m + outside if after_end else -outside
+    e, n = along * c - offset * s, along * s + offset * c
+    tr = tracker(path)
+    err = settle(tr, PoseInput(e, n, path_heading, 0.5))
+    assert math.isclose(abs(err.xte), math.hypot(outside, offset), rel_tol=1e-9, abs_tol=1e-9)
+    if abs(offset) > 1e-6:  # on the line itself the side is a matter of rounding
+        assert (err.xte > 0.0) == (offset > 0.0)
+    assert math.isclose(err.s, path.length_m if after_end else 0.0, abs_tol=1e-9)
+    assert math.isclose(err.heading_error, 0.0, abs_tol=1e-9)
+
+
+def test_fifteen_metres_before_the_start_on_its_line_is_fifteen_metres_off() -> None:
+    """Issue 10 item 3: on the start's line, 15 m short of it, xte was ~0."""
+    err = tracker(line(0.3)).update(PoseInput(-15.0 * math.cos(0.3), -15.0 * math.sin(0.3),
+                                              0.3, 0.0))
+    assert math.isclose(abs(err.xte), 15.0, rel_tol=1e-9)
+    assert err.progress == 0.0
+
+
+def test_xte_outside_a_corner_is_the_distance_to_the_corner() -> None:
+    """A polyline corner (east, then north): outside it the nearest point is the vertex."""
+    leg = np.arange(0.0, 5.0 + 1e-9, 0.5)
+    x = np.concatenate((leg, np.full(len(leg) - 1, 5.0)))
+    y = np.concatenate((np.zeros(len(leg)), leg[1:]))
+    n = len(x)
+    heading = np.concatenate((np.zeros(len(leg)), np.full(len(leg) - 1, math.pi / 2)))
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    path = ReferencePath(x=x, y=y, heading=heading, curvature=np.zeros(n), s=s,
+                         speed=np.full(n, 0.5), kind=("line",) * n)
+    tr = tracker(path)
+    tr.update(PoseInput(4.0, -0.3, 0.0, 0.5))
+    err = tr.update(PoseInput(5.3, -0.4, 0.0, 0.5))  # outside the corner at (5, 0)
+    assert math.isclose(abs(err.xte), 0.5, rel_tol=1e-9) and err.xte < 0.0
