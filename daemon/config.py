@@ -241,6 +241,13 @@ class FilesConfig:
                                     hi=200_000_000)
     max_origin_distance_m: float = setting(500.0, "path origin must be this close to the fix",
                                            lo=1.0, hi=100_000.0)
+    max_path_points: int = setting(200_000, "most points a path file may have", lo=2,
+                                   hi=2_000_000)
+    min_point_spacing_m: float = setting(0.01, "closest two consecutive path points may be "
+                                         "(bounds the guidance search per period)", lo=0.001,
+                                         hi=1.0)
+    working_radius_m: float = setting(1000.0, "every path point must lie within this of the "
+                                      "path origin and of the fix", lo=1.0, hi=100_000.0)
 
 
 @dataclass(frozen=True)
@@ -295,6 +302,10 @@ class Config:
 
 
 # --------------------------------------------------------------------------- loading
+
+# The guidance windows in points (window / files.min_point_spacing_m) bound the work of one
+# period: the forward search is a scalar loop, the first match one vectorised pass.
+MAX_WINDOW_POINTS = {"search_window_m": 2_000, "acquire_window_m": 100_000}
 
 
 def _resolved_types(cls: type) -> dict[str, Any]:
@@ -390,6 +401,11 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append("gnss.origin_lat_deg / gnss.origin_lon_deg: give both or neither")
     if cfg.guidance.lookahead_max_m < cfg.guidance.lookahead_min_m:
         errors.append("guidance.lookahead_max_m: must be >= guidance.lookahead_min_m")
+    for name in ("search_window_m", "acquire_window_m"):
+        points = getattr(cfg.guidance, name) / cfg.files.min_point_spacing_m
+        if points > MAX_WINDOW_POINTS[name]:
+            errors.append(f"guidance.{name}: {points:.0f} points at files.min_point_spacing_m, "
+                          f"more than {MAX_WINDOW_POINTS[name]} in one period")
     if cfg.estimation.history_s <= cfg.gnss.latency_s:
         errors.append("estimation.history_s: must exceed gnss.latency_s")
     stop_time = v.max_track_speed_mps / v.max_decel_mps2

@@ -22,11 +22,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pymap3d
 
 from daemon.atomicfile import TMP_PREFIX, atomic_write
-from daemon.config import Config
+from daemon.config import Config, FilesConfig
 from daemon.control_socket import upload_bytes
+from daemon.guidance import PreparedPath, prepare_path
 from daemon.pathfile import PathFileError, load_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
@@ -61,15 +63,29 @@ class StoredPath:
 
 
 def path_validator(config: Config) -> Validator:
-    """``load_path`` with the vehicle limits of ``config`` (curvature from the turn radius)."""
-    radius = config.vehicle.min_turn_radius_m
-    max_curvature = math.inf if radius <= 0 else 1.0 / radius
-    max_speed = config.vehicle.max_speed_mps
+    """``load_path`` with the limits of ``config``, returning the path prepared for its loop.
 
-    def validate(data: bytes) -> ReferencePath:
-        return load_path(data, max_curvature=max_curvature, max_speed=max_speed)
+    The result is a :class:`~daemon.guidance.PreparedPath` (all per-path tables for
+    ``config``'s guidance, vehicle and speed), so ``GuidanceCore.set_path`` is O(1).
+    The returned callable pickles (a module-level class, no closure), like its result.
+    """
+    return _Validator(config)
 
-    return validate
+
+@dataclass(frozen=True)
+class _Validator:
+    config: Config
+
+    def __call__(self, data: bytes) -> PreparedPath:
+        cfg = self.config
+        radius = cfg.vehicle.min_turn_radius_m
+        path = load_path(data, max_curvature=math.inf if radius <= 0 else 1.0 / radius,
+                         max_speed=cfg.vehicle.max_speed_mps,
+                         max_bytes=cfg.files.max_upload_bytes,
+                         max_points=cfg.files.max_path_points,
+                         min_spacing_m=cfg.files.min_point_spacing_m,
+                         working_radius_m=cfg.files.working_radius_m)
+        return prepare_path(path, cfg.guidance, cfg.vehicle, cfg.control.speed_mps)
 
 
 def origin_distance_m(origin: GeoOrigin, fix_lat_deg: float, fix_lon_deg: float) -> float:
@@ -77,6 +93,19 @@ def origin_distance_m(origin: GeoOrigin, fix_lat_deg: float, fix_lon_deg: float)
     east, north, _ = pymap3d.geodetic2enu(fix_lat_deg, fix_lon_deg, origin.alt_m,
                                           origin.lat_deg, origin.lon_deg, origin.alt_m)
     return math.hypot(east, north)
+
+
+def farthest_point_m(path: ReferencePath, origin: GeoOrigin, fix_lat_deg: float,
+                     fix_lon_deg: float) -> tuple[int, float]:
+    """(index, distance in metres) of the path point farthest from a GNSS fix.
+
+    ``origin`` is the geodetic origin of the path's local ENU coordinates.
+    """
+    east, north, _ = pymap3d.geodetic2enu(fix_lat_deg, fix_lon_deg, origin.alt_m,
+                                          origin.lat_deg, origin.lon_deg, origin.alt_m)
+    distance = np.hypot(np.asarray(path.x) - east, np.asarray(path.y) - north)
+    i = int(np.argmax(distance))
+    return i, float(distance[i])
 
 
 class PathStore:
@@ -90,12 +119,14 @@ class PathStore:
         max_bytes: int,
         max_origin_distance_m: float,
         default_origin: GeoOrigin | None = None,
+        working_radius_m: float = FilesConfig.working_radius_m,
     ):
         """``default_origin``: the configured ENU origin for paths that carry none."""
         self.directory = Path(state_dir) / "paths"
         self._validate = validate
         self._max_bytes = max_bytes
         self._max_origin_distance_m = max_origin_distance_m
+        self._working_radius_m = working_radius_m
         self._default_origin = default_origin
         self._lock = threading.Lock()
         self._summaries: dict[str, StoredPath] = {}
@@ -112,7 +143,7 @@ class PathStore:
         return cls(config.files.state_dir, path_validator(config),
                    max_bytes=config.files.max_upload_bytes,
                    max_origin_distance_m=config.files.max_origin_distance_m,
-                   default_origin=origin)
+                   default_origin=origin, working_radius_m=config.files.working_radius_m)
 
     # ------------------------------------------------------------------ queries
 
@@ -223,6 +254,11 @@ class PathStore:
             raise PathRefusedError(f"path origin is {distance:.0f} m from the current fix, the"
                                    f" limit is {self._max_origin_distance_m:g} m"
                                    " (files.max_origin_distance_m)")
+        i, distance = farthest_point_m(path, origin, *fix_lat_lon)
+        if not distance <= self._working_radius_m:
+            raise PathRefusedError(f"path point {i} is {distance:.0f} m from the current fix,"
+                                   f" outside the working area (files.working_radius_m ="
+                                   f" {self._working_radius_m:g} m)")
 
     def _summary(self, path_id: str) -> StoredPath:
         if path_id not in self._summaries:
