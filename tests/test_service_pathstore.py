@@ -109,6 +109,23 @@ def test_origin_distance_check(tmp_path):
         store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=far)
 
 
+def test_every_point_must_lie_in_the_working_area(tmp_path):
+    """Issue 10 item 3: only the origin was checked, so points 5 km away were accepted."""
+    store = PathStore.from_config(dataclasses.replace(
+        Config(), files=dataclasses.replace(Config().files, state_dir=str(tmp_path))))
+    with pytest.raises(PathRefusedError, match=r"points\[9\]: 1125 m from the path origin, "
+                                               r"outside the working area \(files.working_radius_m"
+                                               r" = 1000 m\)"):
+        store.upload(_path_bytes(5000.0), state=IDLE, fix_lat_lon=AT_ORIGIN)
+    store = _store(tmp_path, working_radius_m=500.0)
+    with pytest.raises(PathRefusedError, match=r"path point 40 is 550 m from the current fix, "
+                                               r"outside the working area \(files.working_radius_m"
+                                               r" = 500 m\)"):
+        store.upload(_path_bytes(400.0), state=IDLE, fix_lat_lon=(52.0, 5.0 - 150 / 68_535))
+    stored = store.upload(_path_bytes(400.0), state=IDLE, fix_lat_lon=(52.0, 5.0 + 50 / 68_600))
+    assert stored.length_m == pytest.approx(400.0)
+
+
 def test_default_origin_serves_paths_without_one(tmp_path):
     store = _store(tmp_path, default_origin=ORIGIN, max_origin_distance_m=100.0)
     store.upload(_path_bytes(origin=None), state=IDLE, fix_lat_lon=AT_ORIGIN)
