@@ -43,6 +43,13 @@ class ReferencePath:
         if n < 2:
             raise ValueError("a path needs at least two points")
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Unpickled arrays are read-only again (pickle restores them writeable)."""
+        for value in state.values():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+        self.__dict__.update(state)
+
     @property
     def length_m(self) -> float:
         return float(self.s[-1])

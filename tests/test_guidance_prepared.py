@@ -71,6 +71,7 @@ def test_validated_path_is_prepared_for_its_config_and_pickles_compactly() -> No
     for name in ("x", "s", "ux", "preview", "speed_profile"):
         assert np.array_equal(getattr(back, name), getattr(path, name))
     assert back.kind == path.kind and back.origin == path.origin
+    assert not back.x.flags.writeable and not back.preview.flags.writeable
     assert back.prepared_for(CFG.guidance, CFG.vehicle, CFG.control.speed_mps)
     err = PathTracker.for_prepared(back).update(PoseInput(3.05, 0.2, 0.0, 0.5))
     assert math.isclose(err.xte, 0.2) and math.isclose(err.s, 3.05)
