@@ -132,6 +132,30 @@ class SafetyConfig:
                                  lo=0.05, hi=20.0)
     max_gnss_jumps: int = setting(3, "consecutive rejected GNSS jumps that raise GNSS_JUMP",
                                   lo=1, hi=100)
+    engage_max_distance_m: float = setting(
+        0.5, "start/resume refused farther than this from the path point it would engage at",
+        lo=0.05, hi=20.0)
+    engage_max_heading_deg: float = setting(
+        30.0, "start/resume refused when the heading differs more from the path's there",
+        lo=1.0, hi=180.0)
+    engage_max_heading_std_deg: float = setting(
+        10.0, "start/resume/engage refused while the heading estimate is less certain (1 sigma)",
+        lo=0.1, hi=90.0)
+    progress_window_s: float = setting(
+        2.0, "NO_PROGRESS: progress is compared with the track odometry over this window",
+        lo=0.2, hi=30.0)
+    progress_min_ratio: float = setting(
+        0.5, "NO_PROGRESS: progress below this fraction of what the tracks travelled",
+        lo=0.05, hi=1.0)
+    progress_min_travel_m: float = setting(
+        0.3, "NO_PROGRESS: checked only when the tracks travelled this far in the window",
+        lo=0.01, hi=20.0)
+    progress_min_turn_deg: float = setting(
+        15.0, "NO_PROGRESS on a turn-on-the-spot segment: checked from this much track yaw",
+        lo=1.0, hi=180.0)
+    past_end_margin_m: float = setting(
+        0.5, "beyond the path's end by more than this while following -> PAST_PATH_END",
+        lo=0.05, hi=10.0)
 
 
 @dataclass(frozen=True)

@@ -29,10 +29,12 @@ from daemon.control import (
     make_controller,
     mix,
 )
+from daemon.engage import engage_point, engage_problems
 from daemon.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.faults import FaultCode
 from daemon.guidance import PathTracker, TrackingError
 from daemon.interlock import deck_allowed
+from daemon.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.safety import SafetyAction, SafetyInputs, SafetySupervisor, SafetyVerdict
 from daemon.statemachine import Outcome, StateMachine, Transition
@@ -131,7 +133,10 @@ class GuidanceCore:
         self._last_step_t: float | None = None
         self._next_status_t = -math.inf
         self._std_m: float | None = None  # latest GST horizontal std
-        self._remote_estop = False
+        self.progress = ProgressMonitor(cfg.safety, self.gauge_m)
+        self._no_progress: str | None = None  # the progress monitor's finding this tick
+        self._remote_estop = False  # the REMOTE_CMD e-stop level (the last frame's flag)
+        self._estop_pulse = False  # some REMOTE_CMD frame of this period asked for an e-stop
         self._last_internal_error: str | None = None
 
     # ------------------------------------------------------------------ paths
@@ -153,10 +158,11 @@ class GuidanceCore:
     def request(self, cmd: str, now: float, peer: str = "") -> dict[str, Any]:
         """Operator command (control socket, REMOTE_CMD, SIL): start|pause|resume|stop|reset."""
         self.counters.operator_requests += 1
-        verdict = self._evaluate(now)
+        verdict = self._evaluate(now, commit=False)
         outcome: Outcome
         if cmd == "start":
-            outcome = self.sm.start(self.path is not None, verdict.active)
+            outcome = self.sm.start(self.path is not None, verdict.active,
+                                    self._start_problems())
             if outcome.accepted and self.path is not None:
                 self.tracker = PathTracker(self.path, self.cfg.guidance, self.cfg.vehicle,
                                            self.cfg.control.speed_mps)
@@ -168,9 +174,12 @@ class GuidanceCore:
         elif cmd == "stop":
             outcome = self.sm.stop()
         elif cmd == "reset":
-            self.inputs.acknowledge()
-            self.bus.clear_fault()
-            outcome = self.sm.reset(self._evaluate(now).active)
+            # decided on the links as the reset's acknowledgement would leave them; a refused
+            # reset changes nothing (no latch acknowledged, no bus fault cleared)
+            outcome = self.sm.reset(self._evaluate(now, commit=False, acknowledged=True).active)
+            if outcome.accepted:
+                self.inputs.acknowledge()
+                self.bus.clear_fault()
         else:
             return {"ok": False, "error": f"unknown command {cmd!r}"}
         self._record(outcome, now, source=peer or "operator", command=cmd)
@@ -222,12 +231,15 @@ class GuidanceCore:
 
         for msg in self.bus.poll(now):
             self.inputs.feed(msg, now)
-        for remote in self.inputs.drain_remote():
-            self._remote_estop = remote.estop
-            if remote.pause and self.sm.state is S.FOLLOWING:
-                self._record(self.sm.pause(), now, source="remote", command="pause")
+        remote = self.inputs.drain_remote()
+        if remote is not None:  # edges of every frame count, not only the last frame's
+            self._remote_estop = remote.last.estop
+            self._estop_pulse = remote.estop
+            if remote.pause:  # pause wins over a resume in the same period
+                if self.sm.state is S.FOLLOWING:
+                    self._record(self.sm.pause(), now, source="remote", command="pause")
             elif remote.resume and self.sm.state is S.PAUSED:
-                v = self._evaluate(now)
+                v = self._evaluate(now, commit=False)
                 self._record(self.sm.resume(v.ready, "; ".join(v.reasons) or "not ready"), now,
                              source="remote", command="resume")
 
@@ -243,10 +255,12 @@ class GuidanceCore:
                                                                          S.PAUSED):
             tracking = self.tracker.update(pose)
         t.tracking = tracking
+        self._no_progress = self._check_progress(now, tracking, pose)
 
         verdict = self._evaluate(now)
         t.verdict = verdict
         self._record(self.sm.apply(verdict), now, source="safety")
+        self._estop_pulse = False  # latched by now: later requests see the level only
 
         if self.sm.state is S.FOLLOWING and tracking is not None and tracking.finished:
             self._record(self.sm.finished(), now, source="guidance")
@@ -285,27 +299,88 @@ class GuidanceCore:
               and rec.std_lon_m is not None):
             self._std_m = math.hypot(rec.std_lat_m, rec.std_lon_m) / math.sqrt(2.0)
 
-    def _evaluate(self, now: float) -> SafetyVerdict:
+    def _check_progress(self, now: float, tracking: TrackingError | None,
+                        pose: Pose) -> str | None:
+        """Feed the progress monitor; progress is expected while FOLLOWING on a DRIVE command."""
+        fb = self.inputs.feedback
+        driving = (self.sm.state is S.FOLLOWING and tracking is not None and fb is not None
+                   and self.path is not None and self.tick.command.mode is DriveMode.DRIVE)
+        if not driving:
+            self.progress.reset()
+            return None
+        assert tracking is not None and fb is not None and self.path is not None
+        kind = expected_progress(self.path.kind[tracking.index])
+        return self.progress.update(ProgressSample(now, kind, tracking.s, pose.heading,
+                                                   fb.left_mps, fb.right_mps, True))
+
+    def _start_problems(self) -> tuple[str, ...]:
+        """Why ``start`` may not engage here: the pose against the tracker's acquire window.
+
+        Without a valid pose the start is accepted and ARMED waits (engage checks again).
+        """
+        pose = self.estimator.pose
+        if self.path is None or not pose.valid:
+            return ()
+        p = self.path
+        point = engage_point(p.x, p.y, p.s, p.heading, pose.e, pose.n, pose.heading,
+                             0.0, self.cfg.guidance.acquire_window_m)
+        return engage_problems(point, pose.std_heading_rad, self.cfg.safety)
+
+    def _path_checks(self) -> tuple[float | None, tuple[str, ...]]:
+        """(distance beyond the path's end while FOLLOWING on its last segment, why the pose
+        may not engage / resume at the tracker's match while ARMED / PAUSED)."""
+        t, p, state = self.tick, self.path, self.sm.state
+        pose = t.pose
+        if t.tracking is None or p is None or pose is None or not pose.valid:
+            return None, ()
+        if state is S.FOLLOWING:
+            if t.tracking.index < len(p) - 2:
+                return None, ()
+            return past_end_m(float(p.x[-1]), float(p.y[-1]), float(p.heading[-1]), pose.e,
+                              pose.n), ()
+        if state in (S.ARMED, S.PAUSED):
+            s = t.tracking.s
+            point = engage_point(p.x, p.y, p.s, p.heading, pose.e, pose.n, pose.heading, s, s)
+            return None, engage_problems(point, pose.std_heading_rad, self.cfg.safety)
+        return None, ()
+
+    def _evaluate(self, now: float, *, commit: bool = True,
+                  acknowledged: bool = False) -> SafetyVerdict:
+        """The supervisor's verdict; ``commit`` False for requests (the debounce is kept),
+        ``acknowledged``: with the link latches and the bus fault as a reset leaves them."""
         t = self.tick
         fb = self.inputs.feedback
         fix = t.fix
-        return self.supervisor.evaluate(SafetyInputs(
+        if acknowledged:
+            imu, track_fb, remote = self.inputs.statuses_if_acknowledged(now)
+        else:
+            imu, track_fb, remote = (self.inputs.imu_status(now),
+                                     self.inputs.track_fb_status(now),
+                                     self.inputs.remote_status(now))
+        beyond, unfit = self._path_checks()
+        inputs = SafetyInputs(
             state=self.sm.state,
             gnss_t_rx=t.position_fix_t,
             fix_quality=fix.quality if fix is not None else 0,
             correction_age_s=fix.age_s if fix is not None else None,
-            imu=self.inputs.imu_status(now),
-            track_fb=self.inputs.track_fb_status(now),
-            remote=self.inputs.remote_status(now),
+            imu=imu,
+            track_fb=track_fb,
+            remote=remote,
             motor_faults=fb.faults if fb is not None else MotorFaults.NONE,
-            remote_estop=self._remote_estop,
-            can_bus_fault=self.bus.bus_fault,
+            remote_estop=self._remote_estop or self._estop_pulse,
+            can_bus_fault=self.bus.bus_fault and not acknowledged,
             estimator_valid=self.estimator.pose.valid,
             gnss_jump_streak=self.estimator.jump_streak,
             overrun_streak=self.overrun_streak,
             xte_m=(t.tracking.xte if t.tracking is not None and self.sm.state is S.FOLLOWING
                    else None),
-        ), now)
+            past_end_m=beyond,
+            no_progress=self._no_progress if self.sm.state is S.FOLLOWING else None,
+            engage_problems=unfit,
+        )
+        if commit:
+            return self.supervisor.evaluate(inputs, now)
+        return self.supervisor.check(inputs, now)
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
                  dt: float) -> TrackCommand:

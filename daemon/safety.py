@@ -10,15 +10,20 @@ listed in ``verdict.active``; it becomes a latched ``verdict.fault`` only in a
 state with an active run (ARMED / FOLLOWING / PAUSED).  In IDLE and FINISHED it
 is a warning that blocks ``start``; in FAULT it blocks ``reset``.
 
+Each condition's action (stop or e-stop) comes from the fault reaction table,
+:data:`daemon.fault_table.FAULT_TABLE`.
+
 The only memory here is the RTK debounce: the time the fix last became good.
+:meth:`SafetySupervisor.evaluate` (once per tick) updates it;
+:meth:`SafetySupervisor.check` (operator requests) reads it and changes nothing.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 
 from daemon.config import Config
+from daemon.fault_table import SafetyAction, action_of
 from daemon.faults import FaultCode
 from daemon.interlock import deck_allowed
 from daemon.states import MachineState
@@ -26,13 +31,6 @@ from drivers.freshness import LinkStatus
 from drivers.records import MotorFaults
 
 RTK_FIXED = 4  # GGA fix quality "RTK fixed"; every other value counts as degraded
-
-
-class SafetyAction(IntEnum):
-    NONE = 0  # full authority
-    CREEP = 1  # speed capped at speed_limit_mps, curvature kept
-    STOP = 2  # controlled stop ramp, then DriveMode.STOP
-    ESTOP = 3  # zero at once, DriveMode.ESTOP
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,12 +43,15 @@ class SafetyInputs:
     track_fb: LinkStatus
     remote: LinkStatus
     motor_faults: MotorFaults  # from the latest TRACK_FB
-    remote_estop: bool  # last received REMOTE_CMD e-stop flag (stays True until a frame clears it)
+    remote_estop: bool  # any REMOTE_CMD frame of this period asked for it, or the last one does
     can_bus_fault: bool  # bus error / bus-off / send failure
     estimator_valid: bool
     gnss_jump_streak: int  # consecutive GNSS epochs the estimator rejected as jumps
     overrun_streak: int  # RateKeeper.overrun_streak
     xte_m: float | None = None  # cross-track error while FOLLOWING, None otherwise
+    past_end_m: float | None = None  # FOLLOWING: distance beyond the path's end (< 0: before)
+    no_progress: str | None = None  # ProgressMonitor's finding while FOLLOWING, None: fine
+    engage_problems: tuple[str, ...] = ()  # why the pose is unfit to engage / resume here
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,6 +92,15 @@ class SafetySupervisor:
         self._good_since: float | None = None  # when the current good-fix spell began
 
     def evaluate(self, inputs: SafetyInputs, now: float) -> SafetyVerdict:
+        """The loop's evaluation of this tick (updates the RTK debounce)."""
+        verdict, self._good_since = self._verdict(inputs, now)
+        return verdict
+
+    def check(self, inputs: SafetyInputs, now: float) -> SafetyVerdict:
+        """The same evaluation for an operator request: reads the debounce, changes nothing."""
+        return self._verdict(inputs, now)[0]
+
+    def _verdict(self, inputs: SafetyInputs, now: float) -> tuple[SafetyVerdict, float | None]:
         cfg = self._cfg
         state = inputs.state
         conditions = self._conditions(inputs, now)
@@ -102,12 +112,13 @@ class SafetySupervisor:
         fixed = inputs.fix_quality == RTK_FIXED
         age_ok = (inputs.correction_age_s is None
                   or inputs.correction_age_s <= cfg.rtk.max_correction_age_s)
+        good_since = self._good_since
         if gnss_fresh and fixed and age_ok:
-            if self._good_since is None:
-                self._good_since = now
+            if good_since is None:
+                good_since = now
         else:
-            self._good_since = None
-        held = self._good_since is not None and now - self._good_since >= cfg.rtk.debounce_s
+            good_since = None
+        held = good_since is not None and now - good_since >= cfg.rtk.debounce_s
 
         if state in (_S.FOLLOWING, _S.PAUSED) and not inputs.estimator_valid:
             active += (FaultCode.INTERNAL,)
@@ -121,7 +132,8 @@ class SafetySupervisor:
                 reasons.append(f"correction age {inputs.correction_age_s:.1f} s > "
                                f"{cfg.rtk.max_correction_age_s:g} s (policy stop)")
 
-        if FaultCode.ESTOP in active or state is _S.ESTOP:
+        strongest = action_of(active)
+        if strongest is SafetyAction.ESTOP or state is _S.ESTOP:
             action, limit = SafetyAction.ESTOP, 0.0
         elif active or state is not _S.FOLLOWING:
             action, limit = SafetyAction.STOP, 0.0
@@ -134,12 +146,14 @@ class SafetySupervisor:
             action, limit = SafetyAction.STOP, 0.0
             reasons.append(f"RTK fix not yet held {cfg.rtk.debounce_s:g} s")
 
-        latch = state in _RUN_STATES and FaultCode.ESTOP not in active
+        latch = state in _RUN_STATES and strongest is SafetyAction.STOP
         fault = active[0] if active and latch else None
-        not_ready = bool(active) or not inputs.estimator_valid or not held
+        engage_ok = not inputs.engage_problems
+        not_ready = bool(active) or not inputs.estimator_valid or not held or not engage_ok
         if state in (_S.ARMED, _S.PAUSED) and not_ready and not active:
             reasons.append("waiting: " + ("estimator invalid" if not inputs.estimator_valid
-                                          else f"RTK fix not yet held {cfg.rtk.debounce_s:g} s"))
+                                          else f"RTK fix not yet held {cfg.rtk.debounce_s:g} s"
+                                          if not held else "; ".join(inputs.engage_problems)))
         return SafetyVerdict(
             action=action,
             speed_limit_mps=limit,
@@ -149,7 +163,7 @@ class SafetySupervisor:
             rtk_fix_held=held,
             active=active,
             reasons=tuple(reasons),
-        )
+        ), good_since
 
     # ------------------------------------------------------------------ rules
 
@@ -187,6 +201,12 @@ class SafetySupervisor:
                 abs(i.xte_m) <= cfg.safety.max_xte_m):  # NaN counts as off path
             found.append((FaultCode.OFF_PATH, f"cross-track error {i.xte_m:.2f} m > "
                           f"{cfg.safety.max_xte_m:g} m"))
+        if i.state is _S.FOLLOWING and i.past_end_m is not None and not (
+                i.past_end_m <= cfg.safety.past_end_margin_m):  # NaN counts as past the end
+            found.append((FaultCode.PAST_PATH_END, f"{i.past_end_m:.2f} m beyond the path's end "
+                          f"> {cfg.safety.past_end_margin_m:g} m"))
+        if i.state is _S.FOLLOWING and i.no_progress is not None:
+            found.append((FaultCode.NO_PROGRESS, f"no progress: {i.no_progress}"))
         return found
 
     def _degraded_reason(self, i: SafetyInputs, fixed: bool, age_ok: bool) -> str:

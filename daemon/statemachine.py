@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Collection
 from dataclasses import dataclass
 
+from daemon.fault_table import FAULTS, ResetRule
 from daemon.faults import FaultCode
 from daemon.safety import SafetyAction, SafetyVerdict
 from daemon.states import MachineState
@@ -105,14 +106,18 @@ class StateMachine:
 
     # ------------------------------------------------------------------ operator events
 
-    def start(self, has_path: bool, active: Collection[FaultCode] = ()) -> Outcome:
-        """Operator start: IDLE/FINISHED with an active path and no fault condition -> ARMED."""
+    def start(self, has_path: bool, active: Collection[FaultCode] = (),
+              unfit: Collection[str] = ()) -> Outcome:
+        """Operator start: IDLE/FINISHED with an active path, no fault condition and a pose
+        fit to engage (``unfit`` lists why not: distance, heading) -> ARMED."""
         if self._state not in (S.IDLE, S.FINISHED):
             return self._refuse("start", f"state {self._state.name}")
         if not has_path:
             return self._refuse("start", "no active path")
         if active:
             return self._refuse("start", f"{_names(active)} active")
+        if unfit:
+            return self._refuse("start", "; ".join(unfit))
         return self._go(S.ARMED, "operator start")
 
     def pause(self) -> Outcome:
@@ -137,8 +142,9 @@ class StateMachine:
             return self._refuse("reset", f"state {self._state.name}")
         cause = self._fault if self._state is S.FAULT else FaultCode.ESTOP
         if cause in active:
-            what = "e-stop still engaged" if cause is FaultCode.ESTOP else f"{cause.name} persists"
-            return self._refuse("reset", what)
+            released = FAULTS[cause].reset is ResetRule.ESTOP_RELEASED
+            return self._refuse("reset", "e-stop still engaged" if released
+                                else f"{cause.name} persists")
         return self._go(S.IDLE, f"operator reset of {cause.name}")
 
     # ------------------------------------------------------------------ loop events

@@ -4,11 +4,17 @@ The loop does ``for msg in bus.poll(now): inputs.feed(msg, now)`` and then reads
 ``latest_imu`` / ``feedback`` / ``remote`` / ``fuel`` (or drains the queues) and
 the link statuses.  A frame that fails its CRC, length or range check is
 counted on its monitor and dropped; nothing raises out of :meth:`feed`.
+
+REMOTE_CMD is not queued but summarised: :meth:`CanInputs.drain_remote` returns
+whether *any* valid frame since the last call asked for an e-stop, a pause or a
+resume, so a pulse is never lost, however short and however many frames follow.
 """
 
 from __future__ import annotations
 
+import copy
 from collections import deque
+from dataclasses import dataclass
 
 import can
 from cantools.database.can import Database
@@ -28,6 +34,17 @@ _RECEIVED = ("IMU_ACCEL", "IMU_GYRO", "IMU_ATTITUDE", "TRACK_FB", "REMOTE_CMD", 
 _QUEUE = 32
 
 
+@dataclass(frozen=True, slots=True)
+class RemotePeriod:
+    """The valid REMOTE_CMD frames since the last drain: the edges any of them asked for."""
+
+    frames: int
+    estop: bool  # some frame had EStop = 1
+    pause: bool
+    resume: bool
+    last: RemoteCommand  # the newest frame: the level that holds until a frame changes it
+
+
 class CanInputs:
     def __init__(self, timeouts: TimeoutConfig, db: Database | None = None):
         self._codec = E2ECodec(db or load_database())
@@ -42,7 +59,7 @@ class CanInputs:
         imu_cycle_s = (self._codec.message("IMU_ACCEL").cycle_time or 10) / 1000.0
         self._imu = ImuAssembler(pair_window_s=imu_cycle_s / 2)
         self._imu_queue: deque[ImuSample] = deque(maxlen=_QUEUE)
-        self._remote_queue: deque[RemoteCommand] = deque(maxlen=_QUEUE)
+        self._remote_period: RemotePeriod | None = None
         self.latest_imu: ImuSample | None = None
         self.attitude: ImuAttitude | None = None
         self.feedback: TrackFeedback | None = None
@@ -87,8 +104,11 @@ class CanInputs:
         elif name == "TRACK_FB":
             self.feedback = track_feedback(frame, now)
         elif name == "REMOTE_CMD":
-            self.remote = remote_command(frame, now)
-            self._remote_queue.append(self.remote)
+            cmd = self.remote = remote_command(frame, now)
+            seen = self._remote_period or RemotePeriod(0, False, False, False, cmd)
+            self._remote_period = RemotePeriod(seen.frames + 1, seen.estop or cmd.estop,
+                                               seen.pause or cmd.pause,
+                                               seen.resume or cmd.resume, cmd)
         else:
             self.fuel = fuel_sample(frame, now)
 
@@ -98,10 +118,9 @@ class CanInputs:
         self._imu_queue.clear()
         return out
 
-    def drain_remote(self) -> list[RemoteCommand]:
-        """REMOTE_CMD frames since the last call, oldest first (so no e-stop edge is lost)."""
-        out = list(self._remote_queue)
-        self._remote_queue.clear()
+    def drain_remote(self) -> RemotePeriod | None:
+        """The REMOTE_CMD frames since the last call (None: none), e-stop/pause edges kept."""
+        out, self._remote_period = self._remote_period, None
         return out
 
     def imu_status(self, now: float) -> LinkStatus:
@@ -114,6 +133,16 @@ class CanInputs:
 
     def remote_status(self, now: float) -> LinkStatus:
         return self.monitors["REMOTE_CMD"].status(now)
+
+    def statuses_if_acknowledged(self, now: float) -> tuple[LinkStatus, LinkStatus, LinkStatus]:
+        """(IMU, TRACK_FB, REMOTE_CMD) as they would be after :meth:`acknowledge`, which is
+        not done: a reset decides on these and acknowledges only if it is accepted."""
+        m = {n: copy.deepcopy(self.monitors[n])
+             for n in ("IMU_ACCEL", "IMU_GYRO", "TRACK_FB", "REMOTE_CMD")}
+        for monitor in m.values():
+            monitor.acknowledge()
+        return (worst(m["IMU_ACCEL"].status(now), m["IMU_GYRO"].status(now)),
+                m["TRACK_FB"].status(now), m["REMOTE_CMD"].status(now))
 
     def attitude_status(self, now: float) -> LinkStatus:
         return self.monitors["IMU_ATTITUDE"].status(now)

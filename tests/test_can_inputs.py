@@ -112,7 +112,9 @@ def test_counter_jump_latches_but_keeps_data_repeat_drops_data() -> None:
     assert inp.remote.estop  # the repeated frame's data was refused
     c = inp.monitors["REMOTE_CMD"].counters
     assert (c.counter_jumps, c.repeats, c.good) == (1, 1, 4)
-    assert [r.estop for r in inp.drain_remote()] == [False, False, False, True]
+    period = inp.drain_remote()
+    assert period is not None and period.frames == 4 and period.estop and period.pause
+    assert period.last.estop and inp.drain_remote() is None
     inp.acknowledge()
     inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 9), 0.25)
     assert inp.remote_status(0.25) is LinkStatus.OK  # continuity restarts after acknowledge

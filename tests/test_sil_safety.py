@@ -426,8 +426,8 @@ def _slope(lateral: float) -> Action:
 def test_cross_track_error_stops_off_path(limit: float) -> None:
     """From T_FAULT the machine slides sideways faster than any controller can hold it.
 
-    Nobody drives it back, so a reset + start far off the path must trip OFF_PATH again
-    instead of driving (and it must not move while doing so)."""
+    Nobody drives it back, so after a reset the start far off the path is refused with the
+    distance as its reason (the engagement check) instead of driving."""
     op = Operator([])
     op.actions = [(T_FAULT, _slope(0.6)), (6.0, _slope(0.0)), (8.0, reset_and_start(op))]
     r = run(configured(safety={"max_xte_m": limit}), op=op, duration=10.0)
@@ -438,7 +438,9 @@ def test_cross_track_error_stops_off_path(limit: float) -> None:
     # latency) sees it, so the estimate trails the truth by ~0.2 m at 0.6 m/s
     assert limit <= abs(r.result.series["xte"][det]) <= limit + 0.25
     assert r.reply("reset", 8.0)["ok"]
-    assert r.op.ticks[-1].state is S.FAULT and r.op.ticks[-1].fault is FaultCode.OFF_PATH
+    refused = r.reply("start", 8.0)
+    assert not refused["ok"] and "m from the path" in refused["error"], refused
+    assert r.op.ticks[-1].state is S.IDLE
     assert np.all(r.speed[det + int(np.argmax(r.speed[det:] < AT_REST)):] < AT_REST)
 
 
