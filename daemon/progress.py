@@ -71,7 +71,9 @@ class ProgressMonitor:
 
     def update(self, x: ProgressSample) -> str | None:
         last = self._last
-        if not x.driving or last is None or last.kind is not x.kind or not x.t > last.t:
+        window = self._limits.progress_window_s
+        if (not x.driving or last is None or last.kind is not x.kind
+                or not 0.0 < x.t - last.t < window):  # a gap in the ticks: start again
             self.reset()
             if x.driving:
                 self._last = x
@@ -92,14 +94,14 @@ class ProgressMonitor:
         self._last = x
         hist = self._history
         hist.append((x.t, self._progress, self._travel))
-        window = self._limits.progress_window_s
         while len(hist) > 2 and x.t - hist[1][0] >= window:
             hist.popleft()
         t0, p0, d0 = hist[0]
         if x.t - t0 < window:
             return None
         progress, travel = self._progress - p0, self._travel - d0
-        if travel < self._min_travel[x.kind] or progress >= self._limits.progress_min_ratio * travel:
+        enough = progress >= self._limits.progress_min_ratio * travel
+        if travel < self._min_travel[x.kind] or enough:
             return None
         if x.kind is ProgressKind.ALONG_PATH:
             return (f"{progress:.2f} m along the path in {x.t - t0:.1f} s while the tracks "

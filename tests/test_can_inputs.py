@@ -196,3 +196,56 @@ def test_frames_through_a_virtual_bus_reach_the_records() -> None:
     finally:
         sender.shutdown()
         receiver.shutdown()
+
+
+def remote(c: int, estop: int = 0, pause: int = 0, resume: int = 0) -> can.Message:
+    return frame("REMOTE_CMD", {"EStop": estop, "Pause": pause, "Resume": resume}, c % 16)
+
+
+def test_estop_pulses_in_one_period_are_kept_whatever_follows() -> None:
+    """The observed case: five EStop=1 frames, each followed within 1 ms by EStop=0."""
+    inp = CanInputs(TIMEOUTS)
+    c = 0
+    for k in range(5):
+        inp.feed(remote(c, estop=1), 0.001 * (2 * k))
+        inp.feed(remote(c + 1), 0.001 * (2 * k) + 0.0005)
+        c += 2
+    period = inp.drain_remote()
+    assert period is not None and period.frames == 10
+    assert period.estop and not period.last.estop  # the edge counts, the level is released
+    assert inp.drain_remote() is None
+
+
+def test_a_pause_edge_survives_a_flood_of_frames_in_one_period() -> None:
+    """More REMOTE_CMD frames in one period than any queue holds: the first one's pause stays."""
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(remote(0, pause=1), 0.0)
+    for c in range(1, 200):
+        inp.feed(remote(c), 1e-5 * c)
+    period = inp.drain_remote()
+    assert period is not None and period.frames == 200 and period.pause and not period.estop
+
+
+def test_corrupt_remote_frames_do_not_count_as_edges() -> None:
+    inp = CanInputs(TIMEOUTS)
+    bad = remote(0, estop=1)
+    bad.data = bytearray(bad.data)
+    bad.data[0] ^= 0xFF  # CRC byte
+    inp.feed(bad, 0.0)
+    assert inp.drain_remote() is None
+    assert inp.remote_status(0.0) is LinkStatus.CRC
+
+
+def test_statuses_if_acknowledged_do_not_acknowledge() -> None:
+    inp = CanInputs(TIMEOUTS)
+    inp.feed(accel(0), 0.0)
+    inp.feed(gyro(0), 0.0)
+    inp.feed(fb(0), 0.0)
+    inp.feed(remote(0), 0.0)
+    inp.feed(fb(5), 0.01)  # counter jump: latched
+    inp.feed(remote(3), 0.01)
+    assert inp.track_fb_status(0.02) is LinkStatus.COUNTER
+    assert inp.statuses_if_acknowledged(0.02) == (LinkStatus.OK, LinkStatus.OK, LinkStatus.OK)
+    assert inp.track_fb_status(0.02) is LinkStatus.COUNTER  # still latched
+    assert inp.remote_status(0.02) is LinkStatus.COUNTER
+    assert inp.statuses_if_acknowledged(0.5)[:2] == (LinkStatus.STALE, LinkStatus.STALE)

@@ -51,6 +51,7 @@ EXPECTED_STOP = {
     "rtk-float": "RTK_LOST",
     "rtk-single": "RTK_LOST",
     "gnss-no-fix": "RTK_LOST",  # quality 0 while the last position is still fresh
+    "gnss-position-frozen": "NO_PROGRESS",  # the tracks move, the estimate does not
     "correction-loss": "CORRECTION_AGE",
     "imu-timeout": "IMU_TIMEOUT",
     "feedback-loss": "TRACK_FB_TIMEOUT",

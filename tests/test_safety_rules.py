@@ -68,6 +68,9 @@ RULES = [
     ("remote_counter", dict(remote=L.COUNTER), FaultCode.REMOTE_COUNTER),
     ("gnss_jumps", dict(gnss_jump_streak=3), FaultCode.GNSS_JUMP),
     ("estimator", dict(estimator_valid=False), FaultCode.INTERNAL),
+    ("past_end", dict(past_end_m=0.51), FaultCode.PAST_PATH_END),
+    ("past_end_nan", dict(past_end_m=math.nan), FaultCode.PAST_PATH_END),
+    ("no_progress", dict(no_progress="0.00 m along the path in 2.0 s"), FaultCode.NO_PROGRESS),
 ]
 
 
@@ -81,7 +84,8 @@ def test_each_rule_stops_with_its_named_fault(change, code):
 
 
 @pytest.mark.parametrize(("change", "code"), [r[1:] for r in RULES if r[0] not in
-                                              ("off_path", "off_path_nan", "estimator")])
+                                              ("off_path", "off_path_nan", "estimator",
+                                               "past_end", "past_end_nan", "no_progress")])
 def test_conditions_are_warnings_while_idle(change, code):
     for state in (S.IDLE, S.FINISHED):
         v = warmed().evaluate(healthy(state=state, **change), NOW)
@@ -218,3 +222,32 @@ def test_timed_out_gnss_breaks_the_debounce():
     sup = warmed()
     sup.evaluate(healthy(NOW, gnss_t_rx=NOW - 2.0), NOW)
     assert not sup.evaluate(healthy(NOW + 0.5), NOW + 0.5).rtk_fix_held
+
+
+def test_within_the_past_end_margin_or_before_the_end_is_fine():
+    for beyond in (-30.0, 0.0, 0.5):
+        v = warmed().evaluate(healthy(past_end_m=beyond), NOW)
+        assert v.action is SafetyAction.NONE and v.active == ()
+
+
+@pytest.mark.parametrize("state", [S.ARMED, S.PAUSED, S.IDLE])
+def test_path_findings_count_only_while_following(state):
+    v = warmed().evaluate(healthy(state=state, past_end_m=3.0, no_progress="stuck"), NOW)
+    assert FaultCode.PAST_PATH_END not in v.active and FaultCode.NO_PROGRESS not in v.active
+
+
+@pytest.mark.parametrize("state", [S.ARMED, S.PAUSED])
+def test_engage_problems_keep_engage_and_resume_waiting_with_the_reason(state):
+    why = "15.00 m from the path at s = 0.00 m (limit 0.5 m)"
+    v = warmed().evaluate(healthy(state=state, xte_m=None, engage_problems=(why,)), NOW)
+    assert not v.ready and v.fault is None and v.active == ()
+    assert v.reasons == (f"waiting: {why}",)
+    assert warmed().evaluate(healthy(state=state, xte_m=None), NOW).ready
+
+
+def test_check_reads_the_debounce_but_never_changes_it():
+    """An operator request evaluates too; it must not restart the RTK debounce."""
+    sup = warmed()
+    late = sup.check(healthy(gnss_t_rx=NOW - 1.0, fix_quality=5), NOW)
+    assert not late.rtk_fix_held
+    assert sup.evaluate(healthy(), NOW + 0.02).rtk_fix_held

@@ -9,6 +9,7 @@ PLANT_FAULTS = {
     "rtk-float": "fix quality 5 (float noise and wandering bias)",
     "rtk-single": "fix quality 1 (metre-level error)",
     "gnss-no-fix": "GGA with quality 0 and empty position fields",
+    "gnss-position-frozen": "the position stays where it was while the UTC time advances",
     "correction-loss": "RTK corrections stop: age grows, fixed -> float -> single",
     "imu-timeout": "IMU frames stop",
     "feedback-loss": "TRACK_FB frames stop (the motor controller still acts)",

@@ -85,6 +85,8 @@ class GnssReceiver:
         self._single_bias = _Bias(params.single_bias_m, params.single_bias_tau_s, normal)
         self.forced_quality: int | None = None  # fault injection: rtk-float / single / no-fix
         self.corrections_lost_at: float | None = None
+        self.freeze_position = False  # fault injection: gnss-position-frozen
+        self._frozen: tuple[float, float, float] | None = None
         self.quality = QUALITY_RTK_FIXED
         self._last_t: float | None = None
 
@@ -128,6 +130,11 @@ class GnssReceiver:
         me = ae + bias[0] + sigma * normal()
         mn = an + bias[1] + sigma * normal()
         mu = bias[2] + 2.0 * sigma * normal()
+        if self.freeze_position:  # a receiver stuck on one solution, its clock still running
+            self._frozen = self._frozen or (me, mn, mu)
+            me, mn, mu = self._frozen
+        else:
+            self._frozen = None
         lat, lon, h = pymap3d.enu2geodetic(me, mn, mu, p.origin_lat_deg, p.origin_lon_deg,
                                            p.origin_alt_m)
         utc = p.start_utc + timedelta(seconds=t)

@@ -247,6 +247,8 @@ class Plant:
         elif kind in _FORCED_QUALITY:
             forced = [_FORCED_QUALITY[k] for k in _FORCED_QUALITY if k in self.active_faults]
             self.gnss.forced_quality = min(forced) if forced else None
+        elif kind == "gnss-position-frozen":
+            self.gnss.freeze_position = active
         elif kind == "correction-loss":
             self.gnss.corrections_lost_at = self.t if active else None
 

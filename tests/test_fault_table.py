@@ -1,0 +1,73 @@
+"""The fault reaction table: complete, used by the supervisor, and shown in docs/safety.md."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from test_safety_rules import NOW, RULES, healthy, warmed
+
+from daemon import fault_table
+from daemon.fault_table import FAULT_TABLE, FAULTS, ResetRule, SafetyAction
+from daemon.faults import FaultCode
+from daemon.safety import SafetyAction as SupervisorAction
+from daemon.statemachine import StateMachine
+from daemon.states import MachineState as S
+from drivers.freshness import LinkStatus
+
+
+def test_every_fault_code_has_exactly_one_row() -> None:
+    codes = [row.code for row in FAULT_TABLE]
+    assert sorted(codes) == sorted(FaultCode) and len(codes) == len(set(codes))
+    assert all(row.condition and row.reaction for row in FAULT_TABLE)
+
+
+def test_reserved_codes_have_their_rows() -> None:
+    for code in (FaultCode.GNSS_STALE, FaultCode.NO_PROGRESS, FaultCode.PAST_PATH_END):
+        assert FAULTS[code].action is SafetyAction.STOP
+
+
+def test_the_supervisor_uses_the_table_action_names() -> None:
+    assert SupervisorAction is SafetyAction
+
+
+@pytest.mark.parametrize(("change", "code"), [r[1:] for r in RULES], ids=[r[0] for r in RULES])
+def test_each_rule_acts_as_its_row_says(change, code) -> None:
+    v = warmed().evaluate(healthy(**change), NOW)
+    assert v.active[0] is code and v.action is FAULTS[code].action
+
+
+def test_a_changed_row_changes_the_reaction(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The table is the one copy: make IMU_TIMEOUT an e-stop and the supervisor e-stops."""
+    row = dataclasses.replace(FAULTS[FaultCode.IMU_TIMEOUT], action=SafetyAction.ESTOP)
+    monkeypatch.setitem(FAULTS, FaultCode.IMU_TIMEOUT, row)
+    v = warmed().evaluate(healthy(imu=LinkStatus.STALE), NOW)
+    assert v.action is SafetyAction.ESTOP and v.fault is None
+
+
+def test_reset_wording_follows_the_reset_rule() -> None:
+    assert FAULTS[FaultCode.ESTOP].reset is ResetRule.ESTOP_RELEASED
+    sm = StateMachine()
+    sm.estop("test")
+    assert sm.reset([FaultCode.ESTOP]).reason == "reset refused: e-stop still engaged"
+    sm = StateMachine()
+    sm.start(True)
+    sm.fault(FaultCode.IMU_TIMEOUT)
+    assert sm.state is S.FAULT
+    assert sm.reset([FaultCode.IMU_TIMEOUT]).reason == "reset refused: IMU_TIMEOUT persists"
+
+
+def test_docs_safety_md_is_current() -> None:
+    assert fault_table.main(["--check"]) == 0, "run: python -m daemon.fault_table"
+    doc = fault_table.DOC_PATH.read_text()
+    for row in FAULT_TABLE:
+        assert f"| {int(row.code)} | {row.code.name} |" in doc
+
+
+def test_updated_doc_replaces_only_the_block() -> None:
+    begin, end = fault_table.BEGIN, fault_table.END
+    text = f"# Safety\n\nprose before\n\n{begin}\nSTALE BLOCK\n{end}\n\nafter\n"
+    new = fault_table.updated_doc(text)
+    assert new.startswith("# Safety\n\nprose before\n\n") and new.endswith("\n\nafter\n")
+    assert "STALE BLOCK" not in new and fault_table.updated_doc(new) == new
+    assert fault_table.BEGIN in fault_table.updated_doc("# Safety\n")
