@@ -55,9 +55,8 @@ class FaultRow:
 
 _REACTION_TEXT = {
     SafetyAction.NONE: "-",
-    SafetyAction.STOP: "controlled stop, deck off; FAULT latched in ARMED / FOLLOWING / PAUSED "
-                       "(a warning that blocks `start` elsewhere)",
-    SafetyAction.ESTOP: "zero at once (DriveMode.ESTOP), deck off; ESTOP latched in every state",
+    SafetyAction.STOP: "controlled stop, deck off, FAULT",  # latched in ARMED/FOLLOWING/PAUSED
+    SafetyAction.ESTOP: "zero at once (DriveMode.ESTOP), deck off, ESTOP",  # in every state
 }
 
 _F, _A, _R = FaultCode, SafetyAction, ResetRule
