@@ -158,10 +158,12 @@ class GuidanceCore:
     def request(self, cmd: str, now: float, peer: str = "") -> dict[str, Any]:
         """Operator command (control socket, REMOTE_CMD, SIL): start|pause|resume|stop|reset."""
         self.counters.operator_requests += 1
-        verdict = self._evaluate(now, commit=False)
         outcome: Outcome
-        if cmd == "start":
-            outcome = self.sm.start(self.path is not None, verdict.active,
+        if cmd == "stop":  # first, and without any evaluation that could hold it up
+            outcome = self.sm.stop()
+        elif cmd == "start":
+            outcome = self.sm.start(self.path is not None,
+                                    self._evaluate(now, commit=False).active,
                                     self._start_problems())
             if outcome.accepted and self.path is not None:
                 self.tracker = PathTracker(self.path, self.cfg.guidance, self.cfg.vehicle,
@@ -170,9 +172,8 @@ class GuidanceCore:
         elif cmd == "pause":
             outcome = self.sm.pause()
         elif cmd == "resume":
+            verdict = self._evaluate(now, commit=False)
             outcome = self.sm.resume(verdict.ready, "; ".join(verdict.reasons) or "not ready")
-        elif cmd == "stop":
-            outcome = self.sm.stop()
         elif cmd == "reset":
             # decided on the links as the reset's acknowledgement would leave them; a refused
             # reset changes nothing (no latch acknowledged, no bus fault cleared)

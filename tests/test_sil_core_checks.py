@@ -170,3 +170,18 @@ def test_a_reset_refused_in_fault_acknowledges_no_latch() -> None:
     assert r.reply("reset", 5.5) == {"ok": False, "state": "FAULT",
                                     "error": "reset refused: IMU_TIMEOUT persists"}
     assert seen == ["crc"]
+
+
+def test_stop_needs_no_evaluation_to_get_through() -> None:
+    """`stop` is decided before anything else: an evaluation that fails cannot hold it up."""
+    op = Operator([])
+
+    def broken_links_then_stop(core: GuidanceCore, _plant: Plant, now: float) -> None:
+        def boom(_now: float) -> None:
+            raise RuntimeError("link status unavailable")
+        core.inputs.imu_status = boom  # type: ignore[method-assign]
+        op.replies.append((now, "stop", core.request("stop", now, peer="test")))
+    op.actions = [(T_FAULT, broken_links_then_stop)]
+    r = run(BASE, op=op, duration=6.0)
+    assert r.reply("stop", T_FAULT) == {"ok": True, "state": "IDLE", "reason": "operator stop"}
+    assert r.speed[-1] < AT_REST
