@@ -10,7 +10,7 @@ import struct
 import pytest
 from crccheck.crc import Crc24LteA
 
-from drivers.gnss.framer import NmeaFramer, ubx_checksum
+from drivers.gnss.framer import NmeaFramer
 
 GGA = "GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
 RMC = "GNRMC,101500.00,A,5200.0106,N,00500.0136,E,1.555,0.00,120526,,,R,S"
@@ -58,8 +58,11 @@ def test_crc24q_is_the_rtcm_crc():
 
 
 def test_ubx_checksum_matches_manual_loop():
-    frame = ubx(0x01, 0x07, bytes(range(92)))
-    assert ubx_checksum(frame[2:-2]) == (frame[-2], frame[-1])
+    # the framer's prefix-sum Fletcher against the manual's loop, at several offsets
+    for lead in (b"", b"x", b"\xb5" * 7):
+        frame = ubx(0x01, 0x07, bytes(range(92)))
+        _, c = run(lead + frame)
+        assert c.ubx_frames == 1 and c.bytes_binary == len(frame)
 
 
 def test_sentences_in_order_with_types_and_bytes():
