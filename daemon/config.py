@@ -108,6 +108,8 @@ class LoopConfig:
 @dataclass(frozen=True)
 class TimeoutConfig:
     gnss_s: float = setting(0.25, "no GNSS epoch for this long -> GNSS_TIMEOUT", lo=0.05, hi=10.0)
+    gnss_stale_s: float = setting(0.25, "GGA UTC time not advancing for this long (or going "
+                                  "back) -> GNSS_STALE", lo=0.05, hi=10.0)
     imu_s: float = setting(0.05, "IMU frame age limit -> IMU_TIMEOUT", lo=0.005, hi=2.0)
     track_fb_s: float = setting(0.1, "TRACK_FB age limit -> TRACK_FB_TIMEOUT", lo=0.01, hi=2.0)
     remote_s: float = setting(0.0, "REMOTE_CMD age limit (0: remote optional)", lo=0.0, hi=10.0)
@@ -399,8 +401,8 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
                       f"> {cfg.safety.stop_within_s:g} s")
     # A stop is measured from the moment an input goes silent: detection, then the ramp.
     t = cfg.timeouts
-    slowest = max((t.gnss_s, "timeouts.gnss_s"), (t.imu_s, "timeouts.imu_s"),
-                  (t.track_fb_s, "timeouts.track_fb_s"))
+    slowest = max((t.gnss_s, "timeouts.gnss_s"), (t.gnss_stale_s, "timeouts.gnss_stale_s"),
+                  (t.imu_s, "timeouts.imu_s"), (t.track_fb_s, "timeouts.track_fb_s"))
     stop_after_loss = slowest[0] + v.max_speed_mps / v.max_decel_mps2
     if stop_after_loss > cfg.safety.stop_within_s + 1e-9:
         errors.append(f"safety.stop_within_s: {slowest[1]} + a stop from vehicle.max_speed_mps "

@@ -41,6 +41,7 @@ from daemon.stopramp import ESTOPPED, STOPPED, creep_limit, stop_step
 from drivers.can_inputs import CanInputs
 from drivers.canbus import CanBus
 from drivers.gnss.enu import LocalFrame
+from drivers.gnss.freshness import UtcMonitor
 from drivers.implement import ImplementCommander
 from drivers.records import (
     DriveMode,
@@ -112,6 +113,7 @@ class GuidanceCore:
         self.inputs = CanInputs(cfg.timeouts)
         self.estimator = PoseEstimator.from_config(cfg)
         self.supervisor = SafetySupervisor(cfg)
+        self.gnss_time = UtcMonitor(cfg.timeouts.gnss_stale_s)  # GNSS_STALE
         self.sm = StateMachine()
         self.controller = controller or make_controller(cfg.control.controller, cfg.control,
                                                         cfg.vehicle)
@@ -270,6 +272,8 @@ class GuidanceCore:
             if not rec.has_position:
                 return
             t.position_fix_t = rec.t_rx
+            if not self.gnss_time.observe(rec.utc, rec.t_rx):
+                return  # stale content (repeated, old or undated): not fused
             if self.frame is None:
                 self.counters.fixes_without_frame += 1
                 return
@@ -305,6 +309,7 @@ class GuidanceCore:
             overrun_streak=self.overrun_streak,
             xte_m=(t.tracking.xte if t.tracking is not None and self.sm.state is S.FOLLOWING
                    else None),
+            gnss_stale=self.gnss_time.stale(now),
         ), now)
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
@@ -396,6 +401,7 @@ class GuidanceCore:
             "counters": {
                 "core": asdict(self.counters),
                 "estimator": asdict(self.estimator.counters),
+                "gnss_time": asdict(self.gnss_time.counters),
                 "bus": {k: getattr(self.bus, k) for k in (
                     "frames_rx", "frames_tx", "rx_errors", "tx_errors", "tx_buffer_full",
                     "error_frames", "bus_off", "opens", "open_failures")},

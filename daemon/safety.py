@@ -51,6 +51,7 @@ class SafetyInputs:
     gnss_jump_streak: int  # consecutive GNSS epochs the estimator rejected as jumps
     overrun_streak: int  # RateKeeper.overrun_streak
     xte_m: float | None = None  # cross-track error while FOLLOWING, None otherwise
+    gnss_stale: str | None = None  # drivers.gnss.freshness.UtcMonitor.stale(now): why, or None
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,6 +180,8 @@ class SafetySupervisor:
         elif now - i.gnss_t_rx > cfg.timeouts.gnss_s:
             found.append((FaultCode.GNSS_TIMEOUT, f"no GNSS position epoch for "
                           f"{now - i.gnss_t_rx:.2f} s > {cfg.timeouts.gnss_s:g} s"))
+        if i.gnss_stale is not None:
+            found.append((FaultCode.GNSS_STALE, i.gnss_stale))
         if i.gnss_jump_streak >= cfg.safety.max_gnss_jumps:
             found.append((FaultCode.GNSS_JUMP, f"{i.gnss_jump_streak} GNSS jumps in a row"))
         if i.overrun_streak >= cfg.loop.overrun_streak_limit:
