@@ -81,6 +81,12 @@ class GnssConfig:
     reopen_backoff_max_s: float = setting(5.0, "longest re-open delay", lo=0.1, hi=300.0)
     max_line_bytes: int = setting(120, "longest NMEA sentence accepted (NMEA 0183 says 82)",
                                   lo=82, hi=4096)
+    max_read_bytes: int = setting(2048, "bytes read and framed per loop period at most "
+                                  "(50 Hz: 100 kB/s, above 921600 baud)", lo=256, hi=65536)
+    max_backlog_bytes: int = setting(2048, "more than this still waiting after a full read: "
+                                     "the backlog is discarded (counted)", lo=0, hi=1_000_000)
+    max_records_per_poll: int = setting(32, "GNSS sentences parsed per loop period at most "
+                                        "(the newest; older ones counted)", lo=4, hi=1024)
 
 
 @dataclass(frozen=True)

@@ -233,3 +233,92 @@ def test_type_counters_are_bounded():
 def test_too_small_line_limit_is_refused():
     with pytest.raises(ValueError, match="max_line_bytes"):
         NmeaFramer(max_line_bytes=5)
+
+
+# ------------------------------------------------------------- cost on hostile streams
+# Deterministic measures of work (calls, checksum evaluations), never wall-clock time.
+
+
+def _count_calls(monkeypatch, name: str) -> list[int]:
+    calls = [0]
+    method = getattr(NmeaFramer, name)
+
+    def counted(self, *args, **kwargs):
+        calls[0] += 1
+        return method(self, *args, **kwargs)
+    monkeypatch.setattr(NmeaFramer, name, counted)
+    return calls
+
+
+def test_rtcm_like_junk_costs_no_crc_and_no_python_per_candidate(monkeypatch):
+    """Issue 10 case 5: one 4 KB read of ``\\xd3\\x03`` repeated took seconds, a pure-Python
+    CRC-24Q on every 0xD3 (length 979, message number 61: not a plausible header)."""
+    calls = _count_calls(monkeypatch, "_rtcm")
+    framer = NmeaFramer()
+    assert framer.feed(b"\xd3\x03" * 2048) == []
+    framer.flush()
+    c = framer.counters
+    assert c.rtcm_bad_crc + c.rtcm_frames == 0  # no CRC evaluated at all
+    assert calls[0] <= 3  # only the last bytes, where a header may be cut off
+    assert c.bytes_skipped == 4096 and balanced(c)
+    out, c = run(b"\xd3\x03" * 2048 + nmea(GGA))
+    assert [s.kind for s in out] == ["GGA"]
+
+
+def test_dollar_flood_is_not_a_python_step_per_byte(monkeypatch):
+    calls = _count_calls(monkeypatch, "_sentence")
+    out, c = run(b"$" * 100_000 + nmea(GGA) + b"$A" * 10_000 + b"\x00" + nmea(RMC))
+    assert [s.kind for s in out] == ["GGA", "RMC"]
+    assert c.no_checksum == 100_000 + 10_000 and balanced(c)  # the GGA has the last $
+    assert calls[0] == 0
+
+
+def test_sync_floods_and_long_lines_cost_no_python_per_byte(monkeypatch):
+    ubx_calls = _count_calls(monkeypatch, "_ubx")
+    sentence_calls = _count_calls(monkeypatch, "_sentence")
+    data = (b"\xb5\x62" * 50_000 + nmea(GGA) + b"A" * 100_000 + b"\r\n"
+            + b"$GPTXT," + b"X" * 100_000 + b"\r\n" + nmea(RMC))
+    out, c = run(data)
+    assert [s.kind for s in out] == ["GGA", "RMC"] and c.overlong == 1 and balanced(c)
+    assert ubx_calls[0] == 0 and sentence_calls[0] == 1
+
+
+def test_near_valid_frames_with_huge_lengths_cost_one_bounded_check_each(monkeypatch):
+    """Plausible headers (sync, class / message number, reserved bits) with the largest
+    lengths, every few bytes: each costs one checksum, the UBX one O(1), the RTCM3 CRC
+    over at most 1026 bytes in C; nothing waits for more than one frame."""
+    from drivers.gnss import framer as module
+
+    crc_bytes = [0, 0]
+    crc = module._CRC24Q
+
+    class Counting:
+        @staticmethod
+        def calc(data):
+            crc_bytes[0] += 1
+            crc_bytes[1] += len(data)
+            return crc.calc(data)
+    monkeypatch.setattr(module, "_CRC24Q", Counting)
+    ubx_headers = b"\xb5\x62\x01\x07\xff\x0f" * 2000  # 4095-byte payload claimed
+    out, c = run(ubx_headers + nmea(GGA))
+    assert [s.kind for s in out] == ["GGA"] and balanced(c)
+    assert c.ubx_bad_checksum <= 2000
+    rtcm_headers = b"\xd3\x03\xff\x3e" * 4000  # 1023 bytes, message 1005 claimed
+    out, c = run(rtcm_headers + nmea(GGA))
+    assert [s.kind for s in out] == ["GGA"] and balanced(c)
+    assert crc_bytes[0] == c.rtcm_bad_crc <= 4000
+    assert crc_bytes[1] <= 1026 * crc_bytes[0]
+
+
+def test_rtcm_message_number_and_length_are_checked_before_the_crc():
+    for head in (b"\xd3\x00\x01\x3e\xd0",  # length 1: no room for a message number
+                 b"\xd3\x00\x13\x00\x00",  # message number 0
+                 b"\xd3\x00\x13\xf9\x00"):  # 3984: between the standard and proprietary ranges
+        out, c = run(head + bytes(22) + nmea(GGA))
+        assert len(out) == 1 and c.rtcm_bad_crc == 0 and balanced(c)
+    empty = b"\xd3\x00\x00\x47\xea\x4b"  # the empty (keep-alive) frame
+    out, c = run(empty + nmea(GGA))
+    assert len(out) == 1 and c.rtcm_frames == 1 and c.bytes_binary == 6
+    proprietary = rtcm(4072, bytes(10))  # u-blox proprietary
+    out, c = run(proprietary + nmea(GGA))
+    assert c.rtcm_frames == 1 and c.bytes_binary == len(proprietary)

@@ -140,3 +140,31 @@ def test_checksum_valid_garbage_fields_never_raise(body, kind):
     assert c["sentences"] == 1
     assert sum(v for k, v in c.items() if k.startswith("records_")) + c["unparsed"] + \
         c["no_data"] == 1
+
+
+# Bytes that start or shape something: sync bytes, plausible RTCM3 / UBX header bytes,
+# '$', '*', line ends, '#', hex digits, a letter.  Streams drawn from these hit every
+# path of the framer (vectorised candidates, the tail of a buffer, junk runs, '$' runs).
+HOSTILE = st.sampled_from(b"\xd3\x00\x03\xff\x3e\xfa\xb5\x62\x01\x07\x10$*\r\n#AG0")
+hostile = st.lists(st.one_of(HOSTILE.map(lambda b: bytes((b,))), st.sampled_from(PIECES)),
+                   max_size=300).map(b"".join)
+
+
+@examples(200)
+@given(data=hostile, cuts=st.lists(st.integers(0, 10_000), max_size=12),
+       max_line=st.integers(11, 120))
+def test_hostile_streams_chunking_never_changes_the_result(data, cuts, max_line):
+    whole, c_whole = decode_in_chunks(data, [], max_line)
+    split, c_split = decode_in_chunks(data, cuts, max_line)
+    assert split == whole and c_split == c_whole
+    assert c_whole["bytes_total"] == len(data) == (
+        c_whole["bytes_sentence"] + c_whole["bytes_binary"] + c_whole["bytes_skipped"])
+
+
+@examples(100)
+@given(data=hostile)
+def test_hostile_streams_one_byte_at_a_time_equal_whole(data):
+    a, b = NmeaFramer(), NmeaFramer()
+    one = [s for i in range(len(data)) for s in a.feed(data[i:i + 1])] + a.flush()
+    assert one == b.feed(data) + b.flush()
+    assert a.counters == b.counters

@@ -116,11 +116,82 @@ def test_missing_device_never_raises():
 
 def test_from_config():
     cfg = GnssConfig(port="loop://", baud=9600, reopen_backoff_s=0.2, reopen_backoff_max_s=1.0,
-                     max_line_bytes=90)
+                     max_line_bytes=90, max_read_bytes=512, max_backlog_bytes=1000,
+                     max_records_per_poll=8)
     reader = GnssReader.from_config(cfg)
     assert (reader.port, reader.baud, reader.backoff_s, reader.backoff_max_s) == (
         "loop://", 9600, 0.2, 1.0)
     assert reader.decoder.framer.max_line_bytes == 90
+    assert (reader.read_cap, reader.max_backlog, reader.decoder.max_records) == (512, 1000, 8)
+
+
+def test_missing_port_names_the_port_and_the_reason():
+    reader = GnssReader("/dev/does-not-exist-gnss", 115200)
+    reader.poll(0.0)
+    assert reader.last_error is not None and reader.last_error.startswith("open failed")
+    assert "/dev/does-not-exist-gnss" in reader.last_error
+    reader = GnssReader("loop://", 115200)
+    reader.poll(0.0)
+    assert reader.connected and reader.last_error is None
+    reader.close()
+
+
+@pytest.mark.parametrize("junk", [b"\xd3\x03", b"$", b"\xb5\x62\x01\x07\xff\x0f",
+                                  bytes(range(256))])
+def test_one_poll_reads_and_frames_a_bounded_amount_whatever_the_stream(junk):
+    """A flood of any content at the fastest rate the port takes (the kernel buffer is
+    filled before every poll): each poll frames at most read_cap bytes, a backlog beyond
+    max_backlog is discarded and counted, and the framer does not bridge the gap."""
+    master, path = make_pty()
+    os.set_blocking(master, False)
+    reader = GnssReader(path, 115200, read_cap=512, max_backlog=1024)
+    reader.poll(0.0)
+    flood = junk * (4096 // len(junk) + 1)
+    written = 0
+    framed = []
+    for k in range(1, 21):
+        try:
+            while True:
+                written += os.write(master, flood)
+        except BlockingIOError:  # the port's buffer is full
+            pass
+        before = reader.counters["bytes_total"]
+        reader.poll(0.02 * k)
+        framed.append(reader.counters["bytes_total"] - before)
+    c = reader.counters
+    assert max(framed) <= 512 and c["bytes_read"] <= 20 * 512
+    assert c["backlog_flushes"] >= 10 and c["bytes_dropped"] > 5 * 1024
+    assert c["rtcm_bad_crc"] + c["ubx_bad_checksum"] <= 512 // 4
+    assert reader.decoder.framer._buf == b""  # flushed at the last backlog drop
+    os.set_blocking(master, True)
+    os.write(master, nmea(GGA))
+    assert len(reader.poll(1.0)) == 1
+    reader.close()
+    os.close(master)
+
+
+def test_backlog_within_the_bound_is_kept_for_the_next_poll():
+    reader = GnssReader("loop://", 115200, read_cap=256, max_backlog=1024)
+    reader.poll(0.0)
+    reader._serial.write(nmea(GGA) * 12)  # ~1 kB: one period late, not more
+    records = []
+    for k in range(1, 8):
+        records += reader.poll(0.02 * k)
+    assert len(records) == 12 and reader.counters["bytes_dropped"] == 0
+    reader.close()
+
+
+def test_records_per_poll_are_capped_newest_kept():
+    reader = GnssReader("loop://", 115200, read_cap=65536, max_records=8)
+    reader.poll(0.0)
+    ggas = [GGA.replace("101500.00", f"1015{k:02d}.00") for k in range(30)]
+    gsv = nmea("GPGSV,3,1,09,02,20,000,30")  # not a record kind: not counted as dropped
+    reader._serial.write(b"".join(nmea(g) + gsv for g in ggas))
+    records = reader.poll(0.02)
+    assert [r.utc for r in records] == [f"10:15:{k:02d}.000" for k in range(22, 30)]
+    c = reader.counters
+    assert c["sentences_dropped"] == 22 and c["sentences"] == 60 and c["ignored"] == 30
+    reader.close()
 
 
 def test_bad_backoff_is_refused():

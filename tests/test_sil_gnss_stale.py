@@ -14,8 +14,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import pytest
-from test_sil_safety import PERIOD, T_FAULT, Operator, assert_latched_stop, configured, \
-    reset_and_start, run
+from test_sil_safety import (
+    PERIOD,
+    T_FAULT,
+    Operator,
+    assert_latched_stop,
+    configured,
+    reset_and_start,
+    run,
+)
 
 from daemon.faults import FaultCode
 from daemon.runtime import GuidanceCore

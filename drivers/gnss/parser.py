@@ -150,6 +150,8 @@ def _measured(mode: str) -> bool:
 class NmeaParser:
     """Turns framed sentences into records; ``counters`` says what happened."""
 
+    DECODED = frozenset(_PYNMEA2_TYPES)  # sentence kinds that can make a record
+
     def __init__(self) -> None:
         self.counters = ParserCounters()
         self._decoders: dict[str, Callable[[Any, float], GnssRecord | None]] = {

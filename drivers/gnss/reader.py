@@ -1,9 +1,24 @@
 """Non-blocking serial reader for the RTK receiver.
 
-``poll(now)`` is called once per control tick: it reads what the port has (at
-most ``read_cap`` bytes), decodes it and returns the records.  When the device
-vanishes (``SerialException``/``OSError``) the port is closed, the loss counted
-and re-opened with exponential back-off; all timing comes from ``now``.
+``poll(now)`` is called once per control tick: it reads what the port has, decodes
+it and returns the records.  When the device vanishes (``SerialException``/
+``OSError``) the port is closed, the loss counted and re-opened with exponential
+back-off; all timing comes from ``now``.
+
+The work of one poll is bounded whatever the receiver sends, at any rate:
+
+* at most ``read_cap`` bytes are read and framed (one ``read``; the framer's cost
+  is linear in them, see ``drivers.gnss.framer``);
+* what is left in the OS buffer waits for the next poll, unless more than
+  ``max_backlog`` bytes are waiting: then that backlog is discarded
+  (``reset_input_buffer``, counted in ``bytes_dropped``), because the reader is
+  falling behind and those bytes are old by the time they would be read; the
+  framer is flushed, so nothing is joined across the gap;
+* at most ``max_records`` sentences are parsed into records (the newest; the
+  older ones are counted in ``sentences_dropped``).
+
+``last_error`` names why the port is not open (open failure or read error); the
+service logs each change of ``(connected, last_error)`` once -- nothing here logs.
 """
 
 from __future__ import annotations
@@ -28,6 +43,8 @@ class ReaderCounters:
     disconnects: int = 0  # read errors that closed an open port
     bytes_read: int = 0
     capped_reads: int = 0  # polls that hit read_cap (a backlog is building)
+    backlog_flushes: int = 0  # polls that found more than max_backlog bytes still waiting
+    bytes_dropped: int = 0  # bytes discarded from the OS buffer by those flushes
 
 
 class GnssReader:
@@ -39,17 +56,23 @@ class GnssReader:
         max_line_bytes: int = 120,
         backoff_s: float = 0.5,
         backoff_max_s: float = 5.0,
-        read_cap: int = 4096,
+        read_cap: int = 2048,
+        max_backlog: int = 2048,
+        max_records: int = 32,
     ):
         if not 0 < backoff_s <= backoff_max_s:
             raise ValueError(f"need 0 < backoff_s {backoff_s} <= backoff_max_s {backoff_max_s}")
+        if read_cap < 1 or max_backlog < 0:
+            raise ValueError(f"need read_cap {read_cap} >= 1 and max_backlog {max_backlog} >= 0")
         self.port = port
         self.baud = baud
         self.backoff_s = backoff_s
         self.backoff_max_s = backoff_max_s
         self.read_cap = read_cap
-        self.decoder = GnssDecoder(max_line_bytes=max_line_bytes)
+        self.max_backlog = max_backlog
+        self.decoder = GnssDecoder(max_line_bytes=max_line_bytes, max_records=max_records)
         self.reader_counters = ReaderCounters()
+        self.last_error: str | None = None  # why the port is not open; None while it is
         self._serial: serial.SerialBase | None = None
         self._next_open_at = float("-inf")  # open on the first poll
         self._delay = backoff_s
@@ -57,7 +80,9 @@ class GnssReader:
     @classmethod
     def from_config(cls, cfg: GnssConfig) -> GnssReader:
         return cls(cfg.port, cfg.baud, max_line_bytes=cfg.max_line_bytes,
-                   backoff_s=cfg.reopen_backoff_s, backoff_max_s=cfg.reopen_backoff_max_s)
+                   backoff_s=cfg.reopen_backoff_s, backoff_max_s=cfg.reopen_backoff_max_s,
+                   read_cap=cfg.max_read_bytes, max_backlog=cfg.max_backlog_bytes,
+                   max_records=cfg.max_records_per_poll)
 
     @property
     def connected(self) -> bool:
@@ -75,10 +100,13 @@ class GnssReader:
     def poll(self, now: float) -> list[GnssRecord]:
         if self._serial is None and not self._open(now):
             return []
+        port = self._serial
         try:
-            data = self._serial.read(self.read_cap)
-        except (serial.SerialException, OSError):
+            data = port.read(self.read_cap)
+            waiting = port.in_waiting if len(data) >= self.read_cap else 0
+        except (serial.SerialException, OSError) as exc:
             self.reader_counters.disconnects += 1
+            self.last_error = f"read failed: {exc}"
             self.close()
             self._schedule(now)
             # What the device sent before it vanished still counts; a partial tail is skipped.
@@ -87,10 +115,18 @@ class GnssReader:
             return []
         c = self.reader_counters
         c.bytes_read += len(data)
-        if len(data) >= self.read_cap:
-            c.capped_reads += 1
         self._delay = self.backoff_s  # the link works: the next loss starts afresh
-        return self.decoder.decode(data, now)
+        if len(data) < self.read_cap:
+            return self.decoder.decode(data, now)
+        c.capped_reads += 1
+        if waiting <= self.max_backlog:
+            return self.decoder.decode(data, now)
+        with contextlib.suppress(serial.SerialException, OSError):  # shows at the next read
+            port.reset_input_buffer()
+        c.backlog_flushes += 1
+        c.bytes_dropped += waiting
+        records = self.decoder.decode(data, now)
+        return records + self.decoder.flush(now)
 
     def close(self) -> None:
         if self._serial is not None:
@@ -104,11 +140,13 @@ class GnssReader:
             return False
         try:
             self._serial = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0)
-        except (serial.SerialException, OSError, ValueError):
+        except (serial.SerialException, OSError, ValueError) as exc:
             self.reader_counters.open_failures += 1
+            self.last_error = f"open failed: {exc}"
             self._schedule(now)
             return False
         self.reader_counters.opens += 1
+        self.last_error = None
         return True
 
     def _schedule(self, now: float) -> None:
