@@ -53,6 +53,7 @@ S = MachineState
 EXIT_OK = 0
 EXIT_FAILURE = 1
 STOP_MARGIN_S = 0.5  # beyond safety.stop_within_s: a few periods to send the final STOP
+GNSS_LINK_LOG_S = 1.0  # at most one GNSS port line per second (a flapping port)
 RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
 STOP_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED, S.FINISHED})  # where "stop" applies
 # A SIGHUP cannot swap these under a running daemon (open files, the socket, the writer).
@@ -122,6 +123,10 @@ class Service:
         self.rk: RateKeeper | None = None
         self._logging_fault_logged = False
         self._notify_failed_logged = False
+        self._gnss_link: tuple[bool, str | None] = (False, None)  # last logged (connected, error)
+        self._gnss_link_seen = self._gnss_link
+        self._gnss_link_logged_t = -math.inf
+        self._gnss_link_changes = 0  # changes since the last line
         self._last_state: MachineState | None = None
         self._stop_deadline: float | None = None
         self.core_path_id: str | None = None  # store id of the path loaded into the core
@@ -256,10 +261,30 @@ class Service:
         if state is not self._last_state:
             self._last_state = state
             self._send_notify(f"STATUS={state.name}")
+        self._log_gnss_link(now)
         if self.writer is not None and not self.writer.healthy and not self._logging_fault_logged:
             self._logging_fault_logged = True
             self.log.error("logging_fault", db=self.writer.path, error=self.writer.last_error,
                            dropped=self.writer.dropped)
+
+    def _log_gnss_link(self, now: float) -> None:
+        """One line per change of the GNSS port's condition (opened, or why not), not per retry."""
+        reader = self.reader
+        assert reader is not None
+        link = (reader.connected, reader.last_error)
+        if link != self._gnss_link_seen:
+            self._gnss_link_seen = link
+            self._gnss_link_changes += 1
+        if link == self._gnss_link or now - self._gnss_link_logged_t < GNSS_LINK_LOG_S:
+            return  # logged when the rate allows, if the condition still differs then
+        changes, self._gnss_link_changes = self._gnss_link_changes, 0
+        self._gnss_link, self._gnss_link_logged_t = link, now
+        if link[0]:
+            self.log.info("gnss_port_open", port=reader.port, changes=changes)
+        else:
+            self.log.warning("gnss_port_unavailable", port=reader.port, error=link[1],
+                             retry_in_s=round(max(reader.next_open_at - now, 0.0), 3),
+                             changes=changes)
 
     def _begin_shutdown(self, now: float) -> None:
         core = self.core
