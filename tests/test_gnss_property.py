@@ -107,8 +107,8 @@ def test_chunking_never_changes_the_result_and_bytes_add_up(data, cuts, max_line
     assert len(whole) == parsed
 
 
-@examples(150)
-@given(data=st.binary(max_size=2000))
+@examples(250)
+@given(data=st.one_of(st.binary(max_size=2000), st.deferred(lambda: hostile)))
 def test_random_bytes_one_at_a_time_equals_whole(data):
     a, b = NmeaFramer(), NmeaFramer()
     one = [s for i in range(len(data)) for s in a.feed(data[i:i + 1])] + a.flush()
@@ -160,11 +160,3 @@ def test_hostile_streams_chunking_never_changes_the_result(data, cuts, max_line)
     assert c_whole["bytes_total"] == len(data) == (
         c_whole["bytes_sentence"] + c_whole["bytes_binary"] + c_whole["bytes_skipped"])
 
-
-@examples(100)
-@given(data=hostile)
-def test_hostile_streams_one_byte_at_a_time_equal_whole(data):
-    a, b = NmeaFramer(), NmeaFramer()
-    one = [s for i in range(len(data)) for s in a.feed(data[i:i + 1])] + a.flush()
-    assert one == b.feed(data) + b.flush()
-    assert a.counters == b.counters

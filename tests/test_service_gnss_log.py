@@ -16,23 +16,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from test_service_daemon import WAIT_S, _wait
 from vcan.silproc import sil_overrides, sil_toml
 
 from daemon.config import load_config
 from daemon.control_socket import send_request
 from daemon.service import Service, run
-
-WAIT_S = 20.0
-
-
-def _wait(what: str, cond: Callable[[], Any]) -> Any:
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 class Recorder:
