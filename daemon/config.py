@@ -81,6 +81,12 @@ class GnssConfig:
     reopen_backoff_max_s: float = setting(5.0, "longest re-open delay", lo=0.1, hi=300.0)
     max_line_bytes: int = setting(120, "longest NMEA sentence accepted (NMEA 0183 says 82)",
                                   lo=82, hi=4096)
+    max_read_bytes: int = setting(2048, "bytes read and framed per loop period at most "
+                                  "(50 Hz: 100 kB/s, above 921600 baud)", lo=256, hi=65536)
+    max_backlog_bytes: int = setting(2048, "more than this still waiting after a full read: "
+                                     "the backlog is discarded (counted)", lo=0, hi=1_000_000)
+    max_records_per_poll: int = setting(32, "GNSS sentences parsed per loop period at most "
+                                        "(the newest; older ones counted)", lo=4, hi=1024)
 
 
 @dataclass(frozen=True)
@@ -108,6 +114,8 @@ class LoopConfig:
 @dataclass(frozen=True)
 class TimeoutConfig:
     gnss_s: float = setting(0.25, "no GNSS epoch for this long -> GNSS_TIMEOUT", lo=0.05, hi=10.0)
+    gnss_stale_s: float = setting(0.25, "GGA UTC time not advancing for this long (or going "
+                                  "back) -> GNSS_STALE", lo=0.05, hi=10.0)
     imu_s: float = setting(0.05, "IMU frame age limit -> IMU_TIMEOUT", lo=0.005, hi=2.0)
     track_fb_s: float = setting(0.1, "TRACK_FB age limit -> TRACK_FB_TIMEOUT", lo=0.01, hi=2.0)
     remote_s: float = setting(0.0, "REMOTE_CMD age limit (0: remote optional)", lo=0.0, hi=10.0)
@@ -439,8 +447,8 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
                       f"> {cfg.safety.stop_within_s:g} s")
     # A stop is measured from the moment an input goes silent: detection, then the ramp.
     t = cfg.timeouts
-    slowest = max((t.gnss_s, "timeouts.gnss_s"), (t.imu_s, "timeouts.imu_s"),
-                  (t.track_fb_s, "timeouts.track_fb_s"))
+    slowest = max((t.gnss_s, "timeouts.gnss_s"), (t.gnss_stale_s, "timeouts.gnss_stale_s"),
+                  (t.imu_s, "timeouts.imu_s"), (t.track_fb_s, "timeouts.track_fb_s"))
     stop_after_loss = slowest[0] + v.max_speed_mps / v.max_decel_mps2
     if stop_after_loss > cfg.safety.stop_within_s + 1e-9:
         errors.append(f"safety.stop_within_s: {slowest[1]} + a stop from vehicle.max_speed_mps "

@@ -103,8 +103,10 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              _A.STOP, _R.CAUSE_GONE),
     FaultRow(_F.INTERNAL, "FOLLOWING / PAUSED: estimator invalid; or an exception in the loop "
              "(then the tracks get an e-stop command)", _A.STOP, _R.RUN_ENDED),
-    FaultRow(_F.GNSS_STALE, "GNSS content frozen: GGA UTC time not advancing, going backwards "
-             "or repeated", _A.STOP, _R.CAUSE_GONE),
+    FaultRow(_F.GNSS_STALE, "GNSS content frozen: GGA UTC time repeating for > "
+             "`timeouts.gnss_stale_s` while position epochs keep coming, going back (at once), or "
+             "absent (`drivers/gnss/freshness.py`; stale epochs are not fused)",
+             _A.STOP, _R.CAUSE_GONE),
     FaultRow(_F.NO_PROGRESS, "FOLLOWING and driving: over `safety.progress_window_s` the progress "
              "(along the path; heading on turn-on-the-spot segments) is below "
              "`safety.progress_min_ratio` x what TRACK_FB says was travelled",

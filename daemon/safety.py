@@ -52,6 +52,7 @@ class SafetyInputs:
     past_end_m: float | None = None  # FOLLOWING: distance beyond the path's end (< 0: before)
     no_progress: str | None = None  # ProgressMonitor's finding while FOLLOWING, None: fine
     engage_problems: tuple[str, ...] = ()  # why the pose is unfit to engage / resume here
+    gnss_stale: str | None = None  # drivers.gnss.freshness.UtcMonitor.stale(now): why, or None
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,6 +194,8 @@ class SafetySupervisor:
         elif now - i.gnss_t_rx > cfg.timeouts.gnss_s:
             found.append((FaultCode.GNSS_TIMEOUT, f"no GNSS position epoch for "
                           f"{now - i.gnss_t_rx:.2f} s > {cfg.timeouts.gnss_s:g} s"))
+        if i.gnss_stale is not None:
+            found.append((FaultCode.GNSS_STALE, i.gnss_stale))
         if i.gnss_jump_streak >= cfg.safety.max_gnss_jumps:
             found.append((FaultCode.GNSS_JUMP, f"{i.gnss_jump_streak} GNSS jumps in a row"))
         if i.overrun_streak >= cfg.loop.overrun_streak_limit:
