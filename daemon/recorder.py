@@ -4,7 +4,9 @@ A run begins when the machine engages (ARMED -> FOLLOWING) and ends at
 FINISHED ("finished"), an operator stop ("stopped"), a fault ("fault") or an
 e-stop ("estop"); a pause stays inside the run.  Every call made here is a
 non-blocking put on the writer's queue, so the control loop never waits on the
-disk; a failing disk shows up as ``writer.healthy == False``.
+disk; a failing disk shows up as ``writer.healthy == False``, and the recorder
+logs each change of that degraded state once (``telemetry_degraded`` with the
+reason, ``telemetry_recovered``).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from daemon.config import Config
+from daemon.logs import get_logger
 from daemon.statemachine import Transition
 from daemon.states import MachineState
 from daemon.telemetry.records import TrackSample
@@ -42,6 +45,8 @@ class RunRecorder:
         self.iteration_s = 0.0  # the loop driver sets the last iteration's work time
         self._jumps_seen = 0
         self._fuel_t: float | None = None
+        self._degraded_since: float | None = None
+        self.log = get_logger("mowerd.telemetry")
 
     def on_transition(self, core: GuidanceCore, tr: Transition, now: float) -> None:
         self.writer.event(now, "state", tr.to_state.name, tr.reason)
@@ -67,7 +72,22 @@ class RunRecorder:
         self.windower.reset()
         self._jumps_seen = core.estimator.counters.jumps_rejected
 
+    def _check_health(self, now: float) -> None:
+        """Log the edges of the writer's degraded state (a state, not a fault: nothing stops)."""
+        w = self.writer
+        reason = w.degraded_reason
+        if reason is not None and self._degraded_since is None:
+            self._degraded_since = now
+            self.log.error("telemetry_degraded", db=w.path, reason=reason, dropped=w.dropped,
+                           write_errors=w.write_errors)
+        elif reason is None and self._degraded_since is not None:
+            self.log.info("telemetry_recovered", db=w.path, dropped=w.dropped,
+                          write_errors=w.write_errors,
+                          degraded_s=round(now - self._degraded_since, 3))
+            self._degraded_since = None
+
     def on_tick(self, core: GuidanceCore, now: float) -> None:
+        self._check_health(now)
         imu = core.inputs.drain_imu()
         if self.writer.run_id is None:
             return

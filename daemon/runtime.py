@@ -128,6 +128,7 @@ class GuidanceCore:
         self.tick = TickState()
         self.counters = CoreCounters()
         self.overrun_streak = 0
+        self.telemetry_degraded = False  # set by the loop driver; MOWERD_STATUS TelemetryDegraded
         self._last_step_t: float | None = None
         self._next_status_t = -math.inf
         self._std_m: float | None = None  # latest GST horizontal std
@@ -346,7 +347,8 @@ class GuidanceCore:
         xte = t.tracking.xte if t.tracking is not None else 0.0
         progress = 100.0 * t.tracking.progress if t.tracking is not None else 0.0
         quality = t.fix.quality if t.fix is not None else 0
-        self._send(self.status_tx.encode(self.sm.state, fault, xte, progress, quality), now)
+        self._send(self.status_tx.encode(self.sm.state, fault, xte, progress, quality,
+                                         self.telemetry_degraded), now)
         self._send(self.implement_tx.command(t.deck_on), now)
 
     def _record(self, outcome: Outcome | None, now: float, **context: Any) -> None:

@@ -37,7 +37,7 @@ from daemon import sdnotify
 from daemon.clock import Clock, MonotonicClock
 from daemon.config import Config, ConfigError, load_config
 from daemon.control_socket import ControlServer, LoopMailbox, PeerCred, request_limit
-from daemon.logs import get_logger
+from daemon.logs import get_logger, log_status
 from daemon.pathstore import PathRefusedError, PathStore, serve_path_request
 from daemon.ratekeeper import RateKeeper
 from daemon.recorder import RunRecorder
@@ -120,7 +120,6 @@ class Service:
         self.core: GuidanceCore | None = None
         self.server: ControlServer | None = None
         self.rk: RateKeeper | None = None
-        self._logging_fault_logged = False
         self._notify_failed_logged = False
         self._last_state: MachineState | None = None
         self._stop_deadline: float | None = None
@@ -225,6 +224,7 @@ class Service:
             send_failures_before = core.counters.send_failures
             self.mailbox.serve(self._serve)
             core.overrun_streak = self.rk.overrun_streak
+            core.telemetry_degraded = self.writer is not None and not self.writer.healthy
             core.step(now)
             self._after_step(now)
             healthy = core.counters.internal_errors == errors_before
@@ -256,10 +256,6 @@ class Service:
         if state is not self._last_state:
             self._last_state = state
             self._send_notify(f"STATUS={state.name}")
-        if self.writer is not None and not self.writer.healthy and not self._logging_fault_logged:
-            self._logging_fault_logged = True
-            self.log.error("logging_fault", db=self.writer.path, error=self.writer.last_error,
-                           dropped=self.writer.dropped)
 
     def _begin_shutdown(self, now: float) -> None:
         core = self.core
@@ -387,12 +383,9 @@ class Service:
         reply: dict[str, Any] = {"ok": True, **core.status(), "active_path_id": self.core_path_id}
         reply["loop"] = {**dataclasses.asdict(stats), "rate_hz": 1.0 / rk.period}
         writer = self.writer
-        reply["telemetry"] = {"enabled": False} if writer is None else {
-            "enabled": True, "healthy": writer.healthy, "run_id": writer.run_id,
-            "dropped": writer.dropped, "dropped_queue_full": writer.dropped_queue_full,
-            "dropped_write": writer.dropped_write, "committed_samples": writer.committed_samples,
-            "write_errors": writer.write_errors, "last_error": writer.last_error,
-            "over_quota": writer.over_quota}
+        reply["telemetry"] = ({"enabled": False} if writer is None
+                              else {"enabled": True, **writer.status()})
+        reply["logging"] = log_status()
         reply["gnss"] = {"port": self.reader.port, "connected": self.reader.connected,
                          **self.reader.counters}
         reply["service"] = {"config": self.config_path, "reloads": self.reloads,

@@ -33,7 +33,8 @@ class StatusBroadcaster:
         self.encode_errors = 0
 
     def encode(self, state: MachineState, fault: FaultCode, xte_m: float, progress_pct: float,
-               fix_quality: int) -> can.Message | None:
+               fix_quality: int, telemetry_degraded: bool = False) -> can.Message | None:
+        """``telemetry_degraded``: the telemetry store loses records (a state, not a fault)."""
         signals = {
             "State": int(state),
             "Heartbeat": self._heartbeat,
@@ -41,6 +42,7 @@ class StatusBroadcaster:
             "CrossTrackError": _fit(xte_m, *self._xte_range),
             "Progress": _fit(progress_pct, 0.0, 100.0),
             "FixQuality": min(max(int(fix_quality), 0), 9),
+            "TelemetryDegraded": int(bool(telemetry_degraded)),
         }
         try:
             data = self._codec.encode("MOWERD_STATUS", signals)

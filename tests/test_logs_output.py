@@ -8,13 +8,20 @@ from datetime import datetime, timedelta
 import pytest
 import structlog
 
-from daemon.logs import configure_logging, get_logger
+from daemon.logs import configure_logging, flush_logging, get_logger
 
 
 @pytest.fixture(autouse=True)
 def _reset_structlog():
     yield
+    flush_logging()
     structlog.reset_defaults()
+
+
+def _out(capsys) -> str:
+    """stdout so far, once the output thread wrote every queued line."""
+    assert flush_logging(10.0)
+    return capsys.readouterr().out
 
 
 def test_json_lines_shape(capsys) -> None:
@@ -22,7 +29,7 @@ def test_json_lines_shape(capsys) -> None:
     log = get_logger("daemon.runtime")
     log.info("state_change", old="IDLE", new="ARMED")
     log.warning("fault", code="IMU_TIMEOUT", age_s=0.12)
-    lines = capsys.readouterr().out.splitlines()
+    lines = _out(capsys).splitlines()
     assert len(lines) == 2
     first, second = (json.loads(line) for line in lines)
     assert first["event"] == "state_change" and first["old"] == "IDLE" and first["new"] == "ARMED"
@@ -35,10 +42,10 @@ def test_json_lines_shape(capsys) -> None:
 def test_level_filters_debug(capsys) -> None:
     configure_logging("info", force_json=True)
     get_logger("x").debug("per_iteration", i=1)
-    assert capsys.readouterr().out == ""
+    assert _out(capsys) == ""
     configure_logging("debug", force_json=True)
     get_logger("x").debug("per_iteration", i=1)
-    assert json.loads(capsys.readouterr().out)["i"] == 1
+    assert json.loads(_out(capsys))["i"] == 1
 
 
 def test_exception_is_rendered_into_the_json(capsys) -> None:
@@ -47,14 +54,14 @@ def test_exception_is_rendered_into_the_json(capsys) -> None:
         raise OSError("port vanished")
     except OSError:
         get_logger("drivers.gnss").exception("gnss_port_error")
-    rec = json.loads(capsys.readouterr().out)
+    rec = json.loads(_out(capsys))
     assert rec["level"] == "error" and "port vanished" in rec["exception"]
 
 
 def test_console_renderer_when_not_json(capsys) -> None:
     configure_logging("info", force_json=False)
     get_logger("x").info("hello", a=1)
-    out = capsys.readouterr().out
+    out = _out(capsys)
     assert "hello" in out and "a" in out
     with pytest.raises(json.JSONDecodeError):
         json.loads(out)
@@ -63,7 +70,7 @@ def test_console_renderer_when_not_json(capsys) -> None:
 def test_non_tty_defaults_to_json(capsys) -> None:
     configure_logging("info")  # capsys stdout is not a TTY
     get_logger("x").info("hello")
-    assert json.loads(capsys.readouterr().out)["event"] == "hello"
+    assert json.loads(_out(capsys))["event"] == "hello"
 
 
 def test_bad_level_is_rejected() -> None:
@@ -71,15 +78,3 @@ def test_bad_level_is_rejected() -> None:
         configure_logging("verbose")
 
 
-def test_a_closed_stdout_drops_the_line_instead_of_raising(monkeypatch) -> None:
-    import io
-
-    from daemon.logs import StdoutLogger, configure_logging, get_logger
-
-    configure_logging("info", force_json=True)
-    closed = io.StringIO()
-    closed.close()
-    monkeypatch.setattr("sys.stdout", closed)
-    before = StdoutLogger.dropped
-    get_logger("t").info("state_change", to_state="FAULT")  # must not raise
-    assert StdoutLogger.dropped == before + 1

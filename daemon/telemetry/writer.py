@@ -2,30 +2,41 @@
 
 The loop calls :meth:`TelemetryWriter.sample` & co.; each is a non-blocking
 put on a bounded queue (a full queue drops the record and counts it).  The
-thread batches records and commits at least every ``commit_interval_s``, so a
-``kill -9`` loses at most that much.  Any SQLite/OS error rolls the batch back,
-counts its records as dropped and clears :attr:`healthy`; the thread keeps
-going (re-opening the database) and never raises into the daemon.
+thread opens the database itself and batches records, committing at least
+every ``commit_interval_s``, so a ``kill -9`` loses at most that much.
+
+Any telemetry problem is a *degraded state*, never an exception into the
+daemon: a database that cannot be opened (unreadable, not a database, newer or
+broken schema, locked, read-only), a failing write (full disk, I/O error), the
+file deleted or replaced under the open connection, the size limit, a writer
+that does not keep up, or the thread dying.  :attr:`degraded_reason` names it
+(None when healthy); the thread drops what it cannot write (counted), re-opens
+with a backoff and carries on.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import queue
 import sqlite3
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from daemon.config import Config, TelemetryConfig
 from daemon.telemetry.records import TrackSample
 from daemon.telemetry.stats import RunStats
-from daemon.telemetry.store import Connect, TelemetryStore
+from daemon.telemetry.store import Connect, StoreError, TelemetryStore
 from daemon.telemetry.vibration import VibrationWindow
 from drivers.records import FuelSample
 
 _RUN, _SAMPLE, _EVENT, _FUEL, _VIB, _END = range(6)
 _MAX_BATCH = 5000
+OPEN_WAIT_S = 1.0  # start() waits this long for the thread's first open (a locked db: no longer)
+REOPEN_MAX_S = 30.0  # re-open attempts back off from commit_interval_s up to this
 
 
 class TelemetryWriter:
@@ -48,7 +59,9 @@ class TelemetryWriter:
         self._id_lock = threading.Lock()
         self._first_run_id: int | None = None  # first id of this session, once the db was read
         self._lost_runs: set[int] = set()  # runs whose begin record never reached the disk
-        # counters: written by one thread each, read by anyone
+        self._opened = threading.Event()  # the thread's first open attempt is over
+        self._file_id: tuple[int, int] | None = None  # (st_dev, st_ino) of the open database
+        # counters and flags: written by one thread each, read by anyone
         self.dropped_queue_full = 0
         self.dropped_write = 0
         self.committed_samples = 0
@@ -56,7 +69,9 @@ class TelemetryWriter:
         self.write_errors = 0
         self.last_error: str | None = None
         self.over_quota = False
-        self._write_ok = True
+        self._open_ok = False  # the database is open (False until the first open succeeded)
+        self._write_ok = True  # the last write succeeded
+        self._queue_dropping = False  # set by a put that found the queue full, until a commit
 
     @classmethod
     def for_config(cls, cfg: Config) -> TelemetryWriter:
@@ -67,9 +82,38 @@ class TelemetryWriter:
     # ------------------------------------------------------------------ status
 
     @property
+    def degraded_reason(self) -> str | None:
+        """Why records are being lost right now, or None: the telemetry-degraded state."""
+        if self._thread is None:
+            return f"writer not running: {self.last_error}" if self.last_error else \
+                "writer not started"
+        if not self._thread.is_alive() and not self._stop.is_set():
+            return f"writer thread died: {self.last_error}"
+        if not self._open_ok:
+            return f"cannot open {self.path}: {self.last_error or 'not opened yet'}"
+        if not self._write_ok:
+            return f"write failed: {self.last_error}"
+        if self.over_quota:
+            return (f"database above telemetry.max_db_mb ({self.cfg.max_db_mb:g} MB): "
+                    "samples dropped")
+        if self._queue_dropping:
+            return "queue full: the writer does not keep up, records dropped"
+        return None
+
+    @property
     def healthy(self) -> bool:
-        """False while writes fail or the size limit is reached: the logging fault flag."""
-        return self._write_ok and not self.over_quota
+        """False while telemetry is degraded (see :attr:`degraded_reason`)."""
+        return self.degraded_reason is None
+
+    def status(self) -> dict[str, Any]:
+        """The telemetry part of the daemon's ``status`` reply."""
+        reason = self.degraded_reason
+        return {"healthy": reason is None, "degraded_reason": reason, "db": self.path,
+                "run_id": self.run_id, "dropped": self.dropped,
+                "dropped_queue_full": self.dropped_queue_full,
+                "dropped_write": self.dropped_write, "committed_samples": self.committed_samples,
+                "write_errors": self.write_errors, "last_error": self.last_error,
+                "over_quota": self.over_quota}
 
     @property
     def dropped(self) -> int:
@@ -82,20 +126,20 @@ class TelemetryWriter:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> None:
-        """Open (migrate, close aborted runs) on the caller's thread, then start the thread.
+        """Start the thread; wait up to :data:`OPEN_WAIT_S` for it to open the database.
 
-        A failing open only marks the writer unhealthy; the thread retries.
+        Never raises: a database that cannot be opened (or a thread that cannot be
+        started) leaves the writer degraded, and the thread keeps retrying.
         """
-        store = self._open(keep_runs_from=None)
-        if store is not None:
-            try:
-                self._next_run_id = store.next_run_id()
-                self._first_run_id = self._next_run_id
-            except sqlite3.Error as exc:
-                self._failed(exc, 0)
-            store.close()
-        self._thread = threading.Thread(target=self._main, name="telemetry-writer", daemon=True)
-        self._thread.start()
+        thread = threading.Thread(target=self._main, name="telemetry-writer", daemon=True)
+        try:
+            thread.start()
+        except RuntimeError as exc:  # can't start new thread
+            self.write_errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            return
+        self._thread = thread
+        self._opened.wait(OPEN_WAIT_S)
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Flush what is queued and stop the thread."""
@@ -110,6 +154,7 @@ class TelemetryWriter:
             self._queue.put_nowait(item)
         except queue.Full:
             self.dropped_queue_full += 1
+            self._queue_dropping = True
             return False
         return True
 
@@ -168,26 +213,56 @@ class TelemetryWriter:
         try:
             return TelemetryStore.open(self.path, self.cfg, connect=self._connect,
                                        keep_runs_from=keep_runs_from)
-        except (sqlite3.Error, OSError) as exc:
-            self._failed(exc, 0)
+        except Exception as exc:  # SchemaError, sqlite3/OS errors, a broken connect: all degrade
+            self._open_failed(exc)
             return None
 
     def _open_in_thread(self) -> TelemetryStore | None:
-        if self._first_run_id is not None:
-            return self._open(keep_runs_from=self._first_run_id)
-        store = self._open(keep_runs_from=None)  # start() could not read the database
-        if store is not None:
-            try:
-                db_next = store.next_run_id()
-            except sqlite3.Error as exc:
-                self._failed(exc, 0)
-                store.close()
-                return None
+        """Open the store and agree on run ids with it (the first time, or on a new file)."""
+        store = self._open(keep_runs_from=self._first_run_id)
+        if store is None:
+            return None
+        try:
+            db_next = store.next_run_id()
+        except sqlite3.Error as exc:
+            self._open_failed(exc)
+            store.close()
+            return None
+        if self._first_run_id is None:  # first open, or the file was replaced
             with self._id_lock:  # ids handed out so far may exist already: never reuse them
                 self._lost_runs.update(range(1, self._next_run_id))
                 self._next_run_id = max(self._next_run_id, db_next)
                 self._first_run_id = self._next_run_id
+        self._file_id = self._stat()
+        self._open_ok = True
         return store
+
+    def _stat(self) -> tuple[int, int] | None:
+        try:
+            st = os.stat(self.path)
+        except OSError:
+            return None
+        return st.st_dev, st.st_ino
+
+    def _replaced(self, store: TelemetryStore) -> TelemetryStore | None:
+        """The store, or None (closed) when its file was deleted or replaced under it.
+
+        SQLite keeps writing into an unlinked file without an error; records
+        written there are lost, so the writer notices by the inode and starts a
+        new file (runs begun in the old one are dropped, their ids not reused).
+        """
+        if self._file_id is None or self._stat() == self._file_id:
+            return store
+        self._failed(StoreError(f"{self.path}: database file deleted or replaced while open"), 0)
+        self._discard(store)
+        with self._id_lock:
+            self._first_run_id = None
+        return None
+
+    def _open_failed(self, exc: BaseException) -> None:
+        self._open_ok = False
+        self.write_errors += 1
+        self.last_error = f"{type(exc).__name__}: {exc}"
 
     def _failed(self, exc: BaseException, n_lost: int) -> None:
         self._write_ok = False
@@ -195,39 +270,63 @@ class TelemetryWriter:
         self.last_error = f"{type(exc).__name__}: {exc}"
         self.dropped_write += n_lost
 
+    @staticmethod
+    def _discard(store: TelemetryStore | None) -> None:
+        if store is not None:
+            with contextlib.suppress(sqlite3.Error):
+                store.close()
+
     def _lose(self, batch: list[tuple]) -> None:
         """Count a batch that cannot be written; remember runs whose begin is lost with it."""
         self._lost_runs.update(b[1] for b in batch if b[0] == _RUN)
         self.dropped_write += sum(1 for b in batch if b[0] == _SAMPLE)
 
-    def _main(self) -> None:
-        store = self._open_in_thread()
-        next_retention = time.monotonic()
-        while True:
-            deadline = time.monotonic() + self.cfg.commit_interval_s
-            batch: list[tuple] = []
-            while len(batch) < _MAX_BATCH:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
+    def _collect(self) -> list[tuple]:
+        """Records for one commit: until ``commit_interval_s`` passed or the batch is full."""
+        deadline = time.monotonic() + self.cfg.commit_interval_s
+        batch: list[tuple] = []
+        while len(batch) < _MAX_BATCH:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            try:
+                batch.append(self._queue.get(timeout=min(remaining, 0.05)))
+            except queue.Empty:
+                if self._stop.is_set():
                     break
-                try:
-                    batch.append(self._queue.get(timeout=min(remaining, 0.05)))
-                except queue.Empty:
-                    if self._stop.is_set():
-                        break
-            if store is None and batch:
-                store = self._open_in_thread()
-            if store is None:
+        return batch
+
+    def _main(self) -> None:
+        store: TelemetryStore | None = None
+        backoff = self.cfg.commit_interval_s
+        next_open = next_retention = time.monotonic()
+        while True:
+            batch: list[tuple] = []
+            try:
+                if store is None and time.monotonic() >= next_open:
+                    store = self._open_in_thread()
+                    backoff = (self.cfg.commit_interval_s if store is not None
+                               else min(2.0 * backoff, REOPEN_MAX_S))
+                    next_open = time.monotonic() + backoff
+                self._opened.set()
+                batch = self._collect()
+                if store is not None:
+                    store = self._replaced(store)
+                if store is None:
+                    self._lose(batch)
+                elif batch:
+                    store = self._flush(store, batch)
+                if store is not None and time.monotonic() >= next_retention:
+                    next_retention = time.monotonic() + self.cfg.retention_check_s
+                    store = self._retention(store)
+            except Exception as exc:  # a bug must not end the thread: degrade, drop, re-open
+                self._failed(exc, 0)
                 self._lose(batch)
-            elif batch:
-                store = self._flush(store, batch)
-            if store is not None and time.monotonic() >= next_retention:
-                next_retention = time.monotonic() + self.cfg.retention_check_s
-                store = self._retention(store)
+                self._discard(store)
+                store = None
             if self._stop.is_set() and self._queue.empty():
                 break
-        if store is not None:
-            store.close()
+        self._discard(store)
 
     def _flush(self, store: TelemetryStore, batch: list[tuple]) -> TelemetryStore | None:
         """Write one batch in one transaction; on failure count it lost and keep going."""
@@ -261,6 +360,7 @@ class TelemetryWriter:
         self.committed_samples += len(samples)
         self.commits += 1
         self._write_ok = True
+        self._queue_dropping = False
         return store
 
     def _usable(self, store: TelemetryStore) -> TelemetryStore | None:
@@ -269,7 +369,7 @@ class TelemetryWriter:
             store.conn.execute("SELECT 1").fetchone()
             return store
         except sqlite3.Error:
-            store.close()
+            self._discard(store)
             return None
 
     def _retention(self, store: TelemetryStore) -> TelemetryStore | None:
