@@ -66,12 +66,13 @@ def full_pipe() -> Iterator[tuple[int, TextIO]]:
         pass
     os.set_blocking(w, True)
     pipe = os.fdopen(w, "w")
+    stdout = sys.stdout
     try:
         yield r, pipe
     finally:
         os.close(r)  # a writer still blocked gets EPIPE now
         flush_logging(WAIT_S)
-        sys.stdout = sys.__stdout__
+        sys.stdout = stdout
         pipe.close()
 
 

@@ -71,7 +71,14 @@ def _collect(sock: socket.socket, notes: list[str]) -> None:
 
 
 @pytest.fixture
-def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
+def before_start() -> Callable[[Path], None] | None:
+    """Called with tmp_path before the service starts; a test module overrides it."""
+    return None
+
+
+@pytest.fixture
+def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        before_start: Callable[[Path], None] | None) -> Iterator[Rig]:
     channel = f"svc-{uuid.uuid4().hex}"
     pty = tmp_path / "gnss.pty"
     truth = tmp_path / "truth.jsonl"
@@ -95,6 +102,8 @@ def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
     config = tmp_path / "mowerd.toml"
     config.write_text(sil_toml(sil_overrides(tmp_path, interface="virtual", channel=channel,
                                              gnss_port=pty)))
+    if before_start is not None:
+        before_start(tmp_path)
     service = Service(load_config(config), config_path=str(config))
     result: list[int] = []
     thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),

@@ -229,8 +229,8 @@ class TelemetryWriter:
             store.close()
             return None
         if self._first_run_id is None:  # first open, or the file was replaced
-            with self._id_lock:  # ids handed out so far may exist already: never reuse them
-                self._lost_runs.update(range(1, self._next_run_id))
+            with self._id_lock:  # ids handed out that the file holds already: never reuse them
+                self._lost_runs.update(range(1, min(self._next_run_id, db_next)))
                 self._next_run_id = max(self._next_run_id, db_next)
                 self._first_run_id = self._next_run_id
         self._file_id = self._stat()
@@ -253,10 +253,11 @@ class TelemetryWriter:
         """
         if self._file_id is None or self._stat() == self._file_id:
             return store
+        with self._id_lock:  # runs begun so far have their begin record in the lost file
+            self._lost_runs.update(range(1, self._next_run_id))
+            self._first_run_id = None
         self._failed(StoreError(f"{self.path}: database file deleted or replaced while open"), 0)
         self._discard(store)
-        with self._id_lock:
-            self._first_run_id = None
         return None
 
     def _open_failed(self, exc: BaseException) -> None:
