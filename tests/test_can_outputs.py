@@ -36,6 +36,16 @@ def test_status_saturates_instead_of_failing() -> None:
     assert status.encode_errors == 0
 
 
+def test_status_carries_the_telemetry_degraded_bit_beside_the_fault_code() -> None:
+    status = StatusBroadcaster()
+    frames = [status.encode(MachineState.FOLLOWING, FaultCode.NONE, 0.0, 10.0, 4, degraded)
+              for degraded in (False, True)]
+    ok, degraded = (CODEC.decode(m.arbitration_id, bytes(m.data)).signals for m in frames)
+    assert ok["TelemetryDegraded"] == 0 and degraded["TelemetryDegraded"] == 1
+    assert degraded["FaultCode"] == 0 and degraded["State"] == MachineState.FOLLOWING
+    assert status.encode_errors == 0
+
+
 def test_implement_command_counter_and_crc() -> None:
     deck = ImplementCommander()
     check = CounterCheck()

@@ -12,6 +12,7 @@ import io
 import json
 import logging
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -21,7 +22,14 @@ from typing import Any, TextIO
 import pytest
 import structlog
 
-from daemon.logs import REPORT_EVENT, configure_logging, flush_logging, get_logger, log_status
+from daemon.logs import (
+    FLUSH_TIMEOUT_S,
+    REPORT_EVENT,
+    configure_logging,
+    flush_logging,
+    get_logger,
+    log_status,
+)
 
 WAIT_S = 10.0
 
@@ -197,3 +205,29 @@ def test_stdlib_logging_of_libraries_takes_the_same_way() -> None:
     (line,) = [json.loads(x) for x in out.getvalue().splitlines()]
     assert line["logger"] == "can.interfaces.socketcan" and line["event"] == "bus can0 is down"
     assert line["level"] == "warning"
+
+
+def test_a_process_whose_stdout_nobody_reads_logs_and_exits_within_the_flush_bound() -> None:
+    """A real mowerd-like process: stdout a pipe this test never reads; it must not hang."""
+
+    code = ("import sys\n"
+            "from daemon.logs import configure_logging, get_logger, log_status\n"
+            "configure_logging('info', force_json=True)\n"
+            "log = get_logger('mowerd.service')\n"
+            "for i in range(20000):\n"
+            "    log.info('request', cmd='pause', ok=False, i=i)\n"
+            "dropped = log_status()['dropped_queue_full'] > 0\n"
+            "print('logged', dropped, file=sys.stderr, flush=True)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.wait(WAIT_S + 2 * FLUSH_TIMEOUT_S) == 0  # the exit flush gave up in time
+        assert proc.stderr is not None
+        assert proc.stderr.read() == "logged True\n"  # every call returned, drops counted
+    finally:
+        proc.kill()
+        proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+        if proc.stderr is not None:
+            proc.stderr.close()
