@@ -16,11 +16,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any, TextIO
 
 import pytest
 import structlog
+from test_service_daemon import _wait
 
 from daemon.logs import (
     FLUSH_TIMEOUT_S,
@@ -32,15 +33,6 @@ from daemon.logs import (
 )
 
 WAIT_S = 10.0
-
-
-def _wait(what: str, cond: Callable[[], Any]) -> Any:
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        if value := cond():
-            return value
-        time.sleep(0.005)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _delta(before: dict[str, Any], key: str) -> int:

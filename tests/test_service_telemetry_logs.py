@@ -68,7 +68,8 @@ def test_a_newer_telemetry_schema_is_a_visible_degraded_state_not_a_failed_start
     r = rig
     _wait("READY=1", lambda: "READY=1" in r.notes)
     _wait("WATCHDOG=1", lambda: "WATCHDOG=1" in r.notes)
-    status = r.ask(cmd="status")
+    status = _wait("the writer's first open attempt", lambda: "not opened yet" not in (
+        (s := r.ask(cmd="status"))["telemetry"]["degraded_reason"] or "") and s)
     telemetry = status["telemetry"]
     assert telemetry["enabled"] and telemetry["healthy"] is False
     assert "schema version 99 is newer" in telemetry["degraded_reason"]
@@ -105,4 +106,4 @@ def test_a_stdout_nobody_reads_never_silences_the_socket_or_the_watchdog(
     _wait("watchdog pings after the flood", lambda: r.notes.count("WATCHDOG=1") > pings + 2)
     logging = r.ask(cmd="status")["logging"]
     assert logging["dropped_queue_full"] > 0 and logging["queued"] == logging["queue_lines"] == 64
-    assert logging["dropped_unreported"] == logging["dropped"]
+    assert logging["dropped_unreported"] > 0  # reported once the pipe is read again

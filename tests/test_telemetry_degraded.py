@@ -14,7 +14,6 @@ import sqlite3
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Any
 
 import pytest
 import structlog
+from test_telemetry_store import wait_for
 
 from daemon.config import Config, TelemetryConfig
 from daemon.recorder import RunRecorder
@@ -38,13 +38,24 @@ def sample(t: float) -> TrackSample:
     return TrackSample(t, t, 0.0, 0.0, 0.5, 0.01, 0.0, t, 0.5, 0.5, 0.49, 0.51, 4, 1.2)
 
 
-def wait(what: str, cond: Callable[[], Any]) -> Any:
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        if value := cond():
-            return value
-        time.sleep(0.005)
-    raise AssertionError(f"timed out waiting for {what}")
+def wait(what: str, cond: Callable[[], Any]) -> None:
+    assert wait_for(cond, WAIT_S), f"timed out waiting for {what}"
+
+
+def started(writer: TelemetryWriter) -> TelemetryWriter:
+    """``writer`` started, once its thread's first open attempt is over (start() waits for
+    it at most OPEN_WAIT_S: on a loaded machine that bound may pass first)."""
+    writer.start()
+    wait("the first open attempt", writer._opened.is_set)
+    return writer
+
+
+def one_run(writer: TelemetryWriter, t: float) -> int:
+    """A run of one sample; its id."""
+    run_id = writer.begin_run("p", "fsmc", t, NOW)
+    writer.sample(sample(t))
+    writer.end_run(t + 0.1, "finished")
+    return run_id
 
 
 def exercise_loop_side(writer: TelemetryWriter, t0: float = 0.0) -> None:
@@ -92,7 +103,7 @@ def test_an_unusable_database_degrades_the_writer_instead_of_raising(
     db = tmp_path / "telemetry.sqlite"
     prepare(db)
     writer = TelemetryWriter(db, FAST, wall_clock=lambda: NOW)
-    writer.start()  # never raises
+    started(writer)  # start() never raises
     try:
         assert not writer.healthy
         assert writer.degraded_reason is not None and reason in writer.degraded_reason
@@ -115,7 +126,7 @@ def test_an_older_schema_is_migrated_and_healthy(tmp_path: Path) -> None:
     migrate(conn, target=1)
     conn.close()
     writer = TelemetryWriter(db, FAST, wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         assert writer.healthy, writer.degraded_reason
         exercise_loop_side(writer)
@@ -132,12 +143,12 @@ def test_a_read_only_database_degrades_on_the_first_write(tmp_path: Path) -> Non
         return sqlite3.connect(f"file:{path}?mode=ro", uri=True, check_same_thread=False)
 
     writer = TelemetryWriter(db, FAST, connect=read_only, wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         exercise_loop_side(writer)
         wait("degraded", lambda: not writer.healthy)
         assert "readonly database" in (writer.degraded_reason or "")
-        assert wait("samples counted lost", lambda: writer.dropped_write == 20)
+        wait("samples counted lost", lambda: writer.dropped_write == 20)
     finally:
         writer.close()
 
@@ -154,7 +165,7 @@ def test_a_full_disk_degrades_and_a_later_commit_recovers(tmp_path: Path) -> Non
         return conn
 
     writer = TelemetryWriter(db, FAST, connect=small_disk, wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         writer.begin_run("p", "fsmc", 0.0, NOW, ([0.0] * 5000, [0.0] * 5000))  # ~100 KB
         for i in range(50):
@@ -182,7 +193,7 @@ def test_a_database_locked_by_another_process_degrades_then_recovers(tmp_path: P
             return sqlite3.connect(path, timeout=0.05, check_same_thread=False)
 
         writer = TelemetryWriter(db, FAST, connect=impatient, wall_clock=lambda: NOW)
-        writer.start()
+        started(writer)
         try:
             assert "database is locked" in (writer.degraded_reason or "")
             exercise_loop_side(writer)
@@ -191,9 +202,7 @@ def test_a_database_locked_by_another_process_degrades_then_recovers(tmp_path: P
             holder.stdin.close()
             assert holder.wait(WAIT_S) == 0
             wait("the re-opened writer", lambda: writer._open_ok)
-            run_id = writer.begin_run("p", "fsmc", 5.0, NOW)
-            writer.sample(sample(5.0))
-            writer.end_run(5.1, "finished")
+            run_id = one_run(writer, 5.0)
             wait("healthy again", lambda: writer.healthy and writer.committed_samples == 1)
         finally:
             writer.close()
@@ -255,7 +264,7 @@ def test_a_writer_that_does_not_keep_up_is_degraded_until_it_commits(tmp_path: P
 
     writer = TelemetryWriter(tmp_path / "t.sqlite", cfg, connect=stalling,
                              wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         assert writer.healthy
         writer.begin_run("p", "fsmc", 0.0, NOW)
@@ -275,7 +284,7 @@ def test_a_database_deleted_under_the_writer_is_noticed_and_started_anew(
         tmp_path: Path) -> None:
     db = tmp_path / "telemetry.sqlite"
     writer = TelemetryWriter(db, FAST, wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         first = writer.begin_run("p", "fsmc", 0.0, NOW)
         writer.sample(sample(0.0))
@@ -285,9 +294,7 @@ def test_a_database_deleted_under_the_writer_is_noticed_and_started_anew(
         wait("degraded", lambda: "deleted or replaced" in (writer.degraded_reason or ""))
         writer.sample(sample(0.5))  # still the old run: its begin is in the deleted file
         writer.end_run(1.0, "finished")
-        second = writer.begin_run("p", "fsmc", 2.0, NOW)
-        writer.sample(sample(2.0))
-        writer.end_run(3.0, "finished")
+        second = one_run(writer, 2.0)
         wait("healthy on the new file", lambda: writer.healthy and writer.committed_samples == 2)
     finally:
         writer.close()
@@ -300,7 +307,7 @@ def test_a_database_deleted_under_the_writer_is_noticed_and_started_anew(
 def test_over_the_size_limit_is_degraded(tmp_path: Path) -> None:
     cfg = replace(FAST, max_db_mb=0.001, retention_check_s=0.01)
     writer = TelemetryWriter(tmp_path / "t.sqlite", cfg, wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         writer.begin_run("p", "fsmc", 0.0, NOW, ([0.0] * 500, [0.0] * 500))
         writer.sample(sample(0.0))
@@ -313,7 +320,7 @@ def test_over_the_size_limit_is_degraded(tmp_path: Path) -> None:
 def test_an_unexpected_error_in_the_thread_degrades_it_and_it_keeps_writing(
         tmp_path: Path) -> None:
     writer = TelemetryWriter(tmp_path / "t.sqlite", FAST, wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         writer.begin_run("p", "fsmc", 0.0, NOW)
         writer.sample(sample(0.0))
@@ -332,7 +339,7 @@ def test_the_recorder_logs_each_edge_of_the_degraded_state_once(tmp_path: Path) 
     db = tmp_path / "telemetry.sqlite"
     newer_schema(db)
     writer = TelemetryWriter(db, FAST, wall_clock=lambda: NOW)
-    writer.start()
+    started(writer)
     try:
         recorder = RunRecorder(writer, Config(), wall_clock=lambda: NOW)
         with structlog.testing.capture_logs() as logs:
