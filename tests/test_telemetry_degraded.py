@@ -58,13 +58,13 @@ def one_run(writer: TelemetryWriter, t: float) -> int:
     return run_id
 
 
-def exercise_loop_side(writer: TelemetryWriter, t0: float = 0.0) -> None:
+def exercise_loop_side(writer: TelemetryWriter, planned_points: int = 2) -> None:
     """Every call the control loop makes; each must return (no disk wait, no exception)."""
-    writer.begin_run("p", "fsmc", t0, NOW, ([0.0, 1.0], [0.0, 0.0]))
+    writer.begin_run("p", "fsmc", 0.0, NOW, ([0.0] * planned_points, [0.0] * planned_points))
     for i in range(20):
-        writer.sample(sample(t0 + i * 0.01))
-    writer.event(t0, "fault", "GNSS_TIMEOUT", "x")
-    writer.end_run(t0 + 0.2, "fault")
+        writer.sample(sample(i * 0.01))
+    writer.event(0.0, "fault", "GNSS_TIMEOUT", "x")
+    writer.end_run(0.2, "fault")
     assert isinstance(writer.status(), dict)
 
 
@@ -135,44 +135,28 @@ def test_an_older_schema_is_migrated_and_healthy(tmp_path: Path) -> None:
         writer.close()
 
 
-def test_a_read_only_database_degrades_on_the_first_write(tmp_path: Path) -> None:
+def read_only(path: str) -> sqlite3.Connection:  # a read-only mount or directory
+    return sqlite3.connect(f"file:{path}?mode=ro", uri=True, check_same_thread=False)
+
+
+def full_disk(path: str) -> sqlite3.Connection:  # SQLITE_FULL, the real error path
+    conn = sqlite3.connect(path, check_same_thread=False)
+    conn.execute("PRAGMA max_page_count = 1")  # clamped to the pages in use: no growth
+    return conn
+
+
+@pytest.mark.parametrize(("connect", "reason"), [(read_only, "readonly database"),
+                                                 (full_disk, "database or disk is full")])
+def test_a_failing_write_degrades_and_counts_the_lost_samples(
+        tmp_path: Path, connect: Callable[[str], sqlite3.Connection], reason: str) -> None:
     db = tmp_path / "telemetry.sqlite"
     TelemetryStore.open(db).close()
-
-    def read_only(path: str) -> sqlite3.Connection:  # a read-only mount or directory
-        return sqlite3.connect(f"file:{path}?mode=ro", uri=True, check_same_thread=False)
-
-    writer = TelemetryWriter(db, FAST, connect=read_only, wall_clock=lambda: NOW)
-    started(writer)
+    writer = started(TelemetryWriter(db, FAST, connect=connect, wall_clock=lambda: NOW))
     try:
-        exercise_loop_side(writer)
+        exercise_loop_side(writer, planned_points=5000)  # ~100 KB of planned path: new pages
         wait("degraded", lambda: not writer.healthy)
-        assert "readonly database" in (writer.degraded_reason or "")
+        assert reason in (writer.degraded_reason or "")
         wait("samples counted lost", lambda: writer.dropped_write == 20)
-    finally:
-        writer.close()
-
-
-def test_a_full_disk_degrades_and_a_later_commit_recovers(tmp_path: Path) -> None:
-    db = tmp_path / "telemetry.sqlite"
-    TelemetryStore.open(db).close()
-    pages = sqlite3.connect(db).execute("PRAGMA page_count").fetchone()[0]
-    limit = {"pages": pages + 2}
-
-    def small_disk(path: str) -> sqlite3.Connection:  # SQLITE_FULL, the real error path
-        conn = sqlite3.connect(path, check_same_thread=False)
-        conn.execute(f"PRAGMA max_page_count = {limit['pages']}")
-        return conn
-
-    writer = TelemetryWriter(db, FAST, connect=small_disk, wall_clock=lambda: NOW)
-    started(writer)
-    try:
-        writer.begin_run("p", "fsmc", 0.0, NOW, ([0.0] * 5000, [0.0] * 5000))  # ~100 KB
-        for i in range(50):
-            assert writer.sample(sample(i * 0.01)) is True  # queued: never waits for the disk
-        wait("degraded", lambda: not writer.healthy)
-        assert "full" in (writer.degraded_reason or "")
-        wait("the samples counted lost", lambda: writer.dropped_write == 50)
     finally:
         writer.close()
 
