@@ -241,6 +241,10 @@ class FilesConfig:
                                     hi=200_000_000)
     max_origin_distance_m: float = setting(500.0, "path origin must be this close to the fix",
                                            lo=1.0, hi=100_000.0)
+    max_stored_paths: int = setting(100, "most path files kept (oldest non-active evicted)",
+                                    lo=1, hi=10_000)
+    max_store_bytes: int = setting(400_000_000, "most bytes of path files kept (oldest "
+                                   "non-active evicted)", lo=1024, hi=100_000_000_000)
 
 
 @dataclass(frozen=True)
@@ -390,6 +394,8 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append("gnss.origin_lat_deg / gnss.origin_lon_deg: give both or neither")
     if cfg.guidance.lookahead_max_m < cfg.guidance.lookahead_min_m:
         errors.append("guidance.lookahead_max_m: must be >= guidance.lookahead_min_m")
+    if cfg.files.max_store_bytes < cfg.files.max_upload_bytes:
+        errors.append("files.max_store_bytes: must be >= files.max_upload_bytes")
     if cfg.estimation.history_s <= cfg.gnss.latency_s:
         errors.append("estimation.history_s: must exceed gnss.latency_s")
     stop_time = v.max_track_speed_mps / v.max_decel_mps2

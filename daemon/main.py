@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.log_level, args.log_json)
     from daemon import service  # the composition root; imported only to run
 
-    return int(service.run(cfg, config_path=args.config))
+    return int(service.run(cfg, config_path=args.config,
+                           log_options=(args.log_level, args.log_json)))
 
 
 if __name__ == "__main__":

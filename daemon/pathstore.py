@@ -3,9 +3,14 @@
 Layout under ``<state_dir>/paths/``: ``<id>.json`` holds an upload byte for
 byte, ``<id>`` being the first 16 hex digits of its SHA-256 (so an id names
 content, and a re-upload of the same file is the same path); ``active`` holds
-the selected id.  Every write is atomic (temporary file, fsync, rename, fsync of
-the directory), so after a crash a file is either old or new, never partial;
-leftover temporary files are removed when the store opens.
+the id of the path the control loop follows: it is written only after the loop
+accepted the path (``commit_active``), never before.  The store keeps at most
+``files.max_stored_paths`` files and ``files.max_store_bytes`` bytes: an upload
+that would exceed either evicts the oldest paths that are not active, and is
+refused when even that cannot make room.  Every write is atomic (temporary
+file, fsync, rename, fsync of the directory), so after a crash a file is either
+old or new, never partial; leftover temporary files are removed when the store
+opens.
 
 Every refusal raises :class:`PathRefusedError` with the reason, and a refused upload
 or selection never changes the active path.
@@ -13,9 +18,13 @@ or selection never changes the active path.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
+import os
+import pickle
 import re
+import tempfile
 import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -38,6 +47,7 @@ _ACTIVE = "active"
 BUSY_STATES = frozenset({MachineState.FOLLOWING, MachineState.PAUSED})
 
 Validator = Callable[[bytes], ReferencePath]
+PREPARED_PREFIX = ".prepared-"  # a validated path pickled for the loop (daemon.control_process)
 
 
 class PathRefusedError(Exception):
@@ -58,6 +68,15 @@ class StoredPath:
     origin: GeoOrigin | None
     planner: str
     stored_at: float  # Unix time the file was stored (its mtime)
+
+
+@dataclass(frozen=True)
+class Upload:
+    """What :meth:`PathStore.put` did: the stored summary, the path, the ids it evicted."""
+
+    stored: StoredPath
+    path: ReferencePath
+    evicted: tuple[str, ...] = ()
 
 
 def path_validator(config: Config) -> Validator:
@@ -90,6 +109,8 @@ class PathStore:
         max_bytes: int,
         max_origin_distance_m: float,
         default_origin: GeoOrigin | None = None,
+        max_paths: int = 100,
+        max_total_bytes: int = 400_000_000,
     ):
         """``default_origin``: the configured ENU origin for paths that carry none."""
         self.directory = Path(state_dir) / "paths"
@@ -97,8 +118,13 @@ class PathStore:
         self._max_bytes = max_bytes
         self._max_origin_distance_m = max_origin_distance_m
         self._default_origin = default_origin
-        self._lock = threading.Lock()
+        self._max_paths = max_paths
+        self._max_total_bytes = max_total_bytes
+        self._lock = threading.RLock()
         self._summaries: dict[str, StoredPath] = {}
+        # Why a stored file is unusable, per (id, mtime_ns, size): a listing never parses a
+        # file twice (the id names its content; the limits are fixed for this store).
+        self._problems: dict[tuple[str, int, int], str] = {}
         self.directory.mkdir(parents=True, exist_ok=True)
         for leftover in self.directory.glob(TMP_PREFIX + "*"):
             leftover.unlink(missing_ok=True)
@@ -109,10 +135,10 @@ class PathStore:
         origin = None
         if math.isfinite(g.origin_lat_deg) and math.isfinite(g.origin_lon_deg):
             origin = GeoOrigin(g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)
-        return cls(config.files.state_dir, path_validator(config),
-                   max_bytes=config.files.max_upload_bytes,
-                   max_origin_distance_m=config.files.max_origin_distance_m,
-                   default_origin=origin)
+        f = config.files
+        return cls(f.state_dir, path_validator(config), max_bytes=f.max_upload_bytes,
+                   max_origin_distance_m=f.max_origin_distance_m, default_origin=origin,
+                   max_paths=f.max_stored_paths, max_total_bytes=f.max_store_bytes)
 
     # ------------------------------------------------------------------ queries
 
@@ -124,17 +150,30 @@ class PathStore:
         return text if _ID.fullmatch(text) and self._file(text).exists() else None
 
     def listing(self) -> tuple[list[StoredPath], dict[str, str]]:
-        """Stored paths (oldest first) and, per id, why a stored file is unusable now."""
+        """Stored paths (oldest first) and, per id, why a stored file is unusable now.
+
+        Each file is parsed at most once per store (summaries and problems are cached).
+        """
         paths, problems = [], {}
-        for file in sorted(self.directory.glob("*.json"), key=lambda f: f.stat().st_mtime):
-            path_id = file.stem
-            if not _ID.fullmatch(path_id):
+        for path_id, st in self._files():
+            key = (path_id, st.st_mtime_ns, st.st_size)
+            if key in self._problems:
+                problems[path_id] = self._problems[key]
                 continue
             try:
                 paths.append(self._summary(path_id))
             except PathRefusedError as exc:
-                problems[path_id] = exc.reason
+                self._problems[key] = problems[path_id] = exc.reason
         return paths, problems
+
+    def _files(self) -> list[tuple[str, os.stat_result]]:
+        """``(id, stat)`` of the stored files, oldest first."""
+        found = []
+        for file in self.directory.glob("*.json"):
+            if _ID.fullmatch(file.stem):
+                with contextlib.suppress(FileNotFoundError):
+                    found.append((file.stem, file.stat()))
+        return sorted(found, key=lambda item: item[1].st_mtime_ns)
 
     def load(self, path_id: str) -> ReferencePath:
         """Read and re-validate a stored path (limits may have changed since the upload)."""
@@ -160,23 +199,27 @@ class PathStore:
 
     # ------------------------------------------------------------------ changes
 
-    def upload(
+    def put(
         self,
         data: bytes,
         *,
         state: MachineState,
         fix_lat_lon: tuple[float, float] | None,
         activate: bool = False,
-    ) -> StoredPath:
-        """Validate and store ``data``; with ``activate`` also select it.
+    ) -> Upload:
+        """Validate and store ``data`` (never making it active: see :meth:`commit_active`).
 
         ``state`` is the machine state now, ``fix_lat_lon`` the current GNSS
-        position (None without a fix: the origin check is then skipped).
+        position (None without a fix: the origin check is then skipped); with
+        ``activate`` the upload is meant to become active, which FOLLOWING and
+        PAUSED refuse before anything is parsed.  Room is made by evicting the
+        oldest paths that are not active.
         """
         if len(data) > self._max_bytes:
             raise PathRefusedError(f"path file is {len(data)} bytes, the limit is"
                                    f" {self._max_bytes} (files.max_upload_bytes)")
-        self._check_state(state, "upload")  # before parsing: a big parse must not stall a run
+        if activate:
+            self._check_state(state, "select")  # before parsing: refused anyway
         try:
             path = self._validate(data)
         except PathFileError as exc:
@@ -185,22 +228,72 @@ class PathStore:
         path_id = _content_id(data)
         with self._lock:
             target = self._file(path_id)
-            if not target.exists() or _content_id(target.read_bytes()) != path_id:
-                atomic_write(target, data)  # new, or repairing a corrupted copy
-            if activate:
-                atomic_write(self.directory / _ACTIVE, path_id.encode() + b"\n")
-        return self._remember(path_id, path, len(data))
+            evicted: tuple[str, ...] = ()
+            if not target.exists():
+                evicted = self._make_room(len(data))
+                atomic_write(target, data)
+            elif _content_id(target.read_bytes()) != path_id:
+                atomic_write(target, data)  # repairing a corrupted copy
+            return Upload(self._remember(path_id, path, len(data)), path, evicted)
+
+    def upload(self, data: bytes, **kw: Any) -> StoredPath:
+        """:meth:`put`, returning only the summary."""
+        return self.put(data, **kw).stored
 
     def select(
         self, path_id: str, *, state: MachineState, fix_lat_lon: tuple[float, float] | None
     ) -> tuple[StoredPath, ReferencePath]:
-        """Make a stored path the active one; returns its summary and the path itself."""
+        """Check that a stored path may become active; its summary and the path itself.
+
+        The active record changes only by :meth:`commit_active`, once the loop took it.
+        """
         self._check_state(state, "select")
         path = self.load(path_id)
         self._check_origin(path, fix_lat_lon)
+        return self._summaries[path_id], path
+
+    def commit_active(self, path_id: str) -> None:
+        """Record ``path_id`` as the active path (the loop has accepted it)."""
+        if not _ID.fullmatch(path_id):
+            raise PathRefusedError(f"{path_id[:40]!r} is not a path id")
         with self._lock:
             atomic_write(self.directory / _ACTIVE, path_id.encode() + b"\n")
-        return self._summaries[path_id], path
+
+    def write_prepared(self, path: ReferencePath) -> str:
+        """Pickle a validated path for the loop (its hand-over file); the file name."""
+        fd, name = tempfile.mkstemp(prefix=PREPARED_PREFIX, dir=self.directory)
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(path, f, protocol=pickle.HIGHEST_PROTOCOL)
+        return name
+
+    def discard_prepared(self) -> None:
+        """Remove hand-over files a previous control process left."""
+        for leftover in self.directory.glob(PREPARED_PREFIX + "*"):
+            leftover.unlink(missing_ok=True)
+
+    def _make_room(self, size: int) -> tuple[str, ...]:
+        """Evict the oldest non-active paths until one more file of ``size`` fits."""
+        files = self._files()
+        count = len(files) + 1
+        total = sum(st.st_size for _, st in files) + size
+        keep = self.active_id()
+        evicted = []
+        for path_id, st in files:
+            if count <= self._max_paths and total <= self._max_total_bytes:
+                break
+            if path_id == keep:
+                continue
+            self._file(path_id).unlink(missing_ok=True)
+            self._summaries.pop(path_id, None)
+            evicted.append(path_id)
+            count -= 1
+            total -= st.st_size
+        if count > self._max_paths or total > self._max_total_bytes:
+            raise PathRefusedError(
+                f"path store full: {count} paths / {total} bytes needed, the limits are"
+                f" {self._max_paths} (files.max_stored_paths) and {self._max_total_bytes}"
+                " bytes (files.max_store_bytes); only the active path is left")
+        return tuple(evicted)
 
     # ------------------------------------------------------------------ internals
 
@@ -248,45 +341,77 @@ def summary_json(path: StoredPath, active_id: str | None) -> dict[str, Any]:
     return doc
 
 
+Activate = Callable[[str, ReferencePath], str | None]
+
+
 def serve_path_request(
     store: PathStore,
     request: dict[str, Any],
     *,
     state: MachineState,
     fix_lat_lon: tuple[float, float] | None,
+    following: str | None,
+    activate: Activate,
+    expired: Callable[[], bool] = lambda: False,
 ) -> tuple[dict[str, Any], ReferencePath | None]:
     """Answer a control-socket ``paths``, ``upload`` or ``select`` request.
 
-    Returns the reply and, when the active path changed, the path the loop must
-    now follow (None otherwise).  Refusals are ``{"ok": false, "error": reason}``.
+    ``following`` is the store id of the path the loop follows (``paths`` calls
+    it active); ``activate(path_id, path)`` hands a path to the loop and returns
+    its refusal or None -- it must record the change (:meth:`PathStore.commit_active`)
+    only when the loop accepted it.  ``expired()`` True: the request's deadline
+    passed, and nothing more is changed.  Returns the reply and the path that
+    became active (None otherwise).  Refusals are ``{"ok": false, "error": reason}``.
     """
     cmd = request.get("cmd")
     try:
         if cmd == "paths":
             paths, problems = store.listing()
-            active = store.active_id()
-            return {"ok": True, "active": active, "problems": problems,
-                    "paths": [summary_json(p, active) for p in paths]}, None
+            return {"ok": True, "active": following, "problems": problems,
+                    "paths": [summary_json(p, following) for p in paths]}, None
         if cmd == "upload":
             try:
                 data = upload_bytes(request)
             except ValueError as exc:
                 raise PathRefusedError(str(exc)) from None
-            activate = request.get("select", False) is True
-            stored = store.upload(data, state=state, fix_lat_lon=fix_lat_lon, activate=activate)
-            path = store.load(stored.path_id) if activate else None
-            return {"ok": True, "path": summary_json(stored, store.active_id())}, path
+            select = request.get("select", False) is True
+            done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
+            path_id = done.stored.path_id
+            reply: dict[str, Any] = {"ok": True, "evicted": list(done.evicted)}
+            if select:
+                refusal = ("deadline passed before the path could be handed to the loop"
+                           if expired() else activate(path_id, done.path))
+                if refusal is not None:
+                    return {"ok": False, "error": f"path stored as {path_id} but not made"
+                            f" active: {refusal}", "evicted": list(done.evicted)}, None
+                following = path_id
+            reply["path"] = summary_json(done.stored, following)
+            return reply, done.path if select else None
         if cmd == "select":
             path_id = request.get("path_id")
             if not isinstance(path_id, str):
                 raise PathRefusedError("select: 'path_id' must be a string")
             stored, path = store.select(path_id, state=state, fix_lat_lon=fix_lat_lon)
+            if expired():
+                raise PathRefusedError("deadline passed; the active path is unchanged")
+            refusal = activate(path_id, path)
+            if refusal is not None:
+                raise PathRefusedError(refusal)
             return {"ok": True, "path": summary_json(stored, stored.path_id)}, path
     except PathRefusedError as exc:
         return {"ok": False, "error": exc.reason}, None
     except OSError as exc:  # full or read-only state directory
         return {"ok": False, "error": f"path store: {exc.strerror or exc}"}, None
     return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}, None
+
+
+def commit_directly(store: PathStore) -> Activate:
+    """An ``activate`` for a store without a loop (tools, tests): record at once."""
+
+    def activate(path_id: str, _path: ReferencePath) -> None:
+        store.commit_active(path_id)
+
+    return activate
 
 
 def _content_id(data: bytes) -> str:

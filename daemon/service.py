@@ -17,29 +17,37 @@ Signals only set flags (:class:`ServiceFlags`); the loop acts on them:
   fails validation is refused and logged, the running one stays.  The new config
   gets a fresh core (IDLE, like a restart) with the active path loaded again.
 
-The loop never touches a socket: the control server runs in its own thread and
-hands motion commands and ``status`` to the loop through a
-:class:`~daemon.control_socket.LoopMailbox`.  Path uploads are parsed in the
-server thread; a path that became active is handed to the loop the same way.
+The loop never touches a client: the control socket, request parsing, the path
+store and upload validation run in a child process (:mod:`daemon.control_process`,
+started by :meth:`Service.open`, restarted if it dies, ended when mowerd ends).
+The loop keeps :class:`~daemon.control_process.ControlLink`: per period it reads
+at most a bounded batch of motion commands and prepared paths, decides (a
+request past its deadline is not carried out, ``stop`` always is), answers, and
+publishes its status for ``status`` requests at a bounded rate.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
 import signal
+import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 from daemon import sdnotify
 from daemon.clock import Clock, MonotonicClock
 from daemon.config import Config, ConfigError, load_config
-from daemon.control_socket import ControlServer, LoopMailbox, PeerCred, request_limit
+from daemon.control_process import ControlLink, LoopRequest, discard_prepared, load_prepared
+from daemon.control_socket import bind_control_socket
 from daemon.logs import get_logger
-from daemon.pathstore import PathRefusedError, PathStore, serve_path_request
 from daemon.ratekeeper import RateKeeper
+from daemon.ratekeeper import _percentile as percentile
 from daemon.recorder import RunRecorder
 from daemon.recording_tap import RecordingTap
 from daemon.runtime import GuidanceCore
@@ -57,8 +65,10 @@ RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
 STOP_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED, S.FINISHED})  # where "stop" applies
 # A SIGHUP cannot swap these under a running daemon (open files, the socket, the writer).
 RESTART_SECTIONS = ("files", "telemetry", "recording")
-_SET_PATH = "set_path"  # mailbox-internal request; the socket server never forwards it
 MOTION_COMMANDS = frozenset({"start", "pause", "resume", "stop", "reset"})
+PATH_BUSY_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED})  # core.set_path refuses these
+STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
+ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
 
 
 class StartupError(Exception):
@@ -71,18 +81,6 @@ class ServiceFlags:
 
     stop: bool = False
     reload: bool = False
-
-
-@dataclasses.dataclass(frozen=True)
-class LoopSnapshot:
-    """What the control-socket thread may know about the loop (replaced whole, each tick)."""
-
-    state: MachineState = S.IDLE
-    fix_lat_lon: tuple[float, float] | None = None
-
-
-def _peer_text(peer: PeerCred) -> str:
-    return f"uid={peer.uid} gid={peer.gid} pid={peer.pid}"
 
 
 def _differs(a: object, b: object) -> bool:
@@ -99,7 +97,8 @@ class Service:
     def __init__(self, cfg: Config, *, config_path: str | None = None,
                  clock: Clock | None = None,
                  notify: Callable[[str], bool] = sdnotify.notify,
-                 wall_clock: Callable[[], float] = time.time) -> None:
+                 wall_clock: Callable[[], float] = time.time,
+                 log_options: tuple[str, bool | None] = ("info", None)) -> None:
         self.cfg = cfg
         self.config_path = config_path
         self.clock = clock or MonotonicClock()
@@ -107,24 +106,29 @@ class Service:
         self.log = get_logger("mowerd.service")
         self._notify = notify
         self._wall_clock = wall_clock
-        self.mailbox = LoopMailbox()
-        self.snapshot = LoopSnapshot()
+        self._log_options = log_options
         self.reloads = 0
         self.reloads_refused = 0
         self.tap: RecordingTap | None = None
         self.bus: CanBus | None = None
         self.reader: GnssReader | None = None
-        self.store: PathStore | None = None
         self.writer: TelemetryWriter | None = None
         self.recorder: RunRecorder | None = None
         self.core: GuidanceCore | None = None
-        self.server: ControlServer | None = None
+        self.control: ControlLink | None = None
+        self._listener: socket.socket | None = None
         self.rk: RateKeeper | None = None
         self._logging_fault_logged = False
         self._notify_failed_logged = False
         self._last_state: MachineState | None = None
         self._stop_deadline: float | None = None
         self.core_path_id: str | None = None  # store id of the path loaded into the core
+        # Wall-clock time from a period's scheduled start to its last frame sent (GIL waits
+        # and late wake-ups included), for the last ITERATION_WINDOW periods.
+        self.iterations: deque[float] = deque(maxlen=ITERATION_WINDOW)
+        self.iteration_max_s = 0.0  # since start
+        self._next_publish = -math.inf
+        self.requests_expired = 0
 
     # ------------------------------------------------------------------ start-up
 
@@ -134,10 +138,7 @@ class Service:
         self.tap = RecordingTap.for_config(cfg, self.clock.now(), wall_clock=self._wall_clock)
         self.bus = self._new_bus(cfg)  # opened last: frames must not pile up during start-up
         self.reader = self._new_reader(cfg)  # opened (and re-opened) by poll()
-        try:
-            self.store = PathStore.from_config(cfg)
-        except OSError as exc:
-            raise StartupError(f"path store {cfg.files.state_dir}: {exc.strerror or exc}") from exc
+        self._start_control(cfg)  # first: its imports overlap the rest of the start-up
         if cfg.telemetry.enabled:
             self.writer = TelemetryWriter.for_config(cfg)
             self.writer.start()  # never raises: a bad disk clears writer.healthy
@@ -146,13 +147,14 @@ class Service:
             self.core = self._new_core(cfg)  # loads the DBC (the frame codecs are built here)
         except Exception as exc:  # a broken DBC or install: name it instead of a traceback
             raise StartupError(f"guidance core (DBC): {type(exc).__name__}: {exc}") from exc
-        self.server = ControlServer(cfg.files.control_socket, self._handle,
-                                    max_request_bytes=request_limit(cfg.files.max_upload_bytes))
+        assert self.control is not None
         try:
-            self.server.start()
-        except OSError as exc:  # FileExistsError: another daemon; PermissionError; no dir
-            self.server = None
-            raise StartupError(f"control socket {cfg.files.control_socket}: {exc}") from exc
+            prepared = self.control.wait_ready()
+        except RuntimeError as exc:
+            raise StartupError(str(exc)) from exc
+        if prepared is not None:  # the stored active path, validated by the control process
+            refusal = self._set_path(*prepared)  # a new core is IDLE: never refused
+            assert refusal is None, refusal
         self._open_bus(self.bus, cfg)
         self.rk = RateKeeper(cfg.loop.rate_hz, self.clock,
                              reanchor_periods=cfg.loop.reanchor_periods)
@@ -180,26 +182,45 @@ class Service:
         if not bus.open(self.clock.now()):
             raise StartupError(f"CAN {cfg.can.interface}:{cfg.can.channel}: {bus.last_error}")
 
-    def _new_core(self, cfg: Config) -> GuidanceCore:
-        """A fresh core (state IDLE) with the store's active path loaded, never started."""
-        assert self.bus is not None and self.reader is not None and self.store is not None
-        core = GuidanceCore(cfg, self.bus, self.reader, observer=self.recorder,
-                            log=get_logger("mowerd.core"))
-        try:
-            path = self.store.load_active()
-        except PathRefusedError as exc:
-            self.log.warning("active_path_unusable", path_id=self.store.active_id(),
-                             reason=exc.reason)
-            path = None
+    def _start_control(self, cfg: Config) -> None:
+        """Bind the control socket here (errors name it) and start the control process."""
+        try:  # telemetry and recordings live there too: it must exist before they open
+            os.makedirs(os.path.join(cfg.files.state_dir, "paths"), exist_ok=True)
         except OSError as exc:
-            self.log.warning("active_path_unreadable", error=str(exc))
-            path = None
+            raise StartupError(f"path store {cfg.files.state_dir}: {exc.strerror or exc}") from exc
+        try:
+            listener = bind_control_socket(cfg.files.control_socket)
+        except OSError as exc:  # FileExistsError: another daemon; PermissionError; no dir
+            raise StartupError(f"control socket {cfg.files.control_socket}: {exc}") from exc
+        self._listener = listener
+        self.control = ControlLink(listener, log=self.log, log_options=self._log_options)
+        try:
+            self.control.start(cfg, load_active=True)
+        except OSError as exc:
+            raise StartupError(f"control process: {exc}") from exc
+
+    def _new_core(self, cfg: Config) -> GuidanceCore:
+        """A fresh core (state IDLE, no path), never started."""
+        assert self.bus is not None and self.reader is not None
         self.core_path_id = None
-        if path is not None:
-            refusal = core.set_path(path)  # a new core is IDLE: never refused
-            assert refusal is None, refusal
-            self.core_path_id = self.store.active_id()
-        return core
+        return GuidanceCore(cfg, self.bus, self.reader, observer=self.recorder,
+                            log=get_logger("mowerd.core"))
+
+    def _set_path(self, file: str, path_id: str) -> str | None:
+        """A prepared path into the core; the refusal, or None.  Loaded only if accepted."""
+        core = self.core
+        assert core is not None
+        if core.sm.state in PATH_BUSY_STATES:
+            discard_prepared(file)
+            return f"path change refused: state {core.sm.state.name}"
+        try:
+            path = load_prepared(file)
+        except Exception as exc:  # a lost or broken hand-over file: refused, never raised
+            return f"prepared path unreadable: {type(exc).__name__}: {exc}"
+        refusal = core.set_path(path)
+        if refusal is None:
+            self.core_path_id = path_id
+        return refusal
 
     # ------------------------------------------------------------------ the loop
 
@@ -210,6 +231,7 @@ class Service:
         ping_every = watchdog / 2 if watchdog else None
         last_ping = -math.inf
         iteration_s = 0.0
+        period_start = self.clock.now()
         while True:
             now = self.clock.now()
             core = self.core
@@ -223,10 +245,14 @@ class Service:
                 self.recorder.iteration_s = iteration_s
             errors_before = core.counters.internal_errors
             send_failures_before = core.counters.send_failures
-            self.mailbox.serve(self._serve)
+            served = self._serve_control(now)
+            core = self.core
             core.overrun_streak = self.rk.overrun_streak
             core.step(now)
-            self._after_step(now)
+            sent = self.clock.now()
+            self.iterations.append(sent - period_start)
+            self.iteration_max_s = max(self.iteration_max_s, sent - period_start)
+            self._after_step(now, served)
             healthy = core.counters.internal_errors == errors_before
             if ping_every is not None and healthy and now - last_ping >= ping_every:
                 last_ping = now
@@ -244,15 +270,18 @@ class Service:
                                    mode=cmd.mode.name)
                     return EXIT_FAILURE
             iteration_s = self.clock.now() - now
+            period_start = self.rk.next_deadline
             self.rk.keep_time()
+            period_start = min(period_start, self.clock.now())  # re-anchored: it starts now
 
-    def _after_step(self, now: float) -> None:
+    def _after_step(self, now: float, served: int) -> None:
         core = self.core
-        assert core is not None
-        fix = core.tick.fix
-        fix_ll = (fix.lat, fix.lon) if fix is not None and fix.has_position else None
+        assert core is not None and self.control is not None
         state = core.sm.state
-        self.snapshot = LoopSnapshot(state, fix_ll)  # type: ignore[arg-type]
+        if served or state is not self._last_state or now >= self._next_publish:
+            self._next_publish = now + STATUS_PUBLISH_S
+            self.control.publish(self.status(), time.monotonic())
+        self.control.flush()
         if state is not self._last_state:
             self._last_state = state
             self._send_notify(f"STATUS={state.name}")
@@ -316,68 +345,52 @@ class Service:
         if _differs(new.gnss, self.cfg.gnss):
             self.reader.close()
             self.reader = self._new_reader(new)
-        self.store = PathStore.from_config(new)
         self.core = self._new_core(new)
+        assert self.control is not None
+        self.control.reconfigure(new)  # it re-validates the active path and hands it over
         if _differs(new.loop, self.cfg.loop):
             self.rk = RateKeeper(new.loop.rate_hz, self.clock,
                                  reanchor_periods=new.loop.reanchor_periods)
         self.cfg = new
         self.reloads += 1
-        self.log.info("config_reloaded", config=self.config_path, from_state=state.name,
-                      active_path=self.core.path.path_id if self.core.path else None)
+        self.log.info("config_reloaded", config=self.config_path, from_state=state.name)
 
-    # ------------------------------------------------------------------ control socket
+    # ------------------------------------------------------------------ control requests
 
-    def _handle(self, request: dict[str, Any], peer: PeerCred) -> dict[str, Any]:
-        """Server thread: path commands here, everything else through the loop."""
-        cmd = request["cmd"]
-        if cmd in ("paths", "upload", "select"):
-            reply = self._path_request(request, peer)
-        else:
-            reply = self.mailbox.submit(request, peer)
-        level = self.log.debug if cmd in ("status", "paths") else self.log.info
-        level("control_request", cmd=cmd, uid=peer.uid, gid=peer.gid, pid=peer.pid,
-              ok=reply.get("ok"), error=reply.get("error"), state=reply.get("state"))
-        return reply
+    def _serve_control(self, now: float) -> int:
+        """The requests the control process forwarded (a bounded batch); how many."""
+        control = self.control
+        assert control is not None
+        requests = control.poll(time.monotonic())
+        for request in requests:
+            control.reply(request.rid, self._serve(request))
+        return len(requests)
 
-    def _path_request(self, request: dict[str, Any], peer: PeerCred) -> dict[str, Any]:
-        store = self.store
-        if store is None:
-            return {"ok": False, "error": "path store not open"}
-        snap = self.snapshot
-        changes_active = request["cmd"] == "select" or (
-            request["cmd"] == "upload" and request.get("select") is True)
-        if changes_active and snap.state is S.ARMED:  # the store only guards FOLLOWING/PAUSED
-            return {"ok": False, "error": "path change refused: state ARMED (stop first)"}
-        reply, path = serve_path_request(store, request, state=snap.state,
-                                         fix_lat_lon=snap.fix_lat_lon)
-        if path is not None:
-            handed = self.mailbox.submit({"cmd": _SET_PATH, "path": path,
-                                          "path_id": reply["path"]["path_id"]}, peer)
-            if not handed["ok"]:
-                return {"ok": False, "error": f"path stored as active but not loaded: "
-                        f"{handed['error']}"}
-        return reply
-
-    def _serve(self, request: dict[str, Any], peer: PeerCred) -> dict[str, Any]:
-        """Loop thread: one mailbox request."""
+    def _serve(self, request: LoopRequest) -> dict[str, Any]:
+        """Loop thread: one request.  Past its deadline nothing is done, except a stop."""
         core = self.core
         assert core is not None
-        cmd = request["cmd"]
-        if cmd == "status":
-            return self.status()
-        if cmd == _SET_PATH:
-            refusal = core.set_path(request["path"])
-            if refusal:
-                return {"ok": False, "error": refusal}
-            self.core_path_id = request["path_id"]
-            return {"ok": True}
-        if cmd in MOTION_COMMANDS:
-            if self._stop_deadline is not None and cmd in ("start", "resume"):
-                return {"ok": False, "state": core.sm.state.name,
-                        "error": "mowerd is shutting down"}
-            return core.request(cmd, self.clock.now(), peer=_peer_text(peer))
-        return {"ok": False, "error": f"not a loop command: {cmd!r}"}
+        late = time.monotonic() > request.deadline
+        if request.op == "set_path":
+            file, path_id = request.arg
+            if late:
+                discard_prepared(file)
+                self.requests_expired += 1
+                return {"ok": False, "error": "deadline passed before the control loop took"
+                        " the path; the active path is unchanged"}
+            refusal = self._set_path(file, path_id)
+            return {"ok": False, "error": refusal} if refusal else {"ok": True}
+        cmd = request.arg
+        if cmd not in MOTION_COMMANDS:
+            return {"ok": False, "error": f"not a loop command: {str(cmd)[:40]!r}"}
+        if late and cmd != "stop":  # stopping is always safe, however late
+            self.requests_expired += 1
+            return {"ok": False, "state": core.sm.state.name,
+                    "error": f"deadline passed before the control loop took {cmd!r};"
+                    " nothing was done"}
+        if self._stop_deadline is not None and cmd in ("start", "resume"):
+            return {"ok": False, "state": core.sm.state.name, "error": "mowerd is shutting down"}
+        return core.request(cmd, self.clock.now(), peer=request.peer)
 
     def status(self) -> dict[str, Any]:
         """The ``status`` reply: the core's status, loop timing, telemetry and service health."""
@@ -385,7 +398,14 @@ class Service:
         assert core is not None and rk is not None and self.reader is not None
         stats = rk.stats()
         reply: dict[str, Any] = {"ok": True, **core.status(), "active_path_id": self.core_path_id}
-        reply["loop"] = {**dataclasses.asdict(stats), "rate_hz": 1.0 / rk.period}
+        iterations = sorted(self.iterations)
+        reply["loop"] = {**dataclasses.asdict(stats), "rate_hz": 1.0 / rk.period,
+                         "iteration_p99_s": percentile(iterations, 0.99),
+                         "iteration_max_s": iterations[-1] if iterations else 0.0,
+                         "iteration_max_since_start_s": self.iteration_max_s}
+        fix = core.tick.fix
+        reply["fix_lat_lon"] = ([fix.lat, fix.lon] if fix is not None and fix.has_position
+                                else None)
         writer = self.writer
         reply["telemetry"] = {"enabled": False} if writer is None else {
             "enabled": True, "healthy": writer.healthy, "run_id": writer.run_id,
@@ -397,15 +417,23 @@ class Service:
                          **self.reader.counters}
         reply["service"] = {"config": self.config_path, "reloads": self.reloads,
                             "reloads_refused": self.reloads_refused,
-                            "shutting_down": self._stop_deadline is not None}
+                            "shutting_down": self._stop_deadline is not None,
+                            "requests_expired": self.requests_expired}
+        control = self.control
+        reply["control"] = None if control is None else {
+            "pid": control.pid, "ready": control.ready, **control.counters}
         return reply
 
     # ------------------------------------------------------------------ shutdown
 
     def close(self) -> None:
         """Release everything ``open()`` acquired (safe after a partial open)."""
-        if self.server is not None:
-            self.server.close()
+        if self.control is not None:
+            self.control.close()
+        if self._listener is not None:
+            self._listener.close()
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.cfg.files.control_socket)
         if self.writer is not None:
             self.writer.close()
         if self.reader is not None:
@@ -431,13 +459,14 @@ def install_signal_handlers(flags: ServiceFlags) -> None:
 
 
 def run(cfg: Config, config_path: str | None = None, *,
-        service: Service | None = None) -> int:
+        service: Service | None = None,
+        log_options: tuple[str, bool | None] = ("info", None)) -> int:
     """Run mowerd with ``cfg`` until SIGTERM; the process exit code.
 
     ``service`` lets a test hold the object (to set its flags); signal handlers
     are installed only when called from the main thread.
     """
-    service = service or Service(cfg, config_path=config_path)
+    service = service or Service(cfg, config_path=config_path, log_options=log_options)
     if threading.current_thread() is threading.main_thread():
         install_signal_handlers(service.flags)
     try:

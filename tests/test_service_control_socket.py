@@ -7,7 +7,6 @@ import json
 import os
 import socket
 import stat
-import threading
 import time
 
 import pytest
@@ -18,7 +17,6 @@ from daemon.control_socket import (
     COMMANDS,
     ControlClientError,
     ControlServer,
-    LoopMailbox,
     PeerCred,
     request_limit,
     send_request,
@@ -32,8 +30,8 @@ class Recorder:
     def __init__(self):
         self.calls: list[tuple[dict, PeerCred]] = []
 
-    def __call__(self, request, peer):
-        self.calls.append((request, peer))
+    def __call__(self, request, ctx):
+        self.calls.append((request, ctx.peer))
         if request["cmd"] == "upload":
             return {"ok": True, "size": len(upload_bytes(request))}
         if request["cmd"] == "stop" and request.get("explode"):
@@ -76,7 +74,7 @@ class Conn:
 def test_status_round_trip_carries_peer_credentials(server):
     assert send_request(server.path, {"cmd": "status"}) == {"ok": True, "cmd": "status"}
     request, peer = server.recorder.calls[-1]
-    assert request == {"cmd": "status"}
+    assert request == {"cmd": "status", "timeout_s": 29.5}
     assert peer == PeerCred(pid=os.getpid(), uid=os.getuid(), gid=os.getgid())
 
 
@@ -214,65 +212,8 @@ def test_garbage_lines_each_get_one_reply_and_never_break_the_server(server, gar
     conn.close()
 
 
-# --------------------------------------------------------------------------- LoopMailbox
-
-
-def test_mailbox_runs_requests_in_the_loop_thread():
-    mailbox = LoopMailbox(reply_timeout_s=5.0)
-    peer = PeerCred(1, 2, 3)
-    seen = []
-    stop = threading.Event()
-
-    def loop():
-        while not stop.is_set():
-            mailbox.serve(lambda req, p: seen.append((threading.current_thread().name, req,
-                                                      p)) or {"ok": True}, max_requests=1)
-            time.sleep(0.001)
-
-    t = threading.Thread(target=loop, name="control-loop")
-    t.start()
-    try:
-        assert mailbox.submit({"cmd": "start"}, peer) == {"ok": True}
-    finally:
-        stop.set()
-        t.join()
-    assert seen == [("control-loop", {"cmd": "start"}, peer)]
-
-
-def test_mailbox_times_out_and_withdraws_the_request():
-    mailbox = LoopMailbox(reply_timeout_s=0.05)
-    reply = mailbox.submit({"cmd": "start"}, PeerCred(1, 2, 3))
-    assert reply["ok"] is False and "nothing was done" in reply["error"]
-    ran = []
-    assert mailbox.serve(lambda req, p: ran.append(req) or {"ok": True}) == 0
-    assert ran == []
-
-
-def test_mailbox_serve_never_blocks_and_caps_work_per_tick():
-    mailbox = LoopMailbox(reply_timeout_s=5.0, capacity=2)
-    assert mailbox.serve(lambda req, p: {"ok": True}) == 0
-    replies = []
-    threads = [threading.Thread(target=lambda i=i: replies.append(
-        mailbox.submit({"cmd": "stop", "i": i}, PeerCred(0, 0, 0)))) for i in range(3)]
-    for t in threads:
-        t.start()
-    deadline = time.monotonic() + 5.0
-    while len(replies) < 1 and time.monotonic() < deadline:  # the third finds the queue full
-        time.sleep(0.001)
-    assert replies and "daemon busy" in replies[0]["error"]
-    while mailbox.serve(lambda req, p: {"ok": True, "i": req["i"]}, max_requests=1) == 0:
-        time.sleep(0.001)
-    while mailbox.serve(lambda req, p: 1 / 0, max_requests=5) == 0:
-        time.sleep(0.001)
-    for t in threads:
-        t.join()
-    oks = sorted(r["ok"] for r in replies)
-    assert oks == [False, False, True]
-    assert any("ZeroDivisionError" in r.get("error", "") for r in replies)
-
-
 def test_a_client_that_never_reads_its_replies_is_dropped(tmp_path):
-    def big(request, peer):
+    def big(request, ctx):
         return {"ok": True, "blob": "x" * 200_000}
 
     with ControlServer(tmp_path / "c.sock", big, max_request_bytes=LIMIT,

@@ -14,7 +14,7 @@ from daemon.cli import main
 from daemon.config import Config
 from daemon.control_socket import ControlServer, request_limit
 from daemon.pathfile import dump_path
-from daemon.pathstore import PathStore, path_validator, serve_path_request
+from daemon.pathstore import PathStore, commit_directly, path_validator, serve_path_request
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
 
@@ -40,11 +40,14 @@ class Daemon:
         self.store = PathStore(state_dir, path_validator(Config()), max_bytes=1_000_000,
                                max_origin_distance_m=500.0)
 
-    def handle(self, request, peer):
+    def handle(self, request, ctx):
+        peer = ctx.peer
         cmd = request["cmd"]
         if cmd in ("paths", "upload", "select"):
             reply, path = serve_path_request(self.store, request, state=self.state,
-                                             fix_lat_lon=(52.0, 5.0))
+                                             fix_lat_lon=(52.0, 5.0),
+                                             following=self.store.active_id(),
+                                             activate=commit_directly(self.store))
             self.followed = path or self.followed
             return reply
         if cmd == "status":

@@ -16,6 +16,7 @@ from daemon.pathstore import (
     PathRefusedError,
     PathStore,
     atomic_write,
+    commit_directly,
     origin_distance_m,
     path_validator,
     serve_path_request,
@@ -36,6 +37,13 @@ def _path_bytes(length_m: float = 20.0, *, origin: GeoOrigin | None = ORIGIN,
                          speed=np.full_like(x, speed), kind=("line",) * len(x), origin=origin,
                          planner={"name": "test"}, path_id=name)
     return dump_path(path)
+
+
+def _active(store: PathStore, data: bytes, **kw):
+    """Upload and record as active, as the service does once the loop took the path."""
+    stored = store.upload(data, **kw)
+    store.commit_active(stored.path_id)
+    return stored
 
 
 def _store(tmp_path, **kw) -> PathStore:
@@ -59,10 +67,12 @@ def test_same_content_same_id_and_select_persists(tmp_path):
     store = _store(tmp_path)
     a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
     assert store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None).path_id == a.path_id
-    b = store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=None, activate=True)
+    b = _active(store, _path_bytes(30.0), state=IDLE, fix_lat_lon=None)
     assert b.path_id != a.path_id and store.active_id() == b.path_id
     summary, path = store.select(a.path_id, state=MachineState.FINISHED, fix_lat_lon=AT_ORIGIN)
     assert summary.path_id == a.path_id and path.length_m == pytest.approx(20.0)
+    assert store.active_id() == b.path_id  # select only checks; the loop's acceptance records
+    store.commit_active(a.path_id)
     reopened = _store(tmp_path)
     assert reopened.active_id() == a.path_id
     assert reopened.load_active().length_m == pytest.approx(20.0)
@@ -71,7 +81,7 @@ def test_same_content_same_id_and_select_persists(tmp_path):
 @pytest.mark.parametrize("state", [MachineState.FOLLOWING, MachineState.PAUSED])
 def test_refused_while_moving_and_active_unchanged(tmp_path, state):
     store = _store(tmp_path)
-    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
     b = store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=None)
     with pytest.raises(PathRefusedError, match=state.name):
         store.upload(_path_bytes(40.0), state=state, fix_lat_lon=None, activate=True)
@@ -92,7 +102,7 @@ def test_refused_while_moving_and_active_unchanged(tmp_path, state):
 )
 def test_refusals_say_why_and_store_nothing(tmp_path, data, kw, reason):
     store = _store(tmp_path, **kw)
-    active = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    active = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
     with pytest.raises(PathRefusedError, match=reason):
         store.upload(data, state=IDLE, fix_lat_lon=None, activate=True)
     assert store.active_id() == active.path_id
@@ -126,7 +136,7 @@ def test_select_unknown_or_malformed_id(tmp_path):
 
 def test_leftover_temp_files_are_removed_and_ignored(tmp_path):
     store = _store(tmp_path)
-    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
     # A crash between mkstemp and rename leaves a partial temporary file behind.
     partial = tmp_path / "paths" / ".tmp-crashed"
     partial.write_bytes(_path_bytes(30.0)[:100])
@@ -140,7 +150,7 @@ def test_leftover_temp_files_are_removed_and_ignored(tmp_path):
 
 def test_corrupted_stored_file_is_reported_not_loaded(tmp_path):
     store = _store(tmp_path)
-    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None, activate=True)
+    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
     file = tmp_path / "paths" / f"{a.path_id}.json"
     file.write_bytes(file.read_bytes().replace(b"row-1", b"row-2"))
     fresh = _store(tmp_path)
@@ -198,9 +208,11 @@ def _b64(data: bytes) -> str:
 def test_serve_upload_with_select_returns_the_path_to_follow(tmp_path):
     store = _store(tmp_path)
     reply, path = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes()),
-                                             "select": True}, state=IDLE, fix_lat_lon=AT_ORIGIN)
+                                             "select": True}, state=IDLE, fix_lat_lon=AT_ORIGIN,
+                                     following=None, activate=commit_directly(store))
     assert reply["ok"] and reply["path"]["active"] and path.length_m == pytest.approx(20.0)
-    listing, _ = serve_path_request(store, {"cmd": "paths"}, state=IDLE, fix_lat_lon=None)
+    listing, _ = serve_path_request(store, {"cmd": "paths"}, state=IDLE, fix_lat_lon=None,
+                                    following=store.active_id(), activate=commit_directly(store))
     assert listing["active"] == reply["path"]["path_id"]
     assert listing["paths"][0]["origin"] == {"lat_deg": 52.0, "lon_deg": 5.0, "alt_m": 10.0}
     json.dumps(listing)  # replies must serialise
@@ -216,7 +228,9 @@ def test_serve_upload_with_select_returns_the_path_to_follow(tmp_path):
     ],
 )
 def test_serve_refusals(tmp_path, request_, error):
-    reply, path = serve_path_request(_store(tmp_path), request_, state=IDLE, fix_lat_lon=None)
+    store = _store(tmp_path)
+    reply, path = serve_path_request(store, request_, state=IDLE, fix_lat_lon=None,
+                                     following=None, activate=commit_directly(store))
     assert reply == {"ok": False, "error": reply["error"]} and error in reply["error"]
     assert path is None
 
@@ -229,5 +243,6 @@ def test_serve_reports_a_read_only_state_dir(tmp_path, monkeypatch):
 
     monkeypatch.setattr("daemon.pathstore.atomic_write", read_only)
     reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes())},
-                                  state=IDLE, fix_lat_lon=None)
+                                  state=IDLE, fix_lat_lon=None, following=None,
+                                  activate=commit_directly(store))
     assert reply == {"ok": False, "error": "path store: Read-only file system"}
