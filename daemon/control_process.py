@@ -306,6 +306,7 @@ class _Plane:
         self._wait_lock = threading.Lock()
         self._status: dict[str, Any] | None = None
         self._status_t = 0.0
+        self._first_status = threading.Event()
         self._store: Any = None
         self._server: Any = None
 
@@ -376,6 +377,7 @@ class _Plane:
                     on_reply(message[2])
             elif kind == "snapshot":
                 self._status, self._status_t = message[1], message[2]
+                self._first_status.set()
             elif kind == "config":
                 self.configure(message[1], message[2], first=False)
 
@@ -437,6 +439,7 @@ class _Plane:
         return pending
 
     def _status_reply(self) -> dict[str, Any]:
+        self._first_status.wait(0.5)  # mowerd publishes one before READY=1: start-up only
         if self._status is None:
             return {"ok": False, "error": "no status from the control loop yet"}
         return {**self._status, "ok": True,

@@ -39,6 +39,7 @@ import contextlib
 import json
 import os
 import queue
+import select
 import selectors
 import socket
 import stat
@@ -56,6 +57,7 @@ REQUEST_MARGIN_BYTES = 4096  # room for the JSON around a base64 upload
 DEFAULT_DEADLINE_S = 5.0  # a request without "timeout_s" must be carried out within this
 MAX_DEADLINE_S = 300.0  # the longest "timeout_s" honoured
 PROBATION_LINE_BYTES = 4096  # the first line of a connection on probation
+READ_PER_ROUND = 262144  # bytes read from one client per round
 MAX_QUEUED_LINES = 64  # complete lines held per client before its socket is not read
 
 
@@ -175,6 +177,13 @@ def _peer_cred(sock: socket.socket) -> PeerCred:
     raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
     pid, uid, gid = struct.unpack("3i", raw)
     return PeerCred(pid=pid, uid=uid, gid=gid)
+
+
+def _hung_up(sock: socket.socket) -> bool:
+    """True when the peer closed both directions (POLLHUP), not just its writing side."""
+    poller = select.poll()
+    poller.register(sock, select.POLLOUT)
+    return any(ev & (select.POLLHUP | select.POLLERR) for _, ev in poller.poll(0))
 
 
 def encode_reply(reply: dict[str, Any]) -> bytes:
@@ -395,16 +404,26 @@ class ControlServer:
             self._flush(client)
 
     def _read(self, client: _Client) -> None:
-        try:
-            chunk = client.sock.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            chunk = b""
-        if chunk == b"":
-            self._gone(client)
-            return
-        client.inbuf += chunk
+        """Up to READ_PER_ROUND bytes; data and a close that are both there are seen together."""
+        for _ in range(READ_PER_ROUND // 65536):
+            try:
+                chunk = client.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                chunk = b""
+            if chunk == b"":
+                self._split_lines(client)
+                self._gone(client)
+                return
+            client.inbuf += chunk
+            if len(chunk) < 65536:
+                with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
+                    if client.sock.recv(1, socket.MSG_PEEK) == b"":
+                        self._split_lines(client)
+                        self._gone(client)
+                        return
+                break
         self._split_lines(client)
 
     def _split_lines(self, client: _Client) -> None:
@@ -429,8 +448,14 @@ class ControlServer:
         self._want(client)
 
     def _gone(self, client: _Client) -> None:
-        """EOF: cancel what is in flight (a stop excepted), serve the stops still queued."""
+        """EOF: cancel what is in flight (a stop excepted), serve the stops still queued.
+
+        A client that only shut down its writing side still reads: it is served in full.
+        """
         client.eof = True
+        if not _hung_up(client.sock):
+            self._want(client)
+            return
         for slot in client.slots:
             if slot.pending is not None and slot.data is None and slot.cmd != "stop":
                 self.counters["cancelled"] += 1
@@ -620,9 +645,11 @@ class ControlServer:
             sent = client.sock.send(client.outbuf) if client.outbuf else 0
         except (BlockingIOError, InterruptedError):
             sent = 0
-        except OSError:
-            self._drop(client)
-            return
+        except OSError:  # the peer is gone: replies are lost, queued stops still run
+            if not (client.eof and (client.lines or client.busy)):
+                self._drop(client)
+                return
+            sent = len(client.outbuf)
         del client.outbuf[:sent]
         if client.closing and not client.outbuf:
             self._drop(client)

@@ -163,6 +163,9 @@ class Service:
                       rate_hz=cfg.loop.rate_hz, controller=cfg.control.controller,
                       active_path=self.core.path.path_id if self.core.path else None,
                       watchdog_s=sdnotify.watchdog_interval())
+        assert self.control is not None
+        self.control.publish(self.status(), time.monotonic())  # status works from READY on
+        self.control.flush()
         self._send_notify("READY=1")
         self._send_notify(f"STATUS={self.core.sm.state.name}")
 
@@ -245,14 +248,14 @@ class Service:
                 self.recorder.iteration_s = iteration_s
             errors_before = core.counters.internal_errors
             send_failures_before = core.counters.send_failures
-            served = self._serve_control(now)
+            self._serve_control(now)
             core = self.core
             core.overrun_streak = self.rk.overrun_streak
             core.step(now)
             sent = self.clock.now()
             self.iterations.append(sent - period_start)
             self.iteration_max_s = max(self.iteration_max_s, sent - period_start)
-            self._after_step(now, served)
+            self._after_step(now)
             healthy = core.counters.internal_errors == errors_before
             if ping_every is not None and healthy and now - last_ping >= ping_every:
                 last_ping = now
@@ -274,11 +277,11 @@ class Service:
             self.rk.keep_time()
             period_start = min(period_start, self.clock.now())  # re-anchored: it starts now
 
-    def _after_step(self, now: float, served: int) -> None:
+    def _after_step(self, now: float) -> None:
         core = self.core
         assert core is not None and self.control is not None
         state = core.sm.state
-        if served or state is not self._last_state or now >= self._next_publish:
+        if state is not self._last_state or now >= self._next_publish:
             self._next_publish = now + STATUS_PUBLISH_S
             self.control.publish(self.status(), time.monotonic())
         self.control.flush()
@@ -362,8 +365,12 @@ class Service:
         control = self.control
         assert control is not None
         requests = control.poll(time.monotonic())
-        for request in requests:
-            control.reply(request.rid, self._serve(request))
+        replies = [(request.rid, self._serve(request)) for request in requests]
+        if replies:  # the status first: a client told "started" then sees the new state
+            self._next_publish = now + STATUS_PUBLISH_S
+            control.publish(self.status(), time.monotonic())
+        for rid, reply in replies:
+            control.reply(rid, reply)
         return len(requests)
 
     def _serve(self, request: LoopRequest) -> dict[str, Any]:
