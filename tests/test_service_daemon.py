@@ -10,6 +10,7 @@ the checks wait for conditions (bounded), never for a fixed duration.
 from __future__ import annotations
 
 import base64
+import contextlib
 import os
 import queue
 import socket
@@ -72,6 +73,13 @@ def _collect(sock: socket.socket, notes: list[str]) -> None:
 
 @pytest.fixture
 def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
+    with running_rig(tmp_path, monkeypatch) as r:
+        yield r
+
+
+@contextlib.contextmanager
+def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
+    """The service and the plant running in ``tmp_path`` (the ``rig`` fixture's body)."""
     channel = f"svc-{uuid.uuid4().hex}"
     pty = tmp_path / "gnss.pty"
     truth = tmp_path / "truth.jsonl"

@@ -11,14 +11,21 @@ import os
 import signal
 import socket
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from test_service_daemon import WAIT_S, Rig, _upload, _wait
-from test_service_daemon import rig as _rig_fixture  # noqa: F401  (registers the fixture)
+import pytest
+from test_service_daemon import WAIT_S, Rig, _upload, _wait, running_rig
 from vcan.silproc import straight_path
 
 from daemon.control_socket import encode_reply
+
+
+@pytest.fixture
+def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
+    with running_rig(tmp_path, monkeypatch) as r:
+        yield r
 
 
 def _ready_to_start(r: Rig) -> dict[str, Any]:
