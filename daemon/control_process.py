@@ -207,8 +207,9 @@ class ControlLink:
             except Exception:  # a malformed message costs itself, never the loop
                 self.counters["bad_messages"] += 1
         if cancelled:
-            self.counters["cancelled"] += sum(r.rid in cancelled for r in requests)
-            requests = [r for r in requests if r.rid not in cancelled or r.arg == "stop"]
+            kept = [r for r in requests if r.rid not in cancelled or r.arg == "stop"]
+            self.counters["cancelled"] += len(requests) - len(kept)
+            requests = kept
         return requests
 
     def reply(self, rid: int, reply: dict[str, Any]) -> None:

@@ -147,3 +147,16 @@ def test_permission_denied_names_the_group(daemon):
                              daemon.socket], capture_output=True, text=True, timeout=60)
     assert result.returncode == 3, result.stderr
     assert "permission denied (join group mowerd" in result.stderr
+
+
+def test_timeout_is_sent_as_the_request_deadline(tmp_path, capsys):
+    """``mowerctl --timeout 3``: the daemon must not act on the request after 2.7 s."""
+    seen = []
+
+    def handler(request, ctx):
+        seen.append((request.get("timeout_s"), ctx.deadline - ctx.arrival))
+        return {"ok": True}
+
+    with ControlServer(tmp_path / "c.sock", handler, max_request_bytes=4096) as srv:
+        assert _run(capsys, "start", "--socket", str(srv.path), "--timeout", "3")[0] == 0
+    assert seen == [(2.7, pytest.approx(2.7))]

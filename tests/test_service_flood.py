@@ -117,18 +117,20 @@ def test_a_refused_select_never_changes_the_active_path(rig: Rig) -> None:
     _ready_to_start(r)
     a = _upload(r, straight_path(30.0))["path"]["path_id"]
     b = _upload(r, straight_path(12.0, name="other"), select=False)["path"]["path_id"]
-    sock, reader = _conn(r)
-    sock.sendall(encode_reply({"cmd": "start"}) + encode_reply({"cmd": "select", "path_id": b}))
-    started, selected = json.loads(reader.readline()), json.loads(reader.readline())
-    assert started["ok"], started
-    assert selected["ok"] is False and "stored as active" not in selected["error"], selected
-    assert r.ask(cmd="paths")["active"] == a
-    assert r.ask(cmd="status")["active_path_id"] == a
-    assert _active_file(r) == a
-    reader.close()
-    sock.close()
-    r.ask(cmd="stop")
-    _wait("stopped", lambda: r.state() in ("IDLE", "FINISHED"))
+    for _ in range(10):  # a race on the old code (40 of 60 tries): every try must hold
+        sock, reader = _conn(r)
+        sock.sendall(encode_reply({"cmd": "start"})
+                     + encode_reply({"cmd": "select", "path_id": b}))
+        started, selected = json.loads(reader.readline()), json.loads(reader.readline())
+        assert started["ok"], started
+        assert selected["ok"] is False and "stored as active" not in selected["error"]
+        assert r.ask(cmd="paths")["active"] == a
+        assert r.ask(cmd="status")["active_path_id"] == a
+        assert _active_file(r) == a
+        reader.close()
+        sock.close()
+        r.ask(cmd="stop")
+        _wait("stopped", lambda: r.state() in ("IDLE", "FINISHED"))
     assert r.ask(cmd="select", path_id=b)["ok"]  # accepted now: and recorded
     assert _active_file(r) == b == r.ask(cmd="paths")["active"]
     assert r.ask(cmd="status")["active_path_id"] == b

@@ -246,3 +246,75 @@ def test_serve_reports_a_read_only_state_dir(tmp_path, monkeypatch):
                                   state=IDLE, fix_lat_lon=None, following=None,
                                   activate=commit_directly(store))
     assert reply == {"ok": False, "error": "path store: Read-only file system"}
+
+
+# --------------------------------------------------------------------------- limits, cache
+
+
+def test_the_store_keeps_at_most_max_paths_evicting_the_oldest_non_active(tmp_path):
+    store = _store(tmp_path, max_paths=3)
+    ids = [store.upload(_path_bytes(10.0 + i), state=IDLE, fix_lat_lon=None).path_id
+           for i in range(3)]
+    store.commit_active(ids[0])  # the oldest is the active one: it stays
+    done = store.put(_path_bytes(20.0), state=IDLE, fix_lat_lon=None)
+    assert done.evicted == (ids[1],)
+    kept = [p.path_id for p in store.listing()[0]]
+    assert kept == [ids[0], ids[2], done.stored.path_id]
+    reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes(21.0))},
+                                  state=IDLE, fix_lat_lon=None, following=ids[0],
+                                  activate=commit_directly(store))
+    assert reply["ok"] and reply["evicted"] == [ids[2]]
+
+
+def test_the_store_refuses_when_only_the_active_path_is_left(tmp_path):
+    big = _path_bytes(10.0)
+    store = _store(tmp_path, max_total_bytes=len(big) + 100)
+    a = _active(store, big, state=IDLE, fix_lat_lon=None)
+    with pytest.raises(PathRefusedError, match=r"path store full: .*files.max_store_bytes"):
+        store.upload(_path_bytes(11.0), state=IDLE, fix_lat_lon=None)
+    assert [p.path_id for p in store.listing()[0]] == [a.path_id]
+
+
+def test_listing_parses_each_stored_file_once(tmp_path):
+    _store(tmp_path).upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
+    (tmp_path / "paths" / ("0" * 16 + ".json")).write_bytes(b"{garbage")
+    calls = []
+    validate = path_validator(Config())
+    store = PathStore(tmp_path, lambda data: calls.append(1) or validate(data),
+                      max_bytes=10**6, max_origin_distance_m=500.0)
+    for _ in range(5):
+        paths, problems = store.listing()
+        assert len(paths) == 1 and "corrupted" in problems["0" * 16]
+    assert len(calls) == 1  # the valid one parsed once; the corrupted one never re-read
+
+
+def test_prepared_hand_over_files_round_trip_and_are_cleaned(tmp_path):
+    from daemon.control_process import load_prepared
+
+    store = _store(tmp_path)
+    path = path_validator(Config())(_path_bytes())
+    name = store.write_prepared(path)
+    assert load_prepared(name).length_m == pytest.approx(20.0)
+    assert not os.path.exists(name)
+    leftover = store.write_prepared(path)
+    store.discard_prepared()
+    assert not os.path.exists(leftover)
+
+
+def test_select_and_upload_never_record_active_themselves(tmp_path):
+    store = _store(tmp_path)
+    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
+    b = store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=None)
+    refused = []
+
+    def loop_refuses(path_id, _path):
+        refused.append(path_id)
+        return "path change refused: state ARMED"
+
+    for request in ({"cmd": "select", "path_id": b.path_id},
+                    {"cmd": "upload", "data_b64": _b64(_path_bytes(40.0)), "select": True}):
+        reply, path = serve_path_request(store, request, state=IDLE, fix_lat_lon=None,
+                                         following=a.path_id, activate=loop_refuses)
+        assert reply["ok"] is False and "state ARMED" in reply["error"] and path is None
+        assert store.active_id() == a.path_id
+    assert len(refused) == 2
