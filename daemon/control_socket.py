@@ -439,6 +439,11 @@ class ControlServer:
             if line.strip():
                 client.last_line = self._clock()
                 client.lines.append((line, client.last_line))
+        if (client.probation_until is not None and not client.lines
+                and len(buf) > PROBATION_LINE_BYTES):
+            self._make_slot(client)  # too long for a stop: it needs a slot of its own
+            if client.closing:
+                return
         limit = PROBATION_LINE_BYTES if client.probation_until is not None else self._max_request
         if len(buf) > limit:
             client.inbuf = bytearray()
@@ -518,6 +523,10 @@ class ControlServer:
                     self.counters["probation_stops"] += 1
                     client.eof = True  # served, then closed: it holds no slot
                     return True
+        return self._make_slot(client)
+
+    def _make_slot(self, client: _Client) -> bool:
+        """Promote a client on probation into the slot of a long-idle one, or refuse it."""
         now = self._clock()
         idle = [c for c in self._clients.values() if c.probation_until is None
                 and not c.busy and not c.lines and now - c.last_line >= self._evict_idle_s]

@@ -1,0 +1,421 @@
+"""Fault-and-flood benchmark: the loop's timing and a stop's latency while the control socket
+and the GNSS line are flooded, side by side with the same run without the flood.
+
+One process runs the real service (``daemon.service.run``, its control process as a child)
+and the SIL plant on a python-can ``virtual`` bus, NMEA through a pty, in real time.  The
+machine follows a straight row; every ``--cycle`` seconds a ``stop`` is sent and the run is
+started again.  In the flood run, separate processes (so that they do not share the loop's
+GIL) hammer the control socket for the whole window:
+
+* a client pipelining ``status`` lines (and reading the replies),
+* slow clients (requests sent, replies read a line per second),
+* 8 clients dribbling one byte per second (the idle limit counts from the last line),
+* maximal legal uploads (``files.max_upload_bytes``) back to back,
+* ``paths`` with many stored paths (valid and invalid ones),
+* 10 MB lines: junk, and valid JSON padded to 10 MB,
+
+and junk is mixed into the GNSS line at the serial line rate.  Measured per run:
+
+* longest loop iteration: wall-clock time from the period's scheduled start to its last
+  frame sent (``Service.iterations``, so GIL waits and late wake-ups count);
+* period jitter p99: |TRACK_CMD interval - period| at the bus;
+* largest gap between ``WATCHDOG=1`` datagrams (``WATCHDOG_USEC`` = 2 s as in the unit);
+* stop latency: from the client's send to the first TRACK_CMD of the stop ramp (both
+  tracks slower than the frame before by half a period's deceleration) or mode STOP.
+
+Usage: ``python benchmarks/fault_flood.py [--window 30] [--cycle 5] [--gnss-junk random]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import contextlib
+import itertools
+import json
+import math
+import multiprocessing as mp
+import os
+import queue
+import random
+import socket
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from vcan.silproc import sil_overrides, sil_toml, straight_path  # noqa: E402
+
+from daemon.config import load_config  # noqa: E402
+from daemon.control_socket import send_request  # noqa: E402
+from daemon.service import Service, run  # noqa: E402
+from dbc import load_database  # noqa: E402
+from hil.plant import wires  # noqa: E402
+from hil.plant.__main__ import build_parser  # noqa: E402
+from hil.plant.__main__ import run as run_plant  # noqa: E402
+
+TRACK_CMD = 0x100
+LINE_RATE_BPS = 115200 // 10  # bytes per second of a 115200-baud serial line
+BIG_LINE = 10_000_000
+# The flooding clients run at the control process's niceness: below mowerd, as a deployment
+# gives operator clients (--flood-nice 0 puts them level with mowerd).
+FLOOD_NICE = 10
+
+
+# ------------------------------------------------------------------ flood processes
+
+
+def _connect(path: str) -> socket.socket:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(5.0)
+    sock.connect(path)
+    return sock
+
+
+def _until(stop: Any, fn: Any) -> None:
+    """Repeat ``fn`` until the window ends; a refused or dropped connection is part of it."""
+    os.nice(int(os.environ.get("MOWERD_FLOOD_NICE", FLOOD_NICE)))
+    while not stop.is_set():
+        with contextlib.suppress(OSError, ValueError):
+            fn()
+        time.sleep(0.01)
+
+
+def flood_pipeline(path: str, stop: Any) -> None:
+    def once() -> None:
+        with _connect(path) as sock, sock.makefile("rb") as reader:
+            sock.sendall(b'{"cmd":"status"}\n' * 3000)
+            for _ in range(3000):
+                if not reader.readline() or stop.is_set():
+                    return
+    _until(stop, once)
+
+
+def flood_slow(path: str, stop: Any) -> None:
+    def once() -> None:
+        with _connect(path) as sock, sock.makefile("rb") as reader:
+            sock.sendall(b'{"cmd":"paths"}\n{"cmd":"status"}\n' * 20)
+            while not stop.is_set() and reader.readline():
+                time.sleep(1.0)
+    _until(stop, once)
+
+
+def flood_dribble(path: str, stop: Any) -> None:
+    def once() -> None:
+        socks = [_connect(path) for _ in range(8)]
+        try:
+            while not stop.is_set():
+                for sock in socks:
+                    sock.send(b" ")
+                time.sleep(1.0)
+        finally:
+            for sock in socks:
+                sock.close()
+    _until(stop, once)
+
+
+def flood_upload(path: str, stop: Any, length_m: float) -> None:
+    bodies = [base64.b64encode(straight_path(length_m, name=f"max-{n}")) for n in range(3)]
+    n = 0
+
+    def once() -> None:
+        nonlocal n
+        n += 1  # three files in turn: each upload is parsed and validated again
+        body = bodies[n % len(bodies)]
+        reply = send_request(path, {"cmd": "upload", "data_b64": body.decode()},
+                             timeout_s=60.0)
+        if not reply["ok"]:
+            print(f"fault_flood: upload refused: {reply['error']}", file=sys.stderr)
+    _until(stop, once)
+
+
+def flood_paths(path: str, stop: Any) -> None:
+    _until(stop, lambda: send_request(path, {"cmd": "paths"}, timeout_s=30.0))
+
+
+def flood_big_lines(path: str, stop: Any) -> None:
+    junk = bytes(random.Random(1).getrandbits(8) for _ in range(4096)).replace(b"\n", b" ")
+    junk_line = junk * (BIG_LINE // len(junk)) + b"\n"
+    padded = json.dumps({"cmd": "status", "pad": "x" * (BIG_LINE - 40)}).encode() + b"\n"
+
+    def once() -> None:
+        for line in (junk_line, padded):
+            with _connect(path) as sock, sock.makefile("rb") as reader:
+                sock.sendall(line)
+                reader.readline()
+    _until(stop, once)
+
+
+# ------------------------------------------------------------------ the run
+
+
+class GnssJunk:
+    """Mixes junk into the plant's NMEA pty at the serial line rate (when switched on)."""
+
+    def __init__(self, kind: str):
+        self.on = False
+        self.kind = kind
+        self._last = time.monotonic()
+        self._rng = random.Random(7)
+        self.bytes = 0
+        original = wires.NmeaPty.write
+        junk = self
+
+        def write(pty: wires.NmeaPty, data: bytes) -> None:
+            original(pty, data)
+            now = time.monotonic()
+            n, junk._last = int((now - junk._last) * LINE_RATE_BPS), now
+            if junk.on and n > 0:
+                original(pty, junk.make(n))
+                junk.bytes += n
+
+        wires.NmeaPty.write = write  # type: ignore[method-assign]
+
+    def make(self, n: int) -> bytes:
+        if self.kind == "rtcm":
+            return (b"\xd3\x03" * n)[:n]
+        raw = bytes(self._rng.getrandbits(8) for _ in range(n))
+        return raw.replace(b"\xd3", b"\x00").replace(b"$", b"#")  # random, not RTCM-framed
+
+
+def _max_upload_length(limit: int) -> float:
+    """The length of a straight path (0.25 m spacing) whose file is ~97 % of ``limit``."""
+    length = 100.0
+    for _ in range(3):  # the digits per point grow with the length: converge on it
+        size = len(straight_path(length, name="max-0"))
+        length = math.floor(length * limit * 0.97 / size)
+    return length
+
+
+def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
+    tmp = Path(tempfile.mkdtemp(prefix="mowerd-flood-"))
+    channel = f"flood-{uuid.uuid4().hex}"
+    pty = tmp / "gnss.pty"
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp / "notify.sock"))
+    pings: list[float] = []
+
+    def collect() -> None:
+        while True:
+            try:
+                if notify.recv(4096) == b"WATCHDOG=1":
+                    pings.append(time.monotonic())
+            except OSError:
+                return
+
+    threading.Thread(target=collect, daemon=True).start()
+    os.environ.update(NOTIFY_SOCKET=str(notify.getsockname()), WATCHDOG_USEC="2000000",
+                      WATCHDOG_PID=str(os.getpid()))
+    plant_stop = threading.Event()
+    plant_args = build_parser().parse_args([
+        "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty),
+        "--hdt", "--seed", "5"])
+    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), plant_stop),
+                             daemon=True)
+    plant.start()
+    while not pty.exists():
+        time.sleep(0.01)
+    config = tmp / "mowerd.toml"
+    config.write_text(sil_toml(sil_overrides(
+        tmp, interface="virtual", channel=channel, gnss_port=pty,
+        files={"max_stored_paths": 20}, telemetry={"enabled": False})))
+    cfg = load_config(config)
+    service = Service(cfg, config_path=str(config))
+    thread = threading.Thread(target=lambda: run(cfg, service=service), daemon=True)
+    thread.start()
+    sock_path = str(tmp / "control.sock")
+    while not (tmp / "control.sock").exists() or service.bus is None:
+        time.sleep(0.01)
+    sent: deque[tuple[float, bytes]] = deque()
+    bus = service.bus
+    original_send = bus.send
+
+    def send(msg: Any, now: float) -> bool:  # the loop's own send: the time it hit the bus
+        ok = original_send(msg, now)
+        if msg.arbitration_id == TRACK_CMD:
+            sent.append((time.monotonic(), bytes(msg.data)))
+        return ok
+
+    bus.send = send  # type: ignore[method-assign]
+
+    def ask(**request: Any) -> dict[str, Any]:
+        return send_request(sock_path, request, timeout_s=10.0)
+
+    def wait(what: str, cond: Any, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > deadline:
+                core = service.core
+                raise RuntimeError(f"timed out waiting for {what}: state "
+                                   f"{core.sm.state.name if core else None}, "
+                                   f"{core.status()['reasons'] if core else ''}")
+            time.sleep(0.05)
+
+    def state() -> str:
+        return service.core.sm.state.name if service.core is not None else "?"
+
+    wait("a fix", lambda: (s := ask(cmd="status"))["fix_quality"] == 4
+         and not s["active_conditions"])
+    for i in range(40):  # many stored paths for `paths`, some no longer valid
+        ask(cmd="upload", data_b64=base64.b64encode(straight_path(5.0 + i, name=f"p{i}"))
+            .decode())
+    for i in range(5):
+        bad = tmp / "state" / "paths" / f"{i:016x}.json"
+        bad.write_bytes(b"{not a path")
+    assert ask(cmd="upload", data_b64=base64.b64encode(straight_path(60.0)).decode(),
+               select=True)["ok"]
+
+    stop_flood = mp.get_context("spawn").Event()
+    procs = []
+    if flood:
+        upload = _max_upload_length(cfg.files.max_upload_bytes)
+        ctx = mp.get_context("spawn")
+        for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
+                              (flood_upload, (upload,)), (flood_paths, ()),
+                              (flood_big_lines, ())):
+            proc = ctx.Process(target=target, args=(sock_path, stop_flood, *extra), daemon=True)
+            proc.start()
+            procs.append(proc)
+        junk.on = True
+        time.sleep(2.0)  # the flood is under way before measuring
+    latencies: list[float] = []
+    period = 1.0 / cfg.loop.rate_hz
+    decel = cfg.vehicle.max_decel_mps2
+    db = load_database()
+    service.iterations = deque(maxlen=None)  # every iteration of the window
+    window_start = time.monotonic()
+    pings_before = len(pings)
+    sent_before = len(sent)
+    refusals = 0
+    faults: list[str] = []
+    while time.monotonic() - window_start < args.window:
+        reply = ask(cmd="start")
+        if not reply["ok"]:
+            refusals += 1
+            time.sleep(0.5)
+            continue
+        wait("FOLLOWING", lambda: state() in ("FOLLOWING", "FAULT"))
+        if state() == "FAULT":  # e.g. an input timeout: named in the table, then reset
+            faults.append(service.core.sm.fault_code.name)
+            ask(cmd="reset")
+            continue
+        time.sleep(args.cycle)
+        mark = len(sent)
+        with _connect(sock_path) as sock:  # the stop, timed from its send
+            t_send = time.monotonic()
+            sock.sendall(b'{"cmd":"stop"}\n')
+            with sock.makefile("rb") as reader:
+                stop_reply = json.loads(reader.readline())
+        if not stop_reply["ok"] and state() == "FAULT":  # faulted before the stop: no sample
+            faults.append(service.core.sm.fault_code.name)
+            ask(cmd="reset")
+            continue
+        wait("the stop", lambda: state() not in ("ARMED", "FOLLOWING", "PAUSED"))
+        if state() == "FAULT":
+            faults.append(service.core.sm.fault_code.name)
+            ask(cmd="reset")
+        frames = list(sent)[mark - 1:]
+        latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)
+    window_end = time.monotonic()
+    iterations = list(service.iterations)
+    stamps = [t for t, _ in list(sent)[sent_before:]]
+    window_pings = [pings[pings_before - 1] if pings_before else window_start,
+                    *pings[pings_before:], window_end]
+    stop_flood.set()
+    junk.on = False
+    for proc in procs:
+        proc.join(10.0)
+        if proc.is_alive():
+            proc.kill()
+    status = ask(cmd="status")
+    service.flags.stop = True
+    thread.join(30.0)
+    plant_stop.set()
+    plant.join(30.0)
+    notify.close()
+    intervals = [b - a for a, b in itertools.pairwise(stamps)]
+    jitter = sorted(abs(i - period) for i in intervals)
+    return {
+        "iter_max": max(iterations), "iter_p99": _pct(sorted(iterations), 0.99),
+        "jitter_p99": _pct(jitter, 0.99),
+        "wd_gap": max(b - a for a, b in itertools.pairwise(window_pings)),
+        "stop_max": max(latencies, default=math.nan),
+        "stop_p50": _pct(sorted(latencies), 0.5), "stops": len(latencies),
+        "iterations": len(iterations), "refused_starts": refusals,
+        "faults": ",".join(faults) or "none", "overruns": status["loop"]["overruns"],
+        "control_restarts": status["control"]["starts"] - 1,
+        "gnss_junk_bytes": junk.bytes,
+    }
+
+
+def _stop_latency(frames: list[tuple[float, bytes]], t_send: float, db: Any,
+                  drop: float) -> float:
+    """Time of the first TRACK_CMD after ``t_send`` that is the stop ramp or mode STOP."""
+    prev = None
+    for t, data in frames:
+        sig = db.decode_message(TRACK_CMD, data, decode_choices=False)
+        left, right, mode = sig["LeftSpeed"], sig["RightSpeed"], sig["DriveMode"]
+        if t > t_send and prev is not None and (
+                mode != prev[2] or (left < prev[0] - drop and right < prev[1] - drop)):
+            return t
+        prev = (left, right, mode)
+    return math.nan
+
+
+def _pct(values: list[float], q: float) -> float:
+    if not values:
+        return math.nan
+    return values[min(len(values) - 1, round(q * (len(values) - 1)))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--window", type=float, default=30.0, help="measured seconds per run")
+    ap.add_argument("--cycle", type=float, default=4.0, help="seconds FOLLOWING per stop")
+    ap.add_argument("--gnss-junk", choices=("random", "rtcm"), default="random",
+                    help="junk mixed into the GNSS line during the flood (rtcm: \\xd3\\x03...)")
+    ap.add_argument("--flood-nice", type=int, default=FLOOD_NICE,
+                    help="niceness of the flooding clients (0: the same as mowerd)")
+    args = ap.parse_args(argv)
+    os.environ["MOWERD_FLOOD_NICE"] = str(args.flood_nice)  # for the spawned clients
+    from daemon.logs import configure_logging
+
+    configure_logging("warning", True)
+    junk = GnssJunk(args.gnss_junk)
+    quiet = one_run(False, args, junk)
+    loud = one_run(True, args, junk)
+    period_ms = 20.0
+    print(f"mowerd fault-and-flood benchmark, {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f}; {args.window:g} s window per run, a stop every "
+          f"{args.cycle:g} s; GNSS junk: {args.gnss_junk} at {LINE_RATE_BPS} B/s; flooding "
+          f"clients at nice {args.flood_nice}\n")
+    print("| figure | no flood | flood | flood / no flood |")
+    print("|---|---:|---:|---:|")
+    rows = [("longest loop iteration ms", "iter_max", 1e3),
+            ("loop iteration p99 ms", "iter_p99", 1e3),
+            ("period jitter p99 ms (bus)", "jitter_p99", 1e3),
+            ("largest watchdog gap s", "wd_gap", 1.0),
+            ("stop latency max ms", "stop_max", 1e3),
+            ("stop latency p50 ms", "stop_p50", 1e3)]
+    for label, key, scale in rows:
+        a, b = quiet[key] * scale, loud[key] * scale
+        print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
+    for key in ("stops", "iterations", "overruns", "refused_starts", "control_restarts",
+                "gnss_junk_bytes", "faults"):
+        print(f"| {key} | {quiet[key]} | {loud[key]} | |")
+    ok = (loud["stop_max"] <= 0.1 and loud["iter_max"] * 1e3 < period_ms
+          and loud["iter_max"] <= 2 * quiet["iter_max"])
+    print(f"\ntargets (stop <= 100 ms in the flood; longest iteration < the period and <= 2x "
+          f"the no-flood run): {'met' if ok else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
