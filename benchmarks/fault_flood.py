@@ -64,9 +64,7 @@ from hil.plant.__main__ import run as run_plant  # noqa: E402
 TRACK_CMD = 0x100
 LINE_RATE_BPS = 115200 // 10  # bytes per second of a 115200-baud serial line
 BIG_LINE = 10_000_000
-# The flooding clients run at the control process's niceness: below mowerd, as a deployment
-# gives operator clients (--flood-nice 0 puts them level with mowerd).
-FLOOD_NICE = 10
+FLOOD_NICE = 0  # the flooding clients' niceness (--flood-nice); 0: level with mowerd
 
 
 # ------------------------------------------------------------------ flood processes

@@ -48,9 +48,8 @@ from typing import Any
 IPC_MAX_BYTES = 1 << 20  # one message; a status snapshot is a few kB
 OUTBOX_LIMIT = 256  # loop-side messages waiting for the child to read (replies, snapshots)
 MAX_MESSAGES_PER_PERIOD = 32  # > the requests that can be in flight (one per connection)
-START_TIMEOUT_S = 120.0  # the child's imports in a slow VM
+START_TIMEOUT_S = 600.0  # the child's imports in a slow VM (TCG: ~15-25x slower)
 RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
-CONTROL_NICE = 10  # the control process's scheduling niceness above mowerd's
 
 Prepared = tuple[str, str]  # (pickle file, store path id)
 
@@ -501,8 +500,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, signal.SIG_IGN)  # mowerd decides; this process ends on EOF
-    with contextlib.suppress(OSError):
-        os.nice(CONTROL_NICE)  # CPU goes to the loop first: parsing here can wait
     from daemon.logs import configure_logging, get_logger
 
     configure_logging(args.log_level, args.log_json)

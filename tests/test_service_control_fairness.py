@@ -12,10 +12,10 @@ import json
 import socket
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import pytest
+from test_service_daemon import _wait
 
 from daemon.control_socket import (
     DEFAULT_DEADLINE_S,
@@ -60,16 +60,6 @@ class Loop:
             todo, self.deferred = self.deferred, []
         for request, _ctx, pending in todo:
             pending.respond({"ok": True, "cmd": request["cmd"]})
-
-
-def _wait(what: str, cond: Callable[[], Any], timeout_s: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.005)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _conn(path) -> tuple[socket.socket, Any]:
