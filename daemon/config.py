@@ -280,6 +280,10 @@ class FilesConfig:
                                          hi=1.0)
     working_radius_m: float = setting(1000.0, "every path point must lie within this of the "
                                       "path origin and of the fix", lo=1.0, hi=100_000.0)
+    max_stored_paths: int = setting(100, "most path files kept (oldest non-active evicted)",
+                                    lo=1, hi=10_000)
+    max_store_bytes: int = setting(400_000_000, "most bytes of path files kept (oldest "
+                                   "non-active evicted)", lo=1024, hi=100_000_000_000)
 
 
 @dataclass(frozen=True)
@@ -438,6 +442,8 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         if points > MAX_WINDOW_POINTS[name]:
             errors.append(f"guidance.{name}: {points:.0f} points at files.min_point_spacing_m, "
                           f"more than {MAX_WINDOW_POINTS[name]} in one period")
+    if cfg.files.max_store_bytes < cfg.files.max_upload_bytes:
+        errors.append("files.max_store_bytes: must be >= files.max_upload_bytes")
     if cfg.estimation.history_s <= cfg.gnss.latency_s:
         errors.append("estimation.history_s: must exceed gnss.latency_s")
     stop_time = v.max_track_speed_mps / v.max_decel_mps2

@@ -14,7 +14,7 @@ from daemon.cli import main
 from daemon.config import Config
 from daemon.control_socket import ControlServer, request_limit
 from daemon.pathfile import dump_path
-from daemon.pathstore import PathStore, path_validator, serve_path_request
+from daemon.pathstore import PathStore, commit_directly, path_validator, serve_path_request
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
 
@@ -40,11 +40,14 @@ class Daemon:
         self.store = PathStore(state_dir, path_validator(Config()), max_bytes=1_000_000,
                                max_origin_distance_m=500.0)
 
-    def handle(self, request, peer):
+    def handle(self, request, ctx):
+        peer = ctx.peer
         cmd = request["cmd"]
         if cmd in ("paths", "upload", "select"):
             reply, path = serve_path_request(self.store, request, state=self.state,
-                                             fix_lat_lon=(52.0, 5.0))
+                                             fix_lat_lon=(52.0, 5.0),
+                                             following=self.store.active_id(),
+                                             activate=commit_directly(self.store))
             self.followed = path or self.followed
             return reply
         if cmd == "status":
@@ -144,3 +147,16 @@ def test_permission_denied_names_the_group(daemon):
                              daemon.socket], capture_output=True, text=True, timeout=60)
     assert result.returncode == 3, result.stderr
     assert "permission denied (join group mowerd" in result.stderr
+
+
+def test_timeout_is_sent_as_the_request_deadline(tmp_path, capsys):
+    """``mowerctl --timeout 3``: the daemon must not act on the request after 2.7 s."""
+    seen = []
+
+    def handler(request, ctx):
+        seen.append((request.get("timeout_s"), ctx.deadline - ctx.arrival))
+        return {"ok": True}
+
+    with ControlServer(tmp_path / "c.sock", handler, max_request_bytes=4096) as srv:
+        assert _run(capsys, "start", "--socket", str(srv.path), "--timeout", "3")[0] == 0
+    assert seen == [(2.7, pytest.approx(2.7))]

@@ -10,6 +10,7 @@ the checks wait for conditions (bounded), never for a fixed duration.
 from __future__ import annotations
 
 import base64
+import contextlib
 import os
 import queue
 import socket
@@ -79,6 +80,15 @@ def before_start() -> Callable[[Path], None] | None:
 @pytest.fixture
 def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         before_start: Callable[[Path], None] | None) -> Iterator[Rig]:
+    with running_rig(tmp_path, monkeypatch, before_start) as r:
+        yield r
+
+
+@contextlib.contextmanager
+def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                before_start: Callable[[Path], None] | None = None) -> Iterator[Rig]:
+    """The service and the plant running in ``tmp_path`` (the ``rig`` fixture's body);
+    ``before_start(tmp_path)`` prepares the state directory first."""
     channel = f"svc-{uuid.uuid4().hex}"
     pty = tmp_path / "gnss.pty"
     truth = tmp_path / "truth.jsonl"
