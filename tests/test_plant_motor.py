@@ -1,10 +1,13 @@
 """Motor controller behaviour on the bus: command following, timeout, E2E checks, ESTOP, faults."""
 
+import dataclasses
+
 import pytest
 
 from dbc import load_database
 from drivers.e2e import E2ECodec
 from hil.plant import Plant, PlantParams
+from hil.plant.motor_controller import command_timeout_s
 
 CODEC = E2ECodec(load_database())
 TRACK_CMD, TRACK_FB = CODEC.frame_id("TRACK_CMD"), CODEC.frame_id("TRACK_FB")
@@ -126,3 +129,49 @@ def test_feedback_loss_silences_track_fb_only():
     n = len(cmd.feedback)
     cmd.run(1.0, left=0.5, right=0.5)
     assert len(cmd.feedback) == n and cmd.plant.truth.v_left == pytest.approx(0.5, abs=0.01)
+
+
+def test_command_timeout_in_measured_periods():
+    assert command_timeout_s(0.2, 0.0, [1.0] * 10) == 0.2  # off: the fixed timeout
+    assert command_timeout_s(0.2, 10.0, []) == 0.2
+    assert command_timeout_s(0.2, 10.0, [0.01] * 32) == 0.2  # fast sender: the floor holds
+    intervals = [0.1] * 29 + [5.0] * 3  # three stalls in 32 do not move the p90
+    assert command_timeout_s(0.2, 10.0, intervals) == pytest.approx(1.0)
+
+
+def _slow_sender(plant: Plant, period: float, seconds: float, t: float, counter: int,
+                 mode: int = 1) -> tuple[float, int, list[dict]]:
+    feedback = []
+    for _ in range(round(seconds / period)):
+        data = CODEC.encode("TRACK_CMD", {"DriveMode": mode, "LeftSpeed": 0.5,
+                                          "RightSpeed": 0.5}, counter)
+        counter = (counter + 1) & 0xF
+        plant.receive(TRACK_CMD, data, t)
+        t = round(t + period, 9)
+        feedback += [CODEC.decode(fid, d).signals for _, fid, d in plant.advance(t).can_frames
+                     if fid == TRACK_FB]
+    return t, counter, feedback
+
+
+def test_slow_sender_keeps_driving_in_periods_mode_and_a_stall_still_times_out():
+    base = PlantParams.g33()
+    fixed = Plant(base, seed=3)
+    t, c, _ = _slow_sender(fixed, 0.02, 0.1, 0.0, 0, mode=0)
+    _, _, fb = _slow_sender(fixed, 0.25, 2.0, t, c)  # a 4 Hz daemon: 250 ms > 200 ms
+    assert fixed.motor.stats.timeouts >= 1
+
+    params = dataclasses.replace(base, motor=dataclasses.replace(base.motor,
+                                                                 cmd_timeout_periods=10.0))
+    plant = Plant(params, seed=3)
+    t, c, _ = _slow_sender(plant, 0.1, 1.0, 0.0, 0, mode=0)  # a 10 Hz daemon arms it
+    t, c, fb = _slow_sender(plant, 0.25, 8.0, t, c)  # and slows down to 4 Hz
+    assert plant.motor.stats.timeouts == 0 and fb[-1]["ActualMode"] == 1
+    assert plant.motor.timeout_s == pytest.approx(2.5)
+    t_last = t - 0.25  # the last command's time
+    for _ in range(200):  # the sender stalls: nothing for 4 s
+        t = round(t + 0.02, 9)
+        plant.advance(t)
+        if plant.motor.cmd_timeout:
+            break
+    assert plant.motor.stats.timeouts == 1
+    assert 2.5 < t - t_last <= 2.5 + 0.02

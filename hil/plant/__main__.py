@@ -4,8 +4,10 @@
         --nmea-pty /tmp/mowerd-gnss [--seed N] [--truth-log FILE] [--start E,N,HEADING] \\
         [--origin LAT,LON] [--fault KIND@T[+DUR]] ... [--rate realtime|FACTOR]
 
-Runs in real time (monotonic clock, absolute 5 ms deadlines; frames from the bus
-are stamped on arrival), writes NMEA into a pty whose slave is symlinked at
+Runs in real time (monotonic clock, absolute deadlines every ``--loop-period``,
+5 ms by default; every period first takes all frames waiting on the bus, each
+stamped with its receive time from the bus, so a plant that falls behind still
+sees when each command really arrived), writes NMEA into a pty whose slave is symlinked at
 ``--nmea-pty``, and plays the operator remote (REMOTE_CMD at 20 Hz).  Line
 commands on stdin inject faults while it runs (``help`` lists them).  SIGTERM or
 SIGINT ends it cleanly.
@@ -78,6 +80,27 @@ def _rate(text: str) -> float:
     return factor
 
 
+def _period(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.001 <= value <= 0.1:
+        raise argparse.ArgumentTypeError("--loop-period: seconds in 0.001..0.1")
+    return value
+
+
+def _sensor_rate(text: str) -> float:
+    physics = PlantParams().physics_rate_hz
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value <= physics or abs(physics / value - round(physics / value)) > 1e-9:
+        raise argparse.ArgumentTypeError(f"rate {text!r}: Hz dividing {physics:g} Hz")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hil.plant", description=__doc__.split("\n")[0],
                                  epilog=COMMANDS_HELP,
@@ -107,6 +130,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--hdt", action="store_true", help="dual-antenna receiver (HDT)")
     ap.add_argument("--cmd-timeout", type=float, metavar="S",
                     help="motor controller command timeout (default 0.2 s; a slow VM scales it)")
+    ap.add_argument("--cmd-timeout-periods", type=float, default=0.0, metavar="N",
+                    help="the command timeout is at least N of the daemon's measured command "
+                         "periods (p90 of the last 32; 0 = off: the fixed timeout only)")
+    ap.add_argument("--loop-period", type=_period, default=LOOP_PERIOD_S, metavar="S",
+                    help=f"wall-clock period of the I/O loop (default {LOOP_PERIOD_S} s; "
+                         "physics steps stay at physics_rate_hz)")
+    sensors, motor = SensorsConfig(), PlantParams().motor
+    for flag, what, default in (("--imu-rate", "IMU_ACCEL/IMU_GYRO", sensors.imu.rate_hz),
+                                ("--feedback-rate", "TRACK_FB", motor.feedback_rate_hz),
+                                ("--truth-rate", "truth rows", sensors.truth_rate_hz)):
+        ap.add_argument(flag, type=_sensor_rate, default=default, metavar="HZ",
+                        help=f"{what} rate (default {default:g} Hz; a divisor of the physics "
+                             "rate: a slow VM sends less)")
     ap.add_argument("--imu-attitude", action="store_true", help="also send IMU_ATTITUDE")
     ap.add_argument("--no-remote", action="store_true", help="do not send REMOTE_CMD")
     return ap
@@ -123,8 +159,9 @@ def _sensors(args: argparse.Namespace) -> SensorsConfig:
     if args.antenna:
         gnss = dataclasses.replace(gnss, antenna_forward_m=args.antenna[0],
                                    antenna_left_m=args.antenna[1])
-    imu = dataclasses.replace(cfg.imu, attitude=args.imu_attitude or cfg.imu.attitude)
-    return dataclasses.replace(cfg, gnss=gnss, imu=imu)
+    imu = dataclasses.replace(cfg.imu, attitude=args.imu_attitude or cfg.imu.attitude,
+                              rate_hz=args.imu_rate)
+    return dataclasses.replace(cfg, gnss=gnss, imu=imu, truth_rate_hz=args.truth_rate)
 
 
 class TruthWriter:
@@ -184,6 +221,35 @@ def _command(line: str, plant: Plant, remote: Remote) -> str:
     return f"ok {line.strip()}"
 
 
+class BusStamps:
+    """Plant time of a received frame from its bus timestamp (``time.time()`` based for
+    socketcan and virtual), or of its arrival when the stamp is missing or implausible."""
+
+    def __init__(self, t_wall0: float, rate: float):
+        self._offset = time.time() - t_wall0  # epoch - monotonic
+        self._t_wall0 = t_wall0
+        self._rate = rate
+
+    def plant_time(self, msg: can.Message) -> float:
+        arrival = time.monotonic()
+        sent = msg.timestamp - self._offset if msg.timestamp else arrival
+        if not arrival - 5.0 <= sent <= arrival:  # no stamp, or a clock step
+            sent = arrival
+        return (sent - self._t_wall0) * self._rate
+
+
+def _receive(bus: can.BusABC, plant: Plant, stamps: BusStamps, timeout: float) -> bool:
+    """Hand one waiting frame to the plant (``timeout`` 0: every waiting frame, bounded);
+    False when none came."""
+    for _ in range(1 if timeout > 0.0 else 1000):
+        msg = bus.recv(timeout=timeout)
+        if msg is None:
+            return False
+        if not msg.is_error_frame and not msg.is_remote_frame:
+            plant.receive(msg.arbitration_id, bytes(msg.data), stamps.plant_time(msg))
+    return True
+
+
 def _stdin_lines(lines: queue.Queue[str]) -> None:
     for line in sys.stdin:
         lines.put(line)
@@ -192,9 +258,12 @@ def _stdin_lines(lines: queue.Queue[str]) -> None:
 def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Event) -> int:
     """The real-time loop; ends on ``stop``, ``quit``, or after ``--duration``."""
     params = PlantParams.g33() if args.preset == "g33" else PlantParams.paper_sim()
+    motor = dataclasses.replace(params.motor, cmd_timeout_periods=args.cmd_timeout_periods,
+                                feedback_rate_hz=args.feedback_rate)
     if args.cmd_timeout is not None:
-        params = dataclasses.replace(
-            params, motor=dataclasses.replace(params.motor, cmd_timeout_s=args.cmd_timeout))
+        motor = dataclasses.replace(motor, cmd_timeout_s=args.cmd_timeout)
+    params = dataclasses.replace(params, motor=motor)
+    period = args.loop_period
     e0, n0, heading_deg = args.start
     plant = Plant(params, _sensors(args), seed=args.seed, start=(e0, n0,
                   math.radians(heading_deg)), keep_truth=False)
@@ -210,12 +279,14 @@ def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Ev
     truth = TruthWriter(args.truth_log) if args.truth_log else None
     rate = args.rate
     t_wall0 = time.monotonic()
+    stamps = BusStamps(t_wall0, rate)
     deadline, next_remote, next_flush, lagging = t_wall0, 0.0, 0.0, 0
     try:
         while not stop.is_set():
             now = (time.monotonic() - t_wall0) * rate
             if args.duration is not None and now >= args.duration:
                 break
+            _receive(bus, plant, stamps, timeout=0.0)  # all that waits, even when lagging
             while not commands.empty():
                 reply = _command(commands.get_nowait(), plant, remote)
                 if reply:
@@ -235,17 +306,13 @@ def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Ev
             if truth and now >= next_flush:
                 truth.write(plant.truth_log.drain())
                 next_flush = now + TRUTH_FLUSH_S
-            deadline += LOOP_PERIOD_S
-            if time.monotonic() > deadline + LOOP_PERIOD_S:  # overrun: re-anchor
+            deadline += period
+            if time.monotonic() > deadline + period:  # overrun: re-anchor
                 lagging += 1
                 deadline = time.monotonic()
             while (remaining := deadline - time.monotonic()) > 0.0 and not stop.is_set():
-                msg = bus.recv(timeout=remaining)
-                if msg is None:
+                if not _receive(bus, plant, stamps, timeout=remaining):
                     break
-                if not msg.is_error_frame and not msg.is_remote_frame:
-                    plant.receive(msg.arbitration_id, bytes(msg.data),
-                                  (time.monotonic() - t_wall0) * rate)
     except SystemExit:
         pass
     finally:

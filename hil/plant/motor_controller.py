@@ -11,16 +11,34 @@ Stops the controller initiates itself (command timeout, ESTOP, a motor fault)
 latch: the controller stays stopped until it receives a valid STOP command, as
 motor drives that need an explicit re-arm do; DRIVE commands while latched are
 counted as ``rejected_latched``.
+
+With ``cmd_timeout_periods`` > 0 (the SIL inside a slow VM) the timeout is at least
+that many of the sender's *measured* command periods (:func:`command_timeout_s`):
+"no command for N periods" keeps its meaning when the daemon's real period is
+stretched by a slow machine, and a daemon that really stalls still times out.
 """
 
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from drivers.e2e import CounterCheck, CounterVerdict, E2ECodec, FrameError
 from drivers.records import DriveMode, MotorFaults
 from hil.plant.noise import NormalStream
 from hil.plant.vehicle import MotorControllerParams
+
+PERIOD_WINDOW = 32  # command intervals kept for the measured period
+
+
+def command_timeout_s(base_s: float, periods: float, intervals: Sequence[float]) -> float:
+    """The command timeout: ``base_s``, or ``periods`` x the p90 of the recent command
+    intervals when that is longer (``periods`` <= 0: always ``base_s``)."""
+    if periods <= 0.0 or not intervals:
+        return base_s
+    ordered = sorted(intervals)
+    return max(base_s, periods * ordered[int(0.9 * (len(ordered) - 1))])
 
 
 @dataclass
@@ -47,6 +65,9 @@ class MotorController:
         self.latched = False  # a self-initiated stop waits for a STOP command
         self.cmd_timeout = False
         self.injected = MotorFaults.NONE
+        self._intervals: deque[float] = deque(maxlen=PERIOD_WINDOW)
+        self._seen_command = False
+        self.timeout_s = params.cmd_timeout_s  # in force now (see command_timeout_s)
 
     def receive(self, data: bytes, t: float) -> None:
         """One TRACK_CMD frame from the bus at time ``t``."""
@@ -70,6 +91,11 @@ class MotorController:
             self.stats.bad_frame += 1
             return
         self.stats.valid += 1
+        if self._seen_command:
+            self._intervals.append(t - self.last_valid_t)
+            self.timeout_s = command_timeout_s(self.p.cmd_timeout_s, self.p.cmd_timeout_periods,
+                                               self._intervals)
+        self._seen_command = True
         self.last_valid_t = t
         self.cmd_timeout = False
         if mode is DriveMode.STOP:
@@ -89,7 +115,7 @@ class MotorController:
     def targets(self, t: float) -> tuple[float, float, float, float]:
         """(left, right, speed-up slew, slow-down slew) the drives aim for at time ``t``;
         runs the command timeout."""
-        if not self.cmd_timeout and t - self.last_valid_t > self.p.cmd_timeout_s:
+        if not self.cmd_timeout and t - self.last_valid_t > self.timeout_s:
             self.stats.timeouts += 1
             self.cmd_timeout = True
             self.latched = True

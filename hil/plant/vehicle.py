@@ -32,6 +32,9 @@ class MotorControllerParams:
     """The track motor controller's own behaviour (see ``motor_controller``)."""
 
     cmd_timeout_s: float = 0.2  # no valid TRACK_CMD for this long -> tracks brought to rest
+    # > 0: the timeout is also at least this many of the sender's measured command periods
+    # (p90 of the recent intervals); for SIL on a machine much slower than the mower
+    cmd_timeout_periods: float = 0.0
     feedback_rate_hz: float = 50.0
     speed_noise_mps: float = 0.005  # 1-sigma noise of the measured track speeds
     max_speed_mps: float = 1.5  # commands are clamped to this
