@@ -23,8 +23,9 @@ export MOWERD_IN_VM=1
 guest_calib=$("$py" hil/vm/calibrate.py)
 MOWERD_SLOWDOWN=$("$py" -c "print(f'{max(1.0, $guest_calib / $host_calib):.2f}')")
 export MOWERD_SLOWDOWN
-# pytest-timeout's per-test limit (pyproject: 300 s at host speed) scales too.
-timeout_s=$("$py" -c "print(int(300 * $MOWERD_SLOWDOWN))")
+# pytest-timeout's per-test limit does NOT scale with the slowdown: the tests' own waits are
+# capped (tests/vcan: WAIT_CAP_S), so a failing test fails within minutes on any VM.
+timeout_s=${MOWERD_VCAN_TEST_TIMEOUT:-480}
 echo "guest: kernel $(uname -r), vcan0 up, MOWERD_SLOWDOWN=$MOWERD_SLOWDOWN" \
      "(calibration host ${host_calib}s, guest ${guest_calib}s), per-test timeout ${timeout_s}s"
 
@@ -33,8 +34,9 @@ if [ "${1:-}" = "--script" ]; then
     shift
     "$py" "$@"
 else
+    # --maxfail: after three failures the verdict is in; the rest would only use up CI time.
     "$py" -m pytest -p no:cacheprovider --basetemp="$work/pytest" --timeout="$timeout_s" \
-        -m vcan "$@"
+        --maxfail=3 -m vcan "$@"
 fi
 rc=$?
 set -e

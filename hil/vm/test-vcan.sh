@@ -13,7 +13,9 @@
 #   MOWERD_VCAN_MODE=auto  auto | direct (never boot a VM) | vm (always boot one)
 #   MOWERD_VM_KERNEL=...   kernel image to boot (default: newest /boot/vmlinuz-* with vcan.ko)
 #   MOWERD_VM_KVM=0        1: use KVM (it hung on the CI machine kind; TCG is the default)
-#   MOWERD_VM_TIMEOUT=1800 seconds before the whole VM run is killed
+#   MOWERD_VM_TIMEOUT=1500 seconds before the whole VM run is killed (the tier's hard limit)
+#   MOWERD_VCAN_TEST_TIMEOUT=480  per-test limit inside the VM (not scaled)
+#   MOWERD_VCAN_LOGS=out/vcan-logs  where the SIL logs of the run are copied (also on failure)
 # Extra arguments go to pytest, e.g. hil/vm/test-vcan.sh -k roundtrip; with
 # `--script FILE [args]` the same VM (or host) runs that Python script instead (make bench-vcan).
 set -euo pipefail
@@ -61,6 +63,23 @@ find_kernel() {
     return 1
 }
 
+# The SIL scenarios' logs (progress, mowerd, plant) from the VM's work directory.
+show_logs() {
+    local f
+    for f in $(find "$1/pytest" -path '*sil-logs*' -type f 2>/dev/null | sort); do
+        echo "---- ${f#"$1"/pytest/} (last 40 lines)"
+        tail -n 40 "$f"
+    done
+}
+
+save_logs() {
+    [ -d "$1/pytest" ] || return 0
+    rm -rf "$2" && mkdir -p "$2" || return 0
+    (cd "$1/pytest" && find . -path '*sil-logs*' -type f -exec cp --parents {} "$2" \;) \
+        2>/dev/null
+    echo "test-vcan: SIL logs copied to $2"
+}
+
 run_vm() {
     local kernel work host_calib cmd rc kvm_flag
     kernel=${MOWERD_VM_KERNEL:-$(find_kernel)} || {
@@ -72,7 +91,8 @@ run_vm() {
         exit 2
     }
     work=$(mktemp -d "${TMPDIR:-/tmp}/mowerd-vcan.XXXXXX")
-    trap 'rm -rf "$work"' EXIT
+    logs=${MOWERD_VCAN_LOGS:-$root/out/vcan-logs}
+    trap 'save_logs "$work" "$logs"; rm -rf "$work"' EXIT
     host_calib=$("$py" hil/vm/calibrate.py)
     kvm_flag=--disable-kvm
     [ "${MOWERD_VM_KVM:-0}" = 1 ] && kvm_flag=""
@@ -82,14 +102,19 @@ run_vm() {
     # vng runs virtme-run from PATH; the guest gets the host's read-only root.  QEMU re-opens
     # its stdout/stderr by path, truncating a log file they point at: the pipe through cat
     # keeps a redirected log intact and in order.
-    PATH="$venv/bin:$PATH" timeout "${MOWERD_VM_TIMEOUT:-1800}" \
+    PATH="$venv/bin:$PATH" timeout "${MOWERD_VM_TIMEOUT:-1500}" \
         "$venv/bin/vng" $kvm_flag --cpus 2 --memory 2G --run "$kernel" --user root \
         --rwdir "$work" --cwd "$root" --exec "$cmd" </dev/null 2>&1 | cat
     rc=${PIPESTATUS[0]}
     set -e
-    # The guest records pytest's exit code; without it the VM itself failed.
+    # The guest records pytest's exit code; without it the VM itself failed or was killed.
     if [ ! -s "$work/rc" ]; then
-        echo "test-vcan: the VM did not run the tests (vng exit $rc)" >&2
+        if [ "$rc" = 124 ]; then
+            echo "test-vcan: FAILED: the VM run passed its hard limit" \
+                 "(MOWERD_VM_TIMEOUT=${MOWERD_VM_TIMEOUT:-1500} s); SIL logs so far:" >&2
+            show_logs "$work" >&2
+        fi
+        echo "test-vcan: the VM did not run the tests to the end (vng exit $rc)" >&2
         exit $(( rc == 0 ? 1 : rc ))
     fi
     exit "$(cat "$work/rc")"

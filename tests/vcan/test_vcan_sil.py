@@ -16,6 +16,7 @@ detection logic with limits the VM can keep); physical durations (metres at
 from __future__ import annotations
 
 import base64
+import itertools
 import math
 import os
 import shutil
@@ -45,6 +46,7 @@ from daemon.control_socket import ControlClientError, send_request
 from daemon.refpath import GeoOrigin
 from dbc import load_database
 from drivers.e2e import E2ECodec
+from hil.plant.motor_controller import PERIOD_WINDOW, command_timeout_s
 
 pytestmark = pytest.mark.vcan
 
@@ -55,6 +57,12 @@ TRACK_FB = CODEC.frame_id("TRACK_FB")
 SPEED = 0.5
 AT_REST_MPS = 0.01
 MOTOR_CMD_TIMEOUT_S = 0.2  # the plant's motor controller (hil/plant/motor_controller.py)
+# What a stalled loop may latch once it runs again: the motor controller's timeout, or the
+# inputs the stall made it miss (frames dropped from a full socket buffer jump the counters).
+STALL_FAULTS = ("MOTOR_CMD_TIMEOUT", "TRACK_FB_COUNTER", "IMU_COUNTER", "REMOTE_COUNTER",
+                "LOOP_OVERRUN")
+WAIT_CAP_S = 150.0  # no single wait lasts longer, however slow the VM
+CMD_TIMEOUT_PERIODS = 10.0  # in the VM: also >= 10 measured command periods (200 ms at 50 Hz)
 STOP_DECEL_MPS2 = 1.5  # its STOP braking
 DRIVE, STOP, ESTOP = 1, 0, 2
 
@@ -70,27 +78,40 @@ class Sil:
         self.tmp = tmp
         self.logs = logs
         self.slowdown = slowdown
-        # the motor controller's 200 ms is physical; in a VM ~15x slower two processes
-        # cannot hold it, so there it scales like every other time limit
-        self.cmd_timeout_s = MOTOR_CMD_TIMEOUT_S * (1.0 if slowdown < 3 else slowdown / 4)
+        in_vm = slowdown >= 3
+        # Inside the VM the limits follow what the machine can do (docs/service.md, "the
+        # vcan0 tier"): the daemon runs at 20 Hz and the plant's I/O loop at 50 Hz; the motor
+        # controller's command timeout is 0.2 s x slowdown / 4, and at least 10 of the
+        # daemon's *measured* command periods (hil.plant.motor_controller.command_timeout_s),
+        # so a VM that runs the daemon slower than its nominal rate is not a fault, while a
+        # real stall (test_daemon_stall_...) still is.
+        self.cmd_timeout_s = MOTOR_CMD_TIMEOUT_S * (slowdown / 4 if in_vm else 1.0)
+        self.cmd_timeout_periods = CMD_TIMEOUT_PERIODS if in_vm else 0.0
+        self.plant_period_s = 0.02 if in_vm else 0.005
+        # the plant's sensor streams at a quarter rate in the VM (IMU 25 Hz, TRACK_FB 25 Hz,
+        # truth 25 Hz): at full rate the plant alone needs most of a VM's CPU
+        self.sensor_rates = {"--imu-rate": 25, "--feedback-rate": 25, "--truth-rate": 25} \
+            if in_vm else {}
+        self.fb_period_s = 1.0 / self.sensor_rates.get("--feedback-rate", 50)
         self.socket = tmp / "control.sock"
         self.pty = tmp / "gnss.pty"
         self.truth = TruthTail(tmp / "truth.jsonl")
         # The daemon's input-age limits and overrun limit, stretched for a slow VM.
         self.timeouts = {"gnss_s": min(10.0, 0.5 * max(1.0, slowdown / 4)),
                          "imu_s": min(2.0, 0.05 * slowdown), "track_fb_s": min(2.0, 0.1 * slowdown)}
-        rate = 50.0 if slowdown < 3 else 20.0
+        self.rate_hz = 20.0 if in_vm else 50.0  # the config's lowest rate
         self.config = tmp / "mowerd.toml"
         self.config.write_text(sil_toml(sil_overrides(
             tmp, interface="socketcan", channel=CHANNEL, gnss_port=self.pty,
             timeouts=self.timeouts,
             # load_config: timeouts.gnss_s + a stop from full speed must fit the stop bound
             safety={"stop_within_s": self.timeouts["gnss_s"] + 1.0},
-            loop={"rate_hz": rate, "overrun_streak_limit": max(5, int(5 * slowdown))},
+            loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown))},
             files={"max_upload_bytes": 200_000})))
         self.plant: subprocess.Popen[bytes] | None = None
         self.mowerd: subprocess.Popen[bytes] | None = None
         self.mowerd_log = logs / "mowerd.log"
+        self.plant_log = logs / "plant.log"
         self.notes: list[str] = []
         self.starts = 0
 
@@ -101,9 +122,17 @@ class Sil:
             [sys.executable, "-m", "hil.plant", "--can-interface", "socketcan",
              "--can-channel", CHANNEL, "--nmea-pty", str(self.pty), "--truth-log",
              str(self.truth.path), "--hdt", "--seed", "7",
-             "--cmd-timeout", str(self.cmd_timeout_s)],
-            stdin=subprocess.PIPE, stderr=(self.logs / "plant.log").open("ab"))
-        self.wait("the plant's pty", self.pty.exists, self.scaled(30))
+             "--cmd-timeout", str(self.cmd_timeout_s),
+             "--cmd-timeout-periods", str(self.cmd_timeout_periods),
+             "--loop-period", str(self.plant_period_s),
+             *(str(a) for kv in self.sensor_rates.items() for a in kv)],
+            stdin=subprocess.PIPE, stderr=self.plant_log.open("ab"))
+
+    def wait_plant(self) -> None:
+        plant = self.plant
+        assert plant is not None
+        self.wait("the plant's pty", self.pty.exists, self.scaled(60),
+                  fail=lambda: None if plant.poll() is None else f"plant exited {plant.returncode}")
 
     def start_mowerd(self) -> None:
         self.starts += 1
@@ -117,11 +146,10 @@ class Sil:
             stdout=self.mowerd_log.open("ab"), stderr=subprocess.STDOUT, env=env)
         mowerd = self.mowerd
 
-        def ready() -> bool:
-            if mowerd.poll() is not None:
-                raise AssertionError(f"mowerd exited {mowerd.returncode}:\n{self.log_tail()}")
-            return "READY=1" in self.notes
-        self.wait("mowerd READY=1", ready, self.scaled(60))
+        def exited() -> str | None:
+            return None if mowerd.poll() is None else f"mowerd exited {mowerd.returncode}"
+        self.wait("mowerd READY=1", lambda: "READY=1" in self.notes, self.scaled(60),
+                  fail=exited)
 
     def _collect(self, sock: socket.socket) -> None:
         with sock:
@@ -146,10 +174,14 @@ class Sil:
     # ------------------------------------------------------------------ helpers
 
     def scaled(self, seconds: float) -> float:
-        return seconds * self.slowdown
+        """A host-speed limit stretched by the slowdown, never beyond :data:`WAIT_CAP_S`: a
+        failing scenario fails within minutes, whatever the VM's speed."""
+        return min(seconds * self.slowdown, max(seconds, WAIT_CAP_S))
 
     def wait(self, what: str, cond: Callable[[], Any], timeout_s: float,
-             poll_s: float = 0.2) -> Any:
+             poll_s: float = 0.2, fail: Callable[[], str | None] | None = None) -> Any:
+        """Poll ``cond`` until it is truthy; ``fail`` (polled too) names a reason why it
+        never will be, which ends the wait at once."""
         t0 = time.monotonic()
         deadline = t0 + timeout_s
         while True:
@@ -157,19 +189,48 @@ class Sil:
             if value:
                 # Not print(): pytest's fd capture file lives on the VM's 9p TMPDIR, where
                 # reading captured output back fails (ENOENT); the log dir is host-visible.
-                with (self.logs / "progress.txt").open("a") as fh:
-                    fh.write(f"{what}: {time.monotonic() - t0:.1f} s\n")
+                self.progress(f"{what}: {time.monotonic() - t0:.1f} s")
                 return value
+            reason = fail() if fail is not None else None
+            if reason is not None:
+                raise AssertionError(f"gave up waiting for {what} after "
+                                     f"{time.monotonic() - t0:.1f} s: {reason}\n"
+                                     f"{self.diagnostics()}")
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}; "
-                                     f"mowerd log tail:\n{self.log_tail()}")
+                raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}\n"
+                                     f"{self.diagnostics()}")
             time.sleep(poll_s)
 
-    def log_tail(self, n: int = 15) -> str:
+    def progress(self, line: str) -> None:
+        with (self.logs / "progress.txt").open("a") as fh:
+            fh.write(line + "\n")
+
+    def stopped_unexpectedly(self, *wanted: str) -> str | None:
+        """The reason when mowerd is in FAULT or ESTOP and neither is ``wanted``."""
+        s = self.status()
+        if s["state"] in ("FAULT", "ESTOP") and s["state"] not in wanted:
+            return f"mowerd went {s['state']} ({s.get('fault')}: {s.get('reasons')})"
+        return None
+
+    def diagnostics(self) -> str:
+        """What a failure message carries: both processes' log tails and the loop's timing."""
+        parts = [f"mowerd log ({self.mowerd_log}):", _tail(self.mowerd_log, 25),
+                 f"plant log ({self.plant_log}):", _tail(self.plant_log, 10)]
         try:
-            return "\n".join(self.mowerd_log.read_text().splitlines()[-n:])
-        except FileNotFoundError:
-            return "(no log)"
+            loop = self.status().get("loop")
+            parts.append(f"mowerd loop: {loop}")
+        except (ControlClientError, OSError) as exc:
+            parts.append(f"mowerd status unavailable: {exc}")
+        return "\n".join(parts)
+
+    def expected_cmd_timeout(self, cmd_stamps: list[float]) -> float:
+        """The plant's command timeout after these TRACK_CMD bus stamps (its own rule)."""
+        intervals = [b - a for a, b in itertools.pairwise(cmd_stamps)]
+        return command_timeout_s(self.cmd_timeout_s, self.cmd_timeout_periods,
+                                 intervals[-PERIOD_WINDOW:])
+
+    def log_tail(self) -> str:
+        return _tail(self.mowerd_log, 15)
 
     def ask(self, **request: Any) -> dict[str, Any]:
         return send_request(self.socket, request, timeout_s=self.scaled(10))
@@ -192,8 +253,10 @@ class Sil:
         last: list[dict[str, Any]] = []
 
         def ready() -> bool:
-            last[:] = [self.status()]
-            s = last[0]
+            s = self.status()
+            if not last or s.get("reasons") != last[0].get("reasons"):
+                self.progress(f"  status {s['state']}, fix {s['fix_quality']}: {s['reasons']}")
+            last[:] = [s]
             return s["state"] == "IDLE" and s["fix_quality"] == 4 and not s["active_conditions"]
         if not ready() and any("counter" in r for r in last[0]["reasons"]):
             # Frames dropped while a slow VM started mowerd latch counter errors; an operator
@@ -215,9 +278,10 @@ class Sil:
         assert start_row is not None
         # In the VM the upload's parse (server thread, GIL) can stall the loop past the motor
         # controller's 200 ms command timeout: start once the inputs are fresh again.
-        self.wait("start accepted", lambda: self.ask(cmd="start")["ok"], self.scaled(10), 0.5)
+        self.wait("start accepted", lambda: self.ask(cmd="start")["ok"], self.scaled(10), 0.5,
+                  fail=self.stopped_unexpectedly)
         self.wait("the machine at speed", lambda: _speed(self.truth.last) > 0.8 * SPEED,
-                  self.scaled(15), poll_s=0.1)
+                  self.scaled(15), poll_s=0.1, fail=self.stopped_unexpectedly)
         return start_row, reply["path"]
 
     def wait_rest(self) -> dict[str, float]:
@@ -226,7 +290,8 @@ class Sil:
 
     def wait_state(self, *states: str) -> dict[str, Any]:
         return self.wait(f"state {'/'.join(states)}", lambda: (s := self.status())["state"]
-                         in states and s, self.scaled(10))
+                         in states and s, self.scaled(10),
+                         fail=lambda: self.stopped_unexpectedly(*states))
 
     def reset_to_idle(self) -> None:
         def reset() -> bool:
@@ -235,6 +300,13 @@ class Sil:
             self.ask(cmd="reset")
             return False
         self.wait("a reset to IDLE", reset, self.scaled(20), poll_s=0.5)
+
+
+def _tail(path: Path, n: int) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:]) or "(empty)"
+    except FileNotFoundError:
+        return "(no log)"
 
 
 @pytest.fixture(scope="module")
@@ -247,8 +319,9 @@ def sil(slowdown: float, tmp_path_factory: pytest.TempPathFactory) -> Iterator[S
     tmp = socket_capable_dir("mowerd-sil-")  # sockets, state and logs: a tmpfs in the VM
     s = Sil(tmp, tmp_path_factory.mktemp("sil-logs"), slowdown)  # logs: visible from the host
     try:
-        s.start_plant()
+        s.start_plant()  # both start at once: imports dominate start-up in the VM
         s.start_mowerd()
+        s.wait_plant()
         yield s
     finally:
         s.close()
@@ -282,7 +355,7 @@ def test_nominal_run_follows_the_uploaded_row(sil: Sil) -> None:
     assert done.returncode == 0, done.stderr.decode()
     sil.wait("start accepted", lambda: sil.ask(cmd="start")["ok"], sil.scaled(10), 0.5)
     sil.wait("FINISHED", lambda: sil.status()["state"] == "FINISHED",
-             length / SPEED + sil.scaled(15), poll_s=0.5)
+             length / SPEED + sil.scaled(15), poll_s=0.5, fail=sil.stopped_unexpectedly)
     end = sil.wait_rest()
     rows = [r for r in sil.truth.update() if r["t"] >= start["t"]]
     xte = max(abs(_cross_track(r, start)) for r in rows)
@@ -331,11 +404,13 @@ def test_rtk_float_creeps_and_finishes(sil: Sil) -> None:
     start, _ = sil.drive(9.0, "rtk-float")
     sil.plant_command("fault rtk-float 3")
     sil.wait("the float fix", lambda: sil.truth.last["fix_quality"] == 5, sil.scaled(5), 0.1)
-    sil.wait("RTK fixed again", lambda: sil.truth.last["fix_quality"] == 4, sil.scaled(10), 0.2)
+    sil.wait("RTK fixed again", lambda: sil.truth.last["fix_quality"] == 4, sil.scaled(10), 0.2,
+             fail=sil.stopped_unexpectedly)
     float_rows = [r for r in sil.truth.update() if r["t"] > start["t"] and r["fix_quality"] == 5]
     creep = [r for r in float_rows if r["t"] > float_rows[0]["t"] + 1.0]
     assert creep and max(_speed(r) for r in creep) < 0.2 + 0.05
-    sil.wait("FINISHED", lambda: sil.status()["state"] == "FINISHED", 20 + sil.scaled(10), 0.5)
+    sil.wait("FINISHED", lambda: sil.status()["state"] == "FINISHED", 20 + sil.scaled(10), 0.5,
+             fail=sil.stopped_unexpectedly)
     assert sil.ask(cmd="stop")["ok"]
 
 
@@ -375,11 +450,49 @@ def test_remote_estop(sil: Sil) -> None:
     sil.reset_to_idle()
 
 
+def test_daemon_stall_stops_the_tracks_and_latches_a_fault(sil: Sil) -> None:
+    """A real stall of the daemon (SIGSTOP) while driving, three of the motor controller's
+    (scaled, period-derived) command timeouts long: the timeout still fires and the
+    tracks come to rest; once it runs again mowerd latches a fault and does not drive on."""
+    sil.drive(10.0, "stall")
+    listener = BusListener(CHANNEL, (TRACK_CMD, TRACK_FB))
+    assert sil.mowerd is not None
+    try:
+        time.sleep(4.0)  # > 32 command periods: the plant's window of measured intervals
+        timeout = sil.expected_cmd_timeout(listener.stamps(TRACK_CMD))
+        stall = max(2.0, 3.0 * timeout)
+        sil.progress(f"stall: timeout {timeout:.3f} s, stall {stall:.2f} s")
+        sil.mowerd.send_signal(signal.SIGSTOP)
+        try:
+            time.sleep(stall)
+            during = sil.truth.last
+        finally:
+            sil.mowerd.send_signal(signal.SIGCONT)
+        status = sil.wait_state("FAULT")
+        after = sil.truth.last
+        time.sleep(1.0)
+    finally:
+        listener.close()
+    assert during is not None and _speed(during) < AT_REST_MPS, during
+    cmds = listener.decoded(CODEC, TRACK_CMD)
+    gaps = [(b[0] - a[0], a[0]) for a, b in itertools.pairwise(cmds)]
+    gap, t_last = max(gaps)
+    assert gap >= stall * 0.9, f"no stall seen on the bus (longest gap {gap:.2f} s)"
+    flagged = [t for t, sig in listener.decoded(CODEC, TRACK_FB)
+               if t > t_last and sig["FaultCmdTimeout"] == 1]
+    assert flagged, "the motor controller never reported CMD_TIMEOUT"
+    assert flagged[0] - t_last <= timeout + sil.fb_period_s + sil.plant_period_s + sil.scaled(0.02)
+    assert status["fault"] in STALL_FAULTS, status
+    rows = [r for r in sil.truth.update() if r["t"] >= after["t"]]
+    assert all(_speed(r) < AT_REST_MPS for r in rows), "the tracks moved after the stall"
+    sil.reset_to_idle()
+
+
 def test_kill_9_tracks_stop_on_command_timeout_and_restart_is_idle(sil: Sil) -> None:
     sil.drive(10.0, "kill-9")
     listener = BusListener(CHANNEL, (TRACK_CMD, TRACK_FB))
     try:
-        time.sleep(0.5)
+        time.sleep(4.0)  # > 32 command periods: the plant's window of measured intervals
         assert sil.mowerd is not None
         sil.mowerd.send_signal(signal.SIGKILL)
         sil.mowerd.wait()
@@ -390,11 +503,13 @@ def test_kill_9_tracks_stop_on_command_timeout_and_restart_is_idle(sil: Sil) -> 
     cmds = listener.decoded(CODEC, TRACK_CMD)
     assert cmds and cmds[-1][1]["DriveMode"] == DRIVE  # it died while driving
     t_last = cmds[-1][0]
+    timeout = sil.expected_cmd_timeout([t for t, _ in cmds])
     fb_stop = [t for t, sig in listener.decoded(CODEC, TRACK_FB) if t > t_last and
                sig["ActualMode"] != DRIVE]
     assert fb_stop, "the motor controller never left DRIVE"
-    # ActualMode reported in the first TRACK_FB (20 ms cycle) after the 200 ms timeout.
-    assert fb_stop[0] - t_last <= sil.cmd_timeout_s + 0.02 + sil.scaled(0.02)
+    # ActualMode reported in the first TRACK_FB (20 ms cycle) after the command timeout.
+    assert fb_stop[0] - t_last <= timeout + sil.fb_period_s + sil.plant_period_s \
+        + sil.scaled(0.02)
     # Ground truth: mode STOP at the timeout, the tracks braked to rest right after.
     rows = sil.truth.update()
     flip = next(i for i in range(len(rows) - 1, 0, -1)
