@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import math
 import os
 import signal
@@ -70,6 +71,19 @@ MOTION_COMMANDS = frozenset({"start", "pause", "resume", "stop", "reset"})
 PATH_BUSY_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED})  # core.set_path refuses these
 STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
 ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
+
+
+def freeze_heap() -> None:
+    """Exclude every object alive now from the cyclic GC (``gc.freeze``).
+
+    A full (generation 2) collection walks every tracked object: with the DBC, the core
+    and the libraries loaded that is ~15 ms here and several hundred ms in the vcan0 VM,
+    an overrun of the 20 ms period whenever it happens. What start-up built lives as
+    long as the process; frozen, a full collection walks only what the loop allocated
+    since, which stays small.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 class StartupError(Exception):
@@ -238,6 +252,7 @@ class Service:
         ping_every = watchdog / 2 if watchdog else None
         last_ping = -math.inf
         iteration_s = 0.0
+        freeze_heap()
         period_start = self.clock.now()
         while True:
             now = self.clock.now()
@@ -245,6 +260,7 @@ class Service:
             if self.flags.reload:
                 self.flags.reload = False
                 self._reload()
+                freeze_heap()  # the new core's objects too
                 core = self.core
             if self.flags.stop and self._stop_deadline is None:
                 self._begin_shutdown(now)

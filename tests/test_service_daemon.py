@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import gc
 import os
 import queue
 import socket
@@ -25,9 +26,10 @@ from typing import Any
 import pytest
 from vcan.silproc import TruthTail, sil_overrides, sil_toml, straight_path
 
+from daemon import service as service_module
 from daemon.config import load_config
 from daemon.control_socket import send_request
-from daemon.service import Service, run
+from daemon.service import Service, freeze_heap, run
 from hil.plant.__main__ import build_parser
 from hil.plant.__main__ import run as run_plant
 
@@ -178,6 +180,26 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
     assert (cmd.left_mps, cmd.right_mps, cmd.mode.name) == (0.0, 0.0, "STOP")
     assert r.service.core.sm.state.name == "IDLE"
     assert not (r.tmp / "control.sock").exists()
+
+
+def test_freeze_heap_takes_what_lives_out_of_the_cyclic_gc() -> None:
+    before = gc.get_freeze_count()
+    keep = [[i] for i in range(1000)]  # 1000 tracked objects alive now
+    freeze_heap()
+    try:
+        assert gc.get_freeze_count() >= before + len(keep)
+    finally:
+        gc.unfreeze()
+
+
+def test_the_loop_freezes_the_start_up_heap(tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[int] = []
+    monkeypatch.setattr(service_module, "freeze_heap", lambda: calls.append(1))
+    with running_rig(tmp_path, monkeypatch) as r:
+        _wait("READY=1", lambda: "READY=1" in r.notes)
+        _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 0)
+    assert calls == [1]  # once, before the first iteration
 
 
 def test_sighup_reload_when_idle_validates(rig: Rig) -> None:

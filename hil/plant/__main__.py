@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import gc
 import json
 import math
 import queue
@@ -275,6 +276,8 @@ def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Ev
         else:
             plant.schedule_fault(spec)
     bus = can.Bus(interface=args.can_interface, channel=args.can_channel)
+    gc.collect()
+    gc.freeze()  # what set-up built is never walked by a full GC in the loop (as mowerd does)
     pty = NmeaPty(args.nmea_pty)
     truth = TruthWriter(args.truth_log) if args.truth_log else None
     rate = args.rate
