@@ -109,6 +109,10 @@ class LoopConfig:
                                         lo=1, hi=1000)
     reanchor_periods: int = setting(3, "an iteration later than this many periods re-anchors "
                                     "the schedule instead of catching up", lo=1, hi=1000)
+    max_stall_s: float = setting(0.2, "an iteration starting this long after the previous one "
+                                 "(the loop was stalled) -> LOOP_OVERRUN; by then the motor "
+                                 "controller has stopped on its command timeout", lo=0.05,
+                                 hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,9 @@ class SafetyConfig:
     progress_min_turn_deg: float = setting(
         15.0, "NO_PROGRESS on a turn-on-the-spot segment: checked from this much track yaw",
         lo=1.0, hi=180.0)
+    motor_mode_grace_s: float = setting(
+        0.3, "FOLLOWING: TRACK_FB ActualMode other than DRIVE for this long while DRIVE is "
+        "commanded (the motor controller stopped on its own) -> NO_PROGRESS", lo=0.05, hi=5.0)
     past_end_margin_m: float = setting(
         0.5, "beyond the path's end by more than this while following -> PAST_PATH_END",
         lo=0.05, hi=10.0)
@@ -435,6 +442,8 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append("can.reopen_backoff_max_s: must be >= can.reopen_backoff_s")
     if math.isnan(cfg.gnss.origin_lat_deg) != math.isnan(cfg.gnss.origin_lon_deg):
         errors.append("gnss.origin_lat_deg / gnss.origin_lon_deg: give both or neither")
+    if cfg.loop.max_stall_s < 2.0 / cfg.loop.rate_hz:
+        errors.append("loop.max_stall_s: must be at least two periods of loop.rate_hz")
     if cfg.guidance.lookahead_max_m < cfg.guidance.lookahead_min_m:
         errors.append("guidance.lookahead_max_m: must be >= guidance.lookahead_min_m")
     for name in ("search_window_m", "acquire_window_m"):

@@ -87,8 +87,9 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              "no TRACK_CMD for its timeout)", _A.STOP, _R.CAUSE_GONE),
     FaultRow(_F.OFF_PATH, "FOLLOWING: \\|xte\\| > `safety.max_xte_m` (NaN counts)",
              _A.STOP, _R.RUN_ENDED),
-    FaultRow(_F.LOOP_OVERRUN, "overrun streak >= `loop.overrun_streak_limit`",
-             _A.STOP, _R.CAUSE_GONE),
+    FaultRow(_F.LOOP_OVERRUN, "overrun streak >= `loop.overrun_streak_limit`, or one "
+             "iteration starting more than `loop.max_stall_s` after the previous one (a stalled "
+             "loop)", _A.STOP, _R.CAUSE_GONE),
     FaultRow(_F.ESTOP, "REMOTE_CMD EStop = 1 in any valid frame of the period (however short "
              "the pulse); or REMOTE_CMD stale / never when `timeouts.remote_s` > 0",
              _A.ESTOP, _R.ESTOP_RELEASED),
@@ -109,8 +110,9 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              _A.STOP, _R.CAUSE_GONE),
     FaultRow(_F.NO_PROGRESS, "FOLLOWING and driving: over `safety.progress_window_s` the progress "
              "(along the path; heading on turn-on-the-spot segments) is below "
-             "`safety.progress_min_ratio` x what TRACK_FB says was travelled",
-             _A.STOP, _R.RUN_ENDED),
+             "`safety.progress_min_ratio` x what TRACK_FB says was travelled; or TRACK_FB "
+             "ActualMode not DRIVE for > `safety.motor_mode_grace_s` while DRIVE is commanded "
+             "(the motor controller stopped on its own)", _A.STOP, _R.RUN_ENDED),
     FaultRow(_F.PAST_PATH_END, "FOLLOWING: beyond the path's end by more than "
              "`safety.past_end_margin_m`", _A.STOP, _R.RUN_ENDED),
 )

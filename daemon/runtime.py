@@ -138,6 +138,8 @@ class GuidanceCore:
         self._std_m: float | None = None  # latest GST horizontal std
         self.progress = ProgressMonitor(cfg.safety, self.gauge_m)
         self._no_progress: str | None = None  # the progress monitor's finding this tick
+        self._loop_gap_s = 0.0  # since the previous step: a stalled loop shows here
+        self._mode_mismatch_since: float | None = None  # DRIVE sent, TRACK_FB not in DRIVE
         self._remote_estop = False  # the REMOTE_CMD e-stop level (the last frame's flag)
         self._estop_pulse = False  # some REMOTE_CMD frame of this period asked for an e-stop
         self._last_internal_error: str | None = None
@@ -234,11 +236,18 @@ class GuidanceCore:
     def _step(self, now: float) -> None:
         dt = 0.0 if self._last_step_t is None else now - self._last_step_t
         self._last_step_t = now
+        self._loop_gap_s = dt
         t = self.tick
         t.now = now
 
         for msg in self.bus.poll(now):
             self.inputs.feed(msg, now)
+        fb = self.inputs.feedback
+        if t.command.mode is DriveMode.DRIVE and fb is not None and fb.mode is not DriveMode.DRIVE:
+            if self._mode_mismatch_since is None:
+                self._mode_mismatch_since = now
+        else:
+            self._mode_mismatch_since = None
         remote = self.inputs.drain_remote()
         if remote is not None:  # edges of every frame count, not only the last frame's
             self._remote_estop = remote.last.estop
@@ -387,6 +396,10 @@ class GuidanceCore:
             past_end_m=beyond,
             no_progress=self._no_progress if self.sm.state is S.FOLLOWING else None,
             engage_problems=unfit,
+            loop_gap_s=self._loop_gap_s,
+            motor_mode_mismatch_s=(0.0 if self._mode_mismatch_since is None
+                                   else now - self._mode_mismatch_since),
+            motor_mode=fb.mode.name if fb is not None else "none",
             gnss_stale=self.gnss_time.stale(now),
         )
         if commit:

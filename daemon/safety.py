@@ -52,6 +52,9 @@ class SafetyInputs:
     past_end_m: float | None = None  # FOLLOWING: distance beyond the path's end (< 0: before)
     no_progress: str | None = None  # ProgressMonitor's finding while FOLLOWING, None: fine
     engage_problems: tuple[str, ...] = ()  # why the pose is unfit to engage / resume here
+    loop_gap_s: float = 0.0  # time since the previous iteration started (a stall shows here)
+    motor_mode_mismatch_s: float = 0.0  # DRIVE commanded, TRACK_FB ActualMode not DRIVE, for
+    motor_mode: str = "DRIVE"  # ... with this ActualMode
     gnss_stale: str | None = None  # drivers.gnss.freshness.UtcMonitor.stale(now): why, or None
 
 
@@ -200,6 +203,9 @@ class SafetySupervisor:
             found.append((FaultCode.GNSS_JUMP, f"{i.gnss_jump_streak} GNSS jumps in a row"))
         if i.overrun_streak >= cfg.loop.overrun_streak_limit:
             found.append((FaultCode.LOOP_OVERRUN, f"{i.overrun_streak} loop overruns in a row"))
+        if i.loop_gap_s > cfg.loop.max_stall_s:
+            found.append((FaultCode.LOOP_OVERRUN, f"loop stalled {i.loop_gap_s:.2f} s > "
+                          f"{cfg.loop.max_stall_s:g} s"))
         if i.state is _S.FOLLOWING and i.xte_m is not None and not (
                 abs(i.xte_m) <= cfg.safety.max_xte_m):  # NaN counts as off path
             found.append((FaultCode.OFF_PATH, f"cross-track error {i.xte_m:.2f} m > "
@@ -208,6 +214,10 @@ class SafetySupervisor:
                 i.past_end_m <= cfg.safety.past_end_margin_m):  # NaN counts as past the end
             found.append((FaultCode.PAST_PATH_END, f"{i.past_end_m:.2f} m beyond the path's end "
                           f"> {cfg.safety.past_end_margin_m:g} m"))
+        if i.state is _S.FOLLOWING and i.motor_mode_mismatch_s > cfg.safety.motor_mode_grace_s:
+            found.append((FaultCode.NO_PROGRESS, f"no progress: motor controller in "
+                          f"{i.motor_mode} for {i.motor_mode_mismatch_s:.2f} s while DRIVE is "
+                          "commanded"))
         if i.state is _S.FOLLOWING and i.no_progress is not None:
             found.append((FaultCode.NO_PROGRESS, f"no progress: {i.no_progress}"))
         return found

@@ -71,6 +71,9 @@ RULES = [
     ("past_end", dict(past_end_m=0.51), FaultCode.PAST_PATH_END),
     ("past_end_nan", dict(past_end_m=math.nan), FaultCode.PAST_PATH_END),
     ("no_progress", dict(no_progress="0.00 m along the path in 2.0 s"), FaultCode.NO_PROGRESS),
+    ("loop_stalled", dict(loop_gap_s=0.21), FaultCode.LOOP_OVERRUN),
+    ("motor_not_driving", dict(motor_mode_mismatch_s=0.31, motor_mode="STOP"),
+     FaultCode.NO_PROGRESS),
 ]
 
 
@@ -85,12 +88,18 @@ def test_each_rule_stops_with_its_named_fault(change, code):
 
 @pytest.mark.parametrize(("change", "code"), [r[1:] for r in RULES if r[0] not in
                                               ("off_path", "off_path_nan", "estimator",
-                                               "past_end", "past_end_nan", "no_progress")])
+                                               "past_end", "past_end_nan", "no_progress",
+                                               "motor_not_driving")])
 def test_conditions_are_warnings_while_idle(change, code):
     for state in (S.IDLE, S.FINISHED):
         v = warmed().evaluate(healthy(state=state, **change), NOW)
         assert v.fault is None and code in v.active
         assert v.action is SafetyAction.STOP and not v.deck_allowed
+
+
+def test_a_gap_or_a_mismatch_within_its_limit_is_fine():
+    v = warmed().evaluate(healthy(loop_gap_s=0.2, motor_mode_mismatch_s=0.3), NOW)
+    assert v.fault is None and v.action is SafetyAction.NONE
 
 
 @pytest.mark.parametrize("state", [S.ARMED, S.PAUSED])

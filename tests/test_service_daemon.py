@@ -33,6 +33,14 @@ from daemon.service import Service, freeze_heap, run
 from hil.plant.__main__ import build_parser
 from hil.plant.__main__ import run as run_plant
 
+# The service and the plant share this process (and its GIL) on a loaded machine: input-age
+# and stall limits that such a rig keeps.  The physical limits are checked in the in-process
+# SIL on the simulated clock (tests/test_sil_safety.py), not here.
+RIG_LIMITS: dict[str, dict[str, float]] = {
+    "timeouts": {"imu_s": 0.5, "track_fb_s": 0.5},
+    "loop": {"max_stall_s": 1.0},
+    "safety": {"motor_mode_grace_s": 1.0},
+}
 WAIT_S = 20.0  # generous bound for conditions on a loaded 2-core machine
 
 
@@ -113,7 +121,7 @@ def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
 
     config = tmp_path / "mowerd.toml"
     config.write_text(sil_toml(sil_overrides(tmp_path, interface="virtual", channel=channel,
-                                             gnss_port=pty)))
+                                             gnss_port=pty, **RIG_LIMITS)))
     if before_start is not None:
         before_start(tmp_path)
     service = Service(load_config(config), config_path=str(config))

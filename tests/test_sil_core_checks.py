@@ -3,6 +3,8 @@ refused reset, against the plant on the simulated clock (the rig of test_sil_saf
 
 from __future__ import annotations
 
+import uuid
+
 import can
 import numpy as np
 from test_sil_safety import (
@@ -22,8 +24,10 @@ from daemon.faults import FaultCode
 from daemon.refpath import ReferencePath
 from daemon.runtime import GuidanceCore
 from daemon.states import MachineState
+from drivers.canbus import CanBus
 from drivers.records import DriveMode
 from hil import scenarios
+from hil.plant import PlantParams
 from hil.plant.plant import Plant
 
 S = MachineState
@@ -185,3 +189,49 @@ def test_stop_needs_no_evaluation_to_get_through() -> None:
     r = run(BASE, op=op, duration=6.0)
     assert r.reply("stop", T_FAULT) == {"ok": True, "state": "IDLE", "reason": "operator stop"}
     assert r.speed[-1] < AT_REST
+
+
+# ---------------------------------------------------------------- the tracks not following
+
+
+def test_motor_controller_stopped_on_its_own_while_driving_is_no_progress() -> None:
+    """The motor controller in a latched STOP of its own (as after a command timeout whose
+    flag already cleared) while the core commands DRIVE: the tracks stand still, so the
+    travel-based progress check sees nothing; the mode mismatch latches NO_PROGRESS."""
+    def stop_on_its_own(_core: GuidanceCore, plant: Plant, _now: float) -> None:
+        plant.motor.latched = True
+        plant.motor.mode = DriveMode.STOP
+
+    r = run(BASE, actions=[(T_FAULT, stop_on_its_own)], duration=T_FAULT + 3.0)
+    ticks, t = r.op.ticks, r.t
+    assert ticks[r.index(T_FAULT)].state is S.FOLLOWING
+    det = r.first(lambda k: k.state is S.FAULT, after=T_FAULT)
+    assert ticks[det].fault is FaultCode.NO_PROGRESS
+    feedback_period = 1.0 / Plant(PlantParams.g33()).params.motor.feedback_rate_hz
+    assert t[det] - T_FAULT <= BASE.safety.motor_mode_grace_s + feedback_period + 2 * PERIOD
+    assert all(k.state is S.FAULT and k.fault is FaultCode.NO_PROGRESS for k in ticks[det:])
+    assert ticks[-1].mode is DriveMode.STOP  # the controlled stop ran to its end
+
+
+def test_a_stalled_loop_is_a_loop_overrun() -> None:
+    """One iteration that starts long after the previous one (the process was stopped):
+    the core sees the gap itself and names it."""
+    bus = CanBus("virtual", f"stall-{uuid.uuid4().hex}")
+    assert bus.open(0.0)
+    core = GuidanceCore(BASE, bus, _NoGnss())
+    try:
+        for k in range(3):
+            core.step(k * PERIOD)
+        assert FaultCode.LOOP_OVERRUN not in core.tick.verdict.active
+        core.step(2 * PERIOD + BASE.loop.max_stall_s + 0.05)
+        assert FaultCode.LOOP_OVERRUN in core.tick.verdict.active
+        assert any("loop stalled" in reason for reason in core.tick.verdict.reasons)
+        core.step(3 * PERIOD + BASE.loop.max_stall_s + 0.05)
+        assert FaultCode.LOOP_OVERRUN not in core.tick.verdict.active  # IDLE: a warning only
+    finally:
+        bus.shutdown()
+
+
+class _NoGnss:
+    def poll(self, now: float) -> list:
+        return []

@@ -57,10 +57,11 @@ TRACK_FB = CODEC.frame_id("TRACK_FB")
 SPEED = 0.5
 AT_REST_MPS = 0.01
 MOTOR_CMD_TIMEOUT_S = 0.2  # the plant's motor controller (hil/plant/motor_controller.py)
-# What a stalled loop may latch once it runs again: the motor controller's timeout, or the
-# inputs the stall made it miss (frames dropped from a full socket buffer jump the counters).
-STALL_FAULTS = ("MOTOR_CMD_TIMEOUT", "TRACK_FB_COUNTER", "IMU_COUNTER", "REMOTE_COUNTER",
-                "LOOP_OVERRUN")
+# What a stalled loop may latch once it runs again (the first condition of that iteration in
+# the supervisor's order): its own stall (loop.max_stall_s), the motor controller's timeout,
+# or the inputs it missed (frames dropped from a full socket buffer jump the counters).
+STALL_FAULTS = ("LOOP_OVERRUN", "MOTOR_CMD_TIMEOUT", "TRACK_FB_COUNTER", "IMU_COUNTER",
+                "REMOTE_COUNTER")
 WAIT_CAP_S = 150.0  # no single wait lasts longer, however slow the VM
 CMD_TIMEOUT_PERIODS = 10.0  # in the VM: also >= 10 measured command periods (200 ms at 50 Hz)
 STOP_DECEL_MPS2 = 1.5  # its STOP braking
@@ -105,8 +106,11 @@ class Sil:
             tmp, interface="socketcan", channel=CHANNEL, gnss_port=self.pty,
             timeouts=self.timeouts,
             # load_config: timeouts.gnss_s + a stop from full speed must fit the stop bound
-            safety={"stop_within_s": self.timeouts["gnss_s"] + 1.0},
-            loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown))},
+            safety={"stop_within_s": self.timeouts["gnss_s"] + 1.0,
+                    "motor_mode_grace_s": min(5.0, 0.3 * max(1.0, slowdown / 4))},
+            # a stalled loop: the same scaled limit as the motor controller's timeout
+            loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown)),
+                  "max_stall_s": self.cmd_timeout_s},
             files={"max_upload_bytes": 200_000})))
         self.plant: subprocess.Popen[bytes] | None = None
         self.mowerd: subprocess.Popen[bytes] | None = None
