@@ -12,6 +12,10 @@ interpreter speed instead of assuming host speed (TCG runs Python 10-17x slower)
 
 import time
 
+# best_of() on this project's 2-core CI machine kind when it is quiet (0.0236-0.0246 s
+# measured); a loaded host reads higher (0.037-0.043 s seen), a faster one lower.
+QUIET_HOST_S = 0.025
+
 
 def workload() -> int:
     total = 0

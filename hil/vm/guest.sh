@@ -21,7 +21,12 @@ export NUMBA_CACHE_DIR="$work/numba"
 export MOWERD_IN_VM=1
 
 guest_calib=$("$py" hil/vm/calibrate.py)
-MOWERD_SLOWDOWN=$("$py" -c "print(f'{max(1.0, $guest_calib / $host_calib):.2f}')")
+# The host's figure is CPU time, yet a host busy on both cores (SMT, caches) inflates it,
+# which would shrink every limit just when the guest is slowest: the ratio is taken against
+# the smaller of the host's figure and this machine kind's quiet one (hil/vm/calibrate.py).
+MOWERD_SLOWDOWN=$("$py" -c "
+from hil.vm.calibrate import QUIET_HOST_S
+print(f'{max(1.0, $guest_calib / min($host_calib, QUIET_HOST_S)):.2f}')")
 export MOWERD_SLOWDOWN
 # pytest-timeout's per-test limit does NOT scale with the slowdown: the tests' own waits are
 # capped (tests/vcan: WAIT_CAP_S), so a failing test fails within minutes on any VM.

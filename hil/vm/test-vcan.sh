@@ -13,7 +13,7 @@
 #   MOWERD_VCAN_MODE=auto  auto | direct (never boot a VM) | vm (always boot one)
 #   MOWERD_VM_KERNEL=...   kernel image to boot (default: newest /boot/vmlinuz-* with vcan.ko)
 #   MOWERD_VM_KVM=0        1: use KVM (it hung on the CI machine kind; TCG is the default)
-#   MOWERD_VM_TIMEOUT=1500 seconds before the whole VM run is killed (the tier's hard limit)
+#   MOWERD_VM_TIMEOUT=1440 seconds before the whole VM run is killed (the tier's hard limit)
 #   MOWERD_VCAN_TEST_TIMEOUT=480  per-test limit inside the VM (not scaled)
 #   MOWERD_VCAN_LOGS=out/vcan-logs  where the SIL logs of the run are copied (also on failure)
 # Extra arguments go to pytest, e.g. hil/vm/test-vcan.sh -k roundtrip; with
@@ -102,7 +102,7 @@ run_vm() {
     # vng runs virtme-run from PATH; the guest gets the host's read-only root.  QEMU re-opens
     # its stdout/stderr by path, truncating a log file they point at: the pipe through cat
     # keeps a redirected log intact and in order.
-    PATH="$venv/bin:$PATH" timeout "${MOWERD_VM_TIMEOUT:-1500}" \
+    PATH="$venv/bin:$PATH" timeout "${MOWERD_VM_TIMEOUT:-1440}" \
         "$venv/bin/vng" $kvm_flag --cpus 2 --memory 2G --run "$kernel" --user root \
         --rwdir "$work" --cwd "$root" --exec "$cmd" </dev/null 2>&1 | cat
     rc=${PIPESTATUS[0]}
@@ -111,7 +111,7 @@ run_vm() {
     if [ ! -s "$work/rc" ]; then
         if [ "$rc" = 124 ]; then
             echo "test-vcan: FAILED: the VM run passed its hard limit" \
-                 "(MOWERD_VM_TIMEOUT=${MOWERD_VM_TIMEOUT:-1500} s); SIL logs so far:" >&2
+                 "(MOWERD_VM_TIMEOUT=${MOWERD_VM_TIMEOUT:-1440} s); SIL logs so far:" >&2
             show_logs "$work" >&2
         fi
         echo "test-vcan: the VM did not run the tests to the end (vng exit $rc)" >&2

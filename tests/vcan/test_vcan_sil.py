@@ -99,7 +99,7 @@ class Sil:
         self.truth = TruthTail(tmp / "truth.jsonl")
         # The daemon's input-age limits and overrun limit, stretched for a slow VM.
         self.timeouts = {"gnss_s": min(10.0, 0.5 * max(1.0, slowdown / 4)),
-                         "imu_s": min(2.0, 0.05 * slowdown), "track_fb_s": min(2.0, 0.1 * slowdown)}
+                         "imu_s": min(2.0, 0.1 * slowdown), "track_fb_s": min(2.0, 0.1 * slowdown)}
         self.rate_hz = 20.0 if in_vm else 50.0  # the config's lowest rate
         self.config = tmp / "mowerd.toml"
         self.config.write_text(sil_toml(sil_overrides(
@@ -262,7 +262,11 @@ class Sil:
                 self.progress(f"  status {s['state']}, fix {s['fix_quality']}: {s['reasons']}")
             last[:] = [s]
             return s["state"] == "IDLE" and s["fix_quality"] == 4 and not s["active_conditions"]
-        if not ready() and any("counter" in r for r in last[0]["reasons"]):
+        if not ready() and last[0]["state"] in ("FAULT", "ESTOP", "FINISHED"):
+            # A scenario that failed left its run behind: end it, so one failure does not
+            # fail every scenario after it.
+            self.ask(cmd="stop" if last[0]["state"] == "FINISHED" else "reset")
+        elif any("counter" in r for r in last[0]["reasons"]):
             # Frames dropped while a slow VM started mowerd latch counter errors; an operator
             # reset acknowledges them (refused in IDLE, but the links are acknowledged).
             self.ask(cmd="reset")
@@ -395,7 +399,7 @@ def test_bad_uploads_are_refused_and_the_active_path_stays(sil: Sil) -> None:
 def test_gnss_silent_stops_with_gnss_timeout(sil: Sil) -> None:
     sil.drive(10.0, "gnss-silent")
     at_fault = sil.truth.last
-    sil.plant_command("fault gnss-dropout 3")
+    sil.plant_command(f"fault gnss-dropout {max(3.0, 2 * sil.timeouts['gnss_s'] + 1):.1f}")
     status = sil.wait_state("FAULT")
     assert status["fault"] == "GNSS_TIMEOUT"
     rest = sil.wait_rest()
@@ -420,7 +424,7 @@ def test_rtk_float_creeps_and_finishes(sil: Sil) -> None:
 
 def test_feedback_loss_stops_with_track_fb_timeout(sil: Sil) -> None:
     sil.drive(10.0, "fb-loss")
-    sil.plant_command("fault feedback-loss 2")
+    sil.plant_command(f"fault feedback-loss {max(2.0, 2 * sil.timeouts['track_fb_s']):.1f}")
     assert sil.wait_state("FAULT")["fault"] == "TRACK_FB_TIMEOUT"
     sil.wait_rest()
     sil.reset_to_idle()
