@@ -49,6 +49,7 @@ class ProgressSample:
     track_left_mps: float  # TRACK_FB measured speeds
     track_right_mps: float
     driving: bool  # FOLLOWING with a DRIVE command: progress is expected
+    std_m: float = 0.0  # the estimate's position std: a deficit within its noise is no finding
 
 
 class ProgressMonitor:
@@ -100,7 +101,10 @@ class ProgressMonitor:
         if x.t - t0 < window:
             return None
         progress, travel = self._progress - p0, self._travel - d0
-        enough = progress >= self._limits.progress_min_ratio * travel
+        # Two positions differenced: the window's progress has ~sqrt(2) std of noise; only a
+        # deficit beyond 3 of those counts (a float fix at creep speed is not "no progress").
+        noise = 3.0 * math.sqrt(2.0) * x.std_m if x.kind is ProgressKind.ALONG_PATH else 0.0
+        enough = progress + noise >= self._limits.progress_min_ratio * travel
         if travel < self._min_travel[x.kind] or enough:
             return None
         if x.kind is ProgressKind.ALONG_PATH:

@@ -330,7 +330,8 @@ class GuidanceCore:
         assert tracking is not None and fb is not None and self.path is not None
         kind = expected_progress(self.path.kind[tracking.index])
         return self.progress.update(ProgressSample(now, kind, tracking.s, pose.heading,
-                                                   fb.left_mps, fb.right_mps, True))
+                                                   fb.left_mps, fb.right_mps, True,
+                                                   pose.std_pos_m))
 
     def _start_problems(self) -> tuple[str, ...]:
         """Why ``start`` may not engage here: the pose against the tracker's acquire window.

@@ -27,7 +27,7 @@ ALONG, HEADING = ProgressKind.ALONG_PATH, ProgressKind.HEADING
 def drive(mon: ProgressMonitor, seconds: float, *, v: float = 0.5, ds_per_s: float = 0.5,
           yaw: float = 0.0, dh_per_s: float = 0.0, kind: ProgressKind = ALONG,
           t0: float = 0.0, s0: float = 0.0, h0: float = 0.0,
-          driving: bool = True) -> list[tuple[float, str | None]]:
+          driving: bool = True, std: float = 0.0) -> list[tuple[float, str | None]]:
     """Feed ticks: tracks at speed ``v`` and yaw ``yaw``; the estimate gains ``ds_per_s``
     along the path and ``dh_per_s`` of heading."""
     out = []
@@ -36,7 +36,7 @@ def drive(mon: ProgressMonitor, seconds: float, *, v: float = 0.5, ds_per_s: flo
         left, right = v - yaw * GAUGE / 2, v + yaw * GAUGE / 2
         h = math.remainder(h0 + dh_per_s * (t - t0), 2 * math.pi)
         out.append((t, mon.update(ProgressSample(t, kind, s0 + ds_per_s * (t - t0), h,
-                                                 left, right, driving))))
+                                                 left, right, driving, std))))
     return out
 
 
@@ -61,6 +61,23 @@ def test_stuck_estimate_with_moving_tracks_is_no_progress_after_the_window() -> 
     assert t is not None and LIMITS.progress_window_s <= t <= LIMITS.progress_window_s + DT
     why = next(w for _, w in found if w)
     assert "along the path" in why and "tracks travelled 1.00 m" in why
+
+
+def test_a_deficit_within_the_position_noise_is_no_finding() -> None:
+    """Creep on an RTK float fix (seen in the vcan0 tier): 0.17 m along the path in 2 s
+    while the tracks travelled 0.41 m, with a decimetre-level position std."""
+    assert first_fault(drive(ProgressMonitor(LIMITS, GAUGE), 10.0, v=0.2, ds_per_s=0.085,
+                             std=0.15)) is None
+    # a deficit beyond an RTK fixed estimate's noise (2 cm) is a finding, not on a float's
+    assert first_fault(drive(ProgressMonitor(LIMITS, GAUGE), 10.0, v=0.2, ds_per_s=0.04,
+                             std=0.02)) is not None
+    assert first_fault(drive(ProgressMonitor(LIMITS, GAUGE), 10.0, v=0.2, ds_per_s=0.04,
+                             std=0.15)) is None
+    # a position that does not move at all at full speed is caught on a 5 cm estimate (a
+    # float fix's decimetres hide one window's deficit: there the speed is capped to creep
+    # and GNSS_STALE / GNSS_TIMEOUT watch the receiver)
+    assert first_fault(drive(ProgressMonitor(LIMITS, GAUGE), 10.0, v=0.5, ds_per_s=0.0,
+                             std=0.05)) is not None
 
 
 def test_progress_that_stops_later_is_caught_one_window_after() -> None:

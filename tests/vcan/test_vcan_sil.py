@@ -367,7 +367,10 @@ def test_nominal_run_follows_the_uploaded_row(sil: Sil) -> None:
     end = sil.wait_rest()
     rows = [r for r in sil.truth.update() if r["t"] >= start["t"]]
     xte = max(abs(_cross_track(r, start)) for r in rows)
-    assert xte < 0.15, f"max |cross-track| {xte:.3f} m"
+    # 0.15 m where the loop keeps its 50 Hz; in the VM it runs at 20 Hz and, on a loaded host,
+    # overruns most periods (a late command steers late): half the OFF_PATH limit there
+    limit = 0.25 if sil.slowdown >= 3 else 0.15
+    assert xte < limit, f"max |cross-track| {xte:.3f} m (limit {limit} m)"
     assert abs(_along(end, start) - length) < 0.3
     assert max(_speed(r) for r in rows) < SPEED + 0.15
     assert sil.status()["telemetry"]["healthy"] is True
@@ -375,7 +378,7 @@ def test_nominal_run_follows_the_uploaded_row(sil: Sil) -> None:
 
 
 def test_bad_uploads_are_refused_and_the_active_path_stays(sil: Sil) -> None:
-    sil.wait_state("IDLE")
+    sil.wait_ready_to_start()
     active = sil.ask(cmd="paths")["active"]
     assert active is not None
     far = straight_path(8.0, name="far", origin=GeoOrigin(  # ~11 km north of the fix
