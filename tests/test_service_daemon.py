@@ -37,9 +37,9 @@ from hil.plant.__main__ import run as run_plant
 # and stall limits that such a rig keeps.  The physical limits are checked in the in-process
 # SIL on the simulated clock (tests/test_sil_safety.py), not here.
 RIG_LIMITS: dict[str, dict[str, float]] = {
-    "timeouts": {"imu_s": 0.5, "track_fb_s": 0.5},
+    "timeouts": {"imu_s": 0.5, "track_fb_s": 0.5, "gnss_s": 1.0, "gnss_stale_s": 1.0},
     "loop": {"max_stall_s": 1.0},
-    "safety": {"motor_mode_grace_s": 1.0},
+    "safety": {"motor_mode_grace_s": 1.0, "stop_within_s": 2.0},
 }
 WAIT_S = 20.0  # generous bound for conditions on a loaded 2-core machine
 
@@ -191,11 +191,11 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
 
 
 def test_freeze_heap_takes_what_lives_out_of_the_cyclic_gc() -> None:
-    before = gc.get_freeze_count()
-    keep = [[i] for i in range(1000)]  # 1000 tracked objects alive now
+    keep = [[i] for i in range(1000)]  # tracked objects alive now
     freeze_heap()
     try:
-        assert gc.get_freeze_count() >= before + len(keep)
+        walked = {id(o) for o in gc.get_objects()}  # every generation the GC walks
+        assert id(keep) not in walked and not any(id(x) in walked for x in keep)
     finally:
         gc.unfreeze()
 
