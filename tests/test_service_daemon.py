@@ -41,7 +41,8 @@ RIG_LIMITS: dict[str, dict[str, float]] = {
     "loop": {"max_stall_s": 1.0},
     "safety": {"motor_mode_grace_s": 1.0, "stop_within_s": 2.0},
 }
-WAIT_S = 20.0  # generous bound for conditions on a loaded 2-core machine
+WAIT_S = 60.0  # generous bound for conditions on a loaded 2-core machine (READY waits for
+#                 the control process, a Python child whose imports take seconds under load)
 
 
 def _wait(what: str, cond: Callable[[], Any], timeout_s: float = WAIT_S) -> Any:
