@@ -9,13 +9,13 @@ words a refused reset with its reset rule, and docs/safety.md shows it:
 
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 from pathlib import Path
 
 from daemon.faults import FaultCode
+from dbc.reference import doc_main, replace_block
 
 DOC_PATH = Path(__file__).resolve().parents[1] / "docs" / "safety.md"
 BEGIN = "<!-- BEGIN fault reaction table (python -m daemon.fault_table) -->"
@@ -139,28 +139,13 @@ def markdown_table() -> str:
 
 def updated_doc(text: str) -> str:
     """``text`` with the generated block replaced (appended when the markers are absent)."""
-    block = f"{BEGIN}\n{markdown_table()}\n{END}"
-    head, begin, rest = text.partition(BEGIN)
-    if begin and END in rest:
-        return head + block + rest.partition(END)[2]
-    return text.rstrip("\n") + "\n\n" + block + "\n"
+    return replace_block(text, BEGIN, END, markdown_table())
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m daemon.fault_table",
-                                     description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="only report a stale docs/safety.md")
-    args = parser.parse_args(argv)
-    current = DOC_PATH.read_text()
-    wanted = updated_doc(current)
-    if args.check:
-        if current != wanted:
-            print(f"{DOC_PATH}: out of date (run python -m daemon.fault_table)", file=sys.stderr)
-        return int(current != wanted)
-    if current != wanted:
-        DOC_PATH.write_text(wanted)
-        print(f"wrote {DOC_PATH}")
-    return 0
+    return doc_main(argv, prog="python -m daemon.fault_table",
+                    description=__doc__.splitlines()[0], doc=DOC_PATH, wanted=updated_doc,
+                    empty="# Safety\n")
 
 
 if __name__ == "__main__":

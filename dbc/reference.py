@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from cantools.database.can import Database, Message
@@ -49,29 +50,43 @@ def frame_tables(db: Database) -> str:
     return "\n".join(out)
 
 
-def updated_doc(text: str, db: Database) -> str:
-    block = f"{BEGIN}\n{frame_tables(db)}\n{END}"
-    if BEGIN in text and END in text:
-        before, rest = text.split(BEGIN, 1)
-        return before + block + rest.split(END, 1)[1]
+def replace_block(text: str, begin: str, end: str, body: str) -> str:
+    """``text`` with the generated block between the ``begin``/``end`` markers replaced by
+    ``body`` (the block appended when the markers are absent)."""
+    block = f"{begin}\n{body}\n{end}"
+    head, found, rest = text.partition(begin)
+    if found and end in rest:
+        return head + block + rest.partition(end)[2]
     return text.rstrip("\n") + "\n\n" + block + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dbc.reference",
-                                     description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="only report a stale docs/can.md")
+def updated_doc(text: str, db: Database) -> str:
+    return replace_block(text, BEGIN, END, frame_tables(db))
+
+
+def doc_main(argv: list[str] | None, *, prog: str, description: str, doc: Path,
+             wanted: Callable[[str], str], empty: str) -> int:
+    """The command line of a generated doc: rewrite ``doc`` as ``wanted(current)`` (``empty``
+    when it does not exist), or with ``--check`` only report that it is out of date (exit 1)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--check", action="store_true", help=f"only report a stale {doc.name}")
     args = parser.parse_args(argv)
-    current = DOC_PATH.read_text() if DOC_PATH.exists() else "# CAN\n"
-    wanted = updated_doc(current, load_database())
+    current = doc.read_text() if doc.exists() else empty
+    text = wanted(current)
     if args.check:
-        if current != wanted:
-            print(f"{DOC_PATH}: out of date (run python -m dbc.reference)", file=sys.stderr)
-        return int(current != wanted)
-    if current != wanted:
-        DOC_PATH.write_text(wanted)
-        print(f"wrote {DOC_PATH}")
+        if current != text:
+            print(f"{doc}: out of date (run {prog})", file=sys.stderr)
+        return int(current != text)
+    if current != text:
+        doc.write_text(text)
+        print(f"wrote {doc}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return doc_main(argv, prog="python -m dbc.reference", description=__doc__.splitlines()[0],
+                    doc=DOC_PATH, wanted=lambda text: updated_doc(text, load_database()),
+                    empty="# CAN\n")
 
 
 if __name__ == "__main__":
