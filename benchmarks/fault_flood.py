@@ -48,13 +48,23 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from vcan.silproc import sil_overrides, sil_toml, straight_path  # noqa: E402
+from vcan.silproc import (  # noqa: E402
+    PLANT_GEO_ORIGIN,
+    sil_overrides,
+    sil_toml,
+    straight_path,
+)
 
 from daemon.config import load_config  # noqa: E402
+from daemon.config_reference import EXAMPLES  # noqa: E402
 from daemon.control_socket import send_request  # noqa: E402
+from daemon.pathfile import dump_path  # noqa: E402
+from daemon.refpath import ReferencePath  # noqa: E402
 from daemon.service import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
 from hil.plant import wires  # noqa: E402
@@ -65,6 +75,8 @@ TRACK_CMD = 0x100
 LINE_RATE_BPS = 115200 // 10  # bytes per second of a 115200-baud serial line
 BIG_LINE = 10_000_000
 FLOOD_NICE = 0  # the flooding clients' niceness (--flood-nice); 0: level with mowerd
+# as on the mower: the field example's loop.realtime_priority
+REALTIME_PRIORITY = EXAMPLES["field-g33.toml"].values["loop.realtime_priority"][0]
 
 
 # ------------------------------------------------------------------ flood processes
@@ -119,8 +131,8 @@ def flood_dribble(path: str, stop: Any) -> None:
     _until(stop, once)
 
 
-def flood_upload(path: str, stop: Any, length_m: float) -> None:
-    bodies = [base64.b64encode(straight_path(length_m, name=f"max-{n}")) for n in range(3)]
+def flood_upload(path: str, stop: Any, laps: float) -> None:
+    bodies = [base64.b64encode(circuit_path(laps, name=f"max-{n}")) for n in range(3)]
     n = 0
 
     def once() -> None:
@@ -183,13 +195,30 @@ class GnssJunk:
         return raw.replace(b"\xd3", b"\x00").replace(b"$", b"#")  # random, not RTCM-framed
 
 
-def _max_upload_length(limit: int) -> float:
-    """The length of a straight path (0.25 m spacing) whose file is ~97 % of ``limit``."""
-    length = 100.0
+CIRCUIT_RADIUS_M = 300.0  # laps of a circle that stays well inside files.working_radius_m
+
+
+def circuit_path(laps: float, *, name: str, spacing_m: float = 0.25) -> bytes:
+    """A legal path file: ``laps`` counter-clockwise laps of a circle of CIRCUIT_RADIUS_M
+    through the origin (centre 300 m north), a point every ``spacing_m``."""
+    r = CIRCUIT_RADIUS_M
+    s = np.arange(0.0, laps * 2 * math.pi * r, spacing_m)
+    a = s / r  # angle turned since the start, heading east at the origin
+    n = len(s)
+    path = ReferencePath(x=r * np.sin(a), y=r - r * np.cos(a),
+                         heading=np.arctan2(np.sin(a), np.cos(a)),
+                         curvature=np.full(n, 1.0 / r), s=s, speed=np.full(n, 0.5),
+                         kind=("curve",) * n, origin=PLANT_GEO_ORIGIN,
+                         planner={"name": "fault-flood"}, path_id=name)
+    return dump_path(path)
+
+
+def _max_upload_laps(limit: int) -> float:
+    """The laps of :func:`circuit_path` whose file is ~97 % of ``limit``."""
+    laps = 1.0
     for _ in range(3):  # the digits per point grow with the length: converge on it
-        size = len(straight_path(length, name="max-0"))
-        length = math.floor(length * limit * 0.97 / size)
-    return length
+        laps = laps * limit * 0.97 / len(circuit_path(laps, name="max-0"))
+    return laps
 
 
 def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
@@ -223,7 +252,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     config = tmp / "mowerd.toml"
     config.write_text(sil_toml(sil_overrides(
         tmp, interface="virtual", channel=channel, gnss_port=pty,
-        files={"max_stored_paths": 20}, telemetry={"enabled": False})))
+        files={"max_stored_paths": 20}, telemetry={"enabled": False},
+        loop={"realtime_priority": args.realtime_priority})))
     cfg = load_config(config)
     service = Service(cfg, config_path=str(config))
     thread = threading.Thread(target=lambda: run(cfg, service=service), daemon=True)
@@ -273,7 +303,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     stop_flood = mp.get_context("spawn").Event()
     procs = []
     if flood:
-        upload = _max_upload_length(cfg.files.max_upload_bytes)
+        upload = _max_upload_laps(cfg.files.max_upload_bytes)
         ctx = mp.get_context("spawn")
         for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
                               (flood_upload, (upload,)), (flood_paths, ()),
@@ -350,7 +380,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "faults": ",".join(faults) or "none", "overruns": status["loop"]["overruns"],
         "control_restarts": status["control"]["starts"] - 1,
         "gnss_junk_bytes": junk.bytes,
+        "scheduling": _scheduling(status["loop"]["scheduling"]),
     }
+
+
+def _scheduling(s: dict[str, Any]) -> str:
+    return f"{s['policy']} {s['priority']}" + (f" ({s['error']})" if s["error"] else "")
 
 
 def _stop_latency(frames: list[tuple[float, bytes]], t_send: float, db: Any,
@@ -381,6 +416,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="junk mixed into the GNSS line during the flood (rtcm: \\xd3\\x03...)")
     ap.add_argument("--flood-nice", type=int, default=FLOOD_NICE,
                     help="niceness of the flooding clients (0: the same as mowerd)")
+    ap.add_argument("--realtime-priority", type=int, default=REALTIME_PRIORITY,
+                    help="loop.realtime_priority of the service (0: normal scheduling; the "
+                         "default is the field example's)")
     args = ap.parse_args(argv)
     os.environ["MOWERD_FLOOD_NICE"] = str(args.flood_nice)  # for the spawned clients
     from daemon.logs import configure_logging
@@ -393,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mowerd fault-and-flood benchmark, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f}; {args.window:g} s window per run, a stop every "
           f"{args.cycle:g} s; GNSS junk: {args.gnss_junk} at {LINE_RATE_BPS} B/s; flooding "
-          f"clients at nice {args.flood_nice}\n")
+          f"clients at nice {args.flood_nice}; loop scheduling {quiet['scheduling']}\n")
     print("| figure | no flood | flood | flood / no flood |")
     print("|---|---:|---:|---:|")
     rows = [("longest loop iteration ms", "iter_max", 1e3),

@@ -113,6 +113,9 @@ class LoopConfig:
                                  "(the loop was stalled) -> LOOP_OVERRUN; by then the motor "
                                  "controller has stopped on its command timeout", lo=0.05,
                                  hi=10.0)
+    realtime_priority: int = setting(0, "SCHED_FIFO priority of the loop thread (0: normal "
+                                     "scheduling); the unit grants it with LimitRTPRIO=",
+                                     lo=0, hi=99)
 
 
 @dataclass(frozen=True)

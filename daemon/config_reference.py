@@ -55,6 +55,7 @@ EXAMPLES: dict[str, Example] = {
             "vehicle.min_turn_radius_m": (2.0, "Table 4: R"),
             "control.max_yaw_rate_rps": (0.2, "Table 4: omega"),
             "control.speed_mps": (1.0, "mowing speed; leaves track-speed headroom for steering"),
+            "loop.realtime_priority": (20, "the unit's LimitRTPRIO=20 grants it"),
             "gnss.port": ("/dev/ttyACM0", "u-blox style USB CDC receiver"),
             "can.interface": ("socketcan", "the mower's SocketCAN interface"),
             "can.channel": ("can0", "brought up by systemd-networkd at 500 kbit/s"),

@@ -49,6 +49,7 @@ from daemon.control_socket import bind_control_socket
 from daemon.logs import get_logger, log_status
 from daemon.ratekeeper import RateKeeper
 from daemon.ratekeeper import _percentile as percentile
+from daemon.realtime import Scheduling, schedule_loop_thread
 from daemon.recorder import RunRecorder
 from daemon.recording_tap import RecordingTap
 from daemon.runtime import GuidanceCore
@@ -147,6 +148,7 @@ class Service:
         self.iteration_max_s = 0.0  # since start
         self._next_publish = -math.inf
         self.requests_expired = 0
+        self.scheduling: Scheduling | None = None  # the loop thread's, once it runs
 
     # ------------------------------------------------------------------ start-up
 
@@ -245,9 +247,20 @@ class Service:
 
     # ------------------------------------------------------------------ the loop
 
+    def _schedule(self, cfg: Config) -> None:
+        """The loop thread's scheduling per ``loop.realtime_priority``; a refusal is logged
+        (and shown in ``status``), and the loop runs on at normal priority."""
+        self.scheduling = schedule_loop_thread(cfg.loop.realtime_priority)
+        if self.scheduling.error is not None:
+            self.log.error("realtime_refused", error=self.scheduling.error)
+        elif cfg.loop.realtime_priority:
+            self.log.info("realtime", policy=self.scheduling.policy,
+                          priority=self.scheduling.priority)
+
     def run_loop(self) -> int:
         """Run until a stop request has brought the tracks to rest; the exit code."""
         assert self.core is not None and self.rk is not None
+        self._schedule(self.cfg)
         watchdog = sdnotify.watchdog_interval()
         ping_every = watchdog / 2 if watchdog else None
         last_ping = -math.inf
@@ -391,6 +404,7 @@ class Service:
         if _differs(new.loop, self.cfg.loop):
             self.rk = RateKeeper(new.loop.rate_hz, self.clock,
                                  reanchor_periods=new.loop.reanchor_periods)
+            self._schedule(new)
         self.cfg = new
         self.reloads += 1
         self.log.info("config_reloaded", config=self.config_path, from_state=state.name)
@@ -446,7 +460,9 @@ class Service:
         reply["loop"] = {**dataclasses.asdict(stats), "rate_hz": 1.0 / rk.period,
                          "iteration_p99_s": percentile(iterations, 0.99),
                          "iteration_max_s": iterations[-1] if iterations else 0.0,
-                         "iteration_max_since_start_s": self.iteration_max_s}
+                         "iteration_max_since_start_s": self.iteration_max_s,
+                         "scheduling": (None if self.scheduling is None
+                                        else dataclasses.asdict(self.scheduling))}
         fix = core.tick.fix
         reply["fix_lat_lon"] = ([fix.lat, fix.lon] if fix is not None and fix.has_position
                                 else None)

@@ -31,6 +31,8 @@ from hil.plant.gnss import GnssParams
 ROOT = Path(__file__).resolve().parents[2]
 SIL_TOML = ROOT / "daemon" / "examples" / "sil.toml"
 PLANT_ORIGIN = GnssParams()  # the plant's default ENU origin (the paper's orchard)
+PLANT_GEO_ORIGIN = GeoOrigin(PLANT_ORIGIN.origin_lat_deg, PLANT_ORIGIN.origin_lon_deg,
+                             PLANT_ORIGIN.origin_alt_m)
 
 
 def socket_capable_dir(prefix: str) -> Path:
@@ -97,9 +99,7 @@ def straight_path(length_m: float, *, speed: float = 0.5, start: tuple[float, fl
                          heading=np.full_like(s, h),
                          curvature=zeros, s=s.copy(), speed=np.full_like(s, speed),
                          kind=("line",) * len(s),
-                         origin=origin or GeoOrigin(PLANT_ORIGIN.origin_lat_deg,
-                                                    PLANT_ORIGIN.origin_lon_deg,
-                                                    PLANT_ORIGIN.origin_alt_m),
+                         origin=origin or PLANT_GEO_ORIGIN,
                          planner={"name": "sil-test"}, path_id=name)
     return dump_path(path)
 

@@ -1,0 +1,106 @@
+"""The loop thread's real-time scheduling (``loop.realtime_priority``)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import daemon.realtime as realtime
+import tests.test_service_daemon as rig_module
+from daemon.realtime import Scheduling, schedule_loop_thread
+from tests.test_service_daemon import _wait, running_rig
+
+
+def _in_thread(fn: Any) -> Any:
+    """``fn()`` on a fresh thread (scheduling is per thread; the test's own stays as it is)."""
+    out: list[Any] = []
+    thread = threading.Thread(target=lambda: out.append(fn()))
+    thread.start()
+    thread.join()
+    return out[0]
+
+
+def _fifo_allowed() -> bool:
+    def attempt() -> bool:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except OSError:
+            return False
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return True
+    return bool(_in_thread(attempt))
+
+
+def _refuse(*_args: Any) -> None:
+    raise PermissionError(1, "Operation not permitted")
+
+
+needs_fifo = pytest.mark.skipif(not _fifo_allowed(),
+                                reason="SCHED_FIFO not permitted here (no CAP_SYS_NICE or "
+                                       "RLIMIT_RTPRIO)")
+
+
+def test_priority_zero_leaves_a_normal_thread_alone() -> None:
+    assert _in_thread(lambda: schedule_loop_thread(0)) == Scheduling("other", 0)
+
+
+def test_a_refusal_is_reported_with_the_fix_and_changes_nothing(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", _refuse)
+    got = _in_thread(lambda: schedule_loop_thread(20))
+    assert (got.policy, got.priority) == ("other", 0)
+    assert got.error is not None and "LimitRTPRIO=20" in got.error
+    assert "Operation not permitted" in got.error
+
+
+@needs_fifo
+def test_fifo_for_the_loop_thread_only_and_not_for_what_it_starts() -> None:
+    def body() -> tuple[Scheduling, Scheduling, str, Scheduling]:
+        mine = schedule_loop_thread(7)
+        child_thread = _in_thread(realtime.current)
+        child_process = subprocess.run(
+            [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+            capture_output=True, text=True, check=True).stdout.strip()
+        back = schedule_loop_thread(0)
+        return mine, child_thread, child_process, back
+
+    mine, child_thread, child_process, back = _in_thread(body)
+    assert mine == Scheduling("fifo", 7)
+    assert child_thread == Scheduling("other", 0)  # SCHED_RESET_ON_FORK
+    assert child_process == str(os.SCHED_OTHER)
+    assert back == Scheduling("other", 0)
+
+
+def _rig_with_priority(monkeypatch: pytest.MonkeyPatch, priority: int) -> None:
+    limits = {**rig_module.RIG_LIMITS,
+              "loop": {**rig_module.RIG_LIMITS["loop"], "realtime_priority": priority}}
+    monkeypatch.setattr(rig_module, "RIG_LIMITS", limits)
+
+
+def test_service_runs_on_and_says_why_when_the_priority_is_refused(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _rig_with_priority(monkeypatch, 20)
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", _refuse)
+    with running_rig(tmp_path, monkeypatch) as r:
+        _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
+        scheduling = r.ask(cmd="status")["loop"]["scheduling"]
+    assert scheduling["policy"] == "other"
+    assert "LimitRTPRIO=20" in scheduling["error"]
+
+
+@needs_fifo
+def test_service_loop_runs_fifo_and_its_control_process_does_not(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _rig_with_priority(monkeypatch, 7)
+    with running_rig(tmp_path, monkeypatch) as r:
+        _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
+        status = r.ask(cmd="status")
+        control_policy = os.sched_getscheduler(status["control"]["pid"])
+    assert status["loop"]["scheduling"] == {"policy": "fifo", "priority": 7, "error": None}
+    assert control_policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER
