@@ -43,9 +43,8 @@ from drivers.records import GnssRecord
 
 if TYPE_CHECKING:
     from daemon.config import Config
-    from drivers.canbus import CanBus
-    from drivers.gnss.decoder import GnssDecoder
-    from drivers.gnss.reader import GnssReader
+    from drivers.canbus import BusCounters, ManagedBus
+    from drivers.gnss.reader import ByteDecoder, GnssReader
 
 WRITER_WAKE_S = 0.05  # the writer thread drains the queue this often
 DEFAULT_QUEUE_SIZE = 16384  # ~30 s of a G33's traffic (~500 frames/s) if the disk stalls
@@ -146,12 +145,12 @@ class RecordingTap:
             self.counters.gnss_reads += 1
             self.counters.gnss_bytes += len(data)
 
-    def wrap_bus(self, bus: CanBus) -> RecordingCanBus:
+    def wrap_bus(self, bus: ManagedBus) -> RecordingCanBus:
         return RecordingCanBus(bus, self)
 
     def tap_gnss(self, reader: GnssReader) -> None:
         """Record every read of ``reader`` by wrapping its (public) decoder."""
-        reader.decoder = RecordingGnssDecoder(reader.decoder, self)  # type: ignore[assignment]
+        reader.decoder = RecordingGnssDecoder(reader.decoder, self)
 
     # ------------------------------------------------------------------ writer thread
 
@@ -221,16 +220,35 @@ class RecordingTap:
 
 
 class RecordingCanBus:
-    """A :class:`~drivers.canbus.CanBus` that also records every frame polled or sent.
+    """A :class:`~drivers.canbus.ManagedBus` that also records every frame polled or sent.
 
     Only frames that went on the wire are recorded (``send`` returned True).
     Everything else (``bus_fault``, counters, ``clear_fault``, ``shutdown``) is the
     wrapped bus's.
     """
 
-    def __init__(self, bus: CanBus, tap: RecordingTap) -> None:
+    def __init__(self, bus: ManagedBus, tap: RecordingTap) -> None:
         self.wrapped = bus
         self._tap = tap
+
+    @property
+    def bus_fault(self) -> bool:
+        return self.wrapped.bus_fault
+
+    @property
+    def counters(self) -> BusCounters:
+        return self.wrapped.counters
+
+    @property
+    def healthy(self) -> bool:
+        return self.wrapped.healthy
+
+    @property
+    def last_error(self) -> str | None:
+        return self.wrapped.last_error
+
+    def open(self, now: float) -> bool:
+        return self.wrapped.open(now)
 
     def poll(self, now: float, max_frames: int = 256) -> list[can.Message]:
         frames = self.wrapped.poll(now, max_frames)
@@ -244,14 +262,17 @@ class RecordingCanBus:
             self._tap.record_frame(msg, now, False)
         return ok
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.wrapped, name)
+    def clear_fault(self) -> None:
+        self.wrapped.clear_fault()
+
+    def shutdown(self) -> None:
+        self.wrapped.shutdown()
 
 
 class RecordingGnssDecoder:
-    """The reader's :class:`~drivers.gnss.decoder.GnssDecoder`, recording each read first."""
+    """The reader's :class:`~drivers.gnss.reader.ByteDecoder`, recording each read first."""
 
-    def __init__(self, decoder: GnssDecoder, tap: RecordingTap) -> None:
+    def __init__(self, decoder: ByteDecoder, tap: RecordingTap) -> None:
         self.wrapped = decoder
         self._tap = tap
 

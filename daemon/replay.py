@@ -39,6 +39,7 @@ from daemon.runtime import GuidanceCore
 from daemon.statemachine import Transition
 from daemon.states import MachineState
 from dbc import load_database
+from drivers.canbus import BusCounters
 from drivers.gnss.decoder import GnssDecoder
 from drivers.recording import MAGIC, RecordingError, can_files, gnss_files, iter_gnss_bytes
 from drivers.records import DriveMode, GnssRecord
@@ -164,27 +165,19 @@ class _CanStream:
 
 
 class ReplayBus:
-    """A :class:`~drivers.canbus.CanBus` stand-in: recorded frames in, nothing out.
+    """A :class:`~drivers.canbus.BusPort`: recorded frames in, nothing out.
 
     ``send`` returns True (the daemon carries on as if the frame went out), counts
-    it in ``frames_tx`` and keeps it until :meth:`take_sent`.  No python-can bus is
-    ever opened.  Error frames in the recording count and latch ``bus_fault`` as
-    on the real bus.
+    it in ``counters.frames_tx`` and keeps it until :meth:`take_sent`.  No python-can
+    bus is ever opened.  Error frames in the recording count and latch ``bus_fault``
+    as on the real bus.
     """
 
     def __init__(self) -> None:
         self._pending: deque[can.Message] = deque()
         self._sent: list[can.Message] = []
         self.bus_fault = False
-        self.frames_rx = 0
-        self.frames_tx = 0  # frames the daemon would have sent
-        self.rx_errors = 0
-        self.tx_errors = 0
-        self.tx_buffer_full = 0
-        self.error_frames = 0
-        self.bus_off = 0
-        self.opens = 1
-        self.open_failures = 0
+        self.counters = BusCounters(opens=1)  # frames_tx: frames the daemon would have sent
 
     def deliver(self, frames: Iterable[can.Message]) -> None:
         self._pending.extend(frames)
@@ -194,15 +187,15 @@ class ReplayBus:
         while self._pending and len(out) < max_frames:
             msg = self._pending.popleft()
             if msg.is_error_frame:
-                self.error_frames += 1
+                self.counters.error_frames += 1
                 self.bus_fault = True
                 continue
             out.append(msg)
-        self.frames_rx += len(out)
+        self.counters.frames_rx += len(out)
         return out
 
     def send(self, msg: can.Message, now: float) -> bool:
-        self.frames_tx += 1
+        self.counters.frames_tx += 1
         self._sent.append(msg)
         return True
 
@@ -516,7 +509,7 @@ def replay(cfg: Config, can_path: str | Path, gnss_path: str | Path | None = Non
     gnss = ReplayGnss(reads, counts, base, cfg.gnss.max_line_bytes)
     bus = ReplayBus()
     log = DecisionLog()
-    core = GuidanceCore(cfg, bus, gnss, observer=log, log=_quiet_log())  # type: ignore[arg-type]
+    core = GuidanceCore(cfg, bus, gnss, observer=log, log=_quiet_log())
     if path is not None:
         core.set_path(path)  # a fresh core is IDLE: never refused
     return _Engine(cfg, core, bus, gnss, stream, counts, log, base,
@@ -553,11 +546,13 @@ class _Engine:
 
     def _decode(self, msg: can.Message) -> dict[str, Any] | None:
         try:
-            return self.db.decode_message(msg.arbitration_id, bytes(msg.data),
-                                          decode_choices=False)
+            decoded = self.db.decode_message(msg.arbitration_id, bytes(msg.data),
+                                             decode_choices=False)
         except Exception:  # cantools raises an open set of types on a garbled payload
             self.own_decode_errors += 1
             return None
+        assert isinstance(decoded, dict), "the daemon's own frames are not container messages"
+        return decoded
 
     def _split(self, frames: list[can.Message]) -> tuple[list[can.Message], dict[str, list]]:
         inputs: list[can.Message] = []
@@ -658,7 +653,7 @@ class _Engine:
             "decode_errors": sum(m.counters.decode_errors for m in monitors),
             "counter_jumps": sum(m.counters.counter_jumps for m in monitors),
             "counter_repeats": sum(m.counters.repeats for m in monitors),
-            "ignored_frames": core.inputs.ignored, "error_frames": self.bus.error_frames,
+            "ignored_frames": core.inputs.ignored, "error_frames": self.bus.counters.error_frames,
             "recorded_tx": dict(self.recorded_tx), "recorded_tx_undecodable":
                 self.own_decode_errors,
             "would_send": dict(self.would_send),

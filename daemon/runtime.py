@@ -2,7 +2,7 @@
 
 :class:`GuidanceCore` owns the pure pieces (estimator, tracker, controller,
 supervisor, state machine) and the already-opened edges it is handed (a
-:class:`~drivers.canbus.CanBus` and a :class:`~drivers.gnss.reader.GnssReader`).
+:class:`~drivers.canbus.BusPort` and a :class:`GnssSource`).
 It never reads a clock: the composition root (``daemon.service`` on the mower,
 ``hil.sil`` in SIL) passes ``now`` to :meth:`GuidanceCore.step` once per
 period and operator requests to :meth:`GuidanceCore.request`.
@@ -31,17 +31,18 @@ from daemon.control import (
 )
 from daemon.engage import engage_point, engage_problems
 from daemon.estimation import GnssPositionENU, Pose, PoseEstimator
+from daemon.fault_table import SafetyAction
 from daemon.faults import FaultCode
 from daemon.guidance import PathTracker, PreparedPath, TrackingError, prepare_path
 from daemon.interlock import deck_allowed
 from daemon.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.refpath import GeoOrigin, ReferencePath
-from daemon.safety import SafetyAction, SafetyInputs, SafetySupervisor, SafetyVerdict
+from daemon.safety import SafetyInputs, SafetySupervisor, SafetyVerdict
 from daemon.statemachine import Outcome, StateMachine, Transition
 from daemon.states import MachineState
 from daemon.stopramp import ESTOPPED, STOPPED, creep_limit, stop_step
 from drivers.can_inputs import CanInputs
-from drivers.canbus import CanBus
+from drivers.canbus import BusPort
 from drivers.gnss.enu import LocalFrame
 from drivers.gnss.freshness import UtcMonitor
 from drivers.implement import ImplementCommander
@@ -103,7 +104,7 @@ class CoreCounters:
 
 
 class GuidanceCore:
-    def __init__(self, cfg: Config, bus: CanBus, gnss: GnssSource, *,
+    def __init__(self, cfg: Config, bus: BusPort, gnss: GnssSource, *,
                  controller: Controller | None = None,
                  observer: TickObserver | None = None,
                  log: Any = None) -> None:
@@ -498,9 +499,7 @@ class GuidanceCore:
                 "core": asdict(self.counters),
                 "estimator": asdict(self.estimator.counters),
                 "gnss_time": asdict(self.gnss_time.counters),
-                "bus": {k: getattr(self.bus, k) for k in (
-                    "frames_rx", "frames_tx", "rx_errors", "tx_errors", "tx_buffer_full",
-                    "error_frames", "bus_off", "opens", "open_failures")},
+                "bus": asdict(self.bus.counters),
                 "links": {name: asdict(m.counters) for name, m in self.inputs.monitors.items()},
                 "tracks": {"encode_errors": self.tracks.encode_errors,
                            "guard_trips": self.tracks.guard_trips, "clamps": self.tracks.clamps},

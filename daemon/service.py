@@ -54,7 +54,7 @@ from daemon.recording_tap import RecordingTap
 from daemon.runtime import GuidanceCore
 from daemon.states import MachineState
 from daemon.telemetry.writer import TelemetryWriter
-from drivers.canbus import CanBus
+from drivers.canbus import CanBus, ManagedBus
 from drivers.gnss.reader import GnssReader
 from drivers.records import DriveMode
 
@@ -125,7 +125,7 @@ class Service:
         self.reloads = 0
         self.reloads_refused = 0
         self.tap: RecordingTap | None = None
-        self.bus: CanBus | None = None
+        self.bus: ManagedBus | None = None
         self.reader: GnssReader | None = None
         self.writer: TelemetryWriter | None = None
         self.recorder: RunRecorder | None = None
@@ -135,7 +135,7 @@ class Service:
         self.rk: RateKeeper | None = None
         self._notify_failed_logged = False
         self._gnss_link: tuple[bool, str | None] = (False, None)  # last logged (connected, error)
-        self._gnss_link_seen = self._gnss_link
+        self._gnss_link_seen: tuple[bool, str | None] = self._gnss_link
         self._gnss_link_logged_t = -math.inf
         self._gnss_link_changes = 0  # changes since the last line
         self._last_state: MachineState | None = None
@@ -187,7 +187,7 @@ class Service:
         self._send_notify("READY=1")
         self._send_notify(f"STATUS={self.core.sm.state.name}")
 
-    def _new_bus(self, cfg: Config) -> CanBus:
+    def _new_bus(self, cfg: Config) -> ManagedBus:
         bus = CanBus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate,
                      backoff_s=cfg.can.reopen_backoff_s,
                      backoff_max_s=cfg.can.reopen_backoff_max_s)
@@ -199,7 +199,7 @@ class Service:
             self.tap.tap_gnss(reader)  # [recording]: the raw bytes as read
         return reader
 
-    def _open_bus(self, bus: CanBus, cfg: Config) -> None:
+    def _open_bus(self, bus: ManagedBus, cfg: Config) -> None:
         if not bus.open(self.clock.now()):
             raise StartupError(f"CAN {cfg.can.interface}:{cfg.can.channel}: {bus.last_error}")
 

@@ -7,6 +7,12 @@ re-opened with exponential back-off timed from the ``now`` argument (no clock
 is read here).  A full transmit queue (ENOBUFS) is counted and latched too, but
 does not re-open the bus: the kernel queue belongs to the interface, so a new
 socket would not drain it (it fills when no other node acknowledges frames).
+
+Two ports are declared here, the python-can ``BusABC`` of this layer: :class:`BusPort`, what
+one control period needs of a channel (the guidance core takes it; :class:`CanBus`,
+``daemon.recording_tap.RecordingCanBus`` and ``daemon.replay.ReplayBus`` satisfy it), and
+:class:`ManagedBus`, that plus the opening and closing the daemon service does (CanBus and
+RecordingCanBus).
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ import errno
 import itertools
 import os
 from collections.abc import Callable
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import can
 
@@ -62,6 +69,54 @@ def _is_enobufs(exc: BaseException) -> bool:
     return code == errno.ENOBUFS or "No buffer space" in str(exc)
 
 
+@dataclass
+class BusCounters:
+    """A channel's frame and error counts (the status reply's ``counters.bus``)."""
+
+    frames_rx: int = 0
+    frames_tx: int = 0
+    rx_errors: int = 0
+    tx_errors: int = 0
+    tx_buffer_full: int = 0
+    error_frames: int = 0
+    bus_off: int = 0
+    opens: int = 0
+    open_failures: int = 0
+
+
+class BusPort(Protocol):
+    """A CAN channel as one control period uses it: non-blocking, never raising."""
+
+    @property
+    def bus_fault(self) -> bool:
+        """Latched by any bus error until :meth:`clear_fault`."""
+
+    @property
+    def counters(self) -> BusCounters: ...
+
+    def poll(self, now: float, max_frames: int = 256) -> list[can.Message]:
+        """Every frame already received (at most ``max_frames``)."""
+
+    def send(self, msg: can.Message, now: float) -> bool:
+        """Queue one frame; False when it was not sent."""
+
+    def clear_fault(self) -> None: ...
+
+
+class ManagedBus(BusPort, Protocol):
+    """A :class:`BusPort` whose owner opens and closes it (the daemon service)."""
+
+    @property
+    def healthy(self) -> bool: ...
+
+    @property
+    def last_error(self) -> str | None: ...
+
+    def open(self, now: float) -> bool: ...
+
+    def shutdown(self) -> None: ...
+
+
 class CanBus:
     """One CAN channel.  ``poll(now)`` and ``send(msg, now)`` are non-blocking and never raise.
 
@@ -85,18 +140,10 @@ class CanBus:
         self._retry_at = -float("inf")
         self.bus_fault = False
         self.last_error: str | None = None
-        self.frames_rx = 0
-        self.frames_tx = 0
-        self.rx_errors = 0
-        self.tx_errors = 0
-        self.tx_buffer_full = 0
-        self.error_frames = 0
-        self.bus_off = 0
-        self.open_failures = 0
-        self.opens = 0
+        self.counters = BusCounters()
 
     def _open_python_can(self) -> can.BusABC:
-        kwargs: dict[str, object] = {"receive_own_messages": self._receive_own}
+        kwargs: dict[str, Any] = {"receive_own_messages": self._receive_own}
         if self.bitrate is not None and self.interface != "socketcan":
             kwargs["bitrate"] = self.bitrate  # socketcan: the bitrate is set with `ip link`
         return can.Bus(interface=self.interface, channel=self.channel, ignore_config=True,
@@ -115,10 +162,10 @@ class CanBus:
         try:
             self._bus = self._factory()
         except (can.CanError, OSError, ValueError) as exc:
-            self.open_failures += 1
+            self.counters.open_failures += 1
             self._fail(exc, now)
             return False
-        self.opens += 1
+        self.counters.opens += 1
         return True
 
     def _fail(self, exc: BaseException, now: float) -> None:
@@ -151,41 +198,41 @@ class CanBus:
                 if msg is None:
                     break
                 if msg.is_error_frame:
-                    self.error_frames += 1
+                    self.counters.error_frames += 1
                     self.bus_fault = True
                     if msg.arbitration_id & CAN_ERR_BUSOFF:
-                        self.bus_off += 1
+                        self.counters.bus_off += 1
                         self._fail(can.CanOperationError("bus-off error frame"), now)
                         break
                     continue
                 out.append(msg)
         except (can.CanError, OSError, ValueError) as exc:
-            self.rx_errors += 1
+            self.counters.rx_errors += 1
             self._fail(exc, now)
         else:
             if self._bus is not None:
                 self._delay = self.backoff_s  # the bus works again: next failure retries fast
-        self.frames_rx += len(out)
+        self.counters.frames_rx += len(out)
         return out
 
     def send(self, msg: can.Message, now: float) -> bool:
         """Queue one frame for transmission; False (and counted) when it was not sent."""
         if not self.open(now):
-            self.tx_errors += 1
+            self.counters.tx_errors += 1
             return False
         assert self._bus is not None
         try:
             self._bus.send(msg, timeout=0)
         except (can.CanError, OSError, ValueError) as exc:
-            self.tx_errors += 1
+            self.counters.tx_errors += 1
             if _is_enobufs(exc) or isinstance(exc, can.CanTimeoutError):
-                self.tx_buffer_full += 1
+                self.counters.tx_buffer_full += 1
                 self.bus_fault = True
                 self.last_error = f"{type(exc).__name__}: {exc}"
             else:
                 self._fail(exc, now)
             return False
-        self.frames_tx += 1
+        self.counters.frames_tx += 1
         return True
 
     def clear_fault(self) -> None:

@@ -29,7 +29,7 @@ def test_pair_round_trip_and_counters(pair) -> None:
         assert a.send(_msg(i), now=0.0)
     got = b.poll(now=0.0)
     assert [m.arbitration_id for m in got] == [0x100 + i for i in range(5)]
-    assert a.frames_tx == 5 and b.frames_rx == 5
+    assert a.counters.frames_tx == 5 and b.counters.frames_rx == 5
     assert a.poll(now=0.0) == []  # no own messages
     assert not a.bus_fault and not b.bus_fault
 
@@ -87,7 +87,7 @@ def test_recv_error_is_counted_latched_and_reopened_with_backoff() -> None:
 
     bus = CanBus("virtual", "x", backoff_s=0.1, backoff_max_s=0.4, bus_factory=factory)
     assert bus.poll(0.0) == []
-    assert bus.rx_errors == 1 and bus.bus_fault and not bus.healthy and made[0].closed
+    assert bus.counters.rx_errors == 1 and bus.bus_fault and not bus.healthy and made[0].closed
     assert "Network is down" in (bus.last_error or "")
     assert bus.poll(0.05) == [] and len(made) == 1  # still backing off
     bus.poll(0.1)  # re-opened, fails again: next delay 0.2
@@ -114,12 +114,12 @@ def test_open_failure_is_counted_and_retried() -> None:
 
     bus = CanBus("socketcan", "can9", backoff_s=1.0, bus_factory=factory)
     assert not bus.send(_msg(0), 0.0)
-    assert bus.open_failures == 1 and bus.tx_errors == 1 and bus.bus_fault
+    assert bus.counters.open_failures == 1 and bus.counters.tx_errors == 1 and bus.bus_fault
     assert bus.poll(0.5) == []
     bus.poll(1.0)
-    assert bus.open_failures == 2
+    assert bus.counters.open_failures == 2
     bus.poll(3.0)
-    assert bus.healthy and bus.opens == 1
+    assert bus.healthy and bus.counters.opens == 1
     assert bus.send(_msg(0), 3.0)
 
 
@@ -128,10 +128,10 @@ def test_full_tx_buffer_is_a_fault_without_reopen() -> None:
         "Failed to transmit: [Errno 105] No buffer space available", errno.ENOBUFS))
     bus = CanBus("socketcan", "can0", bus_factory=lambda: inner)
     assert not bus.send(_msg(0), 0.0)
-    assert bus.tx_buffer_full == 1 and bus.bus_fault and bus.healthy and not inner.closed
+    assert bus.counters.tx_buffer_full == 1 and bus.bus_fault and bus.healthy and not inner.closed
     inner.send_exc = OSError(errno.ENOBUFS, "No buffer space available")
     assert not bus.send(_msg(0), 0.0)
-    assert bus.tx_buffer_full == 2 and bus.healthy
+    assert bus.counters.tx_buffer_full == 2 and bus.healthy
 
 
 def test_send_error_reopens() -> None:
@@ -143,7 +143,7 @@ def test_send_error_reopens() -> None:
 
     bus = CanBus("socketcan", "can0", backoff_s=0.5, bus_factory=factory)
     assert not bus.send(_msg(0), 0.0)
-    assert bus.tx_errors == 1 and not bus.healthy and made[0].closed
+    assert bus.counters.tx_errors == 1 and not bus.healthy and made[0].closed
     assert not bus.send(_msg(0), 0.2) and len(made) == 1
     bus.send(_msg(0), 0.5)
     assert len(made) == 2
@@ -161,7 +161,8 @@ def test_error_frames_are_counted_not_returned_and_bus_off_reopens() -> None:
     bus = CanBus("socketcan", "can0", backoff_s=0.2, bus_factory=factory)
     got = bus.poll(0.0)
     assert [m.arbitration_id for m in got] == [0x101, 0x102]
-    assert bus.error_frames == 2 and bus.bus_off == 1 and bus.bus_fault and not bus.healthy
+    assert bus.counters.error_frames == 2 and bus.counters.bus_off == 1
+    assert bus.bus_fault and not bus.healthy
     bus.poll(0.2)
     assert len(made) == 2
 
@@ -169,4 +170,4 @@ def test_error_frames_are_counted_not_returned_and_bus_off_reopens() -> None:
 def test_real_python_can_open_failure_is_caught() -> None:
     bus = CanBus("socketcan", "mowerd-no-such-if", backoff_s=0.1)
     assert bus.poll(0.0) == []
-    assert bus.open_failures == 1 and bus.bus_fault
+    assert bus.counters.open_failures == 1 and bus.bus_fault

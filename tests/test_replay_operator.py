@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import can
 
+from daemon.config import Config
 from daemon.replay import OperatorInference, ReadCounts, ReplayBus, ReplayGnss
+from daemon.runtime import GuidanceCore
 from daemon.states import MachineState as S
 from drivers.records import DriveMode, GnssFix
 
@@ -45,12 +47,23 @@ def test_replay_bus_hands_out_frames_and_latches_error_frames() -> None:
     frames = [can.Message(arbitration_id=0x101, data=bytes(8), is_extended_id=False)
               for _ in range(300)]
     bus.deliver([can.Message(is_error_frame=True), *frames])
-    assert len(bus.poll(0.0)) == 256 and bus.bus_fault and bus.error_frames == 1
-    assert len(bus.poll(0.02)) == 44 and bus.frames_rx == 300
+    assert len(bus.poll(0.0)) == 256 and bus.bus_fault and bus.counters.error_frames == 1
+    assert len(bus.poll(0.02)) == 44 and bus.counters.frames_rx == 300
     bus.clear_fault()
     assert not bus.bus_fault
-    assert bus.send(frames[0], 0.02) and bus.frames_tx == 1
+    assert bus.send(frames[0], 0.02) and bus.counters.frames_tx == 1
     assert bus.take_sent() == [frames[0]] and bus.take_sent() == []
+
+
+def test_the_status_reply_counts_what_the_replay_bus_counted() -> None:
+    bus = ReplayBus()
+    core = GuidanceCore(Config(), bus, ReplayGnss(iter(()), ReadCounts(), base_s=0.0))
+    core.step(0.0)  # TRACK_CMD, MOWERD_STATUS and IMPLEMENT_CMD go out on the first period
+    reported = core.status()["counters"]["bus"]
+    assert set(reported) == {"frames_rx", "frames_tx", "rx_errors", "tx_errors", "tx_buffer_full",
+                             "error_frames", "bus_off", "opens", "open_failures"}
+    assert reported["frames_tx"] == bus.counters.frames_tx == len(bus.take_sent()) > 0
+    assert reported["opens"] == 1
 
 
 def test_replay_gnss_gives_each_read_at_its_tick() -> None:

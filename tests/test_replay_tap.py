@@ -34,7 +34,8 @@ def test_received_and_sent_frames_carry_loop_time_plus_offset(tmp_path: Path, fm
         got = bus.poll(2.5)
         assert [m.data[0] for m in got] == [0, 1, 2]
         assert bus.send(frame(9), 2.52)
-        assert bus.frames_rx == 3 and bus.frames_tx == 1  # the wrapped bus's counters
+        assert bus.counters is daemon_bus.counters  # the wrapped bus's
+        assert bus.counters.frames_rx == 3 and bus.counters.frames_tx == 1
     finally:
         tap.close()
         daemon_bus.shutdown()

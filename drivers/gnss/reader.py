@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import serial
 
@@ -34,6 +34,17 @@ from drivers.records import GnssRecord
 
 if TYPE_CHECKING:
     from daemon.config import GnssConfig
+
+
+class ByteDecoder(Protocol):
+    """Where the reader's bytes go: a :class:`GnssDecoder` (or the recording tap's wrapper)."""
+
+    def decode(self, data: bytes, t_rx: float) -> list[GnssRecord]: ...
+
+    def flush(self, t_rx: float) -> list[GnssRecord]: ...
+
+    @property
+    def counters(self) -> dict[str, int]: ...
 
 
 @dataclass
@@ -70,10 +81,11 @@ class GnssReader:
         self.backoff_max_s = backoff_max_s
         self.read_cap = read_cap
         self.max_backlog = max_backlog
-        self.decoder = GnssDecoder(max_line_bytes=max_line_bytes, max_records=max_records)
+        self.decoder: ByteDecoder = GnssDecoder(max_line_bytes=max_line_bytes,
+                                                max_records=max_records)
         self.reader_counters = ReaderCounters()
         self.last_error: str | None = None  # why the port is not open; None while it is
-        self._serial: serial.SerialBase | None = None
+        self._serial: serial.Serial | None = None
         self._next_open_at = float("-inf")  # open on the first poll
         self._delay = backoff_s
 
@@ -101,6 +113,7 @@ class GnssReader:
         if self._serial is None and not self._open(now):
             return []
         port = self._serial
+        assert port is not None  # open, or just opened by _open()
         try:
             data = port.read(self.read_cap)
             waiting = port.in_waiting if len(data) >= self.read_cap else 0
