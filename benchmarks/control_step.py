@@ -103,8 +103,11 @@ def time_controller(name: str, cfg: Config, iterations: int) -> tuple[list[float
     return samples, laps
 
 
+Row = tuple[float, float, float, float, float]  # t, xte, heading error, s, omega
+
+
 def closed_loop(name: str, cfg: Config, path: ReferencePath, start: tuple[float, float, float],
-                t_max: float) -> list[tuple[float, float, float, float, float]]:
+                t_max: float) -> list[Row]:
     """(t, xte, heading error, s, omega) per tick on the ideal model with the true pose."""
     vehicle = cfg.vehicle
     controller = make_controller(name, cfg.control, vehicle)
@@ -127,7 +130,7 @@ def closed_loop(name: str, cfg: Config, path: ReferencePath, start: tuple[float,
     return rows
 
 
-def settling_s(rows: list[tuple[float, ...]], t0: float) -> float:
+def settling_s(rows: list[Row], t0: float) -> float:
     """Time after t0 from which |xte| < 5 cm and |heading error| < 2 deg hold to the end."""
     last_bad = None
     for t, xte, he, *_ in rows:
@@ -138,7 +141,7 @@ def settling_s(rows: list[tuple[float, ...]], t0: float) -> float:
     return math.inf if last_bad >= rows[-1][0] else last_bad + DT - t0
 
 
-def chatter(rows: list[tuple[float, ...]], t0: float) -> float:
+def chatter(rows: list[Row], t0: float) -> float:
     """Total variation of omega per second from t0 to the end."""
     tail = [r[4] for r in rows if r[0] >= t0]
     return sum(abs(b - a) for a, b in itertools.pairwise(tail)) / (len(tail) * DT)

@@ -238,7 +238,8 @@ def _mean(xs: Sequence[float | None]) -> float | None:
 
 def _worst(xs: Sequence[float | None]) -> float | None:
     """Largest value; None (never settled / stopped) is worse than any number."""
-    return None if any(x is None for x in xs) or not xs else float(max(xs))  # type: ignore
+    vals = [x for x in xs if x is not None]
+    return float(max(vals)) if len(vals) == len(xs) and vals else None
 
 
 def _fmt(x: float | None, digits: int = 2, scale: float = 1.0) -> str:
@@ -382,7 +383,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.seeds < 1:
         ap.error("--seeds must be >= 1")
-    cases = () if args.stops_only else QUICK_CASES if args.quick else CASES
+    cases: Sequence[Case] = () if args.stops_only else QUICK_CASES if args.quick else CASES
     controllers = ("fsmc", "smc", "pid", "fuzzy") if args.quick else tuple(CONTROLLERS)
     seeds = range(1, (2 if args.quick else args.seeds) + 1)
     speeds = (0.5,) if args.quick else (0.5, 1.0)
@@ -418,7 +419,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(cases: Sequence[Case], controllers: Sequence[str], seeds: range,
          speeds: Sequence[float], workers: int, save: Path | None) -> list[dict[str, Any]]:
     """The stop runs, then case by case (a cut-short --save file holds whole tables)."""
-    jobs = [(case, c, seed, {}) for case in cases for c in controllers for seed in seeds]
+    jobs: list[tuple[Case, str, int, dict[str, Any]]] = [
+        (case, c, seed, {}) for case in cases for c in controllers for seed in seeds]
     fault_jobs = [(kind, v, seed) for kind in SAFETY_FAULTS for v in speeds for seed in seeds]
     total = len(jobs) + len(fault_jobs)
     records: list[dict[str, Any]] = []

@@ -15,6 +15,7 @@ import math
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from daemon.telemetry.export import atomic_output, write_export
@@ -29,7 +30,7 @@ def build(db: Path, n_rows: int, rate_hz: float) -> float:
     with TelemetryStore.open(db) as store, store.transaction():
         store.insert_run(1, "bench", "fsmc", 0.0, time.time(), None)
 
-        def rows():  # a lawn-mower pattern: 50 m lanes at 0.5 m/s
+        def rows() -> Iterator[tuple[float, ...]]:  # a lawn-mower pattern: 50 m lanes at 0.5 m/s
             for i in range(n_rows):
                 t = i / rate_hz
                 s = 0.5 * t

@@ -47,6 +47,7 @@ import uuid
 from collections import deque
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -174,7 +175,7 @@ class GnssJunk:
                 original(pty, junk.make(n))
                 junk.bytes += n
 
-        wires.NmeaPty.write = write  # type: ignore[method-assign]
+        mock.patch.object(wires.NmeaPty, "write", write).start()  # for the rest of the run
 
     def make(self, n: int) -> bytes:
         if self.kind == "rtcm":
@@ -241,7 +242,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             sent.append((time.monotonic(), bytes(msg.data)))
         return ok
 
-    bus.send = send  # type: ignore[method-assign]
+    mock.patch.object(bus, "send", send).start()  # for the rest of the run
 
     def ask(**request: Any) -> dict[str, Any]:
         return send_request(sock_path, request, timeout_s=10.0)
@@ -258,6 +259,10 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
 
     def state() -> str:
         return service.core.sm.state.name if service.core is not None else "?"
+
+    def latched_fault() -> str:
+        code = service.core.sm.fault_code if service.core is not None else None
+        return code.name if code is not None else "?"
 
     wait("a fix", lambda: (s := ask(cmd="status"))["fix_quality"] == 4
          and not s["active_conditions"])
@@ -301,7 +306,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             continue
         wait("FOLLOWING", lambda: state() in ("FOLLOWING", "FAULT"))
         if state() == "FAULT":  # e.g. an input timeout: named in the table, then reset
-            faults.append(service.core.sm.fault_code.name)
+            faults.append(latched_fault())
             ask(cmd="reset")
             continue
         time.sleep(args.cycle)
@@ -312,12 +317,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             with sock.makefile("rb") as reader:
                 stop_reply = json.loads(reader.readline())
         if not stop_reply["ok"] and state() == "FAULT":  # faulted before the stop: no sample
-            faults.append(service.core.sm.fault_code.name)
+            faults.append(latched_fault())
             ask(cmd="reset")
             continue
         wait("the stop", lambda: state() not in ("ARMED", "FOLLOWING", "PAUSED"))
         if state() == "FAULT":
-            faults.append(service.core.sm.fault_code.name)
+            faults.append(latched_fault())
             ask(cmd="reset")
         frames = list(sent)[mark - 1:]
         latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)

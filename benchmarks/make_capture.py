@@ -84,7 +84,8 @@ def _quality(t: float) -> int:
     return 4
 
 
-def _pose(t: float, speed: float = 0.8, row_m: float = 60.0, spacing_m: float = 4.0):
+def _pose(t: float, speed: float = 0.8, row_m: float = 60.0, spacing_m: float = 4.0
+          ) -> tuple[float, float, float]:
     """Boustrophedon rows going north; returns (east, north, heading_deg)."""
     leg = row_m + spacing_m
     d = (t * speed) % (leg * 20)

@@ -19,12 +19,14 @@ Three tables:
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import math
 import pickle
 import statistics
 import time
 import timeit
+from collections.abc import Callable
 
 import numpy as np
 import structlog
@@ -66,7 +68,7 @@ def former_tables(path: ReferencePath) -> None:
     np.maximum(np.minimum(v, np.sqrt(0.3 / np.maximum(preview, 1e-9))), 0.0).tolist()
 
 
-def timed(fn, repeat: int) -> float:
+def timed(fn: Callable[[], object], repeat: int) -> float:
     runs = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -88,8 +90,8 @@ def main() -> None:
                         ("0.1 m spacing", wavy(100_000)), ("coincident (issue 10)",
                                                            coincident(5_000)),
                         ("coincident (issue 10)", coincident(20_000))]:
-        new = timed(lambda p=path: prepare_path(p, g, v, speed), args.repeat)
-        old = timed(lambda p=path: former_tables(p), args.repeat)
+        new = timed(functools.partial(prepare_path, path, g, v, speed), args.repeat)
+        old = timed(functools.partial(former_tables, path), args.repeat)
         print(f"{label:>24} {len(path):>8} {new * 1e3:>11.2f} {old * 1e3:>10.2f} "
               f"{new / old:>7.3f}")
 
@@ -102,12 +104,12 @@ def main() -> None:
         data = dump_path(wavy(n))
         if len(data) > CFG.files.max_upload_bytes:
             continue
-        ms = timed(lambda d=data: validate(d), args.repeat)
+        ms = timed(functools.partial(validate, data), args.repeat)
         prepared = validate(data)
         blob = pickle.dumps(prepared, protocol=pickle.HIGHEST_PROTOCOL)
-        unpickle = timed(lambda b=blob: pickle.loads(b), args.repeat)
-        core = GuidanceCore(CFG, bus=None, gnss=None)  # type: ignore[arg-type]
-        set_us = min(timeit.repeat(lambda p=prepared, c=core: c.set_path(p), number=1000,
+        unpickle = timed(functools.partial(pickle.loads, blob), args.repeat)
+        core = GuidanceCore(CFG, bus=None, gnss=None)  # type: ignore[arg-type]  # set_path uses no edge
+        set_us = min(timeit.repeat(functools.partial(core.set_path, prepared), number=1000,
                                    repeat=args.repeat)) / 1000
         print(f"{n:>8} {len(data):>10} {ms * 1e3:>12.1f} {len(blob):>13} {unpickle * 1e3:>12.2f} "
               f"{set_us * 1e6:>12.1f}")

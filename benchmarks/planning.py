@@ -19,9 +19,10 @@ to pyastar2d measured in the same rounds.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sized
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,7 @@ def table(title: str, grid: OccupancyGrid, start: tuple, goal: tuple, vias: tupl
     for name, opt in variants(common):
         if name == "IA* -aco" and len(vias) < 2:
             continue
-        runtime, result = timed(lambda opt=opt: run_plan(grid, start, goal, vias, opt), repeat)
+        runtime, result = timed(functools.partial(run_plan, grid, start, goal, vias, opt), repeat)
         assert isinstance(result, PlanResult)
         st = result.stats
         if base is None:
@@ -144,6 +145,7 @@ def speed(size: int, repeat: int) -> None:
           f"{'path cells':>11}")
     for name, (wall, cpu, out) in runs.items():
         cells = out.cells if isinstance(out, SearchResult) else out
+        assert isinstance(cells, Sized)  # pyastar2d: an array of cells
         expanded = out.expanded if isinstance(out, SearchResult) else "-"
         print(f"{name:<44}{wall * 1000:>9.1f}{wall / ref_wall:>7.2f}{cpu * 1000:>8.1f}"
               f"{cpu / ref_cpu:>7.2f}{expanded:>10}{len(cells):>11}")
@@ -170,6 +172,8 @@ def main() -> None:
         goal = grid.cell_centre_m(entry.goal[1], entry.goal[0])
         table(title, grid, start, goal, (), grid_common, args.repeat)
     field = load_map(demo_orchard_file())
+    if field.start is None or field.goal is None:
+        raise SystemExit(f"{demo_orchard_file()}: the demo orchard names no start or goal")
     orchard = PlanOptions.for_vehicle(vehicle, 0.5)
     orchard_common = {"inflation_m": orchard.inflation_m,
                       "min_turn_radius_m": orchard.min_turn_radius_m}

@@ -54,19 +54,25 @@ def row(name: str, costs: list[float], ref_mean: float | None) -> str:
             f"{s[int(len(s) * 0.999)] * 1e6:9.1f} {s[-1] * 1e6:9.0f} {ratio}")
 
 
+def measure_format(fmt: str) -> tuple[list[float], list[float]]:
+    """Per-frame costs of python-can's logger called directly (the reference) and of the tap."""
+    with tempfile.TemporaryDirectory() as d:
+        rec = CanRecorder(d, "direct", fmt, max_bytes=1_000_000)
+        ref = measure(lambda m, _now: rec.record(m))
+        rec.close()
+    with tempfile.TemporaryDirectory() as d:
+        tap = RecordingTap(d, "tap", time_offset_s=1.8e9, fmt=fmt, max_bytes=1_000_000)
+        tapped = measure(lambda m, now: tap.record_frame(m, now, True))
+        tap.close()
+        assert tap.counters.dropped == 0 and tap.counters.written == len(tapped)
+    return ref, tapped
+
+
 def main() -> None:
     print(f"{'what (per frame)':<28} {'mean us':>8} {'p50 us':>8} {'p99.9 us':>9} "
           f"{'max us':>9} {'x ref':>8}")
     for fmt in ("blf", "log"):
-        with tempfile.TemporaryDirectory() as d:
-            rec = CanRecorder(d, "direct", fmt, max_bytes=1_000_000)
-            ref = measure(lambda m, _now, r=rec: r.record(m))
-            rec.close()
-        with tempfile.TemporaryDirectory() as d:
-            tap = RecordingTap(d, "tap", time_offset_s=1.8e9, fmt=fmt, max_bytes=1_000_000)
-            tapped = measure(lambda m, now, t=tap: t.record_frame(m, now, True))
-            tap.close()
-            assert tap.counters.dropped == 0 and tap.counters.written == len(tapped)
+        ref, tapped = measure_format(fmt)
         ref_mean = statistics.fmean(ref)
         print(row(f"CanRecorder.record {fmt} (ref)", ref, None))
         print(row(f"RecordingTap.record_frame {fmt}", tapped, ref_mean))

@@ -59,7 +59,7 @@ def main() -> int:
         t = 0.02 * tick[0]
         return mon.update(ProgressSample(t, ProgressKind.ALONG_PATH, 0.5 * t, 0.0, 0.5, 0.5, True))
 
-    def line(n: int, length: float) -> tuple[np.ndarray, ...]:
+    def line(n: int, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         x = np.linspace(0.0, length, n)
         return x, np.zeros(n), x.copy(), np.zeros(n)
 

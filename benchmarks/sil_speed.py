@@ -27,6 +27,7 @@ from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 from daemon.config import Config, load_config
 from daemon.logs import configure_logging
@@ -158,12 +159,8 @@ def main() -> None:
         frames.append((t, frame_id, bytes(data)))
         receive(plant, frame_id, data, t)
 
-    Plant.receive = capture  # type: ignore[method-assign]
-    try:
-        with StageAccount() as account:
-            split_result, _, split_cpu = sil_run(args.seconds, args.scenario, args.seed)
-    finally:
-        Plant.receive = receive  # type: ignore[method-assign]
+    with mock.patch.object(Plant, "receive", capture), StageAccount() as account:
+        split_result, _, split_cpu = sil_run(args.seconds, args.scenario, args.seed)
     ticks = [float(t) for t in split_result.series["t"]]
     plant_cpu = bare_plant(args.scenario, args.seed, frames, ticks)
 

@@ -518,6 +518,11 @@ def describe(cls: type = Config, prefix: str = "") -> list[tuple[str, Any, str, 
             allowed = f"[{m.get('lo')}, {m.get('hi')}]"
         else:
             allowed = ""
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            raise TypeError(f"config field {prefix}{f.name} has no default")
         rows.append((f"{prefix}{f.name}", default, allowed, m.get("doc", "")))
     return rows

@@ -78,7 +78,7 @@ class Pending:
         self._deliver: Callable[[Pending, dict[str, Any]], None] | None = None
         self._early: dict[str, Any] | None = None
         self.cancelled = False
-        self.on_cancel: Callable[[], None] | None = None
+        self.on_cancel: Callable[[], object] | None = None  # its result is ignored
 
     def respond(self, reply: dict[str, Any]) -> None:
         with self._lock:

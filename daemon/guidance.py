@@ -22,6 +22,7 @@ import dataclasses
 import math
 from bisect import bisect_right
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -34,6 +35,20 @@ _TWO_PI = 2.0 * math.pi
 def wrap_angle(a: float) -> float:
     """Wrap an angle to [-pi, pi)."""
     return (a + math.pi) % _TWO_PI - math.pi
+
+
+class TrackedPose(Protocol):
+    """What :meth:`PathTracker.update` reads of a pose (``daemon.estimation.Pose``,
+    :class:`PoseInput`)."""
+
+    @property
+    def e(self) -> float: ...
+    @property
+    def n(self) -> float: ...
+    @property
+    def heading(self) -> float: ...
+    @property
+    def speed(self) -> float: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,8 +161,8 @@ def _frozen(values: np.ndarray) -> np.ndarray:
 class PathTracker:
     """Nearest-point matching with monotone progress along one :class:`ReferencePath`.
 
-    ``pose`` may be any object with ``e``, ``n``, ``heading`` and ``speed``
-    attributes (``daemon.estimation.Pose`` or :class:`PoseInput`).  A plain path is
+    ``pose`` may be any :class:`TrackedPose` (``daemon.estimation.Pose`` or
+    :class:`PoseInput`).  A plain path is
     prepared here; :meth:`for_prepared` binds an already prepared one in O(1).
     ``examined`` counts the segments the last :meth:`update` projected onto.
     """
@@ -173,16 +188,16 @@ class PathTracker:
         self.path = path
         self._cfg = path.guidance
         self._xa, self._ya = path.x, path.y  # numpy: the vectorised first match
-        self._x = memoryview(path.x)
-        self._y = memoryview(path.y)
-        self._s = memoryview(path.s)
-        self._heading = memoryview(path.heading)
-        self._kappa = memoryview(path.curvature)
-        self._ux = memoryview(path.ux)
-        self._uy = memoryview(path.uy)
-        self._seg_len = memoryview(path.seg_len)
-        self._preview = memoryview(path.preview)
-        self._speed = memoryview(path.speed_profile)
+        self._x = path.x.data  # memoryviews: an index reads a Python float
+        self._y = path.y.data
+        self._s = path.s.data
+        self._heading = path.heading.data
+        self._kappa = path.curvature.data
+        self._ux = path.ux.data
+        self._uy = path.uy.data
+        self._seg_len = path.seg_len.data
+        self._preview = path.preview.data
+        self._speed = path.speed_profile.data
         self._n_seg = len(path.ux)
         self._length = float(path.s[-1])
         self._index = 0
@@ -251,7 +266,7 @@ class PathTracker:
         t = s_query - self._s[j]
         return self._x[j] + t * self._ux[j], self._y[j] + t * self._uy[j]
 
-    def update(self, pose: PoseInput) -> TrackingError:
+    def update(self, pose: TrackedPose) -> TrackingError:
         e, n, heading, speed = pose.e, pose.n, pose.heading, pose.speed
         self.examined = 0
         if not self._acquired:

@@ -425,13 +425,13 @@ def serve_path_request(
             reply["path"] = summary_json(done.stored, following)
             return reply, done.path if select else None
         if cmd == "select":
-            path_id = request.get("path_id")
-            if not isinstance(path_id, str):
+            wanted = request.get("path_id")
+            if not isinstance(wanted, str):
                 raise PathRefusedError("select: 'path_id' must be a string")
-            stored, path = store.select(path_id, state=state, fix_lat_lon=fix_lat_lon)
+            stored, path = store.select(wanted, state=state, fix_lat_lon=fix_lat_lon)
             if expired():
                 raise PathRefusedError("deadline passed; the active path is unchanged")
-            refusal = activate(path_id, path)
+            refusal = activate(wanted, path)
             if refusal is not None:
                 raise PathRefusedError(refusal)
             return {"ok": True, "path": summary_json(stored, stored.path_id)}, path

@@ -25,9 +25,9 @@ from __future__ import annotations
 from collections.abc import Collection
 from dataclasses import dataclass
 
-from daemon.fault_table import FAULTS, ResetRule
+from daemon.fault_table import FAULTS, ResetRule, SafetyAction
 from daemon.faults import FaultCode
-from daemon.safety import SafetyAction, SafetyVerdict
+from daemon.safety import SafetyVerdict
 from daemon.states import MachineState
 
 S = MachineState
@@ -141,6 +141,7 @@ class StateMachine:
         if self._state not in (S.FAULT, S.ESTOP):
             return self._refuse("reset", f"state {self._state.name}")
         cause = self._fault if self._state is S.FAULT else FaultCode.ESTOP
+        assert cause is not None, "FAULT is only entered with a fault code"
         if cause in active:
             released = FAULTS[cause].reset is ResetRule.ESTOP_RELEASED
             return self._refuse("reset", "e-stop still engaged" if released

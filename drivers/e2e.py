@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, cast
 
 import can
 import cantools
@@ -63,7 +63,7 @@ class CounterCheck:
         self._last = None
 
 
-def profile2_crc(payload: bytes, data_id: int) -> int:
+def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     """AUTOSAR E2E Profile 2 CRC of a frame: ``cantools.autosar.compute_profile2_crc(payload,
     data_id)`` for payloads of >= 2 bytes and data ids 0..255.
 
@@ -81,6 +81,14 @@ def _data_id(msg: Message) -> int | None:
     if attr is None or not {"CRC", "Counter"} <= names:
         return None
     return int(attr.value)
+
+
+def signal_range(msg: Message, signal: str) -> tuple[float, float]:
+    """``(minimum, maximum)`` of one signal; ValueError when the DBC gives it no range."""
+    sig = msg.get_signal_by_name(signal)
+    if sig.minimum is None or sig.maximum is None:
+        raise ValueError(f"{msg.name}.{signal} has no range in the DBC")
+    return float(sig.minimum), float(sig.maximum)
 
 
 Bounds = tuple[frozenset[str], tuple[tuple[str, float, float], ...]]
@@ -176,11 +184,12 @@ class E2ECodec:
         if data_id is not None and profile2_crc(data, data_id) != data[0]:
             raise FrameError("crc", msg.name)
         try:
-            signals = msg.decode(bytes(data), decode_choices=False, scaling=True,
+            decoded = msg.decode(bytes(data), decode_choices=False, scaling=True,
                                  allow_truncated=False)
         except (cantools.database.DecodeError, ValueError) as exc:
             raise FrameError("decode", f"{msg.name}: {exc}") from exc
-        assert isinstance(signals, dict)
+        assert isinstance(decoded, dict)
+        signals = cast(dict[str, float], decoded)  # decode_choices=False: numbers only
         # cantools checks ranges on encode only; a received value outside its DBC range
         # (e.g. DriveMode 3 in a 2-bit field) is as unusable as a corrupt frame
         for sig_name, minimum, maximum in self._ranges[msg.name]:

@@ -103,15 +103,17 @@ class GnssRecorder:
     def path(self) -> Path:
         return self.directory / f"gnss-{self.session}-{self.index:04d}.bin"
 
-    def _open_next(self) -> None:
+    def _open_next(self) -> bool:
+        """Open the file at :attr:`path`; False (and ``healthy`` cleared) when it cannot be."""
         try:
             f = open(self.path, "wb")  # noqa: SIM115 (kept open across calls)
             f.write(MAGIC)
         except OSError as exc:
             self.last_error = f"{type(exc).__name__}: {exc}"
             self._file = None
-            return
+            return False
         self._file, self._size = f, len(MAGIC)
+        return True
 
     def write(self, t: float, data: bytes) -> None:
         """Append the bytes read at time ``t`` (one serial read)."""
@@ -121,8 +123,7 @@ class GnssRecorder:
             if self._size + _HEADER.size + len(data) > self.max_bytes and self._size > len(MAGIC):
                 self._file.close()
                 self.index += 1
-                self._open_next()
-                if self._file is None:
+                if not self._open_next():
                     return
             self._file.write(_HEADER.pack(t, len(data)))
             self._file.write(data)

@@ -11,7 +11,7 @@ from daemon.faults import FaultCode
 from daemon.states import MachineState
 from dbc import load_database
 from drivers.canbus import Frame
-from drivers.e2e import E2ECodec, FrameError
+from drivers.e2e import E2ECodec, FrameError, signal_range
 
 
 def _fit(value: float, lo: float, hi: float) -> float:
@@ -27,8 +27,7 @@ class StatusBroadcaster:
         self._codec = E2ECodec(db or load_database())
         msg = self._codec.message("MOWERD_STATUS")
         self._frame_id = msg.frame_id
-        xte = msg.get_signal_by_name("CrossTrackError")
-        self._xte_range = (float(xte.minimum), float(xte.maximum))
+        self._xte_range = signal_range(msg, "CrossTrackError")
         self._heartbeat = 0
         self.encode_errors = 0
 

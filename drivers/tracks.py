@@ -22,7 +22,7 @@ from cantools.database.can import Database
 
 from daemon.config import VehicleConfig
 from dbc import load_database
-from drivers.e2e import DecodedFrame, E2ECodec, FrameEncoder
+from drivers.e2e import DecodedFrame, E2ECodec, FrameEncoder, signal_range
 from drivers.records import DriveMode, MotorFaults, TrackCommand, TrackFeedback
 
 _FAULT_BITS = (
@@ -69,9 +69,8 @@ class TrackCommander:
                  max_dt_s: float = 0.1):
         codec = E2ECodec(db or load_database())
         self._encoder = FrameEncoder(codec, "TRACK_CMD")
-        sig = codec.message("TRACK_CMD").get_signal_by_name("LeftSpeed")
-        self.limit_mps = min(vehicle.max_track_speed_mps, float(sig.maximum),
-                             -float(sig.minimum))
+        lo, hi = signal_range(codec.message("TRACK_CMD"), "LeftSpeed")
+        self.limit_mps = min(vehicle.max_track_speed_mps, hi, -lo)
         self.accel = vehicle.max_accel_mps2
         self.decel = vehicle.max_decel_mps2
         self.max_dt_s = max_dt_s

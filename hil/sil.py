@@ -282,8 +282,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
 
     arrays = series.arrays()
     faults = [{"kind": s.kind, "t": s.t_start,
-               "stopped_after_s": (round(stopped_at[s.t_start] - s.t_start, 3)
-                                   if stopped_at[s.t_start] is not None else None)}
+               "stopped_after_s": (round(stop - s.t_start, 3)
+                                   if (stop := stopped_at[s.t_start]) is not None else None)}
               for s in options.faults]
     return SilResult(scenario.name, core.controller.name, completed, stop_reason,
                      float(arrays["t"][-1]) if len(arrays["t"]) else 0.0,

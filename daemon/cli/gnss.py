@@ -13,11 +13,14 @@ import argparse
 import json
 import math
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.gnss.framer import NmeaFramer
 from drivers.gnss.parser import NmeaParser
 from drivers.records import GnssFix
+
+if TYPE_CHECKING:
+    from drivers.gnss.enu import LocalFrame
 
 CHUNK_BYTES = 1 << 20
 
@@ -70,7 +73,7 @@ class _Output:
     """Formats a batch of fixes; with an origin converts the batch in one pymap3d call."""
 
     def __init__(self, origin: tuple[float, float, float] | None):
-        self.frame = None
+        self.frame: LocalFrame | None = None
         if origin is not None:
             from daemon.refpath import GeoOrigin
             from drivers.gnss.enu import LocalFrame  # pymap3d only when asked for
@@ -80,11 +83,12 @@ class _Output:
     def lines(self, fixes: list[GnssFix]) -> list[str]:
         rows = [_fix_json(f) for f in fixes]
         if self.frame is not None and fixes:
-            self._add_enu(fixes, rows)
+            self._add_enu(self.frame, fixes, rows)
         dumps = json.dumps
         return [dumps(r) + "\n" for r in rows]
 
-    def _add_enu(self, fixes: list[GnssFix], rows: list[dict[str, Any]]) -> None:
+    @staticmethod
+    def _add_enu(frame: LocalFrame, fixes: list[GnssFix], rows: list[dict[str, Any]]) -> None:
         import numpy as np
 
         from drivers.gnss.enu import ellipsoidal_height
@@ -98,7 +102,7 @@ class _Output:
         lon = np.array([fixes[i].lon for i in placed])
         h = np.array([ellipsoidal_height(fixes[i].alt or 0.0, fixes[i].geoid_sep_m)
                       for i in placed])
-        e, n, _ = self.frame.to_enu(lat, lon, h)
+        e, n, _ = frame.to_enu(lat, lon, h)
         for k, i in enumerate(placed):
             rows[i]["e_m"] = round(float(e[k]), 4)
             rows[i]["n_m"] = round(float(n[k]), 4)
@@ -125,12 +129,12 @@ def run_parse(args: argparse.Namespace) -> int:
                       file=sys.stderr)
                 return 2
             sentences = framer.feed(chunk) if chunk else framer.flush()
-            fixes = []
+            fixes: list[GnssFix] = []
             for s in sentences:
                 if s.kind == "GGA":
                     gga += 1
                     fix = parser.parse(s, 0.0)
-                    if fix is not None:
+                    if isinstance(fix, GnssFix):  # a GGA parses to a fix or to None
                         fixes.append(fix)
             if fixes:
                 write("".join(output.lines(fixes)))

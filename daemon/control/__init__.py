@@ -6,6 +6,8 @@ fsmc | smc | pid | fuzzy | purepursuit | stanley.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from daemon.config import ControlConfig, VehicleConfig
 from daemon.control.base import Controller, ControlOutput, VehicleState
 from daemon.control.fuzzy import FuzzyController
@@ -14,7 +16,7 @@ from daemon.control.mixing import TrackSpeeds, effective_gauge_m, mix, unmix
 from daemon.control.pid import PidController
 from daemon.control.sliding import FsmcController, SmcController
 
-CONTROLLERS: dict[str, type[Controller]] = {
+CONTROLLERS: dict[str, Callable[[ControlConfig], Controller]] = {
     c.name: c
     for c in (FsmcController, SmcController, PidController, FuzzyController,
               PurePursuitController, StanleyController)

@@ -117,7 +117,7 @@ class Table1D:
 
     __slots__ = ("_inv_step", "_last", "_lo", "_values")
 
-    def __init__(self, lo: float, hi: float, values: Sequence[float]) -> None:
+    def __init__(self, lo: float, hi: float, values: np.ndarray) -> None:
         self._lo = lo
         self._last = len(values) - 1
         self._inv_step = self._last / (hi - lo)

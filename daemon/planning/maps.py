@@ -16,6 +16,7 @@ import numpy as np
 import pymap3d
 import shapely
 from PIL import Image, UnidentifiedImageError
+from shapely.geometry.base import BaseGeometry
 
 from daemon.planning.grid import MapError, OccupancyGrid
 from daemon.refpath import GeoOrigin
@@ -214,8 +215,8 @@ def parse_geojson_field(text: str, source: str, resolution_m: float | None = Non
     features = doc.get("features")
     if not isinstance(features, list):
         raise MapError(f"{source}: features: expected a list")
-    boundary = None
-    obstacles = []
+    boundary: shapely.Polygon | None = None
+    obstacles: list[BaseGeometry] = []
     for k, feat in enumerate(features):
         where = f"{source}: feature {k}"
         if not isinstance(feat, dict) or feat.get("type") != "Feature":
@@ -230,7 +231,7 @@ def parse_geojson_field(text: str, source: str, resolution_m: float | None = Non
         if role == "boundary":
             if boundary is not None:
                 raise MapError(f"{where}: a second boundary (only one allowed)")
-            if geom.geom_type != "Polygon":
+            if not isinstance(geom, shapely.Polygon):
                 raise MapError(f"{where}: boundary must be a Polygon, got {geom.geom_type}")
             boundary = geom
         elif role == "obstacle":
@@ -278,7 +279,7 @@ def _origin(value: Any, where: str) -> GeoOrigin | None:
     return GeoOrigin(**nums)
 
 
-def _geometry(value: Any, to_local: Any, where: str) -> shapely.Geometry:
+def _geometry(value: Any, to_local: Any, where: str) -> BaseGeometry:
     if not isinstance(value, dict):
         raise MapError(f"{where}: geometry: expected an object")
     gtype, coords = value.get("type"), value.get("coordinates")
@@ -293,6 +294,7 @@ def _geometry(value: Any, to_local: Any, where: str) -> shapely.Geometry:
             raise MapError(f"{where}: {name}: expected a list of rings")
         return shapely.Polygon(ring(c[0], name), [ring(h, f"{name} hole") for h in c[1:]])
 
+    geom: BaseGeometry
     try:
         if gtype == "Polygon":
             geom = polygon(coords, "Polygon")
@@ -315,7 +317,7 @@ def _geometry(value: Any, to_local: Any, where: str) -> shapely.Geometry:
     return geom
 
 
-def _rasterise(boundary: shapely.Polygon, obstacles: list[shapely.Geometry], res: float,
+def _rasterise(boundary: shapely.Polygon, obstacles: list[BaseGeometry], res: float,
                origin: GeoOrigin | None, source: str) -> OccupancyGrid:
     """Free = cell centre inside the boundary and cell square touching no obstacle."""
     minx, miny, maxx, maxy = boundary.bounds

@@ -73,10 +73,12 @@ KC, SIZE, OSIZE, FREE_HEAD, TOP, BUCKETED, FULL = 0, 1, 2, 3, 4, 5, 6
 
 # The helpers called from the search loops are compiled with _nrt=False: they never allocate,
 # and then passing arrays to them costs no atomic reference counting (with it, NRT_incref /
-# NRT_decref took about 60 % of the search time, measured with perf).
+# NRT_decref took about 60 % of the search time, measured with perf).  _nrt is one of
+# numba's private options, which its type stubs do not list.
+_njit_no_nrt = numba.njit(cache=True, _nrt=False)  # type: ignore[call-overload]
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _less(heap: np.ndarray, i: int, f: float, h: float, n: float) -> bool:
     """Entry i orders before (f, h, n): by f, then h, then cell index."""
     fi, hi = heap[i, 0], heap[i, 1]
@@ -84,7 +86,7 @@ def _less(heap: np.ndarray, i: int, f: float, h: float, n: float) -> bool:
     return (fi < f) | ((fi == f) & ((hi < h) | ((hi == h) & (heap[i, 2] < n))))
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _sift_up(heap: np.ndarray, i: int, f: float, h: float, n: float) -> None:
     """Put (f, h, n) into the hole at row i, moving greater parents down."""
     while i > 0:
@@ -96,7 +98,7 @@ def _sift_up(heap: np.ndarray, i: int, f: float, h: float, n: float) -> None:
     heap[i, 0], heap[i, 1], heap[i, 2] = f, h, n
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _heap_pop(heap: np.ndarray, size: int) -> int:
     """Remove the root; returns the new size. Bottom-up: the hole goes down to a leaf along
     the lesser children (one comparison per level), then the last entry rises from there.
@@ -120,7 +122,7 @@ def _heap_pop(heap: np.ndarray, size: int) -> int:
     return size
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _heap_push(heap: np.ndarray, size: int, f: float, h: float, n: float) -> int:
     """Insert (f, h, n) (the caller checks the capacity). Returns the new size."""
     _sift_up(heap, size, f, h, n)
@@ -143,7 +145,7 @@ def _new_queue(f0: float, capacity: int) -> tuple:
             np.empty((capacity, 3)), np.empty((capacity, 3)))
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _push(q: np.ndarray, heads: np.ndarray, pool: np.ndarray, link: np.ndarray,
           heap: np.ndarray, over: np.ndarray, f: float, h: float, n: int) -> None:
     """Insert (f, h, n), or set q[FULL]."""
@@ -174,7 +176,7 @@ def _push(q: np.ndarray, heads: np.ndarray, pool: np.ndarray, link: np.ndarray,
         q[OSIZE] = _heap_push(over, q[OSIZE], f, h, float(n))
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _pop(q: np.ndarray, heads: np.ndarray, pool: np.ndarray, link: np.ndarray,
          heap: np.ndarray, over: np.ndarray) -> int:
     """Remove the least (f, h, cell) entry and return its cell; -1 when empty (or q[FULL])."""
@@ -215,7 +217,7 @@ def _pop(q: np.ndarray, heads: np.ndarray, pool: np.ndarray, link: np.ndarray,
     return node
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _split(n: int, cols: int) -> tuple[int, int]:
     """(row, col) of cell n: a float division with a correction, a few times cheaper than the
     64-bit integer division in the hot loops."""
@@ -339,12 +341,12 @@ def _trace(parent: np.ndarray, move: np.ndarray, off: np.ndarray, start: int, go
     return out
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _open(state: np.ndarray, r: int, c: int) -> bool:
     return state[r, c] != BLOCKED  # the grid has a blocked border: no bounds checks needed
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _jump_straight(state: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int,
                    gc: int) -> int:
     """Scan from cell (r, c), entered along (dr, dc) with one of them 0: the number of steps
@@ -371,7 +373,7 @@ def _jump_straight(state: np.ndarray, r: int, c: int, dr: int, dc: int, gr: int,
         steps += 1
 
 
-@numba.njit(cache=True, _nrt=False)
+@_njit_no_nrt
 def _relax(st: np.ndarray, rec: np.ndarray, q: np.ndarray, heads: np.ndarray,
            pool: np.ndarray, link: np.ndarray, heap: np.ndarray, over: np.ndarray, node: int,
            jr: int, jc: int, ng: float, cols: int, gr: int, gc: int) -> None:

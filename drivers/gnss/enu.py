@@ -9,6 +9,7 @@ rather than replaced by a local approximation.
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import numpy as np
 import pymap3d
@@ -16,6 +17,7 @@ import pymap3d
 from daemon.refpath import GeoOrigin
 
 Coord = float | np.ndarray
+C = TypeVar("C", float, np.ndarray)  # scalars in, scalars out; arrays in, arrays out
 
 
 def ellipsoidal_height(alt_msl: float, geoid_sep: float | None) -> float:
@@ -33,14 +35,12 @@ class LocalFrame:
             raise ValueError(f"origin {origin} is not a WGS-84 position")
         self.origin = origin
 
-    def to_enu(self, lat_deg: Coord, lon_deg: Coord, h_m: Coord = 0.0
-               ) -> tuple[Coord, Coord, Coord]:
+    def to_enu(self, lat_deg: C, lon_deg: C, h_m: Coord = 0.0) -> tuple[C, C, C]:
         """Geodetic (degrees, ellipsoidal metres) -> (e, n, u); scalars or numpy arrays."""
         o = self.origin
         return pymap3d.geodetic2enu(lat_deg, lon_deg, h_m, o.lat_deg, o.lon_deg, o.alt_m)
 
-    def to_geodetic(self, e_m: Coord, n_m: Coord, u_m: Coord = 0.0
-                    ) -> tuple[Coord, Coord, Coord]:
+    def to_geodetic(self, e_m: C, n_m: C, u_m: Coord = 0.0) -> tuple[C, C, C]:
         """(e, n, u) metres -> (lat, lon, ellipsoidal height); scalars or numpy arrays."""
         o = self.origin
         return pymap3d.enu2geodetic(e_m, n_m, u_m, o.lat_deg, o.lon_deg, o.alt_m)

@@ -267,7 +267,9 @@ class NmeaFramer:
                         pos = m.end()
                         continue
                 if pos + 1 < end and buf[pos + 1] == 0x24:  # a run of '$': all empty but the last
-                    run = _DOLLARS.match(buf, pos).end() - 1
+                    dollars = _DOLLARS.match(buf, pos)
+                    assert dollars is not None  # buf[pos] is '$'
+                    run = dollars.end() - 1
                     c.no_checksum += run - pos
                     self._skip(run - pos)
                     pos = run
@@ -309,7 +311,9 @@ class NmeaFramer:
 
     def _sentence(self, buf: bytes, start: int, final: bool, out: list[Sentence]) -> int | None:
         c = self.counters
-        stop = _CANDIDATE.match(buf, start).end()
+        candidate = _CANDIDATE.match(buf, start)
+        assert candidate is not None  # buf[start] is '$'
+        stop = candidate.end()
         if stop - start > self.max_line_bytes:
             c.overlong += 1
             self._skip(stop - start)

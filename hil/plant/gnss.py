@@ -121,6 +121,7 @@ class GnssReceiver:
         c, s = math.cos(heading), math.sin(heading)
         ae, an = e + f * c - left * s, n + f * s + left * c
         ave, avn = ve - omega * (f * s + left * c), vn + omega * (f * c - left * s)
+        bias: tuple[float, ...]
         if q == QUALITY_RTK_FIXED:
             sigma, bias = p.fixed_sigma_m, (0.0, 0.0, 0.0)
         elif q == QUALITY_RTK_FLOAT:

@@ -64,7 +64,9 @@ class TruthLog:
     def save(self, path: Path) -> None:
         """Dump to ``.npz`` (one array per column) or ``.csv`` (header row), by suffix."""
         if path.suffix == ".npz":
-            np.savez_compressed(path, **self.arrays())
+            # numpy's stubs match a **dict against allow_pickle: bool (numpy >= 2.2 only, so
+            # not passed); the keys are TRUTH_COLUMNS
+            np.savez_compressed(path, **self.arrays())  # type: ignore[arg-type]
             return
         with path.open("w", newline="") as fh:
             writer = csv.writer(fh)
