@@ -28,15 +28,16 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "vcan"))  # the SIL config writer shared with the tests
+sys.path.insert(0, str(ROOT / "tests"))  # the SIL config writer shared with the tests
 
-from silproc import BusListener, sil_overrides, sil_toml, socket_capable_dir  # noqa: E402
+from vcan.silproc import BusListener, sil_overrides, sil_toml, socket_capable_dir  # noqa: E402
 
 from daemon.control_socket import ControlClientError, send_request  # noqa: E402
 from dbc import load_database  # noqa: E402
@@ -64,7 +65,7 @@ def hop_reference(channel: str, n: int = 500) -> float:
     return float(np.median(hops))
 
 
-def _wait(cond, timeout_s: float, what: str) -> None:
+def _wait(cond: Callable[[], object], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while not cond():
         if time.monotonic() > deadline:
