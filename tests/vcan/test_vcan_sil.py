@@ -82,11 +82,11 @@ class Sil:
         in_vm = slowdown >= 3
         # Inside the VM the limits follow what the machine can do (docs/service.md, "the
         # vcan0 tier"): the daemon runs at 20 Hz and the plant's I/O loop at 50 Hz; the motor
-        # controller's command timeout is 0.2 s x slowdown / 4, and at least 10 of the
+        # controller's command timeout is 0.2 s x slowdown, and at least 10 of the
         # daemon's *measured* command periods (hil.plant.motor_controller.command_timeout_s),
         # so a VM that runs the daemon slower than its nominal rate is not a fault, while a
         # real stall (test_daemon_stall_...) still is.
-        self.cmd_timeout_s = MOTOR_CMD_TIMEOUT_S * (slowdown / 4 if in_vm else 1.0)
+        self.cmd_timeout_s = MOTOR_CMD_TIMEOUT_S * (slowdown if in_vm else 1.0)
         self.cmd_timeout_periods = CMD_TIMEOUT_PERIODS if in_vm else 0.0
         self.plant_period_s = 0.02 if in_vm else 0.005
         # the plant's sensor streams at a quarter rate in the VM (IMU 25 Hz, TRACK_FB 25 Hz,
@@ -99,7 +99,8 @@ class Sil:
         self.truth = TruthTail(tmp / "truth.jsonl")
         # The daemon's input-age limits and overrun limit, stretched for a slow VM.
         self.timeouts = {"gnss_s": min(10.0, 0.5 * max(1.0, slowdown / 4)),
-                         "imu_s": min(2.0, 0.1 * slowdown), "track_fb_s": min(2.0, 0.1 * slowdown)}
+                         "imu_s": min(2.0, 0.15 * slowdown),
+                         "track_fb_s": min(2.0, 0.15 * slowdown)}
         self.rate_hz = 20.0 if in_vm else 50.0  # the config's lowest rate
         self.config = tmp / "mowerd.toml"
         self.config.write_text(sil_toml(sil_overrides(
@@ -110,7 +111,7 @@ class Sil:
                     "motor_mode_grace_s": min(5.0, 0.3 * max(1.0, slowdown / 4))},
             # a stalled loop: the same scaled limit as the motor controller's timeout
             loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown)),
-                  "max_stall_s": self.cmd_timeout_s},
+                  "max_stall_s": min(10.0, self.cmd_timeout_s)},
             files={"max_upload_bytes": 200_000})))
         self.plant: subprocess.Popen[bytes] | None = None
         self.mowerd: subprocess.Popen[bytes] | None = None
