@@ -295,7 +295,7 @@ class Service:
                 last_ping = now
                 self._send_notify("WATCHDOG=1")
             if self._stop_deadline is not None:
-                cmd = core.tick.command
+                cmd = core.tracks.last  # what went to the bus, after the slew limit
                 at_rest = (cmd.left_mps == 0.0 and cmd.right_mps == 0.0
                            and cmd.mode in (DriveMode.STOP, DriveMode.ESTOP))
                 if at_rest and core.counters.send_failures == send_failures_before:

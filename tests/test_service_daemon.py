@@ -191,6 +191,26 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
     assert not (r.tmp / "control.sock").exists()
 
 
+def test_sigterm_exits_only_once_the_sent_command_is_at_rest(rig: Rig) -> None:
+    """The at-rest check reads what went to the bus (after the slew limit), not what the
+    core asked for: a slow loop (dt clamped by the commander) lags the ramp, and mowerd
+    once exited with its last TRACK_CMD still (STOP, 0, 0.063) (seen in the VM tier)."""
+    r = rig
+    _wait("a GNSS fix and fresh links",
+          lambda: (s := r.ask(cmd="status"))["fix_quality"] == 4 and not s["active_conditions"])
+    assert _upload(r, straight_path(30.0))["ok"]
+    assert r.ask(cmd="start")["ok"]
+    _wait("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
+    core = r.service.core
+    assert core is not None
+    core.tracks.max_dt_s = 0.002  # the slew lags the stop ramp by many periods
+    r.service.flags.stop = True
+    r.thread.join(WAIT_S)
+    assert r.result == [0]
+    sent = core.tracks.last
+    assert (sent.left_mps, sent.right_mps, sent.mode.name) == (0.0, 0.0, "STOP")
+
+
 def test_freeze_heap_takes_what_lives_out_of_the_cyclic_gc() -> None:
     keep = [[i] for i in range(1000)]  # tracked objects alive now
     freeze_heap()
