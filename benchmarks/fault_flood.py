@@ -10,7 +10,8 @@ GIL) hammer the control socket for the whole window:
 * a client pipelining ``status`` lines (and reading the replies),
 * slow clients (requests sent, replies read a line per second),
 * 8 clients dribbling one byte per second (the idle limit counts from the last line),
-* maximal legal uploads (``files.max_upload_bytes``) back to back,
+* the largest legal uploads back to back (a straight row across 95 % of the working
+  area at the closest point spacing allowed, within ``files.max_upload_bytes``),
 * ``paths`` with many stored paths (valid and invalid ones),
 * 10 MB lines: junk, and valid JSON padded to 10 MB,
 
@@ -119,8 +120,9 @@ def flood_dribble(path: str, stop: Any) -> None:
     _until(stop, once)
 
 
-def flood_upload(path: str, stop: Any, length_m: float) -> None:
-    bodies = [base64.b64encode(straight_path(length_m, name=f"max-{n}")) for n in range(3)]
+def flood_upload(path: str, stop: Any, length_m: float, spacing_m: float) -> None:
+    bodies = [base64.b64encode(straight_path(length_m, name=f"max-{n}", spacing_m=spacing_m))
+              for n in range(3)]
     n = 0
 
     def once() -> None:
@@ -183,13 +185,18 @@ class GnssJunk:
         return raw.replace(b"\xd3", b"\x00").replace(b"$", b"#")  # random, not RTCM-framed
 
 
-def _max_upload_length(limit: int) -> float:
-    """The length of a straight path (0.25 m spacing) whose file is ~97 % of ``limit``."""
-    length = 100.0
-    for _ in range(3):  # the digits per point grow with the length: converge on it
-        size = len(straight_path(length, name="max-0"))
-        length = math.floor(length * limit * 0.97 / size)
-    return length
+def _max_upload(files: Any) -> tuple[float, float]:
+    """(length, spacing) of the largest legal straight path: it spans 95 % of the working
+    area's radius, with points as close as allowed, unless that file would exceed ~97 % of
+    the upload limit (then further apart)."""
+    length = 0.95 * files.working_radius_m
+    spacing = files.min_point_spacing_m * 1.001  # rounding must not bring two closer
+    for _ in range(3):  # the digits per point vary with the spacing: converge on it
+        size = len(straight_path(length, name="max-0", spacing_m=spacing))
+        if size <= files.max_upload_bytes * 0.97:
+            break
+        spacing *= size / (files.max_upload_bytes * 0.97)
+    return length, spacing
 
 
 def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
@@ -273,10 +280,10 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     stop_flood = mp.get_context("spawn").Event()
     procs = []
     if flood:
-        upload = _max_upload_length(cfg.files.max_upload_bytes)
+        upload = _max_upload(cfg.files)
         ctx = mp.get_context("spawn")
         for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
-                              (flood_upload, (upload,)), (flood_paths, ()),
+                              (flood_upload, upload), (flood_paths, ()),
                               (flood_big_lines, ())):
             proc = ctx.Process(target=target, args=(sock_path, stop_flood, *extra), daemon=True)
             proc.start()

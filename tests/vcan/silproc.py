@@ -87,10 +87,10 @@ def sil_overrides(tmp: Path, *, interface: str, channel: str, gnss_port: Path,
 
 def straight_path(length_m: float, *, speed: float = 0.5, start: tuple[float, float] = (0, 0),
                   heading_rad: float = 0.0, name: str = "sil-row",
-                  origin: GeoOrigin | None = None) -> bytes:
-    """A path file: a straight row from ``start`` (ENU m) at ``heading_rad``, with the
-    plant's geodetic origin."""
-    s = np.linspace(0.0, length_m, max(2, int(length_m / 0.25) + 1))
+                  origin: GeoOrigin | None = None, spacing_m: float = 0.25) -> bytes:
+    """A path file: a straight row from ``start`` (ENU m) at ``heading_rad``, points about
+    ``spacing_m`` apart, with the plant's geodetic origin."""
+    s = np.linspace(0.0, length_m, max(2, int(length_m / spacing_m) + 1))
     h = heading_rad
     zeros = np.zeros_like(s)
     path = ReferencePath(x=start[0] + s * math.cos(h), y=start[1] + s * math.sin(h),
