@@ -381,6 +381,91 @@ def summary_json(path: StoredPath, active_id: str | None) -> dict[str, Any]:
 Activate = Callable[[str, ReferencePath], str | None]
 
 
+@dataclass(frozen=True)
+class Activation:
+    """A validated path that becomes active only if the loop accepts it, with both replies.
+
+    ``refused["error"]`` is the start of the refusal's error; the loop's reason follows it
+    (:meth:`refusal`).
+    """
+
+    path_id: str
+    path: ReferencePath
+    accepted: dict[str, Any]  # the reply when the loop took the path
+    refused: dict[str, Any]  # the reply when it did not
+
+    def refusal(self, reason: str) -> dict[str, Any]:
+        return refusal_reply(self.refused, reason)
+
+
+def refusal_reply(refused: dict[str, Any], reason: str) -> dict[str, Any]:
+    """An :class:`Activation`'s ``refused`` reply completed with the loop's ``reason``."""
+    return {**refused, "error": refused["error"] + reason}
+
+
+def path_request(
+    store: PathStore,
+    request: dict[str, Any],
+    *,
+    state: MachineState,
+    fix_lat_lon: tuple[float, float] | None,
+    following: str | None,
+    expired: Callable[[], bool] = lambda: False,
+) -> dict[str, Any] | Activation:
+    """The store's part of a ``paths``, ``upload`` or ``select`` request.
+
+    ``following`` is the store id of the path the loop follows (``paths`` calls
+    it active).  Returns the reply, or -- for ``select`` and ``upload`` with
+    ``"select": true`` -- the :class:`Activation` to hand to the loop, which must
+    record the change (:meth:`PathStore.commit_active`) only when the loop accepted
+    it.  ``expired()`` True: the request's deadline passed, and nothing is handed
+    over.  Refusals are ``{"ok": false, "error": reason}``.
+    """
+    cmd = request.get("cmd")
+    try:
+        if cmd == "paths":
+            paths, problems = store.listing()
+            return {"ok": True, "active": following, "problems": problems,
+                    "paths": [summary_json(p, following) for p in paths]}
+        if cmd == "upload":
+            try:
+                data = upload_bytes(request)
+            except ValueError as exc:
+                raise PathRefusedError(str(exc)) from None
+            select = request.get("select", False) is True
+            done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
+            path_id = done.stored.path_id
+            evicted = list(done.evicted)
+            if not select:
+                return {"ok": True, "evicted": evicted,
+                        "path": summary_json(done.stored, following)}
+            activation = Activation(
+                path_id, done.path,
+                accepted={"ok": True, "evicted": evicted,
+                          "path": summary_json(done.stored, path_id)},
+                refused={"ok": False, "evicted": evicted,
+                         "error": f"path stored as {path_id} but not made active: "})
+            if expired():
+                return activation.refusal("deadline passed before the path could be handed"
+                                          " to the loop")
+            return activation
+        if cmd == "select":
+            path_id = request.get("path_id")
+            if not isinstance(path_id, str):
+                raise PathRefusedError("select: 'path_id' must be a string")
+            stored, path = store.select(path_id, state=state, fix_lat_lon=fix_lat_lon)
+            if expired():
+                raise PathRefusedError("deadline passed; the active path is unchanged")
+            return Activation(path_id, path,
+                              accepted={"ok": True, "path": summary_json(stored, path_id)},
+                              refused={"ok": False, "error": ""})
+    except PathRefusedError as exc:
+        return {"ok": False, "error": exc.reason}
+    except OSError as exc:  # full or read-only state directory
+        return {"ok": False, "error": f"path store: {exc.strerror or exc}"}
+    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}
+
+
 def serve_path_request(
     store: PathStore,
     request: dict[str, Any],
@@ -391,55 +476,20 @@ def serve_path_request(
     activate: Activate,
     expired: Callable[[], bool] = lambda: False,
 ) -> tuple[dict[str, Any], ReferencePath | None]:
-    """Answer a control-socket ``paths``, ``upload`` or ``select`` request.
+    """:func:`path_request`, with an activation handed over at once.
 
-    ``following`` is the store id of the path the loop follows (``paths`` calls
-    it active); ``activate(path_id, path)`` hands a path to the loop and returns
-    its refusal or None -- it must record the change (:meth:`PathStore.commit_active`)
-    only when the loop accepted it.  ``expired()`` True: the request's deadline
-    passed, and nothing more is changed.  Returns the reply and the path that
-    became active (None otherwise).  Refusals are ``{"ok": false, "error": reason}``.
+    ``activate(path_id, path)`` hands a path to the loop and returns its refusal or
+    None (recording the change only when accepted).  Returns the reply and the path
+    that became active (None otherwise).
     """
-    cmd = request.get("cmd")
-    try:
-        if cmd == "paths":
-            paths, problems = store.listing()
-            return {"ok": True, "active": following, "problems": problems,
-                    "paths": [summary_json(p, following) for p in paths]}, None
-        if cmd == "upload":
-            try:
-                data = upload_bytes(request)
-            except ValueError as exc:
-                raise PathRefusedError(str(exc)) from None
-            select = request.get("select", False) is True
-            done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
-            path_id = done.stored.path_id
-            reply: dict[str, Any] = {"ok": True, "evicted": list(done.evicted)}
-            if select:
-                refusal = ("deadline passed before the path could be handed to the loop"
-                           if expired() else activate(path_id, done.path))
-                if refusal is not None:
-                    return {"ok": False, "error": f"path stored as {path_id} but not made"
-                            f" active: {refusal}", "evicted": list(done.evicted)}, None
-                following = path_id
-            reply["path"] = summary_json(done.stored, following)
-            return reply, done.path if select else None
-        if cmd == "select":
-            path_id = request.get("path_id")
-            if not isinstance(path_id, str):
-                raise PathRefusedError("select: 'path_id' must be a string")
-            stored, path = store.select(path_id, state=state, fix_lat_lon=fix_lat_lon)
-            if expired():
-                raise PathRefusedError("deadline passed; the active path is unchanged")
-            refusal = activate(path_id, path)
-            if refusal is not None:
-                raise PathRefusedError(refusal)
-            return {"ok": True, "path": summary_json(stored, stored.path_id)}, path
-    except PathRefusedError as exc:
-        return {"ok": False, "error": exc.reason}, None
-    except OSError as exc:  # full or read-only state directory
-        return {"ok": False, "error": f"path store: {exc.strerror or exc}"}, None
-    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}, None
+    result = path_request(store, request, state=state, fix_lat_lon=fix_lat_lon,
+                          following=following, expired=expired)
+    if not isinstance(result, Activation):
+        return result, None
+    refusal = activate(result.path_id, result.path)
+    if refusal is not None:
+        return result.refusal(refusal), None
+    return result.accepted, result.path
 
 
 def commit_directly(store: PathStore) -> Activate:
