@@ -3,9 +3,12 @@
 The loop's process keeps only :class:`ControlLink`, the parent end of a
 ``SOCK_SEQPACKET`` socketpair: bounded messages (pickled tuples of at most
 :data:`IPC_MAX_BYTES`), non-blocking, at most ``max_messages`` read per period.
-Everything heavy -- JSON of any size, base64, path validation and precomputation,
-listing the store -- happens in the child (``python -m daemon.control_process``),
-whose GIL is not the loop's.
+Everything else happens in the child (``python -m daemon.control_process``), whose
+GIL is not the loop's: its selectors thread serves the clients (small lines,
+``status``, the motion commands and ``stop``), and everything heavy -- JSON of long
+lines, base64, path validation and precomputation, the store -- happens in the
+child's own worker process (:mod:`daemon.control_worker`), whose GIL is not the
+selectors thread's either.
 
 Messages, child -> loop::
 
@@ -21,9 +24,10 @@ loop -> child::
     ("reply", rid, reply)
     ("snapshot", status, t)                  the loop's status, published at a bounded rate
 
-``prepared`` is ``(file, path_id)``: the child pickles whatever
+``prepared`` is ``(file, path_id)``: the worker pickles whatever
 ``path_validator(cfg)`` returned into ``file`` (a ``.prepared-*`` file in the
-store's directory); the loop unpickles it only when it will accept the path.
+store's directory); the loop unpickles it only when it will accept the path, and
+the worker records it as active only once the loop said so.
 Deadlines are ``time.monotonic()`` values (one clock for both processes).
 """
 
@@ -32,6 +36,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import itertools
+import json
 import os
 import pickle
 import signal
@@ -83,6 +88,26 @@ def discard_prepared(file: str) -> None:
         os.unlink(file)
 
 
+def log_args(log_options: tuple[str, bool | None]) -> list[str]:
+    """The ``--log-level`` / ``--log-json`` arguments of a child process of mowerd."""
+    level, as_json = log_options
+    args = ["--log-level", level]
+    if as_json is not None:
+        args.append("--log-json" if as_json else "--no-log-json")
+    return args
+
+
+def end_child(proc: subprocess.Popen[bytes] | None, timeout_s: float) -> None:
+    """After closing its link: wait for the child to exit (it does on EOF), else kill it."""
+    if proc is None:
+        return
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 # =============================================================================== loop side
 
 
@@ -128,12 +153,9 @@ class ControlLink:
     def start(self, cfg: Any, *, load_active: bool) -> None:
         self._cfg = cfg
         loop_end, child_end = ipc_pair()
-        level, as_json = self._log_options
         argv = [sys.executable, "-m", "daemon.control_process",
                 "--listen-fd", str(self._listener.fileno()),
-                "--ipc-fd", str(child_end.fileno()), "--log-level", level]
-        if as_json is not None:
-            argv.append("--log-json" if as_json else "--no-log-json")
+                "--ipc-fd", str(child_end.fileno()), *log_args(self._log_options)]
         try:
             self._proc = subprocess.Popen(
                 argv, pass_fds=(self._listener.fileno(), child_end.fileno()),
@@ -283,24 +305,25 @@ class ControlLink:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-        if self._proc is not None:
-            try:
-                self._proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait()
+        end_child(self._proc, timeout_s)
 
 
 # =============================================================================== child side
 
 
 class _Plane:
-    """The child: the socket server, the store, and the link to the loop."""
+    """The child: the socket server and its worker process, and the link to the loop.
 
-    def __init__(self, listener: socket.socket, ipc: socket.socket, log: Any):
+    The path store is the worker's (:func:`daemon.control_worker.path_handler`): this
+    process never parses a path, and never imports the store.
+    """
+
+    def __init__(self, listener: socket.socket, ipc: socket.socket, log: Any,
+                 log_options: tuple[str, bool | None]):
         self._listener = listener
         self._ipc = ipc
         self._log = log
+        self._log_options = log_options
         self._send_lock = threading.Lock()
         self._rids = itertools.count(1)
         self._waiting: dict[int, Callable[[dict[str, Any]], None]] = {}
@@ -308,55 +331,51 @@ class _Plane:
         self._status: dict[str, Any] | None = None
         self._status_t = 0.0
         self._first_status = threading.Event()
-        self._store: Any = None
         self._server: Any = None
+        self._worker: Any = None
 
     # --------------------------------------------------------------- start-up and the link
 
     def configure(self, cfg: Any, load_active: bool, *, first: bool) -> None:
-        from daemon.pathstore import PathStore  # imported here: the loop never needs it
+        if not first:  # a reload: the worker re-opens the store, the active path goes again
+            self._server.configure_worker(cfg)
+            if load_active:
+                self._server.ask_worker({"cmd": "prepare_active"}, self._hand_over_prepared)
+            return
+        from daemon.control_socket import ControlServer, request_limit
+        from daemon.control_worker import PATH_COMMANDS, WorkerLink
 
-        store = PathStore.from_config(cfg)
-        store.discard_prepared()
-        self._store = store
-        if first:
-            from daemon.control_socket import ControlServer, request_limit
+        self._worker = WorkerLink("daemon.control_worker:path_handler", cfg,
+                                  commands=PATH_COMMANDS, log=self._log,
+                                  snapshot=self._snapshot, log_options=self._log_options)
+        self._server = ControlServer(
+            cfg.files.control_socket, self._handle, listener=self._listener,
+            max_request_bytes=request_limit(cfg.files.max_upload_bytes),
+            worker=self._worker, discard=self._discard)
+        self._server.start()
+        started = threading.Event()
+        result: list[dict[str, Any]] = []
 
-            self._server = ControlServer(
-                cfg.files.control_socket, self._handle, listener=self._listener,
-                max_request_bytes=request_limit(cfg.files.max_upload_bytes))
-            self._server.start()
-        prepared = self._prepare_active() if load_active else None
-        if first:
-            self._send(("ready", os.getpid(), prepared))
-        elif prepared is not None:  # after a reload: hand the active path over again
-            threading.Thread(target=self._hand_over_prepared, args=(prepared,),
-                             daemon=True).start()
+        def done(data: bytes) -> None:
+            result.append(json.loads(data))
+            started.set()
 
-    def _prepare_active(self) -> Prepared | None:
-        from daemon.pathstore import PathRefusedError
+        # The store's leftovers go first; the active path, if asked, is validated meanwhile.
+        self._server.ask_worker({"cmd": "startup", "load_active": load_active}, done)
+        if not started.wait(START_TIMEOUT_S):
+            raise RuntimeError(f"control worker did not start within {START_TIMEOUT_S:g} s")
+        if not result[0].get("ok"):
+            raise RuntimeError(str(result[0].get("error")))
+        prepared = result[0].get("prepared")
+        self._send(("ready", os.getpid(), tuple(prepared) if prepared else None))
 
-        store = self._store
-        try:
-            path = store.load_active()
-        except PathRefusedError as exc:
-            self._log.warning("active_path_unusable", path_id=store.active_id(),
-                              reason=exc.reason)
-            return None
-        except OSError as exc:
-            self._log.warning("active_path_unreadable", error=str(exc))
-            return None
-        if path is None:
-            return None
-        path_id = store.active_id()
-        assert path_id is not None
-        return store.write_prepared(path), path_id
-
-    def _hand_over_prepared(self, prepared: Prepared) -> None:
-        done = threading.Event()
-        self._call("set_path", prepared, time.monotonic() + 10.0, "reload",
-                   lambda _reply: done.set())
-        done.wait(30.0)
+    def _hand_over_prepared(self, data: bytes) -> None:
+        """After a reload (server thread): the re-validated active path to the loop."""
+        prepared = json.loads(data).get("prepared")
+        if prepared:
+            file, path_id = prepared
+            self._call("set_path", (file, path_id), time.monotonic() + 10.0, "reload",
+                       lambda reply: None if reply.get("ok") else discard_prepared(file))
 
     def run(self) -> None:
         """Read the loop's messages until it closes the link."""
@@ -409,7 +428,15 @@ class _Plane:
 
     # --------------------------------------------------------------- requests
 
+    def _snapshot(self) -> dict[str, Any]:
+        """What the worker needs of the loop's status for a path request."""
+        status = self._status or {}
+        return {"state": status.get("state", "IDLE"), "fix_lat_lon": status.get("fix_lat_lon"),
+                "active_path_id": status.get("active_path_id")}
+
     def _handle(self, request: dict[str, Any], ctx: Any) -> Any:
+        """Server thread: every request but the worker's (``paths``, ``upload``, ``select``);
+        the worker's ``set_path`` for a path that is to become active."""
         from daemon.control_socket import Pending
 
         cmd = request["cmd"]
@@ -419,13 +446,11 @@ class _Plane:
             self._log.debug("control_request", cmd=cmd, uid=peer.uid, gid=peer.gid,
                             pid=peer.pid, ok=reply["ok"], state=reply.get("state"))
             return reply
-        if cmd in ("paths", "upload", "select"):  # the server runs these in its worker
-            reply = self._path_request(request, ctx)
-            level = self._log.debug if cmd == "paths" else self._log.info
-            level("control_request", cmd=cmd, uid=peer.uid, gid=peer.gid, pid=peer.pid,
-                  ok=reply.get("ok"), error=reply.get("error"))
-            return reply
+        who = f"uid={peer.uid} gid={peer.gid} pid={peer.pid}"
         pending = Pending()
+        if cmd == "set_path":
+            self._set_path(request, ctx.deadline, who, pending)
+            return pending
 
         def answer(reply: dict[str, Any]) -> None:
             self._log.info("control_request", cmd=cmd, uid=peer.uid, gid=peer.gid,
@@ -433,61 +458,37 @@ class _Plane:
                            state=reply.get("state"))
             pending.respond(reply)
 
-        rid = self._call("cmd", cmd, ctx.deadline, f"uid={peer.uid} gid={peer.gid} "
-                         f"pid={peer.pid}", answer)
+        rid = self._call("cmd", cmd, ctx.deadline, who, answer)
         if rid is not None:
             pending.on_cancel = lambda: self._send(("cancel", rid))
         return pending
+
+    def _set_path(self, request: dict[str, Any], deadline: float, who: str,
+                  pending: Any) -> None:
+        """The loop decides; the worker then records an accepted path as active (or discards
+        the refused one's file) and words the reply."""
+        file, path_id = request["prepared"]
+
+        def on_reply(reply: dict[str, Any]) -> None:
+            if reply.get("ok") and self._status is not None:  # `paths` names it from now on
+                self._status = {**self._status, "active_path_id": path_id}
+            self._server.ask_worker({"cmd": "settle", "activation": request, "loop": reply},
+                                    lambda data: pending.respond(json.loads(data)))
+
+        self._call("set_path", (file, path_id), deadline, who, on_reply)
+
+    def _discard(self, request: dict[str, Any]) -> None:
+        """A worker's request whose client went away before it could be carried out."""
+        if request.get("cmd") == "set_path":
+            discard_prepared(request["prepared"][0])
 
     def _status_reply(self) -> dict[str, Any]:
         self._first_status.wait(0.5)  # mowerd publishes one before READY=1: start-up only
         if self._status is None:
             return {"ok": False, "error": "no status from the control loop yet"}
-        return {**self._status, "ok": True,
+        control = {**(self._status.get("control") or {}), "worker": self._worker.status()}
+        return {**self._status, "ok": True, "control": control,
                 "status_age_s": round(max(0.0, time.monotonic() - self._status_t), 4)}
-
-    def _path_request(self, request: dict[str, Any], ctx: Any) -> dict[str, Any]:
-        from daemon.pathstore import serve_path_request
-        from daemon.states import MachineState
-
-        status = self._status or {}
-        state = MachineState[status.get("state", "IDLE")]
-        fix = status.get("fix_lat_lon")
-        store = self._store
-        peer = ctx.peer
-
-        def activate(path_id: str, path: Any) -> str | None:
-            return self._activate(store, path_id, path, ctx.deadline,
-                                  f"uid={peer.uid} gid={peer.gid} pid={peer.pid}")
-
-        reply, _ = serve_path_request(
-            store, request, state=state, fix_lat_lon=tuple(fix) if fix else None,
-            following=status.get("active_path_id"), activate=activate,
-            expired=ctx.expired)
-        return reply
-
-    def _activate(self, store: Any, path_id: str, path: Any, deadline: float, peer: str
-                  ) -> str | None:
-        """Hand a validated path to the loop; the store records it only if the loop took it."""
-        file = store.write_prepared(path)
-        done = threading.Event()
-        result: list[dict[str, Any]] = []
-
-        def on_reply(reply: dict[str, Any]) -> None:
-            if reply.get("ok"):
-                store.commit_active(path_id)  # also when the waiter below gave up
-                if self._status is not None:
-                    self._status = {**self._status, "active_path_id": path_id}
-            else:
-                discard_prepared(file)
-            result.append(reply)
-            done.set()
-
-        self._call("set_path", (file, path_id), deadline, peer, on_reply)
-        if not done.wait(max(0.0, deadline - time.monotonic()) + 5.0):
-            return "the control loop did not answer; the path was not made active"
-        reply = result[0]
-        return None if reply.get("ok") else str(reply.get("error"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -510,7 +511,7 @@ def main(argv: list[str] | None = None) -> int:
     if not data:
         return 1
     _, cfg, load_active = pickle.loads(data)
-    plane = _Plane(listener, ipc, log)
+    plane = _Plane(listener, ipc, log, (args.log_level, args.log_json))
     try:
         plane.configure(cfg, load_active, first=True)
     except Exception as exc:  # name it to the loop, which fails its start-up with it

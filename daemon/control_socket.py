@@ -19,8 +19,11 @@ Serving rules (the server runs one selectors loop in its own thread):
 
 * fair: one request in flight per client, clients taken round robin, one line
   each per round, so a client pipelining thousands of lines delays nobody else;
-* heavy work (``heavy_commands`` and every line longer than ``inline_bytes``)
-  runs in one worker thread, so a big parse never holds the selectors loop;
+* heavy work -- every line longer than ``inline_bytes`` and the worker's
+  ``commands`` -- goes to a worker process (``worker``, a
+  :class:`~daemon.control_worker.WorkerLink`) as raw bytes, so no parse,
+  validation or big reply ever holds the selectors loop or its GIL; without a
+  worker everything is handled on the selectors thread;
 * a handler may answer later (``ctx.defer()`` -> :class:`Pending`); a client that
   goes away cancels its deferred request (``Pending.on_cancel``), except a
   ``stop``, which is always carried out;
@@ -38,7 +41,6 @@ import binascii
 import contextlib
 import json
 import os
-import queue
 import select
 import selectors
 import socket
@@ -50,7 +52,10 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from daemon.control_worker import WorkerLink
 
 COMMANDS = ("status", "paths", "upload", "select", "start", "pause", "resume", "stop", "reset")
 REQUEST_MARGIN_BYTES = 4096  # room for the JSON around a base64 upload
@@ -170,7 +175,7 @@ def parse_request(line: bytes) -> dict[str, Any]:
 
 def is_stop_line(line: bytes) -> bool:
     """Cheap pre-check: could this line be a ``stop``?  (Confirmed by parsing.)"""
-    return b"stop" in line and len(line) <= PROBATION_LINE_BYTES
+    return len(line) <= PROBATION_LINE_BYTES and b"stop" in line
 
 
 def _peer_cred(sock: socket.socket) -> PeerCred:
@@ -224,11 +229,21 @@ def _remove_stale_socket(path: Path) -> None:
 
 @dataclass(eq=False)
 class _Slot:
-    """One request of a client, in order; ``reply`` filled when known."""
+    """One request of a client, in order; ``data`` (the reply line) filled when known."""
 
     cmd: str
+    arrival: float = 0.0
     data: bytes | None = None
     pending: Pending | None = None
+    offloaded: bool = False  # with the worker
+    cancelled: bool = False  # its client went away while it was with the worker
+
+
+@dataclass(frozen=True)
+class _Internal:
+    """A job of the server's owner for the worker (``ask_worker``)."""
+
+    done: Callable[[bytes], None]
 
 
 @dataclass(eq=False)
@@ -265,7 +280,8 @@ class ControlServer:
         max_reply_backlog_bytes: int = 16_000_000,
         mode: int = 0o660,
         listener: socket.socket | None = None,
-        heavy_commands: frozenset[str] = frozenset({"paths", "upload", "select"}),
+        worker: WorkerLink | None = None,
+        discard: Callable[[dict[str, Any]], None] = lambda _request: None,
         inline_bytes: int = 65536,
         probation_s: float = 0.5,
         max_probation: int = 16,
@@ -281,7 +297,8 @@ class ControlServer:
         self._mode = mode
         self._listener = listener
         self._owns_socket_file = listener is None
-        self._heavy = heavy_commands
+        self._worker = worker
+        self._discard = discard
         self._inline_bytes = inline_bytes
         self._probation_s = probation_s
         self._max_probation = max_probation
@@ -294,9 +311,8 @@ class ControlServer:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._done: deque[tuple[_Client, _Slot, dict[str, Any]]] = deque()  # other threads
-        self._work: queue.Queue[tuple[_Client, _Slot, bytes, float] | None] = queue.Queue()
+        self._calls: deque[Callable[[], None]] = deque()  # other threads: run on the loop's
         self._thread: threading.Thread | None = None
-        self._worker: threading.Thread | None = None
         self._stop = threading.Event()
         self.counters = {"accepted": 0, "refused_full": 0, "evicted": 0, "expired_idle": 0,
                          "probation_stops": 0, "cancelled": 0}
@@ -309,20 +325,18 @@ class ControlServer:
         self._listener.setblocking(False)
         self._selector.register(self._listener, selectors.EVENT_READ, "accept")
         self._selector.register(self._wake_r, selectors.EVENT_READ, "wake")
-        self._worker = threading.Thread(target=self._work_loop, name="control-work",
-                                        daemon=True)
-        self._worker.start()
+        if self._worker is not None:
+            self._worker.attach(self._selector)
         self._thread = threading.Thread(target=self._run, name="control-socket", daemon=True)
         self._thread.start()
 
     def close(self) -> None:
         self._stop.set()
         self._wake()
-        self._work.put(None)
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         if self._worker is not None:
-            self._worker.join(timeout=5.0)
+            self._worker.close()
         for client in list(self._clients.values()):
             self._drop(client)
         if self._listener is not None:
@@ -345,6 +359,31 @@ class ControlServer:
         with contextlib.suppress(OSError):
             self._wake_w.send(b"x")
 
+    def ask_worker(self, request: dict[str, Any], done: Callable[[bytes], None]) -> None:
+        """Any thread: an internal ``request`` for the worker's handler; ``done(reply line)``
+        is called on the server's thread (keep it short), with an error reply if the worker
+        could not serve it."""
+        self._call_soon(lambda: self._submit_internal(request, done))
+
+    def configure_worker(self, setup: Any) -> None:
+        """Any thread: a new setup for the worker (before its next job)."""
+        assert self._worker is not None
+        worker = self._worker
+        self._call_soon(lambda: worker.configure(setup))
+
+    def _call_soon(self, fn: Callable[[], None]) -> None:
+        self._calls.append(fn)
+        self._wake()
+
+    def _submit_internal(self, request: dict[str, Any], done: Callable[[bytes], None]) -> None:
+        now = self._clock()
+        refusal = "no control worker" if self._worker is None else self._worker.submit(
+            _Internal(done), peer=PeerCred(os.getpid(), os.getuid(), os.getgid()),
+            arrival=now, request=request, deadline=now + MAX_DEADLINE_S,
+            cmd=str(request.get("cmd")))
+        if refusal is not None:
+            done(encode_reply(error_reply(refusal)))
+
     # ------------------------------------------------------------------ the thread
 
     def _run(self) -> None:
@@ -356,11 +395,18 @@ class ControlServer:
                 elif key.data == "wake":
                     with contextlib.suppress(OSError):
                         self._wake_r.recv(4096)
+                elif key.data == "worker":
+                    assert self._worker is not None
+                    self._from_worker(self._worker.on_io(events))
                 else:
                     client = self._clients.get(key.fd)
                     if client is not None:
                         self._guard(client, self._io, client, events)
+            while self._calls:
+                self._calls.popleft()()
             self._complete_deferred()
+            if self._worker is not None:
+                self._worker.tick()
             more = self._round()
             self._expire()
 
@@ -462,9 +508,10 @@ class ControlServer:
             self._want(client)
             return
         for slot in client.slots:
-            if slot.pending is not None and slot.data is None and slot.cmd != "stop":
+            if slot.data is None and (slot.offloaded or (slot.pending is not None
+                                                         and slot.cmd != "stop")):
                 self.counters["cancelled"] += 1
-                slot.pending._cancel()
+                self._cancel(client, slot)
         stops = [(line, t) for line, t in client.lines if is_stop_line(line)]
         client.lines.clear()
         for line, t in stops:
@@ -508,10 +555,10 @@ class ControlServer:
             return
         if client.probation_until is not None and not self._admit(client, line):
             return
-        if len(line) > self._inline_bytes:
-            slot = _Slot("?")
+        if len(line) > self._inline_bytes and self._worker is not None:
+            slot = _Slot("?", arrival)
             client.slots.append(slot)
-            self._work.put((client, slot, line, arrival))
+            self._offload(client, slot, line)
             return
         self._dispatch(client, line, arrival)
 
@@ -552,25 +599,26 @@ class ControlServer:
                      error_reply(f"too many clients (limit {self._max_clients})"))
 
     def _dispatch(self, client: _Client, line: bytes, arrival: float) -> None:
-        slot = _Slot("?")
+        slot = _Slot("?", arrival)
         client.slots.append(slot)
-        reply = self._handle(client, slot, line, arrival, inline=True)
-        if reply is not None:
-            self._fill(client, slot, reply)
-
-    def _handle(self, client: _Client, slot: _Slot, line: bytes, arrival: float, *,
-                inline: bool) -> dict[str, Any] | None:
-        """Parse and hand to the handler; a reply now, or None when it comes later."""
         try:
             request = parse_request(line)
         except ValueError as exc:
-            return error_reply(str(exc))
-        cmd = request["cmd"]
-        slot.cmd = cmd
-        if inline and cmd in self._heavy:
-            self._work.put((client, slot, line, arrival))
-            return None
+            self._fill(client, slot, error_reply(str(exc)))
+            return
+        slot.cmd = request["cmd"]
+        if self._worker is not None and slot.cmd in self._worker.commands:
+            self._offload(client, slot, line)
+            return
         ctx = RequestContext(client.peer, arrival, request_deadline(request, arrival))
+        reply = self._handle(client, slot, request, ctx)
+        if reply is not None:
+            self._fill(client, slot, reply)
+
+    def _handle(self, client: _Client, slot: _Slot, request: dict[str, Any],
+                ctx: RequestContext) -> dict[str, Any] | None:
+        """Hand to the handler; a reply now, or None when it comes later."""
+        cmd = request["cmd"]
         try:
             reply = self._handler(request, ctx)
         except Exception as exc:  # the handler's bug must not take the socket down
@@ -585,18 +633,52 @@ class ControlServer:
             return error_reply(f"internal error in {cmd}: handler reply lacks a boolean 'ok'")
         return reply
 
-    def _work_loop(self) -> None:
-        while True:
-            job = self._work.get()
-            if job is None:
-                return
-            client, slot, line, arrival = job
-            try:
-                reply = self._handle(client, slot, line, arrival, inline=False)
-            except Exception as exc:  # never kill the worker
-                reply = error_reply(f"internal error: {type(exc).__name__}: {exc}")
-            if reply is not None:
-                self._deliver(client, slot, reply)
+    def _offload(self, client: _Client, slot: _Slot, line: bytes) -> None:
+        """The line goes to the worker as it is; its result comes back in _from_worker."""
+        assert self._worker is not None
+        refusal = self._worker.submit((client, slot), peer=client.peer, arrival=slot.arrival,
+                                      line=line, cmd=slot.cmd)
+        if refusal is not None:
+            self._fill(client, slot, error_reply(refusal))
+            return
+        slot.offloaded = True
+
+    def _from_worker(self, results: list[tuple[Any, str, Any]]) -> None:
+        """Results of the worker: reply lines to write, or requests for the handler.
+
+        The request of a client that went away is discarded (``discard``), a stop excepted.
+        """
+        for key, kind, value in results:
+            if isinstance(key, _Internal):
+                key.done(value if kind == "reply" else encode_reply(error_reply(
+                    "internal error: the control worker forwarded an internal request")))
+                continue
+            client, slot = key
+            slot.offloaded = False
+            if kind == "reply":
+                if client.sock.fileno() >= 0:
+                    self._guard(client, self._put, client, slot, value)
+                continue
+            request, deadline = value
+            slot.cmd = str(request.get("cmd"))
+            if (slot.cancelled or client.sock.fileno() < 0) and slot.cmd != "stop":
+                self._guard(client, self._discard, request)
+                if client.sock.fileno() >= 0:
+                    self._guard(client, self._put, client, slot, b"")
+                continue
+            ctx = RequestContext(client.peer, slot.arrival, deadline)
+            reply = self._handle(client, slot, request, ctx)
+            if reply is not None and client.sock.fileno() >= 0:
+                self._guard(client, self._fill, client, slot, reply)
+
+    def _cancel(self, client: _Client, slot: _Slot) -> None:
+        """The client went away: its request is not carried out (a stop excepted)."""
+        if slot.offloaded:
+            assert self._worker is not None
+            slot.cancelled = True
+            self._worker.cancel((client, slot))
+        elif slot.pending is not None and slot.cmd != "stop":
+            slot.pending._cancel()
 
     def _deliver(self, client: _Client, slot: _Slot, reply: dict[str, Any]) -> None:
         """Any thread: a reply is ready; the selectors loop writes it."""
@@ -611,10 +693,14 @@ class ControlServer:
 
     def _fill(self, client: _Client, slot: _Slot, reply: dict[str, Any]) -> None:
         try:
-            slot.data = encode_reply(reply)
+            data = encode_reply(reply)
         except (TypeError, ValueError) as exc:
-            slot.data = encode_reply(error_reply(f"internal error: reply not serialisable: "
-                                                 f"{exc}"))
+            data = encode_reply(error_reply(f"internal error: reply not serialisable: {exc}"))
+        self._put(client, slot, data)
+
+    def _put(self, client: _Client, slot: _Slot, data: bytes) -> None:
+        """A reply line is known; replies go out in the order of the requests."""
+        slot.data = data
         while client.slots and client.slots[0].data is not None:
             client.outbuf += client.slots.popleft().data or b""
         if len(client.outbuf) > self._max_backlog:  # it does not read its replies
@@ -679,8 +765,8 @@ class ControlServer:
     def _drop(self, client: _Client) -> None:
         client.closing = True
         for slot in client.slots:
-            if slot.pending is not None and slot.data is None and slot.cmd != "stop":
-                slot.pending._cancel()
+            if slot.data is None and not slot.cancelled:
+                self._cancel(client, slot)
         fd = client.sock.fileno()
         if fd >= 0:
             self._clients.pop(fd, None)

@@ -253,18 +253,3 @@ def test_probation_expires_with_too_many_clients(server, clock):
     assert reply["ok"] is False and "too many clients (limit 3)" in reply["error"]
     for sock, reader in [*held, (quiet, quiet_reader)]:
         _close(sock, reader)
-
-
-def test_a_long_line_is_parsed_off_the_server_thread(tmp_path):
-    threads: list[str] = []
-
-    def handler(request, _ctx):
-        threads.append(threading.current_thread().name)
-        return {"ok": True}
-
-    with ControlServer(tmp_path / "c.sock", handler, max_request_bytes=1 << 20,
-                       inline_bytes=1000) as srv:
-        send_request(srv.path, {"cmd": "status", "pad": "x" * 5000})
-        send_request(srv.path, {"cmd": "status"})
-        send_request(srv.path, {"cmd": "paths"})
-    assert threads == ["control-work", "control-socket", "control-work"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import socket
 import threading
@@ -177,3 +178,50 @@ def _try_status(sock_path: Path, old_pid: int) -> dict[str, Any] | None:
         return None
     control = status.get("control") or {}
     return status if status.get("ok") and control.get("pid") not in (None, old_pid) else None
+
+
+def _stuck_worker(r: Rig) -> tuple[int, socket.socket, Any]:
+    """The control worker stopped (SIGSTOP) with a ``paths`` request in it, unanswered."""
+    pid = r.ask(cmd="status")["control"]["worker"]["pid"]
+    os.kill(pid, signal.SIGSTOP)
+    sock, reader = _conn(r)
+    sock.sendall(encode_reply({"cmd": "paths"}))
+    _wait("the paths request with the worker",
+          lambda: r.ask(cmd="status")["control"]["worker"]["in_flight"] == 1)
+    return pid, sock, reader
+
+
+def test_a_stop_gets_through_while_the_control_worker_is_stuck(rig: Rig) -> None:
+    """Items 2 and 7: heavy work cannot hold a stop -- not even when it never ends."""
+    r = rig
+    _ready_to_start(r)
+    assert _upload(r, straight_path(30.0))["ok"]
+    assert r.ask(cmd="start")["ok"]
+    _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
+    pid, sock, reader = _stuck_worker(r)
+    try:
+        stop = r.ask(cmd="stop")
+        assert stop["ok"], stop
+        assert stop["state"] != "FOLLOWING"
+        assert not select.select([sock], [], [], 0)[0], "paths answered by a stopped worker"
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    assert json.loads(reader.readline())["ok"]  # and the heavy request completes after
+    reader.close()
+    sock.close()
+
+
+def test_a_killed_control_worker_is_restarted_and_its_request_answered(rig: Rig) -> None:
+    r = rig
+    _ready_to_start(r)
+    pid, sock, reader = _stuck_worker(r)
+    os.kill(pid, signal.SIGKILL)
+    reply = json.loads(reader.readline())
+    assert reply["ok"] is False and "control worker exited" in reply["error"], reply
+    worker = _wait("the restarted worker",
+                   lambda: (w := r.ask(cmd="status")["control"]["worker"])["pid"]
+                   not in (None, pid) and w)
+    assert (worker["starts"], worker["exits"], worker["failed"]) == (2, 1, 1)
+    assert r.ask(cmd="paths")["ok"]
+    reader.close()
+    sock.close()
