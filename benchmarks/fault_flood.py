@@ -266,7 +266,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     def state() -> str:
         return service.core.sm.state.name if service.core is not None else "?"
 
-    wait("a fix", lambda: (s := ask(cmd="status"))["fix_quality"] == 4
+    wait("a fix", lambda: (s := ask(cmd="status")).get("fix_quality") == 4
          and not s["active_conditions"])
     for i in range(40):  # many stored paths for `paths`, some no longer valid
         ask(cmd="upload", data_b64=base64.b64encode(straight_path(5.0 + i, name=f"p{i}"))
@@ -356,6 +356,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "iterations": len(iterations), "refused_starts": refusals,
         "faults": ",".join(faults) or "none", "overruns": status["loop"]["overruns"],
         "control_restarts": status["control"]["starts"] - 1,
+        "worker_restarts": status["control"]["worker"]["starts"] - 1,
         "gnss_junk_bytes": junk.bytes,
     }
 
@@ -413,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         a, b = quiet[key] * scale, loud[key] * scale
         print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
     for key in ("stops", "iterations", "overruns", "refused_starts", "control_restarts",
-                "gnss_junk_bytes", "faults"):
+                "worker_restarts", "gnss_junk_bytes", "faults"):
         print(f"| {key} | {quiet[key]} | {loud[key]} | |")
     ok = (loud["stop_max"] <= 0.1 and loud["iter_max"] * 1e3 < period_ms
           and loud["iter_max"] <= 2 * quiet["iter_max"])
