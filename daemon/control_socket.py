@@ -311,7 +311,7 @@ class ControlServer:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._done: deque[tuple[_Client, _Slot, dict[str, Any]]] = deque()  # other threads
-        self._calls: deque[Callable[[], None]] = deque()  # other threads: run on the loop's
+        self._calls: deque[Callable[[], None]] = deque()  # from other threads, run here
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.counters = {"accepted": 0, "refused_full": 0, "evicted": 0, "expired_idle": 0,
@@ -479,7 +479,8 @@ class ControlServer:
             if end < 0:
                 client.scan_from = len(buf)
                 break
-            line = bytes(buf[:end])
+            with memoryview(buf) as view:  # one copy of a 10 MB line, not two
+                line = view[:end].tobytes()
             del buf[: end + 1]
             client.scan_from = 0
             if line.strip():
