@@ -8,6 +8,8 @@ about order and about what was (never) carried out; waits are bounded conditions
 
 from __future__ import annotations
 
+import base64
+import dataclasses
 import errno
 import json
 import os
@@ -20,9 +22,11 @@ from typing import Any
 
 import pytest
 from test_service_daemon import WAIT_S, _wait
+from test_service_pathstore import AT_ORIGIN, _path_bytes
 
-from daemon.control_socket import ControlServer, Pending
-from daemon.control_worker import WorkerLink
+from daemon.config import Config
+from daemon.control_socket import ControlServer, PeerCred, Pending
+from daemon.control_worker import Forward, WorkerContext, WorkerLink, path_handler
 
 TESTS = Path(__file__).resolve().parent
 HEAVY = frozenset({"paths", "upload", "select"})
@@ -256,3 +260,30 @@ def test_the_queue_to_the_worker_is_bounded_and_counts_its_drops(tmp_path, gate)
         assert busy.reply()["ok"]
         busy.close()
         other.close()
+
+
+def test_the_path_handler_records_active_only_on_the_loops_yes(tmp_path):
+    """mowerd's worker handler: select -> a set_path forward; settle records or discards."""
+    files = dataclasses.replace(Config().files, state_dir=str(tmp_path))
+    handle = path_handler(Config(files=files))
+    ctx = WorkerContext(PeerCred(1, 2, 3), 0.0, float("inf"),
+                        {"state": "IDLE", "fix_lat_lon": list(AT_ORIGIN), "active_path_id": None})
+    store = tmp_path / "paths"
+    forwards = []
+    for length in (20.0, 30.0):
+        upload = {"cmd": "upload", "data_b64": base64.b64encode(_path_bytes(length)).decode(),
+                  "select": True}
+        forward = handle(upload, ctx)
+        assert isinstance(forward, Forward) and forward.request["cmd"] == "set_path"
+        forwards.append(forward.request)
+    (file_a, id_a), (file_b, id_b) = (f["prepared"] for f in forwards)
+    assert os.path.exists(file_a) and not (store / "active").exists()  # nothing recorded yet
+    yes = handle({"cmd": "settle", "activation": forwards[0], "loop": {"ok": True}}, ctx)
+    assert yes["ok"] and yes["path"]["path_id"] == id_a and yes["path"]["active"]
+    assert (store / "active").read_text().strip() == id_a
+    no = handle({"cmd": "settle", "activation": forwards[1],
+                 "loop": {"ok": False, "error": "path change refused: state FOLLOWING"}}, ctx)
+    assert no == {"ok": False, "evicted": [], "error": f"path stored as {id_b} but not made"
+                  " active: path change refused: state FOLLOWING"}
+    assert (store / "active").read_text().strip() == id_a  # unchanged by the refusal
+    assert not os.path.exists(file_b)  # the refused path's hand-over file is gone
