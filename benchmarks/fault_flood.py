@@ -199,6 +199,123 @@ def _max_upload(files: Any) -> tuple[float, float]:
     return length, spacing
 
 
+def _sil_config(tmp: Path, channel: str, pty: Path) -> Any:
+    config = tmp / "mowerd.toml"
+    config.write_text(sil_toml(sil_overrides(
+        tmp, interface="virtual", channel=channel, gnss_port=pty,
+        files={"max_stored_paths": 20}, telemetry={"enabled": False})))
+    return config, load_config(config)
+
+
+def _store_paths(ask: Any, tmp: Path) -> None:
+    """Many stored paths for `paths`, some no longer valid."""
+    for i in range(40):
+        ask(cmd="upload", data_b64=base64.b64encode(straight_path(5.0 + i, name=f"p{i}"))
+            .decode())
+    for i in range(5):
+        bad = tmp / "state" / "paths" / f"{i:016x}.json"
+        bad.write_bytes(b"{not a path")
+
+
+def _start_flood(sock_path: str, cfg: Any, stop: Any) -> list[Any]:
+    ctx = mp.get_context("spawn")
+    procs = []
+    for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
+                          (flood_upload, _max_upload(cfg.files)), (flood_paths, ()),
+                          (flood_big_lines, ())):
+        proc = ctx.Process(target=target, args=(sock_path, stop, *extra), daemon=True)
+        proc.start()
+        procs.append(proc)
+    return procs
+
+
+def _end_flood(procs: list[Any], stop: Any) -> None:
+    stop.set()
+    for proc in procs:
+        proc.join(10.0)
+        if proc.is_alive():
+            proc.kill()
+
+
+def control_run(flood: bool, args: argparse.Namespace) -> dict[str, Any]:
+    """``--control-only``: the control process alone, this script playing the loop's end of
+    its link (polling every 0.5 ms, answering at once).  A stop every 0.5 s from a new
+    connection; its latency is from the client's send to the loop end's receipt."""
+    from daemon.control_process import ControlLink
+    from daemon.control_socket import bind_control_socket
+    from daemon.logs import get_logger
+
+    tmp = Path(tempfile.mkdtemp(prefix="mowerd-control-flood-"))
+    _, cfg = _sil_config(tmp, "unused", tmp / "unused.pty")
+    (tmp / "state" / "paths").mkdir(parents=True, exist_ok=True)
+    link = ControlLink(bind_control_socket(cfg.files.control_socket),
+                       log=get_logger("fault_flood"))
+    link.start(cfg, load_active=False)
+    link.wait_ready()
+    status = {"ok": True, "state": "IDLE", "fix_lat_lon": None, "active_path_id": None,
+              "control": {}}
+    seen: list[float] = []
+    done = threading.Event()
+
+    def loop_end() -> None:
+        next_publish = 0.0
+        while not done.is_set():
+            now = time.monotonic()
+            for request in link.poll(now):
+                if request.arg == "stop":
+                    seen.append(time.monotonic())
+                link.reply(request.rid, {"ok": True, "state": "IDLE"})
+            if now >= next_publish:
+                link.publish(status, now)
+                next_publish = now + 0.1
+            link.flush()
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=loop_end, daemon=True)
+    thread.start()
+    sock_path = str(cfg.files.control_socket)
+
+    def ask(**request: Any) -> dict[str, Any]:
+        return send_request(sock_path, request, timeout_s=30.0)
+
+    while not ask(cmd="status")["ok"]:
+        time.sleep(0.05)
+    _store_paths(ask, tmp)
+    stop_flood = mp.get_context("spawn").Event()
+    procs = _start_flood(sock_path, cfg, stop_flood) if flood else []
+    time.sleep(2.0 if flood else 0.0)
+    latencies: list[float] = []
+    start = time.monotonic()
+    while time.monotonic() - start < args.window:
+        before = len(seen)
+        with _connect(sock_path) as sock:
+            sock.settimeout(30.0)
+            t_send = time.monotonic()
+            sock.sendall(b'{"cmd":"stop"}\n')
+            with sock.makefile("rb") as reader:
+                reader.readline()
+        if len(seen) > before:
+            latencies.append(seen[before] - t_send)
+        time.sleep(0.5)
+    _end_flood(procs, stop_flood)  # first: with the table full a status is refused
+    worker = ask(cmd="status").get("control", {}).get("worker")
+    cpu = sum(_cpu_s(pid) for pid in (link.pid, worker and worker["pid"]) if pid)
+    done.set()
+    thread.join(5.0)
+    link.close()
+    return {"stop_max": max(latencies, default=math.nan),
+            "stop_p99": _pct(sorted(latencies), 0.99),
+            "stop_p50": _pct(sorted(latencies), 0.5), "stops": len(latencies),
+            "worker_jobs": worker["jobs"] if worker else "-",
+            "control_cpu_s": round(cpu, 2)}
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="mowerd-flood-"))
     channel = f"flood-{uuid.uuid4().hex}"
@@ -227,11 +344,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     plant.start()
     while not pty.exists():
         time.sleep(0.01)
-    config = tmp / "mowerd.toml"
-    config.write_text(sil_toml(sil_overrides(
-        tmp, interface="virtual", channel=channel, gnss_port=pty,
-        files={"max_stored_paths": 20}, telemetry={"enabled": False})))
-    cfg = load_config(config)
+    config, cfg = _sil_config(tmp, channel, pty)
     service = Service(cfg, config_path=str(config))
     thread = threading.Thread(target=lambda: run(cfg, service=service), daemon=True)
     thread.start()
@@ -266,28 +379,15 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     def state() -> str:
         return service.core.sm.state.name if service.core is not None else "?"
 
-    wait("a fix", lambda: (s := ask(cmd="status")).get("fix_quality") == 4
+    wait("a fix", lambda: (s := ask(cmd="status"))["fix_quality"] == 4
          and not s["active_conditions"])
-    for i in range(40):  # many stored paths for `paths`, some no longer valid
-        ask(cmd="upload", data_b64=base64.b64encode(straight_path(5.0 + i, name=f"p{i}"))
-            .decode())
-    for i in range(5):
-        bad = tmp / "state" / "paths" / f"{i:016x}.json"
-        bad.write_bytes(b"{not a path")
+    _store_paths(ask, tmp)
     assert ask(cmd="upload", data_b64=base64.b64encode(straight_path(60.0)).decode(),
                select=True)["ok"]
 
     stop_flood = mp.get_context("spawn").Event()
-    procs = []
+    procs = _start_flood(sock_path, cfg, stop_flood) if flood else []
     if flood:
-        upload = _max_upload(cfg.files)
-        ctx = mp.get_context("spawn")
-        for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
-                              (flood_upload, upload), (flood_paths, ()),
-                              (flood_big_lines, ())):
-            proc = ctx.Process(target=target, args=(sock_path, stop_flood, *extra), daemon=True)
-            proc.start()
-            procs.append(proc)
         junk.on = True
         time.sleep(2.0)  # the flood is under way before measuring
     latencies: list[float] = []
@@ -333,12 +433,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     stamps = [t for t, _ in list(sent)[sent_before:]]
     window_pings = [pings[pings_before - 1] if pings_before else window_start,
                     *pings[pings_before:], window_end]
-    stop_flood.set()
+    _end_flood(procs, stop_flood)
     junk.on = False
-    for proc in procs:
-        proc.join(10.0)
-        if proc.is_alive():
-            proc.kill()
     status = ask(cmd="status")
     service.flags.stop = True
     thread.join(30.0)
@@ -389,11 +485,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="junk mixed into the GNSS line during the flood (rtcm: \\xd3\\x03...)")
     ap.add_argument("--flood-nice", type=int, default=FLOOD_NICE,
                     help="niceness of the flooding clients (0: the same as mowerd)")
+    ap.add_argument("--control-only", action="store_true",
+                    help="the control process alone, this script playing the loop's end:"
+                    " the stop latency to the loop's end of the link, a stop every 0.5 s")
     args = ap.parse_args(argv)
     os.environ["MOWERD_FLOOD_NICE"] = str(args.flood_nice)  # for the spawned clients
     from daemon.logs import configure_logging
 
     configure_logging("warning", True)
+    if args.control_only:
+        return control_main(args)
     junk = GnssJunk(args.gnss_junk)
     quiet = one_run(False, args, junk)
     loud = one_run(True, args, junk)
@@ -420,6 +521,24 @@ def main(argv: list[str] | None = None) -> int:
           and loud["iter_max"] <= 2 * quiet["iter_max"])
     print(f"\ntargets (stop <= 100 ms in the flood; longest iteration < the period and <= 2x "
           f"the no-flood run): {'met' if ok else 'NOT met'}")
+    return 0
+
+
+def control_main(args: argparse.Namespace) -> int:
+    quiet = control_run(False, args)
+    loud = control_run(True, args)
+    print(f"mowerd control plane under the flood, {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f}; {args.window:g} s window per run, a stop every 0.5 s;"
+          f" flooding clients at nice {args.flood_nice}\n")
+    print("| figure | no flood | flood | flood / no flood |")
+    print("|---|---:|---:|---:|")
+    for label, key in (("stop to the loop's end max ms", "stop_max"),
+                       ("stop to the loop's end p99 ms", "stop_p99"),
+                       ("stop to the loop's end p50 ms", "stop_p50")):
+        a, b = quiet[key] * 1e3, loud[key] * 1e3
+        print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
+    for key in ("stops", "worker_jobs", "control_cpu_s"):
+        print(f"| {key} | {quiet[key]} | {loud[key]} | |")
     return 0
 
 

@@ -330,7 +330,8 @@ class _Plane:
         self._wait_lock = threading.Lock()
         self._status: dict[str, Any] | None = None
         self._status_t = 0.0
-        self._first_status = threading.Event()
+        self._status_lock = threading.Lock()
+        self._status_waiting: list[Any] = []  # Pendings of status requests before the first
         self._server: Any = None
         self._worker: Any = None
 
@@ -396,8 +397,11 @@ class _Plane:
                 if on_reply is not None:
                     on_reply(message[2])
             elif kind == "snapshot":
-                self._status, self._status_t = message[1], message[2]
-                self._first_status.set()
+                with self._status_lock:
+                    self._status, self._status_t = message[1], message[2]
+                    waiting, self._status_waiting = self._status_waiting, []
+                for pending in waiting:
+                    pending.respond(self._status_reply())
             elif kind == "config":
                 self.configure(message[1], message[2], first=False)
 
@@ -442,6 +446,11 @@ class _Plane:
         cmd = request["cmd"]
         peer = ctx.peer
         if cmd == "status":
+            with self._status_lock:
+                if self._status is None:  # start-up: answered with mowerd's first status
+                    pending = Pending()
+                    self._status_waiting.append(pending)
+                    return pending
             reply = self._status_reply()
             self._log.debug("control_request", cmd=cmd, uid=peer.uid, gid=peer.gid,
                             pid=peer.pid, ok=reply["ok"], state=reply.get("state"))
@@ -483,11 +492,10 @@ class _Plane:
             discard_prepared(request["prepared"][0])
 
     def _status_reply(self) -> dict[str, Any]:
-        self._first_status.wait(0.5)  # mowerd publishes one before READY=1: start-up only
-        if self._status is None:
-            return {"ok": False, "error": "no status from the control loop yet"}
-        control = {**(self._status.get("control") or {}), "worker": self._worker.status()}
-        return {**self._status, "ok": True, "control": control,
+        status = self._status
+        assert status is not None
+        control = {**(status.get("control") or {}), "worker": self._worker.status()}
+        return {**status, "ok": True, "control": control,
                 "status_age_s": round(max(0.0, time.monotonic() - self._status_t), 4)}
 
 
