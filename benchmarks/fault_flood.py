@@ -10,7 +10,8 @@ GIL) hammer the control socket for the whole window:
 * a client pipelining ``status`` lines (and reading the replies),
 * slow clients (requests sent, replies read a line per second),
 * 8 clients dribbling one byte per second (the idle limit counts from the last line),
-* maximal legal uploads (``files.max_upload_bytes``) back to back,
+* the largest legal uploads back to back (a straight row across 95 % of the working
+  area at the closest point spacing allowed, within ``files.max_upload_bytes``),
 * ``paths`` with many stored paths (valid and invalid ones),
 * 10 MB lines: junk, and valid JSON padded to 10 MB,
 
@@ -47,25 +48,14 @@ import uuid
 from collections import deque
 from pathlib import Path
 from typing import Any
-from unittest import mock
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from vcan.silproc import (  # noqa: E402
-    PLANT_GEO_ORIGIN,
-    sil_overrides,
-    sil_toml,
-    straight_path,
-)
+from vcan.silproc import sil_overrides, sil_toml, straight_path  # noqa: E402
 
 from daemon.config import load_config  # noqa: E402
-from daemon.config_reference import EXAMPLES  # noqa: E402
 from daemon.control_socket import send_request  # noqa: E402
-from daemon.pathfile import dump_path  # noqa: E402
-from daemon.refpath import ReferencePath  # noqa: E402
 from daemon.service import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
 from hil.plant import wires  # noqa: E402
@@ -76,8 +66,6 @@ TRACK_CMD = 0x100
 LINE_RATE_BPS = 115200 // 10  # bytes per second of a 115200-baud serial line
 BIG_LINE = 10_000_000
 FLOOD_NICE = 0  # the flooding clients' niceness (--flood-nice); 0: level with mowerd
-# as on the mower: the field example's loop.realtime_priority
-REALTIME_PRIORITY = EXAMPLES["field-g33.toml"].values["loop.realtime_priority"][0]
 
 
 # ------------------------------------------------------------------ flood processes
@@ -132,8 +120,9 @@ def flood_dribble(path: str, stop: Any) -> None:
     _until(stop, once)
 
 
-def flood_upload(path: str, stop: Any, laps: float) -> None:
-    bodies = [base64.b64encode(circuit_path(laps, name=f"max-{n}")) for n in range(3)]
+def flood_upload(path: str, stop: Any, length_m: float, spacing_m: float) -> None:
+    bodies = [base64.b64encode(straight_path(length_m, name=f"max-{n}", spacing_m=spacing_m))
+              for n in range(3)]
     n = 0
 
     def once() -> None:
@@ -187,7 +176,7 @@ class GnssJunk:
                 original(pty, junk.make(n))
                 junk.bytes += n
 
-        mock.patch.object(wires.NmeaPty, "write", write).start()  # for the rest of the run
+        wires.NmeaPty.write = write  # type: ignore[method-assign]
 
     def make(self, n: int) -> bytes:
         if self.kind == "rtcm":
@@ -196,30 +185,135 @@ class GnssJunk:
         return raw.replace(b"\xd3", b"\x00").replace(b"$", b"#")  # random, not RTCM-framed
 
 
-CIRCUIT_RADIUS_M = 300.0  # laps of a circle that stays well inside files.working_radius_m
+def _max_upload(files: Any) -> tuple[float, float]:
+    """(length, spacing) of the largest legal straight path: it spans 95 % of the working
+    area's radius, with points as close as allowed, unless that file would exceed ~97 % of
+    the upload limit (then further apart)."""
+    length = 0.95 * files.working_radius_m
+    spacing = files.min_point_spacing_m * 1.001  # rounding must not bring two closer
+    for _ in range(3):  # the digits per point vary with the spacing: converge on it
+        size = len(straight_path(length, name="max-0", spacing_m=spacing))
+        if size <= files.max_upload_bytes * 0.97:
+            break
+        spacing *= size / (files.max_upload_bytes * 0.97)
+    return length, spacing
 
 
-def circuit_path(laps: float, *, name: str, spacing_m: float = 0.25) -> bytes:
-    """A legal path file: ``laps`` counter-clockwise laps of a circle of CIRCUIT_RADIUS_M
-    through the origin (centre 300 m north), a point every ``spacing_m``."""
-    r = CIRCUIT_RADIUS_M
-    s = np.arange(0.0, laps * 2 * math.pi * r, spacing_m)
-    a = s / r  # angle turned since the start, heading east at the origin
-    n = len(s)
-    path = ReferencePath(x=r * np.sin(a), y=r - r * np.cos(a),
-                         heading=np.arctan2(np.sin(a), np.cos(a)),
-                         curvature=np.full(n, 1.0 / r), s=s, speed=np.full(n, 0.5),
-                         kind=("curve",) * n, origin=PLANT_GEO_ORIGIN,
-                         planner={"name": "fault-flood"}, path_id=name)
-    return dump_path(path)
+def _sil_config(tmp: Path, channel: str, pty: Path) -> Any:
+    config = tmp / "mowerd.toml"
+    config.write_text(sil_toml(sil_overrides(
+        tmp, interface="virtual", channel=channel, gnss_port=pty,
+        files={"max_stored_paths": 20}, telemetry={"enabled": False})))
+    return config, load_config(config)
 
 
-def _max_upload_laps(limit: int) -> float:
-    """The laps of :func:`circuit_path` whose file is ~97 % of ``limit``."""
-    laps = 1.0
-    for _ in range(3):  # the digits per point grow with the length: converge on it
-        laps = laps * limit * 0.97 / len(circuit_path(laps, name="max-0"))
-    return laps
+def _store_paths(ask: Any, tmp: Path) -> None:
+    """Many stored paths for `paths`, some no longer valid."""
+    for i in range(40):
+        ask(cmd="upload", data_b64=base64.b64encode(straight_path(5.0 + i, name=f"p{i}"))
+            .decode())
+    for i in range(5):
+        bad = tmp / "state" / "paths" / f"{i:016x}.json"
+        bad.write_bytes(b"{not a path")
+
+
+def _start_flood(sock_path: str, cfg: Any, stop: Any) -> list[Any]:
+    ctx = mp.get_context("spawn")
+    procs = []
+    for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
+                          (flood_upload, _max_upload(cfg.files)), (flood_paths, ()),
+                          (flood_big_lines, ())):
+        proc = ctx.Process(target=target, args=(sock_path, stop, *extra), daemon=True)
+        proc.start()
+        procs.append(proc)
+    return procs
+
+
+def _end_flood(procs: list[Any], stop: Any) -> None:
+    stop.set()
+    for proc in procs:
+        proc.join(10.0)
+        if proc.is_alive():
+            proc.kill()
+
+
+def control_run(flood: bool, args: argparse.Namespace) -> dict[str, Any]:
+    """``--control-only``: the control process alone, this script playing the loop's end of
+    its link (polling every 0.5 ms, answering at once).  A stop every 0.5 s from a new
+    connection; its latency is from the client's send to the loop end's receipt."""
+    from daemon.control_process import ControlLink
+    from daemon.control_socket import bind_control_socket
+    from daemon.logs import get_logger
+
+    tmp = Path(tempfile.mkdtemp(prefix="mowerd-control-flood-"))
+    _, cfg = _sil_config(tmp, "unused", tmp / "unused.pty")
+    (tmp / "state" / "paths").mkdir(parents=True, exist_ok=True)
+    link = ControlLink(bind_control_socket(cfg.files.control_socket),
+                       log=get_logger("fault_flood"))
+    link.start(cfg, load_active=False)
+    link.wait_ready()
+    status = {"ok": True, "state": "IDLE", "fix_lat_lon": None, "active_path_id": None,
+              "control": {}}
+    seen: list[float] = []
+    done = threading.Event()
+
+    def loop_end() -> None:
+        next_publish = 0.0
+        while not done.is_set():
+            now = time.monotonic()
+            for request in link.poll(now):
+                if request.arg == "stop":
+                    seen.append(time.monotonic())
+                link.reply(request.rid, {"ok": True, "state": "IDLE"})
+            if now >= next_publish:
+                link.publish(status, now)
+                next_publish = now + 0.1
+            link.flush()
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=loop_end, daemon=True)
+    thread.start()
+    sock_path = str(cfg.files.control_socket)
+
+    def ask(**request: Any) -> dict[str, Any]:
+        return send_request(sock_path, request, timeout_s=30.0)
+
+    while not ask(cmd="status")["ok"]:
+        time.sleep(0.05)
+    _store_paths(ask, tmp)
+    stop_flood = mp.get_context("spawn").Event()
+    procs = _start_flood(sock_path, cfg, stop_flood) if flood else []
+    time.sleep(2.0 if flood else 0.0)
+    latencies: list[float] = []
+    start = time.monotonic()
+    while time.monotonic() - start < args.window:
+        before = len(seen)
+        with _connect(sock_path) as sock:
+            sock.settimeout(30.0)
+            t_send = time.monotonic()
+            sock.sendall(b'{"cmd":"stop"}\n')
+            with sock.makefile("rb") as reader:
+                reader.readline()
+        if len(seen) > before:
+            latencies.append(seen[before] - t_send)
+        time.sleep(0.5)
+    _end_flood(procs, stop_flood)  # first: with the table full a status is refused
+    worker = ask(cmd="status").get("control", {}).get("worker")
+    cpu = sum(_cpu_s(pid) for pid in (link.pid, worker and worker["pid"]) if pid)
+    done.set()
+    thread.join(5.0)
+    link.close()
+    return {"stop_max": max(latencies, default=math.nan),
+            "stop_p99": _pct(sorted(latencies), 0.99),
+            "stop_p50": _pct(sorted(latencies), 0.5), "stops": len(latencies),
+            "worker_jobs": worker["jobs"] if worker else "-",
+            "control_cpu_s": round(cpu, 2)}
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
@@ -250,12 +344,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     plant.start()
     while not pty.exists():
         time.sleep(0.01)
-    config = tmp / "mowerd.toml"
-    config.write_text(sil_toml(sil_overrides(
-        tmp, interface="virtual", channel=channel, gnss_port=pty,
-        files={"max_stored_paths": 20}, telemetry={"enabled": False},
-        loop={"realtime_priority": args.realtime_priority})))
-    cfg = load_config(config)
+    config, cfg = _sil_config(tmp, channel, pty)
     service = Service(cfg, config_path=str(config))
     thread = threading.Thread(target=lambda: run(cfg, service=service), daemon=True)
     thread.start()
@@ -272,7 +361,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             sent.append((time.monotonic(), bytes(msg.data)))
         return ok
 
-    mock.patch.object(bus, "send", send).start()  # for the rest of the run
+    bus.send = send  # type: ignore[method-assign]
 
     def ask(**request: Any) -> dict[str, Any]:
         return send_request(sock_path, request, timeout_s=10.0)
@@ -290,32 +379,15 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     def state() -> str:
         return service.core.sm.state.name if service.core is not None else "?"
 
-    def latched_fault() -> str:
-        code = service.core.sm.fault_code if service.core is not None else None
-        return code.name if code is not None else "?"
-
     wait("a fix", lambda: (s := ask(cmd="status"))["fix_quality"] == 4
          and not s["active_conditions"])
-    for i in range(40):  # many stored paths for `paths`, some no longer valid
-        ask(cmd="upload", data_b64=base64.b64encode(straight_path(5.0 + i, name=f"p{i}"))
-            .decode())
-    for i in range(5):
-        bad = tmp / "state" / "paths" / f"{i:016x}.json"
-        bad.write_bytes(b"{not a path")
+    _store_paths(ask, tmp)
     assert ask(cmd="upload", data_b64=base64.b64encode(straight_path(60.0)).decode(),
                select=True)["ok"]
 
     stop_flood = mp.get_context("spawn").Event()
-    procs = []
+    procs = _start_flood(sock_path, cfg, stop_flood) if flood else []
     if flood:
-        upload = _max_upload_laps(cfg.files.max_upload_bytes)
-        ctx = mp.get_context("spawn")
-        for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
-                              (flood_upload, (upload,)), (flood_paths, ()),
-                              (flood_big_lines, ())):
-            proc = ctx.Process(target=target, args=(sock_path, stop_flood, *extra), daemon=True)
-            proc.start()
-            procs.append(proc)
         junk.on = True
         time.sleep(2.0)  # the flood is under way before measuring
     latencies: list[float] = []
@@ -336,7 +408,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             continue
         wait("FOLLOWING", lambda: state() in ("FOLLOWING", "FAULT"))
         if state() == "FAULT":  # e.g. an input timeout: named in the table, then reset
-            faults.append(latched_fault())
+            faults.append(service.core.sm.fault_code.name)
             ask(cmd="reset")
             continue
         time.sleep(args.cycle)
@@ -347,12 +419,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             with sock.makefile("rb") as reader:
                 stop_reply = json.loads(reader.readline())
         if not stop_reply["ok"] and state() == "FAULT":  # faulted before the stop: no sample
-            faults.append(latched_fault())
+            faults.append(service.core.sm.fault_code.name)
             ask(cmd="reset")
             continue
         wait("the stop", lambda: state() not in ("ARMED", "FOLLOWING", "PAUSED"))
         if state() == "FAULT":
-            faults.append(latched_fault())
+            faults.append(service.core.sm.fault_code.name)
             ask(cmd="reset")
         frames = list(sent)[mark - 1:]
         latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)
@@ -361,12 +433,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     stamps = [t for t, _ in list(sent)[sent_before:]]
     window_pings = [pings[pings_before - 1] if pings_before else window_start,
                     *pings[pings_before:], window_end]
-    stop_flood.set()
+    _end_flood(procs, stop_flood)
     junk.on = False
-    for proc in procs:
-        proc.join(10.0)
-        if proc.is_alive():
-            proc.kill()
     status = ask(cmd="status")
     service.flags.stop = True
     thread.join(30.0)
@@ -384,13 +452,9 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "iterations": len(iterations), "refused_starts": refusals,
         "faults": ",".join(faults) or "none", "overruns": status["loop"]["overruns"],
         "control_restarts": status["control"]["starts"] - 1,
+        "worker_restarts": status["control"]["worker"]["starts"] - 1,
         "gnss_junk_bytes": junk.bytes,
-        "scheduling": _scheduling(status["loop"]["scheduling"]),
     }
-
-
-def _scheduling(s: dict[str, Any]) -> str:
-    return f"{s['policy']} {s['priority']}" + (f" ({s['error']})" if s["error"] else "")
 
 
 def _stop_latency(frames: list[tuple[float, bytes]], t_send: float, db: Any,
@@ -421,14 +485,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="junk mixed into the GNSS line during the flood (rtcm: \\xd3\\x03...)")
     ap.add_argument("--flood-nice", type=int, default=FLOOD_NICE,
                     help="niceness of the flooding clients (0: the same as mowerd)")
-    ap.add_argument("--realtime-priority", type=int, default=REALTIME_PRIORITY,
-                    help="loop.realtime_priority of the service (0: normal scheduling; the "
-                         "default is the field example's)")
+    ap.add_argument("--control-only", action="store_true",
+                    help="the control process alone, this script playing the loop's end:"
+                    " the stop latency to the loop's end of the link, a stop every 0.5 s")
     args = ap.parse_args(argv)
     os.environ["MOWERD_FLOOD_NICE"] = str(args.flood_nice)  # for the spawned clients
     from daemon.logs import configure_logging
 
     configure_logging("warning", True)
+    if args.control_only:
+        return control_main(args)
     junk = GnssJunk(args.gnss_junk)
     quiet = one_run(False, args, junk)
     loud = one_run(True, args, junk)
@@ -436,7 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mowerd fault-and-flood benchmark, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f}; {args.window:g} s window per run, a stop every "
           f"{args.cycle:g} s; GNSS junk: {args.gnss_junk} at {LINE_RATE_BPS} B/s; flooding "
-          f"clients at nice {args.flood_nice}; loop scheduling {quiet['scheduling']}\n")
+          f"clients at nice {args.flood_nice}\n")
     print("| figure | no flood | flood | flood / no flood |")
     print("|---|---:|---:|---:|")
     rows = [("longest loop iteration ms", "iter_max", 1e3),
@@ -449,12 +515,30 @@ def main(argv: list[str] | None = None) -> int:
         a, b = quiet[key] * scale, loud[key] * scale
         print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
     for key in ("stops", "iterations", "overruns", "refused_starts", "control_restarts",
-                "gnss_junk_bytes", "faults"):
+                "worker_restarts", "gnss_junk_bytes", "faults"):
         print(f"| {key} | {quiet[key]} | {loud[key]} | |")
     ok = (loud["stop_max"] <= 0.1 and loud["iter_max"] * 1e3 < period_ms
           and loud["iter_max"] <= 2 * quiet["iter_max"])
     print(f"\ntargets (stop <= 100 ms in the flood; longest iteration < the period and <= 2x "
           f"the no-flood run): {'met' if ok else 'NOT met'}")
+    return 0
+
+
+def control_main(args: argparse.Namespace) -> int:
+    quiet = control_run(False, args)
+    loud = control_run(True, args)
+    print(f"mowerd control plane under the flood, {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f}; {args.window:g} s window per run, a stop every 0.5 s;"
+          f" flooding clients at nice {args.flood_nice}\n")
+    print("| figure | no flood | flood | flood / no flood |")
+    print("|---|---:|---:|---:|")
+    for label, key in (("stop to the loop's end max ms", "stop_max"),
+                       ("stop to the loop's end p99 ms", "stop_p99"),
+                       ("stop to the loop's end p50 ms", "stop_p50")):
+        a, b = quiet[key] * 1e3, loud[key] * 1e3
+        print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
+    for key in ("stops", "worker_jobs", "control_cpu_s"):
+        print(f"| {key} | {quiet[key]} | {loud[key]} | |")
     return 0
 
 
