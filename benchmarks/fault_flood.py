@@ -76,8 +76,10 @@ TRACK_CMD = 0x100
 LINE_RATE_BPS = 115200 // 10  # bytes per second of a 115200-baud serial line
 BIG_LINE = 10_000_000
 FLOOD_NICE = 0  # the flooding clients' niceness (--flood-nice); 0: level with mowerd
-# as on the mower: the field example's loop.realtime_priority
-REALTIME_PRIORITY = EXAMPLES["field-g33.toml"].values["loop.realtime_priority"][0]
+# as on the mower: the field example's loop scheduling
+FIELD = EXAMPLES["field-g33.toml"].values
+REALTIME_PRIORITY = FIELD["loop.realtime_priority"][0]
+GIL_SWITCH_INTERVAL_S = FIELD["loop.gil_switch_interval_s"][0]
 
 
 # ------------------------------------------------------------------ flood processes
@@ -222,6 +224,16 @@ def _max_upload_laps(limit: int) -> float:
     return laps
 
 
+def _as_hardware(loop_priority: int, *plant_args: Any) -> None:
+    """The plant thread: the machine's hardware, which shares the loop's GIL only because
+    python-can's ``virtual`` bus is in-process.  With a real-time loop it runs SCHED_FIFO
+    one below it: a plant thread preempted by the flood while it holds the GIL would
+    delay the loop, which the mower's motor controller and receiver never do."""
+    if loop_priority > 1:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority - 1))
+    run_plant(*plant_args)
+
+
 def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="mowerd-flood-"))
     channel = f"flood-{uuid.uuid4().hex}"
@@ -245,8 +257,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     plant_args = build_parser().parse_args([
         "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty),
         "--hdt", "--seed", "5"])
-    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), plant_stop),
-                             daemon=True)
+    plant = threading.Thread(target=_as_hardware, args=(args.realtime_priority, plant_args,
+                                                        queue.Queue(), plant_stop), daemon=True)
     plant.start()
     while not pty.exists():
         time.sleep(0.01)
@@ -254,7 +266,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     config.write_text(sil_toml(sil_overrides(
         tmp, interface="virtual", channel=channel, gnss_port=pty,
         files={"max_stored_paths": 20}, telemetry={"enabled": False},
-        loop={"realtime_priority": args.realtime_priority})))
+        loop={"realtime_priority": args.realtime_priority,
+              "gil_switch_interval_s": args.gil_switch_interval})))
     cfg = load_config(config)
     service = Service(cfg, config_path=str(config))
     thread = threading.Thread(target=lambda: run(cfg, service=service), daemon=True)
@@ -424,6 +437,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime-priority", type=int, default=REALTIME_PRIORITY,
                     help="loop.realtime_priority of the service (0: normal scheduling; the "
                          "default is the field example's)")
+    ap.add_argument("--gil-switch-interval", type=float, default=GIL_SWITCH_INTERVAL_S,
+                    help="loop.gil_switch_interval_s of the service (default: the field "
+                         "example's)")
     args = ap.parse_args(argv)
     os.environ["MOWERD_FLOOD_NICE"] = str(args.flood_nice)  # for the spawned clients
     from daemon.logs import configure_logging
@@ -436,7 +452,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mowerd fault-and-flood benchmark, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f}; {args.window:g} s window per run, a stop every "
           f"{args.cycle:g} s; GNSS junk: {args.gnss_junk} at {LINE_RATE_BPS} B/s; flooding "
-          f"clients at nice {args.flood_nice}; loop scheduling {quiet['scheduling']}\n")
+          f"clients at nice {args.flood_nice}; loop scheduling {quiet['scheduling']}, GIL switch "
+          f"interval {args.gil_switch_interval * 1e3:g} ms\n")
     print("| figure | no flood | flood | flood / no flood |")
     print("|---|---:|---:|---:|")
     rows = [("longest loop iteration ms", "iter_max", 1e3),

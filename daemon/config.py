@@ -116,6 +116,9 @@ class LoopConfig:
     realtime_priority: int = setting(0, "SCHED_FIFO priority of the loop thread (0: normal "
                                      "scheduling); the unit grants it with LimitRTPRIO=",
                                      lo=0, hi=99)
+    gil_switch_interval_s: float = setting(
+        0.005, "longest another thread of mowerd's process keeps the GIL once the loop "
+        "waits for it (sys.setswitchinterval; Python's default 0.005)", lo=0.0005, hi=0.05)
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,7 @@ EXAMPLES: dict[str, Example] = {
             "control.max_yaw_rate_rps": (0.2, "Table 4: omega"),
             "control.speed_mps": (1.0, "mowing speed; leaves track-speed headroom for steering"),
             "loop.realtime_priority": (20, "the unit's LimitRTPRIO=20 grants it"),
+            "loop.gil_switch_interval_s": (0.001, "the loop waits at most ~1 ms for the GIL"),
             "gnss.port": ("/dev/ttyACM0", "u-blox style USB CDC receiver"),
             "can.interface": ("socketcan", "the mower's SocketCAN interface"),
             "can.channel": ("can0", "brought up by systemd-networkd at 500 kbit/s"),

@@ -35,6 +35,7 @@ import math
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -248,9 +249,11 @@ class Service:
     # ------------------------------------------------------------------ the loop
 
     def _schedule(self, cfg: Config) -> None:
-        """The loop thread's scheduling per ``loop.realtime_priority``; a refusal is logged
-        (and shown in ``status``), and the loop runs on at normal priority."""
+        """The loop thread's scheduling per ``loop.realtime_priority`` and the process's GIL
+        switch interval; a refusal is logged (and shown in ``status``), and the loop runs on
+        at normal priority."""
         self.scheduling = schedule_loop_thread(cfg.loop.realtime_priority)
+        sys.setswitchinterval(cfg.loop.gil_switch_interval_s)  # for the whole process
         if self.scheduling.error is not None:
             self.log.error("realtime_refused", error=self.scheduling.error)
         elif cfg.loop.realtime_priority:

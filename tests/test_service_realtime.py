@@ -104,3 +104,17 @@ def test_service_loop_runs_fifo_and_its_control_process_does_not(
         control_policy = os.sched_getscheduler(status["control"]["pid"])
     assert status["loop"]["scheduling"] == {"policy": "fifo", "priority": 7, "error": None}
     assert control_policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER
+
+
+def test_service_sets_the_gil_switch_interval(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    limits = {**rig_module.RIG_LIMITS,
+              "loop": {**rig_module.RIG_LIMITS["loop"], "gil_switch_interval_s": 0.001}}
+    monkeypatch.setattr(rig_module, "RIG_LIMITS", limits)
+    before = sys.getswitchinterval()
+    try:
+        with running_rig(tmp_path, monkeypatch) as r:
+            _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
+            assert sys.getswitchinterval() == pytest.approx(0.001)
+    finally:
+        sys.setswitchinterval(before)
