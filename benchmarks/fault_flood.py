@@ -48,6 +48,7 @@ import uuid
 from collections import deque
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -55,6 +56,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from vcan.silproc import sil_overrides, sil_toml, straight_path  # noqa: E402
 
 from daemon.config import load_config  # noqa: E402
+from daemon.config_reference import EXAMPLES  # noqa: E402
 from daemon.control_socket import send_request  # noqa: E402
 from daemon.service import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
@@ -66,6 +68,10 @@ TRACK_CMD = 0x100
 LINE_RATE_BPS = 115200 // 10  # bytes per second of a 115200-baud serial line
 BIG_LINE = 10_000_000
 FLOOD_NICE = 0  # the flooding clients' niceness (--flood-nice); 0: level with mowerd
+# as on the mower: the field example's loop scheduling
+FIELD = EXAMPLES["field-g33.toml"].values
+REALTIME_PRIORITY = FIELD["loop.realtime_priority"][0]
+GIL_SWITCH_INTERVAL_S = FIELD["loop.gil_switch_interval_s"][0]
 
 
 # ------------------------------------------------------------------ flood processes
@@ -176,7 +182,7 @@ class GnssJunk:
                 original(pty, junk.make(n))
                 junk.bytes += n
 
-        wires.NmeaPty.write = write  # type: ignore[method-assign]
+        mock.patch.object(wires.NmeaPty, "write", write).start()  # for the rest of the run
 
     def make(self, n: int) -> bytes:
         if self.kind == "rtcm":
@@ -199,11 +205,13 @@ def _max_upload(files: Any) -> tuple[float, float]:
     return length, spacing
 
 
-def _sil_config(tmp: Path, channel: str, pty: Path) -> Any:
+def _sil_config(tmp: Path, channel: str, pty: Path, args: argparse.Namespace) -> Any:
     config = tmp / "mowerd.toml"
     config.write_text(sil_toml(sil_overrides(
         tmp, interface="virtual", channel=channel, gnss_port=pty,
-        files={"max_stored_paths": 20}, telemetry={"enabled": False})))
+        files={"max_stored_paths": 20}, telemetry={"enabled": False},
+        loop={"realtime_priority": args.realtime_priority,
+              "gil_switch_interval_s": args.gil_switch_interval})))
     return config, load_config(config)
 
 
@@ -246,7 +254,7 @@ def control_run(flood: bool, args: argparse.Namespace) -> dict[str, Any]:
     from daemon.logs import get_logger
 
     tmp = Path(tempfile.mkdtemp(prefix="mowerd-control-flood-"))
-    _, cfg = _sil_config(tmp, "unused", tmp / "unused.pty")
+    _, cfg = _sil_config(tmp, "unused", tmp / "unused.pty", args)
     (tmp / "state" / "paths").mkdir(parents=True, exist_ok=True)
     link = ControlLink(bind_control_socket(cfg.files.control_socket),
                        log=get_logger("fault_flood"))
@@ -316,6 +324,16 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _as_hardware(loop_priority: int, *plant_args: Any) -> None:
+    """The plant thread: the machine's hardware, which shares the loop's GIL only because
+    python-can's ``virtual`` bus is in-process.  With a real-time loop it runs SCHED_FIFO
+    one below it: a plant thread preempted by the flood while it holds the GIL would
+    delay the loop, which the mower's motor controller and receiver never do."""
+    if loop_priority > 1:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority - 1))
+    run_plant(*plant_args)
+
+
 def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="mowerd-flood-"))
     channel = f"flood-{uuid.uuid4().hex}"
@@ -339,12 +357,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     plant_args = build_parser().parse_args([
         "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty),
         "--hdt", "--seed", "5"])
-    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), plant_stop),
-                             daemon=True)
+    plant = threading.Thread(target=_as_hardware, args=(args.realtime_priority, plant_args,
+                                                        queue.Queue(), plant_stop), daemon=True)
     plant.start()
     while not pty.exists():
         time.sleep(0.01)
-    config, cfg = _sil_config(tmp, channel, pty)
+    config, cfg = _sil_config(tmp, channel, pty, args)
     service = Service(cfg, config_path=str(config))
     thread = threading.Thread(target=lambda: run(cfg, service=service), daemon=True)
     thread.start()
@@ -379,6 +397,10 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     def state() -> str:
         return service.core.sm.state.name if service.core is not None else "?"
 
+    def latched_fault() -> str:
+        code = service.core.sm.fault_code if service.core is not None else None
+        return code.name if code is not None else "?"
+
     wait("a fix", lambda: (s := ask(cmd="status"))["fix_quality"] == 4
          and not s["active_conditions"])
     _store_paths(ask, tmp)
@@ -408,7 +430,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             continue
         wait("FOLLOWING", lambda: state() in ("FOLLOWING", "FAULT"))
         if state() == "FAULT":  # e.g. an input timeout: named in the table, then reset
-            faults.append(service.core.sm.fault_code.name)
+            faults.append(latched_fault())
             ask(cmd="reset")
             continue
         time.sleep(args.cycle)
@@ -419,12 +441,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             with sock.makefile("rb") as reader:
                 stop_reply = json.loads(reader.readline())
         if not stop_reply["ok"] and state() == "FAULT":  # faulted before the stop: no sample
-            faults.append(service.core.sm.fault_code.name)
+            faults.append(latched_fault())
             ask(cmd="reset")
             continue
         wait("the stop", lambda: state() not in ("ARMED", "FOLLOWING", "PAUSED"))
         if state() == "FAULT":
-            faults.append(service.core.sm.fault_code.name)
+            faults.append(latched_fault())
             ask(cmd="reset")
         frames = list(sent)[mark - 1:]
         latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)
@@ -454,7 +476,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "control_restarts": status["control"]["starts"] - 1,
         "worker_restarts": status["control"]["worker"]["starts"] - 1,
         "gnss_junk_bytes": junk.bytes,
+        "scheduling": _scheduling(status["loop"]["scheduling"]),
     }
+
+
+def _scheduling(s: dict[str, Any]) -> str:
+    return f"{s['policy']} {s['priority']}" + (f" ({s['error']})" if s["error"] else "")
 
 
 def _stop_latency(frames: list[tuple[float, bytes]], t_send: float, db: Any,
@@ -488,6 +515,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--control-only", action="store_true",
                     help="the control process alone, this script playing the loop's end:"
                     " the stop latency to the loop's end of the link, a stop every 0.5 s")
+    ap.add_argument("--realtime-priority", type=int, default=REALTIME_PRIORITY,
+                    help="loop.realtime_priority of the service (0: normal scheduling; the "
+                         "default is the field example's)")
+    ap.add_argument("--gil-switch-interval", type=float, default=GIL_SWITCH_INTERVAL_S,
+                    help="loop.gil_switch_interval_s of the service (default: the field "
+                         "example's)")
     args = ap.parse_args(argv)
     os.environ["MOWERD_FLOOD_NICE"] = str(args.flood_nice)  # for the spawned clients
     from daemon.logs import configure_logging
@@ -502,7 +535,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mowerd fault-and-flood benchmark, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f}; {args.window:g} s window per run, a stop every "
           f"{args.cycle:g} s; GNSS junk: {args.gnss_junk} at {LINE_RATE_BPS} B/s; flooding "
-          f"clients at nice {args.flood_nice}\n")
+          f"clients at nice {args.flood_nice}; loop scheduling {quiet['scheduling']}, GIL switch "
+          f"interval {args.gil_switch_interval * 1e3:g} ms\n")
     print("| figure | no flood | flood | flood / no flood |")
     print("|---|---:|---:|---:|")
     rows = [("longest loop iteration ms", "iter_max", 1e3),

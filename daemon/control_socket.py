@@ -156,7 +156,7 @@ def error_reply(message: str) -> dict[str, Any]:
     return {"ok": False, "error": message}
 
 
-def parse_request(line: bytes) -> dict[str, Any]:
+def parse_request(line: bytes | bytearray) -> dict[str, Any]:
     """A request line as a dict with a known ``cmd``; ValueError with the reply's error."""
     try:
         request = json.loads(line)

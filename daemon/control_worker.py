@@ -189,7 +189,8 @@ class WorkerLink:
         return {"pid": pid, "nice": self._nice,
                 "queued": len(self._queue), "in_flight": len(self._sent), **self.counters}
 
-    def _spawn(self) -> None:
+    def _spawn(self) -> subprocess.Popen[bytes] | None:
+        """Start a worker; its process, or None when it could not be started."""
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         argv = [sys.executable, "-m", "daemon.control_worker", "--link-fd",
                 str(theirs.fileno()), "--factory", self._factory, "--nice", str(self._nice),
@@ -201,7 +202,7 @@ class WorkerLink:
             ours.close()
             self._restart_at = self._clock() + RESTART_BACKOFF_S[-1]
             self._log.error("control_worker_start_failed", error=str(exc))
-            return
+            return None
         finally:
             theirs.close()
         ours.setblocking(False)
@@ -213,6 +214,7 @@ class WorkerLink:
         self._control.append(_frame(("setup", self.commands, self._setup)))
         self.counters["starts"] += 1
         self._flush()
+        return proc
 
     # ------------------------------------------------------------------ jobs
 
@@ -278,9 +280,9 @@ class WorkerLink:
         if (self._sock is None and not self._closing and self._restart_at is not None
                 and now >= self._restart_at):
             self._proc = None
-            self._spawn()
-            if self._proc is not None:
-                self._log.info("control_worker_restarted", pid=self._proc.pid)
+            proc = self._spawn()
+            if proc is not None:
+                self._log.info("control_worker_restarted", pid=proc.pid)
 
     def _read(self, results: list[tuple[Any, str, Any]]) -> None:
         assert self._sock is not None

@@ -450,14 +450,14 @@ def path_request(
                                           " to the loop")
             return activation
         if cmd == "select":
-            path_id = request.get("path_id")
-            if not isinstance(path_id, str):
+            wanted = request.get("path_id")
+            if not isinstance(wanted, str):
                 raise PathRefusedError("select: 'path_id' must be a string")
-            stored, path = store.select(path_id, state=state, fix_lat_lon=fix_lat_lon)
+            stored, path = store.select(wanted, state=state, fix_lat_lon=fix_lat_lon)
             if expired():
                 raise PathRefusedError("deadline passed; the active path is unchanged")
-            return Activation(path_id, path,
-                              accepted={"ok": True, "path": summary_json(stored, path_id)},
+            return Activation(wanted, path,
+                              accepted={"ok": True, "path": summary_json(stored, wanted)},
                               refused={"ok": False, "error": ""})
     except PathRefusedError as exc:
         return {"ok": False, "error": exc.reason}
