@@ -32,6 +32,17 @@ _CURVATURE_LIMIT_TOL = (1e-3, 0.05)  # 1/m + relative: recomputed curvature vs t
 _MAX_DIGITS = 309  # an integer literal with more digits overflows a float
 _MAX_DEPTH = 16  # nesting of the planner object
 _MAX_ID = 200  # characters of path_id
+ID_LENGTH = 16  # hex digits of a path's id
+
+
+def content_id(data: bytes) -> str:
+    """A path file's id: the first 16 hex digits of the SHA-256 of its bytes.
+
+    The one id of a path everywhere (the path store's file name, ``mowerctl paths`` and
+    ``select``, the status reply, telemetry's ``runs.path_id``); ``sha256sum FILE | cut
+    -c1-16`` predicts it.
+    """
+    return hashlib.sha256(data).hexdigest()[:ID_LENGTH]
 
 
 class PathFileError(ValueError):
@@ -169,8 +180,8 @@ def load_path(
     for name, values in arrays.items():
         values.setflags(write=False)
         frozen[name] = values
-    return ReferencePath(kind=kind, origin=origin, planner=planner,
-                         path_id=path_id or digest[:16], **frozen)
+    return ReferencePath(kind=kind, origin=origin, planner=planner, path_id=content_id(data),
+                         **frozen)
 
 
 def _short(value: Any) -> str:

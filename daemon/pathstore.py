@@ -19,7 +19,6 @@ or selection never changes the active path.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
 import pickle
@@ -38,11 +37,10 @@ from daemon.atomicfile import TMP_PREFIX, atomic_write
 from daemon.config import Config, FilesConfig
 from daemon.control_socket import upload_bytes
 from daemon.guidance import PreparedPath, prepare_path
-from daemon.pathfile import PathFileError, load_path
+from daemon.pathfile import ID_LENGTH, PathFileError, content_id, load_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
 
-ID_LENGTH = 16
 _ID = re.compile(rf"[0-9a-f]{{{ID_LENGTH}}}")
 _ACTIVE = "active"
 # The machine moves along the active path in these states: nothing may replace it.
@@ -62,8 +60,7 @@ class PathRefusedError(Exception):
 
 @dataclass(frozen=True)
 class StoredPath:
-    path_id: str  # store id: SHA-256 prefix of the file
-    name: str  # the document's own path_id
+    path_id: str  # SHA-256 prefix of the file (daemon.pathfile.content_id)
     size_bytes: int
     points: int
     length_m: float
@@ -215,7 +212,7 @@ class PathStore:
             data = self._file(path_id).read_bytes()
         except FileNotFoundError:
             raise PathRefusedError(f"no stored path {path_id}") from None
-        if _content_id(data) != path_id:
+        if content_id(data) != path_id:
             raise PathRefusedError(f"stored file {path_id}.json is corrupted (checksum differs)")
         try:
             path = self._validate(data)
@@ -257,14 +254,14 @@ class PathStore:
         except PathFileError as exc:
             raise PathRefusedError(f"invalid path file: {exc.reason}") from exc
         self._check_origin(path, fix_lat_lon)
-        path_id = _content_id(data)
+        path_id = content_id(data)
         with self._lock:
             target = self._file(path_id)
             evicted: tuple[str, ...] = ()
             if not target.exists():
                 evicted = self._make_room(len(data))
                 atomic_write(target, data)
-            elif _content_id(target.read_bytes()) != path_id:
+            elif content_id(target.read_bytes()) != path_id:
                 atomic_write(target, data)  # repairing a corrupted copy
             return Upload(self._remember(path_id, path, len(data)), path, evicted)
 
@@ -361,7 +358,7 @@ class PathStore:
 
     def _remember(self, path_id: str, path: ReferencePath, size: int) -> StoredPath:
         summary = StoredPath(
-            path_id=path_id, name=path.path_id, size_bytes=size, points=len(path),
+            path_id=path_id, size_bytes=size, points=len(path),
             length_m=path.length_m, origin=path.origin,
             planner=str(path.planner.get("name", "")),
             stored_at=self._file(path_id).stat().st_mtime,
@@ -449,7 +446,3 @@ def commit_directly(store: PathStore) -> Activate:
         store.commit_active(path_id)
 
     return activate
-
-
-def _content_id(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()[:ID_LENGTH]

@@ -31,6 +31,7 @@ class ReferencePath:
     kind: tuple[str, ...]  # per point segment kind, e.g. "line", "curve", "turn"
     origin: GeoOrigin | None = None
     planner: dict[str, Any] = field(default_factory=dict)  # name, parameters, map checksum
+    # loaded from a file: its content id (daemon.pathfile.content_id); else a name in memory
     path_id: str = ""
 
     def __post_init__(self) -> None:

@@ -490,7 +490,6 @@ class GuidanceCore:
                 "speed_mps": round(pose.speed, 3), "std_pos_m": round(pose.std_pos_m, 3)},
             "progress": round(t.tracking.progress, 4) if t.tracking is not None else None,
             "xte_m": round(t.tracking.xte, 3) if t.tracking is not None else None,
-            "active_path": self.path.path_id if self.path is not None else None,
             "command": {"left_mps": round(t.command.left_mps, 3),
                         "right_mps": round(t.command.right_mps, 3),
                         "mode": t.command.mode.name},

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import re
@@ -14,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.pathfile import PathFileError, _canonical, dump_path, load_path
+from daemon.pathfile import PathFileError, _canonical, content_id, dump_path, load_path
 from daemon.refpath import GeoOrigin, ReferencePath
 
 LIMITS = {"max_curvature": 0.5, "max_speed": 1.0}
@@ -36,19 +37,23 @@ def sample_path() -> ReferencePath:
 
 def test_round_trip_is_exact() -> None:
     p = sample_path()
-    q = load_path(dump_path(p), **LIMITS)
+    data = dump_path(p)
+    q = load_path(data, **LIMITS)
     for name in ("x", "y", "heading", "curvature", "s", "speed"):
         assert np.array_equal(getattr(p, name), getattr(q, name))
     assert q.kind == p.kind and q.origin == p.origin and q.planner == p.planner
-    assert q.path_id == "demo"
-    assert dump_path(q) == dump_path(p)
+    assert dump_path(dataclasses.replace(q, path_id=p.path_id)) == data
 
 
-def test_no_origin_and_default_id() -> None:
+def test_the_id_is_the_content_id_whatever_the_label() -> None:
+    """One id: the SHA-256 prefix of the file (what the store, status and telemetry show)."""
     p = sample_path()
-    p2 = ReferencePath(p.x, p.y, p.heading, p.curvature, p.s, p.speed, p.kind)
-    q = load_path(dump_path(p2), **LIMITS)
-    assert q.origin is None and len(q.path_id) == 16
+    unlabelled = ReferencePath(p.x, p.y, p.heading, p.curvature, p.s, p.speed, p.kind)
+    for path in (p, unlabelled):
+        data = dump_path(path)
+        q = load_path(data, **LIMITS)
+        assert q.path_id == content_id(data) == hashlib.sha256(data).hexdigest()[:16]
+    assert load_path(dump_path(unlabelled), **LIMITS).origin is None
 
 
 def resealed(mutate: Callable[[dict[str, Any]], None]) -> bytes:

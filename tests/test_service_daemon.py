@@ -30,6 +30,7 @@ from daemon import service as service_module
 from daemon.config import load_config
 from daemon.control_socket import send_request
 from daemon.service import Service, freeze_heap, run
+from daemon.telemetry.store import open_store
 from hil.plant.__main__ import build_parser
 from hil.plant.__main__ import run as run_plant
 
@@ -189,6 +190,9 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
     assert (cmd.left_mps, cmd.right_mps, cmd.mode.name) == (0.0, 0.0, "STOP")
     assert r.service.core.sm.state.name == "IDLE"
     assert not (r.tmp / "control.sock").exists()
+    assert r.service.writer is not None
+    with open_store(r.service.writer.path) as store:  # the same id as paths and status
+        assert [store.run(i)["path_id"] for i in store.run_ids()] == [reply["path"]["path_id"]]
 
 
 def test_freeze_heap_takes_what_lives_out_of_the_cyclic_gc() -> None:

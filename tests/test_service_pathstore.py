@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from daemon.config import Config
-from daemon.pathfile import dump_path
+from daemon.pathfile import content_id, dump_path
 from daemon.pathstore import (
     PathRefusedError,
     PathStore,
@@ -55,7 +55,7 @@ def test_upload_stores_and_lists_without_activating(tmp_path):
     store = _store(tmp_path)
     data = _path_bytes()
     stored = store.upload(data, state=IDLE, fix_lat_lon=AT_ORIGIN)
-    assert len(stored.path_id) == 16 and stored.name == "row-1"
+    assert stored.path_id == content_id(data)  # the one id: status and telemetry show it too
     assert stored.points == 41 and stored.length_m == pytest.approx(20.0)
     assert (tmp_path / "paths" / f"{stored.path_id}.json").read_bytes() == data
     assert store.active_id() is None

@@ -53,7 +53,10 @@ def add_parser(subparsers: Any) -> None:
     upload.set_defaults(func=_run_upload)
     select = subparsers.add_parser("select", parents=[common],
                                    help="make a stored path (by id) the active one")
-    select.add_argument("path_id", metavar="ID", help="id from 'mowerctl paths'")
+    select.add_argument("path_id", metavar="ID",
+                        help="the path's id (16 hex digits) as 'mowerctl paths' and 'upload' "
+                             "print it: the SHA-256 prefix of the file, sha256sum FILE | cut "
+                             "-c1-16")
     select.set_defaults(func=_run_select)
 
 
