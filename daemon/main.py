@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from daemon import __version__
+from daemon.cli import plain
 from daemon.config import Config, ConfigError, load_config
 from daemon.logs import LEVELS, configure_logging
 
@@ -20,7 +22,8 @@ EXIT_CONFIG = 2  # also argparse's exit code for bad arguments
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mowerd", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="mowerd", description=plain(__doc__.splitlines()[0]))
+    parser.add_argument("--version", action="version", version=f"mowerd {__version__}")
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--config", metavar="FILE", help="run the daemon with this TOML config")
     what.add_argument("--check-config", metavar="FILE",

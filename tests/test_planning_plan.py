@@ -203,3 +203,24 @@ def test_cli_writes_a_path_file_for_the_demo(tmp_path: Path,
     assert path.length_m == pytest.approx(stats["length_m"])
     assert main(["plan", "--map", str(demo_orchard_file()), "--no-bezier", "-o",
                  str(out)]) == 2
+
+
+SQUARE_AROUND_ZERO = {
+    "type": "FeatureCollection", "properties": {"frame": "local", "resolution_m": 0.5},
+    "features": [{"type": "Feature", "properties": {"role": "boundary"}, "geometry": {
+        "type": "Polygon", "coordinates": [[[-10, -10], [10, -10], [10, 10], [-10, 10],
+                                            [-10, -10]]]}}]}
+
+
+def test_cli_negative_coordinates_as_written(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """``--start -5,5`` is a value, not an unknown option (argparse's default); all of them."""
+    field = tmp_path / "square.geojson"
+    field.write_text(json.dumps(SQUARE_AROUND_ZERO))
+    assert main(["plan", "--map", str(field), "--start", "-5,5", "--goal", "5,-5.5",
+                 "--via", "-.5,-2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["collision_free"] and out["length_m"] > 10.0
+    # still an error where it is one: outside the map, not "expected one argument"
+    assert main(["plan", "--map", str(field), "--start", "-50,5", "--goal", "5,5"]) == 2
+    assert "start (-50, 5) is outside the map" in capsys.readouterr().err

@@ -70,11 +70,17 @@ def add_parser(subparsers: Any) -> None:
                               description=__doc__.split("\n\n", 1)[1])
     p.add_argument("--map", required=True, metavar="FILE",
                    help="MovingAI .map, .pgm/.png image (dark = blocked) or GeoJSON field")
-    p.add_argument("--start", type=_xy, metavar="X,Y")
-    p.add_argument("--goal", type=_xy, metavar="X,Y")
+    p.add_argument("--start", type=_xy, metavar="X,Y",
+                   help="where the path begins: cells (column,row from the top) for .map "
+                        "files, local metres (east,north) otherwise; negative values as "
+                        "written (--start -5,5); default: the GeoJSON field's suggestion")
+    p.add_argument("--goal", type=_xy, metavar="X,Y",
+                   help="where the path ends (same units as --start)")
     p.add_argument("--via", type=_xy, action="append", default=None, metavar="X,Y",
                    help="a point to visit (repeatable); ACO orders them unless --no-aco")
-    p.add_argument("--algorithm", choices=("astar", "iastar"), default="iastar")
+    p.add_argument("--algorithm", choices=("astar", "iastar"), default="iastar",
+                   help="iastar: the paper's improved A* with smoothing (default); astar: the "
+                        "exact A* baseline (a grid path: no path file)")
     for part, what in (("weights", "variable-weight heuristic"), ("penalty", "line penalty"),
                        ("bezier", "Bezier smoothing"), ("aco", "ant colony via ordering")):
         p.add_argument(f"--no-{part}", dest=part, action="store_false",

@@ -22,12 +22,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("sim", help="run a scenario in the in-process SIL",
                        description=__doc__)
-    p.add_argument("--scenario", choices=SCENARIOS, default="uturn")
+    p.add_argument("--scenario", choices=SCENARIOS, default="uturn",
+                   help="built-in path and plant (default uturn: the paper's Table 2 U-turn "
+                        "on its ideal plant; the others on the G33 plant with slip)")
     p.add_argument("--path", type=Path, help="follow this path file instead of the scenario's")
     p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None,
                    help="path tracking controller (default: the config's, fsmc)")
     p.add_argument("--speed", type=float, metavar="M_S", help="nominal speed, m/s")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the simulated noise and disturbances (RTK position noise, "
+                        "slip, sensors): the same seed gives the same run (default 0)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DUR]",
                    help=f"inject a fault; kinds: {', '.join(SIM_FAULTS)}")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
