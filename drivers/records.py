@@ -11,6 +11,12 @@ from enum import IntEnum, IntFlag
 
 # ----------------------------------------------------------------------------- GNSS
 
+# GGA fix quality (NMEA 0183): the names, and the codes ordered from worst to best (the
+# codes' own order is not the quality's: 5 RTK float is worse than 4 RTK fixed).
+FIX_QUALITY_NAMES = {0: "none", 1: "single", 2: "DGPS", 3: "PPS", 4: "RTK fixed",
+                     5: "RTK float", 6: "DR", 7: "manual", 8: "simulation"}
+FIX_QUALITY_ORDER = (0, 7, 8, 6, 1, 3, 2, 5, 4)
+
 
 @dataclass(frozen=True, slots=True)
 class GnssFix:

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import pytest
 from daemon.cli import main
 from daemon.config import Config
 from daemon.control_socket import ControlServer, request_limit
-from daemon.pathfile import dump_path
+from daemon.pathfile import content_id, dump_path
 from daemon.pathstore import PathStore, commit_directly, path_validator, serve_path_request
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
@@ -53,8 +54,8 @@ class Daemon:
         if cmd == "status":
             return {"ok": True, "state": self.state.name, "peer_uid": peer.uid}
         if cmd == "start":
-            if self.followed is None:
-                return {"ok": False, "error": "no active path"}
+            if self.followed is None:  # worded as the state machine words it
+                return {"ok": False, "error": "start refused: no active path"}
             self.state = MachineState.FOLLOWING
             return {"ok": True, "state": self.state.name}
         return {"ok": False, "error": f"{cmd} not possible in {self.state.name}"}
@@ -76,8 +77,10 @@ def _run(capsys, *argv):
 
 
 def test_status(daemon, capsys):
-    code, reply, _ = _run(capsys, "status", "--socket", daemon.socket)
+    code, reply, _ = _run(capsys, "status", "--json", "--socket", daemon.socket)
     assert code == 0 and reply == {"ok": True, "state": "IDLE", "peer_uid": os.getuid()}
+    assert main(["status", "--socket", daemon.socket]) == 0  # the summary, not the JSON
+    assert capsys.readouterr().out == "state  IDLE\n"
 
 
 def test_upload_select_start_then_refused_while_following(daemon, tmp_path, capsys):
@@ -102,6 +105,22 @@ def test_refusal_exit_code_and_reason(daemon, capsys):
     assert "pause refused: pause not possible in IDLE" in err
     code, _, err = _run(capsys, "select", "0123456789abcdef", "--socket", daemon.socket)
     assert code == 1 and "no stored path 0123456789abcdef" in err
+    code, _, err = _run(capsys, "start", "--socket", daemon.socket)
+    assert code == 1 and err == "mowerctl: start refused: no active path\n"  # said once
+
+
+def test_the_path_has_one_id(daemon, tmp_path, capsys):
+    """``upload``, ``paths`` and ``select`` use the file's content id and nothing else."""
+    file = _path_file(tmp_path)
+    code, reply, _ = _run(capsys, "upload", file, "--socket", daemon.socket)
+    path_id = content_id(Path(file).read_bytes())
+    assert code == 0 and reply["path"]["path_id"] == path_id
+    _, listing, _ = _run(capsys, "paths", "--socket", daemon.socket)
+    (summary,) = listing["paths"]
+    ids = {k: v for k, v in summary.items() if isinstance(v, str) and len(v) >= 16}
+    assert ids == {"path_id": path_id}, summary  # no second id next to it
+    assert _run(capsys, "select", path_id, "--socket", daemon.socket)[0] == 0
+    assert daemon.followed is not None and daemon.followed.path_id == path_id
 
 
 def test_upload_validates_locally_before_sending(daemon, tmp_path, capsys):
@@ -119,7 +138,7 @@ def test_upload_limits_come_from_config(daemon, tmp_path, capsys):
     config.write_text(f'[files]\ncontrol_socket = "{daemon.socket}"\nmax_upload_bytes = 1024\n')
     code, _, err = _run(capsys, "upload", _path_file(tmp_path), "--config", str(config))
     assert code == 2 and "at most 1024" in err
-    code, reply, _ = _run(capsys, "status", "--config", str(config))
+    code, reply, _ = _run(capsys, "status", "--json", "--config", str(config))
     assert code == 0 and reply["state"] == "IDLE"
     bad = tmp_path / "bad.toml"
     bad.write_text("[files]\nmax_upload_bytes = 1\n")

@@ -14,6 +14,7 @@ import contextlib
 import gc
 import os
 import queue
+import re
 import socket
 import threading
 import time
@@ -27,6 +28,7 @@ import pytest
 from vcan.silproc import TruthTail, sil_overrides, sil_toml, straight_path
 
 from daemon import service as service_module
+from daemon.cli.ctl import format_status
 from daemon.config import load_config
 from daemon.control_socket import send_request
 from daemon.service import Service, freeze_heap, run
@@ -169,6 +171,14 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
     assert start["ok"], start
     _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
     _wait("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
+    path_id = reply["path"]["path_id"]
+    summary = format_status(r.ask(cmd="status"))  # mowerctl status, from a real reply
+    assert len(summary.splitlines()) <= 10, summary
+    for row in (r"state\s+FOLLOWING$", r"fix\s+RTK fixed \(4\)", r"pose\s+e \d",
+                rf"path\s+{path_id}, progress \d+\.\d %, cross-track [-+]\d",
+                r"speeds\s+\d\.\d\d m/s, tracks commanded L \+\d", r"deck\s+(on|off)$",
+                r"loop\s+50 Hz, iteration p99", r"telemetry\s+ok$"):
+        assert re.search(row, summary, re.MULTILINE), (row, summary)
 
     # SIGHUP while FOLLOWING: refused, nothing changes.
     r.service.flags.reload = True

@@ -1,7 +1,8 @@
 """``mowerctl status|paths|upload|select|start|pause|resume|stop|reset``: talk to mowerd.
 
 Each sub-command sends one request over the control socket (see
-``daemon.control_socket``) and prints the daemon's JSON reply on stdout.
+``daemon.control_socket``) and prints the daemon's JSON reply on stdout;
+``status`` prints a short summary instead unless ``--json`` asks for the reply.
 Exit status: 0 done, 1 refused by the daemon (reason on stderr), 2 bad local
 input (the path file fails the same validation the daemon applies), 3 the
 daemon cannot be reached (socket missing, permission denied, no reply).
@@ -13,6 +14,7 @@ import argparse
 import base64
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,7 @@ from daemon.config import Config, ConfigError, load_config
 from daemon.control_socket import ControlClientError, send_request
 from daemon.pathfile import PathFileError
 from daemon.pathstore import path_validator
+from drivers.records import FIX_QUALITY_NAMES
 
 EXIT_REFUSED, EXIT_LOCAL, EXIT_UNREACHABLE = 1, 2, 3
 
@@ -46,6 +49,9 @@ def add_parser(subparsers: Any) -> None:
     for name, help_text in _SIMPLE.items():
         p = subparsers.add_parser(name, help=help_text, parents=[common])
         p.set_defaults(func=_run_simple, ctl_command=name)
+    status = subparsers.choices["status"]
+    status.add_argument("--json", action="store_true",
+                        help="print the daemon's whole reply as JSON instead of the summary")
     upload = subparsers.add_parser("upload", parents=[common],
                                    help="validate a path file here, then store it on the mower")
     upload.add_argument("file", metavar="FILE", help="path file (mowerctl plan output)")
@@ -70,24 +76,94 @@ def _config(args: argparse.Namespace) -> Config | None:
         return None
 
 
-def _ask(args: argparse.Namespace, config: Config, request: dict[str, Any]) -> int:
+def _ask(args: argparse.Namespace, config: Config, request: dict[str, Any],
+         render: Callable[[dict[str, Any]], str] | None = None) -> int:
+    """Send ``request``; print the reply (``render``-ed when it is ok), the refusal on stderr."""
     socket_path = args.socket or config.files.control_socket
     try:
         reply = send_request(socket_path, request, timeout_s=args.timeout)
     except ControlClientError as exc:
         print(f"mowerctl: {exc}", file=sys.stderr)
         return EXIT_UNREACHABLE
-    print(json.dumps(reply, indent=2, sort_keys=True))
+    if reply["ok"] and render is not None:
+        print(render(reply))
+    else:
+        print(json.dumps(reply, indent=2, sort_keys=True))
     if not reply["ok"]:
-        print(f"mowerctl: {request['cmd']} refused: {reply.get('error', '(no reason given)')}",
-              file=sys.stderr)
+        print(f"mowerctl: {refusal(request['cmd'], reply)}", file=sys.stderr)
         return EXIT_REFUSED
     return 0
 
 
+def refusal(cmd: str, reply: dict[str, Any]) -> str:
+    """``<cmd> refused: <reason>``, once (the state machine's reasons already say it)."""
+    prefix = f"{cmd} refused: "
+    return prefix + str(reply.get("error") or "(no reason given)").removeprefix(prefix)
+
+
+def format_status(reply: dict[str, Any]) -> str:
+    """The short summary of a ``status`` reply: state, fault, fix, pose, path, speeds, loop.
+
+    Only what the reply holds is shown (a daemon of another version may lack a part).
+    """
+    rows: list[tuple[str, str]] = []
+    fault = reply.get("fault")
+    rows.append(("state", str(reply.get("state", "?"))
+                 + (f", fault {fault}" if fault not in (None, "NONE") else "")))
+    if reply.get("reasons"):
+        rows.append(("reasons", "; ".join(map(str, reply["reasons"]))))
+    if reply.get("active_conditions"):
+        rows.append(("conditions", ", ".join(map(str, reply["active_conditions"]))))
+    if "fix_quality" in reply:
+        quality = reply["fix_quality"]
+        fix = f"{FIX_QUALITY_NAMES.get(quality, 'unknown')} ({quality})"
+        if reply.get("correction_age_s") is not None:
+            fix += f", corrections {reply['correction_age_s']:.1f} s old"
+        if reply.get("fix_lat_lon"):
+            fix += ", {:.7f} {:.7f}".format(*reply["fix_lat_lon"])
+        rows.append(("fix", fix))
+    pose = reply.get("pose")
+    if "pose" in reply:
+        rows.append(("pose", "none (not valid)" if pose is None else
+                     f"e {pose['e_m']:.2f} m, n {pose['n_m']:.2f} m, heading "
+                     f"{pose['heading_deg']:.1f} deg, +-{pose['std_pos_m']:.2f} m"))
+    if "active_path_id" in reply:
+        path = reply["active_path_id"] or "none"
+        if reply.get("progress") is not None:
+            path += f", progress {100 * reply['progress']:.1f} %"
+        if reply.get("xte_m") is not None:
+            path += f", cross-track {reply['xte_m']:+.3f} m"
+        rows.append(("path", path))
+    command = reply.get("command")
+    if command is not None:
+        speeds = (f"tracks commanded L {command['left_mps']:+.2f} R {command['right_mps']:+.2f}"
+                  f" m/s ({command['mode']})")
+        if pose is not None:
+            speeds = f"{pose['speed_mps']:.2f} m/s, " + speeds
+        rows.append(("speeds", speeds))
+    if "deck_on" in reply:
+        rows.append(("deck", "on" if reply["deck_on"] else "off"))
+    loop = reply.get("loop")
+    if loop:
+        rows.append(("loop", f"{loop['rate_hz']:g} Hz, iteration p99 "
+                     f"{1000 * loop['iteration_p99_s']:.2f} ms (max "
+                     f"{1000 * loop['iteration_max_s']:.2f}), jitter p99 "
+                     f"{1000 * loop['jitter_p99_s']:.2f} ms, {loop['overruns']} overruns"))
+    telemetry = reply.get("telemetry")
+    if telemetry:
+        rows.append(("telemetry", "off" if not telemetry.get("enabled") else
+                     "ok" if telemetry.get("healthy") else
+                     f"degraded: {telemetry.get('degraded_reason')}"))
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {text}" for name, text in rows)
+
+
 def _run_simple(args: argparse.Namespace) -> int:
     config = _config(args)
-    return EXIT_LOCAL if config is None else _ask(args, config, {"cmd": args.ctl_command})
+    if config is None:
+        return EXIT_LOCAL
+    summary = args.ctl_command == "status" and not args.json
+    return _ask(args, config, {"cmd": args.ctl_command}, format_status if summary else None)
 
 
 def _run_select(args: argparse.Namespace) -> int:
