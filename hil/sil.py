@@ -82,6 +82,7 @@ class SilResult:
     series: dict[str, np.ndarray] = field(repr=False)
     path: ReferencePath = field(repr=False)
     final_status: dict[str, Any] = field(repr=False, default_factory=dict)
+    recording_error: str | None = None  # why SilOptions.record_dir is incomplete, if it is
 
     def summary(self) -> dict[str, Any]:
         """The ``mowerctl sim --json`` object."""
@@ -184,13 +185,19 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
             refusal = core.set_path(scenario.path)
             if refusal:
                 raise ValueError(refusal)
-            return _loop(run_cfg, scenario, plant, core, plant_bus, pty, remote, options, on_tick)
+            result = _loop(run_cfg, scenario, plant, core, plant_bus, pty, remote, options,
+                           on_tick)
         finally:
             if tap is not None:
                 tap.close()
             daemon_bus.shutdown()
             plant_bus.shutdown()
             pty.close()
+    if tap is not None:
+        result.recording_error = tap.last_error or (
+            f"{tap.counters.dropped} items not recorded (queue full)" if tap.counters.dropped
+            else None)
+    return result
 
 
 def _window(spec: FaultSpec) -> tuple[float, float]:
@@ -214,6 +221,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
     stop_reason = "timeout"
     completed = False
     fault_starts = sorted({s.t_start for s in options.faults})
+    # when the machine first came to rest, halted (FAULT, ESTOP, ...: not the end of the
+    # path), at or after each injection time
     stopped_at: dict[float, float | None] = dict.fromkeys(fault_starts)
     slow = [_window(s) for s in options.faults if s.kind == "loop-overrun"]
 
@@ -258,14 +267,15 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             tick.pose.e if tick.pose is not None else math.nan,
             tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on)))
 
-        for t0 in fault_starts:
-            if now >= t0 and stopped_at[t0] is None and true_speed < AT_REST_MPS:
-                stopped_at[t0] = now
+        halted = started and state is not MachineState.FOLLOWING and \
+            state is not MachineState.ARMED
+        if halted and state is not MachineState.FINISHED and true_speed < AT_REST_MPS:
+            for t0 in fault_starts:
+                if now >= t0 and stopped_at[t0] is None:
+                    stopped_at[t0] = now
         if state is MachineState.FINISHED and true_speed < AT_REST_MPS:
             completed, stop_reason = True, "finished"
             break
-        halted = started and state is not MachineState.FOLLOWING and \
-            state is not MachineState.ARMED
         if halted and true_speed < AT_REST_MPS and options.end_at_rest_s is not None:
             rest_since = now if rest_since is None else rest_since
             if now - rest_since >= options.end_at_rest_s:
@@ -281,7 +291,10 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         rk.keep_time()
 
     arrays = series.arrays()
-    faults = [{"kind": s.kind, "t": s.t_start,
+    # injected: the run lasted until the fault's time; stopped_after_s: from the injection
+    # until the machine was at rest, halted (None: it did not stop for it, e.g. it crept on
+    # under rtk.policy "creep", or the fault came after the run)
+    faults = [{"kind": s.kind, "t": s.t_start, "injected": now >= s.t_start,
                "stopped_after_s": (round(stop - s.t_start, 3)
                                    if (stop := stopped_at[s.t_start]) is not None else None)}
               for s in options.faults]

@@ -75,8 +75,8 @@ def test_each_fault_kind_is_accepted_and_stops(kind: str, stop_policy_config: Pa
     assert s["completed"] is False
     assert s["stop_reason"] == EXPECTED_STOP[kind]
     (fault,) = s["faults"]
-    assert set(fault) == {"kind", "t", "stopped_after_s"}
-    assert fault["kind"] == kind and fault["t"] == 3.0
+    assert set(fault) == {"kind", "t", "injected", "stopped_after_s"}
+    assert fault["kind"] == kind and fault["t"] == 3.0 and fault["injected"] is True
     # at rest after the injection: within the row's limit plus the 1 s stop (correction age:
     # the 5 s limit minus the age the corrections had when they stopped)
     limit = 5.0 if kind == "correction-loss" else 1.0
@@ -131,3 +131,82 @@ def test_argparse_errors_exit_2(args: list[str], capsys: pytest.CaptureFixture[s
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "error:" in err and args[0] in err
+
+
+def test_a_fault_it_did_not_stop_for_has_no_stop_time(capsys: pytest.CaptureFixture[str]) -> None:
+    """rtk.policy "creep": the run finishes; its end is no stop "after" the fault."""
+    assert main(["sim", "--scenario", "straight", "--json", "--speed", "1.0", "--fault",
+                 "rtk-float@10+5"]) == 0
+    out, err = capsys.readouterr()
+    s = json.loads(out)
+    assert s["completed"] is True and s["stop_reason"] == "finished"
+    assert s["faults"] == [{"kind": "rtk-float", "t": 10.0, "injected": True,
+                            "stopped_after_s": None}]
+    assert err == ""
+
+
+def test_a_fault_after_the_end_of_the_run_is_a_warning(capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    assert main(["sim", "--scenario", "straight", "--json", "--speed", "1.0", "--fault",
+                 "imu-timeout@1000"]) == 0
+    out, err = capsys.readouterr()
+    s = json.loads(out)
+    assert s["completed"] is True
+    assert s["faults"] == [{"kind": "imu-timeout", "t": 1000.0, "injected": False,
+                            "stopped_after_s": None}]
+    assert err.startswith("mowerctl sim: warning: --fault imu-timeout@1000 was never injected:"
+                          " the run ended at ")
+    assert main(["sim", "--scenario", "straight", "--speed", "1.0", "--fault",
+                 "imu-timeout@1000"]) == 0
+    assert "imu-timeout at 1000 s: never injected" in capsys.readouterr().out
+
+
+@pytest.fixture
+def no_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fail the test if the simulation is started: the checks must come before the run."""
+    import hil.sil
+
+    def run_sil(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(hil.sil, "run_sil", run_sil)
+
+
+def _unusable_outputs(tmp_path: Path) -> list[tuple[list[str], str]]:
+    a_file = tmp_path / "exists.txt"
+    a_file.write_text("not a directory\n")
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"this is not an SQLite database" * 100)
+    return [
+        (["--db", str(tmp_path / "missing" / "dir" / "t.sqlite")], "--db "),
+        (["--db", str(junk)], "not a database"),
+        (["--db", str(tmp_path)], "--db "),  # a directory
+        (["--record", str(a_file)], f"--record {a_file}: exists and is not a directory"),
+        (["--report", str(a_file)], f"--report {a_file}: exists and is not a directory"),
+        (["--report", str(a_file / "sub")], f"--report {a_file / 'sub'}: cannot write there"),
+    ]
+
+
+def test_unusable_outputs_exit_2_before_the_run(tmp_path: Path, no_run: None,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    for args, message in _unusable_outputs(tmp_path):
+        assert main(["sim", "--scenario", "straight", *args]) == 2, args
+        out, err = capsys.readouterr()
+        assert out == "" and err.startswith("mowerctl sim: ") and message in err, (args, err)
+        assert len(err.splitlines()) == 1, err
+
+
+def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The checks leave good outputs alone: db, recording and report of a short run."""
+    db, record, report = tmp_path / "t.sqlite", tmp_path / "rec", tmp_path / "a" / "report"
+    assert main(["sim", "--scenario", "straight", "--json", "--speed", "1.0", "--fault",
+                 "estop@3", "--db", str(db), "--record", str(record), "--report",
+                 str(report)]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["stop_reason"] == "ESTOP" and err == ""
+    assert {p.suffix for p in record.iterdir()} == {".bin", ".log"}
+    assert (report / "summary.json").exists() and (report / "path.png").exists()
+    from daemon.telemetry.store import open_store
+    with open_store(db) as store:
+        run = store.run(1)
+    assert run is not None and run["path_id"] == "scenario-straight"

@@ -1,4 +1,13 @@
-"""``mowerctl sim``: drive a scenario in the in-process SIL (real daemon code, simulated plant)."""
+"""``mowerctl sim``: drive a scenario in the in-process SIL (real daemon code, simulated plant).
+
+Prints the run's summary (``--json``: one object).  Each ``--fault`` is reported with
+``injected`` (false: the run ended before its time, also warned about on stderr) and
+``stopped_after_s``: seconds from the injection until the machine was at rest, halted
+(FAULT, ESTOP, ...); null when it did not stop for it (it crept on, or finished the path).
+Every output (``--db``, ``--record``, ``--report``) is checked before the run.  Exit 0 ok,
+1 an output lost records during the run (named on stderr), 2 bad arguments, config or
+path file, or an output that cannot be written.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +16,17 @@ import dataclasses
 import json
 import logging
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from daemon.config import Config, ConfigError, load_config
 from daemon.control import CONTROLLERS
+
+if TYPE_CHECKING:
+    from daemon.telemetry.writer import TelemetryWriter
+    from hil.plant.faults import FaultSpec
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "examples" / "sil.toml"
 
@@ -68,9 +83,7 @@ def scenario_config(cfg: Config, scenario: str, controller: str | None,
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil import scenarios
-    from hil.plant.vehicle import PlantParams
-    from hil.sil import SilOptions, parse_faults, run_sil
+    from hil.sil import parse_faults
 
     if args.speed is not None and not 0.05 <= args.speed <= 3.0:
         return _fail(f"--speed {args.speed}: allowed range [0.05, 3.0] m/s")
@@ -86,6 +99,46 @@ def run(args: argparse.Namespace) -> int:
     if cfg.vehicle.max_speed_mps > cfg.vehicle.max_track_speed_mps:
         return _fail(f"--speed {args.speed}: above the track speed limit "
                      f"{cfg.vehicle.max_track_speed_mps} m/s")
+    # every output is checked before the run: a run of minutes must not end in "cannot write"
+    for option, directory in (("--report", args.report), ("--record", args.record)):
+        problem = None if directory is None else _unwritable_directory(directory)
+        if problem is not None:
+            return _fail(f"{option} {directory}: {problem}")
+    writer = None
+    if args.db is not None:
+        from daemon.telemetry.writer import TelemetryWriter
+        writer = TelemetryWriter(args.db, cfg.telemetry)
+        writer.start()  # waits for the first open
+        if not writer.healthy:
+            writer.close()
+            return _fail(f"--db {args.db}: {writer.degraded_reason}")
+    try:
+        return _run(args, cfg, faults, writer)
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+def _unwritable_directory(directory: Path) -> str | None:
+    """Why files cannot be written into ``directory`` (created if missing), or None."""
+    if directory.exists() and not directory.is_dir():
+        return "exists and is not a directory"
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as exc:
+        return f"cannot write there: {exc.strerror or exc}"
+    return None
+
+
+def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
+         writer: TelemetryWriter | None) -> int:
+    """The run itself, once every output is known to be writable; the exit code."""
+    from hil import scenarios
+    from hil.plant.vehicle import PlantParams
+    from hil.sil import SilOptions, run_sil
+
     speed = cfg.control.speed_mps
     lat = cfg.vehicle.max_lateral_accel_mps2
     try:
@@ -113,22 +166,23 @@ def run(args: argparse.Namespace) -> int:
     configure_logging("warning")
     plant = PlantParams.paper_sim() if args.scenario == "uturn" and args.path is None \
         else PlantParams.g33()
-    writer = recorder = None
-    if args.db is not None:
+    recorder = None
+    if writer is not None:
         from daemon.recorder import RunRecorder
-        from daemon.telemetry.writer import TelemetryWriter
-        writer = TelemetryWriter(args.db, cfg.telemetry)
-        writer.start()
         recorder = RunRecorder(writer, cfg, wall_clock=time.time)
-    try:
-        options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
-                             record_format=args.record_format)
-        result = run_sil(cfg, scenario, plant, options, observer=recorder)
-    finally:
-        if writer is not None:
-            if writer.run_id is not None:  # the run hit the time limit while moving
-                writer.end_run(result.duration_s if "result" in locals() else 0.0, "aborted")
-            writer.close()
+    options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
+                         record_format=args.record_format)
+    result = run_sil(cfg, scenario, plant, options, observer=recorder)
+    lost: list[str] = []
+    if writer is not None:
+        if writer.run_id is not None:  # the run hit the time limit while moving
+            writer.end_run(result.duration_s, "aborted")
+        writer.close()
+        if writer.dropped or not writer.healthy:
+            lost.append(f"--db {args.db}: {writer.dropped} records lost"
+                        f" ({writer.degraded_reason or writer.last_error})")
+    if result.recording_error is not None:
+        lost.append(f"--record {args.record}: {result.recording_error}")
     summary = result.summary()
     if args.report is not None:
         from hil.sil_report import write_report
@@ -137,7 +191,13 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         _print_table(summary)
-    return 0
+    for fault in result.faults:
+        if not fault["injected"]:
+            print(f"mowerctl sim: warning: --fault {fault['kind']}@{fault['t']:g} was never "
+                  f"injected: the run ended at {result.duration_s:.1f} s", file=sys.stderr)
+    for problem in lost:
+        print(f"mowerctl sim: {problem}", file=sys.stderr)
+    return 1 if lost else 0
 
 
 def _max_curvature(cfg: Config) -> float:
@@ -154,5 +214,7 @@ def _print_table(summary: dict) -> None:
     if dev:
         print(f"{'turn_deviation':<{width}}  " + ", ".join(f"{k}={v}" for k, v in dev.items()))
     for f in summary["faults"]:
-        print(f"{'fault':<{width}}  {f['kind']} at {f['t']} s: stopped after "
-              f"{f['stopped_after_s']} s")
+        outcome = ("never injected (the run ended first)" if not f["injected"] else
+                   "did not stop for it" if f["stopped_after_s"] is None else
+                   f"at rest after {f['stopped_after_s']} s")
+        print(f"{'fault':<{width}}  {f['kind']} at {f['t']:g} s: {outcome}")
