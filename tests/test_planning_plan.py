@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
+from typing import Any
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -23,9 +26,11 @@ from daemon.planning import (
     load_path,
     plan,
     plan_demo_orchard,
+    planner,
 )
 from daemon.planning.aco import AcoParams, order_visits, route_length
 from daemon.planning.maps import load_scen
+from daemon.planning.planner import warm_up
 
 SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
 RES = 0.5
@@ -188,7 +193,7 @@ def test_cli_exit_codes_and_json(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert main(["plan", "--map", str(m), "--start", "0,0", "--goal", "1,2",
                  "--algorithm", "astar", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"algorithm", "length_m", "turning_points", "runtime_s",
+    assert set(out) == {"algorithm", "length_m", "turning_points", "runtime_s", "compile_s",
                         "expanded_nodes", "max_curvature", "min_clearance_m", "collision_free"}
     assert out["length_m"] == pytest.approx(1 + np.sqrt(2))
     assert out["algorithm"] == "astar" and out["max_curvature"] is None
@@ -224,3 +229,24 @@ def test_cli_negative_coordinates_as_written(tmp_path: Path,
     # still an error where it is one: outside the map, not "expected one argument"
     assert main(["plan", "--map", str(field), "--start", "-50,5", "--goal", "5,5"]) == 2
     assert "start (-50, 5) is outside the map" in capsys.readouterr().err
+
+
+def test_runtime_leaves_out_jit_compilation(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What numba compiles during planning is reported as compile_s, not in runtime_s."""
+    fresh = numba.njit(lambda x: x + 1)  # not cached: compiled on its first call
+    searching = planner.grid_search
+
+    def compiling_search(*args: Any, **kwargs: Any) -> Any:
+        fresh(1)
+        return searching(*args, **kwargs)
+
+    grid = OccupancyGrid(np.zeros((10, 10), dtype=bool), 1.0)
+    warm_up()
+    plan(grid, (0.5, 0.5), (8.5, 8.5))  # anything else it compiles, compiled now
+    monkeypatch.setattr(planner, "grid_search", compiling_search)
+    t0 = time.perf_counter()
+    first = plan(grid, (0.5, 0.5), (8.5, 8.5)).stats
+    elapsed = time.perf_counter() - t0
+    assert first.compile_s > 0.0
+    assert first.runtime_s >= 0.0 and first.runtime_s + first.compile_s <= elapsed
+    assert plan(grid, (0.5, 0.5), (8.5, 8.5)).stats.compile_s == 0.0  # compiled now

@@ -3,8 +3,11 @@
 Coordinates are cells (x = column, y = row from the top) for MovingAI ``.map``
 files and local metres (east, north) otherwise; a GeoJSON field may suggest
 start, goal and vias in its properties.  ``--json`` prints one object with
-length_m, turning_points, runtime_s, expanded_nodes, max_curvature (null =
-unbounded: a polyline with corners), min_clearance_m and collision_free.
+length_m, turning_points, runtime_s (planning, without JIT compilation),
+compile_s (numba compiling in this command: the first run after an install, and
+after a change to the planner's code; 0 once numba's cache is warm), expanded_nodes,
+max_curvature (null = unbounded: a polyline with corners), min_clearance_m and
+collision_free.
 Exit 0 on success, 2 on bad input (unreadable map, start/goal/via outside or
 blocked, bad arguments), 3 when no (drivable) path exists.
 """
@@ -12,6 +15,7 @@ blocked, bad arguments), 3 when no (drivable) path exists.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -152,19 +156,20 @@ def run(args: argparse.Namespace) -> int:
     else:
         options = PlanOptions(weights=args.weights, penalty=args.penalty, bezier=args.bezier,
                               aco=args.aco, **common)
-    warm_up()  # runtime_s then measures planning, not loading the compiled search
+    warm_compile_s = warm_up()  # load (or compile) the search now: runtime_s is planning only
     try:
         result = plan(grid, start, goal, vias, options)
     except PlanInputError as exc:
         return _fail(2, str(exc))
     except NoPathError as exc:
         return _fail(3, str(exc))
-    stats = result.stats
+    stats = dataclasses.replace(result.stats, compile_s=warm_compile_s + result.stats.compile_s)
     if args.json:
         print(json.dumps(stats.as_json()))
     else:
         print(f"{stats.algorithm}: {stats.length_m:.3f} m, {stats.turning_points} turning points, "
-              f"{stats.expanded_nodes} nodes expanded, {stats.runtime_s * 1000:.1f} ms, "
+              f"{stats.expanded_nodes} nodes expanded, {stats.runtime_s * 1000:.1f} ms"
+              + (f" (+ {stats.compile_s:.1f} s JIT compile)" if stats.compile_s else "") + ", "
               f"max curvature {stats.max_curvature:.3g} 1/m, "
               f"min clearance {stats.min_clearance_m:.2f} m, "
               f"{'collision-free' if stats.collision_free else 'COLLIDES'}"

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numba.core import event as numba_event
 
 from daemon.config import VehicleConfig
 from daemon.planning.aco import AcoParams, order_visits
@@ -89,17 +92,19 @@ class PlanStats:
     algorithm: str
     length_m: float
     turning_points: int
-    runtime_s: float  # inflation + search + ordering + smoothing + collision checks
+    runtime_s: float  # inflation + search + ordering + smoothing, without JIT compilation
     expanded_nodes: int
     max_curvature: float  # 1/m; inf for a polyline with corners
     min_clearance_m: float  # to the un-inflated obstacles
     collision_free: bool  # sampled path clear of the inflated obstacles
     curvature_ok: bool  # max_curvature <= 1 / min_turn_radius
     visit_order: tuple[int, ...]  # indices into the given vias, in visiting order
+    compile_s: float = 0.0  # numba compiling inside that time (not in runtime_s): first use
+    #                          of a function on a machine, 0 once numba's disk cache has it
 
     def as_json(self) -> dict[str, Any]:
-        keys = ("algorithm", "length_m", "turning_points", "runtime_s", "expanded_nodes",
-                "max_curvature", "min_clearance_m", "collision_free")
+        keys = ("algorithm", "length_m", "turning_points", "runtime_s", "compile_s",
+                "expanded_nodes", "max_curvature", "min_clearance_m", "collision_free")
         out = {k: getattr(self, k) for k in keys}
         for k in ("max_curvature", "min_clearance_m"):
             if not math.isfinite(out[k]):
@@ -114,12 +119,29 @@ class PlanResult:
     cells: np.ndarray  # the joined grid path (row, col)
 
 
-def warm_up() -> None:
-    """Load (or compile) the numba functions now, so that the next ``plan`` times planning only."""
-    free = np.zeros((3, 3), dtype=bool)
-    cells = grid_search(free, (0, 0), (2, 2)).cells
-    key_points(free, cells)
-    first_collision(free, np.array([0.5, 2.5]), np.array([0.5, 2.5]))
+def warm_up() -> float:
+    """Load (or compile) the search's numba functions now; the seconds spent compiling.
+
+    Loading from numba's disk cache is not compiling (0 s of it once the cache is warm),
+    but it is not free either: done here, it stays out of the next ``plan``'s runtime.
+    """
+    with compiling() as compiled_s:
+        free = np.zeros((3, 3), dtype=bool)
+        cells = grid_search(free, (0, 0), (2, 2)).cells
+        key_points(free, cells)
+        first_collision(free, np.array([0.5, 2.5]), np.array([0.5, 2.5]))
+        return compiled_s()
+
+
+@contextlib.contextmanager
+def compiling() -> Iterator[Callable[[], float]]:
+    """Count what numba compiles in the block: yields the seconds so far, when called.
+
+    numba's own ``numba:compile`` events; a compilation inside another counts once.
+    """
+    listener = numba_event.TimingListener()  # type: ignore[no-untyped-call]
+    with numba_event.install_listener("numba:compile", listener):
+        yield lambda: float(listener.duration) if listener.done else 0.0
 
 
 def _cell_of(grid: OccupancyGrid, search: OccupancyGrid, p: Point, name: str) -> tuple[int, int]:
@@ -138,8 +160,17 @@ def _cell_of(grid: OccupancyGrid, search: OccupancyGrid, p: Point, name: str) ->
 
 def plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...] = (),
          options: PlanOptions | None = None) -> PlanResult:
-    """Plan from ``start`` via ``vias`` to ``goal`` (local metres) on ``grid``."""
-    opt = options or PlanOptions()
+    """Plan from ``start`` via ``vias`` to ``goal`` (local metres) on ``grid``.
+
+    ``stats.runtime_s`` leaves out the time numba spends compiling (``stats.compile_s``):
+    numba's own compile events, nested compilations counted once.
+    """
+    with compiling() as compiled_s:
+        return _plan(grid, start, goal, vias, options or PlanOptions(), compiled_s)
+
+
+def _plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...],
+          opt: PlanOptions, compiled_s: Callable[[], float]) -> PlanResult:
     t0 = time.perf_counter()
     search = grid.inflated(opt.inflation_m)
     names = ["start", *(f"via {i + 1}" for i in range(len(vias))), "goal"]
@@ -179,7 +210,8 @@ def plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...]
     expanded = sum(r.expanded for r in legs.values())
     joined = np.concatenate([pieces[0], *(p[1:] for p in pieces[1:])])
     curve = _shape(grid, search, pieces, opt)
-    runtime = time.perf_counter() - t0
+    compile_s = compiled_s()
+    runtime = time.perf_counter() - t0 - compile_s
 
     u, v = search.to_grid_units(curve.x, curve.y)
     collision_free = first_collision(search.blocked, u, v) < 0 and curve.collision_free
@@ -195,7 +227,7 @@ def plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...]
     clearance = float(grid.clearance_m(curve.x, curve.y).min())
     stats = PlanStats(opt.name, length, tps, runtime, expanded, kmax, clearance,
                       bool(collision_free), bool(curvature_ok),
-                      tuple(i - 1 for i in order[1:-1]))
+                      tuple(i - 1 for i in order[1:-1]), compile_s)
     speed = np.full(len(curve.x), opt.nominal_speed_mps)
     bend = np.abs(curve.curvature) > 0
     speed[bend] = np.minimum(speed[bend],
