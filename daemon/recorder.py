@@ -67,7 +67,8 @@ class RunRecorder:
         path = core.path
         planned = (path.x.tolist(), path.y.tolist()) if path is not None else None
         self.writer.begin_run(path.path_id if path is not None else "", core.controller.name,
-                              now, self._wall_clock(), planned)
+                              now, self._wall_clock(), planned,
+                              path.planner if path is not None else None)
         self.stats = RunStatistics()
         self.windower.reset()
         self._jumps_seen = core.estimator.counters.jumps_rejected

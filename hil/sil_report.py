@@ -9,23 +9,30 @@ import numpy as np
 
 from daemon.atomicfile import atomic_write
 from daemon.telemetry.plots import (
+    FieldView,
     plot_fix_quality,
     plot_path,
     plot_track_speeds,
     plot_tracking_errors,
 )
+from daemon.telemetry.report import TRUTH
 from hil.sil import SilResult
 
 
-def write_report(result: SilResult, out_dir: Path) -> dict[str, Path]:
-    """Write path.png, errors.png, track_speeds.png, fix_quality.png and summary.json."""
+def write_report(result: SilResult, out_dir: Path, field: FieldView | None = None
+                 ) -> dict[str, Path]:
+    """Write path.png, errors.png, track_speeds.png, fix_quality.png and summary.json.
+
+    The errors are the truth's (the plant's pose), where ``mowerctl report`` plots the
+    daemon's estimate from telemetry; ``field`` is drawn under the paths.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     a = result.series
     t = a["t"]
     files = {name: out_dir / f"{name}.png"
              for name in ("path", "errors", "track_speeds", "fix_quality")}
-    plot_path(files["path"], (result.path.x, result.path.y), (a["e"], a["n"]))
-    plot_tracking_errors(files["errors"], t, a["xte"], a["heading_err"])
+    plot_path(files["path"], (result.path.x, result.path.y), (a["e"], a["n"]), field)
+    plot_tracking_errors(files["errors"], t, a["xte"], a["heading_err"], source=TRUTH)
     plot_track_speeds(files["track_speeds"], t, a["left_cmd"], a["right_cmd"],
                       np.nan_to_num(a["left_fb"], nan=0.0), np.nan_to_num(a["right_fb"], nan=0.0))
     plot_fix_quality(files["fix_quality"], t, a["fix_quality"])

@@ -185,8 +185,12 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
         lost.append(f"--record {args.record}: {result.recording_error}")
     summary = result.summary()
     if args.report is not None:
+        from daemon.telemetry.report import planned_field
         from hil.sil_report import write_report
-        write_report(result, args.report)
+        field, note = planned_field(result.path.planner)
+        if note is not None:
+            print(f"mowerctl sim: {note}", file=sys.stderr)
+        write_report(result, args.report, field)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -236,7 +236,8 @@ def _plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...
                   if k not in ("name", "aco_params")}
     parameters["aco_params"] = asdict(opt.aco_params)
     planner = {"name": opt.name, "parameters": parameters, "map_sha256": grid.checksum,
-               "map_source": grid.source, "start": list(start), "goal": list(goal),
+               "map_source": grid.source, "map_resolution_m": grid.resolution_m,
+               "start": list(start), "goal": list(goal),
                "vias": [list(v) for v in vias], "visit_order": list(stats.visit_order)}
     path = ReferencePath(curve.x, curve.y, curve.heading, curve.curvature, curve.s, speed,
                          curve.kind, grid.geo_origin, planner)

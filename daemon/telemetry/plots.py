@@ -9,17 +9,34 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from drivers.records import FIX_QUALITY_NAMES, FIX_QUALITY_ORDER
+
 Target = Axes | str | Path
 ArrayLike = Sequence[float] | np.ndarray
+Point = tuple[float, float]
 
-FIX_NAMES = {0: "none", 1: "single", 2: "DGPS", 4: "RTK fixed", 5: "RTK float", 6: "DR"}
+# fix qualities always on the axis (others only when they occur), worst at the bottom
+_FIX_AXIS = (0, 6, 1, 2, 5, 4)
+
+
+@dataclass(frozen=True)
+class FieldView:
+    """The field under a path: the map's blocked cells and the planner's start, goal, vias."""
+
+    blocked: np.ndarray  # bool [rows, cols], row 0 = north: outside the boundary, obstacles
+    extent_m: tuple[float, float, float, float]  # west, east, south, north edges (local m)
+    start: Point | None = None
+    goal: Point | None = None
+    vias: tuple[Point, ...] = ()
 
 
 @contextlib.contextmanager
@@ -33,25 +50,60 @@ def _axes(target: Target, size: tuple[float, float] = (8.0, 4.5)) -> Iterator[Ax
     fig.savefig(str(target), format="png")
 
 
+@contextlib.contextmanager
+def _axes_grid(target: Target, rows: int, size: tuple[float, float]) -> Iterator[list[Axes]]:
+    """``rows`` stacked panels sharing t for a PNG; an ``Axes`` target ``rows`` times."""
+    if isinstance(target, Axes):
+        yield [target] * rows
+        return
+    fig = Figure(figsize=size, dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    yield list(fig.subplots(rows, 1, sharex=True))
+    fig.savefig(str(target), format="png")
+
+
 def plot_path(target: Target, planned_xy: tuple[ArrayLike, ArrayLike] | None,
-              driven_xy: tuple[ArrayLike, ArrayLike]) -> None:
-    """Planned vs driven path in local ENU metres, equal axes."""
+              driven_xy: tuple[ArrayLike, ArrayLike], field: FieldView | None = None) -> None:
+    """Planned vs driven path in local ENU metres, equal axes, over the field if known."""
     with _axes(target, (7.0, 7.0)) as ax:
+        if field is not None:  # a frame of blocked cells around the map: its edge shows too
+            blocked = np.pad(field.blocked, 1, constant_values=True)
+            west, east, south, north = field.extent_m
+            dx = (east - west) / field.blocked.shape[1]
+            dy = (north - south) / field.blocked.shape[0]
+            extent = (west - dx, east + dx, south - dy, north + dy)
+            ax.imshow(blocked, extent=extent, origin="upper", cmap="Greys", vmin=0.0,
+                      vmax=2.5, interpolation="nearest", zorder=0)
+            ax.contour(blocked, levels=[0.5], colors="dimgray", linewidths=0.6,
+                       origin="upper", extent=extent, zorder=0.5)
+            ax.fill([], [], facecolor=matplotlib.colormaps["Greys"](0.4), edgecolor="dimgray",
+                    label="blocked: outside the boundary, obstacles")
         if planned_xy is not None:
             ax.plot(planned_xy[0], planned_xy[1], "--", color="tab:blue", lw=1.2,
                     label="planned")
         ax.plot(driven_xy[0], driven_xy[1], color="tab:orange", lw=1.0, label="driven")
+        if field is not None:
+            if field.vias:
+                ax.plot(*zip(*field.vias, strict=True), "o", mfc="none", mec="black", ms=7,
+                        label="via points", zorder=3)
+            if field.start is not None:
+                ax.plot(*field.start, "^", color="tab:green", ms=10, label="start", zorder=4)
+            if field.goal is not None:
+                ax.plot(*field.goal, "s", color="tab:red", ms=8, label="goal", zorder=4)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set(xlabel="east [m]", ylabel="north [m]", title="path")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best")
+        # below the axes: inside, it would hide a part of the field
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncols=3, fontsize="small")
 
 
 def plot_tracking_errors(target: Target, t: ArrayLike, xte_m: ArrayLike,
-                         heading_err_rad: ArrayLike) -> None:
+                         heading_err_rad: ArrayLike, *, source: str) -> None:
+    """Cross-track and heading error; ``source`` says whose pose they are measured from."""
     with _axes(target) as ax:
         ax.plot(t, xte_m, color="tab:red", lw=0.8, label="cross-track [m]")
-        ax.set(xlabel="t [s]", ylabel="cross-track error [m]", title="tracking errors")
+        ax.set(xlabel="t [s]", ylabel="cross-track error [m]",
+               title=f"tracking errors: {source}")
         ax.grid(True, alpha=0.3)
         ax2 = ax.twinx()
         ax2.plot(t, np.degrees(np.asarray(heading_err_rad, dtype=float)), color="tab:purple",
@@ -64,22 +116,36 @@ def plot_tracking_errors(target: Target, t: ArrayLike, xte_m: ArrayLike,
 def plot_track_speeds(target: Target, t: ArrayLike, left_cmd: ArrayLike, right_cmd: ArrayLike,
                       left_fb: ArrayLike | None = None, right_fb: ArrayLike | None = None
                       ) -> None:
-    with _axes(target) as ax:
-        ax.plot(t, left_cmd, color="tab:blue", lw=0.8, label="left command")
-        ax.plot(t, right_cmd, color="tab:green", lw=0.8, label="right command")
-        if left_fb is not None:
-            ax.plot(t, left_fb, ":", color="tab:blue", lw=0.8, label="left feedback")
-        if right_fb is not None:
-            ax.plot(t, right_fb, ":", color="tab:green", lw=0.8, label="right feedback")
-        ax.set(xlabel="t [s]", ylabel="track speed [m/s]", title="track speeds")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best")
+    """Commanded (a thin dark line) and measured (a wide pale band under it) track speeds.
+
+    Where the tracks follow their command the band shows around the line.  A PNG gets one
+    panel per track; an ``Axes`` target gets all four lines.
+    """
+    sides = (("left", left_cmd, left_fb, "navy", "tab:cyan"),
+             ("right", right_cmd, right_fb, "darkred", "tab:orange"))
+    with _axes_grid(target, len(sides), (8.0, 6.0)) as axes:
+        for ax, (side, cmd, fb, dark, pale) in zip(axes, sides, strict=True):
+            if fb is not None:
+                ax.plot(t, fb, color=pale, lw=2.5, alpha=0.6, zorder=1,
+                        label=f"{side} feedback (measured)")
+            ax.plot(t, cmd, color=dark, lw=0.6, zorder=2, label=f"{side} command")
+            ax.set(ylabel="track speed [m/s]")
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="lower center", fontsize="small")
+        axes[0].set_title("track speeds: command and feedback")
+        axes[-1].set_xlabel("t [s]")
 
 
 def plot_fix_quality(target: Target, t: ArrayLike, fix_quality: ArrayLike) -> None:
+    """The GGA fix quality over time, the categories ordered by quality (RTK fixed on top)."""
+    codes = np.asarray(fix_quality, dtype=float)
+    seen = {int(q) for q in np.unique(codes[np.isfinite(codes)])}
+    shown = [q for q in FIX_QUALITY_ORDER if q in _FIX_AXIS or q in seen]
+    level = {q: i for i, q in enumerate(shown)}
+    y = np.array([level.get(int(q), np.nan) if np.isfinite(q) else np.nan for q in codes])
     with _axes(target, (8.0, 3.0)) as ax:
-        ax.step(t, fix_quality, where="post", color="tab:gray", lw=1.0)
-        ax.set_yticks(list(FIX_NAMES), list(FIX_NAMES.values()))
+        ax.step(t, y, where="post", color="tab:gray", lw=1.0)
+        ax.set_yticks(range(len(shown)), [FIX_QUALITY_NAMES[q] for q in shown])
         ax.set(xlabel="t [s]", title="GNSS fix quality")
         ax.grid(True, alpha=0.3)
 
@@ -101,8 +167,11 @@ def plot_vibration_spectrum(target: Target, freqs_hz: ArrayLike, psd: ArrayLike,
                             mean_hz: float | None = None) -> None:
     with _axes(target) as ax:
         ax.semilogy(freqs_hz, np.maximum(np.asarray(psd, dtype=float), 1e-12), lw=0.9)
-        if mean_hz is not None:
-            ax.axvline(mean_hz, ls="--", color="tab:red", label=f"mean {mean_hz:.2f} Hz")
-            ax.legend(loc="best")
+        if mean_hz is not None:  # a weighted mean: it may well fall between two peaks
+            ax.axvline(mean_hz, ls="--", color="tab:red",
+                       label=f"mean vibration frequency {mean_hz:.2f} Hz\n"
+                             "(PSD-weighted: the run's mean of\nthe windows' centroids "
+                             "Σf·P/ΣP, not a peak)")
+            ax.legend(loc="best", fontsize="small")
         ax.set(xlabel="frequency [Hz]", ylabel="PSD [(m/s²)²/Hz]", title="vibration spectrum")
         ax.grid(True, alpha=0.3, which="both")

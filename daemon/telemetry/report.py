@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,9 @@ from daemon.telemetry.store import StoreError, TelemetryStore
 from daemon.telemetry.vibration import mean_vibration_hz
 
 _MAX_PLOT_POINTS = 50_000  # longer runs are plotted at every k-th sample
+# whose pose the errors are measured from: telemetry has the daemon's, the SIL also the truth
+ESTIMATE = "the daemon's estimate (its estimated pose against the path)"
+TRUTH = "truth (the plant's true pose against the path, not what the daemon saw)"
 
 SUMMARY_KEYS = ("path_id", "controller", "outcome", "distance_m", "time_fixed_s",
                 "time_float_s", "time_single_s", "time_nofix_s", "float_fix_recoveries",
@@ -51,15 +55,60 @@ def run_summary(store: TelemetryStore, run_id: int) -> dict[str, Any]:
     return {k: _finite(v) for k, v in summary.items()}
 
 
-def write_report(store: TelemetryStore, run_id: int, out_dir: str | Path) -> dict[str, Any]:
-    """Write the PNG plots and summary.json for a run into ``out_dir``; return the summary."""
+def planned_field(planner: Mapping[str, Any] | None, map_file: str | Path | None = None
+                  ) -> tuple[plots.FieldView | None, str | None]:
+    """The field a path was planned on, for ``plot_path``: ``(view, None)`` or ``(None, why)``.
+
+    The map is ``map_file``, else the path file's ``planner.map_source`` (as given to
+    ``mowerctl plan``, relative to the working directory); it is drawn only if it is the
+    map the path was planned on (``planner.map_sha256``).  Start, goal and vias come
+    from the planner object.  ``(None, None)``: nothing says where a map is (a SIL
+    scenario, a hand-made path).
+    """
+    planner = planner or {}
+    source = map_file if map_file is not None else planner.get("map_source")
+    if not isinstance(source, str | Path) or not str(source):
+        return None, None
+    from daemon.planning import MapError, load_map  # numba and shapely: only when needed
+
+    resolution = planner.get("map_resolution_m")
+    try:
+        grid = load_map(source, float(resolution) if isinstance(resolution, int | float)
+                        else None).grid
+    except MapError as exc:
+        return None, f"field not drawn: {exc}" + ("" if map_file else " (--map FILE)")
+    expected = planner.get("map_sha256")
+    if expected is not None and grid.checksum != expected:
+        return None, f"field not drawn: {source} is not the map the path was planned on " \
+                     "(its checksum differs)"
+
+    def point(value: Any) -> tuple[float, float] | None:
+        ok = isinstance(value, list) and len(value) == 2 and all(
+            isinstance(v, int | float) for v in value)
+        return (float(value[0]), float(value[1])) if ok else None
+
+    vias = planner.get("vias")
+    res = grid.resolution_m
+    return plots.FieldView(
+        grid.blocked, (grid.origin_x_m, grid.origin_x_m + grid.cols * res,
+                       grid.origin_y_m, grid.origin_y_m + grid.rows * res),
+        point(planner.get("start")), point(planner.get("goal")),
+        tuple(p for v in (vias if isinstance(vias, list) else []) if (p := point(v)))), None
+
+
+def write_report(store: TelemetryStore, run_id: int, out_dir: str | Path,
+                 field: plots.FieldView | None = None) -> dict[str, Any]:
+    """Write the PNG plots and summary.json for a run into ``out_dir``; return the summary.
+
+    ``field``: drawn under the paths (:func:`planned_field` of the run's planner).
+    """
     summary = run_summary(store, run_id)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tr = store.track(run_id, max_points=_MAX_PLOT_POINTS)
-    plots.plot_path(out / "path.png", store.planned_path(run_id), (tr["e"], tr["n"]))
+    plots.plot_path(out / "path.png", store.planned_path(run_id), (tr["e"], tr["n"]), field)
     plots.plot_tracking_errors(out / "tracking_errors.png", tr["t"], tr["xte"],
-                               tr["heading_err"])
+                               tr["heading_err"], source=ESTIMATE)
     plots.plot_track_speeds(out / "track_speeds.png", tr["t"], tr["left_cmd"], tr["right_cmd"],
                             tr["left_fb"], tr["right_fb"])
     plots.plot_fix_quality(out / "fix_quality.png", tr["t"], tr["fix_quality"])

@@ -94,15 +94,18 @@ class TelemetryStore:
         self.conn.execute("COMMIT")
 
     def insert_run(self, run_id: int, path_id: str, controller: str, t_start: float,
-                   wall_start: float, planned_xy: tuple[Sequence[float], Sequence[float]] | None
-                   ) -> None:
+                   wall_start: float, planned_xy: tuple[Sequence[float], Sequence[float]] | None,
+                   planner: dict[str, Any] | None = None) -> None:
+        """A new run; ``planned_xy`` and the path file's ``planner`` object go to run_paths."""
         self.conn.execute(
             "INSERT INTO runs (id, path_id, controller, wall_start, t_start) VALUES (?,?,?,?,?)",
             (run_id, path_id, controller, wall_start, t_start))
         if planned_xy is not None:
             x, y = planned_xy
-            doc = json.dumps({"x": [float(v) for v in x], "y": [float(v) for v in y]})
-            self.conn.execute("INSERT INTO run_paths VALUES (?, ?)", (run_id, doc))
+            doc: dict[str, Any] = {"x": [float(v) for v in x], "y": [float(v) for v in y]}
+            if planner:
+                doc["planner"] = planner
+            self.conn.execute("INSERT INTO run_paths VALUES (?, ?)", (run_id, json.dumps(doc)))
 
     def insert_samples(self, rows: Iterable[tuple]) -> None:
         self.conn.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
@@ -293,12 +296,21 @@ class TelemetryStore:
         return np.arange(n) * df, np.mean(group, axis=0)
 
     def planned_path(self, run_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+        doc = self._run_path(run_id)
+        if doc is None:
+            return None
+        return np.asarray(doc["x"], dtype=float), np.asarray(doc["y"], dtype=float)
+
+    def path_planner(self, run_id: int) -> dict[str, Any] | None:
+        """The ``planner`` object of the run's path file (map source, start, vias), if any."""
+        doc = self._run_path(run_id)
+        planner = None if doc is None else doc.get("planner")
+        return planner if isinstance(planner, dict) else None
+
+    def _run_path(self, run_id: int) -> dict[str, Any] | None:
         row = self.conn.execute("SELECT planned_json FROM run_paths WHERE run_id = ?",
                                 (run_id,)).fetchone()
-        if row is None:
-            return None
-        doc = json.loads(row[0])
-        return np.asarray(doc["x"], dtype=float), np.asarray(doc["y"], dtype=float)
+        return None if row is None else json.loads(row[0])
 
 
 def open_store(path: str | Path, cfg: TelemetryConfig | None = None) -> TelemetryStore:

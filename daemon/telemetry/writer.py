@@ -159,8 +159,12 @@ class TelemetryWriter:
         return True
 
     def begin_run(self, path_id: str, controller: str, t: float, t_wall: float,
-                  planned_xy: tuple[Sequence[float], Sequence[float]] | None = None) -> int:
+                  planned_xy: tuple[Sequence[float], Sequence[float]] | None = None,
+                  planner: dict[str, Any] | None = None) -> int:
         """Start a run at loop time ``t`` (wall-clock epoch ``t_wall``); return its id.
+
+        ``planner``: the path file's planner object, kept with ``planned_xy`` (reports draw
+        the field from its map).
 
         A run still open is ended first, as "aborted" at ``t``.
         """
@@ -172,7 +176,7 @@ class TelemetryWriter:
         self._run_id = run_id
         self._next_sample_t = -float("inf")
         self._dropped_at_begin = self.dropped
-        self._put((_RUN, run_id, path_id, controller, t, t_wall, planned_xy))
+        self._put((_RUN, run_id, path_id, controller, t, t_wall, planned_xy, planner))
         return run_id
 
     def sample(self, s: TrackSample) -> bool:
