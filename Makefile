@@ -37,6 +37,16 @@ test-vcan: $(STAMP)
 test-vcan-sil: $(STAMP)
 	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_sil.py
 
+# Every benchmark script that runs on a plain host, one after the other, each printing its
+# tables (README "Benchmarks"): not latency_vcan.py (needs vcan0: make bench-vcan), and
+# controllers.py as --quick (the full 10-seed comparison takes ~30 CPU minutes: run it by hand).
+BENCHMARKS := control_step safety_checks path_prepare plant_cost recording_tap gnss_parse \
+              planning export sil_speed replay fault_flood
+bench: $(STAMP)
+	@set -e; for b in $(BENCHMARKS); do echo "== benchmarks/$$b.py"; $(PY) benchmarks/$$b.py; done
+	@echo "== benchmarks/controllers.py --quick"
+	$(PY) benchmarks/controllers.py --quick
+
 # NMEA-in -> TRACK_CMD-out latency of the mowerd process on vcan0 (same VM boot).
 bench-vcan: $(STAMP)
 	VENV=$(VENV) hil/vm/test-vcan.sh --script benchmarks/latency_vcan.py
@@ -69,7 +79,8 @@ demo: $(STAMP)
 	    -o $(DEMO)/vibration.csv
 	@echo "== summary ($(DEMO)/report/summary.json)"
 	@$(PY) -c "import json,sys; s=json.load(open(sys.argv[1])); \
-	    [print(f'{k:24s} {v}') for k, v in s.items() if not isinstance(v, dict)]" \
+	    [print(f'{k:24s} {v:.4g}' if isinstance(v, float) else f'{k:24s} {v}') \
+	     for k, v in s.items() if not isinstance(v, dict)]" \
 	    $(DEMO)/report/summary.json
 	@ls $(DEMO) $(DEMO)/report
 

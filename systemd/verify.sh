@@ -17,7 +17,7 @@ trap 'rm -rf "$scratch"' EXIT
 mkdir -p "$scratch/units" "$scratch/root/etc"
 
 for unit in "$here"/*.service; do
-    sed "s|^ExecStart=/usr/bin/mowerd |ExecStart=$mowerd_bin |" "$unit" > "$scratch/units/$(basename "$unit")"
+    sed "s|^ExecStart=/opt/mowerd/bin/mowerd |ExecStart=$mowerd_bin |" "$unit" > "$scratch/units/$(basename "$unit")"
 done
 status=0
 out=$(cd "$scratch/units" && systemd-analyze verify --man=no ./*.service 2>&1) || status=1

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import configparser
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -66,6 +67,20 @@ def test_service_is_notify_with_watchdog_and_no_capabilities():
     assert service["CapabilityBoundingSet"] == ""
     assert service["RestrictAddressFamilies"].split() == ["AF_UNIX", "AF_CAN"]
     assert service["ExecStart"].split()[1:] == ["--config", "/etc/mowerd/mowerd.toml"]
+
+
+def test_the_install_steps_put_mowerd_where_the_unit_runs_it():
+    """README and docs/service.md install into the venv whose mowerd ExecStart names."""
+    binary = Path(_unit("mowerd.service")["Service"]["ExecStart"].split()[0])
+    venv = binary.parent.parent
+    assert binary == venv / "bin" / "mowerd"
+    root = SYSTEMD_DIR.parent
+    for doc in (root / "README.md", root / "docs" / "service.md"):
+        text = doc.read_text()
+        assert f"python3 -m venv {venv}" in text, doc
+        commands = re.findall(r"^\s*(?:python3 -m venv \S+ && )?(\S*)pip install \.", text,
+                              re.MULTILINE)  # shell lines, not the prose around them
+        assert set(commands) == {f"{venv}/bin/"}, doc
 
 
 def test_service_directories_match_the_config_defaults():
