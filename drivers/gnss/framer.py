@@ -47,8 +47,9 @@ _CRC24Q = anycrc.Model("CRC24-LTE-A")
 
 # A whole well-formed sentence with its line end (the fast path: address, body without
 # '$'/'*', checksum, LF or CR LF; groups 1 body, 2 address, 3 checksum, 4 line end).
+# Possessive runs: neither can contain what follows it, and a long line fails in one pass.
 _SENTENCE = re.compile(
-    rb"\$(([A-Z0-9]{5}|P[A-Z0-9]{3,})(?=[,*])[\x20-\x23\x25-\x29\x2b-\x7e]*)"
+    rb"\$(([A-Z0-9]{5}|P[A-Z0-9]{3,}+)(?=[,*])[\x20-\x23\x25-\x29\x2b-\x7e]*+)"
     rb"\*([0-9A-Fa-f]{2})(\r?\n)")
 # Sentence candidate: '$' and the printable run after it (a '$' starts a new one).
 _CANDIDATE = re.compile(rb"\$[\x20-\x23\x25-\x7e]*")
