@@ -133,3 +133,15 @@ def test_bundled_capture_as_a_process():
     assert c["bad_checksum"] > 0 and c["unparsed"] > 0 and c["bytes_skipped"] > 0
     # the rows lie in the orchard a few tens of metres from the origin
     assert all(0 < r["e_m"] < 200 and 0 < r["n_m"] < 200 for r in rows if r["quality"] == 4)
+
+
+def test_parse_imports_neither_numpy_nor_pyserial(tmp_path):
+    """Start-up counts for the whole process (benchmarks/gnss_parse.py): numpy alone took
+    ~60-140 ms of it here, its BLAS threads competing on a loaded machine."""
+    f = tmp_path / "c.nmea"
+    f.write_bytes(EXAMPLE.read_bytes())  # NMEA, UBX and RTCM3 frames
+    code = ("import sys; from daemon.cli import main; main(['gnss', 'parse', sys.argv[1]]); "
+            "print(sorted({'numpy', 'serial', 'pymap3d'} & set(sys.modules)), file=sys.stderr)")
+    proc = subprocess.run([sys.executable, "-c", code, str(f)], capture_output=True, text=True,
+                          check=True, timeout=60)
+    assert proc.stderr.splitlines()[-1] == "[]"

@@ -9,8 +9,18 @@ import struct
 
 import pytest
 from crccheck.crc import Crc24LteA
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from drivers.gnss.framer import NmeaFramer
+from drivers.gnss.framer import (
+    RTCM_LENGTHS,
+    RTCM_MESSAGES,
+    UBX_CLASSES,
+    UBX_MAX_LENGTHS,
+    NmeaFramer,
+    rtcm_header_regex,
+    ubx_header_regex,
+)
 
 GGA = "GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
 RMC = "GNRMC,101500.00,A,5200.0106,N,00500.0136,E,1.555,0.00,120526,,,R,S"
@@ -186,7 +196,7 @@ def test_rtcm_frames_are_skipped_whole():
 
 
 def test_rtcm_with_bad_crc_is_rescanned():
-    frame = bytearray(rtcm(1077, nmea("GPHDT,2.0,T")))
+    frame = bytearray(rtcm(1077, nmea("GPHDT,2.0,T") + bytes(8)))  # an MSM: 22 bytes at least
     frame[-2] ^= 1
     out, c = run(bytes(frame))
     assert [s.kind for s in out] == ["HDT"] and c.rtcm_bad_crc == 1 and balanced(c)
@@ -283,14 +293,28 @@ def test_sync_floods_and_long_lines_cost_no_python_per_byte(monkeypatch):
     assert ubx_calls[0] == 0 and sentence_calls[0] == 1
 
 
-def test_near_valid_frames_with_huge_lengths_cost_one_bounded_check_each(monkeypatch):
-    """Plausible headers (sync, class / message number, reserved bits) with the largest
-    lengths, every few bytes: each costs one checksum, the UBX one O(1), the RTCM3 CRC
-    over at most 1026 bytes in C; nothing waits for more than one frame."""
+def test_headers_whose_type_does_not_allow_their_length_cost_no_check(monkeypatch):
+    """The near-valid floods of benchmarks/gnss_parse.py: a NAV-PVT header (92 bytes) claiming
+    4095 every 6 bytes, an RTCM3 1005 (19 bytes) claiming 1023 every 4; main took one checksum
+    each (36x and 95x the reference's time).  The same types claiming 255 too."""
+    calls = [_count_calls(monkeypatch, "_ubx"), _count_calls(monkeypatch, "_rtcm")]
+    for flood in (b"\xb5\x62\x01\x07\xff\x0f" * 2000, b"\xb5\x62\x01\x07\xff\x00" * 2000,
+                  b"\xd3\x03\xff\x3e" * 4000, b"\xd3\x00\xff\x3e" * 4000):
+        out, c = run(flood + nmea(GGA))
+        assert [s.kind for s in out] == ["GGA"] and balanced(c)
+        assert c.ubx_bad_checksum == c.rtcm_bad_crc == 0 and c.bytes_skipped == len(flood)
+    assert calls[0][0] == calls[1][0] == 0  # rejected in the header search, in C
+
+
+def test_near_valid_headers_of_free_length_cost_one_bounded_check_each(monkeypatch):
+    """Headers of types whose length is free, with the largest lengths, every few bytes: an
+    unknown NAV id claiming 4095, an MSM claiming 1023.  Each costs one checksum: the RTCM3
+    CRC in C over at most 1026 bytes; the UBX Fletcher sums directly over at most the
+    buffer's length per scan, then O(1) each from prefix sums."""
     from drivers.gnss import framer as module
 
-    crc_bytes = [0, 0]
-    crc = module._CRC24Q
+    crc_bytes, fletcher_bytes = [0, 0], [0]
+    crc, fletcher8 = module._CRC24Q, module.fletcher8
 
     class Counting:
         @staticmethod
@@ -298,16 +322,49 @@ def test_near_valid_frames_with_huge_lengths_cost_one_bounded_check_each(monkeyp
             crc_bytes[0] += 1
             crc_bytes[1] += len(data)
             return crc.calc(data)
+
+    def counting_fletcher8(data):
+        fletcher_bytes[0] += len(data)
+        return fletcher8(data)
     monkeypatch.setattr(module, "_CRC24Q", Counting)
-    ubx_headers = b"\xb5\x62\x01\x07\xff\x0f" * 2000  # 4095-byte payload claimed
+    monkeypatch.setattr(module, "fletcher8", counting_fletcher8)
+    ubx_headers = b"\xb5\x62\x01\x99\xff\x0f" * 2000
     out, c = run(ubx_headers + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
-    assert c.ubx_bad_checksum <= 2000
-    rtcm_headers = b"\xd3\x03\xff\x3e" * 4000  # 1023 bytes, message 1005 claimed
+    assert 1000 < c.ubx_bad_checksum <= 2000
+    assert fletcher_bytes[0] <= 2 * len(ubx_headers)  # a scan at feed and one at flush
+    rtcm_headers = b"\xd3\x03\xff\x43" * 4000  # message 1085, GLONASS MSM5
     out, c = run(rtcm_headers + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
-    assert crc_bytes[0] == c.rtcm_bad_crc <= 4000
+    assert crc_bytes[0] == c.rtcm_bad_crc and 3000 < crc_bytes[0] <= 4000
     assert crc_bytes[1] <= 1026 * crc_bytes[0]
+
+
+def test_sync_floods_cost_no_regex_attempt_per_sync_byte(monkeypatch):
+    """``\\xd3\\x03`` and ``\\xb5\\x62`` floods are searched by their key bytes (message
+    number, class), which they lack: the header regex is tried on no sync byte."""
+    from drivers.gnss import framer as module
+
+    tried = [0]
+
+    class Counting:
+        def __init__(self, pattern):
+            self.pattern = pattern
+
+        def search(self, buf, pos):
+            tried[0] += 1
+            return self.pattern.search(buf, pos)
+
+        def match(self, buf, pos):
+            tried[0] += 1
+            return self.pattern.match(buf, pos)
+    rtcm_regex, ubx_regex = module.rtcm_header_regex, module.ubx_header_regex
+    monkeypatch.setattr(module, "rtcm_header_regex", lambda: Counting(rtcm_regex()))
+    monkeypatch.setattr(module, "ubx_header_regex", lambda n: Counting(ubx_regex(n)))
+    for flood in (b"\xd3\x03" * 50_000, b"\xb5\x62" * 50_000):
+        out, c = run(flood + nmea(GGA) + flood)
+        assert [s.kind for s in out] == ["GGA"] and balanced(c)
+    assert tried[0] <= 8  # the key of the GGA's letters, each refused
 
 
 def test_rtcm_message_number_and_length_are_checked_before_the_crc():
@@ -322,3 +379,63 @@ def test_rtcm_message_number_and_length_are_checked_before_the_crc():
     proprietary = rtcm(4072, bytes(10))  # u-blox proprietary
     out, c = run(proprietary + nmea(GGA))
     assert c.rtcm_frames == 1 and c.bytes_binary == len(proprietary)
+
+
+# ------------------------------------------------------------- header rules as regexes
+
+
+def rtcm_plausible(head: bytes) -> bool:
+    """The RTCM3 header rules written out from the tables: the reference for the regex."""
+    b1, b2, b3, b4 = head[1:5]
+    if head[0] != 0xD3 or b1 & 0xFC:
+        return False
+    length = (b1 & 0x03) << 8 | b2
+    if length == 0:
+        return True
+    number = b3 << 4 | b4 >> 4
+    if length < 2 or not any(lo <= number <= hi for lo, hi in RTCM_MESSAGES):
+        return False
+    return next((least <= length <= most for (lo, hi), (least, most) in RTCM_LENGTHS.items()
+                 if lo <= number <= hi), True)
+
+
+def ubx_plausible(head: bytes, max_payload: int) -> bool:
+    if head[:2] != b"\xb5\x62" or head[2] not in UBX_CLASSES:
+        return False
+    length = head[4] | head[5] << 8
+    return length <= min(max_payload, UBX_MAX_LENGTHS.get((head[2], head[3]), max_payload))
+
+
+def test_rtcm_header_regex_is_the_rule_table():
+    regex = rtcm_header_regex()
+    lengths = sorted({0, 1, 2, 255, 256, 511, 512, 767, 768, 1023} | {
+        n + d for bounds in RTCM_LENGTHS.values() for n in bounds for d in (-1, 0, 1)})
+    numbers = [0, 1000, 2000, 3999, *range(995, 1405), *range(3995, 4096)]
+    for number in numbers:
+        for length in lengths:
+            for low in (0x0, 0xF):
+                head = bytes((0xD3, length >> 8, length & 0xFF, number >> 4,
+                              (number & 0xF) << 4 | low))
+                assert (regex.match(head) is not None) == rtcm_plausible(head), (number, length)
+
+
+def test_ubx_header_regex_is_the_rule_table():
+    classes = sorted(UBX_CLASSES | {0x00, 0x03, 0x62, 0xB5, 0xFF})
+    for max_payload in (0, 92, 4096, 65535):
+        regex = ubx_header_regex(max_payload)
+        for cls, msg_id in itertools.product(classes, range(256)):
+            limit = UBX_MAX_LENGTHS.get((cls, msg_id), max_payload)
+            for length in {0, 255, 256, limit - 1, limit, limit + 1, max_payload,
+                           max_payload + 1, 0xFFFF} - {-1, 0x10000}:
+                head = b"\xb5\x62" + struct.pack("<BBH", cls, msg_id, length)
+                assert (regex.match(head) is not None) == ubx_plausible(head, max_payload), (
+                    cls, msg_id, length, max_payload)
+
+
+@settings(max_examples=300, deadline=None)
+@given(rest=st.binary(min_size=5, max_size=5), max_payload=st.sampled_from([0, 92, 300, 4096]))
+def test_header_regexes_on_any_bytes(rest, max_payload):
+    rtcm_head, ubx_head = b"\xd3" + rest[:4], b"\xb5\x62" + rest[1:]
+    assert (rtcm_header_regex().match(rtcm_head) is not None) == rtcm_plausible(rtcm_head)
+    assert (ubx_header_regex(max_payload).match(ubx_head) is not None) == ubx_plausible(
+        ubx_head, max_payload)

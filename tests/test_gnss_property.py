@@ -12,6 +12,7 @@ import operator
 import os
 import struct
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -143,11 +144,15 @@ def test_checksum_valid_garbage_fields_never_raise(body, kind):
 
 
 # Bytes that start or shape something: sync bytes, plausible RTCM3 / UBX header bytes,
-# '$', '*', line ends, '#', hex digits, a letter.  Streams drawn from these hit every
-# path of the framer (vectorised candidates, the tail of a buffer, junk runs, '$' runs).
+# '$', '*', line ends, '#', hex digits, a letter; and headers of free length (an unknown
+# NAV id, an MSM) whose claimed frames overlap, so that checksums go past the direct
+# Fletcher budget.  Streams drawn from these hit every path of the framer (header
+# searches, keys, the tail of a buffer, junk runs, '$' runs, both Fletcher sums).
 HOSTILE = st.sampled_from(b"\xd3\x00\x03\xff\x3e\xfa\xb5\x62\x01\x07\x10$*\r\n#AG0")
-hostile = st.lists(st.one_of(HOSTILE.map(lambda b: bytes((b,))), st.sampled_from(PIECES)),
-                   max_size=300).map(b"".join)
+FREE_LENGTH = st.sampled_from([b"\xb5\x62\x01\x99\x30\x00", b"\xb5\x62\x02\x15\x08\x00",
+                               b"\xd3\x00\x30\x43\x50", b"\xd3\x00\x08\xfe\x80"])
+hostile = st.lists(st.one_of(HOSTILE.map(lambda b: bytes((b,))), st.sampled_from(PIECES),
+                             FREE_LENGTH), max_size=300).map(b"".join)
 
 
 @examples(200)
@@ -160,3 +165,21 @@ def test_hostile_streams_chunking_never_changes_the_result(data, cuts, max_line)
     assert c_whole["bytes_total"] == len(data) == (
         c_whole["bytes_sentence"] + c_whole["bytes_binary"] + c_whole["bytes_skipped"])
 
+
+
+@examples(200)
+@given(data=st.one_of(hostile, st.lists(st.sampled_from([b"\xd3\x03", b"\xb5\x62", *PIECES]),
+                                        max_size=80).map(b"".join)),
+       cuts=st.lists(st.integers(0, 10_000), max_size=6))
+def test_header_search_by_keys_finds_what_the_regex_finds(data, cuts):
+    """The two ways of finding binary headers (the regex at every sync byte; key bytes in
+    the buffer's marks, then the regex) find the same candidates."""
+    from drivers.gnss import framer as module
+
+    results = []
+    for keyed in (False, True):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(module, "DENSE_SYNC", 1 << 40)  # every buffer with a sync byte
+            mp.setattr(module._Headers, "keyed", staticmethod(lambda syncs, keys, k=keyed: k))
+            results.append(decode_in_chunks(data, cuts))
+    assert results[0] == results[1]

@@ -13,37 +13,49 @@ frames whose checksum / CRC matched.  ``bytes_skipped``: everything else
 (noise, comment lines, blank lines, rejected sentences with their terminator,
 binary frames with a bad checksum, an unfinished tail at ``flush``).
 
-Cost is linear in the bytes fed, with a small constant, whatever they are:
+Cost is linear in the bytes fed, with a small constant, whatever they are, and
+nothing heavier than the C-level ``re`` and anycrc is imported (start-up counts for
+``mowerctl gnss parse``):
 
-* noise is skipped by one C-level regex (``_JUNK``), which also swallows runs
+* noise is skipped by one C-level regex (``_junk``), which also swallows runs
   of ``$`` that cannot start a sentence (no ``*`` before the next ``$`` or
   control byte), so a ``$`` flood is not one Python step per byte;
-* binary frame candidates are found for the whole buffer at once with numpy
-  (``_binary_candidates``): only a header whose sync bytes, reserved bits,
-  message number / class and length are plausible is ever looked at, so RTCM-
-  or UBX-like junk (``\xd3\x03`` repeated, ``\xb5\x62`` floods) costs no
-  Python work per byte;
-* a plausible candidate costs one checksum: CRC-24Q in C (anycrc), the UBX
-  Fletcher sum in O(1) from prefix sums of the buffer; its frame is at most
-  1029 (RTCM3) or ``8 + max_ubx_payload`` (UBX) bytes;
-* the NMEA checksum of a sentence comes from a running XOR of the buffer,
-  computed (in numpy) once per feed and only if a sentence needs it.
+* binary frame candidates are found by C-level regex searches that encode the
+  header rules as byte tries (``rtcm_header_regex``, ``ubx_header_regex``): sync
+  bytes, reserved bits, message number / class and id, and a length that the
+  message's definition allows; any other ``0xD3`` / ``0xB5`` is noise and costs
+  no Python step, so RTCM- or UBX-like junk (a NAV-PVT or an RTCM3 1005 header
+  claiming the largest length, every few bytes) is skipped in C.  In a buffer dense
+  with one sync byte but not with the bytes that must follow it (``\xd3\x03`` or
+  ``\xb5\x62`` repeated), the search runs on key bytes instead (``_Headers``), so
+  such a flood costs no regex attempt per sync byte either;
+* a plausible candidate costs one checksum: CRC-24Q in C (anycrc) over at most
+  1026 bytes; the UBX Fletcher sum directly over the frame, or in O(1) from prefix
+  sums of the buffer once the direct sums of one scan reach the buffer's length
+  (numpy, imported then: candidates closer together than their claimed lengths);
+* the NMEA checksum is anycrc's CRC of width 8 with polynomial 1, which is the XOR.
 """
 
 from __future__ import annotations
 
 import functools
-import operator
+import itertools
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import anycrc
-import numpy as np
+
+if TYPE_CHECKING:
+    import numpy as np
 
 # CRC-24Q of RTCM 10403 is the catalogue's CRC-24/LTE-A (poly 0x864CFB, init 0, no
 # reflection, no final XOR); anycrc computes it in C (crcany), ~5 GB/s here.
 _CRC24Q = anycrc.Model("CRC24-LTE-A")
+# NMEA's checksum, the XOR of the bytes, as a CRC in C: with polynomial x^8 + 1 a
+# register shift is a rotation, eight of them the identity, so the register is the XOR.
+_XOR8 = anycrc.CRC(width=8, poly=0x01, init=0x00, refin=False, refout=False, xorout=0x00)
 
 # A whole well-formed sentence with its line end (the fast path: address, body without
 # '$'/'*', checksum, LF or CR LF; groups 1 body, 2 address, 3 checksum, 4 line end).
@@ -75,30 +87,212 @@ def _junk(max_line_bytes: int) -> re.Pattern[bytes]:
 
 
 UBX_SYNC1, UBX_SYNC2 = 0xB5, 0x62
+UBX_HEADER_BYTES = 6  # sync, class, id, little-endian payload length
 # UBX classes a receiver emits (NAV RXM INF ACK CFG UPD MON AID TIM ESF MGA LOG SEC HNR NAV2).
 UBX_CLASSES = frozenset((0x01, 0x02, 0x04, 0x05, 0x06, 0x09, 0x0A, 0x0B, 0x0D, 0x10, 0x13,
                          0x21, 0x27, 0x28, 0x29))
-_UBX_CLASS_LUT = np.zeros(256, bool)
-_UBX_CLASS_LUT[list(UBX_CLASSES)] = True
 UBX_MAX_PAYLOAD = 4096  # larger than any periodic UBX output (RXM-RAWX with 64 SVs: 2064)
+# The largest payload u-blox's interface descriptions (u-blox 8 / M8, F9, M10) give the
+# fixed-layout navigation, timing and acknowledgement outputs, by (class, id); a header
+# claiming more is no such frame.  Any other id of a known class may claim up to the
+# framer's max_ubx_payload (the checksum decides).
+_NAV2_LENGTHS = {  # NAV (0x01); NAV2 (0x29) has these ids with the same layouts
+    0x01: 20,  # POSECEF
+    0x02: 28,  # POSLLH
+    0x03: 16,  # STATUS
+    0x04: 18,  # DOP
+    0x07: 92,  # PVT (84 in u-blox 7)
+    0x09: 20,  # ODO
+    0x11: 20,  # VELECEF
+    0x12: 36,  # VELNED
+    0x17: 116,  # PVAT
+    0x20: 16,  # TIMEGPS
+    0x21: 20,  # TIMEUTC
+    0x22: 20,  # CLOCK
+    0x23: 20,  # TIMEGLO
+    0x24: 20,  # TIMEBDS
+    0x25: 20,  # TIMEGAL
+    0x26: 24,  # TIMELS
+    0x27: 20,  # TIMEQZSS
+    0x36: 64,  # COV
+    0x3B: 40,  # SVIN
+    0x3D: 16,  # EELL
+    0x61: 4,  # EOE
+    0x63: 20,  # TIMENAVIC
+}
+UBX_MAX_LENGTHS: dict[tuple[int, int], int] = {
+    **{(0x01, i): n for i, n in _NAV2_LENGTHS.items()},
+    **{(0x29, i): n for i, n in _NAV2_LENGTHS.items()},
+    (0x01, 0x05): 32,  # NAV-ATT
+    (0x01, 0x06): 52,  # NAV-SOL
+    (0x01, 0x13): 28,  # NAV-HPPOSECEF
+    (0x01, 0x14): 36,  # NAV-HPPOSLLH
+    (0x01, 0x3C): 64,  # NAV-RELPOSNED (40 before protocol 20)
+    (0x01, 0x62): 52,  # NAV-PL
+    (0x05, 0x00): 2,  # ACK-NAK
+    (0x05, 0x01): 2,  # ACK-ACK
+    (0x0D, 0x01): 16,  # TIM-TP
+    (0x0D, 0x03): 28,  # TIM-TM2
+    (0x10, 0x14): 16,  # ESF-ALG
+    (0x10, 0x15): 36,  # ESF-INS
+    (0x28, 0x00): 72,  # HNR-PVT
+    (0x28, 0x01): 32,  # HNR-ATT
+    (0x28, 0x02): 36,  # HNR-INS
+}
+
 RTCM_SYNC = 0xD3
+RTCM_HEADER_BYTES = 5  # sync, 6 reserved bits + 10-bit length, 12-bit message number
 # RTCM 10403.x message numbers: 1001-1399 (observations, station data, ephemerides, MSM,
 # SSR, biases, transformations) and 4001-4095 (proprietary).  A frame of length 0 is the
 # empty keep-alive frame some casters send; length 1 cannot hold a message number.
 RTCM_MESSAGES = ((1001, 1399), (4001, 4095))
+
+
+def _observations(header_bits: int, satellite_bits: int) -> tuple[int, int]:
+    """Payload bytes of a legacy observation message for 0 to 31 satellites (5-bit count)."""
+    return -(-header_bits // 8), -(-(header_bits + 31 * satellite_bits) // 8)
+
+
+# Payload lengths in bytes that RTCM 10403.3 fixes or bounds, as (least, most) by message
+# number range; any other number of RTCM_MESSAGES may have a length from 2 to 1023.
+RTCM_LENGTHS: dict[tuple[int, int], tuple[int, int]] = {
+    (1001, 1001): _observations(64, 58),  # GPS L1 RTK observables
+    (1002, 1002): _observations(64, 74),  # ... extended
+    (1003, 1003): _observations(64, 101),  # GPS L1/L2
+    (1004, 1004): _observations(64, 125),  # ... extended
+    (1005, 1005): (19, 19),  # station antenna reference point
+    (1006, 1006): (21, 21),  # ... with antenna height
+    (1007, 1007): (5, 36),  # antenna descriptor: up to 31 characters
+    (1008, 1008): (6, 68),  # ... and serial number, up to 31 each
+    (1009, 1009): _observations(61, 64),  # GLONASS L1 RTK observables
+    (1010, 1010): _observations(61, 79),  # ... extended
+    (1011, 1011): _observations(61, 107),  # GLONASS L1/L2
+    (1012, 1012): _observations(61, 130),  # ... extended
+    (1013, 1013): (9, 122),  # system parameters: 70 bits + 29 per announced message (31)
+    (1019, 1019): (61, 61),  # GPS ephemeris
+    (1020, 1020): (45, 45),  # GLONASS ephemeris
+    (1029, 1029): (9, 264),  # Unicode text string: up to 255 code units
+    (1033, 1033): (9, 164),  # receiver and antenna descriptors: 5 strings of up to 31
+    (1042, 1042): (64, 64),  # BDS ephemeris
+    (1044, 1044): (61, 61),  # QZSS ephemeris
+    (1045, 1045): (62, 62),  # Galileo F/NAV ephemeris
+    (1046, 1046): (63, 63),  # Galileo I/NAV ephemeris
+    (1230, 1230): (4, 12),  # GLONASS L1/L2 code-phase biases: up to 4
+    # MSM1-7 of GPS, GLONASS, Galileo, SBAS, QZSS, BeiDou, NavIC: a header of 169 bits
+    **{(base + 1, base + 7): (22, 1023) for base in range(1070, 1140, 10)},
+}
 MAX_TYPE_KEYS = 64  # distinct sentence-type counters kept; more fold into "other"
 MAX_ADDRESS_CACHE = 256  # decoded address fields remembered
 
 
-def rtcm_header_ok(b1: int, b2: int, b3: int, b4: int) -> bool:
-    """RTCM3 header after 0xD3 (and the first two payload bytes) is plausible."""
-    if b1 & 0xFC:  # 6 reserved bits must be zero
-        return False
-    length = (b1 & 0x03) << 8 | b2
-    if length == 0:
-        return True
-    msg = b3 << 4 | b4 >> 4
-    return length >= 2 and any(lo <= msg <= hi for lo, hi in RTCM_MESSAGES)
+def _byte(value: int) -> bytes:
+    return b"\\x%02x" % value
+
+
+def _byte_ranges(ranges: Iterable[tuple[int, int]]) -> bytes:
+    """A regex character class of the byte value ranges ``(lo, hi)``."""
+    return b"[" + b"".join(_byte(lo) if lo == hi else _byte(lo) + b"-" + _byte(hi)
+                           for lo, hi in ranges) + b"]"
+
+
+def _runs(values: Iterable[int]) -> list[tuple[int, int]]:
+    """Sorted integers as runs of consecutive values ``(first, last)``."""
+    out: list[tuple[int, int]] = []
+    for v in sorted(values):
+        if out and out[-1][1] == v - 1:
+            out[-1] = (out[-1][0], v)
+        else:
+            out.append((v, v))
+    return out
+
+
+def _rtcm_numbers(ranges: Iterable[tuple[int, int]]) -> bytes:
+    """Regex for the two bytes holding a 12-bit message number in ``ranges`` (4 low bits free)."""
+    nibbles: dict[int, set[int]] = {}
+    for lo, hi in ranges:
+        for high in range(lo >> 4, (hi >> 4) + 1):
+            nibbles.setdefault(high, set()).update(
+                range(max(lo, high << 4) & 15, (min(hi, high << 4 | 15) & 15) + 1))
+    whole = [high for high, low in nibbles.items() if len(low) == 16]
+    branches = [_byte_ranges(_runs(whole)) + rb"[\x00-\xff]"] if whole else []
+    branches += [_byte(high) + _byte_ranges((a << 4, b << 4 | 15) for a, b in _runs(low))
+                 for high, low in sorted(nibbles.items()) if len(low) < 16]
+    if len(branches) == 1:
+        return branches[0]
+    # a guard first: most junk fails it in one step
+    return b"(?=" + _byte_ranges(_runs(nibbles)) + b")(?:" + b"|".join(branches) + b")"
+
+
+def _rtcm_generic() -> list[tuple[int, int]]:
+    """The message number ranges of RTCM_MESSAGES that RTCM_LENGTHS has no rule for."""
+    out = []
+    for lo, hi in RTCM_MESSAGES:
+        for a, b in sorted(RTCM_LENGTHS):
+            if lo <= a <= hi:
+                if lo < a:
+                    out.append((lo, a - 1))
+                lo = b + 1
+        if lo <= hi:
+            out.append((lo, hi))
+    return out
+
+
+@functools.cache
+def rtcm_header_regex() -> re.Pattern[bytes]:
+    """The 5 header bytes of a plausible RTCM3 frame: ``0xD3``, six zero reserved bits, a
+    10-bit length that RTCM_LENGTHS allows the 12-bit message number of RTCM_MESSAGES that
+    follows (0, the empty frame, with anything after it).  Branches by the length's high
+    bits, then the numbers any low byte allows, then those a range of low bytes allows, so
+    that sre rejects most headers in a few steps.
+    """
+    branches = []
+    for high in range(4):
+        first, last = max(high << 8, 2), high << 8 | 0xFF  # lengths of this branch
+        anywhere = _rtcm_generic()  # numbers any length of the branch allows
+        some: dict[tuple[int, int], list[tuple[int, int]]] = {}  # low byte range -> numbers
+        for numbers, (least, most) in RTCM_LENGTHS.items():
+            lo, hi = max(least, first), min(most, last)
+            if (lo, hi) == (first, last):
+                anywhere.append(numbers)
+            elif lo <= hi:
+                some.setdefault((lo & 0xFF, hi & 0xFF), []).append(numbers)
+        alternatives = [_byte_ranges([(first & 0xFF, 0xFF)]) + _rtcm_numbers(anywhere)]
+        alternatives += [_byte_ranges([low]) + _rtcm_numbers(numbers)
+                         for low, numbers in sorted(some.items())]
+        if high == 0:
+            alternatives.append(rb"\x00[\x00-\xff]{2}")  # the empty frame
+        branches.append(_byte(high) + b"(?:" + b"|".join(alternatives) + b")")
+    return re.compile(rb"\xd3(?:" + b"|".join(branches) + b")")
+
+
+def _length_at_most(most: int) -> bytes:
+    """Regex for a little-endian 16-bit length of at most ``most``."""
+    high, low = most >> 8, most & 0xFF
+    below = [rb"[\x00-\xff]" + _byte_ranges([(0, high - 1)])] if high else []
+    return b"(?:" + b"|".join([*below, _byte_ranges([(0, low)]) + _byte(high)]) + b")"
+
+
+@functools.cache
+def ubx_header_regex(max_payload: int) -> re.Pattern[bytes]:
+    """The 6 header bytes of a plausible UBX frame: sync, a class of UBX_CLASSES, an id and
+    a payload length of at most UBX_MAX_LENGTHS (for its class and id) and ``max_payload``.
+    """
+    anything = _length_at_most(max_payload)
+    plain = UBX_CLASSES - {c for c, _ in UBX_MAX_LENGTHS}  # classes without id limits
+    classes = [_byte_ranges(_runs(plain)) + rb"[\x00-\xff]" + anything]
+    for cls in sorted(UBX_CLASSES - plain):
+        limits = {i: min(n, max_payload) for (c, i), n in UBX_MAX_LENGTHS.items() if c == cls}
+        others = _byte_ranges(_runs(set(range(256)) - limits.keys()))
+        branches = [others + anything]
+        short = sorted(i for i, n in limits.items() if n < 256)
+        if short:  # length high byte zero: one guard, then the low byte by id
+            branches.append(b"(?=" + _byte_ranges(_runs(short)) + rb"[\x00-\xff]\x00)(?:"
+                            + b"|".join(_byte(i) + _byte_ranges([(0, limits[i])])
+                                        for i in short) + rb")\x00")
+        branches += [_byte(i) + _length_at_most(n) for i, n in sorted(limits.items())
+                     if n >= 256]
+        classes.append(_byte(cls) + b"(?:" + b"|".join(branches) + b")")
+    return re.compile(rb"\xb5\x62(?:" + b"|".join(classes) + b")")
 
 
 class Sentence(NamedTuple):
@@ -137,7 +331,96 @@ class FramerCounters:
 
 def nmea_checksum(body: bytes) -> int:
     """XOR of the bytes between '$' and '*' (NMEA 0183 checksum)."""
-    return functools.reduce(operator.xor, body, 0)
+    return int(_XOR8.calc(body))
+
+
+def fletcher8(data: bytes) -> tuple[int, int]:
+    """UBX's 8-bit Fletcher checksum ``(ck_a, ck_b)`` of ``data`` (class through payload).
+
+    Hand-written: no library implements UBX's checksum.  ck_b is the sum of the running
+    sums ck_a takes.
+    """
+    return sum(data) & 0xFF, sum(itertools.accumulate(data)) & 0xFF
+
+
+# One mark per byte value for the key bytes of binary headers, so that a buffer's marks
+# (bytes.translate, ~1 ns a byte) can be searched for them with memchr-fast literals: the
+# sync bytes D (RTCM3), B and b (UBX), M a high byte of an RTCM3 message number, C a UBX
+# class, Z zero (the empty RTCM3 frame), "." anything else.  Each byte value has one mark.
+_MARK_BYTES = {
+    b"D": [RTCM_SYNC], b"B": [UBX_SYNC1], b"b": [UBX_SYNC2], b"Z": [0],
+    b"M": [high for lo, hi in RTCM_MESSAGES for high in range(lo >> 4, (hi >> 4) + 1)],
+    b"C": sorted(UBX_CLASSES),
+}
+_MARKS = bytes(next((m[0] for m, values in _MARK_BYTES.items() if v in values), 0x2E)
+               for v in range(256))
+# (literal the regex's matches start with, regex over the marks, offset of its match from
+# the header start): every plausible header has one of its protocol's keys (RTCM3: a
+# message number three bytes after the sync byte, or the empty frame)
+_Key = tuple[bytes, re.Pattern[bytes], int]
+_RTCM_KEYS: tuple[_Key, ...] = ((b"M", re.compile(rb"M(?<=D..M)"), 3),
+                                (b"DZZ", re.compile(rb"DZZ"), 0))
+_UBX_KEYS: tuple[_Key, ...] = ((b"C", re.compile(rb"C(?<=BbC)"), 2),)
+# Keys instead of the header regex when a buffer has at least one sync byte in DENSE_SYNC
+# and fewer than one key per KEY_RATIO sync bytes (floods of one sync byte): the number
+# of regex attempts is then that of keys, not of sync bytes.
+DENSE_SYNC, KEY_RATIO = 64, 16
+
+
+class _Headers:
+    """Where the next plausible binary header of one protocol starts in one buffer."""
+
+    __slots__ = ("buf", "found", "keys", "marks", "pattern", "size", "sync")
+
+    def __init__(self, buf: bytes, pattern: re.Pattern[bytes], sync: int, size: int,
+                 keys: tuple[_Key, ...]):
+        self.buf = buf
+        self.pattern = pattern
+        self.sync = bytes((sync,))
+        self.size = size  # header bytes the pattern needs
+        self.found = -1  # the last answer of next(): a position >= the pos it was asked for
+        self.keys: list[list] | None = None  # [regex, offset, next header] per key
+        self.marks = b""
+        count = buf.count(self.sync)
+        if count * DENSE_SYNC >= len(buf):
+            self.marks = buf.translate(_MARKS)
+            if self.keyed(count, sum(self.marks.count(literal) for literal, _, _ in keys)):
+                self.keys = [[regex, offset, -1] for _, regex, offset in keys]
+
+    @staticmethod
+    def keyed(syncs: int, keys: int) -> bool:
+        """Search by keys: fewer than one in KEY_RATIO sync bytes has one."""
+        return keys * KEY_RATIO < syncs
+
+    def next(self, pos: int) -> int:
+        """The first start >= pos of a plausible header, or of a sync byte whose header the
+        end of the buffer cuts off (``_rtcm`` / ``_ubx`` decide those); the end if none."""
+        buf, end = self.buf, len(self.buf)
+        if self.keys is None:
+            m = self.pattern.search(buf, pos)
+            start = end if m is None else m.start()
+        else:
+            start = min(self._keyed(key, pos) for key in self.keys)
+        if start == end:
+            cut = buf.find(self.sync, max(pos, end - self.size + 1))
+            start = end if cut < 0 else cut
+        self.found = start
+        return start
+
+    def _keyed(self, key: list, pos: int) -> int:
+        """The first start >= pos of a plausible header with this key (cached)."""
+        if key[2] >= pos:
+            return int(key[2])
+        regex, offset = key[0], key[1]
+        at = pos + offset
+        while (m := regex.search(self.marks, at)) is not None:
+            start = m.start() - offset
+            if self.pattern.match(self.buf, start) is not None:
+                key[2] = start
+                return start
+            at = m.start() + 1
+        key[2] = len(self.buf)
+        return len(self.buf)
 
 
 class NmeaFramer:
@@ -156,9 +439,9 @@ class NmeaFramer:
         self._line_start = True  # the byte before _buf[0] was a line feed (or none)
         self._in_comment = False  # inside a '#' line whose end has not arrived yet
         self._addresses: dict[bytes, tuple[str, str, str]] = {}  # address -> kind, talker, key
-        # per-scan views of the buffer, computed on first use (see _scan)
-        self._arr: np.ndarray = np.empty(0, np.uint8)
-        self._xor: bytes | None = None
+        # per scan (see _scan): bytes the direct Fletcher sums may still cover, and the
+        # buffer's prefix sums once they are used up
+        self._direct_budget = 0
         self._sums: tuple[np.ndarray, np.ndarray] | None = None
 
     def feed(self, data: bytes) -> list[Sentence]:
@@ -184,51 +467,6 @@ class NmeaFramer:
             self._line_start = self._buf[n - 1] == 0x0A
             self._buf = self._buf[n:]
 
-    def _binary_candidates(self, buf: bytes) -> list[int]:
-        """Start offsets of every plausible UBX / RTCM3 header in ``buf``, ascending.
-
-        Vectorised over the whole buffer; the rules are those of ``_ubx`` / ``_rtcm``
-        (which check again, and decide the headers too close to the end to judge here).
-        """
-        has_rtcm = buf.find(b"\xd3") >= 0
-        has_ubx = buf.find(b"\xb5") >= 0
-        if not (has_rtcm or has_ubx):
-            return []
-        a = self._arr
-        n = len(a)
-        found: list[np.ndarray] = []
-        tail = max(n - 5, 0)  # from here on a header may be cut off: _rtcm/_ubx decide
-        if has_rtcm and n > 5:
-            b1, b2, b3 = a[1:n - 4], a[2:n - 3], a[3:n - 2]
-            # cheap superset first (reserved bits, message number's high byte or length 0)
-            m = (a[:n - 5] == RTCM_SYNC) & (b1 < 4) & (
-                ((b3 >= 1001 >> 4) & (b3 <= 1399 >> 4)) | (b3 >= 4001 >> 4)
-                | ((b1 == 0) & (b2 == 0)))
-            idx = np.flatnonzero(m)
-            if len(idx):
-                length = (a[idx + 1].astype(np.int32) & 3) << 8 | a[idx + 2]
-                msg = a[idx + 3].astype(np.int32) << 4 | a[idx + 4] >> 4
-                ok = np.zeros(len(idx), bool)
-                for lo, hi in RTCM_MESSAGES:
-                    ok |= (msg >= lo) & (msg <= hi)
-                found.append(idx[(length == 0) | ((length >= 2) & ok)])
-        if has_ubx and n > 5:
-            m = ((a[:n - 5] == UBX_SYNC1) & (a[1:n - 4] == UBX_SYNC2) & (a[2:n - 3] <= 0x29)
-                 & (a[5:n] <= self.max_ubx_payload >> 8))
-            idx = np.flatnonzero(m)
-            if len(idx):
-                length = a[idx + 4].astype(np.int32) | a[idx + 5].astype(np.int32) << 8
-                found.append(idx[_UBX_CLASS_LUT[a[idx + 2]] & (length <= self.max_ubx_payload)])
-        out = sorted(int(i) for f in found for i in f) if found else []
-        out += [i for i in range(tail, n) if a[i] in (RTCM_SYNC, UBX_SYNC1)]
-        return out
-
-    def _xor_upto(self) -> bytes:
-        """Running XOR of the buffer: checksum of buf[i+1:j] == x[j-1] ^ x[i]."""
-        if self._xor is None:
-            self._xor = np.bitwise_xor.accumulate(self._arr).tobytes()
-        return self._xor
-
     def _scan(self, final: bool) -> list[Sentence]:
         buf = self._buf
         end = len(buf)
@@ -238,17 +476,16 @@ class NmeaFramer:
             pos = self._comment(buf, 0, final)
         elif end and buf[0] == 0x23 and self._line_start:  # '#' at a line start
             pos = self._comment(buf, 1, final, started=True)
-        self._arr = np.frombuffer(buf, np.uint8)
-        self._xor = self._sums = None
-        binary = self._binary_candidates(buf) if pos < end else []
-        bi, nb = 0, (binary[0] if binary else end)
+        self._direct_budget = end
+        self._sums = None
+        headers = self._headers(buf)
+        nb = min([h.next(pos) for h in headers], default=end)  # the next binary candidate
         c = self.counters
         max_line = self.max_line_bytes
-        junk, sentence = self._junk.match, _SENTENCE.match
+        junk, sentence, xor8 = self._junk.match, _SENTENCE.match, _XOR8.calc
         while pos < end and not self._in_comment:
-            while nb < pos:  # candidates inside something already consumed
-                bi += 1
-                nb = binary[bi] if bi < len(binary) else end
+            if nb < pos:  # the candidate was inside something already consumed
+                nb = min(h.found if h.found >= pos else h.next(pos) for h in headers)
             if pos == nb:
                 nxt = self._ubx(buf, pos, final) if buf[pos] == UBX_SYNC1 else \
                     self._rtcm(buf, pos, final)
@@ -260,11 +497,10 @@ class NmeaFramer:
             if lead == 0x24:  # '$'
                 m = sentence(buf, pos)
                 if m is not None:
-                    star = m.start(3) - 1
-                    xor = self._xor_upto()
-                    if (star + 3 - pos <= max_line
-                            and xor[star - 1] ^ xor[pos] == int(m.group(3), 16)):
-                        self._accept(m.group(2), m.group(1), m.end() - pos, out)
+                    body = m.group(1)
+                    if (m.start(3) + 2 - pos <= max_line
+                            and xor8(body) == int(m.group(3), 16)):
+                        self._accept(m.group(2), body, m.end() - pos, out)
                         pos = m.end()
                         continue
                 if pos + 1 < end and buf[pos + 1] == 0x24:  # a run of '$': all empty but the last
@@ -293,7 +529,20 @@ class NmeaFramer:
                 break
             pos = nxt
         self._consume(pos)
+        self._sums = None
         return out
+
+    def _headers(self, buf: bytes) -> list[_Headers]:
+        """A header search for each binary protocol whose sync byte ``buf`` holds."""
+        out = []
+        if b"\xd3" in buf:
+            out.append(_Headers(buf, rtcm_header_regex(), RTCM_SYNC, RTCM_HEADER_BYTES,
+                                _RTCM_KEYS))
+        if b"\xb5" in buf:
+            out.append(_Headers(buf, ubx_header_regex(self.max_ubx_payload), UBX_SYNC1,
+                                UBX_HEADER_BYTES, _UBX_KEYS))
+        return out
+
     def _comment(self, buf: bytes, pos: int, final: bool, started: bool = False) -> int:
         """Skip a comment line (``pos`` just after '#', or resuming at 0)."""
         c = self.counters
@@ -381,37 +630,39 @@ class NmeaFramer:
     def _ubx(self, buf: bytes, start: int, final: bool) -> int | None:
         end = len(buf)
         c = self.counters
-        if start + 6 > end:
+        if start + UBX_HEADER_BYTES > end:
             # Not enough for a header: wait unless what is there already cannot be one.
             head = buf[start:end]
             if final or (len(head) > 1 and head[1] != UBX_SYNC2) or (
                     len(head) > 2 and head[2] not in UBX_CLASSES):
                 return self._reject(start)
             return None
-        length = buf[start + 4] | buf[start + 5] << 8
-        if (buf[start + 1] != UBX_SYNC2 or buf[start + 2] not in UBX_CLASSES
-                or length > self.max_ubx_payload):
+        if ubx_header_regex(self.max_ubx_payload).match(buf, start) is None:
             return self._reject(start)
-        stop = start + 8 + length
+        stop = start + 8 + (buf[start + 4] | buf[start + 5] << 8)
         if stop > end:
             return self._reject(start) if final else None
-        ck_a, ck_b = self._fletcher(start + 2, stop - 2)
-        if buf[stop - 2] != ck_a or buf[stop - 1] != ck_b:
+        if self._fletcher(buf, start + 2, stop - 2) != (buf[stop - 2], buf[stop - 1]):
             c.ubx_bad_checksum += 1
             return self._reject(start)
         c.ubx_frames += 1
         c.bytes_binary += stop - start
         return stop
 
-    def _fletcher(self, lo: int, hi: int) -> tuple[int, int]:
-        """UBX 8-bit Fletcher checksum of buf[lo:hi] in O(1), from prefix sums of the buffer.
+    def _fletcher(self, buf: bytes, lo: int, hi: int) -> tuple[int, int]:
+        """``fletcher8(buf[lo:hi])``: directly while this scan's direct sums stay within the
+        buffer's length, then in O(1) from prefix sums of the buffer, computed once.
 
-        Hand-written: no library implements UBX's checksum.  With S1 = cumsum(buf) and
-        S2 = cumsum(S1) (both wrap mod 2**32, a multiple of 256):
+        With S1 = cumsum(buf) and S2 = cumsum(S1) (both wrap mod 2**32, a multiple of 256):
         ck_a = S1[hi-1] - S1[lo-1], ck_b = S2[hi-1] - S2[lo-1] - (hi-lo) * S1[lo-1].
         """
+        if hi - lo <= self._direct_budget:
+            self._direct_budget -= hi - lo
+            return fletcher8(buf[lo:hi])
         if self._sums is None:
-            s1 = np.cumsum(self._arr, dtype=np.uint32)
+            import numpy as np  # only for candidates closer together than their lengths
+
+            s1 = np.cumsum(np.frombuffer(buf, np.uint8), dtype=np.uint32)
             self._sums = (s1, np.cumsum(s1, dtype=np.uint32))
         s1, s2 = self._sums
         a0, b0 = (int(s1[lo - 1]), int(s2[lo - 1])) if lo else (0, 0)
@@ -422,13 +673,13 @@ class NmeaFramer:
     def _rtcm(self, buf: bytes, start: int, final: bool) -> int | None:
         end = len(buf)
         c = self.counters
-        head = buf[start + 1:start + 5]
-        if len(head) < 4:  # wait for the header unless what is there cannot be one
+        head = buf[start + 1:start + RTCM_HEADER_BYTES]
+        if len(head) < RTCM_HEADER_BYTES - 1:  # wait for the header unless it cannot be one
             if final or (head and head[0] & 0xFC):
                 return self._reject(start)
             if len(head) < 2 or (head[0] & 0x03) << 8 | head[1]:
                 return None  # (length 0, the empty frame, needs no message number)
-        elif not rtcm_header_ok(*head):
+        elif rtcm_header_regex().match(buf, start) is None:
             return self._reject(start)
         length = (buf[start + 1] & 0x03) << 8 | buf[start + 2]
         stop = start + 3 + length + 3
