@@ -267,7 +267,11 @@ class _Client:
 
 
 class ControlServer:
-    """Unix socket server; ``start()`` binds (or takes ``listener``) and runs in a thread."""
+    """Unix socket server; ``start()`` binds (or takes ``listener``) and runs in a thread.
+
+    ``clock`` gives arrival times and so deadlines; with a ``worker`` it must be
+    ``time.monotonic`` (the worker checks deadlines against its own monotonic clock).
+    """
 
     def __init__(
         self,
