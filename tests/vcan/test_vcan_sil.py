@@ -59,9 +59,10 @@ AT_REST_MPS = 0.01
 MOTOR_CMD_TIMEOUT_S = 0.2  # the plant's motor controller (hil/plant/motor_controller.py)
 # What a stalled loop may latch once it runs again (the first condition of that iteration in
 # the supervisor's order): its own stall (loop.max_stall_s), the motor controller's timeout,
-# or the inputs it missed (frames dropped from a full socket buffer jump the counters).
+# the inputs it missed (frames dropped from a full socket buffer jump the counters), or,
+# after a stall of seconds, the first fix far from the pose dead-reckoned across it.
 STALL_FAULTS = ("LOOP_OVERRUN", "MOTOR_CMD_TIMEOUT", "TRACK_FB_COUNTER", "IMU_COUNTER",
-                "REMOTE_COUNTER")
+                "REMOTE_COUNTER", "GNSS_JUMP")
 WAIT_CAP_S = 150.0  # no single wait lasts longer, however slow the VM
 CMD_TIMEOUT_PERIODS = 10.0  # in the VM: also >= 10 measured command periods (200 ms at 50 Hz)
 STOP_DECEL_MPS2 = 1.5  # its STOP braking
