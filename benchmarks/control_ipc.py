@@ -6,7 +6,7 @@ size) to a worker process that parses each (``json.loads``) and then works ``--b
 on it, as the control worker does with an upload; the second line arrives while the worker
 is busy with the first.
 
-* **link** (:class:`daemon.control_worker.WorkerLink`, the real worker process): lines are
+* **link** (:class:`daemon.service.control_worker.WorkerLink`, the real worker process): lines are
   queued and written without blocking whenever the socket takes more, as the selectors
   thread does;
 * **mp pipe** (``multiprocessing.Pipe``, the obvious alternative): ``send_bytes`` blocks
@@ -34,8 +34,8 @@ import time
 from multiprocessing.connection import Connection
 from typing import Any
 
-from daemon.control_socket import PeerCred, encode_reply
-from daemon.control_worker import WorkerLink
+from daemon.service.control_socket import PeerCred, encode_reply
+from daemon.service.control_worker import WorkerLink
 
 SIZES = (65_536, 1_000_000, 10_000_000)
 PEER = PeerCred(os.getpid(), os.getuid(), os.getgid())

@@ -25,15 +25,21 @@ import time
 import warnings
 
 from daemon.config import Config, ControlConfig, GnssConfig, VehicleConfig
-from daemon.control import CONTROLLERS, VehicleState, effective_gauge_m, make_controller, mix
-from daemon.estimation import GnssPositionENU, PoseEstimator
-from daemon.guidance import PathTracker, PoseInput
-from daemon.refpath import ReferencePath
-from daemon.safety import SafetyInputs, SafetySupervisor
-from daemon.statemachine import StateMachine
-from daemon.states import MachineState
+from daemon.core.control import CONTROLLERS, VehicleState, effective_gauge_m, make_controller, mix
+from daemon.core.estimation import GnssPositionENU, PoseEstimator
+from daemon.core.guidance import PathTracker, PoseInput
+from daemon.core.modes import StateMachine
+from daemon.core.safety import SafetyInputs, SafetySupervisor
+from daemon.paths.model import ReferencePath
 from drivers.freshness import LinkStatus
-from drivers.records import DriveMode, GnssVelocity, ImuSample, MotorFaults, TrackFeedback
+from drivers.values import (
+    DriveMode,
+    GnssVelocity,
+    ImuSample,
+    MachineState,
+    MotorFaults,
+    TrackFeedback,
+)
 from hil import scenarios
 
 BUDGET_MS = 0.3
@@ -176,7 +182,7 @@ def skfuzzy_reference_ms(repeats: int = 20) -> float:
     import skfuzzy
     from skfuzzy import control as ctrl
 
-    from daemon.control.fuzzy_logic import INPUT_SETS, OUTPUT_UNIVERSE, PD_RULES
+    from daemon.core.control.mamdani import INPUT_SETS, OUTPUT_UNIVERSE, PD_RULES
 
     universe = np.linspace(-3.0, 3.0, 601)
     e = ctrl.Antecedent(universe, "e")

@@ -1,6 +1,6 @@
 """Controller comparison in the in-process SIL: six laws x scenarios x seeds, plus stop targets.
 
-Every run is the daemon's real loop (:class:`daemon.runtime.GuidanceCore`) against
+Every run is the daemon's real loop (:class:`daemon.core.loop.GuidanceCore`) against
 the plant (``hil/``) with RTK noise (1.5 cm, 10 Hz, 50 ms latency) and, except
 where the table says "ideal", track slip and lateral/yaw drift.  Metrics come from
 the plant's ground truth (``hil.sil.tracking_metrics``) and are summarised over
@@ -49,9 +49,9 @@ import numpy as np
 
 from daemon.cli.sim import DEFAULT_CONFIG, scenario_config
 from daemon.config import Config, load_config
-from daemon.control import CONTROLLERS
-from daemon.refpath import ReferencePath
-from daemon.states import MachineState
+from daemon.core.control import CONTROLLERS
+from daemon.paths.model import ReferencePath
+from drivers.values import MachineState
 from hil import scenarios
 from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario
@@ -218,7 +218,7 @@ def run_fault(job: tuple[str, float, int]) -> tuple[str, float, int, dict[str, A
 
 
 def _init_worker() -> None:
-    from daemon.logs import configure_logging
+    from daemon.service.logs import configure_logging
     configure_logging("warning")
 
 

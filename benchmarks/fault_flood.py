@@ -1,7 +1,7 @@
 """Fault-and-flood benchmark: the loop's timing and a stop's latency while the control socket
 and the GNSS line are flooded, side by side with the same run without the flood.
 
-One process runs the real service (``daemon.service.run``, its control process as a child)
+One process runs the real service (``daemon.service.daemon.run``, its control process as a child)
 and the SIL plant on a python-can ``virtual`` bus, NMEA through a pty, in real time.  The
 machine follows a straight row; every ``--cycle`` seconds a ``stop`` is sent and the run is
 started again.  In the flood run, separate processes (so that they do not share the loop's
@@ -56,9 +56,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 from vcan.silproc import sil_overrides, sil_toml, straight_path  # noqa: E402
 
 from daemon.config import load_config  # noqa: E402
-from daemon.config_reference import EXAMPLES  # noqa: E402
-from daemon.control_socket import send_request  # noqa: E402
-from daemon.service import Service, run  # noqa: E402
+from daemon.config_docs import EXAMPLES  # noqa: E402
+from daemon.service.control_socket import send_request  # noqa: E402
+from daemon.service.daemon import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
 from hil.plant import wires  # noqa: E402
 from hil.plant.__main__ import build_parser  # noqa: E402
@@ -249,9 +249,9 @@ def control_run(flood: bool, args: argparse.Namespace) -> dict[str, Any]:
     """``--control-only``: the control process alone, this script playing the loop's end of
     its link (polling every 0.5 ms, answering at once).  A stop every 0.5 s from a new
     connection; its latency is from the client's send to the loop end's receipt."""
-    from daemon.control_process import ControlLink
-    from daemon.control_socket import bind_control_socket
-    from daemon.logs import get_logger
+    from daemon.service.control_process import ControlLink
+    from daemon.service.control_socket import bind_control_socket
+    from daemon.service.logs import get_logger
 
     tmp = Path(tempfile.mkdtemp(prefix="mowerd-control-flood-"))
     _, cfg = _sil_config(tmp, "unused", tmp / "unused.pty", args)
@@ -523,7 +523,7 @@ def main(argv: list[str] | None = None) -> int:
                          "example's)")
     args = ap.parse_args(argv)
     os.environ["MOWERD_FLOOD_NICE"] = str(args.flood_nice)  # for the spawned clients
-    from daemon.logs import configure_logging
+    from daemon.service.logs import configure_logging
 
     configure_logging("warning", True)
     if args.control_only:

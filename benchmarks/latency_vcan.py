@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the SIL config writer shared with the
 
 from vcan.silproc import BusListener, sil_overrides, sil_toml, socket_capable_dir  # noqa: E402
 
-from daemon.control_socket import ControlClientError, send_request  # noqa: E402
+from daemon.service.control_socket import ControlClientError, send_request  # noqa: E402
 from dbc import load_database  # noqa: E402
 from drivers.e2e import E2ECodec  # noqa: E402
 from hil.plant.gnss import GnssParams, GnssReceiver  # noqa: E402
@@ -84,7 +84,7 @@ def measure(rate_hz: float, args: argparse.Namespace, slowdown: float, tmp: Path
         loop={"rate_hz": rate_hz, "overrun_streak_limit": 1000},
         telemetry={"enabled": False})))
     log = (run_dir / "mowerd.log").open("wb")
-    mowerd = subprocess.Popen([sys.executable, "-m", "daemon.main", "--config", str(config),
+    mowerd = subprocess.Popen([sys.executable, "-m", "daemon.service.main", "--config", str(config),
                                "--log-json"], stdout=log, stderr=subprocess.STDOUT)
     listener = BusListener(args.channel, (TRACK_CMD,))
     sock = run_dir / "control.sock"

@@ -32,11 +32,12 @@ import numpy as np
 import structlog
 
 from daemon.config import Config
-from daemon.guidance import PathTracker, PoseInput, prepare_path
-from daemon.pathfile import dump_path
-from daemon.pathstore import path_validator
-from daemon.refpath import GeoOrigin, ReferencePath
-from daemon.runtime import GuidanceCore
+from daemon.core.guidance import PathTracker, PoseInput, prepare_path
+from daemon.core.loop import GuidanceCore
+from daemon.paths.codec import dump_path
+from daemon.paths.model import ReferencePath
+from daemon.paths.store import path_validator
+from drivers.gnss.enu import GeoOrigin
 
 CFG = Config()
 

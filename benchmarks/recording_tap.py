@@ -1,5 +1,5 @@
 """Cost per recorded CAN frame on the loop thread: python-can's logger called directly
-(the reference) vs :class:`daemon.recording_tap.RecordingTap` (queue + writer thread).
+(the reference) vs :class:`daemon.recording.tap.RecordingTap` (queue + writer thread).
 
 Frames are fed at a paced ~500 frames/s burst pattern (10 frames per 20 ms tick, as a
 G33 loop sees) so the writer thread runs concurrently, as in the daemon.
@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import can
 
-from daemon.recording_tap import RecordingTap
+from daemon.recording.tap import RecordingTap
 from drivers.recording import CanRecorder
 
 TICKS = 1500

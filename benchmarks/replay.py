@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 from daemon.config import load_config
-from daemon.logs import configure_logging
-from daemon.replay import replay
+from daemon.recording.replay import replay
+from daemon.service.logs import configure_logging
 from hil import scenarios
 from hil.plant.gnss import GnssParams
 from hil.plant.vehicle import PlantParams

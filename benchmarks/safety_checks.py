@@ -1,6 +1,6 @@
 """Cost of the core's safety checks per call, against a reference measured in the same run.
 
-Reference: ``dataclasses.replace`` of a :class:`~daemon.safety.SafetyInputs` (the
+Reference: ``dataclasses.replace`` of a :class:`~daemon.core.safety.SafetyInputs` (the
 runtime builds one per tick).  Per tick: ``SafetySupervisor.evaluate``,
 ``ProgressMonitor.update`` (FOLLOWING), ``engage_point`` over one segment
 (ARMED / PAUSED).  Per ``start`` request: ``engage_point`` over the acquire window
@@ -20,12 +20,11 @@ from collections.abc import Callable
 import numpy as np
 
 from daemon.config import Config
-from daemon.engage import engage_point
-from daemon.progress import ProgressKind, ProgressMonitor, ProgressSample
-from daemon.safety import SafetyInputs, SafetySupervisor
-from daemon.states import MachineState
+from daemon.core.engage import engage_point
+from daemon.core.progress import ProgressKind, ProgressMonitor, ProgressSample
+from daemon.core.safety import SafetyInputs, SafetySupervisor
 from drivers.freshness import LinkStatus
-from drivers.records import MotorFaults
+from drivers.values import MachineState, MotorFaults
 
 
 def best_us(fn: Callable[[], object], calls: int, repeats: int) -> float:

@@ -30,8 +30,8 @@ from typing import Any
 from unittest import mock
 
 from daemon.config import Config, load_config
-from daemon.logs import configure_logging
-from daemon.runtime import GuidanceCore
+from daemon.core.loop import GuidanceCore
+from daemon.service.logs import configure_logging
 from drivers.canbus import CanBus
 from drivers.e2e import E2ECodec
 from drivers.gnss.reader import GnssReader

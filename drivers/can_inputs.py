@@ -19,15 +19,14 @@ from dataclasses import dataclass
 import can
 from cantools.database.can import Database
 
-from daemon.config import TimeoutConfig
 from dbc import load_database
 from drivers.e2e import DecodedFrame, E2ECodec, FrameError
 from drivers.freshness import FrameMonitor, LinkStatus, worst
 from drivers.fuel import fuel_sample
 from drivers.imu import ImuAssembler, imu_attitude
-from drivers.records import FuelSample, ImuAttitude, ImuSample, RemoteCommand, TrackFeedback
 from drivers.remote import remote_command
 from drivers.tracks import track_feedback
+from drivers.values import FuelSample, ImuAttitude, ImuSample, RemoteCommand, TrackFeedback
 
 _RECEIVED = ("IMU_ACCEL", "IMU_GYRO", "IMU_ATTITUDE", "TRACK_FB", "REMOTE_CMD", "FUEL")
 # IMU samples kept for the estimator between two loop iterations (100 Hz IMU, >= 20 Hz loop)
@@ -45,8 +44,17 @@ class RemotePeriod:
     last: RemoteCommand  # the newest frame: the level that holds until a frame changes it
 
 
+@dataclass(frozen=True, slots=True)
+class InputTimeouts:
+    """Age limits of the received frames, s (REMOTE_CMD 0: the remote is optional)."""
+
+    imu_s: float  # IMU_ACCEL, IMU_GYRO, IMU_ATTITUDE
+    track_fb_s: float  # TRACK_FB
+    remote_s: float  # REMOTE_CMD
+
+
 class CanInputs:
-    def __init__(self, timeouts: TimeoutConfig, db: Database | None = None):
+    def __init__(self, timeouts: InputTimeouts, db: Database | None = None):
         self._codec = E2ECodec(db or load_database())
         fuel_cycle_s = (self._codec.message("FUEL").cycle_time or 1000) / 1000.0
         limits = {

@@ -10,7 +10,7 @@ socket would not drain it (it fills when no other node acknowledges frames).
 
 Two ports are declared here, the python-can ``BusABC`` of this layer: :class:`BusPort`, what
 one control period needs of a channel (the guidance core takes it; :class:`CanBus`,
-``daemon.recording_tap.RecordingCanBus`` and ``daemon.replay.ReplayBus`` satisfy it), and
+``daemon.recording.tap.RecordingCanBus`` and ``daemon.recording.replay.ReplayBus`` satisfy it), and
 :class:`ManagedBus`, that plus the opening and closing the daemon service does (CanBus and
 RecordingCanBus).
 """

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from drivers.e2e import DecodedFrame
-from drivers.records import FuelSample
+from drivers.values import FuelSample
 
 
 def fuel_sample(frame: DecodedFrame, t_rx: float) -> FuelSample:

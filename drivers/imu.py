@@ -7,7 +7,7 @@ CRC and counter checks happen before these functions see a frame
 from __future__ import annotations
 
 from drivers.e2e import DecodedFrame
-from drivers.records import ImuAttitude, ImuSample
+from drivers.values import ImuAttitude, ImuSample
 
 
 def imu_attitude(frame: DecodedFrame, t_rx: float) -> ImuAttitude:

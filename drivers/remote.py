@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from drivers.e2e import DecodedFrame
-from drivers.records import RemoteCommand
+from drivers.values import RemoteCommand
 
 
 def remote_command(frame: DecodedFrame, t_rx: float) -> RemoteCommand:

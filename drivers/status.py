@@ -7,11 +7,10 @@ import math
 import can
 from cantools.database.can import Database
 
-from daemon.faults import FaultCode
-from daemon.states import MachineState
 from dbc import load_database
 from drivers.canbus import Frame
 from drivers.e2e import E2ECodec, FrameError, signal_range
+from drivers.values import FaultCode, MachineState
 
 
 def _fit(value: float, lo: float, hi: float) -> float:

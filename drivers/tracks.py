@@ -2,8 +2,8 @@
 
 Every command passes, in this order: a NaN/Inf guard (a non-finite request
 becomes a request for zero, counted in ``guard_trips``), a clamp to
-``vehicle.max_track_speed_mps`` (``clamps``), a slew limit
-(``vehicle.max_accel_mps2`` when a track speeds up, ``max_decel_mps2`` when it
+:attr:`TrackLimits.max_speed_mps` (``clamps``), a slew limit
+(:attr:`TrackLimits.accel_mps2` when a track speeds up, ``decel_mps2`` when it
 slows down; a sign change first decelerates to zero), the rolling counter and a
 strict cantools encode with CRC.
 
@@ -16,14 +16,14 @@ at once, bypassing the slew limit (the motor controller brakes).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import can
 from cantools.database.can import Database
 
-from daemon.config import VehicleConfig
 from dbc import load_database
 from drivers.e2e import DecodedFrame, E2ECodec, FrameEncoder, signal_range
-from drivers.records import DriveMode, MotorFaults, TrackCommand, TrackFeedback
+from drivers.values import DriveMode, MotorFaults, TrackCommand, TrackFeedback
 
 _FAULT_BITS = (
     ("FaultOvercurrent", MotorFaults.OVERCURRENT),
@@ -57,6 +57,15 @@ def slew(previous: float, target: float, dt: float, accel: float, decel: float) 
     return min(previous + step, target) if target > previous else max(previous - step, target)
 
 
+@dataclass(frozen=True, slots=True)
+class TrackLimits:
+    """What a track may be commanded: the vehicle's track speed and acceleration limits."""
+
+    max_speed_mps: float  # |speed| of either track (also capped by the DBC's signal range)
+    accel_mps2: float  # slew limit while a track speeds up
+    decel_mps2: float  # ... and while it slows down
+
+
 class TrackCommander:
     """``command(left, right, mode, dt)`` -> the next TRACK_CMD frame, or None on an encode
     error (counted in ``encode_errors``; the motor controller's 200 ms timeout stops it).
@@ -65,14 +74,14 @@ class TrackCommander:
     a long gap never opens the slew limit wide.
     """
 
-    def __init__(self, vehicle: VehicleConfig, db: Database | None = None,
+    def __init__(self, limits: TrackLimits, db: Database | None = None,
                  max_dt_s: float = 0.1):
         codec = E2ECodec(db or load_database())
         self._encoder = FrameEncoder(codec, "TRACK_CMD")
         lo, hi = signal_range(codec.message("TRACK_CMD"), "LeftSpeed")
-        self.limit_mps = min(vehicle.max_track_speed_mps, hi, -lo)
-        self.accel = vehicle.max_accel_mps2
-        self.decel = vehicle.max_decel_mps2
+        self.limit_mps = min(limits.max_speed_mps, hi, -lo)
+        self.accel = limits.accel_mps2
+        self.decel = limits.decel_mps2
         self.max_dt_s = max_dt_s
         self.last = TrackCommand(0.0, 0.0, DriveMode.STOP)
         self.guard_trips = 0

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.refpath import ReferencePath
+from daemon.paths.model import ReferencePath
 
 SCENARIOS = ("uturn", "straight", "offset", "circle", "laps", "orchard")
 

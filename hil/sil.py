@@ -1,11 +1,11 @@
 """In-process software-in-the-loop: the daemon's real code against the plant.
 
-The daemon side is exactly what ships: :class:`~daemon.runtime.GuidanceCore`
+The daemon side is exactly what ships: :class:`~daemon.core.loop.GuidanceCore`
 with a python-can ``virtual`` bus (:class:`~drivers.canbus.CanBus`) and a
 :class:`~drivers.gnss.reader.GnssReader` reading real NMEA bytes from a pty.
 The plant (``hil.plant``) sits on the other end of both wires.  Time is a
-:class:`~daemon.clock.SimClock` driven by the daemon's own
-:class:`~daemon.ratekeeper.RateKeeper`, so a 10-minute run takes seconds and is
+:class:`~daemon.service.clock.SimClock` driven by the daemon's own
+:class:`~daemon.core.timing.RateKeeper`, so a 10-minute run takes seconds and is
 reproducible from the seed.  Metrics are computed from the plant's ground truth.
 """
 
@@ -23,18 +23,18 @@ import can
 import numpy as np
 import structlog
 
-from daemon.clock import SimClock
 from daemon.config import Config
-from daemon.guidance import PathTracker, PoseInput, wrap_angle
-from daemon.ratekeeper import RateKeeper
-from daemon.recording_tap import RecordingTap
-from daemon.refpath import ReferencePath
-from daemon.runtime import GuidanceCore, TickObserver
-from daemon.states import MachineState
+from daemon.core.guidance import PathTracker, PoseInput, wrap_angle
+from daemon.core.loop import GuidanceCore, TickObserver
+from daemon.core.timing import RateKeeper
+from daemon.paths.model import ReferencePath
+from daemon.recording.tap import RecordingTap
+from daemon.service.clock import SimClock
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
-from hil.plant.faults import PLANT_FAULTS, FaultSpec
+from drivers.values import MachineState
 from hil.plant.gnss import GnssParams
+from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
 from hil.plant.vehicle import PlantParams
 from hil.plant.wires import NmeaPty, Remote
@@ -67,7 +67,7 @@ class SilOptions:
     end_at_rest_s: float | None = REST_AFTER_STOP_S  # halted and at rest this long ends the run
     # (None: run to max_duration_s, e.g. to reset and start again from on_tick)
     record_dir: str | Path | None = None  # record the daemon's CAN frames and GNSS reads here
-    record_format: str = "blf"  # (daemon.recording_tap; for mowerctl replay)
+    record_format: str = "blf"  # (daemon.recording.tap; for mowerctl replay)
 
 
 @dataclass

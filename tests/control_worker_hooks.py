@@ -5,7 +5,7 @@
 writes a byte to the FIFO ``setup["release"]``, *holding the GIL* all the while (libc
 ``read`` called through ``ctypes.PyDLL``), as a big ``json.loads`` or a validation does:
 work like that in the control process itself would stall its selectors thread.  ``select``
-answers with a :class:`~daemon.control_worker.Forward` of ``set_path``.
+answers with a :class:`~daemon.service.control_worker.Forward` of ``set_path``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import json
 import os
 from typing import Any
 
-from daemon.control_worker import Forward, WorkerContext
+from daemon.service.control_worker import Forward, WorkerContext
 
 
 def gated(setup: dict[str, str]) -> Any:

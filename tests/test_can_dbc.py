@@ -9,8 +9,7 @@ from pathlib import Path
 import cantools
 
 import dbc
-from daemon.faults import FaultCode
-from daemon.states import MachineState
+from drivers.values import FaultCode, MachineState
 
 EXPECTED_FRAMES = {
     "REMOTE_CMD": 0x50,

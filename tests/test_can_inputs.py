@@ -7,15 +7,14 @@ from cantools.autosar import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.config import TimeoutConfig
 from dbc import load_database
-from drivers.can_inputs import CanInputs
+from drivers.can_inputs import CanInputs, InputTimeouts
 from drivers.e2e import E2ECodec
 from drivers.freshness import FrameMonitor, LinkStatus, worst
-from drivers.records import DriveMode, MotorFaults
+from drivers.values import DriveMode, MotorFaults
 
 CODEC = E2ECodec(load_database())
-TIMEOUTS = TimeoutConfig(imu_s=0.05, track_fb_s=0.1, remote_s=0.2)
+TIMEOUTS = InputTimeouts(imu_s=0.05, track_fb_s=0.1, remote_s=0.2)
 
 
 def frame(name: str, signals: dict, counter: int | None = None) -> can.Message:

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import math
 
-from daemon.faults import FaultCode
-from daemon.states import MachineState
 from dbc import load_database
 from drivers.e2e import CounterCheck, CounterVerdict, E2ECodec
 from drivers.implement import ImplementCommander
 from drivers.status import StatusBroadcaster
+from drivers.values import FaultCode, MachineState
 
 CODEC = E2ECodec(load_database())
 

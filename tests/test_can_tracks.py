@@ -7,13 +7,12 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.config import VehicleConfig
 from dbc import load_database
 from drivers.e2e import E2ECodec
-from drivers.records import DriveMode
-from drivers.tracks import TrackCommander, slew
+from drivers.tracks import TrackCommander, TrackLimits, slew
+from drivers.values import DriveMode
 
-VEHICLE = VehicleConfig(max_track_speed_mps=1.5, max_accel_mps2=0.5, max_decel_mps2=1.5)
+LIMITS = TrackLimits(max_speed_mps=1.5, accel_mps2=0.5, decel_mps2=1.5)
 CODEC = E2ECodec(load_database())
 DT = 0.02
 
@@ -24,7 +23,7 @@ def _decode(msg):
 
 
 def test_accelerates_at_the_limit_and_counts_frames() -> None:
-    cmd = TrackCommander(VEHICLE)
+    cmd = TrackCommander(LIMITS)
     frames = [_decode(cmd.command(1.0, 1.0, DriveMode.DRIVE, DT)) for _ in range(20)]
     speeds = [f.signals["LeftSpeed"] for f in frames]
     assert speeds[0] == 0.01 and math.isclose(speeds[-1], 0.2, abs_tol=1e-9)
@@ -33,7 +32,7 @@ def test_accelerates_at_the_limit_and_counts_frames() -> None:
 
 
 def test_decelerates_at_the_decel_limit_and_crosses_zero_via_zero() -> None:
-    cmd = TrackCommander(VEHICLE)
+    cmd = TrackCommander(LIMITS)
     for _ in range(200):
         cmd.command(1.0, -1.0, DriveMode.DRIVE, DT)
     assert cmd.last.left_mps == 1.0 and cmd.last.right_mps == -1.0
@@ -47,7 +46,7 @@ def test_decelerates_at_the_decel_limit_and_crosses_zero_via_zero() -> None:
 
 
 def test_clamps_to_max_track_speed() -> None:
-    cmd = TrackCommander(VEHICLE)
+    cmd = TrackCommander(LIMITS)
     for _ in range(400):
         msg = cmd.command(9.0, -9.0, DriveMode.DRIVE, DT)
     s = _decode(msg).signals
@@ -55,7 +54,7 @@ def test_clamps_to_max_track_speed() -> None:
 
 
 def test_nan_and_inf_are_guarded_to_zero() -> None:
-    cmd = TrackCommander(VEHICLE)
+    cmd = TrackCommander(LIMITS)
     for _ in range(50):
         cmd.command(0.5, 0.5, DriveMode.DRIVE, DT)
     before = cmd.last.left_mps
@@ -69,13 +68,13 @@ def test_nan_and_inf_are_guarded_to_zero() -> None:
 
 
 def test_long_dt_does_not_open_the_slew_limit() -> None:
-    cmd = TrackCommander(VEHICLE, max_dt_s=0.1)
+    cmd = TrackCommander(LIMITS, max_dt_s=0.1)
     cmd.command(1.5, 1.5, DriveMode.DRIVE, 10.0)
     assert math.isclose(cmd.last.left_mps, 0.05)
 
 
 def test_stop_mode_follows_the_ramp_but_never_speeds_up() -> None:
-    cmd = TrackCommander(VEHICLE)
+    cmd = TrackCommander(LIMITS)
     for _ in range(60):
         cmd.command(0.6, 0.6, DriveMode.DRIVE, DT)
     v = cmd.last.left_mps
@@ -87,7 +86,7 @@ def test_stop_mode_follows_the_ramp_but_never_speeds_up() -> None:
 
 
 def test_estop_is_zero_immediately() -> None:
-    cmd = TrackCommander(VEHICLE)
+    cmd = TrackCommander(LIMITS)
     for _ in range(100):
         cmd.command(1.0, 1.0, DriveMode.DRIVE, DT)
     s = _decode(cmd.command(1.0, 1.0, DriveMode.ESTOP, DT)).signals
@@ -101,7 +100,7 @@ def test_estop_is_zero_immediately() -> None:
                           st.sampled_from(list(DriveMode)),
                           st.floats(allow_nan=True, allow_infinity=True)), max_size=30))
 def test_any_request_sequence_yields_valid_limited_frames(steps) -> None:
-    cmd = TrackCommander(VEHICLE)
+    cmd = TrackCommander(LIMITS)
     prev = (0.0, 0.0)
     for left, right, mode, dt in steps:
         msg = cmd.command(left, right, mode, dt)

@@ -11,7 +11,7 @@ import pytest
 from daemon import __version__
 from daemon.cli import COMMANDS, build_parser, main, plain
 from daemon.cli import report as report_cli
-from daemon.main import build_parser as mowerd_parser
+from daemon.service.main import build_parser as mowerd_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,8 +50,8 @@ def test_every_option_has_help_text(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_plain_drops_literals_and_roles() -> None:
-    assert plain("``mowerctl sim``: the :class:`~daemon.runtime.GuidanceCore` and "
-                 ":func:`daemon.service.run`, `x`") == \
+    assert plain("``mowerctl sim``: the :class:`~daemon.core.loop.GuidanceCore` and "
+                 ":func:`daemon.service.daemon.run`, `x`") == \
         "mowerctl sim: the GuidanceCore and run, x"
     assert plain(None) is None
 

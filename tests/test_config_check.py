@@ -13,12 +13,12 @@ import structlog
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import daemon
-from daemon import config_reference
+import daemon.service
+from daemon import config_docs
 from daemon.config import ConfigError, describe, load_config
-from daemon.main import main
+from daemon.service.main import main
 
-EXAMPLES = sorted(config_reference.EXAMPLES_DIR.glob("*.toml"))
+EXAMPLES = sorted(config_docs.EXAMPLES_DIR.glob("*.toml"))
 KEYS = [key for key, *_ in describe()]
 
 
@@ -53,7 +53,7 @@ def test_example_validates_and_lists_every_key_with_a_comment(path: Path, capsys
 
 
 def test_field_example_is_the_paper_machine() -> None:
-    cfg = load_config(config_reference.EXAMPLES_DIR / "field-g33.toml")
+    cfg = load_config(config_docs.EXAMPLES_DIR / "field-g33.toml")
     v = cfg.vehicle
     assert (v.track_length_m, v.track_gauge_m, v.min_turn_radius_m) == (0.60, 0.75, 2.0)
     assert v.max_track_speed_mps == 1.5 and cfg.control.max_yaw_rate_rps == 0.2
@@ -61,14 +61,14 @@ def test_field_example_is_the_paper_machine() -> None:
 
 
 def test_sil_example_uses_vcan_and_tmp() -> None:
-    cfg = load_config(config_reference.EXAMPLES_DIR / "sil.toml")
+    cfg = load_config(config_docs.EXAMPLES_DIR / "sil.toml")
     assert (cfg.can.interface, cfg.can.channel) == ("socketcan", "vcan0")
     assert cfg.files.state_dir.startswith("/tmp/") and cfg.gnss.port.startswith("/tmp/")
 
 
 def test_generated_files_are_up_to_date() -> None:
-    assert config_reference.main(["--check"]) == 0, "run: python -m daemon.config_reference"
-    doc = config_reference.DOC_PATH.read_text()
+    assert config_docs.main(["--check"]) == 0, "run: python -m daemon.config_docs"
+    doc = config_docs.DOC_PATH.read_text()
     for key in KEYS:
         assert f"| `{key}` |" in doc
 
@@ -121,11 +121,11 @@ def test_missing_and_non_utf8_file(tmp_path: Path, capsys) -> None:
 
 def test_config_runs_the_service_with_the_validated_config(monkeypatch, capsys) -> None:
     seen = []
-    service = types.ModuleType("daemon.service")
+    service = types.ModuleType("daemon.service.daemon")
     service.run = lambda cfg, **_kw: seen.append(cfg) or 7
-    monkeypatch.setitem(sys.modules, "daemon.service", service)
-    monkeypatch.setattr(daemon, "service", service, raising=False)
-    path = config_reference.EXAMPLES_DIR / "sil.toml"
+    monkeypatch.setitem(sys.modules, "daemon.service.daemon", service)
+    monkeypatch.setattr(daemon.service, "daemon", service, raising=False)
+    path = config_docs.EXAMPLES_DIR / "sil.toml"
     try:
         assert main(["--config", str(path), "--log-json"]) == 7
     finally:

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from daemon.config import ControlConfig, GuidanceConfig, VehicleConfig
-from daemon.control import CONTROLLERS, VehicleState, make_controller, mix
-from daemon.guidance import PathTracker, PoseInput
-from daemon.refpath import ReferencePath
+from daemon.core.control import CONTROLLERS, VehicleState, make_controller, mix
+from daemon.core.guidance import PathTracker, PoseInput
+from daemon.paths.model import ReferencePath
 from hil import scenarios
 
 DT = 0.02

@@ -17,7 +17,7 @@ import pytest
 import skfuzzy
 from skfuzzy import control as ctrl
 
-from daemon.control.fuzzy_logic import (
+from daemon.core.control.mamdani import (
     EPSILON_RULES,
     EPSILON_SETS,
     EPSILON_UNIVERSE,

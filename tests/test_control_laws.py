@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.config import ControlConfig, GuidanceConfig, VehicleConfig
-from daemon.control import (
+from daemon.core.control import (
     CONTROLLERS,
     ControlOutput,
     FsmcController,
@@ -19,9 +19,9 @@ from daemon.control import (
     mix,
     unmix,
 )
-from daemon.control.base import sliding_surface
-from daemon.control.fuzzy_logic import epsilon_table, kappa_table
-from daemon.guidance import PathTracker, PoseInput, TrackingError
+from daemon.core.control.base import sliding_surface
+from daemon.core.control.mamdani import epsilon_table, kappa_table
+from daemon.core.guidance import PathTracker, PoseInput, TrackingError
 from hil import scenarios
 
 CFG = ControlConfig()

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.config import EstimationConfig, GnssConfig
-from daemon.estimation import FixResult, GnssPositionENU, PoseEstimator
-from drivers.records import (
+from daemon.core.estimation import FixResult, GnssPositionENU, PoseEstimator
+from drivers.values import (
     DriveMode,
     GnssHeading,
     GnssVelocity,

@@ -7,13 +7,12 @@ import dataclasses
 import pytest
 from test_safety_rules import NOW, RULES, healthy, warmed
 
-from daemon import fault_table
-from daemon.fault_table import FAULT_TABLE, FAULTS, ResetRule, SafetyAction
-from daemon.faults import FaultCode
-from daemon.safety import SafetyAction as SupervisorAction
-from daemon.statemachine import StateMachine
-from daemon.states import MachineState as S
+from daemon import config_docs
+from daemon.core.modes import StateMachine
+from daemon.core.safety import FAULT_TABLE, FAULTS, ResetRule, SafetyAction
 from drivers.freshness import LinkStatus
+from drivers.values import FaultCode
+from drivers.values import MachineState as S
 
 
 def test_every_fault_code_has_exactly_one_row() -> None:
@@ -25,10 +24,6 @@ def test_every_fault_code_has_exactly_one_row() -> None:
 def test_reserved_codes_have_their_rows() -> None:
     for code in (FaultCode.GNSS_STALE, FaultCode.NO_PROGRESS, FaultCode.PAST_PATH_END):
         assert FAULTS[code].action is SafetyAction.STOP
-
-
-def test_the_supervisor_uses_the_table_action_names() -> None:
-    assert SupervisorAction is SafetyAction
 
 
 @pytest.mark.parametrize(("change", "code"), [r[1:] for r in RULES], ids=[r[0] for r in RULES])
@@ -58,16 +53,16 @@ def test_reset_wording_follows_the_reset_rule() -> None:
 
 
 def test_docs_safety_md_is_current() -> None:
-    assert fault_table.main(["--check"]) == 0, "run: python -m daemon.fault_table"
-    doc = fault_table.DOC_PATH.read_text()
+    assert config_docs.main(["--check"]) == 0, "run: python -m daemon.config_docs"
+    doc = config_docs.SAFETY_DOC_PATH.read_text()
     for row in FAULT_TABLE:
         assert f"| {int(row.code)} | {row.code.name} |" in doc
 
 
 def test_updated_doc_replaces_only_the_block() -> None:
-    begin, end = fault_table.BEGIN, fault_table.END
+    begin, end = config_docs.SAFETY_BEGIN, config_docs.SAFETY_END
     text = f"# Safety\n\nprose before\n\n{begin}\nSTALE BLOCK\n{end}\n\nafter\n"
-    new = fault_table.updated_doc(text)
+    new = config_docs.updated_safety_doc(text)
     assert new.startswith("# Safety\n\nprose before\n\n") and new.endswith("\n\nafter\n")
-    assert "STALE BLOCK" not in new and fault_table.updated_doc(new) == new
-    assert fault_table.BEGIN in fault_table.updated_doc("# Safety\n")
+    assert "STALE BLOCK" not in new and config_docs.updated_safety_doc(new) == new
+    assert config_docs.SAFETY_BEGIN in config_docs.updated_safety_doc("# Safety\n")

@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from daemon.refpath import GeoOrigin
-from drivers.gnss.enu import LocalFrame, ellipsoidal_height
+from drivers.gnss.enu import GeoOrigin, LocalFrame, ellipsoidal_height
 
 A = 6378137.0  # WGS-84 semi-major axis
 F = 1 / 298.257223563

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from drivers.gnss.decoder import GnssDecoder
 from drivers.gnss.freshness import DAY_MS, UtcMonitor, utc_ms
-from drivers.records import GnssFix
+from drivers.values import GnssFix
 
 LIMIT = 0.25
 BODY = b"GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"

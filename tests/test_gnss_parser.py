@@ -10,7 +10,7 @@ import pytest
 
 from drivers.gnss.framer import NmeaFramer
 from drivers.gnss.parser import KNOT_MPS, NmeaParser, utc_text
-from drivers.records import GnssAccuracy, GnssFix, GnssHeading, GnssVelocity
+from drivers.values import GnssAccuracy, GnssFix, GnssHeading, GnssVelocity
 
 
 def nmea(body: str) -> bytes:

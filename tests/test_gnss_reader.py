@@ -11,7 +11,7 @@ import pytest
 
 from daemon.config import GnssConfig
 from drivers.gnss.reader import GnssReader
-from drivers.records import GnssFix, GnssHeading
+from drivers.values import GnssFix, GnssHeading
 
 GGA = "GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
 

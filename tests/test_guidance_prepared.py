@@ -10,13 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import daemon.guidance as guidance
+import daemon.core.guidance as guidance
 from daemon.config import Config
-from daemon.guidance import PathTracker, PoseInput, PreparedPath, prepare_path, window_max
-from daemon.pathfile import dump_path
-from daemon.pathstore import path_validator
-from daemon.refpath import GeoOrigin, ReferencePath
-from daemon.runtime import GuidanceCore
+from daemon.core.guidance import PathTracker, PoseInput, PreparedPath, prepare_path, window_max
+from daemon.core.loop import GuidanceCore
+from daemon.paths.codec import dump_path
+from daemon.paths.model import ReferencePath
+from daemon.paths.store import path_validator
+from drivers.gnss.enu import GeoOrigin
 
 CFG = Config()
 

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.config import GuidanceConfig, VehicleConfig
-from daemon.guidance import PathTracker, PoseInput, TrackingError, wrap_angle
-from daemon.refpath import ReferencePath
+from daemon.core.guidance import PathTracker, PoseInput, TrackingError, wrap_angle
+from daemon.paths.model import ReferencePath
 
 GUIDANCE = GuidanceConfig()
 VEHICLE = VehicleConfig()

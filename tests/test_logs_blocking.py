@@ -1,4 +1,5 @@
-"""daemon.logs: a stdout that blocks, fails or is closed never blocks or raises into a caller.
+"""daemon.service.logs: a stdout that blocks, fails or is closed never blocks or raises into a
+caller.
 
 Issue 10, item 10: with stdout piped into a reader that never reads, 128 refused
 ``pause`` requests blocked the logger.  Here the pipe is filled up to its
@@ -23,7 +24,7 @@ import pytest
 import structlog
 from test_service_daemon import _wait
 
-from daemon.logs import (
+from daemon.service.logs import (
     FLUSH_TIMEOUT_S,
     REPORT_EVENT,
     configure_logging,
@@ -203,7 +204,7 @@ def test_a_process_whose_stdout_nobody_reads_logs_and_exits_within_the_flush_bou
     """A real mowerd-like process: stdout a pipe this test never reads; it must not hang."""
 
     code = ("import sys\n"
-            "from daemon.logs import configure_logging, get_logger, log_status\n"
+            "from daemon.service.logs import configure_logging, get_logger, log_status\n"
             "configure_logging('info', force_json=True)\n"
             "log = get_logger('mowerd.service')\n"
             "for i in range(20000):\n"

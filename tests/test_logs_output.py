@@ -1,4 +1,4 @@
-"""daemon.logs: JSON lines shape, level filtering, console mode."""
+"""daemon.service.logs: JSON lines shape, level filtering, console mode."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from datetime import datetime, timedelta
 import pytest
 import structlog
 
-from daemon.logs import configure_logging, flush_logging, get_logger
+from daemon.service.logs import configure_logging, flush_logging, get_logger
 
 
 @pytest.fixture(autouse=True)
@@ -26,14 +26,14 @@ def _out(capsys) -> str:
 
 def test_json_lines_shape(capsys) -> None:
     configure_logging("info", force_json=True)
-    log = get_logger("daemon.runtime")
+    log = get_logger("daemon.core.loop")
     log.info("state_change", old="IDLE", new="ARMED")
     log.warning("fault", code="IMU_TIMEOUT", age_s=0.12)
     lines = _out(capsys).splitlines()
     assert len(lines) == 2
     first, second = (json.loads(line) for line in lines)
     assert first["event"] == "state_change" and first["old"] == "IDLE" and first["new"] == "ARMED"
-    assert first["level"] == "info" and first["logger"] == "daemon.runtime"
+    assert first["level"] == "info" and first["logger"] == "daemon.core.loop"
     ts = datetime.fromisoformat(first["timestamp"].replace("Z", "+00:00"))
     assert ts.utcoffset() == timedelta(0)
     assert second["level"] == "warning" and second["age_s"] == 0.12

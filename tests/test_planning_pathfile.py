@@ -15,8 +15,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.pathfile import PathFileError, _canonical, content_id, dump_path, load_path
-from daemon.refpath import GeoOrigin, ReferencePath
+from daemon.paths.codec import PathFileError, _canonical, content_id, dump_path, load_path
+from daemon.paths.model import ReferencePath
+from drivers.gnss.enu import GeoOrigin
 
 LIMITS = {"max_curvature": 0.5, "max_speed": 1.0}
 

@@ -14,9 +14,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.config import Config
-from daemon.pathfile import PathFileError, _canonical, dump_path, load_path
-from daemon.pathstore import path_validator
-from daemon.refpath import GeoOrigin, ReferencePath
+from daemon.paths.codec import PathFileError, _canonical, dump_path, load_path
+from daemon.paths.model import ReferencePath
+from daemon.paths.store import path_validator
+from drivers.gnss.enu import GeoOrigin
 
 LIMITS = {"max_curvature": 0.5, "max_speed": 1.0}
 ORIGIN = GeoOrigin(52.0, 5.0, 3.0)

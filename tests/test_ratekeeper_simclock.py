@@ -6,8 +6,8 @@ import random
 
 import pytest
 
-from daemon.clock import SimClock
-from daemon.ratekeeper import RateKeeper
+from daemon.core.timing import RateKeeper
+from daemon.service.clock import SimClock
 
 RATE = 50.0
 P = 1.0 / RATE

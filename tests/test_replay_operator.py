@@ -5,10 +5,10 @@ from __future__ import annotations
 import can
 
 from daemon.config import Config
-from daemon.replay import OperatorInference, ReadCounts, ReplayBus, ReplayGnss
-from daemon.runtime import GuidanceCore
-from daemon.states import MachineState as S
-from drivers.records import DriveMode, GnssFix
+from daemon.core.loop import GuidanceCore
+from daemon.recording.replay import OperatorInference, ReadCounts, ReplayBus, ReplayGnss
+from drivers.values import DriveMode, GnssFix
+from drivers.values import MachineState as S
 
 DRIVE, STOP = int(DriveMode.DRIVE), int(DriveMode.STOP)
 GGA = b"$GNGGA,120000.00,3850.2560,N,11508.1120,E,4,12,0.8,20.0,M,-5.0,M,1.0,0000*7A\r\n"

@@ -21,8 +21,8 @@ from hypothesis import strategies as st
 
 from daemon.cli import main
 from daemon.config import Config, load_config
-from daemon.pathfile import dump_path
-from daemon.replay import DecisionLog, ReplayBus, replay
+from daemon.paths.codec import dump_path
+from daemon.recording.replay import DecisionLog, ReplayBus, replay
 from dbc import DBC_PATH
 from drivers.recording import iter_can
 from hil import scenarios

@@ -9,7 +9,7 @@ import can
 import pytest
 
 from daemon.config import Config, RecordingConfig
-from daemon.recording_tap import RecordingGnssDecoder, RecordingTap, session_stamp
+from daemon.recording.tap import RecordingGnssDecoder, RecordingTap, session_stamp
 from drivers.canbus import open_virtual_pair
 from drivers.gnss.decoder import GnssDecoder
 from drivers.recording import iter_can, iter_gnss_bytes

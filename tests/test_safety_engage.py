@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from daemon.config import Config
-from daemon.engage import engage_point, engage_problems
+from daemon.core.engage import engage_point, engage_problems
 
 LIMITS = Config().safety  # 0.5 m, 30 deg, heading std 10 deg
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import itertools
 
-from daemon.interlock import deck_allowed
-from daemon.states import MachineState as S
+from daemon.core.safety import deck_allowed
+from drivers.values import MachineState as S
 
 
 def test_deck_truth_table():

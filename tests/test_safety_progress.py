@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from daemon.config import Config, SafetyConfig
-from daemon.progress import (
+from daemon.core.progress import (
     PROGRESS_BY_KIND,
     ProgressKind,
     ProgressMonitor,

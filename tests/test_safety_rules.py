@@ -8,11 +8,10 @@ import math
 import pytest
 
 from daemon.config import Config, parse_config
-from daemon.faults import FaultCode
-from daemon.safety import SafetyAction, SafetyInputs, SafetySupervisor
-from daemon.states import MachineState as S
+from daemon.core.safety import SafetyAction, SafetyInputs, SafetySupervisor
 from drivers.freshness import LinkStatus as L
-from drivers.records import MotorFaults
+from drivers.values import FaultCode, MotorFaults
+from drivers.values import MachineState as S
 
 NOW = 100.0
 

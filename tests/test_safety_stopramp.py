@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.config import Config, ConfigError, parse_config
-from daemon.stopramp import ESTOPPED, STOPPED, creep_limit, stop_step, stop_time_s
-from drivers.records import DriveMode, TrackCommand
+from daemon.core.command import ESTOPPED, STOPPED, creep_limit, stop_step, stop_time_s
+from drivers.values import DriveMode, TrackCommand
 
 DT = 0.02
 

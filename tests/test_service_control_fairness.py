@@ -1,4 +1,4 @@
-"""daemon.control_socket serving rules: fairness, one request in flight, deadlines, client
+"""daemon.service.control_socket serving rules: fairness, one request in flight, deadlines, client
 gone, idle limits from the last complete line, and a stop through a full client table.
 
 The server's clock is injected: idle and probation limits are driven by the test, never by
@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 from test_service_daemon import _wait
 
-from daemon.control_socket import (
+from daemon.service.control_socket import (
     DEFAULT_DEADLINE_S,
     ControlServer,
     Pending,

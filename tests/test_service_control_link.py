@@ -1,4 +1,4 @@
-"""daemon.control_process.ControlLink, the loop's end: bounded batches, cancels, garbage."""
+"""daemon.service.control_process.ControlLink, the loop's end: bounded batches, cancels, garbage."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import socket
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.control_process import ControlLink, ipc_pair
-from daemon.logs import get_logger
+from daemon.service.control_process import ControlLink, ipc_pair
+from daemon.service.logs import get_logger
 
 
 def _linked() -> tuple[ControlLink, socket.socket]:

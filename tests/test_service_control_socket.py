@@ -1,4 +1,4 @@
-"""daemon.control_socket: a real Unix socket server in its thread, garbage included."""
+"""daemon.service.control_socket: a real Unix socket server in its thread, garbage included."""
 
 from __future__ import annotations
 
@@ -13,14 +13,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from daemon.control_socket import (
+from daemon.paths.codec import upload_bytes
+from daemon.service.control_socket import (
     COMMANDS,
     ControlClientError,
     ControlServer,
     PeerCred,
     request_limit,
     send_request,
-    upload_bytes,
 )
 
 LIMIT = 4096

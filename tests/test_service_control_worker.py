@@ -1,4 +1,4 @@
-"""The control worker process (daemon.control_worker) behind a ControlServer.
+"""The control worker process (daemon.service.control_worker) behind a ControlServer.
 
 The worker runs ``control_worker_hooks.gated``: a request with ``"gate": true`` blocks the
 worker, holding its GIL, until the test opens the gate -- the worker is provably busy
@@ -25,8 +25,8 @@ from test_service_daemon import WAIT_S, _wait
 from test_service_pathstore import AT_ORIGIN, _path_bytes
 
 from daemon.config import Config
-from daemon.control_socket import ControlServer, PeerCred, Pending
-from daemon.control_worker import Forward, WorkerContext, WorkerLink, path_handler
+from daemon.service.control_socket import ControlServer, PeerCred, Pending
+from daemon.service.control_worker import Forward, WorkerContext, WorkerLink, path_handler
 
 TESTS = Path(__file__).resolve().parent
 HEAVY = frozenset({"paths", "upload", "select"})

@@ -13,11 +13,12 @@ import pytest
 
 from daemon.cli import main
 from daemon.config import Config
-from daemon.control_socket import ControlServer, request_limit
-from daemon.pathfile import content_id, dump_path
-from daemon.pathstore import PathStore, commit_directly, path_validator, serve_path_request
-from daemon.refpath import GeoOrigin, ReferencePath
-from daemon.states import MachineState
+from daemon.paths.codec import content_id, dump_path
+from daemon.paths.model import ReferencePath
+from daemon.paths.store import PathStore, commit_directly, path_validator, serve_path_request
+from daemon.service.control_socket import ControlServer, request_limit
+from drivers.gnss.enu import GeoOrigin
+from drivers.values import MachineState
 
 
 def _path_file(tmp_path, name="row.json", speed=0.5) -> str:

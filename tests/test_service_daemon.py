@@ -1,4 +1,4 @@
-"""The mowerd service (daemon.service) in a thread, against the in-process plant loop.
+"""The mowerd service (daemon.service.daemon) in a thread, against the in-process plant loop.
 
 The plant runs ``hil.plant.__main__.run`` in another thread of this process on the
 same python-can ``virtual`` channel and writes real NMEA into a pty.  Everything
@@ -27,11 +27,11 @@ from typing import Any
 import pytest
 from vcan.silproc import TruthTail, sil_overrides, sil_toml, straight_path
 
-from daemon import service as service_module
 from daemon.cli.ctl import format_status
 from daemon.config import load_config
-from daemon.control_socket import send_request
-from daemon.service import Service, freeze_heap, run
+from daemon.service import daemon as service_module
+from daemon.service.control_socket import send_request
+from daemon.service.daemon import Service, freeze_heap, run
 from daemon.telemetry.store import open_store
 from hil.plant.__main__ import build_parser
 from hil.plant.__main__ import run as run_plant

@@ -1,5 +1,5 @@
 """Issue 10 cases 2, 7 and 8 against the real service (the in-process rig of
-test_service_daemon: ``daemon.service.run`` and the plant on a ``virtual`` bus).
+test_service_daemon: ``daemon.service.daemon.run`` and the plant on a ``virtual`` bus).
 
 Assertions are about order and about what was (never) carried out, not about time.
 """
@@ -20,7 +20,7 @@ import pytest
 from test_service_daemon import WAIT_S, Rig, _upload, _wait, running_rig
 from vcan.silproc import straight_path
 
-from daemon.control_socket import encode_reply
+from daemon.service.control_socket import encode_reply
 
 
 @pytest.fixture
@@ -145,11 +145,11 @@ def test_the_loop_process_never_parses_an_upload(rig: Rig, monkeypatch) -> None:
     def forbidden(*_args: Any, **_kw: Any) -> Any:
         raise AssertionError("a path was parsed in the loop's process")
 
-    import daemon.pathfile
-    import daemon.pathstore
+    import daemon.paths.codec
+    import daemon.paths.store
 
-    monkeypatch.setattr(daemon.pathfile, "load_path", forbidden)
-    monkeypatch.setattr(daemon.pathstore, "load_path", forbidden)
+    monkeypatch.setattr(daemon.paths.codec, "load_path", forbidden)
+    monkeypatch.setattr(daemon.paths.store, "load_path", forbidden)
     reply = _upload(r, straight_path(20.0))
     assert reply["ok"], reply
     assert r.ask(cmd="status")["active_path_id"] == reply["path"]["path_id"]
@@ -170,7 +170,7 @@ def test_a_dead_control_process_is_restarted_and_the_loop_runs_on(rig: Rig) -> N
 
 
 def _try_status(sock_path: Path, old_pid: int) -> dict[str, Any] | None:
-    from daemon.control_socket import ControlClientError, send_request
+    from daemon.service.control_socket import ControlClientError, send_request
 
     try:
         status = send_request(sock_path, {"cmd": "status"}, timeout_s=2.0)

@@ -20,8 +20,8 @@ from test_service_daemon import WAIT_S, _wait
 from vcan.silproc import sil_overrides, sil_toml
 
 from daemon.config import load_config
-from daemon.control_socket import send_request
-from daemon.service import Service, run
+from daemon.service.control_socket import send_request
+from daemon.service.daemon import Service, run
 
 
 class Recorder:

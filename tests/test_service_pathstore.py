@@ -1,4 +1,4 @@
-"""daemon.pathstore: atomic storage, selection, refusals, crash consistency."""
+"""daemon.paths.store: atomic storage, selection, refusals, crash consistency."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from daemon.config import Config
-from daemon.pathfile import content_id, dump_path
-from daemon.pathstore import (
+from daemon.paths.codec import content_id, dump_path
+from daemon.paths.model import ReferencePath
+from daemon.paths.store import (
     PathRefusedError,
     PathStore,
     atomic_write,
@@ -21,8 +22,8 @@ from daemon.pathstore import (
     path_validator,
     serve_path_request,
 )
-from daemon.refpath import GeoOrigin, ReferencePath
-from daemon.states import MachineState
+from drivers.gnss.enu import GeoOrigin
+from drivers.values import MachineState
 
 ORIGIN = GeoOrigin(52.0, 5.0, 10.0)
 AT_ORIGIN = (52.0, 5.0)
@@ -258,7 +259,7 @@ def test_serve_reports_a_read_only_state_dir(tmp_path, monkeypatch):
     def read_only(*_args):
         raise OSError(30, "Read-only file system")
 
-    monkeypatch.setattr("daemon.pathstore.atomic_write", read_only)
+    monkeypatch.setattr("daemon.paths.store.atomic_write", read_only)
     reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes())},
                                   state=IDLE, fix_lat_lon=None, following=None,
                                   activate=commit_directly(store))
@@ -306,7 +307,7 @@ def test_listing_parses_each_stored_file_once(tmp_path):
 
 
 def test_prepared_hand_over_files_round_trip_and_are_cleaned(tmp_path):
-    from daemon.control_process import load_prepared
+    from daemon.service.control_process import load_prepared
 
     store = _store(tmp_path)
     path = path_validator(Config())(_path_bytes())

@@ -11,9 +11,9 @@ from typing import Any
 
 import pytest
 
-import daemon.realtime as realtime
+import daemon.service.realtime as realtime
 import tests.test_service_daemon as rig_module
-from daemon.realtime import Scheduling, schedule_loop_thread
+from daemon.service.realtime import Scheduling, schedule_loop_thread
 from tests.test_service_daemon import _wait, running_rig
 
 

@@ -1,4 +1,4 @@
-"""daemon.sdnotify against a real AF_UNIX datagram socket (path and abstract)."""
+"""daemon.service.sdnotify against a real AF_UNIX datagram socket (path and abstract)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from daemon.sdnotify import notify, watchdog_interval
+from daemon.service.sdnotify import notify, watchdog_interval
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
-"""The real service (daemon.service.run, in-process rig) with broken telemetry or a blocked stdout.
+"""The real service (daemon.service.daemon.run, in-process rig) with broken telemetry or a
+blocked stdout.
 
 Issue 10, item 9: a telemetry database with ``user_version=99`` put mowerd in a
 crash loop (uncaught SchemaError, exit 1, no READY).  Item 10: with stdout
@@ -28,7 +29,7 @@ from test_service_daemon import (  # noqa: F401  (before_start, rig: fixtures)
 )
 from vcan.silproc import straight_path
 
-from daemon.logs import QUEUE_LINES, configure_logging, flush_logging
+from daemon.service.logs import QUEUE_LINES, configure_logging, flush_logging
 from dbc import load_database
 from drivers.e2e import E2ECodec
 

@@ -14,8 +14,8 @@ import pytest
 
 from daemon.cli.sim import DEFAULT_CONFIG, scenario_config
 from daemon.config import Config, load_config
-from daemon.control import CONTROLLERS
-from daemon.refpath import ReferencePath
+from daemon.core.control import CONTROLLERS
+from daemon.paths.model import ReferencePath
 from hil import scenarios
 from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario

@@ -20,12 +20,10 @@ from test_sil_safety import (
     run,
 )
 
-from daemon.faults import FaultCode
-from daemon.refpath import ReferencePath
-from daemon.runtime import GuidanceCore
-from daemon.states import MachineState
+from daemon.core.loop import GuidanceCore
+from daemon.paths.model import ReferencePath
 from drivers.canbus import CanBus
-from drivers.records import DriveMode
+from drivers.values import DriveMode, FaultCode, MachineState
 from hil import scenarios
 from hil.plant import PlantParams
 from hil.plant.plant import Plant

@@ -24,8 +24,8 @@ from test_sil_safety import (
     run,
 )
 
-from daemon.faults import FaultCode
-from daemon.runtime import GuidanceCore
+from daemon.core.loop import GuidanceCore
+from drivers.values import FaultCode
 from hil.plant.plant import Plant
 
 GGA_LINE = re.compile(rb"\$G[A-Z]GGA,[^\r\n]*\r\n")

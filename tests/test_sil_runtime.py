@@ -9,10 +9,8 @@ import numpy as np
 import pytest
 from test_sil_safety import AT_REST, BASE, PERIOD, Operator, reset_and_start, run
 
-from daemon.faults import FaultCode
-from daemon.runtime import GuidanceCore
-from daemon.states import MachineState
-from drivers.records import DriveMode
+from daemon.core.loop import GuidanceCore
+from drivers.values import DriveMode, FaultCode, MachineState
 from hil import scenarios
 from hil.plant.plant import Plant
 from hil.plant.vehicle import PlantParams

@@ -30,10 +30,8 @@ import numpy as np
 import pytest
 
 from daemon.config import Config, load_config
-from daemon.faults import FaultCode
-from daemon.runtime import GuidanceCore
-from daemon.states import MachineState
-from drivers.records import DriveMode
+from daemon.core.loop import GuidanceCore
+from drivers.values import DriveMode, FaultCode, MachineState
 from hil import scenarios
 from hil.plant.plant import DECK_TIMEOUT_S, Plant
 from hil.plant.vehicle import PlantParams

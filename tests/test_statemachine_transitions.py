@@ -9,12 +9,11 @@ from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
 from daemon.config import Config
-from daemon.faults import FaultCode
-from daemon.safety import SafetyAction, SafetyInputs, SafetySupervisor, SafetyVerdict
-from daemon.statemachine import Refusal, StateMachine, Transition
-from daemon.states import MachineState as S
+from daemon.core.modes import Refusal, StateMachine, Transition
+from daemon.core.safety import SafetyAction, SafetyInputs, SafetySupervisor, SafetyVerdict
 from drivers.freshness import LinkStatus as L
-from drivers.records import MotorFaults
+from drivers.values import FaultCode, MotorFaults
+from drivers.values import MachineState as S
 
 
 def verdict(**changes) -> SafetyVerdict:

@@ -25,8 +25,8 @@ import structlog
 from test_telemetry_store import wait_for
 
 from daemon.config import Config, TelemetryConfig
-from daemon.recorder import RunRecorder
 from daemon.telemetry import SCHEMA_VERSION, TelemetryStore, TelemetryWriter, TrackSample
+from daemon.telemetry.run_recorder import RunRecorder
 from daemon.telemetry.schema import migrate, schema_version
 
 NOW = 1.8e9

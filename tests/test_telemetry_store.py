@@ -21,7 +21,7 @@ from daemon.telemetry import (
     open_store,
 )
 from daemon.telemetry.schema import MIGRATIONS, migrate, schema_version
-from drivers.records import FuelSample
+from drivers.values import FuelSample
 
 NOW = 1.8e9
 

@@ -12,7 +12,7 @@ from daemon.telemetry.vibration import (
     mean_vibration_hz,
     welch_psd,
 )
-from drivers.records import ImuSample
+from drivers.values import ImuSample
 
 RATE = 200.0
 

@@ -1,7 +1,7 @@
 """``mowerctl status|paths|upload|select|start|pause|resume|stop|reset``: talk to mowerd.
 
 Each sub-command sends one request over the control socket (see
-``daemon.control_socket``) and prints the daemon's JSON reply on stdout;
+``daemon.service.control_socket``) and prints the daemon's JSON reply on stdout;
 ``status`` prints a short summary instead unless ``--json`` asks for the reply.
 Exit status: 0 done, 1 refused by the daemon (reason on stderr), 2 bad local
 input (the path file fails the same validation the daemon applies), 3 the
@@ -19,10 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from daemon.config import Config, ConfigError, load_config
-from daemon.control_socket import ControlClientError, send_request
-from daemon.pathfile import PathFileError
-from daemon.pathstore import path_validator
-from drivers.records import FIX_QUALITY_NAMES
+from daemon.paths.codec import PathFileError
+from daemon.paths.store import path_validator
+from daemon.service.control_socket import ControlClientError, send_request
+from drivers.values import FIX_QUALITY_NAMES
 
 EXIT_REFUSED, EXIT_LOCAL, EXIT_UNREACHABLE = 1, 2, 3
 

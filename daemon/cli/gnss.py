@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from drivers.gnss.framer import NmeaFramer
 from drivers.gnss.parser import NmeaParser
-from drivers.records import GnssFix
+from drivers.values import GnssFix
 
 if TYPE_CHECKING:
     from drivers.gnss.enu import LocalFrame
@@ -75,8 +75,10 @@ class _Output:
     def __init__(self, origin: tuple[float, float, float] | None):
         self.frame: LocalFrame | None = None
         if origin is not None:
-            from daemon.refpath import GeoOrigin
-            from drivers.gnss.enu import LocalFrame  # pymap3d only when asked for
+            from drivers.gnss.enu import (
+                GeoOrigin,
+                LocalFrame,  # pymap3d only when asked for
+            )
 
             self.frame = LocalFrame(GeoOrigin(*origin))
 

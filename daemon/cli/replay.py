@@ -46,7 +46,7 @@ def _fail(msg: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from daemon.config import Config, ConfigError, load_config
-    from daemon.replay import replay
+    from daemon.recording.replay import replay
     from drivers.recording import RecordingError
 
     try:
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"cannot read config {args.config}: {exc.strerror or exc}")
     path = None
     if args.path is not None:
-        from daemon.pathfile import PathFileError, load_path
+        from daemon.paths.codec import PathFileError, load_path
         r = cfg.vehicle.min_turn_radius_m
         try:
             path = load_path(args.path.read_bytes(), max_curvature=1.0 / r if r > 0 else math.inf,

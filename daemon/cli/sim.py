@@ -22,11 +22,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from daemon.config import Config, ConfigError, load_config
-from daemon.control import CONTROLLERS
+from daemon.core.control import CONTROLLERS
 
 if TYPE_CHECKING:
     from daemon.telemetry.writer import TelemetryWriter
-    from hil.plant.faults import FaultSpec
+    from hil.plant.injection import FaultSpec
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "examples" / "sil.toml"
 
@@ -143,7 +143,7 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
     lat = cfg.vehicle.max_lateral_accel_mps2
     try:
         if args.path is not None:
-            from daemon.pathfile import PathFileError, load_path
+            from daemon.paths.codec import PathFileError, load_path
             try:
                 path = load_path(args.path.read_bytes(),
                                  max_curvature=_max_curvature(cfg),
@@ -162,13 +162,13 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
         return _fail(str(exc))
 
     logging.getLogger().setLevel(logging.WARNING)
-    from daemon.logs import configure_logging
+    from daemon.service.logs import configure_logging
     configure_logging("warning")
     plant = PlantParams.paper_sim() if args.scenario == "uturn" and args.path is None \
         else PlantParams.g33()
     recorder = None
     if writer is not None:
-        from daemon.recorder import RunRecorder
+        from daemon.telemetry.run_recorder import RunRecorder
         recorder = RunRecorder(writer, cfg, wall_clock=time.time)
     options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
                          record_format=args.record_format)

@@ -12,7 +12,8 @@ from importlib import resources
 from pathlib import Path
 
 from daemon.config import VehicleConfig
-from daemon.pathfile import PathFileError, dump_path, load_path
+from daemon.paths.codec import PathFileError, dump_path, load_path
+from daemon.paths.model import ReferencePath
 from daemon.planning.aco import AcoParams
 from daemon.planning.grid import MapError, OccupancyGrid
 from daemon.planning.maps import FieldMap, load_map
@@ -25,7 +26,6 @@ from daemon.planning.planner import (
     PlanStats,
     plan,
 )
-from daemon.refpath import ReferencePath
 
 __all__ = [
     "AcoParams", "FieldMap", "MapError", "NoPathError", "OccupancyGrid", "PathFileError",

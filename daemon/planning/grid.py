@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from daemon.refpath import GeoOrigin
+from drivers.gnss.enu import GeoOrigin
 
 
 class MapError(ValueError):

@@ -19,7 +19,7 @@ from PIL import Image, UnidentifiedImageError
 from shapely.geometry.base import BaseGeometry
 
 from daemon.planning.grid import MapError, OccupancyGrid
-from daemon.refpath import GeoOrigin
+from drivers.gnss.enu import GeoOrigin
 
 PASSABLE = frozenset(".GS")  # MovingAI: '.', 'G', 'S' passable; '@', 'O', 'T', 'W', ... blocked
 IMAGE_SUFFIXES = (".pgm", ".png")

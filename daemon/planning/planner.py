@@ -14,6 +14,7 @@ import numpy as np
 from numba.core import event as numba_event
 
 from daemon.config import VehicleConfig
+from daemon.paths.model import ReferencePath
 from daemon.planning.aco import AcoParams, order_visits
 from daemon.planning.grid import OccupancyGrid
 from daemon.planning.search import (
@@ -26,7 +27,6 @@ from daemon.planning.search import (
 )
 from daemon.planning.sight import first_collision, key_points, turning_indices
 from daemon.planning.smoothing import SampledCurve, polyline_samples, smooth
-from daemon.refpath import ReferencePath
 
 Point = tuple[float, float]
 

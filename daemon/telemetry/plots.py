@@ -18,7 +18,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from drivers.records import FIX_QUALITY_NAMES, FIX_QUALITY_ORDER
+from drivers.values import FIX_QUALITY_NAMES, FIX_QUALITY_ORDER
 
 Target = Axes | str | Path
 ArrayLike = Sequence[float] | np.ndarray

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.records import ImuSample
+from drivers.values import ImuSample
 
 
 @dataclass(frozen=True, eq=False)

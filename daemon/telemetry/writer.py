@@ -31,7 +31,7 @@ from daemon.telemetry.records import TrackSample
 from daemon.telemetry.stats import RunStats
 from daemon.telemetry.store import Connect, StoreError, TelemetryStore
 from daemon.telemetry.vibration import VibrationWindow
-from drivers.records import FuelSample
+from drivers.values import FuelSample
 
 _RUN, _SAMPLE, _EVENT, _FUEL, _VIB, _END = range(6)
 _MAX_BATCH = 5000

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from drivers.gnss.framer import NmeaFramer, Sentence
 from drivers.gnss.parser import NmeaParser
-from drivers.records import GnssRecord
+from drivers.values import GnssRecord
 
 
 class GnssDecoder:

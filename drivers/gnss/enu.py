@@ -9,15 +9,23 @@ rather than replaced by a local approximation.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
 import pymap3d
 
-from daemon.refpath import GeoOrigin
-
 Coord = float | np.ndarray
 C = TypeVar("C", float, np.ndarray)  # scalars in, scalars out; arrays in, arrays out
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """The geodetic origin (WGS-84 degrees, metres) of a local ENU frame."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0
 
 
 def ellipsoidal_height(alt_msl: float, geoid_sep: float | None) -> float:

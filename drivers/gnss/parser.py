@@ -18,7 +18,7 @@ import pynmea2
 from pynmea2.nmea_utils import dm_to_sd, timestamp
 
 from drivers.gnss.framer import Sentence
-from drivers.records import GnssAccuracy, GnssFix, GnssHeading, GnssRecord, GnssVelocity
+from drivers.values import GnssAccuracy, GnssFix, GnssHeading, GnssRecord, GnssVelocity
 
 KNOT_MPS = 1852.0 / 3600.0
 # Errors pynmea2 or a field conversion raises on bad content (decimal errors are

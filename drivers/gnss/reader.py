@@ -25,15 +25,33 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import serial
 
 from drivers.gnss.decoder import GnssDecoder
-from drivers.records import GnssRecord
+from drivers.values import GnssRecord
 
-if TYPE_CHECKING:
-    from daemon.config import GnssConfig
+
+class PortSettings(Protocol):
+    """What :meth:`GnssReader.from_config` reads (the daemon's ``[gnss]`` section has it)."""
+
+    @property
+    def port(self) -> str: ...
+    @property
+    def baud(self) -> int: ...
+    @property
+    def max_line_bytes(self) -> int: ...
+    @property
+    def reopen_backoff_s(self) -> float: ...
+    @property
+    def reopen_backoff_max_s(self) -> float: ...
+    @property
+    def max_read_bytes(self) -> int: ...
+    @property
+    def max_backlog_bytes(self) -> int: ...
+    @property
+    def max_records_per_poll(self) -> int: ...
 
 
 class ByteDecoder(Protocol):
@@ -90,7 +108,7 @@ class GnssReader:
         self._delay = backoff_s
 
     @classmethod
-    def from_config(cls, cfg: GnssConfig) -> GnssReader:
+    def from_config(cls, cfg: PortSettings) -> GnssReader:
         return cls(cfg.port, cfg.baud, max_line_bytes=cfg.max_line_bytes,
                    backoff_s=cfg.reopen_backoff_s, backoff_max_s=cfg.reopen_backoff_max_s,
                    read_cap=cfg.max_read_bytes, max_backlog=cfg.max_backlog_bytes,

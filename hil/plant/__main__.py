@@ -31,7 +31,7 @@ from typing import TextIO
 
 import can
 
-from hil.plant.faults import PLANT_FAULTS, FaultSpec
+from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
 from hil.plant.truth import TRUTH_COLUMNS
 from hil.plant.vehicle import PlantParams

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from drivers.e2e import CounterCheck, CounterVerdict, E2ECodec, FrameError
-from drivers.records import DriveMode, MotorFaults
+from drivers.values import DriveMode, MotorFaults
 from hil.plant.noise import NormalStream
 from hil.plant.vehicle import MotorControllerParams
 

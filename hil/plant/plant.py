@@ -17,11 +17,11 @@ import numpy as np
 
 from dbc import load_database
 from drivers.e2e import E2ECodec, FrameError
-from drivers.records import MotorFaults
-from hil.plant.faults import PLANT_FAULTS, FaultSpec
+from drivers.values import MotorFaults
 from hil.plant.fuel import FuelParams, FuelTank
 from hil.plant.gnss import QUALITY_NONE, QUALITY_RTK_FLOAT, QUALITY_SINGLE, GnssParams, GnssReceiver
 from hil.plant.imu import Imu, ImuParams
+from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.motor_controller import MotorController
 from hil.plant.noise import NormalStream
 from hil.plant.truth import TruthLog, TruthState

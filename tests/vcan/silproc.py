@@ -22,10 +22,11 @@ from typing import Any
 import can
 import numpy as np
 
-from daemon.config_reference import toml_value
-from daemon.pathfile import dump_path
-from daemon.refpath import GeoOrigin, ReferencePath
+from daemon.config_docs import toml_value
+from daemon.paths.codec import dump_path
+from daemon.paths.model import ReferencePath
 from drivers.e2e import E2ECodec, FrameError
+from drivers.gnss.enu import GeoOrigin
 from hil.plant.gnss import GnssParams
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -42,10 +42,10 @@ from silproc import (
     straight_path,
 )
 
-from daemon.control_socket import ControlClientError, send_request
-from daemon.refpath import GeoOrigin
+from daemon.service.control_socket import ControlClientError, send_request
 from dbc import load_database
 from drivers.e2e import E2ECodec
+from drivers.gnss.enu import GeoOrigin
 from hil.plant.motor_controller import PERIOD_WINDOW, command_timeout_s
 
 pytestmark = pytest.mark.vcan
@@ -148,7 +148,8 @@ class Sil:
         threading.Thread(target=self._collect, args=(sock,), daemon=True).start()
         env = {**os.environ, "NOTIFY_SOCKET": str(notify)}
         self.mowerd = subprocess.Popen(
-            [sys.executable, "-m", "daemon.main", "--config", str(self.config), "--log-json"],
+            [sys.executable, "-m", "daemon.service.main", "--config", str(self.config),
+             "--log-json"],
             stdout=self.mowerd_log.open("ab"), stderr=subprocess.STDOUT, env=env)
         mowerd = self.mowerd
 

@@ -1,0 +1,57 @@
+"""Path-tracking controllers behind one interface, and the skid-steer mixer.
+
+``make_controller(name, cfg, vehicle)`` builds one of
+fsmc | smc | pid | fuzzy | purepursuit | stanley.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from daemon.config import ControlConfig, VehicleConfig
+from daemon.core.control.base import Controller, ControlOutput, VehicleState
+from daemon.core.control.fuzzy import FuzzyController
+from daemon.core.control.geometric import PurePursuitController, StanleyController
+from daemon.core.control.mixing import TrackSpeeds, effective_gauge_m, mix, unmix
+from daemon.core.control.pid import PidController
+from daemon.core.control.sliding import FsmcController, SmcController
+
+CONTROLLERS: dict[str, Callable[[ControlConfig], Controller]] = {
+    c.name: c
+    for c in (FsmcController, SmcController, PidController, FuzzyController,
+              PurePursuitController, StanleyController)
+}
+
+
+def make_controller(name: str, cfg: ControlConfig, vehicle: VehicleConfig) -> Controller:
+    """The controller called ``name``; ValueError naming the known ones otherwise.
+
+    ``vehicle`` is accepted so every controller can be built the same way; the
+    track-speed limits it holds are applied by :func:`mix`.
+    """
+    try:
+        cls = CONTROLLERS[name]
+    except KeyError:
+        known = ", ".join(CONTROLLERS)
+        raise ValueError(f"control.controller: unknown controller {name!r} (known: {known})") \
+            from None
+    return cls(cfg)
+
+
+__all__ = [
+    "CONTROLLERS",
+    "ControlOutput",
+    "Controller",
+    "FsmcController",
+    "FuzzyController",
+    "PidController",
+    "PurePursuitController",
+    "SmcController",
+    "StanleyController",
+    "TrackSpeeds",
+    "VehicleState",
+    "effective_gauge_m",
+    "make_controller",
+    "mix",
+    "unmix",
+]

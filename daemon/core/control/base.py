@@ -1,0 +1,65 @@
+"""The one controller interface: tracking error + vehicle state + dt in, (v, omega) out."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+from daemon.core.guidance import TrackingError, wrap_angle
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Measured motion of the vehicle (from the pose estimate)."""
+
+    speed: float  # m/s along the body x axis, positive forward
+    yaw_rate: float  # rad/s, CCW positive
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """Body-frame command: forward speed and yaw rate (CCW positive)."""
+
+    v: float  # m/s
+    omega: float  # rad/s
+
+
+class Controller(ABC):
+    """A path-tracking law.  ``step`` is pure apart from the controller's own memory."""
+
+    name: str = ""
+
+    @abstractmethod
+    def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
+        """One control period; ``dt`` > 0 is the time since the previous step in seconds."""
+
+    def reset(self) -> None:  # noqa: B027 -- a no-op default for stateless laws
+        """Forget internal memory (integrators, filters); call when (re-)engaging."""
+
+
+def clamp(x: float, limit: float) -> float:
+    """Clamp x to [-limit, limit]."""
+    return limit if x > limit else (-limit if x < -limit else x)
+
+
+def sliding_surface(err: TrackingError, speed: float, k_y: float) -> tuple[float, float]:
+    """Position law of paper section 4.1 and its sliding variable.
+
+    Desired heading ``phi_d = path_heading - atan(k_y * xte)`` (steer back towards
+    the path, saturating at 90 degrees far away).  Returns ``(s, dphi_d/dt)`` with
+    ``s = heading - phi_d`` (wrapped) and the analytic derivative of ``phi_d`` along
+    the Frenet kinematics ``d(xte)/dt = v sin(he)``,
+    ``d(path_heading)/dt = kappa v cos(he) / (1 - kappa xte)`` (no numerical
+    differentiation, so no derivative noise).
+    """
+    he = err.heading_error
+    ky_xte = k_y * err.xte
+    s = wrap_angle(he + math.atan(ky_xte))
+    denom = 1.0 - err.curvature * err.xte
+    if denom < 0.2:  # inside the centre of curvature: the Frenet frame is singular
+        denom = 0.2
+    dpath = err.curvature * speed * math.cos(he) / denom
+    dxte = speed * math.sin(he)
+    dphi_d = dpath - k_y * dxte / (1.0 + ky_xte * ky_xte)
+    return s, dphi_d

@@ -1,0 +1,69 @@
+"""Sliding-mode path tracking: F-SMC (paper section 4) and plain SMC.
+
+Both use the position law of section 4.1 (see
+:func:`daemon.core.control.base.sliding_surface`): desired heading
+``phi_d = path_heading - atan(k_y * xte)``, sliding variable
+``s = heading - phi_d``, and the attitude law of section 4.2 on top.
+"""
+
+from __future__ import annotations
+
+from daemon.config import ControlConfig
+from daemon.core.control.base import Controller, ControlOutput, VehicleState, clamp, sliding_surface
+from daemon.core.control.mamdani import epsilon_table, kappa_table
+from daemon.core.guidance import TrackingError
+
+
+class FsmcController(Controller):
+    """Fuzzy sliding-mode control (F-SMC).
+
+    ``omega = dphi_d/dt - k*s - eta1*epsilon(s_n) - eta2*kappa(s_n)*s`` with
+    ``s_n = lambda*s``; ``epsilon`` (odd, |epsilon| <= 3/4: a fuzzy boundary-layer
+    replacement of ``sign(s)``) and ``kappa`` (>= ``fsmc_kappa_min`` > 0, large far
+    from the surface) come from the Mamdani tables of
+    :mod:`daemon.core.control.mamdani`.  With ``s*epsilon >= 0`` and ``kappa >= 0``,
+    ``V = s^2/2`` gives ``V' <= -k s^2`` while omega is not saturated
+    (docs/control.md).  Speed: the guidance target speed.
+    """
+
+    name = "fsmc"
+
+    def __init__(self, cfg: ControlConfig) -> None:
+        self._k_y = cfg.sliding_k_y
+        self._k = cfg.sliding_k
+        self._lam = cfg.fsmc_lambda
+        self._eta1 = cfg.fsmc_eta1
+        self._eta2 = cfg.fsmc_eta2
+        self._kappa_min = cfg.fsmc_kappa_min
+        self._omega_max = cfg.max_yaw_rate_rps
+        self._epsilon = epsilon_table()
+        self._kappa = kappa_table()
+
+    def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
+        s, dphi_d = sliding_surface(err, state.speed, self._k_y)
+        sn = self._lam * s
+        kappa = max(self._kappa(sn), self._kappa_min)
+        omega = dphi_d - (self._k + self._eta2 * kappa) * s - self._eta1 * self._epsilon(sn)
+        return ControlOutput(err.target_speed, clamp(omega, self._omega_max))
+
+
+class SmcController(Controller):
+    """Plain sliding-mode control: ``omega = dphi_d/dt - k*s - eta*sign(s)``.
+
+    Fixed gains and a discontinuous switching term: it chatters at the loop
+    rate once on the surface; F-SMC exists to remove that.
+    """
+
+    name = "smc"
+
+    def __init__(self, cfg: ControlConfig) -> None:
+        self._k_y = cfg.sliding_k_y
+        self._k = cfg.sliding_k
+        self._eta = cfg.smc_eta
+        self._omega_max = cfg.max_yaw_rate_rps
+
+    def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
+        s, dphi_d = sliding_surface(err, state.speed, self._k_y)
+        sign = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+        omega = dphi_d - self._k * s - self._eta * sign
+        return ControlOutput(err.target_speed, clamp(omega, self._omega_max))

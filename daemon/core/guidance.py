@@ -1,0 +1,325 @@
+"""Guidance: where the vehicle is relative to the reference path, and how fast to go.
+
+:class:`PathTracker` matches each pose to the path with a nearest-point search
+that only moves forward (monotone progress) and only within a window ahead of
+the previous match, so on a U-turn whose legs run side by side it never jumps
+to the other leg.  It returns a :class:`TrackingError` that every controller
+consumes.
+
+Everything that depends only on the path and the configuration (segment
+directions, the curvature preview, the speed profile) is computed once by
+:func:`prepare_path` into a :class:`PreparedPath`, vectorised (O(N log N)), so a
+validator can do it before the path reaches the loop; binding a tracker to a
+prepared path is O(1).  The per-tick work is scalar, so it reads the tables
+through memoryviews (Python floats; numpy costs microseconds per call on
+scalars) and is bounded by the search window in metres, which the validated
+minimum point spacing turns into a bound in points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from bisect import bisect_right
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from daemon.config import GuidanceConfig, VehicleConfig
+from daemon.paths.model import ReferencePath
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+class TrackedPose(Protocol):
+    """What :meth:`PathTracker.update` reads of a pose (``daemon.estimation.Pose``,
+    :class:`PoseInput`)."""
+
+    @property
+    def e(self) -> float: ...
+    @property
+    def n(self) -> float: ...
+    @property
+    def heading(self) -> float: ...
+    @property
+    def speed(self) -> float: ...
+
+
+@dataclass(frozen=True, slots=True)
+class PoseInput:
+    """The minimum a tracker needs: position (ENU m), heading (rad, CCW from east), speed."""
+
+    e: float
+    n: float
+    heading: float
+    speed: float
+
+
+@dataclass(frozen=True, slots=True)
+class TrackingError:
+    """The vehicle relative to the path at its nearest point (ENU, radians, metres)."""
+
+    index: int  # segment index of the nearest point (path point index <= match)
+    s: float  # arc length of the nearest point, m
+    progress: float  # s / path length, 0..1
+    xte: float  # signed distance to the path polyline (ends included), m, positive = LEFT
+    heading_error: float  # vehicle heading - path heading, wrapped to [-pi, pi)
+    path_heading: float  # rad
+    curvature: float  # 1/m at the nearest point, positive = path turns left
+    curvature_preview: float  # max |curvature| over the preview distance ahead, 1/m
+    target_speed: float  # m/s from the speed profile (0 when finished)
+    remaining_m: float  # path length left
+    finished: bool  # end of path reached (latched)
+    lookahead_forward_m: float  # pure-pursuit lookahead point in the body frame: ahead
+    lookahead_left_m: float  # ... and to the left
+    lookahead_m: float  # distance along the path from the nearest point to the lookahead
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PreparedPath(ReferencePath):
+    """A :class:`ReferencePath` with the tracker's tables for one configuration.
+
+    Only numpy arrays and frozen plain values, so it pickles cheaply (a validating
+    process hands it to the loop) and :meth:`PathTracker.for_prepared` is O(1).
+    """
+
+    ux: np.ndarray  # unit direction of each segment (N - 1)
+    uy: np.ndarray
+    seg_len: np.ndarray  # segment lengths, m (zero-length segments: 1e-12)
+    preview: np.ndarray  # max |curvature| over [s_i, s_i + curvature_preview_m] (N)
+    speed_profile: np.ndarray  # target speed per point before the end approach, m/s (N)
+    guidance: GuidanceConfig
+    vehicle: VehicleConfig
+    nominal_speed_mps: float
+
+    def prepared_for(self, cfg: GuidanceConfig, vehicle: VehicleConfig,
+                     nominal_speed_mps: float) -> bool:
+        """True when the tables were computed for exactly this configuration."""
+        return (self.guidance == cfg and self.vehicle == vehicle
+                and self.nominal_speed_mps == nominal_speed_mps)
+
+
+def window_max(values: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """``out[i] = values[i:max(end[i], i + 1)].max()`` in O(N log W), vectorised.
+
+    Doubling (a sparse table kept one level at a time): ``level`` holds the max over
+    ``[i, i + 2**k)``; every window of length in ``[2**k, 2**(k+1))`` is two such
+    overlapping blocks.  Needs ``end`` <= len(values).
+    """
+    n = len(values)
+    length = np.maximum(end - np.arange(n), 1)
+    k_of = np.frexp(length.astype(float))[1] - 1  # floor(log2(length)), exact
+    out = np.empty(n, dtype=float)
+    level = np.asarray(values, dtype=float)
+    for k in range(int(k_of.max()) + 1):
+        span = 1 << k
+        sel = np.flatnonzero(k_of == k)
+        out[sel] = np.maximum(level[sel], level[sel + length[sel] - span])
+        if 2 * span <= n:
+            level = np.maximum(level[:-span], level[span:])
+    return out
+
+
+def prepare_path(path: ReferencePath, cfg: GuidanceConfig, vehicle: VehicleConfig,
+                 nominal_speed_mps: float) -> PreparedPath:
+    """Every per-path table the tracker needs (O(N log N)); returns the path prepared."""
+    if isinstance(path, PreparedPath) and path.prepared_for(cfg, vehicle, nominal_speed_mps):
+        return path
+    base = {f.name: getattr(path, f.name) for f in dataclasses.fields(ReferencePath)}
+    for name in ("x", "y", "heading", "curvature", "s", "speed"):
+        base[name] = _frozen(base[name])
+    x, y, s, kappa = base["x"], base["y"], base["s"], base["curvature"]
+    dx = np.diff(x)
+    dy = np.diff(y)
+    seg_len = np.hypot(dx, dy)
+    seg_len[seg_len == 0.0] = 1e-12
+    end = np.searchsorted(s, s + cfg.curvature_preview_m, side="right")
+    preview = window_max(np.abs(kappa), end)
+    v = np.minimum(base["speed"], min(nominal_speed_mps, vehicle.max_speed_mps))
+    v_curve = np.sqrt(vehicle.max_lateral_accel_mps2 / np.maximum(preview, 1e-9))
+    profile = np.maximum(np.minimum(v, v_curve), 0.0)
+    return PreparedPath(**base, ux=_frozen(dx / seg_len), uy=_frozen(dy / seg_len),
+                        seg_len=_frozen(seg_len), preview=_frozen(preview),
+                        speed_profile=_frozen(profile), guidance=cfg, vehicle=vehicle,
+                        nominal_speed_mps=float(nominal_speed_mps))
+
+
+def _frozen(values: np.ndarray) -> np.ndarray:
+    arr = np.ascontiguousarray(values, dtype=float)
+    if arr.flags.writeable:
+        arr = arr.copy() if arr is values else arr
+        arr.setflags(write=False)
+    return arr
+
+
+class PathTracker:
+    """Nearest-point matching with monotone progress along one :class:`ReferencePath`.
+
+    ``pose`` may be any :class:`TrackedPose` (``daemon.estimation.Pose`` or
+    :class:`PoseInput`).  A plain path is
+    prepared here; :meth:`for_prepared` binds an already prepared one in O(1).
+    ``examined`` counts the segments the last :meth:`update` projected onto.
+    """
+
+    def __init__(
+        self,
+        path: ReferencePath,
+        cfg: GuidanceConfig,
+        vehicle: VehicleConfig,
+        nominal_speed_mps: float,
+        start_s: float = 0.0,
+    ) -> None:
+        self._bind(prepare_path(path, cfg, vehicle, nominal_speed_mps), start_s)
+
+    @classmethod
+    def for_prepared(cls, path: PreparedPath, start_s: float = 0.0) -> PathTracker:
+        """A tracker on ``path`` with the configuration it was prepared for (O(1))."""
+        tracker = cls.__new__(cls)
+        tracker._bind(path, start_s)
+        return tracker
+
+    def _bind(self, path: PreparedPath, start_s: float) -> None:
+        self.path = path
+        self._cfg = path.guidance
+        self._xa, self._ya = path.x, path.y  # numpy: the vectorised first match
+        self._x = path.x.data  # memoryviews: an index reads a Python float
+        self._y = path.y.data
+        self._s = path.s.data
+        self._heading = path.heading.data
+        self._kappa = path.curvature.data
+        self._ux = path.ux.data
+        self._uy = path.uy.data
+        self._seg_len = path.seg_len.data
+        self._preview = path.preview.data
+        self._speed = path.speed_profile.data
+        self._n_seg = len(path.ux)
+        self._length = float(path.s[-1])
+        self._index = 0
+        self._start_s = start_s
+        self._acquired = False
+        self._finished = False
+        self.examined = 0
+
+    @property
+    def index(self) -> int:
+        return self._index
+
+    @property
+    def finished(self) -> bool:
+        return self._finished
+
+    def _project(self, i: int, e: float, n: float) -> tuple[float, float]:
+        """(squared distance, clamped segment parameter in [0, len]) of point to segment i."""
+        rx = e - self._x[i]
+        ry = n - self._y[i]
+        t = rx * self._ux[i] + ry * self._uy[i]
+        if t < 0.0:
+            t = 0.0
+        elif t > self._seg_len[i]:
+            t = self._seg_len[i]
+        qx = rx - t * self._ux[i]
+        qy = ry - t * self._uy[i]
+        return qx * qx + qy * qy, t
+
+    def _acquire(self, e: float, n: float) -> int:
+        """First match: global nearest segment within the acquire window from start_s."""
+        lo = max(0, min(bisect_right(self._s, self._start_s) - 1, self._n_seg - 1))
+        hi = bisect_right(self._s, self._start_s + self._cfg.acquire_window_m, lo)
+        hi = min(max(hi, lo + 1), self._n_seg)
+        p = self.path
+        ux, uy, seg = p.ux[lo:hi], p.uy[lo:hi], p.seg_len[lo:hi]
+        rx = e - self._xa[lo:hi]
+        ry = n - self._ya[lo:hi]
+        t = np.clip(rx * ux + ry * uy, 0.0, seg)
+        d = (rx - t * ux) ** 2 + (ry - t * uy) ** 2
+        self.examined += hi - lo
+        return lo + int(np.argmin(d))
+
+    def _advance(self, e: float, n: float) -> tuple[int, float]:
+        """Hill-climb forward from the last match while the distance does not grow."""
+        i = self._index
+        d, t = self._project(i, e, n)
+        limit_s = self._s[i] + self._cfg.search_window_m
+        examined = 1
+        while i + 1 < self._n_seg and self._s[i + 1] <= limit_s:
+            d2, t2 = self._project(i + 1, e, n)
+            examined += 1
+            if d2 > d:
+                break
+            i, d, t = i + 1, d2, t2
+        self.examined += examined
+        return i, t
+
+    def _point_at(self, s_query: float, lo: int) -> tuple[float, float]:
+        """Path point at arc length s_query (>= s at segment lo); beyond the end: extended."""
+        last = self._n_seg - 1
+        if s_query >= self._length:
+            extra = s_query - self._s[last]
+            return self._x[last] + extra * self._ux[last], self._y[last] + extra * self._uy[last]
+        j = max(0, min(bisect_right(self._s, s_query, lo) - 1, last))
+        t = s_query - self._s[j]
+        return self._x[j] + t * self._ux[j], self._y[j] + t * self._uy[j]
+
+    def update(self, pose: TrackedPose) -> TrackingError:
+        e, n, heading, speed = pose.e, pose.n, pose.heading, pose.speed
+        self.examined = 0
+        if not self._acquired:
+            self._index = self._acquire(e, n)
+            self._acquired = True
+        i, t = self._advance(e, n)
+        self._index = i
+        seg = self._seg_len[i]
+        frac = t / seg
+        ux, uy = self._ux[i], self._uy[i]
+        rx, ry = e - self._x[i], n - self._y[i]
+        xte = -rx * uy + ry * ux  # lateral offset from the segment's line
+        along = rx * ux + ry * uy  # unclamped: beyond the last point when > seg on the last seg
+        if not 0.0 < t < seg:
+            # The nearest point is a vertex (an end, or the outside of a corner): the
+            # distance to it, signed by the side of the segment's line.
+            dist = math.hypot(rx - t * ux, ry - t * uy)
+            xte = dist if xte >= 0.0 else -dist
+        h0 = self._heading[i]
+        path_heading = wrap_angle(h0 + frac * wrap_angle(self._heading[i + 1] - h0))
+        kappa = self._kappa[i] + frac * (self._kappa[i + 1] - self._kappa[i])
+        s = self._s[i] + t
+        remaining = max(self._length - s, 0.0)
+        last = i == self._n_seg - 1
+        cfg = self._cfg
+        if not self._finished and (
+            (last and along >= seg)
+            or (remaining <= cfg.goal_tolerance_m and abs(speed) <= cfg.stopped_speed_mps)
+        ):
+            self._finished = True
+        preview = max(self._preview[i], self._preview[i + 1])
+        v = min(self._speed[i], self._speed[i + 1])
+        v_approach = max(math.sqrt(2.0 * cfg.approach_decel_mps2 * remaining),
+                         cfg.approach_min_speed_mps)
+        target = 0.0 if self._finished else min(v, v_approach)
+        ld = min(max(cfg.lookahead_time_s * abs(speed), cfg.lookahead_min_m),
+                 cfg.lookahead_max_m)
+        lx, ly = self._point_at(s + ld, i)
+        dx, dy = lx - e, ly - n
+        ch, sh = math.cos(heading), math.sin(heading)
+        return TrackingError(
+            index=i,
+            s=s,
+            progress=min(s / self._length, 1.0),
+            xte=xte,
+            heading_error=wrap_angle(heading - path_heading),
+            path_heading=path_heading,
+            curvature=kappa,
+            curvature_preview=preview,
+            target_speed=target,
+            remaining_m=remaining,
+            finished=self._finished,
+            lookahead_forward_m=dx * ch + dy * sh,
+            lookahead_left_m=-dx * sh + dy * ch,
+            lookahead_m=ld,
+        )

@@ -1,0 +1,1 @@
+"""Reference paths: the path in memory (and prepared for the tracker), its file, the store."""

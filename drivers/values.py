@@ -1,0 +1,199 @@
+"""The values the wire defines: typed records that cross the driver boundary, and the
+enumerations of dbc/mowerd.dbc that the daemon speaks (its states and fault codes).
+
+Every record is stamped with ``t_rx``: the monotonic receive time in seconds,
+taken by the caller's clock (the drivers never read a clock themselves).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+# ----------------------------------------------------------------------------- GNSS
+
+# GGA fix quality (NMEA 0183): the names, and the codes ordered from worst to best (the
+# codes' own order is not the quality's: 5 RTK float is worse than 4 RTK fixed).
+FIX_QUALITY_NAMES = {0: "none", 1: "single", 2: "DGPS", 3: "PPS", 4: "RTK fixed",
+                     5: "RTK float", 6: "DR", 7: "manual", 8: "simulation"}
+FIX_QUALITY_ORDER = (0, 7, 8, 6, 1, 3, 2, 5, 4)
+
+
+@dataclass(frozen=True, slots=True)
+class GnssFix:
+    """One GGA epoch."""
+
+    t_rx: float
+    utc: str | None  # "hh:mm:ss.sss" or None
+    lat: float | None  # decimal degrees, None when the field is empty
+    lon: float | None
+    alt: float | None  # metres above mean sea level (GGA altitude)
+    quality: int  # GGA fix quality: 0 none, 1 single, 2 DGPS, 4 RTK fixed, 5 RTK float, 6 DR
+    sats: int | None
+    hdop: float | None
+    age_s: float | None  # age of differential corrections
+    geoid_sep_m: float | None = None
+    talker: str = "GP"
+
+    @property
+    def has_position(self) -> bool:
+        return self.lat is not None and self.lon is not None and self.quality > 0
+
+
+@dataclass(frozen=True, slots=True)
+class GnssVelocity:
+    """Course and speed over ground (RMC or VTG)."""
+
+    t_rx: float
+    course_deg: float | None  # true course, degrees clockwise from north
+    speed_mps: float | None
+    valid: bool
+    source: str  # "RMC" or "VTG"
+
+
+@dataclass(frozen=True, slots=True)
+class GnssHeading:
+    """Dual-antenna true heading (HDT or THS)."""
+
+    t_rx: float
+    heading_deg: float  # degrees clockwise from true north
+    valid: bool
+    source: str  # "HDT" or "THS"
+
+
+@dataclass(frozen=True, slots=True)
+class GnssAccuracy:
+    """GST pseudorange error statistics."""
+
+    t_rx: float
+    std_lat_m: float | None
+    std_lon_m: float | None
+    std_alt_m: float | None
+
+
+GnssRecord = GnssFix | GnssVelocity | GnssHeading | GnssAccuracy
+
+
+# ----------------------------------------------------------------------------- IMU
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Body frame x forward, y left, z up."""
+
+    t_rx: float
+    accel: tuple[float, float, float]  # m/s^2
+    gyro: tuple[float, float, float]  # rad/s
+
+
+@dataclass(frozen=True, slots=True)
+class ImuAttitude:
+    t_rx: float
+    heading_deg: float  # clockwise from true north
+    roll_deg: float
+    pitch_deg: float
+    valid: bool
+
+
+# ----------------------------------------------------------------------------- tracks
+
+
+class DriveMode(IntEnum):
+    STOP = 0
+    DRIVE = 1
+    ESTOP = 2
+
+
+class MotorFaults(IntFlag):
+    NONE = 0
+    OVERCURRENT = 1
+    STALL = 2
+    OVERTEMP = 4
+    CMD_TIMEOUT = 8
+
+
+@dataclass(frozen=True, slots=True)
+class TrackCommand:
+    """Left/right track speed request, m/s, positive forward."""
+
+    left_mps: float
+    right_mps: float
+    mode: DriveMode
+
+
+@dataclass(frozen=True, slots=True)
+class TrackFeedback:
+    t_rx: float
+    left_mps: float
+    right_mps: float
+    faults: MotorFaults
+    mode: DriveMode
+
+
+# ----------------------------------------------------------------------------- others
+
+
+@dataclass(frozen=True, slots=True)
+class RemoteCommand:
+    t_rx: float
+    estop: bool
+    pause: bool
+    resume: bool
+
+
+@dataclass(frozen=True, slots=True)
+class FuelSample:
+    t_rx: float
+    level_mm: float
+    engine_running: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ImplementCommand:
+    deck_on: bool
+
+
+# ----------------------------------------------------------------------------- MOWERD_STATUS
+
+
+class MachineState(IntEnum):
+    """Daemon states; the numbers are the State values of MOWERD_STATUS in dbc/mowerd.dbc."""
+
+    IDLE = 0
+    ARMED = 1
+    FOLLOWING = 2
+    PAUSED = 3
+    FINISHED = 4
+    FAULT = 5
+    ESTOP = 6
+
+
+class FaultCode(IntEnum):
+    """Named faults; the numbers are the FaultCode values of MOWERD_STATUS in dbc/mowerd.dbc."""
+
+    NONE = 0
+    GNSS_TIMEOUT = 1
+    RTK_LOST = 2
+    CORRECTION_AGE = 3
+    IMU_TIMEOUT = 4
+    IMU_CRC = 5
+    IMU_COUNTER = 6
+    TRACK_FB_TIMEOUT = 7
+    TRACK_FB_CRC = 8
+    TRACK_FB_COUNTER = 9
+    MOTOR_OVERCURRENT = 10
+    MOTOR_STALL = 11
+    MOTOR_OVERTEMP = 12
+    MOTOR_CMD_TIMEOUT = 13
+    OFF_PATH = 14
+    LOOP_OVERRUN = 15
+    ESTOP = 16
+    CAN_BUS = 17
+    REMOTE_CRC = 18
+    REMOTE_COUNTER = 19
+    ENCODE_ERROR = 20
+    GNSS_JUMP = 21
+    INTERNAL = 22
+    GNSS_STALE = 23  # GNSS content frozen: UTC time not advancing, repeated epochs
+    NO_PROGRESS = 24  # commanded motion, but no progress along the path (or heading)
+    PAST_PATH_END = 25  # beyond the path's end by more than the margin
