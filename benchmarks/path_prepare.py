@@ -32,10 +32,10 @@ import numpy as np
 import structlog
 
 from daemon.config import Config
-from daemon.core.guidance import PathTracker, PoseInput, prepare_path
+from daemon.core.guidance import PathTracker, PoseInput
 from daemon.core.loop import GuidanceCore
 from daemon.paths.codec import dump_path
-from daemon.paths.model import ReferencePath
+from daemon.paths.model import ReferencePath, prepare_path
 from daemon.paths.store import path_validator
 from drivers.gnss.enu import GeoOrigin
 

@@ -4,7 +4,7 @@ The daemon side is exactly what ships: :class:`~daemon.core.loop.GuidanceCore`
 with a python-can ``virtual`` bus (:class:`~drivers.canbus.CanBus`) and a
 :class:`~drivers.gnss.reader.GnssReader` reading real NMEA bytes from a pty.
 The plant (``hil.plant``) sits on the other end of both wires.  Time is a
-:class:`~daemon.service.clock.SimClock` driven by the daemon's own
+:class:`~daemon.core.timing.SimClock` driven by the daemon's own
 :class:`~daemon.core.timing.RateKeeper`, so a 10-minute run takes seconds and is
 reproducible from the seed.  Metrics are computed from the plant's ground truth.
 """
@@ -26,10 +26,9 @@ import structlog
 from daemon.config import Config
 from daemon.core.guidance import PathTracker, PoseInput, wrap_angle
 from daemon.core.loop import GuidanceCore, TickObserver
-from daemon.core.timing import RateKeeper
+from daemon.core.timing import RateKeeper, SimClock
 from daemon.paths.model import ReferencePath
 from daemon.recording.tap import RecordingTap
-from daemon.service.clock import SimClock
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
 from drivers.values import MachineState

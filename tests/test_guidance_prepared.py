@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import daemon.core.guidance as guidance
+import daemon.paths.model as model
 from daemon.config import Config
-from daemon.core.guidance import PathTracker, PoseInput, PreparedPath, prepare_path, window_max
+from daemon.core.guidance import PathTracker, PoseInput
 from daemon.core.loop import GuidanceCore
 from daemon.paths.codec import dump_path
-from daemon.paths.model import ReferencePath
+from daemon.paths.model import PreparedPath, ReferencePath, prepare_path, window_max
 from daemon.paths.store import path_validator
 from drivers.gnss.enu import GeoOrigin
 
@@ -85,8 +85,8 @@ def test_set_path_and_tracker_do_no_per_path_work(monkeypatch: pytest.MonkeyPatc
     def forbidden(*_args: object) -> None:
         raise AssertionError("per-path work on the loop thread")
 
-    monkeypatch.setattr(guidance, "window_max", forbidden)
-    monkeypatch.setattr(guidance, "_frozen", forbidden)
+    monkeypatch.setattr(model, "window_max", forbidden)
+    monkeypatch.setattr(model, "_frozen", forbidden)
     core = GuidanceCore(CFG, bus=None, gnss=None)  # type: ignore[arg-type]
     assert core.set_path(path) is None
     assert core.path is path

@@ -6,8 +6,7 @@ import random
 
 import pytest
 
-from daemon.core.timing import RateKeeper
-from daemon.service.clock import SimClock
+from daemon.core.timing import RateKeeper, SimClock
 
 RATE = 50.0
 P = 1.0 / RATE

@@ -32,7 +32,7 @@ from daemon.core.control import (
 )
 from daemon.core.engage import engage_point, engage_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
-from daemon.core.guidance import PathTracker, PreparedPath, TrackingError, prepare_path
+from daemon.core.guidance import PathTracker, TrackingError
 from daemon.core.modes import Outcome, StateMachine, Transition
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.core.safety import (
@@ -42,7 +42,7 @@ from daemon.core.safety import (
     SafetyVerdict,
     deck_allowed,
 )
-from daemon.paths.model import ReferencePath
+from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
 from drivers.can_inputs import CanInputs, InputTimeouts
 from drivers.canbus import BusPort
 from drivers.gnss.enu import GeoOrigin, LocalFrame

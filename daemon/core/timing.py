@@ -10,14 +10,44 @@ instead: a burst of back-to-back iterations on stale inputs helps nobody.
 
 Statistics are cheap per tick (deque appends); percentiles are computed only
 when :meth:`RateKeeper.stats` is called.
+
+The one clock abstraction is :class:`Clock`: monotonic in production
+(:class:`daemon.service.clock.MonotonicClock`, the only one that reads time),
+simulated in SIL and replay (:class:`SimClock`).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
-from daemon.service.clock import Clock
+
+class Clock(Protocol):
+    def now(self) -> float:
+        """Seconds on a monotonic time base."""
+        ...
+
+    def sleep_until(self, t: float) -> None:
+        """Block until ``now() >= t`` (returns at once if already past)."""
+        ...
+
+
+class SimClock:
+    """Simulated time: ``sleep_until`` jumps straight to the deadline."""
+
+    def __init__(self, start: float = 0.0):
+        self._t = start
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self._t:
+            self._t = t
+
+    def advance(self, dt: float) -> None:
+        self._t += dt
 
 
 @dataclass(frozen=True, slots=True)

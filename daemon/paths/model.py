@@ -3,15 +3,21 @@
 This is the in-memory form of a path file (:mod:`daemon.paths.codec` reads
 and writes the JSON document).  Arrays are read-only numpy float64 arrays of
 equal length N >= 2; ``s`` is strictly increasing from 0.
+
+A :class:`PreparedPath` is the same path with every per-path table the tracker
+(:class:`daemon.core.guidance.PathTracker`) needs for one configuration, computed
+once by :func:`prepare_path` before the path reaches the loop.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from daemon.config import GuidanceConfig, VehicleConfig
 from drivers.gnss.enu import GeoOrigin
 
 
@@ -52,3 +58,80 @@ class ReferencePath:
 
     def __len__(self) -> int:
         return len(self.x)
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PreparedPath(ReferencePath):
+    """A :class:`ReferencePath` with the tracker's tables for one configuration.
+
+    Only numpy arrays and frozen plain values, so it pickles cheaply (a validating
+    process hands it to the loop) and :meth:`PathTracker.for_prepared` is O(1).
+    """
+
+    ux: np.ndarray  # unit direction of each segment (N - 1)
+    uy: np.ndarray
+    seg_len: np.ndarray  # segment lengths, m (zero-length segments: 1e-12)
+    preview: np.ndarray  # max |curvature| over [s_i, s_i + curvature_preview_m] (N)
+    speed_profile: np.ndarray  # target speed per point before the end approach, m/s (N)
+    guidance: GuidanceConfig
+    vehicle: VehicleConfig
+    nominal_speed_mps: float
+
+    def prepared_for(self, cfg: GuidanceConfig, vehicle: VehicleConfig,
+                     nominal_speed_mps: float) -> bool:
+        """True when the tables were computed for exactly this configuration."""
+        return (self.guidance == cfg and self.vehicle == vehicle
+                and self.nominal_speed_mps == nominal_speed_mps)
+
+
+def window_max(values: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """``out[i] = values[i:max(end[i], i + 1)].max()`` in O(N log W), vectorised.
+
+    Doubling (a sparse table kept one level at a time): ``level`` holds the max over
+    ``[i, i + 2**k)``; every window of length in ``[2**k, 2**(k+1))`` is two such
+    overlapping blocks.  Needs ``end`` <= len(values).
+    """
+    n = len(values)
+    length = np.maximum(end - np.arange(n), 1)
+    k_of = np.frexp(length.astype(float))[1] - 1  # floor(log2(length)), exact
+    out = np.empty(n, dtype=float)
+    level = np.asarray(values, dtype=float)
+    for k in range(int(k_of.max()) + 1):
+        span = 1 << k
+        sel = np.flatnonzero(k_of == k)
+        out[sel] = np.maximum(level[sel], level[sel + length[sel] - span])
+        if 2 * span <= n:
+            level = np.maximum(level[:-span], level[span:])
+    return out
+
+
+def prepare_path(path: ReferencePath, cfg: GuidanceConfig, vehicle: VehicleConfig,
+                 nominal_speed_mps: float) -> PreparedPath:
+    """Every per-path table the tracker needs (O(N log N)); returns the path prepared."""
+    if isinstance(path, PreparedPath) and path.prepared_for(cfg, vehicle, nominal_speed_mps):
+        return path
+    base = {f.name: getattr(path, f.name) for f in dataclasses.fields(ReferencePath)}
+    for name in ("x", "y", "heading", "curvature", "s", "speed"):
+        base[name] = _frozen(base[name])
+    x, y, s, kappa = base["x"], base["y"], base["s"], base["curvature"]
+    dx = np.diff(x)
+    dy = np.diff(y)
+    seg_len = np.hypot(dx, dy)
+    seg_len[seg_len == 0.0] = 1e-12
+    end = np.searchsorted(s, s + cfg.curvature_preview_m, side="right")
+    preview = window_max(np.abs(kappa), end)
+    v = np.minimum(base["speed"], min(nominal_speed_mps, vehicle.max_speed_mps))
+    v_curve = np.sqrt(vehicle.max_lateral_accel_mps2 / np.maximum(preview, 1e-9))
+    profile = np.maximum(np.minimum(v, v_curve), 0.0)
+    return PreparedPath(**base, ux=_frozen(dx / seg_len), uy=_frozen(dy / seg_len),
+                        seg_len=_frozen(seg_len), preview=_frozen(preview),
+                        speed_profile=_frozen(profile), guidance=cfg, vehicle=vehicle,
+                        nominal_speed_mps=float(nominal_speed_mps))
+
+
+def _frozen(values: np.ndarray) -> np.ndarray:
+    arr = np.ascontiguousarray(values, dtype=float)
+    if arr.flags.writeable:
+        arr = arr.copy() if arr is values else arr
+        arr.setflags(write=False)
+    return arr

@@ -35,9 +35,8 @@ import pymap3d
 
 from daemon.atomicfile import TMP_PREFIX, atomic_write
 from daemon.config import Config, FilesConfig
-from daemon.core.guidance import PreparedPath, prepare_path
 from daemon.paths.codec import ID_LENGTH, PathFileError, content_id, load_path, upload_bytes
-from daemon.paths.model import ReferencePath
+from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
 from drivers.gnss.enu import GeoOrigin
 from drivers.values import MachineState
 
@@ -82,7 +81,7 @@ class Upload:
 def path_validator(config: Config) -> Validator:
     """``load_path`` with the limits of ``config``, returning the path prepared for its loop.
 
-    The result is a :class:`~daemon.core.guidance.PreparedPath` (all per-path tables for
+    The result is a :class:`~daemon.paths.model.PreparedPath` (all per-path tables for
     ``config``'s guidance, vehicle and speed), so ``GuidanceCore.set_path`` is O(1).
     The returned callable pickles (a module-level class, no closure), like its result.
     """

@@ -5,7 +5,7 @@ The same :class:`~daemon.core.loop.GuidanceCore` runs over a :class:`ReplayBus`
 nothing on any wire, it only counts and keeps the frame for comparison) and a
 :class:`ReplayGnss` (the recorded serial reads of that tick through the real
 :class:`~drivers.gnss.decoder.GnssDecoder`).  Time is a
-:class:`~daemon.service.clock.SimClock` on the recording's own time base (see
+:class:`~daemon.core.timing.SimClock` on the recording's own time base (see
 :mod:`daemon.recording.tap`): one tick at each recorded TRACK_CMD (mowerd sends
 one per period, so these are the live loop's ticks), at the loop rate where
 there is none, and a jump over gaps longer than ``MAX_GAP_S`` (the daemon was
@@ -33,9 +33,8 @@ import structlog
 from daemon.config import Config
 from daemon.core.loop import GuidanceCore
 from daemon.core.modes import Transition
-from daemon.core.timing import RateKeeper
+from daemon.core.timing import RateKeeper, SimClock
 from daemon.paths.model import ReferencePath
-from daemon.service.clock import SimClock
 from dbc import load_database
 from drivers.canbus import BusCounters
 from drivers.gnss.decoder import GnssDecoder

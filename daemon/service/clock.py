@@ -1,19 +1,12 @@
-"""The one clock abstraction: monotonic in production, simulated in SIL."""
+"""The clock that reads time: the monotonic clock of the daemon process.
+
+It is the production :class:`~daemon.core.timing.Clock`; the core never reads
+time itself (SIL and replay run it on :class:`~daemon.core.timing.SimClock`).
+"""
 
 from __future__ import annotations
 
 import time
-from typing import Protocol
-
-
-class Clock(Protocol):
-    def now(self) -> float:
-        """Seconds on a monotonic time base."""
-        ...
-
-    def sleep_until(self, t: float) -> None:
-        """Block until ``now() >= t`` (returns at once if already past)."""
-        ...
 
 
 class MonotonicClock:
@@ -24,20 +17,3 @@ class MonotonicClock:
         delay = t - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-
-
-class SimClock:
-    """Simulated time: ``sleep_until`` jumps straight to the deadline."""
-
-    def __init__(self, start: float = 0.0):
-        self._t = start
-
-    def now(self) -> float:
-        return self._t
-
-    def sleep_until(self, t: float) -> None:
-        if t > self._t:
-            self._t = t
-
-    def advance(self, dt: float) -> None:
-        self._t += dt

@@ -44,11 +44,11 @@ from typing import Any
 
 from daemon.config import Config, ConfigError, load_config
 from daemon.core.loop import GuidanceCore
-from daemon.core.timing import RateKeeper
+from daemon.core.timing import Clock, RateKeeper
 from daemon.core.timing import _percentile as percentile
 from daemon.recording.tap import RecordingTap
 from daemon.service import sdnotify
-from daemon.service.clock import Clock, MonotonicClock
+from daemon.service.clock import MonotonicClock
 from daemon.service.control_process import ControlLink, LoopRequest, discard_prepared, load_prepared
 from daemon.service.control_socket import bind_control_socket
 from daemon.service.logs import get_logger, log_status
