@@ -50,12 +50,13 @@ import numpy as np
 from daemon.cli.sim import DEFAULT_CONFIG, scenario_config
 from daemon.config import Config, load_config
 from daemon.core.control import CONTROLLERS
+from daemon.core.metrics import SETTLE_XTE_M
 from daemon.paths.model import ReferencePath
 from drivers.values import MachineState
 from hil import scenarios
 from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario
-from hil.sil import SETTLE_XTE_M, SilOptions, SilResult, parse_faults, run_sil, settling_time
+from hil.sil import SilOptions, SilResult, parse_faults, run_sil, settling_time
 
 RTK_SIGMA_M = 0.015
 RTK_LATENCY_S = 0.05

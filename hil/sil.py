@@ -26,6 +26,13 @@ import structlog
 from daemon.config import Config
 from daemon.core.guidance import PathTracker, PoseInput, wrap_angle
 from daemon.core.loop import GuidanceCore, TickObserver
+from daemon.core.metrics import (
+    SETTLE_HEADING_RAD,
+    SETTLE_XTE_M,
+    chattering,
+    settled_after,
+    xte_stats,
+)
 from daemon.core.timing import RateKeeper, SimClock
 from daemon.paths.model import ReferencePath
 from daemon.recording.tap import RecordingTap
@@ -49,8 +56,6 @@ REMOTE_PERIOD_S = 0.05  # REMOTE_CMD GenMsgCycleTime
 AT_REST_MPS = 0.01
 REST_AFTER_STOP_S = 2.0
 START_RETRY_S = 0.5  # the SIL operator presses start again while it is refused
-SETTLE_HEADING_RAD = math.radians(2.0)
-SETTLE_XTE_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -313,18 +318,12 @@ def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,
     metrics["turn_deviation"] = None
     if not following.any():
         return metrics
-    xte = a["xte"][following]
+    xte = xte_stats(a["xte"][following])
     herr = a["heading_err"][following]
-    t = a["t"][following]
-    metrics["xte_rms_m"] = round(float(np.sqrt(np.mean(xte ** 2))), 5)
-    metrics["xte_max_m"] = round(float(np.max(np.abs(xte))), 5)
-    metrics["xte_p95_m"] = round(float(np.percentile(np.abs(xte), 95)), 5)
+    metrics["xte_rms_m"], metrics["xte_max_m"] = xte["rms_m"], xte["max_m"]
+    metrics["xte_p95_m"] = xte["p95_m"]
     metrics["heading_rms_deg"] = round(math.degrees(float(np.sqrt(np.mean(herr ** 2)))), 4)
-    omega = a["omega_cmd"][following]
-    omega = omega[np.isfinite(omega)]
-    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    metrics["chattering"] = round(float(np.sum(np.abs(np.diff(omega)))) / span, 5) \
-        if span > 0 and len(omega) > 1 else 0.0
+    metrics["chattering"] = chattering(a["t"][following], a["omega_cmd"][following])
     metrics["settling_time_s"] = settling_time(a, scenario, following)
     metrics["turn_deviation"] = turn_deviation(a, scenario, following)
     return metrics
@@ -333,9 +332,8 @@ def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,
 def settling_time(a: dict[str, np.ndarray], scenario: Scenario, following: np.ndarray, *,
                   heading_rad: float = SETTLE_HEADING_RAD,
                   xte_m: float = SETTLE_XTE_M) -> float | None:
-    """From the turn start (or the start of following) until |heading err| < ``heading_rad``
-    (2 deg) and |xte| < ``xte_m`` (5 cm) hold for the rest of the following period; None if
-    they never do."""
+    """:func:`~daemon.core.metrics.settled_after` the turn start (or the start of following)
+    over the following period, rounded to the ms; None if it never settles."""
     t = a["t"][following]
     s = a["s"][following]
     if scenario.turn_start_s is None or len(t) == 0:
@@ -344,16 +342,9 @@ def settling_time(a: dict[str, np.ndarray], scenario: Scenario, following: np.nd
     if not after.any():
         return None
     t0 = float(t[np.argmax(after)]) if scenario.turn_start_s > 0 else float(t[0])
-    window = t >= t0
-    ok = (np.abs(a["heading_err"][following]) < heading_rad) & \
-        (np.abs(a["xte"][following]) < xte_m)
-    bad = window & ~ok
-    if not bad.any():
-        return 0.0
-    last_bad = int(np.nonzero(bad)[0][-1])
-    if last_bad + 1 >= len(t):
-        return None
-    return round(float(t[last_bad + 1] - t0), 3)
+    settled = settled_after(t, a["xte"][following], a["heading_err"][following], t0,
+                            heading_rad=heading_rad, xte_m=xte_m)
+    return None if settled is None else round(settled, 3)
 
 
 def turn_deviation(a: dict[str, np.ndarray], scenario: Scenario,

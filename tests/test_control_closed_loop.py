@@ -17,6 +17,7 @@ import pytest
 from daemon.config import ControlConfig, GuidanceConfig, VehicleConfig
 from daemon.core.control import CONTROLLERS, VehicleState, make_controller, mix
 from daemon.core.guidance import PathTracker, PoseInput
+from daemon.core.metrics import settled_after
 from daemon.paths.model import ReferencePath
 from hil import scenarios
 
@@ -72,18 +73,10 @@ def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
     return Run(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], finished)
 
 
-def settling_time(run: Run, t0: float, xte_tol: float = 0.05,
-                  he_tol: float = math.radians(2.0)) -> float:
-    """Time after t0 from which |xte| < xte_tol and |he| < he_tol hold to the end of run."""
-    bad = (np.abs(run.xte) >= xte_tol) | (np.abs(run.heading_error) >= he_tol)
-    bad &= run.t >= t0
-    idx = np.nonzero(bad)[0]
-    if len(idx) == 0:
-        return 0.0
-    last = idx[-1]
-    if last == len(run.t) - 1:
-        return math.inf
-    return float(run.t[last + 1] - t0)
+def settling_time(run: Run, t0: float) -> float:
+    """:func:`~daemon.core.metrics.settled_after` ``t0`` (2 deg, 5 cm); inf: not settled."""
+    settled = settled_after(run.t, run.xte, run.heading_error, t0)
+    return math.inf if settled is None else settled
 
 
 def chatter(run: Run, t0: float, t1: float) -> float:

@@ -27,11 +27,11 @@ from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 import structlog
 
 from daemon.config import Config
 from daemon.core.loop import GuidanceCore
+from daemon.core.metrics import xte_stats
 from daemon.core.modes import Transition
 from daemon.core.timing import RateKeeper, SimClock
 from daemon.paths.model import ReferencePath
@@ -287,12 +287,7 @@ class DecisionLog:
                 for tr in self.transitions if tr["fault"] is not None]
 
     def xte_stats(self) -> dict[str, Any] | None:
-        if not self.xte:
-            return None
-        a = np.abs(np.asarray(self.xte))
-        return {"samples": len(a), "rms_m": round(float(np.sqrt(np.mean(a ** 2))), 5),
-                "max_m": round(float(a.max()), 5),
-                "p95_m": round(float(np.percentile(a, 95)), 5)}
+        return xte_stats(self.xte) if self.xte else None
 
 
 class OperatorInference:
