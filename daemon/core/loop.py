@@ -33,7 +33,7 @@ from daemon.core.control import (
 from daemon.core.engage import engage_point, engage_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.core.guidance import PathTracker, TrackingError
-from daemon.core.modes import Outcome, StateMachine, Transition
+from daemon.core.modes import RUN_STATES, Outcome, StateMachine, Transition
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.core.safety import (
     SafetyAction,
@@ -160,7 +160,7 @@ class GuidanceCore:
         O(1) for a path prepared for this configuration (what ``path_validator``
         returns); a plain path (in-process callers) is prepared here.
         """
-        if self.sm.state in (S.ARMED, S.FOLLOWING, S.PAUSED):
+        if self.sm.state in RUN_STATES:
             return f"path change refused: state {self.sm.state.name}"
         path = prepare_path(path, self.cfg.guidance, self.cfg.vehicle, self.cfg.control.speed_mps)
         self.path = path
@@ -276,8 +276,7 @@ class GuidanceCore:
         t.pose = pose
 
         tracking = None
-        if self.tracker is not None and pose.valid and self.sm.state in (S.ARMED, S.FOLLOWING,
-                                                                         S.PAUSED):
+        if self.tracker is not None and pose.valid and self.sm.state in RUN_STATES:
             tracking = self.tracker.update(pose)
         t.tracking = tracking
         self._no_progress = self._check_progress(now, tracking, pose)

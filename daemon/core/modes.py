@@ -29,8 +29,11 @@ from daemon.core.safety import FAULTS, ResetRule, SafetyAction, SafetyVerdict
 from drivers.values import FaultCode, MachineState
 
 S = MachineState
-MOVABLE = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED})
-"""States with an active run: faults detected here latch; elsewhere they are warnings."""
+RUN_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED})
+"""States with an active run: faults detected here latch (elsewhere they are warnings), and
+the path cannot change."""
+STOP_STATES = RUN_STATES | {S.FINISHED}
+"""States an operator ``stop`` applies to (it ends in IDLE)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,7 +132,7 @@ class StateMachine:
 
     def stop(self) -> Outcome:
         """Operator stop: end the run with a controlled stop, back to IDLE."""
-        if self._state not in (S.ARMED, S.FOLLOWING, S.PAUSED, S.FINISHED):
+        if self._state not in STOP_STATES:
             hint = " (use reset)" if self._state in (S.FAULT, S.ESTOP) else ""
             return self._refuse("stop", f"state {self._state.name}{hint}")
         return self._go(S.IDLE, "operator stop")
@@ -162,7 +165,7 @@ class StateMachine:
         """Latch ``code`` if a run is active; in IDLE/FINISHED it is only a warning."""
         if code in (FaultCode.NONE, FaultCode.ESTOP):
             return self._refuse("fault", f"{code.name} is not a fault code (use estop)")
-        if self._state not in MOVABLE:
+        if self._state not in RUN_STATES:
             held = f" (latched {self._fault.name})" if self._fault else ""
             return self._refuse("fault", f"{code.name} is a warning in state "
                                          f"{self._state.name}{held}")
@@ -178,7 +181,7 @@ class StateMachine:
         """The loop's one call per tick: latch e-stop/fault, or engage when ARMED and ready."""
         if verdict.action is SafetyAction.ESTOP and self._state is not S.ESTOP:
             return self.estop("; ".join(verdict.reasons))
-        if verdict.fault is not None and self._state in MOVABLE:
+        if verdict.fault is not None and self._state in RUN_STATES:
             return self.fault(verdict.fault, "; ".join(verdict.reasons))
         if self._state is S.ARMED and verdict.ready:
             return self.engage(True)

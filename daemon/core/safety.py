@@ -192,6 +192,7 @@ class SafetyVerdict:
 
 
 _S = MachineState
+# daemon.core.modes.RUN_STATES, spelled here because modes imports this module
 _RUN_STATES = frozenset({_S.ARMED, _S.FOLLOWING, _S.PAUSED})
 _MOTOR_FAULTS = (
     (MotorFaults.OVERCURRENT, FaultCode.MOTOR_OVERCURRENT),

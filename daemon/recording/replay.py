@@ -32,7 +32,7 @@ import structlog
 from daemon.config import Config
 from daemon.core.loop import GuidanceCore
 from daemon.core.metrics import xte_stats
-from daemon.core.modes import Transition
+from daemon.core.modes import RUN_STATES, Transition
 from daemon.core.timing import RateKeeper, SimClock
 from daemon.paths.model import ReferencePath
 from dbc import load_database
@@ -49,7 +49,6 @@ OVERRUN_SLACK = 0.25  # a tick this many periods after its deadline: the loop ov
 MAX_GAP_S = 5.0  # no recorded item for this long: the daemon was not running, jump
 TRACK_CMD_WINDOW = 2.5  # the next recorded TRACK_CMD within this many periods is the next tick
 MAX_LISTED = 200  # longest list of events / differences kept in the report
-RUN_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED})
 _BLF_SIGNATURE = b"LOGG"
 
 

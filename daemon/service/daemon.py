@@ -44,6 +44,7 @@ from typing import Any
 
 from daemon.config import Config, ConfigError, load_config
 from daemon.core.loop import GuidanceCore
+from daemon.core.modes import RUN_STATES, STOP_STATES
 from daemon.core.timing import Clock, RateKeeper
 from daemon.core.timing import _percentile as percentile
 from daemon.recording.tap import RecordingTap
@@ -65,11 +66,9 @@ EXIT_FAILURE = 1
 STOP_MARGIN_S = 0.5  # beyond safety.stop_within_s: a few periods to send the final STOP
 GNSS_LINK_LOG_S = 1.0  # at most one GNSS port line per second (a flapping port)
 RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
-STOP_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED, S.FINISHED})  # where "stop" applies
 # A SIGHUP cannot swap these under a running daemon (open files, the socket, the writer).
 RESTART_SECTIONS = ("files", "telemetry", "recording")
 MOTION_COMMANDS = frozenset({"start", "pause", "resume", "stop", "reset"})
-PATH_BUSY_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED})  # core.set_path refuses these
 STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
 ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
 
@@ -233,7 +232,7 @@ class Service:
         """A prepared path into the core; the refusal, or None.  Loaded only if accepted."""
         core = self.core
         assert core is not None
-        if core.sm.state in PATH_BUSY_STATES:
+        if core.sm.state in RUN_STATES:  # core.set_path refuses these
             discard_prepared(file)
             return f"path change refused: state {core.sm.state.name}"
         try:
