@@ -18,10 +18,12 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# ruff, then mypy over the files listed in pyproject.toml's [tool.mypy]
+# ruff, mypy over the files listed in pyproject.toml's [tool.mypy], and the layout's import
+# direction (tests/test_layout.py; README "Layout")
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+	$(PY) -m pytest -q tests/test_layout.py
 
 test: lint
 	$(PY) -m pytest -q
