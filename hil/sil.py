@@ -1,11 +1,11 @@
 """In-process software-in-the-loop: the daemon's real code against the plant.
 
-The daemon side is exactly what ships: :class:`~daemon.runtime.GuidanceCore`
+The daemon side is exactly what ships: :class:`~daemon.core.loop.GuidanceCore`
 with a python-can ``virtual`` bus (:class:`~drivers.canbus.CanBus`) and a
 :class:`~drivers.gnss.reader.GnssReader` reading real NMEA bytes from a pty.
 The plant (``hil.plant``) sits on the other end of both wires.  Time is a
-:class:`~daemon.clock.SimClock` driven by the daemon's own
-:class:`~daemon.ratekeeper.RateKeeper`, so a 10-minute run takes seconds and is
+:class:`~daemon.core.timing.SimClock` driven by the daemon's own
+:class:`~daemon.core.timing.RateKeeper`, so a 10-minute run takes seconds and is
 reproducible from the seed.  Metrics are computed from the plant's ground truth.
 """
 
@@ -23,18 +23,24 @@ import can
 import numpy as np
 import structlog
 
-from daemon.clock import SimClock
 from daemon.config import Config
-from daemon.guidance import PathTracker, PoseInput, wrap_angle
-from daemon.ratekeeper import RateKeeper
-from daemon.recording_tap import RecordingTap
-from daemon.refpath import ReferencePath
-from daemon.runtime import GuidanceCore, TickObserver
-from daemon.states import MachineState
+from daemon.core.guidance import PathTracker, PoseInput, wrap_angle
+from daemon.core.loop import GuidanceCore, TickObserver
+from daemon.core.metrics import (
+    SETTLE_HEADING_RAD,
+    SETTLE_XTE_M,
+    chattering,
+    settled_after,
+    xte_stats,
+)
+from daemon.core.timing import RateKeeper, SimClock
+from daemon.paths.model import ReferencePath
+from daemon.recording.tap import RecordingTap
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
-from hil.plant.faults import PLANT_FAULTS, FaultSpec
+from drivers.values import MachineState
 from hil.plant.gnss import GnssParams
+from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
 from hil.plant.vehicle import PlantParams
 from hil.plant.wires import NmeaPty, Remote
@@ -50,8 +56,6 @@ REMOTE_PERIOD_S = 0.05  # REMOTE_CMD GenMsgCycleTime
 AT_REST_MPS = 0.01
 REST_AFTER_STOP_S = 2.0
 START_RETRY_S = 0.5  # the SIL operator presses start again while it is refused
-SETTLE_HEADING_RAD = math.radians(2.0)
-SETTLE_XTE_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -67,7 +71,7 @@ class SilOptions:
     end_at_rest_s: float | None = REST_AFTER_STOP_S  # halted and at rest this long ends the run
     # (None: run to max_duration_s, e.g. to reset and start again from on_tick)
     record_dir: str | Path | None = None  # record the daemon's CAN frames and GNSS reads here
-    record_format: str = "blf"  # (daemon.recording_tap; for mowerctl replay)
+    record_format: str = "blf"  # (daemon.recording.tap; for mowerctl replay)
 
 
 @dataclass
@@ -314,18 +318,12 @@ def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,
     metrics["turn_deviation"] = None
     if not following.any():
         return metrics
-    xte = a["xte"][following]
+    xte = xte_stats(a["xte"][following])
     herr = a["heading_err"][following]
-    t = a["t"][following]
-    metrics["xte_rms_m"] = round(float(np.sqrt(np.mean(xte ** 2))), 5)
-    metrics["xte_max_m"] = round(float(np.max(np.abs(xte))), 5)
-    metrics["xte_p95_m"] = round(float(np.percentile(np.abs(xte), 95)), 5)
+    metrics["xte_rms_m"], metrics["xte_max_m"] = xte["rms_m"], xte["max_m"]
+    metrics["xte_p95_m"] = xte["p95_m"]
     metrics["heading_rms_deg"] = round(math.degrees(float(np.sqrt(np.mean(herr ** 2)))), 4)
-    omega = a["omega_cmd"][following]
-    omega = omega[np.isfinite(omega)]
-    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    metrics["chattering"] = round(float(np.sum(np.abs(np.diff(omega)))) / span, 5) \
-        if span > 0 and len(omega) > 1 else 0.0
+    metrics["chattering"] = chattering(a["t"][following], a["omega_cmd"][following])
     metrics["settling_time_s"] = settling_time(a, scenario, following)
     metrics["turn_deviation"] = turn_deviation(a, scenario, following)
     return metrics
@@ -334,9 +332,8 @@ def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,
 def settling_time(a: dict[str, np.ndarray], scenario: Scenario, following: np.ndarray, *,
                   heading_rad: float = SETTLE_HEADING_RAD,
                   xte_m: float = SETTLE_XTE_M) -> float | None:
-    """From the turn start (or the start of following) until |heading err| < ``heading_rad``
-    (2 deg) and |xte| < ``xte_m`` (5 cm) hold for the rest of the following period; None if
-    they never do."""
+    """:func:`~daemon.core.metrics.settled_after` the turn start (or the start of following)
+    over the following period, rounded to the ms; None if it never settles."""
     t = a["t"][following]
     s = a["s"][following]
     if scenario.turn_start_s is None or len(t) == 0:
@@ -345,16 +342,9 @@ def settling_time(a: dict[str, np.ndarray], scenario: Scenario, following: np.nd
     if not after.any():
         return None
     t0 = float(t[np.argmax(after)]) if scenario.turn_start_s > 0 else float(t[0])
-    window = t >= t0
-    ok = (np.abs(a["heading_err"][following]) < heading_rad) & \
-        (np.abs(a["xte"][following]) < xte_m)
-    bad = window & ~ok
-    if not bad.any():
-        return 0.0
-    last_bad = int(np.nonzero(bad)[0][-1])
-    if last_bad + 1 >= len(t):
-        return None
-    return round(float(t[last_bad + 1] - t0), 3)
+    settled = settled_after(t, a["xte"][following], a["heading_err"][following], t0,
+                            heading_rad=heading_rad, xte_m=xte_m)
+    return None if settled is None else round(settled, 3)
 
 
 def turn_deviation(a: dict[str, np.ndarray], scenario: Scenario,
