@@ -25,7 +25,7 @@ from dbc import load_database
 from drivers.e2e import DecodedFrame, E2ECodec, FrameEncoder, signal_range
 from drivers.values import DriveMode, MotorFaults, TrackCommand, TrackFeedback
 
-_FAULT_BITS = (
+FAULT_BITS = (  # TRACK_FB flag -> its MotorFaults bit
     ("FaultOvercurrent", MotorFaults.OVERCURRENT),
     ("FaultStall", MotorFaults.STALL),
     ("FaultOverTemp", MotorFaults.OVERTEMP),
@@ -36,7 +36,7 @@ _FAULT_BITS = (
 def track_feedback(frame: DecodedFrame, t_rx: float) -> TrackFeedback:
     s = frame.signals
     faults = MotorFaults.NONE
-    for signal, bit in _FAULT_BITS:
+    for signal, bit in FAULT_BITS:
         if s[signal]:
             faults |= bit
     return TrackFeedback(t_rx=t_rx, left_mps=float(s["LeftSpeed"]),

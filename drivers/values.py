@@ -1,5 +1,10 @@
 """The values the wire defines: typed records that cross the driver boundary, and the
-enumerations of dbc/mowerd.dbc that the daemon speaks (its states and fault codes).
+enumerations of dbc/mowerd.dbc that the daemon speaks (drive modes, states, fault codes, fix
+qualities).
+
+The enumerations are written out here, not built from the DBC's value tables at import: mypy
+and a reader see every member, and this module stays free of file I/O.  Each equals its
+``VAL_`` table both ways, the same names for the same values (tests/test_can_dbc.py).
 
 Every record is stamped with ``t_rx``: the monotonic receive time in seconds,
 taken by the caller's clock (the drivers never read a clock themselves).
@@ -12,11 +17,31 @@ from enum import IntEnum, IntFlag
 
 # ----------------------------------------------------------------------------- GNSS
 
-# GGA fix quality (NMEA 0183): the names, and the codes ordered from worst to best (the
-# codes' own order is not the quality's: 5 RTK float is worse than 4 RTK fixed).
-FIX_QUALITY_NAMES = {0: "none", 1: "single", 2: "DGPS", 3: "PPS", 4: "RTK fixed",
-                     5: "RTK float", 6: "DR", 7: "manual", 8: "simulation"}
-FIX_QUALITY_ORDER = (0, 7, 8, 6, 1, 3, 2, 5, 4)
+
+class FixQuality(IntEnum):
+    """GGA fix quality (NMEA 0183); the FixQuality values of MOWERD_STATUS in dbc/mowerd.dbc."""
+
+    NONE = 0
+    SINGLE = 1
+    DGPS = 2
+    PPS = 3
+    RTK_FIXED = 4
+    RTK_FLOAT = 5
+    DEAD_RECKONING = 6
+    MANUAL = 7
+    SIMULATION = 8
+
+
+# for people: the names, and the qualities ordered from worst to best (the codes' own order
+# is not the quality's: 5 RTK float is worse than 4 RTK fixed)
+FIX_QUALITY_NAMES: dict[int, str] = {
+    FixQuality.NONE: "none", FixQuality.SINGLE: "single", FixQuality.DGPS: "DGPS",
+    FixQuality.PPS: "PPS", FixQuality.RTK_FIXED: "RTK fixed", FixQuality.RTK_FLOAT: "RTK float",
+    FixQuality.DEAD_RECKONING: "DR", FixQuality.MANUAL: "manual",
+    FixQuality.SIMULATION: "simulation"}
+FIX_QUALITY_ORDER: tuple[int, ...] = (
+    FixQuality.NONE, FixQuality.MANUAL, FixQuality.SIMULATION, FixQuality.DEAD_RECKONING,
+    FixQuality.SINGLE, FixQuality.PPS, FixQuality.DGPS, FixQuality.RTK_FLOAT, FixQuality.RTK_FIXED)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,12 +124,16 @@ class ImuAttitude:
 
 
 class DriveMode(IntEnum):
+    """The DriveMode of TRACK_CMD and the ActualMode of TRACK_FB in dbc/mowerd.dbc."""
+
     STOP = 0
     DRIVE = 1
     ESTOP = 2
 
 
 class MotorFaults(IntFlag):
+    """The Fault* flags of TRACK_FB (drivers/tracks.py maps each signal to its bit)."""
+
     NONE = 0
     OVERCURRENT = 1
     STALL = 2

@@ -119,6 +119,27 @@ def test_counter_jump_latches_but_keeps_data_repeat_drops_data() -> None:
     assert inp.remote_status(0.25) is LinkStatus.OK  # continuity restarts after acknowledge
 
 
+def test_a_flag_of_0_is_false_and_of_1_true() -> None:
+    """The flags have value tables, and cantools' named values are truthy even for 0 (a
+    "NOT_REQUESTED" EStop would stop the machine): the records say what the bit says."""
+    for v in (0, 1):
+        inp = CanInputs(TIMEOUTS)
+        inp.feed(frame("REMOTE_CMD", {"EStop": v, "Pause": v, "Resume": v}, 0), 0.0)
+        inp.feed(frame("IMU_ATTITUDE", {"AttitudeValid": v, "Heading": 1.0, "Roll": 0.0,
+                                        "Pitch": 0.0}, 0), 0.0)
+        inp.feed(frame("FUEL", {"FuelLevel": 1.0, "EngineRunning": v}), 0.0)
+        inp.feed(fb(0, FaultOvercurrent=v, FaultStall=v, FaultOverTemp=v, FaultCmdTimeout=v),
+                 0.0)
+        remote, att, fuel, feedback = inp.remote, inp.attitude, inp.fuel, inp.feedback
+        assert remote is not None and att is not None and fuel is not None
+        assert feedback is not None
+        assert (remote.estop, remote.pause, remote.resume) == (bool(v),) * 3
+        assert att.valid is bool(v) and fuel.engine_running is bool(v)
+        all_faults = MotorFaults.OVERCURRENT | MotorFaults.STALL | MotorFaults.OVERTEMP | \
+            MotorFaults.CMD_TIMEOUT
+        assert feedback.faults == (all_faults if v else MotorFaults.NONE)
+
+
 def test_fuel_is_unprotected_and_slow() -> None:
     inp = CanInputs(TIMEOUTS)
     inp.feed(frame("FUEL", {"FuelLevel": 250.5, "EngineRunning": 1}), 5.0)
