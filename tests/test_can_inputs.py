@@ -4,36 +4,29 @@ from __future__ import annotations
 
 import can
 from cantools.autosar import compute_profile2_crc
+from helpers import can_frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import load_database
 from drivers.can_inputs import CanInputs, InputTimeouts
-from drivers.e2e import E2ECodec
 from drivers.freshness import FrameMonitor, LinkStatus, worst
 from drivers.values import DriveMode, MotorFaults
 
-CODEC = E2ECodec(load_database())
 TIMEOUTS = InputTimeouts(imu_s=0.05, track_fb_s=0.1, remote_s=0.2)
 
 
-def frame(name: str, signals: dict, counter: int | None = None) -> can.Message:
-    data = CODEC.encode(name, signals, counter)
-    return can.Message(arbitration_id=CODEC.frame_id(name), data=data, is_extended_id=False)
-
-
 def accel(c: int, x: float = 0.1) -> can.Message:
-    return frame("IMU_ACCEL", {"AccelX": x, "AccelY": -0.2, "AccelZ": 9.81}, c)
+    return can_frame("IMU_ACCEL", {"AccelX": x, "AccelY": -0.2, "AccelZ": 9.81}, c)
 
 
 def gyro(c: int, z: float = 0.05) -> can.Message:
-    return frame("IMU_GYRO", {"GyroX": 0.0, "GyroY": 0.001, "GyroZ": z}, c)
+    return can_frame("IMU_GYRO", {"GyroX": 0.0, "GyroY": 0.001, "GyroZ": z}, c)
 
 
 def fb(c: int, **faults: int) -> can.Message:
     sig = {"FaultOvercurrent": 0, "FaultStall": 0, "FaultOverTemp": 0, "FaultCmdTimeout": 0,
            "LeftSpeed": 0.5, "RightSpeed": -0.25, "ActualMode": 1, **faults}
-    return frame("TRACK_FB", sig, c)
+    return can_frame("TRACK_FB", sig, c)
 
 
 def test_imu_pairs_into_samples_and_goes_stale() -> None:
@@ -58,8 +51,8 @@ def test_imu_pairs_into_samples_and_goes_stale() -> None:
 
 def test_attitude_decodes_with_validity() -> None:
     inp = CanInputs(TIMEOUTS)
-    inp.feed(frame("IMU_ATTITUDE", {"AttitudeValid": 1, "Heading": 359.5, "Roll": -1.25,
-                                    "Pitch": 2.5}, 0), 1.0)
+    inp.feed(can_frame("IMU_ATTITUDE", {"AttitudeValid": 1, "Heading": 359.5, "Roll": -1.25,
+                                        "Pitch": 2.5}, 0), 1.0)
     att = inp.attitude
     assert att is not None and att.valid and att.heading_deg == 359.5 and att.roll_deg == -1.25
     assert att.t_rx == 1.0 and inp.attitude_status(1.0) is LinkStatus.OK
@@ -101,13 +94,13 @@ def test_crc_error_is_latched_until_acknowledged_and_data_dropped() -> None:
 
 def test_counter_jump_latches_but_keeps_data_repeat_drops_data() -> None:
     inp = CanInputs(TIMEOUTS)
-    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 14), 0.0)
-    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 15), 0.05)
-    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 1, "Resume": 0}, 0), 0.10)  # wraps: ok
+    inp.feed(can_frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 14), 0.0)
+    inp.feed(can_frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 15), 0.05)
+    inp.feed(can_frame("REMOTE_CMD", {"EStop": 0, "Pause": 1, "Resume": 0}, 0), 0.10)  # wraps: ok
     assert inp.remote_status(0.1) is LinkStatus.OK and inp.remote.pause
-    inp.feed(frame("REMOTE_CMD", {"EStop": 1, "Pause": 0, "Resume": 0}, 5), 0.15)  # jump
+    inp.feed(can_frame("REMOTE_CMD", {"EStop": 1, "Pause": 0, "Resume": 0}, 5), 0.15)  # jump
     assert inp.remote.estop and inp.remote_status(0.15) is LinkStatus.COUNTER
-    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 5), 0.2)  # repeat
+    inp.feed(can_frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 5), 0.2)  # repeat
     assert inp.remote.estop  # the repeated frame's data was refused
     c = inp.monitors["REMOTE_CMD"].counters
     assert (c.counter_jumps, c.repeats, c.good) == (1, 1, 4)
@@ -115,7 +108,7 @@ def test_counter_jump_latches_but_keeps_data_repeat_drops_data() -> None:
     assert period is not None and period.frames == 4 and period.estop and period.pause
     assert period.last.estop and inp.drain_remote() is None
     inp.acknowledge()
-    inp.feed(frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 9), 0.25)
+    inp.feed(can_frame("REMOTE_CMD", {"EStop": 0, "Pause": 0, "Resume": 0}, 9), 0.25)
     assert inp.remote_status(0.25) is LinkStatus.OK  # continuity restarts after acknowledge
 
 
@@ -124,10 +117,10 @@ def test_a_flag_of_0_is_false_and_of_1_true() -> None:
     "NOT_REQUESTED" EStop would stop the machine): the records say what the bit says."""
     for v in (0, 1):
         inp = CanInputs(TIMEOUTS)
-        inp.feed(frame("REMOTE_CMD", {"EStop": v, "Pause": v, "Resume": v}, 0), 0.0)
-        inp.feed(frame("IMU_ATTITUDE", {"AttitudeValid": v, "Heading": 1.0, "Roll": 0.0,
-                                        "Pitch": 0.0}, 0), 0.0)
-        inp.feed(frame("FUEL", {"FuelLevel": 1.0, "EngineRunning": v}), 0.0)
+        inp.feed(can_frame("REMOTE_CMD", {"EStop": v, "Pause": v, "Resume": v}, 0), 0.0)
+        inp.feed(can_frame("IMU_ATTITUDE", {"AttitudeValid": v, "Heading": 1.0, "Roll": 0.0,
+                                            "Pitch": 0.0}, 0), 0.0)
+        inp.feed(can_frame("FUEL", {"FuelLevel": 1.0, "EngineRunning": v}), 0.0)
         inp.feed(fb(0, FaultOvercurrent=v, FaultStall=v, FaultOverTemp=v, FaultCmdTimeout=v),
                  0.0)
         remote, att, fuel, feedback = inp.remote, inp.attitude, inp.fuel, inp.feedback
@@ -142,7 +135,7 @@ def test_a_flag_of_0_is_false_and_of_1_true() -> None:
 
 def test_fuel_is_unprotected_and_slow() -> None:
     inp = CanInputs(TIMEOUTS)
-    inp.feed(frame("FUEL", {"FuelLevel": 250.5, "EngineRunning": 1}), 5.0)
+    inp.feed(can_frame("FUEL", {"FuelLevel": 250.5, "EngineRunning": 1}), 5.0)
     assert inp.fuel is not None and inp.fuel.level_mm == 250.5 and inp.fuel.engine_running
     assert inp.fuel_status(7.9) is LinkStatus.OK and inp.fuel_status(8.1) is LinkStatus.STALE
 
@@ -156,7 +149,7 @@ def test_wrong_length_foreign_and_error_frames() -> None:
     assert inp.imu_status(0.0) is LinkStatus.CRC
     inp.feed(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False), 0.0)
     inp.feed(can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=True), 0.0)
-    inp.feed(frame("TRACK_CMD", {"LeftSpeed": 0, "RightSpeed": 0, "DriveMode": 0}, 0), 0.0)
+    inp.feed(can_frame("TRACK_CMD", {"LeftSpeed": 0, "RightSpeed": 0, "DriveMode": 0}, 0), 0.0)
     inp.feed(can.Message(arbitration_id=0x4, is_error_frame=True), 0.0)
     assert inp.ignored == 3 and inp.error_frames == 1 and inp.frames == 5
 
@@ -219,7 +212,7 @@ def test_frames_through_a_virtual_bus_reach_the_records() -> None:
 
 
 def remote(c: int, estop: int = 0, pause: int = 0, resume: int = 0) -> can.Message:
-    return frame("REMOTE_CMD", {"EStop": estop, "Pause": pause, "Resume": resume}, c % 16)
+    return can_frame("REMOTE_CMD", {"EStop": estop, "Pause": pause, "Resume": resume}, c % 16)
 
 
 def test_estop_pulses_in_one_period_are_kept_whatever_follows() -> None:

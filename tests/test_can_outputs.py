@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import math
 
-from dbc import load_database
-from drivers.e2e import CounterCheck, CounterVerdict, E2ECodec
+from helpers import CODEC
+
+from drivers.e2e import CounterCheck, CounterVerdict
 from drivers.implement import ImplementCommander
 from drivers.status import StatusBroadcaster
 from drivers.values import FaultCode, MachineState
-
-CODEC = E2ECodec(load_database())
 
 
 def test_status_fields_and_heartbeat() -> None:

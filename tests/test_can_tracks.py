@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import math
 
+from helpers import CODEC
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import load_database
-from drivers.e2e import E2ECodec
 from drivers.tracks import TrackCommander, TrackLimits, slew
 from drivers.values import DriveMode
 
 LIMITS = TrackLimits(max_speed_mps=1.5, accel_mps2=0.5, decel_mps2=1.5)
-CODEC = E2ECodec(load_database())
 DT = 0.02
 
 

@@ -2,24 +2,19 @@
 
 from __future__ import annotations
 
-import functools
 import json
-import operator
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from helpers import nmea
 
 from daemon.cli import main
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "daemon" / "examples" / "capture-mixed.nmea"
 COUNT_KEYS = {"sentences", "gga", "bad_checksum", "unparsed", "bytes_skipped"}
 GGA = "GNGGA,101500.25,5200.0600,N,00500.0000,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
-
-
-def nmea(body: str, end: str = "\r\n") -> bytes:
-    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}{end}".encode()
 
 
 def run(capsys, *argv: str):
@@ -36,7 +31,7 @@ def counts(err: str) -> dict:
 
 def test_fields_and_counts(tmp_path, capsys):
     f = tmp_path / "c.nmea"
-    f.write_bytes(b"# comment\n" + nmea(GGA) + nmea("GPGGA,,,,,,0,,,,,,,,", "\n")
+    f.write_bytes(b"# comment\n" + nmea(GGA) + nmea("GPGGA,,,,,,0,,,,,,,,", b"\n")
                   + nmea("GNRMC,101500.25,A,5200.0600,N,00500.0000,E,1.5,0.0,120526,,,R,S"))
     code, rows, err = run(capsys, str(f))
     assert code == 0

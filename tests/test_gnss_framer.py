@@ -9,6 +9,7 @@ import struct
 
 import pytest
 from crccheck.crc import Crc24LteA
+from helpers import nmea, ubx
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -24,20 +25,6 @@ from drivers.gnss.framer import (
 
 GGA = "GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
 RMC = "GNRMC,101500.00,A,5200.0106,N,00500.0136,E,1.555,0.00,120526,,,R,S"
-
-
-def nmea(body: str, end: bytes = b"\r\n") -> bytes:
-    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}".encode() + end
-
-
-def ubx(cls: int, msg_id: int, payload: bytes) -> bytes:
-    # reference Fletcher-8 written as the u-blox manual's loop, not as the framer computes it
-    covered = struct.pack("<BBH", cls, msg_id, len(payload)) + payload
-    a = b = 0
-    for byte in covered:
-        a = (a + byte) & 0xFF
-        b = (b + a) & 0xFF
-    return b"\xb5\x62" + covered + bytes((a, b))
 
 
 def rtcm(message_number: int, body: bytes) -> bytes:

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import functools
-import operator
-
 import pytest
+from helpers import nmea
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -14,8 +12,7 @@ from drivers.gnss.freshness import DAY_MS, UtcMonitor, utc_ms
 from drivers.values import GnssFix
 
 LIMIT = 0.25
-BODY = b"GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
-GGA = b"$%s*%02X\r\n" % (BODY, functools.reduce(operator.xor, BODY, 0))
+GGA = nmea("GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402")
 
 
 def text(ms: int) -> str:

@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import functools
 import math
-import operator
 
 import pytest
+from helpers import nmea
 
 from drivers.gnss.framer import NmeaFramer
 from drivers.gnss.parser import KNOT_MPS, NmeaParser, utc_text
 from drivers.values import GnssAccuracy, GnssFix, GnssHeading, GnssVelocity
-
-
-def nmea(body: str) -> bytes:
-    """A sentence with its checksum computed here, independently of the framer."""
-    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}\r\n".encode()
 
 
 def parse_one(body: str, t_rx: float = 12.5):

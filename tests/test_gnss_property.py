@@ -7,12 +7,10 @@ registered here because tests/conftest.py is not this area's file).
 
 from __future__ import annotations
 
-import functools
-import operator
 import os
-import struct
 
 import pytest
+from helpers import nmea, ubx
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -28,19 +26,6 @@ def examples(n: int) -> settings:
                     deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
-def nmea(body: str) -> bytes:
-    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}\r\n".encode()
-
-
-def ubx(payload: bytes) -> bytes:
-    covered = struct.pack("<BBH", 0x01, 0x07, len(payload)) + payload
-    a = b = 0
-    for byte in covered:
-        a = (a + byte) & 0xFF
-        b = (b + a) & 0xFF
-    return b"\xb5\x62" + covered + bytes((a, b))
-
-
 PIECES = [
     nmea("GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"),
     nmea("GPGGA,,,,,,0,,,,,,,,"),
@@ -52,7 +37,7 @@ PIECES = [
     nmea("GNGSA,A,3,05,12,14,19,25,29,,,,,,,1.21,0.66,1.01,1"),
     nmea("PUBX,00,081350.00,4717.113210,N"),
     b"# a comment line\n",
-    ubx(bytes(range(92))),
+    ubx(0x01, 0x07, bytes(range(92))),  # NAV-PVT
     b"\xd3\x00\x13" + bytes(19) + b"\x00\x00\x00",  # RTCM-shaped, CRC wrong
 ]
 

@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-import functools
-import operator
 import os
 import tty
 
 import pytest
+from helpers import nmea
 
 from daemon.config import GnssConfig
 from drivers.gnss.reader import GnssReader
 from drivers.values import GnssFix, GnssHeading
 
 GGA = "GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
-
-
-def nmea(body: str) -> bytes:
-    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}\r\n".encode()
 
 
 def make_pty() -> tuple[int, str]:

@@ -22,7 +22,7 @@ from typing import Any, TextIO
 
 import pytest
 import structlog
-from test_service_daemon import _wait
+from helpers import wait_until
 
 from daemon.service.logs import (
     FLUSH_TIMEOUT_S,
@@ -49,32 +49,6 @@ def _restore_logging() -> Iterator[None]:
     structlog.reset_defaults()
     configure_logging("info", queue_lines=4096)  # the module's sink keeps its size otherwise
     structlog.reset_defaults()
-
-
-@pytest.fixture
-def full_pipe() -> Iterator[tuple[int, TextIO]]:
-    """A pipe that nobody reads, already full: (read end, writable file of the write end).
-
-    The test body makes it sys.stdout (pytest's capture re-installs its own
-    sys.stdout between the setup and call phases).
-    """
-    r, w = os.pipe()
-    os.set_blocking(w, False)
-    try:
-        while True:
-            os.write(w, b"\n" * 65536)
-    except BlockingIOError:
-        pass
-    os.set_blocking(w, True)
-    pipe = os.fdopen(w, "w")
-    stdout = sys.stdout
-    try:
-        yield r, pipe
-    finally:
-        os.close(r)  # a writer still blocked gets EPIPE now
-        flush_logging(WAIT_S)
-        sys.stdout = stdout
-        pipe.close()
 
 
 def _read_lines(r: int, until: str) -> list[dict[str, Any]]:
@@ -121,7 +95,7 @@ def test_a_full_queue_drops_counts_and_reports_the_gap_where_it_was(
     before = log_status()
     log = get_logger("t")
     log.info("first")
-    _wait("the output thread to take the first line", lambda: log_status()["queued"] == 0)
+    wait_until("the output thread to take the first line", lambda: log_status()["queued"] == 0)
     # the output thread is stuck writing "first" into the full pipe from here on
     for i in range(100):
         log.info("line", i=i)  # returns at once: queued or dropped

@@ -3,13 +3,11 @@
 import dataclasses
 
 import pytest
+from helpers import CODEC
 
-from dbc import load_database
-from drivers.e2e import E2ECodec
 from hil.plant import Plant, PlantParams
 from hil.plant.motor_controller import command_timeout_s
 
-CODEC = E2ECodec(load_database())
 TRACK_CMD, TRACK_FB = CODEC.frame_id("TRACK_CMD"), CODEC.frame_id("TRACK_FB")
 
 

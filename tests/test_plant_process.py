@@ -14,13 +14,10 @@ import can
 import pymap3d
 import pynmea2
 import pytest
+from helpers import CODEC, can_frame
 
-from dbc import load_database
-from drivers.e2e import E2ECodec
 from hil.plant import GnssParams
 from hil.plant.__main__ import build_parser, run
-
-CODEC = E2ECodec(load_database())
 
 
 def _daemon_side(channel: str, stop: threading.Event, received: list) -> None:
@@ -30,10 +27,8 @@ def _daemon_side(channel: str, stop: threading.Event, received: list) -> None:
         next_send = time.monotonic()
         while not stop.is_set():
             if time.monotonic() >= next_send:
-                data = CODEC.encode("TRACK_CMD", {"DriveMode": 0 if k < 5 else 1,
-                                                  "LeftSpeed": 0.5, "RightSpeed": 0.5}, k & 0xF)
-                bus.send(can.Message(arbitration_id=CODEC.frame_id("TRACK_CMD"), data=data,
-                                     is_extended_id=False))
+                bus.send(can_frame("TRACK_CMD", {"DriveMode": 0 if k < 5 else 1,
+                                                 "LeftSpeed": 0.5, "RightSpeed": 0.5}, k & 0xF))
                 k += 1
                 next_send += 0.02
             msg = bus.recv(timeout=0.005)

@@ -4,16 +4,15 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import CODEC
 
-from dbc import load_database
-from drivers.e2e import CounterCheck, CounterVerdict, E2ECodec
+from drivers.e2e import CounterCheck, CounterVerdict
 from hil.plant import FaultSpec, FuelParams, Plant, PlantParams, SensorsConfig, VibrationParams
 from hil.plant.fuel import FuelTank
 from hil.plant.imu import GRAVITY
 from hil.plant.noise import NormalStream
 from hil.plant.vibration import Vibration
 
-CODEC = E2ECodec(load_database())
 IDS = {name: CODEC.frame_id(name) for name in ("TRACK_CMD", "IMU_ACCEL", "IMU_GYRO",
                                                 "IMU_ATTITUDE", "FUEL")}
 

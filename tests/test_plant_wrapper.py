@@ -4,14 +4,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import CODEC
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import load_database
-from drivers.e2e import CounterCheck, CounterVerdict, E2ECodec, FrameError
+from drivers.e2e import CounterCheck, CounterVerdict, FrameError
 from hil.plant import PLANT_FAULTS, TRUTH_COLUMNS, FaultSpec, Plant, PlantParams, SensorsConfig
 
-CODEC = E2ECodec(load_database())
 TRACK_CMD = CODEC.frame_id("TRACK_CMD")
 
 

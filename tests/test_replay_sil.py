@@ -16,6 +16,7 @@ from pathlib import Path
 import can
 import pytest
 import serial
+from helpers import SIL_TOML
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -30,7 +31,6 @@ from hil.plant.gnss import GnssParams
 from hil.plant.vehicle import PlantParams
 from hil.sil import SilOptions, parse_faults, run_sil, sil_config
 
-SIL_TOML = Path(__file__).resolve().parent.parent / "daemon" / "examples" / "sil.toml"
 DROPOUT_T = 12.0
 TICK = 0.02
 

@@ -15,7 +15,7 @@ import time
 from typing import Any
 
 import pytest
-from test_service_daemon import _wait
+from helpers import connect, wait_until
 
 from daemon.service.control_socket import (
     DEFAULT_DEADLINE_S,
@@ -27,6 +27,7 @@ from daemon.service.control_socket import (
 )
 
 LIMIT = 4096
+CLIENT_TIMEOUT_S = 10.0
 
 
 class FakeClock:
@@ -60,13 +61,6 @@ class Loop:
             todo, self.deferred = self.deferred, []
         for request, _ctx, pending in todo:
             pending.respond({"ok": True, "cmd": request["cmd"]})
-
-
-def _conn(path) -> tuple[socket.socket, Any]:
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    sock.settimeout(10.0)
-    sock.connect(str(path))
-    return sock, sock.makefile("rb")
 
 
 def _close(sock: socket.socket, reader: Any) -> None:
@@ -110,9 +104,9 @@ def test_a_pipelining_client_does_not_delay_another(tmp_path):
         return {"ok": True}
 
     with ControlServer(tmp_path / "c.sock", handler, max_request_bytes=LIMIT) as srv:
-        flood, flood_reader = _conn(srv.path)
+        flood, flood_reader = connect(srv.path, CLIENT_TIMEOUT_S)
         flood.sendall(_line(cmd="status", who="flood") * 3000)
-        _wait("the flood being served", lambda: len(seen) > 10)
+        wait_until("the flood being served", lambda: len(seen) > 10)
         assert send_request(srv.path, {"cmd": "start", "who": "other"}, timeout_s=10.0)["ok"]
         assert seen.count("flood") < 3000, "the other client waited for the whole flood"
         for _ in range(3000):
@@ -121,9 +115,9 @@ def test_a_pipelining_client_does_not_delay_another(tmp_path):
 
 
 def test_one_request_in_flight_per_client_and_replies_in_order(server, loop):
-    sock, reader = _conn(server.path)
+    sock, reader = connect(server.path, CLIENT_TIMEOUT_S)
     sock.sendall(_line(cmd="start") + _line(cmd="status", who="a") + _line(cmd="status"))
-    _wait("the start in flight", lambda: loop.deferred)
+    wait_until("the start in flight", lambda: loop.deferred)
     time.sleep(0.05)  # the server had time to take more lines: it must not have
     assert [c for c, _ in loop.calls] == ["start"]
     loop.answer_all()
@@ -136,26 +130,26 @@ def test_one_request_in_flight_per_client_and_replies_in_order(server, loop):
 def test_a_client_that_went_away_has_its_request_cancelled_but_never_a_stop(server, loop):
     cancelled: list[str] = []
     for cmd in ("start", "stop"):
-        sock, reader = _conn(server.path)
+        sock, reader = connect(server.path, CLIENT_TIMEOUT_S)
         sock.sendall(_line(cmd=cmd))
-        _wait(f"the {cmd} in flight", lambda: len(loop.deferred) == 1)
+        wait_until(f"the {cmd} in flight", lambda: len(loop.deferred) == 1)
         loop.deferred[0][2].on_cancel = lambda cmd=cmd: cancelled.append(cmd)
         _close(sock, reader)
-        _wait("the close being seen",
-              lambda cmd=cmd: server.counters["cancelled"] or cmd == "stop")
+        wait_until("the close being seen",
+                   lambda cmd=cmd: server.counters["cancelled"] or cmd == "stop")
         time.sleep(0.05)
         loop.deferred.clear()
     assert cancelled == ["start"]
 
 
 def test_stops_queued_behind_a_request_are_served_after_the_client_left(server, loop):
-    sock, reader = _conn(server.path)
+    sock, reader = connect(server.path, CLIENT_TIMEOUT_S)
     sock.sendall(_line(cmd="start") + _line(cmd="status") + _line(cmd="stop"))
-    _wait("the start in flight", lambda: loop.deferred)
+    wait_until("the start in flight", lambda: loop.deferred)
     _close(sock, reader)
     time.sleep(0.05)
     loop.answer_all()
-    _wait("the stop", lambda: ("stop", None) in loop.calls)
+    wait_until("the stop", lambda: ("stop", None) in loop.calls)
     assert [c for c, _ in loop.calls] == ["start", "stop"]  # the status was dropped
 
 
@@ -170,10 +164,10 @@ def test_deadline_from_the_request_or_the_default():
 
 
 def test_the_handler_gets_the_deadline_of_the_line(server, loop, clock):
-    sock, _ = _conn(server.path)
+    sock, _ = connect(server.path, CLIENT_TIMEOUT_S)
     clock.t = 2000.0
     sock.sendall(_line(cmd="start", timeout_s=2.5))
-    _wait("the start", lambda: loop.deferred)
+    wait_until("the start", lambda: loop.deferred)
     ctx = loop.deferred[0][1]
     assert ctx.arrival == 2000.0 and ctx.deadline == 2002.5
     assert not ctx.expired(2002.5) and ctx.expired(2002.6)
@@ -182,7 +176,7 @@ def test_the_handler_gets_the_deadline_of_the_line(server, loop, clock):
 
 def test_idle_counts_from_the_last_complete_line_not_from_any_byte(server, clock):
     """Issue 10 case 2: a client dribbling one byte at a time is idle, and is dropped."""
-    sock, reader = _conn(server.path)
+    sock, reader = connect(server.path, CLIENT_TIMEOUT_S)
     start = clock.t
     with pytest.raises((BrokenPipeError, ConnectionResetError)):
         for _ in range(200):
@@ -192,7 +186,7 @@ def test_idle_counts_from_the_last_complete_line_not_from_any_byte(server, clock
     assert clock.t - start > 60.0  # not dropped before the idle limit ...
     assert reader.readline() == b""  # ... but dropped, although bytes kept coming
     _close(sock, reader)
-    busy, busy_reader = _conn(server.path)
+    busy, busy_reader = connect(server.path, CLIENT_TIMEOUT_S)
     for _ in range(70):
         busy.sendall(_line(cmd="status"))
         assert json.loads(busy_reader.readline())["ok"]
@@ -202,13 +196,13 @@ def test_idle_counts_from_the_last_complete_line_not_from_any_byte(server, clock
 
 def test_a_stop_gets_through_a_full_client_table(server, loop):
     """Issue 10 case 2: every slot held by dribbling clients; a new connection's stop runs."""
-    held = [_conn(server.path) for _ in range(3)]
+    held = [connect(server.path, CLIENT_TIMEOUT_S) for _ in range(3)]
     for sock, _ in held:
         sock.sendall(b"{")
     time.sleep(0.05)
-    stop, stop_reader = _conn(server.path)
+    stop, stop_reader = connect(server.path, CLIENT_TIMEOUT_S)
     stop.sendall(_line(cmd="stop"))
-    _wait("the stop", lambda: loop.deferred)
+    wait_until("the stop", lambda: loop.deferred)
     assert loop.deferred[0][0]["cmd"] == "stop"
     loop.answer_all()
     assert json.loads(stop_reader.readline()) == {"ok": True, "cmd": "stop"}
@@ -219,9 +213,9 @@ def test_a_stop_gets_through_a_full_client_table(server, loop):
 
 
 def test_full_table_evicts_a_long_idle_client_else_refuses(server, clock):
-    held = [_conn(server.path) for _ in range(3)]
+    held = [connect(server.path, CLIENT_TIMEOUT_S) for _ in range(3)]
     time.sleep(0.05)
-    extra, extra_reader = _conn(server.path)
+    extra, extra_reader = connect(server.path, CLIENT_TIMEOUT_S)
     extra.sendall(_line(cmd="status"))
     reply = json.loads(extra_reader.readline())
     assert reply["ok"] is False and "too many clients" in reply["error"]
@@ -229,7 +223,7 @@ def test_full_table_evicts_a_long_idle_client_else_refuses(server, clock):
     clock.t += 6.0  # the held ones have sent nothing for longer than evict_idle_s
     held[1][0].sendall(_line(cmd="status"))  # ... except this one
     assert json.loads(held[1][1].readline())["ok"]
-    newcomer, newcomer_reader = _conn(server.path)
+    newcomer, newcomer_reader = connect(server.path, CLIENT_TIMEOUT_S)
     newcomer.sendall(_line(cmd="status", who="new"))
     assert json.loads(newcomer_reader.readline())["who"] == "new"
     closed = []
@@ -244,9 +238,9 @@ def test_full_table_evicts_a_long_idle_client_else_refuses(server, clock):
 
 
 def test_probation_expires_with_too_many_clients(server, clock):
-    held = [_conn(server.path) for _ in range(3)]
+    held = [connect(server.path, CLIENT_TIMEOUT_S) for _ in range(3)]
     time.sleep(0.05)
-    quiet, quiet_reader = _conn(server.path)
+    quiet, quiet_reader = connect(server.path, CLIENT_TIMEOUT_S)
     time.sleep(0.05)
     clock.t += 1.0
     reply = json.loads(quiet_reader.readline())

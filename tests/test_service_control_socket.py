@@ -10,6 +10,7 @@ import stat
 import time
 
 import pytest
+from helpers import connect
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -52,10 +53,7 @@ def server(tmp_path):
 
 class Conn:
     def __init__(self, path):
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.sock.settimeout(5.0)
-        self.sock.connect(str(path))
-        self.reader = self.sock.makefile("rb")
+        self.sock, self.reader = connect(path, 5.0)
 
     def ask(self, raw: bytes) -> dict:
         self.sock.sendall(raw)

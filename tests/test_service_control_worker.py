@@ -15,14 +15,12 @@ import json
 import os
 import select
 import signal
-import socket
 import threading
 from pathlib import Path
 from typing import Any
 
 import pytest
-from test_service_daemon import WAIT_S, _wait
-from test_service_pathstore import AT_ORIGIN, _path_bytes
+from helpers import AT_ORIGIN, connect, path_bytes, wait_until
 
 from daemon.config import Config
 from daemon.service.control_socket import ControlServer, PeerCred, Pending
@@ -55,7 +53,7 @@ class Gate:
                     raise
                 return None
 
-        fd = _wait("the worker at the gate", writer)
+        fd = wait_until("the worker at the gate", writer)
         os.write(fd, b"x")
         os.close(fd)
 
@@ -109,10 +107,7 @@ def _server(tmp_path: Path, gate: Gate, loop: Loop, *, max_queued: int = 32,
 
 class Client:
     def __init__(self, path: Path):
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.sock.settimeout(WAIT_S)
-        self.sock.connect(str(path))
-        self.reader = self.sock.makefile("rb")
+        self.sock, self.reader = connect(path)
 
     def send(self, **request: Any) -> None:
         self.sock.sendall(json.dumps(request).encode() + b"\n")
@@ -138,10 +133,10 @@ def test_a_stop_is_served_while_the_worker_is_stuck_in_a_heavy_request(tmp_path,
         heavy = Client(srv.path)
         heavy.send(cmd="paths", who="heavy", gate=True)
         heavy.send(cmd="status", who="after")  # pipelined: waits for the paths reply
-        _wait("the worker inside the heavy request", lambda: gate.seen() == ["heavy"])
+        wait_until("the worker inside the heavy request", lambda: gate.seen() == ["heavy"])
         stop = Client(srv.path)
         stop.send(cmd="stop", who="stop")
-        _wait("the stop handed on", lambda: loop.stops)
+        wait_until("the stop handed on", lambda: loop.stops)
         loop.stops[0].respond({"ok": True, "cmd": "stop"})
         assert stop.reply() == {"ok": True, "cmd": "stop"}
         assert heavy.nothing_yet() and gate.seen() == ["heavy"]  # still in the worker
@@ -160,7 +155,7 @@ def test_a_long_line_is_parsed_by_the_worker_and_comes_back_for_the_handler(tmp_
     with _server(tmp_path, gate, loop) as srv:
         busy = Client(srv.path)
         busy.send(cmd="paths", who="busy", gate=True)
-        _wait("the worker busy", lambda: gate.seen() == ["busy"])
+        wait_until("the worker busy", lambda: gate.seen() == ["busy"])
         long = Client(srv.path)
         long.send(cmd="status", who="long", pad="x" * 5000)  # > inline_bytes
         short = Client(srv.path)
@@ -182,13 +177,13 @@ def test_a_killed_worker_is_restarted_and_its_request_gets_an_error_reply(tmp_pa
         assert worker is not None
         client = Client(srv.path)
         client.send(cmd="paths", who="victim", gate=True)
-        _wait("the worker busy", lambda: gate.seen() == ["victim"])
+        wait_until("the worker busy", lambda: gate.seen() == ["victim"])
         pid = worker.status()["pid"]
         os.kill(pid, signal.SIGKILL)
         reply = client.reply()
         assert reply["ok"] is False and "control worker exited while serving 'paths'" in (
             reply["error"])
-        _wait("a new worker", lambda: worker.status()["pid"] not in (None, pid))
+        wait_until("a new worker", lambda: worker.status()["pid"] not in (None, pid))
         client.send(cmd="paths", who="later")
         later = client.reply()
         assert later["ok"] and later["pid"] == worker.status()["pid"] != pid
@@ -203,11 +198,11 @@ def test_deadlines_hold_through_the_worker(tmp_path, gate):
     with _server(tmp_path, gate, Loop()) as srv:
         busy = Client(srv.path)
         busy.send(cmd="paths", who="busy", gate=True)
-        _wait("the worker busy", lambda: gate.seen() == ["busy"])
+        wait_until("the worker busy", lambda: gate.seen() == ["busy"])
         late, fine = Client(srv.path), Client(srv.path)
         late.send(cmd="paths", who="late", timeout_s=0.0)
         fine.send(cmd="paths", who="fine", timeout_s=300.0)
-        _wait("both with the worker", lambda: srv._worker.status()["in_flight"] == 3)
+        wait_until("both with the worker", lambda: srv._worker.status()["in_flight"] == 3)
         gate.open()
         assert busy.reply()["ok"]
         refused = late.reply()
@@ -227,16 +222,16 @@ def test_a_client_that_went_away_is_cancelled_through_the_worker(tmp_path, gate)
         assert worker is not None
         selecting = Client(srv.path)
         selecting.send(cmd="select", who="sel", gate=True)
-        _wait("the worker busy", lambda: gate.seen() == ["sel"])
+        wait_until("the worker busy", lambda: gate.seen() == ["sel"])
         queued = Client(srv.path)
         queued.send(cmd="paths", who="gone")
-        _wait("queued with the worker", lambda: worker.status()["in_flight"] == 2)
+        wait_until("queued with the worker", lambda: worker.status()["in_flight"] == 2)
         queued.close()
         selecting.close()
-        _wait("both cancelled", lambda: worker.status()["cancelled"] == 2)
+        wait_until("both cancelled", lambda: worker.status()["cancelled"] == 2)
         assert srv.counters["cancelled"] == 2
         gate.open()
-        _wait("the forward discarded", lambda: discarded)
+        wait_until("the forward discarded", lambda: discarded)
         assert discarded == [{"cmd": "set_path", "who": "sel"}]
         after = Client(srv.path)
         after.send(cmd="select", who="after")
@@ -250,7 +245,7 @@ def test_the_queue_to_the_worker_is_bounded_and_counts_its_drops(tmp_path, gate)
     with _server(tmp_path, gate, Loop(), max_queued=1) as srv:
         busy = Client(srv.path)
         busy.send(cmd="paths", who="busy", gate=True)
-        _wait("the worker busy", lambda: gate.seen() == ["busy"])
+        wait_until("the worker busy", lambda: gate.seen() == ["busy"])
         other = Client(srv.path)
         other.send(cmd="upload", who="other")
         refused = other.reply()
@@ -271,7 +266,7 @@ def test_the_path_handler_records_active_only_on_the_loops_yes(tmp_path):
     store = tmp_path / "paths"
     forwards = []
     for length in (20.0, 30.0):
-        upload = {"cmd": "upload", "data_b64": base64.b64encode(_path_bytes(length)).decode(),
+        upload = {"cmd": "upload", "data_b64": base64.b64encode(path_bytes(length)).decode(),
                   "select": True}
         forward = handle(upload, ctx)
         assert isinstance(forward, Forward) and forward.request["cmd"] == "set_path"

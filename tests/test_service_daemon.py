@@ -1,176 +1,43 @@
-"""The mowerd service (daemon.service.daemon) in a thread, against the in-process plant loop.
-
-The plant runs ``hil.plant.__main__.run`` in another thread of this process on the
-same python-can ``virtual`` channel and writes real NMEA into a pty.  Everything
-the service talks to is real: the notify datagram socket, the control socket,
-the path store and telemetry in ``tmp_path``.  Time is the monotonic clock, so
-the checks wait for conditions (bounded), never for a fixed duration.
-"""
+"""The mowerd service (daemon.service.daemon) in a thread, against the in-process plant loop
+(the rig of service_rig.py): readiness, watchdog, run, stop, reload, restart, recording."""
 
 from __future__ import annotations
 
-import base64
-import contextlib
 import gc
-import os
-import queue
 import re
-import socket
-import threading
-import time
 import uuid
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import pytest
-from vcan.silproc import TruthTail, sil_overrides, sil_toml, straight_path
+from helpers import WAIT_S, wait_until
+from service_rig import Rig, ready_to_start, running_rig, serve, start_plant, upload, wait_fix
+from vcan.silproc import sil_overrides, sil_toml, straight_path
 
 from daemon.cli.ctl import format_status
 from daemon.config import load_config
 from daemon.service import daemon as service_module
-from daemon.service.control_socket import send_request
 from daemon.service.daemon import Service, freeze_heap, run
 from daemon.telemetry.store import open_store
-from hil.plant.__main__ import build_parser
-from hil.plant.__main__ import run as run_plant
-
-# The service and the plant share this process (and its GIL) on a loaded machine: input-age
-# and stall limits that such a rig keeps.  The physical limits are checked in the in-process
-# SIL on the simulated clock (tests/test_sil_safety.py), not here.
-RIG_LIMITS: dict[str, dict[str, float]] = {
-    "timeouts": {"imu_s": 0.5, "track_fb_s": 0.5, "gnss_s": 1.0, "gnss_stale_s": 1.0},
-    "loop": {"max_stall_s": 1.0},
-    "safety": {"motor_mode_grace_s": 1.0, "stop_within_s": 2.0},
-}
-WAIT_S = 60.0  # generous bound for conditions on a loaded 2-core machine (READY waits for
-#                 the control process, a Python child whose imports take seconds under load)
-
-
-def _wait(what: str, cond: Callable[[], Any], timeout_s: float = WAIT_S) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-@dataclass
-class Rig:
-    tmp: Path
-    config: Path
-    service: Service
-    thread: threading.Thread
-    result: list[int]
-    notes: list[str]  # every sd_notify datagram received so far
-    truth: TruthTail
-
-    def ask(self, **request: Any) -> dict[str, Any]:
-        return send_request(self.tmp / "control.sock", request, timeout_s=10.0)
-
-    def state(self) -> str:
-        return self.ask(cmd="status")["state"]
-
-
-
-def _collect(sock: socket.socket, notes: list[str]) -> None:
-    """Reads the notify socket like systemd does (a full datagram queue blocks the sender)."""
-    while True:
-        try:
-            notes.append(sock.recv(4096).decode())
-        except OSError:
-            return
-
-
-@pytest.fixture
-def before_start() -> Callable[[Path], None] | None:
-    """Called with tmp_path before the service starts; a test module overrides it."""
-    return None
-
-
-@pytest.fixture
-def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-        before_start: Callable[[Path], None] | None) -> Iterator[Rig]:
-    with running_rig(tmp_path, monkeypatch, before_start) as r:
-        yield r
-
-
-@contextlib.contextmanager
-def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                before_start: Callable[[Path], None] | None = None) -> Iterator[Rig]:
-    """The service and the plant running in ``tmp_path`` (the ``rig`` fixture's body);
-    ``before_start(tmp_path)`` prepares the state directory first."""
-    channel = f"svc-{uuid.uuid4().hex}"
-    pty = tmp_path / "gnss.pty"
-    truth = tmp_path / "truth.jsonl"
-    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    notify.bind(str(tmp_path / "notify.sock"))
-    notes: list[str] = []
-    threading.Thread(target=_collect, args=(notify, notes), daemon=True).start()
-    monkeypatch.setenv("NOTIFY_SOCKET", str(tmp_path / "notify.sock"))
-    monkeypatch.setenv("WATCHDOG_USEC", "400000")
-    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
-
-    plant_stop = threading.Event()
-    plant_args = build_parser().parse_args([
-        "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty),
-        "--truth-log", str(truth), "--hdt", "--seed", "3"])
-    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), plant_stop),
-                             daemon=True)
-    plant.start()
-    _wait("the plant's pty", pty.exists)
-
-    config = tmp_path / "mowerd.toml"
-    config.write_text(sil_toml(sil_overrides(tmp_path, interface="virtual", channel=channel,
-                                             gnss_port=pty, **RIG_LIMITS)))
-    if before_start is not None:
-        before_start(tmp_path)
-    service = Service(load_config(config), config_path=str(config))
-    result: list[int] = []
-    thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),
-                              daemon=True)
-    thread.start()
-    r = Rig(tmp_path, config, service, thread, result, notes, TruthTail(truth))
-    try:
-        _wait("the control socket", (tmp_path / "control.sock").exists)
-        yield r
-    finally:
-        service.flags.stop = True
-        thread.join(WAIT_S)
-        plant_stop.set()
-        plant.join(WAIT_S)
-        notify.shutdown(socket.SHUT_RDWR)
-        notify.close()
-
-
-def _upload(r: Rig, data: bytes, select: bool = True) -> dict[str, Any]:
-    return r.ask(cmd="upload", data_b64=base64.b64encode(data).decode(), select=select)
 
 
 def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
     r = rig
-    _wait("READY=1", lambda: "READY=1" in r.notes)
-    status = _wait("a GNSS fix and fresh links",
-                   lambda: (s := r.ask(cmd="status"))["fix_quality"] == 4
-                   and not s["active_conditions"] and s)
+    status = ready_to_start(r)
     assert status["ok"] and status["state"] == "IDLE" and status["active_path_id"] is None
     assert status["loop"]["rate_hz"] == pytest.approx(50.0)
     assert status["loop"]["frames"] > 0 and status["telemetry"]["healthy"] is True
     assert status["gnss"]["connected"] is True
-    _wait("WATCHDOG=1", lambda: "WATCHDOG=1" in r.notes)
+    wait_until("WATCHDOG=1", lambda: "WATCHDOG=1" in r.notes)
     assert r.notes.index("READY=1") < r.notes.index("WATCHDOG=1")
 
     assert r.ask(cmd="start")["ok"] is False  # no path yet
-    reply = _upload(r, straight_path(30.0))
+    reply = upload(r, straight_path(30.0))
     assert reply["ok"], reply
     assert r.ask(cmd="status")["active_path_id"] == reply["path"]["path_id"]
     start = r.ask(cmd="start")
     assert start["ok"], start
-    _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
-    _wait("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
+    wait_until("FOLLOWING", lambda: r.state() == "FOLLOWING")
+    wait_until("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
     path_id = reply["path"]["path_id"]
     summary = format_status(r.ask(cmd="status"))  # mowerctl status, from a real reply
     assert len(summary.splitlines()) <= 10, summary
@@ -182,11 +49,11 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
 
     # SIGHUP while FOLLOWING: refused, nothing changes.
     r.service.flags.reload = True
-    _wait("the reload refusal", lambda: r.ask(cmd="status")["service"]["reloads_refused"] == 1)
+    wait_until("the reload refusal", lambda: r.ask(cmd="status")["service"]["reloads_refused"] == 1)
     status = r.ask(cmd="status")
     assert status["state"] == "FOLLOWING" and status["service"]["reloads"] == 0
     # An upload while FOLLOWING is refused with the reason; the active path stays.
-    refused = _upload(r, straight_path(12.0, name="other"))
+    refused = upload(r, straight_path(12.0, name="other"))
     assert refused["ok"] is False and "FOLLOWING" in refused["error"]
     assert r.ask(cmd="status")["active_path_id"] == reply["path"]["path_id"]
 
@@ -210,11 +77,10 @@ def test_sigterm_exits_only_once_the_sent_command_is_at_rest(rig: Rig) -> None:
     core asked for: a slow loop (dt clamped by the commander) lags the ramp, and mowerd
     once exited with its last TRACK_CMD still (STOP, 0, 0.063) (seen in the VM tier)."""
     r = rig
-    _wait("a GNSS fix and fresh links",
-          lambda: (s := r.ask(cmd="status"))["fix_quality"] == 4 and not s["active_conditions"])
-    assert _upload(r, straight_path(30.0))["ok"]
+    wait_fix(r)
+    assert upload(r, straight_path(30.0))["ok"]
     assert r.ask(cmd="start")["ok"]
-    _wait("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
+    wait_until("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
     core = r.service.core
     assert core is not None
     core.tracks.max_dt_s = 0.008  # the slew lags the stop ramp: ~25 periods against ~10
@@ -240,34 +106,34 @@ def test_the_loop_freezes_the_start_up_heap(tmp_path: Path,
     calls: list[int] = []
     monkeypatch.setattr(service_module, "freeze_heap", lambda: calls.append(1))
     with running_rig(tmp_path, monkeypatch) as r:
-        _wait("READY=1", lambda: "READY=1" in r.notes)
-        _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 0)
+        wait_until("READY=1", lambda: "READY=1" in r.notes)
+        wait_until("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 0)
     assert calls == [1]  # once, before the first iteration
 
 
 def test_sighup_reload_when_idle_validates(rig: Rig) -> None:
     r = rig
-    _wait("READY=1", lambda: "READY=1" in r.notes)
-    assert _upload(r, straight_path(10.0))["ok"]
+    wait_until("READY=1", lambda: "READY=1" in r.notes)
+    assert upload(r, straight_path(10.0))["ok"]
     good = r.config.read_text()
     # A bad config is refused and the old one stays.
     r.config.write_text(good.replace("rate_hz = 50.0", "rate_hz = 5000.0"))
     r.service.flags.reload = True
-    _wait("the refusal", lambda: r.ask(cmd="status")["service"]["reloads_refused"] == 1)
+    wait_until("the refusal", lambda: r.ask(cmd="status")["service"]["reloads_refused"] == 1)
     assert r.ask(cmd="status")["loop"]["rate_hz"] == pytest.approx(50.0)
     # A valid one is applied; the active path is loaded again, the state is IDLE.
     r.config.write_text(good.replace("rate_hz = 50.0", "rate_hz = 40.0"))
     r.service.flags.reload = True
-    status = _wait("the reload", lambda: (s := r.ask(cmd="status"))["service"]["reloads"] == 1
-                   and s)
+    status = wait_until("the reload", lambda: (s := r.ask(cmd="status"))["service"]["reloads"] == 1
+                        and s)
     assert status["loop"]["rate_hz"] == pytest.approx(40.0)
     assert status["state"] == "IDLE" and status["active_path_id"] is not None
 
 
 def test_restarted_service_loads_the_active_path_but_stays_idle(rig: Rig) -> None:
     r = rig
-    _wait("READY=1", lambda: "READY=1" in r.notes)
-    path_id = _upload(r, straight_path(10.0))["path"]["path_id"]
+    wait_until("READY=1", lambda: "READY=1" in r.notes)
+    path_id = upload(r, straight_path(10.0))["path"]["path_id"]
     r.service.flags.stop = True
     r.thread.join(WAIT_S)
     assert r.result == [0]
@@ -297,25 +163,17 @@ def test_recording_enabled_records_can_frames_and_gnss_bytes(tmp_path: Path) -> 
 
     channel = f"svc-{uuid.uuid4().hex}"
     pty = tmp_path / "gnss.pty"
-    plant_stop = threading.Event()
-    plant_args = build_parser().parse_args([
-        "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty),
-        "--hdt", "--seed", "4"])
-    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), plant_stop),
-                             daemon=True)
-    plant.start()
-    _wait("the plant's pty", pty.exists)
+    plant, plant_stop = start_plant(channel, pty, "--hdt", "--seed", "4")
     config = tmp_path / "mowerd.toml"
     config.write_text(sil_toml(sil_overrides(
         tmp_path, interface="virtual", channel=channel, gnss_port=pty,
         recording={"enabled": True, "format": "log", "directory": "rec"},
         telemetry={"enabled": False})))
     service = Service(load_config(config), config_path=str(config))
-    thread = threading.Thread(target=lambda: run(service.cfg, service=service), daemon=True)
-    thread.start()
+    thread, _ = serve(service)
     try:
-        _wait("GNSS bytes read", lambda: service.tap is not None
-              and service.tap.counters.gnss_bytes > 0 and service.tap.counters.can_frames > 50)
+        wait_until("GNSS bytes read", lambda: service.tap is not None
+                   and service.tap.counters.gnss_bytes > 0 and service.tap.counters.can_frames > 50)
     finally:
         service.flags.stop = True
         thread.join(WAIT_S)

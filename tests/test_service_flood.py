@@ -1,5 +1,5 @@
 """Issue 10 cases 2, 7 and 8 against the real service (the in-process rig of
-test_service_daemon: ``daemon.service.daemon.run`` and the plant on a ``virtual`` bus).
+service_rig.py: ``daemon.service.daemon.run`` and the plant on a ``virtual`` bus).
 
 Assertions are about order and about what was (never) carried out, not about time.
 """
@@ -12,35 +12,14 @@ import select
 import signal
 import socket
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import pytest
-from test_service_daemon import WAIT_S, Rig, _upload, _wait, running_rig
+from helpers import WAIT_S, connect, wait_until
+from service_rig import Rig, ready_to_start, upload
 from vcan.silproc import straight_path
 
 from daemon.service.control_socket import encode_reply
-
-
-@pytest.fixture
-def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
-    with running_rig(tmp_path, monkeypatch) as r:
-        yield r
-
-
-def _ready_to_start(r: Rig) -> dict[str, Any]:
-    _wait("READY=1", lambda: "READY=1" in r.notes)
-    return _wait("a GNSS fix and fresh links",
-                 lambda: (s := r.ask(cmd="status"))["fix_quality"] == 4
-                 and not s["active_conditions"] and s)
-
-
-def _conn(r: Rig) -> tuple[socket.socket, Any]:
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    sock.settimeout(WAIT_S)
-    sock.connect(str(r.tmp / "control.sock"))
-    return sock, sock.makefile("rb")
 
 
 def _active_file(r: Rig) -> str:
@@ -50,8 +29,8 @@ def _active_file(r: Rig) -> str:
 def test_a_start_past_its_deadline_is_never_carried_out(rig: Rig) -> None:
     """Case 2: the client gave up (its deadline passed); the start must not run later."""
     r = rig
-    _ready_to_start(r)
-    assert _upload(r, straight_path(20.0))["ok"]
+    ready_to_start(r)
+    assert upload(r, straight_path(20.0))["ok"]
     late = r.ask(cmd="start", timeout_s=0.0)
     assert late["ok"] is False and "deadline passed" in late["error"], late
     status = r.ask(cmd="status")
@@ -64,9 +43,9 @@ def test_a_start_past_its_deadline_is_never_carried_out(rig: Rig) -> None:
 def test_a_pipelining_client_delays_neither_start_nor_stop(rig: Rig) -> None:
     """Case 2: 3000 pipelined status lines from one client; another's start and stop."""
     r = rig
-    _ready_to_start(r)
-    assert _upload(r, straight_path(20.0))["ok"]
-    flood, reader = _conn(r)
+    ready_to_start(r)
+    assert upload(r, straight_path(20.0))["ok"]
+    flood, reader = connect(r.tmp / "control.sock")
     answered: list[bool] = []
 
     def read_all() -> None:
@@ -79,7 +58,7 @@ def test_a_pipelining_client_delays_neither_start_nor_stop(rig: Rig) -> None:
     t = threading.Thread(target=read_all, daemon=True)
     t.start()
     flood.sendall(b'{"cmd":"status"}\n' * 3000)
-    _wait("the flood being answered", lambda: answered)
+    wait_until("the flood being answered", lambda: answered)
     started = r.ask(cmd="start")
     assert started["ok"], started
     at_start = len(answered)
@@ -95,11 +74,11 @@ def test_a_pipelining_client_delays_neither_start_nor_stop(rig: Rig) -> None:
 def test_stop_gets_through_a_table_full_of_dribbling_clients(rig: Rig) -> None:
     """Case 2: eight connections dribbling a byte each hold every slot; a stop still runs."""
     r = rig
-    _ready_to_start(r)
-    assert _upload(r, straight_path(30.0))["ok"]
+    ready_to_start(r)
+    assert upload(r, straight_path(30.0))["ok"]
     assert r.ask(cmd="start")["ok"]
-    _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
-    held = [_conn(r) for _ in range(8)]
+    wait_until("FOLLOWING", lambda: r.state() == "FOLLOWING")
+    held = [connect(r.tmp / "control.sock") for _ in range(8)]
     for sock, _ in held:
         sock.sendall(b"{")
     refused = r.ask(cmd="status")
@@ -115,11 +94,11 @@ def test_stop_gets_through_a_table_full_of_dribbling_clients(rig: Rig) -> None:
 def test_a_refused_select_never_changes_the_active_path(rig: Rig) -> None:
     """Case 8: start then select B pipelined: B is refused, A stays active everywhere."""
     r = rig
-    _ready_to_start(r)
-    a = _upload(r, straight_path(30.0))["path"]["path_id"]
-    b = _upload(r, straight_path(12.0, name="other"), select=False)["path"]["path_id"]
+    ready_to_start(r)
+    a = upload(r, straight_path(30.0))["path"]["path_id"]
+    b = upload(r, straight_path(12.0, name="other"), select=False)["path"]["path_id"]
     for _ in range(10):  # a race on the old code (40 of 60 tries): every try must hold
-        sock, reader = _conn(r)
+        sock, reader = connect(r.tmp / "control.sock")
         sock.sendall(encode_reply({"cmd": "start"})
                      + encode_reply({"cmd": "select", "path_id": b}))
         started, selected = json.loads(reader.readline()), json.loads(reader.readline())
@@ -131,7 +110,7 @@ def test_a_refused_select_never_changes_the_active_path(rig: Rig) -> None:
         reader.close()
         sock.close()
         r.ask(cmd="stop")
-        _wait("stopped", lambda: r.state() in ("IDLE", "FINISHED"))
+        wait_until("stopped", lambda: r.state() in ("IDLE", "FINISHED"))
     assert r.ask(cmd="select", path_id=b)["ok"]  # accepted now: and recorded
     assert _active_file(r) == b == r.ask(cmd="paths")["active"]
     assert r.ask(cmd="status")["active_path_id"] == b
@@ -140,7 +119,7 @@ def test_a_refused_select_never_changes_the_active_path(rig: Rig) -> None:
 def test_the_loop_process_never_parses_an_upload(rig: Rig, monkeypatch) -> None:
     """Case 7: parsing and validation happen in the control process, not the loop's."""
     r = rig
-    _ready_to_start(r)
+    ready_to_start(r)
 
     def forbidden(*_args: Any, **_kw: Any) -> Any:
         raise AssertionError("a path was parsed in the loop's process")
@@ -150,7 +129,7 @@ def test_the_loop_process_never_parses_an_upload(rig: Rig, monkeypatch) -> None:
 
     monkeypatch.setattr(daemon.paths.codec, "load_path", forbidden)
     monkeypatch.setattr(daemon.paths.store, "load_path", forbidden)
-    reply = _upload(r, straight_path(20.0))
+    reply = upload(r, straight_path(20.0))
     assert reply["ok"], reply
     assert r.ask(cmd="status")["active_path_id"] == reply["path"]["path_id"]
     assert r.ask(cmd="paths")["paths"][0]["points"] > 0
@@ -158,12 +137,12 @@ def test_the_loop_process_never_parses_an_upload(rig: Rig, monkeypatch) -> None:
 
 def test_a_dead_control_process_is_restarted_and_the_loop_runs_on(rig: Rig) -> None:
     r = rig
-    first = _ready_to_start(r)
+    first = ready_to_start(r)
     pid = first["control"]["pid"]
     frames = first["loop"]["frames"]
     os.kill(pid, signal.SIGKILL)
-    status = _wait("the restarted control process",
-                   lambda: _try_status(r.tmp / "control.sock", pid))
+    status = wait_until("the restarted control process",
+                        lambda: _try_status(r.tmp / "control.sock", pid))
     assert status["control"]["starts"] == 2 and status["control"]["exits"] == 1
     assert status["loop"]["frames"] > frames and status["state"] == "IDLE"
     assert status["fault"] == "NONE"
@@ -184,20 +163,20 @@ def _stuck_worker(r: Rig) -> tuple[int, socket.socket, Any]:
     """The control worker stopped (SIGSTOP) with a ``paths`` request in it, unanswered."""
     pid = r.ask(cmd="status")["control"]["worker"]["pid"]
     os.kill(pid, signal.SIGSTOP)
-    sock, reader = _conn(r)
+    sock, reader = connect(r.tmp / "control.sock")
     sock.sendall(encode_reply({"cmd": "paths"}))
-    _wait("the paths request with the worker",
-          lambda: r.ask(cmd="status")["control"]["worker"]["in_flight"] == 1)
+    wait_until("the paths request with the worker",
+               lambda: r.ask(cmd="status")["control"]["worker"]["in_flight"] == 1)
     return pid, sock, reader
 
 
 def test_a_stop_gets_through_while_the_control_worker_is_stuck(rig: Rig) -> None:
     """Items 2 and 7: heavy work cannot hold a stop -- not even when it never ends."""
     r = rig
-    _ready_to_start(r)
-    assert _upload(r, straight_path(30.0))["ok"]
+    ready_to_start(r)
+    assert upload(r, straight_path(30.0))["ok"]
     assert r.ask(cmd="start")["ok"]
-    _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
+    wait_until("FOLLOWING", lambda: r.state() == "FOLLOWING")
     pid, sock, reader = _stuck_worker(r)
     try:
         stop = r.ask(cmd="stop")
@@ -213,14 +192,14 @@ def test_a_stop_gets_through_while_the_control_worker_is_stuck(rig: Rig) -> None
 
 def test_a_killed_control_worker_is_restarted_and_its_request_answered(rig: Rig) -> None:
     r = rig
-    _ready_to_start(r)
+    ready_to_start(r)
     pid, sock, reader = _stuck_worker(r)
     os.kill(pid, signal.SIGKILL)
     reply = json.loads(reader.readline())
     assert reply["ok"] is False and "control worker exited" in reply["error"], reply
-    worker = _wait("the restarted worker",
-                   lambda: (w := r.ask(cmd="status")["control"]["worker"])["pid"]
-                   not in (None, pid) and w)
+    worker = wait_until("the restarted worker",
+                        lambda: (w := r.ask(cmd="status")["control"]["worker"])["pid"]
+                        not in (None, pid) and w)
     assert (worker["starts"], worker["exits"], worker["failed"]) == (2, 1, 1)
     assert r.ask(cmd="paths")["ok"]
     reader.close()

@@ -8,7 +8,6 @@ with its GNSS port pointing at a path that does not exist; then a pty appears th
 from __future__ import annotations
 
 import os
-import threading
 import time
 import tty
 import uuid
@@ -16,12 +15,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from test_service_daemon import WAIT_S, _wait
+from helpers import WAIT_S, wait_until
+from service_rig import serve
 from vcan.silproc import sil_overrides, sil_toml
 
 from daemon.config import load_config
 from daemon.service.control_socket import send_request
-from daemon.service.daemon import Service, run
+from daemon.service.daemon import Service
 
 
 class Recorder:
@@ -50,18 +50,15 @@ def test_missing_gnss_port_is_logged_once_with_port_and_reason(tmp_path: Path) -
     service = Service(load_config(config), config_path=str(config))
     log = Recorder(service.log)
     service.log = log
-    result: list[int] = []
-    thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),
-                              daemon=True)
-    thread.start()
+    thread, result = serve(service)
     master = -1
     try:
         sock = tmp_path / "control.sock"
-        _wait("the control socket", sock.exists)
+        wait_until("the control socket", sock.exists)
 
         def failures() -> int:
             return send_request(sock, {"cmd": "status"}, timeout_s=10.0)["gnss"]["open_failures"]
-        _wait("seven failed opens", lambda: failures() >= 7)
+        wait_until("seven failed opens", lambda: failures() >= 7)
         lines = log.named("gnss_port")
         assert [(lvl, ev) for lvl, ev, _ in lines] == [("warning", "gnss_port_unavailable")]
         fields = lines[0][2]
@@ -72,7 +69,7 @@ def test_missing_gnss_port_is_logged_once_with_port_and_reason(tmp_path: Path) -
         tty.setraw(slave)
         port.symlink_to(os.ttyname(slave))
         os.close(slave)
-        _wait("the port to open", lambda: log.named("gnss_port_open"))
+        wait_until("the port to open", lambda: log.named("gnss_port_open"))
         time.sleep(0.3)  # more loop periods: no further line while the condition holds
         assert [ev for _, ev, _ in log.named("gnss_port")] == [
             "gnss_port_unavailable", "gnss_port_open"]

@@ -7,12 +7,11 @@ import dataclasses
 import json
 import os
 
-import numpy as np
 import pytest
+from helpers import AT_ORIGIN, ORIGIN, path_bytes
 
 from daemon.config import Config
-from daemon.paths.codec import content_id, dump_path
-from daemon.paths.model import ReferencePath
+from daemon.paths.codec import content_id
 from daemon.paths.store import (
     PathRefusedError,
     PathStore,
@@ -22,22 +21,9 @@ from daemon.paths.store import (
     path_validator,
     serve_path_request,
 )
-from drivers.gnss.enu import GeoOrigin
 from drivers.values import MachineState
 
-ORIGIN = GeoOrigin(52.0, 5.0, 10.0)
-AT_ORIGIN = (52.0, 5.0)
 IDLE = MachineState.IDLE
-
-
-def _path_bytes(length_m: float = 20.0, *, origin: GeoOrigin | None = ORIGIN,
-                speed: float = 0.5, name: str = "row-1") -> bytes:
-    x = np.linspace(0.0, length_m, 41)
-    zeros = np.zeros_like(x)
-    path = ReferencePath(x=x, y=zeros, heading=zeros, curvature=zeros, s=x.copy(),
-                         speed=np.full_like(x, speed), kind=("line",) * len(x), origin=origin,
-                         planner={"name": "test"}, path_id=name)
-    return dump_path(path)
 
 
 def _active(store: PathStore, data: bytes, **kw):
@@ -54,7 +40,7 @@ def _store(tmp_path, **kw) -> PathStore:
 
 def test_upload_stores_and_lists_without_activating(tmp_path):
     store = _store(tmp_path)
-    data = _path_bytes()
+    data = path_bytes()
     stored = store.upload(data, state=IDLE, fix_lat_lon=AT_ORIGIN)
     assert stored.path_id == content_id(data)  # the one id: status and telemetry show it too
     assert stored.points == 41 and stored.length_m == pytest.approx(20.0)
@@ -66,9 +52,9 @@ def test_upload_stores_and_lists_without_activating(tmp_path):
 
 def test_same_content_same_id_and_select_persists(tmp_path):
     store = _store(tmp_path)
-    a = store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
-    assert store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None).path_id == a.path_id
-    b = _active(store, _path_bytes(30.0), state=IDLE, fix_lat_lon=None)
+    a = store.upload(path_bytes(), state=IDLE, fix_lat_lon=None)
+    assert store.upload(path_bytes(), state=IDLE, fix_lat_lon=None).path_id == a.path_id
+    b = _active(store, path_bytes(30.0), state=IDLE, fix_lat_lon=None)
     assert b.path_id != a.path_id and store.active_id() == b.path_id
     summary, path = store.select(a.path_id, state=MachineState.FINISHED, fix_lat_lon=AT_ORIGIN)
     assert summary.path_id == a.path_id and path.length_m == pytest.approx(20.0)
@@ -82,10 +68,10 @@ def test_same_content_same_id_and_select_persists(tmp_path):
 @pytest.mark.parametrize("state", [MachineState.FOLLOWING, MachineState.PAUSED])
 def test_refused_while_moving_and_active_unchanged(tmp_path, state):
     store = _store(tmp_path)
-    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
-    b = store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=None)
+    a = _active(store, path_bytes(), state=IDLE, fix_lat_lon=None)
+    b = store.upload(path_bytes(30.0), state=IDLE, fix_lat_lon=None)
     with pytest.raises(PathRefusedError, match=state.name):
-        store.upload(_path_bytes(40.0), state=state, fix_lat_lon=None, activate=True)
+        store.upload(path_bytes(40.0), state=state, fix_lat_lon=None, activate=True)
     with pytest.raises(PathRefusedError, match=state.name):
         store.select(b.path_id, state=state, fix_lat_lon=None)
     assert store.active_id() == a.path_id
@@ -97,13 +83,13 @@ def test_refused_while_moving_and_active_unchanged(tmp_path, state):
     [
         (b"x" * 5000, {"max_bytes": 4000}, "5000 bytes, the limit is 4000"),
         (b"{not json", {}, "invalid path file: malformed JSON"),
-        (_path_bytes(speed=2.5), {}, "exceeds the limit"),
-        (_path_bytes(origin=None), {}, "no geodetic origin"),
+        (path_bytes(speed=2.5), {}, "exceeds the limit"),
+        (path_bytes(origin=None), {}, "no geodetic origin"),
     ],
 )
 def test_refusals_say_why_and_store_nothing(tmp_path, data, kw, reason):
     store = _store(tmp_path, **kw)
-    active = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
+    active = _active(store, path_bytes(), state=IDLE, fix_lat_lon=None)
     with pytest.raises(PathRefusedError, match=reason):
         store.upload(data, state=IDLE, fix_lat_lon=None, activate=True)
     assert store.active_id() == active.path_id
@@ -115,9 +101,9 @@ def test_origin_distance_check(tmp_path):
     near = (52.0005, 5.0)  # ~56 m north
     far = (52.002, 5.0)  # ~223 m north
     assert origin_distance_m(ORIGIN, *near) == pytest.approx(55.7, abs=0.5)
-    store.upload(_path_bytes(), state=IDLE, fix_lat_lon=near)
+    store.upload(path_bytes(), state=IDLE, fix_lat_lon=near)
     with pytest.raises(PathRefusedError, match=r"223 m from the current fix, the limit is 100 m"):
-        store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=far)
+        store.upload(path_bytes(30.0), state=IDLE, fix_lat_lon=far)
 
 
 def test_every_point_must_lie_in_the_working_area(tmp_path):
@@ -127,21 +113,21 @@ def test_every_point_must_lie_in_the_working_area(tmp_path):
     with pytest.raises(PathRefusedError, match=r"points\[9\]: 1125 m from the path origin, "
                                                r"outside the working area \(files.working_radius_m"
                                                r" = 1000 m\)"):
-        store.upload(_path_bytes(5000.0), state=IDLE, fix_lat_lon=AT_ORIGIN)
+        store.upload(path_bytes(5000.0), state=IDLE, fix_lat_lon=AT_ORIGIN)
     store = _store(tmp_path, working_radius_m=500.0)
     with pytest.raises(PathRefusedError, match=r"path point 40 is 550 m from the current fix, "
                                                r"outside the working area \(files.working_radius_m"
                                                r" = 500 m\)"):
-        store.upload(_path_bytes(400.0), state=IDLE, fix_lat_lon=(52.0, 5.0 - 150 / 68_535))
-    stored = store.upload(_path_bytes(400.0), state=IDLE, fix_lat_lon=(52.0, 5.0 + 50 / 68_600))
+        store.upload(path_bytes(400.0), state=IDLE, fix_lat_lon=(52.0, 5.0 - 150 / 68_535))
+    stored = store.upload(path_bytes(400.0), state=IDLE, fix_lat_lon=(52.0, 5.0 + 50 / 68_600))
     assert stored.length_m == pytest.approx(400.0)
 
 
 def test_default_origin_serves_paths_without_one(tmp_path):
     store = _store(tmp_path, default_origin=ORIGIN, max_origin_distance_m=100.0)
-    store.upload(_path_bytes(origin=None), state=IDLE, fix_lat_lon=AT_ORIGIN)
+    store.upload(path_bytes(origin=None), state=IDLE, fix_lat_lon=AT_ORIGIN)
     with pytest.raises(PathRefusedError, match="from the current fix"):
-        store.upload(_path_bytes(30.0, origin=None), state=IDLE, fix_lat_lon=(53.0, 5.0))
+        store.upload(path_bytes(30.0, origin=None), state=IDLE, fix_lat_lon=(53.0, 5.0))
 
 
 def test_select_unknown_or_malformed_id(tmp_path):
@@ -154,10 +140,10 @@ def test_select_unknown_or_malformed_id(tmp_path):
 
 def test_leftover_temp_files_are_removed_and_ignored(tmp_path):
     store = _store(tmp_path)
-    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
+    a = _active(store, path_bytes(), state=IDLE, fix_lat_lon=None)
     # A crash between mkstemp and rename leaves a partial temporary file behind.
     partial = tmp_path / "paths" / ".tmp-crashed"
-    partial.write_bytes(_path_bytes(30.0)[:100])
+    partial.write_bytes(path_bytes(30.0)[:100])
     stray = tmp_path / "paths" / "notes.json"
     stray.write_text("{}")
     reopened = _store(tmp_path)
@@ -168,7 +154,7 @@ def test_leftover_temp_files_are_removed_and_ignored(tmp_path):
 
 def test_corrupted_stored_file_is_reported_not_loaded(tmp_path):
     store = _store(tmp_path)
-    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
+    a = _active(store, path_bytes(), state=IDLE, fix_lat_lon=None)
     file = tmp_path / "paths" / f"{a.path_id}.json"
     file.write_bytes(file.read_bytes().replace(b"row-1", b"row-2"))
     fresh = _store(tmp_path)
@@ -177,12 +163,12 @@ def test_corrupted_stored_file_is_reported_not_loaded(tmp_path):
     with pytest.raises(PathRefusedError, match="corrupted"):
         fresh.load_active()
     # Uploading the original again repairs the copy.
-    fresh.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
+    fresh.upload(path_bytes(), state=IDLE, fix_lat_lon=None)
     assert fresh.load_active().length_m == pytest.approx(20.0)
 
 
 def test_tightened_limits_mark_a_stored_path_invalid(tmp_path):
-    a = _store(tmp_path).upload(_path_bytes(speed=0.9), state=IDLE, fix_lat_lon=None)
+    a = _store(tmp_path).upload(path_bytes(speed=0.9), state=IDLE, fix_lat_lon=None)
     slow = Config(vehicle=dataclasses.replace(Config().vehicle, max_speed_mps=0.5))
     store = PathStore(tmp_path, path_validator(slow), max_bytes=10**6, max_origin_distance_m=500)
     assert "no longer valid" in store.listing()[1][a.path_id]
@@ -212,8 +198,8 @@ def test_from_config_uses_files_section(tmp_path):
     files = dataclasses.replace(Config().files, state_dir=str(tmp_path), max_upload_bytes=2048)
     store = PathStore.from_config(Config(files=files))
     with pytest.raises(PathRefusedError, match="limit is 2048"):
-        store.upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
-    assert json.loads(_path_bytes())["format"] == "mowerd-path"
+        store.upload(path_bytes(), state=IDLE, fix_lat_lon=None)
+    assert json.loads(path_bytes())["format"] == "mowerd-path"
 
 
 # --------------------------------------------------------------------------- serve_path_request
@@ -225,7 +211,7 @@ def _b64(data: bytes) -> str:
 
 def test_serve_upload_with_select_returns_the_path_to_follow(tmp_path):
     store = _store(tmp_path)
-    reply, path = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes()),
+    reply, path = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(path_bytes()),
                                              "select": True}, state=IDLE, fix_lat_lon=AT_ORIGIN,
                                      following=None, activate=commit_directly(store))
     assert reply["ok"] and reply["path"]["active"] and path.length_m == pytest.approx(20.0)
@@ -260,7 +246,7 @@ def test_serve_reports_a_read_only_state_dir(tmp_path, monkeypatch):
         raise OSError(30, "Read-only file system")
 
     monkeypatch.setattr("daemon.paths.store.atomic_write", read_only)
-    reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes())},
+    reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(path_bytes())},
                                   state=IDLE, fix_lat_lon=None, following=None,
                                   activate=commit_directly(store))
     assert reply == {"ok": False, "error": "path store: Read-only file system"}
@@ -271,30 +257,30 @@ def test_serve_reports_a_read_only_state_dir(tmp_path, monkeypatch):
 
 def test_the_store_keeps_at_most_max_paths_evicting_the_oldest_non_active(tmp_path):
     store = _store(tmp_path, max_paths=3)
-    ids = [store.upload(_path_bytes(10.0 + i), state=IDLE, fix_lat_lon=None).path_id
+    ids = [store.upload(path_bytes(10.0 + i), state=IDLE, fix_lat_lon=None).path_id
            for i in range(3)]
     store.commit_active(ids[0])  # the oldest is the active one: it stays
-    done = store.put(_path_bytes(20.0), state=IDLE, fix_lat_lon=None)
+    done = store.put(path_bytes(20.0), state=IDLE, fix_lat_lon=None)
     assert done.evicted == (ids[1],)
     kept = [p.path_id for p in store.listing()[0]]
     assert kept == [ids[0], ids[2], done.stored.path_id]
-    reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(_path_bytes(21.0))},
+    reply, _ = serve_path_request(store, {"cmd": "upload", "data_b64": _b64(path_bytes(21.0))},
                                   state=IDLE, fix_lat_lon=None, following=ids[0],
                                   activate=commit_directly(store))
     assert reply["ok"] and reply["evicted"] == [ids[2]]
 
 
 def test_the_store_refuses_when_only_the_active_path_is_left(tmp_path):
-    big = _path_bytes(10.0)
+    big = path_bytes(10.0)
     store = _store(tmp_path, max_total_bytes=len(big) + 100)
     a = _active(store, big, state=IDLE, fix_lat_lon=None)
     with pytest.raises(PathRefusedError, match=r"path store full: .*files.max_store_bytes"):
-        store.upload(_path_bytes(11.0), state=IDLE, fix_lat_lon=None)
+        store.upload(path_bytes(11.0), state=IDLE, fix_lat_lon=None)
     assert [p.path_id for p in store.listing()[0]] == [a.path_id]
 
 
 def test_listing_parses_each_stored_file_once(tmp_path):
-    _store(tmp_path).upload(_path_bytes(), state=IDLE, fix_lat_lon=None)
+    _store(tmp_path).upload(path_bytes(), state=IDLE, fix_lat_lon=None)
     (tmp_path / "paths" / ("0" * 16 + ".json")).write_bytes(b"{garbage")
     calls = []
     validate = path_validator(Config())
@@ -310,7 +296,7 @@ def test_prepared_hand_over_files_round_trip_and_are_cleaned(tmp_path):
     from daemon.service.control_process import load_prepared
 
     store = _store(tmp_path)
-    path = path_validator(Config())(_path_bytes())
+    path = path_validator(Config())(path_bytes())
     name = store.write_prepared(path)
     assert load_prepared(name).length_m == pytest.approx(20.0)
     assert not os.path.exists(name)
@@ -321,8 +307,8 @@ def test_prepared_hand_over_files_round_trip_and_are_cleaned(tmp_path):
 
 def test_select_and_upload_never_record_active_themselves(tmp_path):
     store = _store(tmp_path)
-    a = _active(store, _path_bytes(), state=IDLE, fix_lat_lon=None)
-    b = store.upload(_path_bytes(30.0), state=IDLE, fix_lat_lon=None)
+    a = _active(store, path_bytes(), state=IDLE, fix_lat_lon=None)
+    b = store.upload(path_bytes(30.0), state=IDLE, fix_lat_lon=None)
     refused = []
 
     def loop_refuses(path_id, _path):
@@ -330,7 +316,7 @@ def test_select_and_upload_never_record_active_themselves(tmp_path):
         return "path change refused: state ARMED"
 
     for request in ({"cmd": "select", "path_id": b.path_id},
-                    {"cmd": "upload", "data_b64": _b64(_path_bytes(40.0)), "select": True}):
+                    {"cmd": "upload", "data_b64": _b64(path_bytes(40.0)), "select": True}):
         reply, path = serve_path_request(store, request, state=IDLE, fix_lat_lon=None,
                                          following=a.path_id, activate=loop_refuses)
         assert reply["ok"] is False and "state ARMED" in reply["error"] and path is None

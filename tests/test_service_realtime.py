@@ -10,11 +10,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import service_rig as rig_module
+from helpers import wait_until
+from service_rig import running_rig
 
 import daemon.service.realtime as realtime
-import tests.test_service_daemon as rig_module
 from daemon.service.realtime import Scheduling, schedule_loop_thread
-from tests.test_service_daemon import _wait, running_rig
 
 
 def _in_thread(fn: Any) -> Any:
@@ -88,7 +89,7 @@ def test_service_runs_on_and_says_why_when_the_priority_is_refused(
     _rig_with_priority(monkeypatch, 20)
     monkeypatch.setattr(realtime.os, "sched_setscheduler", _refuse)
     with running_rig(tmp_path, monkeypatch) as r:
-        _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
+        wait_until("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
         scheduling = r.ask(cmd="status")["loop"]["scheduling"]
     assert scheduling["policy"] == "other"
     assert "LimitRTPRIO=20" in scheduling["error"]
@@ -99,7 +100,7 @@ def test_service_loop_runs_fifo_and_its_control_process_does_not(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     _rig_with_priority(monkeypatch, 7)
     with running_rig(tmp_path, monkeypatch) as r:
-        _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
+        wait_until("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
         status = r.ask(cmd="status")
         control_policy = os.sched_getscheduler(status["control"]["pid"])
     assert status["loop"]["scheduling"] == {"policy": "fifo", "priority": 7, "error": None}
@@ -114,7 +115,7 @@ def test_service_sets_the_gil_switch_interval(tmp_path: Path,
     before = sys.getswitchinterval()
     try:
         with running_rig(tmp_path, monkeypatch) as r:
-            _wait("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
+            wait_until("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
             assert sys.getswitchinterval() == pytest.approx(0.001)
     finally:
         sys.setswitchinterval(before)

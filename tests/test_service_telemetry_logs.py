@@ -18,22 +18,13 @@ from typing import TextIO
 import can
 import pytest
 import structlog
-from test_logs_blocking import full_pipe  # noqa: F401  (fixture)
-from test_service_daemon import (  # noqa: F401  (before_start, rig: fixtures)
-    WAIT_S,
-    Rig,
-    _upload,
-    _wait,
-    before_start,
-    rig,
-)
+from helpers import CODEC, WAIT_S, wait_until
+from service_rig import Rig, upload, wait_fix
 from vcan.silproc import straight_path
 
 from daemon.service.logs import QUEUE_LINES, configure_logging, flush_logging
-from dbc import load_database
-from drivers.e2e import E2ECodec
 
-STATUS_ID = load_database().get_message_by_name("MOWERD_STATUS").frame_id
+STATUS_ID = CODEC.frame_id("MOWERD_STATUS")
 
 
 @pytest.fixture(autouse=True)
@@ -53,23 +44,22 @@ def newer_schema_db(tmp: Path) -> None:
 
 def mowerd_status_signals(channel: str) -> dict[str, int]:
     """The signals of the next MOWERD_STATUS frame on the bus."""
-    codec = E2ECodec(load_database())
     with can.Bus(interface="virtual", channel=channel) as bus:
         for _ in range(10_000):
             msg = bus.recv(WAIT_S)
             assert msg is not None, "no frame on the bus"
             if msg.arbitration_id == STATUS_ID:
-                return dict(codec.decode(msg.arbitration_id, bytes(msg.data)).signals)
+                return dict(CODEC.decode(msg.arbitration_id, bytes(msg.data)).signals)
     raise AssertionError("no MOWERD_STATUS frame")
 
 
 @pytest.mark.parametrize("before_start", [newer_schema_db])
 def test_a_newer_telemetry_schema_is_a_visible_degraded_state_not_a_failed_start(
-        rig: Rig) -> None:  # noqa: F811  (the imported fixture)
+        rig: Rig) -> None:
     r = rig
-    _wait("READY=1", lambda: "READY=1" in r.notes)
-    _wait("WATCHDOG=1", lambda: "WATCHDOG=1" in r.notes)
-    status = _wait("the writer's first open attempt", lambda: "not opened yet" not in (
+    wait_until("READY=1", lambda: "READY=1" in r.notes)
+    wait_until("WATCHDOG=1", lambda: "WATCHDOG=1" in r.notes)
+    status = wait_until("the writer's first open attempt", lambda: "not opened yet" not in (
         (s := r.ask(cmd="status"))["telemetry"]["degraded_reason"] or "") and s)
     telemetry = status["telemetry"]
     assert telemetry["enabled"] and telemetry["healthy"] is False
@@ -80,11 +70,10 @@ def test_a_newer_telemetry_schema_is_a_visible_degraded_state_not_a_failed_start
     assert signals["TelemetryDegraded"] == 1 and signals["FaultCode"] == 0
 
     # degraded telemetry does not stop the machine: it engages and follows a path
-    _wait("a GNSS fix and fresh links",
-          lambda: (s := r.ask(cmd="status"))["fix_quality"] == 4 and not s["active_conditions"])
-    assert _upload(r, straight_path(30.0))["ok"]
+    wait_fix(r)
+    assert upload(r, straight_path(30.0))["ok"]
     assert r.ask(cmd="start")["ok"]
-    _wait("FOLLOWING", lambda: r.state() == "FOLLOWING")
+    wait_until("FOLLOWING", lambda: r.state() == "FOLLOWING")
     assert r.ask(cmd="stop")["ok"]
     with sqlite3.connect(r.tmp / "state" / "telemetry.sqlite") as conn:  # left as it was
         assert conn.execute("PRAGMA user_version").fetchone()[0] == 99
@@ -96,15 +85,15 @@ def small_log_queue(_tmp: Path) -> None:
 
 @pytest.mark.parametrize("before_start", [small_log_queue])
 def test_a_stdout_nobody_reads_never_silences_the_socket_or_the_watchdog(
-        rig: Rig, full_pipe: tuple[int, TextIO]) -> None:  # noqa: F811
+        rig: Rig, full_pipe: tuple[int, TextIO]) -> None:
     r = rig
-    _wait("READY=1", lambda: "READY=1" in r.notes)
+    wait_until("READY=1", lambda: "READY=1" in r.notes)
     _, sys.stdout = full_pipe  # from here on every log line meets a full pipe
     for _ in range(128):
         reply = r.ask(cmd="pause")
         assert reply["ok"] is False and reply["state"] == "IDLE"
     pings = r.notes.count("WATCHDOG=1")
-    _wait("watchdog pings after the flood", lambda: r.notes.count("WATCHDOG=1") > pings + 2)
+    wait_until("watchdog pings after the flood", lambda: r.notes.count("WATCHDOG=1") > pings + 2)
     logging = r.ask(cmd="status")["logging"]
     assert logging["dropped_queue_full"] > 0 and logging["queued"] == logging["queue_lines"] == 64
     assert logging["dropped_unreported"] > 0  # reported once the pipe is read again

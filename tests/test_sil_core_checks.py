@@ -1,5 +1,5 @@
 """In-process SIL of the core's own checks: progress, engagement, e-stop/pause edges and a
-refused reset, against the plant on the simulated clock (the rig of test_sil_safety)."""
+refused reset, against the plant on the simulated clock (the harness of sil_rig.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import uuid
 
 import can
 import numpy as np
-from test_sil_safety import (
+from sil_rig import (
     AT_REST,
     BASE,
     PERIOD,

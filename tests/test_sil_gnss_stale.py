@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import pytest
-from test_sil_safety import (
+from sil_rig import (
     PERIOD,
     T_FAULT,
     Operator,

@@ -9,10 +9,10 @@ How fast it runs is benchmarks/sil_speed.py's business, not a test's.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SIL_TOML
 
 from daemon.config import load_config
 from hil import scenarios
@@ -21,7 +21,6 @@ from hil.sil import SilOptions, SilResult, run_sil
 
 pytestmark = pytest.mark.slow
 
-SIL_TOML = Path(__file__).resolve().parent.parent / "daemon" / "examples" / "sil.toml"
 RADIUS_M = 5.0  # the laps scenario's circle, centre (0, 5)
 
 

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from test_sil_safety import AT_REST, BASE, PERIOD, Operator, reset_and_start, run
+from sil_rig import AT_REST, BASE, PERIOD, Operator, reset_and_start, run
 
 from daemon.core.loop import GuidanceCore
 from drivers.values import DriveMode, FaultCode, MachineState

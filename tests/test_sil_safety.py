@@ -21,178 +21,30 @@ time is checked against it.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
+from sil_rig import (
+    AT_REST,
+    BASE,
+    PERIOD,
+    T_FAULT,
+    Action,
+    Operator,
+    Run,
+    S,
+    TickRecord,
+    assert_latched_stop,
+    configured,
+    plant_fault,
+    reset_and_start,
+    run,
+)
 
-from daemon.config import Config, load_config
 from daemon.core.loop import GuidanceCore
-from drivers.values import DriveMode, FaultCode, MachineState
-from hil import scenarios
+from drivers.values import DriveMode, FaultCode
 from hil.plant.plant import DECK_TIMEOUT_S, Plant
-from hil.plant.vehicle import PlantParams
-from hil.sil import REMOTE_PERIOD_S, SilOptions, SilResult, parse_faults, run_sil
-
-SIL_TOML = Path(__file__).resolve().parent.parent / "daemon" / "examples" / "sil.toml"
-BASE = load_config(SIL_TOML)
-PERIOD = 1.0 / BASE.loop.rate_hz
-T_FAULT = 4.0  # the machine follows at full speed by then (start at 0.5 s, engage ~1.5 s)
-AT_REST = 0.01  # m/s of true speed
-S = MachineState
-
-
-def configured(cfg: Config = BASE, **sections: dict[str, Any]) -> Config:
-    """``cfg`` with some keys replaced: ``configured(timeouts={"gnss_s": 0.3})``."""
-    return dataclasses.replace(cfg, **{
-        name: dataclasses.replace(getattr(cfg, name), **keys) for name, keys in sections.items()})
-
-
-@dataclass(frozen=True)
-class TickRecord:
-    """What the daemon decided and what the plant received, once per loop iteration."""
-
-    t: float
-    state: MachineState
-    fault: FaultCode | None
-    mode: DriveMode  # the TRACK_CMD mode sent this tick
-    left: float
-    right: float
-    plant_deck_on: bool  # the deck as the plant's IMPLEMENT_CMD receiver has it
-    motor_cmd_timeout: bool  # the plant's motor controller saw no command for 200 ms
-    position_fix_t: float | None
-    xte: float | None  # the daemon's own cross-track error estimate while it tracks
-
-
-Action = Callable[[GuidanceCore, Plant, float], None]
-
-
-@dataclass
-class Operator:
-    """The ``on_tick`` callback: records every tick and runs timed actions once each."""
-
-    actions: list[tuple[float, Action]]
-    ticks: list[TickRecord] = field(default_factory=list)
-    replies: list[tuple[float, str, dict[str, Any]]] = field(default_factory=list)
-
-    def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
-        while self.actions and now >= self.actions[0][0] - 1e-9:
-            self.actions.pop(0)[1](core, plant, now)
-        cmd = core.tick.command
-        self.ticks.append(TickRecord(now, core.sm.state, core.sm.fault_code, cmd.mode,
-                                     cmd.left_mps, cmd.right_mps, plant.deck_on,
-                                     plant.motor.cmd_timeout, core.tick.position_fix_t,
-                                     core.tick.tracking.xte if core.tick.tracking else None))
-
-    def request(self, *cmds: str) -> Action:
-        def act(core: GuidanceCore, _plant: Plant, now: float) -> None:
-            for cmd in cmds:
-                self.replies.append((now, cmd, core.request(cmd, now, peer="test")))
-        return act
-
-
-def plant_fault(kind: str, on: bool) -> Action:
-    def act(_core: GuidanceCore, plant: Plant, _now: float) -> None:
-        plant.set_fault(kind, on)
-    return act
-
-
-@dataclass
-class Run:
-    result: SilResult
-    op: Operator
-    cfg: Config
-
-    @property
-    def t(self) -> np.ndarray:
-        return self.result.series["t"]
-
-    @property
-    def speed(self) -> np.ndarray:
-        return self.result.series["speed"]
-
-    def index(self, t: float) -> int:
-        return int(np.searchsorted(self.t, t - 1e-9))
-
-    def first(self, pred: Callable[[TickRecord], bool], after: float = 0.0) -> int:
-        for i in range(self.index(after), len(self.op.ticks)):
-            if pred(self.op.ticks[i]):
-                return i
-        raise AssertionError("condition never met")
-
-    def reply(self, cmd: str, t: float) -> dict[str, Any]:
-        return next(r for tr, c, r in self.op.replies if c == cmd and abs(tr - t) < PERIOD)
-
-
-def run(cfg: Config, *, faults: tuple[str, ...] = (), actions: Sequence[tuple[float, Action]] = (),
-        duration: float = 12.0, scenario: scenarios.Scenario | None = None,
-        plant: PlantParams | None = None, op: Operator | None = None, **options: Any) -> Run:
-    op = op or Operator(sorted(actions, key=lambda a: a[0]))
-    result = run_sil(cfg, scenario or scenarios.straight(speed_mps=0.5),
-                     plant or PlantParams.g33(),
-                     SilOptions(seed=1, faults=parse_faults(faults), max_duration_s=duration,
-                                end_at_rest_s=None, **options),
-                     on_tick=op)
-    assert len(op.ticks) == len(result.series["t"])
-    return Run(result, op, cfg)
-
-
-def reset_and_start(op: Operator) -> Action:
-    return op.request("reset", "start")
-
-
-def assert_latched_stop(r: Run, code: FaultCode, *, restart_at: float, resume: bool = True,
-                        mode: DriveMode = DriveMode.STOP, state: MachineState = S.FAULT,
-                        deck_via_bus: bool = True) -> int:
-    """The checks every row shares; returns the index of the detecting tick."""
-    ticks, speed, t = r.op.ticks, r.speed, r.t
-    i0 = r.index(T_FAULT)
-    assert ticks[i0].state is S.FOLLOWING and speed[i0] > 0.4, "not at full speed before"
-    assert all(k.state is not S.FAULT and k.state is not S.ESTOP for k in ticks[:i0])
-
-    det = r.first(lambda k: k.state in (S.FAULT, S.ESTOP), after=T_FAULT)
-    t_det = t[det]
-    assert ticks[det].state is state
-    assert ticks[det].fault is code, f"latched {ticks[det].fault}, expected {code.name}"
-    i_restart = r.index(restart_at)
-    held = ticks[det:i_restart]
-    assert all(k.state is state and k.fault is code for k in held), "fault not latched"
-
-    # at rest within stop_within_s of the detection, and still until the operator restarts
-    i_rest = det + int(np.argmax(speed[det:] < AT_REST))
-    assert speed[i_rest] < AT_REST
-    assert t[i_rest] - t_det <= r.cfg.safety.stop_within_s, (
-        f"at rest {t[i_rest] - t_det:.3f} s after detection")
-    assert np.all(speed[i_rest:i_restart] < AT_REST), "moved again without reset + start"
-
-    # TRACK_CMD mode: ESTOP at once for an e-stop; otherwise the ramp ends in STOP in time
-    if mode is DriveMode.ESTOP:
-        assert ticks[det].mode is DriveMode.ESTOP
-        assert ticks[det].left == 0.0 and ticks[det].right == 0.0
-        assert all(k.mode is DriveMode.ESTOP for k in held)
-    else:
-        i_mode = r.index(t_det + r.cfg.safety.stop_within_s)
-        assert all(k.mode is DriveMode.STOP for k in ticks[i_mode:i_restart])
-        assert all(abs(k.left) <= abs(ticks[det - 1].left) + 1e-9 for k in held), "sped up"
-    assert not any(k.mode is DriveMode.DRIVE for k in ticks[i_rest:i_restart])
-
-    # the deck: off in the daemon at the detecting tick, and at the plant's IMPLEMENT receiver
-    deck = r.result.series["deck_on"]
-    assert deck[i0] == 1.0 and not np.any(deck[det:i_restart])
-    if deck_via_bus:  # the frame takes effect at the plant's next physics step
-        assert not any(k.plant_deck_on for k in ticks[det + 1:i_restart])
-
-    if not resume:
-        return det
-    # reset + start resumes
-    assert r.reply("reset", restart_at)["ok"], r.reply("reset", restart_at)
-    assert r.reply("start", restart_at)["ok"], r.reply("start", restart_at)
-    assert ticks[-1].state is S.FOLLOWING and speed[-1] > 0.3, "did not resume"
-    return det
-
+from hil.sil import REMOTE_PERIOD_S
 
 # ---------------------------------------------------------------- GNSS
 

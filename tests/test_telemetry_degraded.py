@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 import structlog
-from test_telemetry_store import wait_for
+from helpers import wait_until
 
 from daemon.config import Config, TelemetryConfig
 from daemon.telemetry import SCHEMA_VERSION, TelemetryStore, TelemetryWriter, TrackSample
@@ -39,7 +39,7 @@ def sample(t: float) -> TrackSample:
 
 
 def wait(what: str, cond: Callable[[], Any]) -> None:
-    assert wait_for(cond, WAIT_S), f"timed out waiting for {what}"
+    wait_until(what, cond, WAIT_S)
 
 
 def started(writer: TelemetryWriter) -> TelemetryWriter:

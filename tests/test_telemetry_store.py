@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import sqlite3
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from helpers import wait_until
 
 from daemon.config import TelemetryConfig
 from daemon.telemetry import (
@@ -24,6 +24,7 @@ from daemon.telemetry.schema import MIGRATIONS, migrate, schema_version
 from drivers.values import FuelSample
 
 NOW = 1.8e9
+WAIT_S = 10.0
 
 
 def sample(t: float, e: float = 0.0) -> TrackSample:
@@ -119,15 +120,6 @@ def flaky_connect(path: str) -> sqlite3.Connection:
     return sqlite3.connect(path, factory=FlakyConnection, check_same_thread=False)
 
 
-def wait_for(cond, timeout_s: float = 10.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def test_failing_disk_clears_healthy_drops_samples_and_recovers(tmp_path: Path) -> None:
     cfg = replace(TelemetryConfig(), sample_rate_hz=100.0, commit_interval_s=0.05)
     writer = TelemetryWriter(tmp_path / "t.sqlite", cfg, connect=flaky_connect,
@@ -137,18 +129,18 @@ def test_failing_disk_clears_healthy_drops_samples_and_recovers(tmp_path: Path) 
         writer.begin_run("p", "fsmc", 0.0, NOW)
         for i in range(10):
             assert writer.sample(sample(i * 0.01))
-        assert wait_for(lambda: writer.committed_samples == 10)
+        wait_until("10 samples committed", lambda: writer.committed_samples == 10, WAIT_S)
         assert writer.healthy
         FlakyConnection.fail = True
         for i in range(10, 20):
             writer.sample(sample(i * 0.01))
-        assert wait_for(lambda: not writer.healthy)
-        assert wait_for(lambda: writer.dropped_write == 10)
+        wait_until("degraded", lambda: not writer.healthy, WAIT_S)
+        wait_until("10 samples counted lost", lambda: writer.dropped_write == 10, WAIT_S)
         assert writer.last_error and "disk I/O error" in writer.last_error
         FlakyConnection.fail = False
         for i in range(20, 25):
             writer.sample(sample(i * 0.01))
-        assert wait_for(lambda: writer.committed_samples == 15)
+        wait_until("15 samples committed", lambda: writer.committed_samples == 15, WAIT_S)
         assert writer.healthy and writer.write_errors >= 1
     finally:
         FlakyConnection.fail = False
@@ -166,7 +158,7 @@ def test_unopenable_database_never_raises_into_the_loop(tmp_path: Path) -> None:
         assert writer.sample(sample(0.0))
         writer.event(0.0, "fault", "GNSS_TIMEOUT")
         writer.end_run(1.0, "fault")
-        assert wait_for(lambda: writer.dropped_write >= 1)
+        wait_until("a sample counted lost", lambda: writer.dropped_write >= 1, WAIT_S)
     finally:
         writer.close()
     assert not writer.healthy
@@ -248,7 +240,8 @@ def test_run_ids_handed_out_while_the_db_was_unreadable_are_never_reused(tmp_pat
         assert writer.begin_run("p", "fsmc", 0.0, NOW) == 1  # the db could not be read
         writer.sample(sample(0.0))
         writer.end_run(1.0, "finished")
-        assert wait_for(lambda: len(calls) >= 3 and writer.dropped_write >= 1)
+        wait_until("three connects and a sample counted lost",
+                   lambda: len(calls) >= 3 and writer.dropped_write >= 1, WAIT_S)
         second = writer.begin_run("p", "fsmc", 2.0, NOW)
         writer.sample(sample(2.0))
         writer.end_run(3.0, "finished")

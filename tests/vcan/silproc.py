@@ -1,7 +1,7 @@
 """Helpers for SIL runs of the real ``mowerd`` service: configs, path files, truth logs.
 
 Used by ``tests/vcan/test_vcan_sil.py`` (plant and mowerd as processes on vcan0),
-``tests/test_service_daemon.py`` (the service in a thread on a virtual bus) and
+``tests/service_rig.py`` (the service in a thread on a virtual bus) and
 ``benchmarks/latency_vcan.py``.
 """
 

@@ -1,0 +1,54 @@
+"""Fixtures that several test modules use (the helpers they share are in helpers.py)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TextIO
+
+import pytest
+from service_rig import Rig, running_rig
+
+from daemon.service.logs import flush_logging
+
+
+@pytest.fixture
+def before_start() -> Callable[[Path], None] | None:
+    """Called with tmp_path before the ``rig``'s service starts; a test parametrizes it."""
+    return None
+
+
+@pytest.fixture
+def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        before_start: Callable[[Path], None] | None) -> Iterator[Rig]:
+    """The service and the plant running in ``tmp_path`` (service_rig.running_rig)."""
+    with running_rig(tmp_path, monkeypatch, before_start) as r:
+        yield r
+
+
+@pytest.fixture
+def full_pipe() -> Iterator[tuple[int, TextIO]]:
+    """A pipe that nobody reads, already full: (read end, writable file of the write end).
+
+    The test body makes it sys.stdout (pytest's capture re-installs its own
+    sys.stdout between the setup and call phases).
+    """
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        while True:
+            os.write(w, b"\n" * 65536)
+    except BlockingIOError:
+        pass
+    os.set_blocking(w, True)
+    pipe = os.fdopen(w, "w")
+    stdout = sys.stdout
+    try:
+        yield r, pipe
+    finally:
+        os.close(r)  # a writer still blocked gets EPIPE now
+        flush_logging(10.0)
+        sys.stdout = stdout
+        pipe.close()
