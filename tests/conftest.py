@@ -10,6 +10,7 @@ from typing import TextIO
 
 import pytest
 from service_rig import Rig, running_rig
+from sil_rig import LongRun, long_run
 
 from daemon.service.logs import flush_logging
 
@@ -52,3 +53,10 @@ def full_pipe() -> Iterator[tuple[int, TextIO]]:
         flush_logging(10.0)
         sys.stdout = stdout
         pipe.close()
+
+
+@pytest.fixture(scope="session")
+def ten_minute_run() -> LongRun:
+    """sil_rig.long_run(), once: tests/test_sil_long_run.py and test_sil_runtime.py share it
+    (tens of seconds of CPU, the longest run of the suite)."""
+    return long_run()

@@ -1,11 +1,12 @@
-"""The in-process SIL harness of the safety tests (tests/test_sil_*.py): the daemon's real
-loop against the plant on the simulated clock, an operator that records every tick and runs
-timed actions, and the checks every latched stop shares.
+"""The in-process SIL harness of the tests/test_sil_*.py: the daemon's real loop against the
+plant on the simulated clock, an operator that records every tick and runs timed actions, the
+checks every latched stop shares, and the long run (conftest.py's ``ten_minute_run``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -175,3 +176,22 @@ def assert_latched_stop(r: Run, code: FaultCode, *, restart_at: float, resume: b
     assert r.reply("start", restart_at)["ok"], r.reply("start", restart_at)
     assert ticks[-1].state is S.FOLLOWING and speed[-1] > 0.3, "did not resume"
     return det
+
+
+@dataclass(frozen=True)
+class LongRun:
+    cfg: Config
+    scenario: scenarios.Scenario
+    result: SilResult
+    cpu_s: float  # the process's CPU time for the run (printed by a test, never asserted)
+
+
+def long_run() -> LongRun:
+    """The ``laps`` scenario to its end (ten laps of the 5 m circle, 314 m at 0.5 m/s: ~11
+    simulated minutes) with the real daemon loop over python-can ``virtual`` and NMEA through
+    a pty, on the example SIL config (BASE), seed 3."""
+    scenario = scenarios.laps(speed_mps=BASE.control.speed_mps,
+                              lat_accel=BASE.vehicle.max_lateral_accel_mps2)
+    cpu = time.process_time()
+    result = run_sil(BASE, scenario, PlantParams.g33(), SilOptions(seed=3))
+    return LongRun(BASE, scenario, result, time.process_time() - cpu)

@@ -1,9 +1,8 @@
 """A 10-minute in-process SIL run (issue 4 item 7): it finishes, and the machine followed.
 
-One run of the ``laps`` scenario (ten laps of the 5 m circle, 314 m at 0.5 m/s:
-~11 simulated minutes) with the real daemon loop over python-can ``virtual`` and
-NMEA through a pty.  ~15 s of CPU, so the whole module shares that one run.
-How fast it runs is benchmarks/sil_speed.py's business, not a test's.
+The run is conftest.py's ``ten_minute_run`` (sil_rig.long_run: the ``laps`` scenario, ten
+laps of the 5 m circle), shared with tests/test_sil_runtime.py.  How fast it runs is
+benchmarks/sil_speed.py's business, not a test's.
 """
 
 from __future__ import annotations
@@ -12,28 +11,15 @@ import math
 
 import numpy as np
 import pytest
-from helpers import SIL_TOML
-
-from daemon.config import load_config
-from hil import scenarios
-from hil.plant.vehicle import PlantParams
-from hil.sil import SilOptions, SilResult, run_sil
+from sil_rig import LongRun
 
 pytestmark = pytest.mark.slow
 
 RADIUS_M = 5.0  # the laps scenario's circle, centre (0, 5)
 
 
-@pytest.fixture(scope="module")
-def long_run() -> tuple[SilResult, scenarios.Scenario]:
-    cfg = load_config(SIL_TOML)
-    scenario = scenarios.laps(speed_mps=cfg.control.speed_mps,
-                              lat_accel=cfg.vehicle.max_lateral_accel_mps2)
-    return run_sil(cfg, scenario, PlantParams.g33(), SilOptions(seed=3)), scenario
-
-
-def test_ten_minute_run_finishes_at_the_end_of_the_path(long_run) -> None:
-    result, scenario = long_run
+def test_ten_minute_run_finishes_at_the_end_of_the_path(ten_minute_run: LongRun) -> None:
+    result, scenario = ten_minute_run.result, ten_minute_run.scenario
     assert result.completed and result.stop_reason == "finished"
     assert result.duration_s >= 600.0
     s = result.series
@@ -42,8 +28,8 @@ def test_ten_minute_run_finishes_at_the_end_of_the_path(long_run) -> None:
     assert result.final_status["state"] == "FINISHED"
 
 
-def test_the_machine_followed_ten_laps(long_run) -> None:
-    result, _ = long_run
+def test_the_machine_followed_ten_laps(ten_minute_run: LongRun) -> None:
+    result = ten_minute_run.result
     s = result.series
     assert result.metrics["xte_rms_m"] < 0.05
     assert result.metrics["xte_max_m"] < 0.15
@@ -54,8 +40,8 @@ def test_the_machine_followed_ten_laps(long_run) -> None:
     assert abs(turned - 10 * 2 * math.pi) < math.radians(20)
 
 
-def test_nothing_went_wrong_on_the_way(long_run) -> None:
-    result, _ = long_run
+def test_nothing_went_wrong_on_the_way(ten_minute_run: LongRun) -> None:
+    result = ten_minute_run.result
     status = result.final_status
     core = status["counters"]["core"]
     assert status["fault"] == "NONE" and result.faults == []

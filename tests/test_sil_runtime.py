@@ -3,18 +3,13 @@ errors, and a 10-minute run (its CPU time is printed, never asserted)."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
-from sil_rig import AT_REST, BASE, PERIOD, Operator, reset_and_start, run
+from sil_rig import AT_REST, BASE, PERIOD, LongRun, Operator, reset_and_start, run
 
 from daemon.core.loop import GuidanceCore
 from drivers.values import DriveMode, FaultCode, MachineState
-from hil import scenarios
 from hil.plant.plant import Plant
-from hil.plant.vehicle import PlantParams
-from hil.sil import SilOptions, run_sil
 
 S = MachineState
 
@@ -110,14 +105,12 @@ def test_exception_every_period_never_moves_and_loop_survives() -> None:
 
 
 @pytest.mark.slow
-def test_ten_minute_run_completes() -> None:
-    """A 300 m circle at 0.5 m/s: just over ten simulated minutes, finished at the end."""
-    scenario = scenarios.circle(speed_mps=0.5, radius=48.0)
-    cpu = time.process_time()
-    result = run_sil(BASE, scenario, PlantParams.g33(), SilOptions(seed=3))
-    cpu = time.process_time() - cpu
+def test_ten_minute_run_completes(ten_minute_run: LongRun) -> None:
+    """Ten laps of the 5 m circle at 0.5 m/s (conftest.py's ``ten_minute_run``, shared with
+    test_sil_long_run.py): just over ten simulated minutes, finished at the end."""
+    result, cpu = ten_minute_run.result, ten_minute_run.cpu_s
     print(f"\n10-minute SIL run: {result.duration_s:.1f} simulated s in {cpu:.1f} s CPU "
           f"({1000 * cpu / result.duration_s:.1f} ms CPU per simulated s)")
     assert result.completed and result.stop_reason == "finished"
     assert result.duration_s >= 600.0
-    assert result.metrics["xte_max_m"] < BASE.safety.max_xte_m
+    assert result.metrics["xte_max_m"] < ten_minute_run.cfg.safety.max_xte_m
