@@ -16,7 +16,9 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
 class ConfigError(ValueError):
@@ -87,6 +89,9 @@ class GnssConfig:
                                      "the backlog is discarded (counted)", lo=0, hi=1_000_000)
     max_records_per_poll: int = setting(32, "GNSS sentences parsed per loop period at most "
                                         "(the newest; older ones counted)", lo=4, hi=1024)
+    corrections_state_file: str = setting("/run/mowerd-ntrip/state.json",
+                                          "the NTRIP client's published state (mowerd-ntrip; "
+                                          "read once a second for status and telemetry)")
 
 
 @dataclass(frozen=True)
@@ -494,7 +499,20 @@ def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a TOML config file; raise ConfigError naming every bad key."""
-    p = Path(path)
+    return parse_config(_read_toml(Path(path)), str(path))
+
+
+def load_settings(cls: type[T], path: str | Path) -> T:
+    """Read a TOML file into any tree of :func:`setting` dataclasses (``mowerd-ntrip``'s
+    config is one); raise ConfigError naming every bad key."""
+    errors: list[str] = []
+    settings = _build(cls, _read_toml(Path(path)), "", errors)
+    if errors:
+        raise ConfigError(str(path), errors)
+    return typing.cast(T, settings)
+
+
+def _read_toml(p: Path) -> dict[str, Any]:
     try:
         raw = p.read_bytes()
     except OSError as exc:
@@ -505,7 +523,7 @@ def load_config(path: str | Path) -> Config:
         raise ConfigError(str(p), [f"not UTF-8 text: {exc}"]) from exc
     except ValueError as exc:  # TOMLDecodeError, or an integer literal over 4300 digits
         raise ConfigError(str(p), [f"TOML syntax error: {exc}"]) from exc
-    return parse_config(data, str(p))
+    return data
 
 
 def describe(cls: type = Config, prefix: str = "") -> list[tuple[str, Any, str, str]]:
