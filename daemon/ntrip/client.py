@@ -179,7 +179,9 @@ class NtripClient:
         self.session: _Session | None = None
         self.rtcm = NmeaFramer()  # counts the RTCM3 frames of the payload (the bytes go as-is)
         self.gga_wanted: bool | None = {"always": True, "never": False}.get(cfg.gga.send)
-        self.state, self.reason, self.detail = "connecting", None, None
+        self.state = "connecting"
+        self.reason: str | None = None
+        self.detail: str | None = None
         self.since = self.clock()
         self.retry_at = 0.0
         self.last_rtcm: float | None = None
@@ -359,6 +361,13 @@ class NtripClient:
         self._open("stream", now)
 
     def _closed_by_caster(self, s: _Session) -> None:
+        if s.stage == "head" and s.inbox:  # what came before the close is the whole answer
+            try:
+                found = ntrip.parse_head(bytes(s.inbox), final=True)
+            except ntrip.NtripProtocolError as exc:
+                raise _StreamError("protocol_error", str(exc)) from exc
+            if found is not None:
+                self._on_head(s, found[0], self.clock())
         if s.stage == "body" and s.purpose == "table":
             self._on_table(s, self.clock())
             return

@@ -26,7 +26,7 @@ from daemon.ntrip.config import (
     load_ntrip_config,
     read_credentials,
 )
-from daemon.service.logs import LEVELS, configure_logging, get_logger
+from daemon.service.logs import add_log_arguments, configure_logging, get_logger
 from drivers.gnss.corrections import CorrectionState
 
 EXIT_OK, EXIT_CONFIG = 0, 2
@@ -41,9 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help=f"run with this TOML config (default {DEFAULT_CONFIG})")
     what.add_argument("--check-config", metavar="FILE",
                       help="validate this TOML config and exit (0 ok, 2 errors)")
-    parser.add_argument("--log-level", default="info", choices=LEVELS)
-    parser.add_argument("--log-json", action=argparse.BooleanOptionalAction, default=None,
-                        help="JSON log lines (default: JSON unless stdout is a TTY)")
+    add_log_arguments(parser)
     return parser
 
 

@@ -26,6 +26,7 @@ iteration at INFO or above.  Per-iteration values go to telemetry, not to the lo
 
 from __future__ import annotations
 
+import argparse
 import atexit
 import collections
 import logging
@@ -202,6 +203,14 @@ class _StdlibForwarder(logging.Handler):
 
 
 _FORWARDER = _StdlibForwarder(logging.WARNING)
+
+
+def add_log_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--log-level`` and ``--log-json``: every daemon's (mowerd, mowerd-ntrip) options for
+    :func:`configure_logging`."""
+    parser.add_argument("--log-level", default="info", choices=LEVELS)
+    parser.add_argument("--log-json", action=argparse.BooleanOptionalAction, default=None,
+                        help="JSON log lines (default: JSON unless stdout is a TTY)")
 
 
 def configure_logging(level: str = "info", force_json: bool | None = None, *,

@@ -13,7 +13,7 @@ import sys
 
 from daemon import __version__
 from daemon.config import Config, ConfigError, load_config
-from daemon.service.logs import LEVELS, configure_logging
+from daemon.service.logs import add_log_arguments, configure_logging
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -27,9 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     what.add_argument("--config", metavar="FILE", help="run the daemon with this TOML config")
     what.add_argument("--check-config", metavar="FILE",
                       help="validate this TOML config and exit (0 ok, 2 errors)")
-    parser.add_argument("--log-level", default="info", choices=LEVELS)
-    parser.add_argument("--log-json", action=argparse.BooleanOptionalAction, default=None,
-                        help="JSON log lines (default: JSON unless stdout is a TTY)")
+    add_log_arguments(parser)
     return parser
 
 

@@ -128,13 +128,18 @@ def _status_line(line: bytes) -> tuple[str, int, str]:
     return match.group(1), int(match.group(2)), (match.group(3) or "").strip()
 
 
-def parse_head(buffer: bytes) -> tuple[ResponseHead, int] | None:
+def parse_head(buffer: bytes, *, final: bool = False) -> tuple[ResponseHead, int] | None:
     """The response head at the start of ``buffer`` and its length in bytes, or None while
-    it is incomplete.  An NTRIP 1 ``ICY 200 OK`` may be followed directly by the stream
+    it is incomplete.  ``final``: the caster closed the connection, so whatever is there is
+    all of it (RTKLIB answers a refused login with the status line alone and closes).
+
+    An NTRIP 1 ``ICY 200 OK`` may be followed directly by the stream
     (RTKLIB's caster sends exactly that line): header lines are read after it only while
     the next byte starts one, so the head ends at the first byte that cannot (RTCM3's 0xD3)
     and is decided once that byte is there."""
     first = _LINE_END.search(buffer)
+    if first is None and final and buffer:
+        raise NtripProtocolError(f"connection closed within the status line {_shown(buffer)}")
     if first is None:
         if len(buffer) > MAX_HEAD_BYTES:
             raise NtripProtocolError(f"no line end in the first {MAX_HEAD_BYTES} bytes")
@@ -145,12 +150,17 @@ def parse_head(buffer: bytes) -> tuple[ResponseHead, int] | None:
     while True:
         if pos > MAX_HEAD_BYTES:
             raise NtripProtocolError(f"response head longer than {MAX_HEAD_BYTES} bytes")
+        if final and pos >= len(buffer):
+            return ResponseHead(protocol, code, reason, headers), pos
         if protocol == "ICY":
             if pos >= len(buffer):
                 return None  # the stream or header lines: decided by the next byte
             if buffer[pos] not in b"\r\n" and not buffer[pos:pos + 1].isalpha():
                 return ResponseHead(protocol, code, reason, headers), pos
         end = _LINE_END.search(buffer, pos)
+        if end is None and final:
+            raise NtripProtocolError(f"connection closed within a header line "
+                                     f"{_shown(buffer[pos:])}")
         if end is None:
             if len(buffer) > MAX_HEAD_BYTES:
                 raise NtripProtocolError(f"response head longer than {MAX_HEAD_BYTES} bytes")
@@ -198,12 +208,13 @@ class Dechunker:
                 if self._left:
                     return bytes(out)
                 self._stage = "crlf"
+            if self._stage == "crlf" and len(self._buf) >= 2 and self._buf[:2] != b"\r\n":
+                raise NtripProtocolError(f"chunk not followed by CRLF: "
+                                         f"{_shown(bytes(self._buf))}")
             line = self._line()
             if line is None:
                 return bytes(out)
-            if self._stage == "crlf":
-                if line:
-                    raise NtripProtocolError(f"chunk not followed by CRLF: {_shown(line)}")
+            if self._stage == "crlf":  # (an empty line: anything else was refused above)
                 self._stage = "size"
             elif self._stage == "size":
                 self._left = self._size(line)

@@ -18,6 +18,7 @@ plausible, not a solution a receiver could use: the stream is for transport test
 from __future__ import annotations
 
 import random
+import typing
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
@@ -73,10 +74,10 @@ class _Packer:
     def walk(self, definition: Mapping[str, object]) -> None:
         for name, spec in definition.items():
             if name.endswith(GROUP):
-                self.group(spec)  # type: ignore[arg-type]
-            elif name.endswith(ALT):
-                (field, wanted), sub = spec  # type: ignore[misc]
-                if self.value(field) == wanted:
+                self.group(typing.cast(tuple[str | int, Mapping[str, object]], spec))
+            elif name.endswith(ALT):  # ((field, value), group): the group if field == value
+                condition, sub = typing.cast(tuple[tuple[str, int], Mapping[str, object]], spec)
+                if self.value(condition[0]) == condition[1]:
                     self.walk(sub)
             else:
                 self.field(name)
