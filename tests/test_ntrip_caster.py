@@ -10,11 +10,13 @@ only where it is missing and CI is unset.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
 from ntrip_rig import STR2STR, delivered_exactly, gga, rig, wait_for
 
+from drivers.gnss.corrections import STALE_AFTER_S, read_state
 from drivers.gnss.framer import NmeaFramer
 from hil.plant.rtcm import parse_all
 
@@ -57,6 +59,9 @@ def test_gnssserver_stream_reaches_the_receiver_byte_exact(tmp_path: Path, versi
         assert state["gga_sent"] == 0  # gnssserver's STR record does not ask for NMEA
         streaming = client.event("ntrip_streaming")
         assert streaming is not None and streaming["caster"].endswith("/pygnssutils")
+        shown = read_state(str(client.state_file), time.monotonic())  # what mowerd shows
+        assert shown["state"] == "streaming" and shown["age_s"] is not None
+        assert shown["status_age_s"] < STALE_AFTER_S
     assert client.proc is not None and client.proc.returncode == 0
     assert "Traceback" not in client.err.read_text()
 

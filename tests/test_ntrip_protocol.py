@@ -295,7 +295,7 @@ def _state(**changes: object) -> CorrectionState:
                 ntrip_version="2.0", since=10.0, published=20.0, last_rtcm=19.5,
                 rtcm_frames=5, rtcm_bytes=700, rtcm_bad_crc=0, connects=1, gga_sent=2,
                 gga_source="receiver", receiver_port="/dev/ttyUSB1", receiver_connected=True,
-                retry_in_s=None, pid=1)
+                receiver_write_timeouts=0, retry_in_s=None, pid=1)
     return CorrectionState(**{**base, **changes})  # type: ignore[arg-type]
 
 
@@ -353,3 +353,59 @@ def test_encoded_fields_read_back() -> None:
     assert msg.DF003 == 77 and abs(msg.DF025 + 1234.5678) < 1e-9
     with pytest.raises(ValueError, match="does not fit"):
         encode(1005, {"DF003": 1 << 12})
+
+
+# --------------------------------------------------------------------------- the unit
+
+
+def _unit(name: str) -> dict[str, list[str]]:
+    keys: dict[str, list[str]] = {}
+    for line in (Path(__file__).resolve().parents[1] / "systemd" / name).read_text().splitlines():
+        if "=" in line and not line.startswith("#"):
+            key, _, value = line.partition("=")
+            keys.setdefault(key, []).append(value)
+    return keys
+
+
+def test_the_unit_agrees_with_the_configs_and_allows_only_what_it_needs() -> None:
+    from daemon.config import GnssConfig
+    from daemon.ntrip.config import NtripConfig
+    from daemon.ntrip.main import EXIT_CONFIG
+
+    unit = _unit("mowerd-ntrip.service")
+    cfg = NtripConfig()
+    name, _, source = unit["LoadCredential"][0].partition(":")
+    assert name == cfg.caster.credentials_file and source == "/etc/mowerd/ntrip-credentials"
+    state_dir = Path(cfg.status.state_file).parent
+    assert state_dir == Path("/run") / unit["RuntimeDirectory"][0]
+    assert GnssConfig().corrections_state_file == cfg.status.state_file
+    assert unit["RuntimeDirectoryMode"] == ["0755"] and unit["UMask"] == ["0022"]
+    assert unit["RestartPreventExitStatus"] == [str(EXIT_CONFIG)]
+    assert unit["RestrictAddressFamilies"][0].split() == ["AF_INET", "AF_INET6", "AF_UNIX"]
+    assert unit["SocketBindDeny"] == ["any"] and unit["CapabilityBoundingSet"] == [""]
+    assert unit["DynamicUser"] == ["yes"] and unit["NoNewPrivileges"] == ["yes"]
+    assert unit["ExecStart"][0].split() == ["/opt/mowerd/bin/mowerd-ntrip", "--config",
+                                            "/etc/mowerd/ntrip.toml"]
+    mowerd = _unit("mowerd.service")  # and mowerd's own unit still has no IP
+    assert mowerd["IPAddressDeny"] == ["any"]
+    assert "AF_INET" not in mowerd["RestrictAddressFamilies"][0]
+
+
+def test_the_shipped_example_config_is_valid(capsys: pytest.CaptureFixture[str]) -> None:
+    from daemon.ntrip.main import main
+
+    example = Path(__file__).resolve().parents[1] / "daemon" / "examples" / "ntrip.toml"
+    assert main(["--check-config", str(example)]) == 0
+
+
+def test_config_errors_name_the_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from daemon.ntrip.main import main
+
+    bad = tmp_path / "ntrip.toml"
+    bad.write_text('[caster]\nversion = "3.0"\nport = 0\n[gga]\nfixed_lat_deg = 52.0\n')
+    assert main(["--check-config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "caster.version" in err and "caster.port" in err
+    bad.write_text('[gga]\nfixed_lat_deg = 52.0\n')
+    assert main(["--check-config", str(bad)]) == 2
+    assert "give both or neither" in capsys.readouterr().err

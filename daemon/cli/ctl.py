@@ -122,6 +122,8 @@ def format_status(reply: dict[str, Any]) -> str:
         if reply.get("fix_lat_lon"):
             fix += ", {:.7f} {:.7f}".format(*reply["fix_lat_lon"])
         rows.append(("fix", fix))
+    if reply.get("corrections"):
+        rows.append(("corrections", format_corrections(reply["corrections"])))
     pose = reply.get("pose")
     if "pose" in reply:
         rows.append(("pose", "none (not valid)" if pose is None else
@@ -156,6 +158,26 @@ def format_status(reply: dict[str, Any]) -> str:
                      f"degraded: {telemetry.get('degraded_reason')}"))
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {text}" for name, text in rows)
+
+
+def format_corrections(c: dict[str, Any]) -> str:
+    """mowerd-ntrip's state in one line (``status.corrections``, drivers.gnss.corrections)."""
+    state = c.get("state")
+    if state == "absent":
+        return f"no NTRIP client state ({c.get('file')}: is mowerd-ntrip running?)"
+    if state == "unreadable":
+        return f"NTRIP client state unreadable: {c.get('error')}"
+    if state == "stale":
+        return (f"NTRIP client silent for {c.get('status_age_s', 0):.0f} s (is mowerd-ntrip "
+                f"running?), last RTCM {_age(c.get('age_s'))}")
+    text = f"{state} {c.get('caster')}"
+    if state == "waiting":
+        text += f" ({c.get('reason')}, retry in {c.get('retry_in_s') or 0:.0f} s)"
+    return text + f", last RTCM {_age(c.get('age_s'))}"
+
+
+def _age(age_s: float | None) -> str:
+    return "never" if age_s is None else f"{age_s:.1f} s ago"
 
 
 def _run_simple(args: argparse.Namespace) -> int:

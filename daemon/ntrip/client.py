@@ -478,6 +478,7 @@ class NtripClient:
             rtcm_bad_crc=c.rtcm_bad_crc, connects=self.connects, gga_sent=self.gga_sent,
             gga_source=self.gga_source, receiver_port=self.cfg.receiver.port,
             receiver_connected=self.receiver.connected,
+            receiver_write_timeouts=self.receiver.write_timeouts,
             retry_in_s=(round(max(0.0, self.retry_at - now), 3) if self.state == "waiting"
                         else None), pid=os.getpid())
 

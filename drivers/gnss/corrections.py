@@ -49,6 +49,7 @@ class CorrectionState:
     gga_source: str | None  # "receiver", "fixed" or None (nothing to send yet / not sent)
     receiver_port: str
     receiver_connected: bool
+    receiver_write_timeouts: int  # RTCM writes dropped because the port did not take them
     retry_in_s: float | None  # while waiting: the back-off before the next attempt
     pid: int
 
@@ -131,4 +132,5 @@ def read_state(path: str, now: float) -> dict[str, Any]:
             "rtcm_bad_crc": st.rtcm_bad_crc, "connects": st.connects,
             "gga_sent": st.gga_sent, "gga_source": st.gga_source,
             "receiver_port": st.receiver_port, "receiver_connected": st.receiver_connected,
+            "receiver_write_timeouts": st.receiver_write_timeouts,
             "retry_in_s": st.retry_in_s, "pid": st.pid}
