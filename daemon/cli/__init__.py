@@ -27,6 +27,7 @@ from daemon import __version__
 # in the order `mowerctl --help` lists them.
 COMMANDS: dict[str, str] = {
     "gnss": "gnss",
+    "receiver": "receiver",
     "plan": "plan",
     "sim": "sim",
     "status": "ctl",
