@@ -15,10 +15,11 @@ from hypothesis import strategies as st
 
 import daemon.service
 from daemon import config_docs
-from daemon.config import ConfigError, describe, load_config
+from daemon.config import Config, ConfigError, describe, load_config
 from daemon.service.main import main
 
-EXAMPLES = sorted(config_docs.EXAMPLES_DIR.glob("*.toml"))
+EXAMPLES = sorted(p for p in config_docs.EXAMPLES_DIR.glob("*.toml")  # mowerd's; ntrip.toml
+                  if config_docs.EXAMPLES[p.name].config is Config)  # is mowerd-ntrip's
 KEYS = [key for key, *_ in describe()]
 
 

@@ -392,10 +392,17 @@ def test_the_unit_agrees_with_the_configs_and_allows_only_what_it_needs() -> Non
 
 
 def test_the_shipped_example_config_is_valid(capsys: pytest.CaptureFixture[str]) -> None:
+    from daemon.config import describe
+    from daemon.ntrip.config import NtripConfig
     from daemon.ntrip.main import main
 
     example = Path(__file__).resolve().parents[1] / "daemon" / "examples" / "ntrip.toml"
     assert main(["--check-config", str(example)]) == 0
+    lines = example.read_text().splitlines()
+    keys = [ln.split(" = ")[0] for ln in lines if " = " in ln and not ln.startswith("#")]
+    assert len(keys) == len(describe(NtripConfig))  # every key, each under its comment
+    assert all(lines[i - 1].startswith("# ") for i, ln in enumerate(lines)
+               if " = " in ln and not ln.startswith("#"))
 
 
 def test_config_errors_name_the_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
