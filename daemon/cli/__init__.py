@@ -42,6 +42,7 @@ COMMANDS: dict[str, str] = {
     "export": "export",
     "report": "report",
     "replay": "replay",
+    "bench": "bench",
 }
 EXIT_OS_ERROR = 2
 EXIT_INTERNAL = 70  # sysexits.h EX_SOFTWARE
