@@ -80,6 +80,7 @@ class RtcmSource:
         self.accepted = 0
         self.lock = threading.Lock()
         self.stop = threading.Event()
+        self.paused = threading.Event()  # set: the base station sends nothing
         self.threads = [threading.Thread(target=f, daemon=True)
                         for f in (self._accept, self._feed)]
         for t in self.threads:
@@ -102,6 +103,8 @@ class RtcmSource:
     def _feed(self) -> None:
         chunks = station_stream(100_000)
         while not self.stop.wait(self.period_s):
+            if self.paused.is_set():
+                continue
             chunk = next(chunks)
             with self.lock:
                 offset = 0

@@ -121,6 +121,20 @@ def test_reconnects_after_the_caster_restarts(tmp_path: Path, kind: str) -> None
     assert "Traceback" not in client.err.read_text() + client.out.read_text()
 
 
+@needs_str2str
+def test_a_silent_stream_is_reconnected(tmp_path: Path) -> None:
+    with rig(tmp_path, "str2str", version="1.0") as (source, _caster, receiver, client):
+        wait_for("frames", lambda: _frames(receiver.snapshot()) >= 10, log=client.log)
+        source.paused.set()  # the caster stays up, its base station goes quiet
+        event = wait_for("ntrip_no_data", lambda: client.event("ntrip_no_data"), log=client.log)
+        assert "no data from the caster for 5 s" in event["error"]
+        source.paused.clear()
+        before = len(receiver.snapshot())
+        wait_for("streaming again", lambda: client.state().get("connects", 0) >= 2
+                 and _frames(receiver.snapshot()[before:]) >= 10, log=client.log)
+        assert delivered_exactly(source, receiver.snapshot()[before:])
+
+
 @pytest.mark.parametrize(("kind", "version"), [
     ("gnssserver", "1.0"), ("gnssserver", "2.0"),
     pytest.param("str2str", "1.0", marks=needs_str2str)])

@@ -262,7 +262,11 @@ class NtripClient:
                                f"{self.cfg.caster.port} failed: {os.strerror(err)}")
             self.selector.modify(s.sock, selectors.EVENT_READ)
             s.stage = "head"
-            self._send(s, self._request(s.purpose))
+            request, with_gga = self._request(s.purpose)
+            self._send(s, request)
+            # no position to send yet: the first one goes as soon as there is one (a VRS
+            # caster may hold its answer until then)
+            s.next_gga_at = now + self.cfg.gga.interval_s if with_gga else now
             return
         try:
             data = s.sock.recv(READ_BYTES)
@@ -288,16 +292,17 @@ class NtripClient:
             self._on_head(s, head, now)
         self._on_body(s, data, now)
 
-    def _request(self, purpose: str) -> bytes:
+    def _request(self, purpose: str) -> tuple[bytes, bool]:
+        """The request for ``purpose``, and whether it carries a GGA."""
         c, cred = self.cfg.caster, self.credentials
         if purpose == "table":
             return ntrip.request(c.host, c.port, "", version=c.version, agent=AGENT,
-                                 user=cred.user, password=cred.password)
+                                 user=cred.user, password=cred.password), False
         gga = self._gga() if self.gga_wanted else None
         if gga is not None:
             self.gga_sent += 1
         return ntrip.request(c.host, c.port, c.mountpoint, version=c.version, agent=AGENT,
-                             user=cred.user, password=cred.password, gga=gga)
+                             user=cred.user, password=cred.password, gga=gga), gga is not None
 
     def _on_head(self, s: _Session, head: ntrip.ResponseHead, now: float) -> None:
         s.head, s.stage = head, "body"
@@ -310,7 +315,6 @@ class NtripClient:
                            wait_s=self.cfg.caster.backoff_max_s)
         if s.purpose == "stream" and head.code == 200 and head.is_stream:
             self.connects += 1
-            s.next_gga_at = now + self.cfg.gga.interval_s
             self._set_state("streaming", None)
             self.log.info("ntrip_streaming", caster=self.caster, status=status,
                           protocol=head.protocol, chunked=head.chunked, gga=self.gga_wanted)
@@ -389,7 +393,7 @@ class NtripClient:
                            f"no {what} from {c.host}:{c.port} within {c.connect_timeout_s:g} s")
         if s.stage == "body" and now - s.last_byte_at >= c.data_timeout_s:
             raise _StreamError("no_data", f"no data from the caster for {c.data_timeout_s:g} s")
-        if s.stage == "body" and s.purpose == "stream" and self.gga_wanted and \
+        if s.stage != "connect" and s.purpose == "stream" and self.gga_wanted and \
                 now >= s.next_gga_at:
             s.next_gga_at = now + self.cfg.gga.interval_s
             gga = self._gga()
