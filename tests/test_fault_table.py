@@ -8,6 +8,7 @@ import pytest
 from test_safety_rules import NOW, RULES, healthy, warmed
 
 from daemon import config_docs
+from daemon.config import Config
 from daemon.core.modes import StateMachine
 from daemon.core.safety import FAULT_TABLE, FAULTS, ResetRule, SafetyAction
 from drivers.freshness import LinkStatus
@@ -19,6 +20,12 @@ def test_every_fault_code_has_exactly_one_row() -> None:
     codes = [row.code for row in FAULT_TABLE]
     assert sorted(codes) == sorted(FaultCode) and len(codes) == len(set(codes))
     assert all(row.condition and row.reaction for row in FAULT_TABLE)
+
+
+def test_an_estop_always_latches_and_no_fault_does_nothing() -> None:
+    assert all(row.latches for row in FAULT_TABLE if row.action is SafetyAction.ESTOP)
+    none = FAULTS[FaultCode.NONE]
+    assert none.action is SafetyAction.NONE and not none.latches and none.reaction == "-"
 
 
 def test_reserved_codes_have_their_rows() -> None:
@@ -38,6 +45,29 @@ def test_a_changed_row_changes_the_reaction(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setitem(FAULTS, FaultCode.IMU_TIMEOUT, row)
     v = warmed().evaluate(healthy(imu=LinkStatus.STALE), NOW)
     assert v.action is SafetyAction.ESTOP and v.fault is None
+
+
+def _change_row(monkeypatch: pytest.MonkeyPatch, code: FaultCode, **change: object) -> None:
+    monkeypatch.setitem(FAULTS, code, dataclasses.replace(FAULTS[code], **change))
+
+
+def test_a_row_that_does_not_latch_stops_only_while_present(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    _change_row(monkeypatch, FaultCode.IMU_CRC, latches=False)
+    sup = warmed()
+    v = sup.evaluate(healthy(imu=LinkStatus.CRC), NOW)
+    assert v.action is SafetyAction.STOP and v.active == (FaultCode.IMU_CRC,) and v.fault is None
+    assert "while present, not latched" in FAULTS[FaultCode.IMU_CRC].reaction
+    v = sup.evaluate(healthy(imu=LinkStatus.CRC, gnss_jump_streak=3), NOW)
+    assert v.fault is FaultCode.GNSS_JUMP  # the first that latches
+
+
+def test_a_row_that_creeps_caps_the_speed(monkeypatch: pytest.MonkeyPatch) -> None:
+    _change_row(monkeypatch, FaultCode.GNSS_STALE, action=SafetyAction.CREEP, latches=False)
+    v = warmed().evaluate(healthy(gnss_stale="UTC time repeating"), NOW)
+    assert v.action is SafetyAction.CREEP and v.fault is None
+    assert v.speed_limit_mps == Config().rtk.creep_speed_mps
+    assert v.reasons == ("UTC time repeating",) and not v.ready
 
 
 def test_reset_wording_follows_the_reset_rule() -> None:
