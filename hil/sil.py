@@ -23,6 +23,7 @@ import can
 import numpy as np
 import structlog
 
+from daemon.commands import OperatorCommand
 from daemon.config import Config
 from daemon.core.guidance import PathTracker, PoseInput, wrap_angle
 from daemon.core.loop import GuidanceCore, TickObserver
@@ -245,7 +246,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             pty.write(b"".join(sentence for _t, sentence in out.nmea))
 
         if not started and now >= next_start:
-            started = core.request("start", now, peer="sil")["ok"]
+            started = core.request(OperatorCommand.START, now, peer="sil")["ok"]
             next_start = now + START_RETRY_S
         core.overrun_streak = rk.overrun_streak  # as of the end of the previous iteration
         core.step(now)

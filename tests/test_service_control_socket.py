@@ -13,9 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from daemon.commands import OperatorCommand
 from daemon.paths.codec import upload_bytes
 from daemon.service.control_socket import (
-    COMMANDS,
     ControlClientError,
     ControlServer,
     PeerCred,
@@ -205,7 +205,7 @@ def test_garbage_lines_each_get_one_reply_and_never_break_the_server(server, gar
         reply = conn.read()
         assert isinstance(reply["ok"], bool)
         if reply["ok"]:
-            assert json.loads(line)["cmd"] in COMMANDS
+            assert json.loads(line)["cmd"] in tuple(OperatorCommand)
         else:
             assert reply["error"]
     assert conn.ask(b'{"cmd":"status"}\n') == {"ok": True, "cmd": "status"}

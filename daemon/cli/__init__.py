@@ -22,6 +22,7 @@ import sys
 from typing import Any
 
 from daemon import __version__
+from daemon.commands import OperatorCommand
 
 # command name -> module under daemon.cli (one module may serve several commands),
 # in the order `mowerctl --help` lists them.
@@ -29,15 +30,7 @@ COMMANDS: dict[str, str] = {
     "gnss": "gnss",
     "plan": "plan",
     "sim": "sim",
-    "status": "ctl",
-    "paths": "ctl",
-    "upload": "ctl",
-    "select": "ctl",
-    "start": "ctl",
-    "pause": "ctl",
-    "resume": "ctl",
-    "stop": "ctl",
-    "reset": "ctl",
+    **{command.value: "ctl" for command in OperatorCommand},  # the daemon's, one each
     "export": "export",
     "report": "report",
     "replay": "replay",

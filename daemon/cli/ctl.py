@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from daemon.commands import OperatorCommand
 from daemon.config import Config, ConfigError, load_config
 from daemon.paths.codec import PathFileError
 from daemon.paths.store import path_validator
@@ -26,14 +27,15 @@ from drivers.values import FIX_QUALITY_NAMES
 
 EXIT_REFUSED, EXIT_LOCAL, EXIT_UNREACHABLE = 1, 2, 3
 
-_SIMPLE = {
-    "status": "show the daemon's state, faults, fix and active path",
-    "paths": "list the stored paths and the active one",
-    "start": "start following the active path (from IDLE/ARMED/FINISHED)",
-    "pause": "controlled stop, keep the progress along the path",
-    "resume": "continue a paused run",
-    "stop": "controlled stop, end the run",
-    "reset": "clear latched faults (the cause must be gone)",
+Op = OperatorCommand
+_SIMPLE = {  # the commands without arguments; upload and select have parsers of their own
+    Op.STATUS: "show the daemon's state, faults, fix and active path",
+    Op.PATHS: "list the stored paths and the active one",
+    Op.START: "start following the active path (from IDLE/ARMED/FINISHED)",
+    Op.PAUSE: "controlled stop, keep the progress along the path",
+    Op.RESUME: "continue a paused run",
+    Op.STOP: "controlled stop, end the run",
+    Op.RESET: "clear latched faults (the cause must be gone)",
 }
 
 
@@ -46,18 +48,18 @@ def add_parser(subparsers: Any) -> None:
                         help="mowerd.toml for the socket path and the upload limits")
     common.add_argument("--timeout", type=float, default=30.0, metavar="S",
                         help="seconds to wait for the reply (default 30)")
-    for name, help_text in _SIMPLE.items():
-        p = subparsers.add_parser(name, help=help_text, parents=[common])
-        p.set_defaults(func=_run_simple, ctl_command=name)
-    status = subparsers.choices["status"]
+    for command, help_text in _SIMPLE.items():
+        p = subparsers.add_parser(command.value, help=help_text, parents=[common])
+        p.set_defaults(func=_run_simple, ctl_command=command)
+    status = subparsers.choices[Op.STATUS]
     status.add_argument("--json", action="store_true",
                         help="print the daemon's whole reply as JSON instead of the summary")
-    upload = subparsers.add_parser("upload", parents=[common],
+    upload = subparsers.add_parser(Op.UPLOAD.value, parents=[common],
                                    help="validate a path file here, then store it on the mower")
     upload.add_argument("file", metavar="FILE", help="path file (mowerctl plan output)")
     upload.add_argument("--select", action="store_true", help="also make it the active path")
     upload.set_defaults(func=_run_upload)
-    select = subparsers.add_parser("select", parents=[common],
+    select = subparsers.add_parser(Op.SELECT.value, parents=[common],
                                    help="make a stored path (by id) the active one")
     select.add_argument("path_id", metavar="ID",
                         help="the path's id (16 hex digits) as 'mowerctl paths' and 'upload' "
@@ -162,7 +164,7 @@ def _run_simple(args: argparse.Namespace) -> int:
     config = _config(args)
     if config is None:
         return EXIT_LOCAL
-    summary = args.ctl_command == "status" and not args.json
+    summary = args.ctl_command is Op.STATUS and not args.json
     return _ask(args, config, {"cmd": args.ctl_command}, format_status if summary else None)
 
 
@@ -170,7 +172,7 @@ def _run_select(args: argparse.Namespace) -> int:
     config = _config(args)
     if config is None:
         return EXIT_LOCAL
-    return _ask(args, config, {"cmd": "select", "path_id": args.path_id})
+    return _ask(args, config, {"cmd": Op.SELECT, "path_id": args.path_id})
 
 
 def _run_upload(args: argparse.Namespace) -> int:
@@ -192,6 +194,6 @@ def _run_upload(args: argparse.Namespace) -> int:
     except PathFileError as exc:
         print(f"mowerctl: {args.file}: not a valid path file: {exc.reason}", file=sys.stderr)
         return EXIT_LOCAL
-    request = {"cmd": "upload", "data_b64": base64.b64encode(data).decode("ascii"),
+    request = {"cmd": Op.UPLOAD, "data_b64": base64.b64encode(data).decode("ascii"),
                "select": args.select}
     return _ask(args, config, request)

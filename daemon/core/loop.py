@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import can
 import structlog
 
+from daemon.commands import LOOP_COMMANDS, OperatorCommand, parse_command
 from daemon.config import Config
 from daemon.core.command import ESTOPPED, STOPPED, creep_limit, stop_step
 from daemon.core.control import (
@@ -64,6 +65,7 @@ from drivers.values import (
 )
 
 S = MachineState
+Op = OperatorCommand
 STATUS_PERIOD_S = 0.1  # MOWERD_STATUS and IMPLEMENT_CMD: 10 Hz (GenMsgCycleTime 100 ms)
 
 
@@ -173,34 +175,36 @@ class GuidanceCore:
 
     # ------------------------------------------------------------------ operator
 
-    def request(self, cmd: str, now: float, peer: str = "") -> dict[str, Any]:
-        """Operator command (control socket, REMOTE_CMD, SIL): start|pause|resume|stop|reset."""
+    def request(self, cmd: OperatorCommand, now: float, peer: str = "") -> dict[str, Any]:
+        """Operator command (control socket, SIL, replay): one of :data:`LOOP_COMMANDS`."""
         self.counters.operator_requests += 1
+        try:
+            cmd = parse_command(cmd, LOOP_COMMANDS)
+        except ValueError as exc:
+            return {"ok": False, "error": str(exc)}
         outcome: Outcome
-        if cmd == "stop":  # first, and without any evaluation that could hold it up
+        if cmd is Op.STOP:  # first, and without any evaluation that could hold it up
             outcome = self.sm.stop()
-        elif cmd == "start":
+        elif cmd is Op.START:
             outcome = self.sm.start(self.path is not None,
                                     self._evaluate(now, commit=False).active,
                                     self._start_problems())
             if outcome.accepted and self.path is not None:
                 self.tracker = PathTracker.for_prepared(self.path)
                 self.controller.reset()
-        elif cmd == "pause":
+        elif cmd is Op.PAUSE:
             outcome = self.sm.pause()
-        elif cmd == "resume":
+        elif cmd is Op.RESUME:
             verdict = self._evaluate(now, commit=False)
             outcome = self.sm.resume(verdict.ready, "; ".join(verdict.reasons) or "not ready")
-        elif cmd == "reset":
+        else:  # Op.RESET
             # decided on the links as the reset's acknowledgement would leave them; a refused
             # reset changes nothing (no latch acknowledged, no bus fault cleared)
             outcome = self.sm.reset(self._evaluate(now, commit=False, acknowledged=True).active)
             if outcome.accepted:
                 self.inputs.acknowledge()
                 self.bus.clear_fault()
-        else:
-            return {"ok": False, "error": f"unknown command {cmd!r}"}
-        self._record(outcome, now, source=peer or "operator", command=cmd)
+        self._record(outcome, now, source=peer or "operator", command=cmd.value)
         if outcome.accepted:
             return {"ok": True, "state": self.sm.state.name, "reason": outcome.reason}
         self.counters.refusals += 1
@@ -262,11 +266,12 @@ class GuidanceCore:
             self._estop_pulse = remote.estop
             if remote.pause:  # pause wins over a resume in the same period
                 if self.sm.state is S.FOLLOWING:
-                    self._record(self.sm.pause(), now, source="remote", command="pause")
+                    self._record(self.sm.pause(), now, source="remote",
+                                 command=Op.PAUSE.value)
             elif remote.resume and self.sm.state is S.PAUSED:
                 v = self._evaluate(now, commit=False)
                 self._record(self.sm.resume(v.ready, "; ".join(v.reasons) or "not ready"), now,
-                             source="remote", command="resume")
+                             source="remote", command=Op.RESUME.value)
 
         self.estimator.predict(now, self.inputs.feedback, self.inputs.latest_imu)
         for rec in self.gnss.poll(now):

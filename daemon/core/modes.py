@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Collection
 from dataclasses import dataclass
 
+from daemon.commands import OperatorCommand as Op
 from daemon.core.safety import FAULTS, ResetRule, SafetyAction, SafetyVerdict
 from drivers.values import FaultCode, MachineState
 
@@ -51,7 +52,7 @@ class Transition:
 @dataclass(frozen=True, slots=True)
 class Refusal:
     state: MachineState
-    event: str
+    event: str  # an operator command's value (OperatorCommand) or a loop event ("engage", ...)
     reason: str  # e.g. "start refused: no active path"
 
     @property
@@ -95,7 +96,7 @@ class StateMachine:
         return t
 
     def _refuse(self, event: str, why: str) -> Refusal:
-        return Refusal(self._state, event, f"{event} refused: {why}")
+        return Refusal(self._state, str(event), f"{event} refused: {why}")
 
     def _follow(self, event: str, src: MachineState, ready: bool, why_not: str,
                 reason: str) -> Outcome:
@@ -112,40 +113,40 @@ class StateMachine:
         """Operator start: IDLE/FINISHED with an active path, no fault condition and a pose
         fit to engage (``unfit`` lists why not: distance, heading) -> ARMED."""
         if self._state not in (S.IDLE, S.FINISHED):
-            return self._refuse("start", f"state {self._state.name}")
+            return self._refuse(Op.START, f"state {self._state.name}")
         if not has_path:
-            return self._refuse("start", "no active path")
+            return self._refuse(Op.START, "no active path")
         if active:
-            return self._refuse("start", f"{_names(active)} active")
+            return self._refuse(Op.START, f"{_names(active)} active")
         if unfit:
-            return self._refuse("start", "; ".join(unfit))
+            return self._refuse(Op.START, "; ".join(unfit))
         return self._go(S.ARMED, "operator start")
 
     def pause(self) -> Outcome:
         if self._state is not S.FOLLOWING:
-            return self._refuse("pause", f"state {self._state.name}")
+            return self._refuse(Op.PAUSE, f"state {self._state.name}")
         return self._go(S.PAUSED, "operator pause")
 
     def resume(self, ready: bool, why_not: str = "inputs not ready") -> Outcome:
         """PAUSED -> FOLLOWING, only when the supervisor reports the inputs ready."""
-        return self._follow("resume", S.PAUSED, ready, why_not, "operator resume")
+        return self._follow(Op.RESUME, S.PAUSED, ready, why_not, "operator resume")
 
     def stop(self) -> Outcome:
         """Operator stop: end the run with a controlled stop, back to IDLE."""
         if self._state not in STOP_STATES:
             hint = " (use reset)" if self._state in (S.FAULT, S.ESTOP) else ""
-            return self._refuse("stop", f"state {self._state.name}{hint}")
+            return self._refuse(Op.STOP, f"state {self._state.name}{hint}")
         return self._go(S.IDLE, "operator stop")
 
     def reset(self, active: Collection[FaultCode]) -> Outcome:
         """FAULT/ESTOP -> IDLE, refused while the latched cause is still present in ``active``."""
         if self._state not in (S.FAULT, S.ESTOP):
-            return self._refuse("reset", f"state {self._state.name}")
+            return self._refuse(Op.RESET, f"state {self._state.name}")
         cause = self._fault if self._state is S.FAULT else FaultCode.ESTOP
         assert cause is not None, "FAULT is only entered with a fault code"
         if cause in active:
             released = FAULTS[cause].reset is ResetRule.ESTOP_RELEASED
-            return self._refuse("reset", "e-stop still engaged" if released
+            return self._refuse(Op.RESET, "e-stop still engaged" if released
                                 else f"{cause.name} persists")
         return self._go(S.IDLE, f"operator reset of {cause.name}")
 

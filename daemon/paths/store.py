@@ -34,6 +34,7 @@ import numpy as np
 import pymap3d
 
 from daemon.atomicfile import TMP_PREFIX, atomic_write
+from daemon.commands import PATH_COMMANDS, OperatorCommand, expected
 from daemon.config import Config, FilesConfig
 from daemon.paths.codec import ID_LENGTH, PathFileError, content_id, load_path, upload_bytes
 from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
@@ -248,7 +249,7 @@ class PathStore:
             raise PathRefusedError(f"path file is {len(data)} bytes, the limit is"
                                    f" {self._max_bytes} (files.max_upload_bytes)")
         if activate:
-            self._check_state(state, "select")  # before parsing: refused anyway
+            self._check_state(state, OperatorCommand.SELECT)  # before parsing: refused anyway
         try:
             path = self._validate(data)
         except PathFileError as exc:
@@ -276,7 +277,7 @@ class PathStore:
 
         The active record changes only by :meth:`commit_active`, once the loop took it.
         """
-        self._check_state(state, "select")
+        self._check_state(state, OperatorCommand.SELECT)
         path = self.load(path_id)
         self._check_origin(path, fix_lat_lon)
         return self._summaries[path_id], path
@@ -420,11 +421,11 @@ def path_request(
     """
     cmd = request.get("cmd")
     try:
-        if cmd == "paths":
+        if cmd == OperatorCommand.PATHS:
             paths, problems = store.listing()
             return {"ok": True, "active": following, "problems": problems,
                     "paths": [summary_json(p, following) for p in paths]}
-        if cmd == "upload":
+        if cmd == OperatorCommand.UPLOAD:
             try:
                 data = upload_bytes(request)
             except ValueError as exc:
@@ -446,7 +447,7 @@ def path_request(
                 return activation.refusal("deadline passed before the path could be handed"
                                           " to the loop")
             return activation
-        if cmd == "select":
+        if cmd == OperatorCommand.SELECT:
             wanted = request.get("path_id")
             if not isinstance(wanted, str):
                 raise PathRefusedError("select: 'path_id' must be a string")
@@ -460,7 +461,8 @@ def path_request(
         return {"ok": False, "error": exc.reason}
     except OSError as exc:  # full or read-only state directory
         return {"ok": False, "error": f"path store: {exc.strerror or exc}"}
-    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}
+    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}; "
+                                  f"{expected(PATH_COMMANDS)}"}
 
 
 def serve_path_request(

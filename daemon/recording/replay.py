@@ -29,6 +29,7 @@ from typing import Any
 import can
 import structlog
 
+from daemon.commands import OperatorCommand
 from daemon.config import Config
 from daemon.core.loop import GuidanceCore
 from daemon.core.metrics import xte_stats
@@ -42,6 +43,7 @@ from drivers.recording import MAGIC, RecordingError, can_files, gnss_files, iter
 from drivers.values import DriveMode, FaultCode, GnssRecord, MachineState
 
 S = MachineState
+Op = OperatorCommand
 OWN_FRAMES = ("TRACK_CMD", "MOWERD_STATUS", "IMPLEMENT_CMD")
 ALIGN_TOLERANCE_S = 1e-3  # a recorded item belongs to the tick it is stamped with (+- rounding)
 GRID_TOLERANCE_S = 5e-6  # recording time keeps ~0.25 µs at epoch magnitude, .log 1 µs
@@ -311,16 +313,16 @@ class OperatorInference:
         self._in_run = False
 
     def requests(self, now: float, track_modes: Sequence[int],
-                 states: Sequence[MachineState]) -> list[tuple[str, str]]:
+                 states: Sequence[MachineState]) -> list[tuple[OperatorCommand, str]]:
         """(command, why) to issue before this tick's step."""
-        out: list[tuple[str, str]] = []
+        out: list[tuple[OperatorCommand, str]] = []
         if self.start_at is not None:
             while self.start_at and self.start_at[0] <= now + ALIGN_TOLERANCE_S:
-                out.append(("start", f"--start-at {self.start_at.pop(0):g}"))
+                out.append((Op.START, f"--start-at {self.start_at.pop(0):g}"))
         for mode in track_modes:
             if (self.start_at is None and mode == DriveMode.DRIVE and self._mode != DriveMode.DRIVE
                     and not self._in_run):
-                out.append(("start", "recorded TRACK_CMD DriveMode DRIVE"))
+                out.append((Op.START, "recorded TRACK_CMD DriveMode DRIVE"))
                 self._in_run = True
             self._mode = mode
         for state in states:
@@ -328,14 +330,14 @@ class OperatorInference:
             if state in RUN_STATES:
                 if not self._in_run and prev in (None, S.IDLE, S.FINISHED) \
                         and self.start_at is None:
-                    out.append(("start", f"recorded State {state.name}"))
+                    out.append((Op.START, f"recorded State {state.name}"))
                 self._in_run = True
                 continue
             self._in_run = False
             if state is S.IDLE and prev in (S.FAULT, S.ESTOP):
-                out.append(("reset", f"recorded State {prev.name} -> IDLE"))
+                out.append((Op.RESET, f"recorded State {prev.name} -> IDLE"))
             elif state is S.IDLE and prev in (*RUN_STATES, S.FINISHED):
-                out.append(("stop", f"recorded State {prev.name} -> IDLE"))
+                out.append((Op.STOP, f"recorded State {prev.name} -> IDLE"))
         return out
 
 

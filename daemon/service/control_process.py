@@ -14,7 +14,7 @@ Messages, child -> loop::
 
     ("ready", pid, prepared | None)          once, after start-up (prepared: the active path)
     ("failed", reason)                       start-up failed; the child exits
-    ("cmd", rid, cmd, deadline, peer)        start|pause|resume|stop|reset
+    ("cmd", rid, cmd, deadline, peer)        one of daemon.commands.LOOP_COMMANDS
     ("set_path", rid, prepared, deadline, peer)
     ("cancel", rid)                          the client went away (never sent for a stop)
 
@@ -49,6 +49,8 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+from daemon.commands import PATH_COMMANDS, OperatorCommand
 
 IPC_MAX_BYTES = 1 << 20  # one message; a status snapshot is a few kB
 OUTBOX_LIMIT = 256  # loop-side messages waiting for the child to read (replies, snapshots)
@@ -117,7 +119,7 @@ class LoopRequest:
 
     op: str  # "cmd" | "set_path"
     rid: int
-    arg: Any  # the command name, or a Prepared
+    arg: Any  # the OperatorCommand, or a Prepared
     deadline: float
     peer: str
 
@@ -229,7 +231,8 @@ class ControlLink:
             except Exception:  # a malformed message costs itself, never the loop
                 self.counters["bad_messages"] += 1
         if cancelled:
-            kept = [r for r in requests if r.rid not in cancelled or r.arg == "stop"]
+            kept = [r for r in requests
+                    if r.rid not in cancelled or r.arg == OperatorCommand.STOP]
             self.counters["cancelled"] += len(requests) - len(kept)
             requests = kept
         return requests
@@ -344,7 +347,7 @@ class _Plane:
                 self._server.ask_worker({"cmd": "prepare_active"}, self._hand_over_prepared)
             return
         from daemon.service.control_socket import ControlServer, request_limit
-        from daemon.service.control_worker import PATH_COMMANDS, WorkerLink
+        from daemon.service.control_worker import WorkerLink
 
         self._worker = WorkerLink("daemon.service.control_worker:path_handler", cfg,
                                   commands=PATH_COMMANDS, log=self._log,
@@ -445,7 +448,7 @@ class _Plane:
 
         cmd = request["cmd"]
         peer = ctx.peer
-        if cmd == "status":
+        if cmd == OperatorCommand.STATUS:
             with self._status_lock:
                 if self._status is None:  # start-up: answered with mowerd's first status
                     pending = Pending()

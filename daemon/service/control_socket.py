@@ -8,8 +8,8 @@ Protocol (one request per line, one reply line per request, in order)::
         "timeout_s": 10}
     <- {"ok": false, "error": "path origin is 812 m from the current fix, ..."}
 
-Commands: see :data:`COMMANDS`.  An upload carries the file's exact bytes in
-base64 (not the JSON document inline) so the store's content id is the SHA-256
+Commands: :class:`daemon.commands.OperatorCommand`.  An upload carries the file's exact
+bytes in base64 (not the JSON document inline) so the store's content id is the SHA-256
 of the operator's file.  Every request reaches the daemon's ``handler`` with a
 :class:`RequestContext`: the peer's credentials (SO_PEERCRED), and the request's
 deadline (``timeout_s`` of the request, else :data:`DEFAULT_DEADLINE_S`, from
@@ -52,10 +52,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from daemon.commands import OperatorCommand, expected, parse_command
+
 if TYPE_CHECKING:
     from daemon.service.control_worker import WorkerLink
 
-COMMANDS = ("status", "paths", "upload", "select", "start", "pause", "resume", "stop", "reset")
 REQUEST_MARGIN_BYTES = 4096  # room for the JSON around a base64 upload
 DEFAULT_DEADLINE_S = 5.0  # a request without "timeout_s" must be carried out within this
 MAX_DEADLINE_S = 300.0  # the longest "timeout_s" honoured
@@ -144,7 +145,8 @@ def error_reply(message: str) -> dict[str, Any]:
 
 
 def parse_request(line: bytes | bytearray) -> dict[str, Any]:
-    """A request line as a dict with a known ``cmd``; ValueError with the reply's error."""
+    """A request line as a dict whose ``cmd`` is an :class:`OperatorCommand`; ValueError with
+    the reply's error."""
     try:
         request = json.loads(line)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
@@ -152,17 +154,14 @@ def parse_request(line: bytes | bytearray) -> dict[str, Any]:
     if not isinstance(request, dict):
         raise ValueError("a request must be a JSON object like {\"cmd\": \"status\"}")
     if "cmd" not in request:
-        raise ValueError("request has no 'cmd'; expected one of " + ", ".join(COMMANDS))
-    cmd = request["cmd"]
-    if cmd not in COMMANDS:
-        raise ValueError(f"unknown command {str(cmd)[:40]!r}; expected one of "
-                         + ", ".join(COMMANDS))
+        raise ValueError(f"request has no 'cmd'; {expected()}")
+    request["cmd"] = parse_command(request["cmd"])
     return request
 
 
 def is_stop_line(line: bytes) -> bool:
     """Cheap pre-check: could this line be a ``stop``?  (Confirmed by parsing.)"""
-    return len(line) <= PROBATION_LINE_BYTES and b"stop" in line
+    return len(line) <= PROBATION_LINE_BYTES and OperatorCommand.STOP.encode() in line
 
 
 def _peer_cred(sock: socket.socket) -> PeerCred:
@@ -501,14 +500,14 @@ class ControlServer:
             return
         for slot in client.slots:
             if slot.data is None and (slot.offloaded or (slot.pending is not None
-                                                         and slot.cmd != "stop")):
+                                                         and slot.cmd != OperatorCommand.STOP)):
                 self.counters["cancelled"] += 1
                 self._cancel(client, slot)
         stops = [(line, t) for line, t in client.lines if is_stop_line(line)]
         client.lines.clear()
         for line, t in stops:
             with contextlib.suppress(ValueError):
-                if parse_request(line)["cmd"] == "stop":
+                if parse_request(line)["cmd"] == OperatorCommand.STOP:
                     client.lines.append((line, t))
         if not client.lines and not client.busy:
             self._drop(client)
@@ -558,7 +557,7 @@ class ControlServer:
         """A client on probation: a stop is served; otherwise a slot must be freed for it."""
         if is_stop_line(line):
             with contextlib.suppress(ValueError):
-                if parse_request(line)["cmd"] == "stop":
+                if parse_request(line)["cmd"] == OperatorCommand.STOP:
                     self.counters["probation_stops"] += 1
                     client.eof = True  # served, then closed: it holds no slot
                     return True
@@ -618,7 +617,7 @@ class ControlServer:
         if isinstance(reply, Pending):
             slot.pending = reply
             reply._attach(lambda _p, r: self._deliver(client, slot, r))
-            if client.eof and cmd != "stop":
+            if client.eof and cmd != OperatorCommand.STOP:
                 reply._cancel()
             return None
         if not isinstance(reply, dict) or not isinstance(reply.get("ok"), bool):
@@ -653,7 +652,7 @@ class ControlServer:
                 continue
             request, deadline = value
             slot.cmd = str(request.get("cmd"))
-            if (slot.cancelled or client.sock.fileno() < 0) and slot.cmd != "stop":
+            if (slot.cancelled or client.sock.fileno() < 0) and slot.cmd != OperatorCommand.STOP:
                 self._guard(client, self._discard, request)
                 if client.sock.fileno() >= 0:
                     self._guard(client, self._put, client, slot, b"")
@@ -669,7 +668,7 @@ class ControlServer:
             assert self._worker is not None
             slot.cancelled = True
             self._worker.cancel((client, slot))
-        elif slot.pending is not None and slot.cmd != "stop":
+        elif slot.pending is not None and slot.cmd != OperatorCommand.STOP:
             slot.pending._cancel()
 
     def _deliver(self, client: _Client, slot: _Slot, reply: dict[str, Any]) -> None:

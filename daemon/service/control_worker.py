@@ -57,6 +57,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from daemon.commands import OperatorCommand
 from daemon.service.control_process import RESTART_BACKOFF_S, end_child, log_args
 from daemon.service.control_socket import (
     PeerCred,
@@ -71,7 +72,6 @@ MAX_QUEUED_JOBS = 32  # queued or in flight; > the clients that can each have on
 MAX_RESULT_BYTES = 64 << 20  # a frame from the worker larger than this: it is broken
 READ_PER_CALL = 1 << 20  # bytes read from the worker per selector event
 WORKER_NICE = 10  # the worker's niceness relative to the control process
-PATH_COMMANDS = frozenset({"paths", "upload", "select"})  # mowerd's: path_handler
 REAP_S = 2.0  # a worker whose link broke and that has not exited by then is killed
 
 
@@ -369,7 +369,7 @@ class WorkerLink:
         for job in [*self._sent.values(), *self._queue]:
             self.counters["failed"] += 1
             results.append((job.key, "reply", encode_reply(error_reply(
-                f"internal error: the control worker exited while serving {job.cmd!r}; it"
+                f"internal error: the control worker exited while serving {str(job.cmd)!r}; it"
                 " is restarted (check `paths` before repeating an upload or select)"))))
         self._sent.clear()
         self._queue.clear()
@@ -481,7 +481,7 @@ class _Worker:
             cmd = request["cmd"]
             if time.monotonic() > deadline:
                 return ("reply", jid), encode_reply(error_reply(
-                    f"deadline passed before the control worker took {cmd!r}; nothing"
+                    f"deadline passed before the control worker took {str(cmd)!r}; nothing"
                     " was done"))
             if self._handler is None:
                 return ("reply", jid), encode_reply(error_reply(
@@ -505,9 +505,9 @@ class _Worker:
 def path_handler(config: Any) -> WorkerHandler:
     """mowerd's worker handler: the path store of ``config``.
 
-    Client commands :data:`PATH_COMMANDS`; an activation comes back as a ``set_path``
-    :class:`Forward` (the prepared path's file and id, the replies for the loop's yes
-    and no).  Internal ones from the control process: ``startup`` (remove what an
+    Client commands :data:`daemon.commands.PATH_COMMANDS`; an activation comes back as a
+    ``set_path`` :class:`Forward` (the prepared path's file and id, the replies for the
+    loop's yes and no).  Internal ones from the control process: ``startup`` (remove what an
     earlier control process left; with ``load_active`` validate the stored active
     path), ``prepare_active`` (after a reload), ``settle`` (the loop's verdict on a
     ``set_path``: record the path as active, or discard its file; the client's reply).
@@ -562,7 +562,7 @@ def path_handler(config: Any) -> WorkerHandler:
                             "prepared": (store.write_prepared(result.path), result.path_id),
                             "accepted": result.accepted, "refused": result.refused})
         peer = ctx.peer
-        level = log.debug if cmd == "paths" else log.info
+        level = log.debug if cmd == OperatorCommand.PATHS else log.info
         level("control_request", cmd=cmd, uid=peer.uid, gid=peer.gid, pid=peer.pid,
               ok=result.get("ok"), error=result.get("error"))
         return result

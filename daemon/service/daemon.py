@@ -9,7 +9,7 @@ iteration (at most every half ``WATCHDOG_USEC``); ``STOPPING=1`` on shutdown.
 
 Signals only set flags (:class:`ServiceFlags`); the loop acts on them:
 
-* SIGTERM/SIGINT: a controlled stop (``core.request("stop")``), the loop keeps
+* SIGTERM/SIGINT: a controlled stop (``core.request(OperatorCommand.STOP)``), the loop keeps
   running until the tracks are commanded to rest and a TRACK_CMD with mode STOP
   (or ESTOP) was sent, bounded by ``safety.stop_within_s`` + :data:`STOP_MARGIN_S`;
   then exit 0 (1 when the bound passed first).
@@ -42,6 +42,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from daemon.commands import LOOP_COMMANDS, OperatorCommand, parse_command
 from daemon.config import Config, ConfigError, load_config
 from daemon.core.loop import GuidanceCore
 from daemon.core.modes import RUN_STATES, STOP_STATES
@@ -68,7 +69,6 @@ GNSS_LINK_LOG_S = 1.0  # at most one GNSS port line per second (a flapping port)
 RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
 # A SIGHUP cannot swap these under a running daemon (open files, the socket, the writer).
 RESTART_SECTIONS = ("files", "telemetry", "recording")
-MOTION_COMMANDS = frozenset({"start", "pause", "resume", "stop", "reset"})
 STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
 ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
 
@@ -351,7 +351,7 @@ class Service:
         self.log.info("shutdown", state=core.sm.state.name)
         self._send_notify("STOPPING=1")
         if core.sm.state in STOP_STATES:
-            core.request("stop", now, peer="SIGTERM")
+            core.request(OperatorCommand.STOP, now, peer="SIGTERM")
 
     def _send_notify(self, message: str) -> None:
         if not self._notify(message) and not self._notify_failed_logged:
@@ -439,15 +439,17 @@ class Service:
                         " the path; the active path is unchanged"}
             refusal = self._set_path(file, path_id)
             return {"ok": False, "error": refusal} if refusal else {"ok": True}
-        cmd = request.arg
-        if cmd not in MOTION_COMMANDS:
-            return {"ok": False, "error": f"not a loop command: {str(cmd)[:40]!r}"}
-        if late and cmd != "stop":  # stopping is always safe, however late
+        try:
+            cmd = parse_command(request.arg, LOOP_COMMANDS)
+        except ValueError as exc:
+            return {"ok": False, "error": str(exc)}
+        if late and cmd is not OperatorCommand.STOP:  # stopping is always safe, however late
             self.requests_expired += 1
             return {"ok": False, "state": core.sm.state.name,
-                    "error": f"deadline passed before the control loop took {cmd!r};"
+                    "error": f"deadline passed before the control loop took '{cmd}';"
                     " nothing was done"}
-        if self._stop_deadline is not None and cmd in ("start", "resume"):
+        if self._stop_deadline is not None and cmd in (OperatorCommand.START,
+                                                       OperatorCommand.RESUME):
             return {"ok": False, "state": core.sm.state.name, "error": "mowerd is shutting down"}
         return core.request(cmd, self.clock.now(), peer=request.peer)
 
