@@ -265,7 +265,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         series.rows.append((
             now, truth.e, truth.n, truth.heading, true_speed, err.xte, err.heading_error, err.s,
             tick.control.omega if tick.control is not None else math.nan,
-            tick.command.left_mps, tick.command.right_mps,
+            core.tracks.last.left_mps, core.tracks.last.right_mps,  # as sent
             fb.left_mps if fb is not None else math.nan,
             fb.right_mps if fb is not None else math.nan,
             tick.fix.quality if tick.fix is not None else 0, float(int(state)),

@@ -94,6 +94,22 @@ def test_estop_is_zero_immediately() -> None:
     assert cmd.last.left_mps == 0.0
 
 
+def test_at_rest_is_what_was_sent_not_what_was_asked() -> None:
+    cmd = TrackCommander(LIMITS)
+    assert cmd.at_rest  # nothing sent yet: at rest, STOP
+    for _ in range(20):
+        cmd.command(1.0, 1.0, DriveMode.DRIVE, DT)
+    cmd.command(0.0, 0.0, DriveMode.STOP, DT)  # asked for rest; the slew limit lags it
+    assert not cmd.at_rest and cmd.last.left_mps > 0.0
+    for _ in range(100):
+        cmd.command(0.0, 0.0, DriveMode.STOP, DT)
+    assert cmd.at_rest
+    cmd.command(0.0, 0.0, DriveMode.DRIVE, DT)
+    assert not cmd.at_rest  # zero, but DRIVE: the motor controller holds, it is not stopped
+    cmd.command(0.0, 0.0, DriveMode.ESTOP, DT)
+    assert cmd.at_rest
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(st.floats(allow_nan=True, allow_infinity=True),
                           st.floats(allow_nan=True, allow_infinity=True),

@@ -196,7 +196,7 @@ def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:
     assert r.result == [0]
     assert "STOPPING=1" in r.notes
     assert r.service.core is not None
-    cmd = r.service.core.tick.command
+    cmd = r.service.core.tracks.last
     assert (cmd.left_mps, cmd.right_mps, cmd.mode.name) == (0.0, 0.0, "STOP")
     assert r.service.core.sm.state.name == "IDLE"
     assert not (r.tmp / "control.sock").exists()

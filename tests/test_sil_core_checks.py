@@ -27,6 +27,7 @@ from drivers.values import DriveMode, FaultCode, MachineState
 from hil import scenarios
 from hil.plant import PlantParams
 from hil.plant.plant import Plant
+from hil.sil import SilOptions, run_sil
 
 S = MachineState
 
@@ -233,3 +234,27 @@ def test_a_stalled_loop_is_a_loop_overrun() -> None:
 class _NoGnss:
     def poll(self, now: float) -> list:
         return []
+
+
+# ---------------------------------------------------------------- the command
+
+
+def test_status_shows_the_command_as_sent_and_names_the_requested_one() -> None:
+    """``command`` in the status is what went to the bus after the tracks driver's slew limit
+    (``TrackCommander.last``, what the at-rest check reads); what the core asked for is
+    ``requested_command``.  While the machine speeds up after engaging they differ."""
+    rows: list[tuple[dict, dict, tuple, tuple]] = []
+
+    def record(core: GuidanceCore, _plant: Plant, _now: float) -> None:
+        status, sent, asked = core.status(), core.tracks.last, core.tick.requested
+        rows.append((status["command"], status["requested_command"],
+                     (round(sent.left_mps, 3), round(sent.right_mps, 3), sent.mode.name),
+                     (round(asked.left_mps, 3), round(asked.right_mps, 3), asked.mode.name)))
+
+    result = run_sil(BASE, scenarios.straight(speed_mps=0.5), PlantParams.g33(),
+                     SilOptions(seed=1, max_duration_s=3.0, end_at_rest_s=None), on_tick=record)
+    assert result.series["t"].size == len(rows)
+    for command, requested, sent, asked in rows:
+        assert (command["left_mps"], command["right_mps"], command["mode"]) == sent
+        assert (requested["left_mps"], requested["right_mps"], requested["mode"]) == asked
+    assert any(sent != asked and sent[2] == "DRIVE" for _, _, sent, asked in rows)

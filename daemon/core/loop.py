@@ -89,7 +89,9 @@ class TickState:
     pose: Pose | None = None
     tracking: TrackingError | None = None
     control: ControlOutput | None = None
-    command: TrackCommand = STOPPED
+    # what this period asked the tracks for; what went to the bus after the tracks driver's
+    # clamp and slew limit -- *the* command, in status and telemetry -- is tracks.last
+    requested: TrackCommand = STOPPED
     verdict: SafetyVerdict | None = None
     fix: GnssFix | None = None  # latest GGA
     position_fix_t: float | None = None  # t_rx of the latest GGA with a position
@@ -229,7 +231,7 @@ class GuidanceCore:
         here escapes.
         """
         outcome = self.sm.fault(FaultCode.INTERNAL, error)
-        self.tick.command, self.tick.deck_on = ESTOPPED, False
+        self.tick.requested, self.tick.deck_on = ESTOPPED, False
         try:
             self._send_command(ESTOPPED, now, dt=0.0)
             self._send(self.implement_tx.command(False), now)
@@ -255,7 +257,8 @@ class GuidanceCore:
         for msg in self.bus.poll(now):
             self.inputs.feed(msg, now)
         fb = self.inputs.feedback
-        if t.command.mode is DriveMode.DRIVE and fb is not None and fb.mode is not DriveMode.DRIVE:
+        if t.requested.mode is DriveMode.DRIVE and fb is not None \
+                and fb.mode is not DriveMode.DRIVE:
             if self._mode_mismatch_since is None:
                 self._mode_mismatch_since = now
         else:
@@ -294,9 +297,8 @@ class GuidanceCore:
         if self.sm.state is S.FOLLOWING and tracking is not None and tracking.finished:
             self._record(self.sm.finished(), now, source="guidance")
 
-        command = self._command(verdict, tracking, pose, dt)
-        t.command = command
-        self._send_command(command, now, dt)
+        t.requested = self._command(verdict, tracking, pose, dt)
+        self._send_command(t.requested, now, dt)
 
         deck_was_on = t.deck_on
         t.deck_on = deck_allowed(self.sm.state, verdict.rtk_fix_held, bool(verdict.active))
@@ -335,7 +337,7 @@ class GuidanceCore:
         """Feed the progress monitor; progress is expected while FOLLOWING on a DRIVE command."""
         fb = self.inputs.feedback
         driving = (self.sm.state is S.FOLLOWING and tracking is not None and fb is not None
-                   and self.path is not None and self.tick.command.mode is DriveMode.DRIVE)
+                   and self.path is not None and self.tick.requested.mode is DriveMode.DRIVE)
         if not driving:
             self.progress.reset()
             return None
@@ -421,7 +423,7 @@ class GuidanceCore:
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
                  dt: float) -> TrackCommand:
-        last = self.tick.command if self.tick.command is not None else STOPPED
+        last = self.tick.requested
         self.tick.control = None
         if verdict.action is SafetyAction.ESTOP or self.sm.state is S.ESTOP:
             return ESTOPPED
@@ -501,9 +503,8 @@ class GuidanceCore:
                 "speed_mps": round(pose.speed, 3), "std_pos_m": round(pose.std_pos_m, 3)},
             "progress": round(t.tracking.progress, 4) if t.tracking is not None else None,
             "xte_m": round(t.tracking.xte, 3) if t.tracking is not None else None,
-            "command": {"left_mps": round(t.command.left_mps, 3),
-                        "right_mps": round(t.command.right_mps, 3),
-                        "mode": t.command.mode.name},
+            "command": _command_json(self.tracks.last),  # as sent, after clamp and slew
+            "requested_command": _command_json(t.requested),
             "deck_on": t.deck_on,
             "counters": {
                 "core": asdict(self.counters),
@@ -515,3 +516,8 @@ class GuidanceCore:
                            "guard_trips": self.tracks.guard_trips, "clamps": self.tracks.clamps},
             },
         }
+
+
+def _command_json(cmd: TrackCommand) -> dict[str, Any]:
+    return {"left_mps": round(cmd.left_mps, 3), "right_mps": round(cmd.right_mps, 3),
+            "mode": cmd.mode.name}

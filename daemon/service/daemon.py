@@ -59,7 +59,7 @@ from daemon.telemetry.run_recorder import RunRecorder
 from daemon.telemetry.writer import TelemetryWriter
 from drivers.canbus import CanBus, ManagedBus
 from drivers.gnss.reader import GnssReader
-from drivers.values import DriveMode, MachineState
+from drivers.values import MachineState
 
 S = MachineState
 EXIT_OK = 0
@@ -297,9 +297,7 @@ class Service:
                 self._send_notify("WATCHDOG=1")
             if self._stop_deadline is not None:
                 cmd = core.tracks.last  # what went to the bus, after the slew limit
-                at_rest = (cmd.left_mps == 0.0 and cmd.right_mps == 0.0
-                           and cmd.mode in (DriveMode.STOP, DriveMode.ESTOP))
-                if at_rest and core.counters.send_failures == send_failures_before:
+                if core.tracks.at_rest and core.counters.send_failures == send_failures_before:
                     self.log.info("stopped", state=core.sm.state.name, mode=cmd.mode.name)
                     return EXIT_OK
                 if now >= self._stop_deadline:
