@@ -18,16 +18,18 @@ from __future__ import annotations
 
 import argparse
 import gc
-import itertools
 import math
 import statistics
 import time
 import warnings
 
+import numpy as np
+
 from daemon.config import Config, ControlConfig, GnssConfig, VehicleConfig
 from daemon.core.control import CONTROLLERS, VehicleState, effective_gauge_m, make_controller, mix
 from daemon.core.estimation import GnssPositionENU, PoseEstimator
 from daemon.core.guidance import PathTracker, PoseInput
+from daemon.core.metrics import chattering, settled_after
 from daemon.core.modes import StateMachine
 from daemon.core.safety import SafetyInputs, SafetySupervisor
 from daemon.paths.model import ReferencePath
@@ -53,7 +55,7 @@ def time_controller(name: str, cfg: Config, iterations: int) -> tuple[list[float
     vehicle: VehicleConfig = cfg.vehicle
     scenario = scenarios.uturn(cfg.control.speed_mps, vehicle.max_lateral_accel_mps2)
     gauge = effective_gauge_m(vehicle, cfg.control)
-    controller = make_controller(name, cfg.control, vehicle)
+    controller = make_controller(name, cfg.control)
     estimator = PoseEstimator.from_config(cfg)
     tracker = PathTracker(scenario.path, cfg.guidance, vehicle, cfg.control.speed_mps)
     e, n, h = scenario.start_e, scenario.start_n, scenario.start_heading
@@ -116,7 +118,7 @@ def closed_loop(name: str, cfg: Config, path: ReferencePath, start: tuple[float,
                 t_max: float) -> list[Row]:
     """(t, xte, heading error, s, omega) per tick on the ideal model with the true pose."""
     vehicle = cfg.vehicle
-    controller = make_controller(name, cfg.control, vehicle)
+    controller = make_controller(name, cfg.control)
     tracker = PathTracker(path, cfg.guidance, vehicle, cfg.control.speed_mps)
     e, n, h = start
     v = w = 0.0
@@ -137,20 +139,16 @@ def closed_loop(name: str, cfg: Config, path: ReferencePath, start: tuple[float,
 
 
 def settling_s(rows: list[Row], t0: float) -> float:
-    """Time after t0 from which |xte| < 5 cm and |heading error| < 2 deg hold to the end."""
-    last_bad = None
-    for t, xte, he, *_ in rows:
-        if t >= t0 and (abs(xte) >= 0.05 or abs(he) >= math.radians(2.0)):
-            last_bad = t
-    if last_bad is None:
-        return 0.0
-    return math.inf if last_bad >= rows[-1][0] else last_bad + DT - t0
+    """:func:`~daemon.core.metrics.settled_after` ``t0`` over the rows; inf if never."""
+    t, xte, heading_error = (np.array(column) for column in list(zip(*rows, strict=True))[:3])
+    found = settled_after(t, xte, heading_error, t0)
+    return math.inf if found is None else found
 
 
 def chatter(rows: list[Row], t0: float) -> float:
-    """Total variation of omega per second from t0 to the end."""
-    tail = [r[4] for r in rows if r[0] >= t0]
-    return sum(abs(b - a) for a, b in itertools.pairwise(tail)) / (len(tail) * DT)
+    """:func:`~daemon.core.metrics.chattering` of omega from ``t0`` to the end."""
+    t, omega = np.array([r[0] for r in rows]), np.array([r[4] for r in rows])
+    return chattering(t[t >= t0], omega[t >= t0])
 
 
 def print_comparison(cfg: Config) -> None:
@@ -178,7 +176,6 @@ def print_comparison(cfg: Config) -> None:
 def skfuzzy_reference_ms(repeats: int = 20) -> float:
     """Median time of one scikit-fuzzy inference of the FUZZY rule base."""
     warnings.filterwarnings("ignore", category=DeprecationWarning)
-    import numpy as np
     import skfuzzy
     from skfuzzy import control as ctrl
 

@@ -131,7 +131,6 @@ class E2ECodec:
     """
 
     def __init__(self, db: Database):
-        self._db = db
         self._by_name = {m.name: m for m in db.messages}
         self._by_id = {m.frame_id: m for m in db.messages}
         self._data_ids = {m.name: _data_id(m) for m in db.messages}

@@ -21,7 +21,7 @@ class ImuAssembler:
 
     The IMU sends both frames back to back every cycle; a pair is complete when
     the second one arrives within ``pair_window_s`` of the first.  An unpaired
-    frame is replaced by the next frame of its kind (``unpaired`` counts them).
+    frame is replaced by the next frame of its kind.
     The sample's ``t_rx`` is the receive time of the later frame.
 
     Pairing compares ``stamp`` (default: ``t_rx``): the caller passes the bus's own
@@ -34,13 +34,10 @@ class ImuAssembler:
         # (stamp, t_rx, xyz) of the half waiting for its partner
         self._accel: tuple[float, float, tuple[float, float, float]] | None = None
         self._gyro: tuple[float, float, tuple[float, float, float]] | None = None
-        self.unpaired = 0
 
     def accel(self, frame: DecodedFrame, t_rx: float,
               stamp: float | None = None) -> ImuSample | None:
         s = frame.signals
-        if self._accel is not None:
-            self.unpaired += 1
         xyz = (float(s["AccelX"]), float(s["AccelY"]), float(s["AccelZ"]))
         self._accel = (t_rx if stamp is None else stamp, t_rx, xyz)
         return self._pair()
@@ -48,8 +45,6 @@ class ImuAssembler:
     def gyro(self, frame: DecodedFrame, t_rx: float,
              stamp: float | None = None) -> ImuSample | None:
         s = frame.signals
-        if self._gyro is not None:
-            self.unpaired += 1
         xyz = (float(s["GyroX"]), float(s["GyroY"]), float(s["GyroZ"]))
         self._gyro = (t_rx if stamp is None else stamp, t_rx, xyz)
         return self._pair()
@@ -60,7 +55,6 @@ class ImuAssembler:
         (s_a, t_a, accel), (s_g, t_g, gyro) = self._accel, self._gyro
         if abs(s_a - s_g) > self.pair_window_s:
             # keep only the newer half; the older one can no longer be paired
-            self.unpaired += 1
             if s_a < s_g:
                 self._accel = None
             else:

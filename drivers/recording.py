@@ -89,7 +89,6 @@ class GnssRecorder:
         self.session = session
         self.max_bytes = max_bytes
         self.index = 0
-        self.bytes_written = 0
         self.last_error: str | None = None
         self._file: BinaryIO | None = None
         self._size = 0
@@ -132,7 +131,6 @@ class GnssRecorder:
             self.close()
             return
         self._size += _HEADER.size + len(data)
-        self.bytes_written += len(data)
 
     def flush(self) -> None:
         if self._file is not None:

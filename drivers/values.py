@@ -148,11 +148,6 @@ class FuelSample:
     engine_running: bool
 
 
-@dataclass(frozen=True, slots=True)
-class ImplementCommand:
-    deck_on: bool
-
-
 # ----------------------------------------------------------------------------- MOWERD_STATUS
 
 

@@ -51,7 +51,7 @@ class Run:
 
 def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
              t_max: float, cfg: ControlConfig = CONTROL) -> Run:
-    controller = make_controller(name, cfg, VEHICLE)
+    controller = make_controller(name, cfg)
     tracker = PathTracker(path, GUIDANCE, VEHICLE, cfg.speed_mps)
     e, n, h, v, w = e0, n0, h0, 0.0, 0.0
     rows = []

@@ -37,7 +37,7 @@ def error_at(e: float, n: float, heading: float, speed: float = 0.5,
 
 
 def omega(name: str, err: TrackingError, speed: float = 0.5, yaw_rate: float = 0.0) -> float:
-    return make_controller(name, CFG, VEHICLE).step(err, VehicleState(speed, yaw_rate), 0.02).omega
+    return make_controller(name, CFG).step(err, VehicleState(speed, yaw_rate), 0.02).omega
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -65,7 +65,7 @@ def test_on_a_left_curve_turns_left_at_path_curvature(name: str) -> None:
     scenario = scenarios.circle(0.5, radius=5.0)
     err = error_at(0.0, 0.0, 0.0, scenario="circle")
     assert math.isclose(err.curvature, 0.2)
-    w = make_controller(name, CFG, VEHICLE).step(err, VehicleState(0.5, 0.1), 0.02)
+    w = make_controller(name, CFG).step(err, VehicleState(0.5, 0.1), 0.02)
     assert scenario.start_heading == 0.0
     assert w.omega > 0.0
     assert math.isclose(w.omega / w.v, 0.2, rel_tol=0.1)
@@ -74,10 +74,10 @@ def test_on_a_left_curve_turns_left_at_path_curvature(name: str) -> None:
 @pytest.mark.parametrize("name", NAMES)
 def test_speed_follows_target_and_stops_when_finished(name: str) -> None:
     err = error_at(5.0, 0.0, 0.0)
-    out = make_controller(name, CFG, VEHICLE).step(err, VehicleState(0.5, 0.0), 0.02)
+    out = make_controller(name, CFG).step(err, VehicleState(0.5, 0.0), 0.02)
     assert math.isclose(out.v, err.target_speed)
     done = replace(err, finished=True, target_speed=0.0, remaining_m=0.0)
-    out = make_controller(name, CFG, VEHICLE).step(done, VehicleState(0.0, 0.0), 0.02)
+    out = make_controller(name, CFG).step(done, VehicleState(0.0, 0.0), 0.02)
     assert out.v == 0.0
 
 
@@ -85,17 +85,17 @@ def test_speed_follows_target_and_stops_when_finished(name: str) -> None:
 def test_yaw_rate_is_limited(name: str) -> None:
     cfg = replace(CFG, max_yaw_rate_rps=0.4)
     err = error_at(5.0, 4.0, 1.5)
-    out = make_controller(name, cfg, VEHICLE).step(err, VehicleState(0.5, 0.0), 0.02)
+    out = make_controller(name, cfg).step(err, VehicleState(0.5, 0.0), 0.02)
     assert abs(out.omega) <= 0.4 + 1e-12
 
 
 def test_unknown_controller_names_the_known_ones() -> None:
     with pytest.raises(ValueError, match="fsmc, smc, pid, fuzzy, purepursuit, stanley"):
-        make_controller("mpc", CFG, VEHICLE)
+        make_controller("mpc", CFG)
 
 
 def test_pid_reset_clears_the_integrator() -> None:
-    pid = make_controller("pid", replace(CFG, pid_kp=0.0, pid_kd=0.0, pid_ki=1.0), VEHICLE)
+    pid = make_controller("pid", replace(CFG, pid_kp=0.0, pid_kd=0.0, pid_ki=1.0))
     err = error_at(5.0, 0.2, 0.0)
     first = pid.step(err, VehicleState(0.0, 0.0), 0.1).omega
     second = pid.step(err, VehicleState(0.0, 0.0), 0.1).omega
@@ -105,7 +105,7 @@ def test_pid_reset_clears_the_integrator() -> None:
 
 
 def test_pure_pursuit_regulates_speed_in_tight_turns_and_near_the_end() -> None:
-    pp = make_controller("purepursuit", CFG, VEHICLE)
+    pp = make_controller("purepursuit", CFG)
     base = error_at(5.0, 0.0, 0.0)
     sharp = replace(base, lookahead_forward_m=0.3, lookahead_left_m=0.3)  # radius 0.3 m
     out = pp.step(sharp, VehicleState(0.5, 0.0), 0.02)
@@ -116,7 +116,7 @@ def test_pure_pursuit_regulates_speed_in_tight_turns_and_near_the_end() -> None:
 
 
 def test_smc_switching_term_is_a_sign_function() -> None:
-    smc = make_controller("smc", replace(CFG, sliding_k=0.0), VEHICLE)
+    smc = make_controller("smc", replace(CFG, sliding_k=0.0))
     tiny = error_at(5.0, 1e-6, 0.0)
     assert math.isclose(smc.step(tiny, VehicleState(0.0, 0.0), 0.02).omega, -CFG.smc_eta)
 

@@ -8,7 +8,13 @@ import math
 import pytest
 
 from daemon.config import Config, parse_config
-from daemon.core.safety import SafetyAction, SafetyInputs, SafetySupervisor
+from daemon.core.safety import (
+    SafetyAction,
+    SafetyInputs,
+    SafetySupervisor,
+    SafetyVerdict,
+    deck_allowed,
+)
 from drivers.freshness import LinkStatus as L
 from drivers.values import FaultCode, MotorFaults
 from drivers.values import MachineState as S
@@ -33,6 +39,11 @@ def warmed(cfg: Config | None = None) -> SafetySupervisor:
     return sup
 
 
+def deck(v: SafetyVerdict, state: S = S.FOLLOWING) -> bool:
+    """The deck interlock as the loop applies it to a verdict (``state``: after its transition)."""
+    return deck_allowed(state, v.rtk_fix_held, bool(v.active))
+
+
 def cfg_with(**sections) -> Config:
     return parse_config(sections)
 
@@ -42,7 +53,7 @@ def test_healthy_following_has_full_authority_and_deck():
     assert v.action is SafetyAction.NONE
     assert v.speed_limit_mps == Config().vehicle.max_speed_mps
     assert v.fault is None and v.active == () and v.reasons == ()
-    assert v.deck_allowed and v.ready and v.rtk_fix_held
+    assert deck(v) and v.ready and v.rtk_fix_held
 
 
 RULES = [
@@ -81,7 +92,7 @@ def test_each_rule_stops_with_its_named_fault(change, code):
     v = warmed().evaluate(healthy(**change), NOW)
     assert v.action is SafetyAction.STOP and v.speed_limit_mps == 0.0
     assert v.fault is code and v.active[0] is code
-    assert not v.deck_allowed and not v.ready
+    assert not deck(v) and not v.ready
     assert v.reasons and all(v.reasons)
 
 
@@ -93,7 +104,7 @@ def test_conditions_are_warnings_while_idle(change, code):
     for state in (S.IDLE, S.FINISHED):
         v = warmed().evaluate(healthy(state=state, **change), NOW)
         assert v.fault is None and code in v.active
-        assert v.action is SafetyAction.STOP and not v.deck_allowed
+        assert v.action is SafetyAction.STOP and not deck(v, state)
 
 
 def test_a_gap_or_a_mismatch_within_its_limit_is_fine():
@@ -132,7 +143,7 @@ def test_remote_estop_is_immediate_in_every_state(state):
     v = warmed().evaluate(healthy(state=state, remote_estop=True, imu=L.CRC), NOW)
     assert v.action is SafetyAction.ESTOP and v.speed_limit_mps == 0.0
     assert v.active[0] is FaultCode.ESTOP and v.fault is None  # latched by StateMachine.estop
-    assert not v.deck_allowed
+    assert not deck(v, state)
 
 
 def test_estop_state_keeps_estop_mode_after_release():
@@ -161,7 +172,7 @@ def test_degraded_fix_creeps_under_policy_creep(change):
     v = warmed().evaluate(healthy(**change), NOW)
     assert v.action is SafetyAction.CREEP
     assert v.speed_limit_mps == Config().rtk.creep_speed_mps
-    assert v.fault is None and v.active == () and not v.deck_allowed and not v.ready
+    assert v.fault is None and v.active == () and not deck(v) and not v.ready
     assert v.reasons[0].startswith("creep at 0.2 m/s")
 
 
@@ -195,7 +206,7 @@ def test_flapping_fix_never_returns_to_full_speed():
     sup = warmed()
     flap = _run(sup, NOW, NOW + 20.0, lambda t: 4 if int((t - NOW) / 0.5) % 2 else 5)
     assert {v.action for v in flap} == {SafetyAction.CREEP}
-    assert not any(v.deck_allowed for v in flap)
+    assert not any(deck(v) for v in flap)
 
 
 def test_fix_held_for_the_debounce_returns_to_full_speed():

@@ -18,7 +18,7 @@ from drivers.values import MachineState as S
 
 def verdict(**changes) -> SafetyVerdict:
     base = SafetyVerdict(action=SafetyAction.NONE, speed_limit_mps=1.0, fault=None,
-                         deck_allowed=True, ready=True, rtk_fix_held=True, active=(), reasons=())
+                         ready=True, rtk_fix_held=True, active=(), reasons=())
     return dataclasses.replace(base, **changes)
 
 

@@ -127,8 +127,7 @@ class GuidanceCore:
         self.supervisor = SafetySupervisor(cfg)
         self.gnss_time = UtcMonitor(cfg.timeouts.gnss_stale_s)  # GNSS_STALE
         self.sm = StateMachine()
-        self.controller = controller or make_controller(cfg.control.controller, cfg.control,
-                                                        cfg.vehicle)
+        self.controller = controller or make_controller(cfg.control.controller, cfg.control)
         v = cfg.vehicle
         self.tracks = TrackCommander(TrackLimits(v.max_track_speed_mps, v.max_accel_mps2,
                                                  v.max_decel_mps2))

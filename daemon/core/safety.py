@@ -8,8 +8,9 @@ words a refused reset with its reset rule, and docs/safety.md shows it (generate
 
 The loop fills a :class:`SafetyInputs` from the drivers and the estimator,
 calls :meth:`SafetySupervisor.evaluate` and obeys the :class:`SafetyVerdict`
-(stop ramp, creep cap, deck off) and hands it to
-:meth:`daemon.core.modes.StateMachine.apply`, which latches the fault.
+(stop ramp, creep cap) and hands it to :meth:`daemon.core.modes.StateMachine.apply`, which
+latches the fault; then it applies :func:`deck_allowed` to the state after that transition
+(deck on from the engaging tick, off at once on finishing, pausing or a fault).
 
 A *condition* (stale IMU, motor fault bits, ...) is found in every state and
 listed in ``verdict.active``; it becomes a latched ``verdict.fault`` only in a
@@ -197,7 +198,6 @@ class SafetyVerdict:
     action: SafetyAction
     speed_limit_mps: float  # max forward speed: vehicle limit, creep speed, or 0
     fault: FaultCode | None  # the fault to latch now (only in ARMED/FOLLOWING/PAUSED)
-    deck_allowed: bool
     ready: bool  # inputs fit to engage (ARMED -> FOLLOWING) or resume
     rtk_fix_held: bool  # RTK fixed, corrections fresh, held for >= rtk.debounce_s
     active: tuple[FaultCode, ...]  # every condition present now, highest priority first
@@ -271,7 +271,6 @@ class SafetySupervisor:
             action=action,
             speed_limit_mps=self._speed_limit(action),
             fault=_to_latch(inputs.state, action, active),
-            deck_allowed=deck_allowed(inputs.state, fix.held, bool(active)),
             ready=ready,
             rtk_fix_held=fix.held,
             active=active,

@@ -24,7 +24,7 @@ Serving rules (the server runs one selectors loop in its own thread):
   :class:`~daemon.service.control_worker.WorkerLink`) as raw bytes, so no parse,
   validation or big reply ever holds the selectors loop or its GIL; without a
   worker everything is handled on the selectors thread;
-* a handler may answer later (``ctx.defer()`` -> :class:`Pending`); a client that
+* a handler may answer later (it returns a :class:`Pending`); a client that
   goes away cancels its deferred request (``Pending.on_cancel``), except a
   ``stop``, which is always carried out;
 * idle limits count from the last complete line, not from any byte;
@@ -114,9 +114,6 @@ class RequestContext:
     peer: PeerCred
     arrival: float  # monotonic time its line was complete
     deadline: float  # monotonic time after which it must not be carried out (stop excepted)
-
-    def defer(self) -> Pending:
-        return Pending()
 
     def expired(self, now: float | None = None) -> bool:
         return (time.monotonic() if now is None else now) > self.deadline

@@ -1,6 +1,9 @@
 """Structured logging for mowerd (structlog), written by a thread that nobody waits for.
 
-``configure_logging()`` once at start-up, then ``get_logger(__name__)`` anywhere.
+``configure_logging()`` once at start-up, then ``get_logger("mowerd.<part>")`` anywhere: the
+name is the part of mowerd (``mowerd.core``, ``mowerd.service``, ``mowerd.control``,
+``mowerd.telemetry``), not the module, so a part's events keep their ``logger`` when its
+modules move.
 Output goes to stdout: one JSON object per line when stdout is not a TTY
 (journald under systemd collects it), structlog's console renderer on a TTY.
 Every event carries ``timestamp`` (ISO 8601, UTC), ``level``, ``logger`` and

@@ -65,7 +65,6 @@ class TelemetryWriter:
         self.dropped_queue_full = 0
         self.dropped_write = 0
         self.committed_samples = 0
-        self.commits = 0
         self.write_errors = 0
         self.last_error: str | None = None
         self.over_quota = False
@@ -363,7 +362,6 @@ class TelemetryWriter:
             self._lose(batch if not self.over_quota else [b for b in batch if b[0] == _RUN])
             return self._usable(store)
         self.committed_samples += len(samples)
-        self.commits += 1
         self._write_ok = True
         self._queue_dropping = False
         return store

@@ -35,7 +35,6 @@ class FuelTank:
         self._normal = normal
         self.level_mm = params.initial_level_mm  # true mean level
         self.slosh_mm = 0.0
-        self.used_l = 0.0
 
     @property
     def engine_running(self) -> bool:
@@ -51,7 +50,6 @@ class FuelTank:
     def update(self, dt: float, traction_w: float, deck_on: bool, accel_x: float) -> None:
         p = self.p
         litres = self.flow_lph(traction_w, deck_on) * dt / 3600.0
-        self.used_l += litres
         self.level_mm = max(0.0, self.level_mm - litres * 1e-3 / p.tank_area_m2 * 1000.0)
         # Accelerating forward tilts the surface down at the front: -offset * a / g.
         target = -p.sender_offset_m * accel_x / GRAVITY * 1000.0

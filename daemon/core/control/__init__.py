@@ -1,6 +1,6 @@
 """Path-tracking controllers behind one interface, and the skid-steer mixer.
 
-``make_controller(name, cfg, vehicle)`` builds one of
+``make_controller(name, cfg)`` builds one of
 fsmc | smc | pid | fuzzy | purepursuit | stanley.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from daemon.config import ControlConfig, VehicleConfig
+from daemon.config import ControlConfig
 from daemon.core.control.base import Controller, ControlOutput, VehicleState
 from daemon.core.control.fuzzy import FuzzyController
 from daemon.core.control.geometric import PurePursuitController, StanleyController
@@ -23,11 +23,10 @@ CONTROLLERS: dict[str, Callable[[ControlConfig], Controller]] = {
 }
 
 
-def make_controller(name: str, cfg: ControlConfig, vehicle: VehicleConfig) -> Controller:
+def make_controller(name: str, cfg: ControlConfig) -> Controller:
     """The controller called ``name``; ValueError naming the known ones otherwise.
 
-    ``vehicle`` is accepted so every controller can be built the same way; the
-    track-speed limits it holds are applied by :func:`mix`.
+    The vehicle's track-speed limits are applied after it, by :func:`mix`.
     """
     try:
         cls = CONTROLLERS[name]

@@ -29,7 +29,6 @@ from functools import lru_cache
 
 import numpy as np
 
-SET_NAMES = ("NB", "NM", "NS", "ZE", "PS", "PM", "PB")
 INPUT_RANGE = 3.0
 _CHUNK = 1024  # input points per vectorised block: bounds the (sets, chunk, universe) array
 
