@@ -92,15 +92,15 @@ class TrackCommander:
         return self._encoder.encode_errors
 
     @property
-    def last_error(self) -> str | None:
-        return self._encoder.last_error
-
-    @property
     def at_rest(self) -> bool:
         """The last command sent (after the slew limit) is zero with mode STOP or ESTOP."""
         last = self.last
         return (last.left_mps == 0.0 and last.right_mps == 0.0
                 and last.mode in (DriveMode.STOP, DriveMode.ESTOP))
+
+    @property
+    def last_error(self) -> str | None:
+        return self._encoder.last_error
 
     def _limit(self, request: float, previous: float, mode: DriveMode, dt: float) -> float:
         if not math.isfinite(request):
