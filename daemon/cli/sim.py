@@ -27,6 +27,8 @@ from daemon.core.control import CONTROLLERS
 if TYPE_CHECKING:
     from daemon.telemetry.writer import TelemetryWriter
     from hil.plant.injection import FaultSpec
+    from hil.scenarios import Scenario
+    from hil.sil import SilResult
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "examples" / "sil.toml"
 
@@ -135,32 +137,13 @@ def _unwritable_directory(directory: Path) -> str | None:
 def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
          writer: TelemetryWriter | None) -> int:
     """The run itself, once every output is known to be writable; the exit code."""
-    from hil import scenarios
     from hil.plant.vehicle import PlantParams
     from hil.sil import SilOptions, run_sil
 
-    speed = cfg.control.speed_mps
-    lat = cfg.vehicle.max_lateral_accel_mps2
     try:
-        if args.path is not None:
-            from daemon.paths.codec import PathFileError, load_path
-            try:
-                path = load_path(args.path.read_bytes(),
-                                 max_curvature=_max_curvature(cfg),
-                                 max_speed=cfg.vehicle.max_speed_mps)
-            except OSError as exc:
-                return _fail(f"cannot read path file {args.path}: {exc.strerror or exc}")
-            except PathFileError as exc:
-                return _fail(f"path file {args.path} refused: {exc}")
-            scenario = scenarios.from_path(args.path.stem, path)
-        elif args.scenario == "orchard":
-            from daemon.planning import plan_demo_orchard
-            scenario = scenarios.from_path("orchard", plan_demo_orchard(cfg.vehicle, speed))
-        else:
-            scenario = getattr(scenarios, args.scenario)(speed_mps=speed, lat_accel=lat)
+        scenario = _scenario(args, cfg)
     except ValueError as exc:
         return _fail(str(exc))
-
     logging.getLogger().setLevel(logging.WARNING)
     from daemon.service.logs import configure_logging
     configure_logging("warning")
@@ -173,6 +156,39 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
     options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
                          record_format=args.record_format)
     result = run_sil(cfg, scenario, plant, options, observer=recorder)
+    lost = _close_outputs(args, writer, result)
+    _show(args, result)
+    for problem in lost:
+        print(f"mowerctl sim: {problem}", file=sys.stderr)
+    return 1 if lost else 0
+
+
+def _scenario(args: argparse.Namespace, cfg: Config) -> Scenario:
+    """The path file's scenario, or the named one; ValueError saying why not."""
+    from hil import scenarios
+
+    if args.path is not None:
+        from daemon.paths.codec import PathFileError, load_path
+        try:
+            path = load_path(args.path.read_bytes(), max_curvature=_max_curvature(cfg),
+                             max_speed=cfg.vehicle.max_speed_mps)
+        except OSError as exc:
+            raise ValueError(f"cannot read path file {args.path}: {exc.strerror or exc}") \
+                from None
+        except PathFileError as exc:
+            raise ValueError(f"path file {args.path} refused: {exc}") from None
+        return scenarios.from_path(args.path.stem, path)
+    speed = cfg.control.speed_mps
+    if args.scenario == "orchard":
+        from daemon.planning import plan_demo_orchard
+        return scenarios.from_path("orchard", plan_demo_orchard(cfg.vehicle, speed))
+    return getattr(scenarios, args.scenario)(speed_mps=speed,
+                                             lat_accel=cfg.vehicle.max_lateral_accel_mps2)
+
+
+def _close_outputs(args: argparse.Namespace, writer: TelemetryWriter | None,
+                   result: SilResult) -> list[str]:
+    """Close the telemetry (a run cut by the time limit ends "aborted"); what was lost."""
     lost: list[str] = []
     if writer is not None:
         if writer.run_id is not None:  # the run hit the time limit while moving
@@ -183,7 +199,11 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
                         f" ({writer.degraded_reason or writer.last_error})")
     if result.recording_error is not None:
         lost.append(f"--record {args.record}: {result.recording_error}")
-    summary = result.summary()
+    return lost
+
+
+def _show(args: argparse.Namespace, result: SilResult) -> None:
+    """The report (--report), the summary (table or --json), faults never injected."""
     if args.report is not None:
         from daemon.telemetry.report import planned_field
         from hil.sil_report import write_report
@@ -191,6 +211,7 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
         if note is not None:
             print(f"mowerctl sim: {note}", file=sys.stderr)
         write_report(result, args.report, field)
+    summary = result.summary()
     if args.json:
         print(json.dumps(summary))
     else:
@@ -199,9 +220,6 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
         if not fault["injected"]:
             print(f"mowerctl sim: warning: --fault {fault['kind']}@{fault['t']:g} was never "
                   f"injected: the run ended at {result.duration_s:.1f} s", file=sys.stderr)
-    for problem in lost:
-        print(f"mowerctl sim: {problem}", file=sys.stderr)
-    return 1 if lost else 0
 
 
 def _max_curvature(cfg: Config) -> float:

@@ -252,60 +252,79 @@ class GuidanceCore:
         self._loop_gap_s = dt
         t = self.tick
         t.now = now
+        self._read_can(now)
+        self._remote_requests(now)
+        pose, tracking = self._estimate(now)
+        verdict = self._decide(now, tracking)
+        t.requested = self._command(verdict, tracking, pose, dt)
+        self._send_command(t.requested, now, dt)
+        self._send_deck_and_status(now, verdict)
+        if self.observer is not None:
+            self.observer.on_tick(self, now)
 
+    def _read_can(self, now: float) -> None:
+        """The frames received since the last period; is the motor controller out of DRIVE
+        while DRIVE is commanded (since when)?"""
         for msg in self.bus.poll(now):
             self.inputs.feed(msg, now)
         fb = self.inputs.feedback
-        if t.requested.mode is DriveMode.DRIVE and fb is not None \
+        if self.tick.requested.mode is DriveMode.DRIVE and fb is not None \
                 and fb.mode is not DriveMode.DRIVE:
             if self._mode_mismatch_since is None:
                 self._mode_mismatch_since = now
         else:
             self._mode_mismatch_since = None
-        remote = self.inputs.drain_remote()
-        if remote is not None:  # edges of every frame count, not only the last frame's
-            self._remote_estop = remote.last.estop
-            self._estop_pulse = remote.estop
-            if remote.pause:  # pause wins over a resume in the same period
-                if self.sm.state is S.FOLLOWING:
-                    self._record(self.sm.pause(), now, source="remote",
-                                 command=Op.PAUSE.value)
-            elif remote.resume and self.sm.state is S.PAUSED:
-                v = self._evaluate(now, commit=False)
-                self._record(self.sm.resume(v.ready, "; ".join(v.reasons) or "not ready"), now,
-                             source="remote", command=Op.RESUME.value)
 
+    def _remote_requests(self, now: float) -> None:
+        """REMOTE_CMD of this period: the e-stop level and pulse, pause and resume edges."""
+        remote = self.inputs.drain_remote()
+        if remote is None:
+            return
+        self._remote_estop = remote.last.estop  # edges of every frame count, not only the last
+        self._estop_pulse = remote.estop
+        if remote.pause:  # pause wins over a resume in the same period
+            if self.sm.state is S.FOLLOWING:
+                self._record(self.sm.pause(), now, source="remote", command=Op.PAUSE.value)
+        elif remote.resume and self.sm.state is S.PAUSED:
+            v = self._evaluate(now, commit=False)
+            self._record(self.sm.resume(v.ready, "; ".join(v.reasons) or "not ready"), now,
+                         source="remote", command=Op.RESUME.value)
+
+    def _estimate(self, now: float) -> tuple[Pose, TrackingError | None]:
+        """The pose (odometry and IMU, then this period's GNSS records) and, during a run,
+        the tracking error against the path; feeds the progress monitor."""
         self.estimator.predict(now, self.inputs.feedback, self.inputs.latest_imu)
         for rec in self.gnss.poll(now):
             self.counters.gnss_records += 1
             self._gnss(rec)
         pose = self.estimator.pose
-        t.pose = pose
-
         tracking = None
         if self.tracker is not None and pose.valid and self.sm.state in RUN_STATES:
             tracking = self.tracker.update(pose)
-        t.tracking = tracking
+        self.tick.pose, self.tick.tracking = pose, tracking
         self._no_progress = self._check_progress(now, tracking, pose)
+        return pose, tracking
 
+    def _decide(self, now: float, tracking: TrackingError | None) -> SafetyVerdict:
+        """The supervisor's verdict, and the state machine's transitions it and the path's
+        end cause."""
         verdict = self._evaluate(now)
-        t.verdict = verdict
+        self.tick.verdict = verdict
         self._record(self.sm.apply(verdict), now, source="safety")
         self._estop_pulse = False  # latched by now: later requests see the level only
-
         if self.sm.state is S.FOLLOWING and tracking is not None and tracking.finished:
             self._record(self.sm.finished(), now, source="guidance")
+        return verdict
 
-        t.requested = self._command(verdict, tracking, pose, dt)
-        self._send_command(t.requested, now, dt)
-
+    def _send_deck_and_status(self, now: float, verdict: SafetyVerdict) -> None:
+        """The deck interlock on the state after this period's transitions; MOWERD_STATUS and
+        IMPLEMENT_CMD at 10 Hz, and at once when the deck changes."""
+        t = self.tick
         deck_was_on = t.deck_on
         t.deck_on = deck_allowed(self.sm.state, verdict.rtk_fix_held, bool(verdict.active))
         if now >= self._next_status_t or deck_was_on != t.deck_on:  # deck off: at once
             self._next_status_t = now + STATUS_PERIOD_S
             self._send_status(now)
-        if self.observer is not None:
-            self.observer.on_tick(self, now)
 
     def _gnss(self, rec: GnssRecord) -> None:
         t = self.tick

@@ -148,6 +148,21 @@ def load_path(
     work: parsing (``max_bytes``), precomputation (``max_points``) and the tracker's
     per-period search (``min_spacing_m``).
     """
+    doc = _document(data, max_bytes)
+    planner = _header(doc)
+    origin = _frame(doc.get("frame"))
+    arrays, kind = _points(doc.get("points"), max_points)
+    _check_values(arrays, max_curvature, max_speed, min_spacing_m, working_radius_m)
+    frozen = {}
+    for name, values in arrays.items():
+        values.setflags(write=False)
+        frozen[name] = values
+    return ReferencePath(kind=kind, origin=origin, planner=planner, path_id=content_id(data),
+                         **frozen)
+
+
+def _document(data: bytes, max_bytes: int) -> dict[str, Any]:
+    """The file's JSON object: strict (no NaN, no duplicate keys, bounded numbers)."""
     if len(data) > max_bytes:
         raise PathFileError(f"path file is {len(data)} bytes, the limit is {max_bytes}"
                             " (files.max_upload_bytes)")
@@ -163,6 +178,11 @@ def load_path(
         raise PathFileError("malformed JSON: nested too deeply") from exc
     if not isinstance(doc, dict):
         raise PathFileError("top level must be a JSON object")
+    return doc
+
+
+def _header(doc: dict[str, Any]) -> dict[str, Any]:
+    """Format, version, keys, checksum and path_id checked; the planner object."""
     if doc.get("format") != FORMAT:
         raise PathFileError(f"format: expected {FORMAT!r}, got {_short(doc.get('format'))}")
     version = doc.get("version")
@@ -188,15 +208,7 @@ def load_path(
         raise PathFileError("path_id: expected a string")
     if len(path_id) > _MAX_ID or not path_id.isprintable():
         raise PathFileError(f"path_id: at most {_MAX_ID} printable characters")
-    origin = _frame(doc.get("frame"))
-    arrays, kind = _points(doc.get("points"), max_points)
-    _check_values(arrays, max_curvature, max_speed, min_spacing_m, working_radius_m)
-    frozen = {}
-    for name, values in arrays.items():
-        values.setflags(write=False)
-        frozen[name] = values
-    return ReferencePath(kind=kind, origin=origin, planner=planner, path_id=content_id(data),
-                         **frozen)
+    return planner
 
 
 def _short(value: Any) -> str:

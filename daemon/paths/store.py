@@ -424,41 +424,51 @@ def path_request(
             return {"ok": True, "active": following, "problems": problems,
                     "paths": [summary_json(p, following) for p in paths]}
         if cmd == OperatorCommand.UPLOAD:
-            try:
-                data = upload_bytes(request)
-            except ValueError as exc:
-                raise PathRefusedError(str(exc)) from None
-            select = request.get("select", False) is True
-            done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
-            path_id = done.stored.path_id
-            evicted = list(done.evicted)
-            if not select:
-                return {"ok": True, "evicted": evicted,
-                        "path": summary_json(done.stored, following)}
-            activation = Activation(
-                path_id, done.path,
-                accepted={"ok": True, "evicted": evicted,
-                          "path": summary_json(done.stored, path_id)},
-                refused={"ok": False, "evicted": evicted,
-                         "error": f"path stored as {path_id} but not made active: "})
-            if expired():
-                return activation.refusal("deadline passed before the path could be handed"
-                                          " to the loop")
-            return activation
+            return _upload(store, request, state, fix_lat_lon, following, expired)
         if cmd == OperatorCommand.SELECT:
-            wanted = request.get("path_id")
-            if not isinstance(wanted, str):
-                raise PathRefusedError("select: 'path_id' must be a string")
-            stored, path = store.select(wanted, state=state, fix_lat_lon=fix_lat_lon)
-            if expired():
-                raise PathRefusedError("deadline passed; the active path is unchanged")
-            return Activation(wanted, path,
-                              accepted={"ok": True, "path": summary_json(stored, wanted)},
-                              refused={"ok": False, "error": ""})
+            return _select(store, request, state, fix_lat_lon, expired)
     except PathRefusedError as exc:
         return {"ok": False, "error": exc.reason}
     except OSError as exc:  # full or read-only state directory
         return {"ok": False, "error": f"path store: {exc.strerror or exc}"}
     return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}; "
                                   f"{expected(PATH_COMMANDS)}"}
+
+
+def _upload(store: PathStore, request: dict[str, Any], state: MachineState,
+            fix_lat_lon: tuple[float, float] | None, following: str | None,
+            expired: Callable[[], bool]) -> dict[str, Any] | Activation:
+    """Store the upload's file; with ``"select": true`` the path's :class:`Activation`."""
+    try:
+        data = upload_bytes(request)
+    except ValueError as exc:
+        raise PathRefusedError(str(exc)) from None
+    select = request.get("select", False) is True
+    done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
+    path_id = done.stored.path_id
+    evicted = list(done.evicted)
+    if not select:
+        return {"ok": True, "evicted": evicted, "path": summary_json(done.stored, following)}
+    activation = Activation(
+        path_id, done.path,
+        accepted={"ok": True, "evicted": evicted, "path": summary_json(done.stored, path_id)},
+        refused={"ok": False, "evicted": evicted,
+                 "error": f"path stored as {path_id} but not made active: "})
+    if expired():
+        return activation.refusal("deadline passed before the path could be handed to the loop")
+    return activation
+
+
+def _select(store: PathStore, request: dict[str, Any], state: MachineState,
+            fix_lat_lon: tuple[float, float] | None,
+            expired: Callable[[], bool]) -> Activation:
+    """The stored path ``request["path_id"]``, checked, as an :class:`Activation`."""
+    wanted = request.get("path_id")
+    if not isinstance(wanted, str):
+        raise PathRefusedError("select: 'path_id' must be a string")
+    stored, path = store.select(wanted, state=state, fix_lat_lon=fix_lat_lon)
+    if expired():
+        raise PathRefusedError("deadline passed; the active path is unchanged")
+    return Activation(wanted, path, accepted={"ok": True, "path": summary_json(stored, wanted)},
+                      refused={"ok": False, "error": ""})
 

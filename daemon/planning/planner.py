@@ -173,6 +173,20 @@ def _plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...
           opt: PlanOptions, compiled_s: Callable[[], float]) -> PlanResult:
     t0 = time.perf_counter()
     search = grid.inflated(opt.inflation_m)
+    order, pieces, expanded = _route(grid, search, start, goal, vias, opt)
+    joined = np.concatenate([pieces[0], *(p[1:] for p in pieces[1:])])
+    curve = _shape(grid, search, pieces, opt)
+    compile_s = compiled_s()
+    runtime = time.perf_counter() - t0 - compile_s
+    stats = _measure(grid, search, curve, joined, opt, order, runtime, expanded, compile_s)
+    return PlanResult(_reference_path(grid, curve, start, goal, vias, opt, stats), stats, joined)
+
+
+def _route(grid: OccupancyGrid, search: OccupancyGrid, start: Point, goal: Point,
+           vias: tuple[Point, ...], opt: PlanOptions
+           ) -> tuple[list[int], list[np.ndarray], int]:
+    """The visiting order (ACO over the legs' lengths, or as given), the grid cells of each
+    leg driven, and the nodes the searches expanded."""
     names = ["start", *(f"via {i + 1}" for i in range(len(vias))), "goal"]
     cells = [_cell_of(grid, search, p, n) for p, n in zip((start, *vias, goal), names,
                                                           strict=True)]
@@ -207,12 +221,13 @@ def _plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...
             pieces.append(r.cells)
     if not pieces:
         raise PlanInputError("start, goal and vias all lie in one cell: nothing to plan")
-    expanded = sum(r.expanded for r in legs.values())
-    joined = np.concatenate([pieces[0], *(p[1:] for p in pieces[1:])])
-    curve = _shape(grid, search, pieces, opt)
-    compile_s = compiled_s()
-    runtime = time.perf_counter() - t0 - compile_s
+    return order, pieces, sum(r.expanded for r in legs.values())
 
+
+def _measure(grid: OccupancyGrid, search: OccupancyGrid, curve: SampledCurve,
+             joined: np.ndarray, opt: PlanOptions, order: list[int], runtime: float,
+             expanded: int, compile_s: float) -> PlanStats:
+    """Length, turning points, curvature, clearance and the checks of the planned curve."""
     u, v = search.to_grid_units(curve.x, curve.y)
     collision_free = first_collision(search.blocked, u, v) < 0 and curve.collision_free
     kmax = math.inf if curve.pivots else float(np.abs(curve.curvature).max())
@@ -225,9 +240,16 @@ def _plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...
         length = octile_length(joined) * grid.resolution_m
         tps = turning_points(joined)
     clearance = float(grid.clearance_m(curve.x, curve.y).min())
-    stats = PlanStats(opt.name, length, tps, runtime, expanded, kmax, clearance,
-                      bool(collision_free), bool(curvature_ok),
-                      tuple(i - 1 for i in order[1:-1]), compile_s)
+    return PlanStats(opt.name, length, tps, runtime, expanded, kmax, clearance,
+                     bool(collision_free), bool(curvature_ok),
+                     tuple(i - 1 for i in order[1:-1]), compile_s)
+
+
+def _reference_path(grid: OccupancyGrid, curve: SampledCurve, start: Point, goal: Point,
+                    vias: tuple[Point, ...], opt: PlanOptions,
+                    stats: PlanStats) -> ReferencePath:
+    """The curve as a path: the speed profile (lateral acceleration limit in bends) and
+    the planner's record (options, map, start, goal, vias, visiting order)."""
     speed = np.full(len(curve.x), opt.nominal_speed_mps)
     bend = np.abs(curve.curvature) > 0
     speed[bend] = np.minimum(speed[bend],
@@ -239,9 +261,8 @@ def _plan(grid: OccupancyGrid, start: Point, goal: Point, vias: tuple[Point, ...
                "map_source": grid.source, "map_resolution_m": grid.resolution_m,
                "start": list(start), "goal": list(goal),
                "vias": [list(v) for v in vias], "visit_order": list(stats.visit_order)}
-    path = ReferencePath(curve.x, curve.y, curve.heading, curve.curvature, curve.s, speed,
+    return ReferencePath(curve.x, curve.y, curve.heading, curve.curvature, curve.s, speed,
                          curve.kind, grid.geo_origin, planner)
-    return PlanResult(path, stats, joined)
 
 
 def _shape(grid: OccupancyGrid, search: OccupancyGrid, pieces: list[np.ndarray],

@@ -256,15 +256,15 @@ def _stdin_lines(lines: queue.Queue[str]) -> None:
         lines.put(line)
 
 
-def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Event) -> int:
-    """The real-time loop; ends on ``stop``, ``quit``, or after ``--duration``."""
+def _plant(args: argparse.Namespace) -> tuple[Plant, Remote]:
+    """The plant and the operator's remote of the command line, with its faults scheduled
+    (an e-stop is the remote's, every other fault the plant's)."""
     params = PlantParams.g33() if args.preset == "g33" else PlantParams.paper_sim()
     motor = dataclasses.replace(params.motor, cmd_timeout_periods=args.cmd_timeout_periods,
                                 feedback_rate_hz=args.feedback_rate)
     if args.cmd_timeout is not None:
         motor = dataclasses.replace(motor, cmd_timeout_s=args.cmd_timeout)
     params = dataclasses.replace(params, motor=motor)
-    period = args.loop_period
     e0, n0, heading_deg = args.start
     plant = Plant(params, _sensors(args), seed=args.seed, start=(e0, n0,
                   math.radians(heading_deg)), keep_truth=False)
@@ -275,6 +275,13 @@ def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Ev
             remote.estop_windows.append((spec.t_start, end))
         else:
             plant.schedule_fault(spec)
+    return plant, remote
+
+
+def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Event) -> int:
+    """The real-time loop; ends on ``stop``, ``quit``, or after ``--duration``."""
+    plant, remote = _plant(args)
+    period = args.loop_period
     bus = can.Bus(interface=args.can_interface, channel=args.can_channel)
     gc.collect()
     gc.freeze()  # what set-up built is never walked by a full GC in the loop (as mowerd does)

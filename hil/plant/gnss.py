@@ -109,6 +109,12 @@ class GnssReceiver:
     def epoch(self, t: float, e: float, n: float, heading: float, ve: float, vn: float,
               omega: float) -> list[tuple[float, bytes]]:
         """Sentences for the epoch measured at ``t`` (truth at the rotation centre)."""
+        fix = self._measure(t, e, n, heading, ve, vn, omega)
+        return self._on_the_wire(t, self._sentences(t, fix, heading))
+
+    def _measure(self, t: float, e: float, n: float, heading: float, ve: float, vn: float,
+                 omega: float) -> _Fix:
+        """The antenna's position and velocity as measured, with the error of the fix class."""
         p, normal = self.p, self._normal
         dt = 1.0 / p.rate_hz if self._last_t is None else t - self._last_t
         self._last_t = t
@@ -138,55 +144,83 @@ class GnssReceiver:
             self._frozen = None
         lat, lon, h = pymap3d.enu2geodetic(me, mn, mu, p.origin_lat_deg, p.origin_lon_deg,
                                            p.origin_alt_m)
-        utc = p.start_utc + timedelta(seconds=t)
-        hhmmss = _nmea_time(utc)
         sve = ave + p.speed_sigma_mps * normal()
         svn = avn + p.speed_sigma_mps * normal()
-        speed = math.hypot(sve, svn)
-        course = f"{math.degrees(math.atan2(sve, svn)) % 360.0:.2f}" if speed > 0.05 else ""
+        return _Fix(q, age, sigma, float(lat), float(lon), float(h), sve, svn)
+
+    def _sentences(self, t: float, fix: _Fix, heading: float) -> list[pynmea2.NMEASentence]:
+        """GGA, and RMC, VTG, HDT, GST as configured, for ``fix``."""
+        p, normal, q = self.p, self._normal, fix.quality
+        utc = p.start_utc + timedelta(seconds=t)
+        hhmmss = _nmea_time(utc)
+        speed = math.hypot(fix.ve, fix.vn)
+        course = (f"{math.degrees(math.atan2(fix.ve, fix.vn)) % 360.0:.2f}" if speed > 0.05
+                  else "")
         has_fix = q != QUALITY_NONE
-        lat_s, lat_d = _nmea_lat(float(lat)) if has_fix else ("", "")
-        lon_s, lon_d = _nmea_lon(float(lon)) if has_fix else ("", "")
+        lat_s, lat_d = _nmea_lat(fix.lat) if has_fix else ("", "")
+        lon_s, lon_d = _nmea_lon(fix.lon) if has_fix else ("", "")
         faa = _FAA_MODE.get(q, "A")
         tk = p.talker
+        knots = f"{speed * _KNOTS_PER_MPS:.3f}" if has_fix else ""
 
-        sentences: list[pynmea2.NMEASentence] = []
-        rtk = q in (QUALITY_RTK_FIXED, QUALITY_RTK_FLOAT)
-        if has_fix:
-            sats = max(4, p.sats + round(1.5 * normal()))
-            hdop = max(0.4, p.hdop + 0.05 * normal())
-            sentences.append(pynmea2.GGA(tk, "GGA", (
-                hhmmss, lat_s, lat_d, lon_s, lon_d, str(q), f"{sats:02d}", f"{hdop:.2f}",
-                f"{float(h) - p.geoid_sep_m:.3f}", "M", f"{p.geoid_sep_m:.1f}", "M",
-                f"{age:.1f}" if rtk else "", "0001" if rtk else "")))
-        else:
-            sentences.append(pynmea2.GGA(tk, "GGA", (
-                hhmmss, "", "", "", "", "0", "00", "99.99", "", "", "", "", "", "")))
+        sentences: list[pynmea2.NMEASentence] = [self._gga(hhmmss, fix, lat_s, lat_d, lon_s,
+                                                           lon_d)]
         if p.rmc:
             sentences.append(pynmea2.RMC(tk, "RMC", (
-                hhmmss, "A" if has_fix else "V", lat_s, lat_d, lon_s, lon_d,
-                f"{speed * _KNOTS_PER_MPS:.3f}" if has_fix else "", course if has_fix else "",
-                utc.strftime("%d%m%y"), "", "", faa, "V")))
+                hhmmss, "A" if has_fix else "V", lat_s, lat_d, lon_s, lon_d, knots,
+                course if has_fix else "", utc.strftime("%d%m%y"), "", "", faa, "V")))
         if p.vtg:
             sentences.append(pynmea2.VTG(tk, "VTG", (
-                course if has_fix else "", "T", "", "M",
-                f"{speed * _KNOTS_PER_MPS:.3f}" if has_fix else "", "N",
+                course if has_fix else "", "T", "", "M", knots, "N",
                 f"{speed * 3.6:.3f}" if has_fix else "", "K", faa)))
-        if p.hdt and rtk:
+        if p.hdt and q in (QUALITY_RTK_FIXED, QUALITY_RTK_FLOAT):
             hdg = (90.0 - math.degrees(heading) + p.heading_sigma_deg * normal()) % 360.0
             sentences.append(pynmea2.HDT(tk, "HDT", (f"{hdg:.2f}", "T")))
         if p.gst and has_fix:
+            sigma = fix.sigma
             sentences.append(pynmea2.GST(tk, "GST", (
                 hhmmss, f"{sigma * 1.4:.3f}", f"{sigma:.3f}", f"{sigma:.3f}", "0.0",
                 f"{sigma:.3f}", f"{sigma:.3f}", f"{2.0 * sigma:.3f}")))
+        return sentences
 
+    def _gga(self, hhmmss: str, fix: _Fix, lat_s: str, lat_d: str, lon_s: str,
+             lon_d: str) -> pynmea2.NMEASentence:
+        p, q = self.p, fix.quality
+        if q == QUALITY_NONE:
+            return pynmea2.GGA(p.talker, "GGA", (
+                hhmmss, "", "", "", "", "0", "00", "99.99", "", "", "", "", "", ""))
+        rtk = q in (QUALITY_RTK_FIXED, QUALITY_RTK_FLOAT)
+        sats = max(4, p.sats + round(1.5 * self._normal()))
+        hdop = max(0.4, p.hdop + 0.05 * self._normal())
+        return pynmea2.GGA(p.talker, "GGA", (
+            hhmmss, lat_s, lat_d, lon_s, lon_d, str(q), f"{sats:02d}", f"{hdop:.2f}",
+            f"{fix.h - p.geoid_sep_m:.3f}", "M", f"{p.geoid_sep_m:.1f}", "M",
+            f"{fix.age_s:.1f}" if rtk else "", "0001" if rtk else ""))
+
+    def _on_the_wire(self, t: float, sentences: list[pynmea2.NMEASentence]
+                     ) -> list[tuple[float, bytes]]:
+        """Each sentence's bytes, stamped when its last byte has left the serial port."""
         out: list[tuple[float, bytes]] = []
-        t_wire = t + p.latency_s
+        t_wire = t + self.p.latency_s
         for sentence in sentences:
             raw = (str(sentence) + "\r\n").encode("ascii")
-            t_wire += len(raw) * 10.0 / p.baud
-            out.append((t_wire, raw))  # stamped when its last byte has left
+            t_wire += len(raw) * 10.0 / self.p.baud
+            out.append((t_wire, raw))
         return out
+
+
+@dataclass(frozen=True, slots=True)
+class _Fix:
+    """One epoch's measurement of the antenna."""
+
+    quality: int  # GGA fix quality
+    age_s: float  # correction age
+    sigma: float  # the fix class's position noise (m, 1-sigma)
+    lat: float  # measured position: WGS-84 degrees, ellipsoid height
+    lon: float
+    h: float
+    ve: float  # measured velocity, ENU (m/s)
+    vn: float
 
 
 def _nmea_time(utc: datetime) -> str:
