@@ -25,7 +25,7 @@ import structlog
 
 from daemon.commands import OperatorCommand
 from daemon.config import Config
-from daemon.core.guidance import PathTracker, PoseInput, TrackingError, wrap_angle
+from daemon.core.guidance import PathTracker, PoseInput, wrap_angle
 from daemon.core.loop import GuidanceCore, TickObserver
 from daemon.core.metrics import (
     SETTLE_HEADING_RAD,
@@ -43,7 +43,6 @@ from drivers.values import MachineState
 from hil.plant.gnss import GnssParams
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
-from hil.plant.truth import TruthState
 from hil.plant.vehicle import PlantParams
 from hil.plant.wires import NmeaPty, Remote
 from hil.scenarios import Scenario
@@ -131,62 +130,6 @@ class _Series:
     def arrays(self) -> dict[str, np.ndarray]:
         data = np.array(self.rows, dtype=float).reshape(-1, len(self.COLUMNS))
         return {c: data[:, i] for i, c in enumerate(self.COLUMNS)}
-
-    def record(self, now: float, core: GuidanceCore, truth: TruthState, true_speed: float,
-               err: TrackingError) -> None:
-        """One tick: the plant's truth (``err``: against the path) and what the core did."""
-        tick, fb, sent = core.tick, core.inputs.feedback, core.tracks.last
-        self.rows.append((
-            now, truth.e, truth.n, truth.heading, true_speed, err.xte, err.heading_error, err.s,
-            tick.control.omega if tick.control is not None else math.nan,
-            sent.left_mps, sent.right_mps,  # the command as sent
-            fb.left_mps if fb is not None else math.nan,
-            fb.right_mps if fb is not None else math.nan,
-            tick.fix.quality if tick.fix is not None else 0, float(int(core.sm.state)),
-            tick.pose.e if tick.pose is not None else math.nan,
-            tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on)))
-
-
-@dataclass
-class _Ending:
-    """When the run ends, and when the machine first came to rest, halted (FAULT, ESTOP,
-    ...: not the end of the path), at or after each injection time."""
-
-    end_at_rest_s: float | None  # SilOptions.end_at_rest_s
-    stopped_at: dict[float, float | None]  # injection time -> first rest after it
-    rest_since: float | None = None
-
-    def check(self, now: float, core: GuidanceCore, true_speed: float,
-              started: bool) -> tuple[bool, str] | None:
-        """(completed, stop reason) when the run ends at this tick, else None."""
-        state = core.sm.state
-        halted = started and state is not MachineState.FOLLOWING and \
-            state is not MachineState.ARMED
-        at_rest = true_speed < AT_REST_MPS
-        if halted and state is not MachineState.FINISHED and at_rest:
-            for t0, stopped in self.stopped_at.items():
-                if now >= t0 and stopped is None:
-                    self.stopped_at[t0] = now
-        if state is MachineState.FINISHED and at_rest:
-            return True, "finished"
-        if halted and at_rest and self.end_at_rest_s is not None:
-            self.rest_since = now if self.rest_since is None else self.rest_since
-            if now - self.rest_since >= self.end_at_rest_s:
-                fault = core.sm.fault_code
-                return False, fault.name if fault is not None else state.name
-        else:
-            self.rest_since = None
-        return None
-
-    def faults(self, specs: Sequence[FaultSpec], now: float) -> list[dict[str, Any]]:
-        """Per injection: whether the run lasted until it, and ``stopped_after_s`` from it
-        until the machine was at rest, halted (None: it did not stop for it, e.g. it crept
-        on under rtk.policy "creep", or the fault came after the run)."""
-        return [{"kind": s.kind, "t": s.t_start, "injected": now >= s.t_start,
-                 "stopped_after_s": (round(stop - s.t_start, 3)
-                                     if (stop := self.stopped_at[s.t_start]) is not None
-                                     else None)}
-                for s in specs]
 
 
 def _truth_tracker(cfg: Config, path: ReferencePath) -> PathTracker:
@@ -279,14 +222,29 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
     next_remote = 0.0
     next_start = options.start_delay_s
     started = False
-    ending = _Ending(options.end_at_rest_s, dict.fromkeys(sorted({s.t_start
-                                                                   for s in options.faults})))
-    completed, stop_reason = False, "timeout"
+    rest_since: float | None = None
+    stop_reason = "timeout"
+    completed = False
+    fault_starts = sorted({s.t_start for s in options.faults})
+    # when the machine first came to rest, halted (FAULT, ESTOP, ...: not the end of the
+    # path), at or after each injection time
+    stopped_at: dict[float, float | None] = dict.fromkeys(fault_starts)
     slow = [_window(s) for s in options.faults if s.kind == "loop-overrun"]
 
     while True:
         now = clock.now()
-        next_remote = _plant_to_daemon(plant, plant_bus, pty, remote, now, next_remote)
+        out = plant.advance(now)
+        for t_frame, frame_id, data in out.can_frames:
+            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
+                                 is_extended_id=False), now)
+        if now >= next_remote and "can-bus-off" not in plant.active_faults:
+            next_remote = now + REMOTE_PERIOD_S
+            t_frame, frame_id, data = remote.frame(plant, now)
+            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
+                                 is_extended_id=False), now)
+        if out.nmea:
+            pty.write(b"".join(sentence for _t, sentence in out.nmea))
+
         if not started and now >= next_start:
             started = core.request(OperatorCommand.START, now, peer="sil")["ok"]
             next_start = now + START_RETRY_S
@@ -301,11 +259,36 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         truth = plant.truth
         true_speed = math.hypot(truth.vx, truth.vy)
         err = truth_tracker.update(PoseInput(truth.e, truth.n, truth.heading, truth.vx))
-        series.record(now, core, truth, true_speed, err)
-        end = ending.check(now, core, true_speed, started)
-        if end is not None:
-            completed, stop_reason = end
+        tick = core.tick
+        fb = core.inputs.feedback
+        state = core.sm.state
+        series.rows.append((
+            now, truth.e, truth.n, truth.heading, true_speed, err.xte, err.heading_error, err.s,
+            tick.control.omega if tick.control is not None else math.nan,
+            tick.command.left_mps, tick.command.right_mps,
+            fb.left_mps if fb is not None else math.nan,
+            fb.right_mps if fb is not None else math.nan,
+            tick.fix.quality if tick.fix is not None else 0, float(int(state)),
+            tick.pose.e if tick.pose is not None else math.nan,
+            tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on)))
+
+        halted = started and state is not MachineState.FOLLOWING and \
+            state is not MachineState.ARMED
+        if halted and state is not MachineState.FINISHED and true_speed < AT_REST_MPS:
+            for t0 in fault_starts:
+                if now >= t0 and stopped_at[t0] is None:
+                    stopped_at[t0] = now
+        if state is MachineState.FINISHED and true_speed < AT_REST_MPS:
+            completed, stop_reason = True, "finished"
             break
+        if halted and true_speed < AT_REST_MPS and options.end_at_rest_s is not None:
+            rest_since = now if rest_since is None else rest_since
+            if now - rest_since >= options.end_at_rest_s:
+                fault = core.sm.fault_code
+                stop_reason = fault.name if fault is not None else state.name
+                break
+        else:
+            rest_since = None
         if now >= t_max:
             break
         if any(a <= now < b for a, b in slow):  # the work of this iteration took too long
@@ -313,29 +296,17 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         rk.keep_time()
 
     arrays = series.arrays()
+    # injected: the run lasted until the fault's time; stopped_after_s: from the injection
+    # until the machine was at rest, halted (None: it did not stop for it, e.g. it crept on
+    # under rtk.policy "creep", or the fault came after the run)
+    faults = [{"kind": s.kind, "t": s.t_start, "injected": now >= s.t_start,
+               "stopped_after_s": (round(stop - s.t_start, 3)
+                                   if (stop := stopped_at[s.t_start]) is not None else None)}
+              for s in options.faults]
     return SilResult(scenario.name, core.controller.name, completed, stop_reason,
                      float(arrays["t"][-1]) if len(arrays["t"]) else 0.0,
-                     tracking_metrics(arrays, scenario, cfg.loop.rate_hz),
-                     ending.faults(options.faults, now), arrays, path, core.status())
-
-
-def _plant_to_daemon(plant: Plant, plant_bus: Any, pty: NmeaPty, remote: Remote, now: float,
-                     next_remote: float) -> float:
-    """The plant advanced to ``now``: its CAN frames and NMEA bytes to the daemon, and the
-    operator's remote every REMOTE_PERIOD_S (not while the bus is off); the next remote
-    frame's time."""
-    out = plant.advance(now)
-    for t_frame, frame_id, data in out.can_frames:
-        plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
-                             is_extended_id=False), now)
-    if now >= next_remote and "can-bus-off" not in plant.active_faults:
-        next_remote = now + REMOTE_PERIOD_S
-        t_frame, frame_id, data = remote.frame(plant, now)
-        plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
-                             is_extended_id=False), now)
-    if out.nmea:
-        pty.write(b"".join(sentence for _t, sentence in out.nmea))
-    return next_remote
+                     tracking_metrics(arrays, scenario, cfg.loop.rate_hz), faults, arrays, path,
+                     core.status())
 
 
 def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,

@@ -6,8 +6,6 @@ import base64
 import dataclasses
 import json
 import os
-from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import pytest
@@ -16,13 +14,13 @@ from daemon.config import Config
 from daemon.paths.codec import content_id, dump_path
 from daemon.paths.model import ReferencePath
 from daemon.paths.store import (
-    Activation,
     PathRefusedError,
     PathStore,
     atomic_write,
+    commit_directly,
     origin_distance_m,
-    path_request,
     path_validator,
+    serve_path_request,
 )
 from drivers.gnss.enu import GeoOrigin
 from drivers.values import MachineState
@@ -30,46 +28,6 @@ from drivers.values import MachineState
 ORIGIN = GeoOrigin(52.0, 5.0, 10.0)
 AT_ORIGIN = (52.0, 5.0)
 IDLE = MachineState.IDLE
-
-
-# ------------------------------------------------------------ a store without a loop (tests)
-
-Activate = Callable[[str, ReferencePath], str | None]
-
-
-def serve_path_request(
-    store: PathStore,
-    request: dict[str, Any],
-    *,
-    state: MachineState,
-    fix_lat_lon: tuple[float, float] | None,
-    following: str | None,
-    activate: Activate,
-    expired: Callable[[], bool] = lambda: False,
-) -> tuple[dict[str, Any], ReferencePath | None]:
-    """:func:`path_request`, with an activation handed over at once.
-
-    ``activate(path_id, path)`` hands a path to the loop and returns its refusal or
-    None (recording the change only when accepted).  Returns the reply and the path
-    that became active (None otherwise).
-    """
-    result = path_request(store, request, state=state, fix_lat_lon=fix_lat_lon,
-                          following=following, expired=expired)
-    if not isinstance(result, Activation):
-        return result, None
-    refusal = activate(result.path_id, result.path)
-    if refusal is not None:
-        return result.refusal(refusal), None
-    return result.accepted, result.path
-
-
-def commit_directly(store: PathStore) -> Activate:
-    """An ``activate`` for a store without a loop: record at once."""
-
-    def activate(path_id: str, _path: ReferencePath) -> None:
-        store.commit_active(path_id)
-
-    return activate
 
 
 def _path_bytes(length_m: float = 20.0, *, origin: GeoOrigin | None = ORIGIN,

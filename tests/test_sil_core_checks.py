@@ -246,7 +246,7 @@ def test_status_shows_the_command_as_sent_and_names_the_requested_one() -> None:
     rows: list[tuple[dict, dict, tuple, tuple]] = []
 
     def record(core: GuidanceCore, _plant: Plant, _now: float) -> None:
-        status, sent, asked = core.status(), core.tracks.last, core.tick.requested
+        status, sent, asked = core.status(), core.tracks.last, core.tick.command
         rows.append((status["command"], status["requested_command"],
                      (round(sent.left_mps, 3), round(sent.right_mps, 3), sent.mode.name),
                      (round(asked.left_mps, 3), round(asked.right_mps, 3), asked.mode.name)))

@@ -81,7 +81,7 @@ class Operator:
     def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
         while self.actions and now >= self.actions[0][0] - 1e-9:
             self.actions.pop(0)[1](core, plant, now)
-        cmd = core.tick.requested
+        cmd = core.tick.command
         self.ticks.append(TickRecord(now, core.sm.state, core.sm.fault_code, cmd.mode,
                                      cmd.left_mps, cmd.right_mps, plant.deck_on,
                                      plant.motor.cmd_timeout, core.tick.position_fix_t,

@@ -89,9 +89,10 @@ class TickState:
     pose: Pose | None = None
     tracking: TrackingError | None = None
     control: ControlOutput | None = None
-    # what this period asked the tracks for; what went to the bus after the tracks driver's
-    # clamp and slew limit -- *the* command, in status and telemetry -- is tracks.last
-    requested: TrackCommand = STOPPED
+    # what this period asked the tracks for, before the tracks driver's clamp and slew
+    # limit; what went to the bus -- *the* command of the status reply and of the at-rest
+    # check -- is tracks.last (the status shows this one as requested_command)
+    command: TrackCommand = STOPPED
     verdict: SafetyVerdict | None = None
     fix: GnssFix | None = None  # latest GGA
     position_fix_t: float | None = None  # t_rx of the latest GGA with a position
@@ -230,7 +231,7 @@ class GuidanceCore:
         here escapes.
         """
         outcome = self.sm.fault(FaultCode.INTERNAL, error)
-        self.tick.requested, self.tick.deck_on = ESTOPPED, False
+        self.tick.command, self.tick.deck_on = ESTOPPED, False
         try:
             self._send_command(ESTOPPED, now, dt=0.0)
             self._send(self.implement_tx.command(False), now)
@@ -256,8 +257,8 @@ class GuidanceCore:
         self._remote_requests(now)
         pose, tracking = self._estimate(now)
         verdict = self._decide(now, tracking)
-        t.requested = self._command(verdict, tracking, pose, dt)
-        self._send_command(t.requested, now, dt)
+        t.command = self._command(verdict, tracking, pose, dt)
+        self._send_command(t.command, now, dt)
         self._send_deck_and_status(now, verdict)
         if self.observer is not None:
             self.observer.on_tick(self, now)
@@ -268,7 +269,7 @@ class GuidanceCore:
         for msg in self.bus.poll(now):
             self.inputs.feed(msg, now)
         fb = self.inputs.feedback
-        if self.tick.requested.mode is DriveMode.DRIVE and fb is not None \
+        if self.tick.command.mode is DriveMode.DRIVE and fb is not None \
                 and fb.mode is not DriveMode.DRIVE:
             if self._mode_mismatch_since is None:
                 self._mode_mismatch_since = now
@@ -355,7 +356,7 @@ class GuidanceCore:
         """Feed the progress monitor; progress is expected while FOLLOWING on a DRIVE command."""
         fb = self.inputs.feedback
         driving = (self.sm.state is S.FOLLOWING and tracking is not None and fb is not None
-                   and self.path is not None and self.tick.requested.mode is DriveMode.DRIVE)
+                   and self.path is not None and self.tick.command.mode is DriveMode.DRIVE)
         if not driving:
             self.progress.reset()
             return None
@@ -441,7 +442,7 @@ class GuidanceCore:
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
                  dt: float) -> TrackCommand:
-        last = self.tick.requested
+        last = self.tick.command
         self.tick.control = None
         if verdict.action is SafetyAction.ESTOP or self.sm.state is S.ESTOP:
             return ESTOPPED
@@ -522,7 +523,7 @@ class GuidanceCore:
             "progress": round(t.tracking.progress, 4) if t.tracking is not None else None,
             "xte_m": round(t.tracking.xte, 3) if t.tracking is not None else None,
             "command": _command_json(self.tracks.last),  # as sent, after clamp and slew
-            "requested_command": _command_json(t.requested),
+            "requested_command": _command_json(t.command),
             "deck_on": t.deck_on,
             "counters": {
                 "core": asdict(self.counters),

@@ -104,14 +104,13 @@ class RunRecorder:
             self.stats.gnss_jump_rejected()
         self._jumps_seen = jumps
         pose, err, fb = t.pose, t.tracking, core.inputs.feedback
-        sent = core.tracks.last  # the command as it went to the bus
         if pose is not None and pose.valid:
             self.writer.sample(TrackSample(
                 now, pose.e, pose.n, pose.heading, pose.speed,
                 err.xte if err is not None else math.nan,
                 err.heading_error if err is not None else math.nan,
                 err.s if err is not None else math.nan,
-                sent.left_mps, sent.right_mps,
+                t.command.left_mps, t.command.right_mps,
                 fb.left_mps if fb is not None else None,
                 fb.right_mps if fb is not None else None, quality, age))
         fuel = core.inputs.fuel
