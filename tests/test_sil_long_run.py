@@ -2,8 +2,7 @@
 
 One run of the ``laps`` scenario (ten laps of the 5 m circle, 314 m at 0.5 m/s:
 ~11 simulated minutes) with the real daemon loop over python-can ``virtual`` and
-NMEA through a pty.  ~20 s of CPU (19-21 s of process time here), so the whole module
-shares that one run.
+NMEA through a pty.  ~15 s of CPU, so the whole module shares that one run.
 How fast it runs is benchmarks/sil_speed.py's business, not a test's.
 """
 

@@ -442,7 +442,7 @@ class GuidanceCore:
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
                  dt: float) -> TrackCommand:
-        last = self.tick.command
+        last = self.tick.command if self.tick.command is not None else STOPPED
         self.tick.control = None
         if verdict.action is SafetyAction.ESTOP or self.sm.state is S.ESTOP:
             return ESTOPPED
