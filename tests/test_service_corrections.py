@@ -12,7 +12,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from test_service_daemon import WAIT_S, _wait
+from helpers import WAIT_S, wait_until
 from vcan.silproc import sil_overrides, sil_toml
 
 from daemon.atomicfile import atomic_write
@@ -52,21 +52,21 @@ def test_status_and_telemetry_show_the_ntrip_client(tmp_path: Path) -> None:
         return dict(send_request(sock, {"cmd": "status"}, timeout_s=10.0)["corrections"])
 
     try:
-        _wait("the control socket", sock.exists)
-        shown = _wait("absent", lambda: (c := corrections())["state"] == "absent" and c)
+        wait_until("the control socket", sock.exists)
+        shown = wait_until("absent", lambda: (c := corrections())["state"] == "absent" and c)
         assert shown["file"] == str(state_file)
         assert "is mowerd-ntrip running?" in format_status(
             send_request(sock, {"cmd": "status"}, timeout_s=10.0))
 
         atomic_write(state_file, _state("streaming", None, time.monotonic() - 0.5).to_json())
-        shown = _wait("streaming", lambda: (c := corrections())["state"] == "streaming" and c)
+        shown = wait_until("streaming", lambda: (c := corrections())["state"] == "streaming" and c)
         assert shown["caster"] == "caster.example:2101/MNT" and shown["rtcm_frames"] == 12
         assert 0.4 <= shown["age_s"] < WAIT_S
         summary = format_status(send_request(sock, {"cmd": "status"}, timeout_s=10.0))
         assert "corrections  streaming caster.example:2101/MNT, last RTCM" in summary
 
         atomic_write(state_file, _state("waiting", "unauthorized", None).to_json())
-        shown = _wait("unauthorized", lambda: (c := corrections())["reason"] == "unauthorized"
+        shown = wait_until("unauthorized", lambda: (c := corrections())["reason"] == "unauthorized"
                       and c)
         assert shown["state"] == "waiting" and shown["age_s"] is None
         summary = format_status(send_request(sock, {"cmd": "status"}, timeout_s=10.0))
