@@ -144,15 +144,17 @@ def test_checksum_valid_garbage_fields_never_raise(body, kind):
 
 
 # Bytes that start or shape something: sync bytes, plausible RTCM3 / UBX header bytes,
-# '$', '*', line ends, '#', hex digits, a letter; and headers of free length (an unknown
-# NAV id, an MSM) whose claimed frames overlap, so that checksums go past the direct
-# Fletcher budget.  Streams drawn from these hit every path of the framer (header
-# searches, keys, the tail of a buffer, junk runs, '$' runs, both Fletcher sums).
+# '$', '*', line ends, '#', hex digits, a letter; headers of free length (an unknown NAV
+# id, an MSM) whose claimed frames overlap, so that checksums go past the direct
+# Fletcher budget; runs of noise longer than the junk regex's step.  Streams drawn from
+# these hit every path of the framer (header searches, keys, the tail of a buffer, junk
+# runs, '$' runs, both Fletcher sums).
 HOSTILE = st.sampled_from(b"\xd3\x00\x03\xff\x3e\xfa\xb5\x62\x01\x07\x10$*\r\n#AG0")
-FREE_LENGTH = st.sampled_from([b"\xb5\x62\x01\x99\x30\x00", b"\xb5\x62\x02\x15\x08\x00",
-                               b"\xd3\x00\x30\x43\x50", b"\xd3\x00\x08\xfe\x80"])
+LONGER = st.sampled_from([b"\xb5\x62\x01\x99\x30\x00", b"\xb5\x62\x02\x15\x08\x00",
+                          b"\xd3\x00\x30\x43\x50", b"\xd3\x00\x08\xfe\x80",
+                          b"A" * 300, b"\xd3\x03" * 200, b"#" * 257])
 hostile = st.lists(st.one_of(HOSTILE.map(lambda b: bytes((b,))), st.sampled_from(PIECES),
-                             FREE_LENGTH), max_size=300).map(b"".join)
+                             LONGER), max_size=300).map(b"".join)
 
 
 @examples(200)

@@ -354,16 +354,17 @@ _MARK_BYTES = {
 }
 _MARKS = bytes(next((m[0] for m, values in _MARK_BYTES.items() if v in values), 0x2E)
                for v in range(256))
-# (literal the regex's matches start with, regex over the marks, offset of its match from
-# the header start): every plausible header has one of its protocol's keys (RTCM3: a
-# message number three bytes after the sync byte, or the empty frame)
-_Key = tuple[bytes, re.Pattern[bytes], int]
-_RTCM_KEYS: tuple[_Key, ...] = ((b"M", re.compile(rb"M(?<=D..M)"), 3),
-                                (b"DZZ", re.compile(rb"DZZ"), 0))
-_UBX_KEYS: tuple[_Key, ...] = ((b"C", re.compile(rb"C(?<=BbC)"), 2),)
+# (regex over the marks, offset of its match from the header start): every plausible
+# header has one of its protocol's keys (RTCM3: a message number three bytes after the
+# sync byte, or the empty frame).  The first key's mark is the one counted (see keyed).
+_Key = tuple[re.Pattern[bytes], int]
+_RTCM_KEYS: tuple[_Key, ...] = ((re.compile(rb"M(?<=D..M)"), 3), (re.compile(rb"DZZ"), 0))
+_UBX_KEYS: tuple[_Key, ...] = ((re.compile(rb"C(?<=BbC)"), 2),)
+# Noise matched by the junk regex in one step at most; a longer run goes on by memchr.
+JUNK_RUN = 256
 # Keys instead of the header regex when a buffer has at least one sync byte in DENSE_SYNC
-# and fewer than one key per KEY_RATIO sync bytes (floods of one sync byte): the number
-# of regex attempts is then that of keys, not of sync bytes.
+# and fewer than one key byte per KEY_RATIO sync bytes (floods of one sync byte): the
+# number of regex attempts is then that of keys, not of sync bytes.
 DENSE_SYNC, KEY_RATIO = 64, 16
 
 
@@ -384,8 +385,8 @@ class _Headers:
         count = buf.count(self.sync)
         if count * DENSE_SYNC >= len(buf):
             self.marks = buf.translate(_MARKS)
-            if self.keyed(count, sum(self.marks.count(literal) for literal, _, _ in keys)):
-                self.keys = [[regex, offset, -1] for _, regex, offset in keys]
+            if self.keyed(count, self.marks.count(keys[0][0].pattern[:1])):
+                self.keys = [[regex, offset, -1] for regex, offset in keys]
 
     @staticmethod
     def keyed(syncs: int, keys: int) -> bool:
@@ -483,9 +484,10 @@ class NmeaFramer:
         c = self.counters
         max_line = self.max_line_bytes
         junk, sentence, xor8 = self._junk.match, _SENTENCE.match, _XOR8.calc
+        dollar = lf = -1  # the next '$' / LF at or after a long junk run (see below)
         while pos < end and not self._in_comment:
             if nb < pos:  # the candidate was inside something already consumed
-                nb = min(h.found if h.found >= pos else h.next(pos) for h in headers)
+                nb = min([h.found if h.found >= pos else h.next(pos) for h in headers])
             if pos == nb:
                 nxt = self._ubx(buf, pos, final) if buf[pos] == UBX_SYNC1 else \
                     self._rtcm(buf, pos, final)
@@ -516,10 +518,19 @@ class NmeaFramer:
             elif lead == 0x23 and (buf[pos - 1] == 0x0A if pos else self._line_start):
                 pos = self._comment(buf, pos + 1, final, started=True)
                 continue
-            m = junk(buf, pos, nb)
+            limit = min(nb, pos + JUNK_RUN)
+            m = junk(buf, pos, limit)
             if m is not None:
                 stop = m.end()
                 c.no_checksum += buf.count(b"$", pos, stop)
+                if stop == limit < nb and buf[stop - 1] != 0x0A:
+                    # A long run: up to the next '$' or LF (memchr) it is noise too, a '#'
+                    # in it not at a line start.  Both are cached: each found once a scan.
+                    if dollar < stop:
+                        dollar = buf.find(b"$", stop) % (end + 1)  # not found: end
+                    if lf < stop:
+                        lf = buf.find(b"\n", stop) % (end + 1)
+                    stop = min(dollar, lf, nb)
                 self._skip(stop - pos)
                 pos = stop
                 continue
@@ -632,13 +643,12 @@ class NmeaFramer:
         c = self.counters
         if start + UBX_HEADER_BYTES > end:
             # Not enough for a header: wait unless what is there already cannot be one.
+            # (A whole header here is one ubx_header_regex found.)
             head = buf[start:end]
             if final or (len(head) > 1 and head[1] != UBX_SYNC2) or (
                     len(head) > 2 and head[2] not in UBX_CLASSES):
                 return self._reject(start)
             return None
-        if ubx_header_regex(self.max_ubx_payload).match(buf, start) is None:
-            return self._reject(start)
         stop = start + 8 + (buf[start + 4] | buf[start + 5] << 8)
         if stop > end:
             return self._reject(start) if final else None
@@ -674,19 +684,19 @@ class NmeaFramer:
         end = len(buf)
         c = self.counters
         head = buf[start + 1:start + RTCM_HEADER_BYTES]
-        if len(head) < RTCM_HEADER_BYTES - 1:  # wait for the header unless it cannot be one
+        # Wait for a header the end of the buffer cuts off unless it cannot be one.  (A
+        # whole header here is one rtcm_header_regex found.)
+        if len(head) < RTCM_HEADER_BYTES - 1:
             if final or (head and head[0] & 0xFC):
                 return self._reject(start)
             if len(head) < 2 or (head[0] & 0x03) << 8 | head[1]:
                 return None  # (length 0, the empty frame, needs no message number)
-        elif rtcm_header_regex().match(buf, start) is None:
-            return self._reject(start)
         length = (buf[start + 1] & 0x03) << 8 | buf[start + 2]
         stop = start + 3 + length + 3
         if stop > end:
             return self._reject(start) if final else None
-        if _CRC24Q.calc(memoryview(buf)[start:stop - 3]) != int.from_bytes(
-                buf[stop - 3:stop], "big"):
+        if _CRC24Q.calc(buf[start:stop - 3]) != (
+                buf[stop - 3] << 16 | buf[stop - 2] << 8 | buf[stop - 1]):
             c.rtcm_bad_crc += 1
             return self._reject(start)
         c.rtcm_frames += 1
