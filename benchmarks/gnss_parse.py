@@ -6,18 +6,31 @@ For every mix (real-like captures mixing NMEA / UBX / RTCM3, GGA only, and
 junk-heavy hostile streams: ``\\xd3\\x03`` repeated, random bytes, UBX sync
 floods, near-valid UBX / RTCM3 headers with huge lengths, ``$`` floods,
 over-long lines, a line without a newline) it times two whole processes on the
-same file, best of ``--reps``: ``mowerctl gnss parse`` and the reference, a
-regex framer + pynmea2 checking the checksum of every NMEA sentence and parsing
-GGA, one JSON line per GGA.  It prints MB/s of both, the ratio of mowerd's
-time to the reference's (target <= 1.5) and whether both found the same GGA.
-Then the framing+parse cost of one GGA+RMC epoch against the 0.1 ms budget and
-the cost of one pymap3d conversion.
+same file, best of ``--reps`` (the two alternate, so that both see the same load):
+``mowerctl gnss parse`` and the reference, a regex framer + pynmea2 checking the
+checksum of every NMEA sentence and parsing GGA, one JSON line per GGA.  It prints
+MB/s of both, the ratio of mowerd's time to the reference's (target <= 1.5), by the
+wall clock and by CPU time (user + system, which a loaded machine does not inflate: on
+a quiet one the two agree), and whether both found the same GGA.  Then the
+framing+parse cost of one GGA+RMC epoch against the 0.1 ms budget and the cost of one
+pymap3d conversion.
+
+Near-valid headers come in two kinds: of a type whose length the standard fixes
+(NAV-PVT, RTCM3 1005) claiming the largest length, which the framer refuses by
+their length alone; and of a type whose length is free (an unknown NAV id, an MSM),
+which pass every check but the checksum, so each costs one.
+
+Both processes run with Python's bytecode cache, as an installed mowerctl does: an
+environment with PYTHONDONTWRITEBYTECODE (some shells and CI set it) would
+otherwise compile mowerd's modules at every start.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import random
+import resource
 import statistics
 import subprocess
 import sys
@@ -25,6 +38,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import make_capture
 import pymap3d
@@ -94,8 +108,10 @@ MIXES: list[tuple[str, Callable[[int], bytes]]] = [
     ("d3 03 repeated (RTCM-like)", _hostile(lambda r: b"\xd3\x03" * 2048)),
     ("random bytes", _hostile(lambda r: r.randbytes(4096))),
     ("b5 62 flood (UBX sync)", _hostile(lambda r: b"\xb5\x62" * 2048)),
-    ("UBX headers, 4 KB length", _hostile(lambda r: b"\xb5\x62\x01\x07\xff\x0f" * 683)),
-    ("RTCM3 headers, 1 KB length", _hostile(lambda r: b"\xd3\x03\xff\x3e" * 1024)),
+    ("UBX NAV-PVT headers, 4 KB", _hostile(lambda r: b"\xb5\x62\x01\x07\xff\x0f" * 683)),
+    ("RTCM3 1005 headers, 1 KB", _hostile(lambda r: b"\xd3\x03\xff\x3e" * 1024)),
+    ("UBX free-id headers, 4 KB", _hostile(lambda r: b"\xb5\x62\x01\x99\xff\x0f" * 683)),
+    ("RTCM3 MSM headers, 1 KB", _hostile(lambda r: b"\xd3\x03\xff\x43" * 1024)),
     ("$ flood", _hostile(lambda r: b"$" * 4096)),
     ("over-long lines (4 KB)", _hostile(lambda r: b"$GPTXT,01,01,02," + b"X" * 4080 + b"\r\n")),
     ("no newline (64 KB lines)", _hostile(lambda r: b"A" * 65536)),
@@ -126,16 +142,30 @@ def pymap3d_cost_us(n: int = 2000) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
-def time_process(argv: list[str], reps: int) -> tuple[float, int]:
-    """Best wall-clock time of ``reps`` runs and the number of stdout lines."""
-    best, lines = float("inf"), 0
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
+class Timed(NamedTuple):
+    wall_s: float  # best wall-clock time
+    cpu_s: float  # best CPU time (user + system) of the process
+    lines: int  # lines it printed
+
+
+def time_processes(argvs: list[list[str]], reps: int) -> list[Timed]:
+    """Best times of each command over ``reps`` rounds (one run of each per round, in turn)
+    and the number of lines it printed."""
+    best = [Timed(float("inf"), float("inf"), 0)] * len(argvs)
     for _ in range(reps):
-        t0 = time.perf_counter()
-        out = subprocess.run(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                             check=True).stdout
-        best = min(best, time.perf_counter() - t0)
-        lines = out.count(b"\n")
-    return best, lines
+        for i, argv in enumerate(argvs):
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            out = subprocess.run(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                 env=ENV, check=True).stdout
+            wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
+            best[i] = Timed(min(best[i].wall_s, wall), min(best[i].cpu_s, cpu), out.count(b"\n"))
+    return best
 
 
 def main() -> None:
@@ -151,26 +181,31 @@ def main() -> None:
         ref.write_text(REFERENCE)
         empty = Path(tmp) / "empty.nmea"
         empty.write_bytes(b"")
-        startup_ref, _ = time_process([sys.executable, str(ref), str(empty)], args.reps)
-        startup, _ = time_process([mowerctl, "gnss", "parse", str(empty)], args.reps)
+        startup = time_processes(
+            [[sys.executable, str(ref), str(empty)], [mowerctl, "gnss", "parse", str(empty)]],
+            args.reps + 1)  # the first round writes the bytecode caches
         for name, make in MIXES:
             path = Path(tmp) / "mix.bin"
             data = make(size)
             path.write_bytes(data)
-            ref_s, ref_n = time_process([sys.executable, str(ref), str(path)], args.reps)
-            our_s, our_n = time_process([mowerctl, "gnss", "parse", str(path)], args.reps)
-            rows.append((name, len(data) / 1e6, ref_s, our_s, ref_n, our_n))
+            rows.append((name, len(data) / 1e6, *time_processes(
+                [[sys.executable, str(ref), str(path)], [mowerctl, "gnss", "parse", str(path)]],
+                args.reps)))
     print(f"whole processes, best of {args.reps}; ratio = mowerctl time / reference time "
-          f"(target <= {TARGET_RATIO})")
+          f"(target <= {TARGET_RATIO}), wall clock and CPU (user + system: what a loaded "
+          "machine does not inflate)")
     print(f"{'mix':<30} {'MB':>5} {'ref MB/s':>9} {'mowerd MB/s':>12} {'ratio':>6} "
-          f"{'GGA':>7} {'same':>5}")
-    for name, mb, ref_s, our_s, ref_n, our_n in rows:
-        print(f"{name:<30} {mb:5.1f} {mb / ref_s:9.1f} {mb / our_s:12.1f} "
-              f"{our_s / ref_s:6.2f} {our_n:7d} {'yes' if ref_n == our_n else 'NO':>5}")
-    print(f"{'start-up (empty file), s':<30} {'':5} {startup_ref:9.3f} {startup:12.3f}")
-    worst = max(r[3] / r[2] for r in rows)
-    print(f"worst ratio {worst:.2f} ({'within' if worst <= TARGET_RATIO else 'OVER'} "
-          f"the {TARGET_RATIO}x target)")
+          f"{'CPU ratio':>9} {'GGA':>7} {'same':>5}")
+    for name, mb, ref, ours in rows:
+        print(f"{name:<30} {mb:5.1f} {mb / ref.wall_s:9.1f} {mb / ours.wall_s:12.1f} "
+              f"{ours.wall_s / ref.wall_s:6.2f} {ours.cpu_s / ref.cpu_s:9.2f} {ours.lines:7d} "
+              f"{'yes' if ref.lines == ours.lines else 'NO':>5}")
+    print(f"{'start-up (empty file), s':<30} {'':5} {startup[0].wall_s:9.3f} "
+          f"{startup[1].wall_s:12.3f} {'':6} {startup[1].cpu_s / startup[0].cpu_s:9.2f}")
+    for label, key in (("wall", "wall_s"), ("CPU", "cpu_s")):
+        worst = max(getattr(ours, key) / getattr(ref, key) for *_, ref, ours in rows)
+        print(f"worst {label} ratio {worst:.2f} "
+              f"({'within' if worst <= TARGET_RATIO else 'OVER'} the {TARGET_RATIO}x target)")
     p50, p99 = epoch_cost_us()
     print()
     print(f"{'one GGA+RMC epoch (framing + parse)':<38} {'p50 µs':>7} {'p99 µs':>7} {'budget':>7}")
