@@ -370,7 +370,9 @@ def test_sync_floods_cost_no_regex_attempt_per_sync_byte(monkeypatch):
 def test_rtcm_message_number_and_length_are_checked_before_the_crc():
     for head in (b"\xd3\x00\x01\x3e\xd0",  # length 1: no room for a message number
                  b"\xd3\x00\x13\x00\x00",  # message number 0
-                 b"\xd3\x00\x13\xf9\x00"):  # 3984: between the standard and proprietary ranges
+                 b"\xd3\x00\x13\xf9\x00",  # 3984: between the standard and proprietary ranges
+                 b"\xd3\x00\x13\x47\x40",  # 1140: no message RTCM 10403 defines
+                 b"\xd3\x00\x13\x41\xa0"):  # 1050: none either
         out, c = run(head + bytes(22) + nmea(GGA))
         assert len(out) == 1 and c.rtcm_bad_crc == 0 and balanced(c)
     empty = b"\xd3\x00\x00\x47\xea\x4b"  # the empty (keep-alive) frame

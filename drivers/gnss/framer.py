@@ -142,10 +142,15 @@ UBX_MAX_LENGTHS: dict[tuple[int, int], int] = {
 
 RTCM_SYNC = 0xD3
 RTCM_HEADER_BYTES = 5  # sync, 6 reserved bits + 10-bit length, 12-bit message number
-# RTCM 10403.x message numbers: 1001-1399 (observations, station data, ephemerides, MSM,
-# SSR, biases, transformations) and 4001-4095 (proprietary).  A frame of length 0 is the
-# empty keep-alive frame some casters send; length 1 cannot hold a message number.
-RTCM_MESSAGES = ((1001, 1399), (4001, 4095))
+# The message numbers RTCM 10403.x defines: observations, station data, network RTK,
+# transformations, text, descriptors and ephemerides (1001-1046), SSR for GPS and
+# GLONASS (1057-1068), MSM with its reserved slots (1070-1137), GLONASS biases (1230),
+# SSR for Galileo, QZSS, SBAS, BDS, VTEC and the phase-bias drafts (1240-1270), the CRS
+# and residual messages (1300-1305) and the proprietary block (4001-4095).  A frame of
+# length 0 is the empty keep-alive frame some casters send; length 1 cannot hold a
+# message number.
+RTCM_MESSAGES = ((1001, 1046), (1057, 1068), (1070, 1137), (1230, 1230), (1240, 1270),
+                 (1300, 1305), (4001, 4095))
 
 
 def _observations(header_bits: int, satellite_bits: int) -> tuple[int, int]:
