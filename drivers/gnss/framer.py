@@ -43,12 +43,9 @@ import itertools
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import anycrc
-
-if TYPE_CHECKING:
-    import numpy as np
 
 # CRC-24Q of RTCM 10403 is the catalogue's CRC-24/LTE-A (poly 0x864CFB, init 0, no
 # reflection, no final XOR); anycrc computes it in C (crcany), ~5 GB/s here.
@@ -384,7 +381,7 @@ class _Headers:
         self.pattern = pattern
         self.sync = bytes((sync,))
         self.size = size  # header bytes the pattern needs
-        self.found = -1  # the last answer of next(): a position >= the pos it was asked for
+        self.found = -1  # the last answer of next(), the answer while pos does not pass it
         self.keys: list[list] | None = None  # [regex, offset, next header] per key
         self.marks = b""
         count = buf.count(self.sync)
@@ -401,6 +398,8 @@ class _Headers:
     def next(self, pos: int) -> int:
         """The first start >= pos of a plausible header, or of a sync byte whose header the
         end of the buffer cuts off (``_rtcm`` / ``_ubx`` decide those); the end if none."""
+        if self.found >= pos:
+            return self.found
         buf, end = self.buf, len(self.buf)
         if self.keys is None:
             m = self.pattern.search(buf, pos)
@@ -448,7 +447,7 @@ class NmeaFramer:
         # per scan (see _scan): bytes the direct Fletcher sums may still cover, and the
         # buffer's prefix sums once they are used up
         self._direct_budget = 0
-        self._sums: tuple[np.ndarray, np.ndarray] | None = None
+        self._sums: tuple[memoryview, memoryview] | None = None
 
     def feed(self, data: bytes) -> list[Sentence]:
         self.counters.bytes_total += len(data)
@@ -492,7 +491,8 @@ class NmeaFramer:
         dollar = lf = -1  # the next '$' / LF at or after a long junk run (see below)
         while pos < end and not self._in_comment:
             if nb < pos:  # the candidate was inside something already consumed
-                nb = min([h.found if h.found >= pos else h.next(pos) for h in headers])
+                nb = headers[0].next(pos) if len(headers) == 1 else min(
+                    [h.next(pos) for h in headers])
             if pos == nb:
                 nxt = self._ubx(buf, pos, final) if buf[pos] == UBX_SYNC1 else \
                     self._rtcm(buf, pos, final)
@@ -678,11 +678,12 @@ class NmeaFramer:
             import numpy as np  # only for candidates closer together than their lengths
 
             s1 = np.cumsum(np.frombuffer(buf, np.uint8), dtype=np.uint32)
-            self._sums = (s1, np.cumsum(s1, dtype=np.uint32))
+            # memoryviews: indexing one gives a Python int, several times faster
+            self._sums = (memoryview(s1), memoryview(np.cumsum(s1, dtype=np.uint32)))
         s1, s2 = self._sums
-        a0, b0 = (int(s1[lo - 1]), int(s2[lo - 1])) if lo else (0, 0)
-        ck_a = (int(s1[hi - 1]) - a0) & 0xFF
-        ck_b = (int(s2[hi - 1]) - b0 - (hi - lo) * a0) & 0xFF
+        a0, b0 = (s1[lo - 1], s2[lo - 1]) if lo else (0, 0)
+        ck_a = (s1[hi - 1] - a0) & 0xFF
+        ck_b = (s2[hi - 1] - b0 - (hi - lo) * a0) & 0xFF
         return ck_a, ck_b
 
     def _rtcm(self, buf: bytes, start: int, final: bool) -> int | None:
