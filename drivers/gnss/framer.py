@@ -679,11 +679,11 @@ class NmeaFramer:
 
             s1 = np.cumsum(np.frombuffer(buf, np.uint8), dtype=np.uint32)
             # memoryviews: indexing one gives a Python int, several times faster
-            self._sums = (memoryview(s1), memoryview(np.cumsum(s1, dtype=np.uint32)))
-        s1, s2 = self._sums
-        a0, b0 = (s1[lo - 1], s2[lo - 1]) if lo else (0, 0)
-        ck_a = (s1[hi - 1] - a0) & 0xFF
-        ck_b = (s2[hi - 1] - b0 - (hi - lo) * a0) & 0xFF
+            self._sums = (s1.data, np.cumsum(s1, dtype=np.uint32).data)
+        sum1, sum2 = self._sums
+        a0, b0 = (sum1[lo - 1], sum2[lo - 1]) if lo else (0, 0)
+        ck_a = (sum1[hi - 1] - a0) & 0xFF
+        ck_b = (sum2[hi - 1] - b0 - (hi - lo) * a0) & 0xFF
         return ck_a, ck_b
 
     def _rtcm(self, buf: bytes, start: int, final: bool) -> int | None:
