@@ -113,6 +113,12 @@ class LoopConfig:
                                  "(the loop was stalled) -> LOOP_OVERRUN; by then the motor "
                                  "controller has stopped on its command timeout", lo=0.05,
                                  hi=10.0)
+    realtime_priority: int = setting(0, "SCHED_FIFO priority of the loop thread (0: normal "
+                                     "scheduling); the unit grants it with LimitRTPRIO=",
+                                     lo=0, hi=99)
+    gil_switch_interval_s: float = setting(
+        0.005, "longest another thread of mowerd's process keeps the GIL once the loop "
+        "waits for it (sys.setswitchinterval; Python's default 0.005)", lo=0.0005, hi=0.05)
 
 
 @dataclass(frozen=True)
@@ -518,6 +524,11 @@ def describe(cls: type = Config, prefix: str = "") -> list[tuple[str, Any, str, 
             allowed = f"[{m.get('lo')}, {m.get('hi')}]"
         else:
             allowed = ""
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            raise TypeError(f"config field {prefix}{f.name} has no default")
         rows.append((f"{prefix}{f.name}", default, allowed, m.get("doc", "")))
     return rows

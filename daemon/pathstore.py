@@ -19,7 +19,6 @@ or selection never changes the active path.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
 import pickle
@@ -38,11 +37,10 @@ from daemon.atomicfile import TMP_PREFIX, atomic_write
 from daemon.config import Config, FilesConfig
 from daemon.control_socket import upload_bytes
 from daemon.guidance import PreparedPath, prepare_path
-from daemon.pathfile import PathFileError, load_path
+from daemon.pathfile import ID_LENGTH, PathFileError, content_id, load_path
 from daemon.refpath import GeoOrigin, ReferencePath
 from daemon.states import MachineState
 
-ID_LENGTH = 16
 _ID = re.compile(rf"[0-9a-f]{{{ID_LENGTH}}}")
 _ACTIVE = "active"
 # The machine moves along the active path in these states: nothing may replace it.
@@ -62,8 +60,7 @@ class PathRefusedError(Exception):
 
 @dataclass(frozen=True)
 class StoredPath:
-    path_id: str  # store id: SHA-256 prefix of the file
-    name: str  # the document's own path_id
+    path_id: str  # SHA-256 prefix of the file (daemon.pathfile.content_id)
     size_bytes: int
     points: int
     length_m: float
@@ -215,7 +212,7 @@ class PathStore:
             data = self._file(path_id).read_bytes()
         except FileNotFoundError:
             raise PathRefusedError(f"no stored path {path_id}") from None
-        if _content_id(data) != path_id:
+        if content_id(data) != path_id:
             raise PathRefusedError(f"stored file {path_id}.json is corrupted (checksum differs)")
         try:
             path = self._validate(data)
@@ -257,14 +254,14 @@ class PathStore:
         except PathFileError as exc:
             raise PathRefusedError(f"invalid path file: {exc.reason}") from exc
         self._check_origin(path, fix_lat_lon)
-        path_id = _content_id(data)
+        path_id = content_id(data)
         with self._lock:
             target = self._file(path_id)
             evicted: tuple[str, ...] = ()
             if not target.exists():
                 evicted = self._make_room(len(data))
                 atomic_write(target, data)
-            elif _content_id(target.read_bytes()) != path_id:
+            elif content_id(target.read_bytes()) != path_id:
                 atomic_write(target, data)  # repairing a corrupted copy
             return Upload(self._remember(path_id, path, len(data)), path, evicted)
 
@@ -361,7 +358,7 @@ class PathStore:
 
     def _remember(self, path_id: str, path: ReferencePath, size: int) -> StoredPath:
         summary = StoredPath(
-            path_id=path_id, name=path.path_id, size_bytes=size, points=len(path),
+            path_id=path_id, size_bytes=size, points=len(path),
             length_m=path.length_m, origin=path.origin,
             planner=str(path.planner.get("name", "")),
             stored_at=self._file(path_id).stat().st_mtime,
@@ -381,6 +378,91 @@ def summary_json(path: StoredPath, active_id: str | None) -> dict[str, Any]:
 Activate = Callable[[str, ReferencePath], str | None]
 
 
+@dataclass(frozen=True)
+class Activation:
+    """A validated path that becomes active only if the loop accepts it, with both replies.
+
+    ``refused["error"]`` is the start of the refusal's error; the loop's reason follows it
+    (:meth:`refusal`).
+    """
+
+    path_id: str
+    path: ReferencePath
+    accepted: dict[str, Any]  # the reply when the loop took the path
+    refused: dict[str, Any]  # the reply when it did not
+
+    def refusal(self, reason: str) -> dict[str, Any]:
+        return refusal_reply(self.refused, reason)
+
+
+def refusal_reply(refused: dict[str, Any], reason: str) -> dict[str, Any]:
+    """An :class:`Activation`'s ``refused`` reply completed with the loop's ``reason``."""
+    return {**refused, "error": refused["error"] + reason}
+
+
+def path_request(
+    store: PathStore,
+    request: dict[str, Any],
+    *,
+    state: MachineState,
+    fix_lat_lon: tuple[float, float] | None,
+    following: str | None,
+    expired: Callable[[], bool] = lambda: False,
+) -> dict[str, Any] | Activation:
+    """The store's part of a ``paths``, ``upload`` or ``select`` request.
+
+    ``following`` is the store id of the path the loop follows (``paths`` calls
+    it active).  Returns the reply, or -- for ``select`` and ``upload`` with
+    ``"select": true`` -- the :class:`Activation` to hand to the loop, which must
+    record the change (:meth:`PathStore.commit_active`) only when the loop accepted
+    it.  ``expired()`` True: the request's deadline passed, and nothing is handed
+    over.  Refusals are ``{"ok": false, "error": reason}``.
+    """
+    cmd = request.get("cmd")
+    try:
+        if cmd == "paths":
+            paths, problems = store.listing()
+            return {"ok": True, "active": following, "problems": problems,
+                    "paths": [summary_json(p, following) for p in paths]}
+        if cmd == "upload":
+            try:
+                data = upload_bytes(request)
+            except ValueError as exc:
+                raise PathRefusedError(str(exc)) from None
+            select = request.get("select", False) is True
+            done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
+            path_id = done.stored.path_id
+            evicted = list(done.evicted)
+            if not select:
+                return {"ok": True, "evicted": evicted,
+                        "path": summary_json(done.stored, following)}
+            activation = Activation(
+                path_id, done.path,
+                accepted={"ok": True, "evicted": evicted,
+                          "path": summary_json(done.stored, path_id)},
+                refused={"ok": False, "evicted": evicted,
+                         "error": f"path stored as {path_id} but not made active: "})
+            if expired():
+                return activation.refusal("deadline passed before the path could be handed"
+                                          " to the loop")
+            return activation
+        if cmd == "select":
+            wanted = request.get("path_id")
+            if not isinstance(wanted, str):
+                raise PathRefusedError("select: 'path_id' must be a string")
+            stored, path = store.select(wanted, state=state, fix_lat_lon=fix_lat_lon)
+            if expired():
+                raise PathRefusedError("deadline passed; the active path is unchanged")
+            return Activation(wanted, path,
+                              accepted={"ok": True, "path": summary_json(stored, wanted)},
+                              refused={"ok": False, "error": ""})
+    except PathRefusedError as exc:
+        return {"ok": False, "error": exc.reason}
+    except OSError as exc:  # full or read-only state directory
+        return {"ok": False, "error": f"path store: {exc.strerror or exc}"}
+    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}
+
+
 def serve_path_request(
     store: PathStore,
     request: dict[str, Any],
@@ -391,55 +473,20 @@ def serve_path_request(
     activate: Activate,
     expired: Callable[[], bool] = lambda: False,
 ) -> tuple[dict[str, Any], ReferencePath | None]:
-    """Answer a control-socket ``paths``, ``upload`` or ``select`` request.
+    """:func:`path_request`, with an activation handed over at once.
 
-    ``following`` is the store id of the path the loop follows (``paths`` calls
-    it active); ``activate(path_id, path)`` hands a path to the loop and returns
-    its refusal or None -- it must record the change (:meth:`PathStore.commit_active`)
-    only when the loop accepted it.  ``expired()`` True: the request's deadline
-    passed, and nothing more is changed.  Returns the reply and the path that
-    became active (None otherwise).  Refusals are ``{"ok": false, "error": reason}``.
+    ``activate(path_id, path)`` hands a path to the loop and returns its refusal or
+    None (recording the change only when accepted).  Returns the reply and the path
+    that became active (None otherwise).
     """
-    cmd = request.get("cmd")
-    try:
-        if cmd == "paths":
-            paths, problems = store.listing()
-            return {"ok": True, "active": following, "problems": problems,
-                    "paths": [summary_json(p, following) for p in paths]}, None
-        if cmd == "upload":
-            try:
-                data = upload_bytes(request)
-            except ValueError as exc:
-                raise PathRefusedError(str(exc)) from None
-            select = request.get("select", False) is True
-            done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
-            path_id = done.stored.path_id
-            reply: dict[str, Any] = {"ok": True, "evicted": list(done.evicted)}
-            if select:
-                refusal = ("deadline passed before the path could be handed to the loop"
-                           if expired() else activate(path_id, done.path))
-                if refusal is not None:
-                    return {"ok": False, "error": f"path stored as {path_id} but not made"
-                            f" active: {refusal}", "evicted": list(done.evicted)}, None
-                following = path_id
-            reply["path"] = summary_json(done.stored, following)
-            return reply, done.path if select else None
-        if cmd == "select":
-            path_id = request.get("path_id")
-            if not isinstance(path_id, str):
-                raise PathRefusedError("select: 'path_id' must be a string")
-            stored, path = store.select(path_id, state=state, fix_lat_lon=fix_lat_lon)
-            if expired():
-                raise PathRefusedError("deadline passed; the active path is unchanged")
-            refusal = activate(path_id, path)
-            if refusal is not None:
-                raise PathRefusedError(refusal)
-            return {"ok": True, "path": summary_json(stored, stored.path_id)}, path
-    except PathRefusedError as exc:
-        return {"ok": False, "error": exc.reason}, None
-    except OSError as exc:  # full or read-only state directory
-        return {"ok": False, "error": f"path store: {exc.strerror or exc}"}, None
-    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}, None
+    result = path_request(store, request, state=state, fix_lat_lon=fix_lat_lon,
+                          following=following, expired=expired)
+    if not isinstance(result, Activation):
+        return result, None
+    refusal = activate(result.path_id, result.path)
+    if refusal is not None:
+        return result.refusal(refusal), None
+    return result.accepted, result.path
 
 
 def commit_directly(store: PathStore) -> Activate:
@@ -449,7 +496,3 @@ def commit_directly(store: PathStore) -> Activate:
         store.commit_active(path_id)
 
     return activate
-
-
-def _content_id(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()[:ID_LENGTH]

@@ -35,6 +35,7 @@ import math
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -49,12 +50,13 @@ from daemon.control_socket import bind_control_socket
 from daemon.logs import get_logger, log_status
 from daemon.ratekeeper import RateKeeper
 from daemon.ratekeeper import _percentile as percentile
+from daemon.realtime import Scheduling, schedule_loop_thread
 from daemon.recorder import RunRecorder
 from daemon.recording_tap import RecordingTap
 from daemon.runtime import GuidanceCore
 from daemon.states import MachineState
 from daemon.telemetry.writer import TelemetryWriter
-from drivers.canbus import CanBus
+from drivers.canbus import CanBus, ManagedBus
 from drivers.gnss.reader import GnssReader
 from drivers.records import DriveMode
 
@@ -125,7 +127,7 @@ class Service:
         self.reloads = 0
         self.reloads_refused = 0
         self.tap: RecordingTap | None = None
-        self.bus: CanBus | None = None
+        self.bus: ManagedBus | None = None
         self.reader: GnssReader | None = None
         self.writer: TelemetryWriter | None = None
         self.recorder: RunRecorder | None = None
@@ -135,7 +137,7 @@ class Service:
         self.rk: RateKeeper | None = None
         self._notify_failed_logged = False
         self._gnss_link: tuple[bool, str | None] = (False, None)  # last logged (connected, error)
-        self._gnss_link_seen = self._gnss_link
+        self._gnss_link_seen: tuple[bool, str | None] = self._gnss_link
         self._gnss_link_logged_t = -math.inf
         self._gnss_link_changes = 0  # changes since the last line
         self._last_state: MachineState | None = None
@@ -147,6 +149,7 @@ class Service:
         self.iteration_max_s = 0.0  # since start
         self._next_publish = -math.inf
         self.requests_expired = 0
+        self.scheduling: Scheduling | None = None  # the loop thread's, once it runs
 
     # ------------------------------------------------------------------ start-up
 
@@ -187,7 +190,7 @@ class Service:
         self._send_notify("READY=1")
         self._send_notify(f"STATUS={self.core.sm.state.name}")
 
-    def _new_bus(self, cfg: Config) -> CanBus:
+    def _new_bus(self, cfg: Config) -> ManagedBus:
         bus = CanBus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate,
                      backoff_s=cfg.can.reopen_backoff_s,
                      backoff_max_s=cfg.can.reopen_backoff_max_s)
@@ -199,7 +202,7 @@ class Service:
             self.tap.tap_gnss(reader)  # [recording]: the raw bytes as read
         return reader
 
-    def _open_bus(self, bus: CanBus, cfg: Config) -> None:
+    def _open_bus(self, bus: ManagedBus, cfg: Config) -> None:
         if not bus.open(self.clock.now()):
             raise StartupError(f"CAN {cfg.can.interface}:{cfg.can.channel}: {bus.last_error}")
 
@@ -245,9 +248,22 @@ class Service:
 
     # ------------------------------------------------------------------ the loop
 
+    def _schedule(self, cfg: Config) -> None:
+        """The loop thread's scheduling per ``loop.realtime_priority`` and the process's GIL
+        switch interval; a refusal is logged (and shown in ``status``), and the loop runs on
+        at normal priority."""
+        self.scheduling = schedule_loop_thread(cfg.loop.realtime_priority)
+        sys.setswitchinterval(cfg.loop.gil_switch_interval_s)  # for the whole process
+        if self.scheduling.error is not None:
+            self.log.error("realtime_refused", error=self.scheduling.error)
+        elif cfg.loop.realtime_priority:
+            self.log.info("realtime", policy=self.scheduling.policy,
+                          priority=self.scheduling.priority)
+
     def run_loop(self) -> int:
         """Run until a stop request has brought the tracks to rest; the exit code."""
         assert self.core is not None and self.rk is not None
+        self._schedule(self.cfg)
         watchdog = sdnotify.watchdog_interval()
         ping_every = watchdog / 2 if watchdog else None
         last_ping = -math.inf
@@ -282,7 +298,7 @@ class Service:
                 last_ping = now
                 self._send_notify("WATCHDOG=1")
             if self._stop_deadline is not None:
-                cmd = core.tick.command
+                cmd = core.tracks.last  # what went to the bus, after the slew limit
                 at_rest = (cmd.left_mps == 0.0 and cmd.right_mps == 0.0
                            and cmd.mode in (DriveMode.STOP, DriveMode.ESTOP))
                 if at_rest and core.counters.send_failures == send_failures_before:
@@ -391,6 +407,7 @@ class Service:
         if _differs(new.loop, self.cfg.loop):
             self.rk = RateKeeper(new.loop.rate_hz, self.clock,
                                  reanchor_periods=new.loop.reanchor_periods)
+            self._schedule(new)
         self.cfg = new
         self.reloads += 1
         self.log.info("config_reloaded", config=self.config_path, from_state=state.name)
@@ -446,7 +463,9 @@ class Service:
         reply["loop"] = {**dataclasses.asdict(stats), "rate_hz": 1.0 / rk.period,
                          "iteration_p99_s": percentile(iterations, 0.99),
                          "iteration_max_s": iterations[-1] if iterations else 0.0,
-                         "iteration_max_since_start_s": self.iteration_max_s}
+                         "iteration_max_since_start_s": self.iteration_max_s,
+                         "scheduling": (None if self.scheduling is None
+                                        else dataclasses.asdict(self.scheduling))}
         fix = core.tick.fix
         reply["fix_lat_lon"] = ([fix.lat, fix.lon] if fix is not None and fix.has_position
                                 else None)
