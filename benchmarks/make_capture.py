@@ -57,6 +57,22 @@ def rtcm_frame(message_number: int, body: bytes) -> bytes:
     return head + Crc24LteA.calc(head).to_bytes(3, "big")
 
 
+def msm7(rng: random.Random, n_sats: int = 8) -> bytes:
+    """A GPS MSM7 (1077) payload after its message number's first byte and a half: station 7,
+    ``n_sats`` satellites on L1 C/A and L2C (RTCM 10403.3 signal ids 2 and 16), every cell
+    present, random satellite and cell data of the length the masks give (36 bits a
+    satellite, 80 a cell)."""
+    sats = rng.sample(range(1, 33), n_sats)
+    value, size = 7, 8  # the low 8 bits of the station id
+    fields = [(rng.randrange(604_800_000), 30), (0, 1 + 3 + 7 + 2 + 2 + 1 + 3),
+              (sum(1 << 64 - s for s in sats), 64), ((1 << 30) | (1 << 16), 32),
+              ((1 << 2 * n_sats) - 1, 2 * n_sats),
+              (rng.getrandbits(36 * n_sats + 80 * 2 * n_sats), 36 * n_sats + 160 * n_sats)]
+    for field, bits in fields:
+        value, size = value << bits | field, size + bits
+    return (value << -size % 8).to_bytes(-(-size // 8), "big")
+
+
 def _nav_pvt(itow_ms: int, lat: float, lon: float, h: float, fix_ok: bool, carr: int) -> bytes:
     payload = bytearray(92)
     struct.pack_into("<I", payload, 0, itow_ms)
@@ -178,7 +194,7 @@ def capture(seconds: float, rate_hz: float, seed: int = 7, corrupt_every: int = 
         if n % corrupt_every == corrupt_every - 1:
             piece += _corrupt(n // corrupt_every % 6, rng)
         if rtcm and n % round(5 * rate_hz) == 0:
-            piece += rtcm_frame(1005, rng.randbytes(17)) + rtcm_frame(1077, rng.randbytes(180))
+            piece += rtcm_frame(1005, rng.randbytes(17)) + rtcm_frame(1077, msm7(rng))
         if n % round(15 * rate_hz) == 14:
             piece += f"\n# t={t:.1f}s operator note: headland turn\n".encode()
         parts.append(piece)

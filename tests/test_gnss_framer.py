@@ -5,45 +5,15 @@ from __future__ import annotations
 import functools
 import itertools
 import operator
-import struct
 
 import pytest
 from crccheck.crc import Crc24LteA
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from gnss_frames import msm, nmea, rtcm, rtcm_frame, ubx
 
-from drivers.gnss.framer import (
-    RTCM_LENGTHS,
-    RTCM_MESSAGES,
-    UBX_CLASSES,
-    UBX_MAX_LENGTHS,
-    NmeaFramer,
-    rtcm_header_regex,
-    ubx_header_regex,
-)
+from drivers.gnss.framer import NmeaFramer
 
 GGA = "GNGGA,101500.00,5200.0106,N,00500.0136,E,4,22,0.54,1.529,M,47.200,M,1.0,0402"
 RMC = "GNRMC,101500.00,A,5200.0106,N,00500.0136,E,1.555,0.00,120526,,,R,S"
-
-
-def nmea(body: str, end: bytes = b"\r\n") -> bytes:
-    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}".encode() + end
-
-
-def ubx(cls: int, msg_id: int, payload: bytes) -> bytes:
-    # reference Fletcher-8 written as the u-blox manual's loop, not as the framer computes it
-    covered = struct.pack("<BBH", cls, msg_id, len(payload)) + payload
-    a = b = 0
-    for byte in covered:
-        a = (a + byte) & 0xFF
-        b = (b + a) & 0xFF
-    return b"\xb5\x62" + covered + bytes((a, b))
-
-
-def rtcm(message_number: int, body: bytes) -> bytes:
-    payload = struct.pack(">H", message_number << 4) + body
-    head = bytes((0xD3, len(payload) >> 8, len(payload) & 0xFF)) + payload
-    return head + Crc24LteA.calc(head).to_bytes(3, "big")
 
 
 def run(data: bytes, chunk: int | None = None, **kw):
@@ -157,7 +127,7 @@ def test_overlong_run_is_bounded_in_memory():
 
 
 def test_ubx_frames_are_skipped_whole_even_with_dollars_inside():
-    payload = b"$GPHDT,1.0,T*00\r\n" + nmea("GPHDT,2.0,T") + bytes(20)
+    payload = (b"$GPHDT,1.0,T*00\r\n" + nmea("GPHDT,2.0,T")).ljust(92, b"\x00")  # a NAV-PVT
     frame = ubx(0x01, 0x07, payload)
     out, c = run(nmea(GGA) + frame + nmea(RMC))
     assert [s.kind for s in out] == ["GGA", "RMC"]
@@ -165,7 +135,7 @@ def test_ubx_frames_are_skipped_whole_even_with_dollars_inside():
 
 
 def test_ubx_with_bad_checksum_is_rescanned():
-    frame = bytearray(ubx(0x01, 0x07, nmea("GPHDT,2.0,T")))
+    frame = bytearray(ubx(0x01, 0x07, nmea("GPHDT,2.0,T").ljust(92, b"\x00")))
     frame[-1] ^= 0xFF
     out, c = run(bytes(frame) + nmea(GGA))
     # the frame is not trusted, so the sentence inside it is found
@@ -190,13 +160,17 @@ def test_unfinished_ubx_frame_waits_then_is_skipped_at_flush():
 
 
 def test_rtcm_frames_are_skipped_whole():
-    frames = rtcm(1005, bytes(17)) + rtcm(1077, b"$GPHDT,1*00\r\n" * 10)
+    observations = bytearray(msm(1077, [3, 7, 12, 20], [2, 16], [True] * 8))
+    observations[30:30 + 78] = b"$GPHDT,1*00\r\n" * 6  # satellite and cell data
+    frames = rtcm(1005, bytes(17)) + rtcm_frame(bytes(observations))
     out, c = run(frames + nmea(GGA))
     assert len(out) == 1 and c.rtcm_frames == 2 and c.bytes_binary == len(frames)
 
 
 def test_rtcm_with_bad_crc_is_rescanned():
-    frame = bytearray(rtcm(1077, nmea("GPHDT,2.0,T") + bytes(8)))  # an MSM: 22 bytes at least
+    payload = bytearray(msm(1077, [3, 7], [2], [True, True]))  # 2 satellites, 2 cells: 48 bytes
+    payload[24:24 + 17] = nmea("GPHDT,2.0,T")
+    frame = bytearray(rtcm_frame(bytes(payload)))
     frame[-2] ^= 1
     out, c = run(bytes(frame))
     assert [s.kind for s in out] == ["HDT"] and c.rtcm_bad_crc == 1 and balanced(c)
@@ -209,11 +183,23 @@ def test_rtcm_reserved_bits_must_be_zero():
 
 @pytest.mark.parametrize("chunk", [None, 1, 4])
 def test_comment_lines(chunk):
-    data = (b"# capture of 2026-05-12\n# $GPHDT,1.0,T*00 commented out\n" + nmea(GGA)
-            + b"#not at line start? yes, after CRLF it is\n" + nmea(RMC))
+    first, late = b"# capture of 2026-05-12\n", b"#not at line start? yes, after CRLF it is\n"
+    data = (first + b"# $GPHDT,1.0,T*00 commented out\n" + nmea(GGA) + late + nmea(RMC))
     out, c = run(data, chunk)
     assert [s.kind for s in out] == ["GGA", "RMC"]
-    assert c.comment_lines == 3 and c.bytes_skipped == c.bytes_comment and balanced(c)
+    assert c.comment_lines == 3 and c.bytes_comment == len(first) + 2 + len(late)
+    assert c.malformed == 1 and balanced(c)  # a '$' ends a comment: the HDT line is checked
+
+
+@pytest.mark.parametrize("chunk", [None, 1, 3])
+def test_a_comment_never_costs_a_sentence(chunk):
+    """Noise on a live port holds a '#' after a line feed now and then; a comment used to
+    run to the next line feed and swallow the sentence after it (same GGA as the reference
+    on random bytes: NO).  A '$' ends a comment too."""
+    for noise in (b"#", b"\n#", b"\r\n# junk \x07\x91 ", b"x\n#\n#"):
+        out, c = run(noise + nmea(GGA) + b"\n#" + nmea(RMC), chunk)
+        assert [s.kind for s in out] == ["GGA", "RMC"] and balanced(c), noise
+        assert c.comment_lines == noise.count(b"#") + 1
 
 
 def test_hash_inside_a_line_is_not_a_comment():
@@ -306,11 +292,8 @@ def test_headers_whose_type_does_not_allow_their_length_cost_no_check(monkeypatc
     assert calls[0][0] == calls[1][0] == 0  # rejected in the header search, in C
 
 
-def test_near_valid_headers_of_free_length_cost_one_bounded_check_each(monkeypatch):
-    """Headers of types whose length is free, with the largest lengths, every few bytes: an
-    unknown NAV id claiming 4095, an MSM claiming 1023.  Each costs one checksum: the RTCM3
-    CRC in C over at most 1026 bytes; the UBX Fletcher sums directly over at most the
-    buffer's length per scan, then O(1) each from prefix sums."""
+def _count_checksums(monkeypatch) -> tuple[list[int], list[int]]:
+    """[CRC-24Q evaluations, bytes], [Fletcher bytes summed directly]."""
     from drivers.gnss import framer as module
 
     crc_bytes, fletcher_bytes = [0, 0], [0]
@@ -328,12 +311,37 @@ def test_near_valid_headers_of_free_length_cost_one_bounded_check_each(monkeypat
         return fletcher8(data)
     monkeypatch.setattr(module, "_CRC24Q", Counting)
     monkeypatch.setattr(module, "fletcher8", counting_fletcher8)
-    ubx_headers = b"\xb5\x62\x01\x99\xff\x0f" * 2000
+    return crc_bytes, fletcher_bytes
+
+
+def test_headers_whose_structure_refuses_their_length_cost_no_checksum(monkeypatch):
+    """Headers every few bytes whose length is within their type's bounds but not what the
+    payload implies: a GLONASS MSM5 claiming 816 bytes (its masks, from the flood's own
+    bytes, hold more than 64 cells), a NAV-SAT claiming 2816 (numSvs 11, not 234), a 1004
+    claiming 400 (its satellite count says otherwise), INF text with binary in it.  Before
+    the structure checks each cost a checksum (MSM headers: 46-62x the reference's time)."""
+    crc_bytes, fletcher_bytes = _count_checksums(monkeypatch)
+    for flood in (b"\xd3\x03\x30\x43" * 4000, b"\xb5\x62\x01\x35\x00\x0b" * 2000,
+                  b"\xd3\x01\x90\x3e\xc0" * 3000, b"\xb5\x62\x04\x02\x20\x00" * 2000):
+        flood += bytes(40)  # (the last headers' payloads: not the GGA's text)
+        out, c = run(flood + nmea(GGA))
+        assert [s.kind for s in out] == ["GGA"] and balanced(c)
+        assert c.rtcm_bad_crc == c.ubx_bad_checksum == 0 and c.bytes_skipped == len(flood)
+    assert crc_bytes[0] == fletcher_bytes[0] == 0
+
+
+def test_near_valid_headers_of_free_length_cost_one_bounded_check_each(monkeypatch):
+    """Headers of types whose length only the checksum can tell, every few bytes: RTCM3
+    proprietary 4093 claiming 1023, ESF-MEAS (any multiple of 4) claiming 136.  Each costs
+    one checksum: the RTCM3 CRC in C over at most 1026 bytes; the UBX Fletcher sums directly
+    over at most the buffer's length per scan, then O(1) each from prefix sums."""
+    crc_bytes, fletcher_bytes = _count_checksums(monkeypatch)
+    ubx_headers = b"\xb5\x62\x10\x02\x88\x00" * 2000
     out, c = run(ubx_headers + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
     assert 1000 < c.ubx_bad_checksum <= 2000
     assert fletcher_bytes[0] <= 2 * len(ubx_headers)  # a scan at feed and one at flush
-    rtcm_headers = b"\xd3\x03\xff\x43" * 4000  # message 1085, GLONASS MSM5
+    rtcm_headers = b"\xd3\x03\xff\xff" * 4000
     out, c = run(rtcm_headers + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
     assert crc_bytes[0] == c.rtcm_bad_crc and 3000 < crc_bytes[0] <= 4000
@@ -381,63 +389,3 @@ def test_rtcm_message_number_and_length_are_checked_before_the_crc():
     proprietary = rtcm(4072, bytes(10))  # u-blox proprietary
     out, c = run(proprietary + nmea(GGA))
     assert c.rtcm_frames == 1 and c.bytes_binary == len(proprietary)
-
-
-# ------------------------------------------------------------- header rules as regexes
-
-
-def rtcm_plausible(head: bytes) -> bool:
-    """The RTCM3 header rules written out from the tables: the reference for the regex."""
-    b1, b2, b3, b4 = head[1:5]
-    if head[0] != 0xD3 or b1 & 0xFC:
-        return False
-    length = (b1 & 0x03) << 8 | b2
-    if length == 0:
-        return True
-    number = b3 << 4 | b4 >> 4
-    if length < 2 or not any(lo <= number <= hi for lo, hi in RTCM_MESSAGES):
-        return False
-    return next((least <= length <= most for (lo, hi), (least, most) in RTCM_LENGTHS.items()
-                 if lo <= number <= hi), True)
-
-
-def ubx_plausible(head: bytes, max_payload: int) -> bool:
-    if head[:2] != b"\xb5\x62" or head[2] not in UBX_CLASSES:
-        return False
-    length = head[4] | head[5] << 8
-    return length <= min(max_payload, UBX_MAX_LENGTHS.get((head[2], head[3]), max_payload))
-
-
-def test_rtcm_header_regex_is_the_rule_table():
-    regex = rtcm_header_regex()
-    lengths = sorted({0, 1, 2, 255, 256, 511, 512, 767, 768, 1023} | {
-        n + d for bounds in RTCM_LENGTHS.values() for n in bounds for d in (-1, 0, 1)})
-    numbers = [0, 1000, 2000, 3999, *range(995, 1405), *range(3995, 4096)]
-    for number in numbers:
-        for length in lengths:
-            for low in (0x0, 0xF):
-                head = bytes((0xD3, length >> 8, length & 0xFF, number >> 4,
-                              (number & 0xF) << 4 | low))
-                assert (regex.match(head) is not None) == rtcm_plausible(head), (number, length)
-
-
-def test_ubx_header_regex_is_the_rule_table():
-    classes = sorted(UBX_CLASSES | {0x00, 0x03, 0x62, 0xB5, 0xFF})
-    for max_payload in (0, 92, 4096, 65535):
-        regex = ubx_header_regex(max_payload)
-        for cls, msg_id in itertools.product(classes, range(256)):
-            limit = UBX_MAX_LENGTHS.get((cls, msg_id), max_payload)
-            for length in {0, 255, 256, limit - 1, limit, limit + 1, max_payload,
-                           max_payload + 1, 0xFFFF} - {-1, 0x10000}:
-                head = b"\xb5\x62" + struct.pack("<BBH", cls, msg_id, length)
-                assert (regex.match(head) is not None) == ubx_plausible(head, max_payload), (
-                    cls, msg_id, length, max_payload)
-
-
-@settings(max_examples=300, deadline=None)
-@given(rest=st.binary(min_size=5, max_size=5), max_payload=st.sampled_from([0, 92, 300, 4096]))
-def test_header_regexes_on_any_bytes(rest, max_payload):
-    rtcm_head, ubx_head = b"\xd3" + rest[:4], b"\xb5\x62" + rest[1:]
-    assert (rtcm_header_regex().match(rtcm_head) is not None) == rtcm_plausible(rtcm_head)
-    assert (ubx_header_regex(max_payload).match(ubx_head) is not None) == ubx_plausible(
-        ubx_head, max_payload)

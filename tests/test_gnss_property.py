@@ -144,14 +144,18 @@ def test_checksum_valid_garbage_fields_never_raise(body, kind):
 
 
 # Bytes that start or shape something: sync bytes, plausible RTCM3 / UBX header bytes,
-# '$', '*', line ends, '#', hex digits, a letter; headers of free length (an unknown NAV
-# id, an MSM) whose claimed frames overlap, so that checksums go past the direct
-# Fletcher budget; runs of noise longer than the junk regex's step.  Streams drawn from
-# these hit every path of the framer (header searches, keys, the tail of a buffer, junk
-# runs, '$' runs, both Fletcher sums).
+# '$', '*', line ends, '#', hex digits, a letter; headers of every rule kind (a fixed
+# length, UBX counts, INF text, an ESF-MEAS repeat, MSM masks, RTCM3 counts and strings,
+# proprietary), whose claimed frames overlap, so that checksums go past the direct
+# Fletcher budget and structure checks meet buffer ends; runs of noise longer than the
+# junk regex's step.  Streams drawn from these hit every path of the framer (header
+# searches, keys, structure checks, the tail of a buffer, junk runs, '$' runs, comments,
+# both Fletcher sums).
 HOSTILE = st.sampled_from(b"\xd3\x00\x03\xff\x3e\xfa\xb5\x62\x01\x07\x10$*\r\n#AG0")
-LONGER = st.sampled_from([b"\xb5\x62\x01\x99\x30\x00", b"\xb5\x62\x02\x15\x08\x00",
+LONGER = st.sampled_from([b"\xb5\x62\x01\x35\x14\x00", b"\xb5\x62\x02\x15\x10\x00",
+                          b"\xb5\x62\x04\x02\x08\x00", b"\xb5\x62\x10\x02\x0c\x00",
                           b"\xd3\x00\x30\x43\x50", b"\xd3\x00\x08\xfe\x80",
+                          b"\xd3\x00\x08\x3e\xc0", b"\xd3\x00\x06\x3e\xf0",
                           b"A" * 300, b"\xd3\x03" * 200, b"#" * 257])
 hostile = st.lists(st.one_of(HOSTILE.map(lambda b: bytes((b,))), st.sampled_from(PIECES),
                              LONGER), max_size=300).map(b"".join)
@@ -169,19 +173,39 @@ def test_hostile_streams_chunking_never_changes_the_result(data, cuts, max_line)
 
 
 
+FLOODS = [b"\xd3\x03", b"\xb5\x62", b"\xb5\x62\x01\x07\xff\x0f", b"\xd3\x03\xff\x3e",
+          b"\xd3\x00\x30\x43\x50\xd3", b"\xb5\x62\x01\x35\x14\x00\x00\x00"]
+
+
 @examples(200)
-@given(data=st.one_of(hostile, st.lists(st.sampled_from([b"\xd3\x03", b"\xb5\x62", *PIECES]),
-                                        max_size=80).map(b"".join)),
-       cuts=st.lists(st.integers(0, 10_000), max_size=6))
-def test_header_search_by_keys_finds_what_the_regex_finds(data, cuts):
-    """The two ways of finding binary headers (the regex at every sync byte; key bytes in
-    the buffer's marks, then the regex) find the same candidates."""
+@given(data=st.one_of(hostile, st.lists(st.one_of(
+           st.sampled_from([*FLOODS, *PIECES]),
+           st.tuples(st.sampled_from(FLOODS), st.integers(1, 120)).map(lambda f: f[0] * f[1])),
+           max_size=60).map(b"".join)),
+       cuts=st.lists(st.integers(0, 10_000), max_size=6),
+       window=st.sampled_from([8, 16, 256]))
+def test_header_searches_find_the_same_headers(data, cuts, window):
+    """The three ways of finding binary headers find the same candidates: the regex from
+    each position; in dense buffers, the regex in windows with periodic runs passed whole;
+    key bytes in the buffer's marks, then the regex."""
     from drivers.gnss import framer as module
 
     results = []
-    for keyed in (False, True):
+    for dense, keyed in ((0, False), (1 << 40, False), (1 << 40, True)):
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(module, "DENSE_SYNC", 1 << 40)  # every buffer with a sync byte
+            mp.setattr(module, "DENSE_SYNC", dense)  # 0: no buffer is dense
+            mp.setattr(module, "WINDOW", window)
             mp.setattr(module._Headers, "keyed", staticmethod(lambda syncs, keys, k=keyed: k))
             results.append(decode_in_chunks(data, cuts))
-    assert results[0] == results[1]
+    assert results[0] == results[1] == results[2]
+
+
+@examples(300)
+@given(before=st.one_of(st.binary(max_size=300), hostile), after=st.sampled_from(PIECES[:9]))
+def test_no_bytes_before_a_sentence_cost_it(before, after):
+    """A live port's noise never costs a valid sentence: whatever comes before it (a '#'
+    after a line feed included), a whole sentence is found.  (Only a binary frame whose
+    checksum matches could hide it; noise has none.)"""
+    framer = NmeaFramer()
+    out = framer.feed(before + after) + framer.flush()
+    assert out and out[-1].text == "$" + after[1:after.index(b"*")].decode()

@@ -38,14 +38,35 @@ nothing heavier than the C-level ``re`` and anycrc is imported (start-up counts 
 
 from __future__ import annotations
 
-import functools
 import itertools
 import re
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import anycrc
+
+from drivers.gnss.headers import (
+    RTCM_HEADER_BYTES,
+    RTCM_MESSAGES,
+    RTCM_RULES,
+    RTCM_SYNC,
+    UBX_CLASSES,
+    UBX_HEADER_BYTES,
+    UBX_MAX_PAYLOAD,
+    UBX_RULES,
+    UBX_SYNC1,
+    UBX_SYNC2,
+    Count,
+    Fixed,
+    Repeat,
+    RtcmRule,
+    Text,
+    UbxRule,
+    rtcm_header_regex,
+    rtcm_structure,
+    ubx_header_regex,
+    ubx_structure,
+)
 
 # CRC-24Q of RTCM 10403 is the catalogue's CRC-24/LTE-A (poly 0x864CFB, init 0, no
 # reflection, no final XOR); anycrc computes it in C (crcany), ~5 GB/s here.
@@ -64,7 +85,7 @@ _SENTENCE = re.compile(
 _CANDIDATE = re.compile(rb"\$[\x20-\x23\x25-\x7e]*")
 _CHECKSUMMED = re.compile(rb"\$([^*]*)\*([0-9A-Fa-f]{2})")
 _ADDRESS = re.compile(rb"[A-Z0-9]{2,}")
-_COMMENT_END = re.compile(rb"\n")
+_COMMENT_END = re.compile(rb"[\n$]")
 _DOLLARS = re.compile(rb"\$+")
 
 
@@ -83,218 +104,8 @@ def _junk(max_line_bytes: int) -> re.Pattern[bytes]:
         % (max_line_bytes - 1))
 
 
-UBX_SYNC1, UBX_SYNC2 = 0xB5, 0x62
-UBX_HEADER_BYTES = 6  # sync, class, id, little-endian payload length
-# UBX classes a receiver emits (NAV RXM INF ACK CFG UPD MON AID TIM ESF MGA LOG SEC HNR NAV2).
-UBX_CLASSES = frozenset((0x01, 0x02, 0x04, 0x05, 0x06, 0x09, 0x0A, 0x0B, 0x0D, 0x10, 0x13,
-                         0x21, 0x27, 0x28, 0x29))
-UBX_MAX_PAYLOAD = 4096  # larger than any periodic UBX output (RXM-RAWX with 64 SVs: 2064)
-# The largest payload u-blox's interface descriptions (u-blox 8 / M8, F9, M10) give the
-# fixed-layout navigation, timing and acknowledgement outputs, by (class, id); a header
-# claiming more is no such frame.  Any other id of a known class may claim up to the
-# framer's max_ubx_payload (the checksum decides).
-_NAV2_LENGTHS = {  # NAV (0x01); NAV2 (0x29) has these ids with the same layouts
-    0x01: 20,  # POSECEF
-    0x02: 28,  # POSLLH
-    0x03: 16,  # STATUS
-    0x04: 18,  # DOP
-    0x07: 92,  # PVT (84 in u-blox 7)
-    0x09: 20,  # ODO
-    0x11: 20,  # VELECEF
-    0x12: 36,  # VELNED
-    0x17: 116,  # PVAT
-    0x20: 16,  # TIMEGPS
-    0x21: 20,  # TIMEUTC
-    0x22: 20,  # CLOCK
-    0x23: 20,  # TIMEGLO
-    0x24: 20,  # TIMEBDS
-    0x25: 20,  # TIMEGAL
-    0x26: 24,  # TIMELS
-    0x27: 20,  # TIMEQZSS
-    0x36: 64,  # COV
-    0x3B: 40,  # SVIN
-    0x3D: 16,  # EELL
-    0x61: 4,  # EOE
-    0x63: 20,  # TIMENAVIC
-}
-UBX_MAX_LENGTHS: dict[tuple[int, int], int] = {
-    **{(0x01, i): n for i, n in _NAV2_LENGTHS.items()},
-    **{(0x29, i): n for i, n in _NAV2_LENGTHS.items()},
-    (0x01, 0x05): 32,  # NAV-ATT
-    (0x01, 0x06): 52,  # NAV-SOL
-    (0x01, 0x13): 28,  # NAV-HPPOSECEF
-    (0x01, 0x14): 36,  # NAV-HPPOSLLH
-    (0x01, 0x3C): 64,  # NAV-RELPOSNED (40 before protocol 20)
-    (0x01, 0x62): 52,  # NAV-PL
-    (0x05, 0x00): 2,  # ACK-NAK
-    (0x05, 0x01): 2,  # ACK-ACK
-    (0x0D, 0x01): 16,  # TIM-TP
-    (0x0D, 0x03): 28,  # TIM-TM2
-    (0x10, 0x14): 16,  # ESF-ALG
-    (0x10, 0x15): 36,  # ESF-INS
-    (0x28, 0x00): 72,  # HNR-PVT
-    (0x28, 0x01): 32,  # HNR-ATT
-    (0x28, 0x02): 36,  # HNR-INS
-}
-
-RTCM_SYNC = 0xD3
-RTCM_HEADER_BYTES = 5  # sync, 6 reserved bits + 10-bit length, 12-bit message number
-# The message numbers RTCM 10403.x defines: observations, station data, network RTK,
-# transformations, text, descriptors and ephemerides (1001-1046), SSR for GPS and
-# GLONASS (1057-1068), MSM with its reserved slots (1070-1137), GLONASS biases (1230),
-# SSR for Galileo, QZSS, SBAS, BDS, VTEC and the phase-bias drafts (1240-1270), the CRS
-# and residual messages (1300-1305) and the proprietary block (4001-4095).  A frame of
-# length 0 is the empty keep-alive frame some casters send; length 1 cannot hold a
-# message number.
-RTCM_MESSAGES = ((1001, 1046), (1057, 1068), (1070, 1137), (1230, 1230), (1240, 1270),
-                 (1300, 1305), (4001, 4095))
-
-
-def _observations(header_bits: int, satellite_bits: int) -> tuple[int, int]:
-    """Payload bytes of a legacy observation message for 0 to 31 satellites (5-bit count)."""
-    return -(-header_bits // 8), -(-(header_bits + 31 * satellite_bits) // 8)
-
-
-# Payload lengths in bytes that RTCM 10403.3 fixes or bounds, as (least, most) by message
-# number range; any other number of RTCM_MESSAGES may have a length from 2 to 1023.
-RTCM_LENGTHS: dict[tuple[int, int], tuple[int, int]] = {
-    (1001, 1001): _observations(64, 58),  # GPS L1 RTK observables
-    (1002, 1002): _observations(64, 74),  # ... extended
-    (1003, 1003): _observations(64, 101),  # GPS L1/L2
-    (1004, 1004): _observations(64, 125),  # ... extended
-    (1005, 1005): (19, 19),  # station antenna reference point
-    (1006, 1006): (21, 21),  # ... with antenna height
-    (1007, 1007): (5, 36),  # antenna descriptor: up to 31 characters
-    (1008, 1008): (6, 68),  # ... and serial number, up to 31 each
-    (1009, 1009): _observations(61, 64),  # GLONASS L1 RTK observables
-    (1010, 1010): _observations(61, 79),  # ... extended
-    (1011, 1011): _observations(61, 107),  # GLONASS L1/L2
-    (1012, 1012): _observations(61, 130),  # ... extended
-    (1013, 1013): (9, 122),  # system parameters: 70 bits + 29 per announced message (31)
-    (1019, 1019): (61, 61),  # GPS ephemeris
-    (1020, 1020): (45, 45),  # GLONASS ephemeris
-    (1029, 1029): (9, 264),  # Unicode text string: up to 255 code units
-    (1033, 1033): (9, 164),  # receiver and antenna descriptors: 5 strings of up to 31
-    (1042, 1042): (64, 64),  # BDS ephemeris
-    (1044, 1044): (61, 61),  # QZSS ephemeris
-    (1045, 1045): (62, 62),  # Galileo F/NAV ephemeris
-    (1046, 1046): (63, 63),  # Galileo I/NAV ephemeris
-    (1230, 1230): (4, 12),  # GLONASS L1/L2 code-phase biases: up to 4
-    # MSM1-7 of GPS, GLONASS, Galileo, SBAS, QZSS, BeiDou, NavIC: a header of 169 bits
-    **{(base + 1, base + 7): (22, 1023) for base in range(1070, 1140, 10)},
-}
 MAX_TYPE_KEYS = 64  # distinct sentence-type counters kept; more fold into "other"
 MAX_ADDRESS_CACHE = 256  # decoded address fields remembered
-
-
-def _byte(value: int) -> bytes:
-    return b"\\x%02x" % value
-
-
-def _byte_ranges(ranges: Iterable[tuple[int, int]]) -> bytes:
-    """A regex character class of the byte value ranges ``(lo, hi)``."""
-    return b"[" + b"".join(_byte(lo) if lo == hi else _byte(lo) + b"-" + _byte(hi)
-                           for lo, hi in ranges) + b"]"
-
-
-def _runs(values: Iterable[int]) -> list[tuple[int, int]]:
-    """Sorted integers as runs of consecutive values ``(first, last)``."""
-    out: list[tuple[int, int]] = []
-    for v in sorted(values):
-        if out and out[-1][1] == v - 1:
-            out[-1] = (out[-1][0], v)
-        else:
-            out.append((v, v))
-    return out
-
-
-def _rtcm_numbers(ranges: Iterable[tuple[int, int]]) -> bytes:
-    """Regex for the two bytes holding a 12-bit message number in ``ranges`` (4 low bits free)."""
-    nibbles: dict[int, set[int]] = {}
-    for lo, hi in ranges:
-        for high in range(lo >> 4, (hi >> 4) + 1):
-            nibbles.setdefault(high, set()).update(
-                range(max(lo, high << 4) & 15, (min(hi, high << 4 | 15) & 15) + 1))
-    whole = [high for high, low in nibbles.items() if len(low) == 16]
-    branches = [_byte_ranges(_runs(whole)) + rb"[\x00-\xff]"] if whole else []
-    branches += [_byte(high) + _byte_ranges((a << 4, b << 4 | 15) for a, b in _runs(low))
-                 for high, low in sorted(nibbles.items()) if len(low) < 16]
-    if len(branches) == 1:
-        return branches[0]
-    # a guard first: most junk fails it in one step
-    return b"(?=" + _byte_ranges(_runs(nibbles)) + b")(?:" + b"|".join(branches) + b")"
-
-
-def _rtcm_generic() -> list[tuple[int, int]]:
-    """The message number ranges of RTCM_MESSAGES that RTCM_LENGTHS has no rule for."""
-    out = []
-    for lo, hi in RTCM_MESSAGES:
-        for a, b in sorted(RTCM_LENGTHS):
-            if lo <= a <= hi:
-                if lo < a:
-                    out.append((lo, a - 1))
-                lo = b + 1
-        if lo <= hi:
-            out.append((lo, hi))
-    return out
-
-
-@functools.cache
-def rtcm_header_regex() -> re.Pattern[bytes]:
-    """The 5 header bytes of a plausible RTCM3 frame: ``0xD3``, six zero reserved bits, a
-    10-bit length that RTCM_LENGTHS allows the 12-bit message number of RTCM_MESSAGES that
-    follows (0, the empty frame, with anything after it).  Branches by the length's high
-    bits, then the numbers any low byte allows, then those a range of low bytes allows, so
-    that sre rejects most headers in a few steps.
-    """
-    branches = []
-    for high in range(4):
-        first, last = max(high << 8, 2), high << 8 | 0xFF  # lengths of this branch
-        anywhere = _rtcm_generic()  # numbers any length of the branch allows
-        some: dict[tuple[int, int], list[tuple[int, int]]] = {}  # low byte range -> numbers
-        for numbers, (least, most) in RTCM_LENGTHS.items():
-            lo, hi = max(least, first), min(most, last)
-            if (lo, hi) == (first, last):
-                anywhere.append(numbers)
-            elif lo <= hi:
-                some.setdefault((lo & 0xFF, hi & 0xFF), []).append(numbers)
-        alternatives = [_byte_ranges([(first & 0xFF, 0xFF)]) + _rtcm_numbers(anywhere)]
-        alternatives += [_byte_ranges([low]) + _rtcm_numbers(numbers)
-                         for low, numbers in sorted(some.items())]
-        if high == 0:
-            alternatives.append(rb"\x00[\x00-\xff]{2}")  # the empty frame
-        branches.append(_byte(high) + b"(?:" + b"|".join(alternatives) + b")")
-    return re.compile(rb"\xd3(?:" + b"|".join(branches) + b")")
-
-
-def _length_at_most(most: int) -> bytes:
-    """Regex for a little-endian 16-bit length of at most ``most``."""
-    high, low = most >> 8, most & 0xFF
-    below = [rb"[\x00-\xff]" + _byte_ranges([(0, high - 1)])] if high else []
-    return b"(?:" + b"|".join([*below, _byte_ranges([(0, low)]) + _byte(high)]) + b")"
-
-
-@functools.cache
-def ubx_header_regex(max_payload: int) -> re.Pattern[bytes]:
-    """The 6 header bytes of a plausible UBX frame: sync, a class of UBX_CLASSES, an id and
-    a payload length of at most UBX_MAX_LENGTHS (for its class and id) and ``max_payload``.
-    """
-    anything = _length_at_most(max_payload)
-    plain = UBX_CLASSES - {c for c, _ in UBX_MAX_LENGTHS}  # classes without id limits
-    classes = [_byte_ranges(_runs(plain)) + rb"[\x00-\xff]" + anything]
-    for cls in sorted(UBX_CLASSES - plain):
-        limits = {i: min(n, max_payload) for (c, i), n in UBX_MAX_LENGTHS.items() if c == cls}
-        others = _byte_ranges(_runs(set(range(256)) - limits.keys()))
-        branches = [others + anything]
-        short = sorted(i for i, n in limits.items() if n < 256)
-        if short:  # length high byte zero: one guard, then the low byte by id
-            branches.append(b"(?=" + _byte_ranges(_runs(short)) + rb"[\x00-\xff]\x00)(?:"
-                            + b"|".join(_byte(i) + _byte_ranges([(0, limits[i])])
-                                        for i in short) + rb")\x00")
-        branches += [_byte(i) + _length_at_most(n) for i, n in sorted(limits.items())
-                     if n >= 256]
-        classes.append(_byte(cls) + b"(?:" + b"|".join(branches) + b")")
-    return re.compile(rb"\xb5\x62(?:" + b"|".join(classes) + b")")
 
 
 class Sentence(NamedTuple):
@@ -368,12 +179,15 @@ JUNK_RUN = 256
 # and fewer than one key byte per KEY_RATIO sync bytes (floods of one sync byte): the
 # number of regex attempts is then that of keys, not of sync bytes.
 DENSE_SYNC, KEY_RATIO = 64, 16
+# In a buffer dense with sync bytes but not searched by keys: header searches in windows of
+# at least WINDOW bytes, and periods tried from the window's first sync byte to the next ones.
+WINDOW, PERIOD_TRIES = 256, 8
 
 
 class _Headers:
     """Where the next plausible binary header of one protocol starts in one buffer."""
 
-    __slots__ = ("buf", "found", "keys", "marks", "pattern", "size", "sync")
+    __slots__ = ("buf", "dense", "found", "keys", "marks", "pattern", "size", "sync")
 
     def __init__(self, buf: bytes, pattern: re.Pattern[bytes], sync: int, size: int,
                  keys: tuple[_Key, ...]):
@@ -385,7 +199,8 @@ class _Headers:
         self.keys: list[list] | None = None  # [regex, offset, next header] per key
         self.marks = b""
         count = buf.count(self.sync)
-        if count * DENSE_SYNC >= len(buf):
+        self.dense = count * DENSE_SYNC >= len(buf)
+        if self.dense:
             self.marks = buf.translate(_MARKS)
             if self.keyed(count, self.marks.count(keys[0][0].pattern[:1])):
                 self.keys = [[regex, offset, -1] for regex, offset in keys]
@@ -401,16 +216,64 @@ class _Headers:
         if self.found >= pos:
             return self.found
         buf, end = self.buf, len(self.buf)
-        if self.keys is None:
+        if self.keys is not None:
+            start = min(self._keyed(key, pos) for key in self.keys)
+        elif self.dense:
+            start = self._windowed(pos)
+        else:
             m = self.pattern.search(buf, pos)
             start = end if m is None else m.start()
-        else:
-            start = min(self._keyed(key, pos) for key in self.keys)
         if start == end:
             cut = buf.find(self.sync, max(pos, end - self.size + 1))
             start = end if cut < 0 else cut
         self.found = start
         return start
+
+    def _windowed(self, pos: int) -> int:
+        """The first start >= pos of a plausible header in a buffer dense with sync bytes
+        (``len(buf)`` if none): the regex searches windows, and after a window without one,
+        a run of bytes that repeats with a period the window covers (a flood of one header,
+        or of a few) is passed whole.  A header that starts in the run at least ``size``
+        bytes before its end is the same bytes as one in the window's first period.
+        """
+        buf, end, size, sync = self.buf, len(self.buf), self.size, self.sync
+        search = self.pattern.search
+        window = WINDOW
+        while pos < end:
+            stop = min(end, pos + window)
+            m = search(buf, pos, min(end, stop + size - 1))
+            if m is not None:
+                return m.start()
+            first = buf.find(sync, pos, stop)
+            at = first
+            for _ in range(PERIOD_TRIES):  # periods: from the first sync byte to the next ones
+                at = buf.find(sync, at + 1, stop - size)
+                if at < 0 or first < 0:
+                    break
+                period = at - first
+                if buf[pos:pos + size] == buf[pos + period:pos + period + size]:
+                    run = period + self._repeats(pos, period)  # buf[pos:pos + run] repeats
+                    stop = max(stop, pos + run - size + 1)
+                    window = WINDOW
+                    break
+            else:
+                window = min(window * 2, end)  # no period: fewer, longer searches
+            pos = stop
+        return end
+
+    def _repeats(self, pos: int, period: int) -> int:
+        """How many bytes from ``pos + period`` on are known to equal those ``period`` bytes
+        before them: compared in doubling steps up to the first step that differs (at most
+        that step short of the truth, and twice the bytes compared)."""
+        buf = self.buf
+        most = len(buf) - pos - period
+        same, step = 0, 64
+        while same < most:
+            k = min(most, same + step)
+            if buf[pos + same:pos + k] != buf[pos + period + same:pos + period + k]:
+                break
+            same, step = k, step * 2
+        return same
 
     def _keyed(self, key: list, pos: int) -> int:
         """The first start >= pos of a plausible header with this key (cached)."""
@@ -529,12 +392,15 @@ class NmeaFramer:
             m = junk(buf, pos, limit)
             if m is not None:
                 stop = m.end()
-                c.no_checksum += buf.count(b"$", pos, stop)
+                if dollar < pos:  # the next '$' (memchr), cached: found once a scan
+                    dollar = buf.find(b"$", pos) % (end + 1)  # not found: end
+                if dollar < stop:
+                    c.no_checksum += buf.count(b"$", dollar, stop)
                 if stop == limit < nb and buf[stop - 1] != 0x0A:
                     # A long run: up to the next '$' or LF (memchr) it is noise too, a '#'
                     # in it not at a line start.  Both are cached: each found once a scan.
                     if dollar < stop:
-                        dollar = buf.find(b"$", stop) % (end + 1)  # not found: end
+                        dollar = buf.find(b"$", stop) % (end + 1)
                     if lf < stop:
                         lf = buf.find(b"\n", stop) % (end + 1)
                     stop = min(dollar, lf, nb)
@@ -568,8 +434,8 @@ class NmeaFramer:
             c.comment_lines += 1
             c.bytes_comment += 1
             self._skip(1)
-        m = _COMMENT_END.search(buf, pos)
-        stop = len(buf) if m is None else m.end()
+        m = _COMMENT_END.search(buf, pos)  # a '$' ends it too: it may start a sentence
+        stop = len(buf) if m is None else m.end() if buf[m.start()] == 0x0A else m.start()
         c.bytes_comment += stop - pos
         self._skip(stop - pos)
         self._in_comment = m is None and not final
@@ -658,7 +524,13 @@ class NmeaFramer:
                     len(head) > 2 and head[2] not in UBX_CLASSES):
                 return self._reject(start)
             return None
-        stop = start + 8 + (buf[start + 4] | buf[start + 5] << 8)
+        length = buf[start + 4] | buf[start + 5] << 8
+        stop = start + 8 + length
+        rule = _UBX_CHECKED.get(buf[start + 2] << 8 | buf[start + 3])
+        if rule is not None:  # the length a count field implies, text
+            ok = ubx_structure(rule, buf, start + UBX_HEADER_BYTES, length, end)
+            if not ok:
+                return None if ok is None and not final else self._reject(start)
         if stop > end:
             return self._reject(start) if final else None
         if self._fletcher(buf, start + 2, stop - 2) != (buf[stop - 2], buf[stop - 1]):
@@ -703,6 +575,11 @@ class NmeaFramer:
                 return None  # (length 0, the empty frame, needs no message number)
         length = (buf[start + 1] & 0x03) << 8 | buf[start + 2]
         stop = start + 3 + length + 3
+        rule = _RTCM_CHECKED[buf[start + 3] << 4 | buf[start + 4] >> 4] if length else None
+        if rule is not None:  # the length its count fields, masks or strings imply
+            ok = rtcm_structure(rule, buf, start + 3, length, end)
+            if not ok:
+                return None if ok is None and not final else self._reject(start)
         if stop > end:
             return self._reject(start) if final else None
         if _CRC24Q.calc(buf[start:stop - 3]) != (
@@ -712,3 +589,13 @@ class NmeaFramer:
         c.rtcm_frames += 1
         c.bytes_binary += stop - start
         return stop
+
+
+# Rules that the header regexes cannot decide alone: checked in Python before the checksum.
+_RTCM_CHECKED: list[RtcmRule | None] = [None] * 4096
+for _number, _rule in RTCM_RULES.items():
+    if not isinstance(_rule, Fixed):
+        _RTCM_CHECKED[_number] = _rule
+_UBX_CHECKED: dict[int, UbxRule] = {
+    cls << 8 | mid: rule for (cls, mid), rule in UBX_RULES.items()
+    if isinstance(rule, Count | Text) or (isinstance(rule, Repeat) and rule.text)}

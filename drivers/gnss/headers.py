@@ -1,0 +1,483 @@
+"""What a UBX or RTCM3 frame on a receiver's port may look like, before any checksum.
+
+The framer (``drivers.gnss.framer``) skips a binary frame whole only when its checksum
+matches; everything else is scanned for NMEA.  A checksum per sync byte would make junk
+expensive, so a candidate must first pass its standard's own structure:
+
+* the header, by C-level regexes built from the rule tables below (``rtcm_header_regex``,
+  ``ubx_header_regex``): sync bytes, reserved bits, a message number / class and id this
+  module has a rule for, and a length the rule allows (exactly, for fixed-length types and
+  UBX count rules; within bounds otherwise);
+* then, in Python, what a regex cannot check: the length that count fields, masks or
+  strings in the payload imply (``rtcm_structure``, ``ubx_structure``).
+
+Rule tables: RTCM 10403.3 for RTCM3 and u-blox's interface descriptions (u-blox 8 / M8,
+F9 HPG, M10) for UBX; every length and count position was checked against pyrtcm 1.2.1's
+and pyubx2 1.4.0's field tables.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from collections.abc import Iterable
+from typing import NamedTuple
+
+# ------------------------------------------------------------------ rules
+
+
+class Fixed(NamedTuple):
+    """A payload length the standard fixes (several: one per message version)."""
+
+    lengths: tuple[int, ...]
+
+
+class Counted(NamedTuple):
+    """RTCM3: ``head_bits + per_bits * count`` bits, padded to whole bytes; the count is the
+    ``width``-bit field at bit ``at`` of the payload (its set bits, with ``popcount``)."""
+
+    head_bits: int
+    per_bits: int
+    at: int
+    width: int
+    popcount: bool = False
+
+
+class Strings(NamedTuple):
+    """RTCM3: fixed parts (bytes > 0) and strings (0: a count byte, then that many bytes of at
+    most ``most_each``) in turn, the payload's whole length."""
+
+    steps: tuple[int, ...]
+    most_each: int
+
+
+class Msm(NamedTuple):
+    """RTCM3 MSM1-7: a 169-bit header with satellite, signal and cell masks, then
+    ``sat_bits`` per satellite and ``cell_bits`` per cell (RTCM 10403.3, 3.5.12)."""
+
+    sat_bits: int
+    cell_bits: int
+
+
+class Count(NamedTuple):
+    """UBX: ``base + per * count``; the count is the byte at payload offset ``at``."""
+
+    base: int
+    per: int
+    at: int
+
+
+class Repeat(NamedTuple):
+    """UBX: ``base + per * k`` bytes up to ``most``, ``k`` not in the payload; with ``text``,
+    the payload is ASCII strings padded with NUL."""
+
+    base: int
+    per: int
+    most: int
+    text: bool = False
+
+
+class Text(NamedTuple):
+    """UBX INF-*: an ASCII text payload of at most ``most`` bytes."""
+
+    most: int
+
+
+RtcmRule = Fixed | Counted | Strings | Msm
+UbxRule = Fixed | Count | Repeat | Text
+
+RTCM_SYNC = 0xD3
+RTCM_HEADER_BYTES = 5  # sync, 6 reserved bits + 10-bit length, 12-bit message number
+RTCM_MAX_PAYLOAD = 1023
+# The message numbers RTCM 10403.x defines: observations, station data, network RTK,
+# transformations, text, descriptors and ephemerides (1001-1046), SSR for GPS and
+# GLONASS (1057-1068), MSM with its reserved slots (1070-1137), GLONASS biases (1230),
+# SSR for Galileo, QZSS, SBAS, BDS, VTEC and the phase-bias drafts (1240-1270), the CRS
+# and residual messages (1300-1305) and the proprietary block (4001-4095).  A frame of
+# length 0 is the empty keep-alive frame some casters send; length 1 cannot hold a
+# message number.
+RTCM_MESSAGES = ((1001, 1046), (1057, 1068), (1070, 1137), (1230, 1230), (1240, 1270),
+                 (1300, 1305), (4001, 4095))
+
+_MSM_BITS = {1: (10, 15), 2: (10, 27), 3: (10, 42), 4: (18, 48), 5: (36, 63), 6: (18, 65),
+             7: (36, 80)}  # MSM type -> (bits per satellite, bits per cell)
+_SSR = {  # SSR number -> (header bits, bits per satellite); the count: 6 bits just before
+    1057: (68, 135), 1058: (67, 76), 1060: (68, 205), 1061: (67, 12), 1062: (67, 28),
+    1063: (65, 134), 1064: (64, 75), 1066: (65, 204), 1067: (64, 11), 1068: (64, 27),
+    1240: (68, 137), 1241: (67, 76), 1243: (68, 207), 1244: (67, 12), 1245: (67, 28),
+    1246: (68, 133), 1247: (67, 74), 1249: (68, 203), 1250: (67, 10), 1251: (67, 26),
+    1252: (68, 160), 1253: (67, 76), 1255: (68, 230), 1256: (67, 12), 1257: (67, 28),
+    1258: (68, 145), 1259: (67, 76), 1261: (68, 215), 1262: (67, 12), 1263: (67, 28),
+}
+# Message number -> its rule.  A number of RTCM_MESSAGES without one (code biases, whose
+# per-satellite bias counts nest; transformation strings; VTEC; proprietary messages;
+# reserved MSM slots) may claim any length from 2 to 1023 (the CRC decides).
+RTCM_RULES: dict[int, RtcmRule] = {
+    1001: Counted(64, 58, 55, 5),  # GPS L1 RTK observables: 5-bit satellite count
+    1002: Counted(64, 74, 55, 5),  # ... extended
+    1003: Counted(64, 101, 55, 5),  # GPS L1/L2
+    1004: Counted(64, 125, 55, 5),  # ... extended
+    1005: Fixed((19,)),  # station antenna reference point
+    1006: Fixed((21,)),  # ... with antenna height
+    1007: Strings((3, 0, 1), 31),  # antenna descriptor, setup id
+    1008: Strings((3, 0, 1, 0), 31),  # ... and serial number
+    1009: Counted(61, 64, 52, 5),  # GLONASS L1 RTK observables
+    1010: Counted(61, 79, 52, 5),  # ... extended
+    1011: Counted(61, 107, 52, 5),  # GLONASS L1/L2
+    1012: Counted(61, 130, 52, 5),  # ... extended
+    1013: Counted(70, 29, 57, 5),  # system parameters: announced messages
+    1014: Fixed((15,)),  # network auxiliary station data
+    1015: Counted(76, 28, 72, 4),  # GPS ionospheric correction differences
+    1016: Counted(76, 36, 72, 4),  # GPS geometric correction differences
+    1017: Counted(76, 53, 72, 4),  # GPS combined
+    1019: Fixed((61,)),  # GPS ephemeris
+    1020: Fixed((45,)),  # GLONASS ephemeris
+    1023: Fixed((73,)),  # residuals, ellipsoidal grid
+    1024: Fixed((74,)),  # residuals, plane grid
+    1025: Fixed((25,)),  # projection parameters
+    1026: Fixed((30,)),  # ... LCC2SP
+    1027: Fixed((33,)),  # ... OM
+    1029: Strings((8, 0), 255),  # Unicode text string: code units
+    1030: Counted(56, 49, 51, 5),  # GPS network RTK residual
+    1031: Counted(53, 49, 48, 5),  # GLONASS network RTK residual
+    1032: Fixed((20,)),  # physical reference station position
+    1033: Strings((3, 0, 1, 0, 0, 0, 0), 31),  # receiver and antenna descriptors
+    1034: Counted(49, 66, 44, 5),  # GPS network FKP gradient
+    1035: Counted(46, 66, 41, 5),  # GLONASS network FKP gradient
+    1037: Counted(73, 28, 69, 4),  # GLONASS ionospheric correction differences
+    1038: Counted(73, 36, 69, 4),  # GLONASS geometric correction differences
+    1039: Counted(73, 53, 69, 4),  # GLONASS combined
+    1041: Fixed((61,)),  # NavIC ephemeris
+    1042: Fixed((64,)),  # BDS ephemeris
+    1044: Fixed((61,)),  # QZSS ephemeris
+    1045: Fixed((62,)),  # Galileo F/NAV ephemeris
+    1046: Fixed((63,)),  # Galileo I/NAV ephemeris
+    1230: Counted(32, 16, 28, 4, popcount=True),  # GLONASS code-phase biases: FDMA mask
+    1303: Counted(56, 49, 51, 5),  # BDS network RTK residual
+    1304: Counted(56, 49, 51, 5),  # Galileo network RTK residual
+    1305: Counted(56, 47, 51, 5),  # QZSS network RTK residual
+    **{number: Counted(head, per, head - 6, 6) for number, (head, per) in _SSR.items()},
+    # MSM1-7 of GPS, GLONASS, Galileo, SBAS, QZSS, BeiDou, NavIC
+    **{base + kind: Msm(*bits) for base in range(1070, 1140, 10)
+       for kind, bits in _MSM_BITS.items()},
+}
+
+UBX_SYNC1, UBX_SYNC2 = 0xB5, 0x62
+UBX_HEADER_BYTES = 6  # sync, class, id, little-endian payload length
+UBX_MAX_PAYLOAD = 4096  # RXM-RAWX with 127 measurements; longer claims are noise
+_NAV: dict[int, UbxRule] = {  # NAV (0x01); NAV2 (0x29): the ids of _NAV2, same layouts
+    0x01: Fixed((20,)),  # POSECEF
+    0x02: Fixed((28,)),  # POSLLH
+    0x03: Fixed((16,)),  # STATUS
+    0x04: Fixed((18,)),  # DOP
+    0x05: Fixed((32,)),  # ATT
+    0x06: Fixed((52,)),  # SOL
+    0x07: Fixed((84, 92)),  # PVT (u-blox 7, later)
+    0x09: Fixed((20,)),  # ODO
+    0x11: Fixed((20,)),  # VELECEF
+    0x12: Fixed((36,)),  # VELNED
+    0x13: Fixed((28,)),  # HPPOSECEF
+    0x14: Fixed((36,)),  # HPPOSLLH
+    0x17: Fixed((116,)),  # PVAT
+    0x20: Fixed((16,)),  # TIMEGPS
+    0x21: Fixed((20,)),  # TIMEUTC
+    0x22: Fixed((20,)),  # CLOCK
+    0x23: Fixed((20,)),  # TIMEGLO
+    0x24: Fixed((20,)),  # TIMEBDS
+    0x25: Fixed((20,)),  # TIMEGAL
+    0x26: Fixed((24,)),  # TIMELS
+    0x27: Fixed((20,)),  # TIMEQZSS
+    0x28: Fixed((16,)),  # NMI
+    0x30: Count(8, 12, 4),  # SVINFO: numCh
+    0x31: Count(16, 12, 12),  # DGPS: numCh
+    0x32: Count(12, 12, 8),  # SBAS: cnt
+    0x34: Count(8, 6, 5),  # ORB: numSv
+    0x35: Count(8, 12, 5),  # SAT: numSvs
+    0x36: Fixed((64,)),  # COV
+    0x39: Count(8, 2, 6),  # GEOFENCE: numFences
+    0x3B: Fixed((40,)),  # SVIN
+    0x3C: Fixed((40, 64)),  # RELPOSNED (before protocol 20, later)
+    0x3D: Fixed((16,)),  # EELL
+    0x42: Count(20, 8, 19),  # SLAS: cnt
+    0x43: Count(8, 16, 5),  # SIG: numSigs
+    0x60: Fixed((16,)),  # AOPSTATUS
+    0x61: Fixed((4,)),  # EOE
+    0x62: Fixed((52,)),  # PL
+    0x63: Fixed((20,)),  # TIMENAVIC
+    0x64: Fixed((40,)),  # TIMETRUSTED
+}
+_NAV2 = (0x01, 0x02, 0x03, 0x04, 0x07, 0x09, 0x11, 0x12, 0x17, 0x20, 0x21, 0x22, 0x23, 0x24,
+         0x25, 0x26, 0x27, 0x32, 0x35, 0x36, 0x3B, 0x3D, 0x42, 0x43, 0x61, 0x63)
+# (class, id) -> rule: the periodic outputs, INF text and ACK.  Any other class and id is
+# noise, a real frame of it too (CFG, LOG, MGA, AID, UPD, SEC replies come only to a host
+# that polls or sends them; mowerd does neither).
+UBX_RULES: dict[tuple[int, int], UbxRule] = {
+    **{(0x01, i): rule for i, rule in _NAV.items()},
+    **{(0x29, i): _NAV[i] for i in _NAV2},
+    (0x02, 0x13): Count(8, 4, 4),  # RXM-SFRBX: numWords
+    (0x02, 0x14): Count(44, 24, 34),  # RXM-MEASX: numSv
+    (0x02, 0x15): Count(16, 32, 11),  # RXM-RAWX: numMeas
+    (0x02, 0x32): Fixed((8,)),  # RXM-RTCM
+    (0x02, 0x33): Fixed((8,)),  # RXM-SPARTN
+    (0x02, 0x34): Fixed((12,)),  # RXM-COR
+    **{(0x04, i): Text(1024) for i in range(5)},  # INF-ERROR WARNING NOTICE TEST DEBUG
+    (0x05, 0x00): Fixed((2,)),  # ACK-NAK
+    (0x05, 0x01): Fixed((2,)),  # ACK-ACK
+    (0x0A, 0x04): Repeat(40, 30, 40 + 30 * 16, text=True),  # MON-VER: extension strings
+    (0x0A, 0x09): Fixed((60,)),  # MON-HW
+    (0x0A, 0x0B): Fixed((28,)),  # MON-HW2
+    (0x0A, 0x28): Fixed((8,)),  # MON-GNSS
+    (0x0A, 0x31): Count(4, 272, 1),  # MON-SPAN: numRfBlocks
+    (0x0A, 0x36): Count(8, 40, 1),  # MON-COMMS: nPorts
+    (0x0A, 0x37): Count(22, 6, 1),  # MON-HW3: nPins
+    (0x0A, 0x38): Count(4, 24, 1),  # MON-RF: nBlocks
+    (0x0A, 0x39): Fixed((24,)),  # MON-SYS
+    (0x0D, 0x01): Fixed((16,)),  # TIM-TP
+    (0x0D, 0x03): Fixed((28,)),  # TIM-TM2
+    (0x0D, 0x04): Fixed((28,)),  # TIM-SVIN
+    (0x0D, 0x06): Fixed((20,)),  # TIM-VRFY
+    (0x0D, 0x12): Fixed((56,)),  # TIM-TOS
+    (0x10, 0x02): Repeat(8, 4, 8 + 4 * 32),  # ESF-MEAS: up to 31 measurements + calibTtag
+    (0x10, 0x10): Count(16, 4, 15),  # ESF-STATUS: numSens
+    (0x10, 0x14): Fixed((16,)),  # ESF-ALG
+    (0x10, 0x15): Fixed((36,)),  # ESF-INS
+    (0x28, 0x00): Fixed((72,)),  # HNR-PVT
+    (0x28, 0x01): Fixed((32,)),  # HNR-ATT
+    (0x28, 0x02): Fixed((36,)),  # HNR-INS
+}
+UBX_CLASSES = frozenset(cls for cls, _ in UBX_RULES)
+
+
+def rtcm_bounds(rule: RtcmRule | None) -> tuple[int, int]:
+    """The least and largest payload length in bytes that ``rule`` allows (None: free), at
+    most the 1023 bytes a frame can hold."""
+    if rule is None:
+        return 2, RTCM_MAX_PAYLOAD
+    if isinstance(rule, Fixed):
+        least, most = min(rule.lengths), max(rule.lengths)
+    elif isinstance(rule, Counted):
+        count = rule.width if rule.popcount else (1 << rule.width) - 1
+        least, most = -(-rule.head_bits // 8), -(-(rule.head_bits + count * rule.per_bits) // 8)
+    elif isinstance(rule, Strings):
+        least = sum(rule.steps) + rule.steps.count(0)
+        most = least + rule.steps.count(0) * rule.most_each
+    else:  # MSM: at most 64 cells, the most bits with 64 satellites of one signal
+        least, most = -(-169 // 8), -(-(169 + 64 + 64 * rule.sat_bits + 64 * rule.cell_bits) // 8)
+    return least, min(most, RTCM_MAX_PAYLOAD)
+
+
+def ubx_lengths(rule: UbxRule) -> list[int]:
+    """Every payload length ``rule`` allows."""
+    if isinstance(rule, Fixed):
+        return sorted(rule.lengths)
+    if isinstance(rule, Count):
+        return [rule.base + rule.per * n for n in range(256)]
+    if isinstance(rule, Repeat):
+        return list(range(rule.base, rule.most + 1, rule.per))
+    return list(range(rule.most + 1))
+
+
+# ------------------------------------------------------------------ checks past the header
+
+_TEXT = re.compile(rb"[\x09\x0a\x0d\x20-\x7e]*+")
+_PADDED_TEXT = re.compile(rb"[\x00\x20-\x7e]*+")
+_M64, _M32 = (1 << 64) - 1, (1 << 32) - 1
+
+
+def rtcm_structure(rule: RtcmRule, buf: bytes, p: int, length: int, end: int) -> bool | None:
+    """Whether the payload ``buf[p:p + length]`` has the length ``rule`` implies (a header
+    regex passed it: ``length`` is within the rule's bounds); None: ``buf`` ends (at ``end``)
+    before the bytes that tell."""
+    if isinstance(rule, Msm):
+        # bits 73-136 satellite mask, 137-168 signal mask, then the cell mask; bytes 9-29 as
+        # one integer (bits 72-239), zero past the payload
+        n = min(length, 30)
+        if p + n > end:
+            return None
+        v = int.from_bytes(buf[p + 9:p + n], "big") << 8 * (30 - n)
+        sats, signals = (v >> 103 & _M64).bit_count(), (v >> 71 & _M32).bit_count()
+        cells = sats * signals
+        if cells > 64 or 169 + cells > 8 * length:
+            return False
+        cell_mask = (v >> (71 - cells)) & ((1 << cells) - 1)
+        bits = 169 + cells + sats * rule.sat_bits + cell_mask.bit_count() * rule.cell_bits
+        return -(-bits // 8) == length
+    if isinstance(rule, Counted):
+        lo, hi = p + rule.at // 8, p + (rule.at + rule.width + 7) // 8
+        if hi > end:
+            return None
+        count = int.from_bytes(buf[lo:hi], "big") >> (8 * (hi - lo) - rule.at % 8 - rule.width) \
+            & ((1 << rule.width) - 1)
+        if rule.popcount:
+            count = count.bit_count()
+        return -(-(rule.head_bits + count * rule.per_bits) // 8) == length
+    if isinstance(rule, Strings):
+        at = 0
+        for step in rule.steps:
+            if step:
+                at += step
+                continue
+            if at >= length:
+                return False
+            if p + at >= end:
+                return None
+            count = buf[p + at]
+            if count > rule.most_each:
+                return False
+            at += 1 + count
+        return at == length
+    return True  # Fixed: the regex checked the length
+
+
+def ubx_structure(rule: UbxRule, buf: bytes, q: int, length: int, end: int) -> bool | None:
+    """Whether the payload ``buf[q:q + length]`` fits ``rule`` beyond its length (which the
+    header regex checked); None: ``buf`` ends (at ``end``) before the bytes that tell."""
+    if isinstance(rule, Count):
+        at = q + rule.at
+        if at >= end:
+            return None
+        return rule.base + rule.per * buf[at] == length
+    if isinstance(rule, Text) or (isinstance(rule, Repeat) and rule.text):
+        if q + length > end:
+            return None
+        pattern = _TEXT if isinstance(rule, Text) else _PADDED_TEXT
+        return pattern.fullmatch(buf, q, q + length) is not None
+    return True  # Fixed, Repeat: the regex checked the length
+
+
+# ------------------------------------------------------------------ header regexes
+
+
+def _byte(value: int) -> bytes:
+    return b"\\x%02x" % value
+
+
+def _byte_ranges(ranges: Iterable[tuple[int, int]]) -> bytes:
+    """A regex character class of the byte value ranges ``(lo, hi)``."""
+    return b"[" + b"".join(_byte(lo) if lo == hi else _byte(lo) + b"-" + _byte(hi)
+                           for lo, hi in ranges) + b"]"
+
+
+def _runs(values: Iterable[int]) -> list[tuple[int, int]]:
+    """Sorted integers as runs of consecutive values ``(first, last)``."""
+    out: list[tuple[int, int]] = []
+    for v in sorted(values):
+        if out and out[-1][1] == v - 1:
+            out[-1] = (out[-1][0], v)
+        else:
+            out.append((v, v))
+    return out
+
+
+def _rtcm_numbers(ranges: Iterable[tuple[int, int]]) -> bytes:
+    """Regex for the two bytes holding a 12-bit message number in ``ranges`` (4 low bits free)."""
+    nibbles: dict[int, set[int]] = {}
+    for lo, hi in ranges:
+        for high in range(lo >> 4, (hi >> 4) + 1):
+            nibbles.setdefault(high, set()).update(
+                range(max(lo, high << 4) & 15, (min(hi, high << 4 | 15) & 15) + 1))
+    whole = [high for high, low in nibbles.items() if len(low) == 16]
+    branches = [_byte_ranges(_runs(whole)) + rb"[\x00-\xff]"] if whole else []
+    branches += [_byte(high) + _byte_ranges((a << 4, b << 4 | 15) for a, b in _runs(low))
+                 for high, low in sorted(nibbles.items()) if len(low) < 16]
+    if len(branches) == 1:
+        return branches[0]
+    # a guard first: most junk fails it in one step
+    return b"(?=" + _byte_ranges(_runs(nibbles)) + b")(?:" + b"|".join(branches) + b")"
+
+
+def rtcm_lengths() -> dict[tuple[int, int], tuple[int, int]]:
+    """Message number runs of RTCM_MESSAGES -> the payload length bounds of their rule."""
+    out: dict[tuple[int, int], tuple[int, int]] = {}
+    for lo, hi in RTCM_MESSAGES:
+        for number in range(lo, hi + 1):
+            bounds = rtcm_bounds(RTCM_RULES.get(number))
+            last = next(reversed(out), None)
+            if last is not None and last[1] == number - 1 and out[last] == bounds:
+                del out[last]
+                out[(last[0], number)] = bounds
+            else:
+                out[(number, number)] = bounds
+    return out
+
+
+@functools.cache
+def rtcm_header_regex() -> re.Pattern[bytes]:
+    """The 5 header bytes of a plausible RTCM3 frame: ``0xD3``, six zero reserved bits, a
+    10-bit length within the bounds of the rule of the 12-bit message number of
+    RTCM_MESSAGES that follows (0, the empty frame, with anything after it).  Branches by
+    the length's high bits, then the numbers any low byte allows, then those a range of low
+    bytes allows, so that sre rejects most headers in a few steps.
+    """
+    branches = []
+    for high in range(4):
+        first, last = max(high << 8, 2), high << 8 | 0xFF  # lengths of this branch
+        anywhere = []  # numbers any length of the branch allows
+        some: dict[tuple[int, int], list[tuple[int, int]]] = {}  # low byte range -> numbers
+        for numbers, (least, most) in rtcm_lengths().items():
+            lo, hi = max(least, first), min(most, last)
+            if (lo, hi) == (first, last):
+                anywhere.append(numbers)
+            elif lo <= hi:
+                some.setdefault((lo & 0xFF, hi & 0xFF), []).append(numbers)
+        alternatives = [_byte_ranges([(first & 0xFF, 0xFF)]) + _rtcm_numbers(anywhere)]
+        alternatives += [_byte_ranges([low]) + _rtcm_numbers(numbers)
+                         for low, numbers in sorted(some.items())]
+        if high == 0:
+            alternatives.append(rb"\x00[\x00-\xff]{2}")  # the empty frame
+        branches.append(_byte(high) + b"(?:" + b"|".join(alternatives) + b")")
+    return re.compile(rb"\xd3(?:" + b"|".join(branches) + b")")
+
+
+def _le16(runs: list[tuple[int, int]]) -> bytes:
+    """Regex for a little-endian 16-bit value in the ``runs`` (first, last): per set of low
+    bytes, the high bytes that allow exactly that set."""
+    lows: dict[int, list[tuple[int, int]]] = {}
+    for lo, hi in runs:
+        for high in range(lo >> 8, (hi >> 8) + 1):
+            first, last = max(lo, high << 8), min(hi, high << 8 | 0xFF)
+            lows.setdefault(high, []).append((first & 0xFF, last & 0xFF))
+    highs: dict[tuple[tuple[int, int], ...], list[int]] = {}
+    for high, low in lows.items():
+        highs.setdefault(tuple(low), []).append(high)
+    return b"(?:" + b"|".join(_byte_ranges(low) + _byte_ranges(_runs(high))
+                              for low, high in sorted(highs.items(), key=lambda kv: kv[1])) + b")"
+
+
+@functools.cache
+def ubx_header_regex(max_payload: int) -> re.Pattern[bytes]:
+    """The 6 header bytes of a plausible UBX frame: sync, a class and id of UBX_RULES and a
+    payload length its rule allows (every length: fixed ones, repeat steps, count steps
+    below 256 and a count's bounds above) of at most ``max_payload``.  Per class, lengths
+    below 256 (by id, ids with the same lengths in one character class) after a guard on the
+    high byte, then the ids whose rule allows longer ones, after a guard on the id: a flood
+    of one header claiming a length its id does not allow fails both guards in a few steps.
+    """
+    classes: dict[int, dict[int, tuple[UbxRule, list[int]]]] = {}
+    for (cls, mid), rule in UBX_RULES.items():
+        lengths = [n for n in ubx_lengths(rule) if n <= max_payload]
+        if lengths:
+            classes.setdefault(cls, {})[mid] = (rule, lengths)
+    branches = []
+    for cls, ids in sorted(classes.items()):
+        short: dict[frozenset[int], list[int]] = {}
+        long: dict[int, list[tuple[int, int]]] = {}
+        for mid, (rule, lengths) in ids.items():
+            low = frozenset(n for n in lengths if n < 256)
+            if low:
+                short.setdefault(low, []).append(mid)
+            if lengths[-1] >= 256:  # a count's value is checked in Python: bounds here
+                long[mid] = ([(max(256, lengths[0]), lengths[-1])] if isinstance(rule, Count)
+                             else _runs(n for n in lengths if n >= 256))
+        alternatives = []
+        if short:
+            alternatives.append(rb"(?=[\x00-\xff]{2}\x00)(?:" + b"|".join(
+                _byte_ranges(_runs(mids)) + _byte_ranges(_runs(low))
+                for low, mids in sorted(short.items(), key=lambda kv: kv[1])) + rb")\x00")
+        if long:
+            alternatives.append(b"(?=" + _byte_ranges(_runs(long)) + b")(?:" + b"|".join(
+                _byte(mid) + _le16(runs) for mid, runs in sorted(long.items())) + b")")
+        branches.append(_byte(cls) + b"(?:" + b"|".join(alternatives) + b")")
+    if not branches:
+        return re.compile(rb"(?!)")
+    return re.compile(rb"\xb5\x62(?:" + b"|".join(branches) + b")")
