@@ -32,6 +32,7 @@ import os
 import random
 import resource
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
@@ -99,6 +100,34 @@ def _gga_only(size: int) -> bytes:
     return out * (size // len(out) + 1)
 
 
+def _msm7_headers(rng: random.Random) -> bytes:
+    """Headers an attacker builds against the structure checks: GPS MSM7 headers every 33
+    bytes whose masks are consistent (8 satellites x 8 signals, all 64 cells: 706 bytes
+    claimed), random station, epoch and mask bits, so no two alike and no run repeats."""
+    out = []
+    while sum(map(len, out)) < 4096:
+        bits = 1077 << 12 | rng.randrange(4096)
+        bits = bits << 30 | rng.randrange(604_800_000)
+        bits = bits << 19  # multiple message bit ... smoothing interval
+        bits = bits << 64 | sum(1 << s for s in rng.sample(range(64), 8))
+        bits = bits << 32 | sum(1 << s for s in rng.sample(range(32), 8))
+        bits = bits << 64 | (1 << 64) - 1
+        payload = (bits << 7).to_bytes(30, "big")  # 233 bits of header, padded
+        out.append(b"\xd3\x02\xc2" + payload)  # length 706
+    return b"".join(out)
+
+
+def _nav_sat_headers(rng: random.Random) -> bytes:
+    """NAV-SAT headers every 12 bytes whose numSvs gives their claimed length (200-255
+    satellites: 2408-3068 bytes), each with its own iTOW."""
+    out = []
+    for _ in range(342):
+        n = rng.randrange(200, 256)
+        out.append(struct.pack("<BBBBHIBB", 0xB5, 0x62, 0x01, 0x35, 8 + 12 * n,
+                               rng.randrange(1 << 32), 1, n))
+    return b"".join(out)
+
+
 MIXES: list[tuple[str, Callable[[int], bytes]]] = [
     ("capture: NMEA + UBX + RTCM3", lambda n: make_capture.capture(
         0, 10.0, seed=11, target_bytes=n, rtcm=True)),
@@ -112,6 +141,9 @@ MIXES: list[tuple[str, Callable[[int], bytes]]] = [
     ("RTCM3 1005 headers, 1 KB", _hostile(lambda r: b"\xd3\x03\xff\x3e" * 1024)),
     ("UBX free-id headers, 4 KB", _hostile(lambda r: b"\xb5\x62\x01\x99\xff\x0f" * 683)),
     ("RTCM3 MSM headers, 1 KB", _hostile(lambda r: b"\xd3\x03\xff\x43" * 1024)),
+    ("RTCM3 proprietary, 1 KB", _hostile(lambda r: b"\xd3\x03\xff\xff" * 1024)),
+    ("hostile: MSM7 masks agree", _hostile(_msm7_headers)),
+    ("hostile: NAV-SAT counts agree", _hostile(_nav_sat_headers)),
     ("$ flood", _hostile(lambda r: b"$" * 4096)),
     ("over-long lines (4 KB)", _hostile(lambda r: b"$GPTXT,01,01,02," + b"X" * 4080 + b"\r\n")),
     ("no newline (64 KB lines)", _hostile(lambda r: b"A" * 65536)),

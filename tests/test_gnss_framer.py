@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import itertools
 import operator
+import struct
 
 import pytest
 from crccheck.crc import Crc24LteA
@@ -226,6 +227,25 @@ def test_type_counters_are_bounded():
     assert len(c.by_type) == 65 and c.by_type["other"] == 100 - 64
 
 
+def test_the_header_regexes_are_built_with_the_framer_not_in_a_feed(monkeypatch):
+    """Building them takes ~10 ms, which fell on the loop period that read the first UBX or
+    RTCM3 byte (a 5-7 ms iteration in benchmarks/fault_flood.py)."""
+    import re
+
+    from drivers.gnss import headers
+
+    headers.rtcm_header_regex.cache_clear()
+    headers.ubx_header_regex.cache_clear()
+    framer = NmeaFramer()
+
+    def no_compile(*args, **kwargs):
+        raise AssertionError("a regex built during feed")
+    monkeypatch.setattr(re, "compile", no_compile)
+    out = framer.feed(b"\xd3\x00\x13\x3e\xd0" + b"\xb5\x62\x01\x07\x5c\x00" + nmea(GGA))
+    out += framer.flush()
+    assert [s.kind for s in out] == ["GGA"]
+
+
 def test_too_small_line_limit_is_refused():
     with pytest.raises(ValueError, match="max_line_bytes"):
         NmeaFramer(max_line_bytes=5)
@@ -330,22 +350,25 @@ def test_headers_whose_structure_refuses_their_length_cost_no_checksum(monkeypat
     assert crc_bytes[0] == fletcher_bytes[0] == 0
 
 
-def test_near_valid_headers_of_free_length_cost_one_bounded_check_each(monkeypatch):
-    """Headers of types whose length only the checksum can tell, every few bytes: RTCM3
-    proprietary 4093 claiming 1023, ESF-MEAS (any multiple of 4) claiming 136.  Each costs
-    one checksum: the RTCM3 CRC in C over at most 1026 bytes; the UBX Fletcher sums directly
-    over at most the buffer's length per scan, then O(1) each from prefix sums."""
+def test_headers_whose_structure_agrees_cost_one_bounded_check_each(monkeypatch):
+    """Headers an attacker builds against the structure checks: NAV-SAT every 12 bytes whose
+    numSvs gives the 2408 bytes they claim, MSM7 every 33 bytes whose masks give 706.  Each
+    costs one checksum: the RTCM3 CRC in C over at most 1026 bytes; the UBX Fletcher sums
+    directly over at most the buffer's length per scan, then O(1) each from prefix sums."""
     crc_bytes, fletcher_bytes = _count_checksums(monkeypatch)
-    ubx_headers = b"\xb5\x62\x10\x02\x88\x00" * 2000
+    ubx_headers = b"".join(struct.pack("<BBBBHIBB", 0xB5, 0x62, 0x01, 0x35, 8 + 12 * 200, i, 1,
+                                       200) for i in range(2000))
     out, c = run(ubx_headers + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
     assert 1000 < c.ubx_bad_checksum <= 2000
     assert fletcher_bytes[0] <= 2 * len(ubx_headers)  # a scan at feed and one at flush
-    rtcm_headers = b"\xd3\x03\xff\xff" * 4000
+    head = msm(1077, list(range(1, 9)), list(range(1, 9)), [True] * 64)[:30]
+    rtcm_headers = (b"\xd3\x02\xc2" + head) * 1000  # 706 bytes claimed
+    crc_bytes[:] = [0, 0]  # (an iTOW above held a 0xD3)
     out, c = run(rtcm_headers + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
-    assert crc_bytes[0] == c.rtcm_bad_crc and 3000 < crc_bytes[0] <= 4000
-    assert crc_bytes[1] <= 1026 * crc_bytes[0]
+    assert crc_bytes[0] == c.rtcm_bad_crc and 900 < crc_bytes[0] <= 1000
+    assert crc_bytes[1] <= 709 * crc_bytes[0]
 
 
 def test_sync_floods_cost_no_regex_attempt_per_sync_byte(monkeypatch):
@@ -380,12 +403,14 @@ def test_rtcm_message_number_and_length_are_checked_before_the_crc():
                  b"\xd3\x00\x13\x00\x00",  # message number 0
                  b"\xd3\x00\x13\xf9\x00",  # 3984: between the standard and proprietary ranges
                  b"\xd3\x00\x13\x47\x40",  # 1140: no message RTCM 10403 defines
-                 b"\xd3\x00\x13\x41\xa0"):  # 1050: none either
+                 b"\xd3\x00\x13\x41\xa0",  # 1050: none either
+                 b"\xd3\x00\x13\xfe\x80",  # 4072: proprietary, a length no rule tells
+                 b"\xd3\x00\x13\x42\x60"):  # 1062: SSR of 7 satellites is 9, 12, ... bytes
         out, c = run(head + bytes(22) + nmea(GGA))
         assert len(out) == 1 and c.rtcm_bad_crc == 0 and balanced(c)
     empty = b"\xd3\x00\x00\x47\xea\x4b"  # the empty (keep-alive) frame
     out, c = run(empty + nmea(GGA))
     assert len(out) == 1 and c.rtcm_frames == 1 and c.bytes_binary == 6
-    proprietary = rtcm(4072, bytes(10))  # u-blox proprietary
-    out, c = run(proprietary + nmea(GGA))
-    assert c.rtcm_frames == 1 and c.bytes_binary == len(proprietary)
+    proprietary = rtcm(4072, nmea(GGA) + bytes(10))  # u-blox proprietary: noise
+    out, c = run(proprietary)
+    assert [s.kind for s in out] == ["GGA"] and c.rtcm_frames == c.rtcm_bad_crc == 0

@@ -15,7 +15,6 @@ from hypothesis import strategies as st
 
 from drivers.gnss.framer import NmeaFramer
 from drivers.gnss.headers import (
-    RTCM_MESSAGES,
     RTCM_RULES,
     UBX_CLASSES,
     UBX_RULES,
@@ -132,10 +131,10 @@ def rtcm_plausible(head: bytes) -> bool:
     length = (b1 & 0x03) << 8 | b2
     if length == 0:
         return True
-    number = b3 << 4 | b4 >> 4
-    if length < 2 or not any(lo <= number <= hi for lo, hi in RTCM_MESSAGES):
+    rule = RTCM_RULES.get(b3 << 4 | b4 >> 4)
+    if rule is None:
         return False
-    least, most = rtcm_bounds(RTCM_RULES.get(number))
+    least, most = rtcm_bounds(rule)
     return least <= length <= most
 
 
@@ -260,7 +259,7 @@ def ubx_frames() -> list[tuple[bytes, bytes]]:
         (ubx(0x0A, 0x04, b"ROM SPG 5.10 (7b202e)".ljust(30, b"\x00") + b"000A0000".ljust(
             10, b"\x00") + b"PROTVER=34.10".ljust(30, b"\x00")),
          ubx(0x0A, 0x04, bytes(30) + b"\x01" * 10 + bytes(30))),  # MON-VER
-        (ubx(0x10, 0x02, bytes(8 + 4 * 3)), ubx(0x10, 0x02, bytes(8 + 4 * 3 + 1))),  # ESF-MEAS
+        (ubx(0x10, 0x10, bytes(15) + b"\x02" + bytes(8)), ubx(0x10, 0x10, bytes(16 + 8))),
         (ubx(0x01, 0x07, bytes(92)), ubx(0x01, 0x07, bytes(93))),  # NAV-PVT
         (ubx(0x01, 0x07, bytes(84)), ubx(0x01, 0x99, bytes(84))),  # an id without a rule
     ]

@@ -47,7 +47,6 @@ import anycrc
 
 from drivers.gnss.headers import (
     RTCM_HEADER_BYTES,
-    RTCM_MESSAGES,
     RTCM_RULES,
     RTCM_SYNC,
     UBX_CLASSES,
@@ -56,11 +55,8 @@ from drivers.gnss.headers import (
     UBX_RULES,
     UBX_SYNC1,
     UBX_SYNC2,
-    Count,
     Fixed,
-    Repeat,
     RtcmRule,
-    Text,
     UbxRule,
     rtcm_header_regex,
     rtcm_structure,
@@ -162,7 +158,7 @@ def fletcher8(data: bytes) -> tuple[int, int]:
 # class, Z zero (the empty RTCM3 frame), "." anything else.  Each byte value has one mark.
 _MARK_BYTES = {
     b"D": [RTCM_SYNC], b"B": [UBX_SYNC1], b"b": [UBX_SYNC2], b"Z": [0],
-    b"M": [high for lo, hi in RTCM_MESSAGES for high in range(lo >> 4, (hi >> 4) + 1)],
+    b"M": sorted({number >> 4 for number in RTCM_RULES}),
     b"C": sorted(UBX_CLASSES),
 }
 _MARKS = bytes(next((m[0] for m, values in _MARK_BYTES.items() if v in values), 0x2E)
@@ -303,6 +299,10 @@ class NmeaFramer:
         self.max_ubx_payload = max_ubx_payload
         self.counters = FramerCounters()
         self._junk = _junk(max_line_bytes)
+        # Built here, not at the first sync byte: ~10 ms once (per process) that a loop
+        # period would otherwise pay when the first binary byte arrives.
+        self._rtcm_headers = rtcm_header_regex()
+        self._ubx_headers = ubx_header_regex(max_ubx_payload)
         self._buf = b""
         self._line_start = True  # the byte before _buf[0] was a line feed (or none)
         self._in_comment = False  # inside a '#' line whose end has not arrived yet
@@ -420,11 +420,11 @@ class NmeaFramer:
         """A header search for each binary protocol whose sync byte ``buf`` holds."""
         out = []
         if b"\xd3" in buf:
-            out.append(_Headers(buf, rtcm_header_regex(), RTCM_SYNC, RTCM_HEADER_BYTES,
+            out.append(_Headers(buf, self._rtcm_headers, RTCM_SYNC, RTCM_HEADER_BYTES,
                                 _RTCM_KEYS))
         if b"\xb5" in buf:
-            out.append(_Headers(buf, ubx_header_regex(self.max_ubx_payload), UBX_SYNC1,
-                                UBX_HEADER_BYTES, _UBX_KEYS))
+            out.append(_Headers(buf, self._ubx_headers, UBX_SYNC1, UBX_HEADER_BYTES,
+                                _UBX_KEYS))
         return out
 
     def _comment(self, buf: bytes, pos: int, final: bool, started: bool = False) -> int:
@@ -597,5 +597,4 @@ for _number, _rule in RTCM_RULES.items():
     if not isinstance(_rule, Fixed):
         _RTCM_CHECKED[_number] = _rule
 _UBX_CHECKED: dict[int, UbxRule] = {
-    cls << 8 | mid: rule for (cls, mid), rule in UBX_RULES.items()
-    if isinstance(rule, Count | Text) or (isinstance(rule, Repeat) and rule.text)}
+    cls << 8 | mid: rule for (cls, mid), rule in UBX_RULES.items() if not isinstance(rule, Fixed)}

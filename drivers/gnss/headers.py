@@ -68,13 +68,12 @@ class Count(NamedTuple):
 
 
 class Repeat(NamedTuple):
-    """UBX: ``base + per * k`` bytes up to ``most``, ``k`` not in the payload; with ``text``,
-    the payload is ASCII strings padded with NUL."""
+    """UBX MON-VER: ``base + per * k`` bytes up to ``most``, ``k`` not in the payload, all of
+    it ASCII strings padded with NUL."""
 
     base: int
     per: int
     most: int
-    text: bool = False
 
 
 class Text(NamedTuple):
@@ -89,16 +88,8 @@ UbxRule = Fixed | Count | Repeat | Text
 RTCM_SYNC = 0xD3
 RTCM_HEADER_BYTES = 5  # sync, 6 reserved bits + 10-bit length, 12-bit message number
 RTCM_MAX_PAYLOAD = 1023
-# The message numbers RTCM 10403.x defines: observations, station data, network RTK,
-# transformations, text, descriptors and ephemerides (1001-1046), SSR for GPS and
-# GLONASS (1057-1068), MSM with its reserved slots (1070-1137), GLONASS biases (1230),
-# SSR for Galileo, QZSS, SBAS, BDS, VTEC and the phase-bias drafts (1240-1270), the CRS
-# and residual messages (1300-1305) and the proprietary block (4001-4095).  A frame of
-# length 0 is the empty keep-alive frame some casters send; length 1 cannot hold a
-# message number.
-RTCM_MESSAGES = ((1001, 1046), (1057, 1068), (1070, 1137), (1230, 1230), (1240, 1270),
-                 (1300, 1305), (4001, 4095))
-
+# A frame of length 0 is the empty keep-alive frame some casters send; any other frame is
+# framed only with a message number of RTCM_RULES below.
 _MSM_BITS = {1: (10, 15), 2: (10, 27), 3: (10, 42), 4: (18, 48), 5: (36, 63), 6: (18, 65),
              7: (36, 80)}  # MSM type -> (bits per satellite, bits per cell)
 _SSR = {  # SSR number -> (header bits, bits per satellite); the count: 6 bits just before
@@ -109,9 +100,10 @@ _SSR = {  # SSR number -> (header bits, bits per satellite); the count: 6 bits j
     1252: (68, 160), 1253: (67, 76), 1255: (68, 230), 1256: (67, 12), 1257: (67, 28),
     1258: (68, 145), 1259: (67, 76), 1261: (68, 215), 1262: (67, 12), 1263: (67, 28),
 }
-# Message number -> its rule.  A number of RTCM_MESSAGES without one (code biases, whose
-# per-satellite bias counts nest; transformation strings; VTEC; proprietary messages;
-# reserved MSM slots) may claim any length from 2 to 1023 (the CRC decides).
+# Message number -> its rule.  A number without one is noise, a real frame of it too: its
+# length is free or nests counts (proprietary 4001-4095, code and phase biases 1059/1065/
+# 1242..., transformation strings 1021/1022/1300-1302, VTEC 1264, reserved MSM slots), so
+# only a checksum per candidate could tell, which junk of that number would make costly.
 RTCM_RULES: dict[int, RtcmRule] = {
     1001: Counted(64, 58, 55, 5),  # GPS L1 RTK observables: 5-bit satellite count
     1002: Counted(64, 74, 55, 5),  # ... extended
@@ -209,8 +201,9 @@ _NAV: dict[int, UbxRule] = {  # NAV (0x01); NAV2 (0x29): the ids of _NAV2, same 
 _NAV2 = (0x01, 0x02, 0x03, 0x04, 0x07, 0x09, 0x11, 0x12, 0x17, 0x20, 0x21, 0x22, 0x23, 0x24,
          0x25, 0x26, 0x27, 0x32, 0x35, 0x36, 0x3B, 0x3D, 0x42, 0x43, 0x61, 0x63)
 # (class, id) -> rule: the periodic outputs, INF text and ACK.  Any other class and id is
-# noise, a real frame of it too (CFG, LOG, MGA, AID, UPD, SEC replies come only to a host
-# that polls or sends them; mowerd does neither).
+# noise, a real frame of it too: CFG, LOG, MGA, AID, UPD and SEC replies come only to a host
+# that polls or sends them (mowerd does neither); ESF-MEAS/RAW (sensor fusion, not on this
+# machine) have lengths only a checksum could tell.
 UBX_RULES: dict[tuple[int, int], UbxRule] = {
     **{(0x01, i): rule for i, rule in _NAV.items()},
     **{(0x29, i): _NAV[i] for i in _NAV2},
@@ -223,7 +216,7 @@ UBX_RULES: dict[tuple[int, int], UbxRule] = {
     **{(0x04, i): Text(1024) for i in range(5)},  # INF-ERROR WARNING NOTICE TEST DEBUG
     (0x05, 0x00): Fixed((2,)),  # ACK-NAK
     (0x05, 0x01): Fixed((2,)),  # ACK-ACK
-    (0x0A, 0x04): Repeat(40, 30, 40 + 30 * 16, text=True),  # MON-VER: extension strings
+    (0x0A, 0x04): Repeat(40, 30, 40 + 30 * 16),  # MON-VER: extension strings
     (0x0A, 0x09): Fixed((60,)),  # MON-HW
     (0x0A, 0x0B): Fixed((28,)),  # MON-HW2
     (0x0A, 0x28): Fixed((8,)),  # MON-GNSS
@@ -237,7 +230,6 @@ UBX_RULES: dict[tuple[int, int], UbxRule] = {
     (0x0D, 0x04): Fixed((28,)),  # TIM-SVIN
     (0x0D, 0x06): Fixed((20,)),  # TIM-VRFY
     (0x0D, 0x12): Fixed((56,)),  # TIM-TOS
-    (0x10, 0x02): Repeat(8, 4, 8 + 4 * 32),  # ESF-MEAS: up to 31 measurements + calibTtag
     (0x10, 0x10): Count(16, 4, 15),  # ESF-STATUS: numSens
     (0x10, 0x14): Fixed((16,)),  # ESF-ALG
     (0x10, 0x15): Fixed((36,)),  # ESF-INS
@@ -248,11 +240,9 @@ UBX_RULES: dict[tuple[int, int], UbxRule] = {
 UBX_CLASSES = frozenset(cls for cls, _ in UBX_RULES)
 
 
-def rtcm_bounds(rule: RtcmRule | None) -> tuple[int, int]:
-    """The least and largest payload length in bytes that ``rule`` allows (None: free), at
-    most the 1023 bytes a frame can hold."""
-    if rule is None:
-        return 2, RTCM_MAX_PAYLOAD
+def rtcm_bounds(rule: RtcmRule) -> tuple[int, int]:
+    """The least and largest payload length in bytes that ``rule`` allows, at most the 1023
+    bytes a frame can hold."""
     if isinstance(rule, Fixed):
         least, most = min(rule.lengths), max(rule.lengths)
     elif isinstance(rule, Counted):
@@ -337,12 +327,12 @@ def ubx_structure(rule: UbxRule, buf: bytes, q: int, length: int, end: int) -> b
         if at >= end:
             return None
         return rule.base + rule.per * buf[at] == length
-    if isinstance(rule, Text) or (isinstance(rule, Repeat) and rule.text):
+    if isinstance(rule, Text | Repeat):
         if q + length > end:
             return None
         pattern = _TEXT if isinstance(rule, Text) else _PADDED_TEXT
         return pattern.fullmatch(buf, q, q + length) is not None
-    return True  # Fixed, Repeat: the regex checked the length
+    return True  # Fixed: the regex checked the length
 
 
 # ------------------------------------------------------------------ header regexes
@@ -387,17 +377,16 @@ def _rtcm_numbers(ranges: Iterable[tuple[int, int]]) -> bytes:
 
 
 def rtcm_lengths() -> dict[tuple[int, int], tuple[int, int]]:
-    """Message number runs of RTCM_MESSAGES -> the payload length bounds of their rule."""
+    """Runs of message numbers of RTCM_RULES -> the payload length bounds of their rule."""
     out: dict[tuple[int, int], tuple[int, int]] = {}
-    for lo, hi in RTCM_MESSAGES:
-        for number in range(lo, hi + 1):
-            bounds = rtcm_bounds(RTCM_RULES.get(number))
-            last = next(reversed(out), None)
-            if last is not None and last[1] == number - 1 and out[last] == bounds:
-                del out[last]
-                out[(last[0], number)] = bounds
-            else:
-                out[(number, number)] = bounds
+    for number in sorted(RTCM_RULES):
+        bounds = rtcm_bounds(RTCM_RULES[number])
+        last = next(reversed(out), None)
+        if last is not None and last[1] == number - 1 and out[last] == bounds:
+            del out[last]
+            out[(last[0], number)] = bounds
+        else:
+            out[(number, number)] = bounds
     return out
 
 
@@ -405,7 +394,7 @@ def rtcm_lengths() -> dict[tuple[int, int], tuple[int, int]]:
 def rtcm_header_regex() -> re.Pattern[bytes]:
     """The 5 header bytes of a plausible RTCM3 frame: ``0xD3``, six zero reserved bits, a
     10-bit length within the bounds of the rule of the 12-bit message number of
-    RTCM_MESSAGES that follows (0, the empty frame, with anything after it).  Branches by
+    RTCM_RULES that follows (0, the empty frame, with anything after it).  Branches by
     the length's high bits, then the numbers any low byte allows, then those a range of low
     bytes allows, so that sre rejects most headers in a few steps.
     """
@@ -420,7 +409,9 @@ def rtcm_header_regex() -> re.Pattern[bytes]:
                 anywhere.append(numbers)
             elif lo <= hi:
                 some.setdefault((lo & 0xFF, hi & 0xFF), []).append(numbers)
-        alternatives = [_byte_ranges([(first & 0xFF, 0xFF)]) + _rtcm_numbers(anywhere)]
+        alternatives = []
+        if anywhere:
+            alternatives.append(_byte_ranges([(first & 0xFF, 0xFF)]) + _rtcm_numbers(anywhere))
         alternatives += [_byte_ranges([low]) + _rtcm_numbers(numbers)
                          for low, numbers in sorted(some.items())]
         if high == 0:
