@@ -227,9 +227,10 @@ def test_type_counters_are_bounded():
     assert len(c.by_type) == 65 and c.by_type["other"] == 100 - 64
 
 
-def test_the_header_regexes_are_built_with_the_framer_not_in_a_feed(monkeypatch):
-    """Building them takes ~10 ms, which fell on the loop period that read the first UBX or
-    RTCM3 byte (a 5-7 ms iteration in benchmarks/fault_flood.py)."""
+def test_prepared_framer_builds_no_regex_in_a_feed(monkeypatch):
+    """Building the header regexes takes ~10 ms, which fell on the loop period that read the
+    first UBX or RTCM3 byte (a 5-7 ms iteration in benchmarks/fault_flood.py); the reader
+    prepares its framer before the loop runs (tests/test_gnss_reader.py)."""
     import re
 
     from drivers.gnss import headers
@@ -237,6 +238,7 @@ def test_the_header_regexes_are_built_with_the_framer_not_in_a_feed(monkeypatch)
     headers.rtcm_header_regex.cache_clear()
     headers.ubx_header_regex.cache_clear()
     framer = NmeaFramer()
+    framer.prepare()
 
     def no_compile(*args, **kwargs):
         raise AssertionError("a regex built during feed")

@@ -197,3 +197,24 @@ def test_records_per_poll_are_capped_newest_kept():
 def test_bad_backoff_is_refused():
     with pytest.raises(ValueError, match="backoff"):
         GnssReader("loop://", 115200, backoff_s=2.0, backoff_max_s=1.0)
+
+
+def test_the_reader_builds_the_header_regexes_before_any_poll(monkeypatch):
+    """No loop period pays ~10 ms for them when the first UBX or RTCM3 byte arrives."""
+    import re
+
+    from drivers.gnss import headers
+
+    headers.rtcm_header_regex.cache_clear()
+    headers.ubx_header_regex.cache_clear()
+    GnssReader("loop://")
+    assert headers.rtcm_header_regex.cache_info().currsize == 1
+    assert headers.ubx_header_regex.cache_info().currsize == 1
+    reader = GnssReader("loop://")
+    reader.poll(0.0)  # opens the port (pyserial's URL parsing compiles regexes of its own)
+    monkeypatch.setattr(re, "compile", lambda *a, **k: pytest.fail("a regex built in a poll"))
+    assert reader._serial is not None
+    reader._serial.write(b"\xd3\x00\x13\x3e\xd0" + bytes(22) + b"\xb5\x62\x01\x07\x5c\x00"
+                         + bytes(100) + nmea(GGA))  # two headers, checksums wrong
+    assert [type(r) for r in reader.poll(0.1)] == [GnssFix]
+    reader.close()

@@ -228,9 +228,10 @@ class _Headers:
     def _windowed(self, pos: int) -> int:
         """The first start >= pos of a plausible header in a buffer dense with sync bytes
         (``len(buf)`` if none): the regex searches windows, and after a window without one,
-        a run of bytes that repeats with a period the window covers (a flood of one header,
-        or of a few) is passed whole.  A header that starts in the run at least ``size``
-        bytes before its end is the same bytes as one in the window's first period.
+        a run of bytes from its first sync byte on that repeats with a period the window
+        covers (a flood of one header, or of a few) is passed whole: a header that starts
+        in the run at least ``size`` bytes before its end is the same bytes as one in the
+        window's first period.
         """
         buf, end, size, sync = self.buf, len(self.buf), self.size, self.sync
         search = self.pattern.search
@@ -240,20 +241,17 @@ class _Headers:
             m = search(buf, pos, min(end, stop + size - 1))
             if m is not None:
                 return m.start()
-            first = buf.find(sync, pos, stop)
-            at = first
-            for _ in range(PERIOD_TRIES):  # periods: from the first sync byte to the next ones
+            first = at = buf.find(sync, pos, stop)  # no header starts in [pos, stop)
+            window = min(window * 2, end)  # no period: fewer, longer searches
+            for _ in range(PERIOD_TRIES if first >= 0 else 0):  # periods to the next syncs
                 at = buf.find(sync, at + 1, stop - size)
-                if at < 0 or first < 0:
+                if at < 0:
                     break
-                period = at - first
-                if buf[pos:pos + size] == buf[pos + period:pos + period + size]:
-                    run = period + self._repeats(pos, period)  # buf[pos:pos + run] repeats
-                    stop = max(stop, pos + run - size + 1)
+                if buf[first:first + size] == buf[at:at + size]:
+                    run = at - first + self._repeats(first, at - first)
+                    stop = max(stop, first + run - size + 1)
                     window = WINDOW
                     break
-            else:
-                window = min(window * 2, end)  # no period: fewer, longer searches
             pos = stop
         return end
 
@@ -263,7 +261,7 @@ class _Headers:
         that step short of the truth, and twice the bytes compared)."""
         buf = self.buf
         most = len(buf) - pos - period
-        same, step = 0, 64
+        same, step = 0, 256
         while same < most:
             k = min(most, same + step)
             if buf[pos + same:pos + k] != buf[pos + period + same:pos + period + k]:
@@ -299,10 +297,6 @@ class NmeaFramer:
         self.max_ubx_payload = max_ubx_payload
         self.counters = FramerCounters()
         self._junk = _junk(max_line_bytes)
-        # Built here, not at the first sync byte: ~10 ms once (per process) that a loop
-        # period would otherwise pay when the first binary byte arrives.
-        self._rtcm_headers = rtcm_header_regex()
-        self._ubx_headers = ubx_header_regex(max_ubx_payload)
         self._buf = b""
         self._line_start = True  # the byte before _buf[0] was a line feed (or none)
         self._in_comment = False  # inside a '#' line whose end has not arrived yet
@@ -311,6 +305,12 @@ class NmeaFramer:
         # buffer's prefix sums once they are used up
         self._direct_budget = 0
         self._sums: tuple[memoryview, memoryview] | None = None
+
+    def prepare(self) -> None:
+        """Build the header regexes now (~10 ms, once per process) rather than at the first
+        binary byte: a loop that frames in its periods calls this before it runs."""
+        rtcm_header_regex()
+        ubx_header_regex(self.max_ubx_payload)
 
     def feed(self, data: bytes) -> list[Sentence]:
         self.counters.bytes_total += len(data)
@@ -420,11 +420,11 @@ class NmeaFramer:
         """A header search for each binary protocol whose sync byte ``buf`` holds."""
         out = []
         if b"\xd3" in buf:
-            out.append(_Headers(buf, self._rtcm_headers, RTCM_SYNC, RTCM_HEADER_BYTES,
+            out.append(_Headers(buf, rtcm_header_regex(), RTCM_SYNC, RTCM_HEADER_BYTES,
                                 _RTCM_KEYS))
         if b"\xb5" in buf:
-            out.append(_Headers(buf, self._ubx_headers, UBX_SYNC1, UBX_HEADER_BYTES,
-                                _UBX_KEYS))
+            out.append(_Headers(buf, ubx_header_regex(self.max_ubx_payload), UBX_SYNC1,
+                                UBX_HEADER_BYTES, _UBX_KEYS))
         return out
 
     def _comment(self, buf: bytes, pos: int, final: bool, started: bool = False) -> int:

@@ -81,8 +81,9 @@ class GnssReader:
         self.backoff_max_s = backoff_max_s
         self.read_cap = read_cap
         self.max_backlog = max_backlog
-        self.decoder: ByteDecoder = GnssDecoder(max_line_bytes=max_line_bytes,
-                                                max_records=max_records)
+        decoder = GnssDecoder(max_line_bytes=max_line_bytes, max_records=max_records)
+        decoder.framer.prepare()  # not in the loop period that reads the first binary byte
+        self.decoder: ByteDecoder = decoder
         self.reader_counters = ReaderCounters()
         self.last_error: str | None = None  # why the port is not open; None while it is
         self._serial: serial.Serial | None = None
