@@ -334,6 +334,20 @@ def _as_hardware(loop_priority: int, *plant_args: Any) -> None:
     run_plant(*plant_args)
 
 
+def _as_observer(loop_priority: int) -> None:
+    """This script's own threads (the client that starts and stops, the watchdog collector):
+    other processes on the mower, in this one only to see the loop's frames as it sends
+    them.  At normal priority the flood preempts them, and one preempted while it holds the
+    GIL stalls the loop for a time slice of the flood (iterations of 40-70 ms, at 1-2 ms of
+    loop CPU).  With a real-time loop they run SCHED_FIFO two below it, so that they give
+    the GIL back within the switch interval as a real client never needs to;
+    ``SCHED_RESET_ON_FORK``: threads and processes they start (the service's, the flood's)
+    start at normal priority."""
+    if loop_priority > 2:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                              os.sched_param(loop_priority - 2))
+
+
 def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="mowerd-flood-"))
     channel = f"flood-{uuid.uuid4().hex}"
@@ -343,6 +357,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     pings: list[float] = []
 
     def collect() -> None:
+        _as_observer(args.realtime_priority)
         while True:
             try:
                 if notify.recv(4096) == b"WATCHDOG=1":
@@ -529,6 +544,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.control_only:
         return control_main(args)
     junk = GnssJunk(args.gnss_junk)
+    _as_observer(args.realtime_priority)
     quiet = one_run(False, args, junk)
     loud = one_run(True, args, junk)
     period_ms = 20.0
