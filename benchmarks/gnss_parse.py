@@ -15,10 +15,14 @@ a quiet one the two agree), and whether both found the same GGA.  Then the
 framing+parse cost of one GGA+RMC epoch against the 0.1 ms budget and the cost of one
 pymap3d conversion.
 
-Near-valid headers come in two kinds: of a type whose length the standard fixes
-(NAV-PVT, RTCM3 1005) claiming the largest length, which the framer refuses by
-their length alone; and of a type whose length is free (an unknown NAV id, an MSM),
-which pass every check but the checksum, so each costs one.
+Near-valid headers come in three kinds: of a type whose length the standard fixes or
+bounds (NAV-PVT, RTCM3 1005, an MSM5 beyond its 822 bytes) claiming a length it does
+not allow, which the header regex refuses; of a type without a structure rule (a NAV id
+u-blox does not define, RTCM3 proprietary 4093), noise to the framer; and the hostile
+mixes an attacker builds against the structure checks (MSM7 headers whose masks give the
+length they claim, NAV-SAT headers whose numSvs does, every 33 / 12 bytes with varying
+bytes so that no run repeats), which pass every check but the checksum, so each costs
+one.
 
 Both processes run with Python's bytecode cache, as an installed mowerctl does: an
 environment with PYTHONDONTWRITEBYTECODE (some shells and CI set it) would
@@ -104,7 +108,7 @@ def _msm7_headers(rng: random.Random) -> bytes:
     """Headers an attacker builds against the structure checks: GPS MSM7 headers every 33
     bytes whose masks are consistent (8 satellites x 8 signals, all 64 cells: 706 bytes
     claimed), random station, epoch and mask bits, so no two alike and no run repeats."""
-    out = []
+    out: list[bytes] = []
     while sum(map(len, out)) < 4096:
         bits = 1077 << 12 | rng.randrange(4096)
         bits = bits << 30 | rng.randrange(604_800_000)
@@ -120,7 +124,7 @@ def _msm7_headers(rng: random.Random) -> bytes:
 def _nav_sat_headers(rng: random.Random) -> bytes:
     """NAV-SAT headers every 12 bytes whose numSvs gives their claimed length (200-255
     satellites: 2408-3068 bytes), each with its own iTOW."""
-    out = []
+    out: list[bytes] = []
     for _ in range(342):
         n = rng.randrange(200, 256)
         out.append(struct.pack("<BBBBHIBB", 0xB5, 0x62, 0x01, 0x35, 8 + 12 * n,
@@ -207,7 +211,7 @@ def main() -> None:
     args = ap.parse_args()
     mowerctl = str(Path(sys.executable).parent / "mowerctl")
     size = int(args.mbytes * 1e6)
-    rows = []
+    rows: list[tuple[str, float, Timed, Timed]] = []
     with tempfile.TemporaryDirectory() as tmp:
         ref = Path(tmp) / "reference.py"
         ref.write_text(REFERENCE)
@@ -220,22 +224,23 @@ def main() -> None:
             path = Path(tmp) / "mix.bin"
             data = make(size)
             path.write_bytes(data)
-            rows.append((name, len(data) / 1e6, *time_processes(
+            theirs, ours = time_processes(
                 [[sys.executable, str(ref), str(path)], [mowerctl, "gnss", "parse", str(path)]],
-                args.reps)))
+                args.reps)
+            rows.append((name, len(data) / 1e6, theirs, ours))
     print(f"whole processes, best of {args.reps}; ratio = mowerctl time / reference time "
           f"(target <= {TARGET_RATIO}), wall clock and CPU (user + system: what a loaded "
           "machine does not inflate)")
     print(f"{'mix':<30} {'MB':>5} {'ref MB/s':>9} {'mowerd MB/s':>12} {'ratio':>6} "
           f"{'CPU ratio':>9} {'GGA':>7} {'same':>5}")
-    for name, mb, ref, ours in rows:
-        print(f"{name:<30} {mb:5.1f} {mb / ref.wall_s:9.1f} {mb / ours.wall_s:12.1f} "
-              f"{ours.wall_s / ref.wall_s:6.2f} {ours.cpu_s / ref.cpu_s:9.2f} {ours.lines:7d} "
-              f"{'yes' if ref.lines == ours.lines else 'NO':>5}")
+    for name, mb, theirs, ours in rows:
+        print(f"{name:<30} {mb:5.1f} {mb / theirs.wall_s:9.1f} {mb / ours.wall_s:12.1f} "
+              f"{ours.wall_s / theirs.wall_s:6.2f} {ours.cpu_s / theirs.cpu_s:9.2f} "
+              f"{ours.lines:7d} {'yes' if theirs.lines == ours.lines else 'NO':>5}")
     print(f"{'start-up (empty file), s':<30} {'':5} {startup[0].wall_s:9.3f} "
           f"{startup[1].wall_s:12.3f} {'':6} {startup[1].cpu_s / startup[0].cpu_s:9.2f}")
     for label, key in (("wall", "wall_s"), ("CPU", "cpu_s")):
-        worst = max(getattr(ours, key) / getattr(ref, key) for *_, ref, ours in rows)
+        worst = max(getattr(ours, key) / getattr(theirs, key) for *_, theirs, ours in rows)
         print(f"worst {label} ratio {worst:.2f} "
               f"({'within' if worst <= TARGET_RATIO else 'OVER'} the {TARGET_RATIO}x target)")
     p50, p99 = epoch_cost_us()

@@ -1,7 +1,8 @@
 """Incremental NMEA 0183 framer for a receiver byte stream.
 
 The stream may mix NMEA with binary u-blox UBX and RTCM3 frames, noise, ``#``
-comment lines (capture files) and sentences split across reads.  ``feed``
+comments (capture files: from a ``#`` at a line start to the next LF or ``$``, so that
+noise never costs a sentence) and sentences split across reads.  ``feed``
 returns the complete sentences with a valid ``*hh`` checksum, in stream order;
 everything else is counted.  Byte accounting (see ``FramerCounters``)::
 
@@ -21,18 +22,21 @@ nothing heavier than the C-level ``re`` and anycrc is imported (start-up counts 
   of ``$`` that cannot start a sentence (no ``*`` before the next ``$`` or
   control byte), so a ``$`` flood is not one Python step per byte;
 * binary frame candidates are found by C-level regex searches that encode the
-  header rules as byte tries (``rtcm_header_regex``, ``ubx_header_regex``): sync
-  bytes, reserved bits, message number / class and id, and a length that the
-  message's definition allows; any other ``0xD3`` / ``0xB5`` is noise and costs
-  no Python step, so RTCM- or UBX-like junk (a NAV-PVT or an RTCM3 1005 header
-  claiming the largest length, every few bytes) is skipped in C.  In a buffer dense
-  with one sync byte but not with the bytes that must follow it (``\xd3\x03`` or
-  ``\xb5\x62`` repeated), the search runs on key bytes instead (``_Headers``), so
-  such a flood costs no regex attempt per sync byte either;
-* a plausible candidate costs one checksum: CRC-24Q in C (anycrc) over at most
-  1026 bytes; the UBX Fletcher sum directly over the frame, or in O(1) from prefix
-  sums of the buffer once the direct sums of one scan reach the buffer's length
-  (numpy, imported then: candidates closer together than their claimed lengths);
+  header rules of ``drivers.gnss.headers`` as byte tries (``rtcm_header_regex``,
+  ``ubx_header_regex``): sync bytes, reserved bits, a message number / class and id
+  with a structure rule, and a length that rule allows; any other ``0xD3`` / ``0xB5``
+  is noise and costs no Python step, so RTCM- or UBX-like junk (a NAV-PVT or an RTCM3
+  1005 header claiming the largest length, every few bytes) is skipped in C.  In a
+  buffer dense with one sync byte, the search runs in windows and passes runs that
+  repeat with a short period whole; where the bytes that must follow the sync byte are
+  missing (``\xd3\x03`` or ``\xb5\x62`` repeated), it runs on key bytes instead
+  (``_Headers``): no regex attempt per sync byte in such floods;
+* a plausible header costs its structure check (masks, count fields, strings, text:
+  ``rtcm_structure``, ``ubx_structure``), decided as soon as the bytes that tell are
+  there, and only a header that passes it costs one checksum: CRC-24Q in C (anycrc)
+  over at most 1026 bytes; the UBX Fletcher sum directly over the frame, or in O(1)
+  from prefix sums of the buffer once the direct sums of one scan reach the buffer's
+  length (numpy, imported then: candidates closer together than their claimed lengths);
 * the NMEA checksum is anycrc's CRC of width 8 with polynomial 1, which is the XOR.
 """
 
