@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import math
 
-from daemon.faults import FaultCode
-from daemon.states import MachineState
-from dbc import load_database
-from drivers.e2e import CounterCheck, CounterVerdict, E2ECodec
+from helpers import CODEC
+
+from drivers.e2e import CounterCheck, CounterVerdict
 from drivers.implement import ImplementCommander
 from drivers.status import StatusBroadcaster
-
-CODEC = E2ECodec(load_database())
+from drivers.values import FaultCode, MachineState
 
 
 def test_status_fields_and_heartbeat() -> None:

@@ -9,7 +9,7 @@ import struct
 
 import pytest
 from crccheck.crc import Crc24LteA
-from gnss_frames import msm, nmea, rtcm, rtcm_frame, ubx
+from helpers import msm, nmea, rtcm, rtcm_frame, ubx
 
 from drivers.gnss.framer import NmeaFramer
 

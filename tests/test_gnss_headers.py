@@ -9,7 +9,7 @@ import random
 import struct
 
 import pytest
-from gnss_frames import Bits, msm, nmea, rtcm_frame, rtcm_payload, ubx
+from helpers import Bits, msm, nmea, rtcm_frame, rtcm_payload, ubx
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -285,3 +285,16 @@ def test_a_structure_refused_header_is_decided_before_its_frame_arrives():
     sat = ubx(0x01, 0x35, struct.pack("<IBBH", 0, 1, 2, 0) + bytes(36))  # 2 svs, 3 sent
     out = framer.feed(sat[:20] + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"]
+
+
+def test_a_reference_stations_stream_is_framed_whole():
+    """hil/plant/rtcm.py's station stream (1005, 1033, 1230, MSM4 of GPS and Galileo), encoded
+    from pyrtcm's definitions, interleaved with NMEA: every frame is framed, none is noise."""
+    from hil.plant import rtcm
+
+    chunks = list(rtcm.station_stream(12))
+    data = b"".join(chunk + nmea(GGA) for chunk in chunks)
+    out, c = run(data)
+    assert len(out) == len(chunks) and c.rtcm_bad_crc == 0
+    assert c.rtcm_frames == sum(len(rtcm.parse_all(chunk)) for chunk in chunks)
+    assert c.bytes_binary == sum(map(len, chunks)) and c.bytes_skipped == 0

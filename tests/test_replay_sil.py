@@ -16,13 +16,14 @@ from pathlib import Path
 import can
 import pytest
 import serial
+from helpers import SIL_TOML
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.cli import main
 from daemon.config import Config, load_config
-from daemon.pathfile import dump_path
-from daemon.replay import DecisionLog, ReplayBus, replay
+from daemon.paths.codec import dump_path
+from daemon.recording.replay import DecisionLog, ReplayBus, replay
 from dbc import DBC_PATH
 from drivers.recording import iter_can
 from hil import scenarios
@@ -30,7 +31,6 @@ from hil.plant.gnss import GnssParams
 from hil.plant.vehicle import PlantParams
 from hil.sil import SilOptions, parse_faults, run_sil, sil_config
 
-SIL_TOML = Path(__file__).resolve().parent.parent / "daemon" / "examples" / "sil.toml"
 DROPOUT_T = 12.0
 TICK = 0.02
 

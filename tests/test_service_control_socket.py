@@ -1,4 +1,4 @@
-"""daemon.control_socket: a real Unix socket server in its thread, garbage included."""
+"""daemon.service.control_socket: a real Unix socket server in its thread, garbage included."""
 
 from __future__ import annotations
 
@@ -10,17 +10,18 @@ import stat
 import time
 
 import pytest
+from helpers import connect
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from daemon.control_socket import (
+from daemon.paths.codec import upload_bytes
+from daemon.service.control_socket import (
     COMMANDS,
     ControlClientError,
     ControlServer,
     PeerCred,
     request_limit,
     send_request,
-    upload_bytes,
 )
 
 LIMIT = 4096
@@ -52,10 +53,7 @@ def server(tmp_path):
 
 class Conn:
     def __init__(self, path):
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.sock.settimeout(5.0)
-        self.sock.connect(str(path))
-        self.reader = self.sock.makefile("rb")
+        self.sock, self.reader = connect(path, 5.0)
 
     def ask(self, raw: bytes) -> dict:
         self.sock.sendall(raw)

@@ -1,5 +1,5 @@
 """In-process SIL of the core's own checks: progress, engagement, e-stop/pause edges and a
-refused reset, against the plant on the simulated clock (the rig of test_sil_safety)."""
+refused reset, against the plant on the simulated clock (the harness of sil_rig.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import uuid
 
 import can
 import numpy as np
-from test_sil_safety import (
+from sil_rig import (
     AT_REST,
     BASE,
     PERIOD,
@@ -20,12 +20,10 @@ from test_sil_safety import (
     run,
 )
 
-from daemon.faults import FaultCode
-from daemon.refpath import ReferencePath
-from daemon.runtime import GuidanceCore
-from daemon.states import MachineState
+from daemon.core.loop import GuidanceCore
+from daemon.paths.model import ReferencePath
 from drivers.canbus import CanBus
-from drivers.records import DriveMode
+from drivers.values import DriveMode, FaultCode, MachineState
 from hil import scenarios
 from hil.plant import PlantParams
 from hil.plant.plant import Plant

@@ -27,6 +27,7 @@ from daemon import __version__
 # in the order `mowerctl --help` lists them.
 COMMANDS: dict[str, str] = {
     "gnss": "gnss",
+    "receiver": "receiver",
     "plan": "plan",
     "sim": "sim",
     "status": "ctl",
@@ -41,6 +42,7 @@ COMMANDS: dict[str, str] = {
     "export": "export",
     "report": "report",
     "replay": "replay",
+    "bench": "bench",
 }
 EXIT_OS_ERROR = 2
 EXIT_INTERNAL = 70  # sysexits.h EX_SOFTWARE
