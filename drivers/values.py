@@ -192,6 +192,13 @@ class MachineState(IntEnum):
     ESTOP = 6
 
 
+RUN_STATES = frozenset({MachineState.ARMED, MachineState.FOLLOWING, MachineState.PAUSED})
+"""States with an active run: faults detected here latch (elsewhere they are warnings), and
+the path cannot change."""
+STOP_STATES = RUN_STATES | {MachineState.FINISHED}
+"""States an operator ``stop`` applies to (it ends in IDLE)."""
+
+
 class FaultCode(IntEnum):
     """Named faults; the numbers are the FaultCode values of MOWERD_STATUS in dbc/mowerd.dbc."""
 

@@ -21,7 +21,7 @@ from daemon.paths.store import (
     path_validator,
     serve_path_request,
 )
-from drivers.values import MachineState
+from drivers.values import RUN_STATES, MachineState
 
 IDLE = MachineState.IDLE
 
@@ -65,7 +65,7 @@ def test_same_content_same_id_and_select_persists(tmp_path):
     assert reopened.load_active().length_m == pytest.approx(20.0)
 
 
-@pytest.mark.parametrize("state", [MachineState.FOLLOWING, MachineState.PAUSED])
+@pytest.mark.parametrize("state", sorted(RUN_STATES))  # ARMED too: the run holds its path
 def test_refused_while_moving_and_active_unchanged(tmp_path, state):
     store = _store(tmp_path)
     a = _active(store, path_bytes(), state=IDLE, fix_lat_lon=None)

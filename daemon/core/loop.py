@@ -34,7 +34,7 @@ from daemon.core.control import (
 from daemon.core.engage import engage_point, engage_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.core.guidance import PathTracker, TrackingError
-from daemon.core.modes import RUN_STATES, Outcome, StateMachine, Transition
+from daemon.core.modes import Outcome, StateMachine, Transition
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.core.safety import (
     SafetyAction,
@@ -52,6 +52,7 @@ from drivers.implement import ImplementCommander
 from drivers.status import StatusBroadcaster
 from drivers.tracks import TrackCommander, TrackLimits
 from drivers.values import (
+    RUN_STATES,
     DriveMode,
     FaultCode,
     GnssAccuracy,

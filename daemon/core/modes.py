@@ -27,14 +27,9 @@ from dataclasses import dataclass
 
 from daemon.commands import OperatorCommand as Op
 from daemon.core.safety import FAULTS, ResetRule, SafetyAction, SafetyVerdict
-from drivers.values import FaultCode, MachineState
+from drivers.values import RUN_STATES, STOP_STATES, FaultCode, MachineState
 
 S = MachineState
-RUN_STATES = frozenset({S.ARMED, S.FOLLOWING, S.PAUSED})
-"""States with an active run: faults detected here latch (elsewhere they are warnings), and
-the path cannot change."""
-STOP_STATES = RUN_STATES | {S.FINISHED}
-"""States an operator ``stop`` applies to (it ends in IDLE)."""
 
 
 @dataclass(frozen=True, slots=True)

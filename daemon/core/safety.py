@@ -29,7 +29,7 @@ from enum import Enum, IntEnum
 
 from daemon.config import Config, RtkConfig
 from drivers.freshness import LinkStatus
-from drivers.values import FaultCode, MachineState, MotorFaults
+from drivers.values import RUN_STATES, FaultCode, MachineState, MotorFaults
 
 # ----------------------------------------------------------- the fault reaction table
 
@@ -205,8 +205,6 @@ class SafetyVerdict:
 
 
 _S = MachineState
-# daemon.core.modes.RUN_STATES, spelled here because modes imports this module
-_RUN_STATES = frozenset({_S.ARMED, _S.FOLLOWING, _S.PAUSED})
 _MOTOR_FAULTS = (
     (MotorFaults.OVERCURRENT, FaultCode.MOTOR_OVERCURRENT),
     (MotorFaults.STALL, FaultCode.MOTOR_STALL),
@@ -417,7 +415,7 @@ def _to_latch(state: MachineState, action: SafetyAction,
               active: tuple[FaultCode, ...]) -> FaultCode | None:
     """The fault to latch now: during a run, the first active condition whose row latches;
     none when the action is an e-stop (the state machine latches ESTOP for it)."""
-    if state not in _RUN_STATES or action is SafetyAction.ESTOP:
+    if state not in RUN_STATES or action is SafetyAction.ESTOP:
         return None
     return next((code for code in active if FAULTS[code].latches), None)
 

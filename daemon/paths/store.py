@@ -39,12 +39,10 @@ from daemon.config import Config, FilesConfig
 from daemon.paths.codec import ID_LENGTH, PathFileError, content_id, load_path, upload_bytes
 from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
 from drivers.gnss.enu import GeoOrigin
-from drivers.values import MachineState
+from drivers.values import RUN_STATES, MachineState
 
 _ID = re.compile(rf"[0-9a-f]{{{ID_LENGTH}}}")
 _ACTIVE = "active"
-# The machine moves along the active path in these states: nothing may replace it.
-BUSY_STATES = frozenset({MachineState.FOLLOWING, MachineState.PAUSED})
 
 Validator = Callable[[bytes], ReferencePath]
 # a validated path pickled for the loop (daemon.service.control_process)
@@ -331,7 +329,7 @@ class PathStore:
         return self.directory / f"{path_id}.json"
 
     def _check_state(self, state: MachineState, action: str) -> None:
-        if state in BUSY_STATES:
+        if state in RUN_STATES:  # a run holds the path: nothing may replace it
             raise PathRefusedError(f"cannot {action} a path while {state.name}: stop first")
 
     def _check_origin(self, path: ReferencePath, fix_lat_lon: tuple[float, float] | None) -> None:

@@ -33,14 +33,14 @@ from daemon.commands import OperatorCommand
 from daemon.config import Config
 from daemon.core.loop import GuidanceCore
 from daemon.core.metrics import xte_stats
-from daemon.core.modes import RUN_STATES, Transition
+from daemon.core.modes import Transition
 from daemon.core.timing import RateKeeper, SimClock
 from daemon.paths.model import ReferencePath
 from dbc import load_database
 from drivers.canbus import BusCounters
 from drivers.gnss.decoder import GnssDecoder
 from drivers.recording import MAGIC, RecordingError, can_files, gnss_files, iter_gnss_bytes
-from drivers.values import DriveMode, FaultCode, GnssRecord, MachineState
+from drivers.values import RUN_STATES, DriveMode, FaultCode, GnssRecord, MachineState
 
 S = MachineState
 Op = OperatorCommand

@@ -45,7 +45,6 @@ from typing import Any
 from daemon.commands import LOOP_COMMANDS, OperatorCommand, parse_command
 from daemon.config import Config, ConfigError, load_config
 from daemon.core.loop import GuidanceCore
-from daemon.core.modes import RUN_STATES, STOP_STATES
 from daemon.core.timing import Clock, RateKeeper
 from daemon.core.timing import _percentile as percentile
 from daemon.recording.tap import RecordingTap
@@ -60,7 +59,7 @@ from daemon.telemetry.writer import TelemetryWriter
 from drivers.canbus import CanBus, ManagedBus
 from drivers.gnss.corrections import read_state as read_corrections
 from drivers.gnss.reader import GnssReader
-from drivers.values import MachineState
+from drivers.values import RUN_STATES, STOP_STATES, MachineState
 
 S = MachineState
 EXIT_OK = 0
