@@ -2,10 +2,10 @@
 
 Every command passes, in this order: a NaN/Inf guard (a non-finite request
 becomes a request for zero, counted in ``guard_trips``), a clamp to
-:attr:`TrackLimits.max_speed_mps` (``clamps``), a slew limit
-(:attr:`TrackLimits.accel_mps2` when a track speeds up, ``decel_mps2`` when it
-slows down; a sign change first decelerates to zero), the rolling counter and a
-strict cantools encode with CRC.
+:attr:`TrackLimits.max_speed_mps` (``clamps``; both tracks scaled by the same
+factor), the curvature-preserving :func:`ramp` (:attr:`TrackLimits.accel_mps2`
+while a track speeds up, ``decel_mps2`` while it slows down; a sign change first
+decelerates to zero), the rolling counter and a strict cantools encode with CRC.
 
 Modes: DRIVE follows the request.  STOP also applies the request as given --
 the runtime/supervisor produce the decelerating ramp -- but may never speed a
@@ -57,6 +57,65 @@ def slew(previous: float, target: float, dt: float, accel: float, decel: float) 
     return min(previous + step, target) if target > previous else max(previous - step, target)
 
 
+def _reach(previous: float, target: float, dt: float, accel: float,
+           decel: float) -> tuple[float, float]:
+    """The speeds one track can reach in ``dt`` (:func:`slew`'s limits, never across zero
+    in one step), no faster than the faster of ``previous`` and ``target``."""
+    up, down = accel * dt, decel * dt
+    if previous > 0.0:
+        lo, hi = max(previous - down, 0.0), previous + up
+    elif previous < 0.0:
+        lo, hi = previous - up, min(previous + down, 0.0)
+    else:
+        lo, hi = -up, up
+    cap = max(abs(previous), abs(target))
+    return max(lo, -cap), min(hi, cap)
+
+
+def ramp(previous: tuple[float, float], target: tuple[float, float], dt: float, accel: float,
+         decel: float) -> tuple[float, float]:
+    """Both track speeds one step towards ``target``, keeping the target's curvature.
+
+    Each track may change by ``accel*dt`` while its magnitude grows (never beyond the
+    target's) and ``decel*dt`` while it shrinks, and stops at zero before it reverses (the
+    limits of :func:`slew`).  Within them the result is ``lam * target``, the same ratio
+    of the two tracks and so the same curvature ``omega/v``, with ``lam`` as close to 1
+    as the limits allow: speed and turn rate ramp together, and from standstill the
+    machine turns as commanded from the first step.  A zero target keeps the previous
+    ratio instead (the machine stops along its curve).  When no speed on the target's
+    curvature is reachable in this step (a large change of curvature at speed), the
+    result is the reachable point closest to that curvature (a corner of the reachable
+    box: the curvature first, the speed catches up after); when the target points
+    the other way (a reversal), each track slews towards its target.
+    """
+    tl, tr = target
+    pl, pr = previous
+    if tl == 0.0 and tr == 0.0:
+        peak = max(abs(pl), abs(pr))
+        scale = max(1.0 - decel * dt / peak, 0.0) if peak > 0.0 else 0.0
+        return pl * scale, pr * scale
+    box = (_reach(pl, tl, dt, accel, decel), _reach(pr, tr, dt, accel, decel))
+    lam_lo, lam_hi = -math.inf, math.inf
+    for (lo, hi), tgt in zip(box, target, strict=True):
+        if tgt == 0.0:
+            if not lo <= 0.0 <= hi:
+                lam_lo = math.inf
+            continue
+        a, b = (lo / tgt, hi / tgt) if tgt > 0.0 else (hi / tgt, lo / tgt)
+        lam_lo, lam_hi = max(lam_lo, a), min(lam_hi, b)
+    if lam_lo <= lam_hi and lam_hi >= 0.0:
+        lam = min(max(1.0, lam_lo), lam_hi)
+        return lam * tl, lam * tr
+    norm = math.hypot(tl, tr)
+    ux, uy = tl / norm, tr / norm
+    ahead = [(abs(cl * uy - cr * ux), -(cl * ux + cr * uy), cl, cr)
+             for cl in box[0] for cr in box[1] if cl * ux + cr * uy > 0.0]
+    if ahead:
+        _, _, cl, cr = min(ahead)
+        return cl, cr
+    return slew(pl, tl, dt, accel, decel), slew(pr, tr, dt, accel, decel)
+
+
 @dataclass(frozen=True, slots=True)
 class TrackLimits:
     """What a track may be commanded: the vehicle's track speed and acceleration limits."""
@@ -95,16 +154,24 @@ class TrackCommander:
     def last_error(self) -> str | None:
         return self._encoder.last_error
 
-    def _limit(self, request: float, previous: float, mode: DriveMode, dt: float) -> float:
-        if not math.isfinite(request):
-            self.guard_trips += 1
-            request = 0.0
-        if abs(request) > self.limit_mps:
-            self.clamps += 1
-            request = math.copysign(self.limit_mps, request)
-        if mode is DriveMode.STOP and (request * previous < 0 or abs(request) > abs(previous)):
-            request = 0.0 if request * previous < 0 else math.copysign(abs(previous), request)
-        return slew(previous, request, dt, self.accel, self.decel)
+    def _guard(self, request: float) -> float:
+        if math.isfinite(request):
+            return request
+        self.guard_trips += 1
+        return 0.0
+
+    def _request(self, left: float, right: float, mode: DriveMode) -> tuple[float, float]:
+        """The request the ramp aims for: guarded, clamped (curvature kept), STOP-capped."""
+        left, right = self._guard(left), self._guard(right)
+        peak = max(abs(left), abs(right))
+        if peak > self.limit_mps:
+            self.clamps += (abs(left) > self.limit_mps) + (abs(right) > self.limit_mps)
+            scale = self.limit_mps / peak
+            left, right = left * scale, right * scale
+        if mode is DriveMode.STOP:
+            left, right = (_stop_cap(left, self.last.left_mps),
+                           _stop_cap(right, self.last.right_mps))
+        return left, right
 
     def command(self, left_mps: float, right_mps: float, mode: DriveMode,
                 dt: float) -> can.Message | None:
@@ -113,8 +180,9 @@ class TrackCommander:
             left = right = 0.0
         else:
             dt = min(max(dt, 0.0), self.max_dt_s) if math.isfinite(dt) else 0.0
-            left = self._limit(left_mps, self.last.left_mps, mode, dt)
-            right = self._limit(right_mps, self.last.right_mps, mode, dt)
+            left, right = ramp((self.last.left_mps, self.last.right_mps),
+                               self._request(left_mps, right_mps, mode), dt, self.accel,
+                               self.decel)
         msg = self._encoder.encode({"LeftSpeed": left, "RightSpeed": right,
                                     "DriveMode": int(mode)})
         if msg is not None:
@@ -124,3 +192,10 @@ class TrackCommander:
     def reset(self) -> None:
         """Forget the slew state (the tracks are known to be at rest)."""
         self.last = TrackCommand(0.0, 0.0, DriveMode.STOP)
+
+
+def _stop_cap(request: float, previous: float) -> float:
+    """In STOP a track never speeds up or reverses: ``request`` capped at ``previous``'s size."""
+    if request * previous < 0:
+        return 0.0
+    return math.copysign(abs(previous), request) if abs(request) > abs(previous) else request
