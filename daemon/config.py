@@ -189,6 +189,9 @@ class ControlConfig:
                                             lo=1.0, hi=3.0)
     max_yaw_rate_rps: float = setting(1.0, "yaw-rate command limit of every controller",
                                       lo=0.05, hi=5.0)
+    schedule_speed_mps: float = setting(
+        0.5, "speed the cross-track gains are set for; above it SMC/F-SMC/FUZZY k_y and PID "
+        "kp, ki, kd scale with this/speed, PID preview with speed/this", lo=0.05, hi=3.0)
     sliding_k_y: float = setting(4.0, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
                                  lo=0.01, hi=20.0)
     sliding_k: float = setting(2.0, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",

@@ -19,9 +19,9 @@ from daemon.core.control import (
     mix,
     unmix,
 )
-from daemon.core.control.base import sliding_surface
+from daemon.core.control.base import speed_ratio
 from daemon.core.control.mamdani import epsilon_table, kappa_table
-from daemon.core.guidance import PathTracker, PoseInput, TrackingError
+from daemon.core.guidance import PathTracker, PoseInput, TrackingError, wrap_angle
 from hil import scenarios
 
 CFG = ControlConfig()
@@ -121,16 +121,44 @@ def test_smc_switching_term_is_a_sign_function() -> None:
     assert math.isclose(smc.step(tiny, VehicleState(0.0, 0.0), 0.02).omega, -CFG.smc_eta)
 
 
+CIRCLE = scenarios.circle(0.5, radius=5.0).path  # centre (0, 5), counter-clockwise
+WIDE = GuidanceConfig(acquire_window_m=50.0)
+
+
+def pose_on_circle(theta: float, xte: float, he: float, speed: float) -> PoseInput:
+    """The pose ``xte`` left of the circle at polar angle ``theta``, ``he`` off its heading."""
+    r = 5.0 - xte  # left of a counter-clockwise circle is inside
+    return PoseInput(r * math.sin(theta), 5.0 - r * math.cos(theta), theta + he, speed)
+
+
+def sliding_variable(pose: PoseInput, k_y: float) -> float:
+    """The paper's surface s = heading error + atan(k_y * xte), from a fresh tracker."""
+    err = PathTracker(CIRCLE, WIDE, VEHICLE, 0.5).update(pose)
+    return wrap_angle(err.heading_error + math.atan(k_y * err.xte))
+
+
 @settings(max_examples=150, deadline=None)
-@given(st.floats(-2.0, 2.0), st.floats(-3.0, 3.0), st.floats(-0.5, 0.5), st.floats(0.0, 1.0))
-def test_fsmc_reaching_condition(xte: float, he: float, kappa: float, speed: float) -> None:
-    """With omega unsaturated, s' = omega - dphi_d satisfies s*s' <= -k*s^2 (V' <= -k s^2)."""
+@given(st.floats(-1.0, 1.0), st.floats(-1.2, 1.2), st.floats(0.1, 1.5))
+def test_fsmc_reaching_condition_along_the_motion(xte: float, he: float, speed: float) -> None:
+    """Off a curved path, F-SMC's yaw rate makes the sliding variable of the *actual*
+    motion fall at least at the rate k: s*ds/dt <= -k*s^2 (V' <= -k s^2), with ds/dt
+    measured by moving the vehicle a short step along the ideal kinematics and matching it
+    to the path again (not from the law's own formula for dphi_d/dt)."""
     cfg = replace(CFG, max_yaw_rate_rps=5.0)
-    err = replace(error_at(5.0, 0.0, 0.0), xte=xte, heading_error=he, curvature=kappa)
-    s, dphi_d = sliding_surface(err, speed, cfg.sliding_k_y)
+    pose = pose_on_circle(1.0, xte, he, speed)
+    err = PathTracker(CIRCLE, WIDE, VEHICLE, 0.5).update(pose)
     out = FsmcController(cfg).step(err, VehicleState(speed, 0.0), 0.02)
-    if abs(out.omega) < cfg.max_yaw_rate_rps:
-        assert s * (out.omega - dphi_d) <= -cfg.sliding_k * s * s + 1e-12
+    if abs(out.omega) >= cfg.max_yaw_rate_rps:
+        return
+    k_y = cfg.sliding_k_y * speed_ratio(speed, cfg.schedule_speed_mps)
+    dt = 1e-4
+    h_mid = pose.heading + 0.5 * out.omega * dt
+    moved = PoseInput(pose.e + speed * dt * math.cos(h_mid),
+                      pose.n + speed * dt * math.sin(h_mid), pose.heading + out.omega * dt,
+                      speed)
+    s0 = sliding_variable(pose, k_y)
+    ds = (sliding_variable(moved, k_y) - s0) / dt
+    assert s0 * ds <= -cfg.sliding_k * s0 * s0 + 1e-3 * (abs(s0) + 1e-3)
 
 
 @settings(max_examples=100, deadline=None)

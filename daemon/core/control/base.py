@@ -43,6 +43,21 @@ def clamp(x: float, limit: float) -> float:
     return limit if x > limit else (-limit if x < -limit else x)
 
 
+def speed_ratio(speed: float, schedule_speed: float) -> float:
+    """The gain schedule's factor ``r = schedule_speed / |speed|``, 1 at or below it.
+
+    The lateral kinematics are ``xte' = v sin(he)``, so ``xte'' ~ v*omega``: a yaw-rate
+    law with a gain G on xte and H on the heading error gives
+    ``xte'' = -v*G*xte - H*xte'``.  Its stiffness grows with v, its damping does not, and
+    at field speed the lateral loop outruns the heading loop under it (and the
+    actuator's lag and slew).  Multiplying every gain on xte by ``r`` keeps ``v*G`` at its
+    value at ``schedule_speed``: the same lateral time constants at any speed above it
+    (below it the gains stay as set; raising them would amplify the RTK noise).
+    """
+    v = abs(speed)
+    return schedule_speed / v if v > schedule_speed else 1.0
+
+
 def sliding_surface(err: TrackingError, speed: float, k_y: float) -> tuple[float, float]:
     """Position law of paper section 4.1 and its sliding variable.
 

@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 from daemon.config import ControlConfig
-from daemon.core.control.base import Controller, ControlOutput, VehicleState, clamp, sliding_surface
+from daemon.core.control.base import (
+    Controller,
+    ControlOutput,
+    VehicleState,
+    clamp,
+    sliding_surface,
+    speed_ratio,
+)
 from daemon.core.control.mamdani import pd_table
 from daemon.core.guidance import TrackingError
 
@@ -23,6 +30,7 @@ class FuzzyController(Controller):
 
     def __init__(self, cfg: ControlConfig) -> None:
         self._k_y = cfg.sliding_k_y
+        self._v_sched = cfg.schedule_speed_mps
         self._lam = cfg.fsmc_lambda
         self._lam_de = cfg.fuzzy_lambda_de
         self._gain = cfg.fuzzy_gain
@@ -30,7 +38,8 @@ class FuzzyController(Controller):
         self._table = pd_table()
 
     def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
-        s, dphi_d = sliding_surface(err, state.speed, self._k_y)
+        s, dphi_d = sliding_surface(
+            err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched))
         u = self._table(self._lam * s, self._lam_de * (state.yaw_rate - dphi_d))
         omega = dphi_d - self._gain * u
         return ControlOutput(err.target_speed, clamp(omega, self._omega_max))

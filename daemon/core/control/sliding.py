@@ -9,7 +9,14 @@ Both use the position law of section 4.1 (see
 from __future__ import annotations
 
 from daemon.config import ControlConfig
-from daemon.core.control.base import Controller, ControlOutput, VehicleState, clamp, sliding_surface
+from daemon.core.control.base import (
+    Controller,
+    ControlOutput,
+    VehicleState,
+    clamp,
+    sliding_surface,
+    speed_ratio,
+)
 from daemon.core.control.mamdani import epsilon_table, kappa_table
 from daemon.core.guidance import TrackingError
 
@@ -30,6 +37,7 @@ class FsmcController(Controller):
 
     def __init__(self, cfg: ControlConfig) -> None:
         self._k_y = cfg.sliding_k_y
+        self._v_sched = cfg.schedule_speed_mps
         self._k = cfg.sliding_k
         self._lam = cfg.fsmc_lambda
         self._eta1 = cfg.fsmc_eta1
@@ -40,7 +48,8 @@ class FsmcController(Controller):
         self._kappa = kappa_table()
 
     def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
-        s, dphi_d = sliding_surface(err, state.speed, self._k_y)
+        s, dphi_d = sliding_surface(
+            err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched))
         sn = self._lam * s
         kappa = max(self._kappa(sn), self._kappa_min)
         omega = dphi_d - (self._k + self._eta2 * kappa) * s - self._eta1 * self._epsilon(sn)
@@ -58,12 +67,14 @@ class SmcController(Controller):
 
     def __init__(self, cfg: ControlConfig) -> None:
         self._k_y = cfg.sliding_k_y
+        self._v_sched = cfg.schedule_speed_mps
         self._k = cfg.sliding_k
         self._eta = cfg.smc_eta
         self._omega_max = cfg.max_yaw_rate_rps
 
     def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
-        s, dphi_d = sliding_surface(err, state.speed, self._k_y)
+        s, dphi_d = sliding_surface(
+            err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched))
         sign = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
         omega = dphi_d - self._k * s - self._eta * sign
         return ControlOutput(err.target_speed, clamp(omega, self._omega_max))
