@@ -15,6 +15,7 @@ from daemon.core.control import (
     ControlOutput,
     FsmcController,
     VehicleState,
+    limit_lateral_accel,
     make_controller,
     mix,
     unmix,
@@ -121,20 +122,23 @@ def test_smc_switching_term_is_a_sign_function() -> None:
     assert math.isclose(smc.step(tiny, VehicleState(0.0, 0.0), 0.02).omega, -CFG.smc_eta)
 
 
-CIRCLE = scenarios.circle(0.5, radius=5.0).path  # centre (0, 5), counter-clockwise
+CIRCLE = scenarios.circle(0.5, radius=5.0, step=0.01).path  # centre (0, 5), anticlockwise
 WIDE = GuidanceConfig(acquire_window_m=50.0)
 
 
 def pose_on_circle(theta: float, xte: float, he: float, speed: float) -> PoseInput:
     """The pose ``xte`` left of the circle at polar angle ``theta``, ``he`` off its heading."""
-    r = 5.0 - xte  # left of a counter-clockwise circle is inside
+    r = 5.0 - xte  # left of an anticlockwise circle is inside
     return PoseInput(r * math.sin(theta), 5.0 - r * math.cos(theta), theta + he, speed)
 
 
 def sliding_variable(pose: PoseInput, k_y: float) -> float:
-    """The paper's surface s = heading error + atan(k_y * xte), from a fresh tracker."""
-    err = PathTracker(CIRCLE, WIDE, VEHICLE, 0.5).update(pose)
-    return wrap_angle(err.heading_error + math.atan(k_y * err.xte))
+    """The paper's surface s = heading error + atan(k_y * xte) of ``pose`` against the
+    exact circle (closed form, not the tracker's polyline)."""
+    dx, dy = pose.e, pose.n - 5.0
+    theta = math.atan2(dx, -dy)  # polar angle, as in pose_on_circle; the path heading
+    xte = 5.0 - math.hypot(dx, dy)
+    return wrap_angle(wrap_angle(pose.heading - theta) + math.atan(k_y * xte))
 
 
 @settings(max_examples=150, deadline=None)
@@ -142,8 +146,8 @@ def sliding_variable(pose: PoseInput, k_y: float) -> float:
 def test_fsmc_reaching_condition_along_the_motion(xte: float, he: float, speed: float) -> None:
     """Off a curved path, F-SMC's yaw rate makes the sliding variable of the *actual*
     motion fall at least at the rate k: s*ds/dt <= -k*s^2 (V' <= -k s^2), with ds/dt
-    measured by moving the vehicle a short step along the ideal kinematics and matching it
-    to the path again (not from the law's own formula for dphi_d/dt)."""
+    measured by moving the vehicle a short step along the ideal kinematics, against the
+    exact circle (not from the law's own formula for dphi_d/dt)."""
     cfg = replace(CFG, max_yaw_rate_rps=5.0)
     pose = pose_on_circle(1.0, xte, he, speed)
     err = PathTracker(CIRCLE, WIDE, VEHICLE, 0.5).update(pose)
@@ -158,7 +162,8 @@ def test_fsmc_reaching_condition_along_the_motion(xte: float, he: float, speed: 
                       speed)
     s0 = sliding_variable(pose, k_y)
     ds = (sliding_variable(moved, k_y) - s0) / dt
-    assert s0 * ds <= -cfg.sliding_k * s0 * s0 + 1e-3 * (abs(s0) + 1e-3)
+    # 1e-3 rad/s: the tracker's polyline (1 cm) and the finite difference
+    assert s0 * ds <= -cfg.sliding_k * s0 * s0 + 1e-3 * abs(s0)
 
 
 @settings(max_examples=100, deadline=None)
@@ -190,3 +195,20 @@ def test_mixing_signs_and_non_finite_command() -> None:
     assert math.isclose(left_turn.right_mps, 0.5 + 0.5 * 0.34)
     bad = mix(ControlOutput(math.nan, 0.1), 0.68, 1.5)
     assert (bad.left_mps, bad.right_mps, bad.scale) == (0.0, 0.0, 0.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(0.05, 2.0))
+def test_lateral_acceleration_limit_keeps_the_curvature(v: float, w: float,
+                                                        a_max: float) -> None:
+    out = limit_lateral_accel(ControlOutput(v, w), a_max)
+    assert abs(out.v * out.omega) <= a_max * (1 + 1e-9)
+    if abs(v * w) <= a_max:
+        assert out == ControlOutput(v, w)
+    else:
+        assert math.isclose(out.omega * v, w * out.v, rel_tol=1e-9, abs_tol=1e-12)
+        assert abs(out.v) < abs(v) and out.v * v > 0.0
+
+
+def test_lateral_acceleration_limit_leaves_a_pivot_alone() -> None:
+    assert limit_lateral_accel(ControlOutput(0.0, 1.0), 0.3) == ControlOutput(0.0, 1.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import pickle
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -58,6 +59,25 @@ def test_preview_and_speed_profile_as_before_on_a_curve() -> None:
     assert np.array_equal(p.preview, preview)
     v_curve = np.sqrt(CFG.vehicle.max_lateral_accel_mps2 / np.maximum(preview, 1e-9))
     assert np.array_equal(p.speed_profile, np.minimum(CFG.control.speed_mps, v_curve))
+
+
+def test_speed_profile_keeps_the_outer_track_of_a_curve_within_its_limit() -> None:
+    """At 1.5 m/s on a gentle curve (where v^2*kappa allows full speed) the outer track
+    would run at v*(1 + kappa*B/2), above the 1.5 m/s track limit: the profile slows to
+    the speed whose outer track is at the limit (a straight keeps full speed)."""
+    vehicle = replace(CFG.vehicle, max_speed_mps=1.5, max_lateral_accel_mps2=1.0)
+    n = 400
+    s = np.arange(n) * 0.1
+    kappa = np.where(s > 20.0, 0.1, 0.0)
+    path = ReferencePath(x=s, y=np.zeros(n), heading=np.zeros(n), curvature=kappa, s=s,
+                         speed=np.full(n, 1.5), kind=("curve",) * n)
+    p = prepare_path(path, CFG.guidance, vehicle, 1.5)
+    outer = p.speed_profile * (1.0 + 0.5 * vehicle.track_gauge_m * p.preview)
+    assert outer.max() <= vehicle.max_track_speed_mps + 1e-12
+    assert p.speed_profile[0] == 1.5
+    assert p.speed_profile[-1] == pytest.approx(1.5 / (1.0 + 0.5 * 0.75 * 0.1))
+    v_curve = math.sqrt(vehicle.max_lateral_accel_mps2 / 0.1)
+    assert v_curve > 1.5  # v^2*kappa alone would allow full speed on this curve
 
 
 def test_validated_path_is_prepared_for_its_config_and_pickles_compactly() -> None:

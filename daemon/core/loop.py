@@ -27,6 +27,7 @@ from daemon.core.control import (
     ControlOutput,
     VehicleState,
     effective_gauge_m,
+    limit_lateral_accel,
     make_controller,
     mix,
 )
@@ -430,7 +431,9 @@ class GuidanceCore:
         out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate), dt)
         self.tick.control = out
         v, w = creep_limit(out.v, out.omega, verdict.speed_limit_mps)
-        speeds = mix(ControlOutput(v, w), self.gauge_m, self.cfg.vehicle.max_track_speed_mps)
+        vehicle = self.cfg.vehicle
+        speeds = mix(limit_lateral_accel(ControlOutput(v, w), vehicle.max_lateral_accel_mps2),
+                     self.gauge_m, vehicle.max_track_speed_mps)
         return TrackCommand(speeds.left_mps, speeds.right_mps, DriveMode.DRIVE)
 
     # ------------------------------------------------------------------ output

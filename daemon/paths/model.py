@@ -122,7 +122,10 @@ def prepare_path(path: ReferencePath, cfg: GuidanceConfig, vehicle: VehicleConfi
     preview = window_max(np.abs(kappa), end)
     v = np.minimum(base["speed"], min(nominal_speed_mps, vehicle.max_speed_mps))
     v_curve = np.sqrt(vehicle.max_lateral_accel_mps2 / np.maximum(preview, 1e-9))
-    profile = np.maximum(np.minimum(v, v_curve), 0.0)
+    # the outer track of a curve runs at v*(1 + kappa*B/2): at most the track limit, so
+    # the mixer is not what slows the machine on the path's own curves
+    v_track = vehicle.max_track_speed_mps / (1.0 + 0.5 * vehicle.track_gauge_m * preview)
+    profile = np.maximum(np.minimum(np.minimum(v, v_curve), v_track), 0.0)
     return PreparedPath(**base, ux=_frozen(dx / seg_len), uy=_frozen(dy / seg_len),
                         seg_len=_frozen(seg_len), preview=_frozen(preview),
                         speed_profile=_frozen(profile), guidance=cfg, vehicle=vehicle,

@@ -12,7 +12,13 @@ from daemon.config import ControlConfig, VehicleConfig
 from daemon.core.control.base import Controller, ControlOutput, VehicleState
 from daemon.core.control.fuzzy import FuzzyController
 from daemon.core.control.geometric import PurePursuitController, StanleyController
-from daemon.core.control.mixing import TrackSpeeds, effective_gauge_m, mix, unmix
+from daemon.core.control.mixing import (
+    TrackSpeeds,
+    effective_gauge_m,
+    limit_lateral_accel,
+    mix,
+    unmix,
+)
 from daemon.core.control.pid import PidController
 from daemon.core.control.sliding import FsmcController, SmcController
 
@@ -51,6 +57,7 @@ __all__ = [
     "TrackSpeeds",
     "VehicleState",
     "effective_gauge_m",
+    "limit_lateral_accel",
     "make_controller",
     "mix",
     "unmix",
