@@ -417,7 +417,7 @@ class GuidanceCore:
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
                  dt: float) -> TrackCommand:
-        last = self.tick.command if self.tick.command is not None else STOPPED
+        last = self.tracks.last  # what went out after the ramp, not what was asked for
         self.tick.control = None
         if verdict.action is SafetyAction.ESTOP or self.sm.state is S.ESTOP:
             return ESTOPPED
