@@ -24,13 +24,19 @@ import numpy as np
 import structlog
 
 from daemon.config import Config
+from daemon.core.control import effective_gauge_m
 from daemon.core.guidance import PathTracker, PoseInput, wrap_angle
 from daemon.core.loop import GuidanceCore, TickObserver
 from daemon.core.metrics import (
-    SETTLE_HEADING_RAD,
-    SETTLE_XTE_M,
     chattering,
-    settled_after,
+    mean_speed,
+    recovery,
+    saturated,
+    steady_margins,
+    steady_mask,
+    steady_xte,
+    straight_sections,
+    time_in,
     xte_stats,
 )
 from daemon.core.timing import RateKeeper, SimClock
@@ -120,8 +126,8 @@ class _Series:
     """Per-tick samples, appended to lists and turned into arrays at the end."""
 
     COLUMNS = ("t", "e", "n", "heading", "speed", "xte", "heading_err", "s", "omega_cmd",
-               "left_cmd", "right_cmd", "left_fb", "right_fb", "fix_quality", "state",
-               "est_e", "est_n", "deck_on")
+               "left_cmd", "right_cmd", "omega_sent", "left_fb", "right_fb", "fix_quality",
+               "state", "est_e", "est_n", "deck_on")
 
     def __init__(self) -> None:
         self.rows: list[tuple[float, ...]] = []
@@ -229,6 +235,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
     # path), at or after each injection time
     stopped_at: dict[float, float | None] = dict.fromkeys(fault_starts)
     slow = [_window(s) for s in options.faults if s.kind == "loop-overrun"]
+    gauge = effective_gauge_m(cfg.vehicle, cfg.control)
 
     while True:
         now = clock.now()
@@ -265,6 +272,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             now, truth.e, truth.n, truth.heading, true_speed, err.xte, err.heading_error, err.s,
             tick.control.omega if tick.control is not None else math.nan,
             tick.command.left_mps, tick.command.right_mps,
+            (core.tracks.last.right_mps - core.tracks.last.left_mps) / gauge,
             fb.left_mps if fb is not None else math.nan,
             fb.right_mps if fb is not None else math.nan,
             tick.fix.quality if tick.fix is not None else 0, float(int(state)),
@@ -304,47 +312,67 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
               for s in options.faults]
     return SilResult(scenario.name, core.controller.name, completed, stop_reason,
                      float(arrays["t"][-1]) if len(arrays["t"]) else 0.0,
-                     tracking_metrics(arrays, scenario, cfg.loop.rate_hz), faults, arrays, path,
-                     core.status())
+                     tracking_metrics(arrays, scenario, cfg, options.faults), faults, arrays,
+                     path, core.status())
 
 
-def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario,
-                     rate_hz: float) -> dict[str, Any]:
-    """xte / heading statistics over the FOLLOWING period, settling, chattering, Table 3."""
+def tracking_metrics(a: dict[str, np.ndarray], scenario: Scenario, cfg: Config,
+                     faults: Sequence[FaultSpec] = ()) -> dict[str, Any]:
+    """Truth metrics over the FOLLOWING period (``daemon.core.metrics``): xte statistics,
+    the steady xte and speed over the middle of the straights, the recovery from the
+    scenario's disturbance (and from a ``lateral-push``), chattering with the time
+    saturated, the mean speed reached, and the paper's Table 3 over a U-turn."""
     following = a["state"] == float(MachineState.FOLLOWING)
     metrics: dict[str, Any] = dict.fromkeys(
-        ("xte_rms_m", "xte_max_m", "xte_p95_m", "heading_rms_deg", "settling_time_s",
-         "chattering"))
-    metrics["turn_deviation"] = None
+        ("xte_rms_m", "xte_max_m", "xte_p95_m", "heading_rms_deg", "steady_xte_rms_m",
+         "steady_speed_mps", "mean_speed_mps", "chattering", "time_saturated_s",
+         "recovery", "push_recovery", "turn_deviation"))
     if not following.any():
         return metrics
-    xte = xte_stats(a["xte"][following])
+    t, s, xte = a["t"][following], a["s"][following], a["xte"][following]
+    stats = xte_stats(xte)
     herr = a["heading_err"][following]
-    metrics["xte_rms_m"], metrics["xte_max_m"] = xte["rms_m"], xte["max_m"]
-    metrics["xte_p95_m"] = xte["p95_m"]
+    metrics["xte_rms_m"], metrics["xte_max_m"] = stats["rms_m"], stats["max_m"]
+    metrics["xte_p95_m"] = stats["p95_m"]
     metrics["heading_rms_deg"] = round(math.degrees(float(np.sqrt(np.mean(herr ** 2)))), 4)
-    metrics["chattering"] = chattering(a["t"][following], a["omega_cmd"][following])
-    metrics["settling_time_s"] = settling_time(a, scenario, following)
+    speed = a["speed"][following]
+    sections = straight_sections(scenario.path.s, scenario.path.kind)
+    lead, tail = steady_margins(cfg.control.speed_mps, cfg.vehicle.max_accel_mps2,
+                                cfg.guidance.approach_decel_mps2)
+    steady = steady_xte(s, xte, sections, lead, tail)
+    if steady is not None:
+        metrics["steady_xte_rms_m"] = steady["rms_m"]
+        metrics["steady_speed_mps"] = _round(mean_speed(speed[steady_mask(s, sections, lead,
+                                                                          tail)]))
+    metrics["mean_speed_mps"] = _round(mean_speed(speed))
+    metrics["chattering"] = chattering(t, a["omega_cmd"][following])
+    sat = saturated(a["omega_cmd"][following], a["omega_sent"][following],
+                    cfg.control.max_yaw_rate_rps)
+    metrics["time_saturated_s"] = round(time_in(t, sat), 3)
+    t0 = disturbance_time(t, s, scenario)
+    if t0 is not None:
+        metrics["recovery"] = recovery(t, xte, t0).as_dict()
+    pushes = [f.t_start for f in faults if f.kind == "lateral-push"]
+    if pushes:
+        metrics["push_recovery"] = recovery(t, xte, pushes[0]).as_dict()
     metrics["turn_deviation"] = turn_deviation(a, scenario, following)
     return metrics
 
 
-def settling_time(a: dict[str, np.ndarray], scenario: Scenario, following: np.ndarray, *,
-                  heading_rad: float = SETTLE_HEADING_RAD,
-                  xte_m: float = SETTLE_XTE_M) -> float | None:
-    """:func:`~daemon.core.metrics.settled_after` the turn start (or the start of following)
-    over the following period, rounded to the ms; None if it never settles."""
-    t = a["t"][following]
-    s = a["s"][following]
+def _round(x: float | None, digits: int = 4) -> float | None:
+    return None if x is None else round(x, digits)
+
+
+def disturbance_time(t: np.ndarray, s: np.ndarray, scenario: Scenario) -> float | None:
+    """When the scenario's disturbance acts: the turn start (``turn_start_s`` > 0: the first
+    sample matched at or past it), else the start of following (an offset start, or a
+    start on the path, which has nothing to recover from); None without a reference."""
     if scenario.turn_start_s is None or len(t) == 0:
         return None
+    if scenario.turn_start_s <= 0.0:
+        return float(t[0])
     after = s >= scenario.turn_start_s
-    if not after.any():
-        return None
-    t0 = float(t[np.argmax(after)]) if scenario.turn_start_s > 0 else float(t[0])
-    settled = settled_after(t, a["xte"][following], a["heading_err"][following], t0,
-                            heading_rad=heading_rad, xte_m=xte_m)
-    return None if settled is None else round(settled, 3)
+    return float(t[np.argmax(after)]) if after.any() else None
 
 
 def turn_deviation(a: dict[str, np.ndarray], scenario: Scenario,

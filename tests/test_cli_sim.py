@@ -9,12 +9,16 @@ import pytest
 
 from daemon.cli import main
 from daemon.cli.sim import DEFAULT_CONFIG
+from hil.plant.injection import DISTURBANCES
 from hil.sil import SIM_FAULTS
 
 SUMMARY_KEYS = {"scenario", "controller", "completed", "stop_reason", "duration_s", "xte_rms_m",
-                "xte_max_m", "xte_p95_m", "heading_rms_deg", "settling_time_s", "chattering",
-                "faults"}
-METRICS = ("xte_rms_m", "xte_max_m", "xte_p95_m", "heading_rms_deg", "chattering")
+                "xte_max_m", "xte_p95_m", "heading_rms_deg", "steady_xte_rms_m",
+                "steady_speed_mps", "mean_speed_mps", "chattering", "time_saturated_s",
+                "recovery", "push_recovery", "turn_deviation", "faults"}
+METRICS = ("xte_rms_m", "xte_max_m", "xte_p95_m", "heading_rms_deg", "steady_xte_rms_m",
+           "steady_speed_mps", "mean_speed_mps", "chattering", "time_saturated_s")
+FAULT_KINDS = tuple(k for k in SIM_FAULTS if k not in DISTURBANCES)
 
 
 def sim_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
@@ -33,7 +37,18 @@ def test_json_summary_of_a_completed_run(capsys: pytest.CaptureFixture[str]) -> 
     for key in METRICS:
         assert isinstance(s[key], float) and s[key] >= 0.0, key
     assert s["xte_max_m"] >= s["xte_p95_m"] and s["xte_max_m"] < 0.5
-    assert s["settling_time_s"] is None or s["settling_time_s"] >= 0.0
+    assert s["steady_xte_rms_m"] <= s["xte_rms_m"]  # the start is left out
+    assert s["steady_speed_mps"] >= 0.9  # of the 1.0 m/s asked
+    assert s["recovery"]["recovered"] and s["recovery"]["time_s"] == 0.0  # started on the line
+    assert s["push_recovery"] is None
+
+
+def test_json_reports_the_recovery_from_a_push(capsys: pytest.CaptureFixture[str]) -> None:
+    s = sim_json(capsys, "--speed", "1.0", "--fault", "lateral-push@20+1")
+    assert s["completed"] is True and s["faults"][0]["stopped_after_s"] is None
+    push = s["push_recovery"]
+    assert push["recovered"] and 1.0 < push["time_s"] < 10.0
+    assert 0.05 < push["peak_m"] < 0.5 and push["iae_m_s"] > 0.0
 
 
 @pytest.fixture(scope="module")
@@ -65,10 +80,10 @@ EXPECTED_STOP = {
 
 
 def test_every_fault_kind_has_an_expectation() -> None:
-    assert set(EXPECTED_STOP) == set(SIM_FAULTS)
+    assert set(EXPECTED_STOP) == set(FAULT_KINDS)
 
 
-@pytest.mark.parametrize("kind", SIM_FAULTS)
+@pytest.mark.parametrize("kind", FAULT_KINDS)
 def test_each_fault_kind_is_accepted_and_stops(kind: str, stop_policy_config: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     s = sim_json(capsys, "--config", str(stop_policy_config), "--fault", f"{kind}@3")

@@ -17,7 +17,7 @@ import pytest
 from daemon.config import ControlConfig, GuidanceConfig, VehicleConfig
 from daemon.core.control import CONTROLLERS, VehicleState, make_controller, mix
 from daemon.core.guidance import PathTracker, PoseInput
-from daemon.core.metrics import settled_after
+from daemon.core.metrics import Recovery, recovery
 from daemon.paths.model import ReferencePath
 from hil import scenarios
 
@@ -50,21 +50,27 @@ class Run:
 
 
 def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
-             t_max: float, cfg: ControlConfig = CONTROL) -> Run:
-    controller = make_controller(name, cfg, VEHICLE)
-    tracker = PathTracker(path, GUIDANCE, VEHICLE, cfg.speed_mps)
-    e, n, h, v, w = e0, n0, h0, 0.0, 0.0
+             t_max: float, cfg: ControlConfig = CONTROL, *, v0: float = 0.0,
+             push: tuple[float, float] | None = None) -> Run:
+    """Closed loop from (e0, n0, h0) at speed v0; ``push`` = (t, metres): at t the vehicle
+    is moved that far to its left at once (a lateral push, ideal model)."""
+    vehicle = replace(VEHICLE, max_speed_mps=max(VEHICLE.max_speed_mps, cfg.speed_mps))
+    controller = make_controller(name, cfg, vehicle)
+    tracker = PathTracker(path, GUIDANCE, vehicle, cfg.speed_mps)
+    e, n, h, v, w = e0, n0, h0, v0, 0.0
     rows = []
     finished = False
     for k in range(int(t_max / DT)):
+        if push is not None and k == round(push[0] / DT):
+            e, n = e - push[1] * math.sin(h), n + push[1] * math.cos(h)
         err = tracker.update(PoseInput(e, n, h, v))
         if err.finished:
             finished = True
             break
         out = controller.step(err, VehicleState(v, w), DT)
-        tracks = mix(out, VEHICLE.track_gauge_m, VEHICLE.max_track_speed_mps)
+        tracks = mix(out, vehicle.track_gauge_m, vehicle.max_track_speed_mps)
         v = 0.5 * (tracks.left_mps + tracks.right_mps)
-        w = (tracks.right_mps - tracks.left_mps) / VEHICLE.track_gauge_m
+        w = (tracks.right_mps - tracks.left_mps) / vehicle.track_gauge_m
         h += w * DT
         e += v * DT * math.cos(h - 0.5 * w * DT)
         n += v * DT * math.sin(h - 0.5 * w * DT)
@@ -73,10 +79,9 @@ def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
     return Run(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], finished)
 
 
-def settling_time(run: Run, t0: float) -> float:
-    """:func:`~daemon.core.metrics.settled_after` ``t0`` (2 deg, 5 cm); inf: not settled."""
-    settled = settled_after(run.t, run.xte, run.heading_error, t0)
-    return math.inf if settled is None else settled
+def recovered(run: Run, t0: float) -> Recovery:
+    """:func:`~daemon.core.metrics.recovery` from ``t0`` (5 cm band, 1 s dwell)."""
+    return recovery(run.t, run.xte, t0)
 
 
 def chatter(run: Run, t0: float, t1: float) -> float:
@@ -88,8 +93,9 @@ def chatter(run: Run, t0: float, t1: float) -> float:
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))
 def test_converges_on_straight_line_from_offset(name: str) -> None:
     run = simulate(name, straight_path(), 2.0, 0.3, math.radians(10.0), t_max=30.0)
-    settle = settling_time(run, 0.0)
-    assert settle < 15.0, f"{name}: settling {settle:.2f} s"
+    r = recovered(run, 0.0)
+    assert r.recovered and r.time_s is not None and r.time_s < 8.0, f"{name}: {r}"
+    assert r.overshoot_m < 0.05, f"{name}: {r}"
     tail = run.t > run.t[-1] - 3.0
     assert np.abs(run.xte[tail]).max() < 0.05
 
@@ -113,20 +119,42 @@ def turn_entry_runs() -> dict[str, tuple[Run, float]]:
     return runs
 
 
-def test_fsmc_settles_fast_and_chatters_less_than_smc() -> None:
+def test_fsmc_recovers_fast_and_chatters_less_than_smc() -> None:
     runs = turn_entry_runs()
     fsmc, t0 = runs["fsmc"]
     smc, _ = runs["smc"]
-    assert settling_time(fsmc, t0) < 4.0
-    assert settling_time(fsmc, t0) <= settling_time(smc, t0) + 0.1
+    f, s = recovered(fsmc, t0), recovered(smc, t0)
+    assert f.time_s is not None and s.time_s is not None
+    assert f.time_s < 4.0 and f.time_s <= s.time_s + 0.1
     assert chatter(fsmc, t0, fsmc.t[-1]) < 0.1 * chatter(smc, t0, smc.t[-1])
 
 
-def test_uturn_on_path_stays_within_settling_band_through_the_turn() -> None:
-    path, s_turn = uturn_path()
-    run = simulate("fsmc", path, 1.0, -10.0, 0.0, t_max=200.0)
-    t0 = float(run.t[np.argmax(run.s >= s_turn)])
-    assert settling_time(run, t0) < 1.92  # the paper's F-SMC figure
+SCHEDULED = ("fsmc", "fuzzy", "pid", "smc")  # control.schedule_speed_mps applies to these
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_recovers_from_a_push_at_the_same_pace_at_any_speed(name: str) -> None:
+    """A 0.2 m lateral push mid-line, on the ideal model at 0.5, 1.0 and 1.5 m/s.
+
+    Every law recovers with little overshoot.  The laws whose cross-track gains are
+    scheduled with speed (``control.schedule_speed_mps``, 0.5 m/s) take about as long at
+    1.5 m/s as at 0.5 m/s: their lateral dynamics do not change with speed.  Unscheduled
+    they recover in 0.57-0.65 of the time at 1.5 m/s, their lateral loop three times
+    stiffer, at the heading loop's pace.  Stanley (k/(k_soft + v)) and pure pursuit
+    (lookahead time) carry their own dependence on speed.
+    """
+    times = {}
+    for speed in (0.5, 1.0, 1.5):
+        cfg = replace(CONTROL, speed_mps=speed)
+        t_push = 10.0 / speed  # 10 m down the line
+        run = simulate(name, scenarios.straight(speed).path, 0.0, 0.0, 0.0,
+                       t_max=t_push + 15.0, cfg=cfg, v0=speed, push=(t_push, 0.2))
+        r = recovered(run, t_push)
+        assert r.recovered and r.time_s is not None, f"{name} at {speed} m/s: {r}"
+        assert r.time_s < 2.5 and r.overshoot_m < 0.05, f"{name} at {speed} m/s: {r}"
+        times[speed] = r.time_s
+    if name in SCHEDULED:
+        assert 0.8 < times[1.5] / times[0.5] < 1.25, f"{name}: {times}"
 
 
 def test_pid_integrator_is_bounded_by_anti_windup() -> None:

@@ -1,12 +1,28 @@
-"""daemon.core.metrics: the one definition of the tracking metrics."""
+"""daemon.core.metrics: the one definition of the tracking metrics, on signals whose
+answers are known in closed form, and on runs that must not score well."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 
-from daemon.core.metrics import chattering, settled_after, xte_stats
+from daemon.core.metrics import (
+    chattering,
+    mean_speed,
+    recovery,
+    saturated,
+    steady_margins,
+    steady_mask,
+    steady_xte,
+    straight_sections,
+    time_in,
+    xte_stats,
+)
+
+DT = 0.02
+T = np.arange(0.0, 30.0, DT)
 
 
 def test_xte_stats_of_known_samples() -> None:
@@ -15,15 +31,83 @@ def test_xte_stats_of_known_samples() -> None:
                      "p95_m": round(float(np.percentile([0.03, 0.04, 0.0, 0.0], 95)), 5)}
 
 
-def test_settled_after_holds_to_the_end() -> None:
-    t = np.arange(10) * 0.1
-    xte = np.array([0.2, 0.1, 0.06, 0.04, 0.03, 0.02, 0.01, 0.0, 0.0, 0.0])
-    heading = np.zeros(10)
-    assert math.isclose(settled_after(t, xte, heading, 0.0) or -1, 0.3)
-    assert settled_after(t, xte, heading, 0.5) == 0.0  # inside the band from t0 on
-    xte[-1] = 0.1  # leaves the band at the last sample: never settled
-    assert settled_after(t, xte, heading, 0.0) is None
-    assert settled_after(t, np.zeros(10), np.full(10, math.radians(3.0)), 0.0) is None
+def test_recovery_of_an_exponential_decay() -> None:
+    """xte = 0.3 exp(-t/tau): inside 5 cm from tau*ln(6) on; IAE = 0.3*tau*(1 - e^-W/tau)."""
+    tau = 1.5
+    r = recovery(T, 0.3 * np.exp(-T / tau), 0.0)
+    assert r.recovered
+    assert r.time_s is not None and abs(r.time_s - tau * math.log(6.0)) <= DT
+    assert r.peak_m == pytest.approx(0.3) and r.overshoot_m == 0.0
+    assert r.iae_m_s == pytest.approx(0.3 * tau * (1 - math.exp(-10.0 / tau)), rel=1e-3)
+
+
+def test_overshoot_is_the_excursion_to_the_other_side() -> None:
+    """A damped oscillation that crosses the path: overshoot = its first negative peak."""
+    wd, sigma = 2.0, 0.6
+    x = 0.3 * np.exp(-sigma * T) * np.cos(wd * T)
+    r = recovery(T, x, 0.0)
+    t_min = math.pi / wd + math.atan(-sigma / wd) / wd  # first minimum of e^-st cos(wt)
+    expected = -0.3 * math.exp(-sigma * t_min) * math.cos(wd * t_min)
+    assert r.overshoot_m == pytest.approx(expected, rel=1e-3)
+    # the recovery waits for the oscillation, not for the first entry into the band
+    first_entry = float(T[np.argmax(np.abs(x) < 0.05)])
+    assert r.time_s is not None and r.time_s > first_entry
+
+
+def test_recovery_from_a_push_counts_from_the_push() -> None:
+    """On the path until t = 10 s, then pushed out (ramp to 0.5 s) and back as 0.2 e^-u:
+    inside 5 cm from u = ln 4 on, timed from the push."""
+    u = T - 10.0
+    x = np.where(u < 0.0, 0.0, 0.2 * np.exp(-u) * np.minimum(u / 0.5, 1.0))
+    r = recovery(T, x, 10.0)
+    assert r.time_s is not None and abs(r.time_s - math.log(4.0)) <= DT
+    assert r.peak_m == pytest.approx(0.2 * math.exp(-0.5), rel=1e-6)
+
+
+@pytest.mark.parametrize("name, xte, t", [
+    ("does nothing: stays where it started", np.full(len(T), 0.3), T),
+    ("stops before the dwell ends", 0.3 * np.exp(-T / 0.5), T[T < 1.2]),
+    ("oscillates for ever", 0.1 * np.sin(2.0 * T), T),
+])
+def test_no_recovery_time_without_a_recovery(name: str, xte: np.ndarray,
+                                             t: np.ndarray) -> None:
+    r = recovery(t, xte[:len(t)], 0.0)
+    assert not r.recovered and r.time_s is None, name
+
+
+def test_iae_needs_the_whole_window() -> None:
+    short = T < 5.0
+    assert recovery(T[short], 0.3 * np.exp(-T[short]), 0.0).iae_m_s is None
+
+
+def test_noise_after_the_window_is_not_a_disturbance() -> None:
+    """A start on the path that leaves the band much later (drift) recovered at once."""
+    x = np.where(T < 25.0, 0.01, 0.08)
+    assert recovery(T, x, 0.0).time_s == 0.0
+
+
+def test_steady_window_leaves_out_the_start_and_the_approach() -> None:
+    s = np.linspace(0.0, 30.0, 1501)
+    kind = ("line",) * 1501
+    sections = straight_sections(s, kind)
+    assert sections == [(0.0, 30.0)]
+    xte = np.where((s < 5.0) | (s > 25.0), 0.3, 0.01)  # large only at the ends
+    assert steady_xte(s, xte, sections, 5.0, 5.0)["rms_m"] == pytest.approx(0.01)
+    assert steady_mask(s, sections, 5.0, 5.0).sum() == 1001
+    # a run that stopped at 20 m has no steady figure
+    assert steady_xte(s[s < 20.0], xte[s < 20.0], sections, 5.0, 5.0) is None
+
+
+def test_straight_sections_of_a_uturn() -> None:
+    s = np.arange(10.0)
+    kind = ("line",) * 3 + ("turn",) * 4 + ("line",) * 3
+    assert straight_sections(s, kind) == [(0.0, 2.0), (7.0, 9.0)]
+
+
+def test_steady_margins_from_the_kinematics() -> None:
+    lead, tail = steady_margins(1.5, 0.5, 0.3)
+    assert lead == pytest.approx(1.5 ** 2 / 1.0 + 2.0 * 1.5)
+    assert tail == pytest.approx(1.5 ** 2 / 0.6 + 2.0 * 1.5)
 
 
 def test_chattering_is_total_variation_per_second() -> None:
@@ -31,3 +115,24 @@ def test_chattering_is_total_variation_per_second() -> None:
     assert chattering(t, np.array([0.0, 1.0, 0.0])) == 1.0
     assert chattering(t, np.array([0.0, math.nan, 0.5])) == 0.25  # NaN commands left out
     assert chattering(t[:1], np.array([1.0])) == 0.0
+
+
+def test_a_run_pinned_at_the_limit_is_smooth_but_saturated() -> None:
+    """The chattering of a command stuck at the yaw-rate limit is 0: the time saturated
+    says what it is."""
+    pinned = np.full(len(T), 1.0)
+    assert chattering(T, pinned) == 0.0
+    assert time_in(T, saturated(pinned, pinned, 1.0)) == pytest.approx(T[-1] - T[0])
+    # a law whose yaw rate the tracks cannot follow (sent lags the command) is saturated too
+    cmd = 0.3 * np.sign(np.sin(25.0 * T))
+    sent = np.zeros(len(T))
+    assert time_in(T, saturated(cmd, sent, 1.0)) > 0.9 * (T[-1] - T[0])
+    # delivered as asked, below the limit: never saturated
+    smooth = 0.2 * np.sin(T)
+    assert time_in(T, saturated(smooth, smooth + 0.005, 1.0)) == 0.0
+    assert not saturated(np.array([math.nan]), np.array([0.0]), 1.0).any()
+
+
+def test_mean_speed() -> None:
+    assert mean_speed(np.array([1.0, 1.5, math.nan, 2.0])) == pytest.approx(1.5)
+    assert mean_speed(np.array([])) is None

@@ -1,8 +1,11 @@
 """Every controller in the in-process SIL against the plant with RTK noise, lag and slip.
 
 Short runs (a 12 m straight on the G33 plant, the paper's U-turn from just before
-its turn to just after it on the paper's machine) so each test stays within a few
-seconds of CPU; ``benchmarks/controllers.py`` has the full comparison.
+its turn to just after it on the paper's machine, a 20 m offset start at field speed)
+so each test stays within a few seconds of CPU; ``benchmarks/controllers.py`` has the
+full comparison.  Bounds are on truth (``hil.sil.tracking_metrics``), from the
+benchmark's figures with a margin, and each one fails for a controller that does
+nothing useful: stopping, driving off, or crawling.
 """
 
 from __future__ import annotations
@@ -21,24 +24,30 @@ from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario
 from hil.sil import SilOptions, parse_faults, run_sil
 
-XTE_BOUND_M = 0.15  # a sane bound: 3x the worst seen in the benchmark on these paths
 OPTIONS = SilOptions(seed=3, gnss_sigma_m=0.015, gnss_latency_s=0.05, gnss_rate_hz=10.0)
+STEADY_XTE_M = 0.04  # G33 straight at 0.5 m/s: 2.4-3.2 cm for seed 3 (drift, RTK noise)
+SPEED_SHARE = 0.9  # of the commanded speed, on the straight's middle (issue 12's target)
+FIELD_SPEED_MPS = 1.5  # the paper's field speed (Table 4)
 
 
 def _section(full: Scenario, s0: float, s1: float) -> Scenario:
-    """The part of ``full`` between arc lengths s0 and s1, started on the path at s0."""
+    """The part of ``full`` between arc lengths s0 and s1, started where ``full`` starts
+    (s0 = 0: its own start pose, offset or not), else on the path at s0."""
     p = full.path
     i0, i1 = int(np.searchsorted(p.s, s0)), int(np.searchsorted(p.s, s1)) + 1
     path = ReferencePath(x=p.x[i0:i1], y=p.y[i0:i1], heading=p.heading[i0:i1],
                          curvature=p.curvature[i0:i1], s=p.s[i0:i1] - p.s[i0],
                          speed=p.speed[i0:i1], kind=p.kind[i0:i1], planner=p.planner)
     turn = None if full.turn_start_s is None else max(full.turn_start_s - p.s[i0], 0.0)
+    if i0 == 0:
+        return Scenario(full.name, path, full.start_e, full.start_n, full.start_heading,
+                        turn_start_s=turn)
     return Scenario(full.name, path, float(p.x[i0]), float(p.y[i0]), float(p.heading[i0]),
                     turn_start_s=turn)
 
 
-def _config(scenario: str, controller: str) -> Config:
-    return scenario_config(load_config(DEFAULT_CONFIG), scenario, controller, 0.5)
+def _config(scenario: str, controller: str, speed: float = 0.5) -> Config:
+    return scenario_config(load_config(DEFAULT_CONFIG), scenario, controller, speed)
 
 
 def short_straight() -> Scenario:
@@ -54,22 +63,49 @@ def turn_section() -> Scenario:
 @pytest.mark.parametrize("controller", sorted(CONTROLLERS))
 def test_every_controller_completes_straight_and_turn(controller: str) -> None:
     straight = run_sil(_config("straight", controller), short_straight(), PlantParams.g33(),
-                       OPTIONS)
+                       OPTIONS).summary()
     turn = run_sil(_config("uturn", controller), turn_section(), PlantParams.paper_sim(),
                    OPTIONS)
-    for result in (straight, turn):
-        summary = result.summary()
+    for summary in (straight, turn.summary()):
         assert summary["completed"], summary
         assert summary["stop_reason"] == "finished"
-        assert summary["xte_max_m"] < XTE_BOUND_M, summary
+    assert straight["steady_xte_rms_m"] < STEADY_XTE_M, straight
+    assert straight["xte_max_m"] < 2 * STEADY_XTE_M, straight
+    assert turn.metrics["xte_max_m"] < 0.03, turn.metrics  # ideal plant: no drift to fight
+    if controller != "smc":  # see test_saturation_is_not_smoothness
+        assert straight["steady_speed_mps"] >= SPEED_SHARE * 0.5, straight
     # the turn section really contains the whole turn (Table 3 statistics exist)
     assert turn.metrics["turn_deviation"]["samples"] > 1000
 
 
-def test_fsmc_chatters_less_than_smc_with_sign() -> None:
-    chatter = {c: run_sil(_config("straight", c), short_straight(), PlantParams.g33(),
-                          OPTIONS).metrics["chattering"] for c in ("fsmc", "smc")}
-    assert chatter["fsmc"] < 0.8 * chatter["smc"], chatter
+@pytest.mark.parametrize("controller", sorted(CONTROLLERS))
+def test_every_controller_completes_the_offset_start_at_field_speed(controller: str) -> None:
+    """0.3 m left and 10 degrees off at 1.5 m/s.  With each track slew-limited on its own
+    both tracks rose together from standstill, the commanded turn never happened and five
+    of the six stopped OFF_PATH at 0.5 m (issue 12)."""
+    cfg = _config("offset", controller, FIELD_SPEED_MPS)
+    scenario = _section(scenarios.offset(FIELD_SPEED_MPS), 0.0, 20.0)
+    result = run_sil(cfg, scenario, PlantParams.g33(), OPTIONS)
+    s = result.summary()
+    assert s["completed"] and s["stop_reason"] == "finished", s
+    rec = s["recovery"]
+    assert rec["recovered"] and rec["time_s"] < 8.0, rec
+    assert rec["peak_m"] < 0.4 and rec["overshoot_m"] < 0.2, rec
+
+
+def test_saturation_is_not_smoothness() -> None:
+    """F-SMC against PID on chattering and the time saturated, and the sign() SMC the
+    metrics must catch: its yaw-rate flips are more than the tracks' slew limit can
+    follow, so it is saturated most of the time and cannot hold its speed."""
+    runs = {c: run_sil(_config("straight", c), short_straight(), PlantParams.g33(),
+                       OPTIONS).metrics for c in ("fsmc", "pid", "smc")}
+    fsmc, pid, smc = runs["fsmc"], runs["pid"], runs["smc"]
+    # issue 12's target is 1.2x with no more time saturated than PID; today it is ~1.9x
+    # (docs/benchmarks-control.md): this keeps it from getting worse
+    assert fsmc["chattering"] <= 2.5 * pid["chattering"], runs
+    assert smc["chattering"] > 2.0 * fsmc["chattering"], runs
+    assert smc["time_saturated_s"] > 10.0 * fsmc["time_saturated_s"], runs
+    assert smc["steady_speed_mps"] < SPEED_SHARE * 0.5, runs
 
 
 def test_estop_stops_within_the_limit() -> None:

@@ -1,19 +1,39 @@
 """Tracking metrics: one definition, used by the SIL, replay, the benchmarks and the tests.
 
-Pure functions over sample arrays (DESIGN, "Metrics"): statistics of the
-cross-track error, the settling (recovery) time after a turn or a disturbance,
-and chattering.  Coverage (swept deck area) is not measured yet.
+Pure functions over sample arrays (DESIGN, "Metrics"):
+
+* :func:`xte_stats`: RMS, max and p95 of the cross-track error;
+* :func:`steady_mask` / :func:`steady_xte`: the same over the middle of the path's
+  straight lines, leaving out the start (the machine is still speeding up and
+  converging) and the final approach (it slows down to stop);
+* :func:`recovery`: after a defined disturbance (an offset start, a turn entry, a
+  lateral push), the time until |xte| stays inside a band for a dwell time, with the
+  overshoot and the integrated absolute error;
+* :func:`chattering` with :func:`saturated` / :func:`time_in`: the total variation of
+  the yaw-rate command, and the time the command was not delivered (a run pinned at a
+  limit has a smooth command and is not smooth);
+* :func:`mean_speed`: the speed actually reached, reported beside accuracy so that no
+  controller buys accuracy by going slowly.
+
+None of them scores well for doing nothing: a run that stops before the window it is
+measured over ends has no steady figure, no IAE and no recovery time (reported as not
+recovered).  Coverage (swept deck area) is not measured yet.
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-SETTLE_HEADING_RAD = math.radians(2.0)  # |heading error| band of the settling time
-SETTLE_XTE_M = 0.05  # |xte| band of the settling time
+RECOVERY_BAND_M = 0.05  # |xte| band of the recovery time
+RECOVERY_DWELL_S = 1.0  # ... which |xte| has to stay inside for this long
+RECOVERY_WINDOW_S = 10.0  # overshoot and IAE are taken over this long after the disturbance
+STEADY_SETTLE_S = 2.0  # steady window: this long at speed after the ramp from standstill
+SATURATION_TOL_RPS = 0.01  # yaw rate sent this far from the law's output counts as saturated
+_EPS_S = 1e-9
 
 
 def xte_stats(xte: np.ndarray | list[float]) -> dict[str, Any]:
@@ -24,20 +44,108 @@ def xte_stats(xte: np.ndarray | list[float]) -> dict[str, Any]:
             "p95_m": round(float(np.percentile(a, 95)), 5)}
 
 
-def settled_after(t: np.ndarray, xte: np.ndarray, heading_error: np.ndarray, t0: float, *,
-                  heading_rad: float = SETTLE_HEADING_RAD,
-                  xte_m: float = SETTLE_XTE_M) -> float | None:
-    """Seconds from ``t0`` until |heading error| < ``heading_rad`` and |xte| < ``xte_m``
-    hold for the rest of the samples: 0.0 when they hold from ``t0`` on, None when they
-    do not hold at the last sample."""
-    ok = (np.abs(heading_error) < heading_rad) & (np.abs(xte) < xte_m)
-    bad = (t >= t0) & ~ok
-    if not bad.any():
-        return 0.0
-    last_bad = int(np.nonzero(bad)[0][-1])
-    if last_bad + 1 >= len(t):
+def straight_sections(s: np.ndarray, kind: Sequence[str]) -> list[tuple[float, float]]:
+    """Arc-length intervals [start, end] of the path's maximal runs of ``"line"`` points."""
+    line = np.array([k == "line" for k in kind], dtype=bool)
+    return [(float(s[i]), float(s[j])) for i, j in _runs(line) if j > i]
+
+
+def _runs(mask: np.ndarray, start: int = 0) -> list[tuple[int, int]]:
+    """(first, last) index of every maximal run of True in ``mask[start:]``."""
+    m = np.concatenate(([False], np.asarray(mask[start:], dtype=bool), [False]))
+    edges = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return [(start + int(a), start + int(b) - 1) for a, b in zip(edges[::2], edges[1::2],
+                                                                  strict=True)]
+
+
+def steady_margins(speed_mps: float, accel_mps2: float,
+                   approach_decel_mps2: float) -> tuple[float, float]:
+    """(lead, tail) in metres left out of a straight for the steady window: the distance to
+    reach ``speed_mps`` from standstill plus ``STEADY_SETTLE_S`` at speed, and the
+    distance of the final approach's slow-down plus the same margin."""
+    margin = STEADY_SETTLE_S * speed_mps
+    return (speed_mps ** 2 / (2.0 * accel_mps2) + margin,
+            speed_mps ** 2 / (2.0 * approach_decel_mps2) + margin)
+
+
+def steady_mask(s: np.ndarray, sections: Sequence[tuple[float, float]], lead_m: float,
+                tail_m: float) -> np.ndarray:
+    """Samples (at arc length ``s`` of their match) in the middle of a straight section:
+    at least ``lead_m`` after its start and ``tail_m`` before its end."""
+    mask = np.zeros(len(s), dtype=bool)
+    for a, b in sections:
+        mask |= (s >= a + lead_m) & (s <= b - tail_m)
+    return mask
+
+
+def steady_xte(s: np.ndarray, xte: np.ndarray, sections: Sequence[tuple[float, float]],
+               lead_m: float, tail_m: float) -> dict[str, Any] | None:
+    """:func:`xte_stats` over :func:`steady_mask`; None when no section has a middle or the
+    samples do not reach the end of the last middle (the run stopped early)."""
+    ends = [b - tail_m for a, b in sections if b - tail_m > a + lead_m]
+    if not ends or len(s) == 0 or float(np.max(s)) < max(ends):
         return None
-    return float(t[last_bad + 1] - t0)
+    mask = steady_mask(s, sections, lead_m, tail_m)
+    return xte_stats(xte[mask]) if mask.any() else None
+
+
+@dataclass(frozen=True, slots=True)
+class Recovery:
+    """How the cross-track error came back after a disturbance at ``t0``."""
+
+    recovered: bool
+    time_s: float | None  # t0 to the start of the dwell inside the band; None: not recovered
+    peak_m: float  # largest |xte| in the window
+    overshoot_m: float  # largest excursion to the other side of the path after that peak
+    iae_m_s: float | None  # integral of |xte| dt over the window; None: the samples end before
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"recovered": self.recovered,
+                "time_s": None if self.time_s is None else round(self.time_s, 3),
+                "peak_m": round(self.peak_m, 5), "overshoot_m": round(self.overshoot_m, 5),
+                "iae_m_s": None if self.iae_m_s is None else round(self.iae_m_s, 5)}
+
+
+def recovery(t: np.ndarray, xte: np.ndarray, t0: float, *, band_m: float = RECOVERY_BAND_M,
+             dwell_s: float = RECOVERY_DWELL_S,
+             window_s: float = RECOVERY_WINDOW_S) -> Recovery:
+    """Recovery after a disturbance at ``t0`` (samples ``t`` increasing, e.g. while following).
+
+    The recovery time runs from ``t0`` to the first sample from which |xte| < ``band_m``
+    holds for ``dwell_s``, searched from the first sample in [t0, t0 + ``window_s``]
+    outside the band (a disturbance that does not take |xte| out of the band within the
+    window recovers at 0 s).  The
+    dwell must lie inside the samples: a run that ends (stops, faults, finishes) before
+    it has not recovered.  ``peak_m``, ``overshoot_m`` and ``iae_m_s`` are taken over
+    [t0, t0 + ``window_s``]; the overshoot is the largest xte of the opposite sign to the
+    peak's, after the peak.
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(xte, dtype=float)
+    after = t >= t0 - _EPS_S
+    window = after & (t <= t0 + window_s + _EPS_S)
+    if not window.any():
+        return Recovery(False, None, 0.0, 0.0, None)
+    tw, xw = t[window], x[window]
+    p = int(np.argmax(np.abs(xw)))
+    sign = 1.0 if xw[p] >= 0.0 else -1.0
+    overshoot = max(0.0, float(np.max(-sign * xw[p:])))
+    iae = None
+    if t[-1] >= t0 + window_s - _EPS_S:
+        iae = float(np.sum(0.5 * (np.abs(xw[1:]) + np.abs(xw[:-1])) * np.diff(tw)))
+    return Recovery(*_recovered_at(t, x, t0, band_m, dwell_s, window_s), float(np.abs(xw[p])),
+                    overshoot, iae)
+
+
+def _recovered_at(t: np.ndarray, x: np.ndarray, t0: float, band_m: float, dwell_s: float,
+                  window_s: float) -> tuple[bool, float | None]:
+    idx = np.flatnonzero(t >= t0 - _EPS_S)
+    inside = np.abs(x) < band_m
+    out = idx[~inside[idx] & (t[idx] <= t0 + window_s + _EPS_S)]
+    for i, j in _runs(inside, int(out[0]) if len(out) else int(idx[0])):
+        if t[j] - t[i] >= dwell_s - _EPS_S:
+            return True, max(float(t[i]) - t0, 0.0)
+    return False, None
 
 
 def chattering(t: np.ndarray, omega: np.ndarray) -> float:
@@ -48,3 +156,31 @@ def chattering(t: np.ndarray, omega: np.ndarray) -> float:
     if span > 0 and len(omega) > 1:
         return round(float(np.sum(np.abs(np.diff(omega)))) / span, 5)
     return 0.0
+
+
+def saturated(omega_cmd: np.ndarray, omega_sent: np.ndarray, omega_max: float,
+              tol_rps: float = SATURATION_TOL_RPS) -> np.ndarray:
+    """Samples where the yaw rate was not delivered as the law asked: its output at the
+    yaw-rate limit, or the yaw rate of the track speeds sent (after the mixer's track-speed
+    limit and the ramp) more than ``tol_rps`` from it.  A missing command is not saturated."""
+    cmd = np.asarray(omega_cmd, dtype=float)
+    sent = np.asarray(omega_sent, dtype=float)
+    ok = np.isfinite(cmd) & np.isfinite(sent)
+    with np.errstate(invalid="ignore"):
+        hit = (np.abs(cmd) >= omega_max * (1.0 - 1e-9)) | (np.abs(sent - cmd) > tol_rps)
+    return ok & hit
+
+
+def time_in(t: np.ndarray, mask: np.ndarray) -> float:
+    """Seconds spent where ``mask`` holds (each sample counts until the next one)."""
+    t = np.asarray(t, dtype=float)
+    if len(t) < 2:
+        return 0.0
+    return float(np.sum(np.diff(t)[np.asarray(mask, dtype=bool)[:-1]]))
+
+
+def mean_speed(speed: np.ndarray) -> float | None:
+    """Mean of the speed samples (uniformly sampled: the time average); None without any."""
+    v = np.asarray(speed, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.mean(v)) if len(v) else None

@@ -17,7 +17,10 @@ PLANT_FAULTS = {
     "motor-stall": "motor controller reports a stall and brakes to rest",
     "motor-overtemp": "motor controller reports over-temperature and brakes to rest",
     "can-bus-off": "the plant neither sends nor receives CAN frames",
+    "lateral-push": "the machine is pushed sideways, to its left, at PlantParams.push_mps "
+                    "(a bump or a slide on a slope; give a duration)",
 }
+DISTURBANCES = ("lateral-push",)  # no failure: the daemon is to ride these out, not stop
 
 
 @dataclass(frozen=True, slots=True)

@@ -251,6 +251,8 @@ class Plant:
             self.gnss.freeze_position = active
         elif kind == "correction-loss":
             self.gnss.corrections_lost_at = self.t if active else None
+        elif kind == "lateral-push":
+            self.vehicle.push_mps = self.params.push_mps if active else 0.0
 
     def inject_bad_crc(self, frame_name: str, count: int = 1) -> None:
         """The next ``count`` ``frame_name`` frames the plant sends carry a wrong CRC."""

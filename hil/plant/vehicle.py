@@ -66,6 +66,7 @@ class PlantParams:
     lateral_walk_mps: float = 0.0  # stationary 1-sigma of the random lateral drift
     yaw_walk_rps: float = 0.0  # stationary 1-sigma of the random yaw-rate drift
     disturbance_tau_s: float = 20.0  # correlation time of the random drifts
+    push_mps: float = 0.25  # sideways velocity (body y, left) while a "lateral-push" acts
     rolling_resistance: float = 0.08  # track rolling resistance coefficient
     turn_resistance: float = 0.5  # lateral friction coefficient resisting skid steering
     physics_rate_hz: float = 200.0
@@ -115,6 +116,7 @@ class TrackedVehicle:
         self.v_left = self.v_right = 0.0  # belt speeds
         self.vx = self.vy = self.omega = 0.0
         self.drift_lat = self.drift_yaw = 0.0  # random part of the disturbances
+        self.push_mps = 0.0  # an injected sideways push (body y), acting while set
         self._normal = normal
         self._lag = 1.0 - math.exp(-self.dt / params.track_tau_s)
         a = math.exp(-self.dt / params.disturbance_tau_s)
@@ -146,6 +148,7 @@ class TrackedVehicle:
         motion = min(1.0, 2.5 * speed_sum)
         vy += motion * (p.lateral_disturbance_mps + self.drift_lat)
         omega += motion * (p.yaw_disturbance_rps + self.drift_yaw)
+        vy += self.push_mps  # an external push moves a parked machine too
         self.vx, self.vy, self.omega = vx, vy, omega
 
         h_mid = self.heading + 0.5 * omega * dt
