@@ -41,7 +41,7 @@ test-vcan-sil: $(STAMP)
 
 # Every benchmark script that runs on a plain host, one after the other, each printing its
 # tables (README "Benchmarks"): not latency_vcan.py (needs vcan0: make bench-vcan), and
-# controllers.py as --quick (the full 10-seed comparison takes ~30 CPU minutes: run it by hand).
+# controllers.py as --quick (the full comparison, 324 runs, takes ~6 CPU minutes: run it by hand).
 BENCHMARKS := control_step safety_checks path_prepare plant_cost recording_tap gnss_parse \
               planning export sil_speed replay control_ipc fault_flood
 bench: $(STAMP)

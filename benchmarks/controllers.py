@@ -1,35 +1,30 @@
-"""Controller comparison in the in-process SIL: six laws x scenarios x seeds, plus stop targets.
+"""Controller comparison in the in-process SIL: issue 12's targets for the six laws.
 
 Every run is the daemon's real loop (:class:`daemon.core.loop.GuidanceCore`) against
-the plant (``hil/``) with RTK noise (1.5 cm, 10 Hz, 50 ms latency) and, except
-where the table says "ideal", track slip and lateral/yaw drift.  Metrics come from
-the plant's ground truth (``hil.sil.tracking_metrics``) and are summarised over
-seeds: mean, and the worst seed where a worst case matters.
+the plant (``hil/``): the G33 with slip and lateral/yaw drift, RTK noise (1.5 cm,
+10 Hz, 50 ms latency), track lag and the motor controller's slew.  Every figure is
+on truth (``hil.sil.tracking_metrics``, defined in ``daemon.core.metrics``), for every
+controller on the same seeds; the train seeds (101-103) and the test seeds (104-106)
+are printed apart.
 
-Cases (vehicle as ``mowerctl sim``: G33 config; the U-turn uses the paper's
-Table 2 machine, gauge 0.68 m, length 1.04 m):
+Cases, each at 0.5, 1.0 and 1.5 m/s:
 
-* straight 60 m at 0.5 and 1.0 m/s, G33 plant (slip, drift);
-* offset: straight, starting 0.3 m left and 10 deg off, G33 plant;
-* circle r = 5 m, G33 plant;
-* uturn (paper Table 2 path) at 0.5 m/s on the paper's ideal plant (no slip, like
-  the MATLAB study, but with RTK noise), at 0.5 m/s with G33-like slip and drift,
-  and at the abstract's 0.2 m/s with slip;
-* uturn-entry: the U-turn path from its turn entry, starting 0.3 m left and 10 deg
-  off (the disturbance the clean U-turn lacks), with slip.
+* straight: the first 30 m of ``straight``, started on the line: steady xte RMS over
+  the middle of the line (``steady_margins``: the ramp to speed plus 2 s, and the final
+  approach plus 2 s, left out), the mean speed there against the commanded speed,
+  chattering and the time saturated;
+* offset: the first 20 m of ``offset`` (0.3 m left, 10 deg off): completed, recovery
+  time (|xte| < 5 cm for 1 s), overshoot, IAE over 10 s;
+* push: the first 20 m of ``straight`` with a ``lateral-push`` (0.25 m/s sideways for
+  1 s) when the machine is 10 m down the line: recovery from the push.
 
-Settling (``hil.sil.settling_time``): from the turn start (straight/offset/circle:
-from the start of following) until |heading err| < 2 deg and |xte| < 5 cm hold for
-the rest of the run; ``settle tight`` uses 1 deg / 2 cm.  Chattering = total
-variation of the commanded yaw rate per second (rad/s^2).  ``est lat`` is the RMS
-of the estimator's position error across the path (estimate minus truth), the
-part of the estimation error that reaches xte.
+``--paper`` adds the paper's U-turn at 0.5 m/s on its ideal machine (Table 3's
+deviation-angle statistic over the turn) and the turn entered 0.3 m / 10 deg off.
+``--stops-only`` runs the stop targets instead: gnss-dropout, feedback-loss and estop at
+t = 12 s on the straight (F-SMC), at 0.5 and 1.0 m/s; ``stopped_after_s`` is from the
+fault to true speed < 0.01 m/s, the limit ``safety.stop_within_s``.
 
-Stop targets: gnss-dropout, feedback-loss and estop injected at t = 12 s on the
-straight (G33), at 0.5 and 1.0 m/s; ``stopped_after_s`` is from the fault start to
-true speed < 0.01 m/s, the limit is ``safety.stop_within_s``.
-
-    .venv/bin/python benchmarks/controllers.py [--seeds 10] [--quick] [--workers 2]
+    nice -n 19 .venv/bin/python benchmarks/controllers.py [--quick] [--paper] [--workers 2]
 """
 
 from __future__ import annotations
@@ -40,7 +35,7 @@ import json
 import math
 import multiprocessing
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,80 +45,56 @@ import numpy as np
 from daemon.cli.sim import DEFAULT_CONFIG, scenario_config
 from daemon.config import Config, load_config
 from daemon.core.control import CONTROLLERS
-from daemon.core.metrics import SETTLE_XTE_M
+from daemon.core.metrics import RECOVERY_BAND_M, RECOVERY_DWELL_S, RECOVERY_WINDOW_S
 from daemon.paths.model import ReferencePath
 from drivers.values import MachineState
 from hil import scenarios
 from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario
-from hil.sil import SilOptions, SilResult, parse_faults, run_sil, settling_time
+from hil.sil import SilOptions, SilResult, parse_faults, run_sil
 
 RTK_SIGMA_M = 0.015
 RTK_LATENCY_S = 0.05
 RTK_RATE_HZ = 10.0
-TIGHT_HEADING_RAD = math.radians(1.0)
-TIGHT_XTE_M = 0.02
+SPEEDS = (0.5, 1.0, 1.5)
+TRAIN_SEEDS = (101, 102, 103)
+TEST_SEEDS = (104, 105, 106)
+REFERENCE = "pid"  # ratios are against it, measured in the same run
 ENTRY_OFFSET_M = 0.3
 ENTRY_HEADING_DEG = 10.0
+PUSH_AT_M = 10.0
+PUSH_S = 1.0
+TURN_LEAD_M = 2.0
+EXIT_LEG_M = 5.0
 FAULT_AT_S = 12.0
 SAFETY_FAULTS = ("gnss-dropout", "feedback-loss", "estop")
-XTE_TARGET_M = 0.025
-PAPER_SETTLE_S = 1.92
-FOLLOWING = float(MachineState.FOLLOWING)
+# issue 12's targets
+SPEED_SHARE = 0.9  # mean speed on straights >= 90 % of the commanded speed
+STEADY_MEAN_M = 0.015  # F-SMC steady xte RMS, mean over seeds
+STEADY_WORST_M = 0.020  # ... and worst seed
+CHATTER_RATIO = 1.2  # F-SMC chattering <= 1.2 x PID's
 
 
 @dataclass(frozen=True)
 class Case:
     """One table: a scenario (or a section of it), a speed, a plant."""
 
-    label: str
-    scenario: str  # straight | offset | circle | uturn
+    kind: str  # straight | offset | push | uturn | uturn-entry
     speed_mps: float
-    plant: str  # g33 | paper | paper-slip
-    length_m: float | None = None  # straight/offset: only the first length_m of the path
-    turn_only: bool = False  # uturn: from TURN_LEAD_M before the turn to EXIT_LEG_M after it
-    entry_offset: bool = False  # uturn: start at the turn entry, 0.3 m left and 10 deg off
+    plant: str = "g33"  # g33 | paper
+
+    @property
+    def label(self) -> str:
+        return f"{self.kind} {self.speed_mps:.1f} m/s"
 
 
-TURN_LEAD_M = 2.0
-EXIT_LEG_M = 5.0
-CASES = (  # in the order they run: the targets first
-    Case("straight 30 m, 0.5 m/s (G33, slip + drift)", "straight", 0.5, "g33", length_m=30.0),
-    Case("straight 30 m, 1.0 m/s (G33, slip + drift)", "straight", 1.0, "g33", length_m=30.0),
-    Case("uturn 0.5 m/s, ideal plant (paper Table 2), turn section", "uturn", 0.5, "paper",
-         turn_only=True),
-    Case("uturn-entry 0.3 m / 10 deg at the turn, 0.5 m/s, ideal plant", "uturn", 0.5, "paper",
-         turn_only=True, entry_offset=True),
-    Case("uturn-entry 0.3 m / 10 deg at the turn, 0.2 m/s (abstract), ideal plant", "uturn",
-         0.2, "paper", turn_only=True, entry_offset=True),
-    Case("uturn 0.5 m/s, slip + drift, turn section", "uturn", 0.5, "paper-slip",
-         turn_only=True),
-    Case("uturn 0.2 m/s (abstract), slip + drift, turn section", "uturn", 0.2, "paper-slip",
-         turn_only=True),
-    Case("uturn-entry 0.3 m / 10 deg at the turn, 0.5 m/s, slip + drift", "uturn", 0.5,
-         "paper-slip", turn_only=True, entry_offset=True),
-    Case("offset 0.3 m / 10 deg, 20 m, 0.5 m/s (G33, slip + drift)", "offset", 0.5, "g33",
-         length_m=20.0),
-    Case("circle r 5 m, 0.5 m/s (G33, slip + drift)", "circle", 0.5, "g33"),
-)
-QUICK_CASES = (CASES[0], CASES[3], CASES[5])
+TARGET_CASES = tuple(Case(kind, v) for kind in ("straight", "offset", "push") for v in SPEEDS)
+PAPER_CASES = (Case("uturn", 0.5, "paper"), Case("uturn-entry", 0.5, "paper"))
 
 
 def plant_for(kind: str) -> PlantParams:
-    """The paper's ideal machine, the G33, or the paper's machine with the G33's slip/drift."""
-    if kind == "g33":
-        return PlantParams.g33()
-    paper = PlantParams.paper_sim()
-    if kind == "paper":
-        return paper
-    g33 = PlantParams.g33()
-    icr = paper.track_gauge_m / 2 * g33.y_icr_left_m / (g33.track_gauge_m / 2)
-    return dataclasses.replace(
-        paper, y_icr_left_m=icr, y_icr_right_m=-icr, x_icr_m=g33.x_icr_m,
-        slip_left=g33.slip_left, slip_right=g33.slip_right, slip_turn_gain=g33.slip_turn_gain,
-        lateral_disturbance_mps=g33.lateral_disturbance_mps,
-        yaw_disturbance_rps=g33.yaw_disturbance_rps, lateral_walk_mps=g33.lateral_walk_mps,
-        yaw_walk_rps=g33.yaw_walk_rps)
+    """The G33 (slip, drift) or the paper's ideal machine of its MATLAB study."""
+    return PlantParams.g33() if kind == "g33" else PlantParams.paper_sim()
 
 
 def section(full: Scenario, s0: float, s1: float, *, offset_m: float = 0.0,
@@ -146,19 +117,28 @@ def section(full: Scenario, s0: float, s1: float, *, offset_m: float = 0.0,
 
 
 def build(case: Case, controller: str, base: Config) -> tuple[Config, Scenario]:
-    cfg = scenario_config(base, case.scenario, controller, case.speed_mps)
-    full = getattr(scenarios, case.scenario)(speed_mps=case.speed_mps,
-                                             lat_accel=cfg.vehicle.max_lateral_accel_mps2)
-    if case.length_m is not None:
-        return cfg, section(full, 0.0, case.length_m)
-    if not case.turn_only:
-        return cfg, full
+    scenario = "uturn" if case.kind.startswith("uturn") else case.kind
+    scenario = "straight" if scenario == "push" else scenario
+    cfg = scenario_config(base, scenario, controller, case.speed_mps)
+    full = getattr(scenarios, scenario)(speed_mps=case.speed_mps,
+                                        lat_accel=cfg.vehicle.max_lateral_accel_mps2)
+    if case.kind == "straight":
+        return cfg, section(full, 0.0, 30.0)
+    if case.kind in ("offset", "push"):
+        return cfg, section(full, 0.0, 20.0)
     assert full.turn_start_s is not None
     turn_end = float(full.path.s[[k != "line" for k in full.path.kind]][-1])
-    if case.entry_offset:
+    if case.kind == "uturn-entry":
         return cfg, section(full, full.turn_start_s, turn_end + EXIT_LEG_M,
                             offset_m=ENTRY_OFFSET_M, heading_deg=ENTRY_HEADING_DEG)
     return cfg, section(full, full.turn_start_s - TURN_LEAD_M, turn_end + EXIT_LEG_M)
+
+
+def push_time_s(cfg: Config, speed: float) -> float:
+    """When the machine is PUSH_AT_M down the line: the operator's start, the ramp to speed
+    at vehicle.max_accel_mps2, then at speed."""
+    ramp_s = speed / cfg.vehicle.max_accel_mps2
+    return SilOptions().start_delay_s + ramp_s + (PUSH_AT_M - 0.5 * speed * ramp_s) / speed
 
 
 def options(seed: int, faults: Sequence[str] = ()) -> SilOptions:
@@ -169,8 +149,7 @@ def options(seed: int, faults: Sequence[str] = ()) -> SilOptions:
 def estimator_lateral_rms(result: SilResult) -> float | None:
     """RMS of (estimate - truth) across the path direction while following."""
     a = result.series
-    following = a["state"] == FOLLOWING
-    ok = following & np.isfinite(a["est_e"])
+    ok = (a["state"] == float(MachineState.FOLLOWING)) & np.isfinite(a["est_e"])
     if not ok.any():
         return None
     path_heading = a["heading"][ok] - a["heading_err"][ok]
@@ -181,36 +160,31 @@ def estimator_lateral_rms(result: SilResult) -> float | None:
 
 def with_overrides(cfg: Config, overrides: dict[str, dict[str, Any]]) -> Config:
     """``cfg`` with ``{"section": {"field": value}}`` replaced (tuning sweeps)."""
-    for section, values in overrides.items():
-        cfg = dataclasses.replace(
-            cfg, **{section: dataclasses.replace(getattr(cfg, section), **values)})
+    for name, values in overrides.items():
+        cfg = dataclasses.replace(cfg, **{name: dataclasses.replace(getattr(cfg, name),
+                                                                    **values)})
     return cfg
 
 
 def run_one(job: tuple[Case, str, int, dict[str, dict[str, Any]]]
             ) -> tuple[Case, str, int, dict[str, Any]]:
-    """One SIL run; returns the summary plus the tight settling and the estimator error."""
+    """One SIL run: its summary, with the seed and the estimator's lateral error."""
     case, controller, seed, overrides = job
-    base = with_overrides(load_config(DEFAULT_CONFIG), overrides)
-    cfg, scenario = build(case, controller, base)
-    result = run_sil(cfg, scenario, plant_for(case.plant), options(seed))
+    cfg, scenario = build(case, controller, with_overrides(load_config(DEFAULT_CONFIG),
+                                                           overrides))
+    faults = ([f"lateral-push@{push_time_s(cfg, case.speed_mps):.2f}+{PUSH_S:g}"]
+              if case.kind == "push" else [])
+    result = run_sil(cfg, scenario, plant_for(case.plant), options(seed, faults))
     summary = result.summary()
-    a = result.series
-    following = a["state"] == FOLLOWING
-    summary["settling_tight_s"] = settling_time(a, scenario, following,
-                                                heading_rad=TIGHT_HEADING_RAD,
-                                                xte_m=TIGHT_XTE_M)
-    summary["settling_xte_s"] = settling_time(a, scenario, following, heading_rad=math.inf,
-                                              xte_m=SETTLE_XTE_M)
-    summary["est_lateral_rms_m"] = estimator_lateral_rms(result)
     summary["seed"] = seed
+    summary["commanded_mps"] = cfg.control.speed_mps
+    summary["est_lateral_rms_m"] = estimator_lateral_rms(result)
     return case, controller, seed, summary
 
 
 def run_fault(job: tuple[str, float, int]) -> tuple[str, float, int, dict[str, Any]]:
     kind, speed, seed = job
-    base = load_config(DEFAULT_CONFIG)
-    cfg = scenario_config(base, "straight", "fsmc", speed)
+    cfg = scenario_config(load_config(DEFAULT_CONFIG), "straight", "fsmc", speed)
     scenario = scenarios.straight(speed_mps=speed, lat_accel=cfg.vehicle.max_lateral_accel_mps2)
     result = run_sil(cfg, scenario, PlantParams.g33(), options(seed, [f"{kind}@{FAULT_AT_S}"]))
     return kind, speed, seed, {"stopped_after_s": result.faults[0]["stopped_after_s"],
@@ -223,7 +197,7 @@ def _init_worker() -> None:
     configure_logging("warning")
 
 
-def run_parallel(fn: Any, jobs: list[Any], workers: int) -> Iterable[Any]:
+def run_parallel(fn: Callable[[Any], Any], jobs: list[Any], workers: int) -> Iterable[Any]:
     if workers <= 1:
         _init_worker()
         yield from map(fn, jobs)
@@ -232,56 +206,100 @@ def run_parallel(fn: Any, jobs: list[Any], workers: int) -> Iterable[Any]:
         yield from pool.imap_unordered(fn, jobs)
 
 
+# ---------------------------------------------------------------------- summaries
+
+
+def _vals(xs: Iterable[float | None]) -> list[float]:
+    return [x for x in xs if x is not None]
+
+
 def _mean(xs: Sequence[float | None]) -> float | None:
-    vals = [x for x in xs if x is not None]
-    return float(np.mean(vals)) if len(vals) == len(xs) and vals else None
+    """Mean over all runs; None when any run has no value (stopped, not recovered)."""
+    vals = _vals(xs)
+    return float(np.mean(vals)) if vals and len(vals) == len(xs) else None
 
 
 def _worst(xs: Sequence[float | None]) -> float | None:
-    """Largest value; None (never settled / stopped) is worse than any number."""
-    vals = [x for x in xs if x is not None]
-    return float(max(vals)) if len(vals) == len(xs) and vals else None
+    vals = _vals(xs)
+    return float(max(vals)) if vals and len(vals) == len(xs) else None
 
 
 def _fmt(x: float | None, digits: int = 2, scale: float = 1.0) -> str:
-    return "never" if x is None else f"{x * scale:.{digits}f}"
+    return "-" if x is None else f"{x * scale:.{digits}f}"
 
 
-def _settle(xs: Sequence[float | None]) -> str:
-    """Mean over the seeds that settled, and how many did."""
-    vals = [x for x in xs if x is not None]
-    if not vals:
-        return "never"
-    mean = f"{np.mean(vals):.2f}"
-    return mean if len(vals) == len(xs) else f"{mean} ({len(vals)}/{len(xs)})"
+def _order(x: float | None) -> float:
+    """Sort key: a missing value (not recovered, stopped) after every number."""
+    return math.inf if x is None else x
 
 
-TRACK_HEADER = ("controller", "done", "settle s", "worst", "tight s", "xte<5cm s", "xte rms cm",
-                "rms worst", "max cm", "p95 cm", "hdg rms deg", "chatter", "chat worst",
-                "est lat cm")
+def _ratio(a: float | None, b: float | None) -> str:
+    return "-" if a is None or not b else f"{a / b:.2f}"
 
 
-def tracking_row(controller: str, runs: Sequence[dict[str, Any]]) -> tuple[str, ...]:
-    col = {k: [r[k] for r in runs] for k in runs[0]}
-    return (controller, f"{sum(col['completed'])}/{len(runs)}",
-            _settle(col["settling_time_s"]), _fmt(_worst(col["settling_time_s"])),
-            _settle(col["settling_tight_s"]), _settle(col["settling_xte_s"]),
-            _fmt(_mean(col["xte_rms_m"]), 2, 100), _fmt(_worst(col["xte_rms_m"]), 2, 100),
-            _fmt(_worst(col["xte_max_m"]), 1, 100), _fmt(_mean(col["xte_p95_m"]), 2, 100),
-            _fmt(_mean(col["heading_rms_deg"])), _fmt(_mean(col["chattering"]), 3),
-            _fmt(_worst(col["chattering"]), 3), _fmt(_mean(col["est_lateral_rms_m"]), 2, 100))
+def _rec(runs: Sequence[dict[str, Any]], key: str, field: str) -> list[float | None]:
+    """``field`` of each run's recovery ``key``; None when it did not recover."""
+    out: list[float | None] = []
+    for r in runs:
+        rec = r[key]
+        out.append(rec[field] if rec is not None and rec["recovered"] else None)
+    return out
 
 
-TABLE3_HEADER = ("controller", "samples", "total deg", "mean deg", "variance deg2",
-                 "var worst")
+def _recovery_cells(runs: Sequence[dict[str, Any]], key: str) -> tuple[str, ...]:
+    times = _rec(runs, key, "time_s")
+    recovered = len(_vals(times))
+    raw = [r[key] or {} for r in runs]
+    return (f"{recovered}/{len(runs)}", _fmt(_mean(times)), _fmt(_worst(times)),
+            _fmt(_mean([x.get("peak_m") for x in raw]), 1, 100),
+            _fmt(_mean([x.get("overshoot_m") for x in raw]), 1, 100),
+            _fmt(_worst([x.get("overshoot_m") for x in raw]), 1, 100),
+            _fmt(_mean([x.get("iae_m_s") for x in raw]), 3))
 
 
-def table3_row(controller: str, runs: Sequence[dict[str, Any]]) -> tuple[str, ...] | None:
+def _col(runs: Sequence[dict[str, Any]], key: str) -> list[Any]:
+    return [r[key] for r in runs]
+
+
+def straight_row(ctrl: str, runs: Sequence[dict[str, Any]],
+                 ref: Sequence[dict[str, Any]]) -> tuple[str, ...]:
+    steady, ref_steady = _col(runs, "steady_xte_rms_m"), _col(ref, "steady_xte_rms_m")
+    chat, ref_chat = _col(runs, "chattering"), _col(ref, "chattering")
+    share = [None if v is None else v / c
+             for v, c in zip(_col(runs, "steady_speed_mps"), _col(runs, "commanded_mps"),
+                             strict=True)]
+    return (ctrl, f"{sum(_col(runs, 'completed'))}/{len(runs)}",
+            _fmt(_mean(steady), 2, 100), _fmt(_worst(steady), 2, 100),
+            _ratio(_mean(steady), _mean(ref_steady)),
+            _fmt(_mean(_col(runs, "steady_speed_mps")), 3), _fmt(_mean(share), 1, 100),
+            _fmt(_mean(chat), 3), _ratio(_mean(chat), _mean(ref_chat)),
+            _fmt(_mean(_col(runs, "time_saturated_s")), 2),
+            _fmt(_mean(_col(ref, "time_saturated_s")), 2),
+            _fmt(_mean(_col(runs, "est_lateral_rms_m")), 2, 100))
+
+
+STRAIGHT_HEADER = ("controller", "done", "steady xte cm", "worst", f"x {REFERENCE.upper()}",
+                   "speed m/s", "% cmd", "chatter", f"x {REFERENCE.upper()}", "sat s",
+                   f"{REFERENCE.upper()} sat s", "est lat cm")
+RECOVERY_HEADER = ("controller", "done", "recovered", "rec s", "worst", "peak cm", "over cm",
+                   "worst", "IAE m s", "mean speed m/s", "chatter", "sat s")
+
+
+def recovery_row(ctrl: str, runs: Sequence[dict[str, Any]], key: str) -> tuple[str, ...]:
+    return (ctrl, f"{sum(_col(runs, 'completed'))}/{len(runs)}", *_recovery_cells(runs, key),
+            _fmt(_mean(_col(runs, "mean_speed_mps")), 3),
+            _fmt(_mean(_col(runs, "chattering")), 3),
+            _fmt(_mean(_col(runs, "time_saturated_s")), 2))
+
+
+TABLE3_HEADER = ("controller", "samples", "mean deg", "variance deg2", "var worst")
+
+
+def table3_row(ctrl: str, runs: Sequence[dict[str, Any]]) -> tuple[str, ...] | None:
     devs = [r["turn_deviation"] for r in runs]
     if any(d is None for d in devs):
         return None
-    return (controller, f"{np.mean([d['samples'] for d in devs]):.0f}",
-            f"{np.mean([d['total_deg'] for d in devs]):.3f}",
+    return (ctrl, f"{np.mean([d['samples'] for d in devs]):.0f}",
             f"{np.mean([d['mean_deg'] for d in devs]):.4f}",
             f"{np.mean([d['variance_deg2'] for d in devs]):.4f}",
             f"{max(d['variance_deg2'] for d in devs):.4f}")
@@ -298,82 +316,124 @@ def print_table(title: str, header: Sequence[str], rows: Sequence[Sequence[str]]
                         for i, (c, w) in enumerate(zip(line, widths, strict=True))))
 
 
-def print_tracking(cases: Sequence[Case], controllers: Sequence[str],
-                   results: dict[tuple[str, str], list[dict[str, Any]]]) -> None:
+Results = dict[tuple[str, str], list[dict[str, Any]]]
+
+
+def print_cases(cases: Sequence[Case], controllers: Sequence[str], results: Results,
+                seeds: Sequence[int]) -> None:
     for case in cases:
-        rows = [tracking_row(c, results[(case.label, c)]) for c in controllers]
-        print_table(f"== {case.label}  [{len(results[(case.label, controllers[0])])} seeds]",
-                    TRACK_HEADER, rows)
-        t3 = [r for c in controllers if (r := table3_row(c, results[(case.label, c)]))]
-        if t3:
-            print_table("   paper Table 3 over the turn: deviation angle (heading error), "
-                        "mean over seeds", TABLE3_HEADER, t3)
+        runs = {c: [r for r in results[(case.label, c)] if r["seed"] in seeds]
+                for c in controllers}
+        title = f"== {case.label}, seeds {seeds[0]}-{seeds[-1]}"
+        if case.kind == "straight":
+            ref = runs.get(REFERENCE, runs[controllers[0]])
+            print_table(title + ": steady xte over the middle of the line",
+                        STRAIGHT_HEADER, [straight_row(c, runs[c], ref) for c in controllers])
+        elif case.kind == "uturn":
+            print_table(title + ": paper Table 3, deviation angle over the turn (ideal plant)",
+                        TABLE3_HEADER,
+                        [r for c in controllers if (r := table3_row(c, runs[c])) is not None])
+        else:
+            key = "push_recovery" if case.kind == "push" else "recovery"
+            what = {"offset": "offset start 0.3 m / 10 deg", "push": "lateral push mid-line",
+                    "uturn-entry": "U-turn entered 0.3 m / 10 deg off (ideal plant)"}
+            print_table(f"{title}: recovery from the {what[case.kind]}", RECOVERY_HEADER,
+                        [recovery_row(c, runs[c], key) for c in controllers])
 
 
-def print_targets(results: dict[tuple[str, str], list[dict[str, Any]]],
-                  cases: Sequence[Case]) -> None:
-    """The issue's closed-loop targets, met or not, from the runs above."""
-    print("\n== targets")
-    labels = {c.label for c in cases}
+def target_lines(results: Results, controllers: Sequence[str],
+                 seeds: Sequence[int]) -> list[tuple[bool, str]]:
+    """Issue 12's targets that these cases measure, met or not."""
+    def runs(kind: str, v: float, c: str) -> list[dict[str, Any]]:
+        return [r for r in results.get((Case(kind, v).label, c), []) if r["seed"] in seeds]
 
-    def mean_of(label: str, ctrl: str, key: str) -> float | None:
-        return _mean([r[key] for r in results[(label, ctrl)]])
+    lines: list[tuple[bool, str]] = []
+    speeds = [v for v in SPEEDS if runs("straight", v, controllers[0])]
+    for v in speeds:
+        done = {c: sum(_col(runs("offset", v, c), "completed")) for c in controllers}
+        n = len(runs("offset", v, controllers[0]))
+        lines.append((all(d == n for d in done.values()),
+                      f"offset start at {v:.1f} m/s: every controller completes "
+                      f"({', '.join(f'{c} {d}/{n}' for c, d in done.items())})"))
+    for v in speeds:
+        share = {c: _mean([None if s is None else s / cm for s, cm in zip(
+            _col(runs("straight", v, c), "steady_speed_mps"),
+            _col(runs("straight", v, c), "commanded_mps"), strict=True)])
+            for c in controllers}
+        slow = [c for c, s in share.items() if s is None or s < SPEED_SHARE]
+        lines.append((not slow, f"straight at {v:.1f} m/s: mean speed >= "
+                      f"{SPEED_SHARE:.0%} of commanded"
+                      + (f" (below: {', '.join(f'{c} {_fmt(share[c], 1, 100)} %' for c in slow)})"
+                         if slow else "")))
+    for v in speeds:
+        steady = {c: _col(runs("straight", v, c), "steady_xte_rms_m") for c in controllers}
+        f_mean, f_worst = _mean(steady["fsmc"]), _worst(steady["fsmc"])
+        best = min((c for c in controllers if c != "fsmc"),
+                   key=lambda c: _order(_mean(steady[c])))
+        lines.append((f_mean is not None and f_mean <= STEADY_MEAN_M,
+                      f"straight at {v:.1f} m/s: F-SMC steady xte mean {_fmt(f_mean, 2, 100)} cm "
+                      f"<= {STEADY_MEAN_M * 100:.1f} cm"))
+        lines.append((f_worst is not None and f_worst <= STEADY_WORST_M,
+                      f"straight at {v:.1f} m/s: F-SMC steady xte worst seed "
+                      f"{_fmt(f_worst, 2, 100)} cm <= {STEADY_WORST_M * 100:.1f} cm"))
+        b_mean = _mean(steady[best])
+        lines.append((f_mean is not None and b_mean is not None and f_mean <= b_mean,
+                      f"straight at {v:.1f} m/s: F-SMC steady xte {_fmt(f_mean, 2, 100)} cm no "
+                      f"worse than the best baseline ({best} {_fmt(b_mean, 2, 100)} cm)"))
+    for v in speeds:
+        for kind, key in (("offset", "recovery"), ("push", "push_recovery")):
+            times = {c: _mean(_rec(runs(kind, v, c), key, "time_s")) for c in controllers}
+            over = {c: _mean([(r[key] or {}).get("overshoot_m") for r in runs(kind, v, c)])
+                    for c in controllers}
+            fastest = min(controllers, key=lambda c: _order(times[c]))
+            least = min(controllers, key=lambda c: _order(over[c]))
+            lines.append((fastest == "fsmc", f"{kind} at {v:.1f} m/s: F-SMC recovers fastest "
+                          f"({_fmt(times['fsmc'])} s; fastest {fastest} {_fmt(times[fastest])} s)"))
+            lines.append((least == "fsmc", f"{kind} at {v:.1f} m/s: F-SMC least overshoot "
+                          f"({_fmt(over['fsmc'], 1, 100)} cm; least {least} "
+                          f"{_fmt(over[least], 1, 100)} cm)"))
+    for v in speeds:
+        f, p = runs("straight", v, "fsmc"), runs("straight", v, "pid")
+        fc, pc = _mean(_col(f, "chattering")), _mean(_col(p, "chattering"))
+        fs, ps = _mean(_col(f, "time_saturated_s")), _mean(_col(p, "time_saturated_s"))
+        lines.append((fc is not None and pc is not None and fc <= CHATTER_RATIO * pc,
+                      f"straight at {v:.1f} m/s: F-SMC chattering {_fmt(fc, 3)} <= "
+                      f"{CHATTER_RATIO} x PID {_fmt(pc, 3)} (x{_ratio(fc, pc)})"))
+        lines.append((fs is not None and ps is not None and fs <= ps,
+                      f"straight at {v:.1f} m/s: F-SMC time saturated {_fmt(fs)} s <= PID "
+                      f"{_fmt(ps)} s"))
+    return lines
 
-    for case in cases:
-        if case.scenario == "straight":
-            rms = [r["xte_rms_m"] for r in results[(case.label, "fsmc")]]
-            mean, worst = _mean(rms), _worst(rms)
-            for what, value in (("mean", mean), ("worst seed", worst)):
-                ok = value is not None and value <= XTE_TARGET_M
-                print(f"{'met' if ok else 'NOT met':8s} {case.label}: F-SMC xte RMS {what} "
-                      f"{_fmt(value, 2, 100)} cm <= {XTE_TARGET_M * 100:.1f} cm")
-    for case in cases:
-        if not case.scenario.startswith("uturn"):
-            continue
-        f = [r["settling_time_s"] for r in results[(case.label, "fsmc")]]
-        worst = _worst(f)
-        ok = worst is not None and worst <= PAPER_SETTLE_S
-        print(f"{'met' if ok else 'NOT met':8s} {case.label}: F-SMC settling worst seed "
-              f"{_fmt(worst)} s <= {PAPER_SETTLE_S} s")
-        for other in ("pid", "fuzzy"):
-            a, b = mean_of(case.label, "fsmc", "settling_time_s"), \
-                mean_of(case.label, other, "settling_time_s")
-            ok = a is not None and (b is None or a < b)
-            print(f"{'met' if ok else 'NOT met':8s} {case.label}: F-SMC settling mean "
-                  f"{_fmt(a)} s < {other.upper()} {_fmt(b)} s")
-    for label in sorted(labels):
-        a = mean_of(label, "fsmc", "chattering")
-        b = mean_of(label, "smc", "chattering")
-        ok = a is not None and b is not None and a < b
-        ratio = f" (x{a / b:.2f})" if a is not None and b else ""
-        print(f"{'met' if ok else 'NOT met':8s} {label}: F-SMC chattering {_fmt(a, 3)} < SMC "
-              f"{_fmt(b, 3)}{ratio}")
+
+def print_targets(results: Results, controllers: Sequence[str],
+                  seeds: Sequence[int]) -> None:
+    print(f"\n== issue 12 targets, seeds {seeds[0]}-{seeds[-1]}")
+    for ok, text in target_lines(results, controllers, seeds):
+        print(f"{'met' if ok else 'NOT met':8s} {text}")
 
 
-def print_safety(results: dict[tuple[str, float], list[dict[str, Any]]]) -> bool:
+def print_safety(results: dict[tuple[str, float], list[dict[str, Any]]]) -> None:
     rows = []
-    all_ok = True
     for (kind, speed), runs in sorted(results.items()):
         stops = [r["stopped_after_s"] for r in runs]
         limit = runs[0]["limit_s"]
         within = sum(1 for s in stops if s is not None and s <= limit)
-        all_ok &= within == len(runs)
-        reasons = sorted({r["stop_reason"] for r in runs})
         rows.append((kind, f"{speed:.1f}", f"{len(runs)}", _fmt(_mean(stops), 3),
                      _fmt(_worst(stops), 3), f"{limit:.2f}", f"{within}/{len(runs)}",
-                     "met" if within == len(runs) else "NOT met", ",".join(reasons)))
+                     "met" if within == len(runs) else "NOT met",
+                     ",".join(sorted({r["stop_reason"] for r in runs}))))
     print_table(f"== stop targets: fault at t = {FAULT_AT_S:.0f} s on the straight (G33), F-SMC; "
                 "stopped = true speed < 0.01 m/s",
                 ("fault", "m/s", "seeds", "stopped mean s", "worst s", "limit s", "within",
                  "target", "stop reason"), rows)
-    return all_ok
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", type=int, default=10, help="seeds per case (default 10)")
     ap.add_argument("--quick", action="store_true",
-                    help="3 cases, 2 seeds, 4 controllers: a minute, not the full table")
+                    help="1.5 m/s only, one train and one test seed: a check, not the table")
+    ap.add_argument("--paper", action="store_true",
+                    help="also the paper's U-turn (Table 3) and its disturbed entry, 0.5 m/s")
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--save", type=Path, metavar="JSONL",
                     help="append every run's summary to this file as it finishes")
@@ -382,25 +442,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--stops-only", action="store_true",
                     help="only the stop-target runs (gnss-dropout, feedback-loss, estop)")
     args = ap.parse_args(argv)
-    if args.seeds < 1:
-        ap.error("--seeds must be >= 1")
-    cases: Sequence[Case] = () if args.stops_only else QUICK_CASES if args.quick else CASES
-    controllers = ("fsmc", "smc", "pid", "fuzzy") if args.quick else tuple(CONTROLLERS)
-    seeds = range(1, (2 if args.quick else args.seeds) + 1)
-    speeds = (0.5,) if args.quick else (0.5, 1.0)
+    controllers = tuple(CONTROLLERS)
+    train, test = (TRAIN_SEEDS[:1], TEST_SEEDS[:1]) if args.quick else (TRAIN_SEEDS, TEST_SEEDS)
+    cases: list[Case] = [] if args.stops_only else [
+        c for c in TARGET_CASES if not args.quick or c.speed_mps == SPEEDS[-1]]
+    if args.paper:
+        cases += PAPER_CASES
     base = load_config(DEFAULT_CONFIG)
-    print(f"in-process SIL, daemon config {DEFAULT_CONFIG.name} (defaults), seeds "
-          f"{seeds.start}..{seeds.stop - 1}, RTK noise {RTK_SIGMA_M * 100:.1f} cm at "
-          f"{RTK_RATE_HZ:.0f} Hz, latency {RTK_LATENCY_S * 1000:.0f} ms, loop "
-          f"{base.loop.rate_hz:.0f} Hz")
-    print("settle = hil.sil.settling_time (2 deg / 5 cm from the turn start, holding to the end); "
-          "tight = 1 deg / 2 cm;\nxte<5cm = |xte| < 5 cm only; 'never' = the band does not hold "
-          "to the end (n/N: seeds that settled);\nchatter = TV(omega cmd)/s, rad/s^2; est lat = "
-          "estimator position error across the path (RMS)")
+    print(f"in-process SIL, daemon config {DEFAULT_CONFIG.name} (defaults), G33 plant (slip, "
+          f"drift), RTK noise {RTK_SIGMA_M * 100:.1f} cm at {RTK_RATE_HZ:.0f} Hz, latency "
+          f"{RTK_LATENCY_S * 1000:.0f} ms, loop {base.loop.rate_hz:.0f} Hz; truth metrics "
+          "(daemon.core.metrics)")
+    print(f"steady xte: RMS over the middle of the line; recovery: |xte| < "
+          f"{RECOVERY_BAND_M * 100:.0f} cm held {RECOVERY_DWELL_S:g} s ('-': not recovered in "
+          f"some seed); peak, overshoot and IAE over {RECOVERY_WINDOW_S:g} s;\nchatter = "
+          "TV(omega cmd)/s, rad/s^2; sat s = time the yaw rate sent was not the law's "
+          f"(limit, mixer, ramp); x {REFERENCE.upper()} = ratio to {REFERENCE.upper()} in "
+          "this run; est lat = estimator error across the path (RMS)")
 
-    records = _load(args.load) if args.load else _run(cases, controllers, seeds, speeds,
-                                                      args.workers, args.save)
-    tracking: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    records = _load(args.load) if args.load else _run(
+        cases, controllers, (*train, *test), args.stops_only, args.workers, args.save)
+    tracking: Results = {}
     safety: dict[tuple[str, float], list[dict[str, Any]]] = {}
     for rec in records:
         if rec["type"] == "tracking":
@@ -410,19 +472,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     for runs in tracking.values():
         runs.sort(key=lambda r: r["seed"])
     cases = [c for c in cases if all((c.label, k) in tracking for k in controllers)]
-    print_tracking(cases, controllers, tracking)
-    print_targets(tracking, cases)
+    for seeds, name in ((train, "train"), (test, "test")):
+        print(f"\n######## {name} seeds {seeds[0]}-{seeds[-1]}")
+        print_cases(cases, controllers, tracking, seeds)
+        if any(c in TARGET_CASES for c in cases):
+            print_targets(tracking, controllers, seeds)
     if safety:
         print_safety(safety)
     return 0
 
 
-def _run(cases: Sequence[Case], controllers: Sequence[str], seeds: range,
-         speeds: Sequence[float], workers: int, save: Path | None) -> list[dict[str, Any]]:
-    """The stop runs, then case by case (a cut-short --save file holds whole tables)."""
-    jobs: list[tuple[Case, str, int, dict[str, Any]]] = [
+def _run(cases: Sequence[Case], controllers: Sequence[str], seeds: Sequence[int],
+         stops_only: bool, workers: int, save: Path | None) -> list[dict[str, Any]]:
+    """The runs, case by case (a cut-short --save file holds whole tables)."""
+    jobs: list[tuple[Case, str, int, dict[str, dict[str, Any]]]] = [
         (case, c, seed, {}) for case in cases for c in controllers for seed in seeds]
-    fault_jobs = [(kind, v, seed) for kind in SAFETY_FAULTS for v in speeds for seed in seeds]
+    fault_jobs = ([(kind, v, seed) for kind in SAFETY_FAULTS for v in (0.5, 1.0)
+                   for seed in seeds] if stops_only else [])
     total = len(jobs) + len(fault_jobs)
     records: list[dict[str, Any]] = []
     out = save.open("a") if save is not None else None
