@@ -7,7 +7,7 @@ One step = ``PoseEstimator.predict`` (every tick) + ``correct_position`` and
 ideal differential-drive model driving the paper's U-turn (restarted when the
 path is finished); the model and the record construction are outside the timed
 region.  First it prints the closed-loop comparison of the controllers on the
-same ideal model (settling, tracking error, chatter).  Reference measured in
+same ideal model (recovery, tracking error, chatter).  Reference measured in
 the same run: one scikit-fuzzy inference of the FUZZY controller's rule base
 (what the lookup table replaces).
 
@@ -18,16 +18,18 @@ from __future__ import annotations
 
 import argparse
 import gc
-import itertools
 import math
 import statistics
 import time
 import warnings
 
+import numpy as np
+
 from daemon.config import Config, ControlConfig, GnssConfig, VehicleConfig
 from daemon.core.control import CONTROLLERS, VehicleState, effective_gauge_m, make_controller, mix
 from daemon.core.estimation import GnssPositionENU, PoseEstimator
 from daemon.core.guidance import PathTracker, PoseInput
+from daemon.core.metrics import chattering, recovery
 from daemon.core.modes import StateMachine
 from daemon.core.safety import SafetyInputs, SafetySupervisor
 from daemon.paths.model import ReferencePath
@@ -136,21 +138,17 @@ def closed_loop(name: str, cfg: Config, path: ReferencePath, start: tuple[float,
     return rows
 
 
-def settling_s(rows: list[Row], t0: float) -> float:
-    """Time after t0 from which |xte| < 5 cm and |heading error| < 2 deg hold to the end."""
-    last_bad = None
-    for t, xte, he, *_ in rows:
-        if t >= t0 and (abs(xte) >= 0.05 or abs(he) >= math.radians(2.0)):
-            last_bad = t
-    if last_bad is None:
-        return 0.0
-    return math.inf if last_bad >= rows[-1][0] else last_bad + DT - t0
+def recovery_s(rows: list[Row], t0: float) -> float:
+    """:func:`daemon.core.metrics.recovery` time from t0 (|xte| < 5 cm for 1 s); inf: none."""
+    a = np.array(rows)
+    rec = recovery(a[:, 0], a[:, 1], t0)
+    return math.inf if rec.time_s is None else rec.time_s
 
 
 def chatter(rows: list[Row], t0: float) -> float:
-    """Total variation of omega per second from t0 to the end."""
-    tail = [r[4] for r in rows if r[0] >= t0]
-    return sum(abs(b - a) for a, b in itertools.pairwise(tail)) / (len(tail) * DT)
+    """:func:`daemon.core.metrics.chattering` from t0 to the end."""
+    a = np.array([r for r in rows if r[0] >= t0])
+    return chattering(a[:, 0], a[:, 4])
 
 
 def print_comparison(cfg: Config) -> None:
@@ -158,9 +156,9 @@ def print_comparison(cfg: Config) -> None:
     s_turn = uturn.turn_start_s or 0.0
     line = scenarios.offset(cfg.control.speed_mps)
     print("closed loop on the ideal differential-drive model (true pose), paper Table 2 vehicle;")
-    print("settling = |xte| < 5 cm and |heading err| < 2 deg from then on; chatter = TV(omega)/s")
-    header = (f"{'controller':<12} {'offset settle s':>15} {'turn-entry settle s':>19} "
-              f"{'U-turn settle s':>15} {'U-turn max|xte| m':>17} {'chatter rad/s2':>14}")
+    print("recovery = daemon.core.metrics.recovery (|xte| < 5 cm held 1 s); chatter = TV(omega)/s")
+    header = (f"{'controller':<12} {'offset rec s':>12} {'turn-entry rec s':>16} "
+              f"{'U-turn rec s':>12} {'U-turn max|xte| m':>17} {'chatter rad/s2':>14}")
     print(header)
     print("-" * len(header))
     for name in CONTROLLERS:
@@ -169,8 +167,8 @@ def print_comparison(cfg: Config) -> None:
         full = closed_loop(name, cfg, uturn.path, (uturn.start_e, uturn.start_n,
                                                    uturn.start_heading), 200.0)
         t_turn = next(r[0] for r in full if r[3] >= s_turn)
-        print(f"{name:<12} {settling_s(straight, 0.0):15.2f} {settling_s(entry, 0.0):19.2f} "
-              f"{settling_s(full, t_turn):15.2f} {max(abs(r[1]) for r in full):17.3f} "
+        print(f"{name:<12} {recovery_s(straight, 0.0):12.2f} {recovery_s(entry, 0.0):16.2f} "
+              f"{recovery_s(full, t_turn):12.2f} {max(abs(r[1]) for r in full):17.3f} "
               f"{chatter(full, t_turn):14.3f}")
     print()
 
@@ -178,7 +176,6 @@ def print_comparison(cfg: Config) -> None:
 def skfuzzy_reference_ms(repeats: int = 20) -> float:
     """Median time of one scikit-fuzzy inference of the FUZZY rule base."""
     warnings.filterwarnings("ignore", category=DeprecationWarning)
-    import numpy as np
     import skfuzzy
     from skfuzzy import control as ctrl
 

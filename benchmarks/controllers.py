@@ -19,7 +19,8 @@ Cases, each at 0.5, 1.0 and 1.5 m/s:
   1 s) when the machine is 10 m down the line: recovery from the push.
 
 ``--paper`` adds the paper's U-turn at 0.5 m/s on its ideal machine (Table 3's
-deviation-angle statistic over the turn) and the turn entered 0.3 m / 10 deg off.
+deviation-angle statistic over the turn, 2 m before the turn to 5 m after it) and the
+turn entered 0.3 m / 10 deg off (``--paper --speeds ''``: only these).
 ``--stops-only`` runs the stop targets instead: gnss-dropout, feedback-loss and estop at
 t = 12 s on the straight (F-SMC), at 0.5 and 1.0 m/s; ``stopped_after_s`` is from the
 fault to true speed < 0.01 m/s, the limit ``safety.stop_within_s``.
@@ -166,6 +167,20 @@ def with_overrides(cfg: Config, overrides: dict[str, dict[str, Any]]) -> Config:
     return cfg
 
 
+def parse_overrides(texts: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``["control.k=2.0", ...]`` -> ``{"control": {"k": 2.0}}``; ValueError naming a bad one."""
+    base = load_config(DEFAULT_CONFIG)
+    out: dict[str, dict[str, Any]] = {}
+    for text in texts:
+        key, eq, value = text.partition("=")
+        name, dot, field = key.partition(".")
+        current = getattr(getattr(base, name, None), field, None) if dot else None
+        if not eq or current is None:
+            raise ValueError(f"--set {text!r}: expected SECTION.KEY=VALUE of the config")
+        out.setdefault(name, {})[field] = type(current)(value)
+    return out
+
+
 def run_one(job: tuple[Case, str, int, dict[str, dict[str, Any]]]
             ) -> tuple[Case, str, int, dict[str, Any]]:
     """One SIL run: its summary, with the seed and the estimator's lateral error."""
@@ -278,9 +293,12 @@ def straight_row(ctrl: str, runs: Sequence[dict[str, Any]],
             _fmt(_mean(_col(runs, "est_lateral_rms_m")), 2, 100))
 
 
-STRAIGHT_HEADER = ("controller", "done", "steady xte cm", "worst", f"x {REFERENCE.upper()}",
-                   "speed m/s", "% cmd", "chatter", f"x {REFERENCE.upper()}", "sat s",
-                   f"{REFERENCE.upper()} sat s", "est lat cm")
+def straight_header(ref: str) -> tuple[str, ...]:
+    return ("controller", "done", "steady xte cm", "worst", f"x {ref.upper()}", "speed m/s",
+            "% cmd", "chatter", f"x {ref.upper()}", "sat s", f"{ref.upper()} sat s",
+            "est lat cm")
+
+
 RECOVERY_HEADER = ("controller", "done", "recovered", "rec s", "worst", "peak cm", "over cm",
                    "worst", "IAE m s", "mean speed m/s", "chatter", "sat s")
 
@@ -326,9 +344,10 @@ def print_cases(cases: Sequence[Case], controllers: Sequence[str], results: Resu
                 for c in controllers}
         title = f"== {case.label}, seeds {seeds[0]}-{seeds[-1]}"
         if case.kind == "straight":
-            ref = runs.get(REFERENCE, runs[controllers[0]])
+            ref = REFERENCE if REFERENCE in controllers else controllers[0]
             print_table(title + ": steady xte over the middle of the line",
-                        STRAIGHT_HEADER, [straight_row(c, runs[c], ref) for c in controllers])
+                        straight_header(ref),
+                        [straight_row(c, runs[c], runs[ref]) for c in controllers])
         elif case.kind == "uturn":
             print_table(title + ": paper Table 3, deviation angle over the turn (ideal plant)",
                         TABLE3_HEADER,
@@ -441,16 +460,33 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="print the tables from a --save file instead of running")
     ap.add_argument("--stops-only", action="store_true",
                     help="only the stop-target runs (gnss-dropout, feedback-loss, estop)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="a config value for every run (a comparison, e.g. "
+                         "control.schedule_speed_mps=3.0); repeatable")
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS),
+                    help="comma-separated subset (default: all six)")
+    ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS),
+                    help="comma-separated subset of 0.5,1,1.5")
     args = ap.parse_args(argv)
-    controllers = tuple(CONTROLLERS)
+    controllers = tuple(c for c in args.controllers.split(",") if c)
+    if unknown := set(controllers) - set(CONTROLLERS):
+        ap.error(f"--controllers: unknown {', '.join(sorted(unknown))}")
+    try:
+        overrides = parse_overrides(args.set)
+        speeds = {float(v) for v in args.speeds.split(",") if v}
+    except ValueError as exc:
+        ap.error(str(exc))
+    if args.quick:
+        speeds &= {SPEEDS[-1]}
     train, test = (TRAIN_SEEDS[:1], TEST_SEEDS[:1]) if args.quick else (TRAIN_SEEDS, TEST_SEEDS)
     cases: list[Case] = [] if args.stops_only else [
-        c for c in TARGET_CASES if not args.quick or c.speed_mps == SPEEDS[-1]]
+        c for c in TARGET_CASES if c.speed_mps in speeds]
     if args.paper:
         cases += PAPER_CASES
     base = load_config(DEFAULT_CONFIG)
     print(f"in-process SIL, daemon config {DEFAULT_CONFIG.name} (defaults), G33 plant (slip, "
-          f"drift), RTK noise {RTK_SIGMA_M * 100:.1f} cm at {RTK_RATE_HZ:.0f} Hz, latency "
+          f"drift; 'ideal plant': the paper's), RTK noise {RTK_SIGMA_M * 100:.1f} cm at "
+          f"{RTK_RATE_HZ:.0f} Hz, latency "
           f"{RTK_LATENCY_S * 1000:.0f} ms, loop {base.loop.rate_hz:.0f} Hz; truth metrics "
           "(daemon.core.metrics)")
     print(f"steady xte: RMS over the middle of the line; recovery: |xte| < "
@@ -459,9 +495,12 @@ def main(argv: Sequence[str] | None = None) -> int:
           "TV(omega cmd)/s, rad/s^2; sat s = time the yaw rate sent was not the law's "
           f"(limit, mixer, ramp); x {REFERENCE.upper()} = ratio to {REFERENCE.upper()} in "
           "this run; est lat = estimator error across the path (RMS)")
+    if overrides:
+        print(f"config overrides: {args.set}")
 
     records = _load(args.load) if args.load else _run(
-        cases, controllers, (*train, *test), args.stops_only, args.workers, args.save)
+        cases, controllers, (*train, *test), args.stops_only, args.workers, args.save,
+        overrides)
     tracking: Results = {}
     safety: dict[tuple[str, float], list[dict[str, Any]]] = {}
     for rec in records:
@@ -472,10 +511,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for runs in tracking.values():
         runs.sort(key=lambda r: r["seed"])
     cases = [c for c in cases if all((c.label, k) in tracking for k in controllers)]
-    for seeds, name in ((train, "train"), (test, "test")):
+    for seeds, name in ((train, "train"), (test, "test")) if cases else ():
         print(f"\n######## {name} seeds {seeds[0]}-{seeds[-1]}")
         print_cases(cases, controllers, tracking, seeds)
-        if any(c in TARGET_CASES for c in cases):
+        if any(c in TARGET_CASES for c in cases) and set(controllers) == set(CONTROLLERS):
             print_targets(tracking, controllers, seeds)
     if safety:
         print_safety(safety)
@@ -483,10 +522,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(cases: Sequence[Case], controllers: Sequence[str], seeds: Sequence[int],
-         stops_only: bool, workers: int, save: Path | None) -> list[dict[str, Any]]:
+         stops_only: bool, workers: int, save: Path | None,
+         overrides: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """The runs, case by case (a cut-short --save file holds whole tables)."""
     jobs: list[tuple[Case, str, int, dict[str, dict[str, Any]]]] = [
-        (case, c, seed, {}) for case in cases for c in controllers for seed in seeds]
+        (case, c, seed, overrides) for case in cases for c in controllers for seed in seeds]
     fault_jobs = ([(kind, v, seed) for kind in SAFETY_FAULTS for v in (0.5, 1.0)
                    for seed in seeds] if stops_only else [])
     total = len(jobs) + len(fault_jobs)
