@@ -28,6 +28,7 @@ from daemon.core.control import (
     ControlOutput,
     VehicleState,
     effective_gauge_m,
+    limit_lateral_accel,
     make_controller,
     mix,
 )
@@ -443,7 +444,7 @@ class GuidanceCore:
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
                  dt: float) -> TrackCommand:
-        last = self.tick.command if self.tick.command is not None else STOPPED
+        last = self.tracks.last  # what went out after the ramp, not what was asked for
         self.tick.control = None
         if verdict.action is SafetyAction.ESTOP or self.sm.state is S.ESTOP:
             return ESTOPPED
@@ -457,7 +458,9 @@ class GuidanceCore:
         out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate), dt)
         self.tick.control = out
         v, w = creep_limit(out.v, out.omega, verdict.speed_limit_mps)
-        speeds = mix(ControlOutput(v, w), self.gauge_m, self.cfg.vehicle.max_track_speed_mps)
+        vehicle = self.cfg.vehicle
+        speeds = mix(limit_lateral_accel(ControlOutput(v, w), vehicle.max_lateral_accel_mps2),
+                     self.gauge_m, vehicle.max_track_speed_mps)
         return TrackCommand(speeds.left_mps, speeds.right_mps, DriveMode.DRIVE)
 
     # ------------------------------------------------------------------ output
