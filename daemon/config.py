@@ -58,6 +58,11 @@ class VehicleConfig:
     min_turn_radius_m: float = setting(2.0, "smallest turning radius the path may ask for",
                                        lo=0.0, hi=100.0)
     max_lateral_accel_mps2: float = setting(0.3, "curve speed limit v^2*kappa", lo=0.01, hi=5.0)
+    deck_width_m: float = setting(1.2, "cutting width of the deck (coverage planning)",
+                                  lo=0.1, hi=20.0)
+    pivot_turns: bool = setting(False, "coverage plans may turn on the spot (ground damage, "
+                                "time)")
+    reverse_turns: bool = setting(False, "coverage plans may reverse (fish-tail turns)")
 
     @property
     def half_width_m(self) -> float:

@@ -6,18 +6,16 @@ line (text formats) or feature (GeoJSON) at fault.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import pymap3d
 import shapely
 from PIL import Image, UnidentifiedImageError
 from shapely.geometry.base import BaseGeometry
 
+from daemon.planning.fields import Field, load_field, parse_field
 from daemon.planning.grid import MapError, OccupancyGrid
 from daemon.refpath import GeoOrigin
 
@@ -167,157 +165,23 @@ class FieldMap:
     vias: tuple[tuple[float, float], ...]
 
 
-def _point(value: Any, where: str) -> tuple[float, float]:
-    if (not isinstance(value, list) or len(value) not in (2, 3)
-            or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in value)
-            or not all(math.isfinite(c) for c in value)):
-        raise MapError(f"{where}: expected a coordinate [x, y], got {str(value)[:60]}")
-    return float(value[0]), float(value[1])
-
-
 def parse_geojson_field(text: str, source: str, resolution_m: float | None = None) -> FieldMap:
-    """A FeatureCollection with one ``role: boundary`` polygon and ``role: obstacle`` features.
+    """A GeoJSON field (:mod:`daemon.planning.fields`) rasterised: boundary, keep-outs, trees.
 
-    Top-level ``properties`` (a foreign member): ``frame`` ("local": coordinates are
-    east/north metres from ``origin``; "wgs84", the RFC 7946 default: lon/lat degrees),
-    ``origin`` {lat_deg, lon_deg, alt_m}, ``resolution_m``, ``start``, ``goal``, ``vias``.
-    Obstacles may be polygons, or points/lines with ``properties.radius_m`` (buffered).
+    ``resolution_m``: the cell size; default the file's ``properties.resolution_m``, else
+    0.25 m.  Trees and rows are buffered by their radius, keep-outs taken as drawn.
     """
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise MapError(f"{source}:{exc.lineno}: invalid JSON: {exc.msg}") from exc
-    if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
-        raise MapError(f"{source}: top level must be a GeoJSON FeatureCollection")
-    props = doc.get("properties") or {}
-    if not isinstance(props, dict):
-        raise MapError(f"{source}: properties: expected an object")
-    frame = props.get("frame", "wgs84")
-    if frame not in ("local", "wgs84"):
-        raise MapError(f"{source}: properties.frame: {frame!r} is not 'local' or 'wgs84'")
-    origin = _origin(props.get("origin"), f"{source}: properties.origin")
-    if frame == "wgs84" and origin is None:
-        raise MapError(f"{source}: properties.origin: required for wgs84 coordinates")
-    if resolution_m is None:
-        resolution_m = props.get("resolution_m", 0.25)
-        if (not isinstance(resolution_m, int | float) or isinstance(resolution_m, bool)
-                or not math.isfinite(resolution_m) or not 0.01 <= resolution_m <= 10):
-            raise MapError(f"{source}: properties.resolution_m: expected 0.01..10 m")
-
-    def to_local(coord: tuple[float, float]) -> tuple[float, float]:
-        if frame == "local":
-            return coord
-        assert origin is not None
-        e, n, _ = pymap3d.geodetic2enu(coord[1], coord[0], origin.alt_m, origin.lat_deg,
-                                       origin.lon_deg, origin.alt_m)
-        return float(e), float(n)
-
-    features = doc.get("features")
-    if not isinstance(features, list):
-        raise MapError(f"{source}: features: expected a list")
-    boundary: shapely.Polygon | None = None
-    obstacles: list[BaseGeometry] = []
-    for k, feat in enumerate(features):
-        where = f"{source}: feature {k}"
-        if not isinstance(feat, dict) or feat.get("type") != "Feature":
-            raise MapError(f"{where}: expected a GeoJSON Feature")
-        if feat.get("id") is not None:
-            where += f" (id {feat['id']!r})"
-        fprops = feat.get("properties") or {}
-        if not isinstance(fprops, dict):
-            raise MapError(f"{where}: properties: expected an object")
-        geom = _geometry(feat.get("geometry"), to_local, where)
-        role = fprops.get("role")
-        if role == "boundary":
-            if boundary is not None:
-                raise MapError(f"{where}: a second boundary (only one allowed)")
-            if not isinstance(geom, shapely.Polygon):
-                raise MapError(f"{where}: boundary must be a Polygon, got {geom.geom_type}")
-            boundary = geom
-        elif role == "obstacle":
-            radius = fprops.get("radius_m", 0.0)
-            if (not isinstance(radius, int | float) or isinstance(radius, bool)
-                    or not math.isfinite(radius) or radius < 0 or radius > 1000):
-                raise MapError(f"{where}: radius_m: expected a number 0..1000")
-            if geom.geom_type in ("Point", "MultiPoint", "LineString", "MultiLineString"):
-                if radius <= 0:
-                    raise MapError(f"{where}: a {geom.geom_type} obstacle needs radius_m > 0")
-                geom = geom.buffer(radius)
-            elif radius > 0:
-                geom = geom.buffer(radius)
-            obstacles.append(geom)
-        else:
-            raise MapError(f"{where}: properties.role must be 'boundary' or 'obstacle', "
-                           f"got {role!r}")
-    if boundary is None:
-        raise MapError(f"{source}: no feature with role 'boundary'")
-    grid = _rasterise(boundary, obstacles, float(resolution_m), origin, source)
-    start = to_local(_point(props["start"], f"{source}: properties.start")) \
-        if "start" in props else None
-    goal = to_local(_point(props["goal"], f"{source}: properties.goal")) \
-        if "goal" in props else None
-    vias_raw = props.get("vias", [])
-    if not isinstance(vias_raw, list):
-        raise MapError(f"{source}: properties.vias: expected a list of [x, y]")
-    vias = tuple(to_local(_point(v, f"{source}: properties.vias[{i}]"))
-                 for i, v in enumerate(vias_raw))
-    return FieldMap(grid, start, goal, vias)
+    return field_map(parse_field(text, source), resolution_m)
 
 
-def _origin(value: Any, where: str) -> GeoOrigin | None:
-    if value is None:
-        return None
-    if not isinstance(value, dict):
-        raise MapError(f"{where}: expected {{lat_deg, lon_deg, alt_m}}")
-    nums = {}
-    for key, lo, hi in (("lat_deg", -90, 90), ("lon_deg", -180, 180), ("alt_m", -500, 9000)):
-        v = value.get(key, 0.0 if key == "alt_m" else None)
-        if (not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v)
-                or not lo <= v <= hi):
-            raise MapError(f"{where}.{key}: expected a number in [{lo}, {hi}], got {v!r}")
-        nums[key] = float(v)
-    return GeoOrigin(**nums)
+def field_map(field: Field, resolution_m: float | None = None) -> FieldMap:
+    res = resolution_m if resolution_m is not None else (field.resolution_m or 0.25)
+    grid = rasterise(field.boundary, [o.area for o in field.obstacles], float(res),
+                      field.origin, field.source)
+    return FieldMap(grid, field.start, field.goal, field.vias)
 
 
-def _geometry(value: Any, to_local: Any, where: str) -> BaseGeometry:
-    if not isinstance(value, dict):
-        raise MapError(f"{where}: geometry: expected an object")
-    gtype, coords = value.get("type"), value.get("coordinates")
-
-    def ring(r: Any, name: str) -> list[tuple[float, float]]:
-        if not isinstance(r, list) or len(r) < 4:
-            raise MapError(f"{where}: {name}: a linear ring needs at least 4 positions")
-        return [to_local(_point(c, f"{where}: {name}")) for c in r]
-
-    def polygon(c: Any, name: str) -> shapely.Polygon:
-        if not isinstance(c, list) or not c:
-            raise MapError(f"{where}: {name}: expected a list of rings")
-        return shapely.Polygon(ring(c[0], name), [ring(h, f"{name} hole") for h in c[1:]])
-
-    geom: BaseGeometry
-    try:
-        if gtype == "Polygon":
-            geom = polygon(coords, "Polygon")
-        elif gtype == "MultiPolygon" and isinstance(coords, list):
-            geom = shapely.MultiPolygon([polygon(c, f"MultiPolygon[{i}]")
-                                         for i, c in enumerate(coords)])
-        elif gtype == "Point":
-            geom = shapely.Point(to_local(_point(coords, f"{where}: Point")))
-        elif gtype in ("LineString", "MultiPoint") and isinstance(coords, list):
-            pts = [to_local(_point(c, f"{where}: {gtype}")) for c in coords]
-            if not pts or (gtype == "LineString" and len(pts) < 2):
-                raise MapError(f"{where}: {gtype}: too few positions")
-            geom = shapely.LineString(pts) if gtype == "LineString" else shapely.MultiPoint(pts)
-        else:
-            raise MapError(f"{where}: geometry type {gtype!r} is not supported")
-    except shapely.errors.ShapelyError as exc:
-        raise MapError(f"{where}: invalid geometry: {exc}") from exc
-    if not geom.is_valid:
-        raise MapError(f"{where}: invalid geometry: {shapely.is_valid_reason(geom)}")
-    return geom
-
-
-def _rasterise(boundary: shapely.Polygon, obstacles: list[BaseGeometry], res: float,
+def rasterise(boundary: shapely.Polygon, obstacles: list[BaseGeometry], res: float,
                origin: GeoOrigin | None, source: str) -> OccupancyGrid:
     """Free = cell centre inside the boundary and cell square touching no obstacle."""
     minx, miny, maxx, maxy = boundary.bounds
@@ -342,14 +206,7 @@ def _rasterise(boundary: shapely.Polygon, obstacles: list[BaseGeometry], res: fl
 
 
 def load_geojson_field(path: str | Path, resolution_m: float | None = None) -> FieldMap:
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MapError(f"{p}: cannot read file: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise MapError(f"{p}: not UTF-8 text") from exc
-    return parse_geojson_field(text, str(p), resolution_m)
+    return field_map(load_field(path), resolution_m)
 
 
 def load_map(path: str | Path, resolution_m: float | None = None,

@@ -1,0 +1,153 @@
+"""Headland rings: passes of the deck along the boundary and around keep-outs larger than it.
+
+Ring k's centre line lies ``first + k * spacing`` inside the boundary (and outside every
+ringed keep-out's buffer), where ``first`` puts the deck's outer edge on the boundary (or
+as close as the tracks allow).  A ring must be drivable with the turning radius R:
+
+- convex bends are rounded by R: the morphological opening (erode by R, grow by R);
+- concave bends sharper than R (a notch in the boundary, the corner of a keep-out, a keep-out
+  smaller than the turning circle) are found as what the closing by R adds, and each such
+  place is cut out of the ring's region with a disc of radius >= R around it, so the ring
+  bulges around the notch instead of cutting into it; the opening then rounds the disc's
+  junctions.
+
+Both steps only ever remove area, so a ring never leaves the region it was offset from.  The
+ring loops are the boundaries of the result; exteriors run anticlockwise, holes clockwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from daemon.planning.coverage.region import FieldModel
+
+QUAD_SEGS = 16  # arcs of the offsets: 16 chords per quarter circle
+MIN_LOOP_M = 1.0  # shorter loops are dropped
+EDGE_TOLERANCE_M = 0.002  # ring 0 lies this much further in than the exact offset
+
+
+def smooth_region(region: BaseGeometry, radius: float) -> BaseGeometry:
+    """The largest-ish part of ``region`` whose boundary bends with radius >= ``radius``."""
+    if region.is_empty or radius <= 0:
+        return region
+    closed = region.buffer(radius, quad_segs=QUAD_SEGS).buffer(-radius, quad_segs=QUAD_SEGS)
+    added = closed.difference(region)
+    discs = []
+    for part in getattr(added, "geoms", [added]):
+        if part.area < 1e-4:
+            continue
+        circle = shapely.minimum_bounding_circle(part)
+        centre = circle.centroid
+        r = max(radius, float(shapely.minimum_bounding_radius(part))) + 0.01
+        discs.append(centre.buffer(r, quad_segs=QUAD_SEGS))
+    if discs:
+        region = region.difference(shapely.union_all(discs))
+    return region.buffer(-radius, quad_segs=QUAD_SEGS).buffer(radius, quad_segs=QUAD_SEGS)
+
+
+def loops(region: BaseGeometry) -> list[np.ndarray]:
+    """Closed boundary rings of ``region`` as (n, 2) arrays (first point repeated last)."""
+    out = []
+    for poly in getattr(region, "geoms", [region]):
+        if poly.is_empty or poly.geom_type != "Polygon":
+            continue
+        poly = shapely.geometry.polygon.orient(poly, sign=1.0)
+        for ring in (poly.exterior, *poly.interiors):
+            if ring.length < MIN_LOOP_M:
+                continue
+            line = shapely.LineString(ring.coords).simplify(0.002)
+            out.append(np.asarray(line.coords))
+    return out
+
+
+@dataclass(frozen=True)
+class Ring:
+    """Ring k's loops, and the region inside its outer loops and outside its hole loops."""
+
+    k: int
+    loops: tuple[np.ndarray, ...]
+    inside: BaseGeometry
+
+
+def _hole_loop(hole: shapely.Polygon, radius: float) -> list[np.ndarray]:
+    """The smoothed loop around a hole: the hole grown where its corners are sharper than R."""
+    frame = shapely.box(*hole.buffer(4.0 * radius + 1.0).bounds)
+    smoothed = smooth_region(frame.difference(hole), radius)
+    out = []
+    for poly in getattr(smoothed, "geoms", [smoothed]):
+        if poly.geom_type != "Polygon":
+            continue
+        for ring in poly.interiors:
+            if shapely.Polygon(ring).intersects(hole):
+                out.append(shapely.Polygon(ring))
+    return [p for p in out if p.length >= MIN_LOOP_M]
+
+
+def rings(model: FieldModel, passes: int) -> list[Ring]:
+    """The headland rings k = 0 .. passes-1.
+
+    Ring k's exact offset is smoothed loop by loop: each outer loop on its own (so that a
+    narrow straight passage, between a keep-out and the boundary say, is kept when the ring
+    goes straight through it), each hole loop on its own.
+    """
+    m = model.machine
+    base = model.boundary
+    ringed = model.zones_of("ringed")
+    if ringed:
+        base = base.difference(shapely.union_all(ringed))
+    first = max(m.reach_m, 0.5 * m.width_m) + EDGE_TOLERANCE_M
+    others = model.zones_of("small", "wall", "row")
+    clearance = shapely.union_all(others).buffer(m.reach_m + EDGE_TOLERANCE_M) if others \
+        else None
+    out = []
+    for k in range(passes):
+        eroded = base.buffer(-(first + k * m.spacing_m), quad_segs=QUAD_SEGS)
+        if clearance is not None:
+            # an unringed obstacle (tree, pole, row end) near the ring: the ring bulges
+            # around it, to at most 2R deep, and is never led around it or into an alley
+            band = eroded.difference(eroded.buffer(-2.0 * m.radius_m, quad_segs=QUAD_SEGS))
+            eroded = eroded.difference(clearance.intersection(band))
+        outers: list[BaseGeometry] = []
+        holes: list[shapely.Polygon] = []
+        for poly in getattr(eroded, "geoms", [eroded]):
+            if poly.is_empty or poly.geom_type != "Polygon":
+                continue
+            outers.append(smooth_region(shapely.Polygon(poly.exterior), m.radius_m))
+            for interior in poly.interiors:
+                holes += _hole_loop(shapely.Polygon(interior), m.radius_m)
+        outer = shapely.union_all(outers) if outers else shapely.Polygon()
+        inside = outer.difference(shapely.union_all(holes)) if holes else outer
+        found = loops(outer) + [_oriented(h) for h in holes]
+        if found:
+            out.append(Ring(k, tuple(found), inside))
+    return out
+
+
+def _oriented(hole: shapely.Polygon) -> np.ndarray:
+    """A hole's loop clockwise (the hole on the right)."""
+    ring = shapely.geometry.polygon.orient(hole, sign=-1.0).exterior
+    return np.asarray(shapely.LineString(ring.coords).simplify(0.002).coords)
+
+
+def remainder(model: FieldModel, ring_list: list[Ring]) -> BaseGeometry:
+    """What the rings leave to the lanes: the region inside ring 0 minus the rings' decks,
+    narrowed by the overlap so that lanes overlap them by that much."""
+    m = model.machine
+    base = model.boundary
+    ringed = model.zones_of("ringed")
+    if ringed:
+        base = base.difference(shapely.union_all(ringed))
+    if not ring_list:
+        return base
+    half = 0.5 * m.width_m - m.overlap_m
+    bands = shapely.union_all([shapely.LineString(c).buffer(half, quad_segs=QUAD_SEGS)
+                               for r in ring_list for c in r.loops])
+    rest = base.intersection(ring_list[0].inside).difference(bands)
+    # pieces where no deck-wide disc fits (slivers between rings at corners) are left
+    keep = [p for p in getattr(rest, "geoms", [rest])
+            if p.area >= m.width_m ** 2 and not p.buffer(-(0.5 * m.width_m - 0.01)).is_empty]
+    return shapely.union_all(keep) if keep else shapely.Polygon()

@@ -1,0 +1,209 @@
+"""Links between mown pieces: turns, detours and transits that stay where the machine fits.
+
+Every candidate is sampled and checked point by point against the field's drivable region
+(:meth:`FieldModel.inside`: the footprint in the field and out of every keep-out buffer);
+only a candidate that passes is used.  This is the check whose absence lets turns leave the
+headland or the field (Fields2Cover #122, AgOpenGPS #808) and routes cross obstacles
+(Fields2Cover #194, #211).
+
+- :meth:`Linker.turn`, lane to lane: the Dubins words (U-turns, and the omega where lanes
+  are closer than 2R), the fish-tail when reversing is allowed, the pivot turn when turning
+  on the spot is allowed; the allowed one of least time that fits.
+- :meth:`Linker.detour`, past a small obstacle within a lane or ring: an S-curve bump aside
+  and back with the deck on, else a forward Dubins link.
+- :meth:`Linker.transit`, anywhere to anywhere (between cells, to the first lane, back to the
+  end): a Dubins link if one fits, else IA* (:func:`daemon.planning.plan`) on the field's
+  grid with the buffers grown by the footprint, joined to the poses at both ends by Dubins
+  connectors that fit (or by pivots, where allowed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.planning.coverage.motion import (
+    Motion,
+    Pose,
+    Run,
+    Turn,
+    bump,
+    cost_s,
+    dubins,
+    fishtail,
+    pivot_link,
+    sample,
+)
+from daemon.planning.coverage.region import FieldModel
+from daemon.planning.grid import OccupancyGrid
+from daemon.planning.planner import PlanError, PlanOptions, plan
+
+FREE_SEARCH_M = 1.0
+CONNECT_AT = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0)  # x R: where a Dubins connector meets IA*'s path
+
+
+@dataclass(frozen=True)
+class Speeds:
+    mow: float  # m/s on mown lanes and headland passes
+    turn: float  # forward turns and detours
+    reverse: float
+    transit: float
+    yaw_rate: float  # rad/s on the spot
+    change_s: float  # a change of direction (stop, shift, start)
+
+
+@dataclass(frozen=True)
+class TurnPolicy:
+    close: str  # lanes closer than 2R: "auto" | "omega" | "fishtail" | "pivot"
+    reverse: bool  # reversing allowed
+    pivot: bool  # turning on the spot allowed
+
+
+@dataclass(frozen=True)
+class Link:
+    shape: str  # "u", "omega", "fishtail", "pivot", "bump", "dubins", "iastar"
+    runs: tuple[Run, ...]
+    time_s: float
+
+    @property
+    def length(self) -> float:
+        return sum(r.length for r in self.runs)
+
+
+class Linker:
+    def __init__(self, model: FieldModel, policy: TurnPolicy, speeds: Speeds,
+                 grid: OccupancyGrid, options: PlanOptions):
+        self.model = model
+        self.policy = policy
+        self.speeds = speeds
+        self.grid = grid
+        self.options = options
+        self.r = model.machine.radius_m
+        self.transits_planned = 0
+
+    # ------------------------------------------------------------------ helpers
+
+    def time(self, motions: list[Motion], speed: float) -> float:
+        s = self.speeds
+        return cost_s(motions, speed, s.reverse, s.yaw_rate, s.change_s)
+
+    def _fits(self, runs: list[Run]) -> bool:
+        return all(self.model.all_inside(r.x, r.y) for r in runs)
+
+    def _try(self, start: Pose, turns: list[Turn], speed: float) -> Link | None:
+        scored = sorted(turns, key=lambda t: self.time(t.motions, speed))
+        for t in scored:
+            runs = sample(start, t.motions)
+            if runs and self._fits(runs):
+                return Link(t.shape, tuple(runs), self.time(t.motions, speed))
+        return None
+
+    # ------------------------------------------------------------------ turns
+
+    def turn(self, a: Pose, b: Pose) -> Link | None:
+        """Lane end ``a`` to lane start ``b``: the allowed turn of least time that fits."""
+        p = self.policy
+        forward = dubins(a, b, self.r)
+        special: list[Turn] = []
+        if p.reverse and p.close in ("auto", "fishtail"):
+            ft = fishtail(a, b, self.r)
+            if ft is not None:
+                special.append(ft)
+        lateral = abs(-(b.x - a.x) * math.sin(a.heading) + (b.y - a.y) * math.cos(a.heading))
+        if p.pivot and p.close in ("auto", "pivot") and lateral < 2.0 * self.r:
+            special.append(pivot_link(a, b))
+        if p.close in ("fishtail", "pivot") and special:
+            return self._try(a, special, self.speeds.turn) or self._try(a, forward,
+                                                                        self.speeds.turn)
+        return self._try(a, forward + special, self.speeds.turn)
+
+    def detour(self, a: Pose, length: float, shift: float) -> Link | None:
+        """Cover ``length`` m straight ahead of ``a`` stepping ``shift`` m aside (left first,
+        then right) and back, if that fits."""
+        for side in (1.0, -1.0):
+            t = bump(a, length, side * shift, self.r)
+            if t is None:
+                continue
+            runs = sample(a, t.motions)
+            if self._fits(runs):
+                return Link("bump", tuple(runs), self.time(t.motions, self.speeds.turn))
+        return None
+
+    # ------------------------------------------------------------------ transits
+
+    def transit(self, a: Pose, b: Pose, free_start: bool = False, free_end: bool = False,
+                iastar: bool = True) -> Link | None:
+        """From ``a`` to ``b``; a free end's heading is whatever the path arrives with.
+        ``iastar`` False: only a direct Dubins link (cheap to try)."""
+        if not (free_start or free_end):
+            direct = self._try(a, dubins(a, b, self.r), self.speeds.transit)
+            if direct is not None:
+                return Link("dubins", direct.runs, direct.time_s)
+        return self._iastar(a, b, free_start, free_end) if iastar else None
+
+    def _iastar(self, a: Pose, b: Pose, free_start: bool, free_end: bool) -> Link | None:
+        self.transits_planned += 1
+        start, goal = self._free_cell(a, 1.0), self._free_cell(b, -1.0)
+        if start is None or goal is None:
+            return None
+        try:
+            result = plan(self.grid, start, goal, (), self.options)
+        except PlanError:
+            return None
+        if not (result.stats.collision_free and result.stats.curvature_ok):
+            return None
+        path = result.path
+        x, y, h, s = (np.asarray(v) for v in (path.x, path.y, path.heading, path.s))
+        if not self.model.all_inside(x, y):
+            return None
+        head = self._connect(a, x, y, h, s, at_start=True, free=free_start)
+        tail = self._connect(b, x, y, h, s, at_start=False, free=free_end)
+        if head is None or tail is None:
+            return None
+        (i, head_runs, head_s), (j, tail_runs, tail_s) = head, tail
+        if j <= i:
+            return None
+        k = np.asarray(path.curvature)[i:j + 1]
+        mid = Run("forward", x[i:j + 1], y[i:j + 1], h[i:j + 1], k, s[i:j + 1] - s[i])
+        t = head_s + tail_s + float(s[j] - s[i]) / self.speeds.transit
+        return Link("iastar", (*head_runs, mid, *tail_runs), t)
+
+    def _free_cell(self, p: Pose, sign: float) -> tuple[float, float] | None:
+        """``p``, or the first point up to FREE_SEARCH_M ahead (sign +1) or behind (-1) of it
+        that is free in the search grid (lane ends lie on the edge of the drivable region,
+        which the grid's conservative cells may count as blocked)."""
+        g = self.grid
+        c, s = math.cos(p.heading), math.sin(p.heading)
+        for d in np.arange(0.0, FREE_SEARCH_M + 1e-9, 0.5 * g.resolution_m):
+            x, y = p.x + sign * d * c, p.y + sign * d * s
+            r, k = g.cell_of_m(x, y)
+            if g.inside(r, k) and not g.blocked[r, k]:
+                return x, y
+        return None
+
+    def _connect(self, p: Pose, x: np.ndarray, y: np.ndarray, h: np.ndarray, s: np.ndarray,
+                 at_start: bool, free: bool) -> tuple[int, list[Run], float] | None:
+        """Join pose ``p`` to the IA* path: (index on the path, runs, their time)."""
+        n = len(s)
+        if free:
+            return (0 if at_start else n - 1), [], 0.0
+        total = float(s[-1])
+        for f in CONNECT_AT:
+            d = min(f * self.r, 0.5 * total)
+            i = int(np.searchsorted(s, d if at_start else total - d))
+            i = min(max(i, 1), n - 2)
+            q = Pose(float(x[i]), float(y[i]), float(h[i]))
+            frm, to = (p, q) if at_start else (q, p)
+            link = self._try(frm, dubins(frm, to, self.r), self.speeds.transit)
+            if link is not None:
+                return i, list(link.runs), link.time_s
+            if self.policy.pivot:
+                pv = pivot_link(frm, to)
+                runs = sample(frm, pv.motions)
+                if self._fits(runs):
+                    return i, runs, self.time(pv.motions, self.speeds.transit)
+            if d >= 0.5 * total:
+                break
+        return None
