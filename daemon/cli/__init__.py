@@ -28,6 +28,7 @@ from daemon import __version__
 COMMANDS: dict[str, str] = {
     "gnss": "gnss",
     "plan": "plan",
+    "field": "field",
     "sim": "sim",
     "status": "ctl",
     "paths": "ctl",

@@ -1,5 +1,7 @@
 """``mowerctl plan --map FILE --start X,Y --goal X,Y [--via X,Y ...]``: plan a path (A* / IA*).
 
+With ``--coverage`` a coverage mission for a GeoJSON field instead (``daemon.cli.plan_coverage``).
+
 Coordinates are cells (x = column, y = row from the top) for MovingAI ``.map``
 files and local metres (east, north) otherwise; a GeoJSON field may suggest
 start, goal and vias in its properties.  ``--json`` prints one object with
@@ -23,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from daemon.atomicfile import atomic_write
+from daemon.cli import plan_coverage
 from daemon.config import ConfigError, VehicleConfig, load_config
 from daemon.planning import (
     MapError,
@@ -103,6 +106,7 @@ def add_parser(subparsers: Any) -> None:
                    help="nominal path speed (default 0.5, capped at the vehicle limit)")
     p.add_argument("-o", "--output", metavar="PATHFILE", help="write the path file here")
     p.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
+    plan_coverage.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -118,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
             vehicle = load_config(args.config).vehicle
         except ConfigError as exc:
             return _fail(2, str(exc))
+    if args.coverage:
+        return plan_coverage.run(args, vehicle)
     if not 0 <= args.threshold <= 255:
         return _fail(2, f"--threshold {args.threshold} is outside 0..255")
     if args.output and (args.algorithm == "astar" or not args.bezier):

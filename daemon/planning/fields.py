@@ -129,7 +129,9 @@ def parse_field(text: str, source: str, tree_radius_m: float = DEFAULT_TREE_RADI
     raw = [_feature(k, f, source, frame == "wgs84") for k, f in enumerate(features)]
     boundary_at = _choose_boundary(raw, source)
     if frame == "wgs84" and origin is None:
-        ring = np.asarray(raw[boundary_at].geometry.exterior.coords)[:-1]
+        first = raw[boundary_at].geometry
+        assert isinstance(first, shapely.Polygon)
+        ring = np.asarray(first.exterior.coords)[:-1]
         origin = GeoOrigin(round(float(ring[:, 1].mean()), 8),
                            round(float(ring[:, 0].mean()), 8), 0.0)
     convert = _to_local(origin) if frame == "wgs84" else None

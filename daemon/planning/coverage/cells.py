@@ -44,7 +44,7 @@ def _critical_y(region: BaseGeometry) -> np.ndarray:
             before = y - np.roll(y, 1)
             after = np.roll(y, -1) - y
             ys.append(y[before * after <= 0])
-    minx, miny, maxx, maxy = region.bounds
+    _, miny, _, maxy = region.bounds
     allys = np.sort(np.concatenate([*ys, [miny, maxy]]))
     keep = np.concatenate([[True], np.diff(allys) > MIN_BAND_M])
     out = allys[keep]
@@ -52,7 +52,7 @@ def _critical_y(region: BaseGeometry) -> np.ndarray:
     return out
 
 
-def decompose(region: BaseGeometry, angle: float) -> list[shapely.Polygon]:
+def decompose(region: BaseGeometry, angle: float) -> list[BaseGeometry]:
     """Cells of ``region`` for lanes at ``angle``, in the world frame."""
     if region.is_empty:
         return []
@@ -61,7 +61,8 @@ def decompose(region: BaseGeometry, angle: float) -> list[shapely.Polygon]:
     ys = _critical_y(r)
     if len(ys) < 2:
         return []
-    boxes = shapely.box(minx - 1.0, ys[:-1], maxx + 1.0, ys[1:])
+    n = len(ys) - 1
+    boxes = shapely.box(np.full(n, minx - 1.0), ys[:-1], np.full(n, maxx + 1.0), ys[1:])
     shapely.prepare(r)
     bands = [[p for p in polygons(piece) if p.area > MIN_PIECE_M2]
              for piece in shapely.intersection(r, boxes)]

@@ -1,8 +1,9 @@
 """Headland rings: passes of the deck along the boundary and around keep-outs larger than it.
 
 Ring k's centre line lies ``first + k * spacing`` inside the boundary (and outside every
-ringed keep-out's buffer), where ``first`` puts the deck's outer edge on the boundary (or
-as close as the tracks allow).  A ring must be drivable with the turning radius R:
+ringed keep-out's buffer and every block of tree rows), where ``first`` puts the deck's
+outer edge on the boundary (or as close as the tracks allow).  A ring must be drivable
+with the turning radius R:
 
 - convex bends are rounded by R: the morphological opening (erode by R, grow by R);
 - concave bends sharper than R (a notch in the boundary, the corner of a keep-out, a keep-out
@@ -73,7 +74,7 @@ class Ring:
     inside: BaseGeometry
 
 
-def _hole_loop(hole: shapely.Polygon, radius: float) -> list[np.ndarray]:
+def _hole_loop(hole: shapely.Polygon, radius: float) -> list[shapely.Polygon]:
     """The smoothed loop around a hole: the hole grown where its corners are sharper than R."""
     frame = shapely.box(*hole.buffer(4.0 * radius + 1.0).bounds)
     smoothed = smooth_region(frame.difference(hole), radius)
@@ -95,22 +96,11 @@ def rings(model: FieldModel, passes: int) -> list[Ring]:
     goes straight through it), each hole loop on its own.
     """
     m = model.machine
-    base = model.boundary
-    ringed = model.zones_of("ringed")
-    if ringed:
-        base = base.difference(shapely.union_all(ringed))
+    base = model.ring_base
     first = max(m.reach_m, 0.5 * m.width_m) + EDGE_TOLERANCE_M
-    others = model.zones_of("small", "wall", "row")
-    clearance = shapely.union_all(others).buffer(m.reach_m + EDGE_TOLERANCE_M) if others \
-        else None
     out = []
     for k in range(passes):
         eroded = base.buffer(-(first + k * m.spacing_m), quad_segs=QUAD_SEGS)
-        if clearance is not None:
-            # an unringed obstacle (tree, pole, row end) near the ring: the ring bulges
-            # around it, to at most 2R deep, and is never led around it or into an alley
-            band = eroded.difference(eroded.buffer(-2.0 * m.radius_m, quad_segs=QUAD_SEGS))
-            eroded = eroded.difference(clearance.intersection(band))
         outers: list[BaseGeometry] = []
         holes: list[shapely.Polygon] = []
         for poly in getattr(eroded, "geoms", [eroded]):
@@ -133,20 +123,19 @@ def _oriented(hole: shapely.Polygon) -> np.ndarray:
     return np.asarray(shapely.LineString(ring.coords).simplify(0.002).coords)
 
 
-def remainder(model: FieldModel, ring_list: list[Ring]) -> BaseGeometry:
-    """What the rings leave to the lanes: the region inside ring 0 minus the rings' decks,
-    narrowed by the overlap so that lanes overlap them by that much."""
+def remainder(model: FieldModel, inside: BaseGeometry | None,
+              ring_loops: list[np.ndarray]) -> BaseGeometry:
+    """What the headland leaves to the lanes: the region inside ring 0 minus the decks of
+    the loops driven, narrowed by the overlap so that lanes overlap them by that much."""
     m = model.machine
-    base = model.boundary
-    ringed = model.zones_of("ringed")
-    if ringed:
-        base = base.difference(shapely.union_all(ringed))
-    if not ring_list:
+    base = model.ring_base
+    if inside is None:
         return base
     half = 0.5 * m.width_m - m.overlap_m
-    bands = shapely.union_all([shapely.LineString(c).buffer(half, quad_segs=QUAD_SEGS)
-                               for r in ring_list for c in r.loops])
-    rest = base.intersection(ring_list[0].inside).difference(bands)
+    rest = base.intersection(inside)
+    if ring_loops:
+        rest = rest.difference(shapely.union_all(
+            [shapely.LineString(c).buffer(half, quad_segs=QUAD_SEGS) for c in ring_loops]))
     # pieces where no deck-wide disc fits (slivers between rings at corners) are left
     keep = [p for p in getattr(rest, "geoms", [rest])
             if p.area >= m.width_m ** 2 and not p.buffer(-(0.5 * m.width_m - 0.01)).is_empty]

@@ -21,7 +21,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from daemon.planning.coverage.cells import from_lane_frame, polygons, to_lane_frame
+from daemon.planning.coverage.cells import polygons, to_lane_frame
 from daemon.planning.coverage.region import FieldModel, Machine
 
 WALL_TURNS = 2.0  # extra turns a lane end against an obstacle is charged
@@ -56,7 +56,8 @@ def cell_lanes(cell: BaseGeometry, angle: float, m: Machine) -> list[Lane]:
     minx, miny, maxx, maxy = r.bounds
     ys = lane_offsets(miny, maxy, m)
     h = 0.5 * m.width_m
-    strips = shapely.box(minx - 1.0, ys - h, maxx + 1.0, ys + h)
+    strips = shapely.box(np.full(len(ys), minx - 1.0), ys - h, np.full(len(ys), maxx + 1.0),
+                         ys + h)
     c, s = math.cos(angle), math.sin(angle)
     lanes = []
     for y, piece in zip(ys, shapely.intersection(r, strips), strict=True):
@@ -117,11 +118,11 @@ def estimate_s(region: BaseGeometry, angle: float, model: FieldModel, speed: flo
     y, a, b = y[keep], a[keep], b[keep]
     if len(y) == 0:
         return math.inf
-    r = m.radius_m
+    rad = m.radius_m
     c, s = math.cos(angle), math.sin(angle)
     blocked = np.zeros(2 * len(y), dtype=bool)
-    for side in (-r, 0.0, r):  # the turn's room: ahead by R, and R to either side of that
-        ends_x = np.concatenate((b + r, a - r))
+    for side in (-rad, 0.0, rad):  # the turn's room: ahead by R, and R to either side of that
+        ends_x = np.concatenate((b + rad, a - rad))
         ends_y = np.concatenate((y + side, y + side))
         blocked |= ~model.inside(ends_x * c - ends_y * s, ends_x * s + ends_y * c)
     return float((b - a).sum() / speed + len(y) * turn_s
@@ -143,8 +144,3 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
             if key not in fine:
                 fine[key] = cost(key)
     return math.radians(min(fine, key=lambda k: (fine[k], k)))
-
-
-def world(points_rot: np.ndarray, angle: float) -> np.ndarray:
-    g = from_lane_frame(shapely.MultiPoint(points_rot), angle)
-    return np.asarray([(p.x, p.y) for p in g.geoms])

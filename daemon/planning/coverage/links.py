@@ -41,7 +41,8 @@ from daemon.planning.grid import OccupancyGrid
 from daemon.planning.planner import PlanError, PlanOptions, plan
 
 FREE_SEARCH_M = 1.0
-CONNECT_AT = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0)  # x R: where a Dubins connector meets IA*'s path
+CONNECT_AT = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 11.0, 15.0)  # x R: where a Dubins
+#                                    connector may join IA*'s path
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ class Linker:
             result = plan(self.grid, start, goal, (), self.options)
         except PlanError:
             return None
-        if not (result.stats.collision_free and result.stats.curvature_ok):
+        if not result.stats.collision_free:
             return None
         path = result.path
         x, y, h, s = (np.asarray(v) for v in (path.x, path.y, path.heading, path.s))
@@ -166,14 +167,17 @@ class Linker:
         if j <= i:
             return None
         k = np.asarray(path.curvature)[i:j + 1]
+        if np.abs(k).max() > 1.0 / self.r + 1e-6:  # a corner IA* could not blend: unusable
+            return None
         mid = Run("forward", x[i:j + 1], y[i:j + 1], h[i:j + 1], k, s[i:j + 1] - s[i])
         t = head_s + tail_s + float(s[j] - s[i]) / self.speeds.transit
         return Link("iastar", (*head_runs, mid, *tail_runs), t)
 
     def _free_cell(self, p: Pose, sign: float) -> tuple[float, float] | None:
-        """``p``, or the first point up to FREE_SEARCH_M ahead (sign +1) or behind (-1) of it
-        that is free in the search grid (lane ends lie on the edge of the drivable region,
-        which the grid's conservative cells may count as blocked)."""
+        """``p``, or the first point up to FREE_SEARCH_M ahead (sign +1) or behind (-1) of it,
+        or else the nearest point within FREE_SEARCH_M, that is free in the search grid (lane
+        ends lie on the edge of the drivable region, which the grid's conservative cells may
+        count as blocked; the Dubins connectors join the real pose)."""
         g = self.grid
         c, s = math.cos(p.heading), math.sin(p.heading)
         for d in np.arange(0.0, FREE_SEARCH_M + 1e-9, 0.5 * g.resolution_m):
@@ -181,7 +185,17 @@ class Linker:
             r, k = g.cell_of_m(x, y)
             if g.inside(r, k) and not g.blocked[r, k]:
                 return x, y
-        return None
+        r0, k0 = g.cell_of_m(p.x, p.y)
+        n = math.ceil(FREE_SEARCH_M / g.resolution_m)
+        rows, cols = np.mgrid[r0 - n:r0 + n + 1, k0 - n:k0 + n + 1]
+        ok = (rows >= 0) & (rows < g.rows) & (cols >= 0) & (cols < g.cols)
+        rows, cols = rows[ok], cols[ok]
+        free = ~g.blocked[rows, cols]
+        if not free.any():
+            return None
+        d2 = (rows[free] - r0) ** 2 + (cols[free] - k0) ** 2
+        i = int(np.argmin(d2))
+        return g.cell_centre_m(int(rows[free][i]), int(cols[free][i]))
 
     def _connect(self, p: Pose, x: np.ndarray, y: np.ndarray, h: np.ndarray, s: np.ndarray,
                  at_start: bool, free: bool) -> tuple[int, list[Run], float] | None:
@@ -191,7 +205,7 @@ class Linker:
             return (0 if at_start else n - 1), [], 0.0
         total = float(s[-1])
         for f in CONNECT_AT:
-            d = min(f * self.r, 0.5 * total)
+            d = min(f * self.r, 0.7 * total)
             i = int(np.searchsorted(s, d if at_start else total - d))
             i = min(max(i, 1), n - 2)
             q = Pose(float(x[i]), float(y[i]), float(h[i]))
@@ -204,6 +218,6 @@ class Linker:
                 runs = sample(frm, pv.motions)
                 if self._fits(runs):
                     return i, runs, self.time(pv.motions, self.speeds.transit)
-            if d >= 0.5 * total:
+            if d >= 0.7 * total:
                 break
         return None

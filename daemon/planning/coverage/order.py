@@ -14,6 +14,8 @@ cell's entry corner is then chosen greedily, nearest to where the machine is.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from daemon.planning.aco import AcoParams, order_visits
@@ -45,11 +47,11 @@ def snake(n: int, jump: int) -> list[int]:
 
 
 def jumps(sequence: list[int]) -> list[int]:
-    return [abs(b - a) for a, b in zip(sequence, sequence[1:], strict=False)]
+    return [abs(b - a) for a, b in itertools.pairwise(sequence)]
 
 
 def order_cells(points: list[tuple[float, float]], start: tuple[float, float] | None,
-                end: tuple[float, float] | None, params: AcoParams = AcoParams()) -> list[int]:
+                end: tuple[float, float] | None, params: AcoParams | None = None) -> list[int]:
     """Visiting order of cells at ``points`` (ACO over straight-line distances)."""
     n = len(points)
     if n <= 1:
@@ -60,5 +62,5 @@ def order_cells(points: list[tuple[float, float]], start: tuple[float, float] | 
     dist[np.isnan(dist)] = 1e-3  # no start (or end) given: every cell is as near
     np.fill_diagonal(dist, 0.0)
     dist = np.maximum(dist, 1e-3) - np.eye(len(nodes)) * 1e-3
-    order = order_visits(dist, params)
+    order = order_visits(dist, params or AcoParams())
     return [i - 1 for i in order[1:-1]]

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,13 +68,13 @@ class InfeasibleError(CoverageError):
 @dataclass(frozen=True)
 class CoverageOptions:
     width_m: float  # deck width
-    overlap_m: float = 0.1
+    overlap_m: float = 0.05
     headlands: int | None = None  # None: as many as the turns need
     angle_deg: float | None = None  # None: see ``angle``
     angle: str = "auto"  # "auto", "rows" (along the tree rows), "deg" (angle_deg)
     order: str = "auto"  # "auto", "snake", "boustrophedon"
     turn: str = "auto"  # close-lane turn: "auto", "omega", "fishtail", "pivot"
-    headland_first: bool = True
+    headland_first: bool = False  # mown last by default: the turns run over it first
     margin_m: float = 0.3  # keep-out buffer beyond obstacles for the deck's edge
     speed_mps: float = 0.5  # mowing
     turn_speed_mps: float = 0.5
@@ -284,14 +283,21 @@ class _Planner:
         loops: list[_Loop] = []
         for ring in ring_list:
             for coords in ring.loops:
+                if not self.model.all_inside(coords[:, 0], coords[:, 1]):
+                    # squeezed between a keep-out and the boundary or another obstacle:
+                    # the loop does not fit; what it would mow is left to the lanes
+                    self.build.warnings.append(f"headland ring {ring.k}: a loop does not fit "
+                                               "(too close to an obstacle): left to the lanes")
+                    continue
                 loops.append(_Loop(len(loops), ring.k, coords[:, 0], coords[:, 1]))
-        if passes > 0 and not loops:
+        if passes > 0 and not ring_list:
             raise InfeasibleError(
                 f"no headland ring fits: a ring needs the field at least "
                 f"{2 * (m.reach_m + m.radius_m):.1f} m wide everywhere it goes (turning radius "
                 f"{m.radius_m:g} m from vehicle.min_turn_radius_m, footprint {m.reach_m:.2f} m); "
                 "try --headlands 0 with vehicle.pivot_turns or vehicle.reverse_turns")
-        rest = headland.remainder(self.model, ring_list)
+        rest = headland.remainder(self.model, ring_list[0].inside if ring_list else None,
+                                  [np.column_stack((lp.x, lp.y)) for lp in loops])
         cells = self._cells(rest)
         self.passes = passes
         return self._assemble(loops, cells)
@@ -320,24 +326,26 @@ class _Planner:
         model = self.model
         out: list[_Cell] = []
         open_area = rest
-        walls = [z.area for z in model.zones if z.kind in ("wall", "row")]
+        in_blocks = {id(z) for b in model.blocks for z in b.rows}
+        walls = [z.area for z in model.zones
+                 if z.kind == "wall" or (z.kind == "row" and id(z) not in in_blocks)]
         blocks = model.blocks
-        hulls = [b.hull for b in blocks]
-        if hulls:
-            open_area = open_area.difference(shapely.union_all(hulls))
         if walls:
             open_area = open_area.difference(shapely.union_all(walls))
         for b in blocks:
-            alleys = rest.intersection(b.hull).difference(
-                shapely.union_all([z.area for z in b.rows]))
-            for c in cellmod.decompose(alleys, b.direction):
-                out.append(self._cell(len(out), c, b.direction))
+            # the alleys of a block are one cell: its lanes in offset order across the rows,
+            # so that the order can skip to another alley where a U-turn needs the room
+            alleys = b.hull.difference(shapely.union_all([z.area for z in b.rows]))
+            lanes = [ln for c in cellmod.decompose(alleys, b.direction)
+                     for ln in cell_lanes(c, b.direction, self.machine)]
+            out.append(self._cell(len(out), alleys, b.direction, lanes))
         theta = self._global_angle(open_area)
         self.angle = theta
         for c in cellmod.decompose(open_area, theta):
             for angle, sub in self._cell_angles(c, theta):
                 out.append(self._cell(len(out), sub, angle))
-        return [c for c in out if c.lanes]
+        # a cell too small for one deck-wide pass is left (its area counts as missed)
+        return [c for c in out if c.lanes and c.polygon.area >= 2.0 * self.machine.width_m ** 2]
 
     def _cell_angles(self, cell: BaseGeometry, theta: float
                      ) -> list[tuple[float, BaseGeometry]]:
@@ -352,8 +360,10 @@ class _Planner:
             return [(theta, cell)]
         return [(best, sub) for sub in cellmod.decompose(cell, best)]
 
-    def _cell(self, index: int, polygon: BaseGeometry, angle: float) -> _Cell:
-        lanes = cell_lanes(polygon, angle, self.machine)
+    def _cell(self, index: int, polygon: BaseGeometry, angle: float,
+              lanes: list[Lane] | None = None) -> _Cell:
+        if lanes is None:
+            lanes = cell_lanes(polygon, angle, self.machine)
         lanes.sort(key=lambda ln: (round(ln.offset, 6), ln.a[0]))
         name = self._order_name(len(lanes))
         seq = order.snake(len(lanes), self._jump()) if name == "snake" \
@@ -387,18 +397,29 @@ class _Planner:
         start, end = opt.start or self.field.start, opt.end or self.field.goal
         order_cells = order.order_cells([(c.polygon.centroid.x, c.polygon.centroid.y)
                                          for c in cells], start, end)
-        head_units: list[Callable[[Pose | None, Point | None], Pose | None]] = []
-        by_ring = sorted(loops, key=lambda lp: lp.ring)
-        for lp in by_ring:
-            head_units.append(lambda h, s, lp=lp: self._drive_loop(lp, h, s))
-        cell_units = [lambda h, s, c=cells[i]: self._drive_cell(c, h, s) for i in order_cells]
+        by_ring: list[_Loop] = sorted(loops, key=lambda lp: lp.ring)
+        head_units: list[_Loop | _Cell] = list(by_ring)
+        cell_units: list[_Loop | _Cell] = [cells[i] for i in order_cells]
         # headland first: from the boundary inwards; last: from the inside out to the boundary
         units = head_units + cell_units if opt.headland_first \
             else cell_units + head_units[::-1]
         if not units:
             raise InfeasibleError("nothing to mow: no headland ring and no lane fits")
-        for unit in units:
-            here = unit(here, start if here is None else None)
+        # a unit not reachable from where the machine is gets another try after the others
+        # (from elsewhere); only what fails twice is left out
+        todo = list(units)
+        for attempt in range(2):
+            later = []
+            for unit in todo:
+                origin = start if here is None else None
+                reached, pose = self._drive_loop(unit, here, origin, attempt == 1) \
+                    if isinstance(unit, _Loop) else \
+                    self._drive_cell(unit, here, origin, attempt == 1)
+                if reached:
+                    here = pose
+                else:
+                    later.append(unit)
+            todo = later
         if end is not None and here is not None:
             link = self.linker.transit(here, Pose(end[0], end[1], here.heading), free_end=True)
             if link is None:
@@ -410,7 +431,7 @@ class _Planner:
         if self.build.turns_tried and self.build.turns_failed == self.build.turns_tried:
             raise InfeasibleError(self._no_turn_message())
         return Mission(tuple(self.build.segments), self.field.origin, self._field_info(),
-                       self._planner_info(cells))
+                       self._planner_info(cells), {})
 
     def _no_turn_message(self) -> str:
         m = self.machine
@@ -496,7 +517,8 @@ class _Planner:
         y = np.concatenate((lp.y[entry:-1], lp.y[:entry + 1]))
         return polyline_run(x, y)
 
-    def _drive_loop(self, lp: _Loop, here: Pose | None, start: Point | None) -> Pose | None:
+    def _drive_loop(self, lp: _Loop, here: Pose | None, start: Point | None,
+                    last: bool) -> tuple[bool, Pose | None]:
         xy = np.column_stack((lp.x[:-1], lp.y[:-1]))
         ref = (here.x, here.y) if here is not None else start
         nearest = 0 if ref is None else int(np.argmin(np.hypot(xy[:, 0] - ref[0],
@@ -504,19 +526,19 @@ class _Planner:
         seg = np.hypot(np.diff(lp.x), np.diff(lp.y))
         along = np.concatenate(([0.0], np.cumsum(seg)))[:-1]
         perimeter = float(seg.sum())
-        tries = [(lead, False) for lead in ENTRY_LEADS_M] + [(0.0, True)]
-        if here is None:  # from the start point: IA* to each entry in turn
-            tries = [(lead, True) for lead in ENTRY_LEADS_M]
+        tries = [(lead, False) for lead in ENTRY_LEADS_M] + \
+            [(lead, True) for lead in ENTRY_LEADS_M[::2]]
         for lead, iastar in tries:
             target_s = (along[nearest] + lead) % perimeter
             entry = int(np.searchsorted(along, target_s)) % len(xy)
             run = self._loop_run(lp, entry)
             if self._link_to(here, start, run.start, iastar):
                 self._emit_pieces("headland", run, lp.index)
-                return run.end
-        self.build.warnings.append(f"headland loop {lp.index} (ring {lp.ring}) is not "
-                                   "reachable: left out")
-        return here
+                return True, run.end
+        if last:
+            self.build.warnings.append(f"headland loop {lp.index} (ring {lp.ring}) is not "
+                                       "reachable: left out")
+        return False, here
 
     def _emit_pieces(self, kind: str, run: Run, unit: int) -> None:
         """A loop clipped where the machine does not fit, each piece ending CLEAR_M before
@@ -567,17 +589,51 @@ class _Planner:
                     out.append(driven)
         return out
 
-    def _drive_cell(self, cell: _Cell, here: Pose | None, start: Point | None) -> Pose | None:
+    def _escapable(self, p: Pose) -> bool:
+        """A U-turn to one side or the other fits after ``p``: the machine can get away."""
+        r = 2.0 * self.machine.radius_m
+        for side in (1.0, -1.0):
+            q = Pose(p.x - side * r * math.sin(p.heading), p.y + side * r * math.cos(p.heading),
+                     p.heading + math.pi)
+            if self.linker.turn(p, q) is not None:
+                return True
+        return False
+
+    def _trim_ends(self, lanes: list[_Lane]) -> None:
+        """Shorten the cell's first lane at its start and last lane at its end until the
+        machine can arrive there and leave from there (an end against the boundary or an
+        obstacle has no room for any turn)."""
+        limit = self.machine.radius_m + self.machine.reach_m + 1.0
+        first, last = lanes[0], lanes[-1]
+        trim = 0.0
+        while trim <= limit and first.pieces[0][1] - first.pieces[0][0] > 2 * TRIM_STEP_M:
+            p = first.first
+            if self._escapable(Pose(p.x, p.y, p.heading + math.pi)):
+                break
+            first.pieces[0] = (first.pieces[0][0] + TRIM_STEP_M, first.pieces[0][1])
+            trim += TRIM_STEP_M
+        trim = 0.0
+        while trim <= limit and last.pieces[-1][1] - last.pieces[-1][0] > 2 * TRIM_STEP_M:
+            if self._escapable(last.last):
+                break
+            last.pieces[-1] = (last.pieces[-1][0], last.pieces[-1][1] - TRIM_STEP_M)
+            trim += TRIM_STEP_M
+
+    def _drive_cell(self, cell: _Cell, here: Pose | None, start: Point | None,
+                    last: bool) -> tuple[bool, Pose | None]:
         variants = self._variants(cell)
+        for lanes in variants:
+            self._trim_ends(lanes)
         ref = (here.x, here.y) if here is not None else start
         if ref is not None:
             variants.sort(key=lambda v: math.hypot(v[0].first.x - ref[0],
                                                    v[0].first.y - ref[1]))
         for lanes, iastar in [(v, False) for v in variants] + [(v, True) for v in variants]:
             if self._link_to(here, start, lanes[0].first, iastar):
-                return self._lanes(cell, lanes)
-        self.build.warnings.append(f"cell {cell.index} is not reachable: left out")
-        return here
+                return True, self._lanes(cell, lanes)
+        if last:
+            self.build.warnings.append(f"cell {cell.index} is not reachable: left out")
+        return False, here
 
     def _lanes(self, cell: _Cell, lanes: list[_Lane]) -> Pose:
         pending = lanes[0]

@@ -12,9 +12,9 @@ From a :class:`~daemon.planning.fields.Field` and the machine (:class:`Machine`)
   footprint (a disc of radius ``reach`` = max(half track width, half deck width)) stays in
   the field and out of every buffer; every planned point is checked against it;
 - the obstacles sorted by how lanes treat them (:class:`Zone`): **ringed** keep-outs larger
-  than the deck get headland rings, **blocks** of parallel tree rows are mown along their
-  alleys, **walls** (other obstacles longer than a U-turn) split the cells, **small** ones
-  (trees, poles) are passed by lanes with a detour.
+  than the deck get headland rings, **blocks** of parallel tree rows get a headland around
+  them and are mown along their alleys, **walls** (other obstacles longer than a U-turn)
+  split the cells, **small** ones (trees, poles) are passed by lanes with a detour.
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ from daemon.planning.coverage.cells import long_axis
 from daemon.planning.fields import Field
 
 CHECK_TOLERANCE_M = 0.005  # points this close outside the drivable region still count inside
-ALLEY_PARALLEL_DEG = 20.0
+ALLEY_PARALLEL_DEG = 20.0  # rows within this of each other's direction form one block
 ROW_ASPECT = 2.0  # trees whose group is this much longer than wide are a row
-CLEAR_M = 0.25  # pieces of a pass end this far inside the drivable region (room to link)  # rows within this of each other's direction form one block
+CLEAR_M = 0.25  # pieces of a pass end this far inside the drivable region (room to link)
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ class Zone:
 class Block:
     """Parallel tree rows close together: lanes run along the alleys between them."""
 
-    hull: shapely.Polygon
+    hull: BaseGeometry
     rows: tuple[Zone, ...]
     direction: float  # rad, mod pi
 
@@ -119,7 +119,7 @@ class FieldModel:
         closed = solid.buffer(h, quad_segs=16).buffer(-h, quad_segs=16)
         self.gaps = closed.difference(solid).intersection(b)
         self.mowable = b.difference(shapely.union_all([self.buffers, self.gaps]))
-        drivable = b.buffer(-m.reach_m, quad_segs=16)
+        drivable: BaseGeometry = b.buffer(-m.reach_m, quad_segs=16)
         if buffers is not None:
             drivable = drivable.difference(buffers.buffer(m.reach_m, quad_segs=16))
         self.drivable = drivable
@@ -128,6 +128,10 @@ class FieldModel:
         self.clear = drivable.buffer(-CLEAR_M)
         shapely.prepare(self.clear)
         self.blocks = self._blocks()
+        rings_around = self.zones_of("ringed") + [b.hull for b in self.blocks]
+        # what headland rings go around: the boundary, keep-outs larger than the deck and
+        # blocks of tree rows (whose alleys are mown along the rows, turning in that headland)
+        self.ring_base = b.difference(shapely.union_all(rings_around)) if rings_around else b
 
     # ------------------------------------------------------------------ classes
 
