@@ -25,7 +25,7 @@ MIN_AREA_M2 = 10.0
 class TrackBoundary:
     boundary: shapely.Polygon
     points_used: int
-    closing_gap_m: float  # from the last position back to the first
+    closing_gap_m: float  # closest return of the track's last quarter to its first position
     vertices: int
 
 
@@ -41,7 +41,10 @@ def boundary_from_track(e: np.ndarray, n: np.ndarray, *, simplify_m: float = 0.1
     pts = pts[keep]
     if len(pts) < MIN_POINTS:
         raise FieldError(f"{source}: the track hardly moves ({len(pts)} distinct positions)")
-    gap = float(np.hypot(*(pts[-1] - pts[0])))
+    # the lap's end may stop short of its start or run past it: the closest the last quarter
+    # of the track comes back to the first position
+    tail = pts[3 * len(pts) // 4:]
+    gap = float(np.hypot(tail[:, 0] - pts[0, 0], tail[:, 1] - pts[0, 1]).min())
     if gap > close_within_m:
         raise FieldError(f"{source}: the track does not return to its start: it ends "
                          f"{gap:.1f} m from it (at most {close_within_m:g} m; drive the whole "

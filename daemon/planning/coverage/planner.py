@@ -364,6 +364,10 @@ class _Planner:
               lanes: list[Lane] | None = None) -> _Cell:
         if lanes is None:
             lanes = cell_lanes(polygon, angle, self.machine)
+        # a lane shorter than the turning diameter (in a sharp corner of a cell) cannot be
+        # joined to the next by a forward turn: left to the headland (counted as missed)
+        shortest = 0.0 if self.policy.pivot else 2.0 * self.machine.radius_m
+        lanes = [ln for ln in lanes if ln.length >= shortest]
         lanes.sort(key=lambda ln: (round(ln.offset, 6), ln.a[0]))
         name = self._order_name(len(lanes))
         seq = order.snake(len(lanes), self._jump()) if name == "snake" \

@@ -215,4 +215,8 @@ class FieldModel:
         return np.asarray(shapely.contains_xy(self.clear, x, y))
 
     def all_inside(self, x: np.ndarray, y: np.ndarray) -> bool:
-        return bool(self.inside(x, y).all())
+        """The polyline through the points (segments too, not only the points) stays in."""
+        if len(x) < 2 or not self.inside(x, y).all():
+            return bool(len(x) >= 1 and self.inside(x, y).all())
+        line = shapely.LineString(np.column_stack((x, y)))
+        return bool(self.drivable_tolerant.contains(line))
