@@ -1,0 +1,68 @@
+"""Planned coverage on the shipped fields: --angle auto vs 0 degrees vs the longest edge.
+
+    .venv/bin/python benchmarks/coverage.py [--field NAME ...]
+
+Per field a table: planned coverage of the mowable area (the field minus the keep-out
+buffers, stated) and of the raw field area, overlap, missed area, turns (and turns whose
+footprint leaves the field or enters a buffer: must be 0), transits (through obstacles:
+must be 0), path length, distance not mowing, estimated time, and the planning time per
+hectare (the first, uncached run in its own row: numba's IA* compile or cache load).
+The issue's targets: coverage >= 99.5 % of the mowable area, overlap <= 8 %, <= 2 s/ha.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from daemon.config import VehicleConfig
+from daemon.planning.coverage.planner import CoverageOptions, CoveragePlan, plan_coverage
+from daemon.planning.fields import Field, load_field
+from daemon.planning.planner import warm_up
+
+SCENES = "daemon/scenes"
+FIELDS = ("demo-orchard", "concave-pond", "orchard-block")
+ANGLES = (("auto", "auto", None), ("0 deg", "deg", 0.0), ("longest edge", "edge", None))
+
+
+def run(f: Field, vehicle: VehicleConfig, angle: str, deg: float | None) -> CoveragePlan:
+    return plan_coverage(f, vehicle, CoverageOptions(width_m=vehicle.deck_width_m, angle=angle,
+                                                     angle_deg=deg))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--field", action="append", choices=FIELDS)
+    args = parser.parse_args()
+    vehicle = VehicleConfig()
+    first = time.perf_counter()
+    compile_s = warm_up()
+    first_s = time.perf_counter() - first
+    print(f"first (uncached) run: IA* compile / cache load {first_s:.2f} s wall "
+          f"({compile_s:.2f} s compiling) before any planning; the rows below exclude it")
+    print(f"vehicle: deck {vehicle.deck_width_m} m, overlap {CoverageOptions.overlap_m} m, "
+          f"turning radius {vehicle.min_turn_radius_m} m, half width {vehicle.half_width_m} m; "
+          f"keep-out buffer {CoverageOptions.margin_m} m beyond every obstacle "
+          "(trees: their radius + that)")
+    header = (f"{'angle':13s} {'cov %':>7s} {'raw %':>7s} {'overl %':>7s} {'missed':>7s} "
+              f"{'turns':>5s} {'out':>3s} {'trans':>5s} {'thru':>4s} {'path m':>7s} "
+              f"{'non-mow':>7s} {'time min':>8s} {'s/ha':>6s} {'warn':>4s}")
+    for name in args.field or FIELDS:
+        f = load_field(f"{SCENES}/{name}.geojson")
+        ha = f.area_m2 / 10_000
+        print(f"\n## {name}: {f.area_m2:.0f} m² ({ha:.2f} ha), {len(f.obstacles)} obstacles")
+        print(header)
+        for label, angle, deg in ANGLES:
+            p = run(f, vehicle, angle, deg)
+            r = p.report
+            print(f"{label:13s} {r.coverage_pct:7.2f} {r.coverage_raw_pct:7.2f} "
+                  f"{r.overlap_pct:7.2f} {r.missed_m2:7.1f} {r.turns:5d} {r.turns_outside:3d} "
+                  f"{r.transits:5d} {r.transits_through_obstacles:4d} {r.path_m:7.0f} "
+                  f"{r.non_mowing_m:7.0f} {r.time_s / 60:8.1f} {p.runtime_s / ha:6.2f} "
+                  f"{len(p.warnings):4d}")
+        print(f"(mowable {r.mowable_m2:.0f} m² = field {r.field_m2:.0f} - buffers "
+              f"{r.buffers_m2:.0f} - narrow gaps {r.gaps_m2:.1f})")
+
+
+if __name__ == "__main__":
+    main()
