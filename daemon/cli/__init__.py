@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import re
 import sys
@@ -69,6 +70,17 @@ class Parser(argparse.ArgumentParser):
         kwargs["description"] = plain(kwargs.get("description"))
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+
+def finite_number(text: str) -> float:
+    """An argparse type: any finite number (ranges are checked where the value is used)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number")
+    return value
 
 
 def _modules_for(argv: list[str]) -> list[str]:

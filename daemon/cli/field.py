@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from daemon.atomicfile import atomic_write
+from daemon.cli import finite_number as _metres
 from daemon.planning.fields import FieldError, dump_boundary
 from daemon.planning.fieldtrack import boundary_from_track
 from daemon.refpath import GeoOrigin
@@ -30,16 +30,6 @@ from drivers.records import FIX_QUALITY_NAMES, GnssFix
 
 QUALITIES = {"fixed": (4,), "float": (4, 5), "dgps": (2, 4, 5), "single": (1, 2, 4, 5)}
 CHUNK = 1 << 20
-
-
-def _metres(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number")
-    return value
 
 
 def add_parser(subparsers: Any) -> None:

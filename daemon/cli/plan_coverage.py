@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from daemon.atomicfile import atomic_write
+from daemon.cli import finite_number as number
 from daemon.config import VehicleConfig
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.planner import (
@@ -28,16 +29,6 @@ from daemon.planning.fields import DEFAULT_TREE_RADIUS_M, load_field
 from daemon.planning.grid import MapError
 
 ANGLE_WORDS = ("auto", "rows", "edge")
-
-
-def number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number")
-    return value
 
 
 def angle(text: str) -> str:
