@@ -6,8 +6,7 @@ import random
 
 import pytest
 
-from daemon.clock import SimClock
-from daemon.ratekeeper import RateKeeper
+from daemon.core.timing import RateKeeper, SimClock
 
 RATE = 50.0
 P = 1.0 / RATE

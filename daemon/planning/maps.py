@@ -17,7 +17,7 @@ from shapely.geometry.base import BaseGeometry
 
 from daemon.planning.fields import Field, load_field, parse_field
 from daemon.planning.grid import MapError, OccupancyGrid
-from daemon.refpath import GeoOrigin
+from drivers.gnss.enu import GeoOrigin
 
 PASSABLE = frozenset(".GS")  # MovingAI: '.', 'G', 'S' passable; '@', 'O', 'T', 'W', ... blocked
 IMAGE_SUFFIXES = (".pgm", ".png")
