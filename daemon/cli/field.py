@@ -22,11 +22,10 @@ from daemon.atomicfile import atomic_write
 from daemon.cli import finite_number as _metres
 from daemon.planning.fields import FieldError, dump_boundary
 from daemon.planning.fieldtrack import boundary_from_track
-from daemon.refpath import GeoOrigin
 from drivers.gnss.decoder import GnssDecoder
-from drivers.gnss.enu import LocalFrame, ellipsoidal_height
+from drivers.gnss.enu import GeoOrigin, LocalFrame, ellipsoidal_height
 from drivers.recording import MAGIC, RecordingError, gnss_files, iter_gnss_bytes
-from drivers.records import FIX_QUALITY_NAMES, GnssFix
+from drivers.values import FIX_QUALITY_NAMES, GnssFix
 
 QUALITIES = {"fixed": (4,), "float": (4, 5), "dgps": (2, 4, 5), "single": (1, 2, 4, 5)}
 CHUNK = 1 << 20

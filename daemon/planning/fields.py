@@ -31,7 +31,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from daemon.planning.grid import MapError
-from daemon.refpath import GeoOrigin
+from drivers.gnss.enu import GeoOrigin
 
 DEFAULT_TREE_RADIUS_M = 0.5  # a tree (or row) without radius_m: trunk plus the skirt not mown
 MAX_EXTENT_M = 5000.0  # a field wider than this is not one (and the flat ENU frame would bend)

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from daemon.planning.coverage.motion import Run
-from daemon.refpath import GeoOrigin
+from drivers.gnss.enu import GeoOrigin
 
 FORMAT = "mowerd-mission"
 VERSION = 1
