@@ -5,8 +5,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import shapely
 
-from daemon.core.metrics import chattering, settled_after, xte_stats
+from daemon.core.metrics import (
+    chattering,
+    coverage,
+    deck_sweep,
+    footprint,
+    leaves,
+    missed_patches,
+    settled_after,
+    shrunk_buffers,
+    xte_stats,
+)
 
 
 def test_xte_stats_of_known_samples() -> None:
@@ -31,3 +42,31 @@ def test_chattering_is_total_variation_per_second() -> None:
     assert chattering(t, np.array([0.0, 1.0, 0.0])) == 1.0
     assert chattering(t, np.array([0.0, math.nan, 0.5])) == 0.25  # NaN commands left out
     assert chattering(t[:1], np.array([1.0])) == 0.0
+
+
+def test_coverage_of_two_passes_that_overlap() -> None:
+    field = shapely.box(0, 0, 10, 3)
+    mowable = field.difference(shapely.box(0, 2, 10, 3))  # a 1 m keep-out buffer strip
+    a = deck_sweep(np.array([0.0, 10.0]), np.array([0.5, 0.5]), 1.0)  # flat ends: 10 m²
+    b = deck_sweep(np.array([0.0, 5.0, 10.0]), np.array([1.3, 1.3, 1.3]), 1.0)
+    assert math.isclose(a.area, 10.0)
+    c = coverage([a, b], field, mowable)
+    assert math.isclose(c.mown_m2, 18.0)  # 0 .. 1.8 m across, 10 m long
+    assert math.isclose(c.coverage_pct, 90.0) and math.isclose(c.missed_m2, 2.0)
+    assert math.isclose(c.coverage_raw_pct, 60.0)
+    assert math.isclose(c.overlap_pct, 100.0 * 2.0 / 18.0)  # 0.2 m x 10 m mown twice
+    assert missed_patches([a, b], mowable) == [{"x": 5.0, "y": 1.9, "area_m2": 2.0}]
+    assert coverage([], field, mowable).coverage_pct == 0.0
+
+
+def test_a_footprint_leaves_the_field_or_enters_a_buffer() -> None:
+    field = shapely.box(0, 0, 10, 10)
+    buffers = shrunk_buffers(shapely.box(4, 4, 6, 6))
+    x = np.array([1.0, 9.0])
+    assert not leaves(footprint(x, np.array([2.0, 2.0]), 0.5), field, buffers)
+    assert leaves(footprint(x, np.array([0.4, 0.4]), 0.5), field, buffers)  # the edge
+    assert leaves(footprint(x, np.array([3.6, 3.6]), 0.5), field, buffers)  # the keep-out
+    # 1 cm from the buffer is not entering it; a turn on the spot is its disc
+    assert not leaves(footprint(x, np.array([3.5, 3.5]), 0.5), field, buffers)
+    spot = footprint(np.array([5.0, 5.0]), np.array([1.0, 1.0]), 0.5)
+    assert math.isclose(spot.area, math.pi * 0.25, rel_tol=0.01)

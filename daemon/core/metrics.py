@@ -2,18 +2,33 @@
 
 Pure functions over sample arrays (DESIGN, "Metrics"): statistics of the
 cross-track error, the settling (recovery) time after a turn or a disturbance,
-and chattering.  Coverage (swept deck area) is not measured yet.
+chattering, and coverage — what a deck sweeps against a field's mowable area:
+
+- the deck sweeps, along every stretch driven with the deck on, the path buffered by half
+  the deck width with flat ends (the deck is a bar across the machine);
+- coverage = swept ∩ mowable / mowable (and swept ∩ field / field area: the raw figure);
+- overlap = (sum of the stretches' swept areas - the area of their union) / the union: area
+  mown more than once, as a share of the mown area (each within the field);
+- missed = mowable minus swept, m², with its largest patches;
+- a stretch *leaves* the drivable space when the machine's footprint along it (a disc of
+  ``reach`` around the centre) leaves the field by more than 1 cm² or enters a keep-out
+  buffer by more than 1 cm² (the buffers shrunk by 1 cm against rounding).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
 
 SETTLE_HEADING_RAD = math.radians(2.0)  # |heading error| band of the settling time
 SETTLE_XTE_M = 0.05  # |xte| band of the settling time
+AREA_TOLERANCE_M2 = 1e-4  # a footprint may stick out of the field or into a buffer this much
+EDGE_TOLERANCE_M = 0.01  # buffers are shrunk by this before the footprint test
 
 
 def xte_stats(xte: np.ndarray | list[float]) -> dict[str, Any]:
@@ -48,3 +63,67 @@ def chattering(t: np.ndarray, omega: np.ndarray) -> float:
     if span > 0 and len(omega) > 1:
         return round(float(np.sum(np.abs(np.diff(omega)))) / span, 5)
     return 0.0
+
+
+# --------------------------------------------------------------------------- coverage
+
+
+def _line(x: np.ndarray, y: np.ndarray) -> BaseGeometry:
+    return shapely.LineString(np.column_stack((x, y))).simplify(0.001)
+
+
+def deck_sweep(x: np.ndarray, y: np.ndarray, width_m: float) -> BaseGeometry:
+    """What a deck ``width_m`` wide sweeps along the polyline (x, y): flat ends."""
+    return _line(x, y).buffer(0.5 * width_m, cap_style="flat", quad_segs=8)
+
+
+def footprint(x: np.ndarray, y: np.ndarray, reach_m: float) -> BaseGeometry:
+    """The ground a disc of ``reach_m`` around the centre covers along the polyline (one
+    position when the points do not move: a turn on the spot)."""
+    if len(x) < 2 or float(np.hypot(np.diff(x), np.diff(y)).sum()) < 1e-9:
+        return shapely.Point(float(x[0]), float(y[0])).buffer(reach_m, quad_segs=16)
+    return _line(x, y).buffer(reach_m, quad_segs=16)
+
+
+def shrunk_buffers(buffers: BaseGeometry) -> BaseGeometry:
+    """The keep-out buffers as :func:`leaves` tests them."""
+    return buffers if buffers.is_empty else buffers.buffer(-EDGE_TOLERANCE_M)
+
+
+def leaves(ground: BaseGeometry, field: BaseGeometry, buffers: BaseGeometry) -> bool:
+    """A footprint ``ground`` leaves the field or enters a keep-out buffer (``buffers`` as
+    :func:`shrunk_buffers` gives them)."""
+    return bool(ground.difference(field).area > AREA_TOLERANCE_M2
+                or ground.intersection(buffers).area > AREA_TOLERANCE_M2)
+
+
+@dataclass(frozen=True)
+class Coverage:
+    mown_m2: float  # swept, within the field
+    coverage_pct: float  # of the mowable area
+    coverage_raw_pct: float  # of the field area
+    overlap_pct: float  # of the mown area
+    missed_m2: float  # mowable, not swept
+
+
+def coverage(sweeps: list[BaseGeometry], field: BaseGeometry, mowable: BaseGeometry
+             ) -> Coverage:
+    """Coverage, raw coverage, overlap and missed area of the deck ``sweeps``."""
+    mown = shapely.union_all(sweeps).intersection(field) if sweeps else shapely.Polygon()
+    total = sum(g.intersection(field).area for g in sweeps)
+    covered = mown.intersection(mowable).area
+    return Coverage(mown.area,
+                    100.0 * covered / mowable.area if mowable.area > 0 else 0.0,
+                    100.0 * mown.area / field.area,
+                    100.0 * (total - mown.area) / mown.area if mown.area > 0 else 0.0,
+                    mowable.area - covered)
+
+
+def missed_patches(sweeps: list[BaseGeometry], mowable: BaseGeometry, top: int = 5
+                   ) -> list[dict[str, float]]:
+    """The ``top`` largest patches of ``mowable`` no sweep reaches: centroid and area (m²)."""
+    missed = mowable.difference(shapely.union_all(sweeps)) if sweeps else mowable
+    parts = sorted(getattr(missed, "geoms", [missed]), key=lambda g: g.area, reverse=True)
+    return [{"x": round(p.centroid.x, 2), "y": round(p.centroid.y, 2),
+             "area_m2": round(p.area, 3)} for p in parts[:top]
+            if p.area > 0 and not math.isnan(p.centroid.x)]

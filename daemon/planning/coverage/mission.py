@@ -52,7 +52,7 @@ class Mission:
     origin: GeoOrigin | None
     field: dict[str, Any]
     planner: dict[str, Any]
-    summary: dict[str, Any]  # the planned coverage report (metrics.CoverageReport)
+    summary: dict[str, Any]  # the planned coverage report (report.CoverageReport)
 
     def of_kind(self, *kinds: str) -> list[Segment]:
         return [s for s in self.segments if s.kind in kinds]

@@ -29,7 +29,6 @@ from daemon.planning.coverage import cells as cellmod
 from daemon.planning.coverage import headland, order
 from daemon.planning.coverage.lanes import Lane, best_angle, cell_lanes, estimate_s
 from daemon.planning.coverage.links import Link, Linker, Speeds, TurnPolicy
-from daemon.planning.coverage.metrics import CoverageReport, evaluate, missed_patches
 from daemon.planning.coverage.mission import Mission, Segment
 from daemon.planning.coverage.motion import (
     Motion,
@@ -42,6 +41,7 @@ from daemon.planning.coverage.motion import (
     sample,
 )
 from daemon.planning.coverage.region import CLEAR_M, FieldModel, Machine
+from daemon.planning.coverage.report import CoverageReport, evaluate, missed_patches
 from daemon.planning.fields import Field
 from daemon.planning.maps import rasterise
 from daemon.planning.planner import PlanError, PlanOptions, compiling, warm_up

@@ -1,0 +1,94 @@
+"""The planned-coverage report of a mission, by the one definition of coverage in
+:mod:`daemon.core.metrics` (used by the planner's summary, the benchmark and the tests):
+the deck sweeps of every segment with the deck on against the field's mowable area, and
+the turns and transits whose footprint leaves the field or enters a keep-out buffer (a
+transit that does is a transit through an obstacle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from daemon.core import metrics
+from daemon.planning.coverage.mission import Mission, Segment
+from daemon.planning.coverage.region import FieldModel
+
+
+@dataclass(frozen=True)
+class CoverageReport:
+    field_m2: float
+    mowable_m2: float
+    buffers_m2: float  # keep-out buffers inside the field
+    gaps_m2: float  # narrower than the deck: not mowable
+    mown_m2: float  # swept, within the field
+    coverage_pct: float  # of the mowable area
+    coverage_raw_pct: float  # of the field area
+    overlap_pct: float
+    missed_m2: float
+    turns: int
+    turns_outside: int
+    transits: int
+    transits_through_obstacles: int
+    path_m: float
+    mowing_m: float
+    non_mowing_m: float
+    time_s: float
+
+    def as_json(self) -> dict[str, float | int]:
+        return {k: (round(v, 4) if isinstance(v, float) else v)
+                for k, v in asdict(self).items()}
+
+
+def deck_segments(mission: Mission) -> list[Segment]:
+    return [s for s in mission.segments if s.deck and s.direction != "pivot" and s.length > 0]
+
+
+def sweeps(mission: Mission, width_m: float) -> list[BaseGeometry]:
+    return [metrics.deck_sweep(s.run.x, s.run.y, width_m) for s in deck_segments(mission)]
+
+
+def evaluate(mission: Mission, model: FieldModel) -> CoverageReport:
+    m = model.machine
+    deck = deck_segments(mission)
+    cov = metrics.coverage(sweeps(mission, m.width_m), model.boundary, model.mowable)
+    buffers = metrics.shrunk_buffers(model.buffers)
+    groups: dict[tuple[str, int], list[Segment]] = {}
+    for s in mission.segments:
+        if s.kind in ("turn", "transit"):
+            groups.setdefault((s.kind, s.unit), []).append(s)
+    outside = {"turn": 0, "transit": 0}
+    counts = {"turn": 0, "transit": 0}
+    for (kind, _), segs in groups.items():
+        counts[kind] += 1
+        ground = shapely.union_all([metrics.footprint(s.run.x, s.run.y, m.reach_m)
+                                    for s in segs])
+        outside[kind] += metrics.leaves(ground, model.boundary, buffers)
+    path = sum(s.length for s in mission.segments)
+    mowing = sum(s.length for s in deck)
+    return CoverageReport(
+        field_m2=model.boundary.area, mowable_m2=model.mowable.area,
+        buffers_m2=model.buffers.area, gaps_m2=model.gaps.area, mown_m2=cov.mown_m2,
+        coverage_pct=cov.coverage_pct, coverage_raw_pct=cov.coverage_raw_pct,
+        overlap_pct=cov.overlap_pct, missed_m2=cov.missed_m2, turns=counts["turn"],
+        turns_outside=outside["turn"], transits=counts["transit"],
+        transits_through_obstacles=outside["transit"], path_m=path, mowing_m=mowing,
+        non_mowing_m=path - mowing, time_s=_time(mission))
+
+
+def _time(mission: Mission) -> float:
+    t = 0.0
+    for s in mission.segments:
+        if s.direction == "pivot":
+            t += s.run.turned / s.yaw_rate_rps if s.yaw_rate_rps > 0 else 0.0
+        elif s.speed_mps > 0:
+            t += s.length / s.speed_mps
+    return t
+
+
+def missed_patches(mission: Mission, model: FieldModel, top: int = 5
+                   ) -> list[dict[str, float]]:
+    """The largest missed patches: centroid (local m) and area (m²)."""
+    return metrics.missed_patches(sweeps(mission, model.machine.width_m), model.mowable, top)
