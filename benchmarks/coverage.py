@@ -5,8 +5,10 @@
 Per field a table: planned coverage of the mowable area (the field minus the keep-out
 buffers, stated) and of the raw field area, overlap, missed area, turns (and turns whose
 footprint leaves the field or enters a buffer: must be 0), transits (through obstacles:
-must be 0), path length, distance not mowing, estimated time, and the planning time per
-hectare (the first, uncached run in its own row: numba's IA* compile or cache load).
+must be 0), path length, distance not mowing, estimated time (and its ratio to the
+longest-edge row's: what the angle objective gains), and the planning time per
+hectare, wall and the process's CPU time (the machine is shared: CPU time is what load does
+not inflate), without the first, uncached run's numba compile or cache load (its own line).
 The issue's targets: coverage >= 99.5 % of the mowable area, overlap <= 8 %, <= 2 s/ha.
 """
 
@@ -46,20 +48,22 @@ def main() -> None:
           "(trees: their radius + that)")
     header = (f"{'angle':13s} {'cov %':>7s} {'raw %':>7s} {'overl %':>7s} {'missed':>7s} "
               f"{'turns':>5s} {'out':>3s} {'trans':>5s} {'thru':>4s} {'path m':>7s} "
-              f"{'non-mow':>7s} {'time min':>8s} {'s/ha':>6s} {'warn':>4s}")
+              f"{'non-mow':>7s} {'time min':>8s} {'t/edge':>6s} {'s/ha':>6s} {'cpu s/ha':>8s} "
+              f"{'warn':>4s}")
     for name in args.field or FIELDS:
         f = load_field(f"{SCENES}/{name}.geojson")
         ha = f.area_m2 / 10_000
         print(f"\n## {name}: {f.area_m2:.0f} m² ({ha:.2f} ha), {len(f.obstacles)} obstacles")
         print(header)
-        for label, angle, deg in ANGLES:
-            p = run(f, vehicle, angle, deg)
+        plans = [(label, run(f, vehicle, angle, deg)) for label, angle, deg in ANGLES]
+        reference = plans[-1][1].report.time_s  # lanes along the longest edge
+        for label, p in plans:
             r = p.report
             print(f"{label:13s} {r.coverage_pct:7.2f} {r.coverage_raw_pct:7.2f} "
                   f"{r.overlap_pct:7.2f} {r.missed_m2:7.1f} {r.turns:5d} {r.turns_outside:3d} "
                   f"{r.transits:5d} {r.transits_through_obstacles:4d} {r.path_m:7.0f} "
-                  f"{r.non_mowing_m:7.0f} {r.time_s / 60:8.1f} {p.runtime_s / ha:6.2f} "
-                  f"{len(p.warnings):4d}")
+                  f"{r.non_mowing_m:7.0f} {r.time_s / 60:8.1f} {r.time_s / reference:6.3f} "
+                  f"{p.runtime_s / ha:6.2f} {p.cpu_s / ha:8.2f} {len(p.warnings):4d}")
         print(f"(mowable {r.mowable_m2:.0f} m² = field {r.field_m2:.0f} - buffers "
               f"{r.buffers_m2:.0f} - narrow gaps {r.gaps_m2:.1f})")
 

@@ -97,6 +97,7 @@ def run(args: argparse.Namespace, vehicle: VehicleConfig) -> int:
         out: dict[str, Any] = {"runtime_s": round(plan.runtime_s, 4),
                                "compile_s": round(plan.compile_s, 3),
                                "runtime_s_per_ha": round(plan.runtime_s / hectares, 4),
+                               "cpu_s": round(plan.cpu_s, 4),
                                **r.as_json(), "warnings": list(plan.warnings),
                                "planner": plan.mission.planner}
         print(json.dumps(out))

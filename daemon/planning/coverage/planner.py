@@ -92,8 +92,9 @@ class CoveragePlan:
     mission: Mission
     model: FieldModel
     report: CoverageReport
-    runtime_s: float  # planning, without JIT compilation and without the report
+    runtime_s: float  # planning (wall), without JIT compilation and without the report
     compile_s: float
+    cpu_s: float  # the process's CPU time for the same (the figure a loaded machine keeps)
     warnings: tuple[str, ...] = ()
 
 
@@ -151,17 +152,18 @@ def plan_coverage(fld: Field, vehicle: VehicleConfig, opt: CoverageOptions) -> C
     """Plan a coverage mission; raises CoverageInputError (bad input) or InfeasibleError."""
     warm_compile = warm_up()
     with compiling() as compiled_s:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         planner = _Planner(fld, vehicle, opt)
         mission = planner.plan()
         compile_s = compiled_s()
         runtime = time.perf_counter() - t0 - compile_s
+        cpu = max(0.0, time.process_time() - c0 - compile_s)
     report = evaluate(mission, planner.model)
     summary = {**report.as_json(), "missed_patches": missed_patches(mission, planner.model),
                "buffer_m": opt.margin_m, "turns_failed": planner.build.turns_failed}
     mission = Mission(mission.segments, mission.origin, mission.field, mission.planner, summary)
     return CoveragePlan(mission, planner.model, report, runtime, compile_s + warm_compile,
-                        tuple(planner.build.warnings))
+                        cpu, tuple(planner.build.warnings))
 
 
 def _check(opt: CoverageOptions, vehicle: VehicleConfig, fld: Field) -> None:
