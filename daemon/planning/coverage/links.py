@@ -120,6 +120,15 @@ class Linker:
                                                                         self.speeds.turn)
         return self._try(a, forward + special, self.speeds.turn)
 
+    def turns_around(self, p: Pose) -> bool:
+        """A forward U-turn of the turning radius (a half circle) fits after ``p`` to one
+        side or the other, or the vehicle may turn on the spot: the machine can get away
+        from ``p``."""
+        if self.policy.pivot:
+            return True
+        half = math.pi * self.r
+        return any(self._fits(sample(p, [Motion(half, k / self.r)])) for k in (1.0, -1.0))
+
     def detour(self, a: Pose, length: float, shift: float) -> Link | None:
         """Cover ``length`` m straight ahead of ``a`` stepping ``shift`` m aside (left first,
         then right) and back, if that fits."""

@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 TWO_PI = 2.0 * math.pi
 LINE_STEP_M = 0.5  # sample spacing on straights (the geometry is exact between samples)
@@ -178,6 +179,27 @@ def cost_s(motions: list[Motion], speed: float, reverse_speed: float, yaw_rate: 
             t += change_s
         last = m.direction
     return t
+
+
+def polyline_run(x: np.ndarray, y: np.ndarray) -> Run:
+    """A forward run along a polyline: headings from the neighbouring chords, curvature from
+    the turn between chords over their mean length (as the path file's check recomputes it)."""
+    pts = shapely.segmentize(shapely.LineString(np.column_stack((x, y))), 0.5)
+    c = np.asarray(pts.coords)
+    d = np.diff(c, axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
+    keep = np.concatenate(([True], seg > 1e-6))
+    c = c[keep]
+    d = np.diff(c, axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
+    ang = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    heading = np.empty(len(c))
+    heading[0], heading[-1] = ang[0], ang[-1]
+    heading[1:-1] = 0.5 * (ang[:-1] + ang[1:])
+    k = np.zeros(len(c))
+    k[1:-1] = np.diff(ang) / (0.5 * (seg[:-1] + seg[1:]))
+    s = np.concatenate(([0.0], np.cumsum(seg)))
+    return Run("forward", c[:, 0], c[:, 1], heading, k, s)
 
 
 # --------------------------------------------------------------------------- Dubins

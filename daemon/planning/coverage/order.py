@@ -7,9 +7,9 @@ twice the turning radius every turn is a close-lane turn (omega, fish-tail or pi
 (jumps of ``jump`` and ``jump + 1`` lanes; each block ends ``jump`` lanes before the next
 block's first), and a last partial block greedily, nearest lane at least ``jump`` away first.
 
-The cells are ordered with the planner's ant colony (:mod:`daemon.planning.aco`) over the
-straight-line distances between their centroids, from the start to the end point; each
-cell's entry corner is then chosen greedily, nearest to where the machine is.
+The cells are ordered with the planner's ant colony (:mod:`daemon.planning.aco`) over a
+matrix of leg lengths from the start to the end point (:mod:`.route` gives it the distances
+from each cell's exits to the next one's entries).
 """
 
 from __future__ import annotations
@@ -50,17 +50,12 @@ def jumps(sequence: list[int]) -> list[int]:
     return [abs(b - a) for a, b in itertools.pairwise(sequence)]
 
 
-def order_cells(points: list[tuple[float, float]], start: tuple[float, float] | None,
-                end: tuple[float, float] | None, params: AcoParams | None = None) -> list[int]:
-    """Visiting order of cells at ``points`` (ACO over straight-line distances)."""
-    n = len(points)
+def order_units(dist: np.ndarray, params: AcoParams | None = None) -> list[int]:
+    """Visiting order of the units 1..n of a leg-length matrix whose node 0 is the start
+    and node n + 1 the end (ACO); returned as unit indices 0..n-1."""
+    n = len(dist) - 2
     if n <= 1:
         return list(range(n))
-    nodes = [start or (np.nan, np.nan), *points, end or (np.nan, np.nan)]
-    xy = np.asarray(nodes, dtype=float)
-    dist = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
-    dist[np.isnan(dist)] = 1e-3  # no start (or end) given: every cell is as near
-    np.fill_diagonal(dist, 0.0)
-    dist = np.maximum(dist, 1e-3) - np.eye(len(nodes)) * 1e-3
-    order = order_visits(dist, params or AcoParams())
-    return [i - 1 for i in order[1:-1]]
+    d = np.maximum(dist, 1e-3)
+    np.fill_diagonal(d, 0.0)
+    return [i - 1 for i in order_visits(d, params or AcoParams())[1:-1]]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,20 +28,12 @@ from daemon.config import VehicleConfig
 from daemon.planning.coverage import cells as cellmod
 from daemon.planning.coverage import headland, order
 from daemon.planning.coverage.lanes import Lane, best_angle, cell_lanes, estimate_s
-from daemon.planning.coverage.links import Link, Linker, Speeds, TurnPolicy
-from daemon.planning.coverage.mission import Mission, Segment
-from daemon.planning.coverage.motion import (
-    Motion,
-    Pose,
-    Run,
-    dubins,
-    fishtail,
-    pivot_link,
-    s_curve,
-    sample,
-)
-from daemon.planning.coverage.region import CLEAR_M, FieldModel, Machine
+from daemon.planning.coverage.links import Linker, Speeds, TurnPolicy
+from daemon.planning.coverage.mission import Mission
+from daemon.planning.coverage.motion import Pose, dubins, fishtail, pivot_link
+from daemon.planning.coverage.region import FieldModel, Machine
 from daemon.planning.coverage.report import CoverageReport, evaluate, missed_patches
+from daemon.planning.coverage.route import Build, Cell, Loop, Pass, Router
 from daemon.planning.fields import Field
 from daemon.planning.maps import rasterise
 from daemon.planning.planner import PlanError, PlanOptions, compiling, warm_up
@@ -49,8 +41,6 @@ from daemon.planning.planner import PlanError, PlanOptions, compiling, warm_up
 Point = tuple[float, float]
 ORDERS = ("auto", "snake", "boustrophedon")
 TURNS = ("auto", "omega", "fishtail", "pivot")
-ENTRY_LEADS_M = (0.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0)  # entering a loop this far along it
-TRIM_STEP_M = 0.5
 
 
 class CoverageError(PlanError):
@@ -96,53 +86,6 @@ class CoveragePlan:
     compile_s: float
     cpu_s: float  # the process's CPU time for the same (the figure a loaded machine keeps)
     warnings: tuple[str, ...] = ()
-
-
-@dataclass
-class _Lane:
-    """A lane as driven: from ``start`` along ``heading``; mowable pieces [s0, s1]."""
-
-    start: Point
-    heading: float
-    pieces: list[tuple[float, float]]
-
-    def pose(self, s: float) -> Pose:
-        c, n = math.cos(self.heading), math.sin(self.heading)
-        return Pose(self.start[0] + s * c, self.start[1] + s * n, self.heading)
-
-    @property
-    def first(self) -> Pose:
-        return self.pose(self.pieces[0][0])
-
-    @property
-    def last(self) -> Pose:
-        return self.pose(self.pieces[-1][1])
-
-
-@dataclass
-class _Cell:
-    index: int
-    polygon: BaseGeometry
-    angle: float
-    lanes: list[Lane]
-    sequence: list[int]
-
-
-@dataclass
-class _Loop:
-    index: int
-    ring: int
-    x: np.ndarray  # closed: last point == first
-    y: np.ndarray
-
-
-@dataclass
-class _Build:
-    segments: list[Segment] = field(default_factory=list)
-    links: int = 0
-    warnings: list[str] = field(default_factory=list)
-    turns_tried: int = 0
-    turns_failed: int = 0
 
 
 # --------------------------------------------------------------------------- entry point
@@ -220,7 +163,7 @@ class _Planner:
                               max_lateral_accel_mps2=vehicle.max_lateral_accel_mps2)
         self.linker = Linker(self.model, self.policy, self.speeds, grid.inflated(inflation),
                              options)
-        self.build = _Build()
+        self.build = Build()
 
     def _curve_speed(self) -> float:
         r = self.vehicle.min_turn_radius_m
@@ -282,7 +225,7 @@ class _Planner:
         else:
             passes = max(1, math.ceil(self._turn_depth(order_hint) / m.spacing_m - 1e-9))
         ring_list = headland.rings(self.model, passes)
-        loops: list[_Loop] = []
+        loops: list[Loop] = []
         for ring in ring_list:
             for coords in ring.loops:
                 if not self.model.all_inside(coords[:, 0], coords[:, 1]):
@@ -291,7 +234,7 @@ class _Planner:
                     self.build.warnings.append(f"headland ring {ring.k}: a loop does not fit "
                                                "(too close to an obstacle): left to the lanes")
                     continue
-                loops.append(_Loop(len(loops), ring.k, coords[:, 0], coords[:, 1]))
+                loops.append(Loop(len(loops), ring.k, coords[:, 0], coords[:, 1]))
         if passes > 0 and not ring_list:
             raise InfeasibleError(
                 f"no headland ring fits: a ring needs the field at least "
@@ -324,9 +267,9 @@ class _Planner:
             return self._turn_time(1)
         return self._turn_time(jump)
 
-    def _cells(self, rest: BaseGeometry) -> list[_Cell]:
+    def _cells(self, rest: BaseGeometry) -> list[Cell]:
         model = self.model
-        out: list[_Cell] = []
+        out: list[Cell] = []
         open_area = rest
         in_blocks = {id(z) for b in model.blocks for z in b.rows}
         walls = [z.area for z in model.zones
@@ -363,7 +306,7 @@ class _Planner:
         return [(best, sub) for sub in cellmod.decompose(cell, best)]
 
     def _cell(self, index: int, polygon: BaseGeometry, angle: float,
-              lanes: list[Lane] | None = None) -> _Cell:
+              lanes: list[Lane] | None = None) -> Cell:
         if lanes is None:
             lanes = cell_lanes(polygon, angle, self.machine)
         # a lane shorter than the turning diameter (in a sharp corner of a cell) cannot be
@@ -374,69 +317,29 @@ class _Planner:
         name = self._order_name(len(lanes))
         seq = order.snake(len(lanes), self._jump()) if name == "snake" \
             else order.boustrophedon(len(lanes))
-        return _Cell(index, polygon, angle, lanes, seq)
-
-    # ------------------------------------------------------------------ lanes as driven
-
-    def _oriented(self, lane: Lane, forward: bool) -> _Lane | None:
-        a, b = (lane.a, lane.b) if forward else (lane.b, lane.a)
-        heading = math.atan2(b[1] - a[1], b[0] - a[0])
-        line = shapely.LineString([a, b])
-        inside = line.intersection(self.model.drivable_tolerant)
-        pieces = []
-        for part in getattr(inside, "geoms", [inside]):
-            if part.geom_type != "LineString" or part.length < 0.05:
-                continue
-            s0, s1 = line.project(shapely.Point(part.coords[0])), \
-                line.project(shapely.Point(part.coords[-1]))
-            pieces.append((min(s0, s1), max(s0, s1)))
-        if not pieces:
-            return None
-        pieces.sort()
-        return _Lane(a, heading, pieces)
+        return Cell(index, polygon, angle, lanes, seq)
 
     # ------------------------------------------------------------------ assembly
 
-    def _assemble(self, loops: list[_Loop], cells: list[_Cell]) -> Mission:
+    def _assemble(self, loops: list[Loop], cells: list[Cell]) -> Mission:
         opt = self.opt
-        here: Pose | None = None
-        start, end = opt.start or self.field.start, opt.end or self.field.goal
-        order_cells = order.order_cells([(c.polygon.centroid.x, c.polygon.centroid.y)
-                                         for c in cells], start, end)
-        by_ring: list[_Loop] = sorted(loops, key=lambda lp: lp.ring)
-        head_units: list[_Loop | _Cell] = list(by_ring)
-        cell_units: list[_Loop | _Cell] = [cells[i] for i in order_cells]
-        # headland first: from the boundary inwards; last: from the inside out to the boundary
-        units = head_units + cell_units if opt.headland_first \
-            else cell_units + head_units[::-1]
-        if not units:
+        if not loops and not cells:
             raise InfeasibleError("nothing to mow: no headland ring and no lane fits")
-        # a unit not reachable from where the machine is gets another try after the others
-        # (from elsewhere); only what fails twice is left out
-        todo = list(units)
-        for attempt in range(2):
-            later = []
-            for unit in todo:
-                origin = start if here is None else None
-                reached, pose = self._drive_loop(unit, here, origin, attempt == 1) \
-                    if isinstance(unit, _Loop) else \
-                    self._drive_cell(unit, here, origin, attempt == 1)
-                if reached:
-                    here = pose
-                else:
-                    later.append(unit)
-            todo = later
-        if end is not None and here is not None:
-            link = self.linker.transit(here, Pose(end[0], end[1], here.heading), free_end=True)
-            if link is None:
-                self.build.warnings.append(f"no transit to the end point {end}")
-            else:
-                self._emit_link("transit", link)
-        if not any(s.deck for s in self.build.segments):
+        start, end = opt.start or self.field.start, opt.end or self.field.goal
+        rings: dict[int, list[Loop | Pass]] = {}
+        for lp in loops:
+            rings.setdefault(lp.ring, []).append(lp)
+        # headland first: from the boundary inwards; last: from the inside out to the boundary
+        headland = [rings[k] for k in sorted(rings, reverse=not opt.headland_first)]
+        router = Router(self.model, self.linker, self.speeds, start, end)
+        build = router.route(cells, headland, opt.headland_first)
+        build.warnings[:0] = self.build.warnings
+        self.build = build
+        if not any(s.deck for s in build.segments):
             raise InfeasibleError("no lane or headland pass could be joined to the mission")
-        if self.build.turns_tried and self.build.turns_failed == self.build.turns_tried:
+        if build.turns_tried and build.turns_failed == build.turns_tried:
             raise InfeasibleError(self._no_turn_message())
-        return Mission(tuple(self.build.segments), self.field.origin, self._field_info(),
+        return Mission(tuple(build.segments), self.field.origin, self._field_info(),
                        self._planner_info(cells), {})
 
     def _no_turn_message(self) -> str:
@@ -453,7 +356,7 @@ class _Planner:
                 "area_m2": round(f.area_m2, 3), "mowable_m2": round(model.mowable.area, 3),
                 "buffers_m2": round(model.buffers.area, 3), "gaps_m2": round(model.gaps.area, 3)}
 
-    def _planner_info(self, cells: list[_Cell]) -> dict[str, Any]:
+    def _planner_info(self, cells: list[Cell]) -> dict[str, Any]:
         opt, m = self.opt, self.machine
         return {"name": "coverage", "deck_width_m": m.width_m, "overlap_m": m.overlap_m,
                 "spacing_m": m.spacing_m, "headlands": self.passes,
@@ -468,301 +371,3 @@ class _Planner:
                                "reverse": self.speeds.reverse,
                                "transit": self.speeds.transit},
                 "cells": len(cells)}
-
-    # ------------------------------------------------------------------ emitting
-
-    def _speed(self, kind: str, direction: str) -> float:
-        s = self.speeds
-        if direction == "pivot":
-            return 0.0
-        if direction == "reverse":
-            return s.reverse
-        return {"mow": s.mow, "headland": s.mow, "turn": s.turn, "transit": s.transit}[kind]
-
-    def _emit_run(self, kind: str, run: Run, unit: int, shape: str = "",
-                  deck: bool | None = None) -> None:
-        if run.direction != "pivot" and run.length < 1e-3:
-            return
-        on = (kind in ("mow", "headland")) if deck is None else deck
-        self.build.segments.append(Segment(
-            kind, on and run.direction != "pivot", run.direction,
-            self._speed(kind, run.direction), run, shape, unit,
-            self.speeds.yaw_rate if run.direction == "pivot" else 0.0))
-
-    def _emit_link(self, kind: str, link: Link, deck: bool = False) -> None:
-        self.build.links += 1
-        seg_kind = "mow" if deck else kind
-        for run in link.runs:
-            self._emit_run(seg_kind, run, self.build.links, link.shape, deck)
-
-    def _link_to(self, here: Pose | None, start: Point | None, target: Pose,
-                 iastar: bool = True) -> bool:
-        """Transit from where the machine is (or the start point) to ``target``."""
-        if here is None and start is None:
-            return True
-        if here is None:
-            assert start is not None
-            if not iastar:
-                return False
-            link = self.linker.transit(Pose(start[0], start[1], target.heading), target,
-                                       free_start=True)
-        else:
-            if math.hypot(target.x - here.x, target.y - here.y) < 1e-6 and \
-                    abs(math.remainder(target.heading - here.heading, 2 * math.pi)) < 1e-6:
-                return True
-            link = self.linker.transit(here, target, iastar=iastar)
-        if link is None:
-            return False
-        self._emit_link("transit", link)
-        return True
-
-    # ------------------------------------------------------------------ a headland loop
-
-    def _loop_run(self, lp: _Loop, entry: int) -> Run:
-        x = np.concatenate((lp.x[entry:-1], lp.x[:entry + 1]))
-        y = np.concatenate((lp.y[entry:-1], lp.y[:entry + 1]))
-        return polyline_run(x, y)
-
-    def _drive_loop(self, lp: _Loop, here: Pose | None, start: Point | None,
-                    last: bool) -> tuple[bool, Pose | None]:
-        xy = np.column_stack((lp.x[:-1], lp.y[:-1]))
-        ref = (here.x, here.y) if here is not None else start
-        nearest = 0 if ref is None else int(np.argmin(np.hypot(xy[:, 0] - ref[0],
-                                                               xy[:, 1] - ref[1])))
-        seg = np.hypot(np.diff(lp.x), np.diff(lp.y))
-        along = np.concatenate(([0.0], np.cumsum(seg)))[:-1]
-        perimeter = float(seg.sum())
-        tries = [(lead, False) for lead in ENTRY_LEADS_M] + \
-            [(lead, True) for lead in ENTRY_LEADS_M[::2]]
-        for lead, iastar in tries:
-            target_s = (along[nearest] + lead) % perimeter
-            entry = int(np.searchsorted(along, target_s)) % len(xy)
-            run = self._loop_run(lp, entry)
-            if self._link_to(here, start, run.start, iastar):
-                self._emit_pieces("headland", run, lp.index)
-                return True, run.end
-        if last:
-            self.build.warnings.append(f"headland loop {lp.index} (ring {lp.ring}) is not "
-                                       "reachable: left out")
-        return False, here
-
-    def _emit_pieces(self, kind: str, run: Run, unit: int) -> None:
-        """A loop clipped where the machine does not fit, each piece ending CLEAR_M before
-        the clip (room to link), the gaps bridged by transits."""
-        ok = self.model.inside(run.x, run.y)
-        if ok.all():
-            self._emit_run(kind, run, unit)
-            return
-        idx = np.flatnonzero(ok)
-        if len(idx) == 0:
-            self.build.warnings.append(f"{kind} {unit}: no part of it fits")
-            return
-        breaks = np.flatnonzero(np.diff(idx) > 1)
-        starts = np.concatenate(([idx[0]], idx[breaks + 1]))
-        stops = np.concatenate((idx[breaks], [idx[-1]]))
-        prev: Pose | None = None
-        for a, b in zip(starts, stops, strict=True):
-            s0, s1 = run.s[a], run.s[b]
-            if a > 0:
-                s0 += CLEAR_M
-            if b < len(run.s) - 1:
-                s1 -= CLEAR_M
-            if s1 - s0 < 0.5:
-                continue
-            lo, hi = int(np.searchsorted(run.s, s0)), int(np.searchsorted(run.s, s1)) + 1
-            piece = _slice(run, lo, min(hi, len(run.s)))
-            if prev is not None:
-                link = self.linker.transit(prev, piece.start)
-                if link is None:
-                    self.build.warnings.append(f"{kind} {unit}: a piece is not reachable")
-                    continue
-                self._emit_link("transit", link)
-            self._emit_run(kind, piece, unit)
-            prev = piece.end
-
-    # ------------------------------------------------------------------ a cell
-
-    def _variants(self, cell: _Cell) -> list[list[_Lane]]:
-        out = []
-        for seq in (cell.sequence, cell.sequence[::-1]):
-            for first_forward in (True, False):
-                driven = []
-                for i, k in enumerate(seq):
-                    ol = self._oriented(cell.lanes[k], first_forward == (i % 2 == 0))
-                    if ol is not None:
-                        driven.append(ol)
-                if driven:
-                    out.append(driven)
-        return out
-
-    def _escapable(self, p: Pose) -> bool:
-        """A U-turn to one side or the other fits after ``p``: the machine can get away."""
-        r = 2.0 * self.machine.radius_m
-        for side in (1.0, -1.0):
-            q = Pose(p.x - side * r * math.sin(p.heading), p.y + side * r * math.cos(p.heading),
-                     p.heading + math.pi)
-            if self.linker.turn(p, q) is not None:
-                return True
-        return False
-
-    def _trim_ends(self, lanes: list[_Lane]) -> None:
-        """Shorten the cell's first lane at its start and last lane at its end until the
-        machine can arrive there and leave from there (an end against the boundary or an
-        obstacle has no room for any turn)."""
-        limit = self.machine.radius_m + self.machine.reach_m + 1.0
-        first, last = lanes[0], lanes[-1]
-        trim = 0.0
-        while trim <= limit and first.pieces[0][1] - first.pieces[0][0] > 2 * TRIM_STEP_M:
-            p = first.first
-            if self._escapable(Pose(p.x, p.y, p.heading + math.pi)):
-                break
-            first.pieces[0] = (first.pieces[0][0] + TRIM_STEP_M, first.pieces[0][1])
-            trim += TRIM_STEP_M
-        trim = 0.0
-        while trim <= limit and last.pieces[-1][1] - last.pieces[-1][0] > 2 * TRIM_STEP_M:
-            if self._escapable(last.last):
-                break
-            last.pieces[-1] = (last.pieces[-1][0], last.pieces[-1][1] - TRIM_STEP_M)
-            trim += TRIM_STEP_M
-
-    def _drive_cell(self, cell: _Cell, here: Pose | None, start: Point | None,
-                    last: bool) -> tuple[bool, Pose | None]:
-        variants = self._variants(cell)
-        for lanes in variants:
-            self._trim_ends(lanes)
-        ref = (here.x, here.y) if here is not None else start
-        if ref is not None:
-            variants.sort(key=lambda v: math.hypot(v[0].first.x - ref[0],
-                                                   v[0].first.y - ref[1]))
-        for lanes, iastar in [(v, False) for v in variants] + [(v, True) for v in variants]:
-            if self._link_to(here, start, lanes[0].first, iastar):
-                return True, self._lanes(cell, lanes)
-        if last:
-            self.build.warnings.append(f"cell {cell.index} is not reachable: left out")
-        return False, here
-
-    def _lanes(self, cell: _Cell, lanes: list[_Lane]) -> Pose:
-        pending = lanes[0]
-        for nxt in lanes[1:]:
-            self.build.turns_tried += 1
-            link = self._turn(pending, nxt)
-            if link is None:
-                link = self.linker.transit(pending.last, nxt.first)
-                if link is None:
-                    self.build.turns_failed += 1
-                    self.build.warnings.append(f"cell {cell.index}: a lane could not be "
-                                               "joined: left out")
-                    continue
-                self._emit_lane(pending, cell.index)
-                self._emit_link("transit", link)
-            else:
-                self._emit_lane(pending, cell.index)
-                self._emit_link("turn", link)
-            pending = nxt
-        self._emit_lane(pending, cell.index)
-        return pending.last
-
-    def _turn(self, a: _Lane, b: _Lane) -> Link | None:
-        """The turn from lane a's end to lane b's start, shortening both ends if needed."""
-        la, lb = a.pieces[-1][1] - a.pieces[-1][0], b.pieces[0][1] - b.pieces[0][0]
-        limit = min(self.machine.radius_m + self.machine.reach_m + 1.0, 0.45 * min(la, lb))
-        trim = 0.0
-        while trim <= limit + 1e-9:
-            pa = a.pose(a.pieces[-1][1] - trim)
-            pb = b.pose(b.pieces[0][0] + trim)
-            link = self.linker.turn(pa, pb)
-            if link is not None:
-                if trim > 0:
-                    a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trim)
-                    b.pieces[0] = (b.pieces[0][0] + trim, b.pieces[0][1])
-                return link
-            trim += TRIM_STEP_M
-        return None
-
-    def _emit_lane(self, lane: _Lane, unit: int) -> None:
-        prev_end: float | None = None
-        pieces = lane.pieces
-        i = 0
-        while i < len(pieces):
-            s0, s1 = pieces[i]
-            if prev_end is not None:
-                link = self._detour(lane, prev_end, s0, s1)
-                if link is not None:
-                    bridge, resume = link
-                    self._emit_link("mow", bridge, deck=True)
-                    s0 = resume
-                else:
-                    t = self.linker.transit(lane.pose(prev_end), lane.pose(s0))
-                    if t is None:
-                        self.build.warnings.append(f"cell {unit}: a lane piece is not "
-                                                   "reachable: left out")
-                        i += 1
-                        continue
-                    self._emit_link("transit", t)
-            if s1 - s0 > 1e-3:
-                run = sample(lane.pose(s0), [Motion(s1 - s0)])[0]
-                self._emit_run("mow", run, unit)
-            prev_end = s1
-            i += 1
-
-    def _detour(self, lane: _Lane, gap_start: float, gap_end: float, piece_end: float
-                ) -> tuple[Link, float] | None:
-        """A bump from before the gap to after it: (link, where mowing resumes)."""
-        last = self.build.segments[-1] if self.build.segments else None
-        if last is None or last.kind != "mow" or last.run.length <= 0:
-            return None
-        r = self.machine.radius_m
-        for shift in np.arange(0.5, 2.0 * r + 1e-9, 0.25):
-            run_in = self._s_run(float(shift))
-            begin = gap_start - run_in - 0.1
-            resume = gap_end + run_in + 0.1
-            if begin < gap_start - last.run.length or resume > piece_end:
-                continue
-            link = self.linker.detour(lane.pose(begin), resume - begin, float(shift))
-            if link is not None:
-                self._shorten_last(gap_start - begin)
-                return link, resume
-        return None
-
-    def _s_run(self, shift: float) -> float:
-        return s_curve(shift, self.machine.radius_m)[1]
-
-    def _shorten_last(self, by: float) -> None:
-        seg = self.build.segments[-1]
-        run = seg.run
-        keep = run.length - by
-        n = max(2, int(np.searchsorted(run.s, keep)) + 1)
-        cut = Run(run.direction, run.x[:n].copy(), run.y[:n].copy(), run.heading[:n].copy(),
-                  run.curvature[:n].copy(), run.s[:n].copy())
-        c, s = math.cos(run.heading[0]), math.sin(run.heading[0])
-        cut.x[-1] = run.x[0] + keep * c
-        cut.y[-1] = run.y[0] + keep * s
-        cut.s[-1] = keep
-        self.build.segments[-1] = Segment(seg.kind, seg.deck, seg.direction, seg.speed_mps,
-                                          cut, seg.shape, seg.unit, seg.yaw_rate_rps)
-
-
-def _slice(run: Run, a: int, b: int) -> Run:
-    return Run(run.direction, run.x[a:b], run.y[a:b], run.heading[a:b], run.curvature[a:b],
-               run.s[a:b] - run.s[a])
-
-
-def polyline_run(x: np.ndarray, y: np.ndarray) -> Run:
-    """A forward run along a polyline: headings from the neighbouring chords, curvature from
-    the turn between chords over their mean length (as the path file's check recomputes it)."""
-    pts = shapely.segmentize(shapely.LineString(np.column_stack((x, y))), 0.5)
-    c = np.asarray(pts.coords)
-    d = np.diff(c, axis=0)
-    seg = np.hypot(d[:, 0], d[:, 1])
-    keep = np.concatenate(([True], seg > 1e-6))
-    c = c[keep]
-    d = np.diff(c, axis=0)
-    seg = np.hypot(d[:, 0], d[:, 1])
-    ang = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-    heading = np.empty(len(c))
-    heading[0], heading[-1] = ang[0], ang[-1]
-    heading[1:-1] = 0.5 * (ang[:-1] + ang[1:])
-    k = np.zeros(len(c))
-    k[1:-1] = np.diff(ang) / (0.5 * (seg[:-1] + seg[1:]))
-    s = np.concatenate(([0.0], np.cumsum(seg)))
-    return Run("forward", c[:, 0], c[:, 1], heading, k, s)

@@ -1,0 +1,557 @@
+"""The route: every unit (a cell's lanes, a headland loop, an open headland pass) driven
+once, in an order in which each can be reached and left.
+
+A unit can be driven in several ways, its *variants*: a cell's lanes in their order or the
+reverse, the first lane one way or the other (four entry corners); an open pass either way;
+a loop entered anywhere.  Before anything is ordered, every variant's entry and exit are
+checked: the machine must be able to leave the exit, that is a forward U-turn of the
+turning radius fits there to one side or the other (or the vehicle may turn on the spot),
+and, time reversed, to arrive at the entry.  Lane and pass ends are shortened in 0.5 m
+steps until they can be (a lane that never can is left out of that variant), and a cell is
+emitted only if the machine can leave where it really ends.  So no unit ends in a dead end,
+which would leave every later unit unreachable.
+
+Order: the cells by the ant colony (:func:`.order.order_units`) over the distances from each
+cell's exits to the next one's entries, then each cell's variant by dynamic programming
+along that order (the shortest sum of straight-line links); the headland ring by ring (from
+the inside out when it is mown last), each ring's loops and passes nearest first.  Each unit
+is then linked from where the machine is to its entry, by a Dubins link when one fits, else
+by IA*; a unit none of whose variants can be linked is tried again after the others, and
+what fails twice is left out with a warning.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from daemon.planning.coverage import order
+from daemon.planning.coverage.lanes import Lane
+from daemon.planning.coverage.links import Link, Linker, Speeds
+from daemon.planning.coverage.mission import Segment
+from daemon.planning.coverage.motion import Motion, Pose, Run, polyline_run, s_curve, sample
+from daemon.planning.coverage.region import FieldModel
+
+Point = tuple[float, float]
+ENTRY_LEADS_M = (0.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0)  # entering a loop this far along it
+TRIM_STEP_M = 0.5
+MIN_PASS_M = 1.0  # an open pass shorter than this after its ends are trimmed is not driven
+
+
+@dataclass
+class DrivenLane:
+    """A lane as driven: from ``start`` along ``heading``; mowable pieces [s0, s1]."""
+
+    start: Point
+    heading: float
+    pieces: list[tuple[float, float]]
+
+    def pose(self, s: float) -> Pose:
+        c, n = math.cos(self.heading), math.sin(self.heading)
+        return Pose(self.start[0] + s * c, self.start[1] + s * n, self.heading)
+
+    @property
+    def first(self) -> Pose:
+        return self.pose(self.pieces[0][0])
+
+    @property
+    def last(self) -> Pose:
+        return self.pose(self.pieces[-1][1])
+
+
+@dataclass
+class Cell:
+    index: int
+    polygon: BaseGeometry
+    angle: float
+    lanes: list[Lane]
+    sequence: list[int]
+
+
+@dataclass
+class Loop:
+    """A closed headland loop (last point == first)."""
+
+    index: int
+    ring: int
+    x: np.ndarray
+    y: np.ndarray
+
+
+@dataclass
+class Pass:
+    """An open headland pass: the part of a loop that fits where the whole loop does not."""
+
+    index: int
+    ring: int
+    x: np.ndarray
+    y: np.ndarray
+
+
+@dataclass
+class Build:
+    """Segments in driving order, and what went wrong while planning them."""
+
+    segments: list[Segment] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    turns_tried: int = 0
+    turns_failed: int = 0
+
+    def add(self, other: Build) -> None:
+        self.segments += other.segments
+        self.warnings += other.warnings
+        self.turns_tried += other.turns_tried
+        self.turns_failed += other.turns_failed
+
+
+@dataclass
+class _Variant:
+    """One way to drive a unit: its entry and exit, and (planned when it is chosen) the
+    segments in between; ``exit`` is where the machine really ends."""
+
+    entry: Pose
+    exit: Pose
+    make: Callable[[], tuple[Build, Pose]]
+
+
+@dataclass
+class _Unit:
+    name: str
+    variants: Callable[[Pose | None, Point | None], list[_Variant]]
+
+
+class Router:
+    def __init__(self, model: FieldModel, linker: Linker, speeds: Speeds,
+                 start: Point | None, end: Point | None):
+        self.model = model
+        self.machine = model.machine
+        self.linker = linker
+        self.speeds = speeds
+        self.start = start
+        self.end = end
+        self.link_ids = itertools.count()
+
+    # ------------------------------------------------------------------ reachability
+
+    def leaves(self, p: Pose) -> bool:
+        """The machine can get away from ``p``."""
+        return self.linker.turns_around(p)
+
+    def arrives(self, p: Pose) -> bool:
+        """The machine can get to ``p`` (time reversed: it could get away from there)."""
+        return self.linker.turns_around(Pose(p.x, p.y, p.heading + math.pi))
+
+    # ------------------------------------------------------------------ the route
+
+    def route(self, cells: list[Cell], headland: list[list[Loop | Pass]],
+              headland_first: bool) -> Build:
+        """Drive the cells and the headland rings (``headland``: ring by ring, in the order
+        they are mown) into one build."""
+        out = Build()
+        variants = {c.index: self._cell_variants(c) for c in cells}
+        for c in cells:
+            if not variants[c.index]:
+                out.warnings.append(f"cell {c.index}: no lane of it can be both reached and "
+                                    "left: left out")
+        usable = [c for c in cells if variants[c.index]]
+        cell_units = [self._cell_unit(c, variants[c.index], k)
+                      for c, k in self._cell_order(usable, variants)]
+        rings = [([self._headland_unit(u) for u in ring], True) for ring in headland]
+        cell_stage = [(cell_units, False)]
+        here: Pose | None = None
+        deferred: list[_Unit] = []
+        for units, nearest_first in (rings + cell_stage if headland_first
+                                     else cell_stage + rings):
+            here = self._drive_stage(out, units, here, nearest_first, deferred, last=False)
+        here = self._drive_stage(out, deferred, here, False, [], last=True)
+        if self.end is not None and here is not None:
+            link = self.linker.transit(here, Pose(self.end[0], self.end[1], here.heading),
+                                       free_end=True)
+            if link is None:
+                out.warnings.append(f"no transit to the end point {self.end}")
+            else:
+                self._emit_link(out, "transit", link)
+        return out
+
+    def _drive_stage(self, out: Build, units: list[_Unit], here: Pose | None,
+                     nearest_first: bool, deferred: list[_Unit], last: bool) -> Pose | None:
+        todo = list(units)
+        while todo:
+            if nearest_first and here is not None:
+                at = here
+                todo.sort(key=lambda u: _nearest(u.variants(at, None), at))
+            unit = todo.pop(0)
+            reached = self._drive(out, unit, here)
+            if reached is None:
+                if last:
+                    out.warnings.append(f"{unit.name} is not reachable: left out")
+                else:
+                    deferred.append(unit)
+            else:
+                here = reached
+        return here
+
+    def _drive(self, out: Build, unit: _Unit, here: Pose | None) -> Pose | None:
+        """Link to the first variant of ``unit`` that can be reached and left, drive it;
+        the pose it ends in, or None."""
+        start = self.start if here is None else None
+        options = unit.variants(here, start)
+        for iastar in (False, True):
+            for v in options:
+                ok, link = self._reach(here, start, v.entry, iastar)
+                if not ok:
+                    continue
+                build, end = v.make()
+                if not build.segments or not self.leaves(end):
+                    continue  # it would end where the machine cannot get away: never emitted
+                if link is not None:
+                    self._emit_link(out, "transit", link)
+                out.add(build)
+                return end
+        return None
+
+    def _reach(self, here: Pose | None, start: Point | None, target: Pose,
+               iastar: bool) -> tuple[bool, Link | None]:
+        """Whether ``target`` can be reached from where the machine is (or the start point),
+        and the transit that does (None: none needed)."""
+        if here is None:
+            if start is None:
+                return True, None
+            if not iastar:
+                return False, None
+            link = self.linker.transit(Pose(start[0], start[1], target.heading), target,
+                                       free_start=True)
+            return link is not None, link
+        if math.hypot(target.x - here.x, target.y - here.y) < 1e-6 and \
+                abs(math.remainder(target.heading - here.heading, 2 * math.pi)) < 1e-6:
+            return True, None
+        link = self.linker.transit(here, target, iastar=iastar)
+        return link is not None, link
+
+    # ------------------------------------------------------------------ cells
+
+    def _cell_variants(self, cell: Cell) -> list[_Variant]:
+        out = []
+        for seq in (cell.sequence, cell.sequence[::-1]):
+            for first_forward in (True, False):
+                lanes = []
+                for i, k in enumerate(seq):
+                    driven = self._oriented(cell.lanes[k], first_forward == (i % 2 == 0))
+                    if driven is not None:
+                        lanes.append(driven)
+                if self._trim_ends(lanes):
+                    out.append(_Variant(lanes[0].first, lanes[-1].last,
+                                        _once(partial(self._lanes, cell, lanes))))
+        return out
+
+    def _cell_unit(self, cell: Cell, variants: list[_Variant], preferred: int) -> _Unit:
+        def ranked(here: Pose | None, start: Point | None) -> list[_Variant]:
+            rest = [v for i, v in enumerate(variants) if i != preferred]
+            ref = (here.x, here.y) if here is not None else start
+            if ref is not None:
+                rest.sort(key=lambda v: math.hypot(v.entry.x - ref[0], v.entry.y - ref[1]))
+            return [variants[preferred], *rest]
+        return _Unit(f"cell {cell.index}", ranked)
+
+    def _cell_order(self, cells: list[Cell], variants: dict[int, list[_Variant]]
+                    ) -> list[tuple[Cell, int]]:
+        """The cells' order (ant colony over exit-to-entry distances) and each one's
+        variant (dynamic programming along that order)."""
+        if not cells:
+            return []
+        entries = [np.array([(v.entry.x, v.entry.y) for v in variants[c.index]])
+                   for c in cells]
+        exits = [np.array([(v.exit.x, v.exit.y) for v in variants[c.index]]) for c in cells]
+        n = len(cells)
+        dist = np.full((n + 2, n + 2), 1e-3)
+        for i in range(n):
+            for j in range(n):
+                if i != j:
+                    dist[i + 1, j + 1] = _gap(exits[i], entries[j]).min()
+            if self.start is not None:
+                dist[0, i + 1] = _gap(np.array([self.start]), entries[i]).min()
+            if self.end is not None:
+                dist[i + 1, n + 1] = _gap(exits[i], np.array([self.end])).min()
+        seq = order.order_units(dist)
+        # dynamic programming over the variants along ``seq``
+        first = entries[seq[0]]
+        cost = _gap(np.array([self.start]), first)[0] if self.start is not None \
+            else np.zeros(len(first))
+        back: list[np.ndarray] = []
+        for a, b in itertools.pairwise(seq):
+            step = cost[:, None] + _gap(exits[a], entries[b])
+            back.append(np.argmin(step, axis=0))
+            cost = step.min(axis=0)
+        if self.end is not None:
+            cost = cost + _gap(exits[seq[-1]], np.array([self.end]))[:, 0]
+        picks = [int(np.argmin(cost))]
+        for b in reversed(back):
+            picks.append(int(b[picks[-1]]))
+        picks.reverse()
+        return [(cells[i], k) for i, k in zip(seq, picks, strict=True)]
+
+    def _oriented(self, lane: Lane, forward: bool) -> DrivenLane | None:
+        a, b = (lane.a, lane.b) if forward else (lane.b, lane.a)
+        heading = math.atan2(b[1] - a[1], b[0] - a[0])
+        line = shapely.LineString([a, b])
+        inside = line.intersection(self.model.drivable_tolerant)
+        pieces = []
+        for part in getattr(inside, "geoms", [inside]):
+            if part.geom_type != "LineString" or part.length < 0.05:
+                continue
+            s0, s1 = line.project(shapely.Point(part.coords[0])), \
+                line.project(shapely.Point(part.coords[-1]))
+            pieces.append((min(s0, s1), max(s0, s1)))
+        if not pieces:
+            return None
+        pieces.sort()
+        return DrivenLane(a, heading, pieces)
+
+    def _trim_ends(self, lanes: list[DrivenLane]) -> bool:
+        """Shorten the first lane at its start until the machine can arrive there, and the
+        last lane at its end until it can leave from there (an end against the boundary or
+        an obstacle has no room for a turn); a lane that never can is left out."""
+        while lanes and not self._trim(lanes[0], at_start=True):
+            lanes.pop(0)
+        while lanes and not self._trim(lanes[-1], at_start=False):
+            lanes.pop()
+        return bool(lanes)
+
+    def _trim(self, lane: DrivenLane, at_start: bool) -> bool:
+        pieces = lane.pieces
+        while pieces:
+            s0, s1 = pieces[0] if at_start else pieces[-1]
+            while s1 - s0 > 2 * TRIM_STEP_M:
+                if at_start and self.arrives(lane.pose(s0)):
+                    pieces[0] = (s0, s1)
+                    return True
+                if not at_start and self.leaves(lane.pose(s1)):
+                    pieces[-1] = (s0, s1)
+                    return True
+                if at_start:
+                    s0 += TRIM_STEP_M
+                else:
+                    s1 -= TRIM_STEP_M
+            pieces.pop(0 if at_start else -1)
+        return False
+
+    def _lanes(self, cell: Cell, lanes: list[DrivenLane]) -> tuple[Build, Pose]:
+        """The cell's lanes joined by turns (a transit where no turn fits); the build and
+        the pose the machine ends in."""
+        out = Build()
+        pending = lanes[0]
+        for nxt in lanes[1:]:
+            out.turns_tried += 1
+            link, kind = self._turn(pending, nxt), "turn"
+            if link is None:
+                link, kind = self.linker.transit(pending.last, nxt.first), "transit"
+            if link is None:
+                out.turns_failed += 1
+                out.warnings.append(f"cell {cell.index}: a lane could not be joined: left out")
+                continue
+            end = self._emit_lane(out, pending, cell.index)
+            if end != pending.last:  # its last piece could not be reached: link from here
+                link, kind = self.linker.transit(end, nxt.first), "transit"
+                if link is None:
+                    out.turns_failed += 1
+                    out.warnings.append(f"cell {cell.index}: the lanes after a lane piece "
+                                        "that could not be reached: left out")
+                    return out, end
+            self._emit_link(out, kind, link)
+            pending = nxt
+        return out, self._emit_lane(out, pending, cell.index)
+
+    def _turn(self, a: DrivenLane, b: DrivenLane) -> Link | None:
+        """The turn from lane a's end to lane b's start, shortening both ends if needed."""
+        m = self.machine
+        la, lb = a.pieces[-1][1] - a.pieces[-1][0], b.pieces[0][1] - b.pieces[0][0]
+        limit = min(m.radius_m + m.reach_m + 1.0, 0.45 * min(la, lb))
+        trim = 0.0
+        while trim <= limit + 1e-9:
+            pa = a.pose(a.pieces[-1][1] - trim)
+            pb = b.pose(b.pieces[0][0] + trim)
+            link = self.linker.turn(pa, pb)
+            if link is not None:
+                if trim > 0:
+                    a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trim)
+                    b.pieces[0] = (b.pieces[0][0] + trim, b.pieces[0][1])
+                return link
+            trim += TRIM_STEP_M
+        return None
+
+    def _emit_lane(self, out: Build, lane: DrivenLane, unit: int) -> Pose:
+        """The lane's pieces, bridged by bumps or transits; the pose it really ends in (a
+        piece that cannot be reached is left out)."""
+        prev_end = lane.pieces[0][0]
+        for i, (s0, s1) in enumerate(lane.pieces):
+            if i > 0:
+                bump = self._detour(out, lane, prev_end, s0, s1)
+                if bump is not None:
+                    link, s0 = bump
+                    self._emit_link(out, "mow", link, deck=True)
+                else:
+                    t = self.linker.transit(lane.pose(prev_end), lane.pose(s0))
+                    if t is None:
+                        out.warnings.append(f"cell {unit}: a lane piece is not reachable: "
+                                            "left out")
+                        continue
+                    self._emit_link(out, "transit", t)
+            if s1 - s0 > 1e-3:
+                run = sample(lane.pose(s0), [Motion(s1 - s0)])[0]
+                self._emit_run(out, "mow", run, unit)
+            prev_end = s1
+        return lane.pose(prev_end)
+
+    def _detour(self, out: Build, lane: DrivenLane, gap_start: float, gap_end: float,
+                piece_end: float) -> tuple[Link, float] | None:
+        """A bump from before the gap to after it: (link, where mowing resumes)."""
+        last = out.segments[-1] if out.segments else None
+        if last is None or last.kind != "mow" or last.run.length <= 0:
+            return None
+        r = self.machine.radius_m
+        for shift in np.arange(0.5, 2.0 * r + 1e-9, 0.25):
+            run_in = s_curve(float(shift), r)[1]
+            begin = gap_start - run_in - 0.1
+            resume = gap_end + run_in + 0.1
+            if begin < gap_start - last.run.length or resume > piece_end:
+                continue
+            link = self.linker.detour(lane.pose(begin), resume - begin, float(shift))
+            if link is not None:
+                _shorten_last(out, gap_start - begin)
+                return link, resume
+        return None
+
+    # ------------------------------------------------------------------ headland
+
+    def _headland_unit(self, u: Loop | Pass) -> _Unit:
+        if isinstance(u, Loop):
+            return _Unit(f"headland loop {u.index} (ring {u.ring})",
+                         partial(self._loop_variants, u))
+        variants = self._pass_variants(u)
+
+        def ranked(here: Pose | None, start: Point | None) -> list[_Variant]:
+            ref = (here.x, here.y) if here is not None else start
+            if ref is None:
+                return variants
+            return sorted(variants, key=lambda v: math.hypot(v.entry.x - ref[0],
+                                                             v.entry.y - ref[1]))
+        return _Unit(f"headland pass {u.index} (ring {u.ring})", ranked)
+
+    def _loop_variants(self, lp: Loop, here: Pose | None, start: Point | None
+                       ) -> list[_Variant]:
+        xy = np.column_stack((lp.x[:-1], lp.y[:-1]))
+        ref = (here.x, here.y) if here is not None else start
+        nearest = 0 if ref is None else int(np.argmin(np.hypot(xy[:, 0] - ref[0],
+                                                               xy[:, 1] - ref[1])))
+        seg = np.hypot(np.diff(lp.x), np.diff(lp.y))
+        along = np.concatenate(([0.0], np.cumsum(seg)))[:-1]
+        perimeter = float(seg.sum())
+        out = []
+        for lead in ENTRY_LEADS_M:
+            entry = int(np.searchsorted(along, (along[nearest] + lead) % perimeter)) % len(xy)
+            run = polyline_run(np.concatenate((lp.x[entry:-1], lp.x[:entry + 1])),
+                               np.concatenate((lp.y[entry:-1], lp.y[:entry + 1])))
+            if self.arrives(run.start) and self.leaves(run.end):
+                out.append(_Variant(run.start, run.end,
+                                    _once(partial(self._headland, run, lp.index))))
+        return out
+
+    def _pass_variants(self, p: Pass) -> list[_Variant]:
+        out = []
+        for x, y in ((p.x, p.y), (p.x[::-1], p.y[::-1])):
+            run = polyline_run(x, y)
+            lo, hi = 0.0, run.length
+            while hi - lo >= MIN_PASS_M and not self.arrives(_at(run, lo)):
+                lo += TRIM_STEP_M
+            while hi - lo >= MIN_PASS_M and not self.leaves(_at(run, hi)):
+                hi -= TRIM_STEP_M
+            if hi - lo >= MIN_PASS_M:
+                piece = _between(run, lo, hi)
+                out.append(_Variant(piece.start, piece.end,
+                                    _once(partial(self._headland, piece, p.index))))
+        return out
+
+    def _headland(self, run: Run, unit: int) -> tuple[Build, Pose]:
+        out = Build()
+        self._emit_run(out, "headland", run, unit)
+        return out, run.end
+
+    # ------------------------------------------------------------------ emitting
+
+    def _speed(self, kind: str, direction: str) -> float:
+        s = self.speeds
+        if direction == "pivot":
+            return 0.0
+        if direction == "reverse":
+            return s.reverse
+        return {"mow": s.mow, "headland": s.mow, "turn": s.turn, "transit": s.transit}[kind]
+
+    def _emit_run(self, out: Build, kind: str, run: Run, unit: int, shape: str = "",
+                  deck: bool | None = None) -> None:
+        if run.direction != "pivot" and run.length < 1e-3:
+            return
+        on = (kind in ("mow", "headland")) if deck is None else deck
+        out.segments.append(Segment(
+            kind, on and run.direction != "pivot", run.direction,
+            self._speed(kind, run.direction), run, shape, unit,
+            self.speeds.yaw_rate if run.direction == "pivot" else 0.0))
+
+    def _emit_link(self, out: Build, kind: str, link: Link, deck: bool = False) -> None:
+        unit = next(self.link_ids)
+        for run in link.runs:
+            self._emit_run(out, "mow" if deck else kind, run, unit, link.shape, deck)
+
+
+def _once(make: Callable[[], tuple[Build, Pose]]) -> Callable[[], tuple[Build, Pose]]:
+    """``make``, planned on the first call only (a variant is planned when it is chosen)."""
+    done: list[tuple[Build, Pose]] = []
+
+    def get() -> tuple[Build, Pose]:
+        if not done:
+            done.append(make())
+        return done[0]
+    return get
+
+
+def _nearest(variants: list[_Variant], here: Pose) -> float:
+    return min((math.hypot(v.entry.x - here.x, v.entry.y - here.y) for v in variants),
+               default=math.inf)
+
+
+def _gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances between the rows of a (n, 2) and of b (m, 2): (n, m)."""
+    return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+
+
+def _at(run: Run, s: float) -> Pose:
+    i = min(int(np.searchsorted(run.s, s)), len(run.s) - 1)
+    return Pose(float(run.x[i]), float(run.y[i]), float(run.heading[i]))
+
+
+def _between(run: Run, s0: float, s1: float) -> Run:
+    a = min(int(np.searchsorted(run.s, s0)), len(run.s) - 2)
+    b = max(int(np.searchsorted(run.s, s1, side="right")), a + 2)
+    return Run(run.direction, run.x[a:b], run.y[a:b], run.heading[a:b], run.curvature[a:b],
+               run.s[a:b] - run.s[a])
+
+
+def _shorten_last(out: Build, by: float) -> None:
+    seg = out.segments[-1]
+    run = seg.run
+    keep = run.length - by
+    n = max(2, int(np.searchsorted(run.s, keep)) + 1)
+    cut = Run(run.direction, run.x[:n].copy(), run.y[:n].copy(), run.heading[:n].copy(),
+              run.curvature[:n].copy(), run.s[:n].copy())
+    c, s = math.cos(run.heading[0]), math.sin(run.heading[0])
+    cut.x[-1] = run.x[0] + keep * c
+    cut.y[-1] = run.y[0] + keep * s
+    cut.s[-1] = keep
+    out.segments[-1] = Segment(seg.kind, seg.deck, seg.direction, seg.speed_mps, cut,
+                               seg.shape, seg.unit, seg.yaw_rate_rps)
