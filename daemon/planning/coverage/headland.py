@@ -37,17 +37,43 @@ def smooth_region(region: BaseGeometry, radius: float) -> BaseGeometry:
         return region
     closed = region.buffer(radius, quad_segs=QUAD_SEGS).buffer(-radius, quad_segs=QUAD_SEGS)
     added = closed.difference(region)
+    frame = shapely.box(*region.buffer(2.0 * radius + 1.0).bounds)
+    solid_open = frame.difference(closed)  # the outside, opened: where R-discs outside reach
     discs = []
     for part in getattr(added, "geoms", [added]):
-        if part.area < 1e-4:
+        if part.area < 1e-6 or part.geom_type != "Polygon":
             continue
-        circle = shapely.minimum_bounding_circle(part)
-        centre = circle.centroid
-        r = max(radius, float(shapely.minimum_bounding_radius(part))) + 0.01
-        discs.append(centre.buffer(r, quad_segs=QUAD_SEGS))
+        discs.append(_corner_disc(part, solid_open, radius) or _bounding_disc(part, radius))
     if discs:
         region = region.difference(shapely.union_all(discs))
     return region.buffer(-radius, quad_segs=QUAD_SEGS).buffer(radius, quad_segs=QUAD_SEGS)
+
+
+def _corner_disc(part: shapely.Polygon, solid_open: BaseGeometry, radius: float
+                 ) -> BaseGeometry | None:
+    """A disc of ``radius`` that covers ``part`` (a concave bend of the region sharper than
+    the radius: a corner of the outside that no disc of the radius outside reaches) from as
+    far outside as it can: through the corner's tip, centred towards the outside.  It cuts
+    R (1 - sin(a / 2)) into the region at a corner of angle a (0.59 R at 90 degrees, mm at
+    the vertices of a polygon drawn round).  None where it does not cover the part (corners
+    sharper than about 60 degrees)."""
+    c = np.asarray(part.exterior.coords)
+    far = np.asarray(shapely.distance(shapely.points(c), solid_open))
+    i = int(np.argmax(far))
+    if far[i] < 1e-6:
+        return None
+    tip = c[i]
+    near = np.asarray(shapely.shortest_line(shapely.Point(tip), solid_open).coords)[-1]
+    u = (near - tip) / float(np.hypot(*(near - tip)))
+    disc = shapely.Point(*(tip + radius * u)).buffer(radius + 0.005, quad_segs=QUAD_SEGS)
+    return disc if part.difference(disc).area < 1e-6 else None
+
+
+def _bounding_disc(part: BaseGeometry, radius: float) -> BaseGeometry:
+    """A disc of radius >= ``radius`` around the part's smallest enclosing circle."""
+    centre = shapely.minimum_bounding_circle(part).centroid
+    r = max(radius, float(shapely.minimum_bounding_radius(part))) + 0.01
+    return centre.buffer(r, quad_segs=QUAD_SEGS)
 
 
 def loops(region: BaseGeometry) -> list[np.ndarray]:
@@ -121,6 +147,26 @@ def _oriented(hole: shapely.Polygon) -> np.ndarray:
     """A hole's loop clockwise (the hole on the right)."""
     ring = shapely.geometry.polygon.orient(hole, sign=-1.0).exterior
     return np.asarray(shapely.LineString(ring.coords).simplify(0.002).coords)
+
+
+def open_passes(model: FieldModel, loop: np.ndarray, step_m: float = 0.1
+                ) -> list[np.ndarray]:
+    """The parts of a closed loop that the machine fits along, as open polylines (a loop
+    squeezed between a keep-out and the boundary is driven in the pieces that fit)."""
+    line = shapely.segmentize(shapely.LineString(loop), step_m)
+    c = np.asarray(line.coords)[:-1]  # closed: the last point repeats the first
+    ok = model.inside(c[:, 0], c[:, 1])
+    if ok.all() or not ok.any():
+        return []
+    shift = int(np.argmin(ok))  # start at a point that does not fit: no piece wraps around
+    c, ok = np.roll(c, -shift, axis=0), np.roll(ok, -shift)
+    edges = np.flatnonzero(np.diff(ok.astype(np.int8)))
+    out = []
+    for a, b in zip(edges[::2] + 1, edges[1::2] + 1, strict=False):
+        piece = c[a:b]
+        if len(piece) >= 2 and model.all_inside(piece[:, 0], piece[:, 1]):
+            out.append(piece)
+    return out
 
 
 def remainder(model: FieldModel, inside: BaseGeometry | None,

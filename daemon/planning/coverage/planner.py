@@ -225,16 +225,16 @@ class _Planner:
         else:
             passes = max(1, math.ceil(self._turn_depth(order_hint) / m.spacing_m - 1e-9))
         ring_list = headland.rings(self.model, passes)
-        loops: list[Loop] = []
+        loops: list[Loop | Pass] = []
         for ring in ring_list:
             for coords in ring.loops:
-                if not self.model.all_inside(coords[:, 0], coords[:, 1]):
-                    # squeezed between a keep-out and the boundary or another obstacle:
-                    # the loop does not fit; what it would mow is left to the lanes
-                    self.build.warnings.append(f"headland ring {ring.k}: a loop does not fit "
-                                               "(too close to an obstacle): left to the lanes")
+                if self.model.all_inside(coords[:, 0], coords[:, 1]):
+                    loops.append(Loop(len(loops), ring.k, coords[:, 0], coords[:, 1]))
                     continue
-                loops.append(Loop(len(loops), ring.k, coords[:, 0], coords[:, 1]))
+                # squeezed between a keep-out and the boundary or another obstacle: the
+                # parts that fit are open passes; what the rest would mow is left to the lanes
+                for piece in headland.open_passes(self.model, coords):
+                    loops.append(Pass(len(loops), ring.k, piece[:, 0], piece[:, 1]))
         if passes > 0 and not ring_list:
             raise InfeasibleError(
                 f"no headland ring fits: a ring needs the field at least "
@@ -321,7 +321,7 @@ class _Planner:
 
     # ------------------------------------------------------------------ assembly
 
-    def _assemble(self, loops: list[Loop], cells: list[Cell]) -> Mission:
+    def _assemble(self, loops: list[Loop | Pass], cells: list[Cell]) -> Mission:
         opt = self.opt
         if not loops and not cells:
             raise InfeasibleError("nothing to mow: no headland ring and no lane fits")
