@@ -29,6 +29,7 @@ from daemon.planning.coverage.region import FieldModel
 QUAD_SEGS = 16  # arcs of the offsets: 16 chords per quarter circle
 MIN_LOOP_M = 1.0  # shorter loops are dropped
 EDGE_TOLERANCE_M = 0.002  # ring 0 lies this much further in than the exact offset
+DEPTH_TOLERANCE_M = 0.001  # concave bends shallower than this are the offsets' rounding
 
 
 def smooth_region(region: BaseGeometry, radius: float) -> BaseGeometry:
@@ -36,33 +37,35 @@ def smooth_region(region: BaseGeometry, radius: float) -> BaseGeometry:
     if region.is_empty or radius <= 0:
         return region
     closed = region.buffer(radius, quad_segs=QUAD_SEGS).buffer(-radius, quad_segs=QUAD_SEGS)
-    added = closed.difference(region)
+    # what the closing adds, without the threads (thinner than 2 DEPTH_TOLERANCE_M) that
+    # the offsets' rounding leaves along straight edges and that would join corners
+    added = closed.difference(region).buffer(-DEPTH_TOLERANCE_M).buffer(DEPTH_TOLERANCE_M)
     frame = shapely.box(*region.buffer(2.0 * radius + 1.0).bounds)
     solid_open = frame.difference(closed)  # the outside, opened: where R-discs outside reach
     discs = []
     for part in getattr(added, "geoms", [added]):
-        if part.area < 1e-6 or part.geom_type != "Polygon":
+        if part.is_empty or part.geom_type != "Polygon":
             continue
-        discs.append(_corner_disc(part, solid_open, radius) or _bounding_disc(part, radius))
+        c = np.asarray(part.exterior.coords)
+        depth = np.asarray(shapely.distance(shapely.points(c), solid_open))
+        if depth.max() < DEPTH_TOLERANCE_M:
+            continue  # the buffers' rounding, not a bend
+        tip = c[int(np.argmax(depth))]
+        discs.append(_corner_disc(part, tip, solid_open, radius)
+                     or _bounding_disc(part, radius))
     if discs:
         region = region.difference(shapely.union_all(discs))
     return region.buffer(-radius, quad_segs=QUAD_SEGS).buffer(radius, quad_segs=QUAD_SEGS)
 
 
-def _corner_disc(part: shapely.Polygon, solid_open: BaseGeometry, radius: float
-                 ) -> BaseGeometry | None:
+def _corner_disc(part: shapely.Polygon, tip: np.ndarray, solid_open: BaseGeometry,
+                 radius: float) -> BaseGeometry | None:
     """A disc of ``radius`` that covers ``part`` (a concave bend of the region sharper than
     the radius: a corner of the outside that no disc of the radius outside reaches) from as
-    far outside as it can: through the corner's tip, centred towards the outside.  It cuts
-    R (1 - sin(a / 2)) into the region at a corner of angle a (0.59 R at 90 degrees, mm at
-    the vertices of a polygon drawn round).  None where it does not cover the part (corners
-    sharper than about 60 degrees)."""
-    c = np.asarray(part.exterior.coords)
-    far = np.asarray(shapely.distance(shapely.points(c), solid_open))
-    i = int(np.argmax(far))
-    if far[i] < 1e-6:
-        return None
-    tip = c[i]
+    far outside as it can: through the corner's ``tip``, centred towards the outside.  It
+    cuts R (1 - sin(a / 2)) into the region at a corner of angle a (0.59 R at 90 degrees,
+    mm at the vertices of a polygon drawn round).  None where it does not cover the part
+    (corners sharper than about 60 degrees)."""
     near = np.asarray(shapely.shortest_line(shapely.Point(tip), solid_open).coords)[-1]
     u = (near - tip) / float(np.hypot(*(near - tip)))
     disc = shapely.Point(*(tip + radius * u)).buffer(radius + 0.005, quad_segs=QUAD_SEGS)

@@ -41,6 +41,7 @@ from daemon.planning.grid import OccupancyGrid
 from daemon.planning.planner import PlanError, PlanOptions, plan
 
 FREE_SEARCH_M = 1.0
+TURN_AROUND_LEADS = (0.0, 1.0, 2.0, 4.0)  # x R: straight on before a U-turn away from a pose
 CONNECT_AT = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 11.0, 15.0)  # x R: where a Dubins
 #                                    connector may join IA*'s path
 
@@ -121,13 +122,14 @@ class Linker:
         return self._try(a, forward + special, self.speeds.turn)
 
     def turns_around(self, p: Pose) -> bool:
-        """A forward U-turn of the turning radius (a half circle) fits after ``p`` to one
-        side or the other, or the vehicle may turn on the spot: the machine can get away
-        from ``p``."""
+        """A forward U-turn of the turning radius (a half circle, straight ahead of ``p`` or
+        after up to 4 R straight on) fits to one side or the other, or the vehicle may turn
+        on the spot: the machine can get away from ``p``."""
         if self.policy.pivot:
             return True
         half = math.pi * self.r
-        return any(self._fits(sample(p, [Motion(half, k / self.r)])) for k in (1.0, -1.0))
+        return any(self._fits(sample(p, [Motion(lead * self.r), Motion(half, k / self.r)]))
+                   for lead in TURN_AROUND_LEADS for k in (1.0, -1.0))
 
     def detour(self, a: Pose, length: float, shift: float) -> Link | None:
         """Cover ``length`` m straight ahead of ``a`` stepping ``shift`` m aside (left first,

@@ -246,9 +246,10 @@ class Router:
                     driven = self._oriented(cell.lanes[k], first_forward == (i % 2 == 0))
                     if driven is not None:
                         lanes.append(driven)
+                count = len(lanes)
                 if self._trim_ends(lanes):
-                    out.append(_Variant(lanes[0].first, lanes[-1].last,
-                                        _once(partial(self._lanes, cell, lanes))))
+                    out.append(_Variant(lanes[0].first, lanes[-1].last, _once(partial(
+                        self._lanes, cell, lanes, count - len(lanes)))))
         return out
 
     def _cell_unit(self, cell: Cell, variants: list[_Variant], preferred: int) -> _Unit:
@@ -342,10 +343,14 @@ class Router:
             pieces.pop(0 if at_start else -1)
         return False
 
-    def _lanes(self, cell: Cell, lanes: list[DrivenLane]) -> tuple[Build, Pose]:
+    def _lanes(self, cell: Cell, lanes: list[DrivenLane], dropped: int
+               ) -> tuple[Build, Pose]:
         """The cell's lanes joined by turns (a transit where no turn fits); the build and
-        the pose the machine ends in."""
+        the pose the machine ends in.  ``dropped``: lanes left out at the ends."""
         out = Build()
+        if dropped:
+            out.warnings.append(f"cell {cell.index}: {dropped} lane(s) at its first or last "
+                                "end cannot be both reached and left: left out")
         pending = lanes[0]
         for nxt in lanes[1:]:
             out.turns_tried += 1
