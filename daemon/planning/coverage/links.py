@@ -19,6 +19,7 @@ headland or the field (Fields2Cover #122, AgOpenGPS #808) and routes cross obsta
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -29,6 +30,7 @@ from daemon.planning.coverage.motion import (
     Pose,
     Run,
     Turn,
+    advance,
     bump,
     cost_s,
     dubins,
@@ -42,6 +44,8 @@ from daemon.planning.planner import PlanError, PlanOptions, plan
 
 FREE_SEARCH_M = 1.0
 TURN_AROUND_LEADS = (0.0, 1.0, 2.0, 4.0)  # x R: straight on before a U-turn away from a pose
+VIA_AHEAD = (1.0, 2.0)  # x R: waypoints of a turn through the open ground, ahead of the lane
+VIA_SIDE = (-2.0, -1.0, 1.0, 2.0)  # x R: and to the side
 CONNECT_AT = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 11.0, 15.0)  # x R: where a Dubins
 #                                    connector may join IA*'s path
 
@@ -104,22 +108,61 @@ class Linker:
 
     # ------------------------------------------------------------------ turns
 
-    def turn(self, a: Pose, b: Pose) -> Link | None:
-        """Lane end ``a`` to lane start ``b``: the allowed turn of least time that fits."""
+    def turn(self, a: Pose, b: Pose, lead: float = 0.0) -> Link | None:
+        """Lane end ``a`` to lane start ``b``: the allowed turn of least time that fits;
+        with ``lead``, driven that far straight on beyond ``a`` and straight into ``b``
+        (a lane that ends before the open ground where its turn fits)."""
         p = self.policy
-        forward = dubins(a, b, self.r)
+        if lead > 0:
+            a2, b2 = advance(a, Motion(lead)), advance(b, Motion(lead, reverse=True))
+            before, after = [Motion(lead)], [Motion(lead)]
+        else:
+            a2, b2, before, after = a, b, [], []
+        forward = [Turn(t.shape, t.word, before + t.motions + after)
+                   for t in dubins(a2, b2, self.r)]
         special: list[Turn] = []
-        if p.reverse and p.close in ("auto", "fishtail"):
+        if p.reverse and p.close in ("auto", "fishtail") and lead == 0:
             ft = fishtail(a, b, self.r)
             if ft is not None:
                 special.append(ft)
         lateral = abs(-(b.x - a.x) * math.sin(a.heading) + (b.y - a.y) * math.cos(a.heading))
-        if p.pivot and p.close in ("auto", "pivot") and lateral < 2.0 * self.r:
+        if p.pivot and p.close in ("auto", "pivot") and lateral < 2.0 * self.r and lead == 0:
             special.append(pivot_link(a, b))
         if p.close in ("fishtail", "pivot") and special:
             return self._try(a, special, self.speeds.turn) or self._try(a, forward,
                                                                         self.speeds.turn)
         return self._try(a, forward + special, self.speeds.turn)
+
+    def turn_via(self, a: Pose, b: Pose) -> Link | None:
+        """Lane end ``a`` to lane start ``b`` through a waypoint in the open ground beyond
+        ``a``: out and across, then back (a turn the Dubins words cannot place, when the
+        lanes are close and the ground on one side is taken, e.g. by the boundary)."""
+        c, s = math.cos(a.heading), math.sin(a.heading)
+        best: tuple[float, list[Motion]] | None = None
+        for ahead, side, facing in itertools.product(VIA_AHEAD, VIA_SIDE, (1.0, -1.0)):
+            d, e = ahead * self.r, side * self.r
+            w = Pose(a.x + d * c - e * s, a.y + d * s + e * c, a.heading + facing * math.pi / 2)
+            if not self.model.inside(np.array([w.x]), np.array([w.y]))[0]:
+                continue
+            motions = self._leg(a, w)
+            if motions is None:
+                continue
+            back = self._leg(w, b)
+            if back is None:
+                continue
+            t = self.time(motions + back, self.speeds.turn)
+            if best is None or t < best[0]:
+                best = (t, motions + back)
+        if best is None:
+            return None
+        return Link("via", tuple(sample(a, best[1])), best[0])
+
+    def _leg(self, a: Pose, b: Pose) -> list[Motion] | None:
+        """The shortest of the three shortest Dubins words from a to b that fits."""
+        for t in dubins(a, b, self.r)[:3]:
+            if self._fits(sample(a, t.motions)):
+                return t.motions
+        return None
 
     def turns_around(self, p: Pose) -> bool:
         """A forward U-turn of the turning radius (a half circle, straight ahead of ``p`` or

@@ -42,6 +42,8 @@ from daemon.planning.coverage.region import FieldModel
 Point = tuple[float, float]
 ENTRY_LEADS_M = (0.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0)  # entering a loop this far along it
 TRIM_STEP_M = 0.5
+TURN_LEADS = (0.5, 1.0, 2.0, 3.0)  # x R: straight on beyond a lane end before its turn
+FAR_JOIN_R = 4.0  # x R: lanes this far apart that no turn joins may be joined by IA*
 MIN_PASS_M = 1.0  # an open pass shorter than this after its ends are trimmed is not driven
 
 
@@ -355,8 +357,11 @@ class Router:
         for nxt in lanes[1:]:
             out.turns_tried += 1
             link, kind = self._turn(pending, nxt), "turn"
-            if link is None:
-                link, kind = self.linker.transit(pending.last, nxt.first), "transit"
+            a, b = pending.last, nxt.first
+            if link is None:  # IA* only where the lanes are far apart (it cannot turn round)
+                link = self.linker.transit(a, b, iastar=math.hypot(b.x - a.x, b.y - a.y)
+                                           >= FAR_JOIN_R * self.machine.radius_m)
+                kind = "transit"
             if link is None:
                 out.turns_failed += 1
                 out.warnings.append(f"cell {cell.index}: a lane could not be joined: left out")
@@ -374,22 +379,28 @@ class Router:
         return out, self._emit_lane(out, pending, cell.index)
 
     def _turn(self, a: DrivenLane, b: DrivenLane) -> Link | None:
-        """The turn from lane a's end to lane b's start, shortening both ends if needed."""
+        """The turn from lane a's end to lane b's start: as they are, else driven straight
+        on beyond a's end (and into b's start) first, else through a waypoint in the open
+        ground, else with both ends shortened."""
         m = self.machine
+        link = self.linker.turn(a.last, b.first)
+        for lead in TURN_LEADS:
+            if link is not None:
+                return link
+            link = self.linker.turn(a.last, b.first, lead * m.radius_m)
+        if link is None:
+            link = self.linker.turn_via(a.last, b.first)
         la, lb = a.pieces[-1][1] - a.pieces[-1][0], b.pieces[0][1] - b.pieces[0][0]
         limit = min(m.radius_m + m.reach_m + 1.0, 0.45 * min(la, lb))
-        trim = 0.0
-        while trim <= limit + 1e-9:
-            pa = a.pose(a.pieces[-1][1] - trim)
-            pb = b.pose(b.pieces[0][0] + trim)
-            link = self.linker.turn(pa, pb)
+        trim = TRIM_STEP_M
+        while link is None and trim <= limit + 1e-9:
+            link = self.linker.turn(a.pose(a.pieces[-1][1] - trim),
+                                    b.pose(b.pieces[0][0] + trim))
             if link is not None:
-                if trim > 0:
-                    a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trim)
-                    b.pieces[0] = (b.pieces[0][0] + trim, b.pieces[0][1])
-                return link
+                a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trim)
+                b.pieces[0] = (b.pieces[0][0] + trim, b.pieces[0][1])
             trim += TRIM_STEP_M
-        return None
+        return link
 
     def _emit_lane(self, out: Build, lane: DrivenLane, unit: int) -> Pose:
         """The lane's pieces, bridged by bumps or transits; the pose it really ends in (a
