@@ -41,6 +41,7 @@ from daemon.planning.planner import PlanError, PlanOptions, compiling, warm_up
 Point = tuple[float, float]
 ORDERS = ("auto", "snake", "boustrophedon")
 TURNS = ("auto", "omega", "fishtail", "pivot")
+ALLEY_SLIVER_M = 0.1
 
 
 class CoverageError(PlanError):
@@ -280,7 +281,11 @@ class _Planner:
         for b in blocks:
             # the alleys of a block are one cell: its lanes in offset order across the rows,
             # so that the order can skip to another alley where a U-turn needs the room
-            alleys = b.hull.difference(shapely.union_all([z.area for z in b.rows]))
+            # opened by ALLEY_SLIVER_M: the hull's edges pass the rows' ends, which differ
+            # by centimetres, and the slivers between would join the alleys into cells that
+            # span rows (with lanes placed across the rows, not in the alleys)
+            alleys = b.hull.difference(shapely.union_all([z.area for z in b.rows])) \
+                .buffer(-ALLEY_SLIVER_M).buffer(ALLEY_SLIVER_M)
             lanes = [ln for c in cellmod.decompose(alleys, b.direction)
                      for ln in cell_lanes(c, b.direction, self.machine)]
             out.append(self._cell(len(out), alleys, b.direction, lanes))
