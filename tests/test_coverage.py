@@ -186,10 +186,20 @@ def test_mission_document_points_recompute(tmp_path: Path) -> None:
             continue
         d = np.hypot(np.diff(x), np.diff(y))
         assert np.allclose(np.diff(s), d, atol=2e-3)
+        assert d.min() > 0  # no point repeated
         travel = np.arctan2(np.diff(y), np.diff(x))
         facing = travel + (math.pi if seg["direction"] == "reverse" else 0.0)
-        err = np.abs(np.angle(np.exp(1j * (facing - h[:-1]))))
-        assert err.max() < 0.06  # heading recomputable from the chords
+        # heading recomputable from the chords, as the path file's upload check does: a
+        # point's heading lies between its two chords' directions within 0.05 rad (an end's
+        # within its chord's direction plus the next turn)
+        wrap = lambda a: np.angle(np.exp(1j * a))  # noqa: E731
+        before, after = wrap(h[1:-1] - facing[:-1]), wrap(h[1:-1] - facing[1:])
+        outside = np.where(before * after <= 0, 0.0,
+                           np.minimum(np.abs(before), np.abs(after)))
+        assert outside.max(initial=0.0) <= 0.05
+        turn = np.abs(wrap(np.diff(facing)))
+        ends = np.abs(wrap(h[[0, -1]] - facing[[0, -1]]))
+        assert ends[0] <= 0.05 + turn[:1].sum() and ends[1] <= 0.05 + turn[-1:].sum()
 
 
 def test_bad_options_and_infeasible_fields() -> None:

@@ -11,11 +11,11 @@ from daemon.core.metrics import (
     chattering,
     coverage,
     deck_sweep,
+    edges,
     footprint,
     leaves,
     missed_patches,
     settled_after,
-    shrunk_buffers,
     xte_stats,
 )
 
@@ -60,13 +60,13 @@ def test_coverage_of_two_passes_that_overlap() -> None:
 
 
 def test_a_footprint_leaves_the_field_or_enters_a_buffer() -> None:
-    field = shapely.box(0, 0, 10, 10)
-    buffers = shrunk_buffers(shapely.box(4, 4, 6, 6))
+    field, buffers = edges(shapely.box(0, 0, 10, 10), shapely.box(4, 4, 6, 6))
     x = np.array([1.0, 9.0])
     assert not leaves(footprint(x, np.array([2.0, 2.0]), 0.5), field, buffers)
-    assert leaves(footprint(x, np.array([0.4, 0.4]), 0.5), field, buffers)  # the edge
-    assert leaves(footprint(x, np.array([3.6, 3.6]), 0.5), field, buffers)  # the keep-out
-    # 1 cm from the buffer is not entering it; a turn on the spot is its disc
-    assert not leaves(footprint(x, np.array([3.5, 3.5]), 0.5), field, buffers)
+    assert leaves(footprint(x, np.array([0.48, 0.48]), 0.5), field, buffers)  # the edge
+    assert leaves(footprint(x, np.array([3.52, 3.52]), 0.5), field, buffers)  # the keep-out
+    # a few millimetres over the edges is their rounding, not leaving: 1 cm either way
+    assert not leaves(footprint(x, np.array([0.495, 0.495]), 0.5), field, buffers)
+    assert not leaves(footprint(x, np.array([3.505, 3.505]), 0.5), field, buffers)
     spot = footprint(np.array([5.0, 5.0]), np.array([1.0, 1.0]), 0.5)
     assert math.isclose(spot.area, math.pi * 0.25, rel_tol=0.01)

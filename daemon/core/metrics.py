@@ -11,8 +11,9 @@ chattering, and coverage — what a deck sweeps against a field's mowable area:
   mown more than once, as a share of the mown area (each within the field);
 - missed = mowable minus swept, m², with its largest patches;
 - a stretch *leaves* the drivable space when the machine's footprint along it (a disc of
-  ``reach`` around the centre) leaves the field by more than 1 cm² or enters a keep-out
-  buffer by more than 1 cm² (the buffers shrunk by 1 cm against rounding).
+  ``reach`` around the centre) leaves the field or enters a keep-out buffer by more than
+  1 cm², the field grown and the buffers shrunk by 1 cm (edges closer than that are the
+  polygons' rounding, not a place the machine goes).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from shapely.geometry.base import BaseGeometry
 SETTLE_HEADING_RAD = math.radians(2.0)  # |heading error| band of the settling time
 SETTLE_XTE_M = 0.05  # |xte| band of the settling time
 AREA_TOLERANCE_M2 = 1e-4  # a footprint may stick out of the field or into a buffer this much
-EDGE_TOLERANCE_M = 0.01  # buffers are shrunk by this before the footprint test
+EDGE_TOLERANCE_M = 0.01  # the field is grown and the buffers shrunk by this for the test
 
 
 def xte_stats(xte: np.ndarray | list[float]) -> dict[str, Any]:
@@ -85,14 +86,15 @@ def footprint(x: np.ndarray, y: np.ndarray, reach_m: float) -> BaseGeometry:
     return _line(x, y).buffer(reach_m, quad_segs=16)
 
 
-def shrunk_buffers(buffers: BaseGeometry) -> BaseGeometry:
-    """The keep-out buffers as :func:`leaves` tests them."""
-    return buffers if buffers.is_empty else buffers.buffer(-EDGE_TOLERANCE_M)
+def edges(field: BaseGeometry, buffers: BaseGeometry) -> tuple[BaseGeometry, BaseGeometry]:
+    """The field (grown) and keep-out buffers (shrunk) as :func:`leaves` tests them."""
+    return (field.buffer(EDGE_TOLERANCE_M, join_style="mitre"),
+            buffers if buffers.is_empty else buffers.buffer(-EDGE_TOLERANCE_M))
 
 
 def leaves(ground: BaseGeometry, field: BaseGeometry, buffers: BaseGeometry) -> bool:
-    """A footprint ``ground`` leaves the field or enters a keep-out buffer (``buffers`` as
-    :func:`shrunk_buffers` gives them)."""
+    """A footprint ``ground`` leaves the field or enters a keep-out buffer (both as
+    :func:`edges` gives them)."""
     return bool(ground.difference(field).area > AREA_TOLERANCE_M2
                 or ground.intersection(buffers).area > AREA_TOLERANCE_M2)
 

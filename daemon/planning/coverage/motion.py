@@ -32,6 +32,7 @@ TWO_PI = 2.0 * math.pi
 LINE_STEP_M = 0.5  # sample spacing on straights (the geometry is exact between samples)
 ARC_STEP_M = 0.1  # on arcs (as the point planner samples its curves)
 PIVOT_STEP_RAD = 0.1  # heading samples of a turn on the spot
+MIN_STEP_M = 1e-3  # samples closer than this along a run are one
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,13 @@ def advance(p: Pose, m: Motion) -> Pose:
                 p.y - (math.cos(travel + k * s) - math.cos(travel)) / k, p.heading + k * s)
 
 
+def advance_all(p: Pose, motions: list[Motion]) -> Pose:
+    """The pose after the motions."""
+    for m in motions:
+        p = advance(p, m)
+    return p
+
+
 def _samples(p: Pose, m: Motion) -> tuple[np.ndarray, ...]:
     if m.pivot:
         n = max(2, math.ceil(abs(m.pivot) / PIVOT_STEP_RAD) + 1)
@@ -159,7 +167,16 @@ def _join(direction: str, parts: list[tuple[np.ndarray, ...]]) -> Run:
     if len(parts) > 1:  # drop each later part's first sample: it repeats the previous end
         for col in (x, y, h, k, s):
             col[1:] = [c[1:] for c in col[1:]]
-    return Run(direction, *(np.concatenate(col) for col in (x, y, h, k, s)))
+    cols = [np.concatenate(col) for col in (x, y, h, k, s)]
+    if direction != "pivot" and len(cols[4]) > 2:
+        # a sample closer than MIN_STEP_M to the one before (a Dubins word's vanishing arc)
+        # would repeat it in the mission file: it goes (before the end: its neighbour)
+        step = np.diff(cols[4]) >= MIN_STEP_M
+        keep = np.concatenate(([True], step))
+        if not step[-1]:
+            keep[-2:] = (False, True)
+        cols = [c[keep] for c in cols]
+    return Run(direction, *cols)
 
 
 def cost_s(motions: list[Motion], speed: float, reverse_speed: float, yaw_rate: float,

@@ -54,7 +54,7 @@ def evaluate(mission: Mission, model: FieldModel) -> CoverageReport:
     m = model.machine
     deck = deck_segments(mission)
     cov = metrics.coverage(sweeps(mission, m.width_m), model.boundary, model.mowable)
-    buffers = metrics.shrunk_buffers(model.buffers)
+    field, buffers = metrics.edges(model.boundary, model.buffers)
     groups: dict[tuple[str, int], list[Segment]] = {}
     for s in mission.segments:
         if s.kind in ("turn", "transit"):
@@ -65,7 +65,7 @@ def evaluate(mission: Mission, model: FieldModel) -> CoverageReport:
         counts[kind] += 1
         ground = shapely.union_all([metrics.footprint(s.run.x, s.run.y, m.reach_m)
                                     for s in segs])
-        outside[kind] += metrics.leaves(ground, model.boundary, buffers)
+        outside[kind] += metrics.leaves(ground, field, buffers)
     path = sum(s.length for s in mission.segments)
     mowing = sum(s.length for s in deck)
     return CoverageReport(
