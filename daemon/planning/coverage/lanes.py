@@ -6,10 +6,14 @@ extent of its deck strip within the cell (not only of its centre line), so the f
 the deck reaches the cell's edge even where that edge is oblique.
 
 The angle objective (:func:`estimate_s`) is the estimated time to mow a region at one
-angle: the centre lines' length at the mowing speed, plus one turn per lane end pair at the
+angle: the lanes' length at the mowing speed, plus one turn per lane end pair at the
 time of the turn the lane order needs, plus two turns more for every lane end that has no
-room for a turn (it ends against an obstacle and needs a detour).  It is computed from scan
-lines (numpy, no geometry library calls) so that a brute-force search over angles is cheap.
+room for a turn (it ends against an obstacle and needs a detour).  The lanes' length is
+what they are driven: over the whole extent of the deck strip, so where lanes meet the
+edges obliquely (and overshoot them with one corner of the deck), or run slanted along an
+edge (the outer lane then mows a wedge), the extra length is the overlap they cause, and
+the objective counts it.  It is computed from scan lines (numpy, no geometry library calls)
+so that a brute-force search over angles is cheap.
 """
 
 from __future__ import annotations
@@ -21,10 +25,12 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from daemon.planning.coverage.cells import polygons, to_lane_frame
+from daemon.planning.coverage.cells import decompose, polygons, to_lane_frame
 from daemon.planning.coverage.region import FieldModel, Machine
 
 WALL_TURNS = 2.0  # extra turns a lane end against an obstacle is charged
+STRIP_EDGE_M = 0.01  # the deck strip's edges are scanned this far inside it
+SHORTLIST = 3  # angles of the brute force compared by the lanes as laid
 
 
 @dataclass(frozen=True)
@@ -83,56 +89,112 @@ def _edges(region_rot: BaseGeometry) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, 4))
 
 
-def scan(region_rot: BaseGeometry, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Intervals of horizontal lines y = ys inside the region: (y, x_start, x_end) arrays."""
+def _intervals(e: np.ndarray, y: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the horizontal line at ``y`` is inside the region of edges ``e``."""
+    x1, y1, x2, y2 = e[:, 0], e[:, 1], e[:, 2], e[:, 3]
+    hit = (y1 <= y) != (y2 <= y)
+    if not hit.any():
+        return np.zeros(0), np.zeros(0)
+    dy = y2[hit] - y1[hit]
+    x = np.sort(x1[hit] + (y - y1[hit]) * (x2[hit] - x1[hit]) / dy)
+    n = len(x) // 2 * 2
+    return x[0:n:2], x[1:n:2]
+
+
+def _merged(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The union of the (non-empty list of) intervals [a, b] as disjoint intervals."""
+    order = np.argsort(a)
+    a, b = a[order], b[order]
+    reach = np.maximum.accumulate(b)
+    idx = np.flatnonzero(np.concatenate(([True], a[1:] > reach[:-1])))
+    return a[idx], np.maximum.reduceat(b, idx)
+
+
+def scan(region_rot: BaseGeometry, ys: np.ndarray, half: float
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lanes at ``ys`` as :func:`cell_lanes` extends them, by scan lines: each stretch
+    of the line inside the region, widened to the stretches of the deck strip's edges
+    (``half`` either side) that overlap it.  (y, x_start, x_end) arrays."""
     e = _edges(region_rot)
     out_y, out_a, out_b = [], [], []
     if len(e) == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    x1, y1, x2, y2 = e[:, 0], e[:, 1], e[:, 2], e[:, 3]
-    dy = np.where(y2 != y1, y2 - y1, 1.0)
     for y in ys:
-        hit = (y1 <= y) != (y2 <= y)
-        if not hit.any():
+        a, b = _intervals(e, y)
+        if not len(a):
             continue
-        x = np.sort(x1[hit] + (y - y1[hit]) * (x2[hit] - x1[hit]) / dy[hit])
-        n = len(x) // 2 * 2
-        out_y.append(np.full(n // 2, y))
-        out_a.append(x[0:n:2])
-        out_b.append(x[1:n:2])
+        lo, hi = _intervals(e, y - half), _intervals(e, y + half)
+        sa, sb = np.concatenate((lo[0], hi[0])), np.concatenate((lo[1], hi[1]))
+        if len(sa):
+            over = (sa[None, :] < b[:, None]) & (sb[None, :] > a[:, None])
+            a = np.minimum(a, np.where(over, sa[None, :], np.inf).min(axis=1))
+            b = np.maximum(b, np.where(over, sb[None, :], -np.inf).max(axis=1))
+            a, b = _merged(a, b)
+        out_y.append(np.full(len(a), y))
+        out_a.append(a)
+        out_b.append(b)
     if not out_y:
         return np.zeros(0), np.zeros(0), np.zeros(0)
     return np.concatenate(out_y), np.concatenate(out_a), np.concatenate(out_b)
 
 
+def _blocked(model: FieldModel, angle: float, y: np.ndarray, a: np.ndarray, b: np.ndarray
+             ) -> int:
+    """How many lane ends (lane frame: lanes at ``y`` from ``a`` to ``b``) have no room
+    for a turn: ahead by R, and R to either side of that, outside the drivable region."""
+    rad = model.machine.radius_m
+    c, s = math.cos(angle), math.sin(angle)
+    blocked = np.zeros(2 * len(y), dtype=bool)
+    for side in (-rad, 0.0, rad):
+        ends_x = np.concatenate((b + rad, a - rad))
+        ends_y = np.concatenate((y + side, y + side))
+        blocked |= ~model.inside(ends_x * c - ends_y * s, ends_x * s + ends_y * c)
+    return int(blocked.sum())
+
+
 def estimate_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
                turn_s: float) -> float:
-    """Estimated time to mow ``region`` with lanes at ``angle`` (see the module docstring)."""
+    """Estimated time to mow ``region`` with lanes at ``angle`` (see the module docstring),
+    from scan lines across the whole region: cheap, for the brute force."""
     m = model.machine
     r = to_lane_frame(region, angle)
     if r.is_empty:
         return 0.0
     _, miny, _, maxy = r.bounds
-    y, a, b = scan(r, lane_offsets(miny, maxy, m))
+    y, a, b = scan(r, lane_offsets(miny, maxy, m), 0.5 * m.width_m - STRIP_EDGE_M)
     keep = b - a > 0.05
     y, a, b = y[keep], a[keep], b[keep]
     if len(y) == 0:
         return math.inf
-    rad = m.radius_m
-    c, s = math.cos(angle), math.sin(angle)
-    blocked = np.zeros(2 * len(y), dtype=bool)
-    for side in (-rad, 0.0, rad):  # the turn's room: ahead by R, and R to either side of that
-        ends_x = np.concatenate((b + rad, a - rad))
-        ends_y = np.concatenate((y + side, y + side))
-        blocked |= ~model.inside(ends_x * c - ends_y * s, ends_x * s + ends_y * c)
     return float((b - a).sum() / speed + len(y) * turn_s
-                 + WALL_TURNS * turn_s * blocked.sum())
+                 + WALL_TURNS * turn_s * _blocked(model, angle, y, a, b))
+
+
+def lanes_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
+            turn_s: float) -> float:
+    """The same estimate from the lanes as the planner lays them: the region cut into
+    cells at ``angle``, each with its own lanes (the scan's single set of lanes across the
+    whole region misses what the cells' edges add)."""
+    y, a, b = [], [], []
+    for cell in decompose(region, angle):
+        for ln in cell_lanes(cell, angle, model.machine):
+            ax = ln.a[0] * math.cos(angle) + ln.a[1] * math.sin(angle)
+            y.append(ln.offset)
+            a.append(ax)
+            b.append(ax + ln.length)
+    if not y:
+        return math.inf
+    ya, aa, ba = np.array(y), np.array(a), np.array(b)
+    return float((ba - aa).sum() / speed + len(ya) * turn_s
+                 + WALL_TURNS * turn_s * _blocked(model, angle, ya, aa, ba))
 
 
 def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: float,
                coarse_deg: float = 5.0) -> float:
-    """Brute force over [0, 180) degrees: every ``coarse_deg``, then 1-degree steps around
-    the three best; the angle (rad) of the least estimated time."""
+    """Brute force over [0, 180) degrees against :func:`estimate_s`: every ``coarse_deg``,
+    then 1-degree steps around the three best; then the three best of those and the
+    directions of the field's longest edges (lanes parallel to an edge meet the headland's
+    straights squarely) against :func:`lanes_s`.  The angle (rad) of the least time."""
     def cost(deg: float) -> float:
         return estimate_s(region, math.radians(deg), model, speed, turn_s)
 
@@ -143,4 +205,26 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
             key = float(d % 180.0)
             if key not in fine:
                 fine[key] = cost(key)
-    return math.radians(min(fine, key=lambda k: (fine[k], k)))
+    shortlist: list[float] = []
+    for deg in sorted(fine, key=lambda k: (fine[k], k)):
+        if all(abs(math.remainder(deg - other, 180.0)) >= coarse_deg for other in shortlist):
+            shortlist.append(deg)
+        if len(shortlist) == SHORTLIST:
+            break
+    candidates = [math.radians(d) for d in shortlist] + edge_directions(model.boundary)
+    return min(candidates, key=lambda a: (lanes_s(region, a, model, speed, turn_s), a))
+
+
+def edge_directions(poly: shapely.Polygon, count: int = 4) -> list[float]:
+    """Directions (rad, [0, pi)) of the ``count`` longest edges of the exterior, each
+    direction once."""
+    c = np.asarray(poly.exterior.coords)
+    d = np.diff(c, axis=0)
+    out: list[float] = []
+    for i in np.argsort(-np.hypot(d[:, 0], d[:, 1])):
+        a = math.atan2(d[i, 1], d[i, 0]) % math.pi
+        if all(abs(math.remainder(a - b, math.pi)) > math.radians(1.0) for b in out):
+            out.append(a)
+        if len(out) == count:
+            break
+    return out

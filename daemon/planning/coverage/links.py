@@ -31,6 +31,7 @@ from daemon.planning.coverage.motion import (
     Run,
     Turn,
     advance,
+    advance_all,
     bump,
     cost_s,
     dubins,
@@ -88,6 +89,8 @@ class Linker:
         self.options = options
         self.r = model.machine.radius_m
         self.transits_planned = 0
+        self._transits: dict[tuple[tuple[float, float, float], tuple[float, float, float],
+                                   bool, bool, bool], Link | None] = {}
 
     # ------------------------------------------------------------------ helpers
 
@@ -165,14 +168,21 @@ class Linker:
         return None
 
     def turns_around(self, p: Pose) -> bool:
-        """A forward U-turn of the turning radius (a half circle, straight ahead of ``p`` or
-        after up to 4 R straight on) fits to one side or the other, or the vehicle may turn
-        on the spot: the machine can get away from ``p``."""
-        if self.policy.pivot:
-            return True
+        """The machine can get away from ``p``: the vehicle may turn on the spot, or a
+        forward U-turn fits there (:meth:`escape`)."""
+        return self.policy.pivot or self.escape(p) is not None
+
+    def escape(self, p: Pose) -> list[Motion] | None:
+        """The shortest forward U-turn of the turning radius (a half circle, straight
+        ahead of ``p`` or after up to 4 R straight on, to one side or the other) that
+        fits: how the machine turns round to get away from ``p``."""
         half = math.pi * self.r
-        return any(self._fits(sample(p, [Motion(lead * self.r), Motion(half, k / self.r)]))
-                   for lead in TURN_AROUND_LEADS for k in (1.0, -1.0))
+        for lead in TURN_AROUND_LEADS:
+            for k in (1.0, -1.0):
+                motions = [Motion(lead * self.r), Motion(half, k / self.r)]
+                if self._fits(sample(p, motions)):
+                    return motions
+        return None
 
     def detour(self, a: Pose, length: float, shift: float) -> Link | None:
         """Cover ``length`` m straight ahead of ``a`` stepping ``shift`` m aside (left first,
@@ -191,12 +201,51 @@ class Linker:
     def transit(self, a: Pose, b: Pose, free_start: bool = False, free_end: bool = False,
                 iastar: bool = True) -> Link | None:
         """From ``a`` to ``b``; a free end's heading is whatever the path arrives with.
-        ``iastar`` False: only a direct Dubins link (cheap to try)."""
+        ``iastar`` False: only a direct Dubins link (cheap to try).  Remembered: the route
+        asks again for what it tried ahead."""
+        key = (_key(a), _key(b), free_start, free_end, iastar)
+        if key not in self._transits:
+            self._transits[key] = self._transit(a, b, free_start, free_end, iastar)
+        return self._transits[key]
+
+    def _transit(self, a: Pose, b: Pose, free_start: bool, free_end: bool, iastar: bool
+                 ) -> Link | None:
         if not (free_start or free_end):
             direct = self._try(a, dubins(a, b, self.r), self.speeds.transit)
             if direct is not None:
                 return Link("dubins", direct.runs, direct.time_s)
-        return self._iastar(a, b, free_start, free_end) if iastar else None
+        if not iastar:
+            return None
+        return self._iastar(a, b, free_start, free_end) or \
+            self._turned(a, b, free_start, free_end)
+
+    def _turned(self, a: Pose, b: Pose, free_start: bool, free_end: bool) -> Link | None:
+        """IA* after the machine has turned round at ``a`` (:meth:`escape`), or before it
+        turns round into ``b`` (the escape from ``b`` driven backwards in time), or both:
+        where neither pose has room for IA*'s connectors to turn towards the path."""
+        out = None if free_start else self.escape(a)
+        into = None if free_end else self.escape(Pose(b.x, b.y, b.heading + math.pi))
+        head = sample(a, out) if out else []
+        after = advance_all(a, out) if out else a
+        if into:
+            back = [Motion(m.length, -m.curvature) for m in reversed(into)]
+            end = advance_all(Pose(b.x, b.y, b.heading + math.pi), into)
+            before = Pose(end.x, end.y, end.heading + math.pi)
+            tail = sample(before, back)
+        else:
+            back, before, tail = [], b, []
+        for use_head, use_tail in ((True, False), (False, True), (True, True)):
+            if (use_head and not out) or (use_tail and not into):
+                continue
+            link = self._iastar(after if use_head else a, before if use_tail else b,
+                                free_start, free_end)
+            if link is not None:
+                runs = (*(head if use_head else []), *link.runs, *(tail if use_tail else []))
+                t = link.time_s + (self.time(out, self.speeds.transit) if use_head and out
+                                   else 0.0) + (self.time(back, self.speeds.transit)
+                                                if use_tail else 0.0)
+                return Link("iastar", runs, t)
+        return None
 
     def _iastar(self, a: Pose, b: Pose, free_start: bool, free_end: bool) -> Link | None:
         self.transits_planned += 1
@@ -275,3 +324,7 @@ class Linker:
             if d >= 0.7 * total:
                 break
         return None
+
+
+def _key(p: Pose) -> tuple[float, float, float]:
+    return round(p.x, 6), round(p.y, 6), round(math.remainder(p.heading, 2 * math.pi), 6)

@@ -27,7 +27,7 @@ from shapely.geometry.base import BaseGeometry
 from daemon.config import VehicleConfig
 from daemon.planning.coverage import cells as cellmod
 from daemon.planning.coverage import headland, order
-from daemon.planning.coverage.lanes import Lane, best_angle, cell_lanes, estimate_s
+from daemon.planning.coverage.lanes import Lane, best_angle, cell_lanes, lanes_s
 from daemon.planning.coverage.links import Linker, Speeds, TurnPolicy
 from daemon.planning.coverage.mission import Mission
 from daemon.planning.coverage.motion import Pose, dubins, fishtail, pivot_link
@@ -305,7 +305,7 @@ class _Planner:
         turn_s = self._angle_turn_s()
         own = cellmod.long_axis(cell)
         best = min((theta, own, (theta + 0.5 * math.pi) % math.pi),
-                   key=lambda a: estimate_s(cell, a, self.model, self.speeds.mow, turn_s))
+                   key=lambda a: lanes_s(cell, a, self.model, self.speeds.mow, turn_s))
         if best == theta:
             return [(theta, cell)]
         return [(best, sub) for sub in cellmod.decompose(cell, best)]

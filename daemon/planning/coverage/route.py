@@ -32,8 +32,10 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from daemon.core import metrics
 from daemon.planning.coverage import order
-from daemon.planning.coverage.lanes import Lane
+from daemon.planning.coverage.cells import long_axis, polygons
+from daemon.planning.coverage.lanes import Lane, cell_lanes
 from daemon.planning.coverage.links import Link, Linker, Speeds
 from daemon.planning.coverage.mission import Segment
 from daemon.planning.coverage.motion import Motion, Pose, Run, polyline_run, s_curve, sample
@@ -44,7 +46,11 @@ ENTRY_LEADS_M = (0.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0)  # entering a loop this fa
 TRIM_STEP_M = 0.5
 TURN_LEADS = (0.5, 1.0, 2.0, 3.0)  # x R: straight on beyond a lane end before its turn
 FAR_JOIN_R = 4.0  # x R: lanes this far apart that no turn joins may be joined by IA*
+LOOKAHEAD = 3  # a unit's exit must lead to one of this many next units
 MIN_PASS_M = 1.0  # an open pass shorter than this after its ends are trimmed is not driven
+PATCH_MIN_M2 = 0.1  # unmown patches at least this large get a pass of their own
+PATCH_THIN_M = 0.05  # slivers thinner than twice this are not worth one
+PATCH_PASS_M = 0.5  # shortest pass over a patch
 
 
 @dataclass
@@ -167,12 +173,15 @@ class Router:
                       for c, k in self._cell_order(usable, variants)]
         rings = [([self._headland_unit(u) for u in ring], True) for ring in headland]
         cell_stage = [(cell_units, False)]
+        stages = rings + cell_stage if headland_first else cell_stage + rings
         here: Pose | None = None
         deferred: list[_Unit] = []
-        for units, nearest_first in (rings + cell_stage if headland_first
-                                     else cell_stage + rings):
-            here = self._drive_stage(out, units, here, nearest_first, deferred, last=False)
-        here = self._drive_stage(out, deferred, here, False, [], last=True)
+        for i, (units, nearest_first) in enumerate(stages):
+            later = [u for following, _ in stages[i + 1:] for u in following]
+            here = self._drive_stage(out, units, here, nearest_first, deferred, later,
+                                     last=False)
+        here = self._drive_stage(out, deferred, here, False, [], [], last=True)
+        here = self._patch_up(out, here)
         if self.end is not None and here is not None:
             link = self.linker.transit(here, Pose(self.end[0], self.end[1], here.heading),
                                        free_end=True)
@@ -183,14 +192,17 @@ class Router:
         return out
 
     def _drive_stage(self, out: Build, units: list[_Unit], here: Pose | None,
-                     nearest_first: bool, deferred: list[_Unit], last: bool) -> Pose | None:
+                     nearest_first: bool, deferred: list[_Unit], later: list[_Unit],
+                     last: bool) -> Pose | None:
+        """Drive ``units`` (the nearest first, or in their order); ``later``: the units of
+        the stages after this one."""
         todo = list(units)
         while todo:
             if nearest_first and here is not None:
                 at = here
                 todo.sort(key=lambda u: _nearest(u.variants(at, None), at))
             unit = todo.pop(0)
-            reached = self._drive(out, unit, here)
+            reached = self._drive(out, unit, here, todo + later)
             if reached is None:
                 if last:
                     out.warnings.append(f"{unit.name} is not reachable: left out")
@@ -200,9 +212,10 @@ class Router:
                 here = reached
         return here
 
-    def _drive(self, out: Build, unit: _Unit, here: Pose | None) -> Pose | None:
+    def _drive(self, out: Build, unit: _Unit, here: Pose | None, rest: list[_Unit]
+               ) -> Pose | None:
         """Link to the first variant of ``unit`` that can be reached and left, drive it;
-        the pose it ends in, or None."""
+        the pose it ends in, or None.  ``rest``: the units still to drive, in order."""
         start = self.start if here is None else None
         options = unit.variants(here, start)
         for iastar in (False, True):
@@ -211,13 +224,24 @@ class Router:
                 if not ok:
                     continue
                 build, end = v.make()
-                if not build.segments or not self.leaves(end):
-                    continue  # it would end where the machine cannot get away: never emitted
+                # never emitted where it would end in a dead end: the machine must be able
+                # to turn round there, and to get to one of the next units (or the end)
+                if not build.segments or not self.leaves(end) or not self._goes_on(end, rest):
+                    continue
                 if link is not None:
                     self._emit_link(out, "transit", link)
                 out.add(build)
                 return end
         return None
+
+    def _goes_on(self, p: Pose, rest: list[_Unit]) -> bool:
+        """From ``p`` the machine can get to one of the next LOOKAHEAD units (their two
+        nearest entries), or to the end point when none is left."""
+        if not rest:
+            return self.end is None or self.linker.transit(
+                p, Pose(self.end[0], self.end[1], p.heading), free_end=True) is not None
+        targets = [v.entry for u in rest[:LOOKAHEAD] for v in u.variants(p, None)[:2]]
+        return not targets or any(self._reach(p, None, t, True)[0] for t in targets)
 
     def _reach(self, here: Pose | None, start: Point | None, target: Pose,
                iastar: bool) -> tuple[bool, Link | None]:
@@ -450,15 +474,8 @@ class Router:
         if isinstance(u, Loop):
             return _Unit(f"headland loop {u.index} (ring {u.ring})",
                          partial(self._loop_variants, u))
-        variants = self._pass_variants(u)
-
-        def ranked(here: Pose | None, start: Point | None) -> list[_Variant]:
-            ref = (here.x, here.y) if here is not None else start
-            if ref is None:
-                return variants
-            return sorted(variants, key=lambda v: math.hypot(v.entry.x - ref[0],
-                                                             v.entry.y - ref[1]))
-        return _Unit(f"headland pass {u.index} (ring {u.ring})", ranked)
+        variants = self._pass_variants(u.x, u.y, "headland", u.index)
+        return _Unit(f"headland pass {u.index} (ring {u.ring})", _by_distance(variants))
 
     def _loop_variants(self, lp: Loop, here: Pose | None, start: Point | None
                        ) -> list[_Variant]:
@@ -476,28 +493,67 @@ class Router:
                                np.concatenate((lp.y[entry:-1], lp.y[:entry + 1])))
             if self.arrives(run.start) and self.leaves(run.end):
                 out.append(_Variant(run.start, run.end,
-                                    _once(partial(self._headland, run, lp.index))))
+                                    _once(partial(self._pass, run, "headland", lp.index))))
         return out
 
-    def _pass_variants(self, p: Pass) -> list[_Variant]:
+    def _pass_variants(self, x: np.ndarray, y: np.ndarray, kind: str, unit: int,
+                       shortest: float = MIN_PASS_M) -> list[_Variant]:
+        """An open pass along the polyline, either way, its ends shortened until the
+        machine can arrive and leave (not driven if that leaves less than ``shortest``)."""
         out = []
-        for x, y in ((p.x, p.y), (p.x[::-1], p.y[::-1])):
-            run = polyline_run(x, y)
+        for xs, ys in ((x, y), (x[::-1], y[::-1])):
+            run = polyline_run(xs, ys)
             lo, hi = 0.0, run.length
-            while hi - lo >= MIN_PASS_M and not self.arrives(_at(run, lo)):
+            while hi - lo >= shortest and not self.arrives(_at(run, lo)):
                 lo += TRIM_STEP_M
-            while hi - lo >= MIN_PASS_M and not self.leaves(_at(run, hi)):
+            while hi - lo >= shortest and not self.leaves(_at(run, hi)):
                 hi -= TRIM_STEP_M
-            if hi - lo >= MIN_PASS_M:
+            if hi - lo >= shortest:
                 piece = _between(run, lo, hi)
                 out.append(_Variant(piece.start, piece.end,
-                                    _once(partial(self._headland, piece, p.index))))
+                                    _once(partial(self._pass, piece, kind, unit))))
         return out
 
-    def _headland(self, run: Run, unit: int) -> tuple[Build, Pose]:
+    def _pass(self, run: Run, kind: str, unit: int) -> tuple[Build, Pose]:
         out = Build()
-        self._emit_run(out, "headland", run, unit)
+        self._emit_run(out, kind, run, unit)
         return out, run.end
+
+    # ------------------------------------------------------------------ what is left
+
+    def _patch_up(self, out: Build, here: Pose | None) -> Pose | None:
+        """Passes over the patches the mission still leaves unmown (a lane end shortened
+        for its turn, a crescent between headland rings at a corner, a cell no turn
+        joined): each patch's own lanes along its long axis, clipped where the machine
+        fits, driven either way from wherever the machine is, nearest first."""
+        m = self.machine
+        deck = [metrics.deck_sweep(sg.run.x, sg.run.y, m.width_m) for sg in out.segments
+                if sg.deck and sg.direction != "pivot" and sg.length > 0]
+        if not deck:
+            return here
+        missed = self.model.mowable.difference(shapely.union_all(deck))
+        missed = missed.buffer(-PATCH_THIN_M).buffer(PATCH_THIN_M)
+        units = []
+        for patch in polygons(missed):
+            if patch.area < PATCH_MIN_M2:
+                continue
+            axis = long_axis(patch)
+            for lane in cell_lanes(patch, axis, m):
+                driven = self._oriented(lane, True)
+                if driven is None:
+                    continue
+                for s0, s1 in driven.pieces:
+                    a, b = driven.pose(s0), driven.pose(s1)
+                    variants = self._pass_variants(np.array([a.x, b.x]), np.array([a.y, b.y]),
+                                                   "mow", -1, PATCH_PASS_M)
+                    if variants:
+                        units.append(_Unit("patch", _by_distance(variants)))
+        skipped: list[_Unit] = []
+        here = self._drive_stage(out, units, here, True, skipped, [], last=False)
+        if skipped:
+            out.warnings.append(f"{len(skipped)} of {len(units)} passes over unmown patches "
+                                "could not be reached: left out")
+        return here
 
     # ------------------------------------------------------------------ emitting
 
@@ -534,6 +590,18 @@ def _once(make: Callable[[], tuple[Build, Pose]]) -> Callable[[], tuple[Build, P
             done.append(make())
         return done[0]
     return get
+
+
+def _by_distance(variants: list[_Variant]
+                 ) -> Callable[[Pose | None, Point | None], list[_Variant]]:
+    """The variants, the one whose entry is nearest to where the machine is first."""
+    def ranked(here: Pose | None, start: Point | None) -> list[_Variant]:
+        ref = (here.x, here.y) if here is not None else start
+        if ref is None:
+            return variants
+        return sorted(variants, key=lambda v: math.hypot(v.entry.x - ref[0],
+                                                         v.entry.y - ref[1]))
+    return ranked
 
 
 def _nearest(variants: list[_Variant], here: Pose) -> float:
