@@ -18,6 +18,7 @@ ring loops are the boundaries of the result; exteriors run anticlockwise, holes 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,9 +27,10 @@ from shapely.geometry.base import BaseGeometry
 
 from daemon.planning.coverage.region import FieldModel
 
-QUAD_SEGS = 16  # arcs of the offsets: 16 chords per quarter circle
+QUAD_SEGS = 32  # arcs of the offsets: 32 chords per quarter circle
 MIN_LOOP_M = 1.0  # shorter loops are dropped
-EDGE_TOLERANCE_M = 0.002  # ring 0 lies this much further in than the exact offset
+LOOP_STEP_M = 0.2  # loops are resampled this often
+EDGE_TOLERANCE_M = 0.005  # rings lie this much further in than the exact offsets
 DEPTH_TOLERANCE_M = 0.001  # concave bends shallower than this are the offsets' rounding
 
 
@@ -89,8 +91,7 @@ def loops(region: BaseGeometry) -> list[np.ndarray]:
         for ring in (poly.exterior, *poly.interiors):
             if ring.length < MIN_LOOP_M:
                 continue
-            line = shapely.LineString(ring.coords).simplify(0.002)
-            out.append(np.asarray(line.coords))
+            out.append(_clean(np.asarray(ring.coords)))
     return out
 
 
@@ -149,7 +150,22 @@ def rings(model: FieldModel, passes: int) -> list[Ring]:
 def _oriented(hole: shapely.Polygon) -> np.ndarray:
     """A hole's loop clockwise (the hole on the right)."""
     ring = shapely.geometry.polygon.orient(hole, sign=-1.0).exterior
-    return np.asarray(shapely.LineString(ring.coords).simplify(0.002).coords)
+    return _clean(np.asarray(ring.coords))
+
+
+def _clean(c: np.ndarray) -> np.ndarray:
+    """A closed loop resampled every LOOP_STEP_M of its length.  The offsets are polygons
+    whose turning sits in their vertices, and where two offsets meet a short chord carries
+    a whole vertex's turn: a path check that recomputes the curvature from the chords sees
+    a kink there (and a millimetre zig-zag of the buffers is one).  Over chords of two
+    buffer arc chords (QUAD_SEGS), the turn between chords is the curvature's over their
+    length.  The chords cut an arc of radius R by LOOP_STEP_M² / 8R at most (2.5 mm at
+    R = 2 m): the rings lie EDGE_TOLERANCE_M further in than the exact offsets for that."""
+    line = shapely.LineString(c)
+    n = max(8, math.ceil(line.length / LOOP_STEP_M))
+    p = shapely.get_coordinates(shapely.line_interpolate_point(
+        line, np.arange(n) * (line.length / n)))
+    return np.vstack((p, p[:1]))
 
 
 def open_passes(model: FieldModel, loop: np.ndarray, step_m: float = 0.1
