@@ -7,10 +7,17 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 
 from daemon.core.metrics import (
     chattering,
+    coverage,
+    deck_sweep,
+    edges,
+    footprint,
+    leaves,
     mean_speed,
+    missed_patches,
     recovery,
     saturated,
     steady_margins,
@@ -136,3 +143,31 @@ def test_a_run_pinned_at_the_limit_is_smooth_but_saturated() -> None:
 def test_mean_speed() -> None:
     assert mean_speed(np.array([1.0, 1.5, math.nan, 2.0])) == pytest.approx(1.5)
     assert mean_speed(np.array([])) is None
+
+
+def test_coverage_of_two_passes_that_overlap() -> None:
+    field = shapely.box(0, 0, 10, 3)
+    mowable = field.difference(shapely.box(0, 2, 10, 3))  # a 1 m keep-out buffer strip
+    a = deck_sweep(np.array([0.0, 10.0]), np.array([0.5, 0.5]), 1.0)  # flat ends: 10 m²
+    b = deck_sweep(np.array([0.0, 5.0, 10.0]), np.array([1.3, 1.3, 1.3]), 1.0)
+    assert math.isclose(a.area, 10.0)
+    c = coverage([a, b], field, mowable)
+    assert math.isclose(c.mown_m2, 18.0)  # 0 .. 1.8 m across, 10 m long
+    assert math.isclose(c.coverage_pct, 90.0) and math.isclose(c.missed_m2, 2.0)
+    assert math.isclose(c.coverage_raw_pct, 60.0)
+    assert math.isclose(c.overlap_pct, 100.0 * 2.0 / 18.0)  # 0.2 m x 10 m mown twice
+    assert missed_patches([a, b], mowable) == [{"x": 5.0, "y": 1.9, "area_m2": 2.0}]
+    assert coverage([], field, mowable).coverage_pct == 0.0
+
+
+def test_a_footprint_leaves_the_field_or_enters_a_buffer() -> None:
+    field, buffers = edges(shapely.box(0, 0, 10, 10), shapely.box(4, 4, 6, 6))
+    x = np.array([1.0, 9.0])
+    assert not leaves(footprint(x, np.array([2.0, 2.0]), 0.5), field, buffers)
+    assert leaves(footprint(x, np.array([0.48, 0.48]), 0.5), field, buffers)  # the edge
+    assert leaves(footprint(x, np.array([3.52, 3.52]), 0.5), field, buffers)  # the keep-out
+    # a few millimetres over the edges is their rounding, not leaving: 1 cm either way
+    assert not leaves(footprint(x, np.array([0.495, 0.495]), 0.5), field, buffers)
+    assert not leaves(footprint(x, np.array([3.505, 3.505]), 0.5), field, buffers)
+    spot = footprint(np.array([5.0, 5.0]), np.array([1.0, 1.0]), 0.5)
+    assert math.isclose(spot.area, math.pi * 0.25, rel_tol=0.01)
