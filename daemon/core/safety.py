@@ -29,7 +29,7 @@ from enum import Enum, IntEnum
 
 from daemon.config import Config, RtkConfig
 from drivers.freshness import LinkStatus
-from drivers.values import RUN_STATES, FaultCode, MachineState, MotorFaults
+from drivers.values import RUN_STATES, FaultCode, FixQuality, MachineState, MotorFaults
 
 # ----------------------------------------------------------- the fault reaction table
 
@@ -165,9 +165,6 @@ def deck_allowed(state: MachineState, rtk_fix_held: bool, fault_present: bool) -
 # --------------------------------------------------------------------- the supervisor
 
 
-RTK_FIXED = 4  # GGA fix quality "RTK fixed"; every other value counts as degraded
-
-
 @dataclass(frozen=True, slots=True)
 class SafetyInputs:
     state: MachineState
@@ -281,7 +278,7 @@ class SafetySupervisor:
         """RTK fixed, fresh and with young corrections since when, and held long enough?"""
         cfg = self._cfg
         fresh = i.gnss_t_rx is not None and now - i.gnss_t_rx <= cfg.timeouts.gnss_s
-        fixed = i.fix_quality == RTK_FIXED
+        fixed = i.fix_quality == FixQuality.RTK_FIXED  # every other quality counts as degraded
         age_ok = i.correction_age_s is None or i.correction_age_s <= cfg.rtk.max_correction_age_s
         good_since = None
         if fresh and fixed and age_ok:

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-RTK_FIXED = 4
-RTK_FLOAT = 5
+from drivers.values import FixQuality
 
 
 @dataclass(frozen=True)
@@ -40,9 +39,9 @@ class RunStatistics:
 
     @staticmethod
     def _bucket(quality: int) -> int:
-        if quality == RTK_FIXED:
+        if quality == FixQuality.RTK_FIXED:
             return 0
-        if quality == RTK_FLOAT:
+        if quality == FixQuality.RTK_FLOAT:
             return 1
         return 3 if quality <= 0 else 2
 
@@ -50,7 +49,7 @@ class RunStatistics:
              iteration_s: float) -> None:
         if self._t_prev is not None and self._q_prev is not None and t > self._t_prev:
             self._times[self._bucket(self._q_prev)] += t - self._t_prev
-        if self._q_prev == RTK_FLOAT and fix_quality == RTK_FIXED:
+        if self._q_prev == FixQuality.RTK_FLOAT and fix_quality == FixQuality.RTK_FIXED:
             self._recoveries += 1
         self._t_prev, self._q_prev = t, fix_quality
         if correction_age_s is not None and correction_age_s > self._max_age:
