@@ -53,6 +53,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from daemon.commands import OperatorCommand, expected, parse_command
+from daemon.service.sockio import drain
 
 if TYPE_CHECKING:
     from daemon.service.control_worker import WorkerLink
@@ -438,26 +439,10 @@ class ControlServer:
 
     def _read(self, client: _Client) -> None:
         """Up to READ_PER_ROUND bytes; data and a close that are both there are seen together."""
-        for _ in range(READ_PER_ROUND // 65536):
-            try:
-                chunk = client.sock.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                chunk = b""
-            if chunk == b"":
-                self._split_lines(client)
-                self._gone(client)
-                return
-            client.inbuf += chunk
-            if len(chunk) < 65536:
-                with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
-                    if client.sock.recv(1, socket.MSG_PEEK) == b"":
-                        self._split_lines(client)
-                        self._gone(client)
-                        return
-                break
+        gone = drain(client.sock, client.inbuf, READ_PER_ROUND, peek_close=True)
         self._split_lines(client)
+        if gone:
+            self._gone(client)
 
     def _split_lines(self, client: _Client) -> None:
         buf = client.inbuf

@@ -66,6 +66,7 @@ from daemon.service.control_socket import (
     parse_request,
     request_deadline,
 )
+from daemon.service.sockio import drain
 
 HEADER = struct.Struct("!II")
 MAX_QUEUED_JOBS = 32  # queued or in flight; > the clients that can each have one in flight
@@ -286,19 +287,10 @@ class WorkerLink:
 
     def _read(self, results: list[tuple[Any, str, Any]]) -> None:
         assert self._sock is not None
-        for _ in range(READ_PER_CALL // 65536):
-            try:
-                chunk = self._sock.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                chunk = b""
-            if not chunk:
-                self._parse(results)
-                self._lost(results)
-                return
-            self._inbuf += chunk
+        gone = drain(self._sock, self._inbuf, READ_PER_CALL)
         self._parse(results)
+        if gone:
+            self._lost(results)
 
     def _parse(self, results: list[tuple[Any, str, Any]]) -> None:
         buf = self._inbuf
