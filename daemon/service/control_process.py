@@ -17,6 +17,7 @@ Messages, child -> loop::
     ("cmd", rid, cmd, deadline, peer)        one of daemon.commands.LOOP_COMMANDS
     ("set_path", rid, prepared, deadline, peer)
     ("cancel", rid)                          the client went away (never sent for a stop)
+    ("corrections", shown)                   mowerd-ntrip's state changed (for telemetry)
 
 loop -> child::
 
@@ -57,6 +58,7 @@ OUTBOX_LIMIT = 256  # loop-side messages waiting for the child to read (replies,
 MAX_MESSAGES_PER_PERIOD = 32  # > the requests that can be in flight (one per connection)
 START_TIMEOUT_S = 600.0  # the child's imports in a slow VM (TCG: ~15-25x slower)
 RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
+CORRECTIONS_READ_S = 1.0  # mowerd-ntrip's state file is read this often (here, not in the loop)
 
 Prepared = tuple[str, str]  # (pickle file, store path id)
 
@@ -145,6 +147,8 @@ class ControlLink:
         self._restart_at: float | None = None
         self._closing = False
         self.ready = False
+        # mowerd-ntrip's state at each change the child saw, for the loop to record
+        self.corrections_changes: deque[dict[str, Any]] = deque(maxlen=16)
         self.counters = {"starts": 0, "exits": 0, "messages_in": 0, "messages_out": 0,
                          "dropped_out": 0, "cancelled": 0, "bad_messages": 0}
 
@@ -222,6 +226,8 @@ class ControlLink:
                     requests.append(LoopRequest(kind, *message[1:5]))
                 elif kind == "cancel":
                     cancelled.add(message[1])
+                elif kind == "corrections":
+                    self.corrections_changes.append(dict(message[1]))
                 elif kind == "ready":
                     self.ready = True
                     if message[2] is not None:  # a restarted child does not hand one over
@@ -337,10 +343,13 @@ class _Plane:
         self._status_waiting: list[Any] = []  # Pendings of status requests before the first
         self._server: Any = None
         self._worker: Any = None
+        self._corrections_file: str | None = None
+        self._corrections: dict[str, Any] | None = None  # as last read, for status
 
     # --------------------------------------------------------------- start-up and the link
 
     def configure(self, cfg: Any, load_active: bool, *, first: bool) -> None:
+        self._corrections_file = cfg.gnss.corrections_state_file
         if not first:  # a reload: the worker re-opens the store, the active path goes again
             self._server.configure_worker(cfg)
             if load_active:
@@ -372,6 +381,24 @@ class _Plane:
             raise RuntimeError(str(result[0].get("error")))
         prepared = result[0].get("prepared")
         self._send(("ready", os.getpid(), tuple(prepared) if prepared else None))
+        threading.Thread(target=self._watch_corrections, name="corrections",
+                         daemon=True).start()
+
+    def _watch_corrections(self) -> None:
+        """mowerd-ntrip's published state, read here once a second, so that no file (on
+        whatever filesystem the config names) is ever read by the loop's process; each
+        change of its state or reason goes to the loop, which records it in telemetry."""
+        from drivers.gnss.corrections import read_state
+
+        while True:
+            file = self._corrections_file
+            assert file is not None
+            shown = read_state(file, time.monotonic())
+            before = self._corrections or {"state": "absent"}  # what status showed so far
+            self._corrections = shown
+            if (shown["state"], shown.get("reason")) != (before["state"], before.get("reason")):
+                self._send(("corrections", shown))
+            time.sleep(CORRECTIONS_READ_S)
 
     def _hand_over_prepared(self, data: bytes) -> None:
         """After a reload (server thread): the re-validated active path to the loop."""
@@ -498,7 +525,8 @@ class _Plane:
         status = self._status
         assert status is not None
         control = {**(status.get("control") or {}), "worker": self._worker.status()}
-        return {**status, "ok": True, "control": control,
+        corrections = self._corrections or {"state": "absent", "file": self._corrections_file}
+        return {**status, "ok": True, "control": control, "corrections": corrections,
                 "status_age_s": round(max(0.0, time.monotonic() - self._status_t), 4)}
 
 

@@ -57,7 +57,6 @@ from daemon.service.realtime import Scheduling, schedule_loop_thread
 from daemon.telemetry.run_recorder import RunRecorder
 from daemon.telemetry.writer import TelemetryWriter
 from drivers.canbus import CanBus, ManagedBus
-from drivers.gnss.corrections import read_state as read_corrections
 from drivers.gnss.reader import GnssReader
 from drivers.values import RUN_STATES, STOP_STATES, MachineState
 
@@ -71,7 +70,6 @@ RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
 RESTART_SECTIONS = ("files", "telemetry", "recording")
 STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
 ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
-CORRECTIONS_READ_S = 1.0  # the NTRIP client's state file is read this often (one small read)
 
 
 def freeze_heap() -> None:
@@ -147,10 +145,6 @@ class Service:
         self.iterations: deque[float] = deque(maxlen=ITERATION_WINDOW)
         self.iteration_max_s = 0.0  # since start
         self._next_publish = -math.inf
-        # mowerd-ntrip's published state, as last read (drivers.gnss.corrections.read_state)
-        self.corrections: dict[str, Any] = {"state": "absent",
-                                            "file": cfg.gnss.corrections_state_file}
-        self._corrections_next = -math.inf
         self.requests_expired = 0
         self.scheduling: Scheduling | None = None  # the loop thread's, once it runs
 
@@ -323,24 +317,22 @@ class Service:
             self._next_publish = now + STATUS_PUBLISH_S
             self.control.publish(self.status(), time.monotonic())
         self.control.flush()
-        if now >= self._corrections_next:
-            self._read_corrections(now)
+        self._record_corrections(now)
         if state is not self._last_state:
             self._last_state = state
             self._send_notify(f"STATUS={state.name}")
         self._log_gnss_link(now)
 
-    def _read_corrections(self, now: float) -> None:
-        """mowerd-ntrip's published state (drivers.gnss.corrections: one read of a small file
-        on a tmpfs, never blocking on the writer), for status; each change of its state or
-        reason is a telemetry event ("corrections")."""
-        self._corrections_next = now + CORRECTIONS_READ_S
-        shown = read_corrections(self.cfg.gnss.corrections_state_file, time.monotonic())
-        before, self.corrections = self.corrections, shown
-        if (shown["state"], shown.get("reason")) != (before["state"], before.get("reason")) \
-                and self.writer is not None:
-            self.writer.event(now, "corrections", shown["state"],
-                              str(shown.get("reason") or shown.get("error") or ""))
+    def _record_corrections(self, now: float) -> None:
+        """Each change of mowerd-ntrip's state or reason, as the control process read it
+        (:mod:`daemon.service.control_process`), is a telemetry event ("corrections")."""
+        assert self.control is not None
+        changes = self.control.corrections_changes
+        while changes:
+            shown = changes.popleft()
+            if self.writer is not None:
+                self.writer.event(now, "corrections", shown["state"],
+                                  str(shown.get("reason") or shown.get("error") or ""))
 
     def _log_gnss_link(self, now: float) -> None:
         """One line per change of the GNSS port's condition (opened, or why not), not per retry."""
@@ -492,7 +484,6 @@ class Service:
         reply["logging"] = log_status()
         reply["gnss"] = {"port": self.reader.port, "connected": self.reader.connected,
                          **self.reader.counters}
-        reply["corrections"] = self.corrections
         reply["service"] = {"config": self.config_path, "reloads": self.reloads,
                             "reloads_refused": self.reloads_refused,
                             "shutting_down": self._stop_deadline is not None,
