@@ -25,9 +25,11 @@ from vcan.silproc import SIL_TOML as SIL_TOML  # re-exported: the tests' one def
 
 from daemon.paths.codec import dump_path
 from daemon.paths.model import ReferencePath
+from daemon.paths.store import Activation, PathStore, path_request
 from dbc import load_database
 from drivers.e2e import E2ECodec
 from drivers.gnss.enu import GeoOrigin
+from drivers.values import MachineState
 
 CODEC = E2ECodec(load_database())
 
@@ -146,3 +148,42 @@ def wait_until(what: str, cond: Callable[[], Any], timeout_s: float = WAIT_S) ->
             return value
         time.sleep(0.02)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+# ----------------------------------------------------------- the path store without a loop
+
+
+def serve_path_request(
+    store: PathStore,
+    request: dict[str, Any],
+    *,
+    state: MachineState,
+    fix_lat_lon: tuple[float, float] | None,
+    following: str | None,
+    activate: Callable[[str, ReferencePath], str | None],
+    expired: Callable[[], bool] = lambda: False,
+) -> tuple[dict[str, Any], ReferencePath | None]:
+    """:func:`path_request`, with an activation handed over at once.
+
+    ``activate(path_id, path)`` hands a path to the loop and returns its refusal or
+    None (recording the change only when accepted).  Returns the reply and the path
+    that became active (None otherwise).
+    """
+    result = path_request(store, request, state=state, fix_lat_lon=fix_lat_lon,
+                          following=following, expired=expired)
+    if not isinstance(result, Activation):
+        return result, None
+    refusal = activate(result.path_id, result.path)
+    if refusal is not None:
+        return result.refusal(refusal), None
+    return result.accepted, result.path
+
+
+def commit_directly(store: PathStore) -> Callable[[str, ReferencePath], None]:
+    """An ``activate`` for a store without a loop: record at once."""
+
+    def activate(path_id: str, _path: ReferencePath) -> None:
+        store.commit_active(path_id)
+
+    return activate
+

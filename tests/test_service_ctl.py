@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import commit_directly, serve_path_request
 
 from daemon.cli import main
 from daemon.config import Config
 from daemon.paths.codec import content_id, dump_path
 from daemon.paths.model import ReferencePath
-from daemon.paths.store import PathStore, commit_directly, path_validator, serve_path_request
+from daemon.paths.store import PathStore, path_validator
 from daemon.service.control_socket import ControlServer, request_limit
 from drivers.gnss.enu import GeoOrigin
 from drivers.values import MachineState

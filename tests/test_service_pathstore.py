@@ -8,7 +8,7 @@ import json
 import os
 
 import pytest
-from helpers import AT_ORIGIN, ORIGIN, path_bytes
+from helpers import AT_ORIGIN, ORIGIN, commit_directly, path_bytes, serve_path_request
 
 from daemon.config import Config
 from daemon.paths.codec import content_id
@@ -16,10 +16,8 @@ from daemon.paths.store import (
     PathRefusedError,
     PathStore,
     atomic_write,
-    commit_directly,
     origin_distance_m,
     path_validator,
-    serve_path_request,
 )
 from drivers.values import RUN_STATES, MachineState
 

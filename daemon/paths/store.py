@@ -374,9 +374,6 @@ def summary_json(path: StoredPath, active_id: str | None) -> dict[str, Any]:
     return doc
 
 
-Activate = Callable[[str, ReferencePath], str | None]
-
-
 @dataclass(frozen=True)
 class Activation:
     """A validated path that becomes active only if the loop accepts it, with both replies.
@@ -471,39 +468,3 @@ def _select(store: PathStore, request: dict[str, Any], state: MachineState,
         raise PathRefusedError("deadline passed; the active path is unchanged")
     return Activation(wanted, path, accepted={"ok": True, "path": summary_json(stored, wanted)},
                       refused={"ok": False, "error": ""})
-
-
-def serve_path_request(
-    store: PathStore,
-    request: dict[str, Any],
-    *,
-    state: MachineState,
-    fix_lat_lon: tuple[float, float] | None,
-    following: str | None,
-    activate: Activate,
-    expired: Callable[[], bool] = lambda: False,
-) -> tuple[dict[str, Any], ReferencePath | None]:
-    """:func:`path_request`, with an activation handed over at once.
-
-    ``activate(path_id, path)`` hands a path to the loop and returns its refusal or
-    None (recording the change only when accepted).  Returns the reply and the path
-    that became active (None otherwise).
-    """
-    result = path_request(store, request, state=state, fix_lat_lon=fix_lat_lon,
-                          following=following, expired=expired)
-    if not isinstance(result, Activation):
-        return result, None
-    refusal = activate(result.path_id, result.path)
-    if refusal is not None:
-        return result.refusal(refusal), None
-    return result.accepted, result.path
-
-
-def commit_directly(store: PathStore) -> Activate:
-    """An ``activate`` for a store without a loop (tools, tests): record at once."""
-
-    def activate(path_id: str, _path: ReferencePath) -> None:
-        store.commit_active(path_id)
-
-    return activate
-
