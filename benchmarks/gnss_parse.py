@@ -45,10 +45,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+import anycrc
 import make_capture
 import pymap3d
 
 from drivers.gnss.decoder import GnssDecoder
+from drivers.gnss.framer import fletcher8
 
 BUDGET_US = 100.0
 TARGET_RATIO = 1.5
@@ -78,6 +80,7 @@ for m in rx.finditer(data):
 sys.stdout.write("".join(out))
 """
 
+_CRC24Q = anycrc.Model("CRC24-LTE-A")  # RTCM3's CRC-24Q
 GGA = make_capture._nmea("GN", "GGA", [
     "101500.00", "5200.0106209", "N", "00500.0136777", "E", "4", "22", "0.54", "1.529",
     "M", "47.200", "M", "1.0", "0402"])
@@ -132,6 +135,42 @@ def _nav_sat_headers(rng: random.Random) -> bytes:
     return b"".join(out)
 
 
+def _rtcm_frame(payload: bytes) -> bytes:
+    head = b"\xd3" + len(payload).to_bytes(2, "big") + payload
+    return head + _CRC24Q.calc(head).to_bytes(3, "big")
+
+
+def _ubx_frame(cls: int, mid: int, payload: bytes) -> bytes:
+    body = struct.pack("<BBH", cls, mid, len(payload)) + payload
+    return b"\xb5\x62" + body + bytes(fletcher8(body))
+
+
+def _rtcm_1005_frames(rng: random.Random) -> bytes:
+    """Valid RTCM3 1005 frames (station position; mowerd, a rover, uses none), back to back."""
+    return b"".join(_rtcm_frame((1005 << 4 | rng.randrange(16)).to_bytes(2, "big")
+                                + rng.randbytes(17)) for _ in range(164))
+
+
+def _rtcm_msm7_frames(rng: random.Random) -> bytes:
+    """Valid GPS MSM7 frames (8 satellites x 8 signals, 706 bytes), back to back."""
+    out = []
+    for _ in range(6):
+        header = _msm7_headers(rng)[3:33]  # one consistent header: its first 30 bytes
+        out.append(_rtcm_frame(header + rng.randbytes(706 - 30)))
+    return b"".join(out)
+
+
+def _ubx_pvt_frames(rng: random.Random) -> bytes:
+    """Valid UBX NAV-PVT frames (92 bytes), back to back."""
+    return b"".join(_ubx_frame(0x01, 0x07, rng.randbytes(92)) for _ in range(41))
+
+
+def _ubx_sat_frames(rng: random.Random) -> bytes:
+    """Valid UBX NAV-SAT frames (numSvs 30: 368 bytes), back to back."""
+    return b"".join(_ubx_frame(0x01, 0x35, rng.randbytes(5) + b"\x1e" + rng.randbytes(362))
+                    for _ in range(11))
+
+
 MIXES: list[tuple[str, Callable[[int], bytes]]] = [
     ("capture: NMEA + UBX + RTCM3", lambda n: make_capture.capture(
         0, 10.0, seed=11, target_bytes=n, rtcm=True)),
@@ -148,6 +187,10 @@ MIXES: list[tuple[str, Callable[[int], bytes]]] = [
     ("RTCM3 proprietary, 1 KB", _hostile(lambda r: b"\xd3\x03\xff\xff" * 1024)),
     ("hostile: MSM7 masks agree", _hostile(_msm7_headers)),
     ("hostile: NAV-SAT counts agree", _hostile(_nav_sat_headers)),
+    ("RTCM3 1005 frames, valid CRC", _hostile(_rtcm_1005_frames)),
+    ("RTCM3 MSM7 frames, valid CRC", _hostile(_rtcm_msm7_frames)),
+    ("UBX NAV-PVT frames, valid", _hostile(_ubx_pvt_frames)),
+    ("UBX NAV-SAT frames, valid", _hostile(_ubx_sat_frames)),
     ("$ flood", _hostile(lambda r: b"$" * 4096)),
     ("over-long lines (4 KB)", _hostile(lambda r: b"$GPTXT,01,01,02," + b"X" * 4080 + b"\r\n")),
     ("no newline (64 KB lines)", _hostile(lambda r: b"A" * 65536)),
