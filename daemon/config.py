@@ -347,6 +347,23 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True)
+class ImuConfig:
+    source: str = setting("can", "where the IMU comes from: the DBC's IMU frames on the bus, "
+                          "or a WitMotion sensor on a serial port (docs/imu.md)",
+                          choices=("can", "witmotion"))
+    port: str = setting("/dev/ttyUSB0", "serial device of the WitMotion IMU (pyserial URL ok)")
+    baud: int = setting(115200, "serial baud rate (the sensor's own setting)",
+                        choices=(9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600))
+    frozen_samples: int = setting(10, "the same acceleration and rate words this many samples "
+                                  "in a row: frozen data -> IMU_COUNTER", lo=2, hi=1000)
+    reopen_backoff_s: float = setting(0.5, "first re-open delay when the port vanishes",
+                                      lo=0.05, hi=30.0)
+    reopen_backoff_max_s: float = setting(5.0, "longest re-open delay", lo=0.1, hi=300.0)
+    max_read_bytes: int = setting(1024, "bytes read and framed per loop period at most; a "
+                                  "larger backlog is discarded (counted)", lo=64, hi=65536)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)
@@ -361,6 +378,7 @@ class Config:
     files: FilesConfig = field(default_factory=FilesConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
 
 
 # --------------------------------------------------------------------------- loading

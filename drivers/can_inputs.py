@@ -5,6 +5,10 @@ The loop does ``for msg in bus.poll(now): inputs.feed(msg, now)`` and then reads
 the link statuses.  A frame that fails its CRC, length or range check is
 counted on its monitor and dropped; nothing raises out of :meth:`feed`.
 
+A serial IMU (``[imu] source = "witmotion"``) replaces the IMU frames: its events go
+through :meth:`CanInputs.feed_serial_imu` into the same monitors, and IMU frames on the
+bus are then ignored (counted in ``ignored``).
+
 REMOTE_CMD is not queued but summarised: :meth:`CanInputs.drain_remote` returns
 whether *any* valid frame since the last call asked for an e-stop, a pause or a
 resume, so a pulse is never lost, however short and however many frames follow.
@@ -14,6 +18,7 @@ from __future__ import annotations
 
 import copy
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import can
@@ -27,8 +32,10 @@ from drivers.imu import ImuAssembler, imu_attitude
 from drivers.remote import remote_command
 from drivers.tracks import track_feedback
 from drivers.values import FuelSample, ImuAttitude, ImuSample, RemoteCommand, TrackFeedback
+from drivers.witmotion import ImuEvent
 
-_RECEIVED = ("IMU_ACCEL", "IMU_GYRO", "IMU_ATTITUDE", "TRACK_FB", "REMOTE_CMD", "FUEL")
+_IMU_FRAMES = ("IMU_ACCEL", "IMU_GYRO", "IMU_ATTITUDE")
+_RECEIVED = (*_IMU_FRAMES, "TRACK_FB", "REMOTE_CMD", "FUEL")
 # IMU samples kept for the estimator between two loop iterations (100 Hz IMU, >= 20 Hz loop)
 _QUEUE = 32
 
@@ -54,7 +61,8 @@ class InputTimeouts:
 
 
 class CanInputs:
-    def __init__(self, timeouts: InputTimeouts, db: Database | None = None):
+    def __init__(self, timeouts: InputTimeouts, db: Database | None = None, *,
+                 imu_on_can: bool = True):
         self._codec = E2ECodec(db or load_database())
         fuel_cycle_s = (self._codec.message("FUEL").cycle_time or 1000) / 1000.0
         limits = {
@@ -63,7 +71,8 @@ class CanInputs:
             "REMOTE_CMD": timeouts.remote_s, "FUEL": 3.0 * fuel_cycle_s,
         }
         self.monitors: dict[str, FrameMonitor] = {n: FrameMonitor(n, limits[n]) for n in _RECEIVED}
-        self._by_id = {self._codec.frame_id(n): n for n in _RECEIVED}
+        self._by_id = {self._codec.frame_id(n): n for n in _RECEIVED
+                       if imu_on_can or n not in _IMU_FRAMES}
         imu_cycle_s = (self._codec.message("IMU_ACCEL").cycle_time or 10) / 1000.0
         self._imu = ImuAssembler(pair_window_s=imu_cycle_s / 2)
         self._imu_queue: deque[ImuSample] = deque(maxlen=_QUEUE)
@@ -119,6 +128,34 @@ class CanInputs:
                                                seen.resume or cmd.resume, cmd)
         else:
             self.fuel = fuel_sample(frame, now)
+
+    def feed_serial_imu(self, events: Iterable[ImuEvent], now: float) -> None:
+        """The serial IMU's events of one poll, through the monitors of the IMU frames: a
+        sample counts as a good IMU_ACCEL + IMU_GYRO pair, a damaged packet as a CRC error,
+        a value out of range as an undecodable frame, frozen data as a repeated counter."""
+        m = self.monitors
+        accel, gyro = m["IMU_ACCEL"], m["IMU_GYRO"]
+        for event in events:
+            verdict, record = event
+            if verdict == "sample" and isinstance(record, ImuSample):
+                accel.frame_ok(now)
+                gyro.frame_ok(now)
+                self.latest_imu = record
+                self._imu_queue.append(record)
+            elif verdict == "attitude" and isinstance(record, ImuAttitude):
+                m["IMU_ATTITUDE"].frame_ok(now)
+                self.attitude = record
+            elif verdict == "corrupt":
+                accel.crc_error()
+                gyro.crc_error()
+            elif verdict == "range":
+                accel.decode_error()
+                gyro.decode_error()
+            elif verdict == "attitude_range":
+                m["IMU_ATTITUDE"].decode_error()
+            elif verdict == "frozen":
+                accel.stuck()
+                gyro.stuck()
 
     def drain_imu(self) -> list[ImuSample]:
         """IMU samples received since the last call, oldest first."""

@@ -90,6 +90,12 @@ class FrameMonitor:
         self._crc += 1
         self._crc_latched = True
 
+    def stuck(self) -> None:
+        """The sender repeats the same data (a source without a counter, such as a serial
+        IMU, whose readings stop changing): latched like a repeated counter."""
+        self._repeats += 1
+        self._counter_latched = True
+
     def decode_error(self) -> None:
         """A frame with this message's ID that is not a valid frame (length, range)."""
         self._decode += 1

@@ -45,8 +45,10 @@ from daemon.paths.model import ReferencePath
 from daemon.recording.tap import RecordingTap
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
+from drivers.imu_serial import SerialImuReader
 from drivers.values import MachineState
 from hil.plant.gnss import GnssParams
+from hil.plant.imu import ImuParams
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
 from hil.plant.vehicle import PlantParams
@@ -79,6 +81,7 @@ class SilOptions:
     # (None: run to max_duration_s, e.g. to reset and start again from on_tick)
     record_dir: str | Path | None = None  # record the daemon's CAN frames and GNSS reads here
     record_format: str = "blf"  # (daemon.recording.tap; for mowerctl replay)
+    imu: str = "can"  # "witmotion": the plant's IMU is a WitMotion sensor on a second pty
 
 
 @dataclass
@@ -170,7 +173,9 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
     gnss = dataclasses.replace(GnssParams(), fixed_sigma_m=options.gnss_sigma_m,
                                latency_s=options.gnss_latency_s, rate_hz=options.gnss_rate_hz,
                                hdt=options.dual_antenna)
-    plant = Plant(plant_params_for(cfg, plant_base), SensorsConfig(gnss=gnss), seed=options.seed,
+    imu = dataclasses.replace(ImuParams(), protocol=options.imu)
+    plant = Plant(plant_params_for(cfg, plant_base), SensorsConfig(gnss=gnss, imu=imu),
+                  seed=options.seed,
                   start=(scenario.start_e, scenario.start_n, scenario.start_heading),
                   keep_truth=False)
     remote = Remote()
@@ -182,28 +187,38 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
 
     with tempfile.TemporaryDirectory(prefix="mowerd-sil-") as tmp:
         pty = NmeaPty(Path(tmp) / "gnss.pty")
+        imu_pty = NmeaPty(Path(tmp) / "imu.pty") if options.imu == "witmotion" else None
         daemon_bus, plant_bus = _virtual_pair()
         tap = None if options.record_dir is None else RecordingTap.starting(
             options.record_dir, 0.0, fmt=options.record_format)  # the SimClock starts at 0
         try:
             run_cfg = sil_config(cfg, daemon_bus.channel, str(pty.link), gnss)
+            imu_reader = None
+            if imu_pty is not None:
+                run_cfg = dataclasses.replace(run_cfg, imu=dataclasses.replace(
+                    run_cfg.imu, source="witmotion", port=str(imu_pty.link)))
+                imu_reader = SerialImuReader.from_config(run_cfg.imu)
             reader = GnssReader.from_config(run_cfg.gnss)
             if tap is not None:
                 tap.tap_gnss(reader)
             core = GuidanceCore(run_cfg, daemon_bus if tap is None else tap.wrap_bus(daemon_bus),
-                                reader, observer=observer,
+                                reader, imu=imu_reader, observer=observer,
                                 log=structlog.get_logger("mowerd.sil"))
             refusal = core.set_path(scenario.path)
             if refusal:
                 raise ValueError(refusal)
-            result = _loop(run_cfg, scenario, plant, core, plant_bus, pty, remote, options,
-                           on_tick)
+            result = _loop(run_cfg, scenario, plant, core, plant_bus, (pty, imu_pty), remote,
+                           options, on_tick)
         finally:
             if tap is not None:
                 tap.close()
             daemon_bus.shutdown()
             plant_bus.shutdown()
             pty.close()
+            if imu_reader is not None:
+                imu_reader.close()
+            if imu_pty is not None:
+                imu_pty.close()
     if tap is not None:
         result.recording_error = tap.last_error or (
             f"{tap.counters.dropped} items not recorded (queue full)" if tap.counters.dropped
@@ -216,8 +231,9 @@ def _window(spec: FaultSpec) -> tuple[float, float]:
 
 
 def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, plant_bus: Any,
-          pty: NmeaPty, remote: Remote, options: SilOptions,
+          ptys: tuple[NmeaPty, NmeaPty | None], remote: Remote, options: SilOptions,
           on_tick: Callable[[GuidanceCore, Plant, float], None] | None) -> SilResult:
+    pty, imu_pty = ptys
     clock = SimClock(0.0)
     rk = RateKeeper(cfg.loop.rate_hz, clock, reanchor_periods=cfg.loop.reanchor_periods)
     path = scenario.path
@@ -251,6 +267,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
                                  is_extended_id=False), now)
         if out.nmea:
             pty.write(b"".join(sentence for _t, sentence in out.nmea))
+        if out.imu_serial and imu_pty is not None:
+            imu_pty.write(b"".join(packets for _t, packets in out.imu_serial))
 
         if not started and now >= next_start:
             started = core.request(OperatorCommand.START, now, peer="sil")["ok"]

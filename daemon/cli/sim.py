@@ -60,6 +60,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="record every CAN frame and the raw GNSS bytes (for mowerctl replay)")
     p.add_argument("--record-format", choices=("blf", "log"), default="log",
                    help="CAN recording format (default: candump .log)")
+    p.add_argument("--imu", choices=("can", "witmotion"), default="can",
+                   help="the plant's IMU: the DBC's IMU frames (default), or a WitMotion "
+                        "serial sensor on a pty that the daemon reads (docs/imu.md)")
     p.set_defaults(func=run)
 
 
@@ -154,7 +157,7 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
         from daemon.telemetry.run_recorder import RunRecorder
         recorder = RunRecorder(writer, cfg, wall_clock=time.time)
     options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
-                         record_format=args.record_format)
+                         record_format=args.record_format, imu=args.imu)
     result = run_sil(cfg, scenario, plant, options, observer=recorder)
     lost = _close_outputs(args, writer, result)
     _show(args, result)

@@ -2,7 +2,8 @@
 
 :class:`GuidanceCore` owns the pure pieces (estimator, tracker, controller,
 supervisor, state machine) and the already-opened edges it is handed (a
-:class:`~drivers.canbus.BusPort` and a :class:`GnssSource`).
+:class:`~drivers.canbus.BusPort`, a :class:`GnssSource` and, with a serial IMU, an
+:class:`ImuSource`).
 It never reads a clock: the composition root (``daemon.service.daemon`` on the mower,
 ``hil.sil`` in SIL) passes ``now`` to :meth:`GuidanceCore.step` once per
 period and operator requests to :meth:`GuidanceCore.request`.
@@ -65,6 +66,7 @@ from drivers.values import (
     MotorFaults,
     TrackCommand,
 )
+from drivers.witmotion import ImuEvent
 
 S = MachineState
 Op = OperatorCommand
@@ -73,6 +75,12 @@ STATUS_PERIOD_S = 0.1  # MOWERD_STATUS and IMPLEMENT_CMD: 10 Hz (GenMsgCycleTime
 
 class GnssSource(Protocol):
     def poll(self, now: float) -> list[GnssRecord]: ...
+
+
+class ImuSource(Protocol):
+    """A serial IMU (``[imu] source = "witmotion"``): its events of one period."""
+
+    def poll(self, now: float) -> list[ImuEvent]: ...
 
 
 class TickObserver(Protocol):
@@ -116,6 +124,7 @@ class CoreCounters:
 
 class GuidanceCore:
     def __init__(self, cfg: Config, bus: BusPort, gnss: GnssSource, *,
+                 imu: ImuSource | None = None,
                  controller: Controller | None = None,
                  observer: TickObserver | None = None,
                  log: Any = None) -> None:
@@ -125,7 +134,9 @@ class GuidanceCore:
         self.log = log or structlog.get_logger("mowerd.core")
         self.observer = observer
         t = cfg.timeouts
-        self.inputs = CanInputs(InputTimeouts(t.imu_s, t.track_fb_s, t.remote_s))
+        self.imu = imu  # the serial IMU, if any; IMU frames on the bus are then ignored
+        self.inputs = CanInputs(InputTimeouts(t.imu_s, t.track_fb_s, t.remote_s),
+                                imu_on_can=cfg.imu.source == "can")
         self.estimator = PoseEstimator.from_config(cfg)
         self.supervisor = SafetySupervisor(cfg)
         self.gnss_time = UtcMonitor(cfg.timeouts.gnss_stale_s)  # GNSS_STALE
@@ -266,10 +277,12 @@ class GuidanceCore:
             self.observer.on_tick(self, now)
 
     def _read_can(self, now: float) -> None:
-        """The frames received since the last period; is the motor controller out of DRIVE
-        while DRIVE is commanded (since when)?"""
+        """The frames (and serial IMU packets) received since the last period; is the motor
+        controller out of DRIVE while DRIVE is commanded (since when)?"""
         for msg in self.bus.poll(now):
             self.inputs.feed(msg, now)
+        if self.imu is not None:
+            self.inputs.feed_serial_imu(self.imu.poll(now), now)
         fb = self.inputs.feedback
         if self.tick.command.mode is DriveMode.DRIVE and fb is not None \
                 and fb.mode is not DriveMode.DRIVE:

@@ -44,7 +44,8 @@ from drivers.values import GnssRecord
 if TYPE_CHECKING:
     from daemon.config import Config
     from drivers.canbus import BusCounters, ManagedBus
-    from drivers.gnss.reader import ByteDecoder, GnssReader
+    from drivers.gnss.reader import GnssReader
+    from drivers.serialport import ByteDecoder
 
 WRITER_WAKE_S = 0.05  # the writer thread drains the queue this often
 DEFAULT_QUEUE_SIZE = 16384  # ~30 s of a G33's traffic (~500 frames/s) if the disk stalls
@@ -270,9 +271,9 @@ class RecordingCanBus:
 
 
 class RecordingGnssDecoder:
-    """The reader's :class:`~drivers.gnss.reader.ByteDecoder`, recording each read first."""
+    """The reader's :class:`~drivers.serialport.ByteDecoder`, recording each read first."""
 
-    def __init__(self, decoder: ByteDecoder, tap: RecordingTap) -> None:
+    def __init__(self, decoder: ByteDecoder[GnssRecord], tap: RecordingTap) -> None:
         self.wrapped = decoder
         self._tap = tap
 

@@ -59,6 +59,7 @@ from daemon.telemetry.writer import TelemetryWriter
 from drivers.canbus import CanBus, ManagedBus
 from drivers.gnss.corrections import read_state as read_corrections
 from drivers.gnss.reader import GnssReader
+from drivers.imu_serial import SerialImuReader
 from drivers.values import RUN_STATES, STOP_STATES, MachineState
 
 S = MachineState
@@ -68,7 +69,7 @@ STOP_MARGIN_S = 0.5  # beyond safety.stop_within_s: a few periods to send the fi
 GNSS_LINK_LOG_S = 1.0  # at most one GNSS port line per second (a flapping port)
 RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
 # A SIGHUP cannot swap these under a running daemon (open files, the socket, the writer).
-RESTART_SECTIONS = ("files", "telemetry", "recording")
+RESTART_SECTIONS = ("files", "telemetry", "recording", "imu")
 STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
 ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
 CORRECTIONS_READ_S = 1.0  # the NTRIP client's state file is read this often (one small read)
@@ -128,6 +129,7 @@ class Service:
         self.tap: RecordingTap | None = None
         self.bus: ManagedBus | None = None
         self.reader: GnssReader | None = None
+        self.imu_reader: SerialImuReader | None = None  # [imu] source = "witmotion"
         self.writer: TelemetryWriter | None = None
         self.recorder: RunRecorder | None = None
         self.core: GuidanceCore | None = None
@@ -162,6 +164,8 @@ class Service:
         self.tap = RecordingTap.for_config(cfg, self.clock.now(), wall_clock=self._wall_clock)
         self.bus = self._new_bus(cfg)  # opened last: frames must not pile up during start-up
         self.reader = self._new_reader(cfg)  # opened (and re-opened) by poll()
+        if cfg.imu.source == "witmotion":  # opened (and re-opened) by poll() as well
+            self.imu_reader = SerialImuReader.from_config(cfg.imu)
         self._start_control(cfg)  # first: its imports overlap the rest of the start-up
         if cfg.telemetry.enabled:
             self.writer = TelemetryWriter.for_config(cfg)
@@ -230,8 +234,8 @@ class Service:
         """A fresh core (state IDLE, no path), never started."""
         assert self.bus is not None and self.reader is not None
         self.core_path_id = None
-        return GuidanceCore(cfg, self.bus, self.reader, observer=self.recorder,
-                            log=get_logger("mowerd.core"))
+        return GuidanceCore(cfg, self.bus, self.reader, imu=self.imu_reader,
+                            observer=self.recorder, log=get_logger("mowerd.core"))
 
     def _set_path(self, file: str, path_id: str) -> str | None:
         """A prepared path into the core; the refusal, or None.  Loaded only if accepted."""
@@ -492,6 +496,11 @@ class Service:
         reply["logging"] = log_status()
         reply["gnss"] = {"port": self.reader.port, "connected": self.reader.connected,
                          **self.reader.counters}
+        if self.imu_reader is not None:
+            reply["imu_serial"] = {"port": self.imu_reader.port,
+                                   "connected": self.imu_reader.connected,
+                                   "last_error": self.imu_reader.last_error,
+                                   **self.imu_reader.counters}
         reply["corrections"] = self.corrections
         reply["service"] = {"config": self.config_path, "reloads": self.reloads,
                             "reloads_refused": self.reloads_refused,
@@ -516,6 +525,8 @@ class Service:
             self.writer.close()
         if self.reader is not None:
             self.reader.close()
+        if self.imu_reader is not None:
+            self.imu_reader.close()
         if self.bus is not None:
             self.bus.shutdown()
         if self.tap is not None:

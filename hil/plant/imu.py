@@ -1,9 +1,10 @@
-"""IMU at the rotation centre: body-frame specific force and angular rate, as CAN signals.
+"""IMU at the rotation centre: body-frame specific force and angular rate, as CAN signals
+or as the packets of a WitMotion serial sensor (``ImuParams.protocol``).
 
 accel = kinematic body acceleration (dv/dt + omega x v) + gravity (flat ground) +
 vibration + bias + noise; gyro = true rates + bias (random walk) + noise.  The
 optional attitude solution reports heading (clockwise from north) with a small
-error and zero roll/pitch plus noise.
+error and zero roll/pitch plus noise.  A WitMotion sensor always sends its angle packet.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from drivers import witmotion
 from hil.plant.noise import NormalStream
 
 GRAVITY = 9.80665
@@ -27,6 +29,8 @@ class ImuParams:
     attitude: bool = False  # also send IMU_ATTITUDE
     attitude_heading_sigma_deg: float = 0.5
     attitude_tilt_sigma_deg: float = 0.1
+    protocol: str = "can"  # "can": the DBC's IMU frames; "witmotion": serial packets
+    temperature_c: float = 25.0  # the WitMotion acceleration packet's fourth word
 
 
 class Imu:
@@ -77,6 +81,23 @@ class Imu:
             "Roll": _q(p.attitude_tilt_sigma_deg * normal(), 0.01, 180.0),
             "Pitch": _q(p.attitude_tilt_sigma_deg * normal(), 0.01, 90.0),
         }
+
+
+def witmotion_packets(accel: dict[str, float], gyro: dict[str, float],
+                      attitude: dict[str, float], temperature_c: float) -> bytes:
+    """One output cycle of a WitMotion sensor: acceleration, angular velocity and angle
+    packets (0x51, 0x52, 0x53) for the signal values of IMU_ACCEL, IMU_GYRO, IMU_ATTITUDE."""
+    def raw(value: float, lsb: float) -> int:
+        return max(-32768, min(32767, round(value / lsb)))
+
+    a = tuple(raw(accel[k], witmotion.ACCEL_LSB) for k in ("AccelX", "AccelY", "AccelZ"))
+    g = tuple(raw(gyro[k], witmotion.GYRO_LSB) for k in ("GyroX", "GyroY", "GyroZ"))
+    yaw = (180.0 - attitude["Heading"]) % 360.0 - 180.0  # CCW+, in [-180, 180)
+    angles = tuple(raw(v, witmotion.ANGLE_LSB) for v in (attitude["Roll"], attitude["Pitch"], yaw))
+    temperature = round(temperature_c * 100.0)
+    return (witmotion.encode(witmotion.ACCEL, (*a, temperature))
+            + witmotion.encode(witmotion.GYRO, (*g, 330))  # the fourth word: 3.30 V
+            + witmotion.encode(witmotion.ANGLE, (*angles, 0)))
 
 
 def _q(value: float, lsb: float, limit: float) -> float:

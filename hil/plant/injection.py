@@ -11,7 +11,7 @@ PLANT_FAULTS = {
     "gnss-no-fix": "GGA with quality 0 and empty position fields",
     "gnss-position-frozen": "the position stays where it was while the UTC time advances",
     "correction-loss": "RTK corrections stop: age grows, fixed -> float -> single",
-    "imu-timeout": "IMU frames stop",
+    "imu-timeout": "IMU frames (or WitMotion packets) stop",
     "feedback-loss": "TRACK_FB frames stop (the motor controller still acts)",
     "motor-overcurrent": "motor controller reports overcurrent and brakes to rest",
     "motor-stall": "motor controller reports a stall and brakes to rest",

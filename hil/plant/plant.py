@@ -20,7 +20,7 @@ from drivers.e2e import E2ECodec, FrameError
 from drivers.values import MotorFaults
 from hil.plant.fuel import FuelParams, FuelTank
 from hil.plant.gnss import QUALITY_NONE, QUALITY_RTK_FLOAT, QUALITY_SINGLE, GnssParams, GnssReceiver
-from hil.plant.imu import Imu, ImuParams
+from hil.plant.imu import Imu, ImuParams, witmotion_packets
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.motor_controller import MotorController
 from hil.plant.noise import NormalStream
@@ -48,6 +48,8 @@ class SensorsConfig:
 class PlantOutput:
     can_frames: list[tuple[float, int, bytes]]  # (t, frame_id, data)
     nmea: list[tuple[float, bytes]]  # (t, one sentence incl. CR LF)
+    imu_serial: list[tuple[float, bytes]] = field(default_factory=list)  # (t, one cycle's
+    # WitMotion packets) when ImuParams.protocol is "witmotion"
 
 
 @dataclass
@@ -89,6 +91,7 @@ class Plant:
         self._k = 0  # physics steps done; plant time = k * dt
         self._rx: deque[tuple[float, int, bytes]] = deque()
         self._nmea: deque[tuple[float, bytes]] = deque()
+        self._imu_serial: list[tuple[float, bytes]] = []
         self._fault_events: list[tuple[float, str, bool]] = []
         self._tx_counter: dict[str, int] = {}
         self._bad_crc: dict[str, int] = {}
@@ -143,7 +146,8 @@ class Plant:
         nmea: list[tuple[float, bytes]] = []
         while self._nmea and self._nmea[0][0] <= limit:
             nmea.append(self._nmea.popleft())
-        return PlantOutput(frames, nmea)
+        imu_serial, self._imu_serial = self._imu_serial, []
+        return PlantOutput(frames, nmea, imu_serial)
 
     def _apply_frame(self, t: float, frame_id: int, data: bytes) -> None:
         self.stats.rx_frames += 1
@@ -199,6 +203,11 @@ class Plant:
         self.fuel.update(dt, veh.traction_power_w(accel_l, accel_r), self.deck_on,
                          self.imu.body_accel[0])
         if "imu-timeout" in self.active_faults:
+            return
+        p = self.sensors_cfg.imu
+        if p.protocol == "witmotion":
+            self._imu_serial.append((t, witmotion_packets(
+                accel, gyro, self.imu.attitude(veh.heading), p.temperature_c)))
             return
         self._send(frames, t, "IMU_ACCEL", accel)
         self._send(frames, t, "IMU_GYRO", gyro)
