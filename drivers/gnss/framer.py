@@ -361,8 +361,16 @@ class NmeaFramer:
                 nb = headers[0].next(pos) if len(headers) == 1 else min(
                     [h.next(pos) for h in headers])
             if pos == nb:
-                nxt = self._ubx(buf, pos, final) if buf[pos] == UBX_SYNC1 else \
-                    self._rtcm(buf, pos, final)
+                ubx = buf[pos] == UBX_SYNC1
+                frame = self._ubx if ubx else self._rtcm
+                nxt = frame(buf, pos, final)
+                # Back to back frames of one protocol (a receiver's binary output): a header
+                # right where a frame ends is the next candidate, found without a search.
+                if nxt is not None and nxt > pos + 1:
+                    header = (ubx_header_regex(self.max_ubx_payload) if ubx
+                              else rtcm_header_regex()).match
+                    while nxt is not None and nxt > pos + 1 and header(buf, nxt) is not None:
+                        pos, nxt = nxt, frame(buf, nxt, final)
                 if nxt is None:  # needs more data
                     break
                 pos = nxt
