@@ -69,6 +69,7 @@ EXPECTED_STOP = {
     "gnss-position-frozen": "NO_PROGRESS",  # the tracks move, the estimate does not
     "correction-loss": "CORRECTION_AGE",
     "imu-timeout": "IMU_TIMEOUT",
+    "imu-frozen": "IMU_COUNTER",  # a repeated counter (a WitMotion sensor: repeated readings)
     "feedback-loss": "TRACK_FB_TIMEOUT",
     "motor-overcurrent": "MOTOR_OVERCURRENT",
     "motor-stall": "MOTOR_STALL",

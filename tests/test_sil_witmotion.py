@@ -13,7 +13,8 @@ from hil.plant.plant import Plant
 
 
 def _sensor(accel: dict[str, float], gyro: dict[str, float]) -> Action:
-    """From now on the plant's IMU reads ``accel`` and ``gyro``, whatever the machine does."""
+    """From now on the plant's IMU reads ``accel`` and ``gyro``, whatever the machine does
+    (the plant's own faults have no reading out of range: the DBC's ranges bound them)."""
     def act(_core: GuidanceCore, plant: Plant, _now: float) -> None:
         def sample(*_args: Any) -> tuple[dict[str, float], dict[str, float]]:
             return dict(accel), dict(gyro)
@@ -51,8 +52,8 @@ def test_silent_serial_imu_stops_with_imu_timeout() -> None:
 
 def test_frozen_serial_imu_stops_with_imu_counter() -> None:
     op = Operator([])
-    _faulty_second(op, ACCEL, {"GyroX": 0.001, "GyroY": 0.0, "GyroZ": 0.002})
-    r = run(BASE, op=op, imu="witmotion")
+    op.actions = [(8.0, reset_and_start(op))]
+    r = run(BASE, faults=(f"imu-frozen@{T_FAULT}+1",), op=op, imu="witmotion")
     det = assert_latched_stop(r, FaultCode.IMU_COUNTER, restart_at=8.0)
     assert r.t[det] - T_FAULT <= BASE.imu.frozen_samples / 100.0 + 0.05  # 100 Hz IMU
 

@@ -12,6 +12,7 @@ PLANT_FAULTS = {
     "gnss-position-frozen": "the position stays where it was while the UTC time advances",
     "correction-loss": "RTK corrections stop: age grows, fixed -> float -> single",
     "imu-timeout": "IMU frames (or WitMotion packets) stop",
+    "imu-frozen": "the IMU sends its last cycle again and again (readings and counters stuck)",
     "feedback-loss": "TRACK_FB frames stop (the motor controller still acts)",
     "motor-overcurrent": "motor controller reports overcurrent and brakes to rest",
     "motor-stall": "motor controller reports a stall and brakes to rest",

@@ -92,6 +92,8 @@ class Plant:
         self._rx: deque[tuple[float, int, bytes]] = deque()
         self._nmea: deque[tuple[float, bytes]] = deque()
         self._imu_serial: list[tuple[float, bytes]] = []
+        # the IMU's last cycle (frame id, bytes; None: the WitMotion packets), for imu-frozen
+        self._imu_held: list[tuple[int | None, bytes]] = []
         self._fault_events: list[tuple[float, str, bool]] = []
         self._tx_counter: dict[str, int] = {}
         self._bad_crc: dict[str, int] = {}
@@ -204,15 +206,25 @@ class Plant:
                          self.imu.body_accel[0])
         if "imu-timeout" in self.active_faults:
             return
-        p = self.sensors_cfg.imu
-        if p.protocol == "witmotion":
-            self._imu_serial.append((t, witmotion_packets(
-                accel, gyro, self.imu.attitude(veh.heading), p.temperature_c)))
-            return
-        self._send(frames, t, "IMU_ACCEL", accel)
-        self._send(frames, t, "IMU_GYRO", gyro)
-        if self.sensors_cfg.imu.attitude:
-            self._send(frames, t, "IMU_ATTITUDE", self.imu.attitude(veh.heading))
+        p, bus_off = self.sensors_cfg.imu, "can-bus-off" in self.active_faults
+        if "imu-frozen" not in self.active_faults or not self._imu_held:
+            if p.protocol == "witmotion":
+                self._imu_held = [(None, witmotion_packets(
+                    accel, gyro, self.imu.attitude(veh.heading), p.temperature_c))]
+            elif bus_off:  # nothing encoded: the counters do not advance while off the bus
+                return
+            else:
+                sent = [("IMU_ACCEL", accel), ("IMU_GYRO", gyro)]
+                if p.attitude:
+                    sent.append(("IMU_ATTITUDE", self.imu.attitude(veh.heading)))
+                self._imu_held = [(self._ids[name], self._encode(name, signals))
+                                  for name, signals in sent]
+        # imu-frozen: the last cycle's bytes again, readings and E2E counters stuck
+        for frame_id, data in self._imu_held:
+            if frame_id is None:
+                self._imu_serial.append((t, data))
+            elif not bus_off:
+                frames.append((t, frame_id, data))
 
     def _gnss_tick(self, t: float) -> None:
         veh = self.vehicle
