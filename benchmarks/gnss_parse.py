@@ -50,7 +50,6 @@ import make_capture
 import pymap3d
 
 from drivers.gnss.decoder import GnssDecoder
-from drivers.gnss.framer import fletcher8
 
 BUDGET_US = 100.0
 TARGET_RATIO = 1.5
@@ -142,7 +141,11 @@ def _rtcm_frame(payload: bytes) -> bytes:
 
 def _ubx_frame(cls: int, mid: int, payload: bytes) -> bytes:
     body = struct.pack("<BBH", cls, mid, len(payload)) + payload
-    return b"\xb5\x62" + body + bytes(fletcher8(body))
+    ck_a = ck_b = 0
+    for byte in body:  # UBX's 8-bit Fletcher sum
+        ck_a = (ck_a + byte) & 0xFF
+        ck_b = (ck_b + ck_a) & 0xFF
+    return b"\xb5\x62" + body + bytes((ck_a, ck_b))
 
 
 def _rtcm_1005_frames(rng: random.Random) -> bytes:

@@ -314,63 +314,39 @@ def test_headers_whose_type_does_not_allow_their_length_cost_no_check(monkeypatc
     assert calls[0][0] == calls[1][0] == 0  # rejected in the header search, in C
 
 
-def _count_checksums(monkeypatch) -> tuple[list[int], list[int]]:
-    """[CRC-24Q evaluations, bytes], [Fletcher bytes summed directly]."""
-    from drivers.gnss import framer as module
-
-    crc_bytes, fletcher_bytes = [0, 0], [0]
-    crc, fletcher8 = module._CRC24Q, module.fletcher8
-
-    class Counting:
-        @staticmethod
-        def calc(data):
-            crc_bytes[0] += 1
-            crc_bytes[1] += len(data)
-            return crc.calc(data)
-
-    def counting_fletcher8(data):
-        fletcher_bytes[0] += len(data)
-        return fletcher8(data)
-    monkeypatch.setattr(module, "_CRC24Q", Counting)
-    monkeypatch.setattr(module, "fletcher8", counting_fletcher8)
-    return crc_bytes, fletcher_bytes
-
-
-def test_headers_whose_structure_refuses_their_length_cost_no_checksum(monkeypatch):
+def test_headers_whose_structure_refuses_their_length_cost_no_checksum():
     """Headers every few bytes whose length is within their type's bounds but not what the
     payload implies: a GLONASS MSM5 claiming 816 bytes (its masks, from the flood's own
     bytes, hold more than 64 cells), a NAV-SAT claiming 2816 (numSvs 11, not 234), a 1004
     claiming 400 (its satellite count says otherwise), INF text with binary in it.  Before
-    the structure checks each cost a checksum (MSM headers: 46-62x the reference's time)."""
-    crc_bytes, fletcher_bytes = _count_checksums(monkeypatch)
+    the structure checks each cost a checksum (MSM headers: 46-62x the reference's time);
+    a checksum computed would have failed and been counted."""
     for flood in (b"\xd3\x03\x30\x43" * 4000, b"\xb5\x62\x01\x35\x00\x0b" * 2000,
                   b"\xd3\x01\x90\x3e\xc0" * 3000, b"\xb5\x62\x04\x02\x20\x00" * 2000):
         flood += bytes(40)  # (the last headers' payloads: not the GGA's text)
         out, c = run(flood + nmea(GGA))
         assert [s.kind for s in out] == ["GGA"] and balanced(c)
         assert c.rtcm_bad_crc == c.ubx_bad_checksum == 0 and c.bytes_skipped == len(flood)
-    assert crc_bytes[0] == fletcher_bytes[0] == 0
 
 
-def test_headers_whose_structure_agrees_cost_one_bounded_check_each(monkeypatch):
+def test_headers_whose_structure_agrees_cost_one_checksum_each():
     """Headers an attacker builds against the structure checks: NAV-SAT every 12 bytes whose
     numSvs gives the 2408 bytes they claim, MSM7 every 33 bytes whose masks give 706.  Each
-    costs one checksum: the RTCM3 CRC in C over at most 1026 bytes; the UBX Fletcher sums
-    directly over at most the buffer's length per scan, then O(1) each from prefix sums."""
-    crc_bytes, fletcher_bytes = _count_checksums(monkeypatch)
+    costs one checksum (directly while this scan's direct checksums stay within the buffer's
+    length, then in O(1) from the buffer's prefix states), and a valid frame among them, past
+    that budget, is still found."""
     ubx_headers = b"".join(struct.pack("<BBBBHIBB", 0xB5, 0x62, 0x01, 0x35, 8 + 12 * 200, i, 1,
                                        200) for i in range(2000))
-    out, c = run(ubx_headers + nmea(GGA))
+    sat = ubx(0x01, 0x35, bytes(5) + b"\x02" + bytes(2) + bytes(range(24)))
+    out, c = run(ubx_headers + sat + ubx_headers[:2400] + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
-    assert 1000 < c.ubx_bad_checksum <= 2000
-    assert fletcher_bytes[0] <= 2 * len(ubx_headers)  # a scan at feed and one at flush
+    assert 1000 < c.ubx_bad_checksum <= 2200 and c.ubx_frames == 1
     head = msm(1077, list(range(1, 9)), list(range(1, 9)), [True] * 64)[:30]
     rtcm_headers = (b"\xd3\x02\xc2" + head) * 1000  # 706 bytes claimed
-    crc_bytes[:] = [0, 0]  # (an iTOW above held a 0xD3)
-    out, c = run(rtcm_headers + nmea(GGA))
+    frame = rtcm_frame(msm(1077, list(range(1, 9)), list(range(1, 9)), [True] * 64))
+    out, c = run(rtcm_headers + frame + rtcm_headers[:800] + nmea(GGA))
     assert [s.kind for s in out] == ["GGA"] and balanced(c)
-    assert crc_bytes[0] == c.rtcm_bad_crc and 900 < crc_bytes[0] <= 1000
-    assert crc_bytes[1] <= 709 * crc_bytes[0]
+    assert 900 < c.rtcm_bad_crc <= 1030 and c.rtcm_frames == 1
 
 
 def test_sync_floods_cost_no_regex_attempt_per_sync_byte(monkeypatch):

@@ -194,3 +194,34 @@ def test_no_bytes_before_a_sentence_cost_it(before, after):
     framer = NmeaFramer()
     out = framer.feed(before + after) + framer.flush()
     assert out and out[-1].text == "$" + after[1:after.index(b"*")].decode()
+
+
+# a '#' or '$' where a sync byte would be, before a plausible header's other bytes
+IMPOSTORS = [b"#\x00\x13" + bytes(22), b"#\x02\xc2\x43\x50", b"$\x00\x13" + bytes(22),
+             b"#b\x01\x07\x5c\x00" + bytes(94), b"\n#\x00\x13" + bytes(22)]
+
+
+@examples(300)
+@given(data=st.one_of(hostile, st.lists(st.one_of(
+           st.sampled_from([*FLOODS, *PIECES, *IMPOSTORS]),
+           st.tuples(st.sampled_from(FLOODS), st.integers(1, 120)).map(lambda f: f[0] * f[1])),
+           max_size=60).map(b"".join)),
+       cuts=st.lists(st.integers(0, 10_000), max_size=6), max_line=st.integers(11, 120))
+def test_floods_and_impostors_chunking_never_changes_the_result(data, cuts, max_line):
+    """Where the C stretch (``_binscan.run``) hands back to Python and where a read ends
+    changes nothing: one buffer, any chunks."""
+    whole, c_whole = decode_in_chunks(data, [], max_line)
+    split, c_split = decode_in_chunks(data, cuts, max_line)
+    assert split == whole and c_split == c_whole
+    assert c_whole["bytes_total"] == len(data) == (
+        c_whole["bytes_sentence"] + c_whole["bytes_binary"] + c_whole["bytes_skipped"])
+
+
+@examples(200)
+@given(data=st.binary(max_size=1100))
+def test_the_c_crc24q_is_anycrcs(data):
+    import anycrc
+
+    from drivers.gnss import _binscan
+
+    assert _binscan.crc24q(data) == anycrc.Model("CRC24-LTE-A").calc(data)

@@ -15,8 +15,8 @@ frames whose checksum / CRC matched.  ``bytes_skipped``: everything else
 binary frames with a bad checksum, an unfinished tail at ``flush``).
 
 Cost is linear in the bytes fed, with a small constant, whatever they are, and
-nothing heavier than the C-level ``re`` and anycrc is imported (start-up counts for
-``mowerctl gnss parse``):
+nothing heavier than the C-level ``re``, anycrc and the framer's own C extension is
+imported (start-up counts for ``mowerctl gnss parse``):
 
 * noise is skipped by one C-level regex (``_junk``), which also swallows runs
   of ``$`` that cannot start a sentence (no ``*`` before the next ``$`` or
@@ -31,12 +31,16 @@ nothing heavier than the C-level ``re`` and anycrc is imported (start-up counts 
   repeat with a short period whole; where the bytes that must follow the sync byte are
   missing (``\xd3\x03`` or ``\xb5\x62`` repeated), it runs on key bytes instead
   (``_Headers``): no regex attempt per sync byte in such floods;
-* a plausible header costs its structure check (masks, count fields, strings, text:
-  ``rtcm_structure``, ``ubx_structure``), decided as soon as the bytes that tell are
-  there, and only a header that passes it costs one checksum: CRC-24Q in C (anycrc)
-  over at most 1026 bytes; the UBX Fletcher sum directly over the frame, or in O(1)
-  from prefix sums of the buffer once the direct sums of one scan reach the buffer's
-  length (numpy, imported then: candidates closer together than their claimed lengths);
+* from the first plausible header on, the C extension ``_binscan`` (``run``) decides every
+  candidate and skips the noise between them, with the rules of ``drivers.gnss.headers``
+  (``binscan_tables``): the header's plausibility, its structure (masks, count fields,
+  strings, text, as ``rtcm_structure`` / ``ubx_structure``) and only then one checksum,
+  CRC-24Q or the UBX Fletcher sum, directly while the direct checksums of one scan stay
+  within the buffer's length, then in O(1) from prefix states of the buffer (candidates
+  closer together than their claimed lengths); it hands back at a ``$`` that may start a
+  sentence, a ``#`` at a line start, or a candidate the buffer cuts off (``_rtcm`` /
+  ``_ubx`` then wait for more data or, at the end of input, skip it): valid frames back to
+  back and hostile headers cost no Python step each;
 * the NMEA checksum is anycrc's CRC of width 8 with polynomial 1, which is the XOR.
 """
 
@@ -49,6 +53,7 @@ from typing import NamedTuple
 
 import anycrc
 
+from drivers.gnss import _binscan
 from drivers.gnss.headers import (
     RTCM_HEADER_BYTES,
     RTCM_RULES,
@@ -62,15 +67,13 @@ from drivers.gnss.headers import (
     Fixed,
     RtcmRule,
     UbxRule,
+    binscan_tables,
     rtcm_header_regex,
     rtcm_structure,
     ubx_header_regex,
     ubx_structure,
 )
 
-# CRC-24Q of RTCM 10403 is the catalogue's CRC-24/LTE-A (poly 0x864CFB, init 0, no
-# reflection, no final XOR); anycrc computes it in C (crcany), ~5 GB/s here.
-_CRC24Q = anycrc.Model("CRC24-LTE-A")
 # NMEA's checksum, the XOR of the bytes, as a CRC in C: with polynomial x^8 + 1 a
 # register shift is a rotation, eight of them the identity, so the register is the XOR.
 _XOR8 = anycrc.CRC(width=8, poly=0x01, init=0x00, refin=False, refout=False, xorout=0x00)
@@ -104,6 +107,7 @@ def _junk(max_line_bytes: int) -> re.Pattern[bytes]:
         % (max_line_bytes - 1))
 
 
+_SCANS = itertools.count()  # every scan of every framer: its own number
 MAX_TYPE_KEYS = 64  # distinct sentence-type counters kept; more fold into "other"
 MAX_ADDRESS_CACHE = 256  # decoded address fields remembered
 
@@ -145,15 +149,6 @@ class FramerCounters:
 def nmea_checksum(body: bytes) -> int:
     """XOR of the bytes between '$' and '*' (NMEA 0183 checksum)."""
     return int(_XOR8.calc(body))
-
-
-def fletcher8(data: bytes) -> tuple[int, int]:
-    """UBX's 8-bit Fletcher checksum ``(ck_a, ck_b)`` of ``data`` (class through payload).
-
-    Hand-written: no library implements UBX's checksum.  ck_b is the sum of the running
-    sums ck_a takes.
-    """
-    return sum(data) & 0xFF, sum(itertools.accumulate(data)) & 0xFF
 
 
 # One mark per byte value for the key bytes of binary headers, so that a buffer's marks
@@ -305,10 +300,6 @@ class NmeaFramer:
         self._line_start = True  # the byte before _buf[0] was a line feed (or none)
         self._in_comment = False  # inside a '#' line whose end has not arrived yet
         self._addresses: dict[bytes, tuple[str, str, str]] = {}  # address -> kind, talker, key
-        # per scan (see _scan): bytes the direct Fletcher sums may still cover, and the
-        # buffer's prefix sums once they are used up
-        self._direct_budget = 0
-        self._sums: tuple[memoryview, memoryview] | None = None
 
     def prepare(self) -> None:
         """Build the header regexes now (~10 ms, once per process) rather than at the first
@@ -348,8 +339,7 @@ class NmeaFramer:
             pos = self._comment(buf, 0, final)
         elif end and buf[0] == 0x23 and self._line_start:  # '#' at a line start
             pos = self._comment(buf, 1, final, started=True)
-        self._direct_budget = end
-        self._sums = None
+        scan = next(_SCANS)  # the C scanner's per-buffer state belongs to this number
         headers = self._headers(buf)
         nb = min([h.next(pos) for h in headers], default=end)  # the next binary candidate
         c = self.counters
@@ -361,16 +351,23 @@ class NmeaFramer:
                 nb = headers[0].next(pos) if len(headers) == 1 else min(
                     [h.next(pos) for h in headers])
             if pos == nb:
-                ubx = buf[pos] == UBX_SYNC1
-                frame = self._ubx if ubx else self._rtcm
-                nxt = frame(buf, pos, final)
-                # Back to back frames of one protocol (a receiver's binary output): a header
-                # right where a frame ends is the next candidate, found without a search.
-                if nxt is not None and nxt > pos + 1:
-                    header = (ubx_header_regex(self.max_ubx_payload) if ubx
-                              else rtcm_header_regex()).match
-                    while nxt is not None and nxt > pos + 1 and header(buf, nxt) is not None:
-                        pos, nxt = nxt, frame(buf, nxt, final)
+                # C: this candidate, the ones after it and the noise between them (a '$' the
+                # junk rule skips too), up to what the NMEA side must decide (a '$' that may
+                # start a sentence, a '#' at a line start) or a candidate the buffer cuts off
+                stop, ubx_ok, ubx_bad, rtcm_ok, rtcm_bad, binary, skipped, unsummed = \
+                    _binscan.run(buf, pos, self.max_ubx_payload, max_line, scan)
+                if stop > pos:
+                    c.no_checksum += unsummed
+                    c.ubx_frames += ubx_ok
+                    c.ubx_bad_checksum += ubx_bad
+                    c.rtcm_frames += rtcm_ok
+                    c.rtcm_bad_crc += rtcm_bad
+                    c.bytes_binary += binary
+                    self._skip(skipped)
+                    pos = stop
+                    continue
+                nxt = self._ubx(buf, pos, final) if buf[pos] == UBX_SYNC1 else \
+                    self._rtcm(buf, pos, final)
                 if nxt is None:  # needs more data
                     break
                 pos = nxt
@@ -425,7 +422,6 @@ class NmeaFramer:
                 break
             pos = nxt
         self._consume(pos)
-        self._sums = None
         return out
 
     def _headers(self, buf: bytes) -> list[_Headers]:
@@ -526,10 +522,11 @@ class NmeaFramer:
         return start + 1
 
     def _ubx(self, buf: bytes, start: int, final: bool) -> int | None:
+        """A UBX candidate ``_binscan.run`` left undecided: the buffer ends before its header,
+        the bytes its structure check needs or its frame.  Wait for more data (None) unless
+        this is the end of input or what is there already cannot be a frame."""
         end = len(buf)
-        c = self.counters
         if start + UBX_HEADER_BYTES > end:
-            # Not enough for a header: wait unless what is there already cannot be one.
             # (A whole header here is one ubx_header_regex found.)
             head = buf[start:end]
             if final or (len(head) > 1 and head[1] != UBX_SYNC2) or (
@@ -537,46 +534,17 @@ class NmeaFramer:
                 return self._reject(start)
             return None
         length = buf[start + 4] | buf[start + 5] << 8
-        stop = start + 8 + length
         rule = _UBX_CHECKED.get(buf[start + 2] << 8 | buf[start + 3])
         if rule is not None:  # the length a count field implies, text
             ok = ubx_structure(rule, buf, start + UBX_HEADER_BYTES, length, end)
             if not ok:
                 return None if ok is None and not final else self._reject(start)
-        if stop > end:
-            return self._reject(start) if final else None
-        if self._fletcher(buf, start + 2, stop - 2) != (buf[stop - 2], buf[stop - 1]):
-            c.ubx_bad_checksum += 1
-            return self._reject(start)
-        c.ubx_frames += 1
-        c.bytes_binary += stop - start
-        return stop
-
-    def _fletcher(self, buf: bytes, lo: int, hi: int) -> tuple[int, int]:
-        """``fletcher8(buf[lo:hi])``: directly while this scan's direct sums stay within the
-        buffer's length, then in O(1) from prefix sums of the buffer, computed once.
-
-        With S1 = cumsum(buf) and S2 = cumsum(S1) (both wrap mod 2**32, a multiple of 256):
-        ck_a = S1[hi-1] - S1[lo-1], ck_b = S2[hi-1] - S2[lo-1] - (hi-lo) * S1[lo-1].
-        """
-        if hi - lo <= self._direct_budget:
-            self._direct_budget -= hi - lo
-            return fletcher8(buf[lo:hi])
-        if self._sums is None:
-            import numpy as np  # only for candidates closer together than their lengths
-
-            s1 = np.cumsum(np.frombuffer(buf, np.uint8), dtype=np.uint32)
-            # memoryviews: indexing one gives a Python int, several times faster
-            self._sums = (s1.data, np.cumsum(s1, dtype=np.uint32).data)
-        sum1, sum2 = self._sums
-        a0, b0 = (sum1[lo - 1], sum2[lo - 1]) if lo else (0, 0)
-        ck_a = (sum1[hi - 1] - a0) & 0xFF
-        ck_b = (sum2[hi - 1] - b0 - (hi - lo) * a0) & 0xFF
-        return ck_a, ck_b
+        assert start + 8 + length > end, "a whole frame is _binscan's to decide"
+        return self._reject(start) if final else None
 
     def _rtcm(self, buf: bytes, start: int, final: bool) -> int | None:
+        """An RTCM3 candidate ``_binscan.run`` left undecided (see ``_ubx``)."""
         end = len(buf)
-        c = self.counters
         head = buf[start + 1:start + RTCM_HEADER_BYTES]
         # Wait for a header the end of the buffer cuts off unless it cannot be one.  (A
         # whole header here is one rtcm_header_regex found.)
@@ -586,21 +554,13 @@ class NmeaFramer:
             if len(head) < 2 or (head[0] & 0x03) << 8 | head[1]:
                 return None  # (length 0, the empty frame, needs no message number)
         length = (buf[start + 1] & 0x03) << 8 | buf[start + 2]
-        stop = start + 3 + length + 3
         rule = _RTCM_CHECKED[buf[start + 3] << 4 | buf[start + 4] >> 4] if length else None
         if rule is not None:  # the length its count fields, masks or strings imply
             ok = rtcm_structure(rule, buf, start + 3, length, end)
             if not ok:
                 return None if ok is None and not final else self._reject(start)
-        if stop > end:
-            return self._reject(start) if final else None
-        if _CRC24Q.calc(buf[start:stop - 3]) != (
-                buf[stop - 3] << 16 | buf[stop - 2] << 8 | buf[stop - 1]):
-            c.rtcm_bad_crc += 1
-            return self._reject(start)
-        c.rtcm_frames += 1
-        c.bytes_binary += stop - start
-        return stop
+        assert start + 6 + length > end, "a whole frame is _binscan's to decide"
+        return self._reject(start) if final else None
 
 
 # Rules that the header regexes cannot decide alone: checked in Python before the checksum.
@@ -610,3 +570,4 @@ for _number, _rule in RTCM_RULES.items():
         _RTCM_CHECKED[_number] = _rule
 _UBX_CHECKED: dict[int, UbxRule] = {
     cls << 8 | mid: rule for (cls, mid), rule in UBX_RULES.items() if not isinstance(rule, Fixed)}
+_binscan.configure(*binscan_tables())

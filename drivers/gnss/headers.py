@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import re
+from array import array
 from collections.abc import Iterable
 from typing import NamedTuple
 
@@ -472,3 +473,39 @@ def ubx_header_regex(max_payload: int) -> re.Pattern[bytes]:
     if not branches:
         return re.compile(rb"(?!)")
     return re.compile(rb"\xb5\x62(?:" + b"|".join(branches) + b")")
+
+
+# ------------------------------------------------------------------ the C scanner's tables
+
+_RTCM_KIND = {Fixed: 1, Counted: 2, Strings: 3, Msm: 4}
+_UBX_KIND = {Fixed: 1, Count: 2, Repeat: 3, Text: 4}
+RTCM_ROW, UBX_ROW = 16, 8  # int32 per row, as drivers/gnss/_binscan.c reads them
+
+
+def _row(values: list[int], size: int) -> list[int]:
+    if len(values) > size:
+        raise ValueError(f"a rule row of {len(values)} > {size} values")
+    return values + [0] * (size - len(values))
+
+
+def binscan_tables() -> tuple[bytes, bytes]:
+    """RTCM_RULES and UBX_RULES as the int32 rows ``_binscan.configure`` takes: RTCM
+    ``number, kind, least, most, params`` (the bounds of :func:`rtcm_bounds`); UBX
+    ``class << 8 | id, kind, params`` (Fixed: how many lengths, then the lengths)."""
+    rtcm: list[int] = []
+    for number, rule in sorted(RTCM_RULES.items()):
+        least, most = rtcm_bounds(rule)
+        if isinstance(rule, Counted):
+            params = [rule.head_bits, rule.per_bits, rule.at, rule.width, int(rule.popcount)]
+        elif isinstance(rule, Strings):
+            params = [rule.most_each, len(rule.steps), *rule.steps]
+        elif isinstance(rule, Msm):
+            params = [rule.sat_bits, rule.cell_bits]
+        else:
+            params = []
+        rtcm += _row([number, _RTCM_KIND[type(rule)], least, most, *params], RTCM_ROW)
+    ubx: list[int] = []
+    for (cls, mid), urule in sorted(UBX_RULES.items()):
+        uparams = [len(urule.lengths), *urule.lengths] if isinstance(urule, Fixed) else list(urule)
+        ubx += _row([cls << 8 | mid, _UBX_KIND[type(urule)], *uparams], UBX_ROW)
+    return array("i", rtcm).tobytes(), array("i", ubx).tobytes()
