@@ -347,6 +347,12 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True)
+class TracksConfig:
+    adapter: str = setting("mowerd", "track-drive adapter: the native dbc/mowerd.dbc "
+                           "protocol (the reference)", choices=("mowerd",))
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)
@@ -361,6 +367,7 @@ class Config:
     files: FilesConfig = field(default_factory=FilesConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
+    tracks: TracksConfig = field(default_factory=TracksConfig)
 
 
 # --------------------------------------------------------------------------- loading

@@ -125,20 +125,19 @@ class TrackLimits:
     decel_mps2: float  # ... and while it slows down
 
 
-class TrackCommander:
-    """``command(left, right, mode, dt)`` -> the next TRACK_CMD frame, or None on an encode
-    error (counted in ``encode_errors``; the motor controller's 200 ms timeout stops it).
+class TrackShaper:
+    """``shape(left, right, mode, dt)`` -> the next :class:`TrackCommand` every adapter sends:
+    guarded, clamped, ramped, STOP-capped (the protocol-independent half of the safety net).
 
+    ``limit_mps`` is the smaller of the vehicle's limit and what the protocol can carry.
     ``dt`` is the time since the previous command; it is clamped to [0, max_dt_s] so
-    a long gap never opens the slew limit wide.
+    a long gap never opens the slew limit wide.  :meth:`commit` makes a command the
+    ``last`` one (an adapter commits only what it could encode).
     """
 
-    def __init__(self, limits: TrackLimits, db: Database | None = None,
+    def __init__(self, limits: TrackLimits, protocol_limit_mps: float = math.inf,
                  max_dt_s: float = 0.1):
-        codec = E2ECodec(db or load_database())
-        self._encoder = FrameEncoder(codec, "TRACK_CMD")
-        lo, hi = signal_range(codec.message("TRACK_CMD"), "LeftSpeed")
-        self.limit_mps = min(limits.max_speed_mps, hi, -lo)
+        self.limit_mps = min(limits.max_speed_mps, protocol_limit_mps)
         self.accel = limits.accel_mps2
         self.decel = limits.decel_mps2
         self.max_dt_s = max_dt_s
@@ -147,19 +146,11 @@ class TrackCommander:
         self.clamps = 0
 
     @property
-    def encode_errors(self) -> int:
-        return self._encoder.encode_errors
-
-    @property
     def at_rest(self) -> bool:
         """The last command sent (after the slew limit) is zero with mode STOP or ESTOP."""
         last = self.last
         return (last.left_mps == 0.0 and last.right_mps == 0.0
                 and last.mode in (DriveMode.STOP, DriveMode.ESTOP))
-
-    @property
-    def last_error(self) -> str | None:
-        return self._encoder.last_error
 
     def _guard(self, request: float) -> float:
         if math.isfinite(request):
@@ -180,25 +171,53 @@ class TrackCommander:
                            _stop_cap(right, self.last.right_mps))
         return left, right
 
-    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
-                dt: float) -> can.Message | None:
+    def shape(self, left_mps: float, right_mps: float, mode: DriveMode,
+              dt: float) -> TrackCommand:
+        """The command to send now (not yet :meth:`commit`-ed)."""
         mode = DriveMode(mode)
         if mode is DriveMode.ESTOP:
-            left = right = 0.0
-        else:
-            dt = min(max(dt, 0.0), self.max_dt_s) if math.isfinite(dt) else 0.0
-            left, right = ramp((self.last.left_mps, self.last.right_mps),
-                               self._request(left_mps, right_mps, mode), dt, self.accel,
-                               self.decel)
-        msg = self._encoder.encode({"LeftSpeed": left, "RightSpeed": right,
-                                    "DriveMode": int(mode)})
-        if msg is not None:
-            self.last = TrackCommand(left, right, mode)
-        return msg
+            return TrackCommand(0.0, 0.0, mode)
+        dt = min(max(dt, 0.0), self.max_dt_s) if math.isfinite(dt) else 0.0
+        left, right = ramp((self.last.left_mps, self.last.right_mps),
+                           self._request(left_mps, right_mps, mode), dt, self.accel,
+                           self.decel)
+        return TrackCommand(left, right, mode)
+
+    def commit(self, cmd: TrackCommand) -> None:
+        self.last = cmd
 
     def reset(self) -> None:
         """Forget the slew state (the tracks are known to be at rest)."""
         self.last = TrackCommand(0.0, 0.0, DriveMode.STOP)
+
+
+class TrackCommander(TrackShaper):
+    """``command(left, right, mode, dt)`` -> the next TRACK_CMD frame, or None on an encode
+    error (counted in ``encode_errors``; the motor controller's 200 ms timeout stops it)."""
+
+    def __init__(self, limits: TrackLimits, db: Database | None = None,
+                 max_dt_s: float = 0.1):
+        codec = E2ECodec(db or load_database())
+        self._encoder = FrameEncoder(codec, "TRACK_CMD")
+        lo, hi = signal_range(codec.message("TRACK_CMD"), "LeftSpeed")
+        super().__init__(limits, min(hi, -lo), max_dt_s)
+
+    @property
+    def encode_errors(self) -> int:
+        return self._encoder.encode_errors
+
+    @property
+    def last_error(self) -> str | None:
+        return self._encoder.last_error
+
+    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
+                dt: float) -> can.Message | None:
+        cmd = self.shape(left_mps, right_mps, mode, dt)
+        msg = self._encoder.encode({"LeftSpeed": cmd.left_mps, "RightSpeed": cmd.right_mps,
+                                    "DriveMode": int(cmd.mode)})
+        if msg is not None:
+            self.commit(cmd)
+        return msg
 
 
 def _stop_cap(request: float, previous: float) -> float:

@@ -267,7 +267,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         true_speed = math.hypot(truth.vx, truth.vy)
         err = truth_tracker.update(PoseInput(truth.e, truth.n, truth.heading, truth.vx))
         tick = core.tick
-        fb = core.inputs.feedback
+        fb = core.tracks.feedback
         state = core.sm.state
         series.rows.append((
             now, truth.e, truth.n, truth.heading, true_speed, err.xte, err.heading_error, err.s,

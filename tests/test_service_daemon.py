@@ -83,7 +83,7 @@ def test_sigterm_exits_only_once_the_sent_command_is_at_rest(rig: Rig) -> None:
     wait_until("the machine moving", lambda: (row := r.truth.last) is not None and row["e"] > 0.5)
     core = r.service.core
     assert core is not None
-    core.tracks.max_dt_s = 0.008  # the slew lags the stop ramp: ~25 periods against ~10
+    core.tracks.commander.max_dt_s = 0.008  # the slew lags the stop ramp: ~25 periods against ~10
     r.service.flags.stop = True
     r.thread.join(WAIT_S)
     assert r.result == [0]

@@ -166,7 +166,7 @@ def test_a_reset_refused_in_fault_acknowledges_no_latch() -> None:
         plant.inject_bad_crc("TRACK_FB")
 
     def look(core: GuidanceCore, _plant: Plant, now: float) -> None:
-        seen.append(core.inputs.track_fb_status(now).value)
+        seen.append(core.tracks.status(now).value)
     op.actions = [(5.0, bad_fb_crc), (5.5, op.request("reset")), (5.6, look)]
     r = run(BASE, faults=(f"imu-timeout@{T_FAULT}",), op=op, duration=6.0)
     assert r.op.ticks[r.index(5.0)].fault is FaultCode.IMU_TIMEOUT

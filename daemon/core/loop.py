@@ -44,6 +44,7 @@ from daemon.core.safety import (
     SafetyVerdict,
     deck_allowed,
 )
+from daemon.core.tracks import make_track_drive
 from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
 from drivers.can_inputs import CanInputs, InputTimeouts
 from drivers.canbus import BusPort
@@ -51,7 +52,6 @@ from drivers.gnss.enu import GeoOrigin, LocalFrame
 from drivers.gnss.freshness import UtcMonitor
 from drivers.implement import ImplementCommander
 from drivers.status import StatusBroadcaster
-from drivers.tracks import TrackCommander, TrackLimits
 from drivers.values import (
     RUN_STATES,
     DriveMode,
@@ -131,9 +131,7 @@ class GuidanceCore:
         self.gnss_time = UtcMonitor(cfg.timeouts.gnss_stale_s)  # GNSS_STALE
         self.sm = StateMachine()
         self.controller = controller or make_controller(cfg.control.controller, cfg.control)
-        v = cfg.vehicle
-        self.tracks = TrackCommander(TrackLimits(v.max_track_speed_mps, v.max_accel_mps2,
-                                                 v.max_decel_mps2))
+        self.tracks = make_track_drive(cfg, self.inputs)  # the track-drive port
         self.status_tx = StatusBroadcaster()
         self.implement_tx = ImplementCommander()
         self.gauge_m = effective_gauge_m(cfg.vehicle, cfg.control)
@@ -207,6 +205,7 @@ class GuidanceCore:
             outcome = self.sm.reset(self._evaluate(now, commit=False, acknowledged=True).active)
             if outcome.accepted:
                 self.inputs.acknowledge()
+                self.tracks.acknowledge()
                 self.bus.clear_fault()
         self._record(outcome, now, source=peer or "operator", command=cmd.value)
         if outcome.accepted:
@@ -269,8 +268,9 @@ class GuidanceCore:
         """The frames received since the last period; is the motor controller out of DRIVE
         while DRIVE is commanded (since when)?"""
         for msg in self.bus.poll(now):
-            self.inputs.feed(msg, now)
-        fb = self.inputs.feedback
+            if not self.tracks.feed(msg, now):
+                self.inputs.feed(msg, now)
+        fb = self.tracks.feedback
         if self.tick.command.mode is DriveMode.DRIVE and fb is not None \
                 and fb.mode is not DriveMode.DRIVE:
             if self._mode_mismatch_since is None:
@@ -296,7 +296,7 @@ class GuidanceCore:
     def _estimate(self, now: float) -> tuple[Pose, TrackingError | None]:
         """The pose (odometry and IMU, then this period's GNSS records) and, during a run,
         the tracking error against the path; feeds the progress monitor."""
-        self.estimator.predict(now, self.inputs.feedback, self.inputs.latest_imu)
+        self.estimator.predict(now, self.tracks.feedback, self.inputs.latest_imu)
         for rec in self.gnss.poll(now):
             self.counters.gnss_records += 1
             self._gnss(rec)
@@ -356,7 +356,7 @@ class GuidanceCore:
     def _check_progress(self, now: float, tracking: TrackingError | None,
                         pose: Pose) -> str | None:
         """Feed the progress monitor; progress is expected while FOLLOWING on a DRIVE command."""
-        fb = self.inputs.feedback
+        fb = self.tracks.feedback
         driving = (self.sm.state is S.FOLLOWING and tracking is not None and fb is not None
                    and self.path is not None and self.tick.command.mode is DriveMode.DRIVE)
         if not driving:
@@ -404,13 +404,13 @@ class GuidanceCore:
         """The supervisor's verdict; ``commit`` False for requests (the debounce is kept),
         ``acknowledged``: with the link latches and the bus fault as a reset leaves them."""
         t = self.tick
-        fb = self.inputs.feedback
+        fb = self.tracks.feedback
         fix = t.fix
         if acknowledged:
-            imu, track_fb, remote = self.inputs.statuses_if_acknowledged(now)
+            imu, _, remote = self.inputs.statuses_if_acknowledged(now)
+            track_fb = self.tracks.status_if_acknowledged(now)
         else:
-            imu, track_fb, remote = (self.inputs.imu_status(now),
-                                     self.inputs.track_fb_status(now),
+            imu, track_fb, remote = (self.inputs.imu_status(now), self.tracks.status(now),
                                      self.inputs.remote_status(now))
         beyond, unfit = self._path_checks()
         inputs = SafetyInputs(
@@ -475,7 +475,12 @@ class GuidanceCore:
             self.counters.send_failures += 1
 
     def _send_command(self, cmd: TrackCommand, now: float, dt: float) -> None:
-        self._send(self.tracks.command(cmd.left_mps, cmd.right_mps, cmd.mode, dt), now)
+        frames = self.tracks.command(cmd.left_mps, cmd.right_mps, cmd.mode, dt)
+        if frames is None:
+            self._send(None, now)
+            return
+        for msg in frames:
+            self._send(msg, now)
 
     def _send_status(self, now: float) -> None:
         t = self.tick
@@ -535,8 +540,7 @@ class GuidanceCore:
                 "gnss_time": asdict(self.gnss_time.counters),
                 "bus": asdict(self.bus.counters),
                 "links": {name: asdict(m.counters) for name, m in self.inputs.monitors.items()},
-                "tracks": {"encode_errors": self.tracks.encode_errors,
-                           "guard_trips": self.tracks.guard_trips, "clamps": self.tracks.clamps},
+                "tracks": {"adapter": self.tracks.name, **self.tracks.counters()},
             },
         }
 

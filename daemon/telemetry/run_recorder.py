@@ -103,7 +103,7 @@ class RunRecorder:
         for _ in range(jumps - self._jumps_seen):
             self.stats.gnss_jump_rejected()
         self._jumps_seen = jumps
-        pose, err, fb = t.pose, t.tracking, core.inputs.feedback
+        pose, err, fb = t.pose, t.tracking, core.tracks.feedback
         if pose is not None and pose.valid:
             self.writer.sample(TrackSample(
                 now, pose.e, pose.n, pose.heading, pose.speed,
