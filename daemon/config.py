@@ -347,9 +347,69 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True)
+class ODriveConfig:
+    dbc: str = setting("shipped", "CANSimple DBC file; shipped: dbc/odrive-cansimple.dbc as "
+                       "ODrive publishes it (firmware v0.5.6)")
+    left_node_id: int = setting(0, "axis.config.can.node_id of the left track's axis", lo=0, hi=7)
+    right_node_id: int = setting(1, "axis.config.can.node_id of the right track's axis",
+                                 lo=0, hi=7)
+    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
+                             choices=(1, -1))
+    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
+                              choices=(1, -1))
+    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(0.08, "track drive sprocket pitch radius", lo=0.01,
+                                       hi=1.0)
+    heartbeat_timeout_s: float = setting(0.25, "Heartbeat age limit (heartbeat_rate_ms 100) "
+                                         "-> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    encoder_timeout_s: float = setting(0.1, "Get_Encoder_Estimates age limit (encoder_rate_ms "
+                                       "10) -> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    watchdog_timeout_s: float = setting(0.2, "axis.config.watchdog_timeout set on the ODrive "
+                                        "(the device-side stop; mowerd does not write it, the "
+                                        "SIL model and `mowerctl bench timeout` use it)",
+                                        lo=0.05, hi=2.0)
+
+
+@dataclass(frozen=True)
+class VescConfig:
+    left_id: int = setting(1, "VESC controller id of the left track", lo=0, hi=254)
+    right_id: int = setting(2, "VESC controller id of the right track", lo=0, hi=254)
+    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
+                             choices=(1, -1))
+    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
+                              choices=(1, -1))
+    pole_pairs: int = setting(7, "motor pole pairs (ERPM = RPM x pole pairs)", lo=1, hi=64)
+    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(0.08, "track drive sprocket pitch radius", lo=0.01,
+                                       hi=1.0)
+    status_timeout_s: float = setting(0.1, "STATUS age limit (send_can_status rate 50 Hz) "
+                                      "-> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    app_timeout_s: float = setting(0.2, "App Settings timeout_msec set on the VESC (the "
+                                   "device-side stop; mowerd does not write it)", lo=0.05,
+                                   hi=2.0)
+    brake_current_a: float = setting(20.0, "SET_CURRENT_BRAKE current of an e-stop", lo=0.0,
+                                     hi=300.0)
+    current_limit_a: float = setting(60.0, "STATUS total current above this -> "
+                                     "MOTOR_OVERCURRENT", lo=1.0, hi=500.0)
+    fet_temp_limit_c: float = setting(80.0, "STATUS_4 FET temperature above this -> "
+                                      "MOTOR_OVERTEMP", lo=20.0, hi=150.0)
+    motor_temp_limit_c: float = setting(100.0, "STATUS_4 motor temperature above this -> "
+                                        "MOTOR_OVERTEMP", lo=20.0, hi=200.0)
+
+
+@dataclass(frozen=True)
 class TracksConfig:
-    adapter: str = setting("mowerd", "track-drive adapter: the native dbc/mowerd.dbc "
-                           "protocol (the reference)", choices=("mowerd",))
+    adapter: str = setting("mowerd", "track-drive adapter: mowerd (the native dbc/mowerd.dbc "
+                           "protocol, the reference), odrive (CANSimple), vesc",
+                           choices=("mowerd", "odrive", "vesc"))
+    scale_tolerance: float = setting(0.3, "mean track speed / GNSS ground speed off 1 by more "
+                                     "than this over scale_window_s -> TRACK_SCALE", lo=0.05,
+                                     hi=5.0)
+    scale_window_s: float = setting(3.0, "window of the speed scale check", lo=0.5, hi=60.0)
+    scale_min_speed_mps: float = setting(0.2, "the scale check runs only above this GNSS "
+                                         "ground speed", lo=0.05, hi=3.0)
+    odrive: ODriveConfig = field(default_factory=ODriveConfig)
+    vesc: VescConfig = field(default_factory=VescConfig)
 
 
 @dataclass(frozen=True)
@@ -495,10 +555,33 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append(f"safety.stop_within_s: {slowest[1]} + a stop from vehicle.max_speed_mps "
                       f"at vehicle.max_decel_mps2 takes {stop_after_loss:g} s "
                       f"> {cfg.safety.stop_within_s:g} s")
+    _tracks_checks(cfg, errors)
     period = 1.0 / cfg.loop.rate_hz
     for name in ("imu_s", "track_fb_s"):
         if getattr(cfg.timeouts, name) < 2 * period:
             errors.append(f"timeouts.{name}: must be at least two loop periods ({2 * period:g} s)")
+
+
+def _tracks_checks(cfg: Config, errors: list[str]) -> None:
+    """The adapter's files, node ids and timeouts (its feedback timeouts in the stop budget)."""
+    tr, v = cfg.tracks, cfg.vehicle
+    timeouts: tuple[tuple[float, str], ...] = ()
+    if tr.adapter == "odrive":
+        od = tr.odrive
+        if od.dbc != "shipped" and not Path(od.dbc).is_file():
+            errors.append(f"tracks.odrive.dbc: no such file {od.dbc!r}")
+        if od.left_node_id == od.right_node_id:
+            errors.append("tracks.odrive.right_node_id: must differ from left_node_id")
+        timeouts = ((od.heartbeat_timeout_s, "tracks.odrive.heartbeat_timeout_s"),
+                    (od.encoder_timeout_s, "tracks.odrive.encoder_timeout_s"))
+    elif tr.adapter == "vesc":
+        if tr.vesc.left_id == tr.vesc.right_id:
+            errors.append("tracks.vesc.right_id: must differ from left_id")
+        timeouts = ((tr.vesc.status_timeout_s, "tracks.vesc.status_timeout_s"),)
+    for timeout, key in timeouts:
+        if timeout + v.max_speed_mps / v.max_decel_mps2 > cfg.safety.stop_within_s + 1e-9:
+            errors.append(f"safety.stop_within_s: {key} + a stop from vehicle.max_speed_mps at "
+                          f"vehicle.max_decel_mps2 takes more than {cfg.safety.stop_within_s:g} s")
 
 
 def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:

@@ -14,6 +14,7 @@ import can
 
 from drivers.can_inputs import CanInputs
 from drivers.freshness import LinkStatus
+from drivers.trackport import Problem
 from drivers.tracks import TrackCommander, TrackLimits
 from drivers.values import DriveMode, TrackCommand, TrackFeedback
 
@@ -53,6 +54,9 @@ class NativeDrive:
 
     def acknowledge(self) -> None:
         self._inputs.acknowledge("TRACK_FB")
+
+    def problem(self) -> Problem | None:
+        return None  # TRACK_FB's CRC, counter and range checks report through status()
 
     def reset(self) -> None:
         self.commander.reset()

@@ -16,12 +16,18 @@ The native adapter (``drivers.tracks.NativeDrive``, dbc/mowerd.dbc) is the refer
 
 from __future__ import annotations
 
+import copy
+import math
+from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import can
 
-from drivers.freshness import LinkStatus
-from drivers.values import DriveMode, TrackCommand, TrackFeedback
+from drivers.freshness import FrameMonitor, LinkStatus, worst
+from drivers.tracks import TrackShaper
+from drivers.values import DriveMode, FaultCode, TrackCommand, TrackFeedback
+
+Problem = tuple[FaultCode, str]  # a named fault and what to check
 
 
 class TrackDrive(Protocol):
@@ -63,7 +69,12 @@ class TrackDrive(Protocol):
         ...
 
     def acknowledge(self) -> None:
-        """Clear the latched feedback faults (an accepted reset)."""
+        """Clear the latched feedback faults and problem (an accepted reset)."""
+        ...
+
+    def problem(self) -> Problem | None:
+        """A latched protocol problem (TRACK_PROTOCOL, TRACK_UNKNOWN_NODE) and what to check;
+        None: none (the native adapter has none: its CRC and counter cover it)."""
         ...
 
     def reset(self) -> None:
@@ -73,3 +84,87 @@ class TrackDrive(Protocol):
     def counters(self) -> dict[str, Any]:
         """The adapter's counters for the status reply (JSON-ready)."""
         ...
+
+
+@dataclass(frozen=True, slots=True)
+class SideScale:
+    """One track's motor: device units (motor rev/s, ERPM, ...) per m/s of track speed, and
+    the direction sign (-1: the motor turns backwards when the track goes forward)."""
+
+    units_per_mps: float
+    sign: int
+
+    def to_device(self, mps: float) -> float:
+        return mps * self.units_per_mps * self.sign
+
+    def to_track(self, units: float) -> float:
+        return units / self.units_per_mps * self.sign
+
+
+def units_per_mps(gear_ratio: float, sprocket_radius_m: float, per_turn: float = 1.0) -> float:
+    """Motor units per m/s of track: ``per_turn`` units per motor turn per second (1 for rev/s,
+    60 x pole pairs for ERPM), ``gear_ratio`` motor turns per sprocket turn."""
+    return per_turn * gear_ratio / (2.0 * math.pi * sprocket_radius_m)
+
+
+class ProblemLatch:
+    """The first protocol problem since the last :meth:`acknowledge` (counted by code)."""
+
+    def __init__(self) -> None:
+        self.latched: Problem | None = None
+        self.seen: dict[str, int] = {}
+
+    def raise_(self, code: FaultCode, why: str) -> None:
+        self.seen[code.name] = self.seen.get(code.name, 0) + 1
+        if self.latched is None:
+            self.latched = (code, why)
+
+    def acknowledge(self) -> None:
+        self.latched = None
+
+
+
+class LinkedDrive:
+    """What the adapters without E2E share: the shaper, the feedback monitors and the
+    problem latch.  A subclass sets ``monitors`` (its feedback frames' FrameMonitors) and
+    implements ``feed``, ``feedback`` and ``command``."""
+
+    def __init__(self, shaper: TrackShaper, monitors: list[FrameMonitor]) -> None:
+        self.shaper = shaper
+        self.monitors = monitors
+        self.problems = ProblemLatch()
+        self.encode_errors = 0
+
+    @property
+    def last(self) -> TrackCommand:
+        return self.shaper.last
+
+    @property
+    def at_rest(self) -> bool:
+        return self.shaper.at_rest
+
+    def status(self, now: float) -> LinkStatus:
+        return worst(*(m.status(now) for m in self.monitors))
+
+    def status_if_acknowledged(self, now: float) -> LinkStatus:
+        copies = [copy.deepcopy(m) for m in self.monitors]
+        for m in copies:
+            m.acknowledge()
+        return worst(*(m.status(now) for m in copies))
+
+    def acknowledge(self) -> None:
+        for m in self.monitors:
+            m.acknowledge()
+        self.problems.acknowledge()
+
+    def problem(self) -> Problem | None:
+        return self.problems.latched
+
+    def reset(self) -> None:
+        self.shaper.reset()
+
+    def base_counters(self) -> dict[str, Any]:
+        sh = self.shaper
+        return {"encode_errors": self.encode_errors, "guard_trips": sh.guard_trips,
+                "clamps": sh.clamps, "problems": dict(self.problems.seen),
+                "links": {m.name: asdict(m.counters) for m in self.monitors}}

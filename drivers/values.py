@@ -228,3 +228,6 @@ class FaultCode(IntEnum):
     GNSS_STALE = 23  # GNSS content frozen: UTC time not advancing, repeated epochs
     NO_PROGRESS = 24  # commanded motion, but no progress along the path (or heading)
     PAST_PATH_END = 25  # beyond the path's end by more than the margin
+    TRACK_PROTOCOL = 26  # the track drive answers in another protocol (or garbled)
+    TRACK_UNKNOWN_NODE = 27  # a track drive answers from a node / controller id not configured
+    TRACK_SCALE = 28  # measured track speed disagrees with GNSS ground speed beyond the ratio

@@ -36,6 +36,7 @@ from daemon.core.engage import engage_point, engage_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.core.guidance import PathTracker, TrackingError
 from daemon.core.modes import Outcome, StateMachine, Transition
+from daemon.core.plausibility import ScaleMonitor
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.core.safety import (
     SafetyAction,
@@ -149,6 +150,9 @@ class GuidanceCore:
         self._next_status_t = -math.inf
         self._std_m: float | None = None  # latest GST horizontal std
         self.progress = ProgressMonitor(cfg.safety, self.gauge_m)
+        tr = cfg.tracks
+        self.scale = ScaleMonitor(tr.scale_tolerance, tr.scale_window_s, tr.scale_min_speed_mps)
+        self._ground: GnssVelocity | None = None  # latest valid RMC/VTG speed over ground
         self._no_progress: str | None = None  # the progress monitor's finding this tick
         self._loop_gap_s = 0.0  # since the previous step: a stalled loop shows here
         self._mode_mismatch_since: float | None = None  # DRIVE sent, TRACK_FB not in DRIVE
@@ -306,7 +310,19 @@ class GuidanceCore:
             tracking = self.tracker.update(pose)
         self.tick.pose, self.tick.tracking = pose, tracking
         self._no_progress = self._check_progress(now, tracking, pose)
+        self._check_scale(now)
         return pose, tracking
+
+    def _check_scale(self, now: float) -> None:
+        """Feed the speed scale check (TRACK_SCALE) while FOLLOWING on a DRIVE command."""
+        fb, g = self.tracks.feedback, self._ground
+        if self.sm.state is not S.FOLLOWING or self.tick.command.mode is not DriveMode.DRIVE:
+            self.scale.reset()
+            return
+        fresh = g is not None and now - g.t_rx <= self.cfg.timeouts.gnss_s
+        self.scale.update(self._loop_gap_s,
+                          g.speed_mps if fresh and g is not None else None,
+                          None if fb is None else 0.5 * (fb.left_mps + fb.right_mps))
 
     def _decide(self, now: float, tracking: TrackingError | None) -> SafetyVerdict:
         """The supervisor's verdict, and the state machine's transitions it and the path's
@@ -347,6 +363,8 @@ class GuidanceCore:
                 rec.t_rx, float(e), float(n), rec.quality, rec.age_s, self._std_m))
         elif isinstance(rec, GnssVelocity):
             self.estimator.correct_course(rec)
+            if rec.valid and rec.speed_mps is not None:
+                self._ground = rec
         elif isinstance(rec, GnssHeading):
             self.estimator.correct_heading(rec)
         elif (isinstance(rec, GnssAccuracy) and rec.std_lat_m is not None
@@ -437,6 +455,8 @@ class GuidanceCore:
                                    else now - self._mode_mismatch_since),
             motor_mode=fb.mode.name if fb is not None else "none",
             gnss_stale=self.gnss_time.stale(now),
+            track_problem=None if acknowledged else self.tracks.problem(),
+            track_scale=self.scale.finding if self.sm.state is S.FOLLOWING else None,
         )
         if commit:
             return self.supervisor.evaluate(inputs, now)

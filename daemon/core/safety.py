@@ -101,15 +101,26 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              _A.STOP, True, _R.CAUSE_GONE),
     FaultRow(_F.IMU_CRC, f"IMU {_LINK_CRC}", _A.STOP, True, _R.ACKNOWLEDGED),
     FaultRow(_F.IMU_COUNTER, f"IMU {_LINK_COUNTER}", _A.STOP, True, _R.ACKNOWLEDGED),
-    FaultRow(_F.TRACK_FB_TIMEOUT, "TRACK_FB older than `timeouts.track_fb_s`, or never received",
+    FaultRow(_F.TRACK_FB_TIMEOUT, "TRACK_FB older than `timeouts.track_fb_s`, or never received "
+             "(odrive: a Heartbeat or Get_Encoder_Estimates of either axis older than "
+             "`tracks.odrive.heartbeat_timeout_s` / `encoder_timeout_s`; vesc: a STATUS older "
+             "than `tracks.vesc.status_timeout_s`)", _A.STOP, True, _R.CAUSE_GONE),
+    FaultRow(_F.TRACK_FB_CRC, f"TRACK_FB {_LINK_CRC} (native adapter only)", _A.STOP, True,
+             _R.ACKNOWLEDGED),
+    FaultRow(_F.TRACK_FB_COUNTER, f"TRACK_FB {_LINK_COUNTER} (native adapter only)", _A.STOP,
+             True, _R.ACKNOWLEDGED),
+    FaultRow(_F.MOTOR_OVERCURRENT, "TRACK_FB fault bit OVERCURRENT (odrive: axis error "
+             "MOTOR_FAILED; vesc: STATUS current > `tracks.vesc.current_limit_a`)",
              _A.STOP, True, _R.CAUSE_GONE),
-    FaultRow(_F.TRACK_FB_CRC, f"TRACK_FB {_LINK_CRC}", _A.STOP, True, _R.ACKNOWLEDGED),
-    FaultRow(_F.TRACK_FB_COUNTER, f"TRACK_FB {_LINK_COUNTER}", _A.STOP, True, _R.ACKNOWLEDGED),
-    FaultRow(_F.MOTOR_OVERCURRENT, "TRACK_FB fault bit OVERCURRENT", _A.STOP, True, _R.CAUSE_GONE),
-    FaultRow(_F.MOTOR_STALL, "TRACK_FB fault bit STALL", _A.STOP, True, _R.CAUSE_GONE),
-    FaultRow(_F.MOTOR_OVERTEMP, "TRACK_FB fault bit OVERTEMP", _A.STOP, True, _R.CAUSE_GONE),
+    FaultRow(_F.MOTOR_STALL, "TRACK_FB fault bit STALL (odrive: any other axis error)",
+             _A.STOP, True, _R.CAUSE_GONE),
+    FaultRow(_F.MOTOR_OVERTEMP, "TRACK_FB fault bit OVERTEMP (odrive: axis error OVER_TEMP; "
+             "vesc: STATUS_4 above `tracks.vesc.fet_temp_limit_c` / `motor_temp_limit_c`)",
+             _A.STOP, True, _R.CAUSE_GONE),
     FaultRow(_F.MOTOR_CMD_TIMEOUT, "TRACK_FB fault bit CMD_TIMEOUT (the motor controller saw "
-             "no TRACK_CMD for its timeout)", _A.STOP, True, _R.CAUSE_GONE),
+             "no TRACK_CMD for its timeout; odrive: axis error WATCHDOG_TIMER_EXPIRED; vesc: "
+             "not reported, its app timeout shows as NO_PROGRESS)", _A.STOP, True,
+             _R.CAUSE_GONE),
     FaultRow(_F.OFF_PATH, "FOLLOWING: \\|xte\\| > `safety.max_xte_m` (NaN counts)",
              _A.STOP, True, _R.RUN_ENDED),
     FaultRow(_F.LOOP_OVERRUN, "overrun streak >= `loop.overrun_streak_limit`, or one "
@@ -140,6 +151,17 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              "(the motor controller stopped on its own)", _A.STOP, True, _R.RUN_ENDED),
     FaultRow(_F.PAST_PATH_END, "FOLLOWING: beyond the path's end by more than "
              "`safety.past_end_margin_m`", _A.STOP, True, _R.RUN_ENDED),
+    FaultRow(_F.TRACK_PROTOCOL, "the track drive answers in another protocol: a frame on the "
+             "adapter's ids that does not decode as that protocol (length, state, value), or a "
+             "native TRACK_FB while `tracks.adapter` is odrive / vesc", _A.STOP, True,
+             _R.ACKNOWLEDGED),
+    FaultRow(_F.TRACK_UNKNOWN_NODE, "an ODrive Heartbeat / VESC STATUS from a node or "
+             "controller id that is not configured (`tracks.odrive.*_node_id`, "
+             "`tracks.vesc.*_id`)", _A.STOP, True, _R.ACKNOWLEDGED),
+    FaultRow(_F.TRACK_SCALE, "FOLLOWING above `tracks.scale_min_speed_mps` GNSS ground speed: "
+             "the measured mean track speed / GNSS ground speed off 1 by more than "
+             "`tracks.scale_tolerance` over `tracks.scale_window_s` (gear ratio, sprocket "
+             "radius, pole pairs or signs wrong)", _A.STOP, True, _R.RUN_ENDED),
 )
 
 FAULTS: dict[FaultCode, FaultRow] = {row.code: row for row in FAULT_TABLE}
@@ -191,6 +213,8 @@ class SafetyInputs:
     motor_mode_mismatch_s: float = 0.0  # DRIVE commanded, TRACK_FB ActualMode not DRIVE, for
     motor_mode: str = "DRIVE"  # ... with this ActualMode
     gnss_stale: str | None = None  # drivers.gnss.freshness.UtcMonitor.stale(now): why, or None
+    track_problem: tuple[FaultCode, str] | None = None  # TrackDrive.problem(): latched, why
+    track_scale: str | None = None  # ScaleMonitor's finding while FOLLOWING, None: plausible
 
 
 @dataclass(frozen=True, slots=True)
@@ -346,6 +370,8 @@ class SafetySupervisor:
         for bit, code in _MOTOR_FAULTS:
             if i.motor_faults & bit:
                 found.append((code, f"motor controller reports {bit.name}"))
+        if i.track_problem is not None:
+            found.append(i.track_problem)
         for name, health in (("TRACK_FB", i.track_fb), ("IMU", i.imu)):
             if health is not LinkStatus.OK:
                 found.append((_LINK_FAULTS[name][health], f"{name} link {health.value}"))
@@ -393,6 +419,8 @@ class SafetySupervisor:
                           "commanded"))
         if i.no_progress is not None:
             found.append((FaultCode.NO_PROGRESS, f"no progress: {i.no_progress}"))
+        if i.track_scale is not None:
+            found.append((FaultCode.TRACK_SCALE, i.track_scale))
         return found
 
     def _run_conditions(self, i: SafetyInputs, fix: _Fix) -> list[tuple[FaultCode, str]]:

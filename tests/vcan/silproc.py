@@ -66,10 +66,18 @@ def sil_toml(overrides: dict[str, dict[str, Any]]) -> str:
     for section, values in overrides.items():
         doc.setdefault(section, {}).update(values)
     lines: list[str] = []
-    for section, values in doc.items():
-        lines.append(f"[{section}]")
-        lines.extend(f"{key} = {toml_value(v)}" for key, v in values.items())
+
+    def table(name: str, values: dict[str, Any]) -> None:  # sub-tables ([tracks.odrive]) after
+        lines.append(f"[{name}]")
+        lines.extend(f"{key} = {toml_value(v)}" for key, v in values.items()
+                     if not isinstance(v, dict))
         lines.append("")
+        for key, v in values.items():
+            if isinstance(v, dict):
+                table(f"{name}.{key}", v)
+
+    for section, values in doc.items():
+        table(section, values)
     return "\n".join(lines)
 
 
