@@ -45,7 +45,15 @@ from daemon.paths.model import ReferencePath
 from daemon.recording.tap import RecordingTap
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
+from drivers.trackport import units_per_mps
 from drivers.values import MachineState
+from hil.plant.drive_models import (
+    DriveModelParams,
+    ODriveModelParams,
+    VescModelParams,
+    bus_id,
+    plant_id,
+)
 from hil.plant.gnss import GnssParams
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
@@ -103,12 +111,31 @@ class SilResult:
 
 
 def plant_params_for(cfg: Config, base: PlantParams) -> PlantParams:
-    """The plant's geometry and limits made to match the daemon's vehicle config."""
+    """The plant's geometry and limits made to match the daemon's vehicle config, and its
+    motor controller the device ``tracks.adapter`` names (unless ``base`` sets one)."""
     half = cfg.vehicle.track_gauge_m / 2
     scale = base.y_icr_left_m / (base.track_gauge_m / 2)  # keep the preset's ICR spread
     return dataclasses.replace(
         base, track_gauge_m=cfg.vehicle.track_gauge_m, track_length_m=cfg.vehicle.track_length_m,
-        y_icr_left_m=half * scale, y_icr_right_m=-half * scale)
+        y_icr_left_m=half * scale, y_icr_right_m=-half * scale,
+        drive_model=base.drive_model or drive_model_for(cfg))
+
+
+def drive_model_for(cfg: Config) -> DriveModelParams | None:
+    """The SIL device model of ``tracks.adapter``, configured as the daemon expects it (its
+    ids, scale, signs and device-side timeout); None: the native controller."""
+    tr = cfg.tracks
+    if tr.adapter == "odrive":
+        od = tr.odrive
+        return ODriveModelParams(od.left_node_id, od.right_node_id, od.left_sign, od.right_sign,
+                                 units_per_mps(od.gear_ratio, od.sprocket_radius_m),
+                                 od.watchdog_timeout_s)
+    if tr.adapter == "vesc":
+        vc = tr.vesc
+        return VescModelParams(vc.left_id, vc.right_id, vc.left_sign, vc.right_sign,
+                               units_per_mps(vc.gear_ratio, vc.sprocket_radius_m,
+                                             60.0 * vc.pole_pairs), vc.app_timeout_s)
+    return None
 
 
 def sil_config(cfg: Config, channel: str, pty_path: str, gnss: GnssParams) -> Config:
@@ -242,8 +269,9 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         now = clock.now()
         out = plant.advance(now)
         for t_frame, frame_id, data in out.can_frames:
-            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
-                                 is_extended_id=False), now)
+            arbitration_id, extended = bus_id(frame_id)
+            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=arbitration_id, data=data,
+                                 is_extended_id=extended), now)
         if now >= next_remote and "can-bus-off" not in plant.active_faults:
             next_remote = now + REMOTE_PERIOD_S
             t_frame, frame_id, data = remote.frame(plant, now)
@@ -259,7 +287,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         core.step(now)
 
         for msg in plant_bus.poll(now):
-            plant.receive(msg.arbitration_id, bytes(msg.data), now)
+            plant.receive(plant_id(msg.arbitration_id, msg.is_extended_id), bytes(msg.data), now)
         if on_tick is not None:
             on_tick(core, plant, now)
 

@@ -43,6 +43,15 @@ def test_json_summary_of_a_completed_run(capsys: pytest.CaptureFixture[str]) -> 
     assert s["push_recovery"] is None
 
 
+@pytest.mark.parametrize("adapter", ["odrive", "vesc"])
+def test_tracks_runs_the_adapter_against_its_device_model(
+        adapter: str, capsys: pytest.CaptureFixture[str]) -> None:
+    s = sim_json(capsys, "--tracks", adapter, "--speed", "1.0", "--fault", "feedback-loss@8")
+    assert s["completed"] is False and s["stop_reason"] != "timeout"
+    (fault,) = s["faults"]
+    assert fault["kind"] == "feedback-loss" and 0.0 < fault["stopped_after_s"] <= 1.0
+
+
 def test_json_reports_the_recovery_from_a_push(capsys: pytest.CaptureFixture[str]) -> None:
     s = sim_json(capsys, "--speed", "1.0", "--fault", "lateral-push@20+1")
     assert s["completed"] is True and s["faults"][0]["stopped_after_s"] is None
@@ -138,7 +147,7 @@ def test_bad_config_exits_2_naming_the_key(tmp_path: Path,
 
 @pytest.mark.parametrize("args", [
     ["--scenario", "moon"], ["--controller", "magic"], ["--seed", "abc"], ["--speed", "fast"],
-    ["--bogus"],
+    ["--bogus"], ["--tracks", "canopen-by-mistake"],
 ])
 def test_argparse_errors_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 from daemon.config import Config, ConfigError, load_config
 from daemon.core.control import CONTROLLERS
+from daemon.core.tracks import ADAPTERS
 
 if TYPE_CHECKING:
     from daemon.telemetry.writer import TelemetryWriter
@@ -43,6 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="built-in path and plant (default uturn: the paper's Table 2 U-turn "
                         "on its ideal plant; the others on the G33 plant with slip)")
     p.add_argument("--path", type=Path, help="follow this path file instead of the scenario's")
+    p.add_argument("--tracks", choices=tuple(ADAPTERS), default=None, metavar="ADAPTER",
+                   help="track-drive adapter and its SIL device model (default: the config's "
+                   f"tracks.adapter; one of {', '.join(ADAPTERS)})")
     p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None,
                    help="path tracking controller (default: the config's, fsmc)")
     p.add_argument("--speed", type=float, metavar="M_S", help="nominal speed, m/s")
@@ -96,6 +100,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         base = load_config(args.config)
         cfg = scenario_config(base, args.scenario, args.controller, args.speed)
+        if args.tracks is not None:
+            cfg = dataclasses.replace(cfg, tracks=dataclasses.replace(cfg.tracks,
+                                                                      adapter=args.tracks))
     except ConfigError as exc:
         return _fail("\n".join([f"config {exc.source}:", *exc.errors]))
     if cfg.vehicle.max_speed_mps > cfg.vehicle.max_track_speed_mps:

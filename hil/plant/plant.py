@@ -18,19 +18,23 @@ import numpy as np
 from dbc import load_database
 from drivers.e2e import E2ECodec, FrameError
 from drivers.values import MotorFaults
+from hil.plant.drive_models import DriveModel, ODriveModelParams, VescModelParams
 from hil.plant.fuel import FuelParams, FuelTank
 from hil.plant.gnss import QUALITY_NONE, QUALITY_RTK_FLOAT, QUALITY_SINGLE, GnssParams, GnssReceiver
 from hil.plant.imu import Imu, ImuParams
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.motor_controller import MotorController
 from hil.plant.noise import NormalStream
+from hil.plant.odrive_model import ODriveModel
 from hil.plant.truth import TruthLog, TruthState
 from hil.plant.vehicle import PlantParams, TrackedVehicle
+from hil.plant.vesc_model import VescModel
 from hil.plant.vibration import Vibration, VibrationParams
 
 DECK_TIMEOUT_S = 0.3  # deck controller: no valid IMPLEMENT_CMD (10 Hz) for 3 cycles -> off
 _MOTOR_FAULTS = {"motor-overcurrent": MotorFaults.OVERCURRENT, "motor-stall": MotorFaults.STALL,
                  "motor-overtemp": MotorFaults.OVERTEMP}
+_SILENCING = frozenset(("feedback-loss", "can-bus-off"))
 _FORCED_QUALITY = {"rtk-float": QUALITY_RTK_FLOAT, "rtk-single": QUALITY_SINGLE,
                    "gnss-no-fix": QUALITY_NONE}
 
@@ -77,6 +81,9 @@ class Plant:
         self.codec = E2ECodec(load_database())
         self.vehicle = TrackedVehicle(params, streams[5], *start)
         self.motor = MotorController(params.motor, self.codec, streams[0])
+        # an adapter's device model instead of the native controller (None: native)
+        self.drive_model = _drive_model(params, streams[0])
+        self.drive: DriveModel | MotorController = self.drive_model or self.motor
         self.gnss = GnssReceiver(cfg.gnss, streams[1])
         self.imu = Imu(cfg.imu, streams[2])
         self.vibration = Vibration(cfg.vibration, streams[3])
@@ -125,13 +132,17 @@ class Plant:
                 self.set_fault(kind, on)
             if self.deck_on and t0 - self._deck_t > DECK_TIMEOUT_S:
                 self.deck_on = False  # the deck controller's own command timeout
-            target_l, target_r, rate, brake = motor.targets(t0)
+            target_l, target_r, rate, brake = self.drive.targets(t0)
             veh.step(target_l, target_r, rate, brake)
             k = self._k = self._k + 1
             t = k * dt
             if k % self._n_imu == 0:
                 self._imu_tick(t, frames)
-            if k % self._n_fb == 0 and "feedback-loss" not in self.active_faults:
+            silent = bool(_SILENCING & self.active_faults)  # no feedback on the bus
+            if self.drive_model is not None and not silent:
+                frames.extend((t, fid, data)
+                              for fid, data in self.drive_model.emit(k, veh.v_left, veh.v_right))
+            elif self.drive_model is None and k % self._n_fb == 0 and not silent:
                 self._send(frames, t, "TRACK_FB",
                            motor.feedback_signals(veh.v_left, veh.v_right))
             if k % self._n_gnss == 0:
@@ -150,7 +161,9 @@ class Plant:
         if "can-bus-off" in self.active_faults:
             self.stats.rx_dropped_bus_off += 1
             return
-        if frame_id == self._ids["TRACK_CMD"]:
+        if self.drive_model is not None and self.drive_model.accepts(frame_id):
+            self.drive_model.receive(frame_id, data, t)
+        elif frame_id == self._ids["TRACK_CMD"] and self.drive_model is None:
             before = (self.motor.cmd_left, self.motor.cmd_right)
             self.motor.receive(data, t)
             step = max(abs(self.motor.cmd_left - before[0]), abs(self.motor.cmd_right - before[1]))
@@ -216,7 +229,7 @@ class Plant:
 
     @property
     def truth(self) -> TruthState:
-        v, m = self.vehicle, self.motor
+        v, m = self.vehicle, self.drive
         return TruthState(self.t, v.e, v.n, v.heading, v.v_left, v.v_right, v.vx, v.vy,
                           v.omega, m.cmd_left, m.cmd_right, int(m.mode), self.gnss.quality,
                           self.fuel.level_mm, self._vib[2])
@@ -242,8 +255,8 @@ class Plant:
             self.active_faults.discard(kind)
         if kind in _MOTOR_FAULTS:
             flag = _MOTOR_FAULTS[kind]
-            self.motor.injected = self.motor.injected | flag if active \
-                else self.motor.injected & ~flag
+            self.drive.injected = self.drive.injected | flag if active \
+                else self.drive.injected & ~flag
         elif kind in _FORCED_QUALITY:
             forced = [_FORCED_QUALITY[k] for k in _FORCED_QUALITY if k in self.active_faults]
             self.gnss.forced_quality = min(forced) if forced else None
@@ -273,6 +286,15 @@ class Plant:
         """A REMOTE_CMD frame as the operator remote sends it (own counter, CRC)."""
         signals = {"EStop": int(estop), "Pause": int(pause), "Resume": int(resume)}
         return t, self._ids["REMOTE_CMD"], self._encode("REMOTE_CMD", signals)
+
+
+def _drive_model(params: PlantParams, normal: NormalStream) -> DriveModel | None:
+    spec = params.drive_model
+    if isinstance(spec, ODriveModelParams):
+        return ODriveModel(params.motor, spec, normal, params.physics_rate_hz)
+    if isinstance(spec, VescModelParams):
+        return VescModel(params.motor, spec, normal, params.physics_rate_hz)
+    return None
 
 
 def _divider(physics_hz: float, rate_hz: float, name: str) -> int:

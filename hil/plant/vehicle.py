@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from hil.plant.drive_models import DriveModelParams
 from hil.plant.noise import NormalStream
 
 
@@ -71,6 +72,8 @@ class PlantParams:
     turn_resistance: float = 0.5  # lateral friction coefficient resisting skid steering
     physics_rate_hz: float = 200.0
     motor: MotorControllerParams = field(default_factory=MotorControllerParams)
+    # the motor controller's protocol front end: None the native one (dbc/mowerd.dbc)
+    drive_model: DriveModelParams | None = None
 
     def __post_init__(self) -> None:
         if not self.y_icr_left_m > self.y_icr_right_m:
