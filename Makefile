@@ -48,6 +48,8 @@ bench: $(STAMP)
 	@set -e; for b in $(BENCHMARKS); do echo "== benchmarks/$$b.py"; $(PY) benchmarks/$$b.py; done
 	@echo "== benchmarks/controllers.py --quick"
 	$(PY) benchmarks/controllers.py --quick
+	@echo "== benchmarks/adapters.py --quick"
+	$(PY) benchmarks/adapters.py --quick
 
 # NMEA-in -> TRACK_CMD-out latency of the mowerd process on vcan0 (same VM boot).
 bench-vcan: $(STAMP)

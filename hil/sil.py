@@ -45,15 +45,8 @@ from daemon.paths.model import ReferencePath
 from daemon.recording.tap import RecordingTap
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
-from drivers.trackport import units_per_mps
 from drivers.values import MachineState
-from hil.plant.drive_models import (
-    DriveModelParams,
-    ODriveModelParams,
-    VescModelParams,
-    bus_id,
-    plant_id,
-)
+from hil.plant.drive_models import bus_id, drive_model_for, plant_id
 from hil.plant.gnss import GnssParams
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
@@ -121,21 +114,6 @@ def plant_params_for(cfg: Config, base: PlantParams) -> PlantParams:
         drive_model=base.drive_model or drive_model_for(cfg))
 
 
-def drive_model_for(cfg: Config) -> DriveModelParams | None:
-    """The SIL device model of ``tracks.adapter``, configured as the daemon expects it (its
-    ids, scale, signs and device-side timeout); None: the native controller."""
-    tr = cfg.tracks
-    if tr.adapter == "odrive":
-        od = tr.odrive
-        return ODriveModelParams(od.left_node_id, od.right_node_id, od.left_sign, od.right_sign,
-                                 units_per_mps(od.gear_ratio, od.sprocket_radius_m),
-                                 od.watchdog_timeout_s)
-    if tr.adapter == "vesc":
-        vc = tr.vesc
-        return VescModelParams(vc.left_id, vc.right_id, vc.left_sign, vc.right_sign,
-                               units_per_mps(vc.gear_ratio, vc.sprocket_radius_m,
-                                             60.0 * vc.pole_pairs), vc.app_timeout_s)
-    return None
 
 
 def sil_config(cfg: Config, channel: str, pty_path: str, gnss: GnssParams) -> Config:

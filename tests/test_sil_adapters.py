@@ -27,9 +27,8 @@ from sil_rig import (
 
 from daemon.core.loop import GuidanceCore
 from drivers.values import DriveMode, FaultCode
-from hil.plant.drive_models import ODriveModelParams, VescModelParams
+from hil.plant.drive_models import ODriveModelParams, VescModelParams, drive_model_for
 from hil.plant.vehicle import PlantParams
-from hil.sil import drive_model_for
 
 ADAPTERS = ("odrive", "vesc")
 

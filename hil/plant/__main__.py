@@ -31,6 +31,14 @@ from typing import TextIO
 
 import can
 
+from daemon.config import Config, TracksConfig
+from hil.plant.drive_models import (
+    ODriveModelParams,
+    VescModelParams,
+    bus_id,
+    drive_model_for,
+    plant_id,
+)
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
 from hil.plant.truth import TRUTH_COLUMNS
@@ -144,6 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
         ap.add_argument(flag, type=_sensor_rate, default=default, metavar="HZ",
                         help=f"{what} rate (default {default:g} Hz; a divisor of the physics "
                              "rate: a slow VM sends less)")
+    ap.add_argument("--tracks", choices=("mowerd", "odrive", "vesc"), default="mowerd",
+                    help="the track motor controller's protocol: the native one, or an "
+                    "adapter's device model with the default [tracks.*] ids and scale of "
+                    "mowerd's config (--cmd-timeout sets its watchdog / app timeout)")
     ap.add_argument("--imu-attitude", action="store_true", help="also send IMU_ATTITUDE")
     ap.add_argument("--no-remote", action="store_true", help="do not send REMOTE_CMD")
     return ap
@@ -247,7 +259,8 @@ def _receive(bus: can.BusABC, plant: Plant, stamps: BusStamps, timeout: float) -
         if msg is None:
             return False
         if not msg.is_error_frame and not msg.is_remote_frame:
-            plant.receive(msg.arbitration_id, bytes(msg.data), stamps.plant_time(msg))
+            plant.receive(plant_id(msg.arbitration_id, msg.is_extended_id), bytes(msg.data),
+                          stamps.plant_time(msg))
     return True
 
 
@@ -264,7 +277,14 @@ def _plant(args: argparse.Namespace) -> tuple[Plant, Remote]:
                                 feedback_rate_hz=args.feedback_rate)
     if args.cmd_timeout is not None:
         motor = dataclasses.replace(motor, cmd_timeout_s=args.cmd_timeout)
-    params = dataclasses.replace(params, motor=motor)
+    model = drive_model_for(dataclasses.replace(Config(), tracks=TracksConfig(args.tracks)))
+    if isinstance(model, ODriveModelParams):
+        model = dataclasses.replace(model, encoder_rate_hz=args.feedback_rate, **(
+            {} if args.cmd_timeout is None else {"watchdog_timeout_s": args.cmd_timeout}))
+    elif isinstance(model, VescModelParams):
+        model = dataclasses.replace(model, status_rate_hz=args.feedback_rate, **(
+            {} if args.cmd_timeout is None else {"app_timeout_s": args.cmd_timeout}))
+    params = dataclasses.replace(params, motor=motor, drive_model=model)
     e0, n0, heading_deg = args.start
     plant = Plant(params, _sensors(args), seed=args.seed, start=(e0, n0,
                   math.radians(heading_deg)), keep_truth=False)
@@ -306,9 +326,10 @@ def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Ev
                 out.can_frames.append(remote.frame(plant, now))
                 next_remote += REMOTE_PERIOD_S
             for _, frame_id, data in out.can_frames:
+                arbitration_id, extended = bus_id(frame_id)
                 try:
-                    bus.send(can.Message(arbitration_id=frame_id, data=data,
-                                         is_extended_id=False))
+                    bus.send(can.Message(arbitration_id=arbitration_id, data=data,
+                                         is_extended_id=extended))
                 except can.CanError as exc:
                     print(f"plant: CAN send failed: {exc}", file=sys.stderr)
             if out.nmea:
@@ -332,7 +353,8 @@ def run(args: argparse.Namespace, commands: queue.Queue[str], stop: threading.Ev
         pty.close()
         bus.shutdown()
     print(f"plant: stopped at t={plant.t:.2f} s, {lagging} loop overruns, "
-          f"{pty.dropped_bytes} NMEA bytes unread, motor controller {plant.motor.stats}",
+          f"{pty.dropped_bytes} NMEA bytes unread, motor controller "
+          f"{getattr(plant.drive, 'stats', None)}",
           file=sys.stderr)
     return 0
 

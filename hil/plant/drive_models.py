@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+from daemon.config import Config
+from drivers.trackport import units_per_mps
 from drivers.values import DriveMode, MotorFaults
 
 CAN_EFF_FLAG = 0x80000000
@@ -82,3 +84,20 @@ class DriveModel(Protocol):
     def targets(self, t: float) -> tuple[float, float, float, float]: ...
 
     def emit(self, k: int, v_left: float, v_right: float) -> list[tuple[int, bytes]]: ...
+
+
+def drive_model_for(cfg: Config) -> DriveModelParams | None:
+    """The SIL device model of ``tracks.adapter``, configured as the daemon expects it (its
+    ids, scale, signs and device-side timeout); None: the native controller."""
+    tr = cfg.tracks
+    if tr.adapter == "odrive":
+        od = tr.odrive
+        return ODriveModelParams(od.left_node_id, od.right_node_id, od.left_sign, od.right_sign,
+                                 units_per_mps(od.gear_ratio, od.sprocket_radius_m),
+                                 od.watchdog_timeout_s)
+    if tr.adapter == "vesc":
+        vc = tr.vesc
+        return VescModelParams(vc.left_id, vc.right_id, vc.left_sign, vc.right_sign,
+                               units_per_mps(vc.gear_ratio, vc.sprocket_radius_m,
+                                             60.0 * vc.pole_pairs), vc.app_timeout_s)
+    return None

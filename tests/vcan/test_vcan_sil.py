@@ -84,7 +84,8 @@ def _ground_speed(row: dict[str, float]) -> float:
 class Sil:
     """The running plant + mowerd pair and what the tests do with them."""
 
-    def __init__(self, tmp: Path, logs: Path, slowdown: float):
+    def __init__(self, tmp: Path, logs: Path, slowdown: float, tracks: str = "mowerd"):
+        self.tracks = tracks  # tracks.adapter and the plant's --tracks device model
         self.tmp = tmp
         self.logs = logs
         self.slowdown = slowdown
@@ -121,13 +122,22 @@ class Sil:
             # a stalled loop: the same scaled limit as the motor controller's timeout
             loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown)),
                   "max_stall_s": min(10.0, self.cmd_timeout_s)},
-            files={"max_upload_bytes": 200_000})))
+            files={"max_upload_bytes": 200_000}, tracks=self._tracks_section())))
         self.plant: subprocess.Popen[bytes] | None = None
         self.mowerd: subprocess.Popen[bytes] | None = None
         self.mowerd_log = logs / "mowerd.log"
         self.plant_log = logs / "plant.log"
         self.notes: list[str] = []
         self.starts = 0
+
+    def _tracks_section(self) -> dict[str, Any]:
+        """The adapter, its feedback age limits stretched like ``track_fb_s`` and its
+        device-side timeout the plant's (scaled) command timeout."""
+        fb = max(0.25, self.timeouts["track_fb_s"])
+        return {"adapter": self.tracks,
+                "odrive": {"heartbeat_timeout_s": fb, "encoder_timeout_s": fb,
+                           "watchdog_timeout_s": self.cmd_timeout_s},
+                "vesc": {"status_timeout_s": fb, "app_timeout_s": self.cmd_timeout_s}}
 
     # ------------------------------------------------------------------ processes
 
@@ -138,7 +148,7 @@ class Sil:
              str(self.truth.path), "--hdt", "--seed", "7",
              "--cmd-timeout", str(self.cmd_timeout_s),
              "--cmd-timeout-periods", str(self.cmd_timeout_periods),
-             "--loop-period", str(self.plant_period_s),
+             "--loop-period", str(self.plant_period_s), "--tracks", self.tracks,
              *(str(a) for kv in self.sensor_rates.items() for a in kv)],
             stdin=subprocess.PIPE, stderr=self.plant_log.open("ab"))
 
@@ -328,15 +338,16 @@ def _tail(path: Path, n: int) -> str:
         return "(no log)"
 
 
-@pytest.fixture(scope="module")
-def sil(slowdown: float, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sil]:
+def running_sil(slowdown: float, logs: Path, tracks: str = "mowerd") -> Iterator[Sil]:
+    """The plant and mowerd started (``tracks``: the adapter and its device model), stopped
+    after the ``yield``."""
     try:
         probe = can.Bus(interface="socketcan", channel=CHANNEL)
     except (OSError, can.CanError) as exc:
         pytest.fail(f"{CHANNEL} unusable ({exc}); run the vcan tier with make test-vcan")
     probe.shutdown()
     tmp = socket_capable_dir("mowerd-sil-")  # sockets, state and logs: a tmpfs in the VM
-    s = Sil(tmp, tmp_path_factory.mktemp("sil-logs"), slowdown)  # logs: visible from the host
+    s = Sil(tmp, logs, slowdown, tracks)  # logs: visible from the host
     try:
         s.start_plant()  # both start at once: imports dominate start-up in the VM
         s.start_mowerd()
@@ -345,6 +356,11 @@ def sil(slowdown: float, tmp_path_factory: pytest.TempPathFactory) -> Iterator[S
     finally:
         s.close()
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def sil(slowdown: float, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sil]:
+    yield from running_sil(slowdown, tmp_path_factory.mktemp("sil-logs"))
 
 
 def _cross_track(row: dict[str, float], start: dict[str, float]) -> float:
