@@ -322,7 +322,7 @@ class GuidanceCore:
         fresh = g is not None and now - g.t_rx <= self.cfg.timeouts.gnss_s
         self.scale.update(self._loop_gap_s,
                           g.speed_mps if fresh and g is not None else None,
-                          None if fb is None else 0.5 * (fb.left_mps + fb.right_mps))
+                          None if fb is None else abs(0.5 * (fb.left_mps + fb.right_mps)))
 
     def _decide(self, now: float, tracking: TrackingError | None) -> SafetyVerdict:
         """The supervisor's verdict, and the state machine's transitions it and the path's

@@ -3,10 +3,11 @@
 No adapter protocol but the native one carries a CRC and a counter; what stands for them
 against a wrong scale (gear ratio, sprocket radius, pole pairs, a sign) or a drive that
 reports speeds it does not run is the receiver: over a window of ``window_s`` with the
-GNSS ground speed above ``min_speed_mps``, the distance the tracks report (their mean
-speed, signed forward) divided by the distance over ground must stay within
-``1 +- tolerance``.  Track slip makes the ratio a little above 1 (a few percent), a turn
-at the antenna's lever arm moves it a little either way; the tolerance covers both.
+GNSS ground speed above ``min_speed_mps``, the distance the tracks report (the size of
+their mean speed: GNSS speed over ground has no sign) divided by the distance over ground
+must stay within ``1 +- tolerance``.  Track slip makes the ratio a little above 1 (a few
+percent), a turn at the antenna's lever arm moves it a little either way; the tolerance
+covers both.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ class ScaleMonitor:
 
     def update(self, dt: float, ground_mps: float | None, track_mps: float | None) -> str | None:
         """One period: ``ground_mps`` the fresh GNSS speed over ground (None: none fresh),
-        ``track_mps`` the mean measured track speed; returns the standing finding."""
+        ``track_mps`` the size of the mean measured track speed; returns the standing
+        finding."""
         if ground_mps is None or track_mps is None or ground_mps < self.min_speed_mps \
                 or dt <= 0.0:
             self._reset_window()
