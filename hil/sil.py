@@ -47,6 +47,7 @@ from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
 from drivers.imu_serial import SerialImuReader
 from drivers.values import MachineState
+from hil.plant.drive_models import bus_id, drive_model_for, plant_id
 from hil.plant.gnss import GnssParams
 from hil.plant.imu import ImuParams
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
@@ -106,12 +107,16 @@ class SilResult:
 
 
 def plant_params_for(cfg: Config, base: PlantParams) -> PlantParams:
-    """The plant's geometry and limits made to match the daemon's vehicle config."""
+    """The plant's geometry and limits made to match the daemon's vehicle config, and its
+    motor controller the device ``tracks.adapter`` names (unless ``base`` sets one)."""
     half = cfg.vehicle.track_gauge_m / 2
     scale = base.y_icr_left_m / (base.track_gauge_m / 2)  # keep the preset's ICR spread
     return dataclasses.replace(
         base, track_gauge_m=cfg.vehicle.track_gauge_m, track_length_m=cfg.vehicle.track_length_m,
-        y_icr_left_m=half * scale, y_icr_right_m=-half * scale)
+        y_icr_left_m=half * scale, y_icr_right_m=-half * scale,
+        drive_model=base.drive_model or drive_model_for(cfg))
+
+
 
 
 def sil_config(cfg: Config, channel: str, pty_path: str, gnss: GnssParams) -> Config:
@@ -258,8 +263,9 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         now = clock.now()
         out = plant.advance(now)
         for t_frame, frame_id, data in out.can_frames:
-            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=frame_id, data=data,
-                                 is_extended_id=False), now)
+            arbitration_id, extended = bus_id(frame_id)
+            plant_bus.send(Frame(timestamp=t_frame, arbitration_id=arbitration_id, data=data,
+                                 is_extended_id=extended), now)
         if now >= next_remote and "can-bus-off" not in plant.active_faults:
             next_remote = now + REMOTE_PERIOD_S
             t_frame, frame_id, data = remote.frame(plant, now)
@@ -277,7 +283,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         core.step(now)
 
         for msg in plant_bus.poll(now):
-            plant.receive(msg.arbitration_id, bytes(msg.data), now)
+            plant.receive(plant_id(msg.arbitration_id, msg.is_extended_id), bytes(msg.data), now)
         if on_tick is not None:
             on_tick(core, plant, now)
 
@@ -285,7 +291,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
         true_speed = math.hypot(truth.vx, truth.vy)
         err = truth_tracker.update(PoseInput(truth.e, truth.n, truth.heading, truth.vx))
         tick = core.tick
-        fb = core.inputs.feedback
+        fb = core.tracks.feedback
         state = core.sm.state
         series.rows.append((
             now, truth.e, truth.n, truth.heading, true_speed, err.xte, err.heading_error, err.s,

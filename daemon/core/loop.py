@@ -37,6 +37,7 @@ from daemon.core.engage import engage_point, engage_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.core.guidance import PathTracker, TrackingError
 from daemon.core.modes import Outcome, StateMachine, Transition
+from daemon.core.plausibility import ScaleMonitor
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.core.safety import (
     SafetyAction,
@@ -45,6 +46,7 @@ from daemon.core.safety import (
     SafetyVerdict,
     deck_allowed,
 )
+from daemon.core.tracks import make_track_drive
 from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
 from drivers.can_inputs import CanInputs, InputTimeouts
 from drivers.canbus import BusPort
@@ -52,7 +54,6 @@ from drivers.gnss.enu import GeoOrigin, LocalFrame
 from drivers.gnss.freshness import UtcMonitor
 from drivers.implement import ImplementCommander
 from drivers.status import StatusBroadcaster
-from drivers.tracks import TrackCommander, TrackLimits
 from drivers.values import (
     RUN_STATES,
     DriveMode,
@@ -142,9 +143,7 @@ class GuidanceCore:
         self.gnss_time = UtcMonitor(cfg.timeouts.gnss_stale_s)  # GNSS_STALE
         self.sm = StateMachine()
         self.controller = controller or make_controller(cfg.control.controller, cfg.control)
-        v = cfg.vehicle
-        self.tracks = TrackCommander(TrackLimits(v.max_track_speed_mps, v.max_accel_mps2,
-                                                 v.max_decel_mps2))
+        self.tracks = make_track_drive(cfg, self.inputs)  # the track-drive port
         self.status_tx = StatusBroadcaster()
         self.implement_tx = ImplementCommander()
         self.gauge_m = effective_gauge_m(cfg.vehicle, cfg.control)
@@ -162,6 +161,9 @@ class GuidanceCore:
         self._next_status_t = -math.inf
         self._std_m: float | None = None  # latest GST horizontal std
         self.progress = ProgressMonitor(cfg.safety, self.gauge_m)
+        tr = cfg.tracks
+        self.scale = ScaleMonitor(tr.scale_tolerance, tr.scale_window_s, tr.scale_min_speed_mps)
+        self._ground: GnssVelocity | None = None  # latest valid RMC/VTG speed over ground
         self._no_progress: str | None = None  # the progress monitor's finding this tick
         self._loop_gap_s = 0.0  # since the previous step: a stalled loop shows here
         self._mode_mismatch_since: float | None = None  # DRIVE sent, TRACK_FB not in DRIVE
@@ -218,6 +220,7 @@ class GuidanceCore:
             outcome = self.sm.reset(self._evaluate(now, commit=False, acknowledged=True).active)
             if outcome.accepted:
                 self.inputs.acknowledge()
+                self.tracks.acknowledge()
                 self.bus.clear_fault()
         self._record(outcome, now, source=peer or "operator", command=cmd.value)
         if outcome.accepted:
@@ -280,10 +283,11 @@ class GuidanceCore:
         """The frames (and serial IMU packets) received since the last period; is the motor
         controller out of DRIVE while DRIVE is commanded (since when)?"""
         for msg in self.bus.poll(now):
-            self.inputs.feed(msg, now)
+            if not self.tracks.feed(msg, now):
+                self.inputs.feed(msg, now)
         if self.imu is not None:
             self.inputs.feed_serial_imu(self.imu.poll(now), now)
-        fb = self.inputs.feedback
+        fb = self.tracks.feedback
         if self.tick.command.mode is DriveMode.DRIVE and fb is not None \
                 and fb.mode is not DriveMode.DRIVE:
             if self._mode_mismatch_since is None:
@@ -309,7 +313,7 @@ class GuidanceCore:
     def _estimate(self, now: float) -> tuple[Pose, TrackingError | None]:
         """The pose (odometry and IMU, then this period's GNSS records) and, during a run,
         the tracking error against the path; feeds the progress monitor."""
-        self.estimator.predict(now, self.inputs.feedback, self.inputs.latest_imu)
+        self.estimator.predict(now, self.tracks.feedback, self.inputs.latest_imu)
         for rec in self.gnss.poll(now):
             self.counters.gnss_records += 1
             self._gnss(rec)
@@ -319,7 +323,19 @@ class GuidanceCore:
             tracking = self.tracker.update(pose)
         self.tick.pose, self.tick.tracking = pose, tracking
         self._no_progress = self._check_progress(now, tracking, pose)
+        self._check_scale(now)
         return pose, tracking
+
+    def _check_scale(self, now: float) -> None:
+        """Feed the speed scale check (TRACK_SCALE) while FOLLOWING on a DRIVE command."""
+        fb, g = self.tracks.feedback, self._ground
+        if self.sm.state is not S.FOLLOWING or self.tick.command.mode is not DriveMode.DRIVE:
+            self.scale.reset()
+            return
+        fresh = g is not None and now - g.t_rx <= self.cfg.timeouts.gnss_s
+        self.scale.update(self._loop_gap_s,
+                          g.speed_mps if fresh and g is not None else None,
+                          None if fb is None else abs(0.5 * (fb.left_mps + fb.right_mps)))
 
     def _decide(self, now: float, tracking: TrackingError | None) -> SafetyVerdict:
         """The supervisor's verdict, and the state machine's transitions it and the path's
@@ -360,6 +376,8 @@ class GuidanceCore:
                 rec.t_rx, float(e), float(n), rec.quality, rec.age_s, self._std_m))
         elif isinstance(rec, GnssVelocity):
             self.estimator.correct_course(rec)
+            if rec.valid and rec.speed_mps is not None:
+                self._ground = rec
         elif isinstance(rec, GnssHeading):
             self.estimator.correct_heading(rec)
         elif (isinstance(rec, GnssAccuracy) and rec.std_lat_m is not None
@@ -369,7 +387,7 @@ class GuidanceCore:
     def _check_progress(self, now: float, tracking: TrackingError | None,
                         pose: Pose) -> str | None:
         """Feed the progress monitor; progress is expected while FOLLOWING on a DRIVE command."""
-        fb = self.inputs.feedback
+        fb = self.tracks.feedback
         driving = (self.sm.state is S.FOLLOWING and tracking is not None and fb is not None
                    and self.path is not None and self.tick.command.mode is DriveMode.DRIVE)
         if not driving:
@@ -417,13 +435,13 @@ class GuidanceCore:
         """The supervisor's verdict; ``commit`` False for requests (the debounce is kept),
         ``acknowledged``: with the link latches and the bus fault as a reset leaves them."""
         t = self.tick
-        fb = self.inputs.feedback
+        fb = self.tracks.feedback
         fix = t.fix
         if acknowledged:
-            imu, track_fb, remote = self.inputs.statuses_if_acknowledged(now)
+            imu, _, remote = self.inputs.statuses_if_acknowledged(now)
+            track_fb = self.tracks.status_if_acknowledged(now)
         else:
-            imu, track_fb, remote = (self.inputs.imu_status(now),
-                                     self.inputs.track_fb_status(now),
+            imu, track_fb, remote = (self.inputs.imu_status(now), self.tracks.status(now),
                                      self.inputs.remote_status(now))
         beyond, unfit = self._path_checks()
         inputs = SafetyInputs(
@@ -450,6 +468,8 @@ class GuidanceCore:
                                    else now - self._mode_mismatch_since),
             motor_mode=fb.mode.name if fb is not None else "none",
             gnss_stale=self.gnss_time.stale(now),
+            track_problem=None if acknowledged else self.tracks.problem(),
+            track_scale=self.scale.finding if self.sm.state is S.FOLLOWING else None,
         )
         if commit:
             return self.supervisor.evaluate(inputs, now)
@@ -488,7 +508,12 @@ class GuidanceCore:
             self.counters.send_failures += 1
 
     def _send_command(self, cmd: TrackCommand, now: float, dt: float) -> None:
-        self._send(self.tracks.command(cmd.left_mps, cmd.right_mps, cmd.mode, dt), now)
+        frames = self.tracks.command(cmd.left_mps, cmd.right_mps, cmd.mode, dt)
+        if frames is None:
+            self._send(None, now)
+            return
+        for msg in frames:
+            self._send(msg, now)
 
     def _send_status(self, now: float) -> None:
         t = self.tick
@@ -548,8 +573,7 @@ class GuidanceCore:
                 "gnss_time": asdict(self.gnss_time.counters),
                 "bus": asdict(self.bus.counters),
                 "links": {name: asdict(m.counters) for name, m in self.inputs.monitors.items()},
-                "tracks": {"encode_errors": self.tracks.encode_errors,
-                           "guard_trips": self.tracks.guard_trips, "clamps": self.tracks.clamps},
+                "tracks": {"adapter": self.tracks.name, **self.tracks.counters()},
             },
         }
 
