@@ -1,4 +1,5 @@
-"""The CAN database shipped with mowerd (``dbc/mowerd.dbc``)."""
+"""The CAN database shipped with mowerd (``dbc/mowerd.dbc``), and the object dictionary of
+the simulated CiA 402 track drive (``dbc/cia402_drive.eds``)."""
 
 from functools import cache
 from importlib import resources
@@ -8,6 +9,7 @@ import cantools
 from cantools.database.can import Database
 
 DBC_PATH: Path = Path(str(resources.files(__package__).joinpath("mowerd.dbc")))
+CIA402_EDS_PATH: Path = Path(str(resources.files(__package__).joinpath("cia402_drive.eds")))
 
 
 @cache

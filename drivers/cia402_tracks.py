@@ -1,0 +1,456 @@
+"""The CANopen CiA 402 track-drive adapter: one drive (node) per track, profile velocity mode.
+
+Behind the port :class:`drivers.trackport.TrackDrive`.  Per node, from the first period on:
+
+1. **bring-up** over SDO, one expedited transfer at a time: NMT to PRE-OPERATIONAL; read
+   0x1000 and check the device profile is 402 (else ``WRONG_PROTOCOL``); write the abort
+   connection option 0x6007 = 1 (fault), the heartbeat consumer 0x1016 (mowerd's node id and
+   ``consumer_ms``), the producer heartbeat 0x1017, the mode 0x6060 = 3 (profile
+   velocity), and RPDO1 / TPDO1 as the EDS/DCF declares them (disabled, mapping, enabled);
+   then NMT start.  No answer within ``sdo_timeout_s`` (after ``sdo_retries``):
+   ``UNKNOWN_NODE``; an answer that is not an SDO response to the request, or an abort:
+   ``WRONG_PROTOCOL`` / ``SDO_ABORT``.
+2. **running**: every period RPDO1 (controlword 0x6040, target velocity 0x60FF) and, every
+   ``heartbeat_ms``, mowerd's heartbeat (0x700 + ``master_node_id``, OPERATIONAL); the drive's
+   TPDO1 (statusword 0x6041, velocity actual 0x606C) is the feedback and its time the
+   freshness; the drive's heartbeat must keep coming too.  DRIVE walks the CiA 402 state
+   machine to OPERATION ENABLED (``ENABLE_REFUSED`` when it is not there within
+   ``enable_timeout_s``); STOP follows the stop ramp in OPERATION ENABLED and, at rest,
+   disables the drive (SWITCH ON DISABLED); ESTOP sends a quick stop (QUICK STOP ACTIVE,
+   then SWITCH ON DISABLED: option code 2).  A FAULT is reset (bit 7 edge) only while
+   mowerd asks for STOP; if its cause persists the drive stays in FAULT.
+3. **device-side stop**: the drive's heartbeat consumer sees mowerd's heartbeat stop and
+   goes to FAULT (0x6007 = 1), EMCY 0x8130: a dead mowerd stops the tracks.
+
+SDO is written here over canopen's constants and the object dictionary's codecs, not with
+canopen's ``SdoClient``: that client blocks its caller until the answer comes, and the loop
+may not block (in SIL the answer only comes after the period).  Everything else is canopen:
+the EDS import, NMT commands, the PDO maps (encode, decode, COB-IDs), EMCY's layout.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import can
+import canopen
+from canopen.objectdictionary import ODVariable, ObjectDictionary
+from canopen.sdo import SdoAbortedError
+from canopen.sdo.constants import (
+    EXPEDITED,
+    REQUEST_DOWNLOAD,
+    REQUEST_UPLOAD,
+    RESPONSE_ABORTED,
+    RESPONSE_DOWNLOAD,
+    RESPONSE_UPLOAD,
+    SDO_STRUCT,
+    SIZE_SPECIFIED,
+)
+
+from drivers.canopen_net import PortNetwork
+from drivers.cia402 import (
+    CW_DISABLE_VOLTAGE,
+    CW_FAULT_RESET,
+    CW_QUICK_STOP,
+    DEVICE_PROFILE,
+    PROFILE_VELOCITY_MODE,
+    DriveState,
+    controlword_towards,
+    decode_emcy,
+    decode_statusword,
+)
+from drivers.freshness import LinkStatus
+from drivers.tracks import TrackLimits, TrackShaper
+from drivers.values import DriveMode, MotorFaults, TrackCommand, TrackFeedback
+
+NMT_OPERATIONAL = 0x05  # CiA 301 heartbeat state byte
+NMT_START, NMT_PRE_OPERATIONAL = 0x01, 0x80  # NMT command specifiers
+PDO_DISABLED = 0x8000_0000  # COB-ID bit 31: PDO not valid
+AT_REST_RPM = 1.0
+MAX_TRACK_MPS = 3.0  # what the port carries at most (the native DBC's range)
+
+
+class Problem(Enum):
+    """A CiA 402 node that mowerd cannot drive, named; a stop and the message say what to
+    check."""
+
+    UNKNOWN_NODE = "unknown node"
+    WRONG_PROTOCOL = "wrong protocol"
+    SDO_ABORT = "configuration refused"
+    ENABLE_REFUSED = "refuses OPERATION ENABLED"
+    DEVICE_FAULT = "device fault"
+    HEARTBEAT_LOST = "heartbeat lost"
+
+
+@dataclass(frozen=True)
+class Cia402Settings:
+    """The ``[cia402]`` section as plain values (drivers never see the daemon's config)."""
+
+    eds_path: Path
+    left_node_id: int = 2
+    right_node_id: int = 3
+    master_node_id: int = 1  # mowerd's own id: its heartbeat is 0x700 + this
+    gear_ratio: float = 20.0  # motor revolutions per sprocket revolution
+    sprocket_radius_m: float = 0.1  # track speed = sprocket rpm * 2 pi r / 60
+    left_sign: int = 1  # +1: positive motor rpm drives the track forward
+    right_sign: int = -1  # the right motor is mounted mirrored
+    heartbeat_ms: int = 50  # mowerd's heartbeat period
+    consumer_ms: int = 200  # the drive stops when mowerd's heartbeat is older than this
+    drive_heartbeat_ms: int = 100  # the drive's heartbeat period (0x1017)
+    drive_heartbeat_timeout_s: float = 0.3  # mowerd stops when the drive's is older
+    sdo_timeout_s: float = 0.2
+    sdo_retries: int = 2
+    enable_timeout_s: float = 0.5
+
+    def rpm_per_mps(self) -> float:
+        return self.gear_ratio * 60.0 / (2.0 * math.pi * self.sprocket_radius_m)
+
+
+@dataclass(frozen=True, slots=True)
+class _Sdo:
+    """One expedited transfer: upload when ``value`` is None (then ``check`` the answer)."""
+
+    index: int
+    subindex: int
+    value: int | None = None
+    check: Callable[[int], str | None] | None = None
+
+
+def _device_type_check(value: int) -> str | None:
+    if value & 0xFFFF == DEVICE_PROFILE:
+        return None
+    return (f"device type 0x{value:08X} is profile {value & 0xFFFF}, not CiA 402: check that "
+            "this node id is the track drive and that the drive runs its CiA 402 firmware")
+
+
+def _pdo_writes(od: ObjectDictionary, comm: int, mapping: int) -> list[_Sdo]:
+    """The SDO writes that make one PDO what the object dictionary (EDS/DCF) declares:
+    disable, clear the mapping, map, count, transmission parameters, enable."""
+    def val(var: ODVariable) -> int:
+        return int(var.value if var.value is not None else var.default)
+
+    cob = val(od[comm][1])
+    count = val(od[mapping][0])
+    steps = [_Sdo(comm, 1, cob | PDO_DISABLED), _Sdo(mapping, 0, 0)]
+    steps += [_Sdo(mapping, i, val(od[mapping][i])) for i in range(1, count + 1)]
+    steps.append(_Sdo(mapping, 0, count))
+    steps += [_Sdo(comm, sub, val(od[comm][sub])) for sub in (2, 5)
+              if sub in od[comm] and od[comm][sub].writable]
+    steps.append(_Sdo(comm, 1, cob & ~PDO_DISABLED))
+    return steps
+
+
+class DriveNode:
+    """One track's drive: bring-up, the CiA 402 state machine, feedback, faults."""
+
+    def __init__(self, network: PortNetwork, node_id: int, sign: int, side: str,
+                 settings: Cia402Settings):
+        self.s = settings
+        self.side, self.sign = side, sign
+        od = canopen.import_od(str(settings.eds_path), node_id)
+        self.node = canopen.RemoteNode(node_id, od)
+        network.add_node(self.node)
+        self.network = network
+        # canopen's SDO client and EMCY consumer would block / raise on a short frame and
+        # keep an unbounded log: this node answers them itself
+        network.unsubscribe(0x580 + node_id, self.node.sdo.on_response)
+        network.unsubscribe(0x80 + node_id, self.node.emcy.on_emcy)
+        network.subscribe(0x580 + node_id, self._on_sdo)
+        network.subscribe(0x80 + node_id, self._on_emcy)
+        network.subscribe(0x700 + node_id, self._on_heartbeat)
+        self.node.tpdo.read(from_od=True)
+        self.node.rpdo.read(from_od=True)
+        self.tpdo, self.rpdo = self.node.tpdo[1], self.node.rpdo[1]
+        self._tpdo_len = sum(len(v) for v in self.tpdo.map) // 8
+        self.tpdo.add_callback(self._on_tpdo)
+        self.steps: list[_Sdo] = [
+            _Sdo(0x1000, 0, check=_device_type_check),
+            _Sdo(0x6007, 0, 1),
+            _Sdo(0x1016, 1, (settings.master_node_id << 16) | settings.consumer_ms),
+            _Sdo(0x1017, 0, settings.drive_heartbeat_ms),
+            _Sdo(0x6060, 0, PROFILE_VELOCITY_MODE),
+            *_pdo_writes(od, 0x1400, 0x1600),
+            *_pdo_writes(od, 0x1800, 0x1A00),
+        ]
+        self.step = 0
+        self._sent_t: float | None = None
+        self._tries = 0
+        self.configured = False
+        self.problem: tuple[Problem, str] | None = None
+        self.statusword: int | None = None
+        self.state: DriveState | None = None
+        self.velocity_rpm = 0.0
+        self.tpdo_t: float | None = None
+        self.heartbeat_t: float | None = None
+        self.emcy_faults = MotorFaults.NONE
+        self.last_emcy: str | None = None
+        self.controlword = CW_DISABLE_VOLTAGE
+        self._enable_since: float | None = None
+        self.counters = {"tpdo": 0, "bad_tpdo": 0, "emcy": 0, "bad_emcy": 0, "bad_sdo": 0,
+                         "sdo_retries": 0, "heartbeats": 0}
+
+    # ------------------------------------------------------------------ received
+
+    def _fail(self, problem: Problem, message: str) -> None:
+        if self.problem is None:
+            self.problem = (problem, f"{self.side} track drive (node {self.node.id}): "
+                                     f"{problem.value}: {message}")
+
+    def _on_sdo(self, can_id: int, data: bytes, timestamp: float) -> None:
+        if self.configured or self.problem is not None or self._sent_t is None:
+            self.counters["bad_sdo"] += 1
+            return
+        req = self.steps[self.step]
+        if len(data) != 8:
+            self._fail(Problem.WRONG_PROTOCOL, f"a {len(data)}-byte frame on 0x{can_id:03X} "
+                       "is no SDO answer: check that no other device uses this node id")
+            return
+        command, index, subindex = SDO_STRUCT.unpack_from(bytes(data))
+        if (index, subindex) != (req.index, req.subindex):
+            self._fail(Problem.WRONG_PROTOCOL, f"SDO answer for 0x{index:04X}:{subindex} to a "
+                       f"request for 0x{req.index:04X}:{req.subindex}: check the node id")
+            return
+        kind = command & 0xE0
+        if kind == RESPONSE_ABORTED:
+            code, = struct.unpack_from("<L", data, 4)
+            self._fail(Problem.SDO_ABORT, f"0x{index:04X}:{subindex} refused: "
+                       f"{SdoAbortedError(code)}: check the drive's EDS/DCF ([cia402].eds)")
+            return
+        expect = RESPONSE_UPLOAD if req.value is None else RESPONSE_DOWNLOAD
+        if kind != expect or (expect == RESPONSE_UPLOAD and not command & EXPEDITED):
+            self._fail(Problem.WRONG_PROTOCOL, f"SDO command byte 0x{command:02X} is no "
+                       f"answer to this request: check the node id")
+            return
+        if req.check is not None:
+            size = 4 - ((command >> 2) & 3) if command & SIZE_SPECIFIED else 4
+            value = int.from_bytes(bytes(data[4:4 + size]), "little")
+            message = req.check(value)
+            if message is not None:
+                self._fail(Problem.WRONG_PROTOCOL, message)
+                return
+        self.step += 1
+        self._sent_t, self._tries = None, 0
+        if self.step == len(self.steps):
+            self.configured = True
+            self.node.nmt.send_command(NMT_START)
+
+    def _on_tpdo(self, pdo: Any) -> None:
+        if len(pdo.data) != self._tpdo_len:
+            self.counters["bad_tpdo"] += 1
+            self._fail(Problem.WRONG_PROTOCOL, f"TPDO1 of {len(pdo.data)} bytes, the EDS maps "
+                       f"{self._tpdo_len}: check [cia402].eds against the drive's mapping")
+            return
+        word = int(pdo["Statusword"].raw)
+        self.counters["tpdo"] += 1
+        self.statusword = word
+        self.state = decode_statusword(word)
+        self.velocity_rpm = float(pdo["Velocity actual value"].raw)
+        self.tpdo_t = pdo.timestamp
+
+    def _on_emcy(self, can_id: int, data: bytes, timestamp: float) -> None:
+        emcy = decode_emcy(bytes(data))
+        if emcy is None:
+            self.counters["bad_emcy"] += 1
+            return
+        self.counters["emcy"] += 1
+        if emcy.is_reset:
+            self.emcy_faults = MotorFaults.NONE
+            return
+        self.emcy_faults |= emcy.fault
+        self.last_emcy = emcy.name
+
+    def _on_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
+        if len(data) == 1:
+            self.counters["heartbeats"] += 1
+            self.heartbeat_t = timestamp
+
+    # ------------------------------------------------------------------ each period
+
+    def bring_up(self, t: float) -> None:
+        """Send the next SDO request when none is outstanding; time out and retry."""
+        if self.configured or self.problem is not None:
+            return
+        if self._sent_t is not None:
+            if t - self._sent_t < self.s.sdo_timeout_s:
+                return
+            if self._tries > self.s.sdo_retries:
+                req = self.steps[self.step]
+                self._fail(Problem.UNKNOWN_NODE, f"no SDO answer to 0x{req.index:04X}:"
+                           f"{req.subindex} in {self._tries} tries: check [cia402]."
+                           f"{self.side}_node_id, the bitrate, termination and the drive's "
+                           "power")
+                return
+            self.counters["sdo_retries"] += 1
+        if self.step == 0 and self._tries == 0:
+            self.node.nmt.send_command(NMT_PRE_OPERATIONAL)
+        self._tries += 1
+        self._sent_t = t
+        req = self.steps[self.step]
+        if req.value is None:
+            data = SDO_STRUCT.pack(REQUEST_UPLOAD, req.index, req.subindex) + bytes(4)
+        else:
+            var = self.node.object_dictionary[req.index]
+            if not isinstance(var, ODVariable):
+                var = var[req.subindex]
+            raw = var.encode_raw(req.value)
+            cmd = REQUEST_DOWNLOAD | EXPEDITED | SIZE_SPECIFIED | ((4 - len(raw)) << 2)
+            data = SDO_STRUCT.pack(cmd, req.index, req.subindex) + raw.ljust(4, b"\0")
+        self.network.send_message(0x600 + self.node.id, data)
+
+    def drive(self, t: float, mps: float, mode: DriveMode) -> None:
+        """This period's RPDO: the controlword towards what ``mode`` needs, the velocity."""
+        if not self.configured:
+            return
+        state = self.state or DriveState.SWITCH_ON_DISABLED
+        enable = mode is DriveMode.DRIVE or (
+            mode is DriveMode.STOP and state is DriveState.OPERATION_ENABLED and mps != 0.0)
+        if mode is DriveMode.ESTOP:
+            word = CW_QUICK_STOP
+        elif state is DriveState.FAULT:
+            # a reset needs a rising edge of bit 7; only while mowerd asks for STOP
+            word = CW_DISABLE_VOLTAGE if (self.controlword & CW_FAULT_RESET
+                                          or mode is not DriveMode.STOP) else CW_FAULT_RESET
+        else:
+            word = controlword_towards(state, enable)
+        if mode is DriveMode.DRIVE and state is not DriveState.OPERATION_ENABLED:
+            self._enable_since = t if self._enable_since is None else self._enable_since
+            if t - self._enable_since > self.s.enable_timeout_s:
+                sw = "none" if self.statusword is None else f"0x{self.statusword:04X}"
+                self._fail(Problem.ENABLE_REFUSED, f"still {state.value} (statusword {sw}) "
+                           f"{self.s.enable_timeout_s:g} s after the enable: check the drive's "
+                           "enable / STO input, its DC link voltage and its own fault log")
+        else:
+            self._enable_since = None
+        self.controlword = word
+        rpm = mps * self.s.rpm_per_mps() * self.sign if enable else 0.0
+        self.rpdo["Controlword"].raw = word
+        self.rpdo["Target velocity"].raw = int(round(rpm))
+        self.rpdo.transmit()
+
+    @property
+    def mps(self) -> float:
+        return self.velocity_rpm * self.sign / self.s.rpm_per_mps()
+
+    def faults(self, now: float) -> MotorFaults:
+        f = self.emcy_faults
+        if self.state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE) and not f:
+            f = MotorFaults.OVERCURRENT if self.last_emcy is None else f
+        return f
+
+    def heartbeat_stale(self, now: float) -> bool:
+        return self.configured and (self.heartbeat_t is None
+                                    or now - self.heartbeat_t > self.s.drive_heartbeat_timeout_s)
+
+
+class Cia402Drive:
+    """The two track drives behind the port (``[tracks] adapter = "cia402"``)."""
+
+    name = "cia402"
+
+    def __init__(self, limits: TrackLimits, settings: Cia402Settings):
+        self.settings = settings
+        top = 2.0 ** 31 / settings.rpm_per_mps()  # 0x60FF is INTEGER32
+        self._shaper = TrackShaper(limits, min(MAX_TRACK_MPS, top))
+        self.network = PortNetwork()
+        self.left = DriveNode(self.network, settings.left_node_id, settings.left_sign, "left",
+                              settings)
+        self.right = DriveNode(self.network, settings.right_node_id, settings.right_sign,
+                               "right", settings)
+        self.nodes = (self.left, self.right)
+        self._ids = frozenset(base + n.node.id for n in self.nodes
+                              for base in (0x80, 0x180, 0x580, 0x700))
+        self._t = 0.0  # time of the commands: the sum of their dt
+        self._next_heartbeat = 0.0
+        self._acked_problem: str | None = None
+        self.bad_frames = 0
+
+    # ------------------------------------------------------------------ the port
+
+    @property
+    def last(self) -> TrackCommand:
+        return self._shaper.last
+
+    @property
+    def at_rest(self) -> bool:
+        return self._shaper.at_rest
+
+    @property
+    def problem(self) -> str | None:
+        """Why a node cannot be driven (the first one), with what to check; None: none."""
+        for node in self.nodes:
+            if node.problem is not None:
+                return node.problem[1]
+        return None
+
+    @property
+    def feedback(self) -> TrackFeedback | None:
+        l, r = self.left, self.right
+        if l.tpdo_t is None or r.tpdo_t is None:
+            return None
+        states = (l.state, r.state)
+        if all(s is DriveState.OPERATION_ENABLED for s in states):
+            mode = DriveMode.DRIVE
+        elif DriveState.QUICK_STOP_ACTIVE in states:
+            mode = DriveMode.ESTOP
+        else:
+            mode = DriveMode.STOP
+        faults = l.faults(self._t) | r.faults(self._t)
+        if any(n.problem is not None and n.problem[0] is not Problem.ENABLE_REFUSED
+               for n in self.nodes):
+            faults |= MotorFaults.CMD_TIMEOUT
+        return TrackFeedback(min(l.tpdo_t, r.tpdo_t), l.mps, r.mps, faults, mode)
+
+    def feed(self, msg: can.Message, now: float) -> bool:
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame \
+                or msg.arbitration_id not in self._ids:
+            return False
+        try:
+            self.network.notify(msg.arbitration_id, bytes(msg.data), now)
+        except Exception:  # a frame canopen cannot take is counted, never raised
+            self.bad_frames += 1
+        return True
+
+    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
+                dt: float) -> list[can.Message] | None:
+        self._t += dt if math.isfinite(dt) and dt > 0.0 else 0.0
+        t = self._t
+        cmd = self._shaper.shape(left_mps, right_mps, mode, dt)
+        for node, mps in zip(self.nodes, (cmd.left_mps, cmd.right_mps), strict=True):
+            node.bring_up(t)
+            node.drive(t, mps, cmd.mode)
+        if t >= self._next_heartbeat:
+            self._next_heartbeat = t + self.settings.heartbeat_ms / 1000.0
+            self.network.send_message(0x700 + self.settings.master_node_id,
+                                      bytes([NMT_OPERATIONAL]))
+        self._shaper.commit(cmd)
+        return self.network.take()
+
+    def status(self, now: float) -> LinkStatus:
+        fb = self.feedback
+        if fb is None:
+            return LinkStatus.NEVER
+        stale = now - fb.t_rx > self.settings.drive_heartbeat_timeout_s or any(
+            n.heartbeat_stale(now) for n in self.nodes)
+        return LinkStatus.STALE if stale else LinkStatus.OK
+
+    def status_if_acknowledged(self, now: float) -> LinkStatus:
+        return self.status(now)
+
+    def acknowledge(self) -> None:
+        """Nothing latches in the link; a node's problem stays until mowerd restarts."""
+
+    def reset(self) -> None:
+        self._shaper.reset()
+
+    def counters(self) -> dict[str, Any]:
+        return {"guard_trips": self._shaper.guard_trips, "clamps": self._shaper.clamps,
+                "bad_frames": self.bad_frames, "problem": self.problem,
+                **{n.side: {**n.counters, "state": n.state.value if n.state else None,
+                            "configured": n.configured, "last_emcy": n.last_emcy}
+                   for n in self.nodes}}
