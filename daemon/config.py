@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+from dbc import CIA402_EDS_PATH
+
 T = TypeVar("T")
 
 
@@ -349,7 +351,42 @@ class RecordingConfig:
 @dataclass(frozen=True)
 class TracksConfig:
     adapter: str = setting("mowerd", "track-drive adapter: the native dbc/mowerd.dbc "
-                           "protocol (the reference)", choices=("mowerd",))
+                           "protocol (the reference); cia402: CANopen drives, [cia402]",
+                           choices=("mowerd", "cia402"))
+
+
+@dataclass(frozen=True)
+class Cia402Config:
+    eds: str = setting("shipped", "EDS/DCF object dictionary of the drives (shipped: "
+                       "dbc/cia402_drive.eds, the SIL drive's)")
+    left_node_id: int = setting(2, "CANopen node id of the left track's drive", lo=1, hi=127)
+    right_node_id: int = setting(3, "CANopen node id of the right track's drive", lo=1, hi=127)
+    master_node_id: int = setting(1, "mowerd's node id: its heartbeat is 0x700 + this",
+                                  lo=1, hi=127)
+    gear_ratio: float = setting(20.0, "motor revolutions per sprocket revolution",
+                                lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(0.1, "drive sprocket pitch radius", lo=0.01, hi=1.0)
+    left_sign: int = setting(1, "+1: positive motor rpm drives the left track forward",
+                             choices=(1, -1))
+    right_sign: int = setting(-1, "+1: positive motor rpm drives the right track forward "
+                              "(-1: mounted mirrored)", choices=(1, -1))
+    heartbeat_ms: int = setting(50, "mowerd's heartbeat period", lo=10, hi=1000)
+    consumer_ms: int = setting(200, "the drives stop (FAULT, EMCY 0x8130) when mowerd's "
+                               "heartbeat is older than this (0x1016)", lo=20, hi=5000)
+    drive_heartbeat_ms: int = setting(100, "the drives' heartbeat period (0x1017)",
+                                      lo=10, hi=1000)
+    drive_heartbeat_timeout_s: float = setting(0.3, "TRACK_FB_TIMEOUT when a drive's "
+                                               "heartbeat is older than this", lo=0.02, hi=5.0)
+    sdo_timeout_s: float = setting(0.2, "bring-up: wait this long for each SDO answer",
+                                   lo=0.01, hi=5.0)
+    sdo_retries: int = setting(2, "bring-up: send an unanswered SDO request again this often",
+                               lo=0, hi=10)
+    enable_timeout_s: float = setting(0.5, "TRACK_DRIVE fault when a drive is not OPERATION "
+                                      "ENABLED this long after DRIVE was asked", lo=0.05, hi=10.0)
+
+    @property
+    def eds_path(self) -> Path:
+        return CIA402_EDS_PATH if self.eds == "shipped" else Path(self.eds)
 
 
 @dataclass(frozen=True)
@@ -368,6 +405,7 @@ class Config:
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     tracks: TracksConfig = field(default_factory=TracksConfig)
+    cia402: Cia402Config = field(default_factory=Cia402Config)
 
 
 # --------------------------------------------------------------------------- loading
@@ -495,6 +533,15 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append(f"safety.stop_within_s: {slowest[1]} + a stop from vehicle.max_speed_mps "
                       f"at vehicle.max_decel_mps2 takes {stop_after_loss:g} s "
                       f"> {cfg.safety.stop_within_s:g} s")
+    c = cfg.cia402
+    if cfg.tracks.adapter == "cia402":
+        if not c.eds_path.is_file():
+            errors.append(f"cia402.eds: no such file {c.eds!r}")
+        if c.left_node_id == c.right_node_id or c.master_node_id in (c.left_node_id,
+                                                                     c.right_node_id):
+            errors.append("cia402.left_node_id / right_node_id / master_node_id: must differ")
+        if c.consumer_ms < 2 * c.heartbeat_ms:
+            errors.append("cia402.consumer_ms: must be at least two cia402.heartbeat_ms")
     period = 1.0 / cfg.loop.rate_hz
     for name in ("imu_s", "track_fb_s"):
         if getattr(cfg.timeouts, name) < 2 * period:

@@ -56,8 +56,8 @@ class PortNetwork(canopen.Network):
         self.outbox.append(can.Message(arbitration_id=can_id, data=bytes(data),
                                        is_extended_id=can_id > 0x7FF, is_remote_frame=remote))
 
-    def send_periodic(self, can_id: int, data: bytes | Sequence[int], period: float,
-                      remote: bool = False) -> TickedTask:  # type: ignore[override]
+    def send_periodic(self, can_id: int, data: bytes | Sequence[int], period: float,  # type: ignore[override]
+                      remote: bool = False) -> TickedTask:
         task = TickedTask(self, can_id, bytes(data), period)
         self.tasks = [t for t in self.tasks if not t.stopped]
         self.tasks.append(task)

@@ -11,6 +11,7 @@ first (canopen's consumer raises on a short frame) and names the code.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -59,6 +60,12 @@ PROFILE_VELOCITY_MODE = 3  # 0x6060 modes of operation
 DEVICE_PROFILE = 402  # low 16 bits of 0x1000 device type
 
 
+def rpm_per_mps(gear_ratio: float, sprocket_radius_m: float) -> float:
+    """Motor rpm per track m/s: the track moves 2 pi r per sprocket turn, the motor turns
+    ``gear_ratio`` times per sprocket turn."""
+    return gear_ratio * 60.0 / (2.0 * math.pi * sprocket_radius_m)
+
+
 def decode_statusword(word: int) -> DriveState | None:
     """The device state a statusword says, or None for a coding no state has (or a value
     that is not a 16-bit word)."""
@@ -75,10 +82,11 @@ def controlword_towards(state: DriveState, enable: bool) -> int:
     ENABLED (``enable``) or towards SWITCH ON DISABLED (not ``enable``; a drive in OPERATION
     ENABLED gets a quick stop, which ends there with quick stop option code 2).
 
-    A FAULT needs a fault reset, a rising edge of bit 7: the caller sends
-    :data:`CW_DISABLE_VOLTAGE` in between (:meth:`~drivers.cia402_tracks.DriveNode`)."""
+    Out of FAULT either way is the fault reset (to SWITCH ON DISABLED), a rising edge of
+    bit 7: the caller sends :data:`CW_DISABLE_VOLTAGE` in between, and decides when a reset
+    is wanted (``drivers.cia402_tracks``: only while mowerd asks for STOP)."""
     if state is DriveState.FAULT:
-        return CW_FAULT_RESET if enable else CW_DISABLE_VOLTAGE
+        return CW_FAULT_RESET
     if not enable:
         return CW_QUICK_STOP if state is DriveState.OPERATION_ENABLED else CW_DISABLE_VOLTAGE
     return {

@@ -40,8 +40,8 @@ from typing import Any
 
 import can
 import canopen
-from canopen.objectdictionary import ODVariable, ObjectDictionary
-from canopen.sdo import SdoAbortedError
+from canopen import SdoAbortedError
+from canopen.objectdictionary import ObjectDictionary, ODVariable
 from canopen.sdo.constants import (
     EXPEDITED,
     REQUEST_DOWNLOAD,
@@ -64,6 +64,7 @@ from drivers.cia402 import (
     controlword_towards,
     decode_emcy,
     decode_statusword,
+    rpm_per_mps,
 )
 from drivers.freshness import LinkStatus
 from drivers.tracks import TrackLimits, TrackShaper
@@ -85,7 +86,6 @@ class Problem(Enum):
     SDO_ABORT = "configuration refused"
     ENABLE_REFUSED = "refuses OPERATION ENABLED"
     DEVICE_FAULT = "device fault"
-    HEARTBEAT_LOST = "heartbeat lost"
 
 
 @dataclass(frozen=True)
@@ -104,12 +104,13 @@ class Cia402Settings:
     consumer_ms: int = 200  # the drive stops when mowerd's heartbeat is older than this
     drive_heartbeat_ms: int = 100  # the drive's heartbeat period (0x1017)
     drive_heartbeat_timeout_s: float = 0.3  # mowerd stops when the drive's is older
+    feedback_timeout_s: float = 0.1  # ... or its TPDO1 (timeouts.track_fb_s)
     sdo_timeout_s: float = 0.2
     sdo_retries: int = 2
     enable_timeout_s: float = 0.5
 
     def rpm_per_mps(self) -> float:
-        return self.gear_ratio * 60.0 / (2.0 * math.pi * self.sprocket_radius_m)
+        return rpm_per_mps(self.gear_ratio, self.sprocket_radius_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,15 +134,17 @@ def _pdo_writes(od: ObjectDictionary, comm: int, mapping: int) -> list[_Sdo]:
     """The SDO writes that make one PDO what the object dictionary (EDS/DCF) declares:
     disable, clear the mapping, map, count, transmission parameters, enable."""
     def val(var: ODVariable) -> int:
-        return int(var.value if var.value is not None else var.default)
+        return int(var.value if var.value is not None else var.default)  # type: ignore[arg-type]
 
-    cob = val(od[comm][1])
-    count = val(od[mapping][0])
+    com_rec: Any = od[comm]
+    map_rec: Any = od[mapping]
+    cob = val(com_rec[1])
+    count = val(map_rec[0])
     steps = [_Sdo(comm, 1, cob | PDO_DISABLED), _Sdo(mapping, 0, 0)]
-    steps += [_Sdo(mapping, i, val(od[mapping][i])) for i in range(1, count + 1)]
+    steps += [_Sdo(mapping, i, val(map_rec[i])) for i in range(1, count + 1)]
     steps.append(_Sdo(mapping, 0, count))
-    steps += [_Sdo(comm, sub, val(od[comm][sub])) for sub in (2, 5)
-              if sub in od[comm] and od[comm][sub].writable]
+    steps += [_Sdo(comm, sub, val(com_rec[sub])) for sub in (2, 5)
+              if sub in com_rec and com_rec[sub].writable]
     steps.append(_Sdo(comm, 1, cob & ~PDO_DISABLED))
     return steps
 
@@ -152,7 +155,7 @@ class DriveNode:
     def __init__(self, network: PortNetwork, node_id: int, sign: int, side: str,
                  settings: Cia402Settings):
         self.s = settings
-        self.side, self.sign = side, sign
+        self.side, self.sign, self.node_id = side, sign, node_id
         od = canopen.import_od(str(settings.eds_path), node_id)
         self.node = canopen.RemoteNode(node_id, od)
         network.add_node(self.node)
@@ -164,10 +167,10 @@ class DriveNode:
         network.subscribe(0x580 + node_id, self._on_sdo)
         network.subscribe(0x80 + node_id, self._on_emcy)
         network.subscribe(0x700 + node_id, self._on_heartbeat)
-        self.node.tpdo.read(from_od=True)
-        self.node.rpdo.read(from_od=True)
+        self.node.tpdo.read(from_od=True)  # type: ignore[no-untyped-call]
+        self.node.rpdo.read(from_od=True)  # type: ignore[no-untyped-call]
         self.tpdo, self.rpdo = self.node.tpdo[1], self.node.rpdo[1]
-        self._tpdo_len = sum(len(v) for v in self.tpdo.map) // 8
+        self._tpdo_len = sum(v.length for v in self.tpdo.map) // 8
         self.tpdo.add_callback(self._on_tpdo)
         self.steps: list[_Sdo] = [
             _Sdo(0x1000, 0, check=_device_type_check),
@@ -199,10 +202,10 @@ class DriveNode:
 
     def _fail(self, problem: Problem, message: str) -> None:
         if self.problem is None:
-            self.problem = (problem, f"{self.side} track drive (node {self.node.id}): "
+            self.problem = (problem, f"{self.side} track drive (node {self.node_id}): "
                                      f"{problem.value}: {message}")
 
-    def _on_sdo(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.configured or self.problem is not None or self._sent_t is None:
             self.counters["bad_sdo"] += 1
             return
@@ -253,7 +256,7 @@ class DriveNode:
         self.velocity_rpm = float(pdo["Velocity actual value"].raw)
         self.tpdo_t = pdo.timestamp
 
-    def _on_emcy(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         emcy = decode_emcy(bytes(data))
         if emcy is None:
             self.counters["bad_emcy"] += 1
@@ -265,7 +268,7 @@ class DriveNode:
         self.emcy_faults |= emcy.fault
         self.last_emcy = emcy.name
 
-    def _on_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) == 1:
             self.counters["heartbeats"] += 1
             self.heartbeat_t = timestamp
@@ -301,7 +304,7 @@ class DriveNode:
             raw = var.encode_raw(req.value)
             cmd = REQUEST_DOWNLOAD | EXPEDITED | SIZE_SPECIFIED | ((4 - len(raw)) << 2)
             data = SDO_STRUCT.pack(cmd, req.index, req.subindex) + raw.ljust(4, b"\0")
-        self.network.send_message(0x600 + self.node.id, data)
+        self.network.send_message(0x600 + self.node_id, data)
 
     def drive(self, t: float, mps: float, mode: DriveMode) -> None:
         """This period's RPDO: the controlword towards what ``mode`` needs, the velocity."""
@@ -330,18 +333,30 @@ class DriveNode:
         self.controlword = word
         rpm = mps * self.s.rpm_per_mps() * self.sign if enable else 0.0
         self.rpdo["Controlword"].raw = word
-        self.rpdo["Target velocity"].raw = int(round(rpm))
+        self.rpdo["Target velocity"].raw = round(rpm)
         self.rpdo.transmit()
 
     @property
     def mps(self) -> float:
         return self.velocity_rpm * self.sign / self.s.rpm_per_mps()
 
-    def faults(self, now: float) -> MotorFaults:
-        f = self.emcy_faults
-        if self.state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE) and not f:
-            f = MotorFaults.OVERCURRENT if self.last_emcy is None else f
-        return f
+    def current_problem(self) -> str | None:
+        """The latched problem, else a FAULT no EMCY flag explains (while it lasts)."""
+        if self.problem is not None:
+            return self.problem[1]
+        if self.state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE) \
+                and not self.emcy_faults:
+            return (f"{self.side} track drive (node {self.node_id}): "
+                    f"{Problem.DEVICE_FAULT.value}: {self.state.value}, last EMCY "
+                    f"{self.last_emcy or 'none'}: read its error code 0x603F and fault log")
+        return None
+
+    def acknowledge(self) -> None:
+        """An accepted reset: forget the problem; a failed bring-up starts again."""
+        self.problem = None
+        self._enable_since = None
+        if not self.configured:
+            self.step, self._sent_t, self._tries = 0, None, 0
 
     def heartbeat_stale(self, now: float) -> bool:
         return self.configured and (self.heartbeat_t is None
@@ -363,7 +378,7 @@ class Cia402Drive:
         self.right = DriveNode(self.network, settings.right_node_id, settings.right_sign,
                                "right", settings)
         self.nodes = (self.left, self.right)
-        self._ids = frozenset(base + n.node.id for n in self.nodes
+        self._ids = frozenset(base + n.node_id for n in self.nodes
                               for base in (0x80, 0x180, 0x580, 0x700))
         self._t = 0.0  # time of the commands: the sum of their dt
         self._next_heartbeat = 0.0
@@ -384,34 +399,32 @@ class Cia402Drive:
     def problem(self) -> str | None:
         """Why a node cannot be driven (the first one), with what to check; None: none."""
         for node in self.nodes:
-            if node.problem is not None:
-                return node.problem[1]
+            problem = node.current_problem()
+            if problem is not None:
+                return problem
         return None
 
     @property
     def feedback(self) -> TrackFeedback | None:
-        l, r = self.left, self.right
-        if l.tpdo_t is None or r.tpdo_t is None:
+        left, right = self.left, self.right
+        if left.tpdo_t is None or right.tpdo_t is None:
             return None
-        states = (l.state, r.state)
+        states = (left.state, right.state)
         if all(s is DriveState.OPERATION_ENABLED for s in states):
             mode = DriveMode.DRIVE
         elif DriveState.QUICK_STOP_ACTIVE in states:
             mode = DriveMode.ESTOP
         else:
             mode = DriveMode.STOP
-        faults = l.faults(self._t) | r.faults(self._t)
-        if any(n.problem is not None and n.problem[0] is not Problem.ENABLE_REFUSED
-               for n in self.nodes):
-            faults |= MotorFaults.CMD_TIMEOUT
-        return TrackFeedback(min(l.tpdo_t, r.tpdo_t), l.mps, r.mps, faults, mode)
+        return TrackFeedback(min(left.tpdo_t, right.tpdo_t), left.mps, right.mps,
+                             left.emcy_faults | right.emcy_faults, mode)
 
     def feed(self, msg: can.Message, now: float) -> bool:
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame \
                 or msg.arbitration_id not in self._ids:
             return False
         try:
-            self.network.notify(msg.arbitration_id, bytes(msg.data), now)
+            self.network.notify(msg.arbitration_id, bytearray(msg.data), now)
         except Exception:  # a frame canopen cannot take is counted, never raised
             self.bad_frames += 1
         return True
@@ -435,7 +448,7 @@ class Cia402Drive:
         fb = self.feedback
         if fb is None:
             return LinkStatus.NEVER
-        stale = now - fb.t_rx > self.settings.drive_heartbeat_timeout_s or any(
+        stale = now - fb.t_rx > self.settings.feedback_timeout_s or any(
             n.heartbeat_stale(now) for n in self.nodes)
         return LinkStatus.STALE if stale else LinkStatus.OK
 
@@ -443,7 +456,9 @@ class Cia402Drive:
         return self.status(now)
 
     def acknowledge(self) -> None:
-        """Nothing latches in the link; a node's problem stays until mowerd restarts."""
+        """An accepted reset: the nodes forget their problems and try again."""
+        for node in self.nodes:
+            node.acknowledge()
 
     def reset(self) -> None:
         self._shaper.reset()

@@ -34,6 +34,10 @@ class NativeDrive:
         return self.commander.at_rest
 
     @property
+    def problem(self) -> str | None:
+        return None  # the native frames' faults are TRACK_FB's flags and E2E checks
+
+    @property
     def feedback(self) -> TrackFeedback | None:
         return self._inputs.feedback
 

@@ -40,6 +40,13 @@ class TrackDrive(Protocol):
         ...
 
     @property
+    def problem(self) -> str | None:
+        """Why the adapter cannot drive its device (unknown node, wrong protocol, ...), with
+        what to check: the TRACK_DRIVE fault; None: nothing.  An accepted reset
+        (:meth:`acknowledge`) lets the adapter try again."""
+        ...
+
+    @property
     def feedback(self) -> TrackFeedback | None:
         """The latest measured track speeds, faults and mode (None: none yet)."""
         ...

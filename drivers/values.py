@@ -228,3 +228,4 @@ class FaultCode(IntEnum):
     GNSS_STALE = 23  # GNSS content frozen: UTC time not advancing, repeated epochs
     NO_PROGRESS = 24  # commanded motion, but no progress along the path (or heading)
     PAST_PATH_END = 25  # beyond the path's end by more than the margin
+    TRACK_DRIVE = 26  # the track-drive adapter cannot drive its device (it says why)

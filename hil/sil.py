@@ -46,6 +46,7 @@ from daemon.recording.tap import RecordingTap
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
 from drivers.values import MachineState
+from hil.plant.cia402_drive import Cia402DriveParams
 from hil.plant.gnss import GnssParams
 from hil.plant.injection import PLANT_FAULTS, FaultSpec
 from hil.plant.plant import Plant, SensorsConfig
@@ -111,6 +112,18 @@ def plant_params_for(cfg: Config, base: PlantParams) -> PlantParams:
         y_icr_left_m=half * scale, y_icr_right_m=-half * scale)
 
 
+def cia402_drive_params(cfg: Config) -> Cia402DriveParams | None:
+    """The plant's CiA 402 drives wired and geared as ``[cia402]`` says (None: another
+    ``tracks.adapter``)."""
+    if cfg.tracks.adapter != "cia402":
+        return None
+    c = cfg.cia402
+    return Cia402DriveParams(
+        left_node_id=c.left_node_id, right_node_id=c.right_node_id, gear_ratio=c.gear_ratio,
+        sprocket_radius_m=c.sprocket_radius_m, left_sign=c.left_sign, right_sign=c.right_sign,
+        eds_path=c.eds_path)
+
+
 def sil_config(cfg: Config, channel: str, pty_path: str, gnss: GnssParams) -> Config:
     """``cfg`` wired to the in-process SIL: virtual bus, the pty, the plant's origin."""
     return dataclasses.replace(
@@ -172,7 +185,7 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
                                hdt=options.dual_antenna)
     plant = Plant(plant_params_for(cfg, plant_base), SensorsConfig(gnss=gnss), seed=options.seed,
                   start=(scenario.start_e, scenario.start_n, scenario.start_heading),
-                  keep_truth=False)
+                  keep_truth=False, cia402=cia402_drive_params(cfg))
     remote = Remote()
     for spec in options.faults:
         if spec.kind == "estop":

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 from daemon.config import Config, ConfigError, load_config
 from daemon.core.control import CONTROLLERS
+from daemon.core.tracks import ADAPTERS
 
 if TYPE_CHECKING:
     from daemon.telemetry.writer import TelemetryWriter
@@ -51,6 +52,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "slip, sensors): the same seed gives the same run (default 0)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DUR]",
                    help=f"inject a fault; kinds: {', '.join(SIM_FAULTS)}")
+    p.add_argument("--tracks", choices=tuple(ADAPTERS), default=None,
+                   help="track-drive adapter, and the plant's motor controller to match "
+                        "(default: the config's tracks.adapter)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
                    help="daemon config (default: the bundled SIL config)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -96,6 +100,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         base = load_config(args.config)
         cfg = scenario_config(base, args.scenario, args.controller, args.speed)
+        if args.tracks is not None:
+            cfg = dataclasses.replace(cfg, tracks=dataclasses.replace(cfg.tracks,
+                                                                      adapter=args.tracks))
     except ConfigError as exc:
         return _fail("\n".join([f"config {exc.source}:", *exc.errors]))
     if cfg.vehicle.max_speed_mps > cfg.vehicle.max_track_speed_mps:

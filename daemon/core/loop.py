@@ -437,6 +437,7 @@ class GuidanceCore:
                                    else now - self._mode_mismatch_since),
             motor_mode=fb.mode.name if fb is not None else "none",
             gnss_stale=self.gnss_time.stale(now),
+            track_drive_problem=None if acknowledged else self.tracks.problem,
         )
         if commit:
             return self.supervisor.evaluate(inputs, now)

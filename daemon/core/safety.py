@@ -140,6 +140,10 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              "(the motor controller stopped on its own)", _A.STOP, True, _R.RUN_ENDED),
     FaultRow(_F.PAST_PATH_END, "FOLLOWING: beyond the path's end by more than "
              "`safety.past_end_margin_m`", _A.STOP, True, _R.RUN_ENDED),
+    FaultRow(_F.TRACK_DRIVE, "the track-drive adapter cannot drive its device: an unknown "
+             "node, a wrong protocol, a configuration the device refuses, a device that "
+             "refuses to enable, a device fault with no flag of its own (the reason names it "
+             "and what to check; `tracks.adapter` cia402)", _A.STOP, True, _R.ACKNOWLEDGED),
 )
 
 FAULTS: dict[FaultCode, FaultRow] = {row.code: row for row in FAULT_TABLE}
@@ -191,6 +195,7 @@ class SafetyInputs:
     motor_mode_mismatch_s: float = 0.0  # DRIVE commanded, TRACK_FB ActualMode not DRIVE, for
     motor_mode: str = "DRIVE"  # ... with this ActualMode
     gnss_stale: str | None = None  # drivers.gnss.freshness.UtcMonitor.stale(now): why, or None
+    track_drive_problem: str | None = None  # TrackDrive.problem: why it cannot drive, or None
 
 
 @dataclass(frozen=True, slots=True)
@@ -343,6 +348,8 @@ class SafetySupervisor:
             found.append((FaultCode.ESTOP, f"REMOTE_CMD link {i.remote.value} (remote required)"))
         if i.can_bus_fault:
             found.append((FaultCode.CAN_BUS, "CAN bus fault"))
+        if i.track_drive_problem is not None:
+            found.append((FaultCode.TRACK_DRIVE, i.track_drive_problem))
         for bit, code in _MOTOR_FAULTS:
             if i.motor_faults & bit:
                 found.append((code, f"motor controller reports {bit.name}"))

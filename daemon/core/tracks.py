@@ -8,6 +8,7 @@ from collections.abc import Callable
 
 from daemon.config import Config
 from drivers.can_inputs import CanInputs
+from drivers.cia402_tracks import Cia402Drive, Cia402Settings
 from drivers.native_drive import NativeDrive
 from drivers.trackport import TrackDrive
 from drivers.tracks import TrackLimits
@@ -17,8 +18,27 @@ def _native(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
     return NativeDrive(limits, inputs)
 
 
+def cia402_settings(cfg: Config) -> Cia402Settings:
+    """``[cia402]`` as the adapter's plain values."""
+    c = cfg.cia402
+    return Cia402Settings(
+        eds_path=c.eds_path, left_node_id=c.left_node_id,
+        right_node_id=c.right_node_id, master_node_id=c.master_node_id,
+        gear_ratio=c.gear_ratio, sprocket_radius_m=c.sprocket_radius_m, left_sign=c.left_sign,
+        right_sign=c.right_sign, heartbeat_ms=c.heartbeat_ms, consumer_ms=c.consumer_ms,
+        drive_heartbeat_ms=c.drive_heartbeat_ms,
+        drive_heartbeat_timeout_s=c.drive_heartbeat_timeout_s,
+        feedback_timeout_s=cfg.timeouts.track_fb_s, sdo_timeout_s=c.sdo_timeout_s,
+        sdo_retries=c.sdo_retries, enable_timeout_s=c.enable_timeout_s)
+
+
+def _cia402(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
+    return Cia402Drive(limits, cia402_settings(cfg))
+
+
 ADAPTERS: dict[str, Callable[[Config, TrackLimits, CanInputs], TrackDrive]] = {
     "mowerd": _native,
+    "cia402": _cia402,
 }
 
 

@@ -6,6 +6,10 @@ the bus; ``advance(t_until)`` integrates the physics on a fixed grid
 NMEA sentence the machine put on its wires, each stamped with its time.  A frame
 received at t takes effect at the first physics step starting at or after t.
 Sensor rates must divide the physics rate.
+
+The motor controller is the native one (TRACK_CMD / TRACK_FB) unless ``cia402`` gives the
+two CiA 402 drives (``hil/plant/cia402_drive.py``) as the front end instead: the same
+vehicle, another protocol with its own timeout and fault behaviour.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import numpy as np
 from dbc import load_database
 from drivers.e2e import E2ECodec, FrameError
 from drivers.values import MotorFaults
+from hil.plant.cia402_drive import Cia402DriveParams, Cia402Drives
 from hil.plant.fuel import FuelParams, FuelTank
 from hil.plant.gnss import QUALITY_NONE, QUALITY_RTK_FLOAT, QUALITY_SINGLE, GnssParams, GnssReceiver
 from hil.plant.imu import Imu, ImuParams
@@ -61,8 +66,9 @@ class PlantStats:
 class Plant:
     def __init__(self, params: PlantParams, sensors_cfg: SensorsConfig | None = None,
                  seed: int = 0, start: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 keep_truth: bool = True):
-        """``start`` = (east m, north m, heading rad) of the rotation centre at t = 0."""
+                 keep_truth: bool = True, cia402: Cia402DriveParams | None = None):
+        """``start`` = (east m, north m, heading rad) of the rotation centre at t = 0;
+        ``cia402``: CiA 402 drives instead of the native motor controller."""
         cfg = sensors_cfg or SensorsConfig()
         self.params, self.sensors_cfg = params, cfg
         rate = params.physics_rate_hz
@@ -77,6 +83,8 @@ class Plant:
         self.codec = E2ECodec(load_database())
         self.vehicle = TrackedVehicle(params, streams[5], *start)
         self.motor = MotorController(params.motor, self.codec, streams[0])
+        self.drives = None if cia402 is None else Cia402Drives(cia402, streams[0])
+        self._drive_targets = (0.0, 0.0)
         self.gnss = GnssReceiver(cfg.gnss, streams[1])
         self.imu = Imu(cfg.imu, streams[2])
         self.vibration = Vibration(cfg.vibration, streams[3])
@@ -125,13 +133,21 @@ class Plant:
                 self.set_fault(kind, on)
             if self.deck_on and t0 - self._deck_t > DECK_TIMEOUT_S:
                 self.deck_on = False  # the deck controller's own command timeout
-            target_l, target_r, rate, brake = motor.targets(t0)
+            if self.drives is not None:
+                target_l, target_r, rate, brake = self.drives.targets(
+                    t0, (veh.v_left, veh.v_right))
+                self._drive_targets = (target_l, target_r)
+            else:
+                target_l, target_r, rate, brake = motor.targets(t0)
             veh.step(target_l, target_r, rate, brake)
             k = self._k = self._k + 1
             t = k * dt
             if k % self._n_imu == 0:
                 self._imu_tick(t, frames)
-            if k % self._n_fb == 0 and "feedback-loss" not in self.active_faults:
+            if self.drives is not None:
+                if "can-bus-off" not in self.active_faults:
+                    frames.extend(self.drives.transmit(t, (veh.v_left, veh.v_right)))
+            elif k % self._n_fb == 0 and "feedback-loss" not in self.active_faults:
                 self._send(frames, t, "TRACK_FB",
                            motor.feedback_signals(veh.v_left, veh.v_right))
             if k % self._n_gnss == 0:
@@ -150,7 +166,9 @@ class Plant:
         if "can-bus-off" in self.active_faults:
             self.stats.rx_dropped_bus_off += 1
             return
-        if frame_id == self._ids["TRACK_CMD"]:
+        if self.drives is not None and frame_id in self.drives.claims:
+            self.drives.receive(frame_id, data, t)
+        elif frame_id == self._ids["TRACK_CMD"]:
             before = (self.motor.cmd_left, self.motor.cmd_right)
             self.motor.receive(data, t)
             step = max(abs(self.motor.cmd_left - before[0]), abs(self.motor.cmd_right - before[1]))
@@ -217,8 +235,11 @@ class Plant:
     @property
     def truth(self) -> TruthState:
         v, m = self.vehicle, self.motor
+        cmd_l, cmd_r, mode = m.cmd_left, m.cmd_right, int(m.mode)
+        if self.drives is not None:
+            (cmd_l, cmd_r), mode = self._drive_targets, int(self.drives.mode)
         return TruthState(self.t, v.e, v.n, v.heading, v.v_left, v.v_right, v.vx, v.vy,
-                          v.omega, m.cmd_left, m.cmd_right, int(m.mode), self.gnss.quality,
+                          v.omega, cmd_l, cmd_r, mode, self.gnss.quality,
                           self.fuel.level_mm, self._vib[2])
 
     # ------------------------------------------------------------------ faults & remote
@@ -244,6 +265,10 @@ class Plant:
             flag = _MOTOR_FAULTS[kind]
             self.motor.injected = self.motor.injected | flag if active \
                 else self.motor.injected & ~flag
+            if self.drives is not None:
+                self.drives.inject(self.motor.injected)
+        elif kind == "feedback-loss" and self.drives is not None:
+            self.drives.feedback_lost(active)
         elif kind in _FORCED_QUALITY:
             forced = [_FORCED_QUALITY[k] for k in _FORCED_QUALITY if k in self.active_faults]
             self.gnss.forced_quality = min(forced) if forced else None
