@@ -381,8 +381,9 @@ class Cia402Config:
                                    lo=0.01, hi=5.0)
     sdo_retries: int = setting(2, "bring-up: send an unanswered SDO request again this often",
                                lo=0, hi=10)
-    enable_timeout_s: float = setting(0.5, "TRACK_DRIVE fault when a drive is not OPERATION "
-                                      "ENABLED this long after DRIVE was asked", lo=0.05, hi=10.0)
+    enable_timeout_s: float = setting(0.25, "TRACK_DRIVE fault when a drive is not OPERATION "
+                                      "ENABLED this long after DRIVE was asked (below "
+                                      "safety.motor_mode_grace_s)", lo=0.05, hi=10.0)
 
     @property
     def eds_path(self) -> Path:
@@ -540,6 +541,9 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         if c.left_node_id == c.right_node_id or c.master_node_id in (c.left_node_id,
                                                                      c.right_node_id):
             errors.append("cia402.left_node_id / right_node_id / master_node_id: must differ")
+        if c.enable_timeout_s >= cfg.safety.motor_mode_grace_s:
+            errors.append("cia402.enable_timeout_s: must be below safety.motor_mode_grace_s "
+                          "(a refused enable is named, not a NO_PROGRESS)")
         if c.consumer_ms < 2 * c.heartbeat_ms:
             errors.append("cia402.consumer_ms: must be at least two cia402.heartbeat_ms")
     period = 1.0 / cfg.loop.rate_hz

@@ -107,7 +107,7 @@ class Cia402Settings:
     feedback_timeout_s: float = 0.1  # ... or its TPDO1 (timeouts.track_fb_s)
     sdo_timeout_s: float = 0.2
     sdo_retries: int = 2
-    enable_timeout_s: float = 0.5
+    enable_timeout_s: float = 0.25
 
     def rpm_per_mps(self) -> float:
         return rpm_per_mps(self.gear_ratio, self.sprocket_radius_m)
