@@ -44,7 +44,8 @@ from drivers.native_drive import NativeDrive
 from drivers.tracks import TrackLimits
 from drivers.values import DriveMode
 from hil import scenarios
-from hil.plant.cia402_drive import Cia402DriveParams, Cia402Drives
+from hil.plant.cia402_drive import Cia402Drives
+from hil.plant.drive_models import Cia402DriveParams
 from hil.plant.noise import NormalStream
 from hil.plant.plant import Plant
 from hil.plant.vehicle import PlantParams
@@ -171,17 +172,16 @@ def cost(base: Config, periods: int) -> None:
 
     cfg = dataclasses.replace(base, tracks=dataclasses.replace(base.tracks, adapter="cia402"))
     drive = Cia402Drive(limits, cia402_settings(cfg))
-    drives = Cia402Drives(Cia402DriveParams(), NormalStream(np.random.default_rng(0)))
+    drives = Cia402Drives(Cia402DriveParams(), NormalStream(np.random.default_rng(0)), 50.0)
     replies: list[can.Message] = []
     for k in range(100):  # bring-up and enable, then one period's replies kept
         t = 0.02 * k
         for msg in drive.command(0.5, 0.5, DriveMode.DRIVE if k > 60 else DriveMode.STOP,
                                  0.02) or []:
             drives.receive(msg.arbitration_id, bytes(msg.data), t)
-        drives.targets(t, (0.5, 0.5))
-        frames = drives.transmit(t, (0.5, 0.5))
+        drives.targets(t)
         replies = [can.Message(arbitration_id=i, data=d, is_extended_id=False)
-                   for _t, i, d in frames] or replies
+                   for i, d in drives.emit(k, 0.5, 0.5)] or replies
         for msg in replies:
             drive.feed(msg, t)
 

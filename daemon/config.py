@@ -349,45 +349,109 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True)
-class TracksConfig:
-    adapter: str = setting("mowerd", "track-drive adapter: the native dbc/mowerd.dbc "
-                           "protocol (the reference); cia402: CANopen drives, [cia402]",
-                           choices=("mowerd", "cia402"))
+class ODriveConfig:
+    dbc: str = setting("shipped", "CANSimple DBC file; shipped: dbc/odrive-cansimple.dbc as "
+                       "ODrive publishes it (firmware v0.5.6)")
+    left_node_id: int = setting(0, "axis.config.can.node_id of the left track's axis", lo=0, hi=7)
+    right_node_id: int = setting(1, "axis.config.can.node_id of the right track's axis",
+                                 lo=0, hi=7)
+    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
+                             choices=(1, -1))
+    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
+                              choices=(1, -1))
+    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(0.08, "track drive sprocket pitch radius", lo=0.01,
+                                       hi=1.0)
+    heartbeat_timeout_s: float = setting(0.25, "Heartbeat age limit (heartbeat_rate_ms 100) "
+                                         "-> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    encoder_timeout_s: float = setting(0.1, "Get_Encoder_Estimates age limit (encoder_rate_ms "
+                                       "10) -> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    watchdog_timeout_s: float = setting(0.2, "axis.config.watchdog_timeout set on the ODrive "
+                                        "(the device-side stop; mowerd does not write it, the "
+                                        "SIL model and `mowerctl bench timeout` use it)",
+                                        lo=0.05, hi=2.0)
+
+
+@dataclass(frozen=True)
+class VescConfig:
+    left_id: int = setting(1, "VESC controller id of the left track", lo=0, hi=254)
+    right_id: int = setting(2, "VESC controller id of the right track", lo=0, hi=254)
+    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
+                             choices=(1, -1))
+    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
+                              choices=(1, -1))
+    pole_pairs: int = setting(7, "motor pole pairs (ERPM = RPM x pole pairs)", lo=1, hi=64)
+    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(0.08, "track drive sprocket pitch radius", lo=0.01,
+                                       hi=1.0)
+    status_timeout_s: float = setting(0.1, "STATUS age limit (send_can_status rate 50 Hz) "
+                                      "-> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    app_timeout_s: float = setting(0.2, "App Settings timeout_msec set on the VESC (the "
+                                   "device-side stop; mowerd does not write it)", lo=0.05,
+                                   hi=2.0)
+    brake_current_a: float = setting(20.0, "SET_CURRENT_BRAKE current of an e-stop", lo=0.0,
+                                     hi=300.0)
+    current_limit_a: float = setting(60.0, "STATUS total current above this -> "
+                                     "MOTOR_OVERCURRENT", lo=1.0, hi=500.0)
+    fet_temp_limit_c: float = setting(80.0, "STATUS_4 FET temperature above this -> "
+                                      "MOTOR_OVERTEMP", lo=20.0, hi=150.0)
+    motor_temp_limit_c: float = setting(100.0, "STATUS_4 motor temperature above this -> "
+                                        "MOTOR_OVERTEMP", lo=20.0, hi=200.0)
 
 
 @dataclass(frozen=True)
 class Cia402Config:
-    eds: str = setting("shipped", "EDS/DCF object dictionary of the drives (shipped: "
-                       "dbc/cia402_drive.eds, the SIL drive's)")
+    eds: str = setting("shipped", "EDS/DCF object dictionary of the drives; shipped: "
+                       "dbc/cia402_drive.eds, the SIL drive's")
     left_node_id: int = setting(2, "CANopen node id of the left track's drive", lo=1, hi=127)
     right_node_id: int = setting(3, "CANopen node id of the right track's drive", lo=1, hi=127)
     master_node_id: int = setting(1, "mowerd's node id: its heartbeat is 0x700 + this",
                                   lo=1, hi=127)
-    gear_ratio: float = setting(20.0, "motor revolutions per sprocket revolution",
-                                lo=0.1, hi=1000.0)
-    sprocket_radius_m: float = setting(0.1, "drive sprocket pitch radius", lo=0.01, hi=1.0)
-    left_sign: int = setting(1, "+1: positive motor rpm drives the left track forward",
+    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(0.1, "track drive sprocket pitch radius", lo=0.01,
+                                       hi=1.0)
+    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
                              choices=(1, -1))
-    right_sign: int = setting(-1, "+1: positive motor rpm drives the right track forward "
-                              "(-1: mounted mirrored)", choices=(1, -1))
+    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
+                              choices=(1, -1))
     heartbeat_ms: int = setting(50, "mowerd's heartbeat period", lo=10, hi=1000)
-    consumer_ms: int = setting(200, "the drives stop (FAULT, EMCY 0x8130) when mowerd's "
-                               "heartbeat is older than this (0x1016)", lo=20, hi=5000)
-    drive_heartbeat_ms: int = setting(100, "the drives' heartbeat period (0x1017)",
-                                      lo=10, hi=1000)
-    drive_heartbeat_timeout_s: float = setting(0.3, "TRACK_FB_TIMEOUT when a drive's "
-                                               "heartbeat is older than this", lo=0.02, hi=5.0)
+    consumer_ms: int = setting(200, "written to the drives' heartbeat consumer (0x1016): they "
+                               "fault (0x6007 = 1, EMCY 0x8130) and brake when mowerd's "
+                               "heartbeat is older (the device-side stop)", lo=20, hi=5000)
+    drive_heartbeat_ms: int = setting(100, "written to the drives' producer heartbeat time "
+                                      "(0x1017)", lo=10, hi=1000)
+    drive_heartbeat_timeout_s: float = setting(0.3, "a drive's heartbeat age limit -> "
+                                               "TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    tpdo_timeout_s: float = setting(0.1, "a drive's TPDO1 age limit (event timer 20 ms) -> "
+                                    "TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
     sdo_timeout_s: float = setting(0.2, "bring-up: wait this long for each SDO answer",
                                    lo=0.01, hi=5.0)
-    sdo_retries: int = setting(2, "bring-up: send an unanswered SDO request again this often",
-                               lo=0, hi=10)
-    enable_timeout_s: float = setting(0.25, "TRACK_DRIVE fault when a drive is not OPERATION "
-                                      "ENABLED this long after DRIVE was asked (below "
-                                      "safety.motor_mode_grace_s)", lo=0.05, hi=10.0)
+    sdo_retries: int = setting(2, "bring-up: send an unanswered SDO request again this often "
+                               "before TRACK_UNKNOWN_NODE", lo=0, hi=10)
+    enable_timeout_s: float = setting(0.25, "TRACK_ENABLE_REFUSED when a drive is not "
+                                      "OPERATION ENABLED this long after DRIVE was asked "
+                                      "(below safety.motor_mode_grace_s)", lo=0.05, hi=10.0)
 
     @property
     def eds_path(self) -> Path:
         return CIA402_EDS_PATH if self.eds == "shipped" else Path(self.eds)
+
+
+@dataclass(frozen=True)
+class TracksConfig:
+    adapter: str = setting("mowerd", "track-drive adapter: mowerd (the native dbc/mowerd.dbc "
+                           "protocol, the reference), odrive (CANSimple), vesc, cia402 (CANopen "
+                           "CiA 402 drives)",
+                           choices=("mowerd", "odrive", "vesc", "cia402"))
+    scale_tolerance: float = setting(0.3, "mean track speed / GNSS ground speed off 1 by more "
+                                     "than this over scale_window_s -> TRACK_SCALE", lo=0.05,
+                                     hi=5.0)
+    scale_window_s: float = setting(3.0, "window of the speed scale check", lo=0.5, hi=60.0)
+    scale_min_speed_mps: float = setting(0.2, "the scale check runs only above this GNSS "
+                                         "ground speed", lo=0.05, hi=3.0)
+    odrive: ODriveConfig = field(default_factory=ODriveConfig)
+    vesc: VescConfig = field(default_factory=VescConfig)
+    cia402: Cia402Config = field(default_factory=Cia402Config)
 
 
 @dataclass(frozen=True)
@@ -406,7 +470,6 @@ class Config:
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     tracks: TracksConfig = field(default_factory=TracksConfig)
-    cia402: Cia402Config = field(default_factory=Cia402Config)
 
 
 # --------------------------------------------------------------------------- loading
@@ -534,22 +597,50 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append(f"safety.stop_within_s: {slowest[1]} + a stop from vehicle.max_speed_mps "
                       f"at vehicle.max_decel_mps2 takes {stop_after_loss:g} s "
                       f"> {cfg.safety.stop_within_s:g} s")
-    c = cfg.cia402
-    if cfg.tracks.adapter == "cia402":
-        if not c.eds_path.is_file():
-            errors.append(f"cia402.eds: no such file {c.eds!r}")
-        if c.left_node_id == c.right_node_id or c.master_node_id in (c.left_node_id,
-                                                                     c.right_node_id):
-            errors.append("cia402.left_node_id / right_node_id / master_node_id: must differ")
-        if c.enable_timeout_s >= cfg.safety.motor_mode_grace_s:
-            errors.append("cia402.enable_timeout_s: must be below safety.motor_mode_grace_s "
-                          "(a refused enable is named, not a NO_PROGRESS)")
-        if c.consumer_ms < 2 * c.heartbeat_ms:
-            errors.append("cia402.consumer_ms: must be at least two cia402.heartbeat_ms")
+    _tracks_checks(cfg, errors)
     period = 1.0 / cfg.loop.rate_hz
     for name in ("imu_s", "track_fb_s"):
         if getattr(cfg.timeouts, name) < 2 * period:
             errors.append(f"timeouts.{name}: must be at least two loop periods ({2 * period:g} s)")
+
+
+def _tracks_checks(cfg: Config, errors: list[str]) -> None:
+    """The adapter's files, node ids and timeouts (its feedback timeouts in the stop budget)."""
+    tr, v = cfg.tracks, cfg.vehicle
+    timeouts: tuple[tuple[float, str], ...] = ()
+    if tr.adapter == "odrive":
+        od = tr.odrive
+        if od.dbc != "shipped" and not Path(od.dbc).is_file():
+            errors.append(f"tracks.odrive.dbc: no such file {od.dbc!r}")
+        if od.left_node_id == od.right_node_id:
+            errors.append("tracks.odrive.right_node_id: must differ from left_node_id")
+        timeouts = ((od.heartbeat_timeout_s, "tracks.odrive.heartbeat_timeout_s"),
+                    (od.encoder_timeout_s, "tracks.odrive.encoder_timeout_s"))
+    elif tr.adapter == "vesc":
+        if tr.vesc.left_id == tr.vesc.right_id:
+            errors.append("tracks.vesc.right_id: must differ from left_id")
+        timeouts = ((tr.vesc.status_timeout_s, "tracks.vesc.status_timeout_s"),)
+    elif tr.adapter == "cia402":
+        timeouts = _cia402_checks(cfg, errors)
+    for timeout, key in timeouts:
+        if timeout + v.max_speed_mps / v.max_decel_mps2 > cfg.safety.stop_within_s + 1e-9:
+            errors.append(f"safety.stop_within_s: {key} + a stop from vehicle.max_speed_mps at "
+                          f"vehicle.max_decel_mps2 takes more than {cfg.safety.stop_within_s:g} s")
+
+
+def _cia402_checks(cfg: Config, errors: list[str]) -> tuple[tuple[float, str], ...]:
+    c = cfg.tracks.cia402
+    if not c.eds_path.is_file():
+        errors.append(f"tracks.cia402.eds: no such file {c.eds!r}")
+    if len({c.left_node_id, c.right_node_id, c.master_node_id}) < 3:
+        errors.append("tracks.cia402.right_node_id: left, right and master_node_id must differ")
+    if c.consumer_ms < 2 * c.heartbeat_ms:
+        errors.append("tracks.cia402.consumer_ms: must be at least two heartbeat_ms")
+    if c.enable_timeout_s >= cfg.safety.motor_mode_grace_s:
+        errors.append("tracks.cia402.enable_timeout_s: must be below safety.motor_mode_grace_s "
+                      "(a refused enable is named, not a NO_PROGRESS)")
+    return ((c.tpdo_timeout_s, "tracks.cia402.tpdo_timeout_s"),
+            (c.drive_heartbeat_timeout_s, "tracks.cia402.drive_heartbeat_timeout_s"))
 
 
 def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:

@@ -11,7 +11,6 @@ first (canopen's consumer raises on a short frame) and names the code.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -58,12 +57,6 @@ CW_FAULT_RESET = 0x0080  # rising edge of bit 7: FAULT -> SWITCH ON DISABLED (15
 
 PROFILE_VELOCITY_MODE = 3  # 0x6060 modes of operation
 DEVICE_PROFILE = 402  # low 16 bits of 0x1000 device type
-
-
-def rpm_per_mps(gear_ratio: float, sprocket_radius_m: float) -> float:
-    """Motor rpm per track m/s: the track moves 2 pi r per sprocket turn, the motor turns
-    ``gear_ratio`` times per sprocket turn."""
-    return gear_ratio * 60.0 / (2.0 * math.pi * sprocket_radius_m)
 
 
 def decode_statusword(word: int) -> DriveState | None:

@@ -8,14 +8,16 @@ Behind the port :class:`drivers.trackport.TrackDrive`.  Per node, from the first
    ``consumer_ms``), the producer heartbeat 0x1017, the mode 0x6060 = 3 (profile
    velocity), and RPDO1 / TPDO1 as the EDS/DCF declares them (disabled, mapping, enabled);
    then NMT start.  No answer within ``sdo_timeout_s`` (after ``sdo_retries``):
-   ``UNKNOWN_NODE``; an answer that is not an SDO response to the request, or an abort:
-   ``WRONG_PROTOCOL`` / ``SDO_ABORT``.
+   TRACK_UNKNOWN_NODE; an answer that is not an SDO response to the request, an abort, a
+   device of another profile: TRACK_PROTOCOL.  Each names the node and what to check.
 2. **running**: every period RPDO1 (controlword 0x6040, target velocity 0x60FF) and, every
    ``heartbeat_ms``, mowerd's heartbeat (0x700 + ``master_node_id``, OPERATIONAL); the drive's
    TPDO1 (statusword 0x6041, velocity actual 0x606C) is the feedback and its time the
-   freshness; the drive's heartbeat must keep coming too.  DRIVE walks the CiA 402 state
-   machine to OPERATION ENABLED (``ENABLE_REFUSED`` when it is not there within
-   ``enable_timeout_s``); STOP follows the stop ramp in OPERATION ENABLED and, at rest,
+   freshness (``tpdo_timeout_s``); the drive's heartbeat must keep coming too
+   (``drive_heartbeat_timeout_s``).  DRIVE walks the CiA 402 state machine to OPERATION
+   ENABLED (TRACK_ENABLE_REFUSED when it is not there within ``enable_timeout_s``); EMCY
+   codes are the fault flags (``drivers.cia402``; a FAULT no flag explains is STALL, as
+   ODrive's other axis errors).  STOP follows the stop ramp in OPERATION ENABLED and, at rest,
    disables the drive (SWITCH ON DISABLED); ESTOP sends a quick stop (QUICK STOP ACTIVE,
    then SWITCH ON DISABLED: option code 2).  A FAULT is reset (bit 7 edge) only while
    mowerd asks for STOP; if its cause persists the drive stays in FAULT.
@@ -64,11 +66,11 @@ from drivers.cia402 import (
     controlword_towards,
     decode_emcy,
     decode_statusword,
-    rpm_per_mps,
 )
-from drivers.freshness import LinkStatus
+from drivers.freshness import FrameMonitor
+from drivers.trackport import LinkedDrive, ProblemLatch, SideScale, units_per_mps
 from drivers.tracks import TrackLimits, TrackShaper
-from drivers.values import DriveMode, MotorFaults, TrackCommand, TrackFeedback
+from drivers.values import DriveMode, FaultCode, MotorFaults, TrackFeedback
 
 NMT_OPERATIONAL = 0x05  # CiA 301 heartbeat state byte
 NMT_START, NMT_PRE_OPERATIONAL = 0x01, 0x80  # NMT command specifiers
@@ -78,19 +80,17 @@ MAX_TRACK_MPS = 3.0  # what the port carries at most (the native DBC's range)
 
 
 class Problem(Enum):
-    """A CiA 402 node that mowerd cannot drive, named; a stop and the message say what to
-    check."""
+    """Why a CiA 402 node cannot be driven: the words of the message, and its fault."""
 
-    UNKNOWN_NODE = "unknown node"
-    WRONG_PROTOCOL = "wrong protocol"
-    SDO_ABORT = "configuration refused"
-    ENABLE_REFUSED = "refuses OPERATION ENABLED"
-    DEVICE_FAULT = "device fault"
+    UNKNOWN_NODE = ("unknown node", FaultCode.TRACK_UNKNOWN_NODE)
+    WRONG_PROTOCOL = ("wrong protocol", FaultCode.TRACK_PROTOCOL)
+    SDO_ABORT = ("configuration refused", FaultCode.TRACK_PROTOCOL)
+    ENABLE_REFUSED = ("refuses OPERATION ENABLED", FaultCode.TRACK_ENABLE_REFUSED)
 
 
 @dataclass(frozen=True)
 class Cia402Settings:
-    """The ``[cia402]`` section as plain values (drivers never see the daemon's config)."""
+    """``[tracks.cia402]`` as plain values (drivers never see the daemon's config)."""
 
     eds_path: Path
     left_node_id: int = 2
@@ -104,13 +104,14 @@ class Cia402Settings:
     consumer_ms: int = 200  # the drive stops when mowerd's heartbeat is older than this
     drive_heartbeat_ms: int = 100  # the drive's heartbeat period (0x1017)
     drive_heartbeat_timeout_s: float = 0.3  # mowerd stops when the drive's is older
-    feedback_timeout_s: float = 0.1  # ... or its TPDO1 (timeouts.track_fb_s)
+    tpdo_timeout_s: float = 0.1  # ... or its TPDO1
     sdo_timeout_s: float = 0.2
     sdo_retries: int = 2
     enable_timeout_s: float = 0.25
 
-    def rpm_per_mps(self) -> float:
-        return rpm_per_mps(self.gear_ratio, self.sprocket_radius_m)
+    def scale(self, sign: int) -> SideScale:
+        """Motor rpm per track m/s, and the side's sign."""
+        return SideScale(units_per_mps(self.gear_ratio, self.sprocket_radius_m, 60.0), sign)
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,9 +154,13 @@ class DriveNode:
     """One track's drive: bring-up, the CiA 402 state machine, feedback, faults."""
 
     def __init__(self, network: PortNetwork, node_id: int, sign: int, side: str,
-                 settings: Cia402Settings):
+                 settings: Cia402Settings, problems: ProblemLatch):
         self.s = settings
-        self.side, self.sign, self.node_id = side, sign, node_id
+        self.side, self.scale, self.node_id = side, settings.scale(sign), node_id
+        self._problems = problems
+        self.tpdo_monitor = FrameMonitor(f"cia402_{node_id}_tpdo1", settings.tpdo_timeout_s)
+        self.heartbeat = FrameMonitor(f"cia402_{node_id}_heartbeat",
+                                      settings.drive_heartbeat_timeout_s)
         od = canopen.import_od(str(settings.eds_path), node_id)
         self.node = canopen.RemoteNode(node_id, od)
         network.add_node(self.node)
@@ -185,12 +190,11 @@ class DriveNode:
         self._sent_t: float | None = None
         self._tries = 0
         self.configured = False
-        self.problem: tuple[Problem, str] | None = None
+        self.problem: Problem | None = None  # this node's, until an accepted reset
         self.statusword: int | None = None
         self.state: DriveState | None = None
         self.velocity_rpm = 0.0
         self.tpdo_t: float | None = None
-        self.heartbeat_t: float | None = None
         self.emcy_faults = MotorFaults.NONE
         self.last_emcy: str | None = None
         self.controlword = CW_DISABLE_VOLTAGE
@@ -202,8 +206,10 @@ class DriveNode:
 
     def _fail(self, problem: Problem, message: str) -> None:
         if self.problem is None:
-            self.problem = (problem, f"{self.side} track drive (node {self.node_id}): "
-                                     f"{problem.value}: {message}")
+            self.problem = problem
+            words, code = problem.value
+            self._problems.raise_(code, f"{self.side} track drive (node {self.node_id}): "
+                                        f"{words}: {message}")
 
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.configured or self.problem is not None or self._sent_t is None:
@@ -223,7 +229,7 @@ class DriveNode:
         if kind == RESPONSE_ABORTED:
             code, = struct.unpack_from("<L", data, 4)
             self._fail(Problem.SDO_ABORT, f"0x{index:04X}:{subindex} refused: "
-                       f"{SdoAbortedError(code)}: check the drive's EDS/DCF ([cia402].eds)")
+                       f"{SdoAbortedError(code)}: check the drive's EDS/DCF (tracks.cia402.eds)")
             return
         expect = RESPONSE_UPLOAD if req.value is None else RESPONSE_DOWNLOAD
         if kind != expect or (expect == RESPONSE_UPLOAD and not command & EXPEDITED):
@@ -247,7 +253,8 @@ class DriveNode:
         if len(pdo.data) != self._tpdo_len:
             self.counters["bad_tpdo"] += 1
             self._fail(Problem.WRONG_PROTOCOL, f"TPDO1 of {len(pdo.data)} bytes, the EDS maps "
-                       f"{self._tpdo_len}: check [cia402].eds against the drive's mapping")
+                       f"{self._tpdo_len}: check tracks.cia402.eds against the drive's "
+                       "mapping")
             return
         word = int(pdo["Statusword"].raw)
         self.counters["tpdo"] += 1
@@ -255,6 +262,7 @@ class DriveNode:
         self.state = decode_statusword(word)
         self.velocity_rpm = float(pdo["Velocity actual value"].raw)
         self.tpdo_t = pdo.timestamp
+        self.tpdo_monitor.frame_ok(pdo.timestamp)
 
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         emcy = decode_emcy(bytes(data))
@@ -271,7 +279,7 @@ class DriveNode:
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) == 1:
             self.counters["heartbeats"] += 1
-            self.heartbeat_t = timestamp
+            self.heartbeat.frame_ok(timestamp)
 
     # ------------------------------------------------------------------ each period
 
@@ -285,7 +293,7 @@ class DriveNode:
             if self._tries > self.s.sdo_retries:
                 req = self.steps[self.step]
                 self._fail(Problem.UNKNOWN_NODE, f"no SDO answer to 0x{req.index:04X}:"
-                           f"{req.subindex} in {self._tries} tries: check [cia402]."
+                           f"{req.subindex} in {self._tries} tries: check tracks.cia402."
                            f"{self.side}_node_id, the bitrate, termination and the drive's "
                            "power")
                 return
@@ -331,25 +339,22 @@ class DriveNode:
         else:
             self._enable_since = None
         self.controlword = word
-        rpm = mps * self.s.rpm_per_mps() * self.sign if enable else 0.0
+        rpm = self.scale.to_device(mps) if enable else 0.0
         self.rpdo["Controlword"].raw = word
         self.rpdo["Target velocity"].raw = round(rpm)
         self.rpdo.transmit()
 
     @property
     def mps(self) -> float:
-        return self.velocity_rpm * self.sign / self.s.rpm_per_mps()
+        return self.scale.to_track(self.velocity_rpm)
 
-    def current_problem(self) -> str | None:
-        """The latched problem, else a FAULT no EMCY flag explains (while it lasts)."""
-        if self.problem is not None:
-            return self.problem[1]
+    @property
+    def faults(self) -> MotorFaults:
+        """The active EMCY codes' flags; a FAULT none of them explains is STALL."""
         if self.state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE) \
                 and not self.emcy_faults:
-            return (f"{self.side} track drive (node {self.node_id}): "
-                    f"{Problem.DEVICE_FAULT.value}: {self.state.value}, last EMCY "
-                    f"{self.last_emcy or 'none'}: read its error code 0x603F and fault log")
-        return None
+            return MotorFaults.STALL
+        return self.emcy_faults
 
     def acknowledge(self) -> None:
         """An accepted reset: forget the problem; a failed bring-up starts again."""
@@ -358,51 +363,31 @@ class DriveNode:
         if not self.configured:
             self.step, self._sent_t, self._tries = 0, None, 0
 
-    def heartbeat_stale(self, now: float) -> bool:
-        return self.configured and (self.heartbeat_t is None
-                                    or now - self.heartbeat_t > self.s.drive_heartbeat_timeout_s)
 
 
-class Cia402Drive:
+class Cia402Drive(LinkedDrive):
     """The two track drives behind the port (``[tracks] adapter = "cia402"``)."""
 
     name = "cia402"
 
     def __init__(self, limits: TrackLimits, settings: Cia402Settings):
         self.settings = settings
-        top = 2.0 ** 31 / settings.rpm_per_mps()  # 0x60FF is INTEGER32
-        self._shaper = TrackShaper(limits, min(MAX_TRACK_MPS, top))
+        top = 2.0 ** 31 / settings.scale(1).units_per_mps  # 0x60FF is INTEGER32
         self.network = PortNetwork()
+        problems = ProblemLatch()
         self.left = DriveNode(self.network, settings.left_node_id, settings.left_sign, "left",
-                              settings)
+                              settings, problems)
         self.right = DriveNode(self.network, settings.right_node_id, settings.right_sign,
-                               "right", settings)
+                               "right", settings, problems)
         self.nodes = (self.left, self.right)
+        super().__init__(TrackShaper(limits, min(MAX_TRACK_MPS, top)),
+                         [m for n in self.nodes for m in (n.tpdo_monitor, n.heartbeat)])
+        self.problems = problems
         self._ids = frozenset(base + n.node_id for n in self.nodes
                               for base in (0x80, 0x180, 0x580, 0x700))
         self._t = 0.0  # time of the commands: the sum of their dt
         self._next_heartbeat = 0.0
-        self._acked_problem: str | None = None
         self.bad_frames = 0
-
-    # ------------------------------------------------------------------ the port
-
-    @property
-    def last(self) -> TrackCommand:
-        return self._shaper.last
-
-    @property
-    def at_rest(self) -> bool:
-        return self._shaper.at_rest
-
-    @property
-    def problem(self) -> str | None:
-        """Why a node cannot be driven (the first one), with what to check; None: none."""
-        for node in self.nodes:
-            problem = node.current_problem()
-            if problem is not None:
-                return problem
-        return None
 
     @property
     def feedback(self) -> TrackFeedback | None:
@@ -417,7 +402,7 @@ class Cia402Drive:
         else:
             mode = DriveMode.STOP
         return TrackFeedback(min(left.tpdo_t, right.tpdo_t), left.mps, right.mps,
-                             left.emcy_faults | right.emcy_faults, mode)
+                             left.faults | right.faults, mode)
 
     def feed(self, msg: can.Message, now: float) -> bool:
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame \
@@ -433,7 +418,7 @@ class Cia402Drive:
                 dt: float) -> list[can.Message] | None:
         self._t += dt if math.isfinite(dt) and dt > 0.0 else 0.0
         t = self._t
-        cmd = self._shaper.shape(left_mps, right_mps, mode, dt)
+        cmd = self.shaper.shape(left_mps, right_mps, mode, dt)
         for node, mps in zip(self.nodes, (cmd.left_mps, cmd.right_mps), strict=True):
             node.bring_up(t)
             node.drive(t, mps, cmd.mode)
@@ -441,31 +426,17 @@ class Cia402Drive:
             self._next_heartbeat = t + self.settings.heartbeat_ms / 1000.0
             self.network.send_message(0x700 + self.settings.master_node_id,
                                       bytes([NMT_OPERATIONAL]))
-        self._shaper.commit(cmd)
+        self.shaper.commit(cmd)
         return self.network.take()
 
-    def status(self, now: float) -> LinkStatus:
-        fb = self.feedback
-        if fb is None:
-            return LinkStatus.NEVER
-        stale = now - fb.t_rx > self.settings.feedback_timeout_s or any(
-            n.heartbeat_stale(now) for n in self.nodes)
-        return LinkStatus.STALE if stale else LinkStatus.OK
-
-    def status_if_acknowledged(self, now: float) -> LinkStatus:
-        return self.status(now)
-
     def acknowledge(self) -> None:
-        """An accepted reset: the nodes forget their problems and try again."""
+        """An accepted reset: the latches clear, a node that failed tries again."""
+        super().acknowledge()
         for node in self.nodes:
             node.acknowledge()
 
-    def reset(self) -> None:
-        self._shaper.reset()
-
     def counters(self) -> dict[str, Any]:
-        return {"guard_trips": self._shaper.guard_trips, "clamps": self._shaper.clamps,
-                "bad_frames": self.bad_frames, "problem": self.problem,
+        return {**self.base_counters(), "bad_frames": self.bad_frames,
                 **{n.side: {**n.counters, "state": n.state.value if n.state else None,
                             "configured": n.configured, "last_emcy": n.last_emcy}
                    for n in self.nodes}}

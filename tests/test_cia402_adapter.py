@@ -15,11 +15,13 @@ from drivers.cia402 import DriveState
 from drivers.cia402_tracks import Cia402Drive, Cia402Settings
 from drivers.freshness import LinkStatus
 from drivers.tracks import TrackLimits
-from drivers.values import DriveMode, MotorFaults
-from hil.plant.cia402_drive import Cia402DriveParams, Cia402Drives
+from drivers.values import DriveMode, FaultCode, MotorFaults
+from hil.plant.cia402_drive import Cia402Drives
+from hil.plant.drive_models import Cia402DriveParams
 from hil.plant.noise import NormalStream
 
 PERIOD = 0.02
+SUBSTEPS = 4  # physics steps per period (200 Hz)
 LIMITS = TrackLimits(1.5, 0.5, 2.5)
 
 
@@ -31,9 +33,10 @@ class Rig:
                  params: Cia402DriveParams | None = None):
         self.drive = Cia402Drive(LIMITS, settings or Cia402Settings(CIA402_EDS_PATH))
         self.drives = Cia402Drives(params or Cia402DriveParams(),
-                                   NormalStream(np.random.default_rng(0)))
+                                   NormalStream(np.random.default_rng(0)), SUBSTEPS / PERIOD)
         self.belts = [0.0, 0.0]
         self.t = 0.0
+        self.k = 0  # physics steps
         self.silent = False  # mowerd sends nothing
         self.deaf = False  # the drives' frames do not reach mowerd
 
@@ -43,19 +46,18 @@ class Rig:
             if not self.silent:
                 for msg in self.drive.command(left, right, mode, PERIOD) or []:
                     self.drives.receive(msg.arbitration_id, bytes(msg.data), self.t)
-            for sub in range(4):
-                ts = self.t + sub * PERIOD / 4
-                *targets, up, down = self.drives.targets(ts, (self.belts[0], self.belts[1]))
+            for _ in range(SUBSTEPS):
+                *targets, up, down = self.drives.targets(self.k * self.drives.dt)
                 for i, goal in enumerate(targets):
                     v = self.belts[i]
-                    step = (up if abs(goal) > abs(v) else down) * PERIOD / 4
+                    step = (up if abs(goal) > abs(v) else down) * self.drives.dt
                     self.belts[i] = min(v + step, goal) if goal > v else max(v - step, goal)
-                for t_frame, can_id, data in self.drives.transmit(ts + PERIOD / 4,
-                                                                  (self.belts[0],
-                                                                   self.belts[1])):
+                self.k += 1
+                for can_id, data in self.drives.emit(self.k, self.belts[0], self.belts[1]):
                     if not self.deaf:
                         self.drive.feed(can.Message(arbitration_id=can_id, data=data,
-                                                    is_extended_id=False), t_frame)
+                                                    is_extended_id=False),
+                                        self.k * self.drives.dt)
             self.t += PERIOD
 
     def feed(self, can_id: int, data: bytes) -> bool:
@@ -67,7 +69,7 @@ def test_bring_up_then_drive_forward_with_the_right_motor_mirrored() -> None:
     rig = Rig()
     rig.run(1.0)
     assert rig.drive.left.configured and rig.drive.right.configured
-    assert rig.drive.problem is None
+    assert rig.drive.problem() is None
     assert all(n.local.nmt.state == "OPERATIONAL" for n in rig.drives.nodes)
     assert rig.drives.left._raw(0x1016, 1) == (1 << 16) | 200  # consumes mowerd's heartbeat
     assert rig.drives.left._raw(0x6060) == 3
@@ -105,14 +107,14 @@ def test_an_emcy_is_the_fault_flag_until_the_drive_resets_it_on_stop() -> None:
     rig = Rig()
     rig.run(1.0)
     rig.run(2.0, 0.5, 0.5, DriveMode.DRIVE)
-    rig.drives.inject(MotorFaults.OVERTEMP)
+    rig.drives.injected = MotorFaults.OVERTEMP
     rig.run(0.5, 0.5, 0.5, DriveMode.DRIVE)
     fb = rig.drive.feedback
     assert fb is not None and fb.faults == MotorFaults.OVERTEMP and fb.mode is DriveMode.STOP
     assert rig.drive.left.last_emcy == "0x4310 excess temperature drive"
     rig.run(0.5)  # STOP: the adapter tries a fault reset; the cause persists
     assert rig.drives.states == (DriveState.FAULT,) * 2
-    rig.drives.inject(MotorFaults.NONE)
+    rig.drives.injected = MotorFaults.NONE
     rig.run(0.5)
     assert rig.drives.states == (DriveState.SWITCH_ON_DISABLED,) * 2
     assert rig.drive.feedback is not None and rig.drive.feedback.faults == MotorFaults.NONE
@@ -155,12 +157,19 @@ def test_the_drives_stop_by_themselves_when_mowerd_goes_silent() -> None:
     assert rig.drives.states == (DriveState.OPERATION_ENABLED,) * 2
 
 
+def _problem(rig: Rig) -> tuple[FaultCode, str]:
+    problem = rig.drive.problem()
+    assert problem is not None
+    return problem
+
+
 def test_an_unknown_node_is_named_with_the_key_to_check() -> None:
     rig = Rig(Cia402Settings(CIA402_EDS_PATH, left_node_id=5))
     rig.run(2.0)
-    assert rig.drive.problem is not None
-    assert rig.drive.problem.startswith("left track drive (node 5): unknown node: no SDO answer")
-    assert "[cia402].left_node_id" in rig.drive.problem
+    code, why = _problem(rig)
+    assert code is FaultCode.TRACK_UNKNOWN_NODE
+    assert why.startswith("left track drive (node 5): unknown node: no SDO answer")
+    assert "tracks.cia402.left_node_id" in why
     assert rig.drive.right.configured
 
 
@@ -168,28 +177,29 @@ def test_a_drive_of_another_profile_is_a_wrong_protocol() -> None:
     rig = Rig()
     rig.drives.right.local.data_store[0x1000] = {0: (0x00020191).to_bytes(4, "little")}
     rig.run(1.0)
-    assert rig.drive.problem == (
+    assert _problem(rig) == (FaultCode.TRACK_PROTOCOL, (
         "right track drive (node 3): wrong protocol: device type 0x00020191 is profile 401, "
         "not CiA 402: check that this node id is the track drive and that the drive runs its "
-        "CiA 402 firmware")
+        "CiA 402 firmware"))
 
 
 def test_an_answer_that_is_no_sdo_response_is_a_wrong_protocol() -> None:
     rig = Rig()
     rig.drive.command(0.0, 0.0, DriveMode.STOP, PERIOD)  # the first request, unanswered
     rig.feed(0x582, b"\x01\x02\x03")
-    assert rig.drive.problem is not None and "wrong protocol: a 3-byte frame on 0x582" in \
-        rig.drive.problem
+    code, why = _problem(rig)
+    assert code is FaultCode.TRACK_PROTOCOL and "wrong protocol: a 3-byte frame on 0x582" in why
 
 
 def test_an_object_the_drive_lacks_is_a_refused_configuration() -> None:
     rig = Rig()
     del rig.drives.left.local.object_dictionary[0x6007]
     rig.run(1.0)
-    assert rig.drive.problem is not None
-    assert rig.drive.problem.startswith(
+    code, why = _problem(rig)
+    assert code is FaultCode.TRACK_PROTOCOL
+    assert why.startswith(
         "left track drive (node 2): configuration refused: 0x6007:0 refused: Code 0x06020000")
-    assert "check the drive's EDS/DCF ([cia402].eds)" in rig.drive.problem
+    assert "check the drive's EDS/DCF (tracks.cia402.eds)" in why
 
 
 def test_a_drive_that_refuses_operation_enabled_is_named_and_a_reset_tries_again() -> None:
@@ -197,25 +207,27 @@ def test_a_drive_that_refuses_operation_enabled_is_named_and_a_reset_tries_again
     rig.drives.left.sto_open = True
     rig.run(1.0)
     rig.run(1.0, 0.3, 0.3, DriveMode.DRIVE)
-    assert rig.drive.problem == (
+    assert _problem(rig) == (FaultCode.TRACK_ENABLE_REFUSED, (
         "left track drive (node 2): refuses OPERATION ENABLED: still SWITCHED ON (statusword "
         "0x0233) 0.25 s after the enable: check the drive's enable / STO input, its DC link "
-        "voltage and its own fault log")
+        "voltage and its own fault log"))
     rig.drives.left.sto_open = False
     rig.drive.acknowledge()
-    assert rig.drive.problem is None
+    assert rig.drive.problem() is None
     rig.run(0.5, 0.3, 0.3, DriveMode.DRIVE)
     assert rig.drives.states == (DriveState.OPERATION_ENABLED,) * 2
-    assert rig.drive.problem is None
+    assert rig.drive.problem() is None
 
 
 def test_a_failed_bring_up_starts_again_after_a_reset() -> None:
     rig = Rig(Cia402Settings(CIA402_EDS_PATH, left_node_id=5))
     rig.run(2.0)
-    assert rig.drive.problem is not None
+    _problem(rig)
     rig.drive.acknowledge()
+    assert rig.drive.problem() is None
     rig.run(2.0)
-    assert rig.drive.problem is not None and "unknown node" in rig.drive.problem
+    assert _problem(rig)[0] is FaultCode.TRACK_UNKNOWN_NODE
+    assert rig.drive.problems.seen == {"TRACK_UNKNOWN_NODE": 2}
 
 
 IDS = st.sampled_from([0x82, 0x83, 0x182, 0x183, 0x582, 0x583, 0x702, 0x703])

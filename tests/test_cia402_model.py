@@ -16,7 +16,8 @@ from canopen.profiles.p402 import State402
 from dbc import CIA402_EDS_PATH
 from drivers.cia402 import decode_statusword
 from drivers.values import MotorFaults
-from hil.plant.cia402_drive import HEARTBEAT_EVENT, Cia402DriveParams, Cia402Drives
+from hil.plant.cia402_drive import HEARTBEAT_EVENT, Cia402Drives
+from hil.plant.drive_models import Cia402DriveParams
 from hil.plant.noise import NormalStream
 
 NODE = 2
@@ -45,7 +46,7 @@ class Bridge(canopen.Network):
 
 def _model() -> tuple[Cia402Drives, Bridge, canopen.RemoteNode]:
     drives = Cia402Drives(Cia402DriveParams(speed_noise_mps=0.0),
-                          NormalStream(np.random.default_rng(0)))
+                          NormalStream(np.random.default_rng(0)), 200.0)
     net = Bridge(drives.receive, drives.network.take)
     node = canopen.RemoteNode(NODE, canopen.import_od(str(CIA402_EDS_PATH), NODE))
     net.add_node(node)
@@ -142,7 +143,7 @@ def _command(net: Bridge, node: canopen.RemoteNode, cw: int, rpm: int = 0) -> No
 def _tpdo_state(drives: Cia402Drives, net: Bridge, node: canopen.RemoteNode) -> str:
     """The state the model's TPDO1 says, decoded with canopen's map and State402 masks."""
     net.t += 0.02
-    for _t, can_id, data in drives.transmit(net.t, (0.0, 0.0)):
+    for can_id, data in drives.emit(round(net.t / drives.dt), 0.0, 0.0):
         net.seen.append((can_id, data))
         net.notify(can_id, bytearray(data), net.t)
     word = node.tpdo[1]["Statusword"].raw
@@ -176,17 +177,19 @@ def test_profile_velocity_moves_only_when_enabled_and_a_quick_stop_ends_disabled
     drives, net, node = _model()
     _start(drives, net, node)
     _command(net, node, State402.CW_SHUTDOWN, 1000)
-    assert drives.left.step(0.0, 0.0)[0] == 0.0
+    assert drives.left.step(0.0)[0] == 0.0
     for cw in (State402.CW_SWITCH_ON, State402.CW_OPERATION_ENABLED):
         _command(net, node, cw, 1000)
-    target, up, down = drives.left.step(0.0, 0.0)
-    k = Cia402DriveParams().rpm_per_mps()
+    target, up, down = drives.left.step(0.0)
+    k = Cia402DriveParams().rpm_per_mps
     assert target == pytest.approx(1000 / k) and up == pytest.approx(1528 / k)
     assert down == pytest.approx(5730 / k)
+    drives.left.step(1.0)  # the drive's ramp output: 0.8 m/s^2 for 1 s, capped at the target
     _command(net, node, State402.CW_QUICK_STOP, 1000)
-    assert drives.left.step(0.0, 0.3) == (0.0, pytest.approx(11459 / k),
-                                          pytest.approx(11459 / k))
-    drives.left.step(0.0, 0.0)  # at rest: quick stop option code 2 -> SWITCH ON DISABLED
+    assert drives.left.step(1.0) == (0.0, pytest.approx(11459 / k), pytest.approx(11459 / k))
+    assert _tpdo_state(drives, net, node) == "QUICK STOP ACTIVE"  # still braking
+    drives.left.step(1.2)  # 0.52 m/s at 6 m/s^2: at rest
+    drives.left.step(1.21)  # quick stop option code 2 -> SWITCH ON DISABLED
     assert _tpdo_state(drives, net, node) == "SWITCH ON DISABLED"
 
 
@@ -211,13 +214,15 @@ def test_the_heartbeat_consumer_faults_the_drive_when_the_master_goes_silent() -
         _command(net, node, cw, 1500)
     drives.receive(0x701, bytes([5]), 0.0)  # monitoring starts with the first heartbeat
     drives.receive(0x701, bytes([5]), 0.15)
-    assert drives.left.step(0.3, 0.5)[0] > 0.0  # 0.15 s since the last one: fine
-    target, _up, down = drives.left.step(0.36, 0.5)  # 0.21 s: heartbeat event
-    assert target == 0.0 and down == pytest.approx(11459 / Cia402DriveParams().rpm_per_mps())
+    assert drives.left.step(0.3)[0] > 0.0  # 0.15 s since the last one: fine
+    target, _up, down = drives.left.step(0.36)  # 0.21 s: heartbeat event
+    assert target == 0.0 and down == pytest.approx(11459 / Cia402DriveParams().rpm_per_mps)
     net.pump()
     emcy = [data for cid, data in net.seen if cid == 0x80 + NODE]
     assert emcy and int.from_bytes(emcy[-1][:2], "little") == HEARTBEAT_EVENT
-    drives.left.step(0.4, 0.0)
+    assert _tpdo_state(drives, net, node) == "FAULT REACTION ACTIVE"  # braking
+    drives.left.step(0.5)
+    drives.left.step(0.51)
     assert _tpdo_state(drives, net, node) == "FAULT"
     _command(net, node, State402.CW_SWITCH_ON_DISABLED)  # fault reset: the cause is gone
     assert _tpdo_state(drives, net, node) == "SWITCH ON DISABLED"
@@ -226,16 +231,16 @@ def test_the_heartbeat_consumer_faults_the_drive_when_the_master_goes_silent() -
 def test_an_injected_motor_fault_is_an_emcy_and_a_fault_that_outlasts_a_reset() -> None:
     drives, net, node = _model()
     _start(drives, net, node)
-    drives.inject(MotorFaults.OVERCURRENT)
-    drives.left.step(0.0, 0.0)
-    drives.left.step(0.0, 0.0)
+    drives.injected = MotorFaults.OVERCURRENT
+    drives.left.step(0.0)
+    drives.left.step(0.0)
     net.pump()
     emcy = [data for cid, data in net.seen if cid == 0x80 + NODE]
     assert int.from_bytes(emcy[-1][:2], "little") == 0x2310
     assert _tpdo_state(drives, net, node) == "FAULT"
     _command(net, node, State402.CW_SWITCH_ON_DISABLED)
     assert _tpdo_state(drives, net, node) == "FAULT"  # the cause persists
-    drives.inject(MotorFaults.NONE)
+    drives.injected = MotorFaults.NONE
     _command(net, node, State402.CW_DISABLE_VOLTAGE)
     _command(net, node, State402.CW_SWITCH_ON_DISABLED)
     assert _tpdo_state(drives, net, node) == "SWITCH ON DISABLED"

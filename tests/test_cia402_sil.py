@@ -5,6 +5,7 @@ table that stand in for the native E2E checks (docs/safety.md, "CiA 402")."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -16,10 +17,9 @@ from daemon.core.loop import GuidanceCore
 from drivers.cia402 import DriveState
 from drivers.values import FaultCode
 from hil import scenarios
-from hil.plant.cia402_drive import Cia402DriveParams
 from hil.plant.plant import Plant
 from hil.plant.vehicle import PlantParams
-from hil.sil import SilOptions, SilResult, parse_faults, run_sil
+from hil.sil import SilOptions, SilResult, drive_model_for, parse_faults, run_sil
 
 CIA402 = configured(tracks={"adapter": "cia402"})
 SPEED = BASE.control.speed_mps
@@ -70,35 +70,38 @@ def test_the_drives_stop_the_tracks_when_mowerd_dies() -> None:
         if "dead" in seen and "rest" not in seen and math.hypot(plant.truth.vx,
                                                                 plant.truth.vy) < 0.01:
             seen["rest"] = now
-        seen["events"] = sum(n.heartbeat_events for n in plant.drives.nodes)
-        seen["states"] = plant.drives.states
+        seen["events"] = sum(n.heartbeat_events for n in plant.drive_model.nodes)
+        seen["states"] = plant.drive_model.states
 
     scenario = scenarios.straight(speed_mps=SPEED, lat_accel=BASE.vehicle.max_lateral_accel_mps2)
     run_sil(CIA402, scenario, PlantParams.g33(),
             SilOptions(seed=3, max_duration_s=T_FAULT + 2.0, end_at_rest_s=None),
             on_tick=on_tick)
     assert seen["speed"] > 0.4  # it was following at speed
-    assert seen["rest"] - seen["dead"] <= CIA402.cia402.consumer_ms / 1000 + 0.3
+    assert seen["rest"] - seen["dead"] <= CIA402.tracks.cia402.consumer_ms / 1000 + 0.3
     assert seen["events"] == 2 and seen["states"] == (DriveState.FAULT,) * 2
 
 
 def test_a_drive_that_refuses_to_enable_stops_the_run_with_what_to_check() -> None:
     def sto_open(core: GuidanceCore, plant: Plant, now: float) -> None:
-        plant.drives.right.sto_open = True
+        plant.drive_model.right.sto_open = True
 
     scenario = scenarios.straight(speed_mps=SPEED, lat_accel=BASE.vehicle.max_lateral_accel_mps2)
     result = run_sil(CIA402, scenario, PlantParams.g33(), SilOptions(seed=3, max_duration_s=8.0),
                      on_tick=sto_open)
-    assert result.stop_reason == FaultCode.TRACK_DRIVE.name
+    assert result.stop_reason == FaultCode.TRACK_ENABLE_REFUSED.name
     assert any("refuses OPERATION ENABLED" in r and "STO input" in r
                for r in result.final_status["reasons"])
 
 
-def test_a_wrong_gear_ratio_disagrees_with_gnss_and_stops(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The speed scale is the adapter's: the config says gear 10, the drives have 20.  The
-    measured track speeds say twice what GNSS sees, and the run stops."""
-    import hil.sil
-    monkeypatch.setattr(hil.sil, "cia402_drive_params", lambda cfg: Cia402DriveParams())
-    result = _straight(configured(CIA402, cia402={"gear_ratio": 10.0}), max_duration_s=30.0)
+@pytest.mark.parametrize("gear", [10.0, 30.0])
+def test_a_wrong_gear_ratio_disagrees_with_gnss_and_stops(gear: float) -> None:
+    """The speed scale is the adapter's: the drives have gear 20, the config says otherwise.
+    The measured track speeds disagree with the GNSS ground speed, and the run stops."""
+    cfg = configured(CIA402, tracks={"cia402": dataclasses.replace(CIA402.tracks.cia402,
+                                                                   gear_ratio=gear)})
+    scenario = scenarios.straight(speed_mps=SPEED, lat_accel=BASE.vehicle.max_lateral_accel_mps2)
+    plant = dataclasses.replace(PlantParams.g33(), drive_model=drive_model_for(CIA402))
+    result = run_sil(cfg, scenario, plant, SilOptions(seed=3, max_duration_s=30.0))
     assert not result.completed
-    assert result.stop_reason == FaultCode.NO_PROGRESS.name
+    assert result.stop_reason == FaultCode.TRACK_SCALE.name

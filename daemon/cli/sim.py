@@ -44,6 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="built-in path and plant (default uturn: the paper's Table 2 U-turn "
                         "on its ideal plant; the others on the G33 plant with slip)")
     p.add_argument("--path", type=Path, help="follow this path file instead of the scenario's")
+    p.add_argument("--tracks", choices=tuple(ADAPTERS), default=None, metavar="ADAPTER",
+                   help="track-drive adapter and its SIL device model (default: the config's "
+                   f"tracks.adapter; one of {', '.join(ADAPTERS)})")
     p.add_argument("--controller", choices=tuple(CONTROLLERS), default=None,
                    help="path tracking controller (default: the config's, fsmc)")
     p.add_argument("--speed", type=float, metavar="M_S", help="nominal speed, m/s")
@@ -52,9 +55,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "slip, sensors): the same seed gives the same run (default 0)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[+DUR]",
                    help=f"inject a fault; kinds: {', '.join(SIM_FAULTS)}")
-    p.add_argument("--tracks", choices=tuple(ADAPTERS), default=None,
-                   help="track-drive adapter, and the plant's motor controller to match "
-                        "(default: the config's tracks.adapter)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
                    help="daemon config (default: the bundled SIL config)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -101,15 +101,30 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              _A.STOP, True, _R.CAUSE_GONE),
     FaultRow(_F.IMU_CRC, f"IMU {_LINK_CRC}", _A.STOP, True, _R.ACKNOWLEDGED),
     FaultRow(_F.IMU_COUNTER, f"IMU {_LINK_COUNTER}", _A.STOP, True, _R.ACKNOWLEDGED),
-    FaultRow(_F.TRACK_FB_TIMEOUT, "TRACK_FB older than `timeouts.track_fb_s`, or never received",
+    FaultRow(_F.TRACK_FB_TIMEOUT, "TRACK_FB older than `timeouts.track_fb_s`, or never received "
+             "(odrive: a Heartbeat or Get_Encoder_Estimates of either axis older than "
+             "`tracks.odrive.heartbeat_timeout_s` / `encoder_timeout_s`; vesc: a STATUS older "
+             "than `tracks.vesc.status_timeout_s`; cia402: a TPDO1 or heartbeat of either drive "
+             "older than `tracks.cia402.tpdo_timeout_s` / `drive_heartbeat_timeout_s`)",
              _A.STOP, True, _R.CAUSE_GONE),
-    FaultRow(_F.TRACK_FB_CRC, f"TRACK_FB {_LINK_CRC}", _A.STOP, True, _R.ACKNOWLEDGED),
-    FaultRow(_F.TRACK_FB_COUNTER, f"TRACK_FB {_LINK_COUNTER}", _A.STOP, True, _R.ACKNOWLEDGED),
-    FaultRow(_F.MOTOR_OVERCURRENT, "TRACK_FB fault bit OVERCURRENT", _A.STOP, True, _R.CAUSE_GONE),
-    FaultRow(_F.MOTOR_STALL, "TRACK_FB fault bit STALL", _A.STOP, True, _R.CAUSE_GONE),
-    FaultRow(_F.MOTOR_OVERTEMP, "TRACK_FB fault bit OVERTEMP", _A.STOP, True, _R.CAUSE_GONE),
+    FaultRow(_F.TRACK_FB_CRC, f"TRACK_FB {_LINK_CRC} (native adapter only)", _A.STOP, True,
+             _R.ACKNOWLEDGED),
+    FaultRow(_F.TRACK_FB_COUNTER, f"TRACK_FB {_LINK_COUNTER} (native adapter only)", _A.STOP,
+             True, _R.ACKNOWLEDGED),
+    FaultRow(_F.MOTOR_OVERCURRENT, "TRACK_FB fault bit OVERCURRENT (odrive: axis error "
+             "MOTOR_FAILED; vesc: STATUS current > `tracks.vesc.current_limit_a`; cia402: EMCY "
+             "0x23xx current, 0x32xx DC link)", _A.STOP, True, _R.CAUSE_GONE),
+    FaultRow(_F.MOTOR_STALL, "TRACK_FB fault bit STALL (odrive: any other axis error; cia402: "
+             "EMCY 0x7121 motor blocked, 0x861x following error, or FAULT with any other code)",
+             _A.STOP, True, _R.CAUSE_GONE),
+    FaultRow(_F.MOTOR_OVERTEMP, "TRACK_FB fault bit OVERTEMP (odrive: axis error OVER_TEMP; "
+             "vesc: STATUS_4 above `tracks.vesc.fet_temp_limit_c` / `motor_temp_limit_c`; "
+             "cia402: EMCY 0x4xxx)", _A.STOP, True, _R.CAUSE_GONE),
     FaultRow(_F.MOTOR_CMD_TIMEOUT, "TRACK_FB fault bit CMD_TIMEOUT (the motor controller saw "
-             "no TRACK_CMD for its timeout)", _A.STOP, True, _R.CAUSE_GONE),
+             "no TRACK_CMD for its timeout; odrive: axis error WATCHDOG_TIMER_EXPIRED; vesc: "
+             "not reported, its app timeout shows as NO_PROGRESS; cia402: EMCY 0x8130, the "
+             "drive's heartbeat consumer saw mowerd go silent)", _A.STOP, True,
+             _R.CAUSE_GONE),
     FaultRow(_F.OFF_PATH, "FOLLOWING: \\|xte\\| > `safety.max_xte_m` (NaN counts)",
              _A.STOP, True, _R.RUN_ENDED),
     FaultRow(_F.LOOP_OVERRUN, "overrun streak >= `loop.overrun_streak_limit`, or one "
@@ -140,10 +155,25 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              "(the motor controller stopped on its own)", _A.STOP, True, _R.RUN_ENDED),
     FaultRow(_F.PAST_PATH_END, "FOLLOWING: beyond the path's end by more than "
              "`safety.past_end_margin_m`", _A.STOP, True, _R.RUN_ENDED),
-    FaultRow(_F.TRACK_DRIVE, "the track-drive adapter cannot drive its device: an unknown "
-             "node, a wrong protocol, a configuration the device refuses, a device that "
-             "refuses to enable, a device fault with no flag of its own (the reason names it "
-             "and what to check; `tracks.adapter` cia402)", _A.STOP, True, _R.ACKNOWLEDGED),
+    FaultRow(_F.TRACK_PROTOCOL, "the track drive answers in another protocol: a frame on the "
+             "adapter's ids that does not decode as that protocol (length, state, value), or a "
+             "native TRACK_FB while `tracks.adapter` is odrive / vesc; cia402: a device type "
+             "(0x1000) of another profile than 402, an answer that is no SDO response, an SDO "
+             "abort of the bring-up (the drive lacks an object of `tracks.cia402.eds`), a TPDO1 "
+             "of another length than the EDS maps", _A.STOP, True, _R.ACKNOWLEDGED),
+    FaultRow(_F.TRACK_UNKNOWN_NODE, "an ODrive Heartbeat / VESC STATUS from a node or "
+             "controller id that is not configured (`tracks.odrive.*_node_id`, "
+             "`tracks.vesc.*_id`); cia402: a configured node that does not answer the bring-up's "
+             "SDO (`tracks.cia402.*_node_id`, `sdo_timeout_s`, `sdo_retries`)", _A.STOP, True,
+             _R.ACKNOWLEDGED),
+    FaultRow(_F.TRACK_SCALE, "FOLLOWING above `tracks.scale_min_speed_mps` GNSS ground speed: "
+             "the measured mean track speed / GNSS ground speed off 1 by more than "
+             "`tracks.scale_tolerance` over `tracks.scale_window_s` (gear ratio, sprocket "
+             "radius, pole pairs or signs wrong)", _A.STOP, True, _R.RUN_ENDED),
+    FaultRow(_F.TRACK_ENABLE_REFUSED, "cia402: a drive not in OPERATION ENABLED "
+             "`tracks.cia402.enable_timeout_s` after DRIVE was asked (its STO / enable input, DC "
+             "link, or mode 0x6060); an accepted reset tries again", _A.STOP, True,
+             _R.ACKNOWLEDGED),
 )
 
 FAULTS: dict[FaultCode, FaultRow] = {row.code: row for row in FAULT_TABLE}
@@ -195,7 +225,8 @@ class SafetyInputs:
     motor_mode_mismatch_s: float = 0.0  # DRIVE commanded, TRACK_FB ActualMode not DRIVE, for
     motor_mode: str = "DRIVE"  # ... with this ActualMode
     gnss_stale: str | None = None  # drivers.gnss.freshness.UtcMonitor.stale(now): why, or None
-    track_drive_problem: str | None = None  # TrackDrive.problem: why it cannot drive, or None
+    track_problem: tuple[FaultCode, str] | None = None  # TrackDrive.problem(): latched, why
+    track_scale: str | None = None  # ScaleMonitor's finding while FOLLOWING, None: plausible
 
 
 @dataclass(frozen=True, slots=True)
@@ -348,11 +379,11 @@ class SafetySupervisor:
             found.append((FaultCode.ESTOP, f"REMOTE_CMD link {i.remote.value} (remote required)"))
         if i.can_bus_fault:
             found.append((FaultCode.CAN_BUS, "CAN bus fault"))
-        if i.track_drive_problem is not None:
-            found.append((FaultCode.TRACK_DRIVE, i.track_drive_problem))
         for bit, code in _MOTOR_FAULTS:
             if i.motor_faults & bit:
                 found.append((code, f"motor controller reports {bit.name}"))
+        if i.track_problem is not None:
+            found.append(i.track_problem)
         for name, health in (("TRACK_FB", i.track_fb), ("IMU", i.imu)):
             if health is not LinkStatus.OK:
                 found.append((_LINK_FAULTS[name][health], f"{name} link {health.value}"))
@@ -400,6 +431,8 @@ class SafetySupervisor:
                           "commanded"))
         if i.no_progress is not None:
             found.append((FaultCode.NO_PROGRESS, f"no progress: {i.no_progress}"))
+        if i.track_scale is not None:
+            found.append((FaultCode.TRACK_SCALE, i.track_scale))
         return found
 
     def _run_conditions(self, i: SafetyInputs, fix: _Fix) -> list[tuple[FaultCode, str]]:

@@ -10,26 +10,46 @@ from daemon.config import Config
 from drivers.can_inputs import CanInputs
 from drivers.cia402_tracks import Cia402Drive, Cia402Settings
 from drivers.native_drive import NativeDrive
-from drivers.trackport import TrackDrive
+from drivers.odrive import ODriveDrive, ODriveParams, load_odrive_database
+from drivers.trackport import SideScale, TrackDrive, units_per_mps
 from drivers.tracks import TrackLimits
+from drivers.vesc import VescDrive, VescParams
 
 
 def _native(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
     return NativeDrive(limits, inputs)
 
 
+def _odrive(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
+    od = cfg.tracks.odrive
+    k = units_per_mps(od.gear_ratio, od.sprocket_radius_m)  # motor rev/s per m/s
+    db = load_odrive_database("" if od.dbc == "shipped" else od.dbc)
+    return ODriveDrive(limits, ODriveParams(
+        od.left_node_id, od.right_node_id, SideScale(k, od.left_sign), SideScale(k, od.right_sign),
+        od.heartbeat_timeout_s, od.encoder_timeout_s), db)
+
+
+def _vesc(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
+    vc = cfg.tracks.vesc
+    k = units_per_mps(vc.gear_ratio, vc.sprocket_radius_m, 60.0 * vc.pole_pairs)  # ERPM per m/s
+    return VescDrive(limits, VescParams(
+        vc.left_id, vc.right_id, SideScale(k, vc.left_sign), SideScale(k, vc.right_sign),
+        vc.status_timeout_s, vc.brake_current_a, vc.current_limit_a, vc.fet_temp_limit_c,
+        vc.motor_temp_limit_c))
+
+
 def cia402_settings(cfg: Config) -> Cia402Settings:
-    """``[cia402]`` as the adapter's plain values."""
-    c = cfg.cia402
+    """``[tracks.cia402]`` as the adapter's plain values."""
+    c = cfg.tracks.cia402
     return Cia402Settings(
-        eds_path=c.eds_path, left_node_id=c.left_node_id,
-        right_node_id=c.right_node_id, master_node_id=c.master_node_id,
-        gear_ratio=c.gear_ratio, sprocket_radius_m=c.sprocket_radius_m, left_sign=c.left_sign,
-        right_sign=c.right_sign, heartbeat_ms=c.heartbeat_ms, consumer_ms=c.consumer_ms,
+        eds_path=c.eds_path, left_node_id=c.left_node_id, right_node_id=c.right_node_id,
+        master_node_id=c.master_node_id, gear_ratio=c.gear_ratio,
+        sprocket_radius_m=c.sprocket_radius_m, left_sign=c.left_sign, right_sign=c.right_sign,
+        heartbeat_ms=c.heartbeat_ms, consumer_ms=c.consumer_ms,
         drive_heartbeat_ms=c.drive_heartbeat_ms,
-        drive_heartbeat_timeout_s=c.drive_heartbeat_timeout_s,
-        feedback_timeout_s=cfg.timeouts.track_fb_s, sdo_timeout_s=c.sdo_timeout_s,
-        sdo_retries=c.sdo_retries, enable_timeout_s=c.enable_timeout_s)
+        drive_heartbeat_timeout_s=c.drive_heartbeat_timeout_s, tpdo_timeout_s=c.tpdo_timeout_s,
+        sdo_timeout_s=c.sdo_timeout_s, sdo_retries=c.sdo_retries,
+        enable_timeout_s=c.enable_timeout_s)
 
 
 def _cia402(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
@@ -38,6 +58,8 @@ def _cia402(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
 
 ADAPTERS: dict[str, Callable[[Config, TrackLimits, CanInputs], TrackDrive]] = {
     "mowerd": _native,
+    "odrive": _odrive,
+    "vesc": _vesc,
     "cia402": _cia402,
 }
 

@@ -11,7 +11,8 @@ leaves to the device, as CiA 402-2 and CiA 301 say:
 - **profile velocity** (0x6060 = 3): in OPERATION ENABLED the track follows target velocity
   0x60FF at profile acceleration / deceleration 0x6083 / 0x6084; a quick stop or a fault
   reaction brakes at 0x6085, then QUICK STOP ACTIVE ends in SWITCH ON DISABLED (quick stop
-  option code 2) and FAULT REACTION ACTIVE in FAULT; any other state brakes at 0x6084.
+  option code 2) and FAULT REACTION ACTIVE in FAULT, once the drive's own ramp output is
+  at zero; any other state brakes at 0x6084.
   A drive in another mode, or with its STO input open (:attr:`Cia402Node.sto_open`),
   refuses OPERATION ENABLED and stays SWITCHED ON;
 - the **heartbeat consumer** 0x1016: once the first heartbeat of the consumed node came,
@@ -22,19 +23,16 @@ leaves to the device, as CiA 402-2 and CiA 301 say:
 - injected motor faults as EMCY (0x2310 over-current, 0x7121 motor blocked, 0x4310 drive
   over-temperature) and FAULT.
 
-Velocities are motor rpm: track m/s x ``gear_ratio`` x 60 / (2 pi ``sprocket_radius_m``) x
-the side's sign.  Time is the plant's: the frames are stamped by the caller.
+Velocities are motor rpm: track m/s x ``rpm_per_mps`` x the side's sign.  Time is the
+plant's: :class:`Cia402Drives` is the plant's ``DriveModel`` (``hil/plant/drive_models.py``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import canopen
 
-from dbc import CIA402_EDS_PATH
 from drivers.canopen_net import PortNetwork
 from drivers.cia402 import (
     CW_FAULT_RESET,
@@ -43,9 +41,9 @@ from drivers.cia402 import (
     SW_REMOTE,
     SW_TARGET_REACHED,
     DriveState,
-    rpm_per_mps,
 )
 from drivers.values import DriveMode, MotorFaults
+from hil.plant.drive_models import Cia402DriveParams
 from hil.plant.noise import NormalStream
 
 D = DriveState
@@ -57,30 +55,13 @@ _POWERED = (D.READY_TO_SWITCH_ON, D.SWITCHED_ON, D.OPERATION_ENABLED, D.QUICK_ST
             D.FAULT_REACTION_ACTIVE)
 
 
-@dataclass(frozen=True)
-class Cia402DriveParams:
-    """The two drives' wiring and mechanics (the daemon's ``[cia402]`` must agree)."""
-
-    left_node_id: int = 2
-    right_node_id: int = 3
-    gear_ratio: float = 20.0
-    sprocket_radius_m: float = 0.1
-    left_sign: int = 1
-    right_sign: int = -1
-    eds_path: Path = CIA402_EDS_PATH
-    speed_noise_mps: float = 0.005  # 1-sigma noise of the velocity actual value
-
-    def rpm_per_mps(self) -> float:
-        return rpm_per_mps(self.gear_ratio, self.sprocket_radius_m)
-
-
 class Cia402Node:
     """One CiA 402 drive: a canopen LocalNode plus the device behaviour above."""
 
     def __init__(self, network: PortNetwork, node_id: int, sign: int,
                  params: Cia402DriveParams, normal: NormalStream):
         self.p, self.sign, self._normal = params, sign, normal
-        self.k = params.rpm_per_mps()
+        self.k = params.rpm_per_mps
         self.local = canopen.LocalNode(node_id, canopen.import_od(str(params.eds_path), node_id))
         network.add_node(self.local)
         self.local.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
@@ -92,10 +73,10 @@ class Cia402Node:
         self.velocity_rpm = 0  # the last velocity actual value measured
         self.injected = MotorFaults.NONE
         self.sto_open = False  # the safe torque off input: no OPERATION ENABLED
-        self.tpdo_enabled = True  # False: TPDOs stop (feedback loss), the drive still acts
         self._consumed: tuple[int, float] | None = None  # (node id, timeout s) of 0x1016:1
         self._last_hb: float | None = None
         self._next_tpdo: float | None = None
+        self._ramp = (0.0, 0.0)  # (time, track m/s) of the drive's own ramp output
         self.heartbeat_events = 0
         self.local.nmt.send_command(0)  # boot-up message, PRE-OPERATIONAL, heartbeat 0x1017
 
@@ -196,26 +177,27 @@ class Cia402Node:
 
     # ------------------------------------------------------------------ each physics step
 
-    def step(self, t: float, belt_mps: float) -> tuple[float, float, float]:
+    def step(self, t: float) -> tuple[float, float, float]:
         """(target track m/s, speed-up slew, slow-down slew) at ``t``; runs the heartbeat
-        consumer and the automatic transitions."""
+        consumer and the automatic transitions (at rest: the drive's ramp output is 0)."""
         self._consumer(t)
         for flag, code in FAULT_EMCY.items():
             if self.injected & flag and self.state not in (D.FAULT, D.FAULT_REACTION_ACTIVE):
                 self.fault(code)
-        at_rest = abs(belt_mps) < 1e-3
+        at_rest = abs(self._ramp[1]) < 1e-6
         if self.state is D.FAULT_REACTION_ACTIVE and at_rest:
             self.state = D.FAULT
         elif self.state is D.QUICK_STOP_ACTIVE and at_rest \
                 and int(self._raw(0x605A)) in (1, 2):
             self.state = D.SWITCH_ON_DISABLED
         up, down = self._raw(0x6083) / self.k, self._raw(0x6084) / self.k
+        target = 0.0
         if self.state is D.OPERATION_ENABLED:
-            return self.target_rpm * self.sign / self.k, up, down
-        quick = self._raw(0x6085) / self.k
-        if self.state in (D.QUICK_STOP_ACTIVE, D.FAULT_REACTION_ACTIVE):
-            return 0.0, quick, quick
-        return 0.0, up, down
+            target = self.target_rpm * self.sign / self.k
+        elif self.state in (D.QUICK_STOP_ACTIVE, D.FAULT_REACTION_ACTIVE):
+            up = down = self._raw(0x6085) / self.k
+        self._ramp = (t, _slew(self._ramp[1], target, up, down, t - self._ramp[0]))
+        return target, up, down
 
     def _consumer(self, t: float) -> None:
         if self._consumed is None or self._last_hb is None:
@@ -235,7 +217,7 @@ class Cia402Node:
 
     def tpdo(self, t: float, belt_mps: float) -> None:
         """TPDO1 when its event timer is due (NMT OPERATIONAL only)."""
-        if self.local.nmt.state != "OPERATIONAL" or not self.tpdo_enabled:
+        if self.local.nmt.state != "OPERATIONAL":
             return
         period = self._raw(0x1800, 5) / 1000.0
         if self._next_tpdo is not None and t < self._next_tpdo - 1e-9:
@@ -249,11 +231,20 @@ class Cia402Node:
         pdo.transmit()
 
 
-class Cia402Drives:
-    """Both tracks' drives on one canopen network: frames in, frames and targets out."""
+def _slew(v: float, target: float, up: float, down: float, dt: float) -> float:
+    """``v`` one step of ``dt`` towards ``target`` (``up`` while its size grows)."""
+    rate = up if abs(target) > abs(v) and target * v >= 0.0 else down
+    step = rate * max(dt, 0.0)
+    return min(v + step, target) if target > v else max(v - step, target)
 
-    def __init__(self, params: Cia402DriveParams, normal: NormalStream):
+
+class Cia402Drives:
+    """Both tracks' drives on one canopen network: the plant's ``DriveModel``."""
+
+    def __init__(self, params: Cia402DriveParams, normal: NormalStream, physics_hz: float):
         self.p = params
+        self.dt = 1.0 / physics_hz
+        self.cmd_left = self.cmd_right = 0.0
         self.network = PortNetwork()
         self.left = Cia402Node(self.network, params.left_node_id, params.left_sign, params,
                                normal)
@@ -261,6 +252,9 @@ class Cia402Drives:
                                 normal)
         self.nodes = (self.left, self.right)
         self._operational = [False, False]
+
+    def accepts(self, frame_id: int) -> bool:
+        return frame_id in self.network.subscribers
 
     def receive(self, can_id: int, data: bytes, t: float) -> None:
         self.network.notify(can_id, bytearray(data), t)
@@ -270,28 +264,30 @@ class Cia402Drives:
                 node._on_nmt_start()
             self._operational[i] = now_op
 
-    def targets(self, t: float, belts: tuple[float, float]) -> tuple[float, float, float, float]:
+    def targets(self, t: float) -> tuple[float, float, float, float]:
         """(left, right, speed-up slew, slow-down slew): one slew pair for both tracks, the
         gentler speed-up and the harder braking of the two drives."""
-        (tl, ul, dl), (tr, ur, dr) = (n.step(t, b) for n, b in zip(self.nodes, belts,
-                                                                   strict=True))
+        (tl, ul, dl), (tr, ur, dr) = (n.step(t) for n in self.nodes)
+        self.cmd_left, self.cmd_right = tl, tr
         return tl, tr, min(ul, ur), max(dl, dr)
 
-    def transmit(self, t: float, belts: tuple[float, float]) -> list[tuple[float, int, bytes]]:
-        """Every frame the drives send at ``t`` (TPDOs, heartbeats, SDO answers, EMCY)."""
-        for node, belt in zip(self.nodes, belts, strict=True):
+    def emit(self, k: int, v_left: float, v_right: float) -> list[tuple[int, bytes]]:
+        """Every frame the drives send at physics step ``k`` (TPDOs, heartbeats, SDO
+        answers, EMCY), measured at the belt speeds."""
+        t = k * self.dt
+        for node, belt in zip(self.nodes, (v_left, v_right), strict=True):
             node.tpdo(t, belt)
         self.network.tick(t)
-        return [(t, m.arbitration_id, bytes(m.data)) for m in self.network.take()]
+        return [(m.arbitration_id, bytes(m.data)) for m in self.network.take()]
 
-    def inject(self, flags: MotorFaults) -> None:
+    @property
+    def injected(self) -> MotorFaults:
+        return self.left.injected | self.right.injected
+
+    @injected.setter
+    def injected(self, flags: MotorFaults) -> None:
         for node in self.nodes:
             node.injected = flags
-
-    def feedback_lost(self, lost: bool) -> None:
-        """TPDOs stop (``lost``) or come back; the drives still act on their RPDOs."""
-        for node in self.nodes:
-            node.tpdo_enabled = not lost
 
     @property
     def mode(self) -> DriveMode:
@@ -299,15 +295,6 @@ class Cia402Drives:
         if all(s is D.OPERATION_ENABLED for s in self.states):
             return DriveMode.DRIVE
         return DriveMode.ESTOP if D.QUICK_STOP_ACTIVE in self.states else DriveMode.STOP
-
-    @property
-    def faults(self) -> MotorFaults:
-        return self.left.injected | self.right.injected
-
-    @property
-    def claims(self) -> frozenset[int]:
-        """The CAN ids the drives listen to."""
-        return frozenset(self.network.subscribers)
 
     @property
     def states(self) -> tuple[DriveState, DriveState]:
