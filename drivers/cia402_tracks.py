@@ -24,6 +24,9 @@ Behind the port :class:`drivers.trackport.TrackDrive`.  Per node, from the first
 3. **device-side stop**: the drive's heartbeat consumer sees mowerd's heartbeat stop and
    goes to FAULT (0x6007 = 1), EMCY 0x8130: a dead mowerd stops the tracks.
 
+A drive that restarts (its boot-up message) is brought up again: a power cycle loses what
+mowerd wrote over SDO.
+
 SDO is written here over canopen's constants and the object dictionary's codecs, not with
 canopen's ``SdoClient``: that client blocks its caller until the answer comes, and the loop
 may not block (in SIL the answer only comes after the period).  Everything else is canopen:
@@ -200,7 +203,7 @@ class DriveNode:
         self.controlword = CW_DISABLE_VOLTAGE
         self._enable_since: float | None = None
         self.counters = {"tpdo": 0, "bad_tpdo": 0, "emcy": 0, "bad_emcy": 0, "bad_sdo": 0,
-                         "sdo_retries": 0, "heartbeats": 0}
+                         "sdo_retries": 0, "heartbeats": 0, "boot_ups": 0}
 
     # ------------------------------------------------------------------ received
 
@@ -277,9 +280,14 @@ class DriveNode:
         self.last_emcy = emcy.name
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) == 1:
-            self.counters["heartbeats"] += 1
-            self.heartbeat.frame_ok(timestamp)
+        if len(data) != 1:
+            return
+        self.counters["heartbeats"] += 1
+        self.heartbeat.frame_ok(timestamp)
+        if data[0] == 0 and self.configured:  # boot-up: the drive restarted with its defaults
+            self.counters["boot_ups"] += 1
+            self.configured = False
+            self.step, self._sent_t, self._tries = 0, None, 0
 
     # ------------------------------------------------------------------ each period
 

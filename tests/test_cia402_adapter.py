@@ -163,6 +163,22 @@ def _problem(rig: Rig) -> tuple[FaultCode, str]:
     return problem
 
 
+def test_a_drive_that_restarts_is_brought_up_again() -> None:
+    rig = Rig()
+    rig.run(1.0)
+    rig.run(1.0, 0.3, 0.3, DriveMode.DRIVE)
+    node = rig.drives.right
+    node.local.data_store.clear()  # a power cycle: the drive's own defaults again
+    node.state = DriveState.SWITCH_ON_DISABLED
+    node.local.nmt.send_command(0x81)  # reset node: boot-up message, PRE-OPERATIONAL
+    rig.run(1.0)  # STOP meanwhile: TPDOs stop until NMT START
+    assert rig.drive.right.counters["boot_ups"] == 1 and rig.drive.right.configured
+    assert node._raw(0x1016, 1) == (1 << 16) | 200 and node.local.nmt.state == "OPERATIONAL"
+    rig.run(1.0, 0.3, 0.3, DriveMode.DRIVE)
+    assert rig.drives.states == (DriveState.OPERATION_ENABLED,) * 2
+    assert rig.drive.problem() is None
+
+
 def test_an_unknown_node_is_named_with_the_key_to_check() -> None:
     rig = Rig(Cia402Settings(CIA402_EDS_PATH, left_node_id=5))
     rig.run(2.0)
