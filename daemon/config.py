@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+from dbc import CIA402_EDS_PATH
+
 T = TypeVar("T")
 
 
@@ -415,10 +417,49 @@ class VescConfig:
 
 
 @dataclass(frozen=True)
+class Cia402Config:
+    eds: str = setting("shipped", "EDS/DCF object dictionary of the drives; shipped: "
+                       "dbc/cia402_drive.eds, the SIL drive's")
+    left_node_id: int = setting(2, "CANopen node id of the left track's drive", lo=1, hi=127)
+    right_node_id: int = setting(3, "CANopen node id of the right track's drive", lo=1, hi=127)
+    master_node_id: int = setting(1, "mowerd's node id: its heartbeat is 0x700 + this",
+                                  lo=1, hi=127)
+    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(0.1, "track drive sprocket pitch radius", lo=0.01,
+                                       hi=1.0)
+    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
+                             choices=(1, -1))
+    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
+                              choices=(1, -1))
+    heartbeat_ms: int = setting(50, "mowerd's heartbeat period", lo=10, hi=1000)
+    consumer_ms: int = setting(200, "written to the drives' heartbeat consumer (0x1016): they "
+                               "fault (0x6007 = 1, EMCY 0x8130) and brake when mowerd's "
+                               "heartbeat is older (the device-side stop)", lo=20, hi=5000)
+    drive_heartbeat_ms: int = setting(100, "written to the drives' producer heartbeat time "
+                                      "(0x1017)", lo=10, hi=1000)
+    drive_heartbeat_timeout_s: float = setting(0.3, "a drive's heartbeat age limit -> "
+                                               "TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    tpdo_timeout_s: float = setting(0.1, "a drive's TPDO1 age limit (event timer 20 ms) -> "
+                                    "TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
+    sdo_timeout_s: float = setting(0.2, "bring-up: wait this long for each SDO answer",
+                                   lo=0.01, hi=5.0)
+    sdo_retries: int = setting(2, "bring-up: send an unanswered SDO request again this often "
+                               "before TRACK_UNKNOWN_NODE", lo=0, hi=10)
+    enable_timeout_s: float = setting(0.25, "TRACK_ENABLE_REFUSED when a drive is not "
+                                      "OPERATION ENABLED this long after DRIVE was asked "
+                                      "(below safety.motor_mode_grace_s)", lo=0.05, hi=10.0)
+
+    @property
+    def eds_path(self) -> Path:
+        return CIA402_EDS_PATH if self.eds == "shipped" else Path(self.eds)
+
+
+@dataclass(frozen=True)
 class TracksConfig:
     adapter: str = setting("mowerd", "track-drive adapter: mowerd (the native dbc/mowerd.dbc "
-                           "protocol, the reference), odrive (CANSimple), vesc",
-                           choices=("mowerd", "odrive", "vesc"))
+                           "protocol, the reference), odrive (CANSimple), vesc, cia402 (CANopen "
+                           "CiA 402 drives)",
+                           choices=("mowerd", "odrive", "vesc", "cia402"))
     scale_tolerance: float = setting(0.3, "mean track speed / GNSS ground speed off 1 by more "
                                      "than this over scale_window_s -> TRACK_SCALE", lo=0.05,
                                      hi=5.0)
@@ -427,6 +468,7 @@ class TracksConfig:
                                          "ground speed", lo=0.05, hi=3.0)
     odrive: ODriveConfig = field(default_factory=ODriveConfig)
     vesc: VescConfig = field(default_factory=VescConfig)
+    cia402: Cia402Config = field(default_factory=Cia402Config)
 
 
 @dataclass(frozen=True)
@@ -596,10 +638,27 @@ def _tracks_checks(cfg: Config, errors: list[str]) -> None:
         if tr.vesc.left_id == tr.vesc.right_id:
             errors.append("tracks.vesc.right_id: must differ from left_id")
         timeouts = ((tr.vesc.status_timeout_s, "tracks.vesc.status_timeout_s"),)
+    elif tr.adapter == "cia402":
+        timeouts = _cia402_checks(cfg, errors)
     for timeout, key in timeouts:
         if timeout + v.max_speed_mps / v.max_decel_mps2 > cfg.safety.stop_within_s + 1e-9:
             errors.append(f"safety.stop_within_s: {key} + a stop from vehicle.max_speed_mps at "
                           f"vehicle.max_decel_mps2 takes more than {cfg.safety.stop_within_s:g} s")
+
+
+def _cia402_checks(cfg: Config, errors: list[str]) -> tuple[tuple[float, str], ...]:
+    c = cfg.tracks.cia402
+    if not c.eds_path.is_file():
+        errors.append(f"tracks.cia402.eds: no such file {c.eds!r}")
+    if len({c.left_node_id, c.right_node_id, c.master_node_id}) < 3:
+        errors.append("tracks.cia402.right_node_id: left, right and master_node_id must differ")
+    if c.consumer_ms < 2 * c.heartbeat_ms:
+        errors.append("tracks.cia402.consumer_ms: must be at least two heartbeat_ms")
+    if c.enable_timeout_s >= cfg.safety.motor_mode_grace_s:
+        errors.append("tracks.cia402.enable_timeout_s: must be below safety.motor_mode_grace_s "
+                      "(a refused enable is named, not a NO_PROGRESS)")
+    return ((c.tpdo_timeout_s, "tracks.cia402.tpdo_timeout_s"),
+            (c.drive_heartbeat_timeout_s, "tracks.cia402.drive_heartbeat_timeout_s"))
 
 
 def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:

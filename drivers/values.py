@@ -231,3 +231,4 @@ class FaultCode(IntEnum):
     TRACK_PROTOCOL = 26  # the track drive answers in another protocol (or garbled)
     TRACK_UNKNOWN_NODE = 27  # a track drive answers from a node / controller id not configured
     TRACK_SCALE = 28  # measured track speed disagrees with GNSS ground speed beyond the ratio
+    TRACK_ENABLE_REFUSED = 29  # a track drive does not enable (CiA 402: OPERATION ENABLED)

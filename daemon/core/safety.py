@@ -104,22 +104,26 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
     FaultRow(_F.TRACK_FB_TIMEOUT, "TRACK_FB older than `timeouts.track_fb_s`, or never received "
              "(odrive: a Heartbeat or Get_Encoder_Estimates of either axis older than "
              "`tracks.odrive.heartbeat_timeout_s` / `encoder_timeout_s`; vesc: a STATUS older "
-             "than `tracks.vesc.status_timeout_s`)", _A.STOP, True, _R.CAUSE_GONE),
+             "than `tracks.vesc.status_timeout_s`; cia402: a TPDO1 or heartbeat of either drive "
+             "older than `tracks.cia402.tpdo_timeout_s` / `drive_heartbeat_timeout_s`)",
+             _A.STOP, True, _R.CAUSE_GONE),
     FaultRow(_F.TRACK_FB_CRC, f"TRACK_FB {_LINK_CRC} (native adapter only)", _A.STOP, True,
              _R.ACKNOWLEDGED),
     FaultRow(_F.TRACK_FB_COUNTER, f"TRACK_FB {_LINK_COUNTER} (native adapter only)", _A.STOP,
              True, _R.ACKNOWLEDGED),
     FaultRow(_F.MOTOR_OVERCURRENT, "TRACK_FB fault bit OVERCURRENT (odrive: axis error "
-             "MOTOR_FAILED; vesc: STATUS current > `tracks.vesc.current_limit_a`)",
-             _A.STOP, True, _R.CAUSE_GONE),
-    FaultRow(_F.MOTOR_STALL, "TRACK_FB fault bit STALL (odrive: any other axis error)",
+             "MOTOR_FAILED; vesc: STATUS current > `tracks.vesc.current_limit_a`; cia402: EMCY "
+             "0x23xx current, 0x32xx DC link)", _A.STOP, True, _R.CAUSE_GONE),
+    FaultRow(_F.MOTOR_STALL, "TRACK_FB fault bit STALL (odrive: any other axis error; cia402: "
+             "EMCY 0x7121 motor blocked, 0x861x following error, or FAULT with any other code)",
              _A.STOP, True, _R.CAUSE_GONE),
     FaultRow(_F.MOTOR_OVERTEMP, "TRACK_FB fault bit OVERTEMP (odrive: axis error OVER_TEMP; "
-             "vesc: STATUS_4 above `tracks.vesc.fet_temp_limit_c` / `motor_temp_limit_c`)",
-             _A.STOP, True, _R.CAUSE_GONE),
+             "vesc: STATUS_4 above `tracks.vesc.fet_temp_limit_c` / `motor_temp_limit_c`; "
+             "cia402: EMCY 0x4xxx)", _A.STOP, True, _R.CAUSE_GONE),
     FaultRow(_F.MOTOR_CMD_TIMEOUT, "TRACK_FB fault bit CMD_TIMEOUT (the motor controller saw "
              "no TRACK_CMD for its timeout; odrive: axis error WATCHDOG_TIMER_EXPIRED; vesc: "
-             "not reported, its app timeout shows as NO_PROGRESS)", _A.STOP, True,
+             "not reported, its app timeout shows as NO_PROGRESS; cia402: EMCY 0x8130, the "
+             "drive's heartbeat consumer saw mowerd go silent)", _A.STOP, True,
              _R.CAUSE_GONE),
     FaultRow(_F.OFF_PATH, "FOLLOWING: \\|xte\\| > `safety.max_xte_m` (NaN counts)",
              _A.STOP, True, _R.RUN_ENDED),
@@ -153,15 +157,23 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              "`safety.past_end_margin_m`", _A.STOP, True, _R.RUN_ENDED),
     FaultRow(_F.TRACK_PROTOCOL, "the track drive answers in another protocol: a frame on the "
              "adapter's ids that does not decode as that protocol (length, state, value), or a "
-             "native TRACK_FB while `tracks.adapter` is odrive / vesc", _A.STOP, True,
-             _R.ACKNOWLEDGED),
+             "native TRACK_FB while `tracks.adapter` is odrive / vesc; cia402: a device type "
+             "(0x1000) of another profile than 402, an answer that is no SDO response, an SDO "
+             "abort of the bring-up (the drive lacks an object of `tracks.cia402.eds`), a TPDO1 "
+             "of another length than the EDS maps", _A.STOP, True, _R.ACKNOWLEDGED),
     FaultRow(_F.TRACK_UNKNOWN_NODE, "an ODrive Heartbeat / VESC STATUS from a node or "
              "controller id that is not configured (`tracks.odrive.*_node_id`, "
-             "`tracks.vesc.*_id`)", _A.STOP, True, _R.ACKNOWLEDGED),
+             "`tracks.vesc.*_id`); cia402: a configured node that does not answer the bring-up's "
+             "SDO (`tracks.cia402.*_node_id`, `sdo_timeout_s`, `sdo_retries`)", _A.STOP, True,
+             _R.ACKNOWLEDGED),
     FaultRow(_F.TRACK_SCALE, "FOLLOWING above `tracks.scale_min_speed_mps` GNSS ground speed: "
              "the measured mean track speed / GNSS ground speed off 1 by more than "
              "`tracks.scale_tolerance` over `tracks.scale_window_s` (gear ratio, sprocket "
              "radius, pole pairs or signs wrong)", _A.STOP, True, _R.RUN_ENDED),
+    FaultRow(_F.TRACK_ENABLE_REFUSED, "cia402: a drive not in OPERATION ENABLED "
+             "`tracks.cia402.enable_timeout_s` after DRIVE was asked (its STO / enable input, DC "
+             "link, or mode 0x6060); an accepted reset tries again", _A.STOP, True,
+             _R.ACKNOWLEDGED),
 )
 
 FAULTS: dict[FaultCode, FaultRow] = {row.code: row for row in FAULT_TABLE}

@@ -8,6 +8,7 @@ from collections.abc import Callable
 
 from daemon.config import Config
 from drivers.can_inputs import CanInputs
+from drivers.cia402_tracks import Cia402Drive, Cia402Settings
 from drivers.native_drive import NativeDrive
 from drivers.odrive import ODriveDrive, ODriveParams, load_odrive_database
 from drivers.trackport import SideScale, TrackDrive, units_per_mps
@@ -37,10 +38,29 @@ def _vesc(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
         vc.motor_temp_limit_c))
 
 
+def cia402_settings(cfg: Config) -> Cia402Settings:
+    """``[tracks.cia402]`` as the adapter's plain values."""
+    c = cfg.tracks.cia402
+    return Cia402Settings(
+        eds_path=c.eds_path, left_node_id=c.left_node_id, right_node_id=c.right_node_id,
+        master_node_id=c.master_node_id, gear_ratio=c.gear_ratio,
+        sprocket_radius_m=c.sprocket_radius_m, left_sign=c.left_sign, right_sign=c.right_sign,
+        heartbeat_ms=c.heartbeat_ms, consumer_ms=c.consumer_ms,
+        drive_heartbeat_ms=c.drive_heartbeat_ms,
+        drive_heartbeat_timeout_s=c.drive_heartbeat_timeout_s, tpdo_timeout_s=c.tpdo_timeout_s,
+        sdo_timeout_s=c.sdo_timeout_s, sdo_retries=c.sdo_retries,
+        enable_timeout_s=c.enable_timeout_s)
+
+
+def _cia402(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
+    return Cia402Drive(limits, cia402_settings(cfg))
+
+
 ADAPTERS: dict[str, Callable[[Config, TrackLimits, CanInputs], TrackDrive]] = {
     "mowerd": _native,
     "odrive": _odrive,
     "vesc": _vesc,
+    "cia402": _cia402,
 }
 
 

@@ -13,9 +13,11 @@ Frame ids of extended (29-bit) frames carry ``CAN_EFF_FLAG`` (bit 31, as a Socke
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 from daemon.config import Config
+from dbc import CIA402_EDS_PATH
 from drivers.trackport import units_per_mps
 from drivers.values import DriveMode, MotorFaults
 
@@ -64,7 +66,20 @@ class VescModelParams:
     v_in: float = 48.0
 
 
-DriveModelParams = ODriveModelParams | VescModelParams
+@dataclass(frozen=True)
+class Cia402DriveParams:
+    """The two CiA 402 drives (``cia402_drive``): node ids, motor rpm per track m/s, signs."""
+
+    left_node_id: int = 2
+    right_node_id: int = 3
+    left_sign: int = 1
+    right_sign: int = -1
+    rpm_per_mps: float = 1909.86  # 60 x gear ratio / (2 pi r): gear 20, r 0.1 m
+    eds_path: Path = CIA402_EDS_PATH
+    speed_noise_mps: float = 0.005  # 1-sigma noise of the velocity actual value
+
+
+DriveModelParams = ODriveModelParams | VescModelParams | Cia402DriveParams
 
 
 class DriveModel(Protocol):
@@ -100,4 +115,9 @@ def drive_model_for(cfg: Config) -> DriveModelParams | None:
         return VescModelParams(vc.left_id, vc.right_id, vc.left_sign, vc.right_sign,
                                units_per_mps(vc.gear_ratio, vc.sprocket_radius_m,
                                              60.0 * vc.pole_pairs), vc.app_timeout_s)
+    if tr.adapter == "cia402":
+        c = tr.cia402
+        return Cia402DriveParams(c.left_node_id, c.right_node_id, c.left_sign, c.right_sign,
+                                 units_per_mps(c.gear_ratio, c.sprocket_radius_m, 60.0),
+                                 c.eds_path)
     return None

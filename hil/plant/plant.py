@@ -18,7 +18,13 @@ import numpy as np
 from dbc import load_database
 from drivers.e2e import E2ECodec, FrameError
 from drivers.values import MotorFaults
-from hil.plant.drive_models import DriveModel, ODriveModelParams, VescModelParams
+from hil.plant.cia402_drive import Cia402Drives
+from hil.plant.drive_models import (
+    Cia402DriveParams,
+    DriveModel,
+    ODriveModelParams,
+    VescModelParams,
+)
 from hil.plant.fuel import FuelParams, FuelTank
 from hil.plant.gnss import QUALITY_NONE, QUALITY_RTK_FLOAT, QUALITY_SINGLE, GnssParams, GnssReceiver
 from hil.plant.imu import Imu, ImuParams, witmotion_packets
@@ -315,6 +321,8 @@ def _drive_model(params: PlantParams, normal: NormalStream) -> DriveModel | None
         return ODriveModel(params.motor, spec, normal, params.physics_rate_hz)
     if isinstance(spec, VescModelParams):
         return VescModel(params.motor, spec, normal, params.physics_rate_hz)
+    if isinstance(spec, Cia402DriveParams):
+        return Cia402Drives(spec, normal, params.physics_rate_hz)
     return None
 
 
