@@ -3,7 +3,8 @@
 Layers, from the ground up; a module may import its own layer and the layers below it,
 never one above::
 
-    0  dbc/, daemon/config.py, daemon/atomicfile.py, daemon/commands.py, daemon/__init__.py
+    0  dbc/, daemon/config.py, daemon/atomicfile.py, daemon/commands.py, daemon/credentials.py,
+       daemon/__init__.py
     1  drivers/                    (never daemon: it owns the values the wire defines)
     2  daemon/paths/
     3  daemon/core/, daemon/planning/
@@ -37,6 +38,7 @@ PLACES: dict[str, tuple[str, int]] = {
     "daemon.config": ("daemon.config", 0),
     "daemon.atomicfile": ("daemon.atomicfile", 0),
     "daemon.commands": ("daemon.commands", 0),
+    "daemon.credentials": ("daemon.credentials", 0),
     "drivers": ("drivers", 1),
     "daemon.paths": ("daemon.paths", 2),
     "daemon.core": ("daemon.core", 3),

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from daemon.credentials import CredentialsError, credentials_path, read_credentials
 from daemon.ntrip.client import Backoff
-from daemon.ntrip.config import CredentialsError, credentials_path, read_credentials
 from drivers.gnss import ntrip
 from drivers.gnss.corrections import MAX_STATE_BYTES, CorrectionState, read_state
 from drivers.gnss.ntrip import Dechunker, NtripProtocolError, parse_head, parse_sourcetable
@@ -279,10 +279,12 @@ def test_malformed_credentials_refused(tmp_path: Path, text: str) -> None:
 
 
 def test_credentials_path_uses_the_systemd_credentials_directory(tmp_path: Path) -> None:
-    assert credentials_path("ntrip", {"CREDENTIALS_DIRECTORY": "/run/c"}) == Path("/run/c/ntrip")
-    assert credentials_path("/etc/x", {}) == Path("/etc/x")
-    with pytest.raises(CredentialsError, match="CREDENTIALS_DIRECTORY"):
-        credentials_path("ntrip", {})
+    key = "caster.credentials_file"
+    assert credentials_path("ntrip", key, {"CREDENTIALS_DIRECTORY": "/run/c"}) \
+        == Path("/run/c/ntrip")
+    assert credentials_path("/etc/x", key, {}) == Path("/etc/x")
+    with pytest.raises(CredentialsError, match=f"{key}.*CREDENTIALS_DIRECTORY"):
+        credentials_path("ntrip", key, {})
     with pytest.raises(CredentialsError, match="cannot read"):
         read_credentials(tmp_path / "missing")
 

@@ -38,7 +38,8 @@ from typing import Any
 import serial
 
 from daemon import __version__
-from daemon.ntrip.config import Credentials, NtripConfig
+from daemon.credentials import Credentials
+from daemon.ntrip.config import NtripConfig
 from drivers.gnss import ntrip
 from drivers.gnss.corrections import CorrectionState
 from drivers.gnss.framer import NmeaFramer

@@ -19,13 +19,8 @@ from typing import Any
 from daemon import __version__
 from daemon.atomicfile import atomic_write
 from daemon.config import ConfigError
-from daemon.ntrip.config import (
-    CredentialsError,
-    NtripConfig,
-    credentials_path,
-    load_ntrip_config,
-    read_credentials,
-)
+from daemon.credentials import CredentialsError, credentials_path, read_credentials
+from daemon.ntrip.config import NtripConfig, load_ntrip_config
 from daemon.service.logs import add_log_arguments, configure_logging, get_logger
 from drivers.gnss.corrections import CorrectionState
 
@@ -82,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.log_level, args.log_json)
     log = get_logger("mowerd.ntrip")
     try:
-        credentials = read_credentials(credentials_path(cfg.caster.credentials_file))
+        credentials = read_credentials(credentials_path(cfg.caster.credentials_file,
+                                                       "caster.credentials_file"))
     except CredentialsError as exc:
         log.error("ntrip_credentials_refused", error=str(exc))
         print(f"mowerd-ntrip: {exc}", file=sys.stderr)
