@@ -22,6 +22,7 @@ from typing import Any
 
 from daemon.config import Config, describe
 from daemon.core.safety import FAULT_TABLE
+from daemon.mqtt.config import MqttConfig
 from daemon.ntrip.config import NtripConfig
 from dbc.reference import replace_block
 
@@ -32,6 +33,7 @@ BEGIN = "<!-- BEGIN config reference (python -m daemon.config_docs) -->"
 END = "<!-- END config reference -->"
 SAFETY_DOC_PATH = ROOT / "docs" / "safety.md"
 NTRIP_DOC_PATH = ROOT / "docs" / "ntrip.md"  # mowerd-ntrip's settings, the same way
+MQTT_DOC_PATH = ROOT / "docs" / "mqtt.md"  # mowerd-mqtt's
 SAFETY_BEGIN = "<!-- BEGIN fault reaction table (python -m daemon.config_docs) -->"
 SAFETY_END = "<!-- END fault reaction table -->"
 
@@ -107,6 +109,21 @@ EXAMPLES: dict[str, Example] = {
             "receiver.port": ("/dev/ttyUSB1", "the F9P's UART2 through a USB serial adapter"),
         },
         config=NtripConfig, check="mowerd-ntrip --check-config FILE"),
+    "mqtt.toml": Example(
+        header=(
+            "mowerd-mqtt, the MQTT bridge (/etc/mowerd/mqtt.toml; docs/mqtt.md).\n"
+            "No secret here: the broker's user:password line lives in\n"
+            "/etc/mowerd/mqtt-credentials (mode 600), which the unit hands over with\n"
+            "LoadCredential=mqtt:..."
+        ),
+        values={
+            "broker.host": ("broker.example.net", "your broker"),
+            "broker.port": (8883, "MQTT over TLS"),
+            "broker.login": (True, "user:password from the unit's LoadCredential=mqtt:..."),
+            "tls.enabled": (True, "the login and the commands cross the network"),
+            "machine.id": ("g33-north", "unique per machine on the broker (the fleet)"),
+        },
+        config=MqttConfig, check="mowerd-mqtt --check-config FILE"),
 }
 
 
@@ -193,8 +210,10 @@ def generated_files() -> dict[Path, str]:
     doc = DOC_PATH.read_text() if DOC_PATH.exists() else "# Configuration\n"
     safety = SAFETY_DOC_PATH.read_text() if SAFETY_DOC_PATH.exists() else "# Safety\n"
     ntrip = NTRIP_DOC_PATH.read_text() if NTRIP_DOC_PATH.exists() else "# NTRIP\n"
+    mqtt = MQTT_DOC_PATH.read_text() if MQTT_DOC_PATH.exists() else "# MQTT\n"
     out = {DOC_PATH: updated_doc(doc), SAFETY_DOC_PATH: updated_safety_doc(safety),
-           NTRIP_DOC_PATH: replace_block(ntrip, BEGIN, END, reference_table(NtripConfig))}
+           NTRIP_DOC_PATH: replace_block(ntrip, BEGIN, END, reference_table(NtripConfig)),
+           MQTT_DOC_PATH: replace_block(mqtt, BEGIN, END, reference_table(MqttConfig))}
     for name, example in EXAMPLES.items():
         out[EXAMPLES_DIR / name] = render_example(example)
     return out

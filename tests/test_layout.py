@@ -9,7 +9,7 @@ never one above::
     2  daemon/paths/
     3  daemon/core/, daemon/planning/
     4  daemon/telemetry/, daemon/recording/
-    5  daemon/service/, daemon/ntrip/, hil/
+    5  daemon/service/, daemon/ntrip/, daemon/mqtt/, hil/
     6  daemon/cli/, daemon/config_docs.py (the command-line tools)
     7  benchmarks/
 
@@ -47,6 +47,7 @@ PLACES: dict[str, tuple[str, int]] = {
     "daemon.recording": ("daemon.recording", 4),
     "daemon.service": ("daemon.service", 5),
     "daemon.ntrip": ("daemon.ntrip", 5),
+    "daemon.mqtt": ("daemon.mqtt", 5),
     "hil": ("hil", 5),
     "daemon.cli": ("daemon.cli", 6),
     "daemon.config_docs": ("daemon.config_docs", 6),

@@ -529,6 +529,9 @@ class GuidanceCore:
             "command": _command_json(self.tracks.last),  # as sent, after clamp and slew
             "requested_command": _command_json(t.command),
             "deck_on": t.deck_on,
+            "fuel": None if self.inputs.fuel is None else {  # the FUEL frame's last values
+                "level_mm": round(self.inputs.fuel.level_mm, 1),
+                "engine_running": self.inputs.fuel.engine_running},
             "counters": {
                 "core": asdict(self.counters),
                 "estimator": asdict(self.estimator.counters),

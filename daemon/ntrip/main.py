@@ -10,34 +10,28 @@ inside the service's sandbox).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
-from daemon import __version__
 from daemon.atomicfile import atomic_write
-from daemon.config import ConfigError
-from daemon.credentials import CredentialsError, credentials_path, read_credentials
-from daemon.ntrip.config import NtripConfig, load_ntrip_config
-from daemon.service.logs import add_log_arguments, configure_logging, get_logger
+from daemon.ntrip.config import load_ntrip_config
+from daemon.service.companion import (
+    EXIT_CONFIG,
+    EXIT_OK,
+    companion_parser,
+    load_or_report,
+    login,
+    stop_on_signals,
+)
+from daemon.service.logs import configure_logging, get_logger
 from drivers.gnss.corrections import CorrectionState
 
-EXIT_OK, EXIT_CONFIG = 0, 2
 DEFAULT_CONFIG = "/etc/mowerd/ntrip.toml"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mowerd-ntrip", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"mowerd-ntrip {__version__}")
-    what = parser.add_mutually_exclusive_group()
-    what.add_argument("--config", metavar="FILE", default=DEFAULT_CONFIG,
-                      help=f"run with this TOML config (default {DEFAULT_CONFIG})")
-    what.add_argument("--check-config", metavar="FILE",
-                      help="validate this TOML config and exit (0 ok, 2 errors)")
-    add_log_arguments(parser)
-    return parser
+    return companion_parser("mowerd-ntrip", __doc__.splitlines()[0], DEFAULT_CONFIG)
 
 
 class StateFile:
@@ -64,40 +58,23 @@ class StateFile:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    path = args.check_config or args.config
-    try:
-        cfg: NtripConfig = load_ntrip_config(path)
-    except ConfigError as exc:
-        for error in exc.errors:
-            print(f"{exc.source}: {error}", file=sys.stderr)
-        return EXIT_CONFIG
-    if args.check_config:
-        print(f"{args.check_config}: ok")
-        return EXIT_OK
+    cfg = load_or_report(load_ntrip_config, args)
+    if isinstance(cfg, int):
+        return cfg
     configure_logging(args.log_level, args.log_json)
     log = get_logger("mowerd.ntrip")
-    try:
-        credentials = read_credentials(credentials_path(cfg.caster.credentials_file,
-                                                       "caster.credentials_file"))
-    except CredentialsError as exc:
-        log.error("ntrip_credentials_refused", error=str(exc))
-        print(f"mowerd-ntrip: {exc}", file=sys.stderr)
+    credentials = login(cfg.caster.credentials_file, "caster.credentials_file", "mowerd-ntrip",
+                        log)
+    if credentials is None:
         return EXIT_CONFIG
-    stop = False
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        nonlocal stop
-        stop = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals()
     from daemon.ntrip.client import NtripClient  # the sockets only once the files are good
 
     client = NtripClient(cfg, credentials, log=log, publish=StateFile(cfg.status.state_file, log))
     log.info("ntrip_start", caster=client.caster, version=cfg.caster.version,
              receiver=cfg.receiver.port, gga=cfg.gga.send, user=credentials.user,
              credentials=credentials.source)
-    client.run(lambda: stop)
+    client.run(stop)
     log.info("ntrip_stopped", caster=client.caster, rtcm_bytes=client.rtcm_bytes)
     return EXIT_OK
 
