@@ -146,3 +146,13 @@ def wait_until(what: str, cond: Callable[[], Any], timeout_s: float = WAIT_S) ->
             return value
         time.sleep(0.02)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+def unit_keys(name: str) -> dict[str, list[str]]:
+    """systemd/<name>: every key with its values in file order (a key may repeat)."""
+    keys: dict[str, list[str]] = {}
+    for line in (Path(__file__).resolve().parents[1] / "systemd" / name).read_text().splitlines():
+        if "=" in line and not line.startswith("#"):
+            key, _, value = line.partition("=")
+            keys.setdefault(key, []).append(value)
+    return keys

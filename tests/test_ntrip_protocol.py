@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pynmea2
 import pytest
+from helpers import unit_keys
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -360,21 +361,12 @@ def test_encoded_fields_read_back() -> None:
 # --------------------------------------------------------------------------- the unit
 
 
-def _unit(name: str) -> dict[str, list[str]]:
-    keys: dict[str, list[str]] = {}
-    for line in (Path(__file__).resolve().parents[1] / "systemd" / name).read_text().splitlines():
-        if "=" in line and not line.startswith("#"):
-            key, _, value = line.partition("=")
-            keys.setdefault(key, []).append(value)
-    return keys
-
-
 def test_the_unit_agrees_with_the_configs_and_allows_only_what_it_needs() -> None:
     from daemon.config import GnssConfig
     from daemon.ntrip.config import NtripConfig
     from daemon.ntrip.main import EXIT_CONFIG
 
-    unit = _unit("mowerd-ntrip.service")
+    unit = unit_keys("mowerd-ntrip.service")
     cfg = NtripConfig()
     name, _, source = unit["LoadCredential"][0].partition(":")
     assert name == cfg.caster.credentials_file and source == "/etc/mowerd/ntrip-credentials"
@@ -388,7 +380,7 @@ def test_the_unit_agrees_with_the_configs_and_allows_only_what_it_needs() -> Non
     assert unit["DynamicUser"] == ["yes"] and unit["NoNewPrivileges"] == ["yes"]
     assert unit["ExecStart"][0].split() == ["/opt/mowerd/bin/mowerd-ntrip", "--config",
                                             "/etc/mowerd/ntrip.toml"]
-    mowerd = _unit("mowerd.service")  # and mowerd's own unit still has no IP
+    mowerd = unit_keys("mowerd.service")  # and mowerd's own unit still has no IP
     assert mowerd["IPAddressDeny"] == ["any"]
     assert "AF_INET" not in mowerd["RestrictAddressFamilies"][0]
 
