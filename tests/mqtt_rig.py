@@ -25,7 +25,7 @@ import pytest
 from helpers import WAIT_S, wait_until
 from paho.mqtt.enums import CallbackAPIVersion
 
-from daemon.mqtt.bridge import Bridge
+from daemon.mqtt.bridge import Bridge, no_delay
 from daemon.mqtt.config import load_mqtt_config
 
 MOSQUITTO = shutil.which("mosquitto") or next(
@@ -43,7 +43,8 @@ def free_port() -> int:
 
 class Mosquitto:
     """mosquitto -c <conf> on 127.0.0.1:<port>, no persistence (a restart forgets every
-    retained message); ``extra`` lines go into the listener's config."""
+    retained message), TCP_NODELAY as docs/mqtt.md advises; ``extra`` lines go into the
+    listener's config."""
 
     def __init__(self, directory: Path, extra: str = "") -> None:
         assert MOSQUITTO is not None, "mosquitto not installed (hil/vm/install-deps.sh)"
@@ -53,7 +54,7 @@ class Mosquitto:
         # as root mosquitto drops to user mosquitto, who may not read pytest's tmp (0700)
         user = "user root\n" if os.geteuid() == 0 else ""
         self.conf.write_text(f"{user}listener {self.port} 127.0.0.1\npersistence false\n"
-                             f"allow_anonymous true\n{extra}")
+                             f"allow_anonymous true\nset_tcp_nodelay true\n{extra}")
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
@@ -107,6 +108,7 @@ class Subscriber:
 
     def __post_init__(self) -> None:
         self.client = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+        self.client.on_socket_open = no_delay
         self.client.on_connect = lambda c, *_: c.subscribe([(t, 1) for t in self.topics])
         self.client.on_subscribe = lambda *_: self._subscribed.set()
         self.client.on_message = lambda _c, _u, m: self.messages.append(

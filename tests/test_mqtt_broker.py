@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -88,6 +89,8 @@ def test_a_late_subscriber_gets_the_retained_state_status_and_availability(bridg
         late.wait("availability", ALPHA.availability, lambda d: d == "online", retained=True)
         pose = late.wait("a pose", ALPHA.pose)
         assert not pose.retain and {"e_m", "n_m", "heading_deg", "lat", "lon"} <= set(pose.json())
+        sock = bridge.bridge.client.socket()  # no Nagle: a result is not held ~40 ms
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
     finally:
         late.close()
 

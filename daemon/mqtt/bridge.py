@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import queue
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -41,6 +42,13 @@ from daemon.service.control_socket import ControlClientError, send_request
 Ask = Callable[..., dict[str, Any]]  # send_request's signature
 COMMAND_QUEUE = 8  # commands other than stop waiting for mowerd at most
 AUTH_REFUSED = {"Bad user name or password", "Not authorized"}
+
+
+def no_delay(_client: mqtt.Client, _userdata: Any, sock: Any) -> None:
+    """TCP_NODELAY (paho leaves Nagle on): else a result waits for the broker's delayed ACK
+    of the previous packet, ~40 ms on Linux, on each leg of a command (benchmarks/mqtt.py)."""
+    with contextlib.suppress(OSError, AttributeError):  # a Unix or websocket transport
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 class Bridge:
@@ -87,6 +95,7 @@ class Bridge:
         if tls.enabled:
             client.tls_set(ca_certs=tls.ca_file)
         client.max_queued_messages_set(b.max_queued)
+        client.on_socket_open = no_delay
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect
         client.on_message = self._on_message
