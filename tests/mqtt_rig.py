@@ -85,6 +85,31 @@ def broker(directory: Path, extra: str = "") -> Iterator[Mosquitto]:
         m.stop()
 
 
+def make_ca(directory: Path, name: str) -> tuple[Path, Path]:
+    """A throwaway CA (openssl, EC P-256): (certificate, key)."""
+    cert, key = directory / f"{name}.pem", directory / f"{name}.key"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt",
+                    "ec_paramgen_curve:prime256v1", "-nodes", "-keyout", str(key), "-out",
+                    str(cert), "-days", "2", "-subj", f"/CN={name}"],
+                   check=True, capture_output=True)
+    return cert, key
+
+
+def make_server_cert(directory: Path, ca: tuple[Path, Path]) -> tuple[Path, Path]:
+    """A certificate for localhost / 127.0.0.1 signed by ``ca``: (certificate, key)."""
+    cert, key, csr = (directory / "server.pem", directory / "server.key",
+                      directory / "server.csr")
+    subprocess.run(["openssl", "req", "-newkey", "ec", "-pkeyopt",
+                    "ec_paramgen_curve:prime256v1", "-nodes", "-keyout", str(key), "-out",
+                    str(csr), "-subj", "/CN=localhost"], check=True, capture_output=True)
+    san = directory / "san.ext"
+    san.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    subprocess.run(["openssl", "x509", "-req", "-in", str(csr), "-CA", str(ca[0]), "-CAkey",
+                    str(ca[1]), "-CAcreateserial", "-out", str(cert), "-days", "2",
+                    "-extfile", str(san)], check=True, capture_output=True)
+    return cert, key
+
+
 @dataclass
 class Received:
     topic: str

@@ -23,6 +23,8 @@ from mqtt_rig import (
     Subscriber,
     bridge_toml,
     broker,
+    make_ca,
+    make_server_cert,
     needs_mosquitto,
     running_bridge,
 )
@@ -223,10 +225,12 @@ def test_two_machines_side_by_side_on_one_broker(bridge: Any, mosquitto: Mosquit
         fleet.close()
 
 
-def test_broker_down_and_a_refused_login_are_log_events_not_crashes(tmp_path: Path) -> None:
-    def ask(_path: str, request: dict[str, Any], timeout_s: float) -> dict[str, Any]:
-        return {"ok": True, "state": "IDLE", "fault": "NONE"}
+def ask(_path: str, request: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+    """mowerd's socket, for the tests of the broker side alone."""
+    return {"ok": True, "state": "IDLE", "fault": "NONE"}
 
+
+def test_broker_down_and_a_refused_login_are_log_events_not_crashes(tmp_path: Path) -> None:
     nobody = bridge_toml(tmp_path, 1, tmp_path / "none.sock", "gamma")  # port 1: refused
     with running_bridge(nobody, ask=ask) as b:
         failed = wait_until("connect failed", lambda: b.events.named("mqtt_connect_failed"))
@@ -264,3 +268,21 @@ def test_a_killed_bridge_shows_offline_through_its_last_will(mosquitto: Mosquitt
         watcher.close()
         if proc.poll() is None:
             proc.kill()
+
+
+def test_tls_with_the_brokers_ca_and_a_clear_refusal_with_another(tmp_path: Path) -> None:
+    ca = make_ca(tmp_path, "test-ca")
+    server = make_server_cert(tmp_path, ca)
+    other_ca, _ = make_ca(tmp_path, "other-ca")
+    with broker(tmp_path, f"certfile {server[0]}\nkeyfile {server[1]}\n") as tls:
+        good = bridge_toml(tmp_path, tls.port, tmp_path / "none.sock", "tls",
+                           tls={"enabled": True, "ca_file": str(ca[0])})
+        with running_bridge(good, ask=ask) as b:
+            connected = wait_until("TLS connected", lambda: b.events.named("mqtt_connected"))
+            assert connected[0]["tls"] is True
+        wrong = bridge_toml(tmp_path, tls.port, tmp_path / "none.sock", "tls",
+                            tls={"enabled": True, "ca_file": str(other_ca)})
+        with running_bridge(wrong, ask=ask) as b:
+            failed = wait_until("refused", lambda: b.events.named("mqtt_connect_failed"))
+            assert "certificate verify failed" in failed[0]["error"], failed
+            assert b.thread.is_alive() and not b.events.named("mqtt_connected")

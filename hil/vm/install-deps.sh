@@ -9,10 +9,11 @@
 #   systemd           systemd-analyze verify for systemd/ (systemd/verify.sh)
 #   rtklib            str2str, RTKLIB's NTRIP caster for the correction client's tests
 #   mosquitto         the MQTT broker of mowerd-mqtt's tests (tests/test_mqtt_broker.py)
+#   openssl           the throwaway CA and broker certificate of its TLS test
 set -euo pipefail
 
 packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 systemd rtklib
-          mosquitto)
+          mosquitto openssl)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
