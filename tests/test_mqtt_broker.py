@@ -286,3 +286,32 @@ def test_tls_with_the_brokers_ca_and_a_clear_refusal_with_another(tmp_path: Path
             failed = wait_until("refused", lambda: b.events.named("mqtt_connect_failed"))
             assert "certificate verify failed" in failed[0]["error"], failed
             assert b.thread.is_alive() and not b.events.named("mqtt_connected")
+
+
+def test_faults_are_events_and_the_state_follows(mosquitto: Mosquitto, tmp_path: Path) -> None:
+    script = [("IDLE", "NONE"), ("FAULT", "GNSS_TIMEOUT"), ("FAULT", "OFF_PATH"), ("IDLE", "NONE")]
+    step = [0]
+
+    def scripted(_path: str, request: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+        state, fault = script[min(step[0], len(script) - 1)]
+        return {"ok": True, "state": state, "fault": fault, "reasons": [f"{fault} reason"]}
+
+    epsilon = Topics.of("mowerd", "epsilon")
+    watcher = listen(mosquitto, epsilon.fault, epsilon.state)
+    try:
+        with running_bridge(bridge_toml(tmp_path, mosquitto.port, tmp_path / "none.sock",
+                                        "epsilon"), ask=scripted):
+            for n, (state, fault) in enumerate(script):  # one state message per step
+                step[0] = n
+                wait_until(f"{state} {fault}", lambda n=n: len(states := [
+                    m.json() for m in watcher.on(epsilon.state)]) > n
+                    and states[n]["fault"] == script[n][1])
+            wait_until("the last event", lambda: len(watcher.on(epsilon.fault)) >= 3)
+        events = [m.json() for m in watcher.on(epsilon.fault)]
+        assert [(e["event"], e["fault"]) for e in events] == [
+            ("raised", "GNSS_TIMEOUT"), ("raised", "OFF_PATH"), ("cleared", "OFF_PATH")]
+        assert events[1]["previous"] == "GNSS_TIMEOUT"
+        assert events[0]["reasons"] == ["GNSS_TIMEOUT reason"]
+        assert not any(m.retain for m in watcher.on(epsilon.fault))
+    finally:
+        watcher.close()
