@@ -315,3 +315,34 @@ def test_faults_are_events_and_the_state_follows(mosquitto: Mosquitto, tmp_path:
         assert not any(m.retain for m in watcher.on(epsilon.fault))
     finally:
         watcher.close()
+
+
+def test_a_retained_stop_is_not_replayed_on_connect_but_a_fresh_one_is_carried_out(
+        mosquitto: Mosquitto, tmp_path: Path) -> None:
+    asked: list[str] = []
+
+    def recording(_path: str, request: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+        asked.append(request["cmd"])
+        return {"ok": True, "state": "IDLE", "fault": "NONE"}
+
+    zeta = Topics.of("mowerd", "zeta")
+    client = listen(mosquitto, zeta.result)
+    try:
+        client.publish(zeta.command("stop"), command(), retain=True)  # stored, nobody listens
+        with running_bridge(bridge_toml(tmp_path, mosquitto.port, tmp_path / "none.sock",
+                                        "zeta"), ask=recording) as b:
+            wait_until("connected", lambda: b.events.named("mqtt_connected"))
+            wait_until("polls after the subscription", lambda: asked.count("status") > 10)
+            assert "stop" not in asked and not client.on(zeta.result)  # not delivered at all
+            pressed = command()
+            client.publish(zeta.command("stop"), pressed, retain=True)  # live, wrong flag
+            doc = client.wait("carried out", zeta.result, lambda d: d["id"] == pressed["id"])
+            assert doc.json()["by"] == "mowerd" and asked.count("stop") == 1
+    finally:
+        client.close()
+    later = listen(mosquitto, zeta.command("stop"))  # and cleared from the broker
+    try:
+        time.sleep(0.5)
+        assert not [m for m in later.messages if m.payload]
+    finally:
+        later.close()
