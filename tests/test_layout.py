@@ -3,12 +3,13 @@
 Layers, from the ground up; a module may import its own layer and the layers below it,
 never one above::
 
-    0  dbc/, daemon/config.py, daemon/atomicfile.py, daemon/commands.py, daemon/__init__.py
+    0  dbc/, daemon/config.py, daemon/atomicfile.py, daemon/commands.py, daemon/credentials.py,
+       daemon/__init__.py
     1  drivers/                    (never daemon: it owns the values the wire defines)
     2  daemon/paths/
     3  daemon/core/, daemon/planning/
     4  daemon/telemetry/, daemon/recording/
-    5  daemon/service/, daemon/ntrip/, hil/
+    5  daemon/service/, daemon/ntrip/, daemon/mqtt/, hil/
     6  daemon/cli/, daemon/config_docs.py (the command-line tools)
     7  benchmarks/
 
@@ -37,6 +38,7 @@ PLACES: dict[str, tuple[str, int]] = {
     "daemon.config": ("daemon.config", 0),
     "daemon.atomicfile": ("daemon.atomicfile", 0),
     "daemon.commands": ("daemon.commands", 0),
+    "daemon.credentials": ("daemon.credentials", 0),
     "drivers": ("drivers", 1),
     "daemon.paths": ("daemon.paths", 2),
     "daemon.core": ("daemon.core", 3),
@@ -45,6 +47,7 @@ PLACES: dict[str, tuple[str, int]] = {
     "daemon.recording": ("daemon.recording", 4),
     "daemon.service": ("daemon.service", 5),
     "daemon.ntrip": ("daemon.ntrip", 5),
+    "daemon.mqtt": ("daemon.mqtt", 5),
     "hil": ("hil", 5),
     "daemon.cli": ("daemon.cli", 6),
     "daemon.config_docs": ("daemon.config_docs", 6),

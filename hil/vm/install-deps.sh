@@ -9,9 +9,12 @@
 #   systemd           systemd-analyze verify for systemd/ (systemd/verify.sh)
 #   rtklib            str2str, RTKLIB's NTRIP caster for the correction client's tests
 #   gcc, python3-dev  pip builds the GNSS framer's C extension (drivers/gnss/_binscan.c)
+#   mosquitto         the MQTT broker of mowerd-mqtt's tests (tests/test_mqtt_broker.py)
+#   openssl           the throwaway CA and broker certificate of its TLS test
 set -euo pipefail
 
-packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 systemd rtklib gcc python3-dev)
+packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 systemd rtklib gcc python3-dev
+          mosquitto openssl)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
