@@ -122,7 +122,8 @@ class Sil:
             # a stalled loop: the same scaled limit as the motor controller's timeout
             loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown)),
                   "max_stall_s": min(10.0, self.cmd_timeout_s)},
-            files={"max_upload_bytes": 200_000}, tracks=self._tracks_section())))
+            files={"max_upload_bytes": 200_000},
+            **({} if tracks == "mowerd" else {"tracks": self._tracks_section()}))))
         self.plant: subprocess.Popen[bytes] | None = None
         self.mowerd: subprocess.Popen[bytes] | None = None
         self.mowerd_log = logs / "mowerd.log"
@@ -131,13 +132,13 @@ class Sil:
         self.starts = 0
 
     def _tracks_section(self) -> dict[str, Any]:
-        """The adapter, its feedback age limits stretched like ``track_fb_s`` and its
-        device-side timeout the plant's (scaled) command timeout."""
+        """The adapter and its feedback age limits, stretched like ``track_fb_s``.  The
+        device-side timeout is the plant's: ``--cmd-timeout`` (scaled) sets its watchdog /
+        app timeout; mowerd's ``*_timeout_s`` of the device are not used by mowerd."""
         fb = max(0.25, self.timeouts["track_fb_s"])
         return {"adapter": self.tracks,
-                "odrive": {"heartbeat_timeout_s": fb, "encoder_timeout_s": fb,
-                           "watchdog_timeout_s": self.cmd_timeout_s},
-                "vesc": {"status_timeout_s": fb, "app_timeout_s": self.cmd_timeout_s}}
+                "odrive": {"heartbeat_timeout_s": fb, "encoder_timeout_s": fb},
+                "vesc": {"status_timeout_s": fb}}
 
     # ------------------------------------------------------------------ processes
 
