@@ -145,3 +145,20 @@ def ready_to_start(r: Rig) -> dict[str, Any]:
     """READY=1 sent, then :func:`wait_fix`."""
     wait_until("READY=1", lambda: "READY=1" in r.notes)
     return wait_fix(r)
+
+
+@contextlib.contextmanager
+def service_thread(config: Path) -> Iterator[Service]:
+    """The real service (``run``) on the config file in a thread; stopped at the end, and
+    its exit code 0."""
+    service = Service(load_config(config), config_path=str(config))
+    result: list[int] = []
+    thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),
+                              daemon=True)
+    thread.start()
+    try:
+        yield service
+    finally:
+        service.flags.stop = True
+        thread.join(WAIT_S)
+    assert result == [0]

@@ -6,20 +6,18 @@ writes it (drivers.gnss.corrections)."""
 from __future__ import annotations
 
 import sqlite3
-import threading
 import time
 import uuid
 from pathlib import Path
 from typing import Any
 
 from helpers import WAIT_S, wait_until
+from service_rig import service_thread
 from vcan.silproc import sil_overrides, sil_toml
 
 from daemon.atomicfile import atomic_write
 from daemon.cli.ctl import format_status
-from daemon.config import load_config
 from daemon.service.control_socket import send_request
-from daemon.service.daemon import Service, run
 from drivers.gnss.corrections import CorrectionState
 
 
@@ -41,17 +39,12 @@ def test_status_and_telemetry_show_the_ntrip_client(tmp_path: Path) -> None:
         tmp_path, interface="virtual", channel=f"corr-{uuid.uuid4().hex}",
         gnss_port=tmp_path / "no-receiver",
         gnss={"corrections_state_file": str(state_file)})))
-    service = Service(load_config(config), config_path=str(config))
-    result: list[int] = []
-    thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),
-                              daemon=True)
-    thread.start()
     sock = tmp_path / "control.sock"
 
     def corrections() -> dict[str, Any]:
         return dict(send_request(sock, {"cmd": "status"}, timeout_s=10.0)["corrections"])
 
-    try:
+    with service_thread(config) as service:
         wait_until("the control socket", sock.exists)
         shown = wait_until("absent", lambda: (c := corrections())["state"] == "absent" and c)
         assert shown["file"] == str(state_file)
@@ -71,10 +64,6 @@ def test_status_and_telemetry_show_the_ntrip_client(tmp_path: Path) -> None:
         assert shown["state"] == "waiting" and shown["age_s"] is None
         summary = format_status(send_request(sock, {"cmd": "status"}, timeout_s=10.0))
         assert "waiting caster.example:2101/MNT (unauthorized, retry in" in summary
-    finally:
-        service.flags.stop = True
-        thread.join(WAIT_S)
-    assert result == [0]
     assert service.writer is not None
     with sqlite3.connect(service.writer.path) as db:
         rows = db.execute("SELECT code, detail FROM events WHERE kind = 'corrections' "
