@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -12,7 +13,18 @@ import pytest
 from service_rig import Rig, running_rig
 from sil_rig import LongRun, long_run
 
-from daemon.service.logs import flush_logging
+from daemon.service.logs import _FORWARDER, flush_logging
+
+
+@pytest.fixture(autouse=True)
+def _library_logging_left_alone() -> Iterator[None]:
+    """A daemon started in-process (configure_logging) forwards library ``logging`` records
+    into its log sink, on stdout, for the rest of the process; a later test of a CLI command
+    that parses its stdout (``--json``) must not get a python-can warning in it."""
+    yield
+    root = logging.getLogger()
+    if _FORWARDER in root.handlers:
+        root.removeHandler(_FORWARDER)
 
 
 @pytest.fixture
