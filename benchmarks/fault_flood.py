@@ -53,13 +53,14 @@ from unittest import mock
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from vcan.silproc import sil_overrides, sil_toml, straight_path  # noqa: E402
+from vcan.silproc import straight_path  # noqa: E402
 
 from daemon.config import load_config  # noqa: E402
-from daemon.config_docs import EXAMPLES  # noqa: E402
+from daemon.config_docs import EXAMPLES, sil_toml  # noqa: E402
 from daemon.service.control_socket import send_request  # noqa: E402
 from daemon.service.daemon import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
+from hil.live import sil_overrides  # noqa: E402
 from hil.plant import wires  # noqa: E402
 from hil.plant.__main__ import build_parser  # noqa: E402
 from hil.plant.__main__ import run as run_plant  # noqa: E402

@@ -37,11 +37,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the SIL config writer shared with the tests
 
-from vcan.silproc import BusListener, sil_overrides, sil_toml, socket_capable_dir  # noqa: E402
+from vcan.silproc import BusListener, socket_capable_dir  # noqa: E402
 
+from daemon.config_docs import sil_toml  # noqa: E402
 from daemon.service.control_socket import ControlClientError, send_request  # noqa: E402
 from dbc import load_database  # noqa: E402
 from drivers.e2e import E2ECodec  # noqa: E402
+from hil.live import sil_overrides  # noqa: E402
 from hil.plant.gnss import GnssParams, GnssReceiver  # noqa: E402
 from hil.plant.noise import NormalStream  # noqa: E402
 from hil.plant.wires import NmeaPty  # noqa: E402

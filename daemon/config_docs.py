@@ -16,6 +16,7 @@ import argparse
 import json
 import math
 import sys
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from dbc.reference import replace_block
 ROOT = Path(__file__).resolve().parents[1]
 DOC_PATH = ROOT / "docs" / "config.md"
 EXAMPLES_DIR = Path(__file__).resolve().parent / "examples"
+SIL_TOML = EXAMPLES_DIR / "sil.toml"
 BEGIN = "<!-- BEGIN config reference (python -m daemon.config_docs) -->"
 END = "<!-- END config reference -->"
 SAFETY_DOC_PATH = ROOT / "docs" / "safety.md"
@@ -121,6 +123,20 @@ def toml_value(value: Any) -> str:
     if isinstance(value, str):
         return json.dumps(value)  # a JSON string of printable text is a TOML basic string
     raise TypeError(f"no TOML form for {value!r}")
+
+
+def sil_toml(overrides: dict[str, dict[str, Any]]) -> str:
+    """daemon/examples/sil.toml with ``{section: {key: value}}`` replaced, as TOML text (the
+    config of a SIL run: ``mowerctl sil-live``, the tests)."""
+    doc = tomllib.loads(SIL_TOML.read_text())
+    for section, values in overrides.items():
+        doc.setdefault(section, {}).update(values)
+    lines: list[str] = []
+    for section, values in doc.items():
+        lines.append(f"[{section}]")
+        lines.extend(f"{key} = {toml_value(v)}" for key, v in values.items())
+        lines.append("")
+    return "\n".join(lines)
 
 
 def _allowed_text(allowed: str) -> str:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import base64
 import contextlib
 import os
-import queue
 import socket
 import threading
 import uuid
@@ -29,18 +28,8 @@ from vcan.silproc import TruthTail, sil_overrides, sil_toml
 
 from daemon.config import load_config
 from daemon.service.control_socket import send_request
-from daemon.service.daemon import Service, run
-from hil.plant.__main__ import build_parser
-from hil.plant.__main__ import run as run_plant
-
-# The service and the plant share this process (and its GIL) on a loaded machine: input-age
-# and stall limits that such a rig keeps.  The physical limits are checked in the in-process
-# SIL on the simulated clock (tests/test_sil_safety.py), not here.
-RIG_LIMITS: dict[str, dict[str, float]] = {
-    "timeouts": {"imu_s": 0.5, "track_fb_s": 0.5, "gnss_s": 1.0, "gnss_stale_s": 1.0},
-    "loop": {"max_stall_s": 1.0},
-    "safety": {"motor_mode_grace_s": 1.0, "stop_within_s": 2.0},
-}
+from daemon.service.daemon import Service
+from hil.live import LIVE_LIMITS, serve, start_plant
 
 
 @dataclass
@@ -69,29 +58,6 @@ def _collect(sock: socket.socket, notes: list[str]) -> None:
             return
 
 
-def start_plant(channel: str, pty: Path, *args: str) -> tuple[threading.Thread, threading.Event]:
-    """The plant on the ``virtual`` bus ``channel``, its NMEA into ``pty`` (waited for), more
-    plant options in ``args``; set the event to stop it."""
-    stop = threading.Event()
-    plant_args = build_parser().parse_args([
-        "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty), *args])
-    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), stop),
-                             daemon=True)
-    plant.start()
-    wait_until("the plant's pty", pty.exists)
-    return plant, stop
-
-
-def serve(service: Service) -> tuple[threading.Thread, list[int]]:
-    """``run(service.cfg, service=service)`` in a started daemon thread; the list receives
-    its exit code."""
-    result: list[int] = []
-    thread = threading.Thread(target=lambda: result.append(run(service.cfg, service=service)),
-                              daemon=True)
-    thread.start()
-    return thread, result
-
-
 @contextlib.contextmanager
 def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                 before_start: Callable[[Path], None] | None = None) -> Iterator[Rig]:
@@ -112,7 +78,7 @@ def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                     "--seed", "3")
     config = tmp_path / "mowerd.toml"
     config.write_text(sil_toml(sil_overrides(tmp_path, interface="virtual", channel=channel,
-                                             gnss_port=pty, **RIG_LIMITS)))
+                                             gnss_port=pty, **LIVE_LIMITS)))
     if before_start is not None:
         before_start(tmp_path)
     service = Service(load_config(config), config_path=str(config))

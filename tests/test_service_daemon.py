@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from helpers import WAIT_S, wait_until
-from service_rig import Rig, ready_to_start, running_rig, serve, start_plant, upload, wait_fix
+from service_rig import Rig, ready_to_start, running_rig, upload, wait_fix
 from vcan.silproc import sil_overrides, sil_toml, straight_path
 
 from daemon.cli.ctl import format_status
@@ -18,6 +18,7 @@ from daemon.config import load_config
 from daemon.service import daemon as service_module
 from daemon.service.daemon import Service, freeze_heap, run
 from daemon.telemetry.store import open_store
+from hil.live import serve, start_plant
 
 
 def test_ready_watchdog_run_and_controlled_stop(rig: Rig) -> None:

@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Any
 
 from helpers import WAIT_S, wait_until
-from service_rig import serve
 from vcan.silproc import sil_overrides, sil_toml
 
 from daemon.config import load_config
 from daemon.service.control_socket import send_request
 from daemon.service.daemon import Service
+from hil.live import serve
 
 
 class Recorder:

@@ -79,9 +79,9 @@ def test_fifo_for_the_loop_thread_only_and_not_for_what_it_starts() -> None:
 
 
 def _rig_with_priority(monkeypatch: pytest.MonkeyPatch, priority: int) -> None:
-    limits = {**rig_module.RIG_LIMITS,
-              "loop": {**rig_module.RIG_LIMITS["loop"], "realtime_priority": priority}}
-    monkeypatch.setattr(rig_module, "RIG_LIMITS", limits)
+    limits = {**rig_module.LIVE_LIMITS,
+              "loop": {**rig_module.LIVE_LIMITS["loop"], "realtime_priority": priority}}
+    monkeypatch.setattr(rig_module, "LIVE_LIMITS", limits)
 
 
 def test_service_runs_on_and_says_why_when_the_priority_is_refused(
@@ -109,9 +109,9 @@ def test_service_loop_runs_fifo_and_its_control_process_does_not(
 
 def test_service_sets_the_gil_switch_interval(tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    limits = {**rig_module.RIG_LIMITS,
-              "loop": {**rig_module.RIG_LIMITS["loop"], "gil_switch_interval_s": 0.001}}
-    monkeypatch.setattr(rig_module, "RIG_LIMITS", limits)
+    limits = {**rig_module.LIVE_LIMITS,
+              "loop": {**rig_module.LIVE_LIMITS["loop"], "gil_switch_interval_s": 0.001}}
+    monkeypatch.setattr(rig_module, "LIVE_LIMITS", limits)
     before = sys.getswitchinterval()
     try:
         with running_rig(tmp_path, monkeypatch) as r:

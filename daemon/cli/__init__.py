@@ -33,6 +33,7 @@ COMMANDS: dict[str, str] = {
     "plan": "plan",
     "field": "field",
     "sim": "sim",
+    "sil-live": "sil_live",
     **{command.value: "ctl" for command in OperatorCommand},  # the daemon's, one each
     "export": "export",
     "report": "report",

@@ -178,12 +178,20 @@ def _scenario(args: argparse.Namespace, cfg: Config) -> Scenario:
         except PathFileError as exc:
             raise ValueError(f"path file {args.path} refused: {exc}") from None
         return scenarios.from_path(args.path.stem, path)
+    return named_scenario(args.scenario, cfg)
+
+
+def named_scenario(name: str, cfg: Config) -> Scenario:
+    """The built-in scenario ``name`` (hil.scenarios.SCENARIOS) at the config's speed;
+    ``orchard`` is planned with IA* over the bundled demo orchard."""
+    from hil import scenarios
+
     speed = cfg.control.speed_mps
-    if args.scenario == "orchard":
+    if name == "orchard":
         from daemon.planning import plan_demo_orchard
         return scenarios.from_path("orchard", plan_demo_orchard(cfg.vehicle, speed))
-    return getattr(scenarios, args.scenario)(speed_mps=speed,
-                                             lat_accel=cfg.vehicle.max_lateral_accel_mps2)
+    return getattr(scenarios, name)(speed_mps=speed,
+                                    lat_accel=cfg.vehicle.max_lateral_accel_mps2)
 
 
 def _close_outputs(args: argparse.Namespace, writer: TelemetryWriter | None,

@@ -38,16 +38,20 @@ def demo_orchard_file() -> Path:
     return Path(str(resources.files("daemon") / "scenes" / "demo-orchard.geojson"))
 
 
-def plan_demo_orchard(vehicle: VehicleConfig, speed_mps: float) -> ReferencePath:
-    """IA* over the bundled demo orchard (mowing run between rows, U-turns at the ends).
+def plan_demo_orchard(vehicle: VehicleConfig, speed_mps: float,
+                      field_file: str | Path | None = None) -> ReferencePath:
+    """IA* over the bundled demo orchard (mowing run between rows, U-turns at the ends), or
+    over ``field_file``'s route (a GeoJSON field with ``properties.start``/``goal``/``vias``).
 
-    Raises PlanError if the result is not collision-free or breaks the turning radius.
+    Raises PlanError if the result is not collision-free or breaks the turning radius,
+    MapError if the field cannot be read.
     """
-    field = load_map(demo_orchard_file())
+    source = field_file or demo_orchard_file()
+    field = load_map(source)
     if field.start is None or field.goal is None:
-        raise PlanError(f"{demo_orchard_file()}: properties.start/goal missing")
+        raise PlanError(f"{source}: properties.start/goal missing")
     result = plan(field.grid, field.start, field.goal, field.vias,
                   PlanOptions.for_vehicle(vehicle, speed_mps))
     if not (result.stats.collision_free and result.stats.curvature_ok):
-        raise PlanError(f"demo orchard plan is not drivable: {result.stats}")
+        raise PlanError(f"{source}: the plan is not drivable: {result.stats}")
     return result.path

@@ -14,7 +14,6 @@ import os
 import socket
 import tempfile
 import threading
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,16 +21,15 @@ from typing import Any
 import can
 import numpy as np
 
-from daemon.config_docs import toml_value
+from daemon.config_docs import SIL_TOML as SIL_TOML  # re-exported: the tests' config text
+from daemon.config_docs import sil_toml as sil_toml
 from daemon.paths.codec import dump_path
 from daemon.paths.model import ReferencePath
 from drivers.e2e import E2ECodec, FrameError
 from drivers.gnss.enu import GeoOrigin
-from hil.plant.gnss import GnssParams
+from hil.live import PLANT_ORIGIN
+from hil.live import sil_overrides as sil_overrides  # re-exported: the SIL runs' config keys
 
-ROOT = Path(__file__).resolve().parents[2]
-SIL_TOML = ROOT / "daemon" / "examples" / "sil.toml"
-PLANT_ORIGIN = GnssParams()  # the plant's default ENU origin (the paper's orchard)
 PLANT_GEO_ORIGIN = GeoOrigin(PLANT_ORIGIN.origin_lat_deg, PLANT_ORIGIN.origin_lon_deg,
                              PLANT_ORIGIN.origin_alt_m)
 
@@ -58,34 +56,6 @@ def socket_capable_dir(prefix: str) -> Path:
             (path / "probe.sock").unlink()
         return path
     raise OSError("no directory found in which a Unix socket can be bound")
-
-
-def sil_toml(overrides: dict[str, dict[str, Any]]) -> str:
-    """daemon/examples/sil.toml with ``{section: {key: value}}`` replaced, as TOML text."""
-    doc = tomllib.loads(SIL_TOML.read_text())
-    for section, values in overrides.items():
-        doc.setdefault(section, {}).update(values)
-    lines: list[str] = []
-    for section, values in doc.items():
-        lines.append(f"[{section}]")
-        lines.extend(f"{key} = {toml_value(v)}" for key, v in values.items())
-        lines.append("")
-    return "\n".join(lines)
-
-
-def sil_overrides(tmp: Path, *, interface: str, channel: str, gnss_port: Path,
-                  **sections: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """The keys every SIL run changes: bus, pty, plant origin, state dir and socket in ``tmp``."""
-    base: dict[str, dict[str, Any]] = {
-        "can": {"interface": interface, "channel": channel},
-        "gnss": {"port": str(gnss_port), "origin_lat_deg": PLANT_ORIGIN.origin_lat_deg,
-                 "origin_lon_deg": PLANT_ORIGIN.origin_lon_deg,
-                 "origin_alt_m": PLANT_ORIGIN.origin_alt_m},
-        "files": {"state_dir": str(tmp / "state"), "control_socket": str(tmp / "control.sock")},
-    }
-    for section, values in sections.items():
-        base.setdefault(section, {}).update(values)
-    return base
 
 
 def straight_path(length_m: float, *, speed: float = 0.5, start: tuple[float, float] = (0, 0),
