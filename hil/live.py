@@ -60,14 +60,17 @@ def _wait_for(what: str, ready: Any, timeout_s: float = PTY_WAIT_S) -> None:
         time.sleep(0.01)
 
 
-def start_plant(channel: str, pty: Path, *args: str) -> tuple[threading.Thread, threading.Event]:
+def start_plant(channel: str, pty: Path, *args: str,
+                commands: queue.Queue[str] | None = None
+                ) -> tuple[threading.Thread, threading.Event]:
     """The plant on the ``virtual`` bus ``channel``, its NMEA into ``pty`` (waited for), more
-    plant options (``python -m hil.plant --help``) in ``args``; set the event to stop it."""
+    plant options (``python -m hil.plant --help``) in ``args``, its fault-injection command
+    lines from ``commands``; set the event to stop it."""
     stop = threading.Event()
     plant_args = build_parser().parse_args([
         "--can-interface", "virtual", "--can-channel", channel, "--nmea-pty", str(pty), *args])
-    plant = threading.Thread(target=run_plant, args=(plant_args, queue.Queue(), stop),
-                             daemon=True, name="sil-plant")
+    plant = threading.Thread(target=run_plant, daemon=True, name="sil-plant",
+                             args=(plant_args, commands or queue.Queue(), stop))
     plant.start()
     _wait_for("the plant's pty", pty.exists)
     return plant, stop

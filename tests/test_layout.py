@@ -9,7 +9,7 @@ never one above::
     3  daemon/core/, daemon/planning/
     4  daemon/telemetry/, daemon/recording/
     5  daemon/service/, daemon/ntrip/, hil/
-    6  daemon/cli/, daemon/config_docs.py (the command-line tools)
+    6  daemon/cli/, daemon/config_docs.py, daemon/web/ (the command-line tools, the web app)
     7  benchmarks/
 
 Packages of one layer may import each other, but no two packages import each other
@@ -48,6 +48,7 @@ PLACES: dict[str, tuple[str, int]] = {
     "hil": ("hil", 5),
     "daemon.cli": ("daemon.cli", 6),
     "daemon.config_docs": ("daemon.config_docs", 6),
+    "daemon.web": ("daemon.web", 6),
     "benchmarks": ("benchmarks", 7),
 }
 # what daemon/core/ may not import: the service (layer rule) and modules that do I/O

@@ -197,6 +197,19 @@ def _run_select(args: argparse.Namespace) -> int:
     return _ask(args, config, {"cmd": Op.SELECT, "path_id": args.path_id})
 
 
+def upload_problem(config: Config, data: bytes) -> str | None:
+    """Why the daemon would refuse ``data`` as a path file (the validation it applies, with
+    ``config``'s limits), None if it would take it; mowerctl upload and mowerd-web check here."""
+    limit = config.files.max_upload_bytes
+    if len(data) > limit:
+        return f"{len(data)} bytes, the daemon accepts at most {limit} (files.max_upload_bytes)"
+    try:
+        path_validator(config)(data)
+    except PathFileError as exc:
+        return f"not a valid path file: {exc.reason}"
+    return None
+
+
 def _run_upload(args: argparse.Namespace) -> int:
     config = _config(args)
     if config is None:
@@ -206,15 +219,9 @@ def _run_upload(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"mowerctl: {args.file}: {exc.strerror}", file=sys.stderr)
         return EXIT_LOCAL
-    limit = config.files.max_upload_bytes
-    if len(data) > limit:
-        print(f"mowerctl: {args.file}: {len(data)} bytes, the daemon accepts at most {limit}"
-              " (files.max_upload_bytes)", file=sys.stderr)
-        return EXIT_LOCAL
-    try:
-        path_validator(config)(data)
-    except PathFileError as exc:
-        print(f"mowerctl: {args.file}: not a valid path file: {exc.reason}", file=sys.stderr)
+    problem = upload_problem(config, data)
+    if problem is not None:
+        print(f"mowerctl: {args.file}: {problem}", file=sys.stderr)
         return EXIT_LOCAL
     request = {"cmd": Op.UPLOAD, "data_b64": base64.b64encode(data).decode("ascii"),
                "select": args.select}

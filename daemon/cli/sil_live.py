@@ -4,7 +4,9 @@ The service (``daemon.service``'s loop, control socket, path store, telemetry) a
 run in this process (hil/live.py) over python-can's ``virtual`` bus and NMEA through a pty,
 in real time.  The scenario's path (``--scenario``), or the IA* plan of a field's route
 (``--field``), is uploaded and selected; nothing moves until an operator sends ``start``
-(``mowerctl start --socket ...``, or the web app).  Everything lives in ``--dir`` (default:
+(``mowerctl start --socket ...``, or the web app).  Lines on stdin go to the plant
+(``fault KIND [SECONDS]``, ``clear KIND``, ``badcrc FRAME``, ... as ``python -m hil.plant``
+takes them; ``help`` lists them).  Everything lives in ``--dir`` (default:
 a new directory under /tmp): ``mowerd.toml``, ``control.sock``, ``state/`` (paths,
 ``telemetry.sqlite``), ``truth.jsonl`` (the plant's ground truth).  The first lines printed
 name them; SIGINT or SIGTERM ends it (a controlled stop, then exit).
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import queue
 import sys
 import tempfile
 import threading
@@ -22,6 +25,7 @@ from pathlib import Path
 
 from daemon.config import Config, load_config
 from daemon.config_docs import sil_toml
+from drivers.gnss.enu import GeoOrigin
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -58,14 +62,17 @@ def field_file(args: argparse.Namespace) -> Path | None:
     return demo_orchard_file() if (args.scenario or "orchard") == "orchard" else None
 
 
-def write_config(directory: Path) -> Path:
-    """``directory/mowerd.toml``: the SIL example on a fresh ``virtual`` channel."""
+def write_config(directory: Path, origin: GeoOrigin | None) -> Path:
+    """``directory/mowerd.toml``: the SIL example on a fresh ``virtual`` channel, its ENU
+    origin the field's (``origin``) where it has one, else the plant's default."""
     from hil.live import LIVE_LIMITS, sil_overrides
 
     config = directory / "mowerd.toml"
+    gnss = {} if origin is None else {"gnss": {"origin_lat_deg": origin.lat_deg,
+                                               "origin_lon_deg": origin.lon_deg}}
     config.write_text(sil_toml(sil_overrides(
         directory, interface="virtual", channel=f"sil-live-{uuid.uuid4().hex}",
-        gnss_port=directory / "gnss.pty", **LIVE_LIMITS)))
+        gnss_port=directory / "gnss.pty", **LIVE_LIMITS, **gnss)))
     return config
 
 
@@ -96,15 +103,22 @@ def run(args: argparse.Namespace) -> int:
     from daemon.cli.sim import named_scenario
     from daemon.paths.codec import dump_path
     from daemon.planning import MapError, PlanError, plan_demo_orchard
+    from daemon.planning.fields import load_field
     from daemon.service.daemon import Service
     from daemon.service.daemon import run as run_service
     from daemon.service.logs import configure_logging
     from hil import scenarios
     from hil.live import start_plant
+    from hil.plant.__main__ import stdin_lines
 
     directory = args.dir or Path(tempfile.mkdtemp(prefix="mowerd-sil-"))
     directory.mkdir(parents=True, exist_ok=True)
-    config_path = write_config(directory)
+    field = field_file(args)
+    try:
+        origin = None if field is None else load_field(field).origin
+    except MapError as exc:
+        return _fail(str(exc))
+    config_path = write_config(directory, origin)
     cfg: Config = load_config(config_path)
     try:
         if args.field is not None:
@@ -114,7 +128,6 @@ def run(args: argparse.Namespace) -> int:
             scenario = named_scenario(args.scenario or "orchard", cfg)
     except (MapError, PlanError) as exc:
         return _fail(str(exc))
-    field = field_file(args)
     print(f"config:         {config_path}\n"
           f"control socket: {cfg.files.control_socket}\n"
           f"telemetry:      {Path(cfg.files.state_dir) / cfg.telemetry.db}\n"
@@ -124,9 +137,14 @@ def run(args: argparse.Namespace) -> int:
           flush=True)
     configure_logging(args.log_level, args.log_json)
     start = f"{scenario.start_e},{scenario.start_n},{math.degrees(scenario.start_heading)}"
+    commands: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=stdin_lines, args=(commands,), daemon=True).start()
     plant, plant_stop = start_plant(cfg.can.channel, Path(cfg.gnss.port), "--hdt",
                                     "--seed", str(args.seed), "--start", start,
-                                    "--truth-log", str(directory / "truth.jsonl"))
+                                    "--origin", f"{cfg.gnss.origin_lat_deg},"
+                                    f"{cfg.gnss.origin_lon_deg}",
+                                    "--truth-log", str(directory / "truth.jsonl"),
+                                    commands=commands)
     service = Service(cfg, config_path=str(config_path))
     uploader = threading.Thread(target=_upload, daemon=True, args=(
         Path(cfg.files.control_socket), dump_path(scenario.path), threading.current_thread()))

@@ -251,7 +251,8 @@ def _receive(bus: can.BusABC, plant: Plant, stamps: BusStamps, timeout: float) -
     return True
 
 
-def _stdin_lines(lines: queue.Queue[str]) -> None:
+def stdin_lines(lines: queue.Queue[str]) -> None:
+    """Every line of stdin into ``lines`` (a daemon thread's body)."""
     for line in sys.stdin:
         lines.put(line)
 
@@ -344,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
     commands: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=_stdin_lines, args=(commands,), daemon=True).start()
+    threading.Thread(target=stdin_lines, args=(commands,), daemon=True).start()
     return run(args, commands, stop)
 
 

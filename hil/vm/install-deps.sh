@@ -8,9 +8,10 @@
 #   iproute2          ip link add dev vcan0 type vcan
 #   systemd           systemd-analyze verify for systemd/ (systemd/verify.sh)
 #   rtklib            str2str, RTKLIB's NTRIP caster for the correction client's tests
+#   chromium          the browser the web app's tests drive through Playwright (tests/test_web.py)
 set -euo pipefail
 
-packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 systemd rtklib)
+packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 systemd rtklib chromium)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
