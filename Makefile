@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv test lint demo bench clean test-vcan test-vcan-sil bench-vcan
+.PHONY: all venv test lint demo bench clean test-vcan test-vcan-sil bench-vcan web-demo
 
 all: test
 
@@ -85,6 +85,23 @@ demo: $(STAMP)
 	     for k, v in s.items() if not isinstance(v, dict)]" \
 	    $(DEMO)/report/summary.json
 	@ls $(DEMO) $(DEMO)/report
+
+# The live SIL (mowerctl sil-live: the real service against the plant, the demo orchard) and
+# the web app in front of it, with a fresh operator password; prints the URL.  Ctrl-C ends both.
+WEB_DEMO ?= out/web-demo
+WEB_PORT ?= 8080
+web-demo: $(STAMP)
+	rm -rf $(WEB_DEMO) && mkdir -p $(WEB_DEMO)
+	@pw=$$($(PY) -c "import secrets; print(secrets.token_urlsafe(9))"); \
+	echo "$$pw" | $(VENV)/bin/mowerd-web passwd --users $(WEB_DEMO)/users operator >/dev/null; \
+	$(MOWERCTL) sil-live --dir $(WEB_DEMO)/sil --log-level warning >$(WEB_DEMO)/sil-live.log 2>&1 & \
+	sil=$$!; trap 'kill $$sil 2>/dev/null; wait $$sil' EXIT INT TERM; \
+	until grep -q "uploaded and selected" $(WEB_DEMO)/sil-live.log; do \
+	    kill -0 $$sil 2>/dev/null || { cat $(WEB_DEMO)/sil-live.log; exit 1; }; sleep 0.5; done; \
+	echo "web-demo: http://127.0.0.1:$(WEB_PORT)/  user operator, password $$pw (Ctrl-C ends it)"; \
+	echo "web-demo: mowerctl status --socket $(WEB_DEMO)/sil/control.sock; sil-live's log $(WEB_DEMO)/sil-live.log"; \
+	$(VENV)/bin/mowerd-web serve --config $(WEB_DEMO)/sil/mowerd.toml --users $(WEB_DEMO)/users \
+	    --field $(ORCHARD) --cache-dir $(WEB_DEMO)/web --port $(WEB_PORT) --log-level warning
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache .hypothesis

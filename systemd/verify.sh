@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Check everything in systemd/ with systemd's own tools; any message is a failure.
 #   units       systemd-analyze verify (a copy whose ExecStart points at an existing
-#               mowerd / mowerd-ntrip, because verify insists the binary exists:
-#               MOWERD_BIN, default the venv's console script; mowerd-ntrip beside it)
+#               mowerd / mowerd-ntrip / mowerd-web, because verify insists the binary
+#               exists: MOWERD_BIN, default the venv's console script; the others beside it)
 #   sysusers.d  systemd-sysusers --root=<scratch>   (creates the users in a scratch /etc)
 #   tmpfiles.d  systemd-tmpfiles --create --root=<scratch> (needs those users)
 # Usage: systemd/verify.sh   (from anywhere; exit 0 = clean)
@@ -20,6 +20,7 @@ bindir=$(dirname "$mowerd_bin")  # mowerd-ntrip is installed beside mowerd
 for unit in "$here"/*.service; do
     sed -e "s|^ExecStart=/opt/mowerd/bin/mowerd |ExecStart=$mowerd_bin |" \
         -e "s|^ExecStart=/opt/mowerd/bin/mowerd-ntrip |ExecStart=$bindir/mowerd-ntrip |" \
+        -e "s|^ExecStart=/opt/mowerd/bin/mowerd-web |ExecStart=$bindir/mowerd-web |" \
         "$unit" > "$scratch/units/$(basename "$unit")"
 done
 status=0

@@ -97,3 +97,17 @@ def test_can0_network_matches_the_config_bitrate():
     bitrate = network["CAN"]["BitRate"]
     assert int(bitrate.removesuffix("K")) * 1000 == CanConfig().bitrate
     assert network["CAN"]["RestartSec"]
+
+
+def test_the_web_unit_listens_on_localhost_only_and_mowerd_keeps_no_ip():
+    web = _unit("mowerd-web.service")["Service"]
+    args = web["ExecStart"].split()
+    assert args[0] == "/opt/mowerd/bin/mowerd-web" and args[1] == "serve"
+    assert args[args.index("--bind") + 1] == "127.0.0.1"
+    assert web["IPAddressDeny"] == "any" and web["IPAddressAllow"] == "localhost"
+    assert web["SocketBindDeny"] == "any" and web["SocketBindAllow"] == "tcp:8080"
+    assert web["CapabilityBoundingSet"] == "" and web["ProtectSystem"] == "strict"
+    assert web["SupplementaryGroups"] == "mowerd"  # the control socket's group, nothing more
+    assert web["LoadCredential"] == "users:/etc/mowerd-web/users"
+    mowerd = _unit("mowerd.service")["Service"]
+    assert mowerd["IPAddressDeny"] == "any" and "AF_INET" not in mowerd["RestrictAddressFamilies"]
