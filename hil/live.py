@@ -30,7 +30,7 @@ PTY_WAIT_S = 30.0
 
 LIVE_LIMITS: dict[str, dict[str, float]] = {
     "timeouts": {"imu_s": 0.5, "track_fb_s": 0.5, "gnss_s": 1.0, "gnss_stale_s": 1.0},
-    "loop": {"max_stall_s": 1.0},
+    "loop": {"max_stall_s": 1.0, "overrun_streak_limit": 50},
     "safety": {"motor_mode_grace_s": 1.0, "stop_within_s": 2.0},
 }
 

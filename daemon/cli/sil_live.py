@@ -27,6 +27,11 @@ from daemon.config import Config, load_config
 from daemon.config_docs import sil_toml
 from drivers.gnss.enu import GeoOrigin
 
+# The plant's motor controller stops on a command timeout of at least this many of the loop's
+# measured command periods (and at least its 0.2 s): the loop and the plant share a process,
+# so a loaded laptop must not stop the machine for a lag the plant itself causes.
+CMD_TIMEOUT_PERIODS = 10
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from daemon.service.logs import add_log_arguments
@@ -144,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
                                     "--origin", f"{cfg.gnss.origin_lat_deg},"
                                     f"{cfg.gnss.origin_lon_deg}",
                                     "--truth-log", str(directory / "truth.jsonl"),
+                                    "--cmd-timeout-periods", str(CMD_TIMEOUT_PERIODS),
                                     commands=commands)
     service = Service(cfg, config_path=str(config_path))
     uploader = threading.Thread(target=_upload, daemon=True, args=(
