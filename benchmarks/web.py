@@ -105,15 +105,27 @@ def open_map(browser: Any, web: WebProcess) -> Any:
 
 
 def loop_window(sil: LiveSil, web: WebProcess, clients: int, window_s: float
-                ) -> dict[str, float]:
+                ) -> dict[str, Any]:
     meter = Meter(sil, web)
     time.sleep(window_s)
     status = sil.status()
     browsers, web_cores, sil_cores = meter.cores()
-    assert status["state"] == "FOLLOWING", (status["state"], status["fault"], status["reasons"])
+    state = status["state"] if status["fault"] == "NONE" else status["fault"]
+    if status["state"] != "FOLLOWING":  # a fault in the window: noted, and driving again
+        wait_at_rest(sil)
+        sil.ask(cmd="reset")
+        reply = sil.ask(cmd="start")
+        if not reply["ok"]:
+            state += f" (start again refused: {reply.get('error')})"
     return {"clients": clients, "max_ms": 1000 * status["loop"]["iteration_max_s"],
             "p99_ms": 1000 * status["loop"]["iteration_p99_s"], "browsers": browsers,
-            "web": web_cores, "sil": sil_cores}
+            "web": web_cores, "sil": sil_cores, "state": state}
+
+
+def wait_at_rest(sil: LiveSil, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while abs((sil.truth.last or {}).get("vx", 1.0)) > 0.01 and time.monotonic() < deadline:
+        time.sleep(0.05)
 
 
 def latency(page: Any, sil: LiveSil, cycles: int) -> tuple[list[float], list[float]]:
@@ -134,10 +146,7 @@ def latency(page: Any, sil: LiveSil, cycles: int) -> tuple[list[float], list[flo
             from_send.append(1000 * (seen - sent))
             from_reply.append(1000 * (seen - replied))
             if state == "PAUSED":  # resume needs the machine at rest on the path
-                deadline = time.monotonic() + 10.0
-                while abs((sil.truth.last or {}).get("vx", 1.0)) > 0.01 \
-                        and time.monotonic() < deadline:
-                    time.sleep(0.05)
+                wait_at_rest(sil)
     return from_send, from_reply
 
 
@@ -160,7 +169,7 @@ def main() -> int:
             status = sil.wait_ready()
             window_s = 500 / status["loop"]["rate_hz"] + 1.0
             assert sil.ask(cmd="start")["ok"]
-            rows: list[dict[str, float]] = []
+            rows: list[dict[str, Any]] = []
             with sync_playwright() as p:
                 browser = chromium(p)
                 pages: list[Any] = []
@@ -186,13 +195,13 @@ def main() -> int:
     print(f"longest loop iteration over each {window_s:.0f} s window (the last 500 "
           "iterations), CPU in cores")
     print("| round | map clients | longest iteration ms | ratio to 0 clients | p99 ms | "
-          "browsers CPU | mowerd-web CPU | sil-live CPU |")
-    print("|---|---|---|---|---|---|---|---|")
+          "browsers CPU | mowerd-web CPU | sil-live CPU | state at the end |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for k, row in enumerate(rows):
         ref = rows[k - k % 3]["max_ms"]
         print(f"| {k // 3 + 1} | {row['clients']:.0f} | {row['max_ms']:.1f} | "
               f"{row['max_ms'] / ref:.2f} | {row['p99_ms']:.1f} | {row['browsers']:.2f} | "
-              f"{row['web']:.2f} | {row['sil']:.2f} |")
+              f"{row['web']:.2f} | {row['sil']:.2f} | {row['state']} |")
     print(f"\nstatus latency, state change -> the browser's map page shows it "
           f"({len(from_send)} changes, pause/resume, one client)")
     print("| measured from | p50 ms | p99 ms | max ms | mean ms |")

@@ -34,6 +34,12 @@ LIVE_LIMITS: dict[str, dict[str, float]] = {
     "safety": {"motor_mode_grace_s": 1.0, "stop_within_s": 2.0},
 }
 
+# The plant's motor controller in a live SIL: a command timeout of 1 s (the stall limit
+# above) and at least 10 of the loop's measured command periods, since the loop and the
+# plant share one process on what may be a loaded laptop (the mower's 200 ms is checked on
+# the simulated clock and on vcan0).
+LIVE_PLANT_ARGS = ("--cmd-timeout", "1.0", "--cmd-timeout-periods", "10")
+
 
 def sil_overrides(tmp: Path, *, interface: str, channel: str, gnss_port: Path,
                   **sections: dict[str, Any]) -> dict[str, dict[str, Any]]:

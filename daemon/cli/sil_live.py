@@ -27,11 +27,6 @@ from daemon.config import Config, load_config
 from daemon.config_docs import sil_toml
 from drivers.gnss.enu import GeoOrigin
 
-# The plant's motor controller stops on a command timeout of at least this many of the loop's
-# measured command periods (and at least its 0.2 s): the loop and the plant share a process,
-# so a loaded laptop must not stop the machine for a lag the plant itself causes.
-CMD_TIMEOUT_PERIODS = 10
-
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from daemon.service.logs import add_log_arguments
@@ -113,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     from daemon.service.daemon import run as run_service
     from daemon.service.logs import configure_logging
     from hil import scenarios
-    from hil.live import start_plant
+    from hil.live import LIVE_PLANT_ARGS, start_plant
     from hil.plant.__main__ import stdin_lines
 
     directory = args.dir or Path(tempfile.mkdtemp(prefix="mowerd-sil-"))
@@ -149,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
                                     "--origin", f"{cfg.gnss.origin_lat_deg},"
                                     f"{cfg.gnss.origin_lon_deg}",
                                     "--truth-log", str(directory / "truth.jsonl"),
-                                    "--cmd-timeout-periods", str(CMD_TIMEOUT_PERIODS),
+                                    *LIVE_PLANT_ARGS,
                                     commands=commands)
     service = Service(cfg, config_path=str(config_path))
     uploader = threading.Thread(target=_upload, daemon=True, args=(

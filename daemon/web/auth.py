@@ -168,8 +168,7 @@ class LoginLimiter:
 
     def locked_for(self, keys: tuple[str, ...], now: float) -> float:
         """Seconds for which any of ``keys`` is still refused (0: may try)."""
-        return max((self._locked_until.get(k, 0.0) - now for k in keys), default=0.0) \
-            if keys else 0.0
+        return max([0.0, *(self._locked_until.get(k, 0.0) - now for k in keys)])
 
     def failed(self, keys: tuple[str, ...], now: float) -> bool:
         """Count one failure for each key; True if that locked one of them out."""
