@@ -43,7 +43,7 @@ test-vcan-sil: $(STAMP)
 # tables (README "Benchmarks"): not latency_vcan.py (needs vcan0: make bench-vcan), and
 # controllers.py as --quick (the full comparison, 324 runs, takes ~6 CPU minutes: run it by hand).
 BENCHMARKS := control_step safety_checks path_prepare plant_cost recording_tap gnss_parse \
-              planning export sil_speed replay control_ipc corrections_read fault_flood
+              planning export sil_speed replay control_ipc corrections_read fault_flood web
 bench: $(STAMP)
 	@set -e; for b in $(BENCHMARKS); do echo "== benchmarks/$$b.py"; $(PY) benchmarks/$$b.py; done
 	@echo "== benchmarks/controllers.py --quick"

@@ -1,9 +1,11 @@
 """The web app's cost to the guidance loop, and how late a browser sees a state change.
 
-One ``mowerctl sil-live --scenario laps`` (the real service against the plant, the machine
-following ten laps of a 5 m circle) and one ``mowerd-web`` (polling ``status`` at its
-default 10 Hz) run for the whole benchmark; browsers are Debian's chromium through
-Playwright, each page the live map (the map redrawn on every snapshot).
+One ``mowerctl sil-live --scenario straight`` (the real service against the plant, the
+machine following a row; after a fault, which a loaded machine brings, it is reset and
+follows a fresh 100 m row from where it stands: the table says where) and one
+``mowerd-web`` (polling ``status`` at its default 10 Hz) run for the whole benchmark;
+browsers are Debian's chromium through Playwright, each page the live map (the map redrawn
+on every snapshot).
 
 * **Loop**: the longest iteration (``status.loop.iteration_max_s``: the last 500 iterations,
   10 s at 50 Hz) at the end of each window of one window's length, with 0, 1 and 3 live map
@@ -21,6 +23,7 @@ Usage: ``python benchmarks/web.py [--rounds 2] [--cycles 20]``
 from __future__ import annotations
 
 import argparse
+import base64
 import os
 import statistics
 import sys
@@ -33,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from live_sil import LiveSil  # noqa: E402
+from vcan.silproc import straight_path  # noqa: E402
 from web_rig import USERS, WebProcess, chromium  # noqa: E402
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -111,15 +115,25 @@ def loop_window(sil: LiveSil, web: WebProcess, clients: int, window_s: float
     status = sil.status()
     browsers, web_cores, sil_cores = meter.cores()
     state = status["state"] if status["fault"] == "NONE" else status["fault"]
-    if status["state"] != "FOLLOWING":  # a fault in the window: noted, and driving again
-        wait_at_rest(sil)
-        sil.ask(cmd="reset")
-        reply = sil.ask(cmd="start")
-        if not reply["ok"]:
-            state += f" (start again refused: {reply.get('error')})"
+    ensure_following(sil)
     return {"clients": clients, "max_ms": 1000 * status["loop"]["iteration_max_s"],
             "p99_ms": 1000 * status["loop"]["iteration_p99_s"], "browsers": browsers,
             "web": web_cores, "sil": sil_cores, "state": state}
+
+
+def ensure_following(sil: LiveSil) -> None:
+    """After a fault (a loaded machine): reset, and follow a fresh row from where it is."""
+    if sil.status()["state"] == "FOLLOWING":
+        return
+    wait_at_rest(sil)
+    sil.ask(cmd="reset")
+    here = sil.truth.last or {}
+    row = straight_path(100.0, start=(here.get("e", 0.0), here.get("n", 0.0)),
+                        heading_rad=here.get("heading", 0.0), name="bench-row")
+    reply = sil.ask(cmd="upload", data_b64=base64.b64encode(row).decode(), select=True)
+    assert reply["ok"], reply
+    reply = sil.ask(cmd="start")
+    assert reply["ok"], reply
 
 
 def wait_at_rest(sil: LiveSil, timeout_s: float = 10.0) -> None:
@@ -128,17 +142,22 @@ def wait_at_rest(sil: LiveSil, timeout_s: float = 10.0) -> None:
         time.sleep(0.05)
 
 
-def latency(page: Any, sil: LiveSil, cycles: int) -> tuple[list[float], list[float]]:
-    """(send -> seen, reply -> seen) in ms for each state change of the pause/resume cycles."""
-    from_send, from_reply = [], []
+def latency(page: Any, sil: LiveSil, cycles: int
+            ) -> tuple[list[float], list[float], list[str]]:
+    """(send -> seen, reply -> seen) in ms for each state change of the pause/resume cycles,
+    and the states that refused a command (a fault first)."""
+    from_send, from_reply, faults = [], [], []
     page.evaluate(OBSERVE_STATE)
     for _ in range(cycles):
+        ensure_following(sil)
         for cmd, state in (("pause", "PAUSED"), ("resume", "FOLLOWING")):
             seen_before = page.evaluate("window.__changes.length")
             sent = time.time()
             reply = sil.ask(cmd=cmd)
             replied = time.time()
-            assert reply["ok"] and reply["state"] == state, reply
+            if not reply["ok"]:  # a fault came first: this cycle is not measured
+                faults.append(reply.get("state", "?"))
+                break
             page.wait_for_function(
                 f"window.__changes.slice({seen_before}).some((c) => c[1] === '{state}')")
             seen = next(t for t, s in page.evaluate("window.__changes")[seen_before:]
@@ -147,7 +166,7 @@ def latency(page: Any, sil: LiveSil, cycles: int) -> tuple[list[float], list[flo
             from_reply.append(1000 * (seen - replied))
             if state == "PAUSED":  # resume needs the machine at rest on the path
                 wait_at_rest(sil)
-    return from_send, from_reply
+    return from_send, from_reply, faults
 
 
 def pct(values: list[float], q: float) -> float:
@@ -163,7 +182,7 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory(prefix="bench-web-") as tmp:
-        sil = LiveSil(Path(tmp) / "sil", "--scenario", "laps")
+        sil = LiveSil(Path(tmp) / "sil", "--scenario", "straight")
         web = WebProcess(sil, Path(tmp) / "web")
         try:
             status = sil.wait_ready()
@@ -183,13 +202,13 @@ def main() -> int:
                 while len(pages) > 1:
                     pages.pop().close()
                 page = pages[0] if pages else open_map(browser, web)
-                from_send, from_reply = latency(page, sil, args.cycles)
+                from_send, from_reply, refused = latency(page, sil, args.cycles)
                 browser.close()
         finally:
             web.close()
             sil.close()
     load = os.getloadavg()[0]
-    print(f"web app benchmark: sil-live --scenario laps (following), mowerd-web polling at "
+    print(f"web app benchmark: sil-live --scenario straight (following), mowerd-web polling at "
           f"10 Hz, live map clients in chromium; load average {load:.1f} on "
           f"{os.cpu_count()} cores\n")
     print(f"longest loop iteration over each {window_s:.0f} s window (the last 500 "
@@ -203,7 +222,8 @@ def main() -> int:
               f"{row['max_ms'] / ref:.2f} | {row['p99_ms']:.1f} | {row['browsers']:.2f} | "
               f"{row['web']:.2f} | {row['sil']:.2f} | {row['state']} |")
     print(f"\nstatus latency, state change -> the browser's map page shows it "
-          f"({len(from_send)} changes, pause/resume, one client)")
+          f"({len(from_send)} changes, pause/resume, one client; {len(refused)} cycles cut by a "
+          f"fault first: {', '.join(refused) or 'none'})")
     print("| measured from | p50 ms | p99 ms | max ms | mean ms |")
     print("|---|---|---|---|---|")
     for name, values in (("command sent", from_send), ("command's reply", from_reply)):

@@ -8,6 +8,7 @@ the tests run in file order and each leaves the machine at rest.  Screenshots go
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -164,6 +165,31 @@ def test_a_viewer_may_stop_but_not_start(web: WebProcess) -> None:
     assert status == 403 and "read-only" in body
     status, body = viewer.request("POST", "/api/command/stop", headers=token)
     assert status == 200 and "state" in json.loads(body)  # carried to mowerd
+
+
+def test_one_poller_serves_every_websocket_and_refuses_strangers(web: WebProcess) -> None:
+    """Five clients see the same snapshots (one sequence): the polls do not multiply."""
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    client = HttpClient(web.url)
+    assert client.login("viewer", USERS["viewer"][1]) == 200
+    cookie = "; ".join(f"{c.name}={c.value}" for c in client.jar)
+    url = web.url.replace("http", "ws") + "/ws"
+    with contextlib.ExitStack() as stack:
+        sockets = [stack.enter_context(connect(url, additional_headers={
+            "Cookie": cookie, "Origin": web.url})) for _ in range(5)]
+        firsts = [json.loads(ws.recv(timeout=30)) for ws in sockets]
+        assert all(m["type"] == "trail" for m in firsts)
+        seqs = [[json.loads(ws.recv(timeout=30))["seq"] for _ in range(10)] for ws in sockets]
+    for run in seqs:
+        assert run == sorted(set(run))  # increasing, no repeats
+    start, end = max(run[0] for run in seqs), min(run[-1] for run in seqs)
+    assert start < end  # the clients' sequences overlap: one poller's snapshots
+    for stranger in ({"Cookie": cookie, "Origin": "http://evil.example"}, {}):
+        with pytest.raises((InvalidStatus, ConnectionError, OSError)), \
+                connect(url, additional_headers=stranger) as ws:
+            ws.recv(timeout=10)
 
 
 # ----------------------------------------------------------------------------- driving

@@ -96,7 +96,7 @@ def _serve(args: argparse.Namespace) -> int:
     print(f"mowerd-web: http://{args.bind}:{args.port}/ (mowerd at {settings.socket})",
           flush=True)
     uvicorn.run(create_app(settings), host=args.bind, port=args.port,
-                log_level=args.log_level, ws="websockets", proxy_headers=False,
+                log_level=args.log_level, ws="websockets-sansio", proxy_headers=False,
                 server_header=False)
     return 0
 
