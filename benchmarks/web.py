@@ -98,7 +98,7 @@ class Meter:
 
 
 def open_map(browser: Any, web: WebProcess) -> Any:
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page = browser.new_page(viewport={"width": 1280, "height": 800}, bypass_csp=True)
     page.goto(web.url + "/login")
     page.fill("input[name=username]", "op")
     page.fill("input[name=password]", USERS["op"][1])

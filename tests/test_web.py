@@ -4,6 +4,8 @@ One ``mowerctl sil-live`` (the demo orchard, IA*) and one ``mowerd-web`` with th
 field serve the whole module;
 the tests run in file order and each leaves the machine at rest.  Screenshots go to
 ``MOWERD_WEB_SCREENSHOTS`` (docs/ for the pictures in docs/operator.md), else to tmp.
+Most pages bypass the app's Content-Security-Policy (Playwright's ``wait_for_function``
+evaluates strings); the login test's page keeps it, and sees the live map work under it.
 """
 
 from __future__ import annotations
@@ -71,7 +73,7 @@ def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def log_in(browser: Any, web: WebProcess, name: str = "op") -> Any:
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page = browser.new_page(viewport={"width": 1280, "height": 800}, bypass_csp=True)
     page.goto(web.url + "/login")
     page.fill("input[name=username]", name)
     page.fill("input[name=password]", USERS[name][1])
@@ -124,7 +126,7 @@ def start_from_control_page(page: Any, web: WebProcess) -> None:
 
 
 def test_a_wrong_password_is_refused(browser: Any, web: WebProcess) -> None:
-    p = browser.new_page()
+    p = browser.new_page()  # under the app's CSP: only selectors, no evaluated strings
     p.goto(web.url + "/login")
     p.fill("input[name=username]", "op")
     p.fill("input[name=password]", "not-the-password")
@@ -134,6 +136,10 @@ def test_a_wrong_password_is_refused(browser: Any, web: WebProcess) -> None:
     assert p.url.endswith("/login?error=wrong+user+name+or+password")
     assert p.context.cookies() and not any(c["name"] == "mowerd_session"
                                            for c in p.context.cookies())
+    p.fill("input[name=username]", "op")
+    p.fill("input[name=password]", USERS["op"][1])
+    p.click("#login-submit")
+    p.wait_for_selector("#link:text('live')")  # scripts and the WebSocket run under the CSP
     p.close()
 
 
@@ -150,6 +156,9 @@ def test_state_changing_requests_need_the_csrf_token(web: WebProcess, sil: LiveS
     status, body = client.request("POST", "/api/command/stop",
                                   headers={"X-CSRF-Token": client.csrf()})
     assert status == 200 and json.loads(body)["state"] == before  # the daemon's answer
+    headers = client.headers("/map")
+    assert "frame-ancestors 'none'" in headers["content-security-policy"]
+    assert headers["x-content-type-options"] == "nosniff"
     anonymous = HttpClient(web.url)
     status, _ = anonymous.request("POST", "/login", {"username": "op",
                                                      "password": USERS["op"][1]})

@@ -88,6 +88,10 @@ class HttpClient:
         except urllib.error.HTTPError as exc:
             return exc.code, exc.read().decode()
 
+    def headers(self, path: str) -> dict[str, str]:
+        with self.opener.open(self.base + path, timeout=10.0) as r:
+            return {k.lower(): v for k, v in r.headers.items()}
+
     def login(self, name: str, password: str) -> int:
         _, page = self.request("GET", "/login")
         token = re.search(r'name="csrf" value="([^"]+)"', page)
