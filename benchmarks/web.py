@@ -58,43 +58,42 @@ def _stat(pid: int) -> tuple[int, float] | None:
     return int(fields[1]), (int(fields[11]) + int(fields[12])) / TICKS
 
 
-def descendants_cpu(root: int) -> float:
-    """CPU seconds of every living descendant of ``root`` (not ``root`` itself)."""
+def descendants(root: int) -> dict[int, float]:
+    """CPU seconds of every living descendant of ``root`` (not ``root`` itself), by pid."""
     stats = {int(p.name): s for p in Path("/proc").iterdir() if p.name.isdigit()
              if (s := _stat(int(p.name))) is not None}
-    total = 0.0
+    found = {}
     for pid, (_ppid, cpu) in stats.items():
         up = pid
         while up in stats and up != root:
             up = stats[up][0]
         if up == root and pid != root:
-            total += cpu
-    return total
-
-
-def process_cpu(pid: int) -> float:
-    """CPU seconds of ``pid`` and its descendants (sil-live's control process too)."""
-    own = _stat(pid)
-    return (own[1] if own else 0.0) + descendants_cpu(pid)
+            found[pid] = cpu
+    return found
 
 
 class Meter:
-    """CPU used by the browsers, mowerd-web and sil-live over one window."""
+    """CPU used by the browsers, mowerd-web and sil-live (each with its children) over one
+    window: per process, what it used since the window began (a process that ended within
+    the window is not counted, one that began is counted from zero)."""
 
     def __init__(self, sil: LiveSil, web: WebProcess):
-        self.sil, self.web = sil, web
-        self.start = self._read()
+        self.groups = {"web": web.proc.pid, "sil": sil.proc.pid}
+        self.t0, self.start = time.monotonic(), self._read()
 
-    def _read(self) -> tuple[float, float, float, float]:
-        web, sil = process_cpu(self.web.proc.pid), process_cpu(self.sil.proc.pid)
-        browsers = descendants_cpu(os.getpid()) - web - sil
-        return time.monotonic(), browsers, web, sil
+    def _read(self) -> dict[int, float]:
+        return descendants(os.getpid())
 
-    def cores(self) -> tuple[float, float, float]:
-        t1, browsers, web, sil = self._read()
-        t0, browsers0, web0, sil0 = self.start
-        return (browsers - browsers0) / (t1 - t0), (web - web0) / (t1 - t0), \
-            (sil - sil0) / (t1 - t0)
+    def cores(self) -> dict[str, float]:
+        wall = time.monotonic() - self.t0
+        end = self._read()
+        used = {pid: cpu - self.start.get(pid, 0.0) for pid, cpu in end.items()}
+        out = {}
+        for name, root in self.groups.items():
+            pids = {root, *descendants(root)}
+            out[name] = sum(used.get(pid, 0.0) for pid in pids) / wall
+        out["browsers"] = sum(used.values()) / wall - out["web"] - out["sil"]
+        return out
 
 
 def open_map(browser: Any, web: WebProcess) -> Any:
@@ -113,12 +112,11 @@ def loop_window(sil: LiveSil, web: WebProcess, clients: int, window_s: float
     meter = Meter(sil, web)
     time.sleep(window_s)
     status = sil.status()
-    browsers, web_cores, sil_cores = meter.cores()
+    cores = meter.cores()
     state = status["state"] if status["fault"] == "NONE" else status["fault"]
     ensure_following(sil)
     return {"clients": clients, "max_ms": 1000 * status["loop"]["iteration_max_s"],
-            "p99_ms": 1000 * status["loop"]["iteration_p99_s"], "browsers": browsers,
-            "web": web_cores, "sil": sil_cores, "state": state}
+            "p99_ms": 1000 * status["loop"]["iteration_p99_s"], **cores, "state": state}
 
 
 def ensure_following(sil: LiveSil) -> None:
