@@ -1,8 +1,8 @@
 """One poller of mowerd's ``status`` for all browsers: a bounded rate whatever the clients.
 
-A thread sends ``status`` over the control socket every ``1 / rate_hz`` seconds (the
-request's deadline is one period: a late reply is never waited for beyond it), encodes the
-snapshot once, and hands it to the event loop.  Each WebSocket sends the newest snapshot
+A thread sends ``status`` over the control socket every ``1 / rate_hz`` seconds (a reply
+is waited for two periods at most, 0.2 s at least; a late poll is not caught up), encodes
+the snapshot once, and hands it to the event loop.  Each WebSocket sends the newest snapshot
 when it can: a slow client skips snapshots, it never queues them, and nothing it does
 reaches the poller or mowerd.  The trail (the poses driven, thinned to one per
 :data:`TRAIL_STEP_M`) is kept here so that a page opened late draws it whole.
