@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Check everything in systemd/ with systemd's own tools; any message is a failure.
 #   units       systemd-analyze verify (a copy whose ExecStart points at an existing
-#               mowerd / mowerd-ntrip / mowerd-mqtt, because verify insists the binary
+#               mowerd / mowerd-ntrip / mowerd-mqtt / mowerd-web, because verify insists the binary
 #               exists: MOWERD_BIN, default the venv's console script; the others beside it)
 #   sysusers.d  systemd-sysusers --root=<scratch>   (creates the users in a scratch /etc)
 #   tmpfiles.d  systemd-tmpfiles --create --root=<scratch> (needs those users)
@@ -21,6 +21,7 @@ for unit in "$here"/*.service; do
     sed -e "s|^ExecStart=/opt/mowerd/bin/mowerd |ExecStart=$mowerd_bin |" \
         -e "s|^ExecStart=/opt/mowerd/bin/mowerd-ntrip |ExecStart=$bindir/mowerd-ntrip |" \
         -e "s|^ExecStart=/opt/mowerd/bin/mowerd-mqtt |ExecStart=$bindir/mowerd-mqtt |" \
+        -e "s|^ExecStart=/opt/mowerd/bin/mowerd-web |ExecStart=$bindir/mowerd-web |" \
         "$unit" > "$scratch/units/$(basename "$unit")"
 done
 status=0
