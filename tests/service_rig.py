@@ -28,7 +28,7 @@ from vcan.silproc import TruthTail, sil_overrides, sil_toml
 
 from daemon.config import load_config
 from daemon.service.control_socket import send_request
-from daemon.service.daemon import Service
+from daemon.service.daemon import Service, run
 from hil.live import LIVE_LIMITS, serve, start_plant
 
 
