@@ -3,12 +3,14 @@
     .venv/bin/python benchmarks/coverage.py [--field NAME ...]
 
 Per field a table: planned coverage of the mowable area (the field minus the keep-out
-buffers, stated) and of the raw field area, overlap, missed area, turns (and turns whose
-footprint leaves the field or enters a buffer: must be 0), transits (through obstacles:
-must be 0), path length, distance not mowing, estimated time (and its ratio to the
-longest-edge row's: what the angle objective gains), and the planning time per
-hectare, wall and the process's CPU time (the machine is shared: CPU time is what load does
-not inflate), without the first, uncached run's numba compile or cache load (its own line).
+buffers, stated), of the same without the boundary's corners a forward-only machine cannot
+reach (daemon.core.metrics.unreachable_corners_m2) and of the raw field area, overlap,
+missed area, turns (and turns whose footprint leaves the field or enters a buffer: must be
+0), transits (through obstacles: must be 0), path length, distance not mowing, estimated
+time (and its ratio to the longest-edge row's: what the angle objective gains), and the
+planning time per hectare, wall and the process's CPU time (the machine is shared: CPU time
+is what load does not inflate), without the first, uncached run's numba compile or cache
+load (its own line).
 The issue's targets: coverage >= 99.5 % of the mowable area, overlap <= 8 %, <= 2 s/ha.
 """
 
@@ -46,7 +48,8 @@ def main() -> None:
           f"turning radius {vehicle.min_turn_radius_m} m, half width {vehicle.half_width_m} m; "
           f"keep-out buffer {CoverageOptions.margin_m} m beyond every obstacle "
           "(trees: their radius + that)")
-    header = (f"{'angle':13s} {'cov %':>7s} {'raw %':>7s} {'overl %':>7s} {'missed':>7s} "
+    header = (f"{'angle':13s} {'cov %':>7s} {'reach %':>7s} {'raw %':>7s} {'overl %':>7s} "
+              f"{'missed':>7s} "
               f"{'turns':>5s} {'out':>3s} {'trans':>5s} {'thru':>4s} {'path m':>7s} "
               f"{'non-mow':>7s} {'time min':>8s} {'t/edge':>6s} {'s/ha':>6s} {'cpu s/ha':>8s} "
               f"{'warn':>4s}")
@@ -59,13 +62,16 @@ def main() -> None:
         reference = plans[-1][1].report.time_s  # lanes along the longest edge
         for label, p in plans:
             r = p.report
-            print(f"{label:13s} {r.coverage_pct:7.2f} {r.coverage_raw_pct:7.2f} "
+            print(f"{label:13s} {r.coverage_pct:7.2f} {r.coverage_reachable_pct:7.2f} "
+                  f"{r.coverage_raw_pct:7.2f} "
                   f"{r.overlap_pct:7.2f} {r.missed_m2:7.1f} {r.turns:5d} {r.turns_outside:3d} "
                   f"{r.transits:5d} {r.transits_through_obstacles:4d} {r.path_m:7.0f} "
                   f"{r.non_mowing_m:7.0f} {r.time_s / 60:8.1f} {r.time_s / reference:6.3f} "
                   f"{p.runtime_s / ha:6.2f} {p.cpu_s / ha:8.2f} {len(p.warnings):4d}")
         print(f"(mowable {r.mowable_m2:.0f} m² = field {r.field_m2:.0f} - buffers "
-              f"{r.buffers_m2:.0f} - narrow gaps {r.gaps_m2:.1f})")
+              f"{r.buffers_m2:.0f} - narrow gaps {r.gaps_m2:.1f}; of it {r.corners_m2:.1f} m² "
+              "in the boundary's corners out of a forward-only machine's reach: reach % "
+              "is of the rest)")
 
 
 if __name__ == "__main__":

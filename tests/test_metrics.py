@@ -16,6 +16,7 @@ from daemon.core.metrics import (
     leaves,
     missed_patches,
     settled_after,
+    unreachable_corners_m2,
     xte_stats,
 )
 
@@ -70,3 +71,17 @@ def test_a_footprint_leaves_the_field_or_enters_a_buffer() -> None:
     assert not leaves(footprint(x, np.array([3.505, 3.505]), 0.5), field, buffers)
     spot = footprint(np.array([5.0, 5.0]), np.array([1.0, 1.0]), 0.5)
     assert math.isclose(spot.area, math.pi * 0.25, rel_tol=0.01)
+
+
+def test_unreachable_corners_of_a_forward_only_machine() -> None:
+    square = shapely.box(0, 0, 10, 10)
+    right = 2.6 ** 2 * (1 - math.pi / 4)  # R 2 m, deck 1.2 m: outside an arc of 2.6 m
+    assert math.isclose(unreachable_corners_m2(square, 2.0, 1.2), 4 * right)
+    assert unreachable_corners_m2(square, 0.0, 1.2) == 0.0  # turns on the spot
+    ell = shapely.Polygon([(0, 0), (10, 0), (10, 5), (5, 5), (5, 10), (0, 10)])
+    assert math.isclose(unreachable_corners_m2(ell, 2.0, 1.2), 5 * right)  # reflex: none
+    sharp = shapely.Polygon([(0, 0), (10, 0), (0, 10 * math.tan(math.radians(60)))])
+    at_30 = 2.6 ** 2 * (1 / math.tan(math.radians(15)) - math.radians(150) / 2)
+    at_60 = 2.6 ** 2 * (1 / math.tan(math.radians(30)) - math.radians(120) / 2)
+    at_90 = right
+    assert math.isclose(unreachable_corners_m2(sharp, 2.0, 1.2), at_30 + at_60 + at_90)

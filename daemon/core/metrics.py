@@ -10,6 +10,11 @@ chattering, and coverage — what a deck sweeps against a field's mowable area:
 - overlap = (sum of the stretches' swept areas - the area of their union) / the union: area
   mown more than once, as a share of the mown area (each within the field);
 - missed = mowable minus swept, m², with its largest patches;
+- the boundary's corners a forward-only machine cannot reach: at a convex corner of
+  angle a, no path of turning radius R keeps its centre a half deck width from both edges
+  closer to the corner than an arc of radius R, so the deck misses the corner outside an
+  arc of radius R + w/2: (R + w/2)² (cot(a/2) - (pi - a)/2), 1.45 m² at a right angle with
+  R = 2 m and w = 1.2 m (:func:`unreachable_corners_m2`);
 - a stretch *leaves* the drivable space when the machine's footprint along it (a disc of
   ``reach`` around the centre) leaves the field or enters a keep-out buffer by more than
   1 cm², the field grown and the buffers shrunk by 1 cm (edges closer than that are the
@@ -97,6 +102,20 @@ def leaves(ground: BaseGeometry, field: BaseGeometry, buffers: BaseGeometry) -> 
     :func:`edges` gives them)."""
     return bool(ground.difference(field).area > AREA_TOLERANCE_M2
                 or ground.intersection(buffers).area > AREA_TOLERANCE_M2)
+
+
+def unreachable_corners_m2(boundary: shapely.Polygon, radius_m: float, width_m: float
+                           ) -> float:
+    """The area in the convex corners of ``boundary``'s exterior that a deck ``width_m``
+    wide on a machine that turns no tighter than ``radius_m``, forward only, cannot reach
+    (0 with ``radius_m`` 0: a machine that turns on the spot reaches every corner)."""
+    c = np.asarray(shapely.geometry.polygon.orient(shapely.Polygon(boundary.exterior))
+                   .exterior.coords)[:-1]
+    a, b = c - np.roll(c, 1, axis=0), np.roll(c, -1, axis=0) - c  # into, out of each vertex
+    turn = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(axis=1))
+    angle = math.pi - turn[turn > 0]  # interior angle of the convex (left-turning) corners
+    rho = radius_m + 0.5 * width_m if radius_m > 0 else 0.0
+    return float((rho ** 2 * (1.0 / np.tan(0.5 * angle) - 0.5 * (math.pi - angle))).sum())
 
 
 @dataclass(frozen=True)

@@ -102,7 +102,8 @@ def plan_coverage(fld: Field, vehicle: VehicleConfig, opt: CoverageOptions) -> C
         compile_s = compiled_s()
         runtime = time.perf_counter() - t0 - compile_s
         cpu = max(0.0, time.process_time() - c0 - compile_s)
-    report = evaluate(mission, planner.model)
+    report = evaluate(mission, planner.model,
+                      forward_only=not (vehicle.pivot_turns or vehicle.reverse_turns))
     summary = {**report.as_json(), "missed_patches": missed_patches(mission, planner.model),
                "buffer_m": opt.margin_m, "turns_failed": planner.build.turns_failed}
     mission = Mission(mission.segments, mission.origin, mission.field, mission.planner, summary)

@@ -28,6 +28,8 @@ class CoverageReport:
     coverage_raw_pct: float  # of the field area
     overlap_pct: float
     missed_m2: float
+    corners_m2: float  # in the boundary's corners, out of a forward-only machine's reach
+    coverage_reachable_pct: float  # of the mowable area without those corners
     turns: int
     turns_outside: int
     transits: int
@@ -50,7 +52,10 @@ def sweeps(mission: Mission, width_m: float) -> list[BaseGeometry]:
     return [metrics.deck_sweep(s.run.x, s.run.y, width_m) for s in deck_segments(mission)]
 
 
-def evaluate(mission: Mission, model: FieldModel) -> CoverageReport:
+def evaluate(mission: Mission, model: FieldModel, forward_only: bool = True
+             ) -> CoverageReport:
+    """The report; ``forward_only``: the machine may neither turn on the spot nor reverse
+    (then the boundary's corners are partly out of its reach)."""
     m = model.machine
     deck = deck_segments(mission)
     cov = metrics.coverage(sweeps(mission, m.width_m), model.boundary, model.mowable)
@@ -68,11 +73,16 @@ def evaluate(mission: Mission, model: FieldModel) -> CoverageReport:
         outside[kind] += metrics.leaves(ground, field, buffers)
     path = sum(s.length for s in mission.segments)
     mowing = sum(s.length for s in deck)
+    corners = metrics.unreachable_corners_m2(model.boundary, m.radius_m if forward_only
+                                             else 0.0, m.width_m)
+    covered = model.mowable.area - cov.missed_m2
+    reachable = max(model.mowable.area - corners, covered, 1e-9)
     return CoverageReport(
         field_m2=model.boundary.area, mowable_m2=model.mowable.area,
         buffers_m2=model.buffers.area, gaps_m2=model.gaps.area, mown_m2=cov.mown_m2,
         coverage_pct=cov.coverage_pct, coverage_raw_pct=cov.coverage_raw_pct,
-        overlap_pct=cov.overlap_pct, missed_m2=cov.missed_m2, turns=counts["turn"],
+        overlap_pct=cov.overlap_pct, missed_m2=cov.missed_m2, corners_m2=corners,
+        coverage_reachable_pct=100.0 * covered / reachable, turns=counts["turn"],
         turns_outside=outside["turn"], transits=counts["transit"],
         transits_through_obstacles=outside["transit"], path_m=path, mowing_m=mowing,
         non_mowing_m=path - mowing, time_s=_time(mission))
