@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -31,9 +32,11 @@ from daemon.planning.coverage.planner import (
     InfeasibleError,
     plan_coverage,
 )
-from daemon.planning.fields import parse_field
+from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
+SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
+DEMO, BLOCK = SCENES / "demo-orchard.geojson", SCENES / "orchard-block.geojson"
 poses = st.builds(Pose, st.floats(-20, 20), st.floats(-20, 20), st.floats(-4, 4))
 
 
@@ -128,43 +131,86 @@ def concave_fields(draw: st.DrawFn) -> str:
     return field_text(ext, keepouts)
 
 
-def check_plan(text: str, min_coverage: float | None) -> None:
+TARGET_PCT = 99.5  # the issue's planned coverage, of the mowable area the machine can reach
+CURVATURE_LIMIT = 1.05 / VEHICLE.min_turn_radius_m + 0.001  # as the upload check allows
+
+
+def chord_curvature(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The curvature the upload check recomputes: the turn between chords over their mean
+    length."""
+    d = np.diff(np.column_stack((x, y)), axis=0)
+    length = np.hypot(d[:, 0], d[:, 1])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0])))))
+    return turn / (0.5 * (length[:-1] + length[1:]))
+
+
+def check_plan(text: str) -> None:
+    """A field of the generated families is feasible by construction (wide enough for the
+    turns everywhere): it must plan, cover the target of what the machine can reach (the
+    mowable area without the boundary's corners a forward-only machine cannot reach:
+    daemon.core.metrics.unreachable_corners_m2), and every segment must be one the machine
+    can drive where it is."""
     f = parse_field(text, "random.geojson")
-    try:
-        plan = plan_coverage(f, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
-    except InfeasibleError:
-        if min_coverage is not None:
-            raise
-        return  # a known weakness on concave fields (docs/planning.md); never a bad mission
+    plan = plan_coverage(f, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
     r = plan.report
     assert r.turns_outside == 0, "every turn stays in the field and out of keep-out buffers"
     assert r.transits_through_obstacles == 0
-    if min_coverage is not None:
-        assert r.coverage_pct >= min_coverage, (r, plan.warnings)
+    assert r.coverage_reachable_pct >= TARGET_PCT, (r, plan.warnings)
     reach = plan.model.machine.reach_m
-    for seg in plan.mission.segments:  # the whole mission, not only the turns
+    segments = plan.mission.segments
+    for seg in segments:  # the whole mission, not only the turns
         assert plan.model.all_inside(seg.run.x, seg.run.y)
         assert seg.deck == (seg.kind in ("mow", "headland"))
         if seg.direction != "pivot":
             assert np.all(np.diff(seg.run.s) > 0)
+            if len(seg.run.x) > 2:
+                k = chord_curvature(seg.run.x, seg.run.y).max()
+                assert k <= CURVATURE_LIMIT, (seg.kind, seg.shape, k)
+    for a, b in itertools.pairwise(segments):  # one path: each segment starts where the last ends
+        assert math.hypot(a.run.x[-1] - b.run.x[0], a.run.y[-1] - b.run.y[0]) < 1e-6
     assert reach >= VEHICLE.half_width_m
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(convex_fields())
 def test_random_convex_fields(text: str) -> None:
-    # the issue's target is 99.5 %: not met yet (97.7-99.5 % measured on such fields, the loss
-    # in sharp corners; see docs/planning.md, "Coverage: where it stands")
-    check_plan(text, 95.0)
+    check_plan(text)
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(concave_fields())
 def test_random_concave_fields(text: str) -> None:
-    # what holds on every field: no turn outside, no transit through an obstacle, every
-    # segment where the machine fits.  Coverage on concave fields with keep-outs is NOT yet
-    # at the target (cells the planner cannot join are left out; docs/planning.md)
-    check_plan(text, None)
+    check_plan(text)
+
+
+def test_the_shed_is_ringed_between_it_and_the_boundary() -> None:
+    """The demo orchard's shed is 2 m from the boundary: its headland loop does not fit
+    whole (it was left out); it is driven in the passes that fit, one of them along the
+    shed's east side between the shed and the boundary's ring."""
+    field = load_field(DEMO)
+    plan = plan_coverage(field, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
+    east = [s for s in plan.mission.of_kind("headland")
+            if np.any((s.run.x > 38.8) & (s.run.x < 39.1) & (s.run.y > 33) & (s.run.y < 37))]
+    assert east
+
+
+def test_lanes_at_a_fixed_angle_never_trap_the_machine() -> None:
+    """Lanes at 0 degrees on the orchard block end against the block's rows: a cell that
+    ended there left every later unit unreachable (1 % coverage).  No unit may end where the
+    machine cannot get on to the next."""
+    field = load_field(BLOCK)
+    plan = plan_coverage(field, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m,
+                                                         angle="deg", angle_deg=0.0))
+    assert plan.report.coverage_pct >= 99.0 and not any("reachable" in w
+                                                        for w in plan.warnings)
+
+
+def test_lanes_run_along_a_rectangle_s_long_edges() -> None:
+    """The angle objective counts the lanes as laid (a lane slanting along a headland's
+    straight mows a wedge, the rest twice): a rectangle's lanes run along its edges."""
+    plan = plan_coverage(parse_field(RECT, "r.geojson"), VEHICLE,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    assert plan.mission.planner["angle_deg"] in (0.0, 180.0)
 
 
 # --------------------------------------------------------------------------- mission + CLI

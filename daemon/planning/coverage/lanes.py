@@ -31,6 +31,7 @@ from daemon.planning.coverage.region import FieldModel, Machine
 WALL_TURNS = 2.0  # extra turns a lane end against an obstacle is charged
 STRIP_EDGE_M = 0.01  # the deck strip's edges are scanned this far inside it
 SHORTLIST = 3  # angles of the brute force compared by the lanes as laid
+ANGLE_TIE = 0.005  # estimated times this close are a tie (see best_angle)
 
 
 @dataclass(frozen=True)
@@ -193,8 +194,10 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
                coarse_deg: float = 5.0) -> float:
     """Brute force over [0, 180) degrees against :func:`estimate_s`: every ``coarse_deg``,
     then 1-degree steps around the three best; then the three best of those and the
-    directions of the field's longest edges (lanes parallel to an edge meet the headland's
-    straights squarely) against :func:`lanes_s`.  The angle (rad) of the least time."""
+    directions of the field's longest edges against :func:`lanes_s`.  The angle (rad) of
+    the least time; an edge's direction where it is within ANGLE_TIE of the least (the
+    estimate does not see the wedge a lane slanting along a headland's straight mows, the
+    rest of its deck going over the headland again)."""
     def cost(deg: float) -> float:
         return estimate_s(region, math.radians(deg), model, speed, turn_s)
 
@@ -211,8 +214,16 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
             shortlist.append(deg)
         if len(shortlist) == SHORTLIST:
             break
-    candidates = [math.radians(d) for d in shortlist] + edge_directions(model.boundary)
-    return min(candidates, key=lambda a: (lanes_s(region, a, model, speed, turn_s), a))
+    edges = edge_directions(model.boundary)
+    laid = {a: lanes_s(region, a, model, speed, turn_s)
+            for a in [math.radians(d) for d in shortlist] + edges}
+    best = min(laid.values())
+    # within ANGLE_TIE of the best the estimate cannot tell them apart: lanes along an edge
+    # then (the longest first), which meet its headland's straights squarely
+    for a in edges:
+        if laid[a] <= best * (1.0 + ANGLE_TIE):
+            return a
+    return min(laid, key=lambda a: (laid[a], a))
 
 
 def edge_directions(poly: shapely.Polygon, count: int = 4) -> list[float]:

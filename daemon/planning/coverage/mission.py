@@ -59,7 +59,7 @@ class Mission:
 
 
 def _points(run: Run) -> dict[str, list[float]]:
-    out = {"x": np.round(run.x, 4).tolist(), "y": np.round(run.y, 4).tolist(),
+    out = {"x": np.round(run.x, 6).tolist(), "y": np.round(run.y, 6).tolist(),
            "heading": np.round(run.heading, 5).tolist(), "s": np.round(run.s, 4).tolist()}
     if run.direction != "pivot":
         out["curvature"] = np.round(run.curvature, 5).tolist()

@@ -32,7 +32,7 @@ TWO_PI = 2.0 * math.pi
 LINE_STEP_M = 0.5  # sample spacing on straights (the geometry is exact between samples)
 ARC_STEP_M = 0.1  # on arcs (as the point planner samples its curves)
 PIVOT_STEP_RAD = 0.1  # heading samples of a turn on the spot
-MIN_STEP_M = 1e-3  # samples closer than this along a run are one
+MIN_STEP_M = 0.01  # samples closer than this along a run are one (see _join)
 
 
 @dataclass(frozen=True)
@@ -169,8 +169,10 @@ def _join(direction: str, parts: list[tuple[np.ndarray, ...]]) -> Run:
             col[1:] = [c[1:] for c in col[1:]]
     cols = [np.concatenate(col) for col in (x, y, h, k, s)]
     if direction != "pivot" and len(cols[4]) > 2:
-        # a sample closer than MIN_STEP_M to the one before (a Dubins word's vanishing arc)
-        # would repeat it in the mission file: it goes (before the end: its neighbour)
+        # a sample closer than MIN_STEP_M to the one before goes (before the end: its
+        # neighbour): a Dubins word's vanishing arc, whose chord the mission file's rounding
+        # would turn at will (on an arc the turn between chords over their mean length is
+        # the curvature whatever their lengths: leaving samples out of one changes nothing)
         step = np.diff(cols[4]) >= MIN_STEP_M
         keep = np.concatenate(([True], step))
         if not step[-1]:

@@ -30,12 +30,13 @@ from functools import partial
 
 import numpy as np
 import shapely
+import shapely.affinity
 from shapely.geometry.base import BaseGeometry
 
 from daemon.core import metrics
 from daemon.planning.coverage import order
 from daemon.planning.coverage.cells import long_axis, polygons
-from daemon.planning.coverage.lanes import Lane, cell_lanes
+from daemon.planning.coverage.lanes import Lane, cell_lanes, lane_offsets
 from daemon.planning.coverage.links import Link, Linker, Speeds
 from daemon.planning.coverage.mission import Segment
 from daemon.planning.coverage.motion import Motion, Pose, Run, polyline_run, s_curve, sample
@@ -51,6 +52,7 @@ MIN_PASS_M = 1.0  # an open pass shorter than this after its ends are trimmed is
 PATCH_MIN_M2 = 0.1  # unmown patches at least this large get a pass of their own
 PATCH_THIN_M = 0.05  # slivers thinner than twice this are not worth one
 PATCH_PASS_M = 0.5  # shortest pass over a patch
+CRESCENT = 0.5  # a patch that fills less of its bounding rectangle is a crescent
 
 
 @dataclass
@@ -533,27 +535,58 @@ class Router:
             return here
         missed = self.model.mowable.difference(shapely.union_all(deck))
         missed = missed.buffer(-PATCH_THIN_M).buffer(PATCH_THIN_M)
+        rings = [sg for sg in out.segments if sg.kind == "headland" and sg.length > 0]
         units = []
         for patch in polygons(missed):
             if patch.area < PATCH_MIN_M2:
                 continue
-            axis = long_axis(patch)
-            for lane in cell_lanes(patch, axis, m):
-                driven = self._oriented(lane, True)
-                if driven is None:
-                    continue
-                for s0, s1 in driven.pieces:
-                    a, b = driven.pose(s0), driven.pose(s1)
-                    variants = self._pass_variants(np.array([a.x, b.x]), np.array([a.y, b.y]),
-                                                   "mow", -1, PATCH_PASS_M)
-                    if variants:
-                        units.append(_Unit("patch", _by_distance(variants)))
+            for x, y in self._patch_passes(patch, rings):
+                variants = self._pass_variants(x, y, "mow", -1, PATCH_PASS_M)
+                if variants:
+                    units.append(_Unit("patch", _by_distance(variants)))
         skipped: list[_Unit] = []
         here = self._drive_stage(out, units, here, True, skipped, [], last=False)
         if skipped:
             out.warnings.append(f"{len(skipped)} of {len(units)} passes over unmown patches "
                                 "could not be reached: left out")
         return here
+
+    def _patch_passes(self, patch: shapely.Polygon, rings: list[Segment]
+                      ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The passes over one patch, as polylines where the machine fits: where the patch
+        is a crescent (a corner between headland rings: less than CRESCENT of its bounding
+        rectangle), the nearest ring's stretch beside it moved across it (a translated
+        curve bends as the ring does); else straight lanes along its long axis."""
+        m = self.machine
+        rect = shapely.minimum_rotated_rectangle(patch)
+        lines: list[BaseGeometry] = []
+        if rings and patch.area < CRESCENT * rect.area:
+            c = patch.centroid
+            ring = min(rings, key=lambda sg: shapely.LineString(
+                np.column_stack((sg.run.x, sg.run.y))).distance(c))
+            line = shapely.LineString(np.column_stack((ring.run.x, ring.run.y)))
+            q = line.interpolate(line.project(c))
+            v = np.array([c.x - q.x, c.y - q.y])
+            if float(np.hypot(*v)) > 1e-6:
+                u = v / float(np.hypot(*v))
+                across = [float(np.dot(np.asarray(p) - np.array([q.x, q.y]), u))
+                          for p in patch.exterior.coords]
+                near = patch.buffer(0.5 * m.width_m)
+                for t in lane_offsets(min(across), max(across), m):
+                    moved = shapely.affinity.translate(line, *(t * u)).intersection(near)
+                    lines += [g for g in getattr(moved, "geoms", [moved])
+                              if g.geom_type == "LineString"]
+        if not lines:
+            lines = [shapely.LineString([ln.a, ln.b])
+                     for ln in cell_lanes(patch, long_axis(patch), m)]
+        out = []
+        for g in lines:
+            inside = g.intersection(self.model.drivable_tolerant)
+            for part in getattr(inside, "geoms", [inside]):
+                if part.geom_type == "LineString" and part.length >= PATCH_PASS_M:
+                    xy = np.asarray(part.coords)
+                    out.append((xy[:, 0], xy[:, 1]))
+        return out
 
     # ------------------------------------------------------------------ emitting
 
