@@ -25,6 +25,7 @@ class AcoParams:
     alpha: float = 1.0  # pheromone exponent
     beta: float = 3.0  # visibility (1/d) exponent
     seed: int = 0
+    patience: int | None = None  # stop after this many iterations without a shorter route
 
 
 def route_length(dist: np.ndarray, order: list[int]) -> float:
@@ -44,7 +45,11 @@ def order_visits(dist: np.ndarray, params: AcoParams = AcoParams()) -> list[int]
     best = list(range(n))
     best_len = route_length(dist, best)
     vias = np.arange(1, n - 1)
+    stale = 0
     for _ in range(params.iterations):
+        if params.patience is not None and stale >= params.patience:
+            break
+        stale += 1
         delta = np.zeros((n, n))
         for _ant in range(params.ants):
             order = [0]
@@ -58,7 +63,7 @@ def order_visits(dist: np.ndarray, params: AcoParams = AcoParams()) -> list[int]
             order.append(n - 1)
             length = route_length(dist, order)
             if length < best_len - 1e-12:
-                best, best_len = order, length
+                best, best_len, stale = order, length, 0
             if length > 0:
                 for a, b in itertools.pairwise(order):
                     delta[a, b] += params.deposit / length

@@ -90,16 +90,17 @@ def _edges(region_rot: BaseGeometry) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, 4))
 
 
-def _intervals(e: np.ndarray, y: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where the horizontal line at ``y`` is inside the region of edges ``e``."""
+def _intervals(e: np.ndarray, ys: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per line y in ``ys``: where it is inside the region of edges ``e`` (start and end
+    arrays), all lines at once."""
     x1, y1, x2, y2 = e[:, 0], e[:, 1], e[:, 2], e[:, 3]
-    hit = (y1 <= y) != (y2 <= y)
-    if not hit.any():
-        return np.zeros(0), np.zeros(0)
-    dy = y2[hit] - y1[hit]
-    x = np.sort(x1[hit] + (y - y1[hit]) * (x2[hit] - x1[hit]) / dy)
-    n = len(x) // 2 * 2
-    return x[0:n:2], x[1:n:2]
+    y = ys[:, None]
+    hit = (y1[None, :] <= y) != (y2[None, :] <= y)
+    dy = np.where(y2 != y1, y2 - y1, 1.0)
+    x = np.where(hit, x1 + (y - y1) * (x2 - x1) / dy, np.inf)
+    x.sort(axis=1)
+    count = hit.sum(axis=1) // 2 * 2
+    return [(row[0:n:2], row[1:n:2]) for row, n in zip(x, count, strict=True)]
 
 
 def _merged(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -120,11 +121,11 @@ def scan(region_rot: BaseGeometry, ys: np.ndarray, half: float
     out_y, out_a, out_b = [], [], []
     if len(e) == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    for y in ys:
-        a, b = _intervals(e, y)
+    centre = _intervals(e, ys)
+    lower, upper = _intervals(e, ys - half), _intervals(e, ys + half)
+    for y, (a, b), lo, hi in zip(ys, centre, lower, upper, strict=True):
         if not len(a):
             continue
-        lo, hi = _intervals(e, y - half), _intervals(e, y + half)
         sa, sb = np.concatenate((lo[0], hi[0])), np.concatenate((lo[1], hi[1]))
         if len(sa):
             over = (sa[None, :] < b[:, None]) & (sb[None, :] > a[:, None])

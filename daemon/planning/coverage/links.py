@@ -91,6 +91,7 @@ class Linker:
         self.transits_planned = 0
         self._transits: dict[tuple[tuple[float, float, float], tuple[float, float, float],
                                    bool, bool, bool], Link | None] = {}
+        self._escapes: dict[tuple[float, float, float], list[Motion] | None] = {}
 
     # ------------------------------------------------------------------ helpers
 
@@ -175,7 +176,13 @@ class Linker:
     def escape(self, p: Pose) -> list[Motion] | None:
         """The shortest forward U-turn of the turning radius (a half circle, straight
         ahead of ``p`` or after up to 4 R straight on, to one side or the other) that
-        fits: how the machine turns round to get away from ``p``."""
+        fits: how the machine turns round to get away from ``p``.  Remembered."""
+        key = _key(p)
+        if key not in self._escapes:
+            self._escapes[key] = self._escape(p)
+        return self._escapes[key]
+
+    def _escape(self, p: Pose) -> list[Motion] | None:
         half = math.pi * self.r
         for lead in TURN_AROUND_LEADS:
             for k in (1.0, -1.0):

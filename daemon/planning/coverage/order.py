@@ -20,6 +20,8 @@ import numpy as np
 
 from daemon.planning.aco import AcoParams, order_visits
 
+ACO_PATIENCE = 10  # the cells' ant colony stops after this many iterations without a gain
+
 
 def boustrophedon(n: int) -> list[int]:
     return list(range(n))
@@ -58,4 +60,4 @@ def order_units(dist: np.ndarray, params: AcoParams | None = None) -> list[int]:
         return list(range(n))
     d = np.maximum(dist, 1e-3)
     np.fill_diagonal(d, 0.0)
-    return [i - 1 for i in order_visits(d, params or AcoParams())[1:-1]]
+    return [i - 1 for i in order_visits(d, params or AcoParams(patience=ACO_PATIENCE))[1:-1]]

@@ -147,6 +147,7 @@ class Router:
         self.start = start
         self.end = end
         self.link_ids = itertools.count()
+        self._entries: dict[tuple[int, int], _Variant | None] = {}
 
     # ------------------------------------------------------------------ reachability
 
@@ -243,7 +244,9 @@ class Router:
             return self.end is None or self.linker.transit(
                 p, Pose(self.end[0], self.end[1], p.heading), free_end=True) is not None
         targets = [v.entry for u in rest[:LOOKAHEAD] for v in u.variants(p, None)[:2]]
-        return not targets or any(self._reach(p, None, t, True)[0] for t in targets)
+        # a Dubins link to any first, IA* (which costs) to the nearest two
+        return not targets or any(self._reach(p, None, t, False)[0] for t in targets) \
+            or any(self._reach(p, None, t, True)[0] for t in targets[:2])
 
     def _reach(self, here: Pose | None, start: Point | None, target: Pose,
                iastar: bool) -> tuple[bool, Link | None]:
@@ -491,12 +494,22 @@ class Router:
         out = []
         for lead in ENTRY_LEADS_M:
             entry = int(np.searchsorted(along, (along[nearest] + lead) % perimeter)) % len(xy)
+            variant = self._loop_entry(lp, entry)
+            if variant is not None:
+                out.append(variant)
+        return out
+
+    def _loop_entry(self, lp: Loop, entry: int) -> _Variant | None:
+        """The loop driven from vertex ``entry`` round to it, if the machine can arrive
+        and leave there (remembered: the nearest-first order asks again and again)."""
+        key = (lp.index, entry)
+        if key not in self._entries:
             run = polyline_run(np.concatenate((lp.x[entry:-1], lp.x[:entry + 1])),
                                np.concatenate((lp.y[entry:-1], lp.y[:entry + 1])))
-            if self.arrives(run.start) and self.leaves(run.end):
-                out.append(_Variant(run.start, run.end,
-                                    _once(partial(self._pass, run, "headland", lp.index))))
-        return out
+            self._entries[key] = _Variant(run.start, run.end, _once(partial(
+                self._pass, run, "headland", lp.index))) \
+                if self.arrives(run.start) and self.leaves(run.end) else None
+        return self._entries[key]
 
     def _pass_variants(self, x: np.ndarray, y: np.ndarray, kind: str, unit: int,
                        shortest: float = MIN_PASS_M) -> list[_Variant]:
