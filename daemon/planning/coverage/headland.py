@@ -8,12 +8,14 @@ with the turning radius R:
 - convex bends are rounded by R: the morphological opening (erode by R, grow by R);
 - concave bends sharper than R (a notch in the boundary, the corner of a keep-out, a keep-out
   smaller than the turning circle) are found as what the closing by R adds, and each such
-  place is cut out of the ring's region with a disc of radius >= R around it, so the ring
-  bulges around the notch instead of cutting into it; the opening then rounds the disc's
-  junctions.
+  place is cut out of the ring's region with the disc of radius R through its tip, centred
+  towards the outside (:func:`_corner_disc`), so the ring bulges around the notch instead of
+  cutting into it; the opening then rounds the disc's junctions.
 
 Both steps only ever remove area, so a ring never leaves the region it was offset from.  The
-ring loops are the boundaries of the result; exteriors run anticlockwise, holes clockwise.
+ring loops are the boundaries of the result, resampled every LOOP_STEP_M (:func:`_clean`);
+exteriors run anticlockwise, holes clockwise.  A loop that does not fit the drivable region
+whole is driven as the open passes that do (:func:`open_passes`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ QUAD_SEGS = 32  # arcs of the offsets: 32 chords per quarter circle
 MIN_LOOP_M = 1.0  # shorter loops are dropped
 LOOP_STEP_M = 0.2  # loops are resampled this often
 EDGE_TOLERANCE_M = 0.005  # rings lie this much further in than the exact offsets
+REST_SIMPLIFY_M = 0.005  # what the rings leave to the lanes is simplified by this
 DEPTH_TOLERANCE_M = 0.001  # concave bends shallower than this are the offsets' rounding
 
 
@@ -204,4 +207,7 @@ def remainder(model: FieldModel, inside: BaseGeometry | None,
     # pieces where no deck-wide disc fits (slivers between rings at corners) are left
     keep = [p for p in getattr(rest, "geoms", [rest])
             if p.area >= m.width_m ** 2 and not p.buffer(-(0.5 * m.width_m - 0.01)).is_empty]
-    return shapely.union_all(keep) if keep else shapely.Polygon()
+    # simplified by REST_SIMPLIFY_M (well inside the overlap): the loops' decks are buffers
+    # of lines resampled every LOOP_STEP_M, thousands of vertices every cell and scan line
+    # of the lanes would otherwise work through
+    return shapely.union_all(keep).simplify(REST_SIMPLIFY_M) if keep else shapely.Polygon()

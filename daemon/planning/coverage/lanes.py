@@ -32,6 +32,7 @@ WALL_TURNS = 2.0  # extra turns a lane end against an obstacle is charged
 STRIP_EDGE_M = 0.01  # the deck strip's edges are scanned this far inside it
 SHORTLIST = 3  # angles of the brute force compared by the lanes as laid
 ANGLE_TIE = 0.005  # estimated times this close are a tie (see best_angle)
+LAY_WITHIN = 0.05  # edge directions scanned this close to the best are laid (best_angle)
 
 
 @dataclass(frozen=True)
@@ -215,7 +216,10 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
             shortlist.append(deg)
         if len(shortlist) == SHORTLIST:
             break
-    edges = edge_directions(model.boundary)
+    # (an edge whose scan estimate is well off the best is not laid: it would not win)
+    scanned = min(fine.values())
+    edges = [a for a in edge_directions(model.boundary)
+             if estimate_s(region, a, model, speed, turn_s) <= scanned * (1.0 + LAY_WITHIN)]
     laid = {a: lanes_s(region, a, model, speed, turn_s)
             for a in [math.radians(d) for d in shortlist] + edges}
     best = min(laid.values())
