@@ -8,13 +8,17 @@ headland or the field (Fields2Cover #122, AgOpenGPS #808) and routes cross obsta
 
 - :meth:`Linker.turn`, lane to lane: the Dubins words (U-turns, and the omega where lanes
   are closer than 2R), the fish-tail when reversing is allowed, the pivot turn when turning
-  on the spot is allowed; the allowed one of least time that fits.
+  on the spot is allowed; the allowed one of least time that fits, optionally after a lead
+  straight on; :meth:`Linker.turn_via` out and back through a waypoint in the open ground.
+- :meth:`Linker.escape`, how the machine turns round to get away from a pose (the route's
+  test that no unit ends in a dead end).
 - :meth:`Linker.detour`, past a small obstacle within a lane or ring: an S-curve bump aside
   and back with the deck on, else a forward Dubins link.
 - :meth:`Linker.transit`, anywhere to anywhere (between cells, to the first lane, back to the
   end): a Dubins link if one fits, else IA* (:func:`daemon.planning.plan`) on the field's
   grid with the buffers grown by the footprint, joined to the poses at both ends by Dubins
-  connectors that fit (or by pivots, where allowed).
+  connectors that fit (or by pivots, where allowed), after turning round first where the
+  connectors do not fit; remembered (the route asks again for what it tried ahead).
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ class TurnPolicy:
 
 @dataclass(frozen=True)
 class Link:
-    shape: str  # "u", "omega", "fishtail", "pivot", "bump", "dubins", "iastar"
+    shape: str  # "u", "omega", "via", "fishtail", "pivot", "bump", "dubins", "iastar"
     runs: tuple[Run, ...]
     time_s: float
 

@@ -4,13 +4,13 @@
 2. headland rings (:mod:`.headland`), as many as the turns need unless given;
 3. what the rings leave is cut into cells (:mod:`.cells`): the alleys of each block of tree
    rows (lanes along the rows), and the open area around obstacles that split lanes, at the
-   chosen angle (``auto``: brute force against :func:`.lanes.estimate_s`, then each cell
-   may take its own long axis when that is estimated faster);
+   chosen angle (``auto``: brute force against :func:`.lanes.estimate_s`, the best checked
+   with the lanes as laid, then each cell may take its own long axis when that is faster);
 4. each cell's lanes (:mod:`.lanes`), clipped where the machine fits, small obstacles passed
    with a detour; ordered snake or boustrophedon (:mod:`.order`);
-5. the cells ordered by the ant colony, the headland first or last;
-6. every join a link that fits (:mod:`.links`): turns, detours, transits (IA*); a lane end
-   whose turn does not fit is shortened step by step until one does.
+5. the route (:mod:`.route`): every unit from a variant the machine can reach and leave, the
+   cells in the ant colony's order, the headland first or last, every join a link that fits
+   (:mod:`.links`: turns, detours, transits by IA*), then passes over what is left unmown.
 """
 
 from __future__ import annotations
