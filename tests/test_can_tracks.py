@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import math
 
+from helpers import CODEC
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import load_database
-from drivers.e2e import E2ECodec
 from drivers.tracks import TrackCommander, TrackLimits, slew
 from drivers.values import DriveMode
 
 LIMITS = TrackLimits(max_speed_mps=1.5, accel_mps2=0.5, decel_mps2=1.5)
-CODEC = E2ECodec(load_database())
 DT = 0.02
 
 
@@ -92,6 +90,22 @@ def test_estop_is_zero_immediately() -> None:
     s = _decode(cmd.command(1.0, 1.0, DriveMode.ESTOP, DT)).signals
     assert s["LeftSpeed"] == 0 and s["RightSpeed"] == 0 and s["DriveMode"] == DriveMode.ESTOP
     assert cmd.last.left_mps == 0.0
+
+
+def test_at_rest_is_what_was_sent_not_what_was_asked() -> None:
+    cmd = TrackCommander(LIMITS)
+    assert cmd.at_rest  # nothing sent yet: at rest, STOP
+    for _ in range(20):
+        cmd.command(1.0, 1.0, DriveMode.DRIVE, DT)
+    cmd.command(0.0, 0.0, DriveMode.STOP, DT)  # asked for rest; the slew limit lags it
+    assert not cmd.at_rest and cmd.last.left_mps > 0.0
+    for _ in range(100):
+        cmd.command(0.0, 0.0, DriveMode.STOP, DT)
+    assert cmd.at_rest
+    cmd.command(0.0, 0.0, DriveMode.DRIVE, DT)
+    assert not cmd.at_rest  # zero, but DRIVE: the motor controller holds, it is not stopped
+    cmd.command(0.0, 0.0, DriveMode.ESTOP, DT)
+    assert cmd.at_rest
 
 
 @settings(max_examples=200, deadline=None)

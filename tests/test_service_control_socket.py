@@ -10,12 +10,13 @@ import stat
 import time
 
 import pytest
+from helpers import connect
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from daemon.commands import OperatorCommand
 from daemon.paths.codec import upload_bytes
 from daemon.service.control_socket import (
-    COMMANDS,
     ControlClientError,
     ControlServer,
     PeerCred,
@@ -52,10 +53,7 @@ def server(tmp_path):
 
 class Conn:
     def __init__(self, path):
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.sock.settimeout(5.0)
-        self.sock.connect(str(path))
-        self.reader = self.sock.makefile("rb")
+        self.sock, self.reader = connect(path, 5.0)
 
     def ask(self, raw: bytes) -> dict:
         self.sock.sendall(raw)
@@ -205,7 +203,7 @@ def test_garbage_lines_each_get_one_reply_and_never_break_the_server(server, gar
         reply = conn.read()
         assert isinstance(reply["ok"], bool)
         if reply["ok"]:
-            assert json.loads(line)["cmd"] in COMMANDS
+            assert json.loads(line)["cmd"] in tuple(OperatorCommand)
         else:
             assert reply["error"]
     assert conn.ask(b'{"cmd":"status"}\n') == {"ok": True, "cmd": "status"}

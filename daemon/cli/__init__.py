@@ -23,26 +23,21 @@ import sys
 from typing import Any
 
 from daemon import __version__
+from daemon.commands import OperatorCommand
 
 # command name -> module under daemon.cli (one module may serve several commands),
 # in the order `mowerctl --help` lists them.
 COMMANDS: dict[str, str] = {
     "gnss": "gnss",
+    "receiver": "receiver",
     "plan": "plan",
     "field": "field",
     "sim": "sim",
-    "status": "ctl",
-    "paths": "ctl",
-    "upload": "ctl",
-    "select": "ctl",
-    "start": "ctl",
-    "pause": "ctl",
-    "resume": "ctl",
-    "stop": "ctl",
-    "reset": "ctl",
+    **{command.value: "ctl" for command in OperatorCommand},  # the daemon's, one each
     "export": "export",
     "report": "report",
     "replay": "replay",
+    "bench": "bench",
 }
 EXIT_OS_ERROR = 2
 EXIT_INTERNAL = 70  # sysexits.h EX_SOFTWARE

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import can
 import structlog
 
+from daemon.commands import LOOP_COMMANDS, OperatorCommand, parse_command
 from daemon.config import Config
 from daemon.core.command import ESTOPPED, STOPPED, creep_limit, stop_step
 from daemon.core.control import (
@@ -27,13 +28,14 @@ from daemon.core.control import (
     ControlOutput,
     VehicleState,
     effective_gauge_m,
+    limit_lateral_accel,
     make_controller,
     mix,
 )
 from daemon.core.engage import engage_point, engage_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.core.guidance import PathTracker, TrackingError
-from daemon.core.modes import RUN_STATES, Outcome, StateMachine, Transition
+from daemon.core.modes import Outcome, StateMachine, Transition
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.core.safety import (
     SafetyAction,
@@ -51,6 +53,7 @@ from drivers.implement import ImplementCommander
 from drivers.status import StatusBroadcaster
 from drivers.tracks import TrackCommander, TrackLimits
 from drivers.values import (
+    RUN_STATES,
     DriveMode,
     FaultCode,
     GnssAccuracy,
@@ -64,6 +67,7 @@ from drivers.values import (
 )
 
 S = MachineState
+Op = OperatorCommand
 STATUS_PERIOD_S = 0.1  # MOWERD_STATUS and IMPLEMENT_CMD: 10 Hz (GenMsgCycleTime 100 ms)
 
 
@@ -87,6 +91,9 @@ class TickState:
     pose: Pose | None = None
     tracking: TrackingError | None = None
     control: ControlOutput | None = None
+    # what this period asked the tracks for, before the tracks driver's clamp and slew
+    # limit; what went to the bus -- *the* command of the status reply and of the at-rest
+    # check -- is tracks.last (the status shows this one as requested_command)
     command: TrackCommand = STOPPED
     verdict: SafetyVerdict | None = None
     fix: GnssFix | None = None  # latest GGA
@@ -123,8 +130,7 @@ class GuidanceCore:
         self.supervisor = SafetySupervisor(cfg)
         self.gnss_time = UtcMonitor(cfg.timeouts.gnss_stale_s)  # GNSS_STALE
         self.sm = StateMachine()
-        self.controller = controller or make_controller(cfg.control.controller, cfg.control,
-                                                        cfg.vehicle)
+        self.controller = controller or make_controller(cfg.control.controller, cfg.control)
         v = cfg.vehicle
         self.tracks = TrackCommander(TrackLimits(v.max_track_speed_mps, v.max_accel_mps2,
                                                  v.max_decel_mps2))
@@ -173,34 +179,36 @@ class GuidanceCore:
 
     # ------------------------------------------------------------------ operator
 
-    def request(self, cmd: str, now: float, peer: str = "") -> dict[str, Any]:
-        """Operator command (control socket, REMOTE_CMD, SIL): start|pause|resume|stop|reset."""
+    def request(self, cmd: OperatorCommand, now: float, peer: str = "") -> dict[str, Any]:
+        """Operator command (control socket, SIL, replay): one of :data:`LOOP_COMMANDS`."""
         self.counters.operator_requests += 1
+        try:
+            cmd = parse_command(cmd, LOOP_COMMANDS)
+        except ValueError as exc:
+            return {"ok": False, "error": str(exc)}
         outcome: Outcome
-        if cmd == "stop":  # first, and without any evaluation that could hold it up
+        if cmd is Op.STOP:  # first, and without any evaluation that could hold it up
             outcome = self.sm.stop()
-        elif cmd == "start":
+        elif cmd is Op.START:
             outcome = self.sm.start(self.path is not None,
                                     self._evaluate(now, commit=False).active,
                                     self._start_problems())
             if outcome.accepted and self.path is not None:
                 self.tracker = PathTracker.for_prepared(self.path)
                 self.controller.reset()
-        elif cmd == "pause":
+        elif cmd is Op.PAUSE:
             outcome = self.sm.pause()
-        elif cmd == "resume":
+        elif cmd is Op.RESUME:
             verdict = self._evaluate(now, commit=False)
             outcome = self.sm.resume(verdict.ready, "; ".join(verdict.reasons) or "not ready")
-        elif cmd == "reset":
+        else:  # Op.RESET
             # decided on the links as the reset's acknowledgement would leave them; a refused
             # reset changes nothing (no latch acknowledged, no bus fault cleared)
             outcome = self.sm.reset(self._evaluate(now, commit=False, acknowledged=True).active)
             if outcome.accepted:
                 self.inputs.acknowledge()
                 self.bus.clear_fault()
-        else:
-            return {"ok": False, "error": f"unknown command {cmd!r}"}
-        self._record(outcome, now, source=peer or "operator", command=cmd)
+        self._record(outcome, now, source=peer or "operator", command=cmd.value)
         if outcome.accepted:
             return {"ok": True, "state": self.sm.state.name, "reason": outcome.reason}
         self.counters.refusals += 1
@@ -247,59 +255,79 @@ class GuidanceCore:
         self._loop_gap_s = dt
         t = self.tick
         t.now = now
+        self._read_can(now)
+        self._remote_requests(now)
+        pose, tracking = self._estimate(now)
+        verdict = self._decide(now, tracking)
+        t.command = self._command(verdict, tracking, pose, dt)
+        self._send_command(t.command, now, dt)
+        self._send_deck_and_status(now, verdict)
+        if self.observer is not None:
+            self.observer.on_tick(self, now)
 
+    def _read_can(self, now: float) -> None:
+        """The frames received since the last period; is the motor controller out of DRIVE
+        while DRIVE is commanded (since when)?"""
         for msg in self.bus.poll(now):
             self.inputs.feed(msg, now)
         fb = self.inputs.feedback
-        if t.command.mode is DriveMode.DRIVE and fb is not None and fb.mode is not DriveMode.DRIVE:
+        if self.tick.command.mode is DriveMode.DRIVE and fb is not None \
+                and fb.mode is not DriveMode.DRIVE:
             if self._mode_mismatch_since is None:
                 self._mode_mismatch_since = now
         else:
             self._mode_mismatch_since = None
-        remote = self.inputs.drain_remote()
-        if remote is not None:  # edges of every frame count, not only the last frame's
-            self._remote_estop = remote.last.estop
-            self._estop_pulse = remote.estop
-            if remote.pause:  # pause wins over a resume in the same period
-                if self.sm.state is S.FOLLOWING:
-                    self._record(self.sm.pause(), now, source="remote", command="pause")
-            elif remote.resume and self.sm.state is S.PAUSED:
-                v = self._evaluate(now, commit=False)
-                self._record(self.sm.resume(v.ready, "; ".join(v.reasons) or "not ready"), now,
-                             source="remote", command="resume")
 
+    def _remote_requests(self, now: float) -> None:
+        """REMOTE_CMD of this period: the e-stop level and pulse, pause and resume edges."""
+        remote = self.inputs.drain_remote()
+        if remote is None:
+            return
+        self._remote_estop = remote.last.estop  # edges of every frame count, not only the last
+        self._estop_pulse = remote.estop
+        if remote.pause:  # pause wins over a resume in the same period
+            if self.sm.state is S.FOLLOWING:
+                self._record(self.sm.pause(), now, source="remote", command=Op.PAUSE.value)
+        elif remote.resume and self.sm.state is S.PAUSED:
+            v = self._evaluate(now, commit=False)
+            self._record(self.sm.resume(v.ready, "; ".join(v.reasons) or "not ready"), now,
+                         source="remote", command=Op.RESUME.value)
+
+    def _estimate(self, now: float) -> tuple[Pose, TrackingError | None]:
+        """The pose (odometry and IMU, then this period's GNSS records) and, during a run,
+        the tracking error against the path; feeds the progress monitor."""
         self.estimator.predict(now, self.inputs.feedback, self.inputs.latest_imu)
         for rec in self.gnss.poll(now):
             self.counters.gnss_records += 1
             self._gnss(rec)
         pose = self.estimator.pose
-        t.pose = pose
-
         tracking = None
         if self.tracker is not None and pose.valid and self.sm.state in RUN_STATES:
             tracking = self.tracker.update(pose)
-        t.tracking = tracking
+        self.tick.pose, self.tick.tracking = pose, tracking
         self._no_progress = self._check_progress(now, tracking, pose)
+        return pose, tracking
 
+    def _decide(self, now: float, tracking: TrackingError | None) -> SafetyVerdict:
+        """The supervisor's verdict, and the state machine's transitions it and the path's
+        end cause."""
         verdict = self._evaluate(now)
-        t.verdict = verdict
+        self.tick.verdict = verdict
         self._record(self.sm.apply(verdict), now, source="safety")
         self._estop_pulse = False  # latched by now: later requests see the level only
-
         if self.sm.state is S.FOLLOWING and tracking is not None and tracking.finished:
             self._record(self.sm.finished(), now, source="guidance")
+        return verdict
 
-        command = self._command(verdict, tracking, pose, dt)
-        t.command = command
-        self._send_command(command, now, dt)
-
+    def _send_deck_and_status(self, now: float, verdict: SafetyVerdict) -> None:
+        """The deck interlock on the state after this period's transitions; MOWERD_STATUS and
+        IMPLEMENT_CMD at 10 Hz, and at once when the deck changes."""
+        t = self.tick
         deck_was_on = t.deck_on
         t.deck_on = deck_allowed(self.sm.state, verdict.rtk_fix_held, bool(verdict.active))
         if now >= self._next_status_t or deck_was_on != t.deck_on:  # deck off: at once
             self._next_status_t = now + STATUS_PERIOD_S
             self._send_status(now)
-        if self.observer is not None:
-            self.observer.on_tick(self, now)
 
     def _gnss(self, rec: GnssRecord) -> None:
         t = self.tick
@@ -416,7 +444,7 @@ class GuidanceCore:
 
     def _command(self, verdict: SafetyVerdict, tracking: TrackingError | None, pose: Pose,
                  dt: float) -> TrackCommand:
-        last = self.tick.command if self.tick.command is not None else STOPPED
+        last = self.tracks.last  # what went out after the ramp, not what was asked for
         self.tick.control = None
         if verdict.action is SafetyAction.ESTOP or self.sm.state is S.ESTOP:
             return ESTOPPED
@@ -430,7 +458,9 @@ class GuidanceCore:
         out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate), dt)
         self.tick.control = out
         v, w = creep_limit(out.v, out.omega, verdict.speed_limit_mps)
-        speeds = mix(ControlOutput(v, w), self.gauge_m, self.cfg.vehicle.max_track_speed_mps)
+        vehicle = self.cfg.vehicle
+        speeds = mix(limit_lateral_accel(ControlOutput(v, w), vehicle.max_lateral_accel_mps2),
+                     self.gauge_m, vehicle.max_track_speed_mps)
         return TrackCommand(speeds.left_mps, speeds.right_mps, DriveMode.DRIVE)
 
     # ------------------------------------------------------------------ output
@@ -496,9 +526,8 @@ class GuidanceCore:
                 "speed_mps": round(pose.speed, 3), "std_pos_m": round(pose.std_pos_m, 3)},
             "progress": round(t.tracking.progress, 4) if t.tracking is not None else None,
             "xte_m": round(t.tracking.xte, 3) if t.tracking is not None else None,
-            "command": {"left_mps": round(t.command.left_mps, 3),
-                        "right_mps": round(t.command.right_mps, 3),
-                        "mode": t.command.mode.name},
+            "command": _command_json(self.tracks.last),  # as sent, after clamp and slew
+            "requested_command": _command_json(t.command),
             "deck_on": t.deck_on,
             "counters": {
                 "core": asdict(self.counters),
@@ -510,3 +539,8 @@ class GuidanceCore:
                            "guard_trips": self.tracks.guard_trips, "clamps": self.tracks.clamps},
             },
         }
+
+
+def _command_json(cmd: TrackCommand) -> dict[str, Any]:
+    return {"left_mps": round(cmd.left_mps, 3), "right_mps": round(cmd.right_mps, 3),
+            "mode": cmd.mode.name}

@@ -34,16 +34,15 @@ import numpy as np
 import pymap3d
 
 from daemon.atomicfile import TMP_PREFIX, atomic_write
+from daemon.commands import PATH_COMMANDS, OperatorCommand, expected
 from daemon.config import Config, FilesConfig
 from daemon.paths.codec import ID_LENGTH, PathFileError, content_id, load_path, upload_bytes
 from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
 from drivers.gnss.enu import GeoOrigin
-from drivers.values import MachineState
+from drivers.values import RUN_STATES, MachineState
 
 _ID = re.compile(rf"[0-9a-f]{{{ID_LENGTH}}}")
 _ACTIVE = "active"
-# The machine moves along the active path in these states: nothing may replace it.
-BUSY_STATES = frozenset({MachineState.FOLLOWING, MachineState.PAUSED})
 
 Validator = Callable[[bytes], ReferencePath]
 # a validated path pickled for the loop (daemon.service.control_process)
@@ -248,7 +247,7 @@ class PathStore:
             raise PathRefusedError(f"path file is {len(data)} bytes, the limit is"
                                    f" {self._max_bytes} (files.max_upload_bytes)")
         if activate:
-            self._check_state(state, "select")  # before parsing: refused anyway
+            self._check_state(state, OperatorCommand.SELECT)  # before parsing: refused anyway
         try:
             path = self._validate(data)
         except PathFileError as exc:
@@ -276,7 +275,7 @@ class PathStore:
 
         The active record changes only by :meth:`commit_active`, once the loop took it.
         """
-        self._check_state(state, "select")
+        self._check_state(state, OperatorCommand.SELECT)
         path = self.load(path_id)
         self._check_origin(path, fix_lat_lon)
         return self._summaries[path_id], path
@@ -330,7 +329,7 @@ class PathStore:
         return self.directory / f"{path_id}.json"
 
     def _check_state(self, state: MachineState, action: str) -> None:
-        if state in BUSY_STATES:
+        if state in RUN_STATES:  # a run holds the path: nothing may replace it
             raise PathRefusedError(f"cannot {action} a path while {state.name}: stop first")
 
     def _check_origin(self, path: ReferencePath, fix_lat_lon: tuple[float, float] | None) -> None:
@@ -420,47 +419,58 @@ def path_request(
     """
     cmd = request.get("cmd")
     try:
-        if cmd == "paths":
+        if cmd == OperatorCommand.PATHS:
             paths, problems = store.listing()
             return {"ok": True, "active": following, "problems": problems,
                     "paths": [summary_json(p, following) for p in paths]}
-        if cmd == "upload":
-            try:
-                data = upload_bytes(request)
-            except ValueError as exc:
-                raise PathRefusedError(str(exc)) from None
-            select = request.get("select", False) is True
-            done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
-            path_id = done.stored.path_id
-            evicted = list(done.evicted)
-            if not select:
-                return {"ok": True, "evicted": evicted,
-                        "path": summary_json(done.stored, following)}
-            activation = Activation(
-                path_id, done.path,
-                accepted={"ok": True, "evicted": evicted,
-                          "path": summary_json(done.stored, path_id)},
-                refused={"ok": False, "evicted": evicted,
-                         "error": f"path stored as {path_id} but not made active: "})
-            if expired():
-                return activation.refusal("deadline passed before the path could be handed"
-                                          " to the loop")
-            return activation
-        if cmd == "select":
-            wanted = request.get("path_id")
-            if not isinstance(wanted, str):
-                raise PathRefusedError("select: 'path_id' must be a string")
-            stored, path = store.select(wanted, state=state, fix_lat_lon=fix_lat_lon)
-            if expired():
-                raise PathRefusedError("deadline passed; the active path is unchanged")
-            return Activation(wanted, path,
-                              accepted={"ok": True, "path": summary_json(stored, wanted)},
-                              refused={"ok": False, "error": ""})
+        if cmd == OperatorCommand.UPLOAD:
+            return _upload(store, request, state, fix_lat_lon, following, expired)
+        if cmd == OperatorCommand.SELECT:
+            return _select(store, request, state, fix_lat_lon, expired)
     except PathRefusedError as exc:
         return {"ok": False, "error": exc.reason}
     except OSError as exc:  # full or read-only state directory
         return {"ok": False, "error": f"path store: {exc.strerror or exc}"}
-    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}"}
+    return {"ok": False, "error": f"not a path command: {str(cmd)[:40]!r}; "
+                                  f"{expected(PATH_COMMANDS)}"}
+
+
+def _upload(store: PathStore, request: dict[str, Any], state: MachineState,
+            fix_lat_lon: tuple[float, float] | None, following: str | None,
+            expired: Callable[[], bool]) -> dict[str, Any] | Activation:
+    """Store the upload's file; with ``"select": true`` the path's :class:`Activation`."""
+    try:
+        data = upload_bytes(request)
+    except ValueError as exc:
+        raise PathRefusedError(str(exc)) from None
+    select = request.get("select", False) is True
+    done = store.put(data, state=state, fix_lat_lon=fix_lat_lon, activate=select)
+    path_id = done.stored.path_id
+    evicted = list(done.evicted)
+    if not select:
+        return {"ok": True, "evicted": evicted, "path": summary_json(done.stored, following)}
+    activation = Activation(
+        path_id, done.path,
+        accepted={"ok": True, "evicted": evicted, "path": summary_json(done.stored, path_id)},
+        refused={"ok": False, "evicted": evicted,
+                 "error": f"path stored as {path_id} but not made active: "})
+    if expired():
+        return activation.refusal("deadline passed before the path could be handed to the loop")
+    return activation
+
+
+def _select(store: PathStore, request: dict[str, Any], state: MachineState,
+            fix_lat_lon: tuple[float, float] | None,
+            expired: Callable[[], bool]) -> Activation:
+    """The stored path ``request["path_id"]``, checked, as an :class:`Activation`."""
+    wanted = request.get("path_id")
+    if not isinstance(wanted, str):
+        raise PathRefusedError("select: 'path_id' must be a string")
+    stored, path = store.select(wanted, state=state, fix_lat_lon=fix_lat_lon)
+    if expired():
+        raise PathRefusedError("deadline passed; the active path is unchanged")
+    return Activation(wanted, path, accepted={"ok": True, "path": summary_json(stored, wanted)},
+                      refused={"ok": False, "error": ""})
 
 
 def serve_path_request(
@@ -496,3 +506,4 @@ def commit_directly(store: PathStore) -> Activate:
         store.commit_active(path_id)
 
     return activate
+

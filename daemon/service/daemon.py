@@ -9,7 +9,7 @@ iteration (at most every half ``WATCHDOG_USEC``); ``STOPPING=1`` on shutdown.
 
 Signals only set flags (:class:`ServiceFlags`); the loop acts on them:
 
-* SIGTERM/SIGINT: a controlled stop (``core.request("stop")``), the loop keeps
+* SIGTERM/SIGINT: a controlled stop (``core.request(OperatorCommand.STOP)``), the loop keeps
   running until the tracks are commanded to rest and a TRACK_CMD with mode STOP
   (or ESTOP) was sent, bounded by ``safety.stop_within_s`` + :data:`STOP_MARGIN_S`;
   then exit 0 (1 when the bound passed first).
@@ -42,9 +42,9 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from daemon.commands import LOOP_COMMANDS, OperatorCommand, parse_command
 from daemon.config import Config, ConfigError, load_config
 from daemon.core.loop import GuidanceCore
-from daemon.core.modes import RUN_STATES, STOP_STATES
 from daemon.core.timing import Clock, RateKeeper
 from daemon.core.timing import _percentile as percentile
 from daemon.recording.tap import RecordingTap
@@ -57,8 +57,9 @@ from daemon.service.realtime import Scheduling, schedule_loop_thread
 from daemon.telemetry.run_recorder import RunRecorder
 from daemon.telemetry.writer import TelemetryWriter
 from drivers.canbus import CanBus, ManagedBus
+from drivers.gnss.corrections import read_state as read_corrections
 from drivers.gnss.reader import GnssReader
-from drivers.values import DriveMode, MachineState
+from drivers.values import RUN_STATES, STOP_STATES, MachineState
 
 S = MachineState
 EXIT_OK = 0
@@ -68,9 +69,9 @@ GNSS_LINK_LOG_S = 1.0  # at most one GNSS port line per second (a flapping port)
 RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
 # A SIGHUP cannot swap these under a running daemon (open files, the socket, the writer).
 RESTART_SECTIONS = ("files", "telemetry", "recording")
-MOTION_COMMANDS = frozenset({"start", "pause", "resume", "stop", "reset"})
 STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
 ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
+CORRECTIONS_READ_S = 1.0  # the NTRIP client's state file is read this often (one small read)
 
 
 def freeze_heap() -> None:
@@ -146,6 +147,10 @@ class Service:
         self.iterations: deque[float] = deque(maxlen=ITERATION_WINDOW)
         self.iteration_max_s = 0.0  # since start
         self._next_publish = -math.inf
+        # mowerd-ntrip's published state, as last read (drivers.gnss.corrections.read_state)
+        self.corrections: dict[str, Any] = {"state": "absent",
+                                            "file": cfg.gnss.corrections_state_file}
+        self._corrections_next = -math.inf
         self.requests_expired = 0
         self.scheduling: Scheduling | None = None  # the loop thread's, once it runs
 
@@ -297,9 +302,7 @@ class Service:
                 self._send_notify("WATCHDOG=1")
             if self._stop_deadline is not None:
                 cmd = core.tracks.last  # what went to the bus, after the slew limit
-                at_rest = (cmd.left_mps == 0.0 and cmd.right_mps == 0.0
-                           and cmd.mode in (DriveMode.STOP, DriveMode.ESTOP))
-                if at_rest and core.counters.send_failures == send_failures_before:
+                if core.tracks.at_rest and core.counters.send_failures == send_failures_before:
                     self.log.info("stopped", state=core.sm.state.name, mode=cmd.mode.name)
                     return EXIT_OK
                 if now >= self._stop_deadline:
@@ -320,10 +323,24 @@ class Service:
             self._next_publish = now + STATUS_PUBLISH_S
             self.control.publish(self.status(), time.monotonic())
         self.control.flush()
+        if now >= self._corrections_next:
+            self._read_corrections(now)
         if state is not self._last_state:
             self._last_state = state
             self._send_notify(f"STATUS={state.name}")
         self._log_gnss_link(now)
+
+    def _read_corrections(self, now: float) -> None:
+        """mowerd-ntrip's published state (drivers.gnss.corrections: one read of a small file
+        on a tmpfs, never blocking on the writer), for status; each change of its state or
+        reason is a telemetry event ("corrections")."""
+        self._corrections_next = now + CORRECTIONS_READ_S
+        shown = read_corrections(self.cfg.gnss.corrections_state_file, time.monotonic())
+        before, self.corrections = self.corrections, shown
+        if (shown["state"], shown.get("reason")) != (before["state"], before.get("reason")) \
+                and self.writer is not None:
+            self.writer.event(now, "corrections", shown["state"],
+                              str(shown.get("reason") or shown.get("error") or ""))
 
     def _log_gnss_link(self, now: float) -> None:
         """One line per change of the GNSS port's condition (opened, or why not), not per retry."""
@@ -351,7 +368,7 @@ class Service:
         self.log.info("shutdown", state=core.sm.state.name)
         self._send_notify("STOPPING=1")
         if core.sm.state in STOP_STATES:
-            core.request("stop", now, peer="SIGTERM")
+            core.request(OperatorCommand.STOP, now, peer="SIGTERM")
 
     def _send_notify(self, message: str) -> None:
         if not self._notify(message) and not self._notify_failed_logged:
@@ -439,15 +456,17 @@ class Service:
                         " the path; the active path is unchanged"}
             refusal = self._set_path(file, path_id)
             return {"ok": False, "error": refusal} if refusal else {"ok": True}
-        cmd = request.arg
-        if cmd not in MOTION_COMMANDS:
-            return {"ok": False, "error": f"not a loop command: {str(cmd)[:40]!r}"}
-        if late and cmd != "stop":  # stopping is always safe, however late
+        try:
+            cmd = parse_command(request.arg, LOOP_COMMANDS)
+        except ValueError as exc:
+            return {"ok": False, "error": str(exc)}
+        if late and cmd is not OperatorCommand.STOP:  # stopping is always safe, however late
             self.requests_expired += 1
             return {"ok": False, "state": core.sm.state.name,
-                    "error": f"deadline passed before the control loop took {cmd!r};"
+                    "error": f"deadline passed before the control loop took '{cmd}';"
                     " nothing was done"}
-        if self._stop_deadline is not None and cmd in ("start", "resume"):
+        if self._stop_deadline is not None and cmd in (OperatorCommand.START,
+                                                       OperatorCommand.RESUME):
             return {"ok": False, "state": core.sm.state.name, "error": "mowerd is shutting down"}
         return core.request(cmd, self.clock.now(), peer=request.peer)
 
@@ -473,6 +492,7 @@ class Service:
         reply["logging"] = log_status()
         reply["gnss"] = {"port": self.reader.port, "connected": self.reader.connected,
                          **self.reader.counters}
+        reply["corrections"] = self.corrections
         reply["service"] = {"config": self.config_path, "reloads": self.reloads,
                             "reloads_refused": self.reloads_refused,
                             "shutting_down": self._stop_deadline is not None,

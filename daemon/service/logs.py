@@ -1,6 +1,9 @@
 """Structured logging for mowerd (structlog), written by a thread that nobody waits for.
 
-``configure_logging()`` once at start-up, then ``get_logger(__name__)`` anywhere.
+``configure_logging()`` once at start-up, then ``get_logger("mowerd.<part>")`` anywhere: the
+name is the part of mowerd (``mowerd.core``, ``mowerd.service``, ``mowerd.control``,
+``mowerd.telemetry``), not the module, so a part's events keep their ``logger`` when its
+modules move.
 Output goes to stdout: one JSON object per line when stdout is not a TTY
 (journald under systemd collects it), structlog's console renderer on a TTY.
 Every event carries ``timestamp`` (ISO 8601, UTC), ``level``, ``logger`` and
@@ -26,6 +29,7 @@ iteration at INFO or above.  Per-iteration values go to telemetry, not to the lo
 
 from __future__ import annotations
 
+import argparse
 import atexit
 import collections
 import logging
@@ -202,6 +206,14 @@ class _StdlibForwarder(logging.Handler):
 
 
 _FORWARDER = _StdlibForwarder(logging.WARNING)
+
+
+def add_log_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--log-level`` and ``--log-json``: every daemon's (mowerd, mowerd-ntrip) options for
+    :func:`configure_logging`."""
+    parser.add_argument("--log-level", default="info", choices=LEVELS)
+    parser.add_argument("--log-json", action=argparse.BooleanOptionalAction, default=None,
+                        help="JSON log lines (default: JSON unless stdout is a TTY)")
 
 
 def configure_logging(level: str = "info", force_json: bool | None = None, *,

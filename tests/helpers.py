@@ -1,0 +1,148 @@
+"""What many test modules build the same way (after opendbc's safety/tests/common.py): NMEA,
+UBX and RTCM3 bytes (MSM payloads with their masks) with their checksums and layouts
+computed here from the standards, independently of the framer; CAN frames through
+the DBC codec; path files; the example SIL configuration; a bounded wait for a condition.
+
+The fixtures that several modules share are in conftest.py; the in-process service rig is
+service_rig.py, the in-process SIL harness sil_rig.py.
+"""
+
+from __future__ import annotations
+
+import functools
+import operator
+import socket
+import struct
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import can
+import numpy as np
+from crccheck.crc import Crc24LteA
+from vcan.silproc import SIL_TOML as SIL_TOML  # re-exported: the tests' one definition
+
+from daemon.paths.codec import dump_path
+from daemon.paths.model import ReferencePath
+from dbc import load_database
+from drivers.e2e import E2ECodec
+from drivers.gnss.enu import GeoOrigin
+
+CODEC = E2ECodec(load_database())
+
+WAIT_S = 60.0  # generous bound for conditions on a loaded 2-core machine (READY waits for
+#                 the control process, a Python child whose imports take seconds under load)
+
+
+def nmea(body: str, end: bytes = b"\r\n") -> bytes:
+    """``$body*CS`` + ``end``: the sentence with its XOR checksum."""
+    return f"${body}*{functools.reduce(operator.xor, body.encode(), 0):02X}".encode() + end
+
+
+def ubx(cls: int, msg_id: int, payload: bytes) -> bytes:
+    """A UBX frame; the Fletcher-8 written as the u-blox manual's loop, not as the framer
+    computes it."""
+    covered = struct.pack("<BBH", cls, msg_id, len(payload)) + payload
+    a = b = 0
+    for byte in covered:
+        a = (a + byte) & 0xFF
+        b = (b + a) & 0xFF
+    return b"\xb5\x62" + covered + bytes((a, b))
+
+
+def rtcm_payload(message_number: int, body: bytes) -> bytes:
+    return struct.pack(">H", message_number << 4) + body
+
+
+def rtcm_frame(payload: bytes) -> bytes:
+    head = bytes((0xD3, len(payload) >> 8, len(payload) & 0xFF)) + payload
+    return head + Crc24LteA.calc(head).to_bytes(3, "big")
+
+
+def rtcm(message_number: int, body: bytes) -> bytes:
+    return rtcm_frame(rtcm_payload(message_number, body))
+
+
+class Bits:
+    """Big-endian bit writer (RTCM3 fields)."""
+
+    def __init__(self) -> None:
+        self.value = 0
+        self.size = 0
+
+    def put(self, value: int, bits: int) -> Bits:
+        assert 0 <= value < 1 << bits
+        self.value = self.value << bits | value
+        self.size += bits
+        return self
+
+    def bytes(self) -> bytes:
+        pad = -self.size % 8
+        return (self.value << pad).to_bytes((self.size + pad) // 8, "big")
+
+
+# MSM type -> bits per satellite and per cell, added up from RTCM 10403.3's field list
+MSM_FIELDS = {1: ((10,), (15,)), 2: ((10,), (22, 4, 1)), 3: ((10,), (15, 22, 4, 1)),
+              4: ((8, 10), (15, 22, 4, 1, 6)), 5: ((8, 4, 10, 14), (15, 22, 4, 1, 6, 15)),
+              6: ((8, 10), (20, 24, 10, 1, 10)), 7: ((8, 4, 10, 14), (20, 24, 10, 1, 10, 15))}
+
+
+def msm(number: int, sats: list[int], signals: list[int], cells: list[bool],
+        epoch_ms: int = 345_600_000, fill: int = 0x5A) -> bytes:
+    """An MSM payload: the header with its masks (satellite ids 1-64, signal ids 1-32, one
+    flag per satellite x signal), then the satellite and cell data as ``fill`` bits."""
+    assert len(cells) == len(sats) * len(signals)
+    bits = Bits().put(number, 12).put(7, 12).put(epoch_ms, 30).put(0, 1).put(0, 3).put(0, 7)
+    bits.put(0, 2).put(0, 2).put(0, 1).put(0, 3)
+    bits.put(sum(1 << 64 - s for s in sats), 64).put(sum(1 << 32 - s for s in signals), 32)
+    for flag in cells:
+        bits.put(int(flag), 1)
+    sat_fields, cell_fields = MSM_FIELDS[number % 10]
+    data = len(sats) * sum(sat_fields) + sum(cells) * sum(cell_fields)
+    for _ in range(data):
+        bits.put(fill >> (bits.size % 8) & 1, 1)
+    return bits.bytes()
+
+
+def can_frame(name: str, signals: dict[str, Any], counter: int | None = None) -> can.Message:
+    """The frame ``name`` of dbc/mowerd.dbc as a sender puts it on the bus (CRC and counter
+    for a protected message)."""
+    data = CODEC.encode(name, signals, counter)
+    return can.Message(arbitration_id=CODEC.frame_id(name), data=data, is_extended_id=False)
+
+
+ORIGIN = GeoOrigin(52.0, 5.0, 10.0)  # of the path files path_bytes writes
+AT_ORIGIN = (52.0, 5.0)  # a fix (lat, lon) there
+
+
+def path_bytes(length_m: float = 20.0, *, origin: GeoOrigin | None = ORIGIN,
+               speed: float = 0.5, name: str = "row-1") -> bytes:
+    """A path file: a straight line east of ``origin``, 41 points."""
+    x = np.linspace(0.0, length_m, 41)
+    zeros = np.zeros_like(x)
+    path = ReferencePath(x=x, y=zeros, heading=zeros, curvature=zeros, s=x.copy(),
+                         speed=np.full_like(x, speed), kind=("line",) * len(x), origin=origin,
+                         planner={"name": "test"}, path_id=name)
+    return dump_path(path)
+
+
+def connect(path: Path, timeout_s: float = WAIT_S) -> tuple[socket.socket, BinaryIO]:
+    """A client of the control socket at ``path``: the socket (``timeout_s`` on every call)
+    and a reader of its reply lines."""
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(timeout_s)
+    sock.connect(str(path))
+    return sock, sock.makefile("rb")
+
+
+def wait_until(what: str, cond: Callable[[], Any], timeout_s: float = WAIT_S) -> Any:
+    """``cond()``'s first truthy value, polled every 20 ms; AssertionError naming ``what``
+    after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
