@@ -15,7 +15,8 @@ from hypothesis import strategies as st
 
 from daemon.cli import main
 from daemon.config import VehicleConfig
-from daemon.planning.coverage.mission import document
+from daemon.paths.codec import load_path
+from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.motion import (
     Pose,
     advance,
@@ -218,34 +219,22 @@ def test_lanes_run_along_a_rectangle_s_long_edges() -> None:
 RECT = field_text([(0, 0), (40, 0), (40, 30), (0, 30)], [])
 
 
-def test_mission_document_points_recompute(tmp_path: Path) -> None:
-    plan = plan_coverage(parse_field(RECT, "r.geojson"), VEHICLE,
-                         CoverageOptions(width_m=1.2))
-    doc = document(plan.mission)
-    assert doc["format"] == "mowerd-mission" and doc["version"] == 1
-    kinds = {s["kind"] for s in doc["segments"]}
+@pytest.mark.parametrize("scene", ["demo-orchard", "concave-pond", "orchard-block"])
+def test_shipped_missions_pass_the_upload_check(scene: str) -> None:
+    """The mission file of every shipped field is one the daemon accepts: the upload check
+    recomputes headings and curvature per segment from the points (a clipped pass over a
+    crescent once turned at 1.6x the vehicle's limit at its cut end)."""
+    plan = plan_coverage(load_field(SCENES / f"{scene}.geojson"), VEHICLE,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    path = load_path(dump_mission(plan.mission, 1 / VEHICLE.min_turn_radius_m),
+                     max_curvature=1 / VEHICLE.min_turn_radius_m,
+                     max_speed=VEHICLE.max_speed_mps)
+    kinds = {g.kind for g in path.segments}
     assert {"mow", "headland", "turn"} <= kinds
-    for seg in doc["segments"]:
-        p = seg["points"]
-        x, y, h, s = (np.asarray(p[k]) for k in ("x", "y", "heading", "s"))
-        if seg["direction"] == "pivot":
-            continue
-        d = np.hypot(np.diff(x), np.diff(y))
-        assert np.allclose(np.diff(s), d, atol=2e-3)
-        assert d.min() > 0  # no point repeated
-        travel = np.arctan2(np.diff(y), np.diff(x))
-        facing = travel + (math.pi if seg["direction"] == "reverse" else 0.0)
-        # heading recomputable from the chords, as the path file's upload check does: a
-        # point's heading lies between its two chords' directions within 0.05 rad (an end's
-        # within its chord's direction plus the next turn)
-        wrap = lambda a: np.angle(np.exp(1j * a))  # noqa: E731
-        before, after = wrap(h[1:-1] - facing[:-1]), wrap(h[1:-1] - facing[1:])
-        outside = np.where(before * after <= 0, 0.0,
-                           np.minimum(np.abs(before), np.abs(after)))
-        assert outside.max(initial=0.0) <= 0.05
-        turn = np.abs(wrap(np.diff(facing)))
-        ends = np.abs(wrap(h[[0, -1]] - facing[[0, -1]]))
-        assert ends[0] <= 0.05 + turn[:1].sum() and ends[1] <= 0.05 + turn[-1:].sum()
+    assert all(g.deck == (g.kind in ("mow", "headland")) for g in path.segments)
+    driven = [s for s in plan.mission.segments if s.direction != "pivot" and s.length > 0]
+    assert math.isclose(path.length_m, sum(s.length for s in driven), rel_tol=1e-3)
+    assert path.segments[-1].end == len(path) - 1
 
 
 def test_bad_options_and_infeasible_fields() -> None:
@@ -267,7 +256,8 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["plan", "--coverage", "--map", str(field), "-o", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["turns_outside"] == 0 and summary["coverage_pct"] > 98
-    assert json.loads(out.read_text())["format"] == "mowerd-mission"
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "mowerd-path" and doc["version"] == 2 and doc["segments"]
     bad = tmp_path / "bad.geojson"
     bad.write_text(field_text([(0, 0), (10, 10), (10, 0), (0, 10)], []))
     outside = tmp_path / "outside.geojson"

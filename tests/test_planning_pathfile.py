@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.paths.codec import PathFileError, _canonical, content_id, dump_path, load_path
-from daemon.paths.model import ReferencePath
+from daemon.paths.model import PathSegment, ReferencePath
 from drivers.gnss.enu import GeoOrigin
 
 LIMITS = {"max_curvature": 0.5, "max_speed": 1.0}
@@ -86,7 +86,7 @@ def _delete(path: tuple) -> Callable[[dict[str, Any]], None]:
 
 @pytest.mark.parametrize(("mutate", "needle"), [
     (_delete(("version",)), "version: missing"),
-    (_set(("version",), 2), "version: 2 is not supported"),
+    (_set(("version",), 3), "version: 3 is not supported"),
     (_set(("version",), True), "version: True"),
     (_set(("format",), "other"), "format"),
     (_set(("extra",), 1), "unknown top-level keys: extra"),
@@ -172,3 +172,99 @@ def test_mutated_documents_only_raise_path_file_error(data: st.DataObject) -> No
         raw[i] = data.draw(st.integers(0, 255))
     with contextlib.suppress(PathFileError):
         load_path(bytes(raw), **LIMITS)
+
+
+# --------------------------------------------------------------------------- version 2
+
+def mission_path(turn: str = "u") -> ReferencePath:
+    """A lane east, a half-circle turn (radius 2) and a lane west, as version 2: or, with
+    ``turn="cusp"``, the lane east then backing up the same line, or ``"pivot"`` the lane
+    east, a pivot by pi and the lane west back along it."""
+    lane = np.linspace(0.0, 10.0, 51)
+    t = np.linspace(0.0, np.pi, 32)[1:]
+    if turn == "u":
+        x = np.concatenate((lane, 10 + 2 * np.sin(t), lane[::-1][1:]))
+        y = np.concatenate((np.zeros(51), 2 - 2 * np.cos(t), np.full(50, 4.0)))
+        heading = np.concatenate((np.zeros(51), t, np.full(50, np.pi)))
+        curvature = np.concatenate((np.zeros(51), np.full(31, 0.5), np.zeros(50)))
+        cuts = [("mow", True, "forward", 0, 50), ("turn", False, "forward", 50, 81),
+                ("mow", True, "forward", 81, 131)]
+        assert len(x) == 132
+    else:
+        x = np.concatenate((lane, lane[::-1][1:]))
+        y = np.zeros(101)
+        heading = np.concatenate((np.zeros(50), np.full(51, np.pi)))  # point 50: leaving
+        curvature = np.zeros(101)
+        back = "reverse" if turn == "cusp" else "forward"
+        cuts = [("mow", True, "forward", 0, 50), ("mow", True, back, 50, 100)]
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    segments = [PathSegment(k, d, direction, 0.5, a, b) for k, d, direction, a, b in cuts]
+    if turn == "pivot":
+        segments.insert(1, PathSegment("turn", False, "pivot", 0.0, 50, 50, np.pi, 0.5))
+    kinds = tuple(g.kind for g in segments for _ in range(g.end - g.start))
+    return ReferencePath(x, y, heading, curvature, s, np.full(len(x), 0.5),
+                         (*kinds, kinds[-1]), None, {"name": "coverage"}, "",
+                         tuple(segments))
+
+
+MISSION_LIMITS = {**LIMITS, "reverse": True, "pivot": True, "max_yaw_rate": 1.0}
+
+
+@pytest.mark.parametrize("turn", ["u", "cusp", "pivot"])
+def test_mission_round_trip(turn: str) -> None:
+    p = mission_path(turn)
+    data = dump_path(p)
+    assert json.loads(data)["version"] == 2 and "kind" not in json.loads(data)["points"]
+    q = load_path(data, **MISSION_LIMITS)
+    assert q.segments == p.segments and q.kind == p.kind
+    assert dump_path(dataclasses.replace(q, path_id="")) == data
+
+
+def resealed_mission(mutate: Callable[[dict[str, Any]], None], turn: str = "u") -> bytes:
+    doc = json.loads(dump_path(mission_path(turn)))
+    mutate(doc)
+    doc["checksum"] = "sha256:" + hashlib.sha256(_canonical(doc)).hexdigest()
+    return json.dumps(doc).encode()
+
+
+def _seg(i: int, key: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    def mutate(doc: dict[str, Any]) -> None:
+        doc["segments"][i][key] = value
+    return mutate
+
+
+@pytest.mark.parametrize(("mutate", "turn", "limits", "reason"), [
+    (_seg(1, "deck", True), "u", {}, r"segments\[1\]\.deck: the deck runs only on mow"),
+    (_seg(0, "kind", "spray"), "u", {}, r"segments\[0\]\.kind: 'spray' is not one of"),
+    (_seg(0, "direction", "sideways"), "u", {}, r"segments\[0\]\.direction"),
+    (_seg(1, "start", 49), "u", {}, r"segments\[1\]\.start: 49, but the segments before"),
+    (_seg(2, "end", 130), "u", {}, r"segments: end at point 130, the points at 131"),
+    (_seg(0, "speed_mps", 0.4), "u", {}, r"points\.speed\[0\]: 0\.5 m/s exceeds its segment"),
+    (_seg(0, "speed_mps", 2.0), "u", {}, r"segments\[0\]\.speed_mps: 2 must be in"),
+    (_seg(0, "extra", 1), "u", {}, r"segments\[0\]: missing \[\] / unknown \['extra'\]"),
+    (_seg(1, "direction", "forward"), "cusp", {},
+     r"points\[50\]: the points turn with curvature"),
+    (lambda doc: None, "cusp", {"reverse": False}, r"vehicle\.reverse_turns = false"),
+    (lambda doc: None, "pivot", {"pivot": False}, r"vehicle\.pivot_turns = false"),
+    (_seg(1, "turn_rad", 1.0), "pivot", {}, r"points\[50\]: the points turn -?3\.14"),
+    (_seg(1, "yaw_rate_rps", 3.0), "pivot", {}, r"yaw_rate_rps: 3 must be in \(0, 1\]"),
+    (lambda doc: doc.pop("segments"), "u", {}, r"segments: missing"),
+    (lambda doc: doc["points"].__setitem__("kind", ["line"] * 132), "u", {},
+     r"points: missing \[\] / unknown \['kind'\]"),
+])
+def test_mission_refusals(mutate: Callable[[dict[str, Any]], None], turn: str,
+                          limits: dict[str, Any], reason: str) -> None:
+    with pytest.raises(PathFileError, match=reason):
+        load_path(resealed_mission(mutate, turn), **{**MISSION_LIMITS, **limits})
+
+
+def test_a_mission_turn_is_checked_against_the_vehicle() -> None:
+    """The radius-2 turn passes at radius 2; declared as straight, its points are refused
+    for what they are."""
+    load_path(dump_path(mission_path()), **MISSION_LIMITS)
+
+    def straight(doc: dict[str, Any]) -> None:
+        doc["points"]["curvature"] = [0.0] * 132
+    with pytest.raises(PathFileError, match=r"points\.curvature\[51\]: declared 0 1/m but "
+                                            r"the points turn with 0\.5"):
+        load_path(resealed_mission(straight), **MISSION_LIMITS)

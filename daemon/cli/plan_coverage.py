@@ -1,7 +1,8 @@
 """``mowerctl plan --coverage --map FIELD``: a coverage mission for a field (docs/planning.md).
 
 Prints a summary (``--json``: one object: runtime, the planned coverage report, warnings,
-the planner's choices); ``-o MISSION`` writes the mission document.  Exit 0 on success,
+the planner's choices); ``-o MISSION`` writes the mission as a path file (version 2:
+segments).  Exit 0 on success,
 2 on bad input (an unreadable or inconsistent field, a bad option), 3 when no mission the
 vehicle may drive exists (it says what is missing).
 """
@@ -113,7 +114,9 @@ def run(args: argparse.Namespace, vehicle: VehicleConfig) -> int:
             print(f"warning: {w}", file=sys.stderr)
     if args.output:
         try:
-            atomic_write(Path(args.output), dump_mission(plan.mission))
+            r_min = vehicle.min_turn_radius_m
+            atomic_write(Path(args.output), dump_mission(
+                plan.mission, 1.0 / r_min if r_min > 0 else math.inf))
         except OSError as exc:
             return _fail(2, f"{args.output}: cannot write: {exc.strerror or exc}")
     return 0

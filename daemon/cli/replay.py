@@ -61,7 +61,9 @@ def run(args: argparse.Namespace) -> int:
         r = cfg.vehicle.min_turn_radius_m
         try:
             path = load_path(args.path.read_bytes(), max_curvature=1.0 / r if r > 0 else math.inf,
-                             max_speed=cfg.vehicle.max_speed_mps)
+                             max_speed=cfg.vehicle.max_speed_mps,
+                             reverse=cfg.vehicle.reverse_turns, pivot=cfg.vehicle.pivot_turns,
+                             max_yaw_rate=cfg.control.max_yaw_rate_rps)
         except OSError as exc:
             return _fail(f"cannot read path file {args.path}: {exc.strerror or exc}")
         except PathFileError as exc:

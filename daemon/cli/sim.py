@@ -171,7 +171,9 @@ def _scenario(args: argparse.Namespace, cfg: Config) -> Scenario:
         from daemon.paths.codec import PathFileError, load_path
         try:
             path = load_path(args.path.read_bytes(), max_curvature=_max_curvature(cfg),
-                             max_speed=cfg.vehicle.max_speed_mps)
+                             max_speed=cfg.vehicle.max_speed_mps,
+                             reverse=cfg.vehicle.reverse_turns, pivot=cfg.vehicle.pivot_turns,
+                             max_yaw_rate=cfg.control.max_yaw_rate_rps)
         except OSError as exc:
             raise ValueError(f"cannot read path file {args.path}: {exc.strerror or exc}") \
                 from None

@@ -1,8 +1,9 @@
 """The path file: a versioned, checksummed JSON document holding a ReferencePath.
 
-Schema (version 1) is documented in docs/planning.md.  ``load_path`` is strict:
-it is the gate between an uploaded file and the machine, so anything unexpected
-is a :class:`PathFileError` with a specific reason.  An upload request of the
+Schemas (version 1, a path; version 2, a mission: the same points cut into segments,
+:class:`daemon.paths.model.PathSegment`) are documented in docs/planning.md.
+``load_path`` is strict: it is the gate between an uploaded file and the machine, so
+anything unexpected is a :class:`PathFileError` with a specific reason.  An upload request of the
 control socket carries the file's exact bytes in base64 (:func:`upload_bytes`).
 """
 
@@ -18,16 +19,21 @@ from typing import Any
 import numpy as np
 
 from daemon.config import FilesConfig
-from daemon.paths.model import ReferencePath
+from daemon.paths.model import DECK_KINDS, DIRECTIONS, SEGMENT_KINDS, PathSegment, ReferencePath
 from drivers.gnss.enu import GeoOrigin
 
 FORMAT = "mowerd-path"
-VERSION = 1
+VERSION = 1  # a path: per point kinds
+MISSION_VERSION = 2  # a mission: segments
 KINDS = frozenset({"line", "curve", "turn"})  # planner writes line and curve
-_KIND_OBJECTS = {k: k for k in KINDS}  # one object per kind: the tuple pickles small
+_KIND_OBJECTS = {k: k for k in (*KINDS, *SEGMENT_KINDS)}  # one object per kind: pickles small
+_SEGMENT_KEYS = {"kind", "deck", "direction", "speed_mps", "start", "end"}
+_PIVOT_KEYS = {"turn_rad", "yaw_rate_rps"}
+_JOIN_TOL = 0.1  # rad: the chords' turn at a cusp or pivot vs what the segments declare
 ARRAYS = ("x", "y", "heading", "curvature", "s", "speed")
 _FILES = FilesConfig()  # the defaults of the limits (the daemon passes its configured ones)
 _TOP_KEYS = {"format", "version", "path_id", "frame", "planner", "points", "checksum"}
+_MISSION_KEYS = _TOP_KEYS | {"segments"}
 _S_TOL = 1e-6  # s increments may not fall short of the chord by more than this + 1e-4 relative
 _S_LONG = (1e-2, 1e-3)  # ... nor exceed it by more than 1 % + 1 mm (s is the arc length)
 _HEADING_TOL = 0.05  # rad: declared heading vs the directions of the adjacent chords
@@ -80,19 +86,30 @@ def dump_path(path: ReferencePath) -> bytes:
         "alt_m": path.origin.alt_m}
     doc: dict[str, Any] = {
         "format": FORMAT,
-        "version": VERSION,
+        "version": MISSION_VERSION if path.segments else VERSION,
         "path_id": path.path_id,
         "frame": {"type": "local-enu", "units": "m", "origin": origin},
         "planner": path.planner,
         "points": {name: [float(v) for v in getattr(path, name)] for name in ARRAYS},
     }
-    doc["points"]["kind"] = list(path.kind)
+    if path.segments:
+        doc["segments"] = [_segment_doc(g) for g in path.segments]
+    else:
+        doc["points"]["kind"] = list(path.kind)
     try:
         digest = hashlib.sha256(_canonical(doc)).hexdigest()
     except ValueError as exc:
         raise PathFileError(f"path cannot be serialised: {exc}") from exc
     doc["checksum"] = "sha256:" + digest
     return json.dumps(doc, sort_keys=True, indent=1, allow_nan=False).encode("ascii") + b"\n"
+
+
+def _segment_doc(g: PathSegment) -> dict[str, Any]:
+    out: dict[str, Any] = {"kind": g.kind, "deck": g.deck, "direction": g.direction,
+                           "speed_mps": float(g.speed_mps), "start": g.start, "end": g.end}
+    if g.direction == "pivot":
+        out.update(turn_rad=float(g.turn_rad), yaw_rate_rps=float(g.yaw_rate_rps))
+    return out
 
 
 def _reject_constant(name: str) -> Any:
@@ -138,8 +155,18 @@ def load_path(
     max_points: int = _FILES.max_path_points,
     min_spacing_m: float = _FILES.min_point_spacing_m,
     working_radius_m: float = _FILES.working_radius_m,
+    reverse: bool = False,
+    pivot: bool = False,
+    max_yaw_rate: float = math.inf,
 ) -> ReferencePath:
     """Parse and validate a path file; raise PathFileError(reason) on any problem.
+
+    A mission (version 2) may have reversing segments only with ``reverse`` and pivots
+    only with ``pivot`` (what the vehicle config allows), pivots no faster than
+    ``max_yaw_rate``; its segments must tile the points, the deck run only on mow and
+    headland segments, the points' speeds keep their segment's limit, and the geometry
+    is checked per segment, the turn of the chords at each join against what the joined
+    segments declare (none; a cusp of pi between forward and reverse; a pivot's turn).
 
     Beyond the schema, the geometry is recomputed from the points: the spacing,
     s as the arc length, the headings and the curvature must agree with what the
@@ -149,16 +176,23 @@ def load_path(
     per-period search (``min_spacing_m``).
     """
     doc = _document(data, max_bytes)
-    planner = _header(doc)
+    planner, version = _header(doc)
     origin = _frame(doc.get("frame"))
-    arrays, kind = _points(doc.get("points"), max_points)
-    _check_values(arrays, max_curvature, max_speed, min_spacing_m, working_radius_m)
+    arrays, kind = _points(doc.get("points"), max_points, with_kind=version == VERSION)
+    segments: tuple[PathSegment, ...] = ()
+    if version == MISSION_VERSION:
+        segments = _segments(doc.get("segments"), len(arrays["x"]), max_speed, reverse,
+                             pivot, max_yaw_rate)
+        kind = _kinds_of(segments, len(arrays["x"]))
+        _check_segment_speeds(arrays["speed"], segments)
+    _check_values(arrays, max_curvature, max_speed, min_spacing_m, working_radius_m,
+                  segments)
     frozen = {}
     for name, values in arrays.items():
         values.setflags(write=False)
         frozen[name] = values
     return ReferencePath(kind=kind, origin=origin, planner=planner, path_id=content_id(data),
-                         **frozen)
+                         segments=segments, **frozen)
 
 
 def _document(data: bytes, max_bytes: int) -> dict[str, Any]:
@@ -181,16 +215,17 @@ def _document(data: bytes, max_bytes: int) -> dict[str, Any]:
     return doc
 
 
-def _header(doc: dict[str, Any]) -> dict[str, Any]:
-    """Format, version, keys, checksum and path_id checked; the planner object."""
+def _header(doc: dict[str, Any]) -> tuple[dict[str, Any], int]:
+    """Format, version, keys, checksum and path_id checked; the planner object, the version."""
     if doc.get("format") != FORMAT:
         raise PathFileError(f"format: expected {FORMAT!r}, got {_short(doc.get('format'))}")
     version = doc.get("version")
     if "version" not in doc:
         raise PathFileError("version: missing")
-    if isinstance(version, bool) or version != VERSION:
-        raise PathFileError(f"version: {_short(version)} is not supported (expected {VERSION})")
-    unknown = set(doc) - _TOP_KEYS
+    if isinstance(version, bool) or version not in (VERSION, MISSION_VERSION):
+        raise PathFileError(f"version: {_short(version)} is not supported (expected "
+                            f"{VERSION} or {MISSION_VERSION})")
+    unknown = set(doc) - (_MISSION_KEYS if version == MISSION_VERSION else _TOP_KEYS)
     if unknown:
         raise PathFileError(f"unknown top-level keys: {', '.join(sorted(unknown))[:80]}")
     planner = doc.get("planner")
@@ -208,7 +243,9 @@ def _header(doc: dict[str, Any]) -> dict[str, Any]:
         raise PathFileError("path_id: expected a string")
     if len(path_id) > _MAX_ID or not path_id.isprintable():
         raise PathFileError(f"path_id: at most {_MAX_ID} printable characters")
-    return planner
+    if version == MISSION_VERSION and "segments" not in doc:
+        raise PathFileError("segments: missing (a version 2 path is a mission)")
+    return planner, int(version)
 
 
 def _short(value: Any) -> str:
@@ -262,16 +299,19 @@ def _frame(frame: Any) -> GeoOrigin | None:
     return GeoOrigin(lat, lon, alt)
 
 
-def _points(points: Any, max_points: int) -> tuple[dict[str, np.ndarray], tuple[str, ...]]:
+def _points(points: Any, max_points: int, with_kind: bool
+            ) -> tuple[dict[str, np.ndarray], tuple[str, ...]]:
+    """The point arrays, and the per point kinds (version 1; version 2: the segments')."""
     if not isinstance(points, dict):
         raise PathFileError("points: expected an object")
-    expected = {*ARRAYS, "kind"}
+    names = (*ARRAYS, "kind") if with_kind else ARRAYS
+    expected = set(names)
     if set(points) != expected:
         missing, extra = expected - set(points), set(points) - expected
         raise PathFileError(f"points: missing {sorted(missing)} / unknown "
                             f"{_short(sorted(extra))}")
     lengths = {}
-    for name in (*ARRAYS, "kind"):
+    for name in names:
         if not isinstance(points[name], list):
             raise PathFileError(f"points.{name}: expected an array")
         lengths[name] = len(points[name])
@@ -291,6 +331,8 @@ def _points(points: Any, max_points: int) -> tuple[dict[str, np.ndarray], tuple[
             i = next(i for i, v in enumerate(values) if type(v) not in (int, float))
             raise PathFileError(f"points.{name}[{i}]: expected a number")
         arrays[name] = np.array(values, dtype=float)  # finite: the parser refuses the rest
+    if not with_kind:
+        return arrays, ()
     kind = points["kind"]
     try:
         canonical = tuple(_KIND_OBJECTS[k] for k in kind)
@@ -302,12 +344,111 @@ def _points(points: Any, max_points: int) -> tuple[dict[str, np.ndarray], tuple[
     return arrays, canonical
 
 
+def _segments(value: Any, n: int, max_speed: float, reverse: bool, pivot: bool,
+              max_yaw_rate: float) -> tuple[PathSegment, ...]:
+    """The segments of a mission: well formed, tiling points 0 .. n-1 in order."""
+    if not isinstance(value, list) or not value:
+        raise PathFileError("segments: expected a non-empty array")
+    if len(value) > n:
+        raise PathFileError(f"segments: {len(value)} segments for {n} points")
+    out = []
+    at = 0
+    for i, g in enumerate(value):
+        where = f"segments[{i}]"
+        if not isinstance(g, dict):
+            raise PathFileError(f"{where}: expected an object")
+        direction = g.get("direction")
+        if direction not in DIRECTIONS:
+            raise PathFileError(f"{where}.direction: {_short(direction)} is not one of "
+                                f"{', '.join(DIRECTIONS)}")
+        keys = _SEGMENT_KEYS | (_PIVOT_KEYS if direction == "pivot" else set())
+        if set(g) != keys:
+            missing, extra = keys - set(g), set(g) - keys
+            raise PathFileError(f"{where}: missing {sorted(missing)} / unknown "
+                                f"{_short(sorted(extra))}")
+        kind, deck = g["kind"], g["deck"]
+        if kind not in SEGMENT_KINDS:
+            raise PathFileError(f"{where}.kind: {_short(kind)} is not one of "
+                                f"{', '.join(SEGMENT_KINDS)}")
+        if not isinstance(deck, bool):
+            raise PathFileError(f"{where}.deck: expected true or false")
+        if deck and (kind not in DECK_KINDS or direction == "pivot"):
+            raise PathFileError(f"{where}.deck: the deck runs only on mow and headland "
+                                f"segments driven forward or in reverse, not on a {kind} "
+                                f"{direction} segment")
+        start, end = g["start"], g["end"]
+        if type(start) is not int or type(end) is not int:
+            raise PathFileError(f"{where}: start and end must be point indices")
+        if start != at:
+            raise PathFileError(f"{where}.start: {start}, but the segments before end at "
+                                f"point {at} (segments tile the points in order)")
+        speed = _number(g["speed_mps"], f"{where}.speed_mps")
+        turn = yaw_rate = 0.0
+        if direction == "pivot":
+            if not pivot:
+                raise PathFileError(f"{where}: a pivot, but the vehicle may not turn on the "
+                                    "spot (vehicle.pivot_turns = false)")
+            if end != start or speed != 0.0 or i in (0, len(value) - 1):
+                raise PathFileError(f"{where}: a pivot stands at one point (end == start), "
+                                    "with speed_mps 0, between two segments")
+            turn = _number(g["turn_rad"], f"{where}.turn_rad")
+            yaw_rate = _number(g["yaw_rate_rps"], f"{where}.yaw_rate_rps")
+            if not 0.0 < abs(turn) <= 2.0 * math.pi:
+                raise PathFileError(f"{where}.turn_rad: {turn:.4g} must be non-zero, at most "
+                                    "a full turn")
+            if not 0.0 < yaw_rate <= max_yaw_rate:
+                raise PathFileError(f"{where}.yaw_rate_rps: {yaw_rate:.4g} must be in (0, "
+                                    f"{max_yaw_rate:.4g}] (control.max_yaw_rate_rps)")
+        else:
+            if direction == "reverse" and not reverse:
+                raise PathFileError(f"{where}: reverses, but the vehicle may not reverse "
+                                    "(vehicle.reverse_turns = false)")
+            if direction == "reverse" and i == 0:
+                raise PathFileError(f"{where}: a mission engages forward (the first segment "
+                                    "may not reverse)")
+            if not start < end < n:
+                raise PathFileError(f"{where}.end: {end} must lie after its start {start} "
+                                    f"and within the {n} points")
+            if not 0.0 < speed <= max_speed + 1e-9:
+                raise PathFileError(f"{where}.speed_mps: {speed:.6g} must be in (0, "
+                                    f"{max_speed:.6g}]")
+        out.append(PathSegment(_KIND_OBJECTS[kind], deck, str(direction), speed, start, end,
+                               turn, yaw_rate))
+        at = end
+    if at != n - 1:
+        raise PathFileError(f"segments: end at point {at}, the points at {n - 1}")
+    return tuple(out)
+
+
+def _kinds_of(segments: tuple[PathSegment, ...], n: int) -> tuple[str, ...]:
+    """Per point: the kind of the segment its chord to the next point belongs to."""
+    kind: list[str] = []
+    for g in segments:
+        kind.extend([g.kind] * (g.end - g.start))
+    return (*kind, kind[-1]) if len(kind) == n - 1 else tuple(kind)
+
+
+def _check_segment_speeds(speed: np.ndarray, segments: tuple[PathSegment, ...]) -> None:
+    """A point's speed keeps the limit of the segment that leaves it (the last point: the
+    last segment's)."""
+    for i, g in enumerate(segments):
+        if g.direction == "pivot":
+            continue
+        hi = g.end + 1 if g.end == len(speed) - 1 else g.end
+        fast = np.flatnonzero(speed[g.start:hi] > g.speed_mps + 1e-9)
+        if len(fast):
+            j = g.start + int(fast[0])
+            raise PathFileError(f"points.speed[{j}]: {speed[j]:.6g} m/s exceeds its segment's "
+                                f"limit (segments[{i}].speed_mps = {g.speed_mps:.6g})")
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def _check_values(a: dict[str, np.ndarray], max_curvature: float, max_speed: float,
-                  min_spacing_m: float, working_radius_m: float) -> None:
+                  min_spacing_m: float, working_radius_m: float,
+                  segments: tuple[PathSegment, ...]) -> None:
     x, y, s = a["x"], a["y"], a["s"]
     if s[0] != 0.0:
         raise PathFileError(f"points.s[0]: must be 0, got {s[0]!r}")
@@ -348,15 +489,57 @@ def _check_values(a: dict[str, np.ndarray], max_curvature: float, max_speed: flo
         i = fast[0]
         raise PathFileError(f"points.speed[{i}]: {speed[i]:.6g} m/s exceeds the limit "
                             f"{max_speed:.6g} m/s")
-    _check_geometry(x, y, a["heading"], kappa, chord, max_curvature)
+    if not segments:
+        _check_geometry(x, y, a["heading"], kappa, chord, max_curvature)
+        return
+    driven = [g for g in segments if g.direction != "pivot"]
+    for g in driven:
+        lo, hi = g.start, g.end + 1
+        _check_geometry(x[lo:hi], y[lo:hi], a["heading"][lo:hi], kappa[lo:hi],
+                        chord[lo:hi - 1], max_curvature, offset=lo,
+                        check_last=hi == len(x))
+    _check_joins(x, y, chord, segments, max_curvature)
+
+
+def _check_joins(x: np.ndarray, y: np.ndarray, chord: np.ndarray,
+                 segments: tuple[PathSegment, ...], max_curvature: float) -> None:
+    """At each point where one driven segment ends and the next begins, the chords turn by
+    what lies between: nothing (within the vehicle's curvature), pi where the direction of
+    travel changes (a cusp), and every pivot's turn."""
+    theta = np.arctan2(np.diff(y), np.diff(x))
+    prev: PathSegment | None = None
+    turned = 0.0
+    for g in segments:
+        if g.direction == "pivot":
+            turned += g.turn_rad
+            continue
+        if prev is not None:
+            j = g.start  # the join: chords j-1 and j
+            turn = float(_wrap(np.array(theta[j] - theta[j - 1])))
+            expected = turned + (math.pi if g.direction != prev.direction else 0.0)
+            if expected == 0.0:
+                k = abs(turn) / (0.5 * (chord[j - 1] + chord[j]))
+                abs_tol, rel_tol = _CURVATURE_LIMIT_TOL
+                if k > max_curvature * (1 + rel_tol) + abs_tol:
+                    raise PathFileError(f"points[{j}]: the points turn with curvature "
+                                        f"{k:.4g} 1/m where two segments join, beyond the "
+                                        f"vehicle limit {max_curvature:.6g} 1/m")
+            elif abs(float(_wrap(np.array(turn - expected)))) > _JOIN_TOL:
+                raise PathFileError(f"points[{j}]: the points turn {turn:.4g} rad where the "
+                                    f"segments declare {float(_wrap(np.array(expected))):.4g}"
+                                    " rad (a cusp, pivots)")
+        prev, turned = g, 0.0
 
 
 def _check_geometry(x: np.ndarray, y: np.ndarray, heading: np.ndarray, kappa: np.ndarray,
-                    chord: np.ndarray, max_curvature: float) -> None:
+                    chord: np.ndarray, max_curvature: float, offset: int = 0,
+                    check_last: bool = True) -> None:
     """Headings and curvature recomputed from the points, against the file and the vehicle.
 
     The chord directions between neighbours give the heading; the turn between two
-    chords over their mean length gives the curvature at the shared point.
+    chords over their mean length gives the curvature at the shared point.  ``offset``:
+    the index of the first point in the file; ``check_last`` False: the last point's
+    heading belongs to the next segment (it is checked there).
     """
     theta = np.arctan2(np.diff(y), np.diff(x))  # chord directions (N - 1)
     turn = _wrap(np.diff(theta))  # at the interior points 1 .. N-2
@@ -367,13 +550,14 @@ def _check_geometry(x: np.ndarray, y: np.ndarray, heading: np.ndarray, kappa: np
     excess = np.zeros(len(heading))
     end_turn = np.abs(turn[[0, -1]]) if len(turn) else np.zeros(2)
     excess[0] = d_out[0] - end_turn[0]
-    excess[-1] = d_in[-1] - end_turn[1]
+    excess[-1] = d_in[-1] - end_turn[1] if check_last else 0.0
     excess[1:-1] = (d_in[:-1] + d_out[1:] - np.abs(turn)) / 2
     wrong = np.flatnonzero(excess > _HEADING_TOL)
     if len(wrong):
         i = wrong[0]
         along = theta[min(i, len(theta) - 1)]
-        raise PathFileError(f"points.heading[{i}]: declared {_wrap(heading[i]):.4g} rad but "
+        raise PathFileError(f"points.heading[{i + offset}]: declared "
+                            f"{_wrap(heading[i]):.4g} rad but "
                             f"the points run at {along:.4g} rad there")
     if not len(turn):
         return
@@ -382,8 +566,9 @@ def _check_geometry(x: np.ndarray, y: np.ndarray, heading: np.ndarray, kappa: np
     tight = np.flatnonzero(np.abs(k) > max_curvature * (1 + rel_tol) + abs_tol)
     if len(tight):
         i = tight[0] + 1
-        raise PathFileError(f"points[{i}]: the points turn with curvature {k[i - 1]:.4g} 1/m "
-                            f"(radius {1 / abs(k[i - 1]):.3g} m), beyond the vehicle limit "
+        raise PathFileError(f"points[{i + offset}]: the points turn with curvature "
+                            f"{k[i - 1]:.4g} 1/m (radius {1 / abs(k[i - 1]):.3g} m), "
+                            "beyond the vehicle limit "
                             f"{max_curvature:.6g} 1/m")
     near = np.stack((kappa[:-2], kappa[1:-1], kappa[2:]))
     lo, hi = near.min(axis=0), near.max(axis=0)
@@ -392,5 +577,5 @@ def _check_geometry(x: np.ndarray, y: np.ndarray, heading: np.ndarray, kappa: np
     lie = np.flatnonzero((k < lo - tol) | (k > hi + tol))
     if len(lie):
         i = lie[0] + 1
-        raise PathFileError(f"points.curvature[{i}]: declared {kappa[i]:.4g} 1/m but the "
+        raise PathFileError(f"points.curvature[{i + offset}]: declared {kappa[i]:.4g} 1/m but the "
                             f"points turn with {k[i - 1]:.4g} 1/m there")

@@ -4,6 +4,12 @@ This is the in-memory form of a path file (:mod:`daemon.paths.codec` reads
 and writes the JSON document).  Arrays are read-only numpy float64 arrays of
 equal length N >= 2; ``s`` is strictly increasing from 0.
 
+A version-2 path file (a coverage mission) also has :class:`PathSegment` s: consecutive
+stretches of the points, each with what it is for (``mow``, ``headland``, ``turn``,
+``transit``), the deck state, a speed limit and how it is driven (``forward``,
+``reverse``, or ``pivot``: on the spot at one point).  A version-1 path has none: it is
+driven forward, the deck allowed throughout.
+
 A :class:`PreparedPath` is the same path with every per-path table the tracker
 (:class:`daemon.core.guidance.PathTracker`) needs for one configuration, computed
 once by :func:`prepare_path` before the path reaches the loop.
@@ -20,6 +26,28 @@ import numpy as np
 from daemon.config import GuidanceConfig, VehicleConfig
 from drivers.gnss.enu import GeoOrigin
 
+SEGMENT_KINDS = ("mow", "headland", "turn", "transit")
+DECK_KINDS = frozenset({"mow", "headland"})  # the only segments the deck may run on
+DIRECTIONS = ("forward", "reverse", "pivot")
+
+
+@dataclass(frozen=True, slots=True)
+class PathSegment:
+    """Points ``start`` .. ``end`` (indices, inclusive; consecutive segments share their
+    boundary point) driven one way with one deck state.  ``heading`` in the points is the
+    direction of travel: on a ``reverse`` segment the machine faces the other way.  A
+    ``pivot`` stands at one point (``start == end``) and turns by ``turn_rad`` (+ = left)
+    at up to ``yaw_rate_rps``; its progress is heading, not distance."""
+
+    kind: str
+    deck: bool
+    direction: str
+    speed_mps: float  # limit on |travel speed| (a pivot: 0)
+    start: int
+    end: int
+    turn_rad: float = 0.0
+    yaw_rate_rps: float = 0.0
+
 
 @dataclass(frozen=True, eq=False)
 class ReferencePath:
@@ -34,6 +62,7 @@ class ReferencePath:
     planner: dict[str, Any] = field(default_factory=dict)  # name, parameters, map checksum
     # loaded from a file: its content id (daemon.paths.codec.content_id); else a name in memory
     path_id: str = ""
+    segments: tuple[PathSegment, ...] = ()  # version 2 (a mission); () for version 1
 
     def __post_init__(self) -> None:
         n = len(self.x)

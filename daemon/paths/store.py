@@ -99,7 +99,9 @@ class _Validator:
                          max_bytes=cfg.files.max_upload_bytes,
                          max_points=cfg.files.max_path_points,
                          min_spacing_m=cfg.files.min_point_spacing_m,
-                         working_radius_m=cfg.files.working_radius_m)
+                         working_radius_m=cfg.files.working_radius_m,
+                         reverse=cfg.vehicle.reverse_turns, pivot=cfg.vehicle.pivot_turns,
+                         max_yaw_rate=cfg.control.max_yaw_rate_rps)
         return prepare_path(path, cfg.guidance, cfg.vehicle, cfg.control.speed_mps)
 
 

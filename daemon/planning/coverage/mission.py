@@ -1,4 +1,5 @@
-"""The mission: an ordered list of segments, and its JSON document (``mowerd-mission`` 1).
+"""The mission: an ordered list of segments, and the path file (version 2) the daemon
+follows it by (:func:`to_path`).
 
 Each :class:`Segment` is one stretch driven one way with one deck state and speed limit:
 ``kind`` says what it is for (``mow``: a lane, ``headland``: a headland pass, ``turn``:
@@ -8,26 +9,22 @@ only), ``deck`` whether the cutter runs.  Points carry x, y (local ENU metres), 
 machine's heading (rad; in reverse it faces against the travel), the curvature along the
 travel (1/m, + = left) and s (m travelled since the segment's start; a pivot's s stays 0) —
 all of which can be recomputed from the points, as the path file's upload check does.
-The format is documented in docs/planning.md ("Mission file").
+The file format is documented in docs/planning.md ("Mission file").
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from daemon.config import FilesConfig
+from daemon.paths.codec import dump_path
+from daemon.paths.model import PathSegment, ReferencePath
 from daemon.planning.coverage.motion import Run
 from drivers.gnss.enu import GeoOrigin
-
-FORMAT = "mowerd-mission"
-VERSION = 1
-KINDS = ("mow", "headland", "turn", "transit")
-DIRECTIONS = ("forward", "reverse", "pivot")
-DECK_KINDS = frozenset({"mow", "headland"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,40 +55,69 @@ class Mission:
         return [s for s in self.segments if s.kind in kinds]
 
 
-def _points(run: Run) -> dict[str, list[float]]:
-    out = {"x": np.round(run.x, 6).tolist(), "y": np.round(run.y, 6).tolist(),
-           "heading": np.round(run.heading, 5).tolist(), "s": np.round(run.s, 4).tolist()}
-    if run.direction != "pivot":
-        out["curvature"] = np.round(run.curvature, 5).tolist()
-    return out
+def to_path(m: Mission, max_curvature: float) -> ReferencePath:
+    """The mission as the path the daemon follows (a version-2 path file,
+    :mod:`daemon.paths.codec`): the runs joined point to point (each run's first point is
+    the last one's end), heading as the direction of travel (a reversing run's machine
+    faces the other way), s along the whole mission, each point's speed its segment's
+    limit (a point two segments share: the lower); a pivot is a segment at the point where
+    it turns, by its heading change.  The field, the planner's choices and the planned
+    coverage go into ``planner``.  The declared
+    curvature is clipped to ``max_curvature`` (the vehicle's: the planner's arcs meet it to
+    within rounding; the upload check recomputes the true one from the points)."""
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("x", "y", "heading", "curvature",
+                                                           "s", "speed")}
+    segments: list[PathSegment] = []
+    n, s0 = 0, 0.0
+    for g in m.segments:
+        r = g.run
+        if g.direction == "pivot":
+            if n and r.turned > 0:
+                segments.append(PathSegment(g.kind, False, "pivot", 0.0, n - 1, n - 1,
+                                            float(r.heading[-1] - r.heading[0]),
+                                            g.yaw_rate_rps))
+            continue
+        if len(r.x) < 2 or r.length <= 0:
+            continue
+        keep = _spaced(r.x, r.y)
+        skip = 1 if n else 0
+        if n:  # the shared point: the slower of the two segments' limits
+            cols["speed"][-1][-1] = min(cols["speed"][-1][-1], g.speed_mps)
+        travel = r.heading + (math.pi if g.direction == "reverse" else 0.0)
+        kappa = np.clip(r.curvature, -max_curvature, max_curvature)
+        for name, values in (("x", r.x), ("y", r.y), ("heading", np.angle(np.exp(1j * travel))),
+                             ("curvature", kappa), ("s", s0 + r.s - r.s[0]),
+                             ("speed", np.full(len(r.x), g.speed_mps))):
+            cols[name].append(np.asarray(values, dtype=float)[keep][skip:])
+        start = max(n - 1, 0)
+        n += len(keep) - skip
+        s0 = float(cols["s"][-1][-1])
+        segments.append(PathSegment(g.kind, g.deck, g.direction, g.speed_mps, start, n - 1))
+    if not segments:
+        raise ValueError("the mission has no segment to drive")
+    a = {k: np.round(np.concatenate(v), 6) for k, v in cols.items()}
+    kinds = [g.kind for g in segments for _ in range(g.end - g.start)]
+    return ReferencePath(a["x"], a["y"], a["heading"], a["curvature"], a["s"], a["speed"],
+                         kind=(*kinds, kinds[-1]), origin=m.origin,
+                         planner={**m.planner, "field": m.field, "summary": m.summary},
+                         segments=tuple(segments))
 
 
-def document(m: Mission) -> dict[str, Any]:
-    origin = None if m.origin is None else {
-        "lat_deg": m.origin.lat_deg, "lon_deg": m.origin.lon_deg, "alt_m": m.origin.alt_m}
-    segments = []
-    for s in m.segments:
-        seg: dict[str, Any] = {"kind": s.kind, "deck": s.deck, "direction": s.direction,
-                               "speed_mps": round(s.speed_mps, 4), "points": _points(s.run)}
-        if s.shape:
-            seg["shape"] = s.shape
-        if s.direction == "pivot":
-            seg["yaw_rate_rps"] = round(s.yaw_rate_rps, 4)
-        segments.append(seg)
-    doc = {"format": FORMAT, "version": VERSION,
-           "frame": {"type": "local-enu", "units": "m", "origin": origin},
-           "field": m.field, "planner": m.planner, "summary": m.summary,
-           "segments": segments}
-    body = json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
-                      allow_nan=False).encode("ascii")
-    doc["checksum"] = "sha256:" + hashlib.sha256(body).hexdigest()
-    return doc
+MIN_SPACING_M = 2.0 * FilesConfig().min_point_spacing_m  # closest two points written
 
 
-def dump_mission(m: Mission) -> bytes:
-    """The mission as a JSON document (sorted keys, one segment per line)."""
-    doc = document(m)
-    segments = doc.pop("segments")
-    head = json.dumps(doc, sort_keys=True, indent=1, allow_nan=False)
-    lines = ",\n".join("  " + json.dumps(s, sort_keys=True, allow_nan=False) for s in segments)
-    return (head[:-2] + ',\n "segments": [\n' + lines + "\n ]\n}\n").encode("ascii")
+def _spaced(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The indices of a run's points without those closer than MIN_SPACING_M to the last
+    kept one (the run's ends are kept: a short last chord drops the point before it)."""
+    keep = [0]
+    for i in range(1, len(x)):
+        if math.hypot(x[i] - x[keep[-1]], y[i] - y[keep[-1]]) >= MIN_SPACING_M:
+            keep.append(i)
+    if keep[-1] != len(x) - 1:
+        keep[-1 if len(keep) > 1 else len(keep):] = [len(x) - 1]
+    return np.asarray(keep)
+
+
+def dump_mission(m: Mission, max_curvature: float) -> bytes:
+    """The mission's path file (version 2)."""
+    return dump_path(to_path(m, max_curvature))

@@ -597,7 +597,7 @@ class Router:
             inside = g.intersection(self.model.drivable_tolerant)
             for part in getattr(inside, "geoms", [inside]):
                 if part.geom_type == "LineString" and part.length >= PATCH_PASS_M:
-                    xy = np.asarray(part.coords)
+                    xy = _whole_end_chords(np.asarray(part.coords))
                     out.append((xy[:, 0], xy[:, 1]))
         return out
 
@@ -625,6 +625,20 @@ class Router:
         unit = next(self.link_ids)
         for run in link.runs:
             self._emit_run(out, "mow" if deck else kind, run, unit, link.shape, deck)
+
+
+def _whole_end_chords(xy: np.ndarray) -> np.ndarray:
+    """A clipped curve without end pieces shorter than 0.9 of the chord they were cut from:
+    the turn at the vertex before a cut piece is the whole chord's, over a shorter mean
+    chord, so the curvature recomputed from the points (the upload check) would exceed the
+    curve's (up to 2x)."""
+    chord = np.hypot(*np.diff(xy, axis=0).T)
+    lo, hi = 0, len(xy)
+    if len(chord) > 2 and chord[0] < 0.9 * chord[1]:
+        lo = 1
+    if len(chord) > 2 and chord[-1] < 0.9 * chord[-2]:
+        hi -= 1
+    return xy[lo:hi]
 
 
 def _once(make: Callable[[], tuple[Build, Pose]]) -> Callable[[], tuple[Build, Pose]]:
