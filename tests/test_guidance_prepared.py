@@ -86,8 +86,9 @@ def test_validated_path_is_prepared_for_its_config_and_pickles_compactly() -> No
     assert isinstance(path, PreparedPath)
     assert path.prepared_for(CFG.guidance, CFG.vehicle, CFG.control.speed_mps)
     blob = pickle.dumps(path, protocol=pickle.HIGHEST_PROTOCOL)
-    # 11 float arrays of N (or N - 1) values; the kinds are one shared string object.
-    assert len(blob) < 11 * 8 * 9_000 + 50_000
+    # 11 float arrays of N (or N - 1) values, 3 of the segments (N - 1: segment, stretch
+    # end, stop); the kinds are one shared string object.
+    assert len(blob) < 14 * 8 * 9_000 + 50_000
     back = pickle.loads(blob)
     for name in ("x", "s", "ux", "preview", "speed_profile"):
         assert np.array_equal(getattr(back, name), getattr(path, name))

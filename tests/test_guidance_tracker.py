@@ -5,11 +5,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
+from helpers import mission_path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.config import GuidanceConfig, VehicleConfig
-from daemon.core.guidance import PathTracker, PoseInput, TrackingError, wrap_angle
+from daemon.core.guidance import (
+    PathTracker,
+    PoseInput,
+    TrackingError,
+    pivot_yaw_rate,
+    wrap_angle,
+)
 from daemon.paths.model import ReferencePath
 
 GUIDANCE = GuidanceConfig()
@@ -220,3 +228,55 @@ def test_xte_outside_a_corner_is_the_distance_to_the_corner() -> None:
     tr.update(PoseInput(4.0, -0.3, 0.0, 0.5))
     err = tr.update(PoseInput(5.3, -0.4, 0.0, 0.5))  # outside the corner at (5, 0)
     assert math.isclose(abs(err.xte), 0.5, rel_tol=1e-9) and err.xte < 0.0
+
+
+# --------------------------------------------------------------------------- missions
+
+def test_a_mission_s_turn_does_not_mow_and_its_lanes_do() -> None:
+    tr = tracker(mission_path("u"))
+    lane = settle(tr, PoseInput(5.0, 0.0, 0.0, 0.5))
+    assert lane.deck and not lane.reverse and lane.pivot_rad is None
+    turn = settle(tr, PoseInput(12.0, 2.0, math.pi / 2, 0.5))
+    assert not turn.deck
+    back = settle(tr, PoseInput(5.0, 4.0, math.pi, 0.5))
+    assert back.deck and abs(back.heading_error) < 1e-9
+
+
+def test_a_cusp_is_a_stop_then_the_machine_backs_facing_the_same_way() -> None:
+    """The lane east ends in a cusp: the search never runs onto the reversing leg beside it
+    while the machine is moving; stopped at the cusp, the tracker goes on to the reverse leg,
+    on which the machine (still facing east) has no heading error and a speed to make."""
+    tr = tracker(mission_path("cusp"))
+    near = settle(tr, PoseInput(9.7, 0.0, 0.0, 0.5))
+    assert not near.reverse and near.remaining_m == pytest.approx(0.3)
+    assert near.target_speed < 0.5  # the approach to the stop
+    moving = settle(tr, PoseInput(9.98, 0.0, 0.0, 0.3))
+    assert not moving.reverse and moving.index <= 49
+    tr.update(PoseInput(9.99, 0.0, 0.0, 0.0))  # stopped at the cusp
+    back = settle(tr, PoseInput(9.9, 0.0, 0.0, -0.2))
+    assert back.reverse and back.index >= 50 and back.deck
+    assert abs(back.heading_error) < 1e-9 and back.target_speed > 0
+    left = settle(tr, PoseInput(5.0, 0.1, 0.0, -0.5))
+    assert left.reverse and left.xte == pytest.approx(-0.1)  # left of the machine = right of
+    # the travel west: the xte is signed by the travel, as the flipped machine sees it
+
+
+def test_a_pivot_reports_the_heading_to_turn_until_it_is_turned() -> None:
+    tr = tracker(mission_path("pivot"))
+    tr.update(PoseInput(9.99, 0.0, 0.0, 0.0))
+    err = tr.update(PoseInput(10.0, 0.0, 0.0, 0.0))
+    assert err.pivot_rad == pytest.approx(math.pi) and err.pivot_rate_rps == 0.5
+    assert err.target_speed == 0.0 and not err.deck
+    for heading in np.linspace(0.2, math.pi - 0.1, 15):
+        err = tr.update(PoseInput(10.0, 0.0, float(heading), 0.0))
+    assert err.pivot_rad == pytest.approx(0.1)
+    err = tr.update(PoseInput(10.0, 0.0, math.pi - 0.01, 0.0))
+    assert err.pivot_rad is None and err.deck
+    on = settle(tr, PoseInput(8.0, 0.0, math.pi, 0.5))
+    assert on.s > 10 and abs(on.heading_error) < 0.02 and not on.reverse
+
+
+def test_pivot_yaw_rate() -> None:
+    assert pivot_yaw_rate(math.pi, 0.5) == 0.5 and pivot_yaw_rate(-math.pi, 0.5) == -0.5
+    assert pivot_yaw_rate(0.1, 0.5) == pytest.approx(0.2)
+    assert pivot_yaw_rate(0.01, 0.5) == 0.1

@@ -12,11 +12,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import mission_path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.paths.codec import PathFileError, _canonical, content_id, dump_path, load_path
-from daemon.paths.model import PathSegment, ReferencePath
+from daemon.paths.model import ReferencePath
 from drivers.gnss.enu import GeoOrigin
 
 LIMITS = {"max_curvature": 0.5, "max_speed": 1.0}
@@ -175,37 +176,6 @@ def test_mutated_documents_only_raise_path_file_error(data: st.DataObject) -> No
 
 
 # --------------------------------------------------------------------------- version 2
-
-def mission_path(turn: str = "u") -> ReferencePath:
-    """A lane east, a half-circle turn (radius 2) and a lane west, as version 2: or, with
-    ``turn="cusp"``, the lane east then backing up the same line, or ``"pivot"`` the lane
-    east, a pivot by pi and the lane west back along it."""
-    lane = np.linspace(0.0, 10.0, 51)
-    t = np.linspace(0.0, np.pi, 32)[1:]
-    if turn == "u":
-        x = np.concatenate((lane, 10 + 2 * np.sin(t), lane[::-1][1:]))
-        y = np.concatenate((np.zeros(51), 2 - 2 * np.cos(t), np.full(50, 4.0)))
-        heading = np.concatenate((np.zeros(51), t, np.full(50, np.pi)))
-        curvature = np.concatenate((np.zeros(51), np.full(31, 0.5), np.zeros(50)))
-        cuts = [("mow", True, "forward", 0, 50), ("turn", False, "forward", 50, 81),
-                ("mow", True, "forward", 81, 131)]
-        assert len(x) == 132
-    else:
-        x = np.concatenate((lane, lane[::-1][1:]))
-        y = np.zeros(101)
-        heading = np.concatenate((np.zeros(50), np.full(51, np.pi)))  # point 50: leaving
-        curvature = np.zeros(101)
-        back = "reverse" if turn == "cusp" else "forward"
-        cuts = [("mow", True, "forward", 0, 50), ("mow", True, back, 50, 100)]
-    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
-    segments = [PathSegment(k, d, direction, 0.5, a, b) for k, d, direction, a, b in cuts]
-    if turn == "pivot":
-        segments.insert(1, PathSegment("turn", False, "pivot", 0.0, 50, 50, np.pi, 0.5))
-    kinds = tuple(g.kind for g in segments for _ in range(g.end - g.start))
-    return ReferencePath(x, y, heading, curvature, s, np.full(len(x), 0.5),
-                         (*kinds, kinds[-1]), None, {"name": "coverage"}, "",
-                         tuple(segments))
-
 
 MISSION_LIMITS = {**LIMITS, "reverse": True, "pivot": True, "max_yaw_rate": 1.0}
 

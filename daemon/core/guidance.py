@@ -15,6 +15,15 @@ prepared path is O(1).  The per-tick work is scalar, so it reads the tables
 through memoryviews (Python floats; numpy costs microseconds per call on
 scalars) and is bounded by the search window in metres, which the validated
 minimum point spacing turns into a bound in points.
+
+A mission (a path with segments, :class:`daemon.paths.model.PathSegment`) is followed
+segment by segment: the search never runs past the next **stop** (where the direction of
+travel changes, or a pivot) until the machine has stopped there; a reversing segment is
+tracked with the machine's heading turned by pi (the machine backs along it as a machine
+facing the other way would drive it forward: the controllers' law is the same, the loop
+negates the speed), and at a pivot the tracker reports the heading still to turn
+(:attr:`TrackingError.pivot_rad`) until it is turned.  Each match says whether the deck may
+run there.
 """
 
 from __future__ import annotations
@@ -74,11 +83,26 @@ class TrackingError:
     curvature: float  # 1/m at the nearest point, positive = path turns left
     curvature_preview: float  # max |curvature| over the preview distance ahead, 1/m
     target_speed: float  # m/s from the speed profile (0 when finished)
-    remaining_m: float  # path length left
+    remaining_m: float  # distance left to the next stop (a cusp, a pivot, the path's end)
     finished: bool  # end of path reached (latched)
     lookahead_forward_m: float  # pure-pursuit lookahead point in the body frame: ahead
     lookahead_left_m: float  # ... and to the left
     lookahead_m: float  # distance along the path from the nearest point to the lookahead
+    reverse: bool = False  # the segment is driven in reverse (heading_error, lookahead: of
+    # the machine turned by pi; the speed to command is -v)
+    deck: bool = True  # the segment mows (a version-1 path: everywhere)
+    pivot_rad: float | None = None  # pivoting: the heading still to turn (+ = left), rad
+    pivot_rate_rps: float = 0.0  # ... at up to this yaw rate
+
+
+PIVOT_DONE_RAD = 0.03  # a pivot is turned when this close to its heading change
+
+
+def pivot_yaw_rate(remaining_rad: float, limit_rps: float) -> float:
+    """The yaw rate that turns a pivot's remaining heading: proportional near the end (2/s),
+    at least 0.1 rad/s, at most ``limit_rps``."""
+    rate = min(limit_rps, max(2.0 * abs(remaining_rad), 0.1))
+    return rate if remaining_rad >= 0.0 else -rate
 
 
 class PathTracker:
@@ -121,6 +145,12 @@ class PathTracker:
         self._seg_len = path.seg_len.data
         self._preview = path.preview.data
         self._speed = path.speed_profile.data
+        self._segment_of = path.segment_of.data
+        self._stretch_end = path.stretch_end.data
+        self._stop_s = path.stop_s.data
+        self._segments = path.segments
+        self._pivot: tuple[float, float] | None = None  # (turn left, yaw rate) at a stop
+        self._pivot_heading = 0.0
         self._n_seg = len(path.ux)
         self._length = float(path.s[-1])
         self._index = 0
@@ -154,7 +184,7 @@ class PathTracker:
         """First match: global nearest segment within the acquire window from start_s."""
         lo = max(0, min(bisect_right(self._s, self._start_s) - 1, self._n_seg - 1))
         hi = bisect_right(self._s, self._start_s + self._cfg.acquire_window_m, lo)
-        hi = min(max(hi, lo + 1), self._n_seg)
+        hi = min(max(hi, lo + 1), self._n_seg, self._stretch_end[lo] + 1)  # not past a stop
         p = self.path
         ux, uy, seg = p.ux[lo:hi], p.uy[lo:hi], p.seg_len[lo:hi]
         rx = e - self._xa[lo:hi]
@@ -169,8 +199,9 @@ class PathTracker:
         i = self._index
         d, t = self._project(i, e, n)
         limit_s = self._s[i] + self._cfg.search_window_m
+        last = self._stretch_end[i]  # never past the next stop
         examined = 1
-        while i + 1 < self._n_seg and self._s[i + 1] <= limit_s:
+        while i + 1 <= last and self._s[i + 1] <= limit_s:
             d2, t2 = self._project(i + 1, e, n)
             examined += 1
             if d2 > d:
@@ -180,14 +211,39 @@ class PathTracker:
         return i, t
 
     def _point_at(self, s_query: float, lo: int) -> tuple[float, float]:
-        """Path point at arc length s_query (>= s at segment lo); beyond the end: extended."""
-        last = self._n_seg - 1
-        if s_query >= self._length:
+        """Path point at arc length s_query (>= s at segment lo); beyond the next stop (the
+        end, a cusp, a pivot): the stretch's last chord extended (never a point of the leg
+        after a cusp, which may lie behind the machine)."""
+        last = self._stretch_end[lo]
+        if s_query >= self._stop_s[lo]:
             extra = s_query - self._s[last]
             return self._x[last] + extra * self._ux[last], self._y[last] + extra * self._uy[last]
         j = max(0, min(bisect_right(self._s, s_query, lo) - 1, last))
         t = s_query - self._s[j]
         return self._x[j] + t * self._ux[j], self._y[j] + t * self._uy[j]
+
+    def _stopped_at_stop(self, i: int, t: float, along: float, speed: float) -> bool:
+        """On the last chord before a stop, at it (reached or passed, or within the goal
+        tolerance with the machine stopped)."""
+        if i != self._stretch_end[i]:
+            return False
+        cfg = self._cfg
+        return along >= self._seg_len[i] or (
+            self._stop_s[i] - (self._s[i] + t) <= cfg.goal_tolerance_m
+            and abs(speed) <= cfg.stopped_speed_mps)
+
+    def _past_stop(self, i: int, heading: float) -> None:
+        """Stopped at the stop that ends chord ``i``'s stretch: on to the next one, through
+        the pivots at that point (their turns summed; the slowest rate)."""
+        point = i + 1
+        turn, rate = 0.0, math.inf
+        for g in self._segments[self._segment_of[i] + 1:]:
+            if g.direction != "pivot" or g.start != point:
+                break
+            turn, rate = turn + g.turn_rad, min(rate, g.yaw_rate_rps)
+        if turn != 0.0:
+            self._pivot, self._pivot_heading = (turn, rate), heading
+        self._index = point
 
     def update(self, pose: TrackedPose) -> TrackingError:
         e, n, heading, speed = pose.e, pose.n, pose.heading, pose.speed
@@ -195,6 +251,12 @@ class PathTracker:
         if not self._acquired:
             self._index = self._acquire(e, n)
             self._acquired = True
+        if self._pivot is not None:
+            turn, rate = self._pivot
+            turn -= wrap_angle(heading - self._pivot_heading)
+            self._pivot, self._pivot_heading = (turn, rate), heading
+            if abs(turn) <= PIVOT_DONE_RAD:
+                self._pivot = None
         i, t = self._advance(e, n)
         self._index = i
         seg = self._seg_len[i]
@@ -209,26 +271,38 @@ class PathTracker:
             dist = math.hypot(rx - t * ux, ry - t * uy)
             xte = dist if xte >= 0.0 else -dist
         h0 = self._heading[i]
-        path_heading = wrap_angle(h0 + frac * wrap_angle(self._heading[i + 1] - h0))
-        kappa = self._kappa[i] + frac * (self._kappa[i + 1] - self._kappa[i])
+        path_heading: float
+        kappa: float
+        if i == self._stretch_end[i] and i < self._n_seg - 1:
+            # before a cusp or pivot: the stop point's heading and curvature are the next
+            # leg's (a cusp's differs by pi): not interpolated towards
+            path_heading, kappa = h0, self._kappa[i]
+        else:
+            path_heading = wrap_angle(h0 + frac * wrap_angle(self._heading[i + 1] - h0))
+            kappa = self._kappa[i] + frac * (self._kappa[i + 1] - self._kappa[i])
         s = self._s[i] + t
-        remaining = max(self._length - s, 0.0)
-        last = i == self._n_seg - 1
+        remaining = max(self._stop_s[i] - s, 0.0)  # to the next stop
         cfg = self._cfg
-        if not self._finished and (
-            (last and along >= seg)
-            or (remaining <= cfg.goal_tolerance_m and abs(speed) <= cfg.stopped_speed_mps)
-        ):
-            self._finished = True
+        if (self._pivot is None and not self._finished
+                and self._stopped_at_stop(i, t, along, speed)):
+            if i == self._n_seg - 1:
+                self._finished = True
+            else:
+                self._past_stop(i, heading)
         preview = max(self._preview[i], self._preview[i + 1])
         v = min(self._speed[i], self._speed[i + 1])
         v_approach = max(math.sqrt(2.0 * cfg.approach_decel_mps2 * remaining),
                          cfg.approach_min_speed_mps)
-        target = 0.0 if self._finished else min(v, v_approach)
+        pivot = self._pivot
+        target = 0.0 if self._finished or pivot is not None else min(v, v_approach)
         ld = min(max(cfg.lookahead_time_s * abs(speed), cfg.lookahead_min_m),
                  cfg.lookahead_max_m)
         lx, ly = self._point_at(s + ld, i)
         dx, dy = lx - e, ly - n
+        g = self._segments[self._segment_of[i]] if self._segments else None
+        reverse = g is not None and g.direction == "reverse"
+        if reverse:
+            heading += math.pi
         ch, sh = math.cos(heading), math.sin(heading)
         return TrackingError(
             index=i,
@@ -245,4 +319,8 @@ class PathTracker:
             lookahead_forward_m=dx * ch + dy * sh,
             lookahead_left_m=-dx * sh + dy * ch,
             lookahead_m=ld,
+            reverse=reverse,
+            deck=pivot is None and (g is None or g.deck),
+            pivot_rad=None if pivot is None else pivot[0],
+            pivot_rate_rps=0.0 if pivot is None else pivot[1],
         )

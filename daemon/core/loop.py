@@ -34,7 +34,7 @@ from daemon.core.control import (
 )
 from daemon.core.engage import engage_point, engage_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
-from daemon.core.guidance import PathTracker, TrackingError
+from daemon.core.guidance import PathTracker, TrackingError, pivot_yaw_rate
 from daemon.core.modes import Outcome, StateMachine, Transition
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
 from daemon.core.safety import (
@@ -324,7 +324,8 @@ class GuidanceCore:
         IMPLEMENT_CMD at 10 Hz, and at once when the deck changes."""
         t = self.tick
         deck_was_on = t.deck_on
-        t.deck_on = deck_allowed(self.sm.state, verdict.rtk_fix_held, bool(verdict.active))
+        t.deck_on = (deck_allowed(self.sm.state, verdict.rtk_fix_held, bool(verdict.active))
+                     and t.tracking is not None and t.tracking.deck)  # a mowing segment
         if now >= self._next_status_t or deck_was_on != t.deck_on:  # deck off: at once
             self._next_status_t = now + STATUS_PERIOD_S
             self._send_status(now)
@@ -363,7 +364,8 @@ class GuidanceCore:
             self.progress.reset()
             return None
         assert tracking is not None and fb is not None and self.path is not None
-        kind = expected_progress(self.path.kind[tracking.index])
+        kind = expected_progress("pivot" if tracking.pivot_rad is not None
+                                 else self.path.kind[tracking.index])
         return self.progress.update(ProgressSample(now, kind, tracking.s, pose.heading,
                                                    fb.left_mps, fb.right_mps, True,
                                                    pose.std_pos_m))
@@ -395,7 +397,8 @@ class GuidanceCore:
                               pose.n), ()
         if state in (S.ARMED, S.PAUSED):
             s = t.tracking.s
-            point = engage_point(p.x, p.y, p.s, p.heading, pose.e, pose.n, pose.heading, s, s)
+            facing = pose.heading + (math.pi if t.tracking.reverse else 0.0)
+            point = engage_point(p.x, p.y, p.s, p.heading, pose.e, pose.n, facing, s, s)
             return None, engage_problems(point, pose.std_heading_rad, self.cfg.safety)
         return None, ()
 
@@ -455,7 +458,14 @@ class GuidanceCore:
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
                 or tracking is None or tracking.finished):
             return stop_step(last, self.cfg.vehicle.max_decel_mps2, dt)
-        out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate), dt)
+        if tracking.pivot_rad is not None:  # on the spot: the heading still to turn
+            out = ControlOutput(0.0, pivot_yaw_rate(tracking.pivot_rad,
+                                                    tracking.pivot_rate_rps))
+        elif tracking.reverse:  # the law of a machine facing the other way; speed negated
+            ahead = self.controller.step(tracking, VehicleState(-pose.speed, pose.yaw_rate), dt)
+            out = ControlOutput(-ahead.v, ahead.omega)
+        else:
+            out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate), dt)
         self.tick.control = out
         v, w = creep_limit(out.v, out.omega, verdict.speed_limit_mps)
         vehicle = self.cfg.vehicle

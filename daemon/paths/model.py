@@ -102,6 +102,11 @@ class PreparedPath(ReferencePath):
     seg_len: np.ndarray  # segment lengths, m (zero-length segments: 1e-12)
     preview: np.ndarray  # max |curvature| over [s_i, s_i + curvature_preview_m] (N)
     speed_profile: np.ndarray  # target speed per point before the end approach, m/s (N)
+    # the segments, per chord (N - 1): the driven segment's index in ``segments`` (0 for a
+    # version-1 path), and the last chord before the next stop (a cusp, a pivot, the end)
+    segment_of: np.ndarray
+    stretch_end: np.ndarray
+    stop_s: np.ndarray  # per chord: s of that stop, m
     guidance: GuidanceConfig
     vehicle: VehicleConfig
     nominal_speed_mps: float
@@ -155,10 +160,38 @@ def prepare_path(path: ReferencePath, cfg: GuidanceConfig, vehicle: VehicleConfi
     # the mixer is not what slows the machine on the path's own curves
     v_track = vehicle.max_track_speed_mps / (1.0 + 0.5 * vehicle.track_gauge_m * preview)
     profile = np.maximum(np.minimum(np.minimum(v, v_curve), v_track), 0.0)
+    segment_of, stretch_end = stretches(path.segments, len(x))
     return PreparedPath(**base, ux=_frozen(dx / seg_len), uy=_frozen(dy / seg_len),
                         seg_len=_frozen(seg_len), preview=_frozen(preview),
-                        speed_profile=_frozen(profile), guidance=cfg, vehicle=vehicle,
+                        speed_profile=_frozen(profile), segment_of=_frozen_int(segment_of),
+                        stretch_end=_frozen_int(stretch_end),
+                        stop_s=_frozen(s[stretch_end + 1]), guidance=cfg, vehicle=vehicle,
                         nominal_speed_mps=float(nominal_speed_mps))
+
+
+def stretches(segments: tuple[PathSegment, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per chord of an ``n``-point path: the index of its (driven) segment, and the last
+    chord before the next stop: where the direction of travel changes, a pivot, the end."""
+    segment_of = np.zeros(n - 1, dtype=np.int64)
+    stretch_end = np.full(n - 1, n - 2, dtype=np.int64)
+    last = None
+    begin = 0
+    for k, g in enumerate(segments):
+        if g.direction == "pivot":
+            stretch_end[begin:g.start] = g.start - 1
+            begin, last = g.start, None
+            continue
+        if last is not None and last.direction != g.direction:
+            stretch_end[begin:g.start] = g.start - 1
+            begin = g.start
+        segment_of[g.start:g.end] = k
+        last = g
+    return segment_of, stretch_end
+
+
+def _frozen_int(values: np.ndarray) -> np.ndarray:
+    values.setflags(write=False)
+    return values
 
 
 def _frozen(values: np.ndarray) -> np.ndarray:
