@@ -42,6 +42,9 @@ from daemon.core.metrics import (
 )
 from daemon.core.timing import RateKeeper, SimClock
 from daemon.paths.model import ReferencePath
+from daemon.planning.coverage.driven import DrivenCoverage, driven_coverage, mission_field
+from daemon.planning.coverage.region import FieldModel
+from daemon.planning.grid import MapError
 from daemon.recording.tap import RecordingTap
 from drivers.canbus import CanBus, Frame, virtual_channel_name
 from drivers.gnss.reader import GnssReader
@@ -94,6 +97,10 @@ class SilResult:
     path: ReferencePath = field(repr=False)
     final_status: dict[str, Any] = field(repr=False, default_factory=dict)
     recording_error: str | None = None  # why SilOptions.record_dir is incomplete, if it is
+    # a coverage mission: its field, and the ground the deck swept (truth: the plant's pose
+    # and deck; estimated: the daemon's pose and deck command)
+    field_model: FieldModel | None = field(repr=False, default=None)
+    coverage: DrivenCoverage | None = field(repr=False, default=None)
 
     def summary(self) -> dict[str, Any]:
         """The ``mowerctl sim --json`` object."""
@@ -128,7 +135,7 @@ class _Series:
 
     COLUMNS = ("t", "e", "n", "heading", "speed", "xte", "heading_err", "s", "omega_cmd",
                "left_cmd", "right_cmd", "omega_sent", "left_fb", "right_fb", "fix_quality",
-               "state", "est_e", "est_n", "deck_on")
+               "state", "est_e", "est_n", "deck_on", "deck_true")
 
     def __init__(self) -> None:
         self.rows: list[tuple[float, ...]] = []
@@ -204,11 +211,30 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
             daemon_bus.shutdown()
             plant_bus.shutdown()
             pty.close()
+    _add_coverage(result, cfg)
     if tap is not None:
         result.recording_error = tap.last_error or (
             f"{tap.counters.dropped} items not recorded (queue full)" if tap.counters.dropped
             else None)
     return result
+
+
+def _add_coverage(result: SilResult, cfg: Config) -> None:
+    """A coverage mission's driven coverage into the metrics (``coverage``: truth,
+    ``coverage_estimated``: the daemon's), with the deck width of the config."""
+    try:
+        model = mission_field(result.path.planner)
+    except MapError as exc:
+        result.metrics["coverage"] = {"error": str(exc)}
+        return
+    if model is None:
+        return
+    a, width = result.series, cfg.vehicle.deck_width_m
+    truth = driven_coverage(a["e"], a["n"], a["deck_true"] > 0.5, model, width)
+    estimated = driven_coverage(a["est_e"], a["est_n"], a["deck_on"] > 0.5, model, width)
+    result.field_model, result.coverage = model, truth
+    result.metrics["coverage"] = truth.as_json()
+    result.metrics["coverage_estimated"] = estimated.as_json()
 
 
 def _window(spec: FaultSpec) -> tuple[float, float]:
@@ -278,7 +304,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             fb.right_mps if fb is not None else math.nan,
             tick.fix.quality if tick.fix is not None else 0, float(int(state)),
             tick.pose.e if tick.pose is not None else math.nan,
-            tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on)))
+            tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on),
+            float(plant.deck_on)))
 
         halted = started and state is not MachineState.FOLLOWING and \
             state is not MachineState.ARMED

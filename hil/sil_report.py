@@ -6,10 +6,13 @@ import json
 from pathlib import Path
 
 import numpy as np
+import shapely
 
 from daemon.atomicfile import atomic_write
+from daemon.planning.coverage.driven import missed_area
 from daemon.telemetry.plots import (
     FieldView,
+    plot_coverage,
     plot_fix_quality,
     plot_path,
     plot_track_speeds,
@@ -21,7 +24,8 @@ from hil.sil import SilResult
 
 def write_report(result: SilResult, out_dir: Path, field: FieldView | None = None
                  ) -> dict[str, Path]:
-    """Write path.png, errors.png, track_speeds.png, fix_quality.png and summary.json.
+    """Write path.png, errors.png, track_speeds.png, fix_quality.png and summary.json, and
+    for a coverage mission coverage.png (the driven coverage map, from truth).
 
     The errors are the truth's (the plant's pose), where ``mowerctl report`` plots the
     daemon's estimate from telemetry; ``field`` is drawn under the paths.
@@ -36,6 +40,18 @@ def write_report(result: SilResult, out_dir: Path, field: FieldView | None = Non
     plot_track_speeds(files["track_speeds"], t, a["left_cmd"], a["right_cmd"],
                       np.nan_to_num(a["left_fb"], nan=0.0), np.nan_to_num(a["right_fb"], nan=0.0))
     plot_fix_quality(files["fix_quality"], t, a["fix_quality"])
+    model, cov = result.field_model, result.coverage
+    if model is not None and cov is not None:
+        files["coverage"] = out_dir / "coverage.png"
+        path = result.path
+        lanes = [(path.x[g.start:g.end + 1], path.y[g.start:g.end + 1])
+                 for g in path.segments if g.kind == "mow"]
+        plot_coverage(files["coverage"], model.boundary, model.buffers, lanes,
+                      shapely.union_all(cov.sweeps).intersection(model.boundary),
+                      missed_area(cov, model),
+                      f"driven coverage (truth): {cov.coverage_pct:.2f} % of "
+                      f"{cov.mowable_m2:.0f} m², overlap {cov.overlap_pct:.1f} %, "
+                      f"missed {cov.missed_m2:.1f} m²")
     files["summary"] = out_dir / "summary.json"
     atomic_write(files["summary"], (json.dumps(result.summary(), indent=2) + "\n").encode())
     return files

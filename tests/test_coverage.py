@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -219,16 +220,22 @@ def test_lanes_run_along_a_rectangle_s_long_edges() -> None:
 RECT = field_text([(0, 0), (40, 0), (40, 30), (0, 30)], [])
 
 
-@pytest.mark.parametrize("scene", ["demo-orchard", "concave-pond", "orchard-block"])
-def test_shipped_missions_pass_the_upload_check(scene: str) -> None:
+@pytest.mark.parametrize(("scene", "turns"), [
+    ("demo-orchard", False), ("concave-pond", False), ("orchard-block", False),
+    ("demo-orchard", True)])
+def test_shipped_missions_pass_the_upload_check(scene: str, turns: bool) -> None:
     """The mission file of every shipped field is one the daemon accepts: the upload check
     recomputes headings and curvature per segment from the points (a clipped pass over a
-    crescent once turned at 1.6x the vehicle's limit at its cut end)."""
-    plan = plan_coverage(load_field(SCENES / f"{scene}.geojson"), VEHICLE,
+    crescent once turned at 1.6x the vehicle's limit at its cut end), and with pivots and
+    reversing allowed checks every cusp and pivot where segments join (a shared point once
+    carried the incoming heading)."""
+    vehicle = dataclasses.replace(VEHICLE, pivot_turns=turns, reverse_turns=turns)
+    plan = plan_coverage(load_field(SCENES / f"{scene}.geojson"), vehicle,
                          CoverageOptions(width_m=VEHICLE.deck_width_m))
     path = load_path(dump_mission(plan.mission, 1 / VEHICLE.min_turn_radius_m),
                      max_curvature=1 / VEHICLE.min_turn_radius_m,
-                     max_speed=VEHICLE.max_speed_mps)
+                     max_speed=VEHICLE.max_speed_mps, reverse=turns, pivot=turns,
+                     max_yaw_rate=1.0)
     kinds = {g.kind for g in path.segments}
     assert {"mow", "headland", "turn"} <= kinds
     assert all(g.deck == (g.kind in ("mow", "headland")) for g in path.segments)

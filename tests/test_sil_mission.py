@@ -4,14 +4,21 @@ heading progress (no NO_PROGRESS while the machine stands and turns)."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import mission_path
 from sil_rig import BASE, S, configured, run
 
+from daemon.paths.codec import load_path
+from daemon.planning.coverage.mission import dump_mission
+from daemon.planning.coverage.planner import CoverageOptions, plan_coverage
+from daemon.planning.fields import load_field
 from hil import scenarios
+from hil.sil_report import write_report
 
 CFG = configured(BASE, vehicle={"reverse_turns": True, "pivot_turns": True})
 
@@ -55,3 +62,31 @@ def test_a_mission_s_turn_runs_with_the_deck_off() -> None:
     lane = (a["e"] > 2) & (a["e"] < 8) & (a["state"] == float(int(S.FOLLOWING)))
     assert turn.any() and not a["deck_on"][turn].any()
     assert a["deck_on"][lane].mean() > 0.95
+
+
+def test_a_small_field_s_mission_is_mown_and_measured(tmp_path: Path) -> None:
+    """A 16 x 12 m field's coverage mission, planned, written, loaded and driven: the
+    driven coverage from truth (the plant's pose and deck) and from the daemon's estimate
+    are in the metrics and the report's coverage map."""
+    field = tmp_path / "small.geojson"
+    dlon, dlat = 16 / 68_600, 12 / 111_200
+    ring = [[5.0, 52.0], [5.0 + dlon, 52.0], [5.0 + dlon, 52.0 + dlat], [5.0, 52.0 + dlat],
+            [5.0, 52.0]]
+    field.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {},
+         "geometry": {"type": "Polygon", "coordinates": [ring]}}]}))
+    vehicle = CFG.vehicle
+    plan = plan_coverage(load_field(field), vehicle, CoverageOptions(width_m=vehicle.deck_width_m))
+    r_min = 1 / vehicle.min_turn_radius_m
+    path = load_path(dump_mission(plan.mission, r_min), max_curvature=r_min,
+                     max_speed=vehicle.max_speed_mps, reverse=True, pivot=True, max_yaw_rate=1.0)
+    directions = {g.direction for g in path.segments}
+    result = run(CFG, scenario=scenarios.from_path("small", path), duration=1500.0).result
+    truth, estimated = result.metrics["coverage"], result.metrics["coverage_estimated"]
+    assert result.completed, (result.stop_reason, directions)
+    assert truth["coverage_pct"] >= plan.report.coverage_pct - 2.0, (truth, plan.report)
+    assert abs(estimated["coverage_pct"] - truth["coverage_pct"]) < 2.0
+    assert truth["mowable_m2"] == pytest.approx(plan.report.mowable_m2, abs=0.01)
+    files = write_report(result, tmp_path / "report")
+    assert files["coverage"].stat().st_size > 10_000
+    assert json.loads(files["summary"].read_text())["coverage"] == truth

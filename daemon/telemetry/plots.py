@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from shapely.geometry.base import BaseGeometry
 
 from drivers.values import FIX_QUALITY_NAMES, FIX_QUALITY_ORDER
 
@@ -175,3 +176,41 @@ def plot_vibration_spectrum(target: Target, freqs_hz: ArrayLike, psd: ArrayLike,
             ax.legend(loc="best", fontsize="small")
         ax.set(xlabel="frequency [Hz]", ylabel="PSD [(m/s²)²/Hz]", title="vibration spectrum")
         ax.grid(True, alpha=0.3, which="both")
+
+
+def _fill(ax: Axes, geom: BaseGeometry, **style: object) -> None:
+    """Fill a shapely (multi)polygon, holes left open (one path per polygon)."""
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+
+    for poly in getattr(geom, "geoms", [geom]):
+        if poly.geom_type != "Polygon" or poly.is_empty:
+            continue
+        rings = [np.asarray(poly.exterior.coords)] + [np.asarray(r.coords)
+                                                      for r in poly.interiors]
+        verts = np.concatenate(rings)
+        codes = np.concatenate([[MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2)
+                                + [MplPath.CLOSEPOLY] for r in rings])
+        ax.add_patch(PathPatch(MplPath(verts, codes), **style))
+
+
+def plot_coverage(target: Target, boundary: BaseGeometry, keepouts: BaseGeometry,
+                  lanes: Sequence[tuple[ArrayLike, ArrayLike]], mown: BaseGeometry,
+                  missed: BaseGeometry, title: str, lanes_label: str = "planned lanes") -> None:
+    """The coverage map: the field, its keep-out buffers, the planned lanes, the ground
+    the deck swept and the mowable patches it missed."""
+    with _axes(target, (7.0, 7.0)) as ax:
+        _fill(ax, boundary, facecolor="white", edgecolor="black", lw=1.0, zorder=0)
+        _fill(ax, mown, facecolor="tab:green", alpha=0.45, edgecolor="none", zorder=1)
+        _fill(ax, keepouts, facecolor="dimgray", edgecolor="black", lw=0.5, zorder=2)
+        _fill(ax, missed, facecolor="tab:red", edgecolor="darkred", lw=0.4, zorder=3)
+        for x, y in lanes:
+            ax.plot(x, y, color="tab:blue", lw=0.4, alpha=0.7, zorder=4)
+        ax.fill([], [], facecolor="tab:green", alpha=0.45, label="mown (deck on)")
+        ax.fill([], [], facecolor="dimgray", label="keep-out buffers")
+        ax.fill([], [], facecolor="tab:red", label="missed")
+        ax.plot([], [], color="tab:blue", lw=0.8, label=lanes_label)
+        ax.autoscale_view()
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set(xlabel="east [m]", ylabel="north [m]", title=title)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncols=4, fontsize="small")

@@ -23,12 +23,13 @@ class TrackSample:
     right_fb_mps: float | None
     fix_quality: int  # GGA quality
     correction_age_s: float | None
+    deck_on: bool | None = None  # the deck as commanded (IMPLEMENT_CMD)
 
     def row(self, run_id: int) -> tuple:
         return (run_id, self.t, self.e_m, self.n_m, self.heading_rad, self.speed_mps,
                 self.xte_m, self.heading_err_rad, self.progress_m, self.left_cmd_mps,
                 self.right_cmd_mps, self.left_fb_mps, self.right_fb_mps, self.fix_quality,
-                self.correction_age_s)
+                self.correction_age_s, None if self.deck_on is None else int(self.deck_on))
 
 
 OUTCOMES = ("finished", "stopped", "fault", "estop", "aborted")

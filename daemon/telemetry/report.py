@@ -119,5 +119,36 @@ def write_report(store: TelemetryStore, run_id: int, out_dir: str | Path,
     freqs, psd = spectrum if spectrum is not None else (np.empty(0), np.empty(0))
     plots.plot_vibration_spectrum(out / "vibration_spectrum.png", freqs, psd,
                                   summary["mean_vibration_hz"])
+    coverage = _driven_coverage(store, run_id, out / "coverage.png")
+    if coverage is not None:
+        summary["coverage"] = coverage
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     return summary
+
+
+def _driven_coverage(store: TelemetryStore, run_id: int, png: Path) -> dict[str, Any] | None:
+    """A coverage mission's driven coverage from the daemon's estimated pose and deck
+    command (``daemon.planning.coverage.driven``, the mission's deck width), and its map;
+    None for any other path.  A field that cannot be found is a note in the summary."""
+    from daemon.planning.coverage.driven import driven_coverage, missed_area, mission_field
+    from daemon.planning.grid import MapError
+
+    planner = store.path_planner(run_id) or {}
+    try:
+        model = mission_field(planner)
+    except MapError as exc:
+        return {"error": str(exc)}
+    if model is None:
+        return None
+    tr = store.track(run_id)
+    width = float(planner["deck_width_m"])
+    cov = driven_coverage(tr["e"], tr["n"], np.nan_to_num(tr["deck_on"]) > 0.5, model, width)
+    import shapely
+    planned = store.planned_path(run_id)
+    plots.plot_coverage(png, model.boundary, model.buffers, [] if planned is None else [planned],
+                        shapely.union_all(cov.sweeps).intersection(model.boundary)
+                        if cov.sweeps else shapely.Polygon(), missed_area(cov, model),
+                        f"driven coverage (estimated pose): {cov.coverage_pct:.2f} % of "
+                        f"{cov.mowable_m2:.0f} m², overlap {cov.overlap_pct:.1f} %",
+                        lanes_label="planned path")
+    return {**cov.as_json(), "source": ESTIMATE}

@@ -112,7 +112,7 @@ class RunRecorder:
                 err.s if err is not None else math.nan,
                 t.command.left_mps, t.command.right_mps,
                 fb.left_mps if fb is not None else None,
-                fb.right_mps if fb is not None else None, quality, age))
+                fb.right_mps if fb is not None else None, quality, age, t.deck_on))
         fuel = core.inputs.fuel
         if fuel is not None and fuel.t_rx != self._fuel_t:
             self._fuel_t = fuel.t_rx

@@ -55,6 +55,8 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
             mean_vibration_hz REAL)""",
         "CREATE TABLE run_paths (run_id INTEGER PRIMARY KEY, planned_json TEXT NOT NULL)",
     ),
+    # v3: the deck as commanded, per sample (a mission's driven coverage)
+    ("ALTER TABLE samples ADD COLUMN deck_on INTEGER",),
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

@@ -108,7 +108,7 @@ class TelemetryStore:
             self.conn.execute("INSERT INTO run_paths VALUES (?, ?)", (run_id, json.dumps(doc)))
 
     def insert_samples(self, rows: Iterable[tuple]) -> None:
-        self.conn.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
+        self.conn.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
 
     def insert_events(self, rows: Iterable[tuple]) -> None:
         """Rows of (run_id | None, t, kind, code, detail)."""
@@ -266,7 +266,8 @@ class TelemetryStore:
         row by rowid, in SQL) so plotting a 10-hour run stays small.
         """
         names = ("t", "e", "n", "heading", "speed", "xte", "heading_err", "progress",
-                 "left_cmd", "right_cmd", "left_fb", "right_fb", "fix_quality", "corr_age")
+                 "left_cmd", "right_cmd", "left_fb", "right_fb", "fix_quality", "corr_age",
+                 "deck_on")
         stride = 1
         if max_points:
             n = self.conn.execute("SELECT count(*) FROM samples WHERE run_id = ?",

@@ -60,7 +60,8 @@ def to_path(m: Mission, max_curvature: float) -> ReferencePath:
     :mod:`daemon.paths.codec`): the runs joined point to point (each run's first point is
     the last one's end), heading as the direction of travel (a reversing run's machine
     faces the other way), s along the whole mission, each point's speed its segment's
-    limit (a point two segments share: the lower); a pivot is a segment at the point where
+    limit (a point two segments share: the lower, and the heading of the segment leaving
+    it); a pivot is a segment at the point where
     it turns, by its heading change.  The field, the planner's choices and the planned
     coverage go into ``planner``.  The declared
     curvature is clipped to ``max_curvature`` (the vehicle's: the planner's arcs meet it to
@@ -81,9 +82,11 @@ def to_path(m: Mission, max_curvature: float) -> ReferencePath:
             continue
         keep = _spaced(r.x, r.y)
         skip = 1 if n else 0
-        if n:  # the shared point: the slower of the two segments' limits
-            cols["speed"][-1][-1] = min(cols["speed"][-1][-1], g.speed_mps)
         travel = r.heading + (math.pi if g.direction == "reverse" else 0.0)
+        if n:  # the shared point: the slower of the two segments' limits, the heading of
+            # the segment that leaves it (a cusp's or a pivot's differs from the last one's)
+            cols["speed"][-1][-1] = min(cols["speed"][-1][-1], g.speed_mps)
+            cols["heading"][-1][-1] = math.remainder(float(travel[0]), 2.0 * math.pi)
         kappa = np.clip(r.curvature, -max_curvature, max_curvature)
         for name, values in (("x", r.x), ("y", r.y), ("heading", np.angle(np.exp(1j * travel))),
                              ("curvature", kappa), ("s", s0 + r.s - r.s[0]),
