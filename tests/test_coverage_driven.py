@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 
 from daemon.config import VehicleConfig
 from daemon.paths.codec import load_path
@@ -112,3 +113,13 @@ def test_the_run_report_measures_a_mission_from_the_estimate(mission: tuple,
                                                                 abs=0.3)
     assert json.loads((tmp_path / "report" / "summary.json").read_text())["coverage"] \
         == summary["coverage"]
+
+
+def test_a_wavering_lane_is_swept_without_gaps_at_the_cuts() -> None:
+    """A lane driven with a few mm of weave: the pieces' flat ends at the 5 m cuts leave no
+    wedge unswept (abutting ends across chords of different directions did: 0.2 % missed)."""
+    x = np.linspace(0.0, 30.0, 1501)
+    y = 0.005 * np.sin(7.0 * x)
+    sweeps, _ = deck_sweeps(x, y, np.ones(len(x), dtype=bool), 1.2)
+    strip = shapely.box(1.0, -0.55, 29.0, 0.55)
+    assert strip.difference(shapely.union_all(sweeps)).area < 1e-6

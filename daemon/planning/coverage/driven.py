@@ -3,8 +3,9 @@
 The same definition as the planned coverage (:mod:`daemon.core.metrics`: coverage and
 overlap of deck sweeps over the field's mowable area), applied to a driven track: the
 positions (the plant's truth in the SIL, the estimated pose on the mower) where the deck
-was on, cut into pieces of at most :data:`PIECE_M` (a sweep is a buffered line, whose
-self-overlap a union would hide: a headland loop driven twice counts twice), each swept
+was on, cut into pieces of about :data:`PIECE_M` (a sweep is a buffered line, whose
+self-overlap a union would hide: a headland loop driven twice counts twice) that share one
+chord at each cut (counted as overlap: the chord is 2 cm or more long), each swept
 ``width_m`` wide.  The field is the one the mission was planned for (its path file's
 ``planner.field``), rebuilt with the planner's deck width and keep-out margin
 (:func:`mission_field`).
@@ -82,7 +83,10 @@ def deck_sweeps(x: np.ndarray, y: np.ndarray, deck_on: np.ndarray, width_m: floa
         s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(px), np.diff(py)))))
         travelled += float(s[-1])
         cuts = np.searchsorted(s, np.arange(PIECE_M, s[-1], PIECE_M))
-        for lo, hi in zip((0, *cuts), (*cuts, len(px) - 1), strict=True):
+        # each piece begins with the last one's last chord: their flat ends then lie across
+        # the same chord (abutting ends across two chords of slightly different directions
+        # would leave a wedge unswept at every cut: ~0.2 % of a field "missed")
+        for lo, hi in zip((0, *(c - 1 for c in cuts)), (*cuts, len(px) - 1), strict=True):
             if hi > lo:
                 sweeps.append(metrics.deck_sweep(px[lo:hi + 1], py[lo:hi + 1], width_m))
     return sweeps, travelled
