@@ -58,17 +58,13 @@ bench-vcan: $(STAMP)
 MOWERCTL := $(VENV)/bin/mowerctl
 DEMO     ?= out/demo
 ORCHARD  := daemon/scenes/demo-orchard.geojson
-# start, alleys and goal of the demo orchard (its GeoJSON properties), local metres
-ORCHARD_ROUTE := --start 11.5,5 --goal 25.5,35 --via 11.5,20 --via 11.5,35 --via 18.5,35 \
-                 --via 18.5,20 --via 18.5,5 --via 25.5,5 --via 25.5,20
 
 demo: $(STAMP)
 	rm -rf $(DEMO) && mkdir -p $(DEMO)
-	@echo "== plan: IA* over $(ORCHARD)"
-	$(MOWERCTL) plan --map $(ORCHARD) $(ORCHARD_ROUTE) --algorithm iastar \
-	    -o $(DEMO)/orchard-path.json --json
-	@echo "== drive: in-process SIL, F-SMC, RTK noise, slip"
-	$(MOWERCTL) sim --path $(DEMO)/orchard-path.json --controller fsmc --seed 1 \
+	@echo "== plan: a coverage mission for $(ORCHARD) (headlands, lanes, turns, IA* transits)"
+	$(MOWERCTL) plan --coverage --map $(ORCHARD) -o $(DEMO)/orchard-mission.json
+	@echo "== mow: in-process SIL, F-SMC, RTK noise, slip; driven coverage from truth"
+	$(MOWERCTL) sim --path $(DEMO)/orchard-mission.json --controller fsmc --seed 1 \
 	    --db $(DEMO)/telemetry.sqlite --report $(DEMO)/sim
 	@echo "== report and export"
 	$(MOWERCTL) report --db $(DEMO)/telemetry.sqlite --run 1 -o $(DEMO)/report
