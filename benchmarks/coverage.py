@@ -1,6 +1,7 @@
-"""Planned coverage on the shipped fields: --angle auto vs 0 degrees vs the longest edge.
+"""Planned and driven coverage on the shipped fields: --angle auto vs 0 degrees vs the
+longest edge.
 
-    .venv/bin/python benchmarks/coverage.py [--field NAME ...]
+    .venv/bin/python benchmarks/coverage.py [--field NAME ...] [--drive NAME ...]
 
 Per field a table: planned coverage of the mowable area (the field minus the keep-out
 buffers, stated), of the same without the boundary's corners a forward-only machine cannot
@@ -11,7 +12,15 @@ time (and its ratio to the longest-edge row's: what the angle objective gains), 
 planning time per hectare, wall and the process's CPU time (the machine is shared: CPU time
 is what load does not inflate), without the first, uncached run's numba compile or cache
 load (its own line).
-The issue's targets: coverage >= 99.5 % of the mowable area, overlap <= 8 %, <= 2 s/ha.
+Driven (``--drive``, default demo-orchard; the auto plan only: a SIL run takes about a
+quarter of the mission's time on this machine, more under load): the plan written as its
+path file (version 2), loaded through the upload check, mown in the in-process SIL (F-SMC,
+RTK noise 0.015 m, the plant's slip), and the ground the deck swept while on measured from
+the plant's truth
+(daemon.planning.coverage.driven): coverage of the mowable area, overlap, missed area, and
+whether the run finished.
+The issue's targets: coverage >= 99.5 % of the mowable area, driven >= 98 %, overlap <= 8 %,
+<= 2 s/ha.
 """
 
 from __future__ import annotations
@@ -19,10 +28,16 @@ from __future__ import annotations
 import argparse
 import time
 
-from daemon.config import VehicleConfig
+from daemon.config import Config, VehicleConfig
+from daemon.paths.codec import load_path
+from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.planner import CoverageOptions, CoveragePlan, plan_coverage
 from daemon.planning.fields import Field, load_field
 from daemon.planning.planner import warm_up
+from daemon.service.logs import configure_logging
+from hil import scenarios
+from hil.plant.vehicle import PlantParams
+from hil.sil import SilOptions, run_sil
 
 SCENES = "daemon/scenes"
 FIELDS = ("demo-orchard", "concave-pond", "orchard-block")
@@ -34,11 +49,27 @@ def run(f: Field, vehicle: VehicleConfig, angle: str, deg: float | None) -> Cove
                                                      angle_deg=deg))
 
 
+def drive(plan: CoveragePlan, cfg: Config) -> tuple[str, dict]:
+    """The plan mown in the SIL: (how the run ended, the truth's driven coverage)."""
+    v = cfg.vehicle
+    r_min = 1.0 / v.min_turn_radius_m
+    path = load_path(dump_mission(plan.mission, r_min), max_curvature=r_min,
+                     max_speed=v.max_speed_mps, reverse=v.reverse_turns, pivot=v.pivot_turns,
+                     max_yaw_rate=cfg.control.max_yaw_rate_rps)
+    result = run_sil(cfg, scenarios.from_path("coverage", path), PlantParams.g33(),
+                     SilOptions(seed=1))
+    return result.stop_reason, result.metrics["coverage"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--field", action="append", choices=FIELDS)
+    parser.add_argument("--drive", action="append", choices=FIELDS,
+                        help="mow these fields' plans in the SIL (default demo-orchard)")
     args = parser.parse_args()
-    vehicle = VehicleConfig()
+    configure_logging("warning")  # the SIL's state changes would interleave with the tables
+    cfg = Config()  # the defaults: F-SMC
+    vehicle = cfg.vehicle
     first = time.perf_counter()
     compile_s = warm_up()
     first_s = time.perf_counter() - first
@@ -52,7 +83,8 @@ def main() -> None:
               f"{'missed':>7s} "
               f"{'turns':>5s} {'out':>3s} {'trans':>5s} {'thru':>4s} {'path m':>7s} "
               f"{'non-mow':>7s} {'time min':>8s} {'t/edge':>6s} {'s/ha':>6s} {'cpu s/ha':>8s} "
-              f"{'warn':>4s}")
+              f"{'warn':>4s} {'driven %':>8s} {'d-overl %':>9s} {'d-missed':>8s} "
+              f"{'run':>8s}")
     for name in args.field or FIELDS:
         f = load_field(f"{SCENES}/{name}.geojson")
         ha = f.area_m2 / 10_000
@@ -67,11 +99,21 @@ def main() -> None:
                   f"{r.overlap_pct:7.2f} {r.missed_m2:7.1f} {r.turns:5d} {r.turns_outside:3d} "
                   f"{r.transits:5d} {r.transits_through_obstacles:4d} {r.path_m:7.0f} "
                   f"{r.non_mowing_m:7.0f} {r.time_s / 60:8.1f} {r.time_s / reference:6.3f} "
-                  f"{p.runtime_s / ha:6.2f} {p.cpu_s / ha:8.2f} {len(p.warnings):4d}")
+                  f"{p.runtime_s / ha:6.2f} {p.cpu_s / ha:8.2f} {len(p.warnings):4d}"
+                  + _driven(p, cfg, label == "auto"
+                            and name in (args.drive or ["demo-orchard"])))
         print(f"(mowable {r.mowable_m2:.0f} m² = field {r.field_m2:.0f} - buffers "
               f"{r.buffers_m2:.0f} - narrow gaps {r.gaps_m2:.1f}; of it {r.corners_m2:.1f} m² "
               "in the boundary's corners out of a forward-only machine's reach: reach % "
               "is of the rest)")
+
+
+def _driven(plan: CoveragePlan, cfg: Config, wanted: bool) -> str:
+    if not wanted:
+        return f" {'-':>8s} {'-':>9s} {'-':>8s} {'-':>8s}"
+    ended, c = drive(plan, cfg)
+    return (f" {c['coverage_pct']:8.2f} {c['overlap_pct']:9.2f} {c['missed_m2']:8.1f} "
+            f"{ended:>8s}")
 
 
 if __name__ == "__main__":
