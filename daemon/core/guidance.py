@@ -237,10 +237,11 @@ class PathTracker:
         the pivots at that point (their turns summed; the slowest rate)."""
         point = i + 1
         turn, rate = 0.0, math.inf
-        for g in self._segments[self._segment_of[i] + 1:]:
-            if g.direction != "pivot" or g.start != point:
-                break
-            turn, rate = turn + g.turn_rad, min(rate, g.yaw_rate_rps)
+        segments, k = self._segments, self._segment_of[i] + 1
+        while k < len(segments) and segments[k].direction == "pivot" \
+                and segments[k].start == point:  # O(pivots here), never a copy of the list
+            turn, rate = turn + segments[k].turn_rad, min(rate, segments[k].yaw_rate_rps)
+            k += 1
         if turn != 0.0:
             self._pivot, self._pivot_heading = (turn, rate), heading
         self._index = point
