@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -14,7 +16,8 @@ from hypothesis import strategies as st
 
 from daemon.cli import main
 from daemon.config import VehicleConfig
-from daemon.planning.coverage.mission import document
+from daemon.paths.codec import load_path
+from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.motion import (
     Pose,
     advance,
@@ -31,9 +34,11 @@ from daemon.planning.coverage.planner import (
     InfeasibleError,
     plan_coverage,
 )
-from daemon.planning.fields import parse_field
+from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
+SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
+DEMO, BLOCK = SCENES / "demo-orchard.geojson", SCENES / "orchard-block.geojson"
 poses = st.builds(Pose, st.floats(-20, 20), st.floats(-20, 20), st.floats(-4, 4))
 
 
@@ -128,43 +133,86 @@ def concave_fields(draw: st.DrawFn) -> str:
     return field_text(ext, keepouts)
 
 
-def check_plan(text: str, min_coverage: float | None) -> None:
+TARGET_PCT = 99.5  # the issue's planned coverage, of the mowable area the machine can reach
+CURVATURE_LIMIT = 1.05 / VEHICLE.min_turn_radius_m + 0.001  # as the upload check allows
+
+
+def chord_curvature(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The curvature the upload check recomputes: the turn between chords over their mean
+    length."""
+    d = np.diff(np.column_stack((x, y)), axis=0)
+    length = np.hypot(d[:, 0], d[:, 1])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0])))))
+    return turn / (0.5 * (length[:-1] + length[1:]))
+
+
+def check_plan(text: str) -> None:
+    """A field of the generated families is feasible by construction (wide enough for the
+    turns everywhere): it must plan, cover the target of what the machine can reach (the
+    mowable area without the boundary's corners a forward-only machine cannot reach:
+    daemon.core.metrics.unreachable_corners_m2), and every segment must be one the machine
+    can drive where it is."""
     f = parse_field(text, "random.geojson")
-    try:
-        plan = plan_coverage(f, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
-    except InfeasibleError:
-        if min_coverage is not None:
-            raise
-        return  # a known weakness on concave fields (docs/planning.md); never a bad mission
+    plan = plan_coverage(f, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
     r = plan.report
     assert r.turns_outside == 0, "every turn stays in the field and out of keep-out buffers"
     assert r.transits_through_obstacles == 0
-    if min_coverage is not None:
-        assert r.coverage_pct >= min_coverage, (r, plan.warnings)
+    assert r.coverage_reachable_pct >= TARGET_PCT, (r, plan.warnings)
     reach = plan.model.machine.reach_m
-    for seg in plan.mission.segments:  # the whole mission, not only the turns
+    segments = plan.mission.segments
+    for seg in segments:  # the whole mission, not only the turns
         assert plan.model.all_inside(seg.run.x, seg.run.y)
         assert seg.deck == (seg.kind in ("mow", "headland"))
         if seg.direction != "pivot":
             assert np.all(np.diff(seg.run.s) > 0)
+            if len(seg.run.x) > 2:
+                k = chord_curvature(seg.run.x, seg.run.y).max()
+                assert k <= CURVATURE_LIMIT, (seg.kind, seg.shape, k)
+    for a, b in itertools.pairwise(segments):  # one path: each segment starts where the last ends
+        assert math.hypot(a.run.x[-1] - b.run.x[0], a.run.y[-1] - b.run.y[0]) < 1e-6
     assert reach >= VEHICLE.half_width_m
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(convex_fields())
 def test_random_convex_fields(text: str) -> None:
-    # the issue's target is 99.5 %: not met yet (97.7-99.5 % measured on such fields, the loss
-    # in sharp corners; see docs/planning.md, "Coverage: where it stands")
-    check_plan(text, 95.0)
+    check_plan(text)
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(concave_fields())
 def test_random_concave_fields(text: str) -> None:
-    # what holds on every field: no turn outside, no transit through an obstacle, every
-    # segment where the machine fits.  Coverage on concave fields with keep-outs is NOT yet
-    # at the target (cells the planner cannot join are left out; docs/planning.md)
-    check_plan(text, None)
+    check_plan(text)
+
+
+def test_the_shed_is_ringed_between_it_and_the_boundary() -> None:
+    """The demo orchard's shed is 2 m from the boundary: its headland loop does not fit
+    whole (it was left out); it is driven in the passes that fit, one of them along the
+    shed's east side between the shed and the boundary's ring."""
+    field = load_field(DEMO)
+    plan = plan_coverage(field, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
+    east = [s for s in plan.mission.of_kind("headland")
+            if np.any((s.run.x > 38.8) & (s.run.x < 39.1) & (s.run.y > 33) & (s.run.y < 37))]
+    assert east
+
+
+def test_lanes_at_a_fixed_angle_never_trap_the_machine() -> None:
+    """Lanes at 0 degrees on the orchard block end against the block's rows: a cell that
+    ended there left every later unit unreachable (1 % coverage).  No unit may end where the
+    machine cannot get on to the next."""
+    field = load_field(BLOCK)
+    plan = plan_coverage(field, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m,
+                                                         angle="deg", angle_deg=0.0))
+    assert plan.report.coverage_pct >= 99.0 and not any("reachable" in w
+                                                        for w in plan.warnings)
+
+
+def test_lanes_run_along_a_rectangle_s_long_edges() -> None:
+    """The angle objective counts the lanes as laid (a lane slanting along a headland's
+    straight mows a wedge, the rest twice): a rectangle's lanes run along its edges."""
+    plan = plan_coverage(parse_field(RECT, "r.geojson"), VEHICLE,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    assert plan.mission.planner["angle_deg"] in (0.0, 180.0)
 
 
 # --------------------------------------------------------------------------- mission + CLI
@@ -172,34 +220,28 @@ def test_random_concave_fields(text: str) -> None:
 RECT = field_text([(0, 0), (40, 0), (40, 30), (0, 30)], [])
 
 
-def test_mission_document_points_recompute(tmp_path: Path) -> None:
-    plan = plan_coverage(parse_field(RECT, "r.geojson"), VEHICLE,
-                         CoverageOptions(width_m=1.2))
-    doc = document(plan.mission)
-    assert doc["format"] == "mowerd-mission" and doc["version"] == 1
-    kinds = {s["kind"] for s in doc["segments"]}
+@pytest.mark.parametrize(("scene", "turns"), [
+    ("demo-orchard", False), ("concave-pond", False), ("orchard-block", False),
+    ("demo-orchard", True)])
+def test_shipped_missions_pass_the_upload_check(scene: str, turns: bool) -> None:
+    """The mission file of every shipped field is one the daemon accepts: the upload check
+    recomputes headings and curvature per segment from the points (a clipped pass over a
+    crescent once turned at 1.6x the vehicle's limit at its cut end), and with pivots and
+    reversing allowed checks every cusp and pivot where segments join (a shared point once
+    carried the incoming heading)."""
+    vehicle = dataclasses.replace(VEHICLE, pivot_turns=turns, reverse_turns=turns)
+    plan = plan_coverage(load_field(SCENES / f"{scene}.geojson"), vehicle,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    path = load_path(dump_mission(plan.mission, 1 / VEHICLE.min_turn_radius_m),
+                     max_curvature=1 / VEHICLE.min_turn_radius_m,
+                     max_speed=VEHICLE.max_speed_mps, reverse=turns, pivot=turns,
+                     max_yaw_rate=1.0)
+    kinds = {g.kind for g in path.segments}
     assert {"mow", "headland", "turn"} <= kinds
-    for seg in doc["segments"]:
-        p = seg["points"]
-        x, y, h, s = (np.asarray(p[k]) for k in ("x", "y", "heading", "s"))
-        if seg["direction"] == "pivot":
-            continue
-        d = np.hypot(np.diff(x), np.diff(y))
-        assert np.allclose(np.diff(s), d, atol=2e-3)
-        assert d.min() > 0  # no point repeated
-        travel = np.arctan2(np.diff(y), np.diff(x))
-        facing = travel + (math.pi if seg["direction"] == "reverse" else 0.0)
-        # heading recomputable from the chords, as the path file's upload check does: a
-        # point's heading lies between its two chords' directions within 0.05 rad (an end's
-        # within its chord's direction plus the next turn)
-        wrap = lambda a: np.angle(np.exp(1j * a))  # noqa: E731
-        before, after = wrap(h[1:-1] - facing[:-1]), wrap(h[1:-1] - facing[1:])
-        outside = np.where(before * after <= 0, 0.0,
-                           np.minimum(np.abs(before), np.abs(after)))
-        assert outside.max(initial=0.0) <= 0.05
-        turn = np.abs(wrap(np.diff(facing)))
-        ends = np.abs(wrap(h[[0, -1]] - facing[[0, -1]]))
-        assert ends[0] <= 0.05 + turn[:1].sum() and ends[1] <= 0.05 + turn[-1:].sum()
+    assert all(g.deck == (g.kind in ("mow", "headland")) for g in path.segments)
+    driven = [s for s in plan.mission.segments if s.direction != "pivot" and s.length > 0]
+    assert math.isclose(path.length_m, sum(s.length for s in driven), rel_tol=1e-3)
+    assert path.segments[-1].end == len(path) - 1
 
 
 def test_bad_options_and_infeasible_fields() -> None:
@@ -221,7 +263,8 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["plan", "--coverage", "--map", str(field), "-o", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["turns_outside"] == 0 and summary["coverage_pct"] > 98
-    assert json.loads(out.read_text())["format"] == "mowerd-mission"
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "mowerd-path" and doc["version"] == 2 and doc["segments"]
     bad = tmp_path / "bad.geojson"
     bad.write_text(field_text([(0, 0), (10, 10), (10, 0), (0, 10)], []))
     outside = tmp_path / "outside.geojson"

@@ -4,6 +4,12 @@ This is the in-memory form of a path file (:mod:`daemon.paths.codec` reads
 and writes the JSON document).  Arrays are read-only numpy float64 arrays of
 equal length N >= 2; ``s`` is strictly increasing from 0.
 
+A version-2 path file (a coverage mission) also has :class:`PathSegment` s: consecutive
+stretches of the points, each with what it is for (``mow``, ``headland``, ``turn``,
+``transit``), the deck state, a speed limit and how it is driven (``forward``,
+``reverse``, or ``pivot``: on the spot at one point).  A version-1 path has none: it is
+driven forward, the deck allowed throughout.
+
 A :class:`PreparedPath` is the same path with every per-path table the tracker
 (:class:`daemon.core.guidance.PathTracker`) needs for one configuration, computed
 once by :func:`prepare_path` before the path reaches the loop.
@@ -20,6 +26,28 @@ import numpy as np
 from daemon.config import GuidanceConfig, VehicleConfig
 from drivers.gnss.enu import GeoOrigin
 
+SEGMENT_KINDS = ("mow", "headland", "turn", "transit")
+DECK_KINDS = frozenset({"mow", "headland"})  # the only segments the deck may run on
+DIRECTIONS = ("forward", "reverse", "pivot")
+
+
+@dataclass(frozen=True, slots=True)
+class PathSegment:
+    """Points ``start`` .. ``end`` (indices, inclusive; consecutive segments share their
+    boundary point) driven one way with one deck state.  ``heading`` in the points is the
+    direction of travel: on a ``reverse`` segment the machine faces the other way.  A
+    ``pivot`` stands at one point (``start == end``) and turns by ``turn_rad`` (+ = left)
+    at up to ``yaw_rate_rps``; its progress is heading, not distance."""
+
+    kind: str
+    deck: bool
+    direction: str
+    speed_mps: float  # limit on |travel speed| (a pivot: 0)
+    start: int
+    end: int
+    turn_rad: float = 0.0
+    yaw_rate_rps: float = 0.0
+
 
 @dataclass(frozen=True, eq=False)
 class ReferencePath:
@@ -34,6 +62,7 @@ class ReferencePath:
     planner: dict[str, Any] = field(default_factory=dict)  # name, parameters, map checksum
     # loaded from a file: its content id (daemon.paths.codec.content_id); else a name in memory
     path_id: str = ""
+    segments: tuple[PathSegment, ...] = ()  # version 2 (a mission); () for version 1
 
     def __post_init__(self) -> None:
         n = len(self.x)
@@ -73,6 +102,11 @@ class PreparedPath(ReferencePath):
     seg_len: np.ndarray  # segment lengths, m (zero-length segments: 1e-12)
     preview: np.ndarray  # max |curvature| over [s_i, s_i + curvature_preview_m] (N)
     speed_profile: np.ndarray  # target speed per point before the end approach, m/s (N)
+    # the segments, per chord (N - 1): the driven segment's index in ``segments`` (0 for a
+    # version-1 path), and the last chord before the next stop (a cusp, a pivot, the end)
+    segment_of: np.ndarray
+    stretch_end: np.ndarray
+    stop_s: np.ndarray  # per chord: s of that stop, m
     guidance: GuidanceConfig
     vehicle: VehicleConfig
     nominal_speed_mps: float
@@ -126,10 +160,38 @@ def prepare_path(path: ReferencePath, cfg: GuidanceConfig, vehicle: VehicleConfi
     # the mixer is not what slows the machine on the path's own curves
     v_track = vehicle.max_track_speed_mps / (1.0 + 0.5 * vehicle.track_gauge_m * preview)
     profile = np.maximum(np.minimum(np.minimum(v, v_curve), v_track), 0.0)
+    segment_of, stretch_end = stretches(path.segments, len(x))
     return PreparedPath(**base, ux=_frozen(dx / seg_len), uy=_frozen(dy / seg_len),
                         seg_len=_frozen(seg_len), preview=_frozen(preview),
-                        speed_profile=_frozen(profile), guidance=cfg, vehicle=vehicle,
+                        speed_profile=_frozen(profile), segment_of=_frozen_int(segment_of),
+                        stretch_end=_frozen_int(stretch_end),
+                        stop_s=_frozen(s[stretch_end + 1]), guidance=cfg, vehicle=vehicle,
                         nominal_speed_mps=float(nominal_speed_mps))
+
+
+def stretches(segments: tuple[PathSegment, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per chord of an ``n``-point path: the index of its (driven) segment, and the last
+    chord before the next stop: where the direction of travel changes, a pivot, the end."""
+    segment_of = np.zeros(n - 1, dtype=np.int64)
+    stretch_end = np.full(n - 1, n - 2, dtype=np.int64)
+    last = None
+    begin = 0
+    for k, g in enumerate(segments):
+        if g.direction == "pivot":
+            stretch_end[begin:g.start] = g.start - 1
+            begin, last = g.start, None
+            continue
+        if last is not None and last.direction != g.direction:
+            stretch_end[begin:g.start] = g.start - 1
+            begin = g.start
+        segment_of[g.start:g.end] = k
+        last = g
+    return segment_of, stretch_end
+
+
+def _frozen_int(values: np.ndarray) -> np.ndarray:
+    values.setflags(write=False)
+    return values
 
 
 def _frozen(values: np.ndarray) -> np.ndarray:

@@ -31,6 +31,8 @@ from daemon.planning.coverage.region import FieldModel, Machine
 WALL_TURNS = 2.0  # extra turns a lane end against an obstacle is charged
 STRIP_EDGE_M = 0.01  # the deck strip's edges are scanned this far inside it
 SHORTLIST = 3  # angles of the brute force compared by the lanes as laid
+ANGLE_TIE = 0.005  # estimated times this close are a tie (see best_angle)
+LAY_WITHIN = 0.05  # edge directions scanned this close to the best are laid (best_angle)
 
 
 @dataclass(frozen=True)
@@ -89,16 +91,17 @@ def _edges(region_rot: BaseGeometry) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, 4))
 
 
-def _intervals(e: np.ndarray, y: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where the horizontal line at ``y`` is inside the region of edges ``e``."""
+def _intervals(e: np.ndarray, ys: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per line y in ``ys``: where it is inside the region of edges ``e`` (start and end
+    arrays), all lines at once."""
     x1, y1, x2, y2 = e[:, 0], e[:, 1], e[:, 2], e[:, 3]
-    hit = (y1 <= y) != (y2 <= y)
-    if not hit.any():
-        return np.zeros(0), np.zeros(0)
-    dy = y2[hit] - y1[hit]
-    x = np.sort(x1[hit] + (y - y1[hit]) * (x2[hit] - x1[hit]) / dy)
-    n = len(x) // 2 * 2
-    return x[0:n:2], x[1:n:2]
+    y = ys[:, None]
+    hit = (y1[None, :] <= y) != (y2[None, :] <= y)
+    dy = np.where(y2 != y1, y2 - y1, 1.0)
+    x = np.where(hit, x1 + (y - y1) * (x2 - x1) / dy, np.inf)
+    x.sort(axis=1)
+    count = hit.sum(axis=1) // 2 * 2
+    return [(row[0:n:2], row[1:n:2]) for row, n in zip(x, count, strict=True)]
 
 
 def _merged(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -119,11 +122,11 @@ def scan(region_rot: BaseGeometry, ys: np.ndarray, half: float
     out_y, out_a, out_b = [], [], []
     if len(e) == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    for y in ys:
-        a, b = _intervals(e, y)
+    centre = _intervals(e, ys)
+    lower, upper = _intervals(e, ys - half), _intervals(e, ys + half)
+    for y, (a, b), lo, hi in zip(ys, centre, lower, upper, strict=True):
         if not len(a):
             continue
-        lo, hi = _intervals(e, y - half), _intervals(e, y + half)
         sa, sb = np.concatenate((lo[0], hi[0])), np.concatenate((lo[1], hi[1]))
         if len(sa):
             over = (sa[None, :] < b[:, None]) & (sb[None, :] > a[:, None])
@@ -193,8 +196,10 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
                coarse_deg: float = 5.0) -> float:
     """Brute force over [0, 180) degrees against :func:`estimate_s`: every ``coarse_deg``,
     then 1-degree steps around the three best; then the three best of those and the
-    directions of the field's longest edges (lanes parallel to an edge meet the headland's
-    straights squarely) against :func:`lanes_s`.  The angle (rad) of the least time."""
+    directions of the field's longest edges against :func:`lanes_s`.  The angle (rad) of
+    the least time; an edge's direction where it is within ANGLE_TIE of the least (the
+    estimate does not see the wedge a lane slanting along a headland's straight mows, the
+    rest of its deck going over the headland again)."""
     def cost(deg: float) -> float:
         return estimate_s(region, math.radians(deg), model, speed, turn_s)
 
@@ -211,8 +216,19 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
             shortlist.append(deg)
         if len(shortlist) == SHORTLIST:
             break
-    candidates = [math.radians(d) for d in shortlist] + edge_directions(model.boundary)
-    return min(candidates, key=lambda a: (lanes_s(region, a, model, speed, turn_s), a))
+    # (an edge whose scan estimate is well off the best is not laid: it would not win)
+    scanned = min(fine.values())
+    edges = [a for a in edge_directions(model.boundary)
+             if estimate_s(region, a, model, speed, turn_s) <= scanned * (1.0 + LAY_WITHIN)]
+    laid = {a: lanes_s(region, a, model, speed, turn_s)
+            for a in [math.radians(d) for d in shortlist] + edges}
+    best = min(laid.values())
+    # within ANGLE_TIE of the best the estimate cannot tell them apart: lanes along an edge
+    # then (the longest first), which meet its headland's straights squarely
+    for a in edges:
+        if laid[a] <= best * (1.0 + ANGLE_TIE):
+            return a
+    return min(laid, key=lambda a: (laid[a], a))
 
 
 def edge_directions(poly: shapely.Polygon, count: int = 4) -> list[float]:

@@ -4,13 +4,13 @@
 2. headland rings (:mod:`.headland`), as many as the turns need unless given;
 3. what the rings leave is cut into cells (:mod:`.cells`): the alleys of each block of tree
    rows (lanes along the rows), and the open area around obstacles that split lanes, at the
-   chosen angle (``auto``: brute force against :func:`.lanes.estimate_s`, then each cell
-   may take its own long axis when that is estimated faster);
+   chosen angle (``auto``: brute force against :func:`.lanes.estimate_s`, the best checked
+   with the lanes as laid, then each cell may take its own long axis when that is faster);
 4. each cell's lanes (:mod:`.lanes`), clipped where the machine fits, small obstacles passed
    with a detour; ordered snake or boustrophedon (:mod:`.order`);
-5. the cells ordered by the ant colony, the headland first or last;
-6. every join a link that fits (:mod:`.links`): turns, detours, transits (IA*); a lane end
-   whose turn does not fit is shortened step by step until one does.
+5. the route (:mod:`.route`): every unit from a variant the machine can reach and leave, the
+   cells in the ant colony's order, the headland first or last, every join a link that fits
+   (:mod:`.links`: turns, detours, transits by IA*), then passes over what is left unmown.
 """
 
 from __future__ import annotations
@@ -102,7 +102,8 @@ def plan_coverage(fld: Field, vehicle: VehicleConfig, opt: CoverageOptions) -> C
         compile_s = compiled_s()
         runtime = time.perf_counter() - t0 - compile_s
         cpu = max(0.0, time.process_time() - c0 - compile_s)
-    report = evaluate(mission, planner.model)
+    report = evaluate(mission, planner.model,
+                      forward_only=not (vehicle.pivot_turns or vehicle.reverse_turns))
     summary = {**report.as_json(), "missed_patches": missed_patches(mission, planner.model),
                "buffer_m": opt.margin_m, "turns_failed": planner.build.turns_failed}
     mission = Mission(mission.segments, mission.origin, mission.field, mission.planner, summary)

@@ -30,12 +30,13 @@ from functools import partial
 
 import numpy as np
 import shapely
+import shapely.affinity
 from shapely.geometry.base import BaseGeometry
 
 from daemon.core import metrics
 from daemon.planning.coverage import order
 from daemon.planning.coverage.cells import long_axis, polygons
-from daemon.planning.coverage.lanes import Lane, cell_lanes
+from daemon.planning.coverage.lanes import Lane, cell_lanes, lane_offsets
 from daemon.planning.coverage.links import Link, Linker, Speeds
 from daemon.planning.coverage.mission import Segment
 from daemon.planning.coverage.motion import Motion, Pose, Run, polyline_run, s_curve, sample
@@ -51,6 +52,7 @@ MIN_PASS_M = 1.0  # an open pass shorter than this after its ends are trimmed is
 PATCH_MIN_M2 = 0.1  # unmown patches at least this large get a pass of their own
 PATCH_THIN_M = 0.05  # slivers thinner than twice this are not worth one
 PATCH_PASS_M = 0.5  # shortest pass over a patch
+CRESCENT = 0.5  # a patch that fills less of its bounding rectangle is a crescent
 
 
 @dataclass
@@ -145,6 +147,7 @@ class Router:
         self.start = start
         self.end = end
         self.link_ids = itertools.count()
+        self._entries: dict[tuple[int, int], _Variant | None] = {}
 
     # ------------------------------------------------------------------ reachability
 
@@ -241,7 +244,9 @@ class Router:
             return self.end is None or self.linker.transit(
                 p, Pose(self.end[0], self.end[1], p.heading), free_end=True) is not None
         targets = [v.entry for u in rest[:LOOKAHEAD] for v in u.variants(p, None)[:2]]
-        return not targets or any(self._reach(p, None, t, True)[0] for t in targets)
+        # a Dubins link to any first, IA* (which costs) to the nearest two
+        return not targets or any(self._reach(p, None, t, False)[0] for t in targets) \
+            or any(self._reach(p, None, t, True)[0] for t in targets[:2])
 
     def _reach(self, here: Pose | None, start: Point | None, target: Pose,
                iastar: bool) -> tuple[bool, Link | None]:
@@ -489,12 +494,22 @@ class Router:
         out = []
         for lead in ENTRY_LEADS_M:
             entry = int(np.searchsorted(along, (along[nearest] + lead) % perimeter)) % len(xy)
+            variant = self._loop_entry(lp, entry)
+            if variant is not None:
+                out.append(variant)
+        return out
+
+    def _loop_entry(self, lp: Loop, entry: int) -> _Variant | None:
+        """The loop driven from vertex ``entry`` round to it, if the machine can arrive
+        and leave there (remembered: the nearest-first order asks again and again)."""
+        key = (lp.index, entry)
+        if key not in self._entries:
             run = polyline_run(np.concatenate((lp.x[entry:-1], lp.x[:entry + 1])),
                                np.concatenate((lp.y[entry:-1], lp.y[:entry + 1])))
-            if self.arrives(run.start) and self.leaves(run.end):
-                out.append(_Variant(run.start, run.end,
-                                    _once(partial(self._pass, run, "headland", lp.index))))
-        return out
+            self._entries[key] = _Variant(run.start, run.end, _once(partial(
+                self._pass, run, "headland", lp.index))) \
+                if self.arrives(run.start) and self.leaves(run.end) else None
+        return self._entries[key]
 
     def _pass_variants(self, x: np.ndarray, y: np.ndarray, kind: str, unit: int,
                        shortest: float = MIN_PASS_M) -> list[_Variant]:
@@ -533,27 +548,58 @@ class Router:
             return here
         missed = self.model.mowable.difference(shapely.union_all(deck))
         missed = missed.buffer(-PATCH_THIN_M).buffer(PATCH_THIN_M)
+        rings = [sg for sg in out.segments if sg.kind == "headland" and sg.length > 0]
         units = []
         for patch in polygons(missed):
             if patch.area < PATCH_MIN_M2:
                 continue
-            axis = long_axis(patch)
-            for lane in cell_lanes(patch, axis, m):
-                driven = self._oriented(lane, True)
-                if driven is None:
-                    continue
-                for s0, s1 in driven.pieces:
-                    a, b = driven.pose(s0), driven.pose(s1)
-                    variants = self._pass_variants(np.array([a.x, b.x]), np.array([a.y, b.y]),
-                                                   "mow", -1, PATCH_PASS_M)
-                    if variants:
-                        units.append(_Unit("patch", _by_distance(variants)))
+            for x, y in self._patch_passes(patch, rings):
+                variants = self._pass_variants(x, y, "mow", -1, PATCH_PASS_M)
+                if variants:
+                    units.append(_Unit("patch", _by_distance(variants)))
         skipped: list[_Unit] = []
         here = self._drive_stage(out, units, here, True, skipped, [], last=False)
         if skipped:
             out.warnings.append(f"{len(skipped)} of {len(units)} passes over unmown patches "
                                 "could not be reached: left out")
         return here
+
+    def _patch_passes(self, patch: shapely.Polygon, rings: list[Segment]
+                      ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The passes over one patch, as polylines where the machine fits: where the patch
+        is a crescent (a corner between headland rings: less than CRESCENT of its bounding
+        rectangle), the nearest ring's stretch beside it moved across it (a translated
+        curve bends as the ring does); else straight lanes along its long axis."""
+        m = self.machine
+        rect = shapely.minimum_rotated_rectangle(patch)
+        lines: list[BaseGeometry] = []
+        if rings and patch.area < CRESCENT * rect.area:
+            c = patch.centroid
+            ring = min(rings, key=lambda sg: shapely.LineString(
+                np.column_stack((sg.run.x, sg.run.y))).distance(c))
+            line = shapely.LineString(np.column_stack((ring.run.x, ring.run.y)))
+            q = line.interpolate(line.project(c))
+            v = np.array([c.x - q.x, c.y - q.y])
+            if float(np.hypot(*v)) > 1e-6:
+                u = v / float(np.hypot(*v))
+                across = [float(np.dot(np.asarray(p) - np.array([q.x, q.y]), u))
+                          for p in patch.exterior.coords]
+                near = patch.buffer(0.5 * m.width_m)
+                for t in lane_offsets(min(across), max(across), m):
+                    moved = shapely.affinity.translate(line, *(t * u)).intersection(near)
+                    lines += [g for g in getattr(moved, "geoms", [moved])
+                              if g.geom_type == "LineString"]
+        if not lines:
+            lines = [shapely.LineString([ln.a, ln.b])
+                     for ln in cell_lanes(patch, long_axis(patch), m)]
+        out = []
+        for g in lines:
+            inside = g.intersection(self.model.drivable_tolerant)
+            for part in getattr(inside, "geoms", [inside]):
+                if part.geom_type == "LineString" and part.length >= PATCH_PASS_M:
+                    xy = _whole_end_chords(np.asarray(part.coords))
+                    out.append((xy[:, 0], xy[:, 1]))
+        return out
 
     # ------------------------------------------------------------------ emitting
 
@@ -579,6 +625,20 @@ class Router:
         unit = next(self.link_ids)
         for run in link.runs:
             self._emit_run(out, "mow" if deck else kind, run, unit, link.shape, deck)
+
+
+def _whole_end_chords(xy: np.ndarray) -> np.ndarray:
+    """A clipped curve without end pieces shorter than 0.9 of the chord they were cut from:
+    the turn at the vertex before a cut piece is the whole chord's, over a shorter mean
+    chord, so the curvature recomputed from the points (the upload check) would exceed the
+    curve's (up to 2x)."""
+    chord = np.hypot(*np.diff(xy, axis=0).T)
+    lo, hi = 0, len(xy)
+    if len(chord) > 2 and chord[0] < 0.9 * chord[1]:
+        lo = 1
+    if len(chord) > 2 and chord[-1] < 0.9 * chord[-2]:
+        hi -= 1
+    return xy[lo:hi]
 
 
 def _once(make: Callable[[], tuple[Build, Pose]]) -> Callable[[], tuple[Build, Pose]]:
