@@ -10,7 +10,7 @@ from typing import Any
 import numba
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from daemon.cli import main
@@ -54,6 +54,7 @@ discs = st.lists(st.tuples(st.floats(5, 25), st.floats(5, 25), st.floats(0.5, 2.
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(discs=discs, start=st.tuples(coord, coord), goal=st.tuples(coord, coord),
        via=st.none() | st.tuples(coord, coord))
+@example(discs=[(10.5, 16.0, 2.0)], start=(12.0, 12.0), goal=(6.5, 17.0), via=None)
 def test_iastar_path_properties(discs: list, start: tuple, goal: tuple, via: tuple | None) -> None:
     grid = field_with_discs(discs)
     opt = PlanOptions(inflation_m=0.8, min_turn_radius_m=2.0, via_tolerance_m=1.0)
@@ -79,7 +80,10 @@ def test_iastar_path_properties(discs: list, start: tuple, goal: tuple, via: tup
     kmax = stats.max_curvature
     if np.isfinite(kmax):
         assert kmax == pytest.approx(float(np.abs(path.curvature).max()))
-    assert stats.curvature_ok == (kmax <= 1 / opt.min_turn_radius_m + 1e-9)
+    # curvature_ok also holds each blend's analytic peak to the radius: the samples (every
+    # step_m) may pass between a corner's peak, never the other way round
+    if kmax > 1 / opt.min_turn_radius_m + 1e-9:
+        assert not stats.curvature_ok
     for v in vias:
         gap = float(np.min(np.hypot(path.x - v[0], path.y - v[1])))
         assert gap <= opt.via_tolerance_m + RES

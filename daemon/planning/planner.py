@@ -97,7 +97,7 @@ class PlanStats:
     max_curvature: float  # 1/m; inf for a polyline with corners
     min_clearance_m: float  # to the un-inflated obstacles
     collision_free: bool  # sampled path clear of the inflated obstacles
-    curvature_ok: bool  # max_curvature <= 1 / min_turn_radius
+    curvature_ok: bool  # max_curvature and every blend's analytic peak <= 1 / min_turn_radius
     visit_order: tuple[int, ...]  # indices into the given vias, in visiting order
     compile_s: float = 0.0  # numba compiling inside that time (not in runtime_s): first use
     #                          of a function on a machine, 0 once numba's disk cache has it
