@@ -269,7 +269,8 @@ class EstimationConfig:
     std_dgps_m: float = setting(0.7, "GNSS position std at DGPS (quality 2)", lo=0.01, hi=20.0)
     std_single_m: float = setting(2.0, "GNSS position std at single point (quality 1)",
                                   lo=0.01, hi=50.0)
-    odometry_std_per_sqrt_m: float = setting(0.03, "track odometry random walk, m/sqrt(m)",
+    odometry_std_per_sqrt_m: float = setting(0.005, "track odometry random walk (slip removed), "
+                                             "m/sqrt(m)",
                                              lo=0.0, hi=1.0)
     gyro_std_per_sqrt_s: float = setting(0.005, "heading random walk on the IMU, rad/sqrt(s)",
                                          lo=0.0, hi=1.0)
@@ -289,6 +290,39 @@ class EstimationConfig:
                                       lo=0.01, hi=10.0)
     history_s: float = setting(1.0, "odometry history kept for latency compensation",
                                lo=0.1, hi=5.0)
+    # the EKF's drift, slip and gyro-bias states (docs/control.md, "The EKF")
+    drift_std_mps: float = setting(0.02, "lateral drift (crab) velocity: stationary 1-sigma",
+                                   lo=0.0, hi=1.0)
+    drift_tau_s: float = setting(20.0, "lateral drift: correlation time", lo=0.1, hi=3600.0)
+    slip_init_std: float = setting(0.05, "track slip ratio: initial 1-sigma", lo=0.0, hi=0.5)
+    slip_std_per_sqrt_s: float = setting(0.002, "track slip ratio: random walk per sqrt(s)",
+                                         lo=0.0, hi=0.1)
+    gyro_bias_init_std_rps: float = setting(0.005, "gyro z bias: initial 1-sigma, rad/s",
+                                            lo=0.0, hi=0.5)
+    gyro_bias_walk_rps: float = setting(2e-5, "gyro z bias: random walk, rad/s per sqrt(s)",
+                                        lo=0.0, hi=0.01)
+    gyro_noise_rps: float = setting(0.002, "gyro z white noise per sample (standstill "
+                                    "calibration), rad/s", lo=1e-5, hi=0.5)
+    still_speed_mps: float = setting(0.02, "standstill: both track speeds below this",
+                                     lo=0.001, hi=0.5)
+    still_gyro_rps: float = setting(0.05, "standstill: gyro z (bias removed) below this",
+                                    lo=0.001, hi=1.0)
+    bias_calibration_s: float = setting(5.0, "standstill before the gyro bias counts as "
+                                        "calibrated (single antenna: before the alignment)",
+                                        lo=0.1, hi=120.0)
+    heading_baseline_m: float = setting(0.5, "single antenna: RTK displacement that sets the "
+                                        "heading (AgOpenGPS 0.5 m, Sunray 0.1-0.3 m)",
+                                        lo=0.05, hi=10.0)
+    heading_max_turn_dps: float = setting(45.0, "single antenna: no displacement heading above "
+                                          "this turn rate (Sunray 45 deg/s)", lo=0.1,
+                                          hi=360.0)
+    heading_min_speed_mps: float = setting(0.1, "single antenna: no displacement heading "
+                                           "below this speed", lo=0.01, hi=5.0)
+    innovation_sigma: float = setting(4.0, "a position innovation beyond this many sigma widens "
+                                      "the position variance by it (a push, a slide)",
+                                      lo=1.0, hi=100.0)
+    velocity_std_mps: float = setting(0.02, "GNSS velocity (RMC/VTG speed and course) std per "
+                                      "axis, m/s", lo=0.001, hi=5.0)
 
 
 @dataclass(frozen=True)
@@ -347,6 +381,17 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True)
+class AlignmentConfig:
+    """The alignment creep of a single-antenna machine (``start`` with ``align``)."""
+
+    distance_m: float = setting(1.5, "creep this far straight ahead to find the heading",
+                                lo=0.2, hi=10.0)
+    speed_mps: float = setting(0.2, "creep speed", lo=0.05, hi=1.0)
+    timeout_s: float = setting(20.0, "the creep must cover its distance within this time",
+                               lo=1.0, hi=300.0)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)
@@ -361,6 +406,7 @@ class Config:
     files: FilesConfig = field(default_factory=FilesConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
+    alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
 
 
 # --------------------------------------------------------------------------- loading

@@ -280,12 +280,15 @@ def test_cross_track_error_stops_off_path(limit: float) -> None:
     distance as its reason (the engagement check) instead of driving."""
     op = Operator([])
     op.actions = [(T_FAULT, _slope(0.6)), (6.0, _slope(0.0)), (8.0, reset_and_start(op))]
-    r = run(configured(safety={"max_xte_m": limit}), op=op, duration=10.0)
+    # engage limit below where the stop leaves it (0.44 m off at the 0.2 m limit)
+    r = run(configured(safety={"max_xte_m": limit, "engage_max_distance_m": 0.3}), op=op,
+            duration=10.0)
     det = assert_latched_stop(r, FaultCode.OFF_PATH, restart_at=8.0, resume=False)
     before = r.op.ticks[det - 1].xte
     assert before is not None and abs(before) <= limit < abs(r.op.ticks[det].xte)
     # the true error is larger: the slide is not in the odometry, only GNSS (10 Hz, 50 ms
-    # latency) sees it, so the estimate trails the truth by ~0.2 m at 0.6 m/s
+    # latency) sees it, so the estimate trails the truth (the EKF's innovation check lets
+    # the slide in within a few fixes)
     assert limit <= abs(r.result.series["xte"][det]) <= limit + 0.25
     assert r.reply("reset", 8.0)["ok"]
     refused = r.reply("start", 8.0)

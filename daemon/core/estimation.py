@@ -1,29 +1,37 @@
-"""Pose estimation: track odometry + IMU yaw rate between fixes, RTK-GNSS corrections.
+"""Pose estimation: an EKF over odometry, the IMU gyro and RTK-GNSS (drift, slip, gyro bias).
 
-:class:`PoseEstimator` dead-reckons at every loop tick (odometry speed = mean of
-the two track speeds, yaw rate from the IMU gyro z, or the track differential
-over the effective gauge when there is no IMU) and corrects on every GNSS
-epoch:
+:class:`PoseEstimator` is an extended Kalman filter with six states (docs/control.md,
+"The EKF")::
 
-* position: a Kalman filter with an isotropic position variance ``P`` (one
-  scalar: the odometry and fix errors are modelled as isotropic, which makes
-  the 2x2 filter diagonal and identical per axis; the heading uncertainty adds
-  to ``P`` as ``(distance * std_heading)^2``).  Measurement noise by fix
-  quality, so float/single fixes leave a larger uncertainty;
-* lever arm: the antenna sits ``antenna_forward_m`` ahead of and
-  ``antenna_left_m`` left of the rotation centre; the estimate is the centre;
-* latency: a fix is valid at ``t_rx - gnss.latency_s``.  The innovation is
-  formed against the state at that time (now minus the odometry displacement
-  since then, from a short history) and applied to the current state.  For a
-  position-only correction this equals correcting the past state and
-  re-propagating, without re-running the history;
-* GNSS jumps: an innovation beyond ``safety.gnss_jump_m + jump_sigma*sqrt(P+R)``
-  is rejected and counted; after ``jump_reinit_count`` consecutive rejections
-  the filter re-initialises on the fix (counted), so a real relocation wins;
-* heading: a scalar Kalman filter, predicted with the yaw rate, corrected by
-  dual-antenna heading (HDT) when present and by the course over ground while
-  moving above ``cog_min_speed_mps`` (the antenna's course is predicted with
-  its lever arm and the yaw rate, so turning does not bias it).
+    e, n      position of the rotation centre (ENU, m)
+    h         heading (rad, CCW from east)
+    b_g       gyro z bias (rad/s)
+    slip      track slip ratio: ground speed = odometry speed * (1 - slip)
+    v_y       lateral drift (crab) velocity, body y, left positive (m/s)
+
+It predicts at every loop tick (odometry speed = mean of the two track speeds, yaw
+rate = gyro z - b_g, or the track differential over the effective gauge without an
+IMU) and corrects on every GNSS epoch:
+
+* position of the antenna (lever arm ``antenna_forward_m`` / ``antenna_left_m``),
+  measurement std by fix quality; float/single fixes leave a larger uncertainty;
+* latency: a fix is valid at ``t_rx - gnss.latency_s``; the innovation is formed
+  against the state then (now minus the filter's own increments since, from a short
+  history) and applied now (the usual delayed-measurement approximation);
+* unmodelled motion: an accepted innovation beyond ``innovation_sigma`` widens the
+  position variance by the innovation itself, so a push or a slide is taken at once;
+* GNSS jumps: an innovation beyond ``safety.gnss_jump_m + jump_sigma*std`` is
+  rejected and counted; after ``jump_reinit_count`` consecutive rejections the filter
+  re-initialises on the fix (counted), so a real relocation wins;
+* heading: dual-antenna heading (HDT/THS) when present; the course over ground above
+  ``cog_min_speed_mps`` (predicted with the lever arm, the yaw rate and the drift, so
+  neither a turn nor the crab angle biases it); with a single antenna the first
+  heading comes from the RTK displacement over ``heading_baseline_m`` at a low turn
+  rate (:meth:`PoseEstimator.correct_position`), after which the position updates
+  keep it through the filter's cross-covariance;
+* standstill (both tracks below ``still_speed_mps``, gyro quiet): a zero-rate update
+  calibrates b_g, the heading is held, and the drift does not move the position;
+  ``bias_calibrated`` once standing still for ``bias_calibration_s``.
 
 The pose is ``valid`` once a position fix and a heading have been received.
 Non-finite or unusable input is ignored and counted, never raised.
@@ -35,6 +43,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
+
+import numpy as np
 
 from daemon.config import Config, EstimationConfig, GnssConfig
 from daemon.core.control.mixing import effective_gauge_m
@@ -73,6 +83,10 @@ class Pose:
     std_pos_m: float
     std_heading_rad: float
     valid: bool  # a position fix and a heading have been received
+    lateral_velocity: float = 0.0  # m/s, body y (left positive): the drift state while moving
+    gyro_bias: float = 0.0  # rad/s, estimated gyro z bias (subtracted from the gyro)
+    slip: float = 0.0  # estimated track slip ratio
+    bias_calibrated: bool = False  # stood still for estimation.bias_calibration_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +98,8 @@ class EstimatorCounters:
     heading_updates: int = 0
     inputs_rejected: int = 0  # non-finite odometry / IMU / heading values
     predictions_skipped: int = 0  # time step <= 0 or > max_predict_dt_s
+    displacement_headings: int = 0  # single antenna: headings set from the RTK displacement
+    innovations_inflated: int = 0  # fixes beyond innovation_sigma: position variance widened
 
 
 class FixResult(Enum):
@@ -94,12 +110,34 @@ class FixResult(Enum):
     IGNORED = "ignored"
 
 
+_PLAUSIBLE = 100.0  # m/s or rad/s: larger track speeds or gyro rates are not measurements
+_PLAUSIBLE_M = 1e7  # m: no local ENU fix is farther from its origin than the Earth is wide
+
+
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+def _plausible(*values: float) -> bool:
+    return all(abs(v) < _PLAUSIBLE for v in values)  # also False for NaN
+
+
+_E, _N, _H, _BG, _SLIP, _VY = range(6)
+
+
+@dataclass(slots=True)
+class _Anchor:
+    """Single antenna without a heading: where the antenna was when the baseline began."""
+
+    e: float
+    n: float
+    dr_h: float  # the dead-reckoned heading integral then
+    t: float
+    max_turn: float = 0.0  # largest |yaw rate| since, rad/s
+
+
 class PoseEstimator:
-    """Dead reckoning between fixes + Kalman corrections.  Feed it in time order."""
+    """The EKF of the module docstring.  Feed it in time order."""
 
     def __init__(self, cfg: EstimationConfig, gnss: GnssConfig, jump_m: float,
                  gauge_m: float, max_correction_age_s: float = math.inf) -> None:
@@ -126,15 +164,20 @@ class PoseEstimator:
 
     def reset(self) -> None:
         """Back to uninitialised (counters are kept)."""
+        c = self._cfg
         self._t: float | None = None
-        self._e = self._n = self._h = 0.0
+        self._x = np.zeros(6)
+        self._P = np.diag([0.0, 0.0, math.pi ** 2, c.gyro_bias_init_std_rps ** 2,
+                           c.slip_init_std ** 2, c.drift_std_mps ** 2])
         self._v = self._w = 0.0
-        self._P = 0.0  # position variance, m^2 (isotropic)
-        self._H = math.pi ** 2  # heading variance, rad^2
+        self._moving = False
         self._pos_ok = False
         self._hdg_ok = False
         self._consecutive_jumps = 0
-        # dead-reckoned increments only (never corrected): (t, e, n, heading-integral)
+        self._still_s = 0.0
+        self._bias_calibrated = False
+        self._anchor: _Anchor | None = None
+        # the filter's own increments (never corrected): (t, e, n, heading-integral)
         self._dr_e = self._dr_n = self._dr_h = 0.0
         self._history: deque[tuple[float, float, float, float]] = deque()
         if not hasattr(self, "_counts"):
@@ -144,16 +187,21 @@ class PoseEstimator:
 
     @property
     def pose(self) -> Pose:
+        x, P = self._x, self._P
         return Pose(
             t=self._t if self._t is not None else math.nan,
-            e=self._e,
-            n=self._n,
-            heading=wrap_angle(self._h),
+            e=float(x[_E]),
+            n=float(x[_N]),
+            heading=wrap_angle(float(x[_H])),
             speed=self._v,
             yaw_rate=self._w,
-            std_pos_m=math.sqrt(self._P) if self._pos_ok else math.inf,
-            std_heading_rad=math.sqrt(self._H) if self._hdg_ok else math.inf,
+            std_pos_m=math.sqrt(0.5 * (P[_E, _E] + P[_N, _N])) if self._pos_ok else math.inf,
+            std_heading_rad=math.sqrt(P[_H, _H]) if self._hdg_ok else math.inf,
             valid=self._pos_ok and self._hdg_ok,
+            lateral_velocity=float(x[_VY]) if self._moving else 0.0,
+            gyro_bias=float(x[_BG]),
+            slip=float(x[_SLIP]),
+            bias_calibrated=self._bias_calibrated,
         )
 
     @property
@@ -173,20 +221,26 @@ class PoseEstimator:
         ``None`` means the source is unavailable: no track feedback counts as
         standing still, no IMU falls back to the track differential.
         """
+        cfg, x = self._cfg, self._x
         v = w = 0.0
+        still = True
         if track is not None:
-            if _finite(track.left_mps, track.right_mps):
+            if _plausible(track.left_mps, track.right_mps):
                 v = 0.5 * (track.left_mps + track.right_mps)
                 w = (track.right_mps - track.left_mps) / self._gauge
+                still = max(abs(track.left_mps), abs(track.right_mps)) < cfg.still_speed_mps
             else:
                 self._counts["inputs_rejected"] += 1
-        q_heading = self._cfg.track_yaw_std_per_sqrt_s
+        gyro: float | None = None
         if imu is not None:
-            if _finite(imu.gyro[2]):
-                w = imu.gyro[2]
-                q_heading = self._cfg.gyro_std_per_sqrt_s
+            if _plausible(imu.gyro[2]):
+                gyro = imu.gyro[2]
+                w = gyro - float(x[_BG])
+                still = still and abs(w) < cfg.still_gyro_rps
             else:
                 self._counts["inputs_rejected"] += 1
+        if still:
+            w = 0.0  # standing still: the heading is held (and the gyro calibrated below)
         self._v, self._w = v, w
         if not _finite(t):
             self._counts["inputs_rejected"] += 1
@@ -196,36 +250,84 @@ class PoseEstimator:
             self._history.append((t, self._dr_e, self._dr_n, self._dr_h))
             return self.pose
         dt = t - self._t
-        if not 0.0 < dt <= self._cfg.max_predict_dt_s:
+        if not 0.0 < dt <= cfg.max_predict_dt_s:
             self._counts["predictions_skipped"] += 1
             if dt > 0.0:
                 self._t = t
             return self.pose
-        ds = v * dt
-        h_mid = self._h + 0.5 * w * dt
-        dx = ds * math.cos(h_mid)
-        dy = ds * math.sin(h_mid)
-        if self._hdg_ok:
-            self._e += dx
-            self._n += dy
-            self._P += self._cfg.odometry_std_per_sqrt_m ** 2 * abs(ds) + ds * ds * self._H
+        self._moving = not still
+        self._propagate(dt, v, w, gyro is not None)
+        if still:
+            self._still_s += dt
+            if gyro is not None:
+                self._zero_rate_update(gyro)
+                if self._still_s >= cfg.bias_calibration_s:
+                    self._bias_calibrated = True
         else:
-            self._P += ds * ds  # position cannot be propagated without a heading
-        self._h = wrap_angle(self._h + w * dt)
-        self._H += q_heading * q_heading * dt
-        self._dr_e += dx
-        self._dr_n += dy
-        self._dr_h += w * dt
+            self._still_s = 0.0
+        if self._anchor is not None:
+            self._anchor.max_turn = max(self._anchor.max_turn, abs(w))
         self._t = t
         hist = self._history
         hist.append((t, self._dr_e, self._dr_n, self._dr_h))
-        horizon = t - self._cfg.history_s
+        horizon = t - cfg.history_s
         while len(hist) > 2 and hist[1][0] <= horizon:
             hist.popleft()
         return self.pose
 
+    def _propagate(self, dt: float, v: float, w: float, gyro: bool) -> None:
+        """The motion model over ``dt`` (midpoint heading) and its covariance."""
+        cfg, P = self._cfg, self._P
+        before = self._x.copy()
+        x = self._x
+        slip, vy = float(x[_SLIP]), float(x[_VY]) if self._moving else 0.0
+        u = v * (1.0 - slip)
+        h_mid = float(x[_H]) + 0.5 * w * dt
+        c, s = math.cos(h_mid), math.sin(h_mid)
+        dx = (u * c - vy * s) * dt
+        dy = (u * s + vy * c) * dt
+        a = math.exp(-dt / cfg.drift_tau_s) if self._moving else 1.0
+        F = np.eye(6)
+        q = np.zeros(6)
+        ds = abs(u) * dt
+        if self._hdg_ok:
+            x[_E] += dx
+            x[_N] += dy
+            F[_E, _H], F[_N, _H] = -dy, dx
+            F[_E, _SLIP], F[_N, _SLIP] = -v * c * dt, -v * s * dt
+            if self._moving:
+                F[_E, _VY], F[_N, _VY] = -s * dt, c * dt
+            q[_E] = q[_N] = cfg.odometry_std_per_sqrt_m ** 2 * ds
+        else:
+            q[_E] = q[_N] = ds * ds  # position cannot be propagated without a heading
+        x[_H] = wrap_angle(float(x[_H]) + w * dt)
+        if gyro:
+            F[_H, _BG] = -dt
+            q[_H] = cfg.gyro_std_per_sqrt_s ** 2 * dt
+        else:
+            q[_H] = cfg.track_yaw_std_per_sqrt_s ** 2 * dt
+        q[_BG] = cfg.gyro_bias_walk_rps ** 2 * dt
+        if self._moving:
+            q[_SLIP] = cfg.slip_std_per_sqrt_s ** 2 * dt
+            x[_VY] *= a
+            F[_VY, _VY] = a
+            q[_VY] = cfg.drift_std_mps ** 2 * (1.0 - a * a)
+        with np.errstate(all="ignore"):  # a non-finite result is undone below
+            self._P = F @ P @ F.T + np.diag(q)
+        if not self._check_finite(before, P):
+            return
+        self._dr_e += dx
+        self._dr_n += dy
+        self._dr_h += w * dt
+
+    def _zero_rate_update(self, gyro: float) -> None:
+        """Standing still: the gyro reads its bias (plus noise)."""
+        hrow = np.zeros(6)
+        hrow[_BG] = 1.0
+        self._update_scalar(gyro - float(self._x[_BG]), hrow, self._cfg.gyro_noise_rps ** 2)
+
     def _displacement_since(self, t_meas: float) -> tuple[float, float, float]:
-        """Dead-reckoned (de, dn, dheading) from ``t_meas`` to now (history interpolated)."""
+        """The filter's (de, dn, dheading) from ``t_meas`` to now (history interpolated)."""
         hist = self._history
         if not hist or t_meas >= hist[-1][0]:
             return 0.0, 0.0, 0.0
@@ -246,6 +348,36 @@ class PoseEstimator:
         c, s = math.cos(heading), math.sin(heading)
         return self._fwd * c - self._left * s, self._fwd * s + self._left * c
 
+    # ------------------------------------------------------------------ updates
+
+    def _update(self, innovation: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
+        """EKF update (Joseph form, so P stays symmetric positive semi-definite)."""
+        P = self._P
+        PHt = P @ H.T
+        S = H @ PHt + R
+        x = self._x.copy()
+        with np.errstate(all="ignore"):  # a non-finite result is undone below
+            try:
+                K = PHt @ np.linalg.inv(S)
+            except np.linalg.LinAlgError:  # singular or non-finite S: no update
+                K = PHt * math.nan
+            self._x += K @ innovation
+            self._x[_H] = wrap_angle(float(self._x[_H]))
+            IKH = np.eye(6) - K @ H
+            self._P = IKH @ P @ IKH.T + K @ R @ K.T
+        self._check_finite(x, P)
+
+    def _check_finite(self, x: np.ndarray, P: np.ndarray) -> bool:
+        """A step that left the state or covariance non-finite is undone (and counted)."""
+        if np.isfinite(self._x).all() and np.isfinite(self._P).all():
+            return True
+        self._x, self._P = x, P
+        self._counts["inputs_rejected"] += 1
+        return False
+
+    def _update_scalar(self, innovation: float, hrow: np.ndarray, var: float) -> None:
+        self._update(np.array([innovation]), hrow[None, :], np.array([[var]]))
+
     # ------------------------------------------------------------------ corrections
 
     def correct_position(self, fix: GnssPositionENU) -> FixResult:
@@ -255,30 +387,38 @@ class PoseEstimator:
         if quality == QUALITY_RTK_FIXED and stale:
             quality = QUALITY_RTK_FLOAT  # stale corrections: a fixed solution is only float-good
         std = self._quality_std.get(quality)
-        if std is None or not _finite(fix.t_rx, fix.e, fix.n):
+        if (std is None or not _finite(fix.t_rx) or not abs(fix.e) < _PLAUSIBLE_M
+                or not abs(fix.n) < _PLAUSIBLE_M):
             self._counts["fixes_ignored"] += 1
             return FixResult.IGNORED
         if fix.std_m is not None and math.isfinite(fix.std_m):
             std = max(std, fix.std_m)
         r = std * std
         de, dn, dh = self._displacement_since(fix.t_rx - self._latency)
-        h_meas = self._h - dh
+        x = self._x
+        if not self._hdg_ok:
+            self._displacement_heading(fix, de, dn, dh, r)
         if not self._hdg_ok:
             # without a heading the lever arm is unknown: take the antenna, widen by its length
-            self._e, self._n = fix.e + de, fix.n + dn
-            self._P = r + self._fwd ** 2 + self._left ** 2
+            x[_E], x[_N] = fix.e + de, fix.n + dn
+            self._set_position_var(r + self._fwd ** 2 + self._left ** 2)
             self._pos_ok = True
             self._counts["fixes_accepted"] += 1
             return FixResult.INITIALISED
+        h_meas = float(x[_H]) - dh
         off_e, off_n = self._antenna_offset(h_meas)
         if not self._pos_ok:
             self._set_position(fix.e - off_e + de, fix.n - off_n + dn, r)
             self._counts["fixes_accepted"] += 1
             return FixResult.INITIALISED
-        inn_e = fix.e - (self._e - de + off_e)
-        inn_n = fix.n - (self._n - dn + off_n)
-        gate = self._jump_m + self._cfg.jump_sigma * math.sqrt(self._P + r)
-        if math.hypot(inn_e, inn_n) > gate:
+        inn = np.array([fix.e - (x[_E] - de + off_e), fix.n - (x[_N] - dn + off_n)])
+        H = np.zeros((2, 6))
+        H[0, _E] = H[1, _N] = 1.0
+        H[0, _H], H[1, _H] = dn - off_n, -de + off_e
+        R = np.eye(2) * r
+        S = H @ self._P @ H.T + R
+        gate = self._jump_m + self._cfg.jump_sigma * math.sqrt(0.5 * (S[0, 0] + S[1, 1]))
+        if math.hypot(inn[0], inn[1]) > gate:
             self._consecutive_jumps += 1
             if self._consecutive_jumps >= self._cfg.jump_reinit_count:
                 self._set_position(fix.e - off_e + de, fix.n - off_n + dn, r)
@@ -287,30 +427,85 @@ class PoseEstimator:
             self._counts["jumps_rejected"] += 1
             return FixResult.REJECTED_JUMP
         self._consecutive_jumps = 0
-        k = self._P / (self._P + r)
-        self._e += k * inn_e
-        self._n += k * inn_n
-        self._P *= 1.0 - k
+        nis = float(inn @ np.linalg.solve(S, inn))
+        if nis > self._cfg.innovation_sigma ** 2:
+            # motion the model does not have (a push, a slide): let it in at once
+            self._P[_E, _E] += inn[0] * inn[0]
+            self._P[_N, _N] += inn[1] * inn[1]
+            self._counts["innovations_inflated"] += 1
+        self._update(inn, H, R)
         self._counts["fixes_accepted"] += 1
         return FixResult.ACCEPTED
 
+    def _displacement_heading(self, fix: GnssPositionENU, de: float, dn: float, dh: float,
+                              r: float) -> None:
+        """Single antenna, no heading yet: the heading from the RTK displacement.
+
+        The antenna's chord over at least ``heading_baseline_m``, driven forward at no
+        more than ``heading_max_turn_dps`` and at least ``heading_min_speed_mps``, is the
+        course at its middle; the gyro carries it to now.  Its variance: both ends'
+        noise over the baseline, plus the crab angle the drift prior allows
+        (``drift_std_mps`` over the speed).  Otherwise the baseline starts again here.
+        """
+        cfg = self._cfg
+        t_meas = fix.t_rx - self._latency
+        dr_h = self._dr_h - dh
+        a = self._anchor
+        if a is None or a.max_turn > math.radians(cfg.heading_max_turn_dps) or self._v <= 0.0:
+            self._anchor = _Anchor(fix.e, fix.n, dr_h, t_meas)
+            return
+        baseline = math.hypot(fix.e - a.e, fix.n - a.n)
+        if baseline < cfg.heading_baseline_m:
+            return
+        speed = baseline / max(t_meas - a.t, 1e-9)
+        if speed < cfg.heading_min_speed_mps:
+            self._anchor = _Anchor(fix.e, fix.n, dr_h, t_meas)
+            return
+        course_mid = math.atan2(fix.n - a.n, fix.e - a.e)
+        heading_now = course_mid + (self._dr_h - 0.5 * (a.dr_h + dr_h))
+        var = 2.0 * r / baseline ** 2 + (cfg.drift_std_mps / speed) ** 2
+        self._x[_H] = wrap_angle(heading_now)
+        P = self._P
+        P[_H, :] = 0.0
+        P[:, _H] = 0.0
+        P[_H, _H] = var
+        self._hdg_ok = True
+        self._pos_ok = False  # re-initialised below with the lever arm now known
+        self._anchor = None
+        self._counts["displacement_headings"] += 1
+        self._counts["heading_updates"] += 1
+
+    def _set_position_var(self, var: float) -> None:
+        P = self._P
+        P[[_E, _N], :] = 0.0
+        P[:, [_E, _N]] = 0.0
+        P[_E, _E] = P[_N, _N] = var
+
     def _set_position(self, e: float, n: float, var: float) -> None:
-        self._e, self._n, self._P = e, n, var
+        self._x[_E], self._x[_N] = e, n
+        self._set_position_var(var)
         self._pos_ok = True
         self._consecutive_jumps = 0
 
     def _fuse_heading(self, measured: float, predicted_offset: float, dh: float,
-                      var: float) -> None:
-        """Heading KF update: ``measured = heading_then + predicted_offset``."""
+                      var: float, hrow: np.ndarray | None = None) -> None:
+        """Heading update: ``measured = heading_then + predicted_offset`` (``hrow``: its
+        Jacobian, default d/dh = 1)."""
+        x = self._x
         if not self._hdg_ok:
-            self._h = wrap_angle(measured - predicted_offset + dh)
-            self._H = var
+            x[_H] = wrap_angle(measured - predicted_offset + dh)
+            P = self._P
+            P[_H, :] = 0.0
+            P[:, _H] = 0.0
+            P[_H, _H] = var
             self._hdg_ok = True
+            self._anchor = None
         else:
-            innovation = wrap_angle(measured - predicted_offset - (self._h - dh))
-            k = self._H / (self._H + var)
-            self._h = wrap_angle(self._h + k * innovation)
-            self._H *= 1.0 - k
+            if hrow is None:
+                hrow = np.zeros(6)
+                hrow[_H] = 1.0
+            innovation = wrap_angle(measured - predicted_offset - (float(x[_H]) - dh))
+            self._update_scalar(innovation, hrow, var)
         self._counts["heading_updates"] += 1
 
     def correct_heading(self, hdg: GnssHeading) -> bool:
@@ -324,18 +519,42 @@ class PoseEstimator:
         return True
 
     def correct_course(self, vel: GnssVelocity) -> bool:
-        """Fuse course over ground while moving fast enough; False if not used."""
+        """Fuse the GNSS velocity (course and speed over ground) while moving fast enough;
+        False if not used.
+
+        Without a heading the first course gives it (the antenna's course offset by the
+        lever arm in a turn).  After that the velocity is one 2-D measurement of the
+        antenna's ground velocity, ``R(h) (u - w*left, v_y + w*fwd)`` with
+        ``u = v (1 - slip)``: it carries the heading, the slip and the drift.
+        """
         if (not vel.valid or vel.course_deg is None or vel.speed_mps is None
                 or not _finite(vel.t_rx, vel.course_deg, vel.speed_mps)):
             return False
-        if vel.speed_mps < self._cfg.cog_min_speed_mps:
+        if not self._cfg.cog_min_speed_mps <= vel.speed_mps < _PLAUSIBLE:
             return False
+        x = self._x
         # forward/backward from odometry; without odometry assume forward
         v = self._v if abs(self._v) >= 0.5 * self._cfg.cog_min_speed_mps else vel.speed_mps
         w = self._w
-        # course of the antenna relative to the body: its velocity is (v - w*left, w*fwd)
-        offset = math.atan2(w * self._fwd, v - w * self._left)
-        measured = math.pi / 2.0 - math.radians(vel.course_deg)
+        vy = float(x[_VY]) if self._moving else 0.0
+        # the antenna's velocity in the body frame
+        along = v * (1.0 - float(x[_SLIP])) - w * self._left
+        across = vy + w * self._fwd
+        course = math.pi / 2.0 - math.radians(vel.course_deg)
         _, _, dh = self._displacement_since(vel.t_rx - self._latency)
-        self._fuse_heading(measured, offset, dh, self._cfg.cog_std_rad ** 2)
+        if not self._hdg_ok:
+            self._fuse_heading(course, math.atan2(across, along), dh, self._cfg.cog_std_rad ** 2)
+            return True
+        h = float(x[_H]) - dh
+        c, s = math.cos(h), math.sin(h)
+        ve, vn = along * c - across * s, along * s + across * c
+        inn = np.array([vel.speed_mps * math.cos(course) - ve,
+                        vel.speed_mps * math.sin(course) - vn])
+        H = np.zeros((2, 6))
+        H[0, _H], H[1, _H] = -vn, ve
+        H[0, _SLIP], H[1, _SLIP] = -v * c, -v * s
+        if self._moving:
+            H[0, _VY], H[1, _VY] = -s, c
+        self._update(inn, H, np.eye(2) * self._cfg.velocity_std_mps ** 2)
+        self._counts["heading_updates"] += 1
         return True

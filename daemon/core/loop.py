@@ -455,7 +455,8 @@ class GuidanceCore:
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
                 or tracking is None or tracking.finished):
             return stop_step(last, self.cfg.vehicle.max_decel_mps2, dt)
-        out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate), dt)
+        out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate,
+                                                          pose.lateral_velocity), dt)
         self.tick.control = out
         v, w = creep_limit(out.v, out.omega, verdict.speed_limit_mps)
         vehicle = self.cfg.vehicle

@@ -15,6 +15,7 @@ class VehicleState:
 
     speed: float  # m/s along the body x axis, positive forward
     yaw_rate: float  # rad/s, CCW positive
+    lateral_velocity: float = 0.0  # m/s, body y (left positive), the estimator's drift state
 
 
 @dataclass(frozen=True, slots=True)
