@@ -22,10 +22,11 @@ class OperatorCommand(StrEnum):
     RESUME = "resume"
     STOP = "stop"
     RESET = "reset"
+    ALIGN = "align"  # start with the alignment creep (single antenna, no heading yet)
 
 
 _C = OperatorCommand
-LOOP_COMMANDS = frozenset({_C.START, _C.PAUSE, _C.RESUME, _C.STOP, _C.RESET})
+LOOP_COMMANDS = frozenset({_C.START, _C.PAUSE, _C.RESUME, _C.STOP, _C.RESET, _C.ALIGN})
 PATH_COMMANDS = frozenset({_C.PATHS, _C.UPLOAD, _C.SELECT})
 _VALUES = frozenset(c.value for c in OperatorCommand)
 

@@ -190,9 +190,11 @@ class MachineState(IntEnum):
     FINISHED = 4
     FAULT = 5
     ESTOP = 6
+    ALIGNING = 7  # single antenna: the alignment creep that finds the heading
 
 
-RUN_STATES = frozenset({MachineState.ARMED, MachineState.FOLLOWING, MachineState.PAUSED})
+RUN_STATES = frozenset({MachineState.ARMED, MachineState.FOLLOWING, MachineState.PAUSED,
+                        MachineState.ALIGNING})
 """States with an active run: faults detected here latch (elsewhere they are warnings), and
 the path cannot change."""
 STOP_STATES = RUN_STATES | {MachineState.FINISHED}
@@ -228,3 +230,4 @@ class FaultCode(IntEnum):
     GNSS_STALE = 23  # GNSS content frozen: UTC time not advancing, repeated epochs
     NO_PROGRESS = 24  # commanded motion, but no progress along the path (or heading)
     PAST_PATH_END = 25  # beyond the path's end by more than the margin
+    ALIGNMENT = 26  # the alignment creep found no heading, or one that disagrees with the path

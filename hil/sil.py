@@ -75,6 +75,7 @@ class SilOptions:
     max_duration_s: float | None = None  # None: from the path length and speed
     start_delay_s: float = 0.5  # the operator presses start after this long
     dual_antenna: bool = True  # HDT heading: a single antenna gives no heading at standstill
+    # (then the operator stands still until the gyro is calibrated and starts with align)
     end_at_rest_s: float | None = REST_AFTER_STOP_S  # halted and at rest this long ends the run
     # (None: run to max_duration_s, e.g. to reset and start again from on_tick)
     record_dir: str | Path | None = None  # record the daemon's CAN frames and GNSS reads here
@@ -226,7 +227,10 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
     truth_tracker = _truth_tracker(cfg, path)
     series = _Series()
     next_remote = 0.0
-    next_start = options.start_delay_s
+    start, next_start = OperatorCommand.START, options.start_delay_s
+    if not options.dual_antenna:  # one antenna: calibrate the gyro standing, then the creep
+        start = OperatorCommand.ALIGN
+        next_start = max(next_start, cfg.estimation.bias_calibration_s + START_RETRY_S)
     started = False
     rest_since: float | None = None
     stop_reason = "timeout"
@@ -253,7 +257,7 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             pty.write(b"".join(sentence for _t, sentence in out.nmea))
 
         if not started and now >= next_start:
-            started = core.request(OperatorCommand.START, now, peer="sil")["ok"]
+            started = core.request(start, now, peer="sil")["ok"]
             next_start = now + START_RETRY_S
         core.overrun_streak = rk.overrun_streak  # as of the end of the previous iteration
         core.step(now)
@@ -280,8 +284,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             tick.pose.e if tick.pose is not None else math.nan,
             tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on)))
 
-        halted = started and state is not MachineState.FOLLOWING and \
-            state is not MachineState.ARMED
+        halted = started and state not in (MachineState.FOLLOWING, MachineState.ARMED,
+                                           MachineState.ALIGNING)
         if halted and state is not MachineState.FINISHED and true_speed < AT_REST_MPS:
             for t0 in fault_starts:
                 if now >= t0 and stopped_at[t0] is None:

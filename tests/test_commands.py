@@ -13,7 +13,7 @@ from daemon.core.loop import GuidanceCore
 from daemon.recording.replay import ReadCounts, ReplayBus, ReplayGnss
 from daemon.service.control_socket import parse_request
 
-ALL = "status, paths, upload, select, start, pause, resume, stop, reset"
+ALL = "status, paths, upload, select, start, pause, resume, stop, reset, align"
 
 
 def test_every_command_is_served_by_the_loop_the_store_or_the_status() -> None:
@@ -38,7 +38,7 @@ def test_the_core_refuses_what_is_not_a_loop_command_naming_its_own() -> None:
     core = GuidanceCore(Config(), ReplayBus(), ReplayGnss(iter(()), ReadCounts(), base_s=0.0))
     reply = core.request(OperatorCommand.STATUS, 0.0)
     assert reply == {"ok": False, "error": "unknown command 'status'; expected one of "
-                     "start, pause, resume, stop, reset"}
+                     "start, pause, resume, stop, reset, align"}
     assert core.request(OperatorCommand.PAUSE, 0.0)["error"] == "pause refused: state IDLE"
 
 

@@ -12,7 +12,7 @@ from daemon.config import Config
 from daemon.core.modes import Refusal, StateMachine, Transition
 from daemon.core.safety import SafetyAction, SafetyInputs, SafetySupervisor, SafetyVerdict
 from drivers.freshness import LinkStatus as L
-from drivers.values import FaultCode, MotorFaults
+from drivers.values import RUN_STATES, FaultCode, MotorFaults
 from drivers.values import MachineState as S
 
 
@@ -147,7 +147,8 @@ def test_supervisor_and_state_machine_together():
     assert sm.reset(v.active).to_state is S.IDLE
 
 
-EVENTS = st.sampled_from(["start", "pause", "resume", "stop", "finished", "engage", "reset"])
+EVENTS = st.sampled_from(["start", "pause", "resume", "stop", "finished", "engage", "reset",
+                         "align", "aligned"])
 
 
 class RandomEvents(RuleBasedStateMachine):
@@ -166,7 +167,7 @@ class RandomEvents(RuleBasedStateMachine):
         else:
             assert out.from_state is before and out.to_state is self.sm.state
             assert out.reason
-        if self.sm.state not in (S.ARMED, S.FOLLOWING, S.PAUSED):
+        if self.sm.state not in (S.ARMED, S.FOLLOWING, S.PAUSED, S.ALIGNING):
             self.started = False  # a run ended: FOLLOWING again needs a new start
 
     @rule(event=EVENTS, has_path=st.booleans(), ready=st.booleans(),
@@ -175,6 +176,8 @@ class RandomEvents(RuleBasedStateMachine):
         before = self.sm.state
         out = {
             "start": lambda: self.sm.start(has_path, active),
+            "align": lambda: self.sm.align(has_path, active),
+            "aligned": lambda: self.sm.aligned(0.0),
             "pause": self.sm.pause,
             "resume": lambda: self.sm.resume(ready),
             "stop": self.sm.stop,
@@ -183,9 +186,11 @@ class RandomEvents(RuleBasedStateMachine):
             "reset": lambda: self.sm.reset(active),
         }[event]()
         self._check(before, out)
-        if event == "start" and out.accepted:
+        if event in ("start", "align") and out.accepted:
             assert before in (S.IDLE, S.FINISHED) and has_path and not active
             self.started = True
+        if event == "aligned" and out.accepted:
+            assert before is S.ALIGNING and self.sm.state is S.ARMED
         if event == "reset" and out.accepted:
             assert self.sm.state is S.IDLE
 
@@ -194,7 +199,7 @@ class RandomEvents(RuleBasedStateMachine):
         before = self.sm.state
         out = self.sm.fault(code)
         if out.accepted:
-            assert before in (S.ARMED, S.FOLLOWING, S.PAUSED) and self.sm.fault_code is code
+            assert before in RUN_STATES and self.sm.fault_code is code
         self._check(before, out)
 
     @rule()
@@ -218,7 +223,7 @@ class RandomEvents(RuleBasedStateMachine):
     @invariant()
     def motion_only_after_operator_start(self):
         if self.sm.moving_allowed:
-            assert self.started and self.sm.state is S.FOLLOWING
+            assert self.started and self.sm.state in (S.FOLLOWING, S.ALIGNING)
         if self.sm.state is S.FAULT:
             assert self.sm.fault_code not in (None, FaultCode.NONE, FaultCode.ESTOP)
 

@@ -131,9 +131,10 @@ finite_or_not = st.one_of(st.none(), st.floats(min_value=-1e300, max_value=1e300
 
 @settings(max_examples=30, deadline=None)
 @given(st.lists(finite_or_not, min_size=11, max_size=11),
-       st.one_of(st.none(), st.integers(-(2**40), 2**40)), finite_or_not)
-def test_any_values_export_as_parseable_csv_and_json(floats, fix, age) -> None:
-    values = [*floats, fix, age]
+       st.one_of(st.none(), st.integers(-(2**40), 2**40)), finite_or_not,
+       st.lists(finite_or_not, min_size=2, max_size=2))
+def test_any_values_export_as_parseable_csv_and_json(floats, fix, age, estimator) -> None:
+    values = [*floats, fix, age, *estimator]  # ..., heading_std, lateral_velocity
     with TelemetryStore.open(":memory:") as store:
         with store.transaction():
             store.insert_run(1, "p", "c", 0.0, NOW, None)

@@ -1,4 +1,4 @@
-"""``mowerctl status|paths|upload|select|start|pause|resume|stop|reset``: talk to mowerd.
+"""``mowerctl status|paths|upload|select|start|pause|resume|stop|reset|align``: talk to mowerd.
 
 Each sub-command sends one request over the control socket (see
 ``daemon.service.control_socket``) and prints the daemon's JSON reply on stdout;
@@ -36,6 +36,8 @@ _SIMPLE = {  # the commands without arguments; upload and select have parsers of
     Op.RESUME: "continue a paused run",
     Op.STOP: "controlled stop, end the run",
     Op.RESET: "clear latched faults (the cause must be gone)",
+    Op.ALIGN: "start with the alignment creep: a single antenna finds the heading by creeping "
+              "straight ahead along the path's first line (the same as start --align)",
 }
 
 
@@ -51,6 +53,11 @@ def add_parser(subparsers: Any) -> None:
     for command, help_text in _SIMPLE.items():
         p = subparsers.add_parser(command.value, help=help_text, parents=[common])
         p.set_defaults(func=_run_simple, ctl_command=command)
+    subparsers.choices[Op.START].add_argument(
+        "--align", action="store_true",
+        help="no heading yet (single antenna): creep alignment.distance_m straight ahead at "
+             "alignment.speed_mps first; only within safety.engage_max_distance_m of the "
+             "path's start, its first line straight for longer than the creep")
     status = subparsers.choices[Op.STATUS]
     status.add_argument("--json", action="store_true",
                         help="print the daemon's whole reply as JSON instead of the summary")
@@ -187,7 +194,8 @@ def _run_simple(args: argparse.Namespace) -> int:
     if config is None:
         return EXIT_LOCAL
     summary = args.ctl_command is Op.STATUS and not args.json
-    return _ask(args, config, {"cmd": args.ctl_command}, format_status if summary else None)
+    command = Op.ALIGN if getattr(args, "align", False) else args.ctl_command
+    return _ask(args, config, {"cmd": command}, format_status if summary else None)
 
 
 def _run_select(args: argparse.Namespace) -> int:

@@ -60,6 +60,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="record every CAN frame and the raw GNSS bytes (for mowerctl replay)")
     p.add_argument("--record-format", choices=("blf", "log"), default="log",
                    help="CAN recording format (default: candump .log)")
+    p.add_argument("--single-antenna", action="store_true",
+                   help="a receiver without HDT: the operator starts with the alignment creep "
+                        "(align) once the gyro is calibrated at standstill")
     p.set_defaults(func=run)
 
 
@@ -154,7 +157,8 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
         from daemon.telemetry.run_recorder import RunRecorder
         recorder = RunRecorder(writer, cfg, wall_clock=time.time)
     options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
-                         record_format=args.record_format)
+                         record_format=args.record_format,
+                         dual_antenna=not args.single_antenna)
     result = run_sil(cfg, scenario, plant, options, observer=recorder)
     lost = _close_outputs(args, writer, result)
     _show(args, result)

@@ -22,6 +22,12 @@ import structlog
 
 from daemon.commands import LOOP_COMMANDS, OperatorCommand, parse_command
 from daemon.config import Config
+from daemon.core.alignment import (
+    AlignmentCreep,
+    alignment_failure,
+    alignment_problems,
+    straight_lead_m,
+)
 from daemon.core.command import ESTOPPED, STOPPED, creep_limit, stop_step
 from daemon.core.control import (
     Controller,
@@ -157,6 +163,7 @@ class GuidanceCore:
         self._remote_estop = False  # the REMOTE_CMD e-stop level (the last frame's flag)
         self._estop_pulse = False  # some REMOTE_CMD frame of this period asked for an e-stop
         self._last_internal_error: str | None = None
+        self.creep: AlignmentCreep | None = None  # the alignment creep of this run, if any
 
     # ------------------------------------------------------------------ paths
 
@@ -193,9 +200,15 @@ class GuidanceCore:
             outcome = self.sm.start(self.path is not None,
                                     self._evaluate(now, commit=False).active,
                                     self._start_problems())
-            if outcome.accepted and self.path is not None:
-                self.tracker = PathTracker.for_prepared(self.path)
-                self.controller.reset()
+            if outcome.accepted:
+                self._arm()
+        elif cmd is Op.ALIGN:
+            outcome = self.sm.align(self.path is not None,
+                                    self._evaluate(now, commit=False).active,
+                                    self._align_problems())
+            if outcome.accepted:
+                self.tracker = None
+                self.creep = AlignmentCreep(self.cfg.alignment, now)
         elif cmd is Op.PAUSE:
             outcome = self.sm.pause()
         elif cmd is Op.RESUME:
@@ -213,6 +226,51 @@ class GuidanceCore:
             return {"ok": True, "state": self.sm.state.name, "reason": outcome.reason}
         self.counters.refusals += 1
         return {"ok": False, "state": self.sm.state.name, "error": outcome.reason}
+
+    def _arm(self) -> None:
+        """ARMED: a fresh tracker from the path's start, the controller's memory cleared."""
+        if self.path is not None:
+            self.tracker = PathTracker.for_prepared(self.path)
+            self.controller.reset()
+
+    def _align_problems(self) -> tuple[str, ...]:
+        """Why the alignment creep may not start here (:func:`alignment_problems`)."""
+        p = self.path
+        if p is None:
+            return ()
+        pose = self.estimator.pose
+        return alignment_problems(pose, math.hypot(pose.e - float(p.x[0]), pose.n - float(p.y[0])),
+                                  straight_lead_m(p.s, p.heading, p.curvature), self.cfg)
+
+    def _alignment(self, now: float) -> None:
+        """ALIGNING: at rest after the creep, take its heading (ARMED) or latch ALIGNMENT;
+        latch it too when the creep takes longer than ``alignment.timeout_s``."""
+        creep, p = self.creep, self.path
+        if self.sm.state is not S.ALIGNING or creep is None or p is None:
+            return
+        if not creep.covered:
+            if creep.timed_out(now):
+                self._record(self.sm.fault(FaultCode.ALIGNMENT, (
+                    f"the creep covered {creep.travelled_m:.2f} m of "
+                    f"{creep.cfg.distance_m:g} m in {creep.cfg.timeout_s:g} s")), now,
+                    source="alignment")
+            return
+        fb = self.inputs.feedback
+        still = self.cfg.estimation.still_speed_mps
+        if self.tracks.last.left_mps or self.tracks.last.right_mps or fb is None or max(
+                abs(fb.left_mps), abs(fb.right_mps)) >= still:
+            return  # stopping: decide at rest
+        pose = self.estimator.pose
+        point = engage_point(p.x, p.y, p.s, p.heading, pose.e, pose.n, pose.heading,
+                             0.0, self.cfg.guidance.acquire_window_m)
+        why = alignment_failure(pose, point, self.cfg.safety)
+        if why is not None:
+            self._record(self.sm.fault(FaultCode.ALIGNMENT, why), now, source="alignment")
+            return
+        outcome = self.sm.aligned(math.degrees(point.heading_error_rad))
+        self._record(outcome, now, source="alignment")
+        if outcome.accepted:
+            self._arm()
 
     # ------------------------------------------------------------------ the period
 
@@ -317,6 +375,7 @@ class GuidanceCore:
         self._estop_pulse = False  # latched by now: later requests see the level only
         if self.sm.state is S.FOLLOWING and tracking is not None and tracking.finished:
             self._record(self.sm.finished(), now, source="guidance")
+        self._alignment(now)
         return verdict
 
     def _send_deck_and_status(self, now: float, verdict: SafetyVerdict) -> None:
@@ -452,12 +511,19 @@ class GuidanceCore:
             # The e-stop was reset.  The motor controller latches an ESTOP and ignores DRIVE
             # until it sees a STOP, so one STOP goes out before any DRIVE.
             return STOPPED
+        creep = None
+        if self.sm.state is S.ALIGNING and self.creep is not None:
+            creep = self.creep.command(dt, pose.speed, pose.yaw_rate)
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
-                or tracking is None or tracking.finished):
+                or (creep is None and (tracking is None or tracking.finished))):
             return stop_step(last, self.cfg.vehicle.max_decel_mps2, dt)
-        out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate,
-                                                          pose.lateral_velocity), dt)
-        self.tick.control = out
+        if creep is not None:
+            out = ControlOutput(*creep)
+        else:
+            assert tracking is not None
+            out = self.controller.step(tracking, VehicleState(pose.speed, pose.yaw_rate,
+                                                              pose.lateral_velocity), dt)
+            self.tick.control = out
         v, w = creep_limit(out.v, out.omega, verdict.speed_limit_mps)
         vehicle = self.cfg.vehicle
         speeds = mix(limit_lateral_accel(ControlOutput(v, w), vehicle.max_lateral_accel_mps2),
@@ -524,7 +590,14 @@ class GuidanceCore:
             "pose": None if pose is None or not pose.valid else {
                 "e_m": round(pose.e, 3), "n_m": round(pose.n, 3),
                 "heading_deg": round(math.degrees(pose.heading), 2),
-                "speed_mps": round(pose.speed, 3), "std_pos_m": round(pose.std_pos_m, 3)},
+                "speed_mps": round(pose.speed, 3), "std_pos_m": round(pose.std_pos_m, 3),
+                "std_heading_deg": round(math.degrees(pose.std_heading_rad), 3),
+                "lateral_velocity_mps": round(pose.lateral_velocity, 4),
+                "gyro_bias_rps": round(pose.gyro_bias, 5), "slip": round(pose.slip, 4)},
+            "heading": _heading_json(pose),
+            "alignment": None if self.creep is None or self.sm.state is not S.ALIGNING else {
+                "travelled_m": round(self.creep.travelled_m, 3),
+                "distance_m": self.creep.cfg.distance_m},
             "progress": round(t.tracking.progress, 4) if t.tracking is not None else None,
             "xte_m": round(t.tracking.xte, 3) if t.tracking is not None else None,
             "command": _command_json(self.tracks.last),  # as sent, after clamp and slew
@@ -540,6 +613,16 @@ class GuidanceCore:
                            "guard_trips": self.tracks.guard_trips, "clamps": self.tracks.clamps},
             },
         }
+
+
+def _heading_json(pose: Pose | None) -> dict[str, Any]:
+    """The heading's uncertainty (null while unknown) and the gyro calibration: what a
+    single-antenna machine waits for."""
+    if pose is None:
+        return {"std_deg": None, "gyro_bias_calibrated": False}
+    std = pose.std_heading_rad
+    return {"std_deg": round(math.degrees(std), 3) if math.isfinite(std) else None,
+            "gyro_bias_calibrated": pose.bias_calibrated}
 
 
 def _command_json(cmd: TrackCommand) -> dict[str, Any]:

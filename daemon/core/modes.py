@@ -6,12 +6,15 @@
       ▲  FINISHED ◄────────────── finished ───────────┘
       └── stop (from ARMED/FOLLOWING/PAUSED/FINISHED)
 
+    IDLE ──align (single antenna, no heading)──► ALIGNING ──heading found──► ARMED
+
     any state that can move ──fault(code)──► FAULT   (latched; reset -> IDLE once the cause is gone)
     any state ──estop──► ESTOP                         (latched; reset -> IDLE once e-stop released)
 
-Only FOLLOWING commands motion.  The initial state is IDLE, so a (re)started
-daemon never moves without an operator ``start``, and a reset always lands in
-IDLE, so every fault or e-stop needs a fresh ``start`` as well.
+Only FOLLOWING and ALIGNING (a short, slow, straight creep that finds the heading of a
+single-antenna machine, :mod:`daemon.core.alignment`) command motion.  The initial state
+is IDLE, so a (re)started daemon never moves without an operator ``start``, and a reset
+always lands in IDLE, so every fault or e-stop needs a fresh ``start`` as well.
 
 ``start`` is the operator's command (ARMED = "accepted, waiting for the inputs");
 ``engage`` is the loop's automatic ARMED -> FOLLOWING step, taken on the first
@@ -80,7 +83,7 @@ class StateMachine:
 
     @property
     def moving_allowed(self) -> bool:
-        return self._state is S.FOLLOWING
+        return self._state in (S.FOLLOWING, S.ALIGNING)
 
     # ------------------------------------------------------------------ helpers
 
@@ -107,15 +110,33 @@ class StateMachine:
               unfit: Collection[str] = ()) -> Outcome:
         """Operator start: IDLE/FINISHED with an active path, no fault condition and a pose
         fit to engage (``unfit`` lists why not: distance, heading) -> ARMED."""
+        return self._begin(Op.START, S.ARMED, has_path, active, unfit)
+
+    def align(self, has_path: bool, active: Collection[FaultCode] = (),
+              unfit: Collection[str] = ()) -> Outcome:
+        """Operator start with the alignment creep: as :meth:`start`, ``unfit`` listing why
+        the creep may not run here (:func:`daemon.core.alignment.alignment_problems`)
+        -> ALIGNING."""
+        return self._begin(Op.ALIGN, S.ALIGNING, has_path, active, unfit)
+
+    def _begin(self, event: Op, to: MachineState, has_path: bool,
+               active: Collection[FaultCode], unfit: Collection[str]) -> Outcome:
         if self._state not in (S.IDLE, S.FINISHED):
-            return self._refuse(Op.START, f"state {self._state.name}")
+            return self._refuse(event, f"state {self._state.name}")
         if not has_path:
-            return self._refuse(Op.START, "no active path")
+            return self._refuse(event, "no active path")
         if active:
-            return self._refuse(Op.START, f"{_names(active)} active")
+            return self._refuse(event, f"{_names(active)} active")
         if unfit:
-            return self._refuse(Op.START, "; ".join(unfit))
-        return self._go(S.ARMED, "operator start")
+            return self._refuse(event, "; ".join(unfit))
+        return self._go(to, f"operator {event.value}")
+
+    def aligned(self, heading_deg: float) -> Outcome:
+        """The creep found a heading that agrees with the path: ALIGNING -> ARMED (the
+        engagement checks decide from here)."""
+        if self._state is not S.ALIGNING:
+            return self._refuse("aligned", f"state {self._state.name}")
+        return self._go(S.ARMED, f"aligned: heading {heading_deg:.1f} deg")
 
     def pause(self) -> Outcome:
         if self._state is not S.FOLLOWING:

@@ -14,7 +14,7 @@ latches the fault; then it applies :func:`deck_allowed` to the state after that 
 
 A *condition* (stale IMU, motor fault bits, ...) is found in every state and
 listed in ``verdict.active``; it becomes a latched ``verdict.fault`` only in a
-state with an active run (ARMED / FOLLOWING / PAUSED).  In IDLE and FINISHED it
+state with an active run (ARMED / FOLLOWING / PAUSED / ALIGNING).  In IDLE and FINISHED it
 is a warning that blocks ``start``; in FAULT it blocks ``reset``.
 
 The only memory here is the RTK debounce: the time the fix last became good.
@@ -58,7 +58,7 @@ class FaultRow:
     """One fault code's reaction: what the loop commands while the condition is present,
     whether it latches, and what a ``reset`` needs.
 
-    A latching row latches as FAULT during a run (ARMED / FOLLOWING / PAUSED; elsewhere it is
+    A latching row latches as FAULT during a run (RUN_STATES; elsewhere it is
     a warning); an ESTOP action latches as ESTOP in every state.  A row that does not latch
     acts only while its condition is present.
     """
@@ -140,6 +140,11 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              "(the motor controller stopped on its own)", _A.STOP, True, _R.RUN_ENDED),
     FaultRow(_F.PAST_PATH_END, "FOLLOWING: beyond the path's end by more than "
              "`safety.past_end_margin_m`", _A.STOP, True, _R.RUN_ENDED),
+    FaultRow(_F.ALIGNMENT, "ALIGNING: the creep (`alignment.distance_m` within "
+             "`alignment.timeout_s`) found no heading, one less certain than "
+             "`safety.engage_max_heading_std_deg`, or one off the path by more than "
+             "`safety.engage_max_heading_deg`; or the RTK fix was lost while creeping",
+             _A.STOP, True, _R.RUN_ENDED),
 )
 
 FAULTS: dict[FaultCode, FaultRow] = {row.code: row for row in FAULT_TABLE}
@@ -302,6 +307,8 @@ class SafetySupervisor:
         rtk = self._cfg.rtk
         if state is _S.ESTOP:
             return SafetyAction.ESTOP, None
+        if state is _S.ALIGNING:  # the creep needs RTK fixed: its heading comes from it
+            return (SafetyAction.NONE, None) if fix.held else (SafetyAction.STOP, None)
         if state is not _S.FOLLOWING:
             return SafetyAction.STOP, None
         if fix.held:
@@ -401,6 +408,9 @@ class SafetySupervisor:
         found: list[tuple[FaultCode, str]] = []
         if i.state in (_S.FOLLOWING, _S.PAUSED) and not i.estimator_valid:
             found.append((FaultCode.INTERNAL, "estimator invalid"))
+        if i.state is _S.ALIGNING and not fix.held and fix.fresh:
+            found.append((FaultCode.ALIGNMENT, f"RTK fix lost while aligning (quality "
+                          f"{fix.quality})"))
         if i.state is _S.FOLLOWING and not fix.held and rtk.policy == "stop" and fix.fresh:
             if not fix.fixed:
                 found.append((FaultCode.RTK_LOST,

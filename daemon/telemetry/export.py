@@ -60,7 +60,8 @@ TABLES: dict[str, Table] = {
         _c("progress_m", "s.progress", 3), _c("left_cmd_mps", "s.left_cmd", 3),
         _c("right_cmd_mps", "s.right_cmd", 3), _c("left_fb_mps", "s.left_fb", 3),
         _c("right_fb_mps", "s.right_fb", 3), _i("fix_quality", "s.fix_quality"),
-        _c("corr_age_s", "s.corr_age", 2)),
+        _c("corr_age_s", "s.corr_age", 2), _c("heading_std_rad", "s.heading_std", 5),
+        _c("lateral_velocity_mps", "s.lateral_velocity", 4)),
         "samples s JOIN runs r ON r.id = s.run_id WHERE 1", "s.run_id", "s.run_id, s.t"),
     "runs": Table((
         _i("run_id", "r.id"), _t("path_id", "r.path_id"), _t("controller", "r.controller"),

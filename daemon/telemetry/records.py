@@ -23,12 +23,14 @@ class TrackSample:
     right_fb_mps: float | None
     fix_quality: int  # GGA quality
     correction_age_s: float | None
+    heading_std_rad: float | None = None  # the estimate's 1-sigma (None: no heading yet)
+    lateral_velocity_mps: float | None = None  # the estimator's drift state (body y, left)
 
     def row(self, run_id: int) -> tuple:
         return (run_id, self.t, self.e_m, self.n_m, self.heading_rad, self.speed_mps,
                 self.xte_m, self.heading_err_rad, self.progress_m, self.left_cmd_mps,
                 self.right_cmd_mps, self.left_fb_mps, self.right_fb_mps, self.fix_quality,
-                self.correction_age_s)
+                self.correction_age_s, self.heading_std_rad, self.lateral_velocity_mps)
 
 
 OUTCOMES = ("finished", "stopped", "fault", "estop", "aborted")

@@ -112,7 +112,9 @@ class RunRecorder:
                 err.s if err is not None else math.nan,
                 t.command.left_mps, t.command.right_mps,
                 fb.left_mps if fb is not None else None,
-                fb.right_mps if fb is not None else None, quality, age))
+                fb.right_mps if fb is not None else None, quality, age,
+                pose.std_heading_rad if math.isfinite(pose.std_heading_rad) else None,
+                pose.lateral_velocity))
         fuel = core.inputs.fuel
         if fuel is not None and fuel.t_rx != self._fuel_t:
             self._fuel_t = fuel.t_rx

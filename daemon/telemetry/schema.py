@@ -55,6 +55,11 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
             mean_vibration_hz REAL)""",
         "CREATE TABLE run_paths (run_id INTEGER PRIMARY KEY, planned_json TEXT NOT NULL)",
     ),
+    # v3: the estimator's heading uncertainty and drift state per sample
+    (
+        "ALTER TABLE samples ADD COLUMN heading_std REAL",
+        "ALTER TABLE samples ADD COLUMN lateral_velocity REAL",
+    ),
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

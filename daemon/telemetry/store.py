@@ -108,7 +108,8 @@ class TelemetryStore:
             self.conn.execute("INSERT INTO run_paths VALUES (?, ?)", (run_id, json.dumps(doc)))
 
     def insert_samples(self, rows: Iterable[tuple]) -> None:
-        self.conn.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
+        self.conn.executemany(
+            "INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
 
     def insert_events(self, rows: Iterable[tuple]) -> None:
         """Rows of (run_id | None, t, kind, code, detail)."""

@@ -1,0 +1,108 @@
+"""The alignment creep: how a single-antenna machine finds its heading before it engages.
+
+One RTK antenna gives no heading at standstill.  ``align`` (``mowerctl start --align``)
+makes the machine creep ``alignment.distance_m`` straight ahead at
+``alignment.speed_mps`` (the gyro holds it straight), stop, and take the heading the
+estimator found from the RTK displacement (``daemon.core.estimation``).  Three pure
+pieces:
+
+* :func:`alignment_problems`: why the creep may not run here.  It needs a position, a
+  heading that is not known yet, a calibrated gyro (standstill before moving), the
+  machine within ``safety.engage_max_distance_m`` of the path's start, and the path's
+  first stretch straight for longer than the creep, so that a heading anywhere inside
+  the engage limit keeps the creep beside the path's first line;
+* :class:`AlignmentCreep`: the command of each period until the distance is covered;
+* :func:`alignment_failure`: at rest after the creep, why the heading found is not
+  good enough (none, too uncertain, or off the path by more than
+  ``safety.engage_max_heading_deg``); None: the run goes on to ARMED, where the
+  engagement checks apply.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.config import AlignmentConfig, Config, SafetyConfig
+from daemon.core.engage import EngagePoint
+from daemon.core.estimation import Pose
+
+STRAIGHT_CURVATURE = 1e-3  # 1/m: a path point this little curved counts as straight
+STRAIGHT_HEADING_RAD = math.radians(1.0)  # ... and within this of the first point's heading
+HOLD_GAIN = 2.0  # rad/s per rad: the creep's yaw-rate command against the heading turned
+
+
+def straight_lead_m(s: np.ndarray, heading: np.ndarray, curvature: np.ndarray) -> float:
+    """How far the path runs straight from its first point (its whole length if it does)."""
+    turned = np.abs((heading - heading[0] + math.pi) % (2.0 * math.pi) - math.pi)
+    bent = (np.abs(curvature) > STRAIGHT_CURVATURE) | (turned > STRAIGHT_HEADING_RAD)
+    return float(s[int(np.argmax(bent))] if bent.any() else s[-1])
+
+
+def alignment_problems(pose: Pose, start_distance_m: float, straight_m: float,
+                       cfg: Config) -> tuple[str, ...]:
+    """Why the creep may not start (empty: it may).
+
+    ``start_distance_m``: from the pose to the path's first point; ``straight_m``: the
+    path's :func:`straight_lead_m`.
+    """
+    a, safety = cfg.alignment, cfg.safety
+    out: list[str] = []
+    if not math.isfinite(pose.std_pos_m):
+        out.append("no position fix")
+    if math.degrees(pose.std_heading_rad) <= safety.engage_max_heading_std_deg:
+        out.append("the heading is known: use start")
+    if not pose.bias_calibrated:
+        out.append(f"gyro bias not calibrated: stand still "
+                   f"{cfg.estimation.bias_calibration_s:g} s first")
+    if not start_distance_m <= safety.engage_max_distance_m:  # NaN counts as too far
+        out.append(f"{start_distance_m:.2f} m from the path's start (limit "
+                   f"{safety.engage_max_distance_m:g} m)")
+    if not straight_m > a.distance_m:
+        out.append(f"the path's first {straight_m:.2f} m are straight, the creep needs more "
+                   f"than {a.distance_m:g} m")
+    return tuple(out)
+
+
+@dataclass
+class AlignmentCreep:
+    """One creep, from ``t0``: the odometry distance covered and the gyro's heading turned."""
+
+    cfg: AlignmentConfig
+    t0: float
+    travelled_m: float = 0.0
+    turned_rad: float = 0.0
+
+    @property
+    def covered(self) -> bool:
+        return self.travelled_m >= self.cfg.distance_m
+
+    def timed_out(self, now: float) -> bool:
+        return now - self.t0 > self.cfg.timeout_s
+
+    def command(self, dt: float, speed_mps: float, yaw_rate: float) -> tuple[float, float] | None:
+        """(v, omega) for this period after ``dt`` at the measured speed and yaw rate; None
+        once the distance is covered (then the loop stops the machine)."""
+        self.travelled_m += abs(speed_mps) * dt
+        self.turned_rad += yaw_rate * dt
+        if self.covered:
+            return None
+        return self.cfg.speed_mps, -HOLD_GAIN * self.turned_rad
+
+
+def alignment_failure(pose: Pose, point: EngagePoint, safety: SafetyConfig) -> str | None:
+    """At rest after the creep: why its heading will not do (None: it will).  ``point`` is
+    the path point nearest the pose (:func:`daemon.core.engage.engage_point`)."""
+    if not pose.valid:
+        return "no heading found by the creep"
+    std = math.degrees(pose.std_heading_rad)
+    if not std <= safety.engage_max_heading_std_deg:
+        return (f"heading too uncertain after the creep ({std:.1f} deg 1-sigma, limit "
+                f"{safety.engage_max_heading_std_deg:g} deg)")
+    err = math.degrees(abs(point.heading_error_rad))
+    if not err <= safety.engage_max_heading_deg:
+        return (f"heading found {err:.1f} deg off the path (limit "
+                f"{safety.engage_max_heading_deg:g} deg)")
+    return None
