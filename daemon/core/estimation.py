@@ -123,6 +123,8 @@ def _plausible(*values: float) -> bool:
 
 
 _E, _N, _H, _BG, _SLIP, _VY = range(6)
+_EYE = np.eye(6)
+_DIAG = np.arange(6)
 
 
 @dataclass(slots=True)
@@ -287,7 +289,7 @@ class PoseEstimator:
         dx = (u * c - vy * s) * dt
         dy = (u * s + vy * c) * dt
         a = math.exp(-dt / cfg.drift_tau_s) if self._moving else 1.0
-        F = np.eye(6)
+        F = _EYE.copy()
         q = np.zeros(6)
         ds = abs(u) * dt
         if self._hdg_ok:
@@ -313,7 +315,8 @@ class PoseEstimator:
             F[_VY, _VY] = a
             q[_VY] = cfg.drift_std_mps ** 2 * (1.0 - a * a)
         with np.errstate(all="ignore"):  # a non-finite result is undone below
-            self._P = F @ P @ F.T + np.diag(q)
+            self._P = F @ P @ F.T
+            self._P[_DIAG, _DIAG] += q
         if not self._check_finite(before, P):
             return
         self._dr_e += dx
@@ -363,7 +366,7 @@ class PoseEstimator:
                 K = PHt * math.nan
             self._x += K @ innovation
             self._x[_H] = wrap_angle(float(self._x[_H]))
-            IKH = np.eye(6) - K @ H
+            IKH = _EYE - K @ H
             self._P = IKH @ P @ IKH.T + K @ R @ K.T
         self._check_finite(x, P)
 

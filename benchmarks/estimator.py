@@ -1,0 +1,195 @@
+"""The estimator against plant truth: issue 12's estimator and single-antenna targets.
+
+Every run is the daemon's real loop against the G33 plant (slip, lateral and yaw drift,
+1.5 cm / 10 Hz / 50 ms RTK) on the first 30 m of ``straight`` with the configured
+controller (F-SMC), at 0.5, 1.0 and 1.5 m/s.  Three configurations per seed and speed:
+
+* ``EKF``: the estimator as configured, dual antenna (HDT);
+* ``reference``: the same filter with its drift, slip and gyro-bias states pinned at
+  zero (their initial and process noise set to 0) and the odometry noise of the filter
+  the EKF replaced (0.03 m/sqrt(m)): position and heading only, measured in the same run;
+* ``single``: the EKF without HDT: standstill until the gyro is calibrated, the
+  alignment creep (``align``), then following.
+
+Printed per speed, for the train seeds (101-103: the noise settings were chosen on
+these) and the test seeds (104-106) apart, every figure from plant truth while
+FOLLOWING:
+
+* est-vs-true: RMS of (estimated - true) position across the path (cm), EKF and
+  reference, and their ratio; target EKF <= 0.5 cm;
+* single antenna: the creep distance (m; target <= 2 m), the estimated heading's error
+  RMS (deg; target <= 1 deg) and, beside it, the error of the estimated course over
+  ground (heading + the crab angle the drift state gives: what one antenna measures),
+  and the true xte RMS against the dual-antenna run's on the same seed (target <= 1.2x),
+  over all of FOLLOWING (it includes the recovery from where the creep left the machine)
+  and steady (the middle of the line, ``daemon.core.metrics.steady_xte``).
+
+    nice -n 19 .venv/bin/python benchmarks/estimator.py [--seeds 101,...] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from controllers import (
+    SPEEDS,
+    TEST_SEEDS,
+    TRAIN_SEEDS,
+    Case,
+    build,
+    estimator_lateral_rms,
+    options,
+    plant_for,
+    print_table,
+    run_parallel,
+)
+
+from daemon.cli.sim import DEFAULT_CONFIG
+from daemon.config import Config, load_config
+from daemon.core.guidance import wrap_angle
+from daemon.core.loop import GuidanceCore
+from drivers.values import MachineState
+from hil.plant.plant import Plant
+from hil.sil import run_sil
+
+CONFIGS = ("ekf", "reference", "single")
+EST_TARGET_M = 0.005
+CREEP_TARGET_M = 2.0
+HEADING_TARGET_DEG = 1.0
+XTE_RATIO_TARGET = 1.2
+REPLACED_ODOMETRY_STD = 0.03  # m/sqrt(m): the replaced filter's estimation.odometry_std_per_sqrt_m
+
+
+def reference_config(cfg: Config) -> Config:
+    """The EKF with its drift, slip and bias states pinned at zero."""
+    est = dataclasses.replace(cfg.estimation, drift_std_mps=0.0, slip_init_std=0.0,
+                              slip_std_per_sqrt_s=0.0, gyro_bias_init_std_rps=0.0,
+                              gyro_bias_walk_rps=0.0,
+                              odometry_std_per_sqrt_m=REPLACED_ODOMETRY_STD)
+    return dataclasses.replace(cfg, estimation=est)
+
+
+class _Watch:
+    """on_tick: the estimated heading and course against the truth while FOLLOWING, and the
+    alignment creep's distance."""
+
+    def __init__(self) -> None:
+        self.heading: list[float] = []
+        self.course: list[float] = []
+        self.creep_m: float | None = None
+
+    def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
+        if core.creep is not None:
+            self.creep_m = core.creep.travelled_m
+        pose = core.estimator.pose
+        if core.sm.state is not MachineState.FOLLOWING or not pose.valid or pose.speed < 0.1:
+            return
+        truth = plant.truth
+        self.heading.append(wrap_angle(pose.heading - truth.heading))
+        est_course = pose.heading + math.atan2(pose.lateral_velocity,
+                                               pose.speed * (1.0 - pose.slip))
+        true_course = truth.heading + math.atan2(truth.vy, truth.vx)
+        self.course.append(wrap_angle(est_course - true_course))
+
+
+def _rms_deg(x: list[float]) -> float | None:
+    return math.degrees(float(np.sqrt(np.mean(np.square(x))))) if x else None
+
+
+def run_one(job: tuple[str, float, int]) -> tuple[str, float, int, dict[str, Any]]:
+    config, speed, seed = job
+    cfg, scenario = build(Case("straight", speed), "fsmc", load_config(DEFAULT_CONFIG))
+    if config == "reference":
+        cfg = reference_config(cfg)
+    opts = dataclasses.replace(options(seed), dual_antenna=config != "single")
+    watch = _Watch()
+    result = run_sil(cfg, scenario, plant_for("g33"), opts, on_tick=watch)
+    return config, speed, seed, {
+        "completed": result.completed, "stop_reason": result.stop_reason,
+        "est_m": estimator_lateral_rms(result), "xte_m": result.metrics["xte_rms_m"],
+        "steady_m": result.metrics["steady_xte_rms_m"],
+        "heading_deg": _rms_deg(watch.heading), "course_deg": _rms_deg(watch.course),
+        "creep_m": watch.creep_m}
+
+
+Results = dict[tuple[str, float, int], dict[str, Any]]
+
+
+def _cell(x: float | None, digits: int = 2, scale: float = 1.0) -> str:
+    return "-" if x is None else f"{x * scale:.{digits}f}"
+
+
+def _mean_worst(xs: Sequence[float | None], digits: int = 2, scale: float = 1.0) -> str:
+    if not xs or any(x is None for x in xs):
+        return "-"
+    vals = [float(x) for x in xs if x is not None]
+    return f"{np.mean(vals) * scale:.{digits}f} ({max(vals) * scale:.{digits}f})"
+
+
+def tables(results: Results, seeds: Sequence[int], label: str) -> None:
+    rows: list[tuple[str, ...]] = []
+    for v in SPEEDS:
+        ekf = [results[("ekf", v, s)]["est_m"] for s in seeds]
+        ref = [results[("reference", v, s)]["est_m"] for s in seeds]
+        ratio = "-" if None in ekf or None in ref else \
+            f"{np.mean([a / b for a, b in zip(ekf, ref, strict=True) if a and b]):.2f}"
+        met = "-" if None in ekf else \
+            ("met" if max(x for x in ekf if x is not None) <= EST_TARGET_M else "not met")
+        rows.append((f"{v:.1f}", _mean_worst(ekf, scale=100), _mean_worst(ref, scale=100),
+                     ratio, met))
+    print_table(f"est-vs-true xte RMS, cm, mean (worst) over seeds {label} "
+                f"(target EKF <= {EST_TARGET_M * 100:g} cm)",
+                ("speed m/s", "EKF", "reference", "EKF/ref", "target"), rows)
+    rows = []
+    for v in SPEEDS:
+        single = [results[("single", v, s)] for s in seeds]
+        dual = [results[("ekf", v, s)] for s in seeds]
+        done = sum(r["completed"] for r in single)
+        cells = [f"{v:.1f}", f"{done}/{len(seeds)}",
+                 _mean_worst([r["creep_m"] for r in single]),
+                 _mean_worst([r["heading_deg"] for r in single]),
+                 _mean_worst([r["course_deg"] for r in single])]
+        for key in ("xte_m", "steady_m"):
+            ratios = [a[key] / b[key] if a[key] and b[key] else None
+                      for a, b in zip(single, dual, strict=True)]
+            cells += [_mean_worst([r[key] for r in single], scale=100),
+                      _mean_worst([r[key] for r in dual], scale=100), _mean_worst(ratios)]
+        rows.append(tuple(cells))
+    print_table(f"single antenna, mean (worst) over seeds {label} (targets: creep <= "
+                f"{CREEP_TARGET_M:g} m, heading error <= {HEADING_TARGET_DEG:g} deg, xte <= "
+                f"{XTE_RATIO_TARGET:g}x dual)",
+                ("speed m/s", "completed", "creep m", "heading err deg", "course err deg",
+                 "xte cm single", "dual", "ratio", "steady cm single", "dual", "ratio"), rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default=",".join(map(str, TRAIN_SEEDS + TEST_SEEDS)),
+                    help="comma-separated seeds (default: train 101-103 and test 104-106)")
+    ap.add_argument("--workers", type=int, default=1, help="parallel SIL runs (default 1)")
+    args = ap.parse_args(argv)
+    seeds = [int(x) for x in args.seeds.split(",") if x]
+    jobs = [(c, v, s) for s in seeds for v in SPEEDS for c in CONFIGS]
+    results: Results = {}
+    for i, (c, v, s, r) in enumerate(run_parallel(run_one, jobs, args.workers), 1):
+        results[(c, v, s)] = r
+        print(f"[{i}/{len(jobs)}] {c} {v:.1f} m/s seed {s}: est {_cell(r['est_m'], 2, 100)} cm, "
+              f"{r['stop_reason']}", file=sys.stderr, flush=True)
+    for label, group in (("101-103 (train)", TRAIN_SEEDS), ("104-106 (test)", TEST_SEEDS)):
+        chosen = [s for s in group if s in seeds]
+        if chosen:
+            tables(results, chosen, label)
+    others = [s for s in seeds if s not in TRAIN_SEEDS + TEST_SEEDS]
+    if others:
+        tables(results, others, ",".join(map(str, others)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
