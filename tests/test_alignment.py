@@ -1,0 +1,73 @@
+"""daemon.core.alignment, pure: when the creep may run, its command, its verdict."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from daemon.config import AlignmentConfig, Config
+from daemon.core.alignment import (
+    AlignmentCreep,
+    alignment_failure,
+    alignment_problems,
+    straight_lead_m,
+)
+from daemon.core.engage import EngagePoint
+from daemon.core.estimation import Pose
+
+CFG = Config()
+
+
+def pose(std_heading_deg: float = math.inf, calibrated: bool = True,
+         valid: bool = False) -> Pose:
+    return Pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.02, math.radians(std_heading_deg), valid,
+                bias_calibrated=calibrated)
+
+
+def test_a_machine_fit_to_align_has_no_problem() -> None:
+    assert alignment_problems(pose(), 0.1, 10.0, CFG) == ()
+
+
+def test_each_reason_is_named() -> None:
+    problems = alignment_problems(pose(std_heading_deg=1.0, calibrated=False), 0.8, 1.0, CFG)
+    assert problems == (
+        "the heading is known: use start",
+        f"gyro bias not calibrated: stand still {CFG.estimation.bias_calibration_s:g} s first",
+        f"0.80 m from the path's start (limit {CFG.safety.engage_max_distance_m:g} m)",
+        f"the path's first 1.00 m are straight, the creep needs more than "
+        f"{CFG.alignment.distance_m:g} m")
+    assert alignment_problems(pose(), math.nan, 10.0, CFG)  # NaN counts as too far
+
+
+def test_straight_lead_ends_where_the_path_bends() -> None:
+    s = np.linspace(0.0, 10.0, 101)
+    curvature = np.where(s < 4.0, 0.0, 0.2)
+    heading = np.concatenate(([0.0], np.cumsum(curvature[:-1] * np.diff(s))))
+    assert math.isclose(straight_lead_m(s, heading, curvature), 4.0)
+    assert straight_lead_m(s, np.zeros_like(s), np.zeros_like(s)) == 10.0
+
+
+def test_the_creep_holds_its_heading_and_ends_at_its_distance() -> None:
+    creep = AlignmentCreep(AlignmentConfig(distance_m=1.0, speed_mps=0.2), t0=0.0)
+    out = creep.command(0.1, 0.2, 0.1)  # turned 0.01 rad left: steer right
+    assert out is not None and out[0] == 0.2 and out[1] < 0.0
+    for _ in range(60):
+        out = creep.command(0.1, 0.2, 0.0)
+        if out is None:
+            break
+    assert out is None and creep.covered and 1.0 <= creep.travelled_m < 1.03
+    assert not creep.timed_out(10.0) and creep.timed_out(21.0)
+
+
+def test_the_verdict_on_the_heading_found() -> None:
+    safety = CFG.safety
+    on = EngagePoint(1.5, 0.05, math.radians(5.0))
+    off = EngagePoint(1.5, 0.05, math.radians(safety.engage_max_heading_deg + 1.0))
+    assert alignment_failure(pose(valid=False), on, safety) == "no heading found by the creep"
+    assert alignment_failure(pose(3.0, valid=True), on, safety) is None
+    uncertain = alignment_failure(pose(safety.engage_max_heading_std_deg + 1, valid=True), on,
+                                  safety)
+    assert uncertain is not None and "too uncertain" in uncertain
+    wrong = alignment_failure(pose(3.0, valid=True), off, safety)
+    assert wrong is not None and "off the path" in wrong
