@@ -138,6 +138,12 @@ def format_status(reply: dict[str, Any]) -> str:
         rows.append(("pose", "none (not valid)" if pose is None else
                      f"e {pose['e_m']:.2f} m, n {pose['n_m']:.2f} m, heading "
                      f"{pose['heading_deg']:.1f} deg, +-{pose['std_pos_m']:.2f} m"))
+    heading = reply.get("heading")
+    if heading is not None:
+        std = heading.get("std_deg")
+        rows.append(("heading", ("unknown" if std is None else f"+-{std:.1f} deg (1 sigma)")
+                     + (", gyro calibrated" if heading.get("gyro_bias_calibrated")
+                        else ", gyro not calibrated (stand still)")))
     if "active_path_id" in reply:
         path = reply["active_path_id"] or "none"
         if reply.get("progress") is not None:
