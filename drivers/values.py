@@ -190,9 +190,11 @@ class MachineState(IntEnum):
     FINISHED = 4
     FAULT = 5
     ESTOP = 6
+    ALIGNING = 7  # single antenna: the alignment creep that finds the heading
 
 
-RUN_STATES = frozenset({MachineState.ARMED, MachineState.FOLLOWING, MachineState.PAUSED})
+RUN_STATES = frozenset({MachineState.ARMED, MachineState.FOLLOWING, MachineState.PAUSED,
+                        MachineState.ALIGNING})
 """States with an active run: faults detected here latch (elsewhere they are warnings), and
 the path cannot change."""
 STOP_STATES = RUN_STATES | {MachineState.FINISHED}
@@ -232,3 +234,4 @@ class FaultCode(IntEnum):
     TRACK_UNKNOWN_NODE = 27  # a track drive answers from a node / controller id not configured
     TRACK_SCALE = 28  # measured track speed disagrees with GNSS ground speed beyond the ratio
     TRACK_ENABLE_REFUSED = 29  # a track drive does not enable (CiA 402: OPERATION ENABLED)
+    ALIGNMENT = 30  # the alignment creep found no heading, or one that disagrees with the path

@@ -67,6 +67,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--imu", choices=("can", "witmotion"), default="can",
                    help="the plant's IMU: the DBC's IMU frames (default), or a WitMotion "
                         "serial sensor on a pty that the daemon reads (docs/imu.md)")
+    p.add_argument("--single-antenna", action="store_true",
+                   help="a receiver without HDT: the operator starts with the alignment creep "
+                        "(align) once the gyro is calibrated at standstill")
     p.set_defaults(func=run)
 
 
@@ -164,7 +167,8 @@ def _run(args: argparse.Namespace, cfg: Config, faults: tuple[FaultSpec, ...],
         from daemon.telemetry.run_recorder import RunRecorder
         recorder = RunRecorder(writer, cfg, wall_clock=time.time)
     options = SilOptions(seed=args.seed, faults=faults, record_dir=args.record,
-                         record_format=args.record_format, imu=args.imu)
+                         record_format=args.record_format, imu=args.imu,
+                         dual_antenna=not args.single_antenna)
     result = run_sil(cfg, scenario, plant, options, observer=recorder)
     lost = _close_outputs(args, writer, result)
     _show(args, result)

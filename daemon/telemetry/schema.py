@@ -57,6 +57,11 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
     ),
     # v3: the deck as commanded, per sample (a mission's driven coverage)
     ("ALTER TABLE samples ADD COLUMN deck_on INTEGER",),
+    # v4: the estimator's heading uncertainty and drift state per sample
+    (
+        "ALTER TABLE samples ADD COLUMN heading_std REAL",
+        "ALTER TABLE samples ADD COLUMN lateral_velocity REAL",
+    ),
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)
