@@ -17,9 +17,10 @@ from daemon.core.loop import GuidanceCore
 from drivers.cia402 import DriveState
 from drivers.values import FaultCode
 from hil import scenarios
+from hil.plant.drive_models import drive_model_for
 from hil.plant.plant import Plant
 from hil.plant.vehicle import PlantParams
-from hil.sil import SilOptions, SilResult, drive_model_for, parse_faults, run_sil
+from hil.sil import SilOptions, SilResult, parse_faults, run_sil
 
 CIA402 = configured(tracks={"adapter": "cia402"})
 SPEED = BASE.control.speed_mps
