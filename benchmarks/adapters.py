@@ -175,7 +175,8 @@ def main() -> None:
         cfg = load_config(DEFAULT_CONFIG).tracks
         timeout = {"mowerd": "TRACK_CMD 200 ms",
                    "odrive": f"watchdog {cfg.odrive.watchdog_timeout_s:g} s",
-                   "vesc": f"app timeout {cfg.vesc.app_timeout_s:g} s"}.get(a, "-")
+                   "vesc": f"app timeout {cfg.vesc.app_timeout_s:g} s",
+                   "cia402": f"heartbeat consumer {cfg.cia402.consumer_ms} ms"}.get(a, "-")
         print(f"| {a} | {timeout} | {s:.2f} | {s / ref_stop:.2f} |")
     print(f"\nCPU {time.process_time() - cpu0:.1f} s")
 

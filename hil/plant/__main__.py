@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
         ap.add_argument(flag, type=_sensor_rate, default=default, metavar="HZ",
                         help=f"{what} rate (default {default:g} Hz; a divisor of the physics "
                              "rate: a slow VM sends less)")
-    ap.add_argument("--tracks", choices=("mowerd", "odrive", "vesc"), default="mowerd",
+    ap.add_argument("--tracks", choices=("mowerd", "odrive", "vesc", "cia402"), default="mowerd",
                     help="the track motor controller's protocol: the native one, or an "
                     "adapter's device model with the default [tracks.*] ids and scale of "
                     "mowerd's config (--cmd-timeout sets its watchdog / app timeout)")
