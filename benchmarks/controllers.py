@@ -45,11 +45,14 @@ import numpy as np
 
 from daemon.cli.sim import DEFAULT_CONFIG, scenario_config
 from daemon.config import Config, load_config
-from daemon.core.control import CONTROLLERS
+from daemon.core.control import CONTROLLERS, Controller, ControlOutput, VehicleState
+from daemon.core.guidance import TrackingError
+from daemon.core.loop import GuidanceCore
 from daemon.core.metrics import RECOVERY_BAND_M, RECOVERY_DWELL_S, RECOVERY_WINDOW_S
 from daemon.paths.model import ReferencePath
 from drivers.values import MachineState
 from hil import scenarios
+from hil.plant.plant import Plant
 from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario
 from hil.sil import SilOptions, SilResult, parse_faults, run_sil
@@ -181,15 +184,44 @@ def parse_overrides(texts: Sequence[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def run_one(job: tuple[Case, str, int, dict[str, dict[str, Any]]]
-            ) -> tuple[Case, str, int, dict[str, Any]]:
+class TruthDrift(Controller):
+    """BENCHMARK ONLY: ``inner`` given the plant's true sideways velocity (body y) as
+    ``VehicleState.lateral_velocity``, where the daemon gives the estimator's (0 until the
+    estimator's drift state exists).  It shows what F-SMC's model term does with a good
+    drift estimate; the other laws do not read the field."""
+
+    def __init__(self, inner: Controller, plant: Plant) -> None:
+        self.name = inner.name
+        self._inner = inner
+        self._plant = plant
+
+    def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
+        truth = dataclasses.replace(state, lateral_velocity=self._plant.truth.vy)
+        return self._inner.step(err, truth, dt)
+
+    def reset(self) -> None:
+        self._inner.reset()
+
+
+def feed_truth_drift(core: GuidanceCore, plant: Plant, _now: float) -> None:
+    """``run_sil``'s on_tick: wraps the daemon's controller in :class:`TruthDrift` (from the
+    second tick on: the first is not FOLLOWING yet)."""
+    if not isinstance(core.controller, TruthDrift):
+        core.controller = TruthDrift(core.controller, plant)
+
+
+Job = tuple[Case, str, int, dict[str, dict[str, Any]], bool]  # ..., truth drift
+
+
+def run_one(job: Job) -> tuple[Case, str, int, dict[str, Any]]:
     """One SIL run: its summary, with the seed and the estimator's lateral error."""
-    case, controller, seed, overrides = job
+    case, controller, seed, overrides, truth_drift = job
     cfg, scenario = build(case, controller, with_overrides(load_config(DEFAULT_CONFIG),
                                                            overrides))
     faults = ([f"lateral-push@{push_time_s(cfg, case.speed_mps):.2f}+{PUSH_S:g}"]
               if case.kind == "push" else [])
-    result = run_sil(cfg, scenario, plant_for(case.plant), options(seed, faults))
+    result = run_sil(cfg, scenario, plant_for(case.plant), options(seed, faults),
+                     on_tick=feed_truth_drift if truth_drift else None)
     summary = result.summary()
     summary["seed"] = seed
     summary["commanded_mps"] = cfg.control.speed_mps
@@ -463,6 +495,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="a config value for every run (a comparison, e.g. "
                          "control.schedule_speed_mps=3.0); repeatable")
+    ap.add_argument("--truth-drift", action="store_true",
+                    help="BENCHMARK ONLY: give the laws the plant's true sideways velocity as "
+                         "VehicleState.lateral_velocity (the daemon gives 0 until the "
+                         "estimator's drift state exists); only F-SMC reads it")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS),
                     help="comma-separated subset (default: all six)")
     ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS),
@@ -497,10 +533,13 @@ def main(argv: Sequence[str] | None = None) -> int:
           "this run; est lat = estimator error across the path (RMS)")
     if overrides:
         print(f"config overrides: {args.set}")
+    if args.truth_drift:
+        print("TRUTH DRIFT: lateral_velocity = the plant's true body-y velocity (not an "
+              "estimate; what F-SMC's model term does given a perfect drift estimate)")
 
     records = _load(args.load) if args.load else _run(
         cases, controllers, (*train, *test), args.stops_only, args.workers, args.save,
-        overrides)
+        overrides, args.truth_drift)
     tracking: Results = {}
     safety: dict[tuple[str, float], list[dict[str, Any]]] = {}
     for rec in records:
@@ -523,10 +562,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(cases: Sequence[Case], controllers: Sequence[str], seeds: Sequence[int],
          stops_only: bool, workers: int, save: Path | None,
-         overrides: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+         overrides: dict[str, dict[str, Any]], truth_drift: bool) -> list[dict[str, Any]]:
     """The runs, case by case (a cut-short --save file holds whole tables)."""
-    jobs: list[tuple[Case, str, int, dict[str, dict[str, Any]]]] = [
-        (case, c, seed, overrides) for case in cases for c in controllers for seed in seeds]
+    jobs: list[Job] = [(case, c, seed, overrides, truth_drift)
+                       for case in cases for c in controllers for seed in seeds]
     fault_jobs = ([(kind, v, seed) for kind in SAFETY_FAULTS for v in (0.5, 1.0)
                    for seed in seeds] if stops_only else [])
     total = len(jobs) + len(fault_jobs)

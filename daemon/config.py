@@ -207,7 +207,7 @@ class ControlConfig:
     sliding_k: float = setting(2.0, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",
                                lo=0.01, hi=20.0)
     smc_eta: float = setting(0.15, "SMC switching gain eta of eta*sign(s), rad/s", lo=0.0, hi=5.0)
-    fsmc_lambda: float = setting(10.0, "F-SMC/FUZZY normalisation s_n = lambda*s, 1/rad",
+    fsmc_lambda: float = setting(10.0, "F-SMC normalisation s_n = lambda*s, 1/rad",
                                  lo=0.1, hi=100.0)
     fsmc_eta1: float = setting(0.2, "F-SMC weight of the fuzzy switching term epsilon, rad/s",
                                lo=0.0, hi=5.0)
@@ -227,6 +227,10 @@ class ControlConfig:
                                      lo=0.01, hi=100.0)
     fuzzy_gain: float = setting(0.4, "FUZZY output scale: omega = -gain*u, rad/s per unit",
                                 lo=0.01, hi=5.0)
+    fuzzy_k_y: float = setting(4.0, "FUZZY position law phi_d = path - atan(k_y*xte), 1/m",
+                               lo=0.01, hi=20.0)
+    fuzzy_lambda: float = setting(10.0, "FUZZY normalisation of the error e_n = lambda*s, 1/rad",
+                                  lo=0.1, hi=100.0)
     pp_min_radius_m: float = setting(2.0, "pure pursuit: slow down below this turn radius",
                                      lo=0.0, hi=100.0)
     pp_min_speed_mps: float = setting(0.1, "pure pursuit: regulated speed floor", lo=0.0, hi=1.0)

@@ -51,9 +51,12 @@ class Run:
 
 def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
              t_max: float, cfg: ControlConfig = CONTROL, *, v0: float = 0.0,
-             push: tuple[float, float] | None = None) -> Run:
+             push: tuple[float, float] | None = None, drift_mps: float = 0.0,
+             drift_known: bool = False) -> Run:
     """Closed loop from (e0, n0, h0) at speed v0; ``push`` = (t, metres): at t the vehicle
-    is moved that far to its left at once (a lateral push, ideal model)."""
+    is moved that far to its left at once (a lateral push, ideal model); ``drift_mps``: a
+    constant sideways velocity (body y, left), given to the law as
+    ``VehicleState.lateral_velocity`` when ``drift_known``."""
     vehicle = replace(VEHICLE, max_speed_mps=max(VEHICLE.max_speed_mps, cfg.speed_mps))
     controller = make_controller(name, cfg)
     tracker = PathTracker(path, GUIDANCE, vehicle, cfg.speed_mps)
@@ -67,13 +70,13 @@ def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
         if err.finished:
             finished = True
             break
-        out = controller.step(err, VehicleState(v, w), DT)
+        out = controller.step(err, VehicleState(v, w, drift_mps if drift_known else 0.0), DT)
         tracks = mix(out, vehicle.track_gauge_m, vehicle.max_track_speed_mps)
         v = 0.5 * (tracks.left_mps + tracks.right_mps)
         w = (tracks.right_mps - tracks.left_mps) / vehicle.track_gauge_m
         h += w * DT
-        e += v * DT * math.cos(h - 0.5 * w * DT)
-        n += v * DT * math.sin(h - 0.5 * w * DT)
+        e += v * DT * math.cos(h - 0.5 * w * DT) - drift_mps * DT * math.sin(h - 0.5 * w * DT)
+        n += v * DT * math.sin(h - 0.5 * w * DT) + drift_mps * DT * math.cos(h - 0.5 * w * DT)
         rows.append((k * DT, err.xte, err.heading_error, err.s, out.omega))
     a = np.array(rows)
     return Run(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], finished)
@@ -127,6 +130,26 @@ def test_fsmc_recovers_fast_and_chatters_less_than_smc() -> None:
     assert f.time_s is not None and s.time_s is not None
     assert f.time_s < 4.0 and f.time_s <= s.time_s + 0.1
     assert chatter(fsmc, t0, fsmc.t[-1]) < 0.1 * chatter(smc, t0, smc.t[-1])
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.5])
+def test_fsmc_drift_term_removes_the_offset_a_sideways_drift_leaves(speed: float) -> None:
+    """A constant 2 cm/s sideways drift (a side slope) on the ideal model.
+
+    Without the model term the machine settles where its heading cancels the drift, at
+    least ``v_y / (v * k_y)`` off (k_y scheduled; more, since ``phi_d'`` computed without
+    the drift is not zero there and the law holds ``s = phi_d'/k_eff``); given the drift
+    (``VehicleState.lateral_velocity``), F-SMC steers the course instead of the heading and
+    the offset goes.  A sign error in the term doubles the offset; leaving it out keeps it.
+    """
+    cfg = replace(CONTROL, speed_mps=speed)
+    drift = 0.02
+    k_y = cfg.sliding_k_y * min(1.0, cfg.schedule_speed_mps / speed)
+    runs = {known: simulate("fsmc", straight_path(), 2.0, 0.0, 0.0, t_max=40.0, cfg=cfg,
+                            drift_mps=drift, drift_known=known) for known in (False, True)}
+    tails = {known: float(np.mean(r.xte[r.t > 25.0])) for known, r in runs.items()}
+    assert tails[False] > 0.9 * drift / (speed * k_y)
+    assert abs(tails[True]) < 0.1 * abs(tails[False])
 
 
 SCHEDULED = ("fsmc", "fuzzy", "pid", "smc")  # control.schedule_speed_mps applies to these

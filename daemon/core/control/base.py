@@ -15,6 +15,7 @@ class VehicleState:
 
     speed: float  # m/s along the body x axis, positive forward
     yaw_rate: float  # rad/s, CCW positive
+    lateral_velocity: float = 0.0  # m/s, body y (left positive), the estimator's drift state
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,23 +59,34 @@ def speed_ratio(speed: float, schedule_speed: float) -> float:
     return schedule_speed / v if v > schedule_speed else 1.0
 
 
-def sliding_surface(err: TrackingError, speed: float, k_y: float) -> tuple[float, float]:
+CRAB_MIN_SPEED_MPS = 0.2  # below it the crab angle is taken at this speed (no division by 0)
+
+
+def sliding_surface(err: TrackingError, speed: float, k_y: float,
+                    lateral_velocity: float = 0.0) -> tuple[float, float]:
     """Position law of paper section 4.1 and its sliding variable.
 
-    Desired heading ``phi_d = path_heading - atan(k_y * xte)`` (steer back towards
+    Desired course ``phi_d = path_heading - atan(k_y * xte)`` (steer back towards
     the path, saturating at 90 degrees far away).  Returns ``(s, dphi_d/dt)`` with
-    ``s = heading - phi_d`` (wrapped) and the analytic derivative of ``phi_d`` along
-    the Frenet kinematics ``d(xte)/dt = v sin(he)``,
-    ``d(path_heading)/dt = kappa v cos(he) / (1 - kappa xte)`` (no numerical
-    differentiation, so no derivative noise).
+    ``s = heading + beta - phi_d`` (wrapped), where ``beta = atan(v_y / v)`` is the crab
+    angle of a sideways velocity ``v_y`` (``lateral_velocity``; 0 gives the heading
+    form: s = heading - phi_d), so that the paper's phi, the direction of the velocity,
+    is what is steered.  ``dphi_d/dt`` is analytic along the Frenet kinematics with the
+    sideways velocity, ``d(xte)/dt = v sin(he) + v_y cos(he)``,
+    ``d(path_heading)/dt = kappa (v cos(he) - v_y sin(he)) / (1 - kappa xte)`` (no
+    numerical differentiation, so no derivative noise); ``beta`` is taken as constant
+    (the drift changes slowly against the heading loop).
     """
     he = err.heading_error
     ky_xte = k_y * err.xte
-    s = wrap_angle(he + math.atan(ky_xte))
+    beta = math.atan(lateral_velocity / max(abs(speed), CRAB_MIN_SPEED_MPS)) \
+        if lateral_velocity else 0.0
+    s = wrap_angle(he + beta + math.atan(ky_xte))
     denom = 1.0 - err.curvature * err.xte
     if denom < 0.2:  # inside the centre of curvature: the Frenet frame is singular
         denom = 0.2
-    dpath = err.curvature * speed * math.cos(he) / denom
-    dxte = speed * math.sin(he)
+    c, sn = math.cos(he), math.sin(he)
+    dpath = err.curvature * (speed * c - lateral_velocity * sn) / denom
+    dxte = speed * sn + lateral_velocity * c
     dphi_d = dpath - k_y * dxte / (1.0 + ky_xte * ky_xte)
     return s, dphi_d

@@ -18,8 +18,9 @@ from daemon.core.guidance import TrackingError
 class FuzzyController(Controller):
     """Mamdani fuzzy control (paper's FUZZY baseline, same membership sets as F-SMC).
 
-    Error ``e = s`` (heading relative to the F-SMC desired heading), rate
-    ``de = yaw_rate - dphi_d/dt``; normalised ``e_n = lambda*e``,
+    Error ``e = s`` (heading relative to the desired heading of the F-SMC position law,
+    with its own ``fuzzy_k_y``), rate ``de = yaw_rate - dphi_d/dt``; normalised
+    ``e_n = fuzzy_lambda*e``,
     ``de_n = fuzzy_lambda_de*de``; ``omega = dphi_d/dt - fuzzy_gain*u(e_n, de_n)``
     with ``u`` the 7x7 PD rule base of :mod:`daemon.core.control.mamdani`.  The
     rate term feeds the measured yaw rate back directly, so keep
@@ -29,9 +30,9 @@ class FuzzyController(Controller):
     name = "fuzzy"
 
     def __init__(self, cfg: ControlConfig) -> None:
-        self._k_y = cfg.sliding_k_y
+        self._k_y = cfg.fuzzy_k_y
         self._v_sched = cfg.schedule_speed_mps
-        self._lam = cfg.fsmc_lambda
+        self._lam = cfg.fuzzy_lambda
         self._lam_de = cfg.fuzzy_lambda_de
         self._gain = cfg.fuzzy_gain
         self._omega_max = cfg.max_yaw_rate_rps

@@ -28,9 +28,14 @@ class FsmcController(Controller):
     ``s_n = lambda*s``; ``epsilon`` (odd, |epsilon| <= 3/4: a fuzzy boundary-layer
     replacement of ``sign(s)``) and ``kappa`` (>= ``fsmc_kappa_min`` > 0, large far
     from the surface) come from the Mamdani tables of
-    :mod:`daemon.core.control.mamdani`.  With ``s*epsilon >= 0`` and ``kappa >= 0``,
-    ``V = s^2/2`` gives ``V' <= -k s^2`` while omega is not saturated
-    (docs/control.md).  Speed: the guidance target speed.
+    :mod:`daemon.core.control.mamdani`.  The model/disturbance term of the paper's
+    ``u = (CB)^-1(eta1*epsilon + eta2*kappa*s + C*f_hat)`` is the measured sideways
+    velocity ``state.lateral_velocity`` (the estimator's drift state): it turns the
+    sliding variable into the course (velocity direction) error and enters
+    ``dphi_d/dt`` (:func:`~daemon.core.control.base.sliding_surface`); ``CB = 1``
+    (omega drives ``s`` directly).  With ``s*epsilon >= 0`` and ``kappa >= 0``,
+    ``V = s^2/2`` gives ``V' <= -k s^2`` while omega is not saturated and the drift
+    estimate is exact (docs/control.md).  Speed: the guidance target speed.
     """
 
     name = "fsmc"
@@ -49,7 +54,8 @@ class FsmcController(Controller):
 
     def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
         s, dphi_d = sliding_surface(
-            err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched))
+            err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched),
+            state.lateral_velocity)
         sn = self._lam * s
         kappa = max(self._kappa(sn), self._kappa_min)
         omega = dphi_d - (self._k + self._eta2 * kappa) * s - self._eta1 * self._epsilon(sn)
