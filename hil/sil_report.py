@@ -21,10 +21,13 @@ from hil.sil import SilResult
 
 def write_report(result: SilResult, out_dir: Path, field: FieldView | None = None
                  ) -> dict[str, Path]:
-    """Write path.png, errors.png, track_speeds.png, fix_quality.png and summary.json.
+    """Write path.png, errors.png, track_speeds.png, fix_quality.png, summary.json and
+    truth.csv.
 
     The errors are the truth's (the plant's pose), where ``mowerctl report`` plots the
-    daemon's estimate from telemetry; ``field`` is drawn under the paths.
+    daemon's estimate from telemetry; ``field`` is drawn under the paths.  truth.csv has
+    one row per loop tick: the plant's position, heading, speed and errors against the
+    path, and the daemon's position estimate beside them (empty before it has one).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     a = result.series
@@ -38,4 +41,18 @@ def write_report(result: SilResult, out_dir: Path, field: FieldView | None = Non
     plot_fix_quality(files["fix_quality"], t, a["fix_quality"])
     files["summary"] = out_dir / "summary.json"
     atomic_write(files["summary"], (json.dumps(result.summary(), indent=2) + "\n").encode())
+    files["truth"] = out_dir / "truth.csv"
+    atomic_write(files["truth"], truth_csv(a).encode())
     return files
+
+
+TRUTH_COLUMNS = ("t", "e", "n", "heading", "speed", "xte", "heading_err", "est_e", "est_n")
+
+
+def truth_csv(a: dict[str, np.ndarray]) -> str:
+    """The ticks as CSV: truth (plant) pose, errors, and the estimate's position."""
+    rows = [",".join(TRUTH_COLUMNS)]
+    cols = [a[c] for c in TRUTH_COLUMNS]
+    for values in zip(*cols, strict=True):
+        rows.append(",".join("" if not np.isfinite(v) else f"{v:.4f}" for v in values))
+    return "\n".join(rows) + "\n"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -221,6 +222,11 @@ def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert json.loads(out)["stop_reason"] == "ESTOP" and err == ""
     assert {p.suffix for p in record.iterdir()} == {".bin", ".log"}
     assert (report / "summary.json").exists() and (report / "path.png").exists()
+    rows = (report / "truth.csv").read_text().splitlines()
+    assert rows[0] == "t,e,n,heading,speed,xte,heading_err,est_e,est_n"
+    last = [float(x) for x in rows[-1].split(",")]  # the estimate exists by the end
+    assert math.hypot(last[1] - last[7], last[2] - last[8]) < 0.1  # truth vs estimate
+    assert len(rows) > 100
     from daemon.telemetry.store import open_store
     with open_store(db) as store:
         run = store.run(1)

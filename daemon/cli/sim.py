@@ -54,7 +54,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
                    help="daemon config (default: the bundled SIL config)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--report", type=Path, metavar="DIR", help="write plots and summary.json")
+    p.add_argument("--report", type=Path, metavar="DIR",
+                   help="write plots, summary.json and truth.csv")
     p.add_argument("--db", type=Path, metavar="FILE", help="record the run into a telemetry db")
     p.add_argument("--record", type=Path, metavar="DIR",
                    help="record every CAN frame and the raw GNSS bytes (for mowerctl replay)")
