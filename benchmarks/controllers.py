@@ -17,10 +17,14 @@ Cases, each at 0.5, 1.0 and 1.5 m/s:
   time (|xte| < 5 cm for 1 s), overshoot, IAE over 10 s;
 * push: the first 20 m of ``straight`` with a ``lateral-push`` (0.25 m/s sideways for
   1 s) when the machine is 10 m down the line: recovery from the push.
+* uturn-entry: the U-turn of ``uturn`` entered 0.3 m left / 10 deg off at its start, to
+  5 m past it: recovery from the disturbed entry;
+* uturn: the U-turn from 2 m before it to 5 m past it, started on the path: the paper's
+  Table 3 statistic (variance of the heading error over the turn).
 
-``--paper`` adds the paper's U-turn at 0.5 m/s on its ideal machine (Table 3's
-deviation-angle statistic over the turn, 2 m before the turn to 5 m after it) and the
-turn entered 0.3 m / 10 deg off (``--paper --speeds ''``: only these).
+``--paper`` adds the same two U-turn cases at 0.5 m/s on the paper's ideal machine
+(``--paper --speeds ''``: only these).  ``--truth-drift`` (benchmark only) gives the laws
+the plant's true sideways velocity as ``VehicleState.lateral_velocity``.
 ``--stops-only`` runs the stop targets instead: gnss-dropout, feedback-loss and estop at
 t = 12 s on the straight (F-SMC), at 0.5 and 1.0 m/s; ``stopped_after_s`` is from the
 fault to true speed < 0.01 m/s, the limit ``safety.stop_within_s``.
@@ -77,6 +81,7 @@ SPEED_SHARE = 0.9  # mean speed on straights >= 90 % of the commanded speed
 STEADY_MEAN_M = 0.015  # F-SMC steady xte RMS, mean over seeds
 STEADY_WORST_M = 0.020  # ... and worst seed
 CHATTER_RATIO = 1.2  # F-SMC chattering <= 1.2 x PID's
+TABLE3_LAWS = ("fsmc", "fuzzy", "pid")  # the paper's Table 3: F-SMC's variance the lowest
 
 
 @dataclass(frozen=True)
@@ -89,10 +94,12 @@ class Case:
 
     @property
     def label(self) -> str:
-        return f"{self.kind} {self.speed_mps:.1f} m/s"
+        ideal = " ideal" if self.plant == "paper" else ""
+        return f"{self.kind} {self.speed_mps:.1f} m/s{ideal}"
 
 
-TARGET_CASES = tuple(Case(kind, v) for kind in ("straight", "offset", "push") for v in SPEEDS)
+TARGET_CASES = tuple(Case(kind, v) for kind in ("straight", "offset", "push", "uturn-entry",
+                                                "uturn") for v in SPEEDS)
 PAPER_CASES = (Case("uturn", 0.5, "paper"), Case("uturn-entry", 0.5, "paper"))
 
 
@@ -381,13 +388,15 @@ def print_cases(cases: Sequence[Case], controllers: Sequence[str], results: Resu
                         straight_header(ref),
                         [straight_row(c, runs[c], runs[ref]) for c in controllers])
         elif case.kind == "uturn":
-            print_table(title + ": paper Table 3, deviation angle over the turn (ideal plant)",
+            print_table(title + ": paper Table 3, deviation angle over the turn"
+                        + (" (ideal plant)" if case.plant == "paper" else ""),
                         TABLE3_HEADER,
                         [r for c in controllers if (r := table3_row(c, runs[c])) is not None])
         else:
             key = "push_recovery" if case.kind == "push" else "recovery"
             what = {"offset": "offset start 0.3 m / 10 deg", "push": "lateral push mid-line",
-                    "uturn-entry": "U-turn entered 0.3 m / 10 deg off (ideal plant)"}
+                    "uturn-entry": "U-turn entered 0.3 m / 10 deg off"
+                    + (" (ideal plant)" if case.plant == "paper" else "")}
             print_table(f"{title}: recovery from the {what[case.kind]}", RECOVERY_HEADER,
                         [recovery_row(c, runs[c], key) for c in controllers])
 
@@ -432,7 +441,8 @@ def target_lines(results: Results, controllers: Sequence[str],
                       f"straight at {v:.1f} m/s: F-SMC steady xte {_fmt(f_mean, 2, 100)} cm no "
                       f"worse than the best baseline ({best} {_fmt(b_mean, 2, 100)} cm)"))
     for v in speeds:
-        for kind, key in (("offset", "recovery"), ("push", "push_recovery")):
+        for kind, key in (("offset", "recovery"), ("push", "push_recovery"),
+                          ("uturn-entry", "recovery")):
             times = {c: _mean(_rec(runs(kind, v, c), key, "time_s")) for c in controllers}
             over = {c: _mean([(r[key] or {}).get("overshoot_m") for r in runs(kind, v, c)])
                     for c in controllers}
@@ -443,6 +453,13 @@ def target_lines(results: Results, controllers: Sequence[str],
             lines.append((least == "fsmc", f"{kind} at {v:.1f} m/s: F-SMC least overshoot "
                           f"({_fmt(over['fsmc'], 1, 100)} cm; least {least} "
                           f"{_fmt(over[least], 1, 100)} cm)"))
+    for v in speeds:
+        var = {c: _mean([(r["turn_deviation"] or {}).get("variance_deg2")
+                         for r in runs("uturn", v, c)]) for c in TABLE3_LAWS}
+        lowest = min(TABLE3_LAWS, key=lambda c: _order(var[c]))
+        lines.append((lowest == "fsmc", f"U-turn at {v:.1f} m/s: F-SMC heading-error variance "
+                      f"lowest of {', '.join(TABLE3_LAWS)} ("
+                      + ", ".join(f"{c} {_fmt(var[c], 4)}" for c in TABLE3_LAWS) + " deg2)"))
     for v in speeds:
         f, p = runs("straight", v, "fsmc"), runs("straight", v, "pid")
         fc, pc = _mean(_col(f, "chattering")), _mean(_col(p, "chattering"))
