@@ -98,8 +98,8 @@ class Case:
         return f"{self.kind} {self.speed_mps:.1f} m/s{ideal}"
 
 
-TARGET_CASES = tuple(Case(kind, v) for kind in ("straight", "offset", "push", "uturn-entry",
-                                                "uturn") for v in SPEEDS)
+KINDS = ("straight", "offset", "push", "uturn-entry", "uturn")
+TARGET_CASES = tuple(Case(kind, v) for kind in KINDS for v in SPEEDS)
 PAPER_CASES = (Case("uturn", 0.5, "paper"), Case("uturn-entry", 0.5, "paper"))
 
 
@@ -443,6 +443,8 @@ def target_lines(results: Results, controllers: Sequence[str],
     for v in speeds:
         for kind, key in (("offset", "recovery"), ("push", "push_recovery"),
                           ("uturn-entry", "recovery")):
+            if not runs(kind, v, "fsmc"):
+                continue
             times = {c: _mean(_rec(runs(kind, v, c), key, "time_s")) for c in controllers}
             over = {c: _mean([(r[key] or {}).get("overshoot_m") for r in runs(kind, v, c)])
                     for c in controllers}
@@ -453,7 +455,7 @@ def target_lines(results: Results, controllers: Sequence[str],
             lines.append((least == "fsmc", f"{kind} at {v:.1f} m/s: F-SMC least overshoot "
                           f"({_fmt(over['fsmc'], 1, 100)} cm; least {least} "
                           f"{_fmt(over[least], 1, 100)} cm)"))
-    for v in speeds:
+    for v in [v for v in speeds if runs("uturn", v, "fsmc")]:
         var = {c: _mean([(r["turn_deviation"] or {}).get("variance_deg2")
                          for r in runs("uturn", v, c)]) for c in TABLE3_LAWS}
         lowest = min(TABLE3_LAWS, key=lambda c: _order(var[c]))
@@ -518,6 +520,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "estimator's drift state exists); only F-SMC reads it")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS),
                     help="comma-separated subset (default: all six)")
+    ap.add_argument("--kinds", default=",".join(KINDS),
+                    help=f"comma-separated subset of {','.join(KINDS)}")
     ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS),
                     help="comma-separated subset of 0.5,1,1.5")
     args = ap.parse_args(argv)
@@ -527,13 +531,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         overrides = parse_overrides(args.set)
         speeds = {float(v) for v in args.speeds.split(",") if v}
+        kinds = {k for k in args.kinds.split(",") if k}
+        if kinds - set(KINDS):
+            raise ValueError(f"--kinds: unknown {', '.join(sorted(kinds - set(KINDS)))}")
     except ValueError as exc:
         ap.error(str(exc))
     if args.quick:
         speeds &= {SPEEDS[-1]}
     train, test = (TRAIN_SEEDS[:1], TEST_SEEDS[:1]) if args.quick else (TRAIN_SEEDS, TEST_SEEDS)
     cases: list[Case] = [] if args.stops_only else [
-        c for c in TARGET_CASES if c.speed_mps in speeds]
+        c for c in TARGET_CASES if c.speed_mps in speeds and c.kind in kinds]
     if args.paper:
         cases += PAPER_CASES
     base = load_config(DEFAULT_CONFIG)
@@ -570,7 +577,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for seeds, name in ((train, "train"), (test, "test")) if cases else ():
         print(f"\n######## {name} seeds {seeds[0]}-{seeds[-1]}")
         print_cases(cases, controllers, tracking, seeds)
-        if any(c in TARGET_CASES for c in cases) and set(controllers) == set(CONTROLLERS):
+        if any(c in TARGET_CASES for c in cases) and set(TABLE3_LAWS) <= set(controllers):
             print_targets(tracking, controllers, seeds)
     if safety:
         print_safety(safety)

@@ -4,7 +4,8 @@ Each candidate is scored on the training seeds (101-103, ``benchmarks/controller
 over short sections of the benchmark's cases, on the G33 plant with drift and RTK noise
 (the daemon's real loop, truth metrics):
 
-* straight at 0.5 and 1.5 m/s, 16 m: steady xte RMS, the mean speed there, chattering;
+* straight at 0.5 m/s, 16 m: steady xte RMS, the mean speed there, chattering (1.0 and
+  1.5 m/s share the gains through the speed schedule);
 * offset start (0.3 m, 10 deg) at 1.0 m/s, 12 m: recovery time and overshoot;
 * the U-turn entered 0.3 m / 10 deg off at 1.0 m/s, to 3 m past the turn: the same.
 
@@ -16,10 +17,12 @@ Cost of one run set (means over the seeds, every term dimensionless)::
         + 20 per run that did not finish (OFF_PATH, timeout); t_rec = 10 s if not recovered
 
 Same budget for every law: the defaults, then ``--generations`` generations of
-``--popsize`` candidates (1 + 6*3 = 19 candidates, 12 runs each: 228 SIL runs per law),
+``--popsize`` candidates (1 + 2*7 = 15 candidates, 9 runs each: 135 SIL runs per law),
 searched in log space within [default/8, default*8] and the config's range, step
-``--sigma`` (0.5: factor 1.65).  On this 2-core machine shared with 7 others it takes
-about 20 CPU minutes for the five laws, 2 workers, ``nice -n 19``.  The best candidate
+``--sigma`` (0.5: factor 1.65).  That is what fits this 2-core machine shared with 7
+other engineers (at load 10 a worker gets ~1/6 of a core): about 11 CPU minutes for the
+five laws, 2 workers, ``nice -n 19``; two generations are a local search round the
+defaults, not a converged optimum.  The best candidate
 (the defaults included) is printed as config lines; ``benchmarks/controllers.py`` then
 reports train and test seeds with them.
 
@@ -59,8 +62,8 @@ from hil.scenarios import Scenario
 from hil.sil import run_sil
 
 # (case, section length m): short pieces of the benchmark's cases
-TUNE_CASES = ((Case("straight", 0.5), 16.0), (Case("straight", 1.5), 16.0),
-              (Case("offset", 1.0), 12.0), (Case("uturn-entry", 1.0), None))
+TUNE_CASES = ((Case("straight", 0.5), 16.0), (Case("offset", 1.0), 12.0),
+              (Case("uturn-entry", 1.0), None))
 TURN_EXIT_M = 3.0  # the U-turn entry ends this far past the turn
 # the gains each law is searched over: (config section, key)
 SPACES: dict[str, tuple[tuple[str, str], ...]] = {
@@ -205,8 +208,8 @@ def cpu_s() -> float:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--laws", default=",".join(SPACES))
-    ap.add_argument("--generations", type=int, default=3)
-    ap.add_argument("--popsize", type=int, default=6)
+    ap.add_argument("--generations", type=int, default=2)
+    ap.add_argument("--popsize", type=int, default=7)
     ap.add_argument("--sigma", type=float, default=0.5)
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--save", type=Path, metavar="JSON")
