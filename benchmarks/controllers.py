@@ -412,6 +412,8 @@ def target_lines(results: Results, controllers: Sequence[str],
     for v in speeds:
         done = {c: sum(_col(runs("offset", v, c), "completed")) for c in controllers}
         n = len(runs("offset", v, controllers[0]))
+        if n == 0:
+            continue
         lines.append((all(d == n for d in done.values()),
                       f"offset start at {v:.1f} m/s: every controller completes "
                       f"({', '.join(f'{c} {d}/{n}' for c, d in done.items())})"))
