@@ -223,22 +223,22 @@ class ControlConfig:
                                    lo=0.0, hi=10.0)
     pid_integral_limit: float = setting(0.5, "PID integrator clamp (anti-windup), m s",
                                         lo=0.0, hi=100.0)
-    fuzzy_lambda_de: float = setting(1.0, "FUZZY normalisation of the error rate, s/rad",
+    fuzzy_lambda_de: float = setting(1.003, "FUZZY normalisation of the error rate, s/rad",
                                      lo=0.01, hi=100.0)
-    fuzzy_gain: float = setting(0.4, "FUZZY output scale: omega = -gain*u, rad/s per unit",
+    fuzzy_gain: float = setting(0.3767, "FUZZY output scale: omega = -gain*u, rad/s per unit",
                                 lo=0.01, hi=5.0)
-    fuzzy_k_y: float = setting(4.0, "FUZZY position law phi_d = path - atan(k_y*xte), 1/m",
+    fuzzy_k_y: float = setting(5.829, "FUZZY position law phi_d = path - atan(k_y*xte), 1/m",
                                lo=0.01, hi=20.0)
-    fuzzy_lambda: float = setting(10.0, "FUZZY normalisation of the error e_n = lambda*s, 1/rad",
+    fuzzy_lambda: float = setting(4.642, "FUZZY normalisation of the error e_n = lambda*s, 1/rad",
                                   lo=0.1, hi=100.0)
-    pp_min_radius_m: float = setting(2.0, "pure pursuit: slow down below this turn radius",
+    pp_min_radius_m: float = setting(1.438, "pure pursuit: slow down below this turn radius",
                                      lo=0.0, hi=100.0)
     pp_min_speed_mps: float = setting(0.1, "pure pursuit: regulated speed floor", lo=0.0, hi=1.0)
     pp_approach_dist_m: float = setting(1.0, "pure pursuit: slow down within this of the end",
                                         lo=0.0, hi=20.0)
-    stanley_k: float = setting(2.5, "Stanley cross-track gain, 1/s", lo=0.0, hi=20.0)
-    stanley_k_soft: float = setting(0.3, "Stanley softening speed, m/s", lo=0.01, hi=5.0)
-    stanley_k_heading: float = setting(3.0, "Stanley heading-to-yaw-rate gain, 1/s", lo=0.01,
+    stanley_k: float = setting(1.494, "Stanley cross-track gain, 1/s", lo=0.0, hi=20.0)
+    stanley_k_soft: float = setting(0.5493, "Stanley softening speed, m/s", lo=0.01, hi=5.0)
+    stanley_k_heading: float = setting(3.856, "Stanley heading-to-yaw-rate gain, 1/s", lo=0.01,
                                        hi=20.0)
 
 
@@ -248,9 +248,9 @@ class GuidanceConfig:
                                      lo=0.2, hi=50.0)
     acquire_window_m: float = setting(5.0, "first match: path searched from the start", lo=0.2,
                                       hi=10_000.0)
-    lookahead_time_s: float = setting(1.0, "pure pursuit lookahead = time * speed", lo=0.0,
+    lookahead_time_s: float = setting(0.8055, "pure pursuit lookahead = time * speed", lo=0.0,
                                       hi=10.0)
-    lookahead_min_m: float = setting(0.4, "shortest lookahead distance", lo=0.05, hi=20.0)
+    lookahead_min_m: float = setting(0.1015, "shortest lookahead distance", lo=0.05, hi=20.0)
     lookahead_max_m: float = setting(3.0, "longest lookahead distance", lo=0.05, hi=50.0)
     curvature_preview_m: float = setting(1.5, "curvature preview distance for the speed profile",
                                          lo=0.0, hi=50.0)
