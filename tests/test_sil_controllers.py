@@ -25,7 +25,8 @@ from hil.scenarios import Scenario
 from hil.sil import SilOptions, parse_faults, run_sil
 
 OPTIONS = SilOptions(seed=3, gnss_sigma_m=0.015, gnss_latency_s=0.05, gnss_rate_hz=10.0)
-STEADY_XTE_M = 0.04  # G33 straight at 0.5 m/s: 2.4-3.2 cm for seed 3 (drift, RTK noise)
+STEADY_XTE_M = 0.05  # G33 straight at 0.5 m/s, seed 3: 2.4-4.2 cm with the tuned gains (Stanley
+# 4.2: benchmarks/tune.py traded straight-line accuracy for recovery; drift, RTK noise)
 SPEED_SHARE = 0.9  # of the commanded speed, on the straight's middle (issue 12's target)
 FIELD_SPEED_MPS = 1.5  # the paper's field speed (Table 4)
 
