@@ -17,10 +17,14 @@ Cases, each at 0.5, 1.0 and 1.5 m/s:
   time (|xte| < 5 cm for 1 s), overshoot, IAE over 10 s;
 * push: the first 20 m of ``straight`` with a ``lateral-push`` (0.25 m/s sideways for
   1 s) when the machine is 10 m down the line: recovery from the push.
+* uturn-entry: the U-turn of ``uturn`` entered 0.3 m left / 10 deg off at its start, to
+  5 m past it: recovery from the disturbed entry;
+* uturn: the U-turn from 2 m before it to 5 m past it, started on the path: the paper's
+  Table 3 statistic (variance of the heading error over the turn).
 
-``--paper`` adds the paper's U-turn at 0.5 m/s on its ideal machine (Table 3's
-deviation-angle statistic over the turn, 2 m before the turn to 5 m after it) and the
-turn entered 0.3 m / 10 deg off (``--paper --speeds ''``: only these).
+``--paper`` adds the same two U-turn cases at 0.5 m/s on the paper's ideal machine
+(``--paper --speeds ''``: only these).  ``--truth-drift`` (benchmark only) gives the laws
+the plant's true sideways velocity as ``VehicleState.lateral_velocity``.
 ``--stops-only`` runs the stop targets instead: gnss-dropout, feedback-loss and estop at
 t = 12 s on the straight (F-SMC), at 0.5 and 1.0 m/s; ``stopped_after_s`` is from the
 fault to true speed < 0.01 m/s, the limit ``safety.stop_within_s``.
@@ -45,11 +49,14 @@ import numpy as np
 
 from daemon.cli.sim import DEFAULT_CONFIG, scenario_config
 from daemon.config import Config, load_config
-from daemon.core.control import CONTROLLERS
+from daemon.core.control import CONTROLLERS, Controller, ControlOutput, VehicleState
+from daemon.core.guidance import TrackingError
+from daemon.core.loop import GuidanceCore
 from daemon.core.metrics import RECOVERY_BAND_M, RECOVERY_DWELL_S, RECOVERY_WINDOW_S
 from daemon.paths.model import ReferencePath
 from drivers.values import MachineState
 from hil import scenarios
+from hil.plant.plant import Plant
 from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario
 from hil.sil import SilOptions, SilResult, parse_faults, run_sil
@@ -74,6 +81,7 @@ SPEED_SHARE = 0.9  # mean speed on straights >= 90 % of the commanded speed
 STEADY_MEAN_M = 0.015  # F-SMC steady xte RMS, mean over seeds
 STEADY_WORST_M = 0.020  # ... and worst seed
 CHATTER_RATIO = 1.2  # F-SMC chattering <= 1.2 x PID's
+TABLE3_LAWS = ("fsmc", "fuzzy", "pid")  # the paper's Table 3: F-SMC's variance the lowest
 
 
 @dataclass(frozen=True)
@@ -86,10 +94,12 @@ class Case:
 
     @property
     def label(self) -> str:
-        return f"{self.kind} {self.speed_mps:.1f} m/s"
+        ideal = " ideal" if self.plant == "paper" else ""
+        return f"{self.kind} {self.speed_mps:.1f} m/s{ideal}"
 
 
-TARGET_CASES = tuple(Case(kind, v) for kind in ("straight", "offset", "push") for v in SPEEDS)
+KINDS = ("straight", "offset", "push", "uturn-entry", "uturn")
+TARGET_CASES = tuple(Case(kind, v) for kind in KINDS for v in SPEEDS)
 PAPER_CASES = (Case("uturn", 0.5, "paper"), Case("uturn-entry", 0.5, "paper"))
 
 
@@ -181,15 +191,44 @@ def parse_overrides(texts: Sequence[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def run_one(job: tuple[Case, str, int, dict[str, dict[str, Any]]]
-            ) -> tuple[Case, str, int, dict[str, Any]]:
+class TruthDrift(Controller):
+    """BENCHMARK ONLY: ``inner`` given the plant's true sideways velocity (body y) as
+    ``VehicleState.lateral_velocity``, where the daemon gives the estimator's (0 until the
+    estimator's drift state exists).  It shows what F-SMC's model term does with a good
+    drift estimate; the other laws do not read the field."""
+
+    def __init__(self, inner: Controller, plant: Plant) -> None:
+        self.name = inner.name
+        self._inner = inner
+        self._plant = plant
+
+    def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
+        truth = dataclasses.replace(state, lateral_velocity=self._plant.truth.vy)
+        return self._inner.step(err, truth, dt)
+
+    def reset(self) -> None:
+        self._inner.reset()
+
+
+def feed_truth_drift(core: GuidanceCore, plant: Plant, _now: float) -> None:
+    """``run_sil``'s on_tick: wraps the daemon's controller in :class:`TruthDrift` (from the
+    second tick on: the first is not FOLLOWING yet)."""
+    if not isinstance(core.controller, TruthDrift):
+        core.controller = TruthDrift(core.controller, plant)
+
+
+Job = tuple[Case, str, int, dict[str, dict[str, Any]], bool]  # ..., truth drift
+
+
+def run_one(job: Job) -> tuple[Case, str, int, dict[str, Any]]:
     """One SIL run: its summary, with the seed and the estimator's lateral error."""
-    case, controller, seed, overrides = job
+    case, controller, seed, overrides, truth_drift = job
     cfg, scenario = build(case, controller, with_overrides(load_config(DEFAULT_CONFIG),
                                                            overrides))
     faults = ([f"lateral-push@{push_time_s(cfg, case.speed_mps):.2f}+{PUSH_S:g}"]
               if case.kind == "push" else [])
-    result = run_sil(cfg, scenario, plant_for(case.plant), options(seed, faults))
+    result = run_sil(cfg, scenario, plant_for(case.plant), options(seed, faults),
+                     on_tick=feed_truth_drift if truth_drift else None)
     summary = result.summary()
     summary["seed"] = seed
     summary["commanded_mps"] = cfg.control.speed_mps
@@ -349,13 +388,15 @@ def print_cases(cases: Sequence[Case], controllers: Sequence[str], results: Resu
                         straight_header(ref),
                         [straight_row(c, runs[c], runs[ref]) for c in controllers])
         elif case.kind == "uturn":
-            print_table(title + ": paper Table 3, deviation angle over the turn (ideal plant)",
+            print_table(title + ": paper Table 3, deviation angle over the turn"
+                        + (" (ideal plant)" if case.plant == "paper" else ""),
                         TABLE3_HEADER,
                         [r for c in controllers if (r := table3_row(c, runs[c])) is not None])
         else:
             key = "push_recovery" if case.kind == "push" else "recovery"
             what = {"offset": "offset start 0.3 m / 10 deg", "push": "lateral push mid-line",
-                    "uturn-entry": "U-turn entered 0.3 m / 10 deg off (ideal plant)"}
+                    "uturn-entry": "U-turn entered 0.3 m / 10 deg off"
+                    + (" (ideal plant)" if case.plant == "paper" else "")}
             print_table(f"{title}: recovery from the {what[case.kind]}", RECOVERY_HEADER,
                         [recovery_row(c, runs[c], key) for c in controllers])
 
@@ -371,6 +412,8 @@ def target_lines(results: Results, controllers: Sequence[str],
     for v in speeds:
         done = {c: sum(_col(runs("offset", v, c), "completed")) for c in controllers}
         n = len(runs("offset", v, controllers[0]))
+        if n == 0:
+            continue
         lines.append((all(d == n for d in done.values()),
                       f"offset start at {v:.1f} m/s: every controller completes "
                       f"({', '.join(f'{c} {d}/{n}' for c, d in done.items())})"))
@@ -400,7 +443,10 @@ def target_lines(results: Results, controllers: Sequence[str],
                       f"straight at {v:.1f} m/s: F-SMC steady xte {_fmt(f_mean, 2, 100)} cm no "
                       f"worse than the best baseline ({best} {_fmt(b_mean, 2, 100)} cm)"))
     for v in speeds:
-        for kind, key in (("offset", "recovery"), ("push", "push_recovery")):
+        for kind, key in (("offset", "recovery"), ("push", "push_recovery"),
+                          ("uturn-entry", "recovery")):
+            if not runs(kind, v, "fsmc"):
+                continue
             times = {c: _mean(_rec(runs(kind, v, c), key, "time_s")) for c in controllers}
             over = {c: _mean([(r[key] or {}).get("overshoot_m") for r in runs(kind, v, c)])
                     for c in controllers}
@@ -411,6 +457,13 @@ def target_lines(results: Results, controllers: Sequence[str],
             lines.append((least == "fsmc", f"{kind} at {v:.1f} m/s: F-SMC least overshoot "
                           f"({_fmt(over['fsmc'], 1, 100)} cm; least {least} "
                           f"{_fmt(over[least], 1, 100)} cm)"))
+    for v in [v for v in speeds if runs("uturn", v, "fsmc")]:
+        var = {c: _mean([(r["turn_deviation"] or {}).get("variance_deg2")
+                         for r in runs("uturn", v, c)]) for c in TABLE3_LAWS}
+        lowest = min(TABLE3_LAWS, key=lambda c: _order(var[c]))
+        lines.append((lowest == "fsmc", f"U-turn at {v:.1f} m/s: F-SMC heading-error variance "
+                      f"lowest of {', '.join(TABLE3_LAWS)} ("
+                      + ", ".join(f"{c} {_fmt(var[c], 4)}" for c in TABLE3_LAWS) + " deg2)"))
     for v in speeds:
         f, p = runs("straight", v, "fsmc"), runs("straight", v, "pid")
         fc, pc = _mean(_col(f, "chattering")), _mean(_col(p, "chattering"))
@@ -463,8 +516,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="a config value for every run (a comparison, e.g. "
                          "control.schedule_speed_mps=3.0); repeatable")
+    ap.add_argument("--truth-drift", action="store_true",
+                    help="BENCHMARK ONLY: give the laws the plant's true sideways velocity as "
+                         "VehicleState.lateral_velocity (the daemon gives 0 until the "
+                         "estimator's drift state exists); only F-SMC reads it")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS),
                     help="comma-separated subset (default: all six)")
+    ap.add_argument("--kinds", default=",".join(KINDS),
+                    help=f"comma-separated subset of {','.join(KINDS)}")
     ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS),
                     help="comma-separated subset of 0.5,1,1.5")
     args = ap.parse_args(argv)
@@ -474,13 +533,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         overrides = parse_overrides(args.set)
         speeds = {float(v) for v in args.speeds.split(",") if v}
+        kinds = {k for k in args.kinds.split(",") if k}
+        if kinds - set(KINDS):
+            raise ValueError(f"--kinds: unknown {', '.join(sorted(kinds - set(KINDS)))}")
     except ValueError as exc:
         ap.error(str(exc))
     if args.quick:
         speeds &= {SPEEDS[-1]}
     train, test = (TRAIN_SEEDS[:1], TEST_SEEDS[:1]) if args.quick else (TRAIN_SEEDS, TEST_SEEDS)
     cases: list[Case] = [] if args.stops_only else [
-        c for c in TARGET_CASES if c.speed_mps in speeds]
+        c for c in TARGET_CASES if c.speed_mps in speeds and c.kind in kinds]
     if args.paper:
         cases += PAPER_CASES
     base = load_config(DEFAULT_CONFIG)
@@ -497,10 +559,13 @@ def main(argv: Sequence[str] | None = None) -> int:
           "this run; est lat = estimator error across the path (RMS)")
     if overrides:
         print(f"config overrides: {args.set}")
+    if args.truth_drift:
+        print("TRUTH DRIFT: lateral_velocity = the plant's true body-y velocity (not an "
+              "estimate; what F-SMC's model term does given a perfect drift estimate)")
 
     records = _load(args.load) if args.load else _run(
         cases, controllers, (*train, *test), args.stops_only, args.workers, args.save,
-        overrides)
+        overrides, args.truth_drift)
     tracking: Results = {}
     safety: dict[tuple[str, float], list[dict[str, Any]]] = {}
     for rec in records:
@@ -514,7 +579,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for seeds, name in ((train, "train"), (test, "test")) if cases else ():
         print(f"\n######## {name} seeds {seeds[0]}-{seeds[-1]}")
         print_cases(cases, controllers, tracking, seeds)
-        if any(c in TARGET_CASES for c in cases) and set(controllers) == set(CONTROLLERS):
+        if any(c in TARGET_CASES for c in cases) and set(TABLE3_LAWS) <= set(controllers):
             print_targets(tracking, controllers, seeds)
     if safety:
         print_safety(safety)
@@ -523,10 +588,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(cases: Sequence[Case], controllers: Sequence[str], seeds: Sequence[int],
          stops_only: bool, workers: int, save: Path | None,
-         overrides: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+         overrides: dict[str, dict[str, Any]], truth_drift: bool) -> list[dict[str, Any]]:
     """The runs, case by case (a cut-short --save file holds whole tables)."""
-    jobs: list[tuple[Case, str, int, dict[str, dict[str, Any]]]] = [
-        (case, c, seed, overrides) for case in cases for c in controllers for seed in seeds]
+    jobs: list[Job] = [(case, c, seed, overrides, truth_drift)
+                       for case in cases for c in controllers for seed in seeds]
     fault_jobs = ([(kind, v, seed) for kind in SAFETY_FAULTS for v in (0.5, 1.0)
                    for seed in seeds] if stops_only else [])
     total = len(jobs) + len(fault_jobs)
