@@ -217,6 +217,9 @@ class ControlConfig:
                                lo=0.0, hi=20.0)
     fsmc_kappa_min: float = setting(0.0278, "F-SMC floor of the fuzzy kappa (keeps V' < 0)",
                                     lo=0.0, hi=0.75)
+    fsmc_drift_filter_s: float = setting(1.0, "F-SMC: time constant of the first-order filter "
+                                         "on the estimator's drift (the disturbance term)",
+                                         lo=0.0, hi=10.0)
     pid_kp: float = setting(9.954, "PID proportional gain on the preview lateral error, rad/s/m",
                             lo=0.0, hi=20.0)
     pid_ki: float = setting(0.3166, "PID integral gain, rad/s/(m s)", lo=0.0, hi=20.0)

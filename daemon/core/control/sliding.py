@@ -36,6 +36,11 @@ class FsmcController(Controller):
     (omega drives ``s`` directly).  With ``s*epsilon >= 0`` and ``kappa >= 0``,
     ``V = s^2/2`` gives ``V' <= -k s^2`` while omega is not saturated and the drift
     estimate is exact (docs/control.md).  Speed: the guidance target speed.
+
+    The drift estimate enters through a first-order filter (``fsmc_drift_filter_s``, the
+    Q-filter of a disturbance observer): the EKF's drift state settles within about 0.1 s
+    of moving off, and fed raw, that step turned the machine while it was still
+    accelerating, so that the curvature-keeping ramp held its speed back.
     """
 
     name = "fsmc"
@@ -51,15 +56,21 @@ class FsmcController(Controller):
         self._omega_max = cfg.max_yaw_rate_rps
         self._epsilon = epsilon_table()
         self._kappa = kappa_table()
+        self._drift_tau = cfg.fsmc_drift_filter_s
+        self._drift = 0.0  # the filtered lateral_velocity
 
     def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
+        self._drift += dt / (self._drift_tau + dt) * (state.lateral_velocity - self._drift)
         s, dphi_d = sliding_surface(
             err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched),
-            state.lateral_velocity)
+            self._drift)
         sn = self._lam * s
         kappa = max(self._kappa(sn), self._kappa_min)
         omega = dphi_d - (self._k + self._eta2 * kappa) * s - self._eta1 * self._epsilon(sn)
         return ControlOutput(err.target_speed, clamp(omega, self._omega_max))
+
+    def reset(self) -> None:
+        self._drift = 0.0
 
 
 class SmcController(Controller):
