@@ -346,7 +346,11 @@ class WebApp:
         await ws.accept()
         seq = 0
         try:
-            await ws.send_json({"type": "trail", "points": list(self.poller.trail)})
+            await ws.send_json({"type": "trail", "points": list(self.poller.trail),
+                                "mown": list(self.poller.mown),
+                                "mown_path": self.poller.mown_path,
+                                "mown_joined": self.poller.deck_was_on,
+                                "deck_width_m": self.s.config.vehicle.deck_width_m})
             while True:
                 seq, text = await self.poller.next_after(seq)
                 await asyncio.wait_for(ws.send_text(text), WS_SEND_TIMEOUT_S)

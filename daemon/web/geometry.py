@@ -51,15 +51,24 @@ def field_json(path: Path, daemon_origin: GeoOrigin | None) -> dict[str, Any]:
 
 
 def path_json(data: bytes) -> dict[str, Any]:
-    """The points of a path file (already validated), thinned for drawing."""
+    """The points of a path file (already validated), thinned for drawing; a mission's
+    (version 2) segments too, as indices into the thinned points."""
     doc = json.loads(data)
     x, y = doc["points"]["x"], doc["points"]["y"]
-    return xy_json(x, y, doc.get("path_id"))
+    return xy_json(x, y, doc.get("path_id"), doc.get("segments") or [])
 
 
-def xy_json(x: list[float], y: list[float], name: str | None = None) -> dict[str, Any]:
+def xy_json(x: list[float], y: list[float], name: str | None = None,
+            segments: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Every ``step``-th point, the last, and every segment's ends (so that each segment
+    keeps its shape and a pivot its point); each segment as ``kind``, ``deck``,
+    ``direction``, ``start``, ``end`` (inclusive indices into the points drawn)."""
+    segments = segments or []
     step = max(1, math.ceil(len(x) / MAX_PREVIEW_POINTS))
-    keep = list(range(0, len(x), step))
-    if keep[-1] != len(x) - 1:
-        keep.append(len(x) - 1)
-    return {"name": name, "points": [[round(x[i], 3), round(y[i], 3)] for i in keep]}
+    keep = sorted({*range(0, len(x), step), len(x) - 1,
+                   *(int(g[end]) for g in segments for end in ("start", "end"))})
+    at = {i: k for k, i in enumerate(keep)}
+    return {"name": name, "points": [[round(x[i], 3), round(y[i], 3)] for i in keep],
+            "segments": [{"kind": g["kind"], "deck": bool(g["deck"]),
+                          "direction": g["direction"], "start": at[int(g["start"])],
+                          "end": at[int(g["end"])]} for g in segments]}

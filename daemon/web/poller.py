@@ -5,7 +5,10 @@ is waited for two periods at most, 0.2 s at least; a late poll is not caught up)
 the snapshot once, and hands it to the event loop.  Each WebSocket sends the newest snapshot
 when it can: a slow client skips snapshots, it never queues them, and nothing it does
 reaches the poller or mowerd.  The trail (the poses driven, thinned to one per
-:data:`TRAIL_STEP_M`) is kept here so that a page opened late draws it whole.
+:data:`TRAIL_STEP_M`) is kept here so that a page opened late draws it whole, and so is the
+mown trail: the poses where the deck was on, one per :data:`MOWN_STEP_M`, each with whether
+the deck ran since the one before (the browser sweeps the deck's width along those chords);
+it is emptied when the active path changes.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from daemon.service.control_socket import ControlClientError, send_request
 
 TRAIL_POINTS = 5000
 TRAIL_STEP_M = 0.05
+MOWN_POINTS = 25_000  # 5 km of deck-on track at MOWN_STEP_M
+MOWN_STEP_M = 0.2
 
 
 class StatusPoller:
@@ -33,6 +38,10 @@ class StatusPoller:
                                        "error": "not polled yet", "status": None}
         self.latest_text = json.dumps(self.latest)
         self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
+        # (e, n, 1 if the deck ran from the point before to this one, else 0: a run starts)
+        self.mown: deque[tuple[float, float, int]] = deque(maxlen=MOWN_POINTS)
+        self.mown_path: str | None = None  # the active path the mown trail belongs to
+        self.deck_was_on = False  # at the last snapshot: the next point joins the last
         self.polls = 0
         self.failures = 0
         self._changed: asyncio.Event | None = None  # set (and replaced) by each snapshot
@@ -81,11 +90,28 @@ class StatusPoller:
         if not self.trail or math.dist(self.trail[-1], point) >= TRAIL_STEP_M:
             self.trail.append(point)
 
+    def _extend_mown(self, status: dict[str, Any]) -> None:
+        if status.get("active_path_id") != self.mown_path:
+            self.mown_path = status.get("active_path_id")
+            self.mown.clear()
+            self.deck_was_on = False
+        pose, deck = status.get("pose"), bool(status.get("deck_on"))
+        if pose is None or not deck:
+            self.deck_was_on = False
+            return
+        point = (pose["e_m"], pose["n_m"])
+        if not self.deck_was_on:
+            self.mown.append((*point, 0))
+        elif math.dist(self.mown[-1][:2], point) >= MOWN_STEP_M:
+            self.mown.append((*point, 1))
+        self.deck_was_on = True
+
     def _publish(self, snapshot: dict[str, Any], text: str) -> None:
-        """Event loop thread: the new snapshot, the trail, the waiting clients woken."""
+        """Event loop thread: the new snapshot, the trails, the waiting clients woken."""
         self.latest, self.latest_text = snapshot, text
         if snapshot["status"] is not None:
             self._extend_trail(snapshot["status"].get("pose"))
+            self._extend_mown(snapshot["status"])
         changed = self._changed
         if changed is not None:
             self._changed = asyncio.Event()
