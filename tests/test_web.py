@@ -11,6 +11,7 @@ evaluates strings); the login test's page keeps it, and sees the live map work u
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -18,14 +19,18 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
-from helpers import wait_until
+from helpers import mission_path, wait_until
 from live_sil import LiveSil
 from vcan.silproc import straight_path
 from web_rig import USERS, HttpClient, WebProcess, chromium, chromium_missing
 
 from daemon.config import load_config
+from daemon.paths.codec import dump_path
+from daemon.paths.model import PathSegment
 from daemon.planning import demo_orchard_file
+from daemon.web import geometry
 from drivers.gnss.enu import GeoOrigin
 
 pytestmark = pytest.mark.web
@@ -111,6 +116,37 @@ def row_here(sil: LiveSil, length_m: float, name: str) -> bytes:
     return straight_path(length_m, start=(here["e"], here["n"]), heading_rad=here["heading"],
                          name=name, origin=GeoOrigin(g.origin_lat_deg, g.origin_lon_deg,
                                                      g.origin_alt_m))
+
+
+def mission_here(sil: LiveSil, name: str) -> bytes:
+    """A small mission (path file version 2) from where the machine stands, the way it
+    faces: a 2 m transit, an 8 m lane (mow), a half circle of radius 2 m to the left (turn)
+    and a 10 m lane back (mow)."""
+    here = sil.truth.last
+    assert here is not None
+    m = mission_path("u")
+    h, e, n = here["heading"], here["e"], here["n"]
+    first, *rest = m.segments
+    segments = (PathSegment("transit", False, "forward", 0.5, 0, 10),
+                dataclasses.replace(first, start=10), *rest)
+    kinds = tuple(g.kind for g in segments for _ in range(g.end - g.start))
+    g = load_config(sil.config).gnss
+    return dump_path(dataclasses.replace(
+        m, x=e + math.cos(h) * m.x - math.sin(h) * m.y,
+        y=n + math.sin(h) * m.x + math.cos(h) * m.y,
+        heading=np.angle(np.exp(1j * (m.heading + h))), kind=(*kinds, kinds[-1]),
+        segments=segments, planner={"name": "web-test"}, path_id=name,
+        origin=GeoOrigin(g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)))
+
+
+def upload_and_select(page: Any, sil: LiveSil) -> None:
+    """Upload the Paths page's chosen file, selected; wait until mowerd has it active."""
+    page.check("#upload-select")
+    page.click("#upload-submit")
+    page.wait_for_function("document.getElementById('upload-result').textContent"
+                           ".startsWith('uploaded')")
+    path_id = (page.text_content("#upload-result") or "").split()[1]
+    wait_until("the new path active", lambda: sil.status()["active_path_id"] == path_id)
 
 
 def start_from_control_page(page: Any, web: WebProcess) -> None:
@@ -205,7 +241,7 @@ def test_one_poller_serves_every_websocket_and_refuses_strangers(web: WebProcess
 
 
 def test_the_map_shows_the_machine_follow_and_stop_stops_it(
-        page: Any, web: WebProcess, sil: LiveSil, shots: Path) -> None:
+        page: Any, web: WebProcess, sil: LiveSil) -> None:
     start_from_control_page(page, web)
     assert "start" in (page.text_content("#command-result") or "")
     page.goto(web.url + "/map")
@@ -218,7 +254,6 @@ def test_the_map_shows_the_machine_follow_and_stop_stops_it(
                            f"{start[1]}) > 3", timeout=90_000)
     truth = sil.truth.last or {}
     assert math.hypot(truth["e"] - start[0], truth["n"] - start[1]) > 2.0  # the plant moved
-    page.screenshot(path=str(shots / "web-map.png"))
     page.click("#stop")
     wait_state(page, "IDLE")
     wait_until("the machine at rest", lambda: at_rest(sil))
@@ -242,11 +277,7 @@ def test_a_bad_upload_shows_the_reason_and_a_good_one_starts(
     page.click("#upload-check")
     page.wait_for_function("document.getElementById('upload-result').textContent"
                            ".startsWith('valid')")
-    page.click("#upload-submit")
-    page.wait_for_function("document.getElementById('upload-result').textContent"
-                           ".startsWith('uploaded')")
-    path_id = (page.text_content("#upload-result") or "").split()[1]
-    wait_until("the new path active", lambda: sil.status()["active_path_id"] == path_id)
+    upload_and_select(page, sil)
     start_from_control_page(page, web)
     wait_state(page, "FOLLOWING")
     page.click("#stop")
@@ -299,3 +330,58 @@ def test_stop_is_on_every_page(page: Any, web: WebProcess) -> None:
     for name in ("map", "status", "control", "paths", "runs"):
         page.goto(f"{web.url}/{name}")
         assert page.is_visible("#stop") and page.is_enabled("#stop")
+
+
+def test_the_map_marks_reverse_and_pivot_segments(page: Any, web: WebProcess) -> None:
+    """The SIL's config allows neither (vehicle.reverse_turns, pivot_turns): the map is
+    handed the geometry the web app would send for such missions."""
+    page.goto(web.url + "/map")
+    page.wait_for_function("map.ctx && map.fitted")
+    for turn, drawn in (("cusp", {"mow": 1, "reverse": 1}),
+                        ("pivot", {"mow": 2, "pivot": 1})):
+        doc = geometry.path_json(dump_path(mission_path(turn)))
+        page.evaluate(f"map.path = {json.dumps(doc)}; map.cx = 5; map.cy = -3; "
+                      "map.scale = 40; map.draw()")
+        assert json.loads(page.evaluate(
+            "document.getElementById('map').dataset.segments")) == drawn
+    # the pivot's ring, 8 px around its point (10, 0)
+    rgb = page.evaluate("Array.from(map.ctx.getImageData(Math.round(map.X(10) + 8), "
+                        "Math.round(map.Y(0)), 1, 1).data.slice(0, 3))")
+    assert rgb[0] > 200 and rgb[1] < 140 and rgb[2] > 80, rgb
+
+
+def test_the_map_shows_a_mission_s_segments_and_the_mown_area_grows(
+        page: Any, web: WebProcess, sil: LiveSil, shots: Path, tmp_path: Path) -> None:
+    mission = tmp_path / "mission.json"
+    mission.write_bytes(mission_here(sil, "web-mission"))
+    doc = json.loads(mission.read_bytes())
+    page.goto(web.url + "/paths")
+    page.set_input_files("#upload-file", str(mission))
+    upload_and_select(page, sil)
+    start_from_control_page(page, web)
+    page.goto(web.url + "/map")
+    page.wait_for_function("document.getElementById('map').dataset.segments")
+    drawn = json.loads(page.evaluate("document.getElementById('map').dataset.segments"))
+    assert drawn == {"transit": 1, "mow": 2, "turn": 1}
+    # the mission in view, 25 px a metre (the deck 30 px wide)
+    centre = float(np.mean(doc["points"]["x"])), float(np.mean(doc["points"]["y"]))
+    page.evaluate(f"map.cx = {centre[0]}; map.cy = {centre[1]}; map.scale = 25; map.draw()")
+    wait_state(page, "FOLLOWING")
+    chords = "Number(document.getElementById('map').dataset.mownChords)"
+    page.wait_for_function(f"{chords} > 5", timeout=90_000)
+    before = page.evaluate(f"[{chords}, map.swath.pixels()]")
+    assert before[1] > 0
+    page.wait_for_function(f"{chords} > {before[0]} && map.swath.pixels() > {before[1]}",
+                           timeout=60_000)  # the mown area grows while the deck runs
+    # on into the second lane: a new deck run after the turn (deck off)
+    page.wait_for_function("mown.points.some((p, i) => i > 0 && !p[2]) && "
+                           f"{chords} > 60", timeout=120_000)
+    length, area = page.evaluate("""[mown.points.reduce((sum, p, i) => sum + (p[2] ?
+        Math.hypot(p[0] - mown.points[i - 1][0], p[1] - mown.points[i - 1][1]) : 0), 0),
+        map.swath.pixels() / map.scale ** 2]""")
+    width = load_config(sil.config).vehicle.deck_width_m
+    assert 0.8 < area / (length * width) < 1.25  # the deck's width swept along the trail
+    page.screenshot(path=str(shots / "web-map.png"))
+    page.click("#stop")
+    wait_state(page, "IDLE")
+    wait_until("the machine at rest", lambda: at_rest(sil))

@@ -59,7 +59,10 @@ MAP_BODY = """<div class="maptools"><button id="fit">fit</button><button id="zoo
 <p class="legend"><span class="k boundary"></span>field <span class="k keepout"></span>keep-out
 <span class="k tree"></span>tree <span class="k path"></span>active path
 <span class="k preview"></span>preview <span class="k trail"></span>trail
-<span class="k pose"></span>machine</p>"""
+<span class="k pose"></span>machine <span class="k mown"></span>mown</p>
+<p class="legend">mission: <span class="k mow"></span>mow <span class="k headland"></span>headland
+<span class="k turn"></span>turn <span class="k transit"></span>transit
+<span class="k reverse"></span>reverse (dashed) <span class="k pivot"></span>pivot</p>"""
 
 STATUS_BODY = """<table class="status" id="status-table"><tbody>
 <tr><th>state</th><td id="s-state"></td></tr>

@@ -9,6 +9,11 @@ const role = (document.querySelector('meta[name="role"]') || {}).content;
 let latest = null;       // the newest status snapshot
 let faults = {};         // fault code -> {condition, reaction, reset}
 const trail = [];        // [e, n] the machine drove
+// [e, n, joined] where the deck ran, one per MOWN_STEP_M; joined: the deck ran since the
+// point before (else a run starts here).  The same rule as the web process's poller, which
+// sends its copy once when the socket opens; the browser extends it from each snapshot.
+const mown = {points: [], path: undefined, deckWasOn: false, deckWidth: 1.2};
+const MOWN_STEP_M = 0.2;
 const FIX = {0: "no fix", 1: "single", 2: "DGPS", 4: "RTK fixed", 5: "RTK float", 6: "dead reckoning"};
 
 function $(id) { return document.getElementById(id); }
@@ -45,7 +50,12 @@ function connect() {
   const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
   ws.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
-    if (msg.type === "trail") { trail.length = 0; trail.push(...msg.points); return; }
+    if (msg.type === "trail") {
+      trail.length = 0; trail.push(...msg.points);
+      Object.assign(mown, {points: msg.mown, path: msg.mown_path, deckWasOn: msg.mown_joined, deckWidth: msg.deck_width_m});
+      map.swath.key = "";  // drawn again whole at the next draw
+      return;
+    }
     latest = msg;
     onStatus(msg);
   };
@@ -69,6 +79,7 @@ function onStatus(msg) {
     const last = trail[trail.length - 1];
     if (!last || Math.hypot(last[0] - p.e_m, last[1] - p.n_m) >= 0.05) trail.push([p.e_m, p.n_m]);
   }
+  extendMown(s);
   alerts(alertsOf(s));
   if (page === "status") showStatus(s);
   if (page === "map" || page === "paths") map.draw();
@@ -77,6 +88,18 @@ function onStatus(msg) {
     $("progress-text").textContent = s.progress !== null ? `progress ${(100 * s.progress).toFixed(1)} %, xte ${fmt(s.xte_m, 3, " m")}` : "";
   }
   if (map.pathId !== s.active_path_id) map.loadActive(s.active_path_id);
+}
+
+function extendMown(s) {
+  if (s.active_path_id !== mown.path) { Object.assign(mown, {points: [], path: s.active_path_id, deckWasOn: false}); map.swath.key = ""; }
+  const p = s.pose, pts = mown.points;
+  if (!p || !s.deck_on) { mown.deckWasOn = false; return; }
+  if (!mown.deckWasOn) pts.push([p.e_m, p.n_m, 0]);
+  else {
+    const last = pts[pts.length - 1];
+    if (Math.hypot(last[0] - p.e_m, last[1] - p.n_m) >= MOWN_STEP_M) { pts.push([p.e_m, p.n_m, 1]); map.swath.chord(pts.length - 1); }
+  }
+  mown.deckWasOn = true;
 }
 
 function faultWords(code) { return faults[code] ? faults[code].condition : ""; }
@@ -134,9 +157,46 @@ function showStatus(s) {
 
 // ---------------------------------------------------------------- the map
 
+const SEGMENT_COLOURS = {mow: "#4aa3ff", headland: "#00e5ff", turn: "#ffeb3b", transit: "#bdbdbd", path: "#4aa3ff"};
+
 const map = {
   canvas: null, ctx: null, field: null, path: null, pathId: undefined, preview: null,
   scale: 10, cx: 0, cy: 0, fitted: false,
+
+  // The mown area: the deck's width swept along the mown chords, on an offscreen canvas in
+  // the view's pixels.  A new chord is drawn onto it alone; the whole is drawn again only
+  // when the view (pan, zoom, size) or the mown trail itself changes.
+  swath: {
+    canvas: document.createElement("canvas"), key: "", chords: 0,
+    style(c) { c.strokeStyle = "#b5e48c"; c.lineWidth = Math.max(1, mown.deckWidth * map.scale); c.lineCap = "butt"; c.lineJoin = "round"; },
+    render() {
+      const key = [map.cx, map.cy, map.scale, map.canvas.width, map.canvas.height, mown.deckWidth, mown.path].join();
+      if (key === this.key) return;
+      this.key = key;
+      Object.assign(this.canvas, {width: map.canvas.width, height: map.canvas.height});
+      const c = this.canvas.getContext("2d"), pts = mown.points;
+      this.style(c); this.chords = 0;
+      c.beginPath();
+      pts.forEach((p, i) => {
+        if (p[2] && i) { c.lineTo(map.X(p[0]), map.Y(p[1])); this.chords++; } else c.moveTo(map.X(p[0]), map.Y(p[1]));
+      });
+      c.stroke();
+    },
+    chord(i) {  // point i joined to i - 1 (and i - 2 before it, for a round join)
+      if (!this.key || !map.ctx) return;
+      const c = this.canvas.getContext("2d"), pts = mown.points;
+      const from = i >= 2 && pts[i - 1][2] ? i - 2 : i - 1;
+      this.style(c); c.beginPath(); c.moveTo(map.X(pts[from][0]), map.Y(pts[from][1]));
+      for (let k = from + 1; k <= i; k++) c.lineTo(map.X(pts[k][0]), map.Y(pts[k][1]));
+      c.stroke(); this.chords++;
+    },
+    pixels() {  // how many of the view's pixels are mown (for the tests)
+      const d = this.canvas.getContext("2d").getImageData(0, 0, this.canvas.width, this.canvas.height).data;
+      let n = 0;
+      for (let i = 3; i < d.length; i += 4) if (d[i]) n++;
+      return n;
+    },
+  },
 
   init() {
     this.canvas = $("map");
@@ -193,6 +253,25 @@ const map = {
     pts.forEach((p, i) => (i ? c.lineTo(this.X(p[0]), this.Y(p[1])) : c.moveTo(this.X(p[0]), this.Y(p[1]))));
     if (close) c.closePath();
   },
+  drawPath(path) {  // a mission's segments by kind (reverse dashed, pivots ringed), else one line
+    const c = this.ctx, pts = path.points, drawn = {};
+    const segments = path.segments && path.segments.length ? path.segments : [{kind: "path", direction: "forward", start: 0, end: pts.length - 1}];
+    c.lineWidth = 4;  // under the trail (1.5 px), which would hide a thinner line
+    for (const g of segments) {
+      const key = g.direction === "forward" ? g.kind : g.direction;
+      drawn[key] = (drawn[key] || 0) + 1;
+      if (g.direction === "pivot") {
+        const p = pts[g.start];
+        c.strokeStyle = "#ff4081"; c.setLineDash([]); c.lineWidth = 3; c.beginPath(); c.arc(this.X(p[0]), this.Y(p[1]), 8, 0, 2 * Math.PI); c.stroke(); c.lineWidth = 4;
+        continue;
+      }
+      c.strokeStyle = SEGMENT_COLOURS[g.kind] || SEGMENT_COLOURS.path;
+      c.setLineDash(g.direction === "reverse" ? [5, 4] : []);
+      this.line(pts.slice(g.start, g.end + 1)); c.stroke();
+    }
+    c.setLineDash([]);
+    this.canvas.dataset.segments = JSON.stringify(drawn);
+  },
   draw() {
     if (!this.ctx) return;
     if (!this.fitted && this.points().length) { this.fit(); return; }
@@ -206,9 +285,12 @@ const map = {
       c.fillStyle = "#2e7d32";
       for (const t of f.trees) { c.beginPath(); c.arc(this.X(t.x), this.Y(t.y), Math.max(2, t.r * this.scale), 0, 2 * Math.PI); c.fill(); }
     }
-    if (this.path) { c.strokeStyle = "#4aa3ff"; c.lineWidth = 2; c.setLineDash([]); this.line(this.path.points); c.stroke(); }
+    this.swath.render();
+    c.globalAlpha = 0.55; c.drawImage(this.swath.canvas, 0, 0); c.globalAlpha = 1;
+    this.canvas.dataset.mownChords = this.swath.chords;
+    if (this.path) this.drawPath(this.path); else delete this.canvas.dataset.segments;
     if (this.preview) { c.strokeStyle = "#d17bff"; c.lineWidth = 2; c.setLineDash([6, 4]); this.line(this.preview.points); c.stroke(); c.setLineDash([]); }
-    if (trail.length > 1) { c.strokeStyle = "#ffa726"; c.lineWidth = 2; this.line(trail); c.stroke(); }
+    if (trail.length > 1) { c.strokeStyle = "#ffa726"; c.lineWidth = 1.5; this.line(trail); c.stroke(); }
     const s = latest && latest.status;
     if (s && s.pose) {
       const p = s.pose, h = p.heading_deg * Math.PI / 180, x = this.X(p.e_m), y = this.Y(p.n_m);
