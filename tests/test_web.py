@@ -139,7 +139,7 @@ def mission_here(sil: LiveSil, name: str) -> bytes:
         origin=GeoOrigin(g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)))
 
 
-def upload_and_select(page: Any, sil: LiveSil) -> None:
+def upload_and_select(page: Any, sil: LiveSil) -> str:
     """Upload the Paths page's chosen file, selected; wait until mowerd has it active."""
     page.check("#upload-select")
     page.click("#upload-submit")
@@ -147,6 +147,7 @@ def upload_and_select(page: Any, sil: LiveSil) -> None:
                            ".startsWith('uploaded')")
     path_id = (page.text_content("#upload-result") or "").split()[1]
     wait_until("the new path active", lambda: sil.status()["active_path_id"] == path_id)
+    return path_id
 
 
 def start_from_control_page(page: Any, web: WebProcess) -> None:
@@ -351,13 +352,14 @@ def test_the_map_marks_reverse_and_pivot_segments(page: Any, web: WebProcess) ->
 
 
 def test_the_map_shows_a_mission_s_segments_and_the_mown_area_grows(
-        page: Any, web: WebProcess, sil: LiveSil, shots: Path, tmp_path: Path) -> None:
+        browser: Any, page: Any, web: WebProcess, sil: LiveSil, shots: Path,
+        tmp_path: Path) -> None:
     mission = tmp_path / "mission.json"
     mission.write_bytes(mission_here(sil, "web-mission"))
     doc = json.loads(mission.read_bytes())
     page.goto(web.url + "/paths")
     page.set_input_files("#upload-file", str(mission))
-    upload_and_select(page, sil)
+    path_id = upload_and_select(page, sil)
     start_from_control_page(page, web)
     page.goto(web.url + "/map")
     page.wait_for_function("document.getElementById('map').dataset.segments")
@@ -373,6 +375,10 @@ def test_the_map_shows_a_mission_s_segments_and_the_mown_area_grows(
     assert before[1] > 0
     page.wait_for_function(f"{chords} > {before[0]} && map.swath.pixels() > {before[1]}",
                            timeout=60_000)  # the mown area grows while the deck runs
+    late = log_in(browser, web)  # a page opened now gets the mown trail so far at once
+    late.wait_for_function(f"mown.path === '{path_id}'")  # the socket's first message
+    assert late.evaluate("mown.points.length") > before[0]
+    late.close()
     # on into the second lane: a new deck run after the turn (deck off)
     page.wait_for_function("mown.points.some((p, i) => i > 0 && !p[2]) && "
                            f"{chords} > 60", timeout=120_000)
