@@ -16,9 +16,11 @@ detection logic with limits the VM can keep); physical durations (metres at
 from __future__ import annotations
 
 import base64
+import dataclasses
 import itertools
 import math
 import os
+import re
 import shutil
 import signal
 import socket
@@ -42,8 +44,9 @@ from silproc import (
     straight_path,
 )
 
+from daemon.config import Cia402Config, SafetyConfig
 from daemon.service.control_socket import ControlClientError, send_request
-from dbc import load_database
+from dbc import CIA402_EDS_PATH, load_database
 from drivers.e2e import E2ECodec
 from drivers.gnss.enu import GeoOrigin
 from hil.plant.motor_controller import PERIOD_WINDOW, command_timeout_s
@@ -67,6 +70,15 @@ WAIT_CAP_S = 150.0  # no single wait lasts longer, however slow the VM
 CMD_TIMEOUT_PERIODS = 10.0  # in the VM: also >= 10 measured command periods (200 ms at 50 Hz)
 STOP_DECEL_MPS2 = 1.5  # its STOP braking
 DRIVE, STOP, ESTOP = 1, 0, 2
+
+
+def config_max(section: type, key: str) -> float:
+    """The upper end of a config key's allowed range (daemon/config.py's ``hi``)."""
+    return float(next(f.metadata["hi"] for f in dataclasses.fields(section) if f.name == key))
+
+
+CONSUMER_MAX_S = config_max(Cia402Config, "consumer_ms") / 1000
+SDO_TIMEOUT_MAX_S = config_max(Cia402Config, "sdo_timeout_s")
 
 
 def _speed(row: dict[str, float]) -> float:
@@ -112,13 +124,20 @@ class Sil:
                          "imu_s": min(2.0, 0.15 * slowdown),
                          "track_fb_s": min(2.0, 0.15 * slowdown)}
         self.rate_hz = 20.0 if in_vm else 50.0  # the config's lowest rate
+        self.motor_mode_grace_s = min(5.0, 0.3 * max(1.0, slowdown / 4))
+        # The device-side stop that ends DRIVE when mowerd dies: the plant's --cmd-timeout
+        # (native, ODrive watchdog, VESC app timeout), or the CiA 402 drives' heartbeat
+        # consumer, which mowerd writes over SDO (0x1016): the same stretched 200 ms, within
+        # the 5 s that consumer_ms allows on a real machine.
+        self.consumer_ms = round(min(self.cmd_timeout_s, CONSUMER_MAX_S) * 1000)
+        self.device_stop_s = self.consumer_ms / 1000 if tracks == "cia402" else self.cmd_timeout_s
         self.config = tmp / "mowerd.toml"
         self.config.write_text(sil_toml(sil_overrides(
             tmp, interface="socketcan", channel=CHANNEL, gnss_port=self.pty,
             timeouts=self.timeouts,
             # load_config: timeouts.gnss_s + a stop from full speed must fit the stop bound
             safety={"stop_within_s": self.timeouts["gnss_s"] + 1.0,
-                    "motor_mode_grace_s": min(5.0, 0.3 * max(1.0, slowdown / 4))},
+                    "motor_mode_grace_s": self.motor_mode_grace_s},
             # a stalled loop: the same scaled limit as the motor controller's timeout
             loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown)),
                   "max_stall_s": min(10.0, self.cmd_timeout_s)},
@@ -136,9 +155,33 @@ class Sil:
         device-side timeout is the plant's: ``--cmd-timeout`` (scaled) sets its watchdog /
         app timeout; mowerd's ``*_timeout_s`` of the device are not used by mowerd."""
         fb = max(0.25, self.timeouts["track_fb_s"])
+        stretch = self.motor_mode_grace_s / SafetyConfig.motor_mode_grace_s
         return {"adapter": self.tracks,
                 "odrive": {"heartbeat_timeout_s": fb, "encoder_timeout_s": fb},
-                "vesc": {"status_timeout_s": fb}}
+                "vesc": {"status_timeout_s": fb},
+                # mowerd writes consumer_ms to the drives; its SDO answers come late in the VM
+                # (a retry's late answer would be taken for the next request's): stretched as
+                # far as the ranges go.  The enable timeout stays below the grace it precedes.
+                "cia402": {"consumer_ms": self.consumer_ms,
+                           "sdo_timeout_s": min(SDO_TIMEOUT_MAX_S,
+                                                Cia402Config.sdo_timeout_s * self.slowdown),
+                           "enable_timeout_s": Cia402Config.enable_timeout_s * stretch,
+                           "tpdo_timeout_s": fb,
+                           "drive_heartbeat_timeout_s": max(
+                               Cia402Config.drive_heartbeat_timeout_s, fb),
+                           **({"eds": str(self._cia402_dcf())} if self.sensor_rates else {})}}
+
+    def _cia402_dcf(self) -> Path:
+        """The shipped EDS with TPDO1's event timer at the VM's feedback rate (mowerd writes
+        it to the drives over SDO, 0x1800:5): 20 ms, two drives, is four times the native
+        TRACK_FB rate the VM runs."""
+        dcf = self.tmp / "cia402-vm.dcf"
+        ms = round(1000 / self.sensor_rates["--feedback-rate"])
+        text, n = re.subn(r"(\[1800sub5\][^\[]*?DefaultValue=)\d+", rf"\g<1>{ms}",
+                          CIA402_EDS_PATH.read_text())
+        assert n == 1, "dbc/cia402_drive.eds: no TPDO1 event timer [1800sub5]"
+        dcf.write_text(text)
+        return dcf
 
     # ------------------------------------------------------------------ processes
 
