@@ -1,10 +1,12 @@
 """Process-level SIL on vcan0 with each track-drive adapter: one scenario each.
 
-``mowerd`` with ``tracks.adapter`` odrive / vesc and the plant process with the matching
-device model (``python -m hil.plant --tracks ...``): the machine drives a row over the
-adapter's protocol, mowerd is killed (SIGKILL) while driving, and the device's own stop
-(the ODrive watchdog, the VESC app timeout) brings the tracks to rest; a restarted
-mowerd is IDLE and nothing moves.  The rig is test_vcan_sil.py's.
+``mowerd`` with ``tracks.adapter`` odrive / vesc / cia402 and the plant process with the
+matching device model (``python -m hil.plant --tracks ...``): the machine drives a row over
+the adapter's protocol, mowerd is killed (SIGKILL) while driving, and the device's own stop
+(the ODrive watchdog, the VESC app timeout, the CiA 402 drives' heartbeat consumer that
+mowerd configured over SDO, 0x1016) brings the tracks to rest; a restarted mowerd (for
+CiA 402: brought up over SDO again, the drives' heartbeat FAULT reset) is IDLE and nothing
+moves.  The rig is test_vcan_sil.py's (``Sil.device_stop_s``: each device's timeout).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from test_vcan_sil import AT_REST_MPS, DRIVE, SPEED, STOP_DECEL_MPS2, Sil, _spee
 pytestmark = pytest.mark.vcan
 
 
-@pytest.fixture(scope="module", params=["odrive", "vesc"])
+@pytest.fixture(scope="module", params=["odrive", "vesc", "cia402"])
 def adapter_sil(request: pytest.FixtureRequest, slowdown: float,
                 tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sil]:
     yield from running_sil(slowdown, tmp_path_factory.mktemp(f"sil-logs-{request.param}"),
@@ -39,13 +41,13 @@ def test_kill_9_the_device_stops_the_tracks_and_restart_is_idle(adapter_sil: Sil
     sil.wait_rest()
     time.sleep(0.5)
     rows = [r for r in sil.truth.update() if r["t"] >= before["t"]]
-    # the device left DRIVE on its own timeout (ODrive: watchdog -> IDLE; VESC: app timeout),
-    # and the tracks were braked to rest right after
+    # the device left DRIVE on its own timeout (ODrive: watchdog -> IDLE; VESC: app timeout;
+    # CiA 402: heartbeat consumer -> FAULT), and the tracks were braked to rest right after
     flip = next(i for i in range(1, len(rows)) if rows[i]["mode"] != DRIVE
                 and rows[i - 1]["mode"] == DRIVE)
     rest = next(r for r in rows[flip:] if _speed(r) < AT_REST_MPS)
     assert rest["t"] - rows[flip]["t"] <= SPEED / STOP_DECEL_MPS2 + 0.3  # + track lag
-    assert rows[flip]["t"] - before["t"] <= sil.scaled(2.0) + sil.cmd_timeout_s
+    assert rows[flip]["t"] - before["t"] <= sil.scaled(2.0) + sil.device_stop_s
 
     sil.notes.clear()
     sil.start_mowerd()
