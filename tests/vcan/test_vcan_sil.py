@@ -67,6 +67,10 @@ MOTOR_CMD_TIMEOUT_S = 0.2  # the plant's motor controller (hil/plant/motor_contr
 STALL_FAULTS = ("LOOP_OVERRUN", "MOTOR_CMD_TIMEOUT", "TRACK_FB_COUNTER", "IMU_COUNTER",
                 "REMOTE_COUNTER", "GNSS_JUMP")
 WAIT_CAP_S = 150.0  # no single wait lasts longer, however slow the VM
+# ... but mowerd's start-up (imports, the config, the bus): 98-165 s in a TCG VM at slowdown
+# 16.5 on a loaded host (a restart while the plant runs); it gives up at once if mowerd exits.
+# Two start-ups and a scenario stay within pytest-timeout's 480 s.
+START_CAP_S = 220.0
 CMD_TIMEOUT_PERIODS = 10.0  # in the VM: also >= 10 measured command periods (200 ms at 50 Hz)
 STOP_DECEL_MPS2 = 1.5  # its STOP braking
 DRIVE, STOP, ESTOP = 1, 0, 2
@@ -217,8 +221,8 @@ class Sil:
 
         def exited() -> str | None:
             return None if mowerd.poll() is None else f"mowerd exited {mowerd.returncode}"
-        self.wait("mowerd READY=1", lambda: "READY=1" in self.notes, self.scaled(60),
-                  fail=exited)
+        self.wait("mowerd READY=1", lambda: "READY=1" in self.notes,
+                  min(60 * self.slowdown, max(60, START_CAP_S)), fail=exited)
 
     def _collect(self, sock: socket.socket) -> None:
         with sock:
