@@ -4,9 +4,11 @@
 matching device model (``python -m hil.plant --tracks ...``): the machine drives a row over
 the adapter's protocol, mowerd is killed (SIGKILL) while driving, and the device's own stop
 (the ODrive watchdog, the VESC app timeout, the CiA 402 drives' heartbeat consumer that
-mowerd configured over SDO, 0x1016) brings the tracks to rest; a restarted mowerd (for
-CiA 402: brought up over SDO again, the drives' heartbeat FAULT reset) is IDLE and nothing
-moves.  The rig is test_vcan_sil.py's (``Sil.device_stop_s``: each device's timeout).
+mowerd configured over SDO, 0x1016) brings the tracks to rest.  The rig is
+test_vcan_sil.py's (``Sil.device_stop_s``: each device's timeout).  A restart after the
+kill is left out here: a mowerd start-up takes 100-165 s in a loaded TCG VM, and three more
+would not fit the tier in CI's limit; test_vcan_sil.py restarts the native one, and the
+in-process tier brings rebooted CiA 402 drives up again (tests/test_cia402_adapter.py).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ def adapter_sil(request: pytest.FixtureRequest, slowdown: float,
                            request.param)
 
 
-def test_kill_9_the_device_stops_the_tracks_and_restart_is_idle(adapter_sil: Sil) -> None:
+def test_kill_9_the_device_stops_the_tracks(adapter_sil: Sil) -> None:
     sil = adapter_sil
     sil.drive(10.0, f"kill-9-{sil.tracks}")
     time.sleep(2.0)
@@ -49,12 +51,3 @@ def test_kill_9_the_device_stops_the_tracks_and_restart_is_idle(adapter_sil: Sil
     assert rest["t"] - rows[flip]["t"] <= SPEED / STOP_DECEL_MPS2 + 0.3  # + track lag
     assert rows[flip]["t"] - before["t"] <= sil.scaled(2.0) + sil.device_stop_s
 
-    sil.notes.clear()
-    sil.start_mowerd()
-    status = sil.status()
-    assert status["state"] == "IDLE"
-    mark = sil.truth.last
-    time.sleep(2.0)
-    after = sil.truth.update()
-    assert mark is not None and all(_speed(r) < AT_REST_MPS for r in after if r["t"] >= mark["t"])
-    assert sil.status()["command"]["mode"] == "STOP"
