@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv test lint demo bench clean test-vcan test-vcan-sil bench-vcan web-demo
+.PHONY: all venv test lint demo bench clean test-vcan test-vcan-sil bench-vcan web-demo fuzz
 
 all: test
 
@@ -27,6 +27,15 @@ lint: $(STAMP)
 
 test: lint
 	$(PY) -m pytest -q
+
+# The property tests (every test module that uses hypothesis) with fresh random examples,
+# FUZZ_RUNS times; `make test` draws them from a fixed seed (tests/conftest.py). Keep what
+# this finds as an @example on the test.
+FUZZ_RUNS ?= 5
+fuzz: $(STAMP)
+	@set -e; for i in $$(seq $(FUZZ_RUNS)); do \
+	  HYPOTHESIS_PROFILE=explore $(PY) -m pytest -q -p no:cacheprovider \
+	    $$(grep -l '^from hypothesis' tests/*.py); done
 
 # SocketCAN tier: vcan0 directly where the kernel has CAN, else inside a VM.
 # test-vcan: the bus-level tests on a real vcan0 (E2E frames, CRC rejection, kernel

@@ -10,10 +10,21 @@ from pathlib import Path
 from typing import TextIO
 
 import pytest
+from hypothesis import settings
 from service_rig import Rig, running_rig
 from sil_rig import LongRun, long_run
 
 from daemon.service.logs import _FORWARDER, flush_logging
+
+# The suite gives one verdict per commit: property tests draw their examples from a fixed
+# seed ("repeatable", the default). "explore" draws fresh ones on every run (make fuzz);
+# "long" also raises the GNSS properties to 10,000 examples (tests/test_gnss_property.py).
+# A failure found by exploring is kept as an @example, so that it is checked on every run.
+settings.register_profile("repeatable", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.register_profile("long", derandomize=False, print_blob=True, max_examples=10_000,
+                          deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 
 @pytest.fixture(autouse=True)

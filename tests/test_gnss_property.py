@@ -1,8 +1,8 @@
 """Property tests: garbage and mutated receiver streams never raise, counts add up, and
 the way the stream is chunked does not change the result.
 
-``HYPOTHESIS_PROFILE=long`` runs every property with 10,000 examples (the profile is
-registered here because tests/conftest.py is not this area's file).
+``HYPOTHESIS_PROFILE=long`` runs every property with 10,000 fresh examples (the profile
+is registered in tests/conftest.py).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 from drivers.gnss.decoder import GnssDecoder
 from drivers.gnss.framer import NmeaFramer
 
-settings.register_profile("long", max_examples=10_000, deadline=None)
 LONG = os.environ.get("HYPOTHESIS_PROFILE") == "long"
 
 
