@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv test lint demo bench clean test-vcan test-vcan-sil bench-vcan web-demo fuzz
+.PHONY: all venv test lint demo bench clean test-vcan test-vcan-sil bench-vcan web-demo fuzz bytecode
 
 all: test
 
@@ -18,9 +18,16 @@ $(STAMP): pyproject.toml setup.py drivers/gnss/_binscan.c
 
 venv: $(STAMP)
 
+# Bytecode for the project's own modules (only what changed is rewritten). Where
+# PYTHONDONTWRITEBYTECODE is set (this CI machine) or the tree is read-only (the vcan0 VM),
+# every process would otherwise compile them from source at each start: mowerd's start-up
+# (three interpreters in a row) took 7.5 s instead of 2.0 s here, and about 16x that in the VM.
+bytecode: $(STAMP)
+	@$(PY) -m compileall -q daemon drivers dbc hil benchmarks >/dev/null
+
 # ruff, mypy over the files listed in pyproject.toml's [tool.mypy], and the layout's import
 # direction (tests/test_layout.py; README "Layout")
-lint: $(STAMP)
+lint: bytecode
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(PY) -m pytest -q tests/test_layout.py
@@ -32,7 +39,7 @@ test: lint
 # FUZZ_RUNS times; `make test` draws them from a fixed seed (tests/conftest.py). Keep what
 # this finds as an @example on the test.
 FUZZ_RUNS ?= 5
-fuzz: $(STAMP)
+fuzz: bytecode
 	@set -e; for i in $$(seq $(FUZZ_RUNS)); do \
 	  HYPOTHESIS_PROFILE=explore $(PY) -m pytest -q -p no:cacheprovider \
 	    $$(grep -l '^from hypothesis' tests/*.py); done
@@ -41,11 +48,11 @@ fuzz: $(STAMP)
 # test-vcan: the bus-level tests on a real vcan0 (E2E frames, CRC rejection, kernel
 # filters, NMEA through a pty) and the process-level SIL (plant and mowerd as separate
 # processes on vcan0: nine scenarios); run by .ci/run.
-test-vcan: $(STAMP)
+test-vcan: bytecode
 	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan
 
 # test-vcan-sil: only the process-level SIL scenarios.
-test-vcan-sil: $(STAMP)
+test-vcan-sil: bytecode
 	VENV=$(VENV) hil/vm/test-vcan.sh tests/vcan/test_vcan_sil.py
 
 # Every benchmark script that runs on a plain host, one after the other, each printing its
@@ -54,7 +61,7 @@ test-vcan-sil: $(STAMP)
 BENCHMARKS := control_step safety_checks path_prepare plant_cost recording_tap gnss_parse \
               planning export sil_speed replay control_ipc corrections_read fault_flood \
               mqtt web
-bench: $(STAMP)
+bench: bytecode
 	@set -e; for b in $(BENCHMARKS); do echo "== benchmarks/$$b.py"; $(PY) benchmarks/$$b.py; done
 	@echo "== benchmarks/controllers.py --quick"
 	$(PY) benchmarks/controllers.py --quick
@@ -62,7 +69,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/adapters.py --quick
 
 # NMEA-in -> TRACK_CMD-out latency of the mowerd process on vcan0 (same VM boot).
-bench-vcan: $(STAMP)
+bench-vcan: bytecode
 	VENV=$(VENV) hil/vm/test-vcan.sh --script benchmarks/latency_vcan.py
 
 # The main job on the built-in simulator: plan the bundled orchard with IA*, drive it
@@ -71,7 +78,7 @@ MOWERCTL := $(VENV)/bin/mowerctl
 DEMO     ?= out/demo
 ORCHARD  := daemon/scenes/demo-orchard.geojson
 
-demo: $(STAMP)
+demo: bytecode
 	rm -rf $(DEMO) && mkdir -p $(DEMO)
 	@echo "== plan: a coverage mission for $(ORCHARD) (headlands, lanes, turns, IA* transits)"
 	$(MOWERCTL) plan --coverage --map $(ORCHARD) -o $(DEMO)/orchard-mission.json
@@ -98,7 +105,7 @@ demo: $(STAMP)
 # the web app in front of it, with a fresh operator password; prints the URL.  Ctrl-C ends both.
 WEB_DEMO ?= out/web-demo
 WEB_PORT ?= 8080
-web-demo: $(STAMP)
+web-demo: bytecode
 	rm -rf $(WEB_DEMO) && mkdir -p $(WEB_DEMO)
 	@pw=$$($(PY) -c "import secrets; print(secrets.token_urlsafe(9))"); \
 	echo "$$pw" | $(VENV)/bin/mowerd-web passwd --users $(WEB_DEMO)/users operator >/dev/null; \
@@ -113,3 +120,4 @@ web-demo: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache .hypothesis
+	find daemon drivers dbc hil benchmarks tests -name __pycache__ -prune -exec rm -rf {} +
