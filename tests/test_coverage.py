@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from daemon.cli import main
@@ -173,8 +173,14 @@ def check_plan(text: str) -> None:
     assert reach >= VEHICLE.half_width_m
 
 
+ACUTE_TIP = field_text([(-24.816102213206104, -10.348105216843786),
+                        (14.318011105505704, 24.823394051832945), (26.5, 0.0),
+                        (25.4445125962347, -8.242757196868313)], [])
+
+
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(convex_fields())
+@example(ACUTE_TIP)  # a 40-degree tip: the crescents between its rings were left unmown
 def test_random_convex_fields(text: str) -> None:
     check_plan(text)
 

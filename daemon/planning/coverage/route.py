@@ -52,7 +52,6 @@ MIN_PASS_M = 1.0  # an open pass shorter than this after its ends are trimmed is
 PATCH_MIN_M2 = 0.1  # unmown patches at least this large get a pass of their own
 PATCH_THIN_M = 0.05  # slivers thinner than twice this are not worth one
 PATCH_PASS_M = 0.5  # shortest pass over a patch
-CRESCENT = 0.5  # a patch that fills less of its bounding rectangle is a crescent
 
 
 @dataclass
@@ -129,6 +128,7 @@ class _Variant:
     entry: Pose
     exit: Pose
     make: Callable[[], tuple[Build, Pose]]
+    mown: Run | None = None  # an open pass: what it drives
 
 
 @dataclass
@@ -526,7 +526,7 @@ class Router:
             if hi - lo >= shortest:
                 piece = _between(run, lo, hi)
                 out.append(_Variant(piece.start, piece.end,
-                                    _once(partial(self._pass, piece, kind, unit))))
+                                    _once(partial(self._pass, piece, kind, unit)), piece))
         return out
 
     def _pass(self, run: Run, kind: str, unit: int) -> tuple[Build, Pose]:
@@ -539,8 +539,10 @@ class Router:
     def _patch_up(self, out: Build, here: Pose | None) -> Pose | None:
         """Passes over the patches the mission still leaves unmown (a lane end shortened
         for its turn, a crescent between headland rings at a corner, a cell no turn
-        joined): each patch's own lanes along its long axis, clipped where the machine
-        fits, driven either way from wherever the machine is, nearest first."""
+        joined): the nearest ring moved across the patch or straight lanes along its long
+        axis (:meth:`_patch_lines`), whichever mow more of it where the machine can
+        arrive and leave, clipped where the machine fits, driven either way from wherever
+        the machine is, nearest first."""
         m = self.machine
         deck = [metrics.deck_sweep(sg.run.x, sg.run.y, m.width_m) for sg in out.segments
                 if sg.deck and sg.direction != "pivot" and sg.length > 0]
@@ -553,10 +555,18 @@ class Router:
         for patch in polygons(missed):
             if patch.area < PATCH_MIN_M2:
                 continue
-            for x, y in self._patch_passes(patch, rings):
-                variants = self._pass_variants(x, y, "mow", -1, PATCH_PASS_M)
-                if variants:
-                    units.append(_Unit("patch", _by_distance(variants)))
+            # the passes beside the nearest ring or the straight ones, whichever mow more
+            # of the patch where the machine can arrive and leave
+            best: tuple[float, list[list[_Variant]]] = (0.0, [])
+            for lines in self._patch_lines(patch, rings):
+                passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M)
+                                      for x, y in self._patch_passes(lines)) if v]
+                sweeps = [metrics.deck_sweep(v.mown.x, v.mown.y, m.width_m)
+                          for vs in passes for v in vs if v.mown is not None]
+                mown = shapely.union_all(sweeps).intersection(patch).area if sweeps else 0.0
+                if mown > best[0]:
+                    best = (mown, passes)
+            units += [_Unit("patch", _by_distance(vs)) for vs in best[1]]
         skipped: list[_Unit] = []
         here = self._drive_stage(out, units, here, True, skipped, [], last=False)
         if skipped:
@@ -564,20 +574,22 @@ class Router:
                                 "could not be reached: left out")
         return here
 
-    def _patch_passes(self, patch: shapely.Polygon, rings: list[Segment]
-                      ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The passes over one patch, as polylines where the machine fits: where the patch
-        is a crescent (a corner between headland rings: less than CRESCENT of its bounding
-        rectangle), the nearest ring's stretch beside it moved across it (a translated
-        curve bends as the ring does); else straight lanes along its long axis."""
+    def _patch_lines(self, patch: shapely.Polygon, rings: list[Segment]
+                     ) -> list[list[BaseGeometry]]:
+        """Two candidate sets of passes over one patch: the nearest ring moved across it
+        (a translated curve bends as the ring does: the crescent between two rings at a
+        corner), and straight lanes along its long axis."""
         m = self.machine
-        rect = shapely.minimum_rotated_rectangle(patch)
-        lines: list[BaseGeometry] = []
-        if rings and patch.area < CRESCENT * rect.area:
-            c = patch.centroid
+        out: list[list[BaseGeometry]] = []
+        c = patch.centroid
+        if rings:
             ring = min(rings, key=lambda sg: shapely.LineString(
                 np.column_stack((sg.run.x, sg.run.y))).distance(c))
-            line = shapely.LineString(np.column_stack((ring.run.x, ring.run.y)))
+            xy = np.column_stack((ring.run.x, ring.run.y))
+            if np.allclose(xy[0], xy[-1]):  # a loop: its seam away from the patch
+                far = int(np.argmax(np.hypot(xy[:, 0] - c.x, xy[:, 1] - c.y)))
+                xy = np.vstack((xy[far:-1], xy[:far + 1]))
+            line = shapely.LineString(xy)
             q = line.interpolate(line.project(c))
             v = np.array([c.x - q.x, c.y - q.y])
             if float(np.hypot(*v)) > 1e-6:
@@ -585,13 +597,19 @@ class Router:
                 across = [float(np.dot(np.asarray(p) - np.array([q.x, q.y]), u))
                           for p in patch.exterior.coords]
                 near = patch.buffer(0.5 * m.width_m)
+                lines: list[BaseGeometry] = []
                 for t in lane_offsets(min(across), max(across), m):
-                    moved = shapely.affinity.translate(line, *(t * u)).intersection(near)
+                    moved = shapely.line_merge(
+                        shapely.affinity.translate(line, *(t * u)).intersection(near))
                     lines += [g for g in getattr(moved, "geoms", [moved])
                               if g.geom_type == "LineString"]
-        if not lines:
-            lines = [shapely.LineString([ln.a, ln.b])
-                     for ln in cell_lanes(patch, long_axis(patch), m)]
+                out.append(lines)
+        out.append([shapely.LineString([ln.a, ln.b])
+                    for ln in cell_lanes(patch, long_axis(patch), m)])
+        return out
+
+    def _patch_passes(self, lines: list[BaseGeometry]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The candidate lines as polylines where the machine fits."""
         out = []
         for g in lines:
             inside = g.intersection(self.model.drivable_tolerant)
