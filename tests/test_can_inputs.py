@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import can
 from cantools.autosar import compute_profile2_crc
 from helpers import can_frame
@@ -202,7 +204,13 @@ def test_frames_through_a_virtual_bus_reach_the_records() -> None:
             sender.send(gyro(k), 0.0)
         sender.send(fb(0), 0.0)
         inp = CanInputs(TIMEOUTS)
-        for msg in receiver.poll(0.5):
+        received: list[object] = []
+        for _ in range(600):  # the virtual bus hands frames over in a thread: wait for all 7
+            received += receiver.poll(0.5)
+            if len(received) >= 7:
+                break
+            time.sleep(0.05)
+        for msg in received:
             inp.feed(msg, 0.5)
         assert len(inp.drain_imu()) == 3 and inp.feedback is not None
         assert inp.imu_status(0.5) is LinkStatus.OK and inp.track_fb_status(0.5) is LinkStatus.OK

@@ -9,11 +9,13 @@ import json
 import math
 import queue
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 
 from daemon.cli import main
@@ -31,7 +33,13 @@ def plant(tmp_path: Path) -> Iterator[str]:
                                       "--no-remote"])
     stop = threading.Event()
     thread = threading.Thread(target=run_plant, args=(args, queue.Queue(), stop), daemon=True)
-    thread.start()
+    # The bench listens for the motor controller for LISTEN_S only, as on a real bus: the
+    # plant must be up first (its set-up is slow on a loaded machine).
+    with can.Bus(interface="virtual", channel=channel) as probe:
+        thread.start()
+        deadline = time.monotonic() + 120.0
+        while probe.recv(1.0) is None:
+            assert time.monotonic() < deadline and thread.is_alive(), "the plant never sent"
     try:
         yield channel
     finally:
