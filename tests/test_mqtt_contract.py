@@ -120,7 +120,9 @@ STATUS = {"ok": True, "state": "FAULT", "fault": "GNSS_TIMEOUT", "reasons": ["no
           "deck_on": False, "fuel": {"level_mm": 210.5, "engine_running": True},
           "loop": {"rate_hz": 50.0, "iteration_p99_s": 0.001, "overruns": 3},
           "telemetry": {"enabled": True, "healthy": True}, "corrections": {"state": "streaming"},
-          "active_path_id": "0123456789abcdef", "status_age_s": 0.01}
+          "active_path_id": "0123456789abcdef", "status_age_s": 0.01,
+          "coverage": {"state": "running", "coverage_pct": 41.5, "mown_m2": 120.0,
+                       "overlap_pct": 3.2, "age_s": 0.4}}
 
 
 def test_payloads_from_a_status_reply() -> None:
@@ -128,6 +130,8 @@ def test_payloads_from_a_status_reply() -> None:
     assert status["fix"] == "RTK float" and status["fuel_level_mm"] == 210.5
     assert status["xte_m"] is None  # NaN is not JSON
     assert status["lat"] == 52.1 and status["corrections"] == "streaming"
+    assert (status["coverage_pct"], status["mown_m2"], status["coverage_age_s"]) == (41.5, 120.0,
+                                                                                   0.4)
     contract.encode(status)  # allow_nan=False: would raise on a NaN
     pose = contract.pose_payload(STATUS, NOW)
     assert pose is not None and pose["heading_deg"] == 90.0 and pose["lon"] == 5.2

@@ -125,8 +125,9 @@ def test_sighup_reload_when_idle_validates(rig: Rig) -> None:
     # A valid one is applied; the active path is loaded again, the state is IDLE.
     r.config.write_text(good.replace("rate_hz = 50.0", "rate_hz = 40.0"))
     r.service.flags.reload = True
+    # the control process hands the re-validated path over after the reload: wait for it
     status = wait_until("the reload", lambda: (s := r.ask(cmd="status"))["service"]["reloads"] == 1
-                        and s)
+                        and s["active_path_id"] is not None and s)
     assert status["loop"]["rate_hz"] == pytest.approx(40.0)
     assert status["state"] == "IDLE" and status["active_path_id"] is not None
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import shapely
 from helpers import mission_path, wait_until
 from live_sil import LiveSil
 from vcan.silproc import straight_path
@@ -28,8 +29,9 @@ from web_rig import USERS, HttpClient, WebProcess, chromium, chromium_missing
 
 from daemon.config import load_config
 from daemon.paths.codec import dump_path
-from daemon.paths.model import PathSegment
+from daemon.paths.model import PathSegment, ReferencePath
 from daemon.planning import demo_orchard_file
+from daemon.planning.fields import dump_boundary, load_field
 from daemon.web import geometry
 from drivers.gnss.enu import GeoOrigin
 
@@ -388,6 +390,43 @@ def test_the_map_shows_a_mission_s_segments_and_the_mown_area_grows(
     width = load_config(sil.config).vehicle.deck_width_m
     assert 0.8 < area / (length * width) < 1.25  # the deck's width swept along the trail
     page.screenshot(path=str(shots / "web-map.png"))
+    page.click("#stop")
+    wait_state(page, "IDLE")
+    wait_until("the machine at rest", lambda: at_rest(sil))
+
+
+def test_the_status_page_and_the_map_show_the_live_coverage(
+        page: Any, web: WebProcess, sil: LiveSil, tmp_path: Path) -> None:
+    """A coverage mission (one lane from here, its field around it): the coverage process's
+    figures on the status page and the map, with their age."""
+    here = sil.truth.last
+    assert here is not None
+    h, e, n = here["heading"], here["e"], here["n"]
+    g = load_config(sil.config).gnss
+    origin = GeoOrigin(g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)
+    lane = shapely.LineString([(e, n), (e + 12 * math.cos(h), n + 12 * math.sin(h))])
+    field = tmp_path / "lane.geojson"
+    field.write_bytes(dump_boundary(lane.buffer(4.0, cap_style="flat"), origin, "lane"))
+    s = np.linspace(0.0, 12.0, 49)
+    planner = {"name": "coverage", "deck_width_m": 1.2, "overlap_m": 0.1, "reach_m": 0.75,
+               "min_turn_radius_m": 2.0, "margin_m": 0.2,
+               "field": {"source": str(field), "sha256": load_field(field).sha256}}
+    mission = tmp_path / "lane.json"
+    mission.write_bytes(dump_path(ReferencePath(
+        e + s * math.cos(h), n + s * math.sin(h), np.full(49, h), np.zeros(49), s.copy(),
+        np.full(49, 0.5), ("mow",) * 49, origin, planner, "web-coverage",
+        (PathSegment("mow", True, "forward", 0.5, 0, 48),))))
+    page.goto(web.url + "/paths")
+    page.set_input_files("#upload-file", str(mission))
+    upload_and_select(page, sil)
+    start_from_control_page(page, web)
+    page.goto(web.url + "/status")
+    page.wait_for_function(r"/coverage [1-9][\d.]* % of \d+ m², [\d.]+ m² mown, overlap "
+                           r"[\d.]+ %, [\d.]+ s old/.test(document.getElementById("
+                           "'s-coverage').textContent)", timeout=90_000)
+    page.goto(web.url + "/map")
+    page.wait_for_function("document.getElementById('coverage-text').textContent"
+                           ".startsWith('coverage ')", timeout=30_000)
     page.click("#stop")
     wait_state(page, "IDLE")
     wait_until("the machine at rest", lambda: at_rest(sil))

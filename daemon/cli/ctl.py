@@ -111,7 +111,8 @@ def refusal(cmd: str, reply: dict[str, Any]) -> str:
 
 
 def format_status(reply: dict[str, Any]) -> str:
-    """The short summary of a ``status`` reply: state, fault, fix, pose, path, speeds, loop.
+    """The short summary of a ``status`` reply: state, fault, fix, pose, path, speeds, deck,
+    live coverage, loop.
 
     Only what the reply holds is shown (a daemon of another version may lack a part).
     """
@@ -160,6 +161,8 @@ def format_status(reply: dict[str, Any]) -> str:
         rows.append(("speeds", speeds))
     if "deck_on" in reply:
         rows.append(("deck", "on" if reply["deck_on"] else "off"))
+    if (reply.get("coverage") or {}).get("state", "none") != "none":
+        rows.append(("coverage", format_coverage(reply["coverage"])))
     loop = reply.get("loop")
     if loop:
         rows.append(("loop", f"{loop['rate_hz']:g} Hz, iteration p99 "
@@ -173,6 +176,18 @@ def format_status(reply: dict[str, Any]) -> str:
                      f"degraded: {telemetry.get('degraded_reason')}"))
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {text}" for name, text in rows)
+
+
+def format_coverage(c: dict[str, Any]) -> str:
+    """The live coverage of the run in one line (``status.coverage``,
+    daemon.service.coverage_process)."""
+    if c.get("state") == "unavailable":
+        return f"not measured: {c.get('error')}"
+    age = c.get("age_s")
+    return (f"{c.get('coverage_pct', 0.0):.2f} % of {c.get('mowable_m2', 0.0):.0f} m² mowable, "
+            f"{c.get('mown_m2', 0.0):.1f} m² mown, overlap {c.get('overlap_pct', 0.0):.1f} %, "
+            + ("no sample yet" if age is None else f"as of {age:.1f} s ago")
+            + (" (run ended)" if c.get("state") == "ended" else ""))
 
 
 def format_corrections(c: dict[str, Any]) -> str:

@@ -107,7 +107,8 @@ def state_key(payload: dict[str, Any]) -> tuple[Any, ...]:
 
 
 def status_payload(status: dict[str, Any], now_wall: float) -> dict[str, Any]:
-    """``status`` (retained): fix, corrections, path, progress, xte, speeds, deck, fuel, loop."""
+    """``status`` (retained): fix, corrections, path, progress, xte, speeds, deck, live
+    coverage, fuel, loop."""
     quality = status.get("fix_quality") or 0
     lat_lon = status.get("fix_lat_lon") or [None, None]
     pose = status.get("pose") or {}
@@ -116,6 +117,7 @@ def status_payload(status: dict[str, Any], now_wall: float) -> dict[str, Any]:
     loop = status.get("loop") or {}
     telemetry = status.get("telemetry") or {}
     corrections = status.get("corrections") or {}
+    coverage = status.get("coverage") or {}
     return {
         "ts": round(now_wall, 3),
         "state": status.get("state"),
@@ -132,6 +134,10 @@ def status_payload(status: dict[str, Any], now_wall: float) -> dict[str, Any]:
         "left_mps": command.get("left_mps"), "right_mps": command.get("right_mps"),
         "drive_mode": command.get("mode"),
         "deck_on": status.get("deck_on"),
+        "coverage_pct": coverage.get("coverage_pct"),  # live, of the mission's mowable area
+        "mown_m2": coverage.get("mown_m2"),
+        "overlap_pct": coverage.get("overlap_pct"),
+        "coverage_age_s": coverage.get("age_s"),
         "fuel_level_mm": fuel.get("level_mm"),
         "engine_running": fuel.get("engine_running"),
         "loop_rate_hz": loop.get("rate_hz"),
@@ -215,6 +221,9 @@ _SENSORS: tuple[tuple[str, str, str, str, dict[str, Any]], ...] = (
         "value_template": "{{ (value_json.progress * 100) | round(1) "
                           "if value_json.progress is not none else none }}",
         "unit_of_measurement": "%", "state_class": "measurement"}),
+    ("sensor", "coverage", "Coverage", "status", {
+        "value_template": "{{ value_json.coverage_pct }}", "unit_of_measurement": "%",
+        "state_class": "measurement", "icon": "mdi:grass"}),
     ("sensor", "fuel_level", "Fuel level", "status", {
         "value_template": "{{ value_json.fuel_level_mm }}", "unit_of_measurement": "mm",
         "device_class": "distance", "state_class": "measurement", "icon": "mdi:fuel"}),

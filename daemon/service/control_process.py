@@ -101,6 +101,24 @@ def log_args(log_options: tuple[str, bool | None]) -> list[str]:
     return args
 
 
+def add_log_options(ap: argparse.ArgumentParser) -> None:
+    """The options :func:`log_args` gives a child process of mowerd."""
+    ap.add_argument("--log-level", default="info")
+    ap.add_argument("--log-json", action=argparse.BooleanOptionalAction, default=None)
+
+
+def begin_child(args: argparse.Namespace, nice: int = 0) -> None:
+    """A child process of mowerd starts: signals ignored (its parent decides; it ends on its
+    link's EOF), ``nice`` lowered, logging configured as :func:`log_args` asked."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_IGN)
+    if nice:
+        os.nice(nice)
+    from daemon.service.logs import configure_logging
+
+    configure_logging(args.log_level, args.log_json)
+
+
 def end_child(proc: subprocess.Popen[bytes] | None, timeout_s: float) -> None:
     """After closing its link: wait for the child to exit (it does on EOF), else kill it."""
     if proc is None:
@@ -345,6 +363,7 @@ class _Plane:
         self._worker: Any = None
         self._corrections_file: str | None = None
         self._corrections: dict[str, Any] | None = None  # as last read, for status
+        self._coverage: Any = None  # the live coverage process's link (coverage_process)
 
     # --------------------------------------------------------------- start-up and the link
 
@@ -380,6 +399,11 @@ class _Plane:
         if not result[0].get("ok"):
             raise RuntimeError(str(result[0].get("error")))
         prepared = result[0].get("prepared")
+        from daemon.service.coverage_process import CoverageLink
+
+        self._coverage = CoverageLink(cfg.files.state_dir, log=self._log,
+                                      log_options=self._log_options)
+        self._coverage.start()
         self._send(("ready", os.getpid(), tuple(prepared) if prepared else None))
         threading.Thread(target=self._watch_corrections, name="corrections",
                          daemon=True).start()
@@ -432,12 +456,16 @@ class _Plane:
                     waiting, self._status_waiting = self._status_waiting, []
                 for pending in waiting:
                     pending.respond(self._status_reply())
+                if self._coverage is not None:
+                    self._coverage.feed(message[1], message[2])
             elif kind == "config":
                 self.configure(message[1], message[2], first=False)
 
     def close(self) -> None:
         if self._server is not None:
             self._server.close()
+        if self._coverage is not None:
+            self._coverage.close()
 
     def _send(self, message: tuple[Any, ...]) -> bool:
         with self._send_lock:
@@ -526,8 +554,13 @@ class _Plane:
         assert status is not None
         control = {**(status.get("control") or {}), "worker": self._worker.status()}
         corrections = self._corrections or {"state": "absent", "file": self._corrections_file}
+        now = time.monotonic()
+        coverage = self._coverage
+        if coverage is not None:
+            control["coverage"] = coverage.status()
         return {**status, "ok": True, "control": control, "corrections": corrections,
-                "status_age_s": round(max(0.0, time.monotonic() - self._status_t), 4)}
+                "coverage": None if coverage is None else coverage.shown(now),
+                "status_age_s": round(max(0.0, now - self._status_t), 4)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -535,14 +568,11 @@ def main(argv: list[str] | None = None) -> int:
                                  description="mowerd's control plane (started by mowerd)")
     ap.add_argument("--listen-fd", type=int, required=True)
     ap.add_argument("--ipc-fd", type=int, required=True)
-    ap.add_argument("--log-level", default="info")
-    ap.add_argument("--log-json", action=argparse.BooleanOptionalAction, default=None)
+    add_log_options(ap)
     args = ap.parse_args(argv)
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, signal.SIG_IGN)  # mowerd decides; this process ends on EOF
-    from daemon.service.logs import configure_logging, get_logger
+    begin_child(args)  # mowerd decides; this process ends on EOF
+    from daemon.service.logs import get_logger
 
-    configure_logging(args.log_level, args.log_json)
     log = get_logger("mowerd.control")
     ipc = socket.socket(fileno=args.ipc_fd)
     listener = socket.socket(fileno=args.listen_fd)

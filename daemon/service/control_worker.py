@@ -42,11 +42,9 @@ import argparse
 import contextlib
 import importlib
 import itertools
-import os
 import pickle
 import select
 import selectors
-import signal
 import socket
 import struct
 import subprocess
@@ -58,7 +56,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from daemon.commands import OperatorCommand
-from daemon.service.control_process import RESTART_BACKOFF_S, end_child, log_args
+from daemon.service.control_process import (
+    RESTART_BACKOFF_S,
+    add_log_options,
+    begin_child,
+    end_child,
+    log_args,
+)
 from daemon.service.control_socket import (
     PeerCred,
     encode_reply,
@@ -588,15 +592,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--link-fd", type=int, required=True)
     ap.add_argument("--factory", required=True, help="module:function making the handler")
     ap.add_argument("--nice", type=int, default=WORKER_NICE)
-    ap.add_argument("--log-level", default="info")
-    ap.add_argument("--log-json", action=argparse.BooleanOptionalAction, default=None)
+    add_log_options(ap)
     args = ap.parse_args(argv)
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, signal.SIG_IGN)  # the control process decides: EOF ends it
-    os.nice(args.nice)
-    from daemon.service.logs import configure_logging, get_logger
+    begin_child(args, args.nice)  # the control process decides: EOF ends it
+    from daemon.service.logs import get_logger
 
-    configure_logging(args.log_level, args.log_json)
     log = get_logger("mowerd.control")
     sock = socket.socket(fileno=args.link_fd)
     sock.setblocking(True)

@@ -54,7 +54,7 @@ def login(token: str, error: str | None) -> str:
 
 MAP_BODY = """<div class="maptools"><button id="fit">fit</button><button id="zoom-in">+</button>
 <button id="zoom-out">−</button><span id="pose-text">no pose</span>
-<span id="progress-text"></span></div>
+<span id="progress-text"></span><span id="coverage-text"></span></div>
 <canvas id="map" width="900" height="600" data-pose-e="" data-pose-n=""></canvas>
 <p class="legend"><span class="k boundary"></span>field <span class="k keepout"></span>keep-out
 <span class="k tree"></span>tree <span class="k path"></span>active path
@@ -75,6 +75,7 @@ STATUS_BODY = """<table class="status" id="status-table"><tbody>
 <tr><th>cross-track error</th><td id="s-xte"></td></tr>
 <tr><th>progress</th><td id="s-progress"></td></tr>
 <tr><th>deck</th><td id="s-deck"></td></tr>
+<tr><th>coverage (live)</th><td id="s-coverage"></td></tr>
 <tr><th>loop</th><td id="s-loop"></td></tr>
 <tr><th>links</th><td id="s-links"></td></tr>
 <tr><th>GNSS port</th><td id="s-gnss"></td></tr>

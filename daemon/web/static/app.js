@@ -86,6 +86,7 @@ function onStatus(msg) {
   if (page === "map") {
     $("pose-text").textContent = p ? `e ${p.e_m.toFixed(2)} m, n ${p.n_m.toFixed(2)} m, heading ${p.heading_deg.toFixed(1)}°` : "no pose";
     $("progress-text").textContent = s.progress !== null ? `progress ${(100 * s.progress).toFixed(1)} %, xte ${fmt(s.xte_m, 3, " m")}` : "";
+    $("coverage-text").textContent = coverageText(s.coverage);
   }
   if (map.pathId !== s.active_path_id) map.loadActive(s.active_path_id);
 }
@@ -100,6 +101,14 @@ function extendMown(s) {
     if (Math.hypot(last[0] - p.e_m, last[1] - p.n_m) >= MOWN_STEP_M) { pts.push([p.e_m, p.n_m, 1]); map.swath.chord(pts.length - 1); }
   }
   mown.deckWasOn = true;
+}
+
+// The live coverage of a coverage mission's run (mowerd's coverage process), with its age.
+function coverageText(c) {
+  if (!c || c.state === "none") return "";
+  if (c.state === "unavailable") return `coverage not measured: ${c.error}`;
+  return `coverage ${fmt(c.coverage_pct, 2, " %")} of ${fmt(c.mowable_m2, 0, " m²")}, ${fmt(c.mown_m2, 1, " m²")} mown, overlap ${fmt(c.overlap_pct, 1, " %")}` +
+    (c.age_s === null ? ", no sample yet" : `, ${c.age_s.toFixed(1)} s old`) + (c.state === "ended" ? " (run ended)" : "");
 }
 
 function faultWords(code) { return faults[code] ? faults[code].condition : ""; }
@@ -148,6 +157,7 @@ function showStatus(s) {
   set("s-xte", fmt(s.xte_m, 3, " m"));
   set("s-progress", s.progress === null ? "–" : `${(100 * s.progress).toFixed(1)} %`);
   set("s-deck", s.deck_on ? "on" : "off");
+  set("s-coverage", coverageText(s.coverage) || "–");
   set("s-loop", l.rate_hz ? `${l.rate_hz} Hz, iteration p99 ${(1000 * l.iteration_p99_s).toFixed(2)} ms, max ${(1000 * l.iteration_max_s).toFixed(2)} ms, ${l.overruns} overruns` : "–");
   set("s-links", linkCounts(s) || "–");
   set("s-gnss", s.gnss ? `${s.gnss.port} ${s.gnss.connected ? "connected" : "not connected"}` : "–");
