@@ -267,11 +267,12 @@ def test_a_pivot_reports_the_heading_to_turn_until_it_is_turned() -> None:
     err = tr.update(PoseInput(10.0, 0.0, 0.0, 0.0))
     assert err.pivot_rad == pytest.approx(math.pi) and err.pivot_rate_rps == 0.5
     assert err.target_speed == 0.0 and not err.deck
+    assert tr.pivot_point == (10.0, 0.0, pytest.approx(10.0))  # where it turns, and its s
     for heading in np.linspace(0.2, math.pi - 0.1, 15):
         err = tr.update(PoseInput(10.0, 0.0, float(heading), 0.0))
     assert err.pivot_rad == pytest.approx(0.1)
     err = tr.update(PoseInput(10.0, 0.0, math.pi - 0.01, 0.0))
-    assert err.pivot_rad is None and err.deck
+    assert err.pivot_rad is None and err.deck and tr.pivot_point is None
     on = settle(tr, PoseInput(8.0, 0.0, math.pi, 0.5))
     assert on.s > 10 and abs(on.heading_error) < 0.02 and not on.reverse
 

@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from daemon.config import Config
-from daemon.core.engage import engage_point, engage_problems
+from daemon.core.engage import engage_point, engage_problems, pivot_problems
 
 LIMITS = Config().safety  # 0.5 m, 30 deg, heading std 10 deg
 
@@ -103,3 +103,14 @@ def test_distance_is_the_minimum_over_densely_sampled_segments(pts, e, n) -> Non
     assert p.distance_m <= brute + 1e-9
     assert p.distance_m >= brute - longest / 200 - 1e-9
     assert 0.0 <= p.s <= s[-1] + 1e-9
+
+
+def test_a_pivot_goes_on_at_its_point_whatever_the_heading() -> None:
+    """Stopped in a turn on the spot: no heading against the path (the pivot turns from the
+    heading the machine has), only the distance to the pivot point and a known heading."""
+    assert pivot_problems(0.2, 10.0, math.radians(90.0), 0.01, LIMITS) == ()
+    assert pivot_problems(0.8, 10.0, math.radians(-90.0), 0.01, LIMITS) == (
+        "0.80 m from the pivot point at s = 10.00 m (limit 0.5 m; -90 deg still to turn "
+        "there)",)
+    assert pivot_problems(0.2, 10.0, 1.0, math.inf, LIMITS) == (
+        "heading unknown (limit 10 deg)",)

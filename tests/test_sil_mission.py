@@ -1,23 +1,29 @@
 """A mission driven in the SIL, segment by segment: the deck only on mowing segments, a
 reversing leg backed down facing the way the machine came, a pivot turned on the spot with
-heading progress (no NO_PROGRESS while the machine stands and turns)."""
+heading progress (no NO_PROGRESS while the machine stands and turns); paused and resumed in
+the middle of a pivot and of a reversing leg."""
 
 from __future__ import annotations
 
 import json
 import math
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import mission_path
-from sil_rig import BASE, S, configured, run
+from sil_rig import BASE, Operator, S, configured, run
 
+from daemon.core.loop import GuidanceCore
 from daemon.paths.codec import load_path
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.planner import CoverageOptions, plan_coverage
 from daemon.planning.fields import load_field
 from hil import scenarios
+from hil.plant.plant import Plant
 from hil.sil_report import write_report
 
 CFG = configured(BASE, vehicle={"reverse_turns": True, "pivot_turns": True})
@@ -93,3 +99,100 @@ def test_a_small_field_s_mission_is_mown_and_measured(tmp_path: Path) -> None:
     files = write_report(result, tmp_path / "report")
     assert files["coverage"].stat().st_size > 10_000
     assert json.loads(files["summary"].read_text())["coverage"] == truth
+
+
+@dataclass
+class PauseMidway(Operator):
+    """Pauses once ``midway(core)`` holds, and resumes ``wait_s`` after the machine came to
+    rest; ``push_mps`` pushes it sideways meanwhile (a slope, a bump)."""
+
+    midway: Callable[[GuidanceCore], bool] = lambda core: False
+    wait_s: float = 2.0
+    push_mps: float = 0.0
+    paused_at: float | None = None
+    resume_at: float | None = None
+    resumed_at: float | None = None
+
+    def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
+        if self.paused_at is None and core.sm.state is S.FOLLOWING and self.midway(core):
+            self.paused_at = now
+            self.replies.append((now, "pause", core.request("pause", now, peer="test")))
+        v = plant.vehicle
+        if self.paused_at is not None and self.resume_at is None and now > self.paused_at \
+                and abs(v.vx) < 0.01 and abs(v.omega) < 0.01:
+            self.resume_at = now + self.wait_s
+            v.push_mps = self.push_mps
+        if self.resume_at is not None and self.resumed_at is None and now >= self.resume_at:
+            v.push_mps = 0.0
+            self.resumed_at = now
+            self.replies.append((now, "resume", core.request("resume", now, peer="test")))
+        super().__call__(core, plant, now)
+
+
+def half_turned(core: GuidanceCore) -> bool:
+    tr = core.tick.tracking
+    return tr is not None and tr.pivot_rad is not None and abs(tr.pivot_rad) < 0.5 * math.pi
+
+
+def test_a_pivot_paused_halfway_resumes_on_the_spot_from_the_heading_it_has() -> None:
+    """Paused with ~90 deg still to turn: the resume is not judged against the next leg's
+    heading (it would be 90 deg off), the pivot goes on from where it stopped, on the spot,
+    and the machine never drives along the path before it has turned."""
+    op = PauseMidway([], midway=half_turned)
+    r = run(CFG, scenario=scenarios.from_path("pivot", mission_path("pivot")), duration=90.0,
+            op=op)
+    a, states = r.result.series, [k.state for k in op.ticks]
+    assert op.paused_at is not None and op.resumed_at is not None
+    assert r.reply("pause", op.paused_at)["ok"]
+    resumed = r.reply("resume", op.resumed_at)
+    assert resumed["ok"], resumed
+    assert S.FINISHED in states and S.FAULT not in states
+    x, y, heading = a["e"], a["n"], a["heading"]
+    i = r.index(op.resumed_at)
+    at_rest = abs(np.angle(np.exp(1j * (heading[i] - math.pi))))
+    assert 0.3 < at_rest < 0.75 * math.pi, "paused in the middle of the pivot"
+    # from the resume until it faces west (the next leg), it turns on the spot
+    west = i + int(np.argmax(np.abs(np.angle(np.exp(1j * (heading[i:] - math.pi)))) < 0.1))
+    assert west > i
+    assert np.hypot(x[i:west] - 10.0, y[i:west]).max() < 0.3
+    ticks = op.ticks[i:west]
+    assert all(abs(k.left + k.right) < 0.05 for k in ticks), "drove along the path mid-pivot"
+    assert x[-1] < 0.6  # then back along the line
+
+
+def test_a_pivot_paused_and_pushed_off_its_point_is_not_resumed() -> None:
+    """Pushed 1 m sideways while paused in a pivot: the resume is refused with the distance
+    to the pivot point, and the machine stays where it is (paused)."""
+    op = PauseMidway([], midway=half_turned, wait_s=4.0, push_mps=0.25)
+    r = run(CFG, scenario=scenarios.from_path("pivot", mission_path("pivot")), duration=40.0,
+            op=op)
+    assert op.resumed_at is not None
+    refused = r.reply("resume", op.resumed_at)
+    assert not refused["ok"] and refused["state"] == "PAUSED"
+    assert re.search(r"\d\.\d\d m from the pivot point at s = 10\.00 m \(limit 0\.5 m; -?\d+ "
+                     r"deg still to turn there\)", refused["error"]), refused
+    after = [k for k in op.ticks if k.t > op.resumed_at]
+    assert all(k.state is S.PAUSED and k.left == k.right == 0.0 for k in after)
+
+
+def test_a_reversing_leg_paused_resumes_in_reverse() -> None:
+    """Paused halfway down the reversing leg of a cusp: resumed, it backs on (facing east,
+    moving west) to the end, with no fault."""
+
+    def backing(core: GuidanceCore) -> bool:
+        tr = core.tick.tracking
+        return tr is not None and tr.reverse and tr.s > 15.0
+
+    op = PauseMidway([], midway=backing)
+    r = run(CFG, scenario=scenarios.from_path("cusp", mission_path("cusp")), duration=90.0,
+            op=op)
+    a, states = r.result.series, [k.state for k in op.ticks]
+    assert op.resumed_at is not None and r.reply("resume", op.resumed_at)["ok"]
+    assert S.FINISHED in states and S.FAULT not in states
+    i = r.index(op.resumed_at)
+    x, heading = a["e"], a["heading"]
+    assert 2.0 < x[i] < 6.0  # paused halfway back
+    after = slice(i, len(x) - 25)
+    assert np.abs(np.angle(np.exp(1j * heading[after]))).max() < 0.2, "still facing east"
+    assert np.all(np.diff(x[after]) < 0.01), "backed on, never forward"
+    assert x[-1] < 0.6

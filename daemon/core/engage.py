@@ -8,7 +8,8 @@ pure function over the path arrays (numpy over the window: it runs once per
 request, and once per tick while ARMED / PAUSED with a one-segment window).
 
 :func:`engage_problems` turns it, with the heading uncertainty, into the
-reasons why ``start`` / ``resume`` / engage are refused (empty: fit to engage).
+reasons why ``start`` / ``resume`` / engage are refused (empty: fit to engage);
+:func:`pivot_problems` those of a ``resume`` in the middle of a turn on the spot.
 """
 
 from __future__ import annotations
@@ -66,8 +67,27 @@ def engage_problems(point: EngagePoint, std_heading_rad: float,
     if not err <= limits.engage_max_heading_deg:
         out.append(f"heading {err:.1f} deg off the path (limit {limits.engage_max_heading_deg:g} "
                    "deg)")
+    return (*out, *_heading_known(std_heading_rad, limits))
+
+
+def pivot_problems(distance_m: float, s: float, remaining_rad: float, std_heading_rad: float,
+                   limits: SafetyConfig) -> tuple[str, ...]:
+    """Why the machine may not go on with a pivot it stopped in (a pause in the middle of a
+    turn on the spot): it must stand at the pivot point (within ``engage_max_distance_m``:
+    it turns on the spot, never drives back to it) with a known heading.  No heading
+    against the path: the pivot goes on from the heading the machine has, by the
+    ``remaining_rad`` it has still to turn."""
+    out: list[str] = []
+    if not distance_m <= limits.engage_max_distance_m:
+        out.append(f"{distance_m:.2f} m from the pivot point at s = {s:.2f} m (limit "
+                   f"{limits.engage_max_distance_m:g} m; {math.degrees(remaining_rad):.0f} deg "
+                   "still to turn there)")
+    return (*out, *_heading_known(std_heading_rad, limits))
+
+
+def _heading_known(std_heading_rad: float, limits: SafetyConfig) -> tuple[str, ...]:
     std = math.degrees(std_heading_rad)
-    if not std <= limits.engage_max_heading_std_deg:
-        what = "unknown" if math.isinf(std) else f"too uncertain ({std:.1f} deg 1-sigma)"
-        out.append(f"heading {what} (limit {limits.engage_max_heading_std_deg:g} deg)")
-    return tuple(out)
+    if std <= limits.engage_max_heading_std_deg:
+        return ()
+    what = "unknown" if math.isinf(std) else f"too uncertain ({std:.1f} deg 1-sigma)"
+    return (f"heading {what} (limit {limits.engage_max_heading_std_deg:g} deg)",)

@@ -151,6 +151,7 @@ class PathTracker:
         self._segments = path.segments
         self._pivot: tuple[float, float] | None = None  # (turn left, yaw rate) at a stop
         self._pivot_heading = 0.0
+        self._pivot_at = (math.nan, math.nan, math.nan)  # the last pivot's point: x, y, s
         self._n_seg = len(path.ux)
         self._length = float(path.s[-1])
         self._index = 0
@@ -166,6 +167,12 @@ class PathTracker:
     @property
     def finished(self) -> bool:
         return self._finished
+
+    @property
+    def pivot_point(self) -> tuple[float, float, float] | None:
+        """Where (x, y, and s along the path) the machine turns on the spot while a pivot is
+        under way (else None)."""
+        return None if self._pivot is None else self._pivot_at
 
     def _project(self, i: int, e: float, n: float) -> tuple[float, float]:
         """(squared distance, clamped segment parameter in [0, len]) of point to segment i."""
@@ -244,6 +251,7 @@ class PathTracker:
             k += 1
         if turn != 0.0:
             self._pivot, self._pivot_heading = (turn, rate), heading
+            self._pivot_at = (self._x[point], self._y[point], self._s[point])
         self._index = point
 
     def update(self, pose: TrackedPose) -> TrackingError:

@@ -39,7 +39,7 @@ from daemon.core.control import (
     make_controller,
     mix,
 )
-from daemon.core.engage import engage_point, engage_problems
+from daemon.core.engage import engage_point, engage_problems, pivot_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
 from daemon.core.guidance import PathTracker, TrackingError, pivot_yaw_rate
 from daemon.core.modes import Outcome, StateMachine, Transition
@@ -475,7 +475,8 @@ class GuidanceCore:
 
     def _path_checks(self) -> tuple[float | None, tuple[str, ...]]:
         """(distance beyond the path's end while FOLLOWING on its last segment, why the pose
-        may not engage / resume at the tracker's match while ARMED / PAUSED)."""
+        may not engage / resume at the tracker's match while ARMED / PAUSED -- or, stopped
+        in a pivot, go on turning at its point: :func:`pivot_problems`)."""
         t, p, state = self.tick, self.path, self.sm.state
         pose = t.pose
         if t.tracking is None or p is None or pose is None or not pose.valid:
@@ -486,6 +487,11 @@ class GuidanceCore:
             return past_end_m(float(p.x[-1]), float(p.y[-1]), float(p.heading[-1]), pose.e,
                               pose.n), ()
         if state in (S.ARMED, S.PAUSED):
+            at = self.tracker.pivot_point if self.tracker is not None else None
+            if t.tracking.pivot_rad is not None and at is not None:  # stopped in a pivot
+                return None, pivot_problems(math.hypot(pose.e - at[0], pose.n - at[1]), at[2],
+                                            t.tracking.pivot_rad, pose.std_heading_rad,
+                                            self.cfg.safety)
             s = t.tracking.s
             facing = pose.heading + (math.pi if t.tracking.reverse else 0.0)
             point = engage_point(p.x, p.y, p.s, p.heading, pose.e, pose.n, facing, s, s)
