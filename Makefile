@@ -60,7 +60,7 @@ test-vcan-sil: bytecode
 # controllers.py as --quick (the full comparison, 324 runs, takes ~6 CPU minutes: run it by hand).
 BENCHMARKS := control_step safety_checks path_prepare plant_cost recording_tap gnss_parse \
               planning export sil_speed replay control_ipc corrections_read fault_flood \
-              mqtt web
+              mqtt web live_coverage
 bench: bytecode
 	@set -e; for b in $(BENCHMARKS); do echo "== benchmarks/$$b.py"; $(PY) benchmarks/$$b.py; done
 	@echo "== benchmarks/controllers.py --quick"
