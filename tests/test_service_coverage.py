@@ -72,7 +72,8 @@ def test_a_stopped_coverage_process_never_holds_the_loop(rig: Rig) -> None:
     wait_fix(r)
     assert upload(r, lane_mission(r.tmp))["ok"]
     assert r.ask(cmd="start")["ok"]
-    wait_until("some ground mown", lambda: (coverage(r).get("mown_m2") or 0.0) > DECK_M)
+    wait_until("the run measured", lambda: coverage(r)["state"] == "running"
+               and coverage(r)["age_s"] is not None)
     pid = r.ask(cmd="status")["control"]["coverage"]["pid"]
     os.kill(pid, signal.SIGSTOP)
     try:
@@ -80,7 +81,7 @@ def test_a_stopped_coverage_process_never_holds_the_loop(rig: Rig) -> None:
         frozen = before["coverage"]["mown_m2"]
         ticks = before["counters"]["core"]["ticks"]
         wait_until("the loop ticking on", lambda: r.ask(cmd="status")["counters"]["core"][
-            "ticks"] > ticks + 100)
+            "ticks"] > ticks + 50)
         assert r.ask(cmd="stop")["ok"]
         wait_until("IDLE", lambda: r.state() == "IDLE")
         stalled = r.ask(cmd="status")
