@@ -144,16 +144,17 @@ def feed_cost(rounds: int = 20000) -> None:
     threading.Thread(target=drain, daemon=True).start()
     feeds, loads = [], []
     for k in range(rounds):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()  # CPU: the reading thread takes the GIL now and then
         message = pickle.loads(snapshot)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         link.feed(message[1], float(k))
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         loads.append(t1 - t0)
         feeds.append(t2 - t1)
     stop.set()
     ours.close()
-    print(f"\n| per status snapshot ({len(snapshot)} B), control process | p50, µs | p99, µs |")
+    print(f"\n| per status snapshot ({len(snapshot)} B), control process, CPU | p50, µs | "
+          "p99, µs |")
     print("|---|---|---|")
     for name, xs in (("unpickle the snapshot (already done)", loads),
                      ("CoverageLink.feed: pick the sample, send it", feeds)):
@@ -161,8 +162,8 @@ def feed_cost(rounds: int = 20000) -> None:
         print(f"| {name} | {1e6 * statistics.median(xs):.1f} | "
               f"{1e6 * xs[int(0.99 * len(xs))]:.1f} |")
     print(f"\nfeed / unpickle at p50: {statistics.median(feeds) / statistics.median(loads):.2f}x;"
-          f" {link.counters['dropped']} of {rounds} samples dropped (fed in a tight loop, "
-          "faster than the reading thread empties the link; a full link costs feed() nothing)")
+          f" samples dropped: {link.counters['dropped']} of {rounds} (fed in a tight loop; a"
+          " full link drops the sample and costs feed() nothing)")
 
 
 def main() -> None:
