@@ -45,7 +45,7 @@ from drivers.tracks import TrackLimits
 from drivers.values import DriveMode
 from hil import scenarios
 from hil.plant.cia402_drive import Cia402Drives
-from hil.plant.drive_models import Cia402DriveParams
+from hil.plant.drive_models import Cia402DriveParams, drive_model_for
 from hil.plant.noise import NormalStream
 from hil.plant.plant import Plant
 from hil.plant.vehicle import PlantParams
@@ -172,7 +172,9 @@ def cost(base: Config, periods: int) -> None:
 
     cfg = dataclasses.replace(base, tracks=dataclasses.replace(base.tracks, adapter="cia402"))
     drive = Cia402Drive(limits, cia402_settings(cfg))
-    drives = Cia402Drives(Cia402DriveParams(), NormalStream(np.random.default_rng(0)), 50.0)
+    params = drive_model_for(cfg)
+    assert isinstance(params, Cia402DriveParams)
+    drives = Cia402Drives(params, NormalStream(np.random.default_rng(0)), 50.0)
     replies: list[can.Message] = []
     for k in range(100):  # bring-up and enable, then one period's replies kept
         t = 0.02 * k

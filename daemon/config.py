@@ -407,19 +407,34 @@ class ImuConfig:
 
 
 @dataclass(frozen=True)
+class DrivetrainConfig:
+    """The machine's track drive between motor and track: one for every adapter that
+    commands motor units (odrive, vesc, cia402); the native controller takes m/s."""
+
+    gear_ratio: float = setting(math.nan, "motor turns per sprocket turn (nan: not set; "
+                                "required by tracks.adapter odrive, vesc, cia402)",
+                                lo=0.1, hi=1000.0)
+    sprocket_radius_m: float = setting(math.nan, "track drive sprocket pitch radius (nan: not "
+                                       "set; required as gear_ratio)", lo=0.01, hi=1.0)
+    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
+                             choices=(1, -1))
+    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
+                              choices=(1, -1))
+
+
+DRIVETRAIN_KEYS = ("gear_ratio", "sprocket_radius_m", "left_sign", "right_sign")
+# where the drivetrain keys were before [tracks.drivetrain]: named in the error, not read
+MOVED_KEYS = {f"tracks.{adapter}.{key}": f"tracks.drivetrain.{key}"
+              for adapter in ("odrive", "vesc", "cia402") for key in DRIVETRAIN_KEYS}
+
+
+@dataclass(frozen=True)
 class ODriveConfig:
     dbc: str = setting("shipped", "CANSimple DBC file; shipped: dbc/odrive-cansimple.dbc as "
                        "ODrive publishes it (firmware v0.5.6)")
     left_node_id: int = setting(0, "axis.config.can.node_id of the left track's axis", lo=0, hi=7)
     right_node_id: int = setting(1, "axis.config.can.node_id of the right track's axis",
                                  lo=0, hi=7)
-    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
-                             choices=(1, -1))
-    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
-                              choices=(1, -1))
-    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
-    sprocket_radius_m: float = setting(0.08, "track drive sprocket pitch radius", lo=0.01,
-                                       hi=1.0)
     heartbeat_timeout_s: float = setting(0.25, "Heartbeat age limit (heartbeat_rate_ms 100) "
                                          "-> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
     encoder_timeout_s: float = setting(0.1, "Get_Encoder_Estimates age limit (encoder_rate_ms "
@@ -434,14 +449,7 @@ class ODriveConfig:
 class VescConfig:
     left_id: int = setting(1, "VESC controller id of the left track", lo=0, hi=254)
     right_id: int = setting(2, "VESC controller id of the right track", lo=0, hi=254)
-    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
-                             choices=(1, -1))
-    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
-                              choices=(1, -1))
     pole_pairs: int = setting(7, "motor pole pairs (ERPM = RPM x pole pairs)", lo=1, hi=64)
-    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
-    sprocket_radius_m: float = setting(0.08, "track drive sprocket pitch radius", lo=0.01,
-                                       hi=1.0)
     status_timeout_s: float = setting(0.1, "STATUS age limit (send_can_status rate 50 Hz) "
                                       "-> TRACK_FB_TIMEOUT", lo=0.02, hi=2.0)
     app_timeout_s: float = setting(0.2, "App Settings timeout_msec set on the VESC (the "
@@ -465,13 +473,6 @@ class Cia402Config:
     right_node_id: int = setting(3, "CANopen node id of the right track's drive", lo=1, hi=127)
     master_node_id: int = setting(1, "mowerd's node id: its heartbeat is 0x700 + this",
                                   lo=1, hi=127)
-    gear_ratio: float = setting(20.0, "motor turns per sprocket turn", lo=0.1, hi=1000.0)
-    sprocket_radius_m: float = setting(0.1, "track drive sprocket pitch radius", lo=0.01,
-                                       hi=1.0)
-    left_sign: int = setting(1, "+1, or -1 when the left motor turns backwards for forward",
-                             choices=(1, -1))
-    right_sign: int = setting(-1, "+1, or -1 when the right motor turns backwards for forward",
-                              choices=(1, -1))
     heartbeat_ms: int = setting(50, "mowerd's heartbeat period", lo=10, hi=1000)
     consumer_ms: int = setting(200, "written to the drives' heartbeat consumer (0x1016): they "
                                "fault (0x6007 = 1, EMCY 0x8130) and brake when mowerd's "
@@ -507,6 +508,7 @@ class TracksConfig:
     scale_window_s: float = setting(3.0, "window of the speed scale check", lo=0.5, hi=60.0)
     scale_min_speed_mps: float = setting(0.2, "the scale check runs only above this GNSS "
                                          "ground speed", lo=0.05, hi=3.0)
+    drivetrain: DrivetrainConfig = field(default_factory=DrivetrainConfig)
     odrive: ODriveConfig = field(default_factory=ODriveConfig)
     vesc: VescConfig = field(default_factory=VescConfig)
     cia402: Cia402Config = field(default_factory=Cia402Config)
@@ -602,6 +604,10 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
     hints = _resolved_types(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for unknown in sorted(set(data) - set(fields)):
+        if f"{prefix}{unknown}" in MOVED_KEYS:
+            errors.append(f"{prefix}{unknown}: moved to {MOVED_KEYS[prefix + unknown]} (one "
+                          "drivetrain for every adapter): set it there once and delete it here")
+            continue
         errors.append(f"{prefix}{unknown}: unknown key (known: {', '.join(sorted(fields))})")
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
@@ -679,6 +685,11 @@ def _tracks_checks(cfg: Config, errors: list[str]) -> None:
     """The adapter's files, node ids and timeouts (its feedback timeouts in the stop budget)."""
     tr, v = cfg.tracks, cfg.vehicle
     timeouts: tuple[tuple[float, str], ...] = ()
+    if tr.adapter != "mowerd":
+        for key in ("gear_ratio", "sprocket_radius_m"):
+            if math.isnan(getattr(tr.drivetrain, key)):
+                errors.append(f"tracks.drivetrain.{key}: required with tracks.adapter = "
+                              f"{tr.adapter!r} (the motor units per m/s of track)")
     if tr.adapter == "odrive":
         od = tr.odrive
         if od.dbc != "shipped" and not Path(od.dbc).is_file():

@@ -97,6 +97,9 @@ EXAMPLES: dict[str, Example] = {
             "files.state_dir": ("/tmp/mowerd-sil/state", "throwaway state per SIL run"),
             "files.control_socket": ("/tmp/mowerd-sil/control.sock", "no /run in SIL"),
             "gnss.origin_lat_deg": (math.nan, "nan: the uploaded path's origin"),
+            "tracks.drivetrain.gear_ratio": (20.0, "the SIL plant's track drives (hil/plant)"),
+            "tracks.drivetrain.sprocket_radius_m": (0.1, "the SIL plant's track drives (the "
+                                                    "EDS's rpm defaults are for this)"),
         },
     ),
     "ntrip.toml": Example(

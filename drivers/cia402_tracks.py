@@ -71,7 +71,7 @@ from drivers.cia402 import (
     decode_statusword,
 )
 from drivers.freshness import FrameMonitor
-from drivers.trackport import LinkedDrive, ProblemLatch, SideScale, units_per_mps
+from drivers.trackport import LinkedDrive, ProblemLatch, SideScale
 from drivers.tracks import TrackLimits, TrackShaper
 from drivers.values import DriveMode, FaultCode, MotorFaults, TrackFeedback
 
@@ -96,13 +96,11 @@ class Cia402Settings:
     """``[tracks.cia402]`` as plain values (drivers never see the daemon's config)."""
 
     eds_path: Path
+    left: SideScale  # motor rpm per m/s of track (``[tracks.drivetrain]``), and the sign
+    right: SideScale
     left_node_id: int = 2
     right_node_id: int = 3
     master_node_id: int = 1  # mowerd's own id: its heartbeat is 0x700 + this
-    gear_ratio: float = 20.0  # motor revolutions per sprocket revolution
-    sprocket_radius_m: float = 0.1  # track speed = sprocket rpm * 2 pi r / 60
-    left_sign: int = 1  # +1: positive motor rpm drives the track forward
-    right_sign: int = -1  # the right motor is mounted mirrored
     heartbeat_ms: int = 50  # mowerd's heartbeat period
     consumer_ms: int = 200  # the drive stops when mowerd's heartbeat is older than this
     drive_heartbeat_ms: int = 100  # the drive's heartbeat period (0x1017)
@@ -111,10 +109,6 @@ class Cia402Settings:
     sdo_timeout_s: float = 0.2
     sdo_retries: int = 2
     enable_timeout_s: float = 0.25
-
-    def scale(self, sign: int) -> SideScale:
-        """Motor rpm per track m/s, and the side's sign."""
-        return SideScale(units_per_mps(self.gear_ratio, self.sprocket_radius_m, 60.0), sign)
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,10 +150,10 @@ def _pdo_writes(od: ObjectDictionary, comm: int, mapping: int) -> list[_Sdo]:
 class DriveNode:
     """One track's drive: bring-up, the CiA 402 state machine, feedback, faults."""
 
-    def __init__(self, network: PortNetwork, node_id: int, sign: int, side: str,
+    def __init__(self, network: PortNetwork, node_id: int, scale: SideScale, side: str,
                  settings: Cia402Settings, problems: ProblemLatch):
         self.s = settings
-        self.side, self.scale, self.node_id = side, settings.scale(sign), node_id
+        self.side, self.scale, self.node_id = side, scale, node_id
         self._problems = problems
         self.tpdo_monitor = FrameMonitor(f"cia402_{node_id}_tpdo1", settings.tpdo_timeout_s)
         self.heartbeat = FrameMonitor(f"cia402_{node_id}_heartbeat",
@@ -380,12 +374,13 @@ class Cia402Drive(LinkedDrive):
 
     def __init__(self, limits: TrackLimits, settings: Cia402Settings):
         self.settings = settings
-        top = 2.0 ** 31 / settings.scale(1).units_per_mps  # 0x60FF is INTEGER32
+        top = 2.0 ** 31 / max(settings.left.units_per_mps,  # 0x60FF is INTEGER32
+                              settings.right.units_per_mps)
         self.network = PortNetwork()
         problems = ProblemLatch()
-        self.left = DriveNode(self.network, settings.left_node_id, settings.left_sign, "left",
+        self.left = DriveNode(self.network, settings.left_node_id, settings.left, "left",
                               settings, problems)
-        self.right = DriveNode(self.network, settings.right_node_id, settings.right_sign,
+        self.right = DriveNode(self.network, settings.right_node_id, settings.right,
                                "right", settings, problems)
         self.nodes = (self.left, self.right)
         super().__init__(TrackShaper(limits, min(MAX_TRACK_MPS, top)),

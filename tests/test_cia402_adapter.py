@@ -14,6 +14,7 @@ from dbc import CIA402_EDS_PATH
 from drivers.cia402 import DriveState
 from drivers.cia402_tracks import Cia402Drive, Cia402Settings
 from drivers.freshness import LinkStatus
+from drivers.trackport import SideScale
 from drivers.tracks import TrackLimits
 from drivers.values import DriveMode, FaultCode, MotorFaults
 from hil.plant.cia402_drive import Cia402Drives
@@ -23,6 +24,9 @@ from hil.plant.noise import NormalStream
 PERIOD = 0.02
 SUBSTEPS = 4  # physics steps per period (200 Hz)
 LIMITS = TrackLimits(1.5, 0.5, 2.5)
+DRIVES = Cia402DriveParams()  # the adapter's scale and signs are the SIL drives'
+SCALES = (SideScale(DRIVES.rpm_per_mps, DRIVES.left_sign),
+          SideScale(DRIVES.rpm_per_mps, DRIVES.right_sign))
 
 
 class Rig:
@@ -31,7 +35,7 @@ class Rig:
 
     def __init__(self, settings: Cia402Settings | None = None,
                  params: Cia402DriveParams | None = None):
-        self.drive = Cia402Drive(LIMITS, settings or Cia402Settings(CIA402_EDS_PATH))
+        self.drive = Cia402Drive(LIMITS, settings or Cia402Settings(CIA402_EDS_PATH, *SCALES))
         self.drives = Cia402Drives(params or Cia402DriveParams(),
                                    NormalStream(np.random.default_rng(0)), SUBSTEPS / PERIOD)
         self.belts = [0.0, 0.0]
@@ -180,7 +184,7 @@ def test_a_drive_that_restarts_is_brought_up_again() -> None:
 
 
 def test_an_unknown_node_is_named_with_the_key_to_check() -> None:
-    rig = Rig(Cia402Settings(CIA402_EDS_PATH, left_node_id=5))
+    rig = Rig(Cia402Settings(CIA402_EDS_PATH, *SCALES, left_node_id=5))
     rig.run(2.0)
     code, why = _problem(rig)
     assert code is FaultCode.TRACK_UNKNOWN_NODE
@@ -236,7 +240,7 @@ def test_a_drive_that_refuses_operation_enabled_is_named_and_a_reset_tries_again
 
 
 def test_a_failed_bring_up_starts_again_after_a_reset() -> None:
-    rig = Rig(Cia402Settings(CIA402_EDS_PATH, left_node_id=5))
+    rig = Rig(Cia402Settings(CIA402_EDS_PATH, *SCALES, left_node_id=5))
     rig.run(2.0)
     _problem(rig)
     rig.drive.acknowledge()

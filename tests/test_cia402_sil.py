@@ -101,8 +101,8 @@ def test_a_wrong_gear_ratio_disagrees_with_gnss_and_stops(gear: float) -> None:
     The measured track speeds disagree with the GNSS ground speed, and the run stops.  At
     gear 10 the tracks report twice the ground speed: that is also NO_PROGRESS's limit
     (`safety.progress_min_ratio` 0.5, over a shorter window), and either named stop is right."""
-    cfg = configured(CIA402, tracks={"cia402": dataclasses.replace(CIA402.tracks.cia402,
-                                                                   gear_ratio=gear)})
+    cfg = configured(CIA402, tracks={"drivetrain": dataclasses.replace(
+        CIA402.tracks.drivetrain, gear_ratio=gear)})
     scenario = scenarios.straight(speed_mps=SPEED, lat_accel=BASE.vehicle.max_lateral_accel_mps2)
     plant = dataclasses.replace(PlantParams.g33(), drive_model=drive_model_for(CIA402))
     result = run_sil(cfg, scenario, plant, SilOptions(seed=3, max_duration_s=30.0))

@@ -18,9 +18,10 @@ from drivers.odrive import ODRIVE_DBC_PATH, ODriveDrive
 from drivers.values import DriveMode, FaultCode, MotorFaults
 
 PUBLISHED = cantools.database.load_file(str(ODRIVE_DBC_PATH))  # not through the adapter's code
-CFG = parse_config({"tracks": {"adapter": "odrive"}})
-OD = CFG.tracks.odrive
-TURNS_PER_M = OD.gear_ratio / (2 * math.pi * OD.sprocket_radius_m)
+CFG = parse_config({"tracks": {"adapter": "odrive",
+                               "drivetrain": {"gear_ratio": 20.0, "sprocket_radius_m": 0.08}}})
+OD, DT = CFG.tracks.odrive, CFG.tracks.drivetrain
+TURNS_PER_M = DT.gear_ratio / (2 * math.pi * DT.sprocket_radius_m)
 
 
 def drive() -> ODriveDrive:

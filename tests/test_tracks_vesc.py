@@ -17,9 +17,10 @@ from drivers.freshness import LinkStatus
 from drivers.values import DriveMode, FaultCode, MotorFaults
 from drivers.vesc import VescDrive
 
-CFG = parse_config({"tracks": {"adapter": "vesc"}})
-VC = CFG.tracks.vesc
-ERPM_PER_MPS = 60 * VC.pole_pairs * VC.gear_ratio / (2 * math.pi * VC.sprocket_radius_m)
+CFG = parse_config({"tracks": {"adapter": "vesc",
+                               "drivetrain": {"gear_ratio": 20.0, "sprocket_radius_m": 0.08}}})
+VC, DT = CFG.tracks.vesc, CFG.tracks.drivetrain
+ERPM_PER_MPS = 60 * VC.pole_pairs * DT.gear_ratio / (2 * math.pi * DT.sprocket_radius_m)
 
 
 def drive() -> VescDrive:

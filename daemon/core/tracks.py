@@ -20,31 +20,39 @@ def _native(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
     return NativeDrive(limits, inputs)
 
 
+def side_scales(cfg: Config) -> tuple[SideScale, SideScale]:
+    """Left and right motor units per m/s of track, from ``[tracks.drivetrain]``, in the
+    units of ``tracks.adapter``: motor rev/s (odrive), ERPM (vesc: x 60 x pole pairs), rpm
+    (cia402)."""
+    tr = cfg.tracks
+    per_turn = {"odrive": 1.0, "vesc": 60.0 * tr.vesc.pole_pairs, "cia402": 60.0}[tr.adapter]
+    k = units_per_mps(tr.drivetrain.gear_ratio, tr.drivetrain.sprocket_radius_m, per_turn)
+    return SideScale(k, tr.drivetrain.left_sign), SideScale(k, tr.drivetrain.right_sign)
+
+
 def _odrive(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
     od = cfg.tracks.odrive
-    k = units_per_mps(od.gear_ratio, od.sprocket_radius_m)  # motor rev/s per m/s
     db = load_odrive_database("" if od.dbc == "shipped" else od.dbc)
     return ODriveDrive(limits, ODriveParams(
-        od.left_node_id, od.right_node_id, SideScale(k, od.left_sign), SideScale(k, od.right_sign),
+        od.left_node_id, od.right_node_id, *side_scales(cfg),
         od.heartbeat_timeout_s, od.encoder_timeout_s), db)
 
 
 def _vesc(cfg: Config, limits: TrackLimits, inputs: CanInputs) -> TrackDrive:
     vc = cfg.tracks.vesc
-    k = units_per_mps(vc.gear_ratio, vc.sprocket_radius_m, 60.0 * vc.pole_pairs)  # ERPM per m/s
     return VescDrive(limits, VescParams(
-        vc.left_id, vc.right_id, SideScale(k, vc.left_sign), SideScale(k, vc.right_sign),
+        vc.left_id, vc.right_id, *side_scales(cfg),
         vc.status_timeout_s, vc.brake_current_a, vc.current_limit_a, vc.fet_temp_limit_c,
         vc.motor_temp_limit_c))
 
 
 def cia402_settings(cfg: Config) -> Cia402Settings:
-    """``[tracks.cia402]`` as the adapter's plain values."""
+    """``[tracks.cia402]`` and the drivetrain as the adapter's plain values."""
     c = cfg.tracks.cia402
+    left, right = side_scales(cfg)
     return Cia402Settings(
-        eds_path=c.eds_path, left_node_id=c.left_node_id, right_node_id=c.right_node_id,
-        master_node_id=c.master_node_id, gear_ratio=c.gear_ratio,
-        sprocket_radius_m=c.sprocket_radius_m, left_sign=c.left_sign, right_sign=c.right_sign,
+        eds_path=c.eds_path, left=left, right=right, left_node_id=c.left_node_id,
+        right_node_id=c.right_node_id, master_node_id=c.master_node_id,
         heartbeat_ms=c.heartbeat_ms, consumer_ms=c.consumer_ms,
         drive_heartbeat_ms=c.drive_heartbeat_ms,
         drive_heartbeat_timeout_s=c.drive_heartbeat_timeout_s, tpdo_timeout_s=c.tpdo_timeout_s,

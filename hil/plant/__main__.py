@@ -26,12 +26,13 @@ import signal
 import sys
 import threading
 import time
+from importlib import resources
 from pathlib import Path
 from typing import TextIO
 
 import can
 
-from daemon.config import Config, TracksConfig
+from daemon.config import load_config
 from hil.plant.drive_models import (
     ODriveModelParams,
     VescModelParams,
@@ -46,6 +47,7 @@ from hil.plant.vehicle import PlantParams
 from hil.plant.wires import NmeaPty, Remote
 
 LOOP_PERIOD_S = 0.005
+SIL_CONFIG = Path(str(resources.files("daemon").joinpath("examples", "sil.toml")))  # mowerd's
 REMOTE_PERIOD_S = 0.05
 TRUTH_FLUSH_S = 0.1
 HARNESS_FAULTS = ("estop",)  # played through REMOTE_CMD, not by the plant
@@ -154,8 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "rate: a slow VM sends less)")
     ap.add_argument("--tracks", choices=("mowerd", "odrive", "vesc", "cia402"), default="mowerd",
                     help="the track motor controller's protocol: the native one, or an "
-                    "adapter's device model with the default [tracks.*] ids and scale of "
-                    "mowerd's config (--cmd-timeout sets its watchdog / app timeout)")
+                    "adapter's device model with the [tracks.*] ids and drivetrain of "
+                    "daemon/examples/sil.toml (--cmd-timeout sets its watchdog / app timeout)")
     ap.add_argument("--imu-attitude", action="store_true", help="also send IMU_ATTITUDE")
     ap.add_argument("--no-remote", action="store_true", help="do not send REMOTE_CMD")
     return ap
@@ -278,7 +280,9 @@ def _plant(args: argparse.Namespace) -> tuple[Plant, Remote]:
                                 feedback_rate_hz=args.feedback_rate)
     if args.cmd_timeout is not None:
         motor = dataclasses.replace(motor, cmd_timeout_s=args.cmd_timeout)
-    model = drive_model_for(dataclasses.replace(Config(), tracks=TracksConfig(args.tracks)))
+    sil = load_config(SIL_CONFIG)
+    model = drive_model_for(dataclasses.replace(sil, tracks=dataclasses.replace(
+        sil.tracks, adapter=args.tracks)))
     if isinstance(model, ODriveModelParams):
         model = dataclasses.replace(model, encoder_rate_hz=args.feedback_rate, **(
             {} if args.cmd_timeout is None else {"watchdog_timeout_s": args.cmd_timeout}))

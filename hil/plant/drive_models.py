@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Protocol
 
 from daemon.config import Config
+from daemon.core.tracks import side_scales
 from dbc import CIA402_EDS_PATH
-from drivers.trackport import units_per_mps
 from drivers.values import DriveMode, MotorFaults
 
 CAN_EFF_FLAG = 0x80000000
@@ -105,19 +105,17 @@ def drive_model_for(cfg: Config) -> DriveModelParams | None:
     """The SIL device model of ``tracks.adapter``, configured as the daemon expects it (its
     ids, scale, signs and device-side timeout); None: the native controller."""
     tr = cfg.tracks
+    if tr.adapter == "mowerd":
+        return None
+    left, right = side_scales(cfg)
     if tr.adapter == "odrive":
         od = tr.odrive
-        return ODriveModelParams(od.left_node_id, od.right_node_id, od.left_sign, od.right_sign,
-                                 units_per_mps(od.gear_ratio, od.sprocket_radius_m),
-                                 od.watchdog_timeout_s)
+        return ODriveModelParams(od.left_node_id, od.right_node_id, left.sign, right.sign,
+                                 left.units_per_mps, od.watchdog_timeout_s)
     if tr.adapter == "vesc":
         vc = tr.vesc
-        return VescModelParams(vc.left_id, vc.right_id, vc.left_sign, vc.right_sign,
-                               units_per_mps(vc.gear_ratio, vc.sprocket_radius_m,
-                                             60.0 * vc.pole_pairs), vc.app_timeout_s)
-    if tr.adapter == "cia402":
-        c = tr.cia402
-        return Cia402DriveParams(c.left_node_id, c.right_node_id, c.left_sign, c.right_sign,
-                                 units_per_mps(c.gear_ratio, c.sprocket_radius_m, 60.0),
-                                 c.eds_path)
-    return None
+        return VescModelParams(vc.left_id, vc.right_id, left.sign, right.sign,
+                               left.units_per_mps, vc.app_timeout_s)
+    c = tr.cia402
+    return Cia402DriveParams(c.left_node_id, c.right_node_id, left.sign, right.sign,
+                             left.units_per_mps, c.eds_path)
