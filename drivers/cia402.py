@@ -82,13 +82,16 @@ def controlword_towards(state: DriveState, enable: bool) -> int:
         return CW_FAULT_RESET
     if not enable:
         return CW_QUICK_STOP if state is DriveState.OPERATION_ENABLED else CW_DISABLE_VOLTAGE
-    return {
-        DriveState.SWITCH_ON_DISABLED: CW_SHUTDOWN,
-        DriveState.READY_TO_SWITCH_ON: CW_SWITCH_ON,
-        DriveState.SWITCHED_ON: CW_ENABLE_OPERATION,
-        DriveState.OPERATION_ENABLED: CW_ENABLE_OPERATION,
-        DriveState.QUICK_STOP_ACTIVE: CW_DISABLE_VOLTAGE,  # out through SOD, not back to OE
-    }.get(state, CW_DISABLE_VOLTAGE)
+    return _TOWARDS_ENABLED.get(state, CW_DISABLE_VOLTAGE)
+
+
+_TOWARDS_ENABLED: dict[DriveState, int] = {
+    DriveState.SWITCH_ON_DISABLED: CW_SHUTDOWN,
+    DriveState.READY_TO_SWITCH_ON: CW_SWITCH_ON,
+    DriveState.SWITCHED_ON: CW_ENABLE_OPERATION,
+    DriveState.OPERATION_ENABLED: CW_ENABLE_OPERATION,
+    DriveState.QUICK_STOP_ACTIVE: CW_DISABLE_VOLTAGE,  # out through SOD, not back to OE
+}
 
 
 # ----------------------------------------------------------------------------- EMCY

@@ -29,13 +29,16 @@ mowerd wrote over SDO.
 
 SDO is written here over canopen's constants and the object dictionary's codecs, not with
 canopen's ``SdoClient``: that client blocks its caller until the answer comes, and the loop
-may not block (in SIL the answer only comes after the period).  Everything else is canopen:
-the EDS import, NMT commands, the PDO maps (encode, decode, COB-IDs), EMCY's layout.
+may not block (in SIL the answer only comes after the period).  The PDOs' bytes are packed
+with a struct compiled from canopen's PDO map (:class:`PdoCodec`): canopen's per-object
+access costs more than the period's budget.  Everything else is canopen: the EDS import,
+NMT commands, the PDO maps (layout, COB-IDs, receive), EMCY's layout.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -147,6 +150,47 @@ def _pdo_writes(od: ObjectDictionary, comm: int, mapping: int) -> list[_Sdo]:
     return steps
 
 
+class PdoCodec:
+    """One PDO's payload as canopen's map lays it out (read from the EDS/DCF), packed and
+    unpacked with one struct compiled here.  canopen's per-object access (``pdo[name].raw``:
+    a search of the map by name, a debug log line, a slice and a codec per object) cost more
+    than the period's budget (docs/can.md, "CiA 402").  Only whole objects of fixed-size
+    types are packed; any other mapping is refused when the adapter is built."""
+
+    def __init__(self, pdo: Any, names: tuple[str, str]) -> None:
+        fmt, mapped = "<", []
+        for var in pdo.map:
+            if not var.length:
+                continue  # canopen's filler of a fixed-length map
+            code = var.od.STRUCT_TYPES.get(var.od.data_type)
+            if not isinstance(code, struct.Struct) or var.length != len(var.od):
+                raise ValueError(f"{pdo.name} maps {var.name} as {var.length} bits: the adapter "
+                                 "packs whole objects of fixed size only (tracks.cia402.eds)")
+            fmt += code.format.lstrip("<")
+            mapped.append(var)
+        missing = [n for n in names if n not in [v.name for v in mapped]]
+        if missing:
+            raise ValueError(f"{pdo.name} does not map {' and '.join(missing)} "
+                             "(tracks.cia402.eds)")
+        self.struct = struct.Struct(fmt)
+        self.size = self.struct.size
+        slots = [[v.name for v in mapped].index(n) for n in names]
+        self.objects = tuple(mapped[s].od for s in slots)
+        self._get = operator.itemgetter(*slots)
+        self._slots = slots
+        self._values = [0] * len(mapped)  # objects mapped beside the two: sent as zero
+
+    def unpack(self, data: bytes | bytearray) -> tuple[Any, Any]:
+        """The two named objects' values (``data`` is :attr:`size` bytes long)."""
+        return self._get(self.struct.unpack(data))
+
+    def pack(self, first: int, second: int) -> bytes:
+        """The payload with the two named objects set (struct.error when one does not fit)."""
+        values = self._values
+        values[self._slots[0]], values[self._slots[1]] = first, second
+        return self.struct.pack(*values)
+
+
 class DriveNode:
     """One track's drive: bring-up, the CiA 402 state machine, feedback, faults."""
 
@@ -172,7 +216,12 @@ class DriveNode:
         self.node.tpdo.read(from_od=True)  # type: ignore[no-untyped-call]
         self.node.rpdo.read(from_od=True)  # type: ignore[no-untyped-call]
         self.tpdo, self.rpdo = self.node.tpdo[1], self.node.rpdo[1]
-        self._tpdo_len = sum(v.length for v in self.tpdo.map) // 8
+        self.tpdo_codec = PdoCodec(self.tpdo, ("Statusword", "Velocity actual value"))
+        self.rpdo_codec = PdoCodec(self.rpdo, ("Controlword", "Target velocity"))
+        self._rpdo_id = self.rpdo.cob_id
+        velocity = self.rpdo_codec.objects[1]  # 0x60FF, INTEGER32; the EDS may limit it
+        self.max_rpm = min(2 ** 31 - 1 if velocity.max is None else velocity.max,
+                           2 ** 31 if velocity.min is None else -velocity.min)
         self.tpdo.add_callback(self._on_tpdo)
         self.steps: list[_Sdo] = [
             _Sdo(0x1000, 0, check=_device_type_check),
@@ -247,17 +296,18 @@ class DriveNode:
             self.node.nmt.send_command(NMT_START)
 
     def _on_tpdo(self, pdo: Any) -> None:
-        if len(pdo.data) != self._tpdo_len:
+        data = pdo.data
+        if len(data) != self.tpdo_codec.size:
             self.counters["bad_tpdo"] += 1
-            self._fail(Problem.WRONG_PROTOCOL, f"TPDO1 of {len(pdo.data)} bytes, the EDS maps "
-                       f"{self._tpdo_len}: check tracks.cia402.eds against the drive's "
+            self._fail(Problem.WRONG_PROTOCOL, f"TPDO1 of {len(data)} bytes, the EDS maps "
+                       f"{self.tpdo_codec.size}: check tracks.cia402.eds against the drive's "
                        "mapping")
             return
-        word = int(pdo["Statusword"].raw)
+        word, velocity = self.tpdo_codec.unpack(data)
         self.counters["tpdo"] += 1
         self.statusword = word
         self.state = decode_statusword(word)
-        self.velocity_rpm = float(pdo["Velocity actual value"].raw)
+        self.velocity_rpm = float(velocity)
         self.tpdo_t = pdo.timestamp
         self.tpdo_monitor.frame_ok(pdo.timestamp)
 
@@ -342,9 +392,7 @@ class DriveNode:
             self._enable_since = None
         self.controlword = word
         rpm = self.scale.to_device(mps) if enable else 0.0
-        self.rpdo["Controlword"].raw = word
-        self.rpdo["Target velocity"].raw = round(rpm)
-        self.rpdo.transmit()
+        self.network.send_message(self._rpdo_id, self.rpdo_codec.pack(word, round(rpm)))
 
     @property
     def mps(self) -> float:
@@ -374,8 +422,6 @@ class Cia402Drive(LinkedDrive):
 
     def __init__(self, limits: TrackLimits, settings: Cia402Settings):
         self.settings = settings
-        top = 2.0 ** 31 / max(settings.left.units_per_mps,  # 0x60FF is INTEGER32
-                              settings.right.units_per_mps)
         self.network = PortNetwork()
         problems = ProblemLatch()
         self.left = DriveNode(self.network, settings.left_node_id, settings.left, "left",
@@ -383,6 +429,7 @@ class Cia402Drive(LinkedDrive):
         self.right = DriveNode(self.network, settings.right_node_id, settings.right,
                                "right", settings, problems)
         self.nodes = (self.left, self.right)
+        top = min(n.max_rpm / n.scale.units_per_mps for n in self.nodes)
         super().__init__(TrackShaper(limits, min(MAX_TRACK_MPS, top)),
                          [m for n in self.nodes for m in (n.tpdo_monitor, n.heartbeat)])
         self.problems = problems

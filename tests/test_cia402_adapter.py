@@ -4,15 +4,21 @@ node that cannot be driven; garbage on the adapter's ids never raises."""
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+from typing import Any
+
 import can
+import canopen
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc import CIA402_EDS_PATH
+from drivers.canopen_net import PortNetwork
 from drivers.cia402 import DriveState
-from drivers.cia402_tracks import Cia402Drive, Cia402Settings
+from drivers.cia402_tracks import Cia402Drive, Cia402Settings, DriveNode
 from drivers.freshness import LinkStatus
 from drivers.trackport import SideScale
 from drivers.tracks import TrackLimits
@@ -271,3 +277,64 @@ def test_frames_of_other_nodes_are_not_the_adapters() -> None:
     assert not rig.feed(0x184, bytes(6)) and not rig.feed(0x100, bytes(8))
     assert not rig.drive.feed(can.Message(arbitration_id=0x182, data=bytes(6),
                                           is_extended_id=True), 0.0)
+
+
+@functools.cache
+def _canopen_maps() -> tuple[Any, Any]:
+    """TPDO1 and RPDO1 of a node as canopen itself maps and encodes them (from the EDS)."""
+    node = canopen.RemoteNode(2, canopen.import_od(str(CIA402_EDS_PATH), 2))
+    PortNetwork().add_node(node)
+    node.tpdo.read(from_od=True)
+    node.rpdo.read(from_od=True)
+    return node.tpdo[1], node.rpdo[1]
+
+
+@functools.cache
+def _adapter_node() -> DriveNode:
+    return Cia402Drive(LIMITS, Cia402Settings(CIA402_EDS_PATH, *SCALES)).left
+
+
+@settings(max_examples=200, deadline=None)
+@given(word=st.integers(0, 0xFFFF), rpm=st.integers(-2**31, 2**31 - 1))
+def test_the_precompiled_pdos_are_canopens_layout(word: int, rpm: int) -> None:
+    """The adapter packs RPDO1 and unpacks TPDO1 with its own struct; the bytes and values are
+    the ones canopen's map gives for the same objects (the EDS's mapping)."""
+    tpdo, rpdo = _canopen_maps()
+    d = _adapter_node()
+    rpdo["Controlword"].raw = word
+    rpdo["Target velocity"].raw = rpm
+    assert d.rpdo_codec.pack(word, rpm) == bytes(rpdo.data)
+    tpdo.data = bytearray(d.tpdo_codec.size)
+    tpdo["Statusword"].raw = word
+    tpdo["Velocity actual value"].raw = rpm
+    assert d.tpdo_codec.unpack(bytes(tpdo.data)) == (word, rpm)
+
+
+def _eds_with(tmp_path: Path, old: str, new: str) -> Path:
+    text = CIA402_EDS_PATH.read_text()
+    assert old in text
+    path = tmp_path / "drive.eds"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_an_eds_limit_on_the_target_velocity_caps_the_track_speed(tmp_path: Path) -> None:
+    eds = _eds_with(tmp_path, "ParameterName=Target velocity\nObjectType=0x7\nDataType=0x0004\n",
+                    "ParameterName=Target velocity\nObjectType=0x7\nDataType=0x0004\n"
+                    "LowLimit=-1500\nHighLimit=2000\n")
+    drive = Cia402Drive(LIMITS, Cia402Settings(eds, *SCALES))
+    assert drive.shaper.limit_mps == pytest.approx(1500 / DRIVES.rpm_per_mps)
+    assert Cia402Drive(LIMITS, Cia402Settings(CIA402_EDS_PATH, *SCALES)).shaper.limit_mps \
+        == LIMITS.max_speed_mps
+
+
+def test_a_pdo_mapping_the_adapter_cannot_pack_is_refused_when_it_is_built(
+        tmp_path: Path) -> None:
+    """TPDO1 mapping the statusword as 8 bits (0x60410008) or not at all: named at once, not
+    a wrong value each period."""
+    eds = _eds_with(tmp_path, "DefaultValue=0x60410010", "DefaultValue=0x60410008")
+    with pytest.raises(ValueError, match="maps Statusword as 8 bits"):
+        Cia402Drive(LIMITS, Cia402Settings(eds, *SCALES))
+    eds = _eds_with(tmp_path, "DefaultValue=0x60410010", "DefaultValue=0x60610008")
+    with pytest.raises(ValueError, match="does not map Statusword"):
+        Cia402Drive(LIMITS, Cia402Settings(eds, *SCALES))
