@@ -76,7 +76,7 @@ from drivers.cia402 import (
 from drivers.freshness import FrameMonitor
 from drivers.trackport import LinkedDrive, ProblemLatch, SideScale
 from drivers.tracks import TrackLimits, TrackShaper
-from drivers.values import DriveMode, FaultCode, MotorFaults, TrackFeedback
+from drivers.values import DriveMode, FaultCode, MotorFaults, TrackCommand, TrackFeedback
 
 NMT_OPERATIONAL = 0x05  # CiA 301 heartbeat state byte
 NMT_START, NMT_PRE_OPERATIONAL = 0x01, 0x80  # NMT command specifiers
@@ -454,9 +454,8 @@ class Cia402Drive(LinkedDrive):
         return TrackFeedback(min(left.tpdo_t, right.tpdo_t), left.mps, right.mps,
                              left.faults | right.faults, mode)
 
-    def feed(self, msg: can.Message, now: float) -> bool:
-        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame \
-                or msg.arbitration_id not in self._ids:
+    def receive(self, msg: can.Message, now: float) -> bool:
+        if msg.is_extended_id or msg.arbitration_id not in self._ids:
             return False
         try:
             self.network.notify(msg.arbitration_id, bytearray(msg.data), now)
@@ -464,11 +463,11 @@ class Cia402Drive(LinkedDrive):
             self.bad_frames += 1
         return True
 
-    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
-                dt: float) -> list[can.Message] | None:
+    ENCODE_ERRORS = ()  # 0x60FF fits by the shaper's cap (max_rpm); nothing else varies
+
+    def frames(self, cmd: TrackCommand, dt: float) -> list[can.Message]:
         self._t += dt if math.isfinite(dt) and dt > 0.0 else 0.0
         t = self._t
-        cmd = self.shaper.shape(left_mps, right_mps, mode, dt)
         for node, mps in zip(self.nodes, (cmd.left_mps, cmd.right_mps), strict=True):
             node.bring_up(t)
             node.drive(t, mps, cmd.mode)
@@ -476,7 +475,6 @@ class Cia402Drive(LinkedDrive):
             self._next_heartbeat = t + self.settings.heartbeat_ms / 1000.0
             self.network.send_message(0x700 + self.settings.master_node_id,
                                       bytes([NMT_OPERATIONAL]))
-        self.shaper.commit(cmd)
         return self.network.take()
 
     def acknowledge(self) -> None:

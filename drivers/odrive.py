@@ -43,7 +43,7 @@ from cantools.database.can import Database, Message
 from drivers.freshness import FrameMonitor
 from drivers.trackport import LinkedDrive, SideScale
 from drivers.tracks import TrackLimits, TrackShaper
-from drivers.values import DriveMode, FaultCode, MotorFaults, TrackFeedback
+from drivers.values import DriveMode, FaultCode, MotorFaults, TrackCommand, TrackFeedback
 
 ODRIVE_DBC_PATH = Path(str(resources.files("dbc").joinpath("odrive-cansimple.dbc")))
 NODE_IDS = range(8)  # the DBC describes axes 0..7
@@ -53,7 +53,6 @@ HEARTBEAT, SET_AXIS_STATE, ENCODER_ESTIMATES, SET_INPUT_VEL, CLEAR_ERRORS = 0x01
 IDLE, CLOSED_LOOP_CONTROL = 1, 8
 # Axis_Error bits (the DBC's value table) -> MotorFaults; other bits -> STALL
 WATCHDOG_TIMER_EXPIRED, MOTOR_FAILED, OVER_TEMP = 0x800, 0x40, 0x40000
-NATIVE_TRACK_FB_ID = 0x101  # dbc/mowerd.dbc TRACK_FB: node 8's heartbeat id under CANSimple
 
 
 @cache
@@ -131,19 +130,21 @@ class ODriveDrive(LinkedDrive):
                                                self.right.heartbeat, self.right.encoder])
         self._axes = {params.left_node: self.left, params.right_node: self.right}
         self._t_rx: float | None = None
-        self.unknown_nodes: set[int] = set()
 
     # ------------------------------------------------------------------ port: in
 
-    def feed(self, msg: can.Message, now: float) -> bool:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+    def receive(self, msg: can.Message, now: float) -> bool:
+        if msg.is_extended_id:
             return False
         node, cmd = msg.arbitration_id >> CMD_BITS, msg.arbitration_id & ((1 << CMD_BITS) - 1)
         axis = self._axes.get(node)
         if axis is None:
-            if cmd == HEARTBEAT:
-                self._foreign_heartbeat(msg.arbitration_id, node)
-                return msg.arbitration_id != NATIVE_TRACK_FB_ID
+            if cmd == HEARTBEAT:  # node 8's heartbeat id is the native TRACK_FB's: not here
+                self.unknown_node(node, (
+                    f"ODrive node {node} sends heartbeats, configured are "
+                    f"tracks.odrive.left_node_id = {self.left.node} and right_node_id = "
+                    f"{self.right.node}: check axis.config.can.node_id"))
+                return True
             return False
         if cmd == HEARTBEAT:
             self._heartbeat(axis, bytes(msg.data), now)
@@ -195,18 +196,6 @@ class ODriveDrive(LinkedDrive):
         axis.encoder.frame_ok(now)
         self._t_rx = now
 
-    def _foreign_heartbeat(self, can_id: int, node: int) -> None:
-        if can_id == NATIVE_TRACK_FB_ID:
-            self.problems.raise_(FaultCode.TRACK_PROTOCOL, (
-                "a native TRACK_FB (dbc/mowerd.dbc) is on the bus: the track controller "
-                "speaks mowerd's protocol, set tracks.adapter = \"mowerd\""))
-            return
-        self.unknown_nodes.add(node)
-        self.problems.raise_(FaultCode.TRACK_UNKNOWN_NODE, (
-            f"ODrive node {node} sends heartbeats, configured are "
-            f"tracks.odrive.left_node_id = {self.left.node} and right_node_id = "
-            f"{self.right.node}: check axis.config.can.node_id"))
-
     @property
     def feedback(self) -> TrackFeedback | None:
         if self._t_rx is None:
@@ -218,28 +207,23 @@ class ODriveDrive(LinkedDrive):
 
     # ------------------------------------------------------------------ port: out
 
-    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
-                dt: float) -> list[can.Message] | None:
-        cmd = self.shaper.shape(left_mps, right_mps, mode, dt)
+    ENCODE_ERRORS = (cantools.database.EncodeError, ValueError, OverflowError)
+
+    def frames(self, cmd: TrackCommand, dt: float) -> list[can.Message]:
         frames: list[can.Message] = []
-        try:
-            for axis, speed in ((self.left, cmd.left_mps), (self.right, cmd.right_mps)):
-                if axis.error and cmd.mode is DriveMode.STOP:
-                    frames.append(axis.frame(axis.msg_clear, {}))
-                elif not axis.error and axis.state not in (0, CLOSED_LOOP_CONTROL) \
-                        and cmd.mode is not DriveMode.ESTOP:
-                    frames.append(axis.frame(axis.msg_state,
-                                             {"Axis_Requested_State": CLOSED_LOOP_CONTROL}))
-                frames.append(axis.frame(axis.msg_vel, {"Input_Vel": axis.scale.to_device(speed),
-                                                        "Input_Torque_FF": 0.0}))
-        except (cantools.database.EncodeError, ValueError, OverflowError):
-            self.encode_errors += 1
-            return None
-        self.shaper.commit(cmd)
+        for axis, speed in ((self.left, cmd.left_mps), (self.right, cmd.right_mps)):
+            if axis.error and cmd.mode is DriveMode.STOP:
+                frames.append(axis.frame(axis.msg_clear, {}))
+            elif not axis.error and axis.state not in (0, CLOSED_LOOP_CONTROL) \
+                    and cmd.mode is not DriveMode.ESTOP:
+                frames.append(axis.frame(axis.msg_state,
+                                         {"Axis_Requested_State": CLOSED_LOOP_CONTROL}))
+            frames.append(axis.frame(axis.msg_vel, {"Input_Vel": axis.scale.to_device(speed),
+                                                    "Input_Torque_FF": 0.0}))
         return frames
 
     def counters(self) -> dict[str, Any]:
-        return {**self.base_counters(), "unknown_nodes": sorted(self.unknown_nodes),
+        return {**self.base_counters(),
                 "axes": {str(a.node): {"state": a.state, "error": a.error}
                          for a in (self.left, self.right)}}
 

@@ -18,16 +18,19 @@ from __future__ import annotations
 
 import copy
 import math
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import can
 
+from dbc import load_database
 from drivers.freshness import FrameMonitor, LinkStatus, worst
 from drivers.tracks import TrackShaper
 from drivers.values import DriveMode, FaultCode, TrackCommand, TrackFeedback
 
 Problem = tuple[FaultCode, str]  # a named fault and what to check
+NATIVE_TRACK_FB_ID = load_database().get_message_by_name("TRACK_FB").frame_id  # standard id
 
 
 class TrackDrive(Protocol):
@@ -124,16 +127,56 @@ class ProblemLatch:
 
 
 
-class LinkedDrive:
-    """What the adapters without E2E share: the shaper, the feedback monitors and the
-    problem latch.  A subclass sets ``monitors`` (its feedback frames' FrameMonitors) and
-    implements ``feed``, ``feedback`` and ``command``."""
+class LinkedDrive(ABC):
+    """What the adapters without E2E share: the shaper, the feedback monitors, the problem
+    latch, the named faults of a foreign device (a native track controller on the bus, an
+    unknown node), and the port's ``feed`` and ``command`` around the protocol.  A subclass
+    passes its feedback frames' FrameMonitors and implements :meth:`receive` (one standard
+    or extended data frame), :meth:`frames` (one shaped command) and ``feedback``; it lists
+    the exceptions its encoder raises for a value that does not fit in ``ENCODE_ERRORS``."""
+
+    ENCODE_ERRORS: tuple[type[Exception], ...] = (ValueError, OverflowError)
 
     def __init__(self, shaper: TrackShaper, monitors: list[FrameMonitor]) -> None:
         self.shaper = shaper
         self.monitors = monitors
         self.problems = ProblemLatch()
         self.encode_errors = 0
+        self.unknown_ids: set[int] = set()
+
+    def feed(self, msg: can.Message, now: float) -> bool:
+        if msg.is_error_frame or msg.is_remote_frame:
+            return False
+        if msg.arbitration_id == NATIVE_TRACK_FB_ID and not msg.is_extended_id:
+            self.problems.raise_(FaultCode.TRACK_PROTOCOL, (
+                "a native TRACK_FB (dbc/mowerd.dbc) is on the bus: the track controller "
+                "speaks mowerd's protocol, set tracks.adapter = \"mowerd\""))
+            return False
+        return self.receive(msg, now)
+
+    @abstractmethod
+    def receive(self, msg: can.Message, now: float) -> bool:
+        """One data frame that is no native TRACK_FB; True if it belongs to this drive."""
+
+    def unknown_node(self, node: int, why: str) -> None:
+        """TRACK_UNKNOWN_NODE: a device of this protocol with an id that is not configured."""
+        self.unknown_ids.add(node)
+        self.problems.raise_(FaultCode.TRACK_UNKNOWN_NODE, why)
+
+    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
+                dt: float) -> list[can.Message] | None:
+        cmd = self.shaper.shape(left_mps, right_mps, mode, dt)
+        try:
+            frames = self.frames(cmd, dt)
+        except self.ENCODE_ERRORS:
+            self.encode_errors += 1
+            return None
+        self.shaper.commit(cmd)
+        return frames
+
+    @abstractmethod
+    def frames(self, cmd: TrackCommand, dt: float) -> list[can.Message]:
+        """The frames that carry one shaped command (``dt``: the period it is for)."""
 
     @property
     def last(self) -> TrackCommand:
@@ -167,4 +210,5 @@ class LinkedDrive:
         sh = self.shaper
         return {"encode_errors": self.encode_errors, "guard_trips": sh.guard_trips,
                 "clamps": sh.clamps, "problems": dict(self.problems.seen),
+                "unknown_ids": sorted(self.unknown_ids),
                 "links": {m.name: asdict(m.counters) for m in self.monitors}}

@@ -39,7 +39,7 @@ import can
 from drivers.freshness import FrameMonitor
 from drivers.trackport import LinkedDrive, SideScale
 from drivers.tracks import TrackLimits, TrackShaper
-from drivers.values import DriveMode, FaultCode, MotorFaults, TrackFeedback
+from drivers.values import DriveMode, FaultCode, MotorFaults, TrackCommand, TrackFeedback
 
 # CAN_PACKET_ID (datatypes.h)
 SET_CURRENT_BRAKE, SET_RPM, STATUS, STATUS_4, STATUS_5 = 2, 3, 9, 16, 27
@@ -71,7 +71,6 @@ PACKETS: dict[int, Packet] = {
                      (1e1, 1e1, 1e1, 50.0)),
     STATUS_5: Packet(("tacho", "v_in", "reserved"), ">ihh", (1.0, 1e1, 1.0)),
 }
-NATIVE_TRACK_FB_ID = 0x101  # dbc/mowerd.dbc TRACK_FB (standard id)
 
 
 def vesc_id(packet: int, controller: int) -> int:
@@ -122,18 +121,11 @@ class VescDrive(LinkedDrive):
                          [self.left.status, self.right.status])
         self._by_id = {params.left_id: self.left, params.right_id: self.right}
         self._t_rx: float | None = None
-        self.unknown_ids: set[int] = set()
 
     # ------------------------------------------------------------------ port: in
 
-    def feed(self, msg: can.Message, now: float) -> bool:
-        if msg.is_error_frame or msg.is_remote_frame:
-            return False
+    def receive(self, msg: can.Message, now: float) -> bool:
         if not msg.is_extended_id:
-            if msg.arbitration_id == NATIVE_TRACK_FB_ID:
-                self.problems.raise_(FaultCode.TRACK_PROTOCOL, (
-                    "a native TRACK_FB (dbc/mowerd.dbc) is on the bus: the track controller "
-                    "speaks mowerd's protocol, set tracks.adapter = \"mowerd\""))
             return False
         packet, cid = msg.arbitration_id >> 8, msg.arbitration_id & 0xFF
         if packet not in (STATUS, STATUS_4, STATUS_5):
@@ -141,8 +133,7 @@ class VescDrive(LinkedDrive):
         ctrl = self._by_id.get(cid)
         if ctrl is None:
             if packet == STATUS:
-                self.unknown_ids.add(cid)
-                self.problems.raise_(FaultCode.TRACK_UNKNOWN_NODE, (
+                self.unknown_node(cid, (
                     f"VESC controller id {cid} sends STATUS, configured are "
                     f"tracks.vesc.left_id = {self.left.cid} and right_id = {self.right.cid}: "
                     "check App Settings > General > Controller ID"))
@@ -186,24 +177,17 @@ class VescDrive(LinkedDrive):
 
     # ------------------------------------------------------------------ port: out
 
-    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
-                dt: float) -> list[can.Message] | None:
-        cmd = self.shaper.shape(left_mps, right_mps, mode, dt)
-        try:
-            if cmd.mode is DriveMode.ESTOP:
-                frames = [vesc_frame(SET_CURRENT_BRAKE, c.cid, current_a=self.p.brake_current_a)
-                          for c in (self.left, self.right)]
-            else:
-                frames = [vesc_frame(SET_RPM, c.cid, erpm=c.scale.to_device(v))
-                          for c, v in ((self.left, cmd.left_mps), (self.right, cmd.right_mps))]
-        except (struct.error, ValueError, OverflowError):
-            self.encode_errors += 1
-            return None
-        self.shaper.commit(cmd)
-        return frames
+    ENCODE_ERRORS = (struct.error, ValueError, OverflowError)
+
+    def frames(self, cmd: TrackCommand, dt: float) -> list[can.Message]:
+        if cmd.mode is DriveMode.ESTOP:
+            return [vesc_frame(SET_CURRENT_BRAKE, c.cid, current_a=self.p.brake_current_a)
+                    for c in (self.left, self.right)]
+        return [vesc_frame(SET_RPM, c.cid, erpm=c.scale.to_device(v))
+                for c, v in ((self.left, cmd.left_mps), (self.right, cmd.right_mps))]
 
     def counters(self) -> dict[str, Any]:
-        return {**self.base_counters(), "unknown_ids": sorted(self.unknown_ids),
+        return {**self.base_counters(),
                 "controllers": {str(c.cid): {"current_a": c.current_a, "duty": c.duty,
                                              "temps_c": c.temps, "v_in": c.v_in}
                                 for c in (self.left, self.right)}}
