@@ -736,6 +736,16 @@ def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:
     return cfg
 
 
+def checked(cfg: Config, source: str) -> Config:
+    """A config changed in code (``mowerctl sim --tracks``) through the cross-field checks
+    of a file; raise ConfigError listing every problem."""
+    errors: list[str] = []
+    _cross_checks(cfg, errors)
+    if errors:
+        raise ConfigError(source, errors)
+    return cfg
+
+
 def load_config(path: str | Path) -> Config:
     """Read and validate a TOML config file; raise ConfigError naming every bad key."""
     return parse_config(_read_toml(Path(path)), str(path))

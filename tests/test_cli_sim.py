@@ -53,6 +53,18 @@ def test_tracks_runs_the_adapter_against_its_device_model(
     assert fault["kind"] == "feedback-loss" and 0.0 < fault["stopped_after_s"] <= 1.0
 
 
+def test_tracks_checks_the_adapter_against_the_config(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """The field example drives the native controller and sets no drivetrain: --tracks vesc
+    on it is refused with the key to set, not a run on a NaN speed scale."""
+    field = DEFAULT_CONFIG.with_name("field-g33.toml")
+    assert main(["sim", "--scenario", "straight", "--config", str(field), "--tracks",
+                 "vesc"]) == 2
+    err = capsys.readouterr().err
+    assert f"config {field} with --tracks vesc:" in err
+    assert "tracks.drivetrain.gear_ratio: required with tracks.adapter = 'vesc'" in err
+
+
 def test_json_reports_the_recovery_from_a_push(capsys: pytest.CaptureFixture[str]) -> None:
     s = sim_json(capsys, "--speed", "1.0", "--fault", "lateral-push@20+1")
     assert s["completed"] is True and s["faults"][0]["stopped_after_s"] is None

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from daemon.config import Config, ConfigError, load_config
+from daemon.config import Config, ConfigError, checked, load_config
 from daemon.core.control import CONTROLLERS
 from daemon.core.tracks import ADAPTERS
 
@@ -107,9 +107,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         base = load_config(args.config)
         cfg = scenario_config(base, args.scenario, args.controller, args.speed)
-        if args.tracks is not None:
-            cfg = dataclasses.replace(cfg, tracks=dataclasses.replace(cfg.tracks,
-                                                                      adapter=args.tracks))
+        if args.tracks is not None:  # the adapter's own checks too (ids, drivetrain, budget)
+            cfg = checked(dataclasses.replace(cfg, tracks=dataclasses.replace(
+                cfg.tracks, adapter=args.tracks)), f"{args.config} with --tracks {args.tracks}")
     except ConfigError as exc:
         return _fail("\n".join([f"config {exc.source}:", *exc.errors]))
     if cfg.vehicle.max_speed_mps > cfg.vehicle.max_track_speed_mps:
