@@ -29,13 +29,16 @@ mowerd wrote over SDO.
 
 SDO is written here over canopen's constants and the object dictionary's codecs, not with
 canopen's ``SdoClient``: that client blocks its caller until the answer comes, and the loop
-may not block (in SIL the answer only comes after the period).  Everything else is canopen:
-the EDS import, NMT commands, the PDO maps (encode, decode, COB-IDs), EMCY's layout.
+may not block (in SIL the answer only comes after the period).  The PDOs' bytes are packed
+with a struct compiled from canopen's PDO map (:class:`PdoCodec`): canopen's per-object
+access costs more than the period's budget.  Everything else is canopen: the EDS import,
+NMT commands, the PDO maps (layout, COB-IDs, receive), EMCY's layout.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -71,9 +74,9 @@ from drivers.cia402 import (
     decode_statusword,
 )
 from drivers.freshness import FrameMonitor
-from drivers.trackport import LinkedDrive, ProblemLatch, SideScale, units_per_mps
+from drivers.trackport import LinkedDrive, ProblemLatch, SideScale
 from drivers.tracks import TrackLimits, TrackShaper
-from drivers.values import DriveMode, FaultCode, MotorFaults, TrackFeedback
+from drivers.values import DriveMode, FaultCode, MotorFaults, TrackCommand, TrackFeedback
 
 NMT_OPERATIONAL = 0x05  # CiA 301 heartbeat state byte
 NMT_START, NMT_PRE_OPERATIONAL = 0x01, 0x80  # NMT command specifiers
@@ -96,13 +99,11 @@ class Cia402Settings:
     """``[tracks.cia402]`` as plain values (drivers never see the daemon's config)."""
 
     eds_path: Path
+    left: SideScale  # motor rpm per m/s of track (``[tracks.drivetrain]``), and the sign
+    right: SideScale
     left_node_id: int = 2
     right_node_id: int = 3
     master_node_id: int = 1  # mowerd's own id: its heartbeat is 0x700 + this
-    gear_ratio: float = 20.0  # motor revolutions per sprocket revolution
-    sprocket_radius_m: float = 0.1  # track speed = sprocket rpm * 2 pi r / 60
-    left_sign: int = 1  # +1: positive motor rpm drives the track forward
-    right_sign: int = -1  # the right motor is mounted mirrored
     heartbeat_ms: int = 50  # mowerd's heartbeat period
     consumer_ms: int = 200  # the drive stops when mowerd's heartbeat is older than this
     drive_heartbeat_ms: int = 100  # the drive's heartbeat period (0x1017)
@@ -111,10 +112,6 @@ class Cia402Settings:
     sdo_timeout_s: float = 0.2
     sdo_retries: int = 2
     enable_timeout_s: float = 0.25
-
-    def scale(self, sign: int) -> SideScale:
-        """Motor rpm per track m/s, and the side's sign."""
-        return SideScale(units_per_mps(self.gear_ratio, self.sprocket_radius_m, 60.0), sign)
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,13 +150,54 @@ def _pdo_writes(od: ObjectDictionary, comm: int, mapping: int) -> list[_Sdo]:
     return steps
 
 
+class PdoCodec:
+    """One PDO's payload as canopen's map lays it out (read from the EDS/DCF), packed and
+    unpacked with one struct compiled here.  canopen's per-object access (``pdo[name].raw``:
+    a search of the map by name, a debug log line, a slice and a codec per object) cost more
+    than the period's budget (docs/can.md, "CiA 402").  Only whole objects of fixed-size
+    types are packed; any other mapping is refused when the adapter is built."""
+
+    def __init__(self, pdo: Any, names: tuple[str, str]) -> None:
+        fmt, mapped = "<", []
+        for var in pdo.map:
+            if not var.length:
+                continue  # canopen's filler of a fixed-length map
+            code = var.od.STRUCT_TYPES.get(var.od.data_type)
+            if not isinstance(code, struct.Struct) or var.length != len(var.od):
+                raise ValueError(f"{pdo.name} maps {var.name} as {var.length} bits: the adapter "
+                                 "packs whole objects of fixed size only (tracks.cia402.eds)")
+            fmt += code.format.lstrip("<")
+            mapped.append(var)
+        missing = [n for n in names if n not in [v.name for v in mapped]]
+        if missing:
+            raise ValueError(f"{pdo.name} does not map {' and '.join(missing)} "
+                             "(tracks.cia402.eds)")
+        self.struct = struct.Struct(fmt)
+        self.size = self.struct.size
+        slots = [[v.name for v in mapped].index(n) for n in names]
+        self.objects = tuple(mapped[s].od for s in slots)
+        self._get = operator.itemgetter(*slots)
+        self._slots = slots
+        self._values = [0] * len(mapped)  # objects mapped beside the two: sent as zero
+
+    def unpack(self, data: bytes | bytearray) -> tuple[Any, Any]:
+        """The two named objects' values (``data`` is :attr:`size` bytes long)."""
+        return self._get(self.struct.unpack(data))
+
+    def pack(self, first: int, second: int) -> bytes:
+        """The payload with the two named objects set (struct.error when one does not fit)."""
+        values = self._values
+        values[self._slots[0]], values[self._slots[1]] = first, second
+        return self.struct.pack(*values)
+
+
 class DriveNode:
     """One track's drive: bring-up, the CiA 402 state machine, feedback, faults."""
 
-    def __init__(self, network: PortNetwork, node_id: int, sign: int, side: str,
+    def __init__(self, network: PortNetwork, node_id: int, scale: SideScale, side: str,
                  settings: Cia402Settings, problems: ProblemLatch):
         self.s = settings
-        self.side, self.scale, self.node_id = side, settings.scale(sign), node_id
+        self.side, self.scale, self.node_id = side, scale, node_id
         self._problems = problems
         self.tpdo_monitor = FrameMonitor(f"cia402_{node_id}_tpdo1", settings.tpdo_timeout_s)
         self.heartbeat = FrameMonitor(f"cia402_{node_id}_heartbeat",
@@ -178,7 +216,12 @@ class DriveNode:
         self.node.tpdo.read(from_od=True)  # type: ignore[no-untyped-call]
         self.node.rpdo.read(from_od=True)  # type: ignore[no-untyped-call]
         self.tpdo, self.rpdo = self.node.tpdo[1], self.node.rpdo[1]
-        self._tpdo_len = sum(v.length for v in self.tpdo.map) // 8
+        self.tpdo_codec = PdoCodec(self.tpdo, ("Statusword", "Velocity actual value"))
+        self.rpdo_codec = PdoCodec(self.rpdo, ("Controlword", "Target velocity"))
+        self._rpdo_id = self.rpdo.cob_id
+        velocity = self.rpdo_codec.objects[1]  # 0x60FF, INTEGER32; the EDS may limit it
+        self.max_rpm = min(2 ** 31 - 1 if velocity.max is None else velocity.max,
+                           2 ** 31 if velocity.min is None else -velocity.min)
         self.tpdo.add_callback(self._on_tpdo)
         self.steps: list[_Sdo] = [
             _Sdo(0x1000, 0, check=_device_type_check),
@@ -253,17 +296,18 @@ class DriveNode:
             self.node.nmt.send_command(NMT_START)
 
     def _on_tpdo(self, pdo: Any) -> None:
-        if len(pdo.data) != self._tpdo_len:
+        data = pdo.data
+        if len(data) != self.tpdo_codec.size:
             self.counters["bad_tpdo"] += 1
-            self._fail(Problem.WRONG_PROTOCOL, f"TPDO1 of {len(pdo.data)} bytes, the EDS maps "
-                       f"{self._tpdo_len}: check tracks.cia402.eds against the drive's "
+            self._fail(Problem.WRONG_PROTOCOL, f"TPDO1 of {len(data)} bytes, the EDS maps "
+                       f"{self.tpdo_codec.size}: check tracks.cia402.eds against the drive's "
                        "mapping")
             return
-        word = int(pdo["Statusword"].raw)
+        word, velocity = self.tpdo_codec.unpack(data)
         self.counters["tpdo"] += 1
         self.statusword = word
         self.state = decode_statusword(word)
-        self.velocity_rpm = float(pdo["Velocity actual value"].raw)
+        self.velocity_rpm = float(velocity)
         self.tpdo_t = pdo.timestamp
         self.tpdo_monitor.frame_ok(pdo.timestamp)
 
@@ -348,9 +392,7 @@ class DriveNode:
             self._enable_since = None
         self.controlword = word
         rpm = self.scale.to_device(mps) if enable else 0.0
-        self.rpdo["Controlword"].raw = word
-        self.rpdo["Target velocity"].raw = round(rpm)
-        self.rpdo.transmit()
+        self.network.send_message(self._rpdo_id, self.rpdo_codec.pack(word, round(rpm)))
 
     @property
     def mps(self) -> float:
@@ -380,14 +422,14 @@ class Cia402Drive(LinkedDrive):
 
     def __init__(self, limits: TrackLimits, settings: Cia402Settings):
         self.settings = settings
-        top = 2.0 ** 31 / settings.scale(1).units_per_mps  # 0x60FF is INTEGER32
         self.network = PortNetwork()
         problems = ProblemLatch()
-        self.left = DriveNode(self.network, settings.left_node_id, settings.left_sign, "left",
+        self.left = DriveNode(self.network, settings.left_node_id, settings.left, "left",
                               settings, problems)
-        self.right = DriveNode(self.network, settings.right_node_id, settings.right_sign,
+        self.right = DriveNode(self.network, settings.right_node_id, settings.right,
                                "right", settings, problems)
         self.nodes = (self.left, self.right)
+        top = min(n.max_rpm / n.scale.units_per_mps for n in self.nodes)
         super().__init__(TrackShaper(limits, min(MAX_TRACK_MPS, top)),
                          [m for n in self.nodes for m in (n.tpdo_monitor, n.heartbeat)])
         self.problems = problems
@@ -412,9 +454,8 @@ class Cia402Drive(LinkedDrive):
         return TrackFeedback(min(left.tpdo_t, right.tpdo_t), left.mps, right.mps,
                              left.faults | right.faults, mode)
 
-    def feed(self, msg: can.Message, now: float) -> bool:
-        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame \
-                or msg.arbitration_id not in self._ids:
+    def receive(self, msg: can.Message, now: float) -> bool:
+        if msg.is_extended_id or msg.arbitration_id not in self._ids:
             return False
         try:
             self.network.notify(msg.arbitration_id, bytearray(msg.data), now)
@@ -422,11 +463,11 @@ class Cia402Drive(LinkedDrive):
             self.bad_frames += 1
         return True
 
-    def command(self, left_mps: float, right_mps: float, mode: DriveMode,
-                dt: float) -> list[can.Message] | None:
+    ENCODE_ERRORS = ()  # 0x60FF fits by the shaper's cap (max_rpm); nothing else varies
+
+    def frames(self, cmd: TrackCommand, dt: float) -> list[can.Message]:
         self._t += dt if math.isfinite(dt) and dt > 0.0 else 0.0
         t = self._t
-        cmd = self.shaper.shape(left_mps, right_mps, mode, dt)
         for node, mps in zip(self.nodes, (cmd.left_mps, cmd.right_mps), strict=True):
             node.bring_up(t)
             node.drive(t, mps, cmd.mode)
@@ -434,7 +475,6 @@ class Cia402Drive(LinkedDrive):
             self._next_heartbeat = t + self.settings.heartbeat_ms / 1000.0
             self.network.send_message(0x700 + self.settings.master_node_id,
                                       bytes([NMT_OPERATIONAL]))
-        self.shaper.commit(cmd)
         return self.network.take()
 
     def acknowledge(self) -> None:

@@ -4,16 +4,23 @@ node that cannot be driven; garbage on the adapter's ids never raises."""
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+from typing import Any
+
 import can
+import canopen
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc import CIA402_EDS_PATH
+from drivers.canopen_net import PortNetwork
 from drivers.cia402 import DriveState
-from drivers.cia402_tracks import Cia402Drive, Cia402Settings
+from drivers.cia402_tracks import Cia402Drive, Cia402Settings, DriveNode
 from drivers.freshness import LinkStatus
+from drivers.trackport import SideScale
 from drivers.tracks import TrackLimits
 from drivers.values import DriveMode, FaultCode, MotorFaults
 from hil.plant.cia402_drive import Cia402Drives
@@ -23,6 +30,9 @@ from hil.plant.noise import NormalStream
 PERIOD = 0.02
 SUBSTEPS = 4  # physics steps per period (200 Hz)
 LIMITS = TrackLimits(1.5, 0.5, 2.5)
+DRIVES = Cia402DriveParams()  # the adapter's scale and signs are the SIL drives'
+SCALES = (SideScale(DRIVES.rpm_per_mps, DRIVES.left_sign),
+          SideScale(DRIVES.rpm_per_mps, DRIVES.right_sign))
 
 
 class Rig:
@@ -31,7 +41,7 @@ class Rig:
 
     def __init__(self, settings: Cia402Settings | None = None,
                  params: Cia402DriveParams | None = None):
-        self.drive = Cia402Drive(LIMITS, settings or Cia402Settings(CIA402_EDS_PATH))
+        self.drive = Cia402Drive(LIMITS, settings or Cia402Settings(CIA402_EDS_PATH, *SCALES))
         self.drives = Cia402Drives(params or Cia402DriveParams(),
                                    NormalStream(np.random.default_rng(0)), SUBSTEPS / PERIOD)
         self.belts = [0.0, 0.0]
@@ -180,7 +190,7 @@ def test_a_drive_that_restarts_is_brought_up_again() -> None:
 
 
 def test_an_unknown_node_is_named_with_the_key_to_check() -> None:
-    rig = Rig(Cia402Settings(CIA402_EDS_PATH, left_node_id=5))
+    rig = Rig(Cia402Settings(CIA402_EDS_PATH, *SCALES, left_node_id=5))
     rig.run(2.0)
     code, why = _problem(rig)
     assert code is FaultCode.TRACK_UNKNOWN_NODE
@@ -236,7 +246,7 @@ def test_a_drive_that_refuses_operation_enabled_is_named_and_a_reset_tries_again
 
 
 def test_a_failed_bring_up_starts_again_after_a_reset() -> None:
-    rig = Rig(Cia402Settings(CIA402_EDS_PATH, left_node_id=5))
+    rig = Rig(Cia402Settings(CIA402_EDS_PATH, *SCALES, left_node_id=5))
     rig.run(2.0)
     _problem(rig)
     rig.drive.acknowledge()
@@ -267,3 +277,64 @@ def test_frames_of_other_nodes_are_not_the_adapters() -> None:
     assert not rig.feed(0x184, bytes(6)) and not rig.feed(0x100, bytes(8))
     assert not rig.drive.feed(can.Message(arbitration_id=0x182, data=bytes(6),
                                           is_extended_id=True), 0.0)
+
+
+@functools.cache
+def _canopen_maps() -> tuple[Any, Any]:
+    """TPDO1 and RPDO1 of a node as canopen itself maps and encodes them (from the EDS)."""
+    node = canopen.RemoteNode(2, canopen.import_od(str(CIA402_EDS_PATH), 2))
+    PortNetwork().add_node(node)
+    node.tpdo.read(from_od=True)
+    node.rpdo.read(from_od=True)
+    return node.tpdo[1], node.rpdo[1]
+
+
+@functools.cache
+def _adapter_node() -> DriveNode:
+    return Cia402Drive(LIMITS, Cia402Settings(CIA402_EDS_PATH, *SCALES)).left
+
+
+@settings(max_examples=200, deadline=None)
+@given(word=st.integers(0, 0xFFFF), rpm=st.integers(-2**31, 2**31 - 1))
+def test_the_precompiled_pdos_are_canopens_layout(word: int, rpm: int) -> None:
+    """The adapter packs RPDO1 and unpacks TPDO1 with its own struct; the bytes and values are
+    the ones canopen's map gives for the same objects (the EDS's mapping)."""
+    tpdo, rpdo = _canopen_maps()
+    d = _adapter_node()
+    rpdo["Controlword"].raw = word
+    rpdo["Target velocity"].raw = rpm
+    assert d.rpdo_codec.pack(word, rpm) == bytes(rpdo.data)
+    tpdo.data = bytearray(d.tpdo_codec.size)
+    tpdo["Statusword"].raw = word
+    tpdo["Velocity actual value"].raw = rpm
+    assert d.tpdo_codec.unpack(bytes(tpdo.data)) == (word, rpm)
+
+
+def _eds_with(tmp_path: Path, old: str, new: str) -> Path:
+    text = CIA402_EDS_PATH.read_text()
+    assert old in text
+    path = tmp_path / "drive.eds"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_an_eds_limit_on_the_target_velocity_caps_the_track_speed(tmp_path: Path) -> None:
+    eds = _eds_with(tmp_path, "ParameterName=Target velocity\nObjectType=0x7\nDataType=0x0004\n",
+                    "ParameterName=Target velocity\nObjectType=0x7\nDataType=0x0004\n"
+                    "LowLimit=-1500\nHighLimit=2000\n")
+    drive = Cia402Drive(LIMITS, Cia402Settings(eds, *SCALES))
+    assert drive.shaper.limit_mps == pytest.approx(1500 / DRIVES.rpm_per_mps)
+    assert Cia402Drive(LIMITS, Cia402Settings(CIA402_EDS_PATH, *SCALES)).shaper.limit_mps \
+        == LIMITS.max_speed_mps
+
+
+def test_a_pdo_mapping_the_adapter_cannot_pack_is_refused_when_it_is_built(
+        tmp_path: Path) -> None:
+    """TPDO1 mapping the statusword as 8 bits (0x60410008) or not at all: named at once, not
+    a wrong value each period."""
+    eds = _eds_with(tmp_path, "DefaultValue=0x60410010", "DefaultValue=0x60410008")
+    with pytest.raises(ValueError, match="maps Statusword as 8 bits"):
+        Cia402Drive(LIMITS, Cia402Settings(eds, *SCALES))
+    eds = _eds_with(tmp_path, "DefaultValue=0x60410010", "DefaultValue=0x60610008")
+    with pytest.raises(ValueError, match="does not map Statusword"):
+        Cia402Drive(LIMITS, Cia402Settings(eds, *SCALES))
