@@ -14,7 +14,14 @@ import numpy as np
 
 from daemon.config import EstimationConfig, GnssConfig
 from daemon.core.estimation import GnssPositionENU, PoseEstimator
-from drivers.values import DriveMode, GnssHeading, ImuSample, MotorFaults, TrackFeedback
+from drivers.values import (
+    DriveMode,
+    GnssHeading,
+    GnssVelocity,
+    ImuSample,
+    MotorFaults,
+    TrackFeedback,
+)
 
 GAUGE = 0.68
 DT = 0.02
@@ -148,3 +155,21 @@ def test_no_displacement_heading_while_turning_fast() -> None:
     run(est, body, 4.0, 0.3, fast, t0=t, hdt=False)
     assert not est.pose.valid
     assert est.counters.displacement_headings == 0
+
+
+
+def test_single_antenna_first_course_heading_is_as_uncertain_as_the_crab() -> None:
+    """One antenna measures the course, heading + atan(v_y / u).  A first heading taken
+    from the course at the creep's speed carries the crab angle the drift allows, and
+    the drift stays tied to it (their covariance), not just the course's own noise."""
+    body = Body(h=0.7, drift=0.03)
+    est = estimator()
+    t = run(est, body, 1.0, 0.0, hdt=False)
+    t = run(est, body, 0.5, 0.2, t0=t, hdt=False, gnss_every=10_000)
+    course = body.h + math.atan2(body.drift, 0.2)  # the crab: 8.5 deg
+    assert est.correct_course(GnssVelocity(t, (90.0 - math.degrees(course)) % 360.0,
+                                           math.hypot(0.2, body.drift), True, "VTG"))
+    p = est.pose
+    crab_prior = math.atan2(EST.drift_std_mps, 0.2)
+    assert p.valid and p.std_heading_rad >= crab_prior
+    assert abs(math.remainder(p.heading - body.h, 2 * math.pi)) < 2.0 * p.std_heading_rad

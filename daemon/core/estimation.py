@@ -446,9 +446,13 @@ class PoseEstimator:
 
         The antenna's chord over at least ``heading_baseline_m``, driven forward at no
         more than ``heading_max_turn_dps`` and at least ``heading_min_speed_mps``, is the
-        course at its middle; the gyro carries it to now.  Its variance: both ends'
-        noise over the baseline, plus the crab angle the drift prior allows
-        (``drift_std_mps`` over the speed).  Otherwise the baseline starts again here.
+        course at its middle; the heading is that course less the crab angle of the drift
+        state (``atan(v_y / speed)``), and the gyro carries it to now.  Its variance: both
+        ends' noise over the baseline, plus the crab angle the drift's variance allows
+        (``var(v_y) / speed^2``), and it is correlated with the drift (``-var(v_y) /
+        speed``): the course is what was measured, so a later speed change, which
+        changes the crab angle but not the heading, splits the two.  Otherwise the
+        baseline starts again here.
         """
         cfg = self._cfg
         t_meas = fix.t_rx - self._latency
@@ -465,16 +469,10 @@ class PoseEstimator:
             self._anchor = _Anchor(fix.e, fix.n, dr_h, t_meas)
             return
         course_mid = math.atan2(fix.n - a.n, fix.e - a.e)
-        heading_now = course_mid + (self._dr_h - 0.5 * (a.dr_h + dr_h))
-        var = 2.0 * r / baseline ** 2 + (cfg.drift_std_mps / speed) ** 2
-        self._x[_H] = wrap_angle(heading_now)
-        P = self._P
-        P[_H, :] = 0.0
-        P[:, _H] = 0.0
-        P[_H, _H] = var
-        self._hdg_ok = True
+        crab = math.atan2(float(self._x[_VY]), speed)
+        self._init_heading(course_mid - crab + (self._dr_h - 0.5 * (a.dr_h + dr_h)),
+                           2.0 * r / baseline ** 2, 1.0 / speed)
         self._pos_ok = False  # re-initialised below with the lever arm now known
-        self._anchor = None
         self._counts["displacement_headings"] += 1
         self._counts["heading_updates"] += 1
 
@@ -490,19 +488,31 @@ class PoseEstimator:
         self._pos_ok = True
         self._consecutive_jumps = 0
 
+    def _init_heading(self, heading: float, var: float, crab_gain: float) -> None:
+        """The first heading: ``heading`` from a measurement of variance ``var`` that was a
+        course, less the crab angle of the drift state; ``crab_gain`` is d(crab)/d(v_y)
+        (0 for a direct heading).  The drift's variance adds to the heading's, correlated
+        (the course was measured, not the heading), so that a later speed change, which
+        changes the crab angle but not the heading, splits the two."""
+        P = self._P
+        var_vy = float(P[_VY, _VY]) if crab_gain else 0.0
+        self._x[_H] = wrap_angle(heading)
+        P[_H, :] = 0.0
+        P[:, _H] = 0.0
+        P[_H, _H] = var + crab_gain * crab_gain * var_vy
+        P[_H, _VY] = P[_VY, _H] = -crab_gain * var_vy
+        self._hdg_ok = True
+        self._anchor = None
+
     def _fuse_heading(self, measured: float, predicted_offset: float, dh: float,
-                      var: float, hrow: np.ndarray | None = None) -> None:
+                      var: float, hrow: np.ndarray | None = None, crab_gain: float = 0.0
+                      ) -> None:
         """Heading update: ``measured = heading_then + predicted_offset`` (``hrow``: its
-        Jacobian, default d/dh = 1)."""
+        Jacobian, default d/dh = 1; ``crab_gain``: d(predicted_offset)/d(v_y), used for the
+        first heading, :meth:`_init_heading`)."""
         x = self._x
         if not self._hdg_ok:
-            x[_H] = wrap_angle(measured - predicted_offset + dh)
-            P = self._P
-            P[_H, :] = 0.0
-            P[:, _H] = 0.0
-            P[_H, _H] = var
-            self._hdg_ok = True
-            self._anchor = None
+            self._init_heading(measured - predicted_offset + dh, var, crab_gain)
         else:
             if hrow is None:
                 hrow = np.zeros(6)
@@ -546,7 +556,9 @@ class PoseEstimator:
         course = math.pi / 2.0 - math.radians(vel.course_deg)
         _, _, dh = self._displacement_since(vel.t_rx - self._latency)
         if not self._hdg_ok:
-            self._fuse_heading(course, math.atan2(across, along), dh, self._cfg.cog_std_rad ** 2)
+            crab_gain = along / (along * along + across * across) if self._moving else 0.0
+            self._fuse_heading(course, math.atan2(across, along), dh, self._cfg.cog_std_rad ** 2,
+                               crab_gain=crab_gain)
             return True
         h = float(x[_H]) - dh
         c, s = math.cos(h), math.sin(h)
