@@ -281,7 +281,7 @@ class EstimationConfig:
     odometry_std_per_sqrt_m: float = setting(0.005, "track odometry random walk (slip removed), "
                                              "m/sqrt(m)",
                                              lo=0.0, hi=1.0)
-    gyro_std_per_sqrt_s: float = setting(0.005, "heading random walk on the IMU, rad/sqrt(s)",
+    gyro_std_per_sqrt_s: float = setting(0.0003, "heading random walk on the IMU, rad/sqrt(s)",
                                          lo=0.0, hi=1.0)
     track_yaw_std_per_sqrt_s: float = setting(0.05, "heading random walk on track differential",
                                               lo=0.0, hi=1.0)
