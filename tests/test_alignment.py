@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from daemon.config import AlignmentConfig, Config
 from daemon.core.alignment import (
+    STEER_LIMIT_RAD,
     AlignmentCreep,
     alignment_failure,
     alignment_problems,
@@ -48,16 +50,47 @@ def test_straight_lead_ends_where_the_path_bends() -> None:
     assert straight_lead_m(s, np.zeros_like(s), np.zeros_like(s)) == 10.0
 
 
+def moving(yaw_rate: float = 0.0, **kw: float | bool) -> Pose:
+    """The pose of a creeping machine (0.2 m/s), without a heading unless ``valid``."""
+    return replace(Pose(0.0, 0.0, 0.0, 0.0, 0.2, yaw_rate, 0.02, math.radians(20.0), False),
+                   **kw)
+
+
 def test_the_creep_holds_its_heading_and_ends_at_its_distance() -> None:
-    creep = AlignmentCreep(AlignmentConfig(distance_m=1.0, speed_mps=0.2), t0=0.0)
-    out = creep.command(0.1, 0.2, 0.1)  # turned 0.01 rad left: steer right
+    creep = AlignmentCreep(AlignmentConfig(distance_m=1.0, speed_mps=0.2), 0.0, (0.0, 0.0, 0.0))
+    out = creep.command(0.1, moving(0.1))  # turned 0.01 rad left: steer right
     assert out is not None and out[0] == 0.2 and out[1] < 0.0
     for _ in range(60):
-        out = creep.command(0.1, 0.2, 0.0)
+        out = creep.command(0.1, moving())
         if out is None:
             break
     assert out is None and creep.covered and 1.0 <= creep.travelled_m < 1.03
     assert not creep.timed_out(10.0) and creep.timed_out(21.0)
+
+
+def test_with_a_heading_the_creep_steers_its_course_onto_the_line() -> None:
+    """Heading along the line but crabbing left (drift): the course points off the line,
+    so the creep turns right; on the line, on course, it goes straight; left of the
+    line it turns back right."""
+    cfg = AlignmentConfig(distance_m=1.0, speed_mps=0.2)
+    h0 = 0.3
+    start = (1.0, 2.0, h0)
+    crabbing = AlignmentCreep(cfg, 0.0, start).command(
+        0.02, moving(e=1.0, n=2.0, heading=h0, lateral_velocity=0.02, valid=True))
+    assert crabbing is not None and crabbing[1] < -0.15  # 5.7 deg of crab, at HOLD_GAIN 2
+    on_course = AlignmentCreep(cfg, 0.0, start).command(
+        0.02, moving(e=1.0, n=2.0, heading=h0 - math.atan2(0.02, 0.2), lateral_velocity=0.02,
+                     valid=True))
+    assert on_course is not None and abs(on_course[1]) < 1e-9
+    left = AlignmentCreep(cfg, 0.0, start).command(
+        0.02, moving(e=1.0 - 0.1 * math.sin(h0), n=2.0 + 0.1 * math.cos(h0), heading=h0,
+                     valid=True))
+    assert left is not None and left[1] < -0.1
+    # far off the line's heading it turns no further than STEER_LIMIT_RAD from its start
+    off = AlignmentCreep(cfg, 0.0, start)
+    off.turned_rad = -STEER_LIMIT_RAD
+    out = off.command(0.0, moving(e=1.0, n=2.0, heading=h0 + 0.7, valid=True))
+    assert out is not None and out[1] == 0.0
 
 
 def test_the_verdict_on_the_heading_found() -> None:

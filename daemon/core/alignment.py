@@ -2,9 +2,11 @@
 
 One RTK antenna gives no heading at standstill.  ``align`` (``mowerctl start --align``)
 makes the machine creep ``alignment.distance_m`` straight ahead at
-``alignment.speed_mps`` (the gyro holds it straight), stop, and take the heading the
-estimator found from the RTK displacement (``daemon.core.estimation``).  Three pure
-pieces:
+``alignment.speed_mps``, stop, and take the heading the estimator found from the RTK
+displacement (``daemon.core.estimation``).  Until the estimator has a heading the gyro
+holds the creep straight; from then on it steers its course over ground onto the line
+of the path's first point, so that the drift's crab does not carry the machine off the
+line before it engages.  Three pure pieces:
 
 * :func:`alignment_problems`: why the creep may not run here.  It needs a position, a
   heading that is not known yet, a calibrated gyro (standstill before moving), the
@@ -28,10 +30,13 @@ import numpy as np
 from daemon.config import AlignmentConfig, Config, SafetyConfig
 from daemon.core.engage import EngagePoint
 from daemon.core.estimation import Pose
+from daemon.core.guidance import wrap_angle
 
 STRAIGHT_CURVATURE = 1e-3  # 1/m: a path point this little curved counts as straight
 STRAIGHT_HEADING_RAD = math.radians(1.0)  # ... and within this of the first point's heading
 HOLD_GAIN = 2.0  # rad/s per rad: the creep's yaw-rate command against the heading turned
+LINE_LOOKAHEAD_M = 0.5  # the creep aims at the path's first line this far ahead
+STEER_LIMIT_RAD = math.radians(8.0)  # ... turning at most this far from its start heading
 
 
 def straight_lead_m(s: np.ndarray, heading: np.ndarray, curvature: np.ndarray) -> float:
@@ -68,10 +73,12 @@ def alignment_problems(pose: Pose, start_distance_m: float, straight_m: float,
 
 @dataclass
 class AlignmentCreep:
-    """One creep, from ``t0``: the odometry distance covered and the gyro's heading turned."""
+    """One creep, from ``t0``, beside the line through ``start`` (e, n, heading: the path's
+    first point): the odometry distance covered and the gyro's heading turned."""
 
     cfg: AlignmentConfig
     t0: float
+    start: tuple[float, float, float]
     travelled_m: float = 0.0
     turned_rad: float = 0.0
 
@@ -82,14 +89,32 @@ class AlignmentCreep:
     def timed_out(self, now: float) -> bool:
         return now - self.t0 > self.cfg.timeout_s
 
-    def command(self, dt: float, speed_mps: float, yaw_rate: float) -> tuple[float, float] | None:
-        """(v, omega) for this period after ``dt`` at the measured speed and yaw rate; None
-        once the distance is covered (then the loop stops the machine)."""
-        self.travelled_m += abs(speed_mps) * dt
-        self.turned_rad += yaw_rate * dt
+    def command(self, dt: float, pose: Pose) -> tuple[float, float] | None:
+        """(v, omega) for this period after ``dt`` at the estimated pose; None once the
+        distance is covered (then the loop stops the machine).
+
+        Without a heading (``pose.valid`` false) omega holds the heading turned at zero.
+        With one it turns the course over ground (the heading plus the crab angle of the
+        drift state: what one antenna measures best) towards the line, aiming
+        ``LINE_LOOKAHEAD_M`` ahead: ``-HOLD_GAIN * (course - h0 + atan(xte / lookahead))``,
+        but turns at most ``STEER_LIMIT_RAD`` from the heading it started with: enough to
+        take out the crab of the drift at creep speed, while the creep stays straight and
+        a machine that started off the path's heading is still found off it.
+        """
+        self.travelled_m += abs(pose.speed) * dt
+        self.turned_rad += pose.yaw_rate * dt
         if self.covered:
             return None
-        return self.cfg.speed_mps, -HOLD_GAIN * self.turned_rad
+        if not pose.valid:
+            return self.cfg.speed_mps, -HOLD_GAIN * self.turned_rad
+        e0, n0, h0 = self.start
+        c, s = math.cos(h0), math.sin(h0)
+        xte = -(pose.e - e0) * s + (pose.n - n0) * c  # left of the line positive
+        ground = max(abs(pose.speed) * (1.0 - pose.slip), self.cfg.speed_mps)
+        course = pose.heading + math.atan2(pose.lateral_velocity, ground)
+        error = wrap_angle(course - h0) + math.atan(xte / LINE_LOOKAHEAD_M)
+        target = min(max(self.turned_rad - error, -STEER_LIMIT_RAD), STEER_LIMIT_RAD)
+        return self.cfg.speed_mps, -HOLD_GAIN * (self.turned_rad - target)
 
 
 def alignment_failure(pose: Pose, point: EngagePoint, safety: SafetyConfig) -> str | None:

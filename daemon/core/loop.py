@@ -221,7 +221,10 @@ class GuidanceCore:
                                     self._align_problems())
             if outcome.accepted:
                 self.tracker = None
-                self.creep = AlignmentCreep(self.cfg.alignment, now)
+                p = self.path
+                assert p is not None  # align refuses without a path
+                self.creep = AlignmentCreep(self.cfg.alignment, now,
+                                            (float(p.x[0]), float(p.y[0]), float(p.heading[0])))
         elif cmd is Op.PAUSE:
             outcome = self.sm.pause()
         elif cmd is Op.RESUME:
@@ -549,7 +552,7 @@ class GuidanceCore:
             return STOPPED
         creep = None
         if self.sm.state is S.ALIGNING and self.creep is not None:
-            creep = self.creep.command(dt, pose.speed, pose.yaw_rate)
+            creep = self.creep.command(dt, pose)
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
                 or (creep is None and (tracking is None or tracking.finished))):
             return stop_step(last, self.cfg.vehicle.max_decel_mps2, dt)
