@@ -447,12 +447,9 @@ class PoseEstimator:
         The antenna's chord over at least ``heading_baseline_m``, driven forward at no
         more than ``heading_max_turn_dps`` and at least ``heading_min_speed_mps``, is the
         course at its middle; the heading is that course less the crab angle of the drift
-        state (``atan(v_y / speed)``), and the gyro carries it to now.  Its variance: both
-        ends' noise over the baseline, plus the crab angle the drift's variance allows
-        (``var(v_y) / speed^2``), and it is correlated with the drift (``-var(v_y) /
-        speed``): the course is what was measured, so a later speed change, which
-        changes the crab angle but not the heading, splits the two.  Otherwise the
-        baseline starts again here.
+        state (:meth:`_init_heading`; the course's variance: both ends' noise over the
+        baseline), and the gyro carries it to now.  Otherwise the baseline starts again
+        here.
         """
         cfg = self._cfg
         t_meas = fix.t_rx - self._latency
