@@ -103,8 +103,8 @@ def ramp(previous: tuple[float, float], target: tuple[float, float], dt: float, 
             continue
         a, b = (lo / tgt, hi / tgt) if tgt > 0.0 else (hi / tgt, lo / tgt)
         lam_lo, lam_hi = max(lam_lo, a), min(lam_hi, b)
-    if lam_lo <= lam_hi and lam_hi >= 0.0:
-        lam = min(max(1.0, lam_lo), lam_hi)
+    lam = min(max(1.0, lam_lo), lam_hi)
+    if lam_lo <= lam_hi and 0.0 <= lam < math.inf:  # inf: lo / tgt overflowed (subnormal tgt)
         return lam * tl, lam * tr
     norm = math.hypot(tl, tr)
     ux, uy = tl / norm, tr / norm

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from helpers import CODEC
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from drivers.tracks import TrackCommander, TrackLimits, slew
@@ -109,6 +109,7 @@ def test_at_rest_is_what_was_sent_not_what_was_asked() -> None:
 
 
 @settings(max_examples=200, deadline=None)
+@example([(1.0, 0.0, DriveMode.DRIVE, 1.0), (2.2250738585e-313, 0.0, DriveMode.STOP, 0.0)])
 @given(st.lists(st.tuples(st.floats(allow_nan=True, allow_infinity=True),
                           st.floats(allow_nan=True, allow_infinity=True),
                           st.sampled_from(list(DriveMode)),

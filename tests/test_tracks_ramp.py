@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from drivers.tracks import TrackCommander, TrackLimits, ramp
@@ -49,6 +49,24 @@ def test_speed_changes_on_a_curve_keep_its_curvature(left: float, right: float,
         assert math.isclose(curvature(*state), curvature(left, right), rel_tol=1e-9,
                             abs_tol=1e-9)
     assert math.isclose(state[0], target[0]) and math.isclose(state[1], target[1])
+
+
+track_speeds = st.floats(-1.5, 1.5)  # subnormals too
+
+
+@settings(max_examples=300, deadline=None)
+@example((0.05, 0.0), (2.2250738585e-313, 0.0), 0.0)  # lo / target overflowed to inf
+@example((0.05, 0.05), (0.0, 5e-324), 0.0)
+@given(st.tuples(track_speeds, track_speeds), st.tuples(track_speeds, track_speeds),
+       st.floats(0.0, 0.1))
+def test_any_step_is_finite_and_within_one_steps_reach(previous: tuple[float, float],
+                                                       target: tuple[float, float],
+                                                       dt: float) -> None:
+    nxt = ramp(previous, target, dt, ACCEL, DECEL)
+    for before, after, aim in zip(previous, nxt, target, strict=True):
+        assert math.isfinite(after)
+        assert abs(after - before) <= DECEL * dt + 1e-12
+        assert abs(after) <= max(abs(before), abs(aim)) + 1e-12
 
 
 def test_a_zero_target_stops_along_the_curve() -> None:
