@@ -163,8 +163,10 @@ class E2ECodec:
         strict = bounds is None or not _plainly_encodable(values, *bounds)
         try:
             payload = bytearray(msg.encode(values, scaling=True, padding=False, strict=strict))
-        except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as exc:
-            raise FrameError("encode", f"{name}: {exc}") from exc
+        except Exception as exc:  # cantools raises EncodeError, KeyError, ValueError,
+            # TypeError, OverflowError (inf), AttributeError (a numpy integer for a signal
+            # with choices): whatever it raises, the values do not encode
+            raise FrameError("encode", f"{name}: {type(exc).__name__}: {exc}") from exc
         if data_id is not None:
             payload[0] = profile2_crc(payload, data_id)
         return bytes(payload)

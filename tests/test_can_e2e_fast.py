@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import cantools
 import numpy as np
 from cantools.autosar import check_profile2_crc, compute_profile2_crc
 from cantools.database.namedsignalvalue import NamedSignalValue
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from dbc import load_database
-from drivers.e2e import E2ECodec, FrameError, profile2_crc
+from drivers.e2e import E2ECodec, FrameEncoder, FrameError, profile2_crc
 
 DB = load_database()
 CODEC = E2ECodec(DB)
@@ -75,8 +74,8 @@ def strict_encode(name: str, signals: dict[str, Any], counter: int | None) -> by
         values["CRC"] = 0
     try:
         payload = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
-    except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as exc:
-        raise FrameError("encode", f"{name}: {exc}") from exc
+    except Exception as exc:  # as E2ECodec.encode
+        raise FrameError("encode", f"{name}: {type(exc).__name__}: {exc}") from exc
     if data_id is not None:
         payload[0] = compute_profile2_crc(bytes(payload), data_id)
     return bytes(payload)
@@ -127,6 +126,19 @@ def test_encode_rejects_and_accepts_exactly_like_strict_cantools(case: tuple[Any
     name, signals, counter = case
     assert outcome(CODEC.encode, name, signals, counter) == \
         outcome(strict_encode, name, signals, counter)
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
+@example(("TRACK_CMD", {"LeftSpeed": float("inf"), "RightSpeed": 0.0, "DriveMode": 1}, 0))
+@example(("REMOTE_CMD", {"EStop": 0.0, "Pause": 0.0, "Resume": np.int64(0)}, 0))
+@given(encode_inputs())
+def test_a_frame_encoder_never_raises_it_counts(case: tuple[Any, ...]) -> None:
+    """FrameEncoder's contract: any values give a frame or None with the error counted."""
+    name, signals, _ = case
+    encoder = FrameEncoder(CODEC, name)
+    msg = encoder.encode(signals)
+    assert (msg is None) == (encoder.encode_errors == 1)
+    assert msg is not None or encoder.last_error
 
 
 @settings(max_examples=300)
