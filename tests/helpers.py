@@ -10,6 +10,8 @@ service_rig.py, the in-process SIL harness sil_rig.py.
 from __future__ import annotations
 
 import functools
+import json
+import math
 import operator
 import socket
 import struct
@@ -29,7 +31,8 @@ from daemon.paths.store import Activation, PathStore, path_request
 from dbc import load_database
 from drivers.e2e import E2ECodec
 from drivers.gnss.enu import GeoOrigin
-from drivers.values import MachineState
+from drivers.trackport import TrackDrive
+from drivers.values import DriveMode, FaultCode, MachineState
 
 CODEC = E2ECodec(load_database())
 
@@ -227,3 +230,23 @@ def mission_path(turn: str = "u") -> ReferencePath:
     return ReferencePath(x, y, heading, curvature, s, np.full(len(x), 0.5),
                          (*kinds, kinds[-1]), None, {"name": "coverage"}, "",
                          tuple(segments))
+
+
+def feed_garbage(drive: TrackDrive, frames: list[tuple[int, bytes, bool, str, float]],
+                 left_mps: float, right_mps: float) -> None:
+    """Frames (id, data, extended, "data" / "remote" / "error", time) into a track-drive
+    adapter, then one command: nothing raises, the feedback stays finite, a problem names
+    its fault, the counters are JSON."""
+    for can_id, data, extended, kind, now in frames:
+        drive.feed(can.Message(arbitration_id=can_id & (0x1FFFFFFF if extended else 0x7FF),
+                               data=data, is_extended_id=extended,
+                               is_remote_frame=kind == "remote", is_error_frame=kind == "error"),
+                   now)
+        fb = drive.feedback
+        assert fb is None or (math.isfinite(fb.left_mps) and math.isfinite(fb.right_mps))
+        problem = drive.problem()
+        assert problem is None or (isinstance(problem[0], FaultCode) and problem[1])
+        drive.status(now)
+    out = drive.command(left_mps, right_mps, DriveMode.DRIVE, 0.02)
+    assert out is None or all(isinstance(f, can.Message) for f in out)
+    json.dumps(drive.counters())

@@ -9,6 +9,9 @@ import math
 import can
 import cantools
 import pytest
+from helpers import feed_garbage
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from daemon.config import Config, ConfigError, parse_config
 from daemon.core.tracks import make_track_drive
@@ -140,3 +143,17 @@ def test_a_missing_dbc_file_is_a_config_error_naming_the_key(tmp_path) -> None:
     with pytest.raises(ConfigError, match=r"tracks\.odrive\.dbc: no such file"):
         parse_config({"tracks": {"adapter": "odrive", "odrive": {"dbc": str(tmp_path / "x")}}})
     assert Config().tracks.odrive.dbc == "shipped"
+
+
+frames_near_the_axes = st.lists(st.tuples(
+    st.integers(0, 9 << 5),  # every command of nodes 0..8 (8: the native ids)
+    st.binary(max_size=8), st.booleans(), st.sampled_from(["data", "remote", "error"]),
+    st.floats(-1.0, 10.0)), max_size=30)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frames_near_the_axes, st.floats(allow_nan=True, allow_infinity=True),
+       st.floats(allow_nan=True, allow_infinity=True))
+def test_garbage_frames_never_raise_and_the_feedback_stays_finite(
+        frames: list[tuple[int, bytes, bool, str, float]], left: float, right: float) -> None:
+    feed_garbage(drive(), frames, left, right)

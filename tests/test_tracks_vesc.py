@@ -9,6 +9,9 @@ import math
 
 import can
 import pytest
+from helpers import feed_garbage
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from daemon.config import parse_config
 from daemon.core.tracks import make_track_drive
@@ -92,3 +95,18 @@ def test_wrong_length_unknown_controller_and_native_frames_are_named_faults() ->
     d = drive()
     assert not d.feed(can.Message(arbitration_id=0x101, data=bytes(8), is_extended_id=False), 0)
     assert d.problem() is not None and 'tracks.adapter = "mowerd"' in d.problem()[1]
+
+
+frames_near_the_controllers = st.lists(st.tuples(
+    st.tuples(st.sampled_from([2, 3, 9, 16, 27, 0, 255]),  # packet ids, then controller ids
+              st.sampled_from([VC.left_id, VC.right_id, 0, 255])).map(lambda p: p[0] << 8 | p[1]),
+    st.binary(max_size=8), st.booleans(), st.sampled_from(["data", "remote", "error"]),
+    st.floats(-1.0, 10.0)), max_size=30)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frames_near_the_controllers, st.floats(allow_nan=True, allow_infinity=True),
+       st.floats(allow_nan=True, allow_infinity=True))
+def test_garbage_frames_never_raise_and_the_feedback_stays_finite(
+        frames: list[tuple[int, bytes, bool, str, float]], left: float, right: float) -> None:
+    feed_garbage(drive(), frames, left, right)
