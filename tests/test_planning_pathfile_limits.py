@@ -10,10 +10,11 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import mission_path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.config import Config
+from daemon.config import Config, parse_config
 from daemon.paths.codec import PathFileError, _canonical, dump_path, load_path
 from daemon.paths.model import ReferencePath
 from daemon.paths.store import path_validator
@@ -233,13 +234,10 @@ BASE = json.loads(dump_path(ReferencePath(
 LOCATIONS = _locations(BASE)
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(LOCATIONS), JSON_VALUES, st.booleans()),
-                min_size=1, max_size=3), st.booleans())
-def test_near_valid_documents_only_raise_path_file_error(
-        edits: list[tuple[tuple[Any, ...], Any, bool]], reseal: bool) -> None:
-    """Replace or delete parts of a valid document, reseal it: only PathFileError."""
-    doc = json.loads(json.dumps(BASE))
+def edited(base: dict[str, Any], edits: list[tuple[tuple[Any, ...], Any, bool]],
+           reseal: bool) -> bytes:
+    """``base`` with parts replaced or deleted, resealed (a valid checksum) or not."""
+    doc = json.loads(json.dumps(base))
     for where, value, delete in edits:
         target = doc
         try:
@@ -255,9 +253,40 @@ def test_near_valid_documents_only_raise_path_file_error(
         with contextlib.suppress(ValueError, TypeError):
             doc.pop("checksum", None)
             doc["checksum"] = "sha256:" + hashlib.sha256(_canonical(doc)).hexdigest()
-    data = json.dumps(doc).encode()
+    return json.dumps(doc).encode()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(LOCATIONS), JSON_VALUES, st.booleans()),
+                min_size=1, max_size=3), st.booleans())
+def test_near_valid_documents_only_raise_path_file_error(
+        edits: list[tuple[tuple[Any, ...], Any, bool]], reseal: bool) -> None:
+    """Replace or delete parts of a valid document, reseal it: only PathFileError."""
     try:
-        path = load_path(data, **LIMITS)
+        path = load_path(edited(BASE, edits, reseal), **LIMITS)
+    except PathFileError as exc:
+        assert exc.reason
+    else:
+        assert len(path) >= 2
+
+
+MISSIONS = {turn: json.loads(dump_path(mission_path(turn))) for turn in ("u", "cusp", "pivot")}
+MISSION_EDITS = st.sampled_from(sorted(MISSIONS)).flatmap(lambda turn: st.tuples(
+    st.just(turn), st.lists(st.tuples(st.sampled_from(_locations(MISSIONS[turn])), JSON_VALUES,
+                                      st.booleans()), min_size=1, max_size=3)))
+UPLOAD_CHECK = path_validator(parse_config({"vehicle": {"reverse_turns": True,
+                                                        "pivot_turns": True}}))
+
+
+@settings(max_examples=300, deadline=None)
+@given(MISSION_EDITS, st.booleans())
+def test_near_valid_missions_only_raise_path_file_error(
+        case: tuple[str, list[tuple[tuple[Any, ...], Any, bool]]], reseal: bool) -> None:
+    """A mission (version 2: segments, cusps, pivots) with parts replaced or deleted, through
+    the daemon's whole upload check (load_path, then prepare_path): only PathFileError."""
+    turn, edits = case
+    try:
+        path = UPLOAD_CHECK(edited(MISSIONS[turn], edits, reseal))
     except PathFileError as exc:
         assert exc.reason
     else:
