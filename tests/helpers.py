@@ -250,3 +250,35 @@ def feed_garbage(drive: TrackDrive, frames: list[tuple[int, bytes, bool, str, fl
     out = drive.command(left_mps, right_mps, DriveMode.DRIVE, 0.02)
     assert out is None or all(isinstance(f, can.Message) for f in out)
     json.dumps(drive.counters())
+
+
+def json_locations(doc: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Every key path into a JSON document (array elements only near each array's ends):
+    where a property test of a file format replaces or deletes a part."""
+    out = [prefix] if prefix else []
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            out += json_locations(v, (*prefix, k))
+    elif isinstance(doc, list):
+        for i in sorted({0, 1, len(doc) - 1}):
+            if 0 <= i < len(doc):
+                out += json_locations(doc[i], (*prefix, i))
+    return out
+
+
+def json_edited(base: Any, edits: list[tuple[tuple[Any, ...], Any, bool]]) -> Any:
+    """A copy of ``base`` with each (location, value, delete) applied: the part replaced by
+    the value or deleted (an edit whose part an earlier one removed is skipped)."""
+    doc = json.loads(json.dumps(base))
+    for where, value, delete in edits:
+        target = doc
+        try:
+            for key in where[:-1]:
+                target = target[key]
+            if delete:
+                del target[where[-1]]
+            else:
+                target[where[-1]] = value
+        except (KeyError, IndexError, TypeError):
+            continue
+    return doc

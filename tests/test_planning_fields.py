@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pymap3d
 import pytest
-from hypothesis import HealthCheck, given, settings
+from helpers import json_edited, json_locations
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from daemon.cli import main
@@ -204,3 +205,40 @@ def test_mowerctl_field_from_track_writes_a_field(tmp_path: Path,
     assert "does not return to its start" in capsys.readouterr().err
     assert main(["field", "from-track", str(tmp_path / "nothing")]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- near-valid files
+
+FIELDS = {"local": json.loads((SCENES / "demo-orchard.geojson").read_text()),
+          "wgs84": json.loads(collection(feature(polygon(FIELD)), feature(polygon(
+              [(20, 10), (30, 10), (30, 20), (20, 20)]), role="keep-out"), feature(
+              {"type": "Point", "coordinates": lonlat([(45, 30)])[0]}), name="f"))}
+SLOT = "__SLOT__"
+HOSTILE = ["NaN", "Infinity", "-Infinity", "1e400", "1" * 400, "1" * 5000, "-1e308", "1e308", "0",
+           "-0.0",
+           "[]", "{}", "null", '"x"', "[NaN, NaN]", "[1e308, -1e308]", "[[0, 0]]"]
+field_edits = st.sampled_from(sorted(FIELDS)).flatmap(lambda frame: st.tuples(
+    st.just(frame), st.lists(st.tuples(st.sampled_from(json_locations(FIELDS[frame])),
+                                       json_values | st.sampled_from(HOSTILE), st.booleans()),
+                             min_size=1, max_size=3)))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(("local", [(("properties", "start", 0), "1" * 400, False)]))  # OverflowError
+@example(("local", [(("properties", "resolution_m"), "1" * 400, False)]))
+@example(("local", [(("properties", "origin", "lat_deg"), "1" * 400, False)]))
+@example(("wgs84", [(("features", 0, "geometry", "coordinates", 0, 0, 0), "1" * 5000, False)]))
+@given(field_edits)
+def test_near_valid_fields_only_raise_field_error(case: tuple[str, list]) -> None:
+    """A local-frame or WGS-84 field with parts replaced (by JSON values or by literals
+    json.loads takes: NaN, Infinity, numbers beyond a float) or deleted: only FieldError."""
+    frame, edits = case
+    slots = [(where, f"{SLOT}{i}" if value in HOSTILE else value, delete)
+             for i, (where, value, delete) in enumerate(edits)]
+    text = json.dumps(json_edited(FIELDS[frame], slots))
+    for i, (_, value, _) in enumerate(edits):
+        if value in HOSTILE:
+            text = text.replace(f'"{SLOT}{i}"', value)
+    with contextlib.suppress(FieldError):
+        f = parse_field(text, "near.geojson")
+        assert f.boundary.is_valid and f.boundary.area > 0

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import mission_path
+from helpers import json_edited, json_locations, mission_path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -215,40 +215,16 @@ JSON_VALUES = st.recursive(
     max_leaves=12)
 
 
-def _locations(doc: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
-    """Every key path into the document (array elements only near each array's ends)."""
-    out = [prefix] if prefix else []
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            out += _locations(v, (*prefix, k))
-    elif isinstance(doc, list):
-        for i in sorted({0, 1, len(doc) - 1}):
-            if 0 <= i < len(doc):
-                out += _locations(doc[i], (*prefix, i))
-    return out
-
-
 BASE = json.loads(dump_path(ReferencePath(
     *(lambda s: (s, np.zeros(20), np.zeros(20), np.zeros(20), s, np.full(20, 0.5)))(
         np.arange(20) * 0.1), ("line",) * 20, ORIGIN, {"name": "iastar", "p": [1, 2]}, "base")))
-LOCATIONS = _locations(BASE)
+LOCATIONS = json_locations(BASE)
 
 
 def edited(base: dict[str, Any], edits: list[tuple[tuple[Any, ...], Any, bool]],
            reseal: bool) -> bytes:
     """``base`` with parts replaced or deleted, resealed (a valid checksum) or not."""
-    doc = json.loads(json.dumps(base))
-    for where, value, delete in edits:
-        target = doc
-        try:
-            for key in where[:-1]:
-                target = target[key]
-            if delete:
-                del target[where[-1]]
-            else:
-                target[where[-1]] = value
-        except (KeyError, IndexError, TypeError):
-            continue  # an earlier edit removed this part
+    doc = json_edited(base, edits)
     if reseal and isinstance(doc, dict):
         with contextlib.suppress(ValueError, TypeError):
             doc.pop("checksum", None)
@@ -272,7 +248,7 @@ def test_near_valid_documents_only_raise_path_file_error(
 
 MISSIONS = {turn: json.loads(dump_path(mission_path(turn))) for turn in ("u", "cusp", "pivot")}
 MISSION_EDITS = st.sampled_from(sorted(MISSIONS)).flatmap(lambda turn: st.tuples(
-    st.just(turn), st.lists(st.tuples(st.sampled_from(_locations(MISSIONS[turn])), JSON_VALUES,
+    st.just(turn), st.lists(st.tuples(st.sampled_from(json_locations(MISSIONS[turn])), JSON_VALUES,
                                       st.booleans()), min_size=1, max_size=3)))
 UPLOAD_CHECK = path_validator(parse_config({"vehicle": {"reverse_turns": True,
                                                         "pivot_turns": True}}))

@@ -112,11 +112,12 @@ def _segment_doc(g: PathSegment) -> dict[str, Any]:
     return out
 
 
-def _reject_constant(name: str) -> Any:
+def json_constant(name: str) -> Any:
+    """``json.loads``'s parse_constant: NaN and Infinity are refused (PathFileError)."""
     raise PathFileError(f"non-finite number {name} in the document")
 
 
-def _parse_int(text: str) -> int:
+def json_int(text: str) -> int:
     """JSON integers: only those a float can hold (checked before converting: no slow bignums)."""
     if len(text.lstrip("-")) > _MAX_DIGITS:
         raise PathFileError(f"number {text[:12]}... ({len(text)} digits) is out of range")
@@ -201,8 +202,8 @@ def _document(data: bytes, max_bytes: int) -> dict[str, Any]:
         raise PathFileError(f"path file is {len(data)} bytes, the limit is {max_bytes}"
                             " (files.max_upload_bytes)")
     try:
-        doc = json.loads(data.decode("utf-8"), parse_constant=_reject_constant,
-                         parse_int=_parse_int, parse_float=_parse_float,
+        doc = json.loads(data.decode("utf-8"), parse_constant=json_constant,
+                         parse_int=json_int, parse_float=_parse_float,
                          object_pairs_hook=_unique_keys)
     except UnicodeDecodeError as exc:
         raise PathFileError(f"not UTF-8: {exc}") from exc

@@ -30,6 +30,7 @@ import pymap3d
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from daemon.paths.codec import PathFileError, json_constant, json_int
 from daemon.planning.grid import MapError
 from drivers.gnss.enu import GeoOrigin
 
@@ -104,11 +105,13 @@ def load_field(path: str | Path, tree_radius_m: float = DEFAULT_TREE_RADIUS_M) -
 def parse_field(text: str, source: str, tree_radius_m: float = DEFAULT_TREE_RADIUS_M) -> Field:
     """Read a GeoJSON field (see the module docstring); raises :class:`FieldError`."""
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, parse_int=json_int, parse_constant=json_constant)
     except json.JSONDecodeError as exc:
         raise FieldError(f"{source}:{exc.lineno}: invalid JSON: {exc.msg}") from exc
     except RecursionError as exc:
         raise FieldError(f"{source}: invalid JSON: nested too deeply") from exc
+    except PathFileError as exc:  # the path file's rules for numbers: a float must hold them
+        raise FieldError(f"{source}: invalid JSON: {exc.reason}") from None
     if not isinstance(doc, dict):
         raise FieldError(f"{source}: top level must be a GeoJSON FeatureCollection")
     features = _features(doc, source)
