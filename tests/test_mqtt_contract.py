@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from helpers import unit_keys
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from daemon.config import ConfigError
@@ -27,7 +27,8 @@ NOW = 1_800_000_000.0
 MAX_AGE = 10.0
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(),
+    st.none() | st.booleans() | st.integers() | st.integers(-10**400, 10**400)
+    | st.floats(allow_nan=False) | st.text(),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(), inner, max_size=4),
     max_leaves=12)
 payloads = st.one_of(
@@ -40,6 +41,7 @@ names = st.sampled_from([*contract.COMMANDS, "status", "upload", "", "x" * 100])
 
 
 @settings(max_examples=400, deadline=None)
+@example(b'{"ts": 1' + b"0" * 400 + b"}")  # an integer beyond a float: OverflowError
 @given(payloads)
 def test_the_parser_takes_garbage_and_returns_a_valid_payload_or_says_why(data: bytes) -> None:
     try:

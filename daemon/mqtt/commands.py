@@ -71,10 +71,14 @@ def _id(value: Any) -> str | None:
 def _ts(value: Any) -> float | None:
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, int | float) \
-            or not math.isfinite(value):
+    try:
+        ts = float(value) if isinstance(value, int | float) and not isinstance(value, bool) \
+            else math.nan
+    except OverflowError:  # an integer beyond the float range
+        ts = math.inf
+    if not math.isfinite(ts):
         raise PayloadError("ts must be a number: Unix time in seconds")
-    return float(value)
+    return ts
 
 
 @dataclass(frozen=True)
