@@ -11,15 +11,18 @@ import time
 
 import pytest
 from helpers import connect
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from daemon.commands import OperatorCommand
 from daemon.paths.codec import upload_bytes
 from daemon.service.control_socket import (
+    MAX_DEADLINE_S,
     ControlClientError,
     ControlServer,
     PeerCred,
+    parse_request,
+    request_deadline,
     request_limit,
     send_request,
 )
@@ -191,6 +194,7 @@ json_values = st.recursive(
 
 @settings(max_examples=60, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
+@example(garbage=[b'{"cmd":"status","timeout_s":1' + b"0" * 400 + b"}"])  # was no reply
 @given(garbage=st.lists(st.binary(max_size=300) | json_values.map(
     lambda v: json.dumps({"cmd": v}).encode()), min_size=1, max_size=4))
 def test_garbage_lines_each_get_one_reply_and_never_break_the_server(server, garbage):
@@ -230,3 +234,26 @@ def test_a_client_that_never_reads_its_replies_is_dropped(tmp_path):
         finally:
             hog.close()
         assert send_request(srv.path, {"cmd": "paths"})["ok"]
+
+
+hostile_numbers = st.sampled_from(["NaN", "Infinity", "-Infinity", "1e400", "-1e400", "1" * 400,
+                                   "-" + "1" * 400, "1" * 5000, "-0.0", "0", "1e-400"])
+
+
+@settings(max_examples=300, deadline=None)
+@example([("cmd", '"status"'), ("timeout_s", "1" * 400)])  # OverflowError: no reply at all
+@given(st.lists(st.tuples(st.sampled_from(["cmd", "timeout_s", "path_id", "select", "data_b64",
+                                           "x"]),
+                          hostile_numbers | json_values.map(json.dumps)
+                          | st.sampled_from([json.dumps(c.value) for c in OperatorCommand])),
+                max_size=5))
+def test_any_request_line_parses_or_says_why_and_has_a_bounded_deadline(
+        members: list[tuple[str, str]]) -> None:
+    line = ("{" + ",".join(f'"{k}":{v}' for k, v in members) + "}").encode()
+    try:
+        request = parse_request(line)
+    except ValueError as exc:
+        assert str(exc)
+        return
+    assert request["cmd"] in tuple(OperatorCommand)
+    assert 100.0 <= request_deadline(request, 100.0) <= 100.0 + MAX_DEADLINE_S

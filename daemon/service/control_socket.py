@@ -135,7 +135,7 @@ def request_deadline(request: dict[str, Any], arrival: float) -> float:
     if isinstance(timeout, bool) or not isinstance(timeout, int | float) or not (
             timeout >= 0.0):  # NaN too
         timeout = DEFAULT_DEADLINE_S
-    return arrival + min(float(timeout), MAX_DEADLINE_S)
+    return arrival + float(min(timeout, MAX_DEADLINE_S))  # bounded first: an int beyond a float
 
 
 def error_reply(message: str) -> dict[str, Any]:
