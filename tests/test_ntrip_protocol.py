@@ -5,14 +5,17 @@ returns a value or raises NtripProtocolError, nothing else)."""
 from __future__ import annotations
 
 import base64
+import dataclasses
+import json
 import os
+import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 
 import pynmea2
 import pytest
 from helpers import unit_keys
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from daemon.credentials import CredentialsError, credentials_path, read_credentials
@@ -328,13 +331,38 @@ def test_unreadable_state_is_shown_not_raised(tmp_path: Path, data: bytes) -> No
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=300))
 def test_state_reader_on_garbage(data: bytes) -> None:
-    import tempfile
-
     with tempfile.NamedTemporaryFile() as f:
         f.write(data)
         f.flush()
         assert read_state(f.name, 0.0)["state"] in ("unreadable", "streaming", "waiting",
                                                     "connecting", "stopped", "stale")
+
+
+STATE_KEYS = ["format", "version", *(f.name for f in dataclasses.fields(CorrectionState))]
+STATE_VALUES = st.sampled_from(["NaN", "Infinity", "-Infinity", "1e400", "1" * 400, "-1",
+                                "0", "1.5", "true", "null", '"x"', "[]", "{}", '"streaming"'])
+
+
+@settings(max_examples=300, deadline=None)
+@example([("published", "1" * 400)])  # OverflowError: the reading thread died
+@example([("published", "NaN")])  # the status reply could not be encoded
+@given(st.lists(st.tuples(st.sampled_from(STATE_KEYS), STATE_VALUES), min_size=1, max_size=3))
+def test_a_near_valid_state_is_shown_or_unreadable_never_raised(
+        members: list[tuple[str, str]]) -> None:
+    """mowerd-ntrip's state file with members replaced (by JSON literals, NaN, numbers beyond
+    a float): what status shows is always a JSON reply."""
+    doc = json.loads(_state().to_json())
+    for key, _ in members:
+        doc[key] = f"__{key}__"
+    text = json.dumps(doc)
+    for key, literal in members:
+        text = text.replace(f'"__{key}__"', literal)
+    with tempfile.NamedTemporaryFile() as f:
+        f.write(text.encode())
+        f.flush()
+        shown = read_state(f.name, 30.0)
+    assert shown["state"] in ("unreadable", "streaming", "stale")
+    json.dumps(shown, allow_nan=False)
 
 
 # --------------------------------------------------------------------------- the RTCM3 encoder

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 from dataclasses import dataclass
 from typing import Any
@@ -91,9 +92,18 @@ def _fits(value: Any, annotation: str) -> bool:
                 return True
         elif (name == "str" and isinstance(value, str)) or (
                 name == "int" and isinstance(value, int)) or (
-                name == "float" and isinstance(value, int | float)):
+                name == "float" and isinstance(value, int | float) and _finite(value)):
             return True
     return False
+
+
+def _finite(value: float) -> bool:
+    """A number the status reply can carry: not NaN, not infinite, not an integer beyond a
+    float (``float()`` of it overflows)."""
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def read_state(path: str, now: float) -> dict[str, Any]:
