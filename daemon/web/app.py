@@ -45,6 +45,7 @@ from daemon.commands import LOOP_COMMANDS, OperatorCommand
 from daemon.config import Config
 from daemon.core.safety import FAULT_TABLE
 from daemon.service.control_socket import ControlClientError, send_request
+from daemon.telemetry.store import StoreError
 from daemon.web import geometry, pages, runs
 from daemon.web.auth import LoginLimiter, Session, Sessions, User, csrf_ok, verify_password
 from daemon.web.poller import StatusPoller
@@ -310,8 +311,11 @@ class WebApp:
 
     async def run_detail(self, session: Session, request: Request) -> Response:
         run_id = request.path_params["run_id"]
-        summary = await run_in_threadpool(runs.run_report, self.s.db, run_id,
-                                          self.s.cache_dir)
+        try:
+            summary = await run_in_threadpool(runs.run_report, self.s.db, run_id,
+                                              self.s.cache_dir)
+        except StoreError as exc:  # no database yet (mowerd has not run), or not usable
+            return JSONResponse({"ok": False, "error": str(exc)}, status_code=404)
         if summary is None:
             return JSONResponse({"ok": False, "error": f"no run {run_id}"}, status_code=404)
         pngs = [n for n in runs.REPORT_PNGS if runs.report_png(self.s.cache_dir, run_id, n)]
@@ -328,7 +332,10 @@ class WebApp:
         if what not in runs.EXPORTS or fmt not in ("csv", "json"):
             return PlainTextResponse("no such export", status_code=404)
         run_id = request.path_params["run_id"]
-        text = await run_in_threadpool(runs.export_text, self.s.db, run_id, what, fmt)
+        try:
+            text = await run_in_threadpool(runs.export_text, self.s.db, run_id, what, fmt)
+        except StoreError as exc:
+            return PlainTextResponse(str(exc), status_code=404)
         suffix = "csv" if fmt == "csv" else "jsonl"
         return Response(text, media_type="text/csv" if fmt == "csv" else "application/x-ndjson",
                         headers={"content-disposition":
