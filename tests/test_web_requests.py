@@ -102,14 +102,16 @@ def assert_answered(status: int, body: bytes) -> None:
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example("/api/paths/check", None, b"", "\xe9")  # a non-ASCII CSRF header: TypeError, a 500
 @given(st.sampled_from(["/api/paths/check", "/api/paths/upload"]), content_types, bodies,
-       st.none() | st.text(alphabet=st.characters(codec="ascii"), max_size=8))
+       st.none() | st.text(alphabet=st.characters(codec="latin-1"), max_size=8))
 def test_garbage_path_checks_and_uploads_are_answered(route: str, content_type: str | None,
                                                       body: bytes, csrf: str | None) -> None:
     assert_answered(*call("POST", route, session_headers(content_type, csrf), body))
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example("application/x-www-form-urlencoded", b"csrf=%C3%A9", True)  # TypeError: 500
 @given(content_types, bodies, st.booleans())
 def test_garbage_logins_are_answered(content_type: str | None, body: bytes,
                                      with_cookie: bool) -> None:

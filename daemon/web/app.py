@@ -47,7 +47,15 @@ from daemon.core.safety import FAULT_TABLE
 from daemon.service.control_socket import ControlClientError, send_request
 from daemon.telemetry.store import StoreError
 from daemon.web import geometry, pages, runs
-from daemon.web.auth import LoginLimiter, Session, Sessions, User, csrf_ok, verify_password
+from daemon.web.auth import (
+    LoginLimiter,
+    Session,
+    Sessions,
+    User,
+    csrf_ok,
+    same_token,
+    verify_password,
+)
 from daemon.web.poller import StatusPoller
 from drivers.gnss.enu import GeoOrigin
 
@@ -171,7 +179,7 @@ class WebApp:
         form = await request.form()
         name, password = str(form.get("username", "")), str(form.get("password", ""))
         client = request.client.host if request.client else "?"
-        if not request.cookies.get(LOGIN_COOKIE) or not secrets.compare_digest(
+        if not request.cookies.get(LOGIN_COOKIE) or not same_token(
                 request.cookies.get(LOGIN_COOKIE, ""), str(form.get("csrf", ""))):
             log.warning("login_refused", reason="csrf", user=name, client=client)
             return PlainTextResponse("missing or wrong CSRF token", status_code=403)

@@ -153,7 +153,14 @@ class Sessions:
 
 
 def csrf_ok(session: Session, token: str | None) -> bool:
-    return token is not None and hmac.compare_digest(session.csrf, token)
+    return token is not None and same_token(session.csrf, token)
+
+
+def same_token(a: str, b: str) -> bool:
+    """Constant-time comparison of two tokens as a client may send them: compared as UTF-8
+    bytes (``compare_digest`` refuses a str with non-ASCII characters: a TypeError)."""
+    return hmac.compare_digest(a.encode("utf-8", "surrogateescape"),
+                               b.encode("utf-8", "surrogateescape"))
 
 
 @dataclass
