@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -242,3 +243,38 @@ def test_near_valid_fields_only_raise_field_error(case: tuple[str, list]) -> Non
     with contextlib.suppress(FieldError):
         f = parse_field(text, "near.geojson")
         assert f.boundary.is_valid and f.boundary.area > 0
+
+
+# --------------------------------------------------------------------------- recorded laps
+
+@st.composite
+def recorded_laps(draw: st.DrawFn) -> bytes:
+    """A raw NMEA capture: a (maybe broken) lap anywhere on Earth, garbage between fixes."""
+    lat0, lon0 = draw(st.floats(-90, 90)), draw(st.floats(-180, 180))
+    radius = draw(st.floats(0.0, 2000.0))
+    n = draw(st.integers(0, 40))
+    turns = draw(st.floats(0.0, 1.3))
+    t = np.linspace(0.0, 2 * math.pi * turns, n)
+    lat, lon, _ = pymap3d.enu2geodetic(radius * np.cos(t), radius * np.sin(t), 0.0, lat0, lon0,
+                                       0.0)
+    out = b""
+    for i, (la, lo) in enumerate(zip(np.atleast_1d(lat), np.atleast_1d(lon), strict=True)):
+        out += _gga(float(la), float(lo), draw(st.sampled_from([4, 4, 4, 5, 1, 0])), i)
+        out += draw(st.sampled_from([b"", b"", b"$GPGGA,,,,*00\r\n", b"\x00\xff\r\n"]))
+    return out + draw(st.binary(max_size=40))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.data_too_large])
+@given(recorded_laps(), st.floats(-5.0, 5.0))
+def test_any_recorded_lap_gives_a_loadable_field_or_exit_2(capture: bytes,
+                                                           offset: float) -> None:
+    with tempfile.TemporaryDirectory() as name:
+        tmp = Path(name)
+        (tmp / "lap.nmea").write_bytes(capture)
+        code = main(["field", "from-track", str(tmp / "lap.nmea"), "-o", str(tmp / "f.geojson"),
+                     "--offset", str(offset)])
+        assert code in (0, 2)
+        if code == 0:
+            f = load_field(tmp / "f.geojson")
+            assert f.boundary.is_valid and f.boundary.area >= 10.0
