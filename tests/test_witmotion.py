@@ -241,3 +241,30 @@ def test_reader_through_a_pty() -> None:
     finally:
         os.close(master)
         os.close(slave)
+
+
+@EXAMPLES
+@given(st.lists(st.one_of(garbage, st.integers(0, 1000).map(epoch)), max_size=12),
+       st.integers(1, 64), st.integers(0, 64))
+def test_garbage_through_the_serial_reader_into_the_imu_monitors(
+        parts: list[bytes], read_cap: int, backlog: int) -> None:
+    """A loopback port (pyserial ``loop://``) written between polls: SerialImuReader's
+    bounded reads and backlog flushes, then the monitors; every byte is read or dropped."""
+    reader = SerialImuReader("loop://", 115200, read_cap=read_cap)
+    reader.max_backlog = backlog
+    i = inputs()
+    assert reader.poll(0.0) == [] and reader.connected
+    port = reader._serial  # the loopback's own end: what is written here is read back
+    assert port is not None
+    now = 0.0
+    for part in parts:
+        port.write(part)
+        now += 0.01
+        i.feed_serial_imu(reader.poll(now), now)
+        assert isinstance(i.imu_status(now), LinkStatus)
+    while port.in_waiting:
+        now += 0.01
+        i.feed_serial_imu(reader.poll(now), now)
+    c = reader.counters
+    assert c["bytes_read"] + c["bytes_dropped"] == sum(map(len, parts))
+    reader.close()
