@@ -588,7 +588,7 @@ def _check_value(key: str, value: Any, ftype: Any, meta: dict[str, Any], errors:
         allowed = ", ".join(repr(c) for c in choices)
         errors.append(f"{key}: {value!r} is not one of {allowed}")
         return None
-    numeric = isinstance(value, int | float) and not math.isnan(value)
+    numeric = isinstance(value, int) or (isinstance(value, float) and not math.isnan(value))
     if numeric and ((lo is not None and value < lo) or (hi is not None and value > hi)):
         errors.append(f"{key}: {value!r} is outside the allowed range [{lo}, {hi}]")
         return None

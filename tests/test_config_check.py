@@ -6,6 +6,7 @@ import sys
 import tempfile
 import tomllib
 import types
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,8 @@ from hypothesis import strategies as st
 import daemon.service
 from daemon import config_docs
 from daemon.config import Config, ConfigError, describe, load_config
+from daemon.mqtt.config import MqttConfig, load_mqtt_config
+from daemon.ntrip.config import NtripConfig, load_ntrip_config
 from daemon.service.main import main
 
 EXAMPLES = sorted(p for p in config_docs.EXAMPLES_DIR.glob("*.toml")  # mowerd's; ntrip.toml
@@ -89,6 +92,8 @@ def test_generated_files_are_up_to_date() -> None:
     ("vehicle = 3\n", "vehicle: expected a table"),
     ("[vehicle\n", "TOML syntax error"),
     ("a = " + "9" * 5000 + "\n", "TOML syntax error"),
+    ("[gnss]\nmax_line_bytes = " + "9" * 400 + "\n",  # was an OverflowError (math.isnan)
+     "gnss.max_line_bytes: " + "9" * 400 + " is outside the allowed range"),
 ])
 def test_each_kind_of_error_names_the_key(tmp_path: Path, capsys, text: str,
                                           expected: str) -> None:
@@ -149,32 +154,48 @@ def test_arguments_are_required() -> None:
 
 # ----------------------------------------------------------------------------- fuzzing
 
-_SECTIONS = [*sorted({k.split(".")[0] for k in KEYS}), "bogus", "vehicle.sub"]
-_NAMES = [*sorted({k.split(".")[1] for k in KEYS}), "x", "gauge", "1"]
 _VALUES = st.one_of(
     st.integers(-10**30, 10**30).map(str),
     st.floats(allow_nan=True, allow_infinity=True).map(
         lambda f: {"nan": "nan", "inf": "inf", "-inf": "-inf"}.get(repr(f), repr(f))),
     st.sampled_from(["true", "false", "''", "'can0'", "\"vcan0\"", "[]", "[1, 2]", "{}",
-                     "{a = 1}", "1979-05-27", "0x10", "1e400", "=", "'", "[", "nan"]),
+                     "{a = 1}", "1979-05-27", "0x10", "1e400", "=", "'", "[", "nan",
+                     "1" * 400, "-" + "1" * 400, "1" * 5000]),
     st.text(max_size=8).map(repr),
 )
-_LINE = st.one_of(
-    st.sampled_from(_SECTIONS).map(lambda s: f"[{s}]"),
-    st.sampled_from(_SECTIONS).map(lambda s: f"[[{s}]]"),
-    st.tuples(st.sampled_from(_NAMES), _VALUES).map(lambda kv: f"{kv[0]} = {kv[1]}"),
-    st.tuples(st.sampled_from(KEYS), _VALUES).map(lambda kv: f"{kv[0]} = {kv[1]}"),
-    st.text(max_size=12),
-)
 
 
+def _lines(keys: list[str]) -> st.SearchStrategy[str]:
+    """Random TOML lines around a config's ``keys`` (dotted section.name)."""
+    sections = [*sorted({k.split(".")[0] for k in keys}), "bogus", "vehicle.sub"]
+    names = [*sorted({k.split(".")[1] for k in keys}), "x", "gauge", "1"]
+    return st.one_of(
+        st.sampled_from(sections).map(lambda s: f"[{s}]"),
+        st.sampled_from(sections).map(lambda s: f"[[{s}]]"),
+        st.tuples(st.sampled_from(names), _VALUES).map(lambda kv: f"{kv[0]} = {kv[1]}"),
+        st.tuples(st.sampled_from(keys), _VALUES).map(lambda kv: f"{kv[0]} = {kv[1]}"),
+        st.text(max_size=12),
+    )
+
+
+LOADERS: dict[str, tuple[Callable[[Path], object], list[str]]] = {
+    "mowerd": (load_config, KEYS),
+    "mowerd-mqtt": (load_mqtt_config, [key for key, *_ in describe(MqttConfig)]),
+    "mowerd-ntrip": (load_ntrip_config, [key for key, *_ in describe(NtripConfig)]),
+}
+
+
+@pytest.mark.parametrize("tool", sorted(LOADERS))
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(_LINE, max_size=12))
-def test_random_toml_documents_only_ever_raise_config_error(lines: list[str]) -> None:
+@given(data=st.data())
+def test_random_toml_documents_only_ever_raise_config_error(tool: str,
+                                                            data: st.DataObject) -> None:
+    load, keys = LOADERS[tool]
+    lines = data.draw(st.lists(_lines(keys), max_size=12))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "fuzz.toml"
         path.write_text("\n".join(lines), encoding="utf-8", errors="surrogatepass")
         try:
-            load_config(path)
+            load(path)
         except ConfigError as exc:
             assert exc.errors and all(isinstance(e, str) and e for e in exc.errors)
