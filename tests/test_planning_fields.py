@@ -5,12 +5,14 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pymap3d
 import pytest
-from hypothesis import HealthCheck, given, settings
+from helpers import json_edited, json_locations
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from daemon.cli import main
@@ -204,3 +206,75 @@ def test_mowerctl_field_from_track_writes_a_field(tmp_path: Path,
     assert "does not return to its start" in capsys.readouterr().err
     assert main(["field", "from-track", str(tmp_path / "nothing")]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- near-valid files
+
+FIELDS = {"local": json.loads((SCENES / "demo-orchard.geojson").read_text()),
+          "wgs84": json.loads(collection(feature(polygon(FIELD)), feature(polygon(
+              [(20, 10), (30, 10), (30, 20), (20, 20)]), role="keep-out"), feature(
+              {"type": "Point", "coordinates": lonlat([(45, 30)])[0]}), name="f"))}
+SLOT = "__SLOT__"
+HOSTILE = ["NaN", "Infinity", "-Infinity", "1e400", "1" * 400, "1" * 5000, "-1e308", "1e308", "0",
+           "-0.0",
+           "[]", "{}", "null", '"x"', "[NaN, NaN]", "[1e308, -1e308]", "[[0, 0]]"]
+field_edits = st.sampled_from(sorted(FIELDS)).flatmap(lambda frame: st.tuples(
+    st.just(frame), st.lists(st.tuples(st.sampled_from(json_locations(FIELDS[frame])),
+                                       json_values | st.sampled_from(HOSTILE), st.booleans()),
+                             min_size=1, max_size=3)))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(("local", [(("properties", "start", 0), "1" * 400, False)]))  # OverflowError
+@example(("local", [(("properties", "resolution_m"), "1" * 400, False)]))
+@example(("local", [(("properties", "origin", "lat_deg"), "1" * 400, False)]))
+@example(("wgs84", [(("features", 0, "geometry", "coordinates", 0, 0, 0), "1" * 5000, False)]))
+@given(field_edits)
+def test_near_valid_fields_only_raise_field_error(case: tuple[str, list]) -> None:
+    """A local-frame or WGS-84 field with parts replaced (by JSON values or by literals
+    json.loads takes: NaN, Infinity, numbers beyond a float) or deleted: only FieldError."""
+    frame, edits = case
+    slots = [(where, f"{SLOT}{i}" if value in HOSTILE else value, delete)
+             for i, (where, value, delete) in enumerate(edits)]
+    text = json.dumps(json_edited(FIELDS[frame], slots))
+    for i, (_, value, _) in enumerate(edits):
+        if value in HOSTILE:
+            text = text.replace(f'"{SLOT}{i}"', value)
+    with contextlib.suppress(FieldError):
+        f = parse_field(text, "near.geojson")
+        assert f.boundary.is_valid and f.boundary.area > 0
+
+
+# --------------------------------------------------------------------------- recorded laps
+
+@st.composite
+def recorded_laps(draw: st.DrawFn) -> bytes:
+    """A raw NMEA capture: a (maybe broken) lap anywhere on Earth, garbage between fixes."""
+    lat0, lon0 = draw(st.floats(-90, 90)), draw(st.floats(-180, 180))
+    radius = draw(st.floats(0.0, 2000.0))
+    n = draw(st.integers(0, 40))
+    turns = draw(st.floats(0.0, 1.3))
+    t = np.linspace(0.0, 2 * math.pi * turns, n)
+    lat, lon, _ = pymap3d.enu2geodetic(radius * np.cos(t), radius * np.sin(t), 0.0, lat0, lon0,
+                                       0.0)
+    out = b""
+    for i, (la, lo) in enumerate(zip(np.atleast_1d(lat), np.atleast_1d(lon), strict=True)):
+        out += _gga(float(la), float(lo), draw(st.sampled_from([4, 4, 4, 5, 1, 0])), i)
+        out += draw(st.sampled_from([b"", b"", b"$GPGGA,,,,*00\r\n", b"\x00\xff\r\n"]))
+    return out + draw(st.binary(max_size=40))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.data_too_large])
+@given(recorded_laps(), st.floats(-5.0, 5.0))
+def test_any_recorded_lap_gives_a_loadable_field_or_exit_2(capture: bytes,
+                                                           offset: float) -> None:
+    with tempfile.TemporaryDirectory() as name:
+        tmp = Path(name)
+        (tmp / "lap.nmea").write_bytes(capture)
+        code = main(["field", "from-track", str(tmp / "lap.nmea"), "-o", str(tmp / "f.geojson"),
+                     "--offset", str(offset)])
+        assert code in (0, 2)
+        if code == 0:
+            f = load_field(tmp / "f.geojson")
+            assert f.boundary.is_valid and f.boundary.area >= 10.0

@@ -10,10 +10,11 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import json_edited, json_locations, mission_path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.config import Config
+from daemon.config import Config, parse_config
 from daemon.paths.codec import PathFileError, _canonical, dump_path, load_path
 from daemon.paths.model import ReferencePath
 from daemon.paths.store import path_validator
@@ -214,23 +215,21 @@ JSON_VALUES = st.recursive(
     max_leaves=12)
 
 
-def _locations(doc: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
-    """Every key path into the document (array elements only near each array's ends)."""
-    out = [prefix] if prefix else []
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            out += _locations(v, (*prefix, k))
-    elif isinstance(doc, list):
-        for i in sorted({0, 1, len(doc) - 1}):
-            if 0 <= i < len(doc):
-                out += _locations(doc[i], (*prefix, i))
-    return out
-
-
 BASE = json.loads(dump_path(ReferencePath(
     *(lambda s: (s, np.zeros(20), np.zeros(20), np.zeros(20), s, np.full(20, 0.5)))(
         np.arange(20) * 0.1), ("line",) * 20, ORIGIN, {"name": "iastar", "p": [1, 2]}, "base")))
-LOCATIONS = _locations(BASE)
+LOCATIONS = json_locations(BASE)
+
+
+def edited(base: dict[str, Any], edits: list[tuple[tuple[Any, ...], Any, bool]],
+           reseal: bool) -> bytes:
+    """``base`` with parts replaced or deleted, resealed (a valid checksum) or not."""
+    doc = json_edited(base, edits)
+    if reseal and isinstance(doc, dict):
+        with contextlib.suppress(ValueError, TypeError):
+            doc.pop("checksum", None)
+            doc["checksum"] = "sha256:" + hashlib.sha256(_canonical(doc)).hexdigest()
+    return json.dumps(doc).encode()
 
 
 @settings(max_examples=300, deadline=None)
@@ -239,25 +238,31 @@ LOCATIONS = _locations(BASE)
 def test_near_valid_documents_only_raise_path_file_error(
         edits: list[tuple[tuple[Any, ...], Any, bool]], reseal: bool) -> None:
     """Replace or delete parts of a valid document, reseal it: only PathFileError."""
-    doc = json.loads(json.dumps(BASE))
-    for where, value, delete in edits:
-        target = doc
-        try:
-            for key in where[:-1]:
-                target = target[key]
-            if delete:
-                del target[where[-1]]
-            else:
-                target[where[-1]] = value
-        except (KeyError, IndexError, TypeError):
-            continue  # an earlier edit removed this part
-    if reseal and isinstance(doc, dict):
-        with contextlib.suppress(ValueError, TypeError):
-            doc.pop("checksum", None)
-            doc["checksum"] = "sha256:" + hashlib.sha256(_canonical(doc)).hexdigest()
-    data = json.dumps(doc).encode()
     try:
-        path = load_path(data, **LIMITS)
+        path = load_path(edited(BASE, edits, reseal), **LIMITS)
+    except PathFileError as exc:
+        assert exc.reason
+    else:
+        assert len(path) >= 2
+
+
+MISSIONS = {turn: json.loads(dump_path(mission_path(turn))) for turn in ("u", "cusp", "pivot")}
+MISSION_EDITS = st.sampled_from(sorted(MISSIONS)).flatmap(lambda turn: st.tuples(
+    st.just(turn), st.lists(st.tuples(st.sampled_from(json_locations(MISSIONS[turn])), JSON_VALUES,
+                                      st.booleans()), min_size=1, max_size=3)))
+UPLOAD_CHECK = path_validator(parse_config({"vehicle": {"reverse_turns": True,
+                                                        "pivot_turns": True}}))
+
+
+@settings(max_examples=300, deadline=None)
+@given(MISSION_EDITS, st.booleans())
+def test_near_valid_missions_only_raise_path_file_error(
+        case: tuple[str, list[tuple[tuple[Any, ...], Any, bool]]], reseal: bool) -> None:
+    """A mission (version 2: segments, cusps, pivots) with parts replaced or deleted, through
+    the daemon's whole upload check (load_path, then prepare_path): only PathFileError."""
+    turn, edits = case
+    try:
+        path = UPLOAD_CHECK(edited(MISSIONS[turn], edits, reseal))
     except PathFileError as exc:
         assert exc.reason
     else:
