@@ -235,7 +235,7 @@ def test_damaged_recordings_never_raise(request: pytest.FixtureRequest, which: s
     gnss_src = next(rec.directory.glob("gnss-*.bin"))
     garbles = st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=12)
 
-    @settings(max_examples=12, deadline=None, derandomize=True)
+    @settings(max_examples=12, deadline=None)  # seeded by the profile (tests/conftest.py)
     @given(keep_can=st.floats(0, 1), keep_gnss=st.floats(0, 1), can_garbles=garbles,
            gnss_garbles=garbles)
     def check(keep_can: float, keep_gnss: float, can_garbles: list, gnss_garbles: list) -> None:
