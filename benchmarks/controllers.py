@@ -526,6 +526,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help=f"comma-separated subset of {','.join(KINDS)}")
     ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS),
                     help="comma-separated subset of 0.5,1,1.5")
+    ap.add_argument("--seeds", default="both", choices=("both", "train", "test"),
+                    help="the train seeds, the test seeds, or both (default)")
     args = ap.parse_args(argv)
     controllers = tuple(c for c in args.controllers.split(",") if c)
     if unknown := set(controllers) - set(CONTROLLERS):
@@ -541,6 +543,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.quick:
         speeds &= {SPEEDS[-1]}
     train, test = (TRAIN_SEEDS[:1], TEST_SEEDS[:1]) if args.quick else (TRAIN_SEEDS, TEST_SEEDS)
+    seed_sets = [(seeds, name) for seeds, name in ((train, "train"), (test, "test"))
+                 if args.seeds in ("both", name)]
     cases: list[Case] = [] if args.stops_only else [
         c for c in TARGET_CASES if c.speed_mps in speeds and c.kind in kinds]
     if args.paper:
@@ -564,7 +568,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               "estimate; what F-SMC's model term does given a perfect drift estimate)")
 
     records = _load(args.load) if args.load else _run(
-        cases, controllers, (*train, *test), args.stops_only, args.workers, args.save,
+        cases, controllers, tuple(x for seeds, _ in seed_sets for x in seeds), args.stops_only,
+        args.workers, args.save,
         overrides, args.truth_drift)
     tracking: Results = {}
     safety: dict[tuple[str, float], list[dict[str, Any]]] = {}
@@ -576,7 +581,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for runs in tracking.values():
         runs.sort(key=lambda r: r["seed"])
     cases = [c for c in cases if all((c.label, k) in tracking for k in controllers)]
-    for seeds, name in ((train, "train"), (test, "test")) if cases else ():
+    for seeds, name in seed_sets if cases else ():
         print(f"\n######## {name} seeds {seeds[0]}-{seeds[-1]}")
         print_cases(cases, controllers, tracking, seeds)
         if any(c in TARGET_CASES for c in cases) and set(TABLE3_LAWS) <= set(controllers):
