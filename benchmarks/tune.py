@@ -69,7 +69,8 @@ TURN_EXIT_M = 3.0  # the U-turn entry ends this far past the turn
 SPACES: dict[str, tuple[tuple[str, str], ...]] = {
     "fsmc": (("control", "sliding_k_y"), ("control", "sliding_k"), ("control", "fsmc_lambda"),
              ("control", "fsmc_eta1"), ("control", "fsmc_eta2"),
-             ("control", "fsmc_kappa_min")),
+             ("control", "fsmc_kappa_min"), ("control", "fsmc_eta_y"),
+             ("control", "fsmc_lambda_y"), ("control", "fsmc_drift_filter_s")),
     "pid": (("control", "pid_kp"), ("control", "pid_ki"), ("control", "pid_kd"),
             ("control", "pid_preview_m")),
     "fuzzy": (("control", "fuzzy_k_y"), ("control", "fuzzy_lambda"),
@@ -160,9 +161,11 @@ def evaluate(law: str, candidates: Sequence[dict[str, dict[str, Any]]],
     jobs = [(i, k, seed, law, cand) for i, cand in enumerate(candidates)
             for k in range(len(TUNE_CASES)) for seed in TRAIN_SEEDS]
     parts: list[dict[str, list[float]]] = [{} for _ in candidates]
-    for i, k, _seed, summary in run_parallel(run_tune, jobs, workers):
+    for done, (i, k, _seed, summary) in enumerate(run_parallel(run_tune, jobs, workers), 1):
         case = TUNE_CASES[k][0]
         parts[i].setdefault(case.label, []).append(run_cost(case, summary))
+        print(f"\r  {law}: {done}/{len(jobs)} runs", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
     out = []
     for p in parts:
         means = {label: float(np.mean(v)) for label, v in p.items()}
