@@ -193,8 +193,8 @@ def parse_overrides(texts: Sequence[str]) -> dict[str, dict[str, Any]]:
 
 class TruthDrift(Controller):
     """BENCHMARK ONLY: ``inner`` given the plant's true sideways velocity (body y) as
-    ``VehicleState.lateral_velocity``, where the daemon gives the estimator's (0 until the
-    estimator's drift state exists).  It shows what F-SMC's model term does with a good
+    ``VehicleState.lateral_velocity``, where the daemon gives the estimator's (the EKF's
+    drift state).  It shows what F-SMC's model term does with a good
     drift estimate; the other laws do not read the field."""
 
     def __init__(self, inner: Controller, plant: Plant) -> None:
@@ -518,8 +518,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "control.schedule_speed_mps=3.0); repeatable")
     ap.add_argument("--truth-drift", action="store_true",
                     help="BENCHMARK ONLY: give the laws the plant's true sideways velocity as "
-                         "VehicleState.lateral_velocity (the daemon gives 0 until the "
-                         "estimator's drift state exists); only F-SMC reads it")
+                         "VehicleState.lateral_velocity (the daemon gives the EKF's drift "
+                         "estimate); only F-SMC reads it")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS),
                     help="comma-separated subset (default: all six)")
     ap.add_argument("--kinds", default=",".join(KINDS),

@@ -69,8 +69,7 @@ TURN_EXIT_M = 3.0  # the U-turn entry ends this far past the turn
 SPACES: dict[str, tuple[tuple[str, str], ...]] = {
     "fsmc": (("control", "sliding_k_y"), ("control", "sliding_k"), ("control", "fsmc_lambda"),
              ("control", "fsmc_eta1"), ("control", "fsmc_eta2"),
-             ("control", "fsmc_kappa_min"), ("control", "fsmc_eta_y"),
-             ("control", "fsmc_lambda_y"), ("control", "fsmc_drift_filter_s")),
+             ("control", "fsmc_kappa_min")),
     "pid": (("control", "pid_kp"), ("control", "pid_ki"), ("control", "pid_kd"),
             ("control", "pid_preview_m")),
     "fuzzy": (("control", "fuzzy_k_y"), ("control", "fuzzy_lambda"),

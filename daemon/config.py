@@ -220,11 +220,6 @@ class ControlConfig:
     fsmc_drift_filter_s: float = setting(1.0, "F-SMC: time constant of the first-order filter "
                                          "on the estimator's drift (the disturbance term)",
                                          lo=0.0, hi=10.0)
-    fsmc_eta_y: float = setting(1.0, "F-SMC weight of the fuzzy kappa on the position gain: "
-                                "k_y = sliding_k_y*(1 + eta_y*(kappa(lambda_y*xte) - 1/8))",
-                                lo=0.0, hi=20.0)
-    fsmc_lambda_y: float = setting(30.0, "F-SMC normalisation of the cross-track error for "
-                                   "the fuzzy position gain, 1/m", lo=0.1, hi=1000.0)
     pid_kp: float = setting(9.954, "PID proportional gain on the preview lateral error, rad/s/m",
                             lo=0.0, hi=20.0)
     pid_ki: float = setting(0.3166, "PID integral gain, rad/s/(m s)", lo=0.0, hi=20.0)

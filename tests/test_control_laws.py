@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import replace
 
 import pytest
@@ -133,20 +132,13 @@ def pose_on_circle(theta: float, xte: float, he: float, speed: float) -> PoseInp
     return PoseInput(r * math.sin(theta), 5.0 - r * math.cos(theta), theta + he, speed)
 
 
-def sliding_variable(pose: PoseInput, k_y: Callable[[float], float]) -> float:
-    """The paper's surface s = heading error + atan(k_y(xte) * xte) of ``pose`` against the
+def sliding_variable(pose: PoseInput, k_y: float) -> float:
+    """The paper's surface s = heading error + atan(k_y * xte) of ``pose`` against the
     exact circle (closed form, not the tracker's polyline)."""
     dx, dy = pose.e, pose.n - 5.0
     theta = math.atan2(dx, -dy)  # polar angle, as in pose_on_circle; the path heading
     xte = 5.0 - math.hypot(dx, dy)
-    return wrap_angle(wrap_angle(pose.heading - theta) + math.atan(k_y(xte) * xte))
-
-
-def fsmc_position_gain(cfg: ControlConfig, speed: float) -> Callable[[float], float]:
-    """F-SMC's k_y as a function of xte: the kappa rule base on lambda_y*xte (docs/control.md)."""
-    kappa = kappa_table()
-    base = cfg.sliding_k_y * speed_ratio(speed, cfg.schedule_speed_mps)
-    return lambda x: base * (1.0 + cfg.fsmc_eta_y * (kappa(cfg.fsmc_lambda_y * x) - kappa(0.0)))
+    return wrap_angle(wrap_angle(pose.heading - theta) + math.atan(k_y * xte))
 
 
 @settings(max_examples=150, deadline=None)
@@ -156,27 +148,13 @@ def test_fsmc_reaching_condition_along_the_motion(xte: float, he: float, speed: 
     motion fall at least at the rate k: s*ds/dt <= -k*s^2 (V' <= -k s^2), with ds/dt
     measured by moving the vehicle a short step along the ideal kinematics, against the
     exact circle (not from the law's own formula for dphi_d/dt)."""
-    check_reaching_along_the_motion(replace(CFG, max_yaw_rate_rps=5.0), xte, he, speed)
-
-
-@settings(max_examples=150, deadline=None)
-@given(st.floats(-0.1, 0.1), st.floats(-0.6, 0.6), st.floats(0.1, 1.5))
-def test_fsmc_reaching_condition_where_the_fuzzy_position_gain_changes(
-        xte: float, he: float, speed: float) -> None:
-    """The same within 3/lambda_y of the path, where k_y(xte) changes (a strong fuzzy
-    position gain): fails when ``dphi_d/dt`` leaves out ``dk_y/dxte``."""
-    check_reaching_along_the_motion(
-        replace(CFG, max_yaw_rate_rps=5.0, fsmc_eta_y=6.0, fsmc_lambda_y=30.0), xte, he, speed)
-
-
-def check_reaching_along_the_motion(cfg: ControlConfig, xte: float, he: float,
-                                    speed: float) -> None:
+    cfg = replace(CFG, max_yaw_rate_rps=5.0)
     pose = pose_on_circle(1.0, xte, he, speed)
     err = PathTracker(CIRCLE, WIDE, VEHICLE, 0.5).update(pose)
     out = FsmcController(cfg).step(err, VehicleState(speed, 0.0), 0.02)
     if abs(out.omega) >= cfg.max_yaw_rate_rps:
         return
-    k_y = fsmc_position_gain(cfg, speed)
+    k_y = cfg.sliding_k_y * speed_ratio(speed, cfg.schedule_speed_mps)
     dt = 1e-4
     h_mid = pose.heading + 0.5 * out.omega * dt
     moved = PoseInput(pose.e + speed * dt * math.cos(h_mid),

@@ -63,7 +63,7 @@ CRAB_MIN_SPEED_MPS = 0.2  # below it the crab angle is taken at this speed (no d
 
 
 def sliding_surface(err: TrackingError, speed: float, k_y: float,
-                    lateral_velocity: float = 0.0, dk_y: float = 0.0) -> tuple[float, float]:
+                    lateral_velocity: float = 0.0) -> tuple[float, float]:
     """Position law of paper section 4.1 and its sliding variable.
 
     Desired course ``phi_d = path_heading - atan(k_y * xte)`` (steer back towards
@@ -75,9 +75,7 @@ def sliding_surface(err: TrackingError, speed: float, k_y: float,
     sideways velocity, ``d(xte)/dt = v sin(he) + v_y cos(he)``,
     ``d(path_heading)/dt = kappa (v cos(he) - v_y sin(he)) / (1 - kappa xte)`` (no
     numerical differentiation, so no derivative noise); ``beta`` is taken as constant
-    (the drift changes slowly against the heading loop).  A gain that depends on the
-    error, ``k_y(xte)`` with ``dk_y = dk_y/dxte`` there, enters ``dphi_d/dt`` through
-    ``d(k_y*xte)/dxte = k_y + dk_y*xte``.
+    (the drift changes slowly against the heading loop).
     """
     he = err.heading_error
     ky_xte = k_y * err.xte
@@ -90,5 +88,5 @@ def sliding_surface(err: TrackingError, speed: float, k_y: float,
     c, sn = math.cos(he), math.sin(he)
     dpath = err.curvature * (speed * c - lateral_velocity * sn) / denom
     dxte = speed * sn + lateral_velocity * c
-    dphi_d = dpath - (k_y + dk_y * err.xte) * dxte / (1.0 + ky_xte * ky_xte)
+    dphi_d = dpath - k_y * dxte / (1.0 + ky_xte * ky_xte)
     return s, dphi_d

@@ -132,14 +132,6 @@ class Table1D:
         a = self._values[i]
         return a + (f - i) * (self._values[i + 1] - a)
 
-    def slope(self, x: float) -> float:
-        """d/dx of the interpolant at x (the segment's slope; 0 where the input is clipped)."""
-        f = (x - self._lo) * self._inv_step
-        if not 0.0 <= f < self._last:  # also catches NaN
-            return 0.0
-        i = int(f)
-        return (self._values[i + 1] - self._values[i]) * self._inv_step
-
 
 class Table2D:
     """Bilinear interpolation in a uniform square table over [lo, hi]^2."""

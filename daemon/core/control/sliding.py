@@ -37,14 +37,6 @@ class FsmcController(Controller):
     ``V = s^2/2`` gives ``V' <= -k s^2`` while omega is not saturated and the drift
     estimate is exact (docs/control.md).  Speed: the guidance target speed.
 
-    The position law's gain is fuzzy too (the paper normalises every sliding variable,
-    ``s_n = lambda*s`` for n = 1, 2, 3, the position errors included): ``k_y`` is
-    ``sliding_k_y * (1 + eta_y*(kappa(lambda_y*xte) - kappa(0)))``, the same kappa rule
-    base on the normalised cross-track error.  On the path it is ``sliding_k_y`` (the RTK
-    noise sets it); far from it up to ``1 + eta_y/2`` times that, so the machine comes back
-    at a steeper angle.  ``k_y(xte)*xte`` is odd and increasing in xte (kappa is even and
-    grows with |xte|), so the position law keeps its sign and its convergence.
-
     The drift estimate enters through a first-order filter (``fsmc_drift_filter_s``, the
     Q-filter of a disturbance observer): the EKF's drift state settles within about 0.1 s
     of moving off, and fed raw, that step turned the machine while it was still
@@ -61,22 +53,17 @@ class FsmcController(Controller):
         self._eta1 = cfg.fsmc_eta1
         self._eta2 = cfg.fsmc_eta2
         self._kappa_min = cfg.fsmc_kappa_min
-        self._eta_y = cfg.fsmc_eta_y
-        self._lam_y = cfg.fsmc_lambda_y
         self._omega_max = cfg.max_yaw_rate_rps
         self._epsilon = epsilon_table()
         self._kappa = kappa_table()
-        self._kappa0 = self._kappa(0.0)
         self._drift_tau = cfg.fsmc_drift_filter_s
         self._drift = 0.0  # the filtered lateral_velocity
 
     def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
         self._drift += dt / (self._drift_tau + dt) * (state.lateral_velocity - self._drift)
-        xn = self._lam_y * err.xte
-        k_y = self._k_y * speed_ratio(state.speed, self._v_sched)
-        dk_y = k_y * self._eta_y * self._lam_y * self._kappa.slope(xn)
-        k_y *= 1.0 + self._eta_y * (self._kappa(xn) - self._kappa0)
-        s, dphi_d = sliding_surface(err, state.speed, k_y, self._drift, dk_y)
+        s, dphi_d = sliding_surface(
+            err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched),
+            self._drift)
         sn = self._lam * s
         kappa = max(self._kappa(sn), self._kappa_min)
         omega = dphi_d - (self._k + self._eta2 * kappa) * s - self._eta1 * self._epsilon(sn)
