@@ -160,9 +160,11 @@ def evaluate(law: str, candidates: Sequence[dict[str, dict[str, Any]]],
     jobs = [(i, k, seed, law, cand) for i, cand in enumerate(candidates)
             for k in range(len(TUNE_CASES)) for seed in TRAIN_SEEDS]
     parts: list[dict[str, list[float]]] = [{} for _ in candidates]
-    for i, k, _seed, summary in run_parallel(run_tune, jobs, workers):
+    for done, (i, k, _seed, summary) in enumerate(run_parallel(run_tune, jobs, workers), 1):
         case = TUNE_CASES[k][0]
         parts[i].setdefault(case.label, []).append(run_cost(case, summary))
+        print(f"\r  {law}: {done}/{len(jobs)} runs", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
     out = []
     for p in parts:
         means = {label: float(np.mean(v)) for label, v in p.items()}
