@@ -1,11 +1,12 @@
 """Planned and driven coverage on the shipped fields: --angle auto vs 0 degrees vs the
 longest edge.
 
-    .venv/bin/python benchmarks/coverage.py [--field NAME ...] [--drive NAME ...]
+    .venv/bin/python benchmarks/coverage.py [--field NAME ...] [--drive NAME ... | --no-drive]
 
 Per field a table: planned coverage of the mowable area (the field minus the keep-out
-buffers, stated), of the same without the boundary's corners a forward-only machine cannot
-reach (daemon.core.metrics.unreachable_corners_m2) and of the raw field area, overlap,
+buffers, stated), of the same without what of the boundary's corners a forward-only
+machine cannot reach was not mown (daemon.core.metrics.unreachable_corners) and of the raw
+field area, overlap,
 missed area, turns (and turns whose footprint leaves the field or enters a buffer: must be
 0), transits (through obstacles: must be 0), path length, distance not mowing, estimated
 time (and its ratio to the longest-edge row's: what the angle objective gains), and the
@@ -66,6 +67,7 @@ def main() -> None:
     parser.add_argument("--field", action="append", choices=FIELDS)
     parser.add_argument("--drive", action="append", choices=FIELDS,
                         help="mow these fields' plans in the SIL (default demo-orchard)")
+    parser.add_argument("--no-drive", action="store_true", help="planned coverage only")
     args = parser.parse_args()
     configure_logging("warning")  # the SIL's state changes would interleave with the tables
     cfg = Config()  # the defaults: F-SMC
@@ -100,12 +102,13 @@ def main() -> None:
                   f"{r.transits:5d} {r.transits_through_obstacles:4d} {r.path_m:7.0f} "
                   f"{r.non_mowing_m:7.0f} {r.time_s / 60:8.1f} {r.time_s / reference:6.3f} "
                   f"{p.runtime_s / ha:6.2f} {p.cpu_s / ha:8.2f} {len(p.warnings):4d}"
-                  + _driven(p, cfg, label == "auto"
+                  + _driven(p, cfg, label == "auto" and not args.no_drive
                             and name in (args.drive or ["demo-orchard"])))
         print(f"(mowable {r.mowable_m2:.0f} m² = field {r.field_m2:.0f} - buffers "
-              f"{r.buffers_m2:.0f} - narrow gaps {r.gaps_m2:.1f}; of it {r.corners_m2:.1f} m² "
-              "in the boundary's corners out of a forward-only machine's reach: reach % "
-              "is of the rest)")
+              f"{r.buffers_m2:.0f} - narrow gaps {r.gaps_m2:.1f}; of it "
+              f"{plans[0][1].report.corners_m2:.1f} m² "
+              "unmown in the boundary's corners out of a forward-only machine's reach "
+              "(auto row): reach % is of the rest)")
 
 
 def _driven(plan: CoveragePlan, cfg: Config, wanted: bool) -> str:

@@ -149,9 +149,9 @@ def chord_curvature(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def check_plan(text: str) -> None:
     """A field of the generated families is feasible by construction (wide enough for the
     turns everywhere): it must plan, cover the target of what the machine can reach (the
-    mowable area without the boundary's corners a forward-only machine cannot reach:
-    daemon.core.metrics.unreachable_corners_m2), and every segment must be one the machine
-    can drive where it is."""
+    mowable area without what it did not mow of the boundary's corners a forward-only
+    machine cannot reach: daemon.core.metrics.unreachable_corners), and every segment must
+    be one the machine can drive where it is."""
     f = parse_field(text, "random.geojson")
     plan = plan_coverage(f, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
     r = plan.report

@@ -25,7 +25,7 @@ from daemon.core.metrics import (
     steady_xte,
     straight_sections,
     time_in,
-    unreachable_corners_m2,
+    unreachable_corners,
     xte_stats,
 )
 
@@ -177,12 +177,39 @@ def test_a_footprint_leaves_the_field_or_enters_a_buffer() -> None:
 def test_unreachable_corners_of_a_forward_only_machine() -> None:
     square = shapely.box(0, 0, 10, 10)
     right = 2.6 ** 2 * (1 - math.pi / 4)  # R 2 m, deck 1.2 m: outside an arc of 2.6 m
-    assert math.isclose(unreachable_corners_m2(square, 2.0, 1.2), 4 * right)
-    assert unreachable_corners_m2(square, 0.0, 1.2) == 0.0  # turns on the spot
+    assert math.isclose(unreachable_corners(square, 2.0, 1.2).area, 4 * right, rel_tol=1e-3)
+    assert unreachable_corners(square, 0.0, 1.2).is_empty  # turns on the spot
     ell = shapely.Polygon([(0, 0), (10, 0), (10, 5), (5, 5), (5, 10), (0, 10)])
-    assert math.isclose(unreachable_corners_m2(ell, 2.0, 1.2), 5 * right)  # reflex: none
+    assert math.isclose(unreachable_corners(ell, 2.0, 1.2).area, 5 * right,
+                        rel_tol=1e-3)  # the reflex corner has none
     sharp = shapely.Polygon([(0, 0), (10, 0), (0, 10 * math.tan(math.radians(60)))])
     at_30 = 2.6 ** 2 * (1 / math.tan(math.radians(15)) - math.radians(150) / 2)
     at_60 = 2.6 ** 2 * (1 / math.tan(math.radians(30)) - math.radians(120) / 2)
     at_90 = right
-    assert math.isclose(unreachable_corners_m2(sharp, 2.0, 1.2), at_30 + at_60 + at_90)
+    assert math.isclose(unreachable_corners(sharp, 2.0, 1.2).area, at_30 + at_60 + at_90,
+                        rel_tol=1e-3)
+
+
+def test_corners_cannot_be_scored_by_excluding_ground() -> None:
+    """A 30 x 4 m right triangle: the per-corner formula sums to 95 m² (its 9.7 m tangent at
+    the 7.6-degree corner runs past the 4 m edge, corners overlap); as geometry, clipped to
+    the field and unioned, it is at most the field.  Unmown corner ground is left out of the
+    reachable figure, mown corner ground stays in it, and nothing outside the mowable area
+    is left out: so the figure never exceeds what was mown."""
+    thin = shapely.Polygon([(0, 0), (30, 0), (0, 4)])
+    corners = unreachable_corners(thin, 2.0, 1.2)
+    assert corners.area <= thin.area + 1e-9 and thin.contains(corners.buffer(-1e-6))
+    half = shapely.box(0, 0, 15, 4).intersection(thin)  # mown: the triangle's wide half
+    c = coverage([half], thin, thin, corners)
+    assert math.isclose(c.corners_m2, corners.difference(half).area)
+    assert math.isclose(c.coverage_reachable_pct,
+                        100 * half.area / (thin.area - c.corners_m2))
+    assert c.coverage_reachable_pct <= 100.0
+    nothing = coverage([], thin, thin, corners)
+    assert nothing.coverage_reachable_pct == 0.0  # a whole field excluded is not 100 %
+    # corners in a keep-out (not mowable) leave nothing out of the mowable area
+    mowable = thin.difference(shapely.box(0, 0, 3, 4))
+    assert coverage([mowable], thin, mowable, corners).coverage_reachable_pct == \
+        pytest.approx(100.0)
+    assert coverage([half], thin, mowable, corners).corners_m2 == pytest.approx(
+        corners.intersection(mowable).difference(half).area)

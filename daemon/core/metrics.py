@@ -32,7 +32,9 @@ Coverage, what a deck sweeps against a field's mowable area:
   angle a, no path of turning radius R keeps its centre a half deck width from both edges
   closer to the corner than an arc of radius R, so the deck misses the corner outside an
   arc of radius R + w/2: (R + w/2)² (cot(a/2) - (pi - a)/2), 1.45 m² at a right angle with
-  R = 2 m and w = 1.2 m (:func:`unreachable_corners_m2`);
+  R = 2 m and w = 1.2 m (:func:`unreachable_corners`: the corners as geometry, unioned and
+  clipped to the field); the *reachable coverage* is the coverage of the mowable area
+  without the mowable part of those corners that was not mown;
 - a stretch *leaves* the drivable space when the machine's footprint along it (a disc of
   ``reach`` around the centre) leaves the field or enters a keep-out buffer by more than
   1 cm², the field grown and the buffers shrunk by 1 cm (edges closer than that are the
@@ -243,18 +245,33 @@ def leaves(ground: BaseGeometry, field: BaseGeometry, buffers: BaseGeometry) -> 
                 or ground.intersection(buffers).area > AREA_TOLERANCE_M2)
 
 
-def unreachable_corners_m2(boundary: shapely.Polygon, radius_m: float, width_m: float
-                           ) -> float:
-    """The area in the convex corners of ``boundary``'s exterior that a deck ``width_m``
-    wide on a machine that turns no tighter than ``radius_m``, forward only, cannot reach
-    (0 with ``radius_m`` 0: a machine that turns on the spot reaches every corner)."""
+def unreachable_corners(boundary: shapely.Polygon, radius_m: float, width_m: float
+                        ) -> BaseGeometry:
+    """The ground in the convex corners of ``boundary``'s exterior that a deck ``width_m``
+    wide on a machine that turns no tighter than ``radius_m``, forward only, cannot reach:
+    at each corner the kite between the vertex, the two points where the arc of radius
+    R + w/2 touches the edges and the arc's centre, without the arc's disc; all corners
+    unioned and clipped to the field (a corner's region may run past a short edge, two may
+    overlap).  Empty with ``radius_m`` 0: a machine that turns on the spot reaches every
+    corner."""
+    if radius_m <= 0:
+        return shapely.Polygon()
     c = np.asarray(shapely.geometry.polygon.orient(shapely.Polygon(boundary.exterior))
                    .exterior.coords)[:-1]
     a, b = c - np.roll(c, 1, axis=0), np.roll(c, -1, axis=0) - c  # into, out of each vertex
     turn = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(axis=1))
-    angle = math.pi - turn[turn > 0]  # interior angle of the convex (left-turning) corners
-    rho = radius_m + 0.5 * width_m if radius_m > 0 else 0.0
-    return float((rho ** 2 * (1.0 / np.tan(0.5 * angle) - 0.5 * (math.pi - angle))).sum())
+    rho = radius_m + 0.5 * width_m
+    kites = []
+    for i in np.flatnonzero(turn > 1e-9):  # convex (left-turning) corners
+        half = 0.5 * (math.pi - float(turn[i]))  # half the interior angle
+        e_in = a[i] / float(np.hypot(*a[i]))
+        e_out = b[i] / float(np.hypot(*b[i]))
+        bisector = (e_out - e_in) / float(np.hypot(*(e_out - e_in)))
+        tangent = rho / math.tan(half)
+        centre = c[i] + bisector * rho / math.sin(half)
+        kite = shapely.Polygon([c[i], c[i] + e_out * tangent, centre, c[i] - e_in * tangent])
+        kites.append(kite.difference(shapely.Point(*centre).buffer(rho, quad_segs=64)))
+    return shapely.union_all(kites).intersection(boundary) if kites else shapely.Polygon()
 
 
 @dataclass(frozen=True)
@@ -264,19 +281,29 @@ class Coverage:
     coverage_raw_pct: float  # of the field area
     overlap_pct: float  # of the mown area
     missed_m2: float  # mowable, not swept
+    corners_m2: float  # mowable, in the unreachable corners and not swept: left out of
+    coverage_reachable_pct: float  # ... the mowable area for this figure
 
 
-def coverage(sweeps: list[BaseGeometry], field: BaseGeometry, mowable: BaseGeometry
-             ) -> Coverage:
-    """Coverage, raw coverage, overlap and missed area of the deck ``sweeps``."""
+def coverage(sweeps: list[BaseGeometry], field: BaseGeometry, mowable: BaseGeometry,
+             corners: BaseGeometry | None = None) -> Coverage:
+    """Coverage, raw coverage, overlap and missed area of the deck ``sweeps``; with the
+    ``corners`` out of the machine's reach (:func:`unreachable_corners`), the coverage of
+    the mowable area without the part of them that is mowable and was not mown (ground
+    mown there was reachable after all; ground outside the mowable area is not in it
+    anyway), so that leaving ground out can never raise the figure above what was mown."""
     mown = shapely.union_all(sweeps).intersection(field) if sweeps else shapely.Polygon()
     total = sum(g.intersection(field).area for g in sweeps)
     covered = mown.intersection(mowable).area
+    excluded = 0.0 if corners is None or corners.is_empty else \
+        corners.intersection(mowable).difference(mown).area
+    reachable = mowable.area - excluded
     return Coverage(mown.area,
                     100.0 * covered / mowable.area if mowable.area > 0 else 0.0,
                     100.0 * mown.area / field.area,
                     100.0 * (total - mown.area) / mown.area if mown.area > 0 else 0.0,
-                    mowable.area - covered)
+                    mowable.area - covered, excluded,
+                    100.0 * covered / reachable if reachable > 0 else 0.0)
 
 
 def missed_patches(sweeps: list[BaseGeometry], mowable: BaseGeometry, top: int = 5

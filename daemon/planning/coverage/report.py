@@ -28,8 +28,8 @@ class CoverageReport:
     coverage_raw_pct: float  # of the field area
     overlap_pct: float
     missed_m2: float
-    corners_m2: float  # in the boundary's corners, out of a forward-only machine's reach
-    coverage_reachable_pct: float  # of the mowable area without those corners
+    corners_m2: float  # mowable, unmown, in the corners out of a forward-only machine's reach
+    coverage_reachable_pct: float  # of the mowable area without those m²
     turns: int
     turns_outside: int
     transits: int
@@ -58,7 +58,9 @@ def evaluate(mission: Mission, model: FieldModel, forward_only: bool = True
     (then the boundary's corners are partly out of its reach)."""
     m = model.machine
     deck = deck_segments(mission)
-    cov = metrics.coverage(sweeps(mission, m.width_m), model.boundary, model.mowable)
+    corners = metrics.unreachable_corners(model.boundary, m.radius_m if forward_only
+                                          else 0.0, m.width_m)
+    cov = metrics.coverage(sweeps(mission, m.width_m), model.boundary, model.mowable, corners)
     field, buffers = metrics.edges(model.boundary, model.buffers)
     groups: dict[tuple[str, int], list[Segment]] = {}
     for s in mission.segments:
@@ -73,16 +75,12 @@ def evaluate(mission: Mission, model: FieldModel, forward_only: bool = True
         outside[kind] += metrics.leaves(ground, field, buffers)
     path = sum(s.length for s in mission.segments)
     mowing = sum(s.length for s in deck)
-    corners = metrics.unreachable_corners_m2(model.boundary, m.radius_m if forward_only
-                                             else 0.0, m.width_m)
-    covered = model.mowable.area - cov.missed_m2
-    reachable = max(model.mowable.area - corners, covered, 1e-9)
     return CoverageReport(
         field_m2=model.boundary.area, mowable_m2=model.mowable.area,
         buffers_m2=model.buffers.area, gaps_m2=model.gaps.area, mown_m2=cov.mown_m2,
         coverage_pct=cov.coverage_pct, coverage_raw_pct=cov.coverage_raw_pct,
-        overlap_pct=cov.overlap_pct, missed_m2=cov.missed_m2, corners_m2=corners,
-        coverage_reachable_pct=100.0 * covered / reachable, turns=counts["turn"],
+        overlap_pct=cov.overlap_pct, missed_m2=cov.missed_m2, corners_m2=cov.corners_m2,
+        coverage_reachable_pct=cov.coverage_reachable_pct, turns=counts["turn"],
         turns_outside=outside["turn"], transits=counts["transit"],
         transits_through_obstacles=outside["transit"], path_m=path, mowing_m=mowing,
         non_mowing_m=path - mowing, time_s=_time(mission))
