@@ -561,11 +561,9 @@ class Router:
             for lines in self._patch_lines(patch, rings):
                 passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M)
                                       for x, y in self._patch_passes(lines)) if v]
-                sweeps = [metrics.deck_sweep(v.mown.x, v.mown.y, m.width_m)
-                          for vs in passes for v in vs if v.mown is not None]
-                mown = shapely.union_all(sweeps).intersection(patch).area if sweeps else 0.0
+                mown, needed = self._needed(patch, passes)
                 if mown > best[0]:
-                    best = (mown, passes)
+                    best = (mown, needed)
             units += [_Unit("patch", _by_distance(vs)) for vs in best[1]]
         skipped: list[_Unit] = []
         here = self._drive_stage(out, units, here, True, skipped, [], last=False)
@@ -573,6 +571,30 @@ class Router:
             out.warnings.append(f"{len(skipped)} of {len(units)} passes over unmown patches "
                                 "could not be reached: left out")
         return here
+
+    def _needed(self, patch: shapely.Polygon, passes: list[list[_Variant]]
+                ) -> tuple[float, list[list[_Variant]]]:
+        """The passes that mow the patch, greedily: the one that mows most of what is left
+        first, until none mows PATCH_MIN_M2 more (a pass over what others mow is overlap);
+        (the area they mow, those passes).  A pass mows what its least variant does."""
+        w = self.machine.width_m
+        todo = []
+        for vs in passes:
+            sweeps = [metrics.deck_sweep(v.mown.x, v.mown.y, w).intersection(patch)
+                      for v in vs if v.mown is not None]
+            if sweeps:
+                todo.append((min(sweeps, key=lambda g: g.area), vs))
+        left: BaseGeometry = patch
+        chosen = []
+        while todo:
+            gains = [g.intersection(left).area for g, _ in todo]
+            i = int(np.argmax(gains))
+            if gains[i] < PATCH_MIN_M2:
+                break
+            g, vs = todo.pop(i)
+            left = left.difference(g)
+            chosen.append(vs)
+        return patch.area - left.area, chosen
 
     def _patch_lines(self, patch: shapely.Polygon, rings: list[Segment]
                      ) -> list[list[BaseGeometry]]:
