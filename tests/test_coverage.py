@@ -17,8 +17,6 @@ from hypothesis import strategies as st
 from daemon.cli import main
 from daemon.config import VehicleConfig
 from daemon.paths.codec import load_path
-from daemon.planning.coverage.cells import decompose
-from daemon.planning.coverage.lanes import cell_lanes
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.motion import (
     Pose,
@@ -36,7 +34,6 @@ from daemon.planning.coverage.planner import (
     InfeasibleError,
     plan_coverage,
 )
-from daemon.planning.coverage.region import Machine
 from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
@@ -91,22 +88,6 @@ def test_snake_visits_every_lane_once_skipping_rows(n: int, jump: int) -> None:
     assert sorted(seq) == list(range(n))
     full = (n // (2 * jump + 1)) * (2 * jump + 1)
     assert all(j >= jump for j in jumps(seq[:full])), "whole blocks only skip"
-
-
-def test_a_shelf_splits_cells() -> None:
-    """A 30 x 4 m strip with a 4 x 2 m blob on one end (the demo orchard's corridor between
-    the boundary's rings and the tree block's, widened where a ring bends round the block's
-    corner): the strip and the blob are separate cells.  Joined (a seam of 4 m against the
-    strip's 30 m), the cell's lanes were spread over 6 m, and one ran the whole strip's
-    length over the ring beside it."""
-    ell = shapely.Polygon([(0, 0), (30, 0), (30, 4), (4, 4), (4, 6), (0, 6)])
-    machine = Machine(VEHICLE.deck_width_m, 0.05, VEHICLE.half_width_m,
-                      VEHICLE.min_turn_radius_m, 0.3)
-    cells = decompose(ell, 0.0)
-    assert sorted(round(c.area, 6) for c in cells) == [8.0, 120.0]
-    for c in cells:
-        for ln in cell_lanes(c, 0.0, machine):
-            assert ln.length <= 4.0 + 1e-6 or ln.offset <= 4.0 - 0.5 * machine.width_m + 1e-6
 
 
 # --------------------------------------------------------------------------- random fields

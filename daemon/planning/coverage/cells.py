@@ -4,12 +4,7 @@ In the lane frame (lanes along x) the region is cut into horizontal bands at eve
 boundary vertex is a local extremum in y (where the number of pieces a horizontal line cuts
 can change); the pieces of neighbouring bands that touch are joined into one cell as long as
 the joint is one-to-one (no split, no merge).  Every cell is then monotone along y: each
-lane crosses it in one piece.  Two pieces whose seam is less than SHELF of the longer of
-their sides on it (a shelf: the region narrows abruptly there) are not joined: a cell's
-lanes are spread evenly over its height, so a long strip joined with a short blob on one
-end got lanes over the blob's height that ran the strip's whole length (over the headland
-beside it).  Pieces smaller than MIN_JOIN_M2 (a corner's sliver) neither join nor block a
-join.
+lane crosses it in one piece.
 """
 
 from __future__ import annotations
@@ -23,8 +18,6 @@ from shapely.geometry.base import BaseGeometry
 
 MIN_BAND_M = 0.01  # critical y values closer than this are one
 MIN_PIECE_M2 = 1e-6
-MIN_JOIN_M2 = 0.1  # a smaller piece neither joins nor splits its neighbours (its own cell)
-SHELF = 0.5  # pieces whose seam is less than this of the longer side's are not joined
 
 
 def to_lane_frame(g: BaseGeometry, angle: float) -> BaseGeometry:
@@ -95,12 +88,10 @@ def decompose(region: BaseGeometry, angle: float) -> list[BaseGeometry]:
         succ: dict[int, list[int]] = {a: [] for a in range(len(lower))}
         pred: dict[int, list[int]] = {b: [] for b in range(len(upper))}
         for a, ta in enumerate(tops):
-            if ta.length <= 0 or lower[a].area < MIN_JOIN_M2:
+            if ta.length <= 0:
                 continue
             for b, tb in enumerate(bottoms):
-                shared = ta.intersection(tb).length if tb.length > 0 else 0.0
-                if upper[b].area >= MIN_JOIN_M2 and shared > 1e-6 and \
-                        shared >= SHELF * max(ta.length, tb.length):
+                if tb.length > 0 and ta.intersection(tb).length > 1e-6:
                     succ[a].append(b)
                     pred[b].append(a)
         for a, bs in succ.items():

@@ -15,8 +15,7 @@ headland or the field (Fields2Cover #122, AgOpenGPS #808) and routes cross obsta
 - :meth:`Linker.detour`, past a small obstacle within a lane or ring: an S-curve bump aside
   and back with the deck on, else a forward Dubins link.
 - :meth:`Linker.transit`, anywhere to anywhere (between cells, to the first lane, back to the
-  end): the straight where the target lies in line ahead (lanes of two cells that meet end
-  to end), a Dubins link if one fits, else IA* (:func:`daemon.planning.plan`) on the field's
+  end): a Dubins link if one fits, else IA* (:func:`daemon.planning.plan`) on the field's
   grid with the buffers grown by the footprint, joined to the poses at both ends by Dubins
   connectors that fit (or by pivots, where allowed), after turning round first where the
   connectors do not fit; remembered (the route asks again for what it tried ahead).
@@ -42,9 +41,7 @@ from daemon.planning.coverage.motion import (
     dubins,
     fishtail,
     pivot_link,
-    polyline_run,
     sample,
-    wrap,
 )
 from daemon.planning.coverage.region import FieldModel
 from daemon.planning.grid import OccupancyGrid
@@ -54,8 +51,6 @@ FREE_SEARCH_M = 1.0
 TURN_AROUND_LEADS = (0.0, 1.0, 2.0, 4.0)  # x R: straight on before a U-turn away from a pose
 VIA_AHEAD = (1.0, 2.0)  # x R: waypoints of a turn through the open ground, ahead of the lane
 VIA_SIDE = (-2.0, -1.0, 1.0, 2.0)  # x R: and to the side
-IN_LINE_M = 0.01  # a pose this close to the line ahead of another, and as much in heading,
-IN_LINE_RAD = 0.05  # ... is joined to it straight (two cells' lanes that meet end to end)
 CONNECT_AT = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 11.0, 15.0)  # x R: where a Dubins
 #                                    connector may join IA*'s path
 
@@ -79,7 +74,7 @@ class TurnPolicy:
 
 @dataclass(frozen=True)
 class Link:
-    shape: str  # "u", "omega", "via", "fishtail", "pivot", "bump", "dubins", "iastar", "line"
+    shape: str  # "u", "omega", "via", "fishtail", "pivot", "bump", "dubins", "iastar"
     runs: tuple[Run, ...]
     time_s: float
 
@@ -227,9 +222,6 @@ class Linker:
     def _transit(self, a: Pose, b: Pose, free_start: bool, free_end: bool, iastar: bool
                  ) -> Link | None:
         if not (free_start or free_end):
-            line = self._in_line(a, b)
-            if line is not None:
-                return line
             direct = self._try(a, dubins(a, b, self.r), self.speeds.transit)
             if direct is not None:
                 return Link("dubins", direct.runs, direct.time_s)
@@ -237,22 +229,6 @@ class Linker:
             return None
         return self._iastar(a, b, free_start, free_end) or \
             self._turned(a, b, free_start, free_end)
-
-    def _in_line(self, a: Pose, b: Pose) -> Link | None:
-        """``b`` straight ahead of ``a`` (within IN_LINE_M across and IN_LINE_RAD in heading
-        and direction): the straight between them, if it fits.  (A Dubins word between
-        two such poses is a loop of 2 pi R, or arcs a few centimetres long whose chords the
-        path file's check cannot tell from a kink.)"""
-        c, s = math.cos(a.heading), math.sin(a.heading)
-        ahead = (b.x - a.x) * c + (b.y - a.y) * s
-        across = -(b.x - a.x) * s + (b.y - a.y) * c
-        if ahead <= 0 or abs(across) > IN_LINE_M or abs(math.atan2(across, ahead)) > \
-                IN_LINE_RAD or abs(wrap(b.heading - a.heading)) > IN_LINE_RAD:
-            return None
-        run = polyline_run(np.array([a.x, b.x]), np.array([a.y, b.y]))
-        if not self.model.all_inside(run.x, run.y):
-            return None
-        return Link("line", (run,), run.length / self.speeds.transit)
 
     def _turned(self, a: Pose, b: Pose, free_start: bool, free_end: bool) -> Link | None:
         """IA* after the machine has turned round at ``a`` (:meth:`escape`), or before it
