@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from daemon.cli import main
 from daemon.config import VehicleConfig
 from daemon.paths.codec import load_path
+from daemon.planning.coverage.lanes import cell_lanes
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.motion import (
     Pose,
@@ -34,6 +35,7 @@ from daemon.planning.coverage.planner import (
     InfeasibleError,
     plan_coverage,
 )
+from daemon.planning.coverage.region import Machine
 from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
@@ -88,6 +90,17 @@ def test_snake_visits_every_lane_once_skipping_rows(n: int, jump: int) -> None:
     assert sorted(seq) == list(range(n))
     full = (n // (2 * jump + 1)) * (2 * jump + 1)
     assert all(j >= jump for j in jumps(seq[:full])), "whole blocks only skip"
+
+
+def test_a_sliver_of_a_cell_gets_no_lane_of_its_own() -> None:
+    """The demo orchard's decomposition cut an 8 cm strip off the top of the corridor below
+    the tree block and joined it to the 2 m higher blob where the ring bends round the
+    block's corner: that cell's lane ran the strip's 27 m, over the ring beside it."""
+    cell = shapely.Polygon([(0, 0), (27, 0), (27, 0.08), (4, 0.08), (4, 2), (0, 2)])
+    machine = Machine(VEHICLE.deck_width_m, 0.05, VEHICLE.half_width_m,
+                      VEHICLE.min_turn_radius_m, 0.3)
+    lanes = cell_lanes(cell, 0.0, machine)
+    assert lanes and max(ln.length for ln in lanes) < 4.1  # (the opening rounds by 1 cm)
 
 
 # --------------------------------------------------------------------------- random fields

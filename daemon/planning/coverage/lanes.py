@@ -33,6 +33,7 @@ STRIP_EDGE_M = 0.01  # the deck strip's edges are scanned this far inside it
 SHORTLIST = 3  # angles of the brute force compared by the lanes as laid
 ANGLE_TIE = 0.005  # estimated times this close are a tie (see best_angle)
 LAY_WITHIN = 0.05  # edge directions scanned this close to the best are laid (best_angle)
+SLIVER_M = 0.05  # parts of a cell thinner than twice this get no lane of their own
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,13 @@ def lane_offsets(miny: float, maxy: float, m: Machine) -> np.ndarray:
 
 
 def cell_lanes(cell: BaseGeometry, angle: float, m: Machine) -> list[Lane]:
-    """The lanes of one cell at ``angle`` (rad), ordered across the cell."""
-    r = to_lane_frame(cell, angle)
+    """The lanes of one cell at ``angle`` (rad), ordered across the cell.  Parts of the
+    cell thinner than 2 SLIVER_M get none of their own: the decomposition can cut a strip
+    of centimetres off the edge of a neighbouring cell and join it to a blob, and the
+    blob's lane then ran the strip's whole length (over the headland beside it)."""
+    r = to_lane_frame(cell, angle).buffer(-SLIVER_M).buffer(SLIVER_M)
+    if r.is_empty:
+        return []
     minx, miny, maxx, maxy = r.bounds
     ys = lane_offsets(miny, maxy, m)
     h = 0.5 * m.width_m
