@@ -227,18 +227,14 @@ def test_type_counters_are_bounded():
     assert len(c.by_type) == 65 and c.by_type["other"] == 100 - 64
 
 
-def test_prepared_framer_builds_no_regex_in_a_feed(monkeypatch):
-    """Building the header regexes takes ~10 ms, which fell on the loop period that read the
-    first UBX or RTCM3 byte (a 5-7 ms iteration in benchmarks/fault_flood.py); the reader
-    prepares its framer before the loop runs (tests/test_gnss_reader.py)."""
+def test_a_feed_builds_no_regex(monkeypatch):
+    """The header regexes of an earlier framer took ~10 ms to build, which fell on the loop
+    period that read the first UBX or RTCM3 byte (a 5-7 ms iteration in
+    benchmarks/fault_flood.py); the header rules are the C scanner's tables now, and
+    nothing is built after the module is imported."""
     import re
 
-    from drivers.gnss import headers
-
-    headers.rtcm_header_regex.cache_clear()
-    headers.ubx_header_regex.cache_clear()
     framer = NmeaFramer()
-    framer.prepare()
 
     def no_compile(*args, **kwargs):
         raise AssertionError("a regex built during feed")
@@ -349,31 +345,26 @@ def test_headers_whose_structure_agrees_cost_one_checksum_each():
     assert 900 < c.rtcm_bad_crc <= 1030 and c.rtcm_frames == 1
 
 
-def test_sync_floods_cost_no_regex_attempt_per_sync_byte(monkeypatch):
-    """``\\xd3\\x03`` and ``\\xb5\\x62`` floods are searched by their key bytes (message
-    number, class), which they lack: the header regex is tried on no sync byte."""
+def test_sync_floods_and_near_valid_headers_are_one_c_call_per_run(monkeypatch):
+    """``\\xd3\\x03`` and ``\\xb5\\x62`` floods and floods of headers whose type refuses
+    their length (the near-valid floods of benchmarks/gnss_parse.py) are scanned in C from
+    the first byte: one call of ``_binscan.run`` per run of junk, none per sync byte."""
     from drivers.gnss import framer as module
 
-    tried = [0]
+    calls: list[int] = []  # where each call starts
+    scan = module._binscan.run
 
-    class Counting:
-        def __init__(self, pattern):
-            self.pattern = pattern
-
-        def search(self, buf, pos):
-            tried[0] += 1
-            return self.pattern.search(buf, pos)
-
-        def match(self, buf, pos):
-            tried[0] += 1
-            return self.pattern.match(buf, pos)
-    rtcm_regex, ubx_regex = module.rtcm_header_regex, module.ubx_header_regex
-    monkeypatch.setattr(module, "rtcm_header_regex", lambda: Counting(rtcm_regex()))
-    monkeypatch.setattr(module, "ubx_header_regex", lambda n: Counting(ubx_regex(n)))
-    for flood in (b"\xd3\x03" * 50_000, b"\xb5\x62" * 50_000):
+    def counted(*args):
+        calls.append(args[1])
+        return scan(*args)
+    monkeypatch.setattr(module._binscan, "run", counted)
+    for flood in (b"\xd3\x03" * 50_000, b"\xb5\x62" * 50_000,
+                  b"\xb5\x62\x01\x07\xff\x0f" * 20_000, b"\xd3\x03\xff\x43" * 25_000):
+        calls.clear()
         out, c = run(flood + nmea(GGA) + flood)
         assert [s.kind for s in out] == ["GGA"] and balanced(c)
-    assert tried[0] <= 8  # the key of the GGA's letters, each refused
+        assert calls[0] == 0  # from the first byte
+        assert len(calls) <= 8  # each flood, and a few for the last bytes (a header cut off)
 
 
 def test_rtcm_message_number_and_length_are_checked_before_the_crc():

@@ -1,5 +1,6 @@
 """Binary header rules (drivers.gnss.headers): the tables against pyrtcm's and pyubx2's field
-tables, the regexes against the tables, and the structure checks on real-shaped frames."""
+tables, the C scanner's header rules against the tables, and the structure checks on
+real-shaped frames."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from helpers import Bits, msm, nmea, rtcm_frame, rtcm_payload, ubx
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.gnss import _binscan
 from drivers.gnss.framer import NmeaFramer
 from drivers.gnss.headers import (
     RTCM_RULES,
@@ -25,9 +27,7 @@ from drivers.gnss.headers import (
     Strings,
     Text,
     rtcm_bounds,
-    rtcm_header_regex,
     rtcm_structure,
-    ubx_header_regex,
     ubx_lengths,
 )
 
@@ -120,11 +120,11 @@ def test_ubx_rules_are_pyubx2s_field_tables():
             assert isinstance(rule, Text) and groups == [("text", 0, 1)], name
 
 
-# ------------------------------------------------------------- header regexes against tables
+# ------------------------------------------------------------- C header rules against tables
 
 
 def rtcm_plausible(head: bytes) -> bool:
-    """The RTCM3 header rules written out from the tables: the reference for the regex."""
+    """The RTCM3 header rules written out from the tables: the reference for the C scanner."""
     b1, b2, b3, b4 = head[1:5]
     if head[0] != 0xD3 or b1 & 0xFC:
         return False
@@ -143,14 +143,10 @@ def ubx_plausible(head: bytes, max_payload: int) -> bool:
     if head[:2] != b"\xb5\x62" or rule is None:
         return False
     length = head[4] | head[5] << 8
-    lengths = [n for n in ubx_lengths(rule) if n <= max_payload]
-    if isinstance(rule, Count) and length >= 256:  # the count's value: checked in Python
-        return bool(lengths) and max(256, lengths[0]) <= length <= lengths[-1]
-    return length in lengths
+    return length <= max_payload and length in ubx_lengths(rule)
 
 
-def test_rtcm_header_regex_is_the_rule_table():
-    regex = rtcm_header_regex()
+def test_the_c_rtcm_header_rules_are_the_rule_table():
     lengths = sorted({0, 1, 2, 255, 256, 511, 512, 767, 768, 1023} | {
         n + d for rule in RTCM_RULES.values() for n in rtcm_bounds(rule) for d in (-1, 0, 1)})
     numbers = [0, 1000, 2000, 3999, *range(995, 1405), *range(3995, 4096)]
@@ -161,13 +157,12 @@ def test_rtcm_header_regex_is_the_rule_table():
             for low in (0x0, 0xF):
                 head = bytes((0xD3, length >> 8, length & 0xFF, number >> 4,
                               (number & 0xF) << 4 | low))
-                assert (regex.match(head) is not None) == rtcm_plausible(head), (number, length)
+                assert _binscan.plausible(head, 4096) == rtcm_plausible(head), (number, length)
 
 
-def test_ubx_header_regex_is_the_rule_table():
+def test_the_c_ubx_header_rules_are_the_rule_table():
     classes = sorted(UBX_CLASSES | {0x00, 0x03, 0x06, 0x62, 0xB5, 0xFF})
     for max_payload in (0, 92, 4096):
-        regex = ubx_header_regex(max_payload)
         for cls, msg_id in itertools.product(classes, range(256)):
             rule = UBX_RULES.get((cls, msg_id))
             known = ubx_lengths(rule) if rule is not None else []
@@ -176,17 +171,16 @@ def test_ubx_header_regex_is_the_rule_table():
                 if not 0 <= length <= 0xFFFF:
                     continue
                 head = b"\xb5\x62" + struct.pack("<BBH", cls, msg_id, length)
-                assert (regex.match(head) is not None) == ubx_plausible(head, max_payload), (
-                    cls, msg_id, length, max_payload)
+                assert _binscan.plausible(head, max_payload) == ubx_plausible(
+                    head, max_payload), (cls, msg_id, length, max_payload)
 
 
 @settings(max_examples=300, deadline=None)
 @given(rest=st.binary(min_size=5, max_size=5), max_payload=st.sampled_from([0, 92, 300, 4096]))
-def test_header_regexes_on_any_bytes(rest, max_payload):
-    rtcm_head, ubx_head = b"\xd3" + rest[:4], b"\xb5\x62" + rest[1:]
-    assert (rtcm_header_regex().match(rtcm_head) is not None) == rtcm_plausible(rtcm_head)
-    assert (ubx_header_regex(max_payload).match(ubx_head) is not None) == ubx_plausible(
-        ubx_head, max_payload)
+def test_the_c_header_rules_on_any_bytes(rest, max_payload):
+    rtcm_head, ubx_head = b"\xd3" + rest[:4], b"\xb5" + rest
+    assert _binscan.plausible(rtcm_head, max_payload) == rtcm_plausible(rtcm_head)
+    assert _binscan.plausible(ubx_head, max_payload) == ubx_plausible(ubx_head, max_payload)
 
 
 # ------------------------------------------------------------- structure on real-shaped frames

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import os
 
-import pytest
-from helpers import nmea, ubx
+from helpers import nmea, rtcm_frame, ubx
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.gnss.decoder import GnssDecoder
 from drivers.gnss.framer import NmeaFramer
+from drivers.gnss.headers import RTCM_RULES, UBX_RULES, rtcm_bounds, ubx_lengths
 
 LONG = os.environ.get("HYPOTHESIS_PROFILE") == "long"
 
@@ -161,27 +161,45 @@ FLOODS = [b"\xd3\x03", b"\xb5\x62", b"\xb5\x62\x01\x07\xff\x0f", b"\xd3\x03\xff\
           b"\xd3\x00\x30\x43\x50\xd3", b"\xb5\x62\x01\x35\x14\x00\x00\x00"]
 
 
-@examples(200)
-@given(data=st.one_of(hostile, st.lists(st.one_of(
-           st.sampled_from([*FLOODS, *PIECES]),
-           st.tuples(st.sampled_from(FLOODS), st.integers(1, 120)).map(lambda f: f[0] * f[1])),
-           max_size=60).map(b"".join)),
-       cuts=st.lists(st.integers(0, 10_000), max_size=6),
-       window=st.sampled_from([8, 16, 256]))
-def test_header_searches_find_the_same_headers(data, cuts, window):
-    """The three ways of finding binary headers find the same candidates: the regex from
-    each position; in dense buffers, the regex in windows with periodic runs passed whole;
-    key bytes in the buffer's marks, then the regex."""
-    from drivers.gnss import framer as module
+@st.composite
+def plausible_headers(draw) -> bytes:
+    """A header that passes the header rules of a rule drawn from the tables (a length its
+    rule allows), then drawn bytes, as a frame with a valid checksum or not: the structure
+    checks and checksums meet every kind of rule and the ends of buffers."""
+    if draw(st.booleans()):
+        number = draw(st.sampled_from(sorted(RTCM_RULES)))
+        least, most = rtcm_bounds(RTCM_RULES[number])
+        length = draw(st.integers(least, most))
+        payload = (number << 4 | draw(st.integers(0, 15))).to_bytes(2, "big") + draw(
+            st.binary(min_size=length - 2, max_size=length - 2))
+        frame = rtcm_frame(payload)
+    else:
+        cls, mid = draw(st.sampled_from(sorted(UBX_RULES)))
+        lengths = [n for n in ubx_lengths(UBX_RULES[(cls, mid)]) if n <= 600]
+        length = draw(st.sampled_from(lengths))
+        frame = ubx(cls, mid, draw(st.binary(min_size=length, max_size=length)))
+    if draw(st.booleans()):  # a checksum that fails, or the header alone, or part of a frame
+        frame = frame[:draw(st.integers(1, len(frame)))]
+    return frame
 
-    results = []
-    for dense, keyed in ((0, False), (1 << 40, False), (1 << 40, True)):
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(module, "DENSE_SYNC", dense)  # 0: no buffer is dense
-            mp.setattr(module, "WINDOW", window)
-            mp.setattr(module._Headers, "keyed", staticmethod(lambda syncs, keys, k=keyed: k))
-            results.append(decode_in_chunks(data, cuts))
-    assert results[0] == results[1] == results[2]
+
+garbage = st.lists(st.one_of(plausible_headers(), st.binary(max_size=40),
+                             st.sampled_from([*PIECES, *FLOODS])), max_size=30).map(b"".join)
+
+
+@examples(300)
+@given(data=garbage, cuts=st.lists(st.integers(0, 10_000), max_size=12),
+       max_line=st.integers(11, 120))
+def test_c_scan_and_python_at_buffer_ends_decide_the_same(data, cuts, max_line):
+    """What ``_binscan.run`` decides in one buffer, the Python path (``_ubx`` / ``_rtcm``,
+    for a candidate that the end of a buffer cuts off) decides the same when the bytes come
+    in any chunks, one at a time included."""
+    whole, c_whole = decode_in_chunks(data, [], max_line)
+    split, c_split = decode_in_chunks(data, cuts, max_line)
+    ones, c_ones = decode_in_chunks(data, list(range(len(data))), max_line)
+    assert split == whole == ones and c_split == c_whole == c_ones
+    assert c_whole["bytes_total"] == len(data) == (
+        c_whole["bytes_sentence"] + c_whole["bytes_binary"] + c_whole["bytes_skipped"])
 
 
 @examples(300)

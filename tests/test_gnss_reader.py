@@ -194,17 +194,11 @@ def test_bad_backoff_is_refused():
         GnssReader("loop://", 115200, backoff_s=2.0, backoff_max_s=1.0)
 
 
-def test_the_reader_builds_the_header_regexes_before_any_poll(monkeypatch):
-    """No loop period pays ~10 ms for them when the first UBX or RTCM3 byte arrives."""
+def test_a_poll_builds_no_regex(monkeypatch):
+    """No loop period pays for building one when the first UBX or RTCM3 byte arrives (the
+    header regexes of an earlier framer took ~10 ms)."""
     import re
 
-    from drivers.gnss import headers
-
-    headers.rtcm_header_regex.cache_clear()
-    headers.ubx_header_regex.cache_clear()
-    GnssReader("loop://")
-    assert headers.rtcm_header_regex.cache_info().currsize == 1
-    assert headers.ubx_header_regex.cache_info().currsize == 1
     reader = GnssReader("loop://")
     reader.poll(0.0)  # opens the port (pyserial's URL parsing compiles regexes of its own)
     monkeypatch.setattr(re, "compile", lambda *a, **k: pytest.fail("a regex built in a poll"))

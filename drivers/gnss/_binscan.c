@@ -1,14 +1,17 @@
-/* The framer's binary stretch in C: UBX / RTCM3 candidates, their checks and checksums.
+/* The framer's scan in C: everything but NMEA sentences and comment lines.
  *
- * drivers/gnss/framer.py calls run() at a binary candidate; run() decides that candidate
- * and every one after it, skipping the noise between them, with exactly the rules of
- * drivers/gnss/headers.py (the tables come from there, see configure()), and returns as
- * soon as the NMEA side may have something to say (a '$' or a '#') or a candidate needs
- * bytes the buffer does not have yet (the Python path decides those, as before).
+ * drivers/gnss/framer.py calls run() wherever its NMEA side has nothing to decide; run()
+ * skips the noise, finds every UBX / RTCM3 candidate (the sync byte and the header rules:
+ * reserved bits, a message number / class and id with a rule, a length the rule allows)
+ * and decides it with exactly the rules of drivers/gnss/headers.py (the tables come from
+ * there, see configure()): structure, then one checksum.  It returns as soon as the NMEA
+ * side may have something to say (a '$' that may start a sentence, a '#' at a line start)
+ * or a candidate needs bytes the buffer does not have yet (the Python path decides those).
  * Hand-written because no library frames UBX / RTCM3 in C: pyubx2 and pyrtcm are pure
  * Python and decode every field; this only checks structure, length and checksum.
  * CRC-24Q is RTCM 10403's (poly 0x864CFB, init 0, no reflection, no final XOR), the table
  * built from the polynomial at import; the tests compare it with anycrc's CRC24-LTE-A.
+ * xor8() is NMEA's checksum, plausible() the header rules alone (for the tests).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -245,13 +248,9 @@ static int ubx_plausible(const UbxRule *r, int length) {
             if (p[1 + k] == length)
                 return 1;
         return 0;
-    case U_COUNT: { /* base, per, at: counts 0..255; lengths >= 256 by bounds (as the regex) */
+    case U_COUNT: { /* base, per, at: a count 0..255 */
         int base = p[0], per = p[1];
-        if (length < base)
-            return 0;
-        if (length < 256)
-            return (length - base) % per == 0 && (length - base) / per <= 255;
-        return length <= base + per * 255;
+        return length >= base && (length - base) % per == 0 && (length - base) / per <= 255;
     }
     case U_REPEAT: /* base, per, most */
         return length >= p[0] && length <= p[2] && (length - p[0]) % p[1] == 0;
@@ -284,6 +283,27 @@ static int ubx_structure(const UbxRule *r, const uint8_t *buf, Py_ssize_t q, int
     return 1;
 }
 
+/* the 5 header bytes at h: reserved bits zero and a length within the bounds of the rule of
+ * the message number (length 0: the empty frame, any number) */
+static int rtcm_plausible(const uint8_t *h) {
+    if (h[1] & 0xFC)
+        return 0;
+    int length = (h[1] & 0x03) << 8 | h[2];
+    if (!length)
+        return 1;
+    const RtcmRule *r = &rtcm[h[3] << 4 | h[4] >> 4];
+    return length >= 2 && r->kind != R_NONE && length >= r->lo && length <= r->hi;
+}
+
+/* the 6 header bytes at h: sync, a class and id with a rule, a length it allows */
+static int ubx_header(const uint8_t *h, int max_payload) {
+    if (h[1] != 0x62)
+        return 0;
+    int idx = ubx_index[h[2] << 8 | h[3]];
+    int length = h[4] | h[5] << 8;
+    return idx >= 0 && length <= max_payload && ubx_plausible(&ubx_rules[idx], length);
+}
+
 typedef struct {
     long ubx_frames, ubx_bad, rtcm_frames, rtcm_bad, binary, skipped, no_checksum;
 } Counts;
@@ -295,16 +315,11 @@ enum { NOMEM = -3, NOISE = -2, WAIT = -1 };
 static Py_ssize_t rtcm_at(const uint8_t *buf, Py_ssize_t s, Py_ssize_t end, Counts *c) {
     if (s + 5 > end)
         return WAIT;
-    if (buf[s + 1] & 0xFC)
+    if (!rtcm_plausible(buf + s))
         return NOISE;
     int length = (buf[s + 1] & 0x03) << 8 | buf[s + 2];
-    const RtcmRule *r = NULL;
     if (length) {
-        if (length < 2)
-            return NOISE;
-        r = &rtcm[buf[s + 3] << 4 | buf[s + 4] >> 4];
-        if (r->kind == R_NONE || length < r->lo || length > r->hi)
-            return NOISE;
+        const RtcmRule *r = &rtcm[buf[s + 3] << 4 | buf[s + 4] >> 4];
         int ok = rtcm_structure(r, buf, s + 3, length, end);
         if (ok < 0)
             return WAIT;
@@ -331,12 +346,10 @@ static Py_ssize_t ubx_at(const uint8_t *buf, Py_ssize_t s, Py_ssize_t end, int m
                          Counts *c) {
     if (s + 6 > end)
         return WAIT;
-    if (buf[s + 1] != 0x62)
+    if (!ubx_header(buf + s, max_payload))
         return NOISE;
     int idx = ubx_index[buf[s + 2] << 8 | buf[s + 3]];
     int length = buf[s + 4] | buf[s + 5] << 8;
-    if (idx < 0 || length > max_payload || !ubx_plausible(&ubx_rules[idx], length))
-        return NOISE;
     int ok = ubx_structure(&ubx_rules[idx], buf, s + 6, length, end);
     if (ok < 0)
         return WAIT;
@@ -360,19 +373,31 @@ static Py_ssize_t ubx_at(const uint8_t *buf, Py_ssize_t s, Py_ssize_t end, int m
 static PyObject *run(PyObject *self, PyObject *args) {
     Py_buffer view;
     Py_ssize_t pos;
-    int max_payload, max_line;
+    int max_payload, max_line, line_start;
     long scan;
     if (!configured) {
         PyErr_SetString(PyExc_RuntimeError, "_binscan.configure() was not called");
         return NULL;
     }
-    if (!PyArg_ParseTuple(args, "y*niil", &view, &pos, &max_payload, &max_line, &scan))
+    if (!PyArg_ParseTuple(args, "y*niilp", &view, &pos, &max_payload, &max_line, &scan,
+                          &line_start))
         return NULL;
     const uint8_t *buf = view.buf;
     Py_ssize_t end = view.len;
+    if (pos < 0 || pos > end) {
+        PyBuffer_Release(&view);
+        PyErr_SetString(PyExc_ValueError, "pos outside the buffer");
+        return NULL;
+    }
     prefix_reset(scan, end);
     Counts c = {0};
     while (pos < end) {
+        while (pos < end && !byte_class[buf[pos]]) { /* noise: the common case */
+            c.skipped++;
+            pos++;
+        }
+        if (pos == end)
+            break;
         uint8_t cls = byte_class[buf[pos]];
         if (cls == 2 && buf[pos] == '$') {
             /* A '$' and a printable run without '*' of at most max_line - 1 bytes that ends
@@ -390,9 +415,9 @@ static PyObject *run(PyObject *self, PyObject *args) {
             pos = k;
             continue;
         }
-        if (cls == 2 && buf[pos - 1] == '\n')
-            break; /* a '#' at a line start (pos > 0 here): a comment */
-        if (cls != 1) { /* noise, a '#' elsewhere too */
+        if (cls == 2 && (pos ? buf[pos - 1] == '\n' : line_start))
+            break; /* a '#' at a line start: a comment */
+        if (cls != 1) { /* a '#' elsewhere: noise */
             c.skipped++;
             pos++;
             continue;
@@ -459,6 +484,31 @@ static PyObject *configure(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+static PyObject *plausible(PyObject *self, PyObject *args) {
+    Py_buffer view;
+    int max_payload;
+    if (!PyArg_ParseTuple(args, "y*i", &view, &max_payload))
+        return NULL;
+    const uint8_t *h = view.buf;
+    int ok = view.len >= 6 && h[0] == 0xB5   ? ubx_header(h, max_payload)
+             : view.len >= 5 && h[0] == 0xD3 ? rtcm_plausible(h)
+                                             : 0;
+    PyBuffer_Release(&view);
+    return PyBool_FromLong(ok);
+}
+
+static PyObject *xor8(PyObject *self, PyObject *args) {
+    Py_buffer view;
+    if (!PyArg_ParseTuple(args, "y*", &view))
+        return NULL;
+    const uint8_t *d = view.buf;
+    uint8_t x = 0;
+    for (Py_ssize_t i = 0; i < view.len; i++)
+        x ^= d[i];
+    PyBuffer_Release(&view);
+    return PyLong_FromLong(x);
+}
+
 static PyObject *py_crc24q(PyObject *self, PyObject *args) {
     Py_buffer view;
     if (!PyArg_ParseTuple(args, "y*", &view))
@@ -472,8 +522,12 @@ static PyMethodDef methods[] = {
     {"configure", configure, METH_VARARGS,
      "configure(rtcm_rows, ubx_rows): the rule tables (int32 rows, see headers.py)"},
     {"run", run, METH_VARARGS,
-     "run(buf, pos, max_ubx_payload, max_line_bytes, scan) -> (pos, ubx_frames, "
+     "run(buf, pos, max_ubx_payload, max_line_bytes, scan, line_start) -> (pos, ubx_frames, "
      "ubx_bad_checksum, rtcm_frames, rtcm_bad_crc, bytes_binary, bytes_skipped, no_checksum)"},
+    {"plausible", plausible, METH_VARARGS,
+     "plausible(header, max_ubx_payload) -> whether these UBX (6) / RTCM3 (5) header bytes "
+     "pass the header rules"},
+    {"xor8", xor8, METH_VARARGS, "xor8(data) -> the XOR of the bytes (NMEA's checksum)"},
     {"crc24q", py_crc24q, METH_VARARGS, "crc24q(data) -> RTCM3's CRC-24Q"},
     {NULL, NULL, 0, NULL}};
 

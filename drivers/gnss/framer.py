@@ -15,33 +15,26 @@ frames whose checksum / CRC matched.  ``bytes_skipped``: everything else
 binary frames with a bad checksum, an unfinished tail at ``flush``).
 
 Cost is linear in the bytes fed, with a small constant, whatever they are, and
-nothing heavier than the C-level ``re``, anycrc and the framer's own C extension is
-imported (start-up counts for ``mowerctl gnss parse``):
+nothing heavier than the C-level ``re`` and the framer's own C extension is imported
+(start-up counts for ``mowerctl gnss parse``):
 
-* noise is skipped by one C-level regex (``_junk``), which also swallows runs
-  of ``$`` that cannot start a sentence (no ``*`` before the next ``$`` or
-  control byte), so a ``$`` flood is not one Python step per byte;
-* binary frame candidates are found by C-level regex searches that encode the
-  header rules of ``drivers.gnss.headers`` as byte tries (``rtcm_header_regex``,
-  ``ubx_header_regex``): sync bytes, reserved bits, a message number / class and id
-  with a structure rule, and a length that rule allows; any other ``0xD3`` / ``0xB5``
-  is noise and costs no Python step, so RTCM- or UBX-like junk (a NAV-PVT or an RTCM3
-  1005 header claiming the largest length, every few bytes) is skipped in C.  In a
-  buffer dense with one sync byte, the search runs in windows and passes runs that
-  repeat with a short period whole; where the bytes that must follow the sync byte are
-  missing (``\xd3\x03`` or ``\xb5\x62`` repeated), it runs on key bytes instead
-  (``_Headers``): no regex attempt per sync byte in such floods;
-* from the first plausible header on, the C extension ``_binscan`` (``run``) decides every
-  candidate and skips the noise between them, with the rules of ``drivers.gnss.headers``
-  (``binscan_tables``): the header's plausibility, its structure (masks, count fields,
-  strings, text, as ``rtcm_structure`` / ``ubx_structure``) and only then one checksum,
-  CRC-24Q or the UBX Fletcher sum, directly while the direct checksums of one scan stay
-  within the buffer's length, then in O(1) from prefix states of the buffer (candidates
-  closer together than their claimed lengths); it hands back at a ``$`` that may start a
-  sentence, a ``#`` at a line start, or a candidate the buffer cuts off (``_rtcm`` /
-  ``_ubx`` then wait for more data or, at the end of input, skip it): valid frames back to
-  back and hostile headers cost no Python step each;
-* the NMEA checksum is anycrc's CRC of width 8 with polynomial 1, which is the XOR.
+* the C extension ``_binscan`` (``run``) scans everything that is not the NMEA side's to
+  decide: it skips noise, finds every binary candidate (sync bytes and the header rules of
+  ``drivers.gnss.headers``, from ``binscan_tables``: reserved bits, a message number /
+  class and id with a rule, a length that rule allows) and decides it: the header's
+  structure (masks, count fields, strings, text, as ``rtcm_structure`` /
+  ``ubx_structure``) and only then one checksum, CRC-24Q or the UBX Fletcher sum, directly
+  while the direct checksums of one scan stay within the buffer's length, then in O(1)
+  from prefix states of the buffer (candidates closer together than their claimed
+  lengths).  A ``$`` that cannot start a sentence (no ``*`` before the next ``$`` or
+  control byte, within ``max_line_bytes``) is noise to it too.  It hands back at a ``$``
+  that may start a sentence, a ``#`` at a line start, or a candidate the buffer cuts off
+  (``_rtcm`` / ``_ubx`` then wait for more data or, at the end of input, skip it): noise,
+  floods of sync bytes or of near-valid headers, valid frames back to back and hostile
+  headers cost no Python step each;
+* a well-formed sentence is one C-level regex match (``_SENTENCE``), anything else that
+  starts with a ``$`` goes through ``_sentence``;
+* the NMEA checksum is the XOR of the bytes (``_binscan.xor8``).
 """
 
 from __future__ import annotations
@@ -51,13 +44,10 @@ import re
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-import anycrc
-
 from drivers.gnss import _binscan
 from drivers.gnss.headers import (
     RTCM_HEADER_BYTES,
     RTCM_RULES,
-    RTCM_SYNC,
     UBX_CLASSES,
     UBX_HEADER_BYTES,
     UBX_MAX_PAYLOAD,
@@ -68,15 +58,9 @@ from drivers.gnss.headers import (
     RtcmRule,
     UbxRule,
     binscan_tables,
-    rtcm_header_regex,
     rtcm_structure,
-    ubx_header_regex,
     ubx_structure,
 )
-
-# NMEA's checksum, the XOR of the bytes, as a CRC in C: with polynomial x^8 + 1 a
-# register shift is a rotation, eight of them the identity, so the register is the XOR.
-_XOR8 = anycrc.CRC(width=8, poly=0x01, init=0x00, refin=False, refout=False, xorout=0x00)
 
 # A whole well-formed sentence with its line end (the fast path: address, body without
 # '$'/'*', checksum, LF or CR LF; groups 1 body, 2 address, 3 checksum, 4 line end).
@@ -89,22 +73,6 @@ _CANDIDATE = re.compile(rb"\$[\x20-\x23\x25-\x7e]*")
 _CHECKSUMMED = re.compile(rb"\$([^*]*)\*([0-9A-Fa-f]{2})")
 _ADDRESS = re.compile(rb"[A-Z0-9]{2,}")
 _COMMENT_END = re.compile(rb"[\n$]")
-_DOLLARS = re.compile(rb"\$+")
-
-
-def _junk(max_line_bytes: int) -> re.Pattern[bytes]:
-    """Bytes that start nothing, in one C-level match (``endpos``: the next binary candidate).
-
-    Alternatives: any byte but LF, '#' and '$' (classes written as ranges, which sre scans
-    several times faster than a negated set); an LF not followed by '#'; a '#' not at a line
-    start; a '$' candidate without '*' of at most ``max_line_bytes`` that ends at a '$' or a
-    control byte other than CR/LF -- exactly what ``_sentence`` counts as ``no_checksum``
-    and skips (its bytes, no terminator).  Everything else is left to the general path.
-    """
-    return re.compile(
-        rb"(?:[\x00-\x09\x0b-\x22\x25-\xff]++|\n(?!#)|(?<!\n)#"
-        rb"|\$[\x20-\x23\x25-\x29\x2b-\x7e]{0,%d}+(?=[\x00-\x09\x0b\x0c\x0e-\x1f$\x7f-\xff]))++"
-        % (max_line_bytes - 1))
 
 
 _SCANS = itertools.count()  # every scan of every framer: its own number
@@ -148,140 +116,7 @@ class FramerCounters:
 
 def nmea_checksum(body: bytes) -> int:
     """XOR of the bytes between '$' and '*' (NMEA 0183 checksum)."""
-    return int(_XOR8.calc(body))
-
-
-# One mark per byte value for the key bytes of binary headers, so that a buffer's marks
-# (bytes.translate, ~1 ns a byte) can be searched for them with memchr-fast literals: the
-# sync bytes D (RTCM3), B and b (UBX), M a high byte of an RTCM3 message number, C a UBX
-# class, Z zero (the empty RTCM3 frame), "." anything else.  Each byte value has one mark.
-_MARK_BYTES = {
-    b"D": [RTCM_SYNC], b"B": [UBX_SYNC1], b"b": [UBX_SYNC2], b"Z": [0],
-    b"M": sorted({number >> 4 for number in RTCM_RULES}),
-    b"C": sorted(UBX_CLASSES),
-}
-_MARKS = bytes(next((m[0] for m, values in _MARK_BYTES.items() if v in values), 0x2E)
-               for v in range(256))
-# (regex over the marks, offset of its match from the header start): every plausible
-# header has one of its protocol's keys (RTCM3: a message number three bytes after the
-# sync byte, or the empty frame).  The first key's mark is the one counted (see keyed).
-_Key = tuple[re.Pattern[bytes], int]
-_RTCM_KEYS: tuple[_Key, ...] = ((re.compile(rb"M(?<=D..M)"), 3), (re.compile(rb"DZZ"), 0))
-_UBX_KEYS: tuple[_Key, ...] = ((re.compile(rb"C(?<=BbC)"), 2),)
-# Noise matched by the junk regex in one step at most; a longer run goes on by memchr.
-JUNK_RUN = 256
-# Keys instead of the header regex when a buffer has at least one sync byte in DENSE_SYNC
-# and fewer than one key byte per KEY_RATIO sync bytes (floods of one sync byte): the
-# number of regex attempts is then that of keys, not of sync bytes.
-DENSE_SYNC, KEY_RATIO = 64, 16
-# In a buffer dense with sync bytes but not searched by keys: header searches in windows of
-# at least WINDOW bytes, and periods tried from the window's first sync byte to the next ones.
-WINDOW, PERIOD_TRIES = 256, 8
-
-
-class _Headers:
-    """Where the next plausible binary header of one protocol starts in one buffer."""
-
-    __slots__ = ("buf", "dense", "found", "keys", "marks", "pattern", "size", "sync")
-
-    def __init__(self, buf: bytes, pattern: re.Pattern[bytes], sync: int, size: int,
-                 keys: tuple[_Key, ...]):
-        self.buf = buf
-        self.pattern = pattern
-        self.sync = bytes((sync,))
-        self.size = size  # header bytes the pattern needs
-        self.found = -1  # the last answer of next(), the answer while pos does not pass it
-        self.keys: list[list] | None = None  # [regex, offset, next header] per key
-        self.marks = b""
-        count = buf.count(self.sync)
-        self.dense = count * DENSE_SYNC >= len(buf)
-        if self.dense:
-            self.marks = buf.translate(_MARKS)
-            if self.keyed(count, self.marks.count(keys[0][0].pattern[:1])):
-                self.keys = [[regex, offset, -1] for regex, offset in keys]
-
-    @staticmethod
-    def keyed(syncs: int, keys: int) -> bool:
-        """Search by keys: fewer than one in KEY_RATIO sync bytes has one."""
-        return keys * KEY_RATIO < syncs
-
-    def next(self, pos: int) -> int:
-        """The first start >= pos of a plausible header, or of a sync byte whose header the
-        end of the buffer cuts off (``_rtcm`` / ``_ubx`` decide those); the end if none."""
-        if self.found >= pos:
-            return self.found
-        buf, end = self.buf, len(self.buf)
-        if self.keys is not None:
-            start = min(self._keyed(key, pos) for key in self.keys)
-        elif self.dense:
-            start = self._windowed(pos)
-        else:
-            m = self.pattern.search(buf, pos)
-            start = end if m is None else m.start()
-        if start == end:
-            cut = buf.find(self.sync, max(pos, end - self.size + 1))
-            start = end if cut < 0 else cut
-        self.found = start
-        return start
-
-    def _windowed(self, pos: int) -> int:
-        """The first start >= pos of a plausible header in a buffer dense with sync bytes
-        (``len(buf)`` if none): the regex searches windows, and after a window without one,
-        a run of bytes from its first sync byte on that repeats with a period the window
-        covers (a flood of one header, or of a few) is passed whole: a header that starts
-        in the run at least ``size`` bytes before its end is the same bytes as one in the
-        window's first period.
-        """
-        buf, end, size, sync = self.buf, len(self.buf), self.size, self.sync
-        search = self.pattern.search
-        window = WINDOW
-        while pos < end:
-            stop = min(end, pos + window)
-            m = search(buf, pos, min(end, stop + size - 1))
-            if m is not None:
-                return m.start()
-            first = at = buf.find(sync, pos, stop)  # no header starts in [pos, stop)
-            window = min(window * 2, end)  # no period: fewer, longer searches
-            for _ in range(PERIOD_TRIES if first >= 0 else 0):  # periods to the next syncs
-                at = buf.find(sync, at + 1, stop - size)
-                if at < 0:
-                    break
-                if buf[first:first + size] == buf[at:at + size]:
-                    run = at - first + self._repeats(first, at - first)
-                    stop = max(stop, first + run - size + 1)
-                    window = WINDOW
-                    break
-            pos = stop
-        return end
-
-    def _repeats(self, pos: int, period: int) -> int:
-        """How many bytes from ``pos + period`` on are known to equal those ``period`` bytes
-        before them: compared in doubling steps up to the first step that differs (at most
-        that step short of the truth, and twice the bytes compared)."""
-        buf = self.buf
-        most = len(buf) - pos - period
-        same, step = 0, 256
-        while same < most:
-            k = min(most, same + step)
-            if buf[pos + same:pos + k] != buf[pos + period + same:pos + period + k]:
-                break
-            same, step = k, step * 2
-        return same
-
-    def _keyed(self, key: list, pos: int) -> int:
-        """The first start >= pos of a plausible header with this key (cached)."""
-        if key[2] >= pos:
-            return int(key[2])
-        regex, offset = key[0], key[1]
-        at = pos + offset
-        while (m := regex.search(self.marks, at)) is not None:
-            start = m.start() - offset
-            if self.pattern.match(self.buf, start) is not None:
-                key[2] = start
-                return start
-            at = m.start() + 1
-        key[2] = len(self.buf)
-        return len(self.buf)
+    return _binscan.xor8(body)
 
 
 class NmeaFramer:
@@ -295,17 +130,10 @@ class NmeaFramer:
         self.max_line_bytes = max_line_bytes  # '$' through the checksum digits
         self.max_ubx_payload = max_ubx_payload
         self.counters = FramerCounters()
-        self._junk = _junk(max_line_bytes)
         self._buf = b""
         self._line_start = True  # the byte before _buf[0] was a line feed (or none)
         self._in_comment = False  # inside a '#' line whose end has not arrived yet
         self._addresses: dict[bytes, tuple[str, str, str]] = {}  # address -> kind, talker, key
-
-    def prepare(self) -> None:
-        """Build the header regexes now (~10 ms, once per process) rather than at the first
-        binary byte: a loop that frames in its periods calls this before it runs."""
-        rtcm_header_regex()
-        ubx_header_regex(self.max_ubx_payload)
 
     def feed(self, data: bytes) -> list[Sentence]:
         self.counters.bytes_total += len(data)
@@ -340,99 +168,48 @@ class NmeaFramer:
         elif end and buf[0] == 0x23 and self._line_start:  # '#' at a line start
             pos = self._comment(buf, 1, final, started=True)
         scan = next(_SCANS)  # the C scanner's per-buffer state belongs to this number
-        headers = self._headers(buf)
-        nb = min([h.next(pos) for h in headers], default=end)  # the next binary candidate
         c = self.counters
-        max_line = self.max_line_bytes
-        junk, sentence, xor8 = self._junk.match, _SENTENCE.match, _XOR8.calc
-        dollar = lf = -1  # the next '$' / LF at or after a long junk run (see below)
+        max_line, max_payload = self.max_line_bytes, self.max_ubx_payload
+        sentence, xor8, binscan = _SENTENCE.match, _binscan.xor8, _binscan.run
         while pos < end and not self._in_comment:
-            if nb < pos:  # the candidate was inside something already consumed
-                nb = headers[0].next(pos) if len(headers) == 1 else min(
-                    [h.next(pos) for h in headers])
-            if pos == nb:
-                # C: this candidate, the ones after it and the noise between them (a '$' the
-                # junk rule skips too), up to what the NMEA side must decide (a '$' that may
-                # start a sentence, a '#' at a line start) or a candidate the buffer cuts off
-                stop, ubx_ok, ubx_bad, rtcm_ok, rtcm_bad, binary, skipped, unsummed = \
-                    _binscan.run(buf, pos, self.max_ubx_payload, max_line, scan)
-                if stop > pos:
-                    c.no_checksum += unsummed
-                    c.ubx_frames += ubx_ok
-                    c.ubx_bad_checksum += ubx_bad
-                    c.rtcm_frames += rtcm_ok
-                    c.rtcm_bad_crc += rtcm_bad
-                    c.bytes_binary += binary
-                    self._skip(skipped)
-                    pos = stop
-                    continue
-                nxt = self._ubx(buf, pos, final) if buf[pos] == UBX_SYNC1 else \
-                    self._rtcm(buf, pos, final)
-                if nxt is None:  # needs more data
-                    break
-                pos = nxt
-                continue
             lead = buf[pos]
             if lead == 0x24:  # '$'
                 m = sentence(buf, pos)
                 if m is not None:
                     body = m.group(1)
-                    if (m.start(3) + 2 - pos <= max_line
-                            and xor8(body) == int(m.group(3), 16)):
+                    if m.start(3) + 2 - pos <= max_line and xor8(body) == int(m.group(3), 16):
                         self._accept(m.group(2), body, m.end() - pos, out)
                         pos = m.end()
                         continue
-                if pos + 1 < end and buf[pos + 1] == 0x24:  # a run of '$': all empty but the last
-                    dollars = _DOLLARS.match(buf, pos)
-                    assert dollars is not None  # buf[pos] is '$'
-                    run = dollars.end() - 1
-                    c.no_checksum += run - pos
-                    self._skip(run - pos)
-                    pos = run
-                    continue
-            elif lead == 0x0A and pos + 1 < end and buf[pos + 1] == 0x23:  # '\n#'
-                self._skip(1)
-                pos = self._comment(buf, pos + 2, final, started=True)
-                continue
             elif lead == 0x23 and (buf[pos - 1] == 0x0A if pos else self._line_start):
                 pos = self._comment(buf, pos + 1, final, started=True)
                 continue
-            limit = min(nb, pos + JUNK_RUN)
-            m = junk(buf, pos, limit)
-            if m is not None:
-                stop = m.end()
-                if dollar < pos:  # the next '$' (memchr), cached: found once a scan
-                    dollar = buf.find(b"$", pos) % (end + 1)  # not found: end
-                if dollar < stop:
-                    c.no_checksum += buf.count(b"$", dollar, stop)
-                if stop == limit < nb and buf[stop - 1] != 0x0A:
-                    # A long run: up to the next '$' or LF (memchr) it is noise too, a '#'
-                    # in it not at a line start.  Both are cached: each found once a scan.
-                    if dollar < stop:
-                        dollar = buf.find(b"$", stop) % (end + 1)
-                    if lf < stop:
-                        lf = buf.find(b"\n", stop) % (end + 1)
-                    stop = min(dollar, lf, nb)
-                self._skip(stop - pos)
+            # C: the noise, every binary candidate and each '$' that starts nothing (no '*'
+            # before the next '$' or control byte), up to what only Python decides
+            stop, ubx_ok, ubx_bad, rtcm_ok, rtcm_bad, binary, skipped, unsummed = binscan(
+                buf, pos, max_payload, max_line, scan, pos == 0 and self._line_start)
+            if stop > pos:
+                c.no_checksum += unsummed
+                c.ubx_frames += ubx_ok
+                c.ubx_bad_checksum += ubx_bad
+                c.rtcm_frames += rtcm_ok
+                c.rtcm_bad_crc += rtcm_bad
+                c.bytes_binary += binary
+                self._skip(skipped)
                 pos = stop
                 continue
-            # a '$' the junk pattern does not decide (at the buffer end, '*', CR/LF, long)
-            nxt = self._sentence(buf, pos, final, out)
-            if nxt is None:
+            # what C leaves at pos: a '$' that may start a sentence, or a binary candidate
+            # that the end of the buffer cuts off
+            if lead == 0x24:
+                nxt = self._sentence(buf, pos, final, out)
+            elif lead == UBX_SYNC1:
+                nxt = self._ubx(buf, pos, final)
+            else:
+                nxt = self._rtcm(buf, pos, final)
+            if nxt is None:  # needs more data
                 break
             pos = nxt
         self._consume(pos)
-        return out
-
-    def _headers(self, buf: bytes) -> list[_Headers]:
-        """A header search for each binary protocol whose sync byte ``buf`` holds."""
-        out = []
-        if b"\xd3" in buf:
-            out.append(_Headers(buf, rtcm_header_regex(), RTCM_SYNC, RTCM_HEADER_BYTES,
-                                _RTCM_KEYS))
-        if b"\xb5" in buf:
-            out.append(_Headers(buf, ubx_header_regex(self.max_ubx_payload), UBX_SYNC1,
-                                UBX_HEADER_BYTES, _UBX_KEYS))
         return out
 
     def _comment(self, buf: bytes, pos: int, final: bool, started: bool = False) -> int:
@@ -527,7 +304,7 @@ class NmeaFramer:
         this is the end of input or what is there already cannot be a frame."""
         end = len(buf)
         if start + UBX_HEADER_BYTES > end:
-            # (A whole header here is one ubx_header_regex found.)
+            # (A whole header here is one _binscan.run found plausible.)
             head = buf[start:end]
             if final or (len(head) > 1 and head[1] != UBX_SYNC2) or (
                     len(head) > 2 and head[2] not in UBX_CLASSES):
@@ -547,7 +324,7 @@ class NmeaFramer:
         end = len(buf)
         head = buf[start + 1:start + RTCM_HEADER_BYTES]
         # Wait for a header the end of the buffer cuts off unless it cannot be one.  (A
-        # whole header here is one rtcm_header_regex found.)
+        # whole header here is one _binscan.run found plausible.)
         if len(head) < RTCM_HEADER_BYTES - 1:
             if final or (head and head[0] & 0xFC):
                 return self._reject(start)
@@ -563,7 +340,7 @@ class NmeaFramer:
         return self._reject(start) if final else None
 
 
-# Rules that the header regexes cannot decide alone: checked in Python before the checksum.
+# Rules that the header alone cannot decide: what _ubx / _rtcm check before waiting.
 _RTCM_CHECKED: list[RtcmRule | None] = [None] * 4096
 for _number, _rule in RTCM_RULES.items():
     if not isinstance(_rule, Fixed):

@@ -4,12 +4,15 @@ The framer (``drivers.gnss.framer``) skips a binary frame whole only when its ch
 matches; everything else is scanned for NMEA.  A checksum per sync byte would make junk
 expensive, so a candidate must first pass its standard's own structure:
 
-* the header, by C-level regexes built from the rule tables below (``rtcm_header_regex``,
-  ``ubx_header_regex``): sync bytes, reserved bits, a message number / class and id this
-  module has a rule for, and a length the rule allows (exactly, for fixed-length types and
-  UBX count rules; within bounds otherwise);
-* then, in Python, what a regex cannot check: the length that count fields, masks or
-  strings in the payload imply (``rtcm_structure``, ``ubx_structure``).
+* the header: sync bytes, reserved bits, a message number / class and id this module has
+  a rule for, and a length the rule allows (exactly, for fixed-length types and UBX count
+  rules below 256; within bounds otherwise);
+* then what the header alone cannot tell: the length that count fields, masks or strings
+  in the payload imply, text that is text (``rtcm_structure``, ``ubx_structure``).
+
+The framer's C scanner (``drivers/gnss/_binscan.c``) checks both from the rows of
+``binscan_tables``; the Python checks here decide a candidate that the end of a buffer
+cuts off, and the tests compare the two.
 
 Rule tables: RTCM 10403.3 for RTCM3 and u-blox's interface descriptions (u-blox 8 / M8,
 F9 HPG, M10) for UBX; every length and count position was checked against pyrtcm 1.2.1's
@@ -18,10 +21,8 @@ and pyubx2 1.4.0's field tables.
 
 from __future__ import annotations
 
-import functools
 import re
 from array import array
-from collections.abc import Iterable
 from typing import NamedTuple
 
 # ------------------------------------------------------------------ rules
@@ -334,145 +335,6 @@ def ubx_structure(rule: UbxRule, buf: bytes, q: int, length: int, end: int) -> b
         pattern = _TEXT if isinstance(rule, Text) else _PADDED_TEXT
         return pattern.fullmatch(buf, q, q + length) is not None
     return True  # Fixed: the regex checked the length
-
-
-# ------------------------------------------------------------------ header regexes
-
-
-def _byte(value: int) -> bytes:
-    return b"\\x%02x" % value
-
-
-def _byte_ranges(ranges: Iterable[tuple[int, int]]) -> bytes:
-    """A regex character class of the byte value ranges ``(lo, hi)``."""
-    return b"[" + b"".join(_byte(lo) if lo == hi else _byte(lo) + b"-" + _byte(hi)
-                           for lo, hi in ranges) + b"]"
-
-
-def _runs(values: Iterable[int]) -> list[tuple[int, int]]:
-    """Sorted integers as runs of consecutive values ``(first, last)``."""
-    out: list[tuple[int, int]] = []
-    for v in sorted(values):
-        if out and out[-1][1] == v - 1:
-            out[-1] = (out[-1][0], v)
-        else:
-            out.append((v, v))
-    return out
-
-
-def _rtcm_numbers(ranges: Iterable[tuple[int, int]]) -> bytes:
-    """Regex for the two bytes holding a 12-bit message number in ``ranges`` (4 low bits free)."""
-    nibbles: dict[int, set[int]] = {}
-    for lo, hi in ranges:
-        for high in range(lo >> 4, (hi >> 4) + 1):
-            nibbles.setdefault(high, set()).update(
-                range(max(lo, high << 4) & 15, (min(hi, high << 4 | 15) & 15) + 1))
-    whole = [high for high, low in nibbles.items() if len(low) == 16]
-    branches = [_byte_ranges(_runs(whole)) + rb"[\x00-\xff]"] if whole else []
-    branches += [_byte(high) + _byte_ranges((a << 4, b << 4 | 15) for a, b in _runs(low))
-                 for high, low in sorted(nibbles.items()) if len(low) < 16]
-    if len(branches) == 1:
-        return branches[0]
-    # a guard first: most junk fails it in one step
-    return b"(?=" + _byte_ranges(_runs(nibbles)) + b")(?:" + b"|".join(branches) + b")"
-
-
-def rtcm_lengths() -> dict[tuple[int, int], tuple[int, int]]:
-    """Runs of message numbers of RTCM_RULES -> the payload length bounds of their rule."""
-    out: dict[tuple[int, int], tuple[int, int]] = {}
-    for number in sorted(RTCM_RULES):
-        bounds = rtcm_bounds(RTCM_RULES[number])
-        last = next(reversed(out), None)
-        if last is not None and last[1] == number - 1 and out[last] == bounds:
-            del out[last]
-            out[(last[0], number)] = bounds
-        else:
-            out[(number, number)] = bounds
-    return out
-
-
-@functools.cache
-def rtcm_header_regex() -> re.Pattern[bytes]:
-    """The 5 header bytes of a plausible RTCM3 frame: ``0xD3``, six zero reserved bits, a
-    10-bit length within the bounds of the rule of the 12-bit message number of
-    RTCM_RULES that follows (0, the empty frame, with anything after it).  Branches by
-    the length's high bits, then the numbers any low byte allows, then those a range of low
-    bytes allows, so that sre rejects most headers in a few steps.
-    """
-    branches = []
-    for high in range(4):
-        first, last = max(high << 8, 2), high << 8 | 0xFF  # lengths of this branch
-        anywhere = []  # numbers any length of the branch allows
-        some: dict[tuple[int, int], list[tuple[int, int]]] = {}  # low byte range -> numbers
-        for numbers, (least, most) in rtcm_lengths().items():
-            lo, hi = max(least, first), min(most, last)
-            if (lo, hi) == (first, last):
-                anywhere.append(numbers)
-            elif lo <= hi:
-                some.setdefault((lo & 0xFF, hi & 0xFF), []).append(numbers)
-        alternatives = []
-        if anywhere:
-            alternatives.append(_byte_ranges([(first & 0xFF, 0xFF)]) + _rtcm_numbers(anywhere))
-        alternatives += [_byte_ranges([low]) + _rtcm_numbers(numbers)
-                         for low, numbers in sorted(some.items())]
-        if high == 0:
-            alternatives.append(rb"\x00[\x00-\xff]{2}")  # the empty frame
-        branches.append(_byte(high) + b"(?:" + b"|".join(alternatives) + b")")
-    return re.compile(rb"\xd3(?:" + b"|".join(branches) + b")")
-
-
-def _le16(runs: list[tuple[int, int]]) -> bytes:
-    """Regex for a little-endian 16-bit value in the ``runs`` (first, last): per set of low
-    bytes, the high bytes that allow exactly that set."""
-    lows: dict[int, list[tuple[int, int]]] = {}
-    for lo, hi in runs:
-        for high in range(lo >> 8, (hi >> 8) + 1):
-            first, last = max(lo, high << 8), min(hi, high << 8 | 0xFF)
-            lows.setdefault(high, []).append((first & 0xFF, last & 0xFF))
-    highs: dict[tuple[tuple[int, int], ...], list[int]] = {}
-    for high, low in lows.items():
-        highs.setdefault(tuple(low), []).append(high)
-    return b"(?:" + b"|".join(_byte_ranges(low) + _byte_ranges(_runs(high))
-                              for low, high in sorted(highs.items(), key=lambda kv: kv[1])) + b")"
-
-
-@functools.cache
-def ubx_header_regex(max_payload: int) -> re.Pattern[bytes]:
-    """The 6 header bytes of a plausible UBX frame: sync, a class and id of UBX_RULES and a
-    payload length its rule allows (every length: fixed ones, repeat steps, count steps
-    below 256 and a count's bounds above) of at most ``max_payload``.  Per class, lengths
-    below 256 (by id, ids with the same lengths in one character class) after a guard on the
-    high byte, then the ids whose rule allows longer ones, after a guard on the id: a flood
-    of one header claiming a length its id does not allow fails both guards in a few steps.
-    """
-    classes: dict[int, dict[int, tuple[UbxRule, list[int]]]] = {}
-    for (cls, mid), rule in UBX_RULES.items():
-        lengths = [n for n in ubx_lengths(rule) if n <= max_payload]
-        if lengths:
-            classes.setdefault(cls, {})[mid] = (rule, lengths)
-    branches = []
-    for cls, ids in sorted(classes.items()):
-        short: dict[frozenset[int], list[int]] = {}
-        long: dict[int, list[tuple[int, int]]] = {}
-        for mid, (rule, lengths) in ids.items():
-            low = frozenset(n for n in lengths if n < 256)
-            if low:
-                short.setdefault(low, []).append(mid)
-            if lengths[-1] >= 256:  # a count's value is checked in Python: bounds here
-                long[mid] = ([(max(256, lengths[0]), lengths[-1])] if isinstance(rule, Count)
-                             else _runs(n for n in lengths if n >= 256))
-        alternatives = []
-        if short:
-            alternatives.append(rb"(?=[\x00-\xff]{2}\x00)(?:" + b"|".join(
-                _byte_ranges(_runs(mids)) + _byte_ranges(_runs(low))
-                for low, mids in sorted(short.items(), key=lambda kv: kv[1])) + rb")\x00")
-        if long:
-            alternatives.append(b"(?=" + _byte_ranges(_runs(long)) + b")(?:" + b"|".join(
-                _byte(mid) + _le16(runs) for mid, runs in sorted(long.items())) + b")")
-        branches.append(_byte(cls) + b"(?:" + b"|".join(alternatives) + b")")
-    if not branches:
-        return re.compile(rb"(?!)")
-    return re.compile(rb"\xb5\x62(?:" + b"|".join(branches) + b")")
 
 
 # ------------------------------------------------------------------ the C scanner's tables

@@ -42,7 +42,6 @@ class GnssReader(SerialReader[GnssRecord]):
         max_records: int = 32,
     ):
         decoder = GnssDecoder(max_line_bytes=max_line_bytes, max_records=max_records)
-        decoder.framer.prepare()  # not in the loop period that reads the first binary byte
         super().__init__(port, baud, decoder, backoff_s=backoff_s, backoff_max_s=backoff_max_s,
                          read_cap=read_cap, max_backlog=max_backlog)
 
