@@ -10,6 +10,8 @@ only GGA sentences are decoded, so ``unparsed`` counts GGA sentences.
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import json
 import math
 import sys
@@ -111,6 +113,9 @@ class _Output:
 
 
 def run_parse(args: argparse.Namespace) -> int:
+    # The interpreter's exit collects garbage over every object still alive (~8 ms of a
+    # run with these modules); frozen at exit, they are left to the process's end instead.
+    atexit.register(gc.freeze)
     try:
         stream = open(args.file, "rb")  # noqa: SIM115 - closed below, read in chunks
     except OSError as exc:

@@ -17,6 +17,9 @@
 #include <Python.h>
 #include <stdint.h>
 #include <string.h>
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
 
 enum { R_NONE, R_FIXED, R_COUNTED, R_STRINGS, R_MSM };
 enum { U_NONE, U_FIXED, U_COUNT, U_REPEAT, U_TEXT };
@@ -304,6 +307,32 @@ static int ubx_header(const uint8_t *h, int max_payload) {
     return idx >= 0 && length <= max_payload && ubx_plausible(&ubx_rules[idx], length);
 }
 
+/* the first byte at or after pos that is not noise (byte_class 0), or end: one by one for
+ * the first 16 bytes (floods of sync bytes, '$' runs), then 16 bytes a step where SSE2 is
+ * there (x86-64 always) */
+static Py_ssize_t skip_noise(const uint8_t *buf, Py_ssize_t pos, Py_ssize_t end) {
+    Py_ssize_t first = end - pos > 16 ? pos + 16 : end;
+    while (pos < first && !byte_class[buf[pos]])
+        pos++;
+    if (pos < first || pos == end)
+        return pos;
+#ifdef __SSE2__
+    const __m128i rtcm = _mm_set1_epi8((char)0xD3), ubx = _mm_set1_epi8((char)0xB5),
+                  dollar = _mm_set1_epi8('$'), hash = _mm_set1_epi8('#');
+    for (; pos + 16 <= end; pos += 16) {
+        __m128i v = _mm_loadu_si128((const __m128i *)(buf + pos));
+        __m128i hit = _mm_or_si128(_mm_or_si128(_mm_cmpeq_epi8(v, rtcm), _mm_cmpeq_epi8(v, ubx)),
+                                   _mm_or_si128(_mm_cmpeq_epi8(v, dollar), _mm_cmpeq_epi8(v, hash)));
+        int mask = _mm_movemask_epi8(hit);
+        if (mask)
+            return pos + __builtin_ctz((unsigned)mask);
+    }
+#endif
+    while (pos < end && !byte_class[buf[pos]])
+        pos++;
+    return pos;
+}
+
 typedef struct {
     long ubx_frames, ubx_bad, rtcm_frames, rtcm_bad, binary, skipped, no_checksum;
 } Counts;
@@ -392,10 +421,9 @@ static PyObject *run(PyObject *self, PyObject *args) {
     prefix_reset(scan, end);
     Counts c = {0};
     while (pos < end) {
-        while (pos < end && !byte_class[buf[pos]]) { /* noise: the common case */
-            c.skipped++;
-            pos++;
-        }
+        Py_ssize_t clean = skip_noise(buf, pos, end); /* noise: the common case */
+        c.skipped += clean - pos;
+        pos = clean;
         if (pos == end)
             break;
         uint8_t cls = byte_class[buf[pos]];
