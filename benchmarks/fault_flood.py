@@ -216,6 +216,20 @@ def _sil_config(tmp: Path, channel: str, pty: Path, args: argparse.Namespace) ->
     return config, load_config(config)
 
 
+def _row_from_here(ask: Any, pose: Any, n: int) -> None:
+    """Upload and select a row that starts where the machine stands, along its heading
+    (retried while the flood holds every client slot)."""
+    row = straight_path(60.0, start=(pose.e, pose.n), heading_rad=pose.heading,
+                        name=f"row-{n}")
+    body = base64.b64encode(row).decode()
+    for _ in range(300):
+        reply = ask(cmd="upload", data_b64=body, select=True)
+        if reply["ok"]:
+            return
+        time.sleep(0.1)
+    raise RuntimeError(f"the next row was refused: {reply['error']}")
+
+
 def _store_paths(ask: Any, tmp: Path) -> None:
     """Many stored paths for `paths`, some no longer valid."""
     for i in range(40):
@@ -226,11 +240,11 @@ def _store_paths(ask: Any, tmp: Path) -> None:
         bad.write_bytes(b"{not a path")
 
 
-def _start_flood(sock_path: str, cfg: Any, stop: Any) -> list[Any]:
+def _start_flood(sock_path: str, upload: tuple[float, float], stop: Any) -> list[Any]:
     ctx = mp.get_context("spawn")
     procs = []
     for target, extra in ((flood_pipeline, ()), (flood_slow, ()), (flood_dribble, ()),
-                          (flood_upload, _max_upload(cfg.files)), (flood_paths, ()),
+                          (flood_upload, upload), (flood_paths, ()),
                           (flood_big_lines, ())):
         proc = ctx.Process(target=target, args=(sock_path, stop, *extra), daemon=True)
         proc.start()
@@ -291,7 +305,7 @@ def control_run(flood: bool, args: argparse.Namespace) -> dict[str, Any]:
         time.sleep(0.05)
     _store_paths(ask, tmp)
     stop_flood = mp.get_context("spawn").Event()
-    procs = _start_flood(sock_path, cfg, stop_flood) if flood else []
+    procs = _start_flood(sock_path, _max_upload(cfg.files), stop_flood) if flood else []
     time.sleep(2.0 if flood else 0.0)
     latencies: list[float] = []
     start = time.monotonic()
@@ -379,6 +393,9 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     while not pty.exists():
         time.sleep(0.01)
     config, cfg = _sil_config(tmp, channel, pty, args)
+    # before the service runs: this process's threads share the loop's GIL, and encoding
+    # the largest path holds it in one C call for hundreds of milliseconds
+    upload = _max_upload(cfg.files)
     service = Service(cfg, config_path=str(config))
     thread = threading.Thread(target=lambda: run(cfg, service=service), daemon=True)
     thread.start()
@@ -424,7 +441,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
                select=True)["ok"]
 
     stop_flood = mp.get_context("spawn").Event()
-    procs = _start_flood(sock_path, cfg, stop_flood) if flood else []
+    procs = _start_flood(sock_path, upload, stop_flood) if flood else []
     if flood:
         junk.on = True
         time.sleep(2.0)  # the flood is under way before measuring
@@ -438,7 +455,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     sent_before = len(sent)
     refusals = 0
     faults: list[str] = []
+    rows = itertools.count()
     while time.monotonic() - window_start < args.window:
+        if state() == "IDLE" and latencies:
+            # `start` engages a path near its beginning: a new row from here
+            assert service.core is not None
+            _row_from_here(ask, service.core.estimator.pose, next(rows))
         reply = ask(cmd="start")
         if not reply["ok"]:
             refusals += 1

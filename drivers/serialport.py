@@ -16,6 +16,16 @@ The work of one poll is bounded whatever the device sends, at any rate:
   falling behind and those bytes are old by the time they would be read; the
   decoder is flushed, so nothing is joined across the gap.
 
+On a tty a poll never asks the kernel for more than the line discipline already holds
+(``in_waiting``, ``TIOCINQ``), and asks nothing when it holds nothing.  Linux's n_tty
+``poll()`` and ``read()``, finding no input, first wait for the tty's flip-buffer work
+(``tty_buffer_flush_work``), which runs in a kworker at normal priority: with nice-0
+processes busy on both cores, that wait held the real-time loop for 20-250 ms per GNSS
+epoch in the fault-and-flood benchmark.  Bytes still in the flip buffer are read at the
+next poll.  A far end that closed (a pty's master, a receiver that hung up) fails the
+``TIOCINQ`` ioctl itself (``EIO``), so it is seen as at a read.  Other URLs (``loop://``,
+``socket://``) are read up to ``read_cap`` at every poll.
+
 ``last_error`` names why the port is not open (open failure or read error); the
 service logs each change of ``(connected, last_error)`` once -- nothing here logs.
 Used by the GNSS receiver (:class:`drivers.gnss.reader.GnssReader`) and the serial IMU
@@ -25,6 +35,7 @@ Used by the GNSS receiver (:class:`drivers.gnss.reader.GnssReader`) and the seri
 from __future__ import annotations
 
 import contextlib
+import os
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
@@ -97,6 +108,7 @@ class SerialReader(Generic[R]):
         self.reader_counters = ReaderCounters()
         self.last_error: str | None = None  # why the port is not open; None while it is
         self._serial: serial.Serial | None = None
+        self._tty = False  # the open port is a tty: in_waiting counts its bytes
         self._next_open_at = float("-inf")  # open on the first poll
         self._delay = backoff_s
 
@@ -119,7 +131,8 @@ class SerialReader(Generic[R]):
         port = self._serial
         assert port is not None  # open, or just opened by _open()
         try:
-            data = port.read(self.read_cap)
+            want = min(port.in_waiting, self.read_cap) if self._tty else self.read_cap
+            data = port.read(want) if want else b""
             waiting = port.in_waiting if len(data) >= self.read_cap else 0
         except (serial.SerialException, OSError) as exc:
             self.reader_counters.disconnects += 1
@@ -164,6 +177,8 @@ class SerialReader(Generic[R]):
             return False
         self.reader_counters.opens += 1
         self.last_error = None
+        fd = getattr(self._serial, "fd", None)
+        self._tty = isinstance(fd, int) and os.isatty(fd)
         return True
 
     def _schedule(self, now: float) -> None:

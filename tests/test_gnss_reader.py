@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 import tty
 
 import pytest
@@ -21,6 +22,16 @@ def make_pty() -> tuple[int, str]:
     path = os.ttyname(slave)
     os.close(slave)
     return master, path
+
+
+def pushed(reader: GnssReader, at_least: int = 1) -> None:
+    """Wait until the kernel has passed what the test wrote to the pty's line discipline
+    (a kworker moves it from the flip buffer), where a poll reads it."""
+    for _ in range(2000):
+        if reader._serial.in_waiting >= at_least:
+            return
+        time.sleep(0.001)
+    raise AssertionError(f"fewer than {at_least} bytes reached the tty")
 
 
 def test_loop_url_round_trip():
@@ -55,8 +66,10 @@ def test_pty_with_far_end_closing_and_backoff(tmp_path):
     reader = GnssReader(str(link), 115200, backoff_s=0.5, backoff_max_s=2.0)
     assert reader.poll(0.0) == [] and reader.connected
     os.write(master, nmea(GGA)[:40])
+    pushed(reader)
     assert reader.poll(0.02) == []
     os.write(master, nmea(GGA)[40:])
+    pushed(reader)
     fixes = reader.poll(0.04)
     assert len(fixes) == 1 and fixes[0].quality == 4
 
@@ -82,6 +95,7 @@ def test_pty_with_far_end_closing_and_backoff(tmp_path):
     reader.poll(6.5)
     assert reader.connected and reader.counters["opens"] == 2
     os.write(master2, nmea(GGA))
+    pushed(reader)
     assert len(reader.poll(6.52)) == 1
     # data flowed again, so the next loss starts from the first delay
     os.close(master2)
@@ -95,6 +109,7 @@ def test_sentence_pending_when_the_device_vanishes_is_kept():
     reader = GnssReader(path, 115200)
     reader.poll(0.0)
     os.write(master, nmea(GGA).rstrip(b"\r\n"))
+    pushed(reader)
     assert reader.poll(0.02) == []
     os.close(master)
     records = reader.poll(0.04)
@@ -150,6 +165,7 @@ def test_one_poll_reads_and_frames_a_bounded_amount_whatever_the_stream(junk):
                 written += os.write(master, flood)
         except BlockingIOError:  # the port's buffer is full
             pass
+        pushed(reader, 1024 + 512)  # more than a poll takes and the backlog allows
         before = reader.counters["bytes_total"]
         reader.poll(0.02 * k)
         framed.append(reader.counters["bytes_total"] - before)
@@ -160,6 +176,7 @@ def test_one_poll_reads_and_frames_a_bounded_amount_whatever_the_stream(junk):
     assert reader.decoder.framer._buf == b""  # flushed at the last backlog drop
     os.set_blocking(master, True)
     os.write(master, nmea(GGA))
+    pushed(reader)
     assert len(reader.poll(1.0)) == 1
     reader.close()
     os.close(master)
@@ -207,3 +224,34 @@ def test_a_poll_builds_no_regex(monkeypatch):
                          + bytes(100) + nmea(GGA))  # two headers, checksums wrong
     assert [type(r) for r in reader.poll(0.1)] == [GnssFix]
     reader.close()
+
+
+def test_a_tty_is_asked_only_for_what_it_holds():
+    """n_tty's poll()/read() with no input first wait for the tty's flip-buffer kworker, a
+    normal-priority kernel thread: under load that held the real-time loop for 20-250 ms
+    (benchmarks/fault_flood.py).  On a tty a poll reads exactly what the line discipline
+    holds (``in_waiting``), and nothing when it holds nothing."""
+    master, path = make_pty()
+    reader = GnssReader(path, 115200, read_cap=256)
+    assert reader.poll(0.0) == [] and reader.connected
+    port = reader._serial
+    asked: list[tuple[int, int]] = []
+    read = port.read
+
+    def recording_read(size: int = 1) -> bytes:
+        asked.append((size, port.in_waiting))
+        return read(size)
+
+    port.read = recording_read
+    for k in range(1, 6):  # nothing sent: the tty is never read
+        assert reader.poll(0.02 * k) == []
+    assert asked == []
+    os.write(master, nmea(GGA) * 6)  # ~500 bytes: two capped polls, then the rest
+    records = []
+    for k in range(6, 30):
+        records += reader.poll(0.02 * k)
+    assert len(records) == 6
+    assert asked and all(0 < size <= min(waiting, 256) for size, waiting in asked)
+    assert reader.counters["bytes_dropped"] == 0
+    reader.close()
+    os.close(master)
