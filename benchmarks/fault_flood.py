@@ -57,7 +57,7 @@ from vcan.silproc import straight_path  # noqa: E402
 
 from daemon.config import load_config  # noqa: E402
 from daemon.config_docs import EXAMPLES, sil_toml  # noqa: E402
-from daemon.service.control_socket import send_request  # noqa: E402
+from daemon.service.control_socket import ControlClientError, send_request  # noqa: E402
 from daemon.service.daemon import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
 from hil.live import sil_overrides  # noqa: E402
@@ -222,10 +222,12 @@ def _row_from_here(ask: Any, pose: Any, n: int) -> None:
     row = straight_path(60.0, start=(pose.e, pose.n), heading_rad=pose.heading,
                         name=f"row-{n}")
     body = base64.b64encode(row).decode()
+    reply: dict[str, Any] = {"error": "no reply"}
     for _ in range(300):
-        reply = ask(cmd="upload", data_b64=body, select=True)
-        if reply["ok"]:
-            return
+        with contextlib.suppress(ControlClientError):  # queued behind the flood's uploads
+            reply = ask(cmd="upload", data_b64=body, select=True)
+            if reply["ok"]:
+                return
         time.sleep(0.1)
     raise RuntimeError(f"the next row was refused: {reply['error']}")
 
