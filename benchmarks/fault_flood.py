@@ -210,7 +210,7 @@ def _sil_config(tmp: Path, channel: str, pty: Path, args: argparse.Namespace) ->
     config = tmp / "mowerd.toml"
     config.write_text(sil_toml(sil_overrides(
         tmp, interface="virtual", channel=channel, gnss_port=pty,
-        files={"max_stored_paths": 20}, telemetry={"enabled": False},
+        files={"max_stored_paths": 20}, telemetry={"enabled": True},  # as deployed
         loop={"realtime_priority": args.realtime_priority,
               "gil_switch_interval_s": args.gil_switch_interval})))
     return config, load_config(config)

@@ -119,3 +119,63 @@ def test_service_sets_the_gil_switch_interval(tmp_path: Path,
             assert sys.getswitchinterval() == pytest.approx(0.001)
     finally:
         sys.setswitchinterval(before)
+
+
+@needs_fifo
+def test_companions_run_one_below_the_loop_and_are_put_back() -> None:
+    """A thread of the loop's process that holds the GIL while a normal task preempts it
+    keeps the loop waiting: while the loop is FIFO P, every other thread runs FIFO P-1,
+    threads started later too (at the next update), and all are put back after."""
+    started = threading.Event()
+    release = threading.Event()
+    policy: list[tuple[int, int]] = []
+
+    def companion() -> None:
+        started.set()
+        release.wait(10.0)
+        policy.append((os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK,
+                       os.sched_getparam(0).sched_priority))
+        release.clear()
+        release.wait(10.0)
+        policy.append((os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK,
+                       os.sched_getparam(0).sched_priority))
+
+    def body() -> tuple[dict[str, Any], dict[str, Any]]:
+        loop = schedule_loop_thread(7)
+        assert loop == Scheduling("fifo", 7)
+        companions = realtime.Companions()
+        companions.update(6)
+        thread = threading.Thread(target=companion)  # started after the first update
+        thread.start()
+        started.wait(10.0)
+        companions.update(6)
+        during = companions.status()
+        release.set()
+        wait_until("the companion's first look", lambda: len(policy) == 1)
+        companions.restore()
+        release.set()
+        thread.join(10.0)
+        schedule_loop_thread(0)
+        return during, companions.status()
+
+    during, after = _in_thread(body)
+    assert policy[0] == (os.SCHED_FIFO, 6)
+    assert policy[1] == (os.SCHED_OTHER, 0)
+    assert during["priority"] == 6 and during["threads"] >= 1 and during["error"] is None
+    assert after["threads"] == 0
+
+
+@needs_fifo
+def test_service_runs_its_other_threads_one_below_the_loop(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _rig_with_priority(monkeypatch, 7)
+    with running_rig(tmp_path, monkeypatch) as r:
+        wait_until("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
+        companions = r.ask(cmd="status")["loop"]["companions"]
+        here = (os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK,
+                os.sched_getparam(0).sched_priority)
+    assert companions["priority"] == 6 and companions["threads"] >= 1
+    assert companions["error"] is None
+    assert here == (os.SCHED_FIFO, 6)  # this test's thread is one of the service's process
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (
+        os.SCHED_OTHER, 0)  # put back when the service closed

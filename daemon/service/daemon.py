@@ -53,7 +53,7 @@ from daemon.service.clock import MonotonicClock
 from daemon.service.control_process import ControlLink, LoopRequest, discard_prepared, load_prepared
 from daemon.service.control_socket import bind_control_socket
 from daemon.service.logs import get_logger, log_status
-from daemon.service.realtime import Scheduling, schedule_loop_thread
+from daemon.service.realtime import Companions, Scheduling, schedule_loop_thread
 from daemon.telemetry.run_recorder import RunRecorder
 from daemon.telemetry.writer import TelemetryWriter
 from drivers.canbus import CanBus, ManagedBus
@@ -71,6 +71,7 @@ RELOAD_STATES = frozenset({S.IDLE, S.FINISHED, S.FAULT})
 RESTART_SECTIONS = ("files", "telemetry", "recording", "imu")
 STATUS_PUBLISH_S = 0.1  # the status snapshot for the control process, at most this stale
 ITERATION_WINDOW = 500  # iterations kept for the iteration-latency statistics
+COMPANIONS_EVERY_S = 1.0  # how often the loop puts threads started since below itself
 
 
 def freeze_heap() -> None:
@@ -149,6 +150,8 @@ class Service:
         self._next_publish = -math.inf
         self.requests_expired = 0
         self.scheduling: Scheduling | None = None  # the loop thread's, once it runs
+        self.companions = Companions()  # the process's other threads, one below the loop
+        self._next_companions = -math.inf  # when the loop next looks for new threads
 
     # ------------------------------------------------------------------ start-up
 
@@ -254,6 +257,8 @@ class Service:
         switch interval; a refusal is logged (and shown in ``status``), and the loop runs on
         at normal priority."""
         self.scheduling = schedule_loop_thread(cfg.loop.realtime_priority)
+        fifo = self.scheduling.policy == "fifo" and self.scheduling.priority > 1
+        self.companions.update(self.scheduling.priority - 1 if fifo else 0)
         sys.setswitchinterval(cfg.loop.gil_switch_interval_s)  # for the whole process
         if self.scheduling.error is not None:
             self.log.error("realtime_refused", error=self.scheduling.error)
@@ -326,6 +331,9 @@ class Service:
             self._last_state = state
             self._send_notify(f"STATUS={state.name}")
         self._log_gnss_link(now)
+        if now >= self._next_companions:
+            self._next_companions = now + COMPANIONS_EVERY_S
+            self.companions.update(self.companions.priority)  # threads started since
 
     def _record_corrections(self, now: float) -> None:
         """Each change of mowerd-ntrip's state or reason, as the control process read it
@@ -478,7 +486,8 @@ class Service:
                          "iteration_max_s": iterations[-1] if iterations else 0.0,
                          "iteration_max_since_start_s": self.iteration_max_s,
                          "scheduling": (None if self.scheduling is None
-                                        else dataclasses.asdict(self.scheduling))}
+                                        else dataclasses.asdict(self.scheduling)),
+                         "companions": self.companions.status()}
         fix = core.tick.fix
         reply["fix_lat_lon"] = ([fix.lat, fix.lon] if fix is not None and fix.has_position
                                 else None)
@@ -506,6 +515,7 @@ class Service:
 
     def close(self) -> None:
         """Release everything ``open()`` acquired (safe after a partial open)."""
+        self.companions.restore()
         if self.control is not None:
             self.control.close()
         if self._listener is not None:

@@ -11,9 +11,12 @@ kernel's RT throttling (``sched_rt_runtime_us``) bounds a runaway at 95 % of a C
 
 from __future__ import annotations
 
+import contextlib
 import os
 import resource
+import threading
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -53,3 +56,56 @@ def schedule_loop_thread(priority: int) -> Scheduling:
                           f"RLIMIT_RTPRIO {limit}): set LimitRTPRIO={priority} in the "
                           "unit (systemd/mowerd.service) or loop.realtime_priority = 0")
     return current()
+
+
+class Companions:
+    """The other Python threads of the loop's process, scheduled one below the loop.
+
+    They share the loop's GIL (the log output, the telemetry writer, the recording tap, a
+    library's thread).  One preempted by a normal task while it holds the GIL keeps the
+    loop waiting until the scheduler runs it again, whatever the loop's priority: at
+    normal priority that is the residual inversion of one process with one GIL.  While
+    the loop runs ``SCHED_FIFO`` at P, :meth:`update` puts every other thread of the
+    process at ``SCHED_FIFO`` P-1 (with ``SCHED_RESET_ON_FORK``): no normal task preempts
+    one while it holds the GIL, and the switch interval still hands it back to the loop.
+    The loop thread calls it at start, after a reload and once a second (a thread started
+    since runs at most that long at its old priority); :meth:`restore` puts each thread
+    back as it found it.  Never raises.
+    """
+
+    def __init__(self) -> None:
+        self.priority = 0
+        self.error: str | None = None
+        self._before: dict[int, tuple[int, int]] = {}  # native id -> (policy, priority) found
+
+    def update(self, priority: int) -> None:
+        """Threads not yet at ``priority`` to it (0: back to how they were)."""
+        if priority != self.priority:
+            self.restore()
+            self.priority = priority
+        if priority == 0:
+            return
+        me = threading.get_native_id()
+        for thread in threading.enumerate():
+            tid = thread.native_id
+            if tid is None or tid == me or tid in self._before:
+                continue
+            try:
+                found = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+                os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                                      os.sched_param(priority))
+            except ProcessLookupError:  # it ended meanwhile
+                continue
+            except OSError as exc:
+                self.error = f"thread {thread.name}: SCHED_FIFO {priority} refused ({exc.strerror})"
+                continue
+            self._before[tid] = found
+
+    def restore(self) -> None:
+        for tid, (policy, priority) in self._before.items():
+            with contextlib.suppress(OSError):  # ended, or not ours to change any more
+                os.sched_setscheduler(tid, policy, os.sched_param(priority))
+        self._before.clear()
+
+    def status(self) -> dict[str, Any]:
+        return {"priority": self.priority, "threads": len(self._before), "error": self.error}
