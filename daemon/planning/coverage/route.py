@@ -52,6 +52,8 @@ MIN_PASS_M = 1.0  # an open pass shorter than this after its ends are trimmed is
 PATCH_MIN_M2 = 0.1  # unmown patches at least this large get a pass of their own
 PATCH_THIN_M = 0.05  # slivers thinner than twice this are not worth one
 PATCH_PASS_M = 0.5  # shortest pass over a patch
+PATCH_WORTH = 0.25  # a patch pass mows at least this much new ground per m² it mows again
+PATCH_KEEP_M2 = 1.0  # ... unless it mows at least this much new ground (m²)
 
 
 @dataclass
@@ -556,14 +558,15 @@ class Router:
             if patch.area < PATCH_MIN_M2:
                 continue
             # the passes beside the nearest ring or the straight ones, whichever mow more
-            # of the patch where the machine can arrive and leave
+            # of the patch where the machine can arrive and leave, less PATCH_WORTH times
+            # what they mow again
             best: tuple[float, list[list[_Variant]]] = (0.0, [])
             for lines in self._patch_lines(patch, rings):
                 passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M)
                                       for x, y in self._patch_passes(lines)) if v]
-                mown, needed = self._needed(patch, passes)
-                if mown > best[0]:
-                    best = (mown, needed)
+                mown, overlap, needed = self._needed(patch, passes)
+                if mown - PATCH_WORTH * overlap > best[0]:
+                    best = (mown - PATCH_WORTH * overlap, needed)
             units += [_Unit("patch", _by_distance(vs)) for vs in best[1]]
         skipped: list[_Unit] = []
         here = self._drive_stage(out, units, here, True, skipped, [], last=False)
@@ -573,28 +576,37 @@ class Router:
         return here
 
     def _needed(self, patch: shapely.Polygon, passes: list[list[_Variant]]
-                ) -> tuple[float, list[list[_Variant]]]:
-        """The passes that mow the patch, greedily: the one that mows most of what is left
-        first, until none mows PATCH_MIN_M2 more (a pass over what others mow is overlap);
-        (the area they mow, those passes).  A pass mows what its least variant does."""
-        w = self.machine.width_m
+                ) -> tuple[float, float, list[list[_Variant]]]:
+        """The passes worth driving over the patch, greedily: the one that mows most of
+        what is left of it first, as long as that is at least PATCH_MIN_M2 and either at
+        least PATCH_WORTH times the ground it mows again (the rest of its sweep in the
+        field: mostly the patch's neighbours, mown already, and what the passes chosen
+        before mow) or at least PATCH_KEEP_M2; (the area they mow, the area they mow again, those
+        passes).  A pass mows what its least variant does."""
+        w, field = self.machine.width_m, self.model.boundary
         todo = []
         for vs in passes:
-            sweeps = [metrics.deck_sweep(v.mown.x, v.mown.y, w).intersection(patch)
+            sweeps = [metrics.deck_sweep(v.mown.x, v.mown.y, w).intersection(field)
                       for v in vs if v.mown is not None]
             if sweeps:
-                todo.append((min(sweeps, key=lambda g: g.area), vs))
+                g = min(sweeps, key=lambda g: g.intersection(patch).area)
+                todo.append((g.intersection(patch), g.area, vs))
         left: BaseGeometry = patch
         chosen = []
+        again = 0.0
         while todo:
-            gains = [g.intersection(left).area for g, _ in todo]
-            i = int(np.argmax(gains))
-            if gains[i] < PATCH_MIN_M2:
+            gains = np.array([g.intersection(left).area for g, _, _ in todo])
+            costs = np.array([area for _, area, _ in todo]) - gains
+            worth = (gains >= PATCH_MIN_M2) & ((gains >= PATCH_WORTH * costs)
+                                               | (gains >= PATCH_KEEP_M2))
+            if not worth.any():
                 break
-            g, vs = todo.pop(i)
+            i = int(np.argmax(np.where(worth, gains, -1.0)))
+            g, _, vs = todo.pop(i)
             left = left.difference(g)
+            again += float(costs[i])
             chosen.append(vs)
-        return patch.area - left.area, chosen
+        return patch.area - left.area, again, chosen
 
     def _patch_lines(self, patch: shapely.Polygon, rings: list[Segment]
                      ) -> list[list[BaseGeometry]]:

@@ -1,0 +1,44 @@
+"""Coverage missions: how much of the mown area the planner mows twice."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from daemon.config import VehicleConfig
+from daemon.core import metrics
+from daemon.planning.coverage.planner import CoverageOptions, CoveragePlan, plan_coverage
+from daemon.planning.coverage.report import deck_segments
+from daemon.planning.fields import load_field
+
+VEHICLE = VehicleConfig()
+BLOCK = Path(__file__).resolve().parents[1] / "daemon" / "scenes" / "orchard-block.geojson"
+
+
+def patch_overlap_pct(plan: CoveragePlan) -> float:
+    """What the passes over leftover patches (mow segments of no cell: unit -1) add to the
+    ground mown twice, as a share of the mown area."""
+    w, field = plan.model.machine.width_m, plan.model.boundary
+    sweeps = [(s.kind == "mow" and s.unit == -1,
+               metrics.deck_sweep(s.run.x, s.run.y, w).intersection(field))
+              for s in deck_segments(plan.mission)]
+
+    def twice(gs: list[BaseGeometry]) -> float:
+        return sum(g.area for g in gs) - shapely.union_all(gs).area
+
+    every = [g for _, g in sweeps]
+    without = [g for patch, g in sweeps if not patch]
+    return 100.0 * (twice(every) - twice(without)) / plan.report.mown_m2
+
+
+def test_passes_over_leftover_patches_are_worth_their_overlap() -> None:
+    """On the orchard block the passes over what the lanes and rings leave (the crescents
+    between rings at the corners, the boundary's corners) mowed 22 m² new ground and 59 m²
+    again (1.1 % of the mown area): a pass is driven only where it mows at least a quarter
+    of what it mows again (or 1 m²), and the coverage target still holds."""
+    plan = plan_coverage(load_field(BLOCK), VEHICLE,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    assert plan.report.coverage_pct >= 99.5
+    assert patch_overlap_pct(plan) <= 0.5
