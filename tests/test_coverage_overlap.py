@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import shapely
@@ -11,10 +12,18 @@ from daemon.config import VehicleConfig
 from daemon.core import metrics
 from daemon.planning.coverage.planner import CoverageOptions, CoveragePlan, plan_coverage
 from daemon.planning.coverage.report import deck_segments
-from daemon.planning.fields import load_field
+from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
 BLOCK = Path(__file__).resolve().parents[1] / "daemon" / "scenes" / "orchard-block.geojson"
+
+
+def rectangle(w: float, h: float) -> str:
+    ring = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h], [0.0, 0.0]]
+    return json.dumps({"type": "FeatureCollection", "properties": {
+        "frame": "local", "origin": {"lat_deg": 52.0, "lon_deg": 5.0}}, "features": [
+        {"type": "Feature", "properties": {"role": "boundary"},
+         "geometry": {"type": "Polygon", "coordinates": [ring]}}]})
 
 
 def patch_overlap_pct(plan: CoveragePlan) -> float:
@@ -42,3 +51,13 @@ def test_passes_over_leftover_patches_are_worth_their_overlap() -> None:
                          CoverageOptions(width_m=VEHICLE.deck_width_m))
     assert plan.report.coverage_pct >= 99.5
     assert patch_overlap_pct(plan) <= 0.5
+
+
+def test_a_rectangle_whose_sides_the_deck_does_not_divide() -> None:
+    """36.7 x 27.1 m: the headland's corner crescents and the lanes' last fraction of a
+    deck are mown twice, but not a deck-wide pass over the corners' last 0.8 m² each (8.6 %
+    overlap): at most 7.5 %, and the reachable area still covered to the target."""
+    plan = plan_coverage(parse_field(rectangle(36.7, 27.1), "rect.geojson"), VEHICLE,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    assert plan.report.coverage_reachable_pct >= 99.5
+    assert plan.report.overlap_pct <= 7.5
