@@ -20,6 +20,9 @@ RTK noise 0.015 m, the plant's slip), and the ground the deck swept while on mea
 the plant's truth
 (daemon.planning.coverage.driven): coverage of the mowable area, overlap, missed area, and
 whether the run finished.
+Under each table, the auto row's overlap by source (daemon.planning.coverage.report.
+overlap_sources): ground two lanes, a lane and a headland pass, or two headland passes
+both mow, and what the passes over leftover patches add.
 The issue's targets: coverage >= 99.5 % of the mowable area, driven >= 98 %, overlap <= 8 %,
 <= 2 s/ha.
 """
@@ -33,6 +36,7 @@ from daemon.config import Config, VehicleConfig
 from daemon.paths.codec import load_path
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.planner import CoverageOptions, CoveragePlan, plan_coverage
+from daemon.planning.coverage.report import overlap_sources
 from daemon.planning.fields import Field, load_field
 from daemon.planning.planner import warm_up
 from daemon.service.logs import configure_logging
@@ -109,6 +113,11 @@ def main() -> None:
               f"{plans[0][1].report.corners_m2:.1f} m² "
               "unmown in the boundary's corners out of a forward-only machine's reach "
               "(auto row): reach % is of the rest)")
+        src = overlap_sources(plans[0][1].mission, plans[0][1].model)
+        print(f"(overlap of the auto row by source, % of the mown area: lane-lane "
+              f"{src['lane_lane']:.2f}, lane-headland {src['lane_headland']:.2f}, "
+              f"headland-headland {src['headland_headland']:.2f}, patch passes "
+              f"{src['patch']:.2f})")
 
 
 def _driven(plan: CoveragePlan, cfg: Config, wanted: bool) -> str:

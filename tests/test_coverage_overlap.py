@@ -5,13 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import shapely
-from shapely.geometry.base import BaseGeometry
-
 from daemon.config import VehicleConfig
-from daemon.core import metrics
-from daemon.planning.coverage.planner import CoverageOptions, CoveragePlan, plan_coverage
-from daemon.planning.coverage.report import deck_segments
+from daemon.planning.coverage.planner import CoverageOptions, plan_coverage
+from daemon.planning.coverage.report import overlap_sources
 from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
@@ -26,22 +22,6 @@ def rectangle(w: float, h: float) -> str:
          "geometry": {"type": "Polygon", "coordinates": [ring]}}]})
 
 
-def patch_overlap_pct(plan: CoveragePlan) -> float:
-    """What the passes over leftover patches (mow segments of no cell: unit -1) add to the
-    ground mown twice, as a share of the mown area."""
-    w, field = plan.model.machine.width_m, plan.model.boundary
-    sweeps = [(s.kind == "mow" and s.unit == -1,
-               metrics.deck_sweep(s.run.x, s.run.y, w).intersection(field))
-              for s in deck_segments(plan.mission)]
-
-    def twice(gs: list[BaseGeometry]) -> float:
-        return sum(g.area for g in gs) - shapely.union_all(gs).area
-
-    every = [g for _, g in sweeps]
-    without = [g for patch, g in sweeps if not patch]
-    return 100.0 * (twice(every) - twice(without)) / plan.report.mown_m2
-
-
 def test_passes_over_leftover_patches_are_worth_their_overlap() -> None:
     """On the orchard block the passes over what the lanes and rings leave (the crescents
     between rings at the corners, the boundary's corners) mowed 22 m² new ground and 59 m²
@@ -50,7 +30,8 @@ def test_passes_over_leftover_patches_are_worth_their_overlap() -> None:
     plan = plan_coverage(load_field(BLOCK), VEHICLE,
                          CoverageOptions(width_m=VEHICLE.deck_width_m))
     assert plan.report.coverage_pct >= 99.5
-    assert patch_overlap_pct(plan) <= 0.5
+    assert any(s.shape == "patch" for s in plan.mission.segments)
+    assert overlap_sources(plan.mission, plan.model)["patch"] <= 0.5
 
 
 def test_a_rectangle_whose_sides_the_deck_does_not_divide() -> None:

@@ -34,7 +34,8 @@ class Segment:
     direction: str
     speed_mps: float  # limit on |travel speed|; 0 for a pivot (see yaw_rate_rps)
     run: Run
-    shape: str = ""  # turns, transits: u, omega, via, fishtail, pivot, bump, dubins, iastar
+    shape: str = ""  # turns, transits: u, omega, via, fishtail, pivot, bump, dubins, iastar;
+    # mow: patch (a pass over ground the lanes and rings left)
     unit: int = -1  # the cell or headland loop (mow, headland) or link (turn, transit) index
     yaw_rate_rps: float = 0.0  # pivots: limit on the turn rate
 

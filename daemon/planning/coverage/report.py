@@ -100,3 +100,31 @@ def missed_patches(mission: Mission, model: FieldModel, top: int = 5
                    ) -> list[dict[str, float]]:
     """The largest missed patches: centroid (local m) and area (m²)."""
     return metrics.missed_patches(sweeps(mission, model.machine.width_m), model.mowable, top)
+
+
+def overlap_sources(mission: Mission, model: FieldModel) -> dict[str, float]:
+    """Where the overlap comes from, as shares (%) of the mown area: ground both lanes
+    mow, or a lane and a headland pass, or two headland passes (each pair's common area,
+    each within the field), and what the passes over leftover patches (shape ``patch``)
+    add to the ground mown twice."""
+    w, field = model.machine.width_m, model.boundary
+    groups: dict[str, list[BaseGeometry]] = {"lane": [], "headland": [], "patch": []}
+    for s in deck_segments(mission):
+        group = "patch" if s.shape == "patch" else \
+            "headland" if s.kind == "headland" else "lane"
+        groups[group].append(metrics.deck_sweep(s.run.x, s.run.y, w).intersection(field))
+
+    def twice(gs: list[BaseGeometry]) -> float:
+        return sum(g.area for g in gs) - shapely.union_all(gs).area if gs else 0.0
+
+    lanes, rings = groups["lane"], groups["headland"]
+    mown = shapely.union_all(lanes + rings + groups["patch"]).area
+    if mown <= 0:
+        return {"lane_lane": 0.0, "lane_headland": 0.0, "headland_headland": 0.0,
+                "patch": 0.0}
+    common = shapely.union_all(lanes).intersection(shapely.union_all(rings)).area \
+        if lanes and rings else 0.0
+    return {k: 100.0 * v / mown for k, v in (
+        ("lane_lane", twice(lanes)), ("lane_headland", common),
+        ("headland_headland", twice(rings)),
+        ("patch", twice(lanes + rings + groups["patch"]) - twice(lanes + rings)))}

@@ -514,7 +514,7 @@ class Router:
         return self._entries[key]
 
     def _pass_variants(self, x: np.ndarray, y: np.ndarray, kind: str, unit: int,
-                       shortest: float = MIN_PASS_M) -> list[_Variant]:
+                       shortest: float = MIN_PASS_M, shape: str = "") -> list[_Variant]:
         """An open pass along the polyline, either way, its ends shortened until the
         machine can arrive and leave (not driven if that leaves less than ``shortest``)."""
         out = []
@@ -528,12 +528,13 @@ class Router:
             if hi - lo >= shortest:
                 piece = _between(run, lo, hi)
                 out.append(_Variant(piece.start, piece.end,
-                                    _once(partial(self._pass, piece, kind, unit)), piece))
+                                    _once(partial(self._pass, piece, kind, unit, shape)),
+                                    piece))
         return out
 
-    def _pass(self, run: Run, kind: str, unit: int) -> tuple[Build, Pose]:
+    def _pass(self, run: Run, kind: str, unit: int, shape: str = "") -> tuple[Build, Pose]:
         out = Build()
-        self._emit_run(out, kind, run, unit)
+        self._emit_run(out, kind, run, unit, shape)
         return out, run.end
 
     # ------------------------------------------------------------------ what is left
@@ -562,7 +563,8 @@ class Router:
             # what they mow again
             best: tuple[float, list[list[_Variant]]] = (0.0, [])
             for lines in self._patch_lines(patch, rings):
-                passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M)
+                passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M,
+                                                          "patch")
                                       for x, y in self._patch_passes(lines)) if v]
                 mown, overlap, needed = self._needed(patch, passes)
                 if mown - PATCH_WORTH * overlap > best[0]:
