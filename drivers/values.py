@@ -8,12 +8,15 @@ and a reader see every member, and this module stays free of file I/O.  Each equ
 
 Every record is stamped with ``t_rx``: the monotonic receive time in seconds,
 taken by the caller's clock (the drivers never read a clock themselves).
+
+The records are NamedTuples (immutable, compared by value): a frozen dataclass costs ~6 M
+instructions to create at import, its methods compiled from source, a NamedTuple well under
+1 M, and ``mowerctl gnss parse`` imports this module.  No ``from __future__ import
+annotations`` here: a NamedTuple's string annotations are compiled one by one at import.
 """
 
-from __future__ import annotations
-
-from dataclasses import dataclass
 from enum import IntEnum, IntFlag
+from typing import NamedTuple
 
 # ----------------------------------------------------------------------------- GNSS
 
@@ -44,8 +47,7 @@ FIX_QUALITY_ORDER: tuple[int, ...] = (
     FixQuality.SINGLE, FixQuality.PPS, FixQuality.DGPS, FixQuality.RTK_FLOAT, FixQuality.RTK_FIXED)
 
 
-@dataclass(frozen=True, slots=True)
-class GnssFix:
+class GnssFix(NamedTuple):
     """One GGA epoch."""
 
     t_rx: float
@@ -65,8 +67,7 @@ class GnssFix:
         return self.lat is not None and self.lon is not None and self.quality > 0
 
 
-@dataclass(frozen=True, slots=True)
-class GnssVelocity:
+class GnssVelocity(NamedTuple):
     """Course and speed over ground (RMC or VTG)."""
 
     t_rx: float
@@ -76,8 +77,7 @@ class GnssVelocity:
     source: str  # "RMC" or "VTG"
 
 
-@dataclass(frozen=True, slots=True)
-class GnssHeading:
+class GnssHeading(NamedTuple):
     """Dual-antenna true heading (HDT or THS)."""
 
     t_rx: float
@@ -86,8 +86,7 @@ class GnssHeading:
     source: str  # "HDT" or "THS"
 
 
-@dataclass(frozen=True, slots=True)
-class GnssAccuracy:
+class GnssAccuracy(NamedTuple):
     """GST pseudorange error statistics."""
 
     t_rx: float
@@ -102,8 +101,7 @@ GnssRecord = GnssFix | GnssVelocity | GnssHeading | GnssAccuracy
 # ----------------------------------------------------------------------------- IMU
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """Body frame x forward, y left, z up."""
 
     t_rx: float
@@ -111,8 +109,7 @@ class ImuSample:
     gyro: tuple[float, float, float]  # rad/s
 
 
-@dataclass(frozen=True, slots=True)
-class ImuAttitude:
+class ImuAttitude(NamedTuple):
     t_rx: float
     heading_deg: float  # clockwise from true north
     roll_deg: float
@@ -141,8 +138,7 @@ class MotorFaults(IntFlag):
     CMD_TIMEOUT = 8
 
 
-@dataclass(frozen=True, slots=True)
-class TrackCommand:
+class TrackCommand(NamedTuple):
     """Left/right track speed request, m/s, positive forward."""
 
     left_mps: float
@@ -150,8 +146,7 @@ class TrackCommand:
     mode: DriveMode
 
 
-@dataclass(frozen=True, slots=True)
-class TrackFeedback:
+class TrackFeedback(NamedTuple):
     t_rx: float
     left_mps: float
     right_mps: float
@@ -162,16 +157,14 @@ class TrackFeedback:
 # ----------------------------------------------------------------------------- others
 
 
-@dataclass(frozen=True, slots=True)
-class RemoteCommand:
+class RemoteCommand(NamedTuple):
     t_rx: float
     estop: bool
     pause: bool
     resume: bool
 
 
-@dataclass(frozen=True, slots=True)
-class FuelSample:
+class FuelSample(NamedTuple):
     t_rx: float
     level_mm: float
     engine_running: bool

@@ -130,13 +130,41 @@ def test_bundled_capture_as_a_process():
     assert all(0 < r["e_m"] < 200 and 0 < r["n_m"] < 200 for r in rows if r["quality"] == 4)
 
 
-def test_parse_imports_neither_numpy_nor_pyserial(tmp_path):
-    """Start-up counts for the whole process (benchmarks/gnss_parse.py): numpy alone took
-    ~60-140 ms of it here, its BLAS threads competing on a loaded machine."""
+# What `gnss parse` imports of the project: the command, the framer, the parser and their
+# records; a module beyond these comes with imports of its own.
+PARSE_MODULES = {"daemon", "daemon.cli", "daemon.cli.gnss", "daemon.commands", "drivers",
+                 "drivers.gnss", "drivers.gnss._binscan", "drivers.gnss.framer",
+                 "drivers.gnss.headers", "drivers.gnss.parser", "drivers.values"}
+# Heavy for a start-up: numpy alone took ~60-140 ms here (its BLAS threads competing on a
+# loaded machine); dataclasses brings inspect and ast (~40 M instructions, plus ~4-6 M to
+# create each dataclass); the others are the daemon's.
+NOT_FOR_PARSE = {"numpy", "serial", "pymap3d", "dataclasses", "inspect", "ast", "structlog",
+                 "cantools", "can", "numba", "matplotlib", "shapely", "canopen", "sqlite3"}
+PARSE_IMPORTS = """
+import json, sys, typing
+from daemon.cli import main
+main(['gnss', 'parse', sys.argv[1]])
+heavy = set(json.loads(sys.argv[2])) & set(sys.modules)
+project = {m for m in sys.modules if m.split('.')[0] in ('daemon', 'drivers')}
+# a NamedTuple's string annotations (from __future__ import annotations) are compiled one
+# by one at import, the first compile() also building the AST types (~9 M instructions)
+forward = sorted(f'{m}.{name}' for m in project for name, obj in vars(sys.modules[m]).items()
+                 if isinstance(obj, type) and issubclass(obj, tuple)
+                 and any(isinstance(a, typing.ForwardRef)
+                         for a in getattr(obj, '__annotations__', {}).values()))
+print(json.dumps({'project': sorted(project), 'heavy': sorted(heavy),
+                  'forward': forward}), file=sys.stderr)
+"""
+
+
+def test_parse_imports_only_what_it_needs(tmp_path):
+    """Start-up counts for the whole process (benchmarks/gnss_parse.py): `gnss parse` loads
+    only its own modules, none of the heavy ones, and no NamedTuple with string annotations
+    (deterministic: what is imported, not how long it takes)."""
     f = tmp_path / "c.nmea"
     f.write_bytes(EXAMPLE.read_bytes())  # NMEA, UBX and RTCM3 frames
-    code = ("import sys; from daemon.cli import main; main(['gnss', 'parse', sys.argv[1]]); "
-            "print(sorted({'numpy', 'serial', 'pymap3d'} & set(sys.modules)), file=sys.stderr)")
-    proc = subprocess.run([sys.executable, "-c", code, str(f)], capture_output=True, text=True,
-                          check=True, timeout=60)
-    assert proc.stderr.splitlines()[-1] == "[]"
+    proc = subprocess.run([sys.executable, "-c", PARSE_IMPORTS, str(f),
+                           json.dumps(sorted(NOT_FOR_PARSE))],
+                          capture_output=True, text=True, check=True, timeout=60)
+    got = json.loads(proc.stderr.splitlines()[-1])
+    assert got == {"project": sorted(PARSE_MODULES), "heavy": [], "forward": []}

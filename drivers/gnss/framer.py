@@ -16,7 +16,10 @@ binary frames with a bad checksum, an unfinished tail at ``flush``).
 
 Cost is linear in the bytes fed, with a small constant, whatever they are, and
 nothing heavier than the C-level ``re`` and the framer's own C extension is imported
-(start-up counts for ``mowerctl gnss parse``):
+(start-up counts for ``mowerctl gnss parse``: no dataclasses, whose module brings inspect
+and ast, ~40 M instructions; and no ``from __future__ import annotations`` here or in
+``headers``, whose NamedTuples would then compile their string annotations one by one, the
+first ``compile()`` building the AST types, ~9 M; tests/test_gnss_cli.py checks both):
 
 * the C extension ``_binscan`` (``run``) scans everything that is not the NMEA side's to
   decide: it skips noise, finds every binary candidate (sync bytes and the header rules of
@@ -37,11 +40,9 @@ nothing heavier than the C-level ``re`` and the framer's own C extension is impo
 * the NMEA checksum is the XOR of the bytes (``_binscan.xor8``).
 """
 
-from __future__ import annotations
-
 import itertools
 import re
-from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import NamedTuple
 
 from drivers.gnss import _binscan
@@ -88,25 +89,30 @@ class Sentence(NamedTuple):
     text: str  # "$" + body, without "*hh" and line terminator
 
 
-@dataclass
-class FramerCounters:
-    bytes_total: int = 0
-    bytes_sentence: int = 0
-    bytes_binary: int = 0
-    bytes_skipped: int = 0
-    bytes_comment: int = 0  # part of bytes_skipped
-    sentences: int = 0  # checksum-valid sentences returned
-    by_type: dict[str, int] = field(default_factory=dict)  # sentences per kind
-    proprietary: int = 0  # part of sentences
-    bad_checksum: int = 0
-    no_checksum: int = 0  # '$' line without '*hh': rejected
-    malformed: int = 0  # checksum ok but no valid address field, or bad '*' part
-    overlong: int = 0  # candidate longer than max_line_bytes
-    ubx_frames: int = 0
-    ubx_bad_checksum: int = 0
-    rtcm_frames: int = 0
-    rtcm_bad_crc: int = 0
-    comment_lines: int = 0
+class FramerCounters(SimpleNamespace):
+    """What the framer did, in bytes and in sentences (``==`` and repr: SimpleNamespace's;
+    not a dataclass, whose import and creation would double the start-up of
+    ``mowerctl gnss parse``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.bytes_total = 0
+        self.bytes_sentence = 0
+        self.bytes_binary = 0
+        self.bytes_skipped = 0
+        self.bytes_comment = 0  # part of bytes_skipped
+        self.sentences = 0  # checksum-valid sentences returned
+        self.by_type: dict[str, int] = {}  # sentences per kind
+        self.proprietary = 0  # part of sentences
+        self.bad_checksum = 0
+        self.no_checksum = 0  # '$' line without '*hh': rejected
+        self.malformed = 0  # checksum ok but no valid address field, or bad '*' part
+        self.overlong = 0  # candidate longer than max_line_bytes
+        self.ubx_frames = 0
+        self.ubx_bad_checksum = 0
+        self.rtcm_frames = 0
+        self.rtcm_bad_crc = 0
+        self.comment_lines = 0
 
     def as_dict(self) -> dict[str, int]:
         out = {k: v for k, v in vars(self).items() if k != "by_type"}

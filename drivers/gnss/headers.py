@@ -19,8 +19,7 @@ F9 HPG, M10) for UBX; every length and count position was checked against pyrtcm
 and pyubx2 1.4.0's field tables.
 """
 
-from __future__ import annotations
-
+# no `from __future__ import annotations`: see drivers/gnss/framer.py (start-up)
 import re
 from array import array
 from typing import NamedTuple

@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import pynmea2
@@ -50,12 +50,15 @@ class BadFieldError(ValueError):
     """A field whose content cannot be used."""
 
 
-@dataclass
-class ParserCounters:
-    records: dict[str, int] = field(default_factory=dict)  # records produced per sentence kind
-    unparsed: int = 0  # a sentence kind we decode whose content could not be used
-    no_data: int = 0  # well-formed but empty (e.g. HDT with no heading)
-    ignored: int = 0  # sentence kinds that carry nothing we use (GSA, GSV, proprietary...)
+class ParserCounters(SimpleNamespace):
+    """What the parser made of the sentences (a SimpleNamespace, as ``FramerCounters``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: dict[str, int] = {}  # records produced per sentence kind
+        self.unparsed = 0  # a sentence kind we decode whose content could not be used
+        self.no_data = 0  # well-formed but empty (e.g. HDT with no heading)
+        self.ignored = 0  # sentence kinds that carry nothing we use (GSA, GSV, proprietary...)
 
     def as_dict(self) -> dict[str, int]:
         out = {"unparsed": self.unparsed, "no_data": self.no_data, "ignored": self.ignored}
