@@ -31,8 +31,8 @@ from daemon.planning.coverage.region import FieldModel, Machine
 WALL_TURNS = 2.0  # extra turns a lane end against an obstacle is charged
 STRIP_EDGE_M = 0.01  # the deck strip's edges are scanned this far inside it
 SHORTLIST = 3  # angles of the brute force compared by the lanes as laid
-ANGLE_TIE = 0.005  # estimated times this close are a tie (see best_angle)
-LAY_WITHIN = 0.05  # edge directions scanned this close to the best are laid (best_angle)
+ANGLE_TIE = 0.005  # estimated times this close are a tie (see angle_candidates)
+LAY_WITHIN = 0.05  # edge directions scanned this close to the best are laid (angle_candidates)
 SLIVER_M = 0.05  # parts of a cell thinner than twice this get no lane of their own
 
 
@@ -198,14 +198,14 @@ def lanes_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
                  + WALL_TURNS * turn_s * _blocked(model, angle, ya, aa, ba))
 
 
-def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: float,
-               coarse_deg: float = 5.0) -> float:
+def angle_candidates(region: BaseGeometry, model: FieldModel, speed: float, turn_s: float,
+                     coarse_deg: float = 5.0) -> list[float]:
     """Brute force over [0, 180) degrees against :func:`estimate_s`: every ``coarse_deg``,
     then 1-degree steps around the three best; then the three best of those and the
-    directions of the field's longest edges against :func:`lanes_s`.  The angle (rad) of
-    the least time; an edge's direction where it is within ANGLE_TIE of the least (the
-    estimate does not see the wedge a lane slanting along a headland's straight mows, the
-    rest of its deck going over the headland again)."""
+    directions of the field's longest edges against :func:`lanes_s`.  The angles (rad)
+    ranked by that, the least time first; an edge's direction first where it is within
+    ANGLE_TIE of the least (the estimate does not see the wedge a lane slanting along a
+    headland's straight mows, the rest of its deck going over the headland again)."""
     def cost(deg: float) -> float:
         return estimate_s(region, math.radians(deg), model, speed, turn_s)
 
@@ -229,12 +229,11 @@ def best_angle(region: BaseGeometry, model: FieldModel, speed: float, turn_s: fl
     laid = {a: lanes_s(region, a, model, speed, turn_s)
             for a in [math.radians(d) for d in shortlist] + edges}
     best = min(laid.values())
+    ranked = sorted(laid, key=lambda a: (laid[a], a))
     # within ANGLE_TIE of the best the estimate cannot tell them apart: lanes along an edge
     # then (the longest first), which meet its headland's straights squarely
-    for a in edges:
-        if laid[a] <= best * (1.0 + ANGLE_TIE):
-            return a
-    return min(laid, key=lambda a: (laid[a], a))
+    tied = [a for a in edges if laid[a] <= best * (1.0 + ANGLE_TIE)][:1]
+    return tied + [a for a in ranked if a not in tied]
 
 
 def edge_directions(poly: shapely.Polygon, count: int = 4) -> list[float]:

@@ -4,8 +4,9 @@
 2. headland rings (:mod:`.headland`), as many as the turns need unless given;
 3. what the rings leave is cut into cells (:mod:`.cells`): the alleys of each block of tree
    rows (lanes along the rows), and the open area around obstacles that split lanes, at the
-   chosen angle (``auto``: brute force against :func:`.lanes.estimate_s`, the best checked
-   with the lanes as laid, then each cell may take its own long axis when that is faster);
+   chosen angle (``auto``: the whole mission planned at the best angles of a brute force
+   against :func:`.lanes.estimate_s` (each cell on its own long axis where faster) and at
+   the fixed ones, 0 degrees, the longest edge and the rows; the fastest kept);
 4. each cell's lanes (:mod:`.lanes`), clipped where the machine fits, small obstacles passed
    with a detour; ordered snake or boustrophedon (:mod:`.order`);
 5. the route (:mod:`.route`): every unit from a variant the machine can reach and leave, the
@@ -27,12 +28,17 @@ from shapely.geometry.base import BaseGeometry
 from daemon.config import VehicleConfig
 from daemon.planning.coverage import cells as cellmod
 from daemon.planning.coverage import headland, order
-from daemon.planning.coverage.lanes import Lane, best_angle, cell_lanes, lanes_s
+from daemon.planning.coverage.lanes import Lane, angle_candidates, cell_lanes, lanes_s
 from daemon.planning.coverage.links import Linker, Speeds, TurnPolicy
 from daemon.planning.coverage.mission import Mission
 from daemon.planning.coverage.motion import Pose, dubins, fishtail, pivot_link
 from daemon.planning.coverage.region import FieldModel, Machine
-from daemon.planning.coverage.report import CoverageReport, evaluate, missed_patches
+from daemon.planning.coverage.report import (
+    CoverageReport,
+    evaluate,
+    missed_patches,
+    mission_time_s,
+)
 from daemon.planning.coverage.route import Build, Cell, Loop, Pass, Router
 from daemon.planning.fields import Field
 from daemon.planning.maps import rasterise
@@ -42,6 +48,7 @@ Point = tuple[float, float]
 ORDERS = ("auto", "snake", "boustrophedon")
 TURNS = ("auto", "omega", "fishtail", "pivot")
 ALLEY_SLIVER_M = 0.1
+AUTO_CANDIDATES = 2  # angles of the search planned as whole missions (with the fixed ones)
 
 
 class CoverageError(PlanError):
@@ -245,23 +252,56 @@ class _Planner:
                 "try --headlands 0 with vehicle.pivot_turns or vehicle.reverse_turns")
         rest = headland.remainder(self.model, ring_list[0].inside if ring_list else None,
                                   [np.column_stack((lp.x, lp.y)) for lp in loops])
-        cells = self._cells(rest)
         self.passes = passes
-        return self._assemble(loops, cells)
+        alleys, open_area = self._alley_cells(rest)
+        best: tuple[float, Mission, Build, float] | None = None
+        failed: InfeasibleError | None = None
+        for theta, own_axes in self._angles(open_area):
+            self.angle = theta
+            try:
+                mission = self._assemble(loops, self._cells(alleys, open_area, theta, own_axes))
+            except InfeasibleError as e:
+                failed = failed or e
+                continue
+            # the objective: the whole mission's time, as the report computes it
+            t = mission_time_s(mission)
+            if best is None or t < best[0]:
+                best = (t, mission, self.build, theta)
+        if best is None:
+            assert failed is not None
+            raise failed
+        _, mission, self.build, self.angle = best
+        return mission
 
-    def _global_angle(self, region: BaseGeometry) -> float:
+    def _angles(self, region: BaseGeometry) -> list[tuple[float, bool]]:
+        """The open cells' angles to plan the whole mission with, and whether each cell may
+        take its own long axis: the one fixed angle asked for, or (``auto``) the
+        AUTO_CANDIDATES best of the angle search (cells on their own axes where faster) and
+        the fixed alternatives (0 degrees, the longest edge, the rows), so that ``auto`` is
+        never slower than any of those."""
         opt = self.opt
         if opt.angle == "deg":
             assert opt.angle_deg is not None
-            return math.radians(opt.angle_deg) % math.pi
+            return [(math.radians(opt.angle_deg) % math.pi, False)]
         if opt.angle == "rows":
             if not self.model.blocks:
                 raise CoverageInputError(f"--angle rows: {self.field.source} has no tree rows "
                                          "(two or more parallel rows of trees or lines)")
-            return max(self.model.blocks, key=lambda b: b.hull.area).direction
+            return [(self._rows_angle(), False)]
         if opt.angle == "edge":
-            return cellmod.longest_edge(self.field.boundary)
-        return best_angle(region, self.model, self.speeds.mow, self._angle_turn_s())
+            return [(cellmod.longest_edge(self.field.boundary), False)]
+        searched = angle_candidates(region, self.model, self.speeds.mow, self._angle_turn_s())
+        fixed = [0.0, cellmod.longest_edge(self.field.boundary)]
+        if self.model.blocks:
+            fixed.append(self._rows_angle())
+        out: list[tuple[float, bool]] = []
+        for cand in [(a, True) for a in searched[:AUTO_CANDIDATES]] + [(a, False) for a in fixed]:
+            if all(abs(cand[0] - a) > 1e-9 or cand[1] != own for a, own in out):
+                out.append(cand)
+        return out
+
+    def _rows_angle(self) -> float:
+        return max(self.model.blocks, key=lambda b: b.hull.area).direction
 
     def _angle_turn_s(self) -> float:
         jump = self._jump()
@@ -269,17 +309,18 @@ class _Planner:
             return self._turn_time(1)
         return self._turn_time(jump)
 
-    def _cells(self, rest: BaseGeometry) -> list[Cell]:
+    def _alley_cells(self, rest: BaseGeometry) -> tuple[list[Cell], BaseGeometry]:
+        """The blocks' alley cells (lanes along the rows, whatever the angle) and the open
+        area left for lanes at the chosen angle."""
         model = self.model
         out: list[Cell] = []
         open_area = rest
         in_blocks = {id(z) for b in model.blocks for z in b.rows}
         walls = [z.area for z in model.zones
                  if z.kind == "wall" or (z.kind == "row" and id(z) not in in_blocks)]
-        blocks = model.blocks
         if walls:
             open_area = open_area.difference(shapely.union_all(walls))
-        for b in blocks:
+        for b in model.blocks:
             # the alleys of a block are one cell: its lanes in offset order across the rows,
             # so that the order can skip to another alley where a U-turn needs the room
             # opened by ALLEY_SLIVER_M: the hull's edges pass the rows' ends, which differ
@@ -290,19 +331,20 @@ class _Planner:
             lanes = [ln for c in cellmod.decompose(alleys, b.direction)
                      for ln in cell_lanes(c, b.direction, self.machine)]
             out.append(self._cell(len(out), alleys, b.direction, lanes))
-        theta = self._global_angle(open_area)
-        self.angle = theta
+        return out, open_area
+
+    def _cells(self, alleys: list[Cell], open_area: BaseGeometry, theta: float,
+               own_axes: bool) -> list[Cell]:
+        out = list(alleys)
         for c in cellmod.decompose(open_area, theta):
-            for angle, sub in self._cell_angles(c, theta):
+            for angle, sub in (self._cell_angles(c, theta) if own_axes else [(theta, c)]):
                 out.append(self._cell(len(out), sub, angle))
         # a cell too small for one deck-wide pass is left (its area counts as missed)
         return [c for c in out if c.lanes and c.polygon.area >= 2.0 * self.machine.width_m ** 2]
 
     def _cell_angles(self, cell: BaseGeometry, theta: float
                      ) -> list[tuple[float, BaseGeometry]]:
-        """The cell at the global angle, or (auto) at its own long axis when faster."""
-        if self.opt.angle != "auto":
-            return [(theta, cell)]
+        """The cell at the global angle, or at its own long axis when faster."""
         turn_s = self._angle_turn_s()
         own = cellmod.long_axis(cell)
         best = min((theta, own, (theta + 0.5 * math.pi) % math.pi),

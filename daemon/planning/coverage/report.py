@@ -83,10 +83,12 @@ def evaluate(mission: Mission, model: FieldModel, forward_only: bool = True
         coverage_reachable_pct=cov.coverage_reachable_pct, turns=counts["turn"],
         turns_outside=outside["turn"], transits=counts["transit"],
         transits_through_obstacles=outside["transit"], path_m=path, mowing_m=mowing,
-        non_mowing_m=path - mowing, time_s=_time(mission))
+        non_mowing_m=path - mowing, time_s=mission_time_s(mission))
 
 
-def _time(mission: Mission) -> float:
+def mission_time_s(mission: Mission) -> float:
+    """The mission's time: every segment at its speed limit, pivots at their yaw rate (the
+    report's ``time_s``, and the objective of the planner's ``auto`` angle)."""
     t = 0.0
     for s in mission.segments:
         if s.direction == "pivot":
