@@ -20,11 +20,13 @@ from daemon.paths.codec import load_path
 from daemon.planning.coverage.lanes import cell_lanes
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.motion import (
+    Motion,
     Pose,
     advance,
     dubins,
     fishtail,
     pivot_link,
+    probe,
     sample,
     wrap,
 )
@@ -81,6 +83,27 @@ def test_fishtail_and_pivot_turns_end_at_the_next_lane(offset: float, along: flo
     assert [r.direction for r in runs] == ["forward", "reverse", "forward"]
     assert close(end_of(a, pivot_link(a, b).motions), b)
     assert fishtail(a, Pose(0.0, 4.5, math.pi), 2.0) is None  # wide enough for a U-turn
+
+
+@settings(max_examples=200, deadline=None)
+@given(poses, poses, st.floats(0.5, 5.0), st.floats(0.0, 0.03))
+def test_probe_points_are_samples(a: Pose, b: Pose, r: float, tiny: float) -> None:
+    """The fit check's cheap first test looks at points of the samples only (so skipping
+    a candidate it rejects never changes which one is used), even where a vanishing motion
+    ends a run and the sampling drops the sample before it."""
+    candidates = [t.motions for t in dubins(a, b, r)]
+    candidates += [[Motion(tiny), Motion(math.pi * r, 1.0 / r), Motion(tiny)],
+                   pivot_link(a, b).motions]
+    ft = fishtail(a, b, r)
+    if ft is not None:
+        candidates.append(ft.motions)
+    x, y = probe(a, candidates)
+    for i, motions in enumerate(candidates):
+        runs = sample(a, motions)
+        xy = np.concatenate([np.column_stack((run.x, run.y)) for run in runs]) if runs \
+            else np.zeros((0, 2))
+        for p in np.column_stack((x[i], y[i]))[~np.isnan(x[i])]:
+            assert np.any(np.all(xy == p, axis=1)), (i, p)
 
 
 @pytest.mark.parametrize("n", range(1, 30))

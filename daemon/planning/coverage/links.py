@@ -41,6 +41,7 @@ from daemon.planning.coverage.motion import (
     dubins,
     fishtail,
     pivot_link,
+    probe,
     sample,
 )
 from daemon.planning.coverage.region import FieldModel
@@ -106,13 +107,37 @@ class Linker:
     def _fits(self, runs: list[Run]) -> bool:
         return all(self.model.all_inside(r.x, r.y) for r in runs)
 
+    def _may_fit(self, start: Pose, candidates: list[list[Motion]]) -> list[bool]:
+        """Per candidate: whether the machine fits at a few of its samples (:func:`probe`),
+        all candidates in one query: a necessary condition of :meth:`_fits`, without
+        sampling them (most candidates tried do not fit)."""
+        if not candidates:
+            return []
+        if not self.model.inside(np.array([start.x]), np.array([start.y]))[0]:
+            return [False] * len(candidates)
+        x, y = probe(start, candidates)
+        ok = np.ones(x.shape, dtype=bool)
+        at = ~np.isnan(x)
+        ok[at] = self.model.inside(x[at], y[at])
+        return [bool(v) for v in np.all(ok, axis=1).tolist()]
+
+    def _first_fit(self, start: Pose, candidates: list[list[Motion]]
+                   ) -> tuple[int, list[Run]] | None:
+        """The first of the candidates that fits, and its samples."""
+        for i, may in enumerate(self._may_fit(start, candidates)):
+            if may:
+                runs = sample(start, candidates[i])
+                if runs and self._fits(runs):
+                    return i, runs
+        return None
+
     def _try(self, start: Pose, turns: list[Turn], speed: float) -> Link | None:
         scored = sorted(turns, key=lambda t: self.time(t.motions, speed))
-        for t in scored:
-            runs = sample(start, t.motions)
-            if runs and self._fits(runs):
-                return Link(t.shape, tuple(runs), self.time(t.motions, speed))
-        return None
+        found = self._first_fit(start, [t.motions for t in scored])
+        if found is None:
+            return None
+        t = scored[found[0]]
+        return Link(t.shape, tuple(found[1]), self.time(t.motions, speed))
 
     # ------------------------------------------------------------------ turns
 
@@ -167,10 +192,9 @@ class Linker:
 
     def _leg(self, a: Pose, b: Pose) -> list[Motion] | None:
         """The shortest of the three shortest Dubins words from a to b that fits."""
-        for t in dubins(a, b, self.r)[:3]:
-            if self._fits(sample(a, t.motions)):
-                return t.motions
-        return None
+        words = [t.motions for t in dubins(a, b, self.r)[:3]]
+        found = self._first_fit(a, words)
+        return None if found is None else words[found[0]]
 
     def turns_around(self, p: Pose) -> bool:
         """The machine can get away from ``p``: the vehicle may turn on the spot, or a
@@ -188,12 +212,10 @@ class Linker:
 
     def _escape(self, p: Pose) -> list[Motion] | None:
         half = math.pi * self.r
-        for lead in TURN_AROUND_LEADS:
-            for k in (1.0, -1.0):
-                motions = [Motion(lead * self.r), Motion(half, k / self.r)]
-                if self._fits(sample(p, motions)):
-                    return motions
-        return None
+        options = [[Motion(lead * self.r), Motion(half, k / self.r)]
+                   for lead in TURN_AROUND_LEADS for k in (1.0, -1.0)]
+        found = self._first_fit(p, options)
+        return None if found is None else options[found[0]]
 
     def detour(self, a: Pose, length: float, shift: float) -> Link | None:
         """Cover ``length`` m straight ahead of ``a`` stepping ``shift`` m aside (left first,

@@ -119,9 +119,9 @@ def _samples(p: Pose, m: Motion) -> tuple[np.ndarray, ...]:
         h = p.heading + np.linspace(0.0, m.pivot, n)
         return np.full(n, p.x), np.full(n, p.y), h, np.zeros(n), np.zeros(n)
     k = m.curvature
-    step = LINE_STEP_M if abs(k) < 1e-12 else ARC_STEP_M
-    n = max(2, math.ceil(m.length / step) + 1)
-    s = np.linspace(0.0, m.length, n)
+    n = _count(m)
+    s = np.arange(n, dtype=float) * (m.length / (n - 1))  # = np.linspace(0, length, n),
+    s[-1] = m.length  # value for value, without its overhead
     travel = p.heading + (math.pi if m.reverse else 0.0)
     if abs(k) < 1e-12:
         x = p.x + s * math.cos(travel)
@@ -132,6 +132,69 @@ def _samples(p: Pose, m: Motion) -> tuple[np.ndarray, ...]:
         y = p.y - (np.cos(travel + k * s) - math.cos(travel)) / k
         h = p.heading + k * s
     return x, y, h, np.full(n, k), s
+
+
+def _skipped(m: Motion) -> bool:
+    """A motion of no length (or no turn) that :func:`sample` leaves out."""
+    return (m.pivot == 0 and m.length <= 1e-9) or bool(m.pivot and abs(m.pivot) < 1e-9)
+
+
+def _count(m: Motion) -> int:
+    """How many samples a line or an arc gets."""
+    step = LINE_STEP_M if abs(m.curvature) < 1e-12 else ARC_STEP_M
+    return max(2, math.ceil(m.length / step) + 1)
+
+
+def probe(start: Pose, candidates: list[list[Motion]]) -> tuple[np.ndarray, np.ndarray]:
+    """A few of the points :func:`sample` would give for each candidate from ``start``: the
+    middle and the last sample of every motion long enough that :func:`_join` keeps all its
+    samples, without sampling (numpy, all candidates at once): where the machine must fit
+    for the whole candidate to fit.  (x, y), each (candidates, 2 x most motions); NaN where
+    there is no such point."""
+    width = max((len(c) for c in candidates), default=0)
+    shape = (len(candidates), width)
+    length, k, rev, turn = (np.zeros(shape) for _ in range(4))
+    end_kept = np.ones(shape, dtype=bool)
+    for i, c in enumerate(candidates):
+        before: tuple[int, Motion] | None = None
+        for j, m in enumerate(c):
+            if _skipped(m):
+                continue
+            length[i, j], k[i, j], rev[i, j], turn[i, j] = \
+                (0.0, 0.0, 0.0, m.pivot) if m.pivot else (m.length, m.curvature, m.reverse, 0.0)
+            # a motion shorter than MIN_STEP_M may end its run: _join then drops the
+            # sample before its end, the end of the motion before
+            if before is not None and m.direction == before[1].direction and \
+                    m.length < 2.0 * MIN_STEP_M:
+                end_kept[i, before[0]] = False
+            before = (j, m)
+    step = np.where(np.abs(k) < 1e-12, LINE_STEP_M, ARC_STEP_M)
+    n = np.maximum(2, np.ceil(length / step) + 1)
+    half = (n // 2) * (length / (n - 1))
+    # the heading at each motion's start: the start's, plus the turns before (as advance())
+    dh = k * length + turn
+    heading = np.cumsum(np.column_stack((np.full(len(candidates), start.heading), dh)),
+                        axis=1)[:, :-1]
+    travel = heading + np.pi * rev
+
+    def moved(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        arc = np.abs(k) >= 1e-12
+        kk = np.where(arc, k, 1.0)
+        dx = np.where(arc, (np.sin(travel + k * s) - np.sin(travel)) / kk, s * np.cos(travel))
+        dy = np.where(arc, -(np.cos(travel + k * s) - np.cos(travel)) / kk,
+                      s * np.sin(travel))
+        return dx, dy
+
+    ex, ey = moved(length)
+    x0 = np.cumsum(np.column_stack((np.full(len(candidates), start.x), ex)), axis=1)
+    y0 = np.cumsum(np.column_stack((np.full(len(candidates), start.y), ey)), axis=1)
+    mx, my = moved(half)
+    probed = (turn == 0) & (length >= 2.0 * MIN_STEP_M)
+    x = np.concatenate((x0[:, :-1] + mx, x0[:, 1:]), axis=1)
+    y = np.concatenate((y0[:, :-1] + my, y0[:, 1:]), axis=1)
+    # (with two samples the middle one is the end)
+    both = np.concatenate((probed & (n > 2), probed & end_kept), axis=1)
+    return np.where(both, x, np.nan), np.where(both, y, np.nan)
 
 
 def sample(start: Pose, motions: list[Motion]) -> list[Run]:
@@ -145,7 +208,7 @@ def sample(start: Pose, motions: list[Motion]) -> list[Run]:
     direction = None
     p = start
     for m in motions:
-        if (m.pivot == 0 and m.length <= 1e-9) or (m.pivot and abs(m.pivot) < 1e-9):
+        if _skipped(m):
             continue
         if direction is not None and m.direction != direction:
             runs.append(_join(direction, parts))
