@@ -33,6 +33,7 @@ from daemon.planning.coverage.motion import (
     Motion,
     Pose,
     Run,
+    Shapes,
     Turn,
     advance,
     advance_all,
@@ -43,6 +44,7 @@ from daemon.planning.coverage.motion import (
     pivot_link,
     probe,
     sample,
+    shapes,
 )
 from daemon.planning.coverage.region import FieldModel
 from daemon.planning.grid import OccupancyGrid
@@ -97,6 +99,10 @@ class Linker:
         self._transits: dict[tuple[tuple[float, float, float], tuple[float, float, float],
                                    bool, bool, bool], Link | None] = {}
         self._escapes: dict[tuple[float, float, float], list[Motion] | None] = {}
+        # the U-turns tried to get away from a pose, the shortest first (see escape)
+        self._escapes_tried = [[Motion(lead * self.r), Motion(math.pi * self.r, k / self.r)]
+                               for lead in TURN_AROUND_LEADS for k in (1.0, -1.0)]
+        self._escape_shapes = shapes(self._escapes_tried)
 
     # ------------------------------------------------------------------ helpers
 
@@ -107,24 +113,25 @@ class Linker:
     def _fits(self, runs: list[Run]) -> bool:
         return all(self.model.all_inside(r.x, r.y) for r in runs)
 
-    def _may_fit(self, start: Pose, candidates: list[list[Motion]]) -> list[bool]:
+    def _may_fit(self, start: Pose, candidates: list[list[Motion]],
+                 sh: Shapes | None = None) -> list[bool]:
         """Per candidate: whether the machine fits at a few of its samples (:func:`probe`),
         all candidates in one query: a necessary condition of :meth:`_fits`, without
-        sampling them (most candidates tried do not fit)."""
+        sampling them (most candidates tried do not fit).  ``sh``: their shapes, if known."""
         if not candidates:
             return []
         if not self.model.inside(np.array([start.x]), np.array([start.y]))[0]:
             return [False] * len(candidates)
-        x, y = probe(start, candidates)
+        x, y = probe(start, shapes(candidates) if sh is None else sh)
         ok = np.ones(x.shape, dtype=bool)
         at = ~np.isnan(x)
         ok[at] = self.model.inside(x[at], y[at])
         return [bool(v) for v in np.all(ok, axis=1).tolist()]
 
-    def _first_fit(self, start: Pose, candidates: list[list[Motion]]
-                   ) -> tuple[int, list[Run]] | None:
+    def _first_fit(self, start: Pose, candidates: list[list[Motion]],
+                   sh: Shapes | None = None) -> tuple[int, list[Run]] | None:
         """The first of the candidates that fits, and its samples."""
-        for i, may in enumerate(self._may_fit(start, candidates)):
+        for i, may in enumerate(self._may_fit(start, candidates, sh)):
             if may:
                 runs = sample(start, candidates[i])
                 if runs and self._fits(runs):
@@ -211,11 +218,8 @@ class Linker:
         return self._escapes[key]
 
     def _escape(self, p: Pose) -> list[Motion] | None:
-        half = math.pi * self.r
-        options = [[Motion(lead * self.r), Motion(half, k / self.r)]
-                   for lead in TURN_AROUND_LEADS for k in (1.0, -1.0)]
-        found = self._first_fit(p, options)
-        return None if found is None else options[found[0]]
+        found = self._first_fit(p, self._escapes_tried, self._escape_shapes)
+        return None if found is None else self._escapes_tried[found[0]]
 
     def detour(self, a: Pose, length: float, shift: float) -> Link | None:
         """Cover ``length`` m straight ahead of ``a`` stepping ``shift`` m aside (left first,

@@ -145,12 +145,20 @@ def _count(m: Motion) -> int:
     return max(2, math.ceil(m.length / step) + 1)
 
 
-def probe(start: Pose, candidates: list[list[Motion]]) -> tuple[np.ndarray, np.ndarray]:
-    """A few of the points :func:`sample` would give for each candidate from ``start``: the
-    middle and the last sample of every motion long enough that :func:`_join` keeps all its
-    samples, without sampling (numpy, all candidates at once): where the machine must fit
-    for the whole candidate to fit.  (x, y), each (candidates, 2 x most motions); NaN where
-    there is no such point."""
+@dataclass(frozen=True)
+class Shapes:
+    """Candidates' motions as arrays (candidates x most motions) for :func:`probe`; a
+    motion :func:`sample` leaves out, and the padding, is a straight of no length."""
+
+    length: np.ndarray
+    curvature: np.ndarray
+    reverse: np.ndarray  # 1.0 where reversing
+    pivot: np.ndarray
+    half: np.ndarray  # distance to the middle sample
+    probed: np.ndarray  # bool, (candidates, 2 x most motions): middle and last sample kept
+
+
+def shapes(candidates: list[list[Motion]]) -> Shapes:
     width = max((len(c) for c in candidates), default=0)
     shape = (len(candidates), width)
     length, k, rev, turn = (np.zeros(shape) for _ in range(4))
@@ -170,31 +178,40 @@ def probe(start: Pose, candidates: list[list[Motion]]) -> tuple[np.ndarray, np.n
             before = (j, m)
     step = np.where(np.abs(k) < 1e-12, LINE_STEP_M, ARC_STEP_M)
     n = np.maximum(2, np.ceil(length / step) + 1)
-    half = (n // 2) * (length / (n - 1))
+    probed = (turn == 0) & (length >= 2.0 * MIN_STEP_M)
+    # (with two samples the middle one is the end)
+    return Shapes(length, k, rev, turn, (n // 2) * (length / (n - 1)),
+                  np.concatenate((probed & (n > 2), probed & end_kept), axis=1))
+
+
+def probe(start: Pose, sh: Shapes) -> tuple[np.ndarray, np.ndarray]:
+    """A few of the points :func:`sample` would give for each candidate from ``start``: the
+    middle and the last sample of every motion long enough that :func:`_join` keeps all its
+    samples, without sampling (numpy, all candidates at once): where the machine must fit
+    for the whole candidate to fit.  (x, y), each (candidates, 2 x most motions); NaN where
+    there is no such point."""
+    k, length = sh.curvature, sh.length
+    rows = len(length)
     # the heading at each motion's start: the start's, plus the turns before (as advance())
-    dh = k * length + turn
-    heading = np.cumsum(np.column_stack((np.full(len(candidates), start.heading), dh)),
+    heading = np.cumsum(np.column_stack((np.full(rows, start.heading), k * length + sh.pivot)),
                         axis=1)[:, :-1]
-    travel = heading + np.pi * rev
+    travel = heading + np.pi * sh.reverse
+    arc = np.abs(k) >= 1e-12
+    kk = np.where(arc, k, 1.0)
+    sin_t, cos_t = np.sin(travel), np.cos(travel)
 
     def moved(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        arc = np.abs(k) >= 1e-12
-        kk = np.where(arc, k, 1.0)
-        dx = np.where(arc, (np.sin(travel + k * s) - np.sin(travel)) / kk, s * np.cos(travel))
-        dy = np.where(arc, -(np.cos(travel + k * s) - np.cos(travel)) / kk,
-                      s * np.sin(travel))
+        dx = np.where(arc, (np.sin(travel + k * s) - sin_t) / kk, s * cos_t)
+        dy = np.where(arc, -(np.cos(travel + k * s) - cos_t) / kk, s * sin_t)
         return dx, dy
 
     ex, ey = moved(length)
-    x0 = np.cumsum(np.column_stack((np.full(len(candidates), start.x), ex)), axis=1)
-    y0 = np.cumsum(np.column_stack((np.full(len(candidates), start.y), ey)), axis=1)
-    mx, my = moved(half)
-    probed = (turn == 0) & (length >= 2.0 * MIN_STEP_M)
+    x0 = np.cumsum(np.column_stack((np.full(rows, start.x), ex)), axis=1)
+    y0 = np.cumsum(np.column_stack((np.full(rows, start.y), ey)), axis=1)
+    mx, my = moved(sh.half)
     x = np.concatenate((x0[:, :-1] + mx, x0[:, 1:]), axis=1)
     y = np.concatenate((y0[:, :-1] + my, y0[:, 1:]), axis=1)
-    # (with two samples the middle one is the end)
-    both = np.concatenate((probed & (n > 2), probed & end_kept), axis=1)
-    return np.where(both, x, np.nan), np.where(both, y, np.nan)
+    return np.where(sh.probed, x, np.nan), np.where(sh.probed, y, np.nan)
 
 
 def sample(start: Pose, motions: list[Motion]) -> list[Run]:

@@ -37,9 +37,17 @@ from daemon.planning.coverage.report import (
     CoverageReport,
     evaluate,
     missed_patches,
-    mission_time_s,
+    time_s,
 )
-from daemon.planning.coverage.route import Build, Cell, Loop, Pass, Router
+from daemon.planning.coverage.route import (
+    Build,
+    Cell,
+    Loop,
+    LoopEntries,
+    Pass,
+    Router,
+    SlowerError,
+)
 from daemon.planning.fields import Field
 from daemon.planning.maps import rasterise
 from daemon.planning.planner import PlanError, PlanOptions, compiling, warm_up
@@ -173,6 +181,7 @@ class _Planner:
         self.linker = Linker(self.model, self.policy, self.speeds, grid.inflated(inflation),
                              options)
         self.build = Build()
+        self.entries: LoopEntries = {}  # the headland loops' entries, for every angle tried
 
     def _curve_speed(self) -> float:
         r = self.vehicle.min_turn_radius_m
@@ -258,13 +267,16 @@ class _Planner:
         failed: InfeasibleError | None = None
         for theta, own_axes in self._angles(open_area):
             self.angle = theta
-            try:
-                mission = self._assemble(loops, self._cells(alleys, open_area, theta, own_axes))
+            cells = self._cells(alleys, open_area, theta, own_axes)
+            try:  # (given up as soon as it takes longer than the best so far)
+                mission = self._assemble(loops, cells, None if best is None else best[0])
             except InfeasibleError as e:
                 failed = failed or e
                 continue
+            except SlowerError:
+                continue
             # the objective: the whole mission's time, as the report computes it
-            t = mission_time_s(mission)
+            t = time_s(mission.segments)
             if best is None or t < best[0]:
                 best = (t, mission, self.build, theta)
         if best is None:
@@ -295,7 +307,9 @@ class _Planner:
         if self.model.blocks:
             fixed.append(self._rows_angle())
         out: list[tuple[float, bool]] = []
-        for cand in [(a, True) for a in searched[:AUTO_CANDIDATES]] + [(a, False) for a in fixed]:
+        # the search's best first: a candidate is given up once it is slower than the best
+        tried = [(a, True) for a in searched[:AUTO_CANDIDATES]]
+        for cand in tried[:1] + [(a, False) for a in fixed] + tried[1:]:
             if all(abs(cand[0] - a) > 1e-9 or cand[1] != own for a, own in out):
                 out.append(cand)
         return out
@@ -369,7 +383,8 @@ class _Planner:
 
     # ------------------------------------------------------------------ assembly
 
-    def _assemble(self, loops: list[Loop | Pass], cells: list[Cell]) -> Mission:
+    def _assemble(self, loops: list[Loop | Pass], cells: list[Cell],
+                  bound_s: float | None = None) -> Mission:
         opt = self.opt
         if not loops and not cells:
             raise InfeasibleError("nothing to mow: no headland ring and no lane fits")
@@ -379,8 +394,8 @@ class _Planner:
             rings.setdefault(lp.ring, []).append(lp)
         # headland first: from the boundary inwards; last: from the inside out to the boundary
         headland = [rings[k] for k in sorted(rings, reverse=not opt.headland_first)]
-        router = Router(self.model, self.linker, self.speeds, start, end)
-        build = router.route(cells, headland, opt.headland_first)
+        router = Router(self.model, self.linker, self.speeds, start, end, self.entries)
+        build = router.route(cells, headland, opt.headland_first, bound_s)
         build.warnings[:0] = self.build.warnings
         self.build = build
         if not any(s.deck for s in build.segments):

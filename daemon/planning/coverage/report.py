@@ -7,6 +7,7 @@ transit that does is a transit through an obstacle).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
 import shapely
@@ -83,14 +84,14 @@ def evaluate(mission: Mission, model: FieldModel, forward_only: bool = True
         coverage_reachable_pct=cov.coverage_reachable_pct, turns=counts["turn"],
         turns_outside=outside["turn"], transits=counts["transit"],
         transits_through_obstacles=outside["transit"], path_m=path, mowing_m=mowing,
-        non_mowing_m=path - mowing, time_s=mission_time_s(mission))
+        non_mowing_m=path - mowing, time_s=time_s(mission.segments))
 
 
-def mission_time_s(mission: Mission) -> float:
-    """The mission's time: every segment at its speed limit, pivots at their yaw rate (the
-    report's ``time_s``, and the objective of the planner's ``auto`` angle)."""
+def time_s(segments: Iterable[Segment]) -> float:
+    """The segments' time, each at its speed limit, pivots at their yaw rate: a mission's
+    (the report's ``time_s``, and the objective of the planner's ``auto`` angle)."""
     t = 0.0
-    for s in mission.segments:
+    for s in segments:
         if s.direction == "pivot":
             t += s.run.turned / s.yaw_rate_rps if s.yaw_rate_rps > 0 else 0.0
         elif s.speed_mps > 0:

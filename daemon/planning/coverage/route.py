@@ -41,6 +41,7 @@ from daemon.planning.coverage.links import Link, Linker, Speeds
 from daemon.planning.coverage.mission import Segment
 from daemon.planning.coverage.motion import Motion, Pose, Run, polyline_run, s_curve, sample
 from daemon.planning.coverage.region import FieldModel
+from daemon.planning.coverage.report import time_s
 
 Point = tuple[float, float]
 ENTRY_LEADS_M = (0.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0)  # entering a loop this far along it
@@ -137,9 +138,18 @@ class _Unit:
     variants: Callable[[Pose | None, Point | None], list[_Variant]]
 
 
+LoopEntries = dict[tuple[int, int], _Variant | None]
+
+
+class SlowerError(Exception):
+    """The route planned so far already takes longer than the bound (Router.route)."""
+
+
 class Router:
     def __init__(self, model: FieldModel, linker: Linker, speeds: Speeds,
-                 start: Point | None, end: Point | None):
+                 start: Point | None, end: Point | None, entries: LoopEntries | None = None):
+        """``entries``: the headland loops' entries, shared by routes over the same loops
+        (the planner's candidate angles)."""
         self.model = model
         self.machine = model.machine
         self.linker = linker
@@ -147,7 +157,8 @@ class Router:
         self.start = start
         self.end = end
         self.link_ids = itertools.count()
-        self._entries: dict[tuple[int, int], _Variant | None] = {}
+        self._entries: LoopEntries = {} if entries is None else entries
+        self.bound_s: float | None = None
 
     # ------------------------------------------------------------------ reachability
 
@@ -162,9 +173,11 @@ class Router:
     # ------------------------------------------------------------------ the route
 
     def route(self, cells: list[Cell], headland: list[list[Loop | Pass]],
-              headland_first: bool) -> Build:
+              headland_first: bool, bound_s: float | None = None) -> Build:
         """Drive the cells and the headland rings (``headland``: ring by ring, in the order
-        they are mown) into one build."""
+        they are mown) into one build.  Raises SlowerError as soon as what is planned takes
+        longer than ``bound_s`` (a route of another angle that is faster is known)."""
+        self.bound_s = bound_s
         out = Build()
         variants = {c.index: self._cell_variants(c) for c in cells}
         for c in cells:
@@ -206,6 +219,8 @@ class Router:
                 todo.sort(key=lambda u: _nearest(u.variants(at, None), at))
             unit = todo.pop(0)
             reached = self._drive(out, unit, here, todo + later)
+            if self.bound_s is not None and time_s(out.segments) > self.bound_s:
+                raise SlowerError
             if reached is None:
                 if last:
                     out.warnings.append(f"{unit.name} is not reachable: left out")
