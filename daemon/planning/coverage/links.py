@@ -120,12 +120,14 @@ class Linker:
         sampling them (most candidates tried do not fit).  ``sh``: their shapes, if known."""
         if not candidates:
             return []
-        if not self.model.inside(np.array([start.x]), np.array([start.y]))[0]:
-            return [False] * len(candidates)
         x, y = probe(start, shapes(candidates) if sh is None else sh)
-        ok = np.ones(x.shape, dtype=bool)
         at = ~np.isnan(x)
-        ok[at] = self.model.inside(x[at], y[at])
+        inside = self.model.inside(np.concatenate(([start.x], x[at])),
+                                   np.concatenate(([start.y], y[at])))
+        if not inside[0]:
+            return [False] * len(candidates)
+        ok = np.ones(x.shape, dtype=bool)
+        ok[at] = inside[1:]
         return [bool(v) for v in np.all(ok, axis=1).tolist()]
 
     def _first_fit(self, start: Pose, candidates: list[list[Motion]],

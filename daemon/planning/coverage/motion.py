@@ -160,22 +160,25 @@ class Shapes:
 
 def shapes(candidates: list[list[Motion]]) -> Shapes:
     width = max((len(c) for c in candidates), default=0)
-    shape = (len(candidates), width)
-    length, k, rev, turn = (np.zeros(shape) for _ in range(4))
-    end_kept = np.ones(shape, dtype=bool)
-    for i, c in enumerate(candidates):
+    rows: list[list[tuple[float, float, float, float, bool]]] = []
+    for c in candidates:
+        row = [(0.0, 0.0, 0.0, 0.0, True)] * width
         before: tuple[int, Motion] | None = None
         for j, m in enumerate(c):
             if _skipped(m):
                 continue
-            length[i, j], k[i, j], rev[i, j], turn[i, j] = \
-                (0.0, 0.0, 0.0, m.pivot) if m.pivot else (m.length, m.curvature, m.reverse, 0.0)
+            row[j] = (0.0, 0.0, 0.0, m.pivot, True) if m.pivot else \
+                (m.length, m.curvature, float(m.reverse), 0.0, True)
             # a motion shorter than MIN_STEP_M may end its run: _join then drops the
             # sample before its end, the end of the motion before
             if before is not None and m.direction == before[1].direction and \
                     m.length < 2.0 * MIN_STEP_M:
-                end_kept[i, before[0]] = False
+                row[before[0]] = (*row[before[0]][:4], False)
             before = (j, m)
+        rows.append(row)
+    table = np.array(rows, dtype=float).reshape(len(candidates), width, 5)
+    length, k, rev, turn = (table[:, :, i] for i in range(4))
+    end_kept = table[:, :, 4] > 0.5
     step = np.where(np.abs(k) < 1e-12, LINE_STEP_M, ARC_STEP_M)
     n = np.maximum(2, np.ceil(length / step) + 1)
     probed = (turn == 0) & (length >= 2.0 * MIN_STEP_M)

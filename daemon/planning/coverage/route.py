@@ -159,6 +159,7 @@ class Router:
         self.link_ids = itertools.count()
         self._entries: LoopEntries = {} if entries is None else entries
         self.bound_s: float | None = None
+        self._pieces: dict[tuple[Point, Point], list[tuple[float, float]]] = {}
 
     # ------------------------------------------------------------------ reachability
 
@@ -345,8 +346,19 @@ class Router:
         return [(cells[i], k) for i, k in zip(seq, picks, strict=True)]
 
     def _oriented(self, lane: Lane, forward: bool) -> DrivenLane | None:
+        """The lane driven one way (a cell's four variants drive each lane each way
+        twice: worked out once)."""
         a, b = (lane.a, lane.b) if forward else (lane.b, lane.a)
-        heading = math.atan2(b[1] - a[1], b[0] - a[0])
+        key = (a, b)
+        if key not in self._pieces:
+            self._pieces[key] = self._drivable_pieces(a, b)
+        pieces = self._pieces[key]
+        if not pieces:
+            return None
+        return DrivenLane(a, math.atan2(b[1] - a[1], b[0] - a[0]), list(pieces))
+
+    def _drivable_pieces(self, a: Point, b: Point) -> list[tuple[float, float]]:
+        """Where the machine fits along a to b: (from, to) distances from a."""
         line = shapely.LineString([a, b])
         inside = line.intersection(self.model.drivable_tolerant)
         pieces = []
@@ -356,10 +368,7 @@ class Router:
             s0, s1 = line.project(shapely.Point(part.coords[0])), \
                 line.project(shapely.Point(part.coords[-1]))
             pieces.append((min(s0, s1), max(s0, s1)))
-        if not pieces:
-            return None
-        pieces.sort()
-        return DrivenLane(a, heading, pieces)
+        return sorted(pieces)
 
     def _trim_ends(self, lanes: list[DrivenLane]) -> bool:
         """Shorten the first lane at its start until the machine can arrive there, and the
