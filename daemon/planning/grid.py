@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -96,6 +97,14 @@ class OccupancyGrid:
         return OccupancyGrid(grown, self.resolution_m, self.origin_x_m, self.origin_y_m,
                              self.geo_origin, self.source)
 
+    @cached_property
+    def _nearest_blocked(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column of the nearest blocked cell to every cell (by centre distance;
+        worked out once, the grid being read-only: the coverage planner measures many
+        paths on one grid)."""
+        _, (ir, ic) = ndimage.distance_transform_edt(~self.blocked, return_indices=True)
+        return ir, ic
+
     def clearance_m(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Distance from each point to the nearest blocked cell (its square), in metres.
 
@@ -107,7 +116,7 @@ class OccupancyGrid:
         y = np.asarray(y, dtype=float)
         if not self.blocked.any():
             return np.full(x.shape, np.inf)
-        _, (ir, ic) = ndimage.distance_transform_edt(~self.blocked, return_indices=True)
+        ir, ic = self._nearest_blocked
         u, v = self.to_grid_units(x, y)
         col = np.floor(u).astype(np.int64)
         row = np.floor(v).astype(np.int64)
