@@ -265,9 +265,14 @@ class _Planner:
         alleys, open_area = self._alley_cells(rest)
         best: tuple[float, Mission, Build, float] | None = None
         failed: InfeasibleError | None = None
+        planned: set[tuple[tuple[float, bytes], ...]] = set()
         for theta, own_axes in self._angles(open_area):
             self.angle = theta
             cells = self._cells(alleys, open_area, theta, own_axes)
+            same = tuple((c.angle, c.polygon.wkb) for c in cells)
+            if same in planned:  # (no cell took its own axis: the same cells again)
+                continue
+            planned.add(same)
             try:  # (given up as soon as it takes longer than the best so far)
                 mission = self._assemble(loops, cells, None if best is None else best[0])
             except InfeasibleError as e:
