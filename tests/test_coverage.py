@@ -98,7 +98,7 @@ def test_probe_points_are_samples(a: Pose, b: Pose, r: float, tiny: float) -> No
     ft = fishtail(a, b, r)
     if ft is not None:
         candidates.append(ft.motions)
-    x, y = probe(a, shapes(candidates))
+    x, y = probe([a] * len(candidates), shapes(candidates))
     for i, motions in enumerate(candidates):
         runs = sample(a, motions)
         xy = np.concatenate([np.column_stack((run.x, run.y)) for run in runs]) if runs \

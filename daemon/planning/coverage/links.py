@@ -113,21 +113,21 @@ class Linker:
     def _fits(self, runs: list[Run]) -> bool:
         return all(self.model.all_inside(r.x, r.y) for r in runs)
 
-    def _may_fit(self, start: Pose, candidates: list[list[Motion]],
+    def _may_fit(self, start: Pose | list[Pose], candidates: list[list[Motion]],
                  sh: Shapes | None = None) -> list[bool]:
         """Per candidate: whether the machine fits at a few of its samples (:func:`probe`),
         all candidates in one query: a necessary condition of :meth:`_fits`, without
-        sampling them (most candidates tried do not fit).  ``sh``: their shapes, if known."""
+        sampling them (most candidates tried do not fit).  ``start``: one for all, or each
+        candidate's; ``sh``: their shapes, if known."""
         if not candidates:
             return []
-        x, y = probe(start, shapes(candidates) if sh is None else sh)
+        starts = start if isinstance(start, list) else [start] * len(candidates)
+        x, y = probe(starts, shapes(candidates) if sh is None else sh)
+        x = np.column_stack(([p.x for p in starts], x))
+        y = np.column_stack(([p.y for p in starts], y))
         at = ~np.isnan(x)
-        inside = self.model.inside(np.concatenate(([start.x], x[at])),
-                                   np.concatenate(([start.y], y[at])))
-        if not inside[0]:
-            return [False] * len(candidates)
         ok = np.ones(x.shape, dtype=bool)
-        ok[at] = inside[1:]
+        ok[at] = self.model.inside(x[at], y[at])
         return [bool(v) for v in np.all(ok, axis=1).tolist()]
 
     def _first_fit(self, start: Pose, candidates: list[list[Motion]],
@@ -140,20 +140,30 @@ class Linker:
                     return i, runs
         return None
 
-    def _try(self, start: Pose, turns: list[Turn], speed: float) -> Link | None:
-        scored = sorted(turns, key=lambda t: self.time(t.motions, speed))
-        found = self._first_fit(start, [t.motions for t in scored])
+    def _first_link(self, start: Pose, turns: list[Turn], speed: float) -> Link | None:
+        found = self._first_fit(start, [t.motions for t in turns])
         if found is None:
             return None
-        t = scored[found[0]]
+        t = turns[found[0]]
         return Link(t.shape, tuple(found[1]), self.time(t.motions, speed))
+
+    def _try(self, start: Pose, turns: list[Turn], speed: float) -> Link | None:
+        """The turn of least time that fits."""
+        return self._first_link(start, sorted(turns, key=lambda t: self.time(t.motions, speed)),
+                                speed)
 
     # ------------------------------------------------------------------ turns
 
-    def turn(self, a: Pose, b: Pose, lead: float = 0.0) -> Link | None:
+    def turn(self, a: Pose, b: Pose, leads: tuple[float, ...] = (0.0,)) -> Link | None:
         """Lane end ``a`` to lane start ``b``: the allowed turn of least time that fits;
-        with ``lead``, driven that far straight on beyond ``a`` and straight into ``b``
-        (a lane that ends before the open ground where its turn fits)."""
+        with a lead, driven that far straight on beyond ``a`` and straight into ``b`` (a
+        lane that ends before the open ground where its turn fits): after the first of
+        ``leads`` that has one."""
+        return self._first_link(a, [t for lead in leads for t in self._turns(a, b, lead)],
+                                self.speeds.turn)
+
+    def _turns(self, a: Pose, b: Pose, lead: float) -> list[Turn]:
+        """The allowed turns after ``lead``, in the order they are preferred."""
         p = self.policy
         if lead > 0:
             a2, b2 = advance(a, Motion(lead)), advance(b, Motion(lead, reverse=True))
@@ -170,40 +180,53 @@ class Linker:
         lateral = abs(-(b.x - a.x) * math.sin(a.heading) + (b.y - a.y) * math.cos(a.heading))
         if p.pivot and p.close in ("auto", "pivot") and lateral < 2.0 * self.r and lead == 0:
             special.append(pivot_link(a, b))
+
+        def by_time(turns: list[Turn]) -> list[Turn]:
+            return sorted(turns, key=lambda t: self.time(t.motions, self.speeds.turn))
         if p.close in ("fishtail", "pivot") and special:
-            return self._try(a, special, self.speeds.turn) or self._try(a, forward,
-                                                                        self.speeds.turn)
-        return self._try(a, forward + special, self.speeds.turn)
+            return by_time(special) + by_time(forward)
+        return by_time(forward + special)
 
     def turn_via(self, a: Pose, b: Pose) -> Link | None:
         """Lane end ``a`` to lane start ``b`` through a waypoint in the open ground beyond
         ``a``: out and across, then back (a turn the Dubins words cannot place, when the
         lanes are close and the ground on one side is taken, e.g. by the boundary)."""
         c, s = math.cos(a.heading), math.sin(a.heading)
-        best: tuple[float, list[Motion]] | None = None
+        ways = []
         for ahead, side, facing in itertools.product(VIA_AHEAD, VIA_SIDE, (1.0, -1.0)):
             d, e = ahead * self.r, side * self.r
-            w = Pose(a.x + d * c - e * s, a.y + d * s + e * c, a.heading + facing * math.pi / 2)
-            if not self.model.inside(np.array([w.x]), np.array([w.y]))[0]:
+            ways.append(Pose(a.x + d * c - e * s, a.y + d * s + e * c,
+                             a.heading + facing * math.pi / 2))
+        free = self.model.inside(np.array([w.x for w in ways]), np.array([w.y for w in ways]))
+        ways = [w for w, ok in zip(ways, free, strict=True) if ok]
+        out = self._legs([a] * len(ways), ways)
+        reached = [(w, m) for w, m in zip(ways, out, strict=True) if m is not None]
+        back = self._legs([w for w, _ in reached], [b] * len(reached))
+        best: tuple[float, list[Motion]] | None = None
+        for (_, motions), home in zip(reached, back, strict=True):
+            if home is None:
                 continue
-            motions = self._leg(a, w)
-            if motions is None:
-                continue
-            back = self._leg(w, b)
-            if back is None:
-                continue
-            t = self.time(motions + back, self.speeds.turn)
+            t = self.time(motions + home, self.speeds.turn)
             if best is None or t < best[0]:
-                best = (t, motions + back)
+                best = (t, motions + home)
         if best is None:
             return None
         return Link("via", tuple(sample(a, best[1])), best[0])
 
-    def _leg(self, a: Pose, b: Pose) -> list[Motion] | None:
-        """The shortest of the three shortest Dubins words from a to b that fits."""
-        words = [t.motions for t in dubins(a, b, self.r)[:3]]
-        found = self._first_fit(a, words)
-        return None if found is None else words[found[0]]
+    def _legs(self, froms: list[Pose], tos: list[Pose]) -> list[list[Motion] | None]:
+        """Per pair: the shortest of the three shortest Dubins words that fits (all pairs'
+        words pre-checked in one query)."""
+        words = [[t.motions for t in dubins(a, b, self.r)[:3]]
+                 for a, b in zip(froms, tos, strict=True)]
+        flat = [w for ws in words for w in ws]
+        may = iter(self._may_fit([a for a, ws in zip(froms, words, strict=True) for _ in ws],
+                                 flat))
+        out: list[list[Motion] | None] = []
+        for a, ws in zip(froms, words, strict=True):
+            checks = [next(may) for _ in ws]
+            out.append(next((w for w, ok in zip(ws, checks, strict=True)
+                             if ok and self._fits(sample(a, w))), None))
+        return out
 
     def turns_around(self, p: Pose) -> bool:
         """The machine can get away from ``p``: the vehicle may turn on the spot, or a

@@ -187,16 +187,15 @@ def shapes(candidates: list[list[Motion]]) -> Shapes:
                   np.concatenate((probed & (n > 2), probed & end_kept), axis=1))
 
 
-def probe(start: Pose, sh: Shapes) -> tuple[np.ndarray, np.ndarray]:
-    """A few of the points :func:`sample` would give for each candidate from ``start``: the
+def probe(starts: list[Pose], sh: Shapes) -> tuple[np.ndarray, np.ndarray]:
+    """A few of the points :func:`sample` would give for each candidate from its start: the
     middle and the last sample of every motion long enough that :func:`_join` keeps all its
     samples, without sampling (numpy, all candidates at once): where the machine must fit
     for the whole candidate to fit.  (x, y), each (candidates, 2 x most motions); NaN where
     there is no such point."""
     k, length = sh.curvature, sh.length
-    rows = len(length)
     # the heading at each motion's start: the start's, plus the turns before (as advance())
-    heading = np.cumsum(np.column_stack((np.full(rows, start.heading), k * length + sh.pivot)),
+    heading = np.cumsum(np.column_stack(([p.heading for p in starts], k * length + sh.pivot)),
                         axis=1)[:, :-1]
     travel = heading + np.pi * sh.reverse
     arc = np.abs(k) >= 1e-12
@@ -209,8 +208,8 @@ def probe(start: Pose, sh: Shapes) -> tuple[np.ndarray, np.ndarray]:
         return dx, dy
 
     ex, ey = moved(length)
-    x0 = np.cumsum(np.column_stack((np.full(rows, start.x), ex)), axis=1)
-    y0 = np.cumsum(np.column_stack((np.full(rows, start.y), ey)), axis=1)
+    x0 = np.cumsum(np.column_stack(([p.x for p in starts], ex)), axis=1)
+    y0 = np.cumsum(np.column_stack(([p.y for p in starts], ey)), axis=1)
     mx, my = moved(sh.half)
     x = np.concatenate((x0[:, :-1] + mx, x0[:, 1:]), axis=1)
     y = np.concatenate((y0[:, :-1] + my, y0[:, 1:]), axis=1)

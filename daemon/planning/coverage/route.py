@@ -436,13 +436,11 @@ class Router:
         on beyond a's end (and into b's start) first, else through a waypoint in the open
         ground, else with both ends shortened."""
         m = self.machine
-        link = self.linker.turn(a.last, b.first)
-        for lead in TURN_LEADS:
-            if link is not None:
-                return link
-            link = self.linker.turn(a.last, b.first, lead * m.radius_m)
-        if link is None:
-            link = self.linker.turn_via(a.last, b.first)
+        link = self.linker.turn(a.last, b.first,
+                                (0.0, *(lead * m.radius_m for lead in TURN_LEADS)))
+        if link is not None:
+            return link
+        link = self.linker.turn_via(a.last, b.first)
         la, lb = a.pieces[-1][1] - a.pieces[-1][0], b.pieces[0][1] - b.pieces[0][0]
         limit = min(m.radius_m + m.reach_m + 1.0, 0.45 * min(la, lb))
         trim = TRIM_STEP_M
