@@ -130,12 +130,14 @@ class Linker:
         ok[at] = self.model.inside(x[at], y[at])
         return [bool(v) for v in np.all(ok, axis=1).tolist()]
 
-    def _first_fit(self, start: Pose, candidates: list[list[Motion]],
+    def _first_fit(self, start: Pose | list[Pose], candidates: list[list[Motion]],
                    sh: Shapes | None = None) -> tuple[int, list[Run]] | None:
-        """The first of the candidates that fits, and its samples."""
-        for i, may in enumerate(self._may_fit(start, candidates, sh)):
+        """The first of the candidates (from ``start``, or each from its own) that fits,
+        and its samples."""
+        starts = start if isinstance(start, list) else [start] * len(candidates)
+        for i, may in enumerate(self._may_fit(starts, candidates, sh)):
             if may:
-                runs = sample(start, candidates[i])
+                runs = sample(starts[i], candidates[i])
                 if runs and self._fits(runs):
                     return i, runs
         return None
@@ -161,6 +163,19 @@ class Linker:
         ``leads`` that has one."""
         return self._first_link(a, [t for lead in leads for t in self._turns(a, b, lead)],
                                 self.speeds.turn)
+
+    def first_turn(self, pairs: list[tuple[Pose, Pose]]) -> tuple[int, Link] | None:
+        """The first of the (lane end, lane start) pairs that a turn joins (:meth:`turn`
+        without a lead; all pairs' turns pre-checked in one query): its index, the turn."""
+        groups = [self._turns(a, b, 0.0) for a, b in pairs]
+        owner = [k for k, g in enumerate(groups) for _ in g]
+        flat = [t for g in groups for t in g]
+        found = self._first_fit([pairs[k][0] for k in owner], [t.motions for t in flat])
+        if found is None:
+            return None
+        i, runs = found
+        t = flat[i]
+        return owner[i], Link(t.shape, tuple(runs), self.time(t.motions, self.speeds.turn))
 
     def _turns(self, a: Pose, b: Pose, lead: float) -> list[Turn]:
         """The allowed turns after ``lead``, in the order they are preferred."""
@@ -369,23 +384,27 @@ class Linker:
         if free:
             return (0 if at_start else n - 1), [], 0.0
         total = float(s[-1])
+        speed = self.speeds.transit
+        # where on the path, nearest first: a Dubins connector (least time first), else
+        # a pivot connector where allowed; all pre-checked in one query
+        options: list[tuple[int, Pose, Turn]] = []
         for f in CONNECT_AT:
             d = min(f * self.r, 0.7 * total)
             i = int(np.searchsorted(s, d if at_start else total - d))
             i = min(max(i, 1), n - 2)
             q = Pose(float(x[i]), float(y[i]), float(h[i]))
             frm, to = (p, q) if at_start else (q, p)
-            link = self._try(frm, dubins(frm, to, self.r), self.speeds.transit)
-            if link is not None:
-                return i, list(link.runs), link.time_s
+            options += [(i, frm, t) for t in sorted(dubins(frm, to, self.r),
+                                                    key=lambda t: self.time(t.motions, speed))]
             if self.policy.pivot:
-                pv = pivot_link(frm, to)
-                runs = sample(frm, pv.motions)
-                if self._fits(runs):
-                    return i, runs, self.time(pv.motions, self.speeds.transit)
+                options.append((i, frm, pivot_link(frm, to)))
             if d >= 0.7 * total:
                 break
-        return None
+        found = self._first_fit([frm for _, frm, _ in options], [t.motions for *_, t in options])
+        if found is None:
+            return None
+        i, frm, t = options[found[0]]
+        return i, found[1], self.time(t.motions, speed)
 
 
 def _key(p: Pose) -> tuple[float, float, float]:

@@ -443,14 +443,16 @@ class Router:
         link = self.linker.turn_via(a.last, b.first)
         la, lb = a.pieces[-1][1] - a.pieces[-1][0], b.pieces[0][1] - b.pieces[0][0]
         limit = min(m.radius_m + m.reach_m + 1.0, 0.45 * min(la, lb))
-        trim = TRIM_STEP_M
-        while link is None and trim <= limit + 1e-9:
-            link = self.linker.turn(a.pose(a.pieces[-1][1] - trim),
-                                    b.pose(b.pieces[0][0] + trim))
-            if link is not None:
-                a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trim)
-                b.pieces[0] = (b.pieces[0][0] + trim, b.pieces[0][1])
-            trim += TRIM_STEP_M
+        if link is not None:
+            return link
+        trims = [TRIM_STEP_M * k for k in range(1, int((limit + 1e-9) / TRIM_STEP_M) + 1)]
+        found = self.linker.first_turn([(a.pose(a.pieces[-1][1] - t), b.pose(b.pieces[0][0] + t))
+                                        for t in trims])
+        if found is None:
+            return None
+        k, link = found
+        a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trims[k])
+        b.pieces[0] = (b.pieces[0][0] + trims[k], b.pieces[0][1])
         return link
 
     def _emit_lane(self, out: Build, lane: DrivenLane, unit: int) -> Pose:
