@@ -161,8 +161,13 @@ class Linker:
         with a lead, driven that far straight on beyond ``a`` and straight into ``b`` (a
         lane that ends before the open ground where its turn fits): after the first of
         ``leads`` that has one."""
-        return self._first_link(a, [t for lead in leads for t in self._turns(a, b, lead)],
-                                self.speeds.turn)
+        # the first lead alone (most turns fit without one), then the others in one query
+        for tried in (leads[:1], leads[1:]):
+            link = self._first_link(a, [t for lead in tried for t in self._turns(a, b, lead)],
+                                    self.speeds.turn)
+            if link is not None:
+                return link
+        return None
 
     def first_turn(self, pairs: list[tuple[Pose, Pose]]) -> tuple[int, Link] | None:
         """The first of the (lane end, lane start) pairs that a turn joins (:meth:`turn`
