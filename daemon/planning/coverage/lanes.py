@@ -199,11 +199,11 @@ def lanes_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
 
 
 def angle_candidates(region: BaseGeometry, model: FieldModel, speed: float, turn_s: float,
-                     coarse_deg: float = 5.0) -> list[float]:
+                     coarse_deg: float = 5.0) -> list[tuple[float, float]]:
     """Brute force over [0, 180) degrees against :func:`estimate_s`: every ``coarse_deg``,
     then 1-degree steps around the three best; then the three best of those and the
     directions of the field's longest edges against :func:`lanes_s`.  The angles (rad)
-    ranked by that, the least time first; an edge's direction first where it is within
+    and that time, ranked by it, the least first; an edge's direction first where it is within
     ANGLE_TIE of the least (the estimate does not see the wedge a lane slanting along a
     headland's straight mows, the rest of its deck going over the headland again)."""
     def cost(deg: float) -> float:
@@ -233,7 +233,7 @@ def angle_candidates(region: BaseGeometry, model: FieldModel, speed: float, turn
     # within ANGLE_TIE of the best the estimate cannot tell them apart: lanes along an edge
     # then (the longest first), which meet its headland's straights squarely
     tied = [a for a in edges if laid[a] <= best * (1.0 + ANGLE_TIE)][:1]
-    return tied + [a for a in ranked if a not in tied]
+    return [(a, laid[a]) for a in tied + [a for a in ranked if a not in tied]]
 
 
 def edge_directions(poly: shapely.Polygon, count: int = 4) -> list[float]:

@@ -57,6 +57,7 @@ ORDERS = ("auto", "snake", "boustrophedon")
 TURNS = ("auto", "omega", "fishtail", "pivot")
 ALLEY_SLIVER_M = 0.1
 AUTO_CANDIDATES = 2  # angles of the search planned as whole missions (with the fixed ones)
+AUTO_WITHIN = 0.02  # ... those whose estimate is within this of the search's best
 
 
 class CoverageError(PlanError):
@@ -293,7 +294,8 @@ class _Planner:
     def _angles(self, region: BaseGeometry) -> list[tuple[float, bool]]:
         """The open cells' angles to plan the whole mission with, and whether each cell may
         take its own long axis: the one fixed angle asked for, or (``auto``) the
-        AUTO_CANDIDATES best of the angle search (cells on their own axes where faster) and
+        AUTO_CANDIDATES best of the angle search (those within AUTO_WITHIN of its best; cells
+        on their own axes where faster) and
         the fixed alternatives (0 degrees, the longest edge, the rows), so that ``auto`` is
         never slower than any of those."""
         opt = self.opt
@@ -313,7 +315,9 @@ class _Planner:
             fixed.append(self._rows_angle())
         out: list[tuple[float, bool]] = []
         # the search's best first: a candidate is given up once it is slower than the best
-        tried = [(a, True) for a in searched[:AUTO_CANDIDATES]]
+        # (a later one only where the search finds it about as fast: a whole mission costs)
+        tried = [(a, True) for a, t in searched[:AUTO_CANDIDATES]
+                 if t <= searched[0][1] * (1.0 + AUTO_WITHIN)]
         for cand in tried[:1] + [(a, False) for a in fixed] + tried[1:]:
             if all(abs(cand[0] - a) > 1e-9 or cand[1] != own for a, own in out):
                 out.append(cand)
