@@ -261,8 +261,9 @@ def test_lanes_run_along_a_rectangle_s_long_edges() -> None:
 def test_the_auto_angle_is_never_slower_than_the_fixed_angles() -> None:
     """``--angle auto`` minimises the mission's time (the report's ``time_s``, what the
     benchmark compares): it plans the fixed alternatives too, so it is never slower than
-    lanes at 0 degrees or along the longest edge (the demo orchard's auto mission was 4.8 %
-    slower than at 0 degrees: the search's estimate does not see the routing)."""
+    lanes at 0 degrees, along the longest edge or along the tree rows (the demo orchard's
+    auto mission was 4.8 % slower than at 0 degrees: the search's estimate does not see the
+    routing)."""
     field = load_field(DEMO)
     auto = CoverageOptions(width_m=VEHICLE.deck_width_m)
 
@@ -272,6 +273,7 @@ def test_the_auto_angle_is_never_slower_than_the_fixed_angles() -> None:
     best = time_s(auto)
     assert best <= time_s(dataclasses.replace(auto, angle="deg", angle_deg=0.0)) + 1e-6
     assert best <= time_s(dataclasses.replace(auto, angle="edge")) + 1e-6
+    assert best <= time_s(dataclasses.replace(auto, angle="rows")) + 1e-6
 
 
 # --------------------------------------------------------------------------- mission + CLI

@@ -267,8 +267,9 @@ class _Planner:
         best: tuple[float, Mission, Build, float] | None = None
         failed: InfeasibleError | None = None
         planned: set[tuple[tuple[float, bytes], ...]] = set()
+        own = self.build  # the planner's warnings, before any route's
         for theta, own_axes in self._angles(open_area):
-            self.angle = theta
+            self.angle, self.build = theta, own
             cells = self._cells(alleys, open_area, theta, own_axes)
             same = tuple((c.angle, c.polygon.wkb) for c in cells)
             if same in planned:  # (no cell took its own axis: the same cells again)
@@ -294,10 +295,9 @@ class _Planner:
     def _angles(self, region: BaseGeometry) -> list[tuple[float, bool]]:
         """The open cells' angles to plan the whole mission with, and whether each cell may
         take its own long axis: the one fixed angle asked for, or (``auto``) the
-        AUTO_CANDIDATES best of the angle search (those within AUTO_WITHIN of its best; cells
-        on their own axes where faster) and
-        the fixed alternatives (0 degrees, the longest edge, the rows), so that ``auto`` is
-        never slower than any of those."""
+        AUTO_CANDIDATES best of the angle search (those within AUTO_WITHIN of its best;
+        cells on their own axes where faster) and the fixed alternatives (0 degrees, the
+        longest edge, the rows), so that ``auto`` is never slower than any of those."""
         opt = self.opt
         if opt.angle == "deg":
             assert opt.angle_deg is not None
