@@ -43,9 +43,9 @@ from daemon.planning.coverage.route import (
     Build,
     Cell,
     Loop,
-    LoopEntries,
     Pass,
     Router,
+    Shared,
     SlowerError,
 )
 from daemon.planning.fields import Field
@@ -182,7 +182,7 @@ class _Planner:
         self.linker = Linker(self.model, self.policy, self.speeds, grid.inflated(inflation),
                              options)
         self.build = Build()
-        self.entries: LoopEntries = {}  # the headland loops' entries, for every angle tried
+        self.shared = Shared()  # by the routes of every angle tried
 
     def _curve_speed(self) -> float:
         r = self.vehicle.min_turn_radius_m
@@ -403,7 +403,7 @@ class _Planner:
             rings.setdefault(lp.ring, []).append(lp)
         # headland first: from the boundary inwards; last: from the inside out to the boundary
         headland = [rings[k] for k in sorted(rings, reverse=not opt.headland_first)]
-        router = Router(self.model, self.linker, self.speeds, start, end, self.entries)
+        router = Router(self.model, self.linker, self.speeds, start, end, self.shared)
         build = router.route(cells, headland, opt.headland_first, bound_s)
         build.warnings[:0] = self.build.warnings
         self.build = build

@@ -138,7 +138,14 @@ class _Unit:
     variants: Callable[[Pose | None, Point | None], list[_Variant]]
 
 
-LoopEntries = dict[tuple[int, int], _Variant | None]
+@dataclass
+class Shared:
+    """What routes over the same field and loops can share (the planner's candidate
+    angles): the headland loops' entries, and where the machine fits along a lane."""
+
+    entries: dict[tuple[int, int], _Variant | None] = field(default_factory=dict)
+    pieces: dict[tuple[Point, Point], list[tuple[float, float]]] = field(
+        default_factory=dict)
 
 
 class SlowerError(Exception):
@@ -147,9 +154,8 @@ class SlowerError(Exception):
 
 class Router:
     def __init__(self, model: FieldModel, linker: Linker, speeds: Speeds,
-                 start: Point | None, end: Point | None, entries: LoopEntries | None = None):
-        """``entries``: the headland loops' entries, shared by routes over the same loops
-        (the planner's candidate angles)."""
+                 start: Point | None, end: Point | None, shared: Shared | None = None):
+        """``shared``: what routes over the same loops share."""
         self.model = model
         self.machine = model.machine
         self.linker = linker
@@ -157,9 +163,10 @@ class Router:
         self.start = start
         self.end = end
         self.link_ids = itertools.count()
-        self._entries: LoopEntries = {} if entries is None else entries
+        shared = Shared() if shared is None else shared
+        self._entries = shared.entries
+        self._pieces = shared.pieces
         self.bound_s: float | None = None
-        self._pieces: dict[tuple[Point, Point], list[tuple[float, float]]] = {}
 
     # ------------------------------------------------------------------ reachability
 
@@ -347,7 +354,7 @@ class Router:
 
     def _oriented(self, lane: Lane, forward: bool) -> DrivenLane | None:
         """The lane driven one way (a cell's four variants drive each lane each way
-        twice: worked out once)."""
+        twice, and every candidate angle the alleys' lanes: worked out once)."""
         a, b = (lane.a, lane.b) if forward else (lane.b, lane.a)
         key = (a, b)
         if key not in self._pieces:
