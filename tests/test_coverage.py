@@ -20,12 +20,15 @@ from daemon.paths.codec import load_path
 from daemon.planning.coverage.lanes import cell_lanes
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.motion import (
+    Motion,
     Pose,
     advance,
     dubins,
     fishtail,
     pivot_link,
+    probe,
     sample,
+    shapes,
     wrap,
 )
 from daemon.planning.coverage.order import jumps, snake
@@ -81,6 +84,27 @@ def test_fishtail_and_pivot_turns_end_at_the_next_lane(offset: float, along: flo
     assert [r.direction for r in runs] == ["forward", "reverse", "forward"]
     assert close(end_of(a, pivot_link(a, b).motions), b)
     assert fishtail(a, Pose(0.0, 4.5, math.pi), 2.0) is None  # wide enough for a U-turn
+
+
+@settings(max_examples=200, deadline=None)
+@given(poses, poses, st.floats(0.5, 5.0), st.floats(0.0, 0.03))
+def test_probe_points_are_samples(a: Pose, b: Pose, r: float, tiny: float) -> None:
+    """The fit check's cheap first test looks at points of the samples only (so skipping
+    a candidate it rejects never changes which one is used), even where a vanishing motion
+    ends a run and the sampling drops the sample before it."""
+    candidates = [t.motions for t in dubins(a, b, r)]
+    candidates += [[Motion(tiny), Motion(math.pi * r, 1.0 / r), Motion(tiny)],
+                   pivot_link(a, b).motions]
+    ft = fishtail(a, b, r)
+    if ft is not None:
+        candidates.append(ft.motions)
+    x, y = probe([a] * len(candidates), shapes(candidates))
+    for i, motions in enumerate(candidates):
+        runs = sample(a, motions)
+        xy = np.concatenate([np.column_stack((run.x, run.y)) for run in runs]) if runs \
+            else np.zeros((0, 2))
+        for p in np.column_stack((x[i], y[i]))[~np.isnan(x[i])]:
+            assert np.any(np.all(xy == p, axis=1)), (i, p)
 
 
 @pytest.mark.parametrize("n", range(1, 30))
@@ -232,6 +256,24 @@ def test_lanes_run_along_a_rectangle_s_long_edges() -> None:
     plan = plan_coverage(parse_field(RECT, "r.geojson"), VEHICLE,
                          CoverageOptions(width_m=VEHICLE.deck_width_m))
     assert plan.mission.planner["angle_deg"] in (0.0, 180.0)
+
+
+def test_the_auto_angle_is_never_slower_than_the_fixed_angles() -> None:
+    """``--angle auto`` minimises the mission's time (the report's ``time_s``, what the
+    benchmark compares): it plans the fixed alternatives too, so it is never slower than
+    lanes at 0 degrees, along the longest edge or along the tree rows (the demo orchard's
+    auto mission was 4.8 % slower than at 0 degrees: the search's estimate does not see the
+    routing)."""
+    field = load_field(DEMO)
+    auto = CoverageOptions(width_m=VEHICLE.deck_width_m)
+
+    def time_s(opt: CoverageOptions) -> float:
+        return plan_coverage(field, VEHICLE, opt).report.time_s
+
+    best = time_s(auto)
+    assert best <= time_s(dataclasses.replace(auto, angle="deg", angle_deg=0.0)) + 1e-6
+    assert best <= time_s(dataclasses.replace(auto, angle="edge")) + 1e-6
+    assert best <= time_s(dataclasses.replace(auto, angle="rows")) + 1e-6
 
 
 # --------------------------------------------------------------------------- mission + CLI

@@ -119,9 +119,9 @@ def _samples(p: Pose, m: Motion) -> tuple[np.ndarray, ...]:
         h = p.heading + np.linspace(0.0, m.pivot, n)
         return np.full(n, p.x), np.full(n, p.y), h, np.zeros(n), np.zeros(n)
     k = m.curvature
-    step = LINE_STEP_M if abs(k) < 1e-12 else ARC_STEP_M
-    n = max(2, math.ceil(m.length / step) + 1)
-    s = np.linspace(0.0, m.length, n)
+    n = _count(m)
+    s = np.arange(n, dtype=float) * (m.length / (n - 1))  # = np.linspace(0, length, n),
+    s[-1] = m.length  # value for value, without its overhead
     travel = p.heading + (math.pi if m.reverse else 0.0)
     if abs(k) < 1e-12:
         x = p.x + s * math.cos(travel)
@@ -132,6 +132,88 @@ def _samples(p: Pose, m: Motion) -> tuple[np.ndarray, ...]:
         y = p.y - (np.cos(travel + k * s) - math.cos(travel)) / k
         h = p.heading + k * s
     return x, y, h, np.full(n, k), s
+
+
+def _skipped(m: Motion) -> bool:
+    """A motion of no length (or no turn) that :func:`sample` leaves out."""
+    return (m.pivot == 0 and m.length <= 1e-9) or bool(m.pivot and abs(m.pivot) < 1e-9)
+
+
+def _count(m: Motion) -> int:
+    """How many samples a line or an arc gets."""
+    step = LINE_STEP_M if abs(m.curvature) < 1e-12 else ARC_STEP_M
+    return max(2, math.ceil(m.length / step) + 1)
+
+
+@dataclass(frozen=True)
+class Shapes:
+    """Candidates' motions as arrays (candidates x most motions) for :func:`probe`; a
+    motion :func:`sample` leaves out, and the padding, is a straight of no length."""
+
+    length: np.ndarray
+    curvature: np.ndarray
+    reverse: np.ndarray  # 1.0 where reversing
+    pivot: np.ndarray
+    half: np.ndarray  # distance to the middle sample
+    probed: np.ndarray  # bool, (candidates, 2 x most motions): middle and last sample kept
+
+
+def shapes(candidates: list[list[Motion]]) -> Shapes:
+    width = max((len(c) for c in candidates), default=0)
+    rows: list[list[tuple[float, float, float, float, bool]]] = []
+    for c in candidates:
+        row = [(0.0, 0.0, 0.0, 0.0, True)] * width
+        before: tuple[int, Motion] | None = None
+        for j, m in enumerate(c):
+            if _skipped(m):
+                continue
+            row[j] = (0.0, 0.0, 0.0, m.pivot, True) if m.pivot else \
+                (m.length, m.curvature, float(m.reverse), 0.0, True)
+            # a motion shorter than MIN_STEP_M may end its run: _join then drops the
+            # sample before its end, the end of the motion before
+            if before is not None and m.direction == before[1].direction and \
+                    m.length < 2.0 * MIN_STEP_M:
+                row[before[0]] = (*row[before[0]][:4], False)
+            before = (j, m)
+        rows.append(row)
+    table = np.array(rows, dtype=float).reshape(len(candidates), width, 5)
+    length, k, rev, turn = (table[:, :, i] for i in range(4))
+    end_kept = table[:, :, 4] > 0.5
+    step = np.where(np.abs(k) < 1e-12, LINE_STEP_M, ARC_STEP_M)
+    n = np.maximum(2, np.ceil(length / step) + 1)
+    probed = (turn == 0) & (length >= 2.0 * MIN_STEP_M)
+    # (with two samples the middle one is the end)
+    return Shapes(length, k, rev, turn, (n // 2) * (length / (n - 1)),
+                  np.concatenate((probed & (n > 2), probed & end_kept), axis=1))
+
+
+def probe(starts: list[Pose], sh: Shapes) -> tuple[np.ndarray, np.ndarray]:
+    """A few of the points :func:`sample` would give for each candidate from its start: the
+    middle and the last sample of every motion long enough that :func:`_join` keeps all its
+    samples, without sampling (numpy, all candidates at once): where the machine must fit
+    for the whole candidate to fit.  (x, y), each (candidates, 2 x most motions); NaN where
+    there is no such point."""
+    k, length = sh.curvature, sh.length
+    # the heading at each motion's start: the start's, plus the turns before (as advance())
+    heading = np.cumsum(np.column_stack(([p.heading for p in starts], k * length + sh.pivot)),
+                        axis=1)[:, :-1]
+    travel = heading + np.pi * sh.reverse
+    arc = np.abs(k) >= 1e-12
+    kk = np.where(arc, k, 1.0)
+    sin_t, cos_t = np.sin(travel), np.cos(travel)
+
+    def moved(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dx = np.where(arc, (np.sin(travel + k * s) - sin_t) / kk, s * cos_t)
+        dy = np.where(arc, -(np.cos(travel + k * s) - cos_t) / kk, s * sin_t)
+        return dx, dy
+
+    ex, ey = moved(length)
+    x0 = np.cumsum(np.column_stack(([p.x for p in starts], ex)), axis=1)
+    y0 = np.cumsum(np.column_stack(([p.y for p in starts], ey)), axis=1)
+    mx, my = moved(sh.half)
+    x = np.concatenate((x0[:, :-1] + mx, x0[:, 1:]), axis=1)
+    y = np.concatenate((y0[:, :-1] + my, y0[:, 1:]), axis=1)
+    return np.where(sh.probed, x, np.nan), np.where(sh.probed, y, np.nan)
 
 
 def sample(start: Pose, motions: list[Motion]) -> list[Run]:
@@ -145,7 +227,7 @@ def sample(start: Pose, motions: list[Motion]) -> list[Run]:
     direction = None
     p = start
     for m in motions:
-        if (m.pivot == 0 and m.length <= 1e-9) or (m.pivot and abs(m.pivot) < 1e-9):
+        if _skipped(m):
             continue
         if direction is not None and m.direction != direction:
             runs.append(_join(direction, parts))

@@ -41,6 +41,7 @@ from daemon.planning.coverage.links import Link, Linker, Speeds
 from daemon.planning.coverage.mission import Segment
 from daemon.planning.coverage.motion import Motion, Pose, Run, polyline_run, s_curve, sample
 from daemon.planning.coverage.region import FieldModel
+from daemon.planning.coverage.report import time_s
 
 Point = tuple[float, float]
 ENTRY_LEADS_M = (0.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0)  # entering a loop this far along it
@@ -139,9 +140,24 @@ class _Unit:
     variants: Callable[[Pose | None, Point | None], list[_Variant]]
 
 
+@dataclass
+class Shared:
+    """What routes over the same field and loops can share (the planner's candidate
+    angles): the headland loops' entries, and where the machine fits along a lane."""
+
+    entries: dict[tuple[int, int], _Variant | None] = field(default_factory=dict)
+    pieces: dict[tuple[Point, Point], list[tuple[float, float]]] = field(
+        default_factory=dict)
+
+
+class SlowerError(Exception):
+    """The route planned so far already takes longer than the bound (Router.route)."""
+
+
 class Router:
     def __init__(self, model: FieldModel, linker: Linker, speeds: Speeds,
-                 start: Point | None, end: Point | None):
+                 start: Point | None, end: Point | None, shared: Shared | None = None):
+        """``shared``: what routes over the same loops share."""
         self.model = model
         self.machine = model.machine
         self.linker = linker
@@ -149,7 +165,10 @@ class Router:
         self.start = start
         self.end = end
         self.link_ids = itertools.count()
-        self._entries: dict[tuple[int, int], _Variant | None] = {}
+        shared = Shared() if shared is None else shared
+        self._entries = shared.entries
+        self._pieces = shared.pieces
+        self.bound_s: float | None = None
 
     # ------------------------------------------------------------------ reachability
 
@@ -164,9 +183,11 @@ class Router:
     # ------------------------------------------------------------------ the route
 
     def route(self, cells: list[Cell], headland: list[list[Loop | Pass]],
-              headland_first: bool) -> Build:
+              headland_first: bool, bound_s: float | None = None) -> Build:
         """Drive the cells and the headland rings (``headland``: ring by ring, in the order
-        they are mown) into one build."""
+        they are mown) into one build.  Raises SlowerError as soon as what is planned takes
+        longer than ``bound_s`` (a route of another angle that is faster is known)."""
+        self.bound_s = bound_s
         out = Build()
         variants = {c.index: self._cell_variants(c) for c in cells}
         for c in cells:
@@ -208,6 +229,8 @@ class Router:
                 todo.sort(key=lambda u: _nearest(u.variants(at, None), at))
             unit = todo.pop(0)
             reached = self._drive(out, unit, here, todo + later)
+            if self.bound_s is not None and time_s(out.segments) > self.bound_s:
+                raise SlowerError
             if reached is None:
                 if last:
                     out.warnings.append(f"{unit.name} is not reachable: left out")
@@ -332,8 +355,19 @@ class Router:
         return [(cells[i], k) for i, k in zip(seq, picks, strict=True)]
 
     def _oriented(self, lane: Lane, forward: bool) -> DrivenLane | None:
+        """The lane driven one way (a cell's four variants drive each lane each way
+        twice, and every candidate angle the alleys' lanes: worked out once)."""
         a, b = (lane.a, lane.b) if forward else (lane.b, lane.a)
-        heading = math.atan2(b[1] - a[1], b[0] - a[0])
+        key = (a, b)
+        if key not in self._pieces:
+            self._pieces[key] = self._drivable_pieces(a, b)
+        pieces = self._pieces[key]
+        if not pieces:
+            return None
+        return DrivenLane(a, math.atan2(b[1] - a[1], b[0] - a[0]), list(pieces))
+
+    def _drivable_pieces(self, a: Point, b: Point) -> list[tuple[float, float]]:
+        """Where the machine fits along a to b: (from, to) distances from a."""
         line = shapely.LineString([a, b])
         inside = line.intersection(self.model.drivable_tolerant)
         pieces = []
@@ -343,10 +377,7 @@ class Router:
             s0, s1 = line.project(shapely.Point(part.coords[0])), \
                 line.project(shapely.Point(part.coords[-1]))
             pieces.append((min(s0, s1), max(s0, s1)))
-        if not pieces:
-            return None
-        pieces.sort()
-        return DrivenLane(a, heading, pieces)
+        return sorted(pieces)
 
     def _trim_ends(self, lanes: list[DrivenLane]) -> bool:
         """Shorten the first lane at its start until the machine can arrive there, and the
@@ -414,23 +445,23 @@ class Router:
         on beyond a's end (and into b's start) first, else through a waypoint in the open
         ground, else with both ends shortened."""
         m = self.machine
-        link = self.linker.turn(a.last, b.first)
-        for lead in TURN_LEADS:
-            if link is not None:
-                return link
-            link = self.linker.turn(a.last, b.first, lead * m.radius_m)
-        if link is None:
-            link = self.linker.turn_via(a.last, b.first)
+        link = self.linker.turn(a.last, b.first,
+                                (0.0, *(lead * m.radius_m for lead in TURN_LEADS)))
+        if link is not None:
+            return link
+        link = self.linker.turn_via(a.last, b.first)
         la, lb = a.pieces[-1][1] - a.pieces[-1][0], b.pieces[0][1] - b.pieces[0][0]
         limit = min(m.radius_m + m.reach_m + 1.0, 0.45 * min(la, lb))
-        trim = TRIM_STEP_M
-        while link is None and trim <= limit + 1e-9:
-            link = self.linker.turn(a.pose(a.pieces[-1][1] - trim),
-                                    b.pose(b.pieces[0][0] + trim))
-            if link is not None:
-                a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trim)
-                b.pieces[0] = (b.pieces[0][0] + trim, b.pieces[0][1])
-            trim += TRIM_STEP_M
+        if link is not None:
+            return link
+        trims = [TRIM_STEP_M * k for k in range(1, int((limit + 1e-9) / TRIM_STEP_M) + 1)]
+        found = self.linker.first_turn([(a.pose(a.pieces[-1][1] - t), b.pose(b.pieces[0][0] + t))
+                                        for t in trims])
+        if found is None:
+            return None
+        k, link = found
+        a.pieces[-1] = (a.pieces[-1][0], a.pieces[-1][1] - trims[k])
+        b.pieces[0] = (b.pieces[0][0] + trims[k], b.pieces[0][1])
         return link
 
     def _emit_lane(self, out: Build, lane: DrivenLane, unit: int) -> Pose:
