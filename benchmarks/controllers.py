@@ -20,7 +20,8 @@ Cases, each at 0.5, 1.0 and 1.5 m/s:
 * uturn-entry: the U-turn of ``uturn`` entered 0.3 m left / 10 deg off at its start, to
   5 m past it: recovery from the disturbed entry;
 * uturn: the U-turn from 2 m before it to 5 m past it, started on the path: the paper's
-  Table 3 statistic (variance of the heading error over the turn).
+  Table 3 statistic (variance of the deviation angle over the turn), on the course (the
+  velocity direction: the paper's phi) and on the heading.
 
 ``--paper`` adds the same two U-turn cases at 0.5 m/s on the paper's ideal machine
 (``--paper --speeds ''``: only these).  ``--truth-drift`` (benchmark only) gives the laws
@@ -349,17 +350,21 @@ def recovery_row(ctrl: str, runs: Sequence[dict[str, Any]], key: str) -> tuple[s
             _fmt(_mean(_col(runs, "time_saturated_s")), 2))
 
 
-TABLE3_HEADER = ("controller", "samples", "mean deg", "variance deg2", "var worst")
+TABLE3_HEADER = ("controller", "samples", "heading: mean deg", "variance deg2", "var worst",
+                 "course: mean deg", "variance deg2", "var worst")
 
 
 def table3_row(ctrl: str, runs: Sequence[dict[str, Any]]) -> tuple[str, ...] | None:
     devs = [r["turn_deviation"] for r in runs]
     if any(d is None for d in devs):
         return None
+    course = [d.get("course_variance_deg2") for d in devs]
     return (ctrl, f"{np.mean([d['samples'] for d in devs]):.0f}",
             f"{np.mean([d['mean_deg'] for d in devs]):.4f}",
             f"{np.mean([d['variance_deg2'] for d in devs]):.4f}",
-            f"{max(d['variance_deg2'] for d in devs):.4f}")
+            f"{max(d['variance_deg2'] for d in devs):.4f}",
+            _fmt(_mean([d.get("course_mean_deg") for d in devs]), 4),
+            _fmt(_mean(course), 4), _fmt(_worst(course), 4))
 
 
 def print_table(title: str, header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
@@ -458,12 +463,14 @@ def target_lines(results: Results, controllers: Sequence[str],
                           f"({_fmt(over['fsmc'], 1, 100)} cm; least {least} "
                           f"{_fmt(over[least], 1, 100)} cm)"))
     for v in [v for v in speeds if runs("uturn", v, "fsmc")]:
-        var = {c: _mean([(r["turn_deviation"] or {}).get("variance_deg2")
-                         for r in runs("uturn", v, c)]) for c in TABLE3_LAWS}
-        lowest = min(TABLE3_LAWS, key=lambda c: _order(var[c]))
-        lines.append((lowest == "fsmc", f"U-turn at {v:.1f} m/s: F-SMC heading-error variance "
-                      f"lowest of {', '.join(TABLE3_LAWS)} ("
-                      + ", ".join(f"{c} {_fmt(var[c], 4)}" for c in TABLE3_LAWS) + " deg2)"))
+        for angle, field in (("course", "course_variance_deg2"), ("heading", "variance_deg2")):
+            var = {c: _mean([(r["turn_deviation"] or {}).get(field)
+                             for r in runs("uturn", v, c)]) for c in TABLE3_LAWS}
+            lowest = min(TABLE3_LAWS, key=lambda c: _order(var[c]))
+            lines.append((lowest == "fsmc", f"U-turn at {v:.1f} m/s: F-SMC {angle}-error "
+                          f"variance lowest of {', '.join(TABLE3_LAWS)} ("
+                          + ", ".join(f"{c} {_fmt(var[c], 4)}" for c in TABLE3_LAWS)
+                          + " deg2)"))
     for v in speeds:
         f, p = runs("straight", v, "fsmc"), runs("straight", v, "pid")
         fc, pc = _mean(_col(f, "chattering")), _mean(_col(p, "chattering"))

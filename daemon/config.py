@@ -220,6 +220,10 @@ class ControlConfig:
     fsmc_drift_filter_s: float = setting(1.0, "F-SMC: time constant of the first-order filter "
                                          "on the estimator's drift (the disturbance term)",
                                          lo=0.0, hi=10.0)
+    fsmc_drift_gate_m: float = setting(
+        0.15, "F-SMC: the drift term is weighted by the membership of |xte| in 'on the line' "
+        "(1 on it, 0 from this far off): a drift estimate taken away from the line (a push, "
+        "a slide, the start) is not fed forward", lo=0.01, hi=100.0)
     pid_kp: float = setting(9.954, "PID proportional gain on the preview lateral error, rad/s/m",
                             lo=0.0, hi=20.0)
     pid_ki: float = setting(0.3166, "PID integral gain, rad/s/(m s)", lo=0.0, hi=20.0)

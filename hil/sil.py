@@ -144,7 +144,7 @@ class _Series:
 
     COLUMNS = ("t", "e", "n", "heading", "speed", "xte", "heading_err", "s", "omega_cmd",
                "left_cmd", "right_cmd", "omega_sent", "left_fb", "right_fb", "fix_quality",
-               "state", "est_e", "est_n", "deck_on", "deck_true")
+               "state", "est_e", "est_n", "deck_on", "deck_true", "course_err")
 
     def __init__(self) -> None:
         self.rows: list[tuple[float, ...]] = []
@@ -333,7 +333,10 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             tick.fix.quality if tick.fix is not None else 0, float(int(state)),
             tick.pose.e if tick.pose is not None else math.nan,
             tick.pose.n if tick.pose is not None else math.nan, float(tick.deck_on),
-            float(plant.deck_on)))
+            float(plant.deck_on),
+            # the velocity direction's error (the paper's phi): heading error plus crab angle
+            wrap_angle(err.heading_error + math.atan2(truth.vy, truth.vx))
+            if true_speed > AT_REST_MPS else math.nan))
 
         halted = started and state not in (MachineState.FOLLOWING, MachineState.ARMED,
                                            MachineState.ALIGNING)
@@ -432,8 +435,13 @@ def disturbance_time(t: np.ndarray, s: np.ndarray, scenario: Scenario) -> float 
 
 
 def turn_deviation(a: dict[str, np.ndarray], scenario: Scenario,
-                   following: np.ndarray) -> dict[str, float] | None:
-    """The paper's Table 3: the deviation angle (heading error, deg) sampled over the turn."""
+                   following: np.ndarray) -> dict[str, float | None] | None:
+    """The paper's Table 3 over the turn: the deviation angle sampled every tick, deg.
+
+    The paper's deviation angle is that of the velocity direction (its phi, "the angle
+    between the current velocity direction and the desired path"): the course error
+    (``course_*``).  ``mean_deg`` / ``variance_deg2`` are on the heading error, as measured
+    before; without drift (the paper's model) the two are the same."""
     kinds = np.array([k != "line" for k in scenario.path.kind])
     if scenario.name != "uturn" or not kinds.any():
         return None
@@ -443,9 +451,13 @@ def turn_deviation(a: dict[str, np.ndarray], scenario: Scenario,
     if not in_turn.any():
         return None
     dev = np.degrees([wrap_angle(x) for x in a["heading_err"][following][in_turn]])
+    course = np.degrees(a["course_err"][following][in_turn])
+    course = course[np.isfinite(course)]
     return {"samples": len(dev), "total_deg": round(float(np.sum(dev)), 3),
             "mean_deg": round(float(np.mean(dev)), 4),
-            "variance_deg2": round(float(np.var(dev)), 4)}
+            "variance_deg2": round(float(np.var(dev)), 4),
+            "course_mean_deg": round(float(np.mean(course)), 4) if len(course) else None,
+            "course_variance_deg2": round(float(np.var(course)), 4) if len(course) else None}
 
 
 def parse_faults(texts: Sequence[str]) -> tuple[FaultSpec, ...]:

@@ -9,6 +9,7 @@ U-turn is the paper's Table 2 scenario: 0.5 m/s, track length 1.04 m, gauge
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -52,11 +53,13 @@ class Run:
 def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
              t_max: float, cfg: ControlConfig = CONTROL, *, v0: float = 0.0,
              push: tuple[float, float] | None = None, drift_mps: float = 0.0,
-             drift_known: bool = False) -> Run:
+             drift_known: bool = False,
+             drift_estimate: Callable[[float], float] | None = None) -> Run:
     """Closed loop from (e0, n0, h0) at speed v0; ``push`` = (t, metres): at t the vehicle
     is moved that far to its left at once (a lateral push, ideal model); ``drift_mps``: a
     constant sideways velocity (body y, left), given to the law as
-    ``VehicleState.lateral_velocity`` when ``drift_known``."""
+    ``VehicleState.lateral_velocity`` when ``drift_known``; ``drift_estimate(t)``, if
+    given, is what the law gets instead (an estimate that is wrong)."""
     vehicle = replace(VEHICLE, max_speed_mps=max(VEHICLE.max_speed_mps, cfg.speed_mps))
     controller = make_controller(name, cfg)
     tracker = PathTracker(path, GUIDANCE, vehicle, cfg.speed_mps)
@@ -70,7 +73,9 @@ def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
         if err.finished:
             finished = True
             break
-        out = controller.step(err, VehicleState(v, w, drift_mps if drift_known else 0.0), DT)
+        told = (drift_estimate(k * DT) if drift_estimate is not None
+                else drift_mps if drift_known else 0.0)
+        out = controller.step(err, VehicleState(v, w, told), DT)
         tracks = mix(out, vehicle.track_gauge_m, vehicle.max_track_speed_mps)
         v = 0.5 * (tracks.left_mps + tracks.right_mps)
         w = (tracks.right_mps - tracks.left_mps) / vehicle.track_gauge_m
@@ -150,6 +155,36 @@ def test_fsmc_drift_term_removes_the_offset_a_sideways_drift_leaves(speed: float
     tails = {known: float(np.mean(r.xte[r.t > 25.0])) for known, r in runs.items()}
     assert tails[False] > 0.9 * drift / (speed * k_y)
     assert abs(tails[True]) < 0.1 * abs(tails[False])
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.5])
+def test_fsmc_does_not_feed_forward_a_drift_estimate_taken_off_the_line(speed: float) -> None:
+    """A 0.22 m push mid-line, no drift, and a drift estimate that lags the push: 0.15 m/s
+    from the push for 0.5 s, then decaying with 1 s (the EKF's drift state after the SIL's
+    push peaks at 0.14-0.16 m/s and is still 0.05 m/s 1 s after it).
+
+    Fed forward, the stale estimate keeps the machine crabbing towards the path after the
+    push has gone, and it overshoots the line (4.8 cm here; the SIL's push: 6.5-8.6 cm);
+    weighted by the membership of |xte| in 'on the line' (``fsmc_drift_gate_m``) it is not
+    fed while the machine is off the line and has decayed by the time it is back.
+    """
+    t_push = 10.0
+
+    def stale(t: float) -> float:
+        if t < t_push:
+            return 0.0
+        return 0.15 if t < t_push + 0.5 else 0.15 * math.exp(-(t - t_push - 0.5))
+
+    cfg = replace(CONTROL, speed_mps=speed)
+    gates = (CONTROL.fsmc_drift_gate_m, 100.0)  # 100 m: the estimate always fed
+    gated, ungated = (
+        recovered(simulate("fsmc", straight_path(), 2.0, 0.0, 0.0, t_max=t_push + 12.0,
+                           cfg=replace(cfg, fsmc_drift_gate_m=g), v0=speed,
+                           push=(t_push, 0.22), drift_estimate=stale), t_push)
+        for g in gates)
+    assert ungated.overshoot_m > 0.04, ungated  # a case a stale estimate spoils
+    assert gated.overshoot_m < 0.4 * ungated.overshoot_m, (gated, ungated)
+    assert gated.time_s is not None and gated.time_s < 2.0, gated
 
 
 SCHEDULED = ("fsmc", "fuzzy", "pid", "smc")  # control.schedule_speed_mps applies to these

@@ -11,6 +11,7 @@ nothing useful: stopping, driving off, or crawling.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from daemon.cli.sim import DEFAULT_CONFIG, scenario_config
 from daemon.config import Config, load_config
 from daemon.core.control import CONTROLLERS
 from daemon.paths.model import ReferencePath
+from drivers.values import MachineState
 from hil import scenarios
 from hil.plant.vehicle import PlantParams
 from hil.scenarios import Scenario
@@ -127,3 +129,23 @@ def test_same_seed_same_summary() -> None:
                     dataclasses.replace(options, seed=4)).summary()
     assert first == again
     assert other != first  # the seed reaches the noise: the comparison above can fail
+
+
+def test_course_error_is_the_direction_the_machine_moves() -> None:
+    """The series' ``course_err`` (Table 3 on the paper's phi, the velocity direction) is
+    the direction of the truth positions' motion relative to the path, not the heading:
+    on the G33 the drift's crab angle separates the two by degrees."""
+    result = run_sil(_config("straight", "fsmc"), short_straight(), PlantParams.g33(), OPTIONS)
+    a = result.series
+    moving = (a["state"] == float(MachineState.FOLLOWING)) & (a["speed"] > 0.4)
+    step = 25  # 0.5 s at 50 Hz: the positions' noise-free chord
+    idx = np.flatnonzero(moving)[::step]
+    de, dn = np.diff(a["e"][idx]), np.diff(a["n"][idx])
+    path_heading = short_straight().path.heading[0]
+    chord = np.degrees(np.arctan2(dn, de) - path_heading)
+    spans = list(itertools.pairwise(idx))
+    course, heading = (np.degrees([np.mean(a[c][i0:i1]) for i0, i1 in spans])
+                       for c in ("course_err", "heading_err"))
+    crab = float(np.sqrt(np.mean((heading - chord) ** 2)))
+    assert crab > 1.0  # the case tells the two apart (seed 3: 2.8 deg RMS)
+    assert np.sqrt(np.mean((course - chord) ** 2)) < 0.1 * crab  # seed 3: 0.03 deg

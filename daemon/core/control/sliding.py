@@ -40,7 +40,14 @@ class FsmcController(Controller):
     The drift estimate enters through a first-order filter (``fsmc_drift_filter_s``, the
     Q-filter of a disturbance observer): the EKF's drift state settles within about 0.1 s
     of moving off, and fed raw, that step turned the machine while it was still
-    accelerating, so that the curvature-keeping ramp held its speed back.
+    accelerating, so that the curvature-keeping ramp held its speed back.  Before the
+    filter it is weighted by ``w = max(0, 1 - |xte| / fsmc_drift_gate_m)``, the membership
+    of the position error in "on the line" (a triangular ZE set): the model term is what
+    holds the line against a drift the feedback would leave (``v_y / (v k_y)``, 1-2 cm);
+    away from the line the position law's correction outweighs any drift, and the estimate
+    is least to be trusted, since a large xte comes from motion the drift model does not
+    have (a push, a slide, an offset start) and the EKF's drift state lags it
+    (docs/control.md, row 10).
     """
 
     name = "fsmc"
@@ -57,10 +64,13 @@ class FsmcController(Controller):
         self._epsilon = epsilon_table()
         self._kappa = kappa_table()
         self._drift_tau = cfg.fsmc_drift_filter_s
-        self._drift = 0.0  # the filtered lateral_velocity
+        self._drift_gate = cfg.fsmc_drift_gate_m
+        self._drift = 0.0  # the filtered, gated lateral_velocity
 
     def step(self, err: TrackingError, state: VehicleState, dt: float) -> ControlOutput:
-        self._drift += dt / (self._drift_tau + dt) * (state.lateral_velocity - self._drift)
+        on_line = max(0.0, 1.0 - abs(err.xte) / self._drift_gate)
+        self._drift += dt / (self._drift_tau + dt) * (on_line * state.lateral_velocity
+                                                      - self._drift)
         s, dphi_d = sliding_surface(
             err, state.speed, self._k_y * speed_ratio(state.speed, self._v_sched),
             self._drift)
