@@ -54,22 +54,28 @@ def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
              t_max: float, cfg: ControlConfig = CONTROL, *, v0: float = 0.0,
              push: tuple[float, float] | None = None, drift_mps: float = 0.0,
              drift_known: bool = False,
-             drift_estimate: Callable[[float], float] | None = None) -> Run:
+             drift_estimate: Callable[[float], float] | None = None,
+             position_noise_m: float = 0.0) -> Run:
     """Closed loop from (e0, n0, h0) at speed v0; ``push`` = (t, metres): at t the vehicle
     is moved that far to its left at once (a lateral push, ideal model); ``drift_mps``: a
     constant sideways velocity (body y, left), given to the law as
     ``VehicleState.lateral_velocity`` when ``drift_known``; ``drift_estimate(t)``, if
-    given, is what the law gets instead (an estimate that is wrong)."""
+    given, is what the law gets instead (an estimate that is wrong); ``position_noise_m``:
+    white noise on the position the tracker sees, drawn at 10 Hz (an RTK fix) and held."""
     vehicle = replace(VEHICLE, max_speed_mps=max(VEHICLE.max_speed_mps, cfg.speed_mps))
     controller = make_controller(name, cfg)
     tracker = PathTracker(path, GUIDANCE, vehicle, cfg.speed_mps)
     e, n, h, v, w = e0, n0, h0, v0, 0.0
     rows = []
     finished = False
+    rng = np.random.default_rng(12)
+    noise = (0.0, 0.0)
     for k in range(int(t_max / DT)):
         if push is not None and k == round(push[0] / DT):
             e, n = e - push[1] * math.sin(h), n + push[1] * math.cos(h)
-        err = tracker.update(PoseInput(e, n, h, v))
+        if position_noise_m and k % 5 == 0:
+            noise = tuple(rng.normal(0.0, position_noise_m, 2))
+        err = tracker.update(PoseInput(e + noise[0], n + noise[1], h, v))
         if err.finished:
             finished = True
             break
@@ -185,6 +191,27 @@ def test_fsmc_does_not_feed_forward_a_drift_estimate_taken_off_the_line(speed: f
     assert ungated.overshoot_m > 0.04, ungated  # a case a stale estimate spoils
     assert gated.overshoot_m < 0.4 * ungated.overshoot_m, (gated, ungated)
     assert gated.time_s is not None and gated.time_s < 2.0, gated
+
+
+def test_fsmc_fuzzy_gain_is_low_on_the_surface_and_high_off_it() -> None:
+    """What the fuzzy adaptation buys: against the linear law with F-SMC's gain far from
+    the surface (``k`` = that gain, ``eta2`` = 0), the fuzzy law passes less of the RTK
+    noise (1.5 cm at 10 Hz) into omega on the line, where its gain is lower, and recovers
+    from the offset start as fast, since off the surface the gains are the same."""
+    far = CONTROL.sliding_k + CONTROL.fsmc_eta2 * 0.625  # kappa's C3 set: |s_n| >= 2
+    linear = replace(CONTROL, sliding_k=far, fsmc_eta2=0.0)
+    laws = {"fuzzy": CONTROL, "linear": linear}
+    noisy = {name: simulate("fsmc", straight_path(), 2.0, 0.0, 0.0, t_max=30.0, cfg=cfg,
+                            v0=0.5, position_noise_m=0.015) for name, cfg in laws.items()}
+    tv = {name: chatter(run, 5.0, 30.0) for name, run in noisy.items()}
+    assert tv["fuzzy"] < 0.8 * tv["linear"], tv
+    offset = {name: recovered(simulate("fsmc", straight_path(), 2.0, 0.3, math.radians(10.0),
+                                       t_max=20.0, cfg=cfg), 0.0)
+              for name, cfg in laws.items()}
+    t_fuzzy, t_linear = offset["fuzzy"].time_s, offset["linear"].time_s
+    assert t_fuzzy is not None and t_linear is not None
+    assert t_fuzzy <= t_linear + 0.1, offset
+    assert offset["fuzzy"].overshoot_m < 0.02, offset
 
 
 SCHEDULED = ("fsmc", "fuzzy", "pid", "smc")  # control.schedule_speed_mps applies to these

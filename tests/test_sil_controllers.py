@@ -103,9 +103,9 @@ def test_saturation_is_not_smoothness() -> None:
     runs = {c: run_sil(_config("straight", c), short_straight(), PlantParams.g33(),
                        OPTIONS).metrics for c in ("fsmc", "pid", "smc")}
     fsmc, pid, smc = runs["fsmc"], runs["pid"], runs["smc"]
-    # issue 12's target is 1.2x with no more time saturated than PID; today it is ~1.9x
-    # (docs/benchmarks-control.md): this keeps it from getting worse
-    assert fsmc["chattering"] <= 2.5 * pid["chattering"], runs
+    # issue 12's target, 1.2x (seed 3: 1.11x; 1.25x with the gains before the fuzzy
+    # gain was made low on the surface, docs/control.md)
+    assert fsmc["chattering"] <= 1.2 * pid["chattering"], runs
     assert smc["chattering"] > 2.0 * fsmc["chattering"], runs
     assert smc["time_saturated_s"] > 10.0 * fsmc["time_saturated_s"], runs
     assert smc["steady_speed_mps"] < SPEED_SHARE * 0.5, runs
