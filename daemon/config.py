@@ -204,16 +204,16 @@ class ControlConfig:
     schedule_speed_mps: float = setting(
         0.5, "speed the cross-track gains are set for; above it SMC/F-SMC/FUZZY k_y and PID "
         "kp, ki, kd scale with this/speed, PID preview with speed/this", lo=0.05, hi=3.0)
-    sliding_k_y: float = setting(3.0, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
+    sliding_k_y: float = setting(2.3, "SMC/F-SMC position law phi_d = path - atan(k_y*xte), 1/m",
                                  lo=0.01, hi=20.0)
-    sliding_k: float = setting(1.5, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",
+    sliding_k: float = setting(2.5, "SMC/F-SMC linear reaching gain k (V' <= -k s^2), 1/s",
                                lo=0.01, hi=20.0)
     smc_eta: float = setting(0.15, "SMC switching gain eta of eta*sign(s), rad/s", lo=0.0, hi=5.0)
     fsmc_lambda: float = setting(9.479, "F-SMC normalisation s_n = lambda*s, 1/rad",
                                  lo=0.1, hi=100.0)
     fsmc_eta1: float = setting(0.2056, "F-SMC weight of the fuzzy switching term epsilon, rad/s",
                                lo=0.0, hi=5.0)
-    fsmc_eta2: float = setting(6.0, "F-SMC weight of the fuzzy exponential term kappa*s, 1/s",
+    fsmc_eta2: float = setting(4.0, "F-SMC weight of the fuzzy exponential term kappa*s, 1/s",
                                lo=0.0, hi=20.0)
     fsmc_kappa_min: float = setting(0.0278, "F-SMC floor of the fuzzy kappa (keeps V' < 0)",
                                     lo=0.0, hi=0.75)

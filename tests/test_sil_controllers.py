@@ -103,7 +103,7 @@ def test_saturation_is_not_smoothness() -> None:
     runs = {c: run_sil(_config("straight", c), short_straight(), PlantParams.g33(),
                        OPTIONS).metrics for c in ("fsmc", "pid", "smc")}
     fsmc, pid, smc = runs["fsmc"], runs["pid"], runs["smc"]
-    # issue 12's target, 1.2x (seed 3: 1.11x; 1.25x with the gains before the fuzzy
+    # issue 12's target, 1.2x (seed 3: 1.00x; 1.25x with the gains before the fuzzy
     # gain was made low on the surface, docs/control.md)
     assert fsmc["chattering"] <= 1.2 * pid["chattering"], runs
     assert smc["chattering"] > 2.0 * fsmc["chattering"], runs
