@@ -170,7 +170,8 @@ def test_fsmc_does_not_feed_forward_a_drift_estimate_taken_off_the_line(speed: f
     push peaks at 0.14-0.16 m/s and is still 0.05 m/s 1 s after it).
 
     Fed forward, the stale estimate keeps the machine crabbing towards the path after the
-    push has gone, and it overshoots the line (4.8 cm here; the SIL's push: 6.5-8.6 cm);
+    push has gone, and it overshoots the line (5.0 cm here, 1.6 cm gated; the SIL's push:
+    6.2-9.0 cm before the gate);
     weighted by the membership of |xte| in 'on the line' (``fsmc_drift_gate_m``) it is not
     fed while the machine is off the line and has decayed by the time it is back.
     """
