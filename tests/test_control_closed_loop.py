@@ -9,6 +9,7 @@ U-turn is the paper's Table 2 scenario: 0.5 m/s, track length 1.04 m, gauge
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -52,25 +53,35 @@ class Run:
 def simulate(name: str, path: ReferencePath, e0: float, n0: float, h0: float,
              t_max: float, cfg: ControlConfig = CONTROL, *, v0: float = 0.0,
              push: tuple[float, float] | None = None, drift_mps: float = 0.0,
-             drift_known: bool = False) -> Run:
+             drift_known: bool = False,
+             drift_estimate: Callable[[float], float] | None = None,
+             position_noise_m: float = 0.0) -> Run:
     """Closed loop from (e0, n0, h0) at speed v0; ``push`` = (t, metres): at t the vehicle
     is moved that far to its left at once (a lateral push, ideal model); ``drift_mps``: a
     constant sideways velocity (body y, left), given to the law as
-    ``VehicleState.lateral_velocity`` when ``drift_known``."""
+    ``VehicleState.lateral_velocity`` when ``drift_known``; ``drift_estimate(t)``, if
+    given, is what the law gets instead (an estimate that is wrong); ``position_noise_m``:
+    white noise on the position the tracker sees, drawn at 10 Hz (an RTK fix) and held."""
     vehicle = replace(VEHICLE, max_speed_mps=max(VEHICLE.max_speed_mps, cfg.speed_mps))
     controller = make_controller(name, cfg)
     tracker = PathTracker(path, GUIDANCE, vehicle, cfg.speed_mps)
     e, n, h, v, w = e0, n0, h0, v0, 0.0
     rows = []
     finished = False
+    rng = np.random.default_rng(12)
+    noise = (0.0, 0.0)
     for k in range(int(t_max / DT)):
         if push is not None and k == round(push[0] / DT):
             e, n = e - push[1] * math.sin(h), n + push[1] * math.cos(h)
-        err = tracker.update(PoseInput(e, n, h, v))
+        if position_noise_m and k % 5 == 0:
+            noise = tuple(rng.normal(0.0, position_noise_m, 2))
+        err = tracker.update(PoseInput(e + noise[0], n + noise[1], h, v))
         if err.finished:
             finished = True
             break
-        out = controller.step(err, VehicleState(v, w, drift_mps if drift_known else 0.0), DT)
+        told = (drift_estimate(k * DT) if drift_estimate is not None
+                else drift_mps if drift_known else 0.0)
+        out = controller.step(err, VehicleState(v, w, told), DT)
         tracks = mix(out, vehicle.track_gauge_m, vehicle.max_track_speed_mps)
         v = 0.5 * (tracks.left_mps + tracks.right_mps)
         w = (tracks.right_mps - tracks.left_mps) / vehicle.track_gauge_m
@@ -150,6 +161,58 @@ def test_fsmc_drift_term_removes_the_offset_a_sideways_drift_leaves(speed: float
     tails = {known: float(np.mean(r.xte[r.t > 25.0])) for known, r in runs.items()}
     assert tails[False] > 0.9 * drift / (speed * k_y)
     assert abs(tails[True]) < 0.1 * abs(tails[False])
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.5])
+def test_fsmc_does_not_feed_forward_a_drift_estimate_taken_off_the_line(speed: float) -> None:
+    """A 0.22 m push mid-line, no drift, and a drift estimate that lags the push: 0.15 m/s
+    from the push for 0.5 s, then decaying with 1 s (the EKF's drift state after the SIL's
+    push peaks at 0.14-0.16 m/s and is still 0.05 m/s 1 s after it).
+
+    Fed forward, the stale estimate keeps the machine crabbing towards the path after the
+    push has gone, and it overshoots the line (5.0 cm here, 1.6 cm gated; the SIL's push:
+    6.2-9.0 cm before the gate);
+    weighted by the membership of |xte| in 'on the line' (``fsmc_drift_gate_m``) it is not
+    fed while the machine is off the line and has decayed by the time it is back.
+    """
+    t_push = 10.0
+
+    def stale(t: float) -> float:
+        if t < t_push:
+            return 0.0
+        return 0.15 if t < t_push + 0.5 else 0.15 * math.exp(-(t - t_push - 0.5))
+
+    cfg = replace(CONTROL, speed_mps=speed)
+    gates = (CONTROL.fsmc_drift_gate_m, 100.0)  # 100 m: the estimate always fed
+    gated, ungated = (
+        recovered(simulate("fsmc", straight_path(), 2.0, 0.0, 0.0, t_max=t_push + 12.0,
+                           cfg=replace(cfg, fsmc_drift_gate_m=g), v0=speed,
+                           push=(t_push, 0.22), drift_estimate=stale), t_push)
+        for g in gates)
+    assert ungated.overshoot_m > 0.04, ungated  # a case a stale estimate spoils
+    assert gated.overshoot_m < 0.4 * ungated.overshoot_m, (gated, ungated)
+    assert gated.time_s is not None and gated.time_s < 2.0, gated
+
+
+def test_fsmc_fuzzy_gain_is_low_on_the_surface_and_high_off_it() -> None:
+    """What the fuzzy adaptation buys: against the linear law with F-SMC's gain far from
+    the surface (``k`` = that gain, ``eta2`` = 0), the fuzzy law passes less of the RTK
+    noise (1.5 cm at 10 Hz) into omega on the line, where its gain is lower, and recovers
+    from the offset start as fast, since off the surface the gains are the same."""
+    far = CONTROL.sliding_k + CONTROL.fsmc_eta2 * 0.625  # kappa's C3 set: |s_n| >= 2
+    linear = replace(CONTROL, sliding_k=far, fsmc_eta2=0.0)
+    laws = {"fuzzy": CONTROL, "linear": linear}
+    noisy = {name: simulate("fsmc", straight_path(), 2.0, 0.0, 0.0, t_max=30.0, cfg=cfg,
+                            v0=0.5, position_noise_m=0.015) for name, cfg in laws.items()}
+    tv = {name: chatter(run, 5.0, 30.0) for name, run in noisy.items()}
+    assert tv["fuzzy"] < 0.8 * tv["linear"], tv
+    offset = {name: recovered(simulate("fsmc", straight_path(), 2.0, 0.3, math.radians(10.0),
+                                       t_max=20.0, cfg=cfg), 0.0)
+              for name, cfg in laws.items()}
+    t_fuzzy, t_linear = offset["fuzzy"].time_s, offset["linear"].time_s
+    assert t_fuzzy is not None and t_linear is not None
+    assert t_fuzzy <= t_linear + 0.1, offset
+    assert offset["fuzzy"].overshoot_m < 0.02, offset
 
 
 SCHEDULED = ("fsmc", "fuzzy", "pid", "smc")  # control.schedule_speed_mps applies to these
