@@ -68,6 +68,7 @@ from hil.plant.__main__ import run as run_plant  # noqa: E402
 TRACK_CMD = 0x100
 LINE_RATE_BPS = 115200 // 10  # bytes per second of a 115200-baud serial line
 BIG_LINE = 10_000_000
+HOST_STALL_S = 0.005  # a FIFO probe's wake-up this late: the machine stalled, not mowerd
 FLOOD_NICE = 0  # the flooding clients' niceness (--flood-nice); 0: level with mowerd
 # as on the mower: the field example's loop scheduling
 FIELD = EXAMPLES["field-g33.toml"].values
@@ -158,6 +159,30 @@ def flood_big_lines(path: str, stop: Any) -> None:
                 sock.sendall(line)
                 reader.readline()
     _until(stop, once)
+
+
+# ------------------------------------------------------------------ the host
+
+
+def host_probe(priority: int, stop: Any, out: Any) -> None:
+    """The machine's own hiccups, as a reference measured in the same run: a process of its
+    own (no GIL shared with anything) at SCHED_FIFO one above the loop, sleeping 1 ms at a
+    time.  A wake-up more than ``HOST_STALL_S`` late is a stall no software in this machine
+    caused (on this shared VM: the host not running its vCPUs); sent as (end, length)."""
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority + 1))
+    stalls = []
+    while not stop.is_set():
+        due = time.monotonic() + 0.001
+        time.sleep(0.001)
+        now = time.monotonic()
+        if now - due > HOST_STALL_S:
+            stalls.append((now, now - due + 0.001))
+    out.put(stalls)
+
+
+def _overlaps(start: float, end: float, stalls: list[tuple[float, float]]) -> bool:
+    return any(t - length < end and start < t for t, length in stalls)
 
 
 # ------------------------------------------------------------------ the run
@@ -405,13 +430,17 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     while not (tmp / "control.sock").exists() or service.bus is None:
         time.sleep(0.01)
     sent: deque[tuple[float, bytes]] = deque()
+    spans: deque[tuple[float, float]] = deque()  # (scheduled period start, TRACK_CMD sent)
     bus = service.bus
     original_send = bus.send
 
     def send(msg: Any, now: float) -> bool:  # the loop's own send: the time it hit the bus
         ok = original_send(msg, now)
         if msg.arbitration_id == TRACK_CMD:
-            sent.append((time.monotonic(), bytes(msg.data)))
+            t = time.monotonic()
+            sent.append((t, bytes(msg.data)))
+            rk = service.rk  # the period this frame belongs to began one period before the next
+            spans.append((t if rk is None else min(rk.next_deadline - rk.period, t), t))
         return ok
 
     bus.send = send  # type: ignore[method-assign]
@@ -452,6 +481,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     decel = cfg.vehicle.max_decel_mps2
     db = load_database()
     service.iterations = deque(maxlen=None)  # every iteration of the window
+    probe_stop = mp.get_context("spawn").Event()
+    probe_out = mp.get_context("spawn").Queue()
+    probe = mp.get_context("spawn").Process(
+        target=host_probe, args=(args.realtime_priority, probe_stop, probe_out), daemon=True)
+    probe.start()
+    time.sleep(0.5)  # the probe runs before the window opens
     window_start = time.monotonic()
     pings_before = len(pings)
     sent_before = len(sent)
@@ -491,7 +526,12 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         frames = list(sent)[mark - 1:]
         latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)
     window_end = time.monotonic()
+    probe_stop.set()
+    stalls = [st for st in probe_out.get(timeout=30.0) if window_start <= st[0] <= window_end]
+    probe.join(10.0)
     iterations = list(service.iterations)
+    clear = [end - start for start, end in spans
+             if start >= window_start and not _overlaps(start, end, stalls)]
     stamps = [t for t, _ in list(sent)[sent_before:]]
     window_pings = [pings[pings_before - 1] if pings_before else window_start,
                     *pings[pings_before:], window_end]
@@ -517,6 +557,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "worker_restarts": status["control"]["worker"]["starts"] - 1,
         "gnss_junk_bytes": junk.bytes,
         "scheduling": _scheduling(status["loop"]["scheduling"]),
+        "host_stall_max": max((length for _, length in stalls), default=0.0),
+        "host_stalls": len(stalls), "iter_max_clear": max(clear, default=math.nan),
     }
 
 
@@ -585,17 +627,24 @@ def main(argv: list[str] | None = None) -> int:
             ("period jitter p99 ms (bus)", "jitter_p99", 1e3),
             ("largest watchdog gap s", "wd_gap", 1.0),
             ("stop latency max ms", "stop_max", 1e3),
-            ("stop latency p50 ms", "stop_p50", 1e3)]
+            ("stop latency p50 ms", "stop_p50", 1e3),
+            ("host stall max ms (FIFO probe process)", "host_stall_max", 1e3),
+            ("longest iteration clear of host stalls ms", "iter_max_clear", 1e3)]
     for label, key, scale in rows:
         a, b = quiet[key] * scale, loud[key] * scale
         print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
     for key in ("stops", "iterations", "overruns", "refused_starts", "control_restarts",
-                "worker_restarts", "gnss_junk_bytes", "faults"):
+                "worker_restarts", "gnss_junk_bytes", "host_stalls", "faults"):
         print(f"| {key} | {quiet[key]} | {loud[key]} | |")
     ok = (loud["stop_max"] <= 0.1 and loud["iter_max"] * 1e3 < period_ms
           and loud["iter_max"] <= 2 * quiet["iter_max"])
     print(f"\ntargets (stop <= 100 ms in the flood; longest iteration < the period and <= 2x "
           f"the no-flood run): {'met' if ok else 'NOT met'}")
+    clear_ok = (loud["stop_max"] <= 0.1 and loud["iter_max_clear"] * 1e3 < period_ms
+                and loud["iter_max_clear"] <= 2 * quiet["iter_max_clear"])
+    print(f"the same on the iterations that no host stall overlapped ({quiet['host_stalls']} / "
+          f"{loud['host_stalls']} stalls of more than {HOST_STALL_S * 1e3:g} ms seen by the "
+          f"probe): {'met' if clear_ok else 'NOT met'}")
     return 0
 
 
