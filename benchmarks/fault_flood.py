@@ -476,6 +476,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     if flood:
         junk.on = True
         time.sleep(2.0)  # the flood is under way before measuring
+    stop_spans: list[tuple[float, float]] = []  # (send, effect) of each stop
     latencies: list[float] = []
     period = 1.0 / cfg.loop.rate_hz
     decel = cfg.vehicle.max_decel_mps2
@@ -525,6 +526,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             ask(cmd="reset")
         frames = list(sent)[mark - 1:]
         latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)
+        stop_spans.append((t_send, t_send + latencies[-1]))
     window_end = time.monotonic()
     probe_stop.set()
     stalls = [st for st in probe_out.get(timeout=30.0) if window_start <= st[0] <= window_end]
@@ -551,6 +553,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "wd_gap": max(b - a for a, b in itertools.pairwise(window_pings)),
         "stop_max": max(latencies, default=math.nan),
         "stop_p50": _pct(sorted(latencies), 0.5), "stops": len(latencies),
+        "stop_max_clear": max((b - a for a, b in stop_spans if not _overlaps(a, b, stalls)),
+                              default=math.nan),
         "iterations": len(iterations), "refused_starts": refusals,
         "faults": ",".join(faults) or "none", "overruns": status["loop"]["overruns"],
         "control_restarts": status["control"]["starts"] - 1,
@@ -629,7 +633,8 @@ def main(argv: list[str] | None = None) -> int:
             ("stop latency max ms", "stop_max", 1e3),
             ("stop latency p50 ms", "stop_p50", 1e3),
             ("host stall max ms (FIFO probe process)", "host_stall_max", 1e3),
-            ("longest iteration clear of host stalls ms", "iter_max_clear", 1e3)]
+            ("longest iteration clear of host stalls ms", "iter_max_clear", 1e3),
+            ("stop latency max clear of host stalls ms", "stop_max_clear", 1e3)]
     for label, key, scale in rows:
         a, b = quiet[key] * scale, loud[key] * scale
         print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
@@ -640,7 +645,7 @@ def main(argv: list[str] | None = None) -> int:
           and loud["iter_max"] <= 2 * quiet["iter_max"])
     print(f"\ntargets (stop <= 100 ms in the flood; longest iteration < the period and <= 2x "
           f"the no-flood run): {'met' if ok else 'NOT met'}")
-    clear_ok = (loud["stop_max"] <= 0.1 and loud["iter_max_clear"] * 1e3 < period_ms
+    clear_ok = (loud["stop_max_clear"] <= 0.1 and loud["iter_max_clear"] * 1e3 < period_ms
                 and loud["iter_max_clear"] <= 2 * quiet["iter_max_clear"])
     print(f"the same on the iterations that no host stall overlapped ({quiet['host_stalls']} / "
           f"{loud['host_stalls']} stalls of more than {HOST_STALL_S * 1e3:g} ms seen by the "
