@@ -332,6 +332,11 @@ class EstimationConfig:
                                       lo=1.0, hi=100.0)
     velocity_std_mps: float = setting(0.02, "GNSS velocity (RMC/VTG speed and course) std per "
                                       "axis, m/s", lo=0.001, hi=5.0)
+    drift_cusum_k: float = setting(1.0, "drift change CUSUM: reference (slack) per GNSS "
+                                   "velocity, sigma of the lateral innovation", lo=0.0, hi=10.0)
+    drift_cusum_h: float = setting(5.0, "drift change CUSUM: threshold, sigma; a change found "
+                                   "widens the drift variance by it (a push, a slope)",
+                                   lo=0.5, hi=100.0)
 
 
 @dataclass(frozen=True)

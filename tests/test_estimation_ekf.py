@@ -54,13 +54,22 @@ class Body:
         ne, nn = self.rng.normal(0.0, RTK_STD, 2)
         return GnssPositionENU(t, self.e + ne, self.n + nn, 4, 1.0)
 
+    def velocity(self, t: float, v: float) -> GnssVelocity:
+        """The GNSS velocity (course and speed over ground), 2 cm/s noise per axis."""
+        u, vy = v * (1.0 - self.slip), self.drift if v != 0.0 else 0.0
+        c, s = math.cos(self.h), math.sin(self.h)
+        ve, vn = np.array([u * c - vy * s, u * s + vy * c]) + self.rng.normal(0.0, 0.02, 2)
+        return GnssVelocity(t, math.degrees(math.atan2(ve, vn)) % 360.0, math.hypot(ve, vn),
+                            True, "VTG")
+
 
 def estimator(cfg: EstimationConfig = EST) -> PoseEstimator:
     return PoseEstimator(cfg, GnssConfig(latency_s=0.0), 0.5, GAUGE, max_correction_age_s=5.0)
 
 
 def run(est: PoseEstimator, body: Body, seconds: float, v: float, w: float = 0.0, *,
-        t0: float = 0.0, hdt: bool = True, gnss_every: int = 5) -> float:
+        t0: float = 0.0, hdt: bool = True, gnss_every: int = 5,
+        velocity: bool = False) -> float:
     t = t0
     for k in range(round(seconds / DT)):
         body.step(v, w)
@@ -71,6 +80,8 @@ def run(est: PoseEstimator, body: Body, seconds: float, v: float, w: float = 0.0
                               (0.0, 0.0, w + body.bias + body.rng.normal(0.0, 0.002))))
         if k % gnss_every == 0:
             est.correct_position(body.fix(t))
+            if velocity:
+                est.correct_course(body.velocity(t, v))
             if hdt:
                 hdg = (90.0 - math.degrees(body.h) + body.rng.normal(0.0, 0.15)) % 360.0
                 est.correct_heading(GnssHeading(t, hdg, True, "HDT"))
@@ -112,6 +123,26 @@ def test_without_the_drift_state_the_estimate_lags_the_drift() -> None:
         errors[std] = math.sqrt(float(np.mean(np.square(lat[100:]))))
     assert errors[EST.drift_std_mps] < 0.006
     assert errors[0.0] > 1.5 * errors[EST.drift_std_mps]
+
+
+def test_the_drift_estimate_follows_a_push_and_its_end() -> None:
+    """A lateral push (0.25 m/s sideways for 1 s) on a machine crabbing at 0.03 m/s: the
+    drift state follows both steps within half a second (the CUSUM on the lateral
+    velocity innovation widens its variance), where its 20 s correlation time alone
+    took more than a second each way; and a steady drift finds no change."""
+    body = Body(drift=0.03, rng=np.random.default_rng(5))
+    est = estimator()
+    t = run(est, body, 1.0, 0.0)
+    t = run(est, body, 30.0, 1.0, t0=t, velocity=True)
+    assert abs(est.pose.lateral_velocity - 0.03) < 0.01
+    body.drift = 0.25
+    t = run(est, body, 0.5, 1.0, t0=t, velocity=True)
+    assert abs(est.pose.lateral_velocity - 0.25) < 0.03
+    t = run(est, body, 0.5, 1.0, t0=t, velocity=True)
+    body.drift = 0.03
+    run(est, body, 0.5, 1.0, t0=t, velocity=True)
+    assert abs(est.pose.lateral_velocity - 0.03) < 0.03
+    assert est.counters.drift_changes == 2  # the two steps, nothing in the steady 30 s
 
 
 def test_standstill_calibrates_the_gyro_bias_and_holds_the_heading() -> None:

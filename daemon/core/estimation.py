@@ -20,6 +20,11 @@ IMU) and corrects on every GNSS epoch:
   history) and applied now (the usual delayed-measurement approximation);
 * unmodelled motion: an accepted innovation beyond ``innovation_sigma`` widens the
   position variance by the innovation itself, so a push or a slide is taken at once;
+* a change of the drift (a push starting or ending, a slide, a change of slope): a
+  two-sided CUSUM on the normalised lateral (body y) GNSS velocity innovation
+  (reference ``drift_cusum_k``, threshold ``drift_cusum_h`` sigma) adds the change it
+  found, squared, to the drift's variance (adaptive process noise), so the drift state
+  follows a step within an epoch or a few instead of over its 20 s correlation time;
 * GNSS jumps: an innovation beyond ``safety.gnss_jump_m + jump_sigma*std`` is
   rejected and counted; after ``jump_reinit_count`` consecutive rejections the filter
   re-initialises on the fix (counted), so a real relocation wins;
@@ -100,6 +105,7 @@ class EstimatorCounters:
     predictions_skipped: int = 0  # time step <= 0 or > max_predict_dt_s
     displacement_headings: int = 0  # single antenna: headings set from the RTK displacement
     innovations_inflated: int = 0  # fixes beyond innovation_sigma: position variance widened
+    drift_changes: int = 0  # drift changes the CUSUM found: drift variance widened
 
 
 class FixResult(Enum):
@@ -136,6 +142,28 @@ class _Anchor:
     dr_h: float  # the dead-reckoned heading integral then
     t: float
     max_turn: float = 0.0  # largest |yaw rate| since, rad/s
+
+
+@dataclass(slots=True)
+class _Cusum:
+    """One side of a CUSUM on normalised innovations, with the raw innovations of its run."""
+
+    g: float = 0.0
+    total: float = 0.0  # sum of the raw innovations since g last left zero
+    count: int = 0
+
+    def add(self, z: float, raw: float, k: float) -> None:
+        if self.g == 0.0:
+            self.total, self.count = 0.0, 0
+        self.g = max(0.0, self.g + z - k)
+        if self.g > 0.0:
+            self.total += raw
+            self.count += 1
+
+    @property
+    def change(self) -> float:
+        """The mean raw innovation of the run: the size of the change found."""
+        return self.total / self.count if self.count else 0.0
 
 
 class PoseEstimator:
@@ -179,6 +207,7 @@ class PoseEstimator:
         self._still_s = 0.0
         self._bias_calibrated = False
         self._anchor: _Anchor | None = None
+        self._drift_up, self._drift_down = _Cusum(), _Cusum()
         # the filter's own increments (never corrected): (t, e, n, heading-integral)
         self._dr_e = self._dr_n = self._dr_h = 0.0
         self._history: deque[tuple[float, float, float, float]] = deque()
@@ -518,6 +547,21 @@ class PoseEstimator:
             self._update_scalar(innovation, hrow, var)
         self._counts["heading_updates"] += 1
 
+    def _drift_change(self, innovation: float, var: float) -> None:
+        """The CUSUM on the lateral velocity innovation (module docstring): on a change, the
+        drift's variance grows by the change squared before this epoch's update."""
+        cfg = self._cfg
+        z = innovation / math.sqrt(var)
+        up, down = self._drift_up, self._drift_down
+        up.add(z, innovation, cfg.drift_cusum_k)
+        down.add(-z, innovation, cfg.drift_cusum_k)
+        for side in (up, down):
+            if side.g > cfg.drift_cusum_h:
+                self._P[_VY, _VY] += side.change ** 2
+                self._drift_up, self._drift_down = _Cusum(), _Cusum()
+                self._counts["drift_changes"] += 1
+                return
+
     def correct_heading(self, hdg: GnssHeading) -> bool:
         """Fuse a dual-antenna heading (HDT/THS); False if unusable."""
         if not hdg.valid or not _finite(hdg.t_rx, hdg.heading_deg):
@@ -565,8 +609,13 @@ class PoseEstimator:
         H = np.zeros((2, 6))
         H[0, _H], H[1, _H] = -vn, ve
         H[0, _SLIP], H[1, _SLIP] = -v * c, -v * s
+        R = np.eye(2) * self._cfg.velocity_std_mps ** 2
         if self._moving:
             H[0, _VY], H[1, _VY] = -s, c
-        self._update(inn, H, np.eye(2) * self._cfg.velocity_std_mps ** 2)
+            if self._cfg.drift_std_mps > 0.0:  # 0: the drift state is pinned
+                lateral = np.array([-s, c])
+                self._drift_change(float(lateral @ inn),
+                                   float(lateral @ (H @ self._P @ H.T + R) @ lateral))
+        self._update(inn, H, R)
         self._counts["heading_updates"] += 1
         return True
