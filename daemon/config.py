@@ -523,9 +523,12 @@ class TracksConfig:
 class AlignmentConfig:
     """The alignment creep of a single-antenna machine (``start`` with ``align``)."""
 
-    distance_m: float = setting(1.5, "creep this far straight ahead to find the heading",
-                                lo=0.2, hi=10.0)
+    distance_m: float = setting(1.5, "creep this far in all (with reverse_m: ahead, back, "
+                                "ahead) to find the heading", lo=0.2, hi=10.0)
     speed_mps: float = setting(0.2, "creep speed", lo=0.05, hi=1.0)
+    reverse_m: float = setting(0.0, "the creep goes this far ahead, as far back, then ahead "
+                               "again (0: straight ahead); a reversal splits the heading from "
+                               "the drift's crab", lo=0.0, hi=5.0)
     timeout_s: float = setting(20.0, "the creep must cover its distance within this time",
                                lo=1.0, hi=300.0)
 
@@ -646,6 +649,9 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
                       f"({cfg.control.speed_mps} > {v.max_speed_mps})")
     if cfg.rtk.creep_speed_mps > v.max_speed_mps:
         errors.append("rtk.creep_speed_mps: must not exceed vehicle.max_speed_mps")
+    if 2.0 * cfg.alignment.reverse_m >= cfg.alignment.distance_m:
+        errors.append("alignment.reverse_m: ahead and back must leave a last leg ahead "
+                      "(2 x reverse_m < alignment.distance_m)")
     if cfg.gnss.reopen_backoff_max_s < cfg.gnss.reopen_backoff_s:
         errors.append("gnss.reopen_backoff_max_s: must be >= gnss.reopen_backoff_s")
     if cfg.can.reopen_backoff_max_s < cfg.can.reopen_backoff_s:

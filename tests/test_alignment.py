@@ -104,3 +104,26 @@ def test_the_verdict_on_the_heading_found() -> None:
     assert uncertain is not None and "too uncertain" in uncertain
     wrong = alignment_failure(pose(3.0, valid=True), off, safety)
     assert wrong is not None and "off the path" in wrong
+
+
+def test_the_creep_goes_ahead_back_and_ahead_again_without_turning_on_the_spot() -> None:
+    """``reverse_m`` ahead, as far back, the rest ahead: the reversal flips the crab angle
+    of the drift and not the heading, so one antenna can split them.  At a reversal the
+    tracks pass through rest: the yaw rate asked scales with the speed reached, so the
+    machine does not pivot where the estimator takes the tracks for standing still."""
+    cfg = AlignmentConfig(distance_m=1.9, speed_mps=0.2, reverse_m=0.5)
+    creep = AlignmentCreep(cfg, 0.0, (0.0, 0.0, 0.0))
+    legs: list[float] = []
+    for _ in range(200):
+        out = creep.command(0.1, moving())
+        if out is None:
+            break
+        if not legs or math.copysign(1.0, out[0]) != legs[-1]:
+            legs.append(math.copysign(1.0, out[0]))
+    assert legs == [1.0, -1.0, 1.0] and creep.covered
+    turning = AlignmentCreep(cfg, 0.0, (0.0, 0.0, 0.0))
+    turning.turned_rad = 0.05
+    at_rest = turning.command(0.0, replace(moving(), speed=0.0))
+    assert at_rest is not None and at_rest[1] == 0.0
+    under_way = turning.command(0.0, moving())
+    assert under_way is not None and under_way[1] < 0.0

@@ -14,7 +14,8 @@ from typing import Any
 from sil_rig import BASE, configured
 
 from daemon.commands import OperatorCommand
-from daemon.core.alignment import straight_lead_m
+from daemon.core.alignment import STEER_LIMIT_RAD, straight_lead_m
+from daemon.core.guidance import wrap_angle
 from daemon.core.loop import GuidanceCore
 from drivers.values import FaultCode, MachineState
 from hil import scenarios
@@ -35,6 +36,7 @@ class Requests:
     replies: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
     states: list[tuple[float, MachineState]] = field(default_factory=list)
     creep_m: float = 0.0
+    armed_heading_error: float | None = None  # rad, estimate - truth, when first ARMED
 
     def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
         if self.at and now >= self.at[0]:
@@ -43,6 +45,9 @@ class Requests:
         self.states.append((now, core.sm.state))
         if core.creep is not None:
             self.creep_m = core.creep.travelled_m
+        if core.sm.state is S.ARMED and self.armed_heading_error is None:
+            self.armed_heading_error = wrap_angle(core.estimator.pose.heading
+                                                  - plant.truth.heading)
 
 
 def run(scenario: Scenario, at: list[float], duration: float, **cfg: dict[str, Any]
@@ -81,6 +86,19 @@ def test_refused_until_the_gyro_is_calibrated_then_aligns_and_follows() -> None:
     assert xte[-2 * int(BASE.loop.rate_hz):].max() < 0.05
 
 
+def test_the_creep_with_a_reversal_splits_the_heading_from_the_crab() -> None:
+    """0.5 m ahead, 0.5 m back, 0.9 m ahead: the reversal flips the drift's crab angle and
+    not the heading, so the heading it engages with is the true one within 2 deg (1.2 here;
+    the straight creep at one speed, on the same seed, left 8.8 deg)."""
+    _, ops = run(straight_at(), [CAL_S + 0.5], 20.0,
+                 alignment={"reverse_m": 0.5, "distance_m": 1.9})
+    seen = {s for _, s in ops.states}
+    assert {S.ALIGNING, S.ARMED} <= seen and S.FAULT not in seen
+    assert 1.9 <= ops.creep_m <= 2.0
+    assert ops.armed_heading_error is not None
+    assert abs(math.degrees(ops.armed_heading_error)) < 2.0
+
+
 def test_refused_far_from_the_path_start() -> None:
     _, ops = run(straight_at(e=-1.0), [CAL_S + 0.5], CAL_S + 1.0)
     ((_, reply),) = ops.replies
@@ -97,8 +115,10 @@ def test_refused_when_the_first_segment_is_curved() -> None:
 
 
 def test_a_heading_off_the_path_ends_in_the_alignment_fault_at_rest() -> None:
-    # 40 deg off a straight line, on its start: the creep finds it, the limit is 30 deg
-    result, ops = run(straight_at(heading_deg=40.0), [CAL_S + 0.5], 20.0)
+    # 45 deg off a straight line, on its start: the creep turns at most 12 deg of it
+    # (STEER_LIMIT_RAD) and finds it, the limit is 30 deg
+    off = BASE.safety.engage_max_heading_deg + math.degrees(STEER_LIMIT_RAD) + 3.0
+    result, ops = run(straight_at(heading_deg=off), [CAL_S + 0.5], 20.0)
     assert ops.replies[0][1]["ok"]
     status = result.final_status
     assert status["state"] == "FAULT" and status["fault"] == FaultCode.ALIGNMENT.name

@@ -1,12 +1,17 @@
 """The alignment creep: how a single-antenna machine finds its heading before it engages.
 
 One RTK antenna gives no heading at standstill.  ``align`` (``mowerctl start --align``)
-makes the machine creep ``alignment.distance_m`` straight ahead at
-``alignment.speed_mps``, stop, and take the heading the estimator found from the RTK
-displacement (``daemon.core.estimation``).  Until the estimator has a heading the gyro
-holds the creep straight; from then on it steers its course over ground onto the line
-of the path's first point, so that the drift's crab does not carry the machine off the
-line before it engages.  Three pure pieces:
+makes the machine creep ``alignment.distance_m`` in all at ``alignment.speed_mps`` along
+the line it stands on: ``alignment.reverse_m`` ahead, as far back, the rest ahead again;
+stop, and take the heading the estimator found (``daemon.core.estimation``): first from
+the RTK displacement of the first leg, then split from the crab angle at each reversal.
+One antenna measures the course, heading + crab; the drift is a sideways velocity of
+the body, the same whichever way the tracks run, so reversing flips the crab angle and
+not the heading (the gyro carries it across the stop): heading and drift separate within
+the creep, where at one speed they cannot.  Until the estimator has a heading the gyro
+holds the creep straight; from then on each leg steers its course over ground (its
+direction of travel) onto the line of the path's first point, so that the drift's crab
+does not carry the machine off the line before it engages.  Three pure pieces:
 
 * :func:`alignment_problems`: why the creep may not run here.  It needs a position, a
   heading that is not known yet, a calibrated gyro (standstill before moving), the
@@ -36,7 +41,7 @@ STRAIGHT_CURVATURE = 1e-3  # 1/m: a path point this little curved counts as stra
 STRAIGHT_HEADING_RAD = math.radians(1.0)  # ... and within this of the first point's heading
 HOLD_GAIN = 2.0  # rad/s per rad: the creep's yaw-rate command against the heading turned
 LINE_LOOKAHEAD_M = 0.5  # the creep aims at the path's first line this far ahead
-STEER_LIMIT_RAD = math.radians(8.0)  # ... turning at most this far from its start heading
+STEER_LIMIT_RAD = math.radians(12.0)  # ... turning at most this far from its start heading
 
 
 def straight_lead_m(s: np.ndarray, heading: np.ndarray, curvature: np.ndarray) -> float:
@@ -86,35 +91,49 @@ class AlignmentCreep:
     def covered(self) -> bool:
         return self.travelled_m >= self.cfg.distance_m
 
+    @property
+    def ahead(self) -> bool:
+        """The first and the last leg run ahead, the one between (``reverse_m``) back."""
+        r = self.cfg.reverse_m
+        return not r <= self.travelled_m < 2.0 * r
+
     def timed_out(self, now: float) -> bool:
         return now - self.t0 > self.cfg.timeout_s
 
     def command(self, dt: float, pose: Pose) -> tuple[float, float] | None:
         """(v, omega) for this period after ``dt`` at the estimated pose; None once the
-        distance is covered (then the loop stops the machine).
+        distance is covered (then the loop stops the machine).  v is
+        ``alignment.speed_mps`` ahead, its negative on a leg back.
 
         Without a heading (``pose.valid`` false) omega holds the heading turned at zero.
-        With one it turns the course over ground (the heading plus the crab angle of the
-        drift state: what one antenna measures best) towards the line, aiming
-        ``LINE_LOOKAHEAD_M`` ahead: ``-HOLD_GAIN * (course - h0 + atan(xte / lookahead))``,
-        but turns at most ``STEER_LIMIT_RAD`` from the heading it started with: enough to
-        take out the crab of the drift at creep speed, while the creep stays straight and
-        a machine that started off the path's heading is still found off it.
+        With one it turns the course over ground (the direction of travel: the heading
+        plus the crab angle of the drift state, what one antenna measures best) towards
+        the line, aiming ``LINE_LOOKAHEAD_M`` ahead along the leg:
+        ``-HOLD_GAIN * (course - h0 +- atan(xte / lookahead))`` (``h0 + pi`` on a leg
+        back), but turns at most ``STEER_LIMIT_RAD`` from the heading it started with:
+        enough to take out the crab of the drift at creep speed, while the creep stays
+        straight and a machine that started off the path's heading is still found off it.
         """
         self.travelled_m += abs(pose.speed) * dt
         self.turned_rad += pose.yaw_rate * dt
         if self.covered:
             return None
+        sign = 1.0 if self.ahead else -1.0
+        v = sign * self.cfg.speed_mps
+        # the yaw rate scales with the speed reached: no turning on the spot at a reversal
+        # (which the estimator, seeing the tracks at rest, would take for a still gyro)
+        gain = HOLD_GAIN * min(abs(pose.speed) / self.cfg.speed_mps, 1.0)
         if not pose.valid:
-            return self.cfg.speed_mps, -HOLD_GAIN * self.turned_rad
+            return v, -gain * self.turned_rad
         e0, n0, h0 = self.start
         c, s = math.cos(h0), math.sin(h0)
         xte = -(pose.e - e0) * s + (pose.n - n0) * c  # left of the line positive
         ground = max(abs(pose.speed) * (1.0 - pose.slip), self.cfg.speed_mps)
-        course = pose.heading + math.atan2(pose.lateral_velocity, ground)
-        error = wrap_angle(course - h0) + math.atan(xte / LINE_LOOKAHEAD_M)
+        course = pose.heading + math.atan2(pose.lateral_velocity, sign * ground)
+        reference = h0 if sign > 0.0 else h0 + math.pi
+        error = wrap_angle(course - reference) + sign * math.atan(xte / LINE_LOOKAHEAD_M)
         target = min(max(self.turned_rad - error, -STEER_LIMIT_RAD), STEER_LIMIT_RAD)
-        return self.cfg.speed_mps, -HOLD_GAIN * (self.turned_rad - target)
+        return v, -gain * (self.turned_rad - target)
 
 
 def alignment_failure(pose: Pose, point: EngagePoint, safety: SafetyConfig) -> str | None:
