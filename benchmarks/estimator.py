@@ -25,6 +25,7 @@ FOLLOWING:
   and steady (the middle of the line, ``daemon.core.metrics.steady_xte``).
 
     nice -n 19 .venv/bin/python benchmarks/estimator.py [--seeds 101,...] [--workers 2]
+        [--set SECTION.KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -45,9 +46,11 @@ from controllers import (
     build,
     estimator_lateral_rms,
     options,
+    parse_overrides,
     plant_for,
     print_table,
     run_parallel,
+    with_overrides,
 )
 
 from daemon.cli.sim import DEFAULT_CONFIG
@@ -102,9 +105,13 @@ def _rms_deg(x: list[float]) -> float | None:
     return math.degrees(float(np.sqrt(np.mean(np.square(x))))) if x else None
 
 
-def run_one(job: tuple[str, float, int]) -> tuple[str, float, int, dict[str, Any]]:
-    config, speed, seed = job
-    cfg, scenario = build(Case("straight", speed), "fsmc", load_config(DEFAULT_CONFIG))
+Job = tuple[str, float, int, dict[str, dict[str, Any]]]  # config, speed, seed, overrides
+
+
+def run_one(job: Job) -> tuple[str, float, int, dict[str, Any]]:
+    config, speed, seed, overrides = job
+    cfg, scenario = build(Case("straight", speed), "fsmc",
+                          with_overrides(load_config(DEFAULT_CONFIG), overrides))
     if config == "reference":
         cfg = reference_config(cfg)
     opts = dataclasses.replace(options(seed), dual_antenna=config != "single")
@@ -173,9 +180,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seeds", default=",".join(map(str, TRAIN_SEEDS + TEST_SEEDS)),
                     help="comma-separated seeds (default: train 101-103 and test 104-106)")
     ap.add_argument("--workers", type=int, default=1, help="parallel SIL runs (default 1)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="a config value for every run (e.g. alignment.reverse_m=0.5); "
+                         "repeatable")
     args = ap.parse_args(argv)
+    try:
+        overrides = parse_overrides(args.set)
+    except ValueError as exc:
+        ap.error(str(exc))
+    if overrides:
+        print(f"config overrides: {args.set}")
     seeds = [int(x) for x in args.seeds.split(",") if x]
-    jobs = [(c, v, s) for s in seeds for v in SPEEDS for c in CONFIGS]
+    jobs = [(c, v, s, overrides) for s in seeds for v in SPEEDS for c in CONFIGS]
     results: Results = {}
     for i, (c, v, s, r) in enumerate(run_parallel(run_one, jobs, args.workers), 1):
         results[(c, v, s)] = r
