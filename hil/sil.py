@@ -199,8 +199,9 @@ def run_sil(cfg: Config, scenario: Scenario, plant_base: PlantParams,
             plant.schedule_fault(spec)
 
     with tempfile.TemporaryDirectory(prefix="mowerd-sil-") as tmp:
-        pty = NmeaPty(Path(tmp) / "gnss.pty")
-        imu_pty = NmeaPty(Path(tmp) / "imu.pty") if options.imu == "witmotion" else None
+        pty = NmeaPty(Path(tmp) / "gnss.pty", settle=True)  # simulated time: see NmeaPty
+        imu_pty = (NmeaPty(Path(tmp) / "imu.pty", settle=True) if options.imu == "witmotion"
+                   else None)
         daemon_bus, plant_bus = _virtual_pair()
         tap = None if options.record_dir is None else RecordingTap.starting(
             options.record_dir, 0.0, fmt=options.record_format)  # the SimClock starts at 0

@@ -255,3 +255,21 @@ def test_a_tty_is_asked_only_for_what_it_holds():
     assert reader.counters["bytes_dropped"] == 0
     reader.close()
     os.close(master)
+
+
+def test_a_settled_pty_write_is_read_by_the_next_poll(tmp_path):
+    """The offline SIL steps the loop right after the plant writes: with ``settle`` every
+    epoch is in the line discipline by then, so a run does not depend on the kworker."""
+    from hil.plant.wires import NmeaPty
+
+    pty = NmeaPty(tmp_path / "gnss.pty", settle=True)
+    reader = GnssReader(str(pty.link), 115200)
+    try:
+        reader.poll(0.0)
+        for k in range(1, 101):
+            pty.write(nmea(GGA))
+            assert len(reader.poll(0.1 * k)) == 1
+        assert pty.unsettled_writes == 0
+    finally:
+        reader.close()
+        pty.close()
