@@ -42,3 +42,18 @@ def test_a_rectangle_whose_sides_the_deck_does_not_divide() -> None:
                          CoverageOptions(width_m=VEHICLE.deck_width_m))
     assert plan.report.coverage_reachable_pct >= 99.5
     assert plan.report.overlap_pct <= 7.5
+
+
+def test_corridors_too_narrow_for_the_rings_get_lanes_along_them() -> None:
+    """On the demo orchard the block's rings and the shed's merge with the boundary's from
+    ring 1 on, and the corridors beside the block (4.4 m between the rings that fit) are
+    too narrow for the rest: lanes across them had no room to turn at either end and were
+    left, to patch passes 0.9 m apart (6.35 % of the mown area, 14.4 % overlap in all).
+    Lanes along the corridors mow them instead."""
+    demo = BLOCK.with_name("demo-orchard.geojson")
+    plan = plan_coverage(load_field(demo), VEHICLE,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    assert overlap_sources(plan.mission, plan.model)["patch"] <= 3.0
+    assert plan.report.overlap_pct <= 13.5
+    assert plan.report.coverage_pct >= 98.6
+    assert plan.report.turns_outside == 0 and plan.report.transits_through_obstacles == 0

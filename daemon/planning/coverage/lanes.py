@@ -147,10 +147,11 @@ def scan(region_rot: BaseGeometry, ys: np.ndarray, half: float
     return np.concatenate(out_y), np.concatenate(out_a), np.concatenate(out_b)
 
 
-def _blocked(model: FieldModel, angle: float, y: np.ndarray, a: np.ndarray, b: np.ndarray
-             ) -> int:
-    """How many lane ends (lane frame: lanes at ``y`` from ``a`` to ``b``) have no room
-    for a turn: ahead by R, and R to either side of that, outside the drivable region."""
+def _blocked_ends(model: FieldModel, angle: float, y: np.ndarray, a: np.ndarray,
+                  b: np.ndarray) -> np.ndarray:
+    """Per lane end (lane frame: lanes at ``y`` from ``a`` to ``b``; the ``b`` ends, then the
+    ``a`` ends): no room for a turn there, ahead by R, and R to either side of that, outside
+    the drivable region."""
     rad = model.machine.radius_m
     c, s = math.cos(angle), math.sin(angle)
     blocked = np.zeros(2 * len(y), dtype=bool)
@@ -158,7 +159,27 @@ def _blocked(model: FieldModel, angle: float, y: np.ndarray, a: np.ndarray, b: n
         ends_x = np.concatenate((b + rad, a - rad))
         ends_y = np.concatenate((y + side, y + side))
         blocked |= ~model.inside(ends_x * c - ends_y * s, ends_x * s + ends_y * c)
-    return int(blocked.sum())
+    return blocked
+
+
+def _blocked(model: FieldModel, angle: float, y: np.ndarray, a: np.ndarray, b: np.ndarray
+             ) -> int:
+    """How many lane ends have no room for a turn (:func:`_blocked_ends`)."""
+    return int(_blocked_ends(model, angle, y, a, b).sum())
+
+
+def boxed_in(model: FieldModel, lanes: list[Lane]) -> np.ndarray:
+    """Per lane: neither end has room for a turn (a lane across a corridor between
+    headland rings, or between obstacles)."""
+    if not lanes:
+        return np.zeros(0, dtype=bool)
+    angle = lanes[0].angle
+    c, s = math.cos(angle), math.sin(angle)
+    a = np.array([ln.a[0] * c + ln.a[1] * s for ln in lanes])
+    b = np.array([ln.b[0] * c + ln.b[1] * s for ln in lanes])
+    y = np.array([ln.offset for ln in lanes])
+    ends = _blocked_ends(model, angle, y, a, b)
+    return ends[:len(lanes)] & ends[len(lanes):]
 
 
 def estimate_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,

@@ -28,7 +28,13 @@ from shapely.geometry.base import BaseGeometry
 from daemon.config import VehicleConfig
 from daemon.planning.coverage import cells as cellmod
 from daemon.planning.coverage import headland, order
-from daemon.planning.coverage.lanes import Lane, angle_candidates, cell_lanes, lanes_s
+from daemon.planning.coverage.lanes import (
+    Lane,
+    angle_candidates,
+    boxed_in,
+    cell_lanes,
+    lanes_s,
+)
 from daemon.planning.coverage.links import Linker, Speeds, TurnPolicy
 from daemon.planning.coverage.mission import Mission
 from daemon.planning.coverage.motion import Pose, dubins, fishtail, pivot_link
@@ -56,6 +62,7 @@ Point = tuple[float, float]
 ORDERS = ("auto", "snake", "boustrophedon")
 TURNS = ("auto", "omega", "fishtail", "pivot")
 ALLEY_SLIVER_M = 0.1
+CORRIDOR_DEG = 30.0  # a corridor whose long axis is within this of the lanes keeps them
 AUTO_CANDIDATES = 2  # angles of the search planned as whole missions (with the fixed ones)
 AUTO_WITHIN = 0.02  # ... those whose estimate is within this of the search's best
 
@@ -360,10 +367,39 @@ class _Planner:
                own_axes: bool) -> list[Cell]:
         out = list(alleys)
         for c in cellmod.decompose(open_area, theta):
-            for angle, sub in (self._cell_angles(c, theta) if own_axes else [(theta, c)]):
-                out.append(self._cell(len(out), sub, angle))
+            for along, piece in self._corridors(c, theta):
+                for angle, sub in (self._cell_angles(piece, along) if own_axes and
+                                   along == theta else [(along, piece)]):
+                    out.append(self._cell(len(out), sub, angle))
         # a cell too small for one deck-wide pass is left (its area counts as missed)
         return [c for c in out if c.lanes and c.polygon.area >= 2.0 * self.machine.width_m ** 2]
+
+    def _corridors(self, cell: BaseGeometry, theta: float
+                   ) -> list[tuple[float, BaseGeometry]]:
+        """The cell at ``theta``, but its corridors across the lanes taken out: where the
+        lanes at ``theta`` have no room for a turn at either end (a corridor between the
+        boundary's headland and an obstacle's, narrower than the rings both want), the
+        lanes run along the corridor (its own long axis) instead of being left."""
+        lanes = cell_lanes(cell, theta, self.machine)
+        boxed = [ln for ln, b in zip(lanes, boxed_in(self.model, lanes), strict=True) if b]
+        if not boxed:
+            return [(theta, cell)]
+        half = 0.5 * self.machine.width_m
+        strips = shapely.union_all([shapely.LineString([ln.a, ln.b]).buffer(
+            half, cap_style="flat") for ln in boxed])
+        out: list[tuple[float, BaseGeometry]] = []
+        taken = []
+        for piece in cellmod.polygons(cell.intersection(strips)):
+            along = cellmod.long_axis(piece)
+            if abs(math.remainder(along - theta, math.pi)) < math.radians(CORRIDOR_DEG) or \
+                    piece.area < 2.0 * self.machine.width_m ** 2:
+                continue
+            taken.append(piece)
+            out += [(along, sub) for sub in cellmod.decompose(piece, along)]
+        if not taken:
+            return [(theta, cell)]
+        rest = cell.difference(shapely.union_all(taken))
+        return [(theta, sub) for sub in cellmod.decompose(rest, theta)] + out
 
     def _cell_angles(self, cell: BaseGeometry, theta: float
                      ) -> list[tuple[float, BaseGeometry]]:
