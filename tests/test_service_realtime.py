@@ -128,17 +128,15 @@ def test_companions_run_one_below_the_loop_and_are_put_back() -> None:
     threads started later too (at the next update), and all are put back after."""
     started = threading.Event()
     release = threading.Event()
-    policy: list[tuple[int, int]] = []
+    policy: list[Scheduling] = []
 
     def companion() -> None:
         started.set()
         release.wait(10.0)
-        policy.append((os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK,
-                       os.sched_getparam(0).sched_priority))
+        policy.append(realtime.current())
         release.clear()
         release.wait(10.0)
-        policy.append((os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK,
-                       os.sched_getparam(0).sched_priority))
+        policy.append(realtime.current())
 
     def body() -> tuple[dict[str, Any], dict[str, Any]]:
         loop = schedule_loop_thread(7)
@@ -159,8 +157,8 @@ def test_companions_run_one_below_the_loop_and_are_put_back() -> None:
         return during, companions.status()
 
     during, after = _in_thread(body)
-    assert policy[0] == (os.SCHED_FIFO, 6)
-    assert policy[1] == (os.SCHED_OTHER, 0)
+    assert policy[0] == Scheduling("fifo", 6)
+    assert policy[1] == Scheduling("other", 0)
     assert during["priority"] == 6 and during["threads"] >= 1 and during["error"] is None
     assert after["threads"] == 0
 
@@ -172,10 +170,9 @@ def test_service_runs_its_other_threads_one_below_the_loop(
     with running_rig(tmp_path, monkeypatch) as r:
         wait_until("the loop running", lambda: r.ask(cmd="status")["loop"]["frames"] > 10)
         companions = r.ask(cmd="status")["loop"]["companions"]
-        here = (os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK,
-                os.sched_getparam(0).sched_priority)
+        here = realtime.current()
     assert companions["priority"] == 6 and companions["threads"] >= 1
     assert companions["error"] is None
-    assert here == (os.SCHED_FIFO, 6)  # this test's thread is one of the service's process
-    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (
-        os.SCHED_OTHER, 0)  # put back when the service closed
+    assert here == Scheduling("fifo", 6)  # this test's thread is one of the service's process
+    assert realtime.current() == Scheduling("other", 0)  # put back when the service closed
+
