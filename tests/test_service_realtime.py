@@ -176,3 +176,27 @@ def test_service_runs_its_other_threads_one_below_the_loop(
     assert here == Scheduling("fifo", 6)  # this test's thread is one of the service's process
     assert realtime.current() == Scheduling("other", 0)  # put back when the service closed
 
+
+@needs_fifo
+def test_companions_forget_a_thread_that_ended() -> None:
+    """An ended thread's id may be another task's later: it is neither counted nor put
+    back."""
+    release = threading.Event()
+
+    def body() -> tuple[int, int]:
+        schedule_loop_thread(7)
+        companions = realtime.Companions()
+        thread = threading.Thread(target=release.wait, args=(10.0,))
+        thread.start()
+        companions.update(6)
+        with_it = companions.status()["threads"]
+        release.set()
+        thread.join(10.0)
+        companions.update(6)
+        without = companions.status()["threads"]
+        companions.restore()
+        schedule_loop_thread(0)
+        return with_it, without
+
+    with_it, without = _in_thread(body)
+    assert without == with_it - 1

@@ -86,9 +86,11 @@ class Companions:
         if priority == 0:
             return
         me = threading.get_native_id()
-        for thread in threading.enumerate():
-            tid = thread.native_id
-            if tid is None or tid == me or tid in self._before:
+        threads = {t.native_id: t for t in threading.enumerate() if t.native_id is not None}
+        for ended in self._before.keys() - threads.keys():  # its id may be another's later
+            del self._before[ended]
+        for tid, thread in threads.items():
+            if tid == me or tid in self._before:
                 continue
             try:
                 found = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
