@@ -482,10 +482,10 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     decel = cfg.vehicle.max_decel_mps2
     db = load_database()
     service.iterations = deque(maxlen=None)  # every iteration of the window
-    probe_stop = mp.get_context("spawn").Event()
-    probe_out = mp.get_context("spawn").Queue()
-    probe = mp.get_context("spawn").Process(
-        target=host_probe, args=(args.realtime_priority, probe_stop, probe_out), daemon=True)
+    spawn = mp.get_context("spawn")
+    probe_stop, probe_out = spawn.Event(), spawn.Queue()
+    probe = spawn.Process(target=host_probe, args=(args.realtime_priority, probe_stop, probe_out),
+                          daemon=True)
     probe.start()
     time.sleep(0.5)  # the probe runs before the window opens
     window_start = time.monotonic()
@@ -641,15 +641,16 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("stops", "iterations", "overruns", "refused_starts", "control_restarts",
                 "worker_restarts", "gnss_junk_bytes", "host_stalls", "faults"):
         print(f"| {key} | {quiet[key]} | {loud[key]} | |")
-    ok = (loud["stop_max"] <= 0.1 and loud["iter_max"] * 1e3 < period_ms
-          and loud["iter_max"] <= 2 * quiet["iter_max"])
+    def met(stop: str, iteration: str) -> str:
+        ok = (loud[stop] <= 0.1 and loud[iteration] * 1e3 < period_ms
+              and loud[iteration] <= 2 * quiet[iteration])
+        return "met" if ok else "NOT met"
+
     print(f"\ntargets (stop <= 100 ms in the flood; longest iteration < the period and <= 2x "
-          f"the no-flood run): {'met' if ok else 'NOT met'}")
-    clear_ok = (loud["stop_max_clear"] <= 0.1 and loud["iter_max_clear"] * 1e3 < period_ms
-                and loud["iter_max_clear"] <= 2 * quiet["iter_max_clear"])
+          f"the no-flood run): {met('stop_max', 'iter_max')}")
     print(f"the same on the iterations that no host stall overlapped ({quiet['host_stalls']} / "
           f"{loud['host_stalls']} stalls of more than {HOST_STALL_S * 1e3:g} ms seen by the "
-          f"probe): {'met' if clear_ok else 'NOT met'}")
+          f"probe): {met('stop_max_clear', 'iter_max_clear')}")
     return 0
 
 
