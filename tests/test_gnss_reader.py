@@ -247,6 +247,7 @@ def test_a_tty_is_asked_only_for_what_it_holds():
         assert reader.poll(0.02 * k) == []
     assert asked == []
     os.write(master, nmea(GGA) * 6)  # ~500 bytes: two capped polls, then the rest
+    pushed(reader, len(nmea(GGA)) * 6)
     records = []
     for k in range(6, 30):
         records += reader.poll(0.02 * k)
