@@ -103,7 +103,8 @@ def test_a_pipelining_client_does_not_delay_another(tmp_path):
             time.sleep(0.0005)  # each line costs something, as a real status does
         return {"ok": True}
 
-    with ControlServer(tmp_path / "c.sock", handler, max_request_bytes=LIMIT) as srv:
+    with ControlServer(tmp_path / "c.sock", handler, max_request_bytes=LIMIT,
+                       request_rate=1e9, request_burst=10**9) as srv:  # fairness alone
         flood, flood_reader = connect(srv.path, CLIENT_TIMEOUT_S)
         flood.sendall(_line(cmd="status", who="flood") * 3000)
         wait_until("the flood being served", lambda: len(seen) > 10)
@@ -112,6 +113,35 @@ def test_a_pipelining_client_does_not_delay_another(tmp_path):
         for _ in range(3000):
             assert json.loads(flood_reader.readline())["ok"]
         flood.close()
+
+
+def test_the_request_budget_holds_a_flood_but_never_a_stop(tmp_path, loop, clock):
+    """A client pipelining requests gets ``request_burst`` of them at once and then
+    ``request_rate`` a second, whoever else is asking; a stop from another client is served
+    at once, and a line that merely mentions "stop" is no stop."""
+    srv = ControlServer(tmp_path / "c.sock", loop, max_request_bytes=LIMIT,
+                        request_rate=10.0, request_burst=5, clock=clock)
+    srv.start()
+    try:
+        flood, flood_reader = connect(srv.path, CLIENT_TIMEOUT_S)
+        flood.sendall(_line(cmd="status", who="stop") * 40)
+        wait_until("the burst", lambda: len(loop.calls) == 5)
+        time.sleep(0.1)  # the server had time for more: the budget is spent, the clock frozen
+        assert len(loop.calls) == 5
+        sock, reader = connect(srv.path, CLIENT_TIMEOUT_S)
+        sock.sendall(_line(cmd="stop", who="operator"))
+        wait_until("the stop", lambda: ("stop", "operator") in loop.calls)
+        loop.answer_all()
+        assert json.loads(reader.readline())["ok"]
+        clock.t += 1.0  # ten lines' worth, of which the burst holds five
+        wait_until("the refill", lambda: len(loop.calls) == 11)
+        time.sleep(0.1)
+        assert len(loop.calls) == 11
+        assert srv.counters["throttled_rounds"] > 0
+        _close(sock, reader)
+        _close(flood, flood_reader)
+    finally:
+        srv.close()
 
 
 def test_one_request_in_flight_per_client_and_replies_in_order(server, loop):
@@ -235,6 +265,51 @@ def test_full_table_evicts_a_long_idle_client_else_refuses(server, clock):
     assert server.counters["evicted"] == 1
     for sock, reader in [*held, (newcomer, newcomer_reader)]:
         _close(sock, reader)
+
+
+def test_a_client_just_answered_after_a_long_request_is_not_idle(server, loop, clock):
+    """Idle limits count from our last reply too: a client whose start took longer than
+    ``evict_idle_s`` is neither evicted nor sent a second line for its one request."""
+    waiting, waiting_reader = connect(server.path, CLIENT_TIMEOUT_S)
+    waiting.sendall(_line(cmd="start"))
+    wait_until("the start in flight", lambda: loop.deferred)
+    held = [connect(server.path, CLIENT_TIMEOUT_S) for _ in range(2)]
+    clock.t += 6.0  # the start took longer than evict_idle_s
+    for sock, reader in held:  # the other two are active
+        sock.sendall(_line(cmd="status"))
+        assert json.loads(reader.readline())["ok"]
+    loop.answer_all()
+    assert json.loads(waiting_reader.readline())["cmd"] == "start"
+    newcomer, newcomer_reader = connect(server.path, CLIENT_TIMEOUT_S)
+    newcomer.sendall(_line(cmd="status", who="new"))
+    reply = json.loads(newcomer_reader.readline())
+    assert reply["ok"] is False and "too many clients" in reply["error"]
+    waiting.settimeout(0.3)
+    with pytest.raises(TimeoutError):  # nothing more for the client that was answered
+        waiting_reader.readline()
+    assert server.counters["evicted"] == 0
+    for sock, reader in [*held, (waiting, waiting_reader), (newcomer, newcomer_reader)]:
+        _close(sock, reader)
+
+
+def test_a_client_takes_the_first_reply_line_as_its_reply(tmp_path):
+    """One request, one reply: a line after it (an eviction notice) is not part of it."""
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(str(tmp_path / "c.sock"))
+    listener.listen(1)
+
+    def serve() -> None:
+        conn, _ = listener.accept()
+        with conn:
+            conn.recv(4096)
+            conn.sendall(b'{"ok": true, "n": 1}\n{"ok": false, "error": "closed"}\n')
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    assert send_request(tmp_path / "c.sock", {"cmd": "status"}, timeout_s=5.0) == {
+        "ok": True, "n": 1}
+    t.join(5.0)
+    listener.close()
 
 
 def test_probation_expires_with_too_many_clients(server, clock):

@@ -67,6 +67,7 @@ def test_a_pipelining_client_delays_neither_start_nor_stop(rig: Rig) -> None:
     assert at_start < 3000, "the start waited for the whole flood"
     t.join(WAIT_S)
     assert len(answered) == 3000 and all(answered)
+    assert r.ask(cmd="status")["control"]["server"]["throttled_rounds"] > 0  # the budget held
     reader.close()
     flood.close()
 

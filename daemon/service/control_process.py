@@ -558,6 +558,8 @@ class _Plane:
         coverage = self._coverage
         if coverage is not None:
             control["coverage"] = coverage.status()
+        if self._server is not None:
+            control["server"] = dict(self._server.counters)
         return {**status, "ok": True, "control": control, "corrections": corrections,
                 "coverage": None if coverage is None else coverage.shown(now),
                 "status_age_s": round(max(0.0, now - self._status_t), 4)}

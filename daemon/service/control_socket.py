@@ -31,13 +31,20 @@ Serving rules (the server runs one selectors loop in its own thread):
 * with every client slot taken, a new connection is still accepted on
   probation: its first line is read within ``probation_s``; a ``stop`` is
   served, anything else takes the slot of a client idle for ``evict_idle_s``
-  or gets "too many clients".  So a full client table never blocks a stop.
+  or gets "too many clients".  So a full client table never blocks a stop;
+* all clients together get at most ``request_rate`` lines a second (a token bucket
+  of ``request_burst``); past it lines wait, except a ``stop``, which never does.  A
+  client hammering requests back to back otherwise keeps this process and itself
+  waking each other thousands of times a second, and the kernel's own work at normal
+  priority -- the tty flip-buffer kworker that delivers the GNSS bytes -- then waited
+  up to 460 ms for a CPU (docs/service.md, "The tty flip-buffer wait").
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import select
 import selectors
@@ -64,6 +71,9 @@ MAX_DEADLINE_S = 300.0  # the longest "timeout_s" honoured
 PROBATION_LINE_BYTES = 4096  # the first line of a connection on probation
 READ_PER_ROUND = 262144  # bytes read from one client per round
 MAX_QUEUED_LINES = 64  # complete lines held per client before its socket is not read
+REQUEST_RATE = 200.0  # lines served per second, all clients together (stops exempt)
+REQUEST_BURST = 50  # lines served at once after a quiet spell
+IDLE_SELECT_S = 0.1  # the selectors loop's timeout when nothing is waiting
 
 
 @dataclass(frozen=True)
@@ -162,6 +172,16 @@ def is_stop_line(line: bytes) -> bool:
     return len(line) <= PROBATION_LINE_BYTES and OperatorCommand.STOP.encode() in line
 
 
+def is_stop(line: bytes) -> bool:
+    """Is this line a ``stop`` request (the pre-check, then the parse)?"""
+    if not is_stop_line(line):
+        return False
+    try:
+        return bool(parse_request(line)["cmd"] == OperatorCommand.STOP)
+    except ValueError:
+        return False
+
+
 def _peer_cred(sock: socket.socket) -> PeerCred:
     raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
     pid, uid, gid = struct.unpack("3i", raw)
@@ -235,6 +255,7 @@ class _Client:
     sock: socket.socket
     peer: PeerCred
     last_line: float  # monotonic time of the last complete line (or of the accept)
+    last_reply: float = -math.inf  # monotonic time the last reply was queued to it
     probation_until: float | None = None  # on probation (the table was full) until then
     inbuf: bytearray = field(default_factory=bytearray)
     scan_from: int = 0  # inbuf[:scan_from] holds no newline
@@ -248,6 +269,12 @@ class _Client:
     @property
     def busy(self) -> bool:
         return any(s.data is None for s in self.slots)
+
+    @property
+    def quiet_since(self) -> float:
+        """Idle limits count from its last complete line, or from our last reply to it: a
+        client that has just been answered after a long request is not idle."""
+        return max(self.last_line, self.last_reply)
 
 
 class ControlServer:
@@ -274,6 +301,8 @@ class ControlServer:
         probation_s: float = 0.5,
         max_probation: int = 16,
         evict_idle_s: float = 5.0,
+        request_rate: float = REQUEST_RATE,
+        request_burst: int = REQUEST_BURST,
         clock: Callable[[], float] = time.monotonic,
     ):
         self.path = Path(path)
@@ -292,6 +321,10 @@ class ControlServer:
         self._max_probation = max_probation
         self._evict_idle_s = evict_idle_s
         self._clock = clock
+        self._rate = request_rate
+        self._burst = request_burst
+        self._tokens = float(request_burst)
+        self._tokens_t = clock()
         self._selector = selectors.DefaultSelector()
         self._clients: dict[int, _Client] = {}
         self._order: deque[int] = deque()  # round-robin order of client fds
@@ -303,7 +336,7 @@ class ControlServer:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.counters = {"accepted": 0, "refused_full": 0, "evicted": 0, "expired_idle": 0,
-                         "probation_stops": 0, "cancelled": 0}
+                         "probation_stops": 0, "cancelled": 0, "throttled_rounds": 0}
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -375,9 +408,9 @@ class ControlServer:
     # ------------------------------------------------------------------ the thread
 
     def _run(self) -> None:
-        more = False
+        wait = IDLE_SELECT_S
         while not self._stop.is_set():
-            for key, events in self._selector.select(timeout=0.0 if more else 0.1):
+            for key, events in self._selector.select(timeout=wait):
                 if key.data == "accept":
                     self._accept()
                 elif key.data == "wake":
@@ -395,7 +428,7 @@ class ControlServer:
             self._complete_deferred()
             if self._worker is not None:
                 self._worker.tick()
-            more = self._round()
+            wait = self._round()
             self._expire()
 
     def _guard(self, client: _Client, fn: Callable[..., None], *args: Any) -> None:
@@ -485,12 +518,9 @@ class ControlServer:
                                                          and slot.cmd != OperatorCommand.STOP)):
                 self.counters["cancelled"] += 1
                 self._cancel(client, slot)
-        stops = [(line, t) for line, t in client.lines if is_stop_line(line)]
+        stops = [(line, t) for line, t in client.lines if is_stop(line)]
         client.lines.clear()
-        for line, t in stops:
-            with contextlib.suppress(ValueError):
-                if parse_request(line)["cmd"] == OperatorCommand.STOP:
-                    client.lines.append((line, t))
+        client.lines.extend(stops)
         if not client.lines and not client.busy:
             self._drop(client)
         else:
@@ -498,22 +528,37 @@ class ControlServer:
 
     # ------------------------------------------------------------------ requests
 
-    def _round(self) -> bool:
-        """One line of every client that is not busy, round robin; True if more are waiting."""
-        more = False
+    def _round(self) -> float:
+        """One line of every client that is not busy, round robin, within the request
+        budget (a stop always); how long the selectors loop may wait before the next round
+        (0 if lines are waiting and the budget has room)."""
+        now = self._clock()
+        self._tokens = min(float(self._burst), self._tokens + (now - self._tokens_t) * self._rate)
+        self._tokens_t = now
+        more = throttled = False
         for _ in range(len(self._order)):
             fd = self._order[0]
             self._order.rotate(-1)
             client = self._clients.get(fd)
             if client is None or client.closing or client.busy or not client.lines:
                 continue
-            line, arrival = client.lines.popleft()
+            line, arrival = client.lines[0]
+            stop = is_stop(line)
+            if self._tokens < 1.0 and not stop:
+                throttled = True
+                continue
+            if not stop:
+                self._tokens -= 1.0
+            client.lines.popleft()
             self._guard(client, self._take, client, line, arrival)
             more = more or bool(client.lines)
             if client.eof and not client.lines and not client.busy:
                 client.closing = True
             self._guard(client, self._flush, client)
-        return more
+        if throttled:
+            self.counters["throttled_rounds"] += 1
+            return (1.0 - self._tokens) / self._rate
+        return 0.0 if more else IDLE_SELECT_S
 
     def _take(self, client: _Client, line: bytes, arrival: float) -> None:
         if line == b"":
@@ -537,28 +582,26 @@ class ControlServer:
 
     def _admit(self, client: _Client, line: bytes) -> bool:
         """A client on probation: a stop is served; otherwise a slot must be freed for it."""
-        if is_stop_line(line):
-            with contextlib.suppress(ValueError):
-                if parse_request(line)["cmd"] == OperatorCommand.STOP:
-                    self.counters["probation_stops"] += 1
-                    client.eof = True  # served, then closed: it holds no slot
-                    return True
+        if is_stop(line):
+            self.counters["probation_stops"] += 1
+            client.eof = True  # served, then closed: it holds no slot
+            return True
         return self._make_slot(client)
 
     def _make_slot(self, client: _Client) -> bool:
         """Promote a client on probation into the slot of a long-idle one, or refuse it."""
         now = self._clock()
         idle = [c for c in self._clients.values() if c.probation_until is None
-                and not c.busy and not c.lines and now - c.last_line >= self._evict_idle_s]
+                and not c.busy and not c.lines and now - c.quiet_since >= self._evict_idle_s]
         if not idle:
             self._refuse_full(client)
             return False
-        victim = min(idle, key=lambda c: c.last_line)
+        victim = min(idle, key=lambda c: c.quiet_since)
         victim.closing = True
         victim.lines.clear()
         self.counters["evicted"] += 1
         self._answer(victim, _Slot("?"), error_reply(
-            f"closed: no request for {now - victim.last_line:.0f} s while another client"
+            f"closed: no request for {now - victim.quiet_since:.0f} s while another client"
             " waited for a slot"))
         client.probation_until = None
         return True
@@ -676,6 +719,7 @@ class ControlServer:
         slot.data = data
         while client.slots and client.slots[0].data is not None:
             client.outbuf += client.slots.popleft().data or b""
+            client.last_reply = self._clock()
         if len(client.outbuf) > self._max_backlog:  # it does not read its replies
             self._drop(client)
             return
@@ -731,7 +775,8 @@ class ControlServer:
                 continue
             if client.probation_until is not None and now > client.probation_until:
                 self._refuse_full(client)
-            elif client.probation_until is None and now - client.last_line > self._idle_timeout_s:
+            elif (client.probation_until is None and not client.outbuf
+                  and now - client.quiet_since > self._idle_timeout_s):
                 self.counters["expired_idle"] += 1
                 self._drop(client)
 
@@ -777,7 +822,7 @@ def send_request(path: str | Path, request: dict[str, Any], *, timeout_s: float 
             with contextlib.suppress(BrokenPipeError, ConnectionResetError):
                 sock.sendall(encode_reply(request))
             reply = bytearray()
-            while not reply.endswith(b"\n"):
+            while b"\n" not in reply:
                 try:
                     chunk = sock.recv(65536)
                 except ConnectionResetError:
@@ -798,10 +843,11 @@ def send_request(path: str | Path, request: dict[str, Any], *, timeout_s: float 
         raise ControlClientError(f"{path}: no reply within {timeout_s:g} s") from None
     except OSError as exc:
         raise ControlClientError(f"{path}: {exc.strerror or exc}") from None
-    if not reply.endswith(b"\n"):
+    line, newline, _later = reply.partition(b"\n")  # one reply per request: ours is the first
+    if not newline:
         raise ControlClientError(f"{path}: the daemon closed the connection without a reply")
     try:
-        decoded = json.loads(reply)
+        decoded = json.loads(line)
     except ValueError as exc:
         raise ControlClientError(f"{path}: unreadable reply ({exc})") from None
     if not isinstance(decoded, dict) or not isinstance(decoded.get("ok"), bool):
