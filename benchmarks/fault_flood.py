@@ -22,7 +22,13 @@ and junk is mixed into the GNSS line at the serial line rate.  Measured per run:
 * period jitter p99: |TRACK_CMD interval - period| at the bus;
 * largest gap between ``WATCHDOG=1`` datagrams (``WATCHDOG_USEC`` = 2 s as in the unit);
 * stop latency: from the client's send to the first TRACK_CMD of the stop ramp (both
-  tracks slower than the frame before by half a period's deceleration) or mode STOP.
+  tracks slower than the frame before by half a period's deceleration) or mode STOP;
+* the largest gap between GNSS fixes the loop received (the plant sends one every 100 ms).
+
+Beside them, references from outside mowerd in the same run: host stalls (a SCHED_FIFO
+probe process pinned to each CPU; the figures are given again on the iterations and stops
+that no stall overlapped) and the kernel's tty delivery delay (a probe process timing its
+own pty), which bounds how fresh any GNSS byte can be.
 
 Usage: ``python benchmarks/fault_flood.py [--window 30] [--cycle 5] [--gnss-junk random]``
 """
@@ -32,6 +38,7 @@ from __future__ import annotations
 import argparse
 import base64
 import contextlib
+import fcntl
 import itertools
 import json
 import math
@@ -60,6 +67,7 @@ from daemon.config_docs import EXAMPLES, sil_toml  # noqa: E402
 from daemon.service.control_socket import ControlClientError, send_request  # noqa: E402
 from daemon.service.daemon import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
+from drivers.values import GnssFix  # noqa: E402
 from hil.live import sil_overrides  # noqa: E402
 from hil.plant import wires  # noqa: E402
 from hil.plant.__main__ import build_parser  # noqa: E402
@@ -164,13 +172,17 @@ def flood_big_lines(path: str, stop: Any) -> None:
 # ------------------------------------------------------------------ the host
 
 
-def host_probe(priority: int, stop: Any, out: Any) -> None:
-    """The machine's own hiccups, as a reference measured in the same run: a process of its
-    own (no GIL shared with anything) at SCHED_FIFO one above the loop, sleeping 1 ms at a
-    time.  A wake-up more than ``HOST_STALL_S`` late is a stall no software in this machine
-    caused (on this shared VM: the host not running its vCPUs); sent as (end, length)."""
+def host_probe(priority: int, cpu: int, stop: Any, out: Any, ready: Any) -> None:
+    """The machine's own hiccups on one CPU, as a reference measured in the same run: a
+    process of its own (no GIL shared with anything) pinned to ``cpu``, at SCHED_FIFO one
+    above the loop, sleeping 1 ms at a time.  A wake-up more than ``HOST_STALL_S`` late is a
+    stall no software in this machine caused (on this shared VM: the host not running that
+    vCPU; one vCPU may stall while the other runs, so each CPU has its own probe); sent as
+    (end, length)."""
+    os.sched_setaffinity(0, {cpu})
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority + 1))
+    ready.release()
     stalls = []
     while not stop.is_set():
         due = time.monotonic() + 0.001
@@ -178,7 +190,43 @@ def host_probe(priority: int, stop: Any, out: Any) -> None:
         now = time.monotonic()
         if now - due > HOST_STALL_S:
             stalls.append((now, now - due + 0.001))
+    _ordinary()
     out.put(stalls)
+
+
+def _ordinary() -> None:
+    """A probe back to normal scheduling before it reports and exits: its teardown at
+    SCHED_FIFO above the loop would hold that CPU from the loop."""
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def tty_probe(priority: int, stop: Any, out: Any, ready: Any) -> None:
+    """The kernel's tty delivery delay, as the GNSS bytes see it: every 100 ms a line is
+    written into a pty of its own (at the plant's priority, one below the loop) and timed
+    until the slave's line discipline holds it (``TIOCINQ``).  The flip-buffer work that
+    moves it runs in a kworker at normal priority (see docs/service.md); sent as the list
+    of delays."""
+    import pty
+    import termios
+    import tty
+
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, priority - 1)))
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    ready.release()
+    delays = []
+    while not stop.is_set():
+        os.write(master, b"$GNGGA,probe*00\r\n")
+        t0 = time.monotonic()
+        while not int.from_bytes(fcntl.ioctl(slave, termios.TIOCINQ, bytes(4)), "little"):
+            time.sleep(0.0005)
+        delays.append(time.monotonic() - t0)
+        os.read(slave, 4096)
+        time.sleep(0.1)
+    _ordinary()
+    out.put(delays)
 
 
 def _overlaps(start: float, end: float, stalls: list[tuple[float, float]]) -> bool:
@@ -444,6 +492,18 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         return ok
 
     bus.send = send  # type: ignore[method-assign]
+    fixes: list[float] = []  # when the loop received each GGA position
+    gnss = service.reader
+    assert gnss is not None
+    original_poll = gnss.poll
+
+    def poll(now: float) -> list[Any]:
+        records = original_poll(now)
+        if any(isinstance(rec, GnssFix) for rec in records):
+            fixes.append(time.monotonic())
+        return records
+
+    gnss.poll = poll  # type: ignore[method-assign]
 
     def ask(**request: Any) -> dict[str, Any]:
         return send_request(sock_path, request, timeout_s=10.0)
@@ -481,14 +541,22 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     period = 1.0 / cfg.loop.rate_hz
     decel = cfg.vehicle.max_decel_mps2
     db = load_database()
-    service.iterations = deque(maxlen=None)  # every iteration of the window
     spawn = mp.get_context("spawn")
-    probe_stop, probe_out = spawn.Event(), spawn.Queue()
-    probe = spawn.Process(target=host_probe, args=(args.realtime_priority, probe_stop, probe_out),
-                          daemon=True)
-    probe.start()
-    time.sleep(0.5)  # the probe runs before the window opens
+    probe_stop, probe_out, tty_out = spawn.Event(), spawn.Queue(), spawn.Queue()
+    ready = spawn.Semaphore(0)
+    probes = [spawn.Process(target=host_probe, daemon=True,
+                            args=(args.realtime_priority, cpu, probe_stop, probe_out, ready))
+              for cpu in sorted(os.sched_getaffinity(0))]
+    probes.append(spawn.Process(target=tty_probe, daemon=True,
+                                args=(args.realtime_priority, probe_stop, tty_out, ready)))
+    for probe in probes:
+        probe.start()
+    for _ in probes:  # every probe runs before the window opens
+        if not ready.acquire(timeout=60.0):
+            raise RuntimeError("a probe process did not start")
+    time.sleep(0.5)
     window_start = time.monotonic()
+    service.iterations = deque(maxlen=None)  # every iteration of the window
     pings_before = len(pings)
     sent_before = len(sent)
     refusals = 0
@@ -528,13 +596,16 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)
         stop_spans.append((t_send, t_send + latencies[-1]))
     window_end = time.monotonic()
-    probe_stop.set()
-    stalls = [st for st in probe_out.get(timeout=30.0) if window_start <= st[0] <= window_end]
-    probe.join(10.0)
     iterations = list(service.iterations)
-    clear = [end - start for start, end in spans
-             if start >= window_start and not _overlaps(start, end, stalls)]
-    stamps = [t for t, _ in list(sent)[sent_before:]]
+    probe_stop.set()
+    stalls = [st for _ in probes[:-1] for st in probe_out.get(timeout=30.0)
+              if window_start <= st[0] <= window_end]
+    tty_delays = tty_out.get(timeout=30.0)
+    for probe in probes:
+        probe.join(10.0)
+    clear = [end - start for start, end in spans if window_start <= start and end <= window_end
+             and not _overlaps(start, end, stalls)]
+    stamps = [t for t, _ in list(sent)[sent_before:] if t <= window_end]
     window_pings = [pings[pings_before - 1] if pings_before else window_start,
                     *pings[pings_before:], window_end]
     _end_flood(procs, stop_flood)
@@ -560,6 +631,9 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "control_restarts": status["control"]["starts"] - 1,
         "worker_restarts": status["control"]["worker"]["starts"] - 1,
         "gnss_junk_bytes": junk.bytes,
+        "fix_gap": max((b - a for a, b in itertools.pairwise(
+            [t for t in fixes if window_start <= t <= window_end])), default=math.nan),
+        "tty_delay_max": max(tty_delays, default=math.nan),
         "scheduling": _scheduling(status["loop"]["scheduling"]),
         "host_stall_max": max((length for _, length in stalls), default=0.0),
         "host_stalls": len(stalls), "iter_max_clear": max(clear, default=math.nan),
@@ -632,9 +706,11 @@ def main(argv: list[str] | None = None) -> int:
             ("largest watchdog gap s", "wd_gap", 1.0),
             ("stop latency max ms", "stop_max", 1e3),
             ("stop latency p50 ms", "stop_p50", 1e3),
-            ("host stall max ms (FIFO probe process)", "host_stall_max", 1e3),
+            ("host stall max ms (a FIFO probe per CPU)", "host_stall_max", 1e3),
             ("longest iteration clear of host stalls ms", "iter_max_clear", 1e3),
-            ("stop latency max clear of host stalls ms", "stop_max_clear", 1e3)]
+            ("stop latency max clear of host stalls ms", "stop_max_clear", 1e3),
+            ("largest gap between GNSS fixes received ms", "fix_gap", 1e3),
+            ("tty delivery delay max ms (pty probe process)", "tty_delay_max", 1e3)]
     for label, key, scale in rows:
         a, b = quiet[key] * scale, loud[key] * scale
         print(f"| {label} | {a:.2f} | {b:.2f} | {b / a if a else math.nan:.2f} |")
