@@ -81,10 +81,13 @@ ORCHARD  := daemon/scenes/demo-orchard.geojson
 demo: bytecode
 	rm -rf $(DEMO) && mkdir -p $(DEMO)
 	@echo "== plan: a coverage mission for $(ORCHARD) (headlands, lanes, turns, IA* transits)"
-	$(MOWERCTL) plan --coverage --map $(ORCHARD) -o $(DEMO)/orchard-mission.json
+	@echo "   for the SIL config with vehicle.pivot_turns = true: the rings reach into their corners"
+	sed 's/^pivot_turns = false/pivot_turns = true/' daemon/examples/sil.toml > $(DEMO)/sil.toml
+	$(MOWERCTL) plan --coverage --map $(ORCHARD) --config $(DEMO)/sil.toml \
+	    -o $(DEMO)/orchard-mission.json
 	@echo "== mow: in-process SIL, F-SMC, RTK noise, slip; driven coverage from truth"
 	$(MOWERCTL) sim --path $(DEMO)/orchard-mission.json --controller fsmc --seed 1 \
-	    --db $(DEMO)/telemetry.sqlite --report $(DEMO)/sim
+	    --config $(DEMO)/sil.toml --db $(DEMO)/telemetry.sqlite --report $(DEMO)/sim
 	@echo "== report and export"
 	$(MOWERCTL) report --db $(DEMO)/telemetry.sqlite --run 1 -o $(DEMO)/report
 	$(MOWERCTL) export --db $(DEMO)/telemetry.sqlite --what runs --format csv -o $(DEMO)/runs.csv

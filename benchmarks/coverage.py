@@ -2,6 +2,7 @@
 longest edge.
 
     .venv/bin/python benchmarks/coverage.py [--field NAME ...] [--drive NAME ... | --no-drive]
+                                            [--pivot-turns]
 
 Per field a table: planned coverage of the mowable area (the field minus the keep-out
 buffers, stated), of the same without what of the boundary's corners a forward-only
@@ -30,6 +31,7 @@ The issue's targets: coverage >= 99.5 % of the mowable area, driven >= 98 %, ove
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 from daemon.config import Config, VehicleConfig
@@ -72,9 +74,15 @@ def main() -> None:
     parser.add_argument("--drive", action="append", choices=FIELDS,
                         help="mow these fields' plans in the SIL (default demo-orchard)")
     parser.add_argument("--no-drive", action="store_true", help="planned coverage only")
+    parser.add_argument("--pivot-turns", action="store_true",
+                        help="a vehicle that may turn on the spot (vehicle.pivot_turns): "
+                             "pivot turns, and corner reaches in the headland rings")
     args = parser.parse_args()
     configure_logging("warning")  # the SIL's state changes would interleave with the tables
     cfg = Config()  # the defaults: F-SMC
+    if args.pivot_turns:
+        cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle,
+                                                                   pivot_turns=True))
     vehicle = cfg.vehicle
     first = time.perf_counter()
     compile_s = warm_up()
@@ -82,7 +90,8 @@ def main() -> None:
     print(f"first (uncached) run: IA* compile / cache load {first_s:.2f} s wall "
           f"({compile_s:.2f} s compiling) before any planning; the rows below exclude it")
     print(f"vehicle: deck {vehicle.deck_width_m} m, overlap {CoverageOptions.overlap_m} m, "
-          f"turning radius {vehicle.min_turn_radius_m} m, half width {vehicle.half_width_m} m; "
+          f"turning radius {vehicle.min_turn_radius_m} m, half width {vehicle.half_width_m} m, "
+          f"pivot turns {'yes' if vehicle.pivot_turns else 'no'}; "
           f"keep-out buffer {CoverageOptions.margin_m} m beyond every obstacle "
           "(trees: their radius + that)")
     header = (f"{'angle':13s} {'cov %':>7s} {'reach %':>7s} {'raw %':>7s} {'overl %':>7s} "

@@ -35,10 +35,12 @@ from daemon.planning.coverage.order import jumps, snake
 from daemon.planning.coverage.planner import (
     CoverageInputError,
     CoverageOptions,
+    CoveragePlan,
     InfeasibleError,
     plan_coverage,
 )
 from daemon.planning.coverage.region import Machine
+from daemon.planning.coverage.report import sweeps
 from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
@@ -183,14 +185,14 @@ def chord_curvature(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return turn / (0.5 * (length[:-1] + length[1:]))
 
 
-def check_plan(text: str) -> None:
+def check_plan(text: str, vehicle: VehicleConfig = VEHICLE) -> None:
     """A field of the generated families is feasible by construction (wide enough for the
     turns everywhere): it must plan, cover the target of what the machine can reach (the
     mowable area without what it did not mow of the boundary's corners a forward-only
     machine cannot reach: daemon.core.metrics.unreachable_corners), and every segment must
-    be one the machine can drive where it is."""
+    be one the machine can drive where it is (pivots: on the spot, the deck off)."""
     f = parse_field(text, "random.geojson")
-    plan = plan_coverage(f, VEHICLE, CoverageOptions(width_m=VEHICLE.deck_width_m))
+    plan = plan_coverage(f, vehicle, CoverageOptions(width_m=VEHICLE.deck_width_m))
     r = plan.report
     assert r.turns_outside == 0, "every turn stays in the field and out of keep-out buffers"
     assert r.transits_through_obstacles == 0
@@ -199,7 +201,7 @@ def check_plan(text: str) -> None:
     segments = plan.mission.segments
     for seg in segments:  # the whole mission, not only the turns
         assert plan.model.all_inside(seg.run.x, seg.run.y)
-        assert seg.deck == (seg.kind in ("mow", "headland"))
+        assert seg.deck == (seg.kind in ("mow", "headland") and seg.direction != "pivot")
         if seg.direction != "pivot":
             assert np.all(np.diff(seg.run.s) > 0)
             if len(seg.run.x) > 2:
@@ -226,6 +228,69 @@ def test_random_convex_fields(text: str) -> None:
 @given(concave_fields())
 def test_random_concave_fields(text: str) -> None:
     check_plan(text)
+
+
+PIVOTING = dataclasses.replace(VEHICLE, pivot_turns=True)
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(convex_fields())
+@example(ACUTE_TIP)
+def test_random_convex_fields_with_corner_reaches(text: str) -> None:
+    """With pivots the rings go into their corners: the same checks (the corners count
+    as reachable then), every pivot inside the field."""
+    check_plan(text, PIVOTING)
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(concave_fields())
+@example(field_text([(0, 0), (60, 0), (60, 35), (36, 35), (36, 50), (0, 50)],
+                    [[(14, 14), (26, 14), (26, 24), (14, 24)]]))  # a keep-out's corners
+def test_random_concave_fields_with_corner_reaches(text: str) -> None:
+    check_plan(text, PIVOTING)
+
+
+def test_rings_reach_into_corners_when_the_vehicle_may_pivot() -> None:
+    """A rectangle with a rectangular keep-out: with pivots the rings drive into the
+    boundary's corners and round the keep-out's by its mitre, turning on the spot there
+    with the deck off; the keep-out's corners are reached (the pass goes on beyond the
+    corner and comes back diagonally onto the next edge).  Round corners (the default
+    without pivots, or --corners round) miss the ground there."""
+    f = parse_field(field_text([(0, 0), (50, 0), (50, 40), (0, 40)],
+                               [[(18, 14), (32, 14), (32, 26), (18, 26)]]), "k.geojson")
+    opt = CoverageOptions(width_m=VEHICLE.deck_width_m, angle="deg", angle_deg=0.0)
+    plans = {c: plan_coverage(f, PIVOTING, dataclasses.replace(opt, corners=c))
+             for c in ("auto", "round")}
+    sharp, rounded = plans["auto"], plans["round"]
+    pivots = [s for s in sharp.mission.segments if s.kind == "headland"
+              and s.direction == "pivot"]
+    assert len(pivots) >= 4 + 4 * 3  # the boundary's corners, the keep-out's reached
+    assert not [s for s in rounded.mission.segments if s.kind == "headland"
+                and s.direction == "pivot"]
+    for s in pivots:
+        assert not s.deck and s.run.turned > 0
+        assert sharp.model.all_inside(s.run.x, s.run.y)
+    # every corner of the field within 1 m of its vertex is mown (the deck's reach)
+    corner = shapely.box(49.0, 39.0, 50.0, 40.0)
+
+    def mown(plan: CoveragePlan) -> float:
+        return float(shapely.union_all(sweeps(plan.mission, 1.2)).intersection(corner).area)
+    assert mown(sharp) > mown(rounded) + 0.3
+    assert sharp.report.missed_m2 < rounded.report.missed_m2 - 4.0
+    assert sharp.report.turns_outside == 0 and sharp.report.transits_through_obstacles == 0
+    with pytest.raises(CoverageInputError, match=r"vehicle\.pivot_turns"):
+        plan_coverage(f, VEHICLE, dataclasses.replace(opt, corners="pivot"))
+    with pytest.raises(CoverageInputError, match="corners 'x'"):
+        plan_coverage(f, PIVOTING, dataclasses.replace(opt, corners="x"))
+
+
+def test_the_demo_orchard_plans_its_target_with_corner_reaches() -> None:
+    """The issue's 99.5 % of the mowable area on the demo orchard, planned for a vehicle
+    that may turn on the spot (98.8 % before the rings went into their corners)."""
+    plan = plan_coverage(load_field(DEMO), PIVOTING,
+                         CoverageOptions(width_m=VEHICLE.deck_width_m))
+    assert plan.report.coverage_pct >= TARGET_PCT
+    assert plan.report.turns_outside == 0 and plan.report.transits_through_obstacles == 0
 
 
 def test_the_shed_is_ringed_between_it_and_the_boundary() -> None:
@@ -299,7 +364,8 @@ def test_shipped_missions_pass_the_upload_check(scene: str, turns: bool) -> None
                      max_yaw_rate=1.0)
     kinds = {g.kind for g in path.segments}
     assert {"mow", "headland", "turn"} <= kinds
-    assert all(g.deck == (g.kind in ("mow", "headland")) for g in path.segments)
+    assert all(g.deck == (g.kind in ("mow", "headland") and g.direction != "pivot")
+               for g in path.segments)
     driven = [s for s in plan.mission.segments if s.direction != "pivot" and s.length > 0]
     assert math.isclose(path.length_m, sum(s.length for s in driven), rel_tol=1e-3)
     assert path.segments[-1].end == len(path) - 1
@@ -340,6 +406,7 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
             ([str(field), "--width", "-1"], 2, "the deck width must be > 0"),
             ([str(field), "--width", "90"], 2, "larger than the field"),
             ([str(field), "--turn", "fishtail"], 2, "vehicle.reverse_turns"),
+            ([str(field), "--corners", "pivot"], 2, "vehicle.pivot_turns"),
             ([str(field), "--angle", "rows"], 2, "no tree rows"),
             ([str(strip)], 3, "no feasible mission")):
         assert main(["plan", "--coverage", "--map", *args]) == code, args

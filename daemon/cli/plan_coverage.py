@@ -59,6 +59,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--turn", choices=("auto", "omega", "fishtail", "pivot"), default="auto",
                    help="the turn between lanes closer than twice the turning radius "
                         "(fishtail needs vehicle.reverse_turns, pivot vehicle.pivot_turns)")
+    g.add_argument("--corners", choices=("auto", "pivot", "round"), default="auto",
+                   help="headland rings at corners sharper than the turning radius: pivot "
+                        "(drive into the corner, turn on the spot; needs vehicle.pivot_turns), "
+                        "round (bend with the turning radius), auto (pivot where the vehicle "
+                        "may; default)")
     g.add_argument("--headland", choices=("first", "last"), default="last",
                    help="mow the headland before or after the lanes (default last)")
     g.add_argument("--tree-radius", type=number, default=DEFAULT_TREE_RADIUS_M, metavar="M",
@@ -83,7 +88,7 @@ def run(args: argparse.Namespace, vehicle: VehicleConfig) -> int:
         width_m=vehicle.deck_width_m if args.width is None else args.width,
         overlap_m=args.overlap, headlands=args.headlands, angle=word,
         angle_deg=None if word != "deg" else float(args.angle), order=args.order,
-        turn=args.turn, headland_first=args.headland == "first", margin_m=args.margin,
+        turn=args.turn, corners=args.corners, headland_first=args.headland == "first", margin_m=args.margin,
         speed_mps=min(args.speed, vehicle.max_speed_mps),
         transit_speed_mps=vehicle.max_speed_mps, start=args.start, end=args.goal)
     try:

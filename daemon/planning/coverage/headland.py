@@ -27,6 +27,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from daemon.planning.coverage import corners
 from daemon.planning.coverage.region import FieldModel
 
 QUAD_SEGS = 32  # arcs of the offsets: 32 chords per quarter circle
@@ -100,11 +101,13 @@ def loops(region: BaseGeometry) -> list[np.ndarray]:
 
 @dataclass(frozen=True)
 class Ring:
-    """Ring k's loops, and the region inside its outer loops and outside its hole loops."""
+    """Ring k's loops, and the region inside its outer loops and outside its hole loops;
+    per loop the vertices where the machine turns on the spot (:mod:`.corners`)."""
 
     k: int
     loops: tuple[np.ndarray, ...]
     inside: BaseGeometry
+    pivots: tuple[tuple[int, ...], ...] = ()
 
 
 def _hole_loop(hole: shapely.Polygon, radius: float) -> list[shapely.Polygon]:
@@ -121,12 +124,13 @@ def _hole_loop(hole: shapely.Polygon, radius: float) -> list[shapely.Polygon]:
     return [p for p in out if p.length >= MIN_LOOP_M]
 
 
-def rings(model: FieldModel, passes: int) -> list[Ring]:
+def rings(model: FieldModel, passes: int, pivots: bool = False) -> list[Ring]:
     """The headland rings k = 0 .. passes-1.
 
     Ring k's exact offset is smoothed loop by loop: each outer loop on its own (so that a
     narrow straight passage, between a keep-out and the boundary say, is kept when the ring
-    goes straight through it), each hole loop on its own.
+    goes straight through it), each hole loop on its own.  ``pivots``: the machine may turn
+    on the spot, and the rings go into their corners where that works out (:mod:`.corners`).
     """
     m = model.machine
     base = model.ring_base
@@ -145,8 +149,14 @@ def rings(model: FieldModel, passes: int) -> list[Ring]:
         outer = shapely.union_all(outers) if outers else shapely.Polygon()
         inside = outer.difference(shapely.union_all(holes)) if holes else outer
         found = loops(outer) + [_oriented(h) for h in holes]
-        if found:
-            out.append(Ring(k, tuple(found), inside))
+        sharp = corners.ring(model, base, first + k * m.spacing_m, inside, LOOP_STEP_M,
+                             MIN_LOOP_M) if pivots and found else None
+        if sharp is not None:
+            region, with_corners = sharp
+            out.append(Ring(k, tuple(lp.xy for lp in with_corners), region,
+                            tuple(lp.pivots for lp in with_corners)))
+        elif found:
+            out.append(Ring(k, tuple(found), inside, tuple(() for _ in found)))
     return out
 
 

@@ -61,6 +61,7 @@ from daemon.planning.planner import PlanError, PlanOptions, compiling, warm_up
 Point = tuple[float, float]
 ORDERS = ("auto", "snake", "boustrophedon")
 TURNS = ("auto", "omega", "fishtail", "pivot")
+CORNERS = ("auto", "pivot", "round")
 ALLEY_SLIVER_M = 0.1
 CORRIDOR_DEG = 30.0  # a corridor whose long axis is within this of the lanes keeps them
 AUTO_CANDIDATES = 2  # angles of the search planned as whole missions (with the fixed ones)
@@ -88,6 +89,8 @@ class CoverageOptions:
     angle: str = "auto"  # "auto", "rows" (along the tree rows), "deg" (angle_deg)
     order: str = "auto"  # "auto", "snake", "boustrophedon"
     turn: str = "auto"  # close-lane turn: "auto", "omega", "fishtail", "pivot"
+    corners: str = "auto"  # headland corners: "pivot" (reached, turning on the spot),
+    # "round" (bent with the turning radius), "auto" (pivot where the vehicle may)
     headland_first: bool = False  # mown last by default: the turns run over it first
     margin_m: float = 0.3  # keep-out buffer beyond obstacles for the deck's edge
     speed_mps: float = 0.5  # mowing
@@ -155,6 +158,11 @@ def _check(opt: CoverageOptions, vehicle: VehicleConfig, fld: Field) -> None:
     if opt.turn == "pivot" and not vehicle.pivot_turns:
         raise CoverageInputError("--turn pivot turns on the spot: the vehicle config does not "
                                  "allow it (vehicle.pivot_turns = false)")
+    if opt.corners not in CORNERS:
+        raise CoverageInputError(f"corners {opt.corners!r}: one of {', '.join(CORNERS)}")
+    if opt.corners == "pivot" and not vehicle.pivot_turns:
+        raise CoverageInputError("--corners pivot turns on the spot: the vehicle config does "
+                                 "not allow it (vehicle.pivot_turns = false)")
     if opt.headlands is not None and not 0 <= opt.headlands <= 100:
         raise CoverageInputError(f"headlands {opt.headlands}: 0..100")
     for name, p in (("start", opt.start), ("end", opt.end)):
@@ -250,12 +258,14 @@ class _Planner:
             passes = self.opt.headlands
         else:
             passes = max(1, math.ceil(self._turn_depth(order_hint) / m.spacing_m - 1e-9))
-        ring_list = headland.rings(self.model, passes)
+        pivots = self.vehicle.pivot_turns and self.opt.corners != "round"
+        ring_list = headland.rings(self.model, passes, pivots)
         loops: list[Loop | Pass] = []
         for ring in ring_list:
-            for coords in ring.loops:
+            for coords, corners in zip(ring.loops, ring.pivots, strict=True):
                 if self.model.all_inside(coords[:, 0], coords[:, 1]):
-                    loops.append(Loop(len(loops), ring.k, coords[:, 0], coords[:, 1]))
+                    loops.append(Loop(len(loops), ring.k, coords[:, 0], coords[:, 1],
+                                      corners))
                     continue
                 # squeezed between a keep-out and the boundary or another obstacle: the
                 # parts that fit are open passes; what the rest would mow is left to the lanes

@@ -89,12 +89,14 @@ class Cell:
 
 @dataclass
 class Loop:
-    """A closed headland loop (last point == first)."""
+    """A closed headland loop (last point == first); ``pivots``: the vertices where the
+    machine turns on the spot (a ring's corners, :mod:`.corners`)."""
 
     index: int
     ring: int
     x: np.ndarray
     y: np.ndarray
+    pivots: tuple[int, ...] = ()
 
 
 @dataclass
@@ -537,11 +539,10 @@ class Router:
         and leave there (remembered: the nearest-first order asks again and again)."""
         key = (lp.index, entry)
         if key not in self._entries:
-            run = polyline_run(np.concatenate((lp.x[entry:-1], lp.x[:entry + 1])),
-                               np.concatenate((lp.y[entry:-1], lp.y[:entry + 1])))
-            self._entries[key] = _Variant(run.start, run.end, _once(partial(
-                self._pass, run, "headland", lp.index))) \
-                if self.arrives(run.start) and self.leaves(run.end) else None
+            runs = _loop_runs(lp, entry)
+            self._entries[key] = _Variant(runs[0].start, runs[-1].end, _once(partial(
+                self._passes, runs, "headland", lp.index))) \
+                if self.arrives(runs[0].start) and self.leaves(runs[-1].end) else None
         return self._entries[key]
 
     def _pass_variants(self, x: np.ndarray, y: np.ndarray, kind: str, unit: int,
@@ -564,9 +565,14 @@ class Router:
         return out
 
     def _pass(self, run: Run, kind: str, unit: int, shape: str = "") -> tuple[Build, Pose]:
+        return self._passes([run], kind, unit, shape)
+
+    def _passes(self, runs: list[Run], kind: str, unit: int, shape: str = ""
+                ) -> tuple[Build, Pose]:
         out = Build()
-        self._emit_run(out, kind, run, unit, shape)
-        return out, run.end
+        for run in runs:
+            self._emit_run(out, kind, run, unit, shape)
+        return out, runs[-1].end
 
     # ------------------------------------------------------------------ what is left
 
@@ -710,6 +716,23 @@ class Router:
         unit = next(self.link_ids)
         for run in link.runs:
             self._emit_run(out, "mow" if deck else kind, run, unit, link.shape, deck)
+
+
+def _loop_runs(lp: Loop, entry: int) -> list[Run]:
+    """The loop driven from vertex ``entry`` round to it: forward runs between its pivot
+    vertices, a turn on the spot at each (none where it is entered and left)."""
+    n = len(lp.x) - 1
+    x = np.concatenate((lp.x[entry:-1], lp.x[:entry + 1]))
+    y = np.concatenate((lp.y[entry:-1], lp.y[:entry + 1]))
+    cuts = sorted({0, n, *((p - entry) % n for p in lp.pivots)})
+    runs: list[Run] = []
+    for a, b in itertools.pairwise(cuts):
+        run = polyline_run(x[a:b + 1], y[a:b + 1])
+        if runs:
+            turn = math.remainder(float(run.heading[0] - runs[-1].heading[-1]), 2 * math.pi)
+            runs += sample(runs[-1].end, [Motion(0.0, pivot=turn)])
+        runs.append(run)
+    return runs
 
 
 def _whole_end_chords(xy: np.ndarray) -> np.ndarray:
