@@ -293,9 +293,14 @@ class Linker:
     def _transit(self, a: Pose, b: Pose, free_start: bool, free_end: bool, iastar: bool
                  ) -> Link | None:
         if not (free_start or free_end):
-            direct = self._try(a, dubins(a, b, self.r), self.speeds.transit)
+            # (where the vehicle may turn on the spot, a pivot link too: a Dubins link
+            # between poses close together is a loop of 2 pi R that crosses what the
+            # machine just drove, where the tracker could match the wrong pass)
+            pivots = [pivot_link(a, b)] if self.policy.pivot else []
+            direct = self._try(a, dubins(a, b, self.r) + pivots, self.speeds.transit)
             if direct is not None:
-                return Link("dubins", direct.runs, direct.time_s)
+                return Link("pivot" if direct.shape == "pivot" else "dubins", direct.runs,
+                            direct.time_s)
         if not iastar:
             return None
         return self._iastar(a, b, free_start, free_end) or \
