@@ -88,7 +88,8 @@ def run(args: argparse.Namespace, vehicle: VehicleConfig) -> int:
         width_m=vehicle.deck_width_m if args.width is None else args.width,
         overlap_m=args.overlap, headlands=args.headlands, angle=word,
         angle_deg=None if word != "deg" else float(args.angle), order=args.order,
-        turn=args.turn, corners=args.corners, headland_first=args.headland == "first", margin_m=args.margin,
+        turn=args.turn, corners=args.corners, headland_first=args.headland == "first",
+        margin_m=args.margin,
         speed_mps=min(args.speed, vehicle.max_speed_mps),
         transit_speed_mps=vehicle.max_speed_mps, start=args.start, end=args.goal)
     try:
