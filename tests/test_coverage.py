@@ -412,3 +412,19 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         assert main(["plan", "--coverage", "--map", *args]) == code, args
         err = capsys.readouterr().err
         assert needle in err and "Traceback" not in err, err
+
+
+def test_a_transit_between_close_poses_pivots_where_the_vehicle_may() -> None:
+    """Between two poses 1.2 m apart facing the same way the only Dubins link is a loop of
+    about 2 pi R, over the ground just driven (the demo's SIL run stopped where the tracker
+    matched the wrong pass of it); a vehicle that may pivot turns on the spot instead."""
+    from daemon.planning.coverage.planner import _Planner
+
+    f = parse_field(RECT, "r.geojson")
+    a, b = Pose(20.0, 15.0, -math.pi / 2 - 0.3), Pose(18.8, 15.0, -math.pi / 2)
+    links = {v.pivot_turns: _Planner(f, v, CoverageOptions(width_m=1.2)).linker.transit(a, b)
+             for v in (VEHICLE, PIVOTING)}
+    assert links[False] is not None and links[False].shape == "dubins"
+    assert links[False].length > 4 * VEHICLE.min_turn_radius_m
+    assert links[True] is not None and links[True].shape == "pivot"
+    assert links[True].time_s < links[False].time_s and links[True].length < 1.3
