@@ -178,25 +178,32 @@ def test_service_runs_its_other_threads_one_below_the_loop(
 
 
 @needs_fifo
-def test_companions_forget_a_thread_that_ended() -> None:
-    """An ended thread's id may be another task's later: it is neither counted nor put
-    back."""
+def test_companions_forget_a_thread_that_ended(monkeypatch) -> None:
+    """An ended thread's id may be another task's later: it is not put back at restore.
+    (Judged by the ids restore touches, not by counts: other tests' threads come and go.)"""
     release = threading.Event()
+    restored: list[int] = []
+    setscheduler = os.sched_setscheduler
 
-    def body() -> tuple[int, int]:
+    def body() -> int | None:
         schedule_loop_thread(7)
         companions = realtime.Companions()
         thread = threading.Thread(target=release.wait, args=(10.0,))
         thread.start()
         companions.update(6)
-        with_it = companions.status()["threads"]
         release.set()
         thread.join(10.0)
         companions.update(6)
-        without = companions.status()["threads"]
-        companions.restore()
-        schedule_loop_thread(0)
-        return with_it, without
 
-    with_it, without = _in_thread(body)
-    assert without == with_it - 1
+        def record(tid: int, policy: int, param: Any) -> None:
+            restored.append(tid)
+            setscheduler(tid, policy, param)
+
+        monkeypatch.setattr(realtime.os, "sched_setscheduler", record)
+        companions.restore()
+        monkeypatch.setattr(realtime.os, "sched_setscheduler", setscheduler)
+        schedule_loop_thread(0)
+        return thread.native_id
+
+    ended = _in_thread(body)
+    assert ended is not None and ended not in restored
