@@ -527,10 +527,10 @@ class TracksConfig:
 class AlignmentConfig:
     """The alignment creep of a single-antenna machine (``start`` with ``align``)."""
 
-    distance_m: float = setting(1.5, "creep this far in all (with reverse_m: ahead, back, "
+    distance_m: float = setting(1.95, "creep this far in all (with reverse_m: ahead, back, "
                                 "ahead) to find the heading", lo=0.2, hi=10.0)
     speed_mps: float = setting(0.2, "creep speed", lo=0.05, hi=1.0)
-    reverse_m: float = setting(0.0, "the creep goes this far ahead, as far back, then ahead "
+    reverse_m: float = setting(0.5, "the creep goes this far ahead, as far back, then ahead "
                                "again (0: straight ahead); a reversal splits the heading from "
                                "the drift's crab", lo=0.0, hi=5.0)
     timeout_s: float = setting(20.0, "the creep must cover its distance within this time",

@@ -127,3 +127,21 @@ def test_the_creep_goes_ahead_back_and_ahead_again_without_turning_on_the_spot()
     assert at_rest is not None and at_rest[1] == 0.0
     under_way = turning.command(0.0, moving())
     assert under_way is not None and under_way[1] < 0.0
+
+
+def test_the_creep_holds_the_crab_of_a_three_sigma_drift_on_each_leg() -> None:
+    """3 sigma of the drift (0.06 m/s) crabs 17 deg at 0.2 m/s: on the line and on course,
+    the creep holds that heading on the leg ahead and its mirror on the leg back, 34 deg
+    apart, instead of turning off the line at its steering limit."""
+    crab = math.atan2(3.0 * CFG.estimation.drift_std_mps, 0.2)
+    cfg = AlignmentConfig(distance_m=1.9, speed_mps=0.2, reverse_m=0.5)
+    for sign in (1.0, -1.0):  # the leg ahead; the leg back (course = heading + pi - crab)
+        creep = AlignmentCreep(cfg, 0.0, (0.0, 0.0, 0.0))
+        creep.turned_rad = -sign * crab
+        if sign < 0.0:
+            creep.travelled_m = 0.7
+        out = creep.command(0.0, moving(heading=-sign * crab, speed=sign * 0.2,
+                                        lateral_velocity=3.0 * CFG.estimation.drift_std_mps,
+                                        valid=True))
+        assert out is not None and out[0] == sign * 0.2
+        assert abs(out[1]) < 1e-9, sign

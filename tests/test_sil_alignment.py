@@ -66,7 +66,7 @@ def straight_at(e: float = 0.0, n: float = 0.0, heading_deg: float = 0.0) -> Sce
 
 
 def test_refused_until_the_gyro_is_calibrated_then_aligns_and_follows() -> None:
-    result, ops = run(straight_at(), [1.0, CAL_S + 0.5], 25.0)
+    result, ops = run(straight_at(), [1.0, CAL_S + 0.5], 30.0)
     (_, early), (_, later) = ops.replies
     assert not early["ok"] and "gyro bias not calibrated" in early["error"], early
     assert later["ok"] and later["state"] == "ALIGNING", later
@@ -87,16 +87,20 @@ def test_refused_until_the_gyro_is_calibrated_then_aligns_and_follows() -> None:
 
 
 def test_the_creep_with_a_reversal_splits_the_heading_from_the_crab() -> None:
-    """0.5 m ahead, 0.5 m back, 0.9 m ahead: the reversal flips the drift's crab angle and
-    not the heading, so the heading it engages with is the true one within 2 deg (1.2 here;
-    the straight creep at one speed, on the same seed, left 8.8 deg)."""
-    _, ops = run(straight_at(), [CAL_S + 0.5], 20.0,
-                 alignment={"reverse_m": 0.5, "distance_m": 1.9})
+    """The default creep, 0.5 m ahead, 0.5 m back, 0.95 m ahead: the reversal flips the
+    drift's crab angle and not the heading, so the heading it engages with is the true one
+    within 2 deg; the straight creep at one speed, on the same seed, leaves it off by the
+    crab angle."""
+    _, ops = run(straight_at(), [CAL_S + 0.5], 20.0)
     seen = {s for _, s in ops.states}
     assert {S.ALIGNING, S.ARMED} <= seen and S.FAULT not in seen
-    assert 1.9 <= ops.creep_m <= 2.0
+    assert BASE.alignment.distance_m <= ops.creep_m <= 2.0
     assert ops.armed_heading_error is not None
     assert abs(math.degrees(ops.armed_heading_error)) < 2.0
+    _, straight = run(straight_at(), [CAL_S + 0.5], 20.0,
+                      alignment={"reverse_m": 0.0, "distance_m": 1.5})
+    assert straight.armed_heading_error is not None
+    assert abs(math.degrees(straight.armed_heading_error)) > 5.0
 
 
 def test_refused_far_from_the_path_start() -> None:
@@ -115,7 +119,7 @@ def test_refused_when_the_first_segment_is_curved() -> None:
 
 
 def test_a_heading_off_the_path_ends_in_the_alignment_fault_at_rest() -> None:
-    # 45 deg off a straight line, on its start: the creep turns at most 12 deg of it
+    # 53 deg off a straight line, on its start: the creep turns at most 20 deg of it
     # (STEER_LIMIT_RAD) and finds it, the limit is 30 deg
     off = BASE.safety.engage_max_heading_deg + math.degrees(STEER_LIMIT_RAD) + 3.0
     result, ops = run(straight_at(heading_deg=off), [CAL_S + 0.5], 20.0)
