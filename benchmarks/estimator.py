@@ -39,6 +39,9 @@ from typing import Any
 
 import numpy as np
 from controllers import (
+    RTK_LATENCY_S,
+    RTK_RATE_HZ,
+    RTK_SIGMA_M,
     SPEEDS,
     TEST_SEEDS,
     TRAIN_SEEDS,
@@ -58,6 +61,7 @@ from daemon.config import Config, load_config
 from daemon.core.guidance import wrap_angle
 from daemon.core.loop import GuidanceCore
 from drivers.values import MachineState
+from hil.plant.gnss import GnssParams
 from hil.plant.plant import Plant
 from hil.sil import run_sil
 
@@ -67,6 +71,42 @@ CREEP_TARGET_M = 2.0
 HEADING_TARGET_DEG = 1.0
 XTE_RATIO_TARGET = 1.2
 REPLACED_ODOMETRY_STD = 0.03  # m/sqrt(m): the replaced filter's estimation.odometry_std_per_sqrt_m
+
+
+def drift_floor_m(pos_std: float, vel_std: float, drift_std: float, tau_s: float,
+                  rate_hz: float, latency_s: float, tick_s: float) -> float:
+    """The est-vs-true lateral RMS no estimator beats on this plant: a Kalman filter on the
+    lateral position and the drift velocity alone (a Gauss-Markov process, ``drift_std``
+    and ``tau_s``), the heading and the odometry known exactly, fed the antenna's position
+    (``pos_std``) and velocity (``vel_std``) at ``rate_hz``, each ``latency_s`` old; the RMS
+    of its steady prediction at the loop's ticks (``tick_s``) between two fixes."""
+    def step(dt: float) -> tuple[np.ndarray, np.ndarray]:
+        a = math.exp(-dt / tau_s)
+        var = drift_std ** 2
+        q12 = var * tau_s * (1.0 - a) ** 2
+        q11 = var * tau_s ** 2 * (2.0 * dt / tau_s - 3.0 + 4.0 * a - a * a)
+        return (np.array([[1.0, tau_s * (1.0 - a)], [0.0, a]]),
+                np.array([[q11, q12], [q12, var * (1.0 - a * a)]]))
+    F, Q = step(1.0 / rate_hz)
+    R = np.diag([pos_std ** 2, vel_std ** 2])
+    P = np.diag([pos_std ** 2, drift_std ** 2])
+    for _ in range(2000):  # the Riccati recursion to its fixed point
+        M = F @ P @ F.T + Q
+        P = M - M @ np.linalg.solve(M + R, M)
+    ticks = round(1.0 / (rate_hz * tick_s))
+    variances = []
+    for k in range(ticks):
+        Fk, Qk = step(latency_s + k * tick_s)
+        variances.append((Fk @ P @ Fk.T + Qk)[0, 0])
+    return math.sqrt(float(np.mean(variances)))
+
+
+def plant_floor_m(cfg: Config) -> float:
+    """:func:`drift_floor_m` for the G33 plant and the benchmark's RTK."""
+    plant = plant_for("g33")
+    return drift_floor_m(RTK_SIGMA_M, GnssParams().speed_sigma_mps, plant.lateral_walk_mps,
+                         plant.disturbance_tau_s, RTK_RATE_HZ, RTK_LATENCY_S,
+                         1.0 / cfg.loop.rate_hz)
 
 
 def reference_config(cfg: Config) -> Config:
@@ -139,20 +179,23 @@ def _mean_worst(xs: Sequence[float | None], digits: int = 2, scale: float = 1.0)
     return f"{np.mean(vals) * scale:.{digits}f} ({max(vals) * scale:.{digits}f})"
 
 
-def tables(results: Results, seeds: Sequence[int], label: str) -> None:
+def tables(results: Results, seeds: Sequence[int], label: str, floor_m: float) -> None:
     rows: list[tuple[str, ...]] = []
     for v in SPEEDS:
         ekf = [results[("ekf", v, s)]["est_m"] for s in seeds]
         ref = [results[("reference", v, s)]["est_m"] for s in seeds]
         ratio = "-" if None in ekf or None in ref else \
             f"{np.mean([a / b for a, b in zip(ekf, ref, strict=True) if a and b]):.2f}"
+        to_floor = "-" if None in ekf else \
+            f"{np.sqrt(np.mean([x * x for x in ekf if x is not None])) / floor_m:.2f}"
         met = "-" if None in ekf else \
             ("met" if max(x for x in ekf if x is not None) <= EST_TARGET_M else "not met")
         rows.append((f"{v:.1f}", _mean_worst(ekf, scale=100), _mean_worst(ref, scale=100),
-                     ratio, met))
+                     ratio, f"{floor_m * 100:.2f}", to_floor, met))
     print_table(f"est-vs-true xte RMS, cm, mean (worst) over seeds {label} "
-                f"(target EKF <= {EST_TARGET_M * 100:g} cm)",
-                ("speed m/s", "EKF", "reference", "EKF/ref", "target"), rows)
+                f"(target EKF <= {EST_TARGET_M * 100:g} cm; floor: drift_floor_m)",
+                ("speed m/s", "EKF", "reference", "EKF/ref", "floor", "EKF rms/floor",
+                 "target"), rows)
     rows = []
     for v in SPEEDS:
         single = [results[("single", v, s)] for s in seeds]
@@ -197,13 +240,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         results[(c, v, s)] = r
         print(f"[{i}/{len(jobs)}] {c} {v:.1f} m/s seed {s}: est {_cell(r['est_m'], 2, 100)} cm, "
               f"{r['stop_reason']}", file=sys.stderr, flush=True)
+    floor_m = plant_floor_m(with_overrides(load_config(DEFAULT_CONFIG), overrides))
     for label, group in (("101-103 (train)", TRAIN_SEEDS), ("104-106 (test)", TEST_SEEDS)):
         chosen = [s for s in group if s in seeds]
         if chosen:
-            tables(results, chosen, label)
+            tables(results, chosen, label, floor_m)
     others = [s for s in seeds if s not in TRAIN_SEEDS + TEST_SEEDS]
     if others:
-        tables(results, others, ",".join(map(str, others)))
+        tables(results, others, ",".join(map(str, others)), floor_m)
     return 0
 
 
