@@ -16,7 +16,8 @@ these) and the test seeds (104-106) apart, every figure from plant truth while
 FOLLOWING:
 
 * est-vs-true: RMS of (estimated - true) position across the path (cm), EKF and
-  reference, and their ratio; target EKF <= 0.5 cm;
+  reference, and their ratio; target EKF <= 0.5 cm; beside it the floor no estimator
+  beats on this plant (:func:`drift_floor_m`) and the EKF's RMS over the seeds against it;
 * single antenna: the creep distance (m; target <= 2 m), the estimated heading's error
   RMS (deg; target <= 1 deg) and, beside it, the error of the estimated course over
   ground (heading + the crab angle the drift state gives: what one antenna measures),
