@@ -224,6 +224,11 @@ class ControlConfig:
         0.15, "F-SMC: the drift term is weighted by the membership of |xte| in 'on the line' "
         "(1 on it, 0 from this far off): a drift estimate taken away from the line (a push, "
         "a slide, the start) is not fed forward", lo=0.01, hi=100.0)
+    fsmc_min_authority_rps: float = setting(
+        0.1, "F-SMC keeps its yaw rate within what the machine turns at without the "
+        "lateral-acceleration limit slowing it (vehicle.max_lateral_accel_mps2 / speed at the "
+        "target speed, more below it), but allows at least |dphi_d/dt| plus this, rad/s",
+        lo=0.0, hi=5.0)
     pid_kp: float = setting(9.954, "PID proportional gain on the preview lateral error, rad/s/m",
                             lo=0.0, hi=20.0)
     pid_ki: float = setting(0.3166, "PID integral gain, rad/s/(m s)", lo=0.0, hi=20.0)

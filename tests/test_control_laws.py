@@ -212,3 +212,30 @@ def test_lateral_acceleration_limit_keeps_the_curvature(v: float, w: float,
 
 def test_lateral_acceleration_limit_leaves_a_pivot_alone() -> None:
     assert limit_lateral_accel(ControlOutput(0.0, 1.0), 0.3) == ControlOutput(0.0, 1.0)
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.0, 1.5])
+def test_fsmc_keeps_its_yaw_rate_within_the_lateral_acceleration_limit(speed: float) -> None:
+    """Given the vehicle, F-SMC at its target speed asks for no more yaw rate than the
+    machine turns at without the lateral-acceleration limit slowing it (a_lat / v), and
+    more below it (a_lat v_target / v^2, the ramp limits the turn there); on a curve driven
+    at that limit, outside it, it goes beyond (the feed-forward plus
+    fsmc_min_authority_rps); without the vehicle, or at standstill, the yaw-rate limit."""
+    far = error_at(5.0, 0.3, 0.0, speed)  # asks for the full yaw-rate limit unclamped
+    free = make_controller("fsmc", CFG).step(far, VehicleState(speed, 0.0), 0.02)
+    assert abs(free.omega) == CFG.max_yaw_rate_rps
+    law = make_controller("fsmc", CFG, VEHICLE)
+    out = law.step(far, VehicleState(speed, 0.0), 0.02)
+    envelope = VEHICLE.max_lateral_accel_mps2 / speed
+    assert out.omega == pytest.approx(-min(envelope, CFG.max_yaw_rate_rps))
+    assert limit_lateral_accel(out, VEHICLE.max_lateral_accel_mps2) == out
+    curve = replace(error_at(0.0, 0.0, 0.0, speed, scenario="circle"), xte=-0.05,
+                    curvature=VEHICLE.max_lateral_accel_mps2 / speed ** 2)
+    turn = make_controller("fsmc", CFG, VEHICLE).step(curve, VehicleState(speed, 0.0), 0.02)
+    ff = curve.curvature * speed
+    assert envelope < turn.omega <= ff + CFG.fsmc_min_authority_rps
+    ramping = replace(far, target_speed=2.0 * speed)  # half way up the ramp: the ramp limits
+    out = make_controller("fsmc", CFG, VEHICLE).step(ramping, VehicleState(speed, 0.0), 0.02)
+    assert out.omega == pytest.approx(-min(2.0 * envelope, CFG.max_yaw_rate_rps))
+    standstill = make_controller("fsmc", CFG, VEHICLE).step(far, VehicleState(0.0, 0.0), 0.02)
+    assert abs(standstill.omega) == CFG.max_yaw_rate_rps

@@ -148,7 +148,8 @@ class GuidanceCore:
         self.supervisor = SafetySupervisor(cfg)
         self.gnss_time = UtcMonitor(cfg.timeouts.gnss_stale_s)  # GNSS_STALE
         self.sm = StateMachine()
-        self.controller = controller or make_controller(cfg.control.controller, cfg.control)
+        self.controller = controller or make_controller(cfg.control.controller, cfg.control,
+                                                         cfg.vehicle)
         self.tracks = make_track_drive(cfg, self.inputs)  # the track-drive port
         self.status_tx = StatusBroadcaster()
         self.implement_tx = ImplementCommander()

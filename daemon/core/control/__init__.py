@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from daemon.config import ControlConfig
+from daemon.config import ControlConfig, VehicleConfig
 from daemon.core.control.base import Controller, ControlOutput, VehicleState
 from daemon.core.control.fuzzy import FuzzyController
 from daemon.core.control.geometric import PurePursuitController, StanleyController
@@ -29,10 +29,13 @@ CONTROLLERS: dict[str, Callable[[ControlConfig], Controller]] = {
 }
 
 
-def make_controller(name: str, cfg: ControlConfig) -> Controller:
+def make_controller(name: str, cfg: ControlConfig,
+                    vehicle: VehicleConfig | None = None) -> Controller:
     """The controller called ``name``; ValueError naming the known ones otherwise.
 
-    The vehicle's track-speed limits are applied after it, by :func:`mix`.
+    The vehicle's limits are applied after it (:func:`limit_lateral_accel`, :func:`mix`);
+    F-SMC also keeps its command within ``vehicle``'s lateral-acceleration limit (none
+    without ``vehicle``).
     """
     try:
         cls = CONTROLLERS[name]
@@ -40,6 +43,8 @@ def make_controller(name: str, cfg: ControlConfig) -> Controller:
         known = ", ".join(CONTROLLERS)
         raise ValueError(f"control.controller: unknown controller {name!r} (known: {known})") \
             from None
+    if cls is FsmcController and vehicle is not None:
+        return FsmcController(cfg, vehicle.max_lateral_accel_mps2)
     return cls(cfg)
 
 

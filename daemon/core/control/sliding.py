@@ -8,6 +8,8 @@ Both use the position law of section 4.1 (see
 
 from __future__ import annotations
 
+import math
+
 from daemon.config import ControlConfig
 from daemon.core.control.base import (
     Controller,
@@ -48,15 +50,22 @@ class FsmcController(Controller):
     is least to be trusted, since a large xte comes from motion the drift model does not
     have (a push, a slide, an offset start) and the EKF's drift state lags it
     (docs/control.md, row 10).
+
+    Given the vehicle's lateral-acceleration limit ``a_lat`` (``make_controller`` with the
+    vehicle), the command is kept within what the machine turns at without that limit
+    slowing it (:meth:`_limit`): the reaching law asks for no more than the tracks give, so
+    a lateral push is corrected at speed instead of by a slowed, tighter turn.
     """
 
     name = "fsmc"
 
-    def __init__(self, cfg: ControlConfig) -> None:
+    def __init__(self, cfg: ControlConfig, max_lateral_accel_mps2: float = math.inf) -> None:
         self._k_y = cfg.sliding_k_y
         self._v_sched = cfg.schedule_speed_mps
         self._k = cfg.sliding_k
         self._lam = cfg.fsmc_lambda
+        self._a_lat = max_lateral_accel_mps2
+        self._authority = cfg.fsmc_min_authority_rps
         self._eta1 = cfg.fsmc_eta1
         self._eta2 = cfg.fsmc_eta2
         self._kappa_min = cfg.fsmc_kappa_min
@@ -77,7 +86,19 @@ class FsmcController(Controller):
         sn = self._lam * s
         kappa = max(self._kappa(sn), self._kappa_min)
         omega = dphi_d - (self._k + self._eta2 * kappa) * s - self._eta1 * self._epsilon(sn)
-        return ControlOutput(err.target_speed, clamp(omega, self._omega_max))
+        limit = self._limit(state.speed, err.target_speed, dphi_d)
+        return ControlOutput(err.target_speed, clamp(omega, limit))
+
+    def _limit(self, speed: float, target_speed: float, dphi_d: float) -> float:
+        """The yaw rate the command is kept within: at the target speed, what the machine
+        turns at without the lateral-acceleration limit slowing it, ``a_lat / |v|``; below
+        it, where the ramp and not the lateral acceleration limits the turn, more, as
+        ``a_lat |v_target| / v^2``; at least ``|dphi_d/dt| + fsmc_min_authority_rps`` (so
+        that the reaching condition ``s s' < 0`` still holds at the limit, on a curve driven
+        at the speed profile's limit too), and at most ``max_yaw_rate_rps``."""
+        v = abs(speed)
+        envelope = self._a_lat * max(abs(target_speed), v) / (v * v) if v > 0.0 else math.inf
+        return min(self._omega_max, max(envelope, abs(dphi_d) + self._authority))
 
     def reset(self) -> None:
         self._drift = 0.0
