@@ -143,11 +143,14 @@ class _Unit:
 @dataclass
 class Shared:
     """What routes over the same field and loops can share (the planner's candidate
-    angles): the headland loops' entries, and where the machine fits along a lane."""
+    angles): the headland loops' entries, where the machine fits along a lane, and the
+    passes chosen over an unmown patch (keyed by the patch's and its nearest ring's exact
+    geometry: most patches, in corners and between rings, are those of every angle)."""
 
     entries: dict[tuple[int, int], _Variant | None] = field(default_factory=dict)
     pieces: dict[tuple[Point, Point], list[tuple[float, float]]] = field(
         default_factory=dict)
+    patches: dict[tuple[bytes, bytes], list[list[_Variant]]] = field(default_factory=dict)
 
 
 class SlowerError(Exception):
@@ -168,6 +171,7 @@ class Router:
         shared = Shared() if shared is None else shared
         self._entries = shared.entries
         self._pieces = shared.pieces
+        self._patches = shared.patches
         self.bound_s: float | None = None
 
     # ------------------------------------------------------------------ reachability
@@ -585,28 +589,39 @@ class Router:
         missed = self.model.mowable.difference(shapely.union_all(deck))
         missed = missed.buffer(-PATCH_THIN_M).buffer(PATCH_THIN_M)
         rings = [sg for sg in out.segments if sg.kind == "headland" and sg.length > 0]
+        ring_lines = np.array([shapely.LineString(np.column_stack((sg.run.x, sg.run.y)))
+                               for sg in rings], dtype=object)
         units = []
         for patch in polygons(missed):
             if patch.area < PATCH_MIN_M2:
                 continue
-            # the passes beside the nearest ring or the straight ones, whichever mow more
-            # of the patch where the machine can arrive and leave, less PATCH_WORTH times
-            # what they mow again
-            best: tuple[float, list[list[_Variant]]] = (0.0, [])
-            for lines in self._patch_lines(patch, rings):
-                passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M,
-                                                          "patch")
-                                      for x, y in self._patch_passes(lines)) if v]
-                mown, overlap, needed = self._needed(patch, passes)
-                if mown - PATCH_WORTH * overlap > best[0]:
-                    best = (mown - PATCH_WORTH * overlap, needed)
-            units += [_Unit("patch", _by_distance(vs)) for vs in best[1]]
+            ring = rings[int(np.argmin(shapely.distance(ring_lines, patch.centroid)))] \
+                if rings else None
+            key = (patch.wkb, b"" if ring is None else ring.run.x.tobytes()
+                   + ring.run.y.tobytes())
+            if key not in self._patches:
+                self._patches[key] = self._patch_units(patch, ring)
+            units += [_Unit("patch", _by_distance(vs)) for vs in self._patches[key]]
         skipped: list[_Unit] = []
         here = self._drive_stage(out, units, here, True, skipped, [], last=False)
         if skipped:
             out.warnings.append(f"{len(skipped)} of {len(units)} passes over unmown patches "
                                 "could not be reached: left out")
         return here
+
+    def _patch_units(self, patch: shapely.Polygon, ring: Segment | None
+                     ) -> list[list[_Variant]]:
+        """The passes beside the nearest ring or the straight ones, whichever mow more of
+        the patch where the machine can arrive and leave, less PATCH_WORTH times what they
+        mow again: each pass's variants."""
+        best: tuple[float, list[list[_Variant]]] = (0.0, [])
+        for lines in self._patch_lines(patch, ring):
+            passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M, "patch")
+                                  for x, y in self._patch_passes(lines)) if v]
+            mown, overlap, needed = self._needed(patch, passes)
+            if mown - PATCH_WORTH * overlap > best[0]:
+                best = (mown - PATCH_WORTH * overlap, needed)
+        return best[1]
 
     def _needed(self, patch: shapely.Polygon, passes: list[list[_Variant]]
                 ) -> tuple[float, float, list[list[_Variant]]]:
@@ -641,17 +656,15 @@ class Router:
             chosen.append(vs)
         return patch.area - left.area, again, chosen
 
-    def _patch_lines(self, patch: shapely.Polygon, rings: list[Segment]
+    def _patch_lines(self, patch: shapely.Polygon, ring: Segment | None
                      ) -> list[list[BaseGeometry]]:
-        """Two candidate sets of passes over one patch: the nearest ring moved across it
-        (a translated curve bends as the ring does: the crescent between two rings at a
-        corner), and straight lanes along its long axis."""
+        """Two candidate sets of passes over one patch: the nearest ring (``ring``, a
+        headland segment) moved across it (a translated curve bends as the ring does: the
+        crescent between two rings at a corner), and straight lanes along its long axis."""
         m = self.machine
         out: list[list[BaseGeometry]] = []
         c = patch.centroid
-        if rings:
-            ring = min(rings, key=lambda sg: shapely.LineString(
-                np.column_stack((sg.run.x, sg.run.y))).distance(c))
+        if ring is not None:
             xy = np.column_stack((ring.run.x, ring.run.y))
             if np.allclose(xy[0], xy[-1]):  # a loop: its seam away from the patch
                 far = int(np.argmax(np.hypot(xy[:, 0] - c.x, xy[:, 1] - c.y)))
