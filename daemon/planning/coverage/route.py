@@ -143,14 +143,19 @@ class _Unit:
 @dataclass
 class Shared:
     """What routes over the same field and loops can share (the planner's candidate
-    angles): the headland loops' entries, where the machine fits along a lane, and the
-    passes chosen over an unmown patch (keyed by the patch's and its nearest ring's exact
-    geometry: most patches, in corners and between rings, are those of every angle)."""
+    angles): the headland loops' entries, where the machine fits along a lane, a cell's
+    variants as they are driven (keyed by the cell: the alleys' cell is that of every
+    angle, most open cells those of an angle tried with and without the cells' own axes),
+    and the passes chosen over an unmown patch (keyed by the patch's and its nearest ring's
+    exact geometry: most patches, in corners and between rings, are those of every angle);
+    the links' ids, so that those of shared builds stay unique in a mission."""
 
     entries: dict[tuple[int, int], _Variant | None] = field(default_factory=dict)
     pieces: dict[tuple[Point, Point], list[tuple[float, float]]] = field(
         default_factory=dict)
     patches: dict[tuple[bytes, bytes], list[list[_Variant]]] = field(default_factory=dict)
+    cells: dict[tuple, list[_Variant]] = field(default_factory=dict)  # a cell's variants
+    links: itertools.count = field(default_factory=itertools.count)  # their ids (unique)
 
 
 class SlowerError(Exception):
@@ -167,8 +172,9 @@ class Router:
         self.speeds = speeds
         self.start = start
         self.end = end
-        self.link_ids = itertools.count()
         shared = Shared() if shared is None else shared
+        self.link_ids = shared.links
+        self._cells = shared.cells
         self._entries = shared.entries
         self._pieces = shared.pieces
         self._patches = shared.patches
@@ -193,7 +199,7 @@ class Router:
         longer than ``bound_s`` (a route of another angle that is faster is known)."""
         self.bound_s = bound_s
         out = Build()
-        variants = {c.index: self._cell_variants(c) for c in cells}
+        variants = {c.index: self._shared_variants(c) for c in cells}
         for c in cells:
             if not variants[c.index]:
                 out.warnings.append(f"cell {c.index}: no lane of it can be both reached and "
@@ -296,6 +302,14 @@ class Router:
         return link is not None, link
 
     # ------------------------------------------------------------------ cells
+
+    def _shared_variants(self, cell: Cell) -> list[_Variant]:
+        """The cell's variants, worked out (and each driven) once for all routes."""
+        key = (cell.index, cell.polygon.wkb, cell.angle, tuple(cell.lanes),
+               tuple(cell.sequence))
+        if key not in self._cells:
+            self._cells[key] = self._cell_variants(cell)
+        return self._cells[key]
 
     def _cell_variants(self, cell: Cell) -> list[_Variant]:
         out = []
