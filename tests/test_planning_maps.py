@@ -8,12 +8,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
 from daemon.planning import MapError, load_map
-from daemon.planning.maps import parse_geojson_field, parse_movingai_map, parse_scen
+from daemon.planning.maps import (
+    parse_geojson_field,
+    parse_movingai_map,
+    parse_scen,
+    rasterise,
+)
 
 GOOD_MAP = "type octile\nheight 2\nwidth 3\nmap\n.G@\nS.T\n"
 
@@ -95,6 +101,25 @@ def test_geojson_rasterises_boundary_and_obstacles() -> None:
     assert g.blocked[g.cell_of_m(5.0, 3.0)] and g.blocked[g.cell_of_m(5.3, 3.0)]
     assert not g.blocked[g.cell_of_m(6.0, 3.0)]
     assert f.start == (1.0, 1.0) and f.goal == (9.0, 5.0) and f.vias == ((2.0, 5.0),)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1.0, 11.0), st.floats(-1.0, 7.0), st.floats(0.01, 2.0)),
+                min_size=1, max_size=6),
+       st.sampled_from([0.1, 0.25, 0.5, 1.0]))
+def test_rasterise_blocks_exactly_the_cells_whose_squares_touch_an_obstacle(
+        discs: list[tuple[float, float, float]], res: float) -> None:
+    """Only the cells near an obstacle get a square to test (planning time): the grid is the
+    one that tests every cell's square."""
+    boundary = shapely.box(0.0, 0.0, 10.0, 6.0)
+    obstacles = [shapely.Point(x, y).buffer(r) for x, y, r in discs]
+    g = rasterise(boundary, obstacles, res, None, "f")
+    x0, y0 = np.meshgrid(np.arange(g.cols) * res,
+                         g.rows * res - (np.arange(g.rows) + 1) * res)  # as rasterise's
+    inside = shapely.contains_xy(boundary, x0 + 0.5 * res, y0 + 0.5 * res)
+    touch = shapely.intersects(shapely.union_all(obstacles),
+                               shapely.box(x0, y0, x0 + res, y0 + res))
+    assert np.array_equal(g.blocked, ~inside | touch)
 
 
 def test_geojson_wgs84_frame_uses_origin() -> None:

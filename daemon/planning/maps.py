@@ -198,7 +198,12 @@ def rasterise(boundary: shapely.Polygon, obstacles: list[BaseGeometry], res: flo
     if obstacles:
         union = shapely.union_all(obstacles)
         shapely.prepare(union)
+        # a cell square that touches the union has its centre within res / sqrt(2) of it:
+        # only the cells whose centres are that near get a square to test
+        near = union.buffer(res)
+        shapely.prepare(near)
         cand = ~blocked
+        cand[cand] = shapely.intersects_xy(near, gx[cand] + 0.5 * res, gy[cand] + 0.5 * res)
         boxes = shapely.box(gx[cand], gy[cand], gx[cand] + res, gy[cand] + res)
         hit = shapely.intersects(union, boxes)
         blocked[cand] = hit
