@@ -85,6 +85,31 @@ def cell_lanes(cell: BaseGeometry, angle: float, m: Machine) -> list[Lane]:
     return lanes
 
 
+class Layouts:
+    """The cells (:func:`~.cells.decompose`) of a region and the lanes (:func:`cell_lanes`)
+    of a cell at an angle, each worked out once: the angle search, the cells' own axes and
+    the candidate angles of ``auto`` lay most of them again and again.  Keyed by the
+    geometry's exact coordinates (WKB) and the angle; the lists returned are shared (not to
+    be changed)."""
+
+    def __init__(self, machine: Machine):
+        self.machine = machine
+        self._cells: dict[tuple[bytes, float], list[BaseGeometry]] = {}
+        self._lanes: dict[tuple[bytes, float], list[Lane]] = {}
+
+    def cells(self, region: BaseGeometry, angle: float) -> list[BaseGeometry]:
+        key = (region.wkb, angle)
+        if key not in self._cells:
+            self._cells[key] = decompose(region, angle)
+        return self._cells[key]
+
+    def lanes(self, cell: BaseGeometry, angle: float) -> list[Lane]:
+        key = (cell.wkb, angle)
+        if key not in self._lanes:
+            self._lanes[key] = cell_lanes(cell, angle, self.machine)
+        return self._lanes[key]
+
+
 # --------------------------------------------------------------------------- objective
 
 
@@ -201,13 +226,13 @@ def estimate_s(region: BaseGeometry, angle: float, model: FieldModel, speed: flo
 
 
 def lanes_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
-            turn_s: float) -> float:
-    """The same estimate from the lanes as the planner lays them: the region cut into
-    cells at ``angle``, each with its own lanes (the scan's single set of lanes across the
-    whole region misses what the cells' edges add)."""
+            turn_s: float, laid: Layouts) -> float:
+    """The same estimate from the lanes as the planner lays them (``laid``): the region cut
+    into cells at ``angle``, each with its own lanes (the scan's single set of lanes across
+    the whole region misses what the cells' edges add)."""
     y, a, b = [], [], []
-    for cell in decompose(region, angle):
-        for ln in cell_lanes(cell, angle, model.machine):
+    for cell in laid.cells(region, angle):
+        for ln in laid.lanes(cell, angle):
             ax = ln.a[0] * math.cos(angle) + ln.a[1] * math.sin(angle)
             y.append(ln.offset)
             a.append(ax)
@@ -220,7 +245,7 @@ def lanes_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
 
 
 def angle_candidates(region: BaseGeometry, model: FieldModel, speed: float, turn_s: float,
-                     coarse_deg: float = 5.0) -> list[tuple[float, float]]:
+                     laid: Layouts, coarse_deg: float = 5.0) -> list[tuple[float, float]]:
     """Brute force over [0, 180) degrees against :func:`estimate_s`: every ``coarse_deg``,
     then 1-degree steps around the three best; then the three best of those and the
     directions of the field's longest edges against :func:`lanes_s`.  The angles (rad)
@@ -247,14 +272,14 @@ def angle_candidates(region: BaseGeometry, model: FieldModel, speed: float, turn
     scanned = min(fine.values())
     edges = [a for a in edge_directions(model.boundary)
              if estimate_s(region, a, model, speed, turn_s) <= scanned * (1.0 + LAY_WITHIN)]
-    laid = {a: lanes_s(region, a, model, speed, turn_s)
-            for a in [math.radians(d) for d in shortlist] + edges}
-    best = min(laid.values())
-    ranked = sorted(laid, key=lambda a: (laid[a], a))
+    times = {a: lanes_s(region, a, model, speed, turn_s, laid)
+             for a in [math.radians(d) for d in shortlist] + edges}
+    best = min(times.values())
+    ranked = sorted(times, key=lambda a: (times[a], a))
     # within ANGLE_TIE of the best the estimate cannot tell them apart: lanes along an edge
     # then (the longest first), which meet its headland's straights squarely
-    tied = [a for a in edges if laid[a] <= best * (1.0 + ANGLE_TIE)][:1]
-    return [(a, laid[a]) for a in tied + [a for a in ranked if a not in tied]]
+    tied = [a for a in edges if times[a] <= best * (1.0 + ANGLE_TIE)][:1]
+    return [(a, times[a]) for a in tied + [a for a in ranked if a not in tied]]
 
 
 def edge_directions(poly: shapely.Polygon, count: int = 4) -> list[float]:

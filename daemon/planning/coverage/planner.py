@@ -30,9 +30,9 @@ from daemon.planning.coverage import cells as cellmod
 from daemon.planning.coverage import headland, order
 from daemon.planning.coverage.lanes import (
     Lane,
+    Layouts,
     angle_candidates,
     boxed_in,
-    cell_lanes,
     lanes_s,
 )
 from daemon.planning.coverage.links import Linker, Speeds, TurnPolicy
@@ -190,6 +190,7 @@ class _Planner:
                              options)
         self.build = Build()
         self.shared = Shared()  # by the routes of every angle tried
+        self.laid = Layouts(self.machine)  # the cells and lanes of every angle tried
 
     def _curve_speed(self) -> float:
         r = self.vehicle.min_turn_radius_m
@@ -316,7 +317,8 @@ class _Planner:
             return [(self._rows_angle(), False)]
         if opt.angle == "edge":
             return [(cellmod.longest_edge(self.field.boundary), False)]
-        searched = angle_candidates(region, self.model, self.speeds.mow, self._angle_turn_s())
+        searched = angle_candidates(region, self.model, self.speeds.mow, self._angle_turn_s(),
+                                    self.laid)
         fixed = [0.0, cellmod.longest_edge(self.field.boundary)]
         if self.model.blocks:
             fixed.append(self._rows_angle())
@@ -358,15 +360,15 @@ class _Planner:
             # span rows (with lanes placed across the rows, not in the alleys)
             alleys = b.hull.difference(shapely.union_all([z.area for z in b.rows])) \
                 .buffer(-ALLEY_SLIVER_M).buffer(ALLEY_SLIVER_M)
-            lanes = [ln for c in cellmod.decompose(alleys, b.direction)
-                     for ln in cell_lanes(c, b.direction, self.machine)]
+            lanes = [ln for c in self.laid.cells(alleys, b.direction)
+                     for ln in self.laid.lanes(c, b.direction)]
             out.append(self._cell(len(out), alleys, b.direction, lanes))
         return out, open_area
 
     def _cells(self, alleys: list[Cell], open_area: BaseGeometry, theta: float,
                own_axes: bool) -> list[Cell]:
         out = list(alleys)
-        for c in cellmod.decompose(open_area, theta):
+        for c in self.laid.cells(open_area, theta):
             for along, piece in self._corridors(c, theta):
                 for angle, sub in (self._cell_angles(piece, along) if own_axes and
                                    along == theta else [(along, piece)]):
@@ -380,7 +382,7 @@ class _Planner:
         lanes at ``theta`` have no room for a turn at either end (a corridor between the
         boundary's headland and an obstacle's, narrower than the rings both want), the
         lanes run along the corridor (its own long axis) instead of being left."""
-        lanes = cell_lanes(cell, theta, self.machine)
+        lanes = self.laid.lanes(cell, theta)
         boxed = [ln for ln, b in zip(lanes, boxed_in(self.model, lanes), strict=True) if b]
         if not boxed:
             return [(theta, cell)]
@@ -395,11 +397,11 @@ class _Planner:
                     piece.area < 2.0 * self.machine.width_m ** 2:
                 continue
             taken.append(piece)
-            out += [(along, sub) for sub in cellmod.decompose(piece, along)]
+            out += [(along, sub) for sub in self.laid.cells(piece, along)]
         if not taken:
             return [(theta, cell)]
         rest = cell.difference(shapely.union_all(taken))
-        return [(theta, sub) for sub in cellmod.decompose(rest, theta)] + out
+        return [(theta, sub) for sub in self.laid.cells(rest, theta)] + out
 
     def _cell_angles(self, cell: BaseGeometry, theta: float
                      ) -> list[tuple[float, BaseGeometry]]:
@@ -407,15 +409,16 @@ class _Planner:
         turn_s = self._angle_turn_s()
         own = cellmod.long_axis(cell)
         best = min((theta, own, (theta + 0.5 * math.pi) % math.pi),
-                   key=lambda a: lanes_s(cell, a, self.model, self.speeds.mow, turn_s))
+                   key=lambda a: lanes_s(cell, a, self.model, self.speeds.mow, turn_s,
+                                         self.laid))
         if best == theta:
             return [(theta, cell)]
-        return [(best, sub) for sub in cellmod.decompose(cell, best)]
+        return [(best, sub) for sub in self.laid.cells(cell, best)]
 
     def _cell(self, index: int, polygon: BaseGeometry, angle: float,
               lanes: list[Lane] | None = None) -> Cell:
         if lanes is None:
-            lanes = cell_lanes(polygon, angle, self.machine)
+            lanes = self.laid.lanes(polygon, angle)
         # a lane shorter than the turning diameter (in a sharp corner of a cell) cannot be
         # joined to the next by a forward turn: left to the headland (counted as missed)
         shortest = 0.0 if self.policy.pivot else 2.0 * self.machine.radius_m
