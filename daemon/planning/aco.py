@@ -51,12 +51,13 @@ def order_visits(dist: np.ndarray, params: AcoParams = AcoParams()) -> list[int]
             break
         stale += 1
         delta = np.zeros((n, n))
+        weight = tau ** params.alpha * eta ** params.beta  # the ants' step weights
         for _ant in range(params.ants):
             order = [0]
             todo = list(vias)
             while todo:
                 cur = order[-1]
-                cum = np.cumsum(tau[cur, todo] ** params.alpha * eta[cur, todo] ** params.beta)
+                cum = np.cumsum(weight[cur, todo])
                 # roulette wheel (cheaper than Generator.choice, which re-validates p)
                 pick = int(np.searchsorted(cum, rng.random() * cum[-1], side="right"))
                 order.append(int(todo.pop(min(pick, len(todo) - 1))))
@@ -64,8 +65,7 @@ def order_visits(dist: np.ndarray, params: AcoParams = AcoParams()) -> list[int]
             length = route_length(dist, order)
             if length < best_len - 1e-12:
                 best, best_len, stale = order, length, 0
-            if length > 0:
-                for a, b in itertools.pairwise(order):
-                    delta[a, b] += params.deposit / length
+            if length > 0:  # (an open path uses each edge once)
+                delta[order[:-1], order[1:]] += params.deposit / length
         tau = (1.0 - params.evaporation) * tau + delta
     return best
