@@ -39,6 +39,7 @@ from daemon.planning.coverage.planner import (
     plan_coverage,
 )
 from daemon.planning.coverage.region import Machine
+from daemon.planning.coverage.route import Loop, _loop_ends, _loop_run
 from daemon.planning.fields import load_field, parse_field
 
 VEHICLE = VehicleConfig()
@@ -345,3 +346,20 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         assert main(["plan", "--coverage", "--map", *args]) == code, args
         err = capsys.readouterr().err
         assert needle in err and "Traceback" not in err, err
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(8, 400), st.floats(0.05, 0.45), st.floats(0.0, 1.0), st.floats(0.2, 3.0))
+def test_a_loop_entry_s_poses_are_its_run_s(n: int, step: float, where: float,
+                                             wobble: float) -> None:
+    """A headland loop's entry is checked without sampling its run (planning time): the
+    poses it starts and ends in are the run's, to the bit (the headings unwrapped round the
+    loop), and the run's where the chords are too long or short for the shortcut."""
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    radius = n * step / (2 * np.pi)
+    r = radius * (1.0 + 0.2 * np.sin(wobble * 3 * t))
+    x, y = np.append(r * np.cos(t), r[0]), np.append(r * np.sin(t), 0.0)
+    lp = Loop(0, 0, x, y)
+    entry = min(int(where * (n - 1)), n - 1)
+    run = _loop_run(lp, entry)
+    assert _loop_ends(lp, entry) == (run.start, run.end)

@@ -552,15 +552,18 @@ class Router:
 
     def _loop_entry(self, lp: Loop, entry: int) -> _Variant | None:
         """The loop driven from vertex ``entry`` round to it, if the machine can arrive
-        and leave there (remembered: the nearest-first order asks again and again)."""
+        and leave there (remembered: the nearest-first order asks again and again; its run
+        sampled only when it is driven)."""
         key = (lp.index, entry)
         if key not in self._entries:
-            run = polyline_run(np.concatenate((lp.x[entry:-1], lp.x[:entry + 1])),
-                               np.concatenate((lp.y[entry:-1], lp.y[:entry + 1])))
-            self._entries[key] = _Variant(run.start, run.end, _once(partial(
-                self._pass, run, "headland", lp.index))) \
-                if self.arrives(run.start) and self.leaves(run.end) else None
+            start, end = _loop_ends(lp, entry)
+            self._entries[key] = _Variant(start, end, _once(partial(
+                self._loop_pass, lp, entry))) \
+                if self.arrives(start) and self.leaves(end) else None
         return self._entries[key]
+
+    def _loop_pass(self, lp: Loop, entry: int) -> tuple[Build, Pose]:
+        return self._pass(_loop_run(lp, entry), "headland", lp.index)
 
     def _pass_variants(self, x: np.ndarray, y: np.ndarray, kind: str, unit: int,
                        shortest: float = MIN_PASS_M, shape: str = "") -> list[_Variant]:
@@ -784,6 +787,28 @@ def _nearest(variants: list[_Variant], here: Pose) -> float:
 def _gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances between the rows of a (n, 2) and of b (m, 2): (n, m)."""
     return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+
+
+def _loop_run(lp: Loop, entry: int) -> Run:
+    """The loop driven from vertex ``entry`` round to it."""
+    return polyline_run(np.concatenate((lp.x[entry:-1], lp.x[:entry + 1])),
+                        np.concatenate((lp.y[entry:-1], lp.y[:entry + 1])))
+
+
+def _loop_ends(lp: Loop, entry: int) -> tuple[Pose, Pose]:
+    """Where :func:`_loop_run` starts and ends, without sampling it: on a loop closed
+    exactly whose chords polyline_run neither splits (<= its 0.5 m) nor drops (<= 1e-6 m)
+    its headings are the chords' directions from the entry on, unwrapped; else from the
+    run."""
+    d = np.column_stack((np.diff(lp.x), np.diff(lp.y)))
+    chord = np.hypot(d[:, 0], d[:, 1])
+    if lp.x[0] != lp.x[-1] or lp.y[0] != lp.y[-1] or len(d) < 2 or \
+            chord.max() >= 0.5 or chord.min() <= 1e-6:
+        run = _loop_run(lp, entry)
+        return run.start, run.end
+    ang = np.unwrap(np.roll(np.arctan2(d[:, 1], d[:, 0]), -entry))
+    x, y = float(lp.x[entry]), float(lp.y[entry])
+    return Pose(x, y, float(ang[0])), Pose(x, y, float(ang[-1]))
 
 
 def _at(run: Run, s: float) -> Pose:
