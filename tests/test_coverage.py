@@ -17,8 +17,9 @@ from hypothesis import strategies as st
 from daemon.cli import main
 from daemon.config import VehicleConfig
 from daemon.paths.codec import load_path
-from daemon.planning.coverage.lanes import cell_lanes
-from daemon.planning.coverage.mission import dump_mission
+from daemon.planning.coverage import planner as planner_module
+from daemon.planning.coverage.lanes import Layouts, cell_lanes
+from daemon.planning.coverage.mission import Mission, dump_mission
 from daemon.planning.coverage.motion import (
     Motion,
     Pose,
@@ -35,12 +36,13 @@ from daemon.planning.coverage.order import jumps, snake
 from daemon.planning.coverage.planner import (
     CoverageInputError,
     CoverageOptions,
+    CoveragePlan,
     InfeasibleError,
     plan_coverage,
 )
 from daemon.planning.coverage.region import Machine
-from daemon.planning.coverage.route import Loop, _loop_ends, _loop_run
-from daemon.planning.fields import load_field, parse_field
+from daemon.planning.coverage.route import Loop, Shared, _loop_ends, _loop_run
+from daemon.planning.fields import Field, load_field, parse_field
 
 VEHICLE = VehicleConfig()
 SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
@@ -275,6 +277,66 @@ def test_the_auto_angle_is_never_slower_than_the_fixed_angles() -> None:
     assert best <= time_s(dataclasses.replace(auto, angle="deg", angle_deg=0.0)) + 1e-6
     assert best <= time_s(dataclasses.replace(auto, angle="edge")) + 1e-6
     assert best <= time_s(dataclasses.replace(auto, angle="rows")) + 1e-6
+
+
+class _Forgetful(dict):
+    """A cache that never finds what it was given: every candidate angle planned alone."""
+
+    def __contains__(self, key: object) -> bool:
+        return False
+
+
+def plan_alone(field: Field, opt: CoverageOptions) -> CoveragePlan:
+    """The plan with nothing shared between the candidate angles (the routes' Shared, the
+    cells' and lanes' Layouts; the linker's transits and escapes, remembered before any
+    of those were shared, stay)."""
+    def shared() -> Shared:
+        return Shared(entries=_Forgetful(), pieces=_Forgetful(), patches=_Forgetful(),
+                      cells=_Forgetful())
+
+    def layouts(self: Layouts, machine: Machine) -> None:
+        self.machine, self._cells, self._lanes = machine, _Forgetful(), _Forgetful()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(planner_module, "Shared", shared)
+        mp.setattr(Layouts, "__init__", layouts)
+        return plan_coverage(field, VEHICLE, opt)
+
+
+def assert_same_missions(a: Mission, b: Mission) -> None:
+    """Segment by segment, point by point to the bit; links may be numbered otherwise (ids
+    come from one counter for all candidates) but must group the same segments."""
+    assert len(a.segments) == len(b.segments) and a.planner == b.planner
+    ids: tuple[dict[int, int], dict[int, int]] = ({}, {})
+    for i, (s, t) in enumerate(zip(a.segments, b.segments, strict=True)):
+        assert (s.kind, s.deck, s.direction, s.speed_mps, s.shape, s.yaw_rate_rps) == \
+            (t.kind, t.deck, t.direction, t.speed_mps, t.shape, t.yaw_rate_rps), i
+        if s.kind in ("turn", "transit") or s.shape == "bump":
+            assert ids[0].setdefault(s.unit, len(ids[0])) == \
+                ids[1].setdefault(t.unit, len(ids[1])), i
+        else:
+            assert s.unit == t.unit, i
+        for name in ("x", "y", "heading", "curvature", "s"):
+            assert np.array_equal(getattr(s.run, name), getattr(t.run, name)), (i, name)
+
+
+@pytest.mark.parametrize("scene", ["demo-orchard", "concave-pond", "orchard-block"])
+def test_what_the_candidate_angles_share_does_not_change_the_mission(scene: str) -> None:
+    """``auto`` plans several whole missions; what they share (loop entries, a cell's
+    variants and turns, the passes over an unmown patch, cells and lanes, drawn once for
+    all: planning time) gives the mission each would give planned alone."""
+    field = load_field(SCENES / f"{scene}.geojson")
+    opt = CoverageOptions(width_m=VEHICLE.deck_width_m)
+    assert_same_missions(plan_coverage(field, VEHICLE, opt).mission,
+                         plan_alone(field, opt).mission)
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(convex_fields(), concave_fields()))
+def test_what_the_candidate_angles_share_does_not_change_random_missions(text: str) -> None:
+    field = parse_field(text, "random.geojson")
+    opt = CoverageOptions(width_m=VEHICLE.deck_width_m)
+    assert_same_missions(plan_coverage(field, VEHICLE, opt).mission,
+                         plan_alone(field, opt).mission)
 
 
 # --------------------------------------------------------------------------- mission + CLI
