@@ -153,8 +153,9 @@ def scan(region_rot: BaseGeometry, ys: np.ndarray, half: float
     out_y, out_a, out_b = [], [], []
     if len(e) == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    centre = _intervals(e, ys)
-    lower, upper = _intervals(e, ys - half), _intervals(e, ys + half)
+    n = len(ys)  # the three sets of lines in one go (each line's stretches are its own)
+    every = _intervals(e, np.concatenate((ys, ys - half, ys + half)))
+    centre, lower, upper = every[:n], every[n:2 * n], every[2 * n:]
     for y, (a, b), lo, hi in zip(ys, centre, lower, upper, strict=True):
         if not len(a):
             continue
