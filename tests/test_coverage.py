@@ -18,7 +18,7 @@ from daemon.cli import main
 from daemon.config import VehicleConfig
 from daemon.paths.codec import load_path
 from daemon.planning.coverage import planner as planner_module
-from daemon.planning.coverage.lanes import Layouts, cell_lanes
+from daemon.planning.coverage.lanes import Layouts, cell_lanes, scan
 from daemon.planning.coverage.mission import Mission, dump_mission
 from daemon.planning.coverage.motion import (
     Motion,
@@ -425,3 +425,47 @@ def test_a_loop_entry_s_poses_are_its_run_s(n: int, step: float, where: float,
     entry = min(int(where * (n - 1)), n - 1)
     run = _loop_run(lp, entry)
     assert _loop_ends(lp, entry) == (run.start, run.end)
+
+
+def scan_by_line(region: shapely.Geometry, ys: np.ndarray, half: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`scan` one line at a time with shapely: each stretch of the line in the region
+    widened to the strip-edge stretches that overlap it, then (where there are any) merged."""
+    minx, _, maxx, _ = region.bounds
+
+    def stretches(y: float) -> list[tuple[float, float]]:
+        cut = region.intersection(shapely.LineString([(minx - 1, y), (maxx + 1, y)]))
+        return sorted((p.bounds[0], p.bounds[2]) for p in getattr(cut, "geoms", [cut])
+                      if p.geom_type == "LineString" and p.length > 0)
+    out = []
+    for y in ys:
+        strips = stretches(y - half) + stretches(y + half)
+        lanes = []
+        for a, b in stretches(y):
+            over = [(sa, sb) for sa, sb in strips if sa < b and sb > a]
+            lanes.append((min([a] + [sa for sa, _ in over]), max([b] + [sb for _, sb in over])))
+        if strips:
+            merged: list[tuple[float, float]] = []
+            for a, b in sorted(lanes):
+                if merged and a <= merged[-1][1]:
+                    merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+                else:
+                    merged.append((a, b))
+            lanes = merged
+        out += [(y, a, b) for a, b in lanes]
+    return tuple(np.array([r[i] for r in out]) for i in range(3))  # type: ignore[return-value]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.floats(0, 30), st.floats(0, 20)), min_size=3, max_size=9),
+       st.floats(0.1, 1.0))
+def test_the_angle_search_scan_is_the_lanes_line_by_line(pts: list[tuple[float, float]],
+                                                          half: float) -> None:
+    """The scan (all lines at once, numpy: the angle search's cost) gives the stretches a
+    line-by-line clipping gives, to a micrometre (the crossings by another formula)."""
+    region = shapely.convex_hull(shapely.MultiPoint(pts)).buffer(2.0).difference(
+        shapely.Point(pts[0]).buffer(1.5))
+    ys = np.arange(region.bounds[1] + 0.13, region.bounds[3], 0.7)
+    got, want = scan(region, ys, half), scan_by_line(region, ys, half)
+    assert all(len(g) == len(w) and np.allclose(g, w, atol=1e-6)
+               for g, w in zip(got, want, strict=True))

@@ -122,55 +122,57 @@ def _edges(region_rot: BaseGeometry) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, 4))
 
 
-def _intervals(e: np.ndarray, ys: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per line y in ``ys``: where it is inside the region of edges ``e`` (start and end
-    arrays), all lines at once."""
+def _stretches(e: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per line y in ``ys``: where it is inside the region of edges ``e``, all lines at
+    once: (starts, ends, valid), each (lines, most stretches of a line), in order along
+    each line (padding where not valid)."""
     x1, y1, x2, y2 = e[:, 0], e[:, 1], e[:, 2], e[:, 3]
     y = ys[:, None]
     hit = (y1[None, :] <= y) != (y2[None, :] <= y)
     dy = np.where(y2 != y1, y2 - y1, 1.0)
     x = np.where(hit, x1 + (y - y1) * (x2 - x1) / dy, np.inf)
     x.sort(axis=1)
-    count = hit.sum(axis=1) // 2 * 2
-    return [(row[0:n:2], row[1:n:2]) for row, n in zip(x, count, strict=True)]
-
-
-def _merged(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The union of the (non-empty list of) intervals [a, b] as disjoint intervals."""
-    order = np.argsort(a)
-    a, b = a[order], b[order]
-    reach = np.maximum.accumulate(b)
-    idx = np.flatnonzero(np.concatenate(([True], a[1:] > reach[:-1])))
-    return a[idx], np.maximum.reduceat(b, idx)
+    count = hit.sum(axis=1) // 2
+    most = int(count.max()) if len(count) else 0
+    return x[:, 0:2 * most:2], x[:, 1:2 * most:2], np.arange(most)[None, :] < count[:, None]
 
 
 def scan(region_rot: BaseGeometry, ys: np.ndarray, half: float
          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The lanes at ``ys`` as :func:`cell_lanes` extends them, by scan lines: each stretch
     of the line inside the region, widened to the stretches of the deck strip's edges
-    (``half`` either side) that overlap it.  (y, x_start, x_end) arrays."""
+    (``half`` either side) that overlap it, those that then overlap merged (on a line
+    with any strip-edge stretch).  (y, x_start, x_end) arrays, line by line, along each."""
     e = _edges(region_rot)
-    out_y, out_a, out_b = [], [], []
     if len(e) == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    n = len(ys)  # the three sets of lines in one go (each line's stretches are its own)
-    every = _intervals(e, np.concatenate((ys, ys - half, ys + half)))
-    centre, lower, upper = every[:n], every[n:2 * n], every[2 * n:]
-    for y, (a, b), lo, hi in zip(ys, centre, lower, upper, strict=True):
-        if not len(a):
-            continue
-        sa, sb = np.concatenate((lo[0], hi[0])), np.concatenate((lo[1], hi[1]))
-        if len(sa):
-            over = (sa[None, :] < b[:, None]) & (sb[None, :] > a[:, None])
-            a = np.minimum(a, np.where(over, sa[None, :], np.inf).min(axis=1))
-            b = np.maximum(b, np.where(over, sb[None, :], -np.inf).max(axis=1))
-            a, b = _merged(a, b)
-        out_y.append(np.full(len(a), y))
-        out_a.append(a)
-        out_b.append(b)
-    if not out_y:
-        return np.zeros(0), np.zeros(0), np.zeros(0)
-    return np.concatenate(out_y), np.concatenate(out_a), np.concatenate(out_b)
+    n = len(ys)  # the centre lines and the strips' edges in one go
+    s0, s1, ok = _stretches(e, np.concatenate((ys, ys - half, ys + half)))
+    a, b, valid = s0[:n], s1[:n], ok[:n]
+    sa = np.concatenate((s0[n:2 * n], s0[2 * n:]), axis=1)
+    sb = np.concatenate((s1[n:2 * n], s1[2 * n:]), axis=1)
+    strip = np.concatenate((ok[n:2 * n], ok[2 * n:]), axis=1)
+    over = strip[:, None, :] & (sa[:, None, :] < b[:, :, None]) & (sb[:, None, :] > a[:, :, None])
+    a = np.minimum(a, np.where(over, sa[:, None, :], np.inf).min(axis=2, initial=np.inf))
+    b = np.maximum(b, np.where(over, sb[:, None, :], -np.inf).max(axis=2, initial=-np.inf))
+    has = np.asarray(strip.any(axis=1))[:, None]
+    # the widened stretches' union, line by line: sorted by start, a new one where a start
+    # passes the farthest end before it
+    a = np.where(valid, a, np.inf)
+    order = np.argsort(a, axis=1, kind="stable")
+    a_s, b_s = np.take_along_axis(a, order, 1), np.take_along_axis(b, order, 1)
+    valid_s = np.take_along_axis(valid, order, 1)
+    reach = np.maximum.accumulate(np.where(valid_s, b_s, np.inf), axis=1)
+    first = np.ones(a.shape, dtype=bool)
+    first[:, 1:] = a_s[:, 1:] > reach[:, :-1]
+    last = np.ones(a.shape, dtype=bool)
+    last[:, :-1] = first[:, 1:]
+    merged, kept = valid_s & has, valid & ~has  # lines without a strip-edge stretch as they are
+    rows = np.concatenate((np.nonzero(merged & first)[0], np.nonzero(kept)[0]))
+    starts = np.concatenate((a_s[merged & first], a[kept]))
+    ends = np.concatenate((reach[merged & last], b[kept]))
+    by_line = np.argsort(rows, kind="stable")
+    return ys[rows[by_line]], starts[by_line], ends[by_line]
 
 
 def _blocked_ends(model: FieldModel, angle: float, y: np.ndarray, a: np.ndarray,
