@@ -17,8 +17,9 @@ from hypothesis import strategies as st
 from daemon.cli import main
 from daemon.config import VehicleConfig
 from daemon.paths.codec import load_path
-from daemon.planning.coverage.lanes import cell_lanes
-from daemon.planning.coverage.mission import dump_mission
+from daemon.planning.coverage import planner as planner_module
+from daemon.planning.coverage.lanes import Layouts, cell_lanes, scan
+from daemon.planning.coverage.mission import Mission, dump_mission
 from daemon.planning.coverage.motion import (
     Motion,
     Pose,
@@ -41,7 +42,8 @@ from daemon.planning.coverage.planner import (
 )
 from daemon.planning.coverage.region import Machine
 from daemon.planning.coverage.report import sweeps
-from daemon.planning.fields import load_field, parse_field
+from daemon.planning.coverage.route import Loop, Shared, _loop_ends, _loop_runs
+from daemon.planning.fields import Field, load_field, parse_field
 
 VEHICLE = VehicleConfig()
 SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
@@ -341,6 +343,66 @@ def test_the_auto_angle_is_never_slower_than_the_fixed_angles() -> None:
     assert best <= time_s(dataclasses.replace(auto, angle="rows")) + 1e-6
 
 
+class _Forgetful(dict):
+    """A cache that never finds what it was given: every candidate angle planned alone."""
+
+    def __contains__(self, key: object) -> bool:
+        return False
+
+
+def plan_alone(field: Field, opt: CoverageOptions) -> CoveragePlan:
+    """The plan with nothing shared between the candidate angles (the routes' Shared, the
+    cells' and lanes' Layouts; the linker's transits and escapes, remembered before any
+    of those were shared, stay)."""
+    def shared() -> Shared:
+        return Shared(entries=_Forgetful(), pieces=_Forgetful(), patches=_Forgetful(),
+                      cells=_Forgetful())
+
+    def layouts(self: Layouts, machine: Machine) -> None:
+        self.machine, self._cells, self._lanes = machine, _Forgetful(), _Forgetful()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(planner_module, "Shared", shared)
+        mp.setattr(Layouts, "__init__", layouts)
+        return plan_coverage(field, VEHICLE, opt)
+
+
+def assert_same_missions(a: Mission, b: Mission) -> None:
+    """Segment by segment, point by point to the bit; links may be numbered otherwise (ids
+    come from one counter for all candidates) but must group the same segments."""
+    assert len(a.segments) == len(b.segments) and a.planner == b.planner
+    ids: tuple[dict[int, int], dict[int, int]] = ({}, {})
+    for i, (s, t) in enumerate(zip(a.segments, b.segments, strict=True)):
+        assert (s.kind, s.deck, s.direction, s.speed_mps, s.shape, s.yaw_rate_rps) == \
+            (t.kind, t.deck, t.direction, t.speed_mps, t.shape, t.yaw_rate_rps), i
+        if s.kind in ("turn", "transit") or s.shape == "bump":
+            assert ids[0].setdefault(s.unit, len(ids[0])) == \
+                ids[1].setdefault(t.unit, len(ids[1])), i
+        else:
+            assert s.unit == t.unit, i
+        for name in ("x", "y", "heading", "curvature", "s"):
+            assert np.array_equal(getattr(s.run, name), getattr(t.run, name)), (i, name)
+
+
+@pytest.mark.parametrize("scene", ["demo-orchard", "concave-pond", "orchard-block"])
+def test_what_the_candidate_angles_share_does_not_change_the_mission(scene: str) -> None:
+    """``auto`` plans several whole missions; what they share (loop entries, a cell's
+    variants and turns, the passes over an unmown patch, cells and lanes, drawn once for
+    all: planning time) gives the mission each would give planned alone."""
+    field = load_field(SCENES / f"{scene}.geojson")
+    opt = CoverageOptions(width_m=VEHICLE.deck_width_m)
+    assert_same_missions(plan_coverage(field, VEHICLE, opt).mission,
+                         plan_alone(field, opt).mission)
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(convex_fields(), concave_fields()))
+def test_what_the_candidate_angles_share_does_not_change_random_missions(text: str) -> None:
+    field = parse_field(text, "random.geojson")
+    opt = CoverageOptions(width_m=VEHICLE.deck_width_m)
+    assert_same_missions(plan_coverage(field, VEHICLE, opt).mission,
+                         plan_alone(field, opt).mission)
+
+
 # --------------------------------------------------------------------------- mission + CLI
 
 RECT = field_text([(0, 0), (40, 0), (40, 30), (0, 30)], [])
@@ -428,3 +490,67 @@ def test_a_transit_between_close_poses_pivots_where_the_vehicle_may() -> None:
     assert links[False].length > 4 * VEHICLE.min_turn_radius_m
     assert links[True] is not None and links[True].shape == "pivot"
     assert links[True].time_s < links[False].time_s and links[True].length < 1.3
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(8, 400), st.floats(0.05, 0.45), st.floats(0.0, 1.0), st.floats(0.2, 3.0))
+def test_a_loop_entry_s_poses_are_its_run_s(n: int, step: float, where: float,
+                                             wobble: float) -> None:
+    """A headland loop's entry is checked without sampling its run (planning time): the
+    poses it starts and ends in are the run's, to the bit (the headings unwrapped round the
+    loop), and the run's where the chords are too long or short for the shortcut."""
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    radius = n * step / (2 * np.pi)
+    r = radius * (1.0 + 0.2 * np.sin(wobble * 3 * t))
+    x, y = np.append(r * np.cos(t), r[0]), np.append(r * np.sin(t), 0.0)
+    lp = Loop(0, 0, x, y)
+    entry = min(int(where * (n - 1)), n - 1)
+    runs = _loop_runs(lp, entry)
+    assert len(runs) == 1 and _loop_ends(lp, entry) == (runs[0].start, runs[0].end)
+    cornered = Loop(0, 0, x, y, pivots=(0, n // 2))  # with pivots: the runs' own ends
+    runs = _loop_runs(cornered, entry)
+    assert _loop_ends(cornered, entry) == (runs[0].start, runs[-1].end)
+
+
+def scan_by_line(region: shapely.Geometry, ys: np.ndarray, half: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`scan` one line at a time with shapely: each stretch of the line in the region
+    widened to the strip-edge stretches that overlap it, then (where there are any) merged."""
+    minx, _, maxx, _ = region.bounds
+
+    def stretches(y: float) -> list[tuple[float, float]]:
+        cut = region.intersection(shapely.LineString([(minx - 1, y), (maxx + 1, y)]))
+        return sorted((p.bounds[0], p.bounds[2]) for p in getattr(cut, "geoms", [cut])
+                      if p.geom_type == "LineString" and p.length > 0)
+    out = []
+    for y in ys:
+        strips = stretches(y - half) + stretches(y + half)
+        lanes = []
+        for a, b in stretches(y):
+            over = [(sa, sb) for sa, sb in strips if sa < b and sb > a]
+            lanes.append((min([a] + [sa for sa, _ in over]), max([b] + [sb for _, sb in over])))
+        if strips:
+            merged: list[tuple[float, float]] = []
+            for a, b in sorted(lanes):
+                if merged and a <= merged[-1][1]:
+                    merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+                else:
+                    merged.append((a, b))
+            lanes = merged
+        out += [(y, a, b) for a, b in lanes]
+    return tuple(np.array([r[i] for r in out]) for i in range(3))  # type: ignore[return-value]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.floats(0, 30), st.floats(0, 20)), min_size=3, max_size=9),
+       st.floats(0.1, 1.0))
+def test_the_angle_search_scan_is_the_lanes_line_by_line(pts: list[tuple[float, float]],
+                                                          half: float) -> None:
+    """The scan (all lines at once, numpy: the angle search's cost) gives the stretches a
+    line-by-line clipping gives, to a micrometre (the crossings by another formula)."""
+    region = shapely.convex_hull(shapely.MultiPoint(pts)).buffer(2.0).difference(
+        shapely.Point(pts[0]).buffer(1.5))
+    ys = np.arange(region.bounds[1] + 0.13, region.bounds[3], 0.7)
+    got, want = scan(region, ys, half), scan_by_line(region, ys, half)
+    assert all(len(g) == len(w) and np.allclose(g, w, atol=1e-6)
+               for g, w in zip(got, want, strict=True))

@@ -85,6 +85,31 @@ def cell_lanes(cell: BaseGeometry, angle: float, m: Machine) -> list[Lane]:
     return lanes
 
 
+class Layouts:
+    """The cells (:func:`~.cells.decompose`) of a region and the lanes (:func:`cell_lanes`)
+    of a cell at an angle, each worked out once: the angle search, the cells' own axes and
+    the candidate angles of ``auto`` lay most of them again and again.  Keyed by the
+    geometry's exact coordinates (WKB) and the angle; the lists returned are shared (not to
+    be changed)."""
+
+    def __init__(self, machine: Machine):
+        self.machine = machine
+        self._cells: dict[tuple[bytes, float], list[BaseGeometry]] = {}
+        self._lanes: dict[tuple[bytes, float], list[Lane]] = {}
+
+    def cells(self, region: BaseGeometry, angle: float) -> list[BaseGeometry]:
+        key = (region.wkb, angle)
+        if key not in self._cells:
+            self._cells[key] = decompose(region, angle)
+        return self._cells[key]
+
+    def lanes(self, cell: BaseGeometry, angle: float) -> list[Lane]:
+        key = (cell.wkb, angle)
+        if key not in self._lanes:
+            self._lanes[key] = cell_lanes(cell, angle, self.machine)
+        return self._lanes[key]
+
+
 # --------------------------------------------------------------------------- objective
 
 
@@ -97,54 +122,57 @@ def _edges(region_rot: BaseGeometry) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, 4))
 
 
-def _intervals(e: np.ndarray, ys: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per line y in ``ys``: where it is inside the region of edges ``e`` (start and end
-    arrays), all lines at once."""
+def _stretches(e: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per line y in ``ys``: where it is inside the region of edges ``e``, all lines at
+    once: (starts, ends, valid), each (lines, most stretches of a line), in order along
+    each line (padding where not valid)."""
     x1, y1, x2, y2 = e[:, 0], e[:, 1], e[:, 2], e[:, 3]
     y = ys[:, None]
     hit = (y1[None, :] <= y) != (y2[None, :] <= y)
     dy = np.where(y2 != y1, y2 - y1, 1.0)
     x = np.where(hit, x1 + (y - y1) * (x2 - x1) / dy, np.inf)
     x.sort(axis=1)
-    count = hit.sum(axis=1) // 2 * 2
-    return [(row[0:n:2], row[1:n:2]) for row, n in zip(x, count, strict=True)]
-
-
-def _merged(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The union of the (non-empty list of) intervals [a, b] as disjoint intervals."""
-    order = np.argsort(a)
-    a, b = a[order], b[order]
-    reach = np.maximum.accumulate(b)
-    idx = np.flatnonzero(np.concatenate(([True], a[1:] > reach[:-1])))
-    return a[idx], np.maximum.reduceat(b, idx)
+    count = hit.sum(axis=1) // 2
+    most = int(count.max()) if len(count) else 0
+    return x[:, 0:2 * most:2], x[:, 1:2 * most:2], np.arange(most)[None, :] < count[:, None]
 
 
 def scan(region_rot: BaseGeometry, ys: np.ndarray, half: float
          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The lanes at ``ys`` as :func:`cell_lanes` extends them, by scan lines: each stretch
     of the line inside the region, widened to the stretches of the deck strip's edges
-    (``half`` either side) that overlap it.  (y, x_start, x_end) arrays."""
+    (``half`` either side) that overlap it, those that then overlap merged (on a line
+    with any strip-edge stretch).  (y, x_start, x_end) arrays, line by line, along each."""
     e = _edges(region_rot)
-    out_y, out_a, out_b = [], [], []
     if len(e) == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    centre = _intervals(e, ys)
-    lower, upper = _intervals(e, ys - half), _intervals(e, ys + half)
-    for y, (a, b), lo, hi in zip(ys, centre, lower, upper, strict=True):
-        if not len(a):
-            continue
-        sa, sb = np.concatenate((lo[0], hi[0])), np.concatenate((lo[1], hi[1]))
-        if len(sa):
-            over = (sa[None, :] < b[:, None]) & (sb[None, :] > a[:, None])
-            a = np.minimum(a, np.where(over, sa[None, :], np.inf).min(axis=1))
-            b = np.maximum(b, np.where(over, sb[None, :], -np.inf).max(axis=1))
-            a, b = _merged(a, b)
-        out_y.append(np.full(len(a), y))
-        out_a.append(a)
-        out_b.append(b)
-    if not out_y:
-        return np.zeros(0), np.zeros(0), np.zeros(0)
-    return np.concatenate(out_y), np.concatenate(out_a), np.concatenate(out_b)
+    n = len(ys)  # the centre lines and the strips' edges in one go
+    s0, s1, ok = _stretches(e, np.concatenate((ys, ys - half, ys + half)))
+    a, b, valid = s0[:n], s1[:n], ok[:n]
+    sa = np.concatenate((s0[n:2 * n], s0[2 * n:]), axis=1)
+    sb = np.concatenate((s1[n:2 * n], s1[2 * n:]), axis=1)
+    strip = np.concatenate((ok[n:2 * n], ok[2 * n:]), axis=1)
+    over = strip[:, None, :] & (sa[:, None, :] < b[:, :, None]) & (sb[:, None, :] > a[:, :, None])
+    a = np.minimum(a, np.where(over, sa[:, None, :], np.inf).min(axis=2, initial=np.inf))
+    b = np.maximum(b, np.where(over, sb[:, None, :], -np.inf).max(axis=2, initial=-np.inf))
+    has = np.asarray(strip.any(axis=1))[:, None]
+    # the widened stretches' union, line by line: sorted by start, a new one where a start
+    # passes the farthest end before it
+    a = np.where(valid, a, np.inf)
+    order = np.argsort(a, axis=1, kind="stable")
+    a_s, b_s = np.take_along_axis(a, order, 1), np.take_along_axis(b, order, 1)
+    valid_s = np.take_along_axis(valid, order, 1)
+    reach = np.maximum.accumulate(np.where(valid_s, b_s, np.inf), axis=1)
+    first = np.ones(a.shape, dtype=bool)
+    first[:, 1:] = a_s[:, 1:] > reach[:, :-1]
+    last = np.ones(a.shape, dtype=bool)
+    last[:, :-1] = first[:, 1:]
+    merged, kept = valid_s & has, valid & ~has  # lines without a strip-edge stretch as they are
+    rows = np.concatenate((np.nonzero(merged & first)[0], np.nonzero(kept)[0]))
+    starts = np.concatenate((a_s[merged & first], a[kept]))
+    ends = np.concatenate((reach[merged & last], b[kept]))
+    by_line = np.argsort(rows, kind="stable")
+    return ys[rows[by_line]], starts[by_line], ends[by_line]
 
 
 def _blocked_ends(model: FieldModel, angle: float, y: np.ndarray, a: np.ndarray,
@@ -201,13 +229,13 @@ def estimate_s(region: BaseGeometry, angle: float, model: FieldModel, speed: flo
 
 
 def lanes_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
-            turn_s: float) -> float:
-    """The same estimate from the lanes as the planner lays them: the region cut into
-    cells at ``angle``, each with its own lanes (the scan's single set of lanes across the
-    whole region misses what the cells' edges add)."""
+            turn_s: float, laid: Layouts) -> float:
+    """The same estimate from the lanes as the planner lays them (``laid``): the region cut
+    into cells at ``angle``, each with its own lanes (the scan's single set of lanes across
+    the whole region misses what the cells' edges add)."""
     y, a, b = [], [], []
-    for cell in decompose(region, angle):
-        for ln in cell_lanes(cell, angle, model.machine):
+    for cell in laid.cells(region, angle):
+        for ln in laid.lanes(cell, angle):
             ax = ln.a[0] * math.cos(angle) + ln.a[1] * math.sin(angle)
             y.append(ln.offset)
             a.append(ax)
@@ -220,7 +248,7 @@ def lanes_s(region: BaseGeometry, angle: float, model: FieldModel, speed: float,
 
 
 def angle_candidates(region: BaseGeometry, model: FieldModel, speed: float, turn_s: float,
-                     coarse_deg: float = 5.0) -> list[tuple[float, float]]:
+                     laid: Layouts, coarse_deg: float = 5.0) -> list[tuple[float, float]]:
     """Brute force over [0, 180) degrees against :func:`estimate_s`: every ``coarse_deg``,
     then 1-degree steps around the three best; then the three best of those and the
     directions of the field's longest edges against :func:`lanes_s`.  The angles (rad)
@@ -247,14 +275,14 @@ def angle_candidates(region: BaseGeometry, model: FieldModel, speed: float, turn
     scanned = min(fine.values())
     edges = [a for a in edge_directions(model.boundary)
              if estimate_s(region, a, model, speed, turn_s) <= scanned * (1.0 + LAY_WITHIN)]
-    laid = {a: lanes_s(region, a, model, speed, turn_s)
-            for a in [math.radians(d) for d in shortlist] + edges}
-    best = min(laid.values())
-    ranked = sorted(laid, key=lambda a: (laid[a], a))
+    times = {a: lanes_s(region, a, model, speed, turn_s, laid)
+             for a in [math.radians(d) for d in shortlist] + edges}
+    best = min(times.values())
+    ranked = sorted(times, key=lambda a: (times[a], a))
     # within ANGLE_TIE of the best the estimate cannot tell them apart: lanes along an edge
     # then (the longest first), which meet its headland's straights squarely
-    tied = [a for a in edges if laid[a] <= best * (1.0 + ANGLE_TIE)][:1]
-    return [(a, laid[a]) for a in tied + [a for a in ranked if a not in tied]]
+    tied = [a for a in edges if times[a] <= best * (1.0 + ANGLE_TIE)][:1]
+    return [(a, times[a]) for a in tied + [a for a in ranked if a not in tied]]
 
 
 def edge_directions(poly: shapely.Polygon, count: int = 4) -> list[float]:

@@ -145,11 +145,19 @@ class _Unit:
 @dataclass
 class Shared:
     """What routes over the same field and loops can share (the planner's candidate
-    angles): the headland loops' entries, and where the machine fits along a lane."""
+    angles): the headland loops' entries, where the machine fits along a lane, a cell's
+    variants as they are driven (keyed by the cell: the alleys' cell is that of every
+    angle, most open cells those of an angle tried with and without the cells' own axes),
+    and the passes chosen over an unmown patch (keyed by the patch's and its nearest ring's
+    exact geometry: most patches, in corners and between rings, are those of every angle);
+    the links' ids, so that those of shared builds stay unique in a mission."""
 
     entries: dict[tuple[int, int], _Variant | None] = field(default_factory=dict)
     pieces: dict[tuple[Point, Point], list[tuple[float, float]]] = field(
         default_factory=dict)
+    patches: dict[tuple[bytes, bytes], list[list[_Variant]]] = field(default_factory=dict)
+    cells: dict[tuple, list[_Variant]] = field(default_factory=dict)  # a cell's variants
+    links: itertools.count = field(default_factory=itertools.count)  # their ids (unique)
 
 
 class SlowerError(Exception):
@@ -166,10 +174,12 @@ class Router:
         self.speeds = speeds
         self.start = start
         self.end = end
-        self.link_ids = itertools.count()
         shared = Shared() if shared is None else shared
+        self.link_ids = shared.links
+        self._cells = shared.cells
         self._entries = shared.entries
         self._pieces = shared.pieces
+        self._patches = shared.patches
         self.bound_s: float | None = None
 
     # ------------------------------------------------------------------ reachability
@@ -191,7 +201,7 @@ class Router:
         longer than ``bound_s`` (a route of another angle that is faster is known)."""
         self.bound_s = bound_s
         out = Build()
-        variants = {c.index: self._cell_variants(c) for c in cells}
+        variants = {c.index: self._shared_variants(c) for c in cells}
         for c in cells:
             if not variants[c.index]:
                 out.warnings.append(f"cell {c.index}: no lane of it can be both reached and "
@@ -294,6 +304,14 @@ class Router:
         return link is not None, link
 
     # ------------------------------------------------------------------ cells
+
+    def _shared_variants(self, cell: Cell) -> list[_Variant]:
+        """The cell's variants, worked out (and each driven) once for all routes."""
+        key = (cell.index, cell.polygon.wkb, cell.angle, tuple(cell.lanes),
+               tuple(cell.sequence))
+        if key not in self._cells:
+            self._cells[key] = self._cell_variants(cell)
+        return self._cells[key]
 
     def _cell_variants(self, cell: Cell) -> list[_Variant]:
         out = []
@@ -536,14 +554,18 @@ class Router:
 
     def _loop_entry(self, lp: Loop, entry: int) -> _Variant | None:
         """The loop driven from vertex ``entry`` round to it, if the machine can arrive
-        and leave there (remembered: the nearest-first order asks again and again)."""
+        and leave there (remembered: the nearest-first order asks again and again; its run
+        sampled only when it is driven)."""
         key = (lp.index, entry)
         if key not in self._entries:
-            runs = _loop_runs(lp, entry)
-            self._entries[key] = _Variant(runs[0].start, runs[-1].end, _once(partial(
-                self._passes, runs, "headland", lp.index))) \
-                if self.arrives(runs[0].start) and self.leaves(runs[-1].end) else None
+            start, end = _loop_ends(lp, entry)
+            self._entries[key] = _Variant(start, end, _once(partial(
+                self._loop_pass, lp, entry))) \
+                if self.arrives(start) and self.leaves(end) else None
         return self._entries[key]
+
+    def _loop_pass(self, lp: Loop, entry: int) -> tuple[Build, Pose]:
+        return self._passes(_loop_runs(lp, entry), "headland", lp.index)
 
     def _pass_variants(self, x: np.ndarray, y: np.ndarray, kind: str, unit: int,
                        shortest: float = MIN_PASS_M, shape: str = "") -> list[_Variant]:
@@ -591,28 +613,39 @@ class Router:
         missed = self.model.mowable.difference(shapely.union_all(deck))
         missed = missed.buffer(-PATCH_THIN_M).buffer(PATCH_THIN_M)
         rings = [sg for sg in out.segments if sg.kind == "headland" and sg.length > 0]
+        ring_lines = np.array([shapely.LineString(np.column_stack((sg.run.x, sg.run.y)))
+                               for sg in rings], dtype=object)
         units = []
         for patch in polygons(missed):
             if patch.area < PATCH_MIN_M2:
                 continue
-            # the passes beside the nearest ring or the straight ones, whichever mow more
-            # of the patch where the machine can arrive and leave, less PATCH_WORTH times
-            # what they mow again
-            best: tuple[float, list[list[_Variant]]] = (0.0, [])
-            for lines in self._patch_lines(patch, rings):
-                passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M,
-                                                          "patch")
-                                      for x, y in self._patch_passes(lines)) if v]
-                mown, overlap, needed = self._needed(patch, passes)
-                if mown - PATCH_WORTH * overlap > best[0]:
-                    best = (mown - PATCH_WORTH * overlap, needed)
-            units += [_Unit("patch", _by_distance(vs)) for vs in best[1]]
+            ring = rings[int(np.argmin(shapely.distance(ring_lines, patch.centroid)))] \
+                if rings else None
+            key = (patch.wkb, b"" if ring is None else ring.run.x.tobytes()
+                   + ring.run.y.tobytes())
+            if key not in self._patches:
+                self._patches[key] = self._patch_units(patch, ring)
+            units += [_Unit("patch", _by_distance(vs)) for vs in self._patches[key]]
         skipped: list[_Unit] = []
         here = self._drive_stage(out, units, here, True, skipped, [], last=False)
         if skipped:
             out.warnings.append(f"{len(skipped)} of {len(units)} passes over unmown patches "
                                 "could not be reached: left out")
         return here
+
+    def _patch_units(self, patch: shapely.Polygon, ring: Segment | None
+                     ) -> list[list[_Variant]]:
+        """The passes beside the nearest ring or the straight ones, whichever mow more of
+        the patch where the machine can arrive and leave, less PATCH_WORTH times what they
+        mow again: each pass's variants."""
+        best: tuple[float, list[list[_Variant]]] = (0.0, [])
+        for lines in self._patch_lines(patch, ring):
+            passes = [v for v in (self._pass_variants(x, y, "mow", -1, PATCH_PASS_M, "patch")
+                                  for x, y in self._patch_passes(lines)) if v]
+            mown, overlap, needed = self._needed(patch, passes)
+            if mown - PATCH_WORTH * overlap > best[0]:
+                best = (mown - PATCH_WORTH * overlap, needed)
+        return best[1]
 
     def _needed(self, patch: shapely.Polygon, passes: list[list[_Variant]]
                 ) -> tuple[float, float, list[list[_Variant]]]:
@@ -647,17 +680,15 @@ class Router:
             chosen.append(vs)
         return patch.area - left.area, again, chosen
 
-    def _patch_lines(self, patch: shapely.Polygon, rings: list[Segment]
+    def _patch_lines(self, patch: shapely.Polygon, ring: Segment | None
                      ) -> list[list[BaseGeometry]]:
-        """Two candidate sets of passes over one patch: the nearest ring moved across it
-        (a translated curve bends as the ring does: the crescent between two rings at a
-        corner), and straight lanes along its long axis."""
+        """Two candidate sets of passes over one patch: the nearest ring (``ring``, a
+        headland segment) moved across it (a translated curve bends as the ring does: the
+        crescent between two rings at a corner), and straight lanes along its long axis."""
         m = self.machine
         out: list[list[BaseGeometry]] = []
         c = patch.centroid
-        if rings:
-            ring = min(rings, key=lambda sg: shapely.LineString(
-                np.column_stack((sg.run.x, sg.run.y))).distance(c))
+        if ring is not None:
             xy = np.column_stack((ring.run.x, ring.run.y))
             if np.allclose(xy[0], xy[-1]):  # a loop: its seam away from the patch
                 far = int(np.argmax(np.hypot(xy[:, 0] - c.x, xy[:, 1] - c.y)))
@@ -780,6 +811,22 @@ def _nearest(variants: list[_Variant], here: Pose) -> float:
 def _gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances between the rows of a (n, 2) and of b (m, 2): (n, m)."""
     return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+
+
+def _loop_ends(lp: Loop, entry: int) -> tuple[Pose, Pose]:
+    """Where :func:`_loop_runs` starts and ends, without sampling them: on a loop without
+    pivots, closed exactly, whose chords polyline_run neither splits (<= its 0.5 m) nor
+    drops (<= 1e-6 m) its headings are the chords' directions from the entry on,
+    unwrapped; else from the runs."""
+    d = np.column_stack((np.diff(lp.x), np.diff(lp.y)))
+    chord = np.hypot(d[:, 0], d[:, 1])
+    if lp.pivots or lp.x[0] != lp.x[-1] or lp.y[0] != lp.y[-1] or len(d) < 2 or \
+            chord.max() >= 0.5 or chord.min() <= 1e-6:
+        runs = _loop_runs(lp, entry)
+        return runs[0].start, runs[-1].end
+    ang = np.unwrap(np.roll(np.arctan2(d[:, 1], d[:, 0]), -entry))
+    x, y = float(lp.x[entry]), float(lp.y[entry])
+    return Pose(x, y, float(ang[0])), Pose(x, y, float(ang[-1]))
 
 
 def _at(run: Run, s: float) -> Pose:
