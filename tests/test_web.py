@@ -343,13 +343,14 @@ def test_the_map_marks_reverse_and_pivot_segments(page: Any, web: WebProcess) ->
     for turn, drawn in (("cusp", {"mow": 1, "reverse": 1}),
                         ("pivot", {"mow": 2, "pivot": 1})):
         doc = geometry.path_json(dump_path(mission_path(turn)))
-        page.evaluate(f"map.path = {json.dumps(doc)}; map.cx = 5; map.cy = -3; "
-                      "map.scale = 40; map.draw()")
-        assert json.loads(page.evaluate(
-            "document.getElementById('map').dataset.segments")) == drawn
+        # drawn and read in one script: a live update between the two would redraw the map
+        segments, rgb = page.evaluate(
+            f"map.path = {json.dumps(doc)}; map.cx = 5; map.cy = -3; map.scale = 40; "
+            "map.draw(); [document.getElementById('map').dataset.segments, "
+            "Array.from(map.ctx.getImageData(Math.round(map.X(10) + 8), "
+            "Math.round(map.Y(0)), 1, 1).data.slice(0, 3))]")
+        assert json.loads(segments) == drawn
     # the pivot's ring, 8 px around its point (10, 0)
-    rgb = page.evaluate("Array.from(map.ctx.getImageData(Math.round(map.X(10) + 8), "
-                        "Math.round(map.Y(0)), 1, 1).data.slice(0, 3))")
     assert rgb[0] > 200 and rgb[1] < 140 and rgb[2] > 80, rgb
 
 
