@@ -144,6 +144,30 @@ def test_the_request_budget_holds_a_flood_but_never_a_stop(tmp_path, loop, clock
         srv.close()
 
 
+def test_the_request_budget_is_shared_round_robin(tmp_path, loop, clock):
+    """With the budget spent, the next line goes to the client the budget made wait first,
+    not always to the client that happens to come first in the table."""
+    srv = ControlServer(tmp_path / "c.sock", loop, max_request_bytes=LIMIT,
+                        request_rate=10.0, request_burst=1, clock=clock)
+    srv.start()
+    try:
+        flood, flood_reader = connect(srv.path, CLIENT_TIMEOUT_S)
+        flood.sendall(_line(cmd="status", who="flood") * 20)
+        wait_until("the burst", lambda: len(loop.calls) == 1)
+        other, other_reader = connect(srv.path, CLIENT_TIMEOUT_S)
+        other.sendall(_line(cmd="status", who="other"))
+        time.sleep(0.1)  # both wait for the budget now
+        for n in (2, 3):
+            clock.t += 0.1  # one line's worth
+            wait_until(f"line {n}", lambda n=n: len(loop.calls) == n)
+        assert ("status", "other") in loop.calls, loop.calls
+        assert json.loads(other_reader.readline())["who"] == "other"
+        _close(other, other_reader)
+        _close(flood, flood_reader)
+    finally:
+        srv.close()
+
+
 def test_one_request_in_flight_per_client_and_replies_in_order(server, loop):
     sock, reader = connect(server.path, CLIENT_TIMEOUT_S)
     sock.sendall(_line(cmd="start") + _line(cmd="status", who="a") + _line(cmd="status"))

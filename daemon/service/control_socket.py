@@ -535,7 +535,8 @@ class ControlServer:
         now = self._clock()
         self._tokens = min(float(self._burst), self._tokens + (now - self._tokens_t) * self._rate)
         self._tokens_t = now
-        more = throttled = False
+        more = False
+        waiting: int | None = None  # the first client the budget made wait: first next round
         for _ in range(len(self._order)):
             fd = self._order[0]
             self._order.rotate(-1)
@@ -545,7 +546,8 @@ class ControlServer:
             line, arrival = client.lines[0]
             stop = is_stop(line)
             if self._tokens < 1.0 and not stop:
-                throttled = True
+                if waiting is None:
+                    waiting = fd
                 continue
             if not stop:
                 self._tokens -= 1.0
@@ -555,8 +557,9 @@ class ControlServer:
             if client.eof and not client.lines and not client.busy:
                 client.closing = True
             self._guard(client, self._flush, client)
-        if throttled:
+        if waiting is not None:
             self.counters["throttled_rounds"] += 1
+            self._order.rotate(-self._order.index(waiting))
             return (1.0 - self._tokens) / self._rate
         return 0.0 if more else IDLE_SELECT_S
 
