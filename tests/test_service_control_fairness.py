@@ -119,10 +119,8 @@ def test_the_request_budget_holds_a_flood_but_never_a_stop(tmp_path, loop, clock
     """A client pipelining requests gets ``request_burst`` of them at once and then
     ``request_rate`` a second, whoever else is asking; a stop from another client is served
     at once, and a line that merely mentions "stop" is no stop."""
-    srv = ControlServer(tmp_path / "c.sock", loop, max_request_bytes=LIMIT,
-                        request_rate=10.0, request_burst=5, clock=clock)
-    srv.start()
-    try:
+    with ControlServer(tmp_path / "c.sock", loop, max_request_bytes=LIMIT,
+                       request_rate=10.0, request_burst=5, clock=clock) as srv:
         flood, flood_reader = connect(srv.path, CLIENT_TIMEOUT_S)
         flood.sendall(_line(cmd="status", who="stop") * 40)
         wait_until("the burst", lambda: len(loop.calls) == 5)
@@ -140,17 +138,13 @@ def test_the_request_budget_holds_a_flood_but_never_a_stop(tmp_path, loop, clock
         assert srv.counters["throttled_rounds"] > 0
         _close(sock, reader)
         _close(flood, flood_reader)
-    finally:
-        srv.close()
 
 
 def test_the_request_budget_is_shared_round_robin(tmp_path, loop, clock):
     """With the budget spent, the next line goes to the client the budget made wait first,
     not always to the client that happens to come first in the table."""
-    srv = ControlServer(tmp_path / "c.sock", loop, max_request_bytes=LIMIT,
-                        request_rate=10.0, request_burst=1, clock=clock)
-    srv.start()
-    try:
+    with ControlServer(tmp_path / "c.sock", loop, max_request_bytes=LIMIT,
+                       request_rate=10.0, request_burst=1, clock=clock) as srv:
         flood, flood_reader = connect(srv.path, CLIENT_TIMEOUT_S)
         flood.sendall(_line(cmd="status", who="flood") * 20)
         wait_until("the burst", lambda: len(loop.calls) == 1)
@@ -164,8 +158,6 @@ def test_the_request_budget_is_shared_round_robin(tmp_path, loop, clock):
         assert json.loads(other_reader.readline())["who"] == "other"
         _close(other, other_reader)
         _close(flood, flood_reader)
-    finally:
-        srv.close()
 
 
 def test_one_request_in_flight_per_client_and_replies_in_order(server, loop):

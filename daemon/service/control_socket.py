@@ -37,7 +37,7 @@ Serving rules (the server runs one selectors loop in its own thread):
   client hammering requests back to back otherwise keeps this process and itself
   waking each other thousands of times a second, and the kernel's own work at normal
   priority -- the tty flip-buffer kworker that delivers the GNSS bytes -- then waited
-  up to 460 ms for a CPU (docs/service.md, "The tty flip-buffer wait").
+  up to 460 ms for a CPU (docs/service.md, "The tty kworker, starved").
 """
 
 from __future__ import annotations
