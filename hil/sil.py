@@ -62,9 +62,12 @@ from hil.scenarios import Scenario
 HARNESS_FAULTS = {
     "estop": "the operator remote holds EStop",
     "loop-overrun": "every daemon iteration takes SLOW_ITERATION_PERIODS periods (simulated work)",
+    "loop-stall": "the daemon does not run for DUR s (default STALL_S), as under SIGSTOP; the "
+                  "plant and its sensors go on",
 }
 SIM_FAULTS = (*PLANT_FAULTS, *HARNESS_FAULTS)
 SLOW_ITERATION_PERIODS = 1.5  # every iteration overruns: the streak grows (re-anchors included)
+STALL_S = 1.0  # a loop-stall without +DUR
 REMOTE_PERIOD_S = 0.05  # REMOTE_CMD GenMsgCycleTime
 AT_REST_MPS = 0.01
 REST_AFTER_STOP_S = 2.0
@@ -288,6 +291,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
     # path), at or after each injection time
     stopped_at: dict[float, float | None] = dict.fromkeys(fault_starts)
     slow = [_window(s) for s in options.faults if s.kind == "loop-overrun"]
+    stalls = sorted((s.t_start, s.duration or STALL_S) for s in options.faults
+                    if s.kind == "loop-stall")
     gauge = effective_gauge_m(cfg.vehicle, cfg.control)
 
     while True:
@@ -360,6 +365,8 @@ def _loop(cfg: Config, scenario: Scenario, plant: Plant, core: GuidanceCore, pla
             break
         if any(a <= now < b for a, b in slow):  # the work of this iteration took too long
             clock.advance(SLOW_ITERATION_PERIODS * rk.period)
+        while stalls and now >= stalls[0][0]:  # stopped after this iteration: the next one
+            clock.advance(stalls.pop(0)[1])  # starts late, its inputs queued on the bus / pty
         rk.keep_time()
 
     arrays = series.arrays()

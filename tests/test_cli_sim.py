@@ -99,6 +99,7 @@ EXPECTED_STOP = {
     "can-bus-off": "IMU_TIMEOUT",  # the daemon's inputs go stale; IMU (50 ms) first
     "estop": "ESTOP",
     "loop-overrun": "LOOP_OVERRUN",
+    "loop-stall": "MOTOR_CMD_TIMEOUT",  # the motor controller timed out during the stall
 }
 
 

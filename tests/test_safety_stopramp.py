@@ -51,6 +51,13 @@ def test_nan_command_stops_at_once():
     assert stop_step(TrackCommand(math.nan, 0.3, DriveMode.DRIVE), 1.5, DT) == STOPPED
 
 
+def test_a_stop_that_went_out_as_stop_stays_stop():
+    """The track driver ramps a STOP's speeds down itself; a DRIVE after that STOP would drive
+    a motor controller the STOP re-armed (after the controller's own command timeout)."""
+    assert stop_step(TrackCommand(0.26, 0.26, DriveMode.STOP), 1.5, DT) == STOPPED
+    assert stop_step(TrackCommand(-0.4, 0.1, DriveMode.STOP), 0.1, DT) == STOPPED
+
+
 def test_estop_stays_estop():
     assert stop_step(TrackCommand(1.0, 1.0, DriveMode.ESTOP), 1.5, DT) == ESTOPPED
     assert TrackCommand(0.0, 0.0, DriveMode.ESTOP) == ESTOPPED

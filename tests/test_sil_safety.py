@@ -314,6 +314,30 @@ def test_loop_overrun_streak_stops(limit: int) -> None:
     assert det - r.index(T_FAULT) == limit
 
 
+@pytest.mark.parametrize(("adapter", "code"), [
+    ("mowerd", FaultCode.MOTOR_CMD_TIMEOUT), ("odrive", FaultCode.MOTOR_CMD_TIMEOUT),
+    ("cia402", FaultCode.MOTOR_CMD_TIMEOUT),
+    ("vesc", FaultCode.LOOP_OVERRUN),  # a VESC does not report its app timeout
+], ids=["mowerd", "odrive", "cia402", "vesc"])
+def test_a_stalled_daemon_latches_and_does_not_drive_the_stopped_tracks_again(
+        adapter: str, code: FaultCode) -> None:
+    """The daemon stopped for a second while driving (SIGSTOP): the drive's own command
+    timeout stops the tracks; once mowerd runs again it latches the first fault of that
+    iteration (LOOP_OVERRUN among them) and stops without driving the tracks again.
+
+    The observed case (CI's vcan tier, native adapter): the stop ramp resumed from the speed
+    last commanded, so it sent STOP carrying that speed, which re-armed the latched motor
+    controller, then DRIVE at the ramp's next speed: the tracks moved.  A VESC, which does
+    not latch, followed even the STOP frame's speed."""
+    op = Operator([])
+    op.actions = [(8.0, reset_and_start(op))]
+    cfg = dataclasses.replace(BASE, tracks=dataclasses.replace(BASE.tracks, adapter=adapter))
+    r = run(cfg, faults=(f"loop-stall@{T_FAULT}+1",), op=op)
+    det = assert_latched_stop(r, code, restart_at=8.0)
+    assert r.t[det] - T_FAULT >= 1.0  # the first iteration after the stall
+    assert r.speed[det] < AT_REST  # the drive had stopped the tracks
+
+
 # ---------------------------------------------------------------- e-stop
 
 

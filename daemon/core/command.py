@@ -20,10 +20,14 @@ def stop_step(last: TrackCommand, decel_mps2: float, dt: float) -> TrackCommand:
     """The next command of a controlled stop that began from (or continues) ``last``.
 
     The faster track loses ``decel_mps2 * dt`` of speed, the slower one the same
-    fraction; once the faster one would reach zero the result is STOPPED.
+    fraction; once the faster one would reach zero the result is STOPPED.  A stop that
+    has gone out in STOP mode stays STOPPED (the track driver ramps the speeds it carries
+    down): a DRIVE after it would drive a motor controller that the STOP re-armed.
     """
     if last.mode is DriveMode.ESTOP:
         return ESTOPPED
+    if last.mode is DriveMode.STOP:
+        return STOPPED
     peak = max(abs(last.left_mps), abs(last.right_mps))
     step = decel_mps2 * dt
     if not peak > step:  # also catches NaN: never keep driving on a bad value

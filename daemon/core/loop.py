@@ -56,6 +56,7 @@ from daemon.core.tracks import make_track_drive
 from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
 from drivers.can_inputs import CanInputs, InputTimeouts
 from drivers.canbus import BusPort
+from drivers.freshness import LinkStatus
 from drivers.gnss.enu import GeoOrigin, LocalFrame
 from drivers.gnss.freshness import UtcMonitor
 from drivers.implement import ImplementCommander
@@ -562,6 +563,11 @@ class GuidanceCore:
             creep = self.creep.command(dt, pose)
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
                 or (creep is None and (tracking is None or tracking.finished))):
+            if not self.tracks.at_rest and self._measured_at_rest():
+                # the drive stopped on its own (its command timeout, a fault): the stop does
+                # not ramp from a speed the tracks no longer have, which would drive them again
+                self.tracks.reset()
+                return STOPPED
             return stop_step(last, self.cfg.vehicle.max_decel_mps2, dt)
         if creep is not None:
             out = ControlOutput(*creep)
@@ -585,6 +591,12 @@ class GuidanceCore:
         speeds = mix(limit_lateral_accel(ControlOutput(v, w), vehicle.max_lateral_accel_mps2),
                      self.gauge_m, vehicle.max_track_speed_mps)
         return TrackCommand(speeds.left_mps, speeds.right_mps, DriveMode.DRIVE)
+
+    def _measured_at_rest(self) -> bool:
+        """Both tracks below ``estimation.still_speed_mps`` in fresh, healthy feedback."""
+        fb = self.tracks.feedback
+        return (fb is not None and self.tracks.status(self.tick.now) is LinkStatus.OK
+                and max(abs(fb.left_mps), abs(fb.right_mps)) < self.cfg.estimation.still_speed_mps)
 
     # ------------------------------------------------------------------ output
 
