@@ -214,8 +214,9 @@ class ODriveDrive(LinkedDrive):
         for axis, speed in ((self.left, cmd.left_mps), (self.right, cmd.right_mps)):
             if axis.error and cmd.mode is DriveMode.STOP:
                 frames.append(axis.frame(axis.msg_clear, {}))
-            elif not axis.error and axis.state not in (0, CLOSED_LOOP_CONTROL) \
-                    and cmd.mode is not DriveMode.ESTOP:
+            elif not axis.error and axis.state not in (0, CLOSED_LOOP_CONTROL) and (
+                    cmd.mode is DriveMode.DRIVE or (cmd.mode is DriveMode.STOP and speed == 0.0)):
+                # a STOP arms an idle axis only to hold it at rest, never onto a ramp's speed
                 frames.append(axis.frame(axis.msg_state,
                                          {"Axis_Requested_State": CLOSED_LOOP_CONTROL}))
             frames.append(axis.frame(axis.msg_vel, {"Input_Vel": axis.scale.to_device(speed),

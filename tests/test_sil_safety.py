@@ -43,6 +43,7 @@ from sil_rig import (
 
 from daemon.core.loop import GuidanceCore
 from drivers.values import DriveMode, FaultCode
+from hil import scenarios
 from hil.plant.plant import DECK_TIMEOUT_S, Plant
 from hil.sil import REMOTE_PERIOD_S
 
@@ -314,28 +315,35 @@ def test_loop_overrun_streak_stops(limit: int) -> None:
     assert det - r.index(T_FAULT) == limit
 
 
-@pytest.mark.parametrize(("adapter", "code"), [
-    ("mowerd", FaultCode.MOTOR_CMD_TIMEOUT), ("odrive", FaultCode.MOTOR_CMD_TIMEOUT),
-    ("cia402", FaultCode.MOTOR_CMD_TIMEOUT),
-    ("vesc", FaultCode.LOOP_OVERRUN),  # a VESC does not report its app timeout
-], ids=["mowerd", "odrive", "cia402", "vesc"])
+STALL_CODES = {"mowerd": FaultCode.MOTOR_CMD_TIMEOUT, "odrive": FaultCode.MOTOR_CMD_TIMEOUT,
+               "cia402": FaultCode.MOTOR_CMD_TIMEOUT,
+               "vesc": FaultCode.LOOP_OVERRUN}  # a VESC does not report its app timeout
+
+
+@pytest.mark.parametrize("adapter", list(STALL_CODES))
+@pytest.mark.parametrize(("speed", "stall"), [(0.5, 1.0), (1.0, 0.5), (1.0, 1.0)],
+                         ids=["0.5mps-1s", "1mps-0.5s", "1mps-1s"])
 def test_a_stalled_daemon_latches_and_does_not_drive_the_stopped_tracks_again(
-        adapter: str, code: FaultCode) -> None:
-    """The daemon stopped for a second while driving (SIGSTOP): the drive's own command
-    timeout stops the tracks; once mowerd runs again it latches the first fault of that
-    iteration (LOOP_OVERRUN among them) and stops without driving the tracks again.
+        adapter: str, speed: float, stall: float) -> None:
+    """The daemon stopped while driving (SIGSTOP) for longer than the drive's own command
+    timeout, which stops the tracks (or is stopping them); once mowerd runs again it latches
+    the first fault of that iteration (LOOP_OVERRUN among them) and stops, and from then on
+    the tracks only slow down.
 
     The observed case (CI's vcan tier, native adapter): the stop ramp resumed from the speed
     last commanded, so it sent STOP carrying that speed, which re-armed the latched motor
     controller, then DRIVE at the ramp's next speed: the tracks moved.  A VESC, which does
-    not latch, followed even the STOP frame's speed."""
+    not latch, and an ODrive, which a STOP re-armed, followed even the STOP frame's speed
+    (0.76 m/s after a stall at 1 m/s)."""
     op = Operator([])
     op.actions = [(8.0, reset_and_start(op))]
-    cfg = dataclasses.replace(BASE, tracks=dataclasses.replace(BASE.tracks, adapter=adapter))
-    r = run(cfg, faults=(f"loop-stall@{T_FAULT}+1",), op=op)
-    det = assert_latched_stop(r, code, restart_at=8.0)
-    assert r.t[det] - T_FAULT >= 1.0  # the first iteration after the stall
-    assert r.speed[det] < AT_REST  # the drive had stopped the tracks
+    cfg = configured(control={"speed_mps": speed}, tracks={"adapter": adapter})
+    r = run(cfg, faults=(f"loop-stall@{T_FAULT}+{stall}",), op=op,
+            scenario=scenarios.straight(speed_mps=speed))
+    det = assert_latched_stop(r, STALL_CODES[adapter], restart_at=8.0)
+    assert r.t[det] - T_FAULT >= stall  # the first iteration after the stall
+    slowing = r.speed[det:r.index(8.0)]
+    assert float(np.max(np.diff(slowing))) < 1e-3, "the tracks sped up after the stall"
 
 
 # ---------------------------------------------------------------- e-stop

@@ -80,6 +80,26 @@ def test_arms_an_idle_axis_and_clears_an_error_on_stop() -> None:
     assert fb is not None and fb.faults == MotorFaults.CMD_TIMEOUT and fb.mode is DriveMode.STOP
 
 
+def test_a_stop_still_ramping_down_never_re_arms_an_axis_its_watchdog_stopped() -> None:
+    """After mowerd stalled, the watchdog left both axes IDLE; a STOP that still carries the
+    ramp's speed must not put them back into closed loop at that speed (the tracks would
+    move again).  The STOP at zero arms them, to hold the machine at rest."""
+    d = drive()
+    for node in (0, 1):
+        d.feed(heartbeat(node), 0.0)  # CLOSED_LOOP_CONTROL
+    for _ in range(50):
+        d.command(0.5, 0.5, DriveMode.DRIVE, 0.02)
+    for node in (0, 1):
+        d.feed(heartbeat(node, state=1), 1.0)  # IDLE after the watchdog, error cleared
+    ramp = decoded(d.command(0.0, 0.0, DriveMode.STOP, 0.02) or [])
+    assert d.last.mode is DriveMode.STOP and d.last.left_mps > 0.0  # still ramping down
+    assert [n for n, _ in ramp] == ["Axis0_Set_Input_Vel", "Axis1_Set_Input_Vel"]
+    d.reset()  # the tracks known at rest
+    held = decoded(d.command(0.0, 0.0, DriveMode.STOP, 0.02) or [])
+    assert [n for n, _ in held] == ["Axis0_Set_Axis_State", "Axis0_Set_Input_Vel",
+                                    "Axis1_Set_Axis_State", "Axis1_Set_Input_Vel"]
+
+
 @pytest.mark.parametrize(("error", "faults"), [
     (0x40, MotorFaults.OVERCURRENT), (0x40000, MotorFaults.OVERTEMP),
     (0x800, MotorFaults.CMD_TIMEOUT), (0x200, MotorFaults.STALL), (0, MotorFaults.NONE)])

@@ -563,9 +563,13 @@ class GuidanceCore:
             creep = self.creep.command(dt, pose)
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
                 or (creep is None and (tracking is None or tracking.finished))):
-            if not self.tracks.at_rest and self._measured_at_rest():
-                # the drive stopped on its own (its command timeout, a fault): the stop does
-                # not ramp from a speed the tracks no longer have, which would drive them again
+            if not self.tracks.at_rest and (self._loop_gap_s > self.cfg.loop.max_stall_s
+                                            or self._measured_at_rest()):
+                # The drive stopped on its own: after a stall its command timeout did (and
+                # the feedback read in this period is a backlog from before), or its fresh
+                # feedback is at rest.  The stop does not ramp from a speed the tracks no
+                # longer have: that ramp would drive them again (a VESC or ODrive follows a
+                # STOP's speed).
                 self.tracks.reset()
                 return STOPPED
             return stop_step(last, self.cfg.vehicle.max_decel_mps2, dt)
