@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import pytest
 from sil_rig import BASE, configured
 
 from daemon.commands import OperatorCommand
@@ -84,6 +85,16 @@ def test_refused_until_the_gyro_is_calibrated_then_aligns_and_follows() -> None:
     xte = abs(result.series["xte"][following])
     assert xte[0] <= BASE.safety.engage_max_distance_m
     assert xte[-2 * int(BASE.loop.rate_hz):].max() < 0.05
+
+
+@pytest.mark.parametrize("adapter", ["odrive", "vesc", "cia402"])
+def test_every_track_adapter_ends_the_creep_and_follows(adapter: str) -> None:
+    """The creep's end waits for the tracks at rest in the adapter's feedback.  It read the
+    native TRACK_FB only, which the other adapters never fill: they stayed in ALIGNING."""
+    _, ops = run(straight_at(), [CAL_S + 0.5], 20.0, tracks={"adapter": adapter})
+    seen = [s for _, s in ops.states]
+    assert S.FOLLOWING in seen and S.FAULT not in seen
+    assert seen.index(S.ALIGNING) < seen.index(S.ARMED) < seen.index(S.FOLLOWING)
 
 
 def test_the_creep_with_a_reversal_splits_the_heading_from_the_crab() -> None:

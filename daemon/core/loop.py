@@ -274,7 +274,7 @@ class GuidanceCore:
                     f"{creep.cfg.distance_m:g} m in {creep.cfg.timeout_s:g} s")), now,
                     source="alignment")
             return
-        fb = self.inputs.feedback
+        fb = self.tracks.feedback  # the adapter's, not only TRACK_FB
         still = self.cfg.estimation.still_speed_mps
         if self.tracks.last.left_mps or self.tracks.last.right_mps or fb is None or max(
                 abs(fb.left_mps), abs(fb.right_mps)) >= still:
