@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from daemon.cli import main
-from daemon.config import VehicleConfig
+from daemon.config import VehicleConfig, load_config
 from daemon.paths.codec import load_path
 from daemon.planning.coverage import planner as planner_module
 from daemon.planning.coverage.lanes import Layouts, cell_lanes, scan
@@ -474,6 +474,26 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         assert main(["plan", "--coverage", "--map", *args]) == code, args
         err = capsys.readouterr().err
         assert needle in err and "Traceback" not in err, err
+
+
+def test_the_cli_pivots_at_the_configured_yaw_rate_limit(tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]
+                                                        ) -> None:
+    """A mission's pivots turn at the config's control.max_yaw_rate_rps: the most the upload
+    check accepts (the Table 4 machine's 0.2 rad/s refused the planner's fixed 0.5)."""
+    field = tmp_path / "f.geojson"
+    field.write_text(RECT)
+    for rate in (0.2, 1.0):
+        config = tmp_path / f"pivots-{rate}.toml"
+        config.write_text(f"[vehicle]\npivot_turns = true\n[control]\nmax_yaw_rate_rps = {rate}\n")
+        out = tmp_path / f"m-{rate}.json"
+        assert main(["plan", "--coverage", "--map", str(field), "--config", str(config),
+                     "-o", str(out)]) == 0, capsys.readouterr().err
+        cfg = load_config(config)
+        path = load_path(out.read_bytes(), max_curvature=1.0 / cfg.vehicle.min_turn_radius_m,
+                         max_speed=cfg.vehicle.max_speed_mps, pivot=True, max_yaw_rate=rate)
+        rates = {g.yaw_rate_rps for g in path.segments if g.direction == "pivot"}
+        assert rates == {rate}, rates
 
 
 def test_a_transit_between_close_poses_pivots_where_the_vehicle_may() -> None:

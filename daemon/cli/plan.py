@@ -26,7 +26,7 @@ from typing import Any
 
 from daemon.atomicfile import atomic_write
 from daemon.cli import plan_coverage
-from daemon.config import ConfigError, VehicleConfig, load_config
+from daemon.config import Config, ConfigError, load_config
 from daemon.planning import (
     MapError,
     NoPathError,
@@ -116,14 +116,15 @@ def _fail(code: int, message: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    vehicle = VehicleConfig()
+    cfg = Config()
     if args.config:
         try:
-            vehicle = load_config(args.config).vehicle
+            cfg = load_config(args.config)
         except ConfigError as exc:
             return _fail(2, str(exc))
+    vehicle = cfg.vehicle
     if args.coverage:
-        return plan_coverage.run(args, vehicle)
+        return plan_coverage.run(args, vehicle, cfg.control.max_yaw_rate_rps)
     if not 0 <= args.threshold <= 255:
         return _fail(2, f"--threshold {args.threshold} is outside 0..255")
     if args.output and (args.algorithm == "astar" or not args.bezier):

@@ -76,7 +76,9 @@ def _fail(code: int, message: str) -> int:
     return code
 
 
-def run(args: argparse.Namespace, vehicle: VehicleConfig) -> int:
+def run(args: argparse.Namespace, vehicle: VehicleConfig, pivot_rate_rps: float) -> int:
+    """Plan the mission; pivots turn at ``pivot_rate_rps`` (the config's
+    control.max_yaw_rate_rps, the most the upload check accepts)."""
     if not (math.isfinite(args.tree_radius) and args.tree_radius > 0):
         return _fail(2, f"--tree-radius {args.tree_radius:g}: must be > 0")
     try:
@@ -91,7 +93,8 @@ def run(args: argparse.Namespace, vehicle: VehicleConfig) -> int:
         turn=args.turn, corners=args.corners, headland_first=args.headland == "first",
         margin_m=args.margin,
         speed_mps=min(args.speed, vehicle.max_speed_mps),
-        transit_speed_mps=vehicle.max_speed_mps, start=args.start, end=args.goal)
+        transit_speed_mps=vehicle.max_speed_mps, yaw_rate_rps=pivot_rate_rps,
+        start=args.start, end=args.goal)
     try:
         plan = plan_coverage(fld, vehicle, options)
     except CoverageInputError as exc:

@@ -97,7 +97,7 @@ class CoverageOptions:
     turn_speed_mps: float = 0.5
     reverse_speed_mps: float = 0.3
     transit_speed_mps: float = 1.0
-    yaw_rate_rps: float = 0.5  # on the spot
+    yaw_rate_rps: float = 1.0  # on the spot: control.max_yaw_rate_rps (mowerctl passes it)
     direction_change_s: float = 2.0
     start: Point | None = None
     end: Point | None = None
