@@ -274,10 +274,7 @@ class GuidanceCore:
                     f"{creep.cfg.distance_m:g} m in {creep.cfg.timeout_s:g} s")), now,
                     source="alignment")
             return
-        fb = self.tracks.feedback  # the adapter's, not only TRACK_FB
-        still = self.cfg.estimation.still_speed_mps
-        if self.tracks.last.left_mps or self.tracks.last.right_mps or fb is None or max(
-                abs(fb.left_mps), abs(fb.right_mps)) >= still:
+        if self.tracks.last.left_mps or self.tracks.last.right_mps or not self._feedback_still():
             return  # stopping: decide at rest
         pose = self.estimator.pose
         point = engage_point(p.x, p.y, p.s, p.heading, pose.e, pose.n, pose.heading,
@@ -596,11 +593,15 @@ class GuidanceCore:
                      self.gauge_m, vehicle.max_track_speed_mps)
         return TrackCommand(speeds.left_mps, speeds.right_mps, DriveMode.DRIVE)
 
-    def _measured_at_rest(self) -> bool:
-        """Both tracks below ``estimation.still_speed_mps`` in fresh, healthy feedback."""
+    def _feedback_still(self) -> bool:
+        """The track adapter's feedback has both tracks below ``estimation.still_speed_mps``."""
         fb = self.tracks.feedback
-        return (fb is not None and self.tracks.status(self.tick.now) is LinkStatus.OK
-                and max(abs(fb.left_mps), abs(fb.right_mps)) < self.cfg.estimation.still_speed_mps)
+        return fb is not None and max(abs(fb.left_mps), abs(fb.right_mps)) \
+            < self.cfg.estimation.still_speed_mps
+
+    def _measured_at_rest(self) -> bool:
+        """:meth:`_feedback_still`, in fresh, healthy feedback."""
+        return self._feedback_still() and self.tracks.status(self.tick.now) is LinkStatus.OK
 
     # ------------------------------------------------------------------ output
 
