@@ -25,7 +25,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from daemon.config import VehicleConfig
+from daemon.config import ControlConfig, VehicleConfig
 from daemon.planning.coverage import cells as cellmod
 from daemon.planning.coverage import headland, order
 from daemon.planning.coverage.lanes import (
@@ -97,7 +97,8 @@ class CoverageOptions:
     turn_speed_mps: float = 0.5
     reverse_speed_mps: float = 0.3
     transit_speed_mps: float = 1.0
-    yaw_rate_rps: float = 1.0  # on the spot: control.max_yaw_rate_rps (mowerctl passes it)
+    yaw_rate_rps: float = ControlConfig().max_yaw_rate_rps  # on the spot (mowerctl passes the
+    # config's control.max_yaw_rate_rps)
     direction_change_s: float = 2.0
     start: Point | None = None
     end: Point | None = None
