@@ -51,6 +51,7 @@ from daemon.core.safety import (
     SafetySupervisor,
     SafetyVerdict,
     deck_allowed,
+    loop_stalled,
 )
 from daemon.core.tracks import make_track_drive
 from daemon.paths.model import PreparedPath, ReferencePath, prepare_path
@@ -560,7 +561,7 @@ class GuidanceCore:
             creep = self.creep.command(dt, pose)
         if (verdict.action is SafetyAction.STOP or not self.sm.moving_allowed
                 or (creep is None and (tracking is None or tracking.finished))):
-            if not self.tracks.at_rest and (self._loop_gap_s > self.cfg.loop.max_stall_s
+            if not self.tracks.at_rest and (loop_stalled(self._loop_gap_s, self.cfg)
                                             or self._measured_at_rest()):
                 # The drive stopped on its own: after a stall its command timeout did (and
                 # the feedback read in this period is a backlog from before), or its fresh

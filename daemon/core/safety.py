@@ -190,6 +190,11 @@ def action_of(codes: tuple[FaultCode, ...]) -> SafetyAction:
     return max((FAULTS[c].action for c in codes), default=SafetyAction.NONE)
 
 
+def loop_stalled(loop_gap_s: float, cfg: Config) -> bool:
+    """An iteration started so late that the motor controller's command timeout has fired."""
+    return loop_gap_s > cfg.loop.max_stall_s
+
+
 # ----------------------------------------------------------------- the deck interlock
 
 
@@ -413,7 +418,7 @@ class SafetySupervisor:
             found.append((FaultCode.GNSS_JUMP, f"{i.gnss_jump_streak} GNSS jumps in a row"))
         if i.overrun_streak >= cfg.loop.overrun_streak_limit:
             found.append((FaultCode.LOOP_OVERRUN, f"{i.overrun_streak} loop overruns in a row"))
-        if i.loop_gap_s > cfg.loop.max_stall_s:
+        if loop_stalled(i.loop_gap_s, cfg):
             found.append((FaultCode.LOOP_OVERRUN, f"loop stalled {i.loop_gap_s:.2f} s > "
                           f"{cfg.loop.max_stall_s:g} s"))
         return found
