@@ -6,8 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from drivers.gnss.enu import GeoOrigin, LocalFrame, ellipsoidal_height
+from drivers.gnss.enu import GeoOrigin, LocalFrame, ellipsoidal_height, origin_amid
 
 A = 6378137.0  # WGS-84 semi-major axis
 F = 1 / 298.257223563
@@ -89,3 +91,19 @@ def test_ellipsoidal_height_adds_geoid_separation():
 def test_bad_origin_is_refused(origin):
     with pytest.raises(ValueError, match="origin"):
         LocalFrame(origin)
+
+
+@given(st.floats(-180.0, 180.0), st.floats(-80.0, 80.0),
+       st.lists(st.tuples(st.floats(-0.01, 0.01), st.floats(-0.01, 0.01)), min_size=1,
+                max_size=20))
+def test_the_origin_amid_points_lies_among_them_wherever_they_are(lon0: float, lat0: float,
+                                                                   offsets: list) -> None:
+    """Anywhere on the Earth, the antimeridian included: within the points' spread of
+    their centre (a plain mean of 179.99 and -179.99 gives 0)."""
+    lon = np.array([(lon0 + d + 180.0) % 360.0 - 180.0 for d, _ in offsets])
+    lat = np.array([lat0 + d for _, d in offsets])
+    o = origin_amid(lat, lon)
+    centre = lon0 + float(np.mean([d for d, _ in offsets]))
+    assert abs((o.lon_deg - centre + 180.0) % 360.0 - 180.0) < 1e-6
+    assert o.lat_deg == pytest.approx(float(lat.mean()), abs=1e-8)
+    LocalFrame(o)  # a valid origin: |lon| <= 180

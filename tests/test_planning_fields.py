@@ -25,10 +25,10 @@ SCENES = Path(__file__).resolve().parents[1] / "daemon" / "scenes"
 LAT0, LON0 = 52.0, 5.0
 
 
-def lonlat(points: list[tuple[float, float]]) -> list[list[float]]:
+def lonlat(points: list[tuple[float, float]], lon0: float = LON0) -> list[list[float]]:
     out = []
     for e, n in points:
-        lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, LAT0, LON0, 0.0)
+        lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, LAT0, lon0, 0.0)
         out.append([float(lon), float(lat)])
     return out
 
@@ -37,8 +37,8 @@ def feature(geometry: dict, **props: object) -> dict:
     return {"type": "Feature", "properties": props, "geometry": geometry}
 
 
-def polygon(points: list[tuple[float, float]]) -> dict:
-    ring = lonlat(points)
+def polygon(points: list[tuple[float, float]], lon0: float = LON0) -> dict:
+    ring = lonlat(points, lon0)
     return {"type": "Polygon", "coordinates": [ring + ring[:1]]}
 
 
@@ -68,6 +68,20 @@ def test_plain_geojson_largest_polygon_is_the_boundary() -> None:
     assert tree.radius_m == 0.4 and row.radius_m == 0.8  # the default, and properties.radius_m
     pond_area = next(o for o in f.obstacles if o.kind == "keep-out").area.area
     assert pond_area == pytest.approx(100, rel=1e-3)
+
+
+def test_a_field_across_the_antimeridian_is_framed_where_it_lies() -> None:
+    """Fiji's Taveuni is farmed across 180 degrees: its longitudes run 179.9997 .. -179.9997.
+    A plain mean of them put the frame's origin at longitude 0, 20 000 km away, and the
+    field came out 5 % too small."""
+    west = [(-30, 0), (30, 0), (30, 40), (-30, 40)]  # the antimeridian through its middle
+    pond = [(-5, 10), (5, 10), (5, 20), (-5, 20)]
+    text = collection(feature(polygon(pond, 180.0)), feature(polygon(west, 180.0)))
+    f = parse_field(text, "taveuni.geojson", tree_radius_m=0.4)
+    assert f.origin is not None and abs(abs(f.origin.lon_deg) - 180.0) < 1e-6
+    assert f.boundary.area == pytest.approx(2400, rel=1e-4)
+    assert [o.kind for o in f.obstacles] == ["keep-out"]
+    assert f.obstacles[0].area.area == pytest.approx(100, rel=1e-3)
 
 
 def test_boundary_holes_are_keep_outs_and_local_frame_still_loads() -> None:
@@ -184,8 +198,8 @@ def _gga(lat: float, lon: float, quality: int, second: int) -> bytes:
     return f"${body}*{nmea_checksum(body.encode()):02X}\r\n".encode()
 
 
-def _record(directory: Path, e: np.ndarray, n: np.ndarray) -> None:
-    lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, LAT0, LON0, 0.0)
+def _record(directory: Path, e: np.ndarray, n: np.ndarray, lon0: float = LON0) -> None:
+    lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, LAT0, lon0, 0.0)
     rec = GnssRecorder(directory, "20260101T000000")
     for i, (la, lo) in enumerate(zip(lat, lon, strict=True)):
         rec.write(float(i), _gga(float(la), float(lo), 4 if i % 25 else 1, i))
@@ -206,6 +220,16 @@ def test_mowerctl_field_from_track_writes_a_field(tmp_path: Path,
     assert "does not return to its start" in capsys.readouterr().err
     assert main(["field", "from-track", str(tmp_path / "nothing")]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+def test_a_lap_across_the_antimeridian_gives_its_own_field(tmp_path: Path) -> None:
+    e, n = lap(n=200, overshoot=10)
+    _record(tmp_path / "lap", e, n, lon0=180.0)
+    out = tmp_path / "lap.geojson"
+    assert main(["field", "from-track", str(tmp_path / "lap"), "-o", str(out)]) == 0
+    f = load_field(out)
+    assert f.origin is not None and abs(abs(f.origin.lon_deg) - 180.0) < 1e-3
+    assert f.boundary.area == pytest.approx(0.5 * (900 * 2 * math.pi + 25 * math.pi), rel=0.02)
 
 
 # --------------------------------------------------------------------------- near-valid files

@@ -23,7 +23,7 @@ from daemon.cli import finite_number as _metres
 from daemon.planning.fields import FieldError, dump_boundary
 from daemon.planning.fieldtrack import boundary_from_track
 from drivers.gnss.decoder import GnssDecoder
-from drivers.gnss.enu import GeoOrigin, LocalFrame, ellipsoidal_height
+from drivers.gnss.enu import LocalFrame, ellipsoidal_height, origin_amid
 from drivers.recording import MAGIC, RecordingError, gnss_files, iter_gnss_bytes
 from drivers.values import FIX_QUALITY_NAMES, GnssFix
 
@@ -97,7 +97,7 @@ def run_from_track(args: argparse.Namespace) -> int:
     lat = np.array([f.lat for f in used], dtype=float)
     lon = np.array([f.lon for f in used], dtype=float)
     h = np.array([ellipsoidal_height(f.alt or 0.0, f.geoid_sep_m) for f in used])
-    origin = GeoOrigin(round(float(lat.mean()), 8), round(float(lon.mean()), 8), 0.0)
+    origin = origin_amid(lat, lon)
     e, n, _ = LocalFrame(origin).to_enu(lat, lon, h)
     try:
         lap = boundary_from_track(np.asarray(e), np.asarray(n), simplify_m=args.simplify,

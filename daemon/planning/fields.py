@@ -6,7 +6,8 @@ One reader for every GeoJSON field mowerd takes, in local east/north metres:
   custom properties needed): the largest polygon is the boundary (its holes are keep-out
   areas), every other polygon a keep-out area, points are trees and lines tree rows, with
   ``properties.radius_m`` or else the default tree radius; the local frame's origin is the
-  mean of the boundary's vertices unless the top-level ``properties.origin`` gives one;
+  mean of the boundary's vertices (:func:`~drivers.gnss.enu.origin_amid`: across the
+  antimeridian too) unless the top-level ``properties.origin`` gives one;
 - **the local-frame format** of ``daemon/scenes/demo-orchard.geojson`` (top-level
   ``properties.frame = "local"``, ``origin``, features with ``properties.role``).
 
@@ -32,7 +33,7 @@ from shapely.geometry.base import BaseGeometry
 
 from daemon.paths.codec import PathFileError, json_constant, json_int
 from daemon.planning.grid import MapError
-from drivers.gnss.enu import GeoOrigin
+from drivers.gnss.enu import GeoOrigin, origin_amid
 
 DEFAULT_TREE_RADIUS_M = 0.5  # a tree (or row) without radius_m: trunk plus the skirt not mown
 MAX_EXTENT_M = 5000.0  # a field wider than this is not one (and the flat ENU frame would bend)
@@ -135,8 +136,7 @@ def parse_field(text: str, source: str, tree_radius_m: float = DEFAULT_TREE_RADI
         first = raw[boundary_at].geometry
         assert isinstance(first, shapely.Polygon)
         ring = np.asarray(first.exterior.coords)[:-1]
-        origin = GeoOrigin(round(float(ring[:, 1].mean()), 8),
-                           round(float(ring[:, 0].mean()), 8), 0.0)
+        origin = origin_amid(ring[:, 1], ring[:, 0])
     convert = _to_local(origin) if frame == "wgs84" else None
 
     def local(g: BaseGeometry, where: str) -> BaseGeometry:
@@ -382,11 +382,25 @@ def _geometry(value: Any, where: str, lonlat: bool) -> BaseGeometry:
         if isinstance(exc, FieldError):
             raise
         raise FieldError(f"{where}: invalid geometry: {exc}") from exc
+    if lonlat:
+        geom = _unwrapped(geom)
     if not geom.is_valid:
         raise FieldError(f"{where}: invalid geometry: {shapely.is_valid_reason(geom)}")
     if geom.geom_type in _LINES and geom.length <= 0:
         raise FieldError(f"{where}: {geom.geom_type} has zero length")
     return geom
+
+
+def _unwrapped(g: BaseGeometry) -> BaseGeometry:
+    """Longitudes taken within 180 degrees of the first one's (the conversion to the local
+    frame does not mind 180.0002): a feature that crosses the antimeridian is then one
+    shape, not one 360 degrees wide or crossing itself."""
+    xy = shapely.get_coordinates(g)
+    if not len(xy) or np.all(np.abs(xy[:, 0] - xy[0, 0]) <= 180.0):
+        return g  # (most fields: left exactly as written)
+    ref = xy[0, 0]
+    return shapely.transform(g, lambda c: np.column_stack(
+        (ref + (c[:, 0] - ref + 180.0) % 360.0 - 180.0, c[:, 1])))
 
 
 def _to_local(origin: GeoOrigin | None) -> Any:

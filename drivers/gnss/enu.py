@@ -28,6 +28,15 @@ class GeoOrigin:
     alt_m: float = 0.0
 
 
+def origin_amid(lat_deg: np.ndarray, lon_deg: np.ndarray) -> GeoOrigin:
+    """An origin amid the points (height 0): their mean latitude and the circular mean of
+    their longitudes, rounded to 1e-8 degrees (~1 mm).  A plain mean of longitudes either
+    side of the antimeridian (179.9995 and -179.9995) lands on the far side of the Earth."""
+    lam = np.radians(np.asarray(lon_deg, dtype=float))
+    lon = math.degrees(math.atan2(float(np.sin(lam).mean()), float(np.cos(lam).mean())))
+    return GeoOrigin(round(float(np.mean(lat_deg)), 8), round(lon, 8), 0.0)
+
+
 def ellipsoidal_height(alt_msl: float, geoid_sep: float | None) -> float:
     """GGA altitude (MSL) + geoid separation; the MSL value when no separation is given."""
     return alt_msl + (geoid_sep or 0.0)
