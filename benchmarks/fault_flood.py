@@ -27,8 +27,9 @@ and junk is mixed into the GNSS line at the serial line rate.  Measured per run:
 
 Beside them, references from outside mowerd in the same run: host stalls (a SCHED_FIFO
 probe process pinned to each CPU; the figures are given again on the iterations and stops
-that no stall overlapped) and the kernel's tty delivery delay (a probe process timing its
-own pty), which bounds how fresh any GNSS byte can be.
+that no stall overlapped), the steal time the kernel counted in the window (the time the
+hypervisor did not run a vCPU that wanted to run), and the kernel's tty delivery delay (a
+probe process timing its own pty), which bounds how fresh any GNSS byte can be.
 
 Usage: ``python benchmarks/fault_flood.py [--window 30] [--cycle 5] [--gnss-junk random]``
 """
@@ -227,6 +228,18 @@ def tty_probe(priority: int, stop: Any, out: Any, ready: Any) -> None:
         time.sleep(0.1)
     _ordinary()
     out.put(delays)
+
+
+def host_steal_s() -> float:
+    """The time the hypervisor ran something else while one of this machine's vCPUs wanted
+    to run ("steal" in /proc/stat, all CPUs together): the kernel's own account of the
+    host stalls the probes see.  NaN where there is no such line."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
 
 
 def _overlaps(start: float, end: float, stalls: list[tuple[float, float]]) -> bool:
@@ -556,6 +569,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
             raise RuntimeError("a probe process did not start")
     time.sleep(0.5)
     window_start = time.monotonic()
+    steal_start = host_steal_s()
     service.iterations = deque(maxlen=None)  # every iteration of the window
     pings_before = len(pings)
     sent_before = len(sent)
@@ -596,6 +610,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         latencies.append(_stop_latency(frames, t_send, db, period * decel / 2) - t_send)
         stop_spans.append((t_send, t_send + latencies[-1]))
     window_end = time.monotonic()
+    steal = host_steal_s() - steal_start
     iterations = list(service.iterations)
     probe_stop.set()
     stalls = [st for _ in probes[:-1] for st in probe_out.get(timeout=30.0)
@@ -637,6 +652,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
         "scheduling": _scheduling(status["loop"]["scheduling"]),
         "host_stall_max": max((length for _, length in stalls), default=0.0),
         "host_stalls": len(stalls), "iter_max_clear": max(clear, default=math.nan),
+        "host_steal": steal,
     }
 
 
@@ -707,6 +723,7 @@ def main(argv: list[str] | None = None) -> int:
             ("stop latency max ms", "stop_max", 1e3),
             ("stop latency p50 ms", "stop_p50", 1e3),
             ("host stall max ms (a FIFO probe per CPU)", "host_stall_max", 1e3),
+            ("host steal time in the window ms (/proc/stat, all CPUs)", "host_steal", 1e3),
             ("longest iteration clear of host stalls ms", "iter_max_clear", 1e3),
             ("stop latency max clear of host stalls ms", "stop_max_clear", 1e3),
             ("largest gap between GNSS fixes received ms", "fix_gap", 1e3),
