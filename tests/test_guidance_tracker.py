@@ -277,7 +277,20 @@ def test_a_pivot_reports_the_heading_to_turn_until_it_is_turned() -> None:
     assert on.s > 10 and abs(on.heading_error) < 0.02 and not on.reverse
 
 
+def test_a_pivot_reports_the_machine_s_offset_from_its_point_in_the_next_leg_s_frame() -> None:
+    """The point hold's input: along the leg after the pivot (west here) and to its left
+    (south), from the pivot point; zero off a pivot."""
+    tr = tracker(mission_path("pivot"))
+    tr.update(PoseInput(9.99, 0.0, 0.0, 0.0))
+    err = tr.update(PoseInput(10.0, 0.0, 0.0, 0.0))
+    assert err.pivot_rad is not None
+    err = tr.update(PoseInput(10.1, 0.05, 1.0, 0.0))
+    assert err.pivot_along_m == pytest.approx(-0.1) and err.pivot_left_m == pytest.approx(-0.05)
+    on = settle(tr, PoseInput(8.0, 0.0, math.pi, 0.5))
+    assert on.pivot_rad is None and on.pivot_along_m == 0.0 and on.pivot_left_m == 0.0
+
+
 def test_pivot_yaw_rate() -> None:
     assert pivot_yaw_rate(math.pi, 0.5) == 0.5 and pivot_yaw_rate(-math.pi, 0.5) == -0.5
-    assert pivot_yaw_rate(0.1, 0.5) == pytest.approx(0.2)
+    assert pivot_yaw_rate(0.1, 0.5) == pytest.approx(0.4)  # 4/s near the end
     assert pivot_yaw_rate(0.01, 0.5) == 0.1

@@ -5,11 +5,12 @@ the middle of a pivot and of a reversing leg."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -17,13 +18,16 @@ import pytest
 from helpers import mission_path
 from sil_rig import BASE, Operator, S, configured, run
 
+from daemon.core.guidance import PIVOT_HOLD_MAX_MPS
 from daemon.core.loop import GuidanceCore
 from daemon.paths.codec import load_path
+from daemon.paths.model import PathSegment, ReferencePath
 from daemon.planning.coverage.mission import dump_mission
 from daemon.planning.coverage.planner import CoverageOptions, plan_coverage
 from daemon.planning.fields import load_field
 from hil import scenarios
 from hil.plant.plant import Plant
+from hil.plant.vehicle import PlantParams
 from hil.sil_report import write_report
 
 CFG = configured(BASE, vehicle={"reverse_turns": True, "pivot_turns": True})
@@ -62,6 +66,56 @@ def test_a_pivot_turns_on_the_spot_with_the_deck_off() -> None:
     # onto the path, so under the G33 drift the heading keeps the crab angle, largest in the
     # final slow-down (0.16 rad measured)
     assert x[-1] < 0.6 and abs(np.angle(np.exp(1j * (heading[-1] - math.pi)))) < 0.25
+
+
+def corner_path() -> ReferencePath:
+    """A lane east, a pivot by pi/2 at (10, 0) (at 1 rad/s, the demo's), a lane north."""
+    x = np.concatenate((np.linspace(0.0, 10.0, 51), np.full(50, 10.0)))
+    y = np.concatenate((np.zeros(51), np.linspace(0.2, 10.0, 50)))
+    heading = np.concatenate((np.zeros(50), np.full(51, np.pi / 2)))
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    segments = (PathSegment("mow", True, "forward", 0.5, 0, 50),
+                PathSegment("turn", False, "pivot", 0.0, 50, 50, np.pi / 2, 1.0),
+                PathSegment("mow", True, "forward", 0.5, 50, 100))
+    kinds = tuple(g.kind for g in segments for _ in range(g.end - g.start))
+    return ReferencePath(x, y, heading, np.zeros(101), s, np.full(101, 0.5),
+                         (*kinds, kinds[-1]), None, {"name": "coverage"}, "", segments)
+
+
+@dataclass
+class PivotWatch(Operator):
+    """Records, every tick, whether the daemon is in a pivot."""
+
+    pivoting: list[bool] = field(default_factory=list)
+
+    def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
+        tr = core.tick.tracking
+        self.pivoting.append(tr is not None and tr.pivot_rad is not None)
+        super().__call__(core, plant, now)
+
+
+def test_a_pivot_under_a_drift_across_the_body_ends_near_its_point() -> None:
+    """A steady drift of 6 cm/s to the right of the body (a side slope's slide; no random
+    drift) and the ICR's offset, in a left pivot: turning on the spot alone, the machine
+    circles away from the pivot point, behind the next leg's start and beside its line
+    (19 cm, and the next leg starts 16 cm beside its line, measured).  The point hold
+    (guidance.pivot_speed) drives along the body while the turn still lets it: 14 cm at
+    most, and the next leg starts 8 cm beside its line (measured)."""
+    plant = dataclasses.replace(PlantParams.g33(), lateral_disturbance_mps=-0.06,
+                                lateral_walk_mps=0.0, yaw_walk_rps=0.0)
+    op = PivotWatch([])
+    r = run(CFG, scenario=scenarios.from_path("corner", corner_path()), duration=50.0,
+            plant=plant, op=op)
+    a = r.result.series
+    x, y = a["e"], a["n"]
+    pivoting = np.flatnonzero(op.pivoting)
+    start, end = int(pivoting[0]), int(pivoting[-1])
+    assert len(pivoting) == end - start + 1 and r.result.completed  # one pivot, then on
+    off = np.hypot(x[start:end + 1] - 10.0, y[start:end + 1])
+    assert off.max() < 0.16, off.max()
+    assert off[-1] < 0.11, off[-1]
+    leg = (y > 0.0) & (y < 2.0) & (np.arange(len(y)) > end)
+    assert leg.any() and np.abs(x[leg] - 10.0).max() < 0.11
 
 
 def test_a_mission_s_turn_runs_with_the_deck_off() -> None:
@@ -156,7 +210,9 @@ def test_a_pivot_paused_halfway_resumes_on_the_spot_from_the_heading_it_has() ->
     assert west > i
     assert np.hypot(x[i:west] - 10.0, y[i:west]).max() < 0.3
     ticks = op.ticks[i:west]
-    assert all(abs(k.left + k.right) < 0.05 for k in ticks), "drove along the path mid-pivot"
+    # (its only speed along the body is the point hold's: guidance.pivot_speed)
+    assert all(abs(k.left + k.right) / 2 <= PIVOT_HOLD_MAX_MPS + 1e-6 for k in ticks), \
+        "drove along the path mid-pivot"
     assert x[-1] < 0.6  # then back along the line
 
 

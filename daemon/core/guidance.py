@@ -93,16 +93,73 @@ class TrackingError:
     deck: bool = True  # the segment mows (a version-1 path: everywhere)
     pivot_rad: float | None = None  # pivoting: the heading still to turn (+ = left), rad
     pivot_rate_rps: float = 0.0  # ... at up to this yaw rate
+    pivot_along_m: float = 0.0  # pivoting: the pose from the pivot point along the next leg
+    pivot_left_m: float = 0.0  # ... and to the left of the next leg's line
 
 
 PIVOT_DONE_RAD = 0.03  # a pivot is turned when this close to its heading change
+PIVOT_GAIN = 4.0  # 1/s: the end of a pivot slows at this rate (2/s was a long, drifting tail)
 
 
 def pivot_yaw_rate(remaining_rad: float, limit_rps: float) -> float:
-    """The yaw rate that turns a pivot's remaining heading: proportional near the end (2/s),
-    at least 0.1 rad/s, at most ``limit_rps``."""
-    rate = min(limit_rps, max(2.0 * abs(remaining_rad), 0.1))
+    """The yaw rate that turns a pivot's remaining heading: proportional near the end
+    (:data:`PIVOT_GAIN`), at least 0.1 rad/s, at most ``limit_rps``."""
+    rate = min(limit_rps, max(PIVOT_GAIN * abs(remaining_rad), 0.1))
     return rate if remaining_rad >= 0.0 else -rate
+
+
+PIVOT_HOLD_MAX_MPS = 0.25  # the point hold's forward/back speed at most
+PIVOT_HOLD_STEPS = 12  # the rest of a pivot, predicted in this many steps of heading
+PIVOT_HOLD_END_S = 1.0  # s: the offset left at the pivot's end weighs as this long a hold
+
+
+def pivot_speed(err: TrackingError, lateral_mps: float) -> float:
+    """The forward speed (+ ahead, m/s) that holds a pivoting machine at its pivot point.
+
+    A tracked machine moves along its body axis only; a drift across the body
+    (``lateral_mps``, the estimator's drift state: a slope's slide, the ICR's offset) moves
+    it sideways during the turn, and no speed along the body cancels that at the instant.
+    But the body turns, so over the rest of the pivot its axis sweeps the directions the
+    offset can be taken back in.  The rest of the turn is predicted in
+    :data:`PIVOT_HOLD_STEPS` steps of heading at the rate :func:`pivot_yaw_rate` commands,
+    the drift carried on; the speed plan is ``v(t) = f(t) . lam`` (``f`` the body axis; for
+    ``lam`` in the plane, every correction the rest of the turn can make), and ``lam``
+    minimises the squared offset from the point integrated over the rest of the turn plus
+    the one left at its end (weighted as :data:`PIVOT_HOLD_END_S`): a 2 x 2 least-squares
+    problem, solved again every tick; its first value is the command.  Early in a turn
+    this moves the machine across the next leg's line while the body lies across it,
+    ahead of the drift of the turn's end (the body then lies along the leg, and only the
+    offset along it can still change).  A hold of the point along the body axis alone,
+    ``v = -k r.f``, settles on an offset of ``v_y / omega sqrt(1 + k^2 / omega^2)`` from the
+    point: more than no hold.  Limited to :data:`PIVOT_HOLD_MAX_MPS`."""
+    t0 = err.pivot_rad
+    if t0 is None:
+        return 0.0
+    step = (t0 - math.copysign(PIVOT_DONE_RAD, t0)) / PIVOT_HOLD_STEPS
+    # in the next leg's frame (along, left): the body axis f at heading -t from it, the
+    # travel G lam of the plan so far (G = sum f f^T dt), the offset r with the drift to come
+    g11 = g12 = g22 = 0.0
+    ra, rl = err.pivot_along_m, err.pivot_left_m
+    h11 = h12 = h22 = 1e-6  # (a ridge: a turn with nothing left to sweep plans no speed)
+    b1 = b2 = 0.0
+    for j in range(PIVOT_HOLD_STEPS):
+        t = t0 - (j + 0.5) * step
+        dt = abs(step) / abs(pivot_yaw_rate(t, err.pivot_rate_rps))
+        c, s = math.cos(t), -math.sin(t)
+        g11, g12, g22 = g11 + c * c * dt, g12 + c * s * dt, g22 + s * s * dt
+        ra, rl = ra - lateral_mps * s * dt, rl + lateral_mps * c * dt
+        w = dt + (PIVOT_HOLD_END_S if j == PIVOT_HOLD_STEPS - 1 else 0.0)
+        # the cost's w |r + G lam|^2: its normal equations H lam = -b (G symmetric)
+        h11 += w * (g11 * g11 + g12 * g12)
+        h12 += w * (g11 * g12 + g12 * g22)
+        h22 += w * (g12 * g12 + g22 * g22)
+        b1 += w * (g11 * ra + g12 * rl)
+        b2 += w * (g12 * ra + g22 * rl)
+    det = h11 * h22 - h12 * h12
+    lam_a = -(h22 * b1 - h12 * b2) / det
+    lam_l = -(h11 * b2 - h12 * b1) / det
+    v = math.cos(t0) * lam_a - math.sin(t0) * lam_l
+    return max(-PIVOT_HOLD_MAX_MPS, min(PIVOT_HOLD_MAX_MPS, v))
 
 
 class PathTracker:
@@ -152,6 +209,7 @@ class PathTracker:
         self._pivot: tuple[float, float] | None = None  # (turn left, yaw rate) at a stop
         self._pivot_heading = 0.0
         self._pivot_at = (math.nan, math.nan, math.nan)  # the last pivot's point: x, y, s
+        self._pivot_dir = (1.0, 0.0)  # ... and the direction of the leg after it
         self._n_seg = len(path.ux)
         self._length = float(path.s[-1])
         self._index = 0
@@ -252,6 +310,7 @@ class PathTracker:
         if turn != 0.0:
             self._pivot, self._pivot_heading = (turn, rate), heading
             self._pivot_at = (self._x[point], self._y[point], self._s[point])
+            self._pivot_dir = (self._ux[point], self._uy[point])
         self._index = point
 
     def update(self, pose: TrackedPose) -> TrackingError:
@@ -303,6 +362,11 @@ class PathTracker:
         v_approach = max(math.sqrt(2.0 * cfg.approach_decel_mps2 * remaining),
                          cfg.approach_min_speed_mps)
         pivot = self._pivot
+        along_p = left_p = 0.0
+        if pivot is not None:
+            px, py = e - self._pivot_at[0], n - self._pivot_at[1]
+            qx, qy = self._pivot_dir
+            along_p, left_p = px * qx + py * qy, -px * qy + py * qx
         target = 0.0 if self._finished or pivot is not None else min(v, v_approach)
         ld = min(max(cfg.lookahead_time_s * abs(speed), cfg.lookahead_min_m),
                  cfg.lookahead_max_m)
@@ -332,4 +396,6 @@ class PathTracker:
             deck=pivot is None and (g is None or g.deck),
             pivot_rad=None if pivot is None else pivot[0],
             pivot_rate_rps=0.0 if pivot is None else pivot[1],
+            pivot_along_m=along_p,
+            pivot_left_m=left_p,
         )

@@ -41,7 +41,7 @@ from daemon.core.control import (
 )
 from daemon.core.engage import engage_point, engage_problems, pivot_problems
 from daemon.core.estimation import GnssPositionENU, Pose, PoseEstimator
-from daemon.core.guidance import PathTracker, TrackingError, pivot_yaw_rate
+from daemon.core.guidance import PathTracker, TrackingError, pivot_speed, pivot_yaw_rate
 from daemon.core.modes import Outcome, StateMachine, Transition
 from daemon.core.plausibility import ScaleMonitor
 from daemon.core.progress import ProgressMonitor, ProgressSample, expected_progress, past_end_m
@@ -575,8 +575,8 @@ class GuidanceCore:
         else:
             assert tracking is not None
             if tracking.pivot_rad is not None:  # on the spot: the heading still to turn
-                out = ControlOutput(0.0, pivot_yaw_rate(tracking.pivot_rad,
-                                                        tracking.pivot_rate_rps))
+                out = ControlOutput(pivot_speed(tracking, pose.lateral_velocity),
+                                    pivot_yaw_rate(tracking.pivot_rad, tracking.pivot_rate_rps))
             elif tracking.reverse:  # the law of a machine facing the other way: speed and
                 # drift (the body axes turned by pi) negated
                 ahead = self.controller.step(
