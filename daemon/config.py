@@ -328,6 +328,9 @@ class EstimationConfig:
     bias_calibration_s: float = setting(5.0, "standstill before the gyro bias counts as "
                                         "calibrated (single antenna: before the alignment)",
                                         lo=0.1, hi=120.0)
+    still_settle_s: float = setting(0.3, "standstill this long before the zero-rate update and "
+                                    "the heading hold (a reversal or a stop in passing is not "
+                                    "one)", lo=0.0, hi=10.0)
     heading_baseline_m: float = setting(0.5, "single antenna: RTK displacement that sets the "
                                         "heading (AgOpenGPS 0.5 m, Sunray 0.1-0.3 m)",
                                         lo=0.05, hi=10.0)

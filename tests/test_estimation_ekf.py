@@ -160,6 +160,25 @@ def test_standstill_calibrates_the_gyro_bias_and_holds_the_heading() -> None:
     assert est.pose.bias_calibrated
 
 
+def test_a_reversal_is_not_a_standstill() -> None:
+    """A creep's reversal passes both tracks through zero for a tick or two while the body
+    still turns (the plant: 10-20 mrad/s).  Taken for a standstill, those ticks fed the
+    turn to the gyro's zero-rate update as bias (0.1 mrad/s at each reversal, which a
+    single antenna then integrates into its heading for the rest of the run: 0.3 deg a
+    minute) and held the heading while it turned.  Only a standstill that lasts
+    ``still_settle_s`` calibrates and holds."""
+    body = Body(bias=0.003, rng=np.random.default_rng(11))
+    est = estimator()
+    t = run(est, body, EST.bias_calibration_s + 0.5, 0.0, hdt=False, gnss_every=10_000)
+    t = run(est, body, 1.0, 0.2, t0=t, hdt=False, gnss_every=10_000)  # the creep's first leg
+    bias, h0 = est.pose.gyro_bias, est.pose.heading
+    turn = 0.02  # rad/s, with both tracks below still_speed_mps for 0.1 s
+    run(est, body, 0.1, 0.01, turn, t0=t, hdt=False, gnss_every=10_000)
+    p = est.pose
+    assert abs(p.gyro_bias - bias) < 2e-5
+    assert abs(math.remainder(p.heading - h0 - 0.1 * turn, 2 * math.pi)) < 3e-4
+
+
 def test_single_antenna_heading_from_the_rtk_displacement() -> None:
     body = Body(h=0.7)
     est = estimator()

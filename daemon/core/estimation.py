@@ -34,9 +34,11 @@ IMU) and corrects on every GNSS epoch:
   heading comes from the RTK displacement over ``heading_baseline_m`` at a low turn
   rate (:meth:`PoseEstimator.correct_position`), after which the position updates
   keep it through the filter's cross-covariance;
-* standstill (both tracks below ``still_speed_mps``, gyro quiet): a zero-rate update
-  calibrates b_g, the heading is held, and the drift does not move the position;
-  ``bias_calibrated`` once standing still for ``bias_calibration_s``.
+* standstill (both tracks below ``still_speed_mps``, gyro quiet): the drift does not
+  move the position; once it has lasted ``still_settle_s`` (a reversal's zero crossing
+  or the last ticks of a stop, while the body may still turn, is not a standstill) a
+  zero-rate update calibrates b_g and the heading is held; ``bias_calibrated`` once
+  standing still for ``bias_calibration_s``.
 
 The pose is ``valid`` once a position fix and a heading have been received.
 Non-finite or unusable input is ignored and counted, never raised.
@@ -270,8 +272,12 @@ class PoseEstimator:
                 still = still and abs(w) < cfg.still_gyro_rps
             else:
                 self._counts["inputs_rejected"] += 1
-        if still:
-            w = 0.0  # standing still: the heading is held (and the gyro calibrated below)
+        # at rest: still for still_settle_s, the heading is held (and the gyro calibrated
+        # below); the ticks before it (a reversal's zero crossing, the last of a stop,
+        # while the body may still turn) integrate the gyro like motion
+        rest = still and self._still_s >= cfg.still_settle_s
+        if rest:
+            w = 0.0
         self._v, self._w = v, w
         if not _finite(t):
             self._counts["inputs_rejected"] += 1
@@ -290,7 +296,7 @@ class PoseEstimator:
         self._propagate(dt, v, w, gyro is not None)
         if still:
             self._still_s += dt
-            if gyro is not None:
+            if rest and gyro is not None:
                 self._zero_rate_update(gyro)
                 if self._still_s >= cfg.bias_calibration_s:
                     self._bias_calibrated = True
