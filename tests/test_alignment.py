@@ -93,6 +93,18 @@ def test_with_a_heading_the_creep_steers_its_course_onto_the_line() -> None:
     assert out is not None and out[1] == 0.0
 
 
+def test_under_a_three_sigma_drift_the_creep_still_steers_back_to_the_line() -> None:
+    """A 3-sigma drift (0.06 m/s) at the creep's 0.2 m/s is a 17 deg crab, and 10 cm beside
+    the line the creep aims 11 deg back at it: turned 20 deg right and still drifting
+    away, it must turn on (a 20 deg limit stopped it there: SIL seeds with a 4-5 cm/s
+    drift ended the creep 14-16 cm beside the line)."""
+    creep = AlignmentCreep(AlignmentConfig(distance_m=1.0, speed_mps=0.2), 0.0, (0.0, 0.0, 0.0))
+    creep.turned_rad = -math.radians(20.0)
+    out = creep.command(0.0, moving(n=0.1, heading=creep.turned_rad, lateral_velocity=0.06,
+                                    valid=True))
+    assert out is not None and out[1] < -0.2
+
+
 def test_the_verdict_on_the_heading_found() -> None:
     safety = CFG.safety
     on = EngagePoint(1.5, 0.05, math.radians(5.0))

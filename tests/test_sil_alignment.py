@@ -130,7 +130,7 @@ def test_refused_when_the_first_segment_is_curved() -> None:
 
 
 def test_a_heading_off_the_path_ends_in_the_alignment_fault_at_rest() -> None:
-    # 53 deg off a straight line, on its start: the creep turns at most 20 deg of it
+    # 63 deg off a straight line, on its start: the creep turns at most 30 deg of it
     # (STEER_LIMIT_RAD) and finds it, the limit is 30 deg
     off = BASE.safety.engage_max_heading_deg + math.degrees(STEER_LIMIT_RAD) + 3.0
     result, ops = run(straight_at(heading_deg=off), [CAL_S + 0.5], 20.0)

@@ -42,9 +42,10 @@ STRAIGHT_HEADING_RAD = math.radians(1.0)  # ... and within this of the first poi
 HOLD_GAIN = 2.0  # rad/s per rad: the creep's yaw-rate command against the heading turned
 LINE_LOOKAHEAD_M = 0.5  # the creep aims at the path's first line this far ahead
 # ... turning at most this far from its start heading: a leg back turns by twice the crab
-# angle from the leg ahead, and the crab of a 3-sigma drift (estimation.drift_std_mps
-# 0.02) at 0.2 m/s is 17 deg
-STEER_LIMIT_RAD = math.radians(20.0)
+# angle from the leg ahead, the crab of a 3-sigma drift (estimation.drift_std_mps 0.02)
+# at 0.2 m/s is 17 deg, and 10 cm beside the line the creep aims 11 deg back at it (at
+# 20 deg, a 4-5 cm/s drift left the creep 14-16 cm beside the line)
+STEER_LIMIT_RAD = math.radians(30.0)
 
 
 def straight_lead_m(s: np.ndarray, heading: np.ndarray, curvature: np.ndarray) -> float:
