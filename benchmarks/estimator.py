@@ -9,7 +9,15 @@ controller (F-SMC), at 0.5, 1.0 and 1.5 m/s.  Three configurations per seed and 
   zero (their initial and process noise set to 0) and the odometry noise of the filter
   the EKF replaced (0.03 m/sqrt(m)): position and heading only, measured in the same run;
 * ``single``: the EKF without HDT: standstill until the gyro is calibrated, the
-  alignment creep (``align``), then following.
+  alignment creep (``align``), then following; and in the same job its **paired** dual
+  run: the ``EKF`` configuration started (standing until then) when the single run
+  began following, so that both follow through the same stretch of the plant's drift.
+  The drift is a function of time alone (its own random stream) and starts at zero at
+  t = 0, so the ``EKF`` run, which follows from 0.5 s, meets a drift still growing
+  towards its stationary 2 cm/s (RMS over its FOLLOWING, in expectation, 1.63 / 1.75 /
+  1.90 cm/s at 1.5 / 1.0 / 0.5 m/s with the constant 5 mm/s), while the single run,
+  which follows from about 16.5 s, meets 1.98-2.03 cm/s: 1.21 / 1.14 / 1.07x the
+  drift, which is not the estimator's doing.
 
 Printed per speed, for the train seeds (101-103: the noise settings were chosen on
 these) and the test seeds (104-106) apart, every figure from plant truth while
@@ -21,9 +29,11 @@ FOLLOWING:
 * single antenna: the creep distance (m; target <= 2 m), the estimated heading's error
   RMS (deg; target <= 1 deg) and, beside it, the error of the estimated course over
   ground (heading + the crab angle the drift state gives: what one antenna measures),
-  and the true xte RMS against the dual-antenna run's on the same seed (target <= 1.2x),
-  over all of FOLLOWING (it includes the recovery from where the creep left the machine)
-  and steady (the middle of the line, ``daemon.core.metrics.steady_xte``).
+  and the true xte RMS against the paired dual-antenna run's on the same seed (target
+  <= 1.2x; beside it, ``unpaired``, the ratio to the ``EKF`` run, the reference of
+  earlier versions of this script), over all of FOLLOWING (it includes the recovery
+  from where the creep left the machine) and steady (the middle of the line,
+  ``daemon.core.metrics.steady_xte``).
 
     nice -n 19 .venv/bin/python benchmarks/estimator.py [--seeds 101,...] [--workers 2]
         [--set SECTION.KEY=VALUE ...]
@@ -120,19 +130,24 @@ def reference_config(cfg: Config) -> Config:
 
 
 class _Watch:
-    """on_tick: the estimated heading and course against the truth while FOLLOWING, and the
-    alignment creep's distance."""
+    """on_tick: the estimated heading and course against the truth while FOLLOWING, the
+    alignment creep's distance and when FOLLOWING began."""
 
     def __init__(self) -> None:
         self.heading: list[float] = []
         self.course: list[float] = []
         self.creep_m: float | None = None
+        self.follow_t: float | None = None
 
     def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
         if core.creep is not None:
             self.creep_m = core.creep.travelled_m
         pose = core.estimator.pose
-        if core.sm.state is not MachineState.FOLLOWING or not pose.valid or pose.speed < 0.1:
+        if core.sm.state is not MachineState.FOLLOWING:
+            return
+        if self.follow_t is None:
+            self.follow_t = now
+        if not pose.valid or pose.speed < 0.1:
             return
         truth = plant.truth
         self.heading.append(wrap_angle(pose.heading - truth.heading))
@@ -158,12 +173,21 @@ def run_one(job: Job) -> tuple[str, float, int, dict[str, Any]]:
     opts = dataclasses.replace(options(seed), dual_antenna=config != "single")
     watch = _Watch()
     result = run_sil(cfg, scenario, plant_for("g33"), opts, on_tick=watch)
-    return config, speed, seed, {
+    out = {
         "completed": result.completed, "stop_reason": result.stop_reason,
         "est_m": estimator_lateral_rms(result), "xte_m": result.metrics["xte_rms_m"],
         "steady_m": result.metrics["steady_xte_rms_m"],
         "heading_deg": _rms_deg(watch.heading), "course_deg": _rms_deg(watch.course),
         "creep_m": watch.creep_m}
+    if config == "single" and watch.follow_t is not None:
+        t0 = watch.follow_t
+        paired = run_sil(cfg, scenario, plant_for("g33"), dataclasses.replace(
+            options(seed), start_delay_s=t0,
+            max_duration_s=t0 + 10.0 + 2.5 * scenario.path.length_m / speed))
+        out["paired"] = {"xte_m": paired.metrics["xte_rms_m"],
+                         "steady_m": paired.metrics["steady_xte_rms_m"],
+                         "completed": paired.completed}
+    return config, speed, seed, out
 
 
 Results = dict[tuple[str, float, int], dict[str, Any]]
@@ -206,17 +230,25 @@ def tables(results: Results, seeds: Sequence[int], label: str, floor_m: float) -
                  _mean_worst([r["creep_m"] for r in single]),
                  _mean_worst([r["heading_deg"] for r in single]),
                  _mean_worst([r["course_deg"] for r in single])]
+        paired = [r.get("paired", {}) for r in single]
         for key in ("xte_m", "steady_m"):
-            ratios = [a[key] / b[key] if a[key] and b[key] else None
-                      for a, b in zip(single, dual, strict=True)]
             cells += [_mean_worst([r[key] for r in single], scale=100),
-                      _mean_worst([r[key] for r in dual], scale=100), _mean_worst(ratios)]
+                      _mean_worst([p.get(key) for p in paired], scale=100),
+                      _mean_worst(_ratios(single, paired, key)),
+                      _mean_worst(_ratios(single, dual, key))]
         rows.append(tuple(cells))
     print_table(f"single antenna, mean (worst) over seeds {label} (targets: creep <= "
                 f"{CREEP_TARGET_M:g} m, heading error <= {HEADING_TARGET_DEG:g} deg, xte <= "
-                f"{XTE_RATIO_TARGET:g}x dual)",
+                f"{XTE_RATIO_TARGET:g}x dual; dual: the paired run, unpaired: x the EKF run)",
                 ("speed m/s", "completed", "creep m", "heading err deg", "course err deg",
-                 "xte cm single", "dual", "ratio", "steady cm single", "dual", "ratio"), rows)
+                 "xte cm single", "dual", "ratio", "unpaired", "steady cm single", "dual",
+                 "ratio", "unpaired"), rows)
+
+
+def _ratios(single: Sequence[dict[str, Any]], dual: Sequence[dict[str, Any]],
+            key: str) -> list[float | None]:
+    return [a[key] / b[key] if a[key] and b.get(key) else None
+            for a, b in zip(single, dual, strict=True)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -108,6 +108,19 @@ def test_disturbances_drift_the_moving_machine_only():
     assert (again.e, again.n) == (moving.e, moving.n)  # seeded
 
 
+def test_the_random_drift_is_a_function_of_time_alone():
+    """Parked or driving, the drift process draws the same numbers: two runs of one seed
+    meet the same drift at the same time, whatever they did before (what
+    benchmarks/estimator.py's paired dual-antenna run relies on)."""
+    params = PlantParams.g33()
+    parked, moving = _vehicle(params), _vehicle(params, 0.5, 0.3)
+    drifts = []
+    for veh, (vl, vr) in ((parked, (0.0, 0.0)), (moving, (0.5, 0.3))):
+        _run(veh, vl, vr, 12.0)
+        drifts.append((veh.drift_lat, veh.drift_yaw))
+    assert drifts[0] == drifts[1] and drifts[0] != (0.0, 0.0)
+
+
 def test_traction_power_grows_with_speed_and_turning():
     params = PlantParams.g33()
     powers = []
