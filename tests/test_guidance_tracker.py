@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,9 +13,11 @@ from hypothesis import strategies as st
 
 from daemon.config import GuidanceConfig, VehicleConfig
 from daemon.core.guidance import (
+    PIVOT_HOLD_MAX_MPS,
     PathTracker,
     PoseInput,
     TrackingError,
+    pivot_speed,
     pivot_yaw_rate,
     wrap_angle,
 )
@@ -286,6 +289,13 @@ def test_a_pivot_reports_the_machine_s_offset_from_its_point_in_the_next_leg_s_f
     assert err.pivot_rad is not None
     err = tr.update(PoseInput(10.1, 0.05, 1.0, 0.0))
     assert err.pivot_along_m == pytest.approx(-0.1) and err.pivot_left_m == pytest.approx(-0.05)
+    # the point hold's speed: back towards the point (behind the body, which faces
+    # north-east), and none from a non-finite input
+    assert -PIVOT_HOLD_MAX_MPS <= pivot_speed(err, 0.0) < 0.0
+    for bad in (dataclasses.replace(err, pivot_left_m=math.nan),
+                dataclasses.replace(err, pivot_along_m=math.inf)):
+        assert pivot_speed(bad, 0.0) == 0.0
+    assert pivot_speed(err, math.nan) == 0.0
     on = settle(tr, PoseInput(8.0, 0.0, math.pi, 0.5))
     assert on.pivot_rad is None and on.pivot_along_m == 0.0 and on.pivot_left_m == 0.0
 

@@ -68,15 +68,17 @@ def test_a_pivot_turns_on_the_spot_with_the_deck_off() -> None:
     assert x[-1] < 0.6 and abs(np.angle(np.exp(1j * (heading[-1] - math.pi)))) < 0.25
 
 
-def corner_path() -> ReferencePath:
-    """A lane east, a pivot by pi/2 at (10, 0) (at 1 rad/s, the demo's), a lane north."""
+def corner_path(reverse: bool = False) -> ReferencePath:
+    """A lane east, a pivot by pi/2 at (10, 0) (at 1 rad/s, the demo's), a lane north;
+    ``reverse``: the pivot by -pi/2 and the lane north driven in reverse."""
     x = np.concatenate((np.linspace(0.0, 10.0, 51), np.full(50, 10.0)))
     y = np.concatenate((np.zeros(51), np.linspace(0.2, 10.0, 50)))
     heading = np.concatenate((np.zeros(50), np.full(51, np.pi / 2)))
     s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
     segments = (PathSegment("mow", True, "forward", 0.5, 0, 50),
-                PathSegment("turn", False, "pivot", 0.0, 50, 50, np.pi / 2, 1.0),
-                PathSegment("mow", True, "forward", 0.5, 50, 100))
+                PathSegment("turn", False, "pivot", 0.0, 50, 50,
+                            -np.pi / 2 if reverse else np.pi / 2, 1.0),
+                PathSegment("mow", True, "reverse" if reverse else "forward", 0.5, 50, 100))
     kinds = tuple(g.kind for g in segments for _ in range(g.end - g.start))
     return ReferencePath(x, y, heading, np.zeros(101), s, np.full(101, 0.5),
                          (*kinds, kinds[-1]), None, {"name": "coverage"}, "", segments)
@@ -116,6 +118,24 @@ def test_a_pivot_under_a_drift_across_the_body_ends_near_its_point() -> None:
     assert off[-1] < 0.11, off[-1]
     leg = (y > 0.0) & (y < 2.0) & (np.arange(len(y)) > end)
     assert leg.any() and np.abs(x[leg] - 10.0).max() < 0.11
+
+
+def test_a_pivot_before_a_reverse_leg_holds_its_point_too() -> None:
+    """The same drift, the pivot turning right so that the lane north is driven in
+    reverse: the body ends facing against the travel, and the hold plans in that frame.
+    Planned in the travel's frame, the hold drove the drift on: 0.48 m off and OFF_PATH
+    (measured); turning on the spot alone 0.105 m, with the hold 0.072 m (measured)."""
+    plant = dataclasses.replace(PlantParams.g33(), lateral_disturbance_mps=-0.06,
+                                lateral_walk_mps=0.0, yaw_walk_rps=0.0)
+    op = PivotWatch([])
+    r = run(CFG, scenario=scenarios.from_path("corner", corner_path(reverse=True)),
+            duration=60.0, plant=plant, op=op)
+    a = r.result.series
+    pivoting = np.flatnonzero(op.pivoting)
+    assert len(pivoting) and r.result.completed, r.result.stop_reason
+    start, end = int(pivoting[0]), int(pivoting[-1])
+    off = np.hypot(a["e"][start:end + 1] - 10.0, a["n"][start:end + 1])
+    assert off.max() < 0.09, off.max()
 
 
 def test_a_mission_s_turn_runs_with_the_deck_off() -> None:

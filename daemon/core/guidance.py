@@ -93,8 +93,9 @@ class TrackingError:
     deck: bool = True  # the segment mows (a version-1 path: everywhere)
     pivot_rad: float | None = None  # pivoting: the heading still to turn (+ = left), rad
     pivot_rate_rps: float = 0.0  # ... at up to this yaw rate
-    pivot_along_m: float = 0.0  # pivoting: the pose from the pivot point along the next leg
-    pivot_left_m: float = 0.0  # ... and to the left of the next leg's line
+    pivot_along_m: float = 0.0  # pivoting: the pose from the pivot point along the heading
+    # the body has on the next leg (against the travel where that leg is driven in reverse)
+    pivot_left_m: float = 0.0  # ... and to the left of it
 
 
 PIVOT_DONE_RAD = 0.03  # a pivot is turned when this close to its heading change
@@ -140,7 +141,7 @@ def pivot_speed(err: TrackingError, lateral_mps: float) -> float:
     # travel G lam of the plan so far (G = sum f f^T dt), the offset r with the drift to come
     g11 = g12 = g22 = 0.0
     ra, rl = err.pivot_along_m, err.pivot_left_m
-    h11 = h12 = h22 = 1e-6  # (a ridge: a turn with nothing left to sweep plans no speed)
+    h11 = h12 = h22 = 1e-6  # (a ridge that keeps H invertible)
     b1 = b2 = 0.0
     for j in range(PIVOT_HOLD_STEPS):
         t = t0 - (j + 0.5) * step
@@ -159,6 +160,8 @@ def pivot_speed(err: TrackingError, lateral_mps: float) -> float:
     lam_a = -(h22 * b1 - h12 * b2) / det
     lam_l = -(h11 * b2 - h12 * b1) / det
     v = math.cos(t0) * lam_a - math.sin(t0) * lam_l
+    if not math.isfinite(v):  # (min() would pass a NaN on as the full speed)
+        return 0.0
     return max(-PIVOT_HOLD_MAX_MPS, min(PIVOT_HOLD_MAX_MPS, v))
 
 
@@ -209,7 +212,7 @@ class PathTracker:
         self._pivot: tuple[float, float] | None = None  # (turn left, yaw rate) at a stop
         self._pivot_heading = 0.0
         self._pivot_at = (math.nan, math.nan, math.nan)  # the last pivot's point: x, y, s
-        self._pivot_dir = (1.0, 0.0)  # ... and the direction of the leg after it
+        self._pivot_dir = (1.0, 0.0)  # ... and the body's heading on the leg after it
         self._n_seg = len(path.ux)
         self._length = float(path.s[-1])
         self._index = 0
@@ -310,7 +313,11 @@ class PathTracker:
         if turn != 0.0:
             self._pivot, self._pivot_heading = (turn, rate), heading
             self._pivot_at = (self._x[point], self._y[point], self._s[point])
-            self._pivot_dir = (self._ux[point], self._uy[point])
+            # the body's heading after the turn: the leg's direction, or against it where
+            # the leg is driven in reverse
+            back = k < len(segments) and segments[k].direction == "reverse"
+            ux, uy = self._ux[point], self._uy[point]
+            self._pivot_dir = (-ux, -uy) if back else (ux, uy)
         self._index = point
 
     def update(self, pose: TrackedPose) -> TrackingError:
