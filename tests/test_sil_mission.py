@@ -120,6 +120,36 @@ def test_a_pivot_under_a_drift_across_the_body_ends_near_its_point() -> None:
     assert leg.any() and np.abs(x[leg] - 10.0).max() < 0.11
 
 
+@dataclass
+class FloatAtPivot(PivotWatch):
+    """RTK float from the pivot's first tick on."""
+
+    def __call__(self, core: GuidanceCore, plant: Plant, now: float) -> None:
+        tr = core.tick.tracking
+        if tr is not None and tr.pivot_rad is not None and not any(self.pivoting):
+            plant.set_fault("rtk-float", True)
+        super().__call__(core, plant, now)
+
+
+def test_a_pivot_on_a_float_fix_still_turns_at_a_creep_speed_of_zero() -> None:
+    """The float caps the speed at rtk.creep_speed_mps (0 here), and a pivot is a turn
+    on the spot: it goes on turning.  The point hold's speed, scaled to the cap together
+    with the turn's yaw rate (creep_limit keeps the curvature), stopped the turn (the
+    heading did not move, measured); the hold is now kept within the cap by itself."""
+    cfg = configured(BASE, vehicle={"reverse_turns": True, "pivot_turns": True},
+                     rtk={"policy": "creep", "creep_speed_mps": 0.0})
+    plant = dataclasses.replace(PlantParams.g33(), lateral_disturbance_mps=-0.06,
+                                lateral_walk_mps=0.0, yaw_walk_rps=0.0)
+    op = FloatAtPivot([])
+    r = run(cfg, scenario=scenarios.from_path("corner", corner_path()), duration=45.0,
+            plant=plant, op=op)
+    start = int(np.flatnonzero(op.pivoting)[0])
+    heading = r.result.series["heading"][start:]
+    turned = np.abs(np.angle(np.exp(1j * (heading - math.pi / 2)))) < 0.1
+    assert turned.any(), "the pivot stopped turning"
+    assert all(k.state is not S.FAULT for k in op.ticks[:start + int(np.argmax(turned))])
+
+
 def test_a_pivot_before_a_reverse_leg_holds_its_point_too() -> None:
     """The same drift, the pivot turning right so that the lane north is driven in
     reverse: the body ends facing against the travel, and the hold plans in that frame.
