@@ -128,7 +128,10 @@ class Sil:
                          "imu_s": min(2.0, 0.15 * slowdown),
                          "track_fb_s": min(2.0, 0.15 * slowdown)}
         self.rate_hz = 20.0 if in_vm else 50.0  # the config's lowest rate
-        self.motor_mode_grace_s = min(5.0, 0.3 * max(1.0, slowdown / 4))
+        # (and the CiA 402 enable timeout below it: the enable handshake takes several loop
+        # periods, about 1 s in the VM, as long as the other adapters take to reach speed;
+        # at slowdown / 4 a VM run at 16.2 gave it 1.01 s, and CI failed TRACK_ENABLE_REFUSED)
+        self.motor_mode_grace_s = min(5.0, 0.3 * max(1.0, slowdown / 2))
         # The device-side stop that ends DRIVE when mowerd dies: the plant's --cmd-timeout
         # (native, ODrive watchdog, VESC app timeout), or the CiA 402 drives' heartbeat
         # consumer, which mowerd writes over SDO (0x1016): the same stretched 200 ms, within
