@@ -114,8 +114,11 @@ PIVOT_HOLD_STEPS = 12  # the rest of a pivot, predicted in this many steps of he
 PIVOT_HOLD_END_S = 1.0  # s: the offset left at the pivot's end weighs as this long a hold
 
 
-def pivot_speed(err: TrackingError, lateral_mps: float) -> float:
-    """The forward speed (+ ahead, m/s) that holds a pivoting machine at its pivot point.
+def pivot_speed(err: TrackingError, lateral_mps: float,
+                max_mps: float = PIVOT_HOLD_MAX_MPS) -> float:
+    """The forward speed (+ ahead, m/s) that holds a pivoting machine at its pivot point,
+    within ``max_mps`` (the loop's speed limit: a creep on a float fix) and
+    :data:`PIVOT_HOLD_MAX_MPS`.
 
     A tracked machine moves along its body axis only; a drift across the body
     (``lateral_mps``, the estimator's drift state: a slope's slide, the ICR's offset) moves
@@ -132,7 +135,7 @@ def pivot_speed(err: TrackingError, lateral_mps: float) -> float:
     ahead of the drift of the turn's end (the body then lies along the leg, and only the
     offset along it can still change).  A hold of the point along the body axis alone,
     ``v = -k r.f``, settles on an offset of ``v_y / omega sqrt(1 + k^2 / omega^2)`` from the
-    point: more than no hold.  Limited to :data:`PIVOT_HOLD_MAX_MPS`."""
+    point: more than no hold."""
     t0 = err.pivot_rad
     if t0 is None:
         return 0.0
@@ -162,7 +165,8 @@ def pivot_speed(err: TrackingError, lateral_mps: float) -> float:
     v = math.cos(t0) * lam_a - math.sin(t0) * lam_l
     if not math.isfinite(v):  # (min() would pass a NaN on as the full speed)
         return 0.0
-    return max(-PIVOT_HOLD_MAX_MPS, min(PIVOT_HOLD_MAX_MPS, v))
+    cap = min(PIVOT_HOLD_MAX_MPS, max_mps)
+    return max(-cap, min(cap, v))
 
 
 class PathTracker:

@@ -576,12 +576,11 @@ class GuidanceCore:
         else:
             assert tracking is not None
             if tracking.pivot_rad is not None:  # on the spot: the heading still to turn
-                # (the point hold's speed within the verdict's limit here: creep_limit
+                # (the point hold's speed within the verdict's limit already: creep_limit
                 # would scale the turn down with it, to none at a creep speed of 0)
-                limit = verdict.speed_limit_mps
-                hold = max(-limit, min(limit, pivot_speed(tracking, pose.lateral_velocity)))
-                out = ControlOutput(hold, pivot_yaw_rate(tracking.pivot_rad,
-                                                         tracking.pivot_rate_rps))
+                out = ControlOutput(
+                    pivot_speed(tracking, pose.lateral_velocity, verdict.speed_limit_mps),
+                    pivot_yaw_rate(tracking.pivot_rad, tracking.pivot_rate_rps))
             elif tracking.reverse:  # the law of a machine facing the other way: speed and
                 # drift (the body axes turned by pi) negated
                 ahead = self.controller.step(
