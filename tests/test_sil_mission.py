@@ -84,6 +84,11 @@ def corner_path(reverse: bool = False) -> ReferencePath:
                          (*kinds, kinds[-1]), None, {"name": "coverage"}, "", segments)
 
 
+# a steady drift of 6 cm/s to the right of the body (a side slope's slide), no random drift
+STEADY_DRIFT_RIGHT = dataclasses.replace(PlantParams.g33(), lateral_disturbance_mps=-0.06,
+                                         lateral_walk_mps=0.0, yaw_walk_rps=0.0)
+
+
 @dataclass
 class PivotWatch(Operator):
     """Records, every tick, whether the daemon is in a pivot."""
@@ -103,11 +108,9 @@ def test_a_pivot_under_a_drift_across_the_body_ends_near_its_point() -> None:
     (19 cm, and the next leg starts 16 cm beside its line, measured).  The point hold
     (guidance.pivot_speed) drives along the body while the turn still lets it: 14 cm at
     most, and the next leg starts 8 cm beside its line (measured)."""
-    plant = dataclasses.replace(PlantParams.g33(), lateral_disturbance_mps=-0.06,
-                                lateral_walk_mps=0.0, yaw_walk_rps=0.0)
     op = PivotWatch([])
     r = run(CFG, scenario=scenarios.from_path("corner", corner_path()), duration=50.0,
-            plant=plant, op=op)
+            plant=STEADY_DRIFT_RIGHT, op=op)
     a = r.result.series
     x, y = a["e"], a["n"]
     pivoting = np.flatnonzero(op.pivoting)
@@ -138,11 +141,9 @@ def test_a_pivot_on_a_float_fix_still_turns_at_a_creep_speed_of_zero() -> None:
     heading did not move, measured); the hold is now kept within the cap by itself."""
     cfg = configured(BASE, vehicle={"reverse_turns": True, "pivot_turns": True},
                      rtk={"policy": "creep", "creep_speed_mps": 0.0})
-    plant = dataclasses.replace(PlantParams.g33(), lateral_disturbance_mps=-0.06,
-                                lateral_walk_mps=0.0, yaw_walk_rps=0.0)
     op = FloatAtPivot([])
     r = run(cfg, scenario=scenarios.from_path("corner", corner_path()), duration=45.0,
-            plant=plant, op=op)
+            plant=STEADY_DRIFT_RIGHT, op=op)
     start = int(np.flatnonzero(op.pivoting)[0])
     heading = r.result.series["heading"][start:]
     turned = np.abs(np.angle(np.exp(1j * (heading - math.pi / 2)))) < 0.1
@@ -155,11 +156,9 @@ def test_a_pivot_before_a_reverse_leg_holds_its_point_too() -> None:
     reverse: the body ends facing against the travel, and the hold plans in that frame.
     Planned in the travel's frame, the hold drove the drift on: 0.48 m off and OFF_PATH
     (measured); turning on the spot alone 0.105 m, with the hold 0.072 m (measured)."""
-    plant = dataclasses.replace(PlantParams.g33(), lateral_disturbance_mps=-0.06,
-                                lateral_walk_mps=0.0, yaw_walk_rps=0.0)
     op = PivotWatch([])
     r = run(CFG, scenario=scenarios.from_path("corner", corner_path(reverse=True)),
-            duration=60.0, plant=plant, op=op)
+            duration=60.0, plant=STEADY_DRIFT_RIGHT, op=op)
     a = r.result.series
     pivoting = np.flatnonzero(op.pivoting)
     assert len(pivoting) and r.result.completed, r.result.stop_reason
