@@ -69,7 +69,7 @@ from daemon.service.control_socket import ControlClientError, send_request  # no
 from daemon.service.daemon import Service, run  # noqa: E402
 from dbc import load_database  # noqa: E402
 from drivers.values import GnssFix  # noqa: E402
-from hil.live import sil_overrides  # noqa: E402
+from hil.live import NotifyListener, sil_overrides  # noqa: E402
 from hil.plant import wires  # noqa: E402
 from hil.plant.__main__ import build_parser  # noqa: E402
 from hil.plant.__main__ import run as run_plant  # noqa: E402
@@ -455,21 +455,9 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     tmp = Path(tempfile.mkdtemp(prefix="mowerd-flood-"))
     channel = f"flood-{uuid.uuid4().hex}"
     pty = tmp / "gnss.pty"
-    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    notify.bind(str(tmp / "notify.sock"))
-    pings: list[float] = []
-
-    def collect() -> None:
-        _as_observer(args.realtime_priority)
-        while True:
-            try:
-                if notify.recv(4096) == b"WATCHDOG=1":
-                    pings.append(time.monotonic())
-            except OSError:
-                return
-
-    threading.Thread(target=collect, daemon=True).start()
-    os.environ.update(NOTIFY_SOCKET=str(notify.getsockname()), WATCHDOG_USEC="2000000",
+    notify = NotifyListener(tmp / "notify.sock",
+                            on_start=lambda: _as_observer(args.realtime_priority))
+    os.environ.update(NOTIFY_SOCKET=str(tmp / "notify.sock"), WATCHDOG_USEC="2000000",
                       WATCHDOG_PID=str(os.getpid()))
     plant_stop = threading.Event()
     plant_args = build_parser().parse_args([
@@ -571,7 +559,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     window_start = time.monotonic()
     steal_start = host_steal_s()
     service.iterations = deque(maxlen=None)  # every iteration of the window
-    pings_before = len(pings)
+    pings_before = len(notify.arrivals("WATCHDOG=1"))
     sent_before = len(sent)
     refusals = 0
     faults: list[str] = []
@@ -621,6 +609,7 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     clear = [end - start for start, end in spans if window_start <= start and end <= window_end
              and not _overlaps(start, end, stalls)]
     stamps = [t for t, _ in list(sent)[sent_before:] if t <= window_end]
+    pings = notify.arrivals("WATCHDOG=1")
     window_pings = [pings[pings_before - 1] if pings_before else window_start,
                     *pings[pings_before:], window_end]
     _end_flood(procs, stop_flood)

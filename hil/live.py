@@ -14,8 +14,10 @@ in-process SIL on the simulated clock (tests/test_sil_safety.py), not here.
 from __future__ import annotations
 
 import queue
+import socket
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +66,50 @@ def _wait_for(what: str, ready: Any, timeout_s: float = PTY_WAIT_S) -> None:
         if time.monotonic() > end:
             raise TimeoutError(f"{what} did not appear within {timeout_s:g} s")
         time.sleep(0.01)
+
+
+class NotifyListener:
+    """systemd's end of sd_notify for a live SIL: a datagram socket bound at ``path``, read by
+    a thread of its own; each datagram in :attr:`notes`, its monotonic arrival in :attr:`times`.
+
+    ``on_start`` runs first in that thread (a benchmark gives it a priority).  :meth:`close`
+    ends the thread before it closes the socket: a socket closed under a thread that is
+    reading it lets that read land on the next socket to take the descriptor -- the next
+    rig's notify socket, whose READY=1 it would swallow.
+    """
+
+    POLL_S = 0.05  # how soon the thread sees close()
+
+    def __init__(self, path: Path, on_start: Callable[[], None] | None = None) -> None:
+        self.notes: list[str] = []
+        self.times: list[float] = []
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(str(path))
+        self._sock.settimeout(self.POLL_S)
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._collect, args=(on_start,), daemon=True,
+                                        name="sd-notify")
+        self._thread.start()
+
+    def arrivals(self, note: str) -> list[float]:
+        """When each ``note`` (e.g. ``"WATCHDOG=1"``) arrived, in order."""
+        return [t for t, n in zip(self.times, self.notes, strict=False) if n == note]
+
+    def close(self) -> None:
+        self._closing.set()
+        self._thread.join()
+        self._sock.close()
+
+    def _collect(self, on_start: Callable[[], None] | None) -> None:
+        if on_start is not None:
+            on_start()
+        while not self._closing.is_set():
+            try:
+                data = self._sock.recv(4096)
+            except TimeoutError:
+                continue
+            self.times.append(time.monotonic())  # before the note: a reader sees both
+            self.notes.append(data.decode(errors="replace"))
 
 
 def start_plant(channel: str, pty: Path, *args: str,

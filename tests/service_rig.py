@@ -14,7 +14,6 @@ from __future__ import annotations
 import base64
 import contextlib
 import os
-import socket
 import threading
 import uuid
 from collections.abc import Callable, Iterator
@@ -29,7 +28,7 @@ from vcan.silproc import TruthTail, sil_overrides, sil_toml
 from daemon.config import load_config
 from daemon.service.control_socket import send_request
 from daemon.service.daemon import Service, run
-from hil.live import LIVE_LIMITS, serve, start_plant
+from hil.live import LIVE_LIMITS, NotifyListener, serve, start_plant
 
 
 @dataclass
@@ -39,23 +38,19 @@ class Rig:
     service: Service
     thread: threading.Thread
     result: list[int]
-    notes: list[str]  # every sd_notify datagram received so far
+    notify: NotifyListener
     truth: TruthTail
+
+    @property
+    def notes(self) -> list[str]:
+        """Every sd_notify datagram received so far."""
+        return self.notify.notes
 
     def ask(self, **request: Any) -> dict[str, Any]:
         return send_request(self.tmp / "control.sock", request, timeout_s=10.0)
 
     def state(self) -> str:
         return self.ask(cmd="status")["state"]
-
-
-def _collect(sock: socket.socket, notes: list[str]) -> None:
-    """Reads the notify socket like systemd does (a full datagram queue blocks the sender)."""
-    while True:
-        try:
-            notes.append(sock.recv(4096).decode())
-        except OSError:
-            return
 
 
 @contextlib.contextmanager
@@ -66,10 +61,7 @@ def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     channel = f"svc-{uuid.uuid4().hex}"
     pty = tmp_path / "gnss.pty"
     truth = tmp_path / "truth.jsonl"
-    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    notify.bind(str(tmp_path / "notify.sock"))
-    notes: list[str] = []
-    threading.Thread(target=_collect, args=(notify, notes), daemon=True).start()
+    notify = NotifyListener(tmp_path / "notify.sock")
     monkeypatch.setenv("NOTIFY_SOCKET", str(tmp_path / "notify.sock"))
     monkeypatch.setenv("WATCHDOG_USEC", "400000")
     monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
@@ -83,7 +75,7 @@ def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         before_start(tmp_path)
     service = Service(load_config(config), config_path=str(config))
     thread, result = serve(service)
-    r = Rig(tmp_path, config, service, thread, result, notes, TruthTail(truth))
+    r = Rig(tmp_path, config, service, thread, result, notify, TruthTail(truth))
     try:
         wait_until("the control socket", (tmp_path / "control.sock").exists)
         yield r
@@ -92,7 +84,6 @@ def running_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         thread.join(WAIT_S)
         plant_stop.set()
         plant.join(WAIT_S)
-        notify.shutdown(socket.SHUT_RDWR)
         notify.close()
 
 

@@ -115,3 +115,15 @@ def test_feeding_a_coverage_process_that_does_not_read_drops_and_never_waits() -
     assert link.counters["samples"] + link.counters["dropped"] == 20000
     ours.close()
     theirs.close()
+
+
+def test_closing_the_link_ends_its_reading_thread_before_the_socket_closes(tmp_path) -> None:
+    """A socket closed under a thread still reading it lets the read land on whatever takes
+    the descriptor next; close() ends the thread first."""
+    link = CoverageLink(str(tmp_path), log=_Log())
+    link.start()
+    proc = link._proc
+    assert proc is not None and link._reader.is_alive()
+    link.close()
+    assert not link._reader.is_alive()
+    assert link._sock is None and proc.poll() is not None

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import os
 import socket
+import threading
 
 import pytest
+from helpers import wait_until
 
 from daemon.service.sdnotify import notify, watchdog_interval
+from hil.live import NotifyListener
 
 
 @pytest.fixture
@@ -72,3 +75,19 @@ def test_watchdog_interval(usec, pid, expected, monkeypatch):
         else:
             monkeypatch.setenv(name, str(os.getpid()) if value == "self" else value)
     assert watchdog_interval() == expected
+
+
+def test_a_closed_listener_has_stopped_reading_so_the_next_one_gets_every_datagram(
+        tmp_path, monkeypatch):
+    """The rigs' systemd end (hil.live.NotifyListener).  A listener closed while its thread
+    still read let that read land on the next rig's socket (same descriptor) and swallow its
+    READY=1 (a CI run's test_a_dead_control_process_is_restarted_and_the_loop_runs_on)."""
+    for k in range(20):
+        listener = NotifyListener(tmp_path / f"notify-{k}.sock")
+        monkeypatch.setenv("NOTIFY_SOCKET", str(tmp_path / f"notify-{k}.sock"))
+        assert notify("READY=1") and notify("WATCHDOG=1")
+        wait_until("both datagrams", lambda: len(listener.notes) == 2)  # noqa: B023
+        listener.close()
+        assert listener.notes == ["READY=1", "WATCHDOG=1"]
+        assert len(listener.arrivals("WATCHDOG=1")) == 1
+        assert not [t for t in threading.enumerate() if t.name == "sd-notify"]

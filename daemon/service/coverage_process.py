@@ -53,6 +53,7 @@ from daemon.service.control_process import (
 COVERAGE_NICE = 10  # relative to the control process
 PUBLISH_S = 0.5  # the figures go back at most this often (and at each run's start and end)
 MESSAGE_BYTES = 1 << 16
+CLOSE_JOIN_S = 2.0  # close() waits this long for the reading thread
 RUN_STATE_NAMES = frozenset({"ARMED", "ALIGNING", "FOLLOWING", "PAUSED"})
 
 
@@ -77,6 +78,7 @@ class CoverageLink:
         self._sock: socket.socket | None = None
         self._proc: subprocess.Popen[bytes] | None = None
         self._closing = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="coverage", daemon=True)
         self._shown: dict[str, Any] = {"state": "none"}
         self.counters = {"starts": 0, "exits": 0, "samples": 0, "dropped": 0}
 
@@ -86,7 +88,7 @@ class CoverageLink:
 
     def start(self) -> None:
         self._spawn()
-        threading.Thread(target=self._read, name="coverage", daemon=True).start()
+        self._reader.start()
 
     def _spawn(self) -> socket.socket | None:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
@@ -153,8 +155,7 @@ class CoverageLink:
             backoff = RESTART_BACKOFF_S[min(failures, len(RESTART_BACKOFF_S) - 1)]
             failures += 1
             self._log.error("coverage_process_exited", restart_in_s=backoff)
-            time.sleep(backoff)
-            if not self._closing.is_set():
+            if not self._closing.wait(backoff):
                 self._spawn()
 
     def _figures(self, sock: socket.socket) -> bool:
@@ -174,11 +175,18 @@ class CoverageLink:
                 self._shown, got = message[1], True
 
     def close(self) -> None:
+        """Stop the reading thread, then close its socket and end the process.  In that order:
+        a socket closed under a thread that reads it lets the read land on whatever next takes
+        the descriptor."""
         self._closing.set()
         with self._lock:
             if self._sock is not None:
                 with contextlib.suppress(OSError):
-                    self._sock.shutdown(socket.SHUT_RDWR)
+                    self._sock.shutdown(socket.SHUT_RDWR)  # wakes the reader: it returns
+        if self._reader.is_alive():
+            self._reader.join(CLOSE_JOIN_S)
+        with self._lock:
+            if self._sock is not None:
                 self._sock.close()
                 self._sock = None
         end_child(self._proc, 2.0)
