@@ -226,11 +226,12 @@ def tables(results: Results, seeds: Sequence[int], label: str, floor_m: float) -
         single = [results[("single", v, s)] for s in seeds]
         dual = [results[("ekf", v, s)] for s in seeds]
         done = sum(r["completed"] for r in single)
-        cells = [f"{v:.1f}", f"{done}/{len(seeds)}",
+        paired = [r.get("paired", {}) for r in single]
+        paired_done = sum(bool(p.get("completed")) for p in paired)
+        cells = [f"{v:.1f}", f"{done}/{len(seeds)} ({paired_done})",
                  _mean_worst([r["creep_m"] for r in single]),
                  _mean_worst([r["heading_deg"] for r in single]),
                  _mean_worst([r["course_deg"] for r in single])]
-        paired = [r.get("paired", {}) for r in single]
         for key in ("xte_m", "steady_m"):
             cells += [_mean_worst([r[key] for r in single], scale=100),
                       _mean_worst([p.get(key) for p in paired], scale=100),
@@ -240,7 +241,7 @@ def tables(results: Results, seeds: Sequence[int], label: str, floor_m: float) -
     print_table(f"single antenna, mean (worst) over seeds {label} (targets: creep <= "
                 f"{CREEP_TARGET_M:g} m, heading error <= {HEADING_TARGET_DEG:g} deg, xte <= "
                 f"{XTE_RATIO_TARGET:g}x dual; dual: the paired run, unpaired: x the EKF run)",
-                ("speed m/s", "completed", "creep m", "heading err deg", "course err deg",
+                ("speed m/s", "completed (paired)", "creep m", "heading err deg", "course err deg",
                  "xte cm single", "dual", "ratio", "unpaired", "steady cm single", "dual",
                  "ratio", "unpaired"), rows)
 
