@@ -13,6 +13,7 @@ in-process SIL on the simulated clock (tests/test_sil_safety.py), not here.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import socket
 import threading
@@ -75,17 +76,17 @@ class NotifyListener:
     ``on_start`` runs first in that thread (a benchmark gives it a priority).  :meth:`close`
     ends the thread before it closes the socket: a socket closed under a thread that is
     reading it lets that read land on the next socket to take the descriptor -- the next
-    rig's notify socket, whose READY=1 it would swallow.
+    rig's notify socket, whose READY=1 it would swallow.  The thread blocks in ``recv`` (no
+    polling: in a benchmark every wake-up takes the GIL from the loop); an empty datagram
+    from :meth:`close` wakes it.
     """
-
-    POLL_S = 0.05  # how soon the thread sees close()
 
     def __init__(self, path: Path, on_start: Callable[[], None] | None = None) -> None:
         self.notes: list[str] = []
         self.times: list[float] = []
+        self._path = str(path)
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self._sock.bind(str(path))
-        self._sock.settimeout(self.POLL_S)
+        self._sock.bind(self._path)
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._collect, args=(on_start,), daemon=True,
                                         name="sd-notify")
@@ -97,17 +98,19 @@ class NotifyListener:
 
     def close(self) -> None:
         self._closing.set()
-        self._thread.join()
+        with contextlib.suppress(OSError), \
+                socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as waker:
+            waker.sendto(b"", self._path)
+        self._thread.join(PTY_WAIT_S)
         self._sock.close()
 
     def _collect(self, on_start: Callable[[], None] | None) -> None:
         if on_start is not None:
             on_start()
-        while not self._closing.is_set():
-            try:
-                data = self._sock.recv(4096)
-            except TimeoutError:
-                continue
+        while True:
+            data = self._sock.recv(4096)
+            if self._closing.is_set():
+                return
             self.times.append(time.monotonic())  # before the note: a reader sees both
             self.notes.append(data.decode(errors="replace"))
 
