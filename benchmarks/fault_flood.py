@@ -606,7 +606,8 @@ def one_run(flood: bool, args: argparse.Namespace, junk: GnssJunk) -> dict[str, 
     tty_delays = tty_out.get(timeout=30.0)
     for probe in probes:
         probe.join(10.0)
-    clear = [end - start for start, end in spans if window_start <= start and end <= window_end
+    clear = [end - start for start, end in list(spans)  # (the recorder still appends)
+             if window_start <= start and end <= window_end
              and not _overlaps(start, end, stalls)]
     stamps = [t for t, _ in list(sent)[sent_before:] if t <= window_end]
     pings = notify.arrivals("WATCHDOG=1")
