@@ -9,7 +9,9 @@ Behind the port :class:`drivers.trackport.TrackDrive`.  Per node, from the first
    velocity), and RPDO1 / TPDO1 as the EDS/DCF declares them (disabled, mapping, enabled);
    then NMT start.  No answer within ``sdo_timeout_s`` (after ``sdo_retries``):
    TRACK_UNKNOWN_NODE; an answer that is not an SDO response to the request, an abort, a
-   device of another profile: TRACK_PROTOCOL.  Each names the node and what to check.
+   device of another profile: TRACK_PROTOCOL.  A drive slower than the timeout answers a
+   retried request twice: the second answer, arriving during the next step, is counted
+   (``late_sdo``) and dropped.  Each names the node and what to check.
 2. **running**: every period RPDO1 (controlword 0x6040, target velocity 0x60FF) and, every
    ``heartbeat_ms``, mowerd's heartbeat (0x700 + ``master_node_id``, OPERATIONAL); the drive's
    TPDO1 (statusword 0x6041, velocity actual 0x606C) is the feedback and its time the
@@ -235,6 +237,7 @@ class DriveNode:
         self.step = 0
         self._sent_t: float | None = None
         self._tries = 0
+        self._late: tuple[int, int] | None = None  # a retried step's: its late answers
         self.configured = False
         self.problem: Problem | None = None  # this node's, until an accepted reset
         self.statusword: int | None = None
@@ -246,7 +249,7 @@ class DriveNode:
         self.controlword = CW_DISABLE_VOLTAGE
         self._enable_since: float | None = None
         self.counters = {"tpdo": 0, "bad_tpdo": 0, "emcy": 0, "bad_emcy": 0, "bad_sdo": 0,
-                         "sdo_retries": 0, "heartbeats": 0, "boot_ups": 0}
+                         "sdo_retries": 0, "late_sdo": 0, "heartbeats": 0, "boot_ups": 0}
 
     # ------------------------------------------------------------------ received
 
@@ -267,6 +270,9 @@ class DriveNode:
                        "is no SDO answer: check that no other device uses this node id")
             return
         command, index, subindex = SDO_STRUCT.unpack_from(bytes(data))
+        if (index, subindex) == self._late:  # the answer to a retry of the step before
+            self.counters["late_sdo"] += 1
+            return
         if (index, subindex) != (req.index, req.subindex):
             self._fail(Problem.WRONG_PROTOCOL, f"SDO answer for 0x{index:04X}:{subindex} to a "
                        f"request for 0x{req.index:04X}:{req.subindex}: check the node id")
@@ -290,6 +296,7 @@ class DriveNode:
                 self._fail(Problem.WRONG_PROTOCOL, message)
                 return
         self.step += 1
+        self._late = (req.index, req.subindex) if self._tries > 1 else None
         self._sent_t, self._tries = None, 0
         if self.step == len(self.steps):
             self.configured = True
@@ -331,7 +338,7 @@ class DriveNode:
         if data[0] == 0 and self.configured:  # boot-up: the drive restarted with its defaults
             self.counters["boot_ups"] += 1
             self.configured = False
-            self.step, self._sent_t, self._tries = 0, None, 0
+            self.step, self._sent_t, self._tries, self._late = 0, None, 0, None
 
     # ------------------------------------------------------------------ each period
 
@@ -411,7 +418,7 @@ class DriveNode:
         self.problem = None
         self._enable_since = None
         if not self.configured:
-            self.step, self._sent_t, self._tries = 0, None, 0
+            self.step, self._sent_t, self._tries, self._late = 0, None, 0, None
 
 
 

@@ -338,3 +338,43 @@ def test_a_pdo_mapping_the_adapter_cannot_pack_is_refused_when_it_is_built(
     eds = _eds_with(tmp_path, "DefaultValue=0x60410010", "DefaultValue=0x60610008")
     with pytest.raises(ValueError, match="does not map Statusword"):
         Cia402Drive(LIMITS, Cia402Settings(eds, *SCALES))
+
+
+class SlowSdoRig(Rig):
+    """The drives answer SDO ``delay_s`` late: later than the adapter's timeout, so each
+    request is retried and answered twice."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__()
+        self.delay_s = delay_s
+        self.held: list[tuple[float, int, bytes]] = []
+        emit = self.drives.emit
+
+        def slow_emit(k: int, v_left: float, v_right: float) -> list[tuple[int, bytes]]:
+            now = k * self.drives.dt
+            out = []
+            for can_id, data in emit(k, v_left, v_right):
+                if 0x581 <= can_id <= 0x5FF:
+                    self.held.append((now + self.delay_s, can_id, data))
+                else:
+                    out.append((can_id, data))
+            due = [h for h in self.held if h[0] <= now]
+            self.held = [h for h in self.held if h[0] > now]
+            return out + [(can_id, data) for _, can_id, data in due]
+
+        self.drives.emit = slow_emit  # type: ignore[method-assign]
+
+
+def test_a_drive_slower_than_the_sdo_timeout_is_brought_up_all_the_same() -> None:
+    """Measured in the vcan0 VM at a slowdown of 24: the second answer to a retried 0x1016:1
+    came during the 0x1017:0 request and was taken for another node's ("wrong protocol:
+    SDO answer for 0x1016:1 to a request for 0x1017:0: check the node id")."""
+    timeout = Cia402Settings(CIA402_EDS_PATH, *SCALES).sdo_timeout_s
+    rig = SlowSdoRig(1.5 * timeout)
+    rig.run(12.0)
+    assert rig.drive.problem() is None
+    for node in (rig.drive.left, rig.drive.right):
+        assert node.problem is None and node.configured
+        assert node.counters["late_sdo"] > 0 and node.counters["sdo_retries"] > 0
+    rig.run(3.0, 0.5, 0.5, DriveMode.DRIVE)
+    assert rig.drive.left.state is DriveState.OPERATION_ENABLED
