@@ -159,7 +159,7 @@ FAULT_TABLE: tuple[FaultRow, ...] = (
              "adapter's ids that does not decode as that protocol (length, state, value), or a "
              "native TRACK_FB while `tracks.adapter` is odrive / vesc / cia402; cia402: a "
              "device type (0x1000) of another profile than 402, an answer that is no SDO "
-             "response, an SDO "
+             "response (a late answer to a request it retried is counted and dropped), an SDO "
              "abort of the bring-up (the drive lacks an object of `tracks.cia402.eds`), a TPDO1 "
              "of another length than the EDS maps", _A.STOP, True, _R.ACKNOWLEDGED),
     FaultRow(_F.TRACK_UNKNOWN_NODE, "an ODrive Heartbeat / VESC STATUS from a node or "
