@@ -167,8 +167,9 @@ class Sil:
                 "odrive": {"heartbeat_timeout_s": fb, "encoder_timeout_s": fb},
                 "vesc": {"status_timeout_s": fb},
                 # mowerd writes consumer_ms to the drives; its SDO answers come late in the VM
-                # (a retry's late answer would be taken for the next request's): stretched as
-                # far as the ranges go.  The enable timeout stays below the grace it precedes.
+                # (each retry costs a timeout, and its late answer is dropped as late_sdo):
+                # stretched as far as the ranges go.  The enable timeout stays below the
+                # grace it precedes.
                 "cia402": {"consumer_ms": self.consumer_ms,
                            "sdo_timeout_s": min(SDO_TIMEOUT_MAX_S,
                                                 Cia402Config.sdo_timeout_s * self.slowdown),
