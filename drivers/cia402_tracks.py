@@ -261,18 +261,19 @@ class DriveNode:
                                         f"{words}: {message}")
 
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        fields = SDO_STRUCT.unpack_from(bytes(data)) if len(data) == 8 else None
+        if fields is not None and fields[1:] == self._late:  # a retried step's late answer
+            self.counters["late_sdo"] += 1  # (also between steps and after the last one)
+            return
         if self.configured or self.problem is not None or self._sent_t is None:
             self.counters["bad_sdo"] += 1
             return
         req = self.steps[self.step]
-        if len(data) != 8:
+        if fields is None:
             self._fail(Problem.WRONG_PROTOCOL, f"a {len(data)}-byte frame on 0x{can_id:03X} "
                        "is no SDO answer: check that no other device uses this node id")
             return
-        command, index, subindex = SDO_STRUCT.unpack_from(bytes(data))
-        if (index, subindex) == self._late:  # the answer to a retry of the step before
-            self.counters["late_sdo"] += 1
-            return
+        command, index, subindex = fields
         if (index, subindex) != (req.index, req.subindex):
             self._fail(Problem.WRONG_PROTOCOL, f"SDO answer for 0x{index:04X}:{subindex} to a "
                        f"request for 0x{req.index:04X}:{req.subindex}: check the node id")
