@@ -1,11 +1,27 @@
 #!/usr/bin/env bash
 # Runs INSIDE the vcan0 test VM (started by hil/vm/test-vcan.sh): the root file
 # system is the host's, read-only; WORK is the only writable host directory.
-# Usage: guest.sh WORK HOST_CALIBRATION_S PYTHON [pytest args...]
-#        guest.sh WORK HOST_CALIBRATION_S PYTHON --script SCRIPT [args...]  (a benchmark)
+# Usage: guest.sh WORK HOST_CALIBRATION_S PYTHON CACHED_TAG [pytest args...]
+#        guest.sh WORK HOST_CALIBRATION_S PYTHON CACHED_TAG --script SCRIPT [args...]
+#        (a benchmark)
 set -euo pipefail
-work=$1 host_calib=$2 py=$3
-shift 3
+work=$1 host_calib=$2 py=$3 cached_tag=$4
+shift 4
+
+# The code the tests run, from the host's second read-only export, with the guest's page
+# cache: the project, the virtualenv, its Python and /usr, each bound over its uncached
+# 9p original (the same paths, so nothing else changes).  A tree that holds the work
+# directory keeps its original: the bind would hide that writable mount.
+cached=/run/mowerd-cached
+mkdir -p "$cached"
+mount -t 9p -o trans=virtio,version=9p2000.L,cache=loose,msize=512000,ro "$cached_tag" "$cached"
+venv_dir=$(dirname "$(dirname "$py")")
+python_prefix=$(dirname "$(dirname "$(readlink -f "$py")")")
+for tree in /usr "$python_prefix" "$venv_dir" "$PWD"; do
+    case "$work/" in "$tree"/*) continue ;; esac
+    mount --bind "$cached$tree" "$tree"
+done
+cd "$PWD"  # the project's cached copy
 
 modprobe vcan
 ip link add dev vcan0 type vcan

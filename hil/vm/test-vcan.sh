@@ -81,7 +81,7 @@ save_logs() {
 }
 
 run_vm() {
-    local kernel work host_calib cmd rc kvm_flag
+    local kernel work host_calib cmd rc kvm_flag cached_tag
     kernel=${MOWERD_VM_KERNEL:-$(find_kernel)} || {
         echo "test-vcan: no /boot/vmlinuz-* with vcan.ko; run hil/vm/install-deps.sh" >&2
         exit 2
@@ -96,14 +96,20 @@ run_vm() {
     host_calib=$("$py" hil/vm/calibrate.py)
     kvm_flag=--disable-kvm
     [ "${MOWERD_VM_KVM:-0}" = 1 ] && kvm_flag=""
-    cmd=$(printf '%q ' "$root/hil/vm/guest.sh" "$work" "$host_calib" "$py" "${args[@]}")
+    cached_tag=mowerd-cached
+    cmd=$(printf '%q ' "$root/hil/vm/guest.sh" "$work" "$host_calib" "$py" "$cached_tag" \
+          "${args[@]}")
     echo "test-vcan: no CAN on this kernel; booting $kernel in a VM (virtme-ng, TCG)"
     set +e
     # vng runs virtme-run from PATH; the guest gets the host's read-only root.  QEMU re-opens
     # its stdout/stderr by path, truncating a log file they point at: the pipe through cat
-    # keeps a redirected log intact and in order.
+    # keeps a redirected log intact and in order.  The second read-only export of / (tag
+    # $cached_tag) is the one guest.sh mounts with the guest's page cache on (cache=loose)
+    # for the code the tests run: vng's own root is uncached 9p, on which every Python
+    # start-up re-reads its files through QEMU (a mowerd start took over 220 s).
     PATH="$venv/bin:$PATH" timeout "${MOWERD_VM_TIMEOUT:-1440}" \
         "$venv/bin/vng" $kvm_flag --cpus 2 --memory 2G --run "$kernel" --user root \
+        --qemu-opts="-fsdev local,id=$cached_tag,path=/,security_model=none,readonly=on,multidevs=remap -device virtio-9p-pci,fsdev=$cached_tag,mount_tag=$cached_tag" \
         --rwdir "$work" --cwd "$root" --exec "$cmd" </dev/null 2>&1 | cat
     rc=${PIPESTATUS[0]}
     set -e

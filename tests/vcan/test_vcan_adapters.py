@@ -6,7 +6,7 @@ the adapter's protocol, mowerd is killed (SIGKILL) while driving, and the device
 (the ODrive watchdog, the VESC app timeout, the CiA 402 drives' heartbeat consumer that
 mowerd configured over SDO, 0x1016) brings the tracks to rest.  The rig is
 test_vcan_sil.py's (``Sil.device_stop_s``: each device's timeout).  A restart after the
-kill is left out here: a mowerd start-up takes 100-165 s in a loaded TCG VM, and three more
+kill is left out here: a mowerd start-up takes about a minute in a loaded TCG VM, and three more
 would not fit the tier in CI's limit; test_vcan_sil.py restarts the native one, and the
 in-process tier brings rebooted CiA 402 drives up again (tests/test_cia402_adapter.py).
 """
