@@ -44,7 +44,8 @@ from silproc import (
     straight_path,
 )
 
-from daemon.config import Cia402Config, SafetyConfig
+from daemon.config import Cia402Config, SafetyConfig, load_config
+from daemon.config_docs import EXAMPLES_DIR
 from daemon.service.control_socket import ControlClientError, send_request
 from dbc import CIA402_EDS_PATH, load_database
 from drivers.e2e import E2ECodec
@@ -66,9 +67,13 @@ MOTOR_CMD_TIMEOUT_S = 0.2  # the plant's motor controller (hil/plant/motor_contr
 # after a stall of seconds, the first fix far from the pose dead-reckoned across it.
 STALL_FAULTS = ("LOOP_OVERRUN", "MOTOR_CMD_TIMEOUT", "TRACK_FB_COUNTER", "IMU_COUNTER",
                 "REMOTE_COUNTER", "GNSS_JUMP")
+# the field example's SCHED_FIFO priority of the loop thread
+FIELD_RT_PRIORITY = load_config(EXAMPLES_DIR / "field-g33.toml").loop.realtime_priority
+PLANT_RT_PRIORITY = FIELD_RT_PRIORITY + 10  # the plant's, in the VM (Sil.start_plant)
 WAIT_CAP_S = 150.0  # no single wait lasts longer, however slow the VM
-# ... but mowerd's start-up (imports, the config, the bus): 98-165 s in a TCG VM at slowdown
-# 16.5 on a loaded host (a restart while the plant runs); it gives up at once if mowerd exits.
+# ... but mowerd's start-up (imports, the config, the bus): 52-61 s in a TCG VM at slowdown
+# 22-33 with the code on the guest's page cache (hil/vm/guest.sh), over 220 s without at
+# 26.7; it gives up at once if mowerd exits.
 # Two start-ups and a scenario stay within pytest-timeout's 480 s.
 START_CAP_S = 220.0
 CMD_TIMEOUT_PERIODS = 10.0  # in the VM: also >= 10 measured command periods (200 ms at 50 Hz)
@@ -105,7 +110,7 @@ class Sil:
         self.tmp = tmp
         self.logs = logs
         self.slowdown = slowdown
-        in_vm = slowdown >= 3
+        self.in_vm = in_vm = slowdown >= 3
         # Inside the VM the limits follow what the machine can do (docs/service.md, "the
         # vcan0 tier"): the daemon runs at 20 Hz and the plant's I/O loop at 50 Hz; the motor
         # controller's command timeout is 0.2 s x slowdown, and at least 10 of the
@@ -147,7 +152,10 @@ class Sil:
                     "motor_mode_grace_s": self.motor_mode_grace_s},
             # a stalled loop: the same scaled limit as the motor controller's timeout
             loop={"rate_hz": self.rate_hz, "overrun_streak_limit": max(5, int(5 * slowdown)),
-                  "max_stall_s": min(10.0, self.cmd_timeout_s)},
+                  "max_stall_s": min(10.0, self.cmd_timeout_s),
+                  # the field's SCHED_FIFO loop, ahead of the plant and the tests: the
+                  # guest runs as root; on a host with vcan0 the tests may not
+                  "realtime_priority": FIELD_RT_PRIORITY if in_vm else 0},
             files={"max_upload_bytes": 200_000},
             **({} if tracks == "mowerd" else {"tracks": self._tracks_section()}))))
         self.plant: subprocess.Popen[bytes] | None = None
@@ -194,8 +202,12 @@ class Sil:
     # ------------------------------------------------------------------ processes
 
     def start_plant(self) -> None:
+        # In the VM the plant, which stands for the machine and the world, runs SCHED_FIFO
+        # above mowerd's loop (chrt execs it: the pid is the plant's): the world does not
+        # slow down when the mower's computer is busy.
+        world_first = ["chrt", "--fifo", str(PLANT_RT_PRIORITY)] if self.in_vm else []
         self.plant = subprocess.Popen(
-            [sys.executable, "-m", "hil.plant", "--can-interface", "socketcan",
+            [*world_first, sys.executable, "-m", "hil.plant", "--can-interface", "socketcan",
              "--can-channel", CHANNEL, "--nmea-pty", str(self.pty), "--truth-log",
              str(self.truth.path), "--hdt", "--seed", "7",
              "--cmd-timeout", str(self.cmd_timeout_s),
