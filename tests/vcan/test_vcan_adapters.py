@@ -45,9 +45,13 @@ def test_kill_9_the_device_stops_the_tracks(adapter_sil: Sil) -> None:
     rows = [r for r in sil.truth.update() if r["t"] >= before["t"]]
     # the device left DRIVE on its own timeout (ODrive: watchdog -> IDLE; VESC: app timeout;
     # CiA 402: heartbeat consumer -> FAULT), and the tracks were braked to rest right after
-    flip = next(i for i in range(1, len(rows)) if rows[i]["mode"] != DRIVE
-                and rows[i - 1]["mode"] == DRIVE)
-    rest = next(r for r in rows[flip:] if _speed(r) < AT_REST_MPS)
+    flip = next((i for i in range(1, len(rows)) if rows[i]["mode"] != DRIVE
+                 and rows[i - 1]["mode"] == DRIVE), None)
+    modes = sorted({r["mode"] for r in rows})
+    assert flip is not None, (f"the {sil.tracks} device never went from DRIVE to another mode "
+                              f"after the kill (modes from the last row before it on: {modes})")
+    rest = next((r for r in rows[flip:] if _speed(r) < AT_REST_MPS), None)
+    assert rest is not None, f"the tracks were not at rest after the {sil.tracks} device's stop"
     assert rest["t"] - rows[flip]["t"] <= SPEED / STOP_DECEL_MPS2 + 0.3  # + track lag
     assert rows[flip]["t"] - before["t"] <= sil.scaled(2.0) + sil.device_stop_s
 
